@@ -1,0 +1,31 @@
+"""Tiny benchmark harness: setup outside the timed region, best-of-N timing, JSON + markdown output."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+
+def best_time(fn: Callable[[], object], repeat: int = 20, warmup: int = 2) -> float:
+    """Best wall time in seconds of ``fn()`` over ``repeat`` runs after ``warmup`` untimed runs.
+
+    The minimum is the least noisy estimate on a shared machine (other load only ever adds time).
+    """
+    for _ in range(warmup):
+        fn()
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def markdown_table(rows: list[dict[str, object]]) -> str:
+    if not rows:
+        return ""
+    keys = list(rows[0])
+    out = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+    for r in rows:
+        out.append("| " + " | ".join(str(r[k]) for k in keys) + " |")
+    return "\n".join(out)

@@ -1,0 +1,21 @@
+"""allfreq: all-frequency relighting of glossy objects (Wang, Tran and Luebke 2004; Ng et al. 2003).
+
+The public API is organised by the field's nouns:
+
+- :mod:`allfreq.cubemap` — direction parameterisations (cube, lat-long, probe) and exact solid angles
+- :mod:`allfreq.envmap` — HDR environments, cube resampling, rotation, built-ins
+- :mod:`allfreq.wavelet` — Haar transforms and non-linear approximation of lighting
+- :mod:`allfreq.images` — EXR / HDR / PNG / JPEG reading, writing and tonemapping
+
+Conventions (frames, face order, mappings, units) are in ``docs/conventions.md``.
+"""
+
+from . import cubemap, envmap, images, wavelet
+from .envmap import Environment
+from .envmap import load as load_environment
+from .errors import AllfreqError
+
+__version__ = "0.1.0"
+
+__all__ = ["cubemap", "envmap", "images", "wavelet", "Environment", "load_environment", "AllfreqError",
+           "__version__"]

@@ -1,0 +1,218 @@
+"""numba kernels that resample environment maps onto cube maps (conventions.md, "Environment resampling").
+
+The splatting kernels split every source pixel into ``s × s`` sub-pixels and add each sub-pixel's
+radiance × solid angle to the cube texel holding its centre. They return the accumulated energy per texel
+``(6 n², 3)``, so that dividing by the exact texel solid angles gives mean radiance and the total energy is that
+of the source, exactly.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+_PAR = dict(cache=True, nogil=True, fastmath=False)
+
+
+@nb.njit(inline="always", **_PAR)
+def _texel(x, y, z, n):
+    ax, ay, az = abs(x), abs(y), abs(z)
+    if ax >= ay and ax >= az:
+        if x >= 0.0:
+            f, sc, tc, ma = 0, -z, -y, ax
+        else:
+            f, sc, tc, ma = 1, z, -y, ax
+    elif ay >= az:
+        if y >= 0.0:
+            f, sc, tc, ma = 2, x, z, ay
+        else:
+            f, sc, tc, ma = 3, x, -z, ay
+    else:
+        if z >= 0.0:
+            f, sc, tc, ma = 4, x, -y, az
+        else:
+            f, sc, tc, ma = 5, -x, -y, az
+    s = 0.5 * (sc / ma + 1.0)
+    t = 0.5 * (tc / ma + 1.0)
+    i = int(s * n)
+    j = int(t * n)
+    if i > n - 1:
+        i = n - 1
+    if j > n - 1:
+        j = n - 1
+    if i < 0:
+        i = 0
+    if j < 0:
+        j = 0
+    return f * n * n + j * n + i
+
+
+@nb.njit(inline="always", **_PAR)
+def _face_dir(f, a, b):
+    if f == 0:
+        x, y, z = 1.0, -b, -a
+    elif f == 1:
+        x, y, z = -1.0, -b, a
+    elif f == 2:
+        x, y, z = a, 1.0, b
+    elif f == 3:
+        x, y, z = a, -1.0, -b
+    elif f == 4:
+        x, y, z = a, -b, 1.0
+    else:
+        x, y, z = -a, -b, -1.0
+    inv = 1.0 / math.sqrt(x * x + y * y + z * z)
+    return x * inv, y * inv, z * inv
+
+
+@nb.njit(inline="always", **_PAR)
+def _rect(x, y):
+    return math.atan2(x * y, math.sqrt(x * x + y * y + 1.0))
+
+
+def _chunks(total: int, parts: int) -> np.ndarray:
+    return np.linspace(0, total, parts + 1).astype(np.int64)
+
+
+@nb.njit(parallel=True, **_PAR)
+def _splat_latlong(img, s, n, bounds):
+    h, w = img.shape[0], img.shape[1]
+    nparts = bounds.size - 1
+    acc = np.zeros((nparts, 6 * n * n, 3))
+    sphi = np.empty(w * s)
+    cphi = np.empty(w * s)
+    for k in range(w * s):
+        phi = 2.0 * math.pi * (k + 0.5) / (w * s)
+        sphi[k] = math.sin(phi)
+        cphi[k] = math.cos(phi)
+    for p in nb.prange(nparts):
+        for j in range(bounds[p], bounds[p + 1]):
+            for a in range(s):
+                t0 = math.pi * (j + a / s) / h
+                t1 = math.pi * (j + (a + 1.0) / s) / h
+                tc = 0.5 * (t0 + t1)
+                dw = (2.0 * math.pi / (w * s)) * (math.cos(t0) - math.cos(t1))
+                st, ct = math.sin(tc), math.cos(tc)
+                for i in range(w):
+                    r, g, b = img[j, i, 0] * dw, img[j, i, 1] * dw, img[j, i, 2] * dw
+                    if r == 0.0 and g == 0.0 and b == 0.0:
+                        continue
+                    for c in range(s):
+                        k = i * s + c
+                        idx = _texel(st * sphi[k], ct, -st * cphi[k], n)
+                        acc[p, idx, 0] += r
+                        acc[p, idx, 1] += g
+                        acc[p, idx, 2] += b
+    return acc.sum(axis=0)
+
+
+@nb.njit(parallel=True, **_PAR)
+def _splat_probe(img, s, n, bounds):
+    h, w = img.shape[0], img.shape[1]
+    nparts = bounds.size - 1
+    acc = np.zeros((nparts, 6 * n * n, 3))
+    da = 2.0 / (w * s)
+    db = 2.0 / (h * s)
+    for p in nb.prange(nparts):
+        for j in range(bounds[p], bounds[p + 1]):
+            for a in range(s):
+                bb = 1.0 - 2.0 * (j + (a + 0.5) / s) / h
+                for i in range(w):
+                    for c in range(s):
+                        aa = 2.0 * (i + (c + 0.5) / s) / w - 1.0
+                        r = math.sqrt(aa * aa + bb * bb)
+                        if r > 1.0:
+                            continue
+                        th = math.pi * r
+                        if r > 0.0:
+                            k = math.sin(th) / r
+                        else:
+                            k = math.pi
+                        dw = math.pi * k * da * db
+                        idx = _texel(k * aa if r > 0.0 else 0.0, k * bb if r > 0.0 else 0.0, math.cos(th), n)
+                        acc[p, idx, 0] += img[j, i, 0] * dw
+                        acc[p, idx, 1] += img[j, i, 1] * dw
+                        acc[p, idx, 2] += img[j, i, 2] * dw
+    return acc.sum(axis=0)
+
+
+@nb.njit(parallel=True, **_PAR)
+def _splat_cube(faces, s, n):
+    m = faces.shape[1]
+    acc = np.zeros((6, 6 * n * n, 3))
+    ms = m * s
+    for f in nb.prange(6):
+        for j in range(m):
+            for a in range(s):
+                y0 = 2.0 * (j * s + a) / ms - 1.0
+                y1 = 2.0 * (j * s + a + 1) / ms - 1.0
+                for i in range(m):
+                    for c in range(s):
+                        x0 = 2.0 * (i * s + c) / ms - 1.0
+                        x1 = 2.0 * (i * s + c + 1) / ms - 1.0
+                        dw = _rect(x1, y1) - _rect(x0, y1) - _rect(x1, y0) + _rect(x0, y0)
+                        x, y, z = _face_dir(f, 0.5 * (x0 + x1), 0.5 * (y0 + y1))
+                        idx = _texel(x, y, z, n)
+                        acc[f, idx, 0] += faces[f, j, i, 0] * dw
+                        acc[f, idx, 1] += faces[f, j, i, 1] * dw
+                        acc[f, idx, 2] += faces[f, j, i, 2] * dw
+    return acc.sum(axis=0)
+
+
+@nb.njit(parallel=True, **_PAR)
+def _rotate_gather(fine, rot, n, sub_dirs, sub_w):
+    """Rotated resampling: out texel = Σ w · fine[texel(Rᵀ d)] over its sub-sample directions.
+
+    ``sub_dirs`` is ``(6 n², S², 3)``, ``sub_w`` the matching normalised weights ``(6 n², S²)``; ``rot`` the 3×3
+    rotation R (the lookup uses its transpose).
+    """
+    nf = fine.shape[1]
+    total = 6 * n * n
+    out = np.zeros((total, 3), dtype=np.float32)
+    ns = sub_dirs.shape[1]
+    for t in nb.prange(total):
+        r = 0.0
+        g = 0.0
+        b = 0.0
+        for k in range(ns):
+            x, y, z = sub_dirs[t, k, 0], sub_dirs[t, k, 1], sub_dirs[t, k, 2]
+            # Rᵀ d
+            qx = rot[0, 0] * x + rot[1, 0] * y + rot[2, 0] * z
+            qy = rot[0, 1] * x + rot[1, 1] * y + rot[2, 1] * z
+            qz = rot[0, 2] * x + rot[1, 2] * y + rot[2, 2] * z
+            idx = _texel(qx, qy, qz, nf)
+            f = idx // (nf * nf)
+            rem = idx - f * nf * nf
+            jj = rem // nf
+            ii = rem - jj * nf
+            wk = sub_w[t, k]
+            r += wk * fine[f, jj, ii, 0]
+            g += wk * fine[f, jj, ii, 1]
+            b += wk * fine[f, jj, ii, 2]
+        out[t, 0] = r
+        out[t, 1] = g
+        out[t, 2] = b
+    return out
+
+
+def splat_latlong(img: np.ndarray, s: int, n: int) -> np.ndarray:
+    """Energy per cube texel ``(6 n², 3)`` float64 of a lat-long image ``(H, W, 3)`` split ``s × s``."""
+    return _splat_latlong(np.ascontiguousarray(img, dtype=np.float32), int(s), int(n), _chunks(img.shape[0], 8))
+
+
+def splat_probe(img: np.ndarray, s: int, n: int) -> np.ndarray:
+    """Energy per cube texel ``(6 n², 3)`` of an angular probe ``(H, W, 3)`` split ``s × s``."""
+    return _splat_probe(np.ascontiguousarray(img, dtype=np.float32), int(s), int(n), _chunks(img.shape[0], 8))
+
+
+def splat_cube(faces: np.ndarray, s: int, n: int) -> np.ndarray:
+    """Energy per cube texel ``(6 n², 3)`` of a source cube ``(6, M, M, 3)`` split ``s × s``."""
+    return _splat_cube(np.ascontiguousarray(faces, dtype=np.float32), int(s), int(n))
+
+
+def rotate_gather(fine: np.ndarray, rot: np.ndarray, n: int, sub_dirs: np.ndarray, sub_w: np.ndarray) -> np.ndarray:
+    """Rotated cube ``(6, n, n, 3)`` float32 gathered from ``fine`` ``(6, M, M, 3)``; see :func:`_rotate_gather`."""
+    out = _rotate_gather(fine, np.ascontiguousarray(rot, dtype=np.float64), int(n), sub_dirs, sub_w)
+    return out.reshape(6, n, n, 3)

@@ -1,0 +1,182 @@
+"""Environment maps: energy-conserving cube resampling, layouts, rotation and built-ins."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from allfreq import cubemap, envmap, images
+from allfreq.errors import AllfreqError
+
+#: Acceptance bound of issue 2 on ∫ L dω after resampling (the splat conserves it to round-off).
+ENERGY_TOL = 0.01
+#: Per-texel error of the splat: each texel's covered solid angle is off by ~1/SPLAT_DENSITY (64 → 1.5%),
+#: plus the source's own piecewise-constant error; 2.5% bounds both at the sizes below.
+COVERAGE_TOL = 0.025
+
+
+def cube_energy(cube):
+    return np.einsum("fij,fijc->c", cubemap.texel_solid_angles(cube.shape[1]), np.asarray(cube, float))
+
+
+def test_single_bright_pixel_keeps_its_energy():
+    img = np.zeros((1024, 2048, 3), np.float32)
+    img[211, 1303] = [5e4, 2e4, 1e4]
+    env = envmap.ImageEnvironment(img, "latlong")
+    src = env.source_power()
+    got = cube_energy(env.to_cube(32))
+    np.testing.assert_allclose(got, src, rtol=ENERGY_TOL)
+    np.testing.assert_allclose(got, src, rtol=1e-6)  # it is in fact exact up to float32 storage
+    # and it lands in the texel that holds the pixel's direction
+    d = cubemap.latlong_to_dir((1303 + 0.5) / 2048, (211 + 0.5) / 1024)
+    k = int(cubemap.dir_to_texel(d, 32))
+    assert np.argmax(envmap.luminance(np.asarray(env.to_cube(32))).reshape(-1)) == k
+
+
+def test_smooth_sky_keeps_its_energy():
+    v, u = np.meshgrid((np.arange(1024) + 0.5) / 1024, (np.arange(2048) + 0.5) / 2048, indexing="ij")
+    d = cubemap.latlong_to_dir(u, v)
+    img = (1.2 + d[..., 1:2] + 0.3 * d[..., 0:1]) * np.array([0.4, 0.6, 1.0])
+    env = envmap.ImageEnvironment(img.astype(np.float32), "latlong")
+    np.testing.assert_allclose(cube_energy(env.to_cube(32)), env.source_power(), rtol=ENERGY_TOL)
+    # Analytic: ∫ (1.2 + y + 0.3x) dω = 1.2 · 4π (odd terms vanish)
+    np.testing.assert_allclose(env.source_power(), 1.2 * 4 * np.pi * np.array([0.4, 0.6, 1.0]), rtol=1e-6)
+
+
+def test_texel_values_are_means_over_their_solid_angle():
+    # A linear field's mean over a texel equals its value at the texel's (solid-angle) centroid; compare with a
+    # direct 16×16 stratified integral of the same field per texel.
+    n = 8
+    v, u = np.meshgrid((np.arange(512) + 0.5) / 512, (np.arange(1024) + 0.5) / 1024, indexing="ij")
+    img = (2.0 + cubemap.latlong_to_dir(u, v)[..., 2:3]).repeat(3, -1).astype(np.float32)
+    cube = np.asarray(envmap.ImageEnvironment(img, "latlong").to_cube(n))[..., 0]
+    fine = cubemap.texel_directions(16 * n)[..., 2] + 2.0
+    w = cubemap.texel_solid_angles(16 * n)
+    ref = (fine * w).reshape(6, n, 16, n, 16).sum(axis=(2, 4)) / cubemap.texel_solid_angles(n)
+    # Sub-pixel splatting assigns each sub-pixel whole to one texel: the covered solid angle is off by about
+    # 1/SPLAT_DENSITY per texel (1.5% at 64), plus the piecewise-constant source (0.6% per pixel here).
+    np.testing.assert_allclose(cube, ref, rtol=COVERAGE_TOL)
+
+
+@pytest.mark.parametrize("layout", ["hcross", "vcross", "probe", "latlong"])
+def test_layouts_round_trip_through_files(layout, tmp_path):
+    env = envmap.load("builtin:sky?elevation=50&sun_radius=6")
+    path = tmp_path / f"sky_{layout}.exr"
+    envmap.save(env, path, layout=layout, size=32)
+    back = envmap.load(path)
+    assert back.layout == layout
+    p0, p1 = env.power(), back.power()
+    # Crosses store the cube itself: exact. Lat-long / probe are resampled from the cube (nearest texel,
+    # 2×2 per pixel): a few percent at 32² (the probe rim is the coarsest part).
+    tol = 1e-6 if "cross" in layout else 0.05
+    np.testing.assert_allclose(p1, p0, rtol=tol)
+    # The sun (a flat disc) stays where it was: compare energy-weighted centroids of the bright texels.
+    def sun_centroid(e):
+        cube = np.asarray(e.to_cube(32))
+        lum = envmap.luminance(cube) * cubemap.texel_solid_angles(32)
+        lum = np.where(envmap.luminance(cube) > 0.5 * envmap.luminance(cube).max(), lum, 0)
+        c = np.einsum("fij,fijk->k", lum, cubemap.texel_directions(32))
+        return c / np.linalg.norm(c)
+
+    angle = np.degrees(np.arccos(np.clip(sun_centroid(env) @ sun_centroid(back), -1, 1)))
+    assert angle < 90 / 32  # within one texel of the cube
+
+
+def test_six_face_folder(tmp_path):
+    env = envmap.load("builtin:studio")
+    envmap.save(env, tmp_path / "faces", layout="cube", size=16)
+    back = envmap.load(tmp_path / "faces")
+    assert back.layout == "faces"
+    np.testing.assert_allclose(np.asarray(back.to_cube(16)), np.asarray(env.to_cube(16)), rtol=1e-6)
+    np.testing.assert_allclose(cube_energy(back.to_cube(8)), cube_energy(env.to_cube(16)), rtol=1e-6)
+
+
+def test_layout_detection_and_override():
+    assert envmap.detect_layout((512, 1024)) == "latlong"
+    assert envmap.detect_layout((512, 512)) == "probe"
+    assert envmap.detect_layout((400, 300)) == "vcross"
+    assert envmap.detect_layout((300, 400)) == "hcross"
+    with pytest.raises(AllfreqError, match="aspect ratio 5:3"):
+        envmap.detect_layout((3, 5))
+
+
+def test_probe_of_uniform_is_uniform():
+    img = np.ones((256, 256, 3), np.float32)
+    env = envmap.ImageEnvironment(img, "probe")
+    cube = np.asarray(env.to_cube(16))
+    # Texel coverage of the splat (COVERAGE_TOL) and the probe's Jacobian quadrature, first order in pixel size.
+    np.testing.assert_allclose(cube, 1.0, rtol=COVERAGE_TOL)
+    np.testing.assert_allclose(env.power(), 4 * np.pi, rtol=0.01)
+
+
+def test_rotation():
+    env = envmap.load("builtin:point?dir=1,0,0&size=32")
+    rot = envmap.rotation_matrix("y", 90)  # right-handed about +Y takes +X to −Z
+    np.testing.assert_allclose(rot @ [1, 0, 0], [0, 0, -1], atol=1e-12)
+    turned = env.rotated(rot)
+    d, _ = turned.brightest()
+    assert d @ [0, 0, -1] > 0.99
+    # Energy survives the resampling (the fine cube holds the point texel exactly; 4×4 samples per texel).
+    np.testing.assert_allclose(cube_energy(turned.to_cube(32)), env.power(), rtol=0.02)
+    # Rotations compose, and the uniform environment is invariant.
+    twice = turned.rotated(rot)
+    np.testing.assert_allclose(twice.matrix, envmap.rotation_matrix("y", 180), atol=1e-12)
+    uni = envmap.load("builtin:uniform?value=3").rotated(envmap.rotation_matrix([1, 2, 3], 37))
+    np.testing.assert_allclose(np.asarray(uni.to_cube(16)), 3.0, rtol=1e-6)
+    # Radiance lookups rotate the same way.
+    sky = envmap.load("builtin:sky")
+    q = np.array([[0.3, 0.5, 0.8]]) / np.linalg.norm([0.3, 0.5, 0.8])
+    np.testing.assert_allclose(sky.rotated(rot).radiance(q @ rot.T), sky.radiance(q))
+
+
+def test_rotation_by_identity_matches_cube():
+    sky = envmap.load("builtin:sky?sun_radius=8")
+    a = np.asarray(sky.rotated(np.eye(3)).to_cube(32))
+    b = np.asarray(sky.to_cube(32))
+    # Gathered from the 4× finer cube with 4×4 samples: the same texel means up to sub-texel aliasing at the
+    # sun's hard edge; in L2 over the sphere they agree to 1%.
+    w = cubemap.texel_solid_angles(32)[..., None]
+    assert np.sqrt((w * (a - b) ** 2).sum() / (w * b**2).sum()) < 0.01
+
+
+@pytest.mark.parametrize("spec, match", [
+    ("builtin:nope", "unknown built-in environment 'nope'"),
+    ("builtin:sky?elevation=abc", "elevation='abc' is not a number"),
+    ("builtin:sky?elevation=100", "out of range"),
+    ("builtin:sky?colour=1", "unknown parameter 'colour'"),
+    ("builtin:point?dir=0,0,0", "zero vector"),
+    ("builtin:point?size=12", "size 12 is not allowed"),
+    ("builtin:uniform?value=-1", "out of range"),
+])
+def test_builtin_errors(spec, match):
+    with pytest.raises(AllfreqError, match=match):
+        envmap.load(spec)
+
+
+def test_invalid_radiance_error_and_clamp(tmp_path):
+    img = np.ones((8, 16, 3), np.float32)
+    img[2, 3, 1] = np.nan
+    img[4, 4, 0] = -1
+    path = tmp_path / "bad.exr"
+    images.write_image(path, img)
+    with pytest.raises(AllfreqError, match="2 pixel"):
+        envmap.load(path)
+    env = envmap.load(path, clamp=True)
+    assert env.clamped == 2
+    assert np.isfinite(np.asarray(env.to_cube(8))).all()
+
+
+def test_builtins_have_expected_character():
+    studio = envmap.load("builtin:studio")
+    cube = np.asarray(studio.to_cube(32))
+    lum = envmap.luminance(cube)
+    # Small bright lights over a dim gradient: the brightest 2% of texels carry most of the energy.
+    w = cubemap.texel_solid_angles(32)
+    e = (lum * w).reshape(-1)
+    top = np.argsort(lum.reshape(-1))[::-1][: int(0.02 * lum.size)]
+    assert e[top].sum() > 0.5 * e.sum()
+    uni = envmap.load("builtin:uniform?value=0.5,1,2")
+    np.testing.assert_allclose(uni.power(), 4 * np.pi * np.array([0.5, 1, 2]))
+    point = envmap.load("builtin:point?power=3")
+    np.testing.assert_allclose(point.power(), 3.0, rtol=1e-6)
+    assert np.count_nonzero(envmap.luminance(np.asarray(point.to_cube(32)))) == 1
