@@ -6,16 +6,19 @@ The public API is organised by the field's nouns:
 - :mod:`allfreq.envmap` — HDR environments, cube resampling, rotation, built-ins
 - :mod:`allfreq.wavelet` — Haar transforms and non-linear approximation of lighting
 - :mod:`allfreq.images` — EXR / HDR / PNG / JPEG reading, writing and tonemapping
+- :mod:`allfreq.brdf` — BRDF models behind one ``eval(wi, wo)`` interface, built from dicts
+- :mod:`allfreq.factor` — separable BRDF approximation (light maps and view maps)
 
 Conventions (frames, face order, mappings, units) are in ``docs/conventions.md``.
 """
 
-from . import cubemap, envmap, images, wavelet
+from . import brdf, cubemap, envmap, factor, images, wavelet
 from .envmap import Environment
 from .envmap import load as load_environment
 from .errors import AllfreqError
+from .factor import Factorization, factorize
 
 __version__ = "0.1.0"
 
-__all__ = ["cubemap", "envmap", "images", "wavelet", "Environment", "load_environment", "AllfreqError",
-           "__version__"]
+__all__ = ["brdf", "cubemap", "envmap", "factor", "images", "wavelet", "Environment", "load_environment",
+           "Factorization", "factorize", "AllfreqError", "__version__"]

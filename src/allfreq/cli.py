@@ -9,7 +9,7 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 from .errors import AllfreqError
@@ -104,6 +104,53 @@ def _cmd_envmap_list(args: argparse.Namespace) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------------------------- factor
+def _terms_list(text: str) -> list[int]:
+    try:
+        ks = [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of integers") from None
+    if not ks or min(ks) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: every K must be at least 1")
+    return sorted(set(ks))
+
+
+def _cmd_factor(args: argparse.Namespace) -> int:
+    from . import brdf, factor, plots
+
+    if args.report:
+        specs = args.specs or list(factor.REPORT_SPECS)
+        for s in specs:
+            brdf.load(s)  # fail fast on a bad spec, before any long work
+        rows = factor.report(specs, args.terms, resolution=args.resolution)
+        if args.json:
+            print(json.dumps(rows, indent=2))
+        elif args.markdown:
+            print(factor.report_markdown(rows))
+        else:
+            print(f"{'BRDF':<34} {'K':>3} {'matrix':>9} {'continuous':>11}")
+            for r in rows:
+                print(f"{r['brdf']:<34} {r['K']:>3} {100 * r['matrix']:>8.2f}% {100 * r['continuous']:>10.2f}%")
+        return 0
+    if len(args.specs) != 1:
+        raise AllfreqError("give exactly one BRDF spec (or use --report for several)")
+    if len(args.terms) != 1:
+        raise AllfreqError("--plot and --out take a single K (lists are for --report)")
+    if not (args.plot or args.out):
+        raise AllfreqError("nothing to do: add --report, --plot OUT.png or --out FILE.npz")
+    if args.plot and not args.plot.lower().endswith(".png"):
+        raise AllfreqError(f"{args.plot}: the plot is a PNG file (use a .png name)")
+    fac = factor.factorize(args.specs[0], terms=args.terms[0], resolution=args.resolution)
+    if args.plot:
+        plots.factor_plot(fac, args.plot, title=args.specs[0])
+        print(f"wrote {args.plot}")
+    if args.out:
+        fac.save(args.out)
+        print(f"wrote {args.out}")
+    print(f"{args.specs[0]}: K = {fac.terms}, relative L2 error {100 * fac.matrix_error():.2f}% on the samples")
+    return 0
+
+
 # --------------------------------------------------------------------------------------------- demo
 def _cmd_demo(args: argparse.Namespace) -> int:
     from . import demo
@@ -164,17 +211,18 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--quiet", action="store_true")
     q.set_defaults(func=_cmd_demo)
 
-    _register_more(sub)
+    q = sub.add_parser("factor", help="separable approximation of a BRDF: report, plot or save its terms")
+    q.add_argument("specs", nargs="*", metavar="SPEC",
+                   help="BRDF spec, e.g. plastic:alpha=0.2 (with --report, several; none = the standard table)")
+    q.add_argument("--terms", type=_terms_list, default=[4], help="K, or a list such as 1,2,4,8 (default 4)")
+    q.add_argument("--resolution", type=int, default=32, help="side of the light and view maps (default 32)")
+    q.add_argument("--report", action="store_true", help="print the relative L2 error for each K")
+    q.add_argument("--markdown", action="store_true", help="with --report: print a markdown table")
+    q.add_argument("--json", action="store_true", help="with --report: print JSON")
+    q.add_argument("--plot", metavar="OUT.png", help="draw the maps and polar slices of the lobe (one K)")
+    q.add_argument("--out", metavar="FILE.npz", help="save the factorization (one K)")
+    q.set_defaults(func=_cmd_factor)
     return p
-
-
-#: Hooks that later modules use to add subcommands (kept in one place so the parser stays thin).
-_EXTRA: list[Callable[[argparse._SubParsersAction], None]] = []
-
-
-def _register_more(sub: argparse._SubParsersAction) -> None:
-    for add in _EXTRA:
-        add(sub)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -10,12 +10,15 @@ import html
 import time
 from pathlib import Path
 
-from . import envmap, plots
+from . import envmap, factor, plots
 from ._fileutil import atomic_path
 
 __all__ = ["run"]
 
 ENVIRONMENTS = ("builtin:studio", "builtin:sky")
+#: The glossy material of the demo object.
+MATERIAL = "plastic:alpha=0.3,diffuse_reflectance=[0.55,0.22,0.08]"
+TERMS = 4
 
 
 def _contact_sheet(out: Path, rows: list[dict[str, str]], images: list[tuple[str, str]]) -> Path:
@@ -53,6 +56,14 @@ def run(out: Path, quiet: bool = False) -> int:
         images.append((f"{name}_preview.png", f"{spec}: 6×32×32 cube and its 200-term Haar approximation"))
         rows.append({"stage": f"environment {spec}", "output": f"{name}_cross.exr, {name}_preview.png",
                      "result": f"200 terms: relative L2 {100 * res['relative_l2']:.2f}%", "time": f"{dt:.2f} s"})
+    t0 = time.perf_counter()
+    fac = factor.factorize(MATERIAL, terms=TERMS)
+    plots.factor_plot(fac, out / "material_factors.png", title=MATERIAL)
+    err = factor.relative_error_mc(fac, samples=100_000)
+    images.append(("material_factors.png", f"{MATERIAL}: its {TERMS} light maps, view maps and lobe slices"))
+    rows.append({"stage": f"BRDF factorization K={TERMS}", "output": "material_factors.png",
+                 "result": f"relative L2 {100 * fac.matrix_error():.1f}% (continuous {100 * err:.1f}%)",
+                 "time": f"{time.perf_counter() - t0:.2f} s"})
     sheet = _contact_sheet(out, rows, images)
     if not quiet:
         widths = [max(len(k), *(len(r[k]) for r in rows)) for k in rows[0]]

@@ -1,0 +1,194 @@
+"""Microfacet models: ``roughconductor`` (as Mitsuba 3 defines it) and ``plastic`` (diffuse + glossy lobe).
+
+Definitions (Walter et al. 2007; Mitsuba 3 ``microfacet.h`` / ``roughconductor.cpp``), for the half vector
+``m = normalize(wi + wo)`` in the local frame:
+
+- GGX: ``D(m) = 1 / (π αu αv (mx²/αu² + my²/αv² + mz²)²)``
+- Beckmann: ``D(m) = exp(-(mx²/αu² + my²/αv²) / mz²) / (π αu αv mz⁴)``
+- Smith ``G1(v, m)``, with the projected roughness ``α(v)² = (αu² vx² + αv² vy²) / (vx² + vy²)`` and
+  ``tan θv``: GGX ``2 / (1 + sqrt(1 + α(v)² tan² θv))``; Beckmann with ``a = 1 / (α(v) tan θv)``:
+  ``1`` for ``a >= 1.6``, else ``(3.535 a + 2.181 a²) / (1 + 2.276 a + 2.577 a²)``. ``G1`` is 0 where
+  ``(v·m) vz <= 0``.
+- Uncorrelated masking-shadowing ``G = G1(wi, m) G1(wo, m)``.
+- ``f = F(wi·m) D(m) G / (4 cos θi cos θo)`` times ``specular_reflectance``.
+
+``F`` is the exact unpolarised conductor Fresnel term for the complex index ``eta + i k`` (per RGB channel),
+or 1 for ``material = "none"`` (Mitsuba's default).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..errors import SpecError
+from .base import BRDF, Param, register
+
+__all__ = ["RoughConductor", "Plastic", "ggx_d", "beckmann_d", "smith_g1", "fresnel_conductor",
+           "fresnel_dielectric"]
+
+_DIST = Param("choice", "ggx", choices=("ggx", "beckmann"), doc="microfacet distribution")
+_ALPHA = dict(lo=1e-3, hi=2.0)
+_ALPHA_PARAM = Param("float", **_ALPHA)
+
+
+def _norm(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def ggx_d(m: np.ndarray, au: float, av: float) -> np.ndarray:
+    """GGX normal distribution ``D(m)`` for unit half vectors ``m`` ``(n, 3)``; zero for ``mz <= 0``."""
+    x, y, z = m[..., 0], m[..., 1], m[..., 2]
+    q = (x / au) ** 2 + (y / av) ** 2 + z * z
+    return np.where(z > 0, 1.0 / (np.pi * au * av * q * q), 0.0)
+
+
+def beckmann_d(m: np.ndarray, au: float, av: float) -> np.ndarray:
+    """Beckmann normal distribution ``D(m)``; zero for ``mz <= 0``."""
+    x, y, z = m[..., 0], m[..., 1], m[..., 2]
+    z2 = np.maximum(z * z, 1e-300)
+    return np.where(z > 0, np.exp(-((x / au) ** 2 + (y / av) ** 2) / z2) / (np.pi * au * av * z2 * z2), 0.0)
+
+
+def smith_g1(v: np.ndarray, m: np.ndarray, au: float, av: float, distribution: str) -> np.ndarray:
+    """Smith masking ``G1(v, m)`` of the chosen distribution (conventions of the module docstring)."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    xy_alpha2 = (au * x) ** 2 + (av * y) ** 2  # α(v)² tan² θv · vz² (Mitsuba's form)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tan_alpha2 = xy_alpha2 / (z * z)
+        if distribution == "ggx":
+            g = 2.0 / (1.0 + np.sqrt(1.0 + tan_alpha2))
+        else:
+            a = 1.0 / np.sqrt(tan_alpha2)
+            g = np.where(a >= 1.6, 1.0, (3.535 * a + 2.181 * a * a) / (1.0 + 2.276 * a + 2.577 * a * a))
+    g = np.where(xy_alpha2 == 0, 1.0, g)  # perpendicular incidence: no masking
+    ok = (np.sum(v * m, axis=-1) * z) > 0
+    return np.where(ok, g, 0.0)
+
+
+def fresnel_conductor(cos_i: np.ndarray, eta: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Unpolarised Fresnel reflectance of a conductor with complex index ``eta + i k``.
+
+    Parameters
+    ----------
+    cos_i : (n,) float
+        Cosine of the incident angle (``wi·m``), in [0, 1].
+    eta, k : (3,) float
+
+    Returns
+    -------
+    (n, 3) float
+        The mean of the s and p reflectances (exact closed form, e.g. Born & Wolf; Lazányi & Szirmay-Kalos).
+    """
+    c = np.clip(cos_i, 0.0, 1.0)[..., None]
+    c2 = c * c
+    s2 = 1.0 - c2
+    t = eta * eta - k * k - s2
+    a2b2 = np.sqrt(np.maximum(t * t + 4.0 * eta * eta * k * k, 0.0))
+    a = np.sqrt(np.maximum(0.5 * (a2b2 + t), 0.0))
+    t1 = a2b2 + c2
+    t2 = 2.0 * a * c
+    rs = (t1 - t2) / (t1 + t2)
+    t3 = a2b2 * c2 + s2 * s2
+    t4 = t2 * s2
+    rp = rs * (t3 - t4) / (t3 + t4)
+    return 0.5 * (rs + rp)
+
+
+def fresnel_dielectric(cos_i: np.ndarray, eta: float) -> np.ndarray:
+    """Unpolarised Fresnel reflectance of a dielectric interface (relative index ``eta``), light from outside."""
+    c = np.clip(cos_i, 0.0, 1.0)
+    s2t = (1.0 - c * c) / (eta * eta)
+    ct = np.sqrt(np.maximum(1.0 - s2t, 0.0))
+    rs = (c - eta * ct) / (c + eta * ct)
+    rp = (eta * c - ct) / (eta * c + ct)
+    return np.where(s2t >= 1.0, 1.0, 0.5 * (rs * rs + rp * rp))
+
+
+def _alpha_aliases(raw: dict[str, Any], where: str) -> dict[str, Any]:
+    raw = dict(raw)
+    if "alpha" in raw:
+        if "alpha_u" in raw or "alpha_v" in raw:
+            raise SpecError(f"{where}: give either 'alpha' or 'alpha_u'/'alpha_v', not both")
+        a = _ALPHA_PARAM.convert(raw.pop("alpha"), f"{where}.alpha")  # report errors under the user's key
+        raw["alpha_u"] = a
+        raw["alpha_v"] = a
+    return raw
+
+
+class _Microfacet(BRDF):
+    def _lobe(self, wi: np.ndarray, wo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``D G / (4 cos θi cos θo)`` ``(n,)`` and ``wi·m`` ``(n,)``."""
+        p = self.params
+        m = _norm(wi + wo)
+        au, av = p["alpha_u"], p["alpha_v"]
+        d = ggx_d(m, au, av) if p["distribution"] == "ggx" else beckmann_d(m, au, av)
+        g = smith_g1(wi, m, au, av, p["distribution"]) * smith_g1(wo, m, au, av, p["distribution"])
+        return d * g / (4.0 * wi[:, 2] * wo[:, 2]), np.sum(wi * m, axis=-1)
+
+    @property
+    def isotropic(self) -> bool:
+        return self.params["alpha_u"] == self.params["alpha_v"]
+
+    @classmethod
+    def _aliases(cls, raw: dict[str, Any], where: str) -> dict[str, Any]:
+        return _alpha_aliases(raw, where)
+
+
+@register("roughconductor")
+class RoughConductor(_Microfacet):
+    """Rough conductor, identical to Mitsuba 3's ``roughconductor`` (uncorrelated Smith masking).
+
+    Keys: ``distribution`` (ggx | beckmann), ``alpha`` or ``alpha_u``/``alpha_v``, ``material`` ("none": Fresnel 1),
+    ``eta``/``k`` (RGB complex index; given together, they replace ``material``), ``specular_reflectance``.
+    """
+
+    PARAMS = {
+        "distribution": _DIST,
+        "alpha_u": Param("float", 0.1, **_ALPHA, doc="roughness along the tangent"),
+        "alpha_v": Param("float", 0.1, **_ALPHA, doc="roughness along the bitangent"),
+        "material": Param("choice", "none", choices=("none",), doc="named conductor ('none' = Fresnel 1)"),
+        "eta": Param("rgb", 0.0, lo=0.0, hi=100.0, doc="real part of the index (0: use material)"),
+        "k": Param("rgb", 0.0, lo=0.0, hi=100.0, doc="imaginary part of the index"),
+        "specular_reflectance": Param("rgb", 1.0, lo=0.0, hi=1.0),
+    }
+
+    @classmethod
+    def _check(cls, clean: dict[str, Any], where: str) -> None:
+        if (clean["eta"] > 0).any() != (clean["eta"] > 0).all():
+            raise SpecError(f"{where}.eta must be positive in every channel (or 0 for material = 'none')")
+
+    def _eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        p = self.params
+        lobe, cos_h = self._lobe(wi, wo)
+        if (p["eta"] > 0).all():
+            f = fresnel_conductor(cos_h, p["eta"], p["k"])
+        else:
+            f = np.ones((wi.shape[0], 3))
+        return lobe[:, None] * f * p["specular_reflectance"]
+
+
+@register("plastic")
+class Plastic(_Microfacet):
+    """A diffuse base plus a glossy microfacet lobe (the common "plastic" material).
+
+    ``f = diffuse_reflectance / π + specular_reflectance · F(wi·m) D G / (4 cos θi cos θo)`` with the dielectric
+    Fresnel term of ``int_ior`` (``int_ior = 1`` disables it: F = 1). Keys: ``diffuse_reflectance``,
+    ``specular_reflectance``, ``distribution``, ``alpha`` or ``alpha_u``/``alpha_v``, ``int_ior``.
+    """
+
+    PARAMS = {
+        "diffuse_reflectance": Param("rgb", 0.5, lo=0.0, hi=1.0),
+        "specular_reflectance": Param("rgb", 1.0, lo=0.0, hi=1.0),
+        "distribution": _DIST,
+        "alpha_u": Param("float", 0.1, **_ALPHA),
+        "alpha_v": Param("float", 0.1, **_ALPHA),
+        "int_ior": Param("float", 1.49, lo=1.0, hi=4.0, doc="interior index of refraction (1 = no Fresnel)"),
+    }
+
+    def _eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        p = self.params
+        lobe, cos_h = self._lobe(wi, wo)
+        fr = fresnel_dielectric(cos_h, p["int_ior"]) if p["int_ior"] > 1.0 else np.ones_like(cos_h)
+        return p["diffuse_reflectance"] / np.pi + (lobe * fr)[:, None] * p["specular_reflectance"]
