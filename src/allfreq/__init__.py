@@ -13,12 +13,11 @@ Conventions (frames, face order, mappings, units) are in ``docs/conventions.md``
 """
 
 from . import brdf, cubemap, envmap, factor, images, wavelet
+from ._version import __version__
 from .envmap import Environment
 from .envmap import load as load_environment
 from .errors import AllfreqError
 from .factor import Factorization, factorize
-
-__version__ = "0.1.0"
 
 __all__ = ["brdf", "cubemap", "envmap", "factor", "images", "wavelet", "Environment", "load_environment",
            "Factorization", "factorize", "AllfreqError", "__version__"]

@@ -8,7 +8,7 @@ import numpy as np
 
 from .errors import SpecError
 
-__all__ = ["parse_builtin", "is_builtin", "as_float", "as_int", "as_vec3", "take_params"]
+__all__ = ["parse_builtin", "is_builtin", "as_float", "as_int", "as_vec3", "take_params", "resolve_builtin"]
 
 PREFIX = "builtin:"
 
@@ -88,3 +88,16 @@ def take_params(params: dict[str, str], allowed: dict[str, object], where: str) 
     out = dict(allowed)
     out.update(params)
     return out
+
+
+def resolve_builtin(spec: str, table: dict[str, tuple], kind: str) -> tuple[str, object, dict[str, object], str]:
+    """Look up ``builtin:NAME?k=v`` in ``table`` (name -> (maker, defaults, doc)).
+
+    Returns ``(name, maker, params merged over defaults, where)``; unknown names and keys are a SpecError.
+    """
+    name, params = parse_builtin(spec)
+    if name not in table:
+        raise SpecError(f"unknown built-in {kind} {name!r} (allowed: {', '.join(table)})")
+    make, defaults = table[name][0], table[name][1]
+    where = f"builtin:{name}: "
+    return name, make, take_params(params, defaults, where), where

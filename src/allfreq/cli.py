@@ -151,6 +151,31 @@ def _cmd_factor(args: argparse.Namespace) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------------------------- precompute
+def _cmd_precompute(args: argparse.Namespace) -> int:
+    from .precompute import Settings, precompute
+
+    cfg = Settings(cube=args.cube, terms=args.terms, keep=args.keep, supersample=args.supersample,
+                   storage=args.storage, backend=args.backend, brdf_resolution=args.brdf_resolution,
+                   chunk=args.chunk, memory_mb=args.memory_mb)
+    prt = precompute(args.scene, args.out, cfg, material=args.material, quiet=args.quiet)
+    if not args.quiet:
+        print("\n".join(prt.summary()))
+    return 0
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from .prt import read_prt
+
+    prt = read_prt(args.path, verify=not args.no_verify)
+    if args.json:
+        attrs = {k: v for k, v in prt.attrs.items() if k != "hashes"}
+        print(json.dumps(attrs, indent=2))
+    else:
+        print("\n".join(prt.summary()))
+    return 0
+
+
 # --------------------------------------------------------------------------------------------- demo
 def _cmd_demo(args: argparse.Namespace) -> int:
     from . import demo
@@ -161,7 +186,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="allfreq", description="All-frequency relighting of glossy objects (PRT with separable BRDFs).")
-    from . import __version__
+    from ._version import __version__
 
     p.add_argument("--version", action="version", version=f"allfreq {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
@@ -222,6 +247,30 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--plot", metavar="OUT.png", help="draw the maps and polar slices of the lobe (one K)")
     q.add_argument("--out", metavar="FILE.npz", help="save the factorization (one K)")
     q.set_defaults(func=_cmd_factor)
+
+    q = sub.add_parser("precompute", help="precompute wavelet-compressed transport into a .prt file")
+    q.add_argument("scene", help="scene .toml, builtin:demo, or a mesh (file or builtin:NAME) with --material")
+    q.add_argument("--out", required=True, help="the .prt file to write")
+    q.add_argument("--material", default=None, help="BRDF of a bare mesh, e.g. plastic:alpha=0.3")
+    q.add_argument("--cube", type=_pow2_size, default=32, help="cube face resolution N (default 32)")
+    q.add_argument("--terms", type=_positive_int, default=4, help="BRDF terms K (default 4; Lambert uses 1)")
+    q.add_argument("--keep", type=_positive_int, default=128, help="coefficients kept per vector (default 128)")
+    q.add_argument("--supersample", type=_positive_int, default=1, help="S×S rays per texel (default 1)")
+    q.add_argument("--storage", choices=["f16", "q8"], default="f16",
+                   help="f16: float16 values (default); q8: 8-bit values with a per-row scale")
+    q.add_argument("--brdf-resolution", type=int, default=32, help="side of the light/view maps (default 32)")
+    q.add_argument("--backend", choices=["embree", "bruteforce"], default="embree", help="ray engine")
+    q.add_argument("--chunk", type=_positive_int, default=2048, help="vertices per chunk (default 2048)")
+    q.add_argument("--memory", type=_positive_int, default=1024, dest="memory_mb",
+                   help="bound on the chunks' working memory in MB (default 1024)")
+    q.add_argument("--quiet", action="store_true", help="no progress bar")
+    q.set_defaults(func=_cmd_precompute)
+
+    q = sub.add_parser("info", help="summary of a .prt file")
+    q.add_argument("path")
+    q.add_argument("--json", action="store_true", help="print the file's metadata as JSON")
+    q.add_argument("--no-verify", action="store_true", help="skip the hash check of every array")
+    q.set_defaults(func=_cmd_info)
     return p
 
 

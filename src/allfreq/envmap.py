@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _resample, cubemap
-from ._spec import as_float, as_int, as_vec3, is_builtin, parse_builtin, take_params
+from ._spec import as_float, as_int, as_vec3, is_builtin, resolve_builtin
 from .errors import FormatError, InputError, SpecError
 from .images import HDR_SUFFIXES, LDR_SUFFIXES, check_radiance, read_image, write_image
 
@@ -581,12 +581,8 @@ def load(spec: str | os.PathLike | Environment, layout: str | None = None, clamp
     if layout is not None and layout not in LAYOUTS:
         raise SpecError(f"unknown layout {layout!r} (allowed: {', '.join(LAYOUTS)})")
     if is_builtin(spec):
-        name, params = parse_builtin(str(spec))
-        if name not in BUILTINS:
-            raise SpecError(f"unknown built-in environment {name!r} (allowed: {', '.join(BUILTINS)})")
-        make, defaults, _ = BUILTINS[name]
-        where = f"builtin:{name}: "
-        return make(take_params(params, defaults, where), where)
+        _, make, params, where = resolve_builtin(str(spec), BUILTINS, "environment")
+        return make(params, where)
     path = Path(spec)
     if path.is_dir():
         cube, nbad = _load_faces_folder(path, clamp)

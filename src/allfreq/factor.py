@@ -196,9 +196,19 @@ class Factorization:
         return Factorization(self.light_maps[:k], self.view_maps[:k], self.singular_values, dict(self.spec),
                              self.resolution, self.total_energy, dict(self.meta))
 
+    def light_maps_over_cos(self) -> np.ndarray:
+        """``F_k / cos θ`` at the texel centres, ``(K, R, R)`` float32: the smooth part that lookups interpolate."""
+        cos = hemisphere_texel_dirs(self.resolution)[..., 2]
+        return (self.light_maps / cos[None]).astype(np.float32)
+
     def light(self, wi: np.ndarray) -> np.ndarray:
-        """``F_k(ωi)`` at local light directions ``(n, 3)``; returns ``(n, K)`` (bilinear)."""
-        return bilinear(self.light_maps, np.asarray(wi, dtype=np.float64))
+        """``F_k(ωi)`` at local light directions ``(n, 3)``; returns ``(n, K)``.
+
+        The lookup interpolates ``F_k / cos θ`` bilinearly and multiplies by the exact ``max(0, cos θi)``: the
+        cosine is then exact everywhere (Lambert's single term is reproduced exactly, horizon included).
+        """
+        wi = np.asarray(wi, dtype=np.float64)
+        return bilinear(self.light_maps_over_cos(), wi) * np.maximum(wi[:, 2:3], 0.0)
 
     def view(self, wo: np.ndarray) -> np.ndarray:
         """``G_k(ωo)`` at local view directions ``(n, 3)``; returns ``(n, K, 3)`` (bilinear)."""

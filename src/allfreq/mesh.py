@@ -1,0 +1,370 @@
+"""Triangle meshes: built-in procedural meshes, loading with trimesh, validation, normals and tangents.
+
+A :class:`Mesh` holds ``vertices (V, 3)``, ``faces (F, 3)``, per-vertex shading ``normals (V, 3)`` and
+``tangents (V, 3)`` (conventions.md, "Local shading frame"), and optional ``uvs (V, 2)``.
+
+Built-ins, usable wherever a mesh path is accepted (``builtin:NAME?key=value``):
+
+- ``sphere`` — a cube-sphere of radius ``radius`` (default 1), ``vertices`` ≈ V;
+- ``torus_knot`` — a (p, q) = (2, 3) torus knot tube lying in the x–z plane, ``vertices`` ≈ V (rich
+  self-shadowing);
+- ``blob`` — a bumpy sphere, ``vertices`` ≈ V;
+- ``ground`` — a square floor at y = 0 facing +Y, side ``size`` (default 6), ``vertices`` ≈ V;
+- ``teapot`` — see :mod:`allfreq._teapot` when present.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ._spec import as_float, as_int, is_builtin, resolve_builtin
+from .errors import InputError
+
+__all__ = ["Mesh", "load_mesh", "BUILTIN_MESHES", "vertex_normals", "vertex_tangents", "MeshWarning"]
+
+
+class MeshWarning(UserWarning):
+    """Something about a mesh was repaired (degenerate faces skipped, ...)."""
+
+
+@dataclass
+class Mesh:
+    """A triangle mesh with shading frames.
+
+    Attributes
+    ----------
+    vertices : (V, 3) float64
+    faces : (F, 3) int64
+    normals : (V, 3) float64, unit
+    tangents : (V, 3) float64, unit, orthogonal to ``normals``
+    uvs : (V, 2) float64 or None
+    name : str
+    content_hash : str
+        sha256 of the input (file bytes, or the built-in's canonical name).
+    notes : list of str
+        What was repaired on loading.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    tangents: np.ndarray
+    uvs: np.ndarray | None = None
+    name: str = "mesh"
+    content_hash: str = ""
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.vertices.shape[0])
+
+    @property
+    def n_faces(self) -> int:
+        return int(self.faces.shape[0])
+
+    def transformed(self, matrix: np.ndarray) -> Mesh:
+        """The mesh under the affine ``matrix`` (4×4): normals by the inverse transpose, tangents by the matrix."""
+        m = np.asarray(matrix, dtype=np.float64)
+        lin, t = m[:3, :3], m[:3, 3]
+        v = self.vertices @ lin.T + t
+        n = self.normals @ np.linalg.inv(lin)
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        tg = self.tangents @ lin.T
+        tg = tg - np.sum(tg * n, axis=1, keepdims=True) * n
+        tg = _normalize_or(tg, _fallback_tangents(n))
+        faces = self.faces if np.linalg.det(lin) > 0 else self.faces[:, ::-1].copy()
+        return Mesh(v, faces, n, tg, self.uvs, self.name, self.content_hash, list(self.notes))
+
+
+def _normalize_or(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    norm = np.linalg.norm(v, axis=1, keepdims=True)
+    ok = norm[:, 0] > 1e-12
+    out = fallback.copy()
+    out[ok] = v[ok] / norm[ok]
+    return out
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals ``(V, 3)`` (sum of face cross products, normalised)."""
+    v0, v1, v2 = (vertices[faces[:, i]] for i in range(3))
+    fn = np.cross(v1 - v0, v2 - v0)  # 2 × area × unit normal
+    acc = np.zeros_like(vertices)
+    for i in range(3):
+        np.add.at(acc, faces[:, i], fn)
+    norm = np.linalg.norm(acc, axis=1, keepdims=True)
+    return acc / np.where(norm > 0, norm, 1.0)
+
+
+def _fallback_tangents(n: np.ndarray) -> np.ndarray:
+    """The smooth tangent field of the conventions: Gram–Schmidt of world X (world Z where |n·X| > 0.99)."""
+    a = np.where((np.abs(n[:, 0]) > 0.99)[:, None], np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]))
+    t = a - np.sum(a * n, axis=1, keepdims=True) * n
+    return t / np.linalg.norm(t, axis=1, keepdims=True)
+
+
+def vertex_tangents(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray,
+                    uvs: np.ndarray | None = None) -> np.ndarray:
+    """Unit tangents ``(V, 3)``: the direction of increasing ``u`` where UVs exist, else the smooth field."""
+    fallback = _fallback_tangents(normals)
+    if uvs is None:
+        return fallback
+    p0, p1, p2 = (vertices[faces[:, i]] for i in range(3))
+    w0, w1, w2 = (uvs[faces[:, i]] for i in range(3))
+    e1, e2 = p1 - p0, p2 - p0
+    du1, dv1 = (w1 - w0).T
+    du2, dv2 = (w2 - w0).T
+    det = du1 * dv2 - du2 * dv1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(np.abs(det) > 1e-20, 1.0 / det, 0.0)
+    ft = (e1 * dv2[:, None] - e2 * dv1[:, None]) * r[:, None]
+    acc = np.zeros_like(vertices)
+    for i in range(3):
+        np.add.at(acc, faces[:, i], ft)
+    acc -= np.sum(acc * normals, axis=1, keepdims=True) * normals
+    return _normalize_or(acc, fallback)
+
+
+def _finish(vertices: np.ndarray, faces: np.ndarray, name: str, content_hash: str,
+            uvs: np.ndarray | None = None, normals: np.ndarray | None = None,
+            tangents: np.ndarray | None = None) -> Mesh:
+    """Validate, drop degenerate faces, compute normals and tangents."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or vertices.shape[0] == 0:
+        raise InputError(f"{name}: no vertices")
+    if faces.ndim != 2 or faces.shape[0] == 0:
+        raise InputError(f"{name}: no faces (a point cloud or an empty mesh cannot be relit)")
+    if faces.shape[1] != 3:
+        raise InputError(f"{name}: faces must be triangles, got {faces.shape[1]} indices per face")
+    if not np.isfinite(vertices).all():
+        bad = int(np.count_nonzero(~np.isfinite(vertices).all(axis=1)))
+        raise InputError(f"{name}: {bad} vertex position(s) are NaN or infinite")
+    if faces.min() < 0 or faces.max() >= vertices.shape[0]:
+        raise InputError(f"{name}: face indices out of range (0 to {vertices.shape[0] - 1})")
+    notes = []
+    v0, v1, v2 = (vertices[faces[:, i]] for i in range(3))
+    area2 = np.linalg.norm(np.cross(v1 - v0, v2 - v0), axis=1)
+    scale = float(np.max(np.ptp(vertices, axis=0))) or 1.0
+    degenerate = (area2 <= 1e-14 * scale * scale) | (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) \
+        | (faces[:, 0] == faces[:, 2])
+    if degenerate.any():
+        k = int(degenerate.sum())
+        faces = faces[~degenerate]
+        notes.append(f"skipped {k} degenerate face(s)")
+        warnings.warn(f"{name}: skipped {k} degenerate face(s) of zero area", MeshWarning, stacklevel=3)
+        if faces.shape[0] == 0:
+            raise InputError(f"{name}: every face is degenerate")
+    used = np.zeros(vertices.shape[0], dtype=bool)
+    used[faces.reshape(-1)] = True
+    if not used.all():
+        # Drop unreferenced vertices so that every vertex has a surface (and a normal).
+        remap = np.cumsum(used) - 1
+        vertices = vertices[used]
+        uvs = None if uvs is None else uvs[used]
+        normals = None if normals is None else normals[used]
+        tangents = None if tangents is None else tangents[used]
+        faces = remap[faces]
+        notes.append(f"dropped {int((~used).sum())} unreferenced vertex(es)")
+    if normals is None or not np.isfinite(normals).all() or (np.linalg.norm(normals, axis=1) < 1e-8).any():
+        normals = vertex_normals(vertices, faces)
+    else:
+        normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    if tangents is None:
+        tangents = vertex_tangents(vertices, faces, normals, uvs)
+    else:
+        tangents = tangents - np.sum(tangents * normals, axis=1, keepdims=True) * normals
+        tangents = _normalize_or(tangents, _fallback_tangents(normals))
+    return Mesh(vertices, faces, normals, tangents, uvs, name, content_hash, notes)
+
+
+# --------------------------------------------------------------------------------------------- built-ins
+def _grid_faces(nu: int, nv: int, wrap_u: bool, wrap_v: bool) -> np.ndarray:
+    """Two triangles per cell of an ``nu × nv`` vertex grid (index ``i * nv + j``), optionally wrapping."""
+    cu = nu if wrap_u else nu - 1
+    cv = nv if wrap_v else nv - 1
+    i, j = np.meshgrid(np.arange(cu), np.arange(cv), indexing="ij")
+    i, j = i.ravel(), j.ravel()
+    a = i * nv + j
+    b = ((i + 1) % nu) * nv + j
+    c = ((i + 1) % nu) * nv + (j + 1) % nv
+    d = i * nv + (j + 1) % nv
+    return np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+
+
+def _orient_outward(vertices: np.ndarray, faces: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """Flip the winding if the face normals point toward ``centres`` (per-vertex reference points) on average."""
+    n = vertex_normals(vertices, faces)
+    if np.mean(np.sum(n * (vertices - centres), axis=1)) < 0:
+        return faces[:, ::-1].copy()
+    return faces
+
+
+def _cube_sphere(target: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unit-sphere vertices and faces from six projected cube-face grids (seams merged)."""
+    m = max(2, round(math.sqrt(max(target, 26) / 6.0)) + 1)
+    g = np.linspace(-1.0, 1.0, m)
+    a, b = np.meshgrid(g, g, indexing="ij")
+    a, b = a.ravel(), b.ravel()
+    one = np.ones_like(a)
+    blocks = [np.stack(x, 1) for x in (
+        (one, a, b), (-one, a, b), (a, one, b), (a, -one, b), (a, b, one), (a, b, -one))]
+    verts = np.concatenate(blocks)
+    faces = np.concatenate([_grid_faces(m, m, False, False) + k * m * m for k in range(6)])
+    # Merge the duplicated seam vertices (exact grid coordinates on shared edges).
+    key = np.round(verts * (m - 1) * 2).astype(np.int64)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    verts = verts[first]
+    faces = inverse.reshape(-1)[faces]
+    verts = verts / np.linalg.norm(verts, axis=1, keepdims=True)
+    # The six blocks have different handedness: orient every face outward on the unit sphere (exact there).
+    v0, v1, v2 = (verts[faces[:, i]] for i in range(3))
+    inward = np.sum(np.cross(v1 - v0, v2 - v0) * (v0 + v1 + v2), axis=1) < 0
+    faces[inward] = faces[inward][:, ::-1]
+    return verts, faces
+
+
+def _sphere(p: dict, where: str) -> tuple[np.ndarray, np.ndarray, None]:
+    """Returns (vertices, faces, tangents or None); the generators below follow the same contract."""
+    r = as_float(p["radius"], "radius", 1e-6, 1e6, where)
+    v, f = _cube_sphere(as_int(p["vertices"], "vertices", 26, 5_000_000, where))
+    return v * r, f, None
+
+
+def _blob(p: dict, where: str) -> tuple[np.ndarray, np.ndarray, None]:
+    d, f = _cube_sphere(as_int(p["vertices"], "vertices", 26, 5_000_000, where))
+    amp = as_float(p["bumps"], "bumps", 0.0, 0.5, where)
+    x, y, z = d.T
+    r = 1.0 + amp * (np.sin(5 * x + 1.0) * np.sin(4 * y + 0.5) * np.sin(6 * z + 2.0)
+                     + 0.5 * np.sin(9 * x * y + 3 * z) * np.cos(7 * z - 2 * x))
+    return d * r[:, None], f, None  # winding was set on the unit sphere, before the bumps
+
+
+def _torus_knot(p: dict, where: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n = as_int(p["vertices"], "vertices", 64, 5_000_000, where)
+    kp, kq = as_int(p["p"], "p", 1, 20, where), as_int(p["q"], "q", 1, 20, where)
+    tube = as_float(p["tube"], "tube", 0.01, 1.0, where)
+    nv = max(8, round(math.sqrt(n / 10.0)))
+    nu = max(8, round(n / nv))
+    phi = 2 * np.pi * np.arange(nu) / nu
+    theta = 2 * np.pi * np.arange(nv) / nv
+
+    def centre(t):
+        r = 2.0 + np.cos(kq * t)
+        return np.stack([r * np.cos(kp * t), r * np.sin(kp * t), np.sin(kq * t)], -1)
+
+    c = centre(phi)
+    tang = centre(phi + 1e-4) - centre(phi - 1e-4)
+    tang /= np.linalg.norm(tang, axis=1, keepdims=True)
+    # Frame from the underlying torus: the radial direction away from the torus core circle (smooth, periodic).
+    core = np.stack([2.0 * np.cos(kp * phi), 2.0 * np.sin(kp * phi), 0 * phi], -1)
+    nn = c - core
+    nn -= np.sum(nn * tang, axis=1, keepdims=True) * tang
+    nn /= np.linalg.norm(nn, axis=1, keepdims=True)
+    bb = np.cross(tang, nn)
+    ring = np.cos(theta)[None, :, None] * nn[:, None, :] + np.sin(theta)[None, :, None] * bb[:, None, :]
+    v = (c[:, None, :] + tube * ring).reshape(-1, 3)
+    centres = np.repeat(c, nv, axis=0)
+    f = _orient_outward(v, _grid_faces(nu, nv, True, True), centres)
+    # Unit size, lying in the x–z plane: rotate -90° about x ((x, y, z) -> (x, z, -y)), scale to radius ~1.
+    v = np.stack([v[:, 0], v[:, 2], -v[:, 1]], -1) / 3.2
+    # Tangents follow the tube (brushed along it for anisotropic BRDFs), taken from the curve itself: UVs
+    # would wrap at the seam.
+    t = np.repeat(tang, nv, axis=0)
+    return v, f, np.stack([t[:, 0], t[:, 2], -t[:, 1]], -1)
+
+
+def _ground(p: dict, where: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A floor grid; its tangents are world +X."""
+    size = as_float(p["size"], "size", 1e-6, 1e6, where)
+    m = max(2, round(math.sqrt(as_int(p["vertices"], "vertices", 4, 5_000_000, where))))
+    g = np.linspace(-size / 2, size / 2, m)
+    x, z = np.meshgrid(g, g, indexing="ij")
+    v = np.stack([x.ravel(), np.zeros(m * m), z.ravel()], 1)
+    # Cell (i along x, j along z): (i,j) -> (i,j+1) -> (i+1,j) has normal z × x = +y.
+    i, j = np.meshgrid(np.arange(m - 1), np.arange(m - 1), indexing="ij")
+    a = (i * m + j).ravel()
+    b = (i * m + j + 1).ravel()
+    c = ((i + 1) * m + j).ravel()
+    d = ((i + 1) * m + j + 1).ravel()
+    f = np.concatenate([np.stack([a, b, c], 1), np.stack([c, b, d], 1)])
+    return v, f, np.tile([1.0, 0.0, 0.0], (m * m, 1))
+
+
+BUILTIN_MESHES: dict[str, tuple] = {
+    "sphere": (_sphere, {"vertices": 10000, "radius": 1.0}, "cube-sphere"),
+    "torus_knot": (_torus_knot, {"vertices": 20000, "p": 2, "q": 3, "tube": 0.45}, "(2,3) torus knot tube"),
+    "blob": (_blob, {"vertices": 10000, "bumps": 0.12}, "bumpy sphere"),
+    "ground": (_ground, {"vertices": 10000, "size": 6.0}, "floor at y = 0 facing +Y"),
+}
+
+
+def _canonical(name: str, params: dict) -> str:
+    return f"builtin:{name}?" + "&".join(f"{k}={params[k]}" for k in sorted(params))
+
+
+def _file_normals(path: Path, suffix: str, n: int) -> np.ndarray | None:
+    """Shading normals stored in the file (PLY ``nx ny nz``, OBJ ``vn``), or None."""
+    try:
+        from trimesh.exchange.load import mesh_loaders
+
+        with open(path, "rb") as fh:
+            kw = mesh_loaders[suffix](fh, file_type=suffix)
+        if "geometry" in kw:  # OBJ: one entry per object
+            geoms = list(kw["geometry"].values())
+            kw = geoms[0] if len(geoms) == 1 else {}
+        vn = kw.get("vertex_normals")
+        if vn is not None and len(vn) == n:
+            return np.asarray(vn, dtype=np.float64)
+    except Exception:  # noqa: BLE001 - normals are optional: fall back to computed ones
+        return None
+    return None
+
+
+def load_mesh(spec: str | os.PathLike) -> Mesh:
+    """Load a mesh file (OBJ, PLY, STL, OFF, GLB via trimesh) or a ``builtin:NAME?key=value`` mesh.
+
+    Raises
+    ------
+    InputError, SpecError
+        Missing file, unreadable file, no faces, NaN or infinite vertices, bad indices, unknown built-in.
+    """
+    if is_builtin(spec):
+        name, make, full, where = resolve_builtin(str(spec), BUILTIN_MESHES, "mesh")
+        v, f, tangents = make(full, where)
+        canon = _canonical(name, full)
+        return _finish(v, f, canon, hashlib.sha256(canon.encode()).hexdigest(), tangents=tangents)
+    path = Path(spec)
+    if not path.exists():
+        raise InputError(f"{path}: no such mesh file")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, expected a mesh file")
+    import trimesh
+
+    data = path.read_bytes()
+    digest = hashlib.sha256(data).hexdigest()
+    suffix = path.suffix.lower().lstrip(".")
+    if suffix not in ("obj", "ply", "stl", "off", "glb", "gltf"):
+        raise InputError(f"{path}: unknown mesh type {path.suffix!r} (allowed: .obj, .ply, .stl, .off, .glb)")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            loaded = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many types for bad files
+        raise InputError(f"{path}: cannot read mesh ({type(exc).__name__}: {exc})") from None
+    faces = getattr(loaded, "faces", None)
+    verts = getattr(loaded, "vertices", None)
+    if verts is None or faces is None or len(faces) == 0:
+        raise InputError(f"{path}: no faces (a point cloud or an empty mesh cannot be relit)")
+    uvs = None
+    visual = getattr(loaded, "visual", None)
+    if visual is not None and getattr(visual, "uv", None) is not None and len(visual.uv) == len(verts):
+        uvs = np.asarray(visual.uv, dtype=np.float64)
+    normals = _file_normals(path, suffix, len(verts))
+    return _finish(np.asarray(verts), np.asarray(faces), str(path), digest, uvs=uvs, normals=normals)

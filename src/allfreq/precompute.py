@@ -1,0 +1,276 @@
+"""``allfreq precompute``: scene → factorizations → streamed, resumable transport → ``.prt`` file.
+
+The vertices of every object are processed in chunks. While the numba kernel shades chunk ``i`` (light maps,
+Haar, selection), a worker thread generates and casts the rays of chunk ``i + 1``. Both stages release the GIL
+and use every core. Each finished chunk is saved atomically in ``OUT.prt.partial/``. Interrupting the run
+(Ctrl-C, a kill) loses at most the chunks in flight: rerunning the same command continues from the saved ones
+(the settings and the scene's content hash must match). The final file is assembled, written to a temporary
+name and renamed; then the partial folder is removed.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import hashlib
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import factor as factor_mod
+from ._fileutil import atomic_path
+from ._version import __version__
+from .envmap import check_cube_size
+from .errors import AllfreqError, SpecError
+from .prt import PRT_VERSION, ObjectData, PRTFile, write_prt
+from .scene import Scene, load_scene
+from .transport import bytes_per_vertex, cast_chunk, shade_chunk
+from .visibility import RAY_EPSILON, make_backend
+
+__all__ = ["Settings", "precompute", "Interrupted", "effective_terms"]
+
+#: Singular values below this fraction of the first add nothing: such terms are dropped (Lambert keeps one).
+RANK_TOL = 1e-6
+
+
+class Interrupted(AllfreqError):
+    """The run was interrupted; the finished chunks are kept for a resume."""
+
+
+@dataclass
+class Settings:
+    """Precomputation settings (the CLI flags), with the defaults of issue 4."""
+
+    cube: int = 32
+    terms: int = 4
+    keep: int = 128
+    supersample: int = 1
+    storage: str = "f16"
+    backend: str = "embree"
+    brdf_resolution: int = 32
+    chunk: int = 2048
+    memory_mb: int = 1024
+
+    def validate(self) -> Settings:
+        check_cube_size(self.cube, "--cube")
+        if not 1 <= self.terms <= 64:
+            raise SpecError(f"--terms {self.terms} is out of range (allowed: 1 to 64)")
+        if not 1 <= self.keep <= 6 * self.cube * self.cube:
+            raise SpecError(f"--keep {self.keep} is out of range (allowed: 1 to {6 * self.cube ** 2} at --cube "
+                            f"{self.cube})")
+        if not 1 <= self.supersample <= 8:
+            raise SpecError(f"--supersample {self.supersample} is out of range (allowed: 1 to 8)")
+        if self.storage not in ("f16", "q8"):
+            raise SpecError(f"--storage {self.storage!r} is not allowed (allowed: f16, q8)")
+        if not 8 <= self.brdf_resolution <= 64:
+            raise SpecError(f"--brdf-resolution {self.brdf_resolution} is out of range (allowed: 8 to 64)")
+        if self.chunk < 1 or self.memory_mb < 16:
+            raise SpecError("--chunk must be at least 1 and --memory at least 16 MB")
+        return self
+
+
+def effective_terms(fac: factor_mod.Factorization, k: int) -> int:
+    """How many of the first ``k`` terms carry energy (singular value above ``RANK_TOL`` of the first)."""
+    s = fac.singular_values
+    if s.size == 0 or s[0] <= 0:
+        return 1
+    return max(1, min(k, int(np.sum(s[:k] > RANK_TOL * s[0]))))
+
+
+def _index_dtype(cube: int) -> np.dtype:
+    return np.dtype(np.uint16) if 6 * cube * cube <= 65536 else np.dtype(np.uint32)
+
+
+def _encode(values: np.ndarray, storage: str) -> tuple[np.ndarray, np.ndarray | None, float, float]:
+    """Stored values (+ per-row scale for q8) and the squared error / squared norm of the encoding."""
+    if storage == "f16":
+        stored = values.astype(np.float16)
+        back = stored.astype(np.float32)
+        scale = None
+    else:
+        scale = np.abs(values).max(axis=-1).astype(np.float32)
+        safe = np.where(scale > 0, scale, 1.0)[..., None]
+        stored = np.clip(np.round(values / safe * 127.0), -127, 127).astype(np.int8)
+        back = stored.astype(np.float32) * (safe / 127.0)
+    err = float(np.sum((back.astype(np.float64) - values) ** 2))
+    return stored, scale, err, float(np.sum(values.astype(np.float64) ** 2))
+
+
+def _progress(total: int, quiet: bool, initial: int):
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="vtx", desc="precompute", disable=quiet, file=sys.stderr,
+                dynamic_ncols=True, smoothing=0.1)
+
+
+def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, settings: Settings | None = None,
+               material: str | dict | None = None, quiet: bool = False) -> PRTFile:
+    """Precompute the transport of ``scene`` into the ``.prt`` file ``out``.
+
+    Parameters
+    ----------
+    scene : path, ``builtin:`` name or Scene
+        A TOML scene, a built-in scene, or a mesh with ``material``.
+    out : path
+        The ``.prt`` file to write (atomically).
+    settings : Settings
+    material : str or dict, optional
+        Material of a bare mesh.
+    quiet : bool
+        No progress bar.
+
+    Returns
+    -------
+    PRTFile
+        The file just written (read back with verification).
+
+    Raises
+    ------
+    Interrupted
+        On Ctrl-C; the finished chunks stay in ``OUT.prt.partial/`` for a resume.
+    """
+    t_start = time.perf_counter()
+    cfg = (settings or Settings()).validate()
+    out = Path(out)
+    if out.suffix.lower() != ".prt":
+        raise SpecError(f"{out}: the output must be a .prt file")
+    if not (out.parent if str(out.parent) else Path(".")).is_dir():
+        raise AllfreqError(f"{out}: output folder {out.parent} does not exist")
+    sc = scene if isinstance(scene, Scene) else load_scene(scene, material)
+    n, keep = cfg.cube, cfg.keep
+    eps = RAY_EPSILON * max(sc.diagonal, 1e-12)
+    # Factor every object's BRDF; drop terms that carry no energy (a Lambert object keeps one).
+    facs = []
+    for obj in sc.objects:
+        fac = factor_mod.factorize(obj.brdf, terms=min(cfg.terms, cfg.brdf_resolution ** 2),
+                                   resolution=cfg.brdf_resolution)
+        facs.append(fac.truncated(effective_terms(fac, cfg.terms)))
+    backend = make_backend(sc.vertices, sc.faces, cfg.backend)
+    per_vertex = bytes_per_vertex(n, cfg.supersample, max(f.terms for f in facs), keep)
+    chunk = max(1, min(cfg.chunk, (cfg.memory_mb * 1_000_000) // (2 * per_vertex)))  # two chunks in flight
+    work = []  # (object index, start, stop) in object-local vertex indices
+    for i, obj in enumerate(sc.objects):
+        nv = obj.mesh.n_vertices
+        work += [(i, a, min(a + chunk, nv)) for a in range(0, nv, chunk)]
+    key = hashlib.sha256(json.dumps({"scene": sc.content_hash(), "settings": asdict(cfg) | {"chunk": chunk},
+                                     "prt": PRT_VERSION, "eps": eps}, sort_keys=True).encode()).hexdigest()
+    partial = out.with_name(out.name + ".partial")
+    manifest_path = partial / "manifest.json"
+    previous_time = 0.0
+    if partial.is_dir():
+        try:
+            manifest = json.loads(manifest_path.read_text())
+        except (OSError, ValueError):
+            manifest = {}
+        if manifest.get("key") != key:
+            shutil.rmtree(partial)  # stale: other scene or settings
+        else:
+            previous_time = float(manifest.get("time_s", 0.0))
+    partial.mkdir(exist_ok=True)
+    idx_dtype = _index_dtype(n)
+
+    def chunk_file(w: tuple[int, int, int]) -> Path:
+        return partial / f"chunk_{w[0]:03d}_{w[1]:09d}.npz"
+
+    def save_manifest(extra_time: float) -> None:
+        with atomic_path(manifest_path) as tmp:
+            tmp.write_text(json.dumps({"key": key, "time_s": previous_time + extra_time}))
+
+    save_manifest(0.0)
+    todo = [w for w in work if not chunk_file(w).exists()]
+    done_vertices = sum(b - a for _, a, b in work) - sum(b - a for _, a, b in todo)
+    rays_total = 0
+    bar = _progress(sc.n_vertices, quiet, done_vertices)
+    if done_vertices and not quiet:
+        bar.write(f"resuming: {len(work) - len(todo)} of {len(work)} chunks already done in {partial}")
+
+    def cast(w):
+        i, a, b = w
+        obj = sc.objects[i]
+        return cast_chunk(backend, obj.mesh.vertices[a:b], obj.mesh.normals[a:b], n, cfg.supersample, eps)
+
+    t_run = time.perf_counter()
+    try:
+        with cf.ThreadPoolExecutor(max_workers=1) as pool:
+            future = pool.submit(cast, todo[0]) if todo else None
+            for j, w in enumerate(todo):
+                rays = future.result()
+                future = pool.submit(cast, todo[j + 1]) if j + 1 < len(todo) else None
+                i, a, b = w
+                obj = sc.objects[i]
+                res = shade_chunk(rays, obj.mesh.normals[a:b], obj.mesh.tangents[a:b], facs[i], n, keep,
+                                  cfg.supersample)
+                stored, scale, err, norm = _encode(res.values, cfg.storage)
+                with atomic_path(chunk_file(w)) as tmp:
+                    with open(tmp, "wb") as fh:
+                        np.savez(fh, index=res.indices.astype(idx_dtype), value=stored,
+                                 scale=scale if scale is not None else np.zeros(0, np.float32),
+                                 energy=res.energy_kept, rays=np.int64(res.rays), err=np.float64(err),
+                                 norm=np.float64(norm))
+                rays_total += res.rays
+                save_manifest(time.perf_counter() - t_run)
+                bar.update(b - a)
+                elapsed = time.perf_counter() - t_run
+                bar.set_postfix_str(f"{rays_total / max(elapsed, 1e-9) / 1e6:.2f} Mrays/s")
+    except KeyboardInterrupt:
+        bar.close()
+        saved = len([w for w in work if chunk_file(w).exists()])
+        raise Interrupted(f"interrupted: {saved} of {len(work)} chunks are saved in {partial}; "
+                          "run the same command again to continue") from None
+    bar.close()
+    run_time = time.perf_counter() - t_run
+    # Assemble the per-object arrays from the chunk files.
+    objects = []
+    rays_all = 0
+    err_sum = norm_sum = 0.0
+    for i, obj in enumerate(sc.objects):
+        parts = [np.load(chunk_file(w)) for w in work if w[0] == i]
+        rays_all += sum(int(p["rays"]) for p in parts)
+        err_sum += sum(float(p["err"]) for p in parts)
+        norm_sum += sum(float(p["norm"]) for p in parts)
+        a, b = obj.vertex_range
+        objects.append({
+            "meta": {"name": obj.name, "mesh": obj.mesh.name, "mesh_hash": obj.mesh.content_hash,
+                     "material": obj.brdf.spec, "vertex_range": [a, b], "face_range": list(obj.face_range),
+                     "vertex_count": b - a, "terms": facs[i].terms,
+                     "factor_error": facs[i].matrix_error()},
+            "factorization": facs[i],
+            "index": np.concatenate([p["index"] for p in parts]),
+            "value": np.concatenate([p["value"] for p in parts]),
+            "scale": np.concatenate([p["scale"] for p in parts]) if cfg.storage == "q8" else None,
+            "energy": np.concatenate([p["energy"] for p in parts]),
+        })
+    total_time = previous_time + run_time
+    tbytes = sum(o["index"].nbytes + o["value"].nbytes + (0 if o["scale"] is None else o["scale"].nbytes)
+                 for o in objects)
+    stats: dict[str, Any] = {
+        "time_s": total_time, "wall_s": time.perf_counter() - t_start, "rays": rays_all,
+        "rays_per_s": rays_all / max(total_time, 1e-9), "transport_bytes": tbytes,
+        "chunk_vertices": chunk, "chunk_memory_mb": 2 * chunk * per_vertex / 1e6,
+        "energy_kept_mean": float(np.mean(np.concatenate([o["energy"].reshape(-1) for o in objects]))),
+        "energy_kept_min": float(np.min(np.concatenate([o["energy"].reshape(-1) for o in objects]))),
+        "resumed": bool(done_vertices),
+    }
+    stats["quantization_error"] = math.sqrt(err_sum / norm_sum) if norm_sum > 0 else 0.0
+    attrs = {
+        "library": __version__,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "settings": asdict(cfg) | {"keep_effective": min(keep, 6 * n * n), "epsilon": eps,
+                                   "index_dtype": idx_dtype.name},
+        "stats": stats,
+        "scene": {"source": sc.source, "hash": sc.content_hash(), "diagonal": sc.diagonal},
+    }
+    geometry = {"vertices": sc.vertices, "normals": sc.normals, "tangents": sc.tangents, "faces": sc.faces}
+    written = write_prt(out, attrs, geometry, objects, chunk_vertices=chunk)
+    shutil.rmtree(partial, ignore_errors=True)
+    return PRTFile(out, written, sc.vertices.astype(np.float32), sc.normals.astype(np.float32),
+                   sc.tangents.astype(np.float32), sc.faces.astype(np.int32),
+                   [ObjectData(o["meta"], o["factorization"], o["index"], o["value"], o["scale"], o["energy"])
+                    for o in objects])

@@ -1,0 +1,268 @@
+"""The ``.prt`` file: everything ``render`` and ``view`` need, in one self-describing, versioned file.
+
+Format: a Zarr v3 hierarchy stored in a zip file (``zarr.storage.ZipStore``). Why Zarr in a zip: a single
+portable file; arrays are chunked (the transport by vertex blocks), so a reader opens the metadata and
+geometry without reading the transport, and reads transport blocks on demand. Every array carries a sha256 in
+the root metadata, so a tampered or truncated file is detected. The zip's own CRC-32 catches damaged members.
+Readers need nothing beyond ``zarr`` (or any Zarr v3 implementation plus ``zipfile``).
+
+Layout::
+
+    /                       attrs: format = "allfreq.prt", version, library, settings, stats, scene, objects,
+                                   hashes {array path: sha256}
+    geometry/vertices       (V, 3) float32     world-space positions
+    geometry/normals        (V, 3) float32     unit shading normals
+    geometry/tangents       (V, 3) float32     unit tangents (conventions.md, "Local shading frame")
+    geometry/faces          (F, 3) int32       indices into the vertices
+    objects/<i>/factor/light_maps, view_maps, singular_values, header   (allfreq.factor.Factorization)
+    objects/<i>/transport/index   (V_i, K_i, N) uint16 (uint32 when 6 n² > 65536)   flat Haar indices, ascending
+    objects/<i>/transport/value   (V_i, K_i, N) float16, or int8 with storage "q8"
+    objects/<i>/transport/scale   (V_i, K_i) float32  (q8 only: value = int8 / 127 · scale)
+    objects/<i>/transport/energy  (V_i, K_i) float32  fraction of each vector's energy that was kept
+
+Unused slots of a transport row hold index 0 and value 0: they add nothing to a dot product.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ._fileutil import atomic_path, require_file
+from .errors import FormatError
+from .factor import Factorization
+
+__all__ = ["PRT_FORMAT", "PRT_VERSION", "write_prt", "read_prt", "PRTFile", "ObjectData", "sha256_array",
+           "dequantize"]
+
+PRT_FORMAT = "allfreq.prt"
+PRT_VERSION = 1
+
+
+def sha256_array(a: np.ndarray) -> str:
+    """sha256 of an array's dtype, shape and C-order bytes."""
+    a = np.ascontiguousarray(a)
+    h = hashlib.sha256(f"{a.dtype.str}{a.shape}".encode())
+    h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def dequantize(value: np.ndarray, scale: np.ndarray | None) -> np.ndarray:
+    """Transport values as float32: float16 as stored, or int8 × scale / 127 for the q8 storage."""
+    if value.dtype == np.int8:
+        return value.astype(np.float32) * (np.asarray(scale, dtype=np.float32)[..., None] / 127.0)
+    return value.astype(np.float32)
+
+
+@dataclass
+class ObjectData:
+    """One object of a ``.prt`` file: metadata, factorization and compressed transport (numpy arrays)."""
+
+    meta: dict[str, Any]
+    factorization: Factorization
+    index: np.ndarray  # (V_i, K_i, N)
+    value: np.ndarray  # (V_i, K_i, N) float16 or int8
+    scale: np.ndarray | None  # (V_i, K_i) or None
+    energy: np.ndarray  # (V_i, K_i)
+
+    @property
+    def terms(self) -> int:
+        return int(self.index.shape[1])
+
+    def values_f32(self) -> np.ndarray:
+        return dequantize(self.value, self.scale)
+
+
+@dataclass
+class PRTFile:
+    """A ``.prt`` file read into memory."""
+
+    path: Path
+    attrs: dict[str, Any]
+    vertices: np.ndarray
+    normals: np.ndarray
+    tangents: np.ndarray
+    faces: np.ndarray
+    objects: list[ObjectData]
+
+    @property
+    def settings(self) -> dict[str, Any]:
+        return self.attrs["settings"]
+
+    @property
+    def stats(self) -> dict[str, Any]:
+        return self.attrs["stats"]
+
+    @property
+    def cube(self) -> int:
+        return int(self.settings["cube"])
+
+    def summary(self) -> list[str]:
+        """Lines that ``allfreq info`` prints."""
+        s, st, a = self.settings, self.stats, self.attrs
+        size = self.path.stat().st_size
+        lines = [
+            f"file          {self.path} ({size / 1e6:.2f} MB, {PRT_FORMAT} v{a['version']}, "
+            f"allfreq {a['library']})",
+            f"scene         {a['scene']['source']} (sha256 {a['scene']['hash'][:12]}…)",
+            f"geometry      {self.vertices.shape[0]} vertices, {self.faces.shape[0]} faces, "
+            f"{len(self.objects)} object(s)",
+            f"transport     cube 6×{s['cube']}×{s['cube']}, keep {s['keep']} coefficients per vector, "
+            f"supersample {s['supersample']}×{s['supersample']}, storage {s['storage']}, backend {s['backend']}",
+        ]
+        for o in self.objects:
+            m = o.meta
+            lines.append(
+                f"  object {m['name']:<10} {m['vertex_count']} vertices, K = {o.terms} "
+                f"(of {s['terms']} asked), material {m['material']['type']}, energy kept mean "
+                f"{100 * float(o.energy.mean()):.2f}% / min {100 * float(o.energy.min()):.2f}%")
+        lines.append(
+            f"precompute    {st['time_s']:.1f} s, {st['rays']:,} rays, {st['rays_per_s'] / 1e6:.2f} Mrays/s, "
+            f"peak chunk memory {st['chunk_memory_mb']:.0f} MB, transport {st['transport_bytes'] / 1e6:.2f} MB")
+        if "quantization_error" in st:
+            lines.append(f"quantization  relative L2 error of stored values {100 * st['quantization_error']:.3f}%")
+        return lines
+
+
+def _write_array(group, name: str, data: np.ndarray, chunks: tuple[int, ...] | None, hashes: dict, path: str):
+    arr = group.create_array(name, shape=data.shape, dtype=data.dtype, chunks=chunks or data.shape or (1,))
+    arr[...] = data
+    hashes[path] = sha256_array(data)
+
+
+def write_prt(path: str | os.PathLike, attrs: dict[str, Any], geometry: dict[str, np.ndarray],
+              objects: list[dict[str, Any]], chunk_vertices: int = 4096) -> dict[str, Any]:
+    """Write a ``.prt`` file atomically.
+
+    Returns the full root attributes as written (with ``format``, ``version``, ``objects`` and ``hashes``).
+
+    Parameters
+    ----------
+    attrs : dict
+        Root attributes except ``format``, ``version`` and ``hashes`` (added here).
+    geometry : dict
+        ``vertices``, ``normals``, ``tangents``, ``faces``.
+    objects : list of dict
+        Each with ``meta`` (dict), ``factorization`` (Factorization), ``index``, ``value``, ``scale`` (or None),
+        ``energy`` arrays.
+    """
+    import zarr
+
+    out = Path(path)
+    hashes: dict[str, str] = {}
+    with tempfile.TemporaryDirectory(dir=out.parent if out.parent.is_dir() else None, prefix=".prt-") as tmpdir:
+        tree = Path(tmpdir) / "tree"
+        root = zarr.open_group(zarr.storage.LocalStore(str(tree)), mode="w")
+        g = root.create_group("geometry")
+        _write_array(g, "vertices", geometry["vertices"].astype(np.float32), None, hashes, "geometry/vertices")
+        _write_array(g, "normals", geometry["normals"].astype(np.float32), None, hashes, "geometry/normals")
+        _write_array(g, "tangents", geometry["tangents"].astype(np.float32), None, hashes, "geometry/tangents")
+        _write_array(g, "faces", geometry["faces"].astype(np.int32), None, hashes, "geometry/faces")
+        metas = []
+        for i, obj in enumerate(objects):
+            og = root.create_group(f"objects/{i}")
+            fg = og.create_group("factor")
+            for key, arr in obj["factorization"].to_arrays().items():
+                _write_array(fg, key, arr, None, hashes, f"objects/{i}/factor/{key}")
+            tg = og.create_group("transport")
+            index, value = obj["index"], obj["value"]
+            ch = (min(chunk_vertices, index.shape[0]),) + index.shape[1:]
+            _write_array(tg, "index", index, ch, hashes, f"objects/{i}/transport/index")
+            _write_array(tg, "value", value, ch, hashes, f"objects/{i}/transport/value")
+            _write_array(tg, "energy", obj["energy"].astype(np.float32), None, hashes, f"objects/{i}/transport/energy")
+            if obj.get("scale") is not None:
+                _write_array(tg, "scale", obj["scale"].astype(np.float32), None, hashes, f"objects/{i}/transport/scale")
+            metas.append(obj["meta"])
+        full = dict(attrs)
+        full.update({"format": PRT_FORMAT, "version": PRT_VERSION, "objects": metas, "hashes": hashes})
+        root.attrs.update(json.loads(json.dumps(full)))
+        with atomic_path(out) as tmp:
+            with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+                for f in sorted(tree.rglob("*")):
+                    if f.is_file():
+                        zf.write(f, f.relative_to(tree).as_posix())
+        shutil.rmtree(tree, ignore_errors=True)
+    return json.loads(json.dumps(full))
+
+
+def _read(group, path: str, hashes: dict, verify: bool, where: str) -> np.ndarray:
+    try:
+        data = np.asarray(group[path][...])
+    except KeyError:
+        raise FormatError(f"{where}: missing array {path!r} (truncated or not written by allfreq)") from None
+    except Exception as exc:  # a codec (zstd) or zip error on damaged bytes
+        raise FormatError(f"{where}: array {path!r} cannot be decoded (damaged or tampered: "
+                          f"{type(exc).__name__})") from None
+    if verify:
+        expect = hashes.get(path)
+        if expect is None or sha256_array(data) != expect:
+            raise FormatError(f"{where}: array {path!r} does not match its recorded hash (damaged or tampered)")
+    return data
+
+
+def read_prt(path: str | os.PathLike, verify: bool = True) -> PRTFile:
+    """Read a ``.prt`` file, checking format, version, shapes and (with ``verify``) every array's hash.
+
+    Raises
+    ------
+    FormatError
+        Not a .prt file, another format version, truncated, damaged or tampered.
+    """
+    import zarr
+
+    p = require_file(path, ".prt file")
+    where = str(p)
+    if not zipfile.is_zipfile(p):
+        raise FormatError(f"{where}: not a .prt file (not a zip container; truncated?)")
+    try:
+        with zipfile.ZipFile(p) as zf:
+            bad = zf.testzip()
+        if bad is not None:
+            raise FormatError(f"{where}: member {bad!r} is damaged (CRC mismatch)")
+        store = zarr.storage.ZipStore(str(p), mode="r")
+        root = zarr.open_group(store, mode="r")
+        attrs = dict(root.attrs)
+    except FormatError:
+        raise
+    except Exception as exc:  # zipfile / zarr raise many types on garbage
+        raise FormatError(f"{where}: not a readable .prt file ({type(exc).__name__}: {exc})") from None
+    try:
+        if attrs.get("format") != PRT_FORMAT:
+            raise FormatError(f"{where}: not an allfreq .prt file")
+        if attrs.get("version") != PRT_VERSION:
+            raise FormatError(f"{where}: .prt format version {attrs.get('version')} "
+                              f"(this allfreq reads version {PRT_VERSION}); precompute it again")
+        hashes = attrs.get("hashes", {})
+        geo = {k: _read(root, f"geometry/{k}", hashes, verify, where) for k in ("vertices", "normals", "tangents",
+                                                                                "faces")}
+        nv = geo["vertices"].shape[0]
+        if geo["normals"].shape != (nv, 3) or geo["tangents"].shape != (nv, 3) or geo["faces"].shape[1:] != (3,):
+            raise FormatError(f"{where}: geometry arrays have inconsistent shapes")
+        objects = []
+        for i, meta in enumerate(attrs["objects"]):
+            arrays = {k: _read(root, f"objects/{i}/factor/{k}", hashes, verify, where)
+                      for k in ("light_maps", "view_maps", "singular_values", "header")}
+            fac = Factorization.from_arrays(arrays, f"{where} object {i}")
+            tp = f"objects/{i}/transport"
+            index = _read(root, f"{tp}/index", hashes, verify, where)
+            value = _read(root, f"{tp}/value", hashes, verify, where)
+            energy = _read(root, f"{tp}/energy", hashes, verify, where)
+            scale = _read(root, f"{tp}/scale", hashes, verify, where) if f"{tp}/scale" in hashes else None
+            a, b = meta["vertex_range"]
+            k = fac.terms
+            if index.shape != (b - a, k, attrs["settings"]["keep_effective"]) or value.shape != index.shape:
+                raise FormatError(f"{where}: object {i} transport shape {index.shape} does not match its "
+                                  f"{b - a} vertices and {k} terms")
+            objects.append(ObjectData(meta, fac, index, value, scale, energy))
+    finally:
+        store.close()
+    return PRTFile(p, attrs, geo["vertices"], geo["normals"], geo["tangents"], geo["faces"], objects)

@@ -1,0 +1,420 @@
+"""Precomputed transport: ray-cast visibility × BRDF light maps, Haar-compressed per vertex.
+
+For vertex ``x``, term ``k`` and cube texel ``ω`` (conventions.md):
+
+    T_k(x, ω) = V(x, ω) · F_k(ω in x's local frame) · dω
+
+where ``F_k`` already holds the cosine (see :mod:`allfreq.factor`). With ``S × S`` supersampling it is the
+sum over the texel's stratified sub-directions of ``V · F_k · dω_sub``. Each vector ``T_k(x, ·)`` is
+Haar-transformed per face and compressed non-linearly to its ``keep`` largest coefficients. The fraction of
+its energy (``Σ kept² / Σ all²``) is recorded.
+
+The work streams over chunks of vertices: rays for a chunk are generated (numba), cast (the ray backend, all
+cores), then one parallel numba kernel does the frame change, light-map lookups, Haar transform and top-N
+selection per vertex. Nothing of size ``V × 6N² × K`` is ever held.
+
+:func:`dense_transport` is the slow, obviously-correct reference (numpy, no truncation) that tests hold the
+kernel to.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numba as nb
+import numpy as np
+
+from . import cubemap, wavelet
+from .factor import Factorization
+from .visibility import RayBackend
+
+__all__ = ["sub_directions", "ChunkRays", "ChunkResult", "cast_chunk", "shade_chunk", "transport_chunk",
+           "dense_transport", "compress_dense", "bytes_per_vertex"]
+
+
+@lru_cache(maxsize=8)
+def sub_directions(n: int, s: int) -> tuple[np.ndarray, np.ndarray]:
+    """Stratified sub-directions of every cube texel and their exact solid angles.
+
+    Returns
+    -------
+    dirs : (6 n², s², 3) float64
+    weights : (6 n², s²) float64
+        Sub-texel solid angles; they sum to each texel's solid angle.
+    """
+    fine = n * s
+    d = cubemap.texel_directions(fine).reshape(6, n, s, n, s, 3).transpose(0, 1, 3, 2, 4, 5)
+    w = cubemap.texel_solid_angles(fine).reshape(6, n, s, n, s).transpose(0, 1, 3, 2, 4)
+    d = np.ascontiguousarray(d.reshape(6 * n * n, s * s, 3))
+    w = np.ascontiguousarray(w.reshape(6 * n * n, s * s))
+    d.setflags(write=False)
+    w.setflags(write=False)
+    return d, w
+
+
+# --------------------------------------------------------------------------------------------- numba kernels
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _count_rays(nrm, sub_dirs):
+    c = nrm.shape[0]
+    t, ns = sub_dirs.shape[0], sub_dirs.shape[1]
+    counts = np.zeros(c, dtype=np.int64)
+    for v in nb.prange(c):
+        k = 0
+        for j in range(t):
+            for s in range(ns):
+                if nrm[v, 0] * sub_dirs[j, s, 0] + nrm[v, 1] * sub_dirs[j, s, 1] + nrm[v, 2] * sub_dirs[j, s, 2] > 0.0:
+                    k += 1
+        counts[v] = k
+    return counts
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _fill_rays(pos, nrm, eps, sub_dirs, offsets, origins, dirs):
+    c = pos.shape[0]
+    t, ns = sub_dirs.shape[0], sub_dirs.shape[1]
+    for v in nb.prange(c):
+        k = offsets[v]
+        ox = pos[v, 0] + eps * nrm[v, 0]
+        oy = pos[v, 1] + eps * nrm[v, 1]
+        oz = pos[v, 2] + eps * nrm[v, 2]
+        for j in range(t):
+            for s in range(ns):
+                dx, dy, dz = sub_dirs[j, s, 0], sub_dirs[j, s, 1], sub_dirs[j, s, 2]
+                if nrm[v, 0] * dx + nrm[v, 1] * dy + nrm[v, 2] * dz > 0.0:
+                    origins[k, 0] = ox
+                    origins[k, 1] = oy
+                    origins[k, 2] = oz
+                    dirs[k, 0] = dx
+                    dirs[k, 1] = dy
+                    dirs[k, 2] = dz
+                    k += 1
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _atan_unit(x):
+    """atan(x) for |x| <= 1: Abramowitz & Stegun 4.4.49, |error| <= 2e-8 (far below a map texel, 1/32)."""
+    x2 = x * x
+    return x * (1.0 + x2 * (-0.3333314528 + x2 * (0.1999355085 + x2 * (-0.1420889944 + x2 * (
+        0.1065626393 + x2 * (-0.0752896400 + x2 * (0.0429096138 + x2 * (-0.0161657367 + x2 * 0.0028662257))))))))
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _concentric(lx, ly, lz):
+    """Inverse concentric hemisphere map (factor.dir_to_concentric) of one local direction.
+
+    The disc point is ``(lx, ly)`` scaled by ``r / rho`` with ``r = sqrt(1 - lz)``: the same positive factor on
+    both, so the wedge test and the angle only need ``lx``, ``ly`` themselves (no ``rho``, one division).
+    """
+    r = math.sqrt(max(1.0 - min(max(lz, 0.0), 1.0), 0.0))
+    if abs(lx) >= abs(ly):
+        if lx == 0.0:
+            return r, 0.0
+        p = r if lx > 0.0 else -r
+        return p, 4.0 / math.pi * p * _atan_unit(ly / lx)
+    q = r if ly > 0.0 else -r
+    return 4.0 / math.pi * q * _atan_unit(lx / ly), q
+
+
+@nb.njit(cache=True, fastmath=True)
+def _haar_face(a, tmp, n):
+    """In-place orthonormal non-standard Haar transform of the (n, n) array ``a`` (wavelet.haar2d)."""
+    h = n
+    while h > 1:
+        k = h // 2
+        for y in range(k):
+            for x in range(k):
+                p = a[2 * y, 2 * x]
+                q = a[2 * y, 2 * x + 1]
+                r = a[2 * y + 1, 2 * x]
+                w = a[2 * y + 1, 2 * x + 1]
+                tmp[y, x] = 0.5 * (p + q + r + w)
+                tmp[y, x + k] = 0.5 * (p - q + r - w)
+                tmp[y + k, x] = 0.5 * (p + q - r - w)
+                tmp[y + k, x + k] = 0.5 * (p - q - r + w)
+        for y in range(h):
+            for x in range(h):
+                a[y, x] = tmp[y, x]
+        h = k
+
+
+@nb.njit(cache=True)
+def _sift_down(hv, hi, size, i):
+    while True:
+        left = 2 * i + 1
+        if left >= size:
+            return
+        m = left
+        right = left + 1
+        if right < size and hv[right] < hv[left]:
+            m = right
+        if hv[m] < hv[i]:
+            hv[m], hv[i] = hv[i], hv[m]
+            hi[m], hi[i] = hi[i], hi[m]
+            i = m
+        else:
+            return
+
+
+@nb.njit(cache=True)
+def _top_k(vec, keep, hv, hi, cand, ncand):
+    """Indices of the ``keep`` largest |vec| among ``cand[:ncand]`` (min-heap), written to ``hi[:size]``.
+
+    Returns ``size``. On equal magnitudes the earlier candidate stays, so the result is deterministic.
+    """
+    size = 0
+    for jj in range(ncand):
+        j = cand[jj]
+        a = abs(vec[j])
+        if a == 0.0:
+            continue
+        if size < keep:
+            hv[size] = a
+            hi[size] = j
+            i = size
+            size += 1
+            while i > 0:  # sift up
+                parent = (i - 1) // 2
+                if hv[i] < hv[parent]:
+                    hv[i], hv[parent] = hv[parent], hv[i]
+                    hi[i], hi[parent] = hi[parent], hi[i]
+                    i = parent
+                else:
+                    break
+        elif a > hv[0]:
+            hv[0] = a
+            hi[0] = j
+            _sift_down(hv, hi, size, 0)
+    return size
+
+
+#: Fraction of the previous vertex's ``keep``-th magnitude used to pre-filter candidates (see _vertex).
+THRESHOLD_GUESS = 0.7
+
+
+@nb.njit(cache=True, nogil=True, fastmath=True)
+def _vertex(v, nrm, tng, sub_dirs, sub_w, occ, offsets, lmaps, n, keep, buf, tmp, hv, hi, cand, thr,
+            out_idx, out_val, out_energy):
+    """Transport of vertex ``v``: accumulate ``V · F_k · dω``, Haar per face, keep the top ``keep`` per term.
+
+    ``thr[k]`` carries THRESHOLD_GUESS times the previous vertex's ``keep``-th magnitude. Every value above it
+    is a candidate. When at least ``keep`` values exceed it, the top ``keep`` are all among the candidates, so
+    the heap only visits those (the result is the same as a full scan). Otherwise the full vector is scanned.
+    """
+    t, ns = sub_dirs.shape[0], sub_dirs.shape[1]
+    kk, res = lmaps.shape[0], lmaps.shape[1]
+    nn = n * n
+    buf[:] = 0.0
+    face_used = np.zeros(6, dtype=np.bool_)
+    nx, ny, nz = nrm[v, 0], nrm[v, 1], nrm[v, 2]
+    tx, ty, tz = tng[v, 0], tng[v, 1], tng[v, 2]
+    bx, by, bz = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx  # b = n × t
+    ray = offsets[v]
+    for f in range(6):
+        for jf in range(nn):
+            j = f * nn + jf
+            for s in range(ns):
+                dx, dy, dz = sub_dirs[j, s, 0], sub_dirs[j, s, 1], sub_dirs[j, s, 2]
+                lz = nx * dx + ny * dy + nz * dz
+                if lz <= 0.0:
+                    continue
+                hit = occ[ray]
+                ray += 1
+                if hit:
+                    continue
+                face_used[f] = True
+                lx = tx * dx + ty * dy + tz * dz
+                ly = bx * dx + by * dy + bz * dz
+                p, q = _concentric(lx, ly, lz)
+                # bilinear lookup of F_k / cos θ at (p, q), clamped edges (factor.bilinear), times the exact cos θ
+                fx = (p + 1.0) * 0.5 * res - 0.5
+                fy = (q + 1.0) * 0.5 * res - 0.5
+                x0 = min(max(int(fx), 0), res - 1)  # int() truncates: differs from floor only for fx < 0,
+                y0 = min(max(int(fy), 0), res - 1)  # where the clamps below give the same result
+                x1 = min(x0 + 1, res - 1)
+                y1 = min(y0 + 1, res - 1)
+                wx = min(max(fx - x0, 0.0), 1.0)
+                wy = min(max(fy - y0, 0.0), 1.0)
+                w = sub_w[j, s] * lz
+                for k in range(kk):
+                    top = lmaps[k, y0, x0] * (1.0 - wx) + lmaps[k, y0, x1] * wx
+                    bot = lmaps[k, y1, x0] * (1.0 - wx) + lmaps[k, y1, x1] * wx
+                    buf[k, j] += w * (top * (1.0 - wy) + bot * wy)
+    for k in range(kk):
+        vec = buf[k]
+        for f in range(6):
+            if face_used[f]:  # a face with no visible texel stays all zero
+                _haar_face(vec[f * nn:(f + 1) * nn].reshape((n, n)), tmp, n)
+        total = 0.0
+        ncand = 0
+        guess = thr[k]
+        for j in range(t):
+            x = vec[j]
+            total += np.float64(x) * x
+            if abs(x) > guess:
+                cand[ncand] = j
+                ncand += 1
+        if ncand < keep:  # the guess was too high: scan everything
+            ncand = 0
+            for j in range(t):
+                cand[ncand] = j
+                ncand += 1
+        size = _top_k(vec, keep, hv, hi, cand, ncand)
+        thr[k] = THRESHOLD_GUESS * hv[0] if size == keep else 0.0
+        chosen = np.sort(hi[:size])
+        kept = 0.0
+        for m in range(size):
+            j = chosen[m]
+            out_idx[v, k, m] = j
+            out_val[v, k, m] = vec[j]
+            kept += np.float64(vec[j]) * vec[j]
+        for m in range(size, keep):
+            out_idx[v, k, m] = 0
+            out_val[v, k, m] = 0.0
+        out_energy[v, k] = kept / total if total > 0.0 else 1.0
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _kernel(nrm, tng, sub_dirs, sub_w, occ, offsets, lmaps, n, keep, out_idx, out_val, out_energy):
+    c = nrm.shape[0]
+    t = sub_dirs.shape[0]
+    kk = lmaps.shape[0]
+    block = 32  # consecutive vertices share a selection threshold guess (see _vertex)
+    nblocks = (c + block - 1) // block
+    for b in nb.prange(nblocks):
+        buf = np.empty((kk, t), dtype=np.float32)
+        tmp = np.empty((n, n), dtype=np.float32)
+        hv = np.empty(keep)
+        hi = np.empty(keep, dtype=np.int64)
+        cand = np.empty(t, dtype=np.int64)
+        thr = np.zeros(kk)
+        for v in range(b * block, min(c, (b + 1) * block)):
+            _vertex(v, nrm, tng, sub_dirs, sub_w, occ, offsets, lmaps, n, keep, buf, tmp, hv, hi, cand, thr,
+                    out_idx, out_val, out_energy)
+
+
+# --------------------------------------------------------------------------------------------- drivers
+@dataclass
+class ChunkResult:
+    """Compressed transport of a chunk of ``C`` vertices: ``indices (C, K, keep)`` int64 (ascending, zero padded),
+    ``values (C, K, keep)`` float32 Haar coefficients, ``energy_kept (C, K)``, and the number of rays cast."""
+
+    indices: np.ndarray
+    values: np.ndarray
+    energy_kept: np.ndarray
+    rays: int
+
+
+def bytes_per_vertex(n: int, s: int, terms: int, keep: int) -> int:
+    """Working memory of one vertex in a chunk: its rays (origin, direction, result) and its outputs."""
+    rays = 6 * n * n * s * s // 2 + 1
+    return rays * (12 + 12 + 1) + terms * keep * (8 + 4) + terms * 4
+
+
+@dataclass
+class ChunkRays:
+    """Visibility of one chunk: ``offsets (C+1,)`` into ``occluded (R,) bool``, ray order as :func:`_fill_rays`."""
+
+    offsets: np.ndarray
+    occluded: np.ndarray
+
+    @property
+    def rays(self) -> int:
+        return int(self.offsets[-1])
+
+
+def cast_chunk(backend: RayBackend, positions: np.ndarray, normals: np.ndarray, n: int, supersample: int = 1,
+               epsilon: float = 1e-4) -> ChunkRays:
+    """Generate and cast the shadow rays of a chunk: one per upper-hemisphere sub-direction of every texel."""
+    pos = np.ascontiguousarray(positions, dtype=np.float64)
+    nrm = np.ascontiguousarray(normals, dtype=np.float64)
+    sub_d, _ = sub_directions(n, supersample)
+    counts = _count_rays(nrm, sub_d)
+    offsets = np.zeros(counts.size + 1, dtype=np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    total = int(offsets[-1])
+    origins = np.empty((total, 3), dtype=np.float32)
+    dirs = np.empty((total, 3), dtype=np.float32)
+    _fill_rays(pos, nrm, float(epsilon), sub_d, offsets, origins, dirs)
+    occ = backend.occluded(origins, dirs) if total else np.zeros(0, dtype=bool)
+    return ChunkRays(offsets, occ)
+
+
+def shade_chunk(rays: ChunkRays, normals: np.ndarray, tangents: np.ndarray, fac: Factorization, n: int,
+                keep: int, supersample: int = 1) -> ChunkResult:
+    """Transport of a chunk from its visibility: light-map lookups, Haar per face, top ``keep`` per term."""
+    nrm = np.ascontiguousarray(normals, dtype=np.float64)
+    tng = np.ascontiguousarray(tangents, dtype=np.float64)
+    keep = min(keep, 6 * n * n)
+    sub_d, sub_w = sub_directions(n, supersample)
+    k = fac.terms
+    c = nrm.shape[0]
+    idx = np.empty((c, k, keep), dtype=np.int64)
+    val = np.empty((c, k, keep), dtype=np.float32)
+    energy = np.empty((c, k), dtype=np.float32)
+    lmaps = np.ascontiguousarray(fac.light_maps_over_cos(), dtype=np.float64)
+    _kernel(nrm, tng, sub_d, sub_w, rays.occluded, rays.offsets, lmaps, n, keep, idx, val, energy)
+    return ChunkResult(idx, val, energy, rays.rays)
+
+
+def transport_chunk(backend: RayBackend, positions: np.ndarray, normals: np.ndarray, tangents: np.ndarray,
+                    fac: Factorization, n: int, keep: int, supersample: int = 1,
+                    epsilon: float = 1e-4) -> ChunkResult:
+    """Compressed transport of one chunk of vertices (:func:`cast_chunk` then :func:`shade_chunk`).
+
+    Parameters
+    ----------
+    backend : RayBackend
+        Occlusion rays of the whole scene.
+    positions, normals, tangents : (C, 3) float
+        The chunk's vertices and shading frames (world space, unit normals and tangents).
+    fac : Factorization
+        The object's light maps (K terms).
+    n : int
+        Cube face resolution.
+    keep : int
+        Coefficients kept per transport vector (clipped to ``6 n²``).
+    supersample : int
+        S: ``S × S`` stratified rays per texel.
+    epsilon : float
+        Ray origin offset along the normal (world units).
+    """
+    rays = cast_chunk(backend, positions, normals, n, supersample, epsilon)
+    return shade_chunk(rays, normals, tangents, fac, n, keep, supersample)
+
+
+def dense_transport(backend: RayBackend, positions: np.ndarray, normals: np.ndarray, tangents: np.ndarray,
+                    fac: Factorization, n: int, supersample: int = 1, epsilon: float = 1e-4) -> np.ndarray:
+    """Reference: the full transport vectors in texel space, ``(C, K, 6, n, n)`` float64 (numpy, no Haar).
+
+    Every sub-direction is a ray; values follow the definition in the module docstring literally.
+    """
+    sub_d, sub_w = sub_directions(n, supersample)
+    c = positions.shape[0]
+    out = np.zeros((c, fac.terms, 6 * n * n))
+    flat_d = sub_d.reshape(-1, 3)
+    flat_w = sub_w.reshape(-1)
+    texel = np.repeat(np.arange(6 * n * n), sub_d.shape[1])
+    for v in range(c):
+        nrm, tng = normals[v], tangents[v]
+        bit = np.cross(nrm, tng)
+        cos = flat_d @ nrm
+        up = cos > 0
+        o = np.broadcast_to(positions[v] + epsilon * nrm, (int(up.sum()), 3))
+        vis = ~backend.occluded(o, flat_d[up])
+        local = np.stack([flat_d[up] @ tng, flat_d[up] @ bit, cos[up]], axis=-1)
+        f = fac.light(local)  # (m, K), includes the cosine
+        contrib = f * (flat_w[up] * vis)[:, None]
+        for k in range(fac.terms):
+            out[v, k] = np.bincount(texel[up], weights=contrib[:, k], minlength=6 * n * n)
+    return out.reshape(c, fac.terms, 6, n, n)
+
+
+def compress_dense(dense: np.ndarray, keep: int) -> tuple[np.ndarray, np.ndarray]:
+    """Haar-transform ``(C, K, 6, n, n)`` vectors and keep the ``keep`` largest per vector (reference path)."""
+    c, k = dense.shape[:2]
+    coeffs = wavelet.haar2d(dense).reshape(c * k, -1)
+    idx, val = wavelet.top_k_rows(coeffs, keep)
+    return idx.reshape(c, k, -1), val.reshape(c, k, -1)
+

@@ -1,0 +1,284 @@
+"""Precomputation: analytic transport, references, the .prt file, resume, and bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from allfreq import factor, prt, scene, transport, wavelet
+from allfreq.precompute import Interrupted, Settings, precompute
+from allfreq.visibility import BruteForceBackend, EmbreeBackend
+
+from conftest import run_cli
+
+#: Furnace / half-wall tolerance. The cube's texel-centre quadrature of ∫ cos dω over the hemisphere is exact to
+#: ~1e-3 at 6×16×16 (the horizon falls on texel edges for a +Y normal); float16 storage adds ~1e-3 relative
+#: per coefficient. 0.5% bounds both.
+FURNACE_TOL = 5e-3
+#: float16 keeps 11 significant bits: 2^-11 relative per stored value.
+F16_RTOL = 2.0**-10
+
+
+def _wall_scene(tmp_path: Path) -> Path:
+    """A small Lambert floor whose centre vertex has a huge wall at x = 0.01 blocking its +X half."""
+    wall = tmp_path / "wall.obj"
+    wall.write_text("v 0.01 0 -100\nv 0.01 0 100\nv 0.01 100 100\nv 0.01 100 -100\nf 1 2 3\nf 1 3 4\n")
+    toml = tmp_path / "wall.toml"
+    toml.write_text(
+        '[[objects]]\nmesh = "builtin:ground?vertices=9&size=1"\nmaterial = { type = "diffuse", reflectance = 0.8 }\n'
+        '[[objects]]\nmesh = "wall.obj"\nmaterial = "diffuse"\n')
+    return toml
+
+
+def _radiance(o: prt.ObjectData, v: int, light_coeffs: np.ndarray, wo_local: np.ndarray) -> np.ndarray:
+    """Σ_k G_k(ωo) (T_k · L) for vertex ``v`` of object ``o`` (dense light coefficients (6N², 3))."""
+    vals = o.values_f32()[v]  # (K, N)
+    t = np.einsum("kn,knc->kc", vals, light_coeffs[o.index[v].astype(np.int64)])
+    return np.einsum("kc,kc->c", o.factorization.view(wo_local[None])[0], t)
+
+
+def _uniform_coeffs(n: int, value: float = 1.0) -> np.ndarray:
+    return np.moveaxis(wavelet.haar2d(np.full((3, 6, n, n), value)), 0, -1).reshape(-1, 3)
+
+
+def test_furnace_lambert_plane(tmp_path):
+    # An unoccluded Lambert vertex under L = 1 reflects ρ L in every direction.
+    out = precompute("builtin:ground?vertices=9&size=1", tmp_path / "g.prt", Settings(cube=16, keep=128),
+                     material="diffuse:reflectance=0.7", quiet=True)
+    o = out.objects[0]
+    assert o.terms == 1  # a Lambert-only object needs and uses one term
+    centre = int(np.argmin(np.linalg.norm(out.vertices, axis=1)))
+    for wo in ([0, 0, 1.0], [0.6, 0, 0.8], [0, -0.8, 0.6]):
+        np.testing.assert_allclose(_radiance(o, centre, _uniform_coeffs(16), np.array(wo)), 0.7, rtol=FURNACE_TOL)
+
+
+def test_half_blocked_hemisphere_gets_half(tmp_path):
+    out = precompute(_wall_scene(tmp_path), tmp_path / "w.prt", Settings(cube=16, keep=6 * 16 * 16), quiet=True)
+    o = out.objects[0]
+    centre = int(np.argmin(np.linalg.norm(out.vertices[:9], axis=1)))
+    e = _radiance(o, centre, _uniform_coeffs(16), np.array([0, 0, 1.0]))
+    np.testing.assert_allclose(e, 0.8 / 2, rtol=FURNACE_TOL)
+
+
+@pytest.fixture(scope="module")
+def knot():
+    sc = scene.load_scene("builtin:torus_knot?vertices=400", "plastic:alpha=0.3,diffuse_reflectance=[0.5,0.3,0.2]")
+    fac = factor.factorize(sc.objects[0].brdf, terms=3, resolution=16)
+    return sc, fac
+
+
+def test_kernel_equals_dense_reference(knot):
+    sc, fac = knot
+    be = EmbreeBackend(sc.vertices, sc.faces)
+    sel = np.arange(0, sc.n_vertices, 23)
+    n, eps = 8, 1e-4 * sc.diagonal
+    args = (sc.vertices[sel], sc.normals[sel], sc.tangents[sel], fac, n)
+    fast = transport.transport_chunk(be, *args, keep=6 * n * n, supersample=2, epsilon=eps)
+    dense = transport.dense_transport(be, *args, supersample=2, epsilon=eps)
+    coeffs = wavelet.haar2d(dense).reshape(len(sel), fac.terms, -1)
+    got = np.zeros_like(coeffs)
+    for v in range(len(sel)):
+        for k in range(fac.terms):
+            np.add.at(got[v, k], fast.indices[v, k], fast.values[v, k])
+    # float32 accumulation in the kernel against float64 in numpy
+    np.testing.assert_allclose(got, coeffs, atol=1e-6 * np.abs(coeffs).max())
+    # Truncated: the kernel keeps the largest coefficients and reports exactly their energy fraction.
+    trunc = transport.transport_chunk(be, *args, keep=40, supersample=2, epsilon=eps)
+    kept = np.take_along_axis(coeffs, trunc.indices, axis=-1)
+    np.testing.assert_allclose(kept, trunc.values, atol=1e-6 * np.abs(coeffs).max())
+    total = (coeffs**2).sum(-1)
+    np.testing.assert_allclose(trunc.energy_kept, (kept**2).sum(-1) / total, rtol=1e-5)
+    best = np.sort(coeffs**2, axis=-1)[..., ::-1][..., :40].sum(-1) / total
+    np.testing.assert_allclose(trunc.energy_kept, best, rtol=1e-5)  # no better 40-term choice exists
+
+
+def test_embree_equals_bruteforce(knot):
+    sc, fac = knot
+    sel = np.arange(0, sc.n_vertices, 37)
+    args = (sc.vertices[sel], sc.normals[sel], sc.tangents[sel], fac, 8)
+    a = transport.transport_chunk(EmbreeBackend(sc.vertices, sc.faces), *args, keep=384, epsilon=1e-4 * sc.diagonal)
+    b = transport.transport_chunk(BruteForceBackend(sc.vertices, sc.faces), *args, keep=384,
+                                  epsilon=1e-4 * sc.diagonal)
+    np.testing.assert_allclose(a.values, b.values, atol=1e-6)
+
+
+def test_energy_kept_is_at_least_reported(tmp_path, knot):
+    sc, _ = knot
+    out = precompute(sc, tmp_path / "k.prt", Settings(cube=8, terms=3, keep=48, brdf_resolution=16), quiet=True)
+    o = out.objects[0]
+    fac = o.factorization
+    sel = np.arange(0, sc.n_vertices, 41)
+    dense = transport.dense_transport(EmbreeBackend(sc.vertices, sc.faces), sc.vertices[sel], sc.normals[sel],
+                                      sc.tangents[sel], fac, 8, epsilon=out.settings["epsilon"])
+    coeffs = wavelet.haar2d(dense).reshape(len(sel), fac.terms, -1)
+    kept = np.take_along_axis(coeffs, o.index[sel].astype(np.int64), axis=-1)
+    frac = (kept**2).sum(-1) / (coeffs**2).sum(-1)
+    assert (frac >= o.energy[sel] * (1 - 1e-5)).all()
+
+
+def test_prt_round_trip_and_info(tmp_path, capsys, knot):
+    sc, _ = knot
+    path = tmp_path / "k.prt"
+    out = precompute(sc, path, Settings(cube=8, terms=2, keep=32, brdf_resolution=16), quiet=True)
+    back = prt.read_prt(path)
+    np.testing.assert_array_equal(back.objects[0].index, out.objects[0].index)
+    np.testing.assert_array_equal(back.objects[0].value, out.objects[0].value)
+    np.testing.assert_array_equal(back.faces, sc.faces)
+    np.testing.assert_allclose(back.vertices, sc.vertices, rtol=1e-6)
+    assert back.objects[0].factorization.spec == sc.objects[0].brdf.spec
+    assert back.attrs["scene"]["hash"] == sc.content_hash()
+    assert back.stats["rays"] > 0 and back.stats["rays_per_s"] > 0
+    assert back.objects[0].value.dtype == np.float16 and back.objects[0].index.dtype == np.uint16
+    assert [p.name for p in tmp_path.iterdir()] == ["k.prt"]  # no temporary or partial files left behind
+    code, text, _ = run_cli(["info", path], capsys)
+    assert code == 0 and "400 vertices" in text and "K = 2" in text
+    code, text, _ = run_cli(["info", path, "--json"], capsys)
+    assert json.loads(text)["format"] == "allfreq.prt"
+
+
+def test_q8_storage_error_is_measured(tmp_path, knot):
+    sc, _ = knot
+    f16 = precompute(sc, tmp_path / "a.prt", Settings(cube=8, terms=2, keep=32, brdf_resolution=16), quiet=True)
+    q8 = precompute(sc, tmp_path / "b.prt", Settings(cube=8, terms=2, keep=32, brdf_resolution=16, storage="q8"),
+                    quiet=True)
+    e16, e8 = f16.stats["quantization_error"], q8.stats["quantization_error"]
+    assert 0 < e16 < F16_RTOL and e16 < e8 < 0.01  # 8 bits with a per-row scale: ≲ 1/127 relative
+    back = prt.read_prt(tmp_path / "b.prt")
+    a, b = f16.objects[0].values_f32(), back.objects[0].values_f32()
+    assert np.sqrt(((a - b) ** 2).sum() / (a**2).sum()) < 0.01
+
+
+def _corrupt(src: Path, dst: Path, member_suffix: str, mutate) -> None:
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for info in zin.infolist():
+            data = zin.read(info)
+            if info.filename.endswith(member_suffix):
+                data = mutate(data)
+            zout.writestr(info, data)
+
+
+def test_corrupt_truncated_tampered(tmp_path, capsys, knot):
+    sc, _ = knot
+    good = tmp_path / "k.prt"
+    precompute(sc, good, Settings(cube=8, terms=1, keep=16, brdf_resolution=16), quiet=True)
+    data = good.read_bytes()
+    (tmp_path / "trunc.prt").write_bytes(data[: len(data) // 2])
+    _corrupt(good, tmp_path / "tamper.prt", "zarr.json",
+             lambda d: d.replace(b'"format": "allfreq.prt"', b'"format": "allfreq.prt"'))
+    # Change transport bytes with a valid zip CRC: only the recorded sha256 can notice.
+    _corrupt(good, tmp_path / "tamper2.prt", "geometry/vertices/c/0/0", lambda d: d[:-1] + bytes([d[-1] ^ 1]))
+    meta = json.loads(zipfile.ZipFile(good).read("zarr.json"))
+    meta["attributes"]["version"] = 99
+    _corrupt(good, tmp_path / "v99.prt", "zarr.json",
+             lambda d: json.dumps(meta).encode() if json.loads(d).get("node_type") == "group"
+             and "format" in json.loads(d).get("attributes", {}) else d)
+    (tmp_path / "junk.prt").write_bytes(b"hello")
+    cases = {"trunc.prt": "not a .prt file", "tamper2.prt": "", "v99.prt": "format version 99",
+             "junk.prt": "not a .prt file", "missing.prt": "no such"}
+    for name, match in cases.items():
+        code, _, err = run_cli(["info", tmp_path / name], capsys)
+        assert code == 2 and len(err.strip().splitlines()) == 1 and match in err, (name, err)
+    code, _, err = run_cli(["info", tmp_path / "tamper2.prt"], capsys)
+    assert "hash" in err or "damaged" in err or "not a readable" in err
+
+
+def test_resume_after_interrupt(tmp_path, knot, monkeypatch):
+    sc, _ = knot
+    cfg = Settings(cube=8, terms=2, keep=32, brdf_resolution=16, chunk=64)
+    clean = precompute(sc, tmp_path / "clean.prt", cfg, quiet=True)
+    import allfreq.precompute as pc
+
+    real = pc.shade_chunk
+    calls = {"n": 0}
+
+    def flaky(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(pc, "shade_chunk", flaky)
+    out = tmp_path / "r.prt"
+    with pytest.raises(Interrupted, match="3 of 7 chunks are saved"):
+        precompute(sc, out, cfg, quiet=True)
+    assert not out.exists() and len(list((tmp_path / "r.prt.partial").glob("chunk_*.npz"))) == 3
+    monkeypatch.setattr(pc, "shade_chunk", real)
+    resumed = precompute(sc, out, cfg, quiet=True)
+    assert resumed.stats["resumed"] and not (tmp_path / "r.prt.partial").exists()
+    np.testing.assert_array_equal(resumed.objects[0].index, clean.objects[0].index)
+    np.testing.assert_array_equal(resumed.objects[0].value, clean.objects[0].value)
+
+
+def test_resume_after_kill(tmp_path):
+    exe = Path(sys.executable).with_name("allfreq")
+    out = tmp_path / "k.prt"
+    args = [str(exe), "precompute", "builtin:torus_knot?vertices=3000", "--material", "diffuse", "--cube", "16",
+            "--chunk", "100", "--quiet", "--out", str(out)]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    partial = tmp_path / "k.prt.partial"
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(partial.glob("chunk_*.npz"))) < 3 and proc.poll() is None:
+        time.sleep(0.05)
+    if proc.poll() is not None:
+        pytest.skip("the run finished before it could be killed")
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    saved = len(list(partial.glob("chunk_*.npz")))
+    assert saved >= 3 and not out.exists()
+    assert subprocess.run(args).returncode == 0
+    assert out.exists() and not partial.exists()
+    back = prt.read_prt(out)
+    expected = scene.load_scene("builtin:torus_knot?vertices=3000", "diffuse").n_vertices
+    assert back.stats["resumed"] and back.objects[0].index.shape[0] == expected
+
+
+@pytest.mark.parametrize("setup, args, match", [
+    (None, ["missing.obj", "--material", "diffuse"], "no such mesh file"),
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\n", ["points.obj", "--material", "diffuse"], "no faces"),
+    ("v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n", ["nan.obj", "--material", "diffuse"], "NaN or infinite"),
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", ["tri.obj"], "needs --material"),
+    ('[[objects]]\nmesh = "builtin:sphere?vertices=100"\n', ["s.toml"], "no material"),
+    ('[[objects]]\nmesh = "builtin:sphere?vertices=100"\nmaterial = "phong:exponent=abc"\n', ["s.toml"],
+     "not a number"),
+    ('[[objects]]\nmesh = "builtin:cube"\nmaterial = "diffuse"\n', ["s.toml"], "unknown built-in mesh"),
+    ('[[objects]]\nmesh = "builtin:sphere"\nmaterial = "diffuse"\ncolour = 1\n', ["s.toml"], "unknown key 'colour'"),
+    ("[[objects]\n", ["s.toml"], "not a valid TOML"),
+    (None, ["builtin:demo", "--cube", "12"], "not allowed"),
+    (None, ["builtin:demo", "--keep", "99999"], "out of range"),
+])
+def test_bad_scenes(tmp_path, capsys, monkeypatch, setup, args, match):
+    monkeypatch.chdir(tmp_path)
+    if setup is not None:
+        Path(args[0]).write_text(setup)
+    code, _, err = run_cli(["precompute", *args, "--out", "o.prt", "--quiet"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and match in err, err
+    assert not Path("o.prt").exists() and not Path("o.prt.partial").exists()
+
+
+def test_degenerate_faces_are_skipped_and_reported(tmp_path):
+    p = tmp_path / "d.obj"
+    p.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 2 0 0\nf 1 2 3\nf 1 2 4\nf 1 1 3\n")
+    with pytest.warns(UserWarning, match="skipped 2 degenerate"):
+        sc = scene.load_scene(p, "diffuse")
+    assert sc.objects[0].mesh.n_faces == 1 and "skipped 2 degenerate face(s)" in sc.notes[0]
+
+
+def test_transforms_and_memory_bound(tmp_path):
+    toml = tmp_path / "t.toml"
+    toml.write_text('[[objects]]\nmesh = "builtin:sphere?vertices=200"\nmaterial = "diffuse"\n'
+                    'transform = { translate = [1, 2, 3], rotate = [0, 90, 0], scale = 0.5 }\n')
+    sc = scene.load_scene(toml)
+    np.testing.assert_allclose(sc.vertices.mean(axis=0), [1, 2, 3], atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(sc.vertices - [1, 2, 3], axis=1), 0.5, rtol=1e-9)
+    np.testing.assert_allclose(np.sum(sc.normals * (sc.vertices - [1, 2, 3]), axis=1), 0.5, rtol=1e-2)
+    out = precompute(sc, tmp_path / "t.prt", Settings(cube=8, memory_mb=16, keep=32), quiet=True)
+    assert out.stats["chunk_memory_mb"] <= 16
