@@ -1,8 +1,9 @@
 """Precomputation throughput (issue 4): builtin:torus_knot at ~36,000 vertices, 6×32×32, K = 4, N = 128, S = 1.
 
 Reports wall time, rays/s end to end, and, measured in the same run, the raw throughput of the same backend
-casting the same rays with nothing else to do (ray generation outside the timed region). Targets: end to end
-at least 75% of raw, and the whole run under 60 s on the 2-core machine.
+casting the same rays with nothing else to do (ray generation outside the timed region). Both sides are the
+best of ``REPEAT`` runs, interleaved, since this machine is shared and noisy. Targets: end to end at least 75%
+of raw, and the whole run under 60 s on the 2-core machine.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from allfreq.visibility import RAY_EPSILON, make_backend
 MATERIAL = "plastic:alpha=0.3,diffuse_reflectance=[0.55,0.22,0.08]"
 TARGET_RATIO = 0.75
 TARGET_WALL_S = 60.0
+REPEAT = 2
 
 
 def raw_throughput(scene, n: int, chunk: int) -> tuple[float, int]:
@@ -51,16 +53,19 @@ def run(quick: bool = False) -> list[dict[str, object]]:
     for terms in (1, 4) if not quick else (4,):
         scene = load_scene(f"builtin:torus_knot?vertices={vertices}", MATERIAL)
         cfg = Settings(cube=32, terms=terms, keep=128, supersample=1)
-        with tempfile.TemporaryDirectory() as tmp:
-            out = Path(tmp) / "knot.prt"
-            if terms == 1 or quick:  # warm the JIT caches outside the timed region
-                precompute(load_scene("builtin:torus_knot?vertices=500", MATERIAL), Path(tmp) / "w.prt", cfg,
-                           quiet=True)
-            t0 = time.perf_counter()
-            prt = precompute(scene, out, cfg, quiet=True)
-            wall = time.perf_counter() - t0
-            size = out.stat().st_size
-        raw_t, raw_rays = raw_throughput(scene, 32, int(prt.stats["chunk_vertices"]))
+        wall, raw_t = float("inf"), float("inf")
+        for _ in range(1 if quick else REPEAT):
+            with tempfile.TemporaryDirectory() as tmp:
+                out = Path(tmp) / "knot.prt"
+                if terms == 1 or quick:  # warm the JIT caches outside the timed region
+                    precompute(load_scene("builtin:torus_knot?vertices=500", MATERIAL), Path(tmp) / "w.prt", cfg,
+                               quiet=True)
+                t0 = time.perf_counter()
+                prt = precompute(scene, out, cfg, quiet=True)
+                wall = min(wall, time.perf_counter() - t0)
+                size = out.stat().st_size
+            t_raw, raw_rays = raw_throughput(scene, 32, int(prt.stats["chunk_vertices"]))
+            raw_t = min(raw_t, t_raw)
         e2e = prt.stats["rays"] / wall
         raw = raw_rays / raw_t
         rows.append({

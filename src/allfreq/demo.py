@@ -12,6 +12,7 @@ from pathlib import Path
 
 from . import envmap, factor, plots
 from ._fileutil import atomic_path
+from .errors import AllfreqError
 
 __all__ = ["run"]
 
@@ -19,6 +20,30 @@ ENVIRONMENTS = ("builtin:studio", "builtin:sky")
 #: The glossy material of the demo object.
 MATERIAL = "plastic:alpha=0.3,diffuse_reflectance=[0.55,0.22,0.08]"
 TERMS = 4
+SCENE = "builtin:demo"
+
+
+def cached_precompute(out: Path, quiet: bool):
+    """The demo scene's .prt in ``out``, reused when its scene hash and settings match (so a rerun is fast)."""
+    from dataclasses import asdict
+
+    from .precompute import Settings, precompute
+    from .prt import read_prt
+    from .scene import load_scene
+
+    path = out / "demo.prt"
+    sc = load_scene(SCENE)
+    cfg = Settings(terms=TERMS)
+    if path.exists():
+        try:
+            prt = read_prt(path)
+            same = prt.attrs["scene"]["hash"] == sc.content_hash() and all(
+                prt.settings.get(k) == v for k, v in asdict(cfg).items() if k not in ("chunk", "memory_mb"))
+            if same:
+                return prt, True
+        except AllfreqError:
+            pass  # damaged or stale: compute it again
+    return precompute(sc, path, cfg, quiet=quiet), False
 
 
 def _contact_sheet(out: Path, rows: list[dict[str, str]], images: list[tuple[str, str]]) -> Path:
@@ -64,6 +89,13 @@ def run(out: Path, quiet: bool = False) -> int:
     rows.append({"stage": f"BRDF factorization K={TERMS}", "output": "material_factors.png",
                  "result": f"relative L2 {100 * fac.matrix_error():.1f}% (continuous {100 * err:.1f}%)",
                  "time": f"{time.perf_counter() - t0:.2f} s"})
+    t0 = time.perf_counter()
+    prt, cached = cached_precompute(out, quiet)
+    st = prt.stats
+    rows.append({"stage": "precompute " + SCENE + (" (cached)" if cached else ""), "output": "demo.prt",
+                 "result": f"{prt.vertices.shape[0]} vertices, {st['rays']:,} rays, {st['rays_per_s'] / 1e6:.2f} "
+                           f"Mrays/s, energy kept {100 * st['energy_kept_mean']:.1f}%",
+                 "time": f"{time.perf_counter() - t0:.2f} s" + ("" if cached else f" ({st['time_s']:.1f} s compute)")})
     sheet = _contact_sheet(out, rows, images)
     if not quiet:
         widths = [max(len(k), *(len(r[k]) for r in rows)) for k in rows[0]]

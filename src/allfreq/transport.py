@@ -202,7 +202,7 @@ def _vertex(v, nrm, tng, sub_dirs, sub_w, occ, offsets, lmaps, n, keep, buf, tmp
     is a candidate. When at least ``keep`` values exceed it, the top ``keep`` are all among the candidates, so
     the heap only visits those (the result is the same as a full scan). Otherwise the full vector is scanned.
     """
-    t, ns = sub_dirs.shape[0], sub_dirs.shape[1]
+    ns = sub_dirs.shape[1]
     kk, res = lmaps.shape[0], lmaps.shape[1]
     nn = n * n
     buf[:] = 0.0
@@ -249,17 +249,22 @@ def _vertex(v, nrm, tng, sub_dirs, sub_w, occ, offsets, lmaps, n, keep, buf, tmp
         total = 0.0
         ncand = 0
         guess = thr[k]
-        for j in range(t):
-            x = vec[j]
-            total += np.float64(x) * x
-            if abs(x) > guess:
-                cand[ncand] = j
-                ncand += 1
-        if ncand < keep:  # the guess was too high: scan everything
+        for f in range(6):
+            if not face_used[f]:
+                continue
+            for j in range(f * nn, (f + 1) * nn):
+                x = vec[j]
+                total += np.float64(x) * x
+                if abs(x) > guess:
+                    cand[ncand] = j
+                    ncand += 1
+        if ncand < keep:  # the guess was too high: scan every used face
             ncand = 0
-            for j in range(t):
-                cand[ncand] = j
-                ncand += 1
+            for f in range(6):
+                if face_used[f]:
+                    for j in range(f * nn, (f + 1) * nn):
+                        cand[ncand] = j
+                        ncand += 1
         size = _top_k(vec, keep, hv, hi, cand, ncand)
         thr[k] = THRESHOLD_GUESS * hv[0] if size == keep else 0.0
         chosen = np.sort(hi[:size])
