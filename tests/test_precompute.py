@@ -98,7 +98,15 @@ def test_kernel_equals_dense_reference(knot):
     total = (coeffs**2).sum(-1)
     np.testing.assert_allclose(trunc.energy_kept, (kept**2).sum(-1) / total, rtol=1e-5)
     best = np.sort(coeffs**2, axis=-1)[..., ::-1][..., :40].sum(-1) / total
-    np.testing.assert_allclose(trunc.energy_kept, best, rtol=1e-5)  # no better 40-term choice exists
+    ci, cv = transport.compress_dense(dense, 40)  # the same rule (face averages + largest), with numpy
+    # float32 (kernel) and float64 (numpy) may swap near-equal coefficients: compare what the choices keep.
+    rule = (cv**2).sum(-1) / total
+    assert (trunc.energy_kept >= rule * (1 - 1e-4)).all()  # the kernel never keeps less than the numpy rule
+    np.testing.assert_allclose(trunc.energy_kept, rule, rtol=5e-3)
+    dc = np.arange(6) * 64
+    has = np.abs(coeffs[..., dc]) > 1e-6 * np.abs(coeffs).max()  # averages that are not round-off zeros
+    assert all(set(dc[has[v, k]]) <= set(trunc.indices[v, k]) for v in range(len(sel)) for k in range(3))
+    assert (trunc.energy_kept <= best * (1 + 1e-6)).all()  # plain top-40 is the energy optimum
 
 
 def test_embree_equals_bruteforce(knot):

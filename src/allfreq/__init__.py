@@ -8,6 +8,8 @@ The public API is organised by the field's nouns:
 - :mod:`allfreq.images` — EXR / HDR / PNG / JPEG reading, writing and tonemapping
 - :mod:`allfreq.brdf` — BRDF models behind one ``eval(wi, wo)`` interface, built from dicts
 - :mod:`allfreq.factor` — separable BRDF approximation (light maps and view maps)
+- :mod:`allfreq.scene`, :mod:`allfreq.mesh` — scenes and meshes; :mod:`allfreq.precompute` — the .prt file
+- :mod:`allfreq.relight` — run-time relighting; :mod:`allfreq.render` — camera, images, reference
 
 Conventions (frames, face order, mappings, units) are in ``docs/conventions.md``.
 """
@@ -18,6 +20,9 @@ from .envmap import Environment
 from .envmap import load as load_environment
 from .errors import AllfreqError
 from .factor import Factorization, factorize
+from .relight import Lighting, PRTScene, load, rotation
+from .render import Camera
 
 __all__ = ["brdf", "cubemap", "envmap", "factor", "images", "wavelet", "Environment", "load_environment",
-           "Factorization", "factorize", "AllfreqError", "__version__"]
+           "Factorization", "factorize", "AllfreqError", "__version__", "Lighting", "PRTScene", "load", "rotation",
+           "Camera"]

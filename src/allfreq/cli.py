@@ -12,6 +12,8 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
 from .errors import AllfreqError
 
 __all__ = ["main", "build_parser"]
@@ -176,6 +178,177 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------------------------- render
+def _light_flags(q: argparse.ArgumentParser, light_terms: bool) -> None:
+    q.add_argument("--env", required=True, help="environment: image file, folder of faces, or builtin:NAME")
+    q.add_argument("--rotate-light", action="append", default=[], metavar="AXIS:DEG",
+                   help="rotate the environment (repeatable, applied in order); AXIS:START:STOP with --frames")
+    q.add_argument("--light-exposure", type=float, default=0.0, help="scale the lighting by 2^EV")
+    q.add_argument("--clamp", action="store_true", help="replace NaN/Inf/negative radiance in the map with 0")
+    if light_terms:
+        q.add_argument("--light-terms", type=_positive_int, default=200, help="wavelet terms M (default 200)")
+        q.add_argument("--terms", type=_positive_int, default=None, help="use only the first K BRDF terms")
+
+
+def _camera_flags(q: argparse.ArgumentParser) -> None:
+    q.add_argument("--origin", default=None, help="camera position X,Y,Z (default: frames the scene)")
+    q.add_argument("--target", default=None, help="point looked at X,Y,Z (default: the scene's centre)")
+    q.add_argument("--up", default="0,1,0", help="up vector X,Y,Z (default 0,1,0)")
+    q.add_argument("--fov", type=float, default=40.0, help="horizontal field of view in degrees (default 40)")
+    q.add_argument("--size", default="640x480", help="image size WxH (default 640x480)")
+
+
+def _output_flags(q: argparse.ArgumentParser) -> None:
+    q.add_argument("--out", required=True, help=".exr (linear), .hdr, .png/.jpg (tonemapped), .mp4 or a folder")
+    q.add_argument("--exposure", type=float, default=0.0, help="exposure of PNG/JPEG/MP4 output in stops")
+    q.add_argument("--tonemap", choices=["clamp", "filmic"], default="clamp", help="tonemap curve for LDR output")
+    q.add_argument("--spp", type=_positive_int, default=1, help="samples per pixel (antialiasing)")
+    q.add_argument("--no-background", action="store_true", help="black where rays miss the scene")
+
+
+def _camera(args: argparse.Namespace, vertices):
+    from .render import Camera, default_camera, parse_size, parse_vec
+
+    size = parse_size(args.size)
+    if args.origin is None and args.target is None:
+        cam = default_camera(vertices, args.fov, size)
+        return Camera(cam.origin, cam.target, parse_vec(args.up, "--up"), args.fov, *size)
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    target = parse_vec(args.target, "--target") if args.target else 0.5 * (lo + hi)
+    origin = parse_vec(args.origin, "--origin") if args.origin else default_camera(vertices, args.fov, size).origin
+    return Camera(origin, target, parse_vec(args.up, "--up"), args.fov, *size)
+
+
+def _rotations(args: argparse.Namespace):
+    """(static rotation, sweep (axis, start, stop) or None)."""
+    from .envmap import parse_rotation, rotation_matrix
+
+    static, sweep = np.eye(3), None
+    for text in args.rotate_light:
+        axis, degs = parse_rotation(text)
+        if len(degs) == 2:
+            if sweep is not None:
+                raise AllfreqError("only one --rotate-light AXIS:START:STOP sweep is allowed")
+            sweep = (axis, degs[0], degs[1])
+        else:
+            static = rotation_matrix(axis, degs[0]) @ static
+    frames = getattr(args, "frames", None)
+    if sweep is not None and frames is None:
+        raise AllfreqError(f"--rotate-light {sweep[0]}:{sweep[1]:g}:{sweep[2]:g} is a sweep: add --frames N")
+    if sweep is None and frames is not None:
+        raise AllfreqError("--frames needs a sweep --rotate-light AXIS:START:STOP")
+    return static, sweep
+
+
+def _check_out(path: str, animation: bool) -> None:
+    from pathlib import Path
+
+    suffix = Path(path).suffix.lower()
+    if animation:
+        if suffix not in (".mp4", ".png", "") and "%" not in path:
+            raise AllfreqError(f"{path}: an animation is written as .mp4, a PNG pattern (f_%03d.png) or a folder")
+    elif suffix not in (".exr", ".hdr", ".png", ".jpg", ".jpeg"):
+        raise AllfreqError(f"{path}: unknown image type (allowed: .exr, .hdr, .png, .jpg)")
+    parent = Path(path).parent
+    if str(parent) and not parent.exists() and "%" not in path and suffix:
+        raise AllfreqError(f"{path}: output folder {parent} does not exist")
+
+
+def _cmd_render(args: argparse.Namespace) -> int:
+    import time
+
+    from . import envmap
+    from .images import write_image
+    from .relight import Lighting, load
+    from .render import write_animation
+
+    static, sweep = _rotations(args)
+    _check_out(args.out, sweep is not None)
+    scene = load(args.prt, layout=args.layout)
+    cam = _camera(args, scene.prt.vertices)
+    base = envmap.load(args.env, clamp=args.clamp)
+    if sweep is None:
+        light = Lighting(base, args.light_terms, static, args.light_exposure)
+        t = scene.relight(light, terms=args.terms)
+        img = scene.render(cam, t, light, spp=args.spp, background=not args.no_background)
+        write_image(args.out, img, args.exposure, args.tonemap)
+        print(f"wrote {args.out}: relight {1e3 * t.seconds:.1f} ms, M = {t.light_terms}")
+        return 0
+    axis, a, b = sweep
+    full_turn = abs(abs(b - a) - 360.0) < 1e-9
+    angles = np.linspace(a, b, args.frames, endpoint=not full_turn)
+    times = []
+
+    def frames():
+        for ang in angles:
+            r = envmap.rotation_matrix(axis, float(ang)) @ static
+            light = Lighting(base, args.light_terms, r, args.light_exposure)
+            t0 = time.perf_counter()
+            t = scene.relight(light, terms=args.terms)
+            times.append(time.perf_counter() - t0)
+            yield scene.render(cam, t, light, spp=args.spp, background=not args.no_background)
+
+    written = write_animation(frames(), args.out, args.fps, args.exposure, args.tonemap)
+    print(f"wrote {args.out} ({len(angles)} frames{'' if len(written) == 1 else ' as PNG'}): light change "
+          f"(rotate + cube + Haar + top-M + relight) {1e3 * float(np.median(times)):.1f} ms median")
+    return 0
+
+
+def _cmd_reference(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .images import write_image
+    from .relight import Lighting
+    from .render import reference
+
+    static, _ = _rotations(args)
+    _check_out(args.out, False)
+    if Path(args.scene).suffix.lower() == ".prt":
+        from .prt import read_prt
+
+        src = read_prt(args.scene)
+        verts = src.vertices
+    else:
+        from .scene import load_scene
+
+        src = load_scene(args.scene, args.material)
+        verts = src.vertices
+    cam = _camera(args, verts)
+    light = Lighting(args.env, 1, static, args.light_exposure, clamp=args.clamp)
+    if args.spp != 1:
+        raise AllfreqError("--spp: the reference shades one sample per pixel (use a larger --size instead)")
+    img = reference(src, cam, light, cube=args.cube, per_pixel=args.per_pixel, background=not args.no_background,
+                    quiet=args.quiet)
+    write_image(args.out, img, args.exposure, args.tonemap)
+    if not args.quiet:
+        print(f"wrote {args.out}")
+    return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from .images import read_image
+    from .metrics import compare, heatmap
+
+    a, b = read_image(args.a), read_image(args.b)
+    mask = None
+    if args.mask:
+        m = read_image(args.mask)
+        mask = m.max(axis=-1) > 0
+    res = compare(a, b, mask)
+    if args.heatmap:
+        heatmap(a, b, args.heatmap, mask)
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print(f"relative RMSE       {100 * res['relative_rmse']:.3f}%")
+        print(f"mean relative bias  {100 * res['mean_relative_bias']:+.3f}%")
+        print(f"max abs error       {res['max_abs_error']:.6g}")
+        print(f"PSNR                {res['psnr_db']:.2f} dB")
+        print(f"FLIP (HDR, mean)    {res['flip']:.4f}")
+        print(f"pixels              {res['pixels']}")
+    return 0
+
+
 # --------------------------------------------------------------------------------------------- demo
 def _cmd_demo(args: argparse.Namespace) -> int:
     from . import demo
@@ -265,6 +438,36 @@ def build_parser() -> argparse.ArgumentParser:
                    help="bound on the chunks' working memory in MB (default 1024)")
     q.add_argument("--quiet", action="store_true", help="no progress bar")
     q.set_defaults(func=_cmd_precompute)
+
+    q = sub.add_parser("render", help="relight a .prt file and render an image or a light animation")
+    q.add_argument("prt", metavar="FILE.prt")
+    _light_flags(q, light_terms=True)
+    _camera_flags(q)
+    _output_flags(q)
+    q.add_argument("--frames", type=_positive_int, default=None,
+                   help="with --rotate-light AXIS:START:STOP: number of frames of the animation")
+    q.add_argument("--fps", type=_positive_int, default=30, help="frames per second of an MP4 (default 30)")
+    q.add_argument("--layout", choices=["rows", "columns"], default="rows", help="transport layout (default rows)")
+    q.set_defaults(func=_cmd_render)
+
+    q = sub.add_parser("reference", help="brute-force ground truth: full BRDF, full lighting, exact visibility")
+    q.add_argument("scene", help="a .prt file (its geometry and materials), a scene .toml, builtin:demo, or a mesh")
+    q.add_argument("--material", default=None, help="BRDF of a bare mesh")
+    _light_flags(q, light_terms=False)
+    _camera_flags(q)
+    _output_flags(q)
+    q.add_argument("--cube", type=_pow2_size, default=64, help="lighting and visibility cube N (default 64)")
+    q.add_argument("--per-pixel", action="store_true", help="shade every pixel's own surface point (slower)")
+    q.add_argument("--quiet", action="store_true")
+    q.set_defaults(func=_cmd_reference)
+
+    q = sub.add_parser("compare", help="error of image A against reference B: RMSE, bias, max, PSNR, FLIP")
+    q.add_argument("a", metavar="A.exr", help="test image")
+    q.add_argument("b", metavar="B.exr", help="reference image")
+    q.add_argument("--mask", default=None, help="PNG whose non-black pixels are compared")
+    q.add_argument("--heatmap", default=None, metavar="OUT.png", help="write the FLIP error map")
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(func=_cmd_compare)
 
     q = sub.add_parser("info", help="summary of a .prt file")
     q.add_argument("path")

@@ -6,8 +6,9 @@ For vertex ``x``, term ``k`` and cube texel ``ω`` (conventions.md):
 
 where ``F_k`` already holds the cosine (see :mod:`allfreq.factor`). With ``S × S`` supersampling it is the
 sum over the texel's stratified sub-directions of ``V · F_k · dω_sub``. Each vector ``T_k(x, ·)`` is
-Haar-transformed per face and compressed non-linearly to its ``keep`` largest coefficients. The fraction of
-its energy (``Σ kept² / Σ all²``) is recorded.
+Haar-transformed per face and compressed non-linearly to ``keep`` coefficients: the six face averages
+(scaling coefficients) and the ``keep - 6`` largest of the rest (see :data:`ALWAYS_KEEP_SCALING`). The
+fraction of its energy (``Σ kept² / Σ all²``) is recorded.
 
 The work streams over chunks of vertices: rays for a chunk are generated (numba), cast (the ray backend, all
 cores), then one parallel numba kernel does the frame change, light-map lookups, Haar transform and top-N
@@ -92,6 +93,21 @@ def _fill_rays(pos, nrm, eps, sub_dirs, offsets, origins, dirs):
                     k += 1
 
 
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _ray_texels(nrm, sub_dirs, offsets, out):
+    """The flat sub-direction ``j * S² + s`` of every ray, in the order of :func:`_fill_rays` (the same
+    hemisphere test, bit for bit: numpy's dot products may round exact zeros the other way)."""
+    c = nrm.shape[0]
+    t, ns = sub_dirs.shape[0], sub_dirs.shape[1]
+    for v in nb.prange(c):
+        k = offsets[v]
+        for j in range(t):
+            for s in range(ns):
+                if nrm[v, 0] * sub_dirs[j, s, 0] + nrm[v, 1] * sub_dirs[j, s, 1] + nrm[v, 2] * sub_dirs[j, s, 2] > 0.0:
+                    out[k] = j * ns + s
+                    k += 1
+
+
 @nb.njit(inline="always", cache=True, fastmath=True)
 def _atan_unit(x):
     """atan(x) for |x| <= 1: Abramowitz & Stegun 4.4.49, |error| <= 2e-8 (far below a map texel, 1/32)."""
@@ -158,15 +174,19 @@ def _sift_down(hv, hi, size, i):
 
 
 @nb.njit(cache=True)
-def _top_k(vec, keep, hv, hi, cand, ncand):
-    """Indices of the ``keep`` largest |vec| among ``cand[:ncand]`` (min-heap), written to ``hi[:size]``.
+def _top_k(vec, keep, hv, hi, cand, ncand, nn):
+    """Indices of the ``keep`` most important entries among ``cand[:ncand]`` (min-heap), into ``hi[:size]``.
 
-    Returns ``size``. On equal magnitudes the earlier candidate stays, so the result is deterministic.
+    Importance is ``|vec[j]|``, except that the six face scaling coefficients (``j % nn == 0``) rank above
+    everything (see :data:`ALWAYS_KEEP_SCALING`). Returns ``size``. On equal magnitudes the earlier candidate
+    stays, so the result is deterministic.
     """
     size = 0
     for jj in range(ncand):
         j = cand[jj]
         a = abs(vec[j])
+        if a != 0.0 and j % nn == 0:
+            a = np.inf
         if a == 0.0:
             continue
         if size < keep:
@@ -188,6 +208,12 @@ def _top_k(vec, keep, hv, hi, cand, ncand):
             _sift_down(hv, hi, size, 0)
     return size
 
+
+#: The six per-face scaling coefficients (face averages) of every transport vector are always kept; the other
+#: N - 6 are the largest in magnitude. With plain top-N, a face that only clips the hemisphere can lose its
+#: average, and up to 1.1% of the irradiance goes with it (measured at 6×32×32, N = 128). Keeping the averages
+#: makes the response to low-frequency light exact: a uniform environment is one coefficient per face.
+ALWAYS_KEEP_SCALING = True
 
 #: Fraction of the previous vertex's ``keep``-th magnitude used to pre-filter candidates (see _vertex).
 THRESHOLD_GUESS = 0.7
@@ -252,7 +278,11 @@ def _vertex(v, nrm, tng, sub_dirs, sub_w, occ, offsets, lmaps, n, keep, buf, tmp
         for f in range(6):
             if not face_used[f]:
                 continue
-            for j in range(f * nn, (f + 1) * nn):
+            x = vec[f * nn]
+            total += np.float64(x) * x
+            cand[ncand] = f * nn  # the face's scaling coefficient is always a candidate (and always kept)
+            ncand += 1
+            for j in range(f * nn + 1, (f + 1) * nn):
                 x = vec[j]
                 total += np.float64(x) * x
                 if abs(x) > guess:
@@ -265,8 +295,8 @@ def _vertex(v, nrm, tng, sub_dirs, sub_w, occ, offsets, lmaps, n, keep, buf, tmp
                     for j in range(f * nn, (f + 1) * nn):
                         cand[ncand] = j
                         ncand += 1
-        size = _top_k(vec, keep, hv, hi, cand, ncand)
-        thr[k] = THRESHOLD_GUESS * hv[0] if size == keep else 0.0
+        size = _top_k(vec, keep, hv, hi, cand, ncand, nn)
+        thr[k] = THRESHOLD_GUESS * hv[0] if size == keep and hv[0] < np.inf else 0.0
         chosen = np.sort(hi[:size])
         kept = 0.0
         for m in range(size):
@@ -319,10 +349,15 @@ def bytes_per_vertex(n: int, s: int, terms: int, keep: int) -> int:
 
 @dataclass
 class ChunkRays:
-    """Visibility of one chunk: ``offsets (C+1,)`` into ``occluded (R,) bool``, ray order as :func:`_fill_rays`."""
+    """Visibility of one chunk: ``offsets (C+1,)`` into ``occluded (R,) bool``, ray order as :func:`_fill_rays`.
+
+    ``texels (R,)`` (only with ``cast_chunk(..., with_texels=True)``) is each ray's flat sub-direction
+    ``texel * S² + sample`` (the texel itself for S = 1).
+    """
 
     offsets: np.ndarray
     occluded: np.ndarray
+    texels: np.ndarray | None = None
 
     @property
     def rays(self) -> int:
@@ -330,7 +365,7 @@ class ChunkRays:
 
 
 def cast_chunk(backend: RayBackend, positions: np.ndarray, normals: np.ndarray, n: int, supersample: int = 1,
-               epsilon: float = 1e-4) -> ChunkRays:
+               epsilon: float = 1e-4, with_texels: bool = False) -> ChunkRays:
     """Generate and cast the shadow rays of a chunk: one per upper-hemisphere sub-direction of every texel."""
     pos = np.ascontiguousarray(positions, dtype=np.float64)
     nrm = np.ascontiguousarray(normals, dtype=np.float64)
@@ -343,7 +378,11 @@ def cast_chunk(backend: RayBackend, positions: np.ndarray, normals: np.ndarray, 
     dirs = np.empty((total, 3), dtype=np.float32)
     _fill_rays(pos, nrm, float(epsilon), sub_d, offsets, origins, dirs)
     occ = backend.occluded(origins, dirs) if total else np.zeros(0, dtype=bool)
-    return ChunkRays(offsets, occ)
+    texels = None
+    if with_texels:
+        texels = np.empty(total, dtype=np.int64)
+        _ray_texels(nrm, sub_d, offsets, texels)
+    return ChunkRays(offsets, occ, texels)
 
 
 def shade_chunk(rays: ChunkRays, normals: np.ndarray, tangents: np.ndarray, fac: Factorization, n: int,
@@ -393,33 +432,42 @@ def dense_transport(backend: RayBackend, positions: np.ndarray, normals: np.ndar
                     fac: Factorization, n: int, supersample: int = 1, epsilon: float = 1e-4) -> np.ndarray:
     """Reference: the full transport vectors in texel space, ``(C, K, 6, n, n)`` float64 (numpy, no Haar).
 
-    Every sub-direction is a ray; values follow the definition in the module docstring literally.
+    Every upper-hemisphere sub-direction is a ray; values follow the definition in the module docstring
+    literally. The hemisphere test and the rays are :func:`cast_chunk`'s, so both paths see the same rays.
     """
     sub_d, sub_w = sub_directions(n, supersample)
+    ns = sub_d.shape[1]
     c = positions.shape[0]
     out = np.zeros((c, fac.terms, 6 * n * n))
     flat_d = sub_d.reshape(-1, 3)
     flat_w = sub_w.reshape(-1)
-    texel = np.repeat(np.arange(6 * n * n), sub_d.shape[1])
+    nrm_all = np.ascontiguousarray(normals, dtype=np.float64)
+    rays = cast_chunk(backend, positions, nrm_all, n, supersample, epsilon, with_texels=True)
     for v in range(c):
-        nrm, tng = normals[v], tangents[v]
+        nrm, tng = nrm_all[v], tangents[v]
         bit = np.cross(nrm, tng)
-        cos = flat_d @ nrm
-        up = cos > 0
-        o = np.broadcast_to(positions[v] + epsilon * nrm, (int(up.sum()), 3))
-        vis = ~backend.occluded(o, flat_d[up])
-        local = np.stack([flat_d[up] @ tng, flat_d[up] @ bit, cos[up]], axis=-1)
+        lo, hi = rays.offsets[v], rays.offsets[v + 1]
+        up = rays.texels[lo:hi]  # the upper-hemisphere sub-directions, in ray order
+        vis = ~rays.occluded[lo:hi]
+        d = flat_d[up]
+        local = np.stack([d @ tng, d @ bit, d @ nrm], axis=-1)
         f = fac.light(local)  # (m, K), includes the cosine
         contrib = f * (flat_w[up] * vis)[:, None]
         for k in range(fac.terms):
-            out[v, k] = np.bincount(texel[up], weights=contrib[:, k], minlength=6 * n * n)
+            out[v, k] = np.bincount(up // ns, weights=contrib[:, k], minlength=6 * n * n)
     return out.reshape(c, fac.terms, 6, n, n)
 
 
 def compress_dense(dense: np.ndarray, keep: int) -> tuple[np.ndarray, np.ndarray]:
-    """Haar-transform ``(C, K, 6, n, n)`` vectors and keep the ``keep`` largest per vector (reference path)."""
-    c, k = dense.shape[:2]
+    """Reference path: Haar-transform ``(C, K, 6, n, n)`` vectors and keep the face averages plus the largest.
+
+    The rule of the kernel, written with numpy: importance ``|c|``, infinite for the non-zero face averages.
+    """
+    c, k, _, n, _ = dense.shape
     coeffs = wavelet.haar2d(dense).reshape(c * k, -1)
-    idx, val = wavelet.top_k_rows(coeffs, keep)
-    return idx.reshape(c, k, -1), val.reshape(c, k, -1)
+    importance = np.abs(coeffs)
+    dc = np.arange(6) * n * n
+    importance[:, dc] = np.where(coeffs[:, dc] != 0, np.inf, 0.0)
+    idx, _ = wavelet.top_k_rows(importance, keep)
+    return idx.reshape(c, k, -1), np.take_along_axis(coeffs, idx, axis=1).reshape(c, k, -1)
 

@@ -1,0 +1,341 @@
+"""Run-time relighting: sparse light × sparse transport, then the view-map lookup.
+
+For every vertex and term, ``t_k = T_k · L`` (RGB) is the dot product of the compressed transport row with
+the M-term wavelet lighting. The colour seen from ``ωo`` is ``Σ_k G_k(ωo in the local frame) t_k``.
+Changing the light redoes the products; changing the view reuses the cached ``t`` and redoes only the
+view-map lookups.
+
+Two transport layouts are implemented and measured (``benchmarks/bench_relight.py``):
+
+- ``rows``: vertex-major, as stored (Wang et al.): each row's ``N`` indices gather from a dense light vector.
+- ``columns``: light-coefficient-major (Ng et al.): for each of the M light coefficients, the rows that hold it.
+  It touches only the M light coefficients' columns.
+
+:func:`relight_dense` is the obviously-correct reference (full matrices, numpy) that tests hold both to.
+
+Examples
+--------
+>>> import allfreq
+>>> scene = allfreq.load("demo.prt")                                     # doctest: +SKIP
+>>> light = allfreq.Lighting("builtin:studio", terms=200, rotation=allfreq.rotation("y:30"))  # doctest: +SKIP
+>>> t = scene.relight(light)                                             # doctest: +SKIP
+>>> img = scene.render(allfreq.Camera.look_at((0, 1, 4), (0, 0.5, 0)), t, light)   # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+
+import numba as nb
+import numpy as np
+
+from . import envmap, wavelet
+from .errors import SpecError
+from .prt import ObjectData, PRTFile, read_prt
+from .transport import _concentric
+
+__all__ = ["Lighting", "rotation", "PRTScene", "load", "relight_dense", "Transfer", "LAYOUTS"]
+
+LAYOUTS = ("rows", "columns")
+#: float16 bit pattern -> float32 value (exact, subnormals included); numba reads float16 data as uint16 bits.
+HALF_TABLE = np.arange(65536, dtype=np.uint16).view(np.float16).astype(np.float32)
+
+
+def rotation(*specs: str) -> np.ndarray:
+    """Compose ``AXIS:DEG`` rotations (applied left to right) into one 3×3 matrix."""
+    r = np.eye(3)
+    for s in specs:
+        axis, degs = envmap.parse_rotation(s)
+        if len(degs) != 1:
+            raise SpecError(f"--rotate-light {s!r}: a sweep AXIS:START:STOP needs --frames")
+        r = envmap.rotation_matrix(axis, degs[0]) @ r
+    return r
+
+
+class Lighting:
+    """An environment, rotated and exposed, reduced to its M most important wavelet terms.
+
+    Parameters
+    ----------
+    env : str, path or Environment
+        ``builtin:NAME``, an image file, or an Environment.
+    terms : int
+        M, the number of wavelet coefficients kept (default 200).
+    rotation : (3, 3) array, optional
+        The light rotation ``R``: the environment seen is ``L(Rᵀ d)``.
+    exposure : float
+        Stops: radiance is scaled by ``2 ** exposure``.
+    weighting : str
+        Coefficient ranking, ``"area"`` (default) or ``"magnitude"`` (see :func:`allfreq.wavelet.select`).
+    """
+
+    def __init__(self, env, terms: int = 200, rotation: np.ndarray | None = None, exposure: float = 0.0,
+                 weighting: str = "area", layout: str | None = None, clamp: bool = False) -> None:
+        if terms < 1:
+            raise SpecError(f"--light-terms {terms} must be at least 1")
+        base = envmap.load(env, layout=layout, clamp=clamp)
+        self.base = base
+        self.rotation = np.eye(3) if rotation is None else np.asarray(rotation, dtype=np.float64)
+        self.env = base if rotation is None else base.rotated(self.rotation)
+        self.terms = int(terms)
+        self.scale = float(2.0**exposure)
+        self.weighting = weighting
+        self._sparse: dict[int, wavelet.SparseLight] = {}
+
+    def cube(self, n: int) -> np.ndarray:
+        """The rotated, exposed environment on a ``6 × n × n`` cube, ``(6, n, n, 3)``."""
+        cube = (self.env.cube_now(n) if isinstance(self.env, envmap.RotatedEnvironment) else self.env.to_cube(n))
+        return np.asarray(cube, dtype=np.float32) * np.float32(self.scale)
+
+    def sparse(self, n: int) -> wavelet.SparseLight:
+        """The M-term approximation at face resolution ``n`` (cached)."""
+        if n not in self._sparse:
+            self._sparse[n] = wavelet.select(self.cube(n), self.terms, self.weighting)
+        return self._sparse[n]
+
+    def background(self, dirs: np.ndarray) -> np.ndarray:
+        """Radiance of the (rotated, exposed) environment along world directions ``(..., 3)``."""
+        return self.env.radiance(dirs) * np.float32(self.scale)
+
+
+@dataclass
+class Transfer:
+    """The relit per-vertex vectors: ``t[i]`` is ``(V_i, K_i, 3)`` float32 for object ``i``."""
+
+    t: list[np.ndarray]
+    seconds: float = 0.0
+    light_terms: int = 0
+    meta: dict = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------------------------- kernels
+@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
+def _relight_rows(index, value, half, light, out):
+    """``out[v, k, c] = Σ_m value[v, k, m] · light[index[v, k, m], c]`` (vertex-major).
+
+    ``value`` holds float16 bit patterns (uint16), decoded through ``half`` (:data:`HALF_TABLE`).
+    """
+    nv, kk, nm = index.shape
+    for v in nb.prange(nv):
+        for k in range(kk):
+            r = np.float32(0.0)
+            g = np.float32(0.0)
+            b = np.float32(0.0)
+            for m in range(nm):
+                x = half[value[v, k, m]]
+                j = index[v, k, m]
+                r += x * light[j, 0]
+                g += x * light[j, 1]
+                b += x * light[j, 2]
+            out[v, k, 0] = r
+            out[v, k, 1] = g
+            out[v, k, 2] = b
+
+
+@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
+def _relight_columns(col_ptr, col_row, col_val, half, light_idx, light_val, nrows, parts):
+    """Column layout: ``parts`` row partitions, each with its own CSC; only the light's M columns are read."""
+    out = np.zeros((nrows, 3), dtype=np.float32)
+    ncols = light_idx.size
+    for p in nb.prange(parts):
+        for c in range(ncols):
+            j = light_idx[c]
+            lr, lg, lb = light_val[c, 0], light_val[c, 1], light_val[c, 2]
+            a = col_ptr[p, j]
+            e = col_ptr[p, j + 1]
+            for q in range(a, e):
+                row = col_row[q]
+                x = half[col_val[q]]
+                out[row, 0] += x * lr
+                out[row, 1] += x * lg
+                out[row, 2] += x * lb
+    return out
+
+
+@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
+def shade(t, nrm, tng, wo, gmaps, out):
+    """``out[i] = Σ_k G_k(ωo_i in the frame (tng_i, nrm_i)) t[i, k]`` for ``i`` in ``range(len(out))``.
+
+    ``t (P, K, 3)``, ``nrm, tng, wo (P, 3)`` world space (``wo`` unit, toward the viewer), ``gmaps (K, R, R, 3)``.
+    Normals and tangents are re-orthonormalised (they may come from interpolation).
+    """
+    npix = out.shape[0]
+    kk, res = gmaps.shape[0], gmaps.shape[1]
+    for i in nb.prange(npix):
+        nx, ny, nz = nrm[i, 0], nrm[i, 1], nrm[i, 2]
+        inv = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz + 1e-30)
+        nx, ny, nz = nx * inv, ny * inv, nz * inv
+        tx, ty, tz = tng[i, 0], tng[i, 1], tng[i, 2]
+        d = tx * nx + ty * ny + tz * nz
+        tx, ty, tz = tx - d * nx, ty - d * ny, tz - d * nz
+        inv = 1.0 / math.sqrt(tx * tx + ty * ty + tz * tz + 1e-30)
+        tx, ty, tz = tx * inv, ty * inv, tz * inv
+        bx, by, bz = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
+        ox, oy, oz = wo[i, 0], wo[i, 1], wo[i, 2]
+        lz = ox * nx + oy * ny + oz * nz
+        lx = ox * tx + oy * ty + oz * tz
+        ly = ox * bx + oy * by + oz * bz
+        p, q = _concentric(lx, ly, lz)  # below-horizon views are projected onto the horizon (clamped lz)
+        fx = (p + 1.0) * 0.5 * res - 0.5
+        fy = (q + 1.0) * 0.5 * res - 0.5
+        x0 = min(max(int(math.floor(fx)), 0), res - 1)
+        y0 = min(max(int(math.floor(fy)), 0), res - 1)
+        x1 = min(x0 + 1, res - 1)
+        y1 = min(y0 + 1, res - 1)
+        wx = min(max(fx - x0, 0.0), 1.0)
+        wy = min(max(fy - y0, 0.0), 1.0)
+        for c in range(3):
+            acc = 0.0
+            for k in range(kk):
+                top = gmaps[k, y0, x0, c] * (1.0 - wx) + gmaps[k, y0, x1, c] * wx
+                bot = gmaps[k, y1, x0, c] * (1.0 - wx) + gmaps[k, y1, x1, c] * wx
+                acc += (top * (1.0 - wy) + bot * wy) * t[i, k, c]
+            out[i, c] = acc
+
+
+# --------------------------------------------------------------------------------------------- reference
+def relight_dense(obj: ObjectData, light: wavelet.SparseLight) -> np.ndarray:
+    """Reference relight with full matrices: ``T (V, K, 6n²) @ L (6n², 3)``, numpy float64, ``(V, K, 3)``."""
+    v, k, _ = obj.index.shape
+    size = 6 * light.n * light.n
+    dense = np.zeros((v, k, size))
+    vals = obj.values_f32().astype(np.float64)
+    rows = np.repeat(np.arange(v * k), obj.index.shape[2])
+    np.add.at(dense.reshape(v * k, size), (rows, obj.index.reshape(-1).astype(np.int64)), vals.reshape(-1))
+    return dense @ light.dense().reshape(size, 3).astype(np.float64)
+
+
+# --------------------------------------------------------------------------------------------- scene
+class _Columns:
+    """Light-coefficient-major copy of one object's transport, split into ``parts`` row partitions."""
+
+    def __init__(self, obj: ObjectData, size: int, parts: int) -> None:
+        v, k, m = obj.index.shape
+        rows = v * k
+        bounds = np.linspace(0, rows, parts + 1).astype(np.int64)
+        idx = obj.index.reshape(rows, m).astype(np.int64)
+        val = obj.values_f32().reshape(rows, m)
+        ptrs, rows_out, vals_out = [], [], []
+        base = 0
+        for p in range(parts):
+            a, b = bounds[p], bounds[p + 1]
+            sub_idx = idx[a:b].reshape(-1)
+            sub_val = val[a:b].reshape(-1)
+            sub_row = np.repeat(np.arange(a, b, dtype=np.int32), m)
+            keep = sub_val != 0
+            sub_idx, sub_val, sub_row = sub_idx[keep], sub_val[keep], sub_row[keep]
+            order = np.argsort(sub_idx, kind="stable")
+            counts = np.bincount(sub_idx, minlength=size)
+            ptr = np.zeros(size + 1, dtype=np.int64)
+            np.cumsum(counts, out=ptr[1:])
+            ptrs.append(ptr + base)
+            rows_out.append(sub_row[order])
+            vals_out.append(sub_val[order].astype(np.float16).view(np.uint16))
+            base += int(ptr[-1])
+        self.ptr = np.stack(ptrs)
+        self.row = np.concatenate(rows_out)
+        self.val = np.concatenate(vals_out)
+        self.parts = parts
+        self.shape = (v, k)
+        self.nbytes = self.ptr.nbytes + self.row.nbytes + self.val.nbytes
+
+
+class PRTScene:
+    """A precomputed scene ready to relight and render (the run-time object of the Python API).
+
+    Parameters
+    ----------
+    prt : PRTFile or path
+    layout : {"rows", "columns"}
+        Transport layout for :meth:`relight` (``rows`` is the measured faster one, see the benchmark).
+    """
+
+    def __init__(self, prt: PRTFile | str | os.PathLike, layout: str = "rows") -> None:
+        self.prt = prt if isinstance(prt, PRTFile) else read_prt(prt)
+        if layout not in LAYOUTS:
+            raise SpecError(f"unknown transport layout {layout!r} (allowed: {', '.join(LAYOUTS)})")
+        self.layout = layout
+        self.n = self.prt.cube
+        self._columns: list[_Columns] | None = None
+        # float16 bit patterns for the kernels (q8 files are decoded to float16 once, here)
+        self._values = [np.ascontiguousarray(o.values_f32().astype(np.float16) if o.value.dtype == np.int8
+                                             else o.value).view(np.uint16) for o in self.prt.objects]
+        self._index = [np.ascontiguousarray(o.index) for o in self.prt.objects]
+        self._backend = None
+
+    @property
+    def objects(self) -> list[ObjectData]:
+        return self.prt.objects
+
+    @property
+    def backend(self):
+        if self._backend is None:
+            from .visibility import make_backend
+
+            self._backend = make_backend(self.prt.vertices, self.prt.faces, "embree")
+        return self._backend
+
+    def columns(self) -> list[_Columns]:
+        if self._columns is None:
+            parts = max(1, nb.config.NUMBA_NUM_THREADS)
+            self._columns = [_Columns(o, 6 * self.n * self.n, parts) for o in self.objects]
+        return self._columns
+
+    def relight(self, light: Lighting | wavelet.SparseLight, terms: int | None = None) -> Transfer:
+        """``t_k = T_k · L`` for every vertex and term of every object.
+
+        Parameters
+        ----------
+        light : Lighting or SparseLight
+        terms : int, optional
+            Use only the first K BRDF terms (view maps and transport are truncated alike).
+        """
+        import time
+
+        sl = light.sparse(self.n) if isinstance(light, Lighting) else light
+        if sl.n != self.n:
+            raise SpecError(f"the light is on a 6×{sl.n}×{sl.n} cube, the .prt on 6×{self.n}×{self.n}")
+        t0 = time.perf_counter()
+        out = []
+        if self.layout == "rows":
+            dense = sl.dense().reshape(-1, 3)
+            for idx, val in zip(self._index, self._values, strict=True):
+                t = np.empty(idx.shape[:2] + (3,), dtype=np.float32)
+                _relight_rows(idx, val, HALF_TABLE, dense, t)
+                out.append(t)
+        else:
+            for col in self.columns():
+                flat = _relight_columns(col.ptr, col.row, col.val, HALF_TABLE, sl.indices, sl.values,
+                                        col.shape[0] * col.shape[1], col.parts)
+                out.append(flat.reshape(col.shape[0], col.shape[1], 3))
+        if terms is not None:
+            out = [t[:, : max(1, min(terms, t.shape[1]))] for t in out]
+        return Transfer(out, time.perf_counter() - t0, sl.terms)
+
+    def vertex_colors(self, transfer: Transfer, eye: np.ndarray) -> np.ndarray:
+        """Per-vertex colour ``(V, 3)`` seen from the point ``eye`` (world), each vertex with its own view direction."""
+        p = self.prt
+        out = np.zeros((p.vertices.shape[0], 3), dtype=np.float32)
+        for o, t in zip(self.objects, transfer.t, strict=True):
+            a, b = o.meta["vertex_range"]
+            wo = np.asarray(eye, dtype=np.float64) - p.vertices[a:b]
+            wo /= np.linalg.norm(wo, axis=1, keepdims=True)
+            gm = np.ascontiguousarray(o.factorization.view_maps[: t.shape[1]], dtype=np.float32)
+            col = np.empty((b - a, 3))
+            shade(t, p.normals[a:b], p.tangents[a:b], wo, gm, col)
+            out[a:b] = col
+        return out
+
+    def render(self, camera, transfer: Transfer, light: Lighting | None = None, spp: int = 1,
+               background: bool = True) -> np.ndarray:
+        """Render an image ``(H, W, 3)`` float32 (see :mod:`allfreq.render`)."""
+        from .render import render_prt
+
+        return render_prt(self, camera, transfer, light, spp=spp, background=background)
+
+
+def load(path: str | os.PathLike, layout: str = "rows") -> PRTScene:
+    """Open a ``.prt`` file for relighting: ``scene = allfreq.load("x.prt")``."""
+    return PRTScene(path, layout)

@@ -1,0 +1,328 @@
+"""Offline rendering: the camera, PRT images, the brute-force reference, and animations.
+
+The camera follows conventions.md ("Camera"): Mitsuba 3's ``perspective`` sensor with ``look_at`` and a
+**horizontal** field of view. :func:`render_prt` casts primary rays with the scene's ray engine. At each hit it
+interpolates the per-vertex ``t_k`` with the barycentrics and looks the view maps up with the pixel's own view
+direction, in the interpolated shading frame. Pixels that miss show the environment along the ray
+(:meth:`allfreq.envmap.Environment.radiance`, the lat-long mapping of the conventions).
+
+:func:`reference` is ground truth for the same scene with **no approximation of the method**: the full BRDF
+(``eval``), the full lighting (a 6×64×64 cube by default, area-filtered, no wavelets), and ray-cast
+visibility of every texel direction. It shades vertices (with each vertex's own view direction) and
+interpolates their colours, or with ``per_pixel`` each pixel's own surface point.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import cubemap
+from .errors import SpecError
+from .relight import Lighting, PRTScene, Transfer, shade
+from .visibility import RAY_EPSILON
+
+#: Views from below a shading point's horizon (the interpolated normal can face away from the eye at silhouettes)
+#: are projected onto the horizon, to this height, in both the PRT renderer (view-map lookup) and the reference.
+HORIZON_Z = 1e-3
+
+__all__ = ["Camera", "render_prt", "reference", "parse_size", "parse_vec", "spp_offsets", "default_camera"]
+
+
+@dataclass
+class Camera:
+    """Perspective look-at camera (Mitsuba 3 framing, horizontal field of view in degrees)."""
+
+    origin: np.ndarray
+    target: np.ndarray
+    up: np.ndarray
+    fov: float = 40.0
+    width: int = 640
+    height: int = 480
+
+    @classmethod
+    def look_at(cls, origin, target, up=(0.0, 1.0, 0.0), fov: float = 40.0, size: tuple[int, int] = (640, 480)):
+        return cls(np.asarray(origin, float), np.asarray(target, float), np.asarray(up, float), float(fov),
+                   int(size[0]), int(size[1]))
+
+    def __post_init__(self) -> None:
+        self.origin = np.asarray(self.origin, dtype=np.float64)
+        self.target = np.asarray(self.target, dtype=np.float64)
+        self.up = np.asarray(self.up, dtype=np.float64)
+        if self.width < 1 or self.height < 1:
+            raise SpecError(f"--size {self.width}x{self.height}: width and height must be at least 1")
+        if not 0.0 < self.fov < 180.0:
+            raise SpecError(f"--fov {self.fov}: the field of view must be between 0 and 180 degrees")
+        fwd = self.target - self.origin
+        if np.linalg.norm(fwd) == 0:
+            raise SpecError("--origin and --target must differ")
+        if np.linalg.norm(np.cross(fwd, self.up)) < 1e-9 * np.linalg.norm(fwd) * max(np.linalg.norm(self.up), 1e-30):
+            raise SpecError("--up must not be parallel to the viewing direction")
+
+    def basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(forward, right, up)`` unit vectors: right = cross(forward, up), up' = cross(right, forward)."""
+        f = self.target - self.origin
+        f = f / np.linalg.norm(f)
+        r = np.cross(f, self.up)
+        r /= np.linalg.norm(r)
+        return f, r, np.cross(r, f)
+
+    def rays(self, offsets: np.ndarray | None = None) -> np.ndarray:
+        """Unit ray directions ``(H, W, 3)`` through pixel centres (or ``offsets`` ``(2,)`` in [0, 1)² per pixel)."""
+        f, r, u = self.basis()
+        ox, oy = (0.5, 0.5) if offsets is None else (float(offsets[0]), float(offsets[1]))
+        tx = math.tan(math.radians(self.fov) / 2)
+        ty = tx * self.height / self.width
+        x = (2 * (np.arange(self.width) + ox) / self.width - 1) * tx
+        y = (1 - 2 * (np.arange(self.height) + oy) / self.height) * ty
+        d = f + x[None, :, None] * r + y[:, None, None] * u
+        return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def default_camera(vertices: np.ndarray, fov: float = 40.0, size: tuple[int, int] = (640, 480)) -> Camera:
+    """A camera that frames the bounding box from the front-above (+Z, +Y), looking at its centre."""
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    radius = 0.5 * float(np.linalg.norm(hi - lo))
+    fov_min = min(fov, 2 * math.degrees(math.atan(math.tan(math.radians(fov) / 2) * size[1] / size[0])))
+    dist = radius / math.sin(math.radians(fov_min) / 2) * 1.05
+    direction = np.array([0.0, 0.45, 1.0]) / np.linalg.norm([0.0, 0.45, 1.0])
+    return Camera.look_at(centre + dist * direction, centre, (0, 1, 0), fov, size)
+
+
+def parse_vec(text: str, name: str) -> np.ndarray:
+    try:
+        v = np.array([float(x) for x in text.split(",")])
+    except ValueError:
+        raise SpecError(f"{name} {text!r}: expected X,Y,Z") from None
+    if v.shape != (3,) or not np.isfinite(v).all():
+        raise SpecError(f"{name} {text!r}: expected three finite numbers X,Y,Z")
+    return v
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    parts = text.lower().split("x")
+    try:
+        w, h = (int(p) for p in parts)
+    except ValueError:
+        raise SpecError(f"--size {text!r}: expected WxH, e.g. 640x480") from None
+    if w < 1 or h < 1 or w > 16384 or h > 16384:
+        raise SpecError(f"--size {text!r}: width and height must be from 1 to 16384")
+    return w, h
+
+
+def spp_offsets(spp: int) -> np.ndarray:
+    """Sub-pixel offsets ``(spp, 2)`` in [0, 1)²: the pixel centre for 1, else an R2 low-discrepancy sequence."""
+    if spp < 1:
+        raise SpecError(f"--spp {spp} must be at least 1")
+    if spp == 1:
+        return np.array([[0.5, 0.5]])
+    g = 1.32471795724474602596  # plastic number (Roberts' R2 sequence)
+    i = np.arange(spp)[:, None]
+    return (0.5 + i * np.array([1 / g, 1 / (g * g)])) % 1.0
+
+
+def _interp(attr: np.ndarray, tri: np.ndarray, faces: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    f = faces[tri]
+    w0 = (1.0 - u - v)[:, None]
+    return attr[f[:, 0]] * w0 + attr[f[:, 1]] * u[:, None] + attr[f[:, 2]] * v[:, None]
+
+
+def _hits(backend, camera: Camera, offsets: np.ndarray):
+    d = camera.rays(offsets).reshape(-1, 3)
+    o = np.broadcast_to(camera.origin, d.shape)
+    return d, backend.intersect(o, d)
+
+
+def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Lighting | None = None, spp: int = 1,
+               background: bool = True) -> np.ndarray:
+    """Render ``transfer`` (from :meth:`PRTScene.relight`) through ``camera``; returns ``(H, W, 3)`` float32."""
+    prt = scene.prt
+    face_start = np.array([o.meta["face_range"][0] for o in scene.objects])
+    img = np.zeros((camera.height * camera.width, 3))
+    for off in spp_offsets(spp):
+        d, hits = _hits(scene.backend, camera, off)
+        hit = hits.tri >= 0
+        col = np.zeros((d.shape[0], 3))
+        if hit.any():
+            tri, u, v = hits.tri[hit], hits.u[hit], hits.v[hit]
+            obj_of = np.searchsorted(face_start, tri, side="right") - 1
+            pix = np.flatnonzero(hit)
+            for i, (o, t) in enumerate(zip(scene.objects, transfer.t, strict=True)):
+                sel = obj_of == i
+                if not sel.any():
+                    continue
+                a = o.meta["vertex_range"][0]
+                f = prt.faces[tri[sel]] - a
+                w0 = (1.0 - u[sel] - v[sel])
+                ts = (t[f[:, 0]] * w0[:, None, None] + t[f[:, 1]] * u[sel][:, None, None]
+                      + t[f[:, 2]] * v[sel][:, None, None])
+                nrm = _interp(prt.normals, tri[sel], prt.faces, u[sel], v[sel])
+                tng = _interp(prt.tangents, tri[sel], prt.faces, u[sel], v[sel])
+                wo = -d[pix[sel]]
+                out = np.empty((ts.shape[0], 3))
+                gm = np.ascontiguousarray(o.factorization.view_maps[: t.shape[1]], dtype=np.float32)
+                shade(np.ascontiguousarray(ts, dtype=np.float32), nrm, tng, np.ascontiguousarray(wo), gm, out)
+                col[pix[sel]] = out
+        if background and light is not None and (~hit).any():
+            col[~hit] = light.background(d[~hit])
+        img += col
+    return (img / len(spp_offsets(spp))).reshape(camera.height, camera.width, 3).astype(np.float32)
+
+
+# --------------------------------------------------------------------------------------------- reference
+def _shade_points_reference(backend, points, normals, tangents, eyes, materials, cube_l, n, eps, progress=None,
+                            chunk=64):
+    """Exact ``∫ V f cos L dω`` at points ``(P, 3)`` over every upper-hemisphere texel of a ``6 × n × n`` cube.
+
+    ``materials`` is a ``(P,)`` array of BRDF indices into a list; ``eyes`` ``(P, 3)`` are unit view directions.
+    Returns ``(P, 3)`` radiance.
+    """
+    from .transport import cast_chunk
+
+    mats, which = materials
+    dirs = cubemap.texel_directions(n).reshape(-1, 3)
+    dw = cubemap.texel_solid_angles(n).reshape(-1)
+    lrad = cube_l.reshape(-1, 3).astype(np.float64)
+    out = np.zeros((points.shape[0], 3))
+    for a in range(0, points.shape[0], chunk):
+        b = min(a + chunk, points.shape[0])
+        nrm = normals[a:b] / np.linalg.norm(normals[a:b], axis=1, keepdims=True)
+        tng = tangents[a:b] - np.sum(tangents[a:b] * nrm, axis=1, keepdims=True) * nrm
+        tng /= np.linalg.norm(tng, axis=1, keepdims=True)
+        rays = cast_chunk(backend, points[a:b], nrm, n, 1, eps, with_texels=True)
+        for i in range(b - a):
+            cos = dirs @ nrm[i]
+            lo, hi = rays.offsets[i], rays.offsets[i + 1]
+            sel = rays.texels[lo:hi][~rays.occluded[lo:hi]]  # the visible upper-hemisphere texels
+            if sel.size == 0:
+                continue
+            bit = np.cross(nrm[i], tng[i])
+            frame = np.stack([tng[i], bit, nrm[i]])
+            wi = dirs[sel] @ frame.T
+            wo_l = frame @ eyes[a + i]
+            if wo_l[2] < HORIZON_Z:  # seen from below its horizon (silhouettes): project onto it, as render does
+                wo_l = np.array([wo_l[0], wo_l[1], 0.0])
+                norm = np.linalg.norm(wo_l)
+                wo_l = np.array([1.0, 0.0, 0.0]) if norm == 0 else wo_l / norm
+                wo_l = np.array([wo_l[0] * math.sqrt(1 - HORIZON_Z**2), wo_l[1] * math.sqrt(1 - HORIZON_Z**2),
+                                 HORIZON_Z])
+            wo = np.broadcast_to(wo_l, wi.shape)
+            f = mats[which[a + i]].eval(wi, wo)
+            out[a + i] = np.einsum("nc,n,nc->c", f, cos[sel] * dw[sel], lrad[sel])
+        if progress is not None:
+            progress.update(b - a)
+    return out
+
+
+def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per_pixel: bool = False,
+              background: bool = True, quiet: bool = False) -> np.ndarray:
+    """Brute-force ground truth ``(H, W, 3)`` for the scene of a ``.prt`` file (or a Scene), no PRT approximation.
+
+    Parameters
+    ----------
+    prt_or_scene : PRTScene, PRTFile or Scene
+        Geometry, shading frames and materials (the full BRDF specs).
+    camera : Camera
+    light : Lighting
+        Its environment and rotation (M and the wavelets are not used).
+    cube : int
+        Lighting and visibility resolution (default 6×64×64).
+    per_pixel : bool
+        Shade every pixel's own surface point instead of interpolating vertex colours.
+    """
+    from tqdm import tqdm
+
+    from . import brdf as brdf_mod
+    from .scene import Scene
+    from .visibility import make_backend
+
+    if isinstance(prt_or_scene, Scene):
+        verts, nrms, tngs, faces = prt_or_scene.vertices, prt_or_scene.normals, prt_or_scene.tangents, \
+            prt_or_scene.faces
+        objs = [(o.vertex_range, o.face_range, o.brdf) for o in prt_or_scene.objects]
+        diag = prt_or_scene.diagonal
+    else:
+        p = prt_or_scene.prt if isinstance(prt_or_scene, PRTScene) else prt_or_scene
+        verts, nrms, tngs, faces = (p.vertices.astype(np.float64), p.normals.astype(np.float64),
+                                    p.tangents.astype(np.float64), p.faces.astype(np.int64))
+        objs = [(tuple(o.meta["vertex_range"]), tuple(o.meta["face_range"]), brdf_mod.load_dict(o.meta["material"]))
+                for o in p.objects]
+        diag = float(p.attrs["scene"]["diagonal"])
+    backend = make_backend(verts, faces, "embree")
+    eps = RAY_EPSILON * diag
+    cube_l = light.cube(cube)
+    mats = [b for _, _, b in objs]
+    face_start = np.array([fr[0] for _, fr, _ in objs])
+    vert_obj = np.zeros(verts.shape[0], dtype=np.int64)
+    for i, (vr, _, _) in enumerate(objs):
+        vert_obj[vr[0]:vr[1]] = i
+    d, hits = _hits(backend, camera, None)
+    hit = hits.tri >= 0
+    col = np.zeros((d.shape[0], 3))
+    tri, u, v = hits.tri[hit], hits.u[hit], hits.v[hit]
+    if per_pixel:
+        pts = camera.origin + d[hit] * hits.t[hit][:, None]
+        nrm = _interp(nrms, tri, faces, u, v)
+        tng = _interp(tngs, tri, faces, u, v)
+        eyes = -d[hit]
+        which = np.searchsorted(face_start, tri, side="right") - 1
+        bar = tqdm(total=pts.shape[0], unit="px", desc="reference (per pixel)", disable=quiet, file=sys.stderr)
+        col[hit] = _shade_points_reference(backend, pts, nrm, tng, eyes, (mats, which), cube_l, cube, eps, bar)
+        bar.close()
+    else:
+        need = np.unique(faces[tri].reshape(-1))
+        eyes = camera.origin - verts[need]
+        eyes /= np.linalg.norm(eyes, axis=1, keepdims=True)
+        bar = tqdm(total=need.size, unit="vtx", desc="reference (per vertex)", disable=quiet, file=sys.stderr)
+        vc = np.zeros((verts.shape[0], 3))
+        vc[need] = _shade_points_reference(backend, verts[need], nrms[need], tngs[need], eyes,
+                                           (mats, vert_obj[need]), cube_l, cube, eps, bar)
+        bar.close()
+        col[hit] = _interp(vc, tri, faces, u, v)
+    if background and (~hit).any():
+        col[~hit] = light.background(d[~hit])
+    return col.reshape(camera.height, camera.width, 3).astype(np.float32)
+
+
+def write_animation(frames, out, fps: int = 30, exposure: float = 0.0, curve: str = "clamp") -> list:
+    """Write linear frames (an iterable of ``(H, W, 3)``) as MP4 (``.mp4``, imageio-ffmpeg) or a PNG sequence.
+
+    A PNG sequence is written when ``out`` contains a ``%d``-style pattern (``frames/f_%03d.png``) or names a
+    folder (``frame_0000.png``, ...). Files appear atomically; an MP4 is encoded to a temporary name first.
+    """
+    from pathlib import Path
+
+    from ._fileutil import atomic_path
+    from .images import tonemap, write_image
+
+    out = Path(out)
+    written = []
+    if out.suffix.lower() == ".mp4":
+        import imageio_ffmpeg
+
+        writer = None
+        with atomic_path(out) as tmp:
+            try:
+                for img in frames:
+                    rgb = tonemap(img, exposure, curve)
+                    h, w = rgb.shape[:2]
+                    rgb = np.pad(rgb, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")  # yuv420p needs even sizes
+                    if writer is None:
+                        writer = imageio_ffmpeg.write_frames(str(tmp), (rgb.shape[1], rgb.shape[0]), fps=fps,
+                                                             codec="libx264", pix_fmt_out="yuv420p", quality=8,
+                                                             macro_block_size=1, ffmpeg_log_level="error")
+                        writer.send(None)
+                    writer.send(np.ascontiguousarray(rgb))
+            finally:
+                if writer is not None:
+                    writer.close()
+        return [out]
+    pattern = str(out) if "%" in str(out) else str(out / "frame_%04d.png")
+    Path(pattern).parent.mkdir(parents=True, exist_ok=True)
+    for i, img in enumerate(frames):
+        written.append(write_image(pattern % i, img, exposure, curve))
+    return written
