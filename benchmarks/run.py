@@ -15,9 +15,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import bench_envmap  # noqa: E402
 import bench_precompute  # noqa: E402
+import bench_relight  # noqa: E402
 from _harness import markdown_table  # noqa: E402
 
-SUITES = {"envmap": bench_envmap.run, "precompute": bench_precompute.run}
+SUITES = {"envmap": bench_envmap.run, "precompute": bench_precompute.run, "relight": bench_relight.run}
 
 
 def main() -> int:

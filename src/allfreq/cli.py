@@ -353,7 +353,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from . import demo
 
-    return demo.run(Path(args.out), quiet=args.quiet)
+    return demo.run(Path(args.out), quiet=args.quiet, quick=args.quick)
 
 
 # --------------------------------------------------------------------------------------------- parser
@@ -406,6 +406,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     q = sub.add_parser("demo", help="run the main job on the built-in scene and write a contact sheet")
     q.add_argument("--out", default="allfreq-demo", help="output folder (default ./allfreq-demo)")
+    q.add_argument("--quick", action="store_true", help="a small scene and tiny images (seconds; for tests)")
     q.add_argument("--quiet", action="store_true")
     q.set_defaults(func=_cmd_demo)
 
@@ -447,7 +448,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--frames", type=_positive_int, default=None,
                    help="with --rotate-light AXIS:START:STOP: number of frames of the animation")
     q.add_argument("--fps", type=_positive_int, default=30, help="frames per second of an MP4 (default 30)")
-    q.add_argument("--layout", choices=["rows", "columns"], default="rows", help="transport layout (default rows)")
+    q.add_argument("--layout", choices=["rows", "columns"], default="columns",
+                   help="transport layout (default columns, the faster one measured)")
     q.set_defaults(func=_cmd_render)
 
     q = sub.add_parser("reference", help="brute-force ground truth: full BRDF, full lighting, exact visibility")

@@ -39,6 +39,8 @@ from .transport import _concentric
 __all__ = ["Lighting", "rotation", "PRTScene", "load", "relight_dense", "Transfer", "LAYOUTS"]
 
 LAYOUTS = ("rows", "columns")
+#: Rows per tile of the column layout: 16k rows × 3 float32 = 192 KB of output per tile, resident in L2.
+COLUMN_TILE_ROWS = 16384
 #: float16 bit pattern -> float32 value (exact, subnormals included); numba reads float16 data as uint16 bits.
 HALF_TABLE = np.arange(65536, dtype=np.uint16).view(np.float16).astype(np.float32)
 
@@ -135,23 +137,74 @@ def _relight_rows(index, value, half, light, out):
 
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def _relight_columns(col_ptr, col_row, col_val, half, light_idx, light_val, nrows, parts):
-    """Column layout: ``parts`` row partitions, each with its own CSC; only the light's M columns are read."""
+def _relight_columns(col_ptr, col_row, col_val, half, light_idx, light_val, nrows, parts, tile_start):
+    """Column layout: ``parts`` row tiles, each with its own CSC; only the light's M columns are read.
+
+    ``col_row`` holds uint16 row offsets within the tile that starts at ``tile_start[p]``.
+    """
     out = np.zeros((nrows, 3), dtype=np.float32)
     ncols = light_idx.size
     for p in nb.prange(parts):
+        base = tile_start[p]
         for c in range(ncols):
             j = light_idx[c]
             lr, lg, lb = light_val[c, 0], light_val[c, 1], light_val[c, 2]
             a = col_ptr[p, j]
             e = col_ptr[p, j + 1]
             for q in range(a, e):
-                row = col_row[q]
+                row = base + col_row[q]
                 x = half[col_val[q]]
                 out[row, 0] += x * lr
                 out[row, 1] += x * lg
                 out[row, 2] += x * lb
     return out
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _orthonormal(nx, ny, nz, tx, ty, tz):
+    """Normalise n, make t orthogonal to it and unit, and return (n, t, b = n × t)."""
+    inv = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz + 1e-30)
+    nx, ny, nz = nx * inv, ny * inv, nz * inv
+    d = tx * nx + ty * ny + tz * nz
+    tx, ty, tz = tx - d * nx, ty - d * ny, tz - d * nz
+    inv = 1.0 / math.sqrt(tx * tx + ty * ty + tz * tz + 1e-30)
+    tx, ty, tz = tx * inv, ty * inv, tz * inv
+    return nx, ny, nz, tx, ty, tz, ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _shade_one(i, t, nx, ny, nz, tx, ty, tz, bx, by, bz, ox, oy, oz, gmaps, out):
+    """``out[i] = Σ_k G_k(ωo) t[i, k]`` for one point with orthonormal frame (t, b, n) and unit view o."""
+    kk, res = gmaps.shape[0], gmaps.shape[1]
+    lz = ox * nx + oy * ny + oz * nz
+    lx = ox * tx + oy * ty + oz * tz
+    ly = ox * bx + oy * by + oz * bz
+    p, q = _concentric(lx, ly, lz)  # below-horizon views are projected onto the horizon (clamped lz)
+    fx = (p + 1.0) * 0.5 * res - 0.5
+    fy = (q + 1.0) * 0.5 * res - 0.5
+    x0 = min(max(int(fx), 0), res - 1)  # int() truncates; the clamps make it agree with floor
+    y0 = min(max(int(fy), 0), res - 1)
+    x1 = min(x0 + 1, res - 1)
+    y1 = min(y0 + 1, res - 1)
+    wx = min(max(fx - x0, 0.0), 1.0)
+    wy = min(max(fy - y0, 0.0), 1.0)
+    w00 = (1.0 - wx) * (1.0 - wy)
+    w01 = wx * (1.0 - wy)
+    w10 = (1.0 - wx) * wy
+    w11 = wx * wy
+    r = 0.0
+    g = 0.0
+    b = 0.0
+    for k in range(kk):
+        r += (w00 * gmaps[k, y0, x0, 0] + w01 * gmaps[k, y0, x1, 0] + w10 * gmaps[k, y1, x0, 0]
+              + w11 * gmaps[k, y1, x1, 0]) * t[i, k, 0]
+        g += (w00 * gmaps[k, y0, x0, 1] + w01 * gmaps[k, y0, x1, 1] + w10 * gmaps[k, y1, x0, 1]
+              + w11 * gmaps[k, y1, x1, 1]) * t[i, k, 1]
+        b += (w00 * gmaps[k, y0, x0, 2] + w01 * gmaps[k, y0, x1, 2] + w10 * gmaps[k, y1, x0, 2]
+              + w11 * gmaps[k, y1, x1, 2]) * t[i, k, 2]
+    out[i, 0] = r
+    out[i, 1] = g
+    out[i, 2] = b
 
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
@@ -161,38 +214,23 @@ def shade(t, nrm, tng, wo, gmaps, out):
     ``t (P, K, 3)``, ``nrm, tng, wo (P, 3)`` world space (``wo`` unit, toward the viewer), ``gmaps (K, R, R, 3)``.
     Normals and tangents are re-orthonormalised (they may come from interpolation).
     """
-    npix = out.shape[0]
-    kk, res = gmaps.shape[0], gmaps.shape[1]
-    for i in nb.prange(npix):
-        nx, ny, nz = nrm[i, 0], nrm[i, 1], nrm[i, 2]
-        inv = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz + 1e-30)
-        nx, ny, nz = nx * inv, ny * inv, nz * inv
-        tx, ty, tz = tng[i, 0], tng[i, 1], tng[i, 2]
-        d = tx * nx + ty * ny + tz * nz
-        tx, ty, tz = tx - d * nx, ty - d * ny, tz - d * nz
-        inv = 1.0 / math.sqrt(tx * tx + ty * ty + tz * tz + 1e-30)
-        tx, ty, tz = tx * inv, ty * inv, tz * inv
-        bx, by, bz = ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
-        ox, oy, oz = wo[i, 0], wo[i, 1], wo[i, 2]
-        lz = ox * nx + oy * ny + oz * nz
-        lx = ox * tx + oy * ty + oz * tz
-        ly = ox * bx + oy * by + oz * bz
-        p, q = _concentric(lx, ly, lz)  # below-horizon views are projected onto the horizon (clamped lz)
-        fx = (p + 1.0) * 0.5 * res - 0.5
-        fy = (q + 1.0) * 0.5 * res - 0.5
-        x0 = min(max(int(math.floor(fx)), 0), res - 1)
-        y0 = min(max(int(math.floor(fy)), 0), res - 1)
-        x1 = min(x0 + 1, res - 1)
-        y1 = min(y0 + 1, res - 1)
-        wx = min(max(fx - x0, 0.0), 1.0)
-        wy = min(max(fy - y0, 0.0), 1.0)
-        for c in range(3):
-            acc = 0.0
-            for k in range(kk):
-                top = gmaps[k, y0, x0, c] * (1.0 - wx) + gmaps[k, y0, x1, c] * wx
-                bot = gmaps[k, y1, x0, c] * (1.0 - wx) + gmaps[k, y1, x1, c] * wx
-                acc += (top * (1.0 - wy) + bot * wy) * t[i, k, c]
-            out[i, c] = acc
+    for i in nb.prange(out.shape[0]):
+        nx, ny, nz, tx, ty, tz, bx, by, bz = _orthonormal(nrm[i, 0], nrm[i, 1], nrm[i, 2], tng[i, 0], tng[i, 1],
+                                                          tng[i, 2])
+        _shade_one(i, t, nx, ny, nz, tx, ty, tz, bx, by, bz, wo[i, 0], wo[i, 1], wo[i, 2], gmaps, out)
+
+
+@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
+def shade_from_eye(t, pos, frames, eye, gmaps, out):
+    """As :func:`shade` for vertices, each seen from the point ``eye``; ``frames (P, 9)`` holds the orthonormal
+    (n, t, b) of every vertex (precomputed once: the vertex frames of a .prt are already orthonormal)."""
+    ex, ey, ez = eye[0], eye[1], eye[2]
+    for i in nb.prange(out.shape[0]):
+        ox, oy, oz = ex - pos[i, 0], ey - pos[i, 1], ez - pos[i, 2]
+        inv = 1.0 / math.sqrt(ox * ox + oy * oy + oz * oz + 1e-30)
+        f = frames[i]
+        _shade_one(i, t, f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7], f[8], ox * inv, oy * inv, oz * inv,
+                   gmaps, out)
 
 
 # --------------------------------------------------------------------------------------------- reference
@@ -223,7 +261,7 @@ class _Columns:
             a, b = bounds[p], bounds[p + 1]
             sub_idx = idx[a:b].reshape(-1)
             sub_val = val[a:b].reshape(-1)
-            sub_row = np.repeat(np.arange(a, b, dtype=np.int32), m)
+            sub_row = np.repeat(np.arange(b - a, dtype=np.uint16), m)  # offsets within the tile
             keep = sub_val != 0
             sub_idx, sub_val, sub_row = sub_idx[keep], sub_val[keep], sub_row[keep]
             order = np.argsort(sub_idx, kind="stable")
@@ -234,6 +272,9 @@ class _Columns:
             rows_out.append(sub_row[order])
             vals_out.append(sub_val[order].astype(np.float16).view(np.uint16))
             base += int(ptr[-1])
+        if np.diff(bounds).max() > 65536:
+            raise ValueError("a column tile holds more than 65536 rows")
+        self.tile_start = bounds[:-1].copy()
         self.ptr = np.stack(ptrs)
         self.row = np.concatenate(rows_out)
         self.val = np.concatenate(vals_out)
@@ -249,10 +290,11 @@ class PRTScene:
     ----------
     prt : PRTFile or path
     layout : {"rows", "columns"}
-        Transport layout for :meth:`relight` (``rows`` is the measured faster one, see the benchmark).
+        Transport layout for :meth:`relight`: ``columns`` (default) measured faster than ``rows`` at 100k
+        vertices, K = 4, N = 128, M = 200 (12 ms against 20 ms; ``benchmarks/bench_relight.py``).
     """
 
-    def __init__(self, prt: PRTFile | str | os.PathLike, layout: str = "rows") -> None:
+    def __init__(self, prt: PRTFile | str | os.PathLike, layout: str = "columns") -> None:
         self.prt = prt if isinstance(prt, PRTFile) else read_prt(prt)
         if layout not in LAYOUTS:
             raise SpecError(f"unknown transport layout {layout!r} (allowed: {', '.join(LAYOUTS)})")
@@ -278,9 +320,14 @@ class PRTScene:
         return self._backend
 
     def columns(self) -> list[_Columns]:
+        """The column copies, built on first use. Rows are cut into tiles of COLUMN_TILE_ROWS so that every
+        tile's output (``rows × 3`` float32) stays in cache while the M columns sweep it."""
         if self._columns is None:
-            parts = max(1, nb.config.NUMBA_NUM_THREADS)
-            self._columns = [_Columns(o, 6 * self.n * self.n, parts) for o in self.objects]
+            self._columns = []
+            for o in self.objects:
+                rows = o.index.shape[0] * o.index.shape[1]
+                parts = max(nb.config.NUMBA_NUM_THREADS, -(-rows // COLUMN_TILE_ROWS))
+                self._columns.append(_Columns(o, 6 * self.n * self.n, parts))
         return self._columns
 
     def relight(self, light: Lighting | wavelet.SparseLight, terms: int | None = None) -> Transfer:
@@ -308,7 +355,7 @@ class PRTScene:
         else:
             for col in self.columns():
                 flat = _relight_columns(col.ptr, col.row, col.val, HALF_TABLE, sl.indices, sl.values,
-                                        col.shape[0] * col.shape[1], col.parts)
+                                        col.shape[0] * col.shape[1], col.parts, col.tile_start)
                 out.append(flat.reshape(col.shape[0], col.shape[1], 3))
         if terms is not None:
             out = [t[:, : max(1, min(terms, t.shape[1]))] for t in out]
@@ -318,15 +365,22 @@ class PRTScene:
         """Per-vertex colour ``(V, 3)`` seen from the point ``eye`` (world), each vertex with its own view direction."""
         p = self.prt
         out = np.zeros((p.vertices.shape[0], 3), dtype=np.float32)
-        for o, t in zip(self.objects, transfer.t, strict=True):
+        eye = np.asarray(eye, dtype=np.float64)
+        if not hasattr(self, "_frames"):
+            n = p.normals.astype(np.float32)
+            tg = p.tangents.astype(np.float32)
+            self._frames = np.ascontiguousarray(np.concatenate([n, tg, np.cross(n, tg)], axis=1))
+        for o, t, gm in zip(self.objects, transfer.t, self._view_maps(transfer), strict=True):
             a, b = o.meta["vertex_range"]
-            wo = np.asarray(eye, dtype=np.float64) - p.vertices[a:b]
-            wo /= np.linalg.norm(wo, axis=1, keepdims=True)
-            gm = np.ascontiguousarray(o.factorization.view_maps[: t.shape[1]], dtype=np.float32)
-            col = np.empty((b - a, 3))
-            shade(t, p.normals[a:b], p.tangents[a:b], wo, gm, col)
-            out[a:b] = col
+            shade_from_eye(t, p.vertices[a:b], self._frames[a:b], eye, gm, out[a:b])
         return out
+
+    def _view_maps(self, transfer: Transfer) -> list[np.ndarray]:
+        """Each object's view maps as contiguous float32 ``(K, R, R, 3)``, truncated to the transfer's K."""
+        if not hasattr(self, "_gm_cache"):
+            self._gm_cache = [np.ascontiguousarray(o.factorization.view_maps, dtype=np.float32)
+                              for o in self.objects]
+        return [np.ascontiguousarray(g[: t.shape[1]]) for g, t in zip(self._gm_cache, transfer.t, strict=True)]
 
     def render(self, camera, transfer: Transfer, light: Lighting | None = None, spp: int = 1,
                background: bool = True) -> np.ndarray:
@@ -336,6 +390,6 @@ class PRTScene:
         return render_prt(self, camera, transfer, light, spp=spp, background=background)
 
 
-def load(path: str | os.PathLike, layout: str = "rows") -> PRTScene:
+def load(path: str | os.PathLike, layout: str = "columns") -> PRTScene:
     """Open a ``.prt`` file for relighting: ``scene = allfreq.load("x.prt")``."""
     return PRTScene(path, layout)

@@ -163,7 +163,7 @@ def _object(entry: dict[str, Any], base: Path, where: str) -> SceneObject:
 
 
 def _demo_scene(params: dict[str, str]) -> list[dict[str, Any]]:
-    p = take_params(params, {"vertices": 36000, "floor": 6400}, "builtin:demo: ")
+    p = take_params(params, {"vertices": 36000, "floor": 14400}, "builtin:demo: ")
     return [
         {"mesh": f"builtin:torus_knot?vertices={int(float(p['vertices']))}", "name": "knot",
          "material": "plastic:alpha=0.3,diffuse_reflectance=[0.55,0.22,0.08]",
