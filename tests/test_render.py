@@ -232,3 +232,15 @@ def test_rotation_moves_the_light(lambert):
     lit_a = ca[sphere, 1] > 0.5 * ca[sphere, 1].max()
     lit_b = cb[sphere, 1] > 0.5 * cb[sphere, 1].max()
     assert x[sphere][lit_a].mean() > 0.1 and x[sphere][lit_b].mean() < -0.1  # the lit side follows the light
+
+
+def test_reference_per_pixel_furnace():
+    # --per-pixel shades each pixel's own surface point: a lone Lambert sphere under L = 2 is still ρ L.
+    sc = load_scene("builtin:sphere?vertices=300", "diffuse:reflectance=0.5")
+    light = relight.Lighting("builtin:uniform?value=2", terms=1)
+    cam = render.Camera.look_at((0, 0, 4), (0, 0, 0), fov=30, size=(12, 9))
+    img = render.reference(sc, cam, light, cube=32, per_pixel=True, quiet=True)
+    d = cam.rays().reshape(-1, 3)
+    t = np.sum(-d * cam.origin, axis=1)
+    hit = (np.linalg.norm(cam.origin + d * t[:, None], axis=1) < 0.9).reshape(9, 12)
+    np.testing.assert_allclose(img[hit], 1.0, rtol=0.01)  # texel-centre quadrature at 6×32×32, tilted horizon
