@@ -288,10 +288,22 @@ def target(model: brdf_mod.BRDF, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
 
 
 def sample_matrix(model: brdf_mod.BRDF, res: int) -> np.ndarray:
-    """``f_c(ωo_v, ωi_l) cos θi_l`` at the texel centres of two ``R × R`` concentric maps, ``(3, R², R²)``."""
+    """``f_c(ωo_v, ωi_l) cos θi_l`` at the texel centres of two ``R × R`` concentric maps, ``(3, R², R²)``.
+
+    For a reciprocal model, ``f`` on the common grid is a symmetric matrix: only the pairs ``v <= l`` are
+    evaluated and mirrored (half the BRDF evaluations), then the columns are scaled by ``cos θi``.
+    """
     dirs = hemisphere_texel_dirs(res).reshape(-1, 3)
     n = dirs.shape[0]
     out = np.empty((3, n, n))
+    if model.reciprocal:
+        vv, ll = np.triu_indices(n)
+        for a in range(0, vv.size, 2_000_000):
+            b = min(a + 2_000_000, vv.size)
+            vals = model.eval(dirs[ll[a:b]], dirs[vv[a:b]])  # f(ωi = l, ωo = v)
+            out[:, vv[a:b], ll[a:b]] = vals.T
+            out[:, ll[a:b], vv[a:b]] = vals.T
+        return out * np.maximum(dirs[:, 2], 0.0)[None, None, :]
     step = max(1, 2_000_000 // n)
     for v0 in range(0, n, step):
         wo = dirs[v0:v0 + step]

@@ -31,7 +31,7 @@ from .envmap import check_cube_size
 from .errors import AllfreqError, SpecError
 from .prt import PRT_VERSION, ObjectData, PRTFile, write_prt
 from .scene import Scene, load_scene
-from .transport import bytes_per_vertex, cast_chunk, shade_chunk
+from .transport import RayBuffers, bytes_per_vertex, cast_chunk, shade_chunk
 from .visibility import RAY_EPSILON, make_backend
 
 __all__ = ["Settings", "precompute", "Interrupted", "effective_terms"]
@@ -99,8 +99,9 @@ def _encode(values: np.ndarray, storage: str) -> tuple[np.ndarray, np.ndarray | 
         safe = np.where(scale > 0, scale, 1.0)[..., None]
         stored = np.clip(np.round(values / safe * 127.0), -127, 127).astype(np.int8)
         back = stored.astype(np.float32) * (safe / 127.0)
-    err = float(np.sum((back.astype(np.float64) - values) ** 2))
-    return stored, scale, err, float(np.sum(values.astype(np.float64) ** 2))
+    diff = (back - values).reshape(-1)
+    flat = values.reshape(-1)
+    return stored, scale, float(np.dot(diff, diff)), float(np.dot(flat, flat))
 
 
 def _progress(total: int, quiet: bool, initial: int):
@@ -187,33 +188,39 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
     todo = [w for w in work if not chunk_file(w).exists()]
     done_vertices = sum(b - a for _, a, b in work) - sum(b - a for _, a, b in todo)
     rays_total = 0
+    in_memory: dict[tuple[int, int, int], dict[str, np.ndarray]] = {}  # chunks of this run (no re-read)
     bar = _progress(sc.n_vertices, quiet, done_vertices)
     if done_vertices and not quiet:
         bar.write(f"resuming: {len(work) - len(todo)} of {len(work)} chunks already done in {partial}")
 
-    def cast(w):
+    pool = [RayBuffers(), RayBuffers()]  # two chunks in flight: the one being cast and the one before it
+
+    def cast(w, j):
         i, a, b = w
         obj = sc.objects[i]
-        return cast_chunk(backend, obj.mesh.vertices[a:b], obj.mesh.normals[a:b], n, cfg.supersample, eps)
+        return cast_chunk(backend, obj.mesh.vertices[a:b], obj.mesh.normals[a:b], n, cfg.supersample, eps,
+                          buffers=pool[j % 2])
 
     t_run = time.perf_counter()
     try:
-        with cf.ThreadPoolExecutor(max_workers=1) as pool:
-            future = pool.submit(cast, todo[0]) if todo else None
+        with cf.ThreadPoolExecutor(max_workers=1) as workers:
+            future = workers.submit(cast, todo[0], 0) if todo else None
             for j, w in enumerate(todo):
                 rays = future.result()
-                future = pool.submit(cast, todo[j + 1]) if j + 1 < len(todo) else None
+                future = workers.submit(cast, todo[j + 1], j + 1) if j + 1 < len(todo) else None
                 i, a, b = w
                 obj = sc.objects[i]
                 res = shade_chunk(rays, obj.mesh.normals[a:b], obj.mesh.tangents[a:b], facs[i], n, keep,
                                   cfg.supersample)
                 stored, scale, err, norm = _encode(res.values, cfg.storage)
+                data = {"index": res.indices.astype(idx_dtype), "value": stored,
+                        "scale": scale if scale is not None else np.zeros(0, np.float32),
+                        "energy": res.energy_kept, "rays": np.int64(res.rays), "err": np.float64(err),
+                        "norm": np.float64(norm)}
                 with atomic_path(chunk_file(w)) as tmp:
                     with open(tmp, "wb") as fh:
-                        np.savez(fh, index=res.indices.astype(idx_dtype), value=stored,
-                                 scale=scale if scale is not None else np.zeros(0, np.float32),
-                                 energy=res.energy_kept, rays=np.int64(res.rays), err=np.float64(err),
-                                 norm=np.float64(norm))
+                        np.savez(fh, **data)
+                in_memory[w] = data
                 rays_total += res.rays
                 save_manifest(time.perf_counter() - t_run)
                 bar.update(b - a)
@@ -231,7 +238,7 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
     rays_all = 0
     err_sum = norm_sum = 0.0
     for i, obj in enumerate(sc.objects):
-        parts = [np.load(chunk_file(w)) for w in work if w[0] == i]
+        parts = [in_memory[w] if w in in_memory else dict(np.load(chunk_file(w))) for w in work if w[0] == i]
         rays_all += sum(int(p["rays"]) for p in parts)
         err_sum += sum(float(p["err"]) for p in parts)
         norm_sum += sum(float(p["norm"]) for p in parts)

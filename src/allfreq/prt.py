@@ -134,6 +134,8 @@ class PRTFile:
 
 
 def _write_array(group, name: str, data: np.ndarray, chunks: tuple[int, ...] | None, hashes: dict, path: str):
+    """One array (zarr's default zstd compression) and its sha256. Blosc-LZ4 was measured too: it saves 2% of
+    a precomputation's wall time for a 30% larger file, so the default stays."""
     arr = group.create_array(name, shape=data.shape, dtype=data.dtype, chunks=chunks or data.shape or (1,))
     arr[...] = data
     hashes[path] = sha256_array(data)

@@ -364,8 +364,23 @@ class ChunkRays:
         return int(self.offsets[-1])
 
 
+class RayBuffers:
+    """Reusable ray arrays (origins and directions, float32): reusing them spares the page faults of a fresh
+    ~150 MB allocation per chunk."""
+
+    def __init__(self) -> None:
+        self.origins = np.empty((0, 3), dtype=np.float32)
+        self.dirs = np.empty((0, 3), dtype=np.float32)
+
+    def get(self, total: int) -> tuple[np.ndarray, np.ndarray]:
+        if self.origins.shape[0] < total:
+            self.origins = np.empty((total, 3), dtype=np.float32)
+            self.dirs = np.empty((total, 3), dtype=np.float32)
+        return self.origins[:total], self.dirs[:total]
+
+
 def cast_chunk(backend: RayBackend, positions: np.ndarray, normals: np.ndarray, n: int, supersample: int = 1,
-               epsilon: float = 1e-4, with_texels: bool = False) -> ChunkRays:
+               epsilon: float = 1e-4, with_texels: bool = False, buffers: RayBuffers | None = None) -> ChunkRays:
     """Generate and cast the shadow rays of a chunk: one per upper-hemisphere sub-direction of every texel."""
     pos = np.ascontiguousarray(positions, dtype=np.float64)
     nrm = np.ascontiguousarray(normals, dtype=np.float64)
@@ -374,8 +389,7 @@ def cast_chunk(backend: RayBackend, positions: np.ndarray, normals: np.ndarray, 
     offsets = np.zeros(counts.size + 1, dtype=np.int64)
     np.cumsum(counts, out=offsets[1:])
     total = int(offsets[-1])
-    origins = np.empty((total, 3), dtype=np.float32)
-    dirs = np.empty((total, 3), dtype=np.float32)
+    origins, dirs = (buffers or RayBuffers()).get(total)
     _fill_rays(pos, nrm, float(epsilon), sub_d, offsets, origins, dirs)
     occ = backend.occluded(origins, dirs) if total else np.zeros(0, dtype=bool)
     texels = None
