@@ -290,3 +290,16 @@ def test_transforms_and_memory_bound(tmp_path):
     np.testing.assert_allclose(np.sum(sc.normals * (sc.vertices - [1, 2, 3]), axis=1), 0.5, rtol=1e-2)
     out = precompute(sc, tmp_path / "t.prt", Settings(cube=8, memory_mb=16, keep=32), quiet=True)
     assert out.stats["chunk_memory_mb"] <= 16
+
+
+def test_cli_interrupt_exits_130_and_names_the_partial_folder(tmp_path, capsys, monkeypatch):
+    import allfreq.precompute as pc
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pc, "shade_chunk", interrupted)
+    code, _, err = run_cli(["precompute", "builtin:sphere?vertices=200", "--material", "diffuse", "--cube", "8",
+                            "--out", tmp_path / "s.prt", "--quiet"], capsys)
+    assert code == 130 and "s.prt.partial" in err and "run the same command again" in err
+    assert not (tmp_path / "s.prt").exists()
