@@ -246,38 +246,59 @@ def relight_dense(obj: ObjectData, light: wavelet.SparseLight) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------- scene
-class _Columns:
-    """Light-coefficient-major copy of one object's transport, split into ``parts`` row partitions."""
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _build_columns(index, value, size, bounds, ptr, row_out, val_out):
+    """Counting sort of every row tile's entries by coefficient: a CSC per tile, rows ascending in a column.
 
-    def __init__(self, obj: ObjectData, size: int, parts: int) -> None:
+    ``index, value (R, N)`` (value as float16 bits), tile ``p`` covers rows ``bounds[p]:bounds[p+1]``; ``ptr``
+    ``(P, size + 1)`` must hold each tile's entry offsets (their bases) on entry. Zero values are skipped.
+    """
+    parts = bounds.size - 1
+    m = index.shape[1]
+    for p in nb.prange(parts):
+        counts = np.zeros(size, dtype=np.int64)
+        for r in range(bounds[p], bounds[p + 1]):
+            for q in range(m):
+                if value[r, q] & 0x7FFF:  # skip +0 and -0
+                    counts[index[r, q]] += 1
+        base = ptr[p, 0]
+        acc = base
+        for j in range(size):
+            ptr[p, j] = acc
+            acc += counts[j]
+        ptr[p, size] = acc
+        fill = ptr[p, :size].copy()
+        for r in range(bounds[p], bounds[p + 1]):
+            for q in range(m):
+                if value[r, q] & 0x7FFF:
+                    j = index[r, q]
+                    k = fill[j]
+                    row_out[k] = r - bounds[p]
+                    val_out[k] = value[r, q]
+                    fill[j] = k + 1
+
+
+class _Columns:
+    """Light-coefficient-major copy of one object's transport, cut into ``parts`` row tiles (a CSC per tile)."""
+
+    def __init__(self, obj: ObjectData, value_bits: np.ndarray, size: int, parts: int) -> None:
         v, k, m = obj.index.shape
         rows = v * k
         bounds = np.linspace(0, rows, parts + 1).astype(np.int64)
-        idx = obj.index.reshape(rows, m).astype(np.int64)
-        val = obj.values_f32().reshape(rows, m)
-        ptrs, rows_out, vals_out = [], [], []
-        base = 0
-        for p in range(parts):
-            a, b = bounds[p], bounds[p + 1]
-            sub_idx = idx[a:b].reshape(-1)
-            sub_val = val[a:b].reshape(-1)
-            sub_row = np.repeat(np.arange(b - a, dtype=np.uint16), m)  # offsets within the tile
-            keep = sub_val != 0
-            sub_idx, sub_val, sub_row = sub_idx[keep], sub_val[keep], sub_row[keep]
-            order = np.argsort(sub_idx, kind="stable")
-            counts = np.bincount(sub_idx, minlength=size)
-            ptr = np.zeros(size + 1, dtype=np.int64)
-            np.cumsum(counts, out=ptr[1:])
-            ptrs.append(ptr + base)
-            rows_out.append(sub_row[order])
-            vals_out.append(sub_val[order].astype(np.float16).view(np.uint16))
-            base += int(ptr[-1])
         if np.diff(bounds).max() > 65536:
             raise ValueError("a column tile holds more than 65536 rows")
+        index = obj.index.reshape(rows, m)
+        value = value_bits.reshape(rows, m)
+        nonzero = (value & 0x7FFF) != 0
+        per_tile = np.add.reduceat(nonzero.sum(axis=1), bounds[:-1]) if rows else np.zeros(parts, np.int64)
+        ptr = np.zeros((parts, size + 1), dtype=np.int64)
+        ptr[:, 0] = np.concatenate([[0], np.cumsum(per_tile)[:-1]])
+        total = int(per_tile.sum())
+        self.row = np.empty(total, dtype=np.uint16)  # row offsets within the tile
+        self.val = np.empty(total, dtype=np.uint16)  # float16 bits
+        _build_columns(index, value, size, bounds, ptr, self.row, self.val)
+        self.ptr = ptr
         self.tile_start = bounds[:-1].copy()
-        self.ptr = np.stack(ptrs)
-        self.row = np.concatenate(rows_out)
-        self.val = np.concatenate(vals_out)
         self.parts = parts
         self.shape = (v, k)
         self.nbytes = self.ptr.nbytes + self.row.nbytes + self.val.nbytes
@@ -324,10 +345,10 @@ class PRTScene:
         tile's output (``rows × 3`` float32) stays in cache while the M columns sweep it."""
         if self._columns is None:
             self._columns = []
-            for o in self.objects:
+            for o, vals in zip(self.objects, self._values, strict=True):
                 rows = o.index.shape[0] * o.index.shape[1]
                 parts = max(nb.config.NUMBA_NUM_THREADS, -(-rows // COLUMN_TILE_ROWS))
-                self._columns.append(_Columns(o, 6 * self.n * self.n, parts))
+                self._columns.append(_Columns(o, vals, 6 * self.n * self.n, parts))
         return self._columns
 
     def relight(self, light: Lighting | wavelet.SparseLight, terms: int | None = None) -> Transfer:
