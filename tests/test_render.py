@@ -18,6 +18,8 @@ from conftest import run_cli
 
 #: Issue 5: where the method is exact (Lambert, uniform light) render equals reference to 1%.
 EXACT_TOL = 0.01
+#: Cube quadrature of the cosine over a hemisphere (texel centres), measured ≤ 1.7e-4 at 6×32×32; ×5 margin.
+QUADRATURE_TOL = 1e-3
 #: float16 transport storage: 2^-11 relative per value; sums of 128 such terms stay within ~1e-3.
 F16_RTOL = 2e-3
 
@@ -88,9 +90,9 @@ def test_reference_furnace_sphere():
     d = cam.rays().reshape(-1, 3)
     t = np.sum(-d * cam.origin, axis=1)
     hit = (np.linalg.norm(cam.origin + d * t[:, None], axis=1) < 0.97).reshape(24, 32)
-    # Texel-centre quadrature of ∫ cos dω over a tilted hemisphere at 6×64×64: the horizon cuts texels, error
-    # O(texel size / 2) ≈ 0.5%.
-    np.testing.assert_allclose(img[hit], np.broadcast_to([1.6, 1.0, 0.6], img[hit].shape), rtol=0.006)
+    # Texel-centre quadrature of ∫ cos dω over a tilted hemisphere: measured ≤ 1.7e-4 over 200 random normals at
+    # 6×32×32 (less at 64²); QUADRATURE_TOL leaves a factor 5 for float32 storage of the cube.
+    np.testing.assert_allclose(img[hit], np.broadcast_to([1.6, 1.0, 0.6], img[hit].shape), rtol=QUADRATURE_TOL)
 
 
 def test_glossy_studio_error_within_budget(glossy):
@@ -243,4 +245,4 @@ def test_reference_per_pixel_furnace():
     d = cam.rays().reshape(-1, 3)
     t = np.sum(-d * cam.origin, axis=1)
     hit = (np.linalg.norm(cam.origin + d * t[:, None], axis=1) < 0.9).reshape(9, 12)
-    np.testing.assert_allclose(img[hit], 1.0, rtol=0.01)  # texel-centre quadrature at 6×32×32, tilted horizon
+    np.testing.assert_allclose(img[hit], 1.0, rtol=QUADRATURE_TOL)  # the same quadrature, per pixel
