@@ -25,7 +25,7 @@ test: $(STAMP) lint
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
-	$(PY) benchmarks/run.py
+	$(VENV)/bin/allfreq bench
 
 clean:
 	rm -rf $(VENV) allfreq-demo .pytest_cache

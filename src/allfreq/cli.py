@@ -349,6 +349,17 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------------------------- bench
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .bench import run
+
+    run(args.suites, quick=args.quick, json_out=Path(args.json_out) if args.json_out else None,
+        markdown_out=Path(args.markdown_out) if args.markdown_out else None)
+    return 0
+
+
 # --------------------------------------------------------------------------------------------- demo
 def _cmd_demo(args: argparse.Namespace) -> int:
     from . import demo
@@ -470,6 +481,13 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--heatmap", default=None, metavar="OUT.png", help="write the FLIP error map")
     q.add_argument("--json", action="store_true")
     q.set_defaults(func=_cmd_compare)
+
+    q = sub.add_parser("bench", help="run the benchmark suite (ratios against limits and same-run baselines)")
+    q.add_argument("suites", nargs="*", metavar="SUITE", help="envmap, precompute, relight (default: all)")
+    q.add_argument("--quick", action="store_true", help="small sizes: a smoke test of about a minute")
+    q.add_argument("--json", dest="json_out", default=None, help="write the results as JSON")
+    q.add_argument("--markdown", dest="markdown_out", default=None, help="write the tables as markdown")
+    q.set_defaults(func=_cmd_bench)
 
     q = sub.add_parser("info", help="summary of a .prt file")
     q.add_argument("path")

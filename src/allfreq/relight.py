@@ -5,7 +5,7 @@ the M-term wavelet lighting. The colour seen from ``ωo`` is ``Σ_k G_k(ωo in t
 Changing the light redoes the products; changing the view reuses the cached ``t`` and redoes only the
 view-map lookups.
 
-Two transport layouts are implemented and measured (``benchmarks/bench_relight.py``):
+Two transport layouts are implemented and measured (``allfreq bench relight``):
 
 - ``rows``: vertex-major, as stored (Wang et al.): each row's ``N`` indices gather from a dense light vector.
 - ``columns``: light-coefficient-major (Ng et al.): for each of the M light coefficients, the rows that hold it.
@@ -312,7 +312,7 @@ class PRTScene:
     prt : PRTFile or path
     layout : {"rows", "columns"}
         Transport layout for :meth:`relight`: ``columns`` (default) measured faster than ``rows`` at 100k
-        vertices, K = 4, N = 128, M = 200 (12 ms against 20 ms; ``benchmarks/bench_relight.py``).
+        vertices, K = 4, N = 128, M = 200 (12 ms against 20 ms; ``allfreq bench relight``).
     """
 
     def __init__(self, prt: PRTFile | str | os.PathLike, layout: str = "columns") -> None:

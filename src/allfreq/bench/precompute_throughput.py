@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from allfreq import transport
-from allfreq.precompute import Settings, precompute
-from allfreq.scene import load_scene
-from allfreq.visibility import RAY_EPSILON, make_backend
+from .. import transport
+from ..precompute import Settings, precompute
+from ..scene import load_scene
+from ..visibility import RAY_EPSILON, make_backend
 
 MATERIAL = "plastic:alpha=0.3,diffuse_reflectance=[0.55,0.22,0.08]"
 TARGET_RATIO = 0.75
@@ -76,8 +76,3 @@ def run(quick: bool = False) -> list[dict[str, object]]:
         })
     return rows
 
-
-if __name__ == "__main__":
-    from _harness import markdown_table
-
-    print(markdown_table(run()))

@@ -8,12 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from allfreq import cubemap, envmap, wavelet
-
-try:
-    from ._harness import best_time
-except ImportError:  # run as a script
-    from _harness import best_time
+from .. import cubemap, envmap, wavelet
+from ._harness import best_time
 
 TARGET_S = 5e-3
 
@@ -51,8 +47,3 @@ def _one(spec: str, n: int, m: int, quick: bool) -> dict[str, object]:
 def run(quick: bool = False) -> list[dict[str, object]]:
     return [_one(spec, 32, 200, quick) for spec in ("builtin:studio", "builtin:sky")]
 
-
-if __name__ == "__main__":
-    from _harness import markdown_table
-
-    print(markdown_table(run()))

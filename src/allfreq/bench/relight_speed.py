@@ -9,7 +9,8 @@ Measures, in the same run:
 - milliseconds per view change (view-map lookups for every vertex, the cached t reused).
 
 Targets on 2 cores: at most 10 ms per relight and within 2× of the bound; view change at most 2 ms.
-The 100k-vertex .prt is precomputed once into ``.bench-cache/`` (setup, outside every timed region).
+The 100k-vertex .prt is precomputed once into the cache folder (``$ALLFREQ_CACHE``, default
+``~/.cache/allfreq``): setup, outside every timed region.
 """
 
 from __future__ import annotations
@@ -19,15 +20,10 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
-from allfreq import relight
-from allfreq.precompute import Settings, precompute
+from .. import relight
+from ..precompute import Settings, precompute
+from ._harness import best_time, cache_dir
 
-try:
-    from ._harness import best_time
-except ImportError:  # run as a script
-    from _harness import best_time
-
-CACHE = Path(__file__).resolve().parent.parent / ".bench-cache"
 MATERIAL = "plastic:alpha=0.3,diffuse_reflectance=[0.55,0.22,0.08]"
 
 
@@ -54,8 +50,7 @@ def read_bandwidth(megabytes: int = 512) -> float:
 
 
 def _prt(vertices: int) -> Path:
-    CACHE.mkdir(exist_ok=True)
-    path = CACHE / f"knot_{vertices}_k4.prt"
+    path = cache_dir() / f"knot_{vertices}_k4.prt"
     if not path.exists():
         precompute(f"builtin:torus_knot?vertices={vertices}", path, Settings(cube=32, terms=4, keep=128),
                    material=MATERIAL, quiet=True)
@@ -125,8 +120,3 @@ def run(quick: bool = False) -> list[dict[str, object]]:
                  "bandwidth_GB_s": "", "bound_ms": "", "ratio_to_bound": ""})
     return rows
 
-
-if __name__ == "__main__":
-    from _harness import markdown_table
-
-    print(markdown_table(run()))

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 
 def best_time(fn: Callable[[], object], repeat: int = 20, warmup: int = 2) -> float:
@@ -29,3 +31,10 @@ def markdown_table(rows: list[dict[str, object]]) -> str:
     for r in rows:
         out.append("| " + " | ".join(str(r[k]) for k in keys) + " |")
     return "\n".join(out)
+
+
+def cache_dir() -> Path:
+    """Where benchmarks keep their set-up data between runs: ``$ALLFREQ_CACHE`` or ``~/.cache/allfreq``."""
+    path = Path(os.environ.get("ALLFREQ_CACHE", Path.home() / ".cache" / "allfreq"))
+    path.mkdir(parents=True, exist_ok=True)
+    return path
