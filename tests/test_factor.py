@@ -174,3 +174,15 @@ def test_cli_merl_wrong_size(tmp_path, capsys):
     p.write_bytes(np.array([90, 90, 180], "<i4").tobytes() + bytes(16))
     code, _, err = run_cli(["factor", f"measured:filename={p}", "--report"], capsys)
     assert code == 2 and "truncated or wrong size" in err
+
+
+def test_error_falls_monotonically_for_measured(tmp_path):
+    # The MERL model too ("every model"): a file written from an analytic BRDF, factored like any other.
+    from allfreq.brdf import measured
+
+    path = tmp_path / "m.binary"
+    measured.write_binary(path, measured.tabulate(brdf.load("plastic:alpha=0.35,diffuse_reflectance=0.4")))
+    fac = factor.factorize({"type": "measured", "filename": str(path)}, terms=6, resolution=16)
+    mat = [fac.matrix_error(k) for k in range(1, 7)]
+    assert all(b <= a + 1e-12 for a, b in zip(mat, mat[1:], strict=False)), mat
+    assert mat[-1] < mat[0]
