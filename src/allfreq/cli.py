@@ -511,13 +511,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"allfreq: error: {str(exc).removeprefix('allfreq: ')}", file=sys.stderr)
         return 2
     except AllfreqError as exc:
-        from .precompute import Interrupted
-
-        if isinstance(exc, Interrupted):  # Ctrl-C: the conventional 130, with where the saved chunks are
-            print(f"allfreq: {exc}", file=sys.stderr)
-            return 130
-        print(f"allfreq: error: {exc}", file=sys.stderr)
-        return 2
+        print(f"{exc.prefix}{exc}", file=sys.stderr)
+        return exc.exit_code
     except (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError) as exc:
         print(f"allfreq: error: {exc.filename or ''}: {exc.strerror}", file=sys.stderr)
         return 2

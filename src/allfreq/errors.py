@@ -11,7 +11,13 @@ __all__ = ["AllfreqError", "InputError", "SpecError", "FormatError"]
 
 
 class AllfreqError(Exception):
-    """Base class of user-facing errors (bad input, never a bug)."""
+    """Base class of user-facing errors (bad input, never a bug).
+
+    ``exit_code`` is what the CLI returns, ``prefix`` what it prints before the message.
+    """
+
+    exit_code = 2
+    prefix = "allfreq: error: "
 
 
 class InputError(AllfreqError):

@@ -9,8 +9,7 @@ Built-ins, usable wherever a mesh path is accepted (``builtin:NAME?key=value``):
 - ``torus_knot`` — a (p, q) = (2, 3) torus knot tube lying in the x–z plane, ``vertices`` ≈ V (rich
   self-shadowing);
 - ``blob`` — a bumpy sphere, ``vertices`` ≈ V;
-- ``ground`` — a square floor at y = 0 facing +Y, side ``size`` (default 6), ``vertices`` ≈ V;
-- ``teapot`` — see :mod:`allfreq._teapot` when present.
+- ``ground`` — a square floor at y = 0 facing +Y, side ``size`` (default 6), ``vertices`` ≈ V.
 """
 
 from __future__ import annotations

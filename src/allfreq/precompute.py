@@ -41,7 +41,10 @@ RANK_TOL = 1e-6
 
 
 class Interrupted(AllfreqError):
-    """The run was interrupted; the finished chunks are kept for a resume."""
+    """The run was interrupted; the finished chunks are kept for a resume (CLI exit code 130, as for Ctrl-C)."""
+
+    exit_code = 130
+    prefix = "allfreq: "
 
 
 @dataclass

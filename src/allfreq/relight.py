@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
@@ -109,7 +109,6 @@ class Transfer:
     t: list[np.ndarray]
     seconds: float = 0.0
     light_terms: int = 0
-    meta: dict = field(default_factory=dict)
 
 
 # --------------------------------------------------------------------------------------------- kernels
@@ -323,6 +322,8 @@ class PRTScene:
         self.n = self.prt.cube
         self._columns: list[_Columns] | None = None
         # float16 bit patterns for the kernels (q8 files are decoded to float16 once, here)
+        self._frames: np.ndarray | None = None  # (V, 9) orthonormal (n, t, b) per vertex, built on first use
+        self._gm: list[np.ndarray] | None = None  # view maps as contiguous float32, built on first use
         self._values = [np.ascontiguousarray(o.values_f32().astype(np.float16) if o.value.dtype == np.int8
                                              else o.value).view(np.uint16) for o in self.prt.objects]
         self._index = [np.ascontiguousarray(o.index) for o in self.prt.objects]
@@ -387,21 +388,20 @@ class PRTScene:
         p = self.prt
         out = np.zeros((p.vertices.shape[0], 3), dtype=np.float32)
         eye = np.asarray(eye, dtype=np.float64)
-        if not hasattr(self, "_frames"):
+        if self._frames is None:
             n = p.normals.astype(np.float32)
             tg = p.tangents.astype(np.float32)
             self._frames = np.ascontiguousarray(np.concatenate([n, tg, np.cross(n, tg)], axis=1))
-        for o, t, gm in zip(self.objects, transfer.t, self._view_maps(transfer), strict=True):
+        for o, t, gm in zip(self.objects, transfer.t, self.view_maps(transfer), strict=True):
             a, b = o.meta["vertex_range"]
             shade_from_eye(t, p.vertices[a:b], self._frames[a:b], eye, gm, out[a:b])
         return out
 
-    def _view_maps(self, transfer: Transfer) -> list[np.ndarray]:
+    def view_maps(self, transfer: Transfer) -> list[np.ndarray]:
         """Each object's view maps as contiguous float32 ``(K, R, R, 3)``, truncated to the transfer's K."""
-        if not hasattr(self, "_gm_cache"):
-            self._gm_cache = [np.ascontiguousarray(o.factorization.view_maps, dtype=np.float32)
-                              for o in self.objects]
-        return [np.ascontiguousarray(g[: t.shape[1]]) for g, t in zip(self._gm_cache, transfer.t, strict=True)]
+        if self._gm is None:
+            self._gm = [np.ascontiguousarray(o.factorization.view_maps, dtype=np.float32) for o in self.objects]
+        return [np.ascontiguousarray(g[: t.shape[1]]) for g, t in zip(self._gm, transfer.t, strict=True)]
 
     def render(self, camera, transfer: Transfer, light: Lighting | None = None, spp: int = 1,
                background: bool = True) -> np.ndarray:

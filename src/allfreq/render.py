@@ -143,6 +143,7 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
     prt = scene.prt
     face_start = np.array([o.meta["face_range"][0] for o in scene.objects])
     img = np.zeros((camera.height * camera.width, 3))
+    gmaps = scene.view_maps(transfer)
     for off in spp_offsets(spp):
         d, hits = _hits(scene.backend, camera, off)
         hit = hits.tri >= 0
@@ -151,7 +152,7 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
             tri, u, v = hits.tri[hit], hits.u[hit], hits.v[hit]
             obj_of = np.searchsorted(face_start, tri, side="right") - 1
             pix = np.flatnonzero(hit)
-            for i, (o, t) in enumerate(zip(scene.objects, transfer.t, strict=True)):
+            for i, (o, t, gm) in enumerate(zip(scene.objects, transfer.t, gmaps, strict=True)):
                 sel = obj_of == i
                 if not sel.any():
                     continue
@@ -164,7 +165,6 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
                 tng = _interp(prt.tangents, tri[sel], prt.faces, u[sel], v[sel])
                 wo = -d[pix[sel]]
                 out = np.empty((ts.shape[0], 3))
-                gm = np.ascontiguousarray(o.factorization.view_maps[: t.shape[1]], dtype=np.float32)
                 shade(np.ascontiguousarray(ts, dtype=np.float32), nrm, tng, np.ascontiguousarray(wo), gm, out)
                 col[pix[sel]] = out
         if background and light is not None and (~hit).any():

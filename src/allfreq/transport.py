@@ -7,7 +7,7 @@ For vertex ``x``, term ``k`` and cube texel ``ω`` (conventions.md):
 where ``F_k`` already holds the cosine (see :mod:`allfreq.factor`). With ``S × S`` supersampling it is the
 sum over the texel's stratified sub-directions of ``V · F_k · dω_sub``. Each vector ``T_k(x, ·)`` is
 Haar-transformed per face and compressed non-linearly to ``keep`` coefficients: the six face averages
-(scaling coefficients) and the ``keep - 6`` largest of the rest (see :data:`ALWAYS_KEEP_SCALING`). The
+(scaling coefficients) and the ``keep - 6`` largest of the rest (see the selection rule by ``_top_k``). The
 fraction of its energy (``Σ kept² / Σ all²``) is recorded.
 
 The work streams over chunks of vertices: rays for a chunk are generated (numba), cast (the ray backend, all
@@ -178,7 +178,7 @@ def _top_k(vec, keep, hv, hi, cand, ncand, nn):
     """Indices of the ``keep`` most important entries among ``cand[:ncand]`` (min-heap), into ``hi[:size]``.
 
     Importance is ``|vec[j]|``, except that the six face scaling coefficients (``j % nn == 0``) rank above
-    everything (see :data:`ALWAYS_KEEP_SCALING`). Returns ``size``. On equal magnitudes the earlier candidate
+    everything (the selection rule above). Returns ``size``. On equal magnitudes the earlier candidate
     stays, so the result is deterministic.
     """
     size = 0
@@ -209,11 +209,10 @@ def _top_k(vec, keep, hv, hi, cand, ncand, nn):
     return size
 
 
-#: The six per-face scaling coefficients (face averages) of every transport vector are always kept; the other
-#: N - 6 are the largest in magnitude. With plain top-N, a face that only clips the hemisphere can lose its
-#: average, and up to 1.1% of the irradiance goes with it (measured at 6×32×32, N = 128). Keeping the averages
-#: makes the response to low-frequency light exact: a uniform environment is one coefficient per face.
-ALWAYS_KEEP_SCALING = True
+# Selection rule: the six per-face scaling coefficients (face averages) of every transport vector are always
+# kept; the other N - 6 are the largest in magnitude. With plain top-N, a face that only clips the hemisphere can
+# lose its average, and up to 1.1% of the irradiance goes with it (measured at 6×32×32, N = 128). Keeping the
+# averages makes the response to low-frequency light exact: a uniform environment is one coefficient per face.
 
 #: Fraction of the previous vertex's ``keep``-th magnitude used to pre-filter candidates (see _vertex).
 THRESHOLD_GUESS = 0.7
