@@ -1,28 +1,56 @@
-"""`allfreq bench --quick` runs every suite end to end (a smoke test: numbers are not judged here)."""
+"""`allfreq bench --quick` runs every suite end to end (a smoke test: speeds are not judged here), and the report
+page is made from its JSON."""
 
 from __future__ import annotations
 
 import json
+import math
 
 from conftest import run_cli
 
+from allfreq.bench import SUITES
 
-def test_bench_quick(tmp_path, capsys, monkeypatch):
+
+def test_bench_quick_and_report(tmp_path, capsys, monkeypatch):
     monkeypatch.setenv("ALLFREQ_CACHE", str(tmp_path / "cache"))
-    out = tmp_path / "bench.json"
-    code, text, _ = run_cli(["bench", "--quick", "--json", out, "--markdown", tmp_path / "bench.md"], capsys)
+    page = tmp_path / "docs" / "results.md"
+    page.parent.mkdir()
+    code, text, _ = run_cli(["bench", "--quick", "--results", page], capsys)
     assert code == 0
-    doc = json.loads(out.read_text())
-    assert set(doc["results"]) == {"envmap", "precompute", "relight"}
+    doc = json.loads(page.with_suffix(".json").read_text())
+    assert set(doc["results"]) == set(SUITES)
     for rows in doc["results"].values():
         assert rows and all(isinstance(r, dict) for r in rows)
     pre = doc["results"]["precompute"][0]
     assert pre["rays"] > 0 and 0 < pre["ratio_to_raw"] < 2
-    layouts = {r["layout"] for r in doc["results"]["relight"]}
+    layouts = {r.get("layout") for r in doc["results"]["relight"]}
     assert {"rows", "columns"} <= layouts
-    assert "| benchmark |" in (tmp_path / "bench.md").read_text()
+    for r in doc["results"]["errors"]:
+        assert 0 < r["rel_l2"] < 1 and r["bytes_per_vertex"] == 4 * r["K"] * r["N"]  # uint16 index + float16
+    sh = {(r["method"], r["coefficients"]): r["rel_l2"] for r in doc["results"]["sh"]}
+    # the wavelet error falls from 9 to 100 terms on the studio's sharp lights (a 4× margin in the measurement)
+    assert sh[("wavelets (Haar)", 100)] < sh[("wavelets (Haar)", 9)]
+    assert all(math.isfinite(v) for v in sh.values())
+    md = page.read_text()
+    for name in ("error_vs_M.png", "error_vs_N.png", "error_vs_storage.png", "sh_vs_wavelet.png",
+                 "sh_vs_wavelet_studio.png"):
+        assert (page.parent / "img" / "results" / name).stat().st_size > 1000
+        assert name in md
+    # the page is made again from the JSON alone
+    again = tmp_path / "again.md"
+    code, _, _ = run_cli(["bench", "--report", page.with_suffix(".json"), "--results", again], capsys)
+    assert code == 0 and again.read_text().split("\n")[4:] == md.split("\n")[4:]
 
 
 def test_bench_unknown_suite(capsys):
     code, _, err = run_cli(["bench", "nope"], capsys)
     assert code == 2 and "unknown benchmark suite 'nope'" in err
+
+
+def test_bench_report_needs_a_benchmark_json(tmp_path, capsys):
+    bad = tmp_path / "x.json"
+    bad.write_text("[1, 2]")
+    code, _, err = run_cli(["bench", "--report", bad], capsys)
+    assert code == 2 and "not a benchmark JSON" in err
+    code, _, err = run_cli(["bench", "--report", tmp_path / "missing.json"], capsys)
+    assert code == 2 and "no such benchmark JSON" in err

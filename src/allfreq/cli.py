@@ -350,13 +350,43 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------------------------- bench
+def _cmd_view(args: argparse.Namespace) -> int:
+    from .viewer import serve
+
+    if not 0 <= args.port <= 65535:
+        raise AllfreqError(f"--port {args.port} must be from 0 to 65535")
+    try:
+        serve(args.prt, args.env, args.host, args.port, args.open)
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .bench import run
 
+    if args.report:
+        from .bench.report import load, write_report
+
+        src = Path(args.report)
+        if not src.is_file():
+            raise AllfreqError(f"{src}: no such benchmark JSON (write one with --json or --results)")
+        try:
+            doc = load(src)
+        except ValueError as exc:
+            raise AllfreqError(f"{src}: not a benchmark JSON ({exc})") from None
+        if not isinstance(doc, dict) or "results" not in doc or "meta" not in doc:
+            raise AllfreqError(f"{src}: not a benchmark JSON (no meta/results)")
+        out = write_report(doc, Path(args.results) if args.results else src.with_suffix(".md"))
+        print(f"wrote {out}")
+        return 0
+    if args.results and Path(args.results).suffix.lower() != ".md":
+        raise AllfreqError(f"--results {args.results}: the page is markdown (.md)")
     run(args.suites, quick=args.quick, json_out=Path(args.json_out) if args.json_out else None,
-        markdown_out=Path(args.markdown_out) if args.markdown_out else None)
+        markdown_out=Path(args.markdown_out) if args.markdown_out else None,
+        results=Path(args.results) if args.results else None)
     return 0
 
 
@@ -482,11 +512,25 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--json", action="store_true")
     q.set_defaults(func=_cmd_compare)
 
+    q = sub.add_parser("view", help="interactive browser viewer: orbit, zoom, rotate the light (local server)")
+    q.add_argument("prt", metavar="FILE.prt")
+    q.add_argument("--env", action="append", default=[], metavar="ENV",
+                   help="environment file or builtin:NAME to offer (repeatable; the built-ins are always offered)")
+    q.add_argument("--port", type=int, default=8000, help="port (default 8000; 0 picks a free one)")
+    q.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, this machine only)")
+    q.add_argument("--open", action="store_true", help="open the page in the default browser")
+    q.set_defaults(func=_cmd_view)
+
     q = sub.add_parser("bench", help="run the benchmark suite (ratios against limits and same-run baselines)")
-    q.add_argument("suites", nargs="*", metavar="SUITE", help="envmap, precompute, relight (default: all)")
+    q.add_argument("suites", nargs="*", metavar="SUITE",
+                   help="envmap precompute relight viewer errors sh mitsuba (default: all)")
     q.add_argument("--quick", action="store_true", help="small sizes: a smoke test of about a minute")
     q.add_argument("--json", dest="json_out", default=None, help="write the results as JSON")
     q.add_argument("--markdown", dest="markdown_out", default=None, help="write the tables as markdown")
+    q.add_argument("--results", default=None, metavar="PAGE.md",
+                   help="write the report: PAGE.md with plots under img/results/ and PAGE.json beside it")
+    q.add_argument("--report", default=None, metavar="RESULTS.json",
+                   help="make the report page again from a saved JSON (measures nothing)")
     q.set_defaults(func=_cmd_bench)
 
     q = sub.add_parser("info", help="summary of a .prt file")

@@ -174,6 +174,22 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
 
 
 # --------------------------------------------------------------------------------------------- reference
+class _Progress:
+    """A tqdm bar plus an optional ``callback(done, total)``."""
+
+    def __init__(self, bar, callback) -> None:
+        self.bar, self.callback, self.done = bar, callback, 0
+
+    def update(self, n: int) -> None:
+        self.bar.update(n)
+        self.done += n
+        if self.callback is not None:
+            self.callback(self.done, self.bar.total)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
 def _shade_points_reference(backend, points, normals, tangents, eyes, materials, cube_l, n, eps, progress=None,
                             chunk=64):
     """Exact ``∫ V f cos L dω`` at points ``(P, 3)`` over every upper-hemisphere texel of a ``6 × n × n`` cube.
@@ -219,7 +235,7 @@ def _shade_points_reference(backend, points, normals, tangents, eyes, materials,
 
 
 def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per_pixel: bool = False,
-              background: bool = True, quiet: bool = False) -> np.ndarray:
+              background: bool = True, quiet: bool = False, progress=None) -> np.ndarray:
     """Brute-force ground truth ``(H, W, 3)`` for the scene of a ``.prt`` file (or a Scene), no PRT approximation.
 
     Parameters
@@ -233,6 +249,9 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         Lighting and visibility resolution (default 6×64×64).
     per_pixel : bool
         Shade every pixel's own surface point instead of interpolating vertex colours.
+    progress : callable, optional
+        ``progress(done, total)`` is called after every chunk of shaded points (from the calling thread); an
+        exception it raises stops the computation (the viewer cancels a superseded reference this way).
     """
     from tqdm import tqdm
 
@@ -270,14 +289,16 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         tng = _interp(tngs, tri, faces, u, v)
         eyes = -d[hit]
         which = np.searchsorted(face_start, tri, side="right") - 1
-        bar = tqdm(total=pts.shape[0], unit="px", desc="reference (per pixel)", disable=quiet, file=sys.stderr)
+        bar = _Progress(tqdm(total=pts.shape[0], unit="px", desc="reference (per pixel)", disable=quiet,
+                             file=sys.stderr), progress)
         col[hit] = _shade_points_reference(backend, pts, nrm, tng, eyes, (mats, which), cube_l, cube, eps, bar)
         bar.close()
     else:
         need = np.unique(faces[tri].reshape(-1))
         eyes = camera.origin - verts[need]
         eyes /= np.linalg.norm(eyes, axis=1, keepdims=True)
-        bar = tqdm(total=need.size, unit="vtx", desc="reference (per vertex)", disable=quiet, file=sys.stderr)
+        bar = _Progress(tqdm(total=need.size, unit="vtx", desc="reference (per vertex)", disable=quiet,
+                             file=sys.stderr), progress)
         vc = np.zeros((verts.shape[0], 3))
         vc[need] = _shade_points_reference(backend, verts[need], nrms[need], tngs[need], eyes,
                                            (mats, vert_obj[need]), cube_l, cube, eps, bar)

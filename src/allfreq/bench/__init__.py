@@ -3,7 +3,10 @@ measured in the same run). ``--quick`` is a smoke test of about a minute; the fu
 
 Suites: ``envmap`` (rotation + cube + Haar + top-M), ``precompute`` (ray throughput end to end against raw
 Embree), ``relight`` (light and view changes at 100,000 vertices against the memory-bandwidth bound and
-scipy.sparse).
+scipy.sparse), ``viewer`` (light-drag latency and orbit frame time in headless Chromium), ``errors`` (image
+error against the reference over K, M, N and the cube size), ``sh`` (spherical harmonics against wavelets),
+``mitsuba`` (an external cross-check, skipped without Mitsuba 3). ``--results docs/results.md`` writes the page
+of tables and plots; ``--report docs/results.json`` makes it again from a saved run.
 """
 
 from __future__ import annotations
@@ -20,18 +23,45 @@ from ._harness import markdown_table
 __all__ = ["SUITES", "run"]
 
 
+def _tables(rows: list[dict]) -> str:
+    """One markdown table per kind of row (the ``benchmark`` column)."""
+    groups: dict[str, list[dict]] = {}
+    for r in rows:
+        groups.setdefault(str(r.get("benchmark", "")), []).append(
+            {k: v for k, v in r.items() if k not in ("image", "panels")})
+    return "\n\n".join(markdown_table(g) for g in groups.values())
+
+
 def _suites():
-    from . import envmap_rotation, precompute_throughput, relight_speed
+    from . import (
+        envmap_rotation,
+        error_study,
+        mitsuba_check,
+        precompute_throughput,
+        relight_speed,
+        sh_baseline,
+        viewer_latency,
+    )
 
-    return {"envmap": envmap_rotation.run, "precompute": precompute_throughput.run, "relight": relight_speed.run}
+    return {"envmap": envmap_rotation.run, "precompute": precompute_throughput.run, "relight": relight_speed.run,
+            "viewer": viewer_latency.run, "errors": error_study.run, "sh": sh_baseline.run,
+            "mitsuba": mitsuba_check.run}
 
 
-SUITES = ("envmap", "precompute", "relight")
+SUITES = ("envmap", "precompute", "relight", "viewer", "errors", "sh", "mitsuba")
+#: Suites that write pictures (into the results' image folder) take an ``image_dir`` argument.
+_IMAGES = ("sh", "mitsuba")
 
 
 def run(suites: list[str] | None = None, quick: bool = False, json_out: Path | None = None,
-        markdown_out: Path | None = None, echo=print) -> dict:
-    """Run the suites; return ``{"meta": ..., "results": {suite: rows}}`` and optionally write JSON / markdown."""
+        markdown_out: Path | None = None, results: Path | None = None, echo=print) -> dict:
+    """Run the suites; return ``{"meta": ..., "results": {suite: rows}}`` and optionally write JSON / markdown.
+
+    ``results`` (e.g. ``docs/results.md``) writes the whole report: the JSON beside it (``results.json``), the
+    pictures and plots under ``img/results/`` beside it, and the page (:func:`allfreq.bench.report.write_report`).
+    """
+    import os
+
     from ..errors import SpecError
 
     names = list(suites or SUITES)
@@ -39,20 +69,30 @@ def run(suites: list[str] | None = None, quick: bool = False, json_out: Path | N
     if unknown:
         raise SpecError(f"unknown benchmark suite {unknown[0]!r} (allowed: {', '.join(SUITES)})")
     table = _suites()
-    results, md = {}, []
+    rows_by, md = {}, []
+    image_dir = Path(results).parent / "img" / "results" if results else None
+    if results and json_out is None:
+        json_out = Path(results).with_suffix(".json")
     for name in names:
         t0 = time.perf_counter()
-        rows = table[name](quick=quick)
-        results[name] = rows
-        block = f"## {name}\n\n{markdown_table(rows)}\n\n({time.perf_counter() - t0:.1f} s)"
+        kw = {"image_dir": image_dir} if name in _IMAGES else {}
+        rows = table[name](quick=quick, **kw)
+        rows_by[name] = rows
+        block = f"## {name}\n\n{_tables(rows)}\n\n({time.perf_counter() - t0:.1f} s)"
         md.append(block)
         echo("\n" + block)
     doc = {"meta": {"allfreq": __version__, "quick": quick, "python": platform.python_version(),
-                    "machine": platform.machine(), "date": time.strftime("%Y-%m-%d %H:%M:%S")},
-           "results": results}
+                    "machine": platform.machine(), "cores": os.cpu_count(),
+                    "date": time.strftime("%Y-%m-%d %H:%M:%S")},
+           "results": rows_by}
     if json_out:
         with atomic_path(json_out) as tmp:
             tmp.write_text(json.dumps(doc, indent=2))
+    if results:
+        from .report import write_report
+
+        write_report(doc, Path(results))
+        echo(f"wrote {results} (and {json_out})")
     if markdown_out:
         with atomic_path(markdown_out) as tmp:
             tmp.write_text("\n\n".join(md) + "\n")

@@ -26,10 +26,10 @@ def best_time(fn: Callable[[], object], repeat: int = 20, warmup: int = 2) -> fl
 def markdown_table(rows: list[dict[str, object]]) -> str:
     if not rows:
         return ""
-    keys = list(rows[0])
+    keys = list(dict.fromkeys(k for r in rows for k in r))  # the union of the rows' columns, in order
     out = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
     for r in rows:
-        out.append("| " + " | ".join(str(r[k]) for k in keys) + " |")
+        out.append("| " + " | ".join(str(r.get(k, "")) for k in keys) + " |")
     return "\n".join(out)
 
 

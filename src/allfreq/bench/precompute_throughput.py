@@ -1,9 +1,11 @@
-"""Precomputation throughput (issue 4): builtin:torus_knot at ~36,000 vertices, 6×32×32, K = 4, N = 128, S = 1.
+"""Precomputation table (Wang et al. 2006, Table I): builtin:torus_knot at about 25k, 36k, 50k and 100k vertices,
+K = 1 and 4, 6×32×32, N = 128, S = 1 (quick mode: 6,000 vertices, K = 4).
 
 Reports wall time, rays/s end to end, and, measured in the same run, the raw throughput of the same backend
-casting the same rays with nothing else to do (ray generation outside the timed region). Both sides are the
-best of ``REPEAT`` runs, interleaved, since this machine is shared and noisy. Targets: end to end at least 75%
-of raw, and the whole run under 60 s on the 2-core machine.
+casting the same rays with nothing else to do (ray generation outside the timed region), and the file size.
+The raw run follows each precompute at once, so both see the same load on this shared machine. Targets: end to
+end at least 75% of raw, and a 36k-vertex run under 60 s on the 2-core machine. The files are kept in the
+cache folder for the run-time suite.
 """
 
 from __future__ import annotations
@@ -18,11 +20,11 @@ from .. import transport
 from ..precompute import Settings, precompute
 from ..scene import load_scene
 from ..visibility import RAY_EPSILON, make_backend
+from ._harness import cache_dir
 
 MATERIAL = "plastic:alpha=0.3,diffuse_reflectance=[0.55,0.22,0.08]"
 TARGET_RATIO = 0.75
 TARGET_WALL_S = 60.0
-REPEAT = 2
 
 
 def raw_throughput(scene, n: int, chunk: int) -> tuple[float, int]:
@@ -47,32 +49,39 @@ def raw_throughput(scene, n: int, chunk: int) -> tuple[float, int]:
     return total_t, total_rays
 
 
-def run(quick: bool = False) -> list[dict[str, object]]:
-    vertices = 6000 if quick else 36000
-    rows = []
-    for terms in (1, 4) if not quick else (4,):
-        scene = load_scene(f"builtin:torus_knot?vertices={vertices}", MATERIAL)
-        cfg = Settings(cube=32, terms=terms, keep=128, supersample=1)
-        wall, raw_t = float("inf"), float("inf")
-        for _ in range(1 if quick else REPEAT):
-            with tempfile.TemporaryDirectory() as tmp:
-                out = Path(tmp) / "knot.prt"
-                if terms == 1 or quick:  # warm the JIT caches outside the timed region
-                    precompute(load_scene("builtin:torus_knot?vertices=500", MATERIAL), Path(tmp) / "w.prt", cfg,
-                               quiet=True)
-                t0 = time.perf_counter()
-                prt = precompute(scene, out, cfg, quiet=True)
-                wall = min(wall, time.perf_counter() - t0)
-                size = out.stat().st_size
-            t_raw, raw_rays = raw_throughput(scene, 32, int(prt.stats["chunk_vertices"]))
-            raw_t = min(raw_t, t_raw)
-        e2e = prt.stats["rays"] / wall
-        raw = raw_rays / raw_t
-        rows.append({
-            "benchmark": "precompute", "mesh": f"torus_knot {scene.n_vertices} vtx", "cube": "6×32×32", "K": terms,
-            "N": 128, "wall_s": round(wall, 2), "rays": prt.stats["rays"], "Mrays_s_end_to_end": round(e2e / 1e6, 2),
-            "Mrays_s_raw": round(raw / 1e6, 2), "ratio_to_raw": round(e2e / raw, 3), "target_ratio": TARGET_RATIO,
-            "file_MB": round(size / 1e6, 1),
-        })
-    return rows
+#: Mesh sizes of the table (Wang et al. 2006, Table I, on this machine) and the quick mode's.
+SIZES = (25_000, 36_000, 50_000, 100_000)
+QUICK_SIZES = (6_000,)
 
+
+def prt_path(vertices: int, terms: int) -> Path:
+    """Where the table's .prt files are kept (the run-time suite relights the same files)."""
+    return cache_dir() / f"knot_{vertices}_k{terms}.prt"
+
+
+def run(quick: bool = False) -> list[dict[str, object]]:
+    rows = []
+    cfg_warm = Settings(cube=32, terms=4, keep=128, supersample=1)
+    with tempfile.TemporaryDirectory() as tmp:  # warm the JIT caches outside the timed regions
+        precompute(load_scene("builtin:torus_knot?vertices=500", MATERIAL), Path(tmp) / "w.prt", cfg_warm, quiet=True)
+    for vertices in QUICK_SIZES if quick else SIZES:
+        scene = load_scene(f"builtin:torus_knot?vertices={vertices}", MATERIAL)
+        for terms in (4,) if quick else (1, 4):
+            cfg = Settings(cube=32, terms=terms, keep=128, supersample=1)
+            out = prt_path(vertices, terms)
+            with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
+                t0 = time.perf_counter()
+                prt = precompute(scene, Path(tmp) / out.name, cfg, quiet=True)
+                wall = time.perf_counter() - t0
+                (Path(tmp) / out.name).replace(out)
+            size = out.stat().st_size
+            raw_t, raw_rays = raw_throughput(scene, 32, int(prt.stats["chunk_vertices"]))
+            e2e = prt.stats["rays"] / wall
+            raw = raw_rays / raw_t
+            rows.append({
+                "benchmark": "precompute", "mesh": "torus_knot", "vertices": scene.n_vertices, "cube": "6×32×32",
+                "K": terms, "N": 128, "wall_s": round(wall, 2), "rays": prt.stats["rays"],
+                "Mrays_s_end_to_end": round(e2e / 1e6, 2), "Mrays_s_raw": round(raw / 1e6, 2),
+                "ratio_to_raw": round(e2e / raw, 3), "target_ratio": TARGET_RATIO, "file_MB": round(size / 1e6, 1),
+            })
+    return rows

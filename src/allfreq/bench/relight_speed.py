@@ -1,16 +1,17 @@
-"""Run-time relighting (issue 5): 100,000 vertices, K = 4, N = 128, M = 200, RGB.
+"""Run-time table (Wang et al. 2006, Table II): the precompute table's meshes, K = 1 and 4, N = 128, M = 200, RGB.
 
-Measures, in the same run:
+Measures, in the same run, for every mesh and K:
 
-- milliseconds per relight (light change) for both transport layouts (``rows``, ``columns``);
-- the memory-bandwidth bound of each: bytes of transport the kernel must read / read bandwidth measured here
-  (a parallel streaming sum over 512 MB, numba);
-- a naive baseline: scipy.sparse CSR (rows × dense light) on the same data;
-- milliseconds per view change (view-map lookups for every vertex, the cached t reused).
+- light change: milliseconds and frames per second of the sparse relight (column layout);
+- view change: the view-map lookups of every vertex with the cached t;
+- for each, the memory-bandwidth bound: bytes it must read / read bandwidth measured here (a parallel streaming
+  sum over 512 MB, numba);
+- a naive baseline: scipy.sparse CSR (rows × dense light) on the same data.
 
-Targets on 2 cores: at most 10 ms per relight and within 2× of the bound; view change at most 2 ms.
-The 100k-vertex .prt is precomputed once into the cache folder (``$ALLFREQ_CACHE``, default
-``~/.cache/allfreq``): setup, outside every timed region.
+and, on the largest mesh, the two transport layouts (``rows``, ``columns``) side by side.
+Targets on 2 cores at 100k vertices, K = 4: at most 10 ms per relight and within 2× of the bound; view change
+at most 2 ms. The .prt files come from the precompute suite's cache (made here when missing): setup, outside
+every timed region.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 
 from .. import relight
 from ..precompute import Settings, precompute
-from ._harness import best_time, cache_dir
+from ._harness import best_time
 
 MATERIAL = "plastic:alpha=0.3,diffuse_reflectance=[0.55,0.22,0.08]"
 
@@ -49,10 +50,12 @@ def read_bandwidth(megabytes: int = 512) -> float:
     return a.nbytes / t
 
 
-def _prt(vertices: int) -> Path:
-    path = cache_dir() / f"knot_{vertices}_k4.prt"
+def _prt(vertices: int, terms: int = 4) -> Path:
+    from .precompute_throughput import prt_path
+
+    path = prt_path(vertices, terms)
     if not path.exists():
-        precompute(f"builtin:torus_knot?vertices={vertices}", path, Settings(cube=32, terms=4, keep=128),
+        precompute(f"builtin:torus_knot?vertices={vertices}", path, Settings(cube=32, terms=terms, keep=128),
                    material=MATERIAL, quiet=True)
     return path
 
@@ -69,16 +72,19 @@ def _scipy_baseline(scene: relight.PRTScene, light_dense: np.ndarray):
     return lambda: [mat @ light_dense for mat in mats]
 
 
-def run(quick: bool = False) -> list[dict[str, object]]:
-    vertices = 20_000 if quick else 100_000
-    path = _prt(vertices)
-    bw = read_bandwidth(128 if quick else 512)
+def _column_bytes(scene: relight.PRTScene, sl) -> int:
+    """Bytes of transport the column kernel reads for the light ``sl``: its M columns in every tile."""
+    nbytes = 0
+    for col in scene.columns():
+        for p in range(col.parts):
+            counts = col.ptr[p, sl.indices + 1] - col.ptr[p, sl.indices]
+            nbytes += int(counts.sum()) * (col.row.itemsize + col.val.itemsize)
+    return nbytes
+
+
+def _layouts(path: Path, sparse, bw: float, quick: bool) -> list[dict[str, object]]:
+    """Rows against columns (and scipy) on one file: the layout comparison of issue 5."""
     rows = []
-    base = relight.load(path, layout="rows")
-    nv = base.prt.vertices.shape[0]
-    env = relight.Lighting("builtin:studio").base
-    lights = [relight.Lighting(env, 200, relight.rotation(f"y:{a:.3f}")) for a in np.linspace(0, 90, 16)]
-    sparse = [light.sparse(32) for light in lights]  # setup: the light side is benchmarked in bench_envmap
     for layout in ("rows", "columns"):
         scene = relight.load(path, layout=layout)
         if layout == "columns":
@@ -90,33 +96,56 @@ def run(quick: bool = False) -> list[dict[str, object]]:
 
         relit()
         t = best_time(relit, repeat=5 if quick else 20)
-        if layout == "rows":
-            nbytes = sum(o.index.nbytes + o.value.nbytes for o in scene.objects)
-        else:
-            sl = sparse[0]
-            nbytes = 0
-            for col in scene.columns():
-                for p in range(col.parts):
-                    counts = col.ptr[p, sl.indices + 1] - col.ptr[p, sl.indices]
-                    nbytes += int(counts.sum()) * (col.row.itemsize + col.val.itemsize)
-        bound = nbytes / bw
-        rows.append({"benchmark": "relight (light change)", "layout": layout, "vertices": nv, "K": 4, "N": 128,
-                     "M": 200, "ms": round(1e3 * t, 2), "target_ms": 10.0, "MB_read": round(nbytes / 1e6, 1),
-                     "bandwidth_GB_s": round(bw / 1e9, 1), "bound_ms": round(1e3 * bound, 2),
-                     "ratio_to_bound": round(t / bound, 2)})
-    naive = _scipy_baseline(base, sparse[0].dense().reshape(-1, 3))
-    t_naive = best_time(naive, repeat=3 if quick else 5)
-    best = min(r["ms"] for r in rows)
-    rows.append({"benchmark": "relight (light change)", "layout": "scipy.sparse CSR (naive)", "vertices": nv,
-                 "K": 4, "N": 128, "M": 200, "ms": round(1e3 * t_naive, 2), "target_ms": "",
-                 "MB_read": "", "bandwidth_GB_s": "", "bound_ms": "",
-                 "ratio_to_bound": f"fastest kernel is {t_naive / (best / 1e3):.1f}× faster"})
-    t0 = base.relight(sparse[0])
-    eyes = [np.array([3 * np.cos(a), 1.5, 3 * np.sin(a)]) for a in np.linspace(0, 6.28, 50)]
-    ie = iter(range(10**9))
-    tv = best_time(lambda: base.vertex_colors(t0, eyes[next(ie) % len(eyes)]), repeat=5 if quick else 20)
-    rows.append({"benchmark": "view change (per-vertex view maps)", "layout": "rows", "vertices": nv, "K": 4,
-                 "N": "", "M": "", "ms": round(1e3 * tv, 2), "target_ms": 2.0, "MB_read": "",
-                 "bandwidth_GB_s": "", "bound_ms": "", "ratio_to_bound": ""})
+        nbytes = (sum(o.index.nbytes + o.value.nbytes for o in scene.objects) if layout == "rows"
+                  else _column_bytes(scene, sparse[0]))
+        nv = scene.prt.vertices.shape[0]
+        rows.append({"benchmark": "layouts", "layout": layout, "vertices": nv, "K": 4, "N": 128, "M": 200,
+                     "ms": round(1e3 * t, 2), "target_ms": 10.0, "MB_read": round(nbytes / 1e6, 1),
+                     "bound_ms": round(1e3 * nbytes / bw, 2), "ratio_to_bound": round(t / (nbytes / bw), 2)})
     return rows
 
+
+def run(quick: bool = False) -> list[dict[str, object]]:
+    """The run-time table (Wang et al. 2006, Table II): light and view changes per mesh size and K."""
+    from .precompute_throughput import QUICK_SIZES, SIZES
+
+    bw = read_bandwidth(128 if quick else 512)
+    env = relight.Lighting("builtin:studio").base
+    lights = [relight.Lighting(env, 200, relight.rotation(f"y:{a:.3f}")) for a in np.linspace(0, 90, 16)]
+    sparse = [light.sparse(32) for light in lights]  # setup: the light side is benchmarked in bench envmap
+    eyes = [np.array([3 * np.cos(a), 1.5, 3 * np.sin(a)]) for a in np.linspace(0, 6.28, 50)]
+    rows = []
+    for vertices in QUICK_SIZES if quick else SIZES:
+        for terms in (4,) if quick else (1, 4):
+            scene = relight.load(_prt(vertices, terms), layout="columns")
+            scene.columns()
+            nv = scene.prt.vertices.shape[0]
+            it = iter(range(10**9))
+
+            def relit(scene=scene, it=it):
+                return scene.relight(sparse[next(it) % len(sparse)])
+
+            relit()
+            t_light = best_time(relit, repeat=5 if quick else 15)
+            light_bytes = _column_bytes(scene, sparse[0])
+            naive = _scipy_baseline(scene, sparse[0].dense().reshape(-1, 3))
+            t_naive = best_time(naive, repeat=2 if quick else 4, warmup=1)
+            t = scene.relight(sparse[0])
+            ie = iter(range(10**9))
+            t_view = best_time(lambda scene=scene, t=t, ie=ie: scene.vertex_colors(t, eyes[next(ie) % len(eyes)]),
+                               repeat=5 if quick else 15)
+            # a view change reads t (V, K, 3) and the vertex frames and positions (V, 12) float32, writes (V, 3)
+            view_bytes = nv * 4 * (3 * terms + 12 + 3)
+            rows.append({
+                "benchmark": "run time", "vertices": nv, "K": terms, "N": 128, "M": 200,
+                "light_ms": round(1e3 * t_light, 2), "light_fps": round(1 / t_light, 1),
+                "light_bound_ms": round(1e3 * light_bytes / bw, 2),
+                "light_ratio_to_bound": round(t_light / (light_bytes / bw), 2),
+                "scipy_ms": round(1e3 * t_naive, 1), "speedup_vs_scipy": round(t_naive / t_light, 1),
+                "view_ms": round(1e3 * t_view, 2), "view_fps": round(1 / t_view, 1),
+                "view_bound_ms": round(1e3 * view_bytes / bw, 2),
+                "view_ratio_to_bound": round(t_view / (view_bytes / bw), 2),
+                "bandwidth_GB_s": round(bw / 1e9, 1)})
+    big = max(QUICK_SIZES if quick else SIZES)
+    rows += _layouts(_prt(big, 4), sparse, bw, quick)
+    return rows

@@ -1,0 +1,142 @@
+"""External cross-check against Mitsuba 3 (an independent renderer), optional: skipped when it is not installed.
+
+The same scene goes to both renderers: the study's torus knot over a diffuse floor (written as PLY with the
+vertex normals allfreq shades with), a lat-long EXR of ``builtin:sky`` written here (read back by both), the
+same camera (Mitsuba's ``perspective`` sensor with a horizontal field of view, which allfreq's camera copies).
+The knot is once Lambertian and once a GGX ``roughconductor`` (α = 0.3, ``material = "none"``: Fresnel 1, the
+model allfreq implements after Mitsuba's). Mitsuba renders with its ``direct`` integrator (MIS of emitter and
+BSDF samples) at many samples per pixel; it is compared with:
+
+- ``allfreq reference`` per pixel (full BRDF, 6×64×64 lighting, every texel's visibility): expected to agree to a
+  few percent, the rest being Monte Carlo noise and the cube's area filtering of the lighting;
+- ``allfreq render`` (the PRT method: K = 4, N = 128, 6×32×32, M = 200): the method's own error comes on top.
+
+Mitsuba 3's ``llvm_ad_rgb`` variant needs libLLVM: Debian's ``libllvm19``, with ``DRJIT_LIBLLVM_PATH`` set to it
+(:func:`find_libllvm` looks in the usual places when the variable is unset).
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .. import cubemap, envmap, relight, render
+from ..images import write_image
+from ..precompute import Settings, precompute
+from ..scene import load_scene
+from .error_study import CAMERA, object_mask, scene_file
+
+MATERIALS = {"diffuse": ("diffuse:reflectance=[0.6,0.5,0.4]",
+                         {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6, 0.5, 0.4]}}),
+             "roughconductor GGX α=0.3": ("roughconductor:alpha=0.3",
+                                          {"type": "roughconductor", "distribution": "ggx", "alpha": 0.3,
+                                           "material": "none"})}
+FLOOR = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6, 0.6, 0.6]}}
+
+
+def find_libllvm() -> str | None:
+    """``DRJIT_LIBLLVM_PATH`` or the newest Debian libLLVM found."""
+    if os.environ.get("DRJIT_LIBLLVM_PATH"):
+        return os.environ["DRJIT_LIBLLVM_PATH"]
+    found = sorted(glob.glob("/usr/lib/*/libLLVM-1[5-9]*.so*") + glob.glob("/usr/lib/*/libLLVM.so.*"))
+    return found[-1] if found else None
+
+
+def load_mitsuba():
+    """The ``mitsuba`` module with the ``llvm_ad_rgb`` variant set, or None when it cannot run here."""
+    lib = find_libllvm()
+    if lib:
+        os.environ.setdefault("DRJIT_LIBLLVM_PATH", lib)
+    try:
+        import mitsuba as mi
+
+        mi.set_variant("llvm_ad_rgb")
+    except (ImportError, AttributeError, RuntimeError):
+        return None
+    return mi
+
+
+def _write_ply(path: Path, vertices, normals, faces) -> None:
+    import trimesh
+
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, vertex_normals=normals, process=False)
+    path.write_bytes(mesh.export(file_type="ply", vertex_normal=True))
+
+
+def _latlong(env: envmap.Environment, width: int) -> np.ndarray:
+    h = width // 2
+    v, u = np.meshgrid((np.arange(h) + 0.5) / h, (np.arange(width) + 0.5) / width, indexing="ij")
+    return env.radiance(cubemap.latlong_to_dir(u, v)).astype(np.float32)
+
+
+def _rel(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> tuple[float, float]:
+    d = (a - b)[mask].astype(np.float64)
+    ref = b[mask].astype(np.float64)
+    return float(np.sqrt((d**2).sum() / (ref**2).sum())), float(d.mean() / ref.mean())
+
+
+def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, object]]:
+    mi = load_mitsuba()
+    if mi is None:
+        return [{"benchmark": "mitsuba cross-check", "note": "skipped: mitsuba (llvm_ad_rgb) is not available"}]
+    size = (64, 48) if quick else (160, 120)
+    spp = 64 if quick else 1024
+    knot, floor = (1500, 400) if quick else (5000, 1600)
+    cam = render.Camera.look_at(CAMERA["origin"], CAMERA["target"], (0, 1, 0), CAMERA["fov"], size)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        exr = tmp / "sky.exr"
+        write_image(exr, _latlong(envmap.load("builtin:sky"), 512 if quick else 1024))
+        env = envmap.load(exr)
+        for name, (spec, mi_bsdf) in MATERIALS.items():
+            scene = load_scene(scene_file(tmp, spec, knot, floor))
+            meshes = {}
+            for o in scene.objects:
+                (a, b), (fa, fb) = o.vertex_range, o.face_range
+                path = tmp / f"{o.name}.ply"
+                _write_ply(path, scene.vertices[a:b], scene.normals[a:b], scene.faces[fa:fb] - a)
+                meshes[o.name] = path
+            mscene = mi.load_dict({
+                "type": "scene",
+                "integrator": {"type": "direct"},
+                "sensor": {"type": "perspective", "fov": CAMERA["fov"], "fov_axis": "x",
+                           "to_world": mi.ScalarTransform4f().look_at(origin=list(CAMERA["origin"]),
+                                                                       target=list(CAMERA["target"]), up=[0, 1, 0]),
+                           "film": {"type": "hdrfilm", "width": size[0], "height": size[1], "pixel_format": "rgb",
+                                    "rfilter": {"type": "box"}},
+                           "sampler": {"type": "independent", "sample_count": spp}},
+                "env": {"type": "envmap", "filename": str(exr)},
+                "knot": {"type": "ply", "filename": str(meshes["knot"]), "bsdf": mi_bsdf},
+                "floor": {"type": "ply", "filename": str(meshes["floor"]), "bsdf": FLOOR},
+            })
+            img_mi = np.array(mi.render(mscene), dtype=np.float32)[..., :3]
+            prt = relight.load(precompute(scene, tmp / "x.prt", Settings(cube=32, terms=4, keep=128),
+                                          quiet=True).path)
+            light = relight.Lighting(env, 200)
+            ref = render.reference(scene, cam, light, cube=64, per_pixel=True, background=False, quiet=True)
+            img_prt = prt.render(cam, prt.relight(light), light, spp=4, background=False)
+            mask = object_mask(prt.backend, cam)
+            # erode: silhouette pixels are partly covered in Mitsuba's box-filtered pixels, a point sample here
+            inner = mask.copy()
+            for sh in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+                inner &= np.roll(mask, sh, axis=(0, 1))
+            l2_ref, bias_ref = _rel(ref, img_mi, inner)
+            l2_prt, bias_prt = _rel(img_prt, img_mi, inner)
+            rows.append({"benchmark": "mitsuba cross-check", "material": name, "env": "builtin:sky (lat-long EXR)",
+                         "size": f"{size[0]}x{size[1]}", "mitsuba_spp": spp,
+                         "reference_vs_mitsuba_rel_l2": round(l2_ref, 4),
+                         "reference_vs_mitsuba_bias": round(bias_ref, 4),
+                         "render_vs_mitsuba_rel_l2": round(l2_prt, 4), "render_vs_mitsuba_bias": round(bias_prt, 4),
+                         "mitsuba": mi.__version__})
+            if image_dir is not None:
+                image_dir.mkdir(parents=True, exist_ok=True)
+                tag = name.split()[0]
+                write_image(image_dir / f"mitsuba_{tag}.png", np.concatenate([img_mi, ref, img_prt], axis=1), 0.0)
+                rows[-1]["image"] = f"mitsuba_{tag}.png"
+                rows[-1]["panels"] = "Mitsuba 3 direct | allfreq reference | allfreq render"
+    return rows

@@ -1,0 +1,229 @@
+"""``docs/results.md`` from the benchmark JSON: tables and matplotlib plots (``allfreq bench --report``).
+
+Everything here reads the JSON only (and the pictures the suites wrote beside it), so the page can be made
+again from a saved run without measuring anything.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+
+from .._fileutil import atomic_path
+from ._harness import markdown_table
+
+__all__ = ["write_report", "headline"]
+
+INTRO = {
+    "precompute": ("Precomputation (Wang et al. 2006, Table I)",
+                   "builtin:torus_knot, 6×32×32, N = 128, supersample 1, Embree. *ratio_to_raw* is rays/s end to "
+                   "end over the raw Embree throughput on the same rays, measured right after in the same run "
+                   "(target 0.75)."),
+    "relight": ("Run time (Wang et al. 2006, Table II)",
+                "M = 200 wavelet terms of builtin:studio, column layout. Each time is set against the memory-"
+                "bandwidth bound (bytes the kernel must read / streaming-read bandwidth measured in the same run) "
+                "and, for the light, against scipy.sparse CSR products on the same data."),
+    "viewer": ("Interactive viewer", "`allfreq view` of the demo scene in headless Chromium (SwiftShader: software "
+               "WebGL on the same 2 cores as the server). Latency: from sending a light request to its float16 t "
+               "being on the GPU."),
+    "envmap": ("Light change: rotate + cube + Haar + top-M", "6×32×32, against a naive resampling baseline."),
+    "errors": ("Error study", "Relative L2 image error against `allfreq reference` (full BRDF, 6×64×64 lighting, "
+               "every texel's visibility), over the pixels that see the objects. One parameter varies at a time "
+               "around K = 4, N = 128, 6×32×32, M = 200."),
+    "sh": ("Spherical harmonics against wavelets (diffuse)",
+           "Both on the same visibility rays (6×32×32); the wavelet transport keeps N = 256 per vertex. Error "
+           "against the reference as a function of the number of lighting coefficients."),
+    "mitsuba": ("External cross-check: Mitsuba 3", "Mitsuba 3's `direct` integrator on the same meshes, "
+                "materials, lat-long EXR and camera. Relative L2 and relative mean (bias) over the objects' "
+                "interior pixels, Mitsuba as the reference."),
+}
+
+
+def _plot_errors(rows: list[dict], img: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = []
+    combos = sorted({(r["material"], r["env"]) for r in rows})
+    styles = {e: s for e, s in zip(sorted({r["env"] for r in rows}), ("-", "--", ":"), strict=False)}
+    colours = {m: f"C{i}" for i, m in enumerate(sorted({r["material"] for r in rows}))}
+    for sweep, xlabel, log in (("M", "M, wavelet lighting terms", True), ("N", "N, transport terms per vector", True),
+                               ("K", "K, BRDF terms", True), ("cube", "cube face resolution", True)):
+        sel = [r for r in rows if r["sweep"] == sweep]
+        if not sel:
+            continue
+        fig, ax = plt.subplots(figsize=(5.2, 3.6), dpi=110)
+        for m, e in combos:
+            pts = sorted((r[sweep], r["rel_l2"]) for r in sel if r["material"] == m and r["env"] == e)
+            ax.plot(*zip(*pts, strict=True), styles[e], marker="o", ms=3, color=colours[m],
+                    label=f"{m}, {e.split(':')[-1]}")
+        if log:
+            ax.set_xscale("log", base=2)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("relative L2 error")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        name = f"error_vs_{sweep}.png"
+        fig.savefig(img / name)
+        plt.close(fig)
+        out.append(name)
+    # error against storage: every (K, N, cube) configuration at M = 200
+    fig, ax = plt.subplots(figsize=(5.2, 3.6), dpi=110)
+    for m, e in combos:
+        pts = sorted({(r["bytes_per_vertex"], r["rel_l2"], r["sweep"]) for r in rows
+                      if r["material"] == m and r["env"] == e and r["sweep"] in ("K", "N")})
+        for sweep, mk in (("K", "s"), ("N", "o")):
+            p = [(b, v) for b, v, s in pts if s == sweep]
+            if p:
+                ax.plot(*zip(*p, strict=True), styles[e], marker=mk, ms=3, color=colours[m], alpha=0.85,
+                        label=f"{m}, {e.split(':')[-1]} ({sweep} varies)")
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("transport storage per vertex (bytes)")
+    ax.set_ylabel("relative L2 error")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(img / "error_vs_storage.png")
+    plt.close(fig)
+    out.append("error_vs_storage.png")
+    return out
+
+
+def _plot_sh(rows: list[dict], img: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.2, 3.6), dpi=110)
+    for i, env in enumerate(sorted({r["env"] for r in rows})):
+        for method, style in (("spherical harmonics", "-"), ("wavelets (Haar)", "--")):
+            pts = sorted((r["coefficients"], r["rel_l2"]) for r in rows if r["env"] == env and r["method"] == method)
+            if pts:
+                ax.plot(*zip(*pts, strict=True), style, marker="o", ms=3, color=f"C{i}",
+                        label=f"{method}, {env.split(':')[-1]}")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("lighting coefficients (SH: order², wavelets: M)")
+    ax.set_ylabel("relative L2 error")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(img / "sh_vs_wavelet.png")
+    plt.close(fig)
+    return ["sh_vs_wavelet.png"]
+
+
+def _pivot_errors(rows: list[dict]) -> str:
+    """One table per sweep: the swept value down, material × environment across."""
+    combos = sorted({(r["material"], r["env"].split(":")[-1]) for r in rows})
+    parts = []
+    for sweep in ("K", "M", "N", "cube"):
+        sel = [r for r in rows if r["sweep"] == sweep]
+        if not sel:
+            continue
+        table = defaultdict(dict)
+        for r in sel:
+            table[r[sweep]][(r["material"], r["env"].split(":")[-1])] = r["rel_l2"]
+        head = [sweep] + [f"{m}, {e}" for m, e in combos]
+        if sweep in ("K", "N"):
+            head.append("bytes/vertex")
+        lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for v in sorted(table):
+            cells = [str(v)] + [f"{100 * table[v].get(c, math.nan):.1f}%" for c in combos]
+            if sweep in ("K", "N"):
+                cells.append(str(next(r["bytes_per_vertex"] for r in sel if r[sweep] == v)))
+            lines.append("| " + " | ".join(cells) + " |")
+        parts.append(f"Varying **{sweep}**:\n\n" + "\n".join(lines))
+    return "\n\n".join(parts)
+
+
+def _by_benchmark(rows: list[dict]) -> str:
+    groups = defaultdict(list)
+    for r in rows:
+        groups[r.get("benchmark", "")].append({k: v for k, v in r.items() if k not in ("image", "panels")})
+    return "\n\n".join(markdown_table(g) for g in groups.values())
+
+
+def headline(doc: dict) -> list[str]:
+    """The few numbers the README quotes."""
+    res = doc["results"]
+    lines = []
+    pre = [r for r in res.get("precompute", []) if "ratio_to_raw" in r]
+    if pre:
+        big = max(pre, key=lambda r: (r["vertices"], r["K"]))
+        lines.append(f"precompute {big['vertices']:,} vertices, K = {big['K']}: {big['wall_s']} s, "
+                     f"{big['ratio_to_raw']:.2f} × raw Embree")
+    rt = [r for r in res.get("relight", []) if r.get("benchmark") == "run time"]
+    if rt:
+        big = max(rt, key=lambda r: (r["vertices"], r["K"]))
+        lines.append(f"run time {big['vertices']:,} vertices, K = {big['K']}: light {big['light_ms']} ms "
+                     f"({big['speedup_vs_scipy']}× scipy), view {big['view_ms']} ms")
+    err = [r for r in res.get("errors", []) if r["sweep"] == "M" and r["M"] == 200]
+    if err:
+        lines.append("error at the defaults (K 4, N 128, 32², M 200): "
+                     + ", ".join(f"{r['material']}/{r['env'].split(':')[-1]} {100 * r['rel_l2']:.1f}%" for r in err))
+    shr = res.get("sh", [])
+    for env in sorted({r["env"] for r in shr}):
+        w = [r for r in shr if r["env"] == env and r["method"].startswith("wavelet") and r["coefficients"] == 200]
+        s = [r for r in shr if r["env"] == env and r["method"].startswith("spherical")]
+        if w and s:
+            best = min(s, key=lambda r: r["rel_l2"])
+            lines.append(f"{env.split(':')[-1]}: wavelets M = 200 {100 * w[0]['rel_l2']:.1f}% vs SH "
+                         f"{best['coefficients']} coefficients {100 * best['rel_l2']:.1f}%")
+    for r in res.get("mitsuba", []):
+        if "reference_vs_mitsuba_rel_l2" in r:
+            lines.append(f"Mitsuba 3, {r['material']}: reference {100 * r['reference_vs_mitsuba_rel_l2']:.1f}% "
+                         f"(bias {100 * r['reference_vs_mitsuba_bias']:+.1f}%), render "
+                         f"{100 * r['render_vs_mitsuba_rel_l2']:.1f}%")
+    return lines
+
+
+def write_report(doc: dict, out: Path, img_rel: str = "img/results") -> Path:
+    """Write the markdown page ``out`` (and its plots under ``out.parent / img_rel``) from a bench JSON ``doc``."""
+    out = Path(out)
+    img = out.parent / img_rel
+    img.mkdir(parents=True, exist_ok=True)
+    meta = doc["meta"]
+    md = ["# Results", "",
+          f"Generated by `allfreq bench{' --quick' if meta.get('quick') else ''} --results {out.name}` "
+          f"(allfreq {meta['allfreq']}, Python {meta['python']}, {meta['machine']}, {meta['date']}; "
+          f"{meta.get('cores', '?')} cores). Regenerate the page from the JSON alone with "
+          f"`allfreq bench --report {out.with_suffix('.json').name}`. Times on this shared 2-core machine drift "
+          "by 15–40% between runs: every speed is a ratio to a limit or to a baseline measured in the same run.",
+          "", "Headline numbers:", ""]
+    md += [f"- {line}" for line in headline(doc)] + [""]
+    res = doc["results"]
+    for suite in ("precompute", "relight", "viewer", "envmap", "errors", "sh", "mitsuba"):
+        rows = res.get(suite)
+        if not rows:
+            continue
+        title, text = INTRO[suite]
+        md += [f"## {title}", "", text, ""]
+        if suite == "errors" and "sweep" in rows[0]:
+            md += [_pivot_errors(rows), ""]
+            md += [f"![{n}]({img_rel}/{n})" for n in _plot_errors(rows, img)] + [""]
+        elif suite == "sh" and "method" in rows[0]:
+            md += [_by_benchmark(rows), ""]
+            md += [f"![{n}]({img_rel}/{n})" for n in _plot_sh(rows, img)] + [""]
+            ng = ("Ng et al. (2003) report 2.2% for 200 wavelet terms where SH needed 20,000 terms to reach 2%. "
+                  "On these scenes:")
+            md += [ng, ""] + [f"- {line}" for line in headline({"results": {"sh": rows}})] + [""]
+        else:
+            md += [_by_benchmark(rows), ""]
+        for r in rows:
+            if r.get("image"):
+                md += [f"*{r['panels']}* ({r.get('env', '')} {r.get('material', '')}):", "",
+                       f"![{r['image']}]({img_rel}/{r['image']})", ""]
+    with atomic_path(out) as tmp:
+        tmp.write_text("\n".join(md))
+    return out
+
+
+def load(path: Path) -> dict:
+    return json.loads(Path(path).read_text())

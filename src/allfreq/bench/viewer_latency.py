@@ -1,0 +1,93 @@
+"""The interactive viewer (issue 6): light-drag latency and orbit frame time, in headless Chromium.
+
+The demo scene (50,400 vertices: the 36k-vertex knot at K = 4 and a 14,400-vertex floor) is served by
+``allfreq view``'s server; a page drives it like a person would. A shift-drag of the light moves the pointer
+every 25 ms (40 events a second); every update's latency is measured in the page, from the moment the request
+was sent to the moment its float16 ``t`` is on the GPU. With latest-wins dropping, that latency is how far the
+picture can be behind the hand. The limit is 100 ms. The orbit frame time is measured with ``gl.finish`` per
+frame in SwiftShader, Chromium's software WebGL on these 2 CPU cores: any GPU is faster.
+
+Skipped (with a note) when chromium or playwright is missing.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..precompute import Settings, precompute
+from ._harness import cache_dir
+
+LATENCY_LIMIT_MS = 100.0
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+
+
+def _prt(quick: bool) -> Path:
+    spec = "builtin:demo?vertices=3000&floor=900" if quick else "builtin:demo"
+    path = cache_dir() / ("viewer_quick.prt" if quick else "demo.prt")
+    if not path.exists():
+        precompute(spec, path, Settings(cube=16 if quick else 32, terms=4, keep=128), quiet=True)
+    return path
+
+
+def run(quick: bool = False) -> list[dict[str, object]]:
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        chromium = None
+    if chromium is None:
+        return [{"benchmark": "viewer", "note": "skipped: chromium or playwright is not installed"}]
+    from ..viewer import Viewer, start_background
+
+    viewer = Viewer(_prt(quick))
+    viewer.warm_up()
+    url, stop = start_background(viewer)
+    nv = sum(o.index.shape[0] for o in viewer.scene.objects)
+    steps = 20 if quick else 60
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport={"width": 960, "height": 600}, device_scale_factor=1)
+            page.goto(url)
+            page.wait_for_function("window.allfreq && window.allfreq.ready", timeout=120_000)
+            page.wait_for_function("window.allfreq.idle()", timeout=30_000)
+            page.evaluate("window.allfreq.stats.latencies.length = 0; window.allfreq.stats.serverTimes.length = 0")
+            seq0 = page.evaluate("window.allfreq.state.seq")
+            dropped0 = page.evaluate("window.allfreq.stats.dropped")
+            box = page.locator("#view").bounding_box()
+            x, y = box["x"] + 0.65 * box["width"], box["y"] + 0.5 * box["height"]
+            page.keyboard.down("Shift")
+            page.mouse.move(x, y)
+            page.mouse.down()
+            t0 = time.perf_counter()
+            for i in range(1, steps + 1):
+                page.mouse.move(x + 4 * i, y + 2 * np.sin(i / 5))
+                time.sleep(max(0.0, t0 + 0.025 * i - time.perf_counter()))
+            page.mouse.up()
+            page.keyboard.up("Shift")
+            page.wait_for_function("window.allfreq.idle()", timeout=30_000)
+            lat = np.array(page.evaluate("window.allfreq.stats.latencies"))
+            srv = np.array(page.evaluate("window.allfreq.stats.serverTimes"))
+            sent = page.evaluate("window.allfreq.state.seq") - seq0
+            dropped = page.evaluate("window.allfreq.stats.dropped") - dropped0
+            nbytes = page.evaluate("window.allfreq.stats.bytes")
+            frame_ms = page.evaluate(f"window.allfreq.timeDraw({10 if quick else 30})")
+            browser.close()
+    finally:
+        stop()
+        viewer.close()
+    p95 = float(np.percentile(lat, 95))
+    return [
+        {"benchmark": "viewer: light drag (40 events/s)", "vertices": nv, "K": viewer.limits.max_k, "M": 200,
+         "requests": sent, "updates": int(lat.size), "dropped": dropped,
+         "latency_median_ms": round(float(np.median(lat)), 1), "latency_p95_ms": round(p95, 1),
+         "server_median_ms": round(float(np.median(srv)), 1), "bytes_per_update": nbytes,
+         "limit_ms": LATENCY_LIMIT_MS, "p95_to_limit": round(p95 / LATENCY_LIMIT_MS, 2)},
+        {"benchmark": "viewer: orbit (SwiftShader, software GL)", "vertices": nv, "K": viewer.limits.max_k,
+         "frame_ms": round(frame_ms, 1), "fps": round(1e3 / frame_ms, 1), "limit_ms": round(1e3 / 30, 1),
+         "frame_to_limit": round(frame_ms / (1e3 / 30), 2)},
+    ]

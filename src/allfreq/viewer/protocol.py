@@ -1,0 +1,207 @@
+"""The viewer's WebSocket protocol: message validation and the binary frames the server sends.
+
+Client → server messages are JSON text, at most :data:`MAX_MESSAGE_BYTES`. Each is validated against a schema
+(:data:`SCHEMAS`): an unknown ``type`` or field, a wrong type or an out-of-range value raises
+:class:`ProtocolError`, which the server answers with ``{"type": "error", "message": ...}`` while keeping the
+connection open.
+
+Server → client binary frames start with an 80-byte little-endian header (:data:`HEADER`):
+
+======  ======  =====================================================================================
+offset  type    field
+======  ======  =====================================================================================
+0       4 s     magic ``b"AFV1"``
+4       u32     kind: 1 transfer (per-vertex ``t``), 2 light inset (M-term cube cross), 3 reference image
+8       u32     seq of the request this answers
+12      u32     requests dropped (superseded by a later one) since the previous frame of this kind
+16      u32     kind 1: number of objects; kinds 2, 3: image width
+20      u32     kind 1: K sent per object (``min(k, K_i)``); kinds 2, 3: image height
+24      f32     scale: every float16 value is multiplied by it (keeps HDR values inside float16's range)
+28      f32     server milliseconds for the whole request (rotation, cube, Haar, top-M, relight, packing)
+32      f32     milliseconds of the sparse relight kernel alone
+36      u32     M, light terms used
+40      9 f32   the light rotation R, row-major (the environment seen is ``L(Rᵀ d)``)
+76      u32     padding
+======  ======  =====================================================================================
+
+The payload follows as float16: kind 1, for every object in order, ``(V_i, K, 3)``; kinds 2 and 3, ``(H, W, 3)``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+__all__ = ["ProtocolError", "parse_message", "pack_frame", "unpack_header", "half_payload", "HEADER",
+           "MAX_MESSAGE_BYTES", "KIND_TRANSFER", "KIND_INSET", "KIND_REFERENCE", "Limits"]
+
+#: Largest text message accepted from a client (a light or reference request is about 300 bytes).
+MAX_MESSAGE_BYTES = 4096
+HEADER = struct.Struct("<4sIIIIIfffI9fI")
+MAGIC = b"AFV1"
+KIND_TRANSFER, KIND_INSET, KIND_REFERENCE = 1, 2, 3
+#: float16 values are scaled so that the largest magnitude lands in [2^14, 2^15]: far from float16's maximum
+#: (65504) and with 2^29 of dynamic range above its smallest normal number.
+HALF_TOP_EXPONENT = 15
+
+
+class ProtocolError(ValueError):
+    """A client message that does not follow the protocol (answered with an error, connection kept)."""
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What the open scene allows: environments, BRDF terms, light terms (all cube texels)."""
+
+    environments: int
+    max_k: int
+    max_terms: int
+    max_width: int = 640
+    max_height: int = 640
+
+
+def _number(name: str, value: Any, lo: float, hi: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ProtocolError(f"{name} must be a number, got {type(value).__name__}")
+    v = float(value)
+    if not math.isfinite(v) or not lo <= v <= hi:
+        raise ProtocolError(f"{name} = {value!r} is out of range [{lo:g}, {hi:g}]")
+    return v
+
+
+def _integer(name: str, value: Any, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ProtocolError(f"{name} must be an integer, got {type(value).__name__}")
+    if not lo <= value <= hi:
+        raise ProtocolError(f"{name} = {value} is out of range [{lo}, {hi}]")
+    return int(value)
+
+
+def _boolean(name: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ProtocolError(f"{name} must be true or false, got {type(value).__name__}")
+    return value
+
+
+def _vec3(name: str, value: Any) -> list[float]:
+    if not isinstance(value, list) or len(value) != 3:
+        raise ProtocolError(f"{name} must be a list of three numbers")
+    return [_number(f"{name}[{i}]", v, -1e6, 1e6) for i, v in enumerate(value)]
+
+
+def _reference_cube(value: Any) -> int:
+    n = _integer("cube", value, 8, 64)
+    if n & (n - 1):
+        raise ProtocolError(f"cube = {n} must be a power of two (8, 16, 32 or 64)")
+    return n
+
+
+def _light_fields(lim: Limits) -> dict[str, tuple]:
+    return {
+        "env": (lambda v: _integer("env", v, 0, lim.environments - 1), 0),
+        "yaw": (lambda v: _number("yaw", v, -360.0, 360.0), 0.0),
+        "pitch": (lambda v: _number("pitch", v, -90.0, 90.0), 0.0),
+        "terms": (lambda v: _integer("terms", v, 1, lim.max_terms), min(200, lim.max_terms)),
+    }
+
+
+def _camera(value: Any) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ProtocolError("camera must be an object {origin, target, up, fov}")
+    unknown = set(value) - {"origin", "target", "up", "fov"}
+    if unknown:
+        raise ProtocolError(f"unknown camera field(s): {', '.join(sorted(unknown))}")
+    missing = {"origin", "target", "up", "fov"} - set(value)
+    if missing:
+        raise ProtocolError(f"camera lacks {', '.join(sorted(missing))}")
+    cam = {k: _vec3(f"camera.{k}", value[k]) for k in ("origin", "target", "up")}
+    cam["fov"] = _number("camera.fov", value["fov"], 1.0, 170.0)
+    if np.linalg.norm(np.subtract(cam["target"], cam["origin"])) == 0:
+        raise ProtocolError("camera.origin and camera.target must differ")
+    if np.linalg.norm(np.cross(np.subtract(cam["target"], cam["origin"]), cam["up"])) == 0:
+        raise ProtocolError("camera.up must not be parallel to the viewing direction")
+    return cam
+
+
+def SCHEMAS(lim: Limits) -> dict[str, dict[str, tuple]]:  # noqa: N802 (a table, built for the scene's limits)
+    """Per message type: field → (validator, default or ``...`` when required)."""
+    light = _light_fields(lim)
+    return {
+        "light": {**light, "k": (lambda v: _integer("k", v, 1, lim.max_k), lim.max_k),
+                  "inset": (lambda v: _boolean("inset", v), False)},
+        "reference": {**light, "camera": (_camera, ...),
+                      "width": (lambda v: _integer("width", v, 8, lim.max_width), ...),
+                      "height": (lambda v: _integer("height", v, 8, lim.max_height), ...),
+                      "cube": (_reference_cube, 32),
+                      "background": (lambda v: _boolean("background", v), True)},
+        "cancel": {},
+    }
+
+
+def parse_message(text: str | bytes | None, lim: Limits) -> dict[str, Any]:
+    """Validate one client message; returns it with defaults filled in, or raises :class:`ProtocolError`.
+
+    Every message has ``type`` and ``seq`` (an integer the replies echo); the other fields depend on the type.
+    """
+    if text is None:
+        raise ProtocolError("binary messages are not accepted (send JSON text)")
+    raw = text.encode() if isinstance(text, str) else text
+    if len(raw) > MAX_MESSAGE_BYTES:
+        raise ProtocolError(f"message of {len(raw)} bytes is over the limit of {MAX_MESSAGE_BYTES}")
+    try:
+        msg = json.loads(raw)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ProtocolError(f"not valid JSON: {exc}") from None
+    if not isinstance(msg, dict):
+        raise ProtocolError("a message must be a JSON object")
+    kind = msg.get("type")
+    schemas = SCHEMAS(lim)
+    if kind not in schemas:
+        raise ProtocolError(f"unknown message type {kind!r} (allowed: {', '.join(schemas)})")
+    fields = schemas[kind]
+    unknown = set(msg) - set(fields) - {"type", "seq"}
+    if unknown:
+        raise ProtocolError(f"unknown field(s) for {kind!r}: {', '.join(sorted(unknown))}")
+    out: dict[str, Any] = {"type": kind, "seq": _integer("seq", msg.get("seq", 0), 0, 2**31 - 1)}
+    for name, (check, default) in fields.items():
+        if name in msg:
+            out[name] = check(msg[name])
+        elif default is ...:
+            raise ProtocolError(f"{kind!r} needs the field {name!r}")
+        else:
+            out[name] = default
+    return out
+
+
+def half_payload(arrays: list[np.ndarray]) -> tuple[float, list[np.ndarray]]:
+    """A common power-of-two scale and the arrays divided by it as float16 (see :data:`HALF_TOP_EXPONENT`)."""
+    top = max((float(np.max(np.abs(a))) if a.size else 0.0) for a in arrays) if arrays else 0.0
+    scale = 1.0 if top <= 0.0 or not math.isfinite(top) else 2.0 ** (math.ceil(math.log2(top)) - HALF_TOP_EXPONENT)
+    inv = np.float32(1.0 / scale)
+    return scale, [np.ascontiguousarray(np.nan_to_num(a, nan=0.0) * inv, dtype=np.float16) for a in arrays]
+
+
+def pack_frame(kind: int, seq: int, arrays: list[np.ndarray], a: int, b: int, *, dropped: int = 0,
+               server_ms: float = 0.0, kernel_ms: float = 0.0, terms: int = 0,
+               rotation: np.ndarray | None = None) -> bytes:
+    """One binary frame: the header then the arrays as scaled float16, in order."""
+    scale, halves = half_payload(arrays)
+    rot = np.eye(3) if rotation is None else np.asarray(rotation)
+    head = HEADER.pack(MAGIC, kind, seq, dropped, a, b, scale, server_ms, kernel_ms, terms,
+                       *rot.reshape(9).tolist(), 0)
+    return b"".join([head] + [h.tobytes() for h in halves])
+
+
+def unpack_header(frame: bytes) -> dict[str, Any]:
+    """The header of a binary frame as a dict (tests and Python clients)."""
+    v = HEADER.unpack_from(frame)
+    if v[0] != MAGIC:
+        raise ProtocolError("not an allfreq viewer frame")
+    return {"kind": v[1], "seq": v[2], "dropped": v[3], "a": v[4], "b": v[5], "scale": v[6], "server_ms": v[7],
+            "kernel_ms": v[8], "terms": v[9], "rotation": np.array(v[10:19]).reshape(3, 3),
+            "payload": np.frombuffer(frame, dtype=np.float16, offset=HEADER.size).astype(np.float32) * v[6]}

@@ -1,0 +1,435 @@
+"""The viewer's server: a Starlette ASGI app over one open ``.prt`` file, run by uvicorn.
+
+HTTP routes (everything the page needs; nothing else is served, no file is served raw):
+
+- ``GET /`` the page; ``GET /static/viewer.js``, ``/static/viewer.css`` its code (from the package).
+- ``GET /api/scene`` JSON: objects (vertex and face counts, K, view-map resolution, material), the cube size,
+  the environments (the built-ins and the files named on the command line), a default camera.
+- ``GET /api/geometry`` binary, for every object: positions, normals, tangents ``(V, 3)`` float32, then the
+  triangles ``(F, 3)`` uint32 (indices local to the object).
+- ``GET /api/viewmaps`` binary, for every object: its view maps ``G_k`` ``(K, R, R, 3)`` float32.
+- ``GET /api/env/{i}`` the background cube of environment ``i`` for the page: a 16-byte header
+  (``b"AFC1"``, face size u32, scale f32, pad) then ``(6, S, S, 4)`` float16 in the faces' storage order.
+- ``WS /ws`` light and reference requests (:mod:`allfreq.viewer.protocol`).
+
+Relighting runs in one worker thread (the numba kernels use both cores already), the reference in another, so
+the event loop never blocks and several tabs are served at once. Per connection, a request that arrives while
+the previous one of its kind is being computed replaces any request still waiting: the latest wins, the
+superseded ones are dropped (and counted in the next frame's header), so the view never lags by a queue.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import socket
+import struct
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from importlib import resources
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
+
+import numpy as np
+
+from .. import cubemap, envmap, relight
+from ..errors import AllfreqError, InputError
+from . import protocol
+from .protocol import KIND_INSET, KIND_REFERENCE, KIND_TRANSFER, Limits, ProtocolError
+
+__all__ = ["Viewer", "serve", "start_background", "BUILTIN_ENVIRONMENTS", "BACKGROUND_SIZE"]
+
+#: Built-in environments offered after the files named on the command line.
+BUILTIN_ENVIRONMENTS = ("builtin:studio", "builtin:sky", "builtin:uniform", "builtin:point")
+#: Face size of the background cube texture sent to the page.
+BACKGROUND_SIZE = 256
+#: Frames larger than this close the connection (uvicorn's limit); frames between
+#: :data:`protocol.MAX_MESSAGE_BYTES` and this get an error reply and the connection stays open.
+WS_MAX_SIZE = 1 << 20
+#: Progress messages of a reference are sent at most this often (seconds).
+PROGRESS_INTERVAL = 0.1
+STATIC_FILES = {"viewer.js": "text/javascript", "viewer.css": "text/css"}
+
+
+class Cancelled(Exception):
+    """A reference computation superseded by a newer request or cancelled by the client."""
+
+
+def light_rotation(yaw: float, pitch: float) -> np.ndarray:
+    """The viewer's light rotation: ``R = R_x(pitch) · R_y(yaw)`` (yaw about +Y first, then pitch about +X)."""
+    return envmap.rotation_matrix("x", pitch) @ envmap.rotation_matrix("y", yaw)
+
+
+class Viewer:
+    """The state the server shares between connections: the scene, the environments and the worker threads.
+
+    Parameters
+    ----------
+    prt : path
+        The ``.prt`` file to view.
+    environments : list of str
+        Environment files (or ``builtin:`` names) offered first; the built-ins follow.
+    """
+
+    def __init__(self, prt: str | Path, environments: list[str] | tuple[str, ...] = ()) -> None:
+        self.path = Path(prt)
+        self.scene = relight.load(self.path)
+        self.n = self.scene.n
+        specs = list(environments) + [b for b in BUILTIN_ENVIRONMENTS if b not in environments]
+        # load every environment now: a bad file is a one-line error before the server starts
+        self.environments = [(str(s), envmap.load(s)) for s in specs]
+        ks = [o.terms for o in self.scene.objects]
+        self.limits = Limits(len(self.environments), max(ks), 6 * self.n * self.n)
+        self.relight_pool = ThreadPoolExecutor(1, thread_name_prefix="allfreq-relight")
+        self.reference_pool = ThreadPoolExecutor(1, thread_name_prefix="allfreq-reference")
+        self._env_lock = threading.Lock()  # environments cache their cubes; build them one thread at a time
+        self._backgrounds: dict[int, bytes] = {}
+        self._geometry: bytes | None = None
+        self._viewmaps: bytes | None = None
+
+    # ---------------------------------------------------------------------------------------- static data
+    def scene_info(self) -> dict[str, Any]:
+        from ..render import default_camera
+
+        p = self.scene.prt
+        cam = default_camera(p.vertices, 40.0, (640, 480))
+        lo, hi = p.vertices.min(axis=0), p.vertices.max(axis=0)
+        objects = []
+        for o in self.scene.objects:
+            a, b = o.meta["vertex_range"]
+            fa, fb = o.meta["face_range"]
+            vm = o.factorization.view_maps
+            objects.append({"name": o.meta.get("name", "object"), "vertices": int(b - a), "faces": int(fb - fa),
+                            "k": o.terms, "resolution": int(vm.shape[1]),
+                            "material": o.meta.get("material", {})})
+        return {"file": self.path.name, "cube": self.n, "keep": int(self.scene.objects[0].index.shape[2]),
+                "objects": objects, "max_k": self.limits.max_k, "max_terms": self.limits.max_terms,
+                "environments": [name for name, _ in self.environments],
+                "camera": {"origin": cam.origin.tolist(), "target": cam.target.tolist(), "up": [0.0, 1.0, 0.0],
+                           "fov": 40.0},
+                "bounds": [lo.tolist(), hi.tolist()], "max_message_bytes": protocol.MAX_MESSAGE_BYTES}
+
+    def geometry(self) -> bytes:
+        if self._geometry is None:
+            p = self.scene.prt
+            parts = []
+            for o in self.scene.objects:
+                a, b = o.meta["vertex_range"]
+                fa, fb = o.meta["face_range"]
+                parts += [np.ascontiguousarray(x[a:b], dtype="<f4").tobytes()
+                          for x in (p.vertices, p.normals, p.tangents)]
+                parts.append(np.ascontiguousarray(p.faces[fa:fb] - a, dtype="<u4").tobytes())
+            self._geometry = b"".join(parts)
+        return self._geometry
+
+    def viewmaps(self) -> bytes:
+        if self._viewmaps is None:
+            self._viewmaps = b"".join(np.ascontiguousarray(o.factorization.view_maps, dtype="<f4").tobytes()
+                                      for o in self.scene.objects)
+        return self._viewmaps
+
+    def background(self, i: int) -> bytes:
+        """Environment ``i`` on a ``6 × S × S`` cube as RGBA float16 with its scale (see the module docstring)."""
+        if i not in self._backgrounds:
+            with self._env_lock:
+                cube = np.asarray(self.environments[i][1].to_cube(BACKGROUND_SIZE), dtype=np.float32)
+            rgba = np.concatenate([cube, np.ones(cube.shape[:-1] + (1,), np.float32)], axis=-1)
+            top = float(cube.max())
+            scale = 1.0 if top <= 0 else 2.0 ** (math.ceil(math.log2(top)) - protocol.HALF_TOP_EXPONENT)
+            rgba[..., :3] /= scale
+            rgba[..., 3] = 1.0
+            self._backgrounds[i] = struct.pack("<4sIfI", b"AFC1", BACKGROUND_SIZE, scale, 0) + \
+                rgba.astype("<f2").tobytes()
+        return self._backgrounds[i]
+
+    # ---------------------------------------------------------------------------------------- compute
+    def lighting(self, msg: dict[str, Any], terms: int | None = None) -> relight.Lighting:
+        base = self.environments[msg["env"]][1]
+        return relight.Lighting(base, terms or msg["terms"], light_rotation(msg["yaw"], msg["pitch"]))
+
+    def warm_up(self) -> None:
+        """One relight, so that the column layout is built and the kernels are loaded before the first client."""
+        self.transfer_frames({"seq": 0, "env": 0, "yaw": 0.0, "pitch": 0.0, "terms": min(200, self.limits.max_terms),
+                              "k": self.limits.max_k, "inset": False}, 0)
+
+    def transfer_frames(self, msg: dict[str, Any], dropped: int) -> list[bytes]:
+        """Relight for a validated ``light`` message: the transfer frame, and the inset frame if asked."""
+        t0 = time.perf_counter()
+        light = self.lighting(msg)
+        with self._env_lock:
+            sparse = light.sparse(self.n)
+        tr = self.scene.relight(sparse, terms=msg["k"])
+        k_sent = min(msg["k"], self.limits.max_k)
+        frames = []
+        server_ms = 1e3 * (time.perf_counter() - t0)
+        frame = protocol.pack_frame(KIND_TRANSFER, msg["seq"], tr.t, len(tr.t), k_sent, dropped=dropped,
+                                    server_ms=server_ms, kernel_ms=1e3 * tr.seconds, terms=tr.light_terms,
+                                    rotation=light.rotation)
+        # the time of the whole request, packing included, replaces the estimate in the header
+        server_ms = 1e3 * (time.perf_counter() - t0)
+        frames.append(frame[:28] + struct.pack("<f", server_ms) + frame[32:])
+        if msg["inset"]:
+            cross = cubemap.cube_to_cross(sparse.to_cube(), "hcross")
+            frames.append(protocol.pack_frame(KIND_INSET, msg["seq"], [cross], cross.shape[1], cross.shape[0],
+                                              terms=tr.light_terms, rotation=light.rotation))
+        return frames
+
+    def reference_frame(self, msg: dict[str, Any], progress) -> bytes:
+        """The brute-force frame (:func:`allfreq.render.reference`, per pixel) for a ``reference`` message."""
+        from ..render import Camera, reference
+
+        t0 = time.perf_counter()
+        c = msg["camera"]
+        cam = Camera.look_at(c["origin"], c["target"], c["up"], c["fov"], (msg["width"], msg["height"]))
+        light = self.lighting(msg)
+        with self._env_lock:
+            light.cube(msg["cube"])  # builds (and caches) the base cube the rotation samples
+        img = reference(self.scene, cam, light, cube=msg["cube"], per_pixel=True, background=msg["background"],
+                        quiet=True, progress=progress)
+        return protocol.pack_frame(KIND_REFERENCE, msg["seq"], [img], img.shape[1], img.shape[0],
+                                   server_ms=1e3 * (time.perf_counter() - t0), terms=0, rotation=light.rotation)
+
+    # ---------------------------------------------------------------------------------------- app
+    def app(self):
+        """The Starlette application."""
+        from starlette.applications import Starlette
+        from starlette.responses import JSONResponse, Response
+        from starlette.routing import Route, WebSocketRoute
+
+        static = resources.files("allfreq.viewer") / "static"
+        page = (static / "index.html").read_bytes()
+        files = {name: (static / name).read_bytes() for name in STATIC_FILES}
+        nocache = {"Cache-Control": "no-store"}
+
+        async def index(request):
+            return Response(page, media_type="text/html", headers=nocache)
+
+        async def static_file(request):
+            name = request.path_params["name"]
+            if name not in files:
+                return Response("not found", status_code=404)
+            return Response(files[name], media_type=STATIC_FILES[name], headers=nocache)
+
+        async def scene(request):
+            return JSONResponse(self.scene_info())
+
+        async def geometry(request):
+            return Response(self.geometry(), media_type="application/octet-stream")
+
+        async def viewmaps(request):
+            return Response(self.viewmaps(), media_type="application/octet-stream")
+
+        async def env(request):
+            i = request.path_params["i"]
+            if not 0 <= i < len(self.environments):
+                return Response("no such environment", status_code=404)
+            data = await asyncio.get_running_loop().run_in_executor(None, self.background, i)
+            return Response(data, media_type="application/octet-stream")
+
+        async def ws(websocket):
+            origin = websocket.headers.get("origin")
+            if origin is not None and urlsplit(origin).netloc != websocket.headers.get("host"):
+                await websocket.close(code=1008)  # a page from another site may not drive the viewer
+                return
+            await websocket.accept()
+            await _Connection(self, websocket).run()
+
+        routes = [Route("/", index), Route("/static/{name}", static_file), Route("/api/scene", scene),
+                  Route("/api/geometry", geometry), Route("/api/viewmaps", viewmaps),
+                  Route("/api/env/{i:int}", env), WebSocketRoute("/ws", ws)]
+        return Starlette(routes=routes)
+
+    def close(self) -> None:
+        self.relight_pool.shutdown(wait=False, cancel_futures=True)
+        self.reference_pool.shutdown(wait=False, cancel_futures=True)
+
+
+class _Connection:
+    """One WebSocket client: a receive loop and one worker per request kind (latest wins)."""
+
+    def __init__(self, viewer: Viewer, websocket) -> None:
+        self.viewer = viewer
+        self.ws = websocket
+        self.pending: dict[str, dict | None] = {"light": None, "reference": None}
+        self.wake = {"light": asyncio.Event(), "reference": asyncio.Event()}
+        self.dropped = {"light": 0, "reference": 0}
+        self.token: threading.Event | None = None  # cancel flag of the running reference
+        self.send_lock = asyncio.Lock()
+        self.open = True
+
+    async def send_json(self, obj: dict) -> None:
+        if self.open:
+            async with self.send_lock:
+                await self.ws.send_text(json.dumps(obj))
+
+    async def send_bytes(self, data: bytes) -> None:
+        if self.open:
+            async with self.send_lock:
+                await self.ws.send_bytes(data)
+
+    def _cancel_reference(self) -> None:
+        if self.token is not None:
+            self.token.set()
+
+    async def run(self) -> None:
+        workers = [asyncio.create_task(self._worker(kind)) for kind in self.pending]
+        try:
+            while True:
+                m = await self.ws.receive()
+                if m["type"] == "websocket.disconnect":
+                    break
+                try:
+                    text = m.get("text")
+                    if text is None and m.get("bytes") is not None and len(m["bytes"]) > protocol.MAX_MESSAGE_BYTES:
+                        raise ProtocolError(f"message of {len(m['bytes'])} bytes is over the limit of "
+                                            f"{protocol.MAX_MESSAGE_BYTES}")
+                    msg = protocol.parse_message(text, self.viewer.limits)
+                except ProtocolError as exc:
+                    await self.send_json({"type": "error", "message": str(exc), "seq": _seq_of(m.get("text"))})
+                    continue
+                kind = msg["type"]
+                if kind == "cancel":
+                    self.pending["reference"] = None
+                    self._cancel_reference()
+                    continue
+                if self.pending[kind] is not None:
+                    self.dropped[kind] += 1
+                if kind == "reference":
+                    self._cancel_reference()
+                self.pending[kind] = msg
+                self.wake[kind].set()
+        except Exception:  # a broken connection ends this client only
+            pass
+        finally:
+            self.open = False
+            self._cancel_reference()
+            for w in workers:
+                w.cancel()
+
+    async def _worker(self, kind: str) -> None:
+        loop = asyncio.get_running_loop()
+        v = self.viewer
+        while True:
+            await self.wake[kind].wait()
+            self.wake[kind].clear()
+            msg, self.pending[kind] = self.pending[kind], None
+            if msg is None:
+                continue
+            dropped, self.dropped[kind] = self.dropped[kind], 0
+            try:
+                if kind == "light":
+                    frames = await loop.run_in_executor(v.relight_pool, v.transfer_frames, msg, dropped)
+                else:
+                    token = self.token = threading.Event()
+                    frames = [await loop.run_in_executor(v.reference_pool, v.reference_frame, msg,
+                                                         self._progress(loop, msg["seq"], token))]
+            except Cancelled:
+                await self.send_json({"type": "cancelled", "seq": msg["seq"]})
+                continue
+            except AllfreqError as exc:
+                await self.send_json({"type": "error", "message": str(exc), "seq": msg["seq"]})
+                continue
+            except RuntimeError:  # the pools are shut down: the server is stopping
+                return
+            try:
+                for f in frames:
+                    await self.send_bytes(f)
+            except Exception:
+                self.open = False
+                return
+
+    def _progress(self, loop, seq: int, token: threading.Event):
+        last = [0.0]
+
+        def callback(done: int, total: int) -> None:
+            if token.is_set() or not self.open:
+                raise Cancelled()
+            now = time.perf_counter()
+            if now - last[0] >= PROGRESS_INTERVAL or done >= total:
+                last[0] = now
+                asyncio.run_coroutine_threadsafe(
+                    self.send_json({"type": "progress", "seq": seq, "done": done, "total": total}), loop)
+
+        return callback
+
+
+def _seq_of(text: str | None) -> int | None:
+    """The ``seq`` of a rejected message when it has a readable one (so the client can match the error)."""
+    try:
+        seq = json.loads(text).get("seq") if text and len(text) <= protocol.MAX_MESSAGE_BYTES else None
+    except (ValueError, AttributeError):
+        return None
+    return seq if isinstance(seq, int) and not isinstance(seq, bool) else None
+
+
+# --------------------------------------------------------------------------------------------- running
+def _bind(host: str, port: int) -> socket.socket:
+    try:
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        sock = socket.socket(family, socket.SOCK_STREAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((host, port))
+    except OSError as exc:
+        raise InputError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
+    sock.listen(64)
+    sock.setblocking(False)
+    return sock
+
+
+def _server(viewer: Viewer):
+    import uvicorn
+
+    config = uvicorn.Config(viewer.app(), log_level="warning", ws_max_size=WS_MAX_SIZE, lifespan="off",
+                            ws="websockets-sansio")
+    return uvicorn.Server(config)
+
+
+def _url(host: str, sock: socket.socket) -> str:
+    port = sock.getsockname()[1]
+    shown = f"[{host}]" if ":" in host else host
+    return f"http://{shown}:{port}/"
+
+
+def serve(prt: str | Path, environments: list[str] | tuple[str, ...] = (), host: str = "127.0.0.1",
+          port: int = 8000, open_browser: bool = False) -> None:
+    """Serve the viewer for ``prt`` until interrupted (``allfreq view``)."""
+    viewer = Viewer(prt, environments)
+    sock = _bind(host, port)
+    viewer.warm_up()
+    server = _server(viewer)
+    url = _url(host, sock)
+    info = viewer.scene_info()
+    nv = sum(o["vertices"] for o in info["objects"])
+    print(f"allfreq view: {viewer.path.name} ({nv:,} vertices, K ≤ {info['max_k']}, cube 6×{viewer.n}×{viewer.n}) "
+          f"at {url}  (Ctrl-C to stop)", flush=True)
+    if open_browser:
+        import webbrowser
+
+        threading.Timer(0.5, webbrowser.open, [url]).start()
+    try:
+        server.run(sockets=[sock])
+    finally:
+        viewer.close()
+
+
+def start_background(viewer: Viewer, host: str = "127.0.0.1", port: int = 0):
+    """Run the viewer's server in a daemon thread (tests, notebooks); returns ``(url, stop)``."""
+    sock = _bind(host, port)
+    server = _server(viewer)
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True, name="allfreq-view")
+    thread.start()
+    deadline = time.monotonic() + 30
+    while not server.started and thread.is_alive() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    if not server.started:
+        raise RuntimeError("the viewer's server did not start")
+
+    def stop() -> None:
+        server.should_exit = True
+        thread.join(10)
+        sock.close()
+
+    return _url(host, sock), stop

@@ -1,0 +1,37 @@
+"""External cross-check against Mitsuba 3 (optional: skipped when mitsuba or libLLVM is missing).
+
+Install it with ``pip install -e '.[crosscheck]'`` and Debian's ``libllvm19``.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from allfreq.bench import mitsuba_check
+
+#: Relative mean of allfreq's reference against Mitsuba over the interior pixels. The Monte Carlo noise of a mean
+#: over ~1,500 pixels × 64 samples is far below 1%; what remains is the 6×64×64 cube's area filtering of the
+#: lighting and the ray offsets: "a few percent" (measured: under 1%).
+BIAS_TOLERANCE = 0.03
+#: Relative L2 at 64 samples per pixel is dominated by Mitsuba's per-pixel noise (measured 10–15%).
+L2_TOLERANCE = 0.25
+
+
+@pytest.fixture(scope="module")
+def rows():
+    if mitsuba_check.load_mitsuba() is None:
+        pytest.skip("mitsuba (llvm_ad_rgb) is not installed: pip install -e '.[crosscheck]' and libllvm19")
+    return mitsuba_check.run(quick=True)
+
+
+def test_reference_agrees_with_mitsuba(rows):
+    assert len(rows) == 2
+    for r in rows:
+        assert abs(r["reference_vs_mitsuba_bias"]) < BIAS_TOLERANCE, r
+        assert r["reference_vs_mitsuba_rel_l2"] < L2_TOLERANCE, r
+
+
+def test_the_method_is_farther_from_mitsuba_than_the_reference(rows):
+    """The PRT render carries the method's approximations on top of the reference's differences."""
+    for r in rows:
+        assert r["render_vs_mitsuba_rel_l2"] > r["reference_vs_mitsuba_rel_l2"], r

@@ -1,0 +1,437 @@
+"""The viewer: protocol validation, the server over real sockets, and the page in headless Chromium.
+
+The server tests talk to a real uvicorn server with the ``websockets`` client. The browser tests drive Debian's
+``chromium`` through Playwright with SwiftShader's software WebGL2; ``make test`` installs chromium when it is
+missing. Without it they are skipped, except under CI (``CI=true``), where a missing browser is a failure.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import shutil
+import threading
+import time
+import urllib.error
+import urllib.request
+
+import numpy as np
+import pytest
+
+from allfreq import relight, render
+from allfreq.precompute import Settings, precompute
+from allfreq.viewer import Viewer, light_rotation, protocol, start_background
+from allfreq.viewer.protocol import Limits, ProtocolError, parse_message
+
+#: float16 keeps 11 significant bits: a value is within 2^-11 (relative) of what was sent; the payload is scaled
+#: so that the largest magnitude sits in [2^14, 2^15], so every value is also within 2^-11 · max of its truth.
+HALF_RTOL = 2.0**-11
+LIMITS = Limits(environments=3, max_k=4, max_terms=6144)
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+
+
+# --------------------------------------------------------------------------------------------- protocol
+def test_light_message_defaults_are_filled():
+    msg = parse_message('{"type": "light", "seq": 3}', LIMITS)
+    assert msg == {"type": "light", "seq": 3, "env": 0, "yaw": 0.0, "pitch": 0.0, "terms": 200, "k": 4,
+                   "inset": False}
+
+
+@pytest.mark.parametrize("text, words", [
+    ('{"type": "paint", "seq": 1}', "unknown message type"),
+    ('{"type": "light", "seq": 1, "colour": 3}', "unknown field"),
+    ('{"type": "light", "seq": 1, "yaw": 400}', "out of range"),
+    ('{"type": "light", "seq": 1, "pitch": -91}', "out of range"),
+    ('{"type": "light", "seq": 1, "yaw": NaN}', "out of range"),
+    ('{"type": "light", "seq": 1, "terms": 0}', "out of range"),
+    ('{"type": "light", "seq": 1, "terms": 7000}', "out of range"),
+    ('{"type": "light", "seq": 1, "k": 5}', "out of range"),
+    ('{"type": "light", "seq": 1, "k": true}', "must be an integer"),
+    ('{"type": "light", "seq": 1, "env": 3}', "out of range"),
+    ('{"type": "light", "seq": -1}', "out of range"),
+    ('{"type": "light", "seq": 1, "inset": 1}', "true or false"),
+    ('{"type": "light", "seq": 1, "yaw": "10"}', "must be a number"),
+    ('[1, 2]', "JSON object"),
+    ('{"type": "light"', "not valid JSON"),
+    ('{"type": "reference", "seq": 1}', "needs the field"),
+    ('{"type": "reference", "seq": 1, "width": 64, "height": 48, "camera": {"origin": [0, 0, 1], "target": '
+     '[0, 0, 0], "up": [0, 1, 0]}}', "camera lacks fov"),
+    ('{"type": "reference", "seq": 1, "width": 64, "height": 48, "camera": {"origin": [0, 0, 1], "target": '
+     '[0, 0, 1], "up": [0, 1, 0], "fov": 40}}', "must differ"),
+    ('{"type": "reference", "seq": 1, "width": 4000, "height": 48, "camera": {"origin": [0, 0, 1], "target": '
+     '[0, 0, 0], "up": [0, 1, 0], "fov": 40}}', "out of range"),
+    ('{"type": "reference", "seq": 1, "width": 64, "height": 48, "cube": 24, "camera": {"origin": [0, 0, 1], '
+     '"target": [0, 0, 0], "up": [0, 1, 0], "fov": 40}}', "power of two"),
+])
+def test_bad_messages_are_rejected_with_a_reason(text, words):
+    with pytest.raises(ProtocolError, match=words):
+        parse_message(text, LIMITS)
+
+
+def test_oversized_and_binary_messages_are_rejected():
+    with pytest.raises(ProtocolError, match="over the limit"):
+        parse_message(json.dumps({"type": "light", "seq": 1, "pad": "x" * 5000}), LIMITS)
+    with pytest.raises(ProtocolError, match="binary"):
+        parse_message(None, LIMITS)
+
+
+def test_frames_round_trip_hdr_values_through_float16():
+    """A frame carries values far above float16's maximum (65504) through its power-of-two scale."""
+    rng = np.random.default_rng(1)
+    a = (rng.random((50, 4, 3)) * 1e6).astype(np.float32)
+    b = (rng.random((20, 1, 3)) * 1e-3).astype(np.float32)
+    r = light_rotation(30, 10)
+    frame = protocol.pack_frame(protocol.KIND_TRANSFER, 7, [a, b], 2, 4, server_ms=5.0, terms=200, rotation=r)
+    head = protocol.unpack_header(frame)
+    assert (head["kind"], head["seq"], head["a"], head["b"], head["terms"]) == (1, 7, 2, 4, 200)
+    np.testing.assert_allclose(head["rotation"], r, atol=1e-7)
+    got = head["payload"]
+    np.testing.assert_allclose(got[: a.size], a.reshape(-1), rtol=HALF_RTOL)
+    np.testing.assert_allclose(got[a.size:], b.reshape(-1), atol=HALF_RTOL * a.max())
+    assert len(frame) == protocol.HEADER.size + 2 * (a.size + b.size)
+
+
+def test_light_rotation_composes_yaw_then_pitch():
+    """The viewer's (yaw, pitch) is the CLI's ``--rotate-light y:YAW --rotate-light x:PITCH``."""
+    np.testing.assert_allclose(light_rotation(30, 10), relight.rotation("y:30", "x:10"), atol=1e-12)
+
+
+# --------------------------------------------------------------------------------------------- server
+@pytest.fixture(scope="module")
+def prt_path(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("viewer")
+    out = tmp / "scene.prt"
+    precompute("builtin:demo?vertices=3000&floor=900", out, Settings(cube=16, terms=4, keep=64), quiet=True)
+    return out
+
+
+@pytest.fixture(scope="module")
+def server(prt_path):
+    viewer = Viewer(prt_path)
+    url, stop = start_background(viewer)
+    yield viewer, url
+    stop()
+    viewer.close()
+
+
+def _ws(url: str, **kw):
+    from websockets.sync.client import connect
+
+    return connect(url.replace("http://", "ws://") + "ws", max_size=None, open_timeout=10, **kw)
+
+
+def _recv_until(conn, pred, timeout=30.0):
+    """Messages until ``pred(msg)`` holds; returns (that message, the others)."""
+    others = []
+    deadline = time.monotonic() + timeout
+    while True:
+        m = conn.recv(timeout=max(0.1, deadline - time.monotonic()))
+        if pred(m):
+            return m, others
+        others.append(m)
+
+
+def _is_frame(kind, seq=None):
+    def pred(m):
+        if not isinstance(m, bytes):
+            return False
+        h = protocol.unpack_header(m)
+        return h["kind"] == kind and (seq is None or h["seq"] == seq)
+    return pred
+
+
+def _transfer_matches_api(viewer: Viewer, frame: bytes, yaw: float, pitch: float, terms: int, k: int) -> None:
+    head = protocol.unpack_header(frame)
+    light = relight.Lighting(viewer.environments[0][1], terms, light_rotation(yaw, pitch))
+    want = viewer.scene.relight(light, terms=k)
+    flat = np.concatenate([t.reshape(-1) for t in want.t])
+    assert head["payload"].shape == flat.shape
+    np.testing.assert_allclose(head["payload"], flat, atol=HALF_RTOL * np.abs(flat).max(), rtol=HALF_RTOL)
+    np.testing.assert_allclose(head["rotation"], light_rotation(yaw, pitch), atol=1e-6)
+
+
+def test_a_light_request_streams_the_relit_transfer(server):
+    """The float16 t the page receives is :meth:`PRTScene.relight` of the same light, to float16 precision."""
+    viewer, url = server
+    with _ws(url) as c:
+        c.send(json.dumps({"type": "light", "seq": 1, "yaw": 40.0, "pitch": -15.0, "terms": 150, "k": 2,
+                           "inset": True}))
+        frame, _ = _recv_until(c, _is_frame(protocol.KIND_TRANSFER, 1))
+        _transfer_matches_api(viewer, frame, 40.0, -15.0, 150, 2)
+        head = protocol.unpack_header(frame)
+        assert head["b"] == 2 and head["terms"] == 150 and head["server_ms"] >= head["kernel_ms"] > 0
+        inset, _ = _recv_until(c, _is_frame(protocol.KIND_INSET, 1))
+        h = protocol.unpack_header(inset)
+        assert (h["b"], h["a"]) == (3 * viewer.n, 4 * viewer.n)  # the hcross of the M-term cube
+        light = relight.Lighting(viewer.environments[0][1], 150, light_rotation(40.0, -15.0))
+        from allfreq import cubemap
+
+        want = cubemap.cube_to_cross(light.sparse(viewer.n).to_cube(), "hcross").reshape(-1)
+        np.testing.assert_allclose(h["payload"], want, atol=HALF_RTOL * np.abs(want).max(), rtol=HALF_RTOL)
+
+
+def test_bad_messages_get_an_error_and_the_connection_stays_open(server):
+    viewer, url = server
+    bad = ['{"type": "light", "seq": 5, "yaw": 1e9}', '{"type": "light", "seq": 6, "what": 1}', "not json",
+           json.dumps({"type": "light", "seq": 7, "pad": "x" * 10_000}), b"\x00\x01binary"]
+    with _ws(url) as c:
+        for text in bad:
+            c.send(text)
+            reply = json.loads(c.recv(timeout=10))
+            assert reply["type"] == "error" and reply["message"]
+        c.send(json.dumps({"type": "light", "seq": 8}))
+        frame, others = _recv_until(c, _is_frame(protocol.KIND_TRANSFER, 8))
+        assert not others
+    assert json.loads(json.dumps(reply))  # the last error was JSON text too
+
+
+def test_latest_request_wins(server):
+    """A burst of light requests is answered by fewer frames; the last one always is, and none is lost silently:
+    frames received + requests reported dropped = requests sent."""
+    viewer, url = server
+    sent = 25
+    with _ws(url) as c:
+        for i in range(1, sent + 1):
+            c.send(json.dumps({"type": "light", "seq": i, "yaw": float(i)}))
+        frames = []
+        while True:
+            m = c.recv(timeout=30)
+            h = protocol.unpack_header(m)
+            frames.append(h)
+            if h["seq"] == sent:
+                break
+    seqs = [h["seq"] for h in frames]
+    assert seqs == sorted(seqs)
+    assert len(frames) + sum(h["dropped"] for h in frames) == sent
+    assert len(frames) < sent
+
+
+def test_two_clients_at_once(server):
+    """Two connections relight different lights concurrently; each gets its own, correct answer."""
+    viewer, url = server
+    results: dict[int, bytes] = {}
+    errors = []
+
+    def client(i: int) -> None:
+        try:
+            with _ws(url) as c:
+                for j in range(3):
+                    c.send(json.dumps({"type": "light", "seq": j + 1, "yaw": 60.0 * i + j, "pitch": 5.0 * i}))
+                    results[i * 10 + j], _ = _recv_until(c, _is_frame(protocol.KIND_TRANSFER, j + 1))
+        except Exception as exc:  # reported below, in the test's thread
+            errors.append(exc)
+
+    threads = [threading.Thread(target=client, args=(i,)) for i in (1, 2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    assert not errors and len(results) == 6
+    for key, frame in results.items():
+        i, j = divmod(key, 10)
+        _transfer_matches_api(viewer, frame, 60.0 * i + j, 5.0 * i, 200, 4)
+
+
+def test_reference_request_reports_progress_and_matches_reference(server):
+    viewer, url = server
+    cam = {"origin": [0.0, 2.0, 4.5], "target": [0.0, 0.6, 0.0], "up": [0.0, 1.0, 0.0], "fov": 40.0}
+    with _ws(url) as c:
+        c.send(json.dumps({"type": "reference", "seq": 3, "yaw": 20.0, "camera": cam, "width": 40, "height": 30,
+                           "cube": 8}))
+        frame, others = _recv_until(c, _is_frame(protocol.KIND_REFERENCE, 3), timeout=120)
+    progress = [json.loads(m) for m in others if isinstance(m, str)]
+    assert progress and all(p["type"] == "progress" for p in progress)
+    assert progress[-1]["done"] == progress[-1]["total"] > 0
+    h = protocol.unpack_header(frame)
+    camera = render.Camera.look_at(cam["origin"], cam["target"], cam["up"], 40.0, (40, 30))
+    light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(20.0, 0.0))
+    want = render.reference(viewer.scene, camera, light, cube=8, per_pixel=True, quiet=True).reshape(-1)
+    np.testing.assert_allclose(h["payload"], want, atol=HALF_RTOL * want.max(), rtol=HALF_RTOL)
+
+
+def test_a_new_reference_cancels_the_running_one(server):
+    viewer, url = server
+    cam = {"origin": [0.0, 2.0, 4.5], "target": [0.0, 0.6, 0.0], "up": [0.0, 1.0, 0.0], "fov": 40.0}
+    with _ws(url) as c:
+        c.send(json.dumps({"type": "reference", "seq": 1, "camera": cam, "width": 200, "height": 150, "cube": 16}))
+        _recv_until(c, lambda m: isinstance(m, str) and json.loads(m)["type"] == "progress")
+        c.send(json.dumps({"type": "cancel", "seq": 2}))
+        m, _ = _recv_until(c, lambda m: isinstance(m, str) and json.loads(m)["type"] == "cancelled")
+        assert json.loads(m)["seq"] == 1
+
+
+def test_http_serves_the_page_and_nothing_else(server):
+    viewer, url = server
+
+    def get(path):
+        with urllib.request.urlopen(url.rstrip("/") + path, timeout=10) as r:
+            return r.status, r.read()
+
+    assert b"viewer.js" in get("/")[1]
+    info = json.loads(get("/api/scene")[1])
+    assert [o["name"] for o in info["objects"]] == ["knot", "floor"]
+    nv = sum(o["vertices"] for o in info["objects"])
+    nf = sum(o["faces"] for o in info["objects"])
+    assert len(get("/api/geometry")[1]) == 36 * nv + 12 * nf
+    env = get("/api/env/0")[1]
+    assert env[:4] == b"AFC1" and len(env) == 16 + 6 * 256 * 256 * 8
+    for path in ("/static/../server.py", "/static/index.html.bak", "/api/env/99", "/scene.prt", "/etc/passwd"):
+        with pytest.raises(urllib.error.HTTPError) as exc:
+            get(path)
+        assert exc.value.code == 404
+
+
+def test_websocket_from_another_origin_is_refused(server):
+    from websockets.exceptions import InvalidStatus
+
+    viewer, url = server
+    with pytest.raises(InvalidStatus):
+        with _ws(url, origin="http://example.invalid"):
+            pass
+
+
+def test_cli_view_rejects_bad_input(tmp_path, capsys):
+    from allfreq.cli import main
+
+    assert main(["view", str(tmp_path / "missing.prt")]) == 2
+    assert "missing.prt" in capsys.readouterr().err
+    assert main(["view", str(tmp_path / "missing.prt"), "--port", "70000"]) == 2
+    assert "--port" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------------------------- browser
+@pytest.fixture(scope="module")
+def browser():
+    if CHROMIUM is None:
+        if os.environ.get("CI"):
+            pytest.fail("chromium is missing: `make test` installs it with apt-get")
+        pytest.skip("chromium is not installed (make test installs it)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+def _open(browser, url, size=(320, 240)):
+    page = browser.new_page(viewport={"width": size[0], "height": size[1]}, device_scale_factor=1)
+    errors = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(url)
+    page.wait_for_function("window.allfreq && window.allfreq.ready", timeout=60_000)
+    assert not errors
+    return page
+
+
+def _settle(page):
+    """Wait until the newest request has been answered and drawn."""
+    page.wait_for_function("window.allfreq.idle()", timeout=30_000)
+    page.evaluate("new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
+
+
+def _snapshot(page) -> np.ndarray:
+    import imagecodecs
+
+    data = base64.b64decode(page.evaluate("window.allfreq.snapshot()").split(",", 1)[1])
+    return imagecodecs.png_decode(data)[..., :3]
+
+
+#: Screenshot against `allfreq render`, sRGB 8-bit levels, over object pixels at least one pixel from any edge
+#: (rasterisation and ray casting disagree on the silhouette pixels themselves). The shading model is the same;
+#: what differs is float16 t (2^-11), float32 GPU arithmetic and GLSL's atan against a polynomial (2e-8), all
+#: far below one level: a mean of 0.5 level and a 99th percentile of 2 allow for the 8-bit rounding of both
+#: images (measured: mean 0.08, 99th percentile 1).
+SCREENSHOT_MEAN_LEVELS = 0.5
+SCREENSHOT_P99_LEVELS = 2.0
+
+
+def test_page_draws_and_matches_render(browser, server, tmp_path):
+    viewer, url = server
+    page = _open(browser, url)
+    origin, target = [0.4, 2.2, 4.2], [0.0, 0.6, 0.0]
+    page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
+    page.evaluate("window.allfreq.setLight(30, 10)")
+    page.locator("#collapse").click()  # small windows open with the controls folded away
+    page.locator("#background").uncheck()
+    _settle(page)
+    shot = _snapshot(page).astype(np.float64)
+    page.close()
+    assert shot.shape == (240, 320, 3)
+
+    light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(30, 10))
+    cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
+    t = viewer.scene.relight(light)
+    from allfreq.images import tonemap
+
+    want = tonemap(viewer.scene.render(cam, t, light, background=False)).astype(np.float64)
+    hits = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)), cam.rays().reshape(-1, 3))
+    tri = hits.tri.reshape(240, 320)
+    interior, exterior = tri >= 0, tri < 0
+    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):  # away from silhouettes
+        interior &= np.roll(tri, (dy, dx), axis=(0, 1)) >= 0
+        exterior &= np.roll(tri, (dy, dx), axis=(0, 1)) < 0
+    assert interior.sum() > 0.2 * interior.size
+    diff = np.abs(shot - want).max(axis=-1)[interior]
+    print(f"screenshot vs render: mean {diff.mean():.3f}, p99 {np.percentile(diff, 99):.2f}, max {diff.max():.0f} "
+          f"levels over {interior.sum()} pixels")
+    assert diff.mean() < SCREENSHOT_MEAN_LEVELS, diff.mean()
+    assert np.percentile(diff, 99) < SCREENSHOT_P99_LEVELS, np.percentile(diff, 99)
+    assert exterior.sum() > 0.05 * exterior.size
+    assert (shot[exterior] == 0).all()  # background off: black where the rays miss
+
+
+def test_rotating_the_light_in_the_ui_changes_the_image(browser, server):
+    viewer, url = server
+    page = _open(browser, url)
+    _settle(page)
+    before = _snapshot(page)
+    updates = page.evaluate("window.allfreq.stats.updates")
+    box = page.locator("#view").bounding_box()
+    x, y = box["x"] + 0.7 * box["width"], box["y"] + 0.5 * box["height"]
+    page.keyboard.down("Shift")
+    page.mouse.move(x, y)
+    page.mouse.down()
+    for i in range(1, 11):
+        page.mouse.move(x + 8 * i, y)
+    page.mouse.up()
+    page.keyboard.up("Shift")
+    _settle(page)
+    after = _snapshot(page)
+    yaw = page.evaluate("window.allfreq.state.yaw")
+    assert abs(yaw - 40.0) < 1e-9  # 80 px at half a degree per pixel
+    assert page.evaluate("window.allfreq.stats.updates") > updates
+    assert "ms" in page.locator("#relight-ms").inner_text()
+    assert np.abs(after.astype(int) - before.astype(int)).max() > 40
+    page.close()
+
+
+def test_reference_button_shows_the_brute_force_frame(browser, server):
+    viewer, url = server
+    page = _open(browser, url)
+    _settle(page)
+    page.locator("#collapse").click()
+    page.locator("#ref-width").select_option("80")
+    page.locator("#ref-cube").select_option("16")
+    page.locator("#reference").click()
+    page.wait_for_function("window.allfreq.stats.references === 1", timeout=120_000)
+    assert page.locator("#show-ref").is_checked()
+    prog = page.locator("#ref-progress")
+    assert prog.get_attribute("value") is not None
+    assert page.evaluate("document.getElementById('ref-progress').value === "
+                         "document.getElementById('ref-progress').max")
+    page.close()
+
+
+def test_two_pages_at_once(browser, server):
+    viewer, url = server
+    a, b = _open(browser, url), _open(browser, url)
+    a.evaluate("window.allfreq.setLight(90, 0)")
+    b.evaluate("window.allfreq.setLight(-90, 20)")
+    _settle(a)
+    _settle(b)
+    assert not np.array_equal(_snapshot(a), _snapshot(b))
+    a.close()
+    b.close()
