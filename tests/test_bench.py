@@ -6,9 +6,9 @@ from __future__ import annotations
 import json
 import math
 
-from conftest import run_cli
-
 from allfreq.bench import SUITES
+
+from conftest import run_cli
 
 
 def test_bench_quick_and_report(tmp_path, capsys, monkeypatch):

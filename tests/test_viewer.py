@@ -292,6 +292,30 @@ def test_websocket_from_another_origin_is_refused(server):
             pass
 
 
+def test_environment_files_are_offered_first_and_checked(prt_path, tmp_path, capsys):
+    """``--env`` files come before the built-ins; a missing or corrupt one stops ``allfreq view`` with one line."""
+    from allfreq.cli import main
+    from allfreq.images import write_image
+
+    exr = tmp_path / "ramp.exr"
+    write_image(exr, np.linspace(0.1, 2.0, 64 * 32 * 3, dtype=np.float32).reshape(32, 64, 3))
+    viewer = Viewer(prt_path, [str(exr)])
+    names = viewer.scene_info()["environments"]
+    assert names[0] == str(exr) and names[1:] == ["builtin:studio", "builtin:sky", "builtin:uniform", "builtin:point"]
+    # the page's background cube of the file keeps its radiance: the float16 cube's mean is the map's mean
+    data = viewer.background(0)
+    scale = np.frombuffer(data[8:12], dtype="<f4")[0]
+    cube = np.frombuffer(data[16:], dtype="<f2").astype(np.float32).reshape(6, 256, 256, 4)[..., :3] * scale
+    want = viewer.environments[0][1].to_cube(256)
+    np.testing.assert_allclose(cube, want, rtol=HALF_RTOL, atol=HALF_RTOL * want.max())
+    viewer.close()
+    bad = tmp_path / "bad.exr"
+    bad.write_bytes(b"not an exr at all")
+    assert main(["view", str(prt_path), "--env", str(bad), "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "bad.exr" in err
+
+
 def test_cli_view_rejects_bad_input(tmp_path, capsys):
     from allfreq.cli import main
 

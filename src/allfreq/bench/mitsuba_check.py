@@ -136,7 +136,8 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, ob
             if image_dir is not None:
                 image_dir.mkdir(parents=True, exist_ok=True)
                 tag = name.split()[0]
-                write_image(image_dir / f"mitsuba_{tag}.png", np.concatenate([img_mi, ref, img_prt], axis=1), 0.0)
+                shown = img_mi * mask[..., None]  # Mitsuba shows the environment where rays miss; allfreq black
+                write_image(image_dir / f"mitsuba_{tag}.png", np.concatenate([shown, ref, img_prt], axis=1), 0.0)
                 rows[-1]["image"] = f"mitsuba_{tag}.png"
                 rows[-1]["panels"] = "Mitsuba 3 direct | allfreq reference | allfreq render"
     return rows

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import math
 import socket
 import struct
@@ -34,11 +35,14 @@ from typing import Any
 from urllib.parse import urlsplit
 
 import numpy as np
+from starlette.websockets import WebSocketDisconnect
 
 from .. import cubemap, envmap, relight
 from ..errors import AllfreqError, InputError
 from . import protocol
 from .protocol import KIND_INSET, KIND_REFERENCE, KIND_TRANSFER, Limits, ProtocolError
+
+_log = logging.getLogger("allfreq.viewer")
 
 __all__ = ["Viewer", "serve", "start_background", "BUILTIN_ENVIRONMENTS", "BACKGROUND_SIZE"]
 
@@ -89,6 +93,7 @@ class Viewer:
         self._backgrounds: dict[int, bytes] = {}
         self._geometry: bytes | None = None
         self._viewmaps: bytes | None = None
+        self.closed = False
 
     # ---------------------------------------------------------------------------------------- static data
     def scene_info(self) -> dict[str, Any]:
@@ -243,6 +248,7 @@ class Viewer:
         return Starlette(routes=routes)
 
     def close(self) -> None:
+        self.closed = True
         self.relight_pool.shutdown(wait=False, cancel_futures=True)
         self.reference_pool.shutdown(wait=False, cancel_futures=True)
 
@@ -301,7 +307,7 @@ class _Connection:
                     self._cancel_reference()
                 self.pending[kind] = msg
                 self.wake[kind].set()
-        except Exception:  # a broken connection ends this client only
+        except (WebSocketDisconnect, RuntimeError, OSError):  # a broken connection ends this client only
             pass
         finally:
             self.open = False
@@ -332,8 +338,13 @@ class _Connection:
             except AllfreqError as exc:
                 await self.send_json({"type": "error", "message": str(exc), "seq": msg["seq"]})
                 continue
-            except RuntimeError:  # the pools are shut down: the server is stopping
-                return
+            except Exception as exc:
+                if v.closed:  # the pools are shut down: the server is stopping
+                    return
+                # a bug: keep serving, tell the page, and leave the traceback in the server's log
+                _log.exception("request %s failed", msg)
+                await self.send_json({"type": "error", "message": f"internal error: {exc}", "seq": msg["seq"]})
+                continue
             try:
                 for f in frames:
                     await self.send_bytes(f)

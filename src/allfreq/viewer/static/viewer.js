@@ -108,10 +108,12 @@
                                      + w10 * G(${k}, x0, y1) + w11 * G(${k}, x1, y1)) * vT${k};`).join("\n")}
       outColor = vec4(srgb(c * uScale * exp2(uExposure)), 1.0);
     }`;
+  // a triangle covering the viewport, at the far plane (depth 1): drawn after the objects with LEQUAL, the
+  // background shader runs only where no object is (early depth test)
   const QUAD_VS = `#version 300 es
     void main() {
       vec2 p = vec2(float((gl_VertexID & 1) * 4 - 1), float((gl_VertexID & 2) * 2 - 1));
-      gl_Position = vec4(p, 0.0, 1.0);
+      gl_Position = vec4(p, 1.0, 1.0);
     }`;
   const BACKGROUND_FS = `#version 300 es
     precision highp float;
@@ -349,7 +351,9 @@
         const k = Math.min(b, o.k), n = o.vertices * k * 3;
         gl.bindVertexArray(o.vao);
         gl.bindBuffer(gl.ARRAY_BUFFER, o.tbuf);
-        gl.bufferData(gl.ARRAY_BUFFER, new Uint16Array(buf, off, n), gl.DYNAMIC_DRAW);
+        const data = new Uint16Array(buf, off, n);
+        if (o.tBytes === n * 2) gl.bufferSubData(gl.ARRAY_BUFFER, 0, data);
+        else { gl.bufferData(gl.ARRAY_BUFFER, data, gl.DYNAMIC_DRAW); o.tBytes = n * 2; }
         for (let j = 0; j < MAX_K; j++) {
           if (j < k) {
             gl.enableVertexAttribArray(3 + j);
@@ -427,6 +431,7 @@
     gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
     const vp = viewProj(w, h);
     if (st.showRef && st.refTex) {
+      gl.disable(gl.DEPTH_TEST);
       gl.useProgram(imageProg.p);
       gl.activeTexture(gl.TEXTURE0);
       gl.bindTexture(gl.TEXTURE_2D, st.refTex);
@@ -437,24 +442,6 @@
       gl.bindVertexArray(emptyVao);
       gl.drawArrays(gl.TRIANGLES, 0, 3);
       return;
-    }
-    if (st.background && st.envTex) {
-      gl.disable(gl.DEPTH_TEST);
-      const u = backgroundProg.u;
-      gl.useProgram(backgroundProg.p);
-      gl.activeTexture(gl.TEXTURE0);
-      gl.bindTexture(gl.TEXTURE_CUBE_MAP, st.envTex);
-      gl.uniform1i(u.uEnv, 0);
-      gl.uniformMatrix3fv(u.uRt, false, st.rotation); // row-major R read column-major is R^T
-      gl.uniform3fv(u.uF, vp.f);
-      gl.uniform3fv(u.uR, vp.r);
-      gl.uniform3fv(u.uU, vp.u);
-      gl.uniform2f(u.uTan, vp.tx, vp.ty);
-      gl.uniform2f(u.uSize, w, h);
-      gl.uniform1f(u.uScale, st.envScale);
-      gl.uniform1f(u.uExposure, st.exposure);
-      gl.bindVertexArray(emptyVao);
-      gl.drawArrays(gl.TRIANGLES, 0, 3);
     }
     gl.enable(gl.DEPTH_TEST);
     gl.depthFunc(gl.LESS);
@@ -473,6 +460,26 @@
       gl.uniform1i(u.uRes, o.resolution);
       gl.bindVertexArray(o.vao);
       gl.drawElements(gl.TRIANGLES, o.faces * 3, gl.UNSIGNED_INT, 0);
+    }
+    if (st.background && st.envTex) {
+      gl.depthFunc(gl.LEQUAL);
+      gl.depthMask(false);
+      const u = backgroundProg.u;
+      gl.useProgram(backgroundProg.p);
+      gl.activeTexture(gl.TEXTURE0);
+      gl.bindTexture(gl.TEXTURE_CUBE_MAP, st.envTex);
+      gl.uniform1i(u.uEnv, 0);
+      gl.uniformMatrix3fv(u.uRt, false, st.rotation); // row-major R read column-major is R^T
+      gl.uniform3fv(u.uF, vp.f);
+      gl.uniform3fv(u.uR, vp.r);
+      gl.uniform3fv(u.uU, vp.u);
+      gl.uniform2f(u.uTan, vp.tx, vp.ty);
+      gl.uniform2f(u.uSize, w, h);
+      gl.uniform1f(u.uScale, st.envScale);
+      gl.uniform1f(u.uExposure, st.exposure);
+      gl.bindVertexArray(emptyVao);
+      gl.drawArrays(gl.TRIANGLES, 0, 3);
+      gl.depthMask(true);
     }
     gl.bindVertexArray(null);
   }
