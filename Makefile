@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-$(shell cat pyproject.toml | cksum | cut -d' ' -f1)
 
-.PHONY: demo test lint bench venv clean browser
+.PHONY: demo test lint bench results venv clean browser
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -34,6 +34,10 @@ test: $(STAMP) lint browser
 
 bench: $(STAMP)
 	$(VENV)/bin/allfreq bench
+
+# the full evaluation (about 11 min): docs/results.md, docs/results.json and the plots in docs/img/results/
+results: $(STAMP) browser
+	$(VENV)/bin/allfreq bench --results docs/results.md
 
 clean:
 	rm -rf $(VENV) allfreq-demo .pytest_cache
