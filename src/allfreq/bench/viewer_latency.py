@@ -4,8 +4,10 @@ The demo scene (50,400 vertices: the 36k-vertex knot at K = 4 and a 14,400-verte
 ``allfreq view``'s server; a page drives it like a person would. A shift-drag of the light moves the pointer
 every 25 ms (40 events a second); every update's latency is measured in the page, from the moment the request
 was sent to the moment its float16 ``t`` is on the GPU. With latest-wins dropping, that latency is how far the
-picture can be behind the hand. The limit is 100 ms. The orbit frame time is measured with ``gl.finish`` per
-frame in SwiftShader, Chromium's software WebGL on these 2 CPU cores: any GPU is faster.
+picture can be behind the hand. The limit is 100 ms. The orbit frame time is measured at full resolution with a
+one-pixel ``readPixels`` per frame (it waits for the GPU) in SwiftShader, Chromium's software WebGL on these 2
+CPU cores (any GPU is faster), and an orbit drag (an event every 16 ms) is counted as drawn: where a frame is
+slow, the page draws drags at half resolution.
 
 Skipped (with a note) when chromium or playwright is missing.
 """
@@ -76,6 +78,19 @@ def run(quick: bool = False) -> list[dict[str, object]]:
             dropped = page.evaluate("window.allfreq.stats.dropped") - dropped0
             nbytes = page.evaluate("window.allfreq.stats.bytes")
             frame_ms = page.evaluate(f"window.allfreq.timeDraw({10 if quick else 30})")
+            # an orbit drag as drawn (half resolution while dragging where frames are slow): frames per second
+            draws0 = page.evaluate("window.allfreq.stats.draws")
+            page.mouse.move(x, y)
+            page.mouse.down()
+            t0 = time.perf_counter()
+            for i in range(1, steps + 1):
+                page.mouse.move(x - 3 * i, y)
+                time.sleep(max(0.0, t0 + 0.016 * i - time.perf_counter()))
+            page.evaluate("new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
+            orbit_s = time.perf_counter() - t0
+            orbit_fps = (page.evaluate("window.allfreq.stats.draws") - draws0) / orbit_s
+            page.mouse.up()
+            half = page.evaluate("window.allfreq.state.slowFrames")
             browser.close()
     finally:
         stop()
@@ -88,6 +103,7 @@ def run(quick: bool = False) -> list[dict[str, object]]:
          "server_median_ms": round(float(np.median(srv)), 1), "bytes_per_update": nbytes,
          "limit_ms": LATENCY_LIMIT_MS, "p95_to_limit": round(p95 / LATENCY_LIMIT_MS, 2)},
         {"benchmark": "viewer: orbit (SwiftShader, software GL)", "vertices": nv, "K": viewer.limits.max_k,
-         "frame_ms": round(frame_ms, 1), "fps": round(1e3 / frame_ms, 1), "limit_ms": round(1e3 / 30, 1),
-         "frame_to_limit": round(frame_ms / (1e3 / 30), 2)},
+         "frame_ms_full_res": round(frame_ms, 1), "limit_ms": round(1e3 / 30, 1),
+         "frame_to_limit": round(frame_ms / (1e3 / 30), 2), "drag_fps_as_drawn": round(orbit_fps, 1),
+         "half_res_while_dragging": bool(half)},
     ]

@@ -13,6 +13,7 @@
   const canvas = $("view");
   const MAX_K = 8;
   const HEADER_BYTES = 80;
+  const SLOW_FRAME_MS = 30; // a full-resolution frame slower than this turns on half resolution while dragging
   const KIND_TRANSFER = 1, KIND_INSET = 2, KIND_REFERENCE = 3;
 
   const api = {
@@ -52,8 +53,9 @@
       x = clamp(x, 0.0, 1.0);
       return mix(1.055 * pow(x, vec3(1.0 / 2.4)) - 0.055, 12.92 * x, vec3(lessThanEqual(x, vec3(0.0031308))));
     }`;
-  const tVaryings = [...Array(MAX_K).keys()];
-  const OBJECT_VS = `#version 300 es
+  // The object program is compiled per K (on first use): only K t-varyings are interpolated, which matters
+  // for software rasterisers (SwiftShader), whose cost grows with the varyings.
+  const OBJECT_VS = (tVaryings) => `#version 300 es
     layout(location = 0) in vec3 aPos;
     layout(location = 1) in vec3 aNrm;
     layout(location = 2) in vec3 aTng;
@@ -66,12 +68,11 @@
       ${tVaryings.map((k) => `vT${k} = aT${k};`).join("\n")}
       gl_Position = uViewProj * vec4(aPos, 1.0);
     }`;
-  const OBJECT_FS = `#version 300 es
+  const OBJECT_FS = (tVaryings) => `#version 300 es
     precision highp float; precision highp int; precision highp sampler2D;
     in vec3 vPos; in vec3 vNrm; in vec3 vTng;
     ${tVaryings.map((k) => `in vec3 vT${k};`).join("\n")}
     uniform sampler2D uG;     // view maps: K maps of R x R texels stacked vertically (map k at rows kR..kR+R-1)
-    uniform int uK;           // terms used
     uniform int uRes;         // R
     uniform float uScale;     // float16 scale of the transfer frame
     uniform float uExposure;  // stops
@@ -104,7 +105,7 @@
       float wx = clamp(fx - float(x0), 0.0, 1.0), wy = clamp(fy - float(y0), 0.0, 1.0);
       float w00 = (1.0 - wx) * (1.0 - wy), w01 = wx * (1.0 - wy), w10 = (1.0 - wx) * wy, w11 = wx * wy;
       vec3 c = vec3(0.0);
-      ${tVaryings.map((k) => `if (uK > ${k}) c += (w00 * G(${k}, x0, y0) + w01 * G(${k}, x1, y0)
+      ${tVaryings.map((k) => `c += (w00 * G(${k}, x0, y0) + w01 * G(${k}, x1, y0)
                                      + w10 * G(${k}, x0, y1) + w11 * G(${k}, x1, y1)) * vT${k};`).join("\n")}
       outColor = vec4(srgb(c * uScale * exp2(uExposure)), 1.0);
     }`;
@@ -161,7 +162,14 @@
     }
     return { p, u };
   }
-  const objectProg = program(OBJECT_VS, OBJECT_FS);
+  const objectProgs = new Map();
+  function objectProgram(k) {
+    if (!objectProgs.has(k)) {
+      const terms = [...Array(k).keys()];
+      objectProgs.set(k, program(OBJECT_VS(terms), OBJECT_FS(terms)));
+    }
+    return objectProgs.get(k);
+  }
   const backgroundProg = program(QUAD_VS, BACKGROUND_FS);
   const imageProg = program(QUAD_VS, IMAGE_FS);
   const emptyVao = gl.createVertexArray();
@@ -230,6 +238,7 @@
 
   async function load() {
     st.info = await fetchOk("/api/scene", "json");
+    st.info.max_k = Math.min(st.info.max_k, MAX_K); // vertex attributes: position, normal, tangent and 8 t_k
     const [geo, vms] = await Promise.all([fetchOk("/api/geometry"), fetchOk("/api/viewmaps")]);
     let go = 0, vo = 0;
     for (const o of st.info.objects) {
@@ -351,13 +360,18 @@
         const k = Math.min(b, o.k), n = o.vertices * k * 3;
         gl.bindVertexArray(o.vao);
         gl.bindBuffer(gl.ARRAY_BUFFER, o.tbuf);
-        const data = new Uint16Array(buf, off, n);
-        if (o.tBytes === n * 2) gl.bufferSubData(gl.ARRAY_BUFFER, 0, data);
-        else { gl.bufferData(gl.ARRAY_BUFFER, data, gl.DYNAMIC_DRAW); o.tBytes = n * 2; }
+        // repack RGB float16 to 8-byte slots: a 6-byte stride is not 4-byte aligned, and ANGLE converts such
+        // vertex data on every upload (measured: 15-25 ms per 950 KB update in SwiftShader, against 4-15 ms)
+        const src = new Uint16Array(buf, off, n), need = (n / 3) * 4;
+        if (!o.pack || o.pack.length !== need) o.pack = new Uint16Array(need);
+        const dst = o.pack;
+        for (let i = 0, j = 0; i < n; i += 3, j += 4) { dst[j] = src[i]; dst[j + 1] = src[i + 1]; dst[j + 2] = src[i + 2]; }
+        if (o.tBytes === need * 2) gl.bufferSubData(gl.ARRAY_BUFFER, 0, dst);
+        else { gl.bufferData(gl.ARRAY_BUFFER, dst, gl.DYNAMIC_DRAW); o.tBytes = need * 2; }
         for (let j = 0; j < MAX_K; j++) {
           if (j < k) {
             gl.enableVertexAttribArray(3 + j);
-            gl.vertexAttribPointer(3 + j, 3, gl.HALF_FLOAT, false, k * 6, j * 6);
+            gl.vertexAttribPointer(3 + j, 3, gl.HALF_FLOAT, false, k * 8, j * 8);
           } else gl.disableVertexAttribArray(3 + j);
         }
         gl.bindVertexArray(null);
@@ -424,7 +438,10 @@
   // ------------------------------------------------------------------------------------------- drawing
   function draw() {
     const dpr = window.devicePixelRatio || 1;
-    const w = Math.max(1, Math.round(canvas.clientWidth * dpr)), h = Math.max(1, Math.round(canvas.clientHeight * dpr));
+    // adaptive resolution: where a frame is slow (software WebGL), drags render at half resolution and the full
+    // picture comes back when the pointer is released
+    const s = st.interacting && st.slowFrames ? 0.5 : 1;
+    const w = Math.max(1, Math.round(canvas.clientWidth * dpr * s)), h = Math.max(1, Math.round(canvas.clientHeight * dpr * s));
     if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
     gl.viewport(0, 0, w, h);
     gl.clearColor(0, 0, 0, 1);
@@ -445,19 +462,18 @@
     }
     gl.enable(gl.DEPTH_TEST);
     gl.depthFunc(gl.LESS);
-    const u = objectProg.u;
-    gl.useProgram(objectProg.p);
-    gl.uniformMatrix4fv(u.uViewProj, false, vp.m);
-    gl.uniform3fv(u.uEye, vp.e);
-    gl.uniform1f(u.uScale, st.scale);
-    gl.uniform1f(u.uExposure, st.exposure);
-    gl.uniform1i(u.uG, 0);
     gl.activeTexture(gl.TEXTURE0);
     for (const o of st.objects) {
       if (!o.kSent) continue;
-      gl.bindTexture(gl.TEXTURE_2D, o.tex);
-      gl.uniform1i(u.uK, Math.min(o.kSent, st.k));
+      const prog = objectProgram(Math.min(o.kSent, st.k)), u = prog.u;
+      gl.useProgram(prog.p);
+      gl.uniformMatrix4fv(u.uViewProj, false, vp.m);
+      gl.uniform3fv(u.uEye, vp.e);
+      gl.uniform1f(u.uScale, st.scale);
+      gl.uniform1f(u.uExposure, st.exposure);
+      gl.uniform1i(u.uG, 0);
       gl.uniform1i(u.uRes, o.resolution);
+      gl.bindTexture(gl.TEXTURE_2D, o.tex);
       gl.bindVertexArray(o.vao);
       gl.drawElements(gl.TRIANGLES, o.faces * 3, gl.UNSIGNED_INT, 0);
     }
@@ -490,11 +506,16 @@
       draw();
       api.stats.draws += 1;
       st.drawTimes.push(now);
-      if (st.pendingReady) { st.pendingReady = false; api.ready = true; }
+      if (st.pendingReady) {
+        st.pendingReady = false;
+        if (!api.ready) st.slowFrames = api.timeDraw(2) > SLOW_FRAME_MS;
+        api.ready = true;
+      }
     }
     while (st.drawTimes.length && now - st.drawTimes[0] > 1000) st.drawTimes.shift();
     const n = st.drawTimes.length;
-    $("fps").textContent = n > 1 ? `${((1000 * (n - 1)) / (st.drawTimes[n - 1] - st.drawTimes[0] || 1)).toFixed(0)}` : "idle";
+    $("fps").textContent = n > 1 ? `${((1000 * (n - 1)) / (st.drawTimes[n - 1] - st.drawTimes[0] || 1)).toFixed(0)}`
+      + (st.interacting && st.slowFrames ? " (half resolution while dragging)" : "") : "idle";
     requestAnimationFrame(frame);
   }
 
@@ -586,13 +607,15 @@
   const pointers = new Map();
   let mode = null;
   canvas.addEventListener("contextmenu", (e) => e.preventDefault());
+  const release = () => { if (!pointers.size) { mode = null; st.interacting = false; st.dirty = true; } };
   canvas.addEventListener("pointerdown", (e) => {
+    st.interacting = true;
     canvas.setPointerCapture(e.pointerId);
     pointers.set(e.pointerId, { x: e.clientX, y: e.clientY });
     mode = pointers.size > 1 ? "pinch" : e.shiftKey ? "light" : e.button === 2 || e.ctrlKey ? "pan" : "orbit";
   });
-  canvas.addEventListener("pointerup", (e) => { pointers.delete(e.pointerId); if (!pointers.size) mode = null; });
-  canvas.addEventListener("pointercancel", (e) => { pointers.delete(e.pointerId); if (!pointers.size) mode = null; });
+  canvas.addEventListener("pointerup", (e) => { pointers.delete(e.pointerId); release(); });
+  canvas.addEventListener("pointercancel", (e) => { pointers.delete(e.pointerId); release(); });
   canvas.addEventListener("pointermove", (e) => {
     const p = pointers.get(e.pointerId);
     if (!p || !st.info) return;
@@ -640,10 +663,14 @@
   const px = new Uint8Array(4);
   const sync = () => gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
   api.timeDraw = (n) => {
+    const azimuth = st.cam.azimuth;
     draw(); sync();
     const t0 = performance.now();
     for (let i = 0; i < n; i++) { st.cam.azimuth += 0.01; draw(); sync(); }
-    return (performance.now() - t0) / n;
+    const ms = (performance.now() - t0) / n;
+    st.cam.azimuth = azimuth;
+    st.dirty = true;
+    return ms;
   };
 
   requestAnimationFrame(frame);
