@@ -31,10 +31,13 @@ INTRO = {
     "envmap": ("Light change: rotate + cube + Haar + top-M", "6×32×32, against a naive resampling baseline."),
     "errors": ("Error study", "Relative L2 image error against `allfreq reference` (full BRDF, 6×64×64 lighting, "
                "every texel's visibility), over the pixels that see the objects. One parameter varies at a time "
-               "around K = 4, N = 128, 6×32×32, M = 200."),
+               "around K = 4, N = 128, 6×32×32, M = 200. The study's scene is the demo's layout at 5,000 knot and "
+               "1,600 floor vertices, 200×150 pixels."),
     "sh": ("Spherical harmonics against wavelets (diffuse)",
            "Both on the same visibility rays (6×32×32); the wavelet transport keeps N = 256 per vertex. Error "
-           "against the reference as a function of the number of lighting coefficients."),
+           "against the reference as a function of the number of lighting coefficients. Where the wavelet curve "
+           "flattens, the lighting is no longer the limit: the N = 256 transport terms and the 6×32×32 cube are. "
+           "SH keeps falling slowly, as a smooth basis does with sharp shadows and a sun."),
     "mitsuba": ("External cross-check: Mitsuba 3", "Mitsuba 3's `direct` integrator on the same meshes, "
                 "materials, lat-long EXR and camera. Relative L2 and relative mean (bias) over the objects' "
                 "interior pixels, Mitsuba as the reference."),
