@@ -93,6 +93,12 @@ def test_frames_round_trip_hdr_values_through_float16():
     assert len(frame) == protocol.HEADER.size + 2 * (a.size + b.size)
 
 
+def test_non_finite_values_never_reach_the_page():
+    scale, (h,) = protocol.half_payload([np.array([np.nan, np.inf, -np.inf, 1.0], dtype=np.float32)])
+    got = h.astype(np.float32) * scale
+    assert np.isfinite(got).all() and got[0] == 0 and got[1] > 6e4 and got[2] < -6e4
+
+
 def test_light_rotation_composes_yaw_then_pitch():
     """The viewer's (yaw, pitch) is the CLI's ``--rotate-light y:YAW --rotate-light x:PITCH``."""
     np.testing.assert_allclose(light_rotation(30, 10), relight.rotation("y:30", "x:10"), atol=1e-12)

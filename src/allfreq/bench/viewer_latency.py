@@ -3,7 +3,8 @@
 The demo scene (50,400 vertices: the 36k-vertex knot at K = 4 and a 14,400-vertex floor) is served by
 ``allfreq view``'s server; a page drives it like a person would. A shift-drag of the light moves the pointer
 every 25 ms (40 events a second); every update's latency is measured in the page, from the moment the request
-was sent to the moment its float16 ``t`` is on the GPU. With latest-wins dropping, that latency is how far the
+was sent to the moment its float16 ``t`` is on the GPU (*wire* is that less the server's time: the WebSocket
+both ways and the browser's queue). With latest-wins dropping, that latency is how far the
 picture can be behind the hand. The limit is 100 ms. The orbit frame time is measured at full resolution with a
 one-pixel ``readPixels`` per frame (it waits for the GPU) in SwiftShader, Chromium's software WebGL on these 2
 CPU cores (any GPU is faster), and an orbit drag (an event every 16 ms) is counted as drawn: where a frame is
@@ -57,7 +58,8 @@ def run(quick: bool = False) -> list[dict[str, object]]:
             page.goto(url)
             page.wait_for_function("window.allfreq && window.allfreq.ready", timeout=120_000)
             page.wait_for_function("window.allfreq.idle()", timeout=30_000)
-            page.evaluate("window.allfreq.stats.latencies.length = 0; window.allfreq.stats.serverTimes.length = 0")
+            page.evaluate("const s = window.allfreq.stats; s.latencies.length = 0; s.serverTimes.length = 0; "
+                          "s.breakdown.length = 0")
             seq0 = page.evaluate("window.allfreq.state.seq")
             dropped0 = page.evaluate("window.allfreq.stats.dropped")
             box = page.locator("#view").bounding_box()
@@ -74,6 +76,7 @@ def run(quick: bool = False) -> list[dict[str, object]]:
             page.wait_for_function("window.allfreq.idle()", timeout=30_000)
             lat = np.array(page.evaluate("window.allfreq.stats.latencies"))
             srv = np.array(page.evaluate("window.allfreq.stats.serverTimes"))
+            parts = np.array(page.evaluate("window.allfreq.stats.breakdown"))  # (send→arrive, upload, server) ms
             sent = page.evaluate("window.allfreq.state.seq") - seq0
             dropped = page.evaluate("window.allfreq.stats.dropped") - dropped0
             nbytes = page.evaluate("window.allfreq.stats.bytes")
@@ -100,7 +103,8 @@ def run(quick: bool = False) -> list[dict[str, object]]:
         {"benchmark": "viewer: light drag (40 events/s)", "vertices": nv, "K": viewer.limits.max_k, "M": 200,
          "requests": sent, "updates": int(lat.size), "dropped": dropped,
          "latency_median_ms": round(float(np.median(lat)), 1), "latency_p95_ms": round(p95, 1),
-         "server_median_ms": round(float(np.median(srv)), 1), "bytes_per_update": nbytes,
+         "server_median_ms": round(float(np.median(srv)), 1),
+         "wire_median_ms": round(float(np.median(parts[:, 0] - parts[:, 2])), 1), "bytes_per_update": nbytes,
          "limit_ms": LATENCY_LIMIT_MS, "p95_to_limit": round(p95 / LATENCY_LIMIT_MS, 2)},
         {"benchmark": "viewer: orbit (SwiftShader, software GL)", "vertices": nv, "K": viewer.limits.max_k,
          "frame_ms_full_res": round(frame_ms, 1), "limit_ms": round(1e3 / 30, 1),

@@ -180,10 +180,18 @@ def parse_message(text: str | bytes | None, lim: Limits) -> dict[str, Any]:
 
 def half_payload(arrays: list[np.ndarray]) -> tuple[float, list[np.ndarray]]:
     """A common power-of-two scale and the arrays divided by it as float16 (see :data:`HALF_TOP_EXPONENT`)."""
-    top = max((float(np.max(np.abs(a))) if a.size else 0.0) for a in arrays) if arrays else 0.0
-    scale = 1.0 if top <= 0.0 or not math.isfinite(top) else 2.0 ** (math.ceil(math.log2(top)) - HALF_TOP_EXPONENT)
+    top = max((max(float(a.max()), -float(a.min())) if a.size else 0.0) for a in arrays) if arrays else 0.0
+    if not math.isfinite(top):  # never from validated inputs; kept safe: NaN -> 0, ±Inf -> float16's largest
+        arrays = [np.nan_to_num(a, nan=0.0, posinf=65504.0, neginf=-65504.0) for a in arrays]
+        top = max((max(float(a.max()), -float(a.min())) if a.size else 0.0) for a in arrays)
+    scale = 1.0 if top <= 0.0 else 2.0 ** (math.ceil(math.log2(top)) - HALF_TOP_EXPONENT)
     inv = np.float32(1.0 / scale)
-    return scale, [np.ascontiguousarray(np.nan_to_num(a, nan=0.0) * inv, dtype=np.float16) for a in arrays]
+    out = []
+    for a in arrays:
+        h = np.empty(a.shape, dtype=np.float16)
+        np.multiply(a, inv, out=h, casting="unsafe")  # float32 product, rounded once to float16
+        out.append(h)
+    return scale, out
 
 
 def pack_frame(kind: int, seq: int, arrays: list[np.ndarray], a: int, b: int, *, dropped: int = 0,

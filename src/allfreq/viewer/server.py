@@ -393,8 +393,10 @@ def _bind(host: str, port: int) -> socket.socket:
 def _server(viewer: Viewer):
     import uvicorn
 
+    # no permessage-deflate: zlib on ~1 MB of float16 per update cost about 60 ms a round trip (measured in
+    # headless Chromium), and float16 noise hardly compresses
     config = uvicorn.Config(viewer.app(), log_level="warning", ws_max_size=WS_MAX_SIZE, lifespan="off",
-                            ws="websockets-sansio")
+                            ws_per_message_deflate=False, ws="websockets-sansio")
     return uvicorn.Server(config)
 
 

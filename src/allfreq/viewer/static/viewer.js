@@ -13,13 +13,14 @@
   const canvas = $("view");
   const MAX_K = 8;
   const HEADER_BYTES = 80;
-  const SLOW_FRAME_MS = 30; // a full-resolution frame slower than this turns on half resolution while dragging
+  const SLOW_FRAME_MS = 30; // a full-resolution frame slower than this turns on a lower resolution while dragging
+  const DRAG_SCALE = 0.5;    // ... of this scale per axis (a quarter of the pixels)
   const KIND_TRANSFER = 1, KIND_INSET = 2, KIND_REFERENCE = 3;
 
   const api = {
     ready: false,
     stats: { updates: 0, relightMs: null, serverMs: null, latencyMs: null, bytes: null, dropped: 0,
-             references: 0, errors: [], draws: 0, lastSeq: 0, latencies: [], serverTimes: [] },
+             references: 0, errors: [], draws: 0, lastSeq: 0, latencies: [], serverTimes: [], breakdown: [] },
   };
   window.allfreq = api;
 
@@ -349,6 +350,7 @@
   }
 
   function onFrame(buf) {
+    const arrived = performance.now();
     const dv = new DataView(buf);
     const kind = dv.getUint32(4, true), seq = dv.getUint32(8, true), dropped = dv.getUint32(12, true);
     const a = dv.getUint32(16, true), b = dv.getUint32(20, true), scale = dv.getFloat32(24, true);
@@ -391,6 +393,8 @@
       if (sent !== undefined) {
         s.latencyMs = performance.now() - sent;
         s.latencies.push(s.latencyMs);
+        s.breakdown.push([arrived - sent, performance.now() - arrived, serverMs]);
+        if (s.breakdown.length > 1000) s.breakdown.shift();
         s.serverTimes.push(serverMs);
         if (s.latencies.length > 1000) { s.latencies.shift(); s.serverTimes.shift(); }
       }
@@ -438,9 +442,9 @@
   // ------------------------------------------------------------------------------------------- drawing
   function draw() {
     const dpr = window.devicePixelRatio || 1;
-    // adaptive resolution: where a frame is slow (software WebGL), drags render at half resolution and the full
+    // adaptive resolution: where a frame is slow (software WebGL), drags render at DRAG_SCALE and the full
     // picture comes back when the pointer is released
-    const s = st.interacting && st.slowFrames ? 0.5 : 1;
+    const s = st.interacting && st.slowFrames ? DRAG_SCALE : 1;
     const w = Math.max(1, Math.round(canvas.clientWidth * dpr * s)), h = Math.max(1, Math.round(canvas.clientHeight * dpr * s));
     if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
     gl.viewport(0, 0, w, h);
@@ -515,7 +519,7 @@
     while (st.drawTimes.length && now - st.drawTimes[0] > 1000) st.drawTimes.shift();
     const n = st.drawTimes.length;
     $("fps").textContent = n > 1 ? `${((1000 * (n - 1)) / (st.drawTimes[n - 1] - st.drawTimes[0] || 1)).toFixed(0)}`
-      + (st.interacting && st.slowFrames ? " (half resolution while dragging)" : "") : "idle";
+      + (st.interacting && st.slowFrames ? " (reduced resolution while dragging)" : "") : "idle";
     requestAnimationFrame(frame);
   }
 
