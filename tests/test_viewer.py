@@ -104,6 +104,33 @@ def test_light_rotation_composes_yaw_then_pitch():
     np.testing.assert_allclose(light_rotation(30, 10), relight.rotation("y:30", "x:10"), atol=1e-12)
 
 
+#: Vertex clustering moves the surface by at most a grid cell, so the coarse mesh's area stays close to the
+#: mesh's: within 10% for a 6,000-vertex sphere and a flat floor (measured: 0.3% and 0%; the knot 1.1%).
+COARSE_AREA_RTOL = 0.10
+
+
+@pytest.mark.parametrize("spec", ["builtin:sphere?vertices=6000", "builtin:ground?vertices=6400&size=5"])
+def test_coarse_mesh_reuses_vertices_and_keeps_the_surface(spec):
+    from allfreq.mesh import load_mesh
+    from allfreq.viewer.server import COARSE_FRACTION, coarse_faces
+
+    m = load_mesh(spec)
+    v, f = np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces)
+    c = coarse_faces(v, f)
+
+    def area(tris):
+        e1, e2 = v[tris[:, 1]] - v[tris[:, 0]], v[tris[:, 2]] - v[tris[:, 0]]
+        return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1).sum()
+
+    assert c.min() >= 0 and c.max() < v.shape[0]  # the page's vertex buffers serve both index buffers
+    assert ((c[:, 0] != c[:, 1]) & (c[:, 1] != c[:, 2]) & (c[:, 0] != c[:, 2])).all()
+    assert np.unique(np.sort(c, axis=1), axis=0).shape[0] == c.shape[0]  # no duplicate triangle
+    used = np.unique(c).size
+    assert COARSE_FRACTION * 0.5 < used / v.shape[0] < COARSE_FRACTION * 2.0
+    assert c.shape[0] < 0.4 * f.shape[0]
+    assert abs(area(c) / area(f) - 1.0) < COARSE_AREA_RTOL
+
+
 # --------------------------------------------------------------------------------------------- server
 @pytest.fixture(scope="module")
 def prt_path(tmp_path_factory):
@@ -280,7 +307,8 @@ def test_http_serves_the_page_and_nothing_else(server):
     assert [o["name"] for o in info["objects"]] == ["knot", "floor"]
     nv = sum(o["vertices"] for o in info["objects"])
     nf = sum(o["faces"] for o in info["objects"])
-    assert len(get("/api/geometry")[1]) == 36 * nv + 12 * nf
+    nc = sum(o["coarse_faces"] for o in info["objects"])
+    assert len(get("/api/geometry")[1]) == 36 * nv + 12 * (nf + nc)
     env = get("/api/env/0")[1]
     assert env[:4] == b"AFC1" and len(env) == 16 + 6 * 256 * 256 * 8
     for path in ("/static/../server.py", "/static/index.html.bak", "/api/env/99", "/scene.prt", "/etc/passwd"):

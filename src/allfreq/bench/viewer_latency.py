@@ -8,7 +8,7 @@ both ways and the browser's queue). With latest-wins dropping, that latency is h
 picture can be behind the hand. The limit is 100 ms. The orbit frame time is measured at full resolution with a
 one-pixel ``readPixels`` per frame (it waits for the GPU) in SwiftShader, Chromium's software WebGL on these 2
 CPU cores (any GPU is faster), and an orbit drag (an event every 16 ms) is counted as drawn: where a frame is
-slow, the page draws drags at half resolution.
+slow, the page draws drags at half resolution with the coarse triangles (about 16% of them, the same vertices).
 
 Skipped (with a note) when chromium or playwright is missing.
 """
@@ -109,5 +109,5 @@ def run(quick: bool = False) -> list[dict[str, object]]:
         {"benchmark": "viewer: orbit (SwiftShader, software GL)", "vertices": nv, "K": viewer.limits.max_k,
          "frame_ms_full_res": round(frame_ms, 1), "limit_ms": round(1e3 / 30, 1),
          "frame_to_limit": round(frame_ms / (1e3 / 30), 2), "drag_fps_as_drawn": round(orbit_fps, 1),
-         "half_res_while_dragging": bool(half)},
+         "coarse_while_dragging": bool(half)},
     ]

@@ -6,7 +6,8 @@ HTTP routes (everything the page needs; nothing else is served, no file is serve
 - ``GET /api/scene`` JSON: objects (vertex and face counts, K, view-map resolution, material), the cube size,
   the environments (the built-ins and the files named on the command line), a default camera.
 - ``GET /api/geometry`` binary, for every object: positions, normals, tangents ``(V, 3)`` float32, then the
-  triangles ``(F, 3)`` uint32 (indices local to the object).
+  triangles ``(F, 3)`` uint32 (indices local to the object), then the coarse triangles ``(F', 3)`` uint32 that
+  the page draws during drags when frames are slow (:func:`coarse_faces`: the same vertices, fewer triangles).
 - ``GET /api/viewmaps`` binary, for every object: its view maps ``G_k`` ``(K, R, R, 3)`` float32.
 - ``GET /api/env/{i}`` the background cube of environment ``i`` for the page: a 16-byte header
   (``b"AFC1"``, face size u32, scale f32, pad) then ``(6, S, S, 4)`` float16 in the faces' storage order.
@@ -67,6 +68,34 @@ def light_rotation(yaw: float, pitch: float) -> np.ndarray:
     return envmap.rotation_matrix("x", pitch) @ envmap.rotation_matrix("y", yaw)
 
 
+#: The coarse mesh drawn during drags where frames are slow keeps about this fraction of an object's vertices.
+COARSE_FRACTION = 0.15
+
+
+def coarse_faces(vertices: np.ndarray, faces: np.ndarray, fraction: float = COARSE_FRACTION) -> np.ndarray:
+    """Triangles of a vertex-clustered copy of a mesh that reuses the mesh's own vertices, ``(F', 3)``.
+
+    Vertices are grouped on a uniform grid; each group is represented by one of its vertices (so the page draws
+    the coarse triangles with the same attribute buffers: positions, frames and ``t``). Triangles that collapse
+    are dropped, and so are duplicates. The grid is refined until about ``fraction`` of the vertices remain.
+    """
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    extent = float((hi - lo).max()) or 1.0
+    target = max(4, int(fraction * vertices.shape[0]))
+    cells = 8
+    while True:
+        key = np.floor((vertices - lo) / (extent / cells)).astype(np.int64)
+        flat = (key[:, 0] * (cells + 1) + key[:, 1]) * (cells + 1) + key[:, 2]
+        _, first, inverse = np.unique(flat, return_index=True, return_inverse=True)
+        if first.size >= target or cells >= 4096:
+            break
+        cells = int(cells * 1.25) + 1
+    f = first[inverse.reshape(-1)][faces]
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+    _, keep = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
+    return f[np.sort(keep)]
+
+
 class Viewer:
     """The state the server shares between connections: the scene, the environments and the worker threads.
 
@@ -92,6 +121,7 @@ class Viewer:
         self._env_lock = threading.Lock()  # environments cache their cubes; build them one thread at a time
         self._backgrounds: dict[int, bytes] = {}
         self._geometry: bytes | None = None
+        self._coarse: list[np.ndarray] | None = None
         self._viewmaps: bytes | None = None
         self.closed = False
 
@@ -103,11 +133,12 @@ class Viewer:
         cam = default_camera(p.vertices, 40.0, (640, 480))
         lo, hi = p.vertices.min(axis=0), p.vertices.max(axis=0)
         objects = []
-        for o in self.scene.objects:
+        for o, coarse in zip(self.scene.objects, self.coarse(), strict=True):
             a, b = o.meta["vertex_range"]
             fa, fb = o.meta["face_range"]
             vm = o.factorization.view_maps
             objects.append({"name": o.meta.get("name", "object"), "vertices": int(b - a), "faces": int(fb - fa),
+                            "coarse_faces": int(coarse.shape[0]),
                             "k": o.terms, "resolution": int(vm.shape[1]),
                             "material": o.meta.get("material", {})})
         return {"file": self.path.name, "cube": self.n, "keep": int(self.scene.objects[0].index.shape[2]),
@@ -117,16 +148,28 @@ class Viewer:
                            "fov": 40.0},
                 "bounds": [lo.tolist(), hi.tolist()], "max_message_bytes": protocol.MAX_MESSAGE_BYTES}
 
+    def coarse(self) -> list[np.ndarray]:
+        """Each object's coarse triangles (:func:`coarse_faces`), local vertex indices."""
+        if self._coarse is None:
+            p = self.scene.prt
+            self._coarse = []
+            for o in self.scene.objects:
+                a, b = o.meta["vertex_range"]
+                fa, fb = o.meta["face_range"]
+                self._coarse.append(coarse_faces(p.vertices[a:b], p.faces[fa:fb] - a))
+        return self._coarse
+
     def geometry(self) -> bytes:
         if self._geometry is None:
             p = self.scene.prt
             parts = []
-            for o in self.scene.objects:
+            for o, coarse in zip(self.scene.objects, self.coarse(), strict=True):
                 a, b = o.meta["vertex_range"]
                 fa, fb = o.meta["face_range"]
                 parts += [np.ascontiguousarray(x[a:b], dtype="<f4").tobytes()
                           for x in (p.vertices, p.normals, p.tangents)]
                 parts.append(np.ascontiguousarray(p.faces[fa:fb] - a, dtype="<u4").tobytes())
+                parts.append(np.ascontiguousarray(coarse, dtype="<u4").tobytes())
             self._geometry = b"".join(parts)
         return self._geometry
 

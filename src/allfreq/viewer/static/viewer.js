@@ -13,7 +13,7 @@
   const canvas = $("view");
   const MAX_K = 8;
   const HEADER_BYTES = 80;
-  const SLOW_FRAME_MS = 30; // a full-resolution frame slower than this turns on a lower resolution while dragging
+  const SLOW_FRAME_MS = 30; // a full frame slower than this: drags draw coarse triangles at a lower resolution
   const DRAG_SCALE = 0.5;    // ... of this scale per axis (a quarter of the pixels)
   const KIND_TRANSFER = 1, KIND_INSET = 2, KIND_REFERENCE = 3;
 
@@ -257,6 +257,10 @@
       gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, ibuf);
       gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, new Uint32Array(geo, go, nf * 3), gl.STATIC_DRAW);
       go += nf * 12;
+      const cbuf = gl.createBuffer(); // the coarse triangles over the same vertices, for slow drags
+      gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, cbuf);
+      gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, new Uint32Array(geo, go, o.coarse_faces * 3), gl.STATIC_DRAW);
+      go += o.coarse_faces * 12;
       const tbuf = gl.createBuffer();
       gl.bindBuffer(gl.ARRAY_BUFFER, tbuf);
       gl.bufferData(gl.ARRAY_BUFFER, nv * 6, gl.DYNAMIC_DRAW);
@@ -273,7 +277,7 @@
       gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, R, K * R, 0, gl.RGBA, gl.FLOAT, rgba);
       gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
       gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
-      st.objects.push({ ...o, vao, tbuf, tex, kSent: 0 });
+      st.objects.push({ ...o, vao, tbuf, tex, ibuf, cbuf, kSent: 0 });
     }
     const c = st.info.camera;
     setCamera(c.origin, c.target, c.fov);
@@ -442,9 +446,10 @@
   // ------------------------------------------------------------------------------------------- drawing
   function draw() {
     const dpr = window.devicePixelRatio || 1;
-    // adaptive resolution: where a frame is slow (software WebGL), drags render at DRAG_SCALE and the full
-    // picture comes back when the pointer is released
-    const s = st.interacting && st.slowFrames ? DRAG_SCALE : 1;
+    // adaptive detail: where a frame is slow (software WebGL), drags render at DRAG_SCALE with the coarse
+    // triangles, and the full picture comes back when the pointer is released
+    const coarse = st.interacting && st.slowFrames;
+    const s = coarse ? DRAG_SCALE : 1;
     const w = Math.max(1, Math.round(canvas.clientWidth * dpr * s)), h = Math.max(1, Math.round(canvas.clientHeight * dpr * s));
     if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
     gl.viewport(0, 0, w, h);
@@ -479,7 +484,8 @@
       gl.uniform1i(u.uRes, o.resolution);
       gl.bindTexture(gl.TEXTURE_2D, o.tex);
       gl.bindVertexArray(o.vao);
-      gl.drawElements(gl.TRIANGLES, o.faces * 3, gl.UNSIGNED_INT, 0);
+      gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, coarse ? o.cbuf : o.ibuf);
+      gl.drawElements(gl.TRIANGLES, (coarse ? o.coarse_faces : o.faces) * 3, gl.UNSIGNED_INT, 0);
     }
     if (st.background && st.envTex) {
       gl.depthFunc(gl.LEQUAL);
@@ -519,7 +525,7 @@
     while (st.drawTimes.length && now - st.drawTimes[0] > 1000) st.drawTimes.shift();
     const n = st.drawTimes.length;
     $("fps").textContent = n > 1 ? `${((1000 * (n - 1)) / (st.drawTimes[n - 1] - st.drawTimes[0] || 1)).toFixed(0)}`
-      + (st.interacting && st.slowFrames ? " (reduced resolution while dragging)" : "") : "idle";
+      + (st.interacting && st.slowFrames ? " (coarse while dragging)" : "") : "idle";
     requestAnimationFrame(frame);
   }
 
