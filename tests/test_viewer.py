@@ -83,7 +83,7 @@ def test_frames_round_trip_hdr_values_through_float16():
     a = (rng.random((50, 4, 3)) * 1e6).astype(np.float32)
     b = (rng.random((20, 1, 3)) * 1e-3).astype(np.float32)
     r = light_rotation(30, 10)
-    frame = protocol.pack_frame(protocol.KIND_TRANSFER, 7, [a, b], 2, 4, server_ms=5.0, terms=200, rotation=r)
+    frame = protocol.pack_frame(protocol.KIND_TRANSFER, 7, [a, b], 2, 4, terms=200, rotation=r)
     head = protocol.unpack_header(frame)
     assert (head["kind"], head["seq"], head["a"], head["b"], head["terms"]) == (1, 7, 2, 4, 200)
     np.testing.assert_allclose(head["rotation"], r, atol=1e-7)

@@ -51,8 +51,8 @@ def relative_l2(img: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> float:
 
 
 def object_mask(backend, cam: render.Camera) -> np.ndarray:
-    d = cam.rays().reshape(-1, 3)
-    hits = backend.intersect(np.broadcast_to(cam.origin, d.shape), d)
+    """The pixels whose primary ray (through the pixel centre) hits the scene, ``(H, W)`` bool."""
+    _, hits = render._hits(backend, cam, None)
     return (hits.tri >= 0).reshape(cam.height, cam.width)
 
 

@@ -24,20 +24,18 @@ from ..images import write_image
 from ..precompute import Settings, precompute
 from ..scene import load_scene
 from ..visibility import RAY_EPSILON
-from .error_study import object_mask, relative_l2, scene_file, study_setup
+from .error_study import relative_l2, scene_file, study_setup
 
 ORDERS = (3, 4, 5, 6, 7, 8, 9, 10)
 TERMS = (9, 16, 25, 50, 100, 200, 500, 1000)
 ALBEDO = 0.6
 
 
-def _vertex_image(scene, cam: render.Camera, colours: np.ndarray) -> np.ndarray:
-    """Per-vertex colours ``(V, 3)`` interpolated at the camera's primary hits (black elsewhere)."""
-    d = cam.rays().reshape(-1, 3)
-    hits = scene.backend.intersect(np.broadcast_to(cam.origin, d.shape), d)
-    out = np.zeros((d.shape[0], 3))
+def _vertex_image(faces: np.ndarray, hits, cam: render.Camera, colours: np.ndarray) -> np.ndarray:
+    """Per-vertex colours ``(V, 3)`` interpolated at the camera's primary ``hits`` (black elsewhere)."""
+    out = np.zeros((hits.tri.shape[0], 3))
     hit = hits.tri >= 0
-    out[hit] = render._interp(colours, hits.tri[hit], scene.prt.faces, hits.u[hit], hits.v[hit])
+    out[hit] = render._interp(colours, hits.tri[hit], faces, hits.u[hit], hits.v[hit])
     return out.reshape(cam.height, cam.width, 3).astype(np.float32)
 
 
@@ -53,7 +51,8 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, ob
         # both objects Lambertian: the floor is already; the knot takes the same albedo
         prt = relight.load(precompute(scene, Path(tmp) / "d.prt", Settings(cube=32, terms=1, keep=256),
                                       quiet=True).path)
-        mask = object_mask(prt.backend, cam)
+        _, hits = render._hits(prt.backend, cam, None)  # the primary rays, cast once for every SH image
+        mask = (hits.tri >= 0).reshape(cam.height, cam.width)
         p = prt.prt
         eps = RAY_EPSILON * float(p.attrs["scene"]["diagonal"])
         transport = sh.diffuse_transport(prt.backend, p.vertices.astype(np.float64), p.normals.astype(np.float64),
@@ -67,7 +66,7 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, ob
             for order in orders:
                 n2 = order * order
                 colours = (ALBEDO / np.pi) * transport[:, :n2] @ coeffs[:n2]
-                img = _vertex_image(prt, cam, colours)
+                img = _vertex_image(prt.prt.faces, hits, cam, colours)
                 rows.append({"benchmark": "sh vs wavelet", "env": env, "method": "spherical harmonics",
                              "order": order, "coefficients": n2, "rel_l2": round(relative_l2(img, ref, mask), 4)})
                 if n2 == 100 or (quick and order == orders[-1]):

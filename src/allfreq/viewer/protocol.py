@@ -33,6 +33,7 @@ import json
 import math
 import struct
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -128,6 +129,7 @@ def _camera(value: Any) -> dict[str, Any]:
     return cam
 
 
+@lru_cache(maxsize=8)
 def SCHEMAS(lim: Limits) -> dict[str, dict[str, tuple]]:  # noqa: N802 (a table, built for the scene's limits)
     """Per message type: field → (validator, default or ``...`` when required)."""
     light = _light_fields(lim)
@@ -195,10 +197,17 @@ def half_payload(arrays: list[np.ndarray]) -> tuple[float, list[np.ndarray]]:
 
 
 def pack_frame(kind: int, seq: int, arrays: list[np.ndarray], a: int, b: int, *, dropped: int = 0,
-               server_ms: float = 0.0, kernel_ms: float = 0.0, terms: int = 0,
+               started: float | None = None, kernel_ms: float = 0.0, terms: int = 0,
                rotation: np.ndarray | None = None) -> bytes:
-    """One binary frame: the header then the arrays as scaled float16, in order."""
+    """One binary frame: the header then the arrays as scaled float16, in order.
+
+    ``started`` is the ``time.perf_counter()`` at which the request began: the header's server milliseconds
+    are measured from it once the float16 payload is made (0 when not given).
+    """
+    import time
+
     scale, halves = half_payload(arrays)
+    server_ms = 0.0 if started is None else 1e3 * (time.perf_counter() - started)
     rot = np.eye(3) if rotation is None else np.asarray(rotation)
     head = HEADER.pack(MAGIC, kind, seq, dropped, a, b, scale, server_ms, kernel_ms, terms,
                        *rot.reshape(9).tolist(), 0)

@@ -24,7 +24,6 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import math
 import socket
 import struct
 import threading
@@ -184,19 +183,16 @@ class Viewer:
         if i not in self._backgrounds:
             with self._env_lock:
                 cube = np.asarray(self.environments[i][1].to_cube(BACKGROUND_SIZE), dtype=np.float32)
-            rgba = np.concatenate([cube, np.ones(cube.shape[:-1] + (1,), np.float32)], axis=-1)
-            top = float(cube.max())
-            scale = 1.0 if top <= 0 else 2.0 ** (math.ceil(math.log2(top)) - protocol.HALF_TOP_EXPONENT)
-            rgba[..., :3] /= scale
-            rgba[..., 3] = 1.0
-            self._backgrounds[i] = struct.pack("<4sIfI", b"AFC1", BACKGROUND_SIZE, scale, 0) + \
-                rgba.astype("<f2").tobytes()
+            scale, (rgb,) = protocol.half_payload([cube])
+            rgba = np.ones(cube.shape[:-1] + (4,), dtype="<f2")
+            rgba[..., :3] = rgb
+            self._backgrounds[i] = struct.pack("<4sIfI", b"AFC1", BACKGROUND_SIZE, scale, 0) + rgba.tobytes()
         return self._backgrounds[i]
 
     # ---------------------------------------------------------------------------------------- compute
-    def lighting(self, msg: dict[str, Any], terms: int | None = None) -> relight.Lighting:
+    def lighting(self, msg: dict[str, Any]) -> relight.Lighting:
         base = self.environments[msg["env"]][1]
-        return relight.Lighting(base, terms or msg["terms"], light_rotation(msg["yaw"], msg["pitch"]))
+        return relight.Lighting(base, msg["terms"], light_rotation(msg["yaw"], msg["pitch"]))
 
     def warm_up(self) -> None:
         """One relight, so that the column layout is built and the kernels are loaded before the first client."""
@@ -210,15 +206,9 @@ class Viewer:
         with self._env_lock:
             sparse = light.sparse(self.n)
         tr = self.scene.relight(sparse, terms=msg["k"])
-        k_sent = min(msg["k"], self.limits.max_k)
-        frames = []
-        server_ms = 1e3 * (time.perf_counter() - t0)
-        frame = protocol.pack_frame(KIND_TRANSFER, msg["seq"], tr.t, len(tr.t), k_sent, dropped=dropped,
-                                    server_ms=server_ms, kernel_ms=1e3 * tr.seconds, terms=tr.light_terms,
-                                    rotation=light.rotation)
-        # the time of the whole request, packing included, replaces the estimate in the header
-        server_ms = 1e3 * (time.perf_counter() - t0)
-        frames.append(frame[:28] + struct.pack("<f", server_ms) + frame[32:])
+        frames = [protocol.pack_frame(KIND_TRANSFER, msg["seq"], tr.t, len(tr.t), msg["k"], dropped=dropped,
+                                      started=t0, kernel_ms=1e3 * tr.seconds, terms=tr.light_terms,
+                                      rotation=light.rotation)]
         if msg["inset"]:
             cross = cubemap.cube_to_cross(sparse.to_cube(), "hcross")
             frames.append(protocol.pack_frame(KIND_INSET, msg["seq"], [cross], cross.shape[1], cross.shape[0],
@@ -237,8 +227,8 @@ class Viewer:
             light.cube(msg["cube"])  # builds (and caches) the base cube the rotation samples
         img = reference(self.scene, cam, light, cube=msg["cube"], per_pixel=True, background=msg["background"],
                         quiet=True, progress=progress)
-        return protocol.pack_frame(KIND_REFERENCE, msg["seq"], [img], img.shape[1], img.shape[0],
-                                   server_ms=1e3 * (time.perf_counter() - t0), terms=0, rotation=light.rotation)
+        return protocol.pack_frame(KIND_REFERENCE, msg["seq"], [img], img.shape[1], img.shape[0], started=t0,
+                                   rotation=light.rotation)
 
     # ---------------------------------------------------------------------------------------- app
     def app(self):

@@ -369,11 +369,12 @@
         // repack RGB float16 to 8-byte slots: a 6-byte stride is not 4-byte aligned, and ANGLE converts such
         // vertex data on every upload (measured: 15-25 ms per 950 KB update in SwiftShader, against 4-15 ms)
         const src = new Uint16Array(buf, off, n), need = (n / 3) * 4;
-        if (!o.pack || o.pack.length !== need) o.pack = new Uint16Array(need);
+        const resized = !o.pack || o.pack.length !== need; // K changed (or first frame): a new GPU buffer
+        if (resized) o.pack = new Uint16Array(need);
         const dst = o.pack;
         for (let i = 0, j = 0; i < n; i += 3, j += 4) { dst[j] = src[i]; dst[j + 1] = src[i + 1]; dst[j + 2] = src[i + 2]; }
-        if (o.tBytes === need * 2) gl.bufferSubData(gl.ARRAY_BUFFER, 0, dst);
-        else { gl.bufferData(gl.ARRAY_BUFFER, dst, gl.DYNAMIC_DRAW); o.tBytes = need * 2; }
+        if (resized) gl.bufferData(gl.ARRAY_BUFFER, dst, gl.DYNAMIC_DRAW);
+        else gl.bufferSubData(gl.ARRAY_BUFFER, 0, dst);
         for (let j = 0; j < MAX_K; j++) {
           if (j < k) {
             gl.enableVertexAttribArray(3 + j);
