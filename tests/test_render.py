@@ -141,7 +141,9 @@ def test_fast_kernels_equal_dense_relight(glossy, layout):
     scene = relight.PRTScene(glossy.prt, layout=layout)
     light = relight.Lighting("builtin:sky", terms=300, rotation=relight.rotation("y:40", "x:10"))
     t = scene.relight(light)
-    ref = relight.relight_dense(scene.objects[0], light.sparse(32))
+    # an object with sharp lights (split glossy mode) sees the smooth rest of the environment through its transport
+    sparse = light.sparse_smooth(32) if scene.objects[0].sharp else light.sparse(32)
+    ref = relight.relight_dense(scene.objects[0], sparse)
     scale = np.abs(ref).max()
     np.testing.assert_allclose(t.t[0], ref, atol=F16_RTOL * scale)
 

@@ -179,10 +179,16 @@ def _transfer_matches_api(viewer: Viewer, frame: bytes, yaw: float, pitch: float
     head = protocol.unpack_header(frame)
     light = relight.Lighting(viewer.environments[0][1], terms, light_rotation(yaw, pitch))
     want = viewer.scene.relight(light, terms=k)
-    flat = np.concatenate([t.reshape(-1) for t in want.t])
+    # t of every object, then the sharp lights' visibilities of the objects that take them (split glossy mode)
+    vis = [v.reshape(-1) for v in (want.vis or []) if v is not None]
+    flat = np.concatenate([t.reshape(-1) for t in want.t] + vis)
     assert head["payload"].shape == flat.shape
     np.testing.assert_allclose(head["payload"], flat, atol=HALF_RTOL * np.abs(flat).max(), rtol=HALF_RTOL)
     np.testing.assert_allclose(head["rotation"], light_rotation(yaw, pitch), atol=1e-6)
+    assert head["lights"] == want.sharp_count
+    if want.sharp_count:  # float32, exact
+        np.testing.assert_array_equal(head["light_data"][0], want.light_dirs.astype(np.float32))
+        np.testing.assert_array_equal(head["light_data"][1], want.light_power.astype(np.float32))
 
 
 def test_a_light_request_streams_the_relit_transfer(server):

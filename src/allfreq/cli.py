@@ -159,7 +159,7 @@ def _cmd_precompute(args: argparse.Namespace) -> int:
 
     cfg = Settings(cube=args.cube, terms=args.terms, keep=args.keep, supersample=args.supersample,
                    storage=args.storage, backend=args.backend, brdf_resolution=args.brdf_resolution,
-                   chunk=args.chunk, memory_mb=args.memory_mb)
+                   chunk=args.chunk, memory_mb=args.memory_mb, glossy=args.glossy, vis_cube=args.vis_cube)
     prt = precompute(args.scene, args.out, cfg, material=args.material, quiet=args.quiet)
     if not args.quiet:
         print("\n".join(prt.summary()))
@@ -188,6 +188,9 @@ def _light_flags(q: argparse.ArgumentParser, light_terms: bool) -> None:
     if light_terms:
         q.add_argument("--light-terms", type=_positive_int, default=200, help="wavelet terms M (default 200)")
         q.add_argument("--terms", type=_positive_int, default=None, help="use only the first K BRDF terms")
+        q.add_argument("--sharp-lights", type=int, default=16, metavar="J",
+                       help="directional lights taken out of the map's bright part for objects precomputed with "
+                            "--glossy split (default 16; 0: none)")
 
 
 def _camera_flags(q: argparse.ArgumentParser) -> None:
@@ -268,11 +271,16 @@ def _cmd_render(args: argparse.Namespace) -> int:
     cam = _camera(args, scene.prt.vertices)
     base = envmap.load(args.env, clamp=args.clamp)
     if sweep is None:
-        light = Lighting(base, args.light_terms, static, args.light_exposure)
+        light = Lighting(base, args.light_terms, static, args.light_exposure, sharp_lights=args.sharp_lights)
         t = scene.relight(light, terms=args.terms)
-        img = scene.render(cam, t, light, spp=args.spp, background=not args.no_background)
+        raw = scene.render(cam, t, light, spp=args.spp, background=not args.no_background, clamp=False)
+        neg = float(-np.minimum(raw, 0.0).sum())
+        img = np.maximum(raw, 0.0)
         write_image(args.out, img, args.exposure, args.tonemap)
-        print(f"wrote {args.out}: relight {1e3 * t.seconds:.1f} ms, M = {t.light_terms}")
+        clamp_note = (f", clamped {100 * neg / max(float(img.sum()), 1e-30):.3f}% of the energy (negative)"
+                      if neg > 0 else "")
+        print(f"wrote {args.out}: relight {1e3 * t.seconds:.1f} ms, M = {t.light_terms}, sharp lights "
+              f"{t.sharp_count}{clamp_note}")
         return 0
     axis, a, b = sweep
     full_turn = abs(abs(b - a) - 360.0) < 1e-9
@@ -282,7 +290,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
     def frames():
         for ang in angles:
             r = envmap.rotation_matrix(axis, float(ang)) @ static
-            light = Lighting(base, args.light_terms, r, args.light_exposure)
+            light = Lighting(base, args.light_terms, r, args.light_exposure, sharp_lights=args.sharp_lights)
             t0 = time.perf_counter()
             t = scene.relight(light, terms=args.terms)
             times.append(time.perf_counter() - t0)
@@ -475,6 +483,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="f16: float16 values (default); q8: 8-bit values with a per-row scale")
     q.add_argument("--brdf-resolution", type=int, default=32, help="side of the light/view maps (default 32)")
     q.add_argument("--backend", choices=["embree", "bruteforce"], default="embree", help="ray engine")
+    q.add_argument("--glossy", choices=["split", "separable"], default="split",
+                   help="glossy representation: split (default: non-negative terms + sharp lights with the full "
+                        "BRDF, docs/glossy.md) or separable (the K-term SVD of Wang et al. 2004 alone)")
+    q.add_argument("--vis-cube", type=_positive_int, default=16,
+                   help="face resolution of the visibility bits kept for the sharp lights (default 16)")
     q.add_argument("--chunk", type=_positive_int, default=2048, help="vertices per chunk (default 2048)")
     q.add_argument("--memory", type=_positive_int, default=1024, dest="memory_mb",
                    help="bound on the chunks' working memory in MB (default 1024)")

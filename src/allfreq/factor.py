@@ -52,6 +52,14 @@ __all__ = [
 FORMAT_VERSION = 1
 #: Above this many matrix entries the SVD is randomised (Halko, Martinsson and Tropp 2011).
 RANDOMIZED_ABOVE = 1_000_000
+#: Factorization methods (see :func:`factorize`).
+METHODS = ("svd", "nmf")
+#: HALS iterations of the non-negative factorization: the fit error changes by less than 0.1% of itself past
+#: about 150 on the report's models (plastic, GGX α = 0.1 to 0.5) at R = 32, K = 4.
+NMF_ITERATIONS = 200
+#: The NMF uses at most as many terms as the matrix has singular values above this fraction of the first (a
+#: Lambertian BRDF is rank 1, and its one non-negative term is exact).
+NMF_RANK_TOL = 1e-6
 
 
 # --------------------------------------------------------------------------------------------- maps
@@ -225,6 +233,10 @@ class Factorization:
     def matrix_error(self, k: int | None = None) -> float:
         """Relative L2 error of the first ``k`` terms on the sampled matrix: ``sqrt(Σ_{j>k} σ_j²) / ||A||``."""
         k = self.terms if k is None else k
+        if self.meta.get("method") == "nmf":
+            if k == self.terms:
+                return float(self.meta["fit_error"])
+            return _matrix_error_of(self.truncated(k))
         kept = float(np.sum(self.singular_values[:k] ** 2))
         return math.sqrt(max(self.total_energy - kept, 0.0) / self.total_energy) if self.total_energy > 0 else 0.0
 
@@ -280,6 +292,17 @@ class Factorization:
         return brdf_mod.load_dict(dict(self.spec))
 
 
+def _matrix_error_of(fac: Factorization) -> float:
+    """Relative L2 error of a factorization's terms on its own sampled matrix (NMF terms are not nested)."""
+    res = fac.resolution
+    omega = hemisphere_texel_solid_angle(res)
+    a = sample_matrix(fac.brdf(), res).reshape(3 * res * res, res * res) * omega
+    w = np.transpose(fac.view_maps.astype(np.float64), (3, 1, 2, 0)).reshape(3 * res * res, fac.terms)
+    h = fac.light_maps.astype(np.float64).reshape(fac.terms, -1)
+    r = a - (w * math.sqrt(omega)) @ (h * math.sqrt(omega))
+    return math.sqrt(float(np.sum(r * r)) / max(float(np.sum(a * a)), 1e-300))
+
+
 def target(model: brdf_mod.BRDF, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
     """The factored quantity ``f(ωi, ωo) max(0, cos θi)``, ``(n, 3)``: what :meth:`Factorization.reconstruct`
     approximates."""
@@ -314,8 +337,38 @@ def sample_matrix(model: brdf_mod.BRDF, res: int) -> np.ndarray:
     return out
 
 
+def _nmf(a: np.ndarray, u: np.ndarray, s: np.ndarray, vt: np.ndarray, k: int, iterations: int = NMF_ITERATIONS):
+    """Non-negative ``a ≈ W H`` (``W (m, k)``, ``H (k, n)``, both ≥ 0) by hierarchical alternating least squares
+    (Cichocki and Phan 2009), started from the non-negative double SVD of Boutsidis and Gallopoulos (2008)."""
+    m, n = a.shape
+    w = np.zeros((m, k))
+    h = np.zeros((k, n))
+    for j in range(k):  # NNDSVD: the larger of the positive and negative parts of every singular pair
+        x, y = u[:, j], vt[j]
+        xp, xn, yp, yn = np.maximum(x, 0), np.maximum(-x, 0), np.maximum(y, 0), np.maximum(-y, 0)
+        pos = np.linalg.norm(xp) * np.linalg.norm(yp)
+        neg = np.linalg.norm(xn) * np.linalg.norm(yn)
+        xx, yy, sig = (xp, yp, pos) if pos >= neg else (xn, yn, neg)
+        nx, ny = np.linalg.norm(xx), np.linalg.norm(yy)
+        if nx > 0 and ny > 0:
+            w[:, j] = math.sqrt(s[j] * sig) * xx / nx
+            h[j] = math.sqrt(s[j] * sig) * yy / ny
+    mean = float(a.mean())
+    w[w == 0] = mean * 1e-3  # HALS cannot leave an exact zero of the start where a term needs it
+    h[h == 0] = mean * 1e-3
+    tiny = 1e-300
+    for _ in range(iterations):
+        ah, hh = a @ h.T, h @ h.T
+        for j in range(k):
+            w[:, j] = np.maximum(w[:, j] + (ah[:, j] - w @ hh[:, j]) / max(hh[j, j], tiny), 0.0)
+        wa, ww = w.T @ a, w.T @ w
+        for j in range(k):
+            h[j] = np.maximum(h[j] + (wa[j] - ww[j] @ h) / max(ww[j, j], tiny), 0.0)
+    return w, h
+
+
 def factorize(spec: str | dict[str, Any] | brdf_mod.BRDF, terms: int = 4, resolution: int = 32,
-              randomized: bool | None = None) -> Factorization:
+              randomized: bool | None = None, method: str = "svd") -> Factorization:
     """Factor a BRDF into ``terms`` separable terms on ``resolution × resolution`` hemisphere maps.
 
     Parameters
@@ -329,12 +382,18 @@ def factorize(spec: str | dict[str, Any] | brdf_mod.BRDF, terms: int = 4, resolu
     randomized : bool, optional
         Force (True) or forbid (False) the randomised SVD; by default it is used above
         :data:`RANDOMIZED_ABOVE` matrix entries.
+    method : {"svd", "nmf"}
+        ``svd``: the truncated SVD (Wang et al. 2004; the best rank-K fit, but its terms change sign, so a
+        reconstruction can be negative). ``nmf``: a non-negative factorization (every light and view map ≥ 0,
+        so ``Σ G_k F_k`` and the transport never go negative), at a somewhat larger error for the same K.
 
     Returns
     -------
     Factorization
     """
     model = brdf_mod.load(spec)
+    if method not in METHODS:
+        raise SpecError(f"factorization method {method!r} is not allowed (allowed: {', '.join(METHODS)})")
     if not 4 <= resolution <= 128:
         raise SpecError(f"factorization resolution {resolution} is out of range (allowed: 4 to 128)")
     ntex = resolution * resolution
@@ -344,7 +403,7 @@ def factorize(spec: str | dict[str, Any] | brdf_mod.BRDF, terms: int = 4, resolu
     # Row weights sqrt(Ω_v), column weights sqrt(Ω_l): constant here (equal-area map), kept explicit.
     a = sample_matrix(model, resolution).reshape(3 * ntex, ntex) * omega
     total = float(np.sum(a * a))
-    use_rand = a.size > RANDOMIZED_ABOVE if randomized is None else randomized
+    use_rand = (a.size > RANDOMIZED_ABOVE if randomized is None else randomized) and method == "svd"
     if use_rand and terms < ntex // 4:
         u, s, vt = _randomized_svd(a, terms)
         s_all = s
@@ -357,7 +416,23 @@ def factorize(spec: str | dict[str, Any] | brdf_mod.BRDF, terms: int = 4, resolu
     light = (vt / math.sqrt(omega)).reshape(terms, resolution, resolution)
     view = (u * s / math.sqrt(omega)).reshape(3, resolution, resolution, terms)
     view = np.transpose(view, (3, 1, 2, 0))  # (3, R, R, K) -> (K, R, R, 3)
-    meta = {"svd": "randomized" if use_rand and terms < ntex // 4 else "full", "isotropic": model.isotropic}
+    meta = {"svd": "randomized" if use_rand and terms < ntex // 4 else "full", "isotropic": model.isotropic,
+            "method": method}
+    if method == "nmf":
+        s_top = np.asarray(s_all, dtype=np.float64)
+        k = max(1, min(terms, int(np.sum(s_top[:terms] > NMF_RANK_TOL * s_top[0])) if s_top[0] > 0 else 1))
+        w, h = _nmf(a, u * 1.0, s, vt, k)
+        hn = np.linalg.norm(h, axis=1)
+        keep = hn > 0
+        w, h, hn = w[:, keep], h[keep], hn[keep]
+        h, w = h / hn[:, None], w * hn[None, :]
+        order = np.argsort(-np.linalg.norm(w, axis=0))
+        w, h = w[:, order], h[order]
+        k = h.shape[0]
+        resid = a - w @ h
+        meta["fit_error"] = math.sqrt(float(np.sum(resid * resid)) / total) if total > 0 else 0.0
+        light = (h / math.sqrt(omega)).reshape(k, resolution, resolution)
+        view = np.transpose((w / math.sqrt(omega)).reshape(3, resolution, resolution, k), (3, 1, 2, 0))
     return Factorization(light.astype(np.float32), view.astype(np.float32), np.asarray(s_all, dtype=np.float64),
                          dict(model.spec), resolution, total, meta)
 

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from . import brdftable
 from . import factor as factor_mod
 from ._fileutil import atomic_path
 from ._version import __version__
@@ -31,10 +32,13 @@ from .envmap import check_cube_size
 from .errors import AllfreqError, SpecError
 from .prt import PRT_VERSION, ObjectData, PRTFile, write_prt
 from .scene import Scene, load_scene
-from .transport import RayBuffers, bytes_per_vertex, cast_chunk, shade_chunk
+from .transport import RayBuffers, bytes_per_vertex, cast_chunk, shade_chunk, visibility_bits
 from .visibility import RAY_EPSILON, make_backend
 
 __all__ = ["Settings", "precompute", "Interrupted", "effective_terms"]
+
+#: The glossy representations (docs/glossy.md).
+GLOSSY_MODES = ("split", "separable")
 
 #: Singular values below this fraction of the first add nothing: such terms are dropped (Lambert keeps one).
 RANK_TOL = 1e-6
@@ -58,6 +62,11 @@ class Settings:
     storage: str = "f16"
     backend: str = "embree"
     brdf_resolution: int = 32
+    #: ``split`` (default: non-negative factorization + sharp lights, docs/glossy.md) or ``separable`` (the
+    #: K-term SVD of Wang et al. 2004 alone)
+    glossy: str = "split"
+    #: face resolution of the visibility bits stored for the sharp lights (``split`` only)
+    vis_cube: int = 16
     chunk: int = 2048
     memory_mb: int = 1024
 
@@ -74,6 +83,11 @@ class Settings:
             raise SpecError(f"--storage {self.storage!r} is not allowed (allowed: f16, q8)")
         if not 8 <= self.brdf_resolution <= 64:
             raise SpecError(f"--brdf-resolution {self.brdf_resolution} is out of range (allowed: 8 to 64)")
+        if self.glossy not in GLOSSY_MODES:
+            raise SpecError(f"--glossy {self.glossy!r} is not allowed (allowed: {', '.join(GLOSSY_MODES)})")
+        if self.vis_cube not in (4, 8, 16, 32, 64):
+            raise SpecError(f"--vis-cube {self.vis_cube} is not allowed (allowed: 4, 8, 16, 32, 64)")
+        self.vis_cube = min(self.vis_cube, self.cube)  # never finer than the transport's own rays
         if self.chunk < 1 or self.memory_mb < 16:
             raise SpecError("--chunk must be at least 1 and --memory at least 16 MB")
         return self
@@ -151,11 +165,15 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
     n, keep = cfg.cube, cfg.keep
     eps = RAY_EPSILON * max(sc.diagonal, 1e-12)
     # Factor every object's BRDF; drop terms that carry no energy (a Lambert object keeps one).
-    facs = []
+    facs, tables = [], []
+    method = "nmf" if cfg.glossy == "split" else "svd"
     for obj in sc.objects:
         fac = factor_mod.factorize(obj.brdf, terms=min(cfg.terms, cfg.brdf_resolution ** 2),
-                                   resolution=cfg.brdf_resolution)
-        facs.append(fac.truncated(effective_terms(fac, cfg.terms)))
+                                   resolution=cfg.brdf_resolution, method=method)
+        facs.append(fac.truncated(effective_terms(fac, cfg.terms)) if method == "svd" else fac)
+        # sharp lights for the non-diffuse isotropic materials (a Lambertian object is exact in PRT, sun included)
+        sharp = cfg.glossy == "split" and brdftable.eligible(obj.brdf) and facs[-1].terms > 1
+        tables.append(brdftable.tabulate(obj.brdf) if sharp else None)
     backend = make_backend(sc.vertices, sc.faces, cfg.backend)
     per_vertex = bytes_per_vertex(n, cfg.supersample, max(f.terms for f in facs), keep)
     chunk = max(1, min(cfg.chunk, (cfg.memory_mb * 1_000_000) // (2 * per_vertex)))  # two chunks in flight
@@ -216,7 +234,9 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
                 res = shade_chunk(rays, obj.mesh.normals[a:b], obj.mesh.tangents[a:b], facs[i], n, keep,
                                   cfg.supersample)
                 stored, scale, err, norm = _encode(res.values, cfg.storage)
-                data = {"index": res.indices.astype(idx_dtype), "value": stored,
+                vis = (visibility_bits(rays, obj.mesh.normals[a:b], n, cfg.supersample, cfg.vis_cube)
+                       if tables[i] is not None else np.zeros((0, 0), np.uint8))
+                data = {"index": res.indices.astype(idx_dtype), "value": stored, "vis": vis,
                         "scale": scale if scale is not None else np.zeros(0, np.float32),
                         "energy": res.energy_kept, "rays": np.int64(res.rays), "err": np.float64(err),
                         "norm": np.float64(norm)}
@@ -250,16 +270,19 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
             "meta": {"name": obj.name, "mesh": obj.mesh.name, "mesh_hash": obj.mesh.content_hash,
                      "material": obj.brdf.spec, "vertex_range": [a, b], "face_range": list(obj.face_range),
                      "vertex_count": b - a, "terms": facs[i].terms,
-                     "factor_error": facs[i].matrix_error()},
+                     "factor_error": facs[i].matrix_error(), "factor_method": method,
+                     "sharp": tables[i] is not None},
             "factorization": facs[i],
             "index": np.concatenate([p["index"] for p in parts]),
             "value": np.concatenate([p["value"] for p in parts]),
             "scale": np.concatenate([p["scale"] for p in parts]) if cfg.storage == "q8" else None,
             "energy": np.concatenate([p["energy"] for p in parts]),
+            "visibility": np.concatenate([p["vis"] for p in parts]) if tables[i] is not None else None,
+            "brdf_table": tables[i],
         })
     total_time = previous_time + run_time
     tbytes = sum(o["index"].nbytes + o["value"].nbytes + (0 if o["scale"] is None else o["scale"].nbytes)
-                 for o in objects)
+                 + (0 if o["visibility"] is None else o["visibility"].nbytes) for o in objects)
     stats: dict[str, Any] = {
         "time_s": total_time, "wall_s": time.perf_counter() - t_start, "rays": rays_all,
         "rays_per_s": rays_all / max(total_time, 1e-9), "transport_bytes": tbytes,
@@ -282,5 +305,5 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
     shutil.rmtree(partial, ignore_errors=True)
     return PRTFile(out, written, sc.vertices.astype(np.float32), sc.normals.astype(np.float32),
                    sc.tangents.astype(np.float32), sc.faces.astype(np.int32),
-                   [ObjectData(o["meta"], o["factorization"], o["index"], o["value"], o["scale"], o["energy"])
-                    for o in objects])
+                   [ObjectData(o["meta"], o["factorization"], o["index"], o["value"], o["scale"], o["energy"],
+                               o["visibility"], o["brdf_table"]) for o in objects])

@@ -73,6 +73,15 @@ class ObjectData:
     value: np.ndarray  # (V_i, K_i, N) float16 or int8
     scale: np.ndarray | None  # (V_i, K_i) or None
     energy: np.ndarray  # (V_i, K_i)
+    #: ``split`` glossy mode only: visibility bits ``(V_i, 6 c² / 8)`` uint8 on a ``6 × c × c`` cube (c =
+    #: ``settings["vis_cube"]``) and the tabulated BRDF ``(N_HALF, N_DIFF, N_PHI, 3)`` (allfreq.brdftable)
+    visibility: np.ndarray | None = None
+    brdf_table: np.ndarray | None = None
+
+    @property
+    def sharp(self) -> bool:
+        """Whether the object takes the sharp lights (split glossy mode, isotropic non-diffuse material)."""
+        return self.visibility is not None and self.brdf_table is not None
 
     @property
     def terms(self) -> int:
@@ -119,11 +128,16 @@ class PRTFile:
             f"transport     cube 6×{s['cube']}×{s['cube']}, keep {s['keep']} coefficients per vector, "
             f"supersample {s['supersample']}×{s['supersample']}, storage {s['storage']}, backend {s['backend']}",
         ]
+        lines.insert(4, f"glossy        {s.get('glossy', 'separable')}: " + (
+            f"non-negative factorization, sharp lights shaded with the tabulated BRDF and visibility bits on "
+            f"6×{s['vis_cube']}×{s['vis_cube']}" if s.get("glossy") == "split" else "K-term SVD (Wang et al. 2004)"))
         for o in self.objects:
             m = o.meta
             lines.append(
                 f"  object {m['name']:<10} {m['vertex_count']} vertices, K = {o.terms} "
-                f"(of {s['terms']} asked), material {m['material']['type']}, energy kept mean "
+                f"(of {s['terms']} asked, {m.get('factor_method', 'svd')}, fit error "
+                f"{100 * float(m.get('factor_error', 0.0)):.1f}%), material {m['material']['type']}, "
+                f"{'sharp lights' if o.sharp else 'PRT only'}, energy kept mean "
                 f"{100 * float(o.energy.mean()):.2f}% / min {100 * float(o.energy.min()):.2f}%")
         lines.append(
             f"precompute    {st['time_s']:.1f} s, {st['rays']:,} rays, {st['rays_per_s'] / 1e6:.2f} Mrays/s, "
@@ -183,6 +197,12 @@ def write_prt(path: str | os.PathLike, attrs: dict[str, Any], geometry: dict[str
             _write_array(tg, "energy", obj["energy"].astype(np.float32), None, hashes, f"objects/{i}/transport/energy")
             if obj.get("scale") is not None:
                 _write_array(tg, "scale", obj["scale"].astype(np.float32), None, hashes, f"objects/{i}/transport/scale")
+            if obj.get("visibility") is not None:
+                _write_array(tg, "visibility", obj["visibility"], (min(chunk_vertices, index.shape[0]),
+                                                                   obj["visibility"].shape[1]),
+                             hashes, f"objects/{i}/transport/visibility")
+                _write_array(fg, "brdf_table", obj["brdf_table"].astype(np.float32), None, hashes,
+                             f"objects/{i}/factor/brdf_table")
             metas.append(obj["meta"])
         full = dict(attrs)
         full.update({"format": PRT_FORMAT, "version": PRT_VERSION, "objects": metas, "hashes": hashes})
@@ -259,12 +279,21 @@ def read_prt(path: str | os.PathLike, verify: bool = True) -> PRTFile:
             value = _read(root, f"{tp}/value", hashes, verify, where)
             energy = _read(root, f"{tp}/energy", hashes, verify, where)
             scale = _read(root, f"{tp}/scale", hashes, verify, where) if f"{tp}/scale" in hashes else None
+            vis = table = None
+            if f"{tp}/visibility" in hashes:
+                vis = _read(root, f"{tp}/visibility", hashes, verify, where)
+                table = _read(root, f"objects/{i}/factor/brdf_table", hashes, verify, where)
+                vc = int(attrs["settings"].get("vis_cube", 0))
+                if vis.shape != (meta["vertex_range"][1] - meta["vertex_range"][0], max(1, 6 * vc * vc // 8)) \
+                        or table.ndim != 4 or table.shape[-1] != 3:
+                    raise FormatError(f"{where}: object {i} visibility {vis.shape} or BRDF table {table.shape} "
+                                      "has the wrong shape")
             a, b = meta["vertex_range"]
             k = fac.terms
             if index.shape != (b - a, k, attrs["settings"]["keep_effective"]) or value.shape != index.shape:
                 raise FormatError(f"{where}: object {i} transport shape {index.shape} does not match its "
                                   f"{b - a} vertices and {k} terms")
-            objects.append(ObjectData(meta, fac, index, value, scale, energy))
+            objects.append(ObjectData(meta, fac, index, value, scale, energy, vis, table))
     finally:
         store.close()
     return PRTFile(p, attrs, geo["vertices"], geo["normals"], geo["tangents"], geo["faces"], objects)

@@ -32,6 +32,7 @@ import numba as nb
 import numpy as np
 
 from . import envmap, wavelet
+from . import lights as lights_mod
 from .errors import SpecError
 from .prt import ObjectData, PRTFile, read_prt
 from .transport import _concentric
@@ -71,10 +72,14 @@ class Lighting:
         Stops: radiance is scaled by ``2 ** exposure``.
     weighting : str
         Coefficient ranking, ``"area"`` (default) or ``"magnitude"`` (see :func:`allfreq.wavelet.select`).
+    sharp_lights : int
+        At most this many directional lights are taken out of the environment's compact bright part for the
+        objects precomputed with ``--glossy split`` (:mod:`allfreq.lights`); 0 leaves the environment whole.
     """
 
     def __init__(self, env, terms: int = 200, rotation: np.ndarray | None = None, exposure: float = 0.0,
-                 weighting: str = "area", layout: str | None = None, clamp: bool = False) -> None:
+                 weighting: str = "area", layout: str | None = None, clamp: bool = False,
+                 sharp_lights: int = lights_mod.MAX_LIGHTS) -> None:
         if terms < 1:
             raise SpecError(f"--light-terms {terms} must be at least 1")
         base = envmap.load(env, layout=layout, clamp=clamp)
@@ -84,7 +89,39 @@ class Lighting:
         self.terms = int(terms)
         self.scale = float(2.0**exposure)
         self.weighting = weighting
+        if not 0 <= int(sharp_lights) <= 256:
+            raise SpecError(f"--sharp-lights {sharp_lights} is out of range (allowed: 0 to 256)")
+        self.sharp_lights = int(sharp_lights)
         self._sparse: dict[int, wavelet.SparseLight] = {}
+        self._smooth: dict[int, wavelet.SparseLight] = {}
+        self._sharp: lights_mod.SharpLights | None = None
+
+    def sharp(self) -> lights_mod.SharpLights:
+        """The sharp lights in world space (rotated, exposed) and the smooth rest (:mod:`allfreq.lights`).
+
+        The extraction runs once per environment and count (cached on the environment), rotation only turns it.
+        """
+        if self._sharp is None:
+            cache = self.base.__dict__.setdefault("_sharp_cache", {})
+            base = cache.get(self.sharp_lights)
+            if base is None:
+                base = cache[self.sharp_lights] = lights_mod.extract(self.base, self.sharp_lights)
+            self._sharp = lights_mod.SharpLights(base.directions @ self.rotation.T, base.power * self.scale,
+                                                 base.threshold, base.smooth)
+        return self._sharp
+
+    def sparse_smooth(self, n: int) -> wavelet.SparseLight:
+        """The M-term approximation of the smooth part (the environment less its sharp lights), cached."""
+        sh = self.sharp()
+        if sh.count == 0:
+            return self.sparse(n)
+        if n not in self._smooth:
+            env = sh.smooth if np.allclose(self.rotation, np.eye(3)) else envmap.RotatedEnvironment(sh.smooth,
+                                                                                                     self.rotation)
+            cube = env.cube_now(n) if isinstance(env, envmap.RotatedEnvironment) else env.to_cube(n)
+            self._smooth[n] = wavelet.select(np.asarray(cube, dtype=np.float32) * np.float32(self.scale),
+                                             self.terms, self.weighting)
+        return self._smooth[n]
 
     def cube(self, n: int) -> np.ndarray:
         """The rotated, exposed environment on a ``6 × n × n`` cube, ``(6, n, n, 3)``."""
@@ -104,11 +141,23 @@ class Lighting:
 
 @dataclass
 class Transfer:
-    """The relit per-vertex vectors: ``t[i]`` is ``(V_i, K_i, 3)`` float32 for object ``i``."""
+    """The relit per-vertex vectors: ``t[i]`` is ``(V_i, K_i, 3)`` float32 for object ``i``.
+
+    With sharp lights (split glossy mode), ``vis[i]`` is the ``(V_i, J)`` visibility of each light at the
+    vertices of object ``i`` (None for an object without them), and ``light_dirs (J, 3)`` / ``light_power (J, 3)``
+    the lights in world space.
+    """
 
     t: list[np.ndarray]
     seconds: float = 0.0
     light_terms: int = 0
+    vis: list[np.ndarray | None] | None = None
+    light_dirs: np.ndarray | None = None
+    light_power: np.ndarray | None = None
+
+    @property
+    def sharp_count(self) -> int:
+        return 0 if self.light_dirs is None else int(self.light_dirs.shape[0])
 
 
 # --------------------------------------------------------------------------------------------- kernels
@@ -363,25 +412,43 @@ class PRTScene:
         """
         import time
 
+        from .sharp import light_visibility
+
         sl = light.sparse(self.n) if isinstance(light, Lighting) else light
         if sl.n != self.n:
             raise SpecError(f"the light is on a 6×{sl.n}×{sl.n} cube, the .prt on 6×{self.n}×{self.n}")
+        # objects with sharp lights see the smooth rest of the environment through their transport
+        sharp = light.sharp() if isinstance(light, Lighting) and any(o.sharp for o in self.objects) else None
+        if sharp is not None and sharp.count == 0:
+            sharp = None
+        lights = [light.sparse_smooth(self.n) if sharp is not None and o.sharp else sl for o in self.objects]
         t0 = time.perf_counter()
         out = []
         if self.layout == "rows":
-            dense = sl.dense().reshape(-1, 3)
-            for idx, val in zip(self._index, self._values, strict=True):
+            dense = {id(x): x.dense().reshape(-1, 3) for x in lights}
+            for idx, val, li in zip(self._index, self._values, lights, strict=True):
                 t = np.empty(idx.shape[:2] + (3,), dtype=np.float32)
-                _relight_rows(idx, val, HALF_TABLE, dense, t)
+                _relight_rows(idx, val, HALF_TABLE, dense[id(li)], t)
                 out.append(t)
         else:
-            for col in self.columns():
-                flat = _relight_columns(col.ptr, col.row, col.val, HALF_TABLE, sl.indices, sl.values,
+            for col, li in zip(self.columns(), lights, strict=True):
+                flat = _relight_columns(col.ptr, col.row, col.val, HALF_TABLE, li.indices, li.values,
                                         col.shape[0] * col.shape[1], col.parts, col.tile_start)
                 out.append(flat.reshape(col.shape[0], col.shape[1], 3))
+        vis = None
+        if sharp is not None:
+            vc = int(self.prt.settings["vis_cube"])
+            vis = []
+            for o in self.objects:
+                if o.sharp:
+                    a, b = o.meta["vertex_range"]
+                    vis.append(light_visibility(o.visibility, vc, self.prt.normals[a:b], sharp.directions))
+                else:
+                    vis.append(None)
         if terms is not None:
             out = [t[:, : max(1, min(terms, t.shape[1]))] for t in out]
-        return Transfer(out, time.perf_counter() - t0, sl.terms)
+        return Transfer(out, time.perf_counter() - t0, sl.terms, vis,
+                        None if sharp is None else sharp.directions, None if sharp is None else sharp.power)
 
     def vertex_colors(self, transfer: Transfer, eye: np.ndarray) -> np.ndarray:
         """Per-vertex colour ``(V, 3)`` seen from the point ``eye`` (world), each vertex with its own view direction."""
@@ -392,9 +459,19 @@ class PRTScene:
             n = p.normals.astype(np.float32)
             tg = p.tangents.astype(np.float32)
             self._frames = np.ascontiguousarray(np.concatenate([n, tg, np.cross(n, tg)], axis=1))
-        for o, t, gm in zip(self.objects, transfer.t, self.view_maps(transfer), strict=True):
+        for i, (o, t, gm) in enumerate(zip(self.objects, transfer.t, self.view_maps(transfer), strict=True)):
             a, b = o.meta["vertex_range"]
             shade_from_eye(t, p.vertices[a:b], self._frames[a:b], eye, gm, out[a:b])
+            if transfer.vis is not None and transfer.vis[i] is not None:
+                from .sharp import shade_sharp
+
+                wo = eye[None, :] - p.vertices[a:b]
+                wo /= np.linalg.norm(wo, axis=1, keepdims=True)
+                add = np.zeros((b - a, 3))
+                shade_sharp(transfer.vis[i], p.normals[a:b], p.tangents[a:b], wo, transfer.light_dirs,
+                            transfer.light_power, o.brdf_table, add)
+                out[a:b] += add.astype(np.float32)
+        np.maximum(out, 0.0, out=out)
         return out
 
     def view_maps(self, transfer: Transfer) -> list[np.ndarray]:
@@ -404,11 +481,11 @@ class PRTScene:
         return [np.ascontiguousarray(g[: t.shape[1]]) for g, t in zip(self._gm, transfer.t, strict=True)]
 
     def render(self, camera, transfer: Transfer, light: Lighting | None = None, spp: int = 1,
-               background: bool = True) -> np.ndarray:
+               background: bool = True, clamp: bool = True) -> np.ndarray:
         """Render an image ``(H, W, 3)`` float32 (see :mod:`allfreq.render`)."""
         from .render import render_prt
 
-        return render_prt(self, camera, transfer, light, spp=spp, background=background)
+        return render_prt(self, camera, transfer, light, spp=spp, background=background, clamp=clamp)
 
 
 def load(path: str | os.PathLike, layout: str = "columns") -> PRTScene:

@@ -23,6 +23,7 @@ import numpy as np
 from . import cubemap
 from .errors import SpecError
 from .relight import Lighting, PRTScene, Transfer, shade
+from .sharp import shade_sharp
 from .visibility import RAY_EPSILON
 
 #: Views from below a shading point's horizon (the interpolated normal can face away from the eye at silhouettes)
@@ -138,8 +139,13 @@ def _hits(backend, camera: Camera, offsets: np.ndarray):
 
 
 def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Lighting | None = None, spp: int = 1,
-               background: bool = True) -> np.ndarray:
-    """Render ``transfer`` (from :meth:`PRTScene.relight`) through ``camera``; returns ``(H, W, 3)`` float32."""
+               background: bool = True, clamp: bool = True) -> np.ndarray:
+    """Render ``transfer`` (from :meth:`PRTScene.relight`) through ``camera``; returns ``(H, W, 3)`` float32.
+
+    With ``clamp`` (the default) negative radiance is set to zero: the split glossy mode's terms are all
+    non-negative, but the wavelet truncation of transport and light can leave a small negative remainder
+    (``allfreq bench glossy`` measures the energy this removes: below 0.1% on its scenes).
+    """
     prt = scene.prt
     face_start = np.array([o.meta["face_range"][0] for o in scene.objects])
     img = np.zeros((camera.height * camera.width, 3))
@@ -166,7 +172,14 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
                 wo = -d[pix[sel]]
                 out = np.empty((ts.shape[0], 3))
                 shade(np.ascontiguousarray(ts, dtype=np.float32), nrm, tng, np.ascontiguousarray(wo), gm, out)
+                if transfer.vis is not None and transfer.vis[i] is not None:
+                    vis = transfer.vis[i]
+                    vs = (vis[f[:, 0]] * w0[:, None] + vis[f[:, 1]] * u[sel][:, None] + vis[f[:, 2]] * v[sel][:, None])
+                    shade_sharp(vs, nrm, tng, wo, transfer.light_dirs, transfer.light_power, o.brdf_table, out,
+                                HORIZON_Z)
                 col[pix[sel]] = out
+        if clamp:
+            np.maximum(col, 0.0, out=col)
         if background and light is not None and (~hit).any():
             col[~hit] = light.background(d[~hit])
         img += col

@@ -484,3 +484,48 @@ def compress_dense(dense: np.ndarray, keep: int) -> tuple[np.ndarray, np.ndarray
     idx, _ = wavelet.top_k_rows(importance, keep)
     return idx.reshape(c, k, -1), np.take_along_axis(coeffs, idx, axis=1).reshape(c, k, -1)
 
+
+
+# --------------------------------------------------------------------------------------------- visibility bits
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _visibility_bits(nrm, sub_dirs, offsets, occ, n, vn, out):
+    """``out[v]``: one bit per texel of a ``6 × vn × vn`` cube, set where most of the vertex's upper-hemisphere
+    rays through that coarse texel are unoccluded (bit ``i`` of the flat index at byte ``i >> 3``, bit
+    ``i & 7``)."""
+    c = nrm.shape[0]
+    t, ns = sub_dirs.shape[0], sub_dirs.shape[1]
+    r = n // vn
+    nn = n * n
+    for v in nb.prange(c):
+        vis = np.zeros(6 * vn * vn, dtype=np.int32)
+        tot = np.zeros(6 * vn * vn, dtype=np.int32)
+        k = offsets[v]
+        for j in range(t):
+            f = j // nn
+            row = (j % nn) // n
+            col = j % n
+            cj = f * vn * vn + (row // r) * vn + col // r
+            for s in range(ns):
+                if nrm[v, 0] * sub_dirs[j, s, 0] + nrm[v, 1] * sub_dirs[j, s, 1] + nrm[v, 2] * sub_dirs[j, s, 2] > 0.0:
+                    tot[cj] += 1
+                    if not occ[k]:
+                        vis[cj] += 1
+                    k += 1
+        for b in range(out.shape[1]):
+            out[v, b] = 0
+        for i in range(6 * vn * vn):
+            if tot[i] > 0 and 2 * vis[i] >= tot[i]:
+                out[v, i >> 3] |= np.uint8(1 << (i & 7))
+
+
+def visibility_bits(rays: ChunkRays, normals: np.ndarray, n: int, supersample: int, vis_cube: int) -> np.ndarray:
+    """Directional visibility of a chunk as bits on a ``6 × vis_cube × vis_cube`` cube, ``(C, 6 vis_cube² / 8)``
+    uint8, from the rays already cast for the transport (no ray is cast here). A coarse texel is visible when
+    at least half of the vertex's upper-hemisphere rays through it are; texels wholly below the horizon are 0."""
+    if n % vis_cube:
+        raise ValueError(f"the visibility cube ({vis_cube}) must divide the transport cube ({n})")
+    nrm = np.ascontiguousarray(normals, dtype=np.float64)
+    sub_d, _ = sub_directions(n, supersample)
+    out = np.zeros((nrm.shape[0], max(1, 6 * vis_cube * vis_cube // 8)), dtype=np.uint8)
+    _visibility_bits(nrm, sub_d, rays.offsets, rays.occluded, n, vis_cube, out)
+    return out

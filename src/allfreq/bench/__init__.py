@@ -5,7 +5,8 @@ Suites: ``envmap`` (rotation + cube + Haar + top-M), ``precompute`` (ray through
 Embree), ``relight`` (light and view changes at 100,000 vertices against the memory-bandwidth bound and
 scipy.sparse), ``viewer`` (light-drag latency and orbit frame time in headless Chromium), ``errors`` (image
 error against the reference over K, M, N and the cube size), ``sh`` (spherical harmonics against wavelets),
-``mitsuba`` (an external cross-check, skipped without Mitsuba 3). ``--results docs/results.md`` writes the page
+``mitsuba`` (an external cross-check, skipped without Mitsuba 3), ``glossy`` (the glossy representations
+against the reference and, where installed, Mitsuba 3: issue 11). ``--results docs/results.md`` writes the page
 of tables and plots; ``--report docs/results.json`` makes it again from a saved run.
 """
 
@@ -36,6 +37,7 @@ def _suites():
     from . import (
         envmap_rotation,
         error_study,
+        glossy_study,
         mitsuba_check,
         precompute_throughput,
         relight_speed,
@@ -45,12 +47,12 @@ def _suites():
 
     return {"envmap": envmap_rotation.run, "precompute": precompute_throughput.run, "relight": relight_speed.run,
             "viewer": viewer_latency.run, "errors": error_study.run, "sh": sh_baseline.run,
-            "mitsuba": mitsuba_check.run}
+            "mitsuba": mitsuba_check.run, "glossy": glossy_study.run}
 
 
-SUITES = ("envmap", "precompute", "relight", "viewer", "errors", "sh", "mitsuba")
+SUITES = ("envmap", "precompute", "relight", "viewer", "errors", "sh", "mitsuba", "glossy")
 #: Suites that write pictures (into the results' image folder) take an ``image_dir`` argument.
-_IMAGES = ("sh", "mitsuba")
+_IMAGES = ("sh", "mitsuba", "glossy")
 
 
 def run(suites: list[str] | None = None, quick: bool = False, json_out: Path | None = None,

@@ -21,10 +21,12 @@ offset  type    field
 32      f32     milliseconds of the sparse relight kernel alone
 36      u32     M, light terms used
 40      9 f32   the light rotation R, row-major (the environment seen is ``L(Rᵀ d)``)
-76      u32     padding
+76      u32     kind 1: J, the number of sharp lights (split glossy mode); 0 otherwise
 ======  ======  =====================================================================================
 
-The payload follows as float16: kind 1, for every object in order, ``(V_i, K, 3)``; kinds 2 and 3, ``(H, W, 3)``.
+The payload follows as float16: kind 1, for every object in order, ``(V_i, K, 3)``, then for every object that
+takes sharp lights (in order) its light visibilities ``(V_i, J)``, then ``J × 6`` float32 (not scaled): the
+lights' world directions ``(J, 3)`` and powers ``(J, 3)``; kinds 2 and 3, ``(H, W, 3)``.
 """
 
 from __future__ import annotations
@@ -198,7 +200,7 @@ def half_payload(arrays: list[np.ndarray]) -> tuple[float, list[np.ndarray]]:
 
 def pack_frame(kind: int, seq: int, arrays: list[np.ndarray], a: int, b: int, *, dropped: int = 0,
                started: float | None = None, kernel_ms: float = 0.0, terms: int = 0,
-               rotation: np.ndarray | None = None) -> bytes:
+               rotation: np.ndarray | None = None, lights: tuple[np.ndarray, np.ndarray] | None = None) -> bytes:
     """One binary frame: the header then the arrays as scaled float16, in order.
 
     ``started`` is the ``time.perf_counter()`` at which the request began: the header's server milliseconds
@@ -209,9 +211,11 @@ def pack_frame(kind: int, seq: int, arrays: list[np.ndarray], a: int, b: int, *,
     scale, halves = half_payload(arrays)
     server_ms = 0.0 if started is None else 1e3 * (time.perf_counter() - started)
     rot = np.eye(3) if rotation is None else np.asarray(rotation)
+    nl = 0 if lights is None else int(lights[0].shape[0])
     head = HEADER.pack(MAGIC, kind, seq, dropped, a, b, scale, server_ms, kernel_ms, terms,
-                       *rot.reshape(9).tolist(), 0)
-    return b"".join([head] + [h.tobytes() for h in halves])
+                       *rot.reshape(9).tolist(), nl)
+    tail = [] if not nl else [np.concatenate([lights[0], lights[1]], axis=0).astype("<f4").tobytes()]
+    return b"".join([head] + [h.tobytes() for h in halves] + tail)
 
 
 def unpack_header(frame: bytes) -> dict[str, Any]:
@@ -220,5 +224,7 @@ def unpack_header(frame: bytes) -> dict[str, Any]:
     if v[0] != MAGIC:
         raise ProtocolError("not an allfreq viewer frame")
     return {"kind": v[1], "seq": v[2], "dropped": v[3], "a": v[4], "b": v[5], "scale": v[6], "server_ms": v[7],
-            "kernel_ms": v[8], "terms": v[9], "rotation": np.array(v[10:19]).reshape(3, 3),
-            "payload": np.frombuffer(frame, dtype=np.float16, offset=HEADER.size).astype(np.float32) * v[6]}
+            "kernel_ms": v[8], "terms": v[9], "rotation": np.array(v[10:19]).reshape(3, 3), "lights": v[19],
+            "payload": np.frombuffer(frame[:len(frame) - 24 * v[19]], dtype=np.float16,
+                                     offset=HEADER.size).astype(np.float32) * v[6],
+            "light_data": np.frombuffer(frame[len(frame) - 24 * v[19]:], dtype="<f4").reshape(2, -1, 3)}

@@ -9,6 +9,8 @@ HTTP routes (everything the page needs; nothing else is served, no file is serve
   triangles ``(F, 3)`` uint32 (indices local to the object), then the coarse triangles ``(F', 3)`` uint32 that
   the page draws during drags when frames are slow (:func:`coarse_faces`: the same vertices, fewer triangles).
 - ``GET /api/viewmaps`` binary, for every object: its view maps ``G_k`` ``(K, R, R, 3)`` float32.
+- ``GET /api/brdftables`` binary, for every object that takes sharp lights (``"sharp": true`` in the scene JSON;
+  split glossy mode): its tabulated BRDF ``(N_HALF, N_DIFF, N_PHI, 3)`` float32 (:mod:`allfreq.brdftable`).
 - ``GET /api/env/{i}`` the background cube of environment ``i`` for the page: a 16-byte header
   (``b"AFC1"``, face size u32, scale f32, pad) then ``(6, S, S, 4)`` float16 in the faces' storage order.
 - ``WS /ws`` light and reference requests (:mod:`allfreq.viewer.protocol`).
@@ -139,7 +141,8 @@ class Viewer:
             objects.append({"name": o.meta.get("name", "object"), "vertices": int(b - a), "faces": int(fb - fa),
                             "coarse_faces": int(coarse.shape[0]),
                             "k": o.terms, "resolution": int(vm.shape[1]),
-                            "material": o.meta.get("material", {})})
+                            "material": o.meta.get("material", {}), "sharp": bool(o.sharp),
+                            "table": list(o.brdf_table.shape[:3]) if o.sharp else None})
         return {"file": self.path.name, "cube": self.n, "keep": int(self.scene.objects[0].index.shape[2]),
                 "objects": objects, "max_k": self.limits.max_k, "max_terms": self.limits.max_terms,
                 "environments": [name for name, _ in self.environments],
@@ -172,6 +175,10 @@ class Viewer:
             self._geometry = b"".join(parts)
         return self._geometry
 
+    def brdf_tables(self) -> bytes:
+        return b"".join(np.ascontiguousarray(o.brdf_table, dtype="<f4").tobytes() for o in self.scene.objects
+                        if o.sharp)
+
     def viewmaps(self) -> bytes:
         if self._viewmaps is None:
             self._viewmaps = b"".join(np.ascontiguousarray(o.factorization.view_maps, dtype="<f4").tobytes()
@@ -203,12 +210,17 @@ class Viewer:
         """Relight for a validated ``light`` message: the transfer frame, and the inset frame if asked."""
         t0 = time.perf_counter()
         light = self.lighting(msg)
-        with self._env_lock:
+        with self._env_lock:  # the environments' cube caches are shared between threads
             sparse = light.sparse(self.n)
-        tr = self.scene.relight(sparse, terms=msg["k"])
-        frames = [protocol.pack_frame(KIND_TRANSFER, msg["seq"], tr.t, len(tr.t), msg["k"], dropped=dropped,
+            if any(o.sharp for o in self.scene.objects):
+                light.sharp()
+                light.sparse_smooth(self.n)
+        tr = self.scene.relight(light, terms=msg["k"])
+        vis = [v for v in (tr.vis or []) if v is not None]
+        lights = (np.zeros((0, 3)), np.zeros((0, 3))) if not tr.sharp_count else (tr.light_dirs, tr.light_power)
+        frames = [protocol.pack_frame(KIND_TRANSFER, msg["seq"], tr.t + vis, len(tr.t), msg["k"], dropped=dropped,
                                       started=t0, kernel_ms=1e3 * tr.seconds, terms=tr.light_terms,
-                                      rotation=light.rotation)]
+                                      rotation=light.rotation, lights=lights)]
         if msg["inset"]:
             cross = cubemap.cube_to_cross(sparse.to_cube(), "hcross")
             frames.append(protocol.pack_frame(KIND_INSET, msg["seq"], [cross], cross.shape[1], cross.shape[0],
@@ -260,6 +272,9 @@ class Viewer:
         async def viewmaps(request):
             return Response(self.viewmaps(), media_type="application/octet-stream")
 
+        async def brdftables(request):
+            return Response(self.brdf_tables(), media_type="application/octet-stream")
+
         async def env(request):
             i = request.path_params["i"]
             if not 0 <= i < len(self.environments):
@@ -277,6 +292,7 @@ class Viewer:
 
         routes = [Route("/", index), Route("/static/{name}", static_file), Route("/api/scene", scene),
                   Route("/api/geometry", geometry), Route("/api/viewmaps", viewmaps),
+                  Route("/api/brdftables", brdftables),
                   Route("/api/env/{i:int}", env), WebSocketRoute("/ws", ws)]
         return Starlette(routes=routes)
 

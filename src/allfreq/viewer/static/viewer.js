@@ -56,20 +56,75 @@
     }`;
   // The object program is compiled per K (on first use): only K t-varyings are interpolated, which matters
   // for software rasterisers (SwiftShader), whose cost grows with the varyings.
-  const OBJECT_VS = (tVaryings) => `#version 300 es
+  // With sharp lights (split glossy mode) the J <= 16 light visibilities come as four vec4 attributes.
+  const VIS_SLOTS = [0, 1, 2, 3];
+  const VIS_LOCATION = 3 + MAX_K;
+  const OBJECT_VS = (tVaryings, sharp) => `#version 300 es
     layout(location = 0) in vec3 aPos;
     layout(location = 1) in vec3 aNrm;
     layout(location = 2) in vec3 aTng;
     ${tVaryings.map((k) => `layout(location = ${3 + k}) in vec3 aT${k};`).join("\n")}
+    ${sharp ? VIS_SLOTS.map((i) => `layout(location = ${VIS_LOCATION + i}) in vec4 aV${i}; out vec4 vV${i};`).join("\n") : ""}
     uniform mat4 uViewProj;
     out vec3 vPos; out vec3 vNrm; out vec3 vTng;
     ${tVaryings.map((k) => `out vec3 vT${k};`).join("\n")}
     void main() {
       vPos = aPos; vNrm = aNrm; vTng = aTng;
       ${tVaryings.map((k) => `vT${k} = aT${k};`).join("\n")}
+      ${sharp ? VIS_SLOTS.map((i) => `vV${i} = aV${i};`).join("\n") : ""}
       gl_Position = uViewProj * vec4(aPos, 1.0);
     }`;
-  const OBJECT_FS = (tVaryings) => `#version 300 es
+  // The sharp lights (allfreq.sharp.shade_sharp): sum_j v_j f(w_j, wo) max(0, n.w_j) P_j, with f from the
+  // tabulated BRDF (allfreq.brdftable._lookup_one: half/difference angles, trilinear on a vertex-centred grid).
+  const SHARP_GLSL = `
+    uniform sampler2D uTab;   // BRDF table: width N_HALF, rows theta_d * N_PHI + phi_d
+    uniform ivec3 uTabN;      // (N_HALF, N_DIFF, N_PHI)
+    uniform int uJ;
+    uniform vec3 uLdir[16];
+    uniform vec3 uLpow[16];
+    in vec4 vV0; in vec4 vV1; in vec4 vV2; in vec4 vV3;
+    vec3 T(int i, int j, int k) { return texelFetch(uTab, ivec2(i, j * uTabN.z + k), 0).rgb; }
+    vec3 brdf(vec3 wi, vec3 wo) {
+      vec3 h = wi + wo;
+      float hn = length(h);
+      if (hn < 1e-12) return vec3(0.0);
+      h /= hn;
+      float th = acos(clamp(h.z, -1.0, 1.0)), ph = atan(h.y, h.x);
+      float c = cos(ph), s = sin(ph);
+      float x = c * wi.x + s * wi.y, y = -s * wi.x + c * wi.y;
+      float ct = cos(th), st = sin(th);
+      float dx = ct * x - st * wi.z, dz = st * x + ct * wi.z;
+      float td = acos(clamp(dz, -1.0, 1.0)), pd = abs(atan(y, dx));
+      float nh = float(uTabN.x - 1), nd = float(uTabN.y - 1), np = float(uTabN.z - 1);
+      float fu = clamp(sqrt(max(th, 0.0) / (0.5 * PI)) * nh, 0.0, nh);
+      float fv = clamp(td / (0.5 * PI) * nd, 0.0, nd);
+      float fw = clamp(pd / PI * np, 0.0, np);
+      int i0 = min(int(fu), uTabN.x - 2), j0 = min(int(fv), uTabN.y - 2), k0 = min(int(fw), uTabN.z - 2);
+      float a = fu - float(i0), b = fv - float(j0), g = fw - float(k0);
+      vec3 lo = mix(mix(T(i0, j0, k0), T(i0, j0, k0 + 1), g), mix(T(i0, j0 + 1, k0), T(i0, j0 + 1, k0 + 1), g), b);
+      vec3 hi = mix(mix(T(i0 + 1, j0, k0), T(i0 + 1, j0, k0 + 1), g), mix(T(i0 + 1, j0 + 1, k0), T(i0 + 1, j0 + 1, k0 + 1), g), b);
+      return mix(lo, hi, a);
+    }
+    vec3 sharpLights(vec3 n, vec3 t, vec3 b, vec3 o) {
+      vec3 wo = vec3(dot(o, t), dot(o, b), dot(o, n));
+      const float HZ = 1e-3; // below-horizon views are projected onto the horizon (allfreq.render.HORIZON_Z)
+      if (wo.z < HZ) {
+        float l = length(wo.xy);
+        wo = vec3(l > 0.0 ? wo.xy * (sqrt(1.0 - HZ * HZ) / l) : vec2(1.0, 0.0), HZ);
+      }
+      float v[16] = float[16](vV0.x, vV0.y, vV0.z, vV0.w, vV1.x, vV1.y, vV1.z, vV1.w,
+                              vV2.x, vV2.y, vV2.z, vV2.w, vV3.x, vV3.y, vV3.z, vV3.w);
+      vec3 c = vec3(0.0);
+      for (int j = 0; j < 16; j++) {
+        if (j >= uJ) break;
+        vec3 d = uLdir[j];
+        float iz = dot(d, n);
+        if (v[j] <= 0.0 || iz <= 0.0) continue;
+        c += v[j] * iz * brdf(vec3(dot(d, t), dot(d, b), iz), wo) * uLpow[j];
+      }
+      return c;
+    }`;
+  const OBJECT_FS = (tVaryings, sharp) => `#version 300 es
     precision highp float; precision highp int; precision highp sampler2D;
     in vec3 vPos; in vec3 vNrm; in vec3 vTng;
     ${tVaryings.map((k) => `in vec3 vT${k};`).join("\n")}
@@ -92,6 +147,7 @@
       float q = l.y > 0.0 ? r : -r;
       return vec2(4.0 / PI * q * atan(l.x / l.y), q);
     }
+    ${sharp ? SHARP_GLSL : ""}
     vec3 G(int k, int x, int y) { return texelFetch(uG, ivec2(x, y + k * uRes), 0).rgb; }
     void main() {
       vec3 n = normalize(vNrm);
@@ -108,7 +164,9 @@
       vec3 c = vec3(0.0);
       ${tVaryings.map((k) => `c += (w00 * G(${k}, x0, y0) + w01 * G(${k}, x1, y0)
                                      + w10 * G(${k}, x0, y1) + w11 * G(${k}, x1, y1)) * vT${k};`).join("\n")}
-      outColor = vec4(srgb(c * uScale * exp2(uExposure)), 1.0);
+      c *= uScale;  // t (and the visibilities) arrive divided by the frame's scale
+      ${sharp ? "c += uScale * sharpLights(n, t, b, o);" : ""}
+      outColor = vec4(srgb(max(c, 0.0) * exp2(uExposure)), 1.0);
     }`;
   // a triangle covering the viewport, at the far plane (depth 1): drawn after the objects with LEQUAL, the
   // background shader runs only where no object is (early depth test)
@@ -164,12 +222,13 @@
     return { p, u };
   }
   const objectProgs = new Map();
-  function objectProgram(k) {
-    if (!objectProgs.has(k)) {
+  function objectProgram(k, sharp) {
+    const key = `${k}:${sharp ? 1 : 0}`;
+    if (!objectProgs.has(key)) {
       const terms = [...Array(k).keys()];
-      objectProgs.set(k, program(OBJECT_VS(terms), OBJECT_FS(terms)));
+      objectProgs.set(key, program(OBJECT_VS(terms, sharp), OBJECT_FS(terms, sharp)));
     }
-    return objectProgs.get(k);
+    return objectProgs.get(key);
   }
   const backgroundProg = program(QUAD_VS, BACKGROUND_FS);
   const imageProg = program(QUAD_VS, IMAGE_FS);
@@ -179,7 +238,7 @@
   const st = {
     info: null, objects: [], ws: null, seq: 0, sentAt: new Map(),
     env: 0, yaw: 0, pitch: 0, terms: 200, k: 1, exposure: 0, background: true, inset: false,
-    scale: 1, rotation: [1, 0, 0, 0, 1, 0, 0, 0, 1],
+    scale: 1, rotation: [1, 0, 0, 0, 1, 0, 0, 0, 1], lights: 0, lightDirs: null, lightPow: null,
     envTex: null, envScale: 1, envLoaded: -1,
     refTex: null, refScale: 1, showRef: false, refSeq: 0,
     cam: { target: [0, 0, 0], radius: 1, azimuth: 0, elevation: 0, fov: 40 },
@@ -240,8 +299,9 @@
   async function load() {
     st.info = await fetchOk("/api/scene", "json");
     st.info.max_k = Math.min(st.info.max_k, MAX_K); // vertex attributes: position, normal, tangent and 8 t_k
-    const [geo, vms] = await Promise.all([fetchOk("/api/geometry"), fetchOk("/api/viewmaps")]);
-    let go = 0, vo = 0;
+    const [geo, vms, tabs] = await Promise.all([fetchOk("/api/geometry"), fetchOk("/api/viewmaps"),
+                                               fetchOk("/api/brdftables")]);
+    let go = 0, vo = 0, to = 0;
     for (const o of st.info.objects) {
       const nv = o.vertices, nf = o.faces, vao = gl.createVertexArray();
       gl.bindVertexArray(vao);
@@ -264,6 +324,30 @@
       const tbuf = gl.createBuffer();
       gl.bindBuffer(gl.ARRAY_BUFFER, tbuf);
       gl.bufferData(gl.ARRAY_BUFFER, nv * 6, gl.DYNAMIC_DRAW);
+      let vbuf = null, tab = null;
+      if (o.sharp) {
+        vbuf = gl.createBuffer(); // 16 float16 light visibilities per vertex (J <= 16, zero padded)
+        gl.bindBuffer(gl.ARRAY_BUFFER, vbuf);
+        gl.bufferData(gl.ARRAY_BUFFER, nv * 32, gl.DYNAMIC_DRAW);
+        for (const i of VIS_SLOTS) {
+          gl.enableVertexAttribArray(VIS_LOCATION + i);
+          gl.vertexAttribPointer(VIS_LOCATION + i, 4, gl.HALF_FLOAT, false, 32, 8 * i);
+        }
+        const [nh, nd, np] = o.table, cells = nh * nd * np, rgb = new Float32Array(tabs, to, cells * 3);
+        to += cells * 12;
+        // (N_HALF, N_DIFF, N_PHI, 3) -> texel (i, j * N_PHI + k)
+        const rgba = new Float32Array(cells * 4);
+        for (let i = 0; i < nh; i++)
+          for (let jk = 0; jk < nd * np; jk++) {
+            const src = 3 * (i * nd * np + jk), dst = 4 * (jk * nh + i);
+            rgba[dst] = rgb[src]; rgba[dst + 1] = rgb[src + 1]; rgba[dst + 2] = rgb[src + 2]; rgba[dst + 3] = 1;
+          }
+        tab = gl.createTexture();
+        gl.bindTexture(gl.TEXTURE_2D, tab);
+        gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, nh, nd * np, 0, gl.RGBA, gl.FLOAT, rgba);
+        gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
+        gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
+      }
       gl.bindVertexArray(null);
       // view maps (K, R, R, 3) float32 -> RGBA32F texture R x KR
       const R = o.resolution, K = o.k, rgb = new Float32Array(vms, vo, K * R * R * 3);
@@ -277,7 +361,7 @@
       gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, R, K * R, 0, gl.RGBA, gl.FLOAT, rgba);
       gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
       gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
-      st.objects.push({ ...o, vao, tbuf, tex, ibuf, cbuf, kSent: 0 });
+      st.objects.push({ ...o, vao, tbuf, tex, ibuf, cbuf, vbuf, tab, kSent: 0 });
     }
     const c = st.info.camera;
     setCamera(c.origin, c.target, c.fov);
@@ -385,6 +469,25 @@
         o.kSent = k;
         off += n * 2;
       }
+      const nl = dv.getUint32(76, true);
+      st.lights = nl;
+      for (const o of st.objects) {
+        if (!o.sharp || !nl) continue;
+        const src = new Uint16Array(buf, off, o.vertices * nl);
+        if (!o.vpack) o.vpack = new Uint16Array(o.vertices * 16);
+        o.vpack.fill(0);
+        for (let v = 0; v < o.vertices; v++) for (let j = 0; j < nl; j++) o.vpack[16 * v + j] = src[v * nl + j];
+        gl.bindBuffer(gl.ARRAY_BUFFER, o.vbuf);
+        gl.bufferSubData(gl.ARRAY_BUFFER, 0, o.vpack);
+        off += o.vertices * nl * 2;
+      }
+      st.lightDirs = new Float32Array(48);
+      st.lightPow = new Float32Array(48);
+      for (let j = 0; j < nl; j++)
+        for (let c = 0; c < 3; c++) {
+          st.lightDirs[3 * j + c] = dv.getFloat32(off + 4 * (3 * j + c), true);
+          st.lightPow[3 * j + c] = dv.getFloat32(off + 4 * (3 * nl + 3 * j + c), true);
+        }
       st.scale = scale;
       st.rotation = rot;
       const s = api.stats;
@@ -475,8 +578,19 @@
     gl.activeTexture(gl.TEXTURE0);
     for (const o of st.objects) {
       if (!o.kSent) continue;
-      const prog = objectProgram(Math.min(o.kSent, st.k)), u = prog.u;
+      const sharp = o.sharp && st.lights > 0;
+      const prog = objectProgram(Math.min(o.kSent, st.k), sharp), u = prog.u;
       gl.useProgram(prog.p);
+      if (sharp) {
+        gl.uniform1i(u.uJ, st.lights);
+        gl.uniform3fv(u["uLdir[0]"], st.lightDirs);
+        gl.uniform3fv(u["uLpow[0]"], st.lightPow);
+        gl.uniform3i(u.uTabN, ...o.table);
+        gl.uniform1i(u.uTab, 1);
+        gl.activeTexture(gl.TEXTURE1);
+        gl.bindTexture(gl.TEXTURE_2D, o.tab);
+        gl.activeTexture(gl.TEXTURE0);
+      }
       gl.uniformMatrix4fv(u.uViewProj, false, vp.m);
       gl.uniform3fv(u.uEye, vp.e);
       gl.uniform1f(u.uScale, st.scale);

@@ -1,0 +1,144 @@
+"""A tabulated isotropic BRDF in half/difference angles, for the sharp lights of the ``split`` glossy mode.
+
+The sharp lights (:mod:`allfreq.lights`) are shaded with the full BRDF, per pixel, in ``allfreq render`` and in
+the viewer's fragment shader. One table serves both (and every model, measured ones included): ``f`` (no
+cosine) sampled on a vertex-centred grid over Rusinkiewicz's angles
+
+- ``u = sqrt(θh / (π/2))`` in ``[0, 1]``, :data:`N_HALF` samples (the square root puts samples where glossy
+  lobes are: at α = 0.1 the lobe's half width holds about 15 of them),
+- ``θd`` in ``[0, π/2]``, :data:`N_DIFF` samples (64: with 32, grazing views of GGX α = 0.1 were 7% off),
+- ``φd`` in ``[0, π]``, :data:`N_PHI` samples (``φd`` and ``-φd`` are mirror images: isotropic models, and
+  MERL's measurements, are symmetric under that mirror),
+
+looked up trilinearly. Grid points whose directions fall below a horizon (no value there) take the value of
+the nearest valid point along ``θd`` (then ``θh``), so the interpolation does not pull values down toward zero
+near grazing angles. The table's error against the model is measured in tests/test_glossy.py.
+
+Only isotropic models are tabulated; an anisotropic material keeps the plain PRT path (docs/glossy.md).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from . import brdf as brdf_mod
+
+__all__ = ["tabulate", "lookup", "N_HALF", "N_DIFF", "N_PHI", "eligible"]
+
+N_HALF = 64
+N_DIFF = 64
+N_PHI = 32
+
+
+def eligible(model: brdf_mod.BRDF) -> bool:
+    """Whether a model can be tabulated here (isotropic)."""
+    return bool(model.isotropic)
+
+
+def grid_directions() -> tuple[np.ndarray, np.ndarray]:
+    """Local ``wi, wo`` of every grid point, each ``(N_HALF, N_DIFF, N_PHI, 3)`` (``φh = 0``)."""
+    u = np.linspace(0.0, 1.0, N_HALF)
+    th = u * u * (math.pi / 2)
+    td = np.linspace(0.0, math.pi / 2, N_DIFF)
+    pd = np.linspace(0.0, math.pi, N_PHI)
+    th, td, pd = np.meshgrid(th, td, pd, indexing="ij")
+    d = np.stack([np.sin(td) * np.cos(pd), np.sin(td) * np.sin(pd), np.cos(td)], axis=-1)
+    ct, st = np.cos(th), np.sin(th)
+    wi = np.stack([ct * d[..., 0] + st * d[..., 2], d[..., 1], -st * d[..., 0] + ct * d[..., 2]], axis=-1)
+    h = np.stack([st, np.zeros_like(st), ct], axis=-1)
+    wo = 2.0 * np.sum(wi * h, axis=-1, keepdims=True) * h - wi
+    return wi, wo
+
+
+def tabulate(spec) -> np.ndarray:
+    """The table ``(N_HALF, N_DIFF, N_PHI, 3)`` float32 of an isotropic BRDF (spec, dict or BRDF)."""
+    model = brdf_mod.load(spec)
+    wi, wo = grid_directions()
+    valid = (wi[..., 2] > 0) & (wo[..., 2] > 0)
+    vals = np.zeros(wi.shape[:-1] + (3,))
+    vals[valid] = model.eval(wi[valid], wo[valid])
+    # fill the invalid points from the nearest valid one along θd (axis 1), then along θh (axis 0)
+    for axis in (1, 0):
+        moved_v = np.moveaxis(valid, axis, 0).copy()
+        moved = np.moveaxis(vals, axis, 0).copy()
+        for i in range(1, moved.shape[0]):
+            take = ~moved_v[i] & moved_v[i - 1]
+            moved[i][take] = moved[i - 1][take]
+            moved_v[i] |= take
+        for i in range(moved.shape[0] - 2, -1, -1):
+            take = ~moved_v[i] & moved_v[i + 1]
+            moved[i][take] = moved[i + 1][take]
+            moved_v[i] |= take
+        vals = np.moveaxis(moved, 0, axis)
+        valid = np.moveaxis(moved_v, 0, axis)
+    return np.ascontiguousarray(vals, dtype=np.float32)
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _lookup_one(table, ix, iy, iz, ox, oy, oz):
+    """``f(wi, wo)`` (RGB, no cosine) of local unit directions from the table, trilinear."""
+    hx, hy, hz = ix + ox, iy + oy, iz + oz
+    hn = math.sqrt(hx * hx + hy * hy + hz * hz)
+    if hn < 1e-12:
+        return 0.0, 0.0, 0.0
+    hx, hy, hz = hx / hn, hy / hn, hz / hn
+    th = math.acos(min(max(hz, -1.0), 1.0))
+    ph = math.atan2(hy, hx)
+    c, s = math.cos(ph), math.sin(ph)
+    x = c * ix + s * iy  # rotate wi by -φh about z
+    y = -s * ix + c * iy
+    ct, st = math.cos(th), math.sin(th)
+    dx = ct * x - st * iz  # then by -θh about y
+    dz = st * x + ct * iz
+    td = math.acos(min(max(dz, -1.0), 1.0))
+    pd = abs(math.atan2(y, dx))
+    nh, nd, npp = table.shape[0], table.shape[1], table.shape[2]
+    fu = math.sqrt(max(th, 0.0) / (0.5 * math.pi)) * (nh - 1)
+    fv = td / (0.5 * math.pi) * (nd - 1)
+    fw = pd / math.pi * (npp - 1)
+    fu = min(max(fu, 0.0), nh - 1.0)
+    fv = min(max(fv, 0.0), nd - 1.0)
+    fw = min(max(fw, 0.0), npp - 1.0)
+    i0 = min(int(fu), nh - 2)
+    j0 = min(int(fv), nd - 2)
+    k0 = min(int(fw), npp - 2)
+    a, b, g = fu - i0, fv - j0, fw - k0
+    r = 0.0
+    gg = 0.0
+    bb = 0.0
+    for di in range(2):
+        wa = a if di else 1.0 - a
+        for dj in range(2):
+            wb = b if dj else 1.0 - b
+            for dk in range(2):
+                w = wa * wb * (g if dk else 1.0 - g)
+                r += w * table[i0 + di, j0 + dj, k0 + dk, 0]
+                gg += w * table[i0 + di, j0 + dj, k0 + dk, 1]
+                bb += w * table[i0 + di, j0 + dj, k0 + dk, 2]
+    return r, gg, bb
+
+
+@nb.njit(parallel=True, cache=True, fastmath=True)
+def _lookup(table, wi, wo, out):
+    for p in nb.prange(wi.shape[0]):
+        if wi[p, 2] <= 0.0 or wo[p, 2] <= 0.0:
+            out[p, 0] = 0.0
+            out[p, 1] = 0.0
+            out[p, 2] = 0.0
+            continue
+        r, g, b = _lookup_one(table, wi[p, 0], wi[p, 1], wi[p, 2], wo[p, 0], wo[p, 1], wo[p, 2])
+        out[p, 0] = r
+        out[p, 1] = g
+        out[p, 2] = b
+
+
+def lookup(table: np.ndarray, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+    """``f(wi, wo)`` ``(n, 3)`` from a table at local unit directions ``(n, 3)``; zero below either horizon."""
+    wi = np.ascontiguousarray(np.atleast_2d(wi), dtype=np.float64)
+    wo = np.ascontiguousarray(np.atleast_2d(wo), dtype=np.float64)
+    out = np.empty((wi.shape[0], 3))
+    _lookup(np.ascontiguousarray(table, dtype=np.float32), wi, wo, out)
+    return out

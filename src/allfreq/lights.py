@@ -1,0 +1,171 @@
+"""Sharp lights: the compact, bright part of an environment, taken out of it as a few directional lights.
+
+A K-term separable BRDF cannot hold a sharp glossy lobe (docs/factorization.md): under a smooth sky the error
+integrates away, but a small bright source (a sun, a lamp) shows the lobe's shape directly. The ``split``
+glossy mode (docs/glossy.md) therefore splits the *light*:
+
+    L = L_smooth + L_sharp,   L_sharp(ω) = L(ω) · max(0, 1 − τ / Y(ω)),   L_smooth = L − L_sharp
+
+where ``Y`` is the luminance and ``τ`` the threshold below. ``L_smooth`` (never above ``τ`` in luminance, so
+never negative) goes through the wavelet PRT as before. ``L_sharp`` is clustered into at most ``max_lights``
+directional lights, each shaded at run time with the **full** BRDF (tabulated, :mod:`allfreq.brdftable`) and
+the vertex's stored directional visibility (:mod:`allfreq.transport`, ``visibility_bits``).
+
+The threshold: ``τ`` is the luminance above which the brightest texels cover ``max_solid_angle`` steradians,
+but at least ``min_ratio`` times the mean luminance. A smooth environment (a uniform light, an overcast sky)
+has no texel that bright and gives no light at all: its shading is the PRT's alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import cubemap
+from .envmap import Environment, luminance
+
+__all__ = ["SharpLights", "extract", "CubeEnvironment", "EXTRACT_CUBE", "MAX_LIGHTS", "MAX_SOLID_ANGLE",
+           "MIN_RATIO"]
+
+#: Face resolution of the cube the sharp part is found on (1.4° texels).
+EXTRACT_CUBE = 64
+#: Most directional lights: 16 keep a 6° disc within 3° of each texel under it (k-means), below the lobe width
+#: of GGX α = 0.1 (about 6°).
+MAX_LIGHTS = 16
+#: Solid angle (sr) of the brightest texels that may become lights: 0.1 sr is a disc of radius 10°.
+MAX_SOLID_ANGLE = 0.1
+#: The threshold is at least this many times the mean luminance.
+MIN_RATIO = 8.0
+#: k-means iterations of the clustering (it converges in a handful on compact sources).
+KMEANS_ITERATIONS = 12
+
+
+class CubeEnvironment(Environment):
+    """An environment given as a ``(6, n, n, 3)`` cube (nearest-texel radiance; box-filtered to coarser cubes,
+    replicated to finer ones, both exact in power)."""
+
+    layout = "cube"
+
+    def __init__(self, cube: np.ndarray, name: str = "cube") -> None:
+        super().__init__()
+        self.cube = np.ascontiguousarray(cube, dtype=np.float32)
+        self.n = int(self.cube.shape[1])
+        self.name = name
+
+    def resolution(self) -> str:
+        return f"6×{self.n}×{self.n} cube"
+
+    def radiance(self, dirs: np.ndarray) -> np.ndarray:
+        d = np.asarray(dirs, dtype=np.float64)
+        idx = cubemap.dir_to_texel(d, self.n)
+        return self.cube.reshape(-1, 3)[idx]
+
+    def _make_cube(self, n: int) -> np.ndarray:
+        if n == self.n:
+            return self.cube
+        if n > self.n:
+            r = n // self.n
+            return np.repeat(np.repeat(self.cube, r, axis=1), r, axis=2)
+        r = self.n // n
+        w = cubemap.texel_solid_angles(self.n)[..., None]
+        num = (self.cube * w).reshape(6, n, r, n, r, 3).sum(axis=(2, 4))
+        den = w.reshape(6, n, r, n, r, 1).sum(axis=(2, 4))
+        return num / den
+
+    def power(self) -> np.ndarray:
+        w = cubemap.texel_solid_angles(self.n)[..., None]
+        return (self.cube * w).reshape(-1, 3).sum(axis=0).astype(np.float64)
+
+
+@dataclass
+class SharpLights:
+    """Directional lights taken out of an environment (in the environment's own, unrotated frame).
+
+    Attributes
+    ----------
+    directions : (J, 3) float64
+        Unit directions (toward the light).
+    power : (J, 3) float64
+        ``∫ L_sharp dω`` of each cluster, RGB (radiance × steradians: the irradiance at normal incidence).
+    threshold : float
+        ``τ`` (luminance).
+    smooth : Environment
+        ``L_smooth`` as a cube environment (the environment itself when no light was taken out).
+    """
+
+    directions: np.ndarray
+    power: np.ndarray
+    threshold: float
+    smooth: Environment
+
+    @property
+    def count(self) -> int:
+        return int(self.directions.shape[0])
+
+    def fraction(self, total: np.ndarray) -> float:
+        """The share of the environment's power (luminance) that the lights carry."""
+        t = float(luminance(np.asarray(total)))
+        return float(luminance(self.power.sum(axis=0))) / t if t > 0 and self.count else 0.0
+
+
+def _kmeans(d: np.ndarray, w: np.ndarray, k: int) -> np.ndarray:
+    """Cluster labels of unit directions ``d (P, 3)`` weighted by ``w (P,)`` into ``k`` groups (deterministic:
+    farthest-point seeding from the heaviest point, then weighted spherical k-means)."""
+    centres = [d[int(np.argmax(w))]]
+    for _ in range(1, k):
+        dist = 1.0 - np.max(d @ np.array(centres).T, axis=1)
+        centres.append(d[int(np.argmax(dist * w))])
+    c = np.array(centres)
+    labels = np.zeros(d.shape[0], dtype=np.int64)
+    for _ in range(KMEANS_ITERATIONS):
+        labels = np.argmax(d @ c.T, axis=1)
+        for j in range(k):
+            sel = labels == j
+            if sel.any():
+                m = (d[sel] * w[sel, None]).sum(axis=0)
+                nm = np.linalg.norm(m)
+                if nm > 0:
+                    c[j] = m / nm
+    return labels
+
+
+def extract(env: Environment, max_lights: int = MAX_LIGHTS, max_solid_angle: float = MAX_SOLID_ANGLE,
+            min_ratio: float = MIN_RATIO, n: int = EXTRACT_CUBE) -> SharpLights:
+    """Take the compact bright part of ``env`` out as at most ``max_lights`` directional lights.
+
+    The lights and the smooth rest add up to the environment's power on the ``6 × n × n`` cube exactly (up to
+    float32 rounding): ``Σ power + ∫ L_smooth = ∫ L``.
+    """
+    cube = np.asarray(env.to_cube(n), dtype=np.float64)
+    if max_lights < 1:
+        return SharpLights(np.zeros((0, 3)), np.zeros((0, 3)), float("inf"), env)
+    w = cubemap.texel_solid_angles(n).reshape(-1)
+    flat = cube.reshape(-1, 3)
+    y = luminance(flat)
+    mean = float((y * w).sum() / w.sum())
+    order = np.argsort(-y, kind="stable")
+    covered = np.cumsum(w[order])
+    at = int(np.searchsorted(covered, max_solid_angle))
+    tau = max(float(y[order[min(at, y.size - 1)]]), min_ratio * mean)
+    sharp = y > tau
+    if mean <= 0 or not sharp.any():
+        return SharpLights(np.zeros((0, 3)), np.zeros((0, 3)), tau, env)
+    excess = flat[sharp] * (1.0 - tau / y[sharp])[:, None]  # the part above τ, in the texel's own colour
+    pw = excess * w[sharp, None]
+    dirs = cubemap.texel_directions(n).reshape(-1, 3)[sharp]
+    k = min(max_lights, int(sharp.sum()))
+    labels = _kmeans(dirs, luminance(pw), k)
+    out_d, out_p = [], []
+    for j in range(k):
+        sel = labels == j
+        if not sel.any():
+            continue
+        p = pw[sel].sum(axis=0)
+        m = (dirs[sel] * luminance(pw[sel])[:, None]).sum(axis=0)
+        out_d.append(m / np.linalg.norm(m))
+        out_p.append(p)
+    rest = flat.copy()
+    rest[sharp] -= excess
+    smooth = CubeEnvironment(rest.reshape(6, n, n, 3), f"{env.name} (smooth part)")
+    return SharpLights(np.array(out_d), np.array(out_p), tau, smooth)

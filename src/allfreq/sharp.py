@@ -1,0 +1,151 @@
+"""Run-time shading of the sharp lights (the ``split`` glossy mode, docs/glossy.md).
+
+For a point with shading frame ``(t, b, n)`` seen from ``ωo``, the sharp lights add
+
+    Σ_j  v_j · f(ω_j, ωo) · max(0, n·ω_j) · P_j
+
+with ``P_j`` the light's power (radiance × steradians, :mod:`allfreq.lights`), ``f`` the tabulated BRDF
+(:mod:`allfreq.brdftable`) and ``v_j`` the light's visibility at the vertices, looked up bilinearly in their
+visibility bits (:func:`allfreq.transport.visibility_bits`) and interpolated over the triangle like ``t_k``.
+Every factor is non-negative, so this part never goes negative.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from .brdftable import _lookup_one
+
+__all__ = ["light_visibility", "shade_sharp", "orthonormal"]
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def orthonormal(nx, ny, nz, tx, ty, tz):
+    """Normalise n, make t orthogonal to it and unit, and return (n, t, b = n × t)."""
+    inv = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz + 1e-30)
+    nx, ny, nz = nx * inv, ny * inv, nz * inv
+    d = tx * nx + ty * ny + tz * nz
+    tx, ty, tz = tx - d * nx, ty - d * ny, tz - d * nz
+    inv = 1.0 / math.sqrt(tx * tx + ty * ty + tz * tz + 1e-30)
+    tx, ty, tz = tx * inv, ty * inv, tz * inv
+    return nx, ny, nz, tx, ty, tz, ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
+
+
+@nb.njit(inline="always", cache=True)
+def _bit(bits, v, i):
+    return 1.0 if bits[v, i >> 3] & (1 << (i & 7)) else 0.0
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _face_st(x, y, z):
+    """cubemap.dir_to_face_st for one direction (OpenGL major axis, ties x before y before z)."""
+    ax, ay, az = abs(x), abs(y), abs(z)
+    if ax >= ay and ax >= az:
+        if x >= 0:
+            return 0, -z / ax, -y / ax
+        return 1, z / ax, -y / ax
+    if ay >= az:
+        if y >= 0:
+            return 2, x / ay, z / ay
+        return 3, x / ay, -z / ay
+    if z >= 0:
+        return 4, x / az, -y / az
+    return 5, -x / az, -y / az
+
+
+@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
+def _light_visibility(bits, vn, nrm, dirs, out):
+    nv, nj = out.shape
+    for v in nb.prange(nv):
+        for j in range(nj):
+            dx, dy, dz = dirs[j, 0], dirs[j, 1], dirs[j, 2]
+            if nrm[v, 0] * dx + nrm[v, 1] * dy + nrm[v, 2] * dz <= 0.0:
+                out[v, j] = 0.0
+                continue
+            f, sc, tc = _face_st(dx, dy, dz)
+            fx = 0.5 * (sc + 1.0) * vn - 0.5
+            fy = 0.5 * (tc + 1.0) * vn - 0.5
+            fx = min(max(fx, 0.0), vn - 1.0)
+            fy = min(max(fy, 0.0), vn - 1.0)
+            x0 = min(int(fx), vn - 1)
+            y0 = min(int(fy), vn - 1)
+            x1 = min(x0 + 1, vn - 1)
+            y1 = min(y0 + 1, vn - 1)
+            wx, wy = fx - x0, fy - y0
+            base = f * vn * vn
+            out[v, j] = ((1.0 - wy) * ((1.0 - wx) * _bit(bits, v, base + y0 * vn + x0) + wx * _bit(bits, v, base + y0 * vn + x1))
+                         + wy * ((1.0 - wx) * _bit(bits, v, base + y1 * vn + x0) + wx * _bit(bits, v, base + y1 * vn + x1)))
+
+
+def light_visibility(bits: np.ndarray, vis_cube: int, normals: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    """Visibility of directional lights at vertices, ``(V, J)`` float32 in ``[0, 1]``.
+
+    Parameters
+    ----------
+    bits : (V, B) uint8
+        The vertices' visibility bits on a ``6 × vis_cube × vis_cube`` cube.
+    normals : (V, 3) float
+        Zero visibility below a vertex's horizon.
+    directions : (J, 3) float
+        World directions toward the lights.
+    """
+    out = np.empty((bits.shape[0], directions.shape[0]), dtype=np.float32)
+    if out.size:
+        _light_visibility(bits, int(vis_cube), np.ascontiguousarray(normals, dtype=np.float32),
+                          np.ascontiguousarray(directions, dtype=np.float64), out)
+    return out
+
+
+@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
+def _shade_sharp(vis, nrm, tng, wo, ldirs, lpow, table, horizon_z, out):
+    for i in nb.prange(out.shape[0]):
+        nx, ny, nz, tx, ty, tz, bx, by, bz = orthonormal(nrm[i, 0], nrm[i, 1], nrm[i, 2], tng[i, 0], tng[i, 1],
+                                                         tng[i, 2])
+        ox, oy, oz = wo[i, 0], wo[i, 1], wo[i, 2]
+        lx = ox * tx + oy * ty + oz * tz
+        ly = ox * bx + oy * by + oz * bz
+        lz = ox * nx + oy * ny + oz * nz
+        if lz < horizon_z:  # seen from below the horizon (silhouettes): project onto it, as the view maps do
+            s = math.sqrt(lx * lx + ly * ly)
+            if s > 0.0:
+                k = math.sqrt(1.0 - horizon_z * horizon_z) / s
+                lx, ly = lx * k, ly * k
+            else:
+                lx, ly = 1.0, 0.0
+            lz = horizon_z
+        r = 0.0
+        g = 0.0
+        b = 0.0
+        for j in range(ldirs.shape[0]):
+            v = vis[i, j]
+            if v <= 0.0:
+                continue
+            dx, dy, dz = ldirs[j, 0], ldirs[j, 1], ldirs[j, 2]
+            iz = dx * nx + dy * ny + dz * nz
+            if iz <= 0.0:
+                continue
+            ix = dx * tx + dy * ty + dz * tz
+            iy = dx * bx + dy * by + dz * bz
+            fr, fg, fb = _lookup_one(table, ix, iy, iz, lx, ly, lz)
+            w = v * iz
+            r += w * fr * lpow[j, 0]
+            g += w * fg * lpow[j, 1]
+            b += w * fb * lpow[j, 2]
+        out[i, 0] += r
+        out[i, 1] += g
+        out[i, 2] += b
+
+
+def shade_sharp(vis: np.ndarray, normals: np.ndarray, tangents: np.ndarray, wo: np.ndarray, directions: np.ndarray,
+                power: np.ndarray, table: np.ndarray, out: np.ndarray, horizon_z: float = 1e-3) -> None:
+    """Add the sharp lights' radiance to ``out (P, 3)`` float64 at points with interpolated visibility
+    ``vis (P, J)``, world normals and tangents ``(P, 3)`` and unit view directions ``wo (P, 3)`` (toward the eye)."""
+    if directions.shape[0] == 0 or out.shape[0] == 0:
+        return
+    _shade_sharp(np.ascontiguousarray(vis, dtype=np.float32), np.ascontiguousarray(normals, dtype=np.float64),
+                 np.ascontiguousarray(tangents, dtype=np.float64), np.ascontiguousarray(wo, dtype=np.float64),
+                 np.ascontiguousarray(directions, dtype=np.float64), np.ascontiguousarray(power, dtype=np.float64),
+                 np.ascontiguousarray(table, dtype=np.float32), float(horizon_z), out)

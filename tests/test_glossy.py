@@ -1,0 +1,275 @@
+"""The split glossy representation (issue 11): non-negative terms, sharp lights, each against brute force."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from allfreq import brdf, brdftable, cubemap, envmap, factor, images, lights, relight, render, sharp, transport
+from allfreq.bench.glossy_study import discs_environment
+from allfreq.precompute import Settings, precompute
+from allfreq.scene import load_scene
+from allfreq.visibility import make_backend
+
+from conftest import run_cli
+
+#: The tabulated BRDF against the model at random direction pairs (relative L2 of f cos θi). Measured 1.1–1.4%
+#: at GGX α = 0.35 and 2.0% at α = 0.1, almost all of it at grazing views (θo > 78°) where f ∝ 1/cos θo.
+TABLE_TOL = {0.35: 0.02, 0.1: 0.03}
+#: The NMF fit is never much worse than the SVD's on the sampled matrix (measured: within 1% of it).
+NMF_OVER_SVD = 1.03
+#: ``split`` render against the brute-force reference (per pixel) on the small blob scene below: measured 2.3%
+#: (``separable`` 40%); the margin covers the 48 × 48 frame's few pixels per highlight.
+SPLIT_TOL = 0.06
+#: Negative energy the final clamp may remove in split mode (wavelet truncation of transport and light).
+CLAMP_TOL = 1e-3
+
+
+@pytest.mark.parametrize("spec", ["roughconductor:alpha=0.35", "plastic:alpha=0.3"])
+def test_nmf_terms_are_non_negative_and_fit_as_well_as_the_svd(spec):
+    svd = factor.factorize(spec, terms=4, resolution=16)
+    nmf = factor.factorize(spec, terms=4, resolution=16, method="nmf")
+    assert nmf.light_maps.min() >= 0 and nmf.view_maps.min() >= 0
+    assert nmf.matrix_error() <= NMF_OVER_SVD * svd.matrix_error()
+    # the recorded fit error is the error of the stored maps (recomputed from them)
+    assert nmf.matrix_error() == pytest.approx(factor._matrix_error_of(nmf), rel=1e-3)
+    wi = factor.random_hemisphere(2000, np.random.default_rng(3))
+    assert (nmf.reconstruct(wi, wi[::-1] * [1, 1, 1]) >= 0).all()
+
+
+def test_nmf_of_lambert_is_one_exact_term():
+    fac = factor.factorize("diffuse:reflectance=[0.8,0.5,0.2]", terms=4, resolution=16, method="nmf")
+    assert fac.terms == 1 and fac.matrix_error() < 1e-6
+
+
+@pytest.mark.parametrize("alpha", sorted(TABLE_TOL))
+def test_brdf_table_matches_the_model(alpha):
+    spec = f"roughconductor:alpha={alpha}"
+    table, model = brdftable.tabulate(spec), brdf.load(spec)
+    rng = np.random.default_rng(1)
+    wi, wo = factor.random_hemisphere(100_000, rng), factor.random_hemisphere(100_000, rng)
+    a = brdftable.lookup(table, wi, wo) * wi[:, 2:3]
+    b = model.eval(wi, wo) * wi[:, 2:3]
+    assert math.sqrt(((a - b) ** 2).sum() / (b**2).sum()) < TABLE_TOL[alpha]
+    assert (brdftable.lookup(table, wi, wo) >= 0).all()
+
+
+def test_brdf_table_is_exact_for_lambert_and_zero_below_the_horizon():
+    table = brdftable.tabulate("diffuse:reflectance=0.5")
+    wi = factor.random_hemisphere(1000, np.random.default_rng(2))
+    np.testing.assert_allclose(brdftable.lookup(table, wi, wi[::-1]), 0.5 / np.pi, rtol=1e-6)
+    below = wi * [1, 1, -1]
+    assert (brdftable.lookup(table, below, wi) == 0).all()
+
+
+def _disc_env(radius=4.0, value=80.0):
+    centre = np.array([0.3, 0.8, 0.2]) / np.linalg.norm([0.3, 0.8, 0.2])
+
+    def fn(d):
+        out = np.full(d.shape[:-1] + (3,), 0.2)
+        out[(d @ centre) > math.cos(math.radians(radius))] = value
+        return out
+
+    return envmap.ProceduralEnvironment(fn, "disc"), centre
+
+
+def test_sharp_lights_and_smooth_rest_add_up_to_the_environment():
+    env, centre = _disc_env()
+    sh = lights.extract(env)
+    w = cubemap.texel_solid_angles(lights.EXTRACT_CUBE)[..., None]
+    total = (np.asarray(env.to_cube(lights.EXTRACT_CUBE), np.float64) * w).reshape(-1, 3).sum(axis=0)
+    np.testing.assert_allclose(sh.power.sum(axis=0) + sh.smooth.power(), total, rtol=1e-5)
+    assert sh.count >= 1 and (sh.power >= 0).all()
+    smooth = np.asarray(sh.smooth.to_cube(lights.EXTRACT_CUBE))
+    assert smooth.min() >= 0 and envmap.luminance(smooth.reshape(-1, 3)).max() <= sh.threshold * (1 + 1e-5)
+    # one light: at the disc's centre, within a texel (1.4°)
+    one = lights.extract(env, max_lights=1)
+    assert math.degrees(math.acos(min(1.0, float(one.directions[0] @ centre)))) < 1.4
+
+
+def test_a_smooth_environment_gives_no_sharp_light():
+    for name in ("builtin:uniform", "builtin:uniform?value=3"):
+        assert lights.extract(envmap.load(name)).count == 0
+
+
+def test_sharp_lights_turn_with_the_environment():
+    env, centre = _disc_env()
+    r = envmap.rotation_matrix("y", 70.0)
+    a = relight.Lighting(env, 50).sharp()
+    b = relight.Lighting(env, 50, rotation=r).sharp()
+    np.testing.assert_allclose(b.directions, a.directions @ r.T, atol=1e-12)
+    np.testing.assert_allclose(b.power, a.power)
+
+
+def test_visibility_bits_of_an_open_floor_are_its_upper_hemisphere():
+    """A vertex on a floor with nothing above: the bits are exactly the coarse texels with rays above the horizon
+    (side faces: the upper half of the rows; +Y all; -Y none)."""
+    sc = load_scene("builtin:ground?vertices=100&size=2", "diffuse")
+    be = make_backend(sc.vertices, sc.faces, "embree")
+    pos, nrm = np.array([[0.0, 0.0, 0.0]]), np.array([[0.0, 1.0, 0.0]])
+    rays = transport.cast_chunk(be, pos, nrm, 32, 1, 1e-4)
+    bits = np.unpackbits(transport.visibility_bits(rays, nrm, 32, 1, 16)[0], bitorder="little").reshape(6, 16, 16)
+    want = np.zeros((6, 16, 16), dtype=np.uint8)
+    want[[0, 1, 4, 5], :8] = 1  # rows on top of a side face look up (conventions: t grows downward)
+    want[2] = 1
+    np.testing.assert_array_equal(bits, want)
+
+
+def test_visibility_bits_see_an_occluder_as_ray_casting_does():
+    """Under a plate, each coarse texel whose direction cone is clearly inside (outside) the plate's shadow is 0
+    (1), checked against rays cast straight along the coarse texels' corner and centre directions."""
+    sc = load_scene("builtin:ground?vertices=100&size=1", "diffuse")
+    verts = sc.vertices + np.array([0.0, 0.5, 0.0])  # a plate 0.5 above the vertex, 1 × 1
+    be = make_backend(np.concatenate([verts, sc.vertices * 0.0 + [0, -5, 0]]),
+                      np.concatenate([sc.faces, sc.faces[:1] + verts.shape[0]]), "embree")
+    pos, nrm = np.array([[0.05, 0.0, -0.03]]), np.array([[0.0, 1.0, 0.0]])
+    rays = transport.cast_chunk(be, pos, nrm, 32, 1, 1e-4)
+    bits = np.unpackbits(transport.visibility_bits(rays, nrm, 32, 1, 16)[0], bitorder="little").reshape(-1)
+    # the 32² fine texel directions of every coarse texel, cast from the vertex
+    fine = cubemap.texel_directions(32).reshape(6, 16, 2, 16, 2, 3).transpose(0, 1, 3, 2, 4, 5).reshape(-1, 4, 3)
+    up = fine @ nrm[0] > 0
+    hit = be.occluded(np.broadcast_to(pos + 1e-4 * nrm, (fine.size // 3, 3)).astype(np.float32),
+                      fine.reshape(-1, 3).astype(np.float32)).reshape(-1, 4)
+    clear_vis = up.all(axis=1) & ~hit.any(axis=1)
+    clear_occ = up.all(axis=1) & hit.all(axis=1)
+    assert clear_vis.sum() > 100 and clear_occ.sum() > 50
+    assert bits[clear_vis].all() and not bits[clear_occ].any()
+    assert not bits[~up.any(axis=1)].any()
+
+
+def test_light_visibility_lookup():
+    vn = 16
+    ones = np.full((2, 6 * vn * vn // 8), 255, dtype=np.uint8)
+    nrm = np.array([[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]])
+    dirs = np.array([[0.0, 1.0, 0.0], [0.6, 0.8, 0.0], [0.0, -1.0, 0.0]])
+    v = sharp.light_visibility(ones, vn, nrm, dirs)
+    np.testing.assert_array_equal(v, [[1, 1, 0], [0, 0, 1]])
+    zeros = np.zeros_like(ones)
+    assert (sharp.light_visibility(zeros, vn, nrm, dirs) == 0).all()
+
+
+@pytest.fixture(scope="module")
+def blob(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("blob")
+    toml = tmp / "blob.toml"
+    toml.write_text('[[objects]]\nmesh = "builtin:blob?vertices=2500"\nname = "blob"\n'
+                    'material = "roughconductor:alpha=0.3"\ntransform = { translate = [0, 0.62, 0], scale = 0.7 }\n'
+                    '[[objects]]\nmesh = "builtin:ground?vertices=900&size=4"\nname = "floor"\n'
+                    'material = "diffuse:reflectance=0.5"\n')
+    exr = tmp / "discs.exr"
+    images.write_image(exr, discs_environment(256))
+    sc = load_scene(toml)
+    split = relight.load(precompute(sc, tmp / "split.prt", Settings(), quiet=True).path)
+    sep = relight.load(precompute(sc, tmp / "sep.prt", Settings(glossy="separable"), quiet=True).path)
+    return sc, split, sep, exr, tmp
+
+
+CAM = render.Camera.look_at((0.0, 1.35, 3.1), (0.0, 0.6, 0.0), fov=45, size=(48, 48))
+
+
+def _mask(scene, cam):
+    d = cam.rays().reshape(-1, 3)
+    tri = scene.backend.intersect(np.broadcast_to(cam.origin, d.shape), d).tri.reshape(cam.height, cam.width)
+    f = scene.objects[0].meta["face_range"]
+    return (tri >= f[0]) & (tri < f[1])
+
+
+def test_split_render_is_close_to_brute_force_and_never_negative(blob):
+    sc, split, sep, exr, _ = blob
+    light = relight.Lighting(exr, 200)
+    ref = render.reference(sc, CAM, light, cube=64, per_pixel=True, background=False, quiet=True)
+    m = _mask(split, CAM)
+
+    def err(img):
+        return math.sqrt(float(((img - ref)[m] ** 2).sum() / (ref[m] ** 2).sum()))
+
+    t = split.relight(light)
+    assert t.sharp_count > 0 and t.vis[0] is not None and t.vis[1] is None  # the floor is Lambertian: PRT only
+    raw = split.render(CAM, t, light, background=False, clamp=False)
+    assert -np.minimum(raw, 0).sum() <= CLAMP_TOL * raw.sum()
+    e_split = err(np.maximum(raw, 0))
+    e_sep = err(sep.render(CAM, sep.relight(light), light, background=False))
+    print(f"split {e_split:.4f}, separable {e_sep:.4f}")
+    assert e_split < SPLIT_TOL
+    assert e_split < 0.5 * e_sep
+
+
+def test_separable_mode_is_the_seed_method(blob):
+    """``--glossy separable``: the truncated SVD (Wang et al. 2004) exactly, no sharp light, no visibility bits."""
+    sc, _, sep, exr, _ = blob
+    obj = sep.objects[0]
+    assert not obj.sharp and obj.visibility is None and sep.prt.settings["glossy"] == "separable"
+    fac = factor.factorize(sc.objects[0].brdf, terms=4, resolution=32)
+    np.testing.assert_array_equal(obj.factorization.light_maps, fac.light_maps)
+    np.testing.assert_array_equal(obj.factorization.view_maps, fac.view_maps)
+    light = relight.Lighting(exr, 200)
+    a = sep.relight(light)
+    b = sep.relight(light.sparse(sep.n))
+    assert a.vis is None and a.sharp_count == 0
+    for x, y in zip(a.t, b.t, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_split_with_a_smooth_environment_is_plain_prt(blob):
+    _, split, _, _, _ = blob
+    light = relight.Lighting("builtin:uniform", 50)
+    t = split.relight(light)
+    assert t.vis is None and t.sharp_count == 0
+    np.testing.assert_array_equal(t.t[0], split.relight(light.sparse(split.n)).t[0])
+
+
+def test_sharp_lights_off_puts_the_whole_map_through_prt(blob):
+    _, split, _, exr, _ = blob
+    light = relight.Lighting(exr, 200, sharp_lights=0)
+    t = split.relight(light)
+    assert t.sharp_count == 0
+    assert (split.render(CAM, t, light, background=False) >= 0).all()
+
+
+def test_vertex_colours_include_the_sharp_lights(blob):
+    """The per-vertex path (viewer's coarse shading, bench) equals the per-pixel one at the vertices."""
+    _, split, _, exr, _ = blob
+    light = relight.Lighting(exr, 200)
+    t = split.relight(light)
+    eye = np.array([0.0, 1.35, 3.1])
+    col = split.vertex_colors(t, eye)
+    o = split.objects[0]
+    a, b = o.meta["vertex_range"]
+    p = split.prt
+    wo = eye - p.vertices[a:b]
+    wo /= np.linalg.norm(wo, axis=1, keepdims=True)
+    want = np.zeros((b - a, 3))
+    relight.shade(t.t[0], p.normals[a:b].astype(np.float64), p.tangents[a:b].astype(np.float64), wo,
+                  split.view_maps(t)[0], want)
+    sharp.shade_sharp(t.vis[0], p.normals[a:b], p.tangents[a:b], wo, t.light_dirs, t.light_power, o.brdf_table,
+                      want)
+    np.testing.assert_allclose(col[a:b], np.maximum(want, 0), rtol=1e-4, atol=1e-5 * want.max())
+
+
+def test_prt_file_keeps_the_visibility_and_table(blob):
+    _, split, _, _, tmp = blob
+    again = relight.load(split.prt.path)
+    o = again.objects[0]
+    assert o.sharp and o.visibility.shape == (o.index.shape[0], 6 * 16 * 16 // 8)
+    np.testing.assert_array_equal(o.brdf_table, split.objects[0].brdf_table)
+    assert not again.objects[1].sharp
+
+
+def test_cli_glossy_flags(tmp_path, capsys):
+    code, _, err = run_cli(["precompute", "builtin:sphere?vertices=200", "--material", "plastic", "--out",
+                            str(tmp_path / "x.prt"), "--glossy", "nope", "--quiet"], capsys)
+    assert code == 2 and "glossy" in err
+    code, _, err = run_cli(["precompute", "builtin:sphere?vertices=200", "--material", "plastic", "--out",
+                            str(tmp_path / "x.prt"), "--vis-cube", "3", "--quiet"], capsys)
+    assert code == 2 and "vis-cube" in err and not (tmp_path / "x.prt").exists()
+    code, out, _ = run_cli(["precompute", "builtin:sphere?vertices=200", "--material", "plastic", "--cube", "16",
+                            "--out", str(tmp_path / "x.prt")], capsys)
+    assert code == 0 and "sharp lights" in out
+    code, out, _ = run_cli(["render", str(tmp_path / "x.prt"), "--env", "builtin:studio", "--size", "32x24",
+                            "--out", str(tmp_path / "x.exr")], capsys)
+    assert code == 0 and "sharp lights 16" in out
+    code, _, err = run_cli(["render", str(tmp_path / "x.prt"), "--env", "builtin:studio", "--sharp-lights", "-1",
+                            "--out", str(tmp_path / "y.exr")], capsys)
+    assert code == 2 and not (tmp_path / "y.exr").exists()
