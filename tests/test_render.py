@@ -127,13 +127,21 @@ def test_background_pixels_equal_the_map(tmp_path, lambert):
     cam = render.Camera.look_at((0, 2, 0), (0, 5, 1), fov=90, size=(40, 30))  # above the sphere, looking up
     img = scene.render(cam, scene.relight(light), light)
     d = cam.rays()
-    # Mitsuba 3's envmap lookup written out independently: u = atan2(x, -z) / 2π, v = acos(y) / π.
+    # Mitsuba 3's envmap lookup written out independently: u = atan2(x, -z) / 2π, v = acos(y) / π, bilinear
+    # between pixel centres, wrapping in u and clamped in v.
     u = (np.arctan2(d[..., 0], -d[..., 2]) / (2 * np.pi)) % 1.0
     v = np.arccos(np.clip(d[..., 1], -1, 1)) / np.pi
-    expect = lat[np.minimum((v * 32).astype(int), 31), np.minimum((u * 64).astype(int), 63)]
+    expect = np.zeros(d.shape)
+    for idx in np.ndindex(d.shape[:2]):
+        x, y = u[idx] * 64 - 0.5, min(max(v[idx] * 32 - 0.5, 0.0), 31.0)
+        i, j = math.floor(x), min(math.floor(y), 31)
+        a, b = x - i, y - j
+        for di, wi in ((0, 1 - a), (1, a)):
+            for dj, wj in ((0, 1 - b), (1, b)):
+                expect[idx] += wi * wj * lat[min(j + dj, 31), (i + di) % 64]
     m = ~_object_mask(scene, cam)
     assert m.mean() > 0.9
-    np.testing.assert_array_equal(img[m], expect[m])
+    np.testing.assert_allclose(img[m], expect[m], rtol=1e-5, atol=1e-6)
 
 
 @pytest.mark.parametrize("layout", ["rows", "columns"])

@@ -342,12 +342,19 @@ def test_environment_files_are_offered_first_and_checked(prt_path, tmp_path, cap
     viewer = Viewer(prt_path, [str(exr)])
     names = viewer.scene_info()["environments"]
     assert names[0] == str(exr) and names[1:] == ["builtin:studio", "builtin:sky", "builtin:uniform", "builtin:point"]
-    # the page's background cube of the file keeps its radiance: the float16 cube's mean is the map's mean
+    # the page's background cube shows what render's missed rays see (the map's bilinear radiance): at the
+    # texel centres, within float16 and the 2 × 2 supersampling of a smooth ramp (a 1/512-of-a-face step)
     data = viewer.background(0)
     scale = np.frombuffer(data[8:12], dtype="<f4")[0]
     cube = np.frombuffer(data[16:], dtype="<f2").astype(np.float32).reshape(6, 256, 256, 4)[..., :3] * scale
-    want = viewer.environments[0][1].to_cube(256)
-    np.testing.assert_allclose(cube, want, rtol=HALF_RTOL, atol=HALF_RTOL * want.max())
+    from allfreq import cubemap
+
+    env = viewer.environments[0][1]
+    want = env.radiance(cubemap.texel_directions(256))
+    assert np.abs(cube - want).max() < 0.01 * float(want.max())
+    # and it keeps the map's power (to the cube's quadrature, 1%)
+    w = cubemap.texel_solid_angles(256)[..., None]
+    np.testing.assert_allclose((cube * w).sum(axis=(0, 1, 2)), env.power(), rtol=0.01)
     viewer.close()
     bad = tmp_path / "bad.exr"
     bad.write_bytes(b"not an exr at all")

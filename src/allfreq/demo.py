@@ -59,7 +59,9 @@ figure{{display:inline-block;margin:1em;vertical-align:top}}img,video{{max-width
 figcaption{{max-width:640px}}</style></head>
 <body><h1>allfreq demo</h1>
 <p>All-frequency relighting of a glossy object (Wang, Tran and Luebke 2004): {html.escape(SCENE)} under
-{html.escape(ENV)}, K = {TERMS} BRDF terms, N = 128 transport and M = {LIGHT_TERMS} light wavelet coefficients.</p>
+{html.escape(ENV)}, K = {TERMS} non-negative BRDF terms, N = 128 transport and M = {LIGHT_TERMS} light wavelet
+coefficients for the smooth part of the map, and its bright sources as sharp lights shaded with the full BRDF
+(the <code>split</code> glossy mode, docs/glossy.md).</p>
 <table><tr>{head}</tr>{body}</table>{vids}{figs}</body></html>
 """
     path = out / "index.html"
@@ -131,11 +133,18 @@ def run(out: Path, quiet: bool = False, quick: bool = False) -> int:
     row(f"environment {ENV}", "env_preview.png", f"{LIGHT_TERMS} terms: relative L2 {100 * res['relative_l2']:.2f}%",
         time.perf_counter() - t0)
     t0 = time.perf_counter()
-    fac = factor.factorize(MATERIAL, terms=TERMS)
+    fac = factor.factorize(MATERIAL, terms=TERMS, method="nmf")
     plots.factor_plot(fac, out / "material_factors.png", title=MATERIAL)
-    images.append(("material_factors.png", f"{MATERIAL}: light maps, view maps and lobe slices (K = {TERMS})"))
-    row(f"BRDF factorization K={TERMS}", "material_factors.png",
+    images.append(("material_factors.png", f"{MATERIAL}: non-negative light maps, view maps and lobe slices "
+                   f"(K = {TERMS}); these terms light the smooth part of the map, the sharp lights use the full "
+                   "BRDF, so the highlight the K terms cannot hold survives in the renders"))
+    row(f"BRDF factorization K={TERMS} (non-negative)", "material_factors.png",
         f"relative L2 {100 * fac.matrix_error():.1f}% (f·cosθ over both hemispheres)", time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    sharp = Lighting(env, LIGHT_TERMS).sharp()
+    row("sharp lights (glossy split mode)", "-",
+        f"{sharp.count} directional lights carry {100 * sharp.fraction(env.power()):.0f}% of the map's power",
+        time.perf_counter() - t0)
 
     # 2. Precompute (cached).
     t0 = time.perf_counter()

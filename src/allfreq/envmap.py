@@ -314,9 +314,23 @@ class ImageEnvironment(Environment):
             u, v = cubemap.dir_to_latlong(dirs)
         else:
             u, v = cubemap.dir_to_probe(dirs)
-        i = np.clip((u * w).astype(np.int64), 0, w - 1)
-        j = np.clip((v * h).astype(np.int64), 0, h - 1)
-        return self.image[j, i]
+        # bilinear between pixel centres, as Mitsuba 3's envmap: u wraps around a lat-long map, v is clamped
+        x = np.asarray(u) * w - 0.5
+        y = np.clip(np.asarray(v) * h - 0.5, 0.0, h - 1.0)
+        x0 = np.floor(x).astype(np.int64)
+        y0 = np.minimum(np.floor(y).astype(np.int64), h - 1)
+        fx = (x - x0)[..., None].astype(np.float32)
+        fy = (y - y0)[..., None].astype(np.float32)
+        if self.layout == "latlong":
+            x1, x0 = (x0 + 1) % w, x0 % w
+        else:
+            x0, x1 = np.clip(x0, 0, w - 1), np.clip(x0 + 1, 0, w - 1)
+            fx = np.where((x < 0)[..., None] | (x > w - 1)[..., None], 0.0, fx).astype(np.float32)
+        y1 = np.minimum(y0 + 1, h - 1)
+        img = self.image
+        top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx
+        bot = img[y1, x0] * (1 - fx) + img[y1, x1] * fx
+        return (top * (1 - fy) + bot * fy).astype(np.float32)
 
     def brightest(self) -> tuple[np.ndarray, np.ndarray]:
         if self.faces is not None:

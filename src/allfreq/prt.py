@@ -19,6 +19,10 @@ Layout::
     objects/<i>/transport/value   (V_i, K_i, N) float16, or int8 with storage "q8"
     objects/<i>/transport/scale   (V_i, K_i) float32  (q8 only: value = int8 / 127 · scale)
     objects/<i>/transport/energy  (V_i, K_i) float32  fraction of each vector's energy that was kept
+    objects/<i>/transport/visibility  (V_i, 6 c² / 8) uint8   split glossy mode, objects with sharp lights only:
+                                  visibility bits on a 6 × c × c cube, c = settings.vis_cube (conventions.md)
+    objects/<i>/factor/brdf_table (N_HALF, N_DIFF, N_PHI, 3) float32   the same objects: the tabulated BRDF
+                                  (allfreq.brdftable)
 
 Unused slots of a transport row hold index 0 and value 0: they add nothing to a dot product.
 """

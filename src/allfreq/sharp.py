@@ -17,6 +17,7 @@ import math
 import numba as nb
 import numpy as np
 
+from . import cubemap
 from .brdftable import _lookup_one
 
 __all__ = ["light_visibility", "shade_sharp", "orthonormal"]
@@ -39,45 +40,38 @@ def _bit(bits, v, i):
     return 1.0 if bits[v, i >> 3] & (1 << (i & 7)) else 0.0
 
 
-@nb.njit(inline="always", cache=True, fastmath=True)
-def _face_st(x, y, z):
-    """cubemap.dir_to_face_st for one direction (OpenGL major axis, ties x before y before z)."""
-    ax, ay, az = abs(x), abs(y), abs(z)
-    if ax >= ay and ax >= az:
-        if x >= 0:
-            return 0, -z / ax, -y / ax
-        return 1, z / ax, -y / ax
-    if ay >= az:
-        if y >= 0:
-            return 2, x / ay, z / ay
-        return 3, x / ay, -z / ay
-    if z >= 0:
-        return 4, x / az, -y / az
-    return 5, -x / az, -y / az
-
-
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def _light_visibility(bits, vn, nrm, dirs, out):
+def _light_visibility(bits, taps, weights, nrm, dirs, out):
+    """``taps (J, 4)`` flat bit indices and ``weights (J, 4)`` of each light's bilinear lookup: the cube lookup
+    is in world space, the same for every vertex; only the horizon test is per vertex."""
     nv, nj = out.shape
+    byte = taps >> 3
+    mask = (np.int64(1) << (taps & 7)).astype(np.uint8)
     for v in nb.prange(nv):
+        row = bits[v]
+        n0, n1, n2 = nrm[v, 0], nrm[v, 1], nrm[v, 2]
         for j in range(nj):
-            dx, dy, dz = dirs[j, 0], dirs[j, 1], dirs[j, 2]
-            if nrm[v, 0] * dx + nrm[v, 1] * dy + nrm[v, 2] * dz <= 0.0:
-                out[v, j] = 0.0
-                continue
-            f, sc, tc = _face_st(dx, dy, dz)
-            fx = 0.5 * (sc + 1.0) * vn - 0.5
-            fy = 0.5 * (tc + 1.0) * vn - 0.5
-            fx = min(max(fx, 0.0), vn - 1.0)
-            fy = min(max(fy, 0.0), vn - 1.0)
-            x0 = min(int(fx), vn - 1)
-            y0 = min(int(fy), vn - 1)
-            x1 = min(x0 + 1, vn - 1)
-            y1 = min(y0 + 1, vn - 1)
-            wx, wy = fx - x0, fy - y0
-            base = f * vn * vn
-            out[v, j] = ((1.0 - wy) * ((1.0 - wx) * _bit(bits, v, base + y0 * vn + x0) + wx * _bit(bits, v, base + y0 * vn + x1))
-                         + wy * ((1.0 - wx) * _bit(bits, v, base + y1 * vn + x0) + wx * _bit(bits, v, base + y1 * vn + x1)))
+            acc = np.float32(0.0)
+            for q in range(4):  # branch-free: shadow bits are data, not control flow
+                acc += weights[j, q] * np.float32(min(row[byte[j, q]] & mask[j, q], 1))
+            up = n0 * dirs[j, 0] + n1 * dirs[j, 1] + n2 * dirs[j, 2] > 0.0
+            out[v, j] = acc * np.float32(up)
+
+
+def _taps(vn: int, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bilinear taps of directions ``(J, 3)`` on a ``6 × vn × vn`` cube: flat indices and weights ``(J, 4)``
+    (within the face, clamped at its edges; texel centres at ``(i + 0.5) / vn``)."""
+    face, s, t = cubemap.dir_to_face_st(dirs)
+    fx = np.clip(s * vn - 0.5, 0.0, vn - 1.0)
+    fy = np.clip(t * vn - 0.5, 0.0, vn - 1.0)
+    x0 = np.minimum(fx.astype(np.int64), vn - 1)
+    y0 = np.minimum(fy.astype(np.int64), vn - 1)
+    x1, y1 = np.minimum(x0 + 1, vn - 1), np.minimum(y0 + 1, vn - 1)
+    wx, wy = fx - x0, fy - y0
+    base = face * vn * vn
+    taps = np.stack([base + y0 * vn + x0, base + y0 * vn + x1, base + y1 * vn + x0, base + y1 * vn + x1], axis=1)
+    w = np.stack([(1 - wx) * (1 - wy), wx * (1 - wy), (1 - wx) * wy, wx * wy], axis=1)
+    return np.ascontiguousarray(taps, dtype=np.int64), np.ascontiguousarray(w, dtype=np.float32)
 
 
 def light_visibility(bits: np.ndarray, vis_cube: int, normals: np.ndarray, directions: np.ndarray) -> np.ndarray:
@@ -94,8 +88,9 @@ def light_visibility(bits: np.ndarray, vis_cube: int, normals: np.ndarray, direc
     """
     out = np.empty((bits.shape[0], directions.shape[0]), dtype=np.float32)
     if out.size:
-        _light_visibility(bits, int(vis_cube), np.ascontiguousarray(normals, dtype=np.float32),
-                          np.ascontiguousarray(directions, dtype=np.float64), out)
+        d = np.ascontiguousarray(directions, dtype=np.float32)
+        taps, w = _taps(int(vis_cube), np.asarray(directions, dtype=np.float64))
+        _light_visibility(bits, taps, w, np.ascontiguousarray(normals, dtype=np.float32), d, out)
     return out
 
 

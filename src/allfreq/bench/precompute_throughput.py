@@ -56,7 +56,7 @@ QUICK_SIZES = (6_000,)
 
 def prt_path(vertices: int, terms: int) -> Path:
     """Where the table's .prt files are kept (the run-time suite relights the same files)."""
-    return cache_dir() / f"knot_{vertices}_k{terms}.prt"
+    return cache_dir() / f"knot_{vertices}_k{terms}_split.prt"  # the default glossy mode (split)
 
 
 def run(quick: bool = False) -> list[dict[str, object]]:

@@ -6,7 +6,10 @@ Measures, in the same run, for every mesh and K:
 - view change: the view-map lookups of every vertex with the cached t;
 - for each, the memory-bandwidth bound: bytes it must read / read bandwidth measured here (a parallel streaming
   sum over 512 MB, numba);
-- a naive baseline: scipy.sparse CSR (rows × dense light) on the same data.
+- a naive baseline: scipy.sparse CSR (rows × dense light) on the same data;
+- with the split glossy mode's sharp lights (the default): the whole relight of a :class:`Lighting` (the
+  transport products with the smooth part of the map, plus every vertex's visibility of the J sharp lights),
+  against the same products alone, and the bytes stored per vertex (transport and visibility bits).
 
 and, on the largest mesh, the two transport layouts (``rows``, ``columns``) side by side.
 Targets on 2 cores at 100k vertices, K = 4: at most 10 ms per relight and within 2× of the bound; view change
@@ -113,6 +116,9 @@ def run(quick: bool = False) -> list[dict[str, object]]:
     env = relight.Lighting("builtin:studio").base
     lights = [relight.Lighting(env, 200, relight.rotation(f"y:{a:.3f}")) for a in np.linspace(0, 90, 16)]
     sparse = [light.sparse(32) for light in lights]  # setup: the light side is benchmarked in bench envmap
+    for light in lights:  # setup too: the sharp lights' extraction and the smooth part's wavelets
+        light.sharp()
+        light.sparse_smooth(32)
     eyes = [np.array([3 * np.cos(a), 1.5, 3 * np.sin(a)]) for a in np.linspace(0, 6.28, 50)]
     rows = []
     for vertices in QUICK_SIZES if quick else SIZES:
@@ -127,6 +133,15 @@ def run(quick: bool = False) -> list[dict[str, object]]:
 
             relit()
             t_light = best_time(relit, repeat=5 if quick else 15)
+            il = iter(range(10**9))
+
+            def relit_split(scene=scene, il=il):
+                return scene.relight(lights[next(il) % len(lights)])
+
+            relit_split()
+            t_split = best_time(relit_split, repeat=5 if quick else 15)
+            stored = sum(o.index.nbytes + o.value.nbytes + (0 if o.visibility is None else o.visibility.nbytes)
+                         for o in scene.objects)
             light_bytes = _column_bytes(scene, sparse[0])
             naive = _scipy_baseline(scene, sparse[0].dense().reshape(-1, 3))
             t_naive = best_time(naive, repeat=2 if quick else 4, warmup=1)
@@ -139,6 +154,9 @@ def run(quick: bool = False) -> list[dict[str, object]]:
             rows.append({
                 "benchmark": "run time", "vertices": nv, "K": terms, "N": 128, "M": 200,
                 "light_ms": round(1e3 * t_light, 2), "light_fps": round(1 / t_light, 1),
+                "light_split_ms": round(1e3 * t_split, 2), "split_over_products": round(t_split / t_light, 2),
+                "sharp_lights": int(scene.relight(lights[0]).sharp_count),
+                "bytes_per_vertex": round(stored / nv, 1),
                 "light_bound_ms": round(1e3 * light_bytes / bw, 2),
                 "light_ratio_to_bound": round(t_light / (light_bytes / bw), 2),
                 "scipy_ms": round(1e3 * t_naive, 1), "speedup_vs_scipy": round(t_naive / t_light, 1),

@@ -189,7 +189,12 @@ class Viewer:
         """Environment ``i`` on a ``6 × S × S`` cube as RGBA float16 with its scale (see the module docstring)."""
         if i not in self._backgrounds:
             with self._env_lock:
-                cube = np.asarray(self.environments[i][1].to_cube(BACKGROUND_SIZE), dtype=np.float32)
+                # what a ray that misses sees (render's background, Mitsuba's envmap): the map's bilinear
+                # radiance, 2 × 2 supersampled per texel. The area-filtered lighting cube of a lat-long map was
+                # sampled too coarsely near the poles for display and showed vertical streaks on smooth skies.
+                d = cubemap.texel_directions(2 * BACKGROUND_SIZE)
+                rad = np.asarray(self.environments[i][1].radiance(d), dtype=np.float32)
+                cube = rad.reshape(6, BACKGROUND_SIZE, 2, BACKGROUND_SIZE, 2, 3).mean(axis=(2, 4))
             scale, (rgb,) = protocol.half_payload([cube])
             rgba = np.ones(cube.shape[:-1] + (4,), dtype="<f2")
             rgba[..., :3] = rgb
