@@ -186,7 +186,7 @@ def test_split_render_is_close_to_brute_force_and_never_negative(blob):
         return math.sqrt(float(((img - ref)[m] ** 2).sum() / (ref[m] ** 2).sum()))
 
     t = split.relight(light)
-    assert t.sharp_count > 0 and t.vis[0] is not None and t.vis[1] is None  # the floor is Lambertian: PRT only
+    assert t.sharp_count > 0 and t.vis[0] is not None and t.vis[1] is not None  # the floor takes them too
     raw = split.render(CAM, t, light, background=False, clamp=False)
     assert -np.minimum(raw, 0).sum() <= CLAMP_TOL * raw.sum()
     e_split = err(np.maximum(raw, 0))
@@ -249,12 +249,25 @@ def test_vertex_colours_include_the_sharp_lights(blob):
 
 
 def test_prt_file_keeps_the_visibility_and_table(blob):
-    _, split, _, _, tmp = blob
+    _, split, sep, _, tmp = blob
     again = relight.load(split.prt.path)
     o = again.objects[0]
     assert o.sharp and o.visibility.shape == (o.index.shape[0], 6 * 16 * 16 // 8)
     np.testing.assert_array_equal(o.brdf_table, split.objects[0].brdf_table)
-    assert not again.objects[1].sharp
+    # --budget equal: the 192 bytes of bits come out of the coefficients (4 bytes each, K of them per vertex)
+    for a, b in zip(again.objects, sep.objects, strict=True):
+        mine = a.index.nbytes + a.value.nbytes + a.visibility.nbytes
+        assert mine <= b.index.nbytes + b.value.nbytes
+        assert a.index.shape[2] == 128 - math.ceil(192 / (4 * a.terms))
+
+
+def test_sharp_objects_glossy_keeps_lambertian_objects_in_prt(blob):
+    sc, _, _, exr, tmp = blob
+    prt = relight.load(precompute(sc, tmp / "g.prt", Settings(sharp_objects="glossy", budget="add"),
+                                  quiet=True).path)
+    assert prt.objects[0].sharp and not prt.objects[1].sharp and prt.objects[0].index.shape[2] == 128
+    t = prt.relight(relight.Lighting(exr, 200))
+    assert t.vis[0] is not None and t.vis[1] is None
 
 
 def test_cli_glossy_flags(tmp_path, capsys):

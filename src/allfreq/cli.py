@@ -159,7 +159,8 @@ def _cmd_precompute(args: argparse.Namespace) -> int:
 
     cfg = Settings(cube=args.cube, terms=args.terms, keep=args.keep, supersample=args.supersample,
                    storage=args.storage, backend=args.backend, brdf_resolution=args.brdf_resolution,
-                   chunk=args.chunk, memory_mb=args.memory_mb, glossy=args.glossy, vis_cube=args.vis_cube)
+                   chunk=args.chunk, memory_mb=args.memory_mb, glossy=args.glossy, vis_cube=args.vis_cube,
+                   sharp_objects=args.sharp_objects, budget=args.budget)
     prt = precompute(args.scene, args.out, cfg, material=args.material, quiet=args.quiet)
     if not args.quiet:
         print("\n".join(prt.summary()))
@@ -488,6 +489,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "BRDF, docs/glossy.md) or separable (the K-term SVD of Wang et al. 2004 alone)")
     q.add_argument("--vis-cube", type=_positive_int, default=16,
                    help="face resolution of the visibility bits kept for the sharp lights (default 16)")
+    q.add_argument("--sharp-objects", choices=["all", "glossy"], default="all",
+                   help="objects that take the sharp lights with --glossy split: all (default) or only the "
+                        "glossy ones (Lambertian objects then keep the whole map in their transport)")
+    q.add_argument("--budget", choices=["equal", "add"], default="equal",
+                   help="equal (default): the visibility bits come out of the transport's coefficients, so a "
+                        "vertex stores no more than with --glossy separable; add: on top")
     q.add_argument("--chunk", type=_positive_int, default=2048, help="vertices per chunk (default 2048)")
     q.add_argument("--memory", type=_positive_int, default=1024, dest="memory_mb",
                    help="bound on the chunks' working memory in MB (default 1024)")

@@ -37,6 +37,8 @@ from .visibility import RAY_EPSILON, make_backend
 
 __all__ = ["Settings", "precompute", "Interrupted", "effective_terms"]
 
+#: Fewest coefficients an object keeps when its visibility bits come out of the budget (``--budget equal``).
+MIN_KEEP = 8
 #: The glossy representations (docs/glossy.md).
 GLOSSY_MODES = ("split", "separable")
 
@@ -67,6 +69,12 @@ class Settings:
     glossy: str = "split"
     #: face resolution of the visibility bits stored for the sharp lights (``split`` only)
     vis_cube: int = 16
+    #: which objects take the sharp lights (``split`` only): ``glossy`` (isotropic, non-Lambertian materials) or
+    #: ``all`` (Lambertian ones too: their sun then leaves the transport for the visibility bits)
+    sharp_objects: str = "all"
+    #: ``equal`` (default): an object with visibility bits keeps that many fewer transport coefficients per term,
+    #: so a vertex stores no more bytes than with ``--glossy separable``; ``add``: the bits come on top
+    budget: str = "equal"
     chunk: int = 2048
     memory_mb: int = 1024
 
@@ -85,6 +93,10 @@ class Settings:
             raise SpecError(f"--brdf-resolution {self.brdf_resolution} is out of range (allowed: 8 to 64)")
         if self.glossy not in GLOSSY_MODES:
             raise SpecError(f"--glossy {self.glossy!r} is not allowed (allowed: {', '.join(GLOSSY_MODES)})")
+        if self.budget not in ("equal", "add"):
+            raise SpecError(f"--budget {self.budget!r} is not allowed (allowed: equal, add)")
+        if self.sharp_objects not in ("glossy", "all"):
+            raise SpecError(f"--sharp-objects {self.sharp_objects!r} is not allowed (allowed: glossy, all)")
         if self.vis_cube not in (4, 8, 16, 32, 64):
             raise SpecError(f"--vis-cube {self.vis_cube} is not allowed (allowed: 4, 8, 16, 32, 64)")
         self.vis_cube = min(self.vis_cube, self.cube)  # never finer than the transport's own rays
@@ -99,6 +111,17 @@ def effective_terms(fac: factor_mod.Factorization, k: int) -> int:
     if s.size == 0 or s[0] <= 0:
         return 1
     return max(1, min(k, int(np.sum(s[:k] > RANK_TOL * s[0]))))
+
+
+def _object_keep(cfg: Settings, terms: int, bits: bool) -> int:
+    """Coefficients kept per transport vector of an object: ``--keep`` (at most 6 n²), less, with ``--budget
+    equal``, the coefficients whose bytes its visibility bits take (so a vertex's storage does not grow)."""
+    keep = min(cfg.keep, 6 * cfg.cube * cfg.cube)
+    if not bits or cfg.budget == "add":
+        return keep
+    per_coef = _index_dtype(cfg.cube).itemsize + (2 if cfg.storage == "f16" else 1)
+    bits_bytes = max(1, 6 * cfg.vis_cube * cfg.vis_cube // 8)
+    return max(MIN_KEEP, keep - math.ceil(bits_bytes / (terms * per_coef)))
 
 
 def _index_dtype(cube: int) -> np.dtype:
@@ -172,8 +195,12 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
                                    resolution=cfg.brdf_resolution, method=method)
         facs.append(fac.truncated(effective_terms(fac, cfg.terms)) if method == "svd" else fac)
         # sharp lights for the non-diffuse isotropic materials (a Lambertian object is exact in PRT, sun included)
-        sharp = cfg.glossy == "split" and brdftable.eligible(obj.brdf) and facs[-1].terms > 1
+        sv = fac.singular_values
+        lambertian = sv.size < 2 or sv[1] <= RANK_TOL * sv[0]  # rank 1: exact with one term, whatever K is
+        sharp = cfg.glossy == "split" and brdftable.eligible(obj.brdf) and (
+            not lambertian or cfg.sharp_objects == "all")
         tables.append(brdftable.tabulate(obj.brdf) if sharp else None)
+    keep_of = [_object_keep(cfg, f.terms, t is not None) for f, t in zip(facs, tables, strict=True)]
     backend = make_backend(sc.vertices, sc.faces, cfg.backend)
     per_vertex = bytes_per_vertex(n, cfg.supersample, max(f.terms for f in facs), keep)
     chunk = max(1, min(cfg.chunk, (cfg.memory_mb * 1_000_000) // (2 * per_vertex)))  # two chunks in flight
@@ -231,7 +258,7 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
                 future = workers.submit(cast, todo[j + 1], j + 1) if j + 1 < len(todo) else None
                 i, a, b = w
                 obj = sc.objects[i]
-                res = shade_chunk(rays, obj.mesh.normals[a:b], obj.mesh.tangents[a:b], facs[i], n, keep,
+                res = shade_chunk(rays, obj.mesh.normals[a:b], obj.mesh.tangents[a:b], facs[i], n, keep_of[i],
                                   cfg.supersample)
                 stored, scale, err, norm = _encode(res.values, cfg.storage)
                 vis = (visibility_bits(rays, obj.mesh.normals[a:b], n, cfg.supersample, cfg.vis_cube)
@@ -271,7 +298,7 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
                      "material": obj.brdf.spec, "vertex_range": [a, b], "face_range": list(obj.face_range),
                      "vertex_count": b - a, "terms": facs[i].terms,
                      "factor_error": facs[i].matrix_error(), "factor_method": method,
-                     "sharp": tables[i] is not None},
+                     "sharp": tables[i] is not None, "keep": keep_of[i]},
             "factorization": facs[i],
             "index": np.concatenate([p["index"] for p in parts]),
             "value": np.concatenate([p["value"] for p in parts]),

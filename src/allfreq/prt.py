@@ -134,11 +134,12 @@ class PRTFile:
         ]
         lines.insert(4, f"glossy        {s.get('glossy', 'separable')}: " + (
             f"non-negative factorization, sharp lights shaded with the tabulated BRDF and visibility bits on "
-            f"6×{s['vis_cube']}×{s['vis_cube']}" if s.get("glossy") == "split" else "K-term SVD (Wang et al. 2004)"))
+            f"6×{s['vis_cube']}×{s['vis_cube']} ({s.get('sharp_objects', 'glossy')} objects, budget "
+            f"{s.get('budget', 'add')})" if s.get("glossy") == "split" else "K-term SVD (Wang et al. 2004)"))
         for o in self.objects:
             m = o.meta
             lines.append(
-                f"  object {m['name']:<10} {m['vertex_count']} vertices, K = {o.terms} "
+                f"  object {m['name']:<10} {m['vertex_count']} vertices, K = {o.terms}, N = {o.index.shape[2]} "
                 f"(of {s['terms']} asked, {m.get('factor_method', 'svd')}, fit error "
                 f"{100 * float(m.get('factor_error', 0.0)):.1f}%), material {m['material']['type']}, "
                 f"{'sharp lights' if o.sharp else 'PRT only'}, energy kept mean "
@@ -294,7 +295,8 @@ def read_prt(path: str | os.PathLike, verify: bool = True) -> PRTFile:
                                       "has the wrong shape")
             a, b = meta["vertex_range"]
             k = fac.terms
-            if index.shape != (b - a, k, attrs["settings"]["keep_effective"]) or value.shape != index.shape:
+            keep = int(meta.get("keep", attrs["settings"]["keep_effective"]))
+            if index.shape != (b - a, k, keep) or value.shape != index.shape:
                 raise FormatError(f"{where}: object {i} transport shape {index.shape} does not match its "
                                   f"{b - a} vertices and {k} terms")
             objects.append(ObjectData(meta, fac, index, value, scale, energy, vis, table))

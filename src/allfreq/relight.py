@@ -35,6 +35,7 @@ from . import envmap, wavelet
 from . import lights as lights_mod
 from .errors import SpecError
 from .prt import ObjectData, PRTFile, read_prt
+from .sharp import orthonormal as _orthonormal
 from .transport import _concentric
 
 __all__ = ["Lighting", "rotation", "PRTScene", "load", "relight_dense", "Transfer", "LAYOUTS"]
@@ -206,18 +207,6 @@ def _relight_columns(col_ptr, col_row, col_val, half, light_idx, light_val, nrow
                 out[row, 1] += x * lg
                 out[row, 2] += x * lb
     return out
-
-
-@nb.njit(inline="always", cache=True, fastmath=True)
-def _orthonormal(nx, ny, nz, tx, ty, tz):
-    """Normalise n, make t orthogonal to it and unit, and return (n, t, b = n × t)."""
-    inv = 1.0 / math.sqrt(nx * nx + ny * ny + nz * nz + 1e-30)
-    nx, ny, nz = nx * inv, ny * inv, nz * inv
-    d = tx * nx + ty * ny + tz * nz
-    tx, ty, tz = tx - d * nx, ty - d * ny, tz - d * nz
-    inv = 1.0 / math.sqrt(tx * tx + ty * ty + tz * tz + 1e-30)
-    tx, ty, tz = tx * inv, ty * inv, tz * inv
-    return nx, ny, nz, tx, ty, tz, ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
 
 
 @nb.njit(inline="always", cache=True, fastmath=True)

@@ -35,11 +35,6 @@ def orthonormal(nx, ny, nz, tx, ty, tz):
     return nx, ny, nz, tx, ty, tz, ny * tz - nz * ty, nz * tx - nx * tz, nx * ty - ny * tx
 
 
-@nb.njit(inline="always", cache=True)
-def _bit(bits, v, i):
-    return 1.0 if bits[v, i >> 3] & (1 << (i & 7)) else 0.0
-
-
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
 def _light_visibility(bits, taps, weights, nrm, dirs, out):
     """``taps (J, 4)`` flat bit indices and ``weights (J, 4)`` of each light's bilinear lookup: the cube lookup

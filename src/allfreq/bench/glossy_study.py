@@ -1,9 +1,11 @@
 """Glossy fidelity study (issue 11): the glossy representations against the reference and Mitsuba 3.
 
-Scenes: a bumpy sphere (``builtin:blob``) resting on a diffuse floor, once under a lat-long map with a dim sky
-and two small bright discs (the case of the issue: small sources, glossy highlights) and once under
-``builtin:sky`` (a sun and a smooth sky). Materials: GGX ``roughconductor`` at α ∈ {0.1, 0.2, 0.35, 0.5},
-``plastic`` α = 0.3, an anisotropic ``ward`` and a measured (MERL-format) BRDF written by this study.
+Scenes: a bumpy sphere (``builtin:blob``, 10,242 vertices) resting on a diffuse floor, under a lat-long map with a
+dim sky and two small bright discs (the case of the issue: small sources, glossy highlights) and under
+``builtin:sky`` (a sun and a smooth sky); and a 30,000-vertex torus knot over a floor (self-shadowing of the sun)
+under ``builtin:sky``. Materials: GGX ``roughconductor`` at α ∈ {0.1, 0.2, 0.35, 0.5} (K = 1, 4, 8, 16 at
+α = 0.35), ``plastic`` α = 0.3, an anisotropic ``ward``, a measured (MERL-format) BRDF written by this study,
+and a Lambertian knot.
 
 Every row gives the relative L2 error over the object pixels (eroded by one pixel: silhouettes are partly
 covered in Mitsuba's box-filtered pixels) of ``allfreq render`` against ``allfreq reference --per-pixel`` (the
@@ -25,7 +27,14 @@ from ..images import write_image
 from ..precompute import Settings, precompute
 from ..scene import load_scene
 
-CAMERA = dict(origin=(0.0, 1.35, 3.1), target=(0.0, 0.6, 0.0), fov=45.0)
+#: The study's two scenes: the object, its vertex count, the floor, and the camera.
+SCENES = {
+    "blob": dict(mesh="builtin:blob", vertices=10242, transform="translate = [0.0, 0.62, 0.0], scale = 0.7",
+                 floor=6400, floor_size=4, origin=(0.0, 1.35, 3.1), target=(0.0, 0.6, 0.0), fov=45.0),
+    "knot": dict(mesh="builtin:torus_knot", vertices=30000, transform="translate = [0.0, 0.75, 0.0]",
+                 floor=10000, floor_size=5, origin=(0.0, 2.3, 4.4), target=(0.0, 0.65, 0.0), fov=40.0),
+}
+CAMERA = {k: SCENES["blob"][k] for k in ("origin", "target", "fov")}
 GGX_ALPHAS = (0.1, 0.2, 0.35, 0.5)
 
 
@@ -44,25 +53,29 @@ def discs_environment(width: int = 512) -> np.ndarray:
     return img.astype(np.float32)
 
 
-def scene_file(folder: Path, material: str, blob: int, floor: int) -> Path:
+def scene_file(folder: Path, material: str, shape: str = "blob", scale: float = 1.0) -> Path:
+    """The study scene ``shape`` (:data:`SCENES`) with ``material`` on the object, vertex counts × ``scale``."""
+    sc = SCENES[shape]
     path = folder / "scene.toml"
     path.write_text(
         "[[objects]]\n"
-        f'mesh = "builtin:blob?vertices={blob}"\nname = "blob"\nmaterial = "{material}"\n'
-        "transform = { translate = [0.0, 0.62, 0.0], scale = 0.7 }\n\n"
+        f'mesh = "{sc["mesh"]}?vertices={int(sc["vertices"] * scale)}"\nname = "object"\n'
+        f'material = "{material}"\ntransform = {{ {sc["transform"]} }}\n\n'
         "[[objects]]\n"
-        f'mesh = "builtin:ground?vertices={floor}&size=4"\nname = "floor"\nmaterial = "diffuse:reflectance=0.5"\n')
+        f'mesh = "builtin:ground?vertices={int(sc["floor"] * scale)}&size={sc["floor_size"]}"\nname = "floor"\n'
+        'material = "diffuse:reflectance=0.5"\n')
     return path
 
 
-def _mitsuba_bsdf(spec: str, tmp: Path):
+def _mitsuba_bsdf(spec: str):
     from ..brdf import parse_spec
 
     d = parse_spec(spec)
     if d["type"] == "roughconductor":
         return {"type": "roughconductor", "distribution": "ggx", "alpha": float(d["alpha"]), "material": "none"}
     if d["type"] == "diffuse":
-        return {"type": "diffuse", "reflectance": {"type": "rgb", "value": d.get("reflectance", 0.5)}}
+        r = d.get("reflectance", 0.5)
+        return {"type": "diffuse", "reflectance": {"type": "rgb", "value": r if isinstance(r, list) else [r] * 3}}
     return None  # no Mitsuba equivalent in this study
 
 
@@ -81,90 +94,119 @@ def _inner_mask(backend, cam: render.Camera, object_faces: tuple[int, int]) -> n
     return inner
 
 
-def run(quick: bool = False, image_dir: Path | None = None, materials=None, modes=("split", "separable"),
-        envs=("discs", "builtin:sky"), mitsuba_spp: int | None = None, size=(160, 160), terms: int = 4) -> list:
-    from .mitsuba_check import _write_ply, load_mitsuba
+#: The cases of the full study: (scene, material, maps, K values). Ward is anisotropic (no sharp lights);
+#: ``measured`` is a MERL file this study writes (GGX α = 0.2 tabulated at MERL's bins).
+CASES = (
+    [("blob", f"roughconductor:alpha={a}", ("discs", "builtin:sky"), (4,)) for a in GGX_ALPHAS]
+    + [("blob", "roughconductor:alpha=0.35", ("discs",), (1, 8, 16)),
+       ("blob", "plastic:alpha=0.3", ("discs", "builtin:sky"), (4,)),
+       ("blob", "ward:alpha_x=0.12,alpha_y=0.4,kd=[0.15,0.2,0.3],ks=0.6", ("discs",), (4,)),
+       ("blob", "measured", ("discs",), (4,)),
+       ("knot", "roughconductor:alpha=0.2", ("builtin:sky",), (4,)),
+       ("knot", "roughconductor:alpha=0.5", ("builtin:sky",), (4,)),
+       ("knot", "diffuse:reflectance=[0.6,0.5,0.4]", ("builtin:sky",), (4,))])
+QUICK_CASES = (("blob", "roughconductor:alpha=0.35", ("discs",), (4,)),)
+
+
+def _mitsuba_image(mi, scene, spec, exr: Path, shape: str, size, spp: int, tmp: Path):
+    from .mitsuba_check import _write_ply
+
+    mb = _mitsuba_bsdf(spec)
+    if mb is None:
+        return None
+    meshes = {}
+    for o in scene.objects:
+        (a, b), (fa, fb) = o.vertex_range, o.face_range
+        meshes[o.name] = tmp / f"{o.name}.ply"
+        _write_ply(meshes[o.name], scene.vertices[a:b], scene.normals[a:b], scene.faces[fa:fb] - a)
+    sc = SCENES[shape]
+    ms = mi.load_dict({
+        "type": "scene", "integrator": {"type": "direct"},
+        "sensor": {"type": "perspective", "fov": sc["fov"], "fov_axis": "x",
+                   "to_world": mi.ScalarTransform4f().look_at(origin=list(sc["origin"]), target=list(sc["target"]),
+                                                              up=[0, 1, 0]),
+                   "film": {"type": "hdrfilm", "width": size[0], "height": size[1], "pixel_format": "rgb",
+                            "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": spp}},
+        "env": {"type": "envmap", "filename": str(exr)},
+        "object": {"type": "ply", "filename": str(meshes["object"]), "bsdf": mb},
+        "floor": {"type": "ply", "filename": str(meshes["floor"]),
+                  "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.5, 0.5, 0.5]}}}})
+    return np.array(mi.render(ms), dtype=np.float32)[..., :3]
+
+
+def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_spp: int | None = None,
+        size=(160, 160)) -> list:
+    """The study's rows (see the module docstring); ``cases`` overrides :data:`CASES`."""
+    from ..brdf import load as load_brdf
+    from ..brdf import measured
+    from .mitsuba_check import _latlong, load_mitsuba
 
     mi = load_mitsuba()
-    if materials is None:
-        materials = [f"roughconductor:alpha={a}" for a in GGX_ALPHAS] + ["plastic:alpha=0.3"]
-        if quick:
-            materials = ["roughconductor:alpha=0.35"]
+    cases = cases or (QUICK_CASES if quick else CASES)
     if quick:
-        size, envs = (64, 64), envs[:1]
-    spp = mitsuba_spp or (64 if quick else 512)
-    blob, floor = (2500, 900) if quick else (10242, 6400)
-    cam = render.Camera.look_at(CAMERA["origin"], CAMERA["target"], (0, 1, 0), CAMERA["fov"], size)
+        size = (64, 64)
+    spp = mitsuba_spp or (64 if quick else 2048)
+    scale = 0.25 if quick else 1.0
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        env_files = {}
-        for e in envs:
-            img = discs_environment() if e == "discs" else _latlong(envmap.load(e), 512)
+        env_files: dict[str, Path] = {}
+        for e in sorted({e for c in cases for e in c[2]}):
+            img = discs_environment() if e == "discs" else _latlong(envmap.load(e), 1024)
             env_files[e] = tmp / f"env_{len(env_files)}.exr"
             write_image(env_files[e], img)
-        for spec in materials:
-            scene = load_scene(scene_file(tmp, spec, blob, floor))
-            prts = {m: relight.load(precompute(scene, tmp / f"{m}.prt", Settings(terms=terms, glossy=m),
-                                               quiet=True).path) for m in modes}
-            any_prt = prts[modes[0]]
-            faces = tuple(any_prt.objects[0].meta["face_range"])
-            mask = _inner_mask(any_prt.backend, cam, faces)
-            for e, exr in env_files.items():
-                light = relight.Lighting(exr, 200)
+        for shape, spec, envs, ks in cases:
+            if spec == "measured":
+                merl = tmp / "ggx02.binary"
+                if not merl.exists():
+                    measured.write_binary(merl, measured.tabulate(load_brdf("roughconductor:alpha=0.2")))
+                spec = f"measured:filename={merl}"
+            sc = SCENES[shape]
+            cam = render.Camera.look_at(sc["origin"], sc["target"], (0, 1, 0), sc["fov"], size)
+            scene = load_scene(scene_file(tmp, spec, shape, scale))
+            prts = {(m, k): relight.load(precompute(scene, tmp / f"{m}_{k}.prt", Settings(terms=k, glossy=m),
+                                                    quiet=True).path)
+                    for k in ks for m in ("split", "separable")}
+            first = next(iter(prts.values()))
+            mask = _inner_mask(first.backend, cam, tuple(first.objects[0].meta["face_range"]))
+            for e in envs:
+                light = relight.Lighting(env_files[e], 200)
                 ref = render.reference(scene, cam, light, cube=64, per_pixel=True, background=False, quiet=True)
-                img_mi = None
-                mb = _mitsuba_bsdf(spec, tmp) if mi is not None else None
-                if mb is not None:
-                    meshes = {}
-                    for o in scene.objects:
-                        (a, b), (fa, fb) = o.vertex_range, o.face_range
-                        meshes[o.name] = tmp / f"{o.name}.ply"
-                        _write_ply(meshes[o.name], scene.vertices[a:b], scene.normals[a:b], scene.faces[fa:fb] - a)
-                    ms = mi.load_dict({
-                        "type": "scene", "integrator": {"type": "direct"},
-                        "sensor": {"type": "perspective", "fov": CAMERA["fov"], "fov_axis": "x",
-                                   "to_world": mi.ScalarTransform4f().look_at(
-                                       origin=list(CAMERA["origin"]), target=list(CAMERA["target"]), up=[0, 1, 0]),
-                                   "film": {"type": "hdrfilm", "width": size[0], "height": size[1],
-                                            "pixel_format": "rgb", "rfilter": {"type": "box"}},
-                                   "sampler": {"type": "independent", "sample_count": spp}},
-                        "env": {"type": "envmap", "filename": str(exr)},
-                        "blob": {"type": "ply", "filename": str(meshes["blob"]), "bsdf": mb},
-                        "floor": {"type": "ply", "filename": str(meshes["floor"]),
-                                  "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.5}}}})
-                    img_mi = np.array(mi.render(ms), dtype=np.float32)[..., :3]
-                for m, prt in prts.items():
-                    t = prt.relight(light)
+                img_mi = (_mitsuba_image(mi, scene, spec, env_files[e], shape, size, spp, tmp)
+                          if mi is not None else None)
+                for (m, k), prt in prts.items():
+                    prt.relight(light)  # warm
                     t0 = time.perf_counter()
                     t = prt.relight(light)
                     dt = time.perf_counter() - t0
                     raw = prt.render(cam, t, light, spp=4, background=False, clamp=False)
                     img = np.maximum(raw, 0.0)
                     o = prt.objects[0]
-                    nbytes = o.index.nbytes + o.value.nbytes + (o.visibility.nbytes if o.visibility is not None
-                                                                  else 0)
-                    row = {"benchmark": "glossy study", "material": spec, "env": e, "glossy": m,
-                           "K": int(o.terms), "render_vs_reference": round(rel_l2(img, ref, mask), 4),
+                    nbytes = o.index.nbytes + o.value.nbytes + (o.visibility.nbytes if o.sharp else 0)
+                    label = spec.split("/")[-1] if spec.startswith("measured") else spec
+                    row = {"benchmark": "glossy study", "scene": shape, "material": label, "env": e, "glossy": m,
+                           "K": int(o.terms), "sharp_lights": int(t.sharp_count if o.sharp else 0),
+                           "render_vs_reference": round(rel_l2(img, ref, mask), 4),
                            "negative_pixels": int((raw[mask] < 0).any(axis=-1).sum()),
-                           "clamped_energy": round(float(-np.minimum(raw[mask], 0).sum() / max(raw[mask].sum(), 1e-30)),
-                                                   5),
+                           "clamped_energy": round(float(np.maximum(-raw[mask], 0).sum()
+                                                         / max(float(img[mask].sum()), 1e-30)), 5),
                            "relight_ms": round(1e3 * dt, 2), "bytes_per_vertex": round(nbytes / o.index.shape[0], 1)}
                     if img_mi is not None:
                         row["render_vs_mitsuba"] = round(rel_l2(img, img_mi, mask), 4)
                         row["reference_vs_mitsuba"] = round(rel_l2(ref, img_mi, mask), 4)
+                        row["mitsuba_spp"] = spp
                     rows.append(row)
-                    if image_dir is not None:
+                    if image_dir is not None and k == 4:
                         image_dir.mkdir(parents=True, exist_ok=True)
-                        tag = f"glossy_{spec.split(':')[0]}_{spec.split('=')[-1]}_{'sky' if 'sky' in e else e}_{m}"
-                        err = np.abs(img - ref).sum(-1, keepdims=True) * np.array([1.0, 0.3, 0.1])
-                        write_image(image_dir / f"{tag}.png", np.concatenate([img, ref, err], axis=1), 0.0)
+                        name = label.split(":")[0] + "_" + "_".join(x.split("=")[-1] for x in label.split(":")[1:]
+                                                                  )[:12].replace(",", "_")
+                        tag = f"glossy_{shape}_{name}_{e.split(':')[-1]}_{m}".replace(".", "")
+                        err = np.abs(img - ref).sum(-1, keepdims=True) * mask[..., None] * np.array([1.0, 0.3, 0.1])
+                        panels = [img, ref, err] + ([img_mi * mask[..., None]] if img_mi is not None else [])
+                        write_image(image_dir / f"{tag}.png", np.concatenate(panels, axis=1), 0.0)
                         row["image"] = f"{tag}.png"
-                        row["panels"] = "allfreq render | allfreq reference | |error|"
+                        row["panels"] = ("allfreq render | allfreq reference | |render − reference| on the object"
+                                         + (" | Mitsuba 3 direct" if img_mi is not None else ""))
     return rows
 
-
-def _latlong(env: envmap.Environment, width: int) -> np.ndarray:
-    h = width // 2
-    v, u = np.meshgrid((np.arange(h) + 0.5) / h, (np.arange(width) + 0.5) / width, indexing="ij")
-    return env.radiance(cubemap.latlong_to_dir(u, v)).astype(np.float32)

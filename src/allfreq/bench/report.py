@@ -38,6 +38,13 @@ INTRO = {
            "against the reference as a function of the number of lighting coefficients. Where the wavelet curve "
            "flattens, the lighting is no longer the limit: the N = 256 transport terms and the 6×32×32 cube are. "
            "SH keeps falling slowly, as a smooth basis does with sharp shadows and a sun."),
+    "glossy": ("Glossy materials: split against separable (issue 11)",
+               "The split representation (non-negative K terms under the smooth part of the map, sharp lights "
+               "with the tabulated BRDF and the vertices' visibility bits; docs/glossy.md) against the separable "
+               "one of Wang et al. 2004, on a bumpy sphere on a floor (`blob`) and a torus knot on a floor "
+               "(`knot`, more self-shadowing). Relative L2 over the object's interior pixels against "
+               "`allfreq reference --per-pixel` and, where installed, Mitsuba 3 `direct`. *negative_pixels* are "
+               "counted before the final clamp; *clamped_energy* is the share of the energy the clamp removed."),
     "mitsuba": ("External cross-check: Mitsuba 3", "Mitsuba 3's `direct` integrator on the same meshes, "
                 "materials, lat-long EXR and camera. Relative L2 and relative mean (bias) over the objects' "
                 "interior pixels, Mitsuba as the reference."),
@@ -179,6 +186,14 @@ def headline(doc: dict) -> list[str]:
             best = min(s, key=lambda r: r["rel_l2"])
             lines.append(f"{env.split(':')[-1]}: wavelets M = 200 {100 * w[0]['rel_l2']:.1f}% vs SH "
                          f"{best['coefficients']} coefficients {100 * best['rel_l2']:.1f}%")
+    for r in res.get("glossy", []):
+        if r.get("glossy") == "split" and r.get("K") == 4 and "render_vs_mitsuba" in r:
+            sep = [x for x in res["glossy"] if x.get("glossy") == "separable" and x.get("K") == 4
+                   and (x["scene"], x["material"], x["env"]) == (r["scene"], r["material"], r["env"])]
+            lines.append(f"glossy {r['scene']} {r['material']} / {r['env'].split(':')[-1]}: split "
+                         f"{100 * r['render_vs_mitsuba']:.1f}% from Mitsuba ({r['negative_pixels']} negative pixels)"
+                         + (f", separable {100 * sep[0]['render_vs_mitsuba']:.1f}% ({sep[0]['negative_pixels']})"
+                            if sep else ""))
     for r in res.get("mitsuba", []):
         if "reference_vs_mitsuba_rel_l2" in r:
             lines.append(f"Mitsuba 3, {r['material']}: reference {100 * r['reference_vs_mitsuba_rel_l2']:.1f}% "
@@ -202,7 +217,7 @@ def write_report(doc: dict, out: Path, img_rel: str = "img/results") -> Path:
           "", "Headline numbers:", ""]
     md += [f"- {line}" for line in headline(doc)] + [""]
     res = doc["results"]
-    for suite in ("precompute", "relight", "viewer", "envmap", "errors", "sh", "mitsuba"):
+    for suite in ("precompute", "relight", "viewer", "envmap", "errors", "sh", "glossy", "mitsuba"):
         rows = res.get(suite)
         if not rows:
             continue
