@@ -23,6 +23,12 @@ NMF_OVER_SVD = 1.03
 #: ``split`` render against the brute-force reference (per pixel) on the small blob scene below: measured 2.3%
 #: (``separable`` 40%); the margin covers the 48 × 48 frame's few pixels per highlight.
 SPLIT_TOL = 0.06
+#: The visibility bits against one shadow ray per pixel and light (the brute force), on the blob (little
+#: self-shadowing): measured 0.13% apart.
+BITS_VS_RAYS_TOL = 0.01
+#: On the coarse floor (900 vertices, 0.13 apart) the bits are interpolated between vertices like every
+#: per-vertex quantity: measured 5.0% from the per-pixel reference, against 1.45% with per-pixel shadow rays.
+FLOOR_BITS_TOL, FLOOR_RAYS_TOL = 0.08, 0.03
 #: Negative energy the final clamp may remove in split mode (wavelet truncation of transport and light).
 CLAMP_TOL = 1e-3
 
@@ -196,6 +202,26 @@ def test_split_render_is_close_to_brute_force_and_never_negative(blob):
     assert e_split < 0.5 * e_sep
 
 
+def test_visibility_bits_against_shadow_rays(blob):
+    sc, split, _, exr, _ = blob
+    light = relight.Lighting(exr, 200)
+    t = split.relight(light)
+    bits = split.render(CAM, t, light, background=False)
+    rays = split.render(CAM, t, light, background=False, exact_visibility=True)
+    ref = render.reference(sc, CAM, light, cube=64, per_pixel=True, background=False, quiet=True)
+    obj = _mask(split, CAM)
+    d = CAM.rays().reshape(-1, 3)
+    tri = split.backend.intersect(np.broadcast_to(CAM.origin, d.shape), d).tri.reshape(CAM.height, CAM.width)
+    floor = tri >= split.objects[1].meta["face_range"][0]
+
+    def rel(a, b, m):
+        return math.sqrt(float(((a - b)[m] ** 2).sum() / (b[m] ** 2).sum()))
+
+    assert rel(bits, rays, obj) < BITS_VS_RAYS_TOL
+    assert rel(rays, ref, floor) < FLOOR_RAYS_TOL
+    assert rel(bits, ref, floor) < FLOOR_BITS_TOL
+
+
 def test_separable_mode_is_the_seed_method(blob):
     """``--glossy separable``: the truncated SVD (Wang et al. 2004) exactly, no sharp light, no visibility bits."""
     sc, _, sep, exr, _ = blob
@@ -268,6 +294,16 @@ def test_sharp_objects_glossy_keeps_lambertian_objects_in_prt(blob):
     assert prt.objects[0].sharp and not prt.objects[1].sharp and prt.objects[0].index.shape[2] == 128
     t = prt.relight(relight.Lighting(exr, 200))
     assert t.vis[0] is not None and t.vis[1] is None
+
+
+def test_cli_factor_method(tmp_path, capsys):
+    code, out, _ = run_cli(["factor", "plastic:alpha=0.3", "--terms", "4", "--resolution", "16", "--method", "nmf",
+                            "--out", str(tmp_path / "f.npz")], capsys)
+    assert code == 0 and "K = 4" in out
+    fac = factor.Factorization.load(tmp_path / "f.npz")
+    assert fac.meta["method"] == "nmf" and fac.light_maps.min() >= 0
+    code, _, err = run_cli(["factor", "plastic", "--method", "pca", "--out", str(tmp_path / "g.npz")], capsys)
+    assert code == 2 and not (tmp_path / "g.npz").exists()
 
 
 def test_cli_glossy_flags(tmp_path, capsys):

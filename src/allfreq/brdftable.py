@@ -86,11 +86,14 @@ def _lookup_one(table, ix, iy, iz, ox, oy, oz):
         return 0.0, 0.0, 0.0
     hx, hy, hz = hx / hn, hy / hn, hz / hn
     th = math.acos(min(max(hz, -1.0), 1.0))
-    ph = math.atan2(hy, hx)
-    c, s = math.cos(ph), math.sin(ph)
+    st = math.sqrt(hx * hx + hy * hy)  # sin θh; (cos φh, sin φh) = (hx, hy) / sin θh (no trigonometry)
+    if st > 1e-12:
+        c, s = hx / st, hy / st
+    else:
+        c, s = 1.0, 0.0
     x = c * ix + s * iy  # rotate wi by -φh about z
     y = -s * ix + c * iy
-    ct, st = math.cos(th), math.sin(th)
+    ct = hz
     dx = ct * x - st * iz  # then by -θh about y
     dz = st * x + ct * iz
     td = math.acos(min(max(dz, -1.0), 1.0))

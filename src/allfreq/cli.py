@@ -142,7 +142,7 @@ def _cmd_factor(args: argparse.Namespace) -> int:
         raise AllfreqError("nothing to do: add --report, --plot OUT.png or --out FILE.npz")
     if args.plot and not args.plot.lower().endswith(".png"):
         raise AllfreqError(f"{args.plot}: the plot is a PNG file (use a .png name)")
-    fac = factor.factorize(args.specs[0], terms=args.terms[0], resolution=args.resolution)
+    fac = factor.factorize(args.specs[0], terms=args.terms[0], resolution=args.resolution, method=args.method)
     if args.plot:
         plots.factor_plot(fac, args.plot, title=args.specs[0])
         print(f"wrote {args.plot}")
@@ -469,6 +469,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--markdown", action="store_true", help="with --report: print a markdown table")
     q.add_argument("--json", action="store_true", help="with --report: print JSON")
     q.add_argument("--plot", metavar="OUT.png", help="draw the maps and polar slices of the lobe (one K)")
+    q.add_argument("--method", choices=["svd", "nmf"], default="svd",
+                   help="svd (Wang et al. 2004) or nmf (non-negative terms, as the split glossy mode uses)")
     q.add_argument("--out", metavar="FILE.npz", help="save the factorization (one K)")
     q.set_defaults(func=_cmd_factor)
 

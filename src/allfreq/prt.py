@@ -15,8 +15,8 @@ Layout::
     geometry/tangents       (V, 3) float32     unit tangents (conventions.md, "Local shading frame")
     geometry/faces          (F, 3) int32       indices into the vertices
     objects/<i>/factor/light_maps, view_maps, singular_values, header   (allfreq.factor.Factorization)
-    objects/<i>/transport/index   (V_i, K_i, N) uint16 (uint32 when 6 n² > 65536)   flat Haar indices, ascending
-    objects/<i>/transport/value   (V_i, K_i, N) float16, or int8 with storage "q8"
+    objects/<i>/transport/index   (V_i, K_i, N_i) uint16 (uint32 when 6 n² > 65536)   flat Haar indices, ascending
+    objects/<i>/transport/value   (V_i, K_i, N_i) float16, or int8 with storage "q8"
     objects/<i>/transport/scale   (V_i, K_i) float32  (q8 only: value = int8 / 127 · scale)
     objects/<i>/transport/energy  (V_i, K_i) float32  fraction of each vector's energy that was kept
     objects/<i>/transport/visibility  (V_i, 6 c² / 8) uint8   split glossy mode, objects with sharp lights only:

@@ -470,11 +470,12 @@ class PRTScene:
         return [np.ascontiguousarray(g[: t.shape[1]]) for g, t in zip(self._gm, transfer.t, strict=True)]
 
     def render(self, camera, transfer: Transfer, light: Lighting | None = None, spp: int = 1,
-               background: bool = True, clamp: bool = True) -> np.ndarray:
-        """Render an image ``(H, W, 3)`` float32 (see :mod:`allfreq.render`)."""
+               background: bool = True, clamp: bool = True, exact_visibility: bool = False) -> np.ndarray:
+        """Render an image ``(H, W, 3)`` float32 (see :func:`allfreq.render.render_prt`)."""
         from .render import render_prt
 
-        return render_prt(self, camera, transfer, light, spp=spp, background=background, clamp=clamp)
+        return render_prt(self, camera, transfer, light, spp=spp, background=background, clamp=clamp,
+                          exact_visibility=exact_visibility)
 
 
 def load(path: str | os.PathLike, layout: str = "columns") -> PRTScene:

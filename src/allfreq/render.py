@@ -139,12 +139,15 @@ def _hits(backend, camera: Camera, offsets: np.ndarray):
 
 
 def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Lighting | None = None, spp: int = 1,
-               background: bool = True, clamp: bool = True) -> np.ndarray:
+               background: bool = True, clamp: bool = True, exact_visibility: bool = False) -> np.ndarray:
     """Render ``transfer`` (from :meth:`PRTScene.relight`) through ``camera``; returns ``(H, W, 3)`` float32.
 
     With ``clamp`` (the default) negative radiance is set to zero: the split glossy mode's terms are all
     non-negative, but the wavelet truncation of transport and light can leave a small negative remainder
     (``allfreq bench glossy`` measures the energy this removes: below 0.1% on its scenes).
+
+    ``exact_visibility`` is the brute-force reference of the sharp lights' visibility: one shadow ray per pixel
+    and light from the shaded point, instead of the vertices' visibility bits (tests and the glossy study).
     """
     prt = scene.prt
     face_start = np.array([o.meta["face_range"][0] for o in scene.objects])
@@ -174,7 +177,11 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
                 shade(np.ascontiguousarray(ts, dtype=np.float32), nrm, tng, np.ascontiguousarray(wo), gm, out)
                 if transfer.vis is not None and transfer.vis[i] is not None:
                     vis = transfer.vis[i]
-                    vs = (vis[f[:, 0]] * w0[:, None] + vis[f[:, 1]] * u[sel][:, None] + vis[f[:, 2]] * v[sel][:, None])
+                    if exact_visibility:
+                        vs = _shadow_rays(scene, camera, d[pix[sel]], hits.t[hit][sel], nrm, transfer.light_dirs)
+                    else:
+                        vs = (vis[f[:, 0]] * w0[:, None] + vis[f[:, 1]] * u[sel][:, None]
+                              + vis[f[:, 2]] * v[sel][:, None])
                     shade_sharp(vs, nrm, tng, wo, transfer.light_dirs, transfer.light_power, o.brdf_table, out,
                                 HORIZON_Z)
                 col[pix[sel]] = out
@@ -184,6 +191,20 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
             col[~hit] = light.background(d[~hit])
         img += col
     return (img / len(spp_offsets(spp))).reshape(camera.height, camera.width, 3).astype(np.float32)
+
+
+def _shadow_rays(scene: PRTScene, camera: Camera, d: np.ndarray, t: np.ndarray, nrm: np.ndarray,
+                 dirs: np.ndarray) -> np.ndarray:
+    """``(P, J)`` visibility of the lights ``dirs (J, 3)`` from the points ``origin + t d``, one ray each (offset
+    along the interpolated normal by the precomputation's epsilon)."""
+    eps = RAY_EPSILON * float(scene.prt.attrs["scene"]["diagonal"])
+    n = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    pts = camera.origin + d * t[:, None] + eps * n
+    j = dirs.shape[0]
+    o = np.repeat(pts, j, axis=0)
+    dd = np.tile(dirs, (pts.shape[0], 1))
+    occ = scene.backend.occluded(o, dd).reshape(-1, j)
+    return ((~occ) & (n @ dirs.T > 0)).astype(np.float32)
 
 
 # --------------------------------------------------------------------------------------------- reference

@@ -89,10 +89,10 @@
       float hn = length(h);
       if (hn < 1e-12) return vec3(0.0);
       h /= hn;
-      float th = acos(clamp(h.z, -1.0, 1.0)), ph = atan(h.y, h.x);
-      float c = cos(ph), s = sin(ph);
-      float x = c * wi.x + s * wi.y, y = -s * wi.x + c * wi.y;
-      float ct = cos(th), st = sin(th);
+      float th = acos(clamp(h.z, -1.0, 1.0)), st = length(h.xy);  // sin(theta_h)
+      vec2 cs = st > 1e-12 ? h.xy / st : vec2(1.0, 0.0);          // (cos, sin) of phi_h
+      float x = cs.x * wi.x + cs.y * wi.y, y = -cs.y * wi.x + cs.x * wi.y;
+      float ct = h.z;
       float dx = ct * x - st * wi.z, dz = st * x + ct * wi.z;
       float td = acos(clamp(dz, -1.0, 1.0)), pd = abs(atan(y, dx));
       float nh = float(uTabN.x - 1), nd = float(uTabN.y - 1), np = float(uTabN.z - 1);
