@@ -222,6 +222,35 @@ def test_visibility_bits_against_shadow_rays(blob):
     assert rel(bits, ref, floor) < FLOOR_BITS_TOL
 
 
+@pytest.mark.parametrize("spec", ["roughconductor:alpha=0.2", "plastic:alpha=0.3", "phong:exponent=30",
+                                  "ward:alpha_x=0.12,alpha_y=0.4", "measured"])
+def test_the_default_is_no_worse_than_separable(spec, blob, tmp_path):
+    """Issue 11: on every material of the study the default (split) is at least as close to the reference as
+    the separable mode (anisotropic Ward keeps the separable SVD: equal)."""
+    from allfreq.brdf import measured
+
+    _, _, _, exr, _ = blob
+    if spec == "measured":
+        merl = tmp_path / "m.binary"
+        measured.write_binary(merl, measured.tabulate(brdf.load("roughconductor:alpha=0.25")))
+        spec = f"measured:filename={merl}"
+    toml = tmp_path / "s.toml"
+    toml.write_text(f'[[objects]]\nmesh = "builtin:blob?vertices=800"\nname = "blob"\nmaterial = "{spec}"\n'
+                    'transform = { translate = [0, 0.62, 0], scale = 0.7 }\n')
+    sc = load_scene(toml)
+    cam = render.Camera.look_at((0.0, 1.35, 3.1), (0.0, 0.6, 0.0), fov=30, size=(32, 32))
+    light = relight.Lighting(exr, 200)
+    ref = render.reference(sc, cam, light, cube=32, per_pixel=True, background=False, quiet=True)
+    errs = {}
+    for mode in ("split", "separable"):
+        prt = relight.load(precompute(sc, tmp_path / f"{mode}.prt", Settings(cube=16, glossy=mode), quiet=True).path)
+        img = prt.render(cam, prt.relight(light), light, background=False)
+        m = _mask(prt, cam)
+        errs[mode] = math.sqrt(float(((img - ref)[m] ** 2).sum() / (ref[m] ** 2).sum()))
+    print(spec, errs)
+    assert errs["split"] <= errs["separable"] * (1 + 1e-6)
+
+
 def test_separable_mode_is_the_seed_method(blob):
     """``--glossy separable``: the truncated SVD (Wang et al. 2004) exactly, no sharp light, no visibility bits."""
     sc, _, sep, exr, _ = blob

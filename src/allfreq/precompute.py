@@ -188,17 +188,20 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
     n, keep = cfg.cube, cfg.keep
     eps = RAY_EPSILON * max(sc.diagonal, 1e-12)
     # Factor every object's BRDF; drop terms that carry no energy (a Lambert object keeps one).
-    facs, tables = [], []
-    method = "nmf" if cfg.glossy == "split" else "svd"
+    facs, tables, methods = [], [], []
     for obj in sc.objects:
+        # split: an isotropic material takes the sharp lights and non-negative terms; an anisotropic one cannot be
+        # tabulated (docs/glossy.md) and keeps the separable SVD, which fits it better than the NMF (measured on
+        # Ward α = 0.12 / 0.4: 62.9% against 64.5%); its few negative pixels go to the final clamp
+        eligible = cfg.glossy == "split" and brdftable.eligible(obj.brdf)
+        method = "nmf" if eligible else "svd"
         fac = factor_mod.factorize(obj.brdf, terms=min(cfg.terms, cfg.brdf_resolution ** 2),
                                    resolution=cfg.brdf_resolution, method=method)
         facs.append(fac.truncated(effective_terms(fac, cfg.terms)) if method == "svd" else fac)
-        # sharp lights for the non-diffuse isotropic materials (a Lambertian object is exact in PRT, sun included)
+        methods.append(method)
         sv = fac.singular_values
         lambertian = sv.size < 2 or sv[1] <= RANK_TOL * sv[0]  # rank 1: exact with one term, whatever K is
-        sharp = cfg.glossy == "split" and brdftable.eligible(obj.brdf) and (
-            not lambertian or cfg.sharp_objects == "all")
+        sharp = eligible and (not lambertian or cfg.sharp_objects == "all")
         tables.append(brdftable.tabulate(obj.brdf) if sharp else None)
     keep_of = [_object_keep(cfg, f.terms, t is not None) for f, t in zip(facs, tables, strict=True)]
     backend = make_backend(sc.vertices, sc.faces, cfg.backend)
@@ -297,7 +300,7 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
             "meta": {"name": obj.name, "mesh": obj.mesh.name, "mesh_hash": obj.mesh.content_hash,
                      "material": obj.brdf.spec, "vertex_range": [a, b], "face_range": list(obj.face_range),
                      "vertex_count": b - a, "terms": facs[i].terms,
-                     "factor_error": facs[i].matrix_error(), "factor_method": method,
+                     "factor_error": facs[i].matrix_error(), "factor_method": methods[i],
                      "sharp": tables[i] is not None, "keep": keep_of[i]},
             "factorization": facs[i],
             "index": np.concatenate([p["index"] for p in parts]),

@@ -201,7 +201,8 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
                         image_dir.mkdir(parents=True, exist_ok=True)
                         name = label.split(":")[0] + "_" + "_".join(x.split("=")[-1] for x in label.split(":")[1:]
                                                                   )[:12].replace(",", "_")
-                        tag = f"glossy_{shape}_{name}_{e.split(':')[-1]}_{m}".replace(".", "")
+                        tag = f"glossy_{shape}_{name}_{e.split(':')[-1]}_{m}"
+                        tag = "".join(ch for ch in tag if ch.isalnum() or ch in "_-")
                         err = np.abs(img - ref).sum(-1, keepdims=True) * mask[..., None] * np.array([1.0, 0.3, 0.1])
                         panels = [img, ref, err] + ([img_mi * mask[..., None]] if img_mi is not None else [])
                         write_image(image_dir / f"{tag}.png", np.concatenate(panels, axis=1), 0.0)
