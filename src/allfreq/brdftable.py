@@ -25,6 +25,7 @@ import numba as nb
 import numpy as np
 
 from . import brdf as brdf_mod
+from .transport import _atan_unit
 
 __all__ = ["tabulate", "lookup", "N_HALF", "N_DIFF", "N_PHI", "eligible"]
 
@@ -78,6 +79,26 @@ def tabulate(spec) -> np.ndarray:
 
 
 @nb.njit(inline="always", cache=True, fastmath=True)
+def _acos(x):
+    """acos(x) for |x| <= 1: Abramowitz & Stegun 4.4.46, |error| <= 2e-8 rad (libm's acos costs several times
+    more here, and the lookups are per pixel and light)."""
+    a = min(abs(x), 1.0)
+    r = math.sqrt(1.0 - a) * (1.5707963050 + a * (-0.2145988016 + a * (0.0889789874 + a * (-0.0501743046 + a * (
+        0.0308918810 + a * (-0.0170881256 + a * (0.0066700901 + a * -0.0012624911)))))))
+    return r if x >= 0.0 else math.pi - r
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _atan2_upper(y, x):
+    """atan2(y, x) for y >= 0, in [0, π], from the unit-range polynomial of allfreq.transport (|error| 2e-8)."""
+    ax = abs(x)
+    if y == 0.0 and ax == 0.0:
+        return 0.0
+    a = _atan_unit(y / ax) if y <= ax else 0.5 * math.pi - _atan_unit(ax / y)
+    return a if x >= 0.0 else math.pi - a
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
 def _lookup_one(table, ix, iy, iz, ox, oy, oz):
     """``f(wi, wo)`` (RGB, no cosine) of local unit directions from the table, trilinear."""
     hx, hy, hz = ix + ox, iy + oy, iz + oz
@@ -85,7 +106,7 @@ def _lookup_one(table, ix, iy, iz, ox, oy, oz):
     if hn < 1e-12:
         return 0.0, 0.0, 0.0
     hx, hy, hz = hx / hn, hy / hn, hz / hn
-    th = math.acos(min(max(hz, -1.0), 1.0))
+    th = _acos(hz)
     st = math.sqrt(hx * hx + hy * hy)  # sin θh; (cos φh, sin φh) = (hx, hy) / sin θh (no trigonometry)
     if st > 1e-12:
         c, s = hx / st, hy / st
@@ -96,31 +117,32 @@ def _lookup_one(table, ix, iy, iz, ox, oy, oz):
     ct = hz
     dx = ct * x - st * iz  # then by -θh about y
     dz = st * x + ct * iz
-    td = math.acos(min(max(dz, -1.0), 1.0))
-    pd = abs(math.atan2(y, dx))
+    td = _acos(dz)
+    pd = _atan2_upper(abs(y), dx)  # |atan2(y, dx)|
     nh, nd, npp = table.shape[0], table.shape[1], table.shape[2]
-    fu = math.sqrt(max(th, 0.0) / (0.5 * math.pi)) * (nh - 1)
-    fv = td / (0.5 * math.pi) * (nd - 1)
-    fw = pd / math.pi * (npp - 1)
-    fu = min(max(fu, 0.0), nh - 1.0)
-    fv = min(max(fv, 0.0), nd - 1.0)
-    fw = min(max(fw, 0.0), npp - 1.0)
+    fu = min(max(math.sqrt(max(th, 0.0) * (2.0 / math.pi)) * (nh - 1), 0.0), nh - 1.0)
+    fv = min(max(td * (2.0 / math.pi) * (nd - 1), 0.0), nd - 1.0)
+    fw = min(max(pd * (1.0 / math.pi) * (npp - 1), 0.0), npp - 1.0)
     i0 = min(int(fu), nh - 2)
     j0 = min(int(fv), nd - 2)
     k0 = min(int(fw), npp - 2)
     a, b, g = fu - i0, fv - j0, fw - k0
-    r = 0.0
-    gg = 0.0
-    bb = 0.0
-    for di in range(2):
-        wa = a if di else 1.0 - a
-        for dj in range(2):
-            wb = b if dj else 1.0 - b
-            for dk in range(2):
-                w = wa * wb * (g if dk else 1.0 - g)
-                r += w * table[i0 + di, j0 + dj, k0 + dk, 0]
-                gg += w * table[i0 + di, j0 + dj, k0 + dk, 1]
-                bb += w * table[i0 + di, j0 + dj, k0 + dk, 2]
+    # the eight corners, unrolled: (1 - g, g) along φd, then θd, then θh
+    t = table[i0, j0]
+    t1 = table[i0, j0 + 1]
+    u = table[i0 + 1, j0]
+    u1 = table[i0 + 1, j0 + 1]
+    g0 = 1.0 - g
+    b0 = 1.0 - b
+    a0 = 1.0 - a
+    w000, w001, w010, w011 = a0 * b0 * g0, a0 * b0 * g, a0 * b * g0, a0 * b * g
+    w100, w101, w110, w111 = a * b0 * g0, a * b0 * g, a * b * g0, a * b * g
+    r = (w000 * t[k0, 0] + w001 * t[k0 + 1, 0] + w010 * t1[k0, 0] + w011 * t1[k0 + 1, 0]
+         + w100 * u[k0, 0] + w101 * u[k0 + 1, 0] + w110 * u1[k0, 0] + w111 * u1[k0 + 1, 0])
+    gg = (w000 * t[k0, 1] + w001 * t[k0 + 1, 1] + w010 * t1[k0, 1] + w011 * t1[k0 + 1, 1]
+          + w100 * u[k0, 1] + w101 * u[k0 + 1, 1] + w110 * u1[k0, 1] + w111 * u1[k0 + 1, 1])
+    bb = (w000 * t[k0, 2] + w001 * t[k0 + 1, 2] + w010 * t1[k0, 2] + w011 * t1[k0 + 1, 2]
+          + w100 * u[k0, 2] + w101 * u[k0 + 1, 2] + w110 * u1[k0, 2] + w111 * u1[k0 + 1, 2])
     return r, gg, bb
 
 

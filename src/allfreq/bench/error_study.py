@@ -7,7 +7,8 @@ floor (the demo scene, smaller), each under ``builtin:studio`` (small bright lig
 the full lighting on a 6×64×64 cube and every texel's visibility, shaded at the vertices like the method.
 
 The error is ``‖img − ref‖₂ / ‖ref‖₂`` over the pixels that see the objects (RGB, linear radiance); the storage
-is the transport's bytes per knot vertex (indices and float16 values of its K × N coefficients).
+is the transport's bytes per knot vertex (indices and float16 values of its K × N coefficients, and in the
+default split glossy mode its visibility bits, which come out of the same budget).
 """
 
 from __future__ import annotations
@@ -101,7 +102,8 @@ def run(quick: bool = False) -> list[dict[str, object]]:
                         light = relight.Lighting(base, c["M"])
                         img = sc.render(cam, sc.relight(light), light, background=False)
                         knot_obj = sc.objects[0]
-                        storage = (knot_obj.index.nbytes + knot_obj.value.nbytes) / knot_obj.index.shape[0]
+                        bits = 0 if knot_obj.visibility is None else knot_obj.visibility.nbytes  # split mode
+                        storage = (knot_obj.index.nbytes + knot_obj.value.nbytes + bits) / knot_obj.index.shape[0]
                         rows.append({"benchmark": "error", "material": mname, "env": env, "sweep": sweep,
                                      "K": c["K"], "N": c["N"], "cube": c["cube"], "M": c["M"],
                                      "rel_l2": round(relative_l2(img, ref, mask), 4),

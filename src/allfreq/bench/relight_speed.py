@@ -145,7 +145,7 @@ def run(quick: bool = False) -> list[dict[str, object]]:
             light_bytes = _column_bytes(scene, sparse[0])
             naive = _scipy_baseline(scene, sparse[0].dense().reshape(-1, 3))
             t_naive = best_time(naive, repeat=2 if quick else 4, warmup=1)
-            t = scene.relight(sparse[0])
+            t = scene.relight(lights[0])  # with the sharp lights: a view change shades them too
             ie = iter(range(10**9))
             t_view = best_time(lambda scene=scene, t=t, ie=ie: scene.vertex_colors(t, eyes[next(ie) % len(eyes)]),
                                repeat=5 if quick else 15)
