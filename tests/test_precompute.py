@@ -155,9 +155,11 @@ def test_prt_round_trip_and_info(tmp_path, capsys, knot):
 
 def test_q8_storage_error_is_measured(tmp_path, knot):
     sc, _ = knot
-    f16 = precompute(sc, tmp_path / "a.prt", Settings(cube=8, terms=2, keep=32, brdf_resolution=16), quiet=True)
-    q8 = precompute(sc, tmp_path / "b.prt", Settings(cube=8, terms=2, keep=32, brdf_resolution=16, storage="q8"),
-                    quiet=True)
+    # budget "add": both keep the same 32 coefficients (with "equal" a q8 coefficient is smaller, so q8 keeps more)
+    f16 = precompute(sc, tmp_path / "a.prt", Settings(cube=8, terms=2, keep=32, brdf_resolution=16, budget="add"),
+                     quiet=True)
+    q8 = precompute(sc, tmp_path / "b.prt", Settings(cube=8, terms=2, keep=32, brdf_resolution=16, storage="q8",
+                                                     budget="add"), quiet=True)
     e16, e8 = f16.stats["quantization_error"], q8.stats["quantization_error"]
     assert 0 < e16 < F16_RTOL and e16 < e8 < 0.01  # 8 bits with a per-row scale: ≲ 1/127 relative
     back = prt.read_prt(tmp_path / "b.prt")
