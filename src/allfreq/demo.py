@@ -22,13 +22,14 @@ from . import envmap, factor, metrics, plots
 from ._fileutil import atomic_path
 from .errors import AllfreqError
 from .images import write_image
+from .scene import DEMO_MATERIAL
 
 __all__ = ["run", "SCENE", "ENV"]
 
 SCENE = "builtin:demo"
 ENV = "builtin:studio"
 #: The glossy material of the demo object (the same as builtin:demo's knot).
-MATERIAL = "plastic:alpha=0.3,diffuse_reflectance=[0.55,0.22,0.08]"
+MATERIAL = DEMO_MATERIAL
 TERMS = 4
 LIGHT_TERMS = 200
 #: Views: (name, origin, target, fov).

@@ -162,11 +162,15 @@ def _object(entry: dict[str, Any], base: Path, where: str) -> SceneObject:
     return SceneObject(name, mesh, brdf)
 
 
+#: The demo's knot: a glossy plastic (α = 0.1) whose highlights the split glossy mode keeps (docs/glossy.md).
+DEMO_MATERIAL = "plastic:alpha=0.1,diffuse_reflectance=[0.4,0.14,0.045]"
+
+
 def _demo_scene(params: dict[str, str]) -> list[dict[str, Any]]:
     p = take_params(params, {"vertices": 36000, "floor": 14400}, "builtin:demo: ")
     return [
         {"mesh": f"builtin:torus_knot?vertices={int(float(p['vertices']))}", "name": "knot",
-         "material": "plastic:alpha=0.3,diffuse_reflectance=[0.55,0.22,0.08]",
+         "material": DEMO_MATERIAL,
          "transform": {"translate": [0.0, 0.75, 0.0]}},
         {"mesh": f"builtin:ground?vertices={int(float(p['floor']))}&size=5", "name": "floor",
          "material": "diffuse:reflectance=0.6"},
