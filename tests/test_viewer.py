@@ -179,9 +179,8 @@ def _transfer_matches_api(viewer: Viewer, frame: bytes, yaw: float, pitch: float
     head = protocol.unpack_header(frame)
     light = relight.Lighting(viewer.environments[0][1], terms, light_rotation(yaw, pitch))
     want = viewer.scene.relight(light, terms=k)
-    # t of every object, then the sharp lights' visibilities of the objects that take them (split glossy mode)
-    vis = [v.reshape(-1) for v in (want.vis or []) if v is not None]
-    flat = np.concatenate([t.reshape(-1) for t in want.t] + vis)
+    # t of every object; the sharp lights (split glossy mode) follow as float32, their visibility is the page's
+    flat = np.concatenate([t.reshape(-1) for t in want.t])
     assert head["payload"].shape == flat.shape
     np.testing.assert_allclose(head["payload"], flat, atol=HALF_RTOL * np.abs(flat).max(), rtol=HALF_RTOL)
     np.testing.assert_allclose(head["rotation"], light_rotation(yaw, pitch), atol=1e-6)

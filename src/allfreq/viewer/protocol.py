@@ -24,9 +24,9 @@ offset  type    field
 76      u32     kind 1: J, the number of sharp lights (split glossy mode); 0 otherwise
 ======  ======  =====================================================================================
 
-The payload follows as float16: kind 1, for every object in order, ``(V_i, K, 3)``, then for every object that
-takes sharp lights (in order) its light visibilities ``(V_i, J)``, then ``J × 6`` float32 (not scaled): the
-lights' world directions ``(J, 3)`` and powers ``(J, 3)``; kinds 2 and 3, ``(H, W, 3)``.
+The payload follows as float16: kind 1, for every object in order, ``(V_i, K, 3)``, then ``J × 6`` float32 (not
+scaled): the sharp lights' world directions ``(J, 3)`` and powers ``(J, 3)`` (the page looks their visibility up
+in the vertices' bits, ``/api/visbits``); kinds 2 and 3, ``(H, W, 3)``.
 """
 
 from __future__ import annotations

@@ -11,6 +11,9 @@ HTTP routes (everything the page needs; nothing else is served, no file is serve
 - ``GET /api/viewmaps`` binary, for every object: its view maps ``G_k`` ``(K, R, R, 3)`` float32.
 - ``GET /api/brdftables`` binary, for every object that takes sharp lights (``"sharp": true`` in the scene JSON;
   split glossy mode): its tabulated BRDF ``(N_HALF, N_DIFF, N_PHI, 3)`` float32 (:mod:`allfreq.brdftable`).
+- ``GET /api/visbits`` binary, for the same objects: their vertices' visibility bits ``(V_i, 6 c² / 8)`` uint8
+  (conventions.md, "Sharp lights"). The page looks the lights' visibility up in them itself, in the vertex shader,
+  so a light update carries only the lights, not ``V × J`` visibilities.
 - ``GET /api/env/{i}`` the background cube of environment ``i`` for the page: a 16-byte header
   (``b"AFC1"``, face size u32, scale f32, pad) then ``(6, S, S, 4)`` float16 in the faces' storage order.
 - ``WS /ws`` light and reference requests (:mod:`allfreq.viewer.protocol`).
@@ -142,7 +145,8 @@ class Viewer:
                             "coarse_faces": int(coarse.shape[0]),
                             "k": o.terms, "resolution": int(vm.shape[1]),
                             "material": o.meta.get("material", {}), "sharp": bool(o.sharp),
-                            "table": list(o.brdf_table.shape[:3]) if o.sharp else None})
+                            "table": list(o.brdf_table.shape[:3]) if o.sharp else None,
+                            "vis_cube": int(p.settings.get("vis_cube", 0)) if o.sharp else 0})
         return {"file": self.path.name, "cube": self.n, "keep": int(self.scene.objects[0].index.shape[2]),
                 "objects": objects, "max_k": self.limits.max_k, "max_terms": self.limits.max_terms,
                 "environments": [name for name, _ in self.environments],
@@ -177,6 +181,10 @@ class Viewer:
 
     def brdf_tables(self) -> bytes:
         return b"".join(np.ascontiguousarray(o.brdf_table, dtype="<f4").tobytes() for o in self.scene.objects
+                        if o.sharp)
+
+    def vis_bits(self) -> bytes:
+        return b"".join(np.ascontiguousarray(o.visibility, dtype=np.uint8).tobytes() for o in self.scene.objects
                         if o.sharp)
 
     def viewmaps(self) -> bytes:
@@ -221,9 +229,8 @@ class Viewer:
                 light.sharp()
                 light.sparse_smooth(self.n)
         tr = self.scene.relight(light, terms=msg["k"])
-        vis = [v for v in (tr.vis or []) if v is not None]
         lights = (np.zeros((0, 3)), np.zeros((0, 3))) if not tr.sharp_count else (tr.light_dirs, tr.light_power)
-        frames = [protocol.pack_frame(KIND_TRANSFER, msg["seq"], tr.t + vis, len(tr.t), msg["k"], dropped=dropped,
+        frames = [protocol.pack_frame(KIND_TRANSFER, msg["seq"], tr.t, len(tr.t), msg["k"], dropped=dropped,
                                       started=t0, kernel_ms=1e3 * tr.seconds, terms=tr.light_terms,
                                       rotation=light.rotation, lights=lights)]
         if msg["inset"]:
@@ -280,6 +287,9 @@ class Viewer:
         async def brdftables(request):
             return Response(self.brdf_tables(), media_type="application/octet-stream")
 
+        async def visbits(request):
+            return Response(self.vis_bits(), media_type="application/octet-stream")
+
         async def env(request):
             i = request.path_params["i"]
             if not 0 <= i < len(self.environments):
@@ -297,7 +307,7 @@ class Viewer:
 
         routes = [Route("/", index), Route("/static/{name}", static_file), Route("/api/scene", scene),
                   Route("/api/geometry", geometry), Route("/api/viewmaps", viewmaps),
-                  Route("/api/brdftables", brdftables),
+                  Route("/api/brdftables", brdftables), Route("/api/visbits", visbits),
                   Route("/api/env/{i:int}", env), WebSocketRoute("/ws", ws)]
         return Starlette(routes=routes)
 

@@ -56,22 +56,40 @@
     }`;
   // The object program is compiled per K (on first use): only K t-varyings are interpolated, which matters
   // for software rasterisers (SwiftShader), whose cost grows with the varyings.
-  // With sharp lights (split glossy mode) the J <= 16 light visibilities come as four vec4 attributes.
+  // With sharp lights (split glossy mode) the vertex shader looks the J <= 16 lights' visibility up in the
+  // vertex's bits (a texture loaded once) and hands them on as four vec4 varyings.
   const VIS_SLOTS = [0, 1, 2, 3];
-  const VIS_LOCATION = 3 + MAX_K;
   const OBJECT_VS = (tVaryings, sharp) => `#version 300 es
     layout(location = 0) in vec3 aPos;
     layout(location = 1) in vec3 aNrm;
     layout(location = 2) in vec3 aTng;
     ${tVaryings.map((k) => `layout(location = ${3 + k}) in vec3 aT${k};`).join("\n")}
-    ${sharp ? VIS_SLOTS.map((i) => `layout(location = ${VIS_LOCATION + i}) in vec4 aV${i}; out vec4 vV${i};`).join("\n") : ""}
+    ${sharp ? `${VIS_SLOTS.map((i) => `out vec4 vV${i};`).join(" ")}
+    precision highp usampler2D;
+    uniform usampler2D uBits;  // the vertices' visibility bits: uPer RGBA32UI texels per vertex, 64 vertices a row
+    uniform int uPer;
+    uniform int uJ;
+    uniform vec3 uLdir[16];
+    uniform ivec4 uTap[16];    // each light's bilinear taps on the bits' cube (flat texel indices) ...
+    uniform vec4 uTapW[16];    // ... and their weights (allfreq.sharp._taps)
+    float bit(int i) {
+      int word = i >> 5;
+      uvec4 t = texelFetch(uBits, ivec2((gl_VertexID % 64) * uPer + (word >> 2), gl_VertexID / 64), 0);
+      uint w = t[word & 3];
+      return float((w >> uint(i & 31)) & 1u);
+    }
+    float lightVis(int j) {
+      if (j >= uJ || dot(aNrm, uLdir[j]) <= 0.0) return 0.0;
+      ivec4 k = uTap[j];
+      return dot(uTapW[j], vec4(bit(k.x), bit(k.y), bit(k.z), bit(k.w)));
+    }` : ""}
     uniform mat4 uViewProj;
     out vec3 vPos; out vec3 vNrm; out vec3 vTng;
     ${tVaryings.map((k) => `out vec3 vT${k};`).join("\n")}
     void main() {
       vPos = aPos; vNrm = aNrm; vTng = aTng;
       ${tVaryings.map((k) => `vT${k} = aT${k};`).join("\n")}
-      ${sharp ? VIS_SLOTS.map((i) => `vV${i} = aV${i};`).join("\n") : ""}
+      ${sharp ? VIS_SLOTS.map((i) => `vV${i} = vec4(lightVis(${4 * i}), lightVis(${4 * i + 1}), lightVis(${4 * i + 2}), lightVis(${4 * i + 3}));`).join("\n") : ""}
       gl_Position = uViewProj * vec4(aPos, 1.0);
     }`;
   // The sharp lights (allfreq.sharp.shade_sharp): sum_j v_j f(w_j, wo) max(0, n.w_j) P_j, with f from the
@@ -82,7 +100,7 @@
     uniform int uJ;
     uniform vec3 uLdir[16];
     uniform vec3 uLpow[16];
-    in vec4 vV0; in vec4 vV1; in vec4 vV2; in vec4 vV3;
+    in vec4 vV0; in vec4 vV1; in vec4 vV2; in vec4 vV3;  // each light's visibility, interpolated like t
     vec3 T(int i, int j, int k) { return texelFetch(uTab, ivec2(i, j * uTabN.z + k), 0).rgb; }
     vec3 brdf(vec3 wi, vec3 wo) {
       vec3 h = wi + wo;
@@ -164,8 +182,8 @@
       vec3 c = vec3(0.0);
       ${tVaryings.map((k) => `c += (w00 * G(${k}, x0, y0) + w01 * G(${k}, x1, y0)
                                      + w10 * G(${k}, x0, y1) + w11 * G(${k}, x1, y1)) * vT${k};`).join("\n")}
-      c *= uScale;  // t (and the visibilities) arrive divided by the frame's scale
-      ${sharp ? "c += uScale * sharpLights(n, t, b, o);" : ""}
+      c *= uScale;  // t arrives divided by the frame's scale
+      ${sharp ? "c += sharpLights(n, t, b, o);" : ""}
       outColor = vec4(srgb(max(c, 0.0) * exp2(uExposure)), 1.0);
     }`;
   // a triangle covering the viewport, at the far plane (depth 1): drawn after the objects with LEQUAL, the
@@ -238,7 +256,7 @@
   const st = {
     info: null, objects: [], ws: null, seq: 0, sentAt: new Map(),
     env: 0, yaw: 0, pitch: 0, terms: 200, k: 1, exposure: 0, background: true, inset: false,
-    scale: 1, rotation: [1, 0, 0, 0, 1, 0, 0, 0, 1], lights: 0, lightDirs: null, lightPow: null,
+    scale: 1, rotation: [1, 0, 0, 0, 1, 0, 0, 0, 1], lights: 0, lightDirs: null, lightPow: null, taps: new Map(),
     envTex: null, envScale: 1, envLoaded: -1,
     refTex: null, refScale: 1, showRef: false, refSeq: 0,
     cam: { target: [0, 0, 0], radius: 1, azimuth: 0, elevation: 0, fov: 40 },
@@ -299,9 +317,9 @@
   async function load() {
     st.info = await fetchOk("/api/scene", "json");
     st.info.max_k = Math.min(st.info.max_k, MAX_K); // vertex attributes: position, normal, tangent and 8 t_k
-    const [geo, vms, tabs] = await Promise.all([fetchOk("/api/geometry"), fetchOk("/api/viewmaps"),
-                                               fetchOk("/api/brdftables")]);
-    let go = 0, vo = 0, to = 0;
+    const [geo, vms, tabs, bitsData] = await Promise.all([fetchOk("/api/geometry"), fetchOk("/api/viewmaps"),
+                                                         fetchOk("/api/brdftables"), fetchOk("/api/visbits")]);
+    let go = 0, vo = 0, to = 0, bo = 0;
     for (const o of st.info.objects) {
       const nv = o.vertices, nf = o.faces, vao = gl.createVertexArray();
       gl.bindVertexArray(vao);
@@ -324,15 +342,18 @@
       const tbuf = gl.createBuffer();
       gl.bindBuffer(gl.ARRAY_BUFFER, tbuf);
       gl.bufferData(gl.ARRAY_BUFFER, nv * 6, gl.DYNAMIC_DRAW);
-      let vbuf = null, tab = null;
+      let bits = null, tab = null;
       if (o.sharp) {
-        vbuf = gl.createBuffer(); // 16 float16 light visibilities per vertex (J <= 16, zero padded)
-        gl.bindBuffer(gl.ARRAY_BUFFER, vbuf);
-        gl.bufferData(gl.ARRAY_BUFFER, nv * 32, gl.DYNAMIC_DRAW);
-        for (const i of VIS_SLOTS) {
-          gl.enableVertexAttribArray(VIS_LOCATION + i);
-          gl.vertexAttribPointer(VIS_LOCATION + i, 4, gl.HALF_FLOAT, false, 32, 8 * i);
-        }
+        // visibility bits (V, 6 c^2 / 8) bytes -> RGBA32UI, 12 texels (192 bytes, c = 16) per vertex, 64 a row
+        const nb = (6 * o.vis_cube * o.vis_cube) / 8, per = Math.ceil(nb / 16), rows = Math.ceil(nv / 64);
+        const words = new Uint32Array(rows * 64 * per * 4), src = new Uint8Array(bitsData, bo, nv * nb);
+        new Uint8Array(words.buffer).set(src.length === nv * per * 16 ? src : padBits(src, nv, nb, per * 16));
+        bo += nv * nb;
+        bits = gl.createTexture();
+        gl.bindTexture(gl.TEXTURE_2D, bits);
+        gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32UI, 64 * per, rows, 0, gl.RGBA_INTEGER, gl.UNSIGNED_INT, words);
+        gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
+        gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
         const [nh, nd, np] = o.table, cells = nh * nd * np, rgb = new Float32Array(tabs, to, cells * 3);
         to += cells * 12;
         // (N_HALF, N_DIFF, N_PHI, 3) -> texel (i, j * N_PHI + k)
@@ -361,7 +382,7 @@
       gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, R, K * R, 0, gl.RGBA, gl.FLOAT, rgba);
       gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
       gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
-      st.objects.push({ ...o, vao, tbuf, tex, ibuf, cbuf, vbuf, tab, kSent: 0 });
+      st.objects.push({ ...o, vao, tbuf, tex, ibuf, cbuf, bits, tab, kSent: 0 });
     }
     const c = st.info.camera;
     setCamera(c.origin, c.target, c.fov);
@@ -471,16 +492,6 @@
       }
       const nl = dv.getUint32(76, true);
       st.lights = nl;
-      for (const o of st.objects) {
-        if (!o.sharp || !nl) continue;
-        const src = new Uint16Array(buf, off, o.vertices * nl);
-        if (!o.vpack) o.vpack = new Uint16Array(o.vertices * 16);
-        o.vpack.fill(0);
-        for (let v = 0; v < o.vertices; v++) for (let j = 0; j < nl; j++) o.vpack[16 * v + j] = src[v * nl + j];
-        gl.bindBuffer(gl.ARRAY_BUFFER, o.vbuf);
-        gl.bufferSubData(gl.ARRAY_BUFFER, 0, o.vpack);
-        off += o.vertices * nl * 2;
-      }
       st.lightDirs = new Float32Array(48);
       st.lightPow = new Float32Array(48);
       for (let j = 0; j < nl; j++)
@@ -488,6 +499,7 @@
           st.lightDirs[3 * j + c] = dv.getFloat32(off + 4 * (3 * j + c), true);
           st.lightPow[3 * j + c] = dv.getFloat32(off + 4 * (3 * nl + 3 * j + c), true);
         }
+      st.taps = new Map(); // per visibility-cube size: the lights' bilinear taps (uniform for all vertices)
       st.scale = scale;
       st.rotation = rot;
       const s = api.stats;
@@ -547,6 +559,33 @@
     ctx.putImageData(img, 0, 0);
   }
 
+  // The lights' bilinear taps on a c x c visibility cube: allfreq.sharp._taps (face and (s, t) by
+  // cubemap.dir_to_face_st: OpenGL's major axis, ties x before y before z; texel centres at (i + 0.5) / c).
+  function taps(c) {
+    const idx = new Int32Array(64), w = new Float32Array(64);
+    for (let j = 0; j < st.lights; j++) {
+      const x = st.lightDirs[3 * j], y = st.lightDirs[3 * j + 1], z = st.lightDirs[3 * j + 2];
+      const ax = Math.abs(x), ay = Math.abs(y), az = Math.abs(z);
+      let f, sc, tc, ma;
+      if (ax >= ay && ax >= az) { ma = ax; f = x >= 0 ? 0 : 1; sc = x >= 0 ? -z : z; tc = -y; }
+      else if (ay >= az) { ma = ay; f = y >= 0 ? 2 : 3; sc = x; tc = y >= 0 ? z : -z; }
+      else { ma = az; f = z >= 0 ? 4 : 5; sc = z >= 0 ? x : -x; tc = -y; }
+      const s = Math.min(Math.max(0.5 * (sc / ma + 1), 0), 1), t = Math.min(Math.max(0.5 * (tc / ma + 1), 0), 1);
+      const fx = Math.min(Math.max(s * c - 0.5, 0), c - 1), fy = Math.min(Math.max(t * c - 0.5, 0), c - 1);
+      const x0 = Math.min(Math.floor(fx), c - 1), y0 = Math.min(Math.floor(fy), c - 1);
+      const x1 = Math.min(x0 + 1, c - 1), y1 = Math.min(y0 + 1, c - 1), wx = fx - x0, wy = fy - y0, base = f * c * c;
+      idx.set([base + y0 * c + x0, base + y0 * c + x1, base + y1 * c + x0, base + y1 * c + x1], 4 * j);
+      w.set([(1 - wx) * (1 - wy), wx * (1 - wy), (1 - wx) * wy, wx * wy], 4 * j);
+    }
+    return [idx, w];
+  }
+
+  function padBits(src, nv, nb, stride) {
+    const out = new Uint8Array(nv * stride);
+    for (let v = 0; v < nv; v++) out.set(src.subarray(v * nb, (v + 1) * nb), v * stride);
+    return out;
+  }
+
   // ------------------------------------------------------------------------------------------- drawing
   function draw() {
     const dpr = window.devicePixelRatio || 1;
@@ -582,6 +621,14 @@
       const prog = objectProgram(Math.min(o.kSent, st.k), sharp), u = prog.u;
       gl.useProgram(prog.p);
       if (sharp) {
+        if (!st.taps.has(o.vis_cube)) st.taps.set(o.vis_cube, taps(o.vis_cube));
+        const [tapI, tapW] = st.taps.get(o.vis_cube);
+        gl.uniform4iv(u["uTap[0]"], tapI);
+        gl.uniform4fv(u["uTapW[0]"], tapW);
+        gl.uniform1i(u.uBits, 2);
+        gl.uniform1i(u.uPer, Math.ceil((6 * o.vis_cube * o.vis_cube) / 8 / 16));
+        gl.activeTexture(gl.TEXTURE2);
+        gl.bindTexture(gl.TEXTURE_2D, o.bits);
         gl.uniform1i(u.uJ, st.lights);
         gl.uniform3fv(u["uLdir[0]"], st.lightDirs);
         gl.uniform3fv(u["uLpow[0]"], st.lightPow);
