@@ -57,50 +57,18 @@
   // The object program is compiled per K (on first use): only K t-varyings are interpolated, which matters
   // for software rasterisers (SwiftShader), whose cost grows with the varyings.
   // With sharp lights (split glossy mode) the vertex shader looks the J <= 16 lights' visibility up in the
-  // vertex's bits (a texture loaded once) and hands them on as four vec4 varyings.
+  // vertex's bits (a texture loaded once) and hands them on as four vec4 varyings; in the coarse drag mode it
+  // shades the sharp lights per vertex instead (a vec3 varying), the full frame per pixel as render does.
   const VIS_SLOTS = [0, 1, 2, 3];
-  const OBJECT_VS = (tVaryings, sharp) => `#version 300 es
-    layout(location = 0) in vec3 aPos;
-    layout(location = 1) in vec3 aNrm;
-    layout(location = 2) in vec3 aTng;
-    ${tVaryings.map((k) => `layout(location = ${3 + k}) in vec3 aT${k};`).join("\n")}
-    ${sharp ? `${VIS_SLOTS.map((i) => `out vec4 vV${i};`).join(" ")}
-    precision highp usampler2D;
-    uniform usampler2D uBits;  // the vertices' visibility bits: uPer RGBA32UI texels per vertex, 64 vertices a row
-    uniform int uPer;
+  const SHARP_UNIFORMS = `
     uniform int uJ;
-    uniform vec3 uLdir[16];
-    uniform ivec4 uTap[16];    // each light's bilinear taps on the bits' cube (flat texel indices) ...
-    uniform vec4 uTapW[16];    // ... and their weights (allfreq.sharp._taps)
-    float bit(int i) {
-      int word = i >> 5;
-      uvec4 t = texelFetch(uBits, ivec2((gl_VertexID % 64) * uPer + (word >> 2), gl_VertexID / 64), 0);
-      uint w = t[word & 3];
-      return float((w >> uint(i & 31)) & 1u);
-    }
-    float lightVis(int j) {
-      if (j >= uJ || dot(aNrm, uLdir[j]) <= 0.0) return 0.0;
-      ivec4 k = uTap[j];
-      return dot(uTapW[j], vec4(bit(k.x), bit(k.y), bit(k.z), bit(k.w)));
-    }` : ""}
-    uniform mat4 uViewProj;
-    out vec3 vPos; out vec3 vNrm; out vec3 vTng;
-    ${tVaryings.map((k) => `out vec3 vT${k};`).join("\n")}
-    void main() {
-      vPos = aPos; vNrm = aNrm; vTng = aTng;
-      ${tVaryings.map((k) => `vT${k} = aT${k};`).join("\n")}
-      ${sharp ? VIS_SLOTS.map((i) => `vV${i} = vec4(lightVis(${4 * i}), lightVis(${4 * i + 1}), lightVis(${4 * i + 2}), lightVis(${4 * i + 3}));`).join("\n") : ""}
-      gl_Position = uViewProj * vec4(aPos, 1.0);
-    }`;
+    uniform vec3 uLdir[16];`;
   // The sharp lights (allfreq.sharp.shade_sharp): sum_j v_j f(w_j, wo) max(0, n.w_j) P_j, with f from the
   // tabulated BRDF (allfreq.brdftable._lookup_one: half/difference angles, trilinear on a vertex-centred grid).
-  const SHARP_GLSL = `
+  const SHARP_BRDF = `
     uniform sampler2D uTab;   // BRDF table: width N_HALF, rows theta_d * N_PHI + phi_d
     uniform ivec3 uTabN;      // (N_HALF, N_DIFF, N_PHI)
-    uniform int uJ;
-    uniform vec3 uLdir[16];
     uniform vec3 uLpow[16];
-    in vec4 vV0; in vec4 vV1; in vec4 vV2; in vec4 vV3;  // each light's visibility, interpolated like t
     vec3 T(int i, int j, int k) { return texelFetch(uTab, ivec2(i, j * uTabN.z + k), 0).rgb; }
     vec3 brdf(vec3 wi, vec3 wo) {
       vec3 h = wi + wo;
@@ -123,15 +91,13 @@
       vec3 hi = mix(mix(T(i0 + 1, j0, k0), T(i0 + 1, j0, k0 + 1), g), mix(T(i0 + 1, j0 + 1, k0), T(i0 + 1, j0 + 1, k0 + 1), g), b);
       return mix(lo, hi, a);
     }
-    vec3 sharpLights(vec3 n, vec3 t, vec3 b, vec3 o) {
+    vec3 sharpSum(vec3 n, vec3 t, vec3 b, vec3 o, float v[16]) {
       vec3 wo = vec3(dot(o, t), dot(o, b), dot(o, n));
       const float HZ = 1e-3; // below-horizon views are projected onto the horizon (allfreq.render.HORIZON_Z)
       if (wo.z < HZ) {
         float l = length(wo.xy);
         wo = vec3(l > 0.0 ? wo.xy * (sqrt(1.0 - HZ * HZ) / l) : vec2(1.0, 0.0), HZ);
       }
-      float v[16] = float[16](vV0.x, vV0.y, vV0.z, vV0.w, vV1.x, vV1.y, vV1.z, vV1.w,
-                              vV2.x, vV2.y, vV2.z, vV2.w, vV3.x, vV3.y, vV3.z, vV3.w);
       vec3 c = vec3(0.0);
       for (int j = 0; j < 16; j++) {
         if (j >= uJ) break;
@@ -142,7 +108,47 @@
       }
       return c;
     }`;
-  const OBJECT_FS = (tVaryings, sharp) => `#version 300 es
+  const BITS_GLSL = `
+    precision highp usampler2D;
+    uniform usampler2D uBits;  // the vertices' visibility bits: uPer RGBA32UI texels per vertex, 64 vertices a row
+    uniform int uPer;
+    uniform ivec4 uTap[16];    // each light's bilinear taps on the bits' cube (flat texel indices) ...
+    uniform vec4 uTapW[16];    // ... and their weights (allfreq.sharp._taps)
+    float bit(int i) {
+      int word = i >> 5;
+      uvec4 t = texelFetch(uBits, ivec2((gl_VertexID % 64) * uPer + (word >> 2), gl_VertexID / 64), 0);
+      uint w = t[word & 3];
+      return float((w >> uint(i & 31)) & 1u);
+    }
+    float lightVis(int j) {
+      if (j >= uJ || dot(aNrm, uLdir[j]) <= 0.0) return 0.0;
+      ivec4 k = uTap[j];
+      return dot(uTapW[j], vec4(bit(k.x), bit(k.y), bit(k.z), bit(k.w)));
+    }
+`;
+  const OBJECT_VS = (tVaryings, sharp, perVertex) => `#version 300 es
+    precision highp float; precision highp int; precision highp sampler2D;
+    layout(location = 0) in vec3 aPos;
+    layout(location = 1) in vec3 aNrm;
+    layout(location = 2) in vec3 aTng;
+    ${tVaryings.map((k) => `layout(location = ${3 + k}) in vec3 aT${k};`).join("\n")}
+    ${sharp ? SHARP_UNIFORMS + BITS_GLSL : ""}
+    ${sharp && !perVertex ? VIS_SLOTS.map((i) => `out vec4 vV${i};`).join(" ") : ""}
+    ${perVertex ? "const float PI = 3.14159265358979;\nuniform vec3 uEye;\nout vec3 vSharp;\n" + SHARP_BRDF : ""}
+    uniform mat4 uViewProj;
+    out vec3 vPos; out vec3 vNrm; out vec3 vTng;
+    ${tVaryings.map((k) => `out vec3 vT${k};`).join("\n")}
+    void main() {
+      vPos = aPos; vNrm = aNrm; vTng = aTng;
+      ${tVaryings.map((k) => `vT${k} = aT${k};`).join("\n")}
+      ${sharp && !perVertex ? VIS_SLOTS.map((i) => `vV${i} = vec4(lightVis(${4 * i}), lightVis(${4 * i + 1}), lightVis(${4 * i + 2}), lightVis(${4 * i + 3}));`).join("\n") : ""}
+      ${perVertex ? `float v[16];
+      for (int j = 0; j < 16; j++) v[j] = lightVis(j);
+      vec3 n = normalize(aNrm), t = normalize(aTng - dot(aTng, n) * n);
+      vSharp = sharpSum(n, t, cross(n, t), normalize(uEye - aPos), v);` : ""}
+      gl_Position = uViewProj * vec4(aPos, 1.0);
+    }`;
+  const OBJECT_FS = (tVaryings, sharp, perVertex) => `#version 300 es
     precision highp float; precision highp int; precision highp sampler2D;
     in vec3 vPos; in vec3 vNrm; in vec3 vTng;
     ${tVaryings.map((k) => `in vec3 vT${k};`).join("\n")}
@@ -165,7 +171,9 @@
       float q = l.y > 0.0 ? r : -r;
       return vec2(4.0 / PI * q * atan(l.x / l.y), q);
     }
-    ${sharp ? SHARP_GLSL : ""}
+    ${sharp && !perVertex ? SHARP_UNIFORMS + SHARP_BRDF + `
+    in vec4 vV0; in vec4 vV1; in vec4 vV2; in vec4 vV3;  // each light's visibility, interpolated like t` : ""}
+    ${perVertex ? "in vec3 vSharp;" : ""}
     vec3 G(int k, int x, int y) { return texelFetch(uG, ivec2(x, y + k * uRes), 0).rgb; }
     void main() {
       vec3 n = normalize(vNrm);
@@ -183,7 +191,9 @@
       ${tVaryings.map((k) => `c += (w00 * G(${k}, x0, y0) + w01 * G(${k}, x1, y0)
                                      + w10 * G(${k}, x0, y1) + w11 * G(${k}, x1, y1)) * vT${k};`).join("\n")}
       c *= uScale;  // t arrives divided by the frame's scale
-      ${sharp ? "c += sharpLights(n, t, b, o);" : ""}
+      ${sharp && !perVertex ? `c += sharpSum(n, t, b, o, float[16](vV0.x, vV0.y, vV0.z, vV0.w, vV1.x, vV1.y, vV1.z,
+                                vV1.w, vV2.x, vV2.y, vV2.z, vV2.w, vV3.x, vV3.y, vV3.z, vV3.w));` : ""}
+      ${perVertex ? "c += vSharp;" : ""}
       outColor = vec4(srgb(max(c, 0.0) * exp2(uExposure)), 1.0);
     }`;
   // a triangle covering the viewport, at the far plane (depth 1): drawn after the objects with LEQUAL, the
@@ -240,11 +250,11 @@
     return { p, u };
   }
   const objectProgs = new Map();
-  function objectProgram(k, sharp) {
-    const key = `${k}:${sharp ? 1 : 0}`;
+  function objectProgram(k, sharp, perVertex) {
+    const key = `${k}:${sharp ? 1 : 0}:${perVertex ? 1 : 0}`;
     if (!objectProgs.has(key)) {
       const terms = [...Array(k).keys()];
-      objectProgs.set(key, program(OBJECT_VS(terms, sharp), OBJECT_FS(terms, sharp)));
+      objectProgs.set(key, program(OBJECT_VS(terms, sharp, perVertex), OBJECT_FS(terms, sharp, perVertex)));
     }
     return objectProgs.get(key);
   }
@@ -618,7 +628,8 @@
     for (const o of st.objects) {
       if (!o.kSent) continue;
       const sharp = o.sharp && st.lights > 0;
-      const prog = objectProgram(Math.min(o.kSent, st.k), sharp), u = prog.u;
+      // coarse drags shade the sharp lights per vertex (cheap in software GL); full frames per pixel, as render
+      const prog = objectProgram(Math.min(o.kSent, st.k), sharp, sharp && coarse), u = prog.u;
       gl.useProgram(prog.p);
       if (sharp) {
         if (!st.taps.has(o.vis_cube)) st.taps.set(o.vis_cube, taps(o.vis_cube));
