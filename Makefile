@@ -35,7 +35,7 @@ test: $(STAMP) lint browser
 bench: $(STAMP)
 	$(VENV)/bin/allfreq bench
 
-# the full evaluation (about 11 min): docs/results.md, docs/results.json and the plots in docs/img/results/
+# the full evaluation (about 45 min with the glossy suite): docs/results.md, docs/results.json and the plots in docs/img/results/
 results: $(STAMP) browser
 	$(VENV)/bin/allfreq bench --results docs/results.md
 
