@@ -324,8 +324,7 @@ class ImageEnvironment(Environment):
         if self.layout == "latlong":
             x1, x0 = (x0 + 1) % w, x0 % w
         else:
-            x0, x1 = np.clip(x0, 0, w - 1), np.clip(x0 + 1, 0, w - 1)
-            fx = np.where((x < 0)[..., None] | (x > w - 1)[..., None], 0.0, fx).astype(np.float32)
+            x0, x1 = np.clip(x0, 0, w - 1), np.clip(x0 + 1, 0, w - 1)  # off the edge both taps are the edge
         y1 = np.minimum(y0 + 1, h - 1)
         img = self.image
         top = img[y0, x0] * (1 - fx) + img[y0, x1] * fx

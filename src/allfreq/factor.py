@@ -421,7 +421,7 @@ def factorize(spec: str | dict[str, Any] | brdf_mod.BRDF, terms: int = 4, resolu
     if method == "nmf":
         s_top = np.asarray(s_all, dtype=np.float64)
         k = max(1, min(terms, int(np.sum(s_top[:terms] > NMF_RANK_TOL * s_top[0])) if s_top[0] > 0 else 1))
-        w, h = _nmf(a, u * 1.0, s, vt, k)
+        w, h = _nmf(a, u, s, vt, k)
         hn = np.linalg.norm(h, axis=1)
         keep = hn > 0
         w, h, hn = w[:, keep], h[keep], hn[keep]

@@ -18,14 +18,15 @@ has no texel that bright and gives no light at all: its shading is the PRT's alo
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import cubemap
-from .envmap import Environment, luminance
+from .envmap import Environment, ImageEnvironment, luminance
 
-__all__ = ["SharpLights", "extract", "CubeEnvironment", "EXTRACT_CUBE", "MAX_LIGHTS", "MAX_SOLID_ANGLE",
+__all__ = ["SharpLights", "extract", "extract_cached", "EXTRACT_CUBE", "MAX_LIGHTS", "MAX_SOLID_ANGLE",
            "MIN_RATIO"]
 
 #: Face resolution of the cube the sharp part is found on (1.4° texels).
@@ -41,43 +42,6 @@ MIN_RATIO = 8.0
 KMEANS_ITERATIONS = 12
 
 
-class CubeEnvironment(Environment):
-    """An environment given as a ``(6, n, n, 3)`` cube (nearest-texel radiance; box-filtered to coarser cubes,
-    replicated to finer ones, both exact in power)."""
-
-    layout = "cube"
-
-    def __init__(self, cube: np.ndarray, name: str = "cube") -> None:
-        super().__init__()
-        self.cube = np.ascontiguousarray(cube, dtype=np.float32)
-        self.n = int(self.cube.shape[1])
-        self.name = name
-
-    def resolution(self) -> str:
-        return f"6×{self.n}×{self.n} cube"
-
-    def radiance(self, dirs: np.ndarray) -> np.ndarray:
-        d = np.asarray(dirs, dtype=np.float64)
-        idx = cubemap.dir_to_texel(d, self.n)
-        return self.cube.reshape(-1, 3)[idx]
-
-    def _make_cube(self, n: int) -> np.ndarray:
-        if n == self.n:
-            return self.cube
-        if n > self.n:
-            r = n // self.n
-            return np.repeat(np.repeat(self.cube, r, axis=1), r, axis=2)
-        r = self.n // n
-        w = cubemap.texel_solid_angles(self.n)[..., None]
-        num = (self.cube * w).reshape(6, n, r, n, r, 3).sum(axis=(2, 4))
-        den = w.reshape(6, n, r, n, r, 1).sum(axis=(2, 4))
-        return num / den
-
-    def power(self) -> np.ndarray:
-        w = cubemap.texel_solid_angles(self.n)[..., None]
-        return (self.cube * w).reshape(-1, 3).sum(axis=0).astype(np.float64)
-
-
 @dataclass
 class SharpLights:
     """Directional lights taken out of an environment (in the environment's own, unrotated frame).
@@ -91,7 +55,7 @@ class SharpLights:
     threshold : float
         ``τ`` (luminance).
     smooth : Environment
-        ``L_smooth`` as a cube environment (the environment itself when no light was taken out).
+        ``L_smooth`` as a ``faces`` image environment (the environment itself when no light was taken out).
     """
 
     directions: np.ndarray
@@ -167,5 +131,17 @@ def extract(env: Environment, max_lights: int = MAX_LIGHTS, max_solid_angle: flo
         out_p.append(p)
     rest = flat.copy()
     rest[sharp] -= excess
-    smooth = CubeEnvironment(rest.reshape(6, n, n, 3), f"{env.name} (smooth part)")
+    smooth = ImageEnvironment(rest.reshape(6, n, n, 3), "faces", f"{env.name} (smooth part)")
     return SharpLights(np.array(out_d), np.array(out_p), tau, smooth)
+
+
+_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def extract_cached(env: Environment, max_lights: int = MAX_LIGHTS) -> SharpLights:
+    """:func:`extract` with the defaults, once per environment object and light count (a light rotation only
+    turns the result, so every :class:`allfreq.relight.Lighting` of one map shares it)."""
+    per_env = _CACHE.setdefault(env, {})
+    if max_lights not in per_env:
+        per_env[max_lights] = extract(env, max_lights)
+    return per_env[max_lights]

@@ -35,6 +35,7 @@ from . import envmap, wavelet
 from . import lights as lights_mod
 from .errors import SpecError
 from .prt import ObjectData, PRTFile, read_prt
+from .sharp import light_visibility, shade_sharp
 from .sharp import orthonormal as _orthonormal
 from .transport import _concentric
 
@@ -100,15 +101,14 @@ class Lighting:
     def sharp(self) -> lights_mod.SharpLights:
         """The sharp lights in world space (rotated, exposed) and the smooth rest (:mod:`allfreq.lights`).
 
-        The extraction runs once per environment and count (cached on the environment), rotation only turns it.
+        The extraction runs once per environment and count (:func:`allfreq.lights.extract_cached`); the
+        rotation only turns it. ``smooth`` is rotated like :attr:`env` (not exposed, as :attr:`env`).
         """
         if self._sharp is None:
-            cache = self.base.__dict__.setdefault("_sharp_cache", {})
-            base = cache.get(self.sharp_lights)
-            if base is None:
-                base = cache[self.sharp_lights] = lights_mod.extract(self.base, self.sharp_lights)
+            base = lights_mod.extract_cached(self.base, self.sharp_lights)
+            smooth = base.smooth if self.env is self.base else base.smooth.rotated(self.rotation)
             self._sharp = lights_mod.SharpLights(base.directions @ self.rotation.T, base.power * self.scale,
-                                                 base.threshold, base.smooth)
+                                                 base.threshold, smooth)
         return self._sharp
 
     def sparse_smooth(self, n: int) -> wavelet.SparseLight:
@@ -117,17 +117,17 @@ class Lighting:
         if sh.count == 0:
             return self.sparse(n)
         if n not in self._smooth:
-            env = sh.smooth if np.allclose(self.rotation, np.eye(3)) else envmap.RotatedEnvironment(sh.smooth,
-                                                                                                     self.rotation)
-            cube = env.cube_now(n) if isinstance(env, envmap.RotatedEnvironment) else env.to_cube(n)
-            self._smooth[n] = wavelet.select(np.asarray(cube, dtype=np.float32) * np.float32(self.scale),
-                                             self.terms, self.weighting)
+            self._smooth[n] = wavelet.select(self._cube_of(sh.smooth, n), self.terms, self.weighting)
         return self._smooth[n]
+
+    def _cube_of(self, env: envmap.Environment, n: int) -> np.ndarray:
+        """``env`` (rotated already) on a ``6 × n × n`` cube, exposed, float32."""
+        cube = env.cube_now(n) if isinstance(env, envmap.RotatedEnvironment) else env.to_cube(n)
+        return np.asarray(cube, dtype=np.float32) * np.float32(self.scale)
 
     def cube(self, n: int) -> np.ndarray:
         """The rotated, exposed environment on a ``6 × n × n`` cube, ``(6, n, n, 3)``."""
-        cube = (self.env.cube_now(n) if isinstance(self.env, envmap.RotatedEnvironment) else self.env.to_cube(n))
-        return np.asarray(cube, dtype=np.float32) * np.float32(self.scale)
+        return self._cube_of(self.env, n)
 
     def sparse(self, n: int) -> wavelet.SparseLight:
         """The M-term approximation at face resolution ``n`` (cached)."""
@@ -390,7 +390,8 @@ class PRTScene:
                 self._columns.append(_Columns(o, vals, 6 * self.n * self.n, parts))
         return self._columns
 
-    def relight(self, light: Lighting | wavelet.SparseLight, terms: int | None = None) -> Transfer:
+    def relight(self, light: Lighting | wavelet.SparseLight, terms: int | None = None,
+                visibility: bool = True) -> Transfer:
         """``t_k = T_k · L`` for every vertex and term of every object.
 
         Parameters
@@ -398,10 +399,11 @@ class PRTScene:
         light : Lighting or SparseLight
         terms : int, optional
             Use only the first K BRDF terms (view maps and transport are truncated alike).
+        visibility : bool
+            Look the sharp lights' visibility up at every vertex (``Transfer.vis``). The viewer passes False:
+            its vertex shader does the same lookups in the bits itself.
         """
         import time
-
-        from .sharp import light_visibility
 
         sl = light.sparse(self.n) if isinstance(light, Lighting) else light
         if sl.n != self.n:
@@ -425,7 +427,7 @@ class PRTScene:
                                         col.shape[0] * col.shape[1], col.parts, col.tile_start)
                 out.append(flat.reshape(col.shape[0], col.shape[1], 3))
         vis = None
-        if sharp is not None:
+        if sharp is not None and visibility:
             vc = int(self.prt.settings["vis_cube"])
             vis = []
             for o in self.objects:
@@ -452,8 +454,6 @@ class PRTScene:
             a, b = o.meta["vertex_range"]
             shade_from_eye(t, p.vertices[a:b], self._frames[a:b], eye, gm, out[a:b])
             if transfer.vis is not None and transfer.vis[i] is not None:
-                from .sharp import shade_sharp
-
                 wo = eye[None, :] - p.vertices[a:b]
                 wo /= np.linalg.norm(wo, axis=1, keepdims=True)
                 add = np.zeros((b - a, 3))

@@ -26,6 +26,7 @@ from .. import cubemap, envmap, relight, render
 from ..images import write_image
 from ..precompute import Settings, precompute
 from ..scene import load_scene
+from .error_study import relative_l2
 
 #: The study's two scenes: the object, its vertex count, the floor, and the camera.
 SCENES = {
@@ -77,11 +78,6 @@ def _mitsuba_bsdf(spec: str):
         r = d.get("reflectance", 0.5)
         return {"type": "diffuse", "reflectance": {"type": "rgb", "value": r if isinstance(r, list) else [r] * 3}}
     return None  # no Mitsuba equivalent in this study
-
-
-def rel_l2(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> float:
-    d = (a - b)[mask].astype(np.float64)
-    return float(np.sqrt((d**2).sum() / max((b[mask].astype(np.float64) ** 2).sum(), 1e-30)))
 
 
 def _inner_mask(backend, cam: render.Camera, object_faces: tuple[int, int]) -> np.ndarray:
@@ -187,14 +183,14 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
                     label = spec.split("/")[-1] if spec.startswith("measured") else spec
                     row = {"benchmark": "glossy study", "scene": shape, "material": label, "env": e, "glossy": m,
                            "K": int(o.terms), "sharp_lights": int(t.sharp_count if o.sharp else 0),
-                           "render_vs_reference": round(rel_l2(img, ref, mask), 4),
+                           "render_vs_reference": round(relative_l2(img, ref, mask), 4),
                            "negative_pixels": int((raw[mask] < 0).any(axis=-1).sum()),
                            "clamped_energy": round(float(np.maximum(-raw[mask], 0).sum()
                                                          / max(float(img[mask].sum()), 1e-30)), 5),
                            "relight_ms": round(1e3 * dt, 2), "bytes_per_vertex": round(nbytes / o.index.shape[0], 1)}
                     if img_mi is not None:
-                        row["render_vs_mitsuba"] = round(rel_l2(img, img_mi, mask), 4)
-                        row["reference_vs_mitsuba"] = round(rel_l2(ref, img_mi, mask), 4)
+                        row["render_vs_mitsuba"] = round(relative_l2(img, img_mi, mask), 4)
+                        row["reference_vs_mitsuba"] = round(relative_l2(ref, img_mi, mask), 4)
                         row["mitsuba_spp"] = spp
                     rows.append(row)
                     if image_dir is not None and k == 4:

@@ -228,7 +228,7 @@ class Viewer:
             if any(o.sharp for o in self.scene.objects):
                 light.sharp()
                 light.sparse_smooth(self.n)
-        tr = self.scene.relight(light, terms=msg["k"])
+        tr = self.scene.relight(light, terms=msg["k"], visibility=False)  # the page looks it up in the bits
         lights = (np.zeros((0, 3)), np.zeros((0, 3))) if not tr.sharp_count else (tr.light_dirs, tr.light_power)
         frames = [protocol.pack_frame(KIND_TRANSFER, msg["seq"], tr.t, len(tr.t), msg["k"], dropped=dropped,
                                       started=t0, kernel_ms=1e3 * tr.seconds, terms=tr.light_terms,
