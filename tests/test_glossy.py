@@ -167,8 +167,9 @@ def blob(tmp_path_factory):
     exr = tmp / "discs.exr"
     images.write_image(exr, discs_environment(256))
     sc = load_scene(toml)
-    split = relight.load(precompute(sc, tmp / "split.prt", Settings(), quiet=True).path)
-    sep = relight.load(precompute(sc, tmp / "sep.prt", Settings(glossy="separable"), quiet=True).path)
+    split = relight.load(precompute(sc, tmp / "split.prt", Settings(bounces=0), quiet=True).path)
+    sep = relight.load(precompute(sc, tmp / "sep.prt", Settings(glossy="separable", bounces=0),
+                                  quiet=True).path)
     return sc, split, sep, exr, tmp
 
 
@@ -185,7 +186,7 @@ def _mask(scene, cam):
 def test_split_render_is_close_to_brute_force_and_never_negative(blob):
     sc, split, sep, exr, _ = blob
     light = relight.Lighting(exr, 200)
-    ref = render.reference(sc, CAM, light, cube=64, per_pixel=True, background=False, quiet=True)
+    ref = render.reference(sc, CAM, light, cube=64, per_pixel=True, background=False, quiet=True, bounces=0)
     m = _mask(split, CAM)
 
     def err(img):
@@ -208,7 +209,7 @@ def test_visibility_bits_against_shadow_rays(blob):
     t = split.relight(light)
     bits = split.render(CAM, t, light, background=False)
     rays = split.render(CAM, t, light, background=False, exact_visibility=True)
-    ref = render.reference(sc, CAM, light, cube=64, per_pixel=True, background=False, quiet=True)
+    ref = render.reference(sc, CAM, light, cube=64, per_pixel=True, background=False, quiet=True, bounces=0)
     obj = _mask(split, CAM)
     d = CAM.rays().reshape(-1, 3)
     tri = split.backend.intersect(np.broadcast_to(CAM.origin, d.shape), d).tri.reshape(CAM.height, CAM.width)
@@ -240,10 +241,11 @@ def test_the_default_is_no_worse_than_separable(spec, blob, tmp_path):
     sc = load_scene(toml)
     cam = render.Camera.look_at((0.0, 1.35, 3.1), (0.0, 0.6, 0.0), fov=30, size=(32, 32))
     light = relight.Lighting(exr, 200)
-    ref = render.reference(sc, cam, light, cube=32, per_pixel=True, background=False, quiet=True)
+    ref = render.reference(sc, cam, light, cube=32, per_pixel=True, background=False, quiet=True, bounces=0)
     errs = {}
     for mode in ("split", "separable"):
-        prt = relight.load(precompute(sc, tmp_path / f"{mode}.prt", Settings(cube=16, glossy=mode), quiet=True).path)
+        prt = relight.load(precompute(sc, tmp_path / f"{mode}.prt", Settings(cube=16, glossy=mode, bounces=0),
+                                      quiet=True).path)
         img = prt.render(cam, prt.relight(light), light, background=False)
         m = _mask(prt, cam)
         errs[mode] = math.sqrt(float(((img - ref)[m] ** 2).sum() / (ref[m] ** 2).sum()))
@@ -318,7 +320,7 @@ def test_prt_file_keeps_the_visibility_and_table(blob):
 
 def test_sharp_objects_glossy_keeps_lambertian_objects_in_prt(blob):
     sc, _, _, exr, tmp = blob
-    prt = relight.load(precompute(sc, tmp / "g.prt", Settings(sharp_objects="glossy", budget="add"),
+    prt = relight.load(precompute(sc, tmp / "g.prt", Settings(sharp_objects="glossy", budget="add", bounces=0),
                                   quiet=True).path)
     assert prt.objects[0].sharp and not prt.objects[1].sharp and prt.objects[0].index.shape[2] == 128
     t = prt.relight(relight.Lighting(exr, 200))

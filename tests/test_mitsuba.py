@@ -25,7 +25,8 @@ def rows():
 
 
 def test_reference_agrees_with_mitsuba(rows):
-    assert len(rows) == 2
+    """Both integrators: ``direct`` against ``--bounces 0``, ``path`` (max_depth 3) against ``--bounces 1``."""
+    assert len(rows) == 4 and {r["allfreq_bounces"] for r in rows} == {0, 1}
     for r in rows:
         assert abs(r["reference_vs_mitsuba_bias"]) < BIAS_TOLERANCE, r
         assert r["reference_vs_mitsuba_rel_l2"] < L2_TOLERANCE, r

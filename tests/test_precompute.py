@@ -52,7 +52,7 @@ def _uniform_coeffs(n: int, value: float = 1.0) -> np.ndarray:
 
 def test_furnace_lambert_plane(tmp_path):
     # An unoccluded Lambert vertex under L = 1 reflects ρ L in every direction.
-    out = precompute("builtin:ground?vertices=9&size=1", tmp_path / "g.prt", Settings(cube=16, keep=128),
+    out = precompute("builtin:ground?vertices=9&size=1", tmp_path / "g.prt", Settings(cube=16, keep=128, bounces=0),
                      material="diffuse:reflectance=0.7", quiet=True)
     o = out.objects[0]
     assert o.terms == 1  # a Lambert-only object needs and uses one term
@@ -62,7 +62,8 @@ def test_furnace_lambert_plane(tmp_path):
 
 
 def test_half_blocked_hemisphere_gets_half(tmp_path):
-    out = precompute(_wall_scene(tmp_path), tmp_path / "w.prt", Settings(cube=16, keep=6 * 16 * 16), quiet=True)
+    out = precompute(_wall_scene(tmp_path), tmp_path / "w.prt", Settings(cube=16, keep=6 * 16 * 16, bounces=0),
+                     quiet=True)
     o = out.objects[0]
     centre = int(np.argmin(np.linalg.norm(out.vertices[:9], axis=1)))
     e = _radiance(o, centre, _uniform_coeffs(16), np.array([0, 0, 1.0]))
@@ -121,7 +122,8 @@ def test_embree_equals_bruteforce(knot):
 
 def test_energy_kept_is_at_least_reported(tmp_path, knot):
     sc, _ = knot
-    out = precompute(sc, tmp_path / "k.prt", Settings(cube=8, terms=3, keep=48, brdf_resolution=16), quiet=True)
+    out = precompute(sc, tmp_path / "k.prt", Settings(cube=8, terms=3, keep=48, brdf_resolution=16, bounces=0),
+                     quiet=True)
     o = out.objects[0]
     fac = o.factorization
     sel = np.arange(0, sc.n_vertices, 41)
@@ -156,10 +158,9 @@ def test_prt_round_trip_and_info(tmp_path, capsys, knot):
 def test_q8_storage_error_is_measured(tmp_path, knot):
     sc, _ = knot
     # budget "add": both keep the same 32 coefficients (with "equal" a q8 coefficient is smaller, so q8 keeps more)
-    f16 = precompute(sc, tmp_path / "a.prt", Settings(cube=8, terms=2, keep=32, brdf_resolution=16, budget="add"),
-                     quiet=True)
-    q8 = precompute(sc, tmp_path / "b.prt", Settings(cube=8, terms=2, keep=32, brdf_resolution=16, storage="q8",
-                                                     budget="add"), quiet=True)
+    cfg = dict(cube=8, terms=2, keep=32, brdf_resolution=16, budget="add", bounces=0)
+    f16 = precompute(sc, tmp_path / "a.prt", Settings(**cfg), quiet=True)
+    q8 = precompute(sc, tmp_path / "b.prt", Settings(storage="q8", **cfg), quiet=True)
     e16, e8 = f16.stats["quantization_error"], q8.stats["quantization_error"]
     assert 0 < e16 < F16_RTOL and e16 < e8 < 0.01  # 8 bits with a per-row scale: ≲ 1/127 relative
     back = prt.read_prt(tmp_path / "b.prt")

@@ -160,7 +160,8 @@ def _cmd_precompute(args: argparse.Namespace) -> int:
     cfg = Settings(cube=args.cube, terms=args.terms, keep=args.keep, supersample=args.supersample,
                    storage=args.storage, backend=args.backend, brdf_resolution=args.brdf_resolution,
                    chunk=args.chunk, memory_mb=args.memory_mb, glossy=args.glossy, vis_cube=args.vis_cube,
-                   sharp_objects=args.sharp_objects, budget=args.budget)
+                   sharp_objects=args.sharp_objects, budget=args.budget, bounces=args.bounces,
+                   bounce_rays=args.bounce_rays)
     prt = precompute(args.scene, args.out, cfg, material=args.material, quiet=args.quiet)
     if not args.quiet:
         print("\n".join(prt.summary()))
@@ -327,7 +328,7 @@ def _cmd_reference(args: argparse.Namespace) -> int:
     if args.spp != 1:
         raise AllfreqError("--spp: the reference shades one sample per pixel (use a larger --size instead)")
     img = reference(src, cam, light, cube=args.cube, per_pixel=args.per_pixel, background=not args.no_background,
-                    quiet=args.quiet)
+                    quiet=args.quiet, bounces=args.bounces, bounce_rays=args.bounce_rays)
     write_image(args.out, img, args.exposure, args.tonemap)
     if not args.quiet:
         print(f"wrote {args.out}")
@@ -497,6 +498,11 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--budget", choices=["equal", "add"], default="equal",
                    help="equal (default): the visibility bits come out of the transport's coefficients, so a "
                         "vertex stores no more than with --glossy separable; add: on top")
+    q.add_argument("--bounces", type=int, choices=[0, 1], default=1,
+                   help="1 (default): the transport also holds light reflected once by the scene's surfaces "
+                        "(docs/interreflection.md); 0: direct light only")
+    q.add_argument("--bounce-rays", type=_positive_int, default=256,
+                   help="bounce rays per vertex, a square number (default 256: a 16×16 stratified grid)")
     q.add_argument("--chunk", type=_positive_int, default=2048, help="vertices per chunk (default 2048)")
     q.add_argument("--memory", type=_positive_int, default=1024, dest="memory_mb",
                    help="bound on the chunks' working memory in MB (default 1024)")
@@ -523,6 +529,11 @@ def build_parser() -> argparse.ArgumentParser:
     _output_flags(q)
     q.add_argument("--cube", type=_pow2_size, default=64, help="lighting and visibility cube N (default 64)")
     q.add_argument("--per-pixel", action="store_true", help="shade every pixel's own surface point (slower)")
+    q.add_argument("--bounces", type=int, choices=[0, 1], default=None,
+                   help="0: direct light; 1: plus one bounce, Monte Carlo with its standard error printed "
+                        "(default: as the .prt was precomputed, else 1)")
+    q.add_argument("--bounce-rays", type=_positive_int, default=64,
+                   help="bounce rays per shaded point, a square number (default 64)")
     q.add_argument("--quiet", action="store_true")
     q.set_defaults(func=_cmd_reference)
 

@@ -24,13 +24,14 @@ from typing import Any
 
 import numpy as np
 
+from . import bounce as bounce_mod
 from . import brdftable
 from . import factor as factor_mod
 from ._fileutil import atomic_path
 from ._version import __version__
 from .envmap import check_cube_size
 from .errors import AllfreqError, SpecError
-from .prt import PRT_VERSION, ObjectData, PRTFile, write_prt
+from .prt import PRT_VERSION, ObjectData, PRTFile, dequantize, write_prt
 from .scene import Scene, load_scene
 from .transport import RayBuffers, bytes_per_vertex, cast_chunk, shade_chunk, visibility_bits
 from .visibility import RAY_EPSILON, make_backend
@@ -75,6 +76,10 @@ class Settings:
     #: ``equal`` (default): an object with visibility bits keeps that many fewer transport coefficients per term,
     #: so a vertex stores no more bytes than with ``--glossy separable``; ``add``: the bits come on top
     budget: str = "equal"
+    #: one-bounce interreflection (allfreq.bounce): 0 = direct light only, 1 = direct + one bounce
+    bounces: int = 1
+    #: bounce rays per vertex (a square number: a stratified m × m grid)
+    bounce_rays: int = bounce_mod.DEFAULT_RAYS
     chunk: int = 2048
     memory_mb: int = 1024
 
@@ -100,6 +105,12 @@ class Settings:
         if self.vis_cube not in (4, 8, 16, 32, 64):
             raise SpecError(f"--vis-cube {self.vis_cube} is not allowed (allowed: 4, 8, 16, 32, 64)")
         self.vis_cube = min(self.vis_cube, self.cube)  # never finer than the transport's own rays
+        if self.bounces not in (0, 1):
+            raise SpecError(f"--bounces {self.bounces} is not allowed (allowed: 0, 1)")
+        m = math.isqrt(max(self.bounce_rays, 0))
+        if m * m != self.bounce_rays or not 16 <= self.bounce_rays <= 4096:
+            raise SpecError(f"--bounce-rays {self.bounce_rays} must be a square number from 16 to 4096 "
+                            "(a stratified m × m grid)")
         if self.chunk < 1 or self.memory_mb < 16:
             raise SpecError("--chunk must be at least 1 and --memory at least 16 MB")
         return self
@@ -119,13 +130,14 @@ def _object_keep(cfg: Settings, terms: int, bits: bool) -> int:
     keep = min(cfg.keep, 6 * cfg.cube * cfg.cube)
     if not bits or cfg.budget == "add":
         return keep
-    per_coef = _index_dtype(cfg.cube).itemsize + (2 if cfg.storage == "f16" else 1)
+    per_coef = _index_dtype(cfg.cube, cfg.bounces).itemsize + (2 if cfg.storage == "f16" else 1)
     bits_bytes = max(1, 6 * cfg.vis_cube * cfg.vis_cube // 8)
     return max(MIN_KEEP, keep - math.ceil(bits_bytes / (terms * per_coef)))
 
 
-def _index_dtype(cube: int) -> np.dtype:
-    return np.dtype(np.uint16) if 6 * cube * cube <= 65536 else np.dtype(np.uint32)
+def _index_dtype(cube: int, bounces: int = 0) -> np.dtype:
+    """uint16 while every index fits: ``6 n²`` direct coefficients, twice that with bounce coefficients."""
+    return np.dtype(np.uint16) if (1 + min(bounces, 1)) * 6 * cube * cube <= 65536 else np.dtype(np.uint32)
 
 
 def _encode(values: np.ndarray, storage: str) -> tuple[np.ndarray, np.ndarray | None, float, float]:
@@ -144,10 +156,10 @@ def _encode(values: np.ndarray, storage: str) -> tuple[np.ndarray, np.ndarray | 
     return stored, scale, float(np.dot(diff, diff)), float(np.dot(flat, flat))
 
 
-def _progress(total: int, quiet: bool, initial: int):
+def _progress(total: int, quiet: bool, initial: int, desc: str = "precompute"):
     from tqdm import tqdm
 
-    return tqdm(total=total, initial=initial, unit="vtx", desc="precompute", disable=quiet, file=sys.stderr,
+    return tqdm(total=total, initial=initial, unit="vtx", desc=desc, disable=quiet, file=sys.stderr,
                 dynamic_ncols=True, smoothing=0.1)
 
 
@@ -226,7 +238,7 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
         else:
             previous_time = float(manifest.get("time_s", 0.0))
     partial.mkdir(exist_ok=True)
-    idx_dtype = _index_dtype(n)
+    idx_dtype = _index_dtype(n, cfg.bounces)
 
     def chunk_file(w: tuple[int, int, int]) -> Path:
         return partial / f"chunk_{w[0]:03d}_{w[1]:09d}.npz"
@@ -309,7 +321,13 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
             "energy": np.concatenate([p["energy"] for p in parts]),
             "visibility": np.concatenate([p["vis"] for p in parts]) if tables[i] is not None else None,
             "brdf_table": tables[i],
+            "tint": None,
         })
+    if cfg.bounces:
+        b_time, b_rays = _bounce_pass(sc, cfg, facs, keep_of, objects, work, partial, backend, eps, idx_dtype,
+                                      quiet, lambda t: save_manifest(run_time + t))
+        run_time += b_time
+        rays_all += b_rays
     total_time = previous_time + run_time
     tbytes = sum(o["index"].nbytes + o["value"].nbytes + (0 if o["scale"] is None else o["scale"].nbytes)
                  + (0 if o["visibility"] is None else o["visibility"].nbytes) for o in objects)
@@ -320,7 +338,10 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
         "energy_kept_mean": float(np.mean(np.concatenate([o["energy"].reshape(-1) for o in objects]))),
         "energy_kept_min": float(np.min(np.concatenate([o["energy"].reshape(-1) for o in objects]))),
         "resumed": bool(done_vertices),
+        "bounces": cfg.bounces,
     }
+    if cfg.bounces:
+        stats["bounce_energy"] = _bounce_fraction(objects, facs, n)
     stats["quantization_error"] = math.sqrt(err_sum / norm_sum) if norm_sum > 0 else 0.0
     attrs = {
         "library": __version__,
@@ -336,4 +357,83 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
     return PRTFile(out, written, sc.vertices.astype(np.float32), sc.normals.astype(np.float32),
                    sc.tangents.astype(np.float32), sc.faces.astype(np.int32),
                    [ObjectData(o["meta"], o["factorization"], o["index"], o["value"], o["scale"], o["energy"],
-                               o["visibility"], o["brdf_table"]) for o in objects])
+                               o["visibility"], o["brdf_table"], o["tint"]) for o in objects])
+
+
+def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objects: list[dict], work: list,
+                 partial: Path, backend, eps: float, idx_dtype: np.dtype, quiet: bool, save_manifest) -> tuple:
+    """Second pass (``--bounces 1``): every vertex's direct + one-bounce transport, jointly compressed.
+
+    Needs every vertex's direct transport (the first pass, assembled in ``objects``). Chunks are saved in the
+    partial folder as they finish (``bounce_*.npz``) and skipped on a resume. Replaces each object's ``index``,
+    ``value``, ``scale`` and ``energy`` in place and adds its ``tint``. Returns (seconds, rays).
+    """
+    n = cfg.cube
+    direct = [(obj.vertex_range, facs[i], objects[i]["index"], dequantize(objects[i]["value"], objects[i]["scale"]))
+              for i, obj in enumerate(sc.objects)]
+    arrays = bounce_mod.scene_arrays(sc.vertices, sc.normals, sc.tangents, sc.faces, direct, n)
+
+    def chunk_file(w):
+        return partial / f"bounce_{w[0]:03d}_{w[1]:09d}.npz"
+
+    todo = [w for w in work if not chunk_file(w).exists()]
+    done = sum(b - a for _, a, b in work) - sum(b - a for _, a, b in todo)
+    bar = _progress(sc.n_vertices, quiet, done, "bounce")
+    rays_total = 0
+    t0 = time.perf_counter()
+    in_memory = {}
+    try:
+        for w in todo:
+            i, a, b = w
+            obj = sc.objects[i]
+            rng = np.random.default_rng([cfg.bounce_rays, i, a])  # per chunk: a resume draws the same rays
+            res = bounce_mod.bounce_chunk(backend, obj.mesh.vertices[a:b], obj.mesh.normals[a:b],
+                                          obj.mesh.tangents[a:b], facs[i].light_maps_over_cos(),
+                                          objects[i]["index"][a:b], direct[i][3][a:b], arrays, n, keep_of[i],
+                                          cfg.bounce_rays, eps, rng)
+            stored, scale, _, _ = _encode(res["value"], cfg.storage)
+            data = {"index": res["index"].astype(idx_dtype), "value": stored,
+                    "scale": scale if scale is not None else np.zeros(0, np.float32), "energy": res["energy"],
+                    "tint": res["tint"].astype(np.float16), "rays": res["rays"]}
+            with atomic_path(chunk_file(w)) as tmp:
+                with open(tmp, "wb") as fh:
+                    np.savez(fh, **data)
+            in_memory[w] = data
+            rays_total += int(res["rays"])
+            save_manifest(time.perf_counter() - t0)
+            bar.update(b - a)
+    except KeyboardInterrupt:
+        bar.close()
+        raise Interrupted(f"interrupted in the bounce pass: the finished chunks are saved in {partial}; "
+                          "run the same command again to continue") from None
+    bar.close()
+    for i in range(len(sc.objects)):
+        parts = [in_memory[w] if w in in_memory else dict(np.load(chunk_file(w))) for w in work if w[0] == i]
+        o = objects[i]
+        o["index"] = np.concatenate([p["index"] for p in parts])
+        o["value"] = np.concatenate([p["value"] for p in parts])
+        o["scale"] = np.concatenate([p["scale"] for p in parts]) if cfg.storage == "q8" else None
+        o["energy"] = np.concatenate([p["energy"] for p in parts])
+        o["tint"] = np.concatenate([p["tint"] for p in parts])
+        o["meta"]["bounces"] = 1
+        o["meta"]["bounce_rays"] = cfg.bounce_rays
+    return time.perf_counter() - t0, rays_total
+
+
+def _bounce_fraction(objects: list[dict], facs: list, n: int) -> float:
+    """Energy the bounce adds under a uniform white environment, as a fraction of the direct light's: the
+    responses ``T · 1`` of the direct and of the bounce coefficients (bounce ones tinted, luminance), each term
+    weighted by the mean luminance of its view map (a view-averaged radiance)."""
+    size = 6 * n * n
+    direct = bounce = 0.0
+    for o, fac in zip(objects, facs, strict=True):
+        g = np.asarray(fac.view_maps, dtype=np.float64) @ bounce_mod.LUMINANCE  # (K, R, R)
+        gm = g.reshape(g.shape[0], -1).mean(axis=1)
+        idx = o["index"].astype(np.int64)
+        val = dequantize(o["value"], o["scale"]).astype(np.float64)
+        is_dc = (idx % (n * n)) == 0
+        resp_d = np.sum(np.where(is_dc & (idx < size), val, 0.0), axis=-1) * n
+        resp_b = np.sum(np.where(is_dc & (idx >= size), val, 0.0), axis=-1) * n
+        direct += float(np.sum(resp_d * gm[None]))
+        bounce += float(np.sum(resp_b * gm[None]))
+    return bounce / direct if direct > 0 else 0.0

@@ -15,7 +15,9 @@ Layout::
     geometry/tangents       (V, 3) float32     unit tangents (conventions.md, "Local shading frame")
     geometry/faces          (F, 3) int32       indices into the vertices
     objects/<i>/factor/light_maps, view_maps, singular_values, header   (allfreq.factor.Factorization)
-    objects/<i>/transport/index   (V_i, K_i, N_i) uint16 (uint32 when 6 n² > 65536)   flat Haar indices, ascending
+    objects/<i>/transport/index   (V_i, K_i, N_i) uint16 (uint32 when 6 n² > 65536, or 12 n² with bounces)   flat
+                                  Haar indices, ascending; with --bounces 1, an index 6 n² + j is bounce
+                                  coefficient j (applied to the full environment, times the tint)
     objects/<i>/transport/value   (V_i, K_i, N_i) float16, or int8 with storage "q8"
     objects/<i>/transport/scale   (V_i, K_i) float32  (q8 only: value = int8 / 127 · scale)
     objects/<i>/transport/energy  (V_i, K_i) float32  fraction of each vector's energy that was kept
@@ -23,6 +25,7 @@ Layout::
                                   visibility bits on a 6 × c × c cube, c = settings.vis_cube (conventions.md)
     objects/<i>/factor/brdf_table (N_HALF, N_DIFF, N_PHI, 3) float32   the same objects: the tabulated BRDF
                                   (allfreq.brdftable)
+    objects/<i>/transport/bounce_tint (V_i, K_i, 3) float16   --bounces 1 only: RGB tint of the bounce part
 
 Unused slots of a transport row hold index 0 and value 0: they add nothing to a dot product.
 """
@@ -49,7 +52,9 @@ __all__ = ["PRT_FORMAT", "PRT_VERSION", "write_prt", "read_prt", "PRTFile", "Obj
            "dequantize"]
 
 PRT_FORMAT = "allfreq.prt"
-PRT_VERSION = 1
+PRT_VERSION = 2
+#: Versions this reader accepts: 1 is version 2 without bounce coefficients (no ``bounce_tint`` arrays).
+READABLE_VERSIONS = (1, 2)
 
 
 def sha256_array(a: np.ndarray) -> str:
@@ -81,6 +86,14 @@ class ObjectData:
     #: ``settings["vis_cube"]``) and the tabulated BRDF ``(N_HALF, N_DIFF, N_PHI, 3)`` (allfreq.brdftable)
     visibility: np.ndarray | None = None
     brdf_table: np.ndarray | None = None
+    #: ``--bounces 1`` only: ``(V_i, K_i, 3)`` float16 RGB tint of the bounce coefficients (indices ``>= 6 n²``,
+    #: applied to the full environment; allfreq.bounce)
+    tint: np.ndarray | None = None
+
+    @property
+    def bounces(self) -> int:
+        """1 when the transport holds one-bounce coefficients (indices from ``6 n²`` on), else 0."""
+        return 0 if self.tint is None else 1
 
     @property
     def sharp(self) -> bool:
@@ -136,6 +149,12 @@ class PRTFile:
             f"non-negative factorization, sharp lights shaded with the tabulated BRDF and visibility bits on "
             f"6×{s['vis_cube']}×{s['vis_cube']} ({s.get('sharp_objects', 'glossy')} objects, budget "
             f"{s.get('budget', 'add')})" if s.get("glossy") == "split" else "K-term SVD (Wang et al. 2004)"))
+        if int(s.get("bounces", 0)):
+            lines.insert(5, f"bounces       1 ({s.get('bounce_rays', '?')} rays per vertex): the bounce adds "
+                            f"{100 * float(st.get('bounce_energy', 0.0)):.1f}% to the direct light under a uniform "
+                            "white environment (view-averaged); bounce coefficients see the full environment")
+        else:
+            lines.insert(5, "bounces       0 (direct light only)")
         for o in self.objects:
             m = o.meta
             lines.append(
@@ -208,6 +227,9 @@ def write_prt(path: str | os.PathLike, attrs: dict[str, Any], geometry: dict[str
                              hashes, f"objects/{i}/transport/visibility")
                 _write_array(fg, "brdf_table", obj["brdf_table"].astype(np.float32), None, hashes,
                              f"objects/{i}/factor/brdf_table")
+            if obj.get("tint") is not None:
+                _write_array(tg, "bounce_tint", obj["tint"].astype(np.float16), (min(chunk_vertices, index.shape[0]),)
+                             + obj["tint"].shape[1:], hashes, f"objects/{i}/transport/bounce_tint")
             metas.append(obj["meta"])
         full = dict(attrs)
         full.update({"format": PRT_FORMAT, "version": PRT_VERSION, "objects": metas, "hashes": hashes})
@@ -265,7 +287,7 @@ def read_prt(path: str | os.PathLike, verify: bool = True) -> PRTFile:
     try:
         if attrs.get("format") != PRT_FORMAT:
             raise FormatError(f"{where}: not an allfreq .prt file")
-        if attrs.get("version") != PRT_VERSION:
+        if attrs.get("version") not in READABLE_VERSIONS:
             raise FormatError(f"{where}: .prt format version {attrs.get('version')} "
                               f"(this allfreq reads version {PRT_VERSION}); precompute it again")
         hashes = attrs.get("hashes", {})
@@ -295,11 +317,18 @@ def read_prt(path: str | os.PathLike, verify: bool = True) -> PRTFile:
                                       "has the wrong shape")
             a, b = meta["vertex_range"]
             k = fac.terms
+            tint = _read(root, f"{tp}/bounce_tint", hashes, verify, where) if f"{tp}/bounce_tint" in hashes else None
+            if tint is not None and tint.shape != (b - a, k, 3):
+                raise FormatError(f"{where}: object {i} bounce tint {tint.shape} has the wrong shape")
+            n_cube = int(attrs["settings"]["cube"])
+            limit = 6 * n_cube * n_cube * (2 if tint is not None else 1)
+            if index.size and int(index.max()) >= limit:
+                raise FormatError(f"{where}: object {i} has transport indices beyond {limit - 1}")
             keep = int(meta.get("keep", attrs["settings"]["keep_effective"]))
             if index.shape != (b - a, k, keep) or value.shape != index.shape:
                 raise FormatError(f"{where}: object {i} transport shape {index.shape} does not match its "
                                   f"{b - a} vertices and {k} terms")
-            objects.append(ObjectData(meta, fac, index, value, scale, energy, vis, table))
+            objects.append(ObjectData(meta, fac, index, value, scale, energy, vis, table, tint))
     finally:
         store.close()
     return PRTFile(p, attrs, geo["vertices"], geo["normals"], geo["tangents"], geo["faces"], objects)

@@ -46,6 +46,8 @@ LAYOUTS = ("rows", "columns")
 COLUMN_TILE_ROWS = 16384
 #: float16 bit pattern -> float32 value (exact, subnormals included); numba reads float16 data as uint16 bits.
 HALF_TABLE = np.arange(65536, dtype=np.uint16).view(np.float16).astype(np.float32)
+#: The tint argument of the kernels for a transport without bounce coefficients (never read).
+NO_TINT = np.ones((0, 0, 3), dtype=np.float32)
 
 
 def rotation(*specs: str) -> np.ndarray:
@@ -163,29 +165,6 @@ class Transfer:
 
 # --------------------------------------------------------------------------------------------- kernels
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def _relight_rows(index, value, half, light, out):
-    """``out[v, k, c] = Σ_m value[v, k, m] · light[index[v, k, m], c]`` (vertex-major).
-
-    ``value`` holds float16 bit patterns (uint16), decoded through ``half`` (:data:`HALF_TABLE`).
-    """
-    nv, kk, nm = index.shape
-    for v in nb.prange(nv):
-        for k in range(kk):
-            r = np.float32(0.0)
-            g = np.float32(0.0)
-            b = np.float32(0.0)
-            for m in range(nm):
-                x = half[value[v, k, m]]
-                j = index[v, k, m]
-                r += x * light[j, 0]
-                g += x * light[j, 1]
-                b += x * light[j, 2]
-            out[v, k, 0] = r
-            out[v, k, 1] = g
-            out[v, k, 2] = b
-
-
-@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
 def _relight_columns(col_ptr, col_row, col_val, half, light_idx, light_val, nrows, parts, tile_start):
     """Column layout: ``parts`` row tiles, each with its own CSC; only the light's M columns are read.
 
@@ -206,6 +185,68 @@ def _relight_columns(col_ptr, col_row, col_val, half, light_idx, light_val, nrow
                 out[row, 0] += x * lr
                 out[row, 1] += x * lg
                 out[row, 2] += x * lb
+    return out
+
+
+@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
+def _relight_rows(index, value, half, light, size, tint, out):
+    """``out[v, k, c] = Σ_m value[v, k, m] · light[index[v, k, m], c]`` (vertex-major), entries with an index
+    ``>= size`` (bounce coefficients, gathering the second half of ``light``: the full environment) summed apart
+    and scaled by ``tint[v, k, c]``. Without bounce coefficients pass ``size = len(light)`` (tint unused).
+
+    ``value`` holds float16 bit patterns (uint16), decoded through ``half`` (:data:`HALF_TABLE`).
+    """
+    nv, kk, nm = index.shape
+    tinted = tint.shape[0] == nv and tint.shape[1] == kk
+    for v in nb.prange(nv):
+        for k in range(kk):
+            r = np.float32(0.0)
+            g = np.float32(0.0)
+            b = np.float32(0.0)
+            rb = np.float32(0.0)
+            gb = np.float32(0.0)
+            bb = np.float32(0.0)
+            for m in range(nm):
+                x = half[value[v, k, m]]
+                j = index[v, k, m]
+                if j < size:
+                    r += x * light[j, 0]
+                    g += x * light[j, 1]
+                    b += x * light[j, 2]
+                else:
+                    rb += x * light[j, 0]
+                    gb += x * light[j, 1]
+                    bb += x * light[j, 2]
+            if tinted:
+                out[v, k, 0] = r + tint[v, k, 0] * rb
+                out[v, k, 1] = g + tint[v, k, 1] * gb
+                out[v, k, 2] = b + tint[v, k, 2] * bb
+            else:
+                out[v, k, 0] = r
+                out[v, k, 1] = g
+                out[v, k, 2] = b
+
+
+@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
+def _relight_columns_bounce(col_ptr, col_row, col_val, half, light_idx, light_val, nrows, parts, tile_start, size):
+    """:func:`_relight_columns` with bounce columns (``>= size``) summed apart: ``(nrows, 6)``, direct RGB then
+    bounce RGB (the caller applies the tint)."""
+    out = np.zeros((nrows, 6), dtype=np.float32)
+    ncols = light_idx.size
+    for p in nb.prange(parts):
+        base = tile_start[p]
+        for c in range(ncols):
+            j = light_idx[c]
+            o = 0 if j < size else 3
+            lr, lg, lb = light_val[c, 0], light_val[c, 1], light_val[c, 2]
+            a = col_ptr[p, j]
+            e = col_ptr[p, j + 1]
+            for q in range(a, e):
+                row = base + col_row[q]
+                x = half[col_val[q]]
+                out[row, o] += x * lr
+                out[row, o + 1] += x * lg
+                out[row, o + 2] += x * lb
     return out
 
 
@@ -271,15 +312,24 @@ def shade_from_eye(t, pos, frames, eye, gmaps, out):
 
 
 # --------------------------------------------------------------------------------------------- reference
-def relight_dense(obj: ObjectData, light: wavelet.SparseLight) -> np.ndarray:
-    """Reference relight with full matrices: ``T (V, K, 6n²) @ L (6n², 3)``, numpy float64, ``(V, K, 3)``."""
+def relight_dense(obj: ObjectData, light: wavelet.SparseLight,
+                  full: wavelet.SparseLight | None = None) -> np.ndarray:
+    """Reference relight with full matrices: ``T (V, K, 6n²) @ L (6n², 3)``, numpy float64, ``(V, K, 3)``.
+
+    With bounce coefficients (``obj.tint``), those apply to ``full`` (default: ``light``) and are tinted.
+    """
     v, k, _ = obj.index.shape
     size = 6 * light.n * light.n
-    dense = np.zeros((v, k, size))
+    width = 2 * size if obj.tint is not None else size
+    dense = np.zeros((v, k, width))
     vals = obj.values_f32().astype(np.float64)
     rows = np.repeat(np.arange(v * k), obj.index.shape[2])
-    np.add.at(dense.reshape(v * k, size), (rows, obj.index.reshape(-1).astype(np.int64)), vals.reshape(-1))
-    return dense @ light.dense().reshape(size, 3).astype(np.float64)
+    np.add.at(dense.reshape(v * k, width), (rows, obj.index.reshape(-1).astype(np.int64)), vals.reshape(-1))
+    out = dense[..., :size] @ light.dense().reshape(size, 3).astype(np.float64)
+    if obj.tint is not None:
+        lf = (full or light).dense().reshape(size, 3).astype(np.float64)
+        out += obj.tint.astype(np.float64) * (dense[..., size:] @ lf)
+    return out
 
 
 # --------------------------------------------------------------------------------------------- scene
@@ -365,6 +415,8 @@ class PRTScene:
         self._values = [np.ascontiguousarray(o.values_f32().astype(np.float16) if o.value.dtype == np.int8
                                              else o.value).view(np.uint16) for o in self.prt.objects]
         self._index = [np.ascontiguousarray(o.index) for o in self.prt.objects]
+        self._tints = [None if o.tint is None else np.ascontiguousarray(o.tint, dtype=np.float32)
+                       for o in self.prt.objects]
         self._backend = None
 
     @property
@@ -387,7 +439,7 @@ class PRTScene:
             for o, vals in zip(self.objects, self._values, strict=True):
                 rows = o.index.shape[0] * o.index.shape[1]
                 parts = max(nb.config.NUMBA_NUM_THREADS, -(-rows // COLUMN_TILE_ROWS))
-                self._columns.append(_Columns(o, vals, 6 * self.n * self.n, parts))
+                self._columns.append(_Columns(o, vals, 6 * self.n * self.n * (1 + o.bounces), parts))
         return self._columns
 
     def relight(self, light: Lighting | wavelet.SparseLight, terms: int | None = None,
@@ -413,18 +465,31 @@ class PRTScene:
         if sharp is not None and sharp.count == 0:
             sharp = None
         lights = [light.sparse_smooth(self.n) if sharp is not None and o.sharp else sl for o in self.objects]
+        size = 6 * self.n * self.n
         t0 = time.perf_counter()
         out = []
         if self.layout == "rows":
-            dense = {id(x): x.dense().reshape(-1, 3) for x in lights}
-            for idx, val, li in zip(self._index, self._values, lights, strict=True):
+            dense = {id(x): x.dense().reshape(-1, 3) for x in lights + [sl]}
+            for idx, val, li, tint in zip(self._index, self._values, lights, self._tints, strict=True):
                 t = np.empty(idx.shape[:2] + (3,), dtype=np.float32)
-                _relight_rows(idx, val, HALF_TABLE, dense[id(li)], t)
+                if tint is None:
+                    _relight_rows(idx, val, HALF_TABLE, dense[id(li)], size, NO_TINT, t)
+                else:  # bounce coefficients see the full environment (sl), the direct ones li
+                    both = np.ascontiguousarray(np.concatenate([dense[id(li)], dense[id(sl)]]))
+                    _relight_rows(idx, val, HALF_TABLE, both, size, tint, t)
                 out.append(t)
         else:
-            for col, li in zip(self.columns(), lights, strict=True):
-                flat = _relight_columns(col.ptr, col.row, col.val, HALF_TABLE, li.indices, li.values,
-                                        col.shape[0] * col.shape[1], col.parts, col.tile_start)
+            for col, li, tint in zip(self.columns(), lights, self._tints, strict=True):
+                nrows = col.shape[0] * col.shape[1]
+                if tint is None:
+                    flat = _relight_columns(col.ptr, col.row, col.val, HALF_TABLE, li.indices, li.values, nrows,
+                                            col.parts, col.tile_start)
+                else:
+                    idx = np.concatenate([li.indices, sl.indices + size])
+                    vals = np.ascontiguousarray(np.concatenate([li.values, sl.values]))
+                    six = _relight_columns_bounce(col.ptr, col.row, col.val, HALF_TABLE, idx, vals, nrows,
+                                                  col.parts, col.tile_start, size)
+                    flat = six[:, :3] + tint.reshape(nrows, 3) * six[:, 3:]
                 out.append(flat.reshape(col.shape[0], col.shape[1], 3))
         vis = None
         if sharp is not None and visibility:

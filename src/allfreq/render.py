@@ -268,8 +268,40 @@ def _shade_points_reference(backend, points, normals, tangents, eyes, materials,
     return out
 
 
+def _bounce_reference(backend, points, normals, tangents, eyes, which, mats, geo, cube_l, cube, eps, rays, quiet,
+                      progress):
+    from tqdm import tqdm
+
+    from .bounce import indirect_reference
+
+    bar = _Progress(tqdm(total=points.shape[0], unit="pt", desc="reference (bounce)", disable=quiet,
+                         file=sys.stderr), progress)
+    try:
+        return indirect_reference(backend, points, normals, tangents, eyes, which, mats, geo, cube_l, cube, eps,
+                                  rays=rays, progress=bar)
+    except ValueError as exc:
+        raise SpecError(f"--bounce-rays: {exc}") from None
+    finally:
+        bar.close()
+
+
+def _bounce_stats(stats: dict | None, direct: np.ndarray, add: np.ndarray, err: np.ndarray, quiet: bool) -> None:
+    """The bounce's share of the energy and the Monte Carlo standard error of the image's total bounce energy
+    (independent points: errors add in quadrature), both relative to the total."""
+    total = float(np.sum(direct) + np.sum(add))
+    frac = float(np.sum(add)) / total if total > 0 else 0.0
+    se = float(np.sqrt(np.sum(err**2))) / total if total > 0 else 0.0
+    rms = float(np.sqrt(np.mean(np.sum(err, axis=1) ** 2)) / max(np.mean(np.sum(direct + add, axis=1)), 1e-30))
+    if stats is not None:
+        stats.update({"bounce_fraction": frac, "bounce_std_error": se, "bounce_point_error": rms})
+    if not quiet:
+        print(f"reference: the bounce adds {100 * frac:.1f}% of the energy; Monte Carlo standard error of the "
+              f"total {100 * se:.3f}%, per point {100 * rms:.1f}% (rms)", file=sys.stderr)
+
+
 def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per_pixel: bool = False,
-              background: bool = True, quiet: bool = False, progress=None) -> np.ndarray:
+              background: bool = True, quiet: bool = False, progress=None, bounces: int | None = None,
+              bounce_rays: int = 64, stats: dict | None = None) -> np.ndarray:
     """Brute-force ground truth ``(H, W, 3)`` for the scene of a ``.prt`` file (or a Scene), no PRT approximation.
 
     Parameters
@@ -286,6 +318,14 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
     progress : callable, optional
         ``progress(done, total)`` is called after every chunk of shaded points (from the calling thread); an
         exception it raises stops the computation (the viewer cancels a superseded reference this way).
+    bounces : {0, 1}, optional
+        1 adds one bounce of interreflection, Monte Carlo (:func:`allfreq.bounce.indirect_reference`, full
+        BRDFs at both ends). Default: the ``.prt``'s own setting (0 for a file without), 1 for a Scene.
+    bounce_rays : int
+        Bounce rays per shaded point (a square number).
+    stats : dict, optional
+        Filled with ``bounce_fraction`` (bounce / total energy over the shaded points) and ``bounce_std_error``
+        (the Monte Carlo standard error of the image's bounce energy, relative to the total).
     """
     from tqdm import tqdm
 
@@ -305,6 +345,12 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         objs = [(tuple(o.meta["vertex_range"]), tuple(o.meta["face_range"]), brdf_mod.load_dict(o.meta["material"]))
                 for o in p.objects]
         diag = float(p.attrs["scene"]["diagonal"])
+        if bounces is None:
+            bounces = int(p.settings.get("bounces", 0))
+    if bounces is None:
+        bounces = 1
+    if bounces not in (0, 1):
+        raise SpecError(f"--bounces {bounces} is not allowed (allowed: 0, 1)")
     backend = make_backend(verts, faces, "embree")
     eps = RAY_EPSILON * diag
     cube_l = light.cube(cube)
@@ -313,6 +359,13 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
     vert_obj = np.zeros(verts.shape[0], dtype=np.int64)
     for i, (vr, _, _) in enumerate(objs):
         vert_obj[vr[0]:vr[1]] = i
+    def geo() -> dict:
+        fobj = np.zeros(faces.shape[0], dtype=np.int64)
+        for i, (_, fr, _) in enumerate(objs):
+            fobj[fr[0]:fr[1]] = i
+        return {"vertices": np.asarray(verts, np.float64), "normals": np.asarray(nrms, np.float64),
+                "tangents": np.asarray(tngs, np.float64), "faces": np.asarray(faces, np.int64), "face_object": fobj}
+
     d, hits = _hits(backend, camera, None)
     hit = hits.tri >= 0
     col = np.zeros((d.shape[0], 3))
@@ -327,6 +380,11 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
                              file=sys.stderr), progress)
         col[hit] = _shade_points_reference(backend, pts, nrm, tng, eyes, (mats, which), cube_l, cube, eps, bar)
         bar.close()
+        if bounces:
+            add, err = _bounce_reference(backend, pts, nrm, tng, eyes, which, mats, geo(), cube_l, cube, eps,
+                                         bounce_rays, quiet, progress)
+            _bounce_stats(stats, col[hit], add, err, quiet)
+            col[hit] += add
     else:
         need = np.unique(faces[tri].reshape(-1))
         eyes = camera.origin - verts[need]
@@ -337,6 +395,11 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         vc[need] = _shade_points_reference(backend, verts[need], nrms[need], tngs[need], eyes,
                                            (mats, vert_obj[need]), cube_l, cube, eps, bar)
         bar.close()
+        if bounces:
+            add, err = _bounce_reference(backend, verts[need], nrms[need], tngs[need], eyes, vert_obj[need], mats,
+                                         geo(), cube_l, cube, eps, bounce_rays, quiet, progress)
+            _bounce_stats(stats, vc[need], add, err, quiet)
+            vc[need] += add
         col[hit] = _interp(vc, tri, faces, u, v)
     if background and (~hit).any():
         col[~hit] = light.background(d[~hit])

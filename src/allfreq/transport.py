@@ -296,17 +296,25 @@ def _vertex(v, nrm, tng, sub_dirs, sub_w, occ, offsets, lmaps, n, keep, buf, tmp
                         ncand += 1
         size = _top_k(vec, keep, hv, hi, cand, ncand, nn)
         thr[k] = THRESHOLD_GUESS * hv[0] if size == keep and hv[0] < np.inf else 0.0
-        chosen = np.sort(hi[:size])
-        kept = 0.0
-        for m in range(size):
-            j = chosen[m]
-            out_idx[v, k, m] = j
-            out_val[v, k, m] = vec[j]
-            kept += np.float64(vec[j]) * vec[j]
-        for m in range(size, keep):
-            out_idx[v, k, m] = 0
-            out_val[v, k, m] = 0.0
-        out_energy[v, k] = kept / total if total > 0.0 else 1.0
+        _emit(vec, hi, size, total, v, k, out_idx, out_val, out_energy)
+
+
+@nb.njit(cache=True, nogil=True)
+def _emit(vec, hi, size, total, v, k, out_idx, out_val, out_energy):
+    """Write the chosen entries ``hi[:size]`` of ``vec`` in ascending index order into row ``(v, k)`` (zero
+    padded to ``keep``), and the fraction of the energy ``total`` they keep."""
+    keep = out_idx.shape[2]
+    chosen = np.sort(hi[:size])
+    kept = 0.0
+    for m in range(size):
+        j = chosen[m]
+        out_idx[v, k, m] = j
+        out_val[v, k, m] = vec[j]
+        kept += np.float64(vec[j]) * vec[j]
+    for m in range(size, keep):
+        out_idx[v, k, m] = 0
+        out_val[v, k, m] = 0.0
+    out_energy[v, k] = kept / total if total > 0.0 else 1.0
 
 
 @nb.njit(parallel=True, cache=True, nogil=True)

@@ -87,14 +87,14 @@ def run(quick: bool = False) -> list[dict[str, object]]:
             prts = {}
             for k, n, cube in configs(sweeps):
                 out = tmp / f"k{k}_n{n}_c{cube}.prt"
-                precompute(scene, out, Settings(cube=cube, terms=k, keep=n), quiet=True)
+                precompute(scene, out, Settings(cube=cube, terms=k, keep=n, bounces=0), quiet=True)
                 prts[(k, n, cube)] = relight.load(out)
             first = next(iter(prts.values()))
             mask = object_mask(first.backend, cam)
             for env in envs:
                 base = relight.Lighting(env).base
                 ref = render.reference(scene, cam, relight.Lighting(base), cube=ref_cube, background=False,
-                                       quiet=True)
+                                       quiet=True, bounces=0)  # the study isolates the direct approximation
                 for sweep, values in sweeps.items():
                     for v in values:
                         c = dict(DEFAULTS, **{sweep: v})

@@ -161,14 +161,15 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
             sc = SCENES[shape]
             cam = render.Camera.look_at(sc["origin"], sc["target"], (0, 1, 0), sc["fov"], size)
             scene = load_scene(scene_file(tmp, spec, shape, scale))
-            prts = {(m, k): relight.load(precompute(scene, tmp / f"{m}_{k}.prt", Settings(terms=k, glossy=m),
+            prts = {(m, k): relight.load(precompute(scene, tmp / f"{m}_{k}.prt", Settings(terms=k, glossy=m, bounces=0),
                                                     quiet=True).path)
                     for k in ks for m in ("split", "separable")}
             first = next(iter(prts.values()))
             mask = _inner_mask(first.backend, cam, tuple(first.objects[0].meta["face_range"]))
             for e in envs:
                 light = relight.Lighting(env_files[e], 200)
-                ref = render.reference(scene, cam, light, cube=64, per_pixel=True, background=False, quiet=True)
+                ref = render.reference(scene, cam, light, cube=64, per_pixel=True, background=False, quiet=True,
+                                       bounces=0)  # held to Mitsuba direct
                 img_mi = (_mitsuba_image(mi, scene, spec, env_files[e], shape, size, spp, tmp)
                           if mi is not None else None)
                 for (m, k), prt in prts.items():

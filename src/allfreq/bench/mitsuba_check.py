@@ -5,10 +5,12 @@ vertex normals allfreq shades with), a lat-long EXR of ``builtin:sky`` written h
 same camera (Mitsuba's ``perspective`` sensor with a horizontal field of view, which allfreq's camera copies).
 The knot is once Lambertian and once a GGX ``roughconductor`` (α = 0.3, ``material = "none"``: Fresnel 1, the
 model allfreq implements after Mitsuba's). Mitsuba renders with its ``direct`` integrator (MIS of emitter and
-BSDF samples) at many samples per pixel; it is compared with:
+BSDF samples) and with ``path`` at ``max_depth`` 3 (direct + one bounce), at many samples per pixel; they are
+compared with ``--bounces 0`` and ``--bounces 1`` respectively:
 
-- ``allfreq reference`` per pixel (full BRDF, 6×64×64 lighting, every texel's visibility): expected to agree to a
-  few percent, the rest being Monte Carlo noise and the cube's area filtering of the lighting;
+- ``allfreq reference`` per pixel (full BRDF, 6×64×64 lighting, every texel's visibility; the bounce by Monte
+  Carlo), 2 × 2 point samples per pixel box-filtered as Mitsuba's pixels are: expected to agree to a few percent,
+  the rest being Monte Carlo noise and the cube's area filtering of the lighting;
 - ``allfreq render`` (the PRT method: K = 4, N = 128, 6×32×32, M = 200): the method's own error comes on top.
 
 Mitsuba 3's ``llvm_ad_rgb`` variant needs libLLVM: Debian's ``libllvm19``, with ``DRJIT_LIBLLVM_PATH`` set to it
@@ -101,43 +103,59 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, ob
                 path = tmp / f"{o.name}.ply"
                 _write_ply(path, scene.vertices[a:b], scene.normals[a:b], scene.faces[fa:fb] - a)
                 meshes[o.name] = path
-            mscene = mi.load_dict({
-                "type": "scene",
-                "integrator": {"type": "direct"},
-                "sensor": {"type": "perspective", "fov": CAMERA["fov"], "fov_axis": "x",
-                           "to_world": mi.ScalarTransform4f().look_at(origin=list(CAMERA["origin"]),
-                                                                       target=list(CAMERA["target"]), up=[0, 1, 0]),
-                           "film": {"type": "hdrfilm", "width": size[0], "height": size[1], "pixel_format": "rgb",
-                                    "rfilter": {"type": "box"}},
-                           "sampler": {"type": "independent", "sample_count": spp}},
-                "env": {"type": "envmap", "filename": str(exr)},
-                "knot": {"type": "ply", "filename": str(meshes["knot"]), "bsdf": mi_bsdf},
-                "floor": {"type": "ply", "filename": str(meshes["floor"]), "bsdf": FLOOR},
-            })
-            img_mi = np.array(mi.render(mscene), dtype=np.float32)[..., :3]
-            prt = relight.load(precompute(scene, tmp / "x.prt", Settings(cube=32, terms=4, keep=128),
-                                          quiet=True).path)
+            prts = {b: relight.load(precompute(scene, tmp / f"x{b}.prt", Settings(cube=32, terms=4, keep=128,
+                                                                               bounces=b), quiet=True).path)
+                    for b in (0, 1)}
             light = relight.Lighting(env, 200)
-            ref = render.reference(scene, cam, light, cube=64, per_pixel=True, background=False, quiet=True)
-            img_prt = prt.render(cam, prt.relight(light), light, spp=4, background=False)
-            mask = object_mask(prt.backend, cam)
+            mask = object_mask(prts[0].backend, cam)
             # erode: silhouette pixels are partly covered in Mitsuba's box-filtered pixels, a point sample here
             inner = mask.copy()
             for sh in ((0, 1), (0, -1), (1, 0), (-1, 0)):
                 inner &= np.roll(mask, sh, axis=(0, 1))
-            l2_ref, bias_ref = _rel(ref, img_mi, inner)
-            l2_prt, bias_prt = _rel(img_prt, img_mi, inner)
-            rows.append({"benchmark": "mitsuba cross-check", "material": name, "env": "builtin:sky (lat-long EXR)",
-                         "size": f"{size[0]}x{size[1]}", "mitsuba_spp": spp,
-                         "reference_vs_mitsuba_rel_l2": round(l2_ref, 4),
-                         "reference_vs_mitsuba_bias": round(bias_ref, 4),
-                         "render_vs_mitsuba_rel_l2": round(l2_prt, 4), "render_vs_mitsuba_bias": round(bias_prt, 4),
-                         "mitsuba": mi.__version__})
-            if image_dir is not None:
-                image_dir.mkdir(parents=True, exist_ok=True)
-                tag = name.split()[0]
-                shown = img_mi * mask[..., None]  # Mitsuba shows the environment where rays miss; allfreq black
-                write_image(image_dir / f"mitsuba_{tag}.png", np.concatenate([shown, ref, img_prt], axis=1), 0.0)
-                rows[-1]["image"] = f"mitsuba_{tag}.png"
-                rows[-1]["panels"] = "Mitsuba 3 direct | allfreq reference | allfreq render"
+            # the reference shades point samples: 2 × 2 of them per pixel, box-filtered like Mitsuba's pixels
+            cam2 = render.Camera.look_at(CAMERA["origin"], CAMERA["target"], (0, 1, 0), CAMERA["fov"],
+                                         (2 * size[0], 2 * size[1]))
+            for bounces, integrator in ((0, {"type": "direct"}), (1, {"type": "path", "max_depth": 3})):
+                mscene = mi.load_dict({
+                    "type": "scene",
+                    "integrator": integrator,
+                    "sensor": {"type": "perspective", "fov": CAMERA["fov"], "fov_axis": "x",
+                               "to_world": mi.ScalarTransform4f().look_at(origin=list(CAMERA["origin"]),
+                                                                           target=list(CAMERA["target"]),
+                                                                           up=[0, 1, 0]),
+                               "film": {"type": "hdrfilm", "width": size[0], "height": size[1],
+                                        "pixel_format": "rgb", "rfilter": {"type": "box"}},
+                               "sampler": {"type": "independent", "sample_count": spp}},
+                    "env": {"type": "envmap", "filename": str(exr)},
+                    "knot": {"type": "ply", "filename": str(meshes["knot"]), "bsdf": mi_bsdf},
+                    "floor": {"type": "ply", "filename": str(meshes["floor"]), "bsdf": FLOOR},
+                })
+                img_mi = np.array(mi.render(mscene), dtype=np.float32)[..., :3]
+                prt = prts[bounces]
+                ref = render.reference(scene, cam2, light, cube=64, per_pixel=True, background=False, quiet=True,
+                                       bounces=bounces)
+                ref = ref.reshape(size[1], 2, size[0], 2, 3).mean(axis=(1, 3))
+                img_prt = prt.render(cam, prt.relight(light), light, spp=4, background=False)
+                l2_ref, bias_ref = _rel(ref, img_mi, inner)
+                l2_prt, bias_prt = _rel(img_prt, img_mi, inner)
+                label = "direct" if bounces == 0 else "path max_depth 3"
+                rows.append({"benchmark": "mitsuba cross-check", "material": name, "mitsuba_integrator": label,
+                             "allfreq_bounces": bounces, "env": "builtin:sky (lat-long EXR)",
+                             "size": f"{size[0]}x{size[1]}", "mitsuba_spp": spp,
+                             "reference_vs_mitsuba_rel_l2": round(l2_ref, 4),
+                             "reference_vs_mitsuba_bias": round(bias_ref, 4),
+                             "render_vs_mitsuba_rel_l2": round(l2_prt, 4),
+                             "render_vs_mitsuba_bias": round(bias_prt, 4),
+                             "precompute_s": round(float(prt.prt.stats["time_s"]), 2),
+                             "mitsuba": mi.__version__})
+                if bounces:
+                    rows[-1]["bounce_over_direct_precompute"] = round(
+                        float(prt.prt.stats["time_s"]) / max(float(prts[0].prt.stats["time_s"]), 1e-9), 2)
+                if image_dir is not None:
+                    image_dir.mkdir(parents=True, exist_ok=True)
+                    tag = name.split()[0] + ("" if bounces == 0 else "_path")
+                    shown = img_mi * mask[..., None]  # Mitsuba shows the environment where rays miss; allfreq black
+                    write_image(image_dir / f"mitsuba_{tag}.png", np.concatenate([shown, ref, img_prt], axis=1), 0.0)
+                    rows[-1]["image"] = f"mitsuba_{tag}.png"
+                    rows[-1]["panels"] = f"Mitsuba 3 {label} | allfreq reference | allfreq render"
     return rows

@@ -61,13 +61,13 @@ def prt_path(vertices: int, terms: int) -> Path:
 
 def run(quick: bool = False) -> list[dict[str, object]]:
     rows = []
-    cfg_warm = Settings(cube=32, terms=4, keep=128, supersample=1)
+    cfg_warm = Settings(cube=32, terms=4, keep=128, supersample=1, bounces=0)
     with tempfile.TemporaryDirectory() as tmp:  # warm the JIT caches outside the timed regions
         precompute(load_scene("builtin:torus_knot?vertices=500", MATERIAL), Path(tmp) / "w.prt", cfg_warm, quiet=True)
     for vertices in QUICK_SIZES if quick else SIZES:
         scene = load_scene(f"builtin:torus_knot?vertices={vertices}", MATERIAL)
         for terms in (4,) if quick else (1, 4):
-            cfg = Settings(cube=32, terms=terms, keep=128, supersample=1)
+            cfg = Settings(cube=32, terms=terms, keep=128, supersample=1, bounces=0)
             out = prt_path(vertices, terms)
             with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
                 t0 = time.perf_counter()

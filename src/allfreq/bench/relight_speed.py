@@ -57,6 +57,7 @@ def _prt(vertices: int, terms: int = 4) -> Path:
     from .precompute_throughput import prt_path
 
     path = prt_path(vertices, terms)
+    path = path.with_name(path.stem + "_b1.prt")  # the default settings: one bounce (the throughput rows: none)
     if not path.exists():
         precompute(f"builtin:torus_knot?vertices={vertices}", path, Settings(cube=32, terms=terms, keep=128),
                    material=MATERIAL, quiet=True)
@@ -67,12 +68,14 @@ def _scipy_baseline(scene: relight.PRTScene, light_dense: np.ndarray):
     import scipy.sparse as sp
 
     mats = []
+    both = np.concatenate([light_dense, light_dense])  # bounce coefficients (index 6 n² + j) see the same light
     for o in scene.objects:
         v, k, m = o.index.shape
         rows = np.repeat(np.arange(v * k), m)
-        mats.append(sp.csr_matrix((o.values_f32().reshape(-1), (rows, o.index.reshape(-1).astype(np.int64))),
-                                  shape=(v * k, light_dense.shape[0])))
-    return lambda: [mat @ light_dense for mat in mats]
+        width = light_dense.shape[0] * (1 + o.bounces)
+        mats.append((sp.csr_matrix((o.values_f32().reshape(-1), (rows, o.index.reshape(-1).astype(np.int64))),
+                                   shape=(v * k, width)), light_dense if o.bounces == 0 else both))
+    return lambda: [mat @ li for mat, li in mats]
 
 
 def _column_bytes(scene: relight.PRTScene, sl) -> int:

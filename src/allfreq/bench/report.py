@@ -45,9 +45,11 @@ INTRO = {
                "(`knot`, more self-shadowing). Relative L2 over the object's interior pixels against "
                "`allfreq reference --per-pixel` and, where installed, Mitsuba 3 `direct`. *negative_pixels* are "
                "counted before the final clamp; *clamped_energy* is the share of the energy the clamp removed."),
-    "mitsuba": ("External cross-check: Mitsuba 3", "Mitsuba 3's `direct` integrator on the same meshes, "
-                "materials, lat-long EXR and camera. Relative L2 and relative mean (bias) over the objects' "
-                "interior pixels, Mitsuba as the reference."),
+    "mitsuba": ("External cross-check: Mitsuba 3", "Mitsuba 3's `direct` integrator (against allfreq "
+                "`--bounces 0`) and `path` with `max_depth` 3 (against `--bounces 1`) on the same meshes, "
+                "materials, lat-long EXR and camera; allfreq's reference takes 2 × 2 point samples per pixel. "
+                "Relative L2 and relative mean (bias) over the objects' interior pixels, Mitsuba as the "
+                "reference."),
 }
 
 
@@ -196,7 +198,8 @@ def headline(doc: dict) -> list[str]:
                             if sep else ""))
     for r in res.get("mitsuba", []):
         if "reference_vs_mitsuba_rel_l2" in r:
-            lines.append(f"Mitsuba 3, {r['material']}: reference {100 * r['reference_vs_mitsuba_rel_l2']:.1f}% "
+            lines.append(f"Mitsuba 3 {r.get('mitsuba_integrator', 'direct')}, {r['material']}: reference "
+                         f"{100 * r['reference_vs_mitsuba_rel_l2']:.1f}% "
                          f"(bias {100 * r['reference_vs_mitsuba_bias']:+.1f}%), render "
                          f"{100 * r['render_vs_mitsuba_rel_l2']:.1f}%")
     return lines

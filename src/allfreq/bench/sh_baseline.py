@@ -49,7 +49,7 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, ob
         spec = f"diffuse:reflectance={ALBEDO}"
         scene = load_scene(scene_file(Path(tmp), spec, knot, floor))
         # both objects Lambertian: the floor is already; the knot takes the same albedo
-        prt = relight.load(precompute(scene, Path(tmp) / "d.prt", Settings(cube=32, terms=1, keep=256),
+        prt = relight.load(precompute(scene, Path(tmp) / "d.prt", Settings(cube=32, terms=1, keep=256, bounces=0),
                                       quiet=True).path)
         _, hits = render._hits(prt.backend, cam, None)  # the primary rays, cast once for every SH image
         mask = (hits.tri >= 0).reshape(cam.height, cam.width)
@@ -59,7 +59,8 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, ob
                                          32, max(orders), eps)
         for env in envs:
             base = relight.Lighting(env).base
-            ref = render.reference(scene, cam, relight.Lighting(base), cube=ref_cube, background=False, quiet=True)
+            ref = render.reference(scene, cam, relight.Lighting(base), cube=ref_cube, background=False, quiet=True,
+                                       bounces=0)
             cube = relight.Lighting(base).cube(32)
             coeffs = sh.project_cube(cube, max(orders))
             images = {"reference": ref}

@@ -1,0 +1,297 @@
+"""One-bounce interreflection (issue 12): closed-form form factors, the furnace, colour, render vs reference."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from allfreq import bounce, images, prt, relight, render
+from allfreq.bench.glossy_study import discs_environment
+from allfreq.precompute import Interrupted, Settings, precompute
+from allfreq.scene import load_scene
+from allfreq.visibility import RAY_EPSILON, make_backend
+
+from conftest import run_cli
+
+#: The gather's hit fraction against Lambert's contour formula, 1024 stratified rays per vertex: only the strata
+#: the floor's outline crosses are uncertain, about 32 of them, so one vertex's estimate has a standard deviation
+#: near sqrt(32 / 6) / 1024 ≈ 0.0023 (absolute). 0.01 is 4 of those; the mean over 300 vertices is unbiased to
+#: well within 0.5%.
+FORM_FACTOR_ABS, FORM_FACTOR_MEAN = 0.01, 0.005
+#: The furnace's one-bounce radiance at the wall against the closed form (quadrature of the floor's analytic
+#: radiance through the differential form factor). 256 rays per vertex: a standard deviation near
+#: sqrt(16 / 6) / 256 ≈ 0.0064 of the light's radiance per vertex (as for the form factor above), so 0.03 (4.7 of
+#: them) per vertex; the mean over 300 vertices also carries the floor's radiance interpolated between its
+#: vertices (0.034 apart) and its visibility quantised to 6×32×32 texels: 2%.
+FURNACE_ABS, FURNACE_MEAN_TOL = 0.03, 0.02
+#: Radiance may exceed the light's (1) by no more than the noise of the bounce estimate: energy is not created.
+ENERGY_TOL = 0.01
+#: ``render`` (bounces 1) against ``reference --bounces 1`` per pixel, diffuse blob on a 900-vertex floor under
+#: the discs map: measured 5.2% (the direct part alone is 3.7%; without the bounce 18% from the reference).
+RENDER_TOL = 0.07
+#: The tint (colour of the bounce) against the Monte Carlo reference's per-channel ratios on a red floor.
+TINT_TOL = 0.1
+
+PLATE = "ground?vertices=900&size=1"
+WALL = [[-0.5, 0.0, -0.5], [-0.5, 1.0, -0.5], [-0.5, 1.0, 0.5], [-0.5, 0.0, 0.5]]
+FLOOR = [[-0.5, 0.0, -0.5], [0.5, 0.0, -0.5], [0.5, 0.0, 0.5], [-0.5, 0.0, 0.5]]
+
+
+def _plates(tmp_path, albedo: str = "1.0"):
+    """A floor (y = 0, facing +Y) and a wall (x = -0.5, facing +X) sharing an edge, both unit squares."""
+    toml = tmp_path / "plates.toml"
+    toml.write_text(f'[[objects]]\nmesh = "builtin:{PLATE}"\nname = "floor"\n'
+                    f'material = "diffuse:reflectance={albedo}"\n'
+                    f'[[objects]]\nmesh = "builtin:{PLATE}"\nname = "wall"\nmaterial = "diffuse:reflectance={albedo}"\n'
+                    "transform = { rotate = [0, 0, -90], translate = [-0.5, 0.5, 0] }\n")
+    sc = load_scene(toml)
+    wall = sc.objects[1]
+    np.testing.assert_allclose(wall.mesh.normals, np.tile([1.0, 0, 0], (wall.mesh.n_vertices, 1)), atol=1e-9)
+    return sc
+
+
+def _interior(sc, i):
+    a, b = sc.objects[i].vertex_range
+    v = sc.vertices[a:b]
+    sel = (np.abs(v[:, 2]) < 0.3) & (v[:, 1] > 0.15) & (v[:, 1] < 0.85) if i == 1 else \
+        (np.abs(v[:, 2]) < 0.3) & (v[:, 0] > -0.35) & (v[:, 0] < 0.35)
+    return a + np.flatnonzero(sel)
+
+
+def test_polygon_form_factor_closed_forms():
+    # a unit disc's limit: a huge square right above the point sees everything, F -> 1
+    big = np.array([[-1e4, 1, -1e4], [1e4, 1, -1e4], [1e4, 1, 1e4], [-1e4, 1, 1e4]], float)
+    p, n = np.zeros((1, 3)), np.array([[0.0, 1.0, 0.0]])
+    assert bounce.polygon_form_factor(p, n, big)[0] == pytest.approx(1.0, abs=1e-6)
+    # a parallel square of side 2a at distance c centred over the point: (2/π)[X/√(1+X²) atan(X/√(1+X²))]·2 terms
+    a, c = 1.0, 1.0
+    sq = np.array([[-a, c, -a], [a, c, -a], [a, c, a], [-a, c, a]])
+    x = a / c
+    closed = (2 / math.pi) * (2 * x / math.sqrt(1 + x * x) * math.atan(x / math.sqrt(1 + x * x)))
+    assert bounce.polygon_form_factor(p, n, sq)[0] == pytest.approx(closed, rel=1e-9)
+
+
+def test_gather_hit_fraction_is_the_form_factor(tmp_path):
+    """Unit radiance leaving the floor: the wall's gathered bounce is ρ · F(point → floor) (Lambert's formula)."""
+    sc = _plates(tmp_path)
+    n = 8
+    objs = []
+    for o in sc.objects:
+        from allfreq import factor
+
+        fac = factor.factorize(o.brdf, terms=1, resolution=16, method="nmf")
+        nv = o.mesh.n_vertices
+        objs.append((o.vertex_range, fac, np.zeros((nv, 1, 1), np.int64), np.zeros((nv, 1, 1), np.float32)))
+    arrays = bounce.scene_arrays(sc.vertices, sc.normals, sc.tangents, sc.faces, objs, n)
+    fa, fb = sc.objects[0].vertex_range
+    arrays["response"][:] = 0.0
+    arrays["response"][fa:fb] = 1.0  # the floor's transport answers a uniform white light with 1
+    g_floor = float(objs[0][1].view_maps[0].mean(axis=(0, 1)) @ bounce.LUMINANCE)
+    g_wall = float(objs[1][1].view_maps[0].mean(axis=(0, 1)) @ bounce.LUMINANCE)
+    idx = _interior(sc, 1)
+    backend = make_backend(sc.vertices, sc.faces)
+    lm = objs[1][1].light_maps_over_cos()
+    res = bounce.bounce_chunk(backend, sc.vertices[idx], sc.normals[idx], sc.tangents[idx], lm,
+                              np.zeros((idx.size, 1, 1), np.int64), np.zeros((idx.size, 1, 1), np.float32), arrays,
+                              n, 8, 1024, RAY_EPSILON * sc.diagonal, np.random.default_rng(0))
+    gathered = res["response"][:, 0] * g_wall / g_floor  # = ρ_wall · F with ρ = 1
+    exact = bounce.polygon_form_factor(sc.vertices[idx], sc.normals[idx], np.array(FLOOR))
+    assert np.max(np.abs(gathered - exact)) < FORM_FACTOR_ABS
+    assert abs(gathered.mean() / exact.mean() - 1) < FORM_FACTOR_MEAN
+
+
+def _furnace_prediction(points: np.ndarray, normal: np.ndarray, grid: int = 120) -> np.ndarray:
+    """One bounce at wall points under a uniform unit light, albedo 1: ∫_floor (1 − F(y → wall)) dF(x → dy)."""
+    g = (np.arange(grid) + 0.5) / grid - 0.5
+    x, z = np.meshgrid(g, g, indexing="ij")
+    ys = np.stack([x.ravel(), np.zeros(x.size), z.ravel()], 1)
+    radiance = 1.0 - bounce.polygon_form_factor(ys, np.tile([0.0, 1.0, 0.0], (ys.shape[0], 1)), np.array(WALL))
+    out = []
+    for p in points:
+        r = ys - p
+        d2 = np.sum(r * r, axis=1)
+        cos_x = r @ normal / np.sqrt(d2)
+        cos_y = -r[:, 1] / np.sqrt(d2)
+        out.append(np.sum(radiance * np.maximum(cos_x, 0) * np.maximum(cos_y, 0) / (math.pi * d2)) / grid**2)
+    return np.array(out)
+
+
+@pytest.fixture(scope="module")
+def furnace(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("furnace")
+    sc = _plates(tmp)
+    p0 = relight.load(precompute(sc, tmp / "b0.prt", Settings(bounces=0), quiet=True).path)
+    p1 = relight.load(precompute(sc, tmp / "b1.prt", Settings(bounces=1), quiet=True).path)
+    light = relight.Lighting("builtin:uniform", 200)
+    eye = np.array([40.0, 20.0, 3.0])
+    return sc, p0, p1, p0.vertex_colors(p0.relight(light), eye), p1.vertex_colors(p1.relight(light), eye)
+
+
+def test_furnace_bounce_closes_the_predicted_part_of_the_gap(furnace):
+    sc, _, _, c0, c1 = furnace
+    idx = _interior(sc, 1)
+    pts = sc.vertices[idx]
+    gap = bounce.polygon_form_factor(pts, sc.normals[idx], np.array(FLOOR))  # direct: 1 - F(x → floor)
+    np.testing.assert_allclose(c0[idx].mean(axis=1), 1.0 - gap, atol=0.01)
+    got = (c1 - c0)[idx].mean(axis=1)
+    expect = _furnace_prediction(pts, np.array([1.0, 0.0, 0.0]))
+    print(f"furnace bounce: max abs error {np.max(np.abs(got - expect)):.4f}, "
+          f"mean ratio {got.mean() / expect.mean():.4f}")
+    assert np.max(np.abs(got - expect)) < FURNACE_ABS
+    assert abs(got.mean() / expect.mean() - 1) < FURNACE_MEAN_TOL
+    assert (expect < gap).all()  # the bounce closes part of the gap, never all of it (albedo 1, one bounce)
+
+
+def test_furnace_never_creates_energy(furnace):
+    _, _, p1, c0, c1 = furnace
+    assert c1.max() <= 1.0 + ENERGY_TOL
+    assert (c1 >= c0 - 1e-3).all()  # a bounce only adds light
+    assert 0 < p1.prt.stats["bounce_energy"] < 1
+
+
+def test_furnace_info_shows_the_bounce(furnace, capsys):
+    _, _, p1, _, _ = furnace
+    code, out, _ = run_cli(["info", p1.prt.path], capsys)
+    assert code == 0 and "bounces       1" in out and "adds" in out
+
+
+def test_lone_convex_object_is_unchanged_by_bounces(tmp_path):
+    """Nothing to bounce off: the bounce vectors are zero and the joint selection keeps the direct vectors."""
+    sc = load_scene("builtin:blob?vertices=600", "roughconductor:alpha=0.3")
+    cfg = dict(cube=16, keep=48, brdf_resolution=16)
+    a = precompute(sc, tmp_path / "a.prt", Settings(bounces=0, **cfg), quiet=True)
+    b = precompute(sc, tmp_path / "b.prt", Settings(bounces=1, **cfg), quiet=True)
+    # the blob's bumps are not convex everywhere: compare the vertices whose bounce rays all escaped
+    assert a.objects[0].tint is None and b.objects[0].tint is not None
+    size = 6 * 16 * 16
+    escaped = ~(b.objects[0].index >= size).any(axis=(1, 2))
+    assert escaped.mean() > 0.5
+
+    def dense(o):  # the same transport, whatever slot order: a stored zero (a float16 underflow) adds nothing
+        v, k, m = o.index.shape
+        out = np.zeros((v * k, 2 * size), np.float32)
+        np.add.at(out, (np.repeat(np.arange(v * k), m), o.index.reshape(-1).astype(np.int64)),
+                  o.values_f32().reshape(-1))  # padding slots (index 0, value 0) add nothing
+        return out.reshape(v, k, -1)[escaped]
+
+    np.testing.assert_array_equal(dense(a.objects[0]), dense(b.objects[0]))
+
+
+@pytest.fixture(scope="module")
+def blob(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("bblob")
+    toml = tmp / "blob.toml"
+    toml.write_text('[[objects]]\nmesh = "builtin:blob?vertices=2500"\nname = "blob"\n'
+                    'material = "diffuse:reflectance=0.8"\ntransform = { translate = [0, 0.62, 0], scale = 0.7 }\n'
+                    '[[objects]]\nmesh = "builtin:ground?vertices=900&size=4"\nname = "floor"\n'
+                    'material = "diffuse:reflectance=[0.7,0.3,0.2]"\n')
+    exr = tmp / "discs.exr"
+    images.write_image(exr, discs_environment(256))
+    sc = load_scene(toml)
+    p1 = relight.load(precompute(sc, tmp / "b1.prt", Settings(), quiet=True).path)
+    return sc, p1, exr, tmp
+
+
+CAM = render.Camera.look_at((0.0, 1.35, 3.1), (0.0, 0.6, 0.0), fov=45, size=(48, 48))
+
+
+def test_render_with_bounce_matches_the_reference(blob):
+    sc, p1, exr, tmp = blob
+    assert p1.prt.settings["bounces"] == 1  # the default
+    light = relight.Lighting(exr, 200)
+    stats: dict = {}
+    ref1 = render.reference(sc, CAM, light, cube=64, per_pixel=True, background=False, quiet=True, stats=stats)
+    ref0 = render.reference(sc, CAM, light, cube=64, per_pixel=True, background=False, quiet=True, bounces=0)
+    m = ref0.sum(axis=-1) > 0
+    img = p1.render(CAM, p1.relight(light), light, background=False)
+
+    def err(a, b):
+        return math.sqrt(float(((a - b)[m] ** 2).sum() / (b[m] ** 2).sum()))
+
+    print(f"render vs reference (bounce) {err(img, ref1):.4f}; without the bounce {err(ref0, ref1):.4f}")
+    assert err(img, ref1) < RENDER_TOL < err(ref0, ref1)
+    assert stats["bounce_std_error"] < 0.01 and stats["bounce_fraction"] > 0.05
+
+
+def test_relight_layouts_and_dense_reference_agree_with_bounces(blob):
+    _, p1, exr, _ = blob
+    light = relight.Lighting(exr, 200)
+    cols = p1.relight(light, visibility=False)
+    rows = relight.PRTScene(p1.prt.path, layout="rows").relight(light, visibility=False)
+    assert cols.sharp_count > 0  # the bounce (full light) and the direct part (smooth rest) see different lights
+    for i, o in enumerate(p1.objects):
+        dense = relight.relight_dense(o, light.sparse_smooth(p1.n), light.sparse(p1.n))
+        scale = np.abs(dense).max()
+        np.testing.assert_allclose(cols.t[i], dense, atol=2e-5 * scale)
+        np.testing.assert_allclose(rows.t[i], dense, atol=2e-5 * scale)
+
+
+def test_bounce_colour_follows_the_floor(blob):
+    """White blob on a red floor under white light: the bounce on the blob's underside is the floor's colour,
+    channel by channel as the Monte Carlo reference (full BRDFs) has it."""
+    sc, p1, _, _ = blob
+    o = p1.objects[0]
+    a, b = o.meta["vertex_range"]
+    under = a + np.flatnonzero(p1.prt.normals[a:b, 1] < -0.7)
+    light = relight.Lighting("builtin:uniform", 200)
+    t = p1.relight(light)
+    eye = np.array([0.0, -5.0, 0.0])
+    with_b = p1.vertex_colors(t, eye)[under]
+    # the direct part alone: drop the bounce coefficients
+    size = 6 * p1.n * p1.n
+    o_direct = prt.ObjectData(o.meta, o.factorization, np.where(o.index >= size, 0, o.index),
+                              np.where(o.index >= size, np.float16(0), o.value), o.scale, o.energy)
+    g = o.factorization.view_maps.mean(axis=(1, 2))  # Lambert: a constant view map
+    direct = np.einsum("vkc,kc->vc", relight.relight_dense(o_direct, light.sparse(p1.n))[under - a], g)
+    got = (with_b - direct).sum(axis=0)
+    backend = make_backend(sc.vertices, sc.faces)
+    fobj = np.repeat(np.arange(2), [x.mesh.n_faces for x in sc.objects])
+    geo = {"vertices": sc.vertices, "normals": sc.normals, "tangents": sc.tangents, "faces": sc.faces,
+           "face_object": fobj}
+    ref, _ = bounce.indirect_reference(backend, sc.vertices[under], sc.normals[under], sc.tangents[under],
+                                       sc.normals[under], np.zeros(under.size, np.int64), [x.brdf for x in sc.objects],
+                                       geo, light.cube(32), 32, RAY_EPSILON * sc.diagonal, rays=256)
+    ref = ref.sum(axis=0)
+    assert got[0] > 2 * got[2]  # red, not white
+    np.testing.assert_allclose(got / got.sum(), ref / ref.sum(), atol=TINT_TOL / 3)
+    assert got.sum() == pytest.approx(ref.sum(), rel=TINT_TOL)
+
+
+def test_resume_in_the_bounce_pass(tmp_path, monkeypatch):
+    sc = _plates(tmp_path, "0.7")
+    cfg = Settings(cube=8, keep=32, brdf_resolution=16, chunk=300, bounce_rays=64)
+    clean = precompute(sc, tmp_path / "clean.prt", cfg, quiet=True)
+    import allfreq.precompute as pc
+
+    real = pc.bounce_mod.bounce_chunk
+    calls = {"n": 0}
+
+    def flaky(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(pc.bounce_mod, "bounce_chunk", flaky)
+    out = tmp_path / "r.prt"
+    with pytest.raises(Interrupted, match="bounce pass"):
+        precompute(sc, out, cfg, quiet=True)
+    assert len(list((tmp_path / "r.prt.partial").glob("bounce_*.npz"))) == 2
+    monkeypatch.setattr(pc.bounce_mod, "bounce_chunk", real)
+    resumed = precompute(sc, out, cfg, quiet=True)
+    for x, y in zip(resumed.objects, clean.objects, strict=True):
+        np.testing.assert_array_equal(x.index, y.index)
+        np.testing.assert_array_equal(x.value, y.value)
+        np.testing.assert_array_equal(x.tint, y.tint)
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--bounces", "2"], "invalid choice"),
+    (["--bounce-rays", "10"], "square number"),
+])
+def test_bad_bounce_flags(tmp_path, capsys, args, match):
+    code, _, err = run_cli(["precompute", "builtin:blob?vertices=200", "--material", "diffuse", "--out",
+                            str(tmp_path / "x.prt"), *args], capsys)
+    assert code == 2 and match in err and not (tmp_path / "x.prt").exists()
