@@ -26,6 +26,10 @@ FORM_FACTOR_ABS, FORM_FACTOR_MEAN = 0.01, 0.005
 #: them) per vertex; the mean over 300 vertices also carries the floor's radiance interpolated between its
 #: vertices (0.034 apart) and its visibility quantised to 6×32×32 texels: 2%.
 FURNACE_ABS, FURNACE_MEAN_TOL = 0.03, 0.02
+#: The wall in the floor's shadow, lit only by the floor's bounce of a one-texel light, against the closed form:
+#: what an exact bounce must reach (the shadow edge interpolated between floor vertices 0.034 apart, the 256-ray
+#: noise). Not reached today: the test is marked as a known failure (1.53×).
+SHADOW_WALL_TOL = 0.1
 #: Radiance may exceed the light's (1) by no more than the noise of the bounce estimate: energy is not created.
 ENERGY_TOL = 0.01
 #: ``render`` (bounces 1) against ``reference --bounces 1`` per pixel, diffuse blob on a 900-vertex floor under
@@ -155,6 +159,42 @@ def test_furnace_info_shows_the_bounce(furnace, capsys):
     _, _, p1, _, _ = furnace
     code, out, _ = run_cli(["info", p1.prt.path], capsys)
     assert code == 0 and "bounces       1" in out and "adds" in out
+
+
+@pytest.mark.xfail(strict=True, reason="known gap (docs/interreflection.md, Left out): the floor's transport, "
+                   "truncated to N = 80 coefficients, is read at the one-texel light's direction: it leaks 5% of "
+                   "the lit floor's radiance into the wall's shadow and brightens the lit half 12%, so the wall's "
+                   "bounce comes out 1.53× the closed form. Strict: a fix makes this test pass and must remove "
+                   "the mark")
+def test_a_lit_floor_lights_the_wall_in_its_shadow(tmp_path):
+    """A point light behind the wall: the wall gets no direct light and the floor's far half is lit uniformly,
+    so the wall's radiance is ρ_wall · L_floor · F(point → lit half), Lambert's formula again."""
+    sc = _plates(tmp_path, "0.8")
+    cfg = dict(cube=32)
+    p0 = relight.load(precompute(sc, tmp_path / "b0.prt", Settings(bounces=0, **cfg), quiet=True).path)
+    p1 = relight.load(precompute(sc, tmp_path / "b1.prt", Settings(bounces=1, **cfg), quiet=True).path)
+    light = relight.Lighting("builtin:point?dir=-1,2,0&power=3", 200)
+    from allfreq import cubemap
+
+    cube = light.cube(32).reshape(-1, 3)
+    k = int(np.argmax(cube.sum(axis=1)))
+    s = cubemap.texel_directions(32).reshape(-1, 3)[k]
+    power = cube[k] * cubemap.texel_solid_angles(32).reshape(-1)[k]
+    edge = -0.5 + abs(s[0]) / s[1]  # the wall's shadow covers the floor up to x = edge
+    lit = np.array([[edge, 0, -0.5], [0.5, 0, -0.5], [0.5, 0, 0.5], [edge, 0, 0.5]])
+    eye = np.array([40.0, 20.0, 3.0])
+    c0 = p0.vertex_colors(p0.relight(light), eye)
+    c1 = p1.vertex_colors(p1.relight(light), eye)
+    idx = _interior(sc, 1)
+    assert np.abs(c0[idx]).max() < 1e-6  # the wall faces away from the light
+    l_floor = 0.8 / math.pi * power * s[1]
+    expect = 0.8 * l_floor[None] * bounce.polygon_form_factor(sc.vertices[idx], sc.normals[idx], lit)[:, None]
+    got = c1[idx]
+    ratio = got.sum() / expect.sum()
+    print(f"wall in shadow: bounce / closed form {ratio:.4f}, max abs error "
+          f"{np.max(np.abs(got - expect)) / expect.max():.4f} of the largest")
+    assert abs(ratio - 1) < SHADOW_WALL_TOL
+    assert np.max(np.abs(got - expect)) < SHADOW_WALL_TOL * expect.max() * 2
 
 
 def test_lone_convex_object_is_unchanged_by_bounces(tmp_path):

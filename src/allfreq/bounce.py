@@ -206,6 +206,8 @@ def _bounce_kernel(dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frames, v
                 for j in range(ky_n):
                     r = t_resp[vid, j]
                     for k in range(kx_n):
+                        for ch in range(3):  # the tint's numerator: RGB weights times the response
+                            num[k, ch] += merged[k, j, ch] * r
                         wl = lum0 * merged[k, j, 0] + lum1 * merged[k, j, 1] + lum2 * merged[k, j, 2]
                         merged[k, j, 0] = wl  # slot 0 now holds the luminance weight
                         den[k] += wl * r
@@ -216,16 +218,6 @@ def _bounce_kernel(dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frames, v
                         q = size + t_idx[vid, j, m]
                         for k in range(kx_n):
                             acc[q, k] += merged[k, j, 0] * x
-                # the tint numerator needs the RGB weights: recompute them from the entries (cheap, per corner)
-                e2 = e - 1
-                while e2 >= 0 and corner[order[e2]] == vid:
-                    w = wts[order[e2]]
-                    for j in range(ky_n):
-                        r = t_resp[vid, j]
-                        for k in range(kx_n):
-                            for ch in range(3):
-                                num[k, ch] += w[k, j, ch] * r
-                    e2 -= 1
             for k in range(kx_n):
                 # the bounce's response to a uniform white light, and its tint (luminance 1 by construction)
                 out_resp[v, k] = den[k]

@@ -165,30 +165,6 @@ class Transfer:
 
 # --------------------------------------------------------------------------------------------- kernels
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def _relight_columns(col_ptr, col_row, col_val, half, light_idx, light_val, nrows, parts, tile_start):
-    """Column layout: ``parts`` row tiles, each with its own CSC; only the light's M columns are read.
-
-    ``col_row`` holds uint16 row offsets within the tile that starts at ``tile_start[p]``.
-    """
-    out = np.zeros((nrows, 3), dtype=np.float32)
-    ncols = light_idx.size
-    for p in nb.prange(parts):
-        base = tile_start[p]
-        for c in range(ncols):
-            j = light_idx[c]
-            lr, lg, lb = light_val[c, 0], light_val[c, 1], light_val[c, 2]
-            a = col_ptr[p, j]
-            e = col_ptr[p, j + 1]
-            for q in range(a, e):
-                row = base + col_row[q]
-                x = half[col_val[q]]
-                out[row, 0] += x * lr
-                out[row, 1] += x * lg
-                out[row, 2] += x * lb
-    return out
-
-
-@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
 def _relight_rows(index, value, half, light, size, tint, out):
     """``out[v, k, c] = Σ_m value[v, k, m] · light[index[v, k, m], c]`` (vertex-major), entries with an index
     ``>= size`` (bounce coefficients, gathering the second half of ``light``: the full environment) summed apart
@@ -228,25 +204,43 @@ def _relight_rows(index, value, half, light, size, tint, out):
 
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def _relight_columns_bounce(col_ptr, col_row, col_val, half, light_idx, light_val, nrows, parts, tile_start, size):
-    """:func:`_relight_columns` with bounce columns (``>= size``) summed apart: ``(nrows, 6)``, direct RGB then
-    bounce RGB (the caller applies the tint)."""
-    out = np.zeros((nrows, 6), dtype=np.float32)
+def _relight_columns(col_ptr, col_row, col_val, half, light_idx, light_val, nrows, parts, tile_start, size, tint):
+    """Column layout: ``parts`` row tiles, each with its own CSC; only the light's columns are read.
+
+    ``col_row`` holds uint16 row offsets within the tile that starts at ``tile_start[p]``. Columns ``>= size``
+    (bounce coefficients) are summed into a buffer of the tile and added, times ``tint (nrows, 3)``, at the end
+    of the tile (in cache). Without bounce coefficients pass ``size`` above every column and an empty tint.
+    """
+    out = np.zeros((nrows, 3), dtype=np.float32)
     ncols = light_idx.size
+    tinted = tint.shape[0] == nrows
     for p in nb.prange(parts):
         base = tile_start[p]
+        end = tile_start[p + 1] if p + 1 < parts else nrows
+        bb = np.zeros((end - base if tinted else 0, 3), dtype=np.float32)
         for c in range(ncols):
             j = light_idx[c]
-            o = 0 if j < size else 3
             lr, lg, lb = light_val[c, 0], light_val[c, 1], light_val[c, 2]
             a = col_ptr[p, j]
             e = col_ptr[p, j + 1]
-            for q in range(a, e):
-                row = base + col_row[q]
-                x = half[col_val[q]]
-                out[row, o] += x * lr
-                out[row, o + 1] += x * lg
-                out[row, o + 2] += x * lb
+            if j < size:
+                for q in range(a, e):
+                    row = base + col_row[q]
+                    x = half[col_val[q]]
+                    out[row, 0] += x * lr
+                    out[row, 1] += x * lg
+                    out[row, 2] += x * lb
+            else:
+                for q in range(a, e):
+                    r = col_row[q]
+                    x = half[col_val[q]]
+                    bb[r, 0] += x * lr
+                    bb[r, 1] += x * lg
+                    bb[r, 2] += x * lb
+        if tinted:
+            for r in range(end - base):
+                for ch in range(3):
+                    out[base + r, ch] += tint[base + r, ch] * bb[r, ch]
     return out
 
 
@@ -483,13 +477,12 @@ class PRTScene:
                 nrows = col.shape[0] * col.shape[1]
                 if tint is None:
                     flat = _relight_columns(col.ptr, col.row, col.val, HALF_TABLE, li.indices, li.values, nrows,
-                                            col.parts, col.tile_start)
-                else:
+                                            col.parts, col.tile_start, size, NO_TINT.reshape(0, 3))
+                else:  # bounce columns (size + j) see the full environment, the direct ones li
                     idx = np.concatenate([li.indices, sl.indices + size])
                     vals = np.ascontiguousarray(np.concatenate([li.values, sl.values]))
-                    six = _relight_columns_bounce(col.ptr, col.row, col.val, HALF_TABLE, idx, vals, nrows,
-                                                  col.parts, col.tile_start, size)
-                    flat = six[:, :3] + tint.reshape(nrows, 3) * six[:, 3:]
+                    flat = _relight_columns(col.ptr, col.row, col.val, HALF_TABLE, idx, vals, nrows, col.parts,
+                                            col.tile_start, size, tint.reshape(nrows, 3))
                 out.append(flat.reshape(col.shape[0], col.shape[1], 3))
         vis = None
         if sharp is not None and visibility:

@@ -1,11 +1,12 @@
 """External cross-check against Mitsuba 3 (an independent renderer), optional: skipped when it is not installed.
 
-The same scene goes to both renderers: the study's torus knot over a diffuse floor (written as PLY with the
-vertex normals allfreq shades with), a lat-long EXR of ``builtin:sky`` written here (read back by both), the
-same camera (Mitsuba's ``perspective`` sensor with a horizontal field of view, which allfreq's camera copies).
-The knot is once Lambertian and once a GGX ``roughconductor`` (α = 0.3, ``material = "none"``: Fresnel 1, the
-model allfreq implements after Mitsuba's). Mitsuba renders with its ``direct`` integrator (MIS of emitter and
-BSDF samples) and with ``path`` at ``max_depth`` 3 (direct + one bounce), at many samples per pixel; they are
+The same scene goes to both renderers: a torus knot standing on a diffuse floor (20k and 10k vertices; 1.5k and
+400 with ``--quick``; written as PLY with the vertex normals allfreq shades with), a lat-long EXR of
+``builtin:sky`` written here (read back by both), the same camera (Mitsuba's ``perspective`` sensor with a
+horizontal field of view, which allfreq's camera copies). The knot is Lambertian, then a GGX ``roughconductor``
+at α = 0.3 and 0.5 (``material = "none"``: Fresnel 1, the model allfreq implements after Mitsuba's; ``--quick``:
+α = 0.3 only). Mitsuba renders with its ``direct`` integrator (MIS of emitter and BSDF samples) and with ``path``
+at ``max_depth`` 3 (direct + one bounce), at many samples per pixel; they are
 compared with ``--bounces 0`` and ``--bounces 1`` respectively:
 
 - ``allfreq reference`` per pixel (full BRDF, 6×64×64 lighting, every texel's visibility; the bounce by Monte
@@ -30,14 +31,34 @@ from .. import cubemap, envmap, relight, render
 from ..images import write_image
 from ..precompute import Settings, precompute
 from ..scene import load_scene
-from .error_study import CAMERA, object_mask, scene_file
+from .error_study import CAMERA, object_mask
 
 MATERIALS = {"diffuse": ("diffuse:reflectance=[0.6,0.5,0.4]",
                          {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6, 0.5, 0.4]}}),
              "roughconductor GGX α=0.3": ("roughconductor:alpha=0.3",
                                           {"type": "roughconductor", "distribution": "ggx", "alpha": 0.3,
+                                           "material": "none"}),
+             "roughconductor GGX α=0.5": ("roughconductor:alpha=0.5",
+                                          {"type": "roughconductor", "distribution": "ggx", "alpha": 0.5,
                                            "material": "none"})}
+QUICK_MATERIALS = ("diffuse", "roughconductor GGX α=0.3")
 FLOOR = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6, 0.6, 0.6]}}
+
+
+def standing_scene(folder: Path, material: str, knot: int, floor: int) -> Path:
+    """The torus knot *standing* on the 5×5 floor (its lowest point at y = 0, where the bounce matters most:
+    the floor's light under it), the error study's camera."""
+    from ..mesh import load_mesh
+
+    lift = -float(load_mesh(f"builtin:torus_knot?vertices={knot}").vertices[:, 1].min())
+    path = folder / "standing.toml"
+    path.write_text(
+        "[[objects]]\n"
+        f'mesh = "builtin:torus_knot?vertices={knot}"\nname = "knot"\nmaterial = "{material}"\n'
+        f"transform = {{ translate = [0.0, {lift:.6f}, 0.0] }}\n\n"
+        "[[objects]]\n"
+        f'mesh = "builtin:ground?vertices={floor}&size=5"\nname = "floor"\nmaterial = "diffuse:reflectance=0.6"\n')
+    return path
 
 
 def find_libllvm() -> str | None:
@@ -86,8 +107,9 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, ob
     if mi is None:
         return [{"benchmark": "mitsuba cross-check", "note": "skipped: mitsuba (llvm_ad_rgb) is not available"}]
     size = (64, 48) if quick else (160, 120)
-    spp = 64 if quick else 1024
-    knot, floor = (1500, 400) if quick else (5000, 1600)
+    spp = 64 if quick else 2048
+    knot, floor = (1500, 400) if quick else (20000, 10000)
+    materials = {k: v for k, v in MATERIALS.items() if not quick or k in QUICK_MATERIALS}
     cam = render.Camera.look_at(CAMERA["origin"], CAMERA["target"], (0, 1, 0), CAMERA["fov"], size)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -95,8 +117,8 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, ob
         exr = tmp / "sky.exr"
         write_image(exr, _latlong(envmap.load("builtin:sky"), 512 if quick else 1024))
         env = envmap.load(exr)
-        for name, (spec, mi_bsdf) in MATERIALS.items():
-            scene = load_scene(scene_file(tmp, spec, knot, floor))
+        for name, (spec, mi_bsdf) in materials.items():
+            scene = load_scene(standing_scene(tmp, spec, knot, floor))
             meshes = {}
             for o in scene.objects:
                 (a, b), (fa, fb) = o.vertex_range, o.face_range
@@ -135,7 +157,7 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, ob
                 ref = render.reference(scene, cam2, light, cube=64, per_pixel=True, background=False, quiet=True,
                                        bounces=bounces)
                 ref = ref.reshape(size[1], 2, size[0], 2, 3).mean(axis=(1, 3))
-                img_prt = prt.render(cam, prt.relight(light), light, spp=4, background=False)
+                img_prt = prt.render(cam, prt.relight(light), light, spp=16, background=False)
                 l2_ref, bias_ref = _rel(ref, img_mi, inner)
                 l2_prt, bias_prt = _rel(img_prt, img_mi, inner)
                 label = "direct" if bounces == 0 else "path max_depth 3"
