@@ -44,6 +44,9 @@ __all__ = ["gather_directions", "bounce_chunk", "scene_arrays", "uniform_respons
 #: Bounce rays per vertex (a square: a 16 × 16 stratified grid). Only the strata that a surface's outline
 #: crosses are uncertain (about 16 here), so a vertex's bounce has a standard deviation near
 #: sqrt(16 / 6) / 256 ≈ 0.6% of the radiance arriving from that surface (measured in tests/test_bounce.py).
+#: On a GGX α = 0.5 knot standing on a floor (K = 4) two seeds differ by 4–5% of each term's bounce per vertex
+#: (about 0.5% of its radiance: the faint grain of the demo). Drawing half the rays from a table of the light
+#: maps instead (balance heuristic) measured noisier, 9%: the light maps are broad, stratification wins.
 DEFAULT_RAYS = 256
 #: Rec. 709 luminance weights: the scalar the bounce vector stores (its RGB is the tint).
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
