@@ -28,7 +28,7 @@ FORM_FACTOR_ABS, FORM_FACTOR_MEAN = 0.01, 0.005
 FURNACE_ABS, FURNACE_MEAN_TOL = 0.03, 0.02
 #: The wall in the floor's shadow, lit only by the floor's bounce of a one-texel light, against the closed form:
 #: what an exact bounce must reach (the shadow edge interpolated between floor vertices 0.034 apart, the 256-ray
-#: noise). Not reached today: the test is marked as a known failure (1.53×).
+#: noise). Not reached today: the test is marked as a known failure (1.44×).
 SHADOW_WALL_TOL = 0.1
 #: Radiance may exceed the light's (1) by no more than the noise of the bounce estimate: energy is not created.
 ENERGY_TOL = 0.01
@@ -43,13 +43,20 @@ WALL = [[-0.5, 0.0, -0.5], [-0.5, 1.0, -0.5], [-0.5, 1.0, 0.5], [-0.5, 0.0, 0.5]
 FLOOR = [[-0.5, 0.0, -0.5], [0.5, 0.0, -0.5], [0.5, 0.0, 0.5], [-0.5, 0.0, 0.5]]
 
 
-def _plates(tmp_path, albedo: str = "1.0"):
-    """A floor (y = 0, facing +Y) and a wall (x = -0.5, facing +X) sharing an edge, both unit squares."""
+def _plates(tmp_path, albedo: str = "1.0", sink: float = 0.0, wide: float = 1.0):
+    """A floor (y = 0, facing +Y) and a wall (x = -0.5, facing +X) sharing an edge, both unit squares.
+
+    ``sink`` extends the wall that far below the floor (its top stays at y = 1): with a light behind the wall,
+    rays from the floor's vertices on the shared edge would otherwise slip under the wall's bottom edge.
+    ``wide`` scales the wall along z (the shared edge): wider than the floor, its shadow covers the floor's
+    side edges too.
+    """
     toml = tmp_path / "plates.toml"
     toml.write_text(f'[[objects]]\nmesh = "builtin:{PLATE}"\nname = "floor"\n'
                     f'material = "diffuse:reflectance={albedo}"\n'
                     f'[[objects]]\nmesh = "builtin:{PLATE}"\nname = "wall"\nmaterial = "diffuse:reflectance={albedo}"\n'
-                    "transform = { rotate = [0, 0, -90], translate = [-0.5, 0.5, 0] }\n")
+                    f"transform = {{ rotate = [0, 0, -90], translate = [-0.5, {0.5 - sink / 2}, 0], "
+                    f"scale = [{1 + sink}, 1, {wide}] }}\n")
     sc = load_scene(toml)
     wall = sc.objects[1]
     np.testing.assert_allclose(wall.mesh.normals, np.tile([1.0, 0, 0], (wall.mesh.n_vertices, 1)), atol=1e-9)
@@ -161,15 +168,15 @@ def test_furnace_info_shows_the_bounce(furnace, capsys):
     assert code == 0 and "bounces       1" in out and "adds" in out
 
 
-@pytest.mark.xfail(strict=True, reason="known gap (docs/interreflection.md, Left out): the floor's transport, "
-                   "truncated to N = 80 coefficients, is read at the one-texel light's direction: it leaks 5% of "
-                   "the lit floor's radiance into the wall's shadow and brightens the lit half 12%, so the wall's "
-                   "bounce comes out 1.53× the closed form. Strict: a fix makes this test pass and must remove "
-                   "the mark")
+@pytest.mark.xfail(strict=True, reason="known gap (docs/interreflection.md): the floor's transport, truncated to "
+                   "N = 80 coefficients, is read at the one-texel light's direction; its lit half comes out 12% "
+                   "too bright and its shadow 5% of the lit radiance, so the wall's bounce is 1.44x the closed "
+                   "form (the gather alone matches Lambert's formula on the lit half to 0.1%). Strict: a fix makes "
+                   "this test pass and must remove the mark")
 def test_a_lit_floor_lights_the_wall_in_its_shadow(tmp_path):
     """A point light behind the wall: the wall gets no direct light and the floor's far half is lit uniformly,
     so the wall's radiance is ρ_wall · L_floor · F(point → lit half), Lambert's formula again."""
-    sc = _plates(tmp_path, "0.8")
+    sc = _plates(tmp_path, "0.8", sink=0.02, wide=1.2)
     cfg = dict(cube=32)
     p0 = relight.load(precompute(sc, tmp_path / "b0.prt", Settings(bounces=0, **cfg), quiet=True).path)
     p1 = relight.load(precompute(sc, tmp_path / "b1.prt", Settings(bounces=1, **cfg), quiet=True).path)
