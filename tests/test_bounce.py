@@ -169,10 +169,10 @@ def test_furnace_info_shows_the_bounce(furnace, capsys):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "known gap (docs/interreflection.md): the wall's bounce is 1.44x the closed form (Monte Carlo: 1.01x). "
-    "The gather alone matches Lambert's formula on the lit half to 0.1%; the floor's transport truncated to "
-    "N = 80 and read at the one-texel light (its lit half 12% high, about 2% left in its shadow) accounts for "
-    "part of it, not all. Strict: a fix makes this test pass and must remove the mark"))
+    "known gap (docs/interreflection.md): at the default N (80 slots for these Lambertian plates, the bits take "
+    "the rest) the wall's bounce is 1.44x the closed form (Monte Carlo: 1.01x); it is truncation read "
+    "point-wise at a one-texel light: --keep 512 gives 1.30x, --keep 2048 1.007x. Strict: a fix makes this test "
+    "pass and must remove the mark"))
 def test_a_lit_floor_lights_the_wall_in_its_shadow(tmp_path):
     """A point light behind the wall: the wall gets no direct light and the floor's far half is lit uniformly,
     so the wall's radiance is ρ_wall · L_floor · F(point → lit half), Lambert's formula again."""
