@@ -207,17 +207,14 @@ def _relight_rows(index, value, half, light, size, tint, out):
 def _relight_columns(col_ptr, col_row, col_val, half, light_idx, light_val, nrows, parts, tile_start, size, tint):
     """Column layout: ``parts`` row tiles, each with its own CSC; only the light's columns are read.
 
-    ``col_row`` holds uint16 row offsets within the tile that starts at ``tile_start[p]``. Columns ``>= size``
-    (bounce coefficients) are summed into a buffer of the tile and added, times ``tint (nrows, 3)``, at the end
-    of the tile (in cache). Without bounce coefficients pass ``size`` above every column and an empty tint.
+    ``col_row`` holds uint16 row offsets within the tile that starts at ``tile_start[p]``. Entries of columns
+    ``>= size`` (bounce coefficients) are scaled by their row's ``tint (nrows, 3)`` as they are added (a read
+    per bounce entry; no buffer). Without bounce coefficients pass ``size`` above every column.
     """
     out = np.zeros((nrows, 3), dtype=np.float32)
     ncols = light_idx.size
-    tinted = tint.shape[0] == nrows
     for p in nb.prange(parts):
         base = tile_start[p]
-        end = tile_start[p + 1] if p + 1 < parts else nrows
-        bb = np.zeros((end - base if tinted else 0, 3), dtype=np.float32)
         for c in range(ncols):
             j = light_idx[c]
             lr, lg, lb = light_val[c, 0], light_val[c, 1], light_val[c, 2]
@@ -232,15 +229,11 @@ def _relight_columns(col_ptr, col_row, col_val, half, light_idx, light_val, nrow
                     out[row, 2] += x * lb
             else:
                 for q in range(a, e):
-                    r = col_row[q]
+                    row = base + col_row[q]
                     x = half[col_val[q]]
-                    bb[r, 0] += x * lr
-                    bb[r, 1] += x * lg
-                    bb[r, 2] += x * lb
-        if tinted:
-            for r in range(end - base):
-                for ch in range(3):
-                    out[base + r, ch] += tint[base + r, ch] * bb[r, ch]
+                    out[row, 0] += x * lr * tint[row, 0]
+                    out[row, 1] += x * lg * tint[row, 1]
+                    out[row, 2] += x * lb * tint[row, 2]
     return out
 
 
