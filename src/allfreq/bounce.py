@@ -34,6 +34,7 @@ import math
 import numba as nb
 import numpy as np
 
+from .factor import concentric_polar
 from .sharp import orthonormal
 from .transport import THRESHOLD_GUESS, _concentric, _emit, _top_k
 
@@ -52,19 +53,6 @@ DEFAULT_RAYS = 256
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
 
-def _square_to_disc(u1: np.ndarray, u2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Shirley–Chiu concentric map of ``[0, 1)²`` onto the unit disc (area preserving)."""
-    a = 2.0 * u1 - 1.0
-    b = 2.0 * u2 - 1.0
-    big = np.abs(a) > np.abs(b)
-    safe_a = np.where(a == 0, 1.0, a)
-    safe_b = np.where(b == 0, 1.0, b)
-    r = np.where(big, a, b)
-    phi = np.where(big, (math.pi / 4) * (b / safe_a), (math.pi / 2) - (math.pi / 4) * (a / safe_b))
-    r = np.where((a == 0) & (b == 0), 0.0, r)
-    return r * np.cos(phi), r * np.sin(phi)
-
-
 def gather_directions(count: int, rays: int, rng: np.random.Generator) -> np.ndarray:
     """Cosine-weighted stratified local directions ``(count, rays, 3)`` (z = normal), one jittered grid per vertex.
 
@@ -78,7 +66,8 @@ def gather_directions(count: int, rays: int, rng: np.random.Generator) -> np.nda
     jit = rng.random((count, rays, 2))
     u1 = (i.reshape(-1)[None] + jit[..., 0]) / m
     u2 = (j.reshape(-1)[None] + jit[..., 1]) / m
-    x, y = _square_to_disc(u1, u2)
+    r, phi = concentric_polar(2.0 * u1 - 1.0, 2.0 * u2 - 1.0)  # uniform on the disc
+    x, y = r * np.cos(phi), r * np.sin(phi)
     rot = rng.random((count, 1)) * (2 * math.pi)
     c, s = np.cos(rot), np.sin(rot)
     x, y = c * x - s * y, s * x + c * y

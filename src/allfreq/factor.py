@@ -63,12 +63,9 @@ NMF_RANK_TOL = 1e-6
 
 
 # --------------------------------------------------------------------------------------------- maps
-def concentric_to_dir(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Directions of square points ``(p, q)`` in ``[-1, 1]²`` under the concentric hemisphere map, ``(..., 3)``.
-
-    Shirley–Chiu concentric square-to-disc map, then ``z = 1 - r²``, ``(x, y) = r sqrt(2 - r²)(cos φ, sin φ)``:
-    area-preserving, so equal square areas are equal solid angles.
-    """
+def concentric_polar(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Shirley–Chiu concentric map of square points ``(p, q)`` in ``[-1, 1]²`` onto the unit disc, as polar
+    ``(r, φ)`` (``r`` signed: the point is ``r (cos φ, sin φ)``); area-preserving."""
     p = np.asarray(p, dtype=np.float64)
     q = np.asarray(q, dtype=np.float64)
     p, q = np.broadcast_arrays(p, q)
@@ -77,7 +74,16 @@ def concentric_to_dir(p: np.ndarray, q: np.ndarray) -> np.ndarray:
         r = np.where(big_p, p, q)
         phi = np.where(big_p, (np.pi / 4) * q / np.where(p == 0, 1, p),
                        np.pi / 2 - (np.pi / 4) * p / np.where(q == 0, 1, q))
-    phi = np.where((p == 0) & (q == 0), 0.0, phi)
+    return r, np.where((p == 0) & (q == 0), 0.0, phi)
+
+
+def concentric_to_dir(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Directions of square points ``(p, q)`` in ``[-1, 1]²`` under the concentric hemisphere map, ``(..., 3)``.
+
+    Shirley–Chiu concentric square-to-disc map (:func:`concentric_polar`), then ``z = 1 - r²``,
+    ``(x, y) = r sqrt(2 - r²)(cos φ, sin φ)``: area-preserving, so equal square areas are equal solid angles.
+    """
+    r, phi = concentric_polar(p, q)
     z = 1.0 - r * r
     s = r * np.sqrt(np.maximum(2.0 - r * r, 0.0))
     return np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=-1)
