@@ -37,6 +37,7 @@ import numpy as np
 from .factor import concentric_polar
 from .sharp import orthonormal
 from .transport import THRESHOLD_GUESS, _concentric, _emit, _top_k
+from .visibility import interpolate
 
 __all__ = ["gather_directions", "bounce_chunk", "scene_arrays", "uniform_response", "indirect_reference",
            "polygon_form_factor", "DEFAULT_RAYS",
@@ -430,12 +431,10 @@ def indirect_reference(backend, points: np.ndarray, normals: np.ndarray, tangent
             return lo_y
         h = np.flatnonzero(front)
         tr, u, v = tri[h], hits.u[h], hits.v[h]
-        w0 = 1.0 - u - v
-        fy = faces[tr]
         y = o[h] + d[h] * hits.t[h][:, None]
-        ny = vn[fy[:, 0]] * w0[:, None] + vn[fy[:, 1]] * u[:, None] + vn[fy[:, 2]] * v[:, None]
+        ny = interpolate(vn, tr, faces, u, v)
         ny /= np.linalg.norm(ny, axis=1, keepdims=True)
-        ty = vt[fy[:, 0]] * w0[:, None] + vt[fy[:, 1]] * u[:, None] + vt[fy[:, 2]] * v[:, None]
+        ty = interpolate(vt, tr, faces, u, v)
         ty = ty - np.sum(ty * ny, axis=1, keepdims=True) * ny
         ty /= np.maximum(np.linalg.norm(ty, axis=1, keepdims=True), 1e-30)
         by = np.cross(ny, ty)

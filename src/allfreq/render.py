@@ -24,7 +24,7 @@ from . import cubemap
 from .errors import SpecError
 from .relight import Lighting, PRTScene, Transfer, shade
 from .sharp import shade_sharp
-from .visibility import RAY_EPSILON
+from .visibility import RAY_EPSILON, interpolate
 
 #: Views from below a shading point's horizon (the interpolated normal can face away from the eye at silhouettes)
 #: are projected onto the horizon, to this height, in both the PRT renderer (view-map lookup) and the reference.
@@ -126,12 +126,6 @@ def spp_offsets(spp: int) -> np.ndarray:
     return (0.5 + i * np.array([1 / g, 1 / (g * g)])) % 1.0
 
 
-def _interp(attr: np.ndarray, tri: np.ndarray, faces: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    f = faces[tri]
-    w0 = (1.0 - u - v)[:, None]
-    return attr[f[:, 0]] * w0 + attr[f[:, 1]] * u[:, None] + attr[f[:, 2]] * v[:, None]
-
-
 def _hits(backend, camera: Camera, offsets: np.ndarray):
     d = camera.rays(offsets).reshape(-1, 3)
     o = np.broadcast_to(camera.origin, d.shape)
@@ -170,8 +164,8 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
                 w0 = (1.0 - u[sel] - v[sel])
                 ts = (t[f[:, 0]] * w0[:, None, None] + t[f[:, 1]] * u[sel][:, None, None]
                       + t[f[:, 2]] * v[sel][:, None, None])
-                nrm = _interp(prt.normals, tri[sel], prt.faces, u[sel], v[sel])
-                tng = _interp(prt.tangents, tri[sel], prt.faces, u[sel], v[sel])
+                nrm = interpolate(prt.normals, tri[sel], prt.faces, u[sel], v[sel])
+                tng = interpolate(prt.tangents, tri[sel], prt.faces, u[sel], v[sel])
                 wo = -d[pix[sel]]
                 out = np.empty((ts.shape[0], 3))
                 shade(np.ascontiguousarray(ts, dtype=np.float32), nrm, tng, np.ascontiguousarray(wo), gm, out)
@@ -372,8 +366,8 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
     tri, u, v = hits.tri[hit], hits.u[hit], hits.v[hit]
     if per_pixel:
         pts = camera.origin + d[hit] * hits.t[hit][:, None]
-        nrm = _interp(nrms, tri, faces, u, v)
-        tng = _interp(tngs, tri, faces, u, v)
+        nrm = interpolate(nrms, tri, faces, u, v)
+        tng = interpolate(tngs, tri, faces, u, v)
         eyes = -d[hit]
         which = np.searchsorted(face_start, tri, side="right") - 1
         bar = _Progress(tqdm(total=pts.shape[0], unit="px", desc="reference (per pixel)", disable=quiet,
@@ -400,7 +394,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
                                          geo(), cube_l, cube, eps, bounce_rays, quiet, progress)
             _bounce_stats(stats, vc[need], add, err, quiet)
             vc[need] += add
-        col[hit] = _interp(vc, tri, faces, u, v)
+        col[hit] = interpolate(vc, tri, faces, u, v)
     if background and (~hit).any():
         col[~hit] = light.background(d[~hit])
     return col.reshape(camera.height, camera.width, 3).astype(np.float32)

@@ -24,7 +24,8 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-__all__ = ["RayBackend", "EmbreeBackend", "BruteForceBackend", "Hits", "make_backend", "RAY_EPSILON", "BACKENDS"]
+__all__ = ["RayBackend", "EmbreeBackend", "BruteForceBackend", "Hits", "make_backend", "interpolate", "RAY_EPSILON",
+           "BACKENDS"]
 
 #: Shadow-ray origin offset along the normal, as a fraction of the scene's bounding-box diagonal.
 RAY_EPSILON = 1e-4
@@ -38,6 +39,14 @@ class Hits:
     t: np.ndarray
     u: np.ndarray
     v: np.ndarray
+
+
+def interpolate(attr: np.ndarray, tri: np.ndarray, faces: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """A per-vertex attribute ``(V, ...)`` at hit points: triangles ``tri (n,)`` of ``faces``, barycentrics
+    ``(1 − u − v, u, v)`` on their three corners (Embree's convention, :class:`Hits`)."""
+    f = faces[tri]
+    w0 = (1.0 - u - v)[:, None]
+    return attr[f[:, 0]] * w0 + attr[f[:, 1]] * u[:, None] + attr[f[:, 2]] * v[:, None]
 
 
 class RayBackend:

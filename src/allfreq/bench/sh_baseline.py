@@ -23,7 +23,7 @@ from .. import relight, render, sh
 from ..images import write_image
 from ..precompute import Settings, precompute
 from ..scene import load_scene
-from ..visibility import RAY_EPSILON
+from ..visibility import RAY_EPSILON, interpolate
 from .error_study import relative_l2, scene_file, study_setup
 
 ORDERS = (3, 4, 5, 6, 7, 8, 9, 10)
@@ -35,7 +35,7 @@ def _vertex_image(faces: np.ndarray, hits, cam: render.Camera, colours: np.ndarr
     """Per-vertex colours ``(V, 3)`` interpolated at the camera's primary ``hits`` (black elsewhere)."""
     out = np.zeros((hits.tri.shape[0], 3))
     hit = hits.tri >= 0
-    out[hit] = render._interp(colours, hits.tri[hit], faces, hits.u[hit], hits.v[hit])
+    out[hit] = interpolate(colours, hits.tri[hit], faces, hits.u[hit], hits.v[hit])
     return out.reshape(cam.height, cam.width, 3).astype(np.float32)
 
 
