@@ -156,6 +156,18 @@ def _encode(values: np.ndarray, storage: str) -> tuple[np.ndarray, np.ndarray | 
     return stored, scale, float(np.dot(diff, diff)), float(np.dot(flat, flat))
 
 
+def _save_chunk(path: Path, data: dict[str, np.ndarray]) -> None:
+    """One finished chunk's arrays, written atomically (a resume never sees half a file)."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **data)
+
+
+def _object_parts(work: list, i: int, in_memory: dict, chunk_file) -> list[dict[str, np.ndarray]]:
+    """Object ``i``'s chunks in order: those of this run from memory, the resumed ones from their files."""
+    return [in_memory[w] if w in in_memory else dict(np.load(chunk_file(w))) for w in work if w[0] == i]
+
+
 def _progress(total: int, quiet: bool, initial: int, desc: str = "precompute"):
     from tqdm import tqdm
 
@@ -282,9 +294,7 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
                         "scale": scale if scale is not None else np.zeros(0, np.float32),
                         "energy": res.energy_kept, "rays": np.int64(res.rays), "err": np.float64(err),
                         "norm": np.float64(norm)}
-                with atomic_path(chunk_file(w)) as tmp:
-                    with open(tmp, "wb") as fh:
-                        np.savez(fh, **data)
+                _save_chunk(chunk_file(w), data)
                 in_memory[w] = data
                 rays_total += res.rays
                 save_manifest(time.perf_counter() - t_run)
@@ -303,7 +313,7 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
     rays_all = 0
     err_sum = norm_sum = 0.0
     for i, obj in enumerate(sc.objects):
-        parts = [in_memory[w] if w in in_memory else dict(np.load(chunk_file(w))) for w in work if w[0] == i]
+        parts = _object_parts(work, i, in_memory, chunk_file)
         rays_all += sum(int(p["rays"]) for p in parts)
         err_sum += sum(float(p["err"]) for p in parts)
         norm_sum += sum(float(p["norm"]) for p in parts)
@@ -372,6 +382,7 @@ def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objec
     direct = [(obj.vertex_range, facs[i], objects[i]["index"], dequantize(objects[i]["value"], objects[i]["scale"]))
               for i, obj in enumerate(sc.objects)]
     arrays = bounce_mod.scene_arrays(sc.vertices, sc.normals, sc.tangents, sc.faces, direct, n)
+    lmaps = [f.light_maps_over_cos() for f in facs]
 
     def chunk_file(w):
         return partial / f"bounce_{w[0]:03d}_{w[1]:09d}.npz"
@@ -388,16 +399,14 @@ def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objec
             obj = sc.objects[i]
             rng = np.random.default_rng([cfg.bounce_rays, i, a])  # per chunk: a resume draws the same rays
             res = bounce_mod.bounce_chunk(backend, obj.mesh.vertices[a:b], obj.mesh.normals[a:b],
-                                          obj.mesh.tangents[a:b], facs[i].light_maps_over_cos(),
+                                          obj.mesh.tangents[a:b], lmaps[i],
                                           objects[i]["index"][a:b], direct[i][3][a:b], arrays, n, keep_of[i],
                                           cfg.bounce_rays, eps, rng)
             stored, scale, _, _ = _encode(res["value"], cfg.storage)
             data = {"index": res["index"].astype(idx_dtype), "value": stored,
                     "scale": scale if scale is not None else np.zeros(0, np.float32), "energy": res["energy"],
                     "tint": res["tint"].astype(np.float16), "rays": res["rays"]}
-            with atomic_path(chunk_file(w)) as tmp:
-                with open(tmp, "wb") as fh:
-                    np.savez(fh, **data)
+            _save_chunk(chunk_file(w), data)
             in_memory[w] = data
             rays_total += int(res["rays"])
             save_manifest(time.perf_counter() - t0)
@@ -408,7 +417,7 @@ def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objec
                           "run the same command again to continue") from None
     bar.close()
     for i in range(len(sc.objects)):
-        parts = [in_memory[w] if w in in_memory else dict(np.load(chunk_file(w))) for w in work if w[0] == i]
+        parts = _object_parts(work, i, in_memory, chunk_file)
         o = objects[i]
         o["index"] = np.concatenate([p["index"] for p in parts])
         o["value"] = np.concatenate([p["value"] for p in parts])
@@ -429,11 +438,11 @@ def _bounce_fraction(objects: list[dict], facs: list, n: int) -> float:
     for o, fac in zip(objects, facs, strict=True):
         g = np.asarray(fac.view_maps, dtype=np.float64) @ bounce_mod.LUMINANCE  # (K, R, R)
         gm = g.reshape(g.shape[0], -1).mean(axis=1)
-        idx = o["index"].astype(np.int64)
-        val = dequantize(o["value"], o["scale"]).astype(np.float64)
-        is_dc = (idx % (n * n)) == 0
-        resp_d = np.sum(np.where(is_dc & (idx < size), val, 0.0), axis=-1) * n
-        resp_b = np.sum(np.where(is_dc & (idx >= size), val, 0.0), axis=-1) * n
+        idx = o["index"]
+        val = dequantize(o["value"], o["scale"])
+        bounced = idx >= size
+        resp_d = bounce_mod.uniform_response(idx, np.where(bounced, 0.0, val), n)
+        resp_b = bounce_mod.uniform_response(idx, np.where(bounced, val, 0.0), n)
         direct += float(np.sum(resp_d * gm[None]))
         bounce += float(np.sum(resp_b * gm[None]))
     return bounce / direct if direct > 0 else 0.0
