@@ -273,8 +273,6 @@ def _bounce_reference(backend, points, normals, tangents, eyes, which, mats, geo
     try:
         return indirect_reference(backend, points, normals, tangents, eyes, which, mats, geo, cube_l, cube, eps,
                                   rays=rays, progress=bar)
-    except ValueError as exc:
-        raise SpecError(f"--bounce-rays: {exc}") from None
     finally:
         bar.close()
 
@@ -345,6 +343,8 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         bounces = 1
     if bounces not in (0, 1):
         raise SpecError(f"--bounces {bounces} is not allowed (allowed: 0, 1)")
+    if bounces and math.isqrt(max(bounce_rays, 0)) ** 2 != bounce_rays:  # before any work, not after the direct part
+        raise SpecError(f"--bounce-rays {bounce_rays} must be a square number (a stratified m × m grid)")
     backend = make_backend(verts, faces, "embree")
     eps = RAY_EPSILON * diag
     cube_l = light.cube(cube)
@@ -353,13 +353,13 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
     vert_obj = np.zeros(verts.shape[0], dtype=np.int64)
     for i, (vr, _, _) in enumerate(objs):
         vert_obj[vr[0]:vr[1]] = i
-    def geo() -> dict:
+    geo = None  # what the bounce reference traces against
+    if bounces:
         fobj = np.zeros(faces.shape[0], dtype=np.int64)
         for i, (_, fr, _) in enumerate(objs):
             fobj[fr[0]:fr[1]] = i
-        return {"vertices": np.asarray(verts, np.float64), "normals": np.asarray(nrms, np.float64),
-                "tangents": np.asarray(tngs, np.float64), "faces": np.asarray(faces, np.int64), "face_object": fobj}
-
+        geo = {"vertices": np.asarray(verts, np.float64), "normals": np.asarray(nrms, np.float64),
+               "tangents": np.asarray(tngs, np.float64), "faces": np.asarray(faces, np.int64), "face_object": fobj}
     d, hits = _hits(backend, camera, None)
     hit = hits.tri >= 0
     col = np.zeros((d.shape[0], 3))
@@ -375,7 +375,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         col[hit] = _shade_points_reference(backend, pts, nrm, tng, eyes, (mats, which), cube_l, cube, eps, bar)
         bar.close()
         if bounces:
-            add, err = _bounce_reference(backend, pts, nrm, tng, eyes, which, mats, geo(), cube_l, cube, eps,
+            add, err = _bounce_reference(backend, pts, nrm, tng, eyes, which, mats, geo, cube_l, cube, eps,
                                          bounce_rays, quiet, progress)
             _bounce_stats(stats, col[hit], add, err, quiet)
             col[hit] += add
@@ -391,7 +391,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         bar.close()
         if bounces:
             add, err = _bounce_reference(backend, verts[need], nrms[need], tngs[need], eyes, vert_obj[need], mats,
-                                         geo(), cube_l, cube, eps, bounce_rays, quiet, progress)
+                                         geo, cube_l, cube, eps, bounce_rays, quiet, progress)
             _bounce_stats(stats, vc[need], add, err, quiet)
             vc[need] += add
         col[hit] = interpolate(vc, tri, faces, u, v)
