@@ -16,6 +16,22 @@ def rng() -> np.random.Generator:
     return np.random.default_rng(20040621)
 
 
+def blob_on_floor(folder, blob_material: str, floor_material: str):
+    """The small test scene of the glossy and bounce tests: a 2,500-vertex bumpy sphere over a 900-vertex 4 × 4
+    floor, and the two-disc environment (``discs.exr``) beside it. Returns (scene TOML, EXR) paths."""
+    from allfreq import images
+    from allfreq.bench.glossy_study import discs_environment
+
+    toml = folder / "blob.toml"
+    toml.write_text('[[objects]]\nmesh = "builtin:blob?vertices=2500"\nname = "blob"\n'
+                    f'material = "{blob_material}"\ntransform = {{ translate = [0, 0.62, 0], scale = 0.7 }}\n'
+                    '[[objects]]\nmesh = "builtin:ground?vertices=900&size=4"\nname = "floor"\n'
+                    f'material = "{floor_material}"\n')
+    exr = folder / "discs.exr"
+    images.write_image(exr, discs_environment(256))
+    return toml, exr
+
+
 def run_cli(args, capsys):
     """Run the CLI in-process; return (exit code, stdout, stderr)."""
     from allfreq.cli import main

@@ -7,13 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from allfreq import bounce, images, prt, relight, render
-from allfreq.bench.glossy_study import discs_environment
+from allfreq import bounce, prt, relight, render
 from allfreq.precompute import Interrupted, Settings, precompute
 from allfreq.scene import load_scene
 from allfreq.visibility import RAY_EPSILON, make_backend
 
-from conftest import run_cli
+from conftest import blob_on_floor, run_cli
 
 #: The gather's hit fraction against Lambert's contour formula, 1024 stratified rays per vertex: only the strata
 #: the floor's outline crosses are uncertain, about 32 of them, so one vertex's estimate has a standard deviation
@@ -229,13 +228,7 @@ def test_lone_convex_object_is_unchanged_by_bounces(tmp_path):
 @pytest.fixture(scope="module")
 def blob(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("bblob")
-    toml = tmp / "blob.toml"
-    toml.write_text('[[objects]]\nmesh = "builtin:blob?vertices=2500"\nname = "blob"\n'
-                    'material = "diffuse:reflectance=0.8"\ntransform = { translate = [0, 0.62, 0], scale = 0.7 }\n'
-                    '[[objects]]\nmesh = "builtin:ground?vertices=900&size=4"\nname = "floor"\n'
-                    'material = "diffuse:reflectance=[0.7,0.3,0.2]"\n')
-    exr = tmp / "discs.exr"
-    images.write_image(exr, discs_environment(256))
+    toml, exr = blob_on_floor(tmp, "diffuse:reflectance=0.8", "diffuse:reflectance=[0.7,0.3,0.2]")
     sc = load_scene(toml)
     p1 = relight.load(precompute(sc, tmp / "b1.prt", Settings(), quiet=True).path)
     return sc, p1, exr, tmp

@@ -7,13 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from allfreq import brdf, brdftable, cubemap, envmap, factor, images, lights, relight, render, sharp, transport
-from allfreq.bench.glossy_study import discs_environment
+from allfreq import brdf, brdftable, cubemap, envmap, factor, lights, relight, render, sharp, transport
 from allfreq.precompute import Settings, precompute
 from allfreq.scene import load_scene
 from allfreq.visibility import make_backend
 
-from conftest import run_cli
+from conftest import blob_on_floor, run_cli
 
 #: The tabulated BRDF against the model at random direction pairs (relative L2 of f cos θi). Measured 1.1–1.4%
 #: at GGX α = 0.35 and 2.0% at α = 0.1, almost all of it at grazing views (θo > 78°) where f ∝ 1/cos θo.
@@ -159,13 +158,7 @@ def test_light_visibility_lookup():
 @pytest.fixture(scope="module")
 def blob(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("blob")
-    toml = tmp / "blob.toml"
-    toml.write_text('[[objects]]\nmesh = "builtin:blob?vertices=2500"\nname = "blob"\n'
-                    'material = "roughconductor:alpha=0.3"\ntransform = { translate = [0, 0.62, 0], scale = 0.7 }\n'
-                    '[[objects]]\nmesh = "builtin:ground?vertices=900&size=4"\nname = "floor"\n'
-                    'material = "diffuse:reflectance=0.5"\n')
-    exr = tmp / "discs.exr"
-    images.write_image(exr, discs_environment(256))
+    toml, exr = blob_on_floor(tmp, "roughconductor:alpha=0.3", "diffuse:reflectance=0.5")
     sc = load_scene(toml)
     split = relight.load(precompute(sc, tmp / "split.prt", Settings(bounces=0), quiet=True).path)
     sep = relight.load(precompute(sc, tmp / "sep.prt", Settings(glossy="separable", bounces=0),
