@@ -179,7 +179,7 @@ def _mask(scene, cam):
 def test_split_render_is_close_to_brute_force_and_never_negative(blob):
     sc, split, sep, exr, _ = blob
     light = relight.Lighting(exr, 200)
-    ref = render.reference(sc, CAM, light, cube=64, per_pixel=True, background=False, quiet=True, bounces=0)
+    ref = render.reference(sc, CAM, light, cube=64, per_pixel=True, spp=1, background=False, quiet=True, bounces=0)
     m = _mask(split, CAM)
 
     def err(img):
@@ -187,10 +187,10 @@ def test_split_render_is_close_to_brute_force_and_never_negative(blob):
 
     t = split.relight(light)
     assert t.sharp_count > 0 and t.vis[0] is not None and t.vis[1] is not None  # the floor takes them too
-    raw = split.render(CAM, t, light, background=False, clamp=False)
+    raw = render.render_prt(split, CAM, t, light, spp=1, background=False, clamp=False)
     assert -np.minimum(raw, 0).sum() <= CLAMP_TOL * raw.sum()
     e_split = err(np.maximum(raw, 0))
-    e_sep = err(sep.render(CAM, sep.relight(light), light, background=False))
+    e_sep = err(render.render_prt(sep, CAM, sep.relight(light), light, spp=1, background=False))
     print(f"split {e_split:.4f}, separable {e_sep:.4f}")
     assert e_split < SPLIT_TOL
     assert e_split < 0.5 * e_sep
@@ -200,9 +200,9 @@ def test_visibility_bits_against_shadow_rays(blob):
     sc, split, _, exr, _ = blob
     light = relight.Lighting(exr, 200)
     t = split.relight(light)
-    bits = split.render(CAM, t, light, background=False)
-    rays = split.render(CAM, t, light, background=False, exact_visibility=True)
-    ref = render.reference(sc, CAM, light, cube=64, per_pixel=True, background=False, quiet=True, bounces=0)
+    bits = render.render_prt(split, CAM, t, light, spp=1, background=False)
+    rays = render.render_prt(split, CAM, t, light, spp=1, background=False, exact_visibility=True)
+    ref = render.reference(sc, CAM, light, cube=64, per_pixel=True, spp=1, background=False, quiet=True, bounces=0)
     obj = _mask(split, CAM)
     d = CAM.rays().reshape(-1, 3)
     tri = split.backend.intersect(np.broadcast_to(CAM.origin, d.shape), d).tri.reshape(CAM.height, CAM.width)
@@ -234,12 +234,12 @@ def test_the_default_is_no_worse_than_separable(spec, blob, tmp_path):
     sc = load_scene(toml)
     cam = render.Camera.look_at((0.0, 1.35, 3.1), (0.0, 0.6, 0.0), fov=30, size=(32, 32))
     light = relight.Lighting(exr, 200)
-    ref = render.reference(sc, cam, light, cube=32, per_pixel=True, background=False, quiet=True, bounces=0)
+    ref = render.reference(sc, cam, light, cube=32, per_pixel=True, spp=1, background=False, quiet=True, bounces=0)
     errs = {}
     for mode in ("split", "separable"):
         prt = relight.load(precompute(sc, tmp_path / f"{mode}.prt", Settings(cube=16, glossy=mode, bounces=0),
                                       quiet=True).path)
-        img = prt.render(cam, prt.relight(light), light, background=False)
+        img = render.render_prt(prt, cam, prt.relight(light), light, spp=1, background=False)
         m = _mask(prt, cam)
         errs[mode] = math.sqrt(float(((img - ref)[m] ** 2).sum() / (ref[m] ** 2).sum()))
     print(spec, errs)
@@ -275,7 +275,7 @@ def test_sharp_lights_off_puts_the_whole_map_through_prt(blob):
     light = relight.Lighting(exr, 200, sharp_lights=0)
     t = split.relight(light)
     assert t.sharp_count == 0
-    assert (split.render(CAM, t, light, background=False) >= 0).all()
+    assert (render.render_prt(split, CAM, t, light, spp=1, background=False) >= 0).all()
 
 
 def test_vertex_colours_include_the_sharp_lights(blob):

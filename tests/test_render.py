@@ -61,7 +61,7 @@ def test_lambert_uniform_render_equals_reference(lambert):
     # approximation, which is exact here (rank-one Lambert BRDF, a uniform light is one Haar term per face).
     scene, _ = lambert
     light = relight.Lighting("builtin:uniform?value=1.5", terms=200)
-    img = scene.render(CAM, scene.relight(light), light)
+    img = render.render_prt(scene, CAM, scene.relight(light), light)
     ref = render.reference(scene, CAM, light, cube=16, quiet=True)
     m = _object_mask(scene, CAM)
     err = metrics.compare(img, ref, m, flip=False)
@@ -75,7 +75,7 @@ def test_lambert_uniform_unoccluded_at_default_reference_cube(tmp_path):
     scene = relight.PRTScene(out)
     light = relight.Lighting("builtin:uniform?value=1.5", terms=200)
     cam = render.Camera.look_at((0, 1, 4), (0, 0, 0), fov=40, size=(48, 36))
-    img = scene.render(cam, scene.relight(light), light)
+    img = render.render_prt(scene, cam, scene.relight(light), light)
     ref = render.reference(scene, cam, light, quiet=True)
     err = metrics.compare(img, ref, _object_mask(scene, cam), flip=False)
     assert err["relative_rmse"] < EXACT_TOL, err
@@ -86,7 +86,7 @@ def test_reference_furnace_sphere():
     sc = load_scene("builtin:sphere?vertices=300", "diffuse:reflectance=[0.8,0.5,0.3]")
     light = relight.Lighting("builtin:uniform?value=2", terms=1)
     cam = render.Camera.look_at((0, 0, 4), (0, 0, 0), fov=40, size=(32, 24))
-    img = render.reference(sc, cam, light, cube=64, quiet=True)
+    img = render.reference(sc, cam, light, cube=64, quiet=True, spp=1)  # pixel centres: the mask below is theirs
     d = cam.rays().reshape(-1, 3)
     t = np.sum(-d * cam.origin, axis=1)
     hit = (np.linalg.norm(cam.origin + d * t[:, None], axis=1) < 0.97).reshape(24, 32)
@@ -99,7 +99,7 @@ def test_glossy_studio_error_within_budget(glossy):
     scene = glossy
     light = relight.Lighting("builtin:studio", terms=200)
     cam = render.Camera.look_at((0.0, 1.4, 2.4), (0.0, 0.0, 0.0), fov=50, size=(64, 48))
-    img = scene.render(cam, scene.relight(light), light)
+    img = render.render_prt(scene, cam, scene.relight(light), light)
     ref = render.reference(scene, cam, light, cube=32, quiet=True)
     m = _object_mask(scene, cam)
     err = metrics.compare(img, ref, m, flip=False)["relative_rmse"]
@@ -125,7 +125,7 @@ def test_background_pixels_equal_the_map(tmp_path, lambert):
     images.write_image(path, lat)
     light = relight.Lighting(path, terms=50)
     cam = render.Camera.look_at((0, 2, 0), (0, 5, 1), fov=90, size=(40, 30))  # above the sphere, looking up
-    img = scene.render(cam, scene.relight(light), light)
+    img = render.render_prt(scene, cam, scene.relight(light), light, spp=1)  # pixel centres, as below
     d = cam.rays()
     # Mitsuba 3's envmap lookup written out independently: u = atan2(x, -z) / 2π, v = acos(y) / π, bilinear
     # between pixel centres, wrapping in u and clamped in v.
@@ -251,10 +251,106 @@ def test_reference_per_pixel_furnace():
     sc = load_scene("builtin:sphere?vertices=300", "diffuse:reflectance=0.5")
     light = relight.Lighting("builtin:uniform?value=2", terms=1)
     cam = render.Camera.look_at((0, 0, 4), (0, 0, 0), fov=30, size=(12, 9))
-    img = render.reference(sc, cam, light, cube=32, per_pixel=True, quiet=True)
+    img = render.reference(sc, cam, light, cube=32, per_pixel=True, spp=1, quiet=True)
     d = cam.rays().reshape(-1, 3)
     t = np.sum(-d * cam.origin, axis=1)
     hit = (np.linalg.norm(cam.origin + d * t[:, None], axis=1) < 0.9).reshape(9, 12)
     # Per pixel, the shading point lies on a flat facet inside the true sphere: near-horizon rays along its
     # interpolated normal clip neighbouring facets of this 300-vertex mesh (measured 1.6e-3 darker). 5e-3 covers it.
     np.testing.assert_allclose(img[hit], 1.0, rtol=5e-3)
+
+
+# ------------------------------------------------------------------------------------------ antialiasing
+def _tilted_square():
+    """A unit square in the plane z = 0, turned 30° about z (no edge along a pixel row or column)."""
+    c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
+    corners = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]]) @ np.array([[c, s], [-s, c]])
+    verts = np.column_stack([corners, np.zeros(4)])
+    return verts, np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def test_supersample_coverage_of_an_edge():
+    """Adaptive antialiasing against the exact pixel coverage of a square (a 64 × 64 grid of rays per pixel).
+
+    Shading 1 on the square and 0 elsewhere makes each pixel its covered fraction. A refined pixel's 16 Sobol
+    points stratify its 4 × 4 cells, so a straight edge through it is estimated to about 1/16 (one cell's
+    worth); a pixel that an edge only clips at a corner can have four base samples that agree, and is refined
+    because a neighbour's do not. Measured 0.041 (deterministic: fixed offsets, no random numbers);
+    COVERAGE_RMS_TOL = 0.05 over the edge pixels, and the rms must beat one sample per pixel by 4×.
+    """
+    COVERAGE_RMS_TOL = 0.05
+    from allfreq.visibility import make_backend
+
+    verts, faces = _tilted_square()
+    backend = make_backend(verts, faces)
+    cam = render.Camera.look_at((0.1, 0.05, 2.0), (0.1, 0.05, 0.0), fov=40, size=(24, 20))
+
+    def coverage(d, hits, _pixels):
+        return np.repeat((hits.tri >= 0)[:, None], 3, axis=1).astype(float)
+
+    exact = np.zeros(cam.width * cam.height)
+    g = (np.arange(64) + 0.5) / 64
+    for oy in g:
+        for ox in g:
+            d = cam.rays(np.array([ox, oy])).reshape(-1, 3)
+            exact += backend.intersect(np.broadcast_to(cam.origin, d.shape), d).tri >= 0
+    exact /= 64 * 64
+    stats: dict = {}
+    img = render.supersample(backend, cam, 16, coverage, np.array([0]), stats=stats)[:, 0]
+    one = render.supersample(backend, cam, 1, coverage, np.array([0]))[:, 0]
+    edge = (exact > 0) & (exact < 1)
+    rms = float(np.sqrt(np.mean((img - exact)[edge] ** 2)))
+    rms_one = float(np.sqrt(np.mean((one - exact)[edge] ** 2)))
+    print(f"edge pixels: rms coverage error {rms:.4f} at 16 spp (adaptive), {rms_one:.4f} at 1")
+    assert rms < COVERAGE_RMS_TOL and rms < rms_one / 4, (rms, rms_one)
+    assert 0 < stats["refined_pixels"] < 0.5  # the edges only
+
+
+def test_supersample_is_the_mean_of_its_samples():
+    """Every pixel is the mean of either its AA_BASE first samples or all spp of them (brute force: each offset
+    rendered on its own), and a pixel whose base samples straddle the square's edge takes all of them."""
+    from allfreq.visibility import make_backend
+
+    verts, faces = _tilted_square()
+    backend = make_backend(verts, faces)
+    cam = render.Camera.look_at((0.1, 0.05, 2.0), (0.1, 0.05, 0.0), fov=40, size=(16, 12))
+
+    def shade(d, hits, _pixels):  # varies inside the square too (the contrast test)
+        return np.where(hits.tri[:, None] >= 0, 1.0 + 3.0 * np.abs(d[:, :1]), 0.25) * np.ones(3)
+
+    spp = 16
+    per = []
+    keys = []
+    for off in render.spp_offsets(spp):
+        d = cam.rays(off).reshape(-1, 3)
+        hits = backend.intersect(np.broadcast_to(cam.origin, d.shape), d)
+        per.append(shade(d, hits, None)[:, 0])
+        keys.append(hits.tri >= 0)
+    per, keys = np.array(per), np.array(keys)
+    base, full = per[: render.AA_BASE].mean(axis=0), per.mean(axis=0)
+    img = render.supersample(backend, cam, spp, shade, np.array([0]))[:, 0]
+    SAMPLE_TOL = 1e-9  # the same float64 sums in another order
+    is_base, is_full = np.abs(img - base) < SAMPLE_TOL, np.abs(img - full) < SAMPLE_TOL
+    assert (is_base | is_full).all()
+    straddle = (keys[: render.AA_BASE] != keys[0]).any(axis=0)
+    assert straddle.any() and is_full[straddle].all()
+    # with spp ≤ AA_BASE every pixel takes every sample: a plain box filter
+    four = render.supersample(backend, cam, 4, shade, np.array([0]))[:, 0]
+    box = []
+    for off in render.spp_offsets(4):
+        d = cam.rays(off).reshape(-1, 3)
+        box.append(shade(d, backend.intersect(np.broadcast_to(cam.origin, d.shape), d), None)[:, 0])
+    np.testing.assert_allclose(four, np.mean(box, axis=0), atol=SAMPLE_TOL)
+
+
+def test_spp_offsets_stratify_the_pixel():
+    """The first 4 offsets fall one in each quadrant, the first 16 one in each cell of the 4 × 4 grid (a (0, 2)-
+    sequence), and a full power-of-two set is centred on the pixel."""
+    for spp, k in ((4, 2), (16, 4), (64, 8)):
+        o = render.spp_offsets(spp)
+        cells = (o[:, 0] * k).astype(int) * k + (o[:, 1] * k).astype(int)
+        assert sorted(cells) == list(range(k * k))
+        np.testing.assert_allclose(o.mean(axis=0), 0.5, atol=1e-12)
+    o = render.spp_offsets(16)[:4]
+    assert sorted((o[:, 0] * 2).astype(int) * 2 + (o[:, 1] * 2).astype(int)) == [0, 1, 2, 3]
+    np.testing.assert_array_equal(render.spp_offsets(1), [[0.5, 0.5]])

@@ -285,7 +285,7 @@ def test_reference_request_reports_progress_and_matches_reference(server):
     h = protocol.unpack_header(frame)
     camera = render.Camera.look_at(cam["origin"], cam["target"], cam["up"], 40.0, (40, 30))
     light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(20.0, 0.0))
-    want = render.reference(viewer.scene, camera, light, cube=8, per_pixel=True, quiet=True).reshape(-1)
+    want = render.reference(viewer.scene, camera, light, cube=8, per_pixel=True, spp=1, quiet=True).reshape(-1)
     np.testing.assert_allclose(h["payload"], want, atol=HALF_RTOL * want.max(), rtol=HALF_RTOL)
 
 
@@ -436,7 +436,8 @@ def test_page_draws_and_matches_render(browser, server, tmp_path):
     t = viewer.scene.relight(light)
     from allfreq.images import tonemap
 
-    want = tonemap(viewer.scene.render(cam, t, light, background=False)).astype(np.float64)
+    # one sample per pixel, as the page draws (no multisampling)
+    want = tonemap(render.render_prt(viewer.scene, cam, t, light, spp=1, background=False)).astype(np.float64)
     hits = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)), cam.rays().reshape(-1, 3))
     tri = hits.tri.reshape(240, 320)
     interior, exterior = tri >= 0, tri < 0

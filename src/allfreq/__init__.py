@@ -21,8 +21,8 @@ from .envmap import load as load_environment
 from .errors import AllfreqError
 from .factor import Factorization, factorize
 from .relight import Lighting, PRTScene, load, rotation
-from .render import Camera
+from .render import Camera, reference, render_prt
 
 __all__ = ["brdf", "cubemap", "envmap", "factor", "images", "wavelet", "Environment", "load_environment",
            "Factorization", "factorize", "AllfreqError", "__version__", "Lighting", "PRTScene", "load", "rotation",
-           "Camera"]
+           "Camera", "render_prt", "reference"]

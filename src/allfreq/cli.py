@@ -207,7 +207,9 @@ def _output_flags(q: argparse.ArgumentParser) -> None:
     q.add_argument("--out", required=True, help=".exr (linear), .hdr, .png/.jpg (tonemapped), .mp4 or a folder")
     q.add_argument("--exposure", type=float, default=0.0, help="exposure of PNG/JPEG/MP4 output in stops")
     q.add_argument("--tonemap", choices=["clamp", "filmic"], default="clamp", help="tonemap curve for LDR output")
-    q.add_argument("--spp", type=_positive_int, default=1, help="samples per pixel (antialiasing)")
+    q.add_argument("--spp", type=_positive_int, default=None,
+                   help="samples per pixel, at most (default 16): adaptive antialiasing, 4 everywhere and all of them "
+                        "at edges and where those 4 differ")
     q.add_argument("--no-background", action="store_true", help="black where rays miss the scene")
 
 
@@ -265,7 +267,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
     from . import envmap
     from .images import write_image
     from .relight import Lighting, load
-    from .render import write_animation
+    from .render import DEFAULT_SPP, render_prt, write_animation
 
     static, sweep = _rotations(args)
     _check_out(args.out, sweep is not None)
@@ -275,7 +277,8 @@ def _cmd_render(args: argparse.Namespace) -> int:
     if sweep is None:
         light = Lighting(base, args.light_terms, static, args.light_exposure, sharp_lights=args.sharp_lights)
         t = scene.relight(light, terms=args.terms)
-        raw = scene.render(cam, t, light, spp=args.spp, background=not args.no_background, clamp=False)
+        raw = render_prt(scene, cam, t, light, spp=args.spp or DEFAULT_SPP, background=not args.no_background,
+                         clamp=False)
         neg = float(-np.minimum(raw, 0.0).sum())
         img = np.maximum(raw, 0.0)
         write_image(args.out, img, args.exposure, args.tonemap)
@@ -296,7 +299,7 @@ def _cmd_render(args: argparse.Namespace) -> int:
             t0 = time.perf_counter()
             t = scene.relight(light, terms=args.terms)
             times.append(time.perf_counter() - t0)
-            yield scene.render(cam, t, light, spp=args.spp, background=not args.no_background)
+            yield render_prt(scene, cam, t, light, spp=args.spp or DEFAULT_SPP, background=not args.no_background)
 
     written = write_animation(frames(), args.out, args.fps, args.exposure, args.tonemap)
     print(f"wrote {args.out} ({len(angles)} frames{'' if len(written) == 1 else ' as PNG'}): light change "
@@ -309,7 +312,7 @@ def _cmd_reference(args: argparse.Namespace) -> int:
 
     from .images import write_image
     from .relight import Lighting
-    from .render import reference
+    from .render import DEFAULT_SPP, reference
 
     static, _ = _rotations(args)
     _check_out(args.out, False)
@@ -325,10 +328,9 @@ def _cmd_reference(args: argparse.Namespace) -> int:
         verts = src.vertices
     cam = _camera(args, verts)
     light = Lighting(args.env, 1, static, args.light_exposure, clamp=args.clamp)
-    if args.spp != 1:
-        raise AllfreqError("--spp: the reference shades one sample per pixel (use a larger --size instead)")
     img = reference(src, cam, light, cube=args.cube, per_pixel=args.per_pixel, background=not args.no_background,
-                    quiet=args.quiet, bounces=args.bounces, bounce_rays=args.bounce_rays)
+                    quiet=args.quiet, bounces=args.bounces, bounce_rays=args.bounce_rays,
+                    spp=args.spp or DEFAULT_SPP)
     write_image(args.out, img, args.exposure, args.tonemap)
     if not args.quiet:
         print(f"wrote {args.out}")

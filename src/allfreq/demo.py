@@ -35,7 +35,9 @@ LIGHT_TERMS = 200
 #: Views: (name, origin, target, fov).
 VIEWS = (("front", (0.0, 2.1, 3.6), (0.0, 0.55, 0.0), 42.0), ("high", (2.6, 3.2, 1.6), (0.0, 0.4, 0.0), 42.0))
 #: Image sizes and counts: the full demo, and the quick one the test suite runs (a smaller scene, tiny images).
-FULL = dict(scene=SCENE, size=(640, 480), spp=4, frames=36, turntable=(480, 360), fps=12, reference=(320, 240))
+FULL = dict(scene=SCENE, size=(640, 480), spp=16, frames=36, turntable=(480, 360), fps=12, reference=(320, 240))
+#: The turntable's samples per pixel: every pixel takes them, none refined (36 frames; the views take the default).
+TURNTABLE_SPP = 4
 QUICK = dict(scene="builtin:demo?vertices=2000&floor=900", size=(96, 72), spp=1, frames=4, turntable=(64, 48), fps=4,
              reference=(48, 36))
 
@@ -95,11 +97,11 @@ def cached_precompute(out: Path, quiet: bool, scene: str = SCENE):
 def _cached_reference(out: Path, prt, camera, light, quiet: bool) -> tuple[np.ndarray, bool]:
     """The reference frame, reused when the scene, camera and light are unchanged."""
     from .images import read_image
-    from .render import reference
+    from .render import DEFAULT_SPP, reference
 
     key = hashlib.sha256(json.dumps({
         "scene": prt.attrs["scene"]["hash"], "origin": camera.origin.tolist(), "target": camera.target.tolist(),
-        "fov": camera.fov, "size": [camera.width, camera.height], "env": ENV, "cube": 64,
+        "fov": camera.fov, "size": [camera.width, camera.height], "env": ENV, "cube": 64, "spp": DEFAULT_SPP,
     }).encode()).hexdigest()
     path, keyfile = out / "reference.exr", out / "reference.key"
     if path.exists() and keyfile.exists() and keyfile.read_text() == key:
@@ -114,7 +116,7 @@ def _cached_reference(out: Path, prt, camera, light, quiet: bool) -> tuple[np.nd
 def run(out: Path, quiet: bool = False, quick: bool = False) -> int:
     """Run the demo into folder ``out`` (``quick``: a small scene and tiny images); returns the exit code."""
     from .relight import Lighting, PRTScene
-    from .render import Camera, write_animation
+    from .render import Camera, render_prt, write_animation
 
     cfg = QUICK if quick else FULL
     t_all = time.perf_counter()
@@ -169,7 +171,7 @@ def run(out: Path, quiet: bool = False, quick: bool = False) -> int:
             light = Lighting(base, LIGHT_TERMS, envmap.rotation_matrix("y", float(ang)))
             t = scene.relight(light)
             light_times.append(time.perf_counter() - t1)
-            yield scene.render(cam_t, t, light)
+            yield render_prt(scene, cam_t, t, light, spp=TURNTABLE_SPP)
 
     write_animation(frames(), out / "turntable.mp4", fps=cfg["fps"])
     videos.append(("turntable.mp4", f"the light turning 360° about +Y ({cfg['frames']} frames)"))
@@ -183,7 +185,7 @@ def run(out: Path, quiet: bool = False, quick: bool = False) -> int:
     for name, origin, target, fov in VIEWS:
         t0 = time.perf_counter()
         cam = Camera.look_at(origin, target, fov=fov, size=cfg["size"])
-        img = scene.render(cam, t, light, spp=cfg["spp"])
+        img = render_prt(scene, cam, t, light, spp=cfg["spp"])
         write_image(out / f"view_{name}.exr", img)
         write_image(out / f"view_{name}.png", img)
         images.append((f"view_{name}.png", f"view '{name}': PRT render, {cfg['size'][0]}×{cfg['size'][1]}, "
@@ -194,7 +196,7 @@ def run(out: Path, quiet: bool = False, quick: bool = False) -> int:
     t0 = time.perf_counter()
     cam_r = Camera.look_at(VIEWS[0][1], VIEWS[0][2], fov=VIEWS[0][3], size=cfg["reference"])
     ref, ref_cached = _cached_reference(out, prt, cam_r, light, quiet)
-    prt_img = scene.render(cam_r, t, light)
+    prt_img = render_prt(scene, cam_r, t, light)
     write_image(out / "reference.png", ref)
     write_image(out / "prt_frame.png", prt_img)
     write_image(out / "prt_frame.exr", prt_img)

@@ -19,7 +19,7 @@ Examples
 >>> scene = allfreq.load("demo.prt")                                     # doctest: +SKIP
 >>> light = allfreq.Lighting("builtin:studio", terms=200, rotation=allfreq.rotation("y:30"))  # doctest: +SKIP
 >>> t = scene.relight(light)                                             # doctest: +SKIP
->>> img = scene.render(allfreq.Camera.look_at((0, 1, 4), (0, 0.5, 0)), t, light)   # doctest: +SKIP
+>>> img = allfreq.render_prt(scene, allfreq.Camera.look_at((0, 1, 4), (0, 0.5, 0)), t, light)  # doctest: +SKIP
 """
 
 from __future__ import annotations
@@ -519,14 +519,6 @@ class PRTScene:
         if self._gm is None:
             self._gm = [np.ascontiguousarray(o.factorization.view_maps, dtype=np.float32) for o in self.objects]
         return [np.ascontiguousarray(g[: t.shape[1]]) for g, t in zip(self._gm, transfer.t, strict=True)]
-
-    def render(self, camera, transfer: Transfer, light: Lighting | None = None, spp: int = 1,
-               background: bool = True, clamp: bool = True, exact_visibility: bool = False) -> np.ndarray:
-        """Render an image ``(H, W, 3)`` float32 (see :func:`allfreq.render.render_prt`)."""
-        from .render import render_prt
-
-        return render_prt(self, camera, transfer, light, spp=spp, background=background, clamp=clamp,
-                          exact_visibility=exact_visibility)
 
 
 def load(path: str | os.PathLike, layout: str = "columns") -> PRTScene:

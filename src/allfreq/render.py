@@ -24,11 +24,25 @@ from . import cubemap
 from .errors import SpecError
 from .relight import Lighting, PRTScene, Transfer, shade
 from .sharp import shade_sharp
-from .visibility import RAY_EPSILON, interpolate
+from .visibility import RAY_EPSILON, Hits, interpolate
 
 #: Views from below a shading point's horizon (the interpolated normal can face away from the eye at silhouettes)
 #: are projected onto the horizon, to this height, in both the PRT renderer (view-map lookup) and the reference.
 HORIZON_Z = 1e-3
+
+#: Antialiasing (:func:`supersample`). ``DEFAULT_SPP``: samples per pixel of ``render`` and ``reference`` unless told.
+#: Measured on the Lambertian torus knot of ``allfreq bench glossy`` against Mitsuba 3 (object pixels): 8.3% at 1
+#: sample, 2.5% at 16 on every pixel; adaptive 16 reaches the same 2.5% refining 28% of the pixels, at 0.53× the
+#: time of 16 everywhere (``AA_CONTRAST`` 0.1: 2.7%, 17% refined; 0.05: 2.6%, 22%). ``AA_BASE``: the samples every
+#: pixel takes; the rest go to the pixels whose base samples, or those of a 4-neighbour, straddle an edge
+#: (another object or the background), lie at a depth step of more than ``AA_DEPTH`` (relative), or differ in
+#: luminance by more than ``AA_CONTRAST`` of their mean.
+DEFAULT_SPP = 16
+AA_BASE = 4
+AA_DEPTH = 0.05
+AA_CONTRAST = 0.02
+#: Rec. 709 luminance weights (the contrast test of the antialiasing).
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
 __all__ = ["Camera", "render_prt", "reference", "parse_size", "parse_vec", "spp_offsets", "default_camera"]
 
@@ -82,6 +96,18 @@ class Camera:
         d = f + x[None, :, None] * r + y[:, None, None] * u
         return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
+    def pixel_rays(self, pixels: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """Unit ray directions ``(P, 3)`` through the flat pixel indices ``pixels (P,)`` (row-major, row 0 at the
+        top) at the sub-pixel offset ``offsets (2,)`` in [0, 1)²: the same rays as :meth:`rays` for those pixels."""
+        f, r, u = self.basis()
+        pixels = np.asarray(pixels, dtype=np.int64)
+        tx = math.tan(math.radians(self.fov) / 2)
+        ty = tx * self.height / self.width
+        x = (2 * (pixels % self.width + float(offsets[0])) / self.width - 1) * tx
+        y = (1 - 2 * (pixels // self.width + float(offsets[1])) / self.height) * ty
+        d = f + x[:, None] * r + y[:, None] * u
+        return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
 
 def default_camera(vertices: np.ndarray, fov: float = 40.0, size: tuple[int, int] = (640, 480)) -> Camera:
     """A camera that frames the bounding box from the front-above (+Z, +Y), looking at its centre."""
@@ -116,14 +142,32 @@ def parse_size(text: str) -> tuple[int, int]:
 
 
 def spp_offsets(spp: int) -> np.ndarray:
-    """Sub-pixel offsets ``(spp, 2)`` in [0, 1)²: the pixel centre for 1, else an R2 low-discrepancy sequence."""
+    """Sub-pixel offsets ``(spp, 2)`` in [0, 1)²: the pixel centre for 1, else the first ``spp`` points of the 2D
+    Sobol sequence, shifted by half a cell of the ``2^m ≥ spp`` grid (so that a full ``2^m`` set is centred).
+
+    Sobol's 2D sequence is a (0, 2)-sequence: every aligned block of ``2^m`` points has one point in each cell of
+    every ``2^a × 2^b`` grid with ``a + b = m``. So the first 4 (the base samples of :func:`supersample`) stratify
+    the pixel's quadrants and the first 16 its 4 × 4 cells. Dimension 0 is the base-2 radical inverse; dimension 1
+    uses the direction numbers of the primitive polynomial ``x + 1`` (``m_1 = 1``, ``m_j = 2 m_{j-1} ⊕ m_{j-1}``).
+    """
     if spp < 1:
         raise SpecError(f"--spp {spp} must be at least 1")
     if spp == 1:
         return np.array([[0.5, 0.5]])
-    g = 1.32471795724474602596  # plastic number (Roberts' R2 sequence)
-    i = np.arange(spp)[:, None]
-    return (0.5 + i * np.array([1 / g, 1 / (g * g)])) % 1.0
+    bits = 32
+    m = [1]
+    for _ in range(bits - 1):
+        m.append((m[-1] << 1) ^ m[-1])
+    v = [mj << (bits - 1 - j) for j, mj in enumerate(m)]  # v_j = m_j / 2^(j+1), as 32-bit fractions
+    out = np.empty((spp, 2))
+    for i in range(spp):
+        x = y = 0
+        for j in range(bits):
+            if (i >> j) & 1:
+                x |= 1 << (bits - 1 - j)
+                y ^= v[j]
+        out[i] = (x / 2.0**bits, y / 2.0**bits)
+    return (out + 0.5 / (1 << (spp - 1).bit_length())) % 1.0
 
 
 def _hits(backend, camera: Camera, offsets: np.ndarray):
@@ -132,9 +176,89 @@ def _hits(backend, camera: Camera, offsets: np.ndarray):
     return d, backend.intersect(o, d)
 
 
-def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Lighting | None = None, spp: int = 1,
-               background: bool = True, clamp: bool = True, exact_visibility: bool = False) -> np.ndarray:
+def _sample_keys(tri: np.ndarray, face_start: np.ndarray) -> np.ndarray:
+    """The object each primary hit belongs to, ``-1`` for a miss."""
+    return np.where(tri >= 0, np.searchsorted(face_start, tri, side="right") - 1, -1)
+
+
+def supersample(backend, camera: Camera, spp: int, shade, face_start: np.ndarray, shade_base: bool = True,
+                stats: dict | None = None) -> np.ndarray:
+    """Adaptive antialiasing: the mean of ``shade`` over up to ``spp`` sub-pixel samples per pixel, ``(H·W, 3)``.
+
+    Every pixel casts the first ``min(spp, AA_BASE)`` offsets of :func:`spp_offsets` (its base samples, one per
+    quadrant). A pixel whose base samples hit different objects (or an object and the background), or whose
+    4-neighbours' base samples hit another object than its own, whose base samples lie at depths more than
+    :data:`AA_DEPTH` apart (relative), or (with ``shade_base``) differ in luminance by more than
+    :data:`AA_CONTRAST` of their mean, is the mean of all ``spp`` samples. The others are the mean of their base
+    samples, or, without ``shade_base`` (costly shading: the per-pixel reference), their pixel centre's value.
+    With ``spp`` at most ``AA_BASE`` and ``shade_base`` every pixel takes every sample: a plain box filter.
+
+    ``shade(d, hits, pixels)`` returns the ``(P, 3)`` radiance of the rays ``d (P, 3)`` from the camera with
+    their closest hits (:class:`allfreq.visibility.Hits`) through the flat pixel indices ``pixels (P,)``.
+    ``stats`` (optional) receives ``refined_pixels``, the fraction of pixels that took all ``spp`` samples.
+    """
+    offs = spp_offsets(spp)
+    npx = camera.width * camera.height
+    everything = np.arange(npx)
+    if spp == 1:
+        d, hits = _hits(backend, camera, offs[0])
+        if stats is not None:
+            stats["refined_pixels"] = 0.0
+        return shade(d, hits, everything)
+    base = min(spp, AA_BASE)
+    acc = np.zeros((npx, 3))
+    keys = np.empty((base, npx), dtype=np.int64)
+    depth = np.empty((base, npx))
+    lum = np.empty((base, npx))
+    for i, off in enumerate(offs[:base]):
+        d, hits = _hits(backend, camera, off)
+        keys[i] = _sample_keys(hits.tri, face_start)
+        depth[i] = np.where(hits.tri >= 0, hits.t, np.inf)
+        if shade_base:
+            col = shade(d, hits, everything)
+            acc += col
+            lum[i] = col @ LUMINANCE
+    if shade_base and spp == base:
+        if stats is not None:
+            stats["refined_pixels"] = 0.0
+        return acc / spp
+    flag = (keys != keys[0]).any(axis=0)
+    # a neighbour's samples see another object: an edge can cut this pixel's corner between its base samples
+    grid = keys.reshape(base, camera.height, camera.width)
+    near = np.zeros((camera.height, camera.width), dtype=bool)
+    near[:, 1:] |= (grid[:, :, 1:] != grid[:, :, :-1]).any(axis=0)
+    near[:, :-1] |= (grid[:, :, 1:] != grid[:, :, :-1]).any(axis=0)
+    near[1:, :] |= (grid[:, 1:, :] != grid[:, :-1, :]).any(axis=0)
+    near[:-1, :] |= (grid[:, 1:, :] != grid[:, :-1, :]).any(axis=0)
+    flag |= near.reshape(-1)
+    with np.errstate(invalid="ignore"):
+        flag |= (keys >= 0).all(axis=0) & (depth.max(axis=0) > (1.0 + AA_DEPTH) * depth.min(axis=0))
+    if shade_base:
+        flag |= (lum.max(axis=0) - lum.min(axis=0)) > AA_CONTRAST * np.maximum(lum.mean(axis=0), 1e-30)
+        rest = offs[base:]
+    else:  # unrefined pixels: the centre; refined ones: every offset
+        d, hits = _hits(backend, camera, np.array([0.5, 0.5]))
+        keep = np.flatnonzero(~flag)
+        acc[keep] = shade(d[keep], Hits(hits.tri[keep], hits.t[keep], hits.u[keep], hits.v[keep]), keep)
+        rest = offs
+    pix = np.flatnonzero(flag)
+    if pix.size:
+        for off in rest:
+            d = camera.pixel_rays(pix, off)
+            hits = backend.intersect(np.broadcast_to(camera.origin, d.shape), d)
+            acc[pix] += shade(d, hits, pix)
+    if stats is not None:
+        stats["refined_pixels"] = float(pix.size) / npx
+    return acc / np.where(flag, spp, base if shade_base else 1)[:, None]
+
+
+def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Lighting | None = None,
+               spp: int = DEFAULT_SPP, background: bool = True, clamp: bool = True, exact_visibility: bool = False,
+               stats: dict | None = None) -> np.ndarray:
     """Render ``transfer`` (from :meth:`PRTScene.relight`) through ``camera``; returns ``(H, W, 3)`` float32.
+
+    ``spp`` samples per pixel at most, adaptively (:func:`supersample`: 4 everywhere, all ``spp`` at edges and
+    where the 4 differ); ``stats`` receives the fraction of pixels refined.
 
     With ``clamp`` (the default) negative radiance is set to zero: the split glossy mode's terms are all
     non-negative, but the wavelet truncation of transport and light can leave a small negative remainder
@@ -145,10 +269,9 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
     """
     prt = scene.prt
     face_start = np.array([o.meta["face_range"][0] for o in scene.objects])
-    img = np.zeros((camera.height * camera.width, 3))
     gmaps = scene.view_maps(transfer)
-    for off in spp_offsets(spp):
-        d, hits = _hits(scene.backend, camera, off)
+
+    def shade_samples(d, hits, _pixels):
         hit = hits.tri >= 0
         col = np.zeros((d.shape[0], 3))
         if hit.any():
@@ -183,8 +306,10 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
             np.maximum(col, 0.0, out=col)
         if background and light is not None and (~hit).any():
             col[~hit] = light.background(d[~hit])
-        img += col
-    return (img / len(spp_offsets(spp))).reshape(camera.height, camera.width, 3).astype(np.float32)
+        return col
+
+    img = supersample(scene.backend, camera, spp, shade_samples, face_start, stats=stats)
+    return img.reshape(camera.height, camera.width, 3).astype(np.float32)
 
 
 def _shadow_rays(scene: PRTScene, camera: Camera, d: np.ndarray, t: np.ndarray, nrm: np.ndarray,
@@ -293,7 +418,7 @@ def _bounce_stats(stats: dict | None, direct: np.ndarray, add: np.ndarray, err: 
 
 def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per_pixel: bool = False,
               background: bool = True, quiet: bool = False, progress=None, bounces: int | None = None,
-              bounce_rays: int = 64, stats: dict | None = None) -> np.ndarray:
+              bounce_rays: int = 64, stats: dict | None = None, spp: int = DEFAULT_SPP) -> np.ndarray:
     """Brute-force ground truth ``(H, W, 3)`` for the scene of a ``.prt`` file (or a Scene), no PRT approximation.
 
     Parameters
@@ -307,6 +432,10 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         Lighting and visibility resolution (default 6×64×64).
     per_pixel : bool
         Shade every pixel's own surface point instead of interpolating vertex colours.
+    spp : int
+        Samples per pixel, at most (:func:`supersample`). Per vertex the vertex colours are interpolated at every
+        sample (antialiased as ``render`` is); per pixel each pixel is shaded once, and at every sample where its
+        primary rays straddle an edge (another object, the background or a depth step).
     progress : callable, optional
         ``progress(done, total)`` is called after every chunk of shaded points (from the calling thread); an
         exception it raises stops the computation (the viewer cancels a superseded reference this way).
@@ -317,7 +446,8 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         Bounce rays per shaded point (a square number).
     stats : dict, optional
         Filled with ``bounce_fraction`` (bounce / total energy over the shaded points) and ``bounce_std_error``
-        (the Monte Carlo standard error of the image's bounce energy, relative to the total).
+        (the Monte Carlo standard error of the image's bounce energy, relative to the total), and
+        ``refined_pixels`` (the fraction of pixels shaded at every sample).
     """
     from tqdm import tqdm
 
@@ -360,43 +490,67 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
             fobj[fr[0]:fr[1]] = i
         geo = {"vertices": np.asarray(verts, np.float64), "normals": np.asarray(nrms, np.float64),
                "tangents": np.asarray(tngs, np.float64), "faces": np.asarray(faces, np.int64), "face_object": fobj}
-    d, hits = _hits(backend, camera, None)
-    hit = hits.tri >= 0
-    col = np.zeros((d.shape[0], 3))
-    tri, u, v = hits.tri[hit], hits.u[hit], hits.v[hit]
-    if per_pixel:
-        pts = camera.origin + d[hit] * hits.t[hit][:, None]
-        nrm = interpolate(nrms, tri, faces, u, v)
-        tng = interpolate(tngs, tri, faces, u, v)
-        eyes = -d[hit]
-        which = np.searchsorted(face_start, tri, side="right") - 1
-        bar = _Progress(tqdm(total=pts.shape[0], unit="px", desc="reference (per pixel)", disable=quiet,
-                             file=sys.stderr), progress)
-        col[hit] = _shade_points_reference(backend, pts, nrm, tng, eyes, (mats, which), cube_l, cube, eps, bar)
-        bar.close()
+    offs = spp_offsets(spp)
+    bounce_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def light_paths(pts, nrm, tng, eyes, which, bar):
+        """Direct (and bounce) radiance ``(P, 3)`` at the surface points; the bounce parts are kept for the
+        statistics."""
+        out = _shade_points_reference(backend, pts, nrm, tng, eyes, (mats, which), cube_l, cube, eps, bar)
         if bounces:
             add, err = _bounce_reference(backend, pts, nrm, tng, eyes, which, mats, geo, cube_l, cube, eps,
                                          bounce_rays, quiet, progress)
-            _bounce_stats(stats, col[hit], add, err, quiet)
-            col[hit] += add
+            bounce_parts.append((out.copy(), add, err))
+            out = out + add
+        return out
+
+    if per_pixel:
+        bar = _Progress(tqdm(total=0, unit="px", desc="reference (per pixel)", disable=quiet, file=sys.stderr),
+                        progress)
+
+        def shade_samples(d, hits, _pixels):
+            hit = hits.tri >= 0
+            col = np.zeros((d.shape[0], 3))
+            tri, u, v = hits.tri[hit], hits.u[hit], hits.v[hit]
+            bar.bar.total = (bar.bar.total or 0) + int(hit.sum())
+            bar.bar.refresh()
+            if hit.any():
+                pts = camera.origin + d[hit] * hits.t[hit][:, None]
+                col[hit] = light_paths(pts, interpolate(nrms, tri, faces, u, v), interpolate(tngs, tri, faces, u, v),
+                                       -d[hit], np.searchsorted(face_start, tri, side="right") - 1, bar)
+            if background and (~hit).any():
+                col[~hit] = light.background(d[~hit])
+            return col
+
+        try:  # one shaded sample per pixel, all spp where the primary rays straddle an edge (geometry only)
+            col = supersample(backend, camera, spp, shade_samples, face_start, shade_base=False, stats=stats)
+        finally:
+            bar.close()
     else:
-        need = np.unique(faces[tri].reshape(-1))
+        # the vertices of every triangle any sample can hit (primary rays only: cheap next to the shading)
+        need = np.unique(np.concatenate([faces[t[t >= 0]].reshape(-1) for t in
+                                         (_hits(backend, camera, off)[1].tri for off in offs)] + [np.zeros(0, int)]))
         eyes = camera.origin - verts[need]
-        eyes /= np.linalg.norm(eyes, axis=1, keepdims=True)
+        eyes /= np.maximum(np.linalg.norm(eyes, axis=1, keepdims=True), 1e-30)
         bar = _Progress(tqdm(total=need.size, unit="vtx", desc="reference (per vertex)", disable=quiet,
                              file=sys.stderr), progress)
         vc = np.zeros((verts.shape[0], 3))
-        vc[need] = _shade_points_reference(backend, verts[need], nrms[need], tngs[need], eyes,
-                                           (mats, vert_obj[need]), cube_l, cube, eps, bar)
-        bar.close()
-        if bounces:
-            add, err = _bounce_reference(backend, verts[need], nrms[need], tngs[need], eyes, vert_obj[need], mats,
-                                         geo, cube_l, cube, eps, bounce_rays, quiet, progress)
-            _bounce_stats(stats, vc[need], add, err, quiet)
-            vc[need] += add
-        col[hit] = interpolate(vc, tri, faces, u, v)
-    if background and (~hit).any():
-        col[~hit] = light.background(d[~hit])
+        try:
+            vc[need] = light_paths(verts[need], nrms[need], tngs[need], eyes, vert_obj[need], bar)
+        finally:
+            bar.close()
+
+        def shade_samples(d, hits, _pixels):
+            hit = hits.tri >= 0
+            col = np.zeros((d.shape[0], 3))
+            col[hit] = interpolate(vc, hits.tri[hit], faces, hits.u[hit], hits.v[hit])
+            if background and (~hit).any():
+                col[~hit] = light.background(d[~hit])
+            return col
+
+        col = supersample(backend, camera, spp, shade_samples, face_start, stats=stats)
+    if bounces and bounce_parts:
+        _bounce_stats(stats, *(np.concatenate(x) for x in zip(*bounce_parts, strict=True)), quiet)
     return col.reshape(camera.height, camera.width, 3).astype(np.float32)
 
 

@@ -100,7 +100,7 @@ def run(quick: bool = False) -> list[dict[str, object]]:
                         c = dict(DEFAULTS, **{sweep: v})
                         sc = prts[(c["K"], c["N"], c["cube"])]
                         light = relight.Lighting(base, c["M"])
-                        img = sc.render(cam, sc.relight(light), light, background=False)
+                        img = render.render_prt(sc, cam, sc.relight(light), light, background=False)
                         knot_obj = sc.objects[0]
                         bits = 0 if knot_obj.visibility is None else knot_obj.visibility.nbytes  # split mode
                         storage = (knot_obj.index.nbytes + knot_obj.value.nbytes + bits) / knot_obj.index.shape[0]

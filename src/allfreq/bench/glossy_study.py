@@ -168,8 +168,9 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
             mask = _inner_mask(first.backend, cam, tuple(first.objects[0].meta["face_range"]))
             for e in envs:
                 light = relight.Lighting(env_files[e], 200)
+                # held to Mitsuba direct; edges antialiased with 4 samples (16 would triple its time)
                 ref = render.reference(scene, cam, light, cube=64, per_pixel=True, background=False, quiet=True,
-                                       bounces=0)  # held to Mitsuba direct
+                                       bounces=0, spp=4)
                 img_mi = (_mitsuba_image(mi, scene, spec, env_files[e], shape, size, spp, tmp)
                           if mi is not None else None)
                 for (m, k), prt in prts.items():
@@ -177,7 +178,7 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
                     t0 = time.perf_counter()
                     t = prt.relight(light)
                     dt = time.perf_counter() - t0
-                    raw = prt.render(cam, t, light, spp=4, background=False, clamp=False)
+                    raw = render.render_prt(prt, cam, t, light, background=False, clamp=False)  # the default spp
                     img = np.maximum(raw, 0.0)
                     o = prt.objects[0]
                     nbytes = o.index.nbytes + o.value.nbytes + (o.visibility.nbytes if o.sharp else 0)

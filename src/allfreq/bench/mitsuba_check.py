@@ -155,9 +155,9 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, ob
                 img_mi = np.array(mi.render(mscene), dtype=np.float32)[..., :3]
                 prt = prts[bounces]
                 ref = render.reference(scene, cam2, light, cube=64, per_pixel=True, background=False, quiet=True,
-                                       bounces=bounces)
+                                       bounces=bounces, spp=1)  # 2 × 2 pixel centres per output pixel
                 ref = ref.reshape(size[1], 2, size[0], 2, 3).mean(axis=(1, 3))
-                img_prt = prt.render(cam, prt.relight(light), light, spp=16, background=False)
+                img_prt = render.render_prt(prt, cam, prt.relight(light), light, background=False)  # default spp
                 l2_ref, bias_ref = _rel(ref, img_mi, inner)
                 l2_prt, bias_prt = _rel(img_prt, img_mi, inner)
                 label = "direct" if bounces == 0 else "path max_depth 3"

@@ -74,7 +74,7 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, ob
                     images[f"SH, {n2} coefficients"] = img
             for m in terms:
                 light = relight.Lighting(base, m)
-                img = prt.render(cam, prt.relight(light), light, background=False)
+                img = render.render_prt(prt, cam, prt.relight(light), light, background=False)
                 rows.append({"benchmark": "sh vs wavelet", "env": env, "method": "wavelets (Haar)", "order": "",
                              "coefficients": m, "rel_l2": round(relative_l2(img, ref, mask), 4)})
                 if m == 100:
