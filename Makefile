@@ -4,12 +4,14 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-$(shell cat pyproject.toml | cksum | cut -d' ' -f1)
 
-.PHONY: demo test lint bench results venv clean browser
+.PHONY: demo test lint bench results venv clean browser llvm
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test]'
+	@$(MAKE) --no-print-directory llvm
+	$(PY) -m allfreq._warmup
 	rm -f $(VENV)/.installed-*
 	touch $@
 
@@ -20,6 +22,14 @@ demo: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
+
+# Mitsuba's LLVM ray tracer (the default backend where it runs) needs a shared libLLVM: Debian's libllvm19.
+llvm:
+	@ls /usr/lib/*/libLLVM*.so* >/dev/null 2>&1 || { \
+	  echo "installing libllvm19 for Mitsuba 3's LLVM ray tracer (apt-get)"; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq libllvm19 >/dev/null \
+	  || echo "warning: libllvm19 could not be installed: precompute falls back to Embree"; }
 
 # The viewer's browser tests drive Debian's chromium (never `playwright install`, which downloads a browser).
 browser:

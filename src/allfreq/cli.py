@@ -488,7 +488,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--storage", choices=["f16", "q8"], default="f16",
                    help="f16: float16 values (default); q8: 8-bit values with a per-row scale")
     q.add_argument("--brdf-resolution", type=int, default=32, help="side of the light/view maps (default 32)")
-    q.add_argument("--backend", choices=["embree", "bruteforce"], default="embree", help="ray engine")
+    q.add_argument("--backend", choices=["auto", "embree", "mitsuba", "bruteforce"], default="auto",
+                   help="ray engine: auto (default: Mitsuba 3 on CUDA or LLVM where it works, else Embree), embree, "
+                        "mitsuba, or bruteforce (the slow reference)")
     q.add_argument("--glossy", choices=["split", "separable"], default="split",
                    help="glossy representation: split (default: non-negative terms + sharp lights with the full "
                         "BRDF, docs/glossy.md) or separable (the K-term SVD of Wang et al. 2004 alone)")

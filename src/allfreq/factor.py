@@ -54,9 +54,11 @@ FORMAT_VERSION = 1
 RANDOMIZED_ABOVE = 1_000_000
 #: Factorization methods (see :func:`factorize`).
 METHODS = ("svd", "nmf")
-#: HALS iterations of the non-negative factorization: the fit error changes by less than 0.1% of itself past
-#: about 150 on the report's models (plastic, GGX α = 0.1 to 0.5) at R = 32, K = 4.
+#: HALS iterations of the non-negative factorization, at most: the fit error changes by less than 0.1% of itself
+#: past about 150 on the report's models (plastic, GGX α = 0.1 to 0.5) at R = 32, K = 4.
 NMF_ITERATIONS = 200
+#: ... and HALS stops early once ten iterations improve the fit error by less than this fraction of itself.
+NMF_STOP = 1e-4
 #: The NMF uses at most as many terms as the matrix has singular values above this fraction of the first (a
 #: Lambertian BRDF is rank 1, and its one non-negative term is exact).
 NMF_RANK_TOL = 1e-6
@@ -343,7 +345,8 @@ def sample_matrix(model: brdf_mod.BRDF, res: int) -> np.ndarray:
     return out
 
 
-def _nmf(a: np.ndarray, u: np.ndarray, s: np.ndarray, vt: np.ndarray, k: int, iterations: int = NMF_ITERATIONS):
+def _nmf(a: np.ndarray, u: np.ndarray, s: np.ndarray, vt: np.ndarray, k: int, iterations: int = NMF_ITERATIONS,
+         stop: float = NMF_STOP):
     """Non-negative ``a ≈ W H`` (``W (m, k)``, ``H (k, n)``, both ≥ 0) by hierarchical alternating least squares
     (Cichocki and Phan 2009), started from the non-negative double SVD of Boutsidis and Gallopoulos (2008)."""
     m, n = a.shape
@@ -363,13 +366,20 @@ def _nmf(a: np.ndarray, u: np.ndarray, s: np.ndarray, vt: np.ndarray, k: int, it
     w[w == 0] = mean * 1e-3  # HALS cannot leave an exact zero of the start where a term needs it
     h[h == 0] = mean * 1e-3
     tiny = 1e-300
-    for _ in range(iterations):
+    norm2 = float(np.sum(a * a))
+    last = math.inf
+    for it in range(iterations):
         ah, hh = a @ h.T, h @ h.T
         for j in range(k):
             w[:, j] = np.maximum(w[:, j] + (ah[:, j] - w @ hh[:, j]) / max(hh[j, j], tiny), 0.0)
         wa, ww = w.T @ a, w.T @ w
         for j in range(k):
             h[j] = np.maximum(h[j] + (wa[j] - ww[j] @ h) / max(ww[j, j], tiny), 0.0)
+        if it % 10 == 9:  # ||a − w h||² = ||a||² − 2 <wᵀa, h> + <wᵀw, h hᵀ>, from the products at hand
+            err = math.sqrt(max(norm2 - 2.0 * float(np.sum(wa * h)) + float(np.sum(ww * (h @ h.T))), 0.0))
+            if last - err <= stop * err:
+                break
+            last = err
     return w, h
 
 
@@ -409,7 +419,9 @@ def factorize(spec: str | dict[str, Any] | brdf_mod.BRDF, terms: int = 4, resolu
     # Row weights sqrt(Ω_v), column weights sqrt(Ω_l): constant here (equal-area map), kept explicit.
     a = sample_matrix(model, resolution).reshape(3 * ntex, ntex) * omega
     total = float(np.sum(a * a))
-    use_rand = (a.size > RANDOMIZED_ABOVE if randomized is None else randomized) and method == "svd"
+    # the NMF needs only its start (the first K singular pairs) and the rank test: the randomised SVD always
+    # (0.3 s against 2.5 s for the full SVD at R = 32)
+    use_rand = (a.size > RANDOMIZED_ABOVE if randomized is None else randomized) or method == "nmf"
     if use_rand and terms < ntex // 4:
         u, s, vt = _randomized_svd(a, terms)
         s_all = s

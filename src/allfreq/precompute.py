@@ -18,7 +18,7 @@ import os
 import shutil
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +34,8 @@ from .errors import AllfreqError, SpecError
 from .prt import PRT_VERSION, ObjectData, PRTFile, dequantize, write_prt
 from .scene import Scene, load_scene
 from .transport import RayBuffers, bytes_per_vertex, cast_chunk, shade_chunk, visibility_bits
-from .visibility import RAY_EPSILON, make_backend
+from .visibility import CHOICES as BACKEND_CHOICES
+from .visibility import RAY_EPSILON, make_backend, resolve
 
 __all__ = ["Settings", "precompute", "Interrupted", "effective_terms"]
 
@@ -63,7 +64,9 @@ class Settings:
     keep: int = 128
     supersample: int = 1
     storage: str = "f16"
-    backend: str = "embree"
+    #: the ray engine (:data:`allfreq.visibility.CHOICES`): ``auto`` is Mitsuba 3 where a variant works (CUDA, then
+    #: LLVM), else Embree; the file records the one that ran
+    backend: str = "auto"
     brdf_resolution: int = 32
     #: ``split`` (default: non-negative factorization + sharp lights, docs/glossy.md) or ``separable`` (the
     #: K-term SVD of Wang et al. 2004 alone)
@@ -107,6 +110,8 @@ class Settings:
         self.vis_cube = min(self.vis_cube, self.cube)  # never finer than the transport's own rays
         if self.bounces not in (0, 1):
             raise SpecError(f"--bounces {self.bounces} is not allowed (allowed: 0, 1)")
+        if self.backend not in BACKEND_CHOICES:
+            raise SpecError(f"--backend {self.backend!r} is not allowed (allowed: {', '.join(BACKEND_CHOICES)})")
         m = math.isqrt(max(self.bounce_rays, 0))
         if m * m != self.bounce_rays or not 16 <= self.bounce_rays <= 4096:
             raise SpecError(f"--bounce-rays {self.bounce_rays} must be a square number from 16 to 4096 "
@@ -203,6 +208,7 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
     """
     t_start = time.perf_counter()
     cfg = (settings or Settings()).validate()
+    cfg = replace(cfg, backend=resolve(cfg.backend))  # the one that runs: the same file key for auto and its choice
     out = Path(out)
     if out.suffix.lower() != ".prt":
         raise SpecError(f"{out}: the output must be a .prt file")
@@ -229,6 +235,8 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
         tables.append(brdftable.tabulate(obj.brdf) if sharp else None)
     keep_of = [_object_keep(cfg, f.terms, t is not None) for f, t in zip(facs, tables, strict=True)]
     backend = make_backend(sc.vertices, sc.faces, cfg.backend)
+    if not quiet and cfg.backend == "mitsuba":
+        print(f"precompute: rays on {backend.label}", file=sys.stderr)
     per_vertex = bytes_per_vertex(n, cfg.supersample, max(f.terms for f in facs), keep)
     chunk = max(1, min(cfg.chunk, (cfg.memory_mb * 1_000_000) // (2 * per_vertex)))  # two chunks in flight
     work = []  # (object index, start, stop) in object-local vertex indices
@@ -264,7 +272,7 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
     done_vertices = sum(b - a for _, a, b in work) - sum(b - a for _, a, b in todo)
     rays_total = 0
     in_memory: dict[tuple[int, int, int], dict[str, np.ndarray]] = {}  # chunks of this run (no re-read)
-    bar = _progress(sc.n_vertices, quiet, done_vertices)
+    bar = _progress(sc.n_vertices, quiet, done_vertices, f"precompute [{backend.label}]")
     if done_vertices and not quiet:
         bar.write(f"resuming: {len(work) - len(todo)} of {len(work)} chunks already done in {partial}")
 
@@ -349,6 +357,7 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
         "energy_kept_min": float(np.min(np.concatenate([o["energy"].reshape(-1) for o in objects]))),
         "resumed": bool(done_vertices),
         "bounces": cfg.bounces,
+        "backend": backend.label,
     }
     if cfg.bounces:
         stats["bounce_energy"] = _bounce_fraction(objects, facs, n)
@@ -389,7 +398,7 @@ def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objec
 
     todo = [w for w in work if not chunk_file(w).exists()]
     done = sum(b - a for _, a, b in work) - sum(b - a for _, a, b in todo)
-    bar = _progress(sc.n_vertices, quiet, done, "bounce")
+    bar = _progress(sc.n_vertices, quiet, done, f"bounce [{backend.label}]")
     rays_total = 0
     t0 = time.perf_counter()
     in_memory = {}

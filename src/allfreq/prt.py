@@ -143,7 +143,8 @@ class PRTFile:
             f"geometry      {self.vertices.shape[0]} vertices, {self.faces.shape[0]} faces, "
             f"{len(self.objects)} object(s)",
             f"transport     cube 6×{s['cube']}×{s['cube']}, keep {s['keep']} coefficients per vector, "
-            f"supersample {s['supersample']}×{s['supersample']}, storage {s['storage']}, backend {s['backend']}",
+            f"supersample {s['supersample']}×{s['supersample']}, storage {s['storage']}, "
+            f"backend {st.get('backend', s['backend'])}",
         ]
         lines.insert(4, f"glossy        {s.get('glossy', 'separable')}: " + (
             f"non-negative factorization, sharp lights shaded with the tabulated BRDF and visibility bits on "

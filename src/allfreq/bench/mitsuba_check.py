@@ -15,13 +15,11 @@ compared with ``--bounces 0`` and ``--bounces 1`` respectively:
 - ``allfreq render`` (the PRT method: K = 4, N = 128, 6×32×32, M = 200): the method's own error comes on top.
 
 Mitsuba 3's ``llvm_ad_rgb`` variant needs libLLVM: Debian's ``libllvm19``, with ``DRJIT_LIBLLVM_PATH`` set to it
-(:func:`find_libllvm` looks in the usual places when the variable is unset).
+(:func:`allfreq.visibility.mitsuba.find_libllvm` looks in the usual places when the variable is unset).
 """
 
 from __future__ import annotations
 
-import glob
-import os
 import tempfile
 from pathlib import Path
 
@@ -31,6 +29,7 @@ from .. import cubemap, envmap, relight, render
 from ..images import write_image
 from ..precompute import Settings, precompute
 from ..scene import load_scene
+from ..visibility.mitsuba import load_mitsuba as _load_variant
 from .error_study import CAMERA, object_mask
 
 MATERIALS = {"diffuse": ("diffuse:reflectance=[0.6,0.5,0.4]",
@@ -61,26 +60,9 @@ def standing_scene(folder: Path, material: str, knot: int, floor: int) -> Path:
     return path
 
 
-def find_libllvm() -> str | None:
-    """``DRJIT_LIBLLVM_PATH`` or the newest Debian libLLVM found."""
-    if os.environ.get("DRJIT_LIBLLVM_PATH"):
-        return os.environ["DRJIT_LIBLLVM_PATH"]
-    found = sorted(glob.glob("/usr/lib/*/libLLVM-1[5-9]*.so*") + glob.glob("/usr/lib/*/libLLVM.so.*"))
-    return found[-1] if found else None
-
-
 def load_mitsuba():
     """The ``mitsuba`` module with the ``llvm_ad_rgb`` variant set, or None when it cannot run here."""
-    lib = find_libllvm()
-    if lib:
-        os.environ.setdefault("DRJIT_LIBLLVM_PATH", lib)
-    try:
-        import mitsuba as mi
-
-        mi.set_variant("llvm_ad_rgb")
-    except (ImportError, AttributeError, RuntimeError):
-        return None
-    return mi
+    return _load_variant("llvm_ad_rgb")
 
 
 def _write_ply(path: Path, vertices, normals, faces) -> None:

@@ -167,10 +167,10 @@ def headline(doc: dict) -> list[str]:
     res = doc["results"]
     lines = []
     pre = [r for r in res.get("precompute", []) if "ratio_to_raw" in r]
-    if pre:
-        big = max(pre, key=lambda r: (r["vertices"], r["K"]))
-        lines.append(f"precompute {big['vertices']:,} vertices, K = {big['K']}: {big['wall_s']} s, "
-                     f"{big['ratio_to_raw']:.2f} × raw Embree")
+    for backend in sorted({r.get("backend", "embree") for r in pre}):
+        big = max((r for r in pre if r.get("backend", "embree") == backend), key=lambda r: (r["vertices"], r["K"]))
+        lines.append(f"precompute {big['vertices']:,} vertices, K = {big['K']}, {backend}: {big['wall_s']} s, "
+                     f"{big.get('ratio_to_raw_embree', big['ratio_to_raw']):.2f} × raw Embree")
     rt = [r for r in res.get("relight", []) if r.get("benchmark") == "run time"]
     if rt:
         big = max(rt, key=lambda r: (r["vertices"], r["K"]))

@@ -1,0 +1,60 @@
+"""Compile and cache every numba kernel once, at set-up (``make`` runs ``python -m allfreq._warmup`` after the
+install), so that a user's first ``allfreq precompute`` or ``render`` does not spend seconds compiling.
+
+The kernels are ``cache=True``: numba writes their machine code next to the sources (``__pycache__``) and a
+later process loads it. This runs tiny jobs that reach every kernel: both precomputation passes (split glossy
+mode, a bounce), both relight layouts, the renderer with sharp lights, the reference, and the environment
+resampling of every layout.
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def main() -> int:
+    import numpy as np
+
+    from . import envmap, relight, render
+    from .images import write_image
+    from .precompute import Settings, precompute
+    from .scene import load_scene
+
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        toml = tmp / "s.toml"
+        toml.write_text('[[objects]]\nmesh = "builtin:blob?vertices=200"\nname = "blob"\n'
+                        'material = "roughconductor:alpha=0.3"\ntransform = { translate = [0, 0.6, 0], scale = 0.5 }\n'
+                        '[[objects]]\nmesh = "builtin:ground?vertices=100&size=3"\nname = "floor"\n'
+                        'material = "diffuse:reflectance=0.5"\n')
+        sc = load_scene(toml)
+        for backend in ("embree", "auto"):  # auto: Mitsuba's own start-up, where it is installed
+            prt = precompute(sc, tmp / f"w_{backend}.prt", Settings(cube=8, keep=32, bounce_rays=16, backend=backend),
+                             quiet=True)
+        for storage in ("q8",):
+            precompute(sc, tmp / f"w_{storage}.prt", Settings(cube=8, keep=32, bounces=0, storage=storage,
+                                                               glossy="separable"), quiet=True)
+        rng = np.random.default_rng(0)
+        write_image(tmp / "latlong.exr", rng.random((16, 32, 3)).astype(np.float32))
+        write_image(tmp / "probe.exr", rng.random((16, 16, 3)).astype(np.float32))
+        write_image(tmp / "hcross.exr", rng.random((12, 16, 3)).astype(np.float32))
+        for env, layout in (("builtin:sky", None), (tmp / "latlong.exr", "latlong"), (tmp / "probe.exr", "probe"),
+                            (tmp / "hcross.exr", "hcross")):
+            envmap.load(str(env), layout=layout).rotated(envmap.rotation_matrix("y", 30.0)).to_cube(8)
+        cam = render.Camera.look_at((0, 1, 3), (0, 0.5, 0), fov=40, size=(16, 12))
+        for layout in ("columns", "rows"):
+            scene = relight.load(prt.path, layout=layout)
+            light = relight.Lighting("builtin:sky", 50)
+            t = scene.relight(light)
+        render.render_prt(scene, cam, t, light)
+        render.reference(prt, cam, light, cube=8, quiet=True, per_pixel=True, bounce_rays=16, spp=1)
+    print(f"allfreq: numba kernels compiled and cached in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
