@@ -42,6 +42,14 @@ WALL = [[-0.5, 0.0, -0.5], [-0.5, 1.0, -0.5], [-0.5, 1.0, 0.5], [-0.5, 0.0, 0.5]
 FLOOR = [[-0.5, 0.0, -0.5], [0.5, 0.0, -0.5], [0.5, 0.0, 0.5], [-0.5, 0.0, 0.5]]
 
 
+#: The plates share an edge exactly, and the floor's vertices on it lie in the wall's plane. A ray from such a
+#: vertex that leaves through the wall's own boundary edge is decided differently by the two tracers: Embree
+#: (embreex) counts a hit at t = 0, Mitsuba 3 does not, and the light that leaks there on Mitsuba pushes a
+#: corner vertex of the albedo-1 furnace to 1.12. The closed forms below are held to Embree; the backends agree
+#: on every non-degenerate ray (tests/test_visibility.py).
+PLATES_BACKEND = "embree"
+
+
 def _plates(tmp_path, albedo: str = "1.0", sink: float = 0.0, wide: float = 1.0):
     """A floor (y = 0, facing +Y) and a wall (x = -0.5, facing +X) sharing an edge, both unit squares.
 
@@ -132,8 +140,10 @@ def _furnace_prediction(points: np.ndarray, normal: np.ndarray, grid: int = 120)
 def furnace(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("furnace")
     sc = _plates(tmp)
-    p0 = relight.load(precompute(sc, tmp / "b0.prt", Settings(bounces=0), quiet=True).path)
-    p1 = relight.load(precompute(sc, tmp / "b1.prt", Settings(bounces=1), quiet=True).path)
+    # refine off: the closed forms are read at the input vertices. Embree: see PLATES_BACKEND
+    cfg = dict(refine="off", backend=PLATES_BACKEND)
+    p0 = relight.load(precompute(sc, tmp / "b0.prt", Settings(bounces=0, **cfg), quiet=True).path)
+    p1 = relight.load(precompute(sc, tmp / "b1.prt", Settings(bounces=1, **cfg), quiet=True).path)
     light = relight.Lighting("builtin:uniform", 200)
     eye = np.array([40.0, 20.0, 3.0])
     return sc, p0, p1, p0.vertex_colors(p0.relight(light), eye), p1.vertex_colors(p1.relight(light), eye)
@@ -176,7 +186,7 @@ def test_a_lit_floor_lights_the_wall_in_its_shadow(tmp_path):
     """A point light behind the wall: the wall gets no direct light and the floor's far half is lit uniformly,
     so the wall's radiance is ρ_wall · L_floor · F(point → lit half), Lambert's formula again."""
     sc = _plates(tmp_path, "0.8", sink=0.02, wide=1.2)
-    cfg = dict(cube=32)
+    cfg = dict(cube=32, refine="off", backend=PLATES_BACKEND)  # the closed form is read at the input vertices
     p0 = relight.load(precompute(sc, tmp_path / "b0.prt", Settings(bounces=0, **cfg), quiet=True).path)
     p1 = relight.load(precompute(sc, tmp_path / "b1.prt", Settings(bounces=1, **cfg), quiet=True).path)
     light = relight.Lighting("builtin:point?dir=-1,2,0&power=3", 200)
@@ -206,7 +216,7 @@ def test_a_lit_floor_lights_the_wall_in_its_shadow(tmp_path):
 def test_lone_convex_object_is_unchanged_by_bounces(tmp_path):
     """Nothing to bounce off: the bounce vectors are zero and the joint selection keeps the direct vectors."""
     sc = load_scene("builtin:blob?vertices=600", "roughconductor:alpha=0.3")
-    cfg = dict(cube=16, keep=48, brdf_resolution=16)
+    cfg = dict(cube=16, keep=48, brdf_resolution=16, refine="off")
     a = precompute(sc, tmp_path / "a.prt", Settings(bounces=0, **cfg), quiet=True)
     b = precompute(sc, tmp_path / "b.prt", Settings(bounces=1, **cfg), quiet=True)
     # the blob's bumps are not convex everywhere: compare the vertices whose bounce rays all escaped

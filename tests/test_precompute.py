@@ -138,7 +138,7 @@ def test_energy_kept_is_at_least_reported(tmp_path, knot):
 def test_prt_round_trip_and_info(tmp_path, capsys, knot):
     sc, _ = knot
     path = tmp_path / "k.prt"
-    out = precompute(sc, path, Settings(cube=8, terms=2, keep=32, brdf_resolution=16), quiet=True)
+    out = precompute(sc, path, Settings(cube=8, terms=2, keep=32, brdf_resolution=16, refine="off"), quiet=True)
     back = prt.read_prt(path)
     np.testing.assert_array_equal(back.objects[0].index, out.objects[0].index)
     np.testing.assert_array_equal(back.objects[0].value, out.objects[0].value)
@@ -158,7 +158,7 @@ def test_prt_round_trip_and_info(tmp_path, capsys, knot):
 def test_q8_storage_error_is_measured(tmp_path, knot):
     sc, _ = knot
     # budget "add": both keep the same 32 coefficients (with "equal" a q8 coefficient is smaller, so q8 keeps more)
-    cfg = dict(cube=8, terms=2, keep=32, brdf_resolution=16, budget="add", bounces=0)
+    cfg = dict(cube=8, terms=2, keep=32, brdf_resolution=16, budget="add", bounces=0, refine="off")
     f16 = precompute(sc, tmp_path / "a.prt", Settings(**cfg), quiet=True)
     q8 = precompute(sc, tmp_path / "b.prt", Settings(storage="q8", **cfg), quiet=True)
     e16, e8 = f16.stats["quantization_error"], q8.stats["quantization_error"]
@@ -204,7 +204,7 @@ def test_corrupt_truncated_tampered(tmp_path, capsys, knot):
 
 def test_resume_after_interrupt(tmp_path, knot, monkeypatch):
     sc, _ = knot
-    cfg = Settings(cube=8, terms=2, keep=32, brdf_resolution=16, chunk=64)
+    cfg = Settings(cube=8, terms=2, keep=32, brdf_resolution=16, chunk=64, refine="off")  # chunk counts below
     clean = precompute(sc, tmp_path / "clean.prt", cfg, quiet=True)
     import allfreq.precompute as pc
 
@@ -233,7 +233,7 @@ def test_resume_after_kill(tmp_path):
     exe = Path(sys.executable).with_name("allfreq")
     out = tmp_path / "k.prt"
     args = [str(exe), "precompute", "builtin:torus_knot?vertices=3000", "--material", "diffuse", "--cube", "16",
-            "--chunk", "100", "--quiet", "--out", str(out)]
+            "--chunk", "100", "--refine", "off", "--quiet", "--out", str(out)]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     partial = tmp_path / "k.prt.partial"
     deadline = time.time() + 120

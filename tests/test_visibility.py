@@ -90,7 +90,7 @@ def test_stored_transport_is_the_same_on_mitsuba(tmp_path, capsys):
     """Both passes (direct and bounce) on Mitsuba against Embree: the same indices, values within float16's
     rounding, the same visibility bits; the file and ``info`` say which backend ran."""
     sc = "builtin:torus_knot?vertices=1500"
-    kw = dict(cube=16, keep=64, bounce_rays=64)
+    kw = dict(cube=16, keep=64, bounce_rays=64, refine="off")  # a refined mesh follows the transport's last bits
     a = precompute(sc, tmp_path / "e.prt", Settings(backend="embree", **kw), material="roughconductor:alpha=0.3",
                    quiet=True)
     b = precompute(sc, tmp_path / "m.prt", Settings(backend="mitsuba", **kw), material="roughconductor:alpha=0.3",

@@ -161,7 +161,8 @@ def _cmd_precompute(args: argparse.Namespace) -> int:
                    storage=args.storage, backend=args.backend, brdf_resolution=args.brdf_resolution,
                    chunk=args.chunk, memory_mb=args.memory_mb, glossy=args.glossy, vis_cube=args.vis_cube,
                    sharp_objects=args.sharp_objects, budget=args.budget, bounces=args.bounces,
-                   bounce_rays=args.bounce_rays)
+                   bounce_rays=args.bounce_rays, refine=args.refine, max_vertices=args.max_vertices,
+                   refine_threshold=args.refine_threshold)
     prt = precompute(args.scene, args.out, cfg, material=args.material, quiet=args.quiet)
     if not args.quiet:
         print("\n".join(prt.summary()))
@@ -507,6 +508,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "(docs/interreflection.md); 0: direct light only")
     q.add_argument("--bounce-rays", type=_positive_int, default=256,
                    help="bounce rays per vertex, a square number (default 256: a 16×16 stratified grid)")
+    q.add_argument("--refine", choices=["auto", "off"], default="auto",
+                   help="auto (default): split the edges of coarse objects where the transport changes (sharp "
+                        "shadows on a 2-triangle floor); off: the input meshes")
+    q.add_argument("--max-vertices", type=int, default=0,
+                   help="total vertex budget with refinement (default: the input's count + max(20000, a quarter))")
+    q.add_argument("--refine-threshold", type=float, default=0.05,
+                   help="relative transport difference along an edge above which it is split (default 0.05)")
     q.add_argument("--chunk", type=_positive_int, default=2048, help="vertices per chunk (default 2048)")
     q.add_argument("--memory", type=_positive_int, default=1024, dest="memory_mb",
                    help="bound on the chunks' working memory in MB (default 1024)")

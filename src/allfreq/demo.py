@@ -86,7 +86,7 @@ def cached_precompute(out: Path, quiet: bool, scene: str = SCENE):
         try:
             prt = read_prt(path)
             same = prt.attrs["scene"]["hash"] == sc.content_hash() and all(
-                prt.settings.get(k) == v for k, v in asdict(cfg).items() if k not in ("chunk", "memory_mb"))
+                prt.settings.get(k) == v for k, v in asdict(cfg).items() if k not in ("chunk", "memory_mb", "backend"))
             if same:
                 return prt, True
         except AllfreqError:

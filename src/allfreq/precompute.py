@@ -27,12 +27,13 @@ import numpy as np
 from . import bounce as bounce_mod
 from . import brdftable
 from . import factor as factor_mod
+from . import refine as refine_mod
 from ._fileutil import atomic_path
 from ._version import __version__
 from .envmap import check_cube_size
 from .errors import AllfreqError, SpecError
 from .prt import PRT_VERSION, ObjectData, PRTFile, dequantize, write_prt
-from .scene import Scene, load_scene
+from .scene import Scene, SceneObject, load_scene
 from .transport import RayBuffers, bytes_per_vertex, cast_chunk, shade_chunk, visibility_bits
 from .visibility import CHOICES as BACKEND_CHOICES
 from .visibility import RAY_EPSILON, make_backend, resolve
@@ -43,6 +44,8 @@ __all__ = ["Settings", "precompute", "Interrupted", "effective_terms"]
 MIN_KEEP = 8
 #: The glossy representations (docs/glossy.md).
 GLOSSY_MODES = ("split", "separable")
+#: The default refinement budget adds at most max(REFINE_EXTRA, a quarter of the input) vertices.
+REFINE_EXTRA = 20_000
 
 #: Singular values below this fraction of the first add nothing: such terms are dropped (Lambert keeps one).
 RANK_TOL = 1e-6
@@ -83,6 +86,13 @@ class Settings:
     bounces: int = 1
     #: bounce rays per vertex (a square number: a stratified m × m grid)
     bounce_rays: int = bounce_mod.DEFAULT_RAYS
+    #: receiver refinement (allfreq.refine): ``auto`` splits the edges of coarse objects where the transport
+    #: changes, ``off`` keeps the input meshes
+    refine: str = "auto"
+    #: total vertex budget with refinement; 0: the input's count plus max(20,000, a quarter of it)
+    max_vertices: int = 0
+    #: relative transport difference along an edge above which it is split
+    refine_threshold: float = refine_mod.DEFAULT_THRESHOLD
     chunk: int = 2048
     memory_mb: int = 1024
 
@@ -116,6 +126,12 @@ class Settings:
         if m * m != self.bounce_rays or not 16 <= self.bounce_rays <= 4096:
             raise SpecError(f"--bounce-rays {self.bounce_rays} must be a square number from 16 to 4096 "
                             "(a stratified m × m grid)")
+        if self.refine not in ("auto", "off"):
+            raise SpecError(f"--refine {self.refine!r} is not allowed (allowed: auto, off)")
+        if self.max_vertices < 0:
+            raise SpecError(f"--max-vertices {self.max_vertices} must be positive (0: automatic)")
+        if not (math.isfinite(self.refine_threshold) and self.refine_threshold > 0):
+            raise SpecError(f"--refine-threshold {self.refine_threshold} must be a positive number")
         if self.chunk < 1 or self.memory_mb < 16:
             raise SpecError("--chunk must be at least 1 and --memory at least 16 MB")
         return self
@@ -166,6 +182,17 @@ def _save_chunk(path: Path, data: dict[str, np.ndarray]) -> None:
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             np.savez(fh, **data)
+
+
+def _ranges(i: int, start: int, stop: int, chunk: int) -> list[tuple[int, int, int]]:
+    """Work items ``(object, a, b)`` covering object ``i``'s vertices ``start:stop`` in chunks."""
+    return [(i, a, min(a + chunk, stop)) for a in range(start, stop, chunk)]
+
+
+def _with_meshes(sc: Scene, meshes: list) -> Scene:
+    """``sc`` with its objects' meshes replaced (refined): the merged arrays and ranges rebuilt."""
+    objs = [SceneObject(o.name, m, o.brdf) for o, m in zip(sc.objects, meshes, strict=True)]
+    return Scene(objs, sc.source, list(sc.notes))
 
 
 def _object_parts(work: list, i: int, in_memory: dict, chunk_file) -> list[dict[str, np.ndarray]]:
@@ -239,12 +266,22 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
         print(f"precompute: rays on {backend.label}", file=sys.stderr)
     per_vertex = bytes_per_vertex(n, cfg.supersample, max(f.terms for f in facs), keep)
     chunk = max(1, min(cfg.chunk, (cfg.memory_mb * 1_000_000) // (2 * per_vertex)))  # two chunks in flight
+    scene_hash = sc.content_hash()  # of the input scene, before any refinement
+    key = hashlib.sha256(json.dumps({"scene": scene_hash, "settings": asdict(cfg) | {"chunk": chunk},
+                                     "prt": PRT_VERSION, "eps": eps}, sort_keys=True).encode()).hexdigest()
+    input_counts = [o.mesh.n_vertices for o in sc.objects]
+    budget = cfg.max_vertices or sc.n_vertices + max(REFINE_EXTRA, sc.n_vertices // 4)
+    coarse = [cfg.refine == "auto" and refine_mod.is_coarse(o.mesh, sc.diagonal) for o in sc.objects]
+    if any(coarse):  # the uniform split of long edges: geometry only, before any transport
+        meshes, total = [], sc.n_vertices
+        for o, c in zip(sc.objects, coarse, strict=True):
+            m = refine_mod.presplit(o.mesh, sc.diagonal, budget - total) if c else o.mesh
+            total += m.n_vertices - o.mesh.n_vertices
+            meshes.append(m)
+        sc = _with_meshes(sc, meshes)
     work = []  # (object index, start, stop) in object-local vertex indices
     for i, obj in enumerate(sc.objects):
-        nv = obj.mesh.n_vertices
-        work += [(i, a, min(a + chunk, nv)) for a in range(0, nv, chunk)]
-    key = hashlib.sha256(json.dumps({"scene": sc.content_hash(), "settings": asdict(cfg) | {"chunk": chunk},
-                                     "prt": PRT_VERSION, "eps": eps}, sort_keys=True).encode()).hexdigest()
+        work += _ranges(i, 0, obj.mesh.n_vertices, chunk)
     partial = out.with_name(out.name + ".partial")
     manifest_path = partial / "manifest.json"
     previous_time = 0.0
@@ -284,13 +321,16 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
         return cast_chunk(backend, obj.mesh.vertices[a:b], obj.mesh.normals[a:b], n, cfg.supersample, eps,
                           buffers=pool[j % 2])
 
-    t_run = time.perf_counter()
-    try:
+    def direct(items: list) -> None:
+        """Cast and shade the chunks ``items`` (the next one's rays cast while this one is shaded), saving each."""
+        nonlocal rays_total
+        if not items:
+            return
         with cf.ThreadPoolExecutor(max_workers=1) as workers:
-            future = workers.submit(cast, todo[0], 0) if todo else None
-            for j, w in enumerate(todo):
+            future = workers.submit(cast, items[0], 0)
+            for j, w in enumerate(items):
                 rays = future.result()
-                future = workers.submit(cast, todo[j + 1], j + 1) if j + 1 < len(todo) else None
+                future = workers.submit(cast, items[j + 1], j + 1) if j + 1 < len(items) else None
                 i, a, b = w
                 obj = sc.objects[i]
                 res = shade_chunk(rays, obj.mesh.normals[a:b], obj.mesh.tangents[a:b], facs[i], n, keep_of[i],
@@ -309,6 +349,34 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
                 bar.update(b - a)
                 elapsed = time.perf_counter() - t_run
                 bar.set_postfix_str(f"{rays_total / max(elapsed, 1e-9) / 1e6:.2f} Mrays/s")
+
+    t_run = time.perf_counter()
+    passes = 0
+    try:
+        direct(todo)
+        for passes in range(1, refine_mod.MAX_PASSES + 1 if any(coarse) else 1):  # refinement passes
+            meshes, added, total = [], [], sc.n_vertices
+            for i, obj in enumerate(sc.objects):
+                if not coarse[i] or total >= budget:
+                    meshes.append(obj.mesh)
+                    continue
+                parts = _object_parts(work, i, in_memory, chunk_file)
+                index = np.concatenate([p["index"] for p in parts])
+                value = dequantize(np.concatenate([p["value"] for p in parts]),
+                                   np.concatenate([p["scale"] for p in parts]) if cfg.storage == "q8" else None)
+                m = refine_mod.refine_step(obj.mesh, index, value, 6 * n * n, sc.diagonal, cfg.refine_threshold,
+                                           budget - total)
+                total += m.n_vertices - obj.mesh.n_vertices
+                added += _ranges(i, obj.mesh.n_vertices, m.n_vertices, chunk)
+                meshes.append(m)
+            if not added:
+                break
+            sc = _with_meshes(sc, meshes)
+            work += added
+            bar.total = sc.n_vertices
+            bar.set_description(f"precompute [{backend.label}] refine {passes}")
+            bar.update(sum(w[2] - w[1] for w in added if chunk_file(w).exists()))  # resumed
+            direct([w for w in added if not chunk_file(w).exists()])
     except KeyboardInterrupt:
         bar.close()
         saved = len([w for w in work if chunk_file(w).exists()])
@@ -331,7 +399,7 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
                      "material": obj.brdf.spec, "vertex_range": [a, b], "face_range": list(obj.face_range),
                      "vertex_count": b - a, "terms": facs[i].terms,
                      "factor_error": facs[i].matrix_error(), "factor_method": methods[i],
-                     "sharp": tables[i] is not None, "keep": keep_of[i]},
+                     "sharp": tables[i] is not None, "keep": keep_of[i], "input_vertices": input_counts[i]},
             "factorization": facs[i],
             "index": np.concatenate([p["index"] for p in parts]),
             "value": np.concatenate([p["value"] for p in parts]),
@@ -341,6 +409,8 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
             "brdf_table": tables[i],
             "tint": None,
         })
+    if sc.n_vertices != sum(input_counts):  # the bounce reads hit triangles: trace the refined ones (same surface)
+        backend = make_backend(sc.vertices, sc.faces, cfg.backend)
     if cfg.bounces:
         b_time, b_rays = _bounce_pass(sc, cfg, facs, keep_of, objects, work, partial, backend, eps, idx_dtype,
                                       quiet, lambda t: save_manifest(run_time + t))
@@ -358,6 +428,7 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
         "resumed": bool(done_vertices),
         "bounces": cfg.bounces,
         "backend": backend.label,
+        "input_vertices": sum(input_counts), "refine_passes": passes if sc.n_vertices != sum(input_counts) else 0,
     }
     if cfg.bounces:
         stats["bounce_energy"] = _bounce_fraction(objects, facs, n)
@@ -368,7 +439,7 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
         "settings": asdict(cfg) | {"keep_effective": min(keep, 6 * n * n), "epsilon": eps,
                                    "index_dtype": idx_dtype.name},
         "stats": stats,
-        "scene": {"source": sc.source, "hash": sc.content_hash(), "diagonal": sc.diagonal},
+        "scene": {"source": sc.source, "hash": scene_hash, "diagonal": sc.diagonal},
     }
     geometry = {"vertices": sc.vertices, "normals": sc.normals, "tangents": sc.tangents, "faces": sc.faces}
     written = write_prt(out, attrs, geometry, objects, chunk_vertices=chunk)

@@ -159,11 +159,17 @@ class PRTFile:
         for o in self.objects:
             m = o.meta
             lines.append(
-                f"  object {m['name']:<10} {m['vertex_count']} vertices, K = {o.terms}, N = {o.index.shape[2]} "
+                f"  object {m['name']:<10} {m['vertex_count']} vertices"
+                + (f" (refined from {m['input_vertices']})" if m.get("input_vertices", m["vertex_count"])
+                   != m["vertex_count"] else "")
+                + f", K = {o.terms}, N = {o.index.shape[2]} "
                 f"(of {s['terms']} asked, {m.get('factor_method', 'svd')}, fit error "
                 f"{100 * float(m.get('factor_error', 0.0)):.1f}%), material {m['material']['type']}, "
                 f"{'sharp lights' if o.sharp else 'PRT only'}, energy kept mean "
                 f"{100 * float(o.energy.mean()):.2f}% / min {100 * float(o.energy.min()):.2f}%")
+        if st.get("refine_passes"):
+            lines.append(f"refinement    {st['input_vertices']} input vertices refined to {self.vertices.shape[0]} "
+                         f"in {st['refine_passes']} pass(es) (--refine auto, threshold {s.get('refine_threshold')})")
         lines.append(
             f"precompute    {st['time_s']:.1f} s, {st['rays']:,} rays, {st['rays_per_s'] / 1e6:.2f} Mrays/s, "
             f"peak chunk memory {st['chunk_memory_mb']:.0f} MB, transport {st['transport_bytes'] / 1e6:.2f} MB")
