@@ -106,11 +106,10 @@ def test_input_vertices_keep_their_transport(plate):
         np.testing.assert_array_equal(on.vertices[a:a + k], off.vertices[b:b + k])
 
 
-def test_refined_render_follows_the_reference(plate):
-    """Render against the per-pixel reference over the floor under a sun: the 2-triangle floor has no shadow at
-    all; refined, it is within REFINED_TOL (measured 3.9% at this size; the unrefined floor is 35% off)."""
-    REFINED_TOL = 0.08
-    sc, off, on, _ = plate
+@pytest.fixture(scope="module")
+def floor_error(plate):
+    """``err(prt)``: a render of the floor under the sky against the per-pixel reference (relative L2)."""
+    sc = plate[0]
     light = relight.Lighting("builtin:sky", 200)
     cam = render.Camera.look_at((0.0, 2.2, 2.6), (0.0, 0.0, 0.2), fov=45, size=(48, 36))
     ref = render.reference(sc, cam, light, cube=32, per_pixel=True, background=False, quiet=True, bounces=0,
@@ -122,30 +121,31 @@ def test_refined_render_follows_the_reference(plate):
         img = render.render_prt(s, cam, s.relight(light), light, background=False, spp=1)
         return math.sqrt(float(((img - ref)[m] ** 2).sum() / (ref[m] ** 2).sum()))
 
-    e_off, e_on = err(off), err(on)
+    return err
+
+
+def test_refined_render_follows_the_reference(plate, floor_error):
+    """Render against the per-pixel reference over the floor under a sun: the 2-triangle floor has no shadow at
+    all; refined, it is within REFINED_TOL (measured 3.9% at this size; the unrefined floor is 15% off)."""
+    REFINED_TOL = 0.08
+    _, off, on, _ = plate
+    e_off, e_on = floor_error(off), floor_error(on)
     print(f"floor without refinement {e_off:.3f}, refined {e_on:.3f}")
     assert e_on < REFINED_TOL < e_off
 
 
-def test_render_improves_with_the_budget(plate):
+def test_render_improves_with_the_budget(plate, floor_error):
     """The same floor at growing vertex budgets: render against the per-pixel reference never gets worse (each
     budget's refinement is a superset of the smaller one's first passes; ties within MONOTONE_SLACK, the
     rasterisation noise of a 48 × 36 image)."""
     MONOTONE_SLACK = 0.002
     sc, _, _, tmp = plate
-    light = relight.Lighting("builtin:sky", 200)
-    cam = render.Camera.look_at((0.0, 2.2, 2.6), (0.0, 0.0, 0.2), fov=45, size=(48, 36))
-    ref = render.reference(sc, cam, light, cube=32, per_pixel=True, background=False, quiet=True, bounces=0,
-                           spp=1)
-    m = ref.sum(axis=-1) > 0
     errs = []
     for budget in (200, 800, 2400, 4800):
         p = precompute(sc, tmp / f"b{budget}.prt", Settings(cube=16, keep=64, bounces=0, max_vertices=budget),
                        quiet=True)
         assert p.vertices.shape[0] <= budget
-        s = relight.PRTScene(p)
-        img = render.render_prt(s, cam, s.relight(light), light, background=False, spp=1)
-        errs.append(math.sqrt(float(((img - ref)[m] ** 2).sum() / (ref[m] ** 2).sum())))
+        errs.append(floor_error(p))
     print("render vs reference by budget", [round(e, 4) for e in errs])
     assert all(b <= a + MONOTONE_SLACK for a, b in zip(errs, errs[1:], strict=False))
     assert errs[-1] < 0.6 * errs[0]
