@@ -351,10 +351,10 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
                 bar.set_postfix_str(f"{rays_total / max(elapsed, 1e-9) / 1e6:.2f} Mrays/s")
 
     t_run = time.perf_counter()
-    passes = 0
+    passes = 0  # refinement passes that added vertices
     try:
         direct(todo)
-        for passes in range(1, refine_mod.MAX_PASSES + 1 if any(coarse) else 1):  # refinement passes
+        for _ in range(refine_mod.MAX_PASSES if any(coarse) else 0):  # refinement passes
             meshes, added, total = [], [], sc.n_vertices
             for i, obj in enumerate(sc.objects):
                 if not coarse[i] or total >= budget:
@@ -371,6 +371,7 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
                 meshes.append(m)
             if not added:
                 break
+            passes += 1
             sc = _with_meshes(sc, meshes)
             work += added
             bar.total = sc.n_vertices
@@ -428,7 +429,7 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
         "resumed": bool(done_vertices),
         "bounces": cfg.bounces,
         "backend": backend.label,
-        "input_vertices": sum(input_counts), "refine_passes": passes if sc.n_vertices != sum(input_counts) else 0,
+        "input_vertices": sum(input_counts), "refine_passes": passes,
     }
     if cfg.bounces:
         stats["bounce_energy"] = _bounce_fraction(objects, facs, n)
