@@ -109,12 +109,20 @@ def test_light_rotation_composes_yaw_then_pitch():
 COARSE_AREA_RTOL = 0.10
 
 
-@pytest.mark.parametrize("spec", ["builtin:sphere?vertices=6000", "builtin:ground?vertices=6400&size=5"])
+@pytest.mark.parametrize("spec", ["builtin:sphere?vertices=6000", "builtin:ground?vertices=6400&size=5", "refined"])
 def test_coarse_mesh_reuses_vertices_and_keeps_the_surface(spec):
+    from allfreq import refine
     from allfreq.mesh import load_mesh
     from allfreq.viewer.server import COARSE_FRACTION, coarse_faces
 
-    m = load_mesh(spec)
+    if spec == "refined":  # a 2-triangle floor as --refine auto leaves it: red-refined, uneven triangles
+        m = load_mesh("builtin:ground?vertices=4&size=5")
+        m = refine.presplit(m, 7.0, 6000)
+        edges, face_edges = refine.unique_edges(m.faces)
+        near = np.linalg.norm(0.5 * (m.vertices[edges[:, 0]] + m.vertices[edges[:, 1]]), axis=1) < 1.0
+        m = refine.split_edges(m, edges, face_edges, near)
+    else:
+        m = load_mesh(spec)
     v, f = np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces)
     c = coarse_faces(v, f)
 
@@ -314,6 +322,9 @@ def test_http_serves_the_page_and_nothing_else(server):
     nf = sum(o["faces"] for o in info["objects"])
     nc = sum(o["coarse_faces"] for o in info["objects"])
     assert len(get("/api/geometry")[1]) == 36 * nv + 12 * (nf + nc)
+    # the fixture's 900-vertex floor is coarse: the page draws (and coarsens for drags) the refined mesh
+    floor = viewer.scene.objects[1].meta
+    assert floor["input_vertices"] < floor["vertex_count"] and nv == viewer.scene.prt.vertices.shape[0]
     env = get("/api/env/0")[1]
     assert env[:4] == b"AFC1" and len(env) == 16 + 6 * 256 * 256 * 8
     for path in ("/static/../server.py", "/static/index.html.bak", "/api/env/99", "/scene.prt", "/etc/passwd"):
