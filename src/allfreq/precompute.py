@@ -262,8 +262,6 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
         tables.append(brdftable.tabulate(obj.brdf) if sharp else None)
     keep_of = [_object_keep(cfg, f.terms, t is not None) for f, t in zip(facs, tables, strict=True)]
     backend = make_backend(sc.vertices, sc.faces, cfg.backend)
-    if not quiet and cfg.backend == "mitsuba":
-        print(f"precompute: rays on {backend.label}", file=sys.stderr)
     per_vertex = bytes_per_vertex(n, cfg.supersample, max(f.terms for f in facs), keep)
     chunk = max(1, min(cfg.chunk, (cfg.memory_mb * 1_000_000) // (2 * per_vertex)))  # two chunks in flight
     scene_hash = sc.content_hash()  # of the input scene, before any refinement
@@ -410,8 +408,8 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
             "brdf_table": tables[i],
             "tint": None,
         })
-    if sc.n_vertices != sum(input_counts):  # the bounce reads hit triangles: trace the refined ones (same surface)
-        backend = make_backend(sc.vertices, sc.faces, cfg.backend)
+    if cfg.bounces and sc.n_vertices != sum(input_counts):
+        backend = make_backend(sc.vertices, sc.faces, cfg.backend)  # the bounce reads the hit triangles' corners
     if cfg.bounces:
         b_time, b_rays = _bounce_pass(sc, cfg, facs, keep_of, objects, work, partial, backend, eps, idx_dtype,
                                       quiet, lambda t: save_manifest(run_time + t))

@@ -166,10 +166,9 @@ def is_coarse(mesh: Mesh, diagonal: float) -> bool:
     return bool(np.median(edge_lengths(mesh, edges)) > COARSE_EDGE_FRACTION * diagonal)
 
 
-def _split_within(mesh: Mesh, score: np.ndarray, budget: int) -> Mesh:
-    """Split the edges with ``score > 0``, highest first, as many as ``budget`` new vertices allow (after the
-    closure)."""
-    edges, face_edges = unique_edges(mesh.faces)
+def _split_within(mesh: Mesh, edges: np.ndarray, face_edges: np.ndarray, score: np.ndarray, budget: int) -> Mesh:
+    """Split the edges (:func:`unique_edges` of ``mesh``) with ``score > 0``, highest first, as many as ``budget``
+    new vertices allow (after the closure)."""
     cand = np.flatnonzero(score > 0)
     if cand.size == 0 or budget <= 0:
         return mesh
@@ -190,11 +189,11 @@ def presplit(mesh: Mesh, diagonal: float, budget: int) -> Mesh:
     ``budget`` new vertices are spent."""
     start = mesh.n_vertices
     for _ in range(64):
-        edges, _ = unique_edges(mesh.faces)
+        edges, face_edges = unique_edges(mesh.faces)
         length = edge_lengths(mesh, edges)
         score = np.where(length > MAX_EDGE_FRACTION * diagonal, length, 0.0)
         left = budget - (mesh.n_vertices - start)
-        nxt = _split_within(mesh, score, left)
+        nxt = _split_within(mesh, edges, face_edges, score, left)
         if nxt is mesh:
             return mesh
         mesh = nxt
@@ -206,7 +205,7 @@ def refine_step(mesh: Mesh, index: np.ndarray, value: np.ndarray, size: int, dia
     """One refinement pass: split the edges whose transport difference (:func:`edge_differences`) exceeds
     ``threshold`` and that are longer than :data:`MIN_EDGE_FRACTION` of the diagonal, largest difference first,
     within ``budget`` new vertices. ``index``/``value`` ``(V, K, N)`` are the mesh's transport rows."""
-    edges, _ = unique_edges(mesh.faces)
+    edges, face_edges = unique_edges(mesh.faces)
     diff = edge_differences(edges, index, value, size)
     score = np.where((diff > threshold) & (edge_lengths(mesh, edges) > MIN_EDGE_FRACTION * diagonal), diff, 0.0)
-    return _split_within(mesh, score, budget)
+    return _split_within(mesh, edges, face_edges, score, budget)

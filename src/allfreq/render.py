@@ -25,6 +25,7 @@ from .errors import SpecError
 from .relight import Lighting, PRTScene, Transfer, shade
 from .sharp import shade_sharp
 from .visibility import RAY_EPSILON, Hits, interpolate
+from .wavelet import LUMA
 
 #: Views from below a shading point's horizon (the interpolated normal can face away from the eye at silhouettes)
 #: are projected onto the horizon, to this height, in both the PRT renderer (view-map lookup) and the reference.
@@ -41,8 +42,6 @@ DEFAULT_SPP = 16
 AA_BASE = 4
 AA_DEPTH = 0.05
 AA_CONTRAST = 0.02
-#: Rec. 709 luminance weights (the contrast test of the antialiasing).
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
 __all__ = ["Camera", "render_prt", "reference", "parse_size", "parse_vec", "spp_offsets", "default_camera"]
 
@@ -217,7 +216,7 @@ def supersample(backend, camera: Camera, spp: int, shade, face_start: np.ndarray
         if shade_base:
             col = shade(d, hits, everything)
             acc += col
-            lum[i] = col @ LUMINANCE
+            lum[i] = col @ LUMA  # Rec. 709
     if shade_base and spp == base:
         if stats is not None:
             stats["refined_pixels"] = 0.0
@@ -225,11 +224,13 @@ def supersample(backend, camera: Camera, spp: int, shade, face_start: np.ndarray
     flag = (keys != keys[0]).any(axis=0)
     # a neighbour's samples see another object: an edge can cut this pixel's corner between its base samples
     grid = keys.reshape(base, camera.height, camera.width)
+    across = (grid[:, :, 1:] != grid[:, :, :-1]).any(axis=0)  # between horizontal neighbours
+    down = (grid[:, 1:, :] != grid[:, :-1, :]).any(axis=0)  # between vertical neighbours
     near = np.zeros((camera.height, camera.width), dtype=bool)
-    near[:, 1:] |= (grid[:, :, 1:] != grid[:, :, :-1]).any(axis=0)
-    near[:, :-1] |= (grid[:, :, 1:] != grid[:, :, :-1]).any(axis=0)
-    near[1:, :] |= (grid[:, 1:, :] != grid[:, :-1, :]).any(axis=0)
-    near[:-1, :] |= (grid[:, 1:, :] != grid[:, :-1, :]).any(axis=0)
+    near[:, 1:] |= across
+    near[:, :-1] |= across
+    near[1:, :] |= down
+    near[:-1, :] |= down
     flag |= near.reshape(-1)
     with np.errstate(invalid="ignore"):
         flag |= (keys >= 0).all(axis=0) & (depth.max(axis=0) > (1.0 + AA_DEPTH) * depth.min(axis=0))
