@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from allfreq import bounce, prt, relight, render
+from allfreq.formats import load_scene
 from allfreq.precompute import Interrupted, Settings, precompute
-from allfreq.scene import load_scene
 from allfreq.visibility import RAY_EPSILON, make_backend
 
 from conftest import blob_on_floor, run_cli

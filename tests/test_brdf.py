@@ -35,6 +35,9 @@ SPECS = [
     "ward:alpha=0.2,kd=0,ks=1",
     "ashikhmin_shirley:nu=10,nv=1000,rs=1,rd=0",
     "ashikhmin_shirley:nu=100,nv=100,rs=0.05,rd=0.9",
+    "pbr:base_color=[0.9,0.6,0.2],metallic=0.3,roughness=0.5",
+    "pbr:base_color=0.6,metallic=0,roughness=0.2",
+    "pbr",
 ]
 
 

@@ -8,7 +8,7 @@ import importlib
 import pytest
 
 MODULES = ["allfreq.wavelet", "allfreq.envmap", "allfreq.brdf", "allfreq.brdf.base", "allfreq.factor",
-           "allfreq.relight"]
+           "allfreq.relight", "allfreq.formats"]
 
 
 @pytest.mark.parametrize("name", MODULES)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from allfreq import brdf, brdftable, cubemap, envmap, factor, lights, relight, render, sharp, transport
+from allfreq.formats import load_scene
 from allfreq.precompute import Settings, precompute
-from allfreq.scene import load_scene
 from allfreq.visibility import make_backend
 
 from conftest import blob_on_floor, run_cli

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from allfreq import factor, prt, scene, transport, wavelet
+from allfreq import factor, formats, prt, transport, wavelet
 from allfreq.precompute import Interrupted, Settings, precompute
 from allfreq.visibility import BruteForceBackend, EmbreeBackend
 
@@ -72,7 +72,7 @@ def test_half_blocked_hemisphere_gets_half(tmp_path):
 
 @pytest.fixture(scope="module")
 def knot():
-    sc = scene.load_scene("builtin:torus_knot?vertices=400", "plastic:alpha=0.3,diffuse_reflectance=[0.5,0.3,0.2]")
+    sc = formats.load_scene("builtin:torus_knot?vertices=400", "plastic:alpha=0.3,diffuse_reflectance=[0.5,0.3,0.2]")
     fac = factor.factorize(sc.objects[0].brdf, terms=3, resolution=16)
     return sc, fac
 
@@ -248,7 +248,7 @@ def test_resume_after_kill(tmp_path):
     assert subprocess.run(args).returncode == 0
     assert out.exists() and not partial.exists()
     back = prt.read_prt(out)
-    expected = scene.load_scene("builtin:torus_knot?vertices=3000", "diffuse").n_vertices
+    expected = formats.load_scene("builtin:torus_knot?vertices=3000", "diffuse").n_vertices
     assert back.stats["resumed"] and back.objects[0].index.shape[0] == expected
 
 
@@ -279,7 +279,7 @@ def test_degenerate_faces_are_skipped_and_reported(tmp_path):
     p = tmp_path / "d.obj"
     p.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 2 0 0\nf 1 2 3\nf 1 2 4\nf 1 1 3\n")
     with pytest.warns(UserWarning, match="skipped 2 degenerate"):
-        sc = scene.load_scene(p, "diffuse")
+        sc = formats.load_scene(p, "diffuse")
     assert sc.objects[0].mesh.n_faces == 1 and "skipped 2 degenerate face(s)" in sc.notes[0]
 
 
@@ -287,7 +287,7 @@ def test_transforms_and_memory_bound(tmp_path):
     toml = tmp_path / "t.toml"
     toml.write_text('[[objects]]\nmesh = "builtin:sphere?vertices=200"\nmaterial = "diffuse"\n'
                     'transform = { translate = [1, 2, 3], rotate = [0, 90, 0], scale = 0.5 }\n')
-    sc = scene.load_scene(toml)
+    sc = formats.load_scene(toml)
     np.testing.assert_allclose(sc.vertices.mean(axis=0), [1, 2, 3], atol=1e-9)
     np.testing.assert_allclose(np.linalg.norm(sc.vertices - [1, 2, 3], axis=1), 0.5, rtol=1e-9)
     np.testing.assert_allclose(np.sum(sc.normals * (sc.vertices - [1, 2, 3]), axis=1), 0.5, rtol=1e-2)

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from allfreq import refine, relight, render
+from allfreq.formats import load_scene
 from allfreq.mesh import load_mesh
 from allfreq.precompute import Interrupted, Settings, precompute
-from allfreq.scene import load_scene
 
 from conftest import run_cli
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from allfreq import cubemap, envmap, images, metrics, relight, render
+from allfreq.formats import load_scene
 from allfreq.precompute import Settings, precompute
-from allfreq.scene import load_scene
 
 from conftest import run_cli
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 
 from allfreq import cubemap, envmap, sh
-from allfreq.scene import load_scene
+from allfreq.formats import load_scene
 from allfreq.visibility import RAY_EPSILON, EmbreeBackend
 
 #: Texel quadrature of products of SH up to band 9 on a 6×64×64 cube: the integrands are smooth polynomials of

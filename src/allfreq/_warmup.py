@@ -19,9 +19,9 @@ def main() -> int:
     import numpy as np
 
     from . import envmap, relight, render
+    from .formats import load_scene
     from .images import write_image
     from .precompute import Settings, precompute
-    from .scene import load_scene
 
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:

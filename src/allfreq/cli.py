@@ -9,6 +9,7 @@ import argparse
 import json
 import sys
 import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -163,7 +164,8 @@ def _cmd_precompute(args: argparse.Namespace) -> int:
                    sharp_objects=args.sharp_objects, budget=args.budget, bounces=args.bounces,
                    bounce_rays=args.bounce_rays, refine=args.refine, max_vertices=args.max_vertices,
                    refine_threshold=args.refine_threshold)
-    prt = precompute(args.scene, args.out, cfg, material=args.material, quiet=args.quiet)
+    prt = precompute(args.scene, args.out, cfg, material=args.material, quiet=args.quiet, scheduler=args.scheduler,
+                     workers=args.workers)
     if not args.quiet:
         print("\n".join(prt.summary()))
     return 0
@@ -183,7 +185,9 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------------------------- render
 def _light_flags(q: argparse.ArgumentParser, light_terms: bool) -> None:
-    q.add_argument("--env", required=True, help="environment: image file, folder of faces, or builtin:NAME")
+    q.add_argument("--env", default=None,
+                   help="environment: image file, folder of faces, or builtin:NAME (default: the scene's own, from "
+                        "its Mitsuba envmap/constant emitter or TOML [environment])")
     q.add_argument("--rotate-light", action="append", default=[], metavar="AXIS:DEG",
                    help="rotate the environment (repeatable, applied in order); AXIS:START:STOP with --frames")
     q.add_argument("--light-exposure", type=float, default=0.0, help="scale the lighting by 2^EV")
@@ -197,11 +201,22 @@ def _light_flags(q: argparse.ArgumentParser, light_terms: bool) -> None:
 
 
 def _camera_flags(q: argparse.ArgumentParser) -> None:
-    q.add_argument("--origin", default=None, help="camera position X,Y,Z (default: frames the scene)")
+    q.add_argument("--view", default=None, metavar="NAME",
+                   help="one of the scene's own cameras (a Mitsuba sensor, a glTF camera, a TOML [[views]]); by "
+                        "default the first, where the scene has one and no --origin/--target is given")
+    q.add_argument("--origin", default=None, help="camera position X,Y,Z (default: the scene's view, else frames "
+                                                  "the scene)")
     q.add_argument("--target", default=None, help="point looked at X,Y,Z (default: the scene's centre)")
-    q.add_argument("--up", default="0,1,0", help="up vector X,Y,Z (default 0,1,0)")
-    q.add_argument("--fov", type=float, default=40.0, help="horizontal field of view in degrees (default 40)")
-    q.add_argument("--size", default="640x480", help="image size WxH (default 640x480)")
+    q.add_argument("--up", default=None, help="up vector X,Y,Z (default 0,1,0)")
+    q.add_argument("--fov", type=float, default=None, help="horizontal field of view in degrees (default: the "
+                                                           "view's, else 40)")
+    q.add_argument("--size", default=None, help="image size WxH (default: the view's film, else 640x480)")
+
+
+def _material_flag(q: argparse.ArgumentParser) -> None:
+    q.add_argument("--material", action="append", default=None, metavar="[NAME=]SPEC",
+                   help="material of a bare mesh, or an override of the scene's: SPEC for every object, NAME=SPEC "
+                        "for the object NAME (repeatable, later ones win), e.g. --material box=plastic:alpha=0.3")
 
 
 def _output_flags(q: argparse.ArgumentParser) -> None:
@@ -214,17 +229,56 @@ def _output_flags(q: argparse.ArgumentParser) -> None:
     q.add_argument("--no-background", action="store_true", help="black where rays miss the scene")
 
 
-def _camera(args: argparse.Namespace, vertices):
+def _pick_view(views, name: str | None):
+    """The scene's view called ``name`` (the first by default), or None where the scene has none."""
+    from .scene import View
+
+    views = [v if isinstance(v, View) else View.from_dict(v) for v in views or []]
+    if name is None:
+        return views[0] if views else None
+    for v in views:
+        if v.name == name:
+            return v
+    raise AllfreqError(f"--view {name}: the scene has no such view "
+                       f"({'views: ' + ', '.join(v.name for v in views) if views else 'it has none'})")
+
+
+def _camera(args: argparse.Namespace, vertices, views=()):
+    """The camera of the flags, else of the scene's view (``--view``, default the first), else framing the scene."""
     from .render import Camera, default_camera, parse_size, parse_vec
 
-    size = parse_size(args.size)
-    if args.origin is None and args.target is None:
-        cam = default_camera(vertices, args.fov, size)
-        return Camera(cam.origin, cam.target, parse_vec(args.up, "--up"), args.fov, *size)
+    free = args.origin is not None or args.target is not None
+    if free and args.view is not None:
+        raise AllfreqError("--view and --origin/--target each set the camera: give one of them")
+    view = None if free else _pick_view(views, args.view)
+    if view is not None:
+        size = parse_size(args.size) if args.size else (view.width, view.height)
+        up = parse_vec(args.up, "--up") if args.up else view.up
+        return Camera(view.origin, view.target, up, args.fov if args.fov is not None else view.fov, *size)
+    size = parse_size(args.size or "640x480")
+    fov = 40.0 if args.fov is None else args.fov
+    up = parse_vec(args.up or "0,1,0", "--up")
+    if not free:
+        cam = default_camera(vertices, fov, size)
+        return Camera(cam.origin, cam.target, up, fov, *size)
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
     target = parse_vec(args.target, "--target") if args.target else 0.5 * (lo + hi)
-    origin = parse_vec(args.origin, "--origin") if args.origin else default_camera(vertices, args.fov, size).origin
-    return Camera(origin, target, parse_vec(args.up, "--up"), args.fov, *size)
+    origin = parse_vec(args.origin, "--origin") if args.origin else default_camera(vertices, fov, size).origin
+    return Camera(origin, target, up, fov, *size)
+
+
+def _environment(args: argparse.Namespace, scene_env):
+    """``--env``, else the scene's own environment (a dict from a .prt, or a SceneEnvironment)."""
+    from . import envmap
+    from .scene import SceneEnvironment
+
+    if args.env is not None:
+        return envmap.load(args.env, clamp=args.clamp)
+    if scene_env is None:
+        raise AllfreqError("no --env given and the scene has no environment of its own (pass --env FILE or "
+                           "--env builtin:sky)")
+    env = scene_env if isinstance(scene_env, SceneEnvironment) else SceneEnvironment.from_dict(scene_env)
+    return env.load(clamp=args.clamp)
 
 
 def _rotations(args: argparse.Namespace):
@@ -273,8 +327,9 @@ def _cmd_render(args: argparse.Namespace) -> int:
     static, sweep = _rotations(args)
     _check_out(args.out, sweep is not None)
     scene = load(args.prt, layout=args.layout)
-    cam = _camera(args, scene.prt.vertices)
-    base = envmap.load(args.env, clamp=args.clamp)
+    meta = scene.prt.attrs.get("scene", {})
+    cam = _camera(args, scene.prt.vertices, meta.get("views", []))
+    base = _environment(args, meta.get("environment"))
     if sweep is None:
         light = Lighting(base, args.light_terms, static, args.light_exposure, sharp_lights=args.sharp_lights)
         t = scene.relight(light, terms=args.terms)
@@ -321,14 +376,15 @@ def _cmd_reference(args: argparse.Namespace) -> int:
         from .prt import read_prt
 
         src = read_prt(args.scene)
-        verts = src.vertices
+        meta = src.attrs.get("scene", {})
+        env, views = meta.get("environment"), meta.get("views", [])
     else:
-        from .scene import load_scene
+        from .formats import load_scene
 
         src = load_scene(args.scene, args.material)
-        verts = src.vertices
-    cam = _camera(args, verts)
-    light = Lighting(args.env, 1, static, args.light_exposure, clamp=args.clamp)
+        env, views = src.environment, src.views
+    cam = _camera(args, src.vertices, views)
+    light = Lighting(_environment(args, env), 1, static, args.light_exposure)
     img = reference(src, cam, light, cube=args.cube, per_pixel=args.per_pixel, background=not args.no_background,
                     quiet=args.quiet, bounces=args.bounces, bounce_rays=args.bounce_rays,
                     spp=args.spp or DEFAULT_SPP)
@@ -479,9 +535,10 @@ def build_parser() -> argparse.ArgumentParser:
     q.set_defaults(func=_cmd_factor)
 
     q = sub.add_parser("precompute", help="precompute wavelet-compressed transport into a .prt file")
-    q.add_argument("scene", help="scene .toml, builtin:demo, or a mesh (file or builtin:NAME) with --material")
+    q.add_argument("scene", help="a scene (.toml, Mitsuba 3 .xml, glTF .gltf/.glb, .obj with its .mtl), "
+                                 "builtin:demo, or a bare mesh (file or builtin:NAME) with --material")
     q.add_argument("--out", required=True, help="the .prt file to write")
-    q.add_argument("--material", default=None, help="BRDF of a bare mesh, e.g. plastic:alpha=0.3")
+    _material_flag(q)
     q.add_argument("--cube", type=_pow2_size, default=32, help="cube face resolution N (default 32)")
     q.add_argument("--terms", type=_positive_int, default=4, help="BRDF terms K (default 4; Lambert uses 1)")
     q.add_argument("--keep", type=_positive_int, default=128, help="coefficients kept per vector (default 128)")
@@ -515,6 +572,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="total vertex budget with refinement (default: the input's count + max(20000, a quarter))")
     q.add_argument("--refine-threshold", type=float, default=0.05,
                    help="relative transport difference along an edge above which it is split (default 0.05)")
+    q.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
+                   help="run the chunks on an existing Dask cluster (started with `dask scheduler` and "
+                        "`dask worker`); the file is the same as a single process writes")
+    q.add_argument("--workers", type=_positive_int, default=0, metavar="N",
+                   help="run the chunks on a local Dask cluster of N worker processes")
     q.add_argument("--chunk", type=_positive_int, default=2048, help="vertices per chunk (default 2048)")
     q.add_argument("--memory", type=_positive_int, default=1024, dest="memory_mb",
                    help="bound on the chunks' working memory in MB (default 1024)")
@@ -534,8 +596,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.set_defaults(func=_cmd_render)
 
     q = sub.add_parser("reference", help="brute-force ground truth: full BRDF, full lighting, exact visibility")
-    q.add_argument("scene", help="a .prt file (its geometry and materials), a scene .toml, builtin:demo, or a mesh")
-    q.add_argument("--material", default=None, help="BRDF of a bare mesh")
+    q.add_argument("scene", help="a .prt file (its geometry and materials), a scene file, builtin:demo, or a mesh")
+    _material_flag(q)
     _light_flags(q, light_terms=False)
     _camera_flags(q)
     _output_flags(q)
@@ -586,8 +648,28 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    """What a scene or mesh reader approximated: one line ``allfreq: warning: …`` on stderr."""
+    from .mesh import MeshWarning
+    from .scene import SceneWarning
+
+    if issubclass(category, (SceneWarning, MeshWarning)):
+        print(f"allfreq: warning: {message}", file=sys.stderr)
+    else:
+        _default_showwarning(message, category, filename, lineno, file, line)
+
+
+_default_showwarning = warnings.showwarning
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``allfreq`` console script; returns the exit code."""
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_warning
+        return _main(argv)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

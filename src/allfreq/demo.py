@@ -21,8 +21,8 @@ import numpy as np
 from . import envmap, factor, metrics, plots
 from ._fileutil import atomic_path
 from .errors import AllfreqError
+from .formats import DEMO_MATERIAL
 from .images import write_image
-from .scene import DEMO_MATERIAL
 
 __all__ = ["run", "SCENE", "ENV"]
 
@@ -75,9 +75,9 @@ coefficients for the smooth part of the map, and its bright sources as sharp lig
 
 def cached_precompute(out: Path, quiet: bool, scene: str = SCENE):
     """The demo scene's .prt in ``out``, reused when its scene hash and settings match (so a rerun is fast)."""
+    from .formats import load_scene
     from .precompute import Settings, precompute
     from .prt import read_prt
-    from .scene import load_scene
 
     path = out / "demo.prt"
     sc = load_scene(scene)

@@ -388,6 +388,30 @@ class ConstantEnvironment(ProceduralEnvironment):
         return 4.0 * math.pi * self.value.astype(np.float64)
 
 
+class ScaledEnvironment(Environment):
+    """``base`` times a constant ``scale`` (a Mitsuba ``envmap``'s ``scale``): ``L'(d) = s L(d)``."""
+
+    def __init__(self, base: Environment, scale: float) -> None:
+        super().__init__()
+        if not (math.isfinite(scale) and scale >= 0.0):
+            raise SpecError(f"environment scale {scale} must be finite and >= 0")
+        self.base, self.scale = base, float(scale)
+        self.name, self.layout = base.name, base.layout
+        self.clamped = getattr(base, "clamped", 0)
+
+    def resolution(self) -> str:
+        return self.base.resolution()
+
+    def radiance(self, dirs: np.ndarray) -> np.ndarray:
+        return (self.base.radiance(dirs) * np.float32(self.scale)).astype(np.float32)
+
+    def _make_cube(self, n: int) -> np.ndarray:
+        return self.base.to_cube(n) * np.float32(self.scale)
+
+    def power(self) -> np.ndarray:
+        return self.base.power() * self.scale
+
+
 # --------------------------------------------------------------------------------------------- rotation
 @lru_cache(maxsize=8)
 def _rotation_samples(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -663,4 +687,4 @@ def save(env: Environment, out: str | os.PathLike, layout: str = "latlong", size
     return [write_image(out, img)]
 
 
-__all__ += ["luminance", "check_cube_size", "EnvInfo", "ConstantEnvironment"]
+__all__ += ["luminance", "check_cube_size", "EnvInfo", "ConstantEnvironment", "ScaledEnvironment"]

@@ -26,7 +26,8 @@ import numpy as np
 from ._spec import as_float, as_int, is_builtin, resolve_builtin
 from .errors import InputError
 
-__all__ = ["Mesh", "load_mesh", "BUILTIN_MESHES", "vertex_normals", "vertex_tangents", "MeshWarning"]
+__all__ = ["Mesh", "load_mesh", "from_arrays", "BUILTIN_MESHES", "vertex_normals", "vertex_tangents", "MeshWarning",
+           "unweld"]
 
 
 class MeshWarning(UserWarning):
@@ -181,6 +182,40 @@ def _finish(vertices: np.ndarray, faces: np.ndarray, name: str, content_hash: st
         tangents = tangents - np.sum(tangents * normals, axis=1, keepdims=True) * normals
         tangents = _normalize_or(tangents, _fallback_tangents(normals))
     return Mesh(vertices, faces, normals, tangents, uvs, name, content_hash, notes)
+
+
+def from_arrays(vertices: np.ndarray, faces: np.ndarray, name: str, normals: np.ndarray | None = None,
+                uvs: np.ndarray | None = None, tangents: np.ndarray | None = None) -> Mesh:
+    """A :class:`Mesh` from arrays (a scene reader's geometry), validated like a loaded file.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+    faces : (F, 3) int
+    name : str
+        Used in messages and as the mesh's name.
+    normals, uvs, tangents : (V, 3), (V, 2), (V, 3), optional
+        Computed (area-weighted normals, tangents from the UVs or the smooth field) when absent.
+
+    The content hash is the sha256 of the vertex and face bytes.
+    """
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    f = np.ascontiguousarray(faces, dtype=np.int64)
+    digest = hashlib.sha256(v.tobytes() + f.tobytes()).hexdigest()
+    return _finish(v, f, name, digest, uvs=uvs, normals=normals, tangents=tangents)
+
+
+def unweld(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Flat shading: three vertices of its own per face, each with the face's unit normal.
+
+    Returns ``(vertices (3F, 3), faces (F, 3), normals (3F, 3))``.
+    """
+    v = np.asarray(vertices, dtype=np.float64)[np.asarray(faces).reshape(-1)]
+    f = np.arange(v.shape[0], dtype=np.int64).reshape(-1, 3)
+    fn = np.cross(v[1::3] - v[0::3], v[2::3] - v[0::3])
+    norm = np.linalg.norm(fn, axis=1, keepdims=True)
+    fn = np.divide(fn, norm, out=np.zeros_like(fn), where=norm > 0)
+    return v, f, np.repeat(fn, 3, axis=0)
 
 
 # --------------------------------------------------------------------------------------------- built-ins

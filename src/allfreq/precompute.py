@@ -32,8 +32,9 @@ from ._fileutil import atomic_path
 from ._version import __version__
 from .envmap import check_cube_size
 from .errors import AllfreqError, SpecError
+from .formats import load_scene
 from .prt import PRT_VERSION, ObjectData, PRTFile, dequantize, write_prt
-from .scene import Scene, SceneObject, load_scene
+from .scene import Scene, SceneObject
 from .transport import RayBuffers, bytes_per_vertex, cast_chunk, shade_chunk, visibility_bits
 from .visibility import CHOICES as BACKEND_CHOICES
 from .visibility import RAY_EPSILON, make_backend, resolve
@@ -184,6 +185,27 @@ def _save_chunk(path: Path, data: dict[str, np.ndarray]) -> None:
             np.savez(fh, **data)
 
 
+class _ChunkStore:
+    """Takes each finished chunk, from this process or a worker: saves it at once (a resume starts from it),
+    keeps it in ``in_memory``, counts its rays, records the time and moves the progress bar."""
+
+    def __init__(self, chunk_file, in_memory: dict, save_manifest, bar, rate=None) -> None:
+        self.chunk_file, self.in_memory, self.save_manifest, self.bar, self.rate = (
+            chunk_file, in_memory, save_manifest, bar, rate)
+        self.rays = 0
+        self.t0 = time.perf_counter()
+
+    def __call__(self, w: tuple[int, int, int], data: dict[str, np.ndarray]) -> None:
+        _save_chunk(self.chunk_file(w), data)
+        self.in_memory[w] = data
+        self.rays += int(data["rays"])
+        elapsed = time.perf_counter() - self.t0
+        self.save_manifest(elapsed)
+        self.bar.update(w[2] - w[1])
+        if self.rate is not None:
+            self.bar.set_postfix_str(self.rate(self.rays, elapsed))
+
+
 def _ranges(i: int, start: int, stop: int, chunk: int) -> list[tuple[int, int, int]]:
     """Work items ``(object, a, b)`` covering object ``i``'s vertices ``start:stop`` in chunks."""
     return [(i, a, min(a + chunk, stop)) for a in range(start, stop, chunk)]
@@ -191,13 +213,114 @@ def _ranges(i: int, start: int, stop: int, chunk: int) -> list[tuple[int, int, i
 
 def _with_meshes(sc: Scene, meshes: list) -> Scene:
     """``sc`` with its objects' meshes replaced (refined): the merged arrays and ranges rebuilt."""
-    objs = [SceneObject(o.name, m, o.brdf) for o, m in zip(sc.objects, meshes, strict=True)]
-    return Scene(objs, sc.source, list(sc.notes))
+    objs = [SceneObject(o.name, m, o.brdf, o.material_source) for o, m in zip(sc.objects, meshes, strict=True)]
+    return Scene(objs, sc.source, list(sc.notes), sc.environment, list(sc.views))
 
 
 def _object_parts(work: list, i: int, in_memory: dict, chunk_file) -> list[dict[str, np.ndarray]]:
     """Object ``i``'s chunks in order: those of this run from memory, the resumed ones from their files."""
     return [in_memory[w] if w in in_memory else dict(np.load(chunk_file(w))) for w in work if w[0] == i]
+
+
+@dataclass
+class _PassContext:
+    """What a chunk of one pass needs, wherever it runs: broadcast once to every Dask worker (allfreq.cluster).
+
+    ``vertices``/``faces`` are the triangles the ray engine is built on; ``meshes`` each object's
+    ``(vertices, normals, tangents)``. The bounce pass adds its light maps and every object's direct transport
+    as stored (``(index, value, scale)``: the compact form travels; each worker builds the bounce kernel's scene
+    arrays from it once, :func:`allfreq.bounce.scene_arrays`).
+    """
+
+    token: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    meshes: list[tuple[np.ndarray, np.ndarray, np.ndarray]]
+    facs: list
+    sharp: list[bool]
+    keep_of: list[int]
+    cfg: Settings
+    eps: float
+    idx_dtype: str
+    lmaps: list | None = None
+    direct: list | None = None
+    #: this process's ``(ray engine, scene arrays)``, when the chunks run here (never sent to a worker)
+    local: Any = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if k != "local"} | {"local": None}
+
+    def values(self, i: int, a: int, b: int) -> np.ndarray:
+        """Object ``i``'s direct transport values of vertices ``a:b``, dequantized (float32)."""
+        _, value, scale = self.direct[i]
+        return dequantize(value[a:b], None if scale is None else scale[a:b])
+
+    def scene_arrays(self) -> dict:
+        ranges, v0 = [], 0
+        for vertices, _, _ in self.meshes:
+            ranges.append((v0, v0 + vertices.shape[0]))
+            v0 += vertices.shape[0]
+        direct = [(r, f, d[0], self.values(i, 0, r[1] - r[0]))
+                  for i, (r, f, d) in enumerate(zip(ranges, self.facs, self.direct, strict=True))]
+        return bounce_mod.scene_arrays(np.concatenate([m[0] for m in self.meshes]),
+                                       np.concatenate([m[1] for m in self.meshes]),
+                                       np.concatenate([m[2] for m in self.meshes]), self.faces, direct, self.cfg.cube)
+
+    def resources(self) -> tuple[Any, dict | None]:
+        """``(ray engine, bounce scene arrays or None)``: this process's, or built once per worker process."""
+        if self.local is not None:
+            return self.local
+        from .cluster import worker_context
+
+        return worker_context(self.token, lambda: (make_backend(self.vertices, self.faces, self.cfg.backend),
+                                                   self.scene_arrays() if self.direct is not None else None))
+
+
+def _direct_context(token: str, sc: Scene, geometry, facs, tables, keep_of, cfg: Settings, eps: float,
+                    idx_dtype) -> _PassContext:
+    """The direct pass's context: ``geometry`` is the ``(vertices, faces)`` this process's ray engine holds (the
+    chunks here cast with that engine directly, not through :meth:`_PassContext.resources`)."""
+    return _PassContext(token, geometry[0], geometry[1],
+                        [(o.mesh.vertices, o.mesh.normals, o.mesh.tangents) for o in sc.objects], facs,
+                        [t is not None for t in tables], keep_of, cfg, eps, np.dtype(idx_dtype).name)
+
+
+def _shade_direct(ctx: _PassContext, w: tuple[int, int, int], rays) -> dict[str, np.ndarray]:
+    """A direct chunk's stored arrays from its cast rays: the transport kernel, the encoding, the visibility bits."""
+    i, a, b = w
+    cfg, n = ctx.cfg, ctx.cfg.cube
+    _, normals, tangents = ctx.meshes[i]
+    res = shade_chunk(rays, normals[a:b], tangents[a:b], ctx.facs[i], n, ctx.keep_of[i], cfg.supersample)
+    stored, scale, err, norm = _encode(res.values, cfg.storage)
+    vis = (visibility_bits(rays, normals[a:b], n, cfg.supersample, cfg.vis_cube)
+           if ctx.sharp[i] else np.zeros((0, 0), np.uint8))
+    return {"index": res.indices.astype(ctx.idx_dtype), "value": stored, "vis": vis,
+            "scale": scale if scale is not None else np.zeros(0, np.float32),
+            "energy": res.energy_kept, "rays": np.int64(res.rays), "err": np.float64(err), "norm": np.float64(norm)}
+
+
+def _direct_task(ctx: _PassContext, w: tuple[int, int, int]) -> dict[str, np.ndarray]:
+    """One direct chunk on a Dask worker: cast its rays on the worker's engine, then shade it."""
+    i, a, b = w
+    vertices, normals, _ = ctx.meshes[i]
+    rays = cast_chunk(ctx.resources()[0], vertices[a:b], normals[a:b], ctx.cfg.cube, ctx.cfg.supersample, ctx.eps)
+    return _shade_direct(ctx, w, rays)
+
+
+def _bounce_task(ctx: _PassContext, w: tuple[int, int, int]) -> dict[str, np.ndarray]:
+    """One bounce chunk (the same wherever it runs: its rays are seeded by the chunk)."""
+    i, a, b = w
+    cfg = ctx.cfg
+    vertices, normals, tangents = ctx.meshes[i]
+    rng = np.random.default_rng([cfg.bounce_rays, i, a])  # per chunk: a resume draws the same rays
+    backend, arrays = ctx.resources()
+    res = bounce_mod.bounce_chunk(backend, vertices[a:b], normals[a:b], tangents[a:b], ctx.lmaps[i],
+                                  ctx.direct[i][0][a:b], ctx.values(i, a, b), arrays, cfg.cube,
+                                  ctx.keep_of[i], cfg.bounce_rays, ctx.eps, rng)
+    stored, scale, _, _ = _encode(res["value"], cfg.storage)
+    return {"index": res["index"].astype(ctx.idx_dtype), "value": stored,
+            "scale": scale if scale is not None else np.zeros(0, np.float32), "energy": res["energy"],
+            "tint": res["tint"].astype(np.float16), "rays": res["rays"]}
 
 
 def _progress(total: int, quiet: bool, initial: int, desc: str = "precompute"):
@@ -208,7 +331,8 @@ def _progress(total: int, quiet: bool, initial: int, desc: str = "precompute"):
 
 
 def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, settings: Settings | None = None,
-               material: str | dict | None = None, quiet: bool = False) -> PRTFile:
+               material: str | dict | None = None, quiet: bool = False, scheduler: str | None = None,
+               workers: int = 0) -> PRTFile:
     """Precompute the transport of ``scene`` into the ``.prt`` file ``out``.
 
     Parameters
@@ -219,9 +343,15 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
         The ``.prt`` file to write (atomically).
     settings : Settings
     material : str or dict, optional
-        Material of a bare mesh.
+        ``--material``: the material of a bare mesh, or overrides (``SPEC`` for every object, ``NAME=SPEC``
+        for one; a list of them), :func:`allfreq.formats.load_scene`.
     quiet : bool
         No progress bar.
+    scheduler : str, optional
+        ``tcp://HOST:PORT`` of a Dask scheduler: the chunks run on its workers (:mod:`allfreq.cluster`).
+    workers : int
+        Start a local Dask cluster of this many processes instead. Neither: the single-process path. The file is
+        the same either way, and a run interrupted on one resumes on the other.
 
     Returns
     -------
@@ -233,6 +363,24 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
     Interrupted
         On Ctrl-C; the finished chunks stay in ``OUT.prt.partial/`` for a resume.
     """
+    from .cluster import DaskRunner, parse_workers
+
+    where = parse_workers(scheduler, workers)
+    runners: list = []
+
+    def make_runner():  # started once the scene is read and planned: a bad input fails before any cluster starts
+        if where is not None and not runners:
+            runners.append(DaskRunner(*where))
+        return runners[0] if runners else None
+
+    try:
+        return _precompute(scene, out, settings, material, quiet, make_runner)
+    finally:
+        for r in runners:
+            r.close()
+
+
+def _precompute(scene, out, settings: Settings | None, material, quiet: bool, make_runner) -> PRTFile:
     t_start = time.perf_counter()
     cfg = (settings or Settings()).validate()
     cfg = replace(cfg, backend=resolve(cfg.backend))  # the one that runs: the same file key for auto and its choice
@@ -262,6 +410,7 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
         tables.append(brdftable.tabulate(obj.brdf) if sharp else None)
     keep_of = [_object_keep(cfg, f.terms, t is not None) for f, t in zip(facs, tables, strict=True)]
     backend = make_backend(sc.vertices, sc.faces, cfg.backend)
+    ray_geometry = (sc.vertices, sc.faces)  # the direct passes trace the input triangles (the same surface)
     per_vertex = bytes_per_vertex(n, cfg.supersample, max(f.terms for f in facs), keep)
     chunk = max(1, min(cfg.chunk, (cfg.memory_mb * 1_000_000) // (2 * per_vertex)))  # two chunks in flight
     scene_hash = sc.content_hash()  # of the input scene, before any refinement
@@ -280,6 +429,7 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
     work = []  # (object index, start, stop) in object-local vertex indices
     for i, obj in enumerate(sc.objects):
         work += _ranges(i, 0, obj.mesh.n_vertices, chunk)
+    runner = make_runner()  # before anything is written: an unreachable cluster leaves no partial folder
     partial = out.with_name(out.name + ".partial")
     manifest_path = partial / "manifest.json"
     previous_time = 0.0
@@ -305,9 +455,9 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
     save_manifest(0.0)
     todo = [w for w in work if not chunk_file(w).exists()]
     done_vertices = sum(b - a for _, a, b in work) - sum(b - a for _, a, b in todo)
-    rays_total = 0
     in_memory: dict[tuple[int, int, int], dict[str, np.ndarray]] = {}  # chunks of this run (no re-read)
-    bar = _progress(sc.n_vertices, quiet, done_vertices, f"precompute [{backend.label}]")
+    engine = backend.label if runner is None else f"{backend.label}, {runner.label()}"
+    bar = _progress(sc.n_vertices, quiet, done_vertices, f"precompute [{engine}]")
     if done_vertices and not quiet:
         bar.write(f"resuming: {len(work) - len(todo)} of {len(work)} chunks already done in {partial}")
 
@@ -319,36 +469,29 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
         return cast_chunk(backend, obj.mesh.vertices[a:b], obj.mesh.normals[a:b], n, cfg.supersample, eps,
                           buffers=pool[j % 2])
 
+    def rate(rays: int, elapsed: float) -> str:
+        return f"{rays / max(elapsed, 1e-9) / 1e6:.2f} Mrays/s" + ("" if runner is None else f", {runner.label()}")
+
+    store = _ChunkStore(chunk_file, in_memory, save_manifest, bar, rate)
+
+
     def direct(items: list) -> None:
         """Cast and shade the chunks ``items`` (the next one's rays cast while this one is shaded), saving each."""
-        nonlocal rays_total
         if not items:
+            return
+        ctx = _direct_context(f"{key}/direct", sc, ray_geometry, facs, tables, keep_of, cfg, eps,
+                              idx_dtype)
+        if runner is not None:
+            runner.map(_direct_task, ctx, items, store)
             return
         with cf.ThreadPoolExecutor(max_workers=1) as workers:
             future = workers.submit(cast, items[0], 0)
             for j, w in enumerate(items):
                 rays = future.result()
                 future = workers.submit(cast, items[j + 1], j + 1) if j + 1 < len(items) else None
-                i, a, b = w
-                obj = sc.objects[i]
-                res = shade_chunk(rays, obj.mesh.normals[a:b], obj.mesh.tangents[a:b], facs[i], n, keep_of[i],
-                                  cfg.supersample)
-                stored, scale, err, norm = _encode(res.values, cfg.storage)
-                vis = (visibility_bits(rays, obj.mesh.normals[a:b], n, cfg.supersample, cfg.vis_cube)
-                       if tables[i] is not None else np.zeros((0, 0), np.uint8))
-                data = {"index": res.indices.astype(idx_dtype), "value": stored, "vis": vis,
-                        "scale": scale if scale is not None else np.zeros(0, np.float32),
-                        "energy": res.energy_kept, "rays": np.int64(res.rays), "err": np.float64(err),
-                        "norm": np.float64(norm)}
-                _save_chunk(chunk_file(w), data)
-                in_memory[w] = data
-                rays_total += res.rays
-                save_manifest(time.perf_counter() - t_run)
-                bar.update(b - a)
-                elapsed = time.perf_counter() - t_run
-                bar.set_postfix_str(f"{rays_total / max(elapsed, 1e-9) / 1e6:.2f} Mrays/s")
+                store(w, _shade_direct(ctx, w, rays))
 
-    t_run = time.perf_counter()
+    t_run = store.t0 = time.perf_counter()
     passes = 0  # refinement passes that added vertices
     try:
         direct(todo)
@@ -373,7 +516,7 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
             sc = _with_meshes(sc, meshes)
             work += added
             bar.total = sc.n_vertices
-            bar.set_description(f"precompute [{backend.label}] refine {passes}")
+            bar.set_description(f"precompute [{engine}] refine {passes}")
             bar.update(sum(w[2] - w[1] for w in added if chunk_file(w).exists()))  # resumed
             direct([w for w in added if not chunk_file(w).exists()])
     except KeyboardInterrupt:
@@ -395,7 +538,8 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
         a, b = obj.vertex_range
         objects.append({
             "meta": {"name": obj.name, "mesh": obj.mesh.name, "mesh_hash": obj.mesh.content_hash,
-                     "material": obj.brdf.spec, "vertex_range": [a, b], "face_range": list(obj.face_range),
+                     "material": obj.brdf.spec, "material_source": obj.material_source or "scene",
+                     "vertex_range": [a, b], "face_range": list(obj.face_range),
                      "vertex_count": b - a, "terms": facs[i].terms,
                      "factor_error": facs[i].matrix_error(), "factor_method": methods[i],
                      "sharp": tables[i] is not None, "keep": keep_of[i], "input_vertices": input_counts[i]},
@@ -412,7 +556,7 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
         backend = make_backend(sc.vertices, sc.faces, cfg.backend)  # the bounce reads the hit triangles' corners
     if cfg.bounces:
         b_time, b_rays = _bounce_pass(sc, cfg, facs, keep_of, objects, work, partial, backend, eps, idx_dtype,
-                                      quiet, lambda t: save_manifest(run_time + t))
+                                      quiet, lambda t: save_manifest(run_time + t), runner, key)
         run_time += b_time
         rays_all += b_rays
     total_time = previous_time + run_time
@@ -429,6 +573,9 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
         "backend": backend.label,
         "input_vertices": sum(input_counts), "refine_passes": passes,
     }
+    if runner is not None:  # what the cluster did (allfreq.cluster): contexts sent once per pass, chunks back
+        stats["cluster"] = {"scheduler": runner.address, "workers": runner.n_workers, "chunks": runner.chunks,
+                            "bytes_sent": runner.bytes_sent, "bytes_back": runner.bytes_back}
     if cfg.bounces:
         stats["bounce_energy"] = _bounce_fraction(objects, facs, n)
     stats["quantization_error"] = math.sqrt(err_sum / norm_sum) if norm_sum > 0 else 0.0
@@ -438,7 +585,9 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
         "settings": asdict(cfg) | {"keep_effective": min(keep, 6 * n * n), "epsilon": eps,
                                    "index_dtype": idx_dtype.name},
         "stats": stats,
-        "scene": {"source": sc.source, "hash": scene_hash, "diagonal": sc.diagonal},
+        "scene": {"source": sc.source, "hash": scene_hash, "diagonal": sc.diagonal,
+                  "environment": sc.environment.to_dict() if sc.environment is not None else None,
+                  "views": [v.to_dict() for v in sc.views], "notes": list(sc.notes)},
     }
     geometry = {"vertices": sc.vertices, "normals": sc.normals, "tangents": sc.tangents, "faces": sc.faces}
     written = write_prt(out, attrs, geometry, objects, chunk_vertices=chunk)
@@ -450,7 +599,8 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
 
 
 def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objects: list[dict], work: list,
-                 partial: Path, backend, eps: float, idx_dtype: np.dtype, quiet: bool, save_manifest) -> tuple:
+                 partial: Path, backend, eps: float, idx_dtype: np.dtype, quiet: bool, save_manifest,
+                 runner=None, key: str = "") -> tuple:
     """Second pass (``--bounces 1``): every vertex's direct + one-bounce transport, jointly compressed.
 
     Needs every vertex's direct transport (the first pass, assembled in ``objects``). Chunks are saved in the
@@ -468,28 +618,22 @@ def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objec
 
     todo = [w for w in work if not chunk_file(w).exists()]
     done = sum(b - a for _, a, b in work) - sum(b - a for _, a, b in todo)
-    bar = _progress(sc.n_vertices, quiet, done, f"bounce [{backend.label}]")
-    rays_total = 0
-    t0 = time.perf_counter()
-    in_memory = {}
+    engine = backend.label if runner is None else f"{backend.label}, {runner.label()}"
+    bar = _progress(sc.n_vertices, quiet, done, f"bounce [{engine}]")
+    in_memory: dict = {}
+    ctx = _PassContext(f"{key}/bounce", sc.vertices, sc.faces,
+                       [(o.mesh.vertices, o.mesh.normals, o.mesh.tangents) for o in sc.objects], facs, [],
+                       keep_of, cfg, eps, np.dtype(idx_dtype).name, lmaps=lmaps,
+                       direct=[(o["index"], o["value"], o["scale"]) for o in objects], local=(backend, arrays))
+
+    store = _ChunkStore(chunk_file, in_memory, save_manifest, bar)
+    t0 = store.t0
     try:
-        for w in todo:
-            i, a, b = w
-            obj = sc.objects[i]
-            rng = np.random.default_rng([cfg.bounce_rays, i, a])  # per chunk: a resume draws the same rays
-            res = bounce_mod.bounce_chunk(backend, obj.mesh.vertices[a:b], obj.mesh.normals[a:b],
-                                          obj.mesh.tangents[a:b], lmaps[i],
-                                          objects[i]["index"][a:b], direct[i][3][a:b], arrays, n, keep_of[i],
-                                          cfg.bounce_rays, eps, rng)
-            stored, scale, _, _ = _encode(res["value"], cfg.storage)
-            data = {"index": res["index"].astype(idx_dtype), "value": stored,
-                    "scale": scale if scale is not None else np.zeros(0, np.float32), "energy": res["energy"],
-                    "tint": res["tint"].astype(np.float16), "rays": res["rays"]}
-            _save_chunk(chunk_file(w), data)
-            in_memory[w] = data
-            rays_total += int(res["rays"])
-            save_manifest(time.perf_counter() - t0)
-            bar.update(b - a)
+        if runner is not None:
+            runner.map(_bounce_task, ctx, todo, store)
+        else:
+            for w in todo:
+                store(w, _bounce_task(ctx, w))
     except KeyboardInterrupt:
         bar.close()
         raise Interrupted(f"interrupted in the bounce pass: the finished chunks are saved in {partial}; "
@@ -505,7 +649,7 @@ def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objec
         o["tint"] = np.concatenate([p["tint"] for p in parts])
         o["meta"]["bounces"] = 1
         o["meta"]["bounce_rays"] = cfg.bounce_rays
-    return time.perf_counter() - t0, rays_total
+    return time.perf_counter() - t0, store.rays
 
 
 def _bounce_fraction(objects: list[dict], facs: list, n: int) -> float:

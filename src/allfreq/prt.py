@@ -48,13 +48,29 @@ from ._fileutil import atomic_path, require_file
 from .errors import FormatError
 from .factor import Factorization
 
-__all__ = ["PRT_FORMAT", "PRT_VERSION", "write_prt", "read_prt", "PRTFile", "ObjectData", "sha256_array",
+__all__ = ["PRT_FORMAT", "PRT_VERSION", "write_prt", "read_prt", "PRTFile", "ObjectData", "sha256_array", "spec_text",
            "dequantize"]
 
 PRT_FORMAT = "allfreq.prt"
 PRT_VERSION = 2
 #: Versions this reader accepts: 1 is version 2 without bounce coefficients (no ``bounce_tint`` arrays).
 READABLE_VERSIONS = (1, 2)
+
+
+def spec_text(spec: dict[str, Any]) -> str:
+    """A material spec as the ``type:key=value`` text that ``--material`` takes (RGB in brackets)."""
+
+    def fmt(v: Any) -> str:
+        if isinstance(v, (list, tuple)):
+            return "[" + ",".join(fmt(x) for x in v) + "]"
+        return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+    items = [(k, v) for k, v in spec.items() if k != "type"]
+    return str(spec.get("type", "?")) + (":" + ",".join(f"{k}={fmt(v)}" for k, v in items) if items else "")
+
+
+def _vec(v) -> str:
+    return "(" + ", ".join(f"{float(x):.3g}" for x in v) + ")"
 
 
 def sha256_array(a: np.ndarray) -> str:
@@ -164,15 +180,35 @@ class PRTFile:
                    != m["vertex_count"] else "")
                 + f", K = {o.terms}, N = {o.index.shape[2]} "
                 f"(of {s['terms']} asked, {m.get('factor_method', 'svd')}, fit error "
-                f"{100 * float(m.get('factor_error', 0.0)):.1f}%), material {m['material']['type']}, "
+                f"{100 * float(m.get('factor_error', 0.0)):.1f}%), "
                 f"{'sharp lights' if o.sharp else 'PRT only'}, energy kept mean "
                 f"{100 * float(o.energy.mean()):.2f}% / min {100 * float(o.energy.min()):.2f}%")
+        lines.append("materials")
+        for o in self.objects:
+            m = o.meta
+            src = " (--material)" if m.get("material_source") == "--material" else ""
+            lines.append(f"  {m['name']:<16} {spec_text(m['material'])}{src}")
+        scene = a.get("scene", {})
+        if scene.get("environment"):
+            env = scene["environment"]
+            rot = "" if np.allclose(env.get("rotation", np.eye(3)), np.eye(3)) else ", rotated"
+            lines.append(f"environment   {env['spec']}" + (f" × {env['scale']:g}" if env.get("scale", 1) != 1 else "")
+                         + f"{rot} (the scene's own: render's default without --env)")
+        for i, v in enumerate(scene.get("views", [])):
+            lines.append(f"{'views' if i == 0 else '':<14}{v['name']}: origin {_vec(v['origin'])} → target "
+                         f"{_vec(v['target'])}, fov {v['fov']:.1f}°, {v['width']}x{v['height']}"
+                         + (" (render's default)" if i == 0 else ""))
         if st.get("refine_passes"):
             lines.append(f"refinement    {st['input_vertices']} input vertices refined to {self.vertices.shape[0]} "
                          f"in {st['refine_passes']} pass(es) (--refine auto, threshold {s.get('refine_threshold')})")
         lines.append(
             f"precompute    {st['time_s']:.1f} s, {st['rays']:,} rays, {st['rays_per_s'] / 1e6:.2f} Mrays/s, "
             f"peak chunk memory {st['chunk_memory_mb']:.0f} MB, transport {st['transport_bytes'] / 1e6:.2f} MB")
+        if st.get("cluster"):
+            c = st["cluster"]
+            lines.append(f"cluster       Dask at {c['scheduler']}, {c['workers']} worker(s), {c['chunks']} chunks; "
+                         f"{c['bytes_sent'] / 1e6:.1f} MB of pass contexts sent to each worker, "
+                         f"{c['bytes_back'] / 1e6:.1f} MB of chunks back")
         if "quantization_error" in st:
             lines.append(f"quantization  relative L2 error of stored values {100 * st['quantization_error']:.3f}%")
         return lines

@@ -1,35 +1,28 @@
-"""Scenes: objects with meshes, materials and transforms; every object shadows every other.
+"""Scenes: objects with meshes, materials and transforms (every object shadows every other), the scene's own
+environment and its named views.
 
-A scene file is TOML::
-
-    [[objects]]
-    mesh = "blob.ply"                     # relative to the scene file, or builtin:NAME?key=value
-    material = { type = "roughconductor", alpha = 0.35 }   # a dict, or a "type:key=value" string
-    transform = { translate = [0, 0.5, 0], rotate = [0, 30, 0], scale = 1.0 }   # optional
-
-``rotate`` is in degrees about X, then Y, then Z (extrinsic, ``R = Rz Ry Rx``); ``scale`` is a number or three.
-The transform applies scale, then rotation, then translation. A bare mesh with a material (``--material``) is a
-one-object scene. There are also built-in scenes, ``builtin:demo`` among them.
+The readers of scene files (allfreq TOML, Mitsuba 3 XML, glTF 2.0, OBJ + MTL) live in :mod:`allfreq.formats`;
+each returns a :class:`Scene`.
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
-import os
-import tomllib
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from . import brdf as brdf_mod
-from ._spec import is_builtin, parse_builtin, take_params
-from .errors import InputError, SpecError
-from .mesh import Mesh, load_mesh
+from .errors import SpecError
+from .mesh import Mesh
 
-__all__ = ["Scene", "SceneObject", "load_scene", "transform_matrix", "BUILTIN_SCENES"]
+
+class SceneWarning(UserWarning):
+    """Something in a scene file was approximated or ignored (a texture by its mean, a light, ...)."""
+
+__all__ = ["Scene", "SceneObject", "SceneEnvironment", "View", "transform_matrix", "SceneWarning"]
 
 
 def transform_matrix(translate=(0.0, 0.0, 0.0), rotate=(0.0, 0.0, 0.0), scale=1.0) -> np.ndarray:
@@ -53,8 +46,93 @@ class SceneObject:
     name: str
     mesh: Mesh
     brdf: brdf_mod.BRDF
+    #: where the material came from: "" (the scene file) or "--material" (an override)
+    material_source: str = ""
     vertex_range: tuple[int, int] = (0, 0)
     face_range: tuple[int, int] = (0, 0)
+
+
+@dataclass
+class SceneEnvironment:
+    """The scene's own light: an environment ``spec`` (an image path or ``builtin:NAME``), scaled and rotated.
+
+    The radiance seen along the world direction ``d`` is ``scale · L(Rᵀ d)``, with ``L`` the map in the lat-long
+    mapping of conventions.md (Mitsuba's ``envmap`` with its ``to_world`` rotation ``R``).
+    """
+
+    spec: str
+    scale: float = 1.0
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+
+    def __post_init__(self) -> None:
+        self.rotation = np.asarray(self.rotation, dtype=np.float64).reshape(3, 3)
+        if not (math.isfinite(self.scale) and self.scale >= 0.0):
+            raise SpecError(f"environment {self.spec}: scale {self.scale} must be finite and >= 0")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"spec": self.spec, "scale": float(self.scale), "rotation": self.rotation.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SceneEnvironment:
+        return cls(str(d["spec"]), float(d.get("scale", 1.0)), np.asarray(d.get("rotation", np.eye(3))))
+
+    def load(self, clamp: bool = False):
+        """The :class:`allfreq.envmap.Environment` (file read now; a missing file is an InputError)."""
+        from . import envmap
+
+        env = envmap.load(self.spec, clamp=clamp)
+        if self.scale != 1.0:
+            env = envmap.ScaledEnvironment(env, self.scale)
+        if not np.allclose(self.rotation, np.eye(3), atol=1e-12):
+            env = env.rotated(self.rotation)
+        return env
+
+    def describe(self) -> str:
+        rot = "" if np.allclose(self.rotation, np.eye(3), atol=1e-9) else ", rotated"
+        return f"{self.spec}" + (f" × {self.scale:g}" if self.scale != 1.0 else "") + rot
+
+
+@dataclass
+class View:
+    """A named camera of the scene: look-at, horizontal field of view (degrees), image size (conventions.md)."""
+
+    name: str
+    origin: tuple[float, float, float]
+    target: tuple[float, float, float]
+    up: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    fov: float = 40.0
+    width: int = 640
+    height: int = 480
+
+    def __post_init__(self) -> None:
+        self.origin = tuple(float(x) for x in self.origin)  # type: ignore[assignment]
+        self.target = tuple(float(x) for x in self.target)  # type: ignore[assignment]
+        self.up = tuple(float(x) for x in self.up)  # type: ignore[assignment]
+        self.fov, self.width, self.height = float(self.fov), int(self.width), int(self.height)
+        fwd = np.subtract(self.target, self.origin)
+        if not (np.isfinite(fwd).all() and np.linalg.norm(fwd) > 0):
+            raise SpecError(f"view {self.name!r}: origin and target must be finite and differ")
+        if not 0.0 < self.fov < 180.0:
+            raise SpecError(f"view {self.name!r}: field of view {self.fov:g} must be between 0 and 180 degrees")
+        if self.width < 1 or self.height < 1:
+            raise SpecError(f"view {self.name!r}: image size {self.width}x{self.height} must be at least 1x1")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "origin": list(self.origin), "target": list(self.target), "up": list(self.up),
+                "fov": self.fov, "width": self.width, "height": self.height}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> View:
+        return cls(str(d["name"]), d["origin"], d["target"], d.get("up", (0, 1, 0)), d.get("fov", 40.0),
+                   d.get("width", 640), d.get("height", 480))
+
+    @classmethod
+    def from_frame(cls, name: str, origin, forward, up, fov: float, width: int, height: int) -> View:
+        """A view from a camera frame: position, viewing direction and up (any lengths)."""
+        f = np.asarray(forward, dtype=np.float64)
+        f = f / np.linalg.norm(f)
+        o = np.asarray(origin, dtype=np.float64)
+        return cls(name, tuple(o), tuple(o + f), tuple(np.asarray(up, dtype=np.float64)), fov, width, height)
 
 
 @dataclass
@@ -69,14 +147,22 @@ class Scene:
     source : str
         Where the scene came from (path or built-in name).
     notes : list of str
-        What was repaired while loading.
+        What was repaired or approximated while loading.
+    environment : SceneEnvironment or None
+        The scene's own light (a Mitsuba ``envmap`` or ``constant`` emitter), the default of ``render``.
+    views : list of View
+        The scene's cameras (a Mitsuba sensor, glTF cameras); the first is the default of ``render``.
     """
 
     objects: list[SceneObject]
     source: str = "scene"
     notes: list[str] = field(default_factory=list)
+    environment: SceneEnvironment | None = None
+    views: list[View] = field(default_factory=list)
 
     def __post_init__(self) -> None:
+        if not self.objects:
+            raise SpecError(f"{self.source}: the scene has no objects")
         v0 = f0 = 0
         for obj in self.objects:
             obj.vertex_range = (v0, v0 + obj.mesh.n_vertices)
@@ -111,115 +197,3 @@ class Scene:
         return h.hexdigest()
 
 
-_OBJECT_KEYS = {"mesh", "material", "transform", "name"}
-_TRANSFORM_KEYS = {"translate", "rotate", "scale"}
-
-
-def _vec(value: Any, key: str, where: str, n: int = 3) -> list[float]:
-    if isinstance(value, (int, float)) and key == "scale":
-        return [float(value)] * 3
-    if not isinstance(value, list) or len(value) != n or not all(isinstance(x, (int, float)) for x in value):
-        raise SpecError(f"{where}transform.{key} must be {n} numbers, got {value!r}")
-    if not all(math.isfinite(x) for x in value):
-        raise SpecError(f"{where}transform.{key} must be finite, got {value!r}")
-    return [float(x) for x in value]
-
-
-def _material(value: Any, where: str) -> brdf_mod.BRDF:
-    if value is None:
-        raise SpecError(f"{where}no material (add material = {{ type = \"diffuse\" }} or pass --material)")
-    try:
-        return brdf_mod.load(value)
-    except SpecError as exc:
-        raise SpecError(f"{where}{exc}") from None
-
-
-def _object(entry: dict[str, Any], base: Path, where: str) -> SceneObject:
-    unknown = sorted(set(entry) - _OBJECT_KEYS)
-    if unknown:
-        raise SpecError(f"{where}unknown key {unknown[0]!r} (allowed: {', '.join(sorted(_OBJECT_KEYS))})")
-    if "mesh" not in entry:
-        raise SpecError(f"{where}missing key 'mesh'")
-    spec = entry["mesh"]
-    if not isinstance(spec, str):
-        raise SpecError(f"{where}mesh must be a path or builtin:NAME")
-    mesh = load_mesh(spec if is_builtin(spec) else base / spec)
-    brdf = _material(entry.get("material"), where)
-    tr = entry.get("transform", {})
-    if not isinstance(tr, dict):
-        raise SpecError(f"{where}transform must be a table")
-    unknown = sorted(set(tr) - _TRANSFORM_KEYS)
-    if unknown:
-        raise SpecError(f"{where}transform: unknown key {unknown[0]!r} (allowed: translate, rotate, scale)")
-    if tr:
-        scale = _vec(tr.get("scale", 1.0), "scale", where)
-        if any(abs(x) < 1e-12 for x in scale):
-            raise SpecError(f"{where}transform.scale must be non-zero")
-        m = transform_matrix(_vec(tr.get("translate", [0, 0, 0]), "translate", where),
-                             _vec(tr.get("rotate", [0, 0, 0]), "rotate", where), scale)
-        mesh = mesh.transformed(m)
-    name = str(entry.get("name", Path(spec).stem if not is_builtin(spec) else parse_builtin(spec)[0]))
-    return SceneObject(name, mesh, brdf)
-
-
-#: The demo's knot: a glossy plastic (α = 0.1) whose highlights the split glossy mode keeps (docs/glossy.md).
-DEMO_MATERIAL = "plastic:alpha=0.1,diffuse_reflectance=[0.4,0.14,0.045]"
-
-
-def _demo_scene(params: dict[str, str]) -> list[dict[str, Any]]:
-    p = take_params(params, {"vertices": 36000, "floor": 14400}, "builtin:demo: ")
-    return [
-        {"mesh": f"builtin:torus_knot?vertices={int(float(p['vertices']))}", "name": "knot",
-         "material": DEMO_MATERIAL,
-         "transform": {"translate": [0.0, 0.75, 0.0]}},
-        {"mesh": f"builtin:ground?vertices={int(float(p['floor']))}&size=5", "name": "floor",
-         "material": "diffuse:reflectance=0.6"},
-    ]
-
-
-#: Built-in scenes (name -> builder of object entries, description).
-BUILTIN_SCENES = {"demo": (_demo_scene, "a glossy plastic torus knot above a diffuse floor that catches its shadows")}
-
-
-def load_scene(spec: str | os.PathLike, material: str | dict | None = None) -> Scene:
-    """Load a scene: a ``.toml`` file, a ``builtin:`` scene, or a mesh (file or built-in) plus ``material``.
-
-    Raises
-    ------
-    InputError, SpecError
-        With a one-line message naming the object and the key at fault.
-    """
-    text = str(spec)
-    if is_builtin(text):
-        name, params = parse_builtin(text)
-        if name in BUILTIN_SCENES:
-            if material is not None:
-                raise SpecError(f"{text} is a whole scene: --material only applies to a single mesh")
-            entries = BUILTIN_SCENES[name][0](params)
-            objs = [_object(e, Path("."), f"{text}: object {i}: ") for i, e in enumerate(entries)]
-            return Scene(objs, source=text, notes=[n for o in objs for n in o.mesh.notes])
-        return Scene([_object({"mesh": text, "material": material}, Path("."), "")], source=text)
-    path = Path(text)
-    if path.suffix.lower() != ".toml":
-        if material is None:
-            raise SpecError(f"{path}: a bare mesh needs --material SPEC (e.g. --material plastic:alpha=0.3)")
-        if not path.exists():
-            raise InputError(f"{path}: no such mesh file")
-        obj = _object({"mesh": str(path.resolve()), "material": material}, Path("."), "")
-        return Scene([obj], source=str(path), notes=list(obj.mesh.notes))
-    if not path.exists():
-        raise InputError(f"{path}: no such scene file")
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: not a valid TOML scene ({exc})") from None
-    unknown = sorted(set(doc) - {"objects"})
-    if unknown:
-        raise SpecError(f"{path}: unknown top-level key {unknown[0]!r} (allowed: objects)")
-    entries = doc.get("objects")
-    if not isinstance(entries, list) or not entries:
-        raise SpecError(f"{path}: no [[objects]] in the scene")
-    if material is not None:
-        raise SpecError(f"{path}: --material only applies to a bare mesh; a scene file names its materials")
-    objs = [_object(e, path.parent, f"{path}: object {i}: ") for i, e in enumerate(entries)]
-    return Scene(objs, source=str(path), notes=[n for o in objs for n in o.mesh.notes])

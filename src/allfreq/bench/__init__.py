@@ -41,18 +41,19 @@ def _suites():
         mitsuba_check,
         precompute_throughput,
         relight_speed,
+        scene_formats,
         sh_baseline,
         viewer_latency,
     )
 
     return {"envmap": envmap_rotation.run, "precompute": precompute_throughput.run, "relight": relight_speed.run,
             "viewer": viewer_latency.run, "errors": error_study.run, "sh": sh_baseline.run,
-            "mitsuba": mitsuba_check.run, "glossy": glossy_study.run}
+            "mitsuba": mitsuba_check.run, "glossy": glossy_study.run, "formats": scene_formats.run}
 
 
-SUITES = ("envmap", "precompute", "relight", "viewer", "errors", "sh", "mitsuba", "glossy")
+SUITES = ("envmap", "precompute", "relight", "viewer", "errors", "sh", "mitsuba", "glossy", "formats")
 #: Suites that write pictures (into the results' image folder) take an ``image_dir`` argument.
-_IMAGES = ("sh", "mitsuba", "glossy")
+_IMAGES = ("sh", "mitsuba", "glossy", "formats")
 
 
 def run(suites: list[str] | None = None, quick: bool = False, json_out: Path | None = None,

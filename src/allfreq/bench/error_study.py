@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import relight, render
+from ..formats import load_scene
 from ..precompute import Settings, precompute
-from ..scene import load_scene
 
 MATERIALS = {
     "plastic": "plastic:alpha=0.3,diffuse_reflectance=[0.55,0.22,0.08]",

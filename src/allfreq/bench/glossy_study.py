@@ -23,9 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import cubemap, envmap, relight, render
+from ..formats import load_scene
 from ..images import write_image
 from ..precompute import Settings, precompute
-from ..scene import load_scene
 from .error_study import relative_l2
 
 #: The study's two scenes: the object, its vertex count, the floor, and the camera.

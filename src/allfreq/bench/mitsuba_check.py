@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import cubemap, envmap, relight, render
+from ..formats import load_scene
 from ..images import write_image
 from ..precompute import Settings, precompute
-from ..scene import load_scene
 from ..visibility.mitsuba import load_mitsuba as _load_variant
 from .error_study import CAMERA, object_mask
 

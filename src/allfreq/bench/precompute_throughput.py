@@ -13,6 +13,7 @@ kept in the cache folder for the run-time suite.
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 import tempfile
@@ -23,8 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from .. import transport
+from ..formats import load_scene
 from ..precompute import Settings, precompute
-from ..scene import load_scene
 from ..visibility import RAY_EPSILON, make_backend, resolve
 from ._harness import cache_dir
 
@@ -111,6 +112,7 @@ def run(quick: bool = False) -> list[dict[str, object]]:
                     "ratio_to_raw": round(e2e / (own_rays / own_t), 3), "target_ratio": TARGET_RATIO,
                     "ratio_to_raw_embree": round(e2e / (raw_rays / raw_t), 3), "file_MB": round(size / 1e6, 1),
                 })
+    rows += cluster_rows(quick)
     # the first run of a fresh process, against raw embreex on the same rays (issue 13)
     vertices = QUICK_SIZES[0] if quick else SIZES[0]
     scene = load_scene(f"builtin:torus_knot?vertices={vertices}", MATERIAL)
@@ -121,4 +123,85 @@ def run(quick: bool = False) -> list[dict[str, object]]:
             rows.append({"benchmark": "precompute first run", "mesh": "torus_knot", "vertices": scene.n_vertices,
                          "K": 4, "N": 128, "backend": b, "process_wall_s": round(wall, 2),
                          "raw_embree_s": round(raw_t, 2), "ratio_to_raw_embree": round(raw_t / wall, 3)})
+    return rows
+
+
+#: The estimate's scene (issue 15): a production asset, and the link that carries the chunks back to the driver.
+ESTIMATE_VERTICES = 10_000_000
+LINK_BYTES_S = 125e6  # 1 Gbit/s
+
+
+def cluster_rows(quick: bool = False) -> list[dict[str, object]]:
+    """The local Dask cluster (1 and 2 worker processes) against the threaded single process, on one scene, and
+    the estimate for :data:`ESTIMATE_VERTICES` vertices on 1, 10 and 100 machines like this one."""
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        return [{"benchmark": "precompute local cluster", "note": "skipped: distributed is not installed"}]
+    vertices = QUICK_SIZES[0] if quick else SIZES[0]
+    scene = load_scene(f"builtin:torus_knot?vertices={vertices}", MATERIAL)
+    cfg = Settings(cube=32, terms=4, keep=128, supersample=1, bounces=0)
+    rows, base = [], None
+    for workers in (0, 1, 2):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            prt = precompute(scene, Path(tmp) / "c.prt", cfg, quiet=True, workers=workers)
+            wall = time.perf_counter() - t0  # includes starting the local cluster
+        st, nv = prt.stats, prt.vertices.shape[0]
+        row: dict[str, object] = {"benchmark": "precompute local cluster", "mesh": "torus_knot",
+                                  "vertices": nv, "K": 4, "N": 128, "backend": st["backend"],
+                                  "path": "threaded, one process" if not workers else f"dask, {workers} process(es)",
+                                  "wall_s": round(wall, 2), "compute_s": round(float(st["time_s"]), 2)}
+        if workers:
+            c = st["cluster"]
+            row |= {"ratio_to_threaded": round(base / wall, 3), "chunks": c["chunks"],
+                    "context_MB_per_worker": round(c["bytes_sent"] / 1e6, 2),
+                    "KB_back_per_chunk": round(c["bytes_back"] / max(c["chunks"], 1) / 1e3, 1),
+                    "bytes_per_vertex": round(c["bytes_back"] / nv, 1)}
+        else:
+            base = wall
+            per_vertex_s = float(st["time_s"]) / nv
+        rows.append(row)
+    ctx_per_vertex = rows[-1]["context_MB_per_worker"] * 1e6 / nv
+    back_per_vertex = float(rows[-1]["bytes_per_vertex"])
+    # the heavy setting of issue 15 (6×64×64, 2×2 rays per texel, one bounce), its cost per vertex measured here on
+    # a smaller knot; its bounce pass also sends every vertex's direct transport to every worker
+    small = load_scene(f"builtin:torus_knot?vertices={1000 if quick else 4000}", MATERIAL)
+    heavy = Settings(cube=64, terms=4, keep=128, supersample=2, bounces=1, refine="off")  # the knot as it is
+    with tempfile.TemporaryDirectory() as tmp:
+        prt = precompute(small, Path(tmp) / "h.prt", heavy, quiet=True, workers=1)
+    st, nv = prt.stats, prt.vertices.shape[0]
+    heavy_per_vertex = float(st["time_s"]) / nv
+    heavy_ctx = st["cluster"]["bytes_sent"] / nv
+    heavy_back = st["cluster"]["bytes_back"] / nv
+    rows.append({"benchmark": "precompute local cluster", "mesh": "torus_knot", "vertices": nv,
+                 "K": 4, "N": 128, "backend": st["backend"], "path": "dask, 1 process: 6×64×64, S = 2, 1 bounce",
+                 "compute_s": round(float(st["time_s"]), 2), "chunks": st["cluster"]["chunks"],
+                 "context_MB_per_worker": round(st["cluster"]["bytes_sent"] / 1e6, 2),
+                 "bytes_per_vertex": round(heavy_back, 1)})
+    for label, pv, ctx, back in (("6×32×32, S = 1, no bounce", per_vertex_s, ctx_per_vertex, back_per_vertex),
+                                 ("6×64×64, S = 2, 1 bounce", heavy_per_vertex, heavy_ctx, heavy_back)):
+        rows += estimate_rows(label, pv, ctx, back)
+    return rows
+
+
+def estimate_rows(setting: str, per_vertex_s: float, context_bytes: float, back_bytes: float,
+                  vertices: int = ESTIMATE_VERTICES) -> list[dict[str, object]]:
+    """Estimated hours for ``vertices`` on 1, 10 and 100 machines like this one, from measured per-vertex costs.
+
+    compute = vertices × seconds per vertex / machines. network = vertices × (context × (1 + ⌈log₂ M⌉) + chunks)
+    bytes / link: each pass's context goes once from the driver and is then copied among the workers in a binary
+    tree (Dask's broadcast scatter replicates it), and every chunk comes back to the driver.
+    """
+    rows = []
+    for machines in (1, 10, 100):
+        compute = vertices * per_vertex_s / machines
+        rounds = 1 + math.ceil(math.log2(machines))
+        network = vertices * (context_bytes * rounds + back_bytes) / LINK_BYTES_S
+        rows.append({"benchmark": "precompute estimate", "vertices": vertices, "machines": machines,
+                     "setting": setting, "compute_h": round(compute / 3600, 2), "network_h": round(network / 3600, 2),
+                     "estimate_h": round(max(compute, network) / 3600, 2),
+                     "assumes": f"2-core machines like this one ({per_vertex_s * 1e3:.2f} ms per vertex measured), "
+                                f"{context_bytes:.0f} B of context and {back_bytes:.0f} B of chunks per vertex, "
+                                "1 Gbit/s links"})
     return rows

@@ -20,7 +20,15 @@ INTRO = {
     "precompute": ("Precomputation (Wang et al. 2006, Table I)",
                    "builtin:torus_knot, 6×32×32, N = 128, supersample 1, Embree. *ratio_to_raw* is rays/s end to "
                    "end over the raw Embree throughput on the same rays, measured right after in the same run "
-                   "(target 0.75)."),
+                   "(target 0.75). *precompute local cluster*: the same run on a local Dask cluster (`--workers 1` "
+                   "and `2`, issue 15) against the threaded single process, with the bytes of the pass contexts "
+                   "sent to each worker and of the chunks sent back; the last row measures the heavy setting "
+                   "(6×64×64, 2 × 2 rays per texel, one bounce) on a smaller knot. *precompute estimate*: a "
+                   "10M-vertex scene on 1, 10 and 100 machines like this one, from those per-vertex costs and "
+                   "bytes: compute = vertices × measured seconds per vertex / machines; network = vertices × "
+                   "(context × (1 + ⌈log₂ machines⌉) + chunks) bytes over 1 Gbit/s links, since each pass's "
+                   "context leaves the driver once and Dask's broadcast copies it among the workers in a binary "
+                   "tree, and every chunk comes back to the driver. The larger of the two bounds the run."),
     "relight": ("Run time (Wang et al. 2006, Table II)",
                 "M = 200 wavelet terms of builtin:studio, column layout. Each time is set against the memory-"
                 "bandwidth bound (bytes the kernel must read / streaming-read bandwidth measured in the same run) "
@@ -50,6 +58,14 @@ INTRO = {
                 "materials, lat-long EXR and camera; allfreq's reference takes 2 × 2 point samples per pixel. "
                 "Relative L2 and relative mean (bias) over the objects' interior pixels, Mitsuba as the "
                 "reference."),
+    "formats": ("Scene formats: a Mitsuba XML scene, rendered by allfreq and by Mitsuba (issue 14)",
+                "The command-line path: `allfreq precompute scene.xml` (read through Mitsuba's parser; the floor "
+                "is a Mitsuba `rectangle` of 2 triangles that refinement splits) and `allfreq render scene.prt` "
+                "with no `--env` and no camera flags (the XML's `envmap`, rotated and scaled, and its "
+                "`perspective` sensor with `fov_axis` y), against Mitsuba rendering the same file with the "
+                "integrator it names. Relative L2 and mean over the objects' interior pixels. *knot*: the "
+                "cross-check's standing torus knot (a PLY); *primitives*: a Mitsuba `sphere` and `cube` on an "
+                "8 × 8 floor (hard sun shadows)."),
 }
 
 
@@ -171,6 +187,16 @@ def headline(doc: dict) -> list[str]:
         big = max((r for r in pre if r.get("backend", "embree") == backend), key=lambda r: (r["vertices"], r["K"]))
         lines.append(f"precompute {big['vertices']:,} vertices, K = {big['K']}, {backend}: {big['wall_s']} s, "
                      f"{big.get('ratio_to_raw_embree', big['ratio_to_raw']):.2f} × raw Embree")
+    for r in res.get("precompute", []):
+        if r.get("benchmark") == "precompute local cluster" and "ratio_to_threaded" in r:
+            lines.append(f"precompute on a local Dask cluster ({r['path']}): {r['ratio_to_threaded']} × the threaded "
+                         f"single process on this 2-core machine, {r['context_MB_per_worker']} MB of context per "
+                         f"worker, {r['bytes_per_vertex']:.0f} bytes per vertex back")
+    est = [r for r in res.get("precompute", []) if r.get("benchmark") == "precompute estimate"]
+    for setting in dict.fromkeys(r["setting"] for r in est):
+        rows = [r for r in est if r["setting"] == setting]
+        lines.append(f"10M vertices ({setting}), estimated: "
+                     + ", ".join(f"{r['estimate_h']} h on {r['machines']}" for r in rows))
     rt = [r for r in res.get("relight", []) if r.get("benchmark") == "run time"]
     if rt:
         big = max(rt, key=lambda r: (r["vertices"], r["K"]))
@@ -196,6 +222,11 @@ def headline(doc: dict) -> list[str]:
                          f"{100 * r['render_vs_mitsuba']:.1f}% from Mitsuba ({r['negative_pixels']} negative pixels)"
                          + (f", separable {100 * sep[0]['render_vs_mitsuba']:.1f}% ({sep[0]['negative_pixels']})"
                             if sep else ""))
+    for r in res.get("formats", []):
+        if "render_vs_mitsuba_rel_l2" in r:
+            lines.append(f"Mitsuba XML ({r['scene']}, {r['mitsuba_integrator']}): allfreq reference "
+                         f"{100 * r['reference_vs_mitsuba_rel_l2']:.1f}%, render "
+                         f"{100 * r['render_vs_mitsuba_rel_l2']:.1f}% from Mitsuba of the same file")
     for r in res.get("mitsuba", []):
         if "reference_vs_mitsuba_rel_l2" in r:
             lines.append(f"Mitsuba 3 {r.get('mitsuba_integrator', 'direct')}, {r['material']}: reference "
@@ -220,7 +251,7 @@ def write_report(doc: dict, out: Path, img_rel: str = "img/results") -> Path:
           "", "Headline numbers:", ""]
     md += [f"- {line}" for line in headline(doc)] + [""]
     res = doc["results"]
-    for suite in ("precompute", "relight", "viewer", "envmap", "errors", "sh", "glossy", "mitsuba"):
+    for suite in ("precompute", "relight", "viewer", "envmap", "errors", "sh", "glossy", "mitsuba", "formats"):
         rows = res.get(suite)
         if not rows:
             continue
@@ -239,7 +270,8 @@ def write_report(doc: dict, out: Path, img_rel: str = "img/results") -> Path:
             md += [_by_benchmark(rows), ""]
         for r in rows:
             if r.get("image"):
-                md += [f"*{r['panels']}* ({r.get('env', '')} {r.get('material', '')}):", "",
+                what = " ".join(str(r.get(k, "")) for k in ("env", "material", "scene", "mitsuba_integrator")).strip()
+                md += [f"*{r['panels']}* ({what}):", "",
                        f"![{r['image']}]({img_rel}/{r['image']})", ""]
     with atomic_path(out) as tmp:
         tmp.write_text("\n".join(md))

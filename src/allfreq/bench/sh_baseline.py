@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import relight, render, sh
+from ..formats import load_scene
 from ..images import write_image
 from ..precompute import Settings, precompute
-from ..scene import load_scene
 from ..visibility import RAY_EPSILON, interpolate
 from .error_study import relative_l2, scene_file, study_setup
 

@@ -8,17 +8,18 @@
 (1, 3)
 
 Models: ``diffuse``, ``roughconductor``, ``plastic``, ``phong``, ``blinnphong``, ``ward``,
-``ashikhmin_shirley``, ``measured``. Add your own with :func:`register`.
+``ashikhmin_shirley``, ``measured``, ``pbr`` (glTF 2.0 metallic-roughness). Add your own with :func:`register`.
 """
 
 from . import analytic, measured, microfacet
 from .analytic import AshikhminShirley, BlinnPhong, Diffuse, Phong, Ward
 from .base import BRDF, REQUIRED, Param, load, load_dict, models, parse_spec, register, registry
 from .measured import Measured
-from .microfacet import Plastic, RoughConductor
+from .microfacet import MetallicRoughness, Plastic, RoughConductor
 
 __all__ = [
     "BRDF", "Param", "REQUIRED", "register", "registry", "models", "load", "load_dict", "parse_spec",
-    "Diffuse", "RoughConductor", "Plastic", "Phong", "BlinnPhong", "Ward", "AshikhminShirley", "Measured",
+    "Diffuse", "RoughConductor", "Plastic", "MetallicRoughness", "Phong", "BlinnPhong", "Ward", "AshikhminShirley",
+    "Measured",
     "analytic", "measured", "microfacet",
 ]

@@ -118,6 +118,13 @@ class Viewer:
         specs = list(environments) + [b for b in BUILTIN_ENVIRONMENTS if b not in environments]
         # load every environment now: a bad file is a one-line error before the server starts
         self.environments = [(str(s), envmap.load(s)) for s in specs]
+        meta = self.scene.prt.attrs.get("scene", {})
+        if meta.get("environment"):  # the scene's own light comes first (a Mitsuba envmap, a TOML [environment])
+            from ..scene import SceneEnvironment
+
+            own = SceneEnvironment.from_dict(meta["environment"])
+            self.environments.insert(0, (f"scene: {own.describe()}", own.load()))
+        self.views = list(meta.get("views", []))
         ks = [o.terms for o in self.scene.objects]
         self.limits = Limits(len(self.environments), max(ks), 6 * self.n * self.n)
         self.relight_pool = ThreadPoolExecutor(1, thread_name_prefix="allfreq-relight")
@@ -134,7 +141,19 @@ class Viewer:
         from ..render import default_camera
 
         p = self.scene.prt
-        cam = default_camera(p.vertices, 40.0, (640, 480))
+        if self.views:  # the scene's first view (a Mitsuba sensor, a glTF camera) is the starting one
+            v = self.views[0]
+            o, f = np.asarray(v["origin"], float), np.subtract(v["target"], v["origin"])
+            f = f / np.linalg.norm(f)
+            # orbit about the point on the line of sight nearest the scene's centre (a view's target may be 1 away)
+            lo, hi = p.vertices.min(axis=0), p.vertices.max(axis=0)
+            dist = max(float(np.dot(0.5 * (lo + hi) - o, f)), 0.1 * float(np.linalg.norm(hi - lo)))
+            camera = {"origin": o.tolist(), "target": (o + dist * f).tolist(), "up": [0.0, 1.0, 0.0],
+                      "fov": float(v["fov"])}
+        else:
+            cam = default_camera(p.vertices, 40.0, (640, 480))
+            camera = {"origin": cam.origin.tolist(), "target": cam.target.tolist(), "up": [0.0, 1.0, 0.0],
+                      "fov": 40.0}
         lo, hi = p.vertices.min(axis=0), p.vertices.max(axis=0)
         objects = []
         for o, coarse in zip(self.scene.objects, self.coarse(), strict=True):
@@ -150,8 +169,7 @@ class Viewer:
         return {"file": self.path.name, "cube": self.n, "keep": int(self.scene.objects[0].index.shape[2]),
                 "objects": objects, "max_k": self.limits.max_k, "max_terms": self.limits.max_terms,
                 "environments": [name for name, _ in self.environments],
-                "camera": {"origin": cam.origin.tolist(), "target": cam.target.tolist(), "up": [0.0, 1.0, 0.0],
-                           "fov": 40.0},
+                "camera": camera,
                 "bounds": [lo.tolist(), hi.tolist()], "max_message_bytes": protocol.MAX_MESSAGE_BYTES}
 
     def coarse(self) -> list[np.ndarray]:

@@ -1,0 +1,403 @@
+"""Mitsuba 3 XML scenes, read through Mitsuba's own parser (its ``scalar_rgb`` variant: no LLVM needed).
+
+Mitsuba parses the file (``mitsuba.parser``: includes, defaults, references, version upgrades), then instantiates
+it, so meshes are loaded, transformed and given normals exactly as Mitsuba does, and BSDF parameters come out
+resolved (a named conductor's ``eta``/``k``, a named index of refraction). allfreq then maps each plugin onto its
+own models (docs/formats.md has the table and what differs):
+
+- shapes ``ply``, ``obj``, ``serialized``, ``cube`` (Mitsuba's triangles), ``rectangle``, ``disk``, ``sphere``
+  (tessellated here), with ``to_world``; ``face_normals`` gives each face its own vertices; ``flip_normals``
+  turns the normals and the winding around;
+- BSDFs ``diffuse``, ``roughconductor``, ``conductor``, ``roughplastic``, ``plastic``, ``twosided``; a textured
+  parameter becomes its mean, with a warning;
+- emitters ``envmap`` (file, ``scale``, ``to_world``) and ``constant``: the scene's environment;
+- the ``perspective`` sensor: the scene's view (``to_world``, ``fov``/``fov_axis``, film size).
+
+Integrators, samplers, films and filters are rendering settings and are ignored. Any other plugin is an error
+that names it and lists what is supported.
+"""
+
+from __future__ import annotations
+
+import warnings
+from contextlib import contextmanager
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import brdf as brdf_mod
+from ..errors import InputError, SpecError
+from ..mesh import _cube_sphere, from_arrays, unweld
+from ..scene import Scene, SceneEnvironment, SceneObject, SceneWarning, View
+
+__all__ = ["read", "scalar_variant", "SUPPORTED", "IGNORED", "SMOOTH_ALPHA", "SPHERE_VERTICES", "DISK_SEGMENTS"]
+
+#: Plugins allfreq maps, by Mitsuba object type.
+SUPPORTED = {
+    "shape": ("ply", "obj", "serialized", "cube", "rectangle", "disk", "sphere"),
+    "bsdf": ("diffuse", "roughconductor", "conductor", "roughplastic", "plastic", "twosided"),
+    "emitter": ("envmap", "constant"),
+    "sensor": ("perspective",),
+    "texture": ("bitmap", "checkerboard"),
+}
+#: Object types that only configure Mitsuba's own rendering.
+IGNORED = ("integrator", "sampler", "film", "reconstructionfilter")
+#: The GGX roughness that stands in for a smooth (delta) lobe: about one texel of the 6×32×32 cube (2.8°).
+SMOOTH_ALPHA = 0.05
+#: Vertices of a tessellated ``sphere`` (a cube-sphere; the shading normals are exact).
+SPHERE_VERTICES = 4000
+#: Rim segments of a tessellated ``disk`` (refinement splits its long radial edges).
+DISK_SEGMENTS = 64
+#: Mitsuba's default of ``diffuse.reflectance`` and of a shape without a BSDF.
+DEFAULT_REFLECTANCE = 0.5
+
+
+@lru_cache(maxsize=1)
+def _mitsuba():
+    try:
+        import mitsuba as mi
+    except ImportError as exc:  # pragma: no cover - mitsuba is a core dependency
+        raise InputError(f"reading Mitsuba XML needs the mitsuba package ({exc})") from None
+    if "scalar_rgb" not in mi.variants():  # pragma: no cover
+        raise InputError("reading Mitsuba XML needs Mitsuba's scalar_rgb variant")
+    return mi
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text if len(text) <= 300 else text[:297] + "..."
+
+
+def _type_name(node) -> str:
+    return str(node.type).rsplit(".", 1)[-1].lower()
+
+
+def _single(x: float) -> float:
+    """A value Mitsuba held in single precision, as the decimal it was written as (``0.6``, not 0.6000000238)."""
+    return float(f"{float(x):.7g}")
+
+
+def _matrix(value) -> np.ndarray:
+    return np.array(value.matrix, dtype=np.float64).reshape(4, 4)
+
+
+def _warn(notes: list[str], text: str) -> None:
+    notes.append(text)
+    warnings.warn(text, SceneWarning, stacklevel=4)
+
+
+class _Reader:
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.mi = mi = _mitsuba()
+        self.cfg = mi.parser.ParserConfig("scalar_rgb")
+        self.cfg.merge_meshes = False  # one object per shape, as the file names them
+        self.cfg.merge_equivalent = False
+        self.notes: list[str] = []
+        try:
+            self.state = mi.parser.parse_file(self.cfg, str(path))
+            mi.parser.transform_all(self.cfg, self.state)
+        except Exception as exc:  # noqa: BLE001 - Mitsuba raises RuntimeError with a multi-line message
+            raise InputError(f"{path}: not a valid Mitsuba scene ({_one_line(exc)})") from None
+        self.nodes = list(self.state.nodes)
+        # Instantiation replaces the references by the objects made: keep the tree as parsed.
+        self.kind = [_type_name(n) for n in self.nodes]
+        self.plugin = [n.props.plugin_name() for n in self.nodes]
+        self.kids: list[list[tuple[str, int]]] = []
+        self.props: list[dict[str, Any]] = []
+        for i, node in enumerate(self.nodes):
+            if self.kind[i] in ("shape", "sensor") and not node.props.id():
+                node.props.set_id(f"_allfreq_{i}")
+            kids, raw = [], {}
+            for key in node.props.keys():
+                value = node.props[key]
+                if isinstance(value, mi.Properties.ResolvedReference):
+                    kids.append((key, int(value.index())))
+                else:
+                    raw[key] = value
+            self.kids.append(kids)
+            self.props.append(raw)
+        self.ids = [n.props.id() for n in self.nodes]
+        self.where_of = [self._where(n) for n in self.nodes]
+
+    # ---------------------------------------------------------------------------------------- the tree
+    def _where(self, node) -> str:
+        try:
+            return self.mi.parser.file_location(self.state, node)
+        except Exception:  # noqa: BLE001 - only used in messages
+            return str(self.path)
+
+    def kids_of(self, i: int, kind: str) -> list[int]:
+        return [j for _, j in self.kids[i] if self.kind[j] == kind]
+
+    def check_plugins(self) -> None:
+        for i in range(1, len(self.nodes)):
+            kind, name = self.kind[i], self.plugin[i]
+            if kind in IGNORED:
+                continue
+            allowed = SUPPORTED.get(kind)
+            if allowed is None:
+                raise SpecError(f"{self.where_of[i]}: {kind} plugin {name!r} is not supported (allfreq reads "
+                                + "; ".join(f"{k}s: {', '.join(v)}" for k, v in SUPPORTED.items()) + ")")
+            if name not in allowed:
+                raise SpecError(f"{self.where_of[i]}: {kind} plugin {name!r} is not supported (supported "
+                                f"{kind}s: {', '.join(allowed)})")
+            if "filename" in self.props[i]:
+                f = Path(str(self.props[i]["filename"]))
+                if not (f if f.is_absolute() else self.path.parent / f).exists():
+                    raise InputError(f"{self.where_of[i]}: referenced file {f} does not exist")
+
+        envs = self.kids_of(0, "emitter")
+        if len(envs) > 1:
+            raise SpecError(f"{self.where_of[envs[1]]}: a second environment emitter (allfreq lights a scene with "
+                            "one)")
+
+    def instantiate(self):
+        mi = self.mi
+        saved = mi.FileResolver(mi.file_resolver())
+        resolver = mi.FileResolver(saved)
+        resolver.prepend(str(self.path.resolve().parent))  # files relative to the scene, as mi.load_file does
+        mi.set_file_resolver(resolver)
+        try:
+            return mi.parser.instantiate(self.cfg, self.state)
+        except Exception as exc:  # noqa: BLE001 - a missing mesh or image file, a bad value
+            raise InputError(f"{self.path}: Mitsuba could not load the scene ({_one_line(exc)})") from None
+        finally:
+            mi.set_file_resolver(saved)
+
+    def resolve_file(self, name: str) -> Path:
+        p = Path(name)
+        if not p.is_absolute():
+            p = self.path.parent / p
+        if not p.exists():
+            raise InputError(f"{self.path}: referenced file {name} does not exist")
+        return p.resolve()
+
+    # ---------------------------------------------------------------------------------------- values
+    def value(self, params, key: str, texture: int | None, where: str) -> Any:
+        """A BSDF parameter from the instantiated plugin (``None`` when absent): number, RGB or a texture's mean."""
+        mi = self.mi
+        for k in (key, f"{key}.value"):
+            if k in params:
+                v = [_single(x) for x in np.array(params[k], dtype=np.float64).reshape(-1)]
+                return v[0] if len(v) == 1 else v[:3]
+        if texture is not None:
+            plugin = self.plugin[texture]
+            if plugin == "bitmap":
+                f = self.resolve_file(str(self.props[texture]["filename"]))
+                bmp = mi.Bitmap(str(f))
+                raw = bool(self.props[texture].get("raw", False))
+                data = np.array(bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float32,
+                                            srgb_gamma=False if not raw else bmp.srgb_gamma()), dtype=np.float64)
+                mean = data.reshape(-1, 3).mean(axis=0)
+                _warn(self.notes, f"{where}: the textured {key} ({f.name}) is taken as its mean "
+                                  f"{np.round(mean, 4).tolist()} (textures are not supported yet)")
+            else:  # checkerboard: half of each colour
+                c0 = self.value(params, f"{key}.color0", None, where)
+                c1 = self.value(params, f"{key}.color1", None, where)
+                mean = 0.5 * (np.broadcast_to(np.asarray(c0 if c0 is not None else 0.4), 3)
+                              + np.broadcast_to(np.asarray(c1 if c1 is not None else 0.2), 3))
+                _warn(self.notes, f"{where}: the checkerboard {key} is taken as its mean {np.round(mean, 4).tolist()}")
+            return [float(x) for x in mean]
+        return None
+
+    def texture_of(self, i: int, key: str) -> int | None:
+        for name, j in self.kids[i]:
+            if name == key and self.kind[j] == "texture":
+                return j
+        return None
+
+    def bsdf(self, i: int, params, prefix: str, where: str) -> dict[str, Any]:
+        """The allfreq material spec of the BSDF node ``i`` (``params``: its instantiated parameters)."""
+        plugin = self.plugin[i]
+        props = self.props[i]
+        where = f"{where}: bsdf {plugin!r}"
+
+        def get(key, default=None):
+            v = self.value(params, prefix + key, self.texture_of(i, key), where)
+            return default if v is None else v
+
+        if plugin == "twosided":
+            subs = self.kids_of(i, "bsdf")
+            if not subs:
+                return {"type": "diffuse", "reflectance": DEFAULT_REFLECTANCE}
+            if len(subs) > 1:
+                _warn(self.notes, f"{where}: the back side's BSDF is ignored (a vertex is shaded on its normal's side)")
+            return self.bsdf(subs[0], params, prefix + "brdf_0.", where)
+        if plugin == "diffuse":
+            return {"type": "diffuse", "reflectance": get("reflectance", DEFAULT_REFLECTANCE)}
+        distribution = str(props.get("distribution", "beckmann")).lower()
+        if distribution not in ("ggx", "beckmann"):
+            raise SpecError(f"{where}: distribution {distribution!r} is not supported (ggx, beckmann)")
+        if plugin in ("conductor", "plastic"):
+            _warn(self.notes, f"{where}: the smooth (mirror) lobe is approximated by GGX alpha = {SMOOTH_ALPHA} "
+                              "(a cube map cannot hold a delta lobe)")
+            alpha: dict[str, Any] = {"alpha": SMOOTH_ALPHA}
+            distribution = "ggx"
+        elif f"{prefix}alpha_u.value" in params or f"{prefix}alpha_u" in params:
+            alpha = {"alpha_u": get("alpha_u"), "alpha_v": get("alpha_v")}
+        else:
+            alpha = {"alpha": get("alpha", 0.1)}
+        for k, v in alpha.items():
+            if not isinstance(v, float):
+                raise SpecError(f"{where}: {k} must be a number (a textured roughness is not supported)")
+        if plugin in ("roughconductor", "conductor"):
+            eta, k = get("eta", 0.0), get("k", 1.0)
+            spec = {"type": "roughconductor", "distribution": distribution, **alpha, "eta": eta, "k": k,
+                    "specular_reflectance": get("specular_reflectance", 1.0)}
+            if np.all(np.asarray(eta) == 0.0):  # Mitsuba's material "none": Fresnel 1
+                spec.pop("eta")
+                spec.pop("k")
+            return spec
+        eta = get("eta", 1.49)
+        if not isinstance(eta, float):
+            raise SpecError(f"{where}: int_ior/ext_ior must be numbers")
+        if eta < 1.0 or eta > 4.0:
+            _warn(self.notes, f"{where}: relative index {eta:.4g} clamped to [1, 4]")
+            eta = min(max(eta, 1.0), 4.0)
+        if bool(props.get("nonlinear", False)):
+            _warn(self.notes, f"{where}: nonlinear = true is not modelled (the diffuse part is Lambertian)")
+        return {"type": "plastic", "distribution": distribution, **alpha, "int_ior": eta,
+                "diffuse_reflectance": get("diffuse_reflectance", 0.5),
+                "specular_reflectance": get("specular_reflectance", 1.0)}
+
+    # ---------------------------------------------------------------------------------------- geometry
+    def geometry(self, i: int, shape, where: str):
+        plugin, props = self.plugin[i], self.props[i]
+        to_world = _matrix(props["to_world"]) if "to_world" in props else np.eye(4)
+        if plugin in ("rectangle", "disk", "sphere"):
+            if plugin == "rectangle":
+                v = np.array([[-1.0, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]])
+                f = np.array([[0, 1, 2], [0, 2, 3]])
+                n = np.tile([0.0, 0.0, 1.0], (4, 1))
+            elif plugin == "disk":
+                t = 2 * np.pi * np.arange(DISK_SEGMENTS) / DISK_SEGMENTS
+                v = np.concatenate([[[0.0, 0.0, 0.0]], np.stack([np.cos(t), np.sin(t), 0 * t], 1)])
+                f = np.stack([np.zeros(DISK_SEGMENTS, int), 1 + np.arange(DISK_SEGMENTS),
+                              1 + (np.arange(DISK_SEGMENTS) + 1) % DISK_SEGMENTS], 1)
+                n = np.tile([0.0, 0.0, 1.0], (v.shape[0], 1))
+            else:
+                v, f = _cube_sphere(SPHERE_VERTICES)
+                n = v.copy()
+                c = np.array(props.get("center", [0.0, 0.0, 0.0]), dtype=np.float64).reshape(3)
+                r = float(props.get("radius", 1.0))
+                local = np.eye(4)
+                local[:3, :3] *= r
+                local[:3, 3] = c
+                to_world = to_world @ local
+            lin = to_world[:3, :3]
+            vw = v @ lin.T + to_world[:3, 3]
+            nw = n @ np.linalg.inv(lin)
+            if np.linalg.det(lin) < 0:
+                f = f[:, ::-1]
+        else:
+            t = self.mi.traverse(shape)
+            vw = np.array(t["vertex_positions"], dtype=np.float64).reshape(-1, 3)
+            f = np.array(t["faces"], dtype=np.int64).reshape(-1, 3)
+            nw = np.array(t["vertex_normals"], dtype=np.float64).reshape(-1, 3) if "vertex_normals" in t else None
+            if nw is not None and nw.shape[0] != vw.shape[0]:
+                nw = None
+        if bool(props.get("face_normals", False)) or nw is None:
+            vw, f, nw = unweld(vw, f)
+        if bool(props.get("flip_normals", False)):
+            nw, f = -nw, f[:, ::-1]
+        return from_arrays(vw, f, where, normals=nw)
+
+    # ---------------------------------------------------------------------------------------- lights, cameras
+    def environment(self, mscene) -> SceneEnvironment | None:
+        envs = self.kids_of(0, "emitter")  # at most one (check_plugins)
+        if not envs:
+            return None
+        i = envs[0]
+        props, where = self.props[i], self.where_of[i]
+        if self.plugin[i] == "constant":
+            params = self.mi.traverse(mscene.emitters()[0])
+            v = self.value(params, "radiance", self.texture_of(i, "radiance"), where)
+            rgb = np.broadcast_to(np.asarray(1.0 if v is None else v, dtype=np.float64), 3)
+            return SceneEnvironment("builtin:uniform?value=" + ",".join(f"{x:.9g}" for x in rgb))
+        if "filename" not in props:
+            raise SpecError(f"{where}: envmap without a filename (a bitmap-valued envmap is not supported)")
+        f = self.resolve_file(str(props["filename"]))
+        scale = float(props.get("scale", 1.0))
+        rot = np.eye(3)
+        if "to_world" in props:
+            m = _matrix(props["to_world"])[:3, :3]
+            u, s, vt = np.linalg.svd(m)
+            if s.max() - s.min() > 1e-6 * s.max() or np.linalg.det(m) <= 0:
+                raise SpecError(f"{where}: the envmap's to_world must be a rotation (it scales unevenly "
+                                "or mirrors)")
+            rot = u @ vt
+        return SceneEnvironment(str(f), scale, rot)
+
+    def views(self, mscene) -> list[View]:
+        out = []
+        sensors = {s.id(): s for s in mscene.sensors()}
+        for i in self.kids_of(0, "sensor"):
+            sid = self.ids[i]
+            sensor = sensors.get(sid)
+            if sensor is None:
+                continue
+            params = self.mi.traverse(sensor)
+            m = _matrix(params["to_world"])
+            origin, up, fwd, side = m[:3, 3], m[:3, 1], m[:3, 2], m[:3, 0]
+            if np.dot(side, np.cross(up, fwd)) <= 0:
+                raise SpecError(f"{self.where_of[i]}: the sensor's to_world mirrors the image, which allfreq's "
+                                "camera cannot")
+            w, h = (int(x) for x in sensor.film().size())
+            name = sid if not sid.startswith("_allfreq_") else f"sensor{len(out)}"
+            out.append(View.from_frame(name, origin, fwd, up, float(params["x_fov"]), w, h))
+        return out
+
+
+def read(path: Path) -> Scene:
+    """Read a Mitsuba 3 XML scene (see the module docstring for what is mapped)."""
+    with scalar_variant():  # the ray backend may hold another variant: restored after
+        return _read(Path(path))
+
+
+@contextmanager
+def scalar_variant():
+    """Mitsuba with its ``scalar_rgb`` variant set, the variant before restored after (if there was one)."""
+    mi = _mitsuba()
+    old = mi.variant()
+    mi.set_variant("scalar_rgb")
+    try:
+        yield mi
+    finally:
+        if old:
+            mi.set_variant(old)
+
+
+def _read(path: Path) -> Scene:
+    r = _Reader(path)
+    r.check_plugins()
+    mscene = r.instantiate()
+    shapes = {s.id(): s for s in mscene.shapes()}
+    objects = []
+    for i in r.kids_of(0, "shape"):
+        sid, plugin = r.ids[i], r.plugin[i]
+        if sid.startswith("_allfreq_"):
+            name = Path(str(r.props[i]["filename"])).stem if "filename" in r.props[i] else plugin
+        else:
+            name = sid
+        where = f"{path}: shape {name!r}"
+        shape = shapes[sid]
+        mesh = r.geometry(i, shape, where)
+        bsdfs = r.kids_of(i, "bsdf")
+        if bsdfs:
+            spec = r.bsdf(bsdfs[0], r.mi.traverse(shape.bsdf()), "", where)
+        else:
+            spec = {"type": "diffuse", "reflectance": DEFAULT_REFLECTANCE}
+        try:
+            brdf = brdf_mod.load(spec)
+        except SpecError as exc:
+            raise SpecError(f"{where}: {exc}") from None
+        objects.append(SceneObject(name, mesh, brdf))
+    if not objects:
+        raise SpecError(f"{path}: the scene has no shapes")
+    env = r.environment(mscene)
+    views = r.views(mscene)
+    notes = r.notes + [n for o in objects for n in o.mesh.notes]
+    return Scene(objects, source=str(path), notes=notes, environment=env, views=views)
