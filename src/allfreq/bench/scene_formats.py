@@ -139,7 +139,13 @@ def xml_crosscheck(folder: Path, quick: bool = False, scene: str = "knot", bounc
         inner &= np.roll(mask, sh, axis=(0, 1))
     l2, bias = _rel(img, img_mi, inner)
     l2_ref, bias_ref = _rel(ref, img_mi, inner)
-    info = relight.load(prt).prt
+    # the first object alone (the knot, or the sphere): the floor's long sun-shadow edges left out
+    scene_prt = relight.load(prt)
+    _, hits = render._hits(scene_prt.backend, cam, None)
+    fa, fb = scene_prt.objects[0].meta["face_range"]
+    first = ((hits.tri >= fa) & (hits.tri < fb)).reshape(mask.shape) & inner
+    l2_obj, _ = _rel(img, img_mi, first)
+    info = scene_prt.prt
     row: dict[str, object] = {
         "benchmark": "Mitsuba XML: allfreq render vs mitsuba", "scene": scene,
         "mitsuba_integrator": "direct" if bounces == 0 else "path max_depth 3", "allfreq_bounces": bounces,
@@ -147,6 +153,7 @@ def xml_crosscheck(folder: Path, quick: bool = False, scene: str = "knot", bounc
         "input_vertices": int(info.stats.get("input_vertices", info.vertices.shape[0])),
         "reference_vs_mitsuba_rel_l2": round(l2_ref, 4), "reference_vs_mitsuba_bias": round(bias_ref, 4),
         "render_vs_mitsuba_rel_l2": round(l2, 4), "render_vs_mitsuba_bias": round(bias, 4),
+        "render_vs_mitsuba_object_only": round(l2_obj, 4),
         "precompute_s": round(float(info.stats["time_s"]), 2), "mitsuba": mi.__version__}
     if image_dir is not None:
         image_dir.mkdir(parents=True, exist_ok=True)
