@@ -543,5 +543,9 @@ def test_viewer_starts_at_the_scenes_view_with_its_light(tmp_path):
         cam = info["camera"]
         assert cam["fov"] == 35 and cam["origin"] == [4, 0, 0]
         np.testing.assert_allclose(cam["target"], [0, 0, 0], atol=1e-9)  # orbits the scene's centre on its axis
+        assert v.background(0)[:4] == b"AFC1"  # the scene's light serves as a background and relights
+        frames = v.transfer_frames({"seq": 1, "env": 0, "yaw": 0.0, "pitch": 0.0, "terms": 50, "k": 1,
+                                    "inset": False}, 0)
+        assert len(frames) == 1 and len(frames[0]) > 0
     finally:
         v.close()
