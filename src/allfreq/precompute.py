@@ -323,6 +323,11 @@ def _bounce_task(ctx: _PassContext, w: tuple[int, int, int]) -> dict[str, np.nda
             "tint": res["tint"].astype(np.float16), "rays": res["rays"]}
 
 
+def _engine(backend, runner) -> str:
+    """What traces the rays, for the progress bar: the ray engine, and the Dask workers when there are any."""
+    return backend.label if runner is None else f"{backend.label}, {runner.label()}"
+
+
 def _progress(total: int, quiet: bool, initial: int, desc: str = "precompute"):
     from tqdm import tqdm
 
@@ -456,7 +461,7 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     todo = [w for w in work if not chunk_file(w).exists()]
     done_vertices = sum(b - a for _, a, b in work) - sum(b - a for _, a, b in todo)
     in_memory: dict[tuple[int, int, int], dict[str, np.ndarray]] = {}  # chunks of this run (no re-read)
-    engine = backend.label if runner is None else f"{backend.label}, {runner.label()}"
+    engine = _engine(backend, runner)
     bar = _progress(sc.n_vertices, quiet, done_vertices, f"precompute [{engine}]")
     if done_vertices and not quiet:
         bar.write(f"resuming: {len(work) - len(todo)} of {len(work)} chunks already done in {partial}")
@@ -473,7 +478,6 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
         return f"{rays / max(elapsed, 1e-9) / 1e6:.2f} Mrays/s" + ("" if runner is None else f", {runner.label()}")
 
     store = _ChunkStore(chunk_file, in_memory, save_manifest, bar, rate)
-
 
     def direct(items: list) -> None:
         """Cast and shade the chunks ``items`` (the next one's rays cast while this one is shaded), saving each."""
@@ -607,10 +611,6 @@ def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objec
     partial folder as they finish (``bounce_*.npz``) and skipped on a resume. Replaces each object's ``index``,
     ``value``, ``scale`` and ``energy`` in place and adds its ``tint``. Returns (seconds, rays).
     """
-    n = cfg.cube
-    direct = [(obj.vertex_range, facs[i], objects[i]["index"], dequantize(objects[i]["value"], objects[i]["scale"]))
-              for i, obj in enumerate(sc.objects)]
-    arrays = bounce_mod.scene_arrays(sc.vertices, sc.normals, sc.tangents, sc.faces, direct, n)
     lmaps = [f.light_maps_over_cos() for f in facs]
 
     def chunk_file(w):
@@ -618,13 +618,14 @@ def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objec
 
     todo = [w for w in work if not chunk_file(w).exists()]
     done = sum(b - a for _, a, b in work) - sum(b - a for _, a, b in todo)
-    engine = backend.label if runner is None else f"{backend.label}, {runner.label()}"
-    bar = _progress(sc.n_vertices, quiet, done, f"bounce [{engine}]")
+    bar = _progress(sc.n_vertices, quiet, done, f"bounce [{_engine(backend, runner)}]")
     in_memory: dict = {}
     ctx = _PassContext(f"{key}/bounce", sc.vertices, sc.faces,
                        [(o.mesh.vertices, o.mesh.normals, o.mesh.tangents) for o in sc.objects], facs, [],
                        keep_of, cfg, eps, np.dtype(idx_dtype).name, lmaps=lmaps,
-                       direct=[(o["index"], o["value"], o["scale"]) for o in objects], local=(backend, arrays))
+                       direct=[(o["index"], o["value"], o["scale"]) for o in objects])
+    if runner is None and todo:  # the scene arrays are built where the chunks run, and only if some are left
+        ctx.local = (backend, ctx.scene_arrays())
 
     store = _ChunkStore(chunk_file, in_memory, save_manifest, bar)
     t0 = store.t0

@@ -47,6 +47,7 @@ import numpy as np
 from ._fileutil import atomic_path, require_file
 from .errors import FormatError
 from .factor import Factorization
+from .scene import SceneEnvironment
 
 __all__ = ["PRT_FORMAT", "PRT_VERSION", "write_prt", "read_prt", "PRTFile", "ObjectData", "sha256_array", "spec_text",
            "dequantize"]
@@ -190,10 +191,8 @@ class PRTFile:
             lines.append(f"  {m['name']:<16} {spec_text(m['material'])}{src}")
         scene = a.get("scene", {})
         if scene.get("environment"):
-            env = scene["environment"]
-            rot = "" if np.allclose(env.get("rotation", np.eye(3)), np.eye(3)) else ", rotated"
-            lines.append(f"environment   {env['spec']}" + (f" × {env['scale']:g}" if env.get("scale", 1) != 1 else "")
-                         + f"{rot} (the scene's own: render's default without --env)")
+            own = SceneEnvironment.from_dict(scene["environment"]).describe()
+            lines.append(f"environment   {own} (the scene's own: render's default without --env)")
         for i, v in enumerate(scene.get("views", [])):
             lines.append(f"{'views' if i == 0 else '':<14}{v['name']}: origin {_vec(v['origin'])} → target "
                          f"{_vec(v['target'])}, fov {v['fov']:.1f}°, {v['width']}x{v['height']}"

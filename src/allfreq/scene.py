@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -22,7 +23,13 @@ from .mesh import Mesh
 class SceneWarning(UserWarning):
     """Something in a scene file was approximated or ignored (a texture by its mean, a light, ...)."""
 
-__all__ = ["Scene", "SceneObject", "SceneEnvironment", "View", "transform_matrix", "SceneWarning"]
+
+def warn_note(notes: list[str], text: str) -> None:
+    """Record what a scene reader approximated in ``notes`` (kept in the .prt) and warn with it."""
+    notes.append(text)
+    warnings.warn(text, SceneWarning, stacklevel=3)
+
+__all__ = ["Scene", "SceneObject", "SceneEnvironment", "View", "transform_matrix", "SceneWarning", "warn_note"]
 
 
 def transform_matrix(translate=(0.0, 0.0, 0.0), rotate=(0.0, 0.0, 0.0), scale=1.0) -> np.ndarray:

@@ -133,14 +133,14 @@ def xml_crosscheck(folder: Path, quick: bool = False, scene: str = "knot", bounc
     ref = read_image(ref_out)
     view = load_scene(xml).views[0]
     cam = render.Camera.look_at(view.origin, view.target, view.up, view.fov, (view.width, view.height))
-    mask = object_mask(relight.load(prt).backend, cam)
+    scene_prt = relight.load(prt)
+    mask = object_mask(scene_prt.backend, cam)
     inner = mask.copy()
     for sh in ((0, 1), (0, -1), (1, 0), (-1, 0)):  # silhouettes are partly covered in Mitsuba's box filter
         inner &= np.roll(mask, sh, axis=(0, 1))
     l2, bias = _rel(img, img_mi, inner)
     l2_ref, bias_ref = _rel(ref, img_mi, inner)
     # the first object alone (the knot, or the sphere): the floor's long sun-shadow edges left out
-    scene_prt = relight.load(prt)
     _, hits = render._hits(scene_prt.backend, cam, None)
     fa, fb = scene_prt.objects[0].meta["face_range"]
     first = ((hits.tri >= fa) & (hits.tri < fb)).reshape(mask.shape) & inner

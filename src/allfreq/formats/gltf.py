@@ -28,8 +28,9 @@ import numpy as np
 
 from .. import brdf as brdf_mod
 from ..errors import InputError, SpecError
+from ..images import srgb_to_linear
 from ..mesh import from_arrays
-from ..scene import Scene, SceneObject, SceneWarning, View
+from ..scene import Scene, SceneObject, View, warn_note
 
 __all__ = ["read", "read_obj", "obj_has_materials", "material_spec", "mtl_spec", "VIEW_WIDTH"]
 
@@ -39,19 +40,10 @@ _GLB_MAGIC = 0x46546C67  # b"glTF"
 _JSON_CHUNK = 0x4E4F534A  # b"JSON"
 
 
-def _warn(notes: list[str], text: str) -> None:
-    notes.append(text)
-    warnings.warn(text, SceneWarning, stacklevel=3)
-
-
-def _srgb_to_linear(c: np.ndarray) -> np.ndarray:
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
 def _image_mean(image, srgb: bool) -> np.ndarray:
     """Mean RGB (and alpha-free) of a PIL image, in linear values when ``srgb``."""
     a = np.asarray(image.convert("RGB"), dtype=np.float64) / 255.0
-    return (_srgb_to_linear(a) if srgb else a).reshape(-1, 3).mean(axis=0)
+    return (srgb_to_linear(a).astype(np.float64) if srgb else a).reshape(-1, 3).mean(axis=0)
 
 
 # --------------------------------------------------------------------------------------------- glTF JSON
@@ -120,7 +112,7 @@ def _cameras(doc: dict[str, Any], notes: list[str], where: str) -> list[View]:
         cam = cams[int(node["camera"])] if 0 <= int(node["camera"]) < len(cams) else {}
         name = str(node.get("name") or cam.get("name") or f"camera{len(views)}")
         if cam.get("type") != "perspective":
-            _warn(notes, f"{where}: camera {name!r} is {cam.get('type', 'undefined')}: only perspective cameras "
+            warn_note(notes, f"{where}: camera {name!r} is {cam.get('type', 'undefined')}: only perspective cameras "
                          "become views")
             continue
         p = cam.get("perspective", {})
@@ -153,13 +145,13 @@ def material_spec(material, doc: dict[str, Any], notes: list[str], where: str) -
     if tex is not None:
         mean = _image_mean(tex, srgb=True)
         base = base * mean
-        _warn(notes, f"{where}: the base-colour texture is taken as its mean {np.round(mean, 4).tolist()} "
+        warn_note(notes, f"{where}: the base-colour texture is taken as its mean {np.round(mean, 4).tolist()} "
                      "(textures are not supported yet)")
     mr = getattr(material, "metallicRoughnessTexture", None)
     if mr is not None:
         mean = _image_mean(mr, srgb=False)
         metallic, roughness = metallic * mean[2], roughness * mean[1]
-        _warn(notes, f"{where}: the metallic-roughness texture is taken as its mean (metallic {metallic:.3g}, "
+        warn_note(notes, f"{where}: the metallic-roughness texture is taken as its mean (metallic {metallic:.3g}, "
                      f"roughness {roughness:.3g})")
     return {"type": "pbr", "base_color": [float(x) for x in np.clip(base, 0, 1)],
             "metallic": float(np.clip(metallic, 0, 1)), "roughness": float(np.clip(roughness, 0, 1))}
@@ -210,7 +202,7 @@ def read(path: Path) -> Scene:
     doc = _gltf_json(path)
     notes: list[str] = []
     for ext in doc.get("extensionsUsed", []):
-        _warn(notes, f"{path}: extension {ext} is ignored")
+        warn_note(notes, f"{path}: extension {ext} is ignored")
     tscene = _load_trimesh_scene(path)
 
     def spec_of(geom, where):
@@ -245,14 +237,14 @@ def mtl_spec(entry: dict[str, Any], image, notes: list[str], where: str) -> dict
     if image is not None:
         mean = _image_mean(image, srgb=True)
         kd *= mean
-        _warn(notes, f"{where}: the map_Kd texture is taken as its mean {np.round(mean, 4).tolist()} "
+        warn_note(notes, f"{where}: the map_Kd texture is taken as its mean {np.round(mean, 4).tolist()} "
                      "(textures are not supported yet)")
     kd, ks = np.clip(kd, 0, 1), np.clip(ks, 0, 1)
     if ks.max() <= 0.0:
         return {"type": "diffuse", "reflectance": [float(x) for x in kd]}
     total = float((kd + ks).max())
     if total > 1.0:
-        _warn(notes, f"{where}: Kd + Ks = {total:.3g} reflects more than it receives: both scaled by 1/{total:.3g}")
+        warn_note(notes, f"{where}: Kd + Ks = {total:.3g} reflects more than it receives: both scaled by 1/{total:.3g}")
         kd, ks = kd / total, ks / total
     return {"type": "blinnphong", "exponent": min(max(ns, 0.0), 1e5), "kd": [float(x) for x in kd],
             "ks": [float(x) for x in ks]}
@@ -279,7 +271,7 @@ def read_obj(path: Path) -> Scene:
         material = getattr(geom.visual, "material", None)
         name = getattr(material, "name", None)
         if name not in materials:
-            _warn(notes, f"{where}: no MTL material (give it one with --material)")
+            warn_note(notes, f"{where}: no MTL material (give it one with --material)")
             return None
         return mtl_spec(materials[name], getattr(material, "image", None), notes, where)
 

@@ -19,7 +19,6 @@ that names it and lists what is supported.
 
 from __future__ import annotations
 
-import warnings
 from contextlib import contextmanager
 from functools import lru_cache
 from pathlib import Path
@@ -30,7 +29,7 @@ import numpy as np
 from .. import brdf as brdf_mod
 from ..errors import InputError, SpecError
 from ..mesh import _cube_sphere, from_arrays, unweld
-from ..scene import Scene, SceneEnvironment, SceneObject, SceneWarning, View
+from ..scene import Scene, SceneEnvironment, SceneObject, View, warn_note
 
 __all__ = ["read", "scalar_variant", "SUPPORTED", "IGNORED", "SMOOTH_ALPHA", "SPHERE_VERTICES", "DISK_SEGMENTS"]
 
@@ -81,11 +80,6 @@ def _single(x: float) -> float:
 
 def _matrix(value) -> np.ndarray:
     return np.array(value.matrix, dtype=np.float64).reshape(4, 4)
-
-
-def _warn(notes: list[str], text: str) -> None:
-    notes.append(text)
-    warnings.warn(text, SceneWarning, stacklevel=4)
 
 
 class _Reader:
@@ -192,14 +186,15 @@ class _Reader:
                 data = np.array(bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float32,
                                             srgb_gamma=False if not raw else bmp.srgb_gamma()), dtype=np.float64)
                 mean = data.reshape(-1, 3).mean(axis=0)
-                _warn(self.notes, f"{where}: the textured {key} ({f.name}) is taken as its mean "
+                warn_note(self.notes, f"{where}: the textured {key} ({f.name}) is taken as its mean "
                                   f"{np.round(mean, 4).tolist()} (textures are not supported yet)")
             else:  # checkerboard: half of each colour
                 c0 = self.value(params, f"{key}.color0", None, where)
                 c1 = self.value(params, f"{key}.color1", None, where)
                 mean = 0.5 * (np.broadcast_to(np.asarray(c0 if c0 is not None else 0.4), 3)
                               + np.broadcast_to(np.asarray(c1 if c1 is not None else 0.2), 3))
-                _warn(self.notes, f"{where}: the checkerboard {key} is taken as its mean {np.round(mean, 4).tolist()}")
+                warn_note(self.notes, f"{where}: the checkerboard {key} is taken as its mean "
+                                      f"{np.round(mean, 4).tolist()}")
             return [float(x) for x in mean]
         return None
 
@@ -224,7 +219,8 @@ class _Reader:
             if not subs:
                 return {"type": "diffuse", "reflectance": DEFAULT_REFLECTANCE}
             if len(subs) > 1:
-                _warn(self.notes, f"{where}: the back side's BSDF is ignored (a vertex is shaded on its normal's side)")
+                warn_note(self.notes, f"{where}: the back side's BSDF is ignored (a vertex is shaded on its "
+                                      "normal's side)")
             return self.bsdf(subs[0], params, prefix + "brdf_0.", where)
         if plugin == "diffuse":
             return {"type": "diffuse", "reflectance": get("reflectance", DEFAULT_REFLECTANCE)}
@@ -232,7 +228,7 @@ class _Reader:
         if distribution not in ("ggx", "beckmann"):
             raise SpecError(f"{where}: distribution {distribution!r} is not supported (ggx, beckmann)")
         if plugin in ("conductor", "plastic"):
-            _warn(self.notes, f"{where}: the smooth (mirror) lobe is approximated by GGX alpha = {SMOOTH_ALPHA} "
+            warn_note(self.notes, f"{where}: the smooth (mirror) lobe is approximated by GGX alpha = {SMOOTH_ALPHA} "
                               "(a cube map cannot hold a delta lobe)")
             alpha: dict[str, Any] = {"alpha": SMOOTH_ALPHA}
             distribution = "ggx"
@@ -255,10 +251,10 @@ class _Reader:
         if not isinstance(eta, float):
             raise SpecError(f"{where}: int_ior/ext_ior must be numbers")
         if eta < 1.0 or eta > 4.0:
-            _warn(self.notes, f"{where}: relative index {eta:.4g} clamped to [1, 4]")
+            warn_note(self.notes, f"{where}: relative index {eta:.4g} clamped to [1, 4]")
             eta = min(max(eta, 1.0), 4.0)
         if bool(props.get("nonlinear", False)):
-            _warn(self.notes, f"{where}: nonlinear = true is not modelled (the diffuse part is Lambertian)")
+            warn_note(self.notes, f"{where}: nonlinear = true is not modelled (the diffuse part is Lambertian)")
         return {"type": "plastic", "distribution": distribution, **alpha, "int_ior": eta,
                 "diffuse_reflectance": get("diffuse_reflectance", 0.5),
                 "specular_reflectance": get("specular_reflectance", 1.0)}
