@@ -27,13 +27,18 @@ FORM_FACTOR_ABS, FORM_FACTOR_MEAN = 0.01, 0.005
 FURNACE_ABS, FURNACE_MEAN_TOL = 0.03, 0.02
 #: The wall in the floor's shadow, lit only by the floor's bounce of a one-texel light, against the closed form:
 #: what an exact bounce must reach (the shadow edge interpolated between floor vertices 0.034 apart, the 256-ray
-#: noise). Not reached today: the test is marked as a known failure (1.44×).
+#: noise). Not reached today: the test is marked as a known failure (1.48×).
 SHADOW_WALL_TOL = 0.1
 #: Radiance may exceed the light's (1) by no more than the noise of the bounce estimate: energy is not created.
 ENERGY_TOL = 0.01
 #: ``render`` (bounces 1) against ``reference --bounces 1`` per pixel, diffuse blob on a 900-vertex floor under
 #: the discs map: measured 5.2% (the direct part alone is 3.7%; without the bounce 18% from the reference).
 RENDER_TOL = 0.07
+#: The bounce a knot standing on a floor takes from the floor under the rotated sky (the sun low, most of the
+#: bounce), summed over 600 of its vertices, against the Monte Carlo reference with the full BRDFs. Measured at
+#: the default weight: 0.91 (the rest: the light's M = 200 terms and what 80 slots keep); unweighted (1): 0.73.
+#: The reference's standard error of the sum is under 0.5%.
+SUN_BOUNCE_TOL = 0.12
 #: The tint (colour of the bounce) against the Monte Carlo reference's per-channel ratios on a red floor.
 TINT_TOL = 0.1
 
@@ -175,13 +180,14 @@ def test_furnace_info_shows_the_bounce(furnace, capsys):
     _, _, p1, _, _ = furnace
     code, out, _ = run_cli(["info", p1.prt.path], capsys)
     assert code == 0 and "bounces       1" in out and "adds" in out
+    assert f"weighted ×{bounce.DEFAULT_WEIGHT:g} in the selection" in out  # the plates take the sharp lights
 
 
 @pytest.mark.xfail(strict=True, reason=(
     "known gap (docs/interreflection.md): at the default N (80 slots for these Lambertian plates, the bits take "
-    "the rest) the wall's bounce is 1.44x the closed form (Monte Carlo: 1.01x); it is truncation read "
-    "point-wise at a one-texel light: --keep 512 gives 1.30x, --keep 2048 1.007x. Strict: a fix makes this test "
-    "pass and must remove the mark"))
+    "the rest) the wall's bounce is 1.48x the closed form (Monte Carlo: 1.01x; 1.44x with --bounce-weight 1); it "
+    "is truncation read point-wise at a one-texel light: --keep 512 gives 1.30x, --keep 2048 1.007x. Strict: a "
+    "fix makes this test pass and must remove the mark"))
 def test_a_lit_floor_lights_the_wall_in_its_shadow(tmp_path):
     """A point light behind the wall: the wall gets no direct light and the floor's far half is lit uniformly,
     so the wall's radiance is ρ_wall · L_floor · F(point → lit half), Lambert's formula again."""
@@ -211,6 +217,39 @@ def test_a_lit_floor_lights_the_wall_in_its_shadow(tmp_path):
           f"{np.max(np.abs(got - expect)) / expect.max():.4f} of the largest")
     assert abs(ratio - 1) < SHADOW_WALL_TOL
     assert np.max(np.abs(got - expect)) < SHADOW_WALL_TOL * expect.max() * 2
+
+
+def test_the_suns_bounce_survives_the_joint_selection(tmp_path):
+    """In split mode the direct coefficients meet the light without its sun and the bounce ones meet all of it:
+    weighted in the selection (the default), the bounce the knot gets from the sunlit floor is kept; with weight
+    1 the direct coefficients crowd it out and a quarter of it is lost."""
+    from allfreq.bench.mitsuba_check import standing_scene
+
+    sc = load_scene(standing_scene(tmp_path, "diffuse:reflectance=[0.6,0.5,0.4]", 4000, 2500))
+    light = relight.Lighting("builtin:sky", 200, rotation=relight.rotation("y:70"))
+    a, b = sc.objects[0].vertex_range
+    sel = a + np.random.default_rng(0).choice(b - a, 600, replace=False)
+    fobj = np.concatenate([np.full(x.mesh.n_faces, i) for i, x in enumerate(sc.objects)])
+    geo = {"vertices": sc.vertices, "normals": sc.normals, "tangents": sc.tangents, "faces": sc.faces,
+           "face_object": fobj}
+    ref, _ = bounce.indirect_reference(make_backend(sc.vertices, sc.faces), sc.vertices[sel], sc.normals[sel],
+                                       sc.tangents[sel], sc.normals[sel], np.zeros(sel.size, np.int64),
+                                       [x.brdf for x in sc.objects], geo, light.cube(32), 32,
+                                       RAY_EPSILON * sc.diagonal, rays=256)
+    ratios = {}
+    for w in (bounce.DEFAULT_WEIGHT, 1.0):
+        p = relight.load(precompute(sc, tmp_path / f"w{w:g}.prt", Settings(bounce_weight=w, refine="off"),
+                                    quiet=True).path)
+        o = p.objects[0]
+        size = 6 * p.n * p.n
+        only = prt.ObjectData(o.meta, o.factorization, o.index, np.where(o.index < size, np.float16(0), o.value),
+                              o.scale, o.energy, o.visibility, o.brdf_table, o.tint)
+        t = relight.relight_dense(only, light.sparse_smooth(p.n), light.sparse(p.n))[sel - a]
+        got = np.einsum("vkc,kc->vc", t, o.factorization.view_maps.mean(axis=(1, 2)))  # Lambert: constant maps
+        ratios[w] = float(got.sum() / ref.sum())
+    print(f"the knot's bounce against the reference: {ratios}")
+    assert abs(ratios[bounce.DEFAULT_WEIGHT] - 1.0) < SUN_BOUNCE_TOL
+    assert ratios[1.0] < 1.0 - SUN_BOUNCE_TOL  # the gap the weight closes
 
 
 def test_lone_convex_object_is_unchanged_by_bounces(tmp_path):
@@ -340,6 +379,8 @@ def test_resume_in_the_bounce_pass(tmp_path, monkeypatch):
 @pytest.mark.parametrize("args, match", [
     (["--bounces", "2"], "invalid choice"),
     (["--bounce-rays", "10"], "square number"),
+    (["--bounce-weight", "0.5"], "out of range"),
+    (["--bounce-weight", "nan"], "out of range"),
 ])
 def test_bad_bounce_flags(tmp_path, capsys, args, match):
     code, _, err = run_cli(["precompute", "builtin:blob?vertices=200", "--material", "diffuse", "--out",

@@ -40,8 +40,7 @@ from .transport import THRESHOLD_GUESS, _concentric, _emit, _top_k
 from .visibility import interpolate
 
 __all__ = ["gather_directions", "bounce_chunk", "scene_arrays", "uniform_response", "indirect_reference",
-           "polygon_form_factor", "DEFAULT_RAYS",
-           "LUMINANCE"]
+           "polygon_form_factor", "DEFAULT_RAYS", "DEFAULT_WEIGHT", "LUMINANCE"]
 
 #: Bounce rays per vertex (a square: a 16 × 16 stratified grid). Only the strata that a surface's outline
 #: crosses are uncertain (about 16 here), so a vertex's bounce has a standard deviation near
@@ -50,6 +49,13 @@ __all__ = ["gather_directions", "bounce_chunk", "scene_arrays", "uniform_respons
 #: (about 0.5% of its radiance: the faint grain of the demo). Drawing half the rays from a table of the light
 #: maps instead (balance heuristic) measured noisier, 9%: the light maps are broad, stratification wins.
 DEFAULT_RAYS = 256
+#: Weight of a bounce coefficient against a direct one in the joint top-N selection of an object with sharp
+#: lights (``--bounce-weight``). There the direct coefficients meet only the smooth rest of the light and the
+#: bounce ones all of it, sun included, so a bounce coefficient of the same size carries more of the image.
+#: Unweighted (1), a diffuse knot on a floor under the rotated sky kept 62% of its bounce (the knot's pixels
+#: 12.1% from Mitsuba ``path``, bias -9.6%); docs/interreflection.md has the measured weights. Objects without
+#: sharp lights use 1: both parts of their transport meet the same light.
+DEFAULT_WEIGHT = 16.0
 #: Rec. 709 luminance weights: the scalar the bounce vector stores (its RGB is the tint).
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
@@ -161,7 +167,7 @@ def _bounce_weights(v, dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frame
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
 def _bounce_kernel(dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frames, vobj, gmaps, kobj, t_idx, t_val,
-                   t_resp, d_idx, d_val, n, keep, scale, out_idx, out_val, out_energy, out_tint, out_resp):
+                   t_resp, d_idx, d_val, n, keep, scale, weight, out_idx, out_val, out_energy, out_tint, out_resp):
     c_n, s_n = tri.shape
     kx_n = lmaps.shape[0]
     ky_n = t_idx.shape[1]
@@ -175,6 +181,7 @@ def _bounce_kernel(dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frames, v
         wts = np.zeros((3 * s_n, kx_n, ky_n, 3))
         acc = np.zeros((2 * size, kx_n), dtype=np.float32)  # coefficient-major: one cache line per scatter
         vec = np.zeros(2 * size, dtype=np.float32)
+        imp = np.zeros(2 * size, dtype=np.float32)  # selection importance: bounce entries weighted
         thr = np.zeros(kx_n)
         merged = np.zeros((kx_n, ky_n, 3))
         num = np.zeros((kx_n, 3))
@@ -222,11 +229,13 @@ def _bounce_kernel(dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frames, v
                         out_tint[v, k, ch] = 1.0
                 for j in range(2 * size):
                     vec[j] = acc[j, k]
+                    imp[j] = acc[j, k] * weight if j >= size else 0.0
                 total = 0.0
                 for m in range(d_idx.shape[2]):
                     x = d_val[v, k, m]
                     if x != 0.0:
                         vec[d_idx[v, k, m]] = x
+                        imp[d_idx[v, k, m]] = x
                 # candidates: above THRESHOLD_GUESS of the previous vertex's keep-th magnitude (as the direct
                 # kernel does), the face averages always; a full scan when fewer than keep pass
                 ncand = 0
@@ -235,7 +244,7 @@ def _bounce_kernel(dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frames, v
                     x = vec[j]
                     if x != 0.0:
                         total += np.float64(x) * x
-                        if abs(x) > guess or j % nn == 0:
+                        if abs(imp[j]) > guess or j % nn == 0:
                             cand[ncand] = j
                             ncand += 1
                 if ncand < keep:
@@ -244,14 +253,14 @@ def _bounce_kernel(dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frames, v
                         if vec[j] != 0.0:
                             cand[ncand] = j
                             ncand += 1
-                sz = _top_k(vec, keep, hv, hi, cand, ncand, nn)
+                sz = _top_k(imp, keep, hv, hi, cand, ncand, nn)
                 thr[k] = THRESHOLD_GUESS * hv[0] if sz == keep and hv[0] < np.inf else 0.0
                 _emit(vec, hi, sz, total, v, k, out_idx, out_val, out_energy)
 
 
 def bounce_chunk(backend, positions: np.ndarray, normals: np.ndarray, tangents: np.ndarray, lmaps: np.ndarray,
                  direct_index: np.ndarray, direct_value: np.ndarray, scene_arrays: dict, n: int, keep: int,
-                 rays: int, epsilon: float, rng: np.random.Generator) -> dict[str, np.ndarray]:
+                 rays: int, epsilon: float, rng: np.random.Generator, weight: float = 1.0) -> dict[str, np.ndarray]:
     """Direct plus bounce transport of a chunk of ``C`` vertices, jointly compressed to ``keep`` per term.
 
     Parameters
@@ -296,8 +305,8 @@ def bounce_chunk(backend, positions: np.ndarray, normals: np.ndarray, tangents: 
                    hits.v.reshape(c, rays), nrm, tng, np.ascontiguousarray(lmaps, dtype=np.float64), sa["faces"],
                    sa["face_normals"], sa["frames"], sa["vertex_object"], sa["view_maps"], sa["terms"],
                    sa["index"], sa["value"], sa["response"], np.ascontiguousarray(direct_index, dtype=np.int64),
-                   np.ascontiguousarray(direct_value, dtype=np.float32), n, keep, math.pi / rays, out["index"],
-                   out["value"], out["energy"], out["tint"], out["response"])
+                   np.ascontiguousarray(direct_value, dtype=np.float32), n, keep, math.pi / rays, float(weight),
+                   out["index"], out["value"], out["energy"], out["tint"], out["response"])
     out["rays"] = np.int64(c * rays)
     return out
 

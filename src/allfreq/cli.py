@@ -162,8 +162,8 @@ def _cmd_precompute(args: argparse.Namespace) -> int:
                    storage=args.storage, backend=args.backend, brdf_resolution=args.brdf_resolution,
                    chunk=args.chunk, memory_mb=args.memory_mb, glossy=args.glossy, vis_cube=args.vis_cube,
                    sharp_objects=args.sharp_objects, budget=args.budget, bounces=args.bounces,
-                   bounce_rays=args.bounce_rays, refine=args.refine, max_vertices=args.max_vertices,
-                   refine_threshold=args.refine_threshold)
+                   bounce_rays=args.bounce_rays, bounce_weight=args.bounce_weight, refine=args.refine,
+                   max_vertices=args.max_vertices, refine_threshold=args.refine_threshold)
     prt = precompute(args.scene, args.out, cfg, material=args.material, quiet=args.quiet, scheduler=args.scheduler,
                      workers=args.workers)
     if not args.quiet:
@@ -565,6 +565,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(docs/interreflection.md); 0: direct light only")
     q.add_argument("--bounce-rays", type=_positive_int, default=256,
                    help="bounce rays per vertex, a square number (default 256: a 16×16 stratified grid)")
+    q.add_argument("--bounce-weight", type=float, default=16.0, metavar="W",
+                   help="weight of a bounce coefficient against a direct one in the joint top-N selection of an "
+                        "object with sharp lights (default 16; 1 to 1000)")
     q.add_argument("--refine", choices=["auto", "off"], default="auto",
                    help="auto (default): split the edges of coarse objects where the transport changes (sharp "
                         "shadows on a 2-triangle floor); off: the input meshes")

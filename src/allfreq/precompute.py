@@ -87,6 +87,9 @@ class Settings:
     bounces: int = 1
     #: bounce rays per vertex (a square number: a stratified m × m grid)
     bounce_rays: int = bounce_mod.DEFAULT_RAYS
+    #: weight of a bounce coefficient against a direct one in the joint top-N selection of an object with sharp
+    #: lights (its direct part meets only the smooth rest of the light, its bounce part all of it)
+    bounce_weight: float = bounce_mod.DEFAULT_WEIGHT
     #: receiver refinement (allfreq.refine): ``auto`` splits the edges of coarse objects where the transport
     #: changes, ``off`` keeps the input meshes
     refine: str = "auto"
@@ -127,6 +130,8 @@ class Settings:
         if m * m != self.bounce_rays or not 16 <= self.bounce_rays <= 4096:
             raise SpecError(f"--bounce-rays {self.bounce_rays} must be a square number from 16 to 4096 "
                             "(a stratified m × m grid)")
+        if not (math.isfinite(self.bounce_weight) and 1.0 <= self.bounce_weight <= 1000.0):
+            raise SpecError(f"--bounce-weight {self.bounce_weight} is out of range (allowed: 1 to 1000)")
         if self.refine not in ("auto", "off"):
             raise SpecError(f"--refine {self.refine!r} is not allowed (allowed: auto, off)")
         if self.max_vertices < 0:
@@ -316,7 +321,8 @@ def _bounce_task(ctx: _PassContext, w: tuple[int, int, int]) -> dict[str, np.nda
     backend, arrays = ctx.resources()
     res = bounce_mod.bounce_chunk(backend, vertices[a:b], normals[a:b], tangents[a:b], ctx.lmaps[i],
                                   ctx.direct[i][0][a:b], ctx.values(i, a, b), arrays, cfg.cube,
-                                  ctx.keep_of[i], cfg.bounce_rays, ctx.eps, rng)
+                                  ctx.keep_of[i], cfg.bounce_rays, ctx.eps, rng,
+                                  cfg.bounce_weight if ctx.sharp[i] else 1.0)
     stored, scale, _, _ = _encode(res["value"], cfg.storage)
     return {"index": res["index"].astype(ctx.idx_dtype), "value": stored,
             "scale": scale if scale is not None else np.zeros(0, np.float32), "energy": res["energy"],
@@ -621,8 +627,9 @@ def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objec
     bar = _progress(sc.n_vertices, quiet, done, f"bounce [{_engine(backend, runner)}]")
     in_memory: dict = {}
     ctx = _PassContext(f"{key}/bounce", sc.vertices, sc.faces,
-                       [(o.mesh.vertices, o.mesh.normals, o.mesh.tangents) for o in sc.objects], facs, [],
-                       keep_of, cfg, eps, np.dtype(idx_dtype).name, lmaps=lmaps,
+                       [(o.mesh.vertices, o.mesh.normals, o.mesh.tangents) for o in sc.objects], facs,
+                       [bool(o["meta"]["sharp"]) for o in objects], keep_of, cfg, eps, np.dtype(idx_dtype).name,
+                       lmaps=lmaps,
                        direct=[(o["index"], o["value"], o["scale"]) for o in objects])
     if runner is None and todo:  # the scene arrays are built where the chunks run, and only if some are left
         ctx.local = (backend, ctx.scene_arrays())
