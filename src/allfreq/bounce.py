@@ -52,8 +52,9 @@ DEFAULT_RAYS = 256
 #: Weight of a bounce coefficient against a direct one in the joint top-N selection of an object with sharp
 #: lights (``--bounce-weight``). There the direct coefficients meet only the smooth rest of the light and the
 #: bounce ones all of it, sun included, so a bounce coefficient of the same size carries more of the image.
-#: Unweighted (1), a diffuse knot on a floor under the rotated sky kept 62% of its bounce (the knot's pixels
-#: 12.1% from Mitsuba ``path``, bias -9.6%); docs/interreflection.md has the measured weights. Objects without
+#: Unweighted (1), a diffuse knot on a floor under the rotated sky kept 0.73 of its bounce against the Monte Carlo
+#: reference (62% of Mitsuba's in its pixels, which were 12.1% from ``path``, bias -9.6%); at 16, 0.91 (6.7%).
+#: docs/interreflection.md has the measured weights. Objects without
 #: sharp lights use 1: both parts of their transport meet the same light.
 DEFAULT_WEIGHT = 16.0
 #: Rec. 709 luminance weights: the scalar the bounce vector stores (its RGB is the tint).
@@ -277,6 +278,11 @@ def bounce_chunk(backend, positions: np.ndarray, normals: np.ndarray, tangents: 
         From :func:`scene_arrays`: every vertex's direct transport, frames, objects and view maps.
     n, keep, rays, epsilon
         Cube resolution, coefficients kept, bounce rays per vertex (a square), ray offset.
+    rng : numpy.random.Generator
+        The jitter and rotation of the gather grids.
+    weight : float
+        A bounce coefficient ranks as ``weight · |B_j|`` against ``|T_j|`` in the joint selection
+        (:data:`DEFAULT_WEIGHT` for an object with sharp lights, 1 otherwise); the stored values are unweighted.
 
     Returns
     -------
