@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -219,6 +220,19 @@ def test_a_lit_floor_lights_the_wall_in_its_shadow(tmp_path):
     assert np.max(np.abs(got - expect)) < SHADOW_WALL_TOL * expect.max() * 2
 
 
+def _reference_bounce(sc, idx: np.ndarray, light: relight.Lighting) -> np.ndarray:
+    """The Monte Carlo one-bounce radiance ``(len(idx), 3)`` at vertices ``idx`` of the scene's first object,
+    with the full BRDFs at both ends (256 rays each, the light on a 6×32×32 cube)."""
+    fobj = np.concatenate([np.full(x.mesh.n_faces, i) for i, x in enumerate(sc.objects)])
+    geo = {"vertices": sc.vertices, "normals": sc.normals, "tangents": sc.tangents, "faces": sc.faces,
+           "face_object": fobj}
+    ref, _ = bounce.indirect_reference(make_backend(sc.vertices, sc.faces), sc.vertices[idx], sc.normals[idx],
+                                       sc.tangents[idx], sc.normals[idx], np.zeros(idx.size, np.int64),
+                                       [x.brdf for x in sc.objects], geo, light.cube(32), 32,
+                                       RAY_EPSILON * sc.diagonal, rays=256)
+    return ref
+
+
 def test_the_suns_bounce_survives_the_joint_selection(tmp_path):
     """In split mode the direct coefficients meet the light without its sun and the bounce ones meet all of it:
     weighted in the selection (the default), the bounce the knot gets from the sunlit floor is kept; with weight
@@ -229,21 +243,14 @@ def test_the_suns_bounce_survives_the_joint_selection(tmp_path):
     light = relight.Lighting("builtin:sky", 200, rotation=relight.rotation("y:70"))
     a, b = sc.objects[0].vertex_range
     sel = a + np.random.default_rng(0).choice(b - a, 600, replace=False)
-    fobj = np.concatenate([np.full(x.mesh.n_faces, i) for i, x in enumerate(sc.objects)])
-    geo = {"vertices": sc.vertices, "normals": sc.normals, "tangents": sc.tangents, "faces": sc.faces,
-           "face_object": fobj}
-    ref, _ = bounce.indirect_reference(make_backend(sc.vertices, sc.faces), sc.vertices[sel], sc.normals[sel],
-                                       sc.tangents[sel], sc.normals[sel], np.zeros(sel.size, np.int64),
-                                       [x.brdf for x in sc.objects], geo, light.cube(32), 32,
-                                       RAY_EPSILON * sc.diagonal, rays=256)
+    ref = _reference_bounce(sc, sel, light)
     ratios = {}
     for w in (bounce.DEFAULT_WEIGHT, 1.0):
         p = relight.load(precompute(sc, tmp_path / f"w{w:g}.prt", Settings(bounce_weight=w, refine="off"),
                                     quiet=True).path)
         o = p.objects[0]
         size = 6 * p.n * p.n
-        only = prt.ObjectData(o.meta, o.factorization, o.index, np.where(o.index < size, np.float16(0), o.value),
-                              o.scale, o.energy, o.visibility, o.brdf_table, o.tint)
+        only = dataclasses.replace(o, value=np.where(o.index < size, np.float16(0), o.value))  # bounce entries
         t = relight.relight_dense(only, light.sparse_smooth(p.n), light.sparse(p.n))[sel - a]
         got = np.einsum("vkc,kc->vc", t, o.factorization.view_maps.mean(axis=(1, 2)))  # Lambert: constant maps
         ratios[w] = float(got.sum() / ref.sum())
@@ -335,14 +342,7 @@ def test_bounce_colour_follows_the_floor(blob):
     g = o.factorization.view_maps.mean(axis=(1, 2))  # Lambert: a constant view map
     direct = np.einsum("vkc,kc->vc", relight.relight_dense(o_direct, light.sparse(p1.n))[under - a], g)
     got = (with_b - direct).sum(axis=0)
-    backend = make_backend(sc.vertices, sc.faces)
-    fobj = np.repeat(np.arange(2), [x.mesh.n_faces for x in sc.objects])
-    geo = {"vertices": sc.vertices, "normals": sc.normals, "tangents": sc.tangents, "faces": sc.faces,
-           "face_object": fobj}
-    ref, _ = bounce.indirect_reference(backend, sc.vertices[under], sc.normals[under], sc.tangents[under],
-                                       sc.normals[under], np.zeros(under.size, np.int64), [x.brdf for x in sc.objects],
-                                       geo, light.cube(32), 32, RAY_EPSILON * sc.diagonal, rays=256)
-    ref = ref.sum(axis=0)
+    ref = _reference_bounce(sc, under, light).sum(axis=0)
     assert got[0] > 2 * got[2]  # red, not white
     np.testing.assert_allclose(got / got.sum(), ref / ref.sum(), atol=TINT_TOL / 3)
     assert got.sum() == pytest.approx(ref.sum(), rel=TINT_TOL)
