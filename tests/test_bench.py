@@ -26,7 +26,11 @@ def test_bench_quick_and_report(tmp_path, capsys, monkeypatch):
     layouts = {r.get("layout") for r in doc["results"]["relight"]}
     assert {"rows", "columns"} <= layouts
     for r in doc["results"]["errors"]:
-        assert 0 < r["rel_l2"] < 1 and r["bytes_per_vertex"] == 4 * r["K"] * r["N"]  # uint16 index + float16
+        # uint16 index + float16 value per coefficient; with sharp lights (--budget equal) the visibility bits come
+        # out of those bytes down to N / 2 coefficients, and beyond that floor they are added
+        bits = 6 * min(32, r["cube"]) ** 2 // 8
+        assert 0 < r["rel_l2"] < 1
+        assert r["bytes_per_vertex"] in (4 * r["K"] * r["N"], 4 * r["K"] * (r["N"] // 2) + bits), r
     sh = {(r["method"], r["coefficients"]): r["rel_l2"] for r in doc["results"]["sh"]}
     # the wavelet error falls from 9 to 100 terms on the studio's sharp lights (a 4× margin in the measurement)
     assert sh[("wavelets (Haar)", 100)] < sh[("wavelets (Haar)", 9)]

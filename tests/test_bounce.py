@@ -28,7 +28,7 @@ FORM_FACTOR_ABS, FORM_FACTOR_MEAN = 0.01, 0.005
 FURNACE_ABS, FURNACE_MEAN_TOL = 0.03, 0.02
 #: The wall in the floor's shadow, lit only by the floor's bounce of a one-texel light, against the closed form:
 #: what an exact bounce must reach (the shadow edge interpolated between floor vertices 0.034 apart, the 256-ray
-#: noise). Not reached today: the test is marked as a known failure (1.48×).
+#: noise). Not reached today: the test is marked as a known failure (1.42×).
 SHADOW_WALL_TOL = 0.1
 #: Radiance may exceed the light's (1) by no more than the noise of the bounce estimate: energy is not created.
 ENERGY_TOL = 0.01
@@ -37,7 +37,8 @@ ENERGY_TOL = 0.01
 RENDER_TOL = 0.07
 #: The bounce a knot standing on a floor takes from the floor under the rotated sky (the sun low, most of the
 #: bounce), summed over 600 of its vertices, against the Monte Carlo reference with the full BRDFs. Measured at
-#: the default weight: 0.91 (the rest: the light's M = 200 terms and what 80 slots keep); unweighted (1): 0.73.
+#: the default weight: 0.89 (the rest: the light's M = 200 terms and what 64 slots keep; 0.91 with 6×16×16 bits
+#: and 80 slots); unweighted (1): 0.68.
 #: The reference's standard error of the sum is under 0.5%.
 SUN_BOUNCE_TOL = 0.12
 #: The tint (colour of the bounce) against the Monte Carlo reference's per-channel ratios on a red floor.
@@ -185,8 +186,8 @@ def test_furnace_info_shows_the_bounce(furnace, capsys):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "known gap (docs/interreflection.md): at the default N (80 slots for these Lambertian plates, the bits take "
-    "the rest) the wall's bounce is 1.48x the closed form (Monte Carlo: 1.01x; 1.44x with --bounce-weight 1); it "
+    "known gap (docs/interreflection.md): at the default N (64 slots for these Lambertian plates, the bits take "
+    "the rest) the wall's bounce is 1.42x the closed form (Monte Carlo: 1.01x; 1.48x with 6x16x16 bits); it "
     "is truncation read point-wise at a one-texel light: --keep 512 gives 1.30x, --keep 2048 1.007x. Strict: a "
     "fix makes this test pass and must remove the mark"))
 def test_a_lit_floor_lights_the_wall_in_its_shadow(tmp_path):

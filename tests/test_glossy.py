@@ -155,6 +155,22 @@ def test_light_visibility_lookup():
     assert (sharp.light_visibility(zeros, vn, nrm, dirs) == 0).all()
 
 
+def test_texel_major_lookup_equals_the_stored_layout():
+    """The relight's texel-major lookup (bits transposed once) against the lookup on the bits as stored: the same
+    taps, weights and horizon test, so the same float32 values exactly, over more than one vertex block."""
+    rng = np.random.default_rng(7)
+    vn, nv = 32, 2 * sharp.BLOCK + 123
+    bits = rng.integers(0, 256, size=(nv, 6 * vn * vn // 8), dtype=np.uint8)
+    nrm = rng.normal(size=(nv, 3))
+    dirs = rng.normal(size=(16, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    bt = sharp.texel_major(bits)
+    np.testing.assert_array_equal(bt, bits.T)
+    want = sharp.light_visibility(bits, vn, nrm, dirs)
+    assert 0.2 < want.mean() < 0.4  # random bits, about half the lights below each horizon
+    np.testing.assert_array_equal(sharp.light_visibility(bt, vn, nrm, dirs, layout="texel"), want)
+
+
 @pytest.fixture(scope="module")
 def blob(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("blob")
@@ -302,13 +318,15 @@ def test_prt_file_keeps_the_visibility_and_table(blob):
     _, split, sep, _, tmp = blob
     again = relight.load(split.prt.path)
     o = again.objects[0]
-    assert o.sharp and o.visibility.shape == (o.index.shape[0], 6 * 16 * 16 // 8)
+    assert o.sharp and o.visibility.shape == (o.index.shape[0], 6 * 32 * 32 // 8)
     np.testing.assert_array_equal(o.brdf_table, split.objects[0].brdf_table)
-    # --budget equal: the 192 bytes of bits come out of the coefficients (4 bytes each, K of them per vertex)
+    # --budget equal: the 768 bytes of bits come out of the coefficients (4 bytes each, K of them per vertex),
+    # down to half of N = 128; beyond that floor they are added
     for a, b in zip(again.objects, sep.objects, strict=True):
+        assert a.index.shape[2] == max(64, 128 - math.ceil(768 / (4 * a.terms)))
         mine = a.index.nbytes + a.value.nbytes + a.visibility.nbytes
-        assert mine <= b.index.nbytes + b.value.nbytes
-        assert a.index.shape[2] == 128 - math.ceil(192 / (4 * a.terms))
+        extra = a.index.shape[0] * max(0, 768 - 4 * a.terms * (128 - a.index.shape[2]))
+        assert mine <= b.index.nbytes + b.value.nbytes + extra
 
 
 def test_sharp_objects_glossy_keeps_lambertian_objects_in_prt(blob):

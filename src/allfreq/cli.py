@@ -552,8 +552,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--glossy", choices=["split", "separable"], default="split",
                    help="glossy representation: split (default: non-negative terms + sharp lights with the full "
                         "BRDF, docs/glossy.md) or separable (the K-term SVD of Wang et al. 2004 alone)")
-    q.add_argument("--vis-cube", type=_positive_int, default=16,
-                   help="face resolution of the visibility bits kept for the sharp lights (default 16)")
+    q.add_argument("--vis-cube", type=_positive_int, default=32,
+                   help="face resolution of the visibility bits kept for the sharp lights (default 32, at most "
+                        "--cube)")
     q.add_argument("--sharp-objects", choices=["all", "glossy"], default="all",
                    help="objects that take the sharp lights with --glossy split: all (default) or only the "
                         "glossy ones (Lambertian objects then keep the whole map in their transport)")
@@ -633,7 +634,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     q = sub.add_parser("bench", help="run the benchmark suite (ratios against limits and same-run baselines)")
     q.add_argument("suites", nargs="*", metavar="SUITE",
-                   help="envmap precompute relight viewer errors sh mitsuba (default: all)")
+                   help="envmap precompute relight viewer errors sh mitsuba glossy formats (default: all)")
     q.add_argument("--quick", action="store_true", help="small sizes: a smoke test of about a minute")
     q.add_argument("--json", dest="json_out", default=None, help="write the results as JSON")
     q.add_argument("--markdown", dest="markdown_out", default=None, help="write the tables as markdown")

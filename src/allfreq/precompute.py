@@ -43,6 +43,9 @@ __all__ = ["Settings", "precompute", "Interrupted", "effective_terms"]
 
 #: Fewest coefficients an object keeps when its visibility bits come out of the budget (``--budget equal``).
 MIN_KEEP = 8
+#: ... and the share of ``--keep`` it keeps at least: the bits come out of the budget down to half of N and are
+#: added beyond that (a Lambertian object at K = 1 keeps 64 of 128 with 6 × 32 × 32 bits, docs/glossy.md).
+MIN_KEEP_FRACTION = 0.5
 #: The glossy representations (docs/glossy.md).
 GLOSSY_MODES = ("split", "separable")
 #: The default refinement budget adds at most max(REFINE_EXTRA, a quarter of the input) vertices.
@@ -75,8 +78,9 @@ class Settings:
     #: ``split`` (default: non-negative factorization + sharp lights, docs/glossy.md) or ``separable`` (the
     #: K-term SVD of Wang et al. 2004 alone)
     glossy: str = "split"
-    #: face resolution of the visibility bits stored for the sharp lights (``split`` only)
-    vis_cube: int = 16
+    #: face resolution of the visibility bits stored for the sharp lights (``split`` only; at most ``cube``).
+    #: 32: the sun-shadow edges of 6 × 16 × 16 bits were most of the error against Mitsuba (docs/glossy.md)
+    vis_cube: int = 32
     #: which objects take the sharp lights (``split`` only): ``glossy`` (isotropic, non-Lambertian materials) or
     #: ``all`` (Lambertian ones too: their sun then leaves the transport for the visibility bits)
     sharp_objects: str = "all"
@@ -159,7 +163,7 @@ def _object_keep(cfg: Settings, terms: int, bits: bool) -> int:
         return keep
     per_coef = _index_dtype(cfg.cube, cfg.bounces).itemsize + (2 if cfg.storage == "f16" else 1)
     bits_bytes = max(1, 6 * cfg.vis_cube * cfg.vis_cube // 8)
-    return max(MIN_KEEP, keep - math.ceil(bits_bytes / (terms * per_coef)))
+    return max(min(keep, MIN_KEEP), int(keep * MIN_KEEP_FRACTION), keep - math.ceil(bits_bytes / (terms * per_coef)))
 
 
 def _index_dtype(cube: int, bounces: int = 0) -> np.dtype:

@@ -35,7 +35,7 @@ from . import envmap, wavelet
 from . import lights as lights_mod
 from .errors import SpecError
 from .prt import ObjectData, PRTFile, read_prt
-from .sharp import light_visibility, shade_sharp
+from .sharp import light_visibility, shade_sharp, texel_major
 from .sharp import orthonormal as _orthonormal
 from .transport import _concentric
 
@@ -405,10 +405,18 @@ class PRTScene:
         self._tints = [None if o.tint is None else np.ascontiguousarray(o.tint, dtype=np.float32)
                        for o in self.prt.objects]
         self._backend = None
+        self._bits_t: dict[int, np.ndarray] = {}  # texel-major visibility bits (B, V_i), built on first use
 
     @property
     def objects(self) -> list[ObjectData]:
         return self.prt.objects
+
+    def _texel_bits(self, i: int) -> np.ndarray:
+        """Object ``i``'s visibility bits, texel-major ``(B, V_i)`` (:func:`allfreq.sharp.texel_major`), cached:
+        a copy as large as the bits, made once so that every light change reads only its taps' bytes."""
+        if i not in self._bits_t:
+            self._bits_t[i] = texel_major(self.objects[i].visibility)
+        return self._bits_t[i]
 
     @property
     def backend(self):
@@ -481,10 +489,11 @@ class PRTScene:
         if sharp is not None and visibility:
             vc = int(self.prt.settings["vis_cube"])
             vis = []
-            for o in self.objects:
+            for i, o in enumerate(self.objects):
                 if o.sharp:
                     a, b = o.meta["vertex_range"]
-                    vis.append(light_visibility(o.visibility, vc, self.prt.normals[a:b], sharp.directions))
+                    vis.append(light_visibility(self._texel_bits(i), vc, self.prt.normals[a:b], sharp.directions,
+                                                layout="texel"))
                 else:
                     vis.append(None)
         if terms is not None:

@@ -20,7 +20,10 @@ import numpy as np
 from . import cubemap
 from .brdftable import _lookup_one
 
-__all__ = ["light_visibility", "shade_sharp", "orthonormal"]
+__all__ = ["light_visibility", "texel_major", "shade_sharp", "orthonormal"]
+
+#: Vertices per block of the texel-major lookup and transpose (a block's bytes of one texel row share cache lines).
+BLOCK = 4096
 
 
 @nb.njit(inline="always", cache=True, fastmath=True)
@@ -53,6 +56,46 @@ def _light_visibility(bits, taps, weights, nrm, dirs, out):
             out[v, j] = acc * np.float32(up)
 
 
+@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
+def _light_visibility_t(bits_t, taps, weights, nrm, dirs, out):
+    """:func:`_light_visibility` on texel-major bits ``(B, V)``: a light's four taps are the same bytes for
+    every vertex, so a block of vertices reads four short contiguous runs instead of whole rows."""
+    nv, nj = out.shape
+    byte = taps >> 3
+    mask = (np.int64(1) << (taps & 7)).astype(np.uint8)
+    for blk in nb.prange((nv + BLOCK - 1) // BLOCK):
+        v0 = blk * BLOCK
+        v1 = min(nv, v0 + BLOCK)
+        for j in range(nj):
+            for v in range(v0, v1):
+                acc = np.float32(0.0)
+                for q in range(4):
+                    acc += weights[j, q] * np.float32(min(bits_t[byte[j, q], v] & mask[j, q], 1))
+                up = nrm[v, 0] * dirs[j, 0] + nrm[v, 1] * dirs[j, 1] + nrm[v, 2] * dirs[j, 2] > 0.0
+                out[v, j] = acc * np.float32(up)
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _transpose(bits, out):
+    nv, nb_ = bits.shape
+    for blk in nb.prange((nv + BLOCK - 1) // BLOCK):
+        v0 = blk * BLOCK
+        v1 = min(nv, v0 + BLOCK)
+        for c0 in range(0, nb_, 64):
+            c1 = min(nb_, c0 + 64)
+            for v in range(v0, v1):
+                for c in range(c0, c1):
+                    out[c, v] = bits[v, c]
+
+
+def texel_major(bits: np.ndarray) -> np.ndarray:
+    """The vertices' visibility bits ``(V, B)`` (as stored) as ``(B, V)`` uint8, for :func:`light_visibility`."""
+    bits = np.ascontiguousarray(bits, dtype=np.uint8)
+    out = np.empty((bits.shape[1], bits.shape[0]), dtype=np.uint8)
+    _transpose(bits, out)
+    return out
+
+
 def _taps(vn: int, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Bilinear taps of directions ``(J, 3)`` on a ``6 × vn × vn`` cube: flat indices and weights ``(J, 4)``
     (within the face, clamped at its edges; texel centres at ``(i + 0.5) / vn``)."""
@@ -69,23 +112,32 @@ def _taps(vn: int, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(taps, dtype=np.int64), np.ascontiguousarray(w, dtype=np.float32)
 
 
-def light_visibility(bits: np.ndarray, vis_cube: int, normals: np.ndarray, directions: np.ndarray) -> np.ndarray:
+def light_visibility(bits: np.ndarray, vis_cube: int, normals: np.ndarray, directions: np.ndarray,
+                     layout: str = "vertex") -> np.ndarray:
     """Visibility of directional lights at vertices, ``(V, J)`` float32 in ``[0, 1]``.
 
     Parameters
     ----------
-    bits : (V, B) uint8
-        The vertices' visibility bits on a ``6 × vis_cube × vis_cube`` cube.
+    bits : (V, B) uint8, or (B, V) with ``layout="texel"``
+        The vertices' visibility bits on a ``6 × vis_cube × vis_cube`` cube: as stored, or
+        :func:`texel_major` of them. The texel-major lookup reads only the bytes of the lights' taps, contiguous
+        over the vertices: measured 3.4 ms against 16 ms at 100,000 vertices, 6 × 32 × 32 bits, 16 lights.
+        Both give the same values (tests/test_glossy.py).
     normals : (V, 3) float
         Zero visibility below a vertex's horizon.
     directions : (J, 3) float
         World directions toward the lights.
+    layout : {"vertex", "texel"}
     """
-    out = np.empty((bits.shape[0], directions.shape[0]), dtype=np.float32)
+    if layout not in ("vertex", "texel"):
+        raise ValueError(f"layout {layout!r} (allowed: vertex, texel)")
+    nv = bits.shape[0] if layout == "vertex" else bits.shape[1]
+    out = np.empty((nv, directions.shape[0]), dtype=np.float32)
     if out.size:
         d = np.ascontiguousarray(directions, dtype=np.float32)
         taps, w = _taps(int(vis_cube), np.asarray(directions, dtype=np.float64))
-        _light_visibility(bits, taps, w, np.ascontiguousarray(normals, dtype=np.float32), d, out)
+        kernel = _light_visibility if layout == "vertex" else _light_visibility_t
+        kernel(np.ascontiguousarray(bits), taps, w, np.ascontiguousarray(normals, dtype=np.float32), d, out)
     return out
 
 

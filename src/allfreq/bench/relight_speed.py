@@ -57,9 +57,10 @@ def _prt(vertices: int, terms: int = 4) -> Path:
     from .precompute_throughput import prt_path
 
     path = prt_path(vertices, terms)
-    # the default settings: one bounce (the throughput rows: none), named by its selection weight so that a
-    # cache made under an earlier default is not taken for today's
-    path = path.with_name(f"{path.stem}_b1w{Settings().bounce_weight:g}.prt")
+    # the default settings: one bounce (the throughput rows: none), named by its selection weight and its
+    # visibility cube so that a cache made under an earlier default is not taken for today's
+    d = Settings()
+    path = path.with_name(f"{path.stem}_b1w{d.bounce_weight:g}v{d.vis_cube}.prt")
     if not path.exists():
         precompute(f"builtin:torus_knot?vertices={vertices}", path, Settings(cube=32, terms=terms, keep=128),
                    material=MATERIAL, quiet=True)

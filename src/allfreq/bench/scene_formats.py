@@ -111,8 +111,10 @@ def _cli(*args: str) -> str:
 
 def xml_crosscheck(folder: Path, quick: bool = False, scene: str = "knot", bounces: int = 1,
                    image_dir: Path | None = None) -> dict[str, object]:
-    """``scene``: ``knot`` (on the rectangle), ``knot_grid`` (on the TOML cross-check's grid) or ``primitives``."""
-    """One row: ``allfreq precompute`` + ``render`` of an XML scene against Mitsuba rendering the same file."""
+    """One row: ``allfreq precompute`` + ``render`` of an XML scene against Mitsuba rendering the same file.
+
+    ``scene``: ``knot`` (on the rectangle), ``knot_grid`` (on the TOML cross-check's grid) or ``primitives``.
+    """
     mi = load_mitsuba()
     size = (96, 72) if quick else (160, 120)
     spp = 512 if quick else 2048

@@ -354,7 +354,7 @@
       gl.bufferData(gl.ARRAY_BUFFER, nv * 6, gl.DYNAMIC_DRAW);
       let bits = null, tab = null;
       if (o.sharp) {
-        // visibility bits (V, 6 c^2 / 8) bytes -> RGBA32UI, 12 texels (192 bytes, c = 16) per vertex, 64 a row
+        // visibility bits (V, 6 c^2 / 8) bytes -> RGBA32UI, 48 texels (768 bytes, c = 32) per vertex, 64 a row
         const nb = (6 * o.vis_cube * o.vis_cube) / 8, per = Math.ceil(nb / 16), rows = Math.ceil(nv / 64);
         const words = new Uint32Array(rows * 64 * per * 4), src = new Uint8Array(bitsData, bo, nv * nb);
         new Uint8Array(words.buffer).set(src.length === nv * per * 16 ? src : padBits(src, nv, nb, per * 16));
