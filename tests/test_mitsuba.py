@@ -15,6 +15,10 @@ from allfreq.bench import mitsuba_check
 BIAS_TOLERANCE = 0.03
 #: Relative L2 at 64 samples per pixel is dominated by Mitsuba's per-pixel noise (measured 10–15%).
 L2_TOLERANCE = 0.25
+#: Relative mean of the PRT render against Mitsuba: the method's approximations (M = 200 light terms, N
+#: coefficients, the visibility bits, the bounce's share of the slots) on top of the reference's. Measured within
+#: 1% in the full benchmark (docs/results.md, "mitsuba": −0.8% to +0.3%).
+RENDER_BIAS_TOLERANCE = 0.05
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +36,12 @@ def test_reference_agrees_with_mitsuba(rows):
         assert r["reference_vs_mitsuba_rel_l2"] < L2_TOLERANCE, r
 
 
-def test_the_method_is_farther_from_mitsuba_than_the_reference(rows):
-    """The PRT render carries the method's approximations on top of the reference's differences."""
+def test_the_render_agrees_with_mitsuba(rows):
+    """The PRT render, with the method's approximations, held to Mitsuba as the reference is. At 64 samples per
+    pixel both are dominated by Mitsuba's noise, so which of the two is closer is not a fact to test: it tipped
+    with the 6×32×32 visibility bits (render 7.2%, reference 7.4%), and the sharp lights keep the sun's own
+    direction where the reference's lighting cube moves it to a texel centre (docs/glossy.md). A lost bounce
+    (11–16% of the energy, docs/interreflection.md) fails the bias."""
     for r in rows:
-        assert r["render_vs_mitsuba_rel_l2"] > r["reference_vs_mitsuba_rel_l2"], r
+        assert abs(r["render_vs_mitsuba_bias"]) < RENDER_BIAS_TOLERANCE, r
+        assert r["render_vs_mitsuba_rel_l2"] < L2_TOLERANCE, r
