@@ -110,13 +110,14 @@
     }`;
   const BITS_GLSL = `
     precision highp usampler2D;
-    uniform usampler2D uBits;  // the vertices' visibility bits: uPer RGBA32UI texels per vertex, 64 vertices a row
+    uniform usampler2D uBits;  // the vertices' visibility bits: uPer RGBA32UI texels per vertex, uVpr vertices a row
     uniform int uPer;
+    uniform int uVpr;
     uniform ivec4 uTap[16];    // each light's bilinear taps on the bits' cube (flat texel indices) ...
     uniform vec4 uTapW[16];    // ... and their weights (allfreq.sharp._taps)
     float bit(int i) {
       int word = i >> 5;
-      uvec4 t = texelFetch(uBits, ivec2((gl_VertexID % 64) * uPer + (word >> 2), gl_VertexID / 64), 0);
+      uvec4 t = texelFetch(uBits, ivec2((gl_VertexID % uVpr) * uPer + (word >> 2), gl_VertexID / uVpr), 0);
       uint w = t[word & 3];
       return float((w >> uint(i & 31)) & 1u);
     }
@@ -352,16 +353,23 @@
       const tbuf = gl.createBuffer();
       gl.bindBuffer(gl.ARRAY_BUFFER, tbuf);
       gl.bufferData(gl.ARRAY_BUFFER, nv * 6, gl.DYNAMIC_DRAW);
-      let bits = null, tab = null;
+      let bits = null, tab = null, bitsVpr = 64;
       if (o.sharp) {
-        // visibility bits (V, 6 c^2 / 8) bytes -> RGBA32UI, 48 texels (768 bytes, c = 32) per vertex, 64 a row
-        const nb = (6 * o.vis_cube * o.vis_cube) / 8, per = Math.ceil(nb / 16), rows = Math.ceil(nv / 64);
-        const words = new Uint32Array(rows * 64 * per * 4), src = new Uint8Array(bitsData, bo, nv * nb);
+        // visibility bits (V, 6 c^2 / 8) bytes -> RGBA32UI, 48 texels (768 bytes, c = 32) per vertex, vertex-major;
+        // 64 vertices a row where the texture's size allows, fewer where a row would be too wide, more where
+        // the rows would be too many (the same linear layout either way: vertex v starts at texel v * per)
+        const nb = (6 * o.vis_cube * o.vis_cube) / 8, per = Math.ceil(nb / 16);
+        const maxTex = gl.getParameter(gl.MAX_TEXTURE_SIZE);
+        bitsVpr = Math.max(Math.ceil(nv / maxTex), Math.min(64, Math.floor(maxTex / per)));
+        if (bitsVpr * per > maxTex) console.warn(`visibility bits of ${nv} vertices exceed a ${maxTex}² texture`);
+        const rows = Math.ceil(nv / bitsVpr);
+        const words = new Uint32Array(rows * bitsVpr * per * 4), src = new Uint8Array(bitsData, bo, nv * nb);
         new Uint8Array(words.buffer).set(src.length === nv * per * 16 ? src : padBits(src, nv, nb, per * 16));
         bo += nv * nb;
         bits = gl.createTexture();
         gl.bindTexture(gl.TEXTURE_2D, bits);
-        gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32UI, 64 * per, rows, 0, gl.RGBA_INTEGER, gl.UNSIGNED_INT, words);
+        gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32UI, bitsVpr * per, rows, 0, gl.RGBA_INTEGER, gl.UNSIGNED_INT,
+                      words);
         gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
         gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
         const [nh, nd, np] = o.table, cells = nh * nd * np, rgb = new Float32Array(tabs, to, cells * 3);
@@ -392,7 +400,7 @@
       gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, R, K * R, 0, gl.RGBA, gl.FLOAT, rgba);
       gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
       gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
-      st.objects.push({ ...o, vao, tbuf, tex, ibuf, cbuf, bits, tab, kSent: 0 });
+      st.objects.push({ ...o, vao, tbuf, tex, ibuf, cbuf, bits, bitsVpr, tab, kSent: 0 });
     }
     const c = st.info.camera;
     setCamera(c.origin, c.target, c.fov);
@@ -638,6 +646,7 @@
         gl.uniform4fv(u["uTapW[0]"], tapW);
         gl.uniform1i(u.uBits, 2);
         gl.uniform1i(u.uPer, Math.ceil((6 * o.vis_cube * o.vis_cube) / 8 / 16));
+        gl.uniform1i(u.uVpr, o.bitsVpr);
         gl.activeTexture(gl.TEXTURE2);
         gl.bindTexture(gl.TEXTURE_2D, o.bits);
         gl.uniform1i(u.uJ, st.lights);
