@@ -496,9 +496,10 @@ def test_toml_environment_and_views(tmp_path):
 #: holds the reader to Mitsuba without the method's approximations (measured 2.1% on the TOML path's scene at
 #: 160 × 120; here 96 × 72 at 512 samples adds Mitsuba's noise).
 XML_CROSSCHECK_LIMIT = 0.05
-#: The render of the .prt carries the method's approximations on top: 5.3% on the TOML path's same scene
-#: (docs/results.md, mitsuba), 5.2% from the XML at 160 × 120; the bound leaves room for the smaller frame.
-XML_RENDER_LIMIT = 0.08
+#: The render of the .prt carries the method's approximations on top: measured 4.7% here (4.65% at 160 × 120 in
+#: ``allfreq bench formats``, the issue's 5%; 6.8% there with the 6×16×16 visibility bits of before); the bound
+#: leaves a point for Mitsuba's noise at 512 samples and for another LLVM's rounding.
+XML_RENDER_LIMIT = 0.06
 
 
 def test_render_of_xml_agrees_with_mitsuba(tmp_path, capsys):
