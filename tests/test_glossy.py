@@ -156,8 +156,8 @@ def test_light_visibility_lookup():
 
 
 def test_texel_major_lookup_equals_the_stored_layout():
-    """The relight's texel-major lookup (bits transposed once) against the lookup on the bits as stored: the same
-    taps, weights and horizon test, so the same float32 values exactly, over more than one vertex block."""
+    """The relight's texel-major bits (transposed once, over more than one vertex block) are the stored bits'
+    transpose, and looking lights up in them gives exactly what the lookup on the bits as stored gives."""
     rng = np.random.default_rng(7)
     vn, nv = 32, 2 * sharp.BLOCK + 123
     bits = rng.integers(0, 256, size=(nv, 6 * vn * vn // 8), dtype=np.uint8)

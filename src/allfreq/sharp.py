@@ -39,27 +39,10 @@ def orthonormal(nx, ny, nz, tx, ty, tz):
 
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def _light_visibility(bits, taps, weights, nrm, dirs, out):
-    """``taps (J, 4)`` flat bit indices and ``weights (J, 4)`` of each light's bilinear lookup: the cube lookup
-    is in world space, the same for every vertex; only the horizon test is per vertex."""
-    nv, nj = out.shape
-    byte = taps >> 3
-    mask = (np.int64(1) << (taps & 7)).astype(np.uint8)
-    for v in nb.prange(nv):
-        row = bits[v]
-        n0, n1, n2 = nrm[v, 0], nrm[v, 1], nrm[v, 2]
-        for j in range(nj):
-            acc = np.float32(0.0)
-            for q in range(4):  # branch-free: shadow bits are data, not control flow
-                acc += weights[j, q] * np.float32(min(row[byte[j, q]] & mask[j, q], 1))
-            up = n0 * dirs[j, 0] + n1 * dirs[j, 1] + n2 * dirs[j, 2] > 0.0
-            out[v, j] = acc * np.float32(up)
-
-
-@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def _light_visibility_t(bits_t, taps, weights, nrm, dirs, out):
-    """:func:`_light_visibility` on texel-major bits ``(B, V)``: a light's four taps are the same bytes for
-    every vertex, so a block of vertices reads four short contiguous runs instead of whole rows."""
+def _light_visibility(bits_t, taps, weights, nrm, dirs, out):
+    """``taps (J, 4)`` flat bit indices and ``weights (J, 4)`` of each light's bilinear lookup in texel-major bits
+    ``(B, V)``: the cube lookup is in world space, so a light's four taps are the same bytes for every vertex and
+    a block of vertices reads four short contiguous runs; only the horizon test is per vertex."""
     nv, nj = out.shape
     byte = taps >> 3
     mask = (np.int64(1) << (taps & 7)).astype(np.uint8)
@@ -69,7 +52,7 @@ def _light_visibility_t(bits_t, taps, weights, nrm, dirs, out):
         for j in range(nj):
             for v in range(v0, v1):
                 acc = np.float32(0.0)
-                for q in range(4):
+                for q in range(4):  # branch-free: shadow bits are data, not control flow
                     acc += weights[j, q] * np.float32(min(bits_t[byte[j, q], v] & mask[j, q], 1))
                 up = nrm[v, 0] * dirs[j, 0] + nrm[v, 1] * dirs[j, 1] + nrm[v, 2] * dirs[j, 2] > 0.0
                 out[v, j] = acc * np.float32(up)
@@ -119,10 +102,11 @@ def light_visibility(bits: np.ndarray, vis_cube: int, normals: np.ndarray, direc
     Parameters
     ----------
     bits : (V, B) uint8, or (B, V) with ``layout="texel"``
-        The vertices' visibility bits on a ``6 × vis_cube × vis_cube`` cube: as stored, or
-        :func:`texel_major` of them. The texel-major lookup reads only the bytes of the lights' taps, contiguous
-        over the vertices: measured 3.4 ms against 16 ms at 100,000 vertices, 6 × 32 × 32 bits, 16 lights.
-        Both give the same values (tests/test_glossy.py).
+        The vertices' visibility bits on a ``6 × vis_cube × vis_cube`` cube: as stored (transposed here, for
+        one lookup), or :func:`texel_major` of them, made once by a caller that looks up many lights
+        (:class:`allfreq.relight.PRTScene`). The lookup reads only the bytes of the lights' taps, contiguous over
+        the vertices: measured 3.4 ms against 16 ms for whole rows at 100,000 vertices, 6 × 32 × 32 bits,
+        16 lights.
     normals : (V, 3) float
         Zero visibility below a vertex's horizon.
     directions : (J, 3) float
@@ -131,13 +115,12 @@ def light_visibility(bits: np.ndarray, vis_cube: int, normals: np.ndarray, direc
     """
     if layout not in ("vertex", "texel"):
         raise ValueError(f"layout {layout!r} (allowed: vertex, texel)")
-    nv = bits.shape[0] if layout == "vertex" else bits.shape[1]
-    out = np.empty((nv, directions.shape[0]), dtype=np.float32)
+    bits_t = texel_major(bits) if layout == "vertex" else np.ascontiguousarray(bits)
+    out = np.empty((bits_t.shape[1], directions.shape[0]), dtype=np.float32)
     if out.size:
         d = np.ascontiguousarray(directions, dtype=np.float32)
         taps, w = _taps(int(vis_cube), np.asarray(directions, dtype=np.float64))
-        kernel = _light_visibility if layout == "vertex" else _light_visibility_t
-        kernel(np.ascontiguousarray(bits), taps, w, np.ascontiguousarray(normals, dtype=np.float32), d, out)
+        _light_visibility(bits_t, taps, w, np.ascontiguousarray(normals, dtype=np.float32), d, out)
     return out
 
 

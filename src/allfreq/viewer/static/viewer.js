@@ -353,12 +353,12 @@
       const tbuf = gl.createBuffer();
       gl.bindBuffer(gl.ARRAY_BUFFER, tbuf);
       gl.bufferData(gl.ARRAY_BUFFER, nv * 6, gl.DYNAMIC_DRAW);
-      let bits = null, tab = null, bitsVpr = 64;
+      let bits = null, tab = null, bitsPer = 0, bitsVpr = 64;
       if (o.sharp) {
         // visibility bits (V, 6 c^2 / 8) bytes -> RGBA32UI, 48 texels (768 bytes, c = 32) per vertex, vertex-major;
         // 64 vertices a row where the texture's size allows, fewer where a row would be too wide, more where
         // the rows would be too many (the same linear layout either way: vertex v starts at texel v * per)
-        const nb = (6 * o.vis_cube * o.vis_cube) / 8, per = Math.ceil(nb / 16);
+        const nb = (6 * o.vis_cube * o.vis_cube) / 8, per = (bitsPer = Math.ceil(nb / 16));
         const maxTex = gl.getParameter(gl.MAX_TEXTURE_SIZE);
         bitsVpr = Math.max(Math.ceil(nv / maxTex), Math.min(64, Math.floor(maxTex / per)));
         if (bitsVpr * per > maxTex) console.warn(`visibility bits of ${nv} vertices exceed a ${maxTex}² texture`);
@@ -400,7 +400,7 @@
       gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, R, K * R, 0, gl.RGBA, gl.FLOAT, rgba);
       gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
       gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
-      st.objects.push({ ...o, vao, tbuf, tex, ibuf, cbuf, bits, bitsVpr, tab, kSent: 0 });
+      st.objects.push({ ...o, vao, tbuf, tex, ibuf, cbuf, bits, bitsPer, bitsVpr, tab, kSent: 0 });
     }
     const c = st.info.camera;
     setCamera(c.origin, c.target, c.fov);
@@ -645,7 +645,7 @@
         gl.uniform4iv(u["uTap[0]"], tapI);
         gl.uniform4fv(u["uTapW[0]"], tapW);
         gl.uniform1i(u.uBits, 2);
-        gl.uniform1i(u.uPer, Math.ceil((6 * o.vis_cube * o.vis_cube) / 8 / 16));
+        gl.uniform1i(u.uPer, o.bitsPer);
         gl.uniform1i(u.uVpr, o.bitsVpr);
         gl.activeTexture(gl.TEXTURE2);
         gl.bindTexture(gl.TEXTURE_2D, o.bits);
