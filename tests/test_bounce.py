@@ -26,19 +26,23 @@ FORM_FACTOR_ABS, FORM_FACTOR_MEAN = 0.01, 0.005
 #: them) per vertex; the mean over 300 vertices also carries the floor's radiance interpolated between its
 #: vertices (0.034 apart) and its visibility quantised to 6×32×32 texels: 2%.
 FURNACE_ABS, FURNACE_MEAN_TOL = 0.03, 0.02
-#: The wall in the floor's shadow, lit only by the floor's bounce of a one-texel light, against the closed form:
-#: what an exact bounce must reach (the shadow edge interpolated between floor vertices 0.034 apart, the 256-ray
-#: noise). Not reached today: the test is marked as a known failure (1.42×).
+#: The wall in the floor's shadow, lit only by the floor's bounce of a one-texel light, against the closed form.
+#: The sum: what an exact bounce must reach (the shadow edge interpolated between floor vertices 0.034 apart).
+#: Measured 0.986 with the bounce's light blurred by 4° (relight.BOUNCE_BLUR_DEGREES); 1.41 unblurred, where the
+#: truncated bounce vector is read at one texel. Per vertex, twice that of the largest value: 1,024 rays
+#: (the default 256 leave a per-vertex noise of 7.5% RMS of the largest here, 0.21 at the worst of 300 vertices
+#: even with --keep 2048; 1,024: 3.0% RMS, 0.09 worst) and the default N: 0.127 worst.
 SHADOW_WALL_TOL = 0.1
 #: Radiance may exceed the light's (1) by no more than the noise of the bounce estimate: energy is not created.
 ENERGY_TOL = 0.01
 #: ``render`` (bounces 1) against ``reference --bounces 1`` per pixel, diffuse blob on a 900-vertex floor under
-#: the discs map: measured 5.2% (the direct part alone is 3.7%; without the bounce 18% from the reference).
-RENDER_TOL = 0.07
+#: the discs map: measured 1.9% (2.2% with the bounce's light unblurred; without the bounce 13.5% from the
+#: reference). About twice that.
+RENDER_TOL = 0.04
 #: The bounce a knot standing on a floor takes from the floor under the rotated sky (the sun low, most of the
 #: bounce), summed over 600 of its vertices, against the Monte Carlo reference with the full BRDFs. Measured at
-#: the default weight: 0.89 (the rest: the light's M = 200 terms and what 64 slots keep; 0.91 with 6×16×16 bits
-#: and 80 slots); unweighted (1): 0.68.
+#: the default weight: 0.91 (the rest: the light's M terms and what 64 slots keep; 0.89 with the bounce's light
+#: unblurred, 0.91 with 6×16×16 bits and 80 slots); unweighted (1): 0.70.
 #: The reference's standard error of the sum is under 0.5%.
 SUN_BOUNCE_TOL = 0.12
 #: The tint (colour of the bounce) against the Monte Carlo reference's per-channel ratios on a red floor.
@@ -185,18 +189,28 @@ def test_furnace_info_shows_the_bounce(furnace, capsys):
     assert f"weighted ×{bounce.DEFAULT_WEIGHT:g} in the selection" in out  # the plates take the sharp lights
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known gap (docs/interreflection.md): at the default N (64 slots for these Lambertian plates, the bits take "
-    "the rest) the wall's bounce is 1.42x the closed form (Monte Carlo: 1.01x; 1.48x with 6x16x16 bits); it "
-    "is truncation read point-wise at a one-texel light: --keep 512 gives 1.30x, --keep 2048 1.007x. Strict: a "
-    "fix makes this test pass and must remove the mark"))
+def test_cli_bounce_blur(furnace, tmp_path, capsys):
+    from allfreq.cli import build_parser
+
+    _, _, p1, _, _ = furnace
+    args = build_parser().parse_args(["render", "x.prt", "--out", "x.exr"])
+    assert args.bounce_blur == relight.BOUNCE_BLUR_DEGREES
+    out = tmp_path / "x.exr"
+    base = ["render", p1.prt.path, "--size", "16x12", "--env", "builtin:sky", "--out", out]
+    code, _, err = run_cli(base + ["--bounce-blur", "45"], capsys)
+    assert code == 2 and "--bounce-blur" in err and len(err.strip().splitlines()) == 1 and not out.exists()
+    code, _, _ = run_cli(base + ["--bounce-blur", "0"], capsys)
+    assert code == 0 and out.exists()
+
+
 def test_a_lit_floor_lights_the_wall_in_its_shadow(tmp_path):
     """A point light behind the wall: the wall gets no direct light and the floor's far half is lit uniformly,
     so the wall's radiance is ρ_wall · L_floor · F(point → lit half), Lambert's formula again."""
     sc = _plates(tmp_path, "0.8", sink=0.02, wide=1.2)
     cfg = dict(cube=32, refine="off", backend=PLATES_BACKEND)  # the closed form is read at the input vertices
     p0 = relight.load(precompute(sc, tmp_path / "b0.prt", Settings(bounces=0, **cfg), quiet=True).path)
-    p1 = relight.load(precompute(sc, tmp_path / "b1.prt", Settings(bounces=1, **cfg), quiet=True).path)
+    p1 = relight.load(precompute(sc, tmp_path / "b1.prt", Settings(bounces=1, bounce_rays=1024, **cfg),
+                                 quiet=True).path)
     light = relight.Lighting("builtin:point?dir=-1,2,0&power=3", 200)
     from allfreq import cubemap
 
@@ -219,6 +233,10 @@ def test_a_lit_floor_lights_the_wall_in_its_shadow(tmp_path):
           f"{np.max(np.abs(got - expect)) / expect.max():.4f} of the largest")
     assert abs(ratio - 1) < SHADOW_WALL_TOL
     assert np.max(np.abs(got - expect)) < SHADOW_WALL_TOL * expect.max() * 2
+    # the gap the blur closes: the same transport meeting the light unblurred
+    sharp = relight.Lighting("builtin:point?dir=-1,2,0&power=3", 200, bounce_blur=0.0)
+    unblurred = p1.vertex_colors(p1.relight(sharp), eye)[idx].sum() / expect.sum()
+    assert unblurred > 1 + 2 * SHADOW_WALL_TOL
 
 
 def _reference_bounce(sc, idx: np.ndarray, light: relight.Lighting) -> np.ndarray:
@@ -252,7 +270,7 @@ def test_the_suns_bounce_survives_the_joint_selection(tmp_path):
         o = p.objects[0]
         size = 6 * p.n * p.n
         only = dataclasses.replace(o, value=np.where(o.index < size, np.float16(0), o.value))  # bounce entries
-        t = relight.relight_dense(only, light.sparse_smooth(p.n), light.sparse(p.n))[sel - a]
+        t = relight.relight_dense(only, light.sparse_smooth(p.n), light.sparse_bounce(p.n))[sel - a]
         got = np.einsum("vkc,kc->vc", t, o.factorization.view_maps.mean(axis=(1, 2)))  # Lambert: constant maps
         ratios[w] = float(got.sum() / ref.sum())
     print(f"the knot's bounce against the reference: {ratios}")
@@ -319,7 +337,7 @@ def test_relight_layouts_and_dense_reference_agree_with_bounces(blob):
     rows = relight.PRTScene(p1.prt.path, layout="rows").relight(light, visibility=False)
     assert cols.sharp_count > 0  # the bounce (full light) and the direct part (smooth rest) see different lights
     for i, o in enumerate(p1.objects):
-        dense = relight.relight_dense(o, light.sparse_smooth(p1.n), light.sparse(p1.n))
+        dense = relight.relight_dense(o, light.sparse_smooth(p1.n), light.sparse_bounce(p1.n))
         scale = np.abs(dense).max()
         np.testing.assert_allclose(cols.t[i], dense, atol=2e-5 * scale)
         np.testing.assert_allclose(rows.t[i], dense, atol=2e-5 * scale)

@@ -104,3 +104,41 @@ def test_cross_round_trip_and_seams(layout, rng):
         ok = ~np.isnan(a[..., 0]) & ~np.isnan(b[..., 0])
         ang = np.arccos(np.clip(np.sum(a[ok] * b[ok], axis=-1), -1, 1))
         assert ang.max() < step
+
+
+#: The blur of a one-texel light against the Gaussian it stands for: the mean of θ² over the blurred map is
+#: 2σ² in the small-angle limit (a 2D Gaussian), less the truncation at 3σ (the 1.1% of the weight beyond it
+#: carries about 6% of the moment: ≈ 0.95 · 2σ²). Measured 0.942–0.953 · 2σ² at σ = 4° and 8°, at the centre
+#: of a face and at its corner (where three faces meet) alike; 4% around 0.95 holds both.
+BLUR_MOMENT_RTOL = 0.04
+#: Power (Σ value · dω) of a blurred impulse against the impulse's: the rows are normalised, not the columns, so
+#: a texel's power spreads with its neighbours' solid angles; at most 1% at n = 32 (measured 0.33% at a corner).
+BLUR_POWER_RTOL = 0.01
+
+
+@pytest.mark.parametrize("sigma", [4.0, 8.0])
+@pytest.mark.parametrize("where", ["centre", "corner"])
+def test_blur_is_the_spherical_gaussian(sigma, where):
+    n = 32
+    dirs = cubemap.texel_directions(n).reshape(-1, 3)
+    dw = cubemap.texel_solid_angles(n).reshape(-1)
+    flat = cubemap.dir_to_texel(np.array([0.0, 1.0, 0.0]) if where == "centre"
+                                else np.array([1.0, 1.0, 1.0]) / np.sqrt(3.0), n)
+    impulse = np.zeros(6 * n * n)
+    impulse[flat] = 1.0 / dw[flat]
+    out = cubemap.blur(impulse.reshape(6, n, n), sigma).reshape(-1).astype(np.float64)
+    assert (out >= 0).all()
+    power = float(np.sum(out * dw))
+    assert power == pytest.approx(1.0, rel=BLUR_POWER_RTOL)
+    theta = np.arccos(np.clip(dirs @ dirs[flat], -1, 1))
+    moment = float(np.sum(out * dw * theta**2)) / power
+    assert moment == pytest.approx(0.95 * 2 * np.radians(sigma) ** 2, rel=BLUR_MOMENT_RTOL)
+
+
+def test_blur_keeps_a_constant_and_zero():
+    n = 16
+    const = np.full((6, n, n, 3), 2.5, np.float32)
+    np.testing.assert_allclose(cubemap.blur(const, 6.0), const, rtol=1e-6)
+    assert cubemap.blur(const, 0.0) is const or np.array_equal(cubemap.blur(const, 0.0), const)
+    with pytest.raises(ValueError, match="positive angle"):
+        cubemap.blur_matrix(n, -1.0)

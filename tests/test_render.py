@@ -151,7 +151,7 @@ def test_fast_kernels_equal_dense_relight(glossy, layout):
     t = scene.relight(light)
     # an object with sharp lights (split glossy mode) sees the smooth rest of the environment through its transport
     sparse = light.sparse_smooth(32) if scene.objects[0].sharp else light.sparse(32)
-    ref = relight.relight_dense(scene.objects[0], sparse, light.sparse(32))  # bounce coefficients: the full map
+    ref = relight.relight_dense(scene.objects[0], sparse, light.sparse_bounce(32))  # bounce: the full map, blurred
     scale = np.abs(ref).max()
     np.testing.assert_allclose(t.t[0], ref, atol=F16_RTOL * scale)
 

@@ -198,6 +198,11 @@ def _light_flags(q: argparse.ArgumentParser, light_terms: bool) -> None:
         q.add_argument("--sharp-lights", type=int, default=16, metavar="J",
                        help="directional lights taken out of the map's bright part for objects precomputed with "
                             "--glossy split (default 16; 0: none)")
+        q.add_argument("--bounce-blur", type=float, default=4.0, metavar="DEG",  # relight.BOUNCE_BLUR_DEGREES
+                       help="σ in degrees of the spherical blur of the light that the bounce coefficients meet "
+                            "(default 4; 0: unblurred; docs/interreflection.md)")
+        q.add_argument("--bounce-light-terms", type=_positive_int, default=None, metavar="M",
+                       help="wavelet terms of that blurred light (default min(64, --light-terms))")
 
 
 def _camera_flags(q: argparse.ArgumentParser) -> None:
@@ -331,7 +336,8 @@ def _cmd_render(args: argparse.Namespace) -> int:
     cam = _camera(args, scene.prt.vertices, meta.get("views", []))
     base = _environment(args, meta.get("environment"))
     if sweep is None:
-        light = Lighting(base, args.light_terms, static, args.light_exposure, sharp_lights=args.sharp_lights)
+        light = Lighting(base, args.light_terms, static, args.light_exposure, sharp_lights=args.sharp_lights,
+                         bounce_blur=args.bounce_blur, bounce_terms=args.bounce_light_terms)
         t = scene.relight(light, terms=args.terms)
         raw = render_prt(scene, cam, t, light, spp=args.spp or DEFAULT_SPP, background=not args.no_background,
                          clamp=False)
@@ -351,7 +357,8 @@ def _cmd_render(args: argparse.Namespace) -> int:
     def frames():
         for ang in angles:
             r = envmap.rotation_matrix(axis, float(ang)) @ static
-            light = Lighting(base, args.light_terms, r, args.light_exposure, sharp_lights=args.sharp_lights)
+            light = Lighting(base, args.light_terms, r, args.light_exposure, sharp_lights=args.sharp_lights,
+                             bounce_blur=args.bounce_blur, bounce_terms=args.bounce_light_terms)
             t0 = time.perf_counter()
             t = scene.relight(light, terms=args.terms)
             times.append(time.perf_counter() - t0)

@@ -25,6 +25,8 @@ __all__ = [
     "dir_to_probe",
     "cube_to_cross",
     "cross_to_cube",
+    "blur",
+    "blur_matrix",
     "CROSS_CELLS",
 ]
 
@@ -149,6 +151,47 @@ def texel_solid_angles(n: int) -> np.ndarray:
     Uses the closed form ``A(x, y) = atan2(xy, sqrt(x² + y² + 1))`` of conventions.md; the values sum to 4π.
     """
     return _texel_solid_angles(int(n))
+
+
+@lru_cache(maxsize=8)
+def _blur_matrix(n: int, sigma_degrees: float):
+    from scipy import sparse
+    from scipy.spatial import cKDTree
+
+    d = texel_directions(n).reshape(-1, 3)
+    w = texel_solid_angles(n).reshape(-1)
+    sigma = np.radians(sigma_degrees)
+    reach = min(3.0 * sigma, np.pi)
+    pairs = cKDTree(d).query_pairs(2.0 * np.sin(reach / 2.0), output_type="ndarray")  # chord of 3σ
+    own = np.arange(d.shape[0])
+    i = np.concatenate([pairs[:, 0], pairs[:, 1], own])
+    j = np.concatenate([pairs[:, 1], pairs[:, 0], own])
+    angle = np.arccos(np.clip(np.einsum("ij,ij->i", d[i], d[j]), -1.0, 1.0))
+    m = sparse.csr_matrix((np.exp(-0.5 * (angle / sigma) ** 2) * w[j], (i, j)), shape=(d.shape[0],) * 2)
+    return sparse.diags(1.0 / np.asarray(m.sum(axis=1)).ravel()) @ m
+
+
+def blur_matrix(n: int, sigma_degrees: float):
+    """The spherical Gaussian blur of a ``6 × n × n`` cube as a sparse ``(6n², 6n²)`` matrix (scipy CSR).
+
+    Row ``i`` holds ``exp(-θ_ij² / 2σ²) dω_j`` for the texels ``j`` within ``3σ`` of texel ``i`` (``θ_ij`` the
+    angle between their centres, ``dω_j`` texel ``j``'s solid angle), normalised to sum to 1: a constant map is
+    kept exactly, across face seams as inside a face. Cached per ``(n, σ)``; do not modify it.
+    """
+    if not (np.isfinite(sigma_degrees) and sigma_degrees > 0):
+        raise ValueError(f"the blur's sigma must be a positive angle in degrees, got {sigma_degrees}")
+    return _blur_matrix(int(n), float(sigma_degrees))
+
+
+def blur(cube: np.ndarray, sigma_degrees: float) -> np.ndarray:
+    """A cube map ``(6, n, n[, C])`` blurred on the sphere by a Gaussian of ``sigma_degrees`` (:func:`blur_matrix`),
+    same shape, float32 (accumulated in float64). ``sigma_degrees = 0`` returns it unchanged."""
+    cube = np.asarray(cube)
+    if sigma_degrees == 0:
+        return cube.astype(np.float32, copy=False)
+    n = cube.shape[1]
+    flat = cube.reshape(6 * n * n, -1).astype(np.float64)
+    return np.asarray(blur_matrix(n, sigma_degrees) @ flat, dtype=np.float32).reshape(cube.shape)
 
 
 # --------------------------------------------------------------------------------------------- lat-long

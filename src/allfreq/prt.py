@@ -170,7 +170,8 @@ class PRTFile:
         if int(s.get("bounces", 0)):
             lines.insert(5, f"bounces       1 ({s.get('bounce_rays', '?')} rays per vertex): the bounce adds "
                             f"{100 * float(st.get('bounce_energy', 0.0)):.1f}% to the direct light under a uniform "
-                            "white environment (view-averaged); bounce coefficients see the full environment"
+                            "white environment (view-averaged); bounce coefficients see the full environment, blurred "
+                            "at run time (render --bounce-blur, default 4°)"
                             + (f", weighted ×{float(s['bounce_weight']):g} in the selection of objects with sharp "
                                "lights" if float(s.get("bounce_weight", 1.0)) != 1.0 and s.get("glossy") == "split"
                                else ""))

@@ -46,6 +46,20 @@ LAYOUTS = ("rows", "columns")
 COLUMN_TILE_ROWS = 16384
 #: float16 bit pattern -> float32 value (exact, subnormals included); numba reads float16 data as uint16 bits.
 HALF_TABLE = np.arange(65536, dtype=np.uint16).view(np.float16).astype(np.float32)
+#: Angular σ (degrees) of the spherical Gaussian that the light is blurred by before it meets the *bounce*
+#: coefficients (``Lighting(bounce_blur=...)``, ``--bounce-blur``; 0: the light as it is). The bounce transport is
+#: smooth in the light's direction, but its top-N Haar approximation is constant on blocks of several texels, and
+#: a point-like light reads one block at its corner: the wall lit only by the floor's bounce of a one-texel
+#: light came out 1.42× the closed form at the default N. Meeting a blurred light is meeting the truncated
+#: transport smoothed by the same kernel: 1 °: 1.40×, 2 °: 1.17×, 3 °: 1.05×, 4 °: 1.00×, 6 °: 0.97×, 8 °: 1.01×
+#: (docs/interreflection.md). The direct coefficients and the sharp lights keep the light unblurred.
+BOUNCE_BLUR_DEGREES = 4.0
+#: Wavelet terms of the blurred light the bounce coefficients meet (at most the light's M). The blurred light is
+#: smooth: against all 6,144 terms, 64 leave 0.1–0.3% of the bounce (0.01–0.06% of the image; 32: 0.5–2%, 200:
+#: 0.02–0.05%) on a glossy knot alone and a diffuse knot on a floor, under the studio and the sky. Bounce
+#: coefficients are low-frequency, so nearly every one meets these columns: the 100k knot (K = 4) relights in
+#: 1.20× the time of its --bounces 0 file with 64 terms, 1.29× with 200 (docs/interreflection.md).
+BOUNCE_LIGHT_TERMS = 64
 #: The tint argument of the kernels for a transport without bounce coefficients (never read).
 NO_TINT = np.ones((0, 0, 3), dtype=np.float32)
 
@@ -79,11 +93,17 @@ class Lighting:
     sharp_lights : int
         At most this many directional lights are taken out of the environment's compact bright part for the
         objects precomputed with ``--glossy split`` (:mod:`allfreq.lights`); 0 leaves the environment whole.
+    bounce_blur : float
+        σ in degrees of the spherical Gaussian blur of the light that the bounce coefficients meet
+        (:data:`BOUNCE_BLUR_DEGREES`; 0: unblurred). The direct coefficients always meet the light as it is.
+    bounce_terms : int, optional
+        Wavelet terms of that blurred light (default: :data:`BOUNCE_LIGHT_TERMS`, at most ``terms``).
     """
 
     def __init__(self, env, terms: int = 200, rotation: np.ndarray | None = None, exposure: float = 0.0,
                  weighting: str = "area", layout: str | None = None, clamp: bool = False,
-                 sharp_lights: int = lights_mod.MAX_LIGHTS) -> None:
+                 sharp_lights: int = lights_mod.MAX_LIGHTS, bounce_blur: float = BOUNCE_BLUR_DEGREES,
+                 bounce_terms: int | None = None) -> None:
         if terms < 1:
             raise SpecError(f"--light-terms {terms} must be at least 1")
         base = envmap.load(env, layout=layout, clamp=clamp)
@@ -96,6 +116,15 @@ class Lighting:
         if not 0 <= int(sharp_lights) <= 256:
             raise SpecError(f"--sharp-lights {sharp_lights} is out of range (allowed: 0 to 256)")
         self.sharp_lights = int(sharp_lights)
+        if not (math.isfinite(bounce_blur) and 0.0 <= bounce_blur <= 30.0):
+            raise SpecError(f"--bounce-blur {bounce_blur} is out of range (allowed: 0 to 30 degrees)")
+        self.bounce_blur = float(bounce_blur)
+        bt = min(self.terms, BOUNCE_LIGHT_TERMS) if bounce_terms is None else int(bounce_terms)
+        if bt < 1:
+            raise SpecError(f"--bounce-light-terms {bt} must be at least 1")
+        self.bounce_terms = bt
+        self._cubes: dict[int, np.ndarray] = {}
+        self._bounce: dict[int, wavelet.SparseLight] = {}
         self._sparse: dict[int, wavelet.SparseLight] = {}
         self._smooth: dict[int, wavelet.SparseLight] = {}
         self._sharp: lights_mod.SharpLights | None = None
@@ -127,15 +156,32 @@ class Lighting:
         cube = env.cube_now(n) if isinstance(env, envmap.RotatedEnvironment) else env.to_cube(n)
         return np.asarray(cube, dtype=np.float32) * np.float32(self.scale)
 
+    def _full_cube(self, n: int) -> np.ndarray:
+        if n not in self._cubes:
+            self._cubes[n] = self._cube_of(self.env, n)
+        return self._cubes[n]
+
     def cube(self, n: int) -> np.ndarray:
-        """The rotated, exposed environment on a ``6 × n × n`` cube, ``(6, n, n, 3)``."""
-        return self._cube_of(self.env, n)
+        """The rotated, exposed environment on a ``6 × n × n`` cube, ``(6, n, n, 3)`` (a copy of the cached one)."""
+        return self._full_cube(n).copy()
 
     def sparse(self, n: int) -> wavelet.SparseLight:
         """The M-term approximation at face resolution ``n`` (cached)."""
         if n not in self._sparse:
-            self._sparse[n] = wavelet.select(self.cube(n), self.terms, self.weighting)
+            self._sparse[n] = wavelet.select(self._full_cube(n), self.terms, self.weighting)
         return self._sparse[n]
+
+    def sparse_bounce(self, n: int) -> wavelet.SparseLight:
+        """The M-term approximation of the light the bounce coefficients meet: the whole environment (sharp lights
+        included) blurred by :attr:`bounce_blur` degrees on the sphere (:func:`allfreq.cubemap.blur`), cached."""
+        if self.bounce_blur == 0 and self.bounce_terms == self.terms:
+            return self.sparse(n)
+        if n not in self._bounce:
+            from .cubemap import blur
+
+            self._bounce[n] = wavelet.select(blur(self._full_cube(n), self.bounce_blur), self.bounce_terms,
+                                             self.weighting)
+        return self._bounce[n]
 
     def background(self, dirs: np.ndarray) -> np.ndarray:
         """Radiance of the (rotated, exposed) environment along world directions ``(..., 3)``."""
@@ -411,6 +457,11 @@ class PRTScene:
     def objects(self) -> list[ObjectData]:
         return self.prt.objects
 
+    @property
+    def has_bounce(self) -> bool:
+        """Whether any object holds bounce coefficients (``--bounces 1``)."""
+        return any(t is not None for t in self._tints)
+
     def _texel_bits(self, i: int) -> np.ndarray:
         """Object ``i``'s visibility bits, texel-major ``(B, V_i)`` (:func:`allfreq.sharp.texel_major`), cached:
         a copy as large as the bits, made once so that every light change reads only its taps' bytes."""
@@ -460,17 +511,19 @@ class PRTScene:
         if sharp is not None and sharp.count == 0:
             sharp = None
         lights = [light.sparse_smooth(self.n) if sharp is not None and o.sharp else sl for o in self.objects]
+        # bounce coefficients meet the whole environment, blurred (BOUNCE_BLUR_DEGREES)
+        bl = light.sparse_bounce(self.n) if isinstance(light, Lighting) and self.has_bounce else sl
         size = 6 * self.n * self.n
         t0 = time.perf_counter()
         out = []
         if self.layout == "rows":
-            dense = {id(x): x.dense().reshape(-1, 3) for x in lights + [sl]}
+            dense = {id(x): x.dense().reshape(-1, 3) for x in lights + [bl]}
             for idx, val, li, tint in zip(self._index, self._values, lights, self._tints, strict=True):
                 t = np.empty(idx.shape[:2] + (3,), dtype=np.float32)
                 if tint is None:
                     _relight_rows(idx, val, HALF_TABLE, dense[id(li)], size, NO_TINT, t)
-                else:  # bounce coefficients see the full environment (sl), the direct ones li
-                    both = np.ascontiguousarray(np.concatenate([dense[id(li)], dense[id(sl)]]))
+                else:  # bounce coefficients see the full environment, blurred (bl), the direct ones li
+                    both = np.ascontiguousarray(np.concatenate([dense[id(li)], dense[id(bl)]]))
                     _relight_rows(idx, val, HALF_TABLE, both, size, tint, t)
                 out.append(t)
         else:
@@ -479,9 +532,9 @@ class PRTScene:
                 if tint is None:
                     flat = _relight_columns(col.ptr, col.row, col.val, HALF_TABLE, li.indices, li.values, nrows,
                                             col.parts, col.tile_start, size, NO_TINT.reshape(0, 3))
-                else:  # bounce columns (size + j) see the full environment, the direct ones li
-                    idx = np.concatenate([li.indices, sl.indices + size])
-                    vals = np.ascontiguousarray(np.concatenate([li.values, sl.values]))
+                else:  # bounce columns (size + j) see the full environment, blurred (bl), the direct ones li
+                    idx = np.concatenate([li.indices, bl.indices + size])
+                    vals = np.ascontiguousarray(np.concatenate([li.values, bl.values]))
                     flat = _relight_columns(col.ptr, col.row, col.val, HALF_TABLE, idx, vals, nrows, col.parts,
                                             col.tile_start, size, tint.reshape(nrows, 3))
                 out.append(flat.reshape(col.shape[0], col.shape[1], 3))

@@ -122,9 +122,10 @@ def run(quick: bool = False) -> list[dict[str, object]]:
     env = relight.Lighting("builtin:studio").base
     lights = [relight.Lighting(env, 200, relight.rotation(f"y:{a:.3f}")) for a in np.linspace(0, 90, 16)]
     sparse = [light.sparse(32) for light in lights]  # setup: the light side is benchmarked in bench envmap
-    for light in lights:  # setup too: the sharp lights' extraction and the smooth part's wavelets
+    for light in lights:  # setup too: the sharp lights' extraction, the smooth part's and the bounce's wavelets
         light.sharp()
         light.sparse_smooth(32)
+        light.sparse_bounce(32)
     eyes = [np.array([3 * np.cos(a), 1.5, 3 * np.sin(a)]) for a in np.linspace(0, 6.28, 50)]
     rows = []
     for vertices in QUICK_SIZES if quick else SIZES:

@@ -246,6 +246,8 @@ class Viewer:
             if any(o.sharp for o in self.scene.objects):
                 light.sharp()
                 light.sparse_smooth(self.n)
+            if self.scene.has_bounce:
+                light.sparse_bounce(self.n)  # blurred (relight.BOUNCE_BLUR_DEGREES)
         tr = self.scene.relight(light, terms=msg["k"], visibility=False)  # the page looks it up in the bits
         lights = (np.zeros((0, 3)), np.zeros((0, 3))) if not tr.sharp_count else (tr.light_dirs, tr.light_power)
         frames = [protocol.pack_frame(KIND_TRANSFER, msg["seq"], tr.t, len(tr.t), msg["k"], dropped=dropped,
