@@ -308,6 +308,24 @@ def test_a_new_reference_cancels_the_running_one(server):
         assert json.loads(m)["seq"] == 1
 
 
+def test_the_page_modules_are_all_served():
+    """The page is ES modules with no build step: every file a module imports is one the server serves, and
+    every served module is imported by the page (none left over)."""
+    import re
+    from importlib import resources
+
+    from allfreq.viewer.server import STATIC_FILES
+
+    static = resources.files("allfreq.viewer") / "static"
+    assert 'type="module" src="/static/viewer.js"' in (static / "index.html").read_text()
+    imported = {"viewer.js"}
+    for name in [n for n in STATIC_FILES if n.endswith(".js")]:
+        for dep in re.findall(r'from "\./([\w.]+\.js)"', (static / name).read_text()):
+            assert dep in STATIC_FILES, f"{name} imports {dep}, which is not served"
+            imported.add(dep)
+    assert imported == {n for n in STATIC_FILES if n.endswith(".js")}
+
+
 def test_http_serves_the_page_and_nothing_else(server):
     viewer, url = server
 
@@ -316,6 +334,8 @@ def test_http_serves_the_page_and_nothing_else(server):
             return r.status, r.read()
 
     assert b"viewer.js" in get("/")[1]
+    for name in ("viewer.js", "shaders.js", "gl.js", "protocol.js", "camera.js", "controls.js"):
+        assert b"export" in get(f"/static/{name}")[1] or name == "viewer.js"
     info = json.loads(get("/api/scene")[1])
     assert [o["name"] for o in info["objects"]] == ["knot", "floor"]
     nv = sum(o["vertices"] for o in info["objects"])

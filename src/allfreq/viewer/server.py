@@ -2,7 +2,8 @@
 
 HTTP routes (everything the page needs; nothing else is served, no file is served raw):
 
-- ``GET /`` the page; ``GET /static/viewer.js``, ``/static/viewer.css`` its code (from the package).
+- ``GET /`` the page; ``GET /static/NAME`` its ES modules (``viewer.js`` and what it imports) and style sheet
+  (from the package).
 - ``GET /api/scene`` JSON: objects (vertex and face counts, K, view-map resolution, material), the cube size,
   the environments (the built-ins and the files named on the command line), a default camera.
 - ``GET /api/geometry`` binary, for every object: positions, normals, tangents ``(V, 3)`` float32, then the
@@ -60,7 +61,10 @@ BACKGROUND_SIZE = 256
 WS_MAX_SIZE = 1 << 20
 #: Progress messages of a reference are sent at most this often (seconds).
 PROGRESS_INTERVAL = 0.1
-STATIC_FILES = {"viewer.js": "text/javascript", "viewer.css": "text/css"}
+#: The page's files: its ES modules (viewer.js imports the others; no build step) and its style sheet.
+STATIC_FILES = {"viewer.js": "text/javascript", "shaders.js": "text/javascript", "gl.js": "text/javascript",
+                "protocol.js": "text/javascript", "camera.js": "text/javascript",
+                "controls.js": "text/javascript", "viewer.css": "text/css"}
 
 
 class Cancelled(Exception):

@@ -1,0 +1,193 @@
+// WebGL2 plumbing of the allfreq viewer: programs (with their uniform locations), the textures it uploads,
+// and the GPU side of an object (docs/conventions.md, "The viewer").
+import { BACKGROUND_FS, IMAGE_FS, OBJECT_FS, OBJECT_VS, QUAD_VS } from "./shaders.js";
+
+export function program(gl, vs, fs) {
+  const p = gl.createProgram();
+  for (const [type, src] of [[gl.VERTEX_SHADER, vs], [gl.FRAGMENT_SHADER, fs]]) {
+    const s = gl.createShader(type);
+    gl.shaderSource(s, src);
+    gl.compileShader(s);
+    if (!gl.getShaderParameter(s, gl.COMPILE_STATUS)) throw new Error(gl.getShaderInfoLog(s));
+    gl.attachShader(p, s);
+  }
+  gl.linkProgram(p);
+  if (!gl.getProgramParameter(p, gl.LINK_STATUS)) throw new Error(gl.getProgramInfoLog(p));
+  const u = {};
+  const n = gl.getProgramParameter(p, gl.ACTIVE_UNIFORMS);
+  for (let i = 0; i < n; i++) {
+    const name = gl.getActiveUniform(p, i).name;
+    u[name] = gl.getUniformLocation(p, name);
+  }
+  return { p, u };
+}
+
+// The viewer's programs: the background and the reference image at once, the object program per
+// (K, sharp lights, per-vertex sharp lights) on first use.
+export function programs(gl) {
+  const objects = new Map();
+  return {
+    object(k, sharp, perVertex) {
+      const key = `${k}:${sharp ? 1 : 0}:${perVertex ? 1 : 0}`;
+      if (!objects.has(key)) {
+        const terms = [...Array(k).keys()];
+        objects.set(key, program(gl, OBJECT_VS(terms, sharp, perVertex), OBJECT_FS(terms, sharp, perVertex)));
+      }
+      return objects.get(key);
+    },
+    background: program(gl, QUAD_VS, BACKGROUND_FS),
+    image: program(gl, QUAD_VS, IMAGE_FS),
+    emptyVao: gl.createVertexArray(),
+  };
+}
+
+function nearest(gl, target) {
+  gl.texParameteri(target, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
+  gl.texParameteri(target, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
+}
+
+function linearClamped(gl, target) {
+  gl.texParameteri(target, gl.TEXTURE_MIN_FILTER, gl.LINEAR);
+  gl.texParameteri(target, gl.TEXTURE_MAG_FILTER, gl.LINEAR);
+  gl.texParameteri(target, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
+  gl.texParameteri(target, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
+}
+
+// RGB float32 (n, 3) -> RGBA float32 (n, 4), alpha 1
+function rgbToRgba(rgb, n) {
+  const rgba = new Float32Array(n * 4);
+  for (let i = 0; i < n; i++) {
+    rgba[4 * i] = rgb[3 * i]; rgba[4 * i + 1] = rgb[3 * i + 1]; rgba[4 * i + 2] = rgb[3 * i + 2]; rgba[4 * i + 3] = 1;
+  }
+  return rgba;
+}
+
+function padBits(src, nv, nb, stride) {
+  const out = new Uint8Array(nv * stride);
+  for (let v = 0; v < nv; v++) out.set(src.subarray(v * nb, (v + 1) * nb), v * stride);
+  return out;
+}
+
+// Visibility bits (V, 6 c^2 / 8) bytes -> RGBA32UI, 48 texels (768 bytes, c = 32) per vertex, vertex-major;
+// 64 vertices a row where the texture's size allows, fewer where a row would be too wide, more where the rows
+// would be too many (the same linear layout either way: vertex v starts at texel v * per).
+function bitsTexture(gl, src, nv, visCube) {
+  const nb = (6 * visCube * visCube) / 8, per = Math.ceil(nb / 16);
+  const maxTex = gl.getParameter(gl.MAX_TEXTURE_SIZE);
+  const vpr = Math.max(Math.ceil(nv / maxTex), Math.min(64, Math.floor(maxTex / per)));
+  if (vpr * per > maxTex) console.warn(`visibility bits of ${nv} vertices exceed a ${maxTex}² texture`);
+  const rows = Math.ceil(nv / vpr);
+  const words = new Uint32Array(rows * vpr * per * 4);
+  new Uint8Array(words.buffer).set(src.length === nv * per * 16 ? src : padBits(src, nv, nb, per * 16));
+  const tex = gl.createTexture();
+  gl.bindTexture(gl.TEXTURE_2D, tex);
+  gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32UI, vpr * per, rows, 0, gl.RGBA_INTEGER, gl.UNSIGNED_INT, words);
+  nearest(gl, gl.TEXTURE_2D);
+  return { tex, per, vpr };
+}
+
+// The tabulated BRDF (N_HALF, N_DIFF, N_PHI, 3) -> RGBA32F texel (i, j * N_PHI + k)
+function tableTexture(gl, rgb, [nh, nd, np]) {
+  const rgba = new Float32Array(nh * nd * np * 4);
+  for (let i = 0; i < nh; i++)
+    for (let jk = 0; jk < nd * np; jk++) {
+      const src = 3 * (i * nd * np + jk), dst = 4 * (jk * nh + i);
+      rgba[dst] = rgb[src]; rgba[dst + 1] = rgb[src + 1]; rgba[dst + 2] = rgb[src + 2]; rgba[dst + 3] = 1;
+    }
+  const tex = gl.createTexture();
+  gl.bindTexture(gl.TEXTURE_2D, tex);
+  gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, nh, nd * np, 0, gl.RGBA, gl.FLOAT, rgba);
+  nearest(gl, gl.TEXTURE_2D);
+  return tex;
+}
+
+// One object of /api/scene on the GPU, its data read from the binary payloads at the offsets in `at`
+// (advanced past what it reads): positions, normals, tangents, faces and coarse faces from `geo`, the view
+// maps from `vms`, and for the sharp lights the BRDF table from `tabs` and the visibility bits from `bits`.
+export function uploadObject(gl, o, { geo, vms, tabs, bits }, at) {
+  const nv = o.vertices, nf = o.faces, vao = gl.createVertexArray();
+  gl.bindVertexArray(vao);
+  for (let a = 0; a < 3; a++) {
+    const buf = gl.createBuffer();
+    gl.bindBuffer(gl.ARRAY_BUFFER, buf);
+    gl.bufferData(gl.ARRAY_BUFFER, new Float32Array(geo, at.geo, nv * 3), gl.STATIC_DRAW);
+    gl.enableVertexAttribArray(a);
+    gl.vertexAttribPointer(a, 3, gl.FLOAT, false, 0, 0);
+    at.geo += nv * 12;
+  }
+  const ibuf = gl.createBuffer();
+  gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, ibuf);
+  gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, new Uint32Array(geo, at.geo, nf * 3), gl.STATIC_DRAW);
+  at.geo += nf * 12;
+  const cbuf = gl.createBuffer(); // the coarse triangles over the same vertices, for slow drags
+  gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, cbuf);
+  gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, new Uint32Array(geo, at.geo, o.coarse_faces * 3), gl.STATIC_DRAW);
+  at.geo += o.coarse_faces * 12;
+  const tbuf = gl.createBuffer();
+  gl.bindBuffer(gl.ARRAY_BUFFER, tbuf);
+  gl.bufferData(gl.ARRAY_BUFFER, nv * 6, gl.DYNAMIC_DRAW);
+  let vis = { tex: null, per: 0, vpr: 64 }, tab = null;
+  if (o.sharp) {
+    const nb = (6 * o.vis_cube * o.vis_cube) / 8;
+    vis = bitsTexture(gl, new Uint8Array(bits, at.bits, nv * nb), nv, o.vis_cube);
+    at.bits += nv * nb;
+    const cells = o.table[0] * o.table[1] * o.table[2];
+    tab = tableTexture(gl, new Float32Array(tabs, at.tabs, cells * 3), o.table);
+    at.tabs += cells * 12;
+  }
+  gl.bindVertexArray(null);
+  // view maps (K, R, R, 3) float32 -> RGBA32F texture R x KR
+  const R = o.resolution, K = o.k;
+  const rgba = rgbToRgba(new Float32Array(vms, at.vms, K * R * R * 3), K * R * R);
+  at.vms += K * R * R * 12;
+  const tex = gl.createTexture();
+  gl.bindTexture(gl.TEXTURE_2D, tex);
+  gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, R, K * R, 0, gl.RGBA, gl.FLOAT, rgba);
+  nearest(gl, gl.TEXTURE_2D);
+  return { ...o, vao, tbuf, tex, ibuf, cbuf, bits: vis.tex, bitsPer: vis.per, bitsVpr: vis.vpr, tab, kSent: 0 };
+}
+
+// The environment's cube map (the AFC1 payload of /api/env/i: RGBA float16 faces) into `tex` (made if null).
+export function environmentTexture(gl, tex, buf) {
+  const dv = new DataView(buf), size = dv.getUint32(4, true);
+  tex = tex || gl.createTexture();
+  gl.bindTexture(gl.TEXTURE_CUBE_MAP, tex);
+  for (let f = 0; f < 6; f++) {
+    const face = new Uint16Array(buf, 16 + f * size * size * 8, size * size * 4);
+    gl.texImage2D(gl.TEXTURE_CUBE_MAP_POSITIVE_X + f, 0, gl.RGBA16F, size, size, 0, gl.RGBA, gl.HALF_FLOAT, face);
+  }
+  linearClamped(gl, gl.TEXTURE_CUBE_MAP);
+  return { tex, scale: dv.getFloat32(8, true) };
+}
+
+// A linear RGB float16 image (w, h), row 0 on top, into `tex` (made if null).
+export function imageTexture(gl, tex, data, w, h) {
+  tex = tex || gl.createTexture();
+  gl.bindTexture(gl.TEXTURE_2D, tex);
+  gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGB16F, w, h, 0, gl.RGB, gl.HALF_FLOAT, data);
+  linearClamped(gl, gl.TEXTURE_2D);
+  return tex;
+}
+
+// A transfer frame's t_k of one object (RGB float16, k per vertex) into its vertex buffer. RGB is repacked to
+// 8-byte slots: a 6-byte stride is not 4-byte aligned, and ANGLE converts such vertex data on every upload
+// (measured: 15-25 ms per 950 KB update in SwiftShader, against 4-15 ms).
+export function uploadTransfer(gl, o, src, k, maxK) {
+  const n = src.length, need = (n / 3) * 4;
+  gl.bindVertexArray(o.vao);
+  gl.bindBuffer(gl.ARRAY_BUFFER, o.tbuf);
+  const resized = !o.pack || o.pack.length !== need; // K changed (or first frame): a new GPU buffer
+  if (resized) o.pack = new Uint16Array(need);
+  const dst = o.pack;
+  for (let i = 0, j = 0; i < n; i += 3, j += 4) { dst[j] = src[i]; dst[j + 1] = src[i + 1]; dst[j + 2] = src[i + 2]; }
+  if (resized) gl.bufferData(gl.ARRAY_BUFFER, dst, gl.DYNAMIC_DRAW);
+  else gl.bufferSubData(gl.ARRAY_BUFFER, 0, dst);
+  for (let j = 0; j < maxK; j++) {
+    if (j < k) {
+      gl.enableVertexAttribArray(3 + j);
+      gl.vertexAttribPointer(3 + j, 3, gl.HALF_FLOAT, false, k * 8, j * 8);
+    } else gl.disableVertexAttribArray(3 + j);
+  }
+  gl.bindVertexArray(null);
+  o.kSent = k;
+}

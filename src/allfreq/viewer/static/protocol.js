@@ -1,0 +1,46 @@
+// The viewer's side of the wire protocol (allfreq.viewer.protocol): binary frames with an 80-byte header,
+// float16 payloads, and the JSON messages it sends.
+export const HEADER_BYTES = 80;
+export const KIND_TRANSFER = 1, KIND_INSET = 2, KIND_REFERENCE = 3;
+
+// float16 bit pattern -> value, every one of the 65,536 (subnormals, infinities and NaN included)
+export const HALF = new Float32Array(65536);
+for (let h = 0; h < 65536; h++) {
+  const s = h & 0x8000 ? -1 : 1, e = (h >> 10) & 0x1f, m = h & 0x3ff;
+  HALF[h] = e === 0 ? s * m * 2 ** -24 : e === 31 ? (m ? NaN : s * Infinity) : s * (1 + m / 1024) * 2 ** (e - 15);
+}
+
+// A frame's header: kind, sequence number, requests dropped, two sizes (a, b: objects and K for a transfer
+// frame, width and height for an image), the float16 scale, the server's and the kernel's milliseconds, the
+// light terms M, the light rotation R (row-major) and the sharp lights' count.
+export function header(buf) {
+  const dv = new DataView(buf);
+  return {
+    dv,
+    kind: dv.getUint32(4, true), seq: dv.getUint32(8, true), dropped: dv.getUint32(12, true),
+    a: dv.getUint32(16, true), b: dv.getUint32(20, true), scale: dv.getFloat32(24, true),
+    serverMs: dv.getFloat32(28, true), kernelMs: dv.getFloat32(32, true), terms: dv.getUint32(36, true),
+    rotation: [...Array(9).keys()].map((i) => dv.getFloat32(40 + 4 * i, true)),
+    lights: dv.getUint32(76, true),
+  };
+}
+
+// The sharp lights after a transfer frame's t payload (at byte `off`): nl directions, then nl powers (RGB),
+// float32, padded to the shader's 16 lights.
+export function readLights(dv, off, nl) {
+  const dirs = new Float32Array(48), power = new Float32Array(48);
+  for (let j = 0; j < nl; j++)
+    for (let c = 0; c < 3; c++) {
+      dirs[3 * j + c] = dv.getFloat32(off + 4 * (3 * j + c), true);
+      power[3 * j + c] = dv.getFloat32(off + 4 * (3 * nl + 3 * j + c), true);
+    }
+  return { dirs, power };
+}
+
+export const lightMessage = (st) => ({ type: "light", env: st.env, yaw: st.yaw, pitch: st.pitch, terms: st.terms,
+                                       k: st.k, inset: st.inset });
+
+export const referenceMessage = (st, eye, width, height, cube) => ({
+  type: "reference", env: st.env, yaw: st.yaw, pitch: st.pitch, terms: st.terms,
+  camera: { origin: eye, target: st.cam.target, up: [0, 1, 0], fov: st.cam.fov },
+  width, height, cube, background: st.background });

@@ -1,0 +1,184 @@
+// GLSL sources of the allfreq viewer (docs/conventions.md, "The viewer"): the object program per K, with or
+// without the sharp lights (per pixel, or per vertex for coarse drags), the environment background and the
+// reference image. They evaluate what allfreq.render.render_prt and allfreq.sharp.shade_sharp do.
+export const SRGB_GLSL = `
+  vec3 srgb(vec3 x) {
+    x = clamp(x, 0.0, 1.0);
+    return mix(1.055 * pow(x, vec3(1.0 / 2.4)) - 0.055, 12.92 * x, vec3(lessThanEqual(x, vec3(0.0031308))));
+  }`;
+// The object program is compiled per K (on first use): only K t-varyings are interpolated, which matters
+// for software rasterisers (SwiftShader), whose cost grows with the varyings.
+// With sharp lights (split glossy mode) the vertex shader looks the J <= 16 lights' visibility up in the
+// vertex's bits (a texture loaded once) and hands them on as four vec4 varyings; in the coarse drag mode it
+// shades the sharp lights per vertex instead (a vec3 varying), the full frame per pixel as render does.
+const VIS_SLOTS = [0, 1, 2, 3];
+const SHARP_UNIFORMS = `
+  uniform int uJ;
+  uniform vec3 uLdir[16];`;
+// The sharp lights (allfreq.sharp.shade_sharp): sum_j v_j f(w_j, wo) max(0, n.w_j) P_j, with f from the
+// tabulated BRDF (allfreq.brdftable._lookup_one: half/difference angles, trilinear on a vertex-centred grid).
+const SHARP_BRDF = `
+  uniform sampler2D uTab;   // BRDF table: width N_HALF, rows theta_d * N_PHI + phi_d
+  uniform ivec3 uTabN;      // (N_HALF, N_DIFF, N_PHI)
+  uniform vec3 uLpow[16];
+  vec3 T(int i, int j, int k) { return texelFetch(uTab, ivec2(i, j * uTabN.z + k), 0).rgb; }
+  vec3 brdf(vec3 wi, vec3 wo) {
+    vec3 h = wi + wo;
+    float hn = length(h);
+    if (hn < 1e-12) return vec3(0.0);
+    h /= hn;
+    float th = acos(clamp(h.z, -1.0, 1.0)), st = length(h.xy);  // sin(theta_h)
+    vec2 cs = st > 1e-12 ? h.xy / st : vec2(1.0, 0.0);          // (cos, sin) of phi_h
+    float x = cs.x * wi.x + cs.y * wi.y, y = -cs.y * wi.x + cs.x * wi.y;
+    float ct = h.z;
+    float dx = ct * x - st * wi.z, dz = st * x + ct * wi.z;
+    float td = acos(clamp(dz, -1.0, 1.0)), pd = abs(atan(y, dx));
+    float nh = float(uTabN.x - 1), nd = float(uTabN.y - 1), np = float(uTabN.z - 1);
+    float fu = clamp(sqrt(max(th, 0.0) / (0.5 * PI)) * nh, 0.0, nh);
+    float fv = clamp(td / (0.5 * PI) * nd, 0.0, nd);
+    float fw = clamp(pd / PI * np, 0.0, np);
+    int i0 = min(int(fu), uTabN.x - 2), j0 = min(int(fv), uTabN.y - 2), k0 = min(int(fw), uTabN.z - 2);
+    float a = fu - float(i0), b = fv - float(j0), g = fw - float(k0);
+    vec3 lo = mix(mix(T(i0, j0, k0), T(i0, j0, k0 + 1), g), mix(T(i0, j0 + 1, k0), T(i0, j0 + 1, k0 + 1), g), b);
+    vec3 hi = mix(mix(T(i0 + 1, j0, k0), T(i0 + 1, j0, k0 + 1), g), mix(T(i0 + 1, j0 + 1, k0), T(i0 + 1, j0 + 1, k0 + 1), g), b);
+    return mix(lo, hi, a);
+  }
+  vec3 sharpSum(vec3 n, vec3 t, vec3 b, vec3 o, float v[16]) {
+    vec3 wo = vec3(dot(o, t), dot(o, b), dot(o, n));
+    const float HZ = 1e-3; // below-horizon views are projected onto the horizon (allfreq.render.HORIZON_Z)
+    if (wo.z < HZ) {
+      float l = length(wo.xy);
+      wo = vec3(l > 0.0 ? wo.xy * (sqrt(1.0 - HZ * HZ) / l) : vec2(1.0, 0.0), HZ);
+    }
+    vec3 c = vec3(0.0);
+    for (int j = 0; j < 16; j++) {
+      if (j >= uJ) break;
+      vec3 d = uLdir[j];
+      float iz = dot(d, n);
+      if (v[j] <= 0.0 || iz <= 0.0) continue;
+      c += v[j] * iz * brdf(vec3(dot(d, t), dot(d, b), iz), wo) * uLpow[j];
+    }
+    return c;
+  }`;
+const BITS_GLSL = `
+  precision highp usampler2D;
+  uniform usampler2D uBits;  // the vertices' visibility bits: uPer RGBA32UI texels per vertex, uVpr vertices a row
+  uniform int uPer;
+  uniform int uVpr;
+  uniform ivec4 uTap[16];    // each light's bilinear taps on the bits' cube (flat texel indices) ...
+  uniform vec4 uTapW[16];    // ... and their weights (allfreq.sharp._taps)
+  float bit(int i) {
+    int word = i >> 5;
+    uvec4 t = texelFetch(uBits, ivec2((gl_VertexID % uVpr) * uPer + (word >> 2), gl_VertexID / uVpr), 0);
+    uint w = t[word & 3];
+    return float((w >> uint(i & 31)) & 1u);
+  }
+  float lightVis(int j) {
+    if (j >= uJ || dot(aNrm, uLdir[j]) <= 0.0) return 0.0;
+    ivec4 k = uTap[j];
+    return dot(uTapW[j], vec4(bit(k.x), bit(k.y), bit(k.z), bit(k.w)));
+  }
+`;
+export const OBJECT_VS = (tVaryings, sharp, perVertex) => `#version 300 es
+  precision highp float; precision highp int; precision highp sampler2D;
+  layout(location = 0) in vec3 aPos;
+  layout(location = 1) in vec3 aNrm;
+  layout(location = 2) in vec3 aTng;
+  ${tVaryings.map((k) => `layout(location = ${3 + k}) in vec3 aT${k};`).join("\n")}
+  ${sharp ? SHARP_UNIFORMS + BITS_GLSL : ""}
+  ${sharp && !perVertex ? VIS_SLOTS.map((i) => `out vec4 vV${i};`).join(" ") : ""}
+  ${perVertex ? "const float PI = 3.14159265358979;\nuniform vec3 uEye;\nout vec3 vSharp;\n" + SHARP_BRDF : ""}
+  uniform mat4 uViewProj;
+  out vec3 vPos; out vec3 vNrm; out vec3 vTng;
+  ${tVaryings.map((k) => `out vec3 vT${k};`).join("\n")}
+  void main() {
+    vPos = aPos; vNrm = aNrm; vTng = aTng;
+    ${tVaryings.map((k) => `vT${k} = aT${k};`).join("\n")}
+    ${sharp && !perVertex ? VIS_SLOTS.map((i) => `vV${i} = vec4(lightVis(${4 * i}), lightVis(${4 * i + 1}), lightVis(${4 * i + 2}), lightVis(${4 * i + 3}));`).join("\n") : ""}
+    ${perVertex ? `float v[16];
+    for (int j = 0; j < 16; j++) v[j] = lightVis(j);
+    vec3 n = normalize(aNrm), t = normalize(aTng - dot(aTng, n) * n);
+    vSharp = sharpSum(n, t, cross(n, t), normalize(uEye - aPos), v);` : ""}
+    gl_Position = uViewProj * vec4(aPos, 1.0);
+  }`;
+export const OBJECT_FS = (tVaryings, sharp, perVertex) => `#version 300 es
+  precision highp float; precision highp int; precision highp sampler2D;
+  in vec3 vPos; in vec3 vNrm; in vec3 vTng;
+  ${tVaryings.map((k) => `in vec3 vT${k};`).join("\n")}
+  uniform sampler2D uG;     // view maps: K maps of R x R texels stacked vertically (map k at rows kR..kR+R-1)
+  uniform int uRes;         // R
+  uniform float uScale;     // float16 scale of the transfer frame
+  uniform float uExposure;  // stops
+  uniform vec3 uEye;
+  out vec4 outColor;
+  const float PI = 3.14159265358979;
+  ${SRGB_GLSL}
+  // inverse concentric hemisphere map (allfreq.transport._concentric); below-horizon views land on the rim
+  vec2 concentric(vec3 l) {
+    float r = sqrt(max(1.0 - clamp(l.z, 0.0, 1.0), 0.0));
+    if (abs(l.x) >= abs(l.y)) {
+      if (l.x == 0.0) return vec2(r, 0.0);
+      float p = l.x > 0.0 ? r : -r;
+      return vec2(p, 4.0 / PI * p * atan(l.y / l.x));
+    }
+    float q = l.y > 0.0 ? r : -r;
+    return vec2(4.0 / PI * q * atan(l.x / l.y), q);
+  }
+  ${sharp && !perVertex ? SHARP_UNIFORMS + SHARP_BRDF + `
+  in vec4 vV0; in vec4 vV1; in vec4 vV2; in vec4 vV3;  // each light's visibility, interpolated like t` : ""}
+  ${perVertex ? "in vec3 vSharp;" : ""}
+  vec3 G(int k, int x, int y) { return texelFetch(uG, ivec2(x, y + k * uRes), 0).rgb; }
+  void main() {
+    vec3 n = normalize(vNrm);
+    vec3 t = normalize(vTng - dot(vTng, n) * n);
+    vec3 b = cross(n, t);
+    vec3 o = normalize(uEye - vPos);
+    vec2 pq = concentric(vec3(dot(o, t), dot(o, b), dot(o, n)));
+    float fx = (pq.x + 1.0) * 0.5 * float(uRes) - 0.5;
+    float fy = (pq.y + 1.0) * 0.5 * float(uRes) - 0.5;
+    int x0 = clamp(int(fx), 0, uRes - 1), y0 = clamp(int(fy), 0, uRes - 1);
+    int x1 = min(x0 + 1, uRes - 1), y1 = min(y0 + 1, uRes - 1);
+    float wx = clamp(fx - float(x0), 0.0, 1.0), wy = clamp(fy - float(y0), 0.0, 1.0);
+    float w00 = (1.0 - wx) * (1.0 - wy), w01 = wx * (1.0 - wy), w10 = (1.0 - wx) * wy, w11 = wx * wy;
+    vec3 c = vec3(0.0);
+    ${tVaryings.map((k) => `c += (w00 * G(${k}, x0, y0) + w01 * G(${k}, x1, y0)
+                                   + w10 * G(${k}, x0, y1) + w11 * G(${k}, x1, y1)) * vT${k};`).join("\n")}
+    c *= uScale;  // t arrives divided by the frame's scale
+    ${sharp && !perVertex ? `c += sharpSum(n, t, b, o, float[16](vV0.x, vV0.y, vV0.z, vV0.w, vV1.x, vV1.y, vV1.z,
+                              vV1.w, vV2.x, vV2.y, vV2.z, vV2.w, vV3.x, vV3.y, vV3.z, vV3.w));` : ""}
+    ${perVertex ? "c += vSharp;" : ""}
+    outColor = vec4(srgb(max(c, 0.0) * exp2(uExposure)), 1.0);
+  }`;
+// a triangle covering the viewport, at the far plane (depth 1): drawn after the objects with LEQUAL, the
+// background shader runs only where no object is (early depth test)
+export const QUAD_VS = `#version 300 es
+  void main() {
+    vec2 p = vec2(float((gl_VertexID & 1) * 4 - 1), float((gl_VertexID & 2) * 2 - 1));
+    gl_Position = vec4(p, 1.0, 1.0);
+  }`;
+export const BACKGROUND_FS = `#version 300 es
+  precision highp float;
+  uniform samplerCube uEnv;
+  uniform mat3 uRt;          // R^T: the environment seen along d is L(R^T d)
+  uniform vec3 uF, uR, uU;   // camera basis: forward, right, up
+  uniform vec2 uTan;         // tan of the half field of view, horizontal and vertical
+  uniform vec2 uSize;
+  uniform float uScale, uExposure;
+  out vec4 outColor;
+  ${SRGB_GLSL}
+  void main() {
+    vec2 ndc = 2.0 * gl_FragCoord.xy / uSize - 1.0;
+    vec3 d = normalize(uF + ndc.x * uTan.x * uR + ndc.y * uTan.y * uU);
+    outColor = vec4(srgb(texture(uEnv, uRt * d).rgb * uScale * exp2(uExposure)), 1.0);
+  }`;
+export const IMAGE_FS = `#version 300 es
+  precision highp float;
+  uniform sampler2D uImg;    // a linear image, row 0 on top
+  uniform vec2 uSize;
+  uniform float uScale, uExposure;
+  out vec4 outColor;
+  ${SRGB_GLSL}
+  void main() {
+    vec2 uv = gl_FragCoord.xy / uSize;
+    outColor = vec4(srgb(texture(uImg, vec2(uv.x, 1.0 - uv.y)).rgb * uScale * exp2(uExposure)), 1.0);
+  }`;
