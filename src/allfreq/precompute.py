@@ -395,19 +395,20 @@ def precompute(scene: str | os.PathLike | Scene, out: str | os.PathLike, setting
             r.close()
 
 
-def _precompute(scene, out, settings: Settings | None, material, quiet: bool, make_runner) -> PRTFile:
-    t_start = time.perf_counter()
-    cfg = (settings or Settings()).validate()
-    cfg = replace(cfg, backend=resolve(cfg.backend))  # the one that runs: the same file key for auto and its choice
+# --------------------------------------------------------------------------------------------- stages
+def _check_output(out) -> Path:
+    """The output path, once it names a ``.prt`` file in an existing folder."""
     out = Path(out)
     if out.suffix.lower() != ".prt":
         raise SpecError(f"{out}: the output must be a .prt file")
     if not (out.parent if str(out.parent) else Path(".")).is_dir():
         raise AllfreqError(f"{out}: output folder {out.parent} does not exist")
-    sc = scene if isinstance(scene, Scene) else load_scene(scene, material)
-    n, keep = cfg.cube, cfg.keep
-    eps = RAY_EPSILON * max(sc.diagonal, 1e-12)
-    # Factor every object's BRDF; drop terms that carry no energy (a Lambert object keeps one).
+    return out
+
+
+def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str]]:
+    """Every object's factorization, its BRDF table (objects that take the sharp lights, else None), and the
+    method (``nmf`` or ``svd``). Terms that carry no energy are dropped (a Lambert object keeps one)."""
     facs, tables, methods = [], [], []
     for obj in sc.objects:
         # split: an isotropic material takes the sharp lights and non-negative terms; an anisotropic one cannot be
@@ -423,41 +424,154 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
         lambertian = sv.size < 2 or sv[1] <= RANK_TOL * sv[0]  # rank 1: exact with one term, whatever K is
         sharp = eligible and (not lambertian or cfg.sharp_objects == "all")
         tables.append(brdftable.tabulate(obj.brdf) if sharp else None)
+    return facs, tables, methods
+
+
+def _run_key(scene_hash: str, cfg: Settings, chunk: int, eps: float) -> str:
+    """What a partial folder must match to be resumed: the input scene, the settings, the chunking, the format."""
+    return hashlib.sha256(json.dumps({"scene": scene_hash, "settings": asdict(cfg) | {"chunk": chunk},
+                                     "prt": PRT_VERSION, "eps": eps}, sort_keys=True).encode()).hexdigest()
+
+
+def _presplit(sc: Scene, coarse: list[bool], budget: int) -> Scene:
+    """The uniform split of the coarse objects' long edges (geometry only, before any transport)."""
+    meshes, total = [], sc.n_vertices
+    for o, c in zip(sc.objects, coarse, strict=True):
+        m = refine_mod.presplit(o.mesh, sc.diagonal, budget - total) if c else o.mesh
+        total += m.n_vertices - o.mesh.n_vertices
+        meshes.append(m)
+    return _with_meshes(sc, meshes)
+
+
+def _open_partial(out: Path, key: str) -> tuple[Path, float]:
+    """The run's partial folder (``OUT.prt.partial``) and the time already spent in it: kept when its manifest
+    has this run's key, emptied when it is stale (another scene or other settings)."""
+    partial = out.with_name(out.name + ".partial")
+    previous_time = 0.0
+    if partial.is_dir():
+        try:
+            manifest = json.loads((partial / "manifest.json").read_text())
+        except (OSError, ValueError):
+            manifest = {}
+        if manifest.get("key") != key:
+            shutil.rmtree(partial)
+        else:
+            previous_time = float(manifest.get("time_s", 0.0))
+    partial.mkdir(exist_ok=True)
+    return partial, previous_time
+
+
+def _refinement_step(sc: Scene, cfg: Settings, coarse: list[bool], budget: int, chunk: int,
+                     parts_of) -> tuple[list, list]:
+    """One refinement pass: every coarse object's mesh split where its transport (``parts_of(i)``, the chunks
+    of object ``i``) changes along an edge, within the vertex budget. Returns the meshes and the new vertices'
+    work ranges (none: the refinement has converged)."""
+    n = cfg.cube
+    meshes, added, total = [], [], sc.n_vertices
+    for i, obj in enumerate(sc.objects):
+        if not coarse[i] or total >= budget:
+            meshes.append(obj.mesh)
+            continue
+        parts = parts_of(i)
+        index = np.concatenate([p["index"] for p in parts])
+        value = dequantize(np.concatenate([p["value"] for p in parts]),
+                           np.concatenate([p["scale"] for p in parts]) if cfg.storage == "q8" else None)
+        m = refine_mod.refine_step(obj.mesh, index, value, 6 * n * n, sc.diagonal, cfg.refine_threshold,
+                                   budget - total)
+        total += m.n_vertices - obj.mesh.n_vertices
+        added += _ranges(i, obj.mesh.n_vertices, m.n_vertices, chunk)
+        meshes.append(m)
+    return meshes, added
+
+
+def _assemble(sc: Scene, cfg: Settings, facs: list, tables: list, methods: list[str], keep_of: list[int],
+              input_counts: list[int], parts_of) -> tuple[list[dict], int, float, float]:
+    """The per-object arrays of the file from their chunks (``parts_of(i)``), and the rays, quantisation error
+    and norm summed over the chunks."""
+    objects = []
+    rays_all = 0
+    err_sum = norm_sum = 0.0
+    for i, obj in enumerate(sc.objects):
+        parts = parts_of(i)
+        rays_all += sum(int(p["rays"]) for p in parts)
+        err_sum += sum(float(p["err"]) for p in parts)
+        norm_sum += sum(float(p["norm"]) for p in parts)
+        a, b = obj.vertex_range
+        objects.append({
+            "meta": {"name": obj.name, "mesh": obj.mesh.name, "mesh_hash": obj.mesh.content_hash,
+                     "material": obj.brdf.spec, "material_source": obj.material_source or "scene",
+                     "vertex_range": [a, b], "face_range": list(obj.face_range),
+                     "vertex_count": b - a, "terms": facs[i].terms,
+                     "factor_error": facs[i].matrix_error(), "factor_method": methods[i],
+                     "sharp": tables[i] is not None, "keep": keep_of[i], "input_vertices": input_counts[i]},
+            "factorization": facs[i],
+            "index": np.concatenate([p["index"] for p in parts]),
+            "value": np.concatenate([p["value"] for p in parts]),
+            "scale": np.concatenate([p["scale"] for p in parts]) if cfg.storage == "q8" else None,
+            "energy": np.concatenate([p["energy"] for p in parts]),
+            "visibility": np.concatenate([p["vis"] for p in parts]) if tables[i] is not None else None,
+            "brdf_table": tables[i],
+            "tint": None,
+        })
+    return objects, rays_all, err_sum, norm_sum
+
+
+def _stats(objects: list[dict], facs: list, cfg: Settings, runner, backend, *, time_s: float, wall_s: float,
+           rays: int, chunk: int, chunk_memory_mb: float, resumed: bool, input_vertices: int, refine_passes: int,
+           quantization_error: float) -> dict[str, Any]:
+    """The file's ``stats`` attribute (what ``allfreq info`` shows of the run)."""
+    tbytes = sum(o["index"].nbytes + o["value"].nbytes + (0 if o["scale"] is None else o["scale"].nbytes)
+                 + (0 if o["visibility"] is None else o["visibility"].nbytes) for o in objects)
+    energy = np.concatenate([o["energy"].reshape(-1) for o in objects])
+    stats: dict[str, Any] = {
+        "time_s": time_s, "wall_s": wall_s, "rays": rays,
+        "rays_per_s": rays / max(time_s, 1e-9), "transport_bytes": tbytes,
+        "chunk_vertices": chunk, "chunk_memory_mb": chunk_memory_mb,
+        "energy_kept_mean": float(np.mean(energy)), "energy_kept_min": float(np.min(energy)),
+        "resumed": resumed,
+        "bounces": cfg.bounces,
+        "backend": backend.label,
+        "input_vertices": input_vertices, "refine_passes": refine_passes,
+    }
+    if runner is not None:  # what the cluster did (allfreq.cluster): contexts sent once per pass, chunks back
+        stats["cluster"] = {"scheduler": runner.address, "workers": runner.n_workers, "chunks": runner.chunks,
+                            "bytes_sent": runner.bytes_sent, "bytes_back": runner.bytes_back}
+    if cfg.bounces:
+        stats["bounce_energy"] = _bounce_fraction(objects, facs, cfg.cube)
+    stats["quantization_error"] = quantization_error
+    return stats
+
+
+# --------------------------------------------------------------------------------------------- driver
+def _precompute(scene, out, settings: Settings | None, material, quiet: bool, make_runner) -> PRTFile:
+    """The stages in order: read and factor, presplit coarse receivers, the direct pass (resumable chunks),
+    the refinement passes, the bounce pass, then the file."""
+    t_start = time.perf_counter()
+    cfg = (settings or Settings()).validate()
+    cfg = replace(cfg, backend=resolve(cfg.backend))  # the one that runs: the same file key for auto and its choice
+    out = _check_output(out)
+    sc = scene if isinstance(scene, Scene) else load_scene(scene, material)
+    n, keep = cfg.cube, cfg.keep
+    eps = RAY_EPSILON * max(sc.diagonal, 1e-12)
+    facs, tables, methods = _factor_objects(sc, cfg)
     keep_of = [_object_keep(cfg, f.terms, t is not None) for f, t in zip(facs, tables, strict=True)]
     backend = make_backend(sc.vertices, sc.faces, cfg.backend)
     ray_geometry = (sc.vertices, sc.faces)  # the direct passes trace the input triangles (the same surface)
     per_vertex = bytes_per_vertex(n, cfg.supersample, max(f.terms for f in facs), keep)
     chunk = max(1, min(cfg.chunk, (cfg.memory_mb * 1_000_000) // (2 * per_vertex)))  # two chunks in flight
     scene_hash = sc.content_hash()  # of the input scene, before any refinement
-    key = hashlib.sha256(json.dumps({"scene": scene_hash, "settings": asdict(cfg) | {"chunk": chunk},
-                                     "prt": PRT_VERSION, "eps": eps}, sort_keys=True).encode()).hexdigest()
+    key = _run_key(scene_hash, cfg, chunk, eps)
     input_counts = [o.mesh.n_vertices for o in sc.objects]
     budget = cfg.max_vertices or sc.n_vertices + max(REFINE_EXTRA, sc.n_vertices // 4)
     coarse = [cfg.refine == "auto" and refine_mod.is_coarse(o.mesh, sc.diagonal) for o in sc.objects]
     if any(coarse):  # the uniform split of long edges: geometry only, before any transport
-        meshes, total = [], sc.n_vertices
-        for o, c in zip(sc.objects, coarse, strict=True):
-            m = refine_mod.presplit(o.mesh, sc.diagonal, budget - total) if c else o.mesh
-            total += m.n_vertices - o.mesh.n_vertices
-            meshes.append(m)
-        sc = _with_meshes(sc, meshes)
+        sc = _presplit(sc, coarse, budget)
     work = []  # (object index, start, stop) in object-local vertex indices
     for i, obj in enumerate(sc.objects):
         work += _ranges(i, 0, obj.mesh.n_vertices, chunk)
     runner = make_runner()  # before anything is written: an unreachable cluster leaves no partial folder
-    partial = out.with_name(out.name + ".partial")
+    partial, previous_time = _open_partial(out, key)
     manifest_path = partial / "manifest.json"
-    previous_time = 0.0
-    if partial.is_dir():
-        try:
-            manifest = json.loads(manifest_path.read_text())
-        except (OSError, ValueError):
-            manifest = {}
-        if manifest.get("key") != key:
-            shutil.rmtree(partial)  # stale: other scene or settings
-        else:
-            previous_time = float(manifest.get("time_s", 0.0))
-    partial.mkdir(exist_ok=True)
     idx_dtype = _index_dtype(n, cfg.bounces)
 
     def chunk_file(w: tuple[int, int, int]) -> Path:
@@ -505,25 +619,15 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
                 future = workers.submit(cast, items[j + 1], j + 1) if j + 1 < len(items) else None
                 store(w, _shade_direct(ctx, w, rays))
 
+    def parts_of(i: int) -> list[dict[str, np.ndarray]]:  # object i's chunks, of this run or saved
+        return _object_parts(work, i, in_memory, chunk_file)
+
     t_run = store.t0 = time.perf_counter()
     passes = 0  # refinement passes that added vertices
     try:
         direct(todo)
         for _ in range(refine_mod.MAX_PASSES if any(coarse) else 0):  # refinement passes
-            meshes, added, total = [], [], sc.n_vertices
-            for i, obj in enumerate(sc.objects):
-                if not coarse[i] or total >= budget:
-                    meshes.append(obj.mesh)
-                    continue
-                parts = _object_parts(work, i, in_memory, chunk_file)
-                index = np.concatenate([p["index"] for p in parts])
-                value = dequantize(np.concatenate([p["value"] for p in parts]),
-                                   np.concatenate([p["scale"] for p in parts]) if cfg.storage == "q8" else None)
-                m = refine_mod.refine_step(obj.mesh, index, value, 6 * n * n, sc.diagonal, cfg.refine_threshold,
-                                           budget - total)
-                total += m.n_vertices - obj.mesh.n_vertices
-                added += _ranges(i, obj.mesh.n_vertices, m.n_vertices, chunk)
-                meshes.append(m)
+            meshes, added = _refinement_step(sc, cfg, coarse, budget, chunk, parts_of)
             if not added:
                 break
             passes += 1
@@ -540,32 +644,8 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
                           "run the same command again to continue") from None
     bar.close()
     run_time = time.perf_counter() - t_run
-    # Assemble the per-object arrays from the chunk files.
-    objects = []
-    rays_all = 0
-    err_sum = norm_sum = 0.0
-    for i, obj in enumerate(sc.objects):
-        parts = _object_parts(work, i, in_memory, chunk_file)
-        rays_all += sum(int(p["rays"]) for p in parts)
-        err_sum += sum(float(p["err"]) for p in parts)
-        norm_sum += sum(float(p["norm"]) for p in parts)
-        a, b = obj.vertex_range
-        objects.append({
-            "meta": {"name": obj.name, "mesh": obj.mesh.name, "mesh_hash": obj.mesh.content_hash,
-                     "material": obj.brdf.spec, "material_source": obj.material_source or "scene",
-                     "vertex_range": [a, b], "face_range": list(obj.face_range),
-                     "vertex_count": b - a, "terms": facs[i].terms,
-                     "factor_error": facs[i].matrix_error(), "factor_method": methods[i],
-                     "sharp": tables[i] is not None, "keep": keep_of[i], "input_vertices": input_counts[i]},
-            "factorization": facs[i],
-            "index": np.concatenate([p["index"] for p in parts]),
-            "value": np.concatenate([p["value"] for p in parts]),
-            "scale": np.concatenate([p["scale"] for p in parts]) if cfg.storage == "q8" else None,
-            "energy": np.concatenate([p["energy"] for p in parts]),
-            "visibility": np.concatenate([p["vis"] for p in parts]) if tables[i] is not None else None,
-            "brdf_table": tables[i],
-            "tint": None,
-        })
+    objects, rays_all, err_sum, norm_sum = _assemble(sc, cfg, facs, tables, methods, keep_of, input_counts,
+                                                     parts_of)
     if cfg.bounces and sc.n_vertices != sum(input_counts):
         backend = make_backend(sc.vertices, sc.faces, cfg.backend)  # the bounce reads the hit triangles' corners
     if cfg.bounces:
@@ -574,25 +654,10 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
         run_time += b_time
         rays_all += b_rays
     total_time = previous_time + run_time
-    tbytes = sum(o["index"].nbytes + o["value"].nbytes + (0 if o["scale"] is None else o["scale"].nbytes)
-                 + (0 if o["visibility"] is None else o["visibility"].nbytes) for o in objects)
-    stats: dict[str, Any] = {
-        "time_s": total_time, "wall_s": time.perf_counter() - t_start, "rays": rays_all,
-        "rays_per_s": rays_all / max(total_time, 1e-9), "transport_bytes": tbytes,
-        "chunk_vertices": chunk, "chunk_memory_mb": 2 * chunk * per_vertex / 1e6,
-        "energy_kept_mean": float(np.mean(np.concatenate([o["energy"].reshape(-1) for o in objects]))),
-        "energy_kept_min": float(np.min(np.concatenate([o["energy"].reshape(-1) for o in objects]))),
-        "resumed": bool(done_vertices),
-        "bounces": cfg.bounces,
-        "backend": backend.label,
-        "input_vertices": sum(input_counts), "refine_passes": passes,
-    }
-    if runner is not None:  # what the cluster did (allfreq.cluster): contexts sent once per pass, chunks back
-        stats["cluster"] = {"scheduler": runner.address, "workers": runner.n_workers, "chunks": runner.chunks,
-                            "bytes_sent": runner.bytes_sent, "bytes_back": runner.bytes_back}
-    if cfg.bounces:
-        stats["bounce_energy"] = _bounce_fraction(objects, facs, n)
-    stats["quantization_error"] = math.sqrt(err_sum / norm_sum) if norm_sum > 0 else 0.0
+    stats = _stats(objects, facs, cfg, runner, backend, time_s=total_time, wall_s=time.perf_counter() - t_start,
+                   rays=rays_all, chunk=chunk, chunk_memory_mb=2 * chunk * per_vertex / 1e6,
+                   resumed=bool(done_vertices), input_vertices=sum(input_counts), refine_passes=passes,
+                   quantization_error=math.sqrt(err_sum / norm_sum) if norm_sum > 0 else 0.0)
     attrs = {
         "library": __version__,
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
