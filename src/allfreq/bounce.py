@@ -8,7 +8,9 @@ where ``y(ω)`` is the first surface hit from ``x`` in direction ``ω``, ``T_j(y
 vectors (already Haar-transformed, as stored), and ``G_j^y`` its view maps evaluated toward ``x``. The
 reflection at ``y`` is therefore made by ``y``'s own representation (its K factored terms, non-negative in the
 split glossy mode), and the light leaving ``y`` comes from the whole environment: bounce coefficients are
-applied to the full light, also for objects whose direct transport sees only the smooth part (sharp lights).
+applied to the full light, also for objects whose direct transport sees only the smooth part (sharp lights),
+blurred at run time by ``relight.BOUNCE_BLUR_DEGREES`` (a truncated bounce vector read at a point-like light
+returns its Haar block's value; docs/interreflection.md).
 
 The integral is estimated with ``S`` stratified cosine-weighted rays per vertex (``S = m²``, a jittered
 ``m × m`` grid through the concentric map, rotated per vertex). A hit's three corners take barycentric

@@ -17,7 +17,7 @@ Layout::
     objects/<i>/factor/light_maps, view_maps, singular_values, header   (allfreq.factor.Factorization)
     objects/<i>/transport/index   (V_i, K_i, N_i) uint16 (uint32 when 6 n² > 65536, or 12 n² with bounces)   flat
                                   Haar indices, ascending; with --bounces 1, an index 6 n² + j is bounce
-                                  coefficient j (applied to the full environment, times the tint)
+                                  coefficient j (applied to the full environment, blurred, times the tint)
     objects/<i>/transport/value   (V_i, K_i, N_i) float16, or int8 with storage "q8"
     objects/<i>/transport/scale   (V_i, K_i) float32  (q8 only: value = int8 / 127 · scale)
     objects/<i>/transport/energy  (V_i, K_i) float32  fraction of each vector's energy that was kept

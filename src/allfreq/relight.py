@@ -213,8 +213,8 @@ class Transfer:
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
 def _relight_rows(index, value, half, light, size, tint, out):
     """``out[v, k, c] = Σ_m value[v, k, m] · light[index[v, k, m], c]`` (vertex-major), entries with an index
-    ``>= size`` (bounce coefficients, gathering the second half of ``light``: the full environment) summed apart
-    and scaled by ``tint[v, k, c]``. Without bounce coefficients pass ``size = len(light)`` (tint unused).
+    ``>= size`` (bounce coefficients, gathering the second half of ``light``: the full environment, blurred)
+    summed apart and scaled by ``tint[v, k, c]``. Without bounce coefficients pass ``size = len(light)`` (tint unused).
 
     ``value`` holds float16 bit patterns (uint16), decoded through ``half`` (:data:`HALF_TABLE`).
     """
