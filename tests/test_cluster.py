@@ -135,6 +135,10 @@ def test_an_interrupted_cluster_run_resumes(tmp_path, single):
         pytest.skip("the run finished before it could be interrupted")
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
+    if proc.returncode == 0 and out.exists() and not partial.exists():
+        # seen once in a full suite on 2 busy cores: this process stalled between its look at the chunks and the
+        # signal, and the run had written its file and was shutting its cluster down when the signal came
+        pytest.skip("the run finished as the interrupt arrived")
     assert proc.returncode == 130, err
     saved = len(list(partial.glob("chunk_*.npz")))
     assert saved >= 4 and not out.exists()
