@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from . import envmap, wavelet
+from . import cubemap, envmap, wavelet
 from . import lights as lights_mod
 from .errors import SpecError
 from .prt import ObjectData, PRTFile, read_prt
@@ -177,9 +177,7 @@ class Lighting:
         if self.bounce_blur == 0 and self.bounce_terms == self.terms:
             return self.sparse(n)
         if n not in self._bounce:
-            from .cubemap import blur
-
-            self._bounce[n] = wavelet.select(blur(self._full_cube(n), self.bounce_blur), self.bounce_terms,
+            self._bounce[n] = wavelet.select(cubemap.blur(self._full_cube(n), self.bounce_blur), self.bounce_terms,
                                              self.weighting)
         return self._bounce[n]
 
@@ -495,6 +493,8 @@ class PRTScene:
         Parameters
         ----------
         light : Lighting or SparseLight
+            A SparseLight is met as it is by every coefficient, bounce ones included (no blur: that needs the
+            environment, :meth:`Lighting.sparse_bounce`).
         terms : int, optional
             Use only the first K BRDF terms (view maps and transport are truncated alike).
         visibility : bool
