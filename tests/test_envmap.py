@@ -180,3 +180,41 @@ def test_builtins_have_expected_character():
     point = envmap.load("builtin:point?power=3")
     np.testing.assert_allclose(point.power(), 3.0, rtol=1e-6)
     assert np.count_nonzero(envmap.luminance(np.asarray(point.to_cube(32)))) == 1
+
+
+def test_cubes_rotated_together_are_the_cubes_rotated_alone():
+    """rotate_cubes gathers several cubes with one set of rotated sample directions; each comes out as it does
+    alone, to the bit, and a coarse cube read through the fine grid's texels is the coarse cube rotated alone."""
+    rot = envmap.rotation_matrix("y", 37) @ envmap.rotation_matrix("x", 20)
+    sky, studio = envmap.load("builtin:sky"), envmap.load("builtin:studio")
+    coarse = np.asarray(studio.to_cube(16)) * 0.5
+    a, b, c = envmap.rotate_cubes([sky, studio], rot, 16, [coarse])
+    np.testing.assert_array_equal(a, sky.rotated(rot).cube_now(16))
+    np.testing.assert_array_equal(b, envmap.rotate_cubes([studio], rot, 16)[0])
+    np.testing.assert_array_equal(c, envmap.rotate_cubes([], rot, 16, [coarse])[0])
+    # the coarse grid is the target grid: at the identity it is returned as it is
+    np.testing.assert_array_equal(envmap.rotate_cubes([sky], np.eye(3), 16, [coarse])[1], coarse)
+
+
+#: A blurred cube turned, against the turned cube blurred. The blur commutes with rotation on the sphere, but on
+#: the 6×32×32 grid the turned one is also box-filtered by one texel, on a map whose blur (σ = 4°, 1.4 texels) is
+#: barely resolved there. Measured 2.5–7.5% L2 on the studio and the sky (the sun's blurred spot); against a
+#: 6×64×64 reference blurred and averaged down, the turned-then-blurred cube is 1.0–4.9% off, the blurred-then-
+#: turned 2.8–7.0%. In the bounce part of a relit image that is at most 0.9% (docs/interreflection.md).
+BLUR_ROTATION_TOL = 0.09
+
+
+@pytest.mark.parametrize("spec", ["builtin:studio", "builtin:sky"])
+def test_the_blur_commutes_with_rotation(spec):
+    env = envmap.load(spec)
+    w = cubemap.texel_solid_angles(32)[..., None]
+    for rot in (envmap.rotation_matrix("y", 37), envmap.rotation_matrix("x", 20) @ envmap.rotation_matrix("z", 71)):
+        turned_then_blurred = cubemap.blur(env.rotated(rot).cube_now(32), 4.0)
+        blurred_then_turned = envmap.rotate_cubes([], rot, 32, [env.blurred(32, 4.0)])[0]
+        err = np.sqrt((w * (blurred_then_turned - turned_then_blurred) ** 2).sum() / (w * turned_then_blurred**2).sum())
+        assert err < BLUR_ROTATION_TOL, err
+        # it keeps the environment's power (measured within 0.22%; the turned-then-blurred cube within 1.8%: the
+        # sun of the sky, resampled from the 4× finer cube, gains power)
+        np.testing.assert_allclose(cube_energy(blurred_then_turned), env.power(), rtol=0.005)
+        np.testing.assert_allclose(cube_energy(turned_then_blurred), env.power(), rtol=0.02)
+    np.testing.assert_array_equal(env.blurred(32, 4.0), cubemap.blur(env.to_cube(32), 4.0))

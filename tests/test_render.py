@@ -354,3 +354,26 @@ def test_spp_offsets_stratify_the_pixel():
     o = render.spp_offsets(16)[:4]
     assert sorted((o[:, 0] * 2).astype(int) * 2 + (o[:, 1] * 2).astype(int)) == [0, 1, 2, 3]
     np.testing.assert_array_equal(render.spp_offsets(1), [[0.5, 0.5]])
+
+
+@pytest.mark.parametrize("rotated", [False, True])
+def test_a_prepared_light_is_the_light_made_piece_by_piece(rotated):
+    """Lighting.prepare makes every cube in one pass (the blurred one from the base environment's blurred cube,
+    turned); the selections are then those of a Lighting that makes each cube when it is asked for."""
+    rot = relight.rotation("y:37", "x:20") if rotated else None
+    for spec in ("builtin:studio", "builtin:sky"):
+        together = relight.Lighting(spec, 200, rot)
+        together.prepare(32, direct=True, smooth=True, bounce=True)
+        alone = relight.Lighting(spec, 200, rot)
+        for name in ("sparse_bounce", "sparse_smooth", "sparse"):  # the reverse of the order a relight asks
+            a, b = getattr(together, name)(32), getattr(alone, name)(32)
+            np.testing.assert_array_equal(a.indices, b.indices)
+            np.testing.assert_array_equal(a.values, b.values)
+        assert together.sparse_bounce(32).terms == relight.BOUNCE_LIGHT_TERMS
+    # unrotated, the bounce light is the environment's cube blurred
+    light = relight.Lighting("builtin:studio", 200)
+    want = cubemap.blur(envmap.load("builtin:studio").to_cube(32), relight.BOUNCE_BLUR_DEGREES)
+    got = light.sparse_bounce(32)
+    ref = relight.wavelet.select(want, relight.BOUNCE_LIGHT_TERMS)
+    np.testing.assert_array_equal(got.indices, ref.indices)
+    np.testing.assert_allclose(got.values, ref.values, rtol=1e-6, atol=1e-7)

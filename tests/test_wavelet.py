@@ -101,3 +101,24 @@ def test_select_custom_weighting_and_determinism():
     np.testing.assert_array_equal(a.indices, [0, 64, 128])  # ties break toward the lower flat index
     only_face5 = wavelet.select(cube, 1, weighting=lambda mag, n: mag * (np.arange(6)[:, None, None] == 5))
     assert only_face5.indices.tolist() == [5 * 64]
+
+
+@pytest.mark.parametrize("kind", ["distinct", "few values", "mostly zero"])
+def test_select_keeps_the_set_of_a_stable_sort(kind, rng):
+    """The partition in select() keeps exactly the terms a stable descending sort would (ties at the cut toward
+    the lower index): the brute-force ranking, beside it."""
+    n = 16
+    for _ in range(40):
+        if kind == "distinct":
+            cube = rng.normal(size=(6, n, n, 3))
+        elif kind == "few values":  # many exact ties in importance
+            cube = rng.integers(-2, 3, size=(6, n, n, 3)).astype(np.float64)
+        else:
+            cube = np.where(rng.random((6, n, n, 1)) < 0.9, 0.0, rng.normal(size=(6, n, n, 3)))
+        m = int(rng.integers(1, 6 * n * n))
+        coeffs = np.moveaxis(wavelet.haar2d(np.moveaxis(cube, -1, 0)), 0, -1).reshape(-1, 3)
+        importance = (np.abs(coeffs) @ wavelet.LUMA) * wavelet.support_solid_angles(n).reshape(-1)
+        order = np.lexsort((np.arange(importance.size), -importance))
+        got = wavelet.select(cube, m)
+        np.testing.assert_array_equal(got.indices, np.sort(order[:m]))
+        np.testing.assert_array_equal(got.values, coeffs[got.indices].astype(np.float32))

@@ -17,7 +17,9 @@ _PAR = dict(cache=True, nogil=True, fastmath=False)
 
 
 @nb.njit(inline="always", **_PAR)
-def _texel(x, y, z, n):
+def _face_texel(x, y, z, n):
+    """Face, row and column ``(f, j, i)`` of the texel of a ``6 × n × n`` cube holding direction ``(x, y, z)``
+    (any length; the OpenGL major-axis rule of conventions.md)."""
     ax, ay, az = abs(x), abs(y), abs(z)
     if ax >= ay and ax >= az:
         if x >= 0.0:
@@ -46,6 +48,13 @@ def _texel(x, y, z, n):
         i = 0
     if j < 0:
         j = 0
+    return f, j, i
+
+
+@nb.njit(inline="always", **_PAR)
+def _texel(x, y, z, n):
+    """Flat index ``f n² + j n + i`` of :func:`_face_texel`."""
+    f, j, i = _face_texel(x, y, z, n)
     return f * n * n + j * n + i
 
 
@@ -161,39 +170,76 @@ def _splat_cube(faces, s, n):
     return acc.sum(axis=0)
 
 
-@nb.njit(parallel=True, **_PAR)
-def _rotate_gather(fine, rot, n, sub_dirs, sub_w):
-    """Rotated resampling: out texel = Σ w · fine[texel(Rᵀ d)] over its sub-sample directions.
+@nb.njit(inline="always", **_PAR)
+def _face_point(f, a, b):
+    """The point ``(a, b)`` in ``[-1, 1]²`` of face ``f`` on the unit cube (:func:`_face_dir`, not normalised)."""
+    if f == 0:
+        return 1.0, -b, -a
+    elif f == 1:
+        return -1.0, -b, a
+    elif f == 2:
+        return a, 1.0, b
+    elif f == 3:
+        return a, -1.0, -b
+    elif f == 4:
+        return a, -b, 1.0
+    return -a, -b, -1.0
 
-    ``sub_dirs`` is ``(6 n², S², 3)``, ``sub_w`` the matching normalised weights ``(6 n², S²)``; ``rot`` the 3×3
-    rotation R (the lookup uses its transpose).
+
+@nb.njit(parallel=True, **_PAR)
+def _rotate_gather(fa, fb, fc, two, coarse, ratio, rot, n, s, sub_w):
+    """Rotated resampling of up to three cubes at once: out texel = Σ w · src[texel(Rᵀ d)] over its ``s × s``
+    sub-sample directions ``d`` (the sub-texel centres, made here: the texel lookup needs no normalisation).
+
+    ``fa`` and, if ``two``, ``fb`` are ``(6, M, M, 3)``; if ``coarse``, ``fc`` ``(6, M / ratio, M / ratio, 3)`` is
+    read at the coarse texel holding the fine one. ``sub_w`` ``(n², s²)`` holds the normalised sub-sample weights
+    of a face's texels (the same on every face); ``rot`` is the 3×3 rotation R (the lookup uses its transpose).
+    Returns ``(3, 6 n², 3)`` float32 (the unused ones zero), accumulated in float64; each output cube comes out as
+    it would alone.
     """
-    nf = fine.shape[1]
+    nf = fa.shape[1]
     total = 6 * n * n
-    out = np.zeros((total, 3), dtype=np.float32)
-    ns = sub_dirs.shape[1]
+    out = np.zeros((3, total, 3), dtype=np.float32)
+    inv = 1.0 / (n * s)  # exact: n and s are powers of two
     for t in nb.prange(total):
-        r = 0.0
-        g = 0.0
-        b = 0.0
-        for k in range(ns):
-            x, y, z = sub_dirs[t, k, 0], sub_dirs[t, k, 1], sub_dirs[t, k, 2]
-            # Rᵀ d
-            qx = rot[0, 0] * x + rot[1, 0] * y + rot[2, 0] * z
-            qy = rot[0, 1] * x + rot[1, 1] * y + rot[2, 1] * z
-            qz = rot[0, 2] * x + rot[1, 2] * y + rot[2, 2] * z
-            idx = _texel(qx, qy, qz, nf)
-            f = idx // (nf * nf)
-            rem = idx - f * nf * nf
-            jj = rem // nf
-            ii = rem - jj * nf
-            wk = sub_w[t, k]
-            r += wk * fine[f, jj, ii, 0]
-            g += wk * fine[f, jj, ii, 1]
-            b += wk * fine[f, jj, ii, 2]
-        out[t, 0] = r
-        out[t, 1] = g
-        out[t, 2] = b
+        f = t // (n * n)
+        rem = t - f * n * n
+        j = rem // n
+        i = rem - j * n
+        r0 = g0 = b0 = r1 = g1 = b1 = r2 = g2 = b2 = 0.0
+        for a in range(s):
+            bb = 2.0 * ((j * s + a + 0.5) * inv) - 1.0
+            for b in range(s):
+                aa = 2.0 * ((i * s + b + 0.5) * inv) - 1.0
+                x, y, z = _face_point(f, aa, bb)
+                # Rᵀ d
+                qx = rot[0, 0] * x + rot[1, 0] * y + rot[2, 0] * z
+                qy = rot[0, 1] * x + rot[1, 1] * y + rot[2, 1] * z
+                qz = rot[0, 2] * x + rot[1, 2] * y + rot[2, 2] * z
+                g, jj, ii = _face_texel(qx, qy, qz, nf)
+                wk = sub_w[rem, a * s + b]
+                r0 += wk * fa[g, jj, ii, 0]
+                g0 += wk * fa[g, jj, ii, 1]
+                b0 += wk * fa[g, jj, ii, 2]
+                if two:
+                    r1 += wk * fb[g, jj, ii, 0]
+                    g1 += wk * fb[g, jj, ii, 1]
+                    b1 += wk * fb[g, jj, ii, 2]
+                if coarse:
+                    jc = jj // ratio
+                    ic = ii // ratio
+                    r2 += wk * fc[g, jc, ic, 0]
+                    g2 += wk * fc[g, jc, ic, 1]
+                    b2 += wk * fc[g, jc, ic, 2]
+        out[0, t, 0] = r0
+        out[0, t, 1] = g0
+        out[0, t, 2] = b0
+        out[1, t, 0] = r1
+        out[1, t, 1] = g1
+        out[1, t, 2] = b1
+        out[2, t, 0] = r2
+        out[2, t, 1] = g2
+        out[2, t, 2] = b2
     return out
 
 
@@ -212,7 +258,34 @@ def splat_cube(faces: np.ndarray, s: int, n: int) -> np.ndarray:
     return _splat_cube(np.ascontiguousarray(faces, dtype=np.float32), int(s), int(n))
 
 
-def rotate_gather(fine: np.ndarray, rot: np.ndarray, n: int, sub_dirs: np.ndarray, sub_w: np.ndarray) -> np.ndarray:
-    """Rotated cube ``(6, n, n, 3)`` float32 gathered from ``fine`` ``(6, M, M, 3)``; see :func:`_rotate_gather`."""
-    out = _rotate_gather(fine, np.ascontiguousarray(rot, dtype=np.float64), int(n), sub_dirs, sub_w)
-    return out.reshape(6, n, n, 3)
+def rotate_gather(fine: list[np.ndarray], rot: np.ndarray, n: int, s: int, sub_w: np.ndarray,
+                  coarse: list[np.ndarray] = ()) -> list[np.ndarray]:
+    """Rotated cubes ``(6, n, n, 3)`` float32, one per source, gathered together (:func:`_rotate_gather`).
+
+    ``fine`` are ``(6, M, M, 3)`` cubes of one resolution ``M``; ``coarse`` ``(6, m, m, 3)`` cubes of one
+    resolution ``m`` dividing ``M``, read at the same rotated directions (their texel indices at ``M`` divided by
+    ``M / m``: the texels they would pick at their own resolution, as ``M / m`` is a power of two). Each result is
+    the same, to the bit, as when gathered alone. ``sub_w`` is :func:`allfreq.envmap.rotation_weights`.
+    Returns the fine cubes' results, then the coarse ones'.
+    """
+    fine = [np.ascontiguousarray(c, dtype=np.float32) for c in fine]
+    pending = [np.ascontiguousarray(c, dtype=np.float32) for c in coarse]
+    if not fine:  # coarse cubes alone: each at its own resolution
+        fine, pending = pending, []
+    rot = np.ascontiguousarray(rot, dtype=np.float64)
+    n, s = int(n), int(s)
+    out: list[np.ndarray] = []
+    extra: list[np.ndarray] = []
+    for k in range(0, len(fine), 2):
+        fa = fine[k]
+        fb = fine[k + 1] if k + 1 < len(fine) else fa
+        fc = pending.pop(0) if pending else fa
+        if fa.shape[1] % fc.shape[1] or (fb is not fa and fb.shape != fa.shape):
+            raise ValueError(f"cubes of {fa.shape[1]} and {fb.shape[1]}, and a coarse one of {fc.shape[1]}, do not fit")
+        got = _rotate_gather(fa, fb, fc, fb is not fa, fc is not fa, fa.shape[1] // fc.shape[1], rot, n, s, sub_w)
+        out.extend(got[:2] if fb is not fa else got[:1])
+        if fc is not fa:
+            extra.append(got[2])
+    for c in pending:  # more coarse cubes than pairs of fine ones: each alone, at its own resolution
+        extra.append(_rotate_gather(c, c, c, False, False, 1, rot, n, s, sub_w)[0])
+    return [o.reshape(6, n, n, 3) for o in out + extra]

@@ -41,6 +41,8 @@ __all__ = [
     "BUILTINS",
     "CUBE_SIZES",
     "rotation_matrix",
+    "rotation_weights",
+    "rotate_cubes",
     "parse_rotation",
     "cube_lookup",
     "save",
@@ -155,6 +157,22 @@ class Environment:
             cube.setflags(write=False)
             self._cubes[n] = cube
         return cube
+
+    def blurred(self, n: int, sigma_degrees: float) -> np.ndarray:
+        """:meth:`to_cube` ``(n)`` blurred on the sphere by a Gaussian of ``sigma_degrees``
+        (:func:`allfreq.cubemap.blur`), ``(6, n, n, 3)`` float32, read-only (cached per ``(n, σ)``).
+
+        The blur commutes with rotations, so a rotated environment's blurred cube is this one turned
+        (:meth:`allfreq.relight.Lighting.prepare`): the blur runs once per environment, not per light change.
+        """
+        n = check_cube_size(int(n))
+        cache = self.__dict__.setdefault("_blurred", {})
+        key = (n, float(sigma_degrees))
+        if key not in cache:
+            cube = np.ascontiguousarray(cubemap.blur(self.to_cube(n), float(sigma_degrees)), dtype=np.float32)
+            cube.setflags(write=False)
+            cache[key] = cube
+        return cache[key]
 
     def power(self) -> np.ndarray:
         """``∫ L dω`` over the sphere per channel, ``(3,)`` float64, from the source's own quadrature."""
@@ -414,14 +432,13 @@ class ScaledEnvironment(Environment):
 
 # --------------------------------------------------------------------------------------------- rotation
 @lru_cache(maxsize=8)
-def _rotation_samples(n: int) -> tuple[np.ndarray, np.ndarray]:
-    s = ROTATION_SAMPLES
-    dirs = cubemap.texel_directions(n * s).reshape(6, n, s, n, s, 3).transpose(0, 1, 3, 2, 4, 5)
-    w = cubemap.texel_solid_angles(n * s).reshape(6, n, s, n, s).transpose(0, 1, 3, 2, 4)
-    dirs = np.ascontiguousarray(dirs.reshape(6 * n * n, s * s, 3))
-    w = w.reshape(6 * n * n, s * s)
+def rotation_weights(n: int, s: int = ROTATION_SAMPLES) -> np.ndarray:
+    """Weights ``(n², s²)`` of the ``s × s`` sub-texels of a face's ``n × n`` texels: their exact solid angles,
+    normalised per texel (the same on every face). Read-only, cached."""
+    w = cubemap.texel_solid_angles(n * s)[0].reshape(n, s, n, s).transpose(0, 2, 1, 3).reshape(n * n, s * s)
     w = np.ascontiguousarray(w / w.sum(axis=1, keepdims=True))
-    return dirs, w
+    w.setflags(write=False)
+    return w
 
 
 class RotatedEnvironment(Environment):
@@ -458,12 +475,22 @@ class RotatedEnvironment(Environment):
 
     def cube_now(self, n: int) -> np.ndarray:
         """The rotated cube ``(6, n, n, 3)``, recomputed (not cached): the interactive path."""
-        fine = self.base.to_cube(min(CUBE_SIZES[-1], ROTATION_FINE * n))
-        dirs, w = _rotation_samples(n)
-        return _resample.rotate_gather(fine, self.matrix, n, dirs, w)
+        return rotate_cubes([self.base], self.matrix, n)[0]
 
     def rotated(self, rotation: np.ndarray) -> Environment:
         return RotatedEnvironment(self, rotation)
+
+
+def rotate_cubes(envs: list[Environment], matrix: np.ndarray, n: int,
+                 coarse: list[np.ndarray] = ()) -> list[np.ndarray]:
+    """Environments turned by ``matrix`` on ``6 × n × n`` cubes, in one pass (:func:`allfreq._resample.rotate_gather`).
+
+    Each of ``envs`` is resampled from its own finer cube (``4n``, at most 256) with 4×4 stratified samples per
+    target texel; each of ``coarse`` (``(6, n, n, 3)`` cubes, already on the target grid) is read at the same
+    samples. Returns float32 cubes, ``envs`` first.
+    """
+    fine = [e.to_cube(min(CUBE_SIZES[-1], ROTATION_FINE * n)) for e in envs]
+    return _resample.rotate_gather(fine, matrix, n, ROTATION_SAMPLES, rotation_weights(n), list(coarse))
 
 
 def rotation_matrix(axis: str | np.ndarray, degrees: float) -> np.ndarray:

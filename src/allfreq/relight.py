@@ -123,7 +123,7 @@ class Lighting:
         if bt < 1:
             raise SpecError(f"--bounce-light-terms {bt} must be at least 1")
         self.bounce_terms = bt
-        self._cubes: dict[int, np.ndarray] = {}
+        self._cubes: dict[str, dict[int, np.ndarray]] = {"direct": {}, "smooth": {}, "bounce": {}}
         self._bounce: dict[int, wavelet.SparseLight] = {}
         self._sparse: dict[int, wavelet.SparseLight] = {}
         self._smooth: dict[int, wavelet.SparseLight] = {}
@@ -142,24 +142,72 @@ class Lighting:
                                                  base.threshold, smooth)
         return self._sharp
 
+    def prepare(self, n: int, direct: bool = True, smooth: bool = False, bounce: bool = False) -> None:
+        """Make the ``6 × n × n`` cubes that a relight needs, those not made yet, in one resampling pass.
+
+        ``direct``: the environment; ``smooth``: its smooth rest (:meth:`sharp`); ``bounce``: the environment
+        blurred by :attr:`bounce_blur`. A rotated environment's cubes are gathered together from their finer
+        cubes (:func:`allfreq.envmap.rotate_cubes`: one set of rotated sample directions for all), and the blurred
+        one is the base environment's blurred cube turned (:meth:`allfreq.envmap.Environment.blurred`: the blur
+        commutes with rotation, so it runs once per environment). Every cube comes out as it would alone, so
+        calling this first only saves time; :meth:`sparse`, :meth:`sparse_smooth` and :meth:`sparse_bounce`
+        call it for what they need.
+        """
+        if smooth and self.sharp().count == 0:
+            smooth, direct = False, True  # the smooth rest is the environment itself
+        if bounce and self.bounce_blur == 0:
+            bounce, direct = False, True  # the bounce coefficients meet the environment as it is
+        want = [k for k, on in (("direct", direct), ("smooth", smooth), ("bounce", bounce))
+                if on and n not in self._cubes[k]]
+        if not want:
+            return
+        rotated = isinstance(self.env, envmap.RotatedEnvironment)
+        src = self.env.base if rotated else self.env
+        # (matrix or None, source environments, coarse cubes already on the grid, their names)
+        groups: list[tuple[np.ndarray | None, list, list, list[str], list[str]]] = []
+
+        def add(matrix, name, env=None, cube=None):
+            for g in groups:
+                if (g[0] is None) == (matrix is None) and (matrix is None or np.array_equal(g[0], matrix)):
+                    break
+            else:
+                g = (matrix, [], [], [], [])
+                groups.append(g)
+            if env is not None:
+                g[1].append(env)
+                g[3].append(name)
+            else:
+                g[2].append(cube)
+                g[4].append(name)
+
+        if "direct" in want:
+            add(self.env.matrix if rotated else None, "direct", env=src)
+        if "smooth" in want:
+            smooth_src = lights_mod.extract_cached(self.base, self.sharp_lights).smooth
+            add(None if self.env is self.base else self.rotation, "smooth", env=smooth_src)
+        if "bounce" in want:
+            add(self.env.matrix if rotated else None, "bounce", cube=src.blurred(n, self.bounce_blur))
+        for matrix, envs, cubes, env_names, cube_names in groups:
+            if matrix is None:
+                made = [e.to_cube(n) for e in envs] + cubes
+            else:
+                made = envmap.rotate_cubes(envs, matrix, n, cubes)
+            for name, cube in zip(env_names + cube_names, made, strict=True):
+                self._cubes[name][n] = np.asarray(cube, dtype=np.float32) * np.float32(self.scale)
+
     def sparse_smooth(self, n: int) -> wavelet.SparseLight:
         """The M-term approximation of the smooth part (the environment less its sharp lights), cached."""
         sh = self.sharp()
         if sh.count == 0:
             return self.sparse(n)
         if n not in self._smooth:
-            self._smooth[n] = wavelet.select(self._cube_of(sh.smooth, n), self.terms, self.weighting)
+            self.prepare(n, direct=False, smooth=True)
+            self._smooth[n] = wavelet.select(self._cubes["smooth"][n], self.terms, self.weighting)
         return self._smooth[n]
 
-    def _cube_of(self, env: envmap.Environment, n: int) -> np.ndarray:
-        """``env`` (rotated already) on a ``6 × n × n`` cube, exposed, float32."""
-        cube = env.cube_now(n) if isinstance(env, envmap.RotatedEnvironment) else env.to_cube(n)
-        return np.asarray(cube, dtype=np.float32) * np.float32(self.scale)
-
     def _full_cube(self, n: int) -> np.ndarray:
-        if n not in self._cubes:
-            self._cubes[n] = self._cube_of(self.env, n)
-        return self._cubes[n]
+        self.prepare(n)
+        return self._cubes["direct"][n]
 
     def cube(self, n: int) -> np.ndarray:
         """The rotated, exposed environment on a ``6 × n × n`` cube, ``(6, n, n, 3)`` (a copy of the cached one)."""
@@ -177,8 +225,12 @@ class Lighting:
         if self.bounce_blur == 0 and self.bounce_terms == self.terms:
             return self.sparse(n)
         if n not in self._bounce:
-            self._bounce[n] = wavelet.select(cubemap.blur(self._full_cube(n), self.bounce_blur), self.bounce_terms,
-                                             self.weighting)
+            if self.bounce_blur == 0:
+                cube = self._full_cube(n)
+            else:
+                self.prepare(n, direct=False, bounce=True)
+                cube = self._cubes["bounce"][n]
+            self._bounce[n] = wavelet.select(cube, self.bounce_terms, self.weighting)
         return self._bounce[n]
 
     def background(self, dirs: np.ndarray) -> np.ndarray:
@@ -486,6 +538,17 @@ class PRTScene:
                 self._columns.append(_Columns(o, vals, 6 * self.n * self.n * (1 + o.bounces), parts))
         return self._columns
 
+    def prepare(self, light: Lighting) -> lights_mod.SharpLights | None:
+        """Make the cubes :meth:`relight` needs from ``light``, in one pass (:meth:`Lighting.prepare`); returns
+        its sharp lights when an object has them to meet (None otherwise). The viewer's server calls it under
+        its environment lock, :meth:`relight` itself otherwise."""
+        sharp = light.sharp() if any(o.sharp for o in self.objects) else None
+        if sharp is not None and sharp.count == 0:
+            sharp = None
+        light.prepare(self.n, direct=sharp is None or not all(o.sharp for o in self.objects),
+                      smooth=sharp is not None, bounce=self.has_bounce)
+        return sharp
+
     def relight(self, light: Lighting | wavelet.SparseLight, terms: int | None = None,
                 visibility: bool = True) -> Transfer:
         """``t_k = T_k · L`` for every vertex and term of every object.
@@ -503,21 +566,23 @@ class PRTScene:
         """
         import time
 
-        sl = light.sparse(self.n) if isinstance(light, Lighting) else light
-        if sl.n != self.n:
-            raise SpecError(f"the light is on a 6×{sl.n}×{sl.n} cube, the .prt on 6×{self.n}×{self.n}")
-        # objects with sharp lights see the smooth rest of the environment through their transport
-        sharp = light.sharp() if isinstance(light, Lighting) and any(o.sharp for o in self.objects) else None
-        if sharp is not None and sharp.count == 0:
-            sharp = None
-        lights = [light.sparse_smooth(self.n) if sharp is not None and o.sharp else sl for o in self.objects]
-        # bounce coefficients meet the whole environment, blurred (BOUNCE_BLUR_DEGREES)
-        bl = light.sparse_bounce(self.n) if isinstance(light, Lighting) and self.has_bounce else sl
         size = 6 * self.n * self.n
+        if isinstance(light, Lighting):
+            sharp = self.prepare(light)
+            # objects with sharp lights see the smooth rest of the environment through their transport, the
+            # others all of it; bounce coefficients meet the whole environment, blurred (BOUNCE_BLUR_DEGREES)
+            lights = [light.sparse_smooth(self.n) if sharp is not None and o.sharp else light.sparse(self.n)
+                      for o in self.objects]
+            bl = light.sparse_bounce(self.n) if self.has_bounce else None
+            light_terms = min(light.terms, size)
+        else:
+            if light.n != self.n:
+                raise SpecError(f"the light is on a 6×{light.n}×{light.n} cube, the .prt on 6×{self.n}×{self.n}")
+            sharp, lights, bl, light_terms = None, [light] * len(self.objects), light, light.terms
         t0 = time.perf_counter()
         out = []
         if self.layout == "rows":
-            dense = {id(x): x.dense().reshape(-1, 3) for x in lights + [bl]}
+            dense = {id(x): x.dense().reshape(-1, 3) for x in lights + ([] if bl is None else [bl])}
             for idx, val, li, tint in zip(self._index, self._values, lights, self._tints, strict=True):
                 t = np.empty(idx.shape[:2] + (3,), dtype=np.float32)
                 if tint is None:
@@ -551,7 +616,7 @@ class PRTScene:
                     vis.append(None)
         if terms is not None:
             out = [t[:, : max(1, min(terms, t.shape[1]))] for t in out]
-        return Transfer(out, time.perf_counter() - t0, sl.terms, vis,
+        return Transfer(out, time.perf_counter() - t0, light_terms, vis,
                         None if sharp is None else sharp.directions, None if sharp is None else sharp.power)
 
     def vertex_colors(self, transfer: Transfer, eye: np.ndarray) -> np.ndarray:

@@ -21,6 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 
+import numba as nb
 import numpy as np
 
 from .cubemap import texel_solid_angles
@@ -79,6 +80,41 @@ def haar2d(x: np.ndarray) -> np.ndarray:
         c[..., :k, k:h] = hor
         c[..., k:h, :k] = ver
         c[..., k:h, k:h] = dia
+        h = k
+    return c
+
+
+@nb.njit(cache=True, nogil=True)
+def _haar_cube(c, half):
+    """:func:`haar2d` in place over the faces of an RGB cube ``c (6, N, N, C)``: the same operations in the same
+    order and precision (``half`` = 0.5 in ``c``'s dtype), so the same bits, without numpy's per-level calls."""
+    h = c.shape[1]
+    nch = c.shape[3]
+    tmp = np.empty((h // 2 if h > 1 else 1, h // 2 if h > 1 else 1, 4), dtype=c.dtype)
+    while h > 1:
+        k = h // 2
+        for f in range(6):
+            for ch in range(nch):
+                for y in range(k):
+                    for x in range(k):
+                        p = c[f, 2 * y, 2 * x, ch]
+                        q = c[f, 2 * y, 2 * x + 1, ch]
+                        r = c[f, 2 * y + 1, 2 * x, ch]
+                        w = c[f, 2 * y + 1, 2 * x + 1, ch]
+                        pq = p + q
+                        rw = r + w
+                        dpq = p - q
+                        drw = r - w
+                        tmp[y, x, 0] = half * (pq + rw)
+                        tmp[y, x, 1] = half * (dpq + drw)
+                        tmp[y, x, 2] = half * (pq - rw)
+                        tmp[y, x, 3] = half * (dpq - drw)
+                for y in range(k):
+                    for x in range(k):
+                        c[f, y, x, ch] = tmp[y, x, 0]
+                        c[f, y, k + x, ch] = tmp[y, x, 1]
+                        c[f, k + y, x, ch] = tmp[y, x, 2]
+                        c[f, k + y, k + x, ch] = tmp[y, x, 3]
         h = k
     return c
 
@@ -213,7 +249,12 @@ def select(
         raise ValueError(f"expected a (6, N, N, 3) cube, got shape {cube.shape}")
     n = cube.shape[1]
     if coefficients is None:
-        coefficients = np.moveaxis(haar2d(np.moveaxis(cube, -1, 0)), 0, -1)
+        dtype = np.result_type(cube.dtype, np.float32)
+        if dtype in (np.float32, np.float64):  # haar2d's arithmetic, in one compiled pass
+            _check_square_pow2(cube.shape[1], cube.shape[2])
+            coefficients = _haar_cube(np.array(cube, dtype=dtype, copy=True), dtype.type(0.5))
+        else:
+            coefficients = np.moveaxis(haar2d(np.moveaxis(cube, -1, 0)), 0, -1)
     flat = coefficients.reshape(-1, 3)
     mag = np.abs(flat) @ LUMA
     if weighting == "area":
@@ -230,8 +271,14 @@ def select(
         keep = np.arange(total)
     elif m == 0:
         keep = np.zeros(0, dtype=np.int64)
-    else:
-        # Stable ranking: sort by importance descending, ties toward the lower index.
+    elif np.isfinite(importance).all():
+        # The m largest, ties at the cut toward the lower index: the set a stable descending sort would keep,
+        # found by a partition (a sort of all 6N² costs most of a light change's selection).
+        cut = np.partition(importance, total - m)[total - m]
+        above = np.flatnonzero(importance > cut)
+        ties = np.flatnonzero(importance == cut)[: m - above.size]
+        keep = np.sort(np.concatenate([above, ties]))
+    else:  # NaN: rank as the stable sort does (NaN last)
         order = np.lexsort((np.arange(total), -importance))
         keep = np.sort(order[:m])
     return SparseLight(indices=keep.astype(np.int64), values=flat[keep].astype(np.float32), n=n)

@@ -246,12 +246,8 @@ class Viewer:
         t0 = time.perf_counter()
         light = self.lighting(msg)
         with self._env_lock:  # the environments' cube caches are shared between threads
-            sparse = light.sparse(self.n)
-            if any(o.sharp for o in self.scene.objects):
-                light.sharp()
-                light.sparse_smooth(self.n)
-            if self.scene.has_bounce:
-                light.sparse_bounce(self.n)  # blurred (relight.BOUNCE_BLUR_DEGREES)
+            self.scene.prepare(light)  # every cube the relight meets, the blurred one included, in one pass
+            sparse = light.sparse(self.n) if msg["inset"] else None
         tr = self.scene.relight(light, terms=msg["k"], visibility=False)  # the page looks it up in the bits
         lights = (np.zeros((0, 3)), np.zeros((0, 3))) if not tr.sharp_count else (tr.light_dirs, tr.light_power)
         frames = [protocol.pack_frame(KIND_TRANSFER, msg["seq"], tr.t, len(tr.t), msg["k"], dropped=dropped,
