@@ -186,7 +186,8 @@ class PRTFile:
                 + f", K = {o.terms}, N = {o.index.shape[2]} "
                 f"(of {s['terms']} asked, {m.get('factor_method', 'svd')}, fit error "
                 f"{100 * float(m.get('factor_error', 0.0)):.1f}%), "
-                f"{'sharp lights' if o.sharp else 'PRT only'}, energy kept mean "
+                f"{'sharp lights' if o.sharp else 'PRT only'}, energy kept "
+                + ("(of the joint direct + bounce vector) " if o.bounces else "") + "mean "
                 f"{100 * float(o.energy.mean()):.2f}% / min {100 * float(o.energy.min()):.2f}%")
         lines.append("materials")
         for o in self.objects:
