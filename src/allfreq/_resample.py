@@ -59,19 +59,25 @@ def _texel(x, y, z, n):
 
 
 @nb.njit(inline="always", **_PAR)
-def _face_dir(f, a, b):
+def _face_point(f, a, b):
+    """The point ``(a, b)`` in ``[-1, 1]²`` of face ``f`` on the unit cube (conventions.md; not normalised)."""
     if f == 0:
-        x, y, z = 1.0, -b, -a
+        return 1.0, -b, -a
     elif f == 1:
-        x, y, z = -1.0, -b, a
+        return -1.0, -b, a
     elif f == 2:
-        x, y, z = a, 1.0, b
+        return a, 1.0, b
     elif f == 3:
-        x, y, z = a, -1.0, -b
+        return a, -1.0, -b
     elif f == 4:
-        x, y, z = a, -b, 1.0
-    else:
-        x, y, z = -a, -b, -1.0
+        return a, -b, 1.0
+    return -a, -b, -1.0
+
+
+@nb.njit(inline="always", **_PAR)
+def _face_dir(f, a, b):
+    """:func:`_face_point`, normalised."""
+    x, y, z = _face_point(f, a, b)
     inv = 1.0 / math.sqrt(x * x + y * y + z * z)
     return x * inv, y * inv, z * inv
 
@@ -170,22 +176,6 @@ def _splat_cube(faces, s, n):
     return acc.sum(axis=0)
 
 
-@nb.njit(inline="always", **_PAR)
-def _face_point(f, a, b):
-    """The point ``(a, b)`` in ``[-1, 1]²`` of face ``f`` on the unit cube (:func:`_face_dir`, not normalised)."""
-    if f == 0:
-        return 1.0, -b, -a
-    elif f == 1:
-        return -1.0, -b, a
-    elif f == 2:
-        return a, 1.0, b
-    elif f == 3:
-        return a, -1.0, -b
-    elif f == 4:
-        return a, -b, 1.0
-    return -a, -b, -1.0
-
-
 @nb.njit(parallel=True, **_PAR)
 def _rotate_gather(fa, fb, fc, two, coarse, ratio, rot, n, s, sub_w):
     """Rotated resampling of up to three cubes at once: out texel = Σ w · src[texel(Rᵀ d)] over its ``s × s``
@@ -260,32 +250,26 @@ def splat_cube(faces: np.ndarray, s: int, n: int) -> np.ndarray:
 
 def rotate_gather(fine: list[np.ndarray], rot: np.ndarray, n: int, s: int, sub_w: np.ndarray,
                   coarse: list[np.ndarray] = ()) -> list[np.ndarray]:
-    """Rotated cubes ``(6, n, n, 3)`` float32, one per source, gathered together (:func:`_rotate_gather`).
+    """Rotated cubes ``(6, n, n, 3)`` float32, gathered together (:func:`_rotate_gather`): what a light change turns.
 
-    ``fine`` are ``(6, M, M, 3)`` cubes of one resolution ``M``; ``coarse`` ``(6, m, m, 3)`` cubes of one
-    resolution ``m`` dividing ``M``, read at the same rotated directions (their texel indices at ``M`` divided by
-    ``M / m``: the texels they would pick at their own resolution, as ``M / m`` is a power of two). Each result is
-    the same, to the bit, as when gathered alone. ``sub_w`` is :func:`allfreq.envmap.rotation_weights`.
-    Returns the fine cubes' results, then the coarse ones'.
+    ``fine`` holds one or two ``(6, M, M, 3)`` cubes of one resolution; ``coarse`` at most one ``(6, m, m, 3)``
+    cube with ``m`` dividing ``M``, read at the same rotated directions (its texel at ``M`` divided by ``M / m``:
+    the texel it would pick at its own resolution, as ``M / m`` is a power of two). A coarse cube alone is read
+    at its own resolution. Each result is the same, to the bit, as when gathered alone. ``sub_w`` is
+    :func:`allfreq.envmap.rotation_weights`. Returns the fine cubes' results, then the coarse one's.
     """
     fine = [np.ascontiguousarray(c, dtype=np.float32) for c in fine]
-    pending = [np.ascontiguousarray(c, dtype=np.float32) for c in coarse]
-    if not fine:  # coarse cubes alone: each at its own resolution
-        fine, pending = pending, []
-    rot = np.ascontiguousarray(rot, dtype=np.float64)
-    n, s = int(n), int(s)
-    out: list[np.ndarray] = []
-    extra: list[np.ndarray] = []
-    for k in range(0, len(fine), 2):
-        fa = fine[k]
-        fb = fine[k + 1] if k + 1 < len(fine) else fa
-        fc = pending.pop(0) if pending else fa
-        if fa.shape[1] % fc.shape[1] or (fb is not fa and fb.shape != fa.shape):
-            raise ValueError(f"cubes of {fa.shape[1]} and {fb.shape[1]}, and a coarse one of {fc.shape[1]}, do not fit")
-        got = _rotate_gather(fa, fb, fc, fb is not fa, fc is not fa, fa.shape[1] // fc.shape[1], rot, n, s, sub_w)
-        out.extend(got[:2] if fb is not fa else got[:1])
-        if fc is not fa:
-            extra.append(got[2])
-    for c in pending:  # more coarse cubes than pairs of fine ones: each alone, at its own resolution
-        extra.append(_rotate_gather(c, c, c, False, False, 1, rot, n, s, sub_w)[0])
-    return [o.reshape(6, n, n, 3) for o in out + extra]
+    coarse = [np.ascontiguousarray(c, dtype=np.float32) for c in coarse]
+    if not fine:  # a coarse cube alone: at its own resolution
+        fine, coarse = coarse, []
+    if not 1 <= len(fine) <= 2 or len(coarse) > 1:
+        raise ValueError(f"rotate_gather turns one or two cubes and at most one coarse one, got {len(fine)} and "
+                         f"{len(coarse)}")
+    fa, fb = fine[0], fine[-1]
+    fc = coarse[0] if coarse else fa
+    if fb.shape != fa.shape or fa.shape[1] % fc.shape[1]:
+        raise ValueError(f"cubes of {fa.shape[1]} and {fb.shape[1]}, and a coarse one of {fc.shape[1]}, do not fit")
+    got = _rotate_gather(fa, fb, fc, len(fine) == 2, bool(coarse), fa.shape[1] // fc.shape[1],
+                         np.ascontiguousarray(rot, dtype=np.float64), int(n), int(s), sub_w)
+    return [got[0].reshape(6, n, n, 3)] + [got[k].reshape(6, n, n, 3) for k, on in ((1, len(fine) == 2),
+                                                                                     (2, bool(coarse))) if on]

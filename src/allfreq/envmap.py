@@ -129,6 +129,7 @@ class Environment:
 
     def __init__(self) -> None:
         self._cubes: dict[int, np.ndarray] = {}
+        self._blurred: dict[tuple[int, float], np.ndarray] = {}
 
     # -- the interface ---------------------------------------------------------------------------
     def radiance(self, dirs: np.ndarray) -> np.ndarray:
@@ -166,13 +167,12 @@ class Environment:
         (:meth:`allfreq.relight.Lighting.prepare`): the blur runs once per environment, not per light change.
         """
         n = check_cube_size(int(n))
-        cache = self.__dict__.setdefault("_blurred", {})
         key = (n, float(sigma_degrees))
-        if key not in cache:
+        if key not in self._blurred:
             cube = np.ascontiguousarray(cubemap.blur(self.to_cube(n), float(sigma_degrees)), dtype=np.float32)
             cube.setflags(write=False)
-            cache[key] = cube
-        return cache[key]
+            self._blurred[key] = cube
+        return self._blurred[key]
 
     def power(self) -> np.ndarray:
         """``∫ L dω`` over the sphere per channel, ``(3,)`` float64, from the source's own quadrature."""
@@ -486,8 +486,8 @@ def rotate_cubes(envs: list[Environment], matrix: np.ndarray, n: int,
     """Environments turned by ``matrix`` on ``6 × n × n`` cubes, in one pass (:func:`allfreq._resample.rotate_gather`).
 
     Each of ``envs`` is resampled from its own finer cube (``4n``, at most 256) with 4×4 stratified samples per
-    target texel; each of ``coarse`` (``(6, n, n, 3)`` cubes, already on the target grid) is read at the same
-    samples. Returns float32 cubes, ``envs`` first.
+    target texel; ``coarse`` (at most one ``(6, n, n, 3)`` cube, already on the target grid) is read at the same
+    samples. One or two ``envs`` (or none, with a coarse cube). Returns float32 cubes, ``envs`` first.
     """
     fine = [e.to_cube(min(CUBE_SIZES[-1], ROTATION_FINE * n)) for e in envs]
     return _resample.rotate_gather(fine, matrix, n, ROTATION_SAMPLES, rotation_weights(n), list(coarse))

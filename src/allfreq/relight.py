@@ -163,36 +163,27 @@ class Lighting:
             return
         rotated = isinstance(self.env, envmap.RotatedEnvironment)
         src = self.env.base if rotated else self.env
-        # (matrix or None, source environments, coarse cubes already on the grid, their names)
-        groups: list[tuple[np.ndarray | None, list, list, list[str], list[str]]] = []
-
-        def add(matrix, name, env=None, cube=None):
-            for g in groups:
-                if (g[0] is None) == (matrix is None) and (matrix is None or np.array_equal(g[0], matrix)):
-                    break
-            else:
-                g = (matrix, [], [], [], [])
-                groups.append(g)
-            if env is not None:
-                g[1].append(env)
-                g[3].append(name)
-            else:
-                g[2].append(cube)
-                g[4].append(name)
-
+        turn = self.env.matrix if rotated else None
+        # (name, rotation or None, source environment or a cube already on the grid); one pass per rotation
+        jobs = []
         if "direct" in want:
-            add(self.env.matrix if rotated else None, "direct", env=src)
+            jobs.append(("direct", turn, src))
         if "smooth" in want:
             smooth_src = lights_mod.extract_cached(self.base, self.sharp_lights).smooth
-            add(None if self.env is self.base else self.rotation, "smooth", env=smooth_src)
+            jobs.append(("smooth", None if self.env is self.base else self.rotation, smooth_src))
         if "bounce" in want:
-            add(self.env.matrix if rotated else None, "bounce", cube=src.blurred(n, self.bounce_blur))
-        for matrix, envs, cubes, env_names, cube_names in groups:
-            if matrix is None:
-                made = [e.to_cube(n) for e in envs] + cubes
+            jobs.append(("bounce", turn, src.blurred(n, self.bounce_blur)))
+        groups: dict[bytes | None, list] = {}
+        for job in jobs:
+            groups.setdefault(None if job[1] is None else job[1].tobytes(), []).append(job)
+        for group in groups.values():
+            envs = [j for j in group if isinstance(j[2], envmap.Environment)]
+            cubes = [j for j in group if not isinstance(j[2], envmap.Environment)]
+            if group[0][1] is None:
+                made = [j[2].to_cube(n) for j in envs] + [j[2] for j in cubes]
             else:
-                made = envmap.rotate_cubes(envs, matrix, n, cubes)
-            for name, cube in zip(env_names + cube_names, made, strict=True):
+                made = envmap.rotate_cubes([j[2] for j in envs], group[0][1], n, [j[2] for j in cubes])
+            for (name, _, _), cube in zip(envs + cubes, made, strict=True):
                 self._cubes[name][n] = np.asarray(cube, dtype=np.float32) * np.float32(self.scale)
 
     def sparse_smooth(self, n: int) -> wavelet.SparseLight:
