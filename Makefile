@@ -23,9 +23,11 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks
 
-# Mitsuba's LLVM ray tracer (the default backend where it runs) needs a shared libLLVM: Debian's libllvm19.
+# Mitsuba's LLVM ray tracer (the default backend where it runs) needs a shared libLLVM: Debian's libllvm19. An
+# older one that happens to be installed is not enough: libLLVM 15 aborts the process on Mitsuba's render kernels
+# (allfreq.visibility.mitsuba.MIN_LLVM).
 llvm:
-	@ls /usr/lib/*/libLLVM*.so* >/dev/null 2>&1 || { \
+	@ls /usr/lib/*/libLLVM*19* >/dev/null 2>&1 || { \
 	  echo "installing libllvm19 for Mitsuba 3's LLVM ray tracer (apt-get)"; \
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq libllvm19 >/dev/null \

@@ -41,8 +41,8 @@ from .sharp import orthonormal
 from .transport import THRESHOLD_GUESS, _concentric, _emit, _top_k
 from .visibility import interpolate
 
-__all__ = ["gather_directions", "bounce_chunk", "scene_arrays", "uniform_response", "indirect_reference",
-           "polygon_form_factor", "DEFAULT_RAYS", "DEFAULT_WEIGHT", "LUMINANCE"]
+__all__ = ["gather_directions", "bounce_chunk", "scene_arrays", "vertex_albedo", "uniform_response",
+           "indirect_reference", "polygon_form_factor", "DEFAULT_RAYS", "DEFAULT_WEIGHT", "LUMINANCE"]
 
 #: Bounce rays per vertex (a square: a 16 × 16 stratified grid). Only the strata that a surface's outline
 #: crosses are uncertain (about 16 here), so a vertex's bounce has a standard deviation near
@@ -122,8 +122,8 @@ def _lookup_rgb(maps, k, p, q, c):
 
 
 @nb.njit(cache=True, nogil=True, fastmath=True)
-def _bounce_weights(v, dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frames, vobj, gmaps, kobj, scale,
-                    corner, wts):
+def _bounce_weights(v, dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frames, vobj, gmaps, kobj, albedo,
+                    scale, corner, wts):
     """Weights ``wts[e, kx, ky, c]`` of vertex ``v``'s hits, one entry per (hit, corner); returns the count."""
     kx_n = lmaps.shape[0]
     ne = 0
@@ -160,7 +160,7 @@ def _bounce_weights(v, dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frame
             for k in range(kx_n):
                 for j in range(kobj[o]):
                     for ch in range(3):
-                        wts[ne, k, j, ch] = fx[k] * w * _lookup_rgb(gmaps[o], j, gp, gq, ch)
+                        wts[ne, k, j, ch] = fx[k] * w * albedo[vid, ch] * _lookup_rgb(gmaps[o], j, gp, gq, ch)
                 for j in range(kobj[o], wts.shape[2]):
                     for ch in range(3):
                         wts[ne, k, j, ch] = 0.0
@@ -169,8 +169,9 @@ def _bounce_weights(v, dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frame
 
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def _bounce_kernel(dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frames, vobj, gmaps, kobj, t_idx, t_val,
-                   t_resp, d_idx, d_val, n, keep, scale, weight, out_idx, out_val, out_energy, out_tint, out_resp):
+def _bounce_kernel(dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frames, vobj, gmaps, kobj, albedo, t_idx,
+                   t_val, t_resp, d_idx, d_val, n, keep, scale, weight, out_idx, out_val, out_energy, out_tint,
+                   out_resp):
     c_n, s_n = tri.shape
     kx_n = lmaps.shape[0]
     ky_n = t_idx.shape[1]
@@ -194,7 +195,7 @@ def _bounce_kernel(dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frames, v
         cand = np.empty(2 * size, dtype=np.int64)
         for v in range(blk * block, min(c_n, (blk + 1) * block)):
             ne = _bounce_weights(v, dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frames, vobj, gmaps,
-                                 kobj, scale, corner, wts)
+                                 kobj, albedo, scale, corner, wts)
             acc[:] = 0.0
             num[:] = 0.0
             den[:] = 0.0
@@ -312,7 +313,8 @@ def bounce_chunk(backend, positions: np.ndarray, normals: np.ndarray, tangents: 
     _bounce_kernel(np.ascontiguousarray(world), hits.tri.reshape(c, rays), hits.u.reshape(c, rays),
                    hits.v.reshape(c, rays), nrm, tng, np.ascontiguousarray(lmaps, dtype=np.float64), sa["faces"],
                    sa["face_normals"], sa["frames"], sa["vertex_object"], sa["view_maps"], sa["terms"],
-                   sa["index"], sa["value"], sa["response"], np.ascontiguousarray(direct_index, dtype=np.int64),
+                   sa["albedo"], sa["index"], sa["value"], sa["response"],
+                   np.ascontiguousarray(direct_index, dtype=np.int64),
                    np.ascontiguousarray(direct_value, dtype=np.float32), n, keep, math.pi / rays, float(weight),
                    out["index"], out["value"], out["energy"], out["tint"], out["response"])
     out["rays"] = np.int64(c * rays)
@@ -320,10 +322,13 @@ def bounce_chunk(backend, positions: np.ndarray, normals: np.ndarray, tangents: 
 
 
 def scene_arrays(vertices: np.ndarray, normals: np.ndarray, tangents: np.ndarray, faces: np.ndarray,
-                 objects: list[tuple[tuple[int, int], object, np.ndarray, np.ndarray]], n: int) -> dict:
+                 objects: list[tuple[tuple[int, int], object, np.ndarray, np.ndarray]], n: int,
+                 albedo: np.ndarray | None = None) -> dict:
     """Every vertex's direct transport and shading data, padded to the largest K and N, for the bounce kernel.
 
-    ``objects`` holds ``(vertex_range, factorization, index, value_f32)`` per object.
+    ``objects`` holds ``(vertex_range, factorization, index, value_f32)`` per object. ``albedo (V, 3)`` (default
+    1) scales the light each vertex reflects toward the bounce's receivers: a textured surface's base-colour
+    factor filtered over the vertex's footprint (:func:`vertex_albedo`).
     """
     nv = vertices.shape[0]
     kmax = max(f.terms for _, f, _, _ in objects)
@@ -352,7 +357,27 @@ def scene_arrays(vertices: np.ndarray, normals: np.ndarray, tangents: np.ndarray
     fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-30)
     return {"index": t_idx, "value": t_val, "response": uniform_response(t_idx, t_val, n),
             "vertex_object": vobj, "view_maps": gm, "terms": kobj, "frames": frames,
+            "albedo": np.ones((nv, 3)) if albedo is None else np.ascontiguousarray(albedo, dtype=np.float64),
             "faces": np.ascontiguousarray(faces, dtype=np.int64), "face_normals": np.ascontiguousarray(fn)}
+
+
+def vertex_albedo(meshes: list, textures: list[list]) -> np.ndarray | None:
+    """``(V, 3)`` per-vertex factor of the light a textured surface reflects (None where nothing is textured):
+    each object's base-colour factor (:func:`allfreq.texture.base_factor`) filtered over the texels around each
+    vertex (:func:`allfreq.texture.vertex_footprints`), 1 for untextured objects. An approximation: the bounce
+    takes the colour of the surface around each of a hit triangle's corners, not of the texel hit."""
+    from .texture import base_factor, vertex_footprints
+
+    if not any(any(t.role == "base_color" for t in tx) for tx in textures):
+        return None
+    parts = []
+    for (vertices, faces, uvs), tx in zip(meshes, textures, strict=True):
+        col = np.ones((vertices.shape[0], 3))
+        base = next((t for t in tx if t.role == "base_color"), None)
+        if base is not None and uvs is not None:
+            col = base_factor(base, uvs, vertex_footprints(faces, uvs, vertices.shape[0]))
+        parts.append(col)
+    return np.concatenate(parts)
 
 
 # --------------------------------------------------------------------------------------------- reference
@@ -404,10 +429,16 @@ def _table_pdf(tables: np.ndarray, local: np.ndarray, res: int = LOBE_TABLE) -> 
     return prob * (res * res) / (2.0 * math.pi)
 
 
+def _eval(mat, wi: np.ndarray, wo: np.ndarray, colour: np.ndarray | None) -> np.ndarray:
+    """A material's BRDF, at a base colour where it is textured (:class:`allfreq.texture.TexturedBRDF`)."""
+    return mat.eval(wi, wo) if colour is None else mat.eval(wi, wo, colour)
+
+
 def indirect_reference(backend, points: np.ndarray, normals: np.ndarray, tangents: np.ndarray, eyes: np.ndarray,
                        which: np.ndarray, mats: list, scene_geo: dict, cube_l: np.ndarray, n: int, eps: float,
                        rays: int = 64, env_samples: int = 16, seed: int = 0,
-                       progress=None, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
+                       progress=None, chunk: int = 256, colours: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """Monte Carlo ground truth of one bounce at ``points (P, 3)``, full BRDFs and exact visibility.
 
     From each point, ``rays`` cosine-weighted directions (stratified as :func:`gather_directions`) and ``rays``
@@ -418,7 +449,9 @@ def indirect_reference(backend, points: np.ndarray, normals: np.ndarray, tangent
     shadow ray and ``y``'s full BRDF. Unbiased against the same cube quadrature; returns the radiance ``(P, 3)``
     and its standard error ``(P, 3)`` (from the spread of the samples of each technique).
 
-    ``scene_geo`` holds ``vertices, normals, tangents, faces (F, 3)`` and ``face_object (F,)``.
+    ``scene_geo`` holds ``vertices, normals, tangents, faces (F, 3)`` and ``face_object (F,)``, and ``uvs (V, 2)``
+    (or None) where ``mats`` (:class:`allfreq.texture.TexturedBRDF`) are textured: each hit ``y`` reflects with
+    the texel under it (point-sampled), and the points with their ``colours (P, 3)`` (NaN: untextured).
     """
     from . import cubemap
 
@@ -465,11 +498,16 @@ def indirect_reference(backend, points: np.ndarray, normals: np.ndarray, tangent
         wi_l = np.stack([np.einsum("hec,hc->he", wi, ty), np.einsum("hec,hc->he", wi, by), cos_y], axis=-1)
         obj = fobj[tr]
         f = np.zeros((h.size, env_samples, 3))
+        uvs = scene_geo.get("uvs")
         for oi in np.unique(obj):
             sel = obj == oi
             m = int(sel.sum())
-            f[sel] = mats[oi].eval(wi_l[sel].reshape(-1, 3),
-                                   np.repeat(wo_l[sel], env_samples, axis=0)).reshape(m, env_samples, 3)
+            col = None
+            if uvs is not None and getattr(mats[oi], "texture", None) is not None:
+                col = np.repeat(mats[oi].texture.sample(interpolate(uvs, tr[sel], faces, u[sel], v[sel])),
+                                env_samples, axis=0)
+            f[sel] = _eval(mats[oi], wi_l[sel].reshape(-1, 3), np.repeat(wo_l[sel], env_samples, axis=0),
+                           col).reshape(m, env_samples, 3)
         contrib = f * (np.maximum(cos_y, 0.0) * vis * dw[texel] / (pmass[texel] / total))[..., None] * lrad[texel]
         lo_y[h] = contrib.mean(axis=1) * (wo_l[:, 2:3] > 0)
         return lo_y
@@ -494,9 +532,11 @@ def indirect_reference(backend, points: np.ndarray, normals: np.ndarray, tangent
         wob = np.repeat(eye_l, 2 * rays, axis=0)
         obj_x = np.repeat(which[a:b], 2 * rays)
         fx = np.zeros((c * 2 * rays, 3))
+        col_x = None if colours is None else np.repeat(colours[a:b], 2 * rays, axis=0)
         for oi in np.unique(obj_x):
             sel = obj_x == oi
-            fx[sel] = mats[oi].eval(local.reshape(-1, 3)[sel], wob[sel])
+            col = None if col_x is None or np.isnan(col_x[sel][0, 0]) else col_x[sel]
+            fx[sel] = _eval(mats[oi], local.reshape(-1, 3)[sel], wob[sel], col)
         sample = (fx * lo_y).reshape(c, 2 * rays, 3) * (local[..., 2] / pdf)[..., None]
         cos_part, lobe_part = sample[:, :rays], sample[:, rays:]
         out[a:b] = cos_part.mean(axis=1) + lobe_part.mean(axis=1)

@@ -568,9 +568,10 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--budget", choices=["equal", "add"], default="equal",
                    help="equal (default): the visibility bits come out of the transport's coefficients, so a "
                         "vertex stores no more than with --glossy separable; add: on top")
-    q.add_argument("--bounces", type=int, choices=[0, 1], default=1,
-                   help="1 (default): the transport also holds light reflected once by the scene's surfaces "
-                        "(docs/interreflection.md); 0: direct light only")
+    q.add_argument("--bounces", type=int, choices=[0, 1], default=None,
+                   help="1: the transport also holds light reflected once by the scene's surfaces "
+                        "(docs/interreflection.md); 0: direct light only. Default: what a Mitsuba XML's integrator "
+                        "asks for (direct: 0, path max_depth 3: 1), else 1")
     q.add_argument("--bounce-rays", type=_positive_int, default=256,
                    help="bounce rays per vertex, a square number (default 256: a 16×16 stratified grid)")
     q.add_argument("--bounce-weight", type=float, default=16.0, metavar="W",

@@ -22,6 +22,8 @@ __all__ = [
     "srgb_to_linear",
     "linear_to_srgb",
     "tonemap",
+    "read_texels",
+    "decode_texels",
     "HDR_SUFFIXES",
     "LDR_SUFFIXES",
 ]
@@ -163,6 +165,51 @@ def _read_ldr(path: Path) -> np.ndarray:
     a = np.asarray(a)
     scale = 65535.0 if a.dtype == np.uint16 else 255.0
     return _check_rgb(srgb_to_linear(a.astype(np.float32) / scale), path)
+
+
+_KTX2_MAGIC = b"\xabKTX 20\xbb"
+
+
+def decode_texels(data: bytes, where: str) -> tuple[np.ndarray, bool]:
+    """A texture image's bytes as stored: ``(H, W, C)`` uint8 or uint16 for PNG and JPEG (sRGB-encoded: the
+    second value is True), float32 for OpenEXR (linear: False). The kind is told by the bytes, not the name.
+
+    Raises
+    ------
+    InputError
+        An unsupported kind (KTX2, WebP, ...), or a truncated or corrupt image.
+    """
+    import imagecodecs
+
+    kind = ("PNG" if data[:8] == b"\x89PNG\r\n\x1a\n" else "JPEG" if data[:3] == b"\xff\xd8\xff"
+            else "EXR" if data[:4] == _EXR_MAGIC else None)
+    if kind is None:
+        named = ("KTX2" if data[:12] == _KTX2_MAGIC else "WebP" if data[:4] == b"RIFF" and data[8:12] == b"WEBP"
+                 else "unknown")
+        raise FormatError(f"{where}: unsupported texture image ({named}; allowed: PNG, JPEG, OpenEXR)")
+    try:
+        if kind == "EXR":
+            with tempfile.NamedTemporaryFile(suffix=".exr") as fh:
+                fh.write(data)
+                fh.flush()
+                return _read_exr(Path(fh.name)), False
+        a = imagecodecs.png_decode(data) if kind == "PNG" else imagecodecs.jpeg8_decode(data)
+    except FormatError as exc:
+        raise FormatError(f"{where}: {str(exc).split(': ', 1)[-1]}") from None
+    except Exception as exc:  # noqa: BLE001 - the codecs raise their own types
+        raise FormatError(f"{where}: corrupt or truncated {kind} texture ({' '.join(str(exc).split())})") from None
+    a = np.asarray(a)
+    if a.ndim == 2:
+        a = a[..., None]
+    if a.dtype not in (np.uint8, np.uint16):
+        raise FormatError(f"{where}: {kind} texture of {a.dtype} samples (8 or 16 bits expected)")
+    return a, True
+
+
+def read_texels(path: str | os.PathLike) -> tuple[np.ndarray, bool]:
+    """:func:`decode_texels` of a file (missing: an InputError)."""
+    p = require_file(path, "texture image")
+    return decode_texels(p.read_bytes(), str(p))
 
 
 def read_image(path: str | os.PathLike) -> np.ndarray:

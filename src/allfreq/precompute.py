@@ -87,8 +87,9 @@ class Settings:
     #: ``equal`` (default): an object with visibility bits keeps that many fewer transport coefficients per term,
     #: so a vertex stores no more bytes than with ``--glossy separable``; ``add``: the bits come on top
     budget: str = "equal"
-    #: one-bounce interreflection (allfreq.bounce): 0 = direct light only, 1 = direct + one bounce
-    bounces: int = 1
+    #: one-bounce interreflection (allfreq.bounce): 0 = direct light only, 1 = direct + one bounce; None: what the
+    #: scene file asks for (a Mitsuba integrator, :attr:`allfreq.scene.Scene.bounces`), 1 where it does not say
+    bounces: int | None = None
     #: bounce rays per vertex (a square number: a stratified m × m grid)
     bounce_rays: int = bounce_mod.DEFAULT_RAYS
     #: weight of a bounce coefficient against a direct one in the joint top-N selection of an object with sharp
@@ -126,7 +127,7 @@ class Settings:
         if self.vis_cube not in (4, 8, 16, 32, 64):
             raise SpecError(f"--vis-cube {self.vis_cube} is not allowed (allowed: 4, 8, 16, 32, 64)")
         self.vis_cube = min(self.vis_cube, self.cube)  # never finer than the transport's own rays
-        if self.bounces not in (0, 1):
+        if self.bounces not in (None, 0, 1):
             raise SpecError(f"--bounces {self.bounces} is not allowed (allowed: 0, 1)")
         if self.backend not in BACKEND_CHOICES:
             raise SpecError(f"--backend {self.backend!r} is not allowed (allowed: {', '.join(BACKEND_CHOICES)})")
@@ -222,8 +223,9 @@ def _ranges(i: int, start: int, stop: int, chunk: int) -> list[tuple[int, int, i
 
 def _with_meshes(sc: Scene, meshes: list) -> Scene:
     """``sc`` with its objects' meshes replaced (refined): the merged arrays and ranges rebuilt."""
-    objs = [SceneObject(o.name, m, o.brdf, o.material_source) for o, m in zip(sc.objects, meshes, strict=True)]
-    return Scene(objs, sc.source, list(sc.notes), sc.environment, list(sc.views))
+    objs = [SceneObject(o.name, m, o.brdf, o.material_source, textures=list(o.textures))
+            for o, m in zip(sc.objects, meshes, strict=True)]
+    return Scene(objs, sc.source, list(sc.notes), sc.environment, list(sc.views), sc.bounces)
 
 
 def _object_parts(work: list, i: int, in_memory: dict, chunk_file) -> list[dict[str, np.ndarray]]:
@@ -253,6 +255,8 @@ class _PassContext:
     idx_dtype: str
     lmaps: list | None = None
     direct: list | None = None
+    #: the bounce pass: ``(V, 3)`` per-vertex factor of the light reflected (textured surfaces), or None
+    albedo: np.ndarray | None = None
     #: this process's ``(ray engine, scene arrays)``, when the chunks run here (never sent to a worker)
     local: Any = None
 
@@ -273,7 +277,8 @@ class _PassContext:
                   for i, (r, f, d) in enumerate(zip(ranges, self.facs, self.direct, strict=True))]
         return bounce_mod.scene_arrays(np.concatenate([m[0] for m in self.meshes]),
                                        np.concatenate([m[1] for m in self.meshes]),
-                                       np.concatenate([m[2] for m in self.meshes]), self.faces, direct, self.cfg.cube)
+                                       np.concatenate([m[2] for m in self.meshes]), self.faces, direct, self.cfg.cube,
+                                       self.albedo)
 
     def resources(self) -> tuple[Any, dict | None]:
         """``(ray engine, bounce scene arrays or None)``: this process's, or built once per worker process."""
@@ -503,8 +508,10 @@ def _assemble(sc: Scene, cfg: Settings, facs: list, tables: list, methods: list[
                      "vertex_range": [a, b], "face_range": list(obj.face_range),
                      "vertex_count": b - a, "terms": facs[i].terms,
                      "factor_error": facs[i].matrix_error(), "factor_method": methods[i],
-                     "sharp": tables[i] is not None, "keep": keep_of[i], "input_vertices": input_counts[i]},
+                     "sharp": tables[i] is not None, "keep": keep_of[i], "input_vertices": input_counts[i],
+                     "textures": [t.meta() for t in obj.textures]},
             "factorization": facs[i],
+            "textures": list(obj.textures),
             "index": np.concatenate([p["index"] for p in parts]),
             "value": np.concatenate([p["value"] for p in parts]),
             "scale": np.concatenate([p["scale"] for p in parts]) if cfg.storage == "q8" else None,
@@ -551,6 +558,8 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     cfg = replace(cfg, backend=resolve(cfg.backend))  # the one that runs: the same file key for auto and its choice
     out = _check_output(out)
     sc = scene if isinstance(scene, Scene) else load_scene(scene, material)
+    if cfg.bounces is None:  # as the scene file asks (a Mitsuba integrator), one bounce where it does not say
+        cfg = replace(cfg, bounces=1 if sc.bounces is None else int(sc.bounces))
     n, keep = cfg.cube, cfg.keep
     eps = RAY_EPSILON * max(sc.diagonal, 1e-12)
     facs, tables, methods = _factor_objects(sc, cfg)
@@ -669,12 +678,17 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
                   "views": [v.to_dict() for v in sc.views], "notes": list(sc.notes)},
     }
     geometry = {"vertices": sc.vertices, "normals": sc.normals, "tangents": sc.tangents, "faces": sc.faces}
+    if any(o.textures for o in sc.objects):  # every object's (u, v), zeros for those without
+        geometry["uvs"] = np.concatenate([o.mesh.uvs if o.mesh.uvs is not None else np.zeros((o.mesh.n_vertices, 2))
+                                          for o in sc.objects])
     written = write_prt(out, attrs, geometry, objects, chunk_vertices=chunk)
     shutil.rmtree(partial, ignore_errors=True)
+    uvs = geometry.get("uvs")
     return PRTFile(out, written, sc.vertices.astype(np.float32), sc.normals.astype(np.float32),
                    sc.tangents.astype(np.float32), sc.faces.astype(np.int32),
                    [ObjectData(o["meta"], o["factorization"], o["index"], o["value"], o["scale"], o["energy"],
-                               o["visibility"], o["brdf_table"], o["tint"]) for o in objects])
+                               o["visibility"], o["brdf_table"], o["tint"], o["textures"]) for o in objects],
+                   None if uvs is None else uvs.astype(np.float32))
 
 
 def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objects: list[dict], work: list,
@@ -699,7 +713,9 @@ def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objec
                        [(o.mesh.vertices, o.mesh.normals, o.mesh.tangents) for o in sc.objects], facs,
                        [bool(o["meta"]["sharp"]) for o in objects], keep_of, cfg, eps, np.dtype(idx_dtype).name,
                        lmaps=lmaps,
-                       direct=[(o["index"], o["value"], o["scale"]) for o in objects])
+                       direct=[(o["index"], o["value"], o["scale"]) for o in objects],
+                       albedo=bounce_mod.vertex_albedo([(o.mesh.vertices, o.mesh.faces, o.mesh.uvs)
+                                                        for o in sc.objects], [o.textures for o in sc.objects]))
     if runner is None and todo:  # the scene arrays are built where the chunks run, and only if some are left
         ctx.local = (backend, ctx.scene_arrays())
 

@@ -14,6 +14,10 @@ Layout::
     geometry/normals        (V, 3) float32     unit shading normals
     geometry/tangents       (V, 3) float32     unit tangents (conventions.md, "Local shading frame")
     geometry/faces          (F, 3) int32       indices into the vertices
+    geometry/uvs            (V, 2) float32     texture coordinates (conventions.md), only when an object is textured
+    objects/<i>/textures/<j>  (H, W, 3) uint8, uint16, float16 or float32: texture j's texels as its file held
+                                  them (lossless, zstd); its addressing, filtering and role in the object's
+                                  meta["textures"][j] (allfreq.texture.Texture.meta)
     objects/<i>/factor/light_maps, view_maps, singular_values, header   (allfreq.factor.Factorization)
     objects/<i>/transport/index   (V_i, K_i, N_i) uint16 (uint32 when 6 n² > 65536, or 12 n² with bounces)   flat
                                   Haar indices, ascending; with --bounces 1, an index 6 n² + j is bounce
@@ -38,7 +42,7 @@ import os
 import shutil
 import tempfile
 import zipfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -48,14 +52,16 @@ from ._fileutil import atomic_path, require_file
 from .errors import FormatError
 from .factor import Factorization
 from .scene import SceneEnvironment
+from .texture import Texture
 
 __all__ = ["PRT_FORMAT", "PRT_VERSION", "write_prt", "read_prt", "PRTFile", "ObjectData", "sha256_array", "spec_text",
            "dequantize"]
 
 PRT_FORMAT = "allfreq.prt"
-PRT_VERSION = 2
-#: Versions this reader accepts: 1 is version 2 without bounce coefficients (no ``bounce_tint`` arrays).
-READABLE_VERSIONS = (1, 2)
+PRT_VERSION = 3
+#: Versions this reader accepts: 1 is version 2 without bounce coefficients (no ``bounce_tint`` arrays); 2 is
+#: version 3 without textures.
+READABLE_VERSIONS = (1, 2, 3)
 
 
 def spec_text(spec: dict[str, Any]) -> str:
@@ -106,6 +112,12 @@ class ObjectData:
     #: ``--bounces 1`` only: ``(V_i, K_i, 3)`` float16 RGB tint of the bounce coefficients (indices ``>= 6 n²``,
     #: applied to the full environment; allfreq.bounce)
     tint: np.ndarray | None = None
+    #: the object's textures (:class:`allfreq.texture.Texture`), from version 3
+    textures: list = field(default_factory=list)
+
+    def texture(self, role: str):
+        """The object's texture of ``role`` (``base_color``, ``emission``) or None."""
+        return next((t for t in self.textures if t.role == role), None)
 
     @property
     def bounces(self) -> int:
@@ -136,6 +148,8 @@ class PRTFile:
     tangents: np.ndarray
     faces: np.ndarray
     objects: list[ObjectData]
+    #: ``(V, 2)`` float32 texture coordinates (conventions.md), where an object is textured (else None)
+    uvs: np.ndarray | None = None
 
     @property
     def settings(self) -> dict[str, Any]:
@@ -194,6 +208,8 @@ class PRTFile:
             m = o.meta
             src = " (--material)" if m.get("material_source") == "--material" else ""
             lines.append(f"  {m['name']:<16} {spec_text(m['material'])}{src}")
+            for t in o.textures:
+                lines.append(f"  {'':<16} texture: {t.describe()}")
         scene = a.get("scene", {})
         if scene.get("environment"):
             own = SceneEnvironment.from_dict(scene["environment"]).describe()
@@ -254,6 +270,8 @@ def write_prt(path: str | os.PathLike, attrs: dict[str, Any], geometry: dict[str
         _write_array(g, "normals", geometry["normals"].astype(np.float32), None, hashes, "geometry/normals")
         _write_array(g, "tangents", geometry["tangents"].astype(np.float32), None, hashes, "geometry/tangents")
         _write_array(g, "faces", geometry["faces"].astype(np.int32), None, hashes, "geometry/faces")
+        if geometry.get("uvs") is not None:
+            _write_array(g, "uvs", np.asarray(geometry["uvs"], dtype=np.float32), None, hashes, "geometry/uvs")
         metas = []
         for i, obj in enumerate(objects):
             og = root.create_group(f"objects/{i}")
@@ -277,6 +295,9 @@ def write_prt(path: str | os.PathLike, attrs: dict[str, Any], geometry: dict[str
             if obj.get("tint") is not None:
                 _write_array(tg, "bounce_tint", obj["tint"].astype(np.float16), (min(chunk_vertices, index.shape[0]),)
                              + obj["tint"].shape[1:], hashes, f"objects/{i}/transport/bounce_tint")
+            for j, tex in enumerate(obj.get("textures") or []):
+                _write_array(og.require_group("textures"), str(j), tex.texels, None, hashes,
+                             f"objects/{i}/textures/{j}")
             metas.append(obj["meta"])
         full = dict(attrs)
         full.update({"format": PRT_FORMAT, "version": PRT_VERSION, "objects": metas, "hashes": hashes})
@@ -375,7 +396,14 @@ def read_prt(path: str | os.PathLike, verify: bool = True) -> PRTFile:
             if index.shape != (b - a, k, keep) or value.shape != index.shape:
                 raise FormatError(f"{where}: object {i} transport shape {index.shape} does not match its "
                                   f"{b - a} vertices and {k} terms")
-            objects.append(ObjectData(meta, fac, index, value, scale, energy, vis, table, tint))
+            textures = [Texture.from_meta(tm, _read(root, f"objects/{i}/textures/{j}", hashes, verify, where))
+                        for j, tm in enumerate(meta.get("textures", []))]
+            objects.append(ObjectData(meta, fac, index, value, scale, energy, vis, table, tint, textures))
+        uvs = _read(root, "geometry/uvs", hashes, verify, where) if "geometry/uvs" in hashes else None
+        if uvs is not None and uvs.shape != (nv, 2):
+            raise FormatError(f"{where}: texture coordinates {uvs.shape} do not match the {nv} vertices")
+        if uvs is None and any(o.textures for o in objects):
+            raise FormatError(f"{where}: textured objects without texture coordinates (truncated?)")
     finally:
         store.close()
-    return PRTFile(p, attrs, geo["vertices"], geo["normals"], geo["tangents"], geo["faces"], objects)
+    return PRTFile(p, attrs, geo["vertices"], geo["normals"], geo["tangents"], geo["faces"], objects, uvs)

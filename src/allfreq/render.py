@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import cubemap
+from . import texture as texture_mod
 from .errors import SpecError
 from .relight import Lighting, PRTScene, Transfer, shade
 from .sharp import shade_sharp
@@ -271,6 +272,7 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
     prt = scene.prt
     face_start = np.array([o.meta["face_range"][0] for o in scene.objects])
     gmaps = scene.view_maps(transfer)
+    surf = _TextureSampler.of(prt, camera, spp)
 
     def shade_samples(d, hits, _pixels):
         hit = hits.tri >= 0
@@ -302,6 +304,9 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
                               + vis[f[:, 2]] * v[sel][:, None])
                     shade_sharp(vs, nrm, tng, wo, transfer.light_dirs, transfer.light_power, o.brdf_table, out,
                                 HORIZON_Z)
+                if o.textures and surf is not None:
+                    texture_mod.apply(o.textures, out, *surf.at(tri[sel], u[sel], v[sel], d[pix[sel]],
+                                                                hits.t[hit][sel]))
                 col[pix[sel]] = out
         if clamp:
             np.maximum(col, 0.0, out=col)
@@ -311,6 +316,33 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
 
     img = supersample(scene.backend, camera, spp, shade_samples, face_start, stats=stats)
     return img.reshape(camera.height, camera.width, 3).astype(np.float32)
+
+
+class _TextureSampler:
+    """What the view side needs to filter textures at primary hits: the texture coordinates and each sample's
+    footprint in them (:func:`allfreq.texture.sample_footprints`)."""
+
+    def __init__(self, vertices, faces, uvs, camera: Camera, spp: int) -> None:
+        self.uvs, self.faces = uvs, faces
+        v = np.asarray(vertices, dtype=np.float64)
+        fn = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+        self.face_normals = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+        self.uv_per_world = texture_mod.uv_footprint_per_world(v, faces, np.asarray(uvs, dtype=np.float64))
+        self.pixel_angle = 2.0 * math.tan(math.radians(camera.fov) / 2.0) / camera.width
+        self.samples = min(spp, AA_BASE)  # a pixel's base samples share its footprint (refined ones: finer)
+
+    @classmethod
+    def of(cls, prt, camera: Camera, spp: int):
+        if prt.uvs is None or not any(o.textures for o in prt.objects):
+            return None
+        return cls(prt.vertices, prt.faces, prt.uvs, camera, spp)
+
+    def at(self, tri, u, v, d, t) -> tuple[np.ndarray, np.ndarray]:
+        """``(uv (P, 2), footprint (P,))`` of the hits ``tri, u, v`` of the rays ``d`` at distances ``t``."""
+        uv = interpolate(self.uvs, tri, self.faces, u, v)
+        fp = texture_mod.sample_footprints(t, d, self.face_normals[tri], self.uv_per_world[tri], self.pixel_angle,
+                                           self.samples)
+        return uv, fp
 
 
 def _shadow_rays(scene: PRTScene, camera: Camera, d: np.ndarray, t: np.ndarray, nrm: np.ndarray,
@@ -345,10 +377,11 @@ class _Progress:
 
 
 def _shade_points_reference(backend, points, normals, tangents, eyes, materials, cube_l, n, eps, progress=None,
-                            chunk=64):
+                            chunk=64, colours=None):
     """Exact ``∫ V f cos L dω`` at points ``(P, 3)`` over every upper-hemisphere texel of a ``6 × n × n`` cube.
 
-    ``materials`` is a ``(P,)`` array of BRDF indices into a list; ``eyes`` ``(P, 3)`` are unit view directions.
+    ``materials`` is ``(list of TexturedBRDF, (P,) indices into it)``; ``eyes`` ``(P, 3)`` are unit view
+    directions; ``colours`` ``(P, 3)`` (optional) the base colour of textured points (NaN elsewhere).
     Returns ``(P, 3)`` radiance.
     """
     from .transport import cast_chunk
@@ -381,7 +414,8 @@ def _shade_points_reference(backend, points, normals, tangents, eyes, materials,
                 wo_l = np.array([wo_l[0] * math.sqrt(1 - HORIZON_Z**2), wo_l[1] * math.sqrt(1 - HORIZON_Z**2),
                                  HORIZON_Z])
             wo = np.broadcast_to(wo_l, wi.shape)
-            f = mats[which[a + i]].eval(wi, wo)
+            col = None if colours is None or np.isnan(colours[a + i, 0]) else colours[a + i]
+            f = mats[which[a + i]].eval(wi, wo, col)
             out[a + i] = np.einsum("nc,n,nc->c", f, cos[sel] * dw[sel], lrad[sel])
         if progress is not None:
             progress.update(b - a)
@@ -389,7 +423,7 @@ def _shade_points_reference(backend, points, normals, tangents, eyes, materials,
 
 
 def _bounce_reference(backend, points, normals, tangents, eyes, which, mats, geo, cube_l, cube, eps, rays, quiet,
-                      progress):
+                      progress, colours=None):
     from tqdm import tqdm
 
     from .bounce import indirect_reference
@@ -398,7 +432,7 @@ def _bounce_reference(backend, points, normals, tangents, eyes, which, mats, geo
                          file=sys.stderr), progress)
     try:
         return indirect_reference(backend, points, normals, tangents, eyes, which, mats, geo, cube_l, cube, eps,
-                                  rays=rays, progress=bar)
+                                  rays=rays, progress=bar, colours=colours)
     finally:
         bar.close()
 
@@ -460,6 +494,11 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         verts, nrms, tngs, faces = prt_or_scene.vertices, prt_or_scene.normals, prt_or_scene.tangents, \
             prt_or_scene.faces
         objs = [(o.vertex_range, o.face_range, o.brdf) for o in prt_or_scene.objects]
+        textures = [list(o.textures) for o in prt_or_scene.objects]
+        uvs = None
+        if any(textures):
+            uvs = np.concatenate([o.mesh.uvs if o.mesh.uvs is not None else np.zeros((o.mesh.n_vertices, 2))
+                                  for o in prt_or_scene.objects])
         diag = prt_or_scene.diagonal
     else:
         p = prt_or_scene.prt if isinstance(prt_or_scene, PRTScene) else prt_or_scene
@@ -467,6 +506,8 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
                                     p.tangents.astype(np.float64), p.faces.astype(np.int64))
         objs = [(tuple(o.meta["vertex_range"]), tuple(o.meta["face_range"]), brdf_mod.load_dict(o.meta["material"]))
                 for o in p.objects]
+        textures = [list(o.textures) for o in p.objects]
+        uvs = None if p.uvs is None else p.uvs.astype(np.float64)
         diag = float(p.attrs["scene"]["diagonal"])
         if bounces is None:
             bounces = int(p.settings.get("bounces", 0))
@@ -479,7 +520,10 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
     backend = make_backend(verts, faces, "embree")
     eps = RAY_EPSILON * diag
     cube_l = light.cube(cube)
-    mats = [b for _, _, b in objs]
+    mats = [texture_mod.TexturedBRDF(b, next((t for t in tx if t.role == "base_color"), None))
+            for (_, _, b), tx in zip(objs, textures, strict=True)]
+    if uvs is None:
+        textures = [[] for _ in objs]
     face_start = np.array([fr[0] for _, fr, _ in objs])
     vert_obj = np.zeros(verts.shape[0], dtype=np.int64)
     for i, (vr, _, _) in enumerate(objs):
@@ -490,21 +534,40 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         for i, (_, fr, _) in enumerate(objs):
             fobj[fr[0]:fr[1]] = i
         geo = {"vertices": np.asarray(verts, np.float64), "normals": np.asarray(nrms, np.float64),
-               "tangents": np.asarray(tngs, np.float64), "faces": np.asarray(faces, np.int64), "face_object": fobj}
+               "tangents": np.asarray(tngs, np.float64), "faces": np.asarray(faces, np.int64), "face_object": fobj,
+               "uvs": uvs}
     offs = spp_offsets(spp)
     bounce_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
 
-    def light_paths(pts, nrm, tng, eyes, which, bar):
-        """Direct (and bounce) radiance ``(P, 3)`` at the surface points; the bounce parts are kept for the
-        statistics."""
-        out = _shade_points_reference(backend, pts, nrm, tng, eyes, (mats, which), cube_l, cube, eps, bar)
+    def light_paths(pts, nrm, tng, eyes, which, bar, uv=None, fp=None):
+        """Direct (and bounce) radiance ``(P, 3)`` at the surface points (their texture coordinates ``uv`` and
+        footprints ``fp`` where textured), emission included; the bounce parts are kept for the statistics."""
+        colours = None
+        if uv is not None:
+            colours = np.full((pts.shape[0], 3), np.nan)
+            for i, m in enumerate(mats):
+                sel = which == i
+                if m.texture is not None and sel.any():
+                    colours[sel] = m.texture.sample(uv[sel], None if fp is None else fp[sel])
+        out = _shade_points_reference(backend, pts, nrm, tng, eyes, (mats, which), cube_l, cube, eps, bar,
+                                      colours=colours)
         if bounces:
             add, err = _bounce_reference(backend, pts, nrm, tng, eyes, which, mats, geo, cube_l, cube, eps,
-                                         bounce_rays, quiet, progress)
+                                         bounce_rays, quiet, progress, colours=colours)
             bounce_parts.append((out.copy(), add, err))
             out = out + add
+        if uv is not None:  # emission: added where the surface is, lighting nothing else
+            for i, tx in enumerate(textures):
+                sel = which == i
+                for t in tx:
+                    if t.role == "emission" and sel.any():
+                        out[sel] += t.sample(uv[sel], None if fp is None else fp[sel])
         return out
 
+    surf = None
+    if uvs is not None and any(textures):
+        # the per-pixel reference shades one sample per unrefined pixel (its centre): its footprint is the pixel's
+        surf = _TextureSampler(verts, np.asarray(faces, np.int64), uvs, camera, spp if not per_pixel else 1)
     if per_pixel:
         bar = _Progress(tqdm(total=0, unit="px", desc="reference (per pixel)", disable=quiet, file=sys.stderr),
                         progress)
@@ -517,8 +580,11 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
             bar.bar.refresh()
             if hit.any():
                 pts = camera.origin + d[hit] * hits.t[hit][:, None]
+                uv = fp = None
+                if surf is not None:
+                    uv, fp = surf.at(tri, u, v, d[hit], hits.t[hit])
                 col[hit] = light_paths(pts, interpolate(nrms, tri, faces, u, v), interpolate(tngs, tri, faces, u, v),
-                                       -d[hit], np.searchsorted(face_start, tri, side="right") - 1, bar)
+                                       -d[hit], np.searchsorted(face_start, tri, side="right") - 1, bar, uv, fp)
             if background and (~hit).any():
                 col[~hit] = light.background(d[~hit])
             return col
@@ -536,8 +602,12 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         bar = _Progress(tqdm(total=need.size, unit="vtx", desc="reference (per vertex)", disable=quiet,
                              file=sys.stderr), progress)
         vc = np.zeros((verts.shape[0], 3))
+        vuv = vfp = None
+        if surf is not None:  # each vertex's texture filtered over the surface it stands for
+            vuv = uvs[need]
+            vfp = texture_mod.vertex_footprints(np.asarray(faces, np.int64), uvs, verts.shape[0])[need]
         try:
-            vc[need] = light_paths(verts[need], nrms[need], tngs[need], eyes, vert_obj[need], bar)
+            vc[need] = light_paths(verts[need], nrms[need], tngs[need], eyes, vert_obj[need], bar, vuv, vfp)
         finally:
             bar.close()
 

@@ -29,7 +29,21 @@ def warn_note(notes: list[str], text: str) -> None:
     notes.append(text)
     warnings.warn(text, SceneWarning, stacklevel=3)
 
-__all__ = ["Scene", "SceneObject", "SceneEnvironment", "View", "transform_matrix", "SceneWarning", "warn_note"]
+__all__ = ["Scene", "SceneObject", "SceneEnvironment", "View", "transform_matrix", "SceneWarning", "warn_note",
+           "keep_texture"]
+
+
+def keep_texture(tex, mesh: Mesh, notes: list[str], where: str):
+    """``tex`` when ``mesh`` has texture coordinates for it, else None with a note (the caller then folds the
+    texture's mean into the material, as before textures were read)."""
+    if mesh.uvs is None:
+        warn_note(notes, f"{where}: the {tex.role.replace('_', ' ')} texture ({tex.source}) is taken as its mean "
+                         f"{np.round(tex.mean(), 4).tolist()}: the mesh has no texture coordinates")
+        return None
+    if tex.uv_set != 0:
+        warn_note(notes, f"{where}: the {tex.role.replace('_', ' ')} texture ({tex.source}) reads texture "
+                         f"coordinates {tex.uv_set}, which are not read: set 0 is used")
+    return tex
 
 
 def transform_matrix(translate=(0.0, 0.0, 0.0), rotate=(0.0, 0.0, 0.0), scale=1.0) -> np.ndarray:
@@ -57,6 +71,12 @@ class SceneObject:
     material_source: str = ""
     vertex_range: tuple[int, int] = (0, 0)
     face_range: tuple[int, int] = (0, 0)
+    #: the object's textures (:class:`allfreq.texture.Texture`): at most one ``base_color`` and one ``emission``
+    textures: list = field(default_factory=list)
+
+    def texture(self, role: str):
+        """The object's texture of ``role`` (``base_color``, ``emission``) or None."""
+        return next((t for t in self.textures if t.role == role), None)
 
 
 @dataclass
@@ -159,6 +179,9 @@ class Scene:
         The scene's own light (a Mitsuba ``envmap`` or ``constant`` emitter), the default of ``render``.
     views : list of View
         The scene's cameras (a Mitsuba sensor, glTF cameras); the first is the default of ``render``.
+    bounces : int or None
+        The light paths the scene file asks for (a Mitsuba integrator: 0 for ``direct``, 1 for ``path``), the
+        default of ``precompute --bounces``; None: the file does not say (1).
     """
 
     objects: list[SceneObject]
@@ -166,6 +189,7 @@ class Scene:
     notes: list[str] = field(default_factory=list)
     environment: SceneEnvironment | None = None
     views: list[View] = field(default_factory=list)
+    bounces: int | None = None
 
     def __post_init__(self) -> None:
         if not self.objects:
@@ -201,6 +225,10 @@ class Scene:
             h.update(o.mesh.content_hash.encode())
             h.update(repr(sorted(o.brdf.spec.items())).encode())
             h.update(np.ascontiguousarray(o.mesh.vertices).tobytes())
+            for t in o.textures:
+                h.update(t.content_hash().encode())
+            if o.textures and o.mesh.uvs is not None:
+                h.update(np.ascontiguousarray(o.mesh.uvs).tobytes())
         return h.hexdigest()
 
 

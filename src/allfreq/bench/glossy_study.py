@@ -115,12 +115,13 @@ def _mitsuba_image(mi, scene, spec, exr: Path, shape: str, size, spp: int, tmp: 
         (a, b), (fa, fb) = o.vertex_range, o.face_range
         meshes[o.name] = tmp / f"{o.name}.ply"
         _write_ply(meshes[o.name], scene.vertices[a:b], scene.normals[a:b], scene.faces[fa:fb] - a)
+    from . import mitsuba_xml
+
     sc = SCENES[shape]
-    ms = mi.load_dict({
+    xml = mitsuba_xml.write_xml(tmp / "scene.xml", {
         "type": "scene", "integrator": {"type": "direct"},
-        "sensor": {"type": "perspective", "fov": sc["fov"], "fov_axis": "x",
-                   "to_world": mi.ScalarTransform4f().look_at(origin=list(sc["origin"]), target=list(sc["target"]),
-                                                              up=[0, 1, 0]),
+        "sensor": {"type": "perspective", "fov": float(sc["fov"]), "fov_axis": "x",
+                   "to_world": {"look_at": (sc["origin"], sc["target"], (0, 1, 0))},
                    "film": {"type": "hdrfilm", "width": size[0], "height": size[1], "pixel_format": "rgb",
                             "rfilter": {"type": "box"}},
                    "sampler": {"type": "independent", "sample_count": spp}},
@@ -128,7 +129,7 @@ def _mitsuba_image(mi, scene, spec, exr: Path, shape: str, size, spp: int, tmp: 
         "object": {"type": "ply", "filename": str(meshes["object"]), "bsdf": mb},
         "floor": {"type": "ply", "filename": str(meshes["floor"]),
                   "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.5, 0.5, 0.5]}}}})
-    return np.array(mi.render(ms), dtype=np.float32)[..., :3]
+    return mitsuba_xml.render(xml)  # in a child process: a native abort fails this call only
 
 
 def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_spp: int | None = None,

@@ -30,6 +30,7 @@ from ..formats import load_scene
 from ..images import write_image
 from ..precompute import Settings, precompute
 from ..visibility.mitsuba import load_mitsuba as _load_variant
+from . import mitsuba_xml
 from .error_study import CAMERA, object_mask
 
 MATERIALS = {"diffuse": ("diffuse:reflectance=[0.6,0.5,0.4]",
@@ -120,13 +121,11 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, ob
             cam2 = render.Camera.look_at(CAMERA["origin"], CAMERA["target"], (0, 1, 0), CAMERA["fov"],
                                          (2 * size[0], 2 * size[1]))
             for bounces, integrator in ((0, {"type": "direct"}), (1, {"type": "path", "max_depth": 3})):
-                mscene = mi.load_dict({
+                xml = mitsuba_xml.write_xml(tmp / f"scene_{bounces}.xml", {
                     "type": "scene",
                     "integrator": integrator,
-                    "sensor": {"type": "perspective", "fov": CAMERA["fov"], "fov_axis": "x",
-                               "to_world": mi.ScalarTransform4f().look_at(origin=list(CAMERA["origin"]),
-                                                                           target=list(CAMERA["target"]),
-                                                                           up=[0, 1, 0]),
+                    "sensor": {"type": "perspective", "fov": float(CAMERA["fov"]), "fov_axis": "x",
+                               "to_world": {"look_at": (CAMERA["origin"], CAMERA["target"], (0, 1, 0))},
                                "film": {"type": "hdrfilm", "width": size[0], "height": size[1],
                                         "pixel_format": "rgb", "rfilter": {"type": "box"}},
                                "sampler": {"type": "independent", "sample_count": spp}},
@@ -134,7 +133,7 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, ob
                     "knot": {"type": "ply", "filename": str(meshes["knot"]), "bsdf": mi_bsdf},
                     "floor": {"type": "ply", "filename": str(meshes["floor"]), "bsdf": FLOOR},
                 })
-                img_mi = np.array(mi.render(mscene), dtype=np.float32)[..., :3]
+                img_mi = mitsuba_xml.render(xml)  # in a child process: a native abort fails this call only
                 prt = prts[bounces]
                 ref = render.reference(scene, cam2, light, cube=64, per_pixel=True, background=False, quiet=True,
                                        bounces=bounces, spp=1)  # 2 × 2 pixel centres per output pixel

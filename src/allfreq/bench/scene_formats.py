@@ -26,6 +26,7 @@ import numpy as np
 from .. import envmap, relight, render
 from ..formats import load_scene
 from ..images import read_image, write_image
+from . import mitsuba_xml
 from .error_study import object_mask
 from .mitsuba_check import _latlong, _rel, _write_ply, load_mitsuba
 
@@ -125,7 +126,7 @@ def xml_crosscheck(folder: Path, quick: bool = False, scene: str = "knot", bounc
                              "grid" if scene == "knot_grid" else "rectangle")
     else:
         xml = write_primitives_xml(folder, size, spp, bounces)
-    img_mi = np.array(mi.render(mi.load_file(str(xml))), dtype=np.float32)[..., :3]
+    img_mi = mitsuba_xml.render(xml)  # in a child process: a native abort fails this call only
     prt, out = folder / f"{scene}.prt", folder / f"{scene}.exr"
     _cli("precompute", str(xml), "--out", str(prt), "--quiet", "--bounces", str(bounces))
     _cli("render", str(prt), "--out", str(out))

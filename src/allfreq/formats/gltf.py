@@ -30,10 +30,12 @@ from .. import brdf as brdf_mod
 from ..errors import InputError, SpecError
 from ..images import srgb_to_linear
 from ..mesh import from_arrays
-from ..scene import Scene, SceneObject, View, warn_note
+from ..scene import Scene, SceneObject, View, keep_texture, warn_note
 
 __all__ = ["read", "read_obj", "obj_has_materials", "material_spec", "mtl_spec", "VIEW_WIDTH"]
 
+#: glTF extensions that are read (the others are named in a note).
+READ_EXTENSIONS = ("KHR_texture_transform", "KHR_materials_emissive_strength")
 #: Width in pixels of the views made from glTF cameras (the height follows their aspect ratio).
 VIEW_WIDTH = 640
 _GLB_MAGIC = 0x46546C67  # b"glTF"
@@ -74,6 +76,110 @@ def _gltf_json(path: Path) -> dict[str, Any]:
             if uri and not uri.startswith("data:") and not (path.parent / uri).exists():
                 raise InputError(f"{path}: referenced file {uri} does not exist")
     return doc
+
+
+def _glb_bin(path: Path) -> bytes | None:
+    """The BIN chunk of a ``.glb`` (None for a ``.gltf`` or a GLB without one)."""
+    if path.suffix.lower() != ".glb":
+        return None
+    data = path.read_bytes()
+    offset = 12
+    while offset + 8 <= len(data):
+        length, kind = struct.unpack_from("<II", data, offset)
+        if kind == 0x004E4942:  # b"BIN\0"
+            return data[offset + 8:offset + 8 + length]
+        offset += 8 + length + (-length % 4)
+    return None
+
+
+# --------------------------------------------------------------------------------------------- textures
+#: glTF sampler constants (OpenGL enums).
+_GL_NEAREST = (9728, 9984, 9986)
+_GL_MIPMAP = (9984, 9985, 9986, 9987)
+_GL_WRAP = {10497: "repeat", 33648: "mirror", 33071: "clamp"}
+
+
+class _Images:
+    """The bytes of a glTF file's images: a file beside it, a ``data:`` URI, or a buffer view."""
+
+    def __init__(self, doc: dict[str, Any], path: Path) -> None:
+        self.doc, self.path = doc, path
+        self._bin = _glb_bin(path)
+
+    def _buffer(self, i: int) -> bytes:
+        import base64
+
+        buf = self.doc.get("buffers", [])[i]
+        uri = buf.get("uri")
+        if uri is None:
+            if self._bin is None:
+                raise InputError(f"{self.path}: buffer {i} has no data")
+            return self._bin
+        if uri.startswith("data:"):
+            return base64.b64decode(uri.split(",", 1)[1])
+        return (self.path.parent / uri).read_bytes()
+
+    def bytes_of(self, index: int) -> tuple[bytes, str]:
+        import base64
+        from urllib.parse import unquote
+
+        images = self.doc.get("images", [])
+        if not 0 <= index < len(images):
+            raise InputError(f"{self.path}: image {index} does not exist")
+        img = images[index]
+        uri = img.get("uri")
+        if uri is not None:
+            if uri.startswith("data:"):
+                return base64.b64decode(uri.split(",", 1)[1]), f"image {index} (data URI)"
+            return (self.path.parent / unquote(uri)).read_bytes(), unquote(uri)
+        view = self.doc.get("bufferViews", [])[int(img["bufferView"])]
+        data = self._buffer(int(view["buffer"]))
+        start = int(view.get("byteOffset", 0))
+        return data[start:start + int(view["byteLength"])], str(img.get("name") or f"image {index}")
+
+
+def _texture_transform(info: dict[str, Any]) -> tuple[np.ndarray, int]:
+    """``KHR_texture_transform`` of a texture reference as a 3 × 3 matrix (``T · R · S`` of the extension) and
+    the texture-coordinate set it reads."""
+    ext = info.get("extensions", {}).get("KHR_texture_transform")
+    uv_set = int(info.get("texCoord", 0))
+    if not ext:
+        return np.eye(3), uv_set
+    ox, oy = (float(x) for x in ext.get("offset", [0.0, 0.0]))
+    r = float(ext.get("rotation", 0.0))
+    sx, sy = (float(x) for x in ext.get("scale", [1.0, 1.0]))
+    t = np.array([[1.0, 0.0, ox], [0.0, 1.0, oy], [0.0, 0.0, 1.0]])
+    rot = np.array([[math.cos(r), math.sin(r), 0.0], [-math.sin(r), math.cos(r), 0.0], [0.0, 0.0, 1.0]])
+    return t @ rot @ np.diag([sx, sy, 1.0]), int(ext.get("texCoord", uv_set))
+
+
+def _gltf_texture(info: dict[str, Any], doc: dict[str, Any], images: _Images, where: str, **kw):
+    """The :class:`allfreq.texture.Texture` of a glTF ``textureInfo`` (sampler, transform, texCoord)."""
+    from ..images import decode_texels
+    from ..texture import Texture
+
+    textures = doc.get("textures", [])
+    ti = int(info.get("index", -1))
+    if not 0 <= ti < len(textures):
+        raise InputError(f"{where}: texture {ti} does not exist")
+    tex = textures[ti]
+    source = tex.get("source")
+    if source is None:
+        kinds = ", ".join(tex.get("extensions", {})) or "none"
+        raise InputError(f"{where}: texture {ti} has no PNG or JPEG source (extensions: {kinds}; allowed: PNG, "
+                         "JPEG)")
+    data, name = images.bytes_of(int(source))
+    texels, srgb = decode_texels(data, f"{where}: {name}")
+    samplers = doc.get("samplers", [])
+    smp = samplers[int(tex["sampler"])] if "sampler" in tex and 0 <= int(tex["sampler"]) < len(samplers) else {}
+    mag, minf = smp.get("magFilter"), smp.get("minFilter")
+    transform, uv_set = _texture_transform(info)
+    return Texture(texels, srgb=kw.pop("srgb", srgb),
+                   wrap=(_GL_WRAP.get(smp.get("wrapS", 10497), "repeat"), _GL_WRAP.get(smp.get("wrapT", 10497),
+                                                                                   "repeat")),
+                   filter="nearest" if mag in _GL_NEAREST else "bilinear",
+                   mipmap=minf is None or minf in _GL_MIPMAP, transform=transform, uv_set=uv_set,
+                   source=name, **kw)
 
 
 def _node_matrix(node: dict[str, Any]) -> np.ndarray:
@@ -126,35 +232,71 @@ def _cameras(doc: dict[str, Any], notes: list[str], where: str) -> list[View]:
 
 
 # --------------------------------------------------------------------------------------------- materials
-def material_spec(material, doc: dict[str, Any], notes: list[str], where: str) -> dict[str, Any]:
-    """The ``pbr`` spec of a trimesh PBRMaterial, the factors taken from the glTF JSON where it names them."""
-    raw: dict[str, Any] = {}
+def _material_json(material, doc: dict[str, Any]) -> dict[str, Any] | None:
     name = getattr(material, "name", None)
     matches = [m for m in doc.get("materials", []) if name is not None and m.get("name") == name]
-    if len(matches) == 1:
-        raw = matches[0].get("pbrMetallicRoughness", {})
+    return matches[0] if len(matches) == 1 else None
+
+
+def material_spec(material, doc: dict[str, Any], notes: list[str], where: str,
+                  images: _Images | None = None) -> tuple[dict[str, Any], list]:
+    """The ``pbr`` spec of a trimesh PBRMaterial, the factors taken from the glTF JSON where it names them, and
+    its textures (base colour, emission: :mod:`allfreq.texture`).
+
+    The base-colour texture is applied per pixel as ``texel / mean`` over a material precomputed at the mean
+    (``ratio``: exact for the diffuse part; docs/textures.md). Normal and occlusion maps are ignored with a
+    note; a metallic-roughness texture gives its factors the means of its blue and green channels.
+    """
+    from ..texture import Texture
+
+    js = _material_json(material, doc)
+    textures: list = []
+    if js is not None:
+        raw = js.get("pbrMetallicRoughness", {})
         base = np.array(raw.get("baseColorFactor", [1, 1, 1, 1]), dtype=np.float64)[:3]
     else:
+        raw = {}
         f = getattr(material, "baseColorFactor", None)
         base = np.ones(3) if f is None else np.asarray(f, dtype=np.float64)[:3] / 255.0
     metallic = raw.get("metallicFactor", getattr(material, "metallicFactor", None))
     roughness = raw.get("roughnessFactor", getattr(material, "roughnessFactor", None))
     metallic = 1.0 if metallic is None else float(metallic)
     roughness = 1.0 if roughness is None else float(roughness)
-    tex = getattr(material, "baseColorTexture", None)
-    if tex is not None:
-        mean = _image_mean(tex, srgb=True)
-        base = base * mean
-        warn_note(notes, f"{where}: the base-colour texture is taken as its mean {np.round(mean, 4).tolist()} "
-                     "(textures are not supported yet)")
+    if js is not None and images is not None and "baseColorTexture" in raw:
+        tex = _gltf_texture(raw["baseColorTexture"], doc, images, where, factor=base, mode="ratio")
+        textures.append(tex)
+        base = tex.mean()
+    elif getattr(material, "baseColorTexture", None) is not None:  # unnamed material: trimesh's decoded image
+        tex = Texture(np.asarray(material.baseColorTexture.convert("RGB")), srgb=True, factor=base, mode="ratio",
+                      source="base colour")
+        textures.append(tex)
+        base = tex.mean()
     mr = getattr(material, "metallicRoughnessTexture", None)
     if mr is not None:
         mean = _image_mean(mr, srgb=False)
         metallic, roughness = metallic * mean[2], roughness * mean[1]
         warn_note(notes, f"{where}: the metallic-roughness texture is taken as its mean (metallic {metallic:.3g}, "
                      f"roughness {roughness:.3g})")
-    return {"type": "pbr", "base_color": [float(x) for x in np.clip(base, 0, 1)],
+    if js is not None:
+        for key, what in (("normalTexture", "normal map"), ("occlusionTexture", "occlusion map")):
+            if key in js:
+                warn_note(notes, f"{where}: the {what} is ignored (the shading normals are the mesh's; the "
+                                 "transport's visibility is the occlusion)")
+        if str(js.get("alphaMode", "OPAQUE")).upper() != "OPAQUE":
+            warn_note(notes, f"{where}: alphaMode {js['alphaMode']} is ignored (the surface is opaque)")
+        emissive = np.array(js.get("emissiveFactor", [0, 0, 0]), dtype=np.float64)[:3]
+        strength = float(js.get("extensions", {}).get("KHR_materials_emissive_strength", {})
+                         .get("emissiveStrength", 1.0))
+        if np.any(emissive > 0) and images is not None:
+            if "emissiveTexture" in js:
+                textures.append(_gltf_texture(js["emissiveTexture"], doc, images, f"{where}: emission",
+                                              factor=emissive * strength, role="emission"))
+            else:
+                textures.append(Texture(np.ones((1, 1, 3), np.float32), srgb=False, factor=emissive * strength,
+                                        role="emission", source="emissiveFactor"))
+    spec = {"type": "pbr", "base_color": [float(x) for x in np.clip(base, 0, 1)],
             "metallic": float(np.clip(metallic, 0, 1)), "roughness": float(np.clip(roughness, 0, 1))}
+    return spec, textures
 
 
 def _load_trimesh_scene(path: Path, **kw):
@@ -169,7 +311,7 @@ def _load_trimesh_scene(path: Path, **kw):
             from None
 
 
-def _objects(tscene, spec_of, path: Path) -> list[SceneObject]:
+def _objects(tscene, spec_of, path: Path, notes: list[str]) -> list[SceneObject]:
     import trimesh
 
     objects = []
@@ -180,20 +322,58 @@ def _objects(tscene, spec_of, path: Path) -> list[SceneObject]:
             continue
         where = f"{path}: {node}"
         uv = getattr(geom.visual, "uv", None)
-        uvs = np.asarray(uv, dtype=np.float64) if uv is not None and len(uv) == len(geom.vertices) else None
+        uvs = None
+        if uv is not None and len(uv) == len(geom.vertices):
+            # trimesh turns both glTF's and OBJ's texture coordinates to a lower-left origin: back to the image's
+            # top-left origin of conventions.md ("Texture coordinates")
+            uvs = np.asarray(uv, dtype=np.float64) * [1.0, -1.0] + [0.0, 1.0]
         mesh = from_arrays(np.asarray(geom.vertices), np.asarray(geom.faces), where,
                            normals=np.asarray(geom.vertex_normals), uvs=uvs)
         if not np.allclose(matrix, np.eye(4)):
             mesh = mesh.transformed(np.asarray(matrix, dtype=np.float64))
-        spec = spec_of(geom, where)
+        spec, textures = spec_of(geom, where)
+        kept = []
+        for tex in textures:
+            if keep_texture(tex, mesh, notes, where) is not None:
+                kept.append(tex)
+            elif tex.role == "base_color":
+                spec = _fold_mean(spec, tex)
+        colors = getattr(geom.visual, "vertex_attributes", {}).get("color") if hasattr(geom.visual, "uv") else None
+        if colors is None:
+            colors = getattr(geom.visual, "vertex_colors", None) if getattr(geom.visual, "kind", "") == "vertex" \
+                else None
+        if colors is not None and len(colors) == len(geom.vertices) and spec is not None:
+            c = np.asarray(colors, dtype=np.float64)[:, :3]
+            c = c / 255.0 if np.asarray(colors).dtype == np.uint8 else c
+            if not np.allclose(c, 1.0):
+                mean = c.mean(axis=0)
+                warn_note(notes, f"{where}: the vertex colours (COLOR_0) are taken as their mean "
+                                 f"{np.round(mean, 4).tolist()}")
+                spec = _fold_mean(spec, None, mean)
         try:
             brdf = brdf_mod.load(spec) if spec is not None else None
         except SpecError as exc:
             raise SpecError(f"{where}: {exc}") from None
-        objects.append(SceneObject(str(node), mesh, brdf))  # type: ignore[arg-type]
+        objects.append(SceneObject(str(node), mesh, brdf, textures=kept))  # type: ignore[arg-type]
     if not objects:
         raise InputError(f"{path}: no triangle meshes in the scene")
     return objects
+
+
+def _fold_mean(spec: dict[str, Any] | None, tex, mean=None) -> dict[str, Any] | None:
+    """The material with a colour that is not applied per pixel folded in as its mean: a texture whose mesh has
+    no texture coordinates (its factor and mean already in a ``ratio`` material), or vertex colours."""
+    if spec is None:
+        return None
+    if tex is not None and tex.mode == "ratio":
+        return spec  # pbr / blinnphong: the colour already is the texture's mean
+    m = np.asarray(tex.mean() if mean is None else mean)
+    key = {"diffuse": "reflectance", "pbr": "base_color", "blinnphong": "kd"}.get(spec["type"])
+    if key is None:
+        return spec
+    old = np.broadcast_to(np.asarray(spec.get(key, 1.0), dtype=np.float64), 3)
+    value = m if tex is not None else old * m
+    return spec | {key: [float(x) for x in np.clip(value, 0, 1)]}
 
 
 def read(path: Path) -> Scene:
@@ -202,16 +382,19 @@ def read(path: Path) -> Scene:
     doc = _gltf_json(path)
     notes: list[str] = []
     for ext in doc.get("extensionsUsed", []):
-        warn_note(notes, f"{path}: extension {ext} is ignored")
+        if ext not in READ_EXTENSIONS:
+            warn_note(notes, f"{path}: extension {ext} is ignored")
     tscene = _load_trimesh_scene(path)
+
+    images = _Images(doc, path)
 
     def spec_of(geom, where):
         material = getattr(geom.visual, "material", None)
         if material is None or type(material).__name__ != "PBRMaterial":
-            return {"type": "pbr"}  # the glTF default material: base colour 1, metallic 1, roughness 1
-        return material_spec(material, doc, notes, where)
+            return {"type": "pbr"}, []  # the glTF default material: base colour 1, metallic 1, roughness 1
+        return material_spec(material, doc, notes, where, images)
 
-    objects = _objects(tscene, spec_of, path)
+    objects = _objects(tscene, spec_of, path, notes)
     views = _cameras(doc, notes, str(path))
     return Scene(objects, source=str(path), notes=notes + [n for o in objects for n in o.mesh.notes], views=views)
 
@@ -229,25 +412,91 @@ def obj_has_materials(path: Path) -> bool:
     return bool(_mtllibs(Path(path)))
 
 
-def mtl_spec(entry: dict[str, Any], image, notes: list[str], where: str) -> dict[str, Any]:
-    """The allfreq spec of one MTL material (trimesh's parsed ``kd``/``ks``/``ns``), ``image`` its ``map_Kd``."""
+def mtl_spec(entry: dict[str, Any], texture, notes: list[str], where: str) -> tuple[dict[str, Any], list]:
+    """The allfreq spec of one MTL material (trimesh's parsed ``kd``/``ks``/``ns``) and its textures: ``texture``
+    is its ``map_Kd`` (:class:`allfreq.texture.Texture`, multiplied by ``Kd`` as MTL says), or None."""
     kd = np.broadcast_to(np.asarray(entry.get("kd", [0.8, 0.8, 0.8]), dtype=np.float64), 3).copy()
     ks = np.broadcast_to(np.asarray(entry.get("ks", [0.0, 0.0, 0.0]), dtype=np.float64), 3).copy()
     ns = float(entry.get("ns", 10.0))
-    if image is not None:
-        mean = _image_mean(image, srgb=True)
-        kd *= mean
-        warn_note(notes, f"{where}: the map_Kd texture is taken as its mean {np.round(mean, 4).tolist()} "
-                     "(textures are not supported yet)")
+    textures = []
+    if texture is not None:
+        texture.factor = kd.copy()
+        texture._levels = None
+        textures.append(texture)
     kd, ks = np.clip(kd, 0, 1), np.clip(ks, 0, 1)
     if ks.max() <= 0.0:
-        return {"type": "diffuse", "reflectance": [float(x) for x in kd]}
+        if texture is not None:  # Lambertian: exact with a white transport, the texel × Kd per pixel
+            texture.mode = "scale"
+            return {"type": "diffuse", "reflectance": 1.0}, textures
+        return {"type": "diffuse", "reflectance": [float(x) for x in kd]}, textures
+    if texture is not None:
+        texture.mode = "ratio"
+        kd = np.clip(texture.mean(), 0, 1)
     total = float((kd + ks).max())
     if total > 1.0:
         warn_note(notes, f"{where}: Kd + Ks = {total:.3g} reflects more than it receives: both scaled by 1/{total:.3g}")
         kd, ks = kd / total, ks / total
     return {"type": "blinnphong", "exponent": min(max(ns, 0.0), 1e5), "kd": [float(x) for x in kd],
-            "ks": [float(x) for x in ks]}
+            "ks": [float(x) for x in ks]}, textures
+
+
+_MAP_KD = re.compile(r"^\s*map_Kd\s+(.+?)\s*$", re.IGNORECASE)
+_NEWMTL = re.compile(r"^\s*newmtl\s+(.+?)\s*$")
+#: ``map_Kd`` options and how many values each takes at most (the Wavefront MTL specification).
+_MAP_OPTIONS = {"-o": 3, "-s": 3, "-t": 3, "-mm": 2, "-clamp": 1, "-blendu": 1, "-blendv": 1, "-bm": 1,
+                "-boost": 1, "-texres": 1, "-cc": 1, "-imfchan": 1}
+
+
+def _map_kd(text: str) -> dict[str, tuple[str, dict[str, list[str]]]]:
+    """Each MTL material's ``map_Kd``: (file name, options)."""
+    out: dict[str, tuple[str, dict[str, list[str]]]] = {}
+    current = None
+    for line in text.splitlines():
+        m = _NEWMTL.match(line)
+        if m:
+            current = m.group(1)
+            continue
+        m = _MAP_KD.match(line)
+        if m and current is not None:
+            words, opts, i = m.group(1).split(), {}, 0
+            while i < len(words) and words[i] in _MAP_OPTIONS:
+                n = _MAP_OPTIONS[words[i]]
+                vals = []
+                j = i + 1
+                while j < len(words) - 1 and len(vals) < n and (n == 1 or _is_number(words[j])):
+                    vals.append(words[j])
+                    j += 1
+                opts[words[i]] = vals
+                i = j
+            out[current] = (" ".join(words[i:]), opts)
+    return out
+
+
+def _is_number(w: str) -> bool:
+    try:
+        float(w)
+    except ValueError:
+        return False
+    return True
+
+
+def _obj_texture(folder: Path, name: str, opts: dict[str, list[str]], where: str):
+    """The Texture of a ``map_Kd`` (``-o`` / ``-s`` as its transform, ``-clamp on`` as clamped wrapping), in the
+    top-left-origin coordinates of conventions.md (the OBJ's ``vt`` have their origin at the bottom left)."""
+    from ..images import read_texels
+    from ..texture import Texture
+
+    f = folder / name.replace("\\", "/")
+    if not f.exists():
+        raise InputError(f"{where}: referenced file {name} does not exist")
+    texels, srgb = read_texels(f)
+    o = [float(x) for x in opts.get("-o", [])] + [0.0, 0.0]
+    sc = [float(x) for x in opts.get("-s", [])] + [1.0, 1.0]
+    sc = sc[:2] if len(opts.get("-s", [])) >= 2 else [sc[0], sc[0]] if opts.get("-s") else [1.0, 1.0]
+    # in the OBJ's own (s, t) = (u, 1 - v): s' = sx s + ox, t' = sy t + oy; turned to (u, v) of conventions.md
+    transform = np.array([[sc[0], 0.0, o[0]], [0.0, sc[1], 1.0 - sc[1] - o[1]], [0.0, 0.0, 1.0]])
+    wrap = "clamp" if opts.get("-clamp", ["off"])[0].lower() == "on" else "repeat"
+    return Texture(texels, srgb=srgb, wrap=(wrap, wrap), transform=transform, source=f.name)
 
 
 def read_obj(path: Path) -> Scene:
@@ -257,14 +506,17 @@ def read_obj(path: Path) -> Scene:
     path = Path(path)
     notes: list[str] = []
     materials: dict[str, dict[str, Any]] = {}
+    maps: dict[str, tuple[Path, str, dict]] = {}
     for lib in _mtllibs(path):
         f = path.parent / lib
         if not f.exists():
             raise InputError(f"{path}: referenced file {lib} does not exist")
+        text = f.read_text(encoding="utf-8", errors="replace")
         try:
-            materials.update(parse_mtl(f.read_text(encoding="utf-8", errors="replace")))
+            materials.update(parse_mtl(text))
         except Exception as exc:  # noqa: BLE001
             raise InputError(f"{f}: not a valid MTL file ({exc})") from None
+        maps.update({k: (f.parent, name, opts) for k, (name, opts) in _map_kd(text).items()})
     tscene = _load_trimesh_scene(path, group_material=True)
 
     def spec_of(geom, where):
@@ -272,8 +524,9 @@ def read_obj(path: Path) -> Scene:
         name = getattr(material, "name", None)
         if name not in materials:
             warn_note(notes, f"{where}: no MTL material (give it one with --material)")
-            return None
-        return mtl_spec(materials[name], getattr(material, "image", None), notes, where)
+            return None, []
+        tex = _obj_texture(*maps[name], f"{where}: map_Kd") if name in maps else None
+        return mtl_spec(materials[name], tex, notes, where)
 
-    objects = _objects(tscene, spec_of, path)
+    objects = _objects(tscene, spec_of, path, notes)
     return Scene(objects, source=str(path), notes=notes + [n for o in objects for n in o.mesh.notes])

@@ -29,7 +29,7 @@ import numpy as np
 from .. import brdf as brdf_mod
 from ..errors import InputError, SpecError
 from ..mesh import _cube_sphere, from_arrays, unweld
-from ..scene import Scene, SceneEnvironment, SceneObject, View, warn_note
+from ..scene import Scene, SceneEnvironment, SceneObject, View, keep_texture, warn_note
 
 __all__ = ["read", "scalar_variant", "SUPPORTED", "IGNORED", "SMOOTH_ALPHA", "SPHERE_VERTICES", "DISK_SEGMENTS"]
 
@@ -90,6 +90,7 @@ class _Reader:
         self.cfg.merge_meshes = False  # one object per shape, as the file names them
         self.cfg.merge_equivalent = False
         self.notes: list[str] = []
+        self.textures: list = []  # the textures of the shape being read (bsdf())
         try:
             self.state = mi.parser.parse_file(self.cfg, str(path))
             mi.parser.transform_all(self.cfg, self.state)
@@ -172,31 +173,55 @@ class _Reader:
     # ---------------------------------------------------------------------------------------- values
     def value(self, params, key: str, texture: int | None, where: str) -> Any:
         """A BSDF parameter from the instantiated plugin (``None`` when absent): number, RGB or a texture's mean."""
-        mi = self.mi
         for k in (key, f"{key}.value"):
             if k in params:
                 v = [_single(x) for x in np.array(params[k], dtype=np.float64).reshape(-1)]
                 return v[0] if len(v) == 1 else v[:3]
         if texture is not None:
-            plugin = self.plugin[texture]
-            if plugin == "bitmap":
-                f = self.resolve_file(str(self.props[texture]["filename"]))
-                bmp = mi.Bitmap(str(f))
-                raw = bool(self.props[texture].get("raw", False))
-                data = np.array(bmp.convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float32,
-                                            srgb_gamma=False if not raw else bmp.srgb_gamma()), dtype=np.float64)
-                mean = data.reshape(-1, 3).mean(axis=0)
-                warn_note(self.notes, f"{where}: the textured {key} ({f.name}) is taken as its mean "
-                                  f"{np.round(mean, 4).tolist()} (textures are not supported yet)")
-            else:  # checkerboard: half of each colour
-                c0 = self.value(params, f"{key}.color0", None, where)
-                c1 = self.value(params, f"{key}.color1", None, where)
-                mean = 0.5 * (np.broadcast_to(np.asarray(c0 if c0 is not None else 0.4), 3)
-                              + np.broadcast_to(np.asarray(c1 if c1 is not None else 0.2), 3))
-                warn_note(self.notes, f"{where}: the checkerboard {key} is taken as its mean "
-                                      f"{np.round(mean, 4).tolist()}")
+            tex = self.texture(texture, params, key, where)
+            mean = tex.mean()
+            warn_note(self.notes, f"{where}: the textured {key} ({tex.source}) is taken as its mean "
+                                  f"{np.round(mean, 4).tolist()} (only a diffuse or base reflectance is "
+                                  "applied per pixel)")
             return [float(x) for x in mean]
         return None
+
+    def texture(self, j: int, params, key: str, where: str, mode: str = "scale"):
+        """The :class:`allfreq.texture.Texture` of the texture node ``j`` (``bitmap`` or ``checkerboard``)."""
+        from .. import images
+        from ..texture import FILTERS, WRAP_MODES, Texture, checkerboard
+
+        props = self.props[j]
+        to_uv = np.eye(3)
+        if "to_uv" in props:
+            m = np.array(props["to_uv"].matrix, dtype=np.float64)
+            to_uv = m if m.shape == (3, 3) else m[np.ix_([0, 1, 3], [0, 1, 3])]
+        if self.plugin[j] == "bitmap":
+            f = self.resolve_file(str(props["filename"]))
+            texels, srgb = images.read_texels(f)
+            wrap = str(props.get("wrap_mode", "repeat")).lower()
+            filt = str(props.get("filter_type", "bilinear")).lower()
+            if wrap not in WRAP_MODES or filt not in FILTERS:
+                raise SpecError(f"{where}: bitmap {f.name}: wrap_mode {wrap!r} / filter_type {filt!r} is not "
+                                f"supported ({', '.join(WRAP_MODES)} / {', '.join(FILTERS)})")
+            # Mitsuba decodes 8- and 16-bit images as sRGB unless raw = true; it filters without mip-maps and
+            # antialiases by its pixel samples, which the pyramid stands for here
+            return Texture(texels, srgb=srgb and not bool(props.get("raw", False)), wrap=(wrap, wrap), filter=filt,
+                           transform=to_uv, mode=mode, source=f.name)
+        c0 = self.value(params, f"{key}.color0", None, where)
+        c1 = self.value(params, f"{key}.color1", None, where)
+        baked = checkerboard(0.4 if c0 is None else c0, 0.2 if c1 is None else c1)
+        return Texture(baked, srgb=False, filter="nearest", transform=to_uv, mode=mode, source="checkerboard")
+
+    def textured(self, i: int, key: str, params, prefix: str, where: str, mode: str):
+        """The texture of BSDF ``i``'s parameter ``key`` for this shape (kept in :attr:`textures`), or None when
+        the parameter is not textured. Its value in the material is then 1 (``scale``) or the mean (``ratio``)."""
+        j = self.texture_of(i, key)
+        if j is None:
+            return None
+        tex = self.texture(j, params, prefix + key, f"{where}: {key}", mode)
+        self.textures.append(tex)
+        return tex
 
     def texture_of(self, i: int, key: str) -> int | None:
         for name, j in self.kids[i]:
@@ -223,6 +248,8 @@ class _Reader:
                                       "normal's side)")
             return self.bsdf(subs[0], params, prefix + "brdf_0.", where)
         if plugin == "diffuse":
+            if self.textured(i, "reflectance", params, prefix, where, "scale") is not None:
+                return {"type": "diffuse", "reflectance": 1.0}
             return {"type": "diffuse", "reflectance": get("reflectance", DEFAULT_REFLECTANCE)}
         distribution = str(props.get("distribution", "beckmann")).lower()
         if distribution not in ("ggx", "beckmann"):
@@ -241,8 +268,9 @@ class _Reader:
                 raise SpecError(f"{where}: {k} must be a number (a textured roughness is not supported)")
         if plugin in ("roughconductor", "conductor"):
             eta, k = get("eta", 0.0), get("k", 1.0)
+            tex = self.textured(i, "specular_reflectance", params, prefix, where, "scale")
             spec = {"type": "roughconductor", "distribution": distribution, **alpha, "eta": eta, "k": k,
-                    "specular_reflectance": get("specular_reflectance", 1.0)}
+                    "specular_reflectance": 1.0 if tex is not None else get("specular_reflectance", 1.0)}
             if np.all(np.asarray(eta) == 0.0):  # Mitsuba's material "none": Fresnel 1
                 spec.pop("eta")
                 spec.pop("k")
@@ -255,19 +283,23 @@ class _Reader:
             eta = min(max(eta, 1.0), 4.0)
         if bool(props.get("nonlinear", False)):
             warn_note(self.notes, f"{where}: nonlinear = true is not modelled (the diffuse part is Lambertian)")
+        tex = self.textured(i, "diffuse_reflectance", params, prefix, where, "ratio")
         return {"type": "plastic", "distribution": distribution, **alpha, "int_ior": eta,
-                "diffuse_reflectance": get("diffuse_reflectance", 0.5),
+                "diffuse_reflectance": ([float(x) for x in np.clip(tex.mean(), 0, 1)] if tex is not None
+                                        else get("diffuse_reflectance", 0.5)),
                 "specular_reflectance": get("specular_reflectance", 1.0)}
 
     # ---------------------------------------------------------------------------------------- geometry
     def geometry(self, i: int, shape, where: str):
         plugin, props = self.plugin[i], self.props[i]
         to_world = _matrix(props["to_world"]) if "to_world" in props else np.eye(4)
+        uv = None
         if plugin in ("rectangle", "disk", "sphere"):
             if plugin == "rectangle":
                 v = np.array([[-1.0, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]])
                 f = np.array([[0, 1, 2], [0, 2, 3]])
                 n = np.tile([0.0, 0.0, 1.0], (4, 1))
+                uv = 0.5 * (v[:, :2] + 1.0)  # Mitsuba's rectangle: uv = (x + 1, y + 1) / 2
             elif plugin == "disk":
                 t = 2 * np.pi * np.arange(DISK_SEGMENTS) / DISK_SEGMENTS
                 v = np.concatenate([[[0.0, 0.0, 0.0]], np.stack([np.cos(t), np.sin(t), 0 * t], 1)])
@@ -295,11 +327,15 @@ class _Reader:
             nw = np.array(t["vertex_normals"], dtype=np.float64).reshape(-1, 3) if "vertex_normals" in t else None
             if nw is not None and nw.shape[0] != vw.shape[0]:
                 nw = None
+            if "vertex_texcoords" in t:  # Mitsuba's own (u, v): an OBJ's vt already turned to v = 1 - vt
+                uv = np.array(t["vertex_texcoords"], dtype=np.float64).reshape(-1, 2)
+                uv = uv if uv.shape[0] == vw.shape[0] else None
         if bool(props.get("face_normals", False)) or nw is None:
+            uv = None if uv is None else uv[np.asarray(f).reshape(-1)]
             vw, f, nw = unweld(vw, f)
         if bool(props.get("flip_normals", False)):
             nw, f = -nw, f[:, ::-1]
-        return from_arrays(vw, f, where, normals=nw)
+        return from_arrays(vw, f, where, normals=nw, uvs=uv)
 
     # ---------------------------------------------------------------------------------------- lights, cameras
     def environment(self, mscene) -> SceneEnvironment | None:
@@ -326,6 +362,33 @@ class _Reader:
                                 "or mirrors)")
             rot = u @ vt
         return SceneEnvironment(str(f), scale, rot)
+
+    def bounces(self) -> int:
+        """The bounces the scene's integrator asks for (docs/formats.md): ``direct`` or ``max_depth`` 2: 0;
+        ``max_depth`` 3: 1; Mitsuba's default ``max_depth`` −1 (also with no integrator) or more than 3: 1, with a
+        note that one bounce is modelled; ``max_depth`` 1 (only the emitters are seen) is an error."""
+        ints = self.kids_of(0, "integrator")
+        if not ints:
+            warn_note(self.notes, f"{self.path}: no integrator: Mitsuba's default path tracer (max_depth -1) is "
+                                  "read as direct light and one bounce (only one bounce is modelled)")
+            return 1
+        i = ints[0]
+        plugin, where = self.plugin[i], self.where_of[i]
+        if plugin == "direct":
+            return 0
+        depth = int(self.props[i].get("max_depth", -1))
+        if plugin not in ("path", "volpath", "volpathmis", "prb", "prb_basic", "direct_projective", "prb_projective"):
+            warn_note(self.notes, f"{where}: integrator {plugin!r} is read as direct light and one bounce")
+            return 1
+        if depth in (0, 1):
+            raise SpecError(f"{where}: integrator {plugin!r} with max_depth {depth} renders only what the camera "
+                            "sees directly (no reflected light): nothing to precompute")
+        if depth == 2:
+            return 0
+        if depth != 3:
+            warn_note(self.notes, f"{where}: integrator {plugin!r} with max_depth {depth}: only one bounce is "
+                                  "modelled (max_depth 3)")
+        return 1
 
     def views(self, mscene) -> list[View]:
         out = []
@@ -366,6 +429,14 @@ def scalar_variant():
             mi.set_variant(old)
 
 
+def _fold_mean(spec: dict[str, Any], tex) -> dict[str, Any]:
+    """The material with a texture that cannot be applied (no texture coordinates) folded in as its mean."""
+    key = {"diffuse": "reflectance", "roughconductor": "specular_reflectance"}.get(spec["type"])
+    if key is not None:
+        return spec | {key: [float(x) for x in tex.mean()]}
+    return spec  # plastic: its diffuse_reflectance is the mean already
+
+
 def _read(path: Path) -> Scene:
     r = _Reader(path)
     r.check_plugins()
@@ -382,18 +453,26 @@ def _read(path: Path) -> Scene:
         shape = shapes[sid]
         mesh = r.geometry(i, shape, where)
         bsdfs = r.kids_of(i, "bsdf")
+        r.textures = []
         if bsdfs:
             spec = r.bsdf(bsdfs[0], r.mi.traverse(shape.bsdf()), "", where)
         else:
             spec = {"type": "diffuse", "reflectance": DEFAULT_REFLECTANCE}
+        textures = []
+        for tex in r.textures:
+            if keep_texture(tex, mesh, r.notes, where) is not None:
+                textures.append(tex)
+            else:
+                spec = _fold_mean(spec, tex)
         try:
             brdf = brdf_mod.load(spec)
         except SpecError as exc:
             raise SpecError(f"{where}: {exc}") from None
-        objects.append(SceneObject(name, mesh, brdf))
+        objects.append(SceneObject(name, mesh, brdf, textures=textures))
     if not objects:
         raise SpecError(f"{path}: the scene has no shapes")
     env = r.environment(mscene)
     views = r.views(mscene)
+    bounces = r.bounces()
     notes = r.notes + [n for o in objects for n in o.mesh.notes]
-    return Scene(objects, source=str(path), notes=notes, environment=env, views=views)
+    return Scene(objects, source=str(path), notes=notes, environment=env, views=views, bounces=bounces)

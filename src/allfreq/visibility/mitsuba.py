@@ -15,6 +15,7 @@ from __future__ import annotations
 import glob
 import math
 import os
+import re
 
 import numpy as np
 
@@ -30,12 +31,25 @@ BATCH = 1 << 22
 _loaded: dict[str, object] = {}
 
 
+#: The oldest libLLVM that Dr.Jit is given. Measured: libLLVM 15 (Debian's libllvm15) compiles the ray-casting
+#: kernels but aborts the process on Mitsuba's render kernels (``LLVM ERROR: Cannot select: f32 = fmaximum``:
+#: its x86 back end cannot lower the ``llvm.maximum`` intrinsic); libLLVM 19 (libllvm19, which ``make``
+#: installs) renders them. 16 to 18 were not measured.
+MIN_LLVM = 16
+
+
+def _llvm_version(path: str) -> int:
+    m = re.search(r"libLLVM(?:-|\.so\.)(\d+)", os.path.basename(path))
+    return int(m.group(1)) if m else 0
+
+
 def find_libllvm() -> str | None:
-    """``DRJIT_LIBLLVM_PATH`` or the newest Debian libLLVM found (None when there is none)."""
+    """``DRJIT_LIBLLVM_PATH``, or the newest Debian libLLVM of at least :data:`MIN_LLVM` (None when none is)."""
     if os.environ.get("DRJIT_LIBLLVM_PATH"):
         return os.environ["DRJIT_LIBLLVM_PATH"]
-    found = sorted(glob.glob("/usr/lib/*/libLLVM-1[5-9]*.so*") + glob.glob("/usr/lib/*/libLLVM.so.*"))
-    return found[-1] if found else None
+    found = [p for p in glob.glob("/usr/lib/*/libLLVM-*.so*") + glob.glob("/usr/lib/*/libLLVM.so.*")
+             if _llvm_version(p) >= MIN_LLVM]
+    return max(found, key=lambda p: (_llvm_version(p), p)) if found else None
 
 
 def load_mitsuba(variant: str = "llvm_ad_rgb"):

@@ -1,0 +1,404 @@
+"""Textures on a surface's ``(u, v)``: the image, how it is addressed, and how it is filtered.
+
+A diffuse albedo multiplies the outgoing radiance, so the transport of a textured diffuse surface is precomputed
+for a white surface and the texel colour is applied per pixel, exactly, at no cost to the light side. A
+conductor's ``specular_reflectance`` multiplies its whole BRDF in the same way. Materials whose colour enters
+the BRDF affinely alongside a white part (``plastic``, glTF's ``pbr``) are precomputed at the texture's mean
+colour and the radiance is scaled per pixel by ``texel / mean`` (:data:`MODES`: ``"ratio"``): exact for the
+diffuse part, and it tints the white specular part by the same ratio (an approximation that ``allfreq info``
+names). See docs/textures.md.
+
+Conventions (docs/conventions.md, "Texture coordinates"): ``(u, v) = (0, 0)`` is the image's top-left corner,
+``u`` grows to the right and ``v`` downward (row 0 at the top, as glTF and Mitsuba 3 address their images); a
+texel's centre is at ``((i + 1/2) / W, (j + 1/2) / H)``. A texture's ``transform`` maps the mesh's ``(u, v)``
+to the image's: ``uv' = A [u, v, 1]`` (glTF's ``KHR_texture_transform``, Mitsuba's ``to_uv``).
+
+Filtering (:meth:`Texture.sample`): bilinear within a level of a box-filtered mip pyramid, the level (and the
+blend between two levels) taken from the footprint of each sample in texels, as renderers filter. Mitsuba's
+``bitmap`` is bilinear without mip-maps and antialiases by its pixel samples: at magnification both agree, and
+under minification the pyramid's box average is what many pixel samples converge to.
+
+Examples
+--------
+>>> import numpy as np
+>>> from allfreq.texture import Texture
+>>> tex = Texture(np.array([[[255, 0, 0], [0, 255, 0]]], dtype=np.uint8), srgb=False, filter="nearest")
+>>> tex.sample(np.array([[0.25, 0.5], [0.75, 0.5]])).round(3).tolist()
+[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+>>> tex.mean().round(3).tolist()
+[0.5, 0.5, 0.0]
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .errors import SpecError
+
+__all__ = ["Texture", "WRAP_MODES", "FILTERS", "ROLES", "MODES", "uv_footprint_per_world", "vertex_footprints",
+           "checkerboard", "MAX_TEXELS", "RATIO_FLOOR", "base_factor", "apply", "colour_variants", "combine_variants",
+           "sample_footprints", "COLOUR_KEYS", "VARIANT_STEP", "TexturedBRDF"]
+
+#: Addressing outside [0, 1): glTF's REPEAT / MIRRORED_REPEAT / CLAMP_TO_EDGE, Mitsuba's repeat / mirror / clamp.
+WRAP_MODES = ("repeat", "mirror", "clamp")
+#: Within-level filters: ``bilinear`` (glTF LINEAR, Mitsuba's default) or ``nearest``.
+FILTERS = ("bilinear", "nearest")
+#: What a texture does: ``base_color`` multiplies the radiance reflected by the surface; ``emission`` is added.
+ROLES = ("base_color", "emission")
+#: How a base-colour texture meets the material (module docstring): ``scale`` (the BRDF is linear in it: the
+#: transport is for a white surface) or ``ratio`` (precomputed at the mean colour, scaled by texel / mean).
+MODES = ("scale", "ratio")
+#: Largest texture accepted (texels): 16k × 16k.
+MAX_TEXELS = 16384 * 16384
+#: ``ratio`` mode: a channel whose mean is below this is left unscaled (its texels are all near zero too).
+RATIO_FLOOR = 1e-6
+
+
+def _srgb_decode(x: np.ndarray) -> np.ndarray:
+    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
+
+
+def _down(level: np.ndarray) -> np.ndarray:
+    """The next level of the pyramid: each texel the mean of the (up to) 2 × 2 texels it covers."""
+    h, w = level.shape[:2]
+    if h > 1:
+        if h % 2:
+            level = np.concatenate([level, level[-1:]], axis=0)
+        level = 0.5 * (level[0::2] + level[1::2])
+    if w > 1:
+        if w % 2:
+            level = np.concatenate([level, level[:, -1:]], axis=1)
+        level = 0.5 * (level[:, 0::2] + level[:, 1::2])
+    return level
+
+
+def _wrap(i: np.ndarray, n: int, mode: str) -> np.ndarray:
+    """Integer texel indices folded into ``[0, n)`` by the wrap mode."""
+    if mode == "repeat":
+        return np.mod(i, n)
+    if mode == "mirror":
+        p = np.mod(i, 2 * n)
+        return np.where(p < n, p, 2 * n - 1 - p)
+    return np.clip(i, 0, n - 1)
+
+
+@dataclass
+class Texture:
+    """An image on a surface, with its addressing and filtering.
+
+    Attributes
+    ----------
+    texels : (H, W, 3) uint8, uint16, float16 or float32
+        The image as it was stored in its file (lossless): integers are ``srgb``-encoded or linear, floats are
+        linear.
+    srgb : bool
+        Integer texels are sRGB-encoded (decoded to linear on lookup); ignored for float texels.
+    wrap : (str, str)
+        :data:`WRAP_MODES` along ``u`` and ``v``.
+    filter : str
+        :data:`FILTERS`.
+    mipmap : bool
+        Filter minified lookups from the pyramid (else level 0 only).
+    transform : (3, 3) float64
+        ``uv' = transform @ [u, v, 1]`` (the last row is ``[0, 0, 1]``).
+    factor : (3,) float64
+        Multiplies every texel (glTF's ``baseColorFactor`` / ``emissiveFactor`` × strength, Mitsuba's ``scale``).
+    role : str
+        :data:`ROLES`.
+    mode : str
+        :data:`MODES` (``base_color`` only).
+    uv_set : int
+        The texture-coordinate set it reads (0: the mesh's ``uvs``).
+    source : str
+        Where it came from (a file name, ``checkerboard``): shown by ``allfreq info``.
+    """
+
+    texels: np.ndarray
+    srgb: bool = True
+    wrap: tuple[str, str] = ("repeat", "repeat")
+    filter: str = "bilinear"
+    mipmap: bool = True
+    transform: np.ndarray = field(default_factory=lambda: np.eye(3))
+    factor: np.ndarray = field(default_factory=lambda: np.ones(3))
+    role: str = "base_color"
+    mode: str = "scale"
+    uv_set: int = 0
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.texels)
+        if t.ndim == 2:
+            t = t[..., None]
+        if t.ndim != 3 or t.shape[2] not in (1, 2, 3, 4) or t.shape[0] < 1 or t.shape[1] < 1:
+            raise SpecError(f"texture {self.source or ''}: texels of shape {t.shape} (expected H × W × 1 to 4)")
+        if t.shape[0] * t.shape[1] > MAX_TEXELS:
+            raise SpecError(f"texture {self.source}: {t.shape[1]}x{t.shape[0]} is larger than 16384x16384")
+        if t.shape[2] in (1, 2):
+            t = np.repeat(t[..., :1], 3, axis=2)
+        t = t[..., :3]
+        if t.dtype not in (np.uint8, np.uint16, np.float16, np.float32):
+            t = t.astype(np.float32)
+        self.texels = np.ascontiguousarray(t)
+        self.wrap = tuple(str(w) for w in self.wrap)  # type: ignore[assignment]
+        if len(self.wrap) != 2 or any(w not in WRAP_MODES for w in self.wrap):
+            raise SpecError(f"texture {self.source}: wrap modes {self.wrap} (allowed: {', '.join(WRAP_MODES)})")
+        if self.filter not in FILTERS:
+            raise SpecError(f"texture {self.source}: filter {self.filter!r} (allowed: {', '.join(FILTERS)})")
+        if self.role not in ROLES or self.mode not in MODES:
+            raise SpecError(f"texture {self.source}: role {self.role!r} / mode {self.mode!r} is not known")
+        self.transform = np.asarray(self.transform, dtype=np.float64).reshape(3, 3)
+        self.factor = np.broadcast_to(np.asarray(self.factor, dtype=np.float64), (3,)).copy()
+        if not (np.isfinite(self.factor).all() and np.isfinite(self.transform).all()):
+            raise SpecError(f"texture {self.source}: factor and transform must be finite")
+        self._levels: list[np.ndarray] | None = None
+
+    # ---------------------------------------------------------------------------------------- values
+    @property
+    def size(self) -> tuple[int, int]:
+        """``(width, height)`` in texels."""
+        return int(self.texels.shape[1]), int(self.texels.shape[0])
+
+    @property
+    def colour_space(self) -> str:
+        return "sRGB" if self.srgb and self.texels.dtype.kind == "u" else "linear"
+
+    def linear(self) -> np.ndarray:
+        """Level 0 as linear RGB float32 ``(H, W, 3)``, times :attr:`factor`."""
+        return self.levels()[0]
+
+    def levels(self) -> list[np.ndarray]:
+        """The box-filtered mip pyramid, linear float32, level 0 first (down to 1 × 1); one level without
+        :attr:`mipmap`."""
+        if self._levels is None:
+            t = self.texels
+            if t.dtype.kind == "u":
+                x = t.astype(np.float64) / float(np.iinfo(t.dtype).max)
+                x = _srgb_decode(x) if self.srgb else x
+            else:
+                x = t.astype(np.float64)
+            x = (x * self.factor).astype(np.float32)
+            levels = [x]
+            while self.mipmap and max(levels[-1].shape[:2]) > 1:
+                levels.append(_down(levels[-1]).astype(np.float32))
+            self._levels = levels
+        return self._levels
+
+    def mean(self) -> np.ndarray:
+        """The linear mean colour ``(3,)`` over the image (times :attr:`factor`)."""
+        return self.linear().reshape(-1, 3).astype(np.float64).mean(axis=0)
+
+    def image_uv(self, uv: np.ndarray) -> np.ndarray:
+        """The mesh's ``uv (P, 2)`` through :attr:`transform`."""
+        uv = np.asarray(uv, dtype=np.float64)
+        if np.array_equal(self.transform, np.eye(3)):
+            return uv
+        return uv @ self.transform[:2, :2].T + self.transform[:2, 2]
+
+    def _bilinear(self, level: np.ndarray, uv: np.ndarray) -> np.ndarray:
+        h, w = level.shape[:2]
+        x = uv[:, 0] * w - 0.5
+        y = uv[:, 1] * h - 0.5
+        if self.filter == "nearest":
+            i = _wrap(np.floor(x + 0.5).astype(np.int64), w, self.wrap[0])
+            j = _wrap(np.floor(y + 0.5).astype(np.int64), h, self.wrap[1])
+            return level[j, i].astype(np.float64)
+        x0, y0 = np.floor(x), np.floor(y)
+        fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+        i0, j0 = x0.astype(np.int64), y0.astype(np.int64)
+        i1, j1 = _wrap(i0 + 1, w, self.wrap[0]), _wrap(j0 + 1, h, self.wrap[1])
+        i0, j0 = _wrap(i0, w, self.wrap[0]), _wrap(j0, h, self.wrap[1])
+        top = level[j0, i0] * (1 - fx) + level[j0, i1] * fx
+        bot = level[j1, i0] * (1 - fx) + level[j1, i1] * fx
+        return top * (1 - fy) + bot * fy
+
+    def sample(self, uv: np.ndarray, footprint: np.ndarray | float | None = None) -> np.ndarray:
+        """Linear RGB ``(P, 3)`` float64 at the mesh coordinates ``uv (P, 2)``.
+
+        ``footprint`` ``(P,)`` (or a scalar) is each lookup's width in the image's ``(u, v)`` (before
+        :attr:`transform`'s scale, which is applied here): the level is ``log2(footprint · max(W, H))``, blended
+        linearly between the two nearest levels (trilinear). ``None`` or 0: level 0 (a point sample).
+        """
+        uv = self.image_uv(np.atleast_2d(uv))
+        levels = self.levels()
+        if footprint is None or len(levels) == 1:
+            return self._bilinear(levels[0], uv)
+        fp = np.broadcast_to(np.asarray(footprint, dtype=np.float64), (uv.shape[0],))
+        scale = math.sqrt(abs(float(np.linalg.det(self.transform[:2, :2])))) or 1.0
+        w, h = self.size
+        with np.errstate(divide="ignore"):
+            lam = np.log2(np.maximum(fp * scale * max(w, h), 1e-30))
+        lam = np.clip(lam, 0.0, len(levels) - 1.0)
+        lo = np.floor(lam).astype(np.int64)
+        frac = (lam - lo)[:, None]
+        out = np.zeros((uv.shape[0], 3))
+        for lv in np.unique(lo):
+            sel = lo == lv
+            a = self._bilinear(levels[lv], uv[sel])
+            if lv + 1 < len(levels):
+                b = self._bilinear(levels[lv + 1], uv[sel])
+                a = a * (1 - frac[sel]) + b * frac[sel]
+            out[sel] = a
+        return out
+
+    # ---------------------------------------------------------------------------------------- storage
+    def meta(self) -> dict[str, Any]:
+        """Everything but the texels, as JSON (kept in the ``.prt``)."""
+        return {"srgb": bool(self.srgb), "wrap": list(self.wrap), "filter": self.filter, "mipmap": bool(self.mipmap),
+                "transform": self.transform.tolist(), "factor": self.factor.tolist(), "role": self.role,
+                "mode": self.mode, "uv_set": int(self.uv_set), "source": self.source,
+                "size": list(self.size), "dtype": str(self.texels.dtype), "mean": self.mean().tolist()}
+
+    @classmethod
+    def from_meta(cls, meta: dict[str, Any], texels: np.ndarray) -> Texture:
+        return cls(texels, bool(meta.get("srgb", True)), tuple(meta.get("wrap", ("repeat", "repeat"))),
+                   str(meta.get("filter", "bilinear")), bool(meta.get("mipmap", True)),
+                   np.asarray(meta.get("transform", np.eye(3))), np.asarray(meta.get("factor", np.ones(3))),
+                   str(meta.get("role", "base_color")), str(meta.get("mode", "scale")), int(meta.get("uv_set", 0)),
+                   str(meta.get("source", "")))
+
+    def content_hash(self) -> str:
+        h = hashlib.sha256(np.ascontiguousarray(self.texels).tobytes())
+        h.update(repr(sorted((k, v) for k, v in self.meta().items() if k != "mean")).encode())
+        return h.hexdigest()
+
+    def describe(self) -> str:
+        """One line for ``allfreq info``."""
+        w, h = self.size
+        what = {"base_color": "base colour (× the radiance reflected" + (")" if self.mode == "scale" else
+                                                                           ", texel / mean: approximate)"),
+                "emission": "emission (added; lights no other surface)"}[self.role]
+        return (f"{self.source or 'texture'} {w}x{h} {self.colour_space} {self.texels.dtype}, {what}, "
+                f"{self.filter}{' + mip-maps' if self.mipmap else ''}, wrap {'/'.join(self.wrap)}")
+
+
+def checkerboard(color0, color1, resolution: int = 64) -> np.ndarray:
+    """Mitsuba 3's ``checkerboard`` baked on ``resolution²`` float32 texels: ``color0`` where ``u mod 1`` and
+    ``v mod 1`` are both below or both above 1/2, else ``color1``. With an even resolution every texel lies in one
+    square, so the bake is exact under ``nearest`` filtering and its pyramid is the exact box filter of the
+    pattern at every level that halves a square."""
+    if resolution < 2 or resolution % 2:
+        raise SpecError(f"checkerboard bake resolution {resolution} must be even and at least 2")
+    c0 = np.broadcast_to(np.asarray(color0, dtype=np.float32), (3,))
+    c1 = np.broadcast_to(np.asarray(color1, dtype=np.float32), (3,))
+    half = np.arange(resolution) >= resolution // 2
+    same = half[:, None] == half[None, :]
+    return np.where(same[..., None], c0, c1).astype(np.float32)
+
+
+def uv_footprint_per_world(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray) -> np.ndarray:
+    """Per face ``(F,)``: how many units of ``(u, v)`` one unit of length on the surface spans, the square root
+    of the ratio of the triangle's area in ``(u, v)`` to its area in space (0 for degenerate triangles)."""
+    p0, p1, p2 = (vertices[faces[:, i]] for i in range(3))
+    w0, w1, w2 = (uvs[faces[:, i]] for i in range(3))
+    area = 0.5 * np.linalg.norm(np.cross(p1 - p0, p2 - p0), axis=1)
+    e1, e2 = w1 - w0, w2 - w0
+    uv_area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(area > 0, np.sqrt(uv_area / np.maximum(area, 1e-300)), 0.0)
+
+
+def vertex_footprints(faces: np.ndarray, uvs: np.ndarray, n_vertices: int) -> np.ndarray:
+    """Per vertex ``(V,)``: the width in ``(u, v)`` of the surface a vertex stands for, the square root of a third
+    of the ``(u, v)`` area of its triangles (each triangle's area split among its three corners)."""
+    w0, w1, w2 = (uvs[faces[:, i]] for i in range(3))
+    e1, e2 = w1 - w0, w2 - w0
+    uv_area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    acc = np.zeros(n_vertices)
+    for i in range(3):
+        np.add.at(acc, faces[:, i], uv_area / 3.0)
+    return np.sqrt(acc)
+
+
+def base_factor(tex: Texture, uv: np.ndarray, footprint: np.ndarray | float | None = None) -> np.ndarray:
+    """What the radiance reflected at ``uv (P, 2)`` is multiplied by, ``(P, 3)``: the texel colour (``scale``), or
+    texel / mean (``ratio``: the material was precomputed at the mean, clipped to [0, 1] as the material's
+    colour is)."""
+    c = tex.sample(uv, footprint)
+    if tex.mode == "scale":
+        return c
+    m = np.clip(tex.mean(), 0.0, 1.0)
+    return np.where(m > RATIO_FLOOR, c / np.maximum(m, RATIO_FLOOR), 1.0)
+
+
+def apply(textures: list, out: np.ndarray, uv: np.ndarray, footprint: np.ndarray | float | None = None) -> None:
+    """The view side's texture step, in place on the reflected radiance ``out (P, 3)`` of one object's surface
+    points at ``uv (P, 2)``: times the base colour (:func:`base_factor`), plus the emission."""
+    for tex in textures:
+        if tex.role == "base_color":
+            out *= base_factor(tex, uv, footprint)
+    for tex in textures:
+        if tex.role == "emission":
+            out += tex.sample(uv, footprint)
+
+
+#: The material parameter a base-colour texture stands for, by model.
+COLOUR_KEYS = {"diffuse": "reflectance", "roughconductor": "specular_reflectance", "plastic": "diffuse_reflectance",
+               "pbr": "base_color", "blinnphong": "kd"}
+#: The colours at which a ``ratio`` material is evaluated to be reconstructed exactly at any colour
+#: (:func:`colour_variants`): its BRDF is at most quadratic in the colour per channel (glTF's ``pbr`` at a
+#: fractional metallic; plastic and Blinn–Phong are affine), and three samples fix a quadratic. Small values keep
+#: Blinn–Phong's ``kd + ks <= 1`` true.
+VARIANT_STEP = 0.05
+
+
+def colour_variants(spec: dict[str, Any]) -> list[dict[str, Any]]:
+    """The material at the colours 0, h and 2h (h = :data:`VARIANT_STEP`) of its textured parameter."""
+    key = COLOUR_KEYS[spec["type"]]
+    return [spec | {key: [float(c)] * 3} for c in (0.0, VARIANT_STEP, 2 * VARIANT_STEP)]
+
+
+def combine_variants(f0: np.ndarray, f1: np.ndarray, f2: np.ndarray, colour: np.ndarray) -> np.ndarray:
+    """The quadratic through ``(0, f0), (h, f1), (2h, f2)`` at ``colour`` (per channel, broadcasting)."""
+    h = VARIANT_STEP
+    b = (-3.0 * f0 + 4.0 * f1 - f2) / (2.0 * h)
+    a = (f0 - 2.0 * f1 + f2) / (2.0 * h * h)
+    return f0 + colour * (b + colour * a)
+
+
+def sample_footprints(t: np.ndarray, d: np.ndarray, face_normals: np.ndarray, uv_per_world: np.ndarray,
+                      pixel_angle: float, samples: int) -> np.ndarray:
+    """Each primary sample's width in ``(u, v)`` ``(P,)``: the pixel's width at the hit distance ``t (P,)``
+    (``pixel_angle`` radians per pixel), widened by ``1 / sqrt|cos θ|`` on the surface (the geometric mean of the
+    two axes of the footprint's ellipse), divided by ``sqrt(samples)`` (a pixel's samples share it), times
+    the triangle's ``(u, v)`` per unit of length (:func:`uv_footprint_per_world`, ``face_normals`` and
+    ``uv_per_world`` already picked per sample)."""
+    cos = np.abs(np.sum(d * face_normals, axis=1))
+    return t * pixel_angle / np.sqrt(np.maximum(cos, 0.05)) / math.sqrt(max(samples, 1)) * uv_per_world
+
+
+class TexturedBRDF:
+    """A BRDF whose colour varies over the surface, for the brute-force paths (the reference, its bounce).
+
+    ``eval(wi, wo, colour)`` is the material at the base colour ``colour`` (``(3,)`` or one row per direction):
+    for a ``scale`` texture the white material times the colour, for a ``ratio`` one the exact material at that
+    colour (:func:`colour_variants`), not the PRT path's texel / mean approximation. Without a colour (or a
+    texture) it is the material as precomputed.
+    """
+
+    def __init__(self, brdf, texture: Texture | None = None) -> None:
+        from . import brdf as brdf_mod
+
+        self.brdf, self.texture = brdf, texture
+        self.spec = brdf.spec
+        self.isotropic = brdf.isotropic
+        self._parts = None
+        if texture is not None and texture.mode == "ratio":
+            self._parts = [brdf_mod.load(v) for v in colour_variants(brdf.spec)]
+
+    def eval(self, wi: np.ndarray, wo: np.ndarray, colour: np.ndarray | None = None) -> np.ndarray:
+        if colour is None or self.texture is None:
+            return self.brdf.eval(wi, wo)
+        if self._parts is None:
+            return self.brdf.eval(wi, wo) * colour
+        return combine_variants(*(p.eval(wi, wo) for p in self._parts), np.asarray(colour, dtype=np.float64))
+
+    def colour(self, uv: np.ndarray | None, footprint=None) -> np.ndarray | None:
+        """The base colour ``(P, 3)`` at ``uv`` (None when untextured)."""
+        if self.texture is None or uv is None:
+            return None
+        return self.texture.sample(uv, footprint)
