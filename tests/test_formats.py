@@ -185,9 +185,13 @@ def test_xml_bsdfs_as_written(xml_loaded):
     assert rp["type"] == "plastic" and rp["distribution"] == "beckmann" and rp["alpha_u"] == 0.2
     assert abs(rp["int_ior"] - 1.5) < SINGLE
     np.testing.assert_allclose(rp["diffuse_reflectance"], [0.2, 0.3, 0.4], atol=SINGLE)
-    # the texture's mean (half white, half black in sRGB: 0.5 in linear), with a warning
-    np.testing.assert_allclose(o["floor"]["reflectance"], [0.5, 0.5, 0.5], atol=1e-6)
-    assert any("half.png" in w and "mean" in w for w in warned)
+    # the textured floor (a rectangle: it has texture coordinates) is white, its texture applied per pixel; the
+    # texture is half white, half black in sRGB: a linear mean of 0.5
+    np.testing.assert_allclose(o["floor"]["reflectance"], [1.0, 1.0, 1.0], atol=1e-6)
+    tex = by_name(sc)["floor"].texture("base_color")
+    assert tex is not None and tex.source == "half.png" and tex.mode == "scale"
+    np.testing.assert_allclose(tex.mean(), 0.5, atol=1e-6)
+    assert not any("half.png" in w and "mean" in w for w in warned)
     # smooth plastic and conductor: the stand-in roughness, with warnings
     from allfreq.formats.mitsuba import SMOOTH_ALPHA
 

@@ -485,6 +485,50 @@ def test_page_draws_and_matches_render(browser, server, tmp_path):
     assert (shot[exterior] == 0).all()  # background off: black where the rays miss
 
 
+def test_the_page_draws_textures_as_render_does(browser, tmp_path_factory):
+    """A textured sphere on a checkerboard floor (the bench's textured scene): the page's texture lookups (the
+    texture uploaded once, sRGB-decoded and filtered by the GPU) against ``render --spp 1``, to the tolerance of
+    the untextured screenshot. The body's texture is magnified here (64 × 64 over the sphere), so both sides read
+    level 0 of the pyramid."""
+    from allfreq.bench import textured
+    from allfreq.images import tonemap
+
+    tmp = tmp_path_factory.mktemp("textured_view")
+    xml = textured.write_scene(tmp, (64, 48), 4, rings=16, texture_size=64)
+    out = tmp / "t.prt"
+    precompute(xml, out, Settings(cube=16, terms=4, keep=64), quiet=True)
+    viewer = Viewer(out)
+    url, stop = start_background(viewer)
+    try:
+        page = _open(browser, url)
+        origin, target = [0.0, 1.2, 2.4], [0.0, 0.75, 0.0]
+        page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
+        page.locator("#collapse").click()
+        page.locator("#background").uncheck()
+        _settle(page)
+        shot = _snapshot(page).astype(np.float64)
+        page.close()
+        light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
+        cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
+        want = tonemap(render.render_prt(viewer.scene, cam, viewer.scene.relight(light), light, spp=1,
+                                         background=False)).astype(np.float64)
+        hits = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)), cam.rays().reshape(-1, 3))
+        tri = hits.tri.reshape(240, 320)
+        sphere = (tri >= 0) & (tri < viewer.scene.objects[0].meta["face_range"][1])
+        for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+            sphere &= np.roll(sphere, (dy, dx), axis=(0, 1))
+        assert sphere.sum() > 0.2 * sphere.size
+        diff = np.abs(shot - want).max(axis=-1)[sphere]
+        print(f"textured screenshot vs render: mean {diff.mean():.3f}, p99 {np.percentile(diff, 99):.2f} levels")
+        assert diff.mean() < SCREENSHOT_MEAN_LEVELS, diff.mean()
+        assert np.percentile(diff, 99) < SCREENSHOT_P99_LEVELS, np.percentile(diff, 99)
+        # the texture is there: the sphere's dark spots and orange band, not one flat colour
+        assert np.percentile(shot[sphere].sum(axis=1), 5) < 0.5 * np.percentile(shot[sphere].sum(axis=1), 95)
+    finally:
+        stop()
+        viewer.close()
+
+
 def test_rotating_the_light_in_the_ui_changes_the_image(browser, server):
     viewer, url = server
     page = _open(browser, url)

@@ -184,7 +184,7 @@ def decode_texels(data: bytes, where: str) -> tuple[np.ndarray, bool]:
     kind = ("PNG" if data[:8] == b"\x89PNG\r\n\x1a\n" else "JPEG" if data[:3] == b"\xff\xd8\xff"
             else "EXR" if data[:4] == _EXR_MAGIC else None)
     if kind is None:
-        named = ("KTX2" if data[:12] == _KTX2_MAGIC else "WebP" if data[:4] == b"RIFF" and data[8:12] == b"WEBP"
+        named = ("KTX2" if data[:8] == _KTX2_MAGIC else "WebP" if data[:4] == b"RIFF" and data[8:12] == b"WEBP"
                  else "unknown")
         raise FormatError(f"{where}: unsupported texture image ({named}; allowed: PNG, JPEG, OpenEXR)")
     try:

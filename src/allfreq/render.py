@@ -476,7 +476,8 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         exception it raises stops the computation (the viewer cancels a superseded reference this way).
     bounces : {0, 1}, optional
         1 adds one bounce of interreflection, Monte Carlo (:func:`allfreq.bounce.indirect_reference`, full
-        BRDFs at both ends). Default: the ``.prt``'s own setting (0 for a file without), 1 for a Scene.
+        BRDFs at both ends). Default: the ``.prt``'s own setting (0 for a file without); for a Scene what its
+        file asks for (:attr:`allfreq.scene.Scene.bounces`), else 1.
     bounce_rays : int
         Bounce rays per shaded point (a square number).
     stats : dict, optional
@@ -511,8 +512,9 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         diag = float(p.attrs["scene"]["diagonal"])
         if bounces is None:
             bounces = int(p.settings.get("bounces", 0))
-    if bounces is None:
-        bounces = 1
+    if bounces is None:  # a scene: what its file asks for (a Mitsuba integrator), else one bounce
+        sb = getattr(prt_or_scene, "bounces", None)
+        bounces = 1 if sb is None else int(sb)
     if bounces not in (0, 1):
         raise SpecError(f"--bounces {bounces} is not allowed (allowed: 0, 1)")
     if bounces and math.isqrt(max(bounce_rays, 0)) ** 2 != bounce_rays:  # before any work, not after the direct part

@@ -6,8 +6,9 @@ Embree), ``relight`` (light and view changes at 100,000 vertices against the mem
 scipy.sparse), ``viewer`` (light-drag latency and orbit frame time in headless Chromium), ``errors`` (image
 error against the reference over K, M, N and the cube size), ``sh`` (spherical harmonics against wavelets),
 ``mitsuba`` (an external cross-check, skipped without Mitsuba 3), ``glossy`` (the glossy representations
-against the reference and, where installed, Mitsuba 3: issue 11). ``--results docs/results.md`` writes the page
-of tables and plots; ``--report docs/results.json`` makes it again from a saved run.
+against the reference and, where installed, Mitsuba 3: issue 11), ``formats`` (Mitsuba XML scenes end to end),
+``textures`` (a textured asset through the XML, glTF and OBJ readers against Mitsuba 3). ``--results
+docs/results.md`` writes the page of tables and plots; ``--report docs/results.json`` makes it again from a saved run.
 """
 
 from __future__ import annotations
@@ -43,17 +44,19 @@ def _suites():
         relight_speed,
         scene_formats,
         sh_baseline,
+        textured,
         viewer_latency,
     )
 
     return {"envmap": envmap_rotation.run, "precompute": precompute_throughput.run, "relight": relight_speed.run,
             "viewer": viewer_latency.run, "errors": error_study.run, "sh": sh_baseline.run,
-            "mitsuba": mitsuba_check.run, "glossy": glossy_study.run, "formats": scene_formats.run}
+            "mitsuba": mitsuba_check.run, "glossy": glossy_study.run, "formats": scene_formats.run,
+            "textures": textured.run}
 
 
-SUITES = ("envmap", "precompute", "relight", "viewer", "errors", "sh", "mitsuba", "glossy", "formats")
+SUITES = ("envmap", "precompute", "relight", "viewer", "errors", "sh", "mitsuba", "glossy", "formats", "textures")
 #: Suites that write pictures (into the results' image folder) take an ``image_dir`` argument.
-_IMAGES = ("sh", "mitsuba", "glossy", "formats")
+_IMAGES = ("sh", "mitsuba", "glossy", "formats", "textures")
 
 
 def run(suites: list[str] | None = None, quick: bool = False, json_out: Path | None = None,

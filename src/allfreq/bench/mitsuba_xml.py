@@ -28,7 +28,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-__all__ = ["to_xml", "write_xml", "render", "TAGS", "RenderFailed", "RENDER_TIMEOUT_S"]
+__all__ = ["to_xml", "write_xml", "render", "available", "TAGS", "RenderFailed", "RENDER_TIMEOUT_S"]
 
 #: The XML tag of each plugin type the cross-checks write.
 TAGS = {**{t: "integrator" for t in ("direct", "path", "volpath")},
@@ -166,6 +166,13 @@ def _child(argv: list[str]) -> int:
     img = mi.render(scene, spp=spp) if spp > 0 else mi.render(scene)
     mi.Bitmap(img).convert(mi.Bitmap.PixelFormat.RGB, mi.Struct.Type.Float32, srgb_gamma=False).write(out)
     return 0
+
+
+def available(variant: str = "llvm_ad_rgb") -> bool:
+    """Whether Mitsuba's ``variant`` runs here (it needs libLLVM >= 16 for ``llvm_*``)."""
+    from ..visibility.mitsuba import load_mitsuba
+
+    return load_mitsuba(variant) is not None
 
 
 if __name__ == "__main__":  # pragma: no cover - run by render() in a child process

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import base64
 import json
-import struct
 import tempfile
 import time
 from pathlib import Path
@@ -30,7 +29,6 @@ from pathlib import Path
 import numpy as np
 
 from .. import envmap, relight, render
-from ..formats import load_scene
 from ..images import write_image, write_png_u8
 from . import mitsuba_xml
 from .mitsuba_check import _latlong, load_mitsuba
@@ -129,14 +127,14 @@ def _write_obj(path: Path, v, f, n, uv, texture: str) -> None:
 
 
 def write_scene(folder: Path, size=(160, 120), spp: int = 256, floor: bool = True, textured: bool = True,
-                rings: int = 48) -> Path:
+                rings: int = 48, texture_size: int = 512) -> Path:
     """The textured scene as files in ``folder``: ``scene.xml`` (or ``sphere.xml`` without the floor), the PLY,
     ``body.png``, ``sky.exr``, ``sphere.gltf``, ``sphere.obj`` + ``sphere.mtl``. Returns the XML's path.
     ``textured=False``: the same scene with each texture replaced by its mean colour (the render-time baseline)."""
     folder.mkdir(parents=True, exist_ok=True)
     v, f, n, uv = uv_sphere(rings, 2 * rings)
     _write_ply_uv(folder / "sphere.ply", v, f, n, uv)
-    write_png_u8(folder / "body.png", feature_texture())
+    write_png_u8(folder / "body.png", feature_texture(texture_size))
     if not (folder / "sky.exr").exists():
         write_image(folder / "sky.exr", _latlong(envmap.load("builtin:sky"), 512))
     _write_gltf(folder / "sphere.gltf", v, f, n, uv, "body.png")
@@ -148,7 +146,7 @@ def write_scene(folder: Path, size=(160, 120), spp: int = 256, floor: bool = Tru
     else:
         from ..texture import Texture
 
-        mean = Texture(feature_texture(), srgb=True).mean()
+        mean = Texture(feature_texture(texture_size), srgb=True).mean()
         body = {"type": "rgb", "value": [float(x) for x in mean]}
         checks = {"type": "rgb", "value": [0.475, 0.475, 0.5]}
     scene = {"type": "scene", "integrator": {"type": "direct"},

@@ -15,6 +15,11 @@ HTTP routes (everything the page needs; nothing else is served, no file is serve
 - ``GET /api/visbits`` binary, for the same objects: their vertices' visibility bits ``(V_i, 6 c² / 8)`` uint8
   (conventions.md, "Sharp lights"). The page looks the lights' visibility up in them itself, in the vertex shader,
   so a light update carries only the lights, not ``V × J`` visibilities.
+- ``GET /api/texture/{i}/{j}`` texture ``j`` of object ``i`` (``"textures"`` in the scene JSON: role, size,
+  colour space, wrap, filter, transform, and ``mul``, what the page multiplies a texel by): a 16-byte header
+  (``b"AFT1"``, width u32, height u32, kind u32: 0 RGBA8 sRGB-encoded, 1 RGBA8 linear, 2 RGBA float16) then the
+  texels, row 0 first (the image's top). Uploaded once; with ``"uvs": true`` an object's texture coordinates
+  ``(V, 2)`` float32 follow its coarse triangles in ``/api/geometry``.
 - ``GET /api/env/{i}`` the background cube of environment ``i`` for the page: a 16-byte header
   (``b"AFC1"``, face size u32, scale f32, pad) then ``(6, S, S, 4)`` float16 in the faces' storage order.
 - ``WS /ws`` light and reference requests (:mod:`allfreq.viewer.protocol`).
@@ -169,7 +174,9 @@ class Viewer:
                             "k": o.terms, "resolution": int(vm.shape[1]),
                             "material": o.meta.get("material", {}), "sharp": bool(o.sharp),
                             "table": list(o.brdf_table.shape[:3]) if o.sharp else None,
-                            "vis_cube": int(p.settings.get("vis_cube", 0)) if o.sharp else 0})
+                            "vis_cube": int(p.settings.get("vis_cube", 0)) if o.sharp else 0,
+                            "uvs": bool(o.textures) and p.uvs is not None,
+                            "textures": [_texture_info(t) for t in o.textures] if p.uvs is not None else []})
         return {"file": self.path.name, "cube": self.n, "keep": int(self.scene.objects[0].index.shape[2]),
                 "objects": objects, "max_k": self.limits.max_k, "max_terms": self.limits.max_terms,
                 "environments": [name for name, _ in self.environments],
@@ -198,6 +205,8 @@ class Viewer:
                           for x in (p.vertices, p.normals, p.tangents)]
                 parts.append(np.ascontiguousarray(p.faces[fa:fb] - a, dtype="<u4").tobytes())
                 parts.append(np.ascontiguousarray(coarse, dtype="<u4").tobytes())
+                if o.textures and p.uvs is not None:
+                    parts.append(np.ascontiguousarray(p.uvs[a:b], dtype="<f4").tobytes())
             self._geometry = b"".join(parts)
         return self._geometry
 
@@ -310,6 +319,13 @@ class Viewer:
         async def visbits(request):
             return Response(self.vis_bits(), media_type="application/octet-stream")
 
+        async def texture(request):
+            i, j = request.path_params["i"], request.path_params["j"]
+            objs = self.scene.objects
+            if not (0 <= i < len(objs) and 0 <= j < len(objs[i].textures)):
+                return Response("no such texture", status_code=404)
+            return Response(_texture_payload(objs[i].textures[j]), media_type="application/octet-stream")
+
         async def env(request):
             i = request.path_params["i"]
             if not 0 <= i < len(self.environments):
@@ -328,13 +344,50 @@ class Viewer:
         routes = [Route("/", index), Route("/static/{name}", static_file), Route("/api/scene", scene),
                   Route("/api/geometry", geometry), Route("/api/viewmaps", viewmaps),
                   Route("/api/brdftables", brdftables), Route("/api/visbits", visbits),
-                  Route("/api/env/{i:int}", env), WebSocketRoute("/ws", ws)]
+                  Route("/api/env/{i:int}", env), Route("/api/texture/{i:int}/{j:int}", texture),
+                  WebSocketRoute("/ws", ws)]
         return Starlette(routes=routes)
 
     def close(self) -> None:
         self.closed = True
         self.relight_pool.shutdown(wait=False, cancel_futures=True)
         self.reference_pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _texture_info(t) -> dict:
+    """What the page needs to sample a texture as :func:`allfreq.texture.apply` does: ``mul`` is the factor a
+    texel (decoded, without the texture's factor) is multiplied by: the factor, or for a ``ratio`` base colour
+    the factor over the clipped mean (``add``: 1 in a channel whose mean is ~0, as the CPU path leaves it)."""
+    from ..texture import RATIO_FLOOR
+
+    mul = np.asarray(t.factor, dtype=np.float64)
+    add = np.zeros(3)
+    if t.role == "base_color" and t.mode == "ratio":  # texel · factor / mean; 1 where the mean is ~0
+        m = np.clip(t.mean(), 0.0, 1.0)
+        mul = np.where(m > RATIO_FLOOR, mul / np.maximum(m, RATIO_FLOOR), 0.0)
+        add = np.where(m > RATIO_FLOOR, 0.0, 1.0)
+    return {"role": t.role, "mode": t.mode, "size": list(t.size), "wrap": list(t.wrap), "filter": t.filter,
+            "mipmap": bool(t.mipmap), "transform": np.asarray(t.transform).tolist(), "mul": mul.tolist(),
+            "add": add.tolist(), "source": t.source}
+
+
+def _texture_payload(t) -> bytes:
+    """``AFT1`` header and RGBA texels: 8-bit images as stored (the GPU decodes sRGB), others as float16 linear
+    (16-bit images decoded here)."""
+    texels = t.texels
+    h, w = texels.shape[:2]
+    if texels.dtype == np.uint8:
+        kind = 0 if t.srgb else 1
+        rgba = np.concatenate([texels, np.full((h, w, 1), 255, np.uint8)], axis=2)
+    else:
+        kind = 2
+        x = texels.astype(np.float64)
+        if texels.dtype == np.uint16:
+            x = x / 65535.0
+            if t.srgb:
+                x = np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
+        rgba = np.concatenate([x, np.ones((h, w, 1))], axis=2).astype("<f2")
+    return b"AFT1" + np.array([w, h, kind], dtype="<u4").tobytes() + np.ascontiguousarray(rgba).tobytes()
 
 
 class _Connection:

@@ -27,11 +27,12 @@ export function program(gl, vs, fs) {
 export function programs(gl) {
   const objects = new Map();
   return {
-    object(k, sharp, perVertex) {
-      const key = `${k}:${sharp ? 1 : 0}:${perVertex ? 1 : 0}`;
+    object(k, sharp, perVertex, tex = {}) {
+      const key = `${k}:${sharp ? 1 : 0}:${perVertex ? 1 : 0}:${tex.base ? 1 : 0}:${tex.emit ? 1 : 0}`;
       if (!objects.has(key)) {
         const terms = [...Array(k).keys()];
-        objects.set(key, program(gl, OBJECT_VS(terms, sharp, perVertex), OBJECT_FS(terms, sharp, perVertex)));
+        objects.set(key, program(gl, OBJECT_VS(terms, sharp, perVertex, tex),
+                                 OBJECT_FS(terms, sharp, perVertex, tex)));
       }
       return objects.get(key);
     },
@@ -123,6 +124,14 @@ export function uploadObject(gl, o, { geo, vms, tabs, bits }, at) {
   gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, cbuf);
   gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, new Uint32Array(geo, at.geo, o.coarse_faces * 3), gl.STATIC_DRAW);
   at.geo += o.coarse_faces * 12;
+  if (o.uvs) { // texture coordinates (V, 2), after the coarse triangles
+    const ubuf = gl.createBuffer();
+    gl.bindBuffer(gl.ARRAY_BUFFER, ubuf);
+    gl.bufferData(gl.ARRAY_BUFFER, new Float32Array(geo, at.geo, nv * 2), gl.STATIC_DRAW);
+    gl.enableVertexAttribArray(15);
+    gl.vertexAttribPointer(15, 2, gl.FLOAT, false, 0, 0);
+    at.geo += nv * 8;
+  }
   const tbuf = gl.createBuffer();
   gl.bindBuffer(gl.ARRAY_BUFFER, tbuf);
   gl.bufferData(gl.ARRAY_BUFFER, nv * 6, gl.DYNAMIC_DRAW);
@@ -145,6 +154,37 @@ export function uploadObject(gl, o, { geo, vms, tabs, bits }, at) {
   gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, R, K * R, 0, gl.RGBA, gl.FLOAT, rgba);
   nearest(gl, gl.TEXTURE_2D);
   return { ...o, vao, tbuf, tex, ibuf, cbuf, bits: vis.tex, bitsPer: vis.per, bitsVpr: vis.vpr, tab, kSent: 0 };
+}
+
+const WRAP = { repeat: "REPEAT", mirror: "MIRRORED_REPEAT", clamp: "CLAMP_TO_EDGE" };
+
+// A texture of an object (the AFT1 payload of /api/texture/i/j; `t` its entry of the scene JSON): 8-bit texels
+// as stored (sRGB ones decoded by the GPU: SRGB8_ALPHA8), others float16; the pyramid made by the GPU (2 × 2 box
+// filters, as allfreq.texture's), filtered trilinearly from each pixel's footprint.
+export function objectTexture(gl, t, buf) {
+  const dv = new DataView(buf), w = dv.getUint32(4, true), h = dv.getUint32(8, true), kind = dv.getUint32(12, true);
+  const tex = gl.createTexture();
+  gl.bindTexture(gl.TEXTURE_2D, tex);
+  gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
+  let mip = t.mipmap;
+  if (kind === 2) {
+    gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA16F, w, h, 0, gl.RGBA, gl.HALF_FLOAT, new Uint16Array(buf, 16, w * h * 4));
+    mip = mip && !!gl.getExtension("EXT_color_buffer_float"); // a float pyramid needs renderable float16
+  } else {
+    gl.texImage2D(gl.TEXTURE_2D, 0, kind === 0 ? gl.SRGB8_ALPHA8 : gl.RGBA8, w, h, 0, gl.RGBA, gl.UNSIGNED_BYTE,
+                  new Uint8Array(buf, 16, w * h * 4));
+  }
+  if (mip) gl.generateMipmap(gl.TEXTURE_2D);
+  const near = t.filter === "nearest";
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, near ? gl.NEAREST : gl.LINEAR);
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER,
+                   mip ? (near ? gl.NEAREST_MIPMAP_LINEAR : gl.LINEAR_MIPMAP_LINEAR) : (near ? gl.NEAREST : gl.LINEAR));
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl[WRAP[t.wrap[0]]]);
+  gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl[WRAP[t.wrap[1]]]);
+  // allfreq's (u, v) have row 0 of the image at v = 0, as WebGL's texImage2D rows: no flip
+  const m = t.transform; // rows -> column-major mat3
+  const xf = new Float32Array([m[0][0], m[1][0], m[2][0], m[0][1], m[1][1], m[2][1], m[0][2], m[1][2], m[2][2]]);
+  return { tex, xf, mul: new Float32Array(t.mul), add: new Float32Array(t.add) };
 }
 
 // The environment's cube map (the AFC1 payload of /api/env/i: RGBA float16 faces) into `tex` (made if null).

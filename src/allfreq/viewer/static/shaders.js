@@ -79,11 +79,15 @@ const BITS_GLSL = `
     return dot(uTapW[j], vec4(bit(k.x), bit(k.y), bit(k.z), bit(k.w)));
   }
 `;
-export const OBJECT_VS = (tVaryings, sharp, perVertex) => `#version 300 es
+// `tex`: the object's textures, { base, emit } (allfreq.texture.apply: the reflected radiance times the base
+// colour, plus the emission), read at the interpolated texture coordinates, filtered by the GPU from each pixel's
+// own footprint (trilinear on the uploaded pyramid).
+export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 300 es
   precision highp float; precision highp int; precision highp sampler2D;
   layout(location = 0) in vec3 aPos;
   layout(location = 1) in vec3 aNrm;
   layout(location = 2) in vec3 aTng;
+  ${tex.base || tex.emit ? "layout(location = 15) in vec2 aUV; out vec2 vUV;" : ""}
   ${tVaryings.map((k) => `layout(location = ${3 + k}) in vec3 aT${k};`).join("\n")}
   ${sharp ? SHARP_UNIFORMS + BITS_GLSL : ""}
   ${sharp && !perVertex ? VIS_SLOTS.map((i) => `out vec4 vV${i};`).join(" ") : ""}
@@ -93,6 +97,7 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex) => `#version 300 es
   ${tVaryings.map((k) => `out vec3 vT${k};`).join("\n")}
   void main() {
     vPos = aPos; vNrm = aNrm; vTng = aTng;
+    ${tex.base || tex.emit ? "vUV = aUV;" : ""}
     ${tVaryings.map((k) => `vT${k} = aT${k};`).join("\n")}
     ${sharp && !perVertex ? VIS_SLOTS.map((i) => `vV${i} = vec4(lightVis(${4 * i}), lightVis(${4 * i + 1}), lightVis(${4 * i + 2}), lightVis(${4 * i + 3}));`).join("\n") : ""}
     ${perVertex ? `float v[16];
@@ -101,9 +106,15 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex) => `#version 300 es
     vSharp = sharpSum(n, t, cross(n, t), normalize(uEye - aPos), v);` : ""}
     gl_Position = uViewProj * vec4(aPos, 1.0);
   }`;
-export const OBJECT_FS = (tVaryings, sharp, perVertex) => `#version 300 es
+const TEXTURE_GLSL = (name) => `uniform sampler2D u${name}; uniform mat3 u${name}Xf; uniform vec3 u${name}Mul;
+  uniform vec3 u${name}Add;
+  vec3 tex${name}() { return texture(u${name}, (u${name}Xf * vec3(vUV, 1.0)).xy).rgb * u${name}Mul + u${name}Add; }`;
+export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 300 es
   precision highp float; precision highp int; precision highp sampler2D;
   in vec3 vPos; in vec3 vNrm; in vec3 vTng;
+  ${tex.base || tex.emit ? "in vec2 vUV;" : ""}
+  ${tex.base ? TEXTURE_GLSL("Base") : ""}
+  ${tex.emit ? TEXTURE_GLSL("Emit") : ""}
   ${tVaryings.map((k) => `in vec3 vT${k};`).join("\n")}
   uniform sampler2D uG;     // view maps: K maps of R x R texels stacked vertically (map k at rows kR..kR+R-1)
   uniform int uRes;         // R
@@ -147,6 +158,8 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex) => `#version 300 es
     ${sharp && !perVertex ? `c += sharpSum(n, t, b, o, float[16](vV0.x, vV0.y, vV0.z, vV0.w, vV1.x, vV1.y, vV1.z,
                               vV1.w, vV2.x, vV2.y, vV2.z, vV2.w, vV3.x, vV3.y, vV3.z, vV3.w));` : ""}
     ${perVertex ? "c += vSharp;" : ""}
+    ${tex.base ? "c *= texBase();" : ""}
+    ${tex.emit ? "c += texEmit();" : ""}
     outColor = vec4(srgb(max(c, 0.0) * exp2(uExposure)), 1.0);
   }`;
 // a triangle covering the viewport, at the far plane (depth 1): drawn after the objects with LEQUAL, the

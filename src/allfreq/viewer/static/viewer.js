@@ -11,7 +11,7 @@
 // camera.js (orbit camera, the sharp lights' taps), controls.js (panel and pointer).
 import { basis, eye, orbit, rad, taps, viewProj } from "./camera.js";
 import { $, attachPointer, buildControls, showLight } from "./controls.js";
-import { environmentTexture, imageTexture, programs, uploadObject, uploadTransfer } from "./gl.js";
+import { environmentTexture, imageTexture, objectTexture, programs, uploadObject, uploadTransfer } from "./gl.js";
 import { HALF, HEADER_BYTES, KIND_INSET, KIND_REFERENCE, KIND_TRANSFER, header, lightMessage, readLights,
          referenceMessage } from "./protocol.js";
 
@@ -76,6 +76,10 @@ function start() {
                                                      fetchOk("/api/brdftables"), fetchOk("/api/visbits")]);
     const at = { geo: 0, vms: 0, tabs: 0, bits: 0 };
     for (const o of st.info.objects) st.objects.push(uploadObject(gl, o, { geo, vms, tabs, bits }, at));
+    await Promise.all(st.objects.map((o, i) => Promise.all((o.textures || []).map(async (t, j) => {
+      const up = objectTexture(gl, t, await fetchOk(`/api/texture/${i}/${j}`));
+      o[t.role === "emission" ? "emitTex" : "baseTex"] = up;
+    }))));
     const c = st.info.camera;
     setCamera(c.origin, c.target, c.fov);
     st.k = st.info.max_k;
@@ -253,8 +257,19 @@ function start() {
   function drawObject(o, vp, coarse) {
     const sharp = o.sharp && st.lights > 0;
     // coarse drags shade the sharp lights per vertex (cheap in software GL); full frames per pixel, as render
-    const prog = progs.object(Math.min(o.kSent, st.k), sharp, sharp && coarse), u = prog.u;
+    const tex = { base: !!o.baseTex, emit: !!o.emitTex };
+    const prog = progs.object(Math.min(o.kSent, st.k), sharp, sharp && coarse, tex), u = prog.u;
     gl.useProgram(prog.p);
+    for (const [name, t, unit] of [["Base", o.baseTex, 3], ["Emit", o.emitTex, 4]]) {
+      if (!t) continue;
+      gl.activeTexture(gl.TEXTURE0 + unit);
+      gl.bindTexture(gl.TEXTURE_2D, t.tex);
+      gl.uniform1i(u[`u${name}`], unit);
+      gl.uniformMatrix3fv(u[`u${name}Xf`], false, t.xf);
+      gl.uniform3fv(u[`u${name}Mul`], t.mul);
+      gl.uniform3fv(u[`u${name}Add`], t.add);
+      gl.activeTexture(gl.TEXTURE0);
+    }
     if (sharp) {
       if (!st.taps.has(o.vis_cube)) st.taps.set(o.vis_cube, taps(o.vis_cube, st.lightDirs, st.lights));
       const [tapI, tapW] = st.taps.get(o.vis_cube);

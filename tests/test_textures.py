@@ -1,0 +1,327 @@
+"""Textured materials (issue 26): closed forms under a uniform light, the uv orientation of every reader (and of
+Mitsuba where it runs), mip-mapping, sRGB decoding, the exact colour split of the reference, the .prt's own copy
+of its textures, and bad texture files."""
+
+from __future__ import annotations
+
+import math
+import shutil
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from allfreq import relight, render
+from allfreq import texture as tx
+from allfreq.bench import mitsuba_xml, textured
+from allfreq.brdf import load as load_brdf
+from allfreq.formats import load_scene
+from allfreq.images import write_png_u8
+from allfreq.mesh import from_arrays
+from allfreq.precompute import Settings, precompute
+from allfreq.scene import Scene, SceneObject
+
+from conftest import run_cli
+
+#: Radiance of a white Lambertian surface under the uniform unit light, after the method: the light's face
+#: averages are always kept (exact), the transport's values are float16 (relative 2^-11) summed over the face
+#: averages of six faces, and the final clamp. Measured below 0.3% on these scenes; 1% bounds it.
+UNIFORM_TOL = 0.01
+#: Pixels whose centre lies within this distance in (u, v) of a checker edge are left out of a closed-form
+#: comparison: the bilinear filter and the pixel's footprint blend the two colours there.
+EDGE_MARGIN = 0.03
+#: A checkerboard minified to many squares per pixel: the spread of its pixels around the mean (relative). A
+#: point-sampled lookup gives the two colours themselves (a spread near 0.55 for 0.7 / 0.2); the pyramid's box
+#: filter leaves the samples' own estimate of the mean, measured below 3% here.
+MINIFIED_SPREAD = 0.08
+C0, C1 = (0.7, 0.6, 0.5), (0.2, 0.25, 0.3)
+
+
+def _quad(size: float = 2.0, y: float = 0.0):
+    """A square at height ``y`` facing +y, uv = ((x + s/2) / s, (z + s/2) / s)."""
+    h = size / 2
+    v = np.array([[-h, y, -h], [h, y, -h], [h, y, h], [-h, y, h]])
+    f = np.array([[0, 2, 1], [0, 3, 2]])
+    uv = (v[:, [0, 2]] + h) / size
+    return from_arrays(v, f, "quad", normals=np.tile([0.0, 1.0, 0.0], (4, 1)), uvs=uv)
+
+
+def _checker(scale: float = 2.0, filt: str = "nearest"):
+    return tx.Texture(tx.checkerboard(C0, C1), srgb=False, filter=filt, transform=np.diag([scale, scale, 1.0]),
+                      source="checkerboard")
+
+
+def _checker_value(uv: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """The checkerboard's colour at ``uv`` (Mitsuba's rule) and the distance to the nearest edge."""
+    s = (uv * scale) % 1.0
+    same = (s[:, 0] < 0.5) == (s[:, 1] < 0.5)
+    edge = np.min(np.abs(((s + 0.25) % 0.5) - 0.25), axis=1) / scale
+    return np.where(same[:, None], C0, C1), edge
+
+
+def _prt(tmp_path, objects, name="t.prt", **kw):
+    cfg = dict(cube=16, keep=64, bounces=0, refine="off", backend="embree") | kw
+    return relight.load(precompute(Scene(objects), tmp_path / name, Settings(**cfg), quiet=True).path)
+
+
+def test_a_checkerboard_plane_under_a_uniform_light_is_its_texels(tmp_path):
+    """A white-transported textured Lambertian plane under L = 1: each pixel's radiance is the texel colour (the
+    irradiance π L times 1 / π), checked at the pixel centres' analytic ray-plane hits."""
+    tex = _checker(3.0)
+    scene = _prt(tmp_path, [SceneObject("floor", _quad(), load_brdf("diffuse:reflectance=1"), textures=[tex])])
+    cam = render.Camera.look_at((0.0, 2.0, 0.6), (0.0, 0.0, 0.0), (0, 1, 0), 50, (64, 48))
+    light = relight.Lighting("builtin:uniform?value=1", 200)
+    img = render.render_prt(scene, cam, scene.relight(light), light, spp=1, background=False).reshape(-1, 3)
+    d = cam.rays().reshape(-1, 3)
+    t = -cam.origin[1] / d[:, 1]
+    p = cam.origin + d * t[:, None]
+    uv = (p[:, [0, 2]] + 1.0) / 2.0
+    inside = (uv >= 0.01).all(axis=1) & (uv <= 0.99).all(axis=1)
+    want, edge = _checker_value(uv, 3.0)
+    keep = inside & (edge > EDGE_MARGIN)
+    assert keep.sum() > 500
+    np.testing.assert_allclose(img[keep], want[keep], rtol=UNIFORM_TOL)
+
+
+def test_a_textured_sphere_under_a_uniform_light_is_its_texels(tmp_path):
+    """The same on a convex sphere (nothing occluded: ∫ cos / π = 1 over each vertex's hemisphere)."""
+    v, f, n, uv = textured.uv_sphere(24, 48, 1.0, (0.0, 0.0, 0.0))
+    mesh = from_arrays(v, f, "sphere", normals=n, uvs=uv)
+    tex = _checker(4.0)
+    scene = _prt(tmp_path, [SceneObject("sphere", mesh, load_brdf("diffuse:reflectance=1"), textures=[tex])])
+    cam = render.Camera.look_at((0.0, 0.0, 4.0), (0.0, 0.0, 0.0), (0, 1, 0), 35, (64, 64))
+    light = relight.Lighting("builtin:uniform?value=1", 200)
+    img = render.render_prt(scene, cam, scene.relight(light), light, spp=1, background=False).reshape(-1, 3)
+    d = cam.rays().reshape(-1, 3)
+    b = d @ cam.origin
+    disc = b * b - (cam.origin @ cam.origin - 1.0)
+    hit = disc > 0.05  # off the silhouette
+    t = -b - np.sqrt(np.maximum(disc, 0.0))
+    p = cam.origin + d * t[:, None]
+    theta = np.arccos(np.clip(p[:, 1], -1, 1))
+    phi = np.mod(np.arctan2(-p[:, 2], p[:, 0]), 2 * math.pi)
+    want, edge = _checker_value(np.stack([phi / (2 * math.pi), theta / math.pi], 1), 4.0)
+    keep = hit & (edge > EDGE_MARGIN) & (np.abs(p[:, 1]) < 0.9)  # the facets' uv error grows near the poles
+    assert keep.sum() > 400  # of the 1,500 the sphere covers: enough to see any misplaced square
+    np.testing.assert_allclose(img[keep], want[keep], rtol=UNIFORM_TOL)
+
+
+def test_a_minified_checkerboard_converges_to_its_mean(tmp_path):
+    """256 squares a side on a plane seen from afar: without mip-maps every pixel shows one square's colour; the
+    pyramid (bilinear lookups at each sample's footprint) gives the mean, without moiré."""
+    tex = _checker(128.0, filt="bilinear")
+    scene = _prt(tmp_path, [SceneObject("floor", _quad(), load_brdf("diffuse:reflectance=1"), textures=[tex])])
+    cam = render.Camera.look_at((0.0, 6.0, 3.0), (0.0, 0.0, 0.0), (0, 1, 0), 20, (48, 36))
+    light = relight.Lighting("builtin:uniform?value=1", 200)
+    img = render.render_prt(scene, cam, scene.relight(light), light, spp=4, background=False).reshape(-1, 3)
+    hit = (img.sum(axis=1) > 0).reshape(cam.height, cam.width)
+    for sh in ((0, 1), (0, -1), (1, 0), (-1, 0)):  # away from the quad's outline (pixels it covers in part)
+        hit &= np.roll(hit, sh, axis=(0, 1))
+    hit = hit.reshape(-1)
+    mean = 0.5 * (np.array(C0) + np.array(C1))
+    spread = np.abs(img[hit] - mean) / mean
+    assert hit.sum() > 300 and float(np.percentile(spread, 99)) < MINIFIED_SPREAD
+    point = tx.Texture(tx.checkerboard(C0, C1), srgb=False, mipmap=False, transform=np.diag([128.0, 128.0, 1.0]))
+    rng = np.random.default_rng(1)
+    samples = point.sample(rng.random((2000, 2)))  # the same texture point-sampled: the two colours, no mean
+    assert float(np.median(np.abs(samples - mean) / mean)) > 0.4
+
+
+def test_srgb_and_linear_texels():
+    grey = np.full((2, 2, 3), 128, np.uint8)
+    np.testing.assert_allclose(tx.Texture(grey, srgb=True).mean(), ((128 / 255 + 0.055) / 1.055) ** 2.4, rtol=1e-6)
+    np.testing.assert_allclose(tx.Texture(grey, srgb=False).mean(), 128 / 255, rtol=1e-6)
+    np.testing.assert_allclose(tx.Texture(grey.astype(np.float32) / 255, srgb=True).mean(), 128 / 255, rtol=1e-6)
+
+
+def test_wrap_modes_and_the_transform():
+    ramp = np.arange(4, dtype=np.float32)[None, :, None].repeat(3, axis=2)  # texel i holds i
+    u = np.array([[1.125, 0.5], [-0.125, 0.5]])  # a quarter-texel past either edge, at texel centres
+    assert tx.Texture(ramp, filter="nearest", wrap=("repeat", "repeat")).sample(u)[:, 0].tolist() == [0.0, 3.0]
+    assert tx.Texture(ramp, filter="nearest", wrap=("mirror", "mirror")).sample(u)[:, 0].tolist() == [3.0, 0.0]
+    assert tx.Texture(ramp, filter="nearest", wrap=("clamp", "clamp")).sample(u)[:, 0].tolist() == [3.0, 0.0]
+    shifted = tx.Texture(ramp, filter="nearest", transform=[[1, 0, 0.25], [0, 1, 0], [0, 0, 1]])
+    assert shifted.sample(np.array([[0.125, 0.5]]))[0, 0] == 1.0
+
+
+def test_the_reference_colour_split_is_exact():
+    """A ``ratio`` material (glTF pbr at a fractional metallic has a c² term) evaluated through its three colour
+    variants equals the material made at that colour, for random colours and directions."""
+    rng = np.random.default_rng(3)
+    wi = rng.normal(size=(64, 3))
+    wo = rng.normal(size=(64, 3))
+    wi[:, 2], wo[:, 2] = np.abs(wi[:, 2]), np.abs(wo[:, 2])
+    wi /= np.linalg.norm(wi, axis=1, keepdims=True)
+    wo /= np.linalg.norm(wo, axis=1, keepdims=True)
+    for spec in ("pbr:base_color=[0.5,0.5,0.5],metallic=0.4,roughness=0.5",
+                 "plastic:alpha=0.3,diffuse_reflectance=0.5", "blinnphong:exponent=20,kd=0.4,ks=0.3"):
+        brdf = load_brdf(spec)
+        tb = tx.TexturedBRDF(brdf, tx.Texture(np.ones((1, 1, 3), np.float32), mode="ratio"))
+        for _ in range(3):
+            c = rng.uniform(0, 0.7 if "blinnphong" in spec else 1.0, 3)
+            key = tx.COLOUR_KEYS[brdf.spec["type"]]
+            exact = load_brdf(brdf.spec | {key: c.tolist()}).eval(wi, wo)
+            np.testing.assert_allclose(tb.eval(wi, wo, c), exact, rtol=1e-7, atol=1e-9)
+
+
+def _marked_quad_files(folder: Path) -> dict[str, Path]:
+    """A quad facing +z with the 2 × 2 marked texture (top left red, top right green, bottom left blue, bottom
+    right white) through every reader, all mapped alike: Mitsuba's rectangle, a PLY with u, v, glTF's
+    TEXCOORD_0 (the same top-left origin) and an OBJ's vt (bottom-left origin: v flipped)."""
+    img = np.array([[[255, 0, 0], [0, 255, 0]], [[0, 0, 255], [255, 255, 255]]], np.uint8)
+    write_png_u8(folder / "mark.png", np.repeat(np.repeat(img, 8, axis=0), 8, axis=1))
+    v = np.array([[-1.0, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]])
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    n = np.tile([0.0, 0.0, 1.0], (4, 1))
+    uv = (v[:, :2] + 1) / 2
+    textured._write_ply_uv(folder / "quad.ply", v, f, n, uv)
+    textured._write_gltf(folder / "quad.gltf", v, f, n, uv, "mark.png")
+    textured._write_obj(folder / "sphere.obj", v, f, n, uv, "mark.png")
+    base = {"type": "scene", "integrator": {"type": "direct"},
+            "sensor": {"type": "perspective", "fov": 60.0, "fov_axis": "x",
+                       "to_world": {"look_at": ((0, 0, 3), (0, 0, 0), (0, 1, 0))},
+                       "film": {"type": "hdrfilm", "width": 32, "height": 32, "rfilter": {"type": "box"}},
+                       "sampler": {"type": "independent", "sample_count": 16}},
+            "env": {"type": "constant"}}
+    bsdf = {"type": "diffuse", "reflectance": {"type": "bitmap", "filename": "mark.png", "filter_type": "nearest"}}
+    return {"rectangle": mitsuba_xml.write_xml(folder / "rect.xml", base | {"q": {"type": "rectangle",
+                                                                                  "bsdf": bsdf}}),
+            "ply": mitsuba_xml.write_xml(folder / "ply.xml", base | {"q": {"type": "ply", "filename": "quad.ply",
+                                                                            "bsdf": bsdf}}),
+            "gltf": folder / "quad.gltf", "obj": folder / "sphere.obj"}
+
+
+#: The quad's quadrants as the camera sees them (row, column of a 32 × 32 image) and the texel colour Mitsuba
+#: shows there: (u, v) = (0, 0) at the quad's corner (-1, -1), the bottom left on screen, shows the image's
+#: top-left texel (conventions.md, "Texture coordinates").
+QUADRANTS = {(21, 10): (1, 0, 0), (21, 21): (0, 1, 0), (10, 10): (0, 0, 1), (10, 21): (1, 1, 1)}
+
+
+def _quadrant_colours(img: np.ndarray) -> dict:
+    return {k: tuple(np.round(img[k] / max(float(img[k].max()), 1e-9), 1)) for k in QUADRANTS}
+
+
+def test_every_reader_puts_the_marked_corner_where_mitsuba_does(tmp_path):
+    files = _marked_quad_files(tmp_path)
+    cam = render.Camera.look_at((0, 0, 3), (0, 0, 0), (0, 1, 0), 60, (32, 32))
+    light = relight.Lighting("builtin:uniform?value=1", 64)
+    for name, f in files.items():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            prt = relight.load(precompute(f, tmp_path / f"{name}.prt", Settings(cube=16, keep=32, bounces=0,
+                                                                                 refine="off", backend="embree"),
+                                          quiet=True).path)
+        img = render.render_prt(prt, cam, prt.relight(light), light, spp=1, background=False)
+        got = _quadrant_colours(img)
+        assert got == {k: tuple(float(x) for x in c) for k, c in QUADRANTS.items()}, (name, got)
+    if mitsuba_xml.available():
+        for name in ("rectangle", "ply"):
+            got = _quadrant_colours(mitsuba_xml.render(files[name]))
+            assert got == {k: tuple(float(x) for x in c) for k, c in QUADRANTS.items()}, ("mitsuba", name, got)
+
+
+def test_a_moved_prt_renders_its_own_textures(tmp_path, capsys):
+    """The .prt holds its texels: moved to another folder, with the image files gone, it renders the same."""
+    files = _marked_quad_files(tmp_path)
+    prt = tmp_path / "q.prt"
+    code, _, _ = run_cli(["precompute", files["gltf"], "--out", prt, "--quiet", "--cube", "16", "--keep", "32",
+                          "--bounces", "0", "--refine", "off"], capsys)
+    assert code == 0
+    cam = ["--origin", "0,0,3", "--target", "0,0,0", "--size", "32x32", "--fov", "60", "--spp", "1",
+           "--env", "builtin:uniform?value=1"]
+    assert run_cli(["render", prt, "--out", tmp_path / "a.exr", *cam], capsys)[0] == 0
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    shutil.move(prt, other / "q.prt")
+    (tmp_path / "mark.png").unlink()
+    assert run_cli(["render", other / "q.prt", "--out", other / "b.exr", *cam], capsys)[0] == 0
+    from allfreq.images import read_image
+
+    np.testing.assert_array_equal(read_image(tmp_path / "a.exr"), read_image(other / "b.exr"))
+    code, out, _ = run_cli(["info", other / "q.prt"], capsys)
+    assert code == 0 and "mark.png 16x16 sRGB uint8" in out and "base colour" in out
+
+
+@pytest.mark.parametrize("damage", ["missing", "truncated", "ktx2"])
+def test_a_bad_texture_file_is_one_line_and_exit_2(tmp_path, capsys, damage):
+    files = _marked_quad_files(tmp_path)
+    png = tmp_path / "mark.png"
+    if damage == "missing":
+        png.unlink()
+    elif damage == "truncated":
+        png.write_bytes(png.read_bytes()[:60])
+    else:
+        png.write_bytes(b"\xabKTX 20\xbb\r\n\x1a\n" + bytes(64))
+    for f in (files["gltf"], files["obj"], files["ply"]):
+        out = tmp_path / f"bad_{f.stem}.prt"
+        code, _, err = run_cli(["precompute", f, "--out", out, "--quiet"], capsys)
+        lines = [x for x in err.strip().splitlines() if x.startswith("allfreq: error")]
+        assert code == 2 and len(lines) == 1 and "Traceback" not in err, (f, err)
+        assert not out.exists() and not out.with_name(out.name + ".partial").exists()
+        if damage == "ktx2" and f.suffix != ".xml":  # Mitsuba's own loader refuses it first in an XML scene
+            assert "KTX2" in lines[0]
+
+
+def _xml_with_integrator(folder: Path, integrator: dict | None) -> Path:
+    scene = {"type": "scene", "q": {"type": "rectangle"}}
+    if integrator is not None:
+        scene["integrator"] = integrator
+    return mitsuba_xml.write_xml(folder / "i.xml", scene)
+
+
+def test_the_xml_integrator_sets_the_bounces(tmp_path):
+    cases = [({"type": "direct"}, 0, None), ({"type": "path", "max_depth": 2}, 0, None),
+             ({"type": "path", "max_depth": 3}, 1, None), ({"type": "volpath", "max_depth": 3}, 1, None),
+             ({"type": "path", "max_depth": -1}, 1, "only one bounce"), (None, 1, "only one bounce"),
+             ({"type": "path", "max_depth": 8}, 1, "only one bounce")]
+    for integrator, bounces, note in cases:
+        with warnings.catch_warnings(record=True) as w:
+            warnings.simplefilter("always")
+            sc = load_scene(_xml_with_integrator(tmp_path, integrator))
+        assert sc.bounces == bounces, integrator
+        said = [str(x.message) for x in w if "bounce" in str(x.message)]
+        assert (len(said) == 1 and note in said[0]) if note else not said, (integrator, said)
+    from allfreq.errors import SpecError
+
+    with pytest.raises(SpecError, match="max_depth 1"):
+        load_scene(_xml_with_integrator(tmp_path, {"type": "path", "max_depth": 1}))
+
+
+def test_a_direct_xml_precomputes_without_a_bounce_and_an_explicit_flag_wins(tmp_path, capsys):
+    xml = _xml_with_integrator(tmp_path, {"type": "direct"})
+    for extra, want in (([], 0), (["--bounces", "1"], 1)):
+        out = tmp_path / f"d{len(extra)}.prt"
+        code, _, _ = run_cli(["precompute", xml, "--out", out, "--quiet", "--cube", "16", "--keep", "16",
+                              "--material", "diffuse", "--refine", "off", *extra], capsys)
+        assert code == 0
+        from allfreq.prt import read_prt
+
+        assert read_prt(out).settings["bounces"] == want
+
+
+def test_the_bounce_off_a_textured_floor_takes_its_colour(tmp_path):
+    """A white card standing on a floor that is red on the card's side: the light the card receives from the floor
+    is red. The bounce's per-vertex colours (texture around each vertex) against the Monte Carlo reference, which
+    reads the texel under every hit (its footprint: none)."""
+    half = np.zeros((4, 4, 3), np.float32)
+    half[:, :2] = (0.8, 0.1, 0.1)  # u < 1/2 (x < 0): red
+    half[:, 2:] = (0.1, 0.1, 0.8)
+    floor = SceneObject("floor", _quad(4.0), load_brdf("diffuse:reflectance=1"),
+                        textures=[tx.Texture(half, srgb=False, filter="nearest")])
+    cv = np.array([[-0.05, 0.0, -1.0], [-0.05, 0.0, 1.0], [-0.05, 1.5, 1.0], [-0.05, 1.5, -1.0]])
+    card = from_arrays(cv, np.array([[0, 1, 2], [0, 2, 3]]), "card", normals=np.tile([-1.0, 0, 0], (4, 1)))
+    objects = [floor, SceneObject("card", card, load_brdf("diffuse:reflectance=0.8"))]
+    scene = _prt(tmp_path, objects, bounces=1, refine="auto", max_vertices=3000, bounce_rays=64)
+    cam = render.Camera.look_at((-3.0, 1.0, 0.0), (0.0, 0.6, 0.0), (0, 1, 0), 40, (32, 24))
+    light = relight.Lighting("builtin:sky", 200)
+    img = render.render_prt(scene, cam, scene.relight(light), light, spp=1, background=False)
+    noff = relight.load(precompute(Scene(objects), tmp_path / "n.prt",
+                                   Settings(cube=16, keep=64, bounces=0, refine="auto", max_vertices=3000,
+                                            backend="embree"), quiet=True).path)
+    direct = render.render_prt(noff, cam, noff.relight(light), light, spp=1, background=False)
+    d = cam.rays().reshape(-1, 3)
+    hits = scene.backend.intersect(np.broadcast_to(cam.origin, d.shape), d)
+    on_card = (hits.tri >= scene.objects[1].meta["face_range"][0]).reshape(cam.height, cam.width)
+    bounce = (img - direct)[on_card].sum(axis=0)
+    assert bounce[0] > 3.0 * bounce[2], bounce  # red from the red half of the floor, not the mean (purple)
