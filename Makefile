@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-$(shell cat pyproject.toml | cksum | cut -d' ' -f1)
 
-.PHONY: demo test lint bench results venv clean browser llvm
+.PHONY: demo test test-fast lint bench results venv clean browser llvm
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -43,6 +43,10 @@ browser:
 
 test: $(STAMP) lint browser
 	$(PY) -m pytest -q
+
+# the day-to-day loop: the suite without the tests marked slow (make test runs them all)
+test-fast: $(STAMP) lint browser
+	$(PY) -m pytest -q -m "not slow"
 
 bench: $(STAMP)
 	$(VENV)/bin/allfreq bench

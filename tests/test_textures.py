@@ -128,6 +128,38 @@ def test_a_minified_checkerboard_converges_to_its_mean(tmp_path):
     assert float(np.median(np.abs(samples - mean) / mean)) > 0.4
 
 
+def _numpy_trilinear(tex: tx.Texture, uv: np.ndarray, footprint: np.ndarray) -> np.ndarray:
+    """The obviously-correct lookup the compiled one is held to: every sample's two levels, bilinear in numpy."""
+    levels = tex.levels()
+    w, h = tex.size
+    lam = np.clip(np.log2(np.maximum(footprint * max(w, h), 1e-30)), 0, len(levels) - 1)
+    out = np.zeros((uv.shape[0], 3))
+    for p in range(uv.shape[0]):
+        lo = int(lam[p])
+        for lv, wt in ((lo, 1 - (lam[p] - lo)), (lo + 1, lam[p] - lo)):
+            if lv >= len(levels) or wt <= 0:
+                continue
+            img = levels[lv]
+            x, y = uv[p, 0] * img.shape[1] - 0.5, uv[p, 1] * img.shape[0] - 0.5
+            x0, y0 = int(np.floor(x)), int(np.floor(y))
+            fx, fy = x - x0, y - y0
+            c = 0.0
+            for dy, wy in ((0, 1 - fy), (1, fy)):
+                for dx, wx in ((0, 1 - fx), (1, fx)):
+                    c = c + wy * wx * img[(y0 + dy) % img.shape[0], (x0 + dx) % img.shape[1]]
+            out[p] += wt * c
+    return out
+
+
+def test_the_compiled_lookup_is_the_numpy_one(rng):
+    """Random coordinates (outside [0, 1) too: repeat wrapping) and footprints from a texel to the whole image,
+    on an odd-sized image (its pyramid pads the last row and column): the same values to float32 round-off."""
+    tex = tx.Texture(rng.random((37, 53, 3)).astype(np.float32), srgb=False)
+    uv = rng.uniform(-1.5, 2.5, (400, 2))
+    fp = np.exp(rng.uniform(np.log(1e-3), np.log(2.0), 400))
+    np.testing.assert_allclose(tex.sample(uv, fp), _numpy_trilinear(tex, uv, fp), rtol=1e-5, atol=1e-6)
+
+
 def test_srgb_and_linear_texels():
     grey = np.full((2, 2, 3), 128, np.uint8)
     np.testing.assert_allclose(tx.Texture(grey, srgb=True).mean(), ((128 / 255 + 0.055) / 1.055) ** 2.4, rtol=1e-6)

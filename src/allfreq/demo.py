@@ -141,8 +141,11 @@ def run(out: Path, quiet: bool = False, quick: bool = False) -> int:
     images.append(("material_factors.png", f"{MATERIAL}: non-negative light maps, view maps and lobe slices "
                    f"(K = {TERMS}); these terms light the smooth part of the map, the sharp lights use the full "
                    "BRDF, so the highlight the K terms cannot hold survives in the renders"))
-    row(f"BRDF factorization K={TERMS} (non-negative)", "material_factors.png",
-        f"relative L2 {100 * fac.matrix_error():.1f}% (f·cosθ over both hemispheres)", time.perf_counter() - t0)
+    # the K terms hold only the lobe's broad part (the sharp lights shade the rest with the full BRDF), so their
+    # own fit error says nothing about the picture: the frame against the reference (below) does
+    row(f"material {MATERIAL}", "material_factors.png",
+        f"{fac.terms} non-negative terms for the map's smooth part, the full BRDF for the sharp lights",
+        time.perf_counter() - t0)
     t0 = time.perf_counter()
     sharp = Lighting(env, LIGHT_TERMS).sharp()
     row("sharp lights (glossy split mode)", "-",
@@ -220,5 +223,8 @@ def run(out: Path, quiet: bool = False, quick: bool = False) -> int:
         print("-" * len(line))
         for r in rows:
             print("  ".join(v.ljust(w) for v, w in zip(r.values(), widths, strict=True)))
-        print(f"\ntotal {time.perf_counter() - t_all:.1f} s — contact sheet: {sheet}")
+        print(f"\nthe frame against the brute-force reference: relative RMSE {100 * err['relative_rmse']:.1f}%, "
+              f"FLIP {err['flip']:.3f}; a light change takes {1e3 * float(np.median(light_times)):.1f} ms "
+              f"({1.0 / max(float(np.median(light_times)), 1e-9):.0f} per second)")
+        print(f"total {time.perf_counter() - t_all:.1f} s — contact sheet: {sheet}")
     return 0

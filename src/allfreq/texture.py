@@ -36,6 +36,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import numba as nb
 import numpy as np
 
 from .errors import SpecError
@@ -77,14 +78,59 @@ def _down(level: np.ndarray) -> np.ndarray:
     return level
 
 
-def _wrap(i: np.ndarray, n: int, mode: str) -> np.ndarray:
-    """Integer texel indices folded into ``[0, n)`` by the wrap mode."""
-    if mode == "repeat":
-        return np.mod(i, n)
-    if mode == "mirror":
-        p = np.mod(i, 2 * n)
-        return np.where(p < n, p, 2 * n - 1 - p)
-    return np.clip(i, 0, n - 1)
+_WRAP_CODE = {"repeat": 0, "mirror": 1, "clamp": 2}
+
+
+@nb.njit(inline="always", cache=True)
+def _wrap1(i, n, mode):
+    if mode == 0:
+        return i % n
+    if mode == 1:
+        p = i % (2 * n)
+        return p if p < n else 2 * n - 1 - p
+    return min(max(i, 0), n - 1)
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _texel(flat, off, h, w, x, y, wu, wv, nearest, out, p, weight):
+    """Add ``weight`` × the (bilinear or nearest) lookup at texel coordinates ``(x, y)`` of one level."""
+    if nearest:
+        i = _wrap1(int(np.floor(x + 0.5)), w, wu)
+        j = _wrap1(int(np.floor(y + 0.5)), h, wv)
+        q = off + 3 * (j * w + i)
+        for c in range(3):
+            out[p, c] += weight * flat[q + c]
+        return
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = x - x0, y - y0
+    i0, j0 = int(x0), int(y0)
+    i1, j1 = _wrap1(i0 + 1, w, wu), _wrap1(j0 + 1, h, wv)
+    i0, j0 = _wrap1(i0, w, wu), _wrap1(j0, h, wv)
+    a, b = off + 3 * (j0 * w + i0), off + 3 * (j0 * w + i1)
+    cc, d = off + 3 * (j1 * w + i0), off + 3 * (j1 * w + i1)
+    for c in range(3):
+        top = flat[a + c] * (1.0 - fx) + flat[b + c] * fx
+        bot = flat[cc + c] * (1.0 - fx) + flat[d + c] * fx
+        out[p, c] += weight * (top * (1.0 - fy) + bot * fy)
+
+
+@nb.njit(cache=True, fastmath=True)
+def _trilinear(flat, offs, hs, ws, uv, lam, wu, wv, nearest, out):
+    """``out (P, 3)`` = the pyramid ``flat`` (levels at ``offs``, ``hs × ws``) at ``uv`` and level ``lam``."""
+    top = len(offs) - 1
+    for p in range(uv.shape[0]):
+        out[p, 0] = out[p, 1] = out[p, 2] = 0.0
+        lv = min(max(lam[p], 0.0), float(top))
+        lo = int(lv)
+        f = lv - lo
+        for k in range(2):
+            level = lo + k
+            weight = 1.0 - f if k == 0 else f
+            if level > top or weight <= 0.0:
+                continue
+            h, w = hs[level], ws[level]
+            _texel(flat, offs[level], h, w, uv[p, 0] * w - 0.5, uv[p, 1] * h - 0.5, wu, wv, nearest, out, p,
+                   weight)
 
 
 @dataclass
@@ -156,6 +202,7 @@ class Texture:
         if not (np.isfinite(self.factor).all() and np.isfinite(self.transform).all()):
             raise SpecError(f"texture {self.source}: factor and transform must be finite")
         self._levels: list[np.ndarray] | None = None
+        self._flat_cache = None
 
     # ---------------------------------------------------------------------------------------- values
     @property
@@ -188,6 +235,11 @@ class Texture:
             self._levels = levels
         return self._levels
 
+    def set_factor(self, factor) -> None:
+        """Replace :attr:`factor` (the cached pyramid is made again)."""
+        self.factor = np.broadcast_to(np.asarray(factor, dtype=np.float64), (3,)).copy()
+        self._levels = self._flat_cache = None
+
     def mean(self) -> np.ndarray:
         """The linear mean colour ``(3,)`` over the image (times :attr:`factor`)."""
         return self.linear().reshape(-1, 3).astype(np.float64).mean(axis=0)
@@ -199,23 +251,6 @@ class Texture:
             return uv
         return uv @ self.transform[:2, :2].T + self.transform[:2, 2]
 
-    def _bilinear(self, level: np.ndarray, uv: np.ndarray) -> np.ndarray:
-        h, w = level.shape[:2]
-        x = uv[:, 0] * w - 0.5
-        y = uv[:, 1] * h - 0.5
-        if self.filter == "nearest":
-            i = _wrap(np.floor(x + 0.5).astype(np.int64), w, self.wrap[0])
-            j = _wrap(np.floor(y + 0.5).astype(np.int64), h, self.wrap[1])
-            return level[j, i].astype(np.float64)
-        x0, y0 = np.floor(x), np.floor(y)
-        fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-        i0, j0 = x0.astype(np.int64), y0.astype(np.int64)
-        i1, j1 = _wrap(i0 + 1, w, self.wrap[0]), _wrap(j0 + 1, h, self.wrap[1])
-        i0, j0 = _wrap(i0, w, self.wrap[0]), _wrap(j0, h, self.wrap[1])
-        top = level[j0, i0] * (1 - fx) + level[j0, i1] * fx
-        bot = level[j1, i0] * (1 - fx) + level[j1, i1] * fx
-        return top * (1 - fy) + bot * fy
-
     def sample(self, uv: np.ndarray, footprint: np.ndarray | float | None = None) -> np.ndarray:
         """Linear RGB ``(P, 3)`` float64 at the mesh coordinates ``uv (P, 2)``.
 
@@ -223,27 +258,32 @@ class Texture:
         :attr:`transform`'s scale, which is applied here): the level is ``log2(footprint · max(W, H))``, blended
         linearly between the two nearest levels (trilinear). ``None`` or 0: level 0 (a point sample).
         """
-        uv = self.image_uv(np.atleast_2d(uv))
+        uv = np.ascontiguousarray(self.image_uv(np.atleast_2d(uv)), dtype=np.float64)
         levels = self.levels()
         if footprint is None or len(levels) == 1:
-            return self._bilinear(levels[0], uv)
-        fp = np.broadcast_to(np.asarray(footprint, dtype=np.float64), (uv.shape[0],))
-        scale = math.sqrt(abs(float(np.linalg.det(self.transform[:2, :2])))) or 1.0
-        w, h = self.size
-        with np.errstate(divide="ignore"):
-            lam = np.log2(np.maximum(fp * scale * max(w, h), 1e-30))
-        lam = np.clip(lam, 0.0, len(levels) - 1.0)
-        lo = np.floor(lam).astype(np.int64)
-        frac = (lam - lo)[:, None]
-        out = np.zeros((uv.shape[0], 3))
-        for lv in np.unique(lo):
-            sel = lo == lv
-            a = self._bilinear(levels[lv], uv[sel])
-            if lv + 1 < len(levels):
-                b = self._bilinear(levels[lv + 1], uv[sel])
-                a = a * (1 - frac[sel]) + b * frac[sel]
-            out[sel] = a
+            lam = np.zeros(uv.shape[0])
+        else:
+            fp = np.broadcast_to(np.asarray(footprint, dtype=np.float64), (uv.shape[0],))
+            scale = math.sqrt(abs(float(np.linalg.det(self.transform[:2, :2])))) or 1.0
+            w, h = self.size
+            with np.errstate(divide="ignore"):
+                lam = np.log2(np.maximum(fp * (scale * max(w, h)), 1e-30))
+        flat, offs, hs, ws = self._flat()
+        out = np.empty((uv.shape[0], 3))
+        _trilinear(flat, offs, hs, ws, uv, np.ascontiguousarray(lam, dtype=np.float64), _WRAP_CODE[self.wrap[0]],
+                   _WRAP_CODE[self.wrap[1]], self.filter == "nearest", out)
         return out
+
+    def _flat(self):
+        """The pyramid as one flat float32 array with each level's offset and size (for :func:`_trilinear`)."""
+        if getattr(self, "_flat_cache", None) is None:
+            levels = self.levels()
+            sizes = [lv.size for lv in levels]
+            offs = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+            self._flat_cache = (np.concatenate([lv.reshape(-1) for lv in levels]).astype(np.float32), offs,
+                                np.array([lv.shape[0] for lv in levels], np.int64),
+                                np.array([lv.shape[1] for lv in levels], np.int64))
+        return self._flat_cache
 
     # ---------------------------------------------------------------------------------------- storage
     def meta(self) -> dict[str, Any]:

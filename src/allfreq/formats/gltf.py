@@ -420,8 +420,7 @@ def mtl_spec(entry: dict[str, Any], texture, notes: list[str], where: str) -> tu
     ns = float(entry.get("ns", 10.0))
     textures = []
     if texture is not None:
-        texture.factor = kd.copy()
-        texture._levels = None
+        texture.set_factor(kd)
         textures.append(texture)
     kd, ks = np.clip(kd, 0, 1), np.clip(ks, 0, 1)
     if ks.max() <= 0.0:
