@@ -39,3 +39,30 @@ def run_cli(args, capsys):
     code = main([str(a) for a in args])
     out = capsys.readouterr()
     return code, out.out, out.err
+
+
+#: Each ``allfreq bench`` suite's ``--quick`` rows, computed once per test session and shared: the report test
+#: (tests/test_bench.py) and the tests that hold a suite's numbers to a bound (the Mitsuba and XML cross-checks)
+#: read the same run instead of repeating it (the Mitsuba suite alone is about three minutes here).
+_QUICK_ROWS: dict[str, list] = {}
+
+
+@pytest.fixture(scope="session")
+def quick_rows(tmp_path_factory):
+    """``quick_rows(name)``: the rows of ``allfreq bench NAME --quick`` (run on first use; its pictures in
+    ``quick_rows.image_dir``)."""
+    from allfreq.bench import _IMAGES, _suites
+
+    image_dir = tmp_path_factory.mktemp("bench_images")
+    table = _suites()
+
+    def get(name: str) -> list:
+        if name not in _QUICK_ROWS:
+            kw = {"image_dir": image_dir} if name in _IMAGES else {}
+            with pytest.MonkeyPatch.context() as mp:
+                mp.setenv("ALLFREQ_CACHE", str(tmp_path_factory.mktemp("bench_cache")))
+                _QUICK_ROWS[name] = table[name](quick=True, **kw)
+        return _QUICK_ROWS[name]
+
+    get.image_dir = image_dir
+    return get

@@ -11,8 +11,23 @@ from allfreq.bench import SUITES
 from conftest import run_cli
 
 
-def test_bench_quick_and_report(tmp_path, capsys, monkeypatch):
-    monkeypatch.setenv("ALLFREQ_CACHE", str(tmp_path / "cache"))
+def test_bench_quick_and_report(tmp_path, capsys, monkeypatch, quick_rows):
+    """The whole ``allfreq bench --quick --results`` path (CLI, every suite, JSON, plots, the page). Slow by
+    nature: it runs every suite once (about five minutes here); the session shares each suite's rows with the
+    tests that bound their numbers (tests/conftest.py, ``quick_rows``), so nothing runs twice."""
+    import shutil
+
+    from allfreq import bench
+
+    def shared(name):
+        def run(quick, image_dir=None):
+            rows = quick_rows(name)
+            if image_dir is not None:  # the suite's pictures, made once, where this page expects them
+                shutil.copytree(quick_rows.image_dir, image_dir, dirs_exist_ok=True)
+            return rows
+        return run
+
+    monkeypatch.setattr(bench, "_suites", lambda: {name: shared(name) for name in SUITES})
     page = tmp_path / "docs" / "results.md"
     page.parent.mkdir()
     code, text, _ = run_cli(["bench", "--quick", "--results", page], capsys)

@@ -506,13 +506,14 @@ XML_CROSSCHECK_LIMIT = 0.05
 XML_RENDER_LIMIT = 0.06
 
 
-def test_render_of_xml_agrees_with_mitsuba(tmp_path, capsys):
+def test_render_of_xml_agrees_with_mitsuba(quick_rows):
+    """``allfreq bench formats --quick``: the knot-on-a-grid XML, direct light (its one row; the run is shared
+    with tests/test_bench.py)."""
     from allfreq.bench.mitsuba_check import load_mitsuba
-    from allfreq.bench.scene_formats import xml_crosscheck
 
     if load_mitsuba() is None:
         pytest.skip("Mitsuba's llvm_ad_rgb variant cannot run here (libLLVM missing)")
-    row = xml_crosscheck(tmp_path, quick=True, scene="knot_grid", bounces=0)
+    (row,) = [r for r in quick_rows("formats") if r.get("scene") == "knot_grid" and r["allfreq_bounces"] == 0]
     assert row["reference_vs_mitsuba_rel_l2"] <= XML_CROSSCHECK_LIMIT, row
     assert abs(row["reference_vs_mitsuba_bias"]) <= 0.03, row  # the mean: as tests/test_mitsuba.py bounds it
     assert row["render_vs_mitsuba_rel_l2"] <= XML_RENDER_LIMIT, row

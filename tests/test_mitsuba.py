@@ -22,10 +22,11 @@ RENDER_BIAS_TOLERANCE = 0.05
 
 
 @pytest.fixture(scope="module")
-def rows():
+def rows(quick_rows):
+    """``allfreq bench mitsuba --quick``'s rows (shared with tests/test_bench.py: one run per session)."""
     if mitsuba_check.load_mitsuba() is None:
-        pytest.skip("mitsuba (llvm_ad_rgb) is not installed: pip install -e '.[crosscheck]' and libllvm19")
-    return mitsuba_check.run(quick=True)
+        pytest.skip("mitsuba (llvm_ad_rgb) cannot run here: it needs Debian's libllvm19 (make installs it)")
+    return quick_rows("mitsuba")
 
 
 def test_reference_agrees_with_mitsuba(rows):

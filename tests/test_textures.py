@@ -357,3 +357,52 @@ def test_the_bounce_off_a_textured_floor_takes_its_colour(tmp_path):
     on_card = (hits.tri >= scene.objects[1].meta["face_range"][0]).reshape(cam.height, cam.width)
     bounce = (img - direct)[on_card].sum(axis=0)
     assert bounce[0] > 3.0 * bounce[2], bounce  # red from the red half of the floor, not the mean (purple)
+
+
+#: ``allfreq bench textures --quick`` (96 × 72, Mitsuba at 256 samples per pixel, a 5,000-vertex budget) held
+#: to the issue's targets with room for Mitsuba's noise at 256 samples: measured 3.8% (object, XML), 0.014 (dark
+#: features), 5.7% (the checkerboard floor: its edges are where the noise and the filters differ most), 4.2%
+#: (glTF against Mitsuba's diffuse), 2.7% (glTF against its own reference, 6×32×32), 3.6% (OBJ). The full run
+#: (200 × 150, 1,024 samples) gives 2.0%, 0.011, 2.7%, 2.9%, 2.6% and 2.0% (docs/textures.md).
+TEXTURED_BOUNDS = {"object_rel_l2": 0.06, "dark_feature_error": 0.10, "floor_rel_l2": 0.08}
+GLTF_BOUNDS = {"object_rel_l2": 0.08, "render_vs_own_reference": 0.04}
+
+
+def test_textured_assets_render_like_mitsuba(quick_rows):
+    rows = quick_rows("textures")
+    if "note" in rows[0]:
+        pytest.skip(rows[0]["note"])
+    xml, gltf, obj = rows
+    for key, bound in TEXTURED_BOUNDS.items():
+        assert xml[key] <= bound, (key, xml)
+    for key, bound in GLTF_BOUNDS.items():
+        assert gltf[key] <= bound, (key, gltf)
+    assert obj["object_rel_l2"] <= TEXTURED_BOUNDS["object_rel_l2"] and obj["dark_feature_error"] <= 0.10, obj
+
+
+def test_mitsuba_sphere_and_disk_carry_mitsubas_texture_coordinates(tmp_path):
+    """A textured Mitsuba ``sphere`` and ``disk`` are tessellated as parameter grids: at their vertices (away from
+    the seam, where either side's value is right) the (u, v) are those Mitsuba's own analytic shapes give."""
+    from allfreq.formats.mitsuba import scalar_variant
+
+    write_png_u8(tmp_path / "t.png", np.full((4, 4, 3), 128, np.uint8))
+    bsdf = {"type": "diffuse", "reflectance": {"type": "bitmap", "filename": "t.png"}}
+    xml = mitsuba_xml.write_xml(tmp_path / "s.xml", {"type": "scene", "integrator": {"type": "direct"},
+                                                      "ball": {"type": "sphere", "bsdf": bsdf},
+                                                      "lid": {"type": "disk", "bsdf": bsdf}})
+    objs = {o.name: o for o in load_scene(xml).objects}
+    rng = np.random.default_rng(5)
+    with scalar_variant() as mi:
+        for name, kind in (("ball", "sphere"), ("lid", "disk")):
+            mesh = objs[name].mesh
+            assert objs[name].texture("base_color") is not None and mesh.uvs is not None
+            shape = mi.load_dict({"type": kind})
+            inner = np.flatnonzero((mesh.uvs[:, 0 if kind == "sphere" else 1] % 1.0 > 0.02)
+                                   & (mesh.uvs[:, 0 if kind == "sphere" else 1] % 1.0 < 0.98)
+                                   & (np.abs(mesh.vertices[:, 2]) < 0.95 if kind == "sphere"
+                                      else np.linalg.norm(mesh.vertices[:, :2], axis=1) > 0.05))
+            for i in rng.choice(inner, 40, replace=False):
+                p = mesh.vertices[i]
+                o = 3.0 * p if kind == "sphere" else p + [0.0, 0.0, 1.0]
+                si = shape.ray_intersect(mi.Ray3f(mi.Point3f(*o), mi.Vector3f(*(p - o) / np.linalg.norm(p - o))))
+                np.testing.assert_allclose(np.array(si.uv), mesh.uvs[i], atol=1e-5, err_msg=f"{kind} vertex {i}")

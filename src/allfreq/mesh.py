@@ -402,3 +402,40 @@ def load_mesh(spec: str | os.PathLike) -> Mesh:
         uvs = np.asarray(visual.uv, dtype=np.float64)
     normals = _file_normals(path, suffix, len(verts))
     return _finish(np.asarray(verts), np.asarray(faces), str(path), digest, uvs=uvs, normals=normals)
+
+
+def parametric_sphere(rings: int = 48, segments: int = 96) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(vertices, faces, uvs)`` of the unit sphere as a latitude–longitude grid about +z, with Mitsuba 3's
+    ``sphere`` parameterisation: ``u = φ / 2π`` (φ from +x toward +y), ``v = θ / π`` (θ from +z). The seam's column
+    and the poles' rows are their own vertices so that ``(u, v)`` is continuous on every triangle; the poles'
+    degenerate triangles are dropped."""
+    th = np.linspace(0.0, np.pi, rings + 1)
+    ph = np.linspace(0.0, 2.0 * np.pi, segments + 1)
+    t, p = np.meshgrid(th, ph, indexing="ij")
+    v = np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], axis=-1).reshape(-1, 3)
+    uv = np.stack([p / (2 * np.pi), t / np.pi], axis=-1).reshape(-1, 2)
+    return v, _param_grid_faces(rings, segments, v), uv
+
+
+def parametric_disk(rings: int = 16, segments: int = 64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(vertices, faces, uvs)`` of the unit disk at z = 0 facing +z as a polar grid, with Mitsuba 3's ``disk``
+    parameterisation ``(u, v) = (r, φ / 2π)``; the seam's column is its own vertices."""
+    r = np.linspace(0.0, 1.0, rings + 1)
+    ph = np.linspace(0.0, 2.0 * np.pi, segments + 1)
+    rr, p = np.meshgrid(r, ph, indexing="ij")
+    v = np.stack([rr * np.cos(p), rr * np.sin(p), 0.0 * rr], axis=-1).reshape(-1, 3)
+    uv = np.stack([rr, p / (2 * np.pi)], axis=-1).reshape(-1, 2)
+    return v, _param_grid_faces(rings, segments, v), uv
+
+
+def _param_grid_faces(rows: int, cols: int, v: np.ndarray) -> np.ndarray:
+    """Two counter-clockwise (seen from outside / from +z) triangles per cell of a ``(rows + 1) × (cols + 1)``
+    grid, the degenerate ones (at a pole or the centre) dropped."""
+    idx = np.arange((rows + 1) * (cols + 1)).reshape(rows + 1, cols + 1)
+    a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
+    f = np.concatenate([np.stack([a, c, b], -1).reshape(-1, 3), np.stack([b, c, d], -1).reshape(-1, 3)])
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    keep = np.linalg.norm(n, axis=1) > 1e-12
+    out = np.sum(n * (v[f[:, 0]] + v[f[:, 1]] + v[f[:, 2]]), axis=1) if np.ptp(v[:, 2]) > 0 else n[:, 2]
+    f = f[keep]
+    return np.where((out[keep] < 0)[:, None], f[:, ::-1], f)

@@ -207,7 +207,7 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
     if mi is None:
         return [{"benchmark": "textured scenes vs Mitsuba", "note": "skipped: mitsuba (llvm_ad_rgb) is not available"}]
     size = (96, 72) if quick else (200, 150)
-    spp = 64 if quick else 1024
+    spp = 256 if quick else 1024
     rings = 24 if quick else 48
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -219,23 +219,21 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
         light = relight.Lighting(tmp / "sky.exr", 200)
         img_mi = mitsuba_xml.render(xml)
         img_alone = mitsuba_xml.render(alone)
-        prt = _precompute(xml, tmp / "scene.prt")  # bounces from the XML's integrator: direct
+        # the defaults, but for --quick a smaller budget for the refined floor (the default adds 20,000 vertices)
+        budget = {"max_vertices": 5000} if quick else {}
+        prt = _precompute(xml, tmp / "scene.prt", **budget)  # bounces from the XML's integrator: direct
         obj_mask, floor_mask = _masks(prt, cam)
-        t0 = time.perf_counter()
-        transfer = prt.relight(light)
-        t_relight = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        img = render.render_prt(prt, cam, transfer, light, background=False)
-        t_render = time.perf_counter() - t0
+        img = render.render_prt(prt, cam, prt.relight(light), light, background=False)
         row = {"benchmark": "textured scenes vs Mitsuba", "path": "Mitsuba XML (bitmap + checkerboard)",
                "size": f"{size[0]}x{size[1]}", "mitsuba_spp": spp, "bounces": int(prt.prt.settings["bounces"]),
                "object_rel_l2": round(_rel_l2(img, img_mi, obj_mask), 4),
                "dark_feature_error": round(_dark_error(img, img_mi, obj_mask), 4),
                "floor_rel_l2": round(_rel_l2(img, img_mi, floor_mask), 4)}
         # the same scene untextured (mean colours): the cost of the textures in render and relight
-        prt_flat = _precompute(flat, tmp / "flat.prt")
-        times = {"tex": [t_render], "flat": [], "tex_relight": [t_relight], "flat_relight": []}
-        for _ in range(2 if quick else 3):
+        prt_flat = _precompute(flat, tmp / "flat.prt", **budget)
+        render.render_prt(prt_flat, cam, prt_flat.relight(light), light, background=False)  # both warm
+        times = {"tex": [], "flat": [], "tex_relight": [], "flat_relight": []}
+        for _ in range(2 if quick else 5):
             for tag, p in (("flat", prt_flat), ("tex", prt)):
                 t0 = time.perf_counter()
                 tr = p.relight(light)
@@ -252,14 +250,16 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
             row["image"], row["panels"] = "textured_xml.png", "Mitsuba 3 direct | allfreq render"
         for label, src in (("glTF 2.0 (pbr, metallic 0, roughness 1)", tmp / "sphere.gltf"),
                            ("OBJ + MTL (map_Kd)", tmp / "sphere.obj")):
-            p = _precompute(src, tmp / (src.stem + src.suffix[1:] + ".prt"), bounces=0)
+            p = _precompute(src, tmp / (src.stem + src.suffix[1:] + ".prt"), bounces=0, **budget)
             m, _ = _masks(p, cam)
             im = render.render_prt(p, cam, p.relight(light), light, background=False)
             r = {"benchmark": "textured scenes vs Mitsuba", "path": label, "size": f"{size[0]}x{size[1]}",
                  "mitsuba_spp": spp, "bounces": 0, "object_rel_l2": round(_rel_l2(im, img_alone, m), 4),
                  "dark_feature_error": round(_dark_error(im, img_alone, m), 4)}
             if src.suffix == ".gltf":
-                ref = render.reference(p, cam, light, per_pixel=True, background=False, quiet=True, bounces=0)
+                # the brute force at each pixel's own colour (--quick: a 6×32×32 light cube, a quarter of the work)
+                ref = render.reference(p, cam, light, cube=32 if quick else 64, per_pixel=True, background=False,
+                                       quiet=True, bounces=0)
                 r["render_vs_own_reference"] = round(_rel_l2(im, ref, m), 4)
                 r["reference_vs_mitsuba"] = round(_rel_l2(ref, img_alone, m), 4)
             rows.append(r)

@@ -28,7 +28,7 @@ import numpy as np
 
 from .. import brdf as brdf_mod
 from ..errors import InputError, SpecError
-from ..mesh import _cube_sphere, from_arrays, unweld
+from ..mesh import _cube_sphere, from_arrays, parametric_disk, parametric_sphere, unweld
 from ..scene import Scene, SceneEnvironment, SceneObject, View, keep_texture, warn_note
 
 __all__ = ["read", "scalar_variant", "SUPPORTED", "IGNORED", "SMOOTH_ALPHA", "SPHERE_VERTICES", "DISK_SEGMENTS"]
@@ -290,7 +290,9 @@ class _Reader:
                 "specular_reflectance": get("specular_reflectance", 1.0)}
 
     # ---------------------------------------------------------------------------------------- geometry
-    def geometry(self, i: int, shape, where: str):
+    def geometry(self, i: int, shape, where: str, textured: bool = False):
+        """The shape's mesh in world space; ``textured``: Mitsuba's ``sphere`` and ``disk`` as parameter grids
+        with its texture coordinates (else a cube-sphere and a fan, which have none)."""
         plugin, props = self.plugin[i], self.props[i]
         to_world = _matrix(props["to_world"]) if "to_world" in props else np.eye(4)
         uv = None
@@ -300,6 +302,9 @@ class _Reader:
                 f = np.array([[0, 1, 2], [0, 2, 3]])
                 n = np.tile([0.0, 0.0, 1.0], (4, 1))
                 uv = 0.5 * (v[:, :2] + 1.0)  # Mitsuba's rectangle: uv = (x + 1, y + 1) / 2
+            elif plugin == "disk" and textured:
+                v, f, uv = parametric_disk(segments=DISK_SEGMENTS)
+                n = np.tile([0.0, 0.0, 1.0], (v.shape[0], 1))
             elif plugin == "disk":
                 t = 2 * np.pi * np.arange(DISK_SEGMENTS) / DISK_SEGMENTS
                 v = np.concatenate([[[0.0, 0.0, 0.0]], np.stack([np.cos(t), np.sin(t), 0 * t], 1)])
@@ -307,7 +312,10 @@ class _Reader:
                               1 + (np.arange(DISK_SEGMENTS) + 1) % DISK_SEGMENTS], 1)
                 n = np.tile([0.0, 0.0, 1.0], (v.shape[0], 1))
             else:
-                v, f = _cube_sphere(SPHERE_VERTICES)
+                if textured:
+                    v, f, uv = parametric_sphere()
+                else:
+                    v, f = _cube_sphere(SPHERE_VERTICES)
                 n = v.copy()
                 c = np.array(props.get("center", [0.0, 0.0, 0.0]), dtype=np.float64).reshape(3)
                 r = float(props.get("radius", 1.0))
@@ -451,13 +459,13 @@ def _read(path: Path) -> Scene:
             name = sid
         where = f"{path}: shape {name!r}"
         shape = shapes[sid]
-        mesh = r.geometry(i, shape, where)
         bsdfs = r.kids_of(i, "bsdf")
         r.textures = []
         if bsdfs:
             spec = r.bsdf(bsdfs[0], r.mi.traverse(shape.bsdf()), "", where)
         else:
             spec = {"type": "diffuse", "reflectance": DEFAULT_REFLECTANCE}
+        mesh = r.geometry(i, shape, where, textured=bool(r.textures))
         textures = []
         for tex in r.textures:
             if keep_texture(tex, mesh, r.notes, where) is not None:
