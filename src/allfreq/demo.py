@@ -81,7 +81,7 @@ def cached_precompute(out: Path, quiet: bool, scene: str = SCENE):
 
     path = out / "demo.prt"
     sc = load_scene(scene)
-    cfg = Settings(terms=TERMS)
+    cfg = Settings(terms=TERMS, bounces=1)  # explicit: the cache compares it with the file's resolved value
     if path.exists():
         try:
             prt = read_prt(path)

@@ -108,8 +108,11 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, ob
                 path = tmp / f"{o.name}.ply"
                 _write_ply(path, scene.vertices[a:b], scene.normals[a:b], scene.faces[fa:fb] - a)
                 meshes[o.name] = path
+            # --quick: the floor's refinement within 4,000 added vertices (the default adds up to 20,000)
+            budget = scene.n_vertices + 4000 if quick else 0
             prts = {b: relight.load(precompute(scene, tmp / f"x{b}.prt", Settings(cube=32, terms=4, keep=128,
-                                                                               bounces=b), quiet=True).path)
+                                                                               bounces=b, max_vertices=budget),
+                                               quiet=True).path)
                     for b in (0, 1)}
             light = relight.Lighting(env, 200)
             mask = object_mask(prts[0].backend, cam)

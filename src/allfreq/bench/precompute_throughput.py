@@ -1,5 +1,5 @@
 """Precomputation table (Wang et al. 2006, Table I): builtin:torus_knot at about 25k, 36k, 50k and 100k vertices,
-K = 1 and 4, 6×32×32, N = 128, S = 1 (quick mode: 6,000 vertices, K = 4), on every ray backend that runs here
+K = 1 and 4, 6×32×32, N = 128, S = 1 (quick mode: 2,000 vertices, K = 4), on every ray backend that runs here
 (Embree; Mitsuba 3 on LLVM or CUDA where it is installed).
 
 Reports wall time, rays/s end to end, and, measured in the same run, the raw throughput of raw embreex casting
@@ -58,7 +58,7 @@ def raw_throughput(scene, n: int, chunk: int, backend: str = "embree") -> tuple[
 
 #: Mesh sizes of the table (Wang et al. 2006, Table I, on this machine) and the quick mode's.
 SIZES = (25_000, 36_000, 50_000, 100_000)
-QUICK_SIZES = (6_000,)
+QUICK_SIZES = (2_000,)  # a smoke test of the table, the cluster rows and the first run (about a minute)
 
 
 def prt_path(vertices: int, terms: int) -> Path:
@@ -166,7 +166,7 @@ def cluster_rows(quick: bool = False) -> list[dict[str, object]]:
     back_per_vertex = float(rows[-1]["bytes_per_vertex"])
     # the heavy setting of issue 15 (6×64×64, 2×2 rays per texel, one bounce), its cost per vertex measured here on
     # a smaller knot; its bounce pass also sends every vertex's direct transport to every worker
-    small = load_scene(f"builtin:torus_knot?vertices={1000 if quick else 4000}", MATERIAL)
+    small = load_scene(f"builtin:torus_knot?vertices={400 if quick else 4000}", MATERIAL)
     heavy = Settings(cube=64, terms=4, keep=128, supersample=2, bounces=1, refine="off")  # the knot as it is
     with tempfile.TemporaryDirectory() as tmp:
         prt = precompute(small, Path(tmp) / "h.prt", heavy, quiet=True, workers=1)
