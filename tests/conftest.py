@@ -66,3 +66,47 @@ def quick_rows(tmp_path_factory):
 
     get.image_dir = image_dir
     return get
+
+
+#: The tests that take more than about 5 s here (``pytest --durations=40``, 2026-12-17, a quiet 2-core machine),
+#: and why they need it. They are marked ``slow``: ``make test-fast`` leaves them out, ``make test`` runs them.
+#: Tests that read a benchmark suite's quick rows (``quick_rows``) are slow too: alone, they run that suite.
+SLOW = {
+    "tests/test_bench.py::test_bench_quick_and_report": "every benchmark suite once, end to end (570 s)",
+    "tests/test_demo.py::test_demo_quick_cold_then_warm": "the whole demo twice, cold then from its caches",
+    "tests/test_render.py::test_lambert_uniform_unoccluded_at_default_reference_cube":
+        "the reference at its default 6x64x64 cube: the cube is what the test is about",
+    "tests/test_render.py::test_glossy_studio_error_within_budget": "a glossy knot's precompute and reference",
+    "tests/test_render.py::test_fast_kernels_equal_dense_relight": "the dense relight reference, a full matrix",
+    "tests/test_cluster.py::test_an_interrupted_cluster_run_resumes": "a Dask cluster started, killed, resumed",
+    "tests/test_cluster.py::test_a_lost_worker_still_gives_the_same_file": "a Dask cluster that loses a worker",
+    "tests/test_cluster.py::test_two_processes_write_the_single_process_file": "a two-process Dask cluster",
+    "tests/test_glossy.py::test_split_render_is_close_to_brute_force_and_never_negative":
+        "a glossy scene's precompute and its per-pixel reference",
+    "tests/test_glossy.py::test_the_default_is_no_worse_than_separable": "both glossy modes' precomputes, per BRDF",
+    "tests/test_glossy.py::test_cli_glossy_flags": "three precomputes through the CLI",
+    "tests/test_glossy.py::test_sharp_objects_glossy_keeps_lambertian_objects_in_prt": "two precomputes",
+    "tests/test_bounce.py::test_the_suns_bounce_survives_the_joint_selection": "a bounce pass and its Monte Carlo",
+    "tests/test_bounce.py::test_render_with_bounce_matches_the_reference": "a bounce pass and its Monte Carlo",
+    "tests/test_bounce.py::test_resume_in_the_bounce_pass": "a bounce pass interrupted and resumed",
+    "tests/test_viewer.py::test_the_page_draws_textures_as_render_does": "a precompute and a browser page",
+    "tests/test_viewer.py::test_two_pages_at_once": "two browser pages",
+    "tests/test_viewer.py::test_a_light_request_streams_the_relit_transfer": "the viewer's scene precompute",
+    "tests/test_viewer.py::test_page_draws_and_matches_render": "a browser page against a render",
+    "tests/test_viewer.py::test_rotating_the_light_in_the_ui_changes_the_image": "a browser page",
+    "tests/test_formats.py::test_xml_precompute_info_render_use_the_scenes_light_and_view": "the CLI path end to end",
+    "tests/test_textures.py::test_every_reader_puts_the_marked_corner_where_mitsuba_does":
+        "four precomputes (one per reader) and Mitsuba's renders",
+    "tests/test_precompute.py::test_resume_after_kill": "a precompute killed and resumed in a child process",
+}
+#: Per-test timeouts past the default (pyproject.toml, 600 s): the report test runs every suite.
+TIMEOUTS = {"tests/test_bench.py::test_bench_quick_and_report": 1800}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        base = item.nodeid.split("[")[0]
+        if base in SLOW or "quick_rows" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.slow)
+        if base in TIMEOUTS:
+            item.add_marker(pytest.mark.timeout(TIMEOUTS[base]))
