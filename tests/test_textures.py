@@ -4,6 +4,7 @@ of its textures, and bad texture files."""
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
 import warnings
@@ -406,3 +407,54 @@ def test_mitsuba_sphere_and_disk_carry_mitsubas_texture_coordinates(tmp_path):
                 o = 3.0 * p if kind == "sphere" else p + [0.0, 0.0, 1.0]
                 si = shape.ray_intersect(mi.Ray3f(mi.Point3f(*o), mi.Vector3f(*(p - o) / np.linalg.norm(p - o))))
                 np.testing.assert_allclose(np.array(si.uv), mesh.uvs[i], atol=1e-5, err_msg=f"{kind} vertex {i}")
+
+
+def _glb(doc: dict, binary: bytes) -> bytes:
+    """A GLB container of a glTF JSON and one binary chunk (glTF 2.0, section 4.4)."""
+    import struct
+
+    js = json.dumps(doc).encode()
+    js += b" " * (-len(js) % 4)
+    binary += b"\0" * (-len(binary) % 4)
+    body = struct.pack("<II", len(js), 0x4E4F534A) + js + struct.pack("<II", len(binary), 0x004E4942) + binary
+    return struct.pack("<III", 0x46546C67, 2, 12 + len(body)) + body
+
+
+def test_a_glb_with_its_texture_in_a_buffer_view_and_a_texture_transform(tmp_path):
+    """The marked quad as a GLB whose PNG lives in the binary chunk (a buffer view with a MIME type), drawn
+    twice: as it is (the four quadrants where Mitsuba puts them), and with ``KHR_texture_transform`` scaling uv
+    by 1/2 (the image's top-left quarter, red, over the whole quad)."""
+    import base64
+
+    files = _marked_quad_files(tmp_path)
+    doc = json.loads(files["gltf"].read_text())
+    data = base64.b64decode(doc["buffers"][0]["uri"].split(",", 1)[1])
+    png = (tmp_path / "mark.png").read_bytes()
+    pad = -len(data) % 4
+    doc["bufferViews"].append({"buffer": 0, "byteOffset": len(data) + pad, "byteLength": len(png)})
+    doc["images"] = [{"bufferView": len(doc["bufferViews"]) - 1, "mimeType": "image/png"}]
+    doc["buffers"] = [{"byteLength": len(data) + pad + len(png)}]
+    doc["samplers"] = [{"magFilter": 9728, "minFilter": 9728}]  # nearest: the quadrants' colours exactly
+    cam = render.Camera.look_at((0, 0, 3), (0, 0, 0), (0, 1, 0), 60, (32, 32))
+    light = relight.Lighting("builtin:uniform?value=1", 64)
+    want = {k: tuple(float(x) for x in c) for k, c in QUADRANTS.items()}
+    for name, transform, expect in (("plain", None, want), ("half", {"scale": [0.5, 0.5]},
+                                                             {k: (1.0, 0.0, 0.0) for k in QUADRANTS})):
+        d = json.loads(json.dumps(doc))
+        if transform:
+            d["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"]["extensions"] = {
+                "KHR_texture_transform": transform}
+            d["extensionsUsed"] = ["KHR_texture_transform"]
+        glb = tmp_path / f"{name}.glb"
+        glb.write_bytes(_glb(d, data + b"\0" * pad + png))
+        with warnings.catch_warnings(record=True) as w:
+            warnings.simplefilter("always")
+            sc = load_scene(glb)
+        assert not [x for x in w if "KHR_texture_transform" in str(x.message)]  # read, not ignored
+        (obj,) = sc.objects
+        assert obj.texture("base_color").size == (16, 16)
+        prt = relight.load(precompute(sc, tmp_path / f"{name}.prt", Settings(cube=16, keep=32, bounces=0,
+                                                                              refine="off", backend="embree"),
+                                      quiet=True).path)
+        got = _quadrant_colours(render.render_prt(prt, cam, prt.relight(light), light, spp=1, background=False))
+        assert got == expect, (name, got)
