@@ -458,3 +458,19 @@ def test_a_glb_with_its_texture_in_a_buffer_view_and_a_texture_transform(tmp_pat
                                       quiet=True).path)
         got = _quadrant_colours(render.render_prt(prt, cam, prt.relight(light), light, spp=1, background=False))
         assert got == expect, (name, got)
+
+
+def test_the_pages_texture_uniforms_are_the_cpus_base_factor(rng):
+    """The viewer multiplies a decoded texel (without its factor) by ``mul`` and adds ``add``: for a ``scale`` and
+    a ``ratio`` texture (one channel's mean at zero), that is :func:`allfreq.texture.base_factor`."""
+    from allfreq.viewer.server import _texture_info
+
+    texels = rng.integers(0, 256, (8, 8, 3)).astype(np.uint8)
+    texels[..., 2] = 0  # a channel whose mean is zero: the CPU leaves it unscaled in ratio mode
+    uv = (np.stack(np.meshgrid(np.arange(8), np.arange(8)), -1).reshape(-1, 2) + 0.5) / 8  # texel centres
+    for mode in ("scale", "ratio"):
+        tex = tx.Texture(texels, srgb=True, filter="nearest", factor=[0.9, 0.7, 0.5], mode=mode)
+        info = _texture_info(tex)
+        decoded = tx.Texture(texels, srgb=True, filter="nearest").sample(uv)  # the GPU's sRGB-decoded texel
+        np.testing.assert_allclose(decoded * info["mul"] + info["add"], tx.base_factor(tex, uv), rtol=1e-5,
+                                   atol=1e-7)
