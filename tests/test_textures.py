@@ -474,3 +474,23 @@ def test_the_pages_texture_uniforms_are_the_cpus_base_factor(rng):
         decoded = tx.Texture(texels, srgb=True, filter="nearest").sample(uv)  # the GPU's sRGB-decoded texel
         np.testing.assert_allclose(decoded * info["mul"] + info["add"], tx.base_factor(tex, uv), rtol=1e-5,
                                    atol=1e-7)
+
+
+def test_the_compiled_hit_coordinates_are_the_numpy_ones(rng):
+    """The fused uv interpolation and footprint of primary hits against the numpy path beside it."""
+    from allfreq.visibility import interpolate
+
+    v = rng.normal(size=(30, 3))
+    faces = np.stack([rng.choice(30, 3, replace=False) for _ in range(40)])  # no degenerate triangle
+    uvs = rng.random((30, 2))
+    fn = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+    fn /= np.linalg.norm(fn, axis=1, keepdims=True)
+    upw = tx.uv_footprint_per_world(v, faces, uvs)
+    tri = rng.integers(0, 40, 500)
+    u, w = rng.random(500) * 0.5, rng.random(500) * 0.5
+    d = rng.normal(size=(500, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    t = rng.uniform(0.5, 5.0, 500)
+    uv, fp = tx.hit_coordinates(uvs, faces, tri, u, w, d, t, fn, upw, 0.01, 4)
+    np.testing.assert_allclose(uv, interpolate(uvs, tri, faces, u, w), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(fp, tx.sample_footprints(t, d, fn[tri], upw[tri], 0.01, 4), rtol=1e-12)

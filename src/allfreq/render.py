@@ -323,11 +323,12 @@ class _TextureSampler:
     footprint in them (:func:`allfreq.texture.sample_footprints`)."""
 
     def __init__(self, vertices, faces, uvs, camera: Camera, spp: int) -> None:
-        self.uvs, self.faces = uvs, faces
+        self.uvs = np.ascontiguousarray(uvs, dtype=np.float64)
+        self.faces = np.ascontiguousarray(faces, dtype=np.int64)
         v = np.asarray(vertices, dtype=np.float64)
-        fn = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+        fn = np.cross(v[self.faces[:, 1]] - v[self.faces[:, 0]], v[self.faces[:, 2]] - v[self.faces[:, 0]])
         self.face_normals = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
-        self.uv_per_world = texture_mod.uv_footprint_per_world(v, faces, np.asarray(uvs, dtype=np.float64))
+        self.uv_per_world = texture_mod.uv_footprint_per_world(v, self.faces, self.uvs)
         self.pixel_angle = 2.0 * math.tan(math.radians(camera.fov) / 2.0) / camera.width
         self.samples = min(spp, AA_BASE)  # a pixel's base samples share its footprint (refined ones: finer)
 
@@ -339,10 +340,8 @@ class _TextureSampler:
 
     def at(self, tri, u, v, d, t) -> tuple[np.ndarray, np.ndarray]:
         """``(uv (P, 2), footprint (P,))`` of the hits ``tri, u, v`` of the rays ``d`` at distances ``t``."""
-        uv = interpolate(self.uvs, tri, self.faces, u, v)
-        fp = texture_mod.sample_footprints(t, d, self.face_normals[tri], self.uv_per_world[tri], self.pixel_angle,
-                                           self.samples)
-        return uv, fp
+        return texture_mod.hit_coordinates(self.uvs, self.faces, tri, u, v, d, t, self.face_normals,
+                                           self.uv_per_world, self.pixel_angle, self.samples)
 
 
 def _shadow_rays(scene: PRTScene, camera: Camera, d: np.ndarray, t: np.ndarray, nrm: np.ndarray,

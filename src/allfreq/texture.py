@@ -43,7 +43,7 @@ from .errors import SpecError
 
 __all__ = ["Texture", "WRAP_MODES", "FILTERS", "ROLES", "MODES", "uv_footprint_per_world", "vertex_footprints",
            "checkerboard", "MAX_TEXELS", "RATIO_FLOOR", "base_factor", "apply", "colour_variants", "combine_variants",
-           "sample_footprints", "COLOUR_KEYS", "VARIANT_STEP", "TexturedBRDF"]
+           "sample_footprints", "hit_coordinates", "COLOUR_KEYS", "VARIANT_STEP", "TexturedBRDF"]
 
 #: Addressing outside [0, 1): glTF's REPEAT / MIRRORED_REPEAT / CLAMP_TO_EDGE, Mitsuba's repeat / mirror / clamp.
 WRAP_MODES = ("repeat", "mirror", "clamp")
@@ -398,6 +398,34 @@ def combine_variants(f0: np.ndarray, f1: np.ndarray, f2: np.ndarray, colour: np.
     b = (-3.0 * f0 + 4.0 * f1 - f2) / (2.0 * h)
     a = (f0 - 2.0 * f1 + f2) / (2.0 * h * h)
     return f0 + colour * (b + colour * a)
+
+
+@nb.njit(cache=True, fastmath=True)
+def _hit_uv(uvs, faces, tri, u, v, d, t, face_normals, uv_per_world, scale, uv_out, fp_out):
+    """Texture coordinates and footprints of primary hits (:func:`sample_footprints`, one pass)."""
+    for p in range(tri.shape[0]):
+        f = tri[p]
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        w0 = 1.0 - u[p] - v[p]
+        uv_out[p, 0] = w0 * uvs[a, 0] + u[p] * uvs[b, 0] + v[p] * uvs[c, 0]
+        uv_out[p, 1] = w0 * uvs[a, 1] + u[p] * uvs[b, 1] + v[p] * uvs[c, 1]
+        cos = abs(d[p, 0] * face_normals[f, 0] + d[p, 1] * face_normals[f, 1] + d[p, 2] * face_normals[f, 2])
+        fp_out[p] = t[p] * scale / np.sqrt(max(cos, 0.05)) * uv_per_world[f]
+
+
+def hit_coordinates(uvs: np.ndarray, faces: np.ndarray, tri: np.ndarray, u: np.ndarray, v: np.ndarray,
+                    d: np.ndarray, t: np.ndarray, face_normals: np.ndarray, uv_per_world: np.ndarray,
+                    pixel_angle: float, samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(uv (P, 2), footprint (P,))`` of the hits ``tri, u, v`` (barycentrics of the second and third corners)
+    of the rays ``d (P, 3)`` at distances ``t (P,)``: the interpolated texture coordinates and
+    :func:`sample_footprints`, in one compiled pass."""
+    n = tri.shape[0]
+    uv, fp = np.empty((n, 2)), np.empty(n)
+    _hit_uv(uvs, faces, np.ascontiguousarray(tri, dtype=np.int64), np.ascontiguousarray(u, dtype=np.float64),
+            np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(d, dtype=np.float64),
+            np.ascontiguousarray(t, dtype=np.float64), face_normals, uv_per_world,
+            pixel_angle / math.sqrt(max(samples, 1)), uv, fp)
+    return uv, fp
 
 
 def sample_footprints(t: np.ndarray, d: np.ndarray, face_normals: np.ndarray, uv_per_world: np.ndarray,
