@@ -125,3 +125,22 @@ def test_backend_errors(tmp_path, capsys, monkeypatch):
                             tmp_path / "x.prt", "--backend", "mitsuba", "--quiet"], capsys)
     assert code == 2 and "Mitsuba 3 cannot run here" in err and "--backend embree" in err
     assert len(err.strip().splitlines()) == 1 and not (tmp_path / "x.prt").exists()
+
+
+def test_libllvm_older_than_the_minimum_is_never_picked(monkeypatch):
+    """libLLVM 15 aborts the process on Mitsuba's render kernels (``LLVM ERROR: Cannot select ... fmaximum``,
+    benchmarks/mitsuba_render_loop.py): the search takes the newest of at least MIN_LLVM, numerically (19 over
+    a lexically later 15), none when only older ones are there, and an explicit DRJIT_LIBLLVM_PATH as it is."""
+    from allfreq.visibility import mitsuba as vm
+
+    found = {"/usr/lib/*/libLLVM-*.so*": ["/usr/lib/x/libLLVM-14.so", "/usr/lib/x/libLLVM-15.so.1",
+                                          "/usr/lib/x/libLLVM-19.so"],
+             "/usr/lib/*/libLLVM.so.*": ["/usr/lib/x/libLLVM.so.19.1"]}
+    monkeypatch.delenv("DRJIT_LIBLLVM_PATH", raising=False)
+    monkeypatch.setattr(vm.glob, "glob", lambda pattern: found[pattern])
+    assert vm._llvm_version(vm.find_libllvm()) == 19
+    found = {"/usr/lib/*/libLLVM-*.so*": ["/usr/lib/x/libLLVM-14.so", "/usr/lib/x/libLLVM-15.so.1"],
+             "/usr/lib/*/libLLVM.so.*": []}
+    assert vm.find_libllvm() is None and vm.MIN_LLVM > 15
+    monkeypatch.setenv("DRJIT_LIBLLVM_PATH", "/opt/llvm/libLLVM.so")
+    assert vm.find_libllvm() == "/opt/llvm/libLLVM.so"

@@ -63,6 +63,9 @@ def load_mitsuba(variant: str = "llvm_ad_rgb"):
     lib = find_libllvm()
     if lib:
         os.environ.setdefault("DRJIT_LIBLLVM_PATH", lib)
+    elif variant.startswith("llvm"):  # Dr.Jit's own search could find an older libLLVM, which aborts (MIN_LLVM)
+        _loaded[variant] = None
+        return None
     try:
         import mitsuba as mi
 
