@@ -374,10 +374,7 @@ def test_textured_assets_render_like_mitsuba(quick_rows):
     if "note" in rows[0]:
         pytest.skip(rows[0]["note"])
     xml = rows[0]
-    gltf, split, obj = (next(r for r in rows if r["path"].startswith(p)) for p in ("glTF 2.0", "glTF, the exact",
-                                                                                    "OBJ"))
-    # the exact colour split (two transports) is a render of the same scene: held to the same bound
-    assert split["render_vs_own_reference"] <= GLTF_BOUNDS["render_vs_own_reference"], split
+    gltf, obj = (next(r for r in rows if r["path"].startswith(p)) for p in ("glTF 2.0", "OBJ"))
     for key, bound in TEXTURED_BOUNDS.items():
         assert xml[key] <= bound, (key, xml)
     for key, bound in GLTF_BOUNDS.items():

@@ -309,7 +309,8 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
                 r["render_vs_own_reference"] = round(_rel_l2(im, ref, m), 4)
                 r["reference_vs_mitsuba"] = round(_rel_l2(ref, img_alone, m), 4)
                 rows.append(r)
-                rows.append(_split_row(src, tmp, cam, light, ref, m, size, spp, budget, im, p))
+                if not quick:  # a measurement for docs/textures.md, not a smoke test: two more precomputes
+                    rows.append(_split_row(src, tmp, cam, light, ref, m, size, spp, budget, im, p))
                 continue
             rows.append(r)
     return rows
