@@ -98,6 +98,8 @@ SLOW = {
     "tests/test_textures.py::test_every_reader_puts_the_marked_corner_where_mitsuba_does":
         "four precomputes (one per reader) and Mitsuba's renders",
     "tests/test_precompute.py::test_resume_after_kill": "a precompute killed and resumed in a child process",
+    "tests/test_textures.py::test_a_glb_with_its_texture_in_a_buffer_view_and_a_texture_transform":
+        "two precomputes and renders of a GLB",
 }
 #: Per-test timeouts past the default (pyproject.toml, 600 s): the report test runs every suite.
 TIMEOUTS = {"tests/test_bench.py::test_bench_quick_and_report": 1800}
