@@ -366,14 +366,14 @@ def vertex_albedo(meshes: list, textures: list[list]) -> np.ndarray | None:
     each object's base-colour factor (:func:`allfreq.texture.base_factor`) filtered over the texels around each
     vertex (:func:`allfreq.texture.vertex_footprints`), 1 for untextured objects. An approximation: the bounce
     takes the colour of the surface around each of a hit triangle's corners, not of the texel hit."""
-    from .texture import base_factor, vertex_footprints
+    from .texture import base_factor, first, vertex_footprints
 
-    if not any(any(t.role == "base_color" for t in tx) for tx in textures):
+    if all(first(tx, "base_color") is None for tx in textures):
         return None
     parts = []
     for (vertices, faces, uvs), tx in zip(meshes, textures, strict=True):
         col = np.ones((vertices.shape[0], 3))
-        base = next((t for t in tx if t.role == "base_color"), None)
+        base = first(tx, "base_color")
         if base is not None and uvs is not None:
             col = base_factor(base, uvs, vertex_footprints(faces, uvs, vertices.shape[0]))
         parts.append(col)

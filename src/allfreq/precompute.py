@@ -678,9 +678,8 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
                   "views": [v.to_dict() for v in sc.views], "notes": list(sc.notes)},
     }
     geometry = {"vertices": sc.vertices, "normals": sc.normals, "tangents": sc.tangents, "faces": sc.faces}
-    if any(o.textures for o in sc.objects):  # every object's (u, v), zeros for those without
-        geometry["uvs"] = np.concatenate([o.mesh.uvs if o.mesh.uvs is not None else np.zeros((o.mesh.n_vertices, 2))
-                                          for o in sc.objects])
+    if sc.uvs is not None:  # every object's (u, v), zeros for those without
+        geometry["uvs"] = sc.uvs
     written = write_prt(out, attrs, geometry, objects, chunk_vertices=chunk)
     shutil.rmtree(partial, ignore_errors=True)
     uvs = geometry.get("uvs")

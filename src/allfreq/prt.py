@@ -117,7 +117,9 @@ class ObjectData:
 
     def texture(self, role: str):
         """The object's texture of ``role`` (``base_color``, ``emission``) or None."""
-        return next((t for t in self.textures if t.role == role), None)
+        from .texture import first
+
+        return first(self.textures, role)
 
     @property
     def bounces(self) -> int:

@@ -495,10 +495,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
             prt_or_scene.faces
         objs = [(o.vertex_range, o.face_range, o.brdf) for o in prt_or_scene.objects]
         textures = [list(o.textures) for o in prt_or_scene.objects]
-        uvs = None
-        if any(textures):
-            uvs = np.concatenate([o.mesh.uvs if o.mesh.uvs is not None else np.zeros((o.mesh.n_vertices, 2))
-                                  for o in prt_or_scene.objects])
+        uvs = prt_or_scene.uvs
         diag = prt_or_scene.diagonal
     else:
         p = prt_or_scene.prt if isinstance(prt_or_scene, PRTScene) else prt_or_scene
@@ -521,7 +518,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
     backend = make_backend(verts, faces, "embree")
     eps = RAY_EPSILON * diag
     cube_l = light.cube(cube)
-    mats = [texture_mod.TexturedBRDF(b, next((t for t in tx if t.role == "base_color"), None))
+    mats = [texture_mod.TexturedBRDF(b, texture_mod.first(tx, "base_color"))
             for (_, _, b), tx in zip(objs, textures, strict=True)]
     if uvs is None:
         textures = [[] for _ in objs]
@@ -560,9 +557,9 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         if uv is not None:  # emission: added where the surface is, lighting nothing else
             for i, tx in enumerate(textures):
                 sel = which == i
-                for t in tx:
-                    if t.role == "emission" and sel.any():
-                        out[sel] += t.sample(uv[sel], None if fp is None else fp[sel])
+                emit = texture_mod.emission(tx, uv[sel], None if fp is None else fp[sel]) if sel.any() else None
+                if emit is not None:
+                    out[sel] += emit
         return out
 
     surf = None

@@ -30,7 +30,22 @@ def warn_note(notes: list[str], text: str) -> None:
     warnings.warn(text, SceneWarning, stacklevel=3)
 
 __all__ = ["Scene", "SceneObject", "SceneEnvironment", "View", "transform_matrix", "SceneWarning", "warn_note",
-           "keep_texture"]
+           "keep_texture", "place_textures"]
+
+
+def place_textures(textures: list, spec: dict[str, Any] | None, mesh: Mesh, notes: list[str],
+                   where: str) -> tuple[list, dict[str, Any] | None]:
+    """``(the textures kept, the material)``: each texture the mesh has texture coordinates for is kept; the others
+    are folded into the material as their mean (:func:`allfreq.texture.fold_texture`), with a note."""
+    from .texture import fold_texture
+
+    kept = []
+    for tex in textures:
+        if keep_texture(tex, mesh, notes, where) is not None:
+            kept.append(tex)
+        elif spec is not None:
+            spec = fold_texture(spec, tex)
+    return kept, spec
 
 
 def keep_texture(tex, mesh: Mesh, notes: list[str], where: str):
@@ -76,7 +91,9 @@ class SceneObject:
 
     def texture(self, role: str):
         """The object's texture of ``role`` (``base_color``, ``emission``) or None."""
-        return next((t for t in self.textures if t.role == role), None)
+        from .texture import first
+
+        return first(self.textures, role)
 
 
 @dataclass
@@ -208,6 +225,15 @@ class Scene:
     @property
     def n_vertices(self) -> int:
         return int(self.vertices.shape[0])
+
+    @property
+    def uvs(self) -> np.ndarray | None:
+        """``(V, 2)`` every object's texture coordinates (zeros for those without), where an object is textured;
+        else None."""
+        if not any(o.textures for o in self.objects):
+            return None
+        return np.concatenate([o.mesh.uvs if o.mesh.uvs is not None else np.zeros((o.mesh.n_vertices, 2))
+                               for o in self.objects])
 
     @property
     def bbox(self) -> tuple[np.ndarray, np.ndarray]:

@@ -40,10 +40,12 @@ import numba as nb
 import numpy as np
 
 from .errors import SpecError
+from .images import srgb_to_linear
 
 __all__ = ["Texture", "WRAP_MODES", "FILTERS", "ROLES", "MODES", "uv_footprint_per_world", "vertex_footprints",
            "checkerboard", "MAX_TEXELS", "RATIO_FLOOR", "base_factor", "apply", "colour_variants", "combine_variants",
-           "sample_footprints", "hit_coordinates", "COLOUR_KEYS", "VARIANT_STEP", "TexturedBRDF"]
+           "sample_footprints", "hit_coordinates", "COLOUR_KEYS", "VARIANT_STEP", "TexturedBRDF", "base_affine",
+           "first", "fold_colour", "fold_texture", "emission"]
 
 #: Addressing outside [0, 1): glTF's REPEAT / MIRRORED_REPEAT / CLAMP_TO_EDGE, Mitsuba's repeat / mirror / clamp.
 WRAP_MODES = ("repeat", "mirror", "clamp")
@@ -58,10 +60,6 @@ MODES = ("scale", "ratio")
 MAX_TEXELS = 16384 * 16384
 #: ``ratio`` mode: a channel whose mean is below this is left unscaled (its texels are all near zero too).
 RATIO_FLOOR = 1e-6
-
-
-def _srgb_decode(x: np.ndarray) -> np.ndarray:
-    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
 
 
 def _down(level: np.ndarray) -> np.ndarray:
@@ -203,6 +201,7 @@ class Texture:
             raise SpecError(f"texture {self.source}: factor and transform must be finite")
         self._levels: list[np.ndarray] | None = None
         self._flat_cache = None
+        self._mean: np.ndarray | None = None
 
     # ---------------------------------------------------------------------------------------- values
     @property
@@ -225,7 +224,7 @@ class Texture:
             t = self.texels
             if t.dtype.kind == "u":
                 x = t.astype(np.float64) / float(np.iinfo(t.dtype).max)
-                x = _srgb_decode(x) if self.srgb else x
+                x = srgb_to_linear(x) if self.srgb else x
             else:
                 x = t.astype(np.float64)
             x = (x * self.factor).astype(np.float32)
@@ -238,11 +237,13 @@ class Texture:
     def set_factor(self, factor) -> None:
         """Replace :attr:`factor` (the cached pyramid is made again)."""
         self.factor = np.broadcast_to(np.asarray(factor, dtype=np.float64), (3,)).copy()
-        self._levels = self._flat_cache = None
+        self._levels = self._flat_cache = self._mean = None
 
     def mean(self) -> np.ndarray:
         """The linear mean colour ``(3,)`` over the image (times :attr:`factor`)."""
-        return self.linear().reshape(-1, 3).astype(np.float64).mean(axis=0)
+        if self._mean is None:
+            self._mean = self.linear().reshape(-1, 3).astype(np.float64).mean(axis=0)
+        return self._mean.copy()
 
     def image_uv(self, uv: np.ndarray) -> np.ndarray:
         """The mesh's ``uv (P, 2)`` through :attr:`transform`."""
@@ -276,7 +277,7 @@ class Texture:
 
     def _flat(self):
         """The pyramid as one flat float32 array with each level's offset and size (for :func:`_trilinear`)."""
-        if getattr(self, "_flat_cache", None) is None:
+        if self._flat_cache is None:
             levels = self.levels()
             sizes = [lv.size for lv in levels]
             offs = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
@@ -330,14 +331,19 @@ def checkerboard(color0, color1, resolution: int = 64) -> np.ndarray:
     return np.where(same[..., None], c0, c1).astype(np.float32)
 
 
+def _uv_areas(faces: np.ndarray, uvs: np.ndarray) -> np.ndarray:
+    """Each triangle's area in ``(u, v)``, ``(F,)``."""
+    w0, w1, w2 = (uvs[faces[:, i]] for i in range(3))
+    e1, e2 = w1 - w0, w2 - w0
+    return 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+
+
 def uv_footprint_per_world(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray) -> np.ndarray:
     """Per face ``(F,)``: how many units of ``(u, v)`` one unit of length on the surface spans, the square root
     of the ratio of the triangle's area in ``(u, v)`` to its area in space (0 for degenerate triangles)."""
     p0, p1, p2 = (vertices[faces[:, i]] for i in range(3))
-    w0, w1, w2 = (uvs[faces[:, i]] for i in range(3))
     area = 0.5 * np.linalg.norm(np.cross(p1 - p0, p2 - p0), axis=1)
-    e1, e2 = w1 - w0, w2 - w0
-    uv_area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    uv_area = _uv_areas(faces, uvs)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(area > 0, np.sqrt(uv_area / np.maximum(area, 1e-300)), 0.0)
 
@@ -345,35 +351,70 @@ def uv_footprint_per_world(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndar
 def vertex_footprints(faces: np.ndarray, uvs: np.ndarray, n_vertices: int) -> np.ndarray:
     """Per vertex ``(V,)``: the width in ``(u, v)`` of the surface a vertex stands for, the square root of a third
     of the ``(u, v)`` area of its triangles (each triangle's area split among its three corners)."""
-    w0, w1, w2 = (uvs[faces[:, i]] for i in range(3))
-    e1, e2 = w1 - w0, w2 - w0
-    uv_area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    uv_area = _uv_areas(faces, uvs)
     acc = np.zeros(n_vertices)
     for i in range(3):
         np.add.at(acc, faces[:, i], uv_area / 3.0)
     return np.sqrt(acc)
 
 
+def base_affine(tex: Texture) -> tuple[np.ndarray, np.ndarray]:
+    """``(scale (3,), offset (3,))``: the base-colour factor is ``texel · scale + offset`` (the texel with its
+    factor). ``scale`` mode: ``(1, 0)``; ``ratio``: ``1 / mean`` (the mean clipped to [0, 1], as the material's
+    colour is), and ``(0, 1)`` in a channel whose mean is below :data:`RATIO_FLOOR` (left unscaled)."""
+    if tex.mode == "scale":
+        return np.ones(3), np.zeros(3)
+    m = np.clip(tex.mean(), 0.0, 1.0)
+    live = m > RATIO_FLOOR
+    return np.where(live, 1.0 / np.maximum(m, RATIO_FLOOR), 0.0), np.where(live, 0.0, 1.0)
+
+
 def base_factor(tex: Texture, uv: np.ndarray, footprint: np.ndarray | float | None = None) -> np.ndarray:
     """What the radiance reflected at ``uv (P, 2)`` is multiplied by, ``(P, 3)``: the texel colour (``scale``), or
-    texel / mean (``ratio``: the material was precomputed at the mean, clipped to [0, 1] as the material's
-    colour is)."""
+    texel / mean (``ratio``: the material was precomputed at the mean; :func:`base_affine`)."""
     c = tex.sample(uv, footprint)
     if tex.mode == "scale":
         return c
-    m = np.clip(tex.mean(), 0.0, 1.0)
-    return np.where(m > RATIO_FLOOR, c / np.maximum(m, RATIO_FLOOR), 1.0)
+    scale, offset = base_affine(tex)
+    return c * scale + offset
+
+
+def first(textures: list, role: str) -> Texture | None:
+    """The texture of ``role`` (``base_color``, ``emission``) among ``textures``, or None."""
+    return next((t for t in textures if t.role == role), None)
+
+
+def fold_colour(spec: dict[str, Any], colour) -> dict[str, Any]:
+    """``spec`` with its colour parameter (:data:`COLOUR_KEYS`) multiplied by ``colour`` (clipped to [0, 1]): a
+    texture or vertex colours that cannot be applied per pixel, kept as their mean."""
+    key = COLOUR_KEYS.get(spec["type"])
+    if key is None:
+        return spec
+    old = np.broadcast_to(np.asarray(spec.get(key, 1.0), dtype=np.float64), 3)
+    return spec | {key: [float(x) for x in np.clip(old * np.asarray(colour, dtype=np.float64), 0, 1)]}
+
+
+def fold_texture(spec: dict[str, Any], tex: Texture) -> dict[str, Any]:
+    """``spec`` with a base-colour texture that cannot be applied per pixel folded in as its mean: a ``scale``
+    texture's material is white (its mean is the colour); a ``ratio`` one's already holds the mean."""
+    return spec if tex.mode == "ratio" or tex.role != "base_color" else fold_colour(spec, tex.mean())
 
 
 def apply(textures: list, out: np.ndarray, uv: np.ndarray, footprint: np.ndarray | float | None = None) -> None:
     """The view side's texture step, in place on the reflected radiance ``out (P, 3)`` of one object's surface
     points at ``uv (P, 2)``: times the base colour (:func:`base_factor`), plus the emission."""
-    for tex in textures:
-        if tex.role == "base_color":
-            out *= base_factor(tex, uv, footprint)
-    for tex in textures:
-        if tex.role == "emission":
-            out += tex.sample(uv, footprint)
+    base = first(textures, "base_color")
+    if base is not None:
+        out *= base_factor(base, uv, footprint)
+    emit = emission(textures, uv, footprint)
+    if emit is not None:
+        out += emit
+
+
+def emission(textures: list, uv: np.ndarray, footprint: np.ndarray | float | None = None) -> np.ndarray | None:
+    """The emitted radiance ``(P, 3)`` at ``uv``, or None without an emission texture (it lights nothing else)."""
+    emit = first(textures, "emission")
+    return None if emit is None else emit.sample(uv, footprint)
 
 
 #: The material parameter a base-colour texture stands for, by model.
@@ -464,9 +505,3 @@ class TexturedBRDF:
         if self._parts is None:
             return self.brdf.eval(wi, wo) * colour
         return combine_variants(*(p.eval(wi, wo) for p in self._parts), np.asarray(colour, dtype=np.float64))
-
-    def colour(self, uv: np.ndarray | None, footprint=None) -> np.ndarray | None:
-        """The base colour ``(P, 3)`` at ``uv`` (None when untextured)."""
-        if self.texture is None or uv is None:
-            return None
-        return self.texture.sample(uv, footprint)

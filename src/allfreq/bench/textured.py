@@ -32,7 +32,7 @@ from .. import envmap, relight, render
 from ..formats import load_scene
 from ..images import write_image, write_png_u8
 from . import mitsuba_xml
-from .mitsuba_check import _latlong, load_mitsuba
+from .mitsuba_check import _latlong, _rel, load_mitsuba
 
 __all__ = ["run", "uv_sphere", "feature_texture", "write_scene", "RADIUS", "CAMERA"]
 
@@ -182,8 +182,7 @@ def _masks(backend_scene, cam) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _rel_l2(a, b, mask) -> float:
-    d = (a - b)[mask].astype(np.float64)
-    return float(np.sqrt((d**2).sum() / (b[mask].astype(np.float64) ** 2).sum()))
+    return _rel(a, b, mask)[0]
 
 
 def _dark_error(img, ref, mask) -> float:

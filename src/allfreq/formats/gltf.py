@@ -30,7 +30,8 @@ from .. import brdf as brdf_mod
 from ..errors import InputError, SpecError
 from ..images import srgb_to_linear
 from ..mesh import from_arrays
-from ..scene import Scene, SceneObject, View, keep_texture, warn_note
+from ..scene import Scene, SceneObject, View, place_textures, warn_note
+from ..texture import fold_colour
 
 __all__ = ["read", "read_obj", "obj_has_materials", "material_spec", "mtl_spec", "VIEW_WIDTH"]
 
@@ -332,12 +333,7 @@ def _objects(tscene, spec_of, path: Path, notes: list[str]) -> list[SceneObject]
         if not np.allclose(matrix, np.eye(4)):
             mesh = mesh.transformed(np.asarray(matrix, dtype=np.float64))
         spec, textures = spec_of(geom, where)
-        kept = []
-        for tex in textures:
-            if keep_texture(tex, mesh, notes, where) is not None:
-                kept.append(tex)
-            elif tex.role == "base_color":
-                spec = _fold_mean(spec, tex)
+        kept, spec = place_textures(textures, spec, mesh, notes, where)
         colors = getattr(geom.visual, "vertex_attributes", {}).get("color") if hasattr(geom.visual, "uv") else None
         if colors is None:
             colors = getattr(geom.visual, "vertex_colors", None) if getattr(geom.visual, "kind", "") == "vertex" \
@@ -349,7 +345,7 @@ def _objects(tscene, spec_of, path: Path, notes: list[str]) -> list[SceneObject]
                 mean = c.mean(axis=0)
                 warn_note(notes, f"{where}: the vertex colours (COLOR_0) are taken as their mean "
                                  f"{np.round(mean, 4).tolist()}")
-                spec = _fold_mean(spec, None, mean)
+                spec = fold_colour(spec, mean)
         try:
             brdf = brdf_mod.load(spec) if spec is not None else None
         except SpecError as exc:
@@ -358,22 +354,6 @@ def _objects(tscene, spec_of, path: Path, notes: list[str]) -> list[SceneObject]
     if not objects:
         raise InputError(f"{path}: no triangle meshes in the scene")
     return objects
-
-
-def _fold_mean(spec: dict[str, Any] | None, tex, mean=None) -> dict[str, Any] | None:
-    """The material with a colour that is not applied per pixel folded in as its mean: a texture whose mesh has
-    no texture coordinates (its factor and mean already in a ``ratio`` material), or vertex colours."""
-    if spec is None:
-        return None
-    if tex is not None and tex.mode == "ratio":
-        return spec  # pbr / blinnphong: the colour already is the texture's mean
-    m = np.asarray(tex.mean() if mean is None else mean)
-    key = {"diffuse": "reflectance", "pbr": "base_color", "blinnphong": "kd"}.get(spec["type"])
-    if key is None:
-        return spec
-    old = np.broadcast_to(np.asarray(spec.get(key, 1.0), dtype=np.float64), 3)
-    value = m if tex is not None else old * m
-    return spec | {key: [float(x) for x in np.clip(value, 0, 1)]}
 
 
 def read(path: Path) -> Scene:

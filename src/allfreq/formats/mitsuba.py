@@ -29,7 +29,7 @@ import numpy as np
 from .. import brdf as brdf_mod
 from ..errors import InputError, SpecError
 from ..mesh import _cube_sphere, from_arrays, parametric_disk, parametric_sphere, unweld
-from ..scene import Scene, SceneEnvironment, SceneObject, View, keep_texture, warn_note
+from ..scene import Scene, SceneEnvironment, SceneObject, View, place_textures, warn_note
 
 __all__ = ["read", "scalar_variant", "SUPPORTED", "IGNORED", "SMOOTH_ALPHA", "SPHERE_VERTICES", "DISK_SEGMENTS"]
 
@@ -437,14 +437,6 @@ def scalar_variant():
             mi.set_variant(old)
 
 
-def _fold_mean(spec: dict[str, Any], tex) -> dict[str, Any]:
-    """The material with a texture that cannot be applied (no texture coordinates) folded in as its mean."""
-    key = {"diffuse": "reflectance", "roughconductor": "specular_reflectance"}.get(spec["type"])
-    if key is not None:
-        return spec | {key: [float(x) for x in tex.mean()]}
-    return spec  # plastic: its diffuse_reflectance is the mean already
-
-
 def _read(path: Path) -> Scene:
     r = _Reader(path)
     r.check_plugins()
@@ -466,12 +458,7 @@ def _read(path: Path) -> Scene:
         else:
             spec = {"type": "diffuse", "reflectance": DEFAULT_REFLECTANCE}
         mesh = r.geometry(i, shape, where, textured=bool(r.textures))
-        textures = []
-        for tex in r.textures:
-            if keep_texture(tex, mesh, r.notes, where) is not None:
-                textures.append(tex)
-            else:
-                spec = _fold_mean(spec, tex)
+        textures, spec = place_textures(r.textures, spec, mesh, r.notes, where)
         try:
             brdf = brdf_mod.load(spec)
         except SpecError as exc:

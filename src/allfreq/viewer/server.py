@@ -50,6 +50,7 @@ from starlette.websockets import WebSocketDisconnect
 
 from .. import cubemap, envmap, relight
 from ..errors import AllfreqError, InputError
+from ..images import srgb_to_linear
 from . import protocol
 from .protocol import KIND_INSET, KIND_REFERENCE, KIND_TRANSFER, Limits, ProtocolError
 
@@ -358,14 +359,10 @@ def _texture_info(t) -> dict:
     """What the page needs to sample a texture as :func:`allfreq.texture.apply` does: ``mul`` is the factor a
     texel (decoded, without the texture's factor) is multiplied by: the factor, or for a ``ratio`` base colour
     the factor over the clipped mean (``add``: 1 in a channel whose mean is ~0, as the CPU path leaves it)."""
-    from ..texture import RATIO_FLOOR
+    from ..texture import base_affine
 
-    mul = np.asarray(t.factor, dtype=np.float64)
-    add = np.zeros(3)
-    if t.role == "base_color" and t.mode == "ratio":  # texel · factor / mean; 1 where the mean is ~0
-        m = np.clip(t.mean(), 0.0, 1.0)
-        mul = np.where(m > RATIO_FLOOR, mul / np.maximum(m, RATIO_FLOOR), 0.0)
-        add = np.where(m > RATIO_FLOOR, 0.0, 1.0)
+    scale, add = base_affine(t) if t.role == "base_color" else (np.ones(3), np.zeros(3))
+    mul = np.asarray(t.factor, dtype=np.float64) * scale
     return {"role": t.role, "mode": t.mode, "size": list(t.size), "wrap": list(t.wrap), "filter": t.filter,
             "mipmap": bool(t.mipmap), "transform": np.asarray(t.transform).tolist(), "mul": mul.tolist(),
             "add": add.tolist(), "source": t.source}
@@ -385,7 +382,7 @@ def _texture_payload(t) -> bytes:
         if texels.dtype == np.uint16:
             x = x / 65535.0
             if t.srgb:
-                x = np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
+                x = srgb_to_linear(x)
         rgba = np.concatenate([x, np.ones((h, w, 1))], axis=2).astype("<f2")
     return b"AFT1" + np.array([w, h, kind], dtype="<u4").tobytes() + np.ascontiguousarray(rgba).tobytes()
 
