@@ -495,3 +495,100 @@ def test_the_compiled_hit_coordinates_are_the_numpy_ones(rng):
     uv, fp = tx.hit_coordinates(uvs, faces, tri, u, w, d, t, fn, upw, 0.01, 4)
     np.testing.assert_allclose(uv, interpolate(uvs, tri, faces, u, w), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(fp, tx.sample_footprints(t, d, fn[tri], upw[tri], 0.01, 4), rtol=1e-12)
+
+
+# --------------------------------------------------------------------------------------------- glTF COLOR_0, TEXCOORD_1
+#: The per-pixel factor of the vertex colours against the same scene without them (its material at their mean):
+#: both renders share every transport value, so what is left is float32 interpolation round-off.
+COLOUR_FACTOR_TOL = 1e-3
+#: A pbr plane seen from 20 units through a 6.5° field: the view direction varies by ±3.3°, the specular part of
+#: glTF's BRDF (F0 = 0.04 at roughness 1) by well under 1% of the radiance over the picture.
+NARROW_VIEW_TOL = 0.01
+
+
+def _coloured_quad_gltf(path: Path, colours: np.ndarray | None, factor=(1.0, 1.0, 1.0)) -> None:
+    """The 2 × 2 quad of :func:`_quad` as glTF: its checkerboard base colour read through ``TEXCOORD_1`` (set 0 is
+    all zeros, so reading it would make the texture one colour), ``COLOR_0`` as normalized uint8 RGBA."""
+    import base64
+
+    from allfreq.images import write_png_u8
+
+    q = _quad()
+    png = path.with_suffix(".png")
+    write_png_u8(png, np.round(tx.checkerboard((0.9, 0.9, 0.9), (0.3, 0.3, 0.3), 8) * 255).astype(np.uint8))
+    arrays = [(q.vertices.astype(np.float32), 5126, "VEC3", False), (q.normals.astype(np.float32), 5126, "VEC3", False),
+              (np.zeros((4, 2), np.float32), 5126, "VEC2", False), (q.uvs.astype(np.float32), 5126, "VEC2", False),
+              (q.faces.reshape(-1).astype(np.uint16), 5123, "SCALAR", False)]
+    if colours is not None:
+        arrays.append((np.concatenate([colours, np.full((4, 1), 255)], 1).astype(np.uint8), 5121, "VEC4", True))
+    blob, views, accs = b"", [], []
+    for arr, ctype, kind, norm in arrays:
+        blob += b"\0" * (-len(blob) % 4)
+        views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": arr.nbytes})
+        blob += arr.tobytes()
+        accs.append({"bufferView": len(views) - 1, "componentType": ctype, "count": int(arr.shape[0]), "type": kind}
+                    | ({"normalized": True} if norm else {}))
+    attrs = {"POSITION": 0, "NORMAL": 1, "TEXCOORD_0": 2, "TEXCOORD_1": 3} | ({"COLOR_0": 5} if colours is not None
+                                                                            else {})
+    doc = {"asset": {"version": "2.0"}, "scenes": [{"nodes": [0]}], "nodes": [{"name": "quad", "mesh": 0}],
+           "meshes": [{"primitives": [{"attributes": attrs, "indices": 4, "material": 0}]}],
+           "materials": [{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0, "texCoord": 1},
+                                                   "baseColorFactor": list(factor) + [1.0], "metallicFactor": 0.0,
+                                                   "roughnessFactor": 1.0}}],
+           "textures": [{"source": 0, "sampler": 0}], "samplers": [{"magFilter": 9728, "minFilter": 9728}],
+           "images": [{"uri": png.name}], "accessors": accs, "bufferViews": views,
+           "buffers": [{"byteLength": len(blob),
+                        "uri": "data:application/octet-stream;base64," + base64.b64encode(blob).decode()}]}
+    path.write_text(json.dumps(doc))
+
+
+def test_gltf_vertex_colours_and_the_second_texture_coordinates_per_pixel(tmp_path):
+    """COLOR_0 multiplies the base colour per pixel (barycentric between the vertices' colours, against the same
+    quad at their mean), the base colour is read through TEXCOORD_1, and the PRT render stays within the glTF
+    bound of its own brute-force reference (exact colours at every pixel); ``info`` says so."""
+    from allfreq.images import srgb_to_linear
+
+    colours = np.array([[255, 64, 64], [64, 255, 64], [64, 64, 255], [255, 255, 255]])
+    lin = colours / 255.0  # COLOR_0 is linear
+    mean = lin.mean(axis=0)
+    _coloured_quad_gltf(tmp_path / "c.gltf", colours)
+    _coloured_quad_gltf(tmp_path / "w.gltf", None, factor=mean)
+    cam = render.Camera.look_at((0.0, 20.0, 0.0), (0.0, 0.0, 0.0), (0, 0, -1), 6.5, (64, 64))
+    light = relight.Lighting("builtin:uniform?value=1", 200)
+    imgs, prts = {}, {}
+    for name in ("c", "w"):
+        sc = load_scene(tmp_path / f"{name}.gltf")
+        prts[name] = precompute(sc, tmp_path / f"{name}.prt", Settings(cube=16, keep=64, bounces=0, refine="off",
+                                                                       backend="embree"), quiet=True).path
+        scene = relight.load(prts[name])
+        imgs[name] = render.render_prt(scene, cam, scene.relight(light), light, spp=1,
+                                       background=False).reshape(-1, 3)
+    assert load_scene(tmp_path / "c.gltf").objects[0].mesh.colors is not None
+    d = cam.rays().reshape(-1, 3)
+    p = cam.origin + d * (-cam.origin[1] / d[:, 1])[:, None]
+    uv = (p[:, [0, 2]] + 1.0) / 2.0
+    inside = (uv >= 0.02).all(axis=1) & (uv <= 0.98).all(axis=1)
+    # barycentrics on the quad's triangles (0, 2, 1) below the diagonal u = v and (0, 3, 2) above it
+    x, z = uv[:, 0], uv[:, 1]
+    lower = x >= z
+    w = np.where(lower[:, None], np.stack([1 - x, x - z, z, 0 * x], 1), np.stack([1 - z, 0 * x, x, z - x], 1))
+    want = w @ (lin / mean)
+    keep = inside & (np.abs(x - z) > 0.02)
+    np.testing.assert_allclose(imgs["c"][keep] / imgs["w"][keep], want[keep], rtol=COLOUR_FACTOR_TOL)
+    # TEXCOORD_1: the white quad is the checkerboard (2 × 2 squares, Mitsuba's rule) times one radiance
+    s = uv % 1.0
+    light_square = (s[:, 0] < 0.5) == (s[:, 1] < 0.5)
+    texel = srgb_to_linear(np.where(light_square, round(0.9 * 255), round(0.3 * 255)) / 255.0)[:, None]
+    edge = np.min(np.abs(((s + 0.25) % 0.5) - 0.25), axis=1)
+    keep2 = inside & (edge > EDGE_MARGIN)
+    ratio = imgs["w"][keep2] / texel[keep2]
+    assert np.ptp(ratio[:, 0]) / ratio[:, 0].mean() < 2 * NARROW_VIEW_TOL
+    # against the brute-force reference (the exact material at each pixel's colour)
+    scene = relight.load(prts["c"])
+    ref = render.reference(scene, cam, light, cube=16, per_pixel=True, spp=1, background=False,
+                           quiet=True).reshape(-1, 3)
+    rel = np.linalg.norm(imgs["c"][inside] - ref[inside]) / np.linalg.norm(ref[inside])
+    assert rel <= GLTF_BOUNDS["render_vs_own_reference"], rel
+    flat = np.linalg.norm(imgs["w"][inside] - ref[inside]) / np.linalg.norm(ref[inside])
+    assert flat > 5 * GLTF_BOUNDS["render_vs_own_reference"], flat  # the colours are far from their mean
+    assert any("vertex colours (COLOR_0)" in line for line in scene.prt.summary())

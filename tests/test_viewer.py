@@ -488,15 +488,20 @@ def test_page_draws_and_matches_render(browser, server, tmp_path):
 def test_the_page_draws_textures_as_render_does(browser, tmp_path_factory):
     """A textured sphere on a checkerboard floor (the bench's textured scene): the page's texture lookups (the
     texture uploaded once, sRGB-decoded and filtered by the GPU) against ``render --spp 1``, to the tolerance of
-    the untextured screenshot. The body's texture is magnified here (64 × 64 over the sphere), so both sides read
-    level 0 of the pyramid."""
+    the untextured screenshot, with vertex colours on the body as well. The body's texture is magnified here
+    (64 × 64 over the sphere), so both sides read level 0 of the pyramid."""
     from allfreq.bench import textured
+    from allfreq.formats import load_scene
     from allfreq.images import tonemap
 
     tmp = tmp_path_factory.mktemp("textured_view")
     xml = textured.write_scene(tmp, (64, 48), 4, rings=16, texture_size=64)
     out = tmp / "t.prt"
-    precompute(xml, out, Settings(cube=16, terms=4, keep=64), quiet=True)
+    sc = load_scene(xml)
+    body = sc.objects[0].mesh  # vertex colours on the body too (glTF COLOR_0): the page's per-vertex factor
+    body.colors = 0.75 + 0.25 * np.stack([np.sign(body.vertices[:, 0]), np.cos(3 * body.vertices[:, 1]),
+                                          -np.sign(body.vertices[:, 0])], axis=1)
+    precompute(sc, out, Settings(cube=16, terms=4, keep=64), quiet=True)
     viewer = Viewer(out)
     url, stop = start_background(viewer)
     try:

@@ -364,18 +364,21 @@ def scene_arrays(vertices: np.ndarray, normals: np.ndarray, tangents: np.ndarray
 def vertex_albedo(meshes: list, textures: list[list]) -> np.ndarray | None:
     """``(V, 3)`` per-vertex factor of the light a textured surface reflects (None where nothing is textured):
     each object's base-colour factor (:func:`allfreq.texture.base_factor`) filtered over the texels around each
-    vertex (:func:`allfreq.texture.vertex_footprints`), 1 for untextured objects. An approximation: the bounce
+    vertex (:func:`allfreq.texture.vertex_footprints`), times the vertex colours' factors where present
+    (``meshes``: ``(vertices, faces, uvs, colors)`` each), 1 for plain objects. An approximation: the bounce
     takes the colour of the surface around each of a hit triangle's corners, not of the texel hit."""
     from .texture import base_factor, first, vertex_footprints
 
-    if all(first(tx, "base_color") is None for tx in textures):
+    if all(first(tx, "base_color") is None for tx in textures) and all(m[3] is None for m in meshes):
         return None
     parts = []
-    for (vertices, faces, uvs), tx in zip(meshes, textures, strict=True):
+    for (vertices, faces, uvs, colors), tx in zip(meshes, textures, strict=True):
         col = np.ones((vertices.shape[0], 3))
         base = first(tx, "base_color")
         if base is not None and uvs is not None:
             col = base_factor(base, uvs, vertex_footprints(faces, uvs, vertices.shape[0]))
+        if colors is not None:
+            col = col * colors
         parts.append(col)
     return np.concatenate(parts)
 
@@ -450,8 +453,9 @@ def indirect_reference(backend, points: np.ndarray, normals: np.ndarray, tangent
     and its standard error ``(P, 3)`` (from the spread of the samples of each technique).
 
     ``scene_geo`` holds ``vertices, normals, tangents, faces (F, 3)`` and ``face_object (F,)``, and ``uvs (V, 2)``
-    (or None) where ``mats`` (:class:`allfreq.texture.TexturedBRDF`) are textured: each hit ``y`` reflects with
-    the texel under it (point-sampled), and the points with their ``colours (P, 3)`` (NaN: untextured).
+    and ``colors (V, 3)`` (vertex-colour factors; either may be None) where ``mats``
+    (:class:`allfreq.texture.TexturedBRDF`) vary in colour: each hit ``y`` reflects with the colour under it (the
+    texel point-sampled), and the points with their ``colours (P, 3)`` (NaN: a plain material).
     """
     from . import cubemap
 
@@ -498,14 +502,15 @@ def indirect_reference(backend, points: np.ndarray, normals: np.ndarray, tangent
         wi_l = np.stack([np.einsum("hec,hc->he", wi, ty), np.einsum("hec,hc->he", wi, by), cos_y], axis=-1)
         obj = fobj[tr]
         f = np.zeros((h.size, env_samples, 3))
-        uvs = scene_geo.get("uvs")
+        uvs, vcol = scene_geo.get("uvs"), scene_geo.get("colors")
         for oi in np.unique(obj):
             sel = obj == oi
             m = int(sel.sum())
             col = None
-            if uvs is not None and getattr(mats[oi], "texture", None) is not None:
-                col = np.repeat(mats[oi].texture.sample(interpolate(uvs, tr[sel], faces, u[sel], v[sel])),
-                                env_samples, axis=0)
+            if getattr(mats[oi], "varies", False):
+                col = mats[oi].colour(None if uvs is None else interpolate(uvs, tr[sel], faces, u[sel], v[sel]), None,
+                                      None if vcol is None else interpolate(vcol, tr[sel], faces, u[sel], v[sel]), m)
+                col = np.repeat(col, env_samples, axis=0)
             f[sel] = _eval(mats[oi], wi_l[sel].reshape(-1, 3), np.repeat(wo_l[sel], env_samples, axis=0),
                            col).reshape(m, env_samples, 3)
         contrib = f * (np.maximum(cos_y, 0.0) * vis * dw[texel] / (pmass[texel] / total))[..., None] * lrad[texel]

@@ -45,6 +45,9 @@ class Mesh:
     normals : (V, 3) float64, unit
     tangents : (V, 3) float64, unit, orthogonal to ``normals``
     uvs : (V, 2) float64 or None
+    colors : (V, 3) float64 or None
+        Vertex colours (glTF ``COLOR_0``) as the factor they multiply the material's colour by, relative to the
+        colour the material was precomputed at (:mod:`allfreq.texture`, "vertex colours"); None for none.
     name : str
     content_hash : str
         sha256 of the input (file bytes, or the built-in's canonical name).
@@ -60,6 +63,7 @@ class Mesh:
     name: str = "mesh"
     content_hash: str = ""
     notes: list[str] = field(default_factory=list)
+    colors: np.ndarray | None = None
 
     @property
     def n_vertices(self) -> int:
@@ -80,7 +84,7 @@ class Mesh:
         tg = tg - np.sum(tg * n, axis=1, keepdims=True) * n
         tg = _normalize_or(tg, _fallback_tangents(n))
         faces = self.faces if np.linalg.det(lin) > 0 else self.faces[:, ::-1].copy()
-        return Mesh(v, faces, n, tg, self.uvs, self.name, self.content_hash, list(self.notes))
+        return Mesh(v, faces, n, tg, self.uvs, self.name, self.content_hash, list(self.notes), self.colors)
 
 
 def _normalize_or(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
@@ -133,7 +137,7 @@ def vertex_tangents(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray
 
 def _finish(vertices: np.ndarray, faces: np.ndarray, name: str, content_hash: str,
             uvs: np.ndarray | None = None, normals: np.ndarray | None = None,
-            tangents: np.ndarray | None = None) -> Mesh:
+            tangents: np.ndarray | None = None, colors: np.ndarray | None = None) -> Mesh:
     """Validate, drop degenerate faces, compute normals and tangents."""
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
@@ -170,6 +174,7 @@ def _finish(vertices: np.ndarray, faces: np.ndarray, name: str, content_hash: st
         uvs = None if uvs is None else uvs[used]
         normals = None if normals is None else normals[used]
         tangents = None if tangents is None else tangents[used]
+        colors = None if colors is None else colors[used]
         faces = remap[faces]
         notes.append(f"dropped {int((~used).sum())} unreferenced vertex(es)")
     if normals is None or not np.isfinite(normals).all() or (np.linalg.norm(normals, axis=1) < 1e-8).any():
@@ -181,11 +186,13 @@ def _finish(vertices: np.ndarray, faces: np.ndarray, name: str, content_hash: st
     else:
         tangents = tangents - np.sum(tangents * normals, axis=1, keepdims=True) * normals
         tangents = _normalize_or(tangents, _fallback_tangents(normals))
-    return Mesh(vertices, faces, normals, tangents, uvs, name, content_hash, notes)
+    return Mesh(vertices, faces, normals, tangents, uvs, name, content_hash, notes,
+                None if colors is None else np.asarray(colors, dtype=np.float64))
 
 
 def from_arrays(vertices: np.ndarray, faces: np.ndarray, name: str, normals: np.ndarray | None = None,
-                uvs: np.ndarray | None = None, tangents: np.ndarray | None = None) -> Mesh:
+                uvs: np.ndarray | None = None, tangents: np.ndarray | None = None,
+                colors: np.ndarray | None = None) -> Mesh:
     """A :class:`Mesh` from arrays (a scene reader's geometry), validated like a loaded file.
 
     Parameters
@@ -196,13 +203,15 @@ def from_arrays(vertices: np.ndarray, faces: np.ndarray, name: str, normals: np.
         Used in messages and as the mesh's name.
     normals, uvs, tangents : (V, 3), (V, 2), (V, 3), optional
         Computed (area-weighted normals, tangents from the UVs or the smooth field) when absent.
+    colors : (V, 3), optional
+        Vertex colours as factors of the material's colour (:attr:`Mesh.colors`).
 
     The content hash is the sha256 of the vertex and face bytes.
     """
     v = np.ascontiguousarray(vertices, dtype=np.float64)
     f = np.ascontiguousarray(faces, dtype=np.int64)
     digest = hashlib.sha256(v.tobytes() + f.tobytes()).hexdigest()
-    return _finish(v, f, name, digest, uvs=uvs, normals=normals, tangents=tangents)
+    return _finish(v, f, name, digest, uvs=uvs, normals=normals, tangents=tangents, colors=colors)
 
 
 def unweld(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -680,14 +680,17 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     geometry = {"vertices": sc.vertices, "normals": sc.normals, "tangents": sc.tangents, "faces": sc.faces}
     if sc.uvs is not None:  # every object's (u, v), zeros for those without
         geometry["uvs"] = sc.uvs
+    if sc.colors is not None:  # every object's vertex-colour factors, ones for those without
+        geometry["colors"] = sc.colors
     written = write_prt(out, attrs, geometry, objects, chunk_vertices=chunk)
     shutil.rmtree(partial, ignore_errors=True)
-    uvs = geometry.get("uvs")
+    uvs, colors = geometry.get("uvs"), geometry.get("colors")
     return PRTFile(out, written, sc.vertices.astype(np.float32), sc.normals.astype(np.float32),
                    sc.tangents.astype(np.float32), sc.faces.astype(np.int32),
                    [ObjectData(o["meta"], o["factorization"], o["index"], o["value"], o["scale"], o["energy"],
                                o["visibility"], o["brdf_table"], o["tint"], o["textures"]) for o in objects],
-                   None if uvs is None else uvs.astype(np.float32))
+                   None if uvs is None else uvs.astype(np.float32),
+                   None if colors is None else colors.astype(np.float32))
 
 
 def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objects: list[dict], work: list,
@@ -713,7 +716,7 @@ def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objec
                        [bool(o["meta"]["sharp"]) for o in objects], keep_of, cfg, eps, np.dtype(idx_dtype).name,
                        lmaps=lmaps,
                        direct=[(o["index"], o["value"], o["scale"]) for o in objects],
-                       albedo=bounce_mod.vertex_albedo([(o.mesh.vertices, o.mesh.faces, o.mesh.uvs)
+                       albedo=bounce_mod.vertex_albedo([(o.mesh.vertices, o.mesh.faces, o.mesh.uvs, o.mesh.colors)
                                                         for o in sc.objects], [o.textures for o in sc.objects]))
     if runner is None and todo:  # the scene arrays are built where the chunks run, and only if some are left
         ctx.local = (backend, ctx.scene_arrays())

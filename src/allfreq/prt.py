@@ -15,6 +15,8 @@ Layout::
     geometry/tangents       (V, 3) float32     unit tangents (conventions.md, "Local shading frame")
     geometry/faces          (F, 3) int32       indices into the vertices
     geometry/uvs            (V, 2) float32     texture coordinates (conventions.md), only when an object is textured
+    geometry/colors         (V, 3) float32     vertex-colour factors of the base colour (glTF COLOR_0 / its mean;
+                                               1 elsewhere), only when an object has vertex colours
     objects/<i>/textures/<j>  (H, W, 3) uint8, uint16, float16 or float32: texture j's texels as its file held
                                   them (lossless, zstd); its addressing, filtering and role in the object's
                                   meta["textures"][j] (allfreq.texture.Texture.meta)
@@ -58,10 +60,10 @@ __all__ = ["PRT_FORMAT", "PRT_VERSION", "write_prt", "read_prt", "PRTFile", "Obj
            "dequantize"]
 
 PRT_FORMAT = "allfreq.prt"
-PRT_VERSION = 3
+PRT_VERSION = 4
 #: Versions this reader accepts: 1 is version 2 without bounce coefficients (no ``bounce_tint`` arrays); 2 is
-#: version 3 without textures.
-READABLE_VERSIONS = (1, 2, 3)
+#: version 3 without textures; 3 is version 4 without vertex colours (``geometry/colors``).
+READABLE_VERSIONS = (1, 2, 3, 4)
 
 
 def spec_text(spec: dict[str, Any]) -> str:
@@ -152,6 +154,9 @@ class PRTFile:
     objects: list[ObjectData]
     #: ``(V, 2)`` float32 texture coordinates (conventions.md), where an object is textured (else None)
     uvs: np.ndarray | None = None
+    #: ``(V, 3)`` float32 vertex-colour factors (:attr:`allfreq.mesh.Mesh.colors`; 1 where an object has none),
+    #: where an object has vertex colours (else None)
+    colors: np.ndarray | None = None
 
     @property
     def settings(self) -> dict[str, Any]:
@@ -212,6 +217,10 @@ class PRTFile:
             lines.append(f"  {m['name']:<16} {spec_text(m['material'])}{src}")
             for t in o.textures:
                 lines.append(f"  {'':<16} texture: {t.describe()}")
+            v0, v1 = m["vertex_range"]
+            if self.colors is not None and not np.allclose(self.colors[v0:v1], 1.0):
+                lines.append(f"  {'':<16} vertex colours (COLOR_0): multiply the base colour per pixel, as factors "
+                             "of the material's colour (their mean); exact for the diffuse part, like a ratio texture")
         scene = a.get("scene", {})
         if scene.get("environment"):
             own = SceneEnvironment.from_dict(scene["environment"]).describe()
@@ -274,6 +283,9 @@ def write_prt(path: str | os.PathLike, attrs: dict[str, Any], geometry: dict[str
         _write_array(g, "faces", geometry["faces"].astype(np.int32), None, hashes, "geometry/faces")
         if geometry.get("uvs") is not None:
             _write_array(g, "uvs", np.asarray(geometry["uvs"], dtype=np.float32), None, hashes, "geometry/uvs")
+        if geometry.get("colors") is not None:
+            _write_array(g, "colors", np.asarray(geometry["colors"], dtype=np.float32), None, hashes,
+                         "geometry/colors")
         metas = []
         for i, obj in enumerate(objects):
             og = root.create_group(f"objects/{i}")
@@ -406,6 +418,9 @@ def read_prt(path: str | os.PathLike, verify: bool = True) -> PRTFile:
             raise FormatError(f"{where}: texture coordinates {uvs.shape} do not match the {nv} vertices")
         if uvs is None and any(o.textures for o in objects):
             raise FormatError(f"{where}: textured objects without texture coordinates (truncated?)")
+        colors = _read(root, "geometry/colors", hashes, verify, where) if "geometry/colors" in hashes else None
+        if colors is not None and colors.shape != (nv, 3):
+            raise FormatError(f"{where}: vertex colours {colors.shape} do not match the {nv} vertices")
     finally:
         store.close()
-    return PRTFile(p, attrs, geo["vertices"], geo["normals"], geo["tangents"], geo["faces"], objects, uvs)
+    return PRTFile(p, attrs, geo["vertices"], geo["normals"], geo["tangents"], geo["faces"], objects, uvs, colors)

@@ -98,6 +98,7 @@ def split_edges(mesh: Mesh, edges: np.ndarray, face_edges: np.ndarray, marked: n
     tng = np.where(tl > 1e-9, tng / np.maximum(tl, 1e-30), fallback / np.maximum(
         np.linalg.norm(fallback, axis=1, keepdims=True), 1e-30))
     uvs = None if mesh.uvs is None else np.concatenate([mesh.uvs, 0.5 * (mesh.uvs[a] + mesh.uvs[b])])
+    colors = None if mesh.colors is None else np.concatenate([mesh.colors, 0.5 * (mesh.colors[a] + mesh.colors[b])])
     f = mesh.faces
     m = new_id[face_edges]  # (F, 3): the midpoint of edge j (corners j, j+1) or -1
     count = (m >= 0).sum(axis=1)
@@ -116,7 +117,7 @@ def split_edges(mesh: Mesh, edges: np.ndarray, face_edges: np.ndarray, marked: n
     faces = np.concatenate(out)
     nrm_all = np.concatenate([mesh.normals, nrm])
     tng_all = np.concatenate([mesh.tangents, tng])
-    return Mesh(verts, faces, nrm_all, tng_all, uvs, mesh.name, mesh.content_hash, list(mesh.notes))
+    return Mesh(verts, faces, nrm_all, tng_all, uvs, mesh.name, mesh.content_hash, list(mesh.notes), colors)
 
 
 @nb.njit(parallel=True, cache=True, nogil=True)

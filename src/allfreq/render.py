@@ -273,6 +273,9 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
     face_start = np.array([o.meta["face_range"][0] for o in scene.objects])
     gmaps = scene.view_maps(transfer)
     surf = _TextureSampler.of(prt, camera, spp)
+    colors = prt.colors
+    coloured = [colors is not None and not np.allclose(colors[slice(*o.meta["vertex_range"])], 1.0)
+                for o in scene.objects]
 
     def shade_samples(d, hits, _pixels):
         hit = hits.tri >= 0
@@ -304,9 +307,12 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
                               + vis[f[:, 2]] * v[sel][:, None])
                     shade_sharp(vs, nrm, tng, wo, transfer.light_dirs, transfer.light_power, o.brdf_table, out,
                                 HORIZON_Z)
-                if o.textures and surf is not None:
-                    texture_mod.apply(o.textures, out, *surf.at(tri[sel], u[sel], v[sel], d[pix[sel]],
-                                                                hits.t[hit][sel]))
+                fac = None if colors is None or not coloured[i] else interpolate(colors, tri[sel], prt.faces, u[sel],
+                                                                                  v[sel])
+                if (o.textures and surf is not None) or fac is not None:
+                    uv, fp = surf.at(tri[sel], u[sel], v[sel], d[pix[sel]], hits.t[hit][sel]) \
+                        if o.textures and surf is not None else (None, None)
+                    texture_mod.apply(o.textures, out, uv, fp, fac)
                 col[pix[sel]] = out
         if clamp:
             np.maximum(col, 0.0, out=col)
@@ -322,21 +328,30 @@ class _TextureSampler:
     """What the view side needs to filter textures at primary hits: the texture coordinates and each sample's
     footprint in them (:func:`allfreq.texture.sample_footprints`)."""
 
-    def __init__(self, vertices, faces, uvs, camera: Camera, spp: int) -> None:
-        self.uvs = np.ascontiguousarray(uvs, dtype=np.float64)
-        self.faces = np.ascontiguousarray(faces, dtype=np.int64)
-        v = np.asarray(vertices, dtype=np.float64)
-        fn = np.cross(v[self.faces[:, 1]] - v[self.faces[:, 0]], v[self.faces[:, 2]] - v[self.faces[:, 0]])
-        self.face_normals = fn / np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
-        self.uv_per_world = texture_mod.uv_footprint_per_world(v, self.faces, self.uvs)
+    def __init__(self, vertices, faces, uvs, camera: Camera, spp: int, geometry: tuple | None = None) -> None:
+        self.uvs, self.faces, self.face_normals, self.uv_per_world = geometry or self.geometry(vertices, faces, uvs)
         self.pixel_angle = 2.0 * math.tan(math.radians(camera.fov) / 2.0) / camera.width
         self.samples = min(spp, AA_BASE)  # a pixel's base samples share its footprint (refined ones: finer)
 
+    @staticmethod
+    def geometry(vertices, faces, uvs) -> tuple:
+        """``(uvs, faces, face normals, uv footprint per world unit)``: what does not depend on the camera."""
+        uvs = np.ascontiguousarray(uvs, dtype=np.float64)
+        faces = np.ascontiguousarray(faces, dtype=np.int64)
+        v = np.asarray(vertices, dtype=np.float64)
+        fn = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+        fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+        return uvs, faces, fn, texture_mod.uv_footprint_per_world(v, faces, uvs)
+
     @classmethod
     def of(cls, prt, camera: Camera, spp: int):
+        """The sampler of a ``.prt``'s textured objects (None without textures); its geometry made once per file."""
         if prt.uvs is None or not any(o.textures for o in prt.objects):
             return None
-        return cls(prt.vertices, prt.faces, prt.uvs, camera, spp)
+        geo = prt.__dict__.get("_texture_geometry")
+        if geo is None:
+            geo = prt.__dict__["_texture_geometry"] = cls.geometry(prt.vertices, prt.faces, prt.uvs)
+        return cls(None, None, None, camera, spp, geo)
 
     def at(self, tri, u, v, d, t) -> tuple[np.ndarray, np.ndarray]:
         """``(uv (P, 2), footprint (P,))`` of the hits ``tri, u, v`` of the rays ``d`` at distances ``t``."""
@@ -495,7 +510,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
             prt_or_scene.faces
         objs = [(o.vertex_range, o.face_range, o.brdf) for o in prt_or_scene.objects]
         textures = [list(o.textures) for o in prt_or_scene.objects]
-        uvs = prt_or_scene.uvs
+        uvs, colors = prt_or_scene.uvs, prt_or_scene.colors
         diag = prt_or_scene.diagonal
     else:
         p = prt_or_scene.prt if isinstance(prt_or_scene, PRTScene) else prt_or_scene
@@ -505,6 +520,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
                 for o in p.objects]
         textures = [list(o.textures) for o in p.objects]
         uvs = None if p.uvs is None else p.uvs.astype(np.float64)
+        colors = None if p.colors is None else p.colors.astype(np.float64)
         diag = float(p.attrs["scene"]["diagonal"])
         if bounces is None:
             bounces = int(p.settings.get("bounces", 0))
@@ -518,8 +534,9 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
     backend = make_backend(verts, faces, "embree")
     eps = RAY_EPSILON * diag
     cube_l = light.cube(cube)
-    mats = [texture_mod.TexturedBRDF(b, texture_mod.first(tx, "base_color"))
-            for (_, _, b), tx in zip(objs, textures, strict=True)]
+    mats = [texture_mod.TexturedBRDF(b, texture_mod.first(tx, "base_color") if uvs is not None else None,
+                                     colors is not None and not np.allclose(colors[vr[0]:vr[1]], 1.0))
+            for (vr, _, b), tx in zip(objs, textures, strict=True)]
     if uvs is None:
         textures = [[] for _ in objs]
     face_start = np.array([fr[0] for _, fr, _ in objs])
@@ -533,20 +550,22 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
             fobj[fr[0]:fr[1]] = i
         geo = {"vertices": np.asarray(verts, np.float64), "normals": np.asarray(nrms, np.float64),
                "tangents": np.asarray(tngs, np.float64), "faces": np.asarray(faces, np.int64), "face_object": fobj,
-               "uvs": uvs}
+               "uvs": uvs, "colors": colors}
     offs = spp_offsets(spp)
     bounce_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
 
-    def light_paths(pts, nrm, tng, eyes, which, bar, uv=None, fp=None):
+    def light_paths(pts, nrm, tng, eyes, which, bar, uv=None, fp=None, fac=None):
         """Direct (and bounce) radiance ``(P, 3)`` at the surface points (their texture coordinates ``uv`` and
-        footprints ``fp`` where textured), emission included; the bounce parts are kept for the statistics."""
+        footprints ``fp`` where textured, their vertex colours' factors ``fac``), emission included; the bounce
+        parts are kept for the statistics."""
         colours = None
-        if uv is not None:
+        if uv is not None or fac is not None:
             colours = np.full((pts.shape[0], 3), np.nan)
             for i, m in enumerate(mats):
                 sel = which == i
-                if m.texture is not None and sel.any():
-                    colours[sel] = m.texture.sample(uv[sel], None if fp is None else fp[sel])
+                if m.varies and sel.any():
+                    colours[sel] = m.colour(None if uv is None else uv[sel], None if fp is None else fp[sel],
+                                            None if fac is None else fac[sel], int(sel.sum()))
         out = _shade_points_reference(backend, pts, nrm, tng, eyes, (mats, which), cube_l, cube, eps, bar,
                                       colours=colours)
         if bounces:
@@ -581,8 +600,9 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
                 uv = fp = None
                 if surf is not None:
                     uv, fp = surf.at(tri, u, v, d[hit], hits.t[hit])
+                fac = None if colors is None else interpolate(colors, tri, faces, u, v)
                 col[hit] = light_paths(pts, interpolate(nrms, tri, faces, u, v), interpolate(tngs, tri, faces, u, v),
-                                       -d[hit], np.searchsorted(face_start, tri, side="right") - 1, bar, uv, fp)
+                                       -d[hit], np.searchsorted(face_start, tri, side="right") - 1, bar, uv, fp, fac)
             if background and (~hit).any():
                 col[~hit] = light.background(d[~hit])
             return col
@@ -605,7 +625,8 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
             vuv = uvs[need]
             vfp = texture_mod.vertex_footprints(np.asarray(faces, np.int64), uvs, verts.shape[0])[need]
         try:
-            vc[need] = light_paths(verts[need], nrms[need], tngs[need], eyes, vert_obj[need], bar, vuv, vfp)
+            vc[need] = light_paths(verts[need], nrms[need], tngs[need], eyes, vert_obj[need], bar, vuv, vfp,
+                                   None if colors is None else colors[need])
         finally:
             bar.close()
 

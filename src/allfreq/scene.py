@@ -30,7 +30,7 @@ def warn_note(notes: list[str], text: str) -> None:
     warnings.warn(text, SceneWarning, stacklevel=3)
 
 __all__ = ["Scene", "SceneObject", "SceneEnvironment", "View", "transform_matrix", "SceneWarning", "warn_note",
-           "keep_texture", "place_textures"]
+           "keep_texture", "place_textures", "load_material"]
 
 
 def place_textures(textures: list, spec: dict[str, Any] | None, mesh: Mesh, notes: list[str],
@@ -46,6 +46,16 @@ def place_textures(textures: list, spec: dict[str, Any] | None, mesh: Mesh, note
         elif spec is not None:
             spec = fold_texture(spec, tex)
     return kept, spec
+
+
+def load_material(spec: dict[str, Any] | None, where: str):
+    """The BRDF of a reader's material ``spec`` (None stays None), its errors prefixed by ``where``."""
+    if spec is None:
+        return None
+    try:
+        return brdf_mod.load(spec)
+    except SpecError as exc:
+        raise SpecError(f"{where}: {exc}") from None
 
 
 def keep_texture(tex, mesh: Mesh, notes: list[str], where: str):
@@ -236,6 +246,15 @@ class Scene:
                                for o in self.objects])
 
     @property
+    def colors(self) -> np.ndarray | None:
+        """``(V, 3)`` every object's vertex-colour factors (:attr:`allfreq.mesh.Mesh.colors`; ones for those
+        without), where an object has vertex colours; else None."""
+        if all(o.mesh.colors is None for o in self.objects):
+            return None
+        return np.concatenate([o.mesh.colors if o.mesh.colors is not None else np.ones((o.mesh.n_vertices, 3))
+                               for o in self.objects])
+
+    @property
     def bbox(self) -> tuple[np.ndarray, np.ndarray]:
         return self.vertices.min(axis=0), self.vertices.max(axis=0)
 
@@ -255,6 +274,8 @@ class Scene:
                 h.update(t.content_hash().encode())
             if o.textures and o.mesh.uvs is not None:
                 h.update(np.ascontiguousarray(o.mesh.uvs).tobytes())
+            if o.mesh.colors is not None:
+                h.update(b"colors" + np.ascontiguousarray(o.mesh.colors).tobytes())
         return h.hexdigest()
 
 

@@ -400,9 +400,15 @@ def fold_texture(spec: dict[str, Any], tex: Texture) -> dict[str, Any]:
     return spec if tex.mode == "ratio" or tex.role != "base_color" else fold_colour(spec, tex.mean())
 
 
-def apply(textures: list, out: np.ndarray, uv: np.ndarray, footprint: np.ndarray | float | None = None) -> None:
+def apply(textures: list, out: np.ndarray, uv: np.ndarray | None, footprint: np.ndarray | float | None = None,
+          factors: np.ndarray | None = None) -> None:
     """The view side's texture step, in place on the reflected radiance ``out (P, 3)`` of one object's surface
-    points at ``uv (P, 2)``: times the base colour (:func:`base_factor`), plus the emission."""
+    points at ``uv (P, 2)``: times the vertex colours' ``factors (P, 3)`` (interpolated; :attr:`Mesh.colors
+    <allfreq.mesh.Mesh.colors>`) and the base colour (:func:`base_factor`), plus the emission."""
+    if factors is not None:
+        out *= factors
+    if uv is None:
+        return
     base = first(textures, "base_color")
     if base is not None:
         out *= base_factor(base, uv, footprint)
@@ -484,23 +490,36 @@ class TexturedBRDF:
     """A BRDF whose colour varies over the surface, for the brute-force paths (the reference, its bounce).
 
     ``eval(wi, wo, colour)`` is the material at the base colour ``colour`` (``(3,)`` or one row per direction):
-    for a ``scale`` texture the white material times the colour, for a ``ratio`` one the exact material at that
-    colour (:func:`colour_variants`), not the PRT path's texel / mean approximation. Without a colour (or a
-    texture) it is the material as precomputed.
+    for a ``scale`` texture the white material times the colour, for a ``ratio`` one (and for vertex colours) the
+    exact material at that colour (:func:`colour_variants`), not the PRT path's texel / mean approximation.
+    Without a colour (or a texture or vertex colours) it is the material as precomputed.
     """
 
-    def __init__(self, brdf, texture: Texture | None = None) -> None:
+    def __init__(self, brdf, texture: Texture | None = None, vertex_colours: bool = False) -> None:
         from . import brdf as brdf_mod
 
         self.brdf, self.texture = brdf, texture
         self.spec = brdf.spec
         self.isotropic = brdf.isotropic
+        self.varies = texture is not None or (vertex_colours and brdf.spec.get("type") in COLOUR_KEYS)
         self._parts = None
-        if texture is not None and texture.mode == "ratio":
+        if self.varies and (texture is None or texture.mode == "ratio"):
             self._parts = [brdf_mod.load(v) for v in colour_variants(brdf.spec)]
 
+    def colour(self, uv: np.ndarray | None, footprint, factors: np.ndarray | None, count: int) -> np.ndarray | None:
+        """The base colour ``(P, 3)`` of ``count`` surface points: the texel at ``uv`` (its factor included) or the
+        material's colour, times the vertex colours' ``factors (P, 3)``; None where the colour does not vary."""
+        if not self.varies:
+            return None
+        if self.texture is not None and uv is not None:
+            c = self.texture.sample(uv, footprint)
+        else:
+            own = self.spec.get(COLOUR_KEYS[self.spec["type"]], 1.0)
+            c = np.broadcast_to(np.asarray(own, dtype=np.float64), (count, 3)).copy()
+        return c if factors is None else c * factors
+
     def eval(self, wi: np.ndarray, wo: np.ndarray, colour: np.ndarray | None = None) -> np.ndarray:
-        if colour is None or self.texture is None:
+        if colour is None or not self.varies:
             return self.brdf.eval(wi, wo)
         if self._parts is None:
             return self.brdf.eval(wi, wo) * colour

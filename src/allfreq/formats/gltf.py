@@ -1,17 +1,19 @@
-"""glTF 2.0 (``.gltf``, ``.glb``) and OBJ + MTL scenes, through trimesh.
+"""glTF 2.0 (``.gltf``, ``.glb``) and OBJ + MTL scenes.
 
-glTF: one object per mesh primitive under its node (the node transforms applied), with its material mapped
-exactly onto the ``pbr`` model (glTF's own ``pbrMetallicRoughness`` BRDF, :class:`allfreq.brdf.MetallicRoughness`):
-``baseColorFactor`` → ``base_color``, ``metallicFactor`` → ``metallic``, ``roughnessFactor`` → ``roughness``
-(α = roughness²). A base-colour texture scales ``base_color`` by its mean (in linear RGB) and a
-metallic-roughness texture its factors by the means of its blue and green channels, with a warning: the
-transport keeps no per-texel diffuse part yet. Perspective cameras become named views (``yfov`` and
-``aspectRatio`` give the horizontal field of view, the width is 640 pixels). The factors are read from the
-file's JSON, since trimesh keeps colours as 8-bit values.
+glTF, read here from its JSON and buffers: one object per triangle primitive (modes 4–6) under its node (the node
+transforms applied), named after the node (``node_k`` for its primitive ``k`` when it has several), its
+``POSITION``, ``NORMAL``, the ``TEXCOORD_n`` set its textures read (0 or 1) and ``COLOR_0``, from accessors with
+strides, normalized integers and sparse parts. Its material is mapped exactly onto the ``pbr`` model (glTF's own
+``pbrMetallicRoughness`` BRDF, :class:`allfreq.brdf.MetallicRoughness`): ``baseColorFactor`` → ``base_color``,
+``metallicFactor`` → ``metallic``, ``roughnessFactor`` → ``roughness`` (α = roughness²). The base-colour and
+emissive textures are applied per pixel (:mod:`allfreq.texture`, docs/textures.md), and so are the vertex
+colours, which multiply the base colour; a metallic-roughness texture gives its factors the means of its blue and
+green channels, with a warning. Perspective cameras become named views (``yfov`` and ``aspectRatio`` give the
+horizontal field of view, the width is 640 pixels). Compressed meshes (Draco, meshopt) are refused.
 
-OBJ + MTL: one object per material (trimesh groups the faces by ``usemtl``), named after the material.
-``Kd`` alone is ``diffuse``; with ``Ks`` > 0 it is ``blinnphong`` (``exponent = Ns``, ``kd = Kd``,
-``ks = Ks``, scaled down together where ``Kd + Ks`` exceeds 1); a ``map_Kd`` texture scales ``Kd`` by its mean.
+OBJ + MTL, through trimesh: one object per material (trimesh groups the faces by ``usemtl``), named after the
+material. ``Kd`` alone is ``diffuse``; with ``Ks`` > 0 it is ``blinnphong`` (``exponent = Ns``, ``kd = Kd``,
+``ks = Ks``, scaled down together where ``Kd + Ks`` exceeds 1); a ``map_Kd`` texture multiplies ``Kd`` per pixel.
 """
 
 from __future__ import annotations
@@ -26,11 +28,9 @@ from typing import Any
 
 import numpy as np
 
-from .. import brdf as brdf_mod
-from ..errors import InputError, SpecError
-from ..images import srgb_to_linear
+from ..errors import InputError
 from ..mesh import from_arrays
-from ..scene import Scene, SceneObject, View, place_textures, warn_note
+from ..scene import Scene, SceneObject, View, load_material, place_textures, warn_note
 from ..texture import fold_colour
 
 __all__ = ["read", "read_obj", "obj_has_materials", "material_spec", "mtl_spec", "VIEW_WIDTH"]
@@ -41,12 +41,6 @@ READ_EXTENSIONS = ("KHR_texture_transform", "KHR_materials_emissive_strength")
 VIEW_WIDTH = 640
 _GLB_MAGIC = 0x46546C67  # b"glTF"
 _JSON_CHUNK = 0x4E4F534A  # b"JSON"
-
-
-def _image_mean(image, srgb: bool) -> np.ndarray:
-    """Mean RGB (and alpha-free) of a PIL image, in linear values when ``srgb``."""
-    a = np.asarray(image.convert("RGB"), dtype=np.float64) / 255.0
-    return (srgb_to_linear(a).astype(np.float64) if srgb else a).reshape(-1, 3).mean(axis=0)
 
 
 # --------------------------------------------------------------------------------------------- glTF JSON
@@ -198,12 +192,11 @@ def _node_matrix(node: dict[str, Any]) -> np.ndarray:
     return m
 
 
-def _cameras(doc: dict[str, Any], notes: list[str], where: str) -> list[View]:
-    """Views of the perspective cameras on the default scene's nodes (world transforms composed here)."""
-    nodes, cams = doc.get("nodes", []), doc.get("cameras", [])
+def _scene_nodes(doc: dict[str, Any]):
+    """``(index, node, world matrix)`` of each node under the default scene's roots, parents first, once each."""
+    nodes = doc.get("nodes", [])
     scenes = doc.get("scenes", [])
     roots = scenes[doc.get("scene", 0)].get("nodes", []) if scenes else range(len(nodes))
-    views: list[View] = []
     stack = [(int(i), np.eye(4)) for i in roots]
     seen = set()
     while stack:
@@ -214,6 +207,14 @@ def _cameras(doc: dict[str, Any], notes: list[str], where: str) -> list[View]:
         node = nodes[i]
         world = parent @ _node_matrix(node)
         stack += [(int(c), world) for c in node.get("children", [])]
+        yield i, node, world
+
+
+def _cameras(doc: dict[str, Any], notes: list[str], where: str) -> list[View]:
+    """Views of the perspective cameras on the default scene's nodes (world transforms composed here)."""
+    cams = doc.get("cameras", [])
+    views: list[View] = []
+    for _, node, world in _scene_nodes(doc):
         if "camera" not in node:
             continue
         cam = cams[int(node["camera"])] if 0 <= int(node["camera"]) < len(cams) else {}
@@ -232,17 +233,144 @@ def _cameras(doc: dict[str, Any], notes: list[str], where: str) -> list[View]:
     return views
 
 
+# --------------------------------------------------------------------------------------------- geometry
+#: Accessor component types (glTF 2.0, 3.6.2.2): numpy dtype and the divisor of a ``normalized`` integer.
+_COMPONENTS = {5120: (np.int8, 127.0), 5121: (np.uint8, 255.0), 5122: (np.int16, 32767.0),
+               5123: (np.uint16, 65535.0), 5125: (np.uint32, 4294967295.0), 5126: (np.float32, 1.0)}
+_WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
+#: Mesh-compression extensions whose buffers this reader cannot decode (named in the error).
+_COMPRESSED = ("KHR_draco_mesh_compression", "EXT_meshopt_compression", "KHR_mesh_quantization")
+
+
+class _Accessors:
+    """Typed arrays of a glTF file's accessors (buffer views with strides, normalized integers, sparse parts)."""
+
+    def __init__(self, doc: dict[str, Any], buffers: _Images, where: str) -> None:
+        self.doc, self.buffers, self.where = doc, buffers, where
+        self._cache: dict[int, bytes] = {}
+
+    def _view(self, index: int, dtype, width: int, count: int, offset: int) -> np.ndarray:
+        views = self.doc.get("bufferViews", [])
+        if not 0 <= index < len(views):
+            raise InputError(f"{self.where}: buffer view {index} does not exist")
+        view = views[index]
+        b = int(view["buffer"])
+        if b not in self._cache:
+            self._cache[b] = self.buffers._buffer(b)
+        data = self._cache[b]
+        start = int(view.get("byteOffset", 0)) + offset
+        item = np.dtype(dtype).itemsize * width
+        stride = int(view.get("byteStride", 0)) or item
+        end = start + stride * (count - 1) + item if count else start
+        if end > len(data) or end > int(view.get("byteOffset", 0)) + int(view["byteLength"]):
+            raise InputError(f"{self.where}: buffer view {index} is shorter than its accessor")
+        raw = np.frombuffer(data, dtype=np.uint8, count=end - start, offset=start)
+        rows = np.lib.stride_tricks.as_strided(raw, shape=(count, item), strides=(stride, 1)) if count else \
+            raw.reshape(0, item)
+        return np.ascontiguousarray(rows).view(dtype).reshape(count, width)
+
+    def read(self, index: int, what: str) -> np.ndarray:
+        """The accessor ``index`` as ``(count, width)`` float64 (normalized integers mapped to [0, 1] / [-1, 1])
+        or, for unnormalized integers, int64."""
+        accessors = self.doc.get("accessors", [])
+        if not 0 <= index < len(accessors):
+            raise InputError(f"{self.where}: the {what} accessor {index} does not exist")
+        acc = accessors[index]
+        ctype, kind = acc.get("componentType"), acc.get("type")
+        if ctype not in _COMPONENTS or kind not in _WIDTH:
+            raise InputError(f"{self.where}: the {what} accessor {index} has an unknown type "
+                             f"({ctype}, {kind})")
+        dtype, norm = _COMPONENTS[ctype]
+        width, count = _WIDTH[kind], int(acc.get("count", 0))
+        if "bufferView" in acc:
+            out = self._view(int(acc["bufferView"]), dtype, width, count, int(acc.get("byteOffset", 0)))
+        else:
+            out = np.zeros((count, width), dtype=dtype)
+        sparse = acc.get("sparse")
+        if sparse:
+            n = int(sparse["count"])
+            ind, val = sparse["indices"], sparse["values"]
+            idx = self._view(int(ind["bufferView"]), _COMPONENTS[ind["componentType"]][0], 1, n,
+                             int(ind.get("byteOffset", 0)))[:, 0]
+            out = out.copy()
+            out[idx] = self._view(int(val["bufferView"]), dtype, width, n, int(val.get("byteOffset", 0)))
+        if ctype == 5126:
+            return out.astype(np.float64)
+        if acc.get("normalized"):
+            return np.maximum(out.astype(np.float64) / norm, -1.0)
+        return out.astype(np.int64)
+
+
+#: glTF primitive modes that are triangles (4 list, 5 strip, 6 fan); the others (points, lines) have no surface.
+_TRIANGLES, _STRIP, _FAN = 4, 5, 6
+
+
+def _triangles(mode: int, idx: np.ndarray) -> np.ndarray:
+    """``(F, 3)`` triangles of a primitive's index list in ``mode`` (the strip's winding alternates)."""
+    if mode == _TRIANGLES:
+        return idx[: len(idx) // 3 * 3].reshape(-1, 3)
+    k = np.arange(max(len(idx) - 2, 0))
+    if mode == _STRIP:
+        even = k % 2 == 0
+        return np.stack([idx[k], np.where(even, idx[k + 1], idx[k + 2]), np.where(even, idx[k + 2], idx[k + 1])],
+                        axis=1)
+    return np.stack([np.full_like(k, idx[0]), idx[k + 1], idx[k + 2]], axis=1)
+
+
+def _uv_sets_wanted(material: dict[str, Any]) -> int:
+    """The texture-coordinate set the material's base-colour texture reads (its emission texture's otherwise)."""
+    for info in (material.get("pbrMetallicRoughness", {}).get("baseColorTexture"), material.get("emissiveTexture")):
+        if info:
+            return _texture_transform(info)[1]
+    return 0
+
+
+def _primitives(doc: dict[str, Any], accessors: _Accessors, notes: list[str], where: str):
+    """Each triangle primitive of the default scene's nodes: ``(name, world matrix, attributes, faces, material
+    JSON)``, the attributes ``POSITION``, ``NORMAL``, ``TEXCOORD`` (the set its textures read) and ``COLOR_0``
+    where present."""
+    meshes, materials = doc.get("meshes", []), doc.get("materials", [])
+    names: set[str] = set()
+    for i, node, world in _scene_nodes(doc):
+        if "mesh" not in node:
+            continue
+        mi = int(node["mesh"])
+        if not 0 <= mi < len(meshes):
+            raise InputError(f"{where}: node {i} names mesh {mi}, which does not exist")
+        mesh = meshes[mi]
+        prims = mesh.get("primitives", [])
+        base = str(node.get("name") or mesh.get("name") or f"node{i}")
+        for k, prim in enumerate(prims):
+            name = base if len(prims) == 1 else f"{base}_{k}"
+            while name in names:
+                name += "_"
+            names.add(name)
+            mode = int(prim.get("mode", _TRIANGLES))
+            if mode not in (_TRIANGLES, _STRIP, _FAN):
+                warn_note(notes, f"{where}: {name}: a primitive of mode {mode} (points or lines) is skipped")
+                continue
+            attrs = prim.get("attributes", {})
+            if "POSITION" not in attrs:
+                raise InputError(f"{where}: {name}: a primitive without POSITION")
+            out = {"POSITION": accessors.read(int(attrs["POSITION"]), "POSITION")[:, :3]}
+            material = materials[int(prim["material"])] if 0 <= int(prim.get("material", -1)) < len(materials) \
+                else None
+            uv_set = _uv_sets_wanted(material or {})
+            for key, as_key in (("NORMAL", "NORMAL"), (f"TEXCOORD_{uv_set}", "TEXCOORD"), ("COLOR_0", "COLOR_0")):
+                if key in attrs:
+                    out[as_key] = accessors.read(int(attrs[key]), key).astype(np.float64)
+            if uv_set and f"TEXCOORD_{uv_set}" not in attrs:
+                warn_note(notes, f"{where}: {name}: its textures read TEXCOORD_{uv_set}, which it does not have")
+            n = out["POSITION"].shape[0]
+            idx = accessors.read(int(prim["indices"]), "indices")[:, 0] if "indices" in prim else np.arange(n)
+            yield name, world, out, _triangles(mode, np.asarray(idx, dtype=np.int64)), material
+
+
 # --------------------------------------------------------------------------------------------- materials
-def _material_json(material, doc: dict[str, Any]) -> dict[str, Any] | None:
-    name = getattr(material, "name", None)
-    matches = [m for m in doc.get("materials", []) if name is not None and m.get("name") == name]
-    return matches[0] if len(matches) == 1 else None
-
-
-def material_spec(material, doc: dict[str, Any], notes: list[str], where: str,
+def material_spec(js: dict[str, Any] | None, doc: dict[str, Any], notes: list[str], where: str,
                   images: _Images | None = None) -> tuple[dict[str, Any], list]:
-    """The ``pbr`` spec of a trimesh PBRMaterial, the factors taken from the glTF JSON where it names them, and
-    its textures (base colour, emission: :mod:`allfreq.texture`).
+    """The ``pbr`` spec of a glTF material (its JSON; None for the default material) and its textures (base
+    colour, emission: :mod:`allfreq.texture`).
 
     The base-colour texture is applied per pixel as ``texel / mean`` over a material precomputed at the mean
     (``ratio``: exact for the diffuse part; docs/textures.md). Normal and occlusion maps are ignored with a
@@ -250,54 +378,88 @@ def material_spec(material, doc: dict[str, Any], notes: list[str], where: str,
     """
     from ..texture import Texture
 
-    js = _material_json(material, doc)
+    if js is None:
+        return {"type": "pbr"}, []  # the glTF default material: base colour 1, metallic 1, roughness 1
     textures: list = []
-    if js is not None:
-        raw = js.get("pbrMetallicRoughness", {})
-        base = np.array(raw.get("baseColorFactor", [1, 1, 1, 1]), dtype=np.float64)[:3]
-    else:
-        raw = {}
-        f = getattr(material, "baseColorFactor", None)
-        base = np.ones(3) if f is None else np.asarray(f, dtype=np.float64)[:3] / 255.0
-    metallic = raw.get("metallicFactor", getattr(material, "metallicFactor", None))
-    roughness = raw.get("roughnessFactor", getattr(material, "roughnessFactor", None))
-    metallic = 1.0 if metallic is None else float(metallic)
-    roughness = 1.0 if roughness is None else float(roughness)
-    if js is not None and images is not None and "baseColorTexture" in raw:
+    raw = js.get("pbrMetallicRoughness", {})
+    base = np.array(raw.get("baseColorFactor", [1, 1, 1, 1]), dtype=np.float64)[:3]
+    metallic = float(raw.get("metallicFactor", 1.0))
+    roughness = float(raw.get("roughnessFactor", 1.0))
+    if images is not None and "baseColorTexture" in raw:
         tex = _gltf_texture(raw["baseColorTexture"], doc, images, where, factor=base, mode="ratio")
         textures.append(tex)
         base = tex.mean()
-    elif getattr(material, "baseColorTexture", None) is not None:  # unnamed material: trimesh's decoded image
-        tex = Texture(np.asarray(material.baseColorTexture.convert("RGB")), srgb=True, factor=base, mode="ratio",
-                      source="base colour")
-        textures.append(tex)
-        base = tex.mean()
-    mr = getattr(material, "metallicRoughnessTexture", None)
-    if mr is not None:
-        mean = _image_mean(mr, srgb=False)
+    if images is not None and "metallicRoughnessTexture" in raw:
+        mean = _gltf_texture(raw["metallicRoughnessTexture"], doc, images, f"{where}: metallic-roughness",
+                             srgb=False).mean()
         metallic, roughness = metallic * mean[2], roughness * mean[1]
         warn_note(notes, f"{where}: the metallic-roughness texture is taken as its mean (metallic {metallic:.3g}, "
-                     f"roughness {roughness:.3g})")
-    if js is not None:
-        for key, what in (("normalTexture", "normal map"), ("occlusionTexture", "occlusion map")):
-            if key in js:
-                warn_note(notes, f"{where}: the {what} is ignored (the shading normals are the mesh's; the "
-                                 "transport's visibility is the occlusion)")
-        if str(js.get("alphaMode", "OPAQUE")).upper() != "OPAQUE":
-            warn_note(notes, f"{where}: alphaMode {js['alphaMode']} is ignored (the surface is opaque)")
-        emissive = np.array(js.get("emissiveFactor", [0, 0, 0]), dtype=np.float64)[:3]
-        strength = float(js.get("extensions", {}).get("KHR_materials_emissive_strength", {})
-                         .get("emissiveStrength", 1.0))
-        if np.any(emissive > 0) and images is not None:
-            if "emissiveTexture" in js:
-                textures.append(_gltf_texture(js["emissiveTexture"], doc, images, f"{where}: emission",
-                                              factor=emissive * strength, role="emission"))
-            else:
-                textures.append(Texture(np.ones((1, 1, 3), np.float32), srgb=False, factor=emissive * strength,
-                                        role="emission", source="emissiveFactor"))
+                         f"roughness {roughness:.3g})")
+    for key, what in (("normalTexture", "normal map"), ("occlusionTexture", "occlusion map")):
+        if key in js:
+            warn_note(notes, f"{where}: the {what} is ignored (the shading normals are the mesh's; the "
+                             "transport's visibility is the occlusion)")
+    if str(js.get("alphaMode", "OPAQUE")).upper() != "OPAQUE":
+        warn_note(notes, f"{where}: alphaMode {js['alphaMode']} is ignored (the surface is opaque)")
+    emissive = np.array(js.get("emissiveFactor", [0, 0, 0]), dtype=np.float64)[:3]
+    strength = float(js.get("extensions", {}).get("KHR_materials_emissive_strength", {})
+                     .get("emissiveStrength", 1.0))
+    if np.any(emissive > 0) and images is not None:
+        if "emissiveTexture" in js:
+            textures.append(_gltf_texture(js["emissiveTexture"], doc, images, f"{where}: emission",
+                                          factor=emissive * strength, role="emission"))
+        else:
+            textures.append(Texture(np.ones((1, 1, 3), np.float32), srgb=False, factor=emissive * strength,
+                                    role="emission", source="emissiveFactor"))
     spec = {"type": "pbr", "base_color": [float(x) for x in np.clip(base, 0, 1)],
             "metallic": float(np.clip(metallic, 0, 1)), "roughness": float(np.clip(roughness, 0, 1))}
     return spec, textures
+
+
+def vertex_colour_factors(colors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(mean (3,), factors (V, 3))`` of vertex colours ``(V, 3)`` (linear RGB, glTF ``COLOR_0``): the material is
+    precomputed at its colour times the mean, and each vertex carries ``colour / mean`` (1 in a channel whose
+    mean is below :data:`allfreq.texture.RATIO_FLOOR`), interpolated per pixel (docs/textures.md)."""
+    from ..texture import RATIO_FLOOR
+
+    c = np.clip(np.asarray(colors, dtype=np.float64)[:, :3], 0.0, None)
+    mean = c.mean(axis=0)
+    live = mean > RATIO_FLOOR
+    return mean, np.where(live, c / np.maximum(mean, RATIO_FLOOR), 1.0)
+
+
+def _gltf_objects(doc: dict[str, Any], path: Path, images: _Images, notes: list[str]) -> list[SceneObject]:
+    """One object per triangle primitive (:func:`_primitives`), its material read from the JSON by index."""
+    from ..texture import first
+
+    objects = []
+    accessors = _Accessors(doc, images, str(path))
+    for name, world, attrs, faces, material in _primitives(doc, accessors, notes, str(path)):
+        where = f"{path}: {name}"
+        uv_set = _uv_sets_wanted(material or {})
+        colors = attrs.get("COLOR_0")
+        mean, factors = (None, None) if colors is None or np.allclose(colors[:, :3], 1.0) else \
+            vertex_colour_factors(colors)
+        mesh = from_arrays(attrs["POSITION"], faces, where, normals=attrs.get("NORMAL"), uvs=attrs.get("TEXCOORD"),
+                           colors=factors)
+        if not np.allclose(world, np.eye(4)):
+            mesh = mesh.transformed(world)
+        spec, textures = material_spec(material, doc, notes, where, images)
+        for tex in textures:
+            if tex.uv_set != uv_set:
+                warn_note(notes, f"{where}: the {tex.role.replace('_', ' ')} texture ({tex.source}) reads "
+                                 f"TEXCOORD_{tex.uv_set}: TEXCOORD_{uv_set} (the base colour's) is used")
+            tex.uv_set = 0  # the mesh holds the set the textures read
+        kept, spec = place_textures(textures, spec, mesh, notes, where)
+        if mean is not None:  # COLOR_0 multiplies the base colour: its mean in the material, the rest per pixel
+            spec = fold_colour(spec, mean)
+            base = first(kept, "base_color")
+            if base is not None:  # the texture's mean stays the material's colour
+                base.set_factor(np.asarray(base.factor, dtype=np.float64) * mean)
+        objects.append(SceneObject(name, mesh, load_material(spec, where), textures=kept))
+    if not objects:
+        raise InputError(f"{path}: no triangle meshes in the scene")
+    return objects
 
 
 def _load_trimesh_scene(path: Path, **kw):
@@ -346,11 +508,7 @@ def _objects(tscene, spec_of, path: Path, notes: list[str]) -> list[SceneObject]
                 warn_note(notes, f"{where}: the vertex colours (COLOR_0) are taken as their mean "
                                  f"{np.round(mean, 4).tolist()}")
                 spec = fold_colour(spec, mean)
-        try:
-            brdf = brdf_mod.load(spec) if spec is not None else None
-        except SpecError as exc:
-            raise SpecError(f"{where}: {exc}") from None
-        objects.append(SceneObject(str(node), mesh, brdf, textures=kept))  # type: ignore[arg-type]
+        objects.append(SceneObject(str(node), mesh, load_material(spec, where), textures=kept))  # type: ignore[arg-type]
     if not objects:
         raise InputError(f"{path}: no triangle meshes in the scene")
     return objects
@@ -361,20 +519,18 @@ def read(path: Path) -> Scene:
     path = Path(path)
     doc = _gltf_json(path)
     notes: list[str] = []
+    for ext in doc.get("extensionsRequired", []):
+        if ext in _COMPRESSED:
+            raise InputError(f"{path}: the meshes are compressed with {ext}, which is not read (write the file "
+                             "without mesh compression, e.g. gltf-transform copy)")
     for ext in doc.get("extensionsUsed", []):
         if ext not in READ_EXTENSIONS:
             warn_note(notes, f"{path}: extension {ext} is ignored")
-    tscene = _load_trimesh_scene(path)
-
     images = _Images(doc, path)
-
-    def spec_of(geom, where):
-        material = getattr(geom.visual, "material", None)
-        if material is None or type(material).__name__ != "PBRMaterial":
-            return {"type": "pbr"}, []  # the glTF default material: base colour 1, metallic 1, roughness 1
-        return material_spec(material, doc, notes, where, images)
-
-    objects = _objects(tscene, spec_of, path, notes)
+    try:
+        objects = _gltf_objects(doc, path, images, notes)
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise InputError(f"{path}: not a valid glTF file ({type(exc).__name__}: {exc})") from None
     views = _cameras(doc, notes, str(path))
     return Scene(objects, source=str(path), notes=notes + [n for o in objects for n in o.mesh.notes], views=views)
 

@@ -26,10 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from .. import brdf as brdf_mod
 from ..errors import InputError, SpecError
 from ..mesh import _cube_sphere, from_arrays, parametric_disk, parametric_sphere, unweld
-from ..scene import Scene, SceneEnvironment, SceneObject, View, place_textures, warn_note
+from ..scene import Scene, SceneEnvironment, SceneObject, View, load_material, place_textures, warn_note
 
 __all__ = ["read", "scalar_variant", "SUPPORTED", "IGNORED", "SMOOTH_ALPHA", "SPHERE_VERTICES", "DISK_SEGMENTS"]
 
@@ -459,11 +458,7 @@ def _read(path: Path) -> Scene:
             spec = {"type": "diffuse", "reflectance": DEFAULT_REFLECTANCE}
         mesh = r.geometry(i, shape, where, textured=bool(r.textures))
         textures, spec = place_textures(r.textures, spec, mesh, r.notes, where)
-        try:
-            brdf = brdf_mod.load(spec)
-        except SpecError as exc:
-            raise SpecError(f"{where}: {exc}") from None
-        objects.append(SceneObject(name, mesh, brdf, textures=textures))
+        objects.append(SceneObject(name, mesh, load_material(spec, where), textures=textures))
     if not objects:
         raise SpecError(f"{path}: the scene has no shapes")
     env = r.environment(mscene)

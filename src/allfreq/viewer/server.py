@@ -19,7 +19,8 @@ HTTP routes (everything the page needs; nothing else is served, no file is serve
   colour space, wrap, filter, transform, and ``mul``, what the page multiplies a texel by): a 16-byte header
   (``b"AFT1"``, width u32, height u32, kind u32: 0 RGBA8 sRGB-encoded, 1 RGBA8 linear, 2 RGBA float16) then the
   texels, row 0 first (the image's top). Uploaded once; with ``"uvs": true`` an object's texture coordinates
-  ``(V, 2)`` float32 follow its coarse triangles in ``/api/geometry``.
+  ``(V, 2)`` float32 follow its coarse triangles in ``/api/geometry``, and with ``"colors": true`` its vertex-colour
+  factors ``(V, 3)`` float32 (``allfreq.mesh.Mesh.colors``) follow those.
 - ``GET /api/env/{i}`` the background cube of environment ``i`` for the page: a 16-byte header
   (``b"AFC1"``, face size u32, scale f32, pad) then ``(6, S, S, 4)`` float16 in the faces' storage order.
 - ``WS /ws`` light and reference requests (:mod:`allfreq.viewer.protocol`).
@@ -177,6 +178,7 @@ class Viewer:
                             "table": list(o.brdf_table.shape[:3]) if o.sharp else None,
                             "vis_cube": int(p.settings.get("vis_cube", 0)) if o.sharp else 0,
                             "uvs": bool(o.textures) and p.uvs is not None,
+                            "colors": _has_colours(p, a, b),
                             "textures": [_texture_info(t) for t in o.textures] if p.uvs is not None else []})
         return {"file": self.path.name, "cube": self.n, "keep": int(self.scene.objects[0].index.shape[2]),
                 "objects": objects, "max_k": self.limits.max_k, "max_terms": self.limits.max_terms,
@@ -208,6 +210,8 @@ class Viewer:
                 parts.append(np.ascontiguousarray(coarse, dtype="<u4").tobytes())
                 if o.textures and p.uvs is not None:
                     parts.append(np.ascontiguousarray(p.uvs[a:b], dtype="<f4").tobytes())
+                if _has_colours(p, a, b):
+                    parts.append(np.ascontiguousarray(p.colors[a:b], dtype="<f4").tobytes())
             self._geometry = b"".join(parts)
         return self._geometry
 
@@ -353,6 +357,11 @@ class Viewer:
         self.closed = True
         self.relight_pool.shutdown(wait=False, cancel_futures=True)
         self.reference_pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _has_colours(p, a: int, b: int) -> bool:
+    """Whether the vertices ``a:b`` of the ``.prt`` ``p`` carry vertex colours other than 1."""
+    return p.colors is not None and not np.allclose(p.colors[a:b], 1.0)
 
 
 def _texture_info(t) -> dict:

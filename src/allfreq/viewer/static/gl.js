@@ -28,7 +28,7 @@ export function programs(gl) {
   const objects = new Map();
   return {
     object(k, sharp, perVertex, tex = {}) {
-      const key = `${k}:${sharp ? 1 : 0}:${perVertex ? 1 : 0}:${tex.base ? 1 : 0}:${tex.emit ? 1 : 0}`;
+      const key = `${k}:${sharp ? 1 : 0}:${perVertex ? 1 : 0}:${tex.base ? 1 : 0}:${tex.emit ? 1 : 0}:${tex.col ? 1 : 0}`;
       if (!objects.has(key)) {
         const terms = [...Array(k).keys()];
         objects.set(key, program(gl, OBJECT_VS(terms, sharp, perVertex, tex),
@@ -102,6 +102,15 @@ function tableTexture(gl, rgb, [nh, nd, np]) {
   return tex;
 }
 
+// A static float vertex attribute at `loc` of the bound vertex array, `width` floats per vertex.
+function attribute(gl, loc, data, width) {
+  const buf = gl.createBuffer();
+  gl.bindBuffer(gl.ARRAY_BUFFER, buf);
+  gl.bufferData(gl.ARRAY_BUFFER, data, gl.STATIC_DRAW);
+  gl.enableVertexAttribArray(loc);
+  gl.vertexAttribPointer(loc, width, gl.FLOAT, false, 0, 0);
+}
+
 // One object of /api/scene on the GPU, its data read from the binary payloads at the offsets in `at`
 // (advanced past what it reads): positions, normals, tangents, faces and coarse faces from `geo`, the view
 // maps from `vms`, and for the sharp lights the BRDF table from `tabs` and the visibility bits from `bits`.
@@ -109,11 +118,7 @@ export function uploadObject(gl, o, { geo, vms, tabs, bits }, at) {
   const nv = o.vertices, nf = o.faces, vao = gl.createVertexArray();
   gl.bindVertexArray(vao);
   for (let a = 0; a < 3; a++) {
-    const buf = gl.createBuffer();
-    gl.bindBuffer(gl.ARRAY_BUFFER, buf);
-    gl.bufferData(gl.ARRAY_BUFFER, new Float32Array(geo, at.geo, nv * 3), gl.STATIC_DRAW);
-    gl.enableVertexAttribArray(a);
-    gl.vertexAttribPointer(a, 3, gl.FLOAT, false, 0, 0);
+    attribute(gl, a, new Float32Array(geo, at.geo, nv * 3), 3);
     at.geo += nv * 12;
   }
   const ibuf = gl.createBuffer();
@@ -125,12 +130,12 @@ export function uploadObject(gl, o, { geo, vms, tabs, bits }, at) {
   gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, new Uint32Array(geo, at.geo, o.coarse_faces * 3), gl.STATIC_DRAW);
   at.geo += o.coarse_faces * 12;
   if (o.uvs) { // texture coordinates (V, 2), after the coarse triangles
-    const ubuf = gl.createBuffer();
-    gl.bindBuffer(gl.ARRAY_BUFFER, ubuf);
-    gl.bufferData(gl.ARRAY_BUFFER, new Float32Array(geo, at.geo, nv * 2), gl.STATIC_DRAW);
-    gl.enableVertexAttribArray(15);
-    gl.vertexAttribPointer(15, 2, gl.FLOAT, false, 0, 0);
+    attribute(gl, 15, new Float32Array(geo, at.geo, nv * 2), 2);
     at.geo += nv * 8;
+  }
+  if (o.colors) { // vertex-colour factors (V, 3), after the texture coordinates (allfreq.texture.apply)
+    attribute(gl, 14, new Float32Array(geo, at.geo, nv * 3), 3);
+    at.geo += nv * 12;
   }
   const tbuf = gl.createBuffer();
   gl.bindBuffer(gl.ARRAY_BUFFER, tbuf);

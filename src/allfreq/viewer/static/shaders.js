@@ -79,15 +79,16 @@ const BITS_GLSL = `
     return dot(uTapW[j], vec4(bit(k.x), bit(k.y), bit(k.z), bit(k.w)));
   }
 `;
-// `tex`: the object's textures, { base, emit } (allfreq.texture.apply: the reflected radiance times the base
-// colour, plus the emission), read at the interpolated texture coordinates, filtered by the GPU from each pixel's
-// own footprint (trilinear on the uploaded pyramid).
+// `tex`: the object's textures, { base, emit, col } (allfreq.texture.apply: the reflected radiance times the
+// interpolated vertex colours' factors and the base colour, plus the emission), read at the interpolated texture
+// coordinates, filtered by the GPU from each pixel's own footprint (trilinear on the uploaded pyramid).
 export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 300 es
   precision highp float; precision highp int; precision highp sampler2D;
   layout(location = 0) in vec3 aPos;
   layout(location = 1) in vec3 aNrm;
   layout(location = 2) in vec3 aTng;
   ${tex.base || tex.emit ? "layout(location = 15) in vec2 aUV; out vec2 vUV;" : ""}
+  ${tex.col ? "layout(location = 14) in vec3 aCol; out vec3 vCol;" : ""}
   ${tVaryings.map((k) => `layout(location = ${3 + k}) in vec3 aT${k};`).join("\n")}
   ${sharp ? SHARP_UNIFORMS + BITS_GLSL : ""}
   ${sharp && !perVertex ? VIS_SLOTS.map((i) => `out vec4 vV${i};`).join(" ") : ""}
@@ -98,6 +99,7 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   void main() {
     vPos = aPos; vNrm = aNrm; vTng = aTng;
     ${tex.base || tex.emit ? "vUV = aUV;" : ""}
+    ${tex.col ? "vCol = aCol;" : ""}
     ${tVaryings.map((k) => `vT${k} = aT${k};`).join("\n")}
     ${sharp && !perVertex ? VIS_SLOTS.map((i) => `vV${i} = vec4(lightVis(${4 * i}), lightVis(${4 * i + 1}), lightVis(${4 * i + 2}), lightVis(${4 * i + 3}));`).join("\n") : ""}
     ${perVertex ? `float v[16];
@@ -113,6 +115,7 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   precision highp float; precision highp int; precision highp sampler2D;
   in vec3 vPos; in vec3 vNrm; in vec3 vTng;
   ${tex.base || tex.emit ? "in vec2 vUV;" : ""}
+  ${tex.col ? "in vec3 vCol;" : ""}
   ${tex.base ? TEXTURE_GLSL("Base") : ""}
   ${tex.emit ? TEXTURE_GLSL("Emit") : ""}
   ${tVaryings.map((k) => `in vec3 vT${k};`).join("\n")}
@@ -158,6 +161,7 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
     ${sharp && !perVertex ? `c += sharpSum(n, t, b, o, float[16](vV0.x, vV0.y, vV0.z, vV0.w, vV1.x, vV1.y, vV1.z,
                               vV1.w, vV2.x, vV2.y, vV2.z, vV2.w, vV3.x, vV3.y, vV3.z, vV3.w));` : ""}
     ${perVertex ? "c += vSharp;" : ""}
+    ${tex.col ? "c *= vCol;" : ""}
     ${tex.base ? "c *= texBase();" : ""}
     ${tex.emit ? "c += texEmit();" : ""}
     outColor = vec4(srgb(max(c, 0.0) * exp2(uExposure)), 1.0);

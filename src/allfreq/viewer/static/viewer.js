@@ -257,7 +257,7 @@ function start() {
   function drawObject(o, vp, coarse) {
     const sharp = o.sharp && st.lights > 0;
     // coarse drags shade the sharp lights per vertex (cheap in software GL); full frames per pixel, as render
-    const tex = { base: !!o.baseTex, emit: !!o.emitTex };
+    const tex = { base: !!o.baseTex, emit: !!o.emitTex, col: !!o.colors };
     const prog = progs.object(Math.min(o.kSent, st.k), sharp, sharp && coarse, tex), u = prog.u;
     gl.useProgram(prog.p);
     for (const [name, t, unit] of [["Base", o.baseTex, 3], ["Emit", o.emitTex, 4]]) {
