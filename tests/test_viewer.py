@@ -586,3 +586,111 @@ def test_two_pages_at_once(browser, server):
     assert not np.array_equal(_snapshot(a), _snapshot(b))
     a.close()
     b.close()
+
+
+# --------------------------------------------------------------------------------------------- access token
+TOKEN = "t0ken-for-the-tests"
+
+
+def _get(url: str, headers: dict | None = None):
+    """``(status, headers, body)`` of a GET (403s returned, not raised)."""
+    req = urllib.request.Request(url, headers=headers or {})
+    try:
+        with urllib.request.urlopen(req, timeout=30) as r:
+            return r.status, dict(r.headers), r.read()
+    except urllib.error.HTTPError as exc:
+        return exc.code, dict(exc.headers), exc.read()
+
+
+def test_a_token_guards_the_page_the_files_and_the_websocket(prt_path):
+    """With a token every route answers 403 without it; ``?token=`` on the page sets the cookie the page's own
+    requests then carry; an ``Authorization: token`` header works too; the WebSocket refuses the handshake."""
+    from websockets.exceptions import InvalidStatus
+
+    from allfreq.viewer.access import COOKIE
+
+    viewer = Viewer(prt_path)
+    url, stop = start_background(viewer, token=TOKEN)
+    base = url.split("?")[0]
+    try:
+        assert url.endswith(f"?token={TOKEN}")
+        for path in ("", "static/viewer.js", "api/scene", "api/geometry", "api/env/0", f"?token={TOKEN}x"):
+            status, _, body = _get(base + path)
+            assert status == 403 and b"access token" in body, path
+        status, headers, page = _get(url)
+        assert status == 200 and b"<html" in page.lower()
+        cookie = headers["set-cookie"]
+        assert cookie.startswith(f"{COOKIE}={TOKEN}") and "HttpOnly" in cookie and "SameSite=Strict" in cookie
+        jar = {"Cookie": f"{COOKIE}={TOKEN}"}
+        assert _get(base + "api/scene", jar)[0] == 200
+        assert _get(base + "api/scene", {"Authorization": f"token {TOKEN}"})[0] == 200
+        assert _get(base + "api/scene", {"Cookie": f"{COOKIE}=wrong-token"})[0] == 403
+        with pytest.raises(InvalidStatus) as err:
+            _ws(base).close()
+        assert err.value.response.status_code == 403
+        with _ws(base, additional_headers=jar) as conn:  # the cookie opens the WebSocket as it opens the files
+            conn.send(json.dumps({"type": "light", "seq": 1, "env": 0, "yaw": 0.0, "pitch": 0.0, "terms": 20,
+                                  "k": 1, "inset": False}))
+            msg, _ = _recv_until(conn, lambda m: isinstance(m, bytes))
+            assert protocol.unpack_header(msg)["seq"] == 1
+    finally:
+        stop()
+        viewer.close()
+
+
+def test_the_token_rules_off_loopback(capsys):
+    """A random token off loopback, none on it; ``--no-token`` off loopback and a weak ``--token`` are refused
+    with one line and exit 2 (before any file is opened)."""
+    from allfreq.cli import main
+    from allfreq.viewer.access import access_token, is_loopback
+
+    assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.4") and not is_loopback("myhost")
+    assert access_token("127.0.0.1", None, False) is None
+    generated = {access_token("0.0.0.0", None, False) for _ in range(3)}
+    assert len(generated) == 3 and all(len(t) >= 32 for t in generated)
+    assert access_token("0.0.0.0", TOKEN, False) == TOKEN
+    for args, match in ((["--host", "0.0.0.0", "--no-token"], "--no-token is refused"),
+                        (["--token", "short"], "at least 8 URL-safe"),
+                        (["--certfile", "missing.pem", "--keyfile", "missing.pem"], "missing.pem"),
+                        (["--certfile", "c.pem"], "go together")):
+        code = main(["view", "nowhere.prt", *args])
+        err = capsys.readouterr().err
+        assert code == 2 and match in err and len(err.strip().splitlines()) == 1, (args, err)
+
+
+def test_the_page_works_through_its_token(browser, prt_path):
+    """The page opened at the printed URL (``?token=``) loads its modules, data and WebSocket with the cookie."""
+    viewer = Viewer(prt_path)
+    url, stop = start_background(viewer, token=TOKEN)
+    try:
+        page = _open(browser, url)
+        _settle(page)
+        assert page.evaluate("window.allfreq.stats.updates") >= 1
+        page.close()
+    finally:
+        stop()
+        viewer.close()
+
+
+def test_https_with_a_certificate(prt_path, tmp_path):
+    """``--certfile`` / ``--keyfile``: the page and the API over TLS (a self-signed certificate made here)."""
+    import ssl
+    import subprocess
+
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed (to make a test certificate)")
+    cert, key = tmp_path / "c.pem", tmp_path / "k.pem"
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", str(key), "-out",
+                    str(cert), "-days", "1", "-subj", "/CN=127.0.0.1"], check=True, capture_output=True)
+    viewer = Viewer(prt_path)
+    url, stop = start_background(viewer, token=TOKEN, certfile=str(cert), keyfile=str(key))
+    try:
+        assert url.startswith("https://")
+        ctx = ssl.create_default_context(cafile=str(cert))
+        ctx.check_hostname = False
+        with urllib.request.urlopen(url, timeout=30, context=ctx) as r:
+            assert r.status == 200 and "Secure" in r.headers["set-cookie"]
+    finally:
+        stop()
+        viewer.close()

@@ -432,7 +432,8 @@ def _cmd_view(args: argparse.Namespace) -> int:
     if not 0 <= args.port <= 65535:
         raise AllfreqError(f"--port {args.port} must be from 0 to 65535")
     try:
-        serve(args.prt, args.env, args.host, args.port, args.open)
+        serve(args.prt, args.env, args.host, args.port, args.open, token=args.token, no_token=args.no_token,
+              certfile=args.certfile, keyfile=args.keyfile)
     except KeyboardInterrupt:
         pass
     return 0
@@ -638,6 +639,12 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--port", type=int, default=8000, help="port (default 8000; 0 picks a free one)")
     q.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, this machine only)")
     q.add_argument("--open", action="store_true", help="open the page in the default browser")
+    q.add_argument("--token", default=None,
+                   help="access token the page, files and WebSocket require (default: a random one off loopback, "
+                        "none on 127.0.0.1)")
+    q.add_argument("--no-token", action="store_true", help="no access token (refused off loopback)")
+    q.add_argument("--certfile", default=None, metavar="PEM", help="serve HTTPS/WSS with this certificate")
+    q.add_argument("--keyfile", default=None, metavar="PEM", help="... and this private key")
     q.set_defaults(func=_cmd_view)
 
     q = sub.add_parser("bench", help="run the benchmark suite (ratios against limits and same-run baselines)")

@@ -289,8 +289,8 @@ class Viewer:
                                    rotation=light.rotation)
 
     # ---------------------------------------------------------------------------------------- app
-    def app(self):
-        """The Starlette application."""
+    def app(self, token: str | None = None):
+        """The Starlette application; with ``token``, behind :class:`allfreq.viewer.access.TokenGuard`."""
         from starlette.applications import Starlette
         from starlette.responses import JSONResponse, Response
         from starlette.routing import Route, WebSocketRoute
@@ -351,7 +351,12 @@ class Viewer:
                   Route("/api/brdftables", brdftables), Route("/api/visbits", visbits),
                   Route("/api/env/{i:int}", env), Route("/api/texture/{i:int}/{j:int}", texture),
                   WebSocketRoute("/ws", ws)]
-        return Starlette(routes=routes)
+        app = Starlette(routes=routes)
+        if token is None:
+            return app
+        from .access import TokenGuard
+
+        return TokenGuard(app, token)
 
     def close(self) -> None:
         self.closed = True
@@ -533,34 +538,47 @@ def _bind(host: str, port: int) -> socket.socket:
     return sock
 
 
-def _server(viewer: Viewer):
+def _server(viewer: Viewer, token: str | None = None, certfile: str | None = None, keyfile: str | None = None):
     import uvicorn
 
     # no permessage-deflate: zlib on ~1 MB of float16 per update cost about 60 ms a round trip (measured in
     # headless Chromium), and float16 noise hardly compresses
-    config = uvicorn.Config(viewer.app(), log_level="warning", ws_max_size=WS_MAX_SIZE, lifespan="off",
-                            ws_per_message_deflate=False, ws="websockets-sansio")
+    config = uvicorn.Config(viewer.app(token), log_level="warning", ws_max_size=WS_MAX_SIZE, lifespan="off",
+                            ws_per_message_deflate=False, ws="websockets-sansio", ssl_certfile=certfile,
+                            ssl_keyfile=keyfile)
     return uvicorn.Server(config)
 
 
-def _url(host: str, sock: socket.socket) -> str:
+def _url(host: str, sock: socket.socket, token: str | None = None, tls: bool = False) -> str:
     port = sock.getsockname()[1]
     shown = f"[{host}]" if ":" in host else host
-    return f"http://{shown}:{port}/"
+    return f"{'https' if tls else 'http'}://{shown}:{port}/" + (f"?token={token}" if token else "")
 
 
 def serve(prt: str | Path, environments: list[str] | tuple[str, ...] = (), host: str = "127.0.0.1",
-          port: int = 8000, open_browser: bool = False) -> None:
-    """Serve the viewer for ``prt`` until interrupted (``allfreq view``)."""
+          port: int = 8000, open_browser: bool = False, token: str | None = None, no_token: bool = False,
+          certfile: str | None = None, keyfile: str | None = None) -> None:
+    """Serve the viewer for ``prt`` until interrupted (``allfreq view``).
+
+    Off loopback the server requires an access token (``token``, else a random one; :mod:`allfreq.viewer.access`)
+    and prints the URL that carries it; ``certfile`` / ``keyfile`` serve HTTPS and WSS.
+    """
+    from .access import access_token, check_tls, is_loopback
+
+    token = access_token(host, token, no_token)
+    check_tls(certfile, keyfile)
     viewer = Viewer(prt, environments)
     sock = _bind(host, port)
     viewer.warm_up()
-    server = _server(viewer)
-    url = _url(host, sock)
+    server = _server(viewer, token, certfile, keyfile)
+    url = _url(host, sock, token, certfile is not None)
     info = viewer.scene_info()
     nv = sum(o["vertices"] for o in info["objects"])
     print(f"allfreq view: {viewer.path.name} ({nv:,} vertices, K ≤ {info['max_k']}, cube 6×{viewer.n}×{viewer.n}) "
           f"at {url}  (Ctrl-C to stop)", flush=True)
+    if token is not None and certfile is None and not is_loopback(host):
+        print("allfreq view: the token travels in clear text over plain HTTP; --certfile/--keyfile serve HTTPS",
+              flush=True)
     if open_browser:
         import webbrowser
 
@@ -571,10 +589,12 @@ def serve(prt: str | Path, environments: list[str] | tuple[str, ...] = (), host:
         viewer.close()
 
 
-def start_background(viewer: Viewer, host: str = "127.0.0.1", port: int = 0):
-    """Run the viewer's server in a daemon thread (tests, notebooks); returns ``(url, stop)``."""
+def start_background(viewer: Viewer, host: str = "127.0.0.1", port: int = 0, token: str | None = None,
+                     certfile: str | None = None, keyfile: str | None = None):
+    """Run the viewer's server in a daemon thread (tests, notebooks); returns ``(url, stop)`` (the URL with
+    ``?token=`` when a ``token`` is required, ``https://`` with a certificate)."""
     sock = _bind(host, port)
-    server = _server(viewer)
+    server = _server(viewer, token, certfile, keyfile)
     thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True, name="allfreq-view")
     thread.start()
     deadline = time.monotonic() + 30
@@ -588,4 +608,4 @@ def start_background(viewer: Viewer, host: str = "127.0.0.1", port: int = 0):
         thread.join(10)
         sock.close()
 
-    return _url(host, sock), stop
+    return _url(host, sock, token, certfile is not None), stop
