@@ -41,12 +41,14 @@ browser:
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium >/dev/null \
 	  || echo "warning: chromium could not be installed: the browser tests will be skipped (they fail under CI)"; }
 
+# two pytest-xdist workers: the machine's two cores (the benchmark suites' quick rows are shared through the run's
+# temporary folder, tests/conftest.py); `pytest tests/test_x.py` alone still runs in one process
 test: $(STAMP) lint browser
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2
 
 # the day-to-day loop: the suite without the tests marked slow (make test runs them all)
 test-fast: $(STAMP) lint browser
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -n 2 -m "not slow"
 
 bench: $(STAMP)
 	$(VENV)/bin/allfreq bench

@@ -41,27 +41,45 @@ def run_cli(args, capsys):
     return code, out.out, out.err
 
 
-#: Each ``allfreq bench`` suite's ``--quick`` rows, computed once per test session and shared: the report test
-#: (tests/test_bench.py) and the tests that hold a suite's numbers to a bound (the Mitsuba and XML cross-checks)
-#: read the same run instead of repeating it (the Mitsuba suite alone is about three minutes here).
+#: Each ``allfreq bench`` suite's ``--quick`` rows, computed once per test run and shared: the report test
+#: (tests/test_bench.py), the per-suite smoke tests and the tests that hold a suite's numbers to a bound (the
+#: Mitsuba, XML and texture cross-checks) read the same run instead of repeating it. Under pytest-xdist
+#: (``make test`` runs two workers) the rows live on disk in the run's shared temporary folder, one file per
+#: suite behind a lock: whichever worker asks first computes them while the other runs other suites or tests.
 _QUICK_ROWS: dict[str, list] = {}
 
 
 @pytest.fixture(scope="session")
-def quick_rows(tmp_path_factory):
-    """``quick_rows(name)``: the rows of ``allfreq bench NAME --quick`` (run on first use; its pictures in
-    ``quick_rows.image_dir``)."""
+def quick_rows(tmp_path_factory, request):
+    """``quick_rows(name)``: the rows of ``allfreq bench NAME --quick`` (run on first use in this test run; its
+    pictures in ``quick_rows.image_dir``)."""
+    import fcntl
+    import json
+
     from allfreq.bench import _IMAGES, _suites
 
-    image_dir = tmp_path_factory.mktemp("bench_images")
+    base = tmp_path_factory.getbasetemp()
+    worker = getattr(request.config, "workerinput", None)  # set on pytest-xdist's workers
+    shared = (base.parent if worker is not None else base) / "bench_quick_rows"
+    shared.mkdir(exist_ok=True)
+    image_dir = shared / "images"
     table = _suites()
 
     def get(name: str) -> list:
-        if name not in _QUICK_ROWS:
-            kw = {"image_dir": image_dir} if name in _IMAGES else {}
-            with pytest.MonkeyPatch.context() as mp:
-                mp.setenv("ALLFREQ_CACHE", str(tmp_path_factory.mktemp("bench_cache")))
-                _QUICK_ROWS[name] = table[name](quick=True, **kw)
+        if name in _QUICK_ROWS:
+            return _QUICK_ROWS[name]
+        done = shared / f"{name}.json"
+        with open(shared / f"{name}.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # the other worker may be computing this suite: wait for it
+            if not done.exists():
+                kw = {"image_dir": image_dir} if name in _IMAGES else {}
+                with pytest.MonkeyPatch.context() as mp:
+                    mp.setenv("ALLFREQ_CACHE", str(shared / f"cache_{name}"))
+                    rows = table[name](quick=True, **kw)
+                tmp = done.with_suffix(".partial")
+                tmp.write_text(json.dumps(rows))
+                tmp.replace(done)
+        _QUICK_ROWS[name] = json.loads(done.read_text())
         return _QUICK_ROWS[name]
 
     get.image_dir = image_dir
@@ -101,7 +119,8 @@ SLOW = {
     "tests/test_textures.py::test_a_glb_with_its_texture_in_a_buffer_view_and_a_texture_transform":
         "two precomputes and renders of a GLB",
 }
-#: Per-test timeouts past the default (pyproject.toml, 600 s): the report test runs every suite.
+#: Per-test timeouts past the default (pyproject.toml, 600 s): the report test may run every suite, or wait for
+#: the other worker's.
 TIMEOUTS = {"tests/test_bench.py::test_bench_quick_and_report": 1800}
 
 

@@ -6,9 +6,26 @@ from __future__ import annotations
 import json
 import math
 
+import pytest
+
 from allfreq.bench import SUITES
 
 from conftest import run_cli
+
+#: The suites, slowest first (``allfreq bench --quick`` here, 2026-12-18): under pytest-xdist each is a test of its
+#: own, so the two workers run them side by side; the report test below then finds them made.
+BY_COST = ("mitsuba", "precompute", "formats", "textures", "glossy", "errors", "viewer", "relight", "sh", "envmap")
+
+
+@pytest.mark.parametrize("name", BY_COST)
+def test_bench_suite_quick(name, quick_rows):
+    """Each suite's ``--quick`` run gives rows of named values, every number finite."""
+    assert set(BY_COST) == set(SUITES)
+    rows = quick_rows(name)
+    assert rows and all(isinstance(r, dict) and r.get("benchmark") for r in rows), rows
+    for r in rows:
+        for key, v in r.items():
+            assert not isinstance(v, float) or math.isfinite(v) or key.endswith("_at_load"), (name, key, r)
 
 
 def test_bench_quick_and_report(tmp_path, capsys, monkeypatch, quick_rows):

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from allfreq import brdf, brdftable, cubemap, envmap, factor, lights, relight, render, sharp, transport
+from allfreq import brdf, brdftable, cubemap, envmap, factor, lights, relight, render, sharp, transport, viewside
 from allfreq.formats import load_scene
 from allfreq.precompute import Settings, precompute
 from allfreq.visibility import make_backend
@@ -307,8 +307,8 @@ def test_vertex_colours_include_the_sharp_lights(blob):
     wo = eye - p.vertices[a:b]
     wo /= np.linalg.norm(wo, axis=1, keepdims=True)
     want = np.zeros((b - a, 3))
-    relight.shade(t.t[0], p.normals[a:b].astype(np.float64), p.tangents[a:b].astype(np.float64), wo,
-                  split.view_maps(t)[0], want)
+    viewside.shade(t.t[0], p.normals[a:b].astype(np.float64), p.tangents[a:b].astype(np.float64), wo,
+                   split.view_maps(t)[0], want)
     sharp.shade_sharp(t.vis[0], p.normals[a:b], p.tangents[a:b], wo, t.light_dirs, t.light_power, o.brdf_table,
                       want)
     np.testing.assert_allclose(col[a:b], np.maximum(want, 0), rtol=1e-4, atol=1e-5 * want.max())

@@ -1,6 +1,6 @@
 """External cross-check against Mitsuba 3 (optional: skipped when mitsuba or libLLVM is missing).
 
-Install it with ``pip install -e '.[crosscheck]'`` and Debian's ``libllvm19``.
+Mitsuba 3 is a dependency; its LLVM variant needs Debian's ``libllvm19`` (``make`` installs it).
 """
 
 from __future__ import annotations
@@ -13,7 +13,9 @@ from allfreq.bench import mitsuba_check
 #: over ~1,500 pixels × 64 samples is far below 1%; what remains is the 6×64×64 cube's area filtering of the
 #: lighting and the ray offsets: "a few percent" (measured: under 1%).
 BIAS_TOLERANCE = 0.03
-#: Relative L2 at 64 samples per pixel is dominated by Mitsuba's per-pixel noise (measured 10–15%).
+#: Relative L2 at 64 samples per pixel is dominated by Mitsuba's per-pixel noise, and ``--quick``'s reference
+#: shades one point per pixel where Mitsuba box-filters its pixel (measured 11–17% on 2026-12-18; 7–9% with the
+#: full run's 2 × 2 points a pixel).
 L2_TOLERANCE = 0.25
 #: Relative mean of the PRT render against Mitsuba: the method's approximations (M = 200 light terms, N
 #: coefficients, the visibility bits, the bounce's share of the slots) on top of the reference's. Measured within

@@ -159,6 +159,14 @@ def test_the_compiled_lookup_is_the_numpy_one(rng):
     uv = rng.uniform(-1.5, 2.5, (400, 2))
     fp = np.exp(rng.uniform(np.log(1e-3), np.log(2.0), 400))
     np.testing.assert_allclose(tex.sample(uv, fp), _numpy_trilinear(tex, uv, fp), rtol=1e-5, atol=1e-6)
+    # with a transform (scale, rotation, offset: KHR_texture_transform's T · R · S), applied inside the kernel:
+    # the coordinates through it, the footprint times its scale
+    c, s = math.cos(0.4), math.sin(0.4)
+    xf = np.array([[1.0, 0.0, 0.3], [0.0, 1.0, -0.2], [0.0, 0.0, 1.0]]) @ np.array(
+        [[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]) @ np.diag([2.5, 1.5, 1.0])
+    moved = tx.Texture(tex.texels, srgb=False, transform=xf)
+    want = _numpy_trilinear(moved, moved.image_uv(uv), fp * math.sqrt(abs(np.linalg.det(xf[:2, :2]))))
+    np.testing.assert_allclose(moved.sample(uv, fp), want, rtol=1e-5, atol=1e-6)
 
 
 def test_srgb_and_linear_texels():

@@ -36,7 +36,7 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--ena
 def test_light_message_defaults_are_filled():
     msg = parse_message('{"type": "light", "seq": 3}', LIMITS)
     assert msg == {"type": "light", "seq": 3, "env": 0, "yaw": 0.0, "pitch": 0.0, "terms": 200, "k": 4,
-                   "inset": False}
+                   "inset": False, "side": "server"}
 
 
 @pytest.mark.parametrize("text, words", [
@@ -449,9 +449,13 @@ SCREENSHOT_MEAN_LEVELS = 0.5
 SCREENSHOT_P99_LEVELS = 2.0
 
 
-def test_page_draws_and_matches_render(browser, server, tmp_path):
+@pytest.mark.parametrize("side", ["server", "page"])
+def test_page_draws_and_matches_render(browser, server, tmp_path, side):
+    """The page's picture against ``render --spp 1`` at the same light, with the light side on the server (it
+    streams ``t``) and on the page's GPU (its gather pass, gpulight.js)."""
     viewer, url = server
-    page = _open(browser, url)
+    page = _open(browser, url + f"?side={side}")
+    assert page.evaluate("window.allfreq.state.side") == side
     origin, target = [0.4, 2.2, 4.2], [0.0, 0.6, 0.0]
     page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
     page.evaluate("window.allfreq.setLight(30, 10)")
@@ -694,3 +698,71 @@ def test_https_with_a_certificate(prt_path, tmp_path):
     finally:
         stop()
         viewer.close()
+
+
+
+# --------------------------------------------------------------------------------------------- the page's light side
+#: The page's gather pass against the CPU relight, per vertex and term, relative to the object's largest |t|:
+#: both sum the same float32 light against the same stored values, in another order (float32 round-off, about
+#: 1e-6); q8 rows differ more, since the CPU rounds each decoded value to float16 (2^-11 relative) where the GPU
+#: scales the int8 sum once. Measured below 3e-4 on these scenes.
+GPU_T_TOL = 2e-3
+#: Bytes of a light change when the page relights: the header, three sparse lights of M = 200 terms (16 bytes
+#: each) and the sharp lights (issue 27's bound for the server sending the light).
+PAGE_SIDE_BYTES = 40_000
+
+
+@pytest.mark.parametrize("case", ["K1-f16-plain", "K4-q8-bounce-sharp"])
+def test_the_pages_gpu_relights_as_the_cpu_does(browser, tmp_path_factory, case):
+    """Every vertex's t_k from the page's gather pass (read back from its float texture) against
+    ``PRTScene.relight`` at the same light: K = 1 with float16 values and neither bounce nor sharp lights; K = 4
+    with q8 values, bounce coefficients and sharp lights."""
+    tmp = tmp_path_factory.mktemp("gpu_" + case)
+    out = tmp / "s.prt"
+    k4 = case.startswith("K4")
+    precompute("builtin:demo?vertices=1500&floor=400", out,
+               Settings(cube=16, terms=4 if k4 else 1, keep=48, storage="q8" if k4 else "f16",
+                        bounces=1 if k4 else 0, glossy="split" if k4 else "separable", refine="off"), quiet=True)
+    viewer = Viewer(out)
+    url, stop = start_background(viewer)
+    try:
+        scene = viewer.scene
+        assert scene.has_bounce == k4 and any(o.sharp for o in scene.objects) == k4
+        assert (scene.objects[0].value.dtype == np.int8) == k4
+        page = _open(browser, url + "?side=page")
+        _settle(page)
+        stats = page.evaluate("window.allfreq.stats")
+        assert 0 < stats["bytes"] < PAGE_SIDE_BYTES, stats["bytes"]
+        st = page.evaluate("({env: window.allfreq.state.env, yaw: window.allfreq.state.yaw, "
+                           "pitch: window.allfreq.state.pitch, terms: window.allfreq.state.terms})")
+        msg = parse_message(json.dumps({"type": "light", "seq": 1, **st}), viewer.limits)
+        cpu = scene.relight(viewer.lighting(msg), visibility=False)
+        for i in range(len(scene.objects)):
+            gpu = np.array(page.evaluate(f"window.allfreq.gpuT({i})"), dtype=np.float64).reshape(cpu.t[i].shape)
+            dev = np.abs(gpu - cpu.t[i]).max() / np.abs(cpu.t[i]).max()
+            print(f"{case} object {i}: max |gpu - cpu| / max |t| = {dev:.2e}")
+            assert dev < GPU_T_TOL, (i, dev)
+        page.close()
+    finally:
+        stop()
+        viewer.close()
+
+
+def test_the_page_picks_its_light_side_and_falls_back(browser, server):
+    """Without ``?side=`` the page measures both light sides and keeps the faster (the readout says which and
+    why); without float render targets (forced by ``?nofloat``) it relights through the server."""
+    viewer, url = server
+    page = _open(browser, url)
+    _settle(page)
+    sides = page.evaluate("window.allfreq.stats.sides")
+    assert sides["page"] > 0 and sides["server"] > 0
+    chosen = page.evaluate("window.allfreq.state.side")
+    assert chosen == min(sides, key=sides.get)
+    assert "measured" in page.locator("#light-side").text_content()
+    page.close()
+    page = _open(browser, url + "?nofloat=1")
+    _settle(page)
+    assert page.evaluate("window.allfreq.state.side") == "server"
+    assert "float render targets" in page.locator("#light-side").text_content()
+    assert page.evaluate("window.allfreq.stats.updates") >= 1
+    page.close()

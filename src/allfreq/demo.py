@@ -35,11 +35,12 @@ LIGHT_TERMS = 200
 #: Views: (name, origin, target, fov).
 VIEWS = (("front", (0.0, 2.1, 3.6), (0.0, 0.55, 0.0), 42.0), ("high", (2.6, 3.2, 1.6), (0.0, 0.4, 0.0), 42.0))
 #: Image sizes and counts: the full demo, and the quick one the test suite runs (a smaller scene, tiny images).
-FULL = dict(scene=SCENE, size=(640, 480), spp=16, frames=36, turntable=(480, 360), fps=12, reference=(320, 240))
+FULL = dict(scene=SCENE, size=(640, 480), spp=16, frames=36, turntable=(480, 360), fps=12, reference=(320, 240),
+            reference_cube=64)
 #: The turntable's samples per pixel: every pixel takes them, none refined (36 frames; the views take the default).
 TURNTABLE_SPP = 4
 QUICK = dict(scene="builtin:demo?vertices=2000&floor=900", size=(96, 72), spp=1, frames=4, turntable=(64, 48), fps=4,
-             reference=(48, 36))
+             reference=(48, 36), reference_cube=16)  # --quick: a smoke test of the stages
 
 
 def _contact_sheet(out: Path, rows: list[dict[str, str]], images: list[tuple[str, str]],
@@ -94,19 +95,20 @@ def cached_precompute(out: Path, quiet: bool, scene: str = SCENE):
     return precompute(sc, path, cfg, quiet=quiet), False
 
 
-def _cached_reference(out: Path, prt, camera, light, quiet: bool) -> tuple[np.ndarray, bool]:
-    """The reference frame, reused when the scene, camera and light are unchanged."""
+def _cached_reference(out: Path, prt, camera, light, quiet: bool, cube: int = 64) -> tuple[np.ndarray, bool]:
+    """The reference frame (the light on a ``6 × cube²`` cube), reused when the scene, camera and light are
+    unchanged."""
     from .images import read_image
     from .render import DEFAULT_SPP, reference
 
     key = hashlib.sha256(json.dumps({
         "scene": prt.attrs["scene"]["hash"], "origin": camera.origin.tolist(), "target": camera.target.tolist(),
-        "fov": camera.fov, "size": [camera.width, camera.height], "env": ENV, "cube": 64, "spp": DEFAULT_SPP,
+        "fov": camera.fov, "size": [camera.width, camera.height], "env": ENV, "cube": cube, "spp": DEFAULT_SPP,
     }).encode()).hexdigest()
     path, keyfile = out / "reference.exr", out / "reference.key"
     if path.exists() and keyfile.exists() and keyfile.read_text() == key:
         return read_image(path), True
-    img = reference(prt, camera, light, cube=64, quiet=quiet)
+    img = reference(prt, camera, light, cube=cube, quiet=quiet)
     write_image(path, img)
     with atomic_path(keyfile) as tmp:
         tmp.write_text(key)
@@ -198,7 +200,7 @@ def run(out: Path, quiet: bool = False, quick: bool = False) -> int:
     # 5. Brute-force reference of one frame and the error.
     t0 = time.perf_counter()
     cam_r = Camera.look_at(VIEWS[0][1], VIEWS[0][2], fov=VIEWS[0][3], size=cfg["reference"])
-    ref, ref_cached = _cached_reference(out, prt, cam_r, light, quiet)
+    ref, ref_cached = _cached_reference(out, prt, cam_r, light, quiet, cfg["reference_cube"])
     prt_img = render_prt(scene, cam_r, t, light)
     write_image(out / "reference.png", ref)
     write_image(out / "prt_frame.png", prt_img)
@@ -208,7 +210,8 @@ def run(out: Path, quiet: bool = False, quick: bool = False) -> int:
     err = metrics.compare(prt_img, ref, mask)
     metrics.heatmap(prt_img, ref, out / "error_flip.png", mask)
     images += [("prt_frame.png", "PRT render of the reference frame"),
-               ("reference.png", "brute-force reference: full BRDF, 6×64×64 lighting, ray-cast visibility"),
+               ("reference.png", f"brute-force reference: full BRDF, 6×{cfg['reference_cube']}² lighting, ray-cast "
+                                 "visibility"),
                ("error_flip.png", "HDR-FLIP error of the PRT frame against the reference (object pixels)")]
     row("reference frame" + (" (cached)" if ref_cached else ""), "reference.png, error_flip.png",
         f"relative RMSE {100 * err['relative_rmse']:.1f}%, bias {100 * err['mean_relative_bias']:+.1f}%, "

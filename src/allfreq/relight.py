@@ -35,9 +35,8 @@ from . import envmap, wavelet
 from . import lights as lights_mod
 from .errors import SpecError
 from .prt import ObjectData, PRTFile, read_prt
-from .sharp import light_visibility, shade_sharp, texel_major
-from .sharp import orthonormal as _orthonormal
-from .transport import _concentric
+from .sharp import light_visibility, texel_major
+from .viewside import shade_vertices
 
 __all__ = ["Lighting", "rotation", "PRTScene", "load", "relight_dense", "Transfer", "LAYOUTS"]
 
@@ -324,67 +323,6 @@ def _relight_columns(col_ptr, col_row, col_val, half, light_idx, light_val, nrow
     return out
 
 
-@nb.njit(inline="always", cache=True, fastmath=True)
-def _shade_one(i, t, nx, ny, nz, tx, ty, tz, bx, by, bz, ox, oy, oz, gmaps, out):
-    """``out[i] = Σ_k G_k(ωo) t[i, k]`` for one point with orthonormal frame (t, b, n) and unit view o."""
-    kk, res = gmaps.shape[0], gmaps.shape[1]
-    lz = ox * nx + oy * ny + oz * nz
-    lx = ox * tx + oy * ty + oz * tz
-    ly = ox * bx + oy * by + oz * bz
-    p, q = _concentric(lx, ly, lz)  # below-horizon views are projected onto the horizon (clamped lz)
-    fx = (p + 1.0) * 0.5 * res - 0.5
-    fy = (q + 1.0) * 0.5 * res - 0.5
-    x0 = min(max(int(fx), 0), res - 1)  # int() truncates; the clamps make it agree with floor
-    y0 = min(max(int(fy), 0), res - 1)
-    x1 = min(x0 + 1, res - 1)
-    y1 = min(y0 + 1, res - 1)
-    wx = min(max(fx - x0, 0.0), 1.0)
-    wy = min(max(fy - y0, 0.0), 1.0)
-    w00 = (1.0 - wx) * (1.0 - wy)
-    w01 = wx * (1.0 - wy)
-    w10 = (1.0 - wx) * wy
-    w11 = wx * wy
-    r = 0.0
-    g = 0.0
-    b = 0.0
-    for k in range(kk):
-        r += (w00 * gmaps[k, y0, x0, 0] + w01 * gmaps[k, y0, x1, 0] + w10 * gmaps[k, y1, x0, 0]
-              + w11 * gmaps[k, y1, x1, 0]) * t[i, k, 0]
-        g += (w00 * gmaps[k, y0, x0, 1] + w01 * gmaps[k, y0, x1, 1] + w10 * gmaps[k, y1, x0, 1]
-              + w11 * gmaps[k, y1, x1, 1]) * t[i, k, 1]
-        b += (w00 * gmaps[k, y0, x0, 2] + w01 * gmaps[k, y0, x1, 2] + w10 * gmaps[k, y1, x0, 2]
-              + w11 * gmaps[k, y1, x1, 2]) * t[i, k, 2]
-    out[i, 0] = r
-    out[i, 1] = g
-    out[i, 2] = b
-
-
-@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def shade(t, nrm, tng, wo, gmaps, out):
-    """``out[i] = Σ_k G_k(ωo_i in the frame (tng_i, nrm_i)) t[i, k]`` for ``i`` in ``range(len(out))``.
-
-    ``t (P, K, 3)``, ``nrm, tng, wo (P, 3)`` world space (``wo`` unit, toward the viewer), ``gmaps (K, R, R, 3)``.
-    Normals and tangents are re-orthonormalised (they may come from interpolation).
-    """
-    for i in nb.prange(out.shape[0]):
-        nx, ny, nz, tx, ty, tz, bx, by, bz = _orthonormal(nrm[i, 0], nrm[i, 1], nrm[i, 2], tng[i, 0], tng[i, 1],
-                                                          tng[i, 2])
-        _shade_one(i, t, nx, ny, nz, tx, ty, tz, bx, by, bz, wo[i, 0], wo[i, 1], wo[i, 2], gmaps, out)
-
-
-@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def shade_from_eye(t, pos, frames, eye, gmaps, out):
-    """As :func:`shade` for vertices, each seen from the point ``eye``; ``frames (P, 9)`` holds the orthonormal
-    (n, t, b) of every vertex (precomputed once: the vertex frames of a .prt are already orthonormal)."""
-    ex, ey, ez = eye[0], eye[1], eye[2]
-    for i in nb.prange(out.shape[0]):
-        ox, oy, oz = ex - pos[i, 0], ey - pos[i, 1], ez - pos[i, 2]
-        inv = 1.0 / math.sqrt(ox * ox + oy * oy + oz * oz + 1e-30)
-        f = frames[i]
-        _shade_one(i, t, f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7], f[8], ox * inv, oy * inv, oz * inv,
-                   gmaps, out)
-
-
 # --------------------------------------------------------------------------------------------- reference
 def relight_dense(obj: ObjectData, light: wavelet.SparseLight,
                   full: wavelet.SparseLight | None = None) -> np.ndarray:
@@ -611,24 +549,19 @@ class PRTScene:
                         None if sharp is None else sharp.directions, None if sharp is None else sharp.power)
 
     def vertex_colors(self, transfer: Transfer, eye: np.ndarray) -> np.ndarray:
-        """Per-vertex colour ``(V, 3)`` seen from the point ``eye`` (world), each vertex with its own view direction."""
+        """Per-vertex colour ``(V, 3)`` seen from the point ``eye`` (world), each vertex with its own view direction
+        (:func:`allfreq.viewside.shade_vertices`; textures are a per-pixel step, not applied here)."""
         p = self.prt
         out = np.zeros((p.vertices.shape[0], 3), dtype=np.float32)
-        eye = np.asarray(eye, dtype=np.float64)
         if self._frames is None:
             n = p.normals.astype(np.float32)
             tg = p.tangents.astype(np.float32)
             self._frames = np.ascontiguousarray(np.concatenate([n, tg, np.cross(n, tg)], axis=1))
         for i, (o, t, gm) in enumerate(zip(self.objects, transfer.t, self.view_maps(transfer), strict=True)):
             a, b = o.meta["vertex_range"]
-            shade_from_eye(t, p.vertices[a:b], self._frames[a:b], eye, gm, out[a:b])
-            if transfer.vis is not None and transfer.vis[i] is not None:
-                wo = eye[None, :] - p.vertices[a:b]
-                wo /= np.linalg.norm(wo, axis=1, keepdims=True)
-                add = np.zeros((b - a, 3))
-                shade_sharp(transfer.vis[i], p.normals[a:b], p.tangents[a:b], wo, transfer.light_dirs,
-                            transfer.light_power, o.brdf_table, add)
-                out[a:b] += add.astype(np.float32)
+            vis = None if transfer.vis is None else transfer.vis[i]
+            shade_vertices(o, t, p.vertices[a:b], p.normals[a:b], p.tangents[a:b], self._frames[a:b],
+                           np.asarray(eye, dtype=np.float64), gm, out[a:b], vis, transfer)
         np.maximum(out, 0.0, out=out)
         return out
 

@@ -23,14 +23,10 @@ import numpy as np
 from . import cubemap
 from . import texture as texture_mod
 from .errors import SpecError
-from .relight import Lighting, PRTScene, Transfer, shade
-from .sharp import shade_sharp
+from .relight import Lighting, PRTScene, Transfer
+from .viewside import HORIZON_Z, shade_points
 from .visibility import RAY_EPSILON, Hits, interpolate
 from .wavelet import LUMA
-
-#: Views from below a shading point's horizon (the interpolated normal can face away from the eye at silhouettes)
-#: are projected onto the horizon, to this height, in both the PRT renderer (view-map lookup) and the reference.
-HORIZON_Z = 1e-3
 
 #: Antialiasing (:func:`supersample`). ``DEFAULT_SPP``: samples per pixel of ``render`` and ``reference`` unless told.
 #: Measured on the Lambertian torus knot of ``allfreq bench glossy`` against Mitsuba 3 (object pixels): 8.3% at 1
@@ -295,9 +291,8 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
                       + t[f[:, 2]] * v[sel][:, None, None])
                 nrm = interpolate(prt.normals, tri[sel], prt.faces, u[sel], v[sel])
                 tng = interpolate(prt.tangents, tri[sel], prt.faces, u[sel], v[sel])
-                wo = -d[pix[sel]]
                 out = np.empty((ts.shape[0], 3))
-                shade(np.ascontiguousarray(ts, dtype=np.float32), nrm, tng, np.ascontiguousarray(wo), gm, out)
+                vs = None
                 if transfer.vis is not None and transfer.vis[i] is not None:
                     vis = transfer.vis[i]
                     if exact_visibility:
@@ -305,14 +300,11 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
                     else:
                         vs = (vis[f[:, 0]] * w0[:, None] + vis[f[:, 1]] * u[sel][:, None]
                               + vis[f[:, 2]] * v[sel][:, None])
-                    shade_sharp(vs, nrm, tng, wo, transfer.light_dirs, transfer.light_power, o.brdf_table, out,
-                                HORIZON_Z)
                 fac = None if colors is None or not coloured[i] else interpolate(colors, tri[sel], prt.faces, u[sel],
                                                                                   v[sel])
-                if (o.textures and surf is not None) or fac is not None:
-                    uv, fp = surf.at(tri[sel], u[sel], v[sel], d[pix[sel]], hits.t[hit][sel]) \
-                        if o.textures and surf is not None else (None, None)
-                    texture_mod.apply(o.textures, out, uv, fp, fac)
+                where = None if surf is None or not o.textures else \
+                    surf.hits(tri[sel], u[sel], v[sel], d[pix[sel]], hits.t[hit][sel])
+                shade_points(o, ts, nrm, tng, -d[pix[sel]], gm, out, vs, transfer, where, fac)
                 col[pix[sel]] = out
         if clamp:
             np.maximum(col, 0.0, out=col)
@@ -353,10 +345,30 @@ class _TextureSampler:
             geo = prt.__dict__["_texture_geometry"] = cls.geometry(prt.vertices, prt.faces, prt.uvs)
         return cls(None, None, None, camera, spp, geo)
 
+    def hits(self, tri, u, v, d, t) -> _SurfaceHits:
+        """The hits ``tri, u, v`` of the rays ``d`` at distances ``t``, for :func:`allfreq.viewside.shade_points`."""
+        return _SurfaceHits(self, tri, u, v, d, t)
+
     def at(self, tri, u, v, d, t) -> tuple[np.ndarray, np.ndarray]:
         """``(uv (P, 2), footprint (P,))`` of the hits ``tri, u, v`` of the rays ``d`` at distances ``t``."""
         return texture_mod.hit_coordinates(self.uvs, self.faces, tri, u, v, d, t, self.face_normals,
                                            self.uv_per_world, self.pixel_angle, self.samples)
+
+
+class _SurfaceHits:
+    """Primary hits on a textured object (:meth:`_TextureSampler.hits`): their texture coordinates and footprints,
+    or a base-colour texture applied at them in one pass."""
+
+    def __init__(self, sampler: _TextureSampler, tri, u, v, d, t) -> None:
+        self.sampler, self.args = sampler, (tri, u, v, d, t)
+
+    def coordinates(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.sampler.at(*self.args)
+
+    def modulate(self, tex, out: np.ndarray) -> None:
+        s = self.sampler
+        texture_mod.modulate_hits(tex, out, s.uvs, s.faces, *self.args, s.face_normals, s.uv_per_world,
+                                  s.pixel_angle, s.samples)
 
 
 def _shadow_rays(scene: PRTScene, camera: Camera, d: np.ndarray, t: np.ndarray, nrm: np.ndarray,

@@ -90,15 +90,13 @@ def _wrap1(i, n, mode):
 
 
 @nb.njit(inline="always", cache=True, fastmath=True)
-def _texel(flat, off, h, w, x, y, wu, wv, nearest, out, p, weight):
-    """Add ``weight`` × the (bilinear or nearest) lookup at texel coordinates ``(x, y)`` of one level."""
+def _texel(flat, off, h, w, x, y, wu, wv, nearest):
+    """The (bilinear or nearest) lookup ``(r, g, b)`` at texel coordinates ``(x, y)`` of one level."""
     if nearest:
         i = _wrap1(int(np.floor(x + 0.5)), w, wu)
         j = _wrap1(int(np.floor(y + 0.5)), h, wv)
         q = off + 3 * (j * w + i)
-        for c in range(3):
-            out[p, c] += weight * flat[q + c]
-        return
+        return flat[q], flat[q + 1], flat[q + 2]
     x0, y0 = np.floor(x), np.floor(y)
     fx, fy = x - x0, y - y0
     i0, j0 = int(x0), int(y0)
@@ -106,29 +104,81 @@ def _texel(flat, off, h, w, x, y, wu, wv, nearest, out, p, weight):
     i0, j0 = _wrap1(i0, w, wu), _wrap1(j0, h, wv)
     a, b = off + 3 * (j0 * w + i0), off + 3 * (j0 * w + i1)
     cc, d = off + 3 * (j1 * w + i0), off + 3 * (j1 * w + i1)
-    for c in range(3):
-        top = flat[a + c] * (1.0 - fx) + flat[b + c] * fx
-        bot = flat[cc + c] * (1.0 - fx) + flat[d + c] * fx
-        out[p, c] += weight * (top * (1.0 - fy) + bot * fy)
+    w00, w01, w10, w11 = (1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy
+    return (w00 * flat[a] + w01 * flat[b] + w10 * flat[cc] + w11 * flat[d],
+            w00 * flat[a + 1] + w01 * flat[b + 1] + w10 * flat[cc + 1] + w11 * flat[d + 1],
+            w00 * flat[a + 2] + w01 * flat[b + 2] + w10 * flat[cc + 2] + w11 * flat[d + 2])
 
 
-@nb.njit(cache=True, fastmath=True)
-def _trilinear(flat, offs, hs, ws, uv, lam, wu, wv, nearest, out):
-    """``out (P, 3)`` = the pyramid ``flat`` (levels at ``offs``, ``hs × ws``) at ``uv`` and level ``lam``."""
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _pyramid(flat, offs, hs, ws, x, y, lam, wu, wv, nearest):
+    """``(r, g, b)`` of the pyramid ``flat`` (levels at ``offs``, ``hs × ws``) at image ``(x, y)`` and level ``lam``
+    (blended linearly between the two nearest levels)."""
     top = len(offs) - 1
-    for p in range(uv.shape[0]):
-        out[p, 0] = out[p, 1] = out[p, 2] = 0.0
-        lv = min(max(lam[p], 0.0), float(top))
-        lo = int(lv)
-        f = lv - lo
-        for k in range(2):
-            level = lo + k
-            weight = 1.0 - f if k == 0 else f
-            if level > top or weight <= 0.0:
-                continue
-            h, w = hs[level], ws[level]
-            _texel(flat, offs[level], h, w, uv[p, 0] * w - 0.5, uv[p, 1] * h - 0.5, wu, wv, nearest, out, p,
-                   weight)
+    lv = min(max(lam, 0.0), float(top))
+    lo = int(lv)
+    f = lv - lo
+    r = g = b = 0.0
+    for k in range(2):
+        level = lo + k
+        weight = 1.0 - f if k == 0 else f
+        if level > top or weight <= 0.0:
+            continue
+        h, w = hs[level], ws[level]
+        tr, tg, tb = _texel(flat, offs[level], h, w, x * w - 0.5, y * h - 0.5, wu, wv, nearest)
+        r += weight * tr
+        g += weight * tg
+        b += weight * tb
+    return r, g, b
+
+
+@nb.njit(parallel=True, cache=True, fastmath=True)
+def _trilinear(flat, offs, hs, ws, uv, xf, fp, fp_scale, wu, wv, nearest, out, mul, add, modulate):
+    """The pyramid at ``xf · uv`` (a 2 × 3 affine map) and the level ``log2(fp · fp_scale)`` (``fp (P,)``; empty:
+    level 0): into ``out (P, 3)``, or with ``modulate`` multiplying ``out`` by ``texel · mul + add`` (``(3,)``
+    each: the view side's base-colour step, in place)."""
+    has_fp = fp.shape[0] == uv.shape[0]
+    for p in nb.prange(uv.shape[0]):
+        x = xf[0, 0] * uv[p, 0] + xf[0, 1] * uv[p, 1] + xf[0, 2]
+        y = xf[1, 0] * uv[p, 0] + xf[1, 1] * uv[p, 1] + xf[1, 2]
+        lam = np.log2(max(fp[p] * fp_scale, 1e-30)) if has_fp else 0.0
+        r, g, b = _pyramid(flat, offs, hs, ws, x, y, lam, wu, wv, nearest)
+        if modulate:
+            out[p, 0] *= r * mul[0] + add[0]
+            out[p, 1] *= g * mul[1] + add[1]
+            out[p, 2] *= b * mul[2] + add[2]
+        else:
+            out[p, 0], out[p, 1], out[p, 2] = r, g, b
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _hit_one(uvs, faces, tri, u, v, d, t, face_normals, uv_per_world, scale, p):
+    """``(u, v, footprint)`` of primary hit ``p`` (:func:`sample_footprints`)."""
+    f = tri[p]
+    a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+    w0 = 1.0 - u[p] - v[p]
+    hu = w0 * uvs[a, 0] + u[p] * uvs[b, 0] + v[p] * uvs[c, 0]
+    hv = w0 * uvs[a, 1] + u[p] * uvs[b, 1] + v[p] * uvs[c, 1]
+    cos = abs(d[p, 0] * face_normals[f, 0] + d[p, 1] * face_normals[f, 1] + d[p, 2] * face_normals[f, 2])
+    return hu, hv, t[p] * scale / np.sqrt(max(cos, 0.05)) * uv_per_world[f]
+
+
+@nb.njit(parallel=True, cache=True, fastmath=True)
+def _hit_modulate(uvs, faces, tri, u, v, d, t, face_normals, uv_per_world, scale, flat, offs, hs, ws, xf, fp_scale,
+                  wu, wv, nearest, out, mul, add):
+    """The base-colour step at primary hits in one pass: each hit's texture coordinates and footprint
+    (:func:`_hit_one`), its trilinear texel, ``out[p] *= texel · mul + add``."""
+    for p in nb.prange(tri.shape[0]):
+        hu, hv, fp = _hit_one(uvs, faces, tri, u, v, d, t, face_normals, uv_per_world, scale, p)
+        x = xf[0, 0] * hu + xf[0, 1] * hv + xf[0, 2]
+        y = xf[1, 0] * hu + xf[1, 1] * hv + xf[1, 2]
+        r, g, b = _pyramid(flat, offs, hs, ws, x, y, np.log2(max(fp * fp_scale, 1e-30)), wu, wv, nearest)
+        out[p, 0] *= r * mul[0] + add[0]
+        out[p, 1] *= g * mul[1] + add[1]
+        out[p, 2] *= b * mul[2] + add[2]
+
+
+_ONES, _ZEROS = np.ones(3), np.zeros(3)
 
 
 @dataclass
@@ -259,21 +309,36 @@ class Texture:
         :attr:`transform`'s scale, which is applied here): the level is ``log2(footprint · max(W, H))``, blended
         linearly between the two nearest levels (trilinear). ``None`` or 0: level 0 (a point sample).
         """
-        uv = np.ascontiguousarray(self.image_uv(np.atleast_2d(uv)), dtype=np.float64)
-        levels = self.levels()
-        if footprint is None or len(levels) == 1:
-            lam = np.zeros(uv.shape[0])
-        else:
-            fp = np.broadcast_to(np.asarray(footprint, dtype=np.float64), (uv.shape[0],))
-            scale = math.sqrt(abs(float(np.linalg.det(self.transform[:2, :2])))) or 1.0
-            w, h = self.size
-            with np.errstate(divide="ignore"):
-                lam = np.log2(np.maximum(fp * (scale * max(w, h)), 1e-30))
-        flat, offs, hs, ws = self._flat()
+        uv = np.atleast_2d(uv)
         out = np.empty((uv.shape[0], 3))
-        _trilinear(flat, offs, hs, ws, uv, np.ascontiguousarray(lam, dtype=np.float64), _WRAP_CODE[self.wrap[0]],
-                   _WRAP_CODE[self.wrap[1]], self.filter == "nearest", out)
+        self._lookup(uv, footprint, out, None)
         return out
+
+    def modulate(self, out: np.ndarray, uv: np.ndarray, footprint: np.ndarray | float | None,
+                 mul: np.ndarray, add: np.ndarray) -> None:
+        """``out (P, 3) *= sample(uv, footprint) · mul + add``, in place and in one compiled pass (the view side's
+        base-colour step: :func:`base_affine` gives ``mul`` and ``add``)."""
+        self._lookup(np.atleast_2d(uv), footprint, out, (mul, add))
+
+    def kernel_args(self) -> tuple:
+        """``(flat, offs, hs, ws, xf (2, 3), footprint scale, wrap u, wrap v, nearest)``: what the compiled lookups
+        take (the pyramid flattened, the transform's affine part, ``sqrt|det| · max(W, H)``)."""
+        xf = np.ascontiguousarray(self.transform[:2], dtype=np.float64)
+        a, b, c, d = xf[0, 0], xf[0, 1], xf[1, 0], xf[1, 1]
+        fp_scale = (math.sqrt(abs(a * d - b * c)) or 1.0) * max(self.size)
+        return (*self._flat(), xf, fp_scale, _WRAP_CODE[self.wrap[0]], _WRAP_CODE[self.wrap[1]],
+                self.filter == "nearest")
+
+    def _lookup(self, uv, footprint, out, affine) -> None:
+        uv = np.ascontiguousarray(uv, dtype=np.float64)
+        if footprint is None or len(self.levels()) == 1:
+            fp = np.zeros(0)
+        else:
+            fp = np.ascontiguousarray(np.broadcast_to(np.asarray(footprint, dtype=np.float64), (uv.shape[0],)))
+        flat, offs, hs, ws, xf, fp_scale, wu, wv, nearest = self.kernel_args()
+        mul, add = (_ONES, _ZEROS) if affine is None else (np.asarray(affine[0], np.float64),
+                                                            np.asarray(affine[1], np.float64))
+        _trilinear(flat, offs, hs, ws, uv, xf, fp, fp_scale, wu, wv, nearest, out, mul, add, affine is not None)
 
     def _flat(self):
         """The pyramid as one flat float32 array with each level's offset and size (for :func:`_trilinear`)."""
@@ -411,7 +476,7 @@ def apply(textures: list, out: np.ndarray, uv: np.ndarray | None, footprint: np.
         return
     base = first(textures, "base_color")
     if base is not None:
-        out *= base_factor(base, uv, footprint)
+        base.modulate(out, uv, footprint, *base_affine(base))
     emit = emission(textures, uv, footprint)
     if emit is not None:
         out += emit
@@ -447,17 +512,12 @@ def combine_variants(f0: np.ndarray, f1: np.ndarray, f2: np.ndarray, colour: np.
     return f0 + colour * (b + colour * a)
 
 
-@nb.njit(cache=True, fastmath=True)
+@nb.njit(parallel=True, cache=True, fastmath=True)
 def _hit_uv(uvs, faces, tri, u, v, d, t, face_normals, uv_per_world, scale, uv_out, fp_out):
     """Texture coordinates and footprints of primary hits (:func:`sample_footprints`, one pass)."""
-    for p in range(tri.shape[0]):
-        f = tri[p]
-        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        w0 = 1.0 - u[p] - v[p]
-        uv_out[p, 0] = w0 * uvs[a, 0] + u[p] * uvs[b, 0] + v[p] * uvs[c, 0]
-        uv_out[p, 1] = w0 * uvs[a, 1] + u[p] * uvs[b, 1] + v[p] * uvs[c, 1]
-        cos = abs(d[p, 0] * face_normals[f, 0] + d[p, 1] * face_normals[f, 1] + d[p, 2] * face_normals[f, 2])
-        fp_out[p] = t[p] * scale / np.sqrt(max(cos, 0.05)) * uv_per_world[f]
+    for p in nb.prange(tri.shape[0]):
+        uv_out[p, 0], uv_out[p, 1], fp_out[p] = _hit_one(uvs, faces, tri, u, v, d, t, face_normals, uv_per_world,
+                                                         scale, p)
 
 
 def hit_coordinates(uvs: np.ndarray, faces: np.ndarray, tri: np.ndarray, u: np.ndarray, v: np.ndarray,
@@ -473,6 +533,19 @@ def hit_coordinates(uvs: np.ndarray, faces: np.ndarray, tri: np.ndarray, u: np.n
             np.ascontiguousarray(t, dtype=np.float64), face_normals, uv_per_world,
             pixel_angle / math.sqrt(max(samples, 1)), uv, fp)
     return uv, fp
+
+
+def modulate_hits(tex: Texture, out: np.ndarray, uvs: np.ndarray, faces: np.ndarray, tri: np.ndarray,
+                  u: np.ndarray, v: np.ndarray, d: np.ndarray, t: np.ndarray, face_normals: np.ndarray,
+                  uv_per_world: np.ndarray, pixel_angle: float, samples: int) -> None:
+    """``out (P, 3) *=`` the base-colour factor (:func:`base_factor`) at the hits ``tri, u, v`` of the rays
+    ``d`` at ``t``: :func:`hit_coordinates` and the lookup fused into one compiled pass (no coordinate arrays)."""
+    mul, add = base_affine(tex)
+    _hit_modulate(uvs, faces, np.ascontiguousarray(tri, dtype=np.int64), np.ascontiguousarray(u, dtype=np.float64),
+                  np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(d, dtype=np.float64),
+                  np.ascontiguousarray(t, dtype=np.float64), face_normals, uv_per_world,
+                  pixel_angle / math.sqrt(max(samples, 1)), *tex.kernel_args(), out,
+                  np.asarray(mul, np.float64), np.asarray(add, np.float64))
 
 
 def sample_footprints(t: np.ndarray, d: np.ndarray, face_normals: np.ndarray, uv_per_world: np.ndarray,

@@ -87,7 +87,9 @@ def run(quick: bool = False) -> list[dict[str, object]]:
             prts = {}
             for k, n, cube in configs(sweeps):
                 out = tmp / f"k{k}_n{n}_c{cube}.prt"
-                precompute(scene, out, Settings(cube=cube, terms=k, keep=n, bounces=0), quiet=True)
+                # --quick: the floor unrefined (a smoke test of the sweeps; the full run keeps the default)
+                precompute(scene, out, Settings(cube=cube, terms=k, keep=n, bounces=0,
+                                                refine="off" if quick else "auto"), quiet=True)
                 prts[(k, n, cube)] = relight.load(out)
             first = next(iter(prts.values()))
             mask = object_mask(first.backend, cam)

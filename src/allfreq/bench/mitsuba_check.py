@@ -121,8 +121,10 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, ob
             for sh in ((0, 1), (0, -1), (1, 0), (-1, 0)):
                 inner &= np.roll(mask, sh, axis=(0, 1))
             # the reference shades point samples: 2 × 2 of them per pixel, box-filtered like Mitsuba's pixels
+            # (--quick: one, the pixel's centre; Mitsuba's 64 samples a pixel are the larger error there)
+            ss = 1 if quick else 2
             cam2 = render.Camera.look_at(CAMERA["origin"], CAMERA["target"], (0, 1, 0), CAMERA["fov"],
-                                         (2 * size[0], 2 * size[1]))
+                                         (ss * size[0], ss * size[1]))
             for bounces, integrator in ((0, {"type": "direct"}), (1, {"type": "path", "max_depth": 3})):
                 xml = mitsuba_xml.write_xml(tmp / f"scene_{bounces}.xml", {
                     "type": "scene",
@@ -139,8 +141,8 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, ob
                 img_mi = mitsuba_xml.render(xml)  # in a child process: a native abort fails this call only
                 prt = prts[bounces]
                 ref = render.reference(scene, cam2, light, cube=64, per_pixel=True, background=False, quiet=True,
-                                       bounces=bounces, spp=1)  # 2 × 2 pixel centres per output pixel
-                ref = ref.reshape(size[1], 2, size[0], 2, 3).mean(axis=(1, 3))
+                                       bounces=bounces, spp=1)  # ss × ss pixel centres per output pixel
+                ref = ref.reshape(size[1], ss, size[0], ss, 3).mean(axis=(1, 3))
                 img_prt = render.render_prt(prt, cam, prt.relight(light), light, background=False)  # default spp
                 l2_ref, bias_ref = _rel(ref, img_mi, inner)
                 l2_prt, bias_prt = _rel(img_prt, img_mi, inner)

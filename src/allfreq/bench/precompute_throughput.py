@@ -82,6 +82,8 @@ def first_run(scene_spec: str, out: Path, backend: str) -> float:
 
 def run(quick: bool = False) -> list[dict[str, object]]:
     rows = []
+    # --quick: a smoke test of the table's code, the mesh as it is (the full run keeps the default refinement)
+    refine = {"refine": "off"} if quick else {}
     cfg_warm = Settings(cube=32, terms=4, keep=128, supersample=1, bounces=0)
     with tempfile.TemporaryDirectory() as tmp:  # warm the JIT caches outside the timed regions
         for b in backends():
@@ -91,7 +93,7 @@ def run(quick: bool = False) -> list[dict[str, object]]:
         scene = load_scene(f"builtin:torus_knot?vertices={vertices}", MATERIAL)
         for terms in (4,) if quick else (1, 4):
             for b in backends():
-                cfg = Settings(cube=32, terms=terms, keep=128, supersample=1, bounces=0, backend=b)
+                cfg = Settings(cube=32, terms=terms, keep=128, supersample=1, bounces=0, backend=b, **refine)
                 out = prt_path(vertices, terms)
                 with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
                     t0 = time.perf_counter()
@@ -117,7 +119,7 @@ def run(quick: bool = False) -> list[dict[str, object]]:
     vertices = QUICK_SIZES[0] if quick else SIZES[0]
     scene = load_scene(f"builtin:torus_knot?vertices={vertices}", MATERIAL)
     with tempfile.TemporaryDirectory() as tmp:
-        for b in backends():
+        for b in backends()[:1] if quick else backends():  # --quick: one fresh process (embree), a smoke test
             wall = first_run(f"builtin:torus_knot?vertices={vertices}", Path(tmp) / "f.prt", b)
             raw_t, raw_rays = raw_throughput(scene, 32, 2048)
             rows.append({"benchmark": "precompute first run", "mesh": "torus_knot", "vertices": scene.n_vertices,
@@ -140,9 +142,9 @@ def cluster_rows(quick: bool = False) -> list[dict[str, object]]:
         return [{"benchmark": "precompute local cluster", "note": "skipped: distributed is not installed"}]
     vertices = QUICK_SIZES[0] if quick else SIZES[0]
     scene = load_scene(f"builtin:torus_knot?vertices={vertices}", MATERIAL)
-    cfg = Settings(cube=32, terms=4, keep=128, supersample=1, bounces=0)
+    cfg = Settings(cube=32, terms=4, keep=128, supersample=1, bounces=0, **({"refine": "off"} if quick else {}))
     rows, base = [], None
-    for workers in (0, 1, 2):
+    for workers in (0, 1) if quick else (0, 1, 2):  # --quick: one cluster started, not two
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             prt = precompute(scene, Path(tmp) / "c.prt", cfg, quiet=True, workers=workers)
@@ -166,7 +168,10 @@ def cluster_rows(quick: bool = False) -> list[dict[str, object]]:
     back_per_vertex = float(rows[-1]["bytes_per_vertex"])
     # the heavy setting of issue 15 (6×64×64, 2×2 rays per texel, one bounce), its cost per vertex measured here on
     # a smaller knot; its bounce pass also sends every vertex's direct transport to every worker
-    small = load_scene(f"builtin:torus_knot?vertices={400 if quick else 4000}", MATERIAL)
+    settings = [("6×32×32, S = 1, no bounce", per_vertex_s, ctx_per_vertex, back_per_vertex)]
+    if quick:  # a smoke test: the heavy setting's cluster run (a second cluster start) is left to the full run
+        return rows + [r for s in settings for r in estimate_rows(*s)]
+    small = load_scene("builtin:torus_knot?vertices=4000", MATERIAL)
     heavy = Settings(cube=64, terms=4, keep=128, supersample=2, bounces=1, refine="off")  # the knot as it is
     with tempfile.TemporaryDirectory() as tmp:
         prt = precompute(small, Path(tmp) / "h.prt", heavy, quiet=True, workers=1)
@@ -179,10 +184,8 @@ def cluster_rows(quick: bool = False) -> list[dict[str, object]]:
                  "compute_s": round(float(st["time_s"]), 2), "chunks": st["cluster"]["chunks"],
                  "context_MB_per_worker": round(st["cluster"]["bytes_sent"] / 1e6, 2),
                  "bytes_per_vertex": round(heavy_back, 1)})
-    for label, pv, ctx, back in (("6×32×32, S = 1, no bounce", per_vertex_s, ctx_per_vertex, back_per_vertex),
-                                 ("6×64×64, S = 2, 1 bounce", heavy_per_vertex, heavy_ctx, heavy_back)):
-        rows += estimate_rows(label, pv, ctx, back)
-    return rows
+    settings.append(("6×64×64, S = 2, 1 bounce", heavy_per_vertex, heavy_ctx, heavy_back))
+    return rows + [r for s in settings for r in estimate_rows(*s)]
 
 
 def estimate_rows(setting: str, per_vertex_s: float, context_bytes: float, back_bytes: float,

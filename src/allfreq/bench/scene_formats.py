@@ -16,8 +16,6 @@ approximations), against Mitsuba rendering the XML with the integrator the file 
 
 from __future__ import annotations
 
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
@@ -104,10 +102,18 @@ def write_primitives_xml(folder: Path, size: tuple[int, int], spp: int, bounces:
 
 
 def _cli(*args: str) -> str:
-    r = subprocess.run([sys.executable, "-m", "allfreq", *args], capture_output=True, text=True)
-    if r.returncode != 0:
-        raise RuntimeError(f"allfreq {' '.join(args)} failed: {r.stderr.strip()[-400:]}")
-    return r.stdout
+    """``allfreq ARGS`` through the CLI's own entry point, in this process (its output returned)."""
+    import contextlib
+    import io
+
+    from ..cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(list(args))
+    if code != 0:
+        raise RuntimeError(f"allfreq {' '.join(args)} failed: {err.getvalue().strip()[-400:]}")
+    return out.getvalue()
 
 
 def xml_crosscheck(folder: Path, quick: bool = False, scene: str = "knot", bounces: int = 1,

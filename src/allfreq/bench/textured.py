@@ -202,6 +202,30 @@ def _precompute(src, out: Path, **kw):
     return relight.load(precompute(src, out, Settings(**kw), quiet=True).path)
 
 
+#: glTF factors of the glossy case of the ratio approximation: a fractional metallic (the BRDF is quadratic in the
+#: colour there, so an exact split would take three transports) and a visible lobe.
+GLOSSY_PBR = {"metallicFactor": 0.5, "roughnessFactor": 0.4}
+
+
+def _glossy_ratio_row(src: Path, tmp: Path, cam, light, size, budget: dict) -> dict:
+    """The ``ratio`` mode where it is furthest from exact: the textured sphere with glTF's pbr at
+    :data:`GLOSSY_PBR`, ``render`` against its own per-pixel reference (the exact material at each pixel's
+    colour), beside the same at metallic 0 (the row above)."""
+    doc = json.loads(src.read_text())
+    doc["materials"][0]["pbrMetallicRoughness"].update(GLOSSY_PBR)
+    glossy = src.with_name("glossy.gltf")
+    glossy.write_text(json.dumps(doc))
+    p = _precompute(glossy, tmp / "glossy.prt", bounces=0, **budget)
+    m, _ = _masks(p, cam)
+    im = render.render_prt(p, cam, p.relight(light), light, background=False)
+    ref = render.reference(p, cam, light, cube=64, per_pixel=True, background=False, quiet=True, bounces=0)
+    return {"benchmark": "textured scenes vs Mitsuba",
+            "path": f"glTF, ratio at metallic {GLOSSY_PBR['metallicFactor']}, roughness "
+                    f"{GLOSSY_PBR['roughnessFactor']}", "size": f"{size[0]}x{size[1]}", "bounces": 0,
+            "render_vs_own_reference": round(_rel_l2(im, ref, m), 4),
+            "exact_split_transports": 3}
+
+
 def _split_row(src: Path, tmp: Path, cam, light, ref, mask, size, spp: int, budget: dict, ratio_img, ratio_prt):
     """The exact colour split the ``ratio`` mode stands in for (docs/textures.md), measured: glTF's pbr at
     metallic 0 is affine in the base colour, so its radiance at colour ``c`` is ``R(0) + c ⊙ (R(1) − R(0))``. Two
@@ -308,8 +332,9 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
                 r["render_vs_own_reference"] = round(_rel_l2(im, ref, m), 4)
                 r["reference_vs_mitsuba"] = round(_rel_l2(ref, img_alone, m), 4)
                 rows.append(r)
-                if not quick:  # a measurement for docs/textures.md, not a smoke test: two more precomputes
+                if not quick:  # measurements for docs/textures.md, not smoke tests: three more precomputes
                     rows.append(_split_row(src, tmp, cam, light, ref, m, size, spp, budget, im, p))
+                    rows.append(_glossy_ratio_row(src, tmp, cam, light, size, budget))
                 continue
             rows.append(r)
     return rows

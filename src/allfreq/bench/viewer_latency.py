@@ -1,4 +1,5 @@
-"""The interactive viewer (issue 6): light-drag latency and orbit frame time, in headless Chromium.
+"""The interactive viewer (issues 6 and 27): light-drag latency on both light sides and orbit frame time, in
+headless Chromium.
 
 The demo scene (50,400 vertices: the 36k-vertex knot at K = 4 and a 14,400-vertex floor) is served by
 ``allfreq view``'s server; a page drives it like a person would. A shift-drag of the light moves the pointer
@@ -9,6 +10,10 @@ picture can be behind the hand. The limit is 100 ms. The orbit frame time is mea
 one-pixel ``readPixels`` per frame (it waits for the GPU) in SwiftShader, Chromium's software WebGL on these 2
 CPU cores (any GPU is faster), and an orbit drag (an event every 16 ms) is counted as drawn: where a frame is
 slow, the page draws drags at half resolution with the coarse triangles (about 16% of them, the same vertices).
+
+Both light sides are measured in the same run: the server relighting and streaming every vertex's ``t``
+(float16), and the page relighting on its GPU (``static/gpulight.js``) from the lights the server sends; then
+the page opened without ``?side=`` reports which it picks from its own measurement at load.
 
 Skipped (with a note) when chromium or playwright is missing.
 """
@@ -50,64 +55,104 @@ def run(quick: bool = False) -> list[dict[str, object]]:
     viewer.warm_up()
     url, stop = start_background(viewer)
     nv = sum(o.index.shape[0] for o in viewer.scene.objects)
-    steps = 20 if quick else 60
+    steps = 10 if quick else 60
     try:
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
             page = browser.new_page(viewport={"width": 960, "height": 600}, device_scale_factor=1)
-            page.goto(url)
-            page.wait_for_function("window.allfreq && window.allfreq.ready", timeout=120_000)
-            page.wait_for_function("window.allfreq.idle()", timeout=30_000)
-            page.evaluate("const s = window.allfreq.stats; s.latencies.length = 0; s.serverTimes.length = 0; "
-                          "s.breakdown.length = 0")
-            seq0 = page.evaluate("window.allfreq.state.seq")
-            dropped0 = page.evaluate("window.allfreq.stats.dropped")
-            box = page.locator("#view").bounding_box()
-            x, y = box["x"] + 0.65 * box["width"], box["y"] + 0.5 * box["height"]
-            page.keyboard.down("Shift")
-            page.mouse.move(x, y)
-            page.mouse.down()
-            t0 = time.perf_counter()
-            for i in range(1, steps + 1):
-                page.mouse.move(x + 4 * i, y + 2 * np.sin(i / 5))
-                time.sleep(max(0.0, t0 + 0.025 * i - time.perf_counter()))
-            page.mouse.up()
-            page.keyboard.up("Shift")
-            page.wait_for_function("window.allfreq.idle()", timeout=30_000)
-            lat = np.array(page.evaluate("window.allfreq.stats.latencies"))
-            srv = np.array(page.evaluate("window.allfreq.stats.serverTimes"))
-            parts = np.array(page.evaluate("window.allfreq.stats.breakdown"))  # (send→arrive, upload, server) ms
-            sent = page.evaluate("window.allfreq.state.seq") - seq0
-            dropped = page.evaluate("window.allfreq.stats.dropped") - dropped0
-            nbytes = page.evaluate("window.allfreq.stats.bytes")
-            frame_ms = page.evaluate(f"window.allfreq.timeDraw({10 if quick else 30})")
-            # an orbit drag as drawn (half resolution while dragging where frames are slow): frames per second
-            draws0 = page.evaluate("window.allfreq.stats.draws")
-            page.mouse.move(x, y)
-            page.mouse.down()
-            t0 = time.perf_counter()
-            for i in range(1, steps + 1):
-                page.mouse.move(x - 3 * i, y)
-                time.sleep(max(0.0, t0 + 0.016 * i - time.perf_counter()))
-            page.evaluate("new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
-            orbit_s = time.perf_counter() - t0
-            orbit_fps = (page.evaluate("window.allfreq.stats.draws") - draws0) / orbit_s
-            page.mouse.up()
-            half = page.evaluate("window.allfreq.state.slowFrames")
+            drags = {}
+            for side in SIDES:  # both light sides in one run, one page each
+                page.goto(url + f"?side={side}")
+                page.wait_for_function("window.allfreq && window.allfreq.ready", timeout=300_000)
+                if page.evaluate("window.allfreq.state.side") != side:  # no float render targets here
+                    drags[side] = {"note": page.locator("#light-side").text_content()}
+                    continue
+                drags[side] = _light_drag(page, steps)
+            frame_ms, orbit_fps, half = _orbit(page, steps, quick)
+            chosen, sides, gpu_mib = None, {}, 0.0
+            if not quick:  # (tests/test_viewer.py checks the choice itself)
+                page.goto(url)  # no ?side=: the page measures both and keeps the faster
+                page.wait_for_function("window.allfreq && window.allfreq.ready", timeout=300_000)
+                chosen = page.evaluate("window.allfreq.state.side")
+                sides = page.evaluate("window.allfreq.stats.sides") or {}
+                gpu_mib = page.evaluate("window.allfreq.state.gpu ? window.allfreq.state.gpu.bytes / 2 ** 20 : 0")
             browser.close()
     finally:
         stop()
         viewer.close()
-    p95 = float(np.percentile(lat, 95))
-    return [
-        {"benchmark": "viewer: light drag (40 events/s)", "vertices": nv, "K": viewer.limits.max_k, "M": 200,
-         "requests": sent, "updates": int(lat.size), "dropped": dropped,
-         "latency_median_ms": round(float(np.median(lat)), 1), "latency_p95_ms": round(p95, 1),
-         "server_median_ms": round(float(np.median(srv)), 1),
-         "wire_median_ms": round(float(np.median(parts[:, 0] - parts[:, 2])), 1), "bytes_per_update": nbytes,
-         "limit_ms": LATENCY_LIMIT_MS, "p95_to_limit": round(p95 / LATENCY_LIMIT_MS, 2)},
-        {"benchmark": "viewer: orbit (SwiftShader, software GL)", "vertices": nv, "K": viewer.limits.max_k,
-         "frame_ms_full_res": round(frame_ms, 1), "limit_ms": round(1e3 / 30, 1),
-         "frame_to_limit": round(frame_ms / (1e3 / 30), 2), "drag_fps_as_drawn": round(orbit_fps, 1),
-         "coarse_while_dragging": bool(half)},
-    ]
+    rows = []
+    for side, d in drags.items():
+        head = {"benchmark": "viewer: light drag (40 events/s)", "light_side": SIDE_NAMES[side], "vertices": nv,
+                "K": viewer.limits.max_k, "M": 200}
+        if "note" in d:
+            rows.append(head | {"note": f"skipped: {d['note']}"})
+            continue
+        p95 = float(np.percentile(d["lat"], 95))
+        rows.append(head | {
+            "requests": d["sent"], "updates": int(d["lat"].size), "dropped": d["dropped"],
+            "latency_median_ms": round(float(np.median(d["lat"])), 1), "latency_p95_ms": round(p95, 1),
+            "server_median_ms": round(float(np.median(d["srv"])), 1),
+            "wire_median_ms": round(float(np.median(d["parts"][:, 0] - d["parts"][:, 2])), 1),
+            "bytes_per_update": d["bytes"], "limit_ms": LATENCY_LIMIT_MS,
+            "p95_to_limit": round(p95 / LATENCY_LIMIT_MS, 2)})
+    if chosen is not None:
+        rows.append({"benchmark": "viewer: the light side the page picks", "vertices": nv,
+                     "picked": SIDE_NAMES[chosen], "page_ms_at_load": round(float(sides.get("page", 0.0)), 1),
+                     "server_ms_at_load": round(float(sides.get("server", 0.0)), 1),
+                     "gpu_memory_MiB": round(float(gpu_mib), 1)})
+    rows.append({"benchmark": "viewer: orbit (SwiftShader, software GL)", "vertices": nv, "K": viewer.limits.max_k,
+                 "frame_ms_full_res": round(frame_ms, 1), "limit_ms": round(1e3 / 30, 1),
+                 "frame_to_limit": round(frame_ms / (1e3 / 30), 2), "drag_fps_as_drawn": round(orbit_fps, 1),
+                 "coarse_while_dragging": bool(half)})
+    return rows
+
+
+#: The light sides measured: the server relights and streams t, or the page relights on its GPU (gpulight.js).
+SIDES = ("server", "page")
+SIDE_NAMES = {"server": "server (streams t)", "page": "page GPU (server sends the light)"}
+
+
+def _light_drag(page, steps: int) -> dict:
+    """A shift-drag of the light, an event every 25 ms: every update's latency, server time and bytes."""
+    page.wait_for_function("window.allfreq.idle()", timeout=60_000)
+    page.evaluate("const s = window.allfreq.stats; s.latencies.length = 0; s.serverTimes.length = 0; "
+                  "s.breakdown.length = 0")
+    seq0 = page.evaluate("window.allfreq.state.seq")
+    dropped0 = page.evaluate("window.allfreq.stats.dropped")
+    box = page.locator("#view").bounding_box()
+    x, y = box["x"] + 0.65 * box["width"], box["y"] + 0.5 * box["height"]
+    page.keyboard.down("Shift")
+    page.mouse.move(x, y)
+    page.mouse.down()
+    t0 = time.perf_counter()
+    for i in range(1, steps + 1):
+        page.mouse.move(x + 4 * i, y + 2 * np.sin(i / 5))
+        time.sleep(max(0.0, t0 + 0.025 * i - time.perf_counter()))
+    page.mouse.up()
+    page.keyboard.up("Shift")
+    page.wait_for_function("window.allfreq.idle()", timeout=120_000)
+    return {"lat": np.array(page.evaluate("window.allfreq.stats.latencies")),
+            "srv": np.array(page.evaluate("window.allfreq.stats.serverTimes")),
+            "parts": np.array(page.evaluate("window.allfreq.stats.breakdown")).reshape(-1, 3),
+            "sent": page.evaluate("window.allfreq.state.seq") - seq0,
+            "dropped": page.evaluate("window.allfreq.stats.dropped") - dropped0,
+            "bytes": page.evaluate("window.allfreq.stats.bytes")}
+
+
+def _orbit(page, steps: int, quick: bool) -> tuple[float, float, bool]:
+    """Full-resolution frame time, and an orbit drag (an event every 16 ms) as drawn: frames per second."""
+    frame_ms = page.evaluate(f"window.allfreq.timeDraw({10 if quick else 30})")
+    box = page.locator("#view").bounding_box()
+    x, y = box["x"] + 0.65 * box["width"], box["y"] + 0.5 * box["height"]
+    draws0 = page.evaluate("window.allfreq.stats.draws")
+    page.mouse.move(x, y)
+    page.mouse.down()
+    t0 = time.perf_counter()
+    for i in range(1, steps + 1):
+        page.mouse.move(x - 3 * i, y)
+        time.sleep(max(0.0, t0 + 0.016 * i - time.perf_counter()))
+    page.evaluate("new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
+    orbit_s = time.perf_counter() - t0
+    orbit_fps = (page.evaluate("window.allfreq.stats.draws") - draws0) / orbit_s
+    page.mouse.up()
+    return frame_ms, orbit_fps, bool(page.evaluate("window.allfreq.state.slowFrames"))

@@ -11,22 +11,26 @@ Server → client binary frames start with an 80-byte little-endian header (:dat
 offset  type    field
 ======  ======  =====================================================================================
 0       4 s     magic ``b"AFV1"``
-4       u32     kind: 1 transfer (per-vertex ``t``), 2 light inset (M-term cube cross), 3 reference image
+4       u32     kind: 1 transfer (per-vertex ``t``), 2 light inset (M-term cube cross), 3 reference image,
+                4 light (the Haar lights the page's own gather pass meets: ``"side": "page"``)
 8       u32     seq of the request this answers
 12      u32     requests dropped (superseded by a later one) since the previous frame of this kind
-16      u32     kind 1: number of objects; kinds 2, 3: image width
-20      u32     kind 1: K sent per object (``min(k, K_i)``); kinds 2, 3: image height
+16      u32     kind 1: number of objects; kinds 2, 3: image width; kind 4: the cube's face size n
+20      u32     kind 1: K sent per object (``min(k, K_i)``); kinds 2, 3: image height; kind 4: 3 (lights)
 24      f32     scale: every float16 value is multiplied by it (keeps HDR values inside float16's range)
 28      f32     server milliseconds for the whole request (rotation, cube, Haar, top-M, relight, packing)
 32      f32     milliseconds of the sparse relight kernel alone
 36      u32     M, light terms used
 40      9 f32   the light rotation R, row-major (the environment seen is ``L(Rᵀ d)``)
-76      u32     kind 1: J, the number of sharp lights (split glossy mode); 0 otherwise
+76      u32     kinds 1, 4: J, the number of sharp lights (split glossy mode); 0 otherwise
 ======  ======  =====================================================================================
 
 The payload follows as float16: kind 1, for every object in order, ``(V_i, K, 3)``, then ``J × 6`` float32 (not
 scaled): the sharp lights' world directions ``(J, 3)`` and powers ``(J, 3)`` (the page looks their visibility up
-in the vertices' bits, ``/api/visbits``); kinds 2 and 3, ``(H, W, 3)``.
+in the vertices' bits, ``/api/visbits``); kinds 2 and 3, ``(H, W, 3)``. Kind 4 carries no float16: for each of
+the three lights in turn (the whole environment, its smooth rest beside the sharp lights, the bounce's blurred
+light; each as :class:`allfreq.wavelet.SparseLight`), its count ``m`` u32 (0: not needed), ``m`` indices u32
+and ``(m, 3)`` float32 values; then the sharp lights as in kind 1.
 """
 
 from __future__ import annotations
@@ -41,13 +45,16 @@ from typing import Any
 import numpy as np
 
 __all__ = ["ProtocolError", "parse_message", "pack_frame", "unpack_header", "half_payload", "HEADER",
-           "MAX_MESSAGE_BYTES", "KIND_TRANSFER", "KIND_INSET", "KIND_REFERENCE", "Limits"]
+           "MAX_MESSAGE_BYTES", "KIND_TRANSFER", "KIND_INSET", "KIND_REFERENCE", "KIND_LIGHT", "Limits",
+           "pack_light_frame", "LIGHT_SIDES"]
 
 #: Largest text message accepted from a client (a light or reference request is about 300 bytes).
 MAX_MESSAGE_BYTES = 4096
 HEADER = struct.Struct("<4sIIIIIfffI9fI")
 MAGIC = b"AFV1"
-KIND_TRANSFER, KIND_INSET, KIND_REFERENCE = 1, 2, 3
+KIND_TRANSFER, KIND_INSET, KIND_REFERENCE, KIND_LIGHT = 1, 2, 3, 4
+#: What a ``light`` request asks for: the relit ``t`` (``server``) or the lights the page relights with (``page``).
+LIGHT_SIDES = ("server", "page")
 #: float16 values are scaled so that the largest magnitude lands in [2^14, 2^15]: far from float16's maximum
 #: (65504) and with 2^29 of dynamic range above its smallest normal number.
 HALF_TOP_EXPONENT = 15
@@ -97,6 +104,12 @@ def _vec3(name: str, value: Any) -> list[float]:
     return [_number(f"{name}[{i}]", v, -1e6, 1e6) for i, v in enumerate(value)]
 
 
+def _side(value: Any) -> str:
+    if value not in LIGHT_SIDES:
+        raise ProtocolError(f"side = {value!r} must be one of {', '.join(LIGHT_SIDES)}")
+    return str(value)
+
+
 def _reference_cube(value: Any) -> int:
     n = _integer("cube", value, 8, 64)
     if n & (n - 1):
@@ -137,7 +150,8 @@ def SCHEMAS(lim: Limits) -> dict[str, dict[str, tuple]]:  # noqa: N802 (a table,
     light = _light_fields(lim)
     return {
         "light": {**light, "k": (lambda v: _integer("k", v, 1, lim.max_k), lim.max_k),
-                  "inset": (lambda v: _boolean("inset", v), False)},
+                  "inset": (lambda v: _boolean("inset", v), False),
+                  "side": (_side, "server")},
         "reference": {**light, "camera": (_camera, ...),
                       "width": (lambda v: _integer("width", v, 8, lim.max_width), ...),
                       "height": (lambda v: _integer("height", v, 8, lim.max_height), ...),
@@ -216,6 +230,46 @@ def pack_frame(kind: int, seq: int, arrays: list[np.ndarray], a: int, b: int, *,
                        *rot.reshape(9).tolist(), nl)
     tail = [] if not nl else [np.concatenate([lights[0], lights[1]], axis=0).astype("<f4").tobytes()]
     return b"".join([head] + [h.tobytes() for h in halves] + tail)
+
+
+def pack_light_frame(seq: int, n: int, lights: list, *, dropped: int = 0, started: float | None = None,
+                     kernel_ms: float = 0.0, terms: int = 0, rotation: np.ndarray | None = None,
+                     sharp: tuple[np.ndarray, np.ndarray] | None = None) -> bytes:
+    """A kind-4 frame: the three :class:`allfreq.wavelet.SparseLight` (None where not needed) and the sharp
+    lights ``(directions (J, 3), powers (J, 3))``, exactly as the CPU relight meets them (float32)."""
+    import time
+
+    parts = []
+    for li in lights:
+        m = 0 if li is None else int(li.indices.size)
+        parts.append(struct.pack("<I", m))
+        if m:
+            parts += [np.ascontiguousarray(li.indices, dtype="<u4").tobytes(),
+                      np.ascontiguousarray(li.values, dtype="<f4").tobytes()]
+    nl = 0 if sharp is None else int(sharp[0].shape[0])
+    if nl:
+        parts.append(np.concatenate([sharp[0], sharp[1]], axis=0).astype("<f4").tobytes())
+    server_ms = 0.0 if started is None else 1e3 * (time.perf_counter() - started)
+    rot = np.eye(3) if rotation is None else np.asarray(rotation)
+    head = HEADER.pack(MAGIC, KIND_LIGHT, seq, dropped, n, len(lights), 1.0, server_ms, kernel_ms, terms,
+                       *rot.reshape(9).tolist(), nl)
+    return head + b"".join(parts)
+
+
+def unpack_light_frame(frame: bytes) -> list[tuple[np.ndarray, np.ndarray] | None]:
+    """The lights of a kind-4 frame as ``(indices (m,), values (m, 3))`` each, None where not sent (tests)."""
+    off, out = HEADER.size, []
+    for _ in range(HEADER.unpack_from(frame)[5]):
+        (m,) = struct.unpack_from("<I", frame, off)
+        off += 4
+        if not m:
+            out.append(None)
+            continue
+        idx = np.frombuffer(frame, dtype="<u4", count=m, offset=off)
+        val = np.frombuffer(frame, dtype="<f4", count=3 * m, offset=off + 4 * m).reshape(m, 3)
+        out.append((idx, val))
+        off += 16 * m
+    return out
 
 
 def unpack_header(frame: bytes) -> dict[str, Any]:

@@ -23,7 +23,13 @@ HTTP routes (everything the page needs; nothing else is served, no file is serve
   factors ``(V, 3)`` float32 (``allfreq.mesh.Mesh.colors``) follow those.
 - ``GET /api/env/{i}`` the background cube of environment ``i`` for the page: a 16-byte header
   (``b"AFC1"``, face size u32, scale f32, pad) then ``(6, S, S, 4)`` float16 in the faces' storage order.
-- ``WS /ws`` light and reference requests (:mod:`allfreq.viewer.protocol`).
+- ``GET /api/transport/{i}`` object ``i``'s transport for the page's own light side (its gather pass,
+  ``static/gpulight.js``): a 20-byte header (``b"AFX1"``, V, K, N, flags u32: 1 q8 values, 2 bounce tint) then
+  the indices ``(V, K, N)`` uint16, the values ``(V, K, N)`` as stored (float16 bits, or int8 padded to 4 bytes and
+  followed by the q8 scales ``(V, K)`` float32), then with flag 2 the tint ``(V, K, 3)`` float32. 409 when an index
+  needs more than 16 bits (the page then relights through the server).
+- ``WS /ws`` light and reference requests (:mod:`allfreq.viewer.protocol`); a light request with
+  ``"side": "page"`` is answered with the lights alone (kind 4), not the relit ``t``.
 
 Relighting runs in one worker thread (the numba kernels use both cores already), the reference in another, so
 the event loop never blocks and several tabs are served at once. Per connection, a request that arrives while
@@ -70,6 +76,7 @@ WS_MAX_SIZE = 1 << 20
 PROGRESS_INTERVAL = 0.1
 #: The page's files: its ES modules (viewer.js imports the others; no build step) and its style sheet.
 STATIC_FILES = {"viewer.js": "text/javascript", "shaders.js": "text/javascript", "gl.js": "text/javascript",
+                "gpulight.js": "text/javascript",
                 "protocol.js": "text/javascript", "camera.js": "text/javascript",
                 "controls.js": "text/javascript", "viewer.css": "text/css"}
 
@@ -259,6 +266,11 @@ class Viewer:
         """Relight for a validated ``light`` message: the transfer frame, and the inset frame if asked."""
         t0 = time.perf_counter()
         light = self.lighting(msg)
+        if msg.get("side") == "page":
+            frames = [self.light_frame(msg, light, dropped, t0)]
+            if msg["inset"]:
+                frames.append(self.inset_frame(msg, light))
+            return frames
         with self._env_lock:  # the environments' cube caches are shared between threads
             self.scene.prepare(light)  # every cube the relight meets, the blurred one included, in one pass
             sparse = light.sparse(self.n) if msg["inset"] else None
@@ -268,10 +280,49 @@ class Viewer:
                                       started=t0, kernel_ms=1e3 * tr.seconds, terms=tr.light_terms,
                                       rotation=light.rotation, lights=lights)]
         if msg["inset"]:
-            cross = cubemap.cube_to_cross(sparse.to_cube(), "hcross")
-            frames.append(protocol.pack_frame(KIND_INSET, msg["seq"], [cross], cross.shape[1], cross.shape[0],
-                                              terms=tr.light_terms, rotation=light.rotation))
+            frames.append(self.inset_frame(msg, light, sparse))
         return frames
+
+    def inset_frame(self, msg: dict[str, Any], light, sparse=None) -> bytes:
+        """The M-term light as a cube cross (kind 2)."""
+        if sparse is None:
+            with self._env_lock:
+                sparse = light.sparse(self.n)
+        cross = cubemap.cube_to_cross(sparse.to_cube(), "hcross")
+        return protocol.pack_frame(KIND_INSET, msg["seq"], [cross], cross.shape[1], cross.shape[0],
+                                   terms=sparse.terms, rotation=light.rotation)
+
+    def light_frame(self, msg: dict[str, Any], light, dropped: int, t0: float) -> bytes:
+        """The lights the page's gather pass meets (kind 4: ``"side": "page"``), as :meth:`PRTScene.relight` would
+        meet them: the whole environment for objects without sharp lights, its smooth rest for those with them,
+        the blurred light for bounce coefficients (each None where no object needs it)."""
+        objs = self.scene.objects
+        with self._env_lock:
+            sharp = self.scene.prepare(light)
+            whole = light.sparse(self.n) if any(sharp is None or not o.sharp for o in objs) else None
+            smooth = light.sparse_smooth(self.n) if sharp is not None and any(o.sharp for o in objs) else None
+            blurred = light.sparse_bounce(self.n) if self.scene.has_bounce else None
+        sharp_arrays = None if sharp is None else (sharp.directions, sharp.power)
+        return protocol.pack_light_frame(msg["seq"], self.n, [whole, smooth, blurred], dropped=dropped, started=t0,
+                                         kernel_ms=1e3 * (time.perf_counter() - t0),
+                                         terms=min(light.terms, 6 * self.n * self.n), rotation=light.rotation,
+                                         sharp=sharp_arrays)
+
+    def transport(self, i: int) -> bytes:
+        """Object ``i``'s transport for the page's gather pass (``/api/transport/{i}``, the module docstring)."""
+        o = self.scene.objects[i]
+        v, k, n = o.index.shape
+        q8 = o.value.dtype == np.int8
+        flags = (1 if q8 else 0) | (2 if o.tint is not None else 0)
+        parts = [b"AFX1", struct.pack("<IIII", v, k, n, flags),
+                 np.ascontiguousarray(o.index, dtype="<u2").tobytes(),
+                 np.ascontiguousarray(o.value.view(np.uint8) if q8 else o.value.view("<u2")).tobytes()]
+        if q8:
+            pad = (-o.value.size) % 4  # the float32 arrays after the int8 values stay 4-byte aligned
+            parts += [b"\0" * pad, np.ascontiguousarray(o.scale, dtype="<f4").tobytes()]
+        if o.tint is not None:
+            parts.append(np.ascontiguousarray(o.tint, dtype="<f4").tobytes())
+        return b"".join(parts)
 
     def reference_frame(self, msg: dict[str, Any], progress) -> bytes:
         """The brute-force frame (:func:`allfreq.render.reference`, per pixel) for a ``reference`` message."""
@@ -331,6 +382,16 @@ class Viewer:
                 return Response("no such texture", status_code=404)
             return Response(_texture_payload(objs[i].textures[j]), media_type="application/octet-stream")
 
+        async def transport(request):
+            i = request.path_params["i"]
+            if not 0 <= i < len(self.scene.objects):
+                return Response("no such object", status_code=404)
+            if int(self.scene.objects[i].index.max(initial=0)) > 0xFFFF:
+                return Response("transport indices past 16 bits: the page relights through the server",
+                                status_code=409)
+            data = await asyncio.get_running_loop().run_in_executor(None, self.transport, i)
+            return Response(data, media_type="application/octet-stream")
+
         async def env(request):
             i = request.path_params["i"]
             if not 0 <= i < len(self.environments):
@@ -350,6 +411,7 @@ class Viewer:
                   Route("/api/geometry", geometry), Route("/api/viewmaps", viewmaps),
                   Route("/api/brdftables", brdftables), Route("/api/visbits", visbits),
                   Route("/api/env/{i:int}", env), Route("/api/texture/{i:int}/{j:int}", texture),
+                  Route("/api/transport/{i:int}", transport),
                   WebSocketRoute("/ws", ws)]
         app = Starlette(routes=routes)
         if token is None:

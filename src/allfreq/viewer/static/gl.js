@@ -28,7 +28,7 @@ export function programs(gl) {
   const objects = new Map();
   return {
     object(k, sharp, perVertex, tex = {}) {
-      const key = `${k}:${sharp ? 1 : 0}:${perVertex ? 1 : 0}:${tex.base ? 1 : 0}:${tex.emit ? 1 : 0}:${tex.col ? 1 : 0}`;
+      const key = [k, sharp, perVertex, tex.base, tex.emit, tex.col, tex.gpu].map((x) => Number(x || 0)).join(":");
       if (!objects.has(key)) {
         const terms = [...Array(k).keys()];
         objects.set(key, program(gl, OBJECT_VS(terms, sharp, perVertex, tex),

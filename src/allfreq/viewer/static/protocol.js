@@ -1,7 +1,7 @@
 // The viewer's side of the wire protocol (allfreq.viewer.protocol): binary frames with an 80-byte header,
 // float16 payloads, and the JSON messages it sends.
 export const HEADER_BYTES = 80;
-export const KIND_TRANSFER = 1, KIND_INSET = 2, KIND_REFERENCE = 3;
+export const KIND_TRANSFER = 1, KIND_INSET = 2, KIND_REFERENCE = 3, KIND_LIGHT = 4;
 
 // float16 bit pattern -> value, every one of the 65,536 (subnormals, infinities and NaN included)
 export const HALF = new Float32Array(65536);
@@ -37,8 +37,24 @@ export function readLights(dv, off, nl) {
   return { dirs, power };
 }
 
+// A kind-4 frame's three lights (whole, smooth rest, blurred: { idx, val } or null), and where the sharp
+// lights begin (allfreq.viewer.protocol.pack_light_frame).
+export function readLightFrame(buf, count) {
+  const dv = new DataView(buf), lights = [];
+  let off = HEADER_BYTES;
+  for (let c = 0; c < count; c++) {
+    const m = dv.getUint32(off, true);
+    off += 4;
+    if (!m) { lights.push(null); continue; }
+    lights.push({ idx: new Uint32Array(buf.slice(off, off + 4 * m)),
+                  val: new Float32Array(buf.slice(off + 4 * m, off + 16 * m)) });
+    off += 16 * m;
+  }
+  return { lights, off };
+}
+
 export const lightMessage = (st) => ({ type: "light", env: st.env, yaw: st.yaw, pitch: st.pitch, terms: st.terms,
-                                       k: st.k, inset: st.inset });
+                                       k: st.k, inset: st.inset, side: st.side });
 
 export const referenceMessage = (st, eye, width, height, cube) => ({
   type: "reference", env: st.env, yaw: st.yaw, pitch: st.pitch, terms: st.terms,

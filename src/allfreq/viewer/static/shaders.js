@@ -79,7 +79,8 @@ const BITS_GLSL = `
     return dot(uTapW[j], vec4(bit(k.x), bit(k.y), bit(k.z), bit(k.w)));
   }
 `;
-// `tex`: the object's textures, { base, emit, col } (allfreq.texture.apply: the reflected radiance times the
+// `tex.gpu`: t_k read from the page's own gather pass (gpulight.js: one texel per vertex and term) instead of the
+// streamed attributes. `tex`: the object's textures, { base, emit, col } (allfreq.texture.apply: the reflected radiance times the
 // interpolated vertex colours' factors and the base colour, plus the emission), read at the interpolated texture
 // coordinates, filtered by the GPU from each pixel's own footprint (trilinear on the uploaded pyramid).
 export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 300 es
@@ -89,7 +90,8 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   layout(location = 2) in vec3 aTng;
   ${tex.base || tex.emit ? "layout(location = 15) in vec2 aUV; out vec2 vUV;" : ""}
   ${tex.col ? "layout(location = 14) in vec3 aCol; out vec3 vCol;" : ""}
-  ${tVaryings.map((k) => `layout(location = ${3 + k}) in vec3 aT${k};`).join("\n")}
+  ${tex.gpu ? "uniform highp sampler2D uTk; uniform int uTkW; uniform int uK;"
+    : tVaryings.map((k) => `layout(location = ${3 + k}) in vec3 aT${k};`).join("\n")}
   ${sharp ? SHARP_UNIFORMS + BITS_GLSL : ""}
   ${sharp && !perVertex ? VIS_SLOTS.map((i) => `out vec4 vV${i};`).join(" ") : ""}
   ${perVertex ? "const float PI = 3.14159265358979;\nuniform vec3 uEye;\nout vec3 vSharp;\n" + SHARP_BRDF : ""}
@@ -100,7 +102,9 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
     vPos = aPos; vNrm = aNrm; vTng = aTng;
     ${tex.base || tex.emit ? "vUV = aUV;" : ""}
     ${tex.col ? "vCol = aCol;" : ""}
-    ${tVaryings.map((k) => `vT${k} = aT${k};`).join("\n")}
+    ${tex.gpu ? tVaryings.map((k) => `{ int r = gl_VertexID * uK + ${k};
+      vT${k} = texelFetch(uTk, ivec2(r % uTkW, r / uTkW), 0).rgb; }`).join("\n")
+      : tVaryings.map((k) => `vT${k} = aT${k};`).join("\n")}
     ${sharp && !perVertex ? VIS_SLOTS.map((i) => `vV${i} = vec4(lightVis(${4 * i}), lightVis(${4 * i + 1}), lightVis(${4 * i + 2}), lightVis(${4 * i + 3}));`).join("\n") : ""}
     ${perVertex ? `float v[16];
     for (int j = 0; j < 16; j++) v[j] = lightVis(j);

@@ -12,8 +12,9 @@
 import { basis, eye, orbit, rad, taps, viewProj } from "./camera.js";
 import { $, attachPointer, buildControls, showLight } from "./controls.js";
 import { environmentTexture, imageTexture, objectTexture, programs, uploadObject, uploadTransfer } from "./gl.js";
-import { HALF, HEADER_BYTES, KIND_INSET, KIND_REFERENCE, KIND_TRANSFER, header, lightMessage, readLights,
-         referenceMessage } from "./protocol.js";
+import { GpuLight, gpuUnavailable } from "./gpulight.js";
+import { HALF, HEADER_BYTES, KIND_INSET, KIND_LIGHT, KIND_REFERENCE, KIND_TRANSFER, header, lightMessage,
+         readLightFrame, readLights, referenceMessage } from "./protocol.js";
 
 const canvas = $("view");
 const MAX_K = 8;
@@ -45,6 +46,9 @@ else start();
 function start() {
   gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
   const progs = programs(gl);
+  // a one-pixel readPixels waits for the GPU's work (the light change's and the frame's timings include it)
+  const px = new Uint8Array(4);
+  const sync = () => gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
 
   // ----------------------------------------------------------------------------------------- state
   const st = {
@@ -55,6 +59,10 @@ function start() {
     refTex: null, refScale: 1, showRef: false, refSeq: 0,
     cam: { target: [0, 0, 0], radius: 1, azimuth: 0, elevation: 0, fov: 40 },
     dirty: true, drawTimes: [],
+    // the light side: "server" (it relights and streams t) or "page" (it sends the lights, gpulight.js relights);
+    // ?side=server|page forces one, else the page measures both at load and keeps the faster
+    side: "server", sideAsked: new URLSearchParams(location.search).get("side") || "auto", gpu: null,
+    sideNote: "", waiter: null,
   };
 
   function setCamera(origin, target, fov) {
@@ -80,6 +88,7 @@ function start() {
       const up = objectTexture(gl, t, await fetchOk(`/api/texture/${i}/${j}`));
       o[t.role === "emission" ? "emitTex" : "baseTex"] = up;
     }))));
+    await setupGpu();
     const c = st.info.camera;
     setCamera(c.origin, c.target, c.fov);
     st.k = st.info.max_k;
@@ -87,6 +96,22 @@ function start() {
     buildControls(st, { loadEnvironment, lightChanged, requestLight, requestReference, setLight });
     await loadEnvironment(0);
     connect();
+  }
+
+  // The page's own light side: every object's transport uploaded once (gpulight.js), or the reason it cannot.
+  async function setupGpu() {
+    if (st.sideAsked === "server") { st.sideNote = "server (asked)"; return; }
+    const why = new URLSearchParams(location.search).has("nofloat") ? "float render targets disabled (?nofloat)"
+      : gpuUnavailable(gl);
+    if (why) { st.sideNote = `server (${why})`; return; }
+    const gpu = new GpuLight(gl, st.info.cube);
+    for (let i = 0; i < st.objects.length; i++) {
+      const r = await fetch(`/api/transport/${i}`);
+      const fail = r.ok ? gpu.upload(st.objects[i], await r.arrayBuffer()) : await r.text();
+      if (fail) { st.sideNote = `server (${fail})`; return; }
+    }
+    st.gpu = gpu;
+    st.side = "page";
   }
 
   async function loadEnvironment(i) {
@@ -101,7 +126,7 @@ function start() {
   function connect() {
     const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`);
     ws.binaryType = "arraybuffer";
-    ws.onopen = () => { status("connected", true); requestLight(); };
+    ws.onopen = () => { status("connected", true); chooseSide().then(requestLight); };
     ws.onclose = () => { status("disconnected from the server"); st.ws = null; st.lightInFlight = false; };
     ws.onmessage = (ev) => (typeof ev.data === "string" ? onText(JSON.parse(ev.data)) : onFrame(ev.data));
     st.ws = ws;
@@ -122,6 +147,43 @@ function start() {
     st.lightStale = false;
     st.lightInFlight = send(lightMessage(st));
     if (st.lightInFlight) st.lightSeq = st.seq;
+  }
+
+  // One light change on `side`, answered: its round trip in milliseconds (the page's GPU work included).
+  function lightRound(side) {
+    return new Promise((resolve) => {
+      st.side = side;
+      st.yaw += 0.25; // a new light each time: nothing cached on either side
+      if (!send(lightMessage(st))) { resolve(Infinity); return; }
+      st.waiter = { seq: st.seq, resolve };
+    });
+  }
+
+  // The faster light side, measured here (up to three light changes on each: one when one side is more than
+  // twice as fast) unless ?side= asks for one.
+  async function chooseSide() {
+    const mb = st.gpu ? ` (GPU memory ${(st.gpu.bytes / 2 ** 20).toFixed(0)} MiB)` : "";
+    if (!st.gpu) { st.side = "server"; $("light-side").textContent = st.sideNote; return; }
+    if (st.sideAsked === "page") { $("light-side").textContent = `page${mb} (asked)`; return; }
+    const yaw = st.yaw, times = { page: [], server: [] };
+    for (let round = 0; round < 3; round++) {
+      for (const side of ["page", "server"]) times[side].push(await lightRound(side));
+      const [p, q] = [times.page[round], times.server[round]];
+      if (round === 0 && (p > 2 * q || q > 2 * p)) break; // clear at once (software GL: seconds a pass)
+    }
+    st.yaw = yaw;
+    const med = (a) => a.slice().sort((x, y) => x - y)[(a.length - 1) >> 1];
+    st.side = med(times.page) <= med(times.server) ? "page" : "server";
+    api.stats.sides = { page: med(times.page), server: med(times.server) };
+    $("light-side").textContent = `${st.side}${st.side === "page" ? mb : ""}: page ${med(times.page).toFixed(0)} ms, `
+      + `server ${med(times.server).toFixed(0)} ms (measured)`;
+  }
+
+  function answered(seq, ms) {
+    if (st.waiter && seq === st.waiter.seq) {
+      st.waiter.resolve(ms ?? Infinity);
+      st.waiter = null;
+    }
   }
 
   function lightAnswered() {
@@ -147,6 +209,7 @@ function start() {
     const arrived = performance.now();
     const h = header(buf), { kind, seq, a, b, scale, serverMs } = h;
     if (kind === KIND_TRANSFER) onTransfer(buf, h, arrived);
+    else if (kind === KIND_LIGHT) onLightFrame(buf, h, arrived);
     else if (kind === KIND_INSET) drawInset(new Uint16Array(buf, HEADER_BYTES, a * b * 3), a, b, scale);
     else if (kind === KIND_REFERENCE) {
       if (seq !== st.refSeq) return; // a superseded reference
@@ -162,13 +225,35 @@ function start() {
   }
 
   function onTransfer(buf, h, arrived) {
-    const { seq, b, scale, serverMs, kernelMs } = h;
+    const { b, scale } = h;
     let off = HEADER_BYTES;
     for (const o of st.objects) {
       const k = Math.min(b, o.k), n = o.vertices * k * 3;
       uploadTransfer(gl, o, new Uint16Array(buf, off, n), k, MAX_K);
+      o.gpuT = false;
       off += n * 2;
     }
+    lightApplied(buf, h, arrived, off, scale);
+  }
+
+  // The page's light side: the lights of a kind-4 frame met by every object's gather pass (gpulight.js).
+  function onLightFrame(buf, h, arrived) {
+    if (!st.gpu) return;
+    const { lights, off } = readLightFrame(buf, h.b);
+    const t0 = performance.now();
+    st.gpu.setLights(lights);
+    for (const o of st.objects) {
+      st.gpu.relight(o, o.sharp && h.lights > 0);
+      o.gpuT = true;
+      o.kSent = o.k;
+    }
+    sync(); // the GPU's work belongs to the light change's time
+    lightApplied(buf, h, arrived, off, 1, performance.now() - t0);
+  }
+
+  // `gpuMs`: the page's own relight time (its light side), else the server's kernel time is shown.
+  function lightApplied(buf, h, arrived, off, scale, gpuMs) {
+    const { seq, serverMs } = h, kernelMs = gpuMs ?? h.kernelMs;
     const { dirs, power } = readLights(h.dv, off, h.lights);
     st.lights = h.lights;
     st.lightDirs = dirs;
@@ -193,12 +278,14 @@ function start() {
       if (s.latencies.length > 1000) { s.latencies.shift(); s.serverTimes.shift(); }
     }
     for (const key of st.sentAt.keys()) if (key <= seq) st.sentAt.delete(key);
-    $("relight-ms").textContent = `${kernelMs.toFixed(1)} ms (server ${serverMs.toFixed(1)})`;
+    $("relight-ms").textContent = `${kernelMs.toFixed(1)} ms ${gpuMs === undefined ? "on the server" : "on the GPU"}`
+      + ` (server ${serverMs.toFixed(1)})`;
     $("latency-ms").textContent = s.latencyMs === null ? "–" : `${s.latencyMs.toFixed(0)} ms round trip`;
     $("bytes").textContent = `${(buf.byteLength / 1024).toFixed(0)} KiB (M = ${h.terms})`;
     $("dropped").textContent = String(s.dropped);
     st.dirty = true;
     st.pendingReady = true;
+    answered(seq, s.latencyMs);
     if (seq === st.lightSeq) lightAnswered();
   }
 
@@ -257,7 +344,7 @@ function start() {
   function drawObject(o, vp, coarse) {
     const sharp = o.sharp && st.lights > 0;
     // coarse drags shade the sharp lights per vertex (cheap in software GL); full frames per pixel, as render
-    const tex = { base: !!o.baseTex, emit: !!o.emitTex, col: !!o.colors };
+    const tex = { base: !!o.baseTex, emit: !!o.emitTex, col: !!o.colors, gpu: !!o.gpuT };
     const prog = progs.object(Math.min(o.kSent, st.k), sharp, sharp && coarse, tex), u = prog.u;
     gl.useProgram(prog.p);
     for (const [name, t, unit] of [["Base", o.baseTex, 3], ["Emit", o.emitTex, 4]]) {
@@ -291,7 +378,15 @@ function start() {
     }
     gl.uniformMatrix4fv(u.uViewProj, false, vp.m);
     gl.uniform3fv(u.uEye, vp.e);
-    gl.uniform1f(u.uScale, st.scale);
+    gl.uniform1f(u.uScale, o.gpuT ? 1 : st.scale);
+    if (o.gpuT) {
+      gl.activeTexture(gl.TEXTURE5);
+      gl.bindTexture(gl.TEXTURE_2D, o.gpu.out.tex);
+      gl.uniform1i(u.uTk, 5);
+      gl.uniform1i(u.uTkW, o.gpu.ow);
+      gl.uniform1i(u.uK, o.gpu.K);
+      gl.activeTexture(gl.TEXTURE0);
+    }
     gl.uniform1f(u.uExposure, st.exposure);
     gl.uniform1i(u.uG, 0);
     gl.uniform1i(u.uRes, o.resolution);
@@ -391,8 +486,7 @@ function start() {
   api.idle = () => !st.lightInFlight && !st.lightStale && api.stats.lastSeq === st.lightSeq;
   // milliseconds per frame, GPU work included (a one-pixel readPixels waits for it), over n frames: what
   // bounds the orbit frame rate
-  const px = new Uint8Array(4);
-  const sync = () => gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
+  api.gpuT = (i) => Array.from(st.gpu.readback(st.objects[i]));
   api.timeDraw = (n) => {
     const azimuth = st.cam.azimuth;
     draw(); sync();
