@@ -118,6 +118,23 @@ SLOW = {
     "tests/test_precompute.py::test_resume_after_kill": "a precompute killed and resumed in a child process",
     "tests/test_textures.py::test_a_glb_with_its_texture_in_a_buffer_view_and_a_texture_transform":
         "two precomputes and renders of a GLB",
+    # 2026-12-18, pytest -n 2 --durations: above about 5 s on a worker
+    "tests/test_textures.py::test_gltf_vertex_colours_and_the_second_texture_coordinates_per_pixel":
+        "two precomputes, two renders and a per-pixel reference",
+    "tests/test_refine.py::test_render_improves_with_the_budget": "a precompute per refinement budget",
+    "tests/test_refine.py::test_refinement_resumes_after_an_interrupt": "a refined precompute interrupted, resumed",
+    "tests/test_render.py::test_lambert_uniform_render_equals_reference": "a render against a per-pixel reference",
+    "tests/test_render.py::test_render_cli_animation_and_compare": "an animation through the CLI",
+    "tests/test_precompute.py::test_corrupt_truncated_tampered": "a precompute, then its file damaged three ways",
+    "tests/test_precompute.py::test_transforms_and_memory_bound": "precomputes at several memory bounds",
+    "tests/test_textures.py::test_the_bounce_off_a_textured_floor_takes_its_colour":
+        "a bounce pass and its Monte Carlo",
+    "tests/test_textures.py::test_a_moved_prt_renders_its_own_textures": "a textured precompute and two renders",
+    "tests/test_glossy.py::test_visibility_bits_against_shadow_rays": "a glossy precompute and shadow rays per pixel",
+    "tests/test_viewer.py::test_the_page_picks_its_light_side_and_falls_back": "two browser pages",
+    "tests/test_viewer.py::test_reference_button_shows_the_brute_force_frame": "a browser page and a reference",
+    "tests/test_viewer.py::test_the_page_works_through_its_token": "a browser page",
+    "tests/test_viewer.py::test_the_pages_gpu_relights_as_the_cpu_does": "a precompute and a browser page each",
 }
 #: Per-test timeouts past the default (pyproject.toml, 600 s): the report test may run every suite, or wait for
 #: the other worker's.

@@ -73,6 +73,7 @@ def run(quick: bool = False) -> list[dict[str, object]]:
             if not quick:  # (tests/test_viewer.py checks the choice itself)
                 page.goto(url)  # no ?side=: the page measures both and keeps the faster
                 page.wait_for_function("window.allfreq && window.allfreq.ready", timeout=300_000)
+                page.wait_for_function("window.allfreq.idle()", timeout=300_000)  # its choice made
                 chosen = page.evaluate("window.allfreq.state.side")
                 sides = page.evaluate("window.allfreq.stats.sides") or {}
                 gpu_mib = page.evaluate("window.allfreq.state.gpu ? window.allfreq.state.gpu.bytes / 2 ** 20 : 0")

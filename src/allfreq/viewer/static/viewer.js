@@ -62,7 +62,7 @@ function start() {
     // the light side: "server" (it relights and streams t) or "page" (it sends the lights, gpulight.js relights);
     // ?side=server|page forces one, else the page measures both at load and keeps the faster
     side: "server", sideAsked: new URLSearchParams(location.search).get("side") || "auto", gpu: null,
-    sideNote: "", waiter: null,
+    sideNote: "", waiter: null, choosing: true,
   };
 
   function setCamera(origin, target, fov) {
@@ -126,7 +126,10 @@ function start() {
   function connect() {
     const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/ws`);
     ws.binaryType = "arraybuffer";
-    ws.onopen = () => { status("connected", true); chooseSide().then(requestLight); };
+    ws.onopen = () => {
+      status("connected", true);
+      chooseSide().then(() => { st.choosing = false; requestLight(); });
+    };
     ws.onclose = () => { status("disconnected from the server"); st.ws = null; st.lightInFlight = false; };
     ws.onmessage = (ev) => (typeof ev.data === "string" ? onText(JSON.parse(ev.data)) : onFrame(ev.data));
     st.ws = ws;
@@ -159,24 +162,22 @@ function start() {
     });
   }
 
-  // The faster light side, measured here (up to three light changes on each: one when one side is more than
-  // twice as fast) unless ?side= asks for one.
+  // The faster light side, measured here (three light changes on each, the first a warm-up, the best of the
+  // other two kept; no frames drawn meanwhile) unless ?side= asks for one.
   async function chooseSide() {
     const mb = st.gpu ? ` (GPU memory ${(st.gpu.bytes / 2 ** 20).toFixed(0)} MiB)` : "";
     if (!st.gpu) { st.side = "server"; $("light-side").textContent = st.sideNote; return; }
     if (st.sideAsked === "page") { $("light-side").textContent = `page${mb} (asked)`; return; }
     const yaw = st.yaw, times = { page: [], server: [] };
-    for (let round = 0; round < 3; round++) {
-      for (const side of ["page", "server"]) times[side].push(await lightRound(side));
-      const [p, q] = [times.page[round], times.server[round]];
-      if (round === 0 && (p > 2 * q || q > 2 * p)) break; // clear at once (software GL: seconds a pass)
-    }
+    for (let round = 0; round < 3; round++) // the first of each side warms it up (first uploads, first kernels)
+      for (const side of ["page", "server"]) { const ms = await lightRound(side); if (round) times[side].push(ms); }
     st.yaw = yaw;
-    const med = (a) => a.slice().sort((x, y) => x - y)[(a.length - 1) >> 1];
-    st.side = med(times.page) <= med(times.server) ? "page" : "server";
-    api.stats.sides = { page: med(times.page), server: med(times.server) };
-    $("light-side").textContent = `${st.side}${st.side === "page" ? mb : ""}: page ${med(times.page).toFixed(0)} ms, `
-      + `server ${med(times.server).toFixed(0)} ms (measured)`;
+    const best = (a) => Math.min(...a);
+    st.side = best(times.page) <= best(times.server) ? "page" : "server";
+    api.stats.sides = { page: best(times.page), server: best(times.server) };
+    $("light-side").textContent = `${st.side}${st.side === "page" ? mb : ""}: page ${best(times.page).toFixed(0)} ms, `
+      + `server ${best(times.server).toFixed(0)} ms (measured)`;
+    st.dirty = true;
   }
 
   function answered(seq, ms) {
@@ -418,7 +419,7 @@ function start() {
   }
 
   function frame(now) {
-    if (st.dirty && st.info) {
+    if (st.dirty && st.info && !st.choosing) { // no frames while the light sides are timed (frames would delay them)
       st.dirty = false;
       draw();
       api.stats.draws += 1;
@@ -482,8 +483,8 @@ function start() {
   api.setLight = (yaw, pitch) => setLight(yaw, pitch);
   api.snapshot = () => { draw(); return canvas.toDataURL("image/png"); };
   api.state = st;
-  // true when the picture shows the newest light: nothing in flight, nothing stale
-  api.idle = () => !st.lightInFlight && !st.lightStale && api.stats.lastSeq === st.lightSeq;
+  // true when the picture shows the newest light: the light side chosen, nothing in flight, nothing stale
+  api.idle = () => !st.choosing && !st.lightInFlight && !st.lightStale && api.stats.lastSeq === st.lightSeq;
   // milliseconds per frame, GPU work included (a one-pixel readPixels waits for it), over n frames: what
   // bounds the orbit frame rate
   api.gpuT = (i) => Array.from(st.gpu.readback(st.objects[i]));
