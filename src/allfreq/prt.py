@@ -54,7 +54,7 @@ from ._fileutil import atomic_path, require_file
 from .errors import FormatError
 from .factor import Factorization
 from .scene import SceneEnvironment
-from .texture import Texture
+from .texture import Texture, has_vertex_colours
 
 __all__ = ["PRT_FORMAT", "PRT_VERSION", "write_prt", "read_prt", "PRTFile", "ObjectData", "sha256_array", "spec_text",
            "dequantize"]
@@ -217,8 +217,7 @@ class PRTFile:
             lines.append(f"  {m['name']:<16} {spec_text(m['material'])}{src}")
             for t in o.textures:
                 lines.append(f"  {'':<16} texture: {t.describe()}")
-            v0, v1 = m["vertex_range"]
-            if self.colors is not None and not np.allclose(self.colors[v0:v1], 1.0):
+            if has_vertex_colours(self.colors, *m["vertex_range"]):
                 lines.append(f"  {'':<16} vertex colours (COLOR_0): multiply the base colour per pixel, as factors "
                              "of the material's colour (their mean); exact for the diffuse part, like a ratio texture")
         scene = a.get("scene", {})

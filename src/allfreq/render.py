@@ -270,8 +270,7 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
     gmaps = scene.view_maps(transfer)
     surf = _TextureSampler.of(prt, camera, spp)
     colors = prt.colors
-    coloured = [colors is not None and not np.allclose(colors[slice(*o.meta["vertex_range"])], 1.0)
-                for o in scene.objects]
+    coloured = [texture_mod.has_vertex_colours(colors, *o.meta["vertex_range"]) for o in scene.objects]
 
     def shade_samples(d, hits, _pixels):
         hit = hits.tri >= 0
@@ -547,7 +546,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
     eps = RAY_EPSILON * diag
     cube_l = light.cube(cube)
     mats = [texture_mod.TexturedBRDF(b, texture_mod.first(tx, "base_color") if uvs is not None else None,
-                                     colors is not None and not np.allclose(colors[vr[0]:vr[1]], 1.0))
+                                     texture_mod.has_vertex_colours(colors, *vr))
             for (vr, _, b), tx in zip(objs, textures, strict=True)]
     if uvs is None:
         textures = [[] for _ in objs]

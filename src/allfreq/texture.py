@@ -444,6 +444,11 @@ def base_factor(tex: Texture, uv: np.ndarray, footprint: np.ndarray | float | No
     return c * scale + offset
 
 
+def has_vertex_colours(colors: np.ndarray | None, start: int, stop: int) -> bool:
+    """Whether the vertices ``start:stop`` of ``colors (V, 3)`` (vertex-colour factors, or None) differ from 1."""
+    return colors is not None and not np.allclose(colors[start:stop], 1.0)
+
+
 def first(textures: list, role: str) -> Texture | None:
     """The texture of ``role`` (``base_color``, ``emission``) among ``textures``, or None."""
     return next((t for t in textures if t.role == role), None)

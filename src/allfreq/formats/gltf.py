@@ -100,19 +100,26 @@ class _Images:
     def __init__(self, doc: dict[str, Any], path: Path) -> None:
         self.doc, self.path = doc, path
         self._bin = _glb_bin(path)
+        self._buffers: dict[int, bytes] = {}
 
-    def _buffer(self, i: int) -> bytes:
+    def buffer(self, i: int) -> bytes:
+        """Buffer ``i``'s bytes (read or decoded once, shared by the images and the accessors)."""
         import base64
 
+        if i in self._buffers:
+            return self._buffers[i]
         buf = self.doc.get("buffers", [])[i]
         uri = buf.get("uri")
         if uri is None:
             if self._bin is None:
                 raise InputError(f"{self.path}: buffer {i} has no data")
-            return self._bin
-        if uri.startswith("data:"):
-            return base64.b64decode(uri.split(",", 1)[1])
-        return (self.path.parent / uri).read_bytes()
+            data = self._bin
+        elif uri.startswith("data:"):
+            data = base64.b64decode(uri.split(",", 1)[1])
+        else:
+            data = (self.path.parent / uri).read_bytes()
+        self._buffers[i] = data
+        return data
 
     def bytes_of(self, index: int) -> tuple[bytes, str]:
         import base64
@@ -128,7 +135,7 @@ class _Images:
                 return base64.b64decode(uri.split(",", 1)[1]), f"image {index} (data URI)"
             return (self.path.parent / unquote(uri)).read_bytes(), unquote(uri)
         view = self.doc.get("bufferViews", [])[int(img["bufferView"])]
-        data = self._buffer(int(view["buffer"]))
+        data = self.buffer(int(view["buffer"]))
         start = int(view.get("byteOffset", 0))
         return data[start:start + int(view["byteLength"])], str(img.get("name") or f"image {index}")
 
@@ -247,17 +254,13 @@ class _Accessors:
 
     def __init__(self, doc: dict[str, Any], buffers: _Images, where: str) -> None:
         self.doc, self.buffers, self.where = doc, buffers, where
-        self._cache: dict[int, bytes] = {}
 
     def _view(self, index: int, dtype, width: int, count: int, offset: int) -> np.ndarray:
         views = self.doc.get("bufferViews", [])
         if not 0 <= index < len(views):
             raise InputError(f"{self.where}: buffer view {index} does not exist")
         view = views[index]
-        b = int(view["buffer"])
-        if b not in self._cache:
-            self._cache[b] = self.buffers._buffer(b)
-        data = self._cache[b]
+        data = self.buffers.buffer(int(view["buffer"]))
         start = int(view.get("byteOffset", 0)) + offset
         item = np.dtype(dtype).itemsize * width
         stride = int(view.get("byteStride", 0)) or item

@@ -58,6 +58,7 @@ from starlette.websockets import WebSocketDisconnect
 from .. import cubemap, envmap, relight
 from ..errors import AllfreqError, InputError
 from ..images import srgb_to_linear
+from ..texture import has_vertex_colours
 from . import protocol
 from .protocol import KIND_INSET, KIND_REFERENCE, KIND_TRANSFER, Limits, ProtocolError
 
@@ -185,7 +186,7 @@ class Viewer:
                             "table": list(o.brdf_table.shape[:3]) if o.sharp else None,
                             "vis_cube": int(p.settings.get("vis_cube", 0)) if o.sharp else 0,
                             "uvs": bool(o.textures) and p.uvs is not None,
-                            "colors": _has_colours(p, a, b),
+                            "colors": has_vertex_colours(p.colors, a, b),
                             "textures": [_texture_info(t) for t in o.textures] if p.uvs is not None else []})
         return {"file": self.path.name, "cube": self.n, "keep": int(self.scene.objects[0].index.shape[2]),
                 "objects": objects, "max_k": self.limits.max_k, "max_terms": self.limits.max_terms,
@@ -217,7 +218,7 @@ class Viewer:
                 parts.append(np.ascontiguousarray(coarse, dtype="<u4").tobytes())
                 if o.textures and p.uvs is not None:
                     parts.append(np.ascontiguousarray(p.uvs[a:b], dtype="<f4").tobytes())
-                if _has_colours(p, a, b):
+                if has_vertex_colours(p.colors, a, b):
                     parts.append(np.ascontiguousarray(p.colors[a:b], dtype="<f4").tobytes())
             self._geometry = b"".join(parts)
         return self._geometry
@@ -424,11 +425,6 @@ class Viewer:
         self.closed = True
         self.relight_pool.shutdown(wait=False, cancel_futures=True)
         self.reference_pool.shutdown(wait=False, cancel_futures=True)
-
-
-def _has_colours(p, a: int, b: int) -> bool:
-    """Whether the vertices ``a:b`` of the ``.prt`` ``p`` carry vertex colours other than 1."""
-    return p.colors is not None and not np.allclose(p.colors[a:b], 1.0)
 
 
 def _texture_info(t) -> dict:
