@@ -500,7 +500,7 @@ def test_the_compiled_hit_coordinates_are_the_numpy_ones(rng):
     d = rng.normal(size=(500, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     t = rng.uniform(0.5, 5.0, 500)
-    uv, fp = tx.hit_coordinates(uvs, faces, tri, u, w, d, t, fn, upw, 0.01, 4)
+    uv, fp = tx.hit_coordinates(tx.face_table(v, faces, uvs), tri, u, w, d, t, 0.01, 4)
     np.testing.assert_allclose(uv, interpolate(uvs, tri, faces, u, w), rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(fp, tx.sample_footprints(t, d, fn[tri], upw[tri], 0.01, 4), rtol=1e-12)
 

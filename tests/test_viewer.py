@@ -707,9 +707,95 @@ def test_https_with_a_certificate(prt_path, tmp_path):
 #: 1e-6); q8 rows differ more, since the CPU rounds each decoded value to float16 (2^-11 relative) where the GPU
 #: scales the int8 sum once. Measured below 3e-4 on these scenes.
 GPU_T_TOL = 2e-3
-#: Bytes of a light change when the page relights: the header, three sparse lights of M = 200 terms (16 bytes
-#: each) and the sharp lights (issue 27's bound for the server sending the light).
+#: Bytes of a light change when the server sends the page its lights (the fallback of a page that cannot make
+#: them): the header, three sparse lights of M = 200 terms (16 bytes each) and the sharp lights (issue 27's bound).
 PAGE_SIDE_BYTES = 40_000
+#: The page's cube resample against allfreq.envmap.rotate_cubes, relative to the cube's largest value: the same
+#: float64 sums of the same float32 texels with the same weights (their normalisation summed in another order:
+#: 1e-16), rounded to float32 once: a few float32 ulps where a sum lands on a rounding boundary.
+PAGE_RESAMPLE_RTOL = 1e-6
+#: Sparse lights made in the page against the server's: the same coefficients, float32 apart (a Haar input a
+#: ulp away moves its coefficients by ulps); the index sets may differ only at the cut, where two importances
+#: tie within float32 rounding: at most this share of M.
+PAGE_LIGHT_RTOL = 1e-5
+PAGE_LIGHT_TIES = 0.02
+
+
+def _page_module(page, name: str, body: str):
+    """Run ``body`` (an async function body with ``m``, the module) in the page."""
+    return page.evaluate(f"async () => {{ const m = await import('/static/{name}'); {body} }}")
+
+
+def test_the_pages_resample_haar_and_selection_are_the_cpus(browser, server):
+    """envlight.js's steps against allfreq's on the same data: the rotated resample of a fine cube (with a coarse
+    one read at the same directions) against :func:`allfreq.envmap.rotate_cubes`, the Haar transform against
+    :func:`allfreq.wavelet.haar2d` (bit for bit: float32 arithmetic on both sides), the top-M selection against
+    :func:`allfreq.wavelet.select`, and the light rotation against the server's."""
+    from allfreq import _resample, envmap, wavelet
+
+    _viewer, url = server
+    page = _open(browser, url + "?side=server")
+    rng = np.random.default_rng(7)
+    n, big = 8, 32
+    fine = (rng.random((6, big, big, 3)) ** 4).astype(np.float32)  # peaky, as HDR maps are
+    coarse = rng.random((6, n, n, 3)).astype(np.float32)
+    rot = light_rotation(37.0, -21.0)
+    got = _page_module(page, "envlight.js", f"""
+        const rot = m.lightRotation(37, -21), w = m.rotationWeights({n}, 4);
+        const [a, b] = m.rotateGather([new Float32Array({fine.reshape(-1).tolist()})], {big},
+                                      new Float32Array({coarse.reshape(-1).tolist()}), {n}, rot, {n}, 4, w);
+        const c = new Float32Array({coarse.reshape(-1).tolist()});
+        const h = m.haarCube(Float32Array.from(c), {n});
+        const sel = m.select(h, {n}, 50, m.supportSolidAngles({n}));
+        return {{rot, a: Array.from(a), b: Array.from(b), h: Array.from(h), idx: Array.from(sel.idx),
+                 val: Array.from(sel.val)}};""")
+    np.testing.assert_allclose(np.array(got["rot"]).reshape(3, 3), rot, rtol=0, atol=1e-15)
+    want_a, want_b = _resample.rotate_gather([fine], rot, n, 4, envmap.rotation_weights(n), [coarse])
+    for g, w in ((got["a"], want_a), (got["b"], want_b)):
+        g = np.array(g, dtype=np.float32).reshape(w.shape)
+        np.testing.assert_allclose(g, w, rtol=0, atol=PAGE_RESAMPLE_RTOL * np.abs(w).max())
+    haar = np.moveaxis(wavelet.haar2d(np.moveaxis(coarse, -1, 0)), 0, -1)
+    np.testing.assert_array_equal(np.array(got["h"], dtype=np.float32).reshape(haar.shape), haar)
+    sel = wavelet.select(coarse, 50)
+    np.testing.assert_array_equal(got["idx"], sel.indices)
+    np.testing.assert_array_equal(np.array(got["val"], dtype=np.float32).reshape(-1, 3), sel.values)
+    page.close()
+
+
+def test_the_pages_lights_are_the_servers(browser, server):
+    """The lights a light change meets, made in the page from the environment's base cubes (envlight.js), against
+    those the server makes (:meth:`Viewer.light_frame`, as :meth:`PRTScene.relight` meets them): the whole map,
+    its smooth rest (sharp-light objects) and the blurred bounce light, and the sharp lights turned."""
+    viewer, url = server
+    page = _open(browser, url + "?side=page")
+    _settle(page)
+    for yaw, pitch, terms in ((30.0, 10.0, 200), (-120.0, 45.0, 37)):
+        got = page.evaluate(f"""async () => {{
+            const m = await import('/static/envlight.js');
+            const base = new m.LightBase(await (await fetch('/api/lightbase/0')).arrayBuffer());
+            const L = base.lights({yaw}, {pitch}, {terms}, window.allfreq.state.needs);
+            return {{lights: L.lights.map((l) => l && {{idx: Array.from(l.idx), val: Array.from(l.val)}}),
+                     dirs: Array.from(L.dirs), power: Array.from(L.power), J: L.J}}; }}""")
+        msg = parse_message(json.dumps({"type": "light", "seq": 1, "yaw": yaw, "pitch": pitch, "terms": terms}),
+                            viewer.limits)
+        frame = viewer.light_frame(msg, viewer.lighting(msg), 0, time.perf_counter())
+        want = protocol.unpack_light_frame(frame)
+        assert [g is None for g in got["lights"]] == [w is None for w in want]
+        for g, w in zip(got["lights"], want, strict=True):
+            if w is None:
+                continue
+            gi, wi = np.array(g["idx"]), w[0]
+            assert gi.size == wi.size
+            common, ga, wa = np.intersect1d(gi, wi, return_indices=True)
+            assert gi.size - common.size <= PAGE_LIGHT_TIES * gi.size, (gi.size, common.size)
+            gv = np.array(g["val"], dtype=np.float64).reshape(-1, 3)[ga]
+            np.testing.assert_allclose(gv, w[1][wa], rtol=0, atol=PAGE_LIGHT_RTOL * np.abs(w[1]).max())
+        head = protocol.unpack_header(frame)
+        assert got["J"] == head["lights"]
+        if head["lights"]:
+            np.testing.assert_allclose(np.array(got["dirs"]).reshape(-1, 3), head["light_data"][0], atol=1e-6)
+            np.testing.assert_allclose(np.array(got["power"]).reshape(-1, 3), head["light_data"][1], rtol=1e-6)
+    page.close()
 
 
 @pytest.mark.parametrize("case", ["K1-f16-plain", "K4-q8-bounce-sharp"])
@@ -732,7 +818,7 @@ def test_the_pages_gpu_relights_as_the_cpu_does(browser, tmp_path_factory, case)
         page = _open(browser, url + "?side=page")
         _settle(page)
         stats = page.evaluate("window.allfreq.stats")
-        assert 0 < stats["bytes"] < PAGE_SIDE_BYTES, stats["bytes"]
+        assert stats["bytes"] == 0, stats["bytes"]  # the lights are made in the page (envlight.js)
         st = page.evaluate("({env: window.allfreq.state.env, yaw: window.allfreq.state.yaw, "
                            "pitch: window.allfreq.state.pitch, terms: window.allfreq.state.terms})")
         msg = parse_message(json.dumps({"type": "light", "seq": 1, **st}), viewer.limits)
@@ -766,3 +852,120 @@ def test_the_page_picks_its_light_side_and_falls_back(browser, server):
     assert "float render targets" in page.locator("#light-side").text_content()
     assert page.evaluate("window.allfreq.stats.updates") >= 1
     page.close()
+
+
+# --------------------------------------------------------------------------------------------- static export
+def _static_server(folder):
+    """A plain static file server (Python's http.server) on ``folder``: no allfreq route behind it."""
+    import functools
+    from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
+
+    class Quiet(SimpleHTTPRequestHandler):
+        def log_message(self, *args):
+            pass
+
+    httpd = ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(Quiet, directory=str(folder)))
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    return f"http://127.0.0.1:{httpd.server_address[1]}/", httpd
+
+
+def _render_like_page(viewer, env_index, yaw, pitch, origin, target):
+    from allfreq.images import tonemap
+
+    light = relight.Lighting(viewer.environments[env_index][1], 200, light_rotation(yaw, pitch))
+    cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
+    want = tonemap(render.render_prt(viewer.scene, cam, viewer.scene.relight(light), light, spp=1,
+                                     background=False)).astype(np.float64)
+    hits = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)), cam.rays().reshape(-1, 3))
+    tri = hits.tri.reshape(240, 320)
+    interior = tri >= 0
+    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        interior &= np.roll(tri, (dy, dx), axis=(0, 1)) >= 0
+    return want, interior
+
+
+def test_the_static_export_relights_and_orbits_with_no_server(browser, prt_path, tmp_path, capsys):
+    """``allfreq export``: the folder on a plain static server (no allfreq process) loads in Chromium, relights
+    (nothing fetched on a light change) and orbits, draws what ``render --spp 1`` draws at the same light (the
+    screenshot tolerance of the served page), has no Reference button, and reports its size per part."""
+    from allfreq.cli import main
+
+    out = tmp_path / "site"
+    assert main(["export", str(prt_path), "--out", str(out), "--env", "builtin:sky"]) == 0
+    text = capsys.readouterr().out
+    assert "total" in text and "× the .prt" in text and "GPU memory" in text
+    assert (out / "index.html").is_file() and (out / "data" / "scene.json").is_file()
+    info = json.loads((out / "data" / "scene.json").read_text())
+    assert info["environments"] == ["builtin:sky"]
+    assert all((out / "data" / f).is_file() for f in info["export"]["files"].values())
+    url, httpd = _static_server(out)
+    try:
+        page = _open(browser, url)
+        _settle(page)
+        assert page.evaluate("window.allfreq.state.side") == "page"
+        assert not page.locator("#reference").is_visible()
+        assert "static export" in page.locator("#light-side").text_content()
+        origin, target = [0.4, 2.2, 4.2], [0.0, 0.6, 0.0]
+        page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
+        page.locator("#collapse").click()
+        page.locator("#background").uncheck()
+        asked = []
+        page.on("request", lambda r: asked.append(r.url))
+        page.evaluate("window.allfreq.setLight(30, 10)")
+        _settle(page)
+        shot = _snapshot(page).astype(np.float64)
+        assert not asked, asked  # a light change fetches nothing
+        assert page.evaluate("window.allfreq.stats.bytes") == 0
+        page.evaluate(f"window.allfreq.setCamera({[-3.0, 1.5, 2.0]}, {target}, 40)")  # orbit
+        _settle(page)
+        assert np.abs(_snapshot(page).astype(np.float64) - shot).mean() > 1.0
+        page.close()
+    finally:
+        httpd.shutdown()
+    viewer = Viewer(prt_path, ["builtin:sky"])
+    try:
+        want, interior = _render_like_page(viewer, 0, 30, 10, origin, target)
+    finally:
+        viewer.close()
+    diff = np.abs(shot - want).max(axis=-1)[interior]
+    print(f"static export vs render: mean {diff.mean():.3f}, p99 {np.percentile(diff, 99):.2f} levels")
+    assert diff.mean() < SCREENSHOT_MEAN_LEVELS, diff.mean()
+    assert np.percentile(diff, 99) < SCREENSHOT_P99_LEVELS, np.percentile(diff, 99)
+
+
+def test_export_refuses_bad_input_with_nothing_written(prt_path, tmp_path, capsys):
+    from allfreq.cli import main
+
+    keep = tmp_path / "mine"
+    keep.mkdir()
+    (keep / "notes.txt").write_text("mine")
+    assert main(["export", str(prt_path), "--out", str(keep)]) == 2
+    assert "not an earlier export" in capsys.readouterr().err
+    assert sorted(p.name for p in keep.iterdir()) == ["notes.txt"]
+    assert main(["export", str(tmp_path / "missing.prt"), "--out", str(tmp_path / "x")]) == 2
+    assert "missing.prt" in capsys.readouterr().err and not (tmp_path / "x").exists()
+    assert main(["export", str(prt_path), "--out", str(tmp_path / "y"), "--env", "builtin:nope"]) == 2
+    assert not (tmp_path / "y").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary folder left
+
+
+def test_the_page_survives_a_lost_webgl_context(browser, server):
+    """A lost WebGL context (forced with WEBGL_lose_context) and its restoration: the page builds its programs,
+    buffers, textures and transport again and draws the same picture."""
+    _viewer, url = server
+    page = _open(browser, url + "?side=page")
+    page.locator("#collapse").click()
+    page.evaluate("window.allfreq.setLight(20, 5)")
+    _settle(page)
+    before = _snapshot(page).astype(np.float64)
+    page.evaluate("window.lose = document.getElementById('view').getContext('webgl2')"
+                  ".getExtension('WEBGL_lose_context'); window.lose.loseContext()")
+    page.wait_for_function("!window.allfreq.idle()", timeout=10_000)
+    assert "lost" in page.locator("#status").text_content()
+    page.evaluate("window.lose.restoreContext()")
+    page.wait_for_function("window.allfreq.restored === 1", timeout=60_000)
+    _settle(page)
+    after = _snapshot(page).astype(np.float64)
+    page.close()
+    assert before.mean() > 5
+    assert np.abs(after - before).max() <= 1, np.abs(after - before).max()

@@ -439,6 +439,15 @@ def _cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from ._fileutil import require_file
+    from .viewer.export import export
+
+    require_file(args.prt, ".prt file")
+    export(args.prt, args.out, args.env)
+    return 0
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -646,6 +655,14 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--certfile", default=None, metavar="PEM", help="serve HTTPS/WSS with this certificate")
     q.add_argument("--keyfile", default=None, metavar="PEM", help="... and this private key")
     q.set_defaults(func=_cmd_view)
+
+    q = sub.add_parser("export", help="the viewer as a static folder: relights and orbits with no server")
+    q.add_argument("prt", metavar="FILE.prt")
+    q.add_argument("--out", required=True, metavar="DIR", help="the folder to write (an earlier export is replaced)")
+    q.add_argument("--env", action="append", default=[], metavar="ENV",
+                   help="environment file or builtin:NAME it carries (repeatable; default: the scene's own, "
+                        "builtin:studio and builtin:sky)")
+    q.set_defaults(func=_cmd_export)
 
     q = sub.add_parser("bench", help="run the benchmark suite (ratios against limits and same-run baselines)")
     q.add_argument("suites", nargs="*", metavar="SUITE",

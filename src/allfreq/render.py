@@ -39,6 +39,8 @@ DEFAULT_SPP = 16
 AA_BASE = 4
 AA_DEPTH = 0.05
 AA_CONTRAST = 0.02
+#: Rays per shading pass of the refined samples (:func:`supersample` batches their offsets up to this many).
+REFINE_BATCH = 1 << 19
 
 __all__ = ["Camera", "render_prt", "reference", "parse_size", "parse_vec", "spp_offsets", "default_camera"]
 
@@ -241,10 +243,14 @@ def supersample(backend, camera: Camera, spp: int, shade, face_start: np.ndarray
         rest = offs
     pix = np.flatnonzero(flag)
     if pix.size:
-        for off in rest:
-            d = camera.pixel_rays(pix, off)
+        # the refined pixels' other samples, several offsets to a batch (fewer, larger kernel launches: a frame
+        # of the textured bench scene took 16 shading passes, now 5), at most REFINE_BATCH rays at a time
+        per = max(1, min(len(rest), REFINE_BATCH // pix.size))
+        for a in range(0, len(rest), per):
+            group = rest[a:a + per]
+            d = np.concatenate([camera.pixel_rays(pix, off) for off in group])
             hits = backend.intersect(np.broadcast_to(camera.origin, d.shape), d)
-            acc[pix] += shade(d, hits, pix)
+            acc[pix] += shade(d, hits, np.tile(pix, len(group))).reshape(len(group), pix.size, 3).sum(axis=0)
     if stats is not None:
         stats["refined_pixels"] = float(pix.size) / npx
     return acc / np.where(flag, spp, base if shade_base else 1)[:, None]
@@ -284,27 +290,26 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
                 if not sel.any():
                     continue
                 a = o.meta["vertex_range"][0]
-                f = prt.faces[tri[sel]] - a
-                w0 = (1.0 - u[sel] - v[sel])
-                ts = (t[f[:, 0]] * w0[:, None, None] + t[f[:, 1]] * u[sel][:, None, None]
-                      + t[f[:, 2]] * v[sel][:, None, None])
-                nrm = interpolate(prt.normals, tri[sel], prt.faces, u[sel], v[sel])
-                tng = interpolate(prt.tangents, tri[sel], prt.faces, u[sel], v[sel])
+                at, tri_s, u_s, v_s = pix[sel], tri[sel], u[sel], v[sel]  # this object's hits, selected once
+                d_s, t_s = d[at], hits.t[at]
+                f = prt.faces[tri_s] - a
+                w0 = (1.0 - u_s - v_s)
+                ts = (t[f[:, 0]] * w0[:, None, None] + t[f[:, 1]] * u_s[:, None, None]
+                      + t[f[:, 2]] * v_s[:, None, None])
+                nrm = interpolate(prt.normals, tri_s, prt.faces, u_s, v_s)
+                tng = interpolate(prt.tangents, tri_s, prt.faces, u_s, v_s)
                 out = np.empty((ts.shape[0], 3))
                 vs = None
                 if transfer.vis is not None and transfer.vis[i] is not None:
                     vis = transfer.vis[i]
                     if exact_visibility:
-                        vs = _shadow_rays(scene, camera, d[pix[sel]], hits.t[hit][sel], nrm, transfer.light_dirs)
+                        vs = _shadow_rays(scene, camera, d_s, t_s, nrm, transfer.light_dirs)
                     else:
-                        vs = (vis[f[:, 0]] * w0[:, None] + vis[f[:, 1]] * u[sel][:, None]
-                              + vis[f[:, 2]] * v[sel][:, None])
-                fac = None if colors is None or not coloured[i] else interpolate(colors, tri[sel], prt.faces, u[sel],
-                                                                                  v[sel])
-                where = None if surf is None or not o.textures else \
-                    surf.hits(tri[sel], u[sel], v[sel], d[pix[sel]], hits.t[hit][sel])
-                shade_points(o, ts, nrm, tng, -d[pix[sel]], gm, out, vs, transfer, where, fac)
-                col[pix[sel]] = out
+                        vs = vis[f[:, 0]] * w0[:, None] + vis[f[:, 1]] * u_s[:, None] + vis[f[:, 2]] * v_s[:, None]
+                fac = None if colors is None or not coloured[i] else interpolate(colors, tri_s, prt.faces, u_s, v_s)
+                where = None if surf is None or not o.textures else surf.hits(tri_s, u_s, v_s, d_s, t_s)
+                shade_points(o, ts, nrm, tng, -d_s, gm, out, vs, transfer, where, fac)
+                col[at] = out
         if clamp:
             np.maximum(col, 0.0, out=col)
         if background and light is not None and (~hit).any():
@@ -316,33 +321,24 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
 
 
 class _TextureSampler:
-    """What the view side needs to filter textures at primary hits: the texture coordinates and each sample's
-    footprint in them (:func:`allfreq.texture.sample_footprints`)."""
+    """What the view side needs to filter textures at primary hits: the faces' texture coordinates, normals and
+    uv scale (:func:`allfreq.texture.face_table`) and each sample's share of the pixel
+    (:func:`allfreq.texture.sample_footprints`)."""
 
-    def __init__(self, vertices, faces, uvs, camera: Camera, spp: int, geometry: tuple | None = None) -> None:
-        self.uvs, self.faces, self.face_normals, self.uv_per_world = geometry or self.geometry(vertices, faces, uvs)
+    def __init__(self, vertices, faces, uvs, camera: Camera, spp: int, table: np.ndarray | None = None) -> None:
+        self.table = texture_mod.face_table(vertices, faces, uvs) if table is None else table
         self.pixel_angle = 2.0 * math.tan(math.radians(camera.fov) / 2.0) / camera.width
         self.samples = min(spp, AA_BASE)  # a pixel's base samples share its footprint (refined ones: finer)
 
-    @staticmethod
-    def geometry(vertices, faces, uvs) -> tuple:
-        """``(uvs, faces, face normals, uv footprint per world unit)``: what does not depend on the camera."""
-        uvs = np.ascontiguousarray(uvs, dtype=np.float64)
-        faces = np.ascontiguousarray(faces, dtype=np.int64)
-        v = np.asarray(vertices, dtype=np.float64)
-        fn = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
-        fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
-        return uvs, faces, fn, texture_mod.uv_footprint_per_world(v, faces, uvs)
-
     @classmethod
     def of(cls, prt, camera: Camera, spp: int):
-        """The sampler of a ``.prt``'s textured objects (None without textures); its geometry made once per file."""
+        """The sampler of a ``.prt``'s textured objects (None without textures); its face table made once per file."""
         if prt.uvs is None or not any(o.textures for o in prt.objects):
             return None
-        geo = prt.__dict__.get("_texture_geometry")
-        if geo is None:
-            geo = prt.__dict__["_texture_geometry"] = cls.geometry(prt.vertices, prt.faces, prt.uvs)
-        return cls(None, None, None, camera, spp, geo)
+        table = prt.__dict__.get("_texture_faces")
+        if table is None:
+            table = prt.__dict__["_texture_faces"] = texture_mod.face_table(prt.vertices, prt.faces, prt.uvs)
+        return cls(None, None, None, camera, spp, table)
 
     def hits(self, tri, u, v, d, t) -> _SurfaceHits:
         """The hits ``tri, u, v`` of the rays ``d`` at distances ``t``, for :func:`allfreq.viewside.shade_points`."""
@@ -350,8 +346,7 @@ class _TextureSampler:
 
     def at(self, tri, u, v, d, t) -> tuple[np.ndarray, np.ndarray]:
         """``(uv (P, 2), footprint (P,))`` of the hits ``tri, u, v`` of the rays ``d`` at distances ``t``."""
-        return texture_mod.hit_coordinates(self.uvs, self.faces, tri, u, v, d, t, self.face_normals,
-                                           self.uv_per_world, self.pixel_angle, self.samples)
+        return texture_mod.hit_coordinates(self.table, tri, u, v, d, t, self.pixel_angle, self.samples)
 
 
 class _SurfaceHits:
@@ -366,8 +361,7 @@ class _SurfaceHits:
 
     def modulate(self, tex, out: np.ndarray) -> None:
         s = self.sampler
-        texture_mod.modulate_hits(tex, out, s.uvs, s.faces, *self.args, s.face_normals, s.uv_per_world,
-                                  s.pixel_angle, s.samples)
+        texture_mod.modulate_hits(tex, out, s.table, *self.args, s.pixel_angle, s.samples)
 
 
 def _shadow_rays(scene: PRTScene, camera: Camera, d: np.ndarray, t: np.ndarray, nrm: np.ndarray,

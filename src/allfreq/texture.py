@@ -44,8 +44,8 @@ from .images import srgb_to_linear
 
 __all__ = ["Texture", "WRAP_MODES", "FILTERS", "ROLES", "MODES", "uv_footprint_per_world", "vertex_footprints",
            "checkerboard", "MAX_TEXELS", "RATIO_FLOOR", "base_factor", "apply", "colour_variants", "combine_variants",
-           "sample_footprints", "hit_coordinates", "COLOUR_KEYS", "VARIANT_STEP", "TexturedBRDF", "base_affine",
-           "first", "fold_colour", "fold_texture", "emission"]
+           "sample_footprints", "hit_coordinates", "face_table", "COLOUR_KEYS", "VARIANT_STEP", "TexturedBRDF",
+           "base_affine", "first", "fold_colour", "fold_texture", "emission"]
 
 #: Addressing outside [0, 1): glTF's REPEAT / MIRRORED_REPEAT / CLAMP_TO_EDGE, Mitsuba's repeat / mirror / clamp.
 WRAP_MODES = ("repeat", "mirror", "clamp")
@@ -81,6 +81,8 @@ _WRAP_CODE = {"repeat": 0, "mirror": 1, "clamp": 2}
 
 @nb.njit(inline="always", cache=True)
 def _wrap1(i, n, mode):
+    if 0 <= i < n:  # inside: every mode leaves it (and skips an integer division, the lookup's costliest step)
+        return i
     if mode == 0:
         return i % n
     if mode == 1:
@@ -152,24 +154,23 @@ def _trilinear(flat, offs, hs, ws, uv, xf, fp, fp_scale, wu, wv, nearest, out, m
 
 
 @nb.njit(inline="always", cache=True, fastmath=True)
-def _hit_one(uvs, faces, tri, u, v, d, t, face_normals, uv_per_world, scale, p):
-    """``(u, v, footprint)`` of primary hit ``p`` (:func:`sample_footprints`)."""
-    f = tri[p]
-    a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+def _hit_one(table, tri, u, v, d, t, scale, p):
+    """``(u, v, footprint)`` of primary hit ``p`` (:func:`sample_footprints`) from its face's row of ``table``
+    (:func:`face_table`)."""
+    r = table[tri[p]]
     w0 = 1.0 - u[p] - v[p]
-    hu = w0 * uvs[a, 0] + u[p] * uvs[b, 0] + v[p] * uvs[c, 0]
-    hv = w0 * uvs[a, 1] + u[p] * uvs[b, 1] + v[p] * uvs[c, 1]
-    cos = abs(d[p, 0] * face_normals[f, 0] + d[p, 1] * face_normals[f, 1] + d[p, 2] * face_normals[f, 2])
-    return hu, hv, t[p] * scale / np.sqrt(max(cos, 0.05)) * uv_per_world[f]
+    hu = w0 * r[0] + u[p] * r[2] + v[p] * r[4]
+    hv = w0 * r[1] + u[p] * r[3] + v[p] * r[5]
+    cos = abs(d[p, 0] * r[6] + d[p, 1] * r[7] + d[p, 2] * r[8])
+    return hu, hv, t[p] * scale / np.sqrt(max(cos, 0.05)) * r[9]
 
 
 @nb.njit(parallel=True, cache=True, fastmath=True)
-def _hit_modulate(uvs, faces, tri, u, v, d, t, face_normals, uv_per_world, scale, flat, offs, hs, ws, xf, fp_scale,
-                  wu, wv, nearest, out, mul, add):
+def _hit_modulate(table, tri, u, v, d, t, scale, flat, offs, hs, ws, xf, fp_scale, wu, wv, nearest, out, mul, add):
     """The base-colour step at primary hits in one pass: each hit's texture coordinates and footprint
     (:func:`_hit_one`), its trilinear texel, ``out[p] *= texel · mul + add``."""
     for p in nb.prange(tri.shape[0]):
-        hu, hv, fp = _hit_one(uvs, faces, tri, u, v, d, t, face_normals, uv_per_world, scale, p)
+        hu, hv, fp = _hit_one(table, tri, u, v, d, t, scale, p)
         x = xf[0, 0] * hu + xf[0, 1] * hv + xf[0, 2]
         y = xf[1, 0] * hu + xf[1, 1] * hv + xf[1, 2]
         r, g, b = _pyramid(flat, offs, hs, ws, x, y, np.log2(max(fp * fp_scale, 1e-30)), wu, wv, nearest)
@@ -517,40 +518,50 @@ def combine_variants(f0: np.ndarray, f1: np.ndarray, f2: np.ndarray, colour: np.
     return f0 + colour * (b + colour * a)
 
 
+def face_table(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray) -> np.ndarray:
+    """What the primary hits' texture lookups read of each face, one row of ``(F, 10)`` float64 per face: the
+    corners' ``(u, v)`` (6), the unit face normal (3) and :func:`uv_footprint_per_world` (1). One row is one
+    cache line or two: a hit reads its face in one place (not from four arrays and three vertex rows)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    uvs = np.asarray(uvs, dtype=np.float64)
+    fn = np.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]])
+    fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+    return np.ascontiguousarray(np.concatenate([uvs[faces].reshape(-1, 6), fn,
+                                                uv_footprint_per_world(v, faces, uvs)[:, None]], axis=1))
+
+
 @nb.njit(parallel=True, cache=True, fastmath=True)
-def _hit_uv(uvs, faces, tri, u, v, d, t, face_normals, uv_per_world, scale, uv_out, fp_out):
+def _hit_uv(table, tri, u, v, d, t, scale, uv_out, fp_out):
     """Texture coordinates and footprints of primary hits (:func:`sample_footprints`, one pass)."""
     for p in nb.prange(tri.shape[0]):
-        uv_out[p, 0], uv_out[p, 1], fp_out[p] = _hit_one(uvs, faces, tri, u, v, d, t, face_normals, uv_per_world,
-                                                         scale, p)
+        uv_out[p, 0], uv_out[p, 1], fp_out[p] = _hit_one(table, tri, u, v, d, t, scale, p)
 
 
-def hit_coordinates(uvs: np.ndarray, faces: np.ndarray, tri: np.ndarray, u: np.ndarray, v: np.ndarray,
-                    d: np.ndarray, t: np.ndarray, face_normals: np.ndarray, uv_per_world: np.ndarray,
+def _hit_arrays(tri, u, v, d, t) -> tuple:
+    return (np.ascontiguousarray(tri, dtype=np.int64), np.ascontiguousarray(u, dtype=np.float64),
+            np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(d, dtype=np.float64),
+            np.ascontiguousarray(t, dtype=np.float64))
+
+
+def hit_coordinates(table: np.ndarray, tri: np.ndarray, u: np.ndarray, v: np.ndarray, d: np.ndarray, t: np.ndarray,
                     pixel_angle: float, samples: int) -> tuple[np.ndarray, np.ndarray]:
     """``(uv (P, 2), footprint (P,))`` of the hits ``tri, u, v`` (barycentrics of the second and third corners)
-    of the rays ``d (P, 3)`` at distances ``t (P,)``: the interpolated texture coordinates and
-    :func:`sample_footprints`, in one compiled pass."""
+    of the rays ``d (P, 3)`` at distances ``t (P,)`` on the faces of ``table`` (:func:`face_table`): the
+    interpolated texture coordinates and :func:`sample_footprints`, in one compiled pass."""
     n = tri.shape[0]
     uv, fp = np.empty((n, 2)), np.empty(n)
-    _hit_uv(uvs, faces, np.ascontiguousarray(tri, dtype=np.int64), np.ascontiguousarray(u, dtype=np.float64),
-            np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(d, dtype=np.float64),
-            np.ascontiguousarray(t, dtype=np.float64), face_normals, uv_per_world,
-            pixel_angle / math.sqrt(max(samples, 1)), uv, fp)
+    _hit_uv(table, *_hit_arrays(tri, u, v, d, t), pixel_angle / math.sqrt(max(samples, 1)), uv, fp)
     return uv, fp
 
 
-def modulate_hits(tex: Texture, out: np.ndarray, uvs: np.ndarray, faces: np.ndarray, tri: np.ndarray,
-                  u: np.ndarray, v: np.ndarray, d: np.ndarray, t: np.ndarray, face_normals: np.ndarray,
-                  uv_per_world: np.ndarray, pixel_angle: float, samples: int) -> None:
+def modulate_hits(tex: Texture, out: np.ndarray, table: np.ndarray, tri: np.ndarray, u: np.ndarray, v: np.ndarray,
+                  d: np.ndarray, t: np.ndarray, pixel_angle: float, samples: int) -> None:
     """``out (P, 3) *=`` the base-colour factor (:func:`base_factor`) at the hits ``tri, u, v`` of the rays
     ``d`` at ``t``: :func:`hit_coordinates` and the lookup fused into one compiled pass (no coordinate arrays)."""
     mul, add = base_affine(tex)
-    _hit_modulate(uvs, faces, np.ascontiguousarray(tri, dtype=np.int64), np.ascontiguousarray(u, dtype=np.float64),
-                  np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(d, dtype=np.float64),
-                  np.ascontiguousarray(t, dtype=np.float64), face_normals, uv_per_world,
-                  pixel_angle / math.sqrt(max(samples, 1)), *tex.kernel_args(), out,
-                  np.asarray(mul, np.float64), np.asarray(add, np.float64))
+    _hit_modulate(table, *_hit_arrays(tri, u, v, d, t), pixel_angle / math.sqrt(max(samples, 1)), *tex.kernel_args(),
+                  out, np.asarray(mul, np.float64), np.asarray(add, np.float64))
 
 
 def sample_footprints(t: np.ndarray, d: np.ndarray, face_normals: np.ndarray, uv_per_world: np.ndarray,

@@ -59,6 +59,23 @@ SUITES = ("envmap", "precompute", "relight", "viewer", "errors", "sh", "mitsuba"
 _IMAGES = ("sh", "mitsuba", "glossy", "formats", "textures")
 
 
+def _commit() -> str | None:
+    """The git commit the package runs from (a ``+`` when its checkout has changes), None outside a checkout."""
+    import subprocess
+
+    here = Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True,
+                              timeout=10)
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if head.returncode:
+        return None
+    return head.stdout.strip() + ("+" if dirty.stdout.strip() else "")
+
+
 def run(suites: list[str] | None = None, quick: bool = False, json_out: Path | None = None,
         markdown_out: Path | None = None, results: Path | None = None, echo=print) -> dict:
     """Run the suites; return ``{"meta": ..., "results": {suite: rows}}`` and optionally write JSON / markdown.
@@ -75,7 +92,7 @@ def run(suites: list[str] | None = None, quick: bool = False, json_out: Path | N
     if unknown:
         raise SpecError(f"unknown benchmark suite {unknown[0]!r} (allowed: {', '.join(SUITES)})")
     table = _suites()
-    rows_by, md = {}, []
+    rows_by, md, seconds = {}, [], {}
     image_dir = Path(results).parent / "img" / "results" if results else None
     if results and json_out is None:
         json_out = Path(results).with_suffix(".json")
@@ -84,12 +101,13 @@ def run(suites: list[str] | None = None, quick: bool = False, json_out: Path | N
         kw = {"image_dir": image_dir} if name in _IMAGES else {}
         rows = table[name](quick=quick, **kw)
         rows_by[name] = rows
-        block = f"## {name}\n\n{_tables(rows)}\n\n({time.perf_counter() - t0:.1f} s)"
+        seconds[name] = round(time.perf_counter() - t0, 1)
+        block = f"## {name}\n\n{_tables(rows)}\n\n({seconds[name]:.1f} s)"
         md.append(block)
         echo("\n" + block)
     doc = {"meta": {"allfreq": __version__, "quick": quick, "python": platform.python_version(),
                     "machine": platform.machine(), "cores": os.cpu_count(),
-                    "date": time.strftime("%Y-%m-%d %H:%M:%S")},
+                    "date": time.strftime("%Y-%m-%d %H:%M:%S"), "seconds": seconds, "commit": _commit()},
            "results": rows_by}
     if json_out:
         with atomic_path(json_out) as tmp:

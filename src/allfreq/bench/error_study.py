@@ -1,7 +1,7 @@
 """Error study: relative L2 image error of the method against the brute-force reference.
 
 One parameter varies at a time around the defaults (K = 4, N = 128, 6×32×32, M = 200): K (1, 2, 4, 8), M (25 to
-1000), N (32 to 512) and the cube resolution (16, 32, 64), for three materials on a torus knot over a diffuse
+1000, and 6144: every coefficient, the page's dense light), N (32 to 512) and the cube resolution (16, 32, 64), for three materials on a torus knot over a diffuse
 floor (the demo scene, smaller), each under ``builtin:studio`` (small bright lights, sharp shadows) and
 ``builtin:sky`` (a sun and a smooth sky). The reference (:func:`allfreq.render.reference`) uses the full BRDF,
 the full lighting on a 6×64×64 cube and every texel's visibility, shaded at the vertices like the method.
@@ -29,7 +29,10 @@ MATERIALS = {
 }
 ENVIRONMENTS = ("builtin:studio", "builtin:sky")
 DEFAULTS = {"K": 4, "N": 128, "cube": 32, "M": 200}
-SWEEPS = {"K": (1, 2, 4, 8), "M": (25, 50, 100, 200, 500, 1000), "N": (32, 64, 128, 256, 512), "cube": (16, 32, 64)}
+#: M = 6144 is every coefficient of the 6×32×32 cube: the dense light the page's GPU side can meet at the same cost
+#: (issue 27), so its row against M = 200 is the error of the light's truncation alone.
+SWEEPS = {"K": (1, 2, 4, 8), "M": (25, 50, 100, 200, 500, 1000, 6144), "N": (32, 64, 128, 256, 512),
+          "cube": (16, 32, 64)}
 QUICK_SWEEPS = {"K": (1, 4), "M": (50, 200), "N": (64, 128), "cube": (16, 32)}
 CAMERA = dict(origin=(0.0, 2.3, 4.4), target=(0.0, 0.65, 0.0), fov=40.0)
 

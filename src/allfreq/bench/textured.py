@@ -196,6 +196,10 @@ def _dark_error(img, ref, mask) -> float:
     return float(err / np.sqrt(np.mean(ref[mask].astype(np.float64) ** 2)))
 
 
+#: Frame pairs (textured, untextured) behind the time ratios of the full run.
+PAIRS = 16
+
+
 def _precompute(src, out: Path, **kw):
     from ..precompute import Settings, precompute
 
@@ -301,17 +305,22 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
         # the same scene untextured (mean colours): the cost of the textures in render and relight
         prt_flat = _precompute(flat, tmp / "flat.prt", **budget)
         render.render_prt(prt_flat, cam, prt_flat.relight(light), light, background=False)  # both warm
-        times = {"tex": [], "flat": [], "tex_relight": [], "flat_relight": []}
-        for _ in range(2 if quick else 5):
-            for tag, p in (("flat", prt_flat), ("tex", prt)):
+        # pairs of frames, in alternating order, and the median of their ratios: on a shared machine the minimum
+        # of a few frames each drifted between 1.08× and 1.21× for the same code (2026-12-19)
+        pairs = {"render": [], "relight": []}
+        for i in range(3 if quick else PAIRS):
+            times = {}
+            for tag, p in ((("flat", prt_flat), ("tex", prt)) if i % 2 else (("tex", prt), ("flat", prt_flat))):
                 t0 = time.perf_counter()
                 tr = p.relight(light)
-                times[tag + "_relight"].append(time.perf_counter() - t0)
+                times[tag + "_relight"] = time.perf_counter() - t0
                 t0 = time.perf_counter()
                 render.render_prt(p, cam, tr, light, background=False)
-                times[tag].append(time.perf_counter() - t0)
-        row["render_time_textured_over_untextured"] = round(min(times["tex"]) / min(times["flat"]), 3)
-        row["relight_time_textured_over_untextured"] = round(min(times["tex_relight"]) / min(times["flat_relight"]), 3)
+                times[tag] = time.perf_counter() - t0
+            pairs["render"].append(times["tex"] / times["flat"])
+            pairs["relight"].append(times["tex_relight"] / times["flat_relight"])
+        row["render_time_textured_over_untextured"] = round(float(np.median(pairs["render"])), 3)
+        row["relight_time_textured_over_untextured"] = round(float(np.median(pairs["relight"])), 3)
         rows.append(row)
         if image_dir is not None:
             image_dir.mkdir(parents=True, exist_ok=True)

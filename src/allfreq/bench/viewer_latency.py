@@ -12,8 +12,9 @@ CPU cores (any GPU is faster), and an orbit drag (an event every 16 ms) is count
 slow, the page draws drags at half resolution with the coarse triangles (about 16% of them, the same vertices).
 
 Both light sides are measured in the same run: the server relighting and streaming every vertex's ``t``
-(float16), and the page relighting on its GPU (``static/gpulight.js``) from the lights the server sends; then
-the page opened without ``?side=`` reports which it picks from its own measurement at load.
+(float16), and the page making the lights itself (``static/envlight.js``: rotation, resampling, Haar, top M) and
+relighting on its GPU (``static/gpulight.js``), its latency from the pointer event to the new ``t`` on the GPU;
+then the page opened without ``?side=`` reports which it picks from its own measurement at load.
 
 Skipped (with a note) when chromium or playwright is missing.
 """
@@ -95,7 +96,8 @@ def run(quick: bool = False) -> list[dict[str, object]]:
             "server_median_ms": round(float(np.median(d["srv"])), 1),
             "wire_median_ms": round(float(np.median(d["parts"][:, 0] - d["parts"][:, 2])), 1),
             "bytes_per_update": d["bytes"], "limit_ms": LATENCY_LIMIT_MS,
-            "p95_to_limit": round(p95 / LATENCY_LIMIT_MS, 2)})
+            "p95_to_limit": round(p95 / LATENCY_LIMIT_MS, 2)}
+            | ({"page_lights_median_ms": round(float(np.median(d["lights"])), 1)} if d["lights"].size else {}))
     if chosen is not None:
         rows.append({"benchmark": "viewer: the light side the page picks", "vertices": nv,
                      "picked": SIDE_NAMES[chosen], "page_ms_at_load": round(float(sides.get("page", 0.0)), 1),
@@ -110,14 +112,14 @@ def run(quick: bool = False) -> list[dict[str, object]]:
 
 #: The light sides measured: the server relights and streams t, or the page relights on its GPU (gpulight.js).
 SIDES = ("server", "page")
-SIDE_NAMES = {"server": "server (streams t)", "page": "page GPU (server sends the light)"}
+SIDE_NAMES = {"server": "server (streams t)", "page": "page (its own lights and GPU: nothing on the wire)"}
 
 
 def _light_drag(page, steps: int) -> dict:
     """A shift-drag of the light, an event every 25 ms: every update's latency, server time and bytes."""
     page.wait_for_function("window.allfreq.idle()", timeout=60_000)
     page.evaluate("const s = window.allfreq.stats; s.latencies.length = 0; s.serverTimes.length = 0; "
-                  "s.breakdown.length = 0")
+                  "s.breakdown.length = 0; s.lightsMs.length = 0")
     seq0 = page.evaluate("window.allfreq.state.seq")
     dropped0 = page.evaluate("window.allfreq.stats.dropped")
     box = page.locator("#view").bounding_box()
@@ -137,7 +139,8 @@ def _light_drag(page, steps: int) -> dict:
             "parts": np.array(page.evaluate("window.allfreq.stats.breakdown")).reshape(-1, 3),
             "sent": page.evaluate("window.allfreq.state.seq") - seq0,
             "dropped": page.evaluate("window.allfreq.stats.dropped") - dropped0,
-            "bytes": page.evaluate("window.allfreq.stats.bytes")}
+            "bytes": page.evaluate("window.allfreq.stats.bytes"),
+            "lights": np.array(page.evaluate("window.allfreq.stats.lightsMs"))}
 
 
 def _orbit(page, steps: int, quick: bool) -> tuple[float, float, bool]:

@@ -279,6 +279,7 @@ def unpack_header(frame: bytes) -> dict[str, Any]:
         raise ProtocolError("not an allfreq viewer frame")
     return {"kind": v[1], "seq": v[2], "dropped": v[3], "a": v[4], "b": v[5], "scale": v[6], "server_ms": v[7],
             "kernel_ms": v[8], "terms": v[9], "rotation": np.array(v[10:19]).reshape(3, 3), "lights": v[19],
-            "payload": np.frombuffer(frame[:len(frame) - 24 * v[19]], dtype=np.float16,
-                                     offset=HEADER.size).astype(np.float32) * v[6],
+            "payload": np.zeros(0, np.float32) if v[1] == KIND_LIGHT else  # kind 4: unpack_light_frame
+            np.frombuffer(frame[:len(frame) - 24 * v[19]], dtype=np.float16, offset=HEADER.size).astype(np.float32)
+            * v[6],
             "light_data": np.frombuffer(frame[len(frame) - 24 * v[19]:], dtype="<f4").reshape(2, -1, 3)}

@@ -56,6 +56,7 @@ import numpy as np
 from starlette.websockets import WebSocketDisconnect
 
 from .. import cubemap, envmap, relight
+from .. import lights as lights_mod
 from ..errors import AllfreqError, InputError
 from ..images import srgb_to_linear
 from ..texture import has_vertex_colours
@@ -77,7 +78,7 @@ WS_MAX_SIZE = 1 << 20
 PROGRESS_INTERVAL = 0.1
 #: The page's files: its ES modules (viewer.js imports the others; no build step) and its style sheet.
 STATIC_FILES = {"viewer.js": "text/javascript", "shaders.js": "text/javascript", "gl.js": "text/javascript",
-                "gpulight.js": "text/javascript",
+                "gpulight.js": "text/javascript", "envlight.js": "text/javascript",
                 "protocol.js": "text/javascript", "camera.js": "text/javascript",
                 "controls.js": "text/javascript", "viewer.css": "text/css"}
 
@@ -188,8 +189,11 @@ class Viewer:
                             "uvs": bool(o.textures) and p.uvs is not None,
                             "colors": has_vertex_colours(p.colors, a, b),
                             "textures": [_texture_info(t) for t in o.textures] if p.uvs is not None else []})
+        cross = cubemap.CROSS_CELLS["hcross"]
         return {"file": self.path.name, "cube": self.n, "keep": int(self.scene.objects[0].index.shape[2]),
                 "objects": objects, "max_k": self.limits.max_k, "max_terms": self.limits.max_terms,
+                "bounce": bool(self.scene.has_bounce),
+                "cross": {"grid": list(cross["grid"]), "faces": [[int(x) for x in cross[f]] for f in range(6)]},
                 "environments": [name for name, _ in self.environments],
                 "camera": camera,
                 "bounds": [lo.tolist(), hi.tolist()], "max_message_bytes": protocol.MAX_MESSAGE_BYTES}
@@ -309,6 +313,41 @@ class Viewer:
                                          terms=min(light.terms, 6 * self.n * self.n), rotation=light.rotation,
                                          sharp=sharp_arrays)
 
+    def light_base(self, i: int) -> bytes:
+        """Environment ``i``'s base cubes for the page's own light change (``/api/lightbase/{i}``,
+        ``static/envlight.js``): what :meth:`allfreq.relight.Lighting.prepare` resamples, made once.
+
+        A 32-byte header (``b"AFB1"``, n, F, s, flags u32: 1 smooth rest, 2 blurred; J, bounce terms, pad), the
+        environment's own rotation (3×3 float64; a scene's envmap may turn its image), its fine cube
+        ``(6, F, F, 3)`` float32 (F = :data:`allfreq.envmap.ROTATION_FINE` × n, at most 256), with flag 1 the
+        smooth rest's fine cube (the environment less its sharp lights, where an object takes them), with flag 2
+        the blurred cube ``(6, n, n, 3)`` the bounce coefficients meet, then the sharp lights' directions and
+        powers ``(J, 3)`` float32 each, in the environment's frame (before the light rotation).
+        """
+        env = self.environments[i][1]
+        light = relight.Lighting(env)  # the defaults the server's own light changes use (Viewer.lighting)
+        n = self.n
+        big = min(envmap.CUBE_SIZES[-1], envmap.ROTATION_FINE * n)
+        rotated = isinstance(env, envmap.RotatedEnvironment)
+        src, pre = (env.base, env.matrix) if rotated else (env, np.eye(3))
+        with self._env_lock:
+            parts = [np.ascontiguousarray(pre, dtype="<f8").tobytes(),
+                     np.ascontiguousarray(src.to_cube(big), dtype="<f4").tobytes()]
+            flags, dirs, power = 0, np.zeros((0, 3)), np.zeros((0, 3))
+            if any(o.sharp for o in self.scene.objects) and light.sharp_lights:
+                sharp = lights_mod.extract_cached(env, light.sharp_lights)
+                if sharp.count:
+                    flags |= 1
+                    dirs, power = sharp.directions, sharp.power
+                    parts.append(np.ascontiguousarray(sharp.smooth.to_cube(big), dtype="<f4").tobytes())
+            if self.scene.has_bounce and light.bounce_blur > 0:
+                flags |= 2
+                parts.append(np.ascontiguousarray(src.blurred(n, light.bounce_blur), dtype="<f4").tobytes())
+        parts += [np.ascontiguousarray(dirs, dtype="<f4").tobytes(), np.ascontiguousarray(power, dtype="<f4").tobytes()]
+        head = struct.pack("<4s7I", b"AFB1", n, big, envmap.ROTATION_SAMPLES, flags, dirs.shape[0],
+                           light.bounce_terms, 0)
+        return head + b"".join(parts)
+
     def transport(self, i: int) -> bytes:
         """Object ``i``'s transport for the page's gather pass (``/api/transport/{i}``, the module docstring)."""
         o = self.scene.objects[i]
@@ -393,6 +432,13 @@ class Viewer:
             data = await asyncio.get_running_loop().run_in_executor(None, self.transport, i)
             return Response(data, media_type="application/octet-stream")
 
+        async def lightbase(request):
+            i = request.path_params["i"]
+            if not 0 <= i < len(self.environments):
+                return Response("no such environment", status_code=404)
+            data = await asyncio.get_running_loop().run_in_executor(None, self.light_base, i)
+            return Response(data, media_type="application/octet-stream")
+
         async def env(request):
             i = request.path_params["i"]
             if not 0 <= i < len(self.environments):
@@ -412,7 +458,7 @@ class Viewer:
                   Route("/api/geometry", geometry), Route("/api/viewmaps", viewmaps),
                   Route("/api/brdftables", brdftables), Route("/api/visbits", visbits),
                   Route("/api/env/{i:int}", env), Route("/api/texture/{i:int}/{j:int}", texture),
-                  Route("/api/transport/{i:int}", transport),
+                  Route("/api/transport/{i:int}", transport), Route("/api/lightbase/{i:int}", lightbase),
                   WebSocketRoute("/ws", ws)]
         app = Starlette(routes=routes)
         if token is None:

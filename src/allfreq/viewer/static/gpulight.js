@@ -56,6 +56,10 @@ function rowsTexture(gl, internal, format, type, width, texels, data, Ctor, chan
   const tex = gl.createTexture();
   gl.bindTexture(gl.TEXTURE_2D, tex);
   gl.texImage2D(gl.TEXTURE_2D, 0, internal, width, rows, 0, format, type, full);
+  if (gl.getError() === gl.OUT_OF_MEMORY) {
+    gl.deleteTexture(tex);
+    throw new Error(`out of GPU memory for a ${width}×${rows} texture (${(full.byteLength / 2 ** 20).toFixed(0)} MiB)`);
+  }
   for (const p of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER]) gl.texParameteri(gl.TEXTURE_2D, p, gl.NEAREST);
   return { tex, rows, bytes: full.byteLength };
 }
@@ -76,6 +80,20 @@ export class GpuLight {
   width(texels) {
     for (const w of [4096, 8192, 16384]) if (w <= this.max && Math.ceil(texels / w) <= this.max) return w;
     return null;
+  }
+
+  // The GPU memory the scene's transport needs here (from the scene JSON: vertices, K, N per object), and why
+  // it cannot have it (fail: a texture past the device's MAX_TEXTURE_SIZE), before anything is uploaded.
+  estimate(objects, keep) {
+    let bytes = 3 * this.size * 16;
+    for (const o of objects) {
+      const rows = o.vertices * o.k, count = rows * keep;
+      if (this.width(count) === null || this.width(rows) === null)
+        return { bytes, fail: `${o.name}: ${count.toLocaleString()} coefficients exceed this GPU's ${this.max}² textures` };
+      bytes += 4 * count + 16 * rows + 4 * rows + 16 * rows; // coefficients, t, the q8 scales or the tint at most
+    }
+    this.estimated = bytes;
+    return { bytes, fail: null };
   }
 
   // Object `o`'s transport from its /api/transport payload; its output texture and framebuffer. Returns a

@@ -60,3 +60,26 @@ export const referenceMessage = (st, eye, width, height, cube) => ({
   type: "reference", env: st.env, yaw: st.yaw, pitch: st.pitch, terms: st.terms,
   camera: { origin: eye, target: st.cam.target, up: [0, 1, 0], fov: st.cam.fov },
   width, height, cube, background: st.background });
+
+// Where the payloads come from: the server's routes (/api/...), or, in a static export (allfreq export: its
+// index.html names the data folder in <meta name="allfreq-static">), the files the export wrote there. The
+// export's scene.json lists them ("export": {"files": {route: file}}); gzip files are inflated here (checked by
+// their magic bytes: a host that serves them with Content-Encoding has inflated them already).
+const meta = typeof document === "undefined" ? null : document.querySelector('meta[name="allfreq-static"]');
+export const STATIC = meta ? meta.content || "data/" : null;
+let files = null;
+
+export async function fetchData(route, kind) {
+  const url = STATIC ? STATIC + (route === "/api/scene" ? "scene.json" : files?.[route]) : route;
+  if (STATIC && route !== "/api/scene" && !files?.[route]) throw new Error(`${route}: not in this export`);
+  const r = await fetch(url);
+  if (!r.ok) throw new Error(`${url}: HTTP ${r.status}${r.status === 409 ? `: ${await r.text()}` : ""}`);
+  if (kind === "json") {
+    const info = await r.json();
+    if (STATIC) files = info.export.files;
+    return info;
+  }
+  const buf = await r.arrayBuffer(), head = new Uint8Array(buf, 0, Math.min(2, buf.byteLength));
+  if (!url.endsWith(".gz") || head[0] !== 0x1f || head[1] !== 0x8b) return buf;
+  return new Response(new Blob([buf]).stream().pipeThrough(new DecompressionStream("gzip"))).arrayBuffer();
+}

@@ -12,9 +12,10 @@
 import { basis, eye, orbit, rad, taps, viewProj } from "./camera.js";
 import { $, attachPointer, buildControls, showLight } from "./controls.js";
 import { environmentTexture, imageTexture, objectTexture, programs, uploadObject, uploadTransfer } from "./gl.js";
+import { LightBase, ihaarCube } from "./envlight.js";
 import { GpuLight, gpuUnavailable } from "./gpulight.js";
-import { HALF, HEADER_BYTES, KIND_INSET, KIND_LIGHT, KIND_REFERENCE, KIND_TRANSFER, header, lightMessage,
-         readLightFrame, readLights, referenceMessage } from "./protocol.js";
+import { HALF, HEADER_BYTES, KIND_INSET, KIND_LIGHT, KIND_REFERENCE, KIND_TRANSFER, STATIC, fetchData, header,
+         lightMessage, readLightFrame, readLights, referenceMessage } from "./protocol.js";
 
 const canvas = $("view");
 const MAX_K = 8;
@@ -24,7 +25,8 @@ const DRAG_SCALE = 0.5;    // ... of this scale per axis (a quarter of the pixel
 const api = {
   ready: false,
   stats: { updates: 0, relightMs: null, serverMs: null, latencyMs: null, bytes: null, dropped: 0,
-           references: 0, errors: [], draws: 0, lastSeq: 0, latencies: [], serverTimes: [], breakdown: [] },
+           references: 0, errors: [], draws: 0, lastSeq: 0, latencies: [], serverTimes: [], breakdown: [],
+           lightsMs: [] },
 };
 window.allfreq = api;
 
@@ -45,7 +47,7 @@ else start();
 
 function start() {
   gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
-  const progs = programs(gl);
+  let progs = programs(gl);
   // a one-pixel readPixels waits for the GPU's work (the light change's and the frame's timings include it)
   const px = new Uint8Array(4);
   const sync = () => gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
@@ -59,10 +61,11 @@ function start() {
     refTex: null, refScale: 1, showRef: false, refSeq: 0,
     cam: { target: [0, 0, 0], radius: 1, azimuth: 0, elevation: 0, fov: 40 },
     dirty: true, drawTimes: [],
-    // the light side: "server" (it relights and streams t) or "page" (it sends the lights, gpulight.js relights);
-    // ?side=server|page forces one, else the page measures both at load and keeps the faster
-    side: "server", sideAsked: new URLSearchParams(location.search).get("side") || "auto", gpu: null,
-    sideNote: "", waiter: null, choosing: true,
+    // the light side: "server" (it relights and streams t) or "page" (envlight.js makes the lights from the
+    // environment's base cubes, gpulight.js meets them: nothing crosses the network); ?side=server|page forces
+    // one, else the page measures both at load and keeps the faster. A static export has the page's side only.
+    side: "server", sideAsked: STATIC ? "page" : new URLSearchParams(location.search).get("side") || "auto",
+    gpu: null, lightBase: null, sideNote: "", waiter: null, choosing: !STATIC, localStale: false,
   };
 
   function setCamera(origin, target, fov) {
@@ -71,43 +74,79 @@ function start() {
   }
 
   // ----------------------------------------------------------------------------------------- loading
-  async function fetchOk(url, kind) {
-    const r = await fetch(url);
-    if (!r.ok) throw new Error(`${url}: HTTP ${r.status}`);
-    return kind === "json" ? r.json() : r.arrayBuffer();
-  }
+  const fetchOk = fetchData; // the server's routes, or a static export's files (protocol.js)
 
   async function load() {
     st.info = await fetchOk("/api/scene", "json");
+    if (STATIC) for (const id of ["reference", "ref-width", "show-ref"]) $(id).closest("label, .row").hidden = true;
     st.info.max_k = Math.min(st.info.max_k, MAX_K); // vertex attributes: position, normal, tangent and 8 t_k
-    const [geo, vms, tabs, bits] = await Promise.all([fetchOk("/api/geometry"), fetchOk("/api/viewmaps"),
-                                                     fetchOk("/api/brdftables"), fetchOk("/api/visbits")]);
-    const at = { geo: 0, vms: 0, tabs: 0, bits: 0 };
-    for (const o of st.info.objects) st.objects.push(uploadObject(gl, o, { geo, vms, tabs, bits }, at));
-    await Promise.all(st.objects.map((o, i) => Promise.all((o.textures || []).map(async (t, j) => {
-      const up = objectTexture(gl, t, await fetchOk(`/api/texture/${i}/${j}`));
-      o[t.role === "emission" ? "emitTex" : "baseTex"] = up;
-    }))));
-    await setupGpu();
+    await upload();
     const c = st.info.camera;
     setCamera(c.origin, c.target, c.fov);
     st.k = st.info.max_k;
     st.terms = Math.min(200, st.info.max_terms);
     buildControls(st, { loadEnvironment, lightChanged, requestLight, requestReference, setLight });
     await loadEnvironment(0);
-    connect();
+    if (STATIC) {
+      if (!st.gpu) throw new Error(`this page relights on the GPU, and cannot here: ${st.sideNote}`);
+      $("light-side").textContent = `page (GPU memory ${(st.gpu.bytes / 2 ** 20).toFixed(0)} MiB; static export)`;
+      status("static export: no server", true);
+      requestLight();
+    } else connect();
   }
+
+  // Everything the GPU holds, from the payloads (again after a lost context: fetched again, from the browser's
+  // cache where it kept them).
+  async function upload() {
+    const [geo, vms, tabs, bits] = await Promise.all([fetchOk("/api/geometry"), fetchOk("/api/viewmaps"),
+                                                     fetchOk("/api/brdftables"), fetchOk("/api/visbits")]);
+    const at = { geo: 0, vms: 0, tabs: 0, bits: 0 };
+    st.objects = st.info.objects.map((o) => uploadObject(gl, o, { geo, vms, tabs, bits }, at));
+    await Promise.all(st.objects.map((o, i) => Promise.all((o.textures || []).map(async (t, j) => {
+      const up = objectTexture(gl, t, await fetchOk(`/api/texture/${i}/${j}`));
+      o[t.role === "emission" ? "emitTex" : "baseTex"] = up;
+    }))));
+    await setupGpu();
+  }
+
+  // A lost WebGL context (a GPU reset, a driver update, too many pages on the GPU): nothing is drawn until the
+  // browser restores it; then every program, buffer and texture is made again and the light redone.
+  let lost = false;
+  canvas.addEventListener("webglcontextlost", (ev) => {
+    ev.preventDefault(); // ask for the context back
+    lost = true;
+    status("the GPU context was lost: waiting for the browser to restore it");
+  });
+  canvas.addEventListener("webglcontextrestored", () => {
+    const side = st.side;
+    progs = programs(gl);
+    st.gpu = null; st.lightBase = null; st.envTex = null; st.refTex = null; st.showRef = false;
+    st.taps = new Map();
+    upload().then(() => loadEnvironment(st.env)).then(() => {
+      if (st.gpu || side === "server") st.side = side;
+      lost = false;
+      api.restored = (api.restored || 0) + 1;
+      status("GPU context restored", true);
+      requestLight();
+      st.dirty = true;
+    }).catch((err) => { status(String(err.message || err)); api.stats.errors.push(String(err)); });
+  });
 
   // The page's own light side: every object's transport uploaded once (gpulight.js), or the reason it cannot.
   async function setupGpu() {
+    st.needs = { sharp: st.objects.some((o) => o.sharp), plain: st.objects.some((o) => !o.sharp),
+                 bounce: !!st.info.bounce };
     if (st.sideAsked === "server") { st.sideNote = "server (asked)"; return; }
     const why = new URLSearchParams(location.search).has("nofloat") ? "float render targets disabled (?nofloat)"
       : gpuUnavailable(gl);
     if (why) { st.sideNote = `server (${why})`; return; }
     const gpu = new GpuLight(gl, st.info.cube);
+    const need = gpu.estimate(st.info.objects, st.info.keep);
+    if (need.fail) { st.sideNote = `server (${need.fail})`; return; }
     for (let i = 0; i < st.objects.length; i++) {
-      const r = await fetch(`/api/transport/${i}`);
-      const fail = r.ok ? gpu.upload(st.objects[i], await r.arrayBuffer()) : await r.text();
+      let fail;
+      try { fail = gpu.upload(st.objects[i], await fetchOk(`/api/transport/${i}`)); }
+      catch (err) { fail = String(err.message || err); }
       if (fail) { st.sideNote = `server (${fail})`; return; }
     }
     st.gpu = gpu;
@@ -115,10 +154,12 @@ function start() {
   }
 
   async function loadEnvironment(i) {
-    const { tex, scale } = environmentTexture(gl, st.envTex, await fetchOk(`/api/env/${i}`));
+    const [bg, base] = await Promise.all([fetchOk(`/api/env/${i}`), st.gpu ? fetchOk(`/api/lightbase/${i}`) : null]);
+    const { tex, scale } = environmentTexture(gl, st.envTex, bg);
     st.envTex = tex;
     st.envScale = scale;
     st.envLoaded = i;
+    if (base) st.lightBase = new LightBase(base);
     st.dirty = true;
   }
 
@@ -146,6 +187,12 @@ function start() {
   // One light request in flight: while the server relights, later changes only mark the light stale, and the
   // newest state is sent when the answer arrives (the server also drops superseded requests: latest wins).
   function requestLight() {
+    if (st.side === "page" && st.lightBase) { // made in the next frame(); a newer change there supersedes it
+      if (st.localStale) api.stats.dropped += 1;
+      else st.localAsked = performance.now();
+      st.localStale = true;
+      return;
+    }
     if (st.lightInFlight) { st.lightStale = true; return; }
     st.lightStale = false;
     st.lightInFlight = send(lightMessage(st));
@@ -157,6 +204,7 @@ function start() {
     return new Promise((resolve) => {
       st.side = side;
       st.yaw += 0.25; // a new light each time: nothing cached on either side
+      if (side === "page" && st.lightBase) { resolve(relightHere()); return; }
       if (!send(lightMessage(st))) { resolve(Infinity); return; }
       st.waiter = { seq: st.seq, resolve };
     });
@@ -237,7 +285,58 @@ function start() {
     lightApplied(buf, h, arrived, off, scale);
   }
 
-  // The page's light side: the lights of a kind-4 frame met by every object's gather pass (gpulight.js).
+  // The page's light side, all of it here: the lights made from the base cubes (envlight.js) and met by every
+  // object's gather pass (gpulight.js). Returns its milliseconds.
+  function relightHere() {
+    const t0 = performance.now();
+    const L = st.lightBase.lights(st.yaw, st.pitch, st.terms, st.needs);
+    const made = performance.now();
+    st.gpu.setLights(L.lights);
+    for (const o of st.objects) {
+      st.gpu.relight(o, o.sharp && L.J > 0);
+      o.gpuT = true;
+      o.kSent = o.k;
+    }
+    sync(); // the GPU's work belongs to the light change's time
+    const done = performance.now(), ms = done - t0, asked = st.localAsked ?? t0;
+    st.localAsked = null;
+    const dirs = new Float32Array(48), power = new Float32Array(48);
+    dirs.set(L.dirs.subarray(0, 48));
+    power.set(L.power.subarray(0, 48));
+    if (st.inset) drawInsetLight(L.lights[0] || L.lights[1]);
+    const s = api.stats;
+    s.updates += 1;
+    s.relightMs = ms;
+    s.serverMs = 0;
+    s.latencyMs = done - asked; // from the change (the pointer event) to the new t on the GPU
+    s.latencies.push(s.latencyMs);
+    s.serverTimes.push(0);
+    s.breakdown.push([0, s.latencyMs, 0]);
+    s.lightsMs.push(made - t0); // the lights alone: rotation, resample, Haar, top M (envlight.js)
+    if (s.latencies.length > 1000) { s.latencies.shift(); s.serverTimes.shift(); s.breakdown.shift(); }
+    if (s.lightsMs.length > 1000) s.lightsMs.shift();
+    s.bytes = 0;
+    s.lastSeq = st.lightSeq = ++st.seq;
+    setLights(L.J, dirs, power, 1, L.rotation.map(Math.fround));
+    $("relight-ms").textContent = `${ms.toFixed(1)} ms in the page (lights ${(made - t0).toFixed(1)} ms, GPU `
+      + `${(ms - (made - t0)).toFixed(1)} ms)`;
+    $("latency-ms").textContent = `${s.latencyMs.toFixed(0)} ms (no round trip)`;
+    $("bytes").textContent = `0 (M = ${L.terms}; made in the page)`;
+    st.dirty = true;
+    st.pendingReady = true;
+    return ms;
+  }
+
+  function setLights(count, dirs, power, scale, rotation) {
+    st.lights = count;
+    st.lightDirs = dirs;
+    st.lightPow = power;
+    st.taps = new Map(); // per visibility-cube size: the lights' bilinear taps (uniform for all vertices)
+    st.scale = scale;
+    st.rotation = rotation;
+  }
+
+  // The server's kind-4 frame (its lights, for this page's gather pass).
   function onLightFrame(buf, h, arrived) {
     if (!st.gpu) return;
     const { lights, off } = readLightFrame(buf, h.b);
@@ -256,12 +355,7 @@ function start() {
   function lightApplied(buf, h, arrived, off, scale, gpuMs) {
     const { seq, serverMs } = h, kernelMs = gpuMs ?? h.kernelMs;
     const { dirs, power } = readLights(h.dv, off, h.lights);
-    st.lights = h.lights;
-    st.lightDirs = dirs;
-    st.lightPow = power;
-    st.taps = new Map(); // per visibility-cube size: the lights' bilinear taps (uniform for all vertices)
-    st.scale = scale;
-    st.rotation = h.rotation;
+    setLights(h.lights, dirs, power, scale, h.rotation);
     const s = api.stats;
     s.updates += 1;
     s.lastSeq = seq;
@@ -290,16 +384,38 @@ function start() {
     if (seq === st.lightSeq) lightAnswered();
   }
 
-  function drawInset(data, w, h, scale) {
+  // The inset: an RGB cross image (h, w, 3), float16 bits (the server's frame) or values.
+  function drawInset(data, w, h, scale, half = true) {
     const c = $("inset-canvas");
     c.width = w;
     c.height = h;
     const ctx = c.getContext("2d"), img = ctx.createImageData(w, h), gain = scale * 2 ** st.exposure;
     for (let i = 0; i < w * h; i++) {
-      for (let ch = 0; ch < 3; ch++) img.data[4 * i + ch] = Math.round(255 * srgb(HALF[data[3 * i + ch]] * gain));
+      for (let ch = 0; ch < 3; ch++) {
+        const x = half ? HALF[data[3 * i + ch]] : data[3 * i + ch];
+        img.data[4 * i + ch] = Math.round(255 * srgb(x * gain));
+      }
       img.data[4 * i + 3] = 255;
     }
     ctx.putImageData(img, 0, 0);
+  }
+
+  // The inset of the page's own M-term light: its cube (the inverse Haar transform) unfolded as the server's
+  // cross (allfreq.cubemap.cube_to_cross, "hcross"; st.info.cross: each face's row, column and half turn).
+  function drawInsetLight(li) {
+    const n = st.info.cube, dense = new Float32Array(6 * n * n * 3);
+    for (let m = 0; m < li.idx.length; m++) for (let ch = 0; ch < 3; ch++) dense[3 * li.idx[m] + ch] = li.val[3 * m + ch];
+    const cube = ihaarCube(dense, n), [rows, cols] = st.info.cross.grid, w = cols * n;
+    const img = new Float32Array(rows * n * w * 3);
+    st.info.cross.faces.forEach(([r, c, turn], f) => {
+      for (let y = 0; y < n; y++)
+        for (let x = 0; x < n; x++) {
+          const sy = turn ? n - 1 - y : y, sx = turn ? n - 1 - x : x;
+          for (let ch = 0; ch < 3; ch++)
+            img[((r * n + y) * w + c * n + x) * 3 + ch] = cube[((f * n + sy) * n + sx) * 3 + ch];
+        }
+    });
+    drawInset(img, w, rows * n, 1, false);
   }
 
   // ----------------------------------------------------------------------------------------- drawing
@@ -419,7 +535,8 @@ function start() {
   }
 
   function frame(now) {
-    if (st.dirty && st.info && !st.choosing) { // no frames while the light sides are timed (frames would delay them)
+    if (st.localStale && !st.choosing && st.gpu && !lost) { st.localStale = false; relightHere(); }
+    if (st.dirty && st.info && !st.choosing && !lost) { // no frames while the light sides are timed (frames would delay them)
       st.dirty = false;
       draw();
       api.stats.draws += 1;
@@ -484,7 +601,8 @@ function start() {
   api.snapshot = () => { draw(); return canvas.toDataURL("image/png"); };
   api.state = st;
   // true when the picture shows the newest light: the light side chosen, nothing in flight, nothing stale
-  api.idle = () => !st.choosing && !st.lightInFlight && !st.lightStale && api.stats.lastSeq === st.lightSeq;
+  api.idle = () => !st.choosing && !st.lightInFlight && !st.lightStale && !st.localStale && !lost
+    && api.stats.lastSeq === st.lightSeq;
   // milliseconds per frame, GPU work included (a one-pixel readPixels waits for it), over n frames: what
   // bounds the orbit frame rate
   api.gpuT = (i) => Array.from(st.gpu.readback(st.objects[i]));
