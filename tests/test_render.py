@@ -260,6 +260,39 @@ def test_reference_per_pixel_furnace():
     np.testing.assert_allclose(img[hit], 1.0, rtol=5e-3)
 
 
+def test_reference_per_pixel_monte_carlo_against_the_quadrature():
+    """``light_rays``: the per-pixel reference by Monte Carlo (allfreq.direct), every pixel at all its samples.
+    A lone Lambert sphere under L = 2 is ρ L (each pixel the mean of 4 sub-pixel points × 64 rays: their
+    standard deviation over the pixels, measured, 2.9%; the mean within five standard errors, plus the facets'
+    1.6e-3 of the test above); and a glossy sphere under the sky matches the cube quadrature's
+    picture within the noise (relative L2 0.8% measured at 4096 rays against the 6×64×64 quadrature)."""
+    sc = load_scene("builtin:sphere?vertices=300", "diffuse:reflectance=0.5")
+    light = relight.Lighting("builtin:uniform?value=2", terms=1)
+    cam = render.Camera.look_at((0, 0, 4), (0, 0, 0), fov=30, size=(12, 9))
+    img = render.reference(sc, cam, light, cube=16, per_pixel=True, spp=4, quiet=True, light_rays=256)
+    d = cam.rays().reshape(-1, 3)
+    t = np.sum(-d * cam.origin, axis=1)
+    hit = (np.linalg.norm(cam.origin + d * t[:, None], axis=1) < 0.8).reshape(9, 12)
+    vals = img[hit][:, 0]
+    assert abs(vals.mean() - 1.0) < 5 * vals.std() / math.sqrt(vals.size) + 2e-3, (vals.mean(), vals.std())
+    assert vals.std() < 0.05
+    sc = load_scene("builtin:sphere?vertices=2000", "roughconductor:alpha=0.2")
+    light = relight.Lighting("builtin:sky", terms=1)
+    cam = render.Camera.look_at((0, 0.5, 4), (0, 0, 0), fov=30, size=(24, 18))
+    # one sample per pixel on both sides: the same points (with 4, the Monte Carlo reference averages every
+    # pixel's area where the quadrature's shades its centre: 6.4% apart here, the pixel filter, not the light)
+    quad = render.reference(sc, cam, light, cube=64, per_pixel=True, spp=1, quiet=True)
+    mc = render.reference(sc, cam, light, cube=16, per_pixel=True, spp=1, quiet=True, light_rays=4096)
+    hit = quad.max(axis=-1) > 0
+    err = np.linalg.norm((mc - quad)[hit]) / np.linalg.norm(quad[hit])
+    assert err < MC_GLOSSY_TOL, err
+
+
+#: Monte Carlo against quadrature on the glossy sphere above (GGX α = 0.2, 4096 rays a pixel): its noise and the
+#: quadrature's texel bias together, measured 0.8%; three times that.
+MC_GLOSSY_TOL = 0.025
+
+
 # ------------------------------------------------------------------------------------------ antialiasing
 def _tilted_square():
     """A unit square in the plane z = 0, turned 30° about z (no edge along a pixel row or column)."""

@@ -449,13 +449,16 @@ SCREENSHOT_MEAN_LEVELS = 0.5
 SCREENSHOT_P99_LEVELS = 2.0
 
 
-@pytest.mark.parametrize("side", ["server", "page"])
+@pytest.mark.parametrize("side", ["server", "page", "page-dense"])
 def test_page_draws_and_matches_render(browser, server, tmp_path, side):
     """The page's picture against ``render --spp 1`` at the same light, with the light side on the server (it
-    streams ``t``) and on the page's GPU (its gather pass, gpulight.js)."""
+    streams ``t``) and in the page (its own lights, envlight.js, and its GPU's gather pass, gpulight.js), at M =
+    200 and with the dense light (every coefficient of the cube, on both sides)."""
     viewer, url = server
-    page = _open(browser, url + f"?side={side}")
-    assert page.evaluate("window.allfreq.state.side") == side
+    page = _open(browser, url + f"?side={side.split('-')[0]}")
+    assert page.evaluate("window.allfreq.state.side") == side.split("-")[0]
+    terms = 6 * viewer.n**2 if side.endswith("dense") else 200
+    page.evaluate(f"window.allfreq.state.terms = {terms}")
     origin, target = [0.4, 2.2, 4.2], [0.0, 0.6, 0.0]
     page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
     page.evaluate("window.allfreq.setLight(30, 10)")
@@ -463,12 +466,15 @@ def test_page_draws_and_matches_render(browser, server, tmp_path, side):
     page.locator("#background").uncheck()
     _settle(page)
     shot = _snapshot(page).astype(np.float64)
+    sent = page.evaluate("window.allfreq.stats.bytes")
     page.close()
     assert shot.shape == (240, 320, 3)
 
-    light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(30, 10))
+    light = relight.Lighting(viewer.environments[0][1], terms, light_rotation(30, 10))
     cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
     t = viewer.scene.relight(light)
+    # the page's side sends nothing; the server's every vertex's t (float16), the header and the sharp lights
+    assert sent == (0 if side.startswith("page") else sum(x.size for x in t.t) * 2 + 80 + 24 * t.sharp_count)
     from allfreq.images import tonemap
 
     # one sample per pixel, as the page draws (no multisampling)

@@ -44,14 +44,22 @@ def _pow2_size(text: str) -> int:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def _positive_int(text: str) -> int:
+def _int_at_least(text: str, low: int) -> int:
     try:
         n = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"{n} must be at least 1")
+    if n < low:
+        raise argparse.ArgumentTypeError(f"{n} must be at least {low}")
     return n
+
+
+def _positive_int(text: str) -> int:
+    return _int_at_least(text, 1)
+
+
+def _nonnegative_int(text: str) -> int:
+    return _int_at_least(text, 0)
 
 
 # --------------------------------------------------------------------------------------------- envmap
@@ -394,7 +402,7 @@ def _cmd_reference(args: argparse.Namespace) -> int:
     light = Lighting(_environment(args, env), 1, static, args.light_exposure)
     img = reference(src, cam, light, cube=args.cube, per_pixel=args.per_pixel, background=not args.no_background,
                     quiet=args.quiet, bounces=args.bounces, bounce_rays=args.bounce_rays,
-                    spp=args.spp or DEFAULT_SPP)
+                    spp=args.spp or DEFAULT_SPP, light_rays=args.light_rays)
     write_image(args.out, img, args.exposure, args.tonemap)
     if not args.quiet:
         print(f"wrote {args.out}")
@@ -625,6 +633,10 @@ def build_parser() -> argparse.ArgumentParser:
     _output_flags(q)
     q.add_argument("--cube", type=_pow2_size, default=64, help="lighting and visibility cube N (default 64)")
     q.add_argument("--per-pixel", action="store_true", help="shade every pixel's own surface point (slower)")
+    q.add_argument("--light-rays", type=_nonnegative_int, default=0, metavar="N",
+                   help="Monte Carlo direct light, N rays a point (a pixel's shared by its --spp samples, every "
+                        "pixel taking all of them): environment, cosine and GGX-lobe sampling mixed, no cube texels "
+                        "(default 0: the quadrature over every texel of --cube)")
     q.add_argument("--bounces", type=int, choices=[0, 1], default=None,
                    help="0: direct light; 1: plus one bounce, Monte Carlo with its standard error printed "
                         "(default: as the .prt was precomputed, else 1)")

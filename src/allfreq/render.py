@@ -441,6 +441,47 @@ def _shade_points_reference(backend, points, normals, tangents, eyes, materials,
     return out
 
 
+def _shade_points_sampled(backend, points, normals, tangents, eyes, materials, light, sampler, rays, eps,
+                          progress=None, colours=None, seed: int = 0) -> np.ndarray:
+    """``∫ V f cos L dω`` at points ``(P, 3)`` by Monte Carlo (:func:`allfreq.direct.direct_light`: ``rays`` rays
+    each from a mix of environment, cosine and GGX-lobe sampling, the environment's exact radiance along each);
+    the arguments as :func:`_shade_points_reference`'s. Returns ``(P, 3)`` radiance."""
+    from .direct import direct_light
+
+    mats, which = materials
+    rng = np.random.default_rng(seed)
+    out = np.zeros((points.shape[0], 3))
+    chunk = max(16, (1 << 20) // max(rays, 1))  # about a million rays at a time
+    for a in range(0, points.shape[0], chunk):
+        b = min(a + chunk, points.shape[0])
+        nrm = normals[a:b] / np.linalg.norm(normals[a:b], axis=1, keepdims=True)
+        tng = tangents[a:b] - np.sum(tangents[a:b] * nrm, axis=1, keepdims=True) * nrm
+        tng /= np.linalg.norm(tng, axis=1, keepdims=True)
+        frames = np.stack([tng, np.cross(nrm, tng), nrm], axis=1)
+        wo = np.einsum("pij,pj->pi", frames, eyes[a:b])
+        low = wo[:, 2] < HORIZON_Z  # seen from below the horizon (silhouettes): projected onto it, as render does
+        if low.any():
+            xy = wo[low, :2]
+            norm = np.linalg.norm(xy, axis=1, keepdims=True)
+            xy = np.where(norm > 0, xy / np.maximum(norm, 1e-300), [1.0, 0.0]) * math.sqrt(1 - HORIZON_Z**2)
+            wo[low] = np.concatenate([xy, np.full((xy.shape[0], 1), HORIZON_Z)], axis=1)
+        w = which[a:b]
+        col = None if colours is None else colours[a:b]
+
+        def brdf_eval(wi, wl, rows, w=w, col=col):
+            val = np.zeros((rows.size, 3))
+            for i in np.unique(w[rows]):
+                sel = w[rows] == i
+                c = None if col is None or np.isnan(col[rows[sel], 0]).all() else col[rows[sel]]
+                val[sel] = mats[i].eval(wi[sel], wl[sel], c)
+            return val
+
+        out[a:b] = direct_light(backend, points[a:b], frames, wo, brdf_eval, light, sampler, rays, eps, rng)
+        if progress is not None:
+            progress.update(b - a)
+    return out
+
+
 def _bounce_reference(backend, points, normals, tangents, eyes, which, mats, geo, cube_l, cube, eps, rays, quiet,
                       progress, colours=None):
     from tqdm import tqdm
@@ -472,7 +513,8 @@ def _bounce_stats(stats: dict | None, direct: np.ndarray, add: np.ndarray, err: 
 
 def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per_pixel: bool = False,
               background: bool = True, quiet: bool = False, progress=None, bounces: int | None = None,
-              bounce_rays: int = 64, stats: dict | None = None, spp: int = DEFAULT_SPP) -> np.ndarray:
+              bounce_rays: int = 64, stats: dict | None = None, spp: int = DEFAULT_SPP,
+              light_rays: int = 0) -> np.ndarray:
     """Brute-force ground truth ``(H, W, 3)`` for the scene of a ``.prt`` file (or a Scene), no PRT approximation.
 
     Parameters
@@ -499,6 +541,11 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         file asks for (:attr:`allfreq.scene.Scene.bounces`), else 1.
     bounce_rays : int
         Bounce rays per shaded point (a square number).
+    light_rays : int
+        0 (the default): the direct light is the quadrature over every texel of the ``cube``. Otherwise that many
+        Monte Carlo rays per shaded point (:mod:`allfreq.direct`: environment, cosine and GGX-lobe sampling
+        mixed, the environment's exact radiance along each ray): no texel bias for sharp lobes and small
+        sources, noise instead.
     stats : dict, optional
         Filled with ``bounce_fraction`` (bounce / total energy over the shaded points) and ``bounce_std_error``
         (the Monte Carlo standard error of the image's bounce energy, relative to the total), and
@@ -539,6 +586,13 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
     backend = make_backend(verts, faces, "embree")
     eps = RAY_EPSILON * diag
     cube_l = light.cube(cube)
+    sampler = None
+    if light_rays:
+        from .direct import SAMPLER_CUBE, EnvironmentSampler
+
+        if light_rays < 0:
+            raise SpecError(f"--light-rays {light_rays} must be 0 (the cube quadrature) or positive")
+        sampler = EnvironmentSampler(light.cube(SAMPLER_CUBE))
     mats = [texture_mod.TexturedBRDF(b, texture_mod.first(tx, "base_color") if uvs is not None else None,
                                      texture_mod.has_vertex_colours(colors, *vr))
             for (vr, _, b), tx in zip(objs, textures, strict=True)]
@@ -558,6 +612,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
                "uvs": uvs, "colors": colors}
     offs = spp_offsets(spp)
     bounce_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    seeds = list(range(10_000))  # one random stream per shading call (the sub-pixel samples are independent)
 
     def light_paths(pts, nrm, tng, eyes, which, bar, uv=None, fp=None, fac=None):
         """Direct (and bounce) radiance ``(P, 3)`` at the surface points (their texture coordinates ``uv`` and
@@ -571,8 +626,13 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
                 if m.varies and sel.any():
                     colours[sel] = m.colour(None if uv is None else uv[sel], None if fp is None else fp[sel],
                                             None if fac is None else fac[sel], int(sel.sum()))
-        out = _shade_points_reference(backend, pts, nrm, tng, eyes, (mats, which), cube_l, cube, eps, bar,
-                                      colours=colours)
+        if light_rays:  # per pixel: shared among its spp samples
+            rays = max(1, light_rays // (len(offs) if per_pixel else 1))
+            out = _shade_points_sampled(backend, pts, nrm, tng, eyes, (mats, which), light, sampler, rays,
+                                        eps, bar, colours=colours, seed=len(bounce_parts) + 17 * seeds.pop())
+        else:
+            out = _shade_points_reference(backend, pts, nrm, tng, eyes, (mats, which), cube_l, cube, eps, bar,
+                                          colours=colours)
         if bounces:
             add, err = _bounce_reference(backend, pts, nrm, tng, eyes, which, mats, geo, cube_l, cube, eps,
                                          bounce_rays, quiet, progress, colours=colours)
@@ -612,8 +672,18 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
                 col[~hit] = light.background(d[~hit])
             return col
 
-        try:  # one shaded sample per pixel, all spp where the primary rays straddle an edge (geometry only)
-            col = supersample(backend, camera, spp, shade_samples, face_start, shade_base=False, stats=stats)
+        try:
+            if light_rays:  # Monte Carlo over the pixel too: every pixel at all spp offsets, light_rays in all
+                offs_all = spp_offsets(spp)
+                col = np.zeros((camera.width * camera.height, 3))
+                for off in offs_all:
+                    d, hits = _hits(backend, camera, off)
+                    col += shade_samples(d, hits, None)
+                col /= len(offs_all)
+                if stats is not None:
+                    stats["refined_pixels"] = 1.0
+            else:  # one shaded sample per pixel, all spp where the primary rays straddle an edge (geometry only)
+                col = supersample(backend, camera, spp, shade_samples, face_start, shade_base=False, stats=stats)
         finally:
             bar.close()
     else:

@@ -1,14 +1,15 @@
 """Error study: relative L2 image error of the method against the brute-force reference.
 
 One parameter varies at a time around the defaults (K = 4, N = 128, 6×32×32, M = 200): K (1, 2, 4, 8), M (25 to
-1000, and 6144: every coefficient, the page's dense light), N (32 to 512) and the cube resolution (16, 32, 64), for three materials on a torus knot over a diffuse
-floor (the demo scene, smaller), each under ``builtin:studio`` (small bright lights, sharp shadows) and
-``builtin:sky`` (a sun and a smooth sky). The reference (:func:`allfreq.render.reference`) uses the full BRDF,
-the full lighting on a 6×64×64 cube and every texel's visibility, shaded at the vertices like the method.
+1000, and 6144: every coefficient, the page's dense light), N (32 to 512) and the cube resolution (16, 32, 64), for
+three materials on a torus knot over a diffuse floor (the demo scene, smaller), each under ``builtin:studio``
+(small bright lights, sharp shadows) and ``builtin:sky`` (a sun and a smooth sky). The reference
+(:func:`allfreq.render.reference`) uses the full BRDF, the full lighting on a 6×64×64 cube and every texel's
+visibility, shaded at the vertices like the method.
 
-The error is ``‖img − ref‖₂ / ‖ref‖₂`` over the pixels that see the objects (RGB, linear radiance); the storage
-is the transport's bytes per knot vertex (indices and float16 values of its K × N coefficients, and in the
-default split glossy mode its visibility bits, which come out of the same budget).
+The error is ``‖img − ref‖₂ / ‖ref‖₂`` over the pixels that see the objects (RGB, linear radiance); the storage is
+the transport's bytes per knot vertex (indices and float16 values of its K × N coefficients, and in the default
+split glossy mode its visibility bits, which come out of the same budget).
 """
 
 from __future__ import annotations
