@@ -2,8 +2,10 @@
 
 The page holds the geometry, the per-vertex ``t_k`` and the view maps ``G_k`` (as a texture); its fragment shader
 evaluates ``Σ_k G_k(ωo) t_k`` per pixel like :func:`allfreq.render.render_prt`, so orbiting never talks to the
-server. Rotating the light sends the rotation over a WebSocket; the server relights with the sparse kernel and
-streams the new ``t`` back as float16 (:mod:`allfreq.viewer.protocol`).
+server. A light change runs on one of two sides: the page's (it makes the lights from each environment's base
+cubes, ``static/envlight.js``, and relights on its GPU, ``static/gpulight.js``: nothing on the wire), or the
+server's (it relights with the sparse kernel and streams the new ``t`` as float16, :mod:`allfreq.viewer.protocol`).
+:mod:`allfreq.viewer.export` writes the page as a static folder that needs no server.
 
 Examples
 --------

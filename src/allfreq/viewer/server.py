@@ -28,6 +28,8 @@ HTTP routes (everything the page needs; nothing else is served, no file is serve
   the indices ``(V, K, N)`` uint16, the values ``(V, K, N)`` as stored (float16 bits, or int8 padded to 4 bytes and
   followed by the q8 scales ``(V, K)`` float32), then with flag 2 the tint ``(V, K, 3)`` float32. 409 when an index
   needs more than 16 bits (the page then relights through the server).
+- ``GET /api/lightbase/{i}`` environment ``i``'s base cubes for the page's own light change (:meth:`Viewer.light_base`,
+  ``static/envlight.js``): fetched once per environment, every light change then made in the page.
 - ``WS /ws`` light and reference requests (:mod:`allfreq.viewer.protocol`); a light request with
   ``"side": "page"`` is answered with the lights alone (kind 4), not the relit ``t``.
 
