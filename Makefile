@@ -53,7 +53,8 @@ test-fast: $(STAMP) lint browser
 bench: $(STAMP)
 	$(VENV)/bin/allfreq bench
 
-# the full evaluation (about 45 min with the glossy suite): docs/results.md, docs/results.json and the plots in docs/img/results/
+# the full evaluation (110 min on this 2-core machine, 2026-12-19; the page's header gives the minutes of each suite):
+# docs/results.md, docs/results.json and the plots in docs/img/results/
 results: $(STAMP) browser
 	$(VENV)/bin/allfreq bench --results docs/results.md
 
