@@ -133,6 +133,16 @@ SLOW = {
     "tests/test_glossy.py::test_visibility_bits_against_shadow_rays": "a glossy precompute and shadow rays per pixel",
     "tests/test_viewer.py::test_the_page_picks_its_light_side_and_falls_back": "two browser pages",
     "tests/test_viewer.py::test_reference_button_shows_the_brute_force_frame": "a browser page and a reference",
+    # 2026-12-19: the tests of the page's own light side and the export (make test-fast went 1.9 -> 2.6 min)
+    "tests/test_viewer.py::test_the_static_export_relights_and_orbits_with_no_server":
+        "an export, a static server, a browser page and a render",
+    "tests/test_viewer.py::test_the_page_survives_a_lost_webgl_context":
+        "a browser page rebuilt after a lost context",
+    "tests/test_viewer.py::test_the_pages_lights_are_the_servers": "a browser page and two light changes both ways",
+    "tests/test_viewer.py::test_the_pages_resample_haar_and_selection_are_the_cpus":
+        "a browser page running envlight.js on 73,728 numbers",
+    "tests/test_render.py::test_reference_per_pixel_monte_carlo_against_the_quadrature":
+        "two per-pixel references of a glossy sphere, one at 4096 rays a pixel",
     "tests/test_viewer.py::test_the_page_works_through_its_token": "a browser page",
     "tests/test_viewer.py::test_the_pages_gpu_relights_as_the_cpu_does": "a precompute and a browser page each",
 }
