@@ -442,14 +442,13 @@ def _shade_points_reference(backend, points, normals, tangents, eyes, materials,
 
 
 def _shade_points_sampled(backend, points, normals, tangents, eyes, materials, light, sampler, rays, eps,
-                          progress=None, colours=None, seed: int = 0) -> np.ndarray:
+                          rng: np.random.Generator, progress=None, colours=None) -> np.ndarray:
     """``∫ V f cos L dω`` at points ``(P, 3)`` by Monte Carlo (:func:`allfreq.direct.direct_light`: ``rays`` rays
     each from a mix of environment, cosine and GGX-lobe sampling, the environment's exact radiance along each);
-    the arguments as :func:`_shade_points_reference`'s. Returns ``(P, 3)`` radiance."""
+    the arguments as :func:`_shade_points_reference`'s, ``rng`` the random stream. Returns ``(P, 3)`` radiance."""
     from .direct import direct_light
 
     mats, which = materials
-    rng = np.random.default_rng(seed)
     out = np.zeros((points.shape[0], 3))
     chunk = max(16, (1 << 20) // max(rays, 1))  # about a million rays at a time
     for a in range(0, points.shape[0], chunk):
@@ -612,7 +611,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
                "uvs": uvs, "colors": colors}
     offs = spp_offsets(spp)
     bounce_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-    seeds = list(range(10_000))  # one random stream per shading call (the sub-pixel samples are independent)
+    rng = np.random.default_rng(0)  # one stream for every shading call: the sub-pixel samples stay independent
 
     def light_paths(pts, nrm, tng, eyes, which, bar, uv=None, fp=None, fac=None):
         """Direct (and bounce) radiance ``(P, 3)`` at the surface points (their texture coordinates ``uv`` and
@@ -629,7 +628,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         if light_rays:  # per pixel: shared among its spp samples
             rays = max(1, light_rays // (len(offs) if per_pixel else 1))
             out = _shade_points_sampled(backend, pts, nrm, tng, eyes, (mats, which), light, sampler, rays,
-                                        eps, bar, colours=colours, seed=len(bounce_parts) + 17 * seeds.pop())
+                                        eps, rng, bar, colours=colours)
         else:
             out = _shade_points_reference(backend, pts, nrm, tng, eyes, (mats, which), cube_l, cube, eps, bar,
                                           colours=colours)
@@ -674,12 +673,11 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
 
         try:
             if light_rays:  # Monte Carlo over the pixel too: every pixel at all spp offsets, light_rays in all
-                offs_all = spp_offsets(spp)
                 col = np.zeros((camera.width * camera.height, 3))
-                for off in offs_all:
+                for off in offs:
                     d, hits = _hits(backend, camera, off)
                     col += shade_samples(d, hits, None)
-                col /= len(offs_all)
+                col /= len(offs)
                 if stats is not None:
                     stats["refined_pixels"] = 1.0
             else:  # one shaded sample per pixel, all spp where the primary rays straddle an edge (geometry only)

@@ -33,9 +33,8 @@ MIN_SAVING = 0.05
 MARK = ".allfreq-export"
 
 
-def _routes(viewer) -> dict[str, bytes | None]:
-    """Every route the page fetches, with its payload (None: made on demand, large)."""
-    info = viewer.scene_info()
+def _routes(viewer, info: dict) -> dict:
+    """Every route the page fetches (``info``: the scene JSON), with what makes its payload."""
     routes: dict[str, object] = {"/api/geometry": viewer.geometry, "/api/viewmaps": viewer.viewmaps,
                                  "/api/brdftables": viewer.brdf_tables, "/api/visbits": viewer.vis_bits}
     from .server import _texture_payload
@@ -130,7 +129,7 @@ def _write(viewer, info: dict, tmp: Path, static_files: dict, echo) -> dict:
     parts: dict[str, dict[str, int]] = {}
     files: dict[str, str] = {}
     gpu, background = 0, 0
-    routes = _routes(viewer)
+    routes = _routes(viewer, info)
     for k, (route, make) in enumerate(routes.items()):
         raw = make()
         if route.startswith("/api/env/"):  # one background on the GPU at a time
@@ -138,11 +137,9 @@ def _write(viewer, info: dict, tmp: Path, static_files: dict, echo) -> dict:
         elif not route.startswith("/api/lightbase/"):  # the light bases stay in JavaScript
             gpu += len(raw)
         name = route.removeprefix("/api/").replace("/", "-") + ".bin"
-        packed = gzip.compress(raw, compresslevel=6, mtime=0)
-        if len(packed) <= (1.0 - MIN_SAVING) * len(raw):
-            name, raw_len, raw = name + ".gz", len(raw), packed
-        else:
-            raw_len = len(raw)
+        raw_len, packed = len(raw), gzip.compress(raw, compresslevel=6, mtime=0)
+        if len(packed) <= (1.0 - MIN_SAVING) * raw_len:
+            name, raw = name + ".gz", packed
         (data / name).write_bytes(raw)
         files[route] = name
         p = parts.setdefault(_part(route), {"raw": 0, "stored": 0})

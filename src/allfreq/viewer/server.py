@@ -434,19 +434,17 @@ class Viewer:
             data = await asyncio.get_running_loop().run_in_executor(None, self.transport, i)
             return Response(data, media_type="application/octet-stream")
 
-        async def lightbase(request):
-            i = request.path_params["i"]
-            if not 0 <= i < len(self.environments):
-                return Response("no such environment", status_code=404)
-            data = await asyncio.get_running_loop().run_in_executor(None, self.light_base, i)
-            return Response(data, media_type="application/octet-stream")
+        def per_environment(make):
+            """A route over environment ``i``: ``make(i)`` in a worker thread, 404 for no such environment."""
+            async def route(request):
+                i = request.path_params["i"]
+                if not 0 <= i < len(self.environments):
+                    return Response("no such environment", status_code=404)
+                data = await asyncio.get_running_loop().run_in_executor(None, make, i)
+                return Response(data, media_type="application/octet-stream")
+            return route
 
-        async def env(request):
-            i = request.path_params["i"]
-            if not 0 <= i < len(self.environments):
-                return Response("no such environment", status_code=404)
-            data = await asyncio.get_running_loop().run_in_executor(None, self.background, i)
-            return Response(data, media_type="application/octet-stream")
+        env, lightbase = per_environment(self.background), per_environment(self.light_base)
 
         async def ws(websocket):
             origin = websocket.headers.get("origin")

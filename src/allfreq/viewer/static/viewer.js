@@ -74,10 +74,10 @@ function start() {
   }
 
   // ----------------------------------------------------------------------------------------- loading
-  const fetchOk = fetchData; // the server's routes, or a static export's files (protocol.js)
 
+  // every payload through fetchData: the server's routes, or a static export's files (protocol.js)
   async function load() {
-    st.info = await fetchOk("/api/scene", "json");
+    st.info = await fetchData("/api/scene", "json");
     if (STATIC) for (const id of ["reference", "ref-width", "show-ref"]) $(id).closest("label, .row").hidden = true;
     st.info.max_k = Math.min(st.info.max_k, MAX_K); // vertex attributes: position, normal, tangent and 8 t_k
     await upload();
@@ -98,12 +98,12 @@ function start() {
   // Everything the GPU holds, from the payloads (again after a lost context: fetched again, from the browser's
   // cache where it kept them).
   async function upload() {
-    const [geo, vms, tabs, bits] = await Promise.all([fetchOk("/api/geometry"), fetchOk("/api/viewmaps"),
-                                                     fetchOk("/api/brdftables"), fetchOk("/api/visbits")]);
+    const [geo, vms, tabs, bits] = await Promise.all([fetchData("/api/geometry"), fetchData("/api/viewmaps"),
+                                                     fetchData("/api/brdftables"), fetchData("/api/visbits")]);
     const at = { geo: 0, vms: 0, tabs: 0, bits: 0 };
     st.objects = st.info.objects.map((o) => uploadObject(gl, o, { geo, vms, tabs, bits }, at));
     await Promise.all(st.objects.map((o, i) => Promise.all((o.textures || []).map(async (t, j) => {
-      const up = objectTexture(gl, t, await fetchOk(`/api/texture/${i}/${j}`));
+      const up = objectTexture(gl, t, await fetchData(`/api/texture/${i}/${j}`));
       o[t.role === "emission" ? "emitTex" : "baseTex"] = up;
     }))));
     await setupGpu();
@@ -145,7 +145,7 @@ function start() {
     if (need.fail) { st.sideNote = `server (${need.fail})`; return; }
     for (let i = 0; i < st.objects.length; i++) {
       let fail;
-      try { fail = gpu.upload(st.objects[i], await fetchOk(`/api/transport/${i}`)); }
+      try { fail = gpu.upload(st.objects[i], await fetchData(`/api/transport/${i}`)); }
       catch (err) { fail = String(err.message || err); }
       if (fail) { st.sideNote = `server (${fail})`; return; }
     }
@@ -154,7 +154,7 @@ function start() {
   }
 
   async function loadEnvironment(i) {
-    const [bg, base] = await Promise.all([fetchOk(`/api/env/${i}`), st.gpu ? fetchOk(`/api/lightbase/${i}`) : null]);
+    const [bg, base] = await Promise.all([fetchData(`/api/env/${i}`), st.gpu ? fetchData(`/api/lightbase/${i}`) : null]);
     const { tex, scale } = environmentTexture(gl, st.envTex, bg);
     st.envTex = tex;
     st.envScale = scale;
@@ -309,11 +309,8 @@ function start() {
     s.relightMs = ms;
     s.serverMs = 0;
     s.latencyMs = done - asked; // from the change (the pointer event) to the new t on the GPU
-    s.latencies.push(s.latencyMs);
-    s.serverTimes.push(0);
-    s.breakdown.push([0, s.latencyMs, 0]);
+    recordLatency(s, s.latencyMs, [0, s.latencyMs, 0], 0);
     s.lightsMs.push(made - t0); // the lights alone: rotation, resample, Haar, top M (envlight.js)
-    if (s.latencies.length > 1000) { s.latencies.shift(); s.serverTimes.shift(); s.breakdown.shift(); }
     if (s.lightsMs.length > 1000) s.lightsMs.shift();
     s.bytes = 0;
     s.lastSeq = st.lightSeq = ++st.seq;
@@ -325,6 +322,14 @@ function start() {
     st.dirty = true;
     st.pendingReady = true;
     return ms;
+  }
+
+  // One light change's latency, its parts (wire, page, server) and the server's time, the last 1000 kept.
+  function recordLatency(s, ms, parts, serverMs) {
+    s.latencies.push(ms);
+    s.breakdown.push(parts);
+    s.serverTimes.push(serverMs);
+    if (s.latencies.length > 1000) { s.latencies.shift(); s.serverTimes.shift(); s.breakdown.shift(); }
   }
 
   function setLights(count, dirs, power, scale, rotation) {
@@ -366,11 +371,7 @@ function start() {
     const sent = st.sentAt.get(seq);
     if (sent !== undefined) {
       s.latencyMs = performance.now() - sent;
-      s.latencies.push(s.latencyMs);
-      s.breakdown.push([arrived - sent, performance.now() - arrived, serverMs]);
-      if (s.breakdown.length > 1000) s.breakdown.shift();
-      s.serverTimes.push(serverMs);
-      if (s.latencies.length > 1000) { s.latencies.shift(); s.serverTimes.shift(); }
+      recordLatency(s, s.latencyMs, [arrived - sent, performance.now() - arrived, serverMs], serverMs);
     }
     for (const key of st.sentAt.keys()) if (key <= seq) st.sentAt.delete(key);
     $("relight-ms").textContent = `${kernelMs.toFixed(1)} ms ${gpuMs === undefined ? "on the server" : "on the GPU"}`
