@@ -317,8 +317,10 @@ def test_render_with_bounce_matches_the_reference(blob):
     assert p1.prt.settings["bounces"] == 1  # the default
     light = relight.Lighting(exr, 200)
     stats: dict = {}
-    ref1 = render.reference(sc, CAM, light, cube=64, per_pixel=True, spp=1, background=False, quiet=True, stats=stats)
-    ref0 = render.reference(sc, CAM, light, cube=64, per_pixel=True, spp=1, background=False, quiet=True, bounces=0)
+    ref1 = render.reference(sc, CAM, light, cube=64, per_pixel=True, light_rays=0, spp=1, background=False,
+                            quiet=True, stats=stats)
+    ref0 = render.reference(sc, CAM, light, cube=64, per_pixel=True, light_rays=0, spp=1, background=False,
+                            quiet=True, bounces=0)
     m = ref0.sum(axis=-1) > 0
     img = render.render_prt(p1, CAM, p1.relight(light), light, spp=1, background=False)
 

@@ -195,7 +195,8 @@ def _mask(scene, cam):
 def test_split_render_is_close_to_brute_force_and_never_negative(blob):
     sc, split, sep, exr, _ = blob
     light = relight.Lighting(exr, 200)
-    ref = render.reference(sc, CAM, light, cube=64, per_pixel=True, spp=1, background=False, quiet=True, bounces=0)
+    ref = render.reference(sc, CAM, light, cube=64, per_pixel=True, light_rays=0, spp=1, background=False,
+                           quiet=True, bounces=0)
     m = _mask(split, CAM)
 
     def err(img):
@@ -218,7 +219,8 @@ def test_visibility_bits_against_shadow_rays(blob):
     t = split.relight(light)
     bits = render.render_prt(split, CAM, t, light, spp=1, background=False)
     rays = render.render_prt(split, CAM, t, light, spp=1, background=False, exact_visibility=True)
-    ref = render.reference(sc, CAM, light, cube=64, per_pixel=True, spp=1, background=False, quiet=True, bounces=0)
+    ref = render.reference(sc, CAM, light, cube=64, per_pixel=True, light_rays=0, spp=1, background=False,
+                           quiet=True, bounces=0)
     obj = _mask(split, CAM)
     d = CAM.rays().reshape(-1, 3)
     tri = split.backend.intersect(np.broadcast_to(CAM.origin, d.shape), d).tri.reshape(CAM.height, CAM.width)
@@ -250,7 +252,8 @@ def test_the_default_is_no_worse_than_separable(spec, blob, tmp_path):
     sc = load_scene(toml)
     cam = render.Camera.look_at((0.0, 1.35, 3.1), (0.0, 0.6, 0.0), fov=30, size=(32, 32))
     light = relight.Lighting(exr, 200)
-    ref = render.reference(sc, cam, light, cube=32, per_pixel=True, spp=1, background=False, quiet=True, bounces=0)
+    ref = render.reference(sc, cam, light, cube=32, per_pixel=True, light_rays=0, spp=1, background=False,
+                           quiet=True, bounces=0)
     errs = {}
     for mode in ("split", "separable"):
         prt = relight.load(precompute(sc, tmp_path / f"{mode}.prt", Settings(cube=16, glossy=mode, bounces=0),

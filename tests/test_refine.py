@@ -112,7 +112,8 @@ def floor_error(plate):
     sc = plate[0]
     light = relight.Lighting("builtin:sky", 200)
     cam = render.Camera.look_at((0.0, 2.2, 2.6), (0.0, 0.0, 0.2), fov=45, size=(48, 36))
-    ref = render.reference(sc, cam, light, cube=32, per_pixel=True, background=False, quiet=True, bounces=0,
+    ref = render.reference(sc, cam, light, cube=32, per_pixel=True, light_rays=0, background=False, quiet=True,
+                           bounces=0,
                            spp=1)
     m = ref.sum(axis=-1) > 0
 

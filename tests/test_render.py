@@ -251,7 +251,7 @@ def test_reference_per_pixel_furnace():
     sc = load_scene("builtin:sphere?vertices=300", "diffuse:reflectance=0.5")
     light = relight.Lighting("builtin:uniform?value=2", terms=1)
     cam = render.Camera.look_at((0, 0, 4), (0, 0, 0), fov=30, size=(12, 9))
-    img = render.reference(sc, cam, light, cube=32, per_pixel=True, spp=1, quiet=True)
+    img = render.reference(sc, cam, light, cube=32, per_pixel=True, light_rays=0, spp=1, quiet=True)
     d = cam.rays().reshape(-1, 3)
     t = np.sum(-d * cam.origin, axis=1)
     hit = (np.linalg.norm(cam.origin + d * t[:, None], axis=1) < 0.9).reshape(9, 12)
@@ -281,7 +281,7 @@ def test_reference_per_pixel_monte_carlo_against_the_quadrature():
     cam = render.Camera.look_at((0, 0.5, 4), (0, 0, 0), fov=30, size=(24, 18))
     # one sample per pixel on both sides: the same points (with 4, the Monte Carlo reference averages every
     # pixel's area where the quadrature's shades its centre: 6.4% apart here, the pixel filter, not the light)
-    quad = render.reference(sc, cam, light, cube=64, per_pixel=True, spp=1, quiet=True)
+    quad = render.reference(sc, cam, light, cube=64, per_pixel=True, light_rays=0, spp=1, quiet=True)
     mc = render.reference(sc, cam, light, cube=16, per_pixel=True, spp=1, quiet=True, light_rays=4096)
     hit = quad.max(axis=-1) > 0
     err = np.linalg.norm((mc - quad)[hit]) / np.linalg.norm(quad[hit])

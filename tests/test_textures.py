@@ -593,7 +593,7 @@ def test_gltf_vertex_colours_and_the_second_texture_coordinates_per_pixel(tmp_pa
     assert np.ptp(ratio[:, 0]) / ratio[:, 0].mean() < 2 * NARROW_VIEW_TOL
     # against the brute-force reference (the exact material at each pixel's colour)
     scene = relight.load(prts["c"])
-    ref = render.reference(scene, cam, light, cube=16, per_pixel=True, spp=1, background=False,
+    ref = render.reference(scene, cam, light, cube=16, per_pixel=True, light_rays=0, spp=1, background=False,
                            quiet=True).reshape(-1, 3)
     rel = np.linalg.norm(imgs["c"][inside] - ref[inside]) / np.linalg.norm(ref[inside])
     assert rel <= GLTF_BOUNDS["render_vs_own_reference"], rel

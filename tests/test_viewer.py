@@ -293,7 +293,8 @@ def test_reference_request_reports_progress_and_matches_reference(server):
     h = protocol.unpack_header(frame)
     camera = render.Camera.look_at(cam["origin"], cam["target"], cam["up"], 40.0, (40, 30))
     light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(20.0, 0.0))
-    want = render.reference(viewer.scene, camera, light, cube=8, per_pixel=True, spp=1, quiet=True).reshape(-1)
+    want = render.reference(viewer.scene, camera, light, cube=8, per_pixel=True, light_rays=0, spp=1,
+                            quiet=True).reshape(-1)
     np.testing.assert_allclose(h["payload"], want, atol=HALF_RTOL * want.max(), rtol=HALF_RTOL)
 
 

@@ -51,7 +51,7 @@ def main() -> int:
             light = relight.Lighting("builtin:sky", 50)
             t = scene.relight(light)
         render.render_prt(scene, cam, t, light)
-        render.reference(prt, cam, light, cube=8, quiet=True, per_pixel=True, bounce_rays=16, spp=1)
+        render.reference(prt, cam, light, cube=8, quiet=True, per_pixel=True, light_rays=0, bounce_rays=16, spp=1)
     print(f"allfreq: numba kernels compiled and cached in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     return 0
 

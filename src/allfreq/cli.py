@@ -633,15 +633,17 @@ def build_parser() -> argparse.ArgumentParser:
     _output_flags(q)
     q.add_argument("--cube", type=_pow2_size, default=64, help="lighting and visibility cube N (default 64)")
     q.add_argument("--per-pixel", action="store_true", help="shade every pixel's own surface point (slower)")
-    q.add_argument("--light-rays", type=_nonnegative_int, default=0, metavar="N",
-                   help="Monte Carlo direct light, N rays a point (a pixel's shared by its --spp samples, every "
-                        "pixel taking all of them): environment, cosine and GGX-lobe sampling mixed, no cube texels "
-                        "(default 0: the quadrature over every texel of --cube)")
+    q.add_argument("--light-rays", type=_nonnegative_int, default=None, metavar="N",
+                   help="Monte Carlo direct light, N rays a point (with --per-pixel, a pixel's, shared by its "
+                        "--spp samples, every pixel taking all of them): environment, cosine and GGX-lobe sampling "
+                        "mixed, the map's own radiance; 0: the quadrature over every texel of --cube (default: "
+                        "2048 with --per-pixel, else 0)")
     q.add_argument("--bounces", type=int, choices=[0, 1], default=None,
                    help="0: direct light; 1: plus one bounce, Monte Carlo with its standard error printed "
                         "(default: as the .prt was precomputed, else 1)")
-    q.add_argument("--bounce-rays", type=_positive_int, default=64,
-                   help="bounce rays per shaded point, a square number (default 64)")
+    q.add_argument("--bounce-rays", type=_positive_int, default=None,
+                   help="bounce rays per shaded point, a square number (default 64; with --per-pixel and its "
+                        "Monte Carlo light, 256 a pixel)")
     q.add_argument("--quiet", action="store_true")
     q.set_defaults(func=_cmd_reference)
 
@@ -678,7 +680,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     q = sub.add_parser("bench", help="run the benchmark suite (ratios against limits and same-run baselines)")
     q.add_argument("suites", nargs="*", metavar="SUITE",
-                   help="envmap precompute relight viewer errors sh mitsuba glossy formats (default: all)")
+                   help="envmap precompute relight viewer errors sh mitsuba glossy formats textures (default: all)")
     q.add_argument("--quick", action="store_true", help="small sizes: a smoke test of about a minute")
     q.add_argument("--json", dest="json_out", default=None, help="write the results as JSON")
     q.add_argument("--markdown", dest="markdown_out", default=None, help="write the tables as markdown")

@@ -36,6 +36,12 @@ from .wavelet import LUMA
 #: (another object or the background), lie at a depth step of more than ``AA_DEPTH`` (relative), or differ in
 #: luminance by more than ``AA_CONTRAST`` of their mean.
 DEFAULT_SPP = 16
+#: The per-pixel reference's Monte Carlo rays a pixel (:func:`reference`): against Mitsuba 3 at 4096-8192 samples,
+#: 2.3% at GGX α = 0.1 under a map with a horizon (4096 rays; the quadrature at pixel centres 5.2%) and 1.5-2.3% at
+#: α = 0.3 (quadrature 2.2%) in under half the quadrature's time (measured 2026-12-19, docs/glossy.md).
+PIXEL_LIGHT_RAYS = 2048
+#: Its bounce rays a pixel: 2.3% from Mitsuba ``path`` at α = 0.3 (64 of them: 3.5%).
+PIXEL_BOUNCE_RAYS = 256
 AA_BASE = 4
 AA_DEPTH = 0.05
 AA_CONTRAST = 0.02
@@ -512,8 +518,8 @@ def _bounce_stats(stats: dict | None, direct: np.ndarray, add: np.ndarray, err: 
 
 def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per_pixel: bool = False,
               background: bool = True, quiet: bool = False, progress=None, bounces: int | None = None,
-              bounce_rays: int = 64, stats: dict | None = None, spp: int = DEFAULT_SPP,
-              light_rays: int = 0) -> np.ndarray:
+              bounce_rays: int | None = None, stats: dict | None = None, spp: int = DEFAULT_SPP,
+              light_rays: int | None = None) -> np.ndarray:
     """Brute-force ground truth ``(H, W, 3)`` for the scene of a ``.prt`` file (or a Scene), no PRT approximation.
 
     Parameters
@@ -538,13 +544,17 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         1 adds one bounce of interreflection, Monte Carlo (:func:`allfreq.bounce.indirect_reference`, full
         BRDFs at both ends). Default: the ``.prt``'s own setting (0 for a file without); for a Scene what its
         file asks for (:attr:`allfreq.scene.Scene.bounces`), else 1.
-    bounce_rays : int
-        Bounce rays per shaded point (a square number).
-    light_rays : int
-        0 (the default): the direct light is the quadrature over every texel of the ``cube``. Otherwise that many
-        Monte Carlo rays per shaded point (:mod:`allfreq.direct`: environment, cosine and GGX-lobe sampling
-        mixed, the environment's exact radiance along each ray): no texel bias for sharp lobes and small
-        sources, noise instead.
+    bounce_rays : int, optional
+        Bounce rays per shaded point (a square number; default 64); with ``light_rays`` and ``per_pixel``, per
+        pixel (default :data:`PIXEL_BOUNCE_RAYS`; its ``spp`` samples take ``bounce_rays / spp`` each, rounded
+        down to a square).
+    light_rays : int, optional
+        0: the direct light is the quadrature over every texel of the ``cube`` (the default per vertex).
+        Otherwise that many Monte Carlo rays per shaded point (:mod:`allfreq.direct`: environment, cosine and
+        GGX-lobe sampling mixed, the environment's exact radiance along each ray): no texel bias for sharp lobes
+        and small sources, noise instead. With ``per_pixel``, that many per pixel (default
+        :data:`PIXEL_LIGHT_RAYS`), shared among its ``spp`` samples at every pixel (the pixel's area averaged as
+        a box filter does).
     stats : dict, optional
         Filled with ``bounce_fraction`` (bounce / total energy over the shaded points) and ``bounce_std_error``
         (the Monte Carlo standard error of the image's bounce energy, relative to the total), and
@@ -580,6 +590,10 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         bounces = 1 if sb is None else int(sb)
     if bounces not in (0, 1):
         raise SpecError(f"--bounces {bounces} is not allowed (allowed: 0, 1)")
+    if light_rays is None:
+        light_rays = PIXEL_LIGHT_RAYS if per_pixel else 0
+    if bounce_rays is None:
+        bounce_rays = PIXEL_BOUNCE_RAYS if per_pixel and light_rays else 64
     if bounces and math.isqrt(max(bounce_rays, 0)) ** 2 != bounce_rays:  # before any work, not after the direct part
         raise SpecError(f"--bounce-rays {bounce_rays} must be a square number (a stratified m × m grid)")
     backend = make_backend(verts, faces, "embree")
@@ -625,8 +639,9 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
                 if m.varies and sel.any():
                     colours[sel] = m.colour(None if uv is None else uv[sel], None if fp is None else fp[sel],
                                             None if fac is None else fac[sel], int(sel.sum()))
-        if light_rays:  # per pixel: shared among its spp samples
-            rays = max(1, light_rays // (len(offs) if per_pixel else 1))
+        share = len(offs) if light_rays and per_pixel else 1  # per pixel: its rays shared among its samples
+        if light_rays:
+            rays = max(1, light_rays // share)
             out = _shade_points_sampled(backend, pts, nrm, tng, eyes, (mats, which), light, sampler, rays,
                                         eps, rng, bar, colours=colours)
         else:
@@ -634,7 +649,8 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
                                           colours=colours)
         if bounces:
             add, err = _bounce_reference(backend, pts, nrm, tng, eyes, which, mats, geo, cube_l, cube, eps,
-                                         bounce_rays, quiet, progress, colours=colours)
+                                         max(1, math.isqrt(bounce_rays // share)) ** 2, quiet, progress,
+                                         colours=colours)
             bounce_parts.append((out.copy(), add, err))
             out = out + add
         if uv is not None:  # emission: added where the surface is, lighting nothing else
@@ -647,8 +663,10 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
 
     surf = None
     if uvs is not None and any(textures):
-        # the per-pixel reference shades one sample per unrefined pixel (its centre): its footprint is the pixel's
-        surf = _TextureSampler(verts, np.asarray(faces, np.int64), uvs, camera, spp if not per_pixel else 1)
+        # the per-pixel quadrature shades one sample per unrefined pixel (its centre): its footprint is the pixel's;
+        # Monte Carlo shades every pixel at all spp samples, each a 1/spp share of it
+        surf = _TextureSampler(verts, np.asarray(faces, np.int64), uvs, camera,
+                               spp if light_rays or not per_pixel else 1)
     if per_pixel:
         bar = _Progress(tqdm(total=0, unit="px", desc="reference (per pixel)", disable=quiet, file=sys.stderr),
                         progress)

@@ -2,15 +2,17 @@
 
 Scenes: a bumpy sphere (``builtin:blob``, 10,242 vertices) resting on a diffuse floor, under a lat-long map with a
 dim sky and two small bright discs (the case of the issue: small sources, glossy highlights) and under
-``builtin:sky`` (a sun and a smooth sky); and a 30,000-vertex torus knot over a floor (self-shadowing of the sun)
-under ``builtin:sky``. Materials: GGX ``roughconductor`` at α ∈ {0.1, 0.2, 0.35, 0.5} (K = 1, 4, 8, 16 at
+``builtin:sky`` (a sun and a smooth sky), and, for near-mirror GGX (issue 29), under a map with a horizon, a
+window and a sun (:func:`horizon_environment`); and a 30,000-vertex torus knot over a floor (self-shadowing of
+the sun) under ``builtin:sky``. Materials: GGX ``roughconductor`` at α ∈ {0.1, 0.2, 0.35, 0.5} (K = 1, 4, 8, 16 at
 α = 0.35), ``plastic`` α = 0.3, an anisotropic ``ward``, a measured (MERL-format) BRDF written by this study,
 and a Lambertian knot.
 
 Every row gives the relative L2 error over the object pixels (eroded by one pixel: silhouettes are partly
-covered in Mitsuba's box-filtered pixels) of ``allfreq render`` against ``allfreq reference --per-pixel`` (the
-method's own error), and, where Mitsuba 3 is installed, of both against Mitsuba's ``direct`` integrator; the
-number of negative pixels before the final clamp; the relight time and the stored bytes per object vertex.
+covered in Mitsuba's box-filtered pixels) of ``allfreq render`` against ``allfreq reference --per-pixel
+--light-rays 2048`` (the method's own error; Monte Carlo over each pixel's area), and, where Mitsuba 3 is
+installed, of both against Mitsuba's ``direct`` integrator; the number of negative pixels before the final clamp;
+the relight time, the stored bytes per object vertex, and the seconds of the reference and of Mitsuba.
 """
 
 from __future__ import annotations
@@ -54,6 +56,25 @@ def discs_environment(width: int = 512) -> np.ndarray:
     return img.astype(np.float32)
 
 
+def horizon_environment(width: int = 2048) -> np.ndarray:
+    """A lat-long map ``(width/2, width, 3)`` for near-mirror materials (issue 29): a sky gradient (0.35 at the
+    horizon to 0.12 blue at the zenith), a dark ground (0.03) below a hard horizon, a warm window panel (radiance
+    4, 50° wide, 5°–35° high) and a sun of 0.6° diameter at 40° elevation (radiance 2×10⁴: 1.7 of irradiance)."""
+    h = width // 2
+    v, u = np.meshgrid((np.arange(h) + 0.5) / h, (np.arange(width) + 0.5) / width, indexing="ij")
+    d = cubemap.latlong_to_dir(u, v)
+    up = np.clip(d[..., 1], 0.0, 1.0)[..., None]
+    sky = (1 - up) * np.array([0.35, 0.36, 0.38]) + up * np.array([0.06, 0.10, 0.22])
+    img = np.where(d[..., 1:2] > 0, sky, np.array([0.03, 0.028, 0.025]))
+    elev = np.degrees(np.arcsin(np.clip(d[..., 1], -1, 1)))
+    azim = np.degrees(np.arctan2(d[..., 0], d[..., 2]))
+    img[(np.abs(azim + 70.0) < 25.0) & (elev > 5.0) & (elev < 35.0)] = (4.0, 3.2, 2.2)
+    e, a = math.radians(40.0), math.radians(30.0)
+    c = np.array([math.cos(e) * math.sin(a), math.sin(e), math.cos(e) * math.cos(a)])
+    img[(d @ c) > math.cos(math.radians(0.3))] = 2.0e4
+    return img.astype(np.float32)
+
+
 def scene_file(folder: Path, material: str, shape: str = "blob", scale: float = 1.0) -> Path:
     """The study scene ``shape`` (:data:`SCENES`) with ``material`` on the object, vertex counts × ``scale``."""
     sc = SCENES[shape]
@@ -90,10 +111,13 @@ def _inner_mask(backend, cam: render.Camera, object_faces: tuple[int, int]) -> n
     return inner
 
 
-#: The cases of the full study: (scene, material, maps, K values). Ward is anisotropic (no sharp lights);
-#: ``measured`` is a MERL file this study writes (GGX α = 0.2 tabulated at MERL's bins).
+#: The cases of the full study: (scene, material, maps, K values[, glossy modes]). Ward is anisotropic (no sharp
+#: lights); ``measured`` is a MERL file this study writes (GGX α = 0.2 tabulated at MERL's bins); ``horizon``
+#: (:func:`horizon_environment`) is issue 29's near-mirror case, in the default split mode only (the separable
+#: mode is 60–90% off at α ≤ 0.2 under the other maps).
 CASES = (
     [("blob", f"roughconductor:alpha={a}", ("discs", "builtin:sky"), (4,)) for a in GGX_ALPHAS]
+    + [("blob", f"roughconductor:alpha={a}", ("horizon",), (4,), ("split",)) for a in (0.1, 0.2, 0.5)]
     + [("blob", "roughconductor:alpha=0.35", ("discs",), (1, 8, 16)),
        ("blob", "plastic:alpha=0.3", ("discs", "builtin:sky"), (4,)),
        ("blob", "ward:alpha_x=0.12,alpha_y=0.4,kd=[0.15,0.2,0.3],ks=0.6", ("discs",), (4,)),
@@ -101,6 +125,12 @@ CASES = (
        ("knot", "roughconductor:alpha=0.2", ("builtin:sky",), (4,)),
        ("knot", "roughconductor:alpha=0.5", ("builtin:sky",), (4,)),
        ("knot", "diffuse:reflectance=[0.6,0.5,0.4]", ("builtin:sky",), (4,))])
+#: The reference's Monte Carlo rays per pixel (:func:`allfreq.render.reference` ``light_rays``): 2.3% from
+#: Mitsuba at 8192 samples on a horizon map at α = 0.1, where the cube quadrature at pixel centres was 5.2%.
+LIGHT_RAYS = 2048
+#: Mitsuba's samples on the horizon map × the study's: its own noise there is ~3% at 2048 (2048 against 8192:
+#: 3.3% apart at α = 0.1), so the reference's 3% target needs 8192.
+HORIZON_SPP_FACTOR = 4
 QUICK_CASES = (("blob", "roughconductor:alpha=0.35", ("discs",), (4,)),)
 
 
@@ -144,16 +174,20 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
     if quick:
         size = (64, 64)
     spp = mitsuba_spp or (64 if quick else 2048)
+    light_rays = 256 if quick else LIGHT_RAYS
     scale = 0.25 if quick else 1.0
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         env_files: dict[str, Path] = {}
         for e in sorted({e for c in cases for e in c[2]}):
-            img = discs_environment() if e == "discs" else _latlong(envmap.load(e), 1024)
+            img = (discs_environment() if e == "discs" else horizon_environment() if e == "horizon"
+                   else _latlong(envmap.load(e), 1024))
             env_files[e] = tmp / f"env_{len(env_files)}.exr"
             write_image(env_files[e], img)
-        for shape, spec, envs, ks in cases:
+        seen: dict[tuple, tuple] = {}  # (scene, material, map) → the reference and Mitsuba's image (the K sweep)
+        for shape, spec, envs, ks, *modes in cases:
+            modes = modes[0] if modes else ("split", "separable")
             if spec == "measured":
                 merl = tmp / "ggx02.binary"
                 if not merl.exists():
@@ -164,22 +198,31 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
             scene = load_scene(scene_file(tmp, spec, shape, scale))
             prts = {(m, k): relight.load(precompute(scene, tmp / f"{m}_{k}.prt", Settings(terms=k, glossy=m, bounces=0),
                                                     quiet=True).path)
-                    for k in ks for m in ("split", "separable")}
+                    for k in ks for m in modes}
             first = next(iter(prts.values()))
             mask = _inner_mask(first.backend, cam, tuple(first.objects[0].meta["face_range"]))
             for e in envs:
                 light = relight.Lighting(env_files[e], 200)
-                # held to Mitsuba direct; edges antialiased with 4 samples (16 would triple its time)
-                ref = render.reference(scene, cam, light, cube=64, per_pixel=True, background=False, quiet=True,
-                                       bounces=0, spp=4)
-                img_mi = (_mitsuba_image(mi, scene, spec, env_files[e], shape, size, spp, tmp)
-                          if mi is not None else None)
+                if (shape, spec, e) not in seen:
+                    # Monte Carlo over each pixel's area (Mitsuba's box filter) and the full-resolution map
+                    t0 = time.perf_counter()
+                    ref = render.reference(scene, cam, light, per_pixel=True, background=False, quiet=True,
+                                           bounces=0, light_rays=light_rays)
+                    t_ref = time.perf_counter() - t0
+                    n_mi = spp * (HORIZON_SPP_FACTOR if e == "horizon" else 1)
+                    t0 = time.perf_counter()
+                    img_mi = (_mitsuba_image(mi, scene, spec, env_files[e], shape, size, n_mi, tmp)
+                              if mi is not None else None)
+                    seen[(shape, spec, e)] = ref, img_mi, n_mi, t_ref, time.perf_counter() - t0
+                ref, img_mi, n_mi, t_ref, t_mi = seen[(shape, spec, e)]
                 for (m, k), prt in prts.items():
                     prt.relight(light)  # warm
                     t0 = time.perf_counter()
                     t = prt.relight(light)
                     dt = time.perf_counter() - t0
+                    t0 = time.perf_counter()
                     raw = render.render_prt(prt, cam, t, light, background=False, clamp=False)  # the default spp
+                    t_render = time.perf_counter() - t0
                     img = np.maximum(raw, 0.0)
                     o = prt.objects[0]
                     nbytes = o.index.nbytes + o.value.nbytes + (o.visibility.nbytes if o.sharp else 0)
@@ -190,11 +233,13 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
                            "negative_pixels": int((raw[mask] < 0).any(axis=-1).sum()),
                            "clamped_energy": round(float(np.maximum(-raw[mask], 0).sum()
                                                          / max(float(img[mask].sum()), 1e-30)), 5),
-                           "relight_ms": round(1e3 * dt, 2), "bytes_per_vertex": round(nbytes / o.index.shape[0], 1)}
+                           "relight_ms": round(1e3 * dt, 2), "bytes_per_vertex": round(nbytes / o.index.shape[0], 1),
+                           "render_s": round(t_render, 2), "reference_s": round(t_ref, 1)}
                     if img_mi is not None:
                         row["render_vs_mitsuba"] = round(relative_l2(img, img_mi, mask), 4)
                         row["reference_vs_mitsuba"] = round(relative_l2(ref, img_mi, mask), 4)
-                        row["mitsuba_spp"] = spp
+                        row["mitsuba_spp"] = n_mi
+                        row["mitsuba_s"] = round(t_mi, 1)
                     rows.append(row)
                     if image_dir is not None and k == 4:
                         image_dir.mkdir(parents=True, exist_ok=True)

@@ -9,9 +9,9 @@ at α = 0.3 and 0.5 (``material = "none"``: Fresnel 1, the model allfreq impleme
 at ``max_depth`` 3 (direct + one bounce), at many samples per pixel; they are
 compared with ``--bounces 0`` and ``--bounces 1`` respectively:
 
-- ``allfreq reference`` per pixel (full BRDF, 6×64×64 lighting, every texel's visibility; the bounce by Monte
-  Carlo), 2 × 2 point samples per pixel box-filtered as Mitsuba's pixels are: expected to agree to a few percent,
-  the rest being Monte Carlo noise and the cube's area filtering of the lighting;
+- ``allfreq reference --per-pixel --light-rays 2048`` (full BRDF, the map's own radiance along every ray, exact
+  visibility; Monte Carlo over each pixel's 16 samples, box-filtered as Mitsuba's pixels are; the bounce with 256
+  rays a pixel): expected to agree to a few percent, the rest being both renderers' Monte Carlo noise;
 - ``allfreq render`` (the PRT method: K = 4, N = 128, 6×32×32, M = 200): the method's own error comes on top.
 
 Mitsuba 3's ``llvm_ad_rgb`` variant needs libLLVM: Debian's ``libllvm19``, with ``DRJIT_LIBLLVM_PATH`` set to it
@@ -85,12 +85,21 @@ def _rel(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> tuple[float, float]:
     return float(np.sqrt((d**2).sum() / (ref**2).sum())), float(d.mean() / ref.mean())
 
 
+#: The reference's rays per pixel, Monte Carlo, over its 16 samples (measured 2026-12-19, GGX α = 0.3 with
+#: Mitsuba at 4096 samples: direct 2.3% in 14 s at 1024, 1.5% in 54 s at 4096; the cube quadrature at 2 × 2
+#: pixel centres 2.2% (against 2048) in 127 s; with the bounce, 2048 + 256 bounce rays 2.3% in 58 s, the
+#: quadrature 2.5% in 146 s, 2048 + 64 bounce rays 3.5%).
+LIGHT_RAYS = 2048
+BOUNCE_RAYS = 256
+
+
 def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, object]]:
     mi = load_mitsuba()
     if mi is None:
         return [{"benchmark": "mitsuba cross-check", "note": "skipped: mitsuba (llvm_ad_rgb) is not available"}]
     size = (64, 48) if quick else (160, 120)
     spp = 64 if quick else 2048
+    light_rays, bounce_rays = (256, 16) if quick else (LIGHT_RAYS, BOUNCE_RAYS)
     knot, floor = (1500, 400) if quick else (20000, 10000)
     materials = {k: v for k, v in MATERIALS.items() if not quick or k in QUICK_MATERIALS}
     cam = render.Camera.look_at(CAMERA["origin"], CAMERA["target"], (0, 1, 0), CAMERA["fov"], size)
@@ -120,11 +129,6 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, ob
             inner = mask.copy()
             for sh in ((0, 1), (0, -1), (1, 0), (-1, 0)):
                 inner &= np.roll(mask, sh, axis=(0, 1))
-            # the reference shades point samples: 2 × 2 of them per pixel, box-filtered like Mitsuba's pixels
-            # (--quick: one, the pixel's centre; Mitsuba's 64 samples a pixel are the larger error there)
-            ss = 1 if quick else 2
-            cam2 = render.Camera.look_at(CAMERA["origin"], CAMERA["target"], (0, 1, 0), CAMERA["fov"],
-                                         (ss * size[0], ss * size[1]))
             for bounces, integrator in ((0, {"type": "direct"}), (1, {"type": "path", "max_depth": 3})):
                 xml = mitsuba_xml.write_xml(tmp / f"scene_{bounces}.xml", {
                     "type": "scene",
@@ -140,9 +144,9 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, ob
                 })
                 img_mi = mitsuba_xml.render(xml)  # in a child process: a native abort fails this call only
                 prt = prts[bounces]
-                ref = render.reference(scene, cam2, light, cube=64, per_pixel=True, background=False, quiet=True,
-                                       bounces=bounces, spp=1)  # ss × ss pixel centres per output pixel
-                ref = ref.reshape(size[1], ss, size[0], ss, 3).mean(axis=(1, 3))
+                # Monte Carlo over each pixel's area, box-filtered like Mitsuba's pixels (16 samples a pixel)
+                ref = render.reference(scene, cam, light, per_pixel=True, background=False, quiet=True,
+                                       bounces=bounces, light_rays=light_rays, bounce_rays=bounce_rays)
                 img_prt = render.render_prt(prt, cam, prt.relight(light), light, background=False)  # default spp
                 l2_ref, bias_ref = _rel(ref, img_mi, inner)
                 l2_prt, bias_prt = _rel(img_prt, img_mi, inner)

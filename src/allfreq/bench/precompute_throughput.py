@@ -1,4 +1,4 @@
-"""Precomputation table (Wang et al. 2006, Table I): builtin:torus_knot at about 25k, 36k, 50k and 100k vertices,
+"""Precomputation table (after Wang et al. 2006, Table I): builtin:torus_knot at about 25k and 100k vertices,
 K = 1 and 4, 6×32×32, N = 128, S = 1 (quick mode: 2,000 vertices, K = 4), on every ray backend that runs here
 (Embree; Mitsuba 3 on LLVM or CUDA where it is installed).
 
@@ -56,8 +56,10 @@ def raw_throughput(scene, n: int, chunk: int, backend: str = "embree") -> tuple[
     return total_t, total_rays
 
 
-#: Mesh sizes of the table (Wang et al. 2006, Table I, on this machine) and the quick mode's.
-SIZES = (25_000, 36_000, 50_000, 100_000)
+#: Mesh sizes of the table (Wang et al. 2006, Table I, on this machine) and the quick mode's. The time is linear
+#: in the vertex count (0.66–0.76 × raw Embree at all four of 25k–100k in earlier runs, docs/CHANGELOG.md), so
+#: the two ends of the range stand for it: 36k and 50k cost 10 of the run's minutes (issue 28: 60 in all).
+SIZES = (25_000, 100_000)
 QUICK_SIZES = (2_000,)  # a smoke test of the table, the cluster rows and the first run (about a minute)
 
 

@@ -50,12 +50,15 @@ INTRO = {
                "The split representation (non-negative K terms under the smooth part of the map, sharp lights "
                "with the tabulated BRDF and the vertices' visibility bits; docs/glossy.md) against the separable "
                "one of Wang et al. 2004, on a bumpy sphere on a floor (`blob`) and a torus knot on a floor "
-               "(`knot`, more self-shadowing). Relative L2 over the object's interior pixels against "
-               "`allfreq reference --per-pixel` and, where installed, Mitsuba 3 `direct`. *negative_pixels* are "
-               "counted before the final clamp; *clamped_energy* is the share of the energy the clamp removed."),
+               "(`knot`, more self-shadowing), and near-mirror GGX under a map with a horizon, a window and a sun "
+               "(`horizon`, issue 29; Mitsuba at 4 × the samples there). Relative L2 over the object's interior "
+               "pixels against `allfreq reference --per-pixel --light-rays 2048` (Monte Carlo over each pixel) "
+               "and, where installed, Mitsuba 3 `direct`. *negative_pixels* are counted before the final clamp; "
+               "*clamped_energy* is the share of the energy the clamp removed."),
     "mitsuba": ("External cross-check: Mitsuba 3", "Mitsuba 3's `direct` integrator (against allfreq "
                 "`--bounces 0`) and `path` with `max_depth` 3 (against `--bounces 1`) on the same meshes, "
-                "materials, lat-long EXR and camera; allfreq's reference takes 2 × 2 point samples per pixel. "
+                "materials, lat-long EXR and camera; allfreq's reference is Monte Carlo over each pixel (2048 light "
+                "rays and 256 bounce rays a pixel, over 16 sub-pixel samples). "
                 "Relative L2 and relative mean (bias) over the objects' interior pixels, Mitsuba as the "
                 "reference."),
     "textures": ("Textured materials (issue 26)",
@@ -228,7 +231,9 @@ def headline(doc: dict) -> list[str]:
     for r in res.get("glossy", []):  # the default (split) mode only: the separable rows stay in the table
         if r.get("glossy") == "split" and r.get("K") == 4 and "render_vs_mitsuba" in r:
             lines.append(f"glossy {r['scene']} {r['material']} / {r['env'].split(':')[-1]}: "
-                         f"{100 * r['render_vs_mitsuba']:.1f}% from Mitsuba ({r['negative_pixels']} negative pixels)")
+                         f"render {100 * r['render_vs_mitsuba']:.1f}%, reference "
+                         f"{100 * r['reference_vs_mitsuba']:.1f}% from Mitsuba ({r['negative_pixels']} negative "
+                         "pixels)")
     for r in res.get("textures", []):
         if "object_rel_l2" in r:
             lines.append(f"textured sphere, {r['path']}: object {100 * r['object_rel_l2']:.1f}% from Mitsuba, "

@@ -376,7 +376,8 @@ class Viewer:
         light = self.lighting(msg)
         with self._env_lock:
             light.cube(msg["cube"])  # builds (and caches) the base cube the rotation samples
-        img = reference(self.scene, cam, light, cube=msg["cube"], per_pixel=True, background=msg["background"], spp=1,
+        img = reference(self.scene, cam, light, cube=msg["cube"], per_pixel=True, light_rays=0,
+                        background=msg["background"], spp=1,
                         quiet=True, progress=progress)
         return protocol.pack_frame(KIND_REFERENCE, msg["seq"], [img], img.shape[1], img.shape[0], started=t0,
                                    rotation=light.rotation)
