@@ -145,6 +145,9 @@ SLOW = {
         "two per-pixel references of a glossy sphere, one at 4096 rays a pixel",
     "tests/test_viewer.py::test_the_page_works_through_its_token": "a browser page",
     "tests/test_viewer.py::test_the_pages_gpu_relights_as_the_cpu_does": "a precompute and a browser page each",
+    # 2026-12-19 (later): --glossy lobe
+    "tests/test_glossy.py::test_lobe_mode_renders_a_near_mirror_close_to_the_reference":
+        "two glossy precomputes and a per-pixel reference",
 }
 #: Per-test timeouts past the default (pyproject.toml, 600 s): the report test may run every suite, or wait for
 #: the other worker's.

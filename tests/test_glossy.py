@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from allfreq import brdf, brdftable, cubemap, envmap, factor, lights, relight, render, sharp, transport, viewside
+from allfreq.errors import AllfreqError
 from allfreq.formats import load_scene
 from allfreq.precompute import Settings, precompute
 from allfreq.visibility import make_backend
@@ -367,3 +368,100 @@ def test_cli_glossy_flags(tmp_path, capsys):
     code, _, err = run_cli(["render", str(tmp_path / "x.prt"), "--env", "builtin:studio", "--sharp-lights", "-1",
                             "--out", str(tmp_path / "y.exr")], capsys)
     assert code == 2 and not (tmp_path / "y.exr").exists()
+
+
+# ------------------------------------------------------------------ --glossy lobe (issue 29): the lobe's window
+#: ``lobe`` against the per-pixel quadrature reference (6×32×32, pixel centres, ``render --spp 1``) on the small
+#: blob at GGX α = 0.1 under a horizon map: measured 5.4% (``split`` 47%; on the 128 × 128 bench scene against
+#: Mitsuba 2.0% and 51%). The margin covers the 48 × 48 frame; ``LOBE_OVER_SPLIT`` makes the test able to fail.
+LOBE_TOL = 0.09
+LOBE_OVER_SPLIT = 0.3
+
+
+def test_lobe_tail_and_window_add_up_to_the_brdf_and_stay_reciprocal():
+    from allfreq.precompute import LobeTail
+
+    model = brdf.load("roughconductor:alpha=0.1")
+    window = viewside.lobe_window(brdftable.tabulate(model))
+    assert math.radians(30) < window < math.radians(32)  # twice the half-vector angle at 2% of the peak
+    tail = LobeTail(model, window)
+    rng = np.random.default_rng(5)
+    wi, wo = factor.random_hemisphere(20_000, rng), factor.random_hemisphere(20_000, rng)
+    w = viewside.lobe_weight(wi, wo, window)
+    assert w.min() >= 0 and w.max() <= 1 and (w == 1).any() and (w == 0).any()
+    np.testing.assert_allclose(tail.eval(wi, wo) + w[:, None] * model.eval(wi, wo), model.eval(wi, wo), rtol=1e-12)
+    np.testing.assert_allclose(tail.eval(wi, wo), tail.eval(wo, wi), rtol=1e-12)
+    # the mirror direction is inside, 90° from it outside
+    mirror = wo * [-1, -1, 1]
+    np.testing.assert_array_equal(viewside.lobe_weight(mirror, wo, window), 1.0)
+    assert viewside.lobe_window(brdftable.tabulate("roughconductor:alpha=0.5")) == 0.0  # wide: no window
+
+
+def test_shade_lobe_is_the_sum_over_the_window_texels():
+    """The compiled window against the same sum in numpy, texel by texel (random bits, light and frames)."""
+    vn, nv, npt = 8, 5, 40
+    rng = np.random.default_rng(2)
+    table = brdftable.tabulate("roughconductor:alpha=0.1")
+    window = math.radians(40)
+    bits = rng.integers(0, 256, size=(nv, 6 * vn * vn // 8), dtype=np.uint8)
+    radiance = rng.random((6 * vn * vn, 3))
+    corners = rng.integers(0, nv, size=(npt, 3))
+    bary = rng.dirichlet([1, 1, 1], size=npt)
+    nrm = rng.normal(size=(npt, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    tng = np.cross(nrm, rng.normal(size=(npt, 3)))
+    tng /= np.linalg.norm(tng, axis=1, keepdims=True)
+    wo = nrm * 0.8 + 0.6 * tng  # 37° from the normal
+    out = np.zeros((npt, 3))
+    viewside.shade_lobe(corners, bary, bits, nrm, tng, wo, radiance, window, table, out)
+    dirs = cubemap.texel_directions(vn).reshape(-1, 3)
+    dw = cubemap.texel_solid_angles(vn).reshape(-1)
+    flat = np.unpackbits(bits, axis=1, bitorder="little")[:, : 6 * vn * vn].astype(float)
+    want = np.zeros_like(out)
+    for i in range(npt):
+        b = np.cross(nrm[i], tng[i])
+        frame = np.stack([tng[i], b, nrm[i]])
+        wi_l, wo_l = dirs @ frame.T, np.tile(frame @ wo[i], (dirs.shape[0], 1))
+        vis = bary[i] @ flat[corners[i]]
+        f = brdftable.lookup(table, wi_l, wo_l)
+        w = viewside.lobe_weight(wi_l, wo_l, window) * np.maximum(wi_l[:, 2], 0) * vis * dw
+        want[i] = (w[:, None] * radiance * f).sum(axis=0)
+    assert (want > 0).any(axis=1).sum() > npt // 2  # most points see some of their window
+    np.testing.assert_allclose(out, want, rtol=1e-5, atol=1e-9 * want.max())
+
+
+def test_lobe_mode_renders_a_near_mirror_close_to_the_reference(tmp_path):
+    from allfreq import images
+    from allfreq.bench.glossy_study import horizon_environment
+
+    toml, _ = blob_on_floor(tmp_path, "roughconductor:alpha=0.1", "diffuse:reflectance=0.5")
+    exr = tmp_path / "horizon.exr"
+    images.write_image(exr, horizon_environment(512))
+    sc = load_scene(toml)
+    light = relight.Lighting(exr, 200)
+    ref = render.reference(sc, CAM, light, cube=32, per_pixel=True, light_rays=0, spp=1, background=False,
+                           quiet=True, bounces=0)
+    errs = {}
+    for mode in ("split", "lobe"):
+        prt = relight.load(precompute(sc, tmp_path / f"{mode}.prt", Settings(glossy=mode, bounces=0),
+                                      quiet=True).path)
+        m = _mask(prt, CAM)
+        img = render.render_prt(prt, CAM, prt.relight(light), light, spp=1, background=False)
+        errs[mode] = float(np.sqrt(((img - ref)[m] ** 2).sum() / (ref[m] ** 2).sum()))
+        if mode == "lobe":
+            assert prt.lobe_windows()[0] > 0 and prt.lobe_windows()[1] == 0  # the floor is Lambertian
+            # the vertex path (benchmarks, the viewer's coarse shading) adds the window too
+            vc = prt.vertex_colors(prt.relight(light), CAM.origin)
+            assert vc[: prt.objects[0].meta["vertex_range"][1]].max() > 0
+    assert errs["lobe"] < LOBE_TOL, errs
+    assert errs["lobe"] < LOBE_OVER_SPLIT * errs["split"], errs
+
+
+def test_the_viewer_refuses_a_lobe_file_in_one_line(tmp_path):
+    from allfreq.viewer.server import Viewer
+
+    toml, _ = blob_on_floor(tmp_path, "roughconductor:alpha=0.1", "diffuse:reflectance=0.5")
+    p = precompute(load_scene(toml), tmp_path / "lobe.prt", Settings(glossy="lobe", bounces=0, cube=16),
+                   quiet=True).path
+    with pytest.raises(AllfreqError, match="--glossy lobe"):
+        Viewer(p)

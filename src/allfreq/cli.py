@@ -574,9 +574,11 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--backend", choices=["auto", "embree", "mitsuba", "bruteforce"], default="auto",
                    help="ray engine: auto (default: Mitsuba 3 on CUDA or LLVM where it works, else Embree), embree, "
                         "mitsuba, or bruteforce (the slow reference)")
-    q.add_argument("--glossy", choices=["split", "separable"], default="split",
+    q.add_argument("--glossy", choices=["split", "separable", "lobe"], default="split",
                    help="glossy representation: split (default: non-negative terms + sharp lights with the full "
-                        "BRDF, docs/glossy.md) or separable (the K-term SVD of Wang et al. 2004 alone)")
+                        "BRDF, docs/glossy.md), lobe (split, plus a per-pixel window about the mirror direction "
+                        "for near-mirror lobes, GGX alpha < 0.3: render only, not the viewer yet) or separable "
+                        "(the K-term SVD of Wang et al. 2004 alone)")
     q.add_argument("--vis-cube", type=_positive_int, default=32,
                    help="face resolution of the visibility bits kept for the sharp lights (default 32, at most "
                         "--cube)")

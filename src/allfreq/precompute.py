@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from . import bounce as bounce_mod
+from . import brdf as brdf_mod
 from . import brdftable
 from . import factor as factor_mod
 from . import refine as refine_mod
@@ -36,6 +37,7 @@ from .formats import load_scene
 from .prt import PRT_VERSION, ObjectData, PRTFile, dequantize, write_prt
 from .scene import Scene, SceneObject
 from .transport import RayBuffers, bytes_per_vertex, cast_chunk, shade_chunk, visibility_bits
+from .viewside import lobe_weight, lobe_window
 from .visibility import CHOICES as BACKEND_CHOICES
 from .visibility import RAY_EPSILON, make_backend, resolve
 
@@ -46,8 +48,29 @@ MIN_KEEP = 8
 #: ... and the share of ``--keep`` it keeps at least: the bits come out of the budget down to half of N and are
 #: added beyond that (a Lambertian object at K = 1 keeps 64 of 128 with 6 × 32 × 32 bits, docs/glossy.md).
 MIN_KEEP_FRACTION = 0.5
-#: The glossy representations (docs/glossy.md).
-GLOSSY_MODES = ("split", "separable")
+#: The glossy representations (docs/glossy.md); ``lobe`` is ``split`` with a per-pixel window for near-mirror
+#: lobes (:func:`allfreq.viewside.shade_lobe`).
+GLOSSY_MODES = ("split", "separable", "lobe")
+class LobeTail(brdf_mod.BRDF):
+    """A BRDF's tail outside its lobe's window, ``(1 − w) f`` (:func:`allfreq.viewside.lobe_weight`): what the
+    transport of a ``--glossy lobe`` object holds; the window's part is shaded per pixel."""
+
+    type_name = "lobe_tail"
+
+    def __init__(self, model: brdf_mod.BRDF, window: float) -> None:
+        self.model, self.window = model, float(window)
+        self.spec = dict(model.spec)
+        self.reciprocal = model.reciprocal  # w is symmetric in ωi, ωo
+
+    @property
+    def isotropic(self) -> bool:
+        return self.model.isotropic  # w depends on the angle to the mirror direction alone
+
+    def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        wi, wo = np.asarray(wi, np.float64), np.asarray(wo, np.float64)
+        return self.model.eval(wi, wo) * (1.0 - lobe_weight(wi, wo, self.window))[..., None]
+
+
 #: The default refinement budget adds at most max(REFINE_EXTRA, a quarter of the input) vertices.
 REFINE_EXTRA = 20_000
 
@@ -419,16 +442,20 @@ def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str]]:
         # split: an isotropic material takes the sharp lights and non-negative terms; an anisotropic one cannot be
         # tabulated (docs/glossy.md) and keeps the separable SVD, which fits it better than the NMF (measured on
         # Ward α = 0.12 / 0.4: 62.9% against 64.5%); its few negative pixels go to the final clamp
-        eligible = cfg.glossy == "split" and brdftable.eligible(obj.brdf)
+        eligible = cfg.glossy in ("split", "lobe") and brdftable.eligible(obj.brdf)
         method = "nmf" if eligible else "svd"
-        fac = factor_mod.factorize(obj.brdf, terms=min(cfg.terms, cfg.brdf_resolution ** 2),
+        table = brdftable.tabulate(obj.brdf) if eligible else None
+        window = lobe_window(table) if cfg.glossy == "lobe" and table is not None else 0.0
+        fac = factor_mod.factorize(obj.brdf if window == 0 else LobeTail(obj.brdf, window),
+                                   terms=min(cfg.terms, cfg.brdf_resolution ** 2),
                                    resolution=cfg.brdf_resolution, method=method)
+        fac.meta["lobe_window"] = window
         facs.append(fac.truncated(effective_terms(fac, cfg.terms)) if method == "svd" else fac)
         methods.append(method)
         sv = fac.singular_values
         lambertian = sv.size < 2 or sv[1] <= RANK_TOL * sv[0]  # rank 1: exact with one term, whatever K is
         sharp = eligible and (not lambertian or cfg.sharp_objects == "all")
-        tables.append(brdftable.tabulate(obj.brdf) if sharp else None)
+        tables.append(table if sharp else None)
     return facs, tables, methods
 
 
@@ -509,6 +536,7 @@ def _assemble(sc: Scene, cfg: Settings, facs: list, tables: list, methods: list[
                      "vertex_count": b - a, "terms": facs[i].terms,
                      "factor_error": facs[i].matrix_error(), "factor_method": methods[i],
                      "sharp": tables[i] is not None, "keep": keep_of[i], "input_vertices": input_counts[i],
+                     "lobe_window": float(facs[i].meta.get("lobe_window", 0.0)) if tables[i] is not None else 0.0,
                      "textures": [t.meta() for t in obj.textures]},
             "factorization": facs[i],
             "textures": list(obj.textures),

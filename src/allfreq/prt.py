@@ -187,15 +187,17 @@ class PRTFile:
         lines.insert(4, f"glossy        {s.get('glossy', 'separable')}: " + (
             f"non-negative factorization, sharp lights shaded with the tabulated BRDF and visibility bits on "
             f"6×{s['vis_cube']}×{s['vis_cube']} ({s.get('sharp_objects', 'glossy')} objects, budget "
-            f"{s.get('budget', 'add')})" if s.get("glossy") == "split" else "K-term SVD (Wang et al. 2004)"))
+            f"{s.get('budget', 'add')})" + ("; near-mirror objects shade their lobe's window per pixel"
+                                            if s.get("glossy") == "lobe" else "")
+            if s.get("glossy") in ("split", "lobe") else "K-term SVD (Wang et al. 2004)"))
         if int(s.get("bounces", 0)):
             lines.insert(5, f"bounces       1 ({s.get('bounce_rays', '?')} rays per vertex): the bounce adds "
                             f"{100 * float(st.get('bounce_energy', 0.0)):.1f}% to the direct light under a uniform "
                             "white environment (view-averaged); bounce coefficients see the full environment, blurred "
                             "at run time (render --bounce-blur, default 4°)"
                             + (f", weighted ×{float(s['bounce_weight']):g} in the selection of objects with sharp "
-                               "lights" if float(s.get("bounce_weight", 1.0)) != 1.0 and s.get("glossy") == "split"
-                               else ""))
+                               "lights" if float(s.get("bounce_weight", 1.0)) != 1.0
+                               and s.get("glossy") in ("split", "lobe") else ""))
         else:
             lines.insert(5, "bounces       0 (direct light only)")
         for o in self.objects:

@@ -195,6 +195,14 @@ class Lighting:
             self._smooth[n] = wavelet.select(self._cubes["smooth"][n], self.terms, self.weighting)
         return self._smooth[n]
 
+    def smooth_cube(self, n: int) -> np.ndarray:
+        """The smooth rest of the light (the environment less its sharp lights, rotated and exposed) on a
+        ``6 × n × n`` cube, ``(6, n, n, 3)`` float32 (cached: do not modify)."""
+        if self.sharp().count == 0:
+            return self._full_cube(n)
+        self.prepare(n, direct=False, smooth=True)
+        return self._cubes["smooth"][n]
+
     def _full_cube(self, n: int) -> np.ndarray:
         self.prepare(n)
         return self._cubes["direct"][n]
@@ -243,6 +251,9 @@ class Transfer:
     vis: list[np.ndarray | None] | None = None
     light_dirs: np.ndarray | None = None
     light_power: np.ndarray | None = None
+    #: Where an object has a lobe window (``--glossy lobe``): the smooth rest of the light on the visibility
+    #: bits' cube, ``(6 c², 3)`` float32 (:func:`allfreq.viewside.shade_lobe`)
+    smooth: np.ndarray | None = None
 
     @property
     def sharp_count(self) -> int:
@@ -543,10 +554,18 @@ class PRTScene:
                                                 layout="texel"))
                 else:
                     vis.append(None)
+        smooth = None
+        if sharp is not None and isinstance(light, Lighting) and any(w > 0 for w in self.lobe_windows()):
+            smooth = light.smooth_cube(int(self.prt.settings["vis_cube"])).reshape(-1, 3)
         if terms is not None:
             out = [t[:, : max(1, min(terms, t.shape[1]))] for t in out]
         return Transfer(out, time.perf_counter() - t0, light_terms, vis,
-                        None if sharp is None else sharp.directions, None if sharp is None else sharp.power)
+                        None if sharp is None else sharp.directions, None if sharp is None else sharp.power, smooth)
+
+    def lobe_windows(self) -> list[float]:
+        """Each object's lobe window in radians (``--glossy lobe``, :func:`allfreq.viewside.shade_lobe`; 0: none):
+        its transport holds the BRDF's tail, and every view of it adds the window."""
+        return [float(o.meta.get("lobe_window", 0.0)) if o.sharp else 0.0 for o in self.objects]
 
     def vertex_colors(self, transfer: Transfer, eye: np.ndarray) -> np.ndarray:
         """Per-vertex colour ``(V, 3)`` seen from the point ``eye`` (world), each vertex with its own view direction
@@ -557,11 +576,12 @@ class PRTScene:
             n = p.normals.astype(np.float32)
             tg = p.tangents.astype(np.float32)
             self._frames = np.ascontiguousarray(np.concatenate([n, tg, np.cross(n, tg)], axis=1))
+        windows = self.lobe_windows()
         for i, (o, t, gm) in enumerate(zip(self.objects, transfer.t, self.view_maps(transfer), strict=True)):
             a, b = o.meta["vertex_range"]
             vis = None if transfer.vis is None else transfer.vis[i]
             shade_vertices(o, t, p.vertices[a:b], p.normals[a:b], p.tangents[a:b], self._frames[a:b],
-                           np.asarray(eye, dtype=np.float64), gm, out[a:b], vis, transfer)
+                           np.asarray(eye, dtype=np.float64), gm, out[a:b], vis, transfer, windows[i])
         np.maximum(out, 0.0, out=out)
         return out
 

@@ -276,6 +276,9 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
 
     ``exact_visibility`` is the brute-force reference of the sharp lights' visibility: one shadow ray per pixel
     and light from the shaded point, instead of the vertices' visibility bits (tests and the glossy study).
+
+    Near-mirror objects of ``--glossy lobe`` (:meth:`PRTScene.lobe_windows`) add their window about each
+    sample's mirror direction (:func:`allfreq.viewside.shade_lobe`).
     """
     prt = scene.prt
     face_start = np.array([o.meta["face_range"][0] for o in scene.objects])
@@ -283,6 +286,7 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
     surf = _TextureSampler.of(prt, camera, spp)
     colors = prt.colors
     coloured = [texture_mod.has_vertex_colours(colors, *o.meta["vertex_range"]) for o in scene.objects]
+    windows = scene.lobe_windows()
 
     def shade_samples(d, hits, _pixels):
         hit = hits.tri >= 0
@@ -314,7 +318,10 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
                         vs = vis[f[:, 0]] * w0[:, None] + vis[f[:, 1]] * u_s[:, None] + vis[f[:, 2]] * v_s[:, None]
                 fac = None if colors is None or not coloured[i] else interpolate(colors, tri_s, prt.faces, u_s, v_s)
                 where = None if surf is None or not o.textures else surf.hits(tri_s, u_s, v_s, d_s, t_s)
-                shade_points(o, ts, nrm, tng, -d_s, gm, out, vs, transfer, where, fac)
+                corners = None
+                if windows[i] > 0 and transfer.smooth is not None:
+                    corners = (f, np.stack([w0, u_s, v_s], axis=1), windows[i])
+                shade_points(o, ts, nrm, tng, -d_s, gm, out, vs, transfer, where, fac, corners)
                 col[at] = out
         if clamp:
             np.maximum(col, 0.0, out=col)

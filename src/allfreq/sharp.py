@@ -58,6 +58,24 @@ def _light_visibility(bits_t, taps, weights, nrm, dirs, out):
                 out[v, j] = acc * np.float32(up)
 
 
+@nb.njit(inline="always", cache=True, fastmath=True)
+def local_view(ox, oy, oz, nx, ny, nz, tx, ty, tz, bx, by, bz, horizon_z):
+    """The unit view ``o`` in the frame (t, b, n); seen from below ``horizon_z`` (silhouettes, interpolated
+    normals) it is projected onto that height, as the view maps do."""
+    lx = ox * tx + oy * ty + oz * tz
+    ly = ox * bx + oy * by + oz * bz
+    lz = ox * nx + oy * ny + oz * nz
+    if lz < horizon_z:
+        s = math.sqrt(lx * lx + ly * ly)
+        if s > 0.0:
+            k = math.sqrt(1.0 - horizon_z * horizon_z) / s
+            lx, ly = lx * k, ly * k
+        else:
+            lx, ly = 1.0, 0.0
+        lz = horizon_z
+    return lx, ly, lz
+
+
 @nb.njit(parallel=True, cache=True, nogil=True)
 def _transpose(bits, out):
     nv, nb_ = bits.shape
@@ -129,18 +147,7 @@ def _shade_sharp(vis, nrm, tng, wo, ldirs, lpow, table, horizon_z, out):
     for i in nb.prange(out.shape[0]):
         nx, ny, nz, tx, ty, tz, bx, by, bz = orthonormal(nrm[i, 0], nrm[i, 1], nrm[i, 2], tng[i, 0], tng[i, 1],
                                                          tng[i, 2])
-        ox, oy, oz = wo[i, 0], wo[i, 1], wo[i, 2]
-        lx = ox * tx + oy * ty + oz * tz
-        ly = ox * bx + oy * by + oz * bz
-        lz = ox * nx + oy * ny + oz * nz
-        if lz < horizon_z:  # seen from below the horizon (silhouettes): project onto it, as the view maps do
-            s = math.sqrt(lx * lx + ly * ly)
-            if s > 0.0:
-                k = math.sqrt(1.0 - horizon_z * horizon_z) / s
-                lx, ly = lx * k, ly * k
-            else:
-                lx, ly = 1.0, 0.0
-            lz = horizon_z
+        lx, ly, lz = local_view(wo[i, 0], wo[i, 1], wo[i, 2], nx, ny, nz, tx, ty, tz, bx, by, bz, horizon_z)
         r = 0.0
         g = 0.0
         b = 0.0

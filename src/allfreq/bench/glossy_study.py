@@ -113,11 +113,12 @@ def _inner_mask(backend, cam: render.Camera, object_faces: tuple[int, int]) -> n
 
 #: The cases of the full study: (scene, material, maps, K values[, glossy modes]). Ward is anisotropic (no sharp
 #: lights); ``measured`` is a MERL file this study writes (GGX α = 0.2 tabulated at MERL's bins); ``horizon``
-#: (:func:`horizon_environment`) is issue 29's near-mirror case, in the default split mode only (the separable
-#: mode is 60–90% off at α ≤ 0.2 under the other maps).
+#: (:func:`horizon_environment`) is issue 29's near-mirror case, in the split and lobe modes (the separable mode
+#: is 60–90% off at α ≤ 0.2 under the other maps); ``lobe`` where a material has a window (α ≤ 0.2).
 CASES = (
-    [("blob", f"roughconductor:alpha={a}", ("discs", "builtin:sky"), (4,)) for a in GGX_ALPHAS]
-    + [("blob", f"roughconductor:alpha={a}", ("horizon",), (4,), ("split",)) for a in (0.1, 0.2, 0.5)]
+    [("blob", f"roughconductor:alpha={a}", ("discs", "builtin:sky"), (4,),
+      ("split", "separable") + (("lobe",) if a <= 0.2 else ())) for a in GGX_ALPHAS]
+    + [("blob", f"roughconductor:alpha={a}", ("horizon",), (4,), ("split", "lobe")) for a in (0.1, 0.2, 0.5)]
     + [("blob", "roughconductor:alpha=0.35", ("discs",), (1, 8, 16)),
        ("blob", "plastic:alpha=0.3", ("discs", "builtin:sky"), (4,)),
        ("blob", "ward:alpha_x=0.12,alpha_y=0.4,kd=[0.15,0.2,0.3],ks=0.6", ("discs",), (4,)),

@@ -46,15 +46,17 @@ INTRO = {
            "against the reference as a function of the number of lighting coefficients. Where the wavelet curve "
            "flattens, the lighting is no longer the limit: the N = 256 transport terms and the 6×32×32 cube are. "
            "SH keeps falling slowly, as a smooth basis does with sharp shadows and a sun."),
-    "glossy": ("Glossy materials: split against separable (issue 11)",
+    "glossy": ("Glossy materials: split, lobe and separable (issues 11 and 29)",
                "The split representation (non-negative K terms under the smooth part of the map, sharp lights "
-               "with the tabulated BRDF and the vertices' visibility bits; docs/glossy.md) against the separable "
-               "one of Wang et al. 2004, on a bumpy sphere on a floor (`blob`) and a torus knot on a floor "
-               "(`knot`, more self-shadowing), and near-mirror GGX under a map with a horizon, a window and a sun "
-               "(`horizon`, issue 29; Mitsuba at 4 × the samples there). Relative L2 over the object's interior "
-               "pixels against `allfreq reference --per-pixel --light-rays 2048` (Monte Carlo over each pixel) "
-               "and, where installed, Mitsuba 3 `direct`. *negative_pixels* are counted before the final clamp; "
-               "*clamped_energy* is the share of the energy the clamp removed."),
+               "with the tabulated BRDF and the vertices' visibility bits; docs/glossy.md), its `lobe` variant "
+               "(near-mirror lobes: the transport holds the BRDF's tail, a window about each pixel's mirror "
+               "direction is shaded per pixel) and the separable one of Wang et al. 2004, on a bumpy sphere on "
+               "a floor (`blob`) and a torus knot on a floor (`knot`, more self-shadowing), and near-mirror GGX "
+               "under a map with a horizon, a window and a sun (`horizon`, issue 29; Mitsuba at 4 × the samples "
+               "there). Relative L2 over the object's interior pixels against `allfreq reference --per-pixel "
+               "--light-rays 2048` (Monte Carlo over each pixel) and, where installed, Mitsuba 3 `direct`. "
+               "*negative_pixels* are counted before the final clamp; *clamped_energy* is the share of the energy "
+               "the clamp removed; *render_s* is the frame's time (160 × 160, 16 samples at most)."),
     "mitsuba": ("External cross-check: Mitsuba 3", "Mitsuba 3's `direct` integrator (against allfreq "
                 "`--bounces 0`) and `path` with `max_depth` 3 (against `--bounces 1`) on the same meshes, "
                 "materials, lat-long EXR and camera; allfreq's reference is Monte Carlo over each pixel (2048 light "
@@ -228,9 +230,10 @@ def headline(doc: dict) -> list[str]:
             best = min(s, key=lambda r: r["rel_l2"])
             lines.append(f"{env.split(':')[-1]}: wavelets M = 200 {100 * w[0]['rel_l2']:.1f}% vs SH "
                          f"{best['coefficients']} coefficients {100 * best['rel_l2']:.1f}%")
-    for r in res.get("glossy", []):  # the default (split) mode only: the separable rows stay in the table
-        if r.get("glossy") == "split" and r.get("K") == 4 and "render_vs_mitsuba" in r:
-            lines.append(f"glossy {r['scene']} {r['material']} / {r['env'].split(':')[-1]}: "
+    for r in res.get("glossy", []):  # split (the default) and lobe: the separable rows stay in the table
+        if r.get("glossy") in ("split", "lobe") and r.get("K") == 4 and "render_vs_mitsuba" in r:
+            lines.append(f"glossy {r['scene']} {r['material']} / {r['env'].split(':')[-1]}"
+                         + (" (`--glossy lobe`)" if r["glossy"] == "lobe" else "") + ": "
                          f"render {100 * r['render_vs_mitsuba']:.1f}%, reference "
                          f"{100 * r['reference_vs_mitsuba']:.1f}% from Mitsuba ({r['negative_pixels']} negative "
                          "pixels)")

@@ -59,7 +59,7 @@ from starlette.websockets import WebSocketDisconnect
 
 from .. import cubemap, envmap, relight
 from .. import lights as lights_mod
-from ..errors import AllfreqError, InputError
+from ..errors import AllfreqError, InputError, SpecError
 from ..images import srgb_to_linear
 from ..texture import has_vertex_colours
 from . import protocol
@@ -136,6 +136,9 @@ class Viewer:
     def __init__(self, prt: str | Path, environments: list[str] | tuple[str, ...] = ()) -> None:
         self.path = Path(prt)
         self.scene = relight.load(self.path)
+        if any(w > 0 for w in self.scene.lobe_windows()):  # its transport holds the tail only
+            raise SpecError(f"{self.path.name} was precomputed with --glossy lobe, whose per-pixel window the viewer "
+                            "does not shade yet: view a --glossy split file (allfreq render shades this one)")
         self.n = self.scene.n
         specs = list(environments) + [b for b in BUILTIN_ENVIRONMENTS if b not in environments]
         # load every environment now: a bad file is a one-line error before the server starts
