@@ -164,8 +164,9 @@ def _mitsuba_image(mi, scene, spec, exr: Path, shape: str, size, spp: int, tmp: 
 
 
 def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_spp: int | None = None,
-        size=(160, 160)) -> list:
-    """The study's rows (see the module docstring); ``cases`` overrides :data:`CASES`."""
+        size=(128, 128)) -> list:
+    """The study's rows (see the module docstring), 128 × 128 pixels (160 × 160 until 2026-12-19: issue 28's
+    hour for the whole run); ``cases`` overrides :data:`CASES`."""
     from ..brdf import load as load_brdf
     from ..brdf import measured
     from .mitsuba_check import _latlong, load_mitsuba
