@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -209,7 +210,9 @@ class PRTFile:
                 + f", K = {o.terms}, N = {o.index.shape[2]} "
                 f"(of {s['terms']} asked, {m.get('factor_method', 'svd')}, fit error "
                 f"{100 * float(m.get('factor_error', 0.0)):.1f}%), "
-                f"{'sharp lights' if o.sharp else 'PRT only'}, energy kept "
+                f"{'sharp lights' if o.sharp else 'PRT only'}"
+                + (f", lobe window {math.degrees(float(m['lobe_window'])):.1f}° (its tail in the transport)"
+                   if float(m.get("lobe_window", 0.0)) > 0 else "") + ", energy kept "
                 + ("(of the joint direct + bounce vector) " if o.bounces else "") + "mean "
                 f"{100 * float(o.energy.mean()):.2f}% / min {100 * float(o.energy.min()):.2f}%")
         lines.append("materials")

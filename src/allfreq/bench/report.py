@@ -273,7 +273,7 @@ def write_report(doc: dict, out: Path, img_rel: str = "img/results") -> Path:
           f"{meta.get('cores', '?')} cores{total}). Regenerate the page from the JSON alone with "
           f"`allfreq bench --report {out.with_suffix('.json')}`. Times on this shared 2-core machine drift "
           "by 15–40% between runs: every speed is a ratio to a limit or to a baseline measured in the same run.",
-          "", "Headline numbers (today's defaults):", ""]
+          "", "Headline numbers (today's defaults; the rows marked `--glossy lobe` are that mode's, issue 29):", ""]
     md += [f"- {line}" for line in headline(doc)] + [""]
     res = doc["results"]
     for suite in ("precompute", "relight", "viewer", "envmap", "errors", "sh", "glossy", "mitsuba", "formats",
