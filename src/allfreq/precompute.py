@@ -51,6 +51,8 @@ MIN_KEEP_FRACTION = 0.5
 #: The glossy representations (docs/glossy.md); ``lobe`` is ``split`` with a per-pixel window for near-mirror
 #: lobes (:func:`allfreq.viewside.shade_lobe`).
 GLOSSY_MODES = ("split", "separable", "lobe")
+
+
 class LobeTail(brdf_mod.BRDF):
     """A BRDF's tail outside its lobe's window, ``(1 − w) f`` (:func:`allfreq.viewside.lobe_weight`): what the
     transport of a ``--glossy lobe`` object holds; the window's part is shaded per pixel."""

@@ -36,11 +36,13 @@ from .wavelet import LUMA
 #: (another object or the background), lie at a depth step of more than ``AA_DEPTH`` (relative), or differ in
 #: luminance by more than ``AA_CONTRAST`` of their mean.
 DEFAULT_SPP = 16
-#: The per-pixel reference's Monte Carlo rays a pixel (:func:`reference`): against Mitsuba 3 at 4096-8192 samples,
-#: 2.3% at GGX α = 0.1 under a map with a horizon (4096 rays; the quadrature at pixel centres 5.2%) and 1.5-2.3% at
-#: α = 0.3 (quadrature 2.2%) in under half the quadrature's time (measured 2026-12-19, docs/glossy.md).
+#: The per-pixel reference's Monte Carlo rays a pixel (:func:`reference`), measured 2026-12-19 against Mitsuba 3
+#: (docs/glossy.md): 2.8% at GGX α = 0.1 and 0.2 under a map with a horizon (8192 spp; the cube quadrature at
+#: pixel centres 5.2% at α = 0.1); on the cross-check's knot at α = 0.3 (4096 spp) 2.3% at 1024 rays in 14 s,
+#: 1.5% at 4096 in 54 s, where the quadrature at 2 × 2 pixel centres was 2.2% in 127 s.
 PIXEL_LIGHT_RAYS = 2048
-#: Its bounce rays a pixel: 2.3% from Mitsuba ``path`` at α = 0.3 (64 of them: 3.5%).
+#: Its bounce rays a pixel: with 2048 light rays, 2.3% from Mitsuba ``path`` at α = 0.3 in 58 s (64 of them:
+#: 3.5%; the quadrature reference 2.5% in 146 s).
 PIXEL_BOUNCE_RAYS = 256
 AA_BASE = 4
 AA_DEPTH = 0.05
@@ -605,7 +607,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         raise SpecError(f"--bounce-rays {bounce_rays} must be a square number (a stratified m × m grid)")
     backend = make_backend(verts, faces, "embree")
     eps = RAY_EPSILON * diag
-    cube_l = light.cube(cube)
+    cube_l = light.cube(cube) if bounces or not light_rays else None  # the quadrature's, the bounce's hits
     sampler = None
     if light_rays:
         from .direct import SAMPLER_CUBE, EnvironmentSampler

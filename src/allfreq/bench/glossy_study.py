@@ -126,9 +126,6 @@ CASES = (
        ("knot", "roughconductor:alpha=0.2", ("builtin:sky",), (4,)),
        ("knot", "roughconductor:alpha=0.5", ("builtin:sky",), (4,)),
        ("knot", "diffuse:reflectance=[0.6,0.5,0.4]", ("builtin:sky",), (4,))])
-#: The reference's Monte Carlo rays per pixel (:func:`allfreq.render.reference` ``light_rays``): 2.3% from
-#: Mitsuba at 8192 samples on a horizon map at α = 0.1, where the cube quadrature at pixel centres was 5.2%.
-LIGHT_RAYS = 2048
 #: Mitsuba's samples on the horizon map × the study's: its own noise there is ~3% at 2048 (2048 against 8192:
 #: 3.3% apart at α = 0.1), so the reference's 3% target needs 8192.
 HORIZON_SPP_FACTOR = 4
@@ -176,7 +173,7 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
     if quick:
         size = (64, 64)
     spp = mitsuba_spp or (64 if quick else 2048)
-    light_rays = 256 if quick else LIGHT_RAYS
+    light_rays = 256 if quick else None  # None: the per-pixel reference's default (render.PIXEL_LIGHT_RAYS)
     scale = 0.25 if quick else 1.0
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -85,21 +85,14 @@ def _rel(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> tuple[float, float]:
     return float(np.sqrt((d**2).sum() / (ref**2).sum())), float(d.mean() / ref.mean())
 
 
-#: The reference's rays per pixel, Monte Carlo, over its 16 samples (measured 2026-12-19, GGX α = 0.3 with
-#: Mitsuba at 4096 samples: direct 2.3% in 14 s at 1024, 1.5% in 54 s at 4096; the cube quadrature at 2 × 2
-#: pixel centres 2.2% (against 2048) in 127 s; with the bounce, 2048 + 256 bounce rays 2.3% in 58 s, the
-#: quadrature 2.5% in 146 s, 2048 + 64 bounce rays 3.5%).
-LIGHT_RAYS = 2048
-BOUNCE_RAYS = 256
-
-
 def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, object]]:
     mi = load_mitsuba()
     if mi is None:
         return [{"benchmark": "mitsuba cross-check", "note": "skipped: mitsuba (llvm_ad_rgb) is not available"}]
     size = (64, 48) if quick else (160, 120)
     spp = 64 if quick else 2048
-    light_rays, bounce_rays = (256, 16) if quick else (LIGHT_RAYS, BOUNCE_RAYS)
+    # None: the per-pixel reference's defaults (render.PIXEL_LIGHT_RAYS, PIXEL_BOUNCE_RAYS; measured there)
+    light_rays, bounce_rays = (256, 16) if quick else (None, None)
     knot, floor = (1500, 400) if quick else (20000, 10000)
     materials = {k: v for k, v in MATERIALS.items() if not quick or k in QUICK_MATERIALS}
     cam = render.Camera.look_at(CAMERA["origin"], CAMERA["target"], (0, 1, 0), CAMERA["fov"], size)
