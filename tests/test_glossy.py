@@ -372,8 +372,10 @@ def test_cli_glossy_flags(tmp_path, capsys):
 
 # ------------------------------------------------------------------ --glossy lobe (issue 29): the lobe's window
 #: ``lobe`` against the per-pixel quadrature reference (6×32×32, pixel centres, ``render --spp 1``) on the small
-#: blob at GGX α = 0.1 under a horizon map: measured 5.4% (``split`` 47%; on the 128 × 128 bench scene against
-#: Mitsuba 2.0% and 51%). The margin covers the 48 × 48 frame; ``LOBE_OVER_SPLIT`` makes the test able to fail.
+#: blob at GGX α = 0.1 under a horizon map: measured 6.7% with the sampled window (16 samples, one shaded point a
+#: pixel: their noise is not averaged here; the texel sum 5.4%; ``split`` 47%; on the 128 × 128 bench scene
+#: against Mitsuba 2.4% and 51%). The margin covers the 48 × 48 frame; ``LOBE_OVER_SPLIT`` makes the test able to
+#: fail.
 LOBE_TOL = 0.09
 LOBE_OVER_SPLIT = 0.3
 
@@ -397,23 +399,29 @@ def test_lobe_tail_and_window_add_up_to_the_brdf_and_stay_reciprocal():
     assert viewside.lobe_window(brdftable.tabulate("roughconductor:alpha=0.5")) == 0.0  # wide: no window
 
 
-def test_shade_lobe_is_the_sum_over_the_window_texels():
-    """The compiled window against the same sum in numpy, texel by texel (random bits, light and frames)."""
+def _random_points(rng, nv: int, npt: int):
+    """``npt`` random shading points on triangles of ``nv`` vertices: corners, barycentrics, unit normals and
+    tangents."""
+    nrm = rng.normal(size=(npt, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    tng = np.cross(nrm, rng.normal(size=(npt, 3)))
+    tng /= np.linalg.norm(tng, axis=1, keepdims=True)
+    return rng.integers(0, nv, size=(npt, 3)), rng.dirichlet([1, 1, 1], size=npt), nrm, tng
+
+
+def test_shade_lobe_texels_is_the_sum_over_the_window_texels():
+    """The brute-force window (compiled) against the same sum in numpy, texel by texel (random bits, light and
+    frames)."""
     vn, nv, npt = 8, 5, 40
     rng = np.random.default_rng(2)
     table = brdftable.tabulate("roughconductor:alpha=0.1")
     window = math.radians(40)
     bits = rng.integers(0, 256, size=(nv, 6 * vn * vn // 8), dtype=np.uint8)
     radiance = rng.random((6 * vn * vn, 3))
-    corners = rng.integers(0, nv, size=(npt, 3))
-    bary = rng.dirichlet([1, 1, 1], size=npt)
-    nrm = rng.normal(size=(npt, 3))
-    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-    tng = np.cross(nrm, rng.normal(size=(npt, 3)))
-    tng /= np.linalg.norm(tng, axis=1, keepdims=True)
+    corners, bary, nrm, tng = _random_points(rng, nv, npt)
     wo = nrm * 0.8 + 0.6 * tng  # 37° from the normal
     out = np.zeros((npt, 3))
-    viewside.shade_lobe(corners, bary, bits, nrm, tng, wo, radiance, window, table, out)
+    viewside.shade_lobe_texels(corners, bary, bits, nrm, tng, wo, radiance, window, table, out)
     dirs = cubemap.texel_directions(vn).reshape(-1, 3)
     dw = cubemap.texel_solid_angles(vn).reshape(-1)
     flat = np.unpackbits(bits, axis=1, bitorder="little")[:, : 6 * vn * vn].astype(float)
@@ -428,6 +436,40 @@ def test_shade_lobe_is_the_sum_over_the_window_texels():
         want[i] = (w[:, None] * radiance * f).sum(axis=0)
     assert (want > 0).any(axis=1).sum() > npt // 2  # most points see some of their window
     np.testing.assert_allclose(out, want, rtol=1e-5, atol=1e-9 * want.max())
+
+
+#: The sampled window against the texel sum (6 × 32², a smooth light): at 4096 samples a point's error is the
+#: texel sum's own quadrature, measured ≤ 0.1% at GGX α = 0.2 (``SAMPLED_POINT_TOL`` gives 10×); at the default 16
+#: samples each point is 3–5% off (median) but the points' offsets of the sample set decorrelate them: the sum over
+#: 400 points is within 0.2% (``SAMPLED_MEAN_TOL`` 1%), unoccluded and behind a horizon alike.
+SAMPLED_POINT_TOL = 0.01
+SAMPLED_MEAN_TOL = 0.01
+
+
+@pytest.mark.parametrize("alpha", [0.1, 0.2])
+def test_the_sampled_window_converges_to_the_texel_sum(alpha):
+    vn, nv, npt = 32, 4, 400
+    rng = np.random.default_rng(3)
+    table = brdftable.tabulate(f"roughconductor:alpha={alpha}")
+    assert abs(viewside.lobe_alpha(table) - alpha) < 0.01 * alpha + 0.002  # the lobe's roughness, from the table
+    window = viewside.lobe_window(table)
+    dirs = cubemap.texel_directions(vn).reshape(-1, 3)
+    radiance = 1.0 + 0.5 * dirs**2 + 0.3 * dirs  # smooth and positive
+    corners, bary, nrm, tng = _random_points(rng, nv, npt)
+    c = rng.uniform(0.2, 1.0, (npt, 1))
+    wo = nrm * c + np.sqrt(1 - c**2) * tng
+    for horizon in (False, True):
+        above = np.ones(dirs.shape[0], bool) if not horizon else dirs[:, 1] > 0
+        bits = np.tile(np.packbits(above.astype(np.uint8), bitorder="little"), (nv, 1))
+        ref = np.zeros((npt, 3))
+        viewside.shade_lobe_texels(corners, bary, bits, nrm, tng, wo, radiance, window, table, ref)
+        got = np.zeros((npt, 3))
+        viewside.shade_lobe(corners, bary, bits, nrm, tng, wo, radiance, window, table, got)
+        assert abs(got.sum() / ref.sum() - 1) < SAMPLED_MEAN_TOL, (horizon, got.sum() / ref.sum())
+        if not horizon and alpha == 0.2:
+            many = np.zeros((npt, 3))
+            viewside.shade_lobe(corners, bary, bits, nrm, tng, wo, radiance, window, table, many, samples=4096)
+            np.testing.assert_allclose(many, ref, rtol=SAMPLED_POINT_TOL, atol=1e-6 * ref.max())
 
 
 def test_lobe_mode_renders_a_near_mirror_close_to_the_reference(tmp_path):

@@ -17,9 +17,9 @@ _PAR = dict(cache=True, nogil=True, fastmath=False)
 
 
 @nb.njit(inline="always", **_PAR)
-def _face_texel(x, y, z, n):
-    """Face, row and column ``(f, j, i)`` of the texel of a ``6 × n × n`` cube holding direction ``(x, y, z)``
-    (any length; the OpenGL major-axis rule of conventions.md)."""
+def face_st(x, y, z):
+    """Face and ``(s, t)`` in ``[0, 1]`` of direction ``(x, y, z)`` (any length; the OpenGL major-axis rule of
+    conventions.md)."""
     ax, ay, az = abs(x), abs(y), abs(z)
     if ax >= ay and ax >= az:
         if x >= 0.0:
@@ -36,8 +36,14 @@ def _face_texel(x, y, z, n):
             f, sc, tc, ma = 4, x, -y, az
         else:
             f, sc, tc, ma = 5, -x, -y, az
-    s = 0.5 * (sc / ma + 1.0)
-    t = 0.5 * (tc / ma + 1.0)
+    return f, 0.5 * (sc / ma + 1.0), 0.5 * (tc / ma + 1.0)
+
+
+@nb.njit(inline="always", **_PAR)
+def _face_texel(x, y, z, n):
+    """Face, row and column ``(f, j, i)`` of the texel of a ``6 × n × n`` cube holding direction ``(x, y, z)``
+    (any length; the OpenGL major-axis rule of conventions.md)."""
+    f, s, t = face_st(x, y, z)
     i = int(s * n)
     j = int(t * n)
     if i > n - 1:

@@ -6,8 +6,8 @@ At a point with shading frame ``(t, b, n)`` seen along ``ωo`` (unit, toward the
    (a view below the horizon is projected onto it), against the point's ``t_k`` (:func:`shade`);
 2. plus, for objects with sharp lights, ``Σ_j f(ωj, ωo) cos θj V_j P_j`` through the tabulated BRDF
    (:func:`allfreq.sharp.shade_sharp`, the visibility ``V_j`` interpolated from the vertices' bits or cast),
-   and, for near-mirror objects of ``--glossy lobe``, the lobe's window about the mirror direction, texel by
-   texel of the smooth light with the vertices' bits (:func:`shade_lobe`);
+   and, for near-mirror objects of ``--glossy lobe``, the lobe's window about the mirror direction: GGX samples
+   of the lobe reading the smooth light and the vertices' bits (:func:`shade_lobe`);
 3. times the vertex colours' factors and the base-colour texture, plus the emission
    (:func:`allfreq.texture.apply`).
 
@@ -24,13 +24,14 @@ import numba as nb
 import numpy as np
 
 from . import texture as texture_mod
+from ._resample import face_st
 from .brdftable import _lookup_one
 from .sharp import local_view, shade_sharp
 from .sharp import orthonormal as _orthonormal
 from .transport import _concentric
 
-__all__ = ["shade", "shade_from_eye", "shade_points", "shade_vertices", "shade_lobe", "lobe_window",
-           "lobe_weight", "HORIZON_Z"]
+__all__ = ["shade", "shade_from_eye", "shade_points", "shade_vertices", "shade_lobe", "shade_lobe_texels",
+           "lobe_window", "lobe_weight", "lobe_alpha", "HORIZON_Z"]
 
 #: Views below a point's horizon (silhouettes, interpolated normals) are projected to this height above it.
 HORIZON_Z = 1e-3
@@ -293,9 +294,10 @@ def _lobe(corners, bary, bits, nrm, tng, wo, order, start, bdirs, bcos, tdirs, t
         out[i, 2] += ab
 
 
-def shade_lobe(corners: np.ndarray, bary: np.ndarray, bits: np.ndarray, nrm: np.ndarray, tng: np.ndarray,
-               wo: np.ndarray, radiance: np.ndarray, window: float, table: np.ndarray, out: np.ndarray) -> None:
-    """Add the lobe's window to ``out (P, 3)`` (float64) at ``P`` points of one object (``--glossy lobe``).
+def shade_lobe_texels(corners: np.ndarray, bary: np.ndarray, bits: np.ndarray, nrm: np.ndarray, tng: np.ndarray,
+                      wo: np.ndarray, radiance: np.ndarray, window: float, table: np.ndarray, out: np.ndarray) -> None:
+    """The brute-force reference of :func:`shade_lobe`: the window texel by texel (``--glossy lobe`` until
+    2026-12-20; 4–7× :func:`shade_lobe`'s time at GGX α 0.1–0.2, docs/glossy.md).
 
     The object's transport holds the BRDF's tail ``(1 − w) f`` (:func:`lobe_weight`); the window adds the rest,
     ``Σ_ω w L V f cos θ dω``, texel by texel of the visibility bits' ``6 × c × c`` cube: ``radiance (6 c², 3)``
@@ -313,3 +315,202 @@ def shade_lobe(corners: np.ndarray, bary: np.ndarray, bits: np.ndarray, nrm: np.
           np.ascontiguousarray(tng, np.float64), np.ascontiguousarray(wo, np.float64), order, start, bdirs, bcos,
           tdirs, tdw, np.ascontiguousarray(radiance, np.float64), float(window),
           np.ascontiguousarray(table, np.float32), HORIZON_Z, out)
+
+
+
+# ------------------------------------------------------------------------- the window, importance sampled
+#: Samples of the window per shaded point (:func:`shade_lobe`): GGX half vectors of the lobe's own roughness
+#: (:func:`lobe_alpha`). Measured on the horizon scene at 128 × 128 against Mitsuba (docs/glossy.md): α = 0.1
+#: 8 samples 2.9%, 16 2.4%, 32 3.0% (the texel sum 2.0%); α = 0.2 8 samples 4.4%, 16 3.0%, 32 2.6% (2.4%);
+#: 16 cost 1.4–1.6× the render without the window, the texel sum 7–11×.
+LOBE_SAMPLES = 16
+#: Mip levels relative to a sample's share of the lobe (filtered importance sampling, Křivánek and Colbert 2008;
+#: they add +1): measured at 16 samples, α = 0.1: +1 12.2%, 0 5.5%, −1 3.8%, −2 2.4%: every shaded point turns
+#: the sample set by its own offset, so the render's samples per pixel average the pattern out, and blurring the
+#: light as well only smears the horizon.
+LOBE_LOD_BIAS = -2.0
+#: Each point's offset of the sample set (the R2 sequence's constants, Roberts 2018: 1/φ₂, 1/φ₂²).
+_R2 = (0.7548776662466927, 0.5698402909980532)
+
+
+def lobe_alpha(table: np.ndarray) -> float:
+    """The GGX roughness of a tabulated lobe (:mod:`allfreq.brdftable`), to sample it by: from the half-vector
+    angle at which ``f`` at ``θd = 0`` (less its diffuse floor, as :func:`lobe_window`) falls to half its peak,
+    where GGX's ``D(θh) / D(0) = 1/2`` gives ``α² = tan²θh / (√2 − 1 + √2 tan²θh)`` (0.100 for GGX α = 0.1,
+    0.201 for 0.2)."""
+    lum = np.asarray(table[:, 0, 0, :], dtype=np.float64) @ np.array([0.2126, 0.7152, 0.0722])
+    nh = lum.shape[0]
+    peak = int(np.argmax(lum[: max(2, nh // 2)]))
+    lum = lum - lum[peak: max(peak + 2, 3 * nh // 4)].min()
+    below = np.flatnonzero(lum[peak:] < 0.5 * lum[peak]) if lum[peak] > 0 else np.empty(0)
+    if below.size == 0:
+        return 0.3
+    i = peak + int(below[0])  # the crossing, linear between table rows i - 1 and i (θh on the table's √ map)
+    x = float(i) if i == peak else (i - 1) + (lum[i - 1] - 0.5 * lum[peak]) / max(lum[i - 1] - lum[i], 1e-30)
+    t2 = math.tan((x / (nh - 1)) ** 2 * (math.pi / 2)) ** 2
+    return float(np.clip(math.sqrt(t2 / (math.sqrt(2.0) - 1.0 + math.sqrt(2.0) * t2)), 0.01, 1.0))
+
+
+def hammersley(n: int) -> np.ndarray:
+    """``(n, 2)`` points ``((i + ½) / n, radical inverse of i in base 2)`` in ``[0, 1)²``."""
+    out = np.empty((n, 2))
+    for i in range(n):
+        r, f, k = 0.0, 0.5, i
+        while k:
+            r += f * (k & 1)
+            k >>= 1
+            f *= 0.5
+        out[i] = ((i + 0.5) / n, r)
+    return out
+
+
+def mip_cube(cube: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The mip pyramid of a ``6 × n × n`` cube ``(6 n², 3)`` (``n`` a power of two): the levels' texels, flat,
+    level by level, ``(Σ 6 n_l², 3)`` float64 (each level the mean of 2 × 2 texels of the one above), and the
+    levels' offsets ``(L + 1,)``."""
+    c = np.asarray(cube, dtype=np.float64)
+    n = int(round(math.sqrt(c.shape[0] / 6)))
+    c = c.reshape(6, n, n, 3)
+    levels, start = [c.reshape(-1, 3)], [0]
+    while n > 1 and n % 2 == 0:
+        n //= 2
+        c = c.reshape(6, n, 2, n, 2, 3).mean(axis=(2, 4))
+        start.append(start[-1] + levels[-1].shape[0])
+        levels.append(c.reshape(-1, 3))
+    start.append(start[-1] + levels[-1].shape[0])
+    return np.ascontiguousarray(np.concatenate(levels)), np.array(start, np.int64)
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _face_bilinear(x, y, z, n):
+    """Bilinear taps of direction ``(x, y, z)`` within its face of a ``6 × n × n`` cube, clamped at the face's
+    edges (as :func:`allfreq.sharp._taps`): ``(base, x0, y0, x1, y1, wx, wy)``, flat index ``base + y n + x``."""
+    f, s, t = face_st(x, y, z)
+    fx = min(max(s * n - 0.5, 0.0), n - 1.0)
+    fy = min(max(t * n - 0.5, 0.0), n - 1.0)
+    x0 = min(int(fx), n - 1)
+    y0 = min(int(fy), n - 1)
+    return f * n * n, x0, y0, min(x0 + 1, n - 1), min(y0 + 1, n - 1), fx - x0, fy - y0
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _corner_bit(bits, v0, v1, v2, w0, w1, w2, j):
+    """The visibility bit of texel ``j``, interpolated over a triangle's corners."""
+    byte = j >> 3
+    m = np.uint8(1 << (j & 7))
+    return w0 * min(bits[v0, byte] & m, 1) + w1 * min(bits[v1, byte] & m, 1) + w2 * min(bits[v2, byte] & m, 1)
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _mip_bilinear(mip, start, lev, vn, x, y, z):
+    """Level ``lev`` of :func:`mip_cube`'s pyramid, bilinear at direction ``(x, y, z)``: RGB."""
+    n = vn >> lev
+    base, x0, y0, x1, y1, wx, wy = _face_bilinear(x, y, z, n)
+    base += start[lev]
+    a, b, c, d = base + y0 * n + x0, base + y0 * n + x1, base + y1 * n + x0, base + y1 * n + x1
+    w00, w01, w10, w11 = (1.0 - wx) * (1.0 - wy), wx * (1.0 - wy), (1.0 - wx) * wy, wx * wy
+    return (w00 * mip[a, 0] + w01 * mip[b, 0] + w10 * mip[c, 0] + w11 * mip[d, 0],
+            w00 * mip[a, 1] + w01 * mip[b, 1] + w10 * mip[c, 1] + w11 * mip[d, 1],
+            w00 * mip[a, 2] + w01 * mip[b, 2] + w10 * mip[c, 2] + w11 * mip[d, 2])
+
+
+@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
+def _lobe_sampled(corners, bary, bits, vn, nrm, tng, wo, uv, alpha, mip, mstart, window, lod_bias, table,
+                  horizon_z, out):
+    """``out[i] += (1/S) Σ_s w L V f cos θ / pdf`` over ``S`` GGX samples of the lobe about each point's view."""
+    cos_w = math.cos(window)
+    cos_half = math.cos(0.5 * window)
+    a2 = alpha * alpha
+    ns = uv.shape[0]
+    nlev = mstart.shape[0] - 1
+    texel0 = 4.0 * math.pi / (6.0 * vn * vn)
+    cs = np.cos(2.0 * math.pi * uv[:, 1])
+    sn = np.sin(2.0 * math.pi * uv[:, 1])
+    for i in nb.prange(out.shape[0]):
+        nx, ny, nz, tx, ty, tz, bx, by, bz = _orthonormal(nrm[i, 0], nrm[i, 1], nrm[i, 2], tng[i, 0], tng[i, 1],
+                                                          tng[i, 2])
+        lx, ly, lz = local_view(wo[i, 0], wo[i, 1], wo[i, 2], nx, ny, nz, tx, ty, tz, bx, by, bz, horizon_z)
+        v0, v1, v2 = corners[i, 0], corners[i, 1], corners[i, 2]
+        w0, w1, w2 = bary[i, 0], bary[i, 1], bary[i, 2]
+        r1 = i * _R2[0]  # this point's offset of the sample set: u1 + r1 (mod 1), φh turned by 2π r2
+        r1 -= math.floor(r1)
+        r2 = 2.0 * math.pi * (i * _R2[1])
+        cr, sr = math.cos(r2), math.sin(r2)
+        ar = 0.0
+        ag = 0.0
+        ab = 0.0
+        for s in range(ns):
+            u1 = uv[s, 0] + r1
+            if u1 >= 1.0:
+                u1 -= 1.0
+            t2 = a2 * u1 / (1.0 - u1)  # tan²θh, from GGX's D(h) cos θh
+            ch = 1.0 / math.sqrt(1.0 + t2)
+            sh = math.sqrt(max(0.0, 1.0 - ch * ch))
+            hx, hy, hz = sh * (cs[s] * cr - sn[s] * sr), sh * (sn[s] * cr + cs[s] * sr), ch
+            oh = lx * hx + ly * hy + lz * hz
+            if oh <= 0.0:
+                continue
+            ix, iy, iz = 2.0 * oh * hx - lx, 2.0 * oh * hy - ly, 2.0 * oh * hz - lz
+            if iz <= 0.0:
+                continue
+            w = _weight(-ix * lx - iy * ly + iz * lz, cos_w, cos_half)  # by the angle to the mirror direction
+            if w <= 0.0:
+                continue
+            e = ch * ch * (a2 - 1.0) + 1.0
+            pdf = a2 / (math.pi * e * e) * ch / (4.0 * oh)  # of ωi: D cos θh / (4 ωo·h)
+            dx = ix * tx + iy * bx + iz * nx  # world direction
+            dy = ix * ty + iy * by + iz * ny
+            dz = ix * tz + iy * bz + iz * nz
+            base, x0, y0, x1, y1, wx, wy = _face_bilinear(dx, dy, dz, vn)
+            vis = ((1.0 - wy) * ((1.0 - wx) * _corner_bit(bits, v0, v1, v2, w0, w1, w2, base + y0 * vn + x0)
+                                 + wx * _corner_bit(bits, v0, v1, v2, w0, w1, w2, base + y0 * vn + x1))
+                   + wy * ((1.0 - wx) * _corner_bit(bits, v0, v1, v2, w0, w1, w2, base + y1 * vn + x0)
+                           + wx * _corner_bit(bits, v0, v1, v2, w0, w1, w2, base + y1 * vn + x1)))
+            if vis <= 0.0:
+                continue
+            # the mip level of the sample's share of the lobe, 1 / (S pdf), against a level-0 texel
+            lod = max(0.0, min(0.5 * math.log2(1.0 / (ns * pdf * texel0)) + lod_bias, nlev - 1.0))
+            l0 = min(int(lod), nlev - 1)
+            fl = lod - l0
+            l1 = min(l0 + 1, nlev - 1)
+            lr, lg, lb = _mip_bilinear(mip, mstart, l0, vn, dx, dy, dz)
+            if fl > 0.0:
+                ur, ug, ub = _mip_bilinear(mip, mstart, l1, vn, dx, dy, dz)
+                lr += fl * (ur - lr)
+                lg += fl * (ug - lg)
+                lb += fl * (ub - lb)
+            fr, fg, fb = _lookup_one(table, ix, iy, iz, lx, ly, lz)
+            k = w * vis * iz / (pdf * ns)
+            ar += k * lr * fr
+            ag += k * lg * fg
+            ab += k * lb * fb
+        out[i, 0] += ar
+        out[i, 1] += ag
+        out[i, 2] += ab
+
+
+def shade_lobe(corners: np.ndarray, bary: np.ndarray, bits: np.ndarray, nrm: np.ndarray, tng: np.ndarray,
+               wo: np.ndarray, radiance: np.ndarray, window: float, table: np.ndarray, out: np.ndarray,
+               samples: int = LOBE_SAMPLES, alpha: float | None = None, lod_bias: float = LOBE_LOD_BIAS) -> None:
+    """Add the lobe's window to ``out (P, 3)`` (float64) at ``P`` points of one object (``--glossy lobe``).
+
+    The object's transport holds the BRDF's tail ``(1 − w) f`` (:func:`lobe_weight`); the window adds the rest,
+    ``∫ w L V f cos θ dω``, by filtered importance sampling: ``samples`` directions per point from GGX half vectors
+    of the lobe's roughness (``alpha``; :func:`lobe_alpha` of ``table`` by default) on a Hammersley set turned by
+    the point's own offset, each weighted by ``w f cos θ / pdf``, ``f`` the tabulated BRDF ``table``, ``V``
+    bilinear on the visibility bits ``(V, 6 c² / 8)`` (vertex-major, as stored) of the points' triangle ``corners
+    (P, 3)`` with barycentric weights ``bary (P, 3)``, ``L`` the smooth rest of the light ``radiance (6 c², 3)``
+    on the bits' cube (the sharp lights have the whole BRDF already), read from the mip level of the sample's
+    share of the lobe (:data:`LOBE_LOD_BIAS`). ``window`` in radians (:func:`lobe_window`).
+    :func:`shade_lobe_texels` is its brute-force reference.
+    """
+    if window <= 0.0 or out.shape[0] == 0:
+        return
+    vn = int(round(math.sqrt(bits.shape[1] * 8 / 6)))
+    mip, mstart = mip_cube(radiance)
+    a = lobe_alpha(table) if alpha is None else float(alpha)
+    _lobe_sampled(np.ascontiguousarray(corners, np.int64), np.ascontiguousarray(bary, np.float64),
+                  np.ascontiguousarray(bits, np.uint8), vn, np.ascontiguousarray(nrm, np.float64),
+                  np.ascontiguousarray(tng, np.float64), np.ascontiguousarray(wo, np.float64),
+                  hammersley(int(samples)), a, mip, mstart, float(window), float(lod_bias),
+                  np.ascontiguousarray(table, np.float32), HORIZON_Z, out)
