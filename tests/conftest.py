@@ -92,10 +92,6 @@ def quick_rows(tmp_path_factory, request):
 SLOW = {
     "tests/test_bench.py::test_bench_quick_and_report": "every benchmark suite once, end to end (570 s)",
     "tests/test_demo.py::test_demo_quick_cold_then_warm": "the whole demo twice, cold then from its caches",
-    "tests/test_render.py::test_lambert_uniform_unoccluded_at_default_reference_cube":
-        "the reference at its default 6x64x64 cube: the cube is what the test is about",
-    "tests/test_render.py::test_glossy_studio_error_within_budget": "a glossy knot's precompute and reference",
-    "tests/test_render.py::test_fast_kernels_equal_dense_relight": "the dense relight reference, a full matrix",
     "tests/test_cluster.py::test_an_interrupted_cluster_run_resumes": "a Dask cluster started, killed, resumed",
     "tests/test_cluster.py::test_a_lost_worker_still_gives_the_same_file": "a Dask cluster that loses a worker",
     "tests/test_cluster.py::test_two_processes_write_the_single_process_file": "a two-process Dask cluster",
@@ -123,7 +119,6 @@ SLOW = {
         "two precomputes, two renders and a per-pixel reference",
     "tests/test_refine.py::test_render_improves_with_the_budget": "a precompute per refinement budget",
     "tests/test_refine.py::test_refinement_resumes_after_an_interrupt": "a refined precompute interrupted, resumed",
-    "tests/test_render.py::test_lambert_uniform_render_equals_reference": "a render against a per-pixel reference",
     "tests/test_render.py::test_render_cli_animation_and_compare": "an animation through the CLI",
     "tests/test_precompute.py::test_corrupt_truncated_tampered": "a precompute, then its file damaged three ways",
     "tests/test_precompute.py::test_transforms_and_memory_bound": "precomputes at several memory bounds",

@@ -36,7 +36,8 @@ def _lambert_scene(tmp_path: Path) -> Path:
 @pytest.fixture(scope="module")
 def lambert(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("lambert")
-    out = precompute(_lambert_scene(tmp), tmp / "l.prt", Settings(cube=16, keep=256), quiet=True)
+    # unrefined (the reference is read at the same vertices): refinement only made it slower (18 s here)
+    out = precompute(_lambert_scene(tmp), tmp / "l.prt", Settings(cube=16, keep=256, refine="off"), quiet=True)
     return relight.PRTScene(out), tmp
 
 
@@ -44,7 +45,9 @@ def lambert(tmp_path_factory):
 def glossy(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("glossy")
     sc = load_scene("builtin:torus_knot?vertices=3000", "plastic:alpha=0.4,diffuse_reflectance=[0.5,0.3,0.2]")
-    out = precompute(sc, tmp / "g.prt", Settings(cube=32, terms=4, keep=128), quiet=True)
+    # unrefined: refinement would make the 3,000 vertices 23,000 (a 23 s precompute, and a per-vertex reference
+    # there of 21 s), and nothing here is about the mesh's density
+    out = precompute(sc, tmp / "g.prt", Settings(cube=32, terms=4, keep=128, refine="off"), quiet=True)
     return relight.PRTScene(out)
 
 
@@ -69,8 +72,9 @@ def test_lambert_uniform_render_equals_reference(lambert):
 
 
 def test_lambert_uniform_unoccluded_at_default_reference_cube(tmp_path):
-    # With nothing to occlude, the reference's default 6×64×64 cube and the .prt's 6×32×32 agree to 1% too.
-    out = precompute("builtin:sphere?vertices=600", tmp_path / "s.prt", Settings(cube=32),
+    # With nothing to occlude, the reference's default 6×64×64 cube and the .prt's 6×32×32 agree to 1% too
+    # (unrefined since 2026-12-20: refinement made the 600 vertices 20,000, and the reference at them took 34 s).
+    out = precompute("builtin:sphere?vertices=600", tmp_path / "s.prt", Settings(cube=32, refine="off"),
                      material="diffuse:reflectance=[0.8,0.5,0.3]", quiet=True)
     scene = relight.PRTScene(out)
     light = relight.Lighting("builtin:uniform?value=1.5", terms=200)
@@ -114,7 +118,7 @@ def test_glossy_studio_error_within_budget(glossy):
     e_transport = float(np.sqrt(1 - o.energy.mean()))  # transport energy dropped by keeping N coefficients
     budget = e_brdf + e_light + e_transport
     assert err < budget, (err, e_brdf, e_light, e_transport)
-    assert err < 0.2  # and in absolute terms the render is close (measured ≈ 4–6% here)
+    assert err < 0.2  # and in absolute terms the render is close (measured 2.4% here, unrefined, 2026-12-20)
 
 
 def test_background_pixels_equal_the_map(tmp_path, lambert):

@@ -144,7 +144,11 @@ def test_coarse_mesh_reuses_vertices_and_keeps_the_surface(spec):
 def prt_path(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("viewer")
     out = tmp / "scene.prt"
-    precompute("builtin:demo?vertices=3000&floor=900", out, Settings(cube=16, terms=4, keep=64), quiet=True)
+    # refined within 6,000 vertices: the page draws the refined mesh (test_http_serves_the_page_and_nothing_else),
+    # and it is held to render on the same file whatever the density (the default budget made the 3,900
+    # vertices 24,000: a 10 s precompute, and every page slower in SwiftShader)
+    precompute("builtin:demo?vertices=3000&floor=900", out, Settings(cube=16, terms=4, keep=64, max_vertices=6000),
+               quiet=True)
     return out
 
 
@@ -512,7 +516,7 @@ def test_the_page_draws_textures_as_render_does(browser, tmp_path_factory):
     body = sc.objects[0].mesh  # vertex colours on the body too (glTF COLOR_0): the page's per-vertex factor
     body.colors = 0.75 + 0.25 * np.stack([np.sign(body.vertices[:, 0]), np.cos(3 * body.vertices[:, 1]),
                                           -np.sign(body.vertices[:, 0])], axis=1)
-    precompute(sc, out, Settings(cube=16, terms=4, keep=64), quiet=True)
+    precompute(sc, out, Settings(cube=16, terms=4, keep=64, refine="off"), quiet=True)
     viewer = Viewer(out)
     url, stop = start_background(viewer)
     try:

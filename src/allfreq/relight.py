@@ -11,7 +11,8 @@ Two transport layouts are implemented and measured (``allfreq bench relight``):
 - ``columns``: light-coefficient-major (Ng et al.): for each of the M light coefficients, the rows that hold it.
   It touches only the M light coefficients' columns.
 
-:func:`relight_dense` is the obviously-correct reference (full matrices, numpy) that tests hold both to.
+:func:`relight_dense` is the obviously-correct reference (every coefficient against the dense light, numpy) that
+tests hold both to.
 
 Examples
 --------
@@ -337,21 +338,26 @@ def _relight_columns(col_ptr, col_row, col_val, half, light_idx, light_val, nrow
 # --------------------------------------------------------------------------------------------- reference
 def relight_dense(obj: ObjectData, light: wavelet.SparseLight,
                   full: wavelet.SparseLight | None = None) -> np.ndarray:
-    """Reference relight with full matrices: ``T (V, K, 6n²) @ L (6n², 3)``, numpy float64, ``(V, K, 3)``.
+    """Reference relight against the dense light: ``Σ_j T[v, k, j] L[index j]`` over every stored coefficient,
+    numpy float64, ``(V, K, 3)`` (the product ``T (V, K, 6n²) @ L (6n², 3)`` with ``T`` kept sparse: the full
+    matrix took 29 s at 3,000 vertices with the bounce's second half, for the same sums).
 
-    With bounce coefficients (``obj.tint``), those apply to ``full`` (default: ``light``) and are tinted.
+    With bounce coefficients (``obj.tint``, stored at ``6n² + j``), those apply to ``full`` (default:
+    ``light``) and are tinted.
     """
-    v, k, _ = obj.index.shape
+    v = obj.index.shape[0]
     size = 6 * light.n * light.n
-    width = 2 * size if obj.tint is not None else size
-    dense = np.zeros((v, k, width))
-    vals = obj.values_f32().astype(np.float64)
-    rows = np.repeat(np.arange(v * k), obj.index.shape[2])
-    np.add.at(dense.reshape(v * k, width), (rows, obj.index.reshape(-1).astype(np.int64)), vals.reshape(-1))
-    out = dense[..., :size] @ light.dense().reshape(size, 3).astype(np.float64)
-    if obj.tint is not None:
-        lf = (full or light).dense().reshape(size, 3).astype(np.float64)
-        out += obj.tint.astype(np.float64) * (dense[..., size:] @ lf)
+    ld = light.dense().reshape(size, 3).astype(np.float64)
+    lf = (full or light).dense().reshape(size, 3).astype(np.float64)
+    out = np.zeros(obj.index.shape[:2] + (3,))
+    for a in range(0, v, 4096):  # (chunk, K, N, 3) gathers at a time
+        idx = obj.index[a:a + 4096].astype(np.int64)
+        vals = obj.values_f32()[a:a + 4096].astype(np.float64)
+        direct = idx < size
+        out[a:a + 4096] = np.einsum("vkn,vknc->vkc", np.where(direct, vals, 0.0), ld[np.where(direct, idx, 0)])
+        if obj.tint is not None:
+            bounce = np.einsum("vkn,vknc->vkc", np.where(direct, 0.0, vals), lf[np.where(direct, 0, idx - size)])
+            out[a:a + 4096] += obj.tint[a:a + 4096].astype(np.float64) * bounce
     return out
 
 

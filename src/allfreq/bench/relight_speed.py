@@ -53,17 +53,17 @@ def read_bandwidth(megabytes: int = 512) -> float:
     return a.nbytes / t
 
 
-def _prt(vertices: int, terms: int = 4) -> Path:
+def _prt(vertices: int, terms: int = 4, refine: str = "auto") -> Path:
     from .precompute_throughput import prt_path
 
     path = prt_path(vertices, terms)
     # the default settings: one bounce (the throughput rows: none), named by its selection weight and its
     # visibility cube so that a cache made under an earlier default is not taken for today's
     d = Settings()
-    path = path.with_name(f"{path.stem}_b1w{d.bounce_weight:g}v{d.vis_cube}.prt")
+    path = path.with_name(f"{path.stem}_b1w{d.bounce_weight:g}v{d.vis_cube}{'' if refine == 'auto' else '_r0'}.prt")
     if not path.exists():
-        precompute(f"builtin:torus_knot?vertices={vertices}", path, Settings(cube=32, terms=terms, keep=128),
-                   material=MATERIAL, quiet=True)
+        precompute(f"builtin:torus_knot?vertices={vertices}", path,
+                   Settings(cube=32, terms=terms, keep=128, refine=refine), material=MATERIAL, quiet=True)
     return path
 
 
@@ -120,7 +120,10 @@ def run(quick: bool = False) -> list[dict[str, object]]:
 
     bw = read_bandwidth(128 if quick else 512)
     env = relight.Lighting("builtin:studio").base
-    lights = [relight.Lighting(env, 200, relight.rotation(f"y:{a:.3f}")) for a in np.linspace(0, 90, 16)]
+    # --quick: 4 lights and the knot unrefined (refinement makes its 2,000 vertices 22,000: 25 s of its 36)
+    angles = np.linspace(0, 90, 4 if quick else 16)
+    lights = [relight.Lighting(env, 200, relight.rotation(f"y:{a:.3f}")) for a in angles]
+    refine = "off" if quick else "auto"
     sparse = [light.sparse(32) for light in lights]  # setup: the light side is benchmarked in bench envmap
     for light in lights:  # setup too: the sharp lights' extraction, the smooth part's and the bounce's wavelets
         light.sharp()
@@ -130,7 +133,7 @@ def run(quick: bool = False) -> list[dict[str, object]]:
     rows = []
     for vertices in QUICK_SIZES if quick else SIZES:
         for terms in (4,) if quick else (1, 4):
-            scene = relight.load(_prt(vertices, terms), layout="columns")
+            scene = relight.load(_prt(vertices, terms, refine), layout="columns")
             scene.columns()
             nv = scene.prt.vertices.shape[0]
             it = iter(range(10**9))
@@ -172,5 +175,5 @@ def run(quick: bool = False) -> list[dict[str, object]]:
                 "view_ratio_to_bound": round(t_view / (view_bytes / bw), 2),
                 "bandwidth_GB_s": round(bw / 1e9, 1)})
     big = max(QUICK_SIZES if quick else SIZES)
-    rows += _layouts(_prt(big, 4), sparse, bw, quick)
+    rows += _layouts(_prt(big, 4, refine), sparse, bw, quick)
     return rows

@@ -48,9 +48,10 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict[str, ob
     with tempfile.TemporaryDirectory() as tmp:
         spec = f"diffuse:reflectance={ALBEDO}"
         scene = load_scene(scene_file(Path(tmp), spec, knot, floor))
-        # both objects Lambertian: the floor is already; the knot takes the same albedo
-        prt = relight.load(precompute(scene, Path(tmp) / "d.prt", Settings(cube=32, terms=1, keep=256, bounces=0),
-                                      quiet=True).path)
+        # both objects Lambertian: the floor is already; the knot takes the same albedo (--quick: unrefined, a
+        # smoke test of the sweep; the full run keeps the default)
+        cfg = Settings(cube=32, terms=1, keep=256, bounces=0, refine="off" if quick else "auto")
+        prt = relight.load(precompute(scene, Path(tmp) / "d.prt", cfg, quiet=True).path)
         _, hits = render._hits(prt.backend, cam, None)  # the primary rays, cast once for every SH image
         mask = (hits.tri >= 0).reshape(cam.height, cam.width)
         p = prt.prt
