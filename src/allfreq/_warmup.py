@@ -3,8 +3,8 @@ install), so that a user's first ``allfreq precompute`` or ``render`` does not s
 
 The kernels are ``cache=True``: numba writes their machine code next to the sources (``__pycache__``) and a
 later process loads it. This runs tiny jobs that reach every kernel: both precomputation passes (split glossy
-mode, a bounce), both relight layouts, the renderer with sharp lights, the reference, and the environment
-resampling of every layout.
+mode, a bounce), both relight layouts, the renderer with sharp lights, the reference, the lobe's window, and the
+environment resampling of every layout.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 def main() -> int:
     import numpy as np
 
-    from . import envmap, relight, render
+    from . import envmap, relight, render, viewside
     from .formats import load_scene
     from .images import write_image
     from .precompute import Settings, precompute
@@ -52,6 +52,15 @@ def main() -> int:
             t = scene.relight(light)
         render.render_prt(scene, cam, t, light)
         render.reference(prt, cam, light, cube=8, quiet=True, per_pixel=True, light_rays=0, bounce_rays=16, spp=1)
+        # --glossy lobe's window, sampled and summed texel by texel, at four points of the blob
+        blob = scene.objects[0]
+        pts = np.array([[0, 1, 2]] * 4)
+        nrm = np.tile([[0.0, 0.0, 1.0]], (4, 1))
+        args = (pts, np.full((4, 3), 1 / 3), blob.visibility, nrm, np.tile([[1.0, 0.0, 0.0]], (4, 1)),
+                np.tile([[0.6, 0.0, 0.8]], (4, 1)), np.ones((blob.visibility.shape[1] * 8, 3)), 0.5,
+                blob.brdf_table, np.zeros((4, 3)))
+        viewside.shade_lobe(*args)
+        viewside.shade_lobe_texels(*args)
     print(f"allfreq: numba kernels compiled and cached in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     return 0
 
