@@ -143,6 +143,7 @@ SLOW = {
     # 2026-12-19 (later): --glossy lobe
     "tests/test_glossy.py::test_lobe_mode_renders_a_near_mirror_close_to_the_reference":
         "two glossy precomputes and a per-pixel reference",
+    "tests/test_viewer.py::test_the_page_shades_the_lobe_window_as_render_does": "a lobe precompute and a page",
 }
 #: Per-test timeouts past the default (pyproject.toml, 600 s): the report test may run every suite, or wait for
 #: the other worker's.

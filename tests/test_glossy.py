@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from allfreq import brdf, brdftable, cubemap, envmap, factor, lights, relight, render, sharp, transport, viewside
-from allfreq.errors import AllfreqError
 from allfreq.formats import load_scene
 from allfreq.precompute import Settings, precompute
 from allfreq.visibility import make_backend
@@ -499,11 +498,12 @@ def test_lobe_mode_renders_a_near_mirror_close_to_the_reference(tmp_path):
     assert errs["lobe"] < LOBE_OVER_SPLIT * errs["split"], errs
 
 
-def test_the_viewer_refuses_a_lobe_file_in_one_line(tmp_path):
-    from allfreq.viewer.server import Viewer
-
+def test_the_static_export_refuses_a_lobe_file_in_one_line(tmp_path, capsys):
+    """The page's own light side cannot make the smooth light on the bits' cube that the window meets yet: a
+    static export of a lobe file is refused in one line (``allfreq view`` shades it: tests/test_viewer.py)."""
     toml, _ = blob_on_floor(tmp_path, "roughconductor:alpha=0.1", "diffuse:reflectance=0.5")
     p = precompute(load_scene(toml), tmp_path / "lobe.prt", Settings(glossy="lobe", bounces=0, cube=16),
                    quiet=True).path
-    with pytest.raises(AllfreqError, match="--glossy lobe"):
-        Viewer(p)
+    code, _, err = run_cli(["export", p, "--out", tmp_path / "site"], capsys)
+    assert code == 2 and "--glossy lobe" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "site").exists()

@@ -980,3 +980,71 @@ def test_the_page_survives_a_lost_webgl_context(browser, server):
     page.close()
     assert before.mean() > 5
     assert np.abs(after - before).max() <= 1, np.abs(after - before).max()
+
+
+#: The page's lobe window (``--glossy lobe``) against ``render --spp 1``'s: both take 16 samples a pixel, turned
+#: by the pixel's own offset on the page and by the shaded point's in render, so their noise differs pixel by
+#: pixel, not on average. Over the blob's interior (sRGB levels): the mean difference, measured 2.5 (the noise of
+#: two independent 16-sample estimates; 2.4× margin), and that of the means, measured 0.01 (the same sum: a
+#: mistake in the weights, the frame or the bits shows here first). The tail alone is 44.5 levels off.
+LOBE_MEAN_LEVELS = 6.0
+LOBE_BIAS_LEVELS = 1.5
+
+
+def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factory):
+    """A near-mirror blob (GGX α = 0.1, ``--glossy lobe``) on a floor under the horizon map: the page draws the
+    window per pixel (its triangles unindexed, each corner's bits interpolated) from the smooth light the server
+    sends with ``t``; its picture is render's, and far from the tail alone."""
+    from allfreq import images
+    from allfreq.bench.glossy_study import horizon_environment
+    from allfreq.formats import load_scene
+    from allfreq.images import tonemap
+
+    from conftest import blob_on_floor
+
+    tmp = tmp_path_factory.mktemp("lobe_view")
+    toml, _ = blob_on_floor(tmp, "roughconductor:alpha=0.1", "diffuse:reflectance=0.5")
+    exr = tmp / "horizon.exr"
+    images.write_image(exr, horizon_environment(512))
+    out = precompute(load_scene(toml), tmp / "lobe.prt", Settings(glossy="lobe", bounces=0, cube=16, refine="off"),
+                     quiet=True).path
+    viewer = Viewer(out, [str(exr)])
+    assert viewer.scene_info()["objects"][0]["lobe_window"] > 0
+    url, stop = start_background(viewer)
+    try:
+        page = _open(browser, url)
+        assert page.evaluate("window.allfreq.state.side") == "server"  # the smooth light comes from the server
+        origin, target = [0.0, 1.0, 2.6], [0.0, 0.6, 0.0]
+        page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
+        page.evaluate("window.allfreq.setLight(0, 0)")
+        page.locator("#collapse").click()
+        page.locator("#background").uncheck()
+        _settle(page)
+        shot = _snapshot(page).astype(np.float64)
+        # the frame with and without the window (the tail alone, the indexed triangles), the GPU's work included
+        ms = page.evaluate("window.allfreq.timeDraw(4)")
+        bare = page.evaluate("(() => { const st = window.allfreq.state, s = st.smooth; st.smooth = null;"
+                             " const ms = window.allfreq.timeDraw(4); st.smooth = s; return ms; })()")
+        page.close()
+    finally:
+        stop()
+    light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
+    cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
+    t = viewer.scene.relight(light)
+    want = tonemap(render.render_prt(viewer.scene, cam, t, light, spp=1, background=False)).astype(np.float64)
+    viewer.scene.objects[0].meta["lobe_window"] = 0.0  # render's tail alone: what the page would show without it
+    tail = tonemap(render.render_prt(viewer.scene, cam, t, light, spp=1, background=False)).astype(np.float64)
+    hits = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)), cam.rays().reshape(-1, 3))
+    tri = hits.tri.reshape(240, 320)
+    blob = (tri >= 0) & (tri < viewer.scene.objects[0].meta["face_range"][1])
+    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        blob &= np.roll(blob, (dy, dx), axis=(0, 1))
+    assert blob.sum() > 0.1 * blob.size
+    diff = np.abs(shot - want).mean(axis=-1)[blob]
+    bias = abs(float(shot[blob].mean() - want[blob].mean()))
+    off = np.abs(tail - want).mean(axis=-1)[blob].mean()
+    print(f"lobe window, page vs render: mean {diff.mean():.2f} levels, means {bias:.2f} apart; the tail alone "
+          f"{off:.1f} off; frame {ms:.0f} ms, without the window {bare:.0f} ms ({ms / bare:.1f}×)")
+    assert diff.mean() < LOBE_MEAN_LEVELS, diff.mean()
+    assert bias < LOBE_BIAS_LEVELS, bias
+    assert off > 3 * LOBE_MEAN_LEVELS, off  # the window is most of the picture: without it the test would fail

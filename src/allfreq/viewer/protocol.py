@@ -27,7 +27,9 @@ offset  type    field
 
 The payload follows as float16: kind 1, for every object in order, ``(V_i, K, 3)``, then ``J × 6`` float32 (not
 scaled): the sharp lights' world directions ``(J, 3)`` and powers ``(J, 3)`` (the page looks their visibility up
-in the vertices' bits, ``/api/visbits``); kinds 2 and 3, ``(H, W, 3)``. Kind 4 carries no float16: for each of
+in the vertices' bits, ``/api/visbits``), then, where an object has a lobe window (``--glossy lobe``:
+``"lobe_window" > 0`` in the scene JSON), the smooth rest of the light on the bits' cube ``(6 c², 3)`` float32
+(not scaled; ``c`` the objects' ``"vis_cube"``); kinds 2 and 3, ``(H, W, 3)``. Kind 4 carries no float16: for each of
 the three lights in turn (the whole environment, its smooth rest beside the sharp lights, the bounce's blurred
 light; each as :class:`allfreq.wavelet.SparseLight`), its count ``m`` u32 (0: not needed), ``m`` indices u32
 and ``(m, 3)`` float32 values; then the sharp lights as in kind 1.
@@ -214,8 +216,10 @@ def half_payload(arrays: list[np.ndarray]) -> tuple[float, list[np.ndarray]]:
 
 def pack_frame(kind: int, seq: int, arrays: list[np.ndarray], a: int, b: int, *, dropped: int = 0,
                started: float | None = None, kernel_ms: float = 0.0, terms: int = 0,
-               rotation: np.ndarray | None = None, lights: tuple[np.ndarray, np.ndarray] | None = None) -> bytes:
-    """One binary frame: the header then the arrays as scaled float16, in order.
+               rotation: np.ndarray | None = None, lights: tuple[np.ndarray, np.ndarray] | None = None,
+               smooth: np.ndarray | None = None) -> bytes:
+    """One binary frame: the header then the arrays as scaled float16, in order, then the sharp lights and the
+    smooth light on the bits' cube (``smooth``, float32, where an object has a lobe window).
 
     ``started`` is the ``time.perf_counter()`` at which the request began: the header's server milliseconds
     are measured from it once the float16 payload is made (0 when not given).
@@ -229,6 +233,8 @@ def pack_frame(kind: int, seq: int, arrays: list[np.ndarray], a: int, b: int, *,
     head = HEADER.pack(MAGIC, kind, seq, dropped, a, b, scale, server_ms, kernel_ms, terms,
                        *rot.reshape(9).tolist(), nl)
     tail = [] if not nl else [np.concatenate([lights[0], lights[1]], axis=0).astype("<f4").tobytes()]
+    if smooth is not None:
+        tail.append(np.ascontiguousarray(smooth, dtype="<f4").tobytes())
     return b"".join([head] + [h.tobytes() for h in halves] + tail)
 
 

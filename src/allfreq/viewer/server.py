@@ -57,9 +57,9 @@ from urllib.parse import urlsplit
 import numpy as np
 from starlette.websockets import WebSocketDisconnect
 
-from .. import cubemap, envmap, relight
+from .. import cubemap, envmap, relight, viewside
 from .. import lights as lights_mod
-from ..errors import AllfreqError, InputError, SpecError
+from ..errors import AllfreqError, InputError
 from ..images import srgb_to_linear
 from ..texture import has_vertex_colours
 from . import protocol
@@ -136,9 +136,6 @@ class Viewer:
     def __init__(self, prt: str | Path, environments: list[str] | tuple[str, ...] = ()) -> None:
         self.path = Path(prt)
         self.scene = relight.load(self.path)
-        if any(w > 0 for w in self.scene.lobe_windows()):  # its transport holds the tail only
-            raise SpecError(f"{self.path.name} was precomputed with --glossy lobe, whose per-pixel window the viewer "
-                            "does not shade yet: view a --glossy split file (allfreq render shades this one)")
         self.n = self.scene.n
         specs = list(environments) + [b for b in BUILTIN_ENVIRONMENTS if b not in environments]
         # load every environment now: a bad file is a one-line error before the server starts
@@ -181,7 +178,7 @@ class Viewer:
                       "fov": 40.0}
         lo, hi = p.vertices.min(axis=0), p.vertices.max(axis=0)
         objects = []
-        for o, coarse in zip(self.scene.objects, self.coarse(), strict=True):
+        for o, coarse, window in zip(self.scene.objects, self.coarse(), self.scene.lobe_windows(), strict=True):
             a, b = o.meta["vertex_range"]
             fa, fb = o.meta["face_range"]
             vm = o.factorization.view_maps
@@ -191,6 +188,9 @@ class Viewer:
                             "material": o.meta.get("material", {}), "sharp": bool(o.sharp),
                             "table": list(o.brdf_table.shape[:3]) if o.sharp else None,
                             "vis_cube": int(p.settings.get("vis_cube", 0)) if o.sharp else 0,
+                            # --glossy lobe: the window the page shades per pixel (viewside.shade_lobe), radians
+                            "lobe_window": window, "lobe_alpha": viewside.lobe_alpha(o.brdf_table) if window else 0.0,
+                            "lobe_samples": viewside.LOBE_SAMPLES, "lobe_lod_bias": viewside.LOBE_LOD_BIAS,
                             "uvs": bool(o.textures) and p.uvs is not None,
                             "colors": has_vertex_colours(p.colors, a, b),
                             "textures": [_texture_info(t) for t in o.textures] if p.uvs is not None else []})
@@ -288,7 +288,7 @@ class Viewer:
         lights = (np.zeros((0, 3)), np.zeros((0, 3))) if not tr.sharp_count else (tr.light_dirs, tr.light_power)
         frames = [protocol.pack_frame(KIND_TRANSFER, msg["seq"], tr.t, len(tr.t), msg["k"], dropped=dropped,
                                       started=t0, kernel_ms=1e3 * tr.seconds, terms=tr.light_terms,
-                                      rotation=light.rotation, lights=lights)]
+                                      rotation=light.rotation, lights=lights, smooth=tr.smooth)]
         if msg["inset"]:
             frames.append(self.inset_frame(msg, light, sparse))
         return frames

@@ -28,7 +28,8 @@ export function programs(gl) {
   const objects = new Map();
   return {
     object(k, sharp, perVertex, tex = {}) {
-      const key = [k, sharp, perVertex, tex.base, tex.emit, tex.col, tex.gpu].map((x) => Number(x || 0)).join(":");
+      const key = [k, sharp, perVertex, tex.base, tex.emit, tex.col, tex.gpu, tex.lobe].map((x) => Number(x || 0))
+        .join(":");
       if (!objects.has(key)) {
         const terms = [...Array(k).keys()];
         objects.set(key, program(gl, OBJECT_VS(terms, sharp, perVertex, tex),
@@ -115,7 +116,7 @@ function attribute(gl, loc, data, width) {
 // (advanced past what it reads): positions, normals, tangents, faces and coarse faces from `geo`, the view
 // maps from `vms`, and for the sharp lights the BRDF table from `tabs` and the visibility bits from `bits`.
 export function uploadObject(gl, o, { geo, vms, tabs, bits }, at) {
-  const nv = o.vertices, nf = o.faces, vao = gl.createVertexArray();
+  const nv = o.vertices, nf = o.faces, vao = gl.createVertexArray(), at0 = at.geo;
   gl.bindVertexArray(vao);
   for (let a = 0; a < 3; a++) {
     attribute(gl, a, new Float32Array(geo, at.geo, nv * 3), 3);
@@ -150,6 +151,7 @@ export function uploadObject(gl, o, { geo, vms, tabs, bits }, at) {
     at.tabs += cells * 12;
   }
   gl.bindVertexArray(null);
+  const lobe = o.lobe_window > 0 ? lobeArrays(gl, o, geo, at0) : null;
   // view maps (K, R, R, 3) float32 -> RGBA32F texture R x KR
   const R = o.resolution, K = o.k;
   const rgba = rgbToRgba(new Float32Array(vms, at.vms, K * R * R * 3), K * R * R);
@@ -158,7 +160,75 @@ export function uploadObject(gl, o, { geo, vms, tabs, bits }, at) {
   gl.bindTexture(gl.TEXTURE_2D, tex);
   gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, R, K * R, 0, gl.RGBA, gl.FLOAT, rgba);
   nearest(gl, gl.TEXTURE_2D);
-  return { ...o, vao, tbuf, tex, ibuf, cbuf, bits: vis.tex, bitsPer: vis.per, bitsVpr: vis.vpr, tab, kSent: 0 };
+  return { ...o, vao, tbuf, tex, ibuf, cbuf, bits: vis.tex, bitsPer: vis.per, bitsVpr: vis.vpr, tab, kSent: 0, lobe };
+}
+
+// An object with a lobe window (--glossy lobe) is drawn without an index buffer: every triangle's three corners
+// are vertices of their own, each with the triangle's vertex indices (location 13, flat), so that the fragment
+// shader interpolates the corners' visibility bits as allfreq.viewside.shade_lobe does. Its attributes are the
+// indexed ones gathered by the faces (`geo` read again from `at0`, the object's first geometry byte).
+function lobeArrays(gl, o, geo, at0) {
+  const nv = o.vertices, nf = o.faces;
+  const faces = new Uint32Array(geo, at0 + nv * 36, nf * 3);
+  const vao = gl.createVertexArray();
+  gl.bindVertexArray(vao);
+  const gather = (src, width) => {
+    const out = new Float32Array(nf * 3 * width);
+    for (let e = 0; e < nf * 3; e++) for (let c = 0; c < width; c++) out[e * width + c] = src[faces[e] * width + c];
+    return out;
+  };
+  for (let a = 0; a < 3; a++) attribute(gl, a, gather(new Float32Array(geo, at0 + a * nv * 12, nv * 3), 3), 3);
+  let off = at0 + nv * 36 + (nf + o.coarse_faces) * 12;
+  if (o.uvs) { attribute(gl, 15, gather(new Float32Array(geo, off, nv * 2), 2), 2); off += nv * 8; }
+  if (o.colors) attribute(gl, 14, gather(new Float32Array(geo, off, nv * 3), 3), 3);
+  const corners = new Uint32Array(nf * 9);
+  for (let f = 0; f < nf; f++)
+    for (let c = 0; c < 3; c++) for (let j = 0; j < 3; j++) corners[9 * f + 3 * c + j] = faces[3 * f + j];
+  const cb = gl.createBuffer();
+  gl.bindBuffer(gl.ARRAY_BUFFER, cb);
+  gl.bufferData(gl.ARRAY_BUFFER, corners, gl.STATIC_DRAW);
+  gl.enableVertexAttribArray(13);
+  gl.vertexAttribIPointer(13, 3, gl.UNSIGNED_INT, 0, 0);
+  const tbuf = gl.createBuffer();
+  gl.bindVertexArray(null);
+  return { vao, tbuf, faces, pack: null };
+}
+
+// The smooth rest of the light on the bits' cube ((6 c², 3) float32, a transfer frame's tail) and its mip
+// levels (each the mean of 2 × 2 texels of the one above, allfreq.viewside.mip_cube) into one RGBA32F texture
+// `tex` (made if null): level l's 6 faces of c_l rows each from row `rows[l]`, c_l texels wide.
+export function smoothTexture(gl, tex, rgb, c) {
+  const levels = [], rows = [];
+  let n = c, cur = rgb, row = 0;
+  for (;;) {
+    levels.push({ n, data: cur });
+    rows.push(row);
+    row += 6 * n;
+    if (n === 1 || n % 2) break;
+    const m = n / 2, next = new Float32Array(6 * m * m * 3);
+    for (let f = 0; f < 6; f++)
+      for (let y = 0; y < m; y++)
+        for (let x = 0; x < m; x++)
+          for (let ch = 0; ch < 3; ch++) {
+            let acc = 0;
+            for (let dy = 0; dy < 2; dy++)
+              for (let dx = 0; dx < 2; dx++) acc += cur[((f * n + 2 * y + dy) * n + 2 * x + dx) * 3 + ch];
+            next[((f * m + y) * m + x) * 3 + ch] = 0.25 * acc;
+          }
+    n = m;
+    cur = next;
+  }
+  const img = new Float32Array(c * row * 4);
+  levels.forEach(({ n: nl, data }, l) => {
+    for (let r = 0; r < 6 * nl; r++)
+      for (let x = 0; x < nl; x++)
+        for (let ch = 0; ch < 3; ch++) img[((rows[l] + r) * c + x) * 4 + ch] = data[(r * nl + x) * 3 + ch];
+  });
+  tex = tex || gl.createTexture();
+  gl.bindTexture(gl.TEXTURE_2D, tex);
+  gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, c, row, 0, gl.RGBA, gl.FLOAT, img);
+  nearest(gl, gl.TEXTURE_2D);
+  return { tex, rows, levels: levels.length };
 }
 
 const WRAP = { repeat: "REPEAT", mirror: "MIRRORED_REPEAT", clamp: "CLAMP_TO_EDGE" };
@@ -227,11 +297,24 @@ export function uploadTransfer(gl, o, src, k, maxK) {
   for (let i = 0, j = 0; i < n; i += 3, j += 4) { dst[j] = src[i]; dst[j + 1] = src[i + 1]; dst[j + 2] = src[i + 2]; }
   if (resized) gl.bufferData(gl.ARRAY_BUFFER, dst, gl.DYNAMIC_DRAW);
   else gl.bufferSubData(gl.ARRAY_BUFFER, 0, dst);
-  for (let j = 0; j < maxK; j++) {
-    if (j < k) {
-      gl.enableVertexAttribArray(3 + j);
-      gl.vertexAttribPointer(3 + j, 3, gl.HALF_FLOAT, false, k * 8, j * 8);
-    } else gl.disableVertexAttribArray(3 + j);
+  const point = () => {
+    for (let j = 0; j < maxK; j++) {
+      if (j < k) {
+        gl.enableVertexAttribArray(3 + j);
+        gl.vertexAttribPointer(3 + j, 3, gl.HALF_FLOAT, false, k * 8, j * 8);
+      } else gl.disableVertexAttribArray(3 + j);
+    }
+  };
+  point();
+  if (o.lobe) { // the unindexed draw (lobeArrays): t gathered by the faces
+    const L = o.lobe, per = 4 * k, m = L.faces.length, grow = !L.pack || L.pack.length !== m * per;
+    if (grow) L.pack = new Uint16Array(m * per);
+    for (let e = 0; e < m; e++) L.pack.set(dst.subarray(L.faces[e] * per, (L.faces[e] + 1) * per), e * per);
+    gl.bindVertexArray(L.vao);
+    gl.bindBuffer(gl.ARRAY_BUFFER, L.tbuf);
+    if (grow) gl.bufferData(gl.ARRAY_BUFFER, L.pack, gl.DYNAMIC_DRAW);
+    else gl.bufferSubData(gl.ARRAY_BUFFER, 0, L.pack);
+    point();
   }
   gl.bindVertexArray(null);
   o.kSent = k;

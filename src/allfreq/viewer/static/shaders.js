@@ -68,8 +68,8 @@ const BITS_GLSL = `
   uniform ivec4 uTap[16];    // each light's bilinear taps on the bits' cube (flat texel indices) ...
   uniform vec4 uTapW[16];    // ... and their weights (allfreq.sharp._taps)
   float bit(int i) {
-    int word = i >> 5;
-    uvec4 t = texelFetch(uBits, ivec2((gl_VertexID % uVpr) * uPer + (word >> 2), gl_VertexID / uVpr), 0);
+    int word = i >> 5, v = VID();
+    uvec4 t = texelFetch(uBits, ivec2((v % uVpr) * uPer + (word >> 2), v / uVpr), 0);
     uint w = t[word & 3];
     return float((w >> uint(i & 31)) & 1u);
   }
@@ -79,6 +79,97 @@ const BITS_GLSL = `
     return dot(uTapW[j], vec4(bit(k.x), bit(k.y), bit(k.z), bit(k.w)));
   }
 `;
+// --glossy lobe's window (allfreq.viewside.shade_lobe, step by step): uLobeN GGX half vectors of the lobe's
+// roughness uAlpha on a Hammersley set (uHam: u1, cos 2π u2, sin 2π u2) turned by this pixel's own offset (the
+// R2 sequence in 32-bit fixed point: render turns it per shaded point, so the two differ sample by sample but not
+// on average), weighted by w f cos / pdf; V bilinear on the bits of the triangle's corners, L the smooth light on
+// the bits' cube from the mip level of the sample's share of the lobe (uSmooth: smoothTexture in gl.js).
+const LOBE_GLSL = `
+  precision highp usampler2D;
+  uniform usampler2D uBits; uniform int uPer; uniform int uVpr;
+  flat in uvec3 vCorners; in vec3 vBary;
+  uniform sampler2D uSmooth; uniform int uMipRow[8]; uniform int uLevels; uniform int uVc;
+  uniform float uWindow; uniform float uAlpha; uniform float uLodBias; uniform int uLobeN; uniform vec3 uHam[32];
+  float bitOf(uint v, int i) {
+    int word = i >> 5, vi = int(v);
+    uvec4 q = texelFetch(uBits, ivec2((vi % uVpr) * uPer + (word >> 2), vi / uVpr), 0);
+    return float((q[word & 3] >> uint(i & 31)) & 1u);
+  }
+  float cornerBit(int j) {
+    return vBary.x * bitOf(vCorners.x, j) + vBary.y * bitOf(vCorners.y, j) + vBary.z * bitOf(vCorners.z, j);
+  }
+  // face, and (s, t) in [0, 1], of a direction (conventions.md; allfreq._resample.face_st)
+  int faceSt(vec3 d, out vec2 st) {
+    vec3 a = abs(d);
+    int f; float sc, tc, ma;
+    if (a.x >= a.y && a.x >= a.z) { f = d.x >= 0.0 ? 0 : 1; sc = d.x >= 0.0 ? -d.z : d.z; tc = -d.y; ma = a.x; }
+    else if (a.y >= a.z) { f = d.y >= 0.0 ? 2 : 3; sc = d.x; tc = d.y >= 0.0 ? d.z : -d.z; ma = a.y; }
+    else { f = d.z >= 0.0 ? 4 : 5; sc = d.z >= 0.0 ? d.x : -d.x; tc = -d.y; ma = a.z; }
+    st = 0.5 * (vec2(sc, tc) / ma + 1.0);
+    return f;
+  }
+  // bilinear taps within the face, clamped at its edges (allfreq.viewside._face_bilinear)
+  void taps(vec3 d, int n, out int f, out ivec4 xy, out vec2 w) {
+    vec2 st;
+    f = faceSt(d, st);
+    vec2 p = clamp(st * float(n) - 0.5, 0.0, float(n) - 1.0);
+    ivec2 p0 = min(ivec2(p), ivec2(n - 1));
+    xy = ivec4(p0, min(p0 + 1, ivec2(n - 1)));
+    w = p - vec2(p0);
+  }
+  vec3 smoothAt(int lev, vec3 d) {
+    int n = uVc >> lev, f; ivec4 q; vec2 w;
+    taps(d, n, f, q, w);
+    int r = uMipRow[lev] + f * n;
+    vec3 a = texelFetch(uSmooth, ivec2(q.x, r + q.y), 0).rgb, b = texelFetch(uSmooth, ivec2(q.z, r + q.y), 0).rgb;
+    vec3 c = texelFetch(uSmooth, ivec2(q.x, r + q.w), 0).rgb, e = texelFetch(uSmooth, ivec2(q.z, r + q.w), 0).rgb;
+    return mix(mix(a, b, w.x), mix(c, e, w.x), w.y);
+  }
+  vec3 lobeSum(vec3 n, vec3 t, vec3 b, vec3 o) {
+    vec3 wo = vec3(dot(o, t), dot(o, b), dot(o, n));
+    const float HZ = 1e-3;
+    if (wo.z < HZ) {
+      float l = length(wo.xy);
+      wo = vec3(l > 0.0 ? wo.xy * (sqrt(1.0 - HZ * HZ) / l) : vec2(1.0, 0.0), HZ);
+    }
+    float cw = cos(uWindow), chalf = cos(0.5 * uWindow), a2 = uAlpha * uAlpha;
+    float texel0 = 4.0 * PI / (6.0 * float(uVc * uVc));
+    uint i = uint(gl_FragCoord.y) * 8192u + uint(gl_FragCoord.x);
+    float r1 = float((i * 3242174889u) >> 8) / 16777216.0;
+    float r2 = 2.0 * PI * float((i * 2447445414u) >> 8) / 16777216.0;
+    float cr = cos(r2), sr = sin(r2);
+    vec3 acc = vec3(0.0);
+    for (int s = 0; s < 32; s++) {
+      if (s >= uLobeN) break;
+      float u1 = uHam[s].x + r1;
+      if (u1 >= 1.0) u1 -= 1.0;
+      float t2 = a2 * u1 / (1.0 - u1);
+      float ch = 1.0 / sqrt(1.0 + t2), sh = sqrt(max(0.0, 1.0 - ch * ch));
+      vec3 h = vec3(sh * (uHam[s].y * cr - uHam[s].z * sr), sh * (uHam[s].z * cr + uHam[s].y * sr), ch);
+      float oh = dot(wo, h);
+      if (oh <= 0.0) continue;
+      vec3 wi = 2.0 * oh * h - wo;
+      if (wi.z <= 0.0) continue;
+      float x = clamp((-wi.x * wo.x - wi.y * wo.y + wi.z * wo.z - cw) / (chalf - cw), 0.0, 1.0);
+      float wt = x * x * (3.0 - 2.0 * x);
+      if (wt <= 0.0) continue;
+      float e = ch * ch * (a2 - 1.0) + 1.0, pdf = a2 / (PI * e * e) * ch / (4.0 * oh);
+      vec3 d = wi.x * t + wi.y * b + wi.z * n;
+      int f; ivec4 q; vec2 w;
+      taps(d, uVc, f, q, w);
+      int base = f * uVc * uVc;
+      float vis = mix(mix(cornerBit(base + q.y * uVc + q.x), cornerBit(base + q.y * uVc + q.z), w.x),
+                      mix(cornerBit(base + q.w * uVc + q.x), cornerBit(base + q.w * uVc + q.z), w.x), w.y);
+      if (vis <= 0.0) continue;
+      float lod = clamp(0.5 * log2(1.0 / (float(uLobeN) * pdf * texel0)) + uLodBias, 0.0, float(uLevels - 1));
+      int l0 = min(int(lod), uLevels - 1);
+      float fl = lod - float(l0);
+      vec3 L = smoothAt(l0, d);
+      if (fl > 0.0) L = mix(L, smoothAt(min(l0 + 1, uLevels - 1), d), fl);
+      acc += (wt * vis * wi.z / (pdf * float(uLobeN))) * L * brdf(wi, wo);
+    }
+    return acc;
+  }`;
 // `tex.gpu`: t_k read from the page's own gather pass (gpulight.js: one texel per vertex and term) instead of the
 // streamed attributes. `tex`: the object's textures, { base, emit, col } (allfreq.texture.apply: the reflected radiance times the
 // interpolated vertex colours' factors and the base colour, plus the emission), read at the interpolated texture
@@ -92,6 +183,9 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   ${tex.col ? "layout(location = 14) in vec3 aCol; out vec3 vCol;" : ""}
   ${tex.gpu ? "uniform highp sampler2D uTk; uniform int uTkW; uniform int uK;"
     : tVaryings.map((k) => `layout(location = ${3 + k}) in vec3 aT${k};`).join("\n")}
+  ${tex.lobe ? `layout(location = 13) in uvec3 aCorners; flat out uvec3 vCorners; out vec3 vBary;
+  int VID() { return int(aCorners[gl_VertexID % 3]); }  // drawn unindexed: the corner's own vertex`
+    : "int VID() { return gl_VertexID; }"}
   ${sharp ? SHARP_UNIFORMS + BITS_GLSL : ""}
   ${sharp && !perVertex ? VIS_SLOTS.map((i) => `out vec4 vV${i};`).join(" ") : ""}
   ${perVertex ? "const float PI = 3.14159265358979;\nuniform vec3 uEye;\nout vec3 vSharp;\n" + SHARP_BRDF : ""}
@@ -102,7 +196,8 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
     vPos = aPos; vNrm = aNrm; vTng = aTng;
     ${tex.base || tex.emit ? "vUV = aUV;" : ""}
     ${tex.col ? "vCol = aCol;" : ""}
-    ${tex.gpu ? tVaryings.map((k) => `{ int r = gl_VertexID * uK + ${k};
+    ${tex.lobe ? "vCorners = aCorners; vBary = vec3(equal(ivec3(gl_VertexID % 3), ivec3(0, 1, 2)));" : ""}
+    ${tex.gpu ? tVaryings.map((k) => `{ int r = VID() * uK + ${k};
       vT${k} = texelFetch(uTk, ivec2(r % uTkW, r / uTkW), 0).rgb; }`).join("\n")
       : tVaryings.map((k) => `vT${k} = aT${k};`).join("\n")}
     ${sharp && !perVertex ? VIS_SLOTS.map((i) => `vV${i} = vec4(lightVis(${4 * i}), lightVis(${4 * i + 1}), lightVis(${4 * i + 2}), lightVis(${4 * i + 3}));`).join("\n") : ""}
@@ -144,6 +239,7 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   }
   ${sharp && !perVertex ? SHARP_UNIFORMS + SHARP_BRDF + `
   in vec4 vV0; in vec4 vV1; in vec4 vV2; in vec4 vV3;  // each light's visibility, interpolated like t` : ""}
+  ${tex.lobe ? LOBE_GLSL : ""}
   ${perVertex ? "in vec3 vSharp;" : ""}
   vec3 G(int k, int x, int y) { return texelFetch(uG, ivec2(x, y + k * uRes), 0).rgb; }
   void main() {
@@ -165,6 +261,7 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
     ${sharp && !perVertex ? `c += sharpSum(n, t, b, o, float[16](vV0.x, vV0.y, vV0.z, vV0.w, vV1.x, vV1.y, vV1.z,
                               vV1.w, vV2.x, vV2.y, vV2.z, vV2.w, vV3.x, vV3.y, vV3.z, vV3.w));` : ""}
     ${perVertex ? "c += vSharp;" : ""}
+    ${tex.lobe ? "c += lobeSum(n, t, b, o);" : ""}
     ${tex.col ? "c *= vCol;" : ""}
     ${tex.base ? "c *= texBase();" : ""}
     ${tex.emit ? "c += texEmit();" : ""}

@@ -11,7 +11,8 @@
 // camera.js (orbit camera, the sharp lights' taps), controls.js (panel and pointer).
 import { basis, eye, orbit, rad, taps, viewProj } from "./camera.js";
 import { $, attachPointer, buildControls, showLight } from "./controls.js";
-import { environmentTexture, imageTexture, objectTexture, programs, uploadObject, uploadTransfer } from "./gl.js";
+import { environmentTexture, imageTexture, objectTexture, programs, smoothTexture, uploadObject,
+         uploadTransfer } from "./gl.js";
 import { LightBase, ihaarCube } from "./envlight.js";
 import { GpuLight, gpuUnavailable } from "./gpulight.js";
 import { HALF, HEADER_BYTES, KIND_INSET, KIND_LIGHT, KIND_REFERENCE, KIND_TRANSFER, STATIC, fetchData, header,
@@ -102,6 +103,7 @@ function start() {
                                                      fetchData("/api/brdftables"), fetchData("/api/visbits")]);
     const at = { geo: 0, vms: 0, tabs: 0, bits: 0 };
     st.objects = st.info.objects.map((o) => uploadObject(gl, o, { geo, vms, tabs, bits }, at));
+    st.lobe = st.objects.find((o) => o.lobe) || null; // --glossy lobe: the frames carry the smooth light
     await Promise.all(st.objects.map((o, i) => Promise.all((o.textures || []).map(async (t, j) => {
       const up = objectTexture(gl, t, await fetchData(`/api/texture/${i}/${j}`));
       o[t.role === "emission" ? "emitTex" : "baseTex"] = up;
@@ -137,6 +139,7 @@ function start() {
     st.needs = { sharp: st.objects.some((o) => o.sharp), plain: st.objects.some((o) => !o.sharp),
                  bounce: !!st.info.bounce };
     if (st.sideAsked === "server") { st.sideNote = "server (asked)"; return; }
+    if (st.lobe) { st.sideNote = "server (a lobe window: the smooth light on the bits' cube comes from it)"; return; }
     const why = new URLSearchParams(location.search).has("nofloat") ? "float render targets disabled (?nofloat)"
       : gpuUnavailable(gl);
     if (why) { st.sideNote = `server (${why})`; return; }
@@ -361,6 +364,11 @@ function start() {
     const { seq, serverMs } = h, kernelMs = gpuMs ?? h.kernelMs;
     const { dirs, power } = readLights(h.dv, off, h.lights);
     setLights(h.lights, dirs, power, scale, h.rotation);
+    if (st.lobe && gpuMs === undefined) { // the smooth light on the bits' cube, after the sharp lights
+      const c = st.lobe.vis_cube, n = 6 * c * c * 3;
+      st.smooth = smoothTexture(gl, st.smooth && st.smooth.tex, new Float32Array(buf.slice(off + 24 * h.lights,
+                                off + 24 * h.lights + 4 * n)), c);
+    }
     const s = api.stats;
     s.updates += 1;
     s.lastSeq = seq;
@@ -460,9 +468,11 @@ function start() {
   }
 
   function drawObject(o, vp, coarse) {
-    const sharp = o.sharp && st.lights > 0;
+    const lobe = !!o.lobe && !!st.smooth;
+    if (lobe) coarse = false; // the window is per pixel, on the unindexed triangles (gl.js lobeArrays)
+    const sharp = (o.sharp && st.lights > 0) || lobe;
     // coarse drags shade the sharp lights per vertex (cheap in software GL); full frames per pixel, as render
-    const tex = { base: !!o.baseTex, emit: !!o.emitTex, col: !!o.colors, gpu: !!o.gpuT };
+    const tex = { base: !!o.baseTex, emit: !!o.emitTex, col: !!o.colors, gpu: !!o.gpuT, lobe };
     const prog = progs.object(Math.min(o.kSent, st.k), sharp, sharp && coarse, tex), u = prog.u;
     gl.useProgram(prog.p);
     for (const [name, t, unit] of [["Base", o.baseTex, 3], ["Emit", o.emitTex, 4]]) {
@@ -508,10 +518,41 @@ function start() {
     gl.uniform1f(u.uExposure, st.exposure);
     gl.uniform1i(u.uG, 0);
     gl.uniform1i(u.uRes, o.resolution);
+    if (lobe) {
+      gl.activeTexture(gl.TEXTURE6);
+      gl.bindTexture(gl.TEXTURE_2D, st.smooth.tex);
+      gl.uniform1i(u.uSmooth, 6);
+      gl.activeTexture(gl.TEXTURE0);
+      gl.uniform1iv(u["uMipRow[0]"], Int32Array.from({ length: 8 }, (_, l) => st.smooth.rows[l] ?? 0));
+      gl.uniform1i(u.uLevels, st.smooth.levels);
+      gl.uniform1i(u.uVc, o.vis_cube);
+      gl.uniform1f(u.uWindow, o.lobe_window);
+      gl.uniform1f(u.uAlpha, o.lobe_alpha);
+      gl.uniform1f(u.uLodBias, o.lobe_lod_bias);
+      const ns = Math.min(32, st.lobeSamples || o.lobe_samples);
+      gl.uniform1i(u.uLobeN, ns);
+      gl.uniform3fv(u["uHam[0]"], hammersley(ns));
+    }
     gl.bindTexture(gl.TEXTURE_2D, o.tex);
+    if (lobe) {
+      gl.bindVertexArray(o.lobe.vao);
+      gl.drawArrays(gl.TRIANGLES, 0, o.faces * 3);
+      return;
+    }
     gl.bindVertexArray(o.vao);
     gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, coarse ? o.cbuf : o.ibuf);
     gl.drawElements(gl.TRIANGLES, (coarse ? o.coarse_faces : o.faces) * 3, gl.UNSIGNED_INT, 0);
+  }
+
+  // (n, 3): ((i + ½) / n, cos 2π r, sin 2π r), r the radical inverse of i in base 2 (allfreq.viewside.hammersley)
+  function hammersley(n) {
+    const out = new Float32Array(96);
+    for (let i = 0; i < n; i++) {
+      let r = 0, f = 0.5;
+      for (let k = i; k; k >>= 1, f *= 0.5) r += f * (k & 1);
+      out.set([(i + 0.5) / n, Math.cos(2 * Math.PI * r), Math.sin(2 * Math.PI * r)], 3 * i);
+    }
+    return out;
   }
 
   function drawBackground(vp, w, h) {
