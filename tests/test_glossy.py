@@ -471,15 +471,19 @@ def test_the_sampled_window_converges_to_the_texel_sum(alpha):
             np.testing.assert_allclose(many, ref, rtol=SAMPLED_POINT_TOL, atol=1e-6 * ref.max())
 
 
-def test_lobe_mode_renders_a_near_mirror_close_to_the_reference(tmp_path):
+def _near_mirror_on_a_floor(tmp_path):
+    """The small blob at GGX α = 0.1 on its floor, and the horizon map (512 wide) as a 200-term light."""
     from allfreq import images
     from allfreq.bench.glossy_study import horizon_environment
 
     toml, _ = blob_on_floor(tmp_path, "roughconductor:alpha=0.1", "diffuse:reflectance=0.5")
     exr = tmp_path / "horizon.exr"
     images.write_image(exr, horizon_environment(512))
-    sc = load_scene(toml)
-    light = relight.Lighting(exr, 200)
+    return load_scene(toml), relight.Lighting(exr, 200)
+
+
+def test_lobe_mode_renders_a_near_mirror_close_to_the_reference(tmp_path):
+    sc, light = _near_mirror_on_a_floor(tmp_path)
     ref = render.reference(sc, CAM, light, cube=32, per_pixel=True, light_rays=0, spp=1, background=False,
                            quiet=True, bounces=0)
     errs = {}
@@ -496,6 +500,36 @@ def test_lobe_mode_renders_a_near_mirror_close_to_the_reference(tmp_path):
             assert vc[: prt.objects[0].meta["vertex_range"][1]].max() > 0
     assert errs["lobe"] < LOBE_TOL, errs
     assert errs["lobe"] < LOBE_OVER_SPLIT * errs["split"], errs
+
+
+#: ``lobe`` with its bounce (the default ``--bounces 1``) against the per-pixel Monte Carlo reference with the
+#: bounce (1024 light and 64 bounce rays a pixel over 4 samples) on the small blob at GGX α = 0.1 under the horizon
+#: map: measured 4.3% (bias +0.6%); without the occluders' radiance in the window (``Transfer.occluder = None``,
+#: what the bounce coefficients alone give) 20.8%, bias −21%: the floor's reflection, a bounce path inside the
+#: window. On the 128 × 128 bench scene against Mitsuba ``path``: 2.4% and 18.6%.
+LOBE_BOUNCE_TOL = 0.09
+LOBE_BOUNCE_GAIN = 0.35
+
+
+def test_the_lobe_window_meets_the_occluders_radiance_where_its_bits_are_blocked(tmp_path):
+    import dataclasses
+
+    sc, light = _near_mirror_on_a_floor(tmp_path)
+    ref = render.reference(sc, CAM, light, per_pixel=True, background=False, quiet=True, bounces=1, light_rays=1024,
+                           bounce_rays=64, spp=4)
+    prt = relight.load(precompute(sc, tmp_path / "lobe.prt", Settings(glossy="lobe", refine="off", cube=16),
+                                  quiet=True).path)
+    m = _mask(prt, CAM)
+    t = prt.relight(light)
+    occ = t.occluder[0]
+    assert occ.shape == (prt.objects[0].index.shape[0], 6 * viewside.OCCLUDER_CUBE**2, 4) and t.occluder[1] is None
+    assert 0.05 < occ[..., 3].mean() < 0.5  # the floor below: some of each vertex's rays hit it
+    errs = {}
+    for name, tr in (("occluders", t), ("none", dataclasses.replace(t, occluder=None))):
+        img = render.render_prt(prt, CAM, tr, light, spp=4, background=False)
+        errs[name] = float(np.sqrt(((img - ref)[m] ** 2).sum() / (ref[m] ** 2).sum()))
+    assert errs["occluders"] < LOBE_BOUNCE_TOL, errs
+    assert errs["occluders"] < LOBE_BOUNCE_GAIN * errs["none"], errs
 
 
 def test_the_static_export_refuses_a_lobe_file_in_one_line(tmp_path, capsys):

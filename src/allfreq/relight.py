@@ -32,12 +32,12 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
-from . import envmap, wavelet
+from . import envmap, viewside, wavelet
 from . import lights as lights_mod
 from .errors import SpecError
 from .prt import ObjectData, PRTFile, read_prt
-from .sharp import light_visibility, texel_major
-from .viewside import shade_vertices
+from .sharp import light_visibility, shade_sharp, texel_major
+from .viewside import HORIZON_Z, shade, shade_vertices
 
 __all__ = ["Lighting", "rotation", "PRTScene", "load", "relight_dense", "Transfer", "LAYOUTS"]
 
@@ -255,6 +255,10 @@ class Transfer:
     #: Where an object has a lobe window (``--glossy lobe``): the smooth rest of the light on the visibility
     #: bits' cube, ``(6 c², 3)`` float32 (:func:`allfreq.viewside.shade_lobe`)
     smooth: np.ndarray | None = None
+    #: Where such an object has bounce coefficients: the radiance of what its vertices' rays hit, per object
+    #: ``(V_i, 6 o², 4)`` float32 on a coarse cube (RGB and 1 where a ray hit; None elsewhere): the window's
+    #: bounce, where its bits say blocked (:meth:`PRTScene.occluders`)
+    occluder: list[np.ndarray | None] | None = None
 
     @property
     def sharp_count(self) -> int:
@@ -361,6 +365,26 @@ def relight_dense(obj: ObjectData, light: wavelet.SparseLight,
     return out
 
 
+@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
+def _gather_hits(radiance, faces, tri, u, v, out):
+    """``out[i, j] = (radiance at hit (tri, u, v)[i, j], 1)``, or 0 where ``tri < 0`` (PRTScene.occluders)."""
+    for i in nb.prange(tri.shape[0]):
+        for j in range(tri.shape[1]):
+            f = tri[i, j]
+            if f < 0:
+                out[i, j, 0] = 0.0
+                out[i, j, 1] = 0.0
+                out[i, j, 2] = 0.0
+                out[i, j, 3] = 0.0
+                continue
+            b1, b2 = u[i, j], v[i, j]
+            b0 = 1.0 - b1 - b2
+            a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+            for ch in range(3):
+                out[i, j, ch] = b0 * radiance[a, ch] + b1 * radiance[b, ch] + b2 * radiance[c, ch]
+            out[i, j, 3] = 1.0
+
+
 # --------------------------------------------------------------------------------------------- scene
 @nb.njit(parallel=True, cache=True, nogil=True)
 def _build_columns(index, value, size, bounds, ptr, row_out, val_out):
@@ -448,6 +472,8 @@ class PRTScene:
                        for o in self.prt.objects]
         self._backend = None
         self._bits_t: dict[int, np.ndarray] = {}  # texel-major visibility bits (B, V_i), built on first use
+        self._occ_hits: dict[tuple[int, int], tuple] = {}  # the lobe windows' occluder rays (occluders)
+        self._faces64 = np.ascontiguousarray(self.prt.faces, dtype=np.int64)
 
     @property
     def objects(self) -> list[ObjectData]:
@@ -565,8 +591,63 @@ class PRTScene:
             smooth = light.smooth_cube(int(self.prt.settings["vis_cube"])).reshape(-1, 3)
         if terms is not None:
             out = [t[:, : max(1, min(terms, t.shape[1]))] for t in out]
-        return Transfer(out, time.perf_counter() - t0, light_terms, vis,
-                        None if sharp is None else sharp.directions, None if sharp is None else sharp.power, smooth)
+        tr = Transfer(out, time.perf_counter() - t0, light_terms, vis,
+                      None if sharp is None else sharp.directions, None if sharp is None else sharp.power, smooth)
+        if smooth is not None and visibility and self.has_bounce:
+            tr.occluder = self.occluders(tr)
+        return tr
+
+    def occluders(self, transfer: Transfer) -> list[np.ndarray | None]:
+        """The bounce inside a lobe window: for each vertex of an object with one, the outgoing radiance of the
+        surface hit along each texel centre of a ``6 × o × o`` cube (:data:`allfreq.viewside.OCCLUDER_CUBE`),
+        ``(V_i, 6 o², 4)``: RGB, and 1 where the ray hit (0: it escaped, or lies below the vertex's horizon).
+
+        The radiance at a hit is interpolated from its triangle's vertices, each seen along its own normal
+        (``Σ_k G_k(n) t_k`` and its sharp lights: exact for a Lambertian occluder; textures are left out). Each
+        vertex's rays are cast once per file (:meth:`_occluder_hits`)."""
+
+        p = self.prt
+        radiance = np.zeros((p.vertices.shape[0], 3))
+        for i, (o, t, gm) in enumerate(zip(self.objects, transfer.t, self.view_maps(transfer), strict=True)):
+            a, b = o.meta["vertex_range"]
+            nrm = np.ascontiguousarray(p.normals[a:b], dtype=np.float64)
+            tng = np.ascontiguousarray(p.tangents[a:b], dtype=np.float64)
+            shade(np.ascontiguousarray(t, dtype=np.float32), nrm, tng, nrm, gm, radiance[a:b])
+            if o.sharp and transfer.vis is not None and transfer.vis[i] is not None and transfer.sharp_count:
+                shade_sharp(transfer.vis[i], nrm, tng, nrm, transfer.light_dirs, transfer.light_power,
+                            o.brdf_table, radiance[a:b], HORIZON_Z)  # the sun on a floor: most of its light
+        out: list[np.ndarray | None] = []
+        for i, w in enumerate(self.lobe_windows()):
+            if w <= 0:
+                out.append(None)
+                continue
+            tri, u, v = self._occluder_hits(i, viewside.OCCLUDER_CUBE)
+            occ = np.empty(tri.shape + (4,), dtype=np.float32)
+            _gather_hits(radiance, self._faces64, tri, u, v, occ)
+            out.append(occ)
+        return out
+
+    def _occluder_hits(self, i: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Object ``i``'s vertices' rays along the ``6 n²`` texel centres: hit triangles ``(V_i, 6 n²)`` (-1: none,
+        or below the vertex's horizon) and barycentrics ``u, v`` (cached)."""
+        key = (i, n)
+        if key not in self._occ_hits:
+            from . import cubemap
+            from .visibility import RAY_EPSILON
+
+            p = self.prt
+            a, b = self.objects[i].meta["vertex_range"]
+            dirs = cubemap.texel_directions(n).reshape(-1, 3)
+            nrm = p.normals[a:b].astype(np.float64)
+            nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
+            eps = RAY_EPSILON * float(p.attrs["scene"]["diagonal"])
+            org = np.repeat(p.vertices[a:b] + eps * nrm, dirs.shape[0], axis=0)
+            d = np.tile(dirs, (b - a, 1))
+            hits = self.backend.intersect(org, d)
+            tri = hits.tri.reshape(b - a, -1).astype(np.int64)
+            tri[(nrm @ dirs.T) <= 0] = -1
+            self._occ_hits[key] = (tri, hits.u.reshape(b - a, -1), hits.v.reshape(b - a, -1))
+        return self._occ_hits[key]
 
     def lobe_windows(self) -> list[float]:
         """Each object's lobe window in radians (``--glossy lobe``, :func:`allfreq.viewside.shade_lobe`; 0: none):
@@ -587,7 +668,8 @@ class PRTScene:
             a, b = o.meta["vertex_range"]
             vis = None if transfer.vis is None else transfer.vis[i]
             shade_vertices(o, t, p.vertices[a:b], p.normals[a:b], p.tangents[a:b], self._frames[a:b],
-                           np.asarray(eye, dtype=np.float64), gm, out[a:b], vis, transfer, windows[i])
+                           np.asarray(eye, dtype=np.float64), gm, out[a:b], vis, transfer, windows[i],
+                           None if transfer.occluder is None else transfer.occluder[i])
         np.maximum(out, 0.0, out=out)
         return out
 

@@ -322,7 +322,8 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
                 where = None if surf is None or not o.textures else surf.hits(tri_s, u_s, v_s, d_s, t_s)
                 corners = None
                 if windows[i] > 0 and transfer.smooth is not None:
-                    corners = (f, np.stack([w0, u_s, v_s], axis=1), windows[i])
+                    corners = (f, np.stack([w0, u_s, v_s], axis=1), windows[i],
+                               None if transfer.occluder is None else transfer.occluder[i])
                 shade_points(o, ts, nrm, tng, -d_s, gm, out, vs, transfer, where, fac, corners)
                 col[at] = out
         if clamp:

@@ -121,15 +121,17 @@ def shade_points(obj, t: np.ndarray, nrm: np.ndarray, tng: np.ndarray, wo: np.nd
     factors : (P, 3), optional
         Interpolated vertex-colour factors.
     lobe : tuple, optional
-        ``(corners (P, 3), bary (P, 3), window)``: the lobe's window (:func:`shade_lobe`) with the points'
-        triangle corners (object-local vertex indices) and barycentric weights.
+        ``(corners (P, 3), bary (P, 3), window[, occluder])``: the lobe's window (:func:`shade_lobe`) with the
+        points' triangle corners (object-local vertex indices) and barycentric weights, and the object's
+        occluders' radiance (the window's bounce; ``Transfer.occluder``).
     """
     shade(np.ascontiguousarray(t, dtype=np.float32), nrm, tng, np.ascontiguousarray(wo), gmap, out)
     if vis is not None:
         shade_sharp(vis, nrm, tng, wo, transfer.light_dirs, transfer.light_power, obj.brdf_table, out, HORIZON_Z)
     if lobe is not None:
-        corners, bary, window = lobe
-        shade_lobe(corners, bary, obj.visibility, nrm, tng, wo, transfer.smooth, window, obj.brdf_table, out)
+        corners, bary, window, *occ = lobe
+        shade_lobe(corners, bary, obj.visibility, nrm, tng, wo, transfer.smooth, window, obj.brdf_table, out,
+                   occluder=occ[0] if occ else None)
     if factors is not None:
         out *= factors
     if surface is None or not obj.textures:
@@ -143,9 +145,10 @@ def shade_points(obj, t: np.ndarray, nrm: np.ndarray, tng: np.ndarray, wo: np.nd
 
 def shade_vertices(obj, t: np.ndarray, pos: np.ndarray, nrm: np.ndarray, tng: np.ndarray, frames: np.ndarray,
                    eye: np.ndarray, gmap: np.ndarray, out: np.ndarray, vis: np.ndarray | None = None,
-                   transfer=None, window: float = 0.0) -> None:
+                   transfer=None, window: float = 0.0, occluder: np.ndarray | None = None) -> None:
     """Steps 1 and 2 at an object's vertices ``pos (V, 3)``, each seen from the point ``eye``; ``frames (V, 9)``
-    their orthonormal (n, t, b); ``window`` the object's lobe window (0: none). Into ``out (V, 3)`` float32."""
+    their orthonormal (n, t, b); ``window`` the object's lobe window (0: none) and ``occluder`` its bounce
+    (:func:`shade_lobe`). Into ``out (V, 3)`` float32."""
     shade_from_eye(t, pos, frames, eye, gmap, out)
     if vis is not None:
         wo = eye[None, :] - pos
@@ -155,7 +158,8 @@ def shade_vertices(obj, t: np.ndarray, pos: np.ndarray, nrm: np.ndarray, tng: np
         if window > 0 and transfer.smooth is not None:
             own = np.arange(pos.shape[0])
             shade_lobe(np.stack([own] * 3, axis=1), np.array([[1.0, 0.0, 0.0]]).repeat(own.size, 0),
-                       obj.visibility, nrm, tng, wo, transfer.smooth, window, obj.brdf_table, add)
+                       obj.visibility, nrm, tng, wo, transfer.smooth, window, obj.brdf_table, add,
+                       occluder=occluder)
         out += add.astype(np.float32)
 
 
@@ -324,6 +328,9 @@ def shade_lobe_texels(corners: np.ndarray, bary: np.ndarray, bits: np.ndarray, n
 #: 8 samples 2.9%, 16 2.4%, 32 3.0% (the texel sum 2.0%); α = 0.2 8 samples 4.4%, 16 3.0%, 32 2.6% (2.4%);
 #: 16 cost 1.4–1.6× the render without the window, the texel sum 7–11×.
 LOBE_SAMPLES = 16
+#: Face size of the coarse cube of the occluders' radiance the window meets where its bits say blocked (the
+#: bounce inside the window, :meth:`allfreq.relight.PRTScene.occluders`): one ray per texel and vertex.
+OCCLUDER_CUBE = 4
 #: Mip levels relative to a sample's share of the lobe (filtered importance sampling, Křivánek and Colbert 2008;
 #: they add +1): measured at 16 samples, α = 0.1: +1 12.2%, 0 5.5%, −1 3.8%, −2 2.4%: every shaded point turns
 #: the sample set by its own offset, so the render's samples per pixel average the pattern out, and blurring the
@@ -414,9 +421,32 @@ def _mip_bilinear(mip, start, lev, vn, x, y, z):
             w00 * mip[a, 2] + w01 * mip[b, 2] + w10 * mip[c, 2] + w11 * mip[d, 2])
 
 
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _occluder(occ, on, v0, v1, v2, w0, w1, w2, x, y, z):
+    """The occluders' radiance along ``(x, y, z)`` (:meth:`allfreq.relight.PRTScene.occluders`): bilinear on the
+    coarse cube over the texels whose rays hit, interpolated over the corners."""
+    base, x0, y0, x1, y1, wx, wy = _face_bilinear(x, y, z, on)
+    r = 0.0
+    g = 0.0
+    b = 0.0
+    a = 0.0
+    for c in range(4):
+        j = base + (y0 if c < 2 else y1) * on + (x0 if c % 2 == 0 else x1)
+        wt = (1.0 - wx if c % 2 == 0 else wx) * (1.0 - wy if c < 2 else wy)
+        for v, wv in ((v0, w0), (v1, w1), (v2, w2)):
+            q = wt * wv
+            r += q * occ[v, j, 0]
+            g += q * occ[v, j, 1]
+            b += q * occ[v, j, 2]
+            a += q * occ[v, j, 3]
+    if a <= 0.0:
+        return 0.0, 0.0, 0.0
+    return r / a, g / a, b / a
+
+
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
 def _lobe_sampled(corners, bary, bits, vn, nrm, tng, wo, uv, alpha, mip, mstart, window, lod_bias, table,
-                  horizon_z, out):
+                  horizon_z, occ, on, out):
     """``out[i] += (1/S) Σ_s w L V f cos θ / pdf`` over ``S`` GGX samples of the lobe about each point's view."""
     cos_w = math.cos(window)
     cos_half = math.cos(0.5 * window)
@@ -466,21 +496,33 @@ def _lobe_sampled(corners, bary, bits, vn, nrm, tng, wo, uv, alpha, mip, mstart,
                                  + wx * _corner_bit(bits, v0, v1, v2, w0, w1, w2, base + y0 * vn + x1))
                    + wy * ((1.0 - wx) * _corner_bit(bits, v0, v1, v2, w0, w1, w2, base + y1 * vn + x0)
                            + wx * _corner_bit(bits, v0, v1, v2, w0, w1, w2, base + y1 * vn + x1)))
-            if vis <= 0.0:
+            lr = 0.0
+            lg = 0.0
+            lb = 0.0
+            if vis > 0.0:
+                # the mip level of the sample's share of the lobe, 1 / (S pdf), against a level-0 texel
+                lod = max(0.0, min(0.5 * math.log2(1.0 / (ns * pdf * texel0)) + lod_bias, nlev - 1.0))
+                l0 = min(int(lod), nlev - 1)
+                fl = lod - l0
+                l1 = min(l0 + 1, nlev - 1)
+                lr, lg, lb = _mip_bilinear(mip, mstart, l0, vn, dx, dy, dz)
+                if fl > 0.0:
+                    ur, ug, ub = _mip_bilinear(mip, mstart, l1, vn, dx, dy, dz)
+                    lr += fl * (ur - lr)
+                    lg += fl * (ug - lg)
+                    lb += fl * (ub - lb)
+                lr *= vis
+                lg *= vis
+                lb *= vis
+            if vis < 1.0 and occ.shape[0] > 0:  # blocked: what the vertices' rays hit there (the bounce)
+                orr, og, ob = _occluder(occ, on, v0, v1, v2, w0, w1, w2, dx, dy, dz)
+                lr += (1.0 - vis) * orr
+                lg += (1.0 - vis) * og
+                lb += (1.0 - vis) * ob
+            if lr <= 0.0 and lg <= 0.0 and lb <= 0.0:
                 continue
-            # the mip level of the sample's share of the lobe, 1 / (S pdf), against a level-0 texel
-            lod = max(0.0, min(0.5 * math.log2(1.0 / (ns * pdf * texel0)) + lod_bias, nlev - 1.0))
-            l0 = min(int(lod), nlev - 1)
-            fl = lod - l0
-            l1 = min(l0 + 1, nlev - 1)
-            lr, lg, lb = _mip_bilinear(mip, mstart, l0, vn, dx, dy, dz)
-            if fl > 0.0:
-                ur, ug, ub = _mip_bilinear(mip, mstart, l1, vn, dx, dy, dz)
-                lr += fl * (ur - lr)
-                lg += fl * (ug - lg)
-                lb += fl * (ub - lb)
             fr, fg, fb = _lookup_one(table, ix, iy, iz, lx, ly, lz)
-            k = w * vis * iz / (pdf * ns)
+            k = w * iz / (pdf * ns)
             ar += k * lr * fr
             ag += k * lg * fg
             ab += k * lb * fb
@@ -491,7 +533,8 @@ def _lobe_sampled(corners, bary, bits, vn, nrm, tng, wo, uv, alpha, mip, mstart,
 
 def shade_lobe(corners: np.ndarray, bary: np.ndarray, bits: np.ndarray, nrm: np.ndarray, tng: np.ndarray,
                wo: np.ndarray, radiance: np.ndarray, window: float, table: np.ndarray, out: np.ndarray,
-               samples: int = LOBE_SAMPLES, alpha: float | None = None, lod_bias: float = LOBE_LOD_BIAS) -> None:
+               samples: int = LOBE_SAMPLES, alpha: float | None = None, lod_bias: float = LOBE_LOD_BIAS,
+               occluder: np.ndarray | None = None) -> None:
     """Add the lobe's window to ``out (P, 3)`` (float64) at ``P`` points of one object (``--glossy lobe``).
 
     The object's transport holds the BRDF's tail ``(1 − w) f`` (:func:`lobe_weight`); the window adds the rest,
@@ -501,7 +544,9 @@ def shade_lobe(corners: np.ndarray, bary: np.ndarray, bits: np.ndarray, nrm: np.
     bilinear on the visibility bits ``(V, 6 c² / 8)`` (vertex-major, as stored) of the points' triangle ``corners
     (P, 3)`` with barycentric weights ``bary (P, 3)``, ``L`` the smooth rest of the light ``radiance (6 c², 3)``
     on the bits' cube (the sharp lights have the whole BRDF already), read from the mip level of the sample's
-    share of the lobe (:data:`LOBE_LOD_BIAS`). ``window`` in radians (:func:`lobe_window`).
+    share of the lobe (:data:`LOBE_LOD_BIAS`). ``window`` in radians (:func:`lobe_window`). Where ``V < 1`` the
+    ``occluder (V, 6 o², 4)`` radiance (:meth:`allfreq.relight.PRTScene.occluders`, the bounce; None: black)
+    takes the blocked share.
     :func:`shade_lobe_texels` is its brute-force reference.
     """
     if window <= 0.0 or out.shape[0] == 0:
@@ -509,8 +554,10 @@ def shade_lobe(corners: np.ndarray, bary: np.ndarray, bits: np.ndarray, nrm: np.
     vn = int(round(math.sqrt(bits.shape[1] * 8 / 6)))
     mip, mstart = mip_cube(radiance)
     a = lobe_alpha(table) if alpha is None else float(alpha)
+    occ = np.zeros((0, 1, 4), np.float32) if occluder is None else np.ascontiguousarray(occluder, np.float32)
+    on = max(1, int(round(math.sqrt(occ.shape[1] / 6))))
     _lobe_sampled(np.ascontiguousarray(corners, np.int64), np.ascontiguousarray(bary, np.float64),
                   np.ascontiguousarray(bits, np.uint8), vn, np.ascontiguousarray(nrm, np.float64),
                   np.ascontiguousarray(tng, np.float64), np.ascontiguousarray(wo, np.float64),
                   hammersley(int(samples)), a, mip, mstart, float(window), float(lod_bias),
-                  np.ascontiguousarray(table, np.float32), HORIZON_Z, out)
+                  np.ascontiguousarray(table, np.float32), HORIZON_Z, occ, on, out)
