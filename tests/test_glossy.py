@@ -532,12 +532,17 @@ def test_the_lobe_window_meets_the_occluders_radiance_where_its_bits_are_blocked
     assert errs["occluders"] < LOBE_BOUNCE_GAIN * errs["none"], errs
 
 
-def test_the_static_export_refuses_a_lobe_file_in_one_line(tmp_path, capsys):
-    """The page's own light side cannot make the smooth light on the bits' cube that the window meets yet: a
-    static export of a lobe file is refused in one line (``allfreq view`` shades it: tests/test_viewer.py)."""
+def test_the_static_export_carries_a_lobe_file(tmp_path, capsys):
+    """A static export makes its lights in the page (envlight.js), the lobe's smooth light on the bits' cube
+    included (tests/test_viewer.py draws it on that side): the export writes the window's angle and roughness
+    into its scene.json."""
+    import json
+
     toml, _ = blob_on_floor(tmp_path, "roughconductor:alpha=0.1", "diffuse:reflectance=0.5")
     p = precompute(load_scene(toml), tmp_path / "lobe.prt", Settings(glossy="lobe", bounces=0, cube=16),
                    quiet=True).path
     code, _, err = run_cli(["export", p, "--out", tmp_path / "site"], capsys)
-    assert code == 2 and "--glossy lobe" in err and len(err.strip().splitlines()) == 1
-    assert not (tmp_path / "site").exists()
+    assert code == 0, err
+    info = json.loads((tmp_path / "site" / "data" / "scene.json").read_text())
+    blob = info["objects"][0]
+    assert blob["lobe_window"] > 0 and abs(blob["lobe_alpha"] - 0.1) < 0.01 and info["objects"][1]["lobe_window"] == 0

@@ -991,10 +991,12 @@ LOBE_MEAN_LEVELS = 6.0
 LOBE_BIAS_LEVELS = 1.5
 
 
-def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factory):
+@pytest.mark.parametrize("side", ["server", "page"])
+def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factory, side):
     """A near-mirror blob (GGX α = 0.1, ``--glossy lobe``) on a floor under the horizon map: the page draws the
-    window per pixel (its triangles unindexed, each corner's bits interpolated) from the smooth light the server
-    sends with ``t``; its picture is render's, and far from the tail alone."""
+    window per pixel (its triangles unindexed, each corner's bits interpolated) from the smooth light on the bits'
+    cube, sent by the server with ``t`` or made by the page's own light side (envlight.js); its picture is
+    render's, and far from the tail alone."""
     from allfreq import images
     from allfreq.bench.glossy_study import horizon_environment
     from allfreq.formats import load_scene
@@ -1002,7 +1004,7 @@ def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factor
 
     from conftest import blob_on_floor
 
-    tmp = tmp_path_factory.mktemp("lobe_view")
+    tmp = tmp_path_factory.mktemp("lobe_view_" + side)
     toml, _ = blob_on_floor(tmp, "roughconductor:alpha=0.1", "diffuse:reflectance=0.5")
     exr = tmp / "horizon.exr"
     images.write_image(exr, horizon_environment(512))
@@ -1012,8 +1014,8 @@ def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factor
     assert viewer.scene_info()["objects"][0]["lobe_window"] > 0
     url, stop = start_background(viewer)
     try:
-        page = _open(browser, url)
-        assert page.evaluate("window.allfreq.state.side") == "server"  # the smooth light comes from the server
+        page = _open(browser, url + f"?side={side}")
+        assert page.evaluate("window.allfreq.state.side") == side
         origin, target = [0.0, 1.0, 2.6], [0.0, 0.6, 0.0]
         page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
         page.evaluate("window.allfreq.setLight(0, 0)")

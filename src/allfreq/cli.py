@@ -577,7 +577,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--glossy", choices=["split", "separable", "lobe"], default="split",
                    help="glossy representation: split (default: non-negative terms + sharp lights with the full "
                         "BRDF, docs/glossy.md), lobe (split, plus a per-pixel window about the mirror direction "
-                        "for near-mirror lobes, GGX alpha up to about 0.2: render and view, not export yet) or "
+                        "for near-mirror lobes, GGX alpha up to about 0.2; docs/glossy.md) or "
                         "separable (the K-term SVD of Wang et al. 2004 alone)")
     q.add_argument("--vis-cube", type=_positive_int, default=32,
                    help="face resolution of the visibility bits kept for the sharp lights (default 32, at most "

@@ -21,7 +21,7 @@ import shutil
 from importlib import resources
 from pathlib import Path
 
-from ..errors import InputError, SpecError
+from ..errors import InputError
 
 __all__ = ["export", "DEFAULT_ENVIRONMENTS", "MIN_SAVING"]
 
@@ -83,11 +83,6 @@ def export(prt: str | os.PathLike, out: str | os.PathLike, environments: list[st
         raise InputError(f"--out {out}: exists and is not an earlier export (refusing to overwrite it)")
     chosen = list(environments) or list(DEFAULT_ENVIRONMENTS)
     viewer = Viewer(prt, chosen)
-    if any(w > 0 for w in viewer.scene.lobe_windows()):
-        viewer.close()
-        raise SpecError(f"{Path(prt).name} was precomputed with --glossy lobe: its window needs the smooth light on "
-                        "the bits' cube, which the server sends and a static page cannot make yet (view it with "
-                        "allfreq view, or export a --glossy split file)")
     try:
         keep = set(chosen)
         viewer.environments = [(name, env) for name, env in viewer.environments

@@ -32,7 +32,7 @@ in the vertices' bits, ``/api/visbits``), then, where an object has a lobe windo
 (not scaled; ``c`` the objects' ``"vis_cube"``); kinds 2 and 3, ``(H, W, 3)``. Kind 4 carries no float16: for each of
 the three lights in turn (the whole environment, its smooth rest beside the sharp lights, the bounce's blurred
 light; each as :class:`allfreq.wavelet.SparseLight`), its count ``m`` u32 (0: not needed), ``m`` indices u32
-and ``(m, 3)`` float32 values; then the sharp lights as in kind 1.
+and ``(m, 3)`` float32 values; then the sharp lights and the lobe's smooth light as in kind 1.
 """
 
 from __future__ import annotations
@@ -240,9 +240,10 @@ def pack_frame(kind: int, seq: int, arrays: list[np.ndarray], a: int, b: int, *,
 
 def pack_light_frame(seq: int, n: int, lights: list, *, dropped: int = 0, started: float | None = None,
                      kernel_ms: float = 0.0, terms: int = 0, rotation: np.ndarray | None = None,
-                     sharp: tuple[np.ndarray, np.ndarray] | None = None) -> bytes:
+                     sharp: tuple[np.ndarray, np.ndarray] | None = None, smooth: np.ndarray | None = None) -> bytes:
     """A kind-4 frame: the three :class:`allfreq.wavelet.SparseLight` (None where not needed) and the sharp
-    lights ``(directions (J, 3), powers (J, 3))``, exactly as the CPU relight meets them (float32)."""
+    lights ``(directions (J, 3), powers (J, 3))``, exactly as the CPU relight meets them (float32), then the
+    smooth light on the bits' cube where an object has a lobe window (as kind 1)."""
     import time
 
     parts = []
@@ -255,6 +256,8 @@ def pack_light_frame(seq: int, n: int, lights: list, *, dropped: int = 0, starte
     nl = 0 if sharp is None else int(sharp[0].shape[0])
     if nl:
         parts.append(np.concatenate([sharp[0], sharp[1]], axis=0).astype("<f4").tobytes())
+    if smooth is not None:
+        parts.append(np.ascontiguousarray(smooth, dtype="<f4").tobytes())
     server_ms = 0.0 if started is None else 1e3 * (time.perf_counter() - started)
     rot = np.eye(3) if rotation is None else np.asarray(rotation)
     head = HEADER.pack(MAGIC, KIND_LIGHT, seq, dropped, n, len(lights), 1.0, server_ms, kernel_ms, terms,

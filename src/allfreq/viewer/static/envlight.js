@@ -255,9 +255,15 @@ export class LightBase {
     const m = Math.min(terms, 6 * n * n), bt = Math.min(this.bounceTerms, m);
     const haar = wantFine ? haarCube(cubes[0], n) : null;
     const lights = [wantWhole ? select(haar, n, m, this.support) : null, null, null];
+    let lobe = null; // --glossy lobe: the smooth light on the bits' cube (c a side; Lighting.smooth_cube)
     if (wantSmooth) { // the smooth rest turns by R alone: it is the rest of the environment as the scene placed it
-      const rest = rotateGather([this.smooth], F, null, n, rot, n, s, this.weights)[0];
-      lights[1] = select(haarCube(rest, n), n, m, this.support);
+      const rest = rotateGather([this.smooth], F, null, n, rot, n, s, this.weights)[0], c = scene.lobe;
+      if (c) lobe = c === n ? rest.slice()
+        : rotateGather([this.smooth], F, null, c, rot, c, s, this.lobeWeights(c))[0];
+      lights[1] = select(haarCube(rest, n), n, m, this.support); // (the Haar transform is in place)
+    } else if (scene.lobe) { // no sharp lights: the smooth rest is the whole environment
+      const c = scene.lobe;
+      lobe = rotateGather([this.fine], F, null, c, turn, c, s, c === n ? this.weights : this.lobeWeights(c))[0];
     }
     if (scene.bounce)
       lights[2] = blurred ? select(haarCube(cubes[cubes.length - 1], n), n, bt, this.support)
@@ -268,6 +274,12 @@ export class LightBase {
       for (let r = 0; r < 3; r++) dirs[3 * j + r] = d[0] * rot[3 * r] + d[1] * rot[3 * r + 1] + d[2] * rot[3 * r + 2];
       for (let ch = 0; ch < 3; ch++) power[3 * j + ch] = this.power[3 * j + ch];
     }
-    return { lights, rotation: rot, dirs, power, J, terms: m };
+    return { lights, rotation: rot, dirs, power, J, terms: m, lobe };
+  }
+
+  // rotationWeights at the bits' cube size c (made once)
+  lobeWeights(c) {
+    if (!this._lobeW || this._lobeW.c !== c) this._lobeW = { c, w: rotationWeights(c, this.s) };
+    return this._lobeW.w;
   }
 }

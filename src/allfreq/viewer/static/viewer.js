@@ -137,9 +137,8 @@ function start() {
   // The page's own light side: every object's transport uploaded once (gpulight.js), or the reason it cannot.
   async function setupGpu() {
     st.needs = { sharp: st.objects.some((o) => o.sharp), plain: st.objects.some((o) => !o.sharp),
-                 bounce: !!st.info.bounce };
+                 bounce: !!st.info.bounce, lobe: st.lobe ? st.lobe.vis_cube : 0 };
     if (st.sideAsked === "server") { st.sideNote = "server (asked)"; return; }
-    if (st.lobe) { st.sideNote = "server (a lobe window: the smooth light on the bits' cube comes from it)"; return; }
     const why = new URLSearchParams(location.search).has("nofloat") ? "float render targets disabled (?nofloat)"
       : gpuUnavailable(gl);
     if (why) { st.sideNote = `server (${why})`; return; }
@@ -293,6 +292,7 @@ function start() {
   function relightHere() {
     const t0 = performance.now();
     const L = st.lightBase.lights(st.yaw, st.pitch, st.terms, st.needs);
+    if (L.lobe) st.smooth = smoothTexture(gl, st.smooth && st.smooth.tex, L.lobe, st.lobe.vis_cube);
     const made = performance.now();
     st.gpu.setLights(L.lights);
     for (const o of st.objects) {
@@ -364,7 +364,7 @@ function start() {
     const { seq, serverMs } = h, kernelMs = gpuMs ?? h.kernelMs;
     const { dirs, power } = readLights(h.dv, off, h.lights);
     setLights(h.lights, dirs, power, scale, h.rotation);
-    if (st.lobe && gpuMs === undefined) { // the smooth light on the bits' cube, after the sharp lights
+    if (st.lobe) { // the smooth light on the bits' cube, after the sharp lights (kinds 1 and 4)
       const c = st.lobe.vis_cube, n = 6 * c * c * 3;
       st.smooth = smoothTexture(gl, st.smooth && st.smooth.tex, new Float32Array(buf.slice(off + 24 * h.lights,
                                 off + 24 * h.lights + 4 * n)), c);
