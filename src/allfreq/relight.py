@@ -607,29 +607,37 @@ class PRTScene:
         vertex's rays are cast once per file (:meth:`_occluder_hits`)."""
 
         p = self.prt
+        windows = self.lobe_windows()
+        hits = {i: self._occluder_hits(i, viewside.OCCLUDER_CUBE) for i, w in enumerate(windows) if w > 0}
+        need = np.unique(np.concatenate([h[3] for h in hits.values()]))  # the vertices of the hit triangles
         radiance = np.zeros((p.vertices.shape[0], 3))
         for i, (o, t, gm) in enumerate(zip(self.objects, transfer.t, self.view_maps(transfer), strict=True)):
             a, b = o.meta["vertex_range"]
-            nrm = np.ascontiguousarray(p.normals[a:b], dtype=np.float64)
-            tng = np.ascontiguousarray(p.tangents[a:b], dtype=np.float64)
-            shade(np.ascontiguousarray(t, dtype=np.float32), nrm, tng, nrm, gm, radiance[a:b])
+            sel = need[(need >= a) & (need < b)]
+            if sel.size == 0:
+                continue
+            nrm = np.ascontiguousarray(p.normals[sel], dtype=np.float64)
+            tng = np.ascontiguousarray(p.tangents[sel], dtype=np.float64)
+            rad = np.zeros((sel.size, 3))
+            shade(np.ascontiguousarray(t[sel - a], dtype=np.float32), nrm, tng, nrm, gm, rad)
             if o.sharp and transfer.vis is not None and transfer.vis[i] is not None and transfer.sharp_count:
-                shade_sharp(transfer.vis[i], nrm, tng, nrm, transfer.light_dirs, transfer.light_power,
-                            o.brdf_table, radiance[a:b], HORIZON_Z)  # the sun on a floor: most of its light
+                shade_sharp(np.ascontiguousarray(transfer.vis[i][sel - a]), nrm, tng, nrm, transfer.light_dirs,
+                            transfer.light_power, o.brdf_table, rad, HORIZON_Z)  # the sun on a floor: most of it
+            radiance[sel] = rad
         out: list[np.ndarray | None] = []
-        for i, w in enumerate(self.lobe_windows()):
-            if w <= 0:
+        for i in range(len(self.objects)):
+            if i not in hits:
                 out.append(None)
                 continue
-            tri, u, v = self._occluder_hits(i, viewside.OCCLUDER_CUBE)
+            tri, u, v, _ = hits[i]
             occ = np.empty(tri.shape + (4,), dtype=np.float32)
             _gather_hits(radiance, self._faces64, tri, u, v, occ)
             out.append(occ)
         return out
 
-    def _occluder_hits(self, i: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _occluder_hits(self, i: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Object ``i``'s vertices' rays along the ``6 n²`` texel centres: hit triangles ``(V_i, 6 n²)`` (-1: none,
-        or below the vertex's horizon) and barycentrics ``u, v`` (cached)."""
+        or below the vertex's horizon), barycentrics ``u, v``, and the hit triangles' vertices (cached)."""
         key = (i, n)
         if key not in self._occ_hits:
             from . import cubemap
@@ -644,9 +652,10 @@ class PRTScene:
             org = np.repeat(p.vertices[a:b] + eps * nrm, dirs.shape[0], axis=0)
             d = np.tile(dirs, (b - a, 1))
             hits = self.backend.intersect(org, d)
-            tri = hits.tri.reshape(b - a, -1).astype(np.int64)
+            tri = hits.tri.reshape(b - a, -1).astype(np.int32)
             tri[(nrm @ dirs.T) <= 0] = -1
-            self._occ_hits[key] = (tri, hits.u.reshape(b - a, -1), hits.v.reshape(b - a, -1))
+            need = np.unique(p.faces[np.unique(tri[tri >= 0])].reshape(-1)).astype(np.int64)
+            self._occ_hits[key] = (tri, hits.u.reshape(b - a, -1), hits.v.reshape(b - a, -1), need)
         return self._occ_hits[key]
 
     def lobe_windows(self) -> list[float]:
