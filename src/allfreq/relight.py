@@ -586,9 +586,7 @@ class PRTScene:
                                                 layout="texel"))
                 else:
                     vis.append(None)
-        smooth = None
-        if sharp is not None and isinstance(light, Lighting) and any(w > 0 for w in self.lobe_windows()):
-            smooth = light.smooth_cube(int(self.prt.settings["vis_cube"])).reshape(-1, 3)
+        smooth = self.lobe_light(light, sharp) if isinstance(light, Lighting) else None
         if terms is not None:
             out = [t[:, : max(1, min(terms, t.shape[1]))] for t in out]
         tr = Transfer(out, time.perf_counter() - t0, light_terms, vis,
@@ -657,6 +655,14 @@ class PRTScene:
             need = np.unique(p.faces[np.unique(tri[tri >= 0])].reshape(-1)).astype(np.int64)
             self._occ_hits[key] = (tri, hits.u.reshape(b - a, -1), hits.v.reshape(b - a, -1), need)
         return self._occ_hits[key]
+
+    def lobe_light(self, light: Lighting, sharp) -> np.ndarray | None:
+        """What a lobe window meets (:func:`allfreq.viewside.shade_lobe`): the smooth rest of ``light`` on the
+        visibility bits' cube, ``(6 c², 3)`` float32, where an object has a window and ``sharp`` (the light's
+        sharp lights, :meth:`prepare`) is not None; else None."""
+        if sharp is None or not any(w > 0 for w in self.lobe_windows()):
+            return None
+        return light.smooth_cube(int(self.prt.settings["vis_cube"])).reshape(-1, 3)
 
     def lobe_windows(self) -> list[float]:
         """Each object's lobe window in radians (``--glossy lobe``, :func:`allfreq.viewside.shade_lobe`; 0: none):

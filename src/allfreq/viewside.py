@@ -177,17 +177,27 @@ LOBE_MAX_DEGREES = 45.0
 LOBE_BLOCK = 8
 
 
+def _lobe_profile(table: np.ndarray) -> tuple[np.ndarray, int]:
+    """The tabulated lobe's luminance along θh at ``θd = 0``, less its floor up to 3/4 of the θh range (a diffuse
+    base: the lobe alone), and its specular peak's row (``f`` grows again toward grazing θh); peak -1 where the
+    table is empty or black."""
+    lum = np.asarray(table[:, 0, 0, :], dtype=np.float64) @ np.array([0.2126, 0.7152, 0.0722])
+    nh = lum.shape[0]
+    if nh < 2 or lum.max() <= 0:
+        return lum, -1
+    peak = int(np.argmax(lum[: max(2, nh // 2)]))
+    return lum - lum[peak: max(peak + 2, 3 * nh // 4)].min(), peak
+
+
 def lobe_window(table: np.ndarray) -> float:
     """The window's half-angle (radians) about the mirror direction for a tabulated BRDF
     (:mod:`allfreq.brdftable`): twice the half-vector angle where ``f`` at ``θd = 0`` (less its floor up to 3/4
     of the θh range: a diffuse base) first falls below :data:`LOBE_FRACTION` of its peak, at most
     :data:`LOBE_MAX_DEGREES`; 0 (no window) where that is wider than :data:`LOBE_LIMIT_DEGREES`."""
-    lum = np.asarray(table[:, 0, 0, :], dtype=np.float64) @ np.array([0.2126, 0.7152, 0.0722])
+    lum, peak = _lobe_profile(table)
     nh = lum.shape[0]
-    if nh < 2 or lum.max() <= 0:
+    if peak < 0:
         return 0.0
-    peak = int(np.argmax(lum[: max(2, nh // 2)]))  # the specular peak (f grows again toward grazing θh)
-    lum = lum - lum[peak: max(peak + 2, 3 * nh // 4)].min()  # over a diffuse base (plastic): the lobe alone
     below = np.flatnonzero(lum[peak:] < LOBE_FRACTION * lum[peak])
     if below.size == 0:
         return 0.0
@@ -321,7 +331,6 @@ def shade_lobe_texels(corners: np.ndarray, bary: np.ndarray, bits: np.ndarray, n
           np.ascontiguousarray(table, np.float32), HORIZON_Z, out)
 
 
-
 # ------------------------------------------------------------------------- the window, importance sampled
 #: Samples of the window per shaded point (:func:`shade_lobe`): GGX half vectors of the lobe's own roughness
 #: (:func:`lobe_alpha`). Measured on the horizon scene at 128 × 128 against Mitsuba (docs/glossy.md): α = 0.1
@@ -345,11 +354,9 @@ def lobe_alpha(table: np.ndarray) -> float:
     angle at which ``f`` at ``θd = 0`` (less its diffuse floor, as :func:`lobe_window`) falls to half its peak,
     where GGX's ``D(θh) / D(0) = 1/2`` gives ``α² = tan²θh / (√2 − 1 + √2 tan²θh)`` (0.100 for GGX α = 0.1,
     0.201 for 0.2)."""
-    lum = np.asarray(table[:, 0, 0, :], dtype=np.float64) @ np.array([0.2126, 0.7152, 0.0722])
+    lum, peak = _lobe_profile(table)
     nh = lum.shape[0]
-    peak = int(np.argmax(lum[: max(2, nh // 2)]))
-    lum = lum - lum[peak: max(peak + 2, 3 * nh // 4)].min()
-    below = np.flatnonzero(lum[peak:] < 0.5 * lum[peak]) if lum[peak] > 0 else np.empty(0)
+    below = np.flatnonzero(lum[peak:] < 0.5 * lum[peak]) if peak >= 0 and lum[peak] > 0 else np.empty(0)
     if below.size == 0:
         return 0.3
     i = peak + int(below[0])  # the crossing, linear between table rows i - 1 and i (θh on the table's √ map)

@@ -313,10 +313,8 @@ class Viewer:
             smooth = light.sparse_smooth(self.n) if sharp is not None and any(o.sharp for o in objs) else None
             blurred = light.sparse_bounce(self.n) if self.scene.has_bounce else None
         sharp_arrays = None if sharp is None else (sharp.directions, sharp.power)
-        lobe = None  # --glossy lobe: the smooth light on the bits' cube, as relight makes it (Transfer.smooth)
-        if sharp is not None and any(w > 0 for w in self.scene.lobe_windows()):
-            with self._env_lock:
-                lobe = light.smooth_cube(int(self.scene.prt.settings["vis_cube"])).reshape(-1, 3)
+        with self._env_lock:  # --glossy lobe: the smooth light on the bits' cube, as relight makes it
+            lobe = self.scene.lobe_light(light, sharp)
         return protocol.pack_light_frame(msg["seq"], self.n, [whole, smooth, blurred], dropped=dropped, started=t0,
                                          kernel_ms=1e3 * (time.perf_counter() - t0),
                                          terms=min(light.terms, 6 * self.n * self.n), rotation=light.rotation,

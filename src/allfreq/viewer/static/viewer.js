@@ -531,7 +531,8 @@ function start() {
       gl.uniform1f(u.uLodBias, o.lobe_lod_bias);
       const ns = Math.min(32, st.lobeSamples || o.lobe_samples);
       gl.uniform1i(u.uLobeN, ns);
-      gl.uniform3fv(u["uHam[0]"], hammersley(ns));
+      if (!hamCache.has(ns)) hamCache.set(ns, hammersley(ns));
+      gl.uniform3fv(u["uHam[0]"], hamCache.get(ns));
     }
     gl.bindTexture(gl.TEXTURE_2D, o.tex);
     if (lobe) {
@@ -544,7 +545,9 @@ function start() {
     gl.drawElements(gl.TRIANGLES, (coarse ? o.coarse_faces : o.faces) * 3, gl.UNSIGNED_INT, 0);
   }
 
-  // (n, 3): ((i + ½) / n, cos 2π r, sin 2π r), r the radical inverse of i in base 2 (allfreq.viewside.hammersley)
+  // (n, 3): ((i + ½) / n, cos 2π r, sin 2π r), r the radical inverse of i in base 2 (allfreq.viewside.hammersley),
+  // made once per sample count
+  const hamCache = new Map();
   function hammersley(n) {
     const out = new Float32Array(96);
     for (let i = 0; i < n; i++) {
