@@ -94,6 +94,34 @@ def test_sharp_lights_and_smooth_rest_add_up_to_the_environment():
     assert math.degrees(math.acos(min(1.0, float(one.directions[0] @ centre)))) < 1.4
 
 
+#: The sharp lights seen along the normal from the BRDF's 1D profile (sharp.normal_profile, 512 samples in
+#: √(1 − cos θ)) against the table's trilinear lookup: both interpolate the same table, so they part only where
+#: the profile's linear steps cut the table's cells differently (measured on the total: 5e-5 at GGX α = 0.1,
+#: where the lobe about the normal is sharpest, 3e-7 for plastic α = 0.3, 1e-16 for a Lambertian table, which is
+#: flat); 1e-3 leaves room for other lights and normals and still fails a profile a sample off (θ 0.16°).
+NORMAL_PROFILE_TOL = 1e-3
+
+
+@pytest.mark.parametrize("spec", ["roughconductor:alpha=0.1", "plastic:alpha=0.3", "diffuse:reflectance=0.6"])
+def test_the_normal_profile_shades_as_the_table_does_along_the_normal(spec):
+    rng = np.random.default_rng(7)
+    table = brdftable.tabulate(brdf.load(spec))
+    n = rng.normal(size=(4000, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    tng = np.cross(n, rng.normal(size=(4000, 3)))
+    d = n[:64] * 3.0 + rng.normal(size=(64, 3))  # lights near some normals: the lobe's peak is in play
+    d = np.concatenate([d, rng.normal(size=(16, 3))])[:16]
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    power = rng.uniform(0.5, 2.0, size=(16, 3))
+    vis = rng.uniform(0.0, 1.0, size=(4000, 16)).astype(np.float32)
+    want, got = np.zeros((4000, 3)), np.zeros((4000, 3))
+    sharp.shade_sharp(vis, n, tng, n, d, power, table, want, viewside.HORIZON_Z)
+    sharp.shade_sharp_normal(vis, n, d, power, sharp.normal_profile(table), got)
+    assert want.sum() > 0
+    err = np.abs(got - want).sum() / want.sum()
+    assert err < NORMAL_PROFILE_TOL, err
+
+
 def test_a_smooth_environment_gives_no_sharp_light():
     for name in ("builtin:uniform", "builtin:uniform?value=3"):
         assert lights.extract(envmap.load(name)).count == 0
@@ -522,8 +550,11 @@ def test_the_lobe_window_meets_the_occluders_radiance_where_its_bits_are_blocked
     m = _mask(prt, CAM)
     t = prt.relight(light)
     occ = t.occluder[0]
-    assert occ.shape == (prt.objects[0].index.shape[0], 6 * viewside.OCCLUDER_CUBE**2, 4) and t.occluder[1] is None
-    assert 0.05 < occ[..., 3].mean() < 0.5  # the floor below: some of each vertex's rays hit it
+    assert occ.tri.shape == (prt.objects[0].index.shape[0], 6 * viewside.OCCLUDER_CUBE**2) and t.occluder[1] is None
+    assert 0.05 < (occ.tri >= 0).mean() < 0.5  # the floor below: some of each vertex's rays hit it
+    hit = np.unique(prt.prt.faces[occ.tri[occ.tri >= 0]])
+    assert (occ.radiance[hit] > 0).any(axis=1).mean() > 0.5  # the hit vertices are shaded ...
+    assert not np.delete(occ.radiance, hit, axis=0).any()  # ... and no others: a light change costs what they do
     errs = {}
     for name, tr in (("occluders", t), ("none", dataclasses.replace(t, occluder=None))):
         img = render.render_prt(prt, CAM, tr, light, spp=4, background=False)

@@ -146,9 +146,11 @@ def prt_path(tmp_path_factory):
     out = tmp / "scene.prt"
     # refined within 6,000 vertices: the page draws the refined mesh (test_http_serves_the_page_and_nothing_else),
     # and it is held to render on the same file whatever the density (the default budget made the 3,900
-    # vertices 24,000: a 10 s precompute, and every page slower in SwiftShader)
-    precompute("builtin:demo?vertices=3000&floor=900", out, Settings(cube=16, terms=4, keep=64, max_vertices=6000),
-               quiet=True)
+    # vertices 24,000: a 10 s precompute, and every page slower in SwiftShader). `split`: the demo's α = 0.1 knot
+    # would take the default lobe window, whose 16-sample estimate the exact screenshot comparisons cannot hold
+    # (the window has its own tests, test_the_page_shades_the_lobe_window_as_render_does)
+    precompute("builtin:demo?vertices=3000&floor=900", out,
+               Settings(cube=16, terms=4, keep=64, max_vertices=6000, glossy="split"), quiet=True)
     return out
 
 

@@ -205,7 +205,7 @@ def _light_flags(q: argparse.ArgumentParser, light_terms: bool) -> None:
         q.add_argument("--terms", type=_positive_int, default=None, help="use only the first K BRDF terms")
         q.add_argument("--sharp-lights", type=int, default=16, metavar="J",
                        help="directional lights taken out of the map's bright part for objects precomputed with "
-                            "--glossy split (default 16; 0: none)")
+                            "--glossy split or lobe (default 16; 0: none)")
         q.add_argument("--bounce-blur", type=float, default=4.0, metavar="DEG",  # relight.BOUNCE_BLUR_DEGREES
                        help="σ in degrees of the spherical blur of the light that the bounce coefficients meet "
                             "(default 4; 0: unblurred; docs/interreflection.md)")
@@ -574,16 +574,16 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--backend", choices=["auto", "embree", "mitsuba", "bruteforce"], default="auto",
                    help="ray engine: auto (default: Mitsuba 3 on CUDA or LLVM where it works, else Embree), embree, "
                         "mitsuba, or bruteforce (the slow reference)")
-    q.add_argument("--glossy", choices=["split", "separable", "lobe"], default="split",
-                   help="glossy representation: split (default: non-negative terms + sharp lights with the full "
-                        "BRDF, docs/glossy.md), lobe (split, plus a per-pixel window about the mirror direction "
-                        "for near-mirror lobes, GGX alpha up to about 0.2; docs/glossy.md) or "
+    q.add_argument("--glossy", choices=["lobe", "split", "separable"], default="lobe",
+                   help="glossy representation: lobe (default: split, plus a per-pixel window about the mirror "
+                        "direction for near-mirror lobes, GGX alpha up to about 0.2; other objects are split), "
+                        "split (non-negative terms + sharp lights with the full BRDF, docs/glossy.md) or "
                         "separable (the K-term SVD of Wang et al. 2004 alone)")
     q.add_argument("--vis-cube", type=_positive_int, default=32,
                    help="face resolution of the visibility bits kept for the sharp lights (default 32, at most "
                         "--cube)")
     q.add_argument("--sharp-objects", choices=["all", "glossy"], default="all",
-                   help="objects that take the sharp lights with --glossy split: all (default) or only the "
+                   help="objects that take the sharp lights with --glossy lobe or split: all (default) or only the "
                         "glossy ones (Lambertian objects then keep the whole map in their transport)")
     q.add_argument("--budget", choices=["equal", "add"], default="equal",
                    help="equal (default): the visibility bits come out of the transport's coefficients, so a "

@@ -64,8 +64,9 @@ figcaption{{max-width:640px}}</style></head>
 <body><h1>allfreq demo</h1>
 <p>All-frequency relighting of a glossy object (Wang, Tran and Luebke 2004): {html.escape(SCENE)} under
 {html.escape(ENV)}, K = {TERMS} non-negative BRDF terms, N = 128 transport and M = {LIGHT_TERMS} light wavelet
-coefficients for the smooth part of the map, and its bright sources as sharp lights shaded with the full BRDF
-(the <code>split</code> glossy mode, docs/glossy.md).</p>
+coefficients for the smooth part of the map, and its bright sources as sharp lights shaded with the full BRDF;
+the knot's near-mirror lobe adds a window about each pixel's mirror direction, sampled per pixel (the default
+<code>lobe</code> glossy mode, docs/glossy.md).</p>
 <table><tr>{head}</tr>{body}</table>{vids}{figs}</body></html>
 """
     path = out / "index.html"
@@ -150,7 +151,7 @@ def run(out: Path, quiet: bool = False, quick: bool = False) -> int:
         time.perf_counter() - t0)
     t0 = time.perf_counter()
     sharp = Lighting(env, LIGHT_TERMS).sharp()
-    row("sharp lights (glossy split mode)", "-",
+    row("sharp lights (glossy lobe and split modes)", "-",
         f"{sharp.count} directional lights carry {100 * sharp.fraction(env.power()):.0f}% of the map's power",
         time.perf_counter() - t0)
 

@@ -100,9 +100,11 @@ class Settings:
     #: LLVM), else Embree; the file records the one that ran
     backend: str = "auto"
     brdf_resolution: int = 32
-    #: ``split`` (default: non-negative factorization + sharp lights, docs/glossy.md) or ``separable`` (the
-    #: K-term SVD of Wang et al. 2004 alone)
-    glossy: str = "split"
+    #: ``lobe`` (default: ``split`` plus, for near-mirror lobes, a per-pixel window about the mirror direction,
+    #: :func:`allfreq.viewside.shade_lobe`; objects with wider lobes are exactly ``split``), ``split``
+    #: (non-negative factorization + sharp lights, docs/glossy.md) or ``separable`` (the K-term SVD of Wang et al.
+    #: 2004 alone)
+    glossy: str = "lobe"
     #: face resolution of the visibility bits stored for the sharp lights (``split`` only; at most ``cube``).
     #: 32: the sun-shadow edges of 6 × 16 × 16 bits were most of the error against Mitsuba (docs/glossy.md)
     vis_cube: int = 32

@@ -36,8 +36,8 @@ from . import envmap, viewside, wavelet
 from . import lights as lights_mod
 from .errors import SpecError
 from .prt import ObjectData, PRTFile, read_prt
-from .sharp import light_visibility, shade_sharp, texel_major
-from .viewside import HORIZON_Z, shade, shade_vertices
+from .sharp import light_visibility, normal_profile, shade_sharp_normal, texel_major
+from .viewside import shade, shade_vertices
 
 __all__ = ["Lighting", "rotation", "PRTScene", "load", "relight_dense", "Transfer", "LAYOUTS"]
 
@@ -92,7 +92,7 @@ class Lighting:
         Coefficient ranking, ``"area"`` (default) or ``"magnitude"`` (see :func:`allfreq.wavelet.select`).
     sharp_lights : int
         At most this many directional lights are taken out of the environment's compact bright part for the
-        objects precomputed with ``--glossy split`` (:mod:`allfreq.lights`); 0 leaves the environment whole.
+        objects precomputed with ``--glossy lobe`` or ``split`` (:mod:`allfreq.lights`); 0 leaves the environment whole.
     bounce_blur : float
         σ in degrees of the spherical Gaussian blur of the light that the bounce coefficients meet
         (:data:`BOUNCE_BLUR_DEGREES`; 0: unblurred). The direct coefficients always meet the light as it is.
@@ -255,10 +255,10 @@ class Transfer:
     #: Where an object has a lobe window (``--glossy lobe``): the smooth rest of the light on the visibility
     #: bits' cube, ``(6 c², 3)`` float32 (:func:`allfreq.viewside.shade_lobe`)
     smooth: np.ndarray | None = None
-    #: Where such an object has bounce coefficients: the radiance of what its vertices' rays hit, per object
-    #: ``(V_i, 6 o², 4)`` float32 on a coarse cube (RGB and 1 where a ray hit; None elsewhere): the window's
+    #: Where such an object has bounce coefficients: what its vertices' rays hit on a coarse cube and the hits'
+    #: radiance under this light, per object (:class:`allfreq.viewside.Occluder`; None elsewhere): the window's
     #: bounce, where its bits say blocked (:meth:`PRTScene.occluders`)
-    occluder: list[np.ndarray | None] | None = None
+    occluder: list[viewside.Occluder | None] | None = None
 
     @property
     def sharp_count(self) -> int:
@@ -366,23 +366,16 @@ def relight_dense(obj: ObjectData, light: wavelet.SparseLight,
 
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def _gather_hits(radiance, faces, tri, u, v, out):
-    """``out[i, j] = (radiance at hit (tri, u, v)[i, j], 1)``, or 0 where ``tri < 0`` (PRTScene.occluders)."""
-    for i in nb.prange(tri.shape[0]):
-        for j in range(tri.shape[1]):
-            f = tri[i, j]
-            if f < 0:
-                out[i, j, 0] = 0.0
-                out[i, j, 1] = 0.0
-                out[i, j, 2] = 0.0
-                out[i, j, 3] = 0.0
-                continue
-            b1, b2 = u[i, j], v[i, j]
-            b0 = 1.0 - b1 - b2
-            a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-            for ch in range(3):
-                out[i, j, ch] = b0 * radiance[a, ch] + b1 * radiance[b, ch] + b2 * radiance[c, ch]
-            out[i, j, 3] = 1.0
+def _terms_at(t, rows, g, out):
+    """``out[i] = Σ_k t[rows[i], k] g[k]`` (RGB): the rows' radiance seen where every view map reads ``g (K, 3)``
+    (PRTScene.occluders: along the normal)."""
+    for i in nb.prange(rows.shape[0]):
+        r = rows[i]
+        for c in range(3):
+            acc = 0.0
+            for k in range(g.shape[0]):
+                acc += t[r, k, c] * g[k, c]
+            out[i, c] = acc
 
 
 # --------------------------------------------------------------------------------------------- scene
@@ -473,6 +466,9 @@ class PRTScene:
         self._backend = None
         self._bits_t: dict[int, np.ndarray] = {}  # texel-major visibility bits (B, V_i), built on first use
         self._occ_hits: dict[tuple[int, int], tuple] = {}  # the lobe windows' occluder rays (occluders)
+        self._occ_need: np.ndarray | None = None  # their hit triangles' vertices, every object's
+        self._profiles: dict[int, np.ndarray] = {}  # each object's BRDF seen along the normal (occluders)
+        self._occ_sel: dict[int, tuple] = {}  # each object's hit vertices: local and scene indices, normals
         self._faces64 = np.ascontiguousarray(self.prt.faces, dtype=np.int64)
 
     @property
@@ -595,43 +591,47 @@ class PRTScene:
             tr.occluder = self.occluders(tr)
         return tr
 
-    def occluders(self, transfer: Transfer) -> list[np.ndarray | None]:
-        """The bounce inside a lobe window: for each vertex of an object with one, the outgoing radiance of the
-        surface hit along each texel centre of a ``6 × o × o`` cube (:data:`allfreq.viewside.OCCLUDER_CUBE`),
-        ``(V_i, 6 o², 4)``: RGB, and 1 where the ray hit (0: it escaped, or lies below the vertex's horizon).
+    def occluders(self, transfer: Transfer) -> list[viewside.Occluder | None]:
+        """The bounce inside a lobe window, per object with one (None elsewhere): each vertex's ray along each
+        texel centre of a ``6 × o × o`` cube (:data:`allfreq.viewside.OCCLUDER_CUBE`), cast once per file
+        (:meth:`_occluder_hits`), and the outgoing radiance of the hit triangles' vertices under ``transfer``'s
+        light (:class:`allfreq.viewside.Occluder`), which the window interpolates at the hits.
 
-        The radiance at a hit is interpolated from its triangle's vertices, each seen along its own normal
-        (``Σ_k G_k(n) t_k`` and its sharp lights: exact for a Lambertian occluder; textures are left out). Each
-        vertex's rays are cast once per file (:meth:`_occluder_hits`)."""
-
+        A vertex's radiance is seen along its own normal: ``Σ_k G_k(n) t_k`` and its sharp lights (exact for a
+        Lambertian occluder; textures are left out). Only the hit triangles' vertices are shaded, so a light
+        change costs what they do, not a gather of every texel (until 2026-12-20: 22 ms of 28 at 32,748
+        vertices)."""
         p = self.prt
         windows = self.lobe_windows()
         hits = {i: self._occluder_hits(i, viewside.OCCLUDER_CUBE) for i, w in enumerate(windows) if w > 0}
-        need = np.unique(np.concatenate([h[3] for h in hits.values()]))  # the vertices of the hit triangles
-        radiance = np.zeros((p.vertices.shape[0], 3))
+        if self._occ_need is None:  # the vertices of the hit triangles, every object's
+            self._occ_need = np.unique(np.concatenate([h[3] for h in hits.values()]))
+        need = self._occ_need
+        radiance = np.zeros((p.vertices.shape[0], 3), np.float32)
+        up = np.array([[0.0, 0.0, 1.0]])
         for i, (o, t, gm) in enumerate(zip(self.objects, transfer.t, self.view_maps(transfer), strict=True)):
-            a, b = o.meta["vertex_range"]
-            sel = need[(need >= a) & (need < b)]
+            if i not in self._occ_sel:
+                a, b = o.meta["vertex_range"]
+                sel = need[(need >= a) & (need < b)]
+                self._occ_sel[i] = (sel - a, np.ascontiguousarray(p.normals[sel], dtype=np.float64), sel)
+            local, nrm, sel = self._occ_sel[i]
             if sel.size == 0:
                 continue
-            nrm = np.ascontiguousarray(p.normals[sel], dtype=np.float64)
-            tng = np.ascontiguousarray(p.tangents[sel], dtype=np.float64)
-            rad = np.zeros((sel.size, 3))
-            shade(np.ascontiguousarray(t[sel - a], dtype=np.float32), nrm, tng, nrm, gm, rad)
+            # seen along the normal every vertex looks up the same view-map texel: G_k(n), one row a term
+            k = t.shape[1]
+            g_n = np.zeros((k, 3))
+            shade(np.repeat(np.eye(k, dtype=np.float32)[:, :, None], 3, axis=2), up.repeat(k, 0),
+                  np.array([[1.0, 0.0, 0.0]]).repeat(k, 0), up.repeat(k, 0), gm, g_n)
+            rad = np.empty((sel.size, 3))
+            _terms_at(t, local, g_n, rad)
             if o.sharp and transfer.vis is not None and transfer.vis[i] is not None and transfer.sharp_count:
-                shade_sharp(np.ascontiguousarray(transfer.vis[i][sel - a]), nrm, tng, nrm, transfer.light_dirs,
-                            transfer.light_power, o.brdf_table, rad, HORIZON_Z)  # the sun on a floor: most of it
+                if i not in self._profiles:  # the BRDF seen along the normal: one lookup a light, not the table's
+                    self._profiles[i] = normal_profile(o.brdf_table)
+                shade_sharp_normal(np.ascontiguousarray(transfer.vis[i][local]), nrm, transfer.light_dirs,
+                                   transfer.light_power, self._profiles[i], rad)  # the sun on a floor: most of it
             radiance[sel] = rad
-        out: list[np.ndarray | None] = []
-        for i in range(len(self.objects)):
-            if i not in hits:
-                out.append(None)
-                continue
-            tri, u, v, _ = hits[i]
-            occ = np.empty(tri.shape + (4,), dtype=np.float32)
-            _gather_hits(radiance, self._faces64, tri, u, v, occ)
-            out.append(occ)
-        return out
+        return [viewside.Occluder(*hits[i][:3], self._faces64, radiance) if i in hits else None
+                for i in range(len(self.objects))]
 
     def _occluder_hits(self, i: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Object ``i``'s vertices' rays along the ``6 n²`` texel centres: hit triangles ``(V_i, 6 n²)`` (-1: none,
@@ -653,7 +653,8 @@ class PRTScene:
             tri = hits.tri.reshape(b - a, -1).astype(np.int32)
             tri[(nrm @ dirs.T) <= 0] = -1
             need = np.unique(p.faces[np.unique(tri[tri >= 0])].reshape(-1)).astype(np.int64)
-            self._occ_hits[key] = (tri, hits.u.reshape(b - a, -1), hits.v.reshape(b - a, -1), need)
+            self._occ_hits[key] = (tri, hits.u.reshape(b - a, -1).astype(np.float32),
+                                   hits.v.reshape(b - a, -1).astype(np.float32), need)
         return self._occ_hits[key]
 
     def lobe_light(self, light: Lighting, sharp) -> np.ndarray | None:

@@ -20,7 +20,7 @@ import numpy as np
 from . import cubemap
 from .brdftable import _lookup_one
 
-__all__ = ["light_visibility", "texel_major", "shade_sharp", "orthonormal"]
+__all__ = ["light_visibility", "texel_major", "shade_sharp", "shade_sharp_normal", "normal_profile", "orthonormal"]
 
 #: Vertices per block of the texel-major lookup and transpose (a block's bytes of one texel row share cache lines).
 BLOCK = 4096
@@ -181,3 +181,69 @@ def shade_sharp(vis: np.ndarray, normals: np.ndarray, tangents: np.ndarray, wo: 
                  np.ascontiguousarray(tangents, dtype=np.float64), np.ascontiguousarray(wo, dtype=np.float64),
                  np.ascontiguousarray(directions, dtype=np.float64), np.ascontiguousarray(power, dtype=np.float64),
                  np.ascontiguousarray(table, dtype=np.float32), float(horizon_z), out)
+
+
+#: Samples of :func:`normal_profile`, uniform in ``√(1 − cos θi)`` from 0 to 1 (θi 0 to 90°; near the normal,
+#: where a glossy lobe is, about 0.16° apart).
+NORMAL_PROFILE = 512
+
+
+def normal_profile(table: np.ndarray, n: int = NORMAL_PROFILE) -> np.ndarray:
+    """``f(ωi, n)`` of a tabulated isotropic BRDF (:mod:`allfreq.brdftable`) seen along the normal, ``(n, 3)``
+    float64 at ``√(1 − cos θi) = k / (n − 1)``: with ``ωo = n`` the BRDF depends on ``θi`` alone (isotropy), so
+    the sharp lights' radiance along the normal (:func:`shade_sharp_normal`) needs one linear lookup of this, no
+    trigonometry, instead of the table's trilinear one."""
+    tab = np.ascontiguousarray(table, dtype=np.float32)
+    return _normal_profile(tab, int(n))
+
+
+@nb.njit(cache=True)
+def _normal_profile(table, n):
+    out = np.empty((n, 3))
+    for k in range(n):
+        s = k / (n - 1)
+        c = 1.0 - s * s
+        out[k, 0], out[k, 1], out[k, 2] = _lookup_one(table, math.sqrt(max(0.0, 1.0 - c * c)), 0.0, c, 0.0, 0.0,
+                                                      1.0)
+    return out
+
+
+@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
+def _shade_sharp_normal(vis, nrm, ldirs, lpow, prof, out):
+    m = prof.shape[0] - 1
+    for i in nb.prange(out.shape[0]):
+        nx, ny, nz = nrm[i, 0], nrm[i, 1], nrm[i, 2]
+        s = 1.0 / max(math.sqrt(nx * nx + ny * ny + nz * nz), 1e-30)
+        r = 0.0
+        g = 0.0
+        b = 0.0
+        for j in range(ldirs.shape[0]):
+            v = vis[i, j]
+            if v <= 0.0:
+                continue
+            iz = (ldirs[j, 0] * nx + ldirs[j, 1] * ny + ldirs[j, 2] * nz) * s
+            if iz <= 0.0:
+                continue
+            x = math.sqrt(max(0.0, 1.0 - iz)) * m
+            k = min(int(x), m - 1)
+            a = x - k
+            w = v * iz
+            r += w * ((1.0 - a) * prof[k, 0] + a * prof[k + 1, 0]) * lpow[j, 0]
+            g += w * ((1.0 - a) * prof[k, 1] + a * prof[k + 1, 1]) * lpow[j, 1]
+            b += w * ((1.0 - a) * prof[k, 2] + a * prof[k + 1, 2]) * lpow[j, 2]
+        out[i, 0] += r
+        out[i, 1] += g
+        out[i, 2] += b
+
+
+def shade_sharp_normal(vis: np.ndarray, normals: np.ndarray, directions: np.ndarray, power: np.ndarray,
+                       profile: np.ndarray, out: np.ndarray) -> None:
+    """:func:`shade_sharp` seen along each point's own normal (``wo = n``), from the BRDF's
+    :func:`normal_profile`: add the sharp lights' radiance to ``out (P, 3)`` float64 at points with visibility
+    ``vis (P, J)`` and world normals ``(P, 3)``. What a lobe window's occluders radiate
+    (:meth:`allfreq.relight.PRTScene.occluders`)."""
+    if directions.shape[0] == 0 or out.shape[0] == 0:
+        return
+    _shade_sharp_normal(np.ascontiguousarray(vis, dtype=np.float32), np.ascontiguousarray(normals, dtype=np.float64),
+                        np.ascontiguousarray(directions, dtype=np.float64),
+                        np.ascontiguousarray(power, dtype=np.float64), np.ascontiguousarray(profile, np.float64), out)

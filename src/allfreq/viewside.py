@@ -19,6 +19,7 @@ and the viewer's fragment shader (``viewer/static/shaders.js``, ``OBJECT_FS``) m
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
@@ -31,7 +32,7 @@ from .sharp import orthonormal as _orthonormal
 from .transport import _concentric
 
 __all__ = ["shade", "shade_from_eye", "shade_points", "shade_vertices", "shade_lobe", "shade_lobe_texels",
-           "lobe_window", "lobe_weight", "lobe_alpha", "HORIZON_Z"]
+           "lobe_window", "lobe_weight", "lobe_alpha", "Occluder", "HORIZON_Z"]
 
 #: Views below a point's horizon (silhouettes, interpolated normals) are projected to this height above it.
 HORIZON_Z = 1e-3
@@ -145,7 +146,7 @@ def shade_points(obj, t: np.ndarray, nrm: np.ndarray, tng: np.ndarray, wo: np.nd
 
 def shade_vertices(obj, t: np.ndarray, pos: np.ndarray, nrm: np.ndarray, tng: np.ndarray, frames: np.ndarray,
                    eye: np.ndarray, gmap: np.ndarray, out: np.ndarray, vis: np.ndarray | None = None,
-                   transfer=None, window: float = 0.0, occluder: np.ndarray | None = None) -> None:
+                   transfer=None, window: float = 0.0, occluder: Occluder | None = None) -> None:
     """Steps 1 and 2 at an object's vertices ``pos (V, 3)``, each seen from the point ``eye``; ``frames (V, 9)``
     their orthonormal (n, t, b); ``window`` the object's lobe window (0: none) and ``occluder`` its bounce
     (:func:`shade_lobe`). Into ``out (V, 3)`` float32."""
@@ -340,6 +341,21 @@ LOBE_SAMPLES = 16
 #: Face size of the coarse cube of the occluders' radiance the window meets where its bits say blocked (the
 #: bounce inside the window, :meth:`allfreq.relight.PRTScene.occluders`): one ray per texel and vertex.
 OCCLUDER_CUBE = 4
+
+
+class Occluder(NamedTuple):
+    """What a lobe window meets where its bits say blocked (the bounce inside the window,
+    :meth:`allfreq.relight.PRTScene.occluders`): each vertex's ray along each texel centre of a ``6 × o × o``
+    cube (:data:`OCCLUDER_CUBE`) hit triangle ``tri (V_i, 6 o²)`` int32 (-1: none, or below the horizon) at
+    barycentrics ``u, v (V_i, 6 o²)`` float32, of ``faces (F, 3)`` (the scene's); ``radiance (V, 3)`` float32 is
+    the light's: the outgoing radiance of the scene's vertices (those of hit triangles; 0 elsewhere). The rays
+    are the file's; only ``radiance`` changes with the light, and the window interpolates it at the hits."""
+
+    tri: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    faces: np.ndarray
+    radiance: np.ndarray
 #: Mip levels relative to a sample's share of the lobe (filtered importance sampling, Křivánek and Colbert 2008;
 #: they add +1): measured at 16 samples, α = 0.1: +1 12.2%, 0 5.5%, −1 3.8%, −2 2.4%: every shaded point turns
 #: the sample set by its own offset, so the render's samples per pixel average the pattern out, and blurring the
@@ -400,6 +416,12 @@ def _face_bilinear(x, y, z, n):
     """Bilinear taps of direction ``(x, y, z)`` within its face of a ``6 × n × n`` cube, clamped at the face's
     edges (as :func:`allfreq.sharp._taps`): ``(base, x0, y0, x1, y1, wx, wy)``, flat index ``base + y n + x``."""
     f, s, t = face_st(x, y, z)
+    return _st_bilinear(f, s, t, n)
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _st_bilinear(f, s, t, n):
+    """:func:`_face_bilinear` from the direction's face ``f`` and ``(s, t)`` (:func:`allfreq._resample.face_st`)."""
     fx = min(max(s * n - 0.5, 0.0), n - 1.0)
     fy = min(max(t * n - 0.5, 0.0), n - 1.0)
     x0 = min(int(fx), n - 1)
@@ -408,18 +430,23 @@ def _face_bilinear(x, y, z, n):
 
 
 @nb.njit(inline="always", cache=True, fastmath=True)
-def _corner_bit(bits, v0, v1, v2, w0, w1, w2, j):
-    """The visibility bit of texel ``j``, interpolated over a triangle's corners."""
-    byte = j >> 3
-    m = np.uint8(1 << (j & 7))
-    return w0 * min(bits[v0, byte] & m, 1) + w1 * min(bits[v1, byte] & m, 1) + w2 * min(bits[v2, byte] & m, 1)
+def _vertex_bilinear(bits, v, j0, j1, dx, wx, wy):
+    """Vertex ``v``'s bits at texels ``j0, j0 + dx`` (row y0) and ``j1, j1 + dx`` (row y1), bilinear: one byte read
+    a row where its two texels share a byte (7 in 8)."""
+    a = bits[v, j0 >> 3]
+    b = a if ((j0 + dx) >> 3) == (j0 >> 3) else bits[v, (j0 + dx) >> 3]
+    c = bits[v, j1 >> 3]
+    d = c if ((j1 + dx) >> 3) == (j1 >> 3) else bits[v, (j1 + dx) >> 3]
+    r0 = (1.0 - wx) * ((a >> (j0 & 7)) & 1) + wx * ((b >> ((j0 + dx) & 7)) & 1)
+    r1 = (1.0 - wx) * ((c >> (j1 & 7)) & 1) + wx * ((d >> ((j1 + dx) & 7)) & 1)
+    return (1.0 - wy) * r0 + wy * r1
 
 
 @nb.njit(inline="always", cache=True, fastmath=True)
-def _mip_bilinear(mip, start, lev, vn, x, y, z):
-    """Level ``lev`` of :func:`mip_cube`'s pyramid, bilinear at direction ``(x, y, z)``: RGB."""
+def _mip_bilinear(mip, start, lev, vn, f, s, t):
+    """Level ``lev`` of :func:`mip_cube`'s pyramid, bilinear at face ``f``, ``(s, t)`` of a direction: RGB."""
     n = vn >> lev
-    base, x0, y0, x1, y1, wx, wy = _face_bilinear(x, y, z, n)
+    base, x0, y0, x1, y1, wx, wy = _st_bilinear(f, s, t, n)
     base += start[lev]
     a, b, c, d = base + y0 * n + x0, base + y0 * n + x1, base + y1 * n + x0, base + y1 * n + x1
     w00, w01, w10, w11 = (1.0 - wx) * (1.0 - wy), wx * (1.0 - wy), (1.0 - wx) * wy, wx * wy
@@ -429,10 +456,11 @@ def _mip_bilinear(mip, start, lev, vn, x, y, z):
 
 
 @nb.njit(inline="always", cache=True, fastmath=True)
-def _occluder(occ, on, v0, v1, v2, w0, w1, w2, x, y, z):
-    """The occluders' radiance along ``(x, y, z)`` (:meth:`allfreq.relight.PRTScene.occluders`): bilinear on the
-    coarse cube over the texels whose rays hit, interpolated over the corners."""
-    base, x0, y0, x1, y1, wx, wy = _face_bilinear(x, y, z, on)
+def _occluder(otri, ou, ov, ofaces, orad, on, v0, v1, v2, w0, w1, w2, f, s, t):
+    """The occluders' radiance along a direction, face ``f`` at ``(s, t)`` (:class:`Occluder`): bilinear on the
+    coarse cube over the texels whose rays hit, interpolated over the corners; each hit's radiance interpolated
+    over its triangle."""
+    base, x0, y0, x1, y1, wx, wy = _st_bilinear(f, s, t, on)
     r = 0.0
     g = 0.0
     b = 0.0
@@ -441,11 +469,18 @@ def _occluder(occ, on, v0, v1, v2, w0, w1, w2, x, y, z):
         j = base + (y0 if c < 2 else y1) * on + (x0 if c % 2 == 0 else x1)
         wt = (1.0 - wx if c % 2 == 0 else wx) * (1.0 - wy if c < 2 else wy)
         for v, wv in ((v0, w0), (v1, w1), (v2, w2)):
+            f = otri[v, j]
             q = wt * wv
-            r += q * occ[v, j, 0]
-            g += q * occ[v, j, 1]
-            b += q * occ[v, j, 2]
-            a += q * occ[v, j, 3]
+            if f < 0 or q <= 0.0:
+                continue
+            b1 = ou[v, j]
+            b2 = ov[v, j]
+            b0 = 1.0 - b1 - b2
+            p0, p1, p2 = ofaces[f, 0], ofaces[f, 1], ofaces[f, 2]
+            r += q * (b0 * orad[p0, 0] + b1 * orad[p1, 0] + b2 * orad[p2, 0])
+            g += q * (b0 * orad[p0, 1] + b1 * orad[p1, 1] + b2 * orad[p2, 1])
+            b += q * (b0 * orad[p0, 2] + b1 * orad[p1, 2] + b2 * orad[p2, 2])
+            a += q
     if a <= 0.0:
         return 0.0, 0.0, 0.0
     return r / a, g / a, b / a
@@ -453,7 +488,7 @@ def _occluder(occ, on, v0, v1, v2, w0, w1, w2, x, y, z):
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
 def _lobe_sampled(corners, bary, bits, vn, nrm, tng, wo, uv, alpha, mip, mstart, window, lod_bias, table,
-                  horizon_z, occ, on, out):
+                  horizon_z, otri, ou, ov, ofaces, orad, on, out):
     """``out[i] += (1/S) Σ_s w L V f cos θ / pdf`` over ``S`` GGX samples of the lobe about each point's view."""
     cos_w = math.cos(window)
     cos_half = math.cos(0.5 * window)
@@ -498,11 +533,13 @@ def _lobe_sampled(corners, bary, bits, vn, nrm, tng, wo, uv, alpha, mip, mstart,
             dx = ix * tx + iy * bx + iz * nx  # world direction
             dy = ix * ty + iy * by + iz * ny
             dz = ix * tz + iy * bz + iz * nz
-            base, x0, y0, x1, y1, wx, wy = _face_bilinear(dx, dy, dz, vn)
-            vis = ((1.0 - wy) * ((1.0 - wx) * _corner_bit(bits, v0, v1, v2, w0, w1, w2, base + y0 * vn + x0)
-                                 + wx * _corner_bit(bits, v0, v1, v2, w0, w1, w2, base + y0 * vn + x1))
-                   + wy * ((1.0 - wx) * _corner_bit(bits, v0, v1, v2, w0, w1, w2, base + y1 * vn + x0)
-                           + wx * _corner_bit(bits, v0, v1, v2, w0, w1, w2, base + y1 * vn + x1)))
+            f, fs, ft = face_st(dx, dy, dz)  # once: the bits' taps and every mip level's
+            base, x0, y0, x1, y1, wx, wy = _st_bilinear(f, fs, ft, vn)
+            j0 = base + y0 * vn + x0
+            j1 = base + y1 * vn + x0
+            vis = (w0 * _vertex_bilinear(bits, v0, j0, j1, x1 - x0, wx, wy)
+                   + w1 * _vertex_bilinear(bits, v1, j0, j1, x1 - x0, wx, wy)
+                   + w2 * _vertex_bilinear(bits, v2, j0, j1, x1 - x0, wx, wy))
             lr = 0.0
             lg = 0.0
             lb = 0.0
@@ -512,17 +549,17 @@ def _lobe_sampled(corners, bary, bits, vn, nrm, tng, wo, uv, alpha, mip, mstart,
                 l0 = min(int(lod), nlev - 1)
                 fl = lod - l0
                 l1 = min(l0 + 1, nlev - 1)
-                lr, lg, lb = _mip_bilinear(mip, mstart, l0, vn, dx, dy, dz)
+                lr, lg, lb = _mip_bilinear(mip, mstart, l0, vn, f, fs, ft)
                 if fl > 0.0:
-                    ur, ug, ub = _mip_bilinear(mip, mstart, l1, vn, dx, dy, dz)
+                    ur, ug, ub = _mip_bilinear(mip, mstart, l1, vn, f, fs, ft)
                     lr += fl * (ur - lr)
                     lg += fl * (ug - lg)
                     lb += fl * (ub - lb)
                 lr *= vis
                 lg *= vis
                 lb *= vis
-            if vis < 1.0 and occ.shape[0] > 0:  # blocked: what the vertices' rays hit there (the bounce)
-                orr, og, ob = _occluder(occ, on, v0, v1, v2, w0, w1, w2, dx, dy, dz)
+            if vis < 1.0 and otri.shape[0] > 0:  # blocked: what the vertices' rays hit there (the bounce)
+                orr, og, ob = _occluder(otri, ou, ov, ofaces, orad, on, v0, v1, v2, w0, w1, w2, f, fs, ft)
                 lr += (1.0 - vis) * orr
                 lg += (1.0 - vis) * og
                 lb += (1.0 - vis) * ob
@@ -538,10 +575,14 @@ def _lobe_sampled(corners, bary, bits, vn, nrm, tng, wo, uv, alpha, mip, mstart,
         out[i, 2] += ab
 
 
+#: The last light's pyramid (:func:`mip_cube`) with the light it was made from (held, so never another's).
+_MIP: tuple = (None, None, None)
+
+
 def shade_lobe(corners: np.ndarray, bary: np.ndarray, bits: np.ndarray, nrm: np.ndarray, tng: np.ndarray,
                wo: np.ndarray, radiance: np.ndarray, window: float, table: np.ndarray, out: np.ndarray,
                samples: int = LOBE_SAMPLES, alpha: float | None = None, lod_bias: float = LOBE_LOD_BIAS,
-               occluder: np.ndarray | None = None) -> None:
+               occluder: Occluder | None = None) -> None:
     """Add the lobe's window to ``out (P, 3)`` (float64) at ``P`` points of one object (``--glossy lobe``).
 
     The object's transport holds the BRDF's tail ``(1 − w) f`` (:func:`lobe_weight`); the window adds the rest,
@@ -552,19 +593,28 @@ def shade_lobe(corners: np.ndarray, bary: np.ndarray, bits: np.ndarray, nrm: np.
     (P, 3)`` with barycentric weights ``bary (P, 3)``, ``L`` the smooth rest of the light ``radiance (6 c², 3)``
     on the bits' cube (the sharp lights have the whole BRDF already), read from the mip level of the sample's
     share of the lobe (:data:`LOBE_LOD_BIAS`). ``window`` in radians (:func:`lobe_window`). Where ``V < 1`` the
-    ``occluder (V, 6 o², 4)`` radiance (:meth:`allfreq.relight.PRTScene.occluders`, the bounce; None: black)
+    ``occluder`` radiance (:class:`Occluder`, :meth:`allfreq.relight.PRTScene.occluders`, the bounce; None: black)
     takes the blocked share.
     :func:`shade_lobe_texels` is its brute-force reference.
     """
     if window <= 0.0 or out.shape[0] == 0:
         return
     vn = int(round(math.sqrt(bits.shape[1] * 8 / 6)))
-    mip, mstart = mip_cube(radiance)
+    global _MIP
+    if _MIP[0] is not radiance:  # a render shades a frame in chunks, every one with the transfer's own cube
+        _MIP = (radiance, *mip_cube(radiance))
+    _, mip, mstart = _MIP
     a = lobe_alpha(table) if alpha is None else float(alpha)
-    occ = np.zeros((0, 1, 4), np.float32) if occluder is None else np.ascontiguousarray(occluder, np.float32)
-    on = max(1, int(round(math.sqrt(occ.shape[1] / 6))))
+    if occluder is None:
+        occ = (np.full((0, 6), -1, np.int32), np.zeros((0, 6), np.float32), np.zeros((0, 6), np.float32),
+               np.zeros((1, 3), np.int64), np.zeros((1, 3), np.float32))
+    else:
+        occ = (np.ascontiguousarray(occluder.tri, np.int32), np.ascontiguousarray(occluder.u, np.float32),
+               np.ascontiguousarray(occluder.v, np.float32), np.ascontiguousarray(occluder.faces, np.int64),
+               np.ascontiguousarray(occluder.radiance, np.float32))
+    on = max(1, int(round(math.sqrt(occ[0].shape[1] / 6))))
     _lobe_sampled(np.ascontiguousarray(corners, np.int64), np.ascontiguousarray(bary, np.float64),
                   np.ascontiguousarray(bits, np.uint8), vn, np.ascontiguousarray(nrm, np.float64),
                   np.ascontiguousarray(tng, np.float64), np.ascontiguousarray(wo, np.float64),
                   hammersley(int(samples)), a, mip, mstart, float(window), float(lod_bias),
-                  np.ascontiguousarray(table, np.float32), HORIZON_Z, occ, on, out)
+                  np.ascontiguousarray(table, np.float32), HORIZON_Z, *occ, on, out)

@@ -65,7 +65,7 @@ QUICK_SIZES = (2_000,)  # a smoke test of the table, the cluster rows and the fi
 
 def prt_path(vertices: int, terms: int) -> Path:
     """Where the table's .prt files are kept (the run-time suite relights the same files)."""
-    return cache_dir() / f"knot_{vertices}_k{terms}_split.prt"  # the default glossy mode (split)
+    return cache_dir() / f"knot_{vertices}_k{terms}_split.prt"  # plastic α = 0.3: no lobe window, lobe = split
 
 
 def backends() -> list[str]:

@@ -36,7 +36,7 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--ena
 
 def _prt(quick: bool) -> Path:
     spec = "builtin:demo?vertices=3000&floor=900" if quick else "builtin:demo"
-    path = cache_dir() / ("viewer_quick_r0.prt" if quick else "demo.prt")
+    path = cache_dir() / ("viewer_quick_r0_lobe.prt" if quick else "demo_lobe.prt")  # today's default: lobe
     if not path.exists():  # --quick unrefined: refinement would make its 3,900 vertices 24,000 (2× the time)
         precompute(spec, path, Settings(cube=16 if quick else 32, terms=4, keep=128,
                                         refine="off" if quick else "auto"), quiet=True)

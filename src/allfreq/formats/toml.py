@@ -92,7 +92,8 @@ def _object(entry: dict[str, Any], base: Path, where: str) -> SceneObject:
     return SceneObject(name, mesh, brdf)
 
 
-#: The demo's knot: a glossy plastic (α = 0.1) whose highlights the split glossy mode keeps (docs/glossy.md).
+#: The demo's knot: a glossy plastic (α = 0.1) whose highlights and sharp reflection the default lobe glossy mode
+#: keeps (docs/glossy.md).
 DEMO_MATERIAL = "plastic:alpha=0.1,diffuse_reflectance=[0.4,0.14,0.045]"
 
 

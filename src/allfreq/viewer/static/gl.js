@@ -48,6 +48,12 @@ function nearest(gl, target) {
   gl.texParameteri(target, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
 }
 
+// A float format the GPU filters: RGBA32F where OES_texture_float_linear is there (SwiftShader and most GPUs),
+// else RGBA16F (filterable in every WebGL2)
+function filterableFloat(gl) {
+  return gl.getExtension("OES_texture_float_linear") ? gl.RGBA32F : gl.RGBA16F;
+}
+
 function linearClamped(gl, target) {
   gl.texParameteri(target, gl.TEXTURE_MIN_FILTER, gl.LINEAR);
   gl.texParameteri(target, gl.TEXTURE_MAG_FILTER, gl.LINEAR);
@@ -88,7 +94,7 @@ function bitsTexture(gl, src, nv, visCube) {
   return { tex, per, vpr };
 }
 
-// The tabulated BRDF (N_HALF, N_DIFF, N_PHI, 3) -> RGBA32F texel (i, j * N_PHI + k)
+// The tabulated BRDF (N_HALF, N_DIFF, N_PHI, 3) -> float texel (i, j * N_PHI + k), filtered by the GPU
 function tableTexture(gl, rgb, [nh, nd, np]) {
   const rgba = new Float32Array(nh * nd * np * 4);
   for (let i = 0; i < nh; i++)
@@ -98,8 +104,8 @@ function tableTexture(gl, rgb, [nh, nd, np]) {
     }
   const tex = gl.createTexture();
   gl.bindTexture(gl.TEXTURE_2D, tex);
-  gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, nh, nd * np, 0, gl.RGBA, gl.FLOAT, rgba);
-  nearest(gl, gl.TEXTURE_2D);
+  gl.texImage2D(gl.TEXTURE_2D, 0, filterableFloat(gl), nh, nd * np, 0, gl.RGBA, gl.FLOAT, rgba);
+  linearClamped(gl, gl.TEXTURE_2D); // shaders.js brdf: the GPU's bilinear taps, two a lookup
   return tex;
 }
 
@@ -195,7 +201,7 @@ function lobeArrays(gl, o, geo, at0) {
 }
 
 // The smooth rest of the light on the bits' cube ((6 c², 3) float32, a transfer frame's tail) and its mip
-// levels (each the mean of 2 × 2 texels of the one above, allfreq.viewside.mip_cube) into one RGBA32F texture
+// levels (each the mean of 2 × 2 texels of the one above, allfreq.viewside.mip_cube) into one float texture
 // `tex` (made if null): level l's 6 faces of c_l rows each from row `rows[l]`, c_l texels wide.
 export function smoothTexture(gl, tex, rgb, c) {
   const levels = [], rows = [];
@@ -226,9 +232,9 @@ export function smoothTexture(gl, tex, rgb, c) {
   });
   tex = tex || gl.createTexture();
   gl.bindTexture(gl.TEXTURE_2D, tex);
-  gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, c, row, 0, gl.RGBA, gl.FLOAT, img);
-  nearest(gl, gl.TEXTURE_2D);
-  return { tex, rows, levels: levels.length };
+  gl.texImage2D(gl.TEXTURE_2D, 0, filterableFloat(gl), c, row, 0, gl.RGBA, gl.FLOAT, img);
+  linearClamped(gl, gl.TEXTURE_2D); // shaders.js smoothAt: one bilinear tap, its coordinates clamped in the face
+  return { tex, rows, levels: levels.length, size: [c, row] };
 }
 
 const WRAP = { repeat: "REPEAT", mirror: "MIRRORED_REPEAT", clamp: "CLAMP_TO_EDGE" };

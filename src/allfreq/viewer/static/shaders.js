@@ -21,7 +21,11 @@ const SHARP_BRDF = `
   uniform sampler2D uTab;   // BRDF table: width N_HALF, rows theta_d * N_PHI + phi_d
   uniform ivec3 uTabN;      // (N_HALF, N_DIFF, N_PHI)
   uniform vec3 uLpow[16];
-  vec3 T(int i, int j, int k) { return texelFetch(uTab, ivec2(i, j * uTabN.z + k), 0).rgb; }
+  // the table's texels are filtered by the GPU (gl.js tableTexture: LINEAR, clamped): one fetch is bilinear in
+  // (theta_h, phi_d) within a theta_d block, so two fetches are allfreq.brdftable's trilinear lookup
+  vec3 T(float fu, int j, float fw) {
+    return textureLod(uTab, vec2(fu + 0.5, float(j * uTabN.z) + fw + 0.5) / vec2(uTabN.x, uTabN.y * uTabN.z), 0.0).rgb;
+  }
   vec3 brdf(vec3 wi, vec3 wo) {
     vec3 h = wi + wo;
     float hn = length(h);
@@ -37,11 +41,8 @@ const SHARP_BRDF = `
     float fu = clamp(sqrt(max(th, 0.0) / (0.5 * PI)) * nh, 0.0, nh);
     float fv = clamp(td / (0.5 * PI) * nd, 0.0, nd);
     float fw = clamp(pd / PI * np, 0.0, np);
-    int i0 = min(int(fu), uTabN.x - 2), j0 = min(int(fv), uTabN.y - 2), k0 = min(int(fw), uTabN.z - 2);
-    float a = fu - float(i0), b = fv - float(j0), g = fw - float(k0);
-    vec3 lo = mix(mix(T(i0, j0, k0), T(i0, j0, k0 + 1), g), mix(T(i0, j0 + 1, k0), T(i0, j0 + 1, k0 + 1), g), b);
-    vec3 hi = mix(mix(T(i0 + 1, j0, k0), T(i0 + 1, j0, k0 + 1), g), mix(T(i0 + 1, j0 + 1, k0), T(i0 + 1, j0 + 1, k0 + 1), g), b);
-    return mix(lo, hi, a);
+    int j0 = min(int(fv), uTabN.y - 2);
+    return mix(T(fu, j0, fw), T(fu, j0 + 1, fw), fv - float(j0));
   }
   vec3 sharpSum(vec3 n, vec3 t, vec3 b, vec3 o, float v[16]) {
     vec3 wo = vec3(dot(o, t), dot(o, b), dot(o, n));
@@ -88,15 +89,21 @@ const LOBE_GLSL = `
   precision highp usampler2D;
   uniform usampler2D uBits; uniform int uPer; uniform int uVpr;
   flat in uvec3 vCorners; in vec3 vBary;
-  uniform sampler2D uSmooth; uniform int uMipRow[8]; uniform int uLevels; uniform int uVc;
+  uniform sampler2D uSmooth; uniform vec2 uSmoothSize; uniform int uMipRow[8]; uniform int uLevels; uniform int uVc;
   uniform float uWindow; uniform float uAlpha; uniform float uLodBias; uniform int uLobeN; uniform vec3 uHam[32];
-  float bitOf(uint v, int i) {
-    int word = i >> 5, vi = int(v);
-    uvec4 q = texelFetch(uBits, ivec2((vi % uVpr) * uPer + (word >> 2), vi / uVpr), 0);
-    return float((q[word & 3] >> uint(i & 31)) & 1u);
-  }
-  float cornerBit(int j) {
-    return vBary.x * bitOf(vCorners.x, j) + vBary.y * bitOf(vCorners.y, j) + vBary.z * bitOf(vCorners.z, j);
+  // the bits of a vertex start at texel p (gl.js bitsTexture: 128 bits a texel, texel j at bit j)
+  ivec2 bitsAt(uint v) { int vi = int(v); return ivec2((vi % uVpr) * uPer, vi / uVpr); }
+  uvec4 bitsBlock(ivec2 p, int j) { return texelFetch(uBits, ivec2(p.x + (j >> 7), p.y), 0); }
+  float bitIn(uvec4 q, int j) { return float((q[(j >> 5) & 3] >> uint(j & 31)) & 1u); }
+  // texels (x0, y0), (x1, y0), (x0, y1), (x1, y1) of one corner, bilinear (allfreq.viewside._corner_bit): one
+  // fetch where the two rows share a 128-bit texel (3 in 4 at 6 × 32², where a row is one 32-bit word), two else
+  float cornerVis(ivec2 p, int base, ivec4 q, vec2 w) {
+    int a = base + q.y * uVc + q.x, c = base + q.w * uVc + q.x, dx = q.z - q.x;
+    uvec4 A = bitsBlock(p, a), C = A, B, D;
+    if ((c >> 7) != (a >> 7)) C = bitsBlock(p, c);
+    B = A; D = C;
+    if (uVc > 128) { B = bitsBlock(p, a + dx); D = bitsBlock(p, c + dx); }  // a face row over several texels
+    return mix(mix(bitIn(A, a), bitIn(B, a + dx), w.x), mix(bitIn(C, c), bitIn(D, c + dx), w.x), w.y);
   }
   // face, and (s, t) in [0, 1], of a direction (conventions.md; allfreq._resample.face_st)
   int faceSt(vec3 d, out vec2 st) {
@@ -108,22 +115,19 @@ const LOBE_GLSL = `
     st = 0.5 * (vec2(sc, tc) / ma + 1.0);
     return f;
   }
-  // bilinear taps within the face, clamped at its edges (allfreq.viewside._face_bilinear)
-  void taps(vec3 d, int n, out int f, out ivec4 xy, out vec2 w) {
-    vec2 st;
-    f = faceSt(d, st);
+  // bilinear taps within face f at (s, t), clamped at its edges (allfreq.viewside._face_bilinear)
+  void taps(vec2 st, int n, out ivec4 xy, out vec2 w) {
     vec2 p = clamp(st * float(n) - 0.5, 0.0, float(n) - 1.0);
     ivec2 p0 = min(ivec2(p), ivec2(n - 1));
     xy = ivec4(p0, min(p0 + 1, ivec2(n - 1)));
     w = p - vec2(p0);
   }
-  vec3 smoothAt(int lev, vec3 d) {
-    int n = uVc >> lev, f; ivec4 q; vec2 w;
-    taps(d, n, f, q, w);
-    int r = uMipRow[lev] + f * n;
-    vec3 a = texelFetch(uSmooth, ivec2(q.x, r + q.y), 0).rgb, b = texelFetch(uSmooth, ivec2(q.z, r + q.y), 0).rgb;
-    vec3 c = texelFetch(uSmooth, ivec2(q.x, r + q.w), 0).rgb, e = texelFetch(uSmooth, ivec2(q.z, r + q.w), 0).rgb;
-    return mix(mix(a, b, w.x), mix(c, e, w.x), w.y);
+  // level lev of the pyramid (gl.js smoothTexture, filtered by the GPU) at (s, t) of face f: bilinear within the
+  // face, clamped at its edges (allfreq.viewside._mip_bilinear)
+  vec3 smoothAt(int lev, int f, vec2 st) {
+    int n = uVc >> lev;
+    vec2 p = clamp(st * float(n) - 0.5, 0.0, float(n) - 1.0);
+    return textureLod(uSmooth, (p + vec2(0.5, 0.5 + float(uMipRow[lev] + f * n))) / uSmoothSize, 0.0).rgb;
   }
   vec3 lobeSum(vec3 n, vec3 t, vec3 b, vec3 o) {
     vec3 wo = vec3(dot(o, t), dot(o, b), dot(o, n));
@@ -139,6 +143,7 @@ const LOBE_GLSL = `
     float r2 = 2.0 * PI * float((i * 2447445414u) >> 8) / 16777216.0;
     float cr = cos(r2), sr = sin(r2);
     vec3 acc = vec3(0.0);
+    ivec2 p0 = bitsAt(vCorners.x), p1 = bitsAt(vCorners.y), p2 = bitsAt(vCorners.z);
     for (int s = 0; s < 32; s++) {
       if (s >= uLobeN) break;
       float u1 = uHam[s].x + r1;
@@ -155,17 +160,19 @@ const LOBE_GLSL = `
       if (wt <= 0.0) continue;
       float e = ch * ch * (a2 - 1.0) + 1.0, pdf = a2 / (PI * e * e) * ch / (4.0 * oh);
       vec3 d = wi.x * t + wi.y * b + wi.z * n;
-      int f; ivec4 q; vec2 w;
-      taps(d, uVc, f, q, w);
+      vec2 st;
+      int f = faceSt(d, st);
+      ivec4 q; vec2 w;
+      taps(st, uVc, q, w);
       int base = f * uVc * uVc;
-      float vis = mix(mix(cornerBit(base + q.y * uVc + q.x), cornerBit(base + q.y * uVc + q.z), w.x),
-                      mix(cornerBit(base + q.w * uVc + q.x), cornerBit(base + q.w * uVc + q.z), w.x), w.y);
+      float vis = vBary.x * cornerVis(p0, base, q, w) + vBary.y * cornerVis(p1, base, q, w)
+                + vBary.z * cornerVis(p2, base, q, w);
       if (vis <= 0.0) continue;
       float lod = clamp(0.5 * log2(1.0 / (float(uLobeN) * pdf * texel0)) + uLodBias, 0.0, float(uLevels - 1));
       int l0 = min(int(lod), uLevels - 1);
       float fl = lod - float(l0);
-      vec3 L = smoothAt(l0, d);
-      if (fl > 0.0) L = mix(L, smoothAt(min(l0 + 1, uLevels - 1), d), fl);
+      vec3 L = smoothAt(l0, f, st);
+      if (fl > 0.0) L = mix(L, smoothAt(min(l0 + 1, uLevels - 1), f, st), fl);
       acc += (wt * vis * wi.z / (pdf * float(uLobeN))) * L * brdf(wi, wo);
     }
     return acc;

@@ -22,6 +22,10 @@ const canvas = $("view");
 const MAX_K = 8;
 const SLOW_FRAME_MS = 30; // a full frame slower than this: drags draw coarse triangles at a lower resolution
 const DRAG_SCALE = 0.5;    // ... of this scale per axis (a quarter of the pixels)
+// ... and near-mirror objects (--glossy lobe) take this many of their window's samples a pixel, not
+// lobe_samples (16): in SwiftShader, at 320 × 240, a frame with the window at 2 samples is 1.3–1.6× the frame
+// without it, at 16 3.5–3.9× (docs/viewer.md, "Near-mirror objects")
+const LOBE_DRAG_SAMPLES = 2;
 
 const api = {
   ready: false,
@@ -469,7 +473,10 @@ function start() {
 
   function drawObject(o, vp, coarse) {
     const lobe = !!o.lobe && !!st.smooth;
-    if (lobe) coarse = false; // the window is per pixel, on the unindexed triangles (gl.js lobeArrays)
+    // the window is per pixel, on the unindexed triangles (gl.js lobeArrays): a slow frame's drag keeps them and
+    // takes fewer of the window's samples instead (LOBE_DRAG_SAMPLES), the frame after it all of them
+    const samples = Math.min(32, st.lobeSamples || (coarse ? LOBE_DRAG_SAMPLES : o.lobe_samples));
+    if (lobe) coarse = false;
     const sharp = (o.sharp && st.lights > 0) || lobe;
     // coarse drags shade the sharp lights per vertex (cheap in software GL); full frames per pixel, as render
     const tex = { base: !!o.baseTex, emit: !!o.emitTex, col: !!o.colors, gpu: !!o.gpuT, lobe };
@@ -522,6 +529,7 @@ function start() {
       gl.activeTexture(gl.TEXTURE6);
       gl.bindTexture(gl.TEXTURE_2D, st.smooth.tex);
       gl.uniform1i(u.uSmooth, 6);
+      gl.uniform2f(u.uSmoothSize, ...st.smooth.size);
       gl.activeTexture(gl.TEXTURE0);
       gl.uniform1iv(u["uMipRow[0]"], Int32Array.from({ length: 8 }, (_, l) => st.smooth.rows[l] ?? 0));
       gl.uniform1i(u.uLevels, st.smooth.levels);
@@ -529,10 +537,9 @@ function start() {
       gl.uniform1f(u.uWindow, o.lobe_window);
       gl.uniform1f(u.uAlpha, o.lobe_alpha);
       gl.uniform1f(u.uLodBias, o.lobe_lod_bias);
-      const ns = Math.min(32, st.lobeSamples || o.lobe_samples);
-      gl.uniform1i(u.uLobeN, ns);
-      if (!hamCache.has(ns)) hamCache.set(ns, hammersley(ns));
-      gl.uniform3fv(u["uHam[0]"], hamCache.get(ns));
+      gl.uniform1i(u.uLobeN, samples);
+      if (!hamCache.has(samples)) hamCache.set(samples, hammersley(samples));
+      gl.uniform3fv(u["uHam[0]"], hamCache.get(samples));
     }
     gl.bindTexture(gl.TEXTURE_2D, o.tex);
     if (lobe) {
