@@ -230,10 +230,14 @@ def headline(doc: dict) -> list[str]:
             best = min(s, key=lambda r: r["rel_l2"])
             lines.append(f"{env.split(':')[-1]}: wavelets M = 200 {100 * w[0]['rel_l2']:.1f}% vs SH "
                          f"{best['coefficients']} coefficients {100 * best['rel_l2']:.1f}%")
-    for r in res.get("glossy", []):  # split (the default) and lobe: the separable rows stay in the table
+    # lobe (the default) and split: the separable rows stay in the table; where a material has no window the
+    # study runs split alone, which is then the default exactly
+    windowed = {(r["scene"], r["material"], r["env"]) for r in res.get("glossy", []) if r.get("glossy") == "lobe"}
+    for r in res.get("glossy", []):
         if r.get("glossy") in ("split", "lobe") and r.get("K") == 4 and "render_vs_mitsuba" in r:
+            old_mode = r["glossy"] == "split" and (r["scene"], r["material"], r["env"]) in windowed
             lines.append(f"glossy {r['scene']} {r['material']} / {r['env'].split(':')[-1]}"
-                         + (" (`--glossy lobe`)" if r["glossy"] == "lobe" else "") + ": "
+                         + (" (`--glossy split`)" if old_mode else "") + ": "
                          f"render {100 * r['render_vs_mitsuba']:.1f}%, reference "
                          f"{100 * r['reference_vs_mitsuba']:.1f}% from Mitsuba ({r['negative_pixels']} negative "
                          "pixels)")
@@ -273,7 +277,8 @@ def write_report(doc: dict, out: Path, img_rel: str = "img/results") -> Path:
           f"{meta.get('cores', '?')} cores{total}). Regenerate the page from the JSON alone with "
           f"`allfreq bench --report {out.with_suffix('.json')}`. Times on this shared 2-core machine drift "
           "by 15–40% between runs: every speed is a ratio to a limit or to a baseline measured in the same run.",
-          "", "Headline numbers (today's defaults; the rows marked `--glossy lobe` are that mode's, issue 29):", ""]
+          "", "Headline numbers (today's defaults, `--glossy lobe` among them; the rows marked `--glossy split` are "
+          "that mode's, the default before 2026-12-20, where a material has a lobe window):", ""]
     md += [f"- {line}" for line in headline(doc)] + [""]
     res = doc["results"]
     for suite in ("precompute", "relight", "viewer", "envmap", "errors", "sh", "glossy", "mitsuba", "formats",
