@@ -440,10 +440,11 @@ def _settle(page):
     page.evaluate("new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
 
 
-def _snapshot(page) -> np.ndarray:
+def _snapshot(page, expression: str = "window.allfreq.snapshot()") -> np.ndarray:
+    """The page's picture: the PNG data URL ``expression`` evaluates to, as (H, W, 3) uint8."""
     import imagecodecs
 
-    data = base64.b64decode(page.evaluate("window.allfreq.snapshot()").split(",", 1)[1])
+    data = base64.b64decode(page.evaluate(expression).split(",", 1)[1])
     return imagecodecs.png_decode(data)[..., :3]
 
 
@@ -991,6 +992,10 @@ def test_the_page_survives_a_lost_webgl_context(browser, server):
 #: mistake in the weights, the frame or the bits shows here first). The tail alone is 44.5 levels off.
 LOBE_MEAN_LEVELS = 6.0
 LOBE_BIAS_LEVELS = 1.5
+#: A slow frame's drag (the coarse triangles at half resolution, the window per vertex from the vertex's own bits)
+#: is a preview: its distance to render's frame as a share of the tail alone's, at half resolution (measured on
+#: both light sides: 18.7 levels against 44.7, 0.42; the coarse triangles' own shape is part of it)
+LOBE_DRAG_SHARE = 0.6
 
 
 @pytest.mark.parametrize("side", ["server", "page"])
@@ -1025,6 +1030,10 @@ def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factor
         page.locator("#background").uncheck()
         _settle(page)
         shot = _snapshot(page).astype(np.float64)
+        # a slow frame's drag: the coarse triangles at half resolution, the window per vertex (LOBE_DRAG_SAMPLES)
+        drag = _snapshot(page, "(() => { const st = window.allfreq.state; st.interacting = true;"
+                               " st.slowFrames = true; const url = window.allfreq.snapshot(); st.interacting = false;"
+                               " return url; })()").astype(np.float64)
         # the frame with and without the window (the tail alone, the indexed triangles), the GPU's work included
         ms = page.evaluate("window.allfreq.timeDraw(4)")
         bare = page.evaluate("(() => { const st = window.allfreq.state, s = st.smooth; st.smooth = null;"
@@ -1052,3 +1061,12 @@ def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factor
     assert diff.mean() < LOBE_MEAN_LEVELS, diff.mean()
     assert bias < LOBE_BIAS_LEVELS, bias
     assert off > 3 * LOBE_MEAN_LEVELS, off  # the window is most of the picture: without it the test would fail
+    # the drag's preview, against render's frame and the tail's at its half resolution (2 × 2 means)
+    def half(a):
+        return a.reshape(120, 2, 160, 2, -1).mean(axis=(1, 3))
+
+    inner = half(blob[..., None].astype(float))[..., 0] == 1.0
+    d_drag = np.abs(drag - half(want)).mean(axis=-1)[inner].mean()
+    d_tail = np.abs(half(tail) - half(want)).mean(axis=-1)[inner].mean()
+    print(f"drag preview: {d_drag:.1f} levels from render, the tail alone {d_tail:.1f}")
+    assert d_drag < LOBE_DRAG_SHARE * d_tail, (d_drag, d_tail)

@@ -172,7 +172,8 @@ export function uploadObject(gl, o, { geo, vms, tabs, bits }, at) {
 // An object with a lobe window (--glossy lobe) is drawn without an index buffer: every triangle's three corners
 // are vertices of their own, each with the triangle's vertex indices (location 13, flat), so that the fragment
 // shader interpolates the corners' visibility bits as allfreq.viewside.shade_lobe does. Its attributes are the
-// indexed ones gathered by the faces (`geo` read again from `at0`, the object's first geometry byte).
+// indexed ones gathered by the faces (`geo` read again from `at0`, the object's first geometry byte); its t is
+// read from a texture by the corner's vertex index (uploadTransfer, or the page's own light side's).
 function lobeArrays(gl, o, geo, at0) {
   const nv = o.vertices, nf = o.faces;
   const faces = new Uint32Array(geo, at0 + nv * 36, nf * 3);
@@ -195,9 +196,8 @@ function lobeArrays(gl, o, geo, at0) {
   gl.bufferData(gl.ARRAY_BUFFER, corners, gl.STATIC_DRAW);
   gl.enableVertexAttribArray(13);
   gl.vertexAttribIPointer(13, 3, gl.UNSIGNED_INT, 0, 0);
-  const tbuf = gl.createBuffer();
   gl.bindVertexArray(null);
-  return { vao, tbuf, faces, pack: null };
+  return { vao, faces, ttex: null }; // t: uploadTransfer's texture, read by the corners' indices
 }
 
 // The smooth rest of the light on the bits' cube ((6 c², 3) float32, a transfer frame's tail) and its mip
@@ -312,16 +312,24 @@ export function uploadTransfer(gl, o, src, k, maxK) {
     }
   };
   point();
-  if (o.lobe) { // the unindexed draw (lobeArrays): t gathered by the faces
-    const L = o.lobe, per = 4 * k, m = L.faces.length, grow = !L.pack || L.pack.length !== m * per;
-    if (grow) L.pack = new Uint16Array(m * per);
-    for (let e = 0; e < m; e++) L.pack.set(dst.subarray(L.faces[e] * per, (L.faces[e] + 1) * per), e * per);
-    gl.bindVertexArray(L.vao);
-    gl.bindBuffer(gl.ARRAY_BUFFER, L.tbuf);
-    if (grow) gl.bufferData(gl.ARRAY_BUFFER, L.pack, gl.DYNAMIC_DRAW);
-    else gl.bufferSubData(gl.ARRAY_BUFFER, 0, L.pack);
-    point();
-  }
   gl.bindVertexArray(null);
+  if (o.lobe) { // the unindexed draw (lobeArrays) reads t by its corners' vertex indices from a texture: texel
+    // v K + k (RGBA16F, as the page's own light side's uTk), the same half floats, no gather per corner
+    const L = o.lobe, texels = n / 3, w = Math.min(texels, 4096), rows = Math.max(1, Math.ceil(texels / w));
+    const grow = !L.ttex || L.tw !== w || L.trows !== rows;
+    if (grow) L.tpack = new Uint16Array(w * rows * 4);
+    L.tpack.set(dst);
+    if (grow) {
+      if (L.ttex) gl.deleteTexture(L.ttex);
+      L.ttex = gl.createTexture();
+      gl.bindTexture(gl.TEXTURE_2D, L.ttex);
+      gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA16F, w, rows, 0, gl.RGBA, gl.HALF_FLOAT, L.tpack);
+      nearest(gl, gl.TEXTURE_2D);
+    } else {
+      gl.bindTexture(gl.TEXTURE_2D, L.ttex);
+      gl.texSubImage2D(gl.TEXTURE_2D, 0, 0, 0, w, rows, gl.RGBA, gl.HALF_FLOAT, L.tpack);
+    }
+    Object.assign(L, { tw: w, trows: rows, tk: k });
+  }
   o.kSent = k;
 }

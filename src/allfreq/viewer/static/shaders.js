@@ -85,10 +85,10 @@ const BITS_GLSL = `
 // R2 sequence in 32-bit fixed point: render turns it per shaded point, so the two differ sample by sample but not
 // on average), weighted by w f cos / pdf; V bilinear on the bits of the triangle's corners, L the smooth light on
 // the bits' cube from the mip level of the sample's share of the lobe (uSmooth: smoothTexture in gl.js).
-const LOBE_GLSL = `
+const LOBE_BITS = `
   precision highp usampler2D;
-  uniform usampler2D uBits; uniform int uPer; uniform int uVpr;
-  flat in uvec3 vCorners; in vec3 vBary;
+  uniform usampler2D uBits; uniform int uPer; uniform int uVpr;`;
+const LOBE_GLSL = `
   uniform sampler2D uSmooth; uniform vec2 uSmoothSize; uniform int uMipRow[8]; uniform int uLevels; uniform int uVc;
   uniform float uWindow; uniform float uAlpha; uniform float uLodBias; uniform int uLobeN; uniform vec3 uHam[32];
   // the bits of a vertex start at texel p (gl.js bitsTexture: 128 bits a texel, texel j at bit j)
@@ -129,7 +129,9 @@ const LOBE_GLSL = `
     vec2 p = clamp(st * float(n) - 0.5, 0.0, float(n) - 1.0);
     return textureLod(uSmooth, (p + vec2(0.5, 0.5 + float(uMipRow[lev] + f * n))) / uSmoothSize, 0.0).rgb;
   }
-  vec3 lobeSum(vec3 n, vec3 t, vec3 b, vec3 o) {
+  // the window at a point of the triangle whose corners' bits start at p0, p1, p2, with barycentrics bary;
+  // i picks the point's offset of the sample set
+  vec3 lobeSumAt(vec3 n, vec3 t, vec3 b, vec3 o, ivec2 p0, ivec2 p1, ivec2 p2, vec3 bary, uint i) {
     vec3 wo = vec3(dot(o, t), dot(o, b), dot(o, n));
     const float HZ = 1e-3;
     if (wo.z < HZ) {
@@ -138,12 +140,10 @@ const LOBE_GLSL = `
     }
     float cw = cos(uWindow), chalf = cos(0.5 * uWindow), a2 = uAlpha * uAlpha;
     float texel0 = 4.0 * PI / (6.0 * float(uVc * uVc));
-    uint i = uint(gl_FragCoord.y) * 8192u + uint(gl_FragCoord.x);
     float r1 = float((i * 3242174889u) >> 8) / 16777216.0;
     float r2 = 2.0 * PI * float((i * 2447445414u) >> 8) / 16777216.0;
     float cr = cos(r2), sr = sin(r2);
     vec3 acc = vec3(0.0);
-    ivec2 p0 = bitsAt(vCorners.x), p1 = bitsAt(vCorners.y), p2 = bitsAt(vCorners.z);
     for (int s = 0; s < 32; s++) {
       if (s >= uLobeN) break;
       float u1 = uHam[s].x + r1;
@@ -165,8 +165,8 @@ const LOBE_GLSL = `
       ivec4 q; vec2 w;
       taps(st, uVc, q, w);
       int base = f * uVc * uVc;
-      float vis = vBary.x * cornerVis(p0, base, q, w) + vBary.y * cornerVis(p1, base, q, w)
-                + vBary.z * cornerVis(p2, base, q, w);
+      float vis = bary.x * cornerVis(p0, base, q, w) + bary.y * cornerVis(p1, base, q, w)
+                + bary.z * cornerVis(p2, base, q, w);
       if (vis <= 0.0) continue;
       float lod = clamp(0.5 * log2(1.0 / (float(uLobeN) * pdf * texel0)) + uLodBias, 0.0, float(uLevels - 1));
       int l0 = min(int(lod), uLevels - 1);
@@ -176,6 +176,19 @@ const LOBE_GLSL = `
       acc += (wt * vis * wi.z / (pdf * float(uLobeN))) * L * brdf(wi, wo);
     }
     return acc;
+  }`;
+// per pixel (the full frames): the triangle's corners, the pixel's own offset
+const LOBE_PIXEL = `flat in uvec3 vCorners; in vec3 vBary;
+  vec3 lobeSum(vec3 n, vec3 t, vec3 b, vec3 o) {
+    return lobeSumAt(n, t, b, o, bitsAt(vCorners.x), bitsAt(vCorners.y), bitsAt(vCorners.z), vBary,
+                     uint(gl_FragCoord.y) * 8192u + uint(gl_FragCoord.x));
+  }`;
+// per vertex (a slow frame's drag, on the coarse triangles, as allfreq.viewside.shade_vertices): the vertex's
+// own bits, its index the offset
+const LOBE_VERTEX = `
+  vec3 lobeSumVertex(vec3 n, vec3 t, vec3 b, vec3 o) {
+    ivec2 p = bitsAt(uint(gl_VertexID));
+    return lobeSumAt(n, t, b, o, p, p, p, vec3(1.0, 0.0, 0.0), uint(gl_VertexID));
   }`;
 // `tex.gpu`: t_k read from the page's own gather pass (gpulight.js: one texel per vertex and term) instead of the
 // streamed attributes. `tex`: the object's textures, { base, emit, col } (allfreq.texture.apply: the reflected radiance times the
@@ -190,12 +203,13 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   ${tex.col ? "layout(location = 14) in vec3 aCol; out vec3 vCol;" : ""}
   ${tex.gpu ? "uniform highp sampler2D uTk; uniform int uTkW; uniform int uK;"
     : tVaryings.map((k) => `layout(location = ${3 + k}) in vec3 aT${k};`).join("\n")}
-  ${tex.lobe ? `layout(location = 13) in uvec3 aCorners; flat out uvec3 vCorners; out vec3 vBary;
+  ${tex.lobe && !perVertex ? `layout(location = 13) in uvec3 aCorners; flat out uvec3 vCorners; out vec3 vBary;
   int VID() { return int(aCorners[gl_VertexID % 3]); }  // drawn unindexed: the corner's own vertex`
     : "int VID() { return gl_VertexID; }"}
   ${sharp ? SHARP_UNIFORMS + BITS_GLSL : ""}
   ${sharp && !perVertex ? VIS_SLOTS.map((i) => `out vec4 vV${i};`).join(" ") : ""}
   ${perVertex ? "const float PI = 3.14159265358979;\nuniform vec3 uEye;\nout vec3 vSharp;\n" + SHARP_BRDF : ""}
+  ${perVertex && tex.lobe ? LOBE_GLSL + LOBE_VERTEX : ""}
   uniform mat4 uViewProj;
   out vec3 vPos; out vec3 vNrm; out vec3 vTng;
   ${tVaryings.map((k) => `out vec3 vT${k};`).join("\n")}
@@ -203,7 +217,7 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
     vPos = aPos; vNrm = aNrm; vTng = aTng;
     ${tex.base || tex.emit ? "vUV = aUV;" : ""}
     ${tex.col ? "vCol = aCol;" : ""}
-    ${tex.lobe ? "vCorners = aCorners; vBary = vec3(equal(ivec3(gl_VertexID % 3), ivec3(0, 1, 2)));" : ""}
+    ${tex.lobe && !perVertex ? "vCorners = aCorners; vBary = vec3(equal(ivec3(gl_VertexID % 3), ivec3(0, 1, 2)));" : ""}
     ${tex.gpu ? tVaryings.map((k) => `{ int r = VID() * uK + ${k};
       vT${k} = texelFetch(uTk, ivec2(r % uTkW, r / uTkW), 0).rgb; }`).join("\n")
       : tVaryings.map((k) => `vT${k} = aT${k};`).join("\n")}
@@ -211,7 +225,8 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
     ${perVertex ? `float v[16];
     for (int j = 0; j < 16; j++) v[j] = lightVis(j);
     vec3 n = normalize(aNrm), t = normalize(aTng - dot(aTng, n) * n);
-    vSharp = sharpSum(n, t, cross(n, t), normalize(uEye - aPos), v);` : ""}
+    vSharp = sharpSum(n, t, cross(n, t), normalize(uEye - aPos), v);
+    ${tex.lobe ? "vSharp += lobeSumVertex(n, t, cross(n, t), normalize(uEye - aPos));" : ""}` : ""}
     gl_Position = uViewProj * vec4(aPos, 1.0);
   }`;
 const TEXTURE_GLSL = (name) => `uniform sampler2D u${name}; uniform mat3 u${name}Xf; uniform vec3 u${name}Mul;
@@ -246,7 +261,7 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   }
   ${sharp && !perVertex ? SHARP_UNIFORMS + SHARP_BRDF + `
   in vec4 vV0; in vec4 vV1; in vec4 vV2; in vec4 vV3;  // each light's visibility, interpolated like t` : ""}
-  ${tex.lobe ? LOBE_GLSL : ""}
+  ${tex.lobe && !perVertex ? LOBE_BITS + LOBE_GLSL + LOBE_PIXEL : ""}
   ${perVertex ? "in vec3 vSharp;" : ""}
   vec3 G(int k, int x, int y) { return texelFetch(uG, ivec2(x, y + k * uRes), 0).rgb; }
   void main() {
@@ -268,7 +283,7 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
     ${sharp && !perVertex ? `c += sharpSum(n, t, b, o, float[16](vV0.x, vV0.y, vV0.z, vV0.w, vV1.x, vV1.y, vV1.z,
                               vV1.w, vV2.x, vV2.y, vV2.z, vV2.w, vV3.x, vV3.y, vV3.z, vV3.w));` : ""}
     ${perVertex ? "c += vSharp;" : ""}
-    ${tex.lobe ? "c += lobeSum(n, t, b, o);" : ""}
+    ${tex.lobe && !perVertex ? "c += lobeSum(n, t, b, o);" : ""}
     ${tex.col ? "c *= vCol;" : ""}
     ${tex.base ? "c *= texBase();" : ""}
     ${tex.emit ? "c += texEmit();" : ""}

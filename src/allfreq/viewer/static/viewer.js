@@ -22,10 +22,10 @@ const canvas = $("view");
 const MAX_K = 8;
 const SLOW_FRAME_MS = 30; // a full frame slower than this: drags draw coarse triangles at a lower resolution
 const DRAG_SCALE = 0.5;    // ... of this scale per axis (a quarter of the pixels)
-// ... and near-mirror objects (--glossy lobe) take this many of their window's samples a pixel, not
-// lobe_samples (16): in SwiftShader, at 320 × 240, a frame with the window at 2 samples is 1.3–1.6× the frame
-// without it, at 16 3.5–3.9× (docs/viewer.md, "Near-mirror objects")
-const LOBE_DRAG_SAMPLES = 2;
+// ... where near-mirror objects (--glossy lobe) take their window per vertex, this many samples a vertex (a
+// full frame takes lobe_samples, 16, a pixel: in SwiftShader 3.5–3.9× the frame without the window;
+// docs/viewer.md, "Near-mirror objects")
+const LOBE_DRAG_SAMPLES = 8;
 
 const api = {
   ready: false,
@@ -473,13 +473,15 @@ function start() {
 
   function drawObject(o, vp, coarse) {
     const lobe = !!o.lobe && !!st.smooth;
-    // the window is per pixel, on the unindexed triangles (gl.js lobeArrays): a slow frame's drag keeps them and
-    // takes fewer of the window's samples instead (LOBE_DRAG_SAMPLES), the frame after it all of them
+    // the window is per pixel, on the unindexed triangles (gl.js lobeArrays); a slow frame's drag draws the
+    // coarse triangles and takes it per vertex (LOBE_DRAG_SAMPLES a vertex, its own bits), the frame after it
+    // per pixel again
     const samples = Math.min(32, st.lobeSamples || (coarse ? LOBE_DRAG_SAMPLES : o.lobe_samples));
-    if (lobe) coarse = false;
     const sharp = (o.sharp && st.lights > 0) || lobe;
     // coarse drags shade the sharp lights per vertex (cheap in software GL); full frames per pixel, as render
-    const tex = { base: !!o.baseTex, emit: !!o.emitTex, col: !!o.colors, gpu: !!o.gpuT, lobe };
+    // the unindexed draw reads t from a texture by vertex index: the page's own (gpuT) or the streamed t's
+    const tTex = lobe && !coarse && !o.gpuT && o.lobe.ttex ? o.lobe : null;
+    const tex = { base: !!o.baseTex, emit: !!o.emitTex, col: !!o.colors, gpu: !!o.gpuT || !!tTex, lobe };
     const prog = progs.object(Math.min(o.kSent, st.k), sharp, sharp && coarse, tex), u = prog.u;
     gl.useProgram(prog.p);
     for (const [name, t, unit] of [["Base", o.baseTex, 3], ["Emit", o.emitTex, 4]]) {
@@ -514,6 +516,14 @@ function start() {
     gl.uniformMatrix4fv(u.uViewProj, false, vp.m);
     gl.uniform3fv(u.uEye, vp.e);
     gl.uniform1f(u.uScale, o.gpuT ? 1 : st.scale);
+    if (tTex) {
+      gl.activeTexture(gl.TEXTURE5);
+      gl.bindTexture(gl.TEXTURE_2D, tTex.ttex);
+      gl.uniform1i(u.uTk, 5);
+      gl.uniform1i(u.uTkW, tTex.tw);
+      gl.uniform1i(u.uK, tTex.tk);
+      gl.activeTexture(gl.TEXTURE0);
+    }
     if (o.gpuT) {
       gl.activeTexture(gl.TEXTURE5);
       gl.bindTexture(gl.TEXTURE_2D, o.gpu.out.tex);
@@ -542,7 +552,7 @@ function start() {
       gl.uniform3fv(u["uHam[0]"], hamCache.get(samples));
     }
     gl.bindTexture(gl.TEXTURE_2D, o.tex);
-    if (lobe) {
+    if (lobe && !coarse) {
       gl.bindVertexArray(o.lobe.vao);
       gl.drawArrays(gl.TRIANGLES, 0, o.faces * 3);
       return;
