@@ -486,7 +486,8 @@ def test_page_draws_and_matches_render(browser, server, tmp_path, side):
     from allfreq.images import tonemap
 
     # one sample per pixel, as the page draws (no multisampling)
-    want = tonemap(render.render_prt(viewer.scene, cam, t, light, spp=1, background=False)).astype(np.float64)
+    frame = render.render_prt(viewer.scene, cam, t, light, spp=1, background=False)
+    want = tonemap(frame).astype(np.float64)
     hits = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)), cam.rays().reshape(-1, 3))
     tri = hits.tri.reshape(240, 320)
     interior, exterior = tri >= 0, tri < 0
@@ -996,6 +997,14 @@ LOBE_BIAS_LEVELS = 1.5
 #: is a preview: its distance to render's frame as a share of the tail alone's, at half resolution (measured on
 #: both light sides: 18.7 levels against 44.7, 0.42; the coarse triangles' own shape is part of it)
 LOBE_DRAG_SHARE = 0.6
+#: A still view accumulated over frames (a slow page: LOBE_FRAME_SAMPLES = 2 of the 16 samples a frame) against
+#: the one frame of 16: the same sum in another order, blended in float16 (2^-11 of a value per pass), sRGB levels
+ACCUMULATED_MEAN_LEVELS = 0.25
+#: ... and its first frame alone (one sample a pixel) is unbiased: its mean linear radiance over the blob against
+#: render's, relative (the window is most of it; one sample's noise averaged over ~10⁴ pixels is well under this)
+FIRST_FRAME_MEAN = 0.05
+FIRST_STOPS = 4
+FIRST_CLIPPED = 0.005  # the share of its pixels that may still clip there (the odd firefly: measured 0.14% at 3 stops)
 
 
 @pytest.mark.parametrize("side", ["server", "page"])
@@ -1029,7 +1038,18 @@ def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factor
         page.locator("#collapse").click()
         page.locator("#background").uncheck()
         _settle(page)
-        shot = _snapshot(page).astype(np.float64)
+        assert page.evaluate("window.allfreq.state.slowFrames")  # SwiftShader: a still view accumulates
+        shot = _snapshot(page).astype(np.float64)  # settled: every pass of the accumulation
+        # its first frame alone and the settled picture, FIRST_STOPS down (nothing clips: the noisy pixels' mean
+        # is the estimate's)
+        dim_js = ("(() => { const st = window.allfreq.state; st.exposure = -STOPS;"
+                  " const url = window.allfreq.snapshot(PASSES); st.exposure = 0; return url; })()")
+        first, settled = (_snapshot(page, dim_js.replace("STOPS", str(FIRST_STOPS)).replace("PASSES", n))
+                          .astype(np.float64) for n in ("1", "Infinity"))
+        settle = page.evaluate("window.allfreq.timeSettle()")
+        # the same 16 samples in one frame (as a fast GPU draws it)
+        single = _snapshot(page, "(() => { const st = window.allfreq.state; st.slowFrames = false;"
+                                 " const url = window.allfreq.snapshot(); st.slowFrames = true; return url; })()")
         # a slow frame's drag: the coarse triangles at half resolution, the window per vertex (LOBE_DRAG_SAMPLES)
         drag = _snapshot(page, "(() => { const st = window.allfreq.state; st.interacting = true;"
                                " st.slowFrames = true; const url = window.allfreq.snapshot(); st.interacting = false;"
@@ -1044,7 +1064,8 @@ def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factor
     light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
     cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
     t = viewer.scene.relight(light)
-    want = tonemap(render.render_prt(viewer.scene, cam, t, light, spp=1, background=False)).astype(np.float64)
+    frame = render.render_prt(viewer.scene, cam, t, light, spp=1, background=False)
+    want = tonemap(frame).astype(np.float64)
     viewer.scene.objects[0].meta["lobe_window"] = 0.0  # render's tail alone: what the page would show without it
     tail = tonemap(render.render_prt(viewer.scene, cam, t, light, spp=1, background=False)).astype(np.float64)
     hits = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)), cam.rays().reshape(-1, 3))
@@ -1060,6 +1081,23 @@ def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factor
           f"{off:.1f} off; frame {ms:.0f} ms, without the window {bare:.0f} ms ({ms / bare:.1f}×)")
     assert diff.mean() < LOBE_MEAN_LEVELS, diff.mean()
     assert bias < LOBE_BIAS_LEVELS, bias
+    # the accumulation's passes take the 16 samples one by one: settled, it is the one-frame estimate (the same
+    # sum, in float16); its first frame alone is a 1-sample estimate of the same mean (in linear radiance: sRGB
+    # is concave, so a noisy image's mean level is lower), noisier
+    acc = np.abs(shot - single.astype(np.float64)).mean(axis=-1)[blob]
+    dark = tonemap(frame, exposure=-FIRST_STOPS).astype(np.float64)
+    d_first = np.abs(first - dark).mean(axis=-1)[blob].mean()
+    d_settled = np.abs(settled - dark).mean(axis=-1)[blob].mean()
+    lin_first, lin_want = images.srgb_to_linear(first / 255.0)[blob], images.srgb_to_linear(dark / 255.0)[blob]
+    assert (first[blob] >= 255).mean() < FIRST_CLIPPED  # next to nothing clipped
+    b_first = abs(float(lin_first.mean() / lin_want.mean() - 1.0))
+    print(f"accumulated in {settle['passes']} frames ({settle['ms']:.0f} ms): {acc.mean():.3f} levels from the"
+          f" one-frame estimate (max {acc.max():.0f}); {FIRST_STOPS} stops down, its first frame {d_first:.2f} levels"
+          f" from render (settled {d_settled:.2f}), its mean radiance {100 * b_first:.1f}% off")
+    assert settle["passes"] == 16, settle
+    assert acc.mean() < ACCUMULATED_MEAN_LEVELS, acc.mean()
+    assert d_first > 2 * d_settled, (d_first, d_settled)  # the passes do add samples
+    assert b_first < FIRST_FRAME_MEAN, b_first
     assert off > 3 * LOBE_MEAN_LEVELS, off  # the window is most of the picture: without it the test would fail
     # the drag's preview, against render's frame and the tail's at its half resolution (2 × 2 means)
     def half(a):

@@ -36,11 +36,13 @@ LIGHT_TERMS = 200
 VIEWS = (("front", (0.0, 2.1, 3.6), (0.0, 0.55, 0.0), 42.0), ("high", (2.6, 3.2, 1.6), (0.0, 0.4, 0.0), 42.0))
 #: Image sizes and counts: the full demo, and the quick one the test suite runs (a smaller scene, tiny images).
 FULL = dict(scene=SCENE, size=(640, 480), spp=16, frames=36, turntable=(480, 360), fps=12, reference=(320, 240),
-            reference_cube=64)
+            reference_cube=64, refine="auto")
 #: The turntable's samples per pixel: every pixel takes them, none refined (36 frames; the views take the default).
 TURNTABLE_SPP = 4
+# --quick: a smoke test of the stages, the mesh unrefined (refined, its 2,900 vertices are 22,902 and the
+# precompute 24 s; tests/test_refine.py tests refinement)
 QUICK = dict(scene="builtin:demo?vertices=2000&floor=900", size=(96, 72), spp=1, frames=4, turntable=(64, 48), fps=4,
-             reference=(48, 36), reference_cube=16)  # --quick: a smoke test of the stages
+             reference=(48, 36), reference_cube=16, refine="off")
 
 
 def _contact_sheet(out: Path, rows: list[dict[str, str]], images: list[tuple[str, str]],
@@ -75,7 +77,7 @@ the knot's near-mirror lobe adds a window about each pixel's mirror direction, s
     return path
 
 
-def cached_precompute(out: Path, quiet: bool, scene: str = SCENE):
+def cached_precompute(out: Path, quiet: bool, scene: str = SCENE, refine: str = "auto"):
     """The demo scene's .prt in ``out``, reused when its scene hash and settings match (so a rerun is fast)."""
     from .formats import load_scene
     from .precompute import Settings, precompute
@@ -83,7 +85,7 @@ def cached_precompute(out: Path, quiet: bool, scene: str = SCENE):
 
     path = out / "demo.prt"
     sc = load_scene(scene)
-    cfg = Settings(terms=TERMS, bounces=1)  # explicit: the cache compares it with the file's resolved value
+    cfg = Settings(terms=TERMS, bounces=1, refine=refine)  # explicit: the cache compares it with the file's
     if path.exists():
         try:
             prt = read_prt(path)
@@ -157,7 +159,7 @@ def run(out: Path, quiet: bool = False, quick: bool = False) -> int:
 
     # 2. Precompute (cached).
     t0 = time.perf_counter()
-    prt, cached = cached_precompute(out, quiet, cfg["scene"])
+    prt, cached = cached_precompute(out, quiet, cfg["scene"], cfg["refine"])
     st = prt.stats
     row("precompute " + cfg["scene"] + (" (cached)" if cached else ""), "demo.prt",
         f"{prt.vertices.shape[0]} vertices, {st['rays']:,} rays, {st['rays_per_s'] / 1e6:.2f} Mrays/s, "

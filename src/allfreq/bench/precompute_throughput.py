@@ -86,7 +86,8 @@ def run(quick: bool = False) -> list[dict[str, object]]:
     rows = []
     # --quick: a smoke test of the table's code, the mesh as it is (the full run keeps the default refinement)
     refine = {"refine": "off"} if quick else {}
-    cfg_warm = Settings(cube=32, terms=4, keep=128, supersample=1, bounces=0)
+    # (--quick warms unrefined too: refined, the 500-vertex warm-up knot is 20,496 vertices and 15 s a backend)
+    cfg_warm = Settings(cube=32, terms=4, keep=128, supersample=1, bounces=0, **refine)
     with tempfile.TemporaryDirectory() as tmp:  # warm the JIT caches outside the timed regions
         for b in backends():
             precompute(load_scene("builtin:torus_knot?vertices=500", MATERIAL), Path(tmp) / "w.prt",

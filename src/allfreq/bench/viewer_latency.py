@@ -31,6 +31,8 @@ from ..precompute import Settings, precompute
 from ._harness import cache_dir
 
 LATENCY_LIMIT_MS = 100.0
+#: issue 29: a frame with the lobe window, against the same frame without it
+WINDOW_RATIO_LIMIT = 1.5
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
 
 
@@ -104,10 +106,15 @@ def run(quick: bool = False) -> list[dict[str, object]]:
                      "picked": SIDE_NAMES[chosen], "page_ms_at_load": round(float(sides.get("page", 0.0)), 1),
                      "server_ms_at_load": round(float(sides.get("server", 0.0)), 1),
                      "gpu_memory_MiB": round(float(gpu_mib), 1)})
+    frame = frame_ms["frame"]
+    lobe = {} if not frame_ms["bare"] else {  # --glossy lobe: the window's cost, and a still view's accumulation
+        "frame_ms_without_window": round(frame_ms["bare"], 1),
+        "window_ratio": round(frame / frame_ms["bare"], 2), "window_ratio_limit": WINDOW_RATIO_LIMIT,
+        "still_view_passes": frame_ms["passes"], "settle_ms": round(frame_ms["settle"], 1)}
     rows.append({"benchmark": "viewer: orbit (SwiftShader, software GL)", "vertices": nv, "K": viewer.limits.max_k,
-                 "frame_ms_full_res": round(frame_ms, 1), "limit_ms": round(1e3 / 30, 1),
-                 "frame_to_limit": round(frame_ms / (1e3 / 30), 2), "drag_fps_as_drawn": round(orbit_fps, 1),
-                 "coarse_while_dragging": bool(half)})
+                 "frame_ms_full_res": round(frame, 1), "limit_ms": round(1e3 / 30, 1),
+                 "frame_to_limit": round(frame / (1e3 / 30), 2)} | lobe
+                | {"drag_fps_as_drawn": round(orbit_fps, 1), "coarse_while_dragging": bool(half)})
     return rows
 
 
@@ -144,9 +151,31 @@ def _light_drag(page, steps: int) -> dict:
             "lights": np.array(page.evaluate("window.allfreq.stats.lightsMs"))}
 
 
-def _orbit(page, steps: int, quick: bool) -> tuple[float, float, bool]:
-    """Full-resolution frame time, and an orbit drag (an event every 16 ms) as drawn: frames per second."""
-    frame_ms = page.evaluate(f"window.allfreq.timeDraw({10 if quick else 30})")
+#: The frame's timings, interleaved in rounds (SwiftShader on a shared machine: ±30% frame to frame), medians kept
+FRAME_ROUNDS = 3
+
+
+def _frames(page, quick: bool) -> dict:
+    """The full-resolution frame (after a view change), the same without the lobe window where an object has one
+    (``--glossy lobe``), and a still view's time to settle (its accumulation's passes, viewer.js ``draw``)."""
+    n = 3 if quick else 10
+    got: dict = {"frame": [], "bare": [], "settle": [], "passes": 1}
+    for _ in range(1 if quick else FRAME_ROUNDS):
+        got["frame"].append(page.evaluate(f"window.allfreq.timeDraw({n})"))
+        if page.evaluate("!!window.allfreq.state.lobe"):
+            got["bare"].append(page.evaluate(f"(() => {{ const st = window.allfreq.state, s = st.smooth;"
+                                             f" st.smooth = null; const ms = window.allfreq.timeDraw({n});"
+                                             f" st.smooth = s; return ms; }})()"))
+            settle = page.evaluate("window.allfreq.timeSettle()")
+            got["settle"].append(settle["ms"])
+            got["passes"] = settle["passes"]
+    return {k: float(np.median(v)) if isinstance(v, list) and v else v for k, v in got.items()}
+
+
+def _orbit(page, steps: int, quick: bool) -> tuple[dict, float, bool]:
+    """Full-resolution frame times (:func:`_frames`), and an orbit drag (an event every 16 ms) as drawn: frames
+    per second."""
+    frame_ms = _frames(page, quick)
     box = page.locator("#view").bounding_box()
     x, y = box["x"] + 0.65 * box["width"], box["y"] + 0.5 * box["height"]
     draws0 = page.evaluate("window.allfreq.stats.draws")

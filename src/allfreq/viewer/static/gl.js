@@ -1,6 +1,6 @@
 // WebGL2 plumbing of the allfreq viewer: programs (with their uniform locations), the textures it uploads,
 // and the GPU side of an object (docs/conventions.md, "The viewer").
-import { BACKGROUND_FS, IMAGE_FS, OBJECT_FS, OBJECT_VS, QUAD_VS } from "./shaders.js";
+import { BACKGROUND_FS, IMAGE_FS, OBJECT_FS, OBJECT_VS, QUAD_VS, RESOLVE_FS } from "./shaders.js";
 
 export function program(gl, vs, fs) {
   const p = gl.createProgram();
@@ -39,8 +39,33 @@ export function programs(gl) {
     },
     background: program(gl, QUAD_VS, BACKGROUND_FS),
     image: program(gl, QUAD_VS, IMAGE_FS),
+    resolve: program(gl, QUAD_VS, RESOLVE_FS),
     emptyVao: gl.createVertexArray(),
   };
+}
+
+// The accumulation target of a still frame (viewer.js draw): RGBA16F linear radiance, blended as a running mean,
+// with its own depth buffer, `w` x `h`; `prev` kept where it has that size. Null where float16 is not renderable
+// (EXT_color_buffer_float): such a page draws every frame in one pass.
+export function accumTarget(gl, prev, w, h) {
+  if (prev && prev.w === w && prev.h === h) return prev;
+  if (prev) { gl.deleteFramebuffer(prev.fb); gl.deleteTexture(prev.tex); gl.deleteRenderbuffer(prev.depth); }
+  if (!gl.getExtension("EXT_color_buffer_float")) return null;
+  const tex = gl.createTexture();
+  gl.bindTexture(gl.TEXTURE_2D, tex);
+  gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA16F, w, h, 0, gl.RGBA, gl.HALF_FLOAT, null);
+  nearest(gl, gl.TEXTURE_2D);
+  const depth = gl.createRenderbuffer();
+  gl.bindRenderbuffer(gl.RENDERBUFFER, depth);
+  gl.renderbufferStorage(gl.RENDERBUFFER, gl.DEPTH_COMPONENT24, w, h);
+  const fb = gl.createFramebuffer();
+  gl.bindFramebuffer(gl.FRAMEBUFFER, fb);
+  gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, tex, 0);
+  gl.framebufferRenderbuffer(gl.FRAMEBUFFER, gl.DEPTH_ATTACHMENT, gl.RENDERBUFFER, depth);
+  const ok = gl.checkFramebufferStatus(gl.FRAMEBUFFER) === gl.FRAMEBUFFER_COMPLETE;
+  gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+  if (!ok) { gl.deleteFramebuffer(fb); gl.deleteTexture(tex); gl.deleteRenderbuffer(depth); return null; }
+  return { fb, tex, depth, w, h };
 }
 
 function nearest(gl, target) {

@@ -91,6 +91,9 @@ const LOBE_BITS = `
 const LOBE_GLSL = `
   uniform sampler2D uSmooth; uniform vec2 uSmoothSize; uniform int uMipRow[8]; uniform int uLevels; uniform int uVc;
   uniform float uWindow; uniform float uAlpha; uniform float uLodBias; uniform int uLobeN; uniform vec3 uHam[32];
+  // this frame's share of the uLobeN samples: s = uLobeFirst, uLobeFirst + uLobeStep, ... (a still view of a
+  // slow GPU accumulates its frames, each an estimate of its own: viewer.js draw, "accumulation")
+  uniform int uLobeFirst; uniform int uLobeStep;
   // the bits of a vertex start at texel p (gl.js bitsTexture: 128 bits a texel, texel j at bit j)
   ivec2 bitsAt(uint v) { int vi = int(v); return ivec2((vi % uVpr) * uPer, vi / uVpr); }
   uvec4 bitsBlock(ivec2 p, int j) { return texelFetch(uBits, ivec2(p.x + (j >> 7), p.y), 0); }
@@ -144,8 +147,8 @@ const LOBE_GLSL = `
     float r2 = 2.0 * PI * float((i * 2447445414u) >> 8) / 16777216.0;
     float cr = cos(r2), sr = sin(r2);
     vec3 acc = vec3(0.0);
-    for (int s = 0; s < 32; s++) {
-      if (s >= uLobeN) break;
+    float count = float((uLobeN - uLobeFirst + uLobeStep - 1) / uLobeStep);  // this frame's samples
+    for (int s = uLobeFirst; s < uLobeN; s += uLobeStep) {
       float u1 = uHam[s].x + r1;
       if (u1 >= 1.0) u1 -= 1.0;
       float t2 = a2 * u1 / (1.0 - u1);
@@ -165,15 +168,19 @@ const LOBE_GLSL = `
       ivec4 q; vec2 w;
       taps(st, uVc, q, w);
       int base = f * uVc * uVc;
+#ifdef LOBE_ONE_CORNER
+      float vis = cornerVis(p0, base, q, w);  // per vertex: the vertex's own bits, read once
+#else
       float vis = bary.x * cornerVis(p0, base, q, w) + bary.y * cornerVis(p1, base, q, w)
                 + bary.z * cornerVis(p2, base, q, w);
+#endif
       if (vis <= 0.0) continue;
       float lod = clamp(0.5 * log2(1.0 / (float(uLobeN) * pdf * texel0)) + uLodBias, 0.0, float(uLevels - 1));
       int l0 = min(int(lod), uLevels - 1);
       float fl = lod - float(l0);
       vec3 L = smoothAt(l0, f, st);
       if (fl > 0.0) L = mix(L, smoothAt(min(l0 + 1, uLevels - 1), f, st), fl);
-      acc += (wt * vis * wi.z / (pdf * float(uLobeN))) * L * brdf(wi, wo);
+      acc += (wt * vis * wi.z / (pdf * count)) * L * brdf(wi, wo);
     }
     return acc;
   }`;
@@ -209,7 +216,7 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   ${sharp ? SHARP_UNIFORMS + BITS_GLSL : ""}
   ${sharp && !perVertex ? VIS_SLOTS.map((i) => `out vec4 vV${i};`).join(" ") : ""}
   ${perVertex ? "const float PI = 3.14159265358979;\nuniform vec3 uEye;\nout vec3 vSharp;\n" + SHARP_BRDF : ""}
-  ${perVertex && tex.lobe ? LOBE_GLSL + LOBE_VERTEX : ""}
+  ${perVertex && tex.lobe ? "\n#define LOBE_ONE_CORNER 1\n" + LOBE_GLSL + LOBE_VERTEX : ""}
   uniform mat4 uViewProj;
   out vec3 vPos; out vec3 vNrm; out vec3 vTng;
   ${tVaryings.map((k) => `out vec3 vT${k};`).join("\n")}
@@ -244,6 +251,7 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   uniform int uRes;         // R
   uniform float uScale;     // float16 scale of the transfer frame
   uniform float uExposure;  // stops
+  uniform bool uLinear;     // linear radiance out (an accumulated frame), else sRGB
   uniform vec3 uEye;
   out vec4 outColor;
   const float PI = 3.14159265358979;
@@ -287,7 +295,8 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
     ${tex.col ? "c *= vCol;" : ""}
     ${tex.base ? "c *= texBase();" : ""}
     ${tex.emit ? "c += texEmit();" : ""}
-    outColor = vec4(srgb(max(c, 0.0) * exp2(uExposure)), 1.0);
+    // into the accumulation target: linear radiance, clamped and tone-mapped by RESOLVE_FS
+    outColor = uLinear ? vec4(c, 1.0) : vec4(srgb(max(c, 0.0) * exp2(uExposure)), 1.0);
   }`;
 // a triangle covering the viewport, at the far plane (depth 1): drawn after the objects with LEQUAL, the
 // background shader runs only where no object is (early depth test)
@@ -304,12 +313,26 @@ export const BACKGROUND_FS = `#version 300 es
   uniform vec2 uTan;         // tan of the half field of view, horizontal and vertical
   uniform vec2 uSize;
   uniform float uScale, uExposure;
+  uniform bool uLinear;
   out vec4 outColor;
   ${SRGB_GLSL}
   void main() {
     vec2 ndc = 2.0 * gl_FragCoord.xy / uSize - 1.0;
     vec3 d = normalize(uF + ndc.x * uTan.x * uR + ndc.y * uTan.y * uU);
-    outColor = vec4(srgb(texture(uEnv, uRt * d).rgb * uScale * exp2(uExposure)), 1.0);
+    vec3 c = texture(uEnv, uRt * d).rgb * uScale;
+    outColor = uLinear ? vec4(c, 1.0) : vec4(srgb(c * exp2(uExposure)), 1.0);
+  }`;
+// An accumulated frame (linear radiance, the running mean of its frames' estimates) onto the canvas: clamped
+// at zero, exposed and encoded as the object program does in one frame
+export const RESOLVE_FS = `#version 300 es
+  precision highp float;
+  uniform sampler2D uAcc;
+  uniform float uExposure;
+  out vec4 outColor;
+  ${SRGB_GLSL}
+  void main() {
+    vec3 c = texelFetch(uAcc, ivec2(gl_FragCoord.xy), 0).rgb;
+    outColor = vec4(srgb(max(c, 0.0) * exp2(uExposure)), 1.0);
   }`;
 export const IMAGE_FS = `#version 300 es
   precision highp float;

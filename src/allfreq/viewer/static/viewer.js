@@ -11,7 +11,7 @@
 // camera.js (orbit camera, the sharp lights' taps), controls.js (panel and pointer).
 import { basis, eye, orbit, rad, taps, viewProj } from "./camera.js";
 import { $, attachPointer, buildControls, showLight } from "./controls.js";
-import { environmentTexture, imageTexture, objectTexture, programs, smoothTexture, uploadObject,
+import { accumTarget, environmentTexture, imageTexture, objectTexture, programs, smoothTexture, uploadObject,
          uploadTransfer } from "./gl.js";
 import { LightBase, ihaarCube } from "./envlight.js";
 import { GpuLight, gpuUnavailable } from "./gpulight.js";
@@ -26,6 +26,11 @@ const DRAG_SCALE = 0.5;    // ... of this scale per axis (a quarter of the pixel
 // full frame takes lobe_samples, 16, a pixel: in SwiftShader 3.5–3.9× the frame without the window;
 // docs/viewer.md, "Near-mirror objects")
 const LOBE_DRAG_SAMPLES = 8;
+// ... and where the page is slow, a still view spreads a pixel's lobe_samples over frames of this many each
+// (accumulated: the running mean of the frames' estimates, exactly the lobe_samples estimate once all are in).
+// In SwiftShader a frame then costs about 1.25× the frame without the window (2 samples: 1.5–1.7×; all 16 in
+// one frame: 3.5–4.3×), and a still view settles in 16 frames (docs/viewer.md, "Near-mirror objects")
+const LOBE_FRAME_SAMPLES = 1;
 
 const api = {
   ready: false,
@@ -65,7 +70,7 @@ function start() {
     envTex: null, envScale: 1, envLoaded: -1,
     refTex: null, refScale: 1, showRef: false, refSeq: 0,
     cam: { target: [0, 0, 0], radius: 1, azimuth: 0, elevation: 0, fov: 40 },
-    dirty: true, drawTimes: [],
+    dirty: true, drawTimes: [], pass: 0, refine: false, acc: null, accOk: true,
     // the light side: "server" (it relights and streams t) or "page" (envlight.js makes the lights from the
     // environment's base cubes, gpulight.js meets them: nothing crosses the network); ?side=server|page forces
     // one, else the page measures both at load and keeps the faster. A static export has the page's side only.
@@ -127,6 +132,7 @@ function start() {
     const side = st.side;
     progs = programs(gl);
     st.gpu = null; st.lightBase = null; st.envTex = null; st.refTex = null; st.showRef = false;
+    st.acc = null; st.accOk = true; st.fence = null;
     st.taps = new Map();
     upload().then(() => loadEnvironment(st.env)).then(() => {
       if (st.gpu || side === "server") st.side = side;
@@ -432,7 +438,13 @@ function start() {
   }
 
   // ----------------------------------------------------------------------------------------- drawing
-  function draw() {
+  // A frame. Where an object takes the lobe window per pixel, the frame is drawn into an accumulation target
+  // (linear radiance, float16) and resolved onto the canvas; on a slow page (`st.slowFrames`) a still view's
+  // pixel takes LOBE_FRAME_SAMPLES of the window's samples per frame: pass 0 draws everything, pass p > 0 only
+  // the lobe objects (their front surfaces: the depth of pass 0, LEQUAL) with the next share of the samples,
+  // blended as the running mean of the passes. After the last pass the picture is the full estimate.
+  // Returns whether more passes are to come (frame() draws them while nothing changes).
+  function draw(pass = 0) {
     const dpr = window.devicePixelRatio || 1;
     // adaptive detail: where a frame is slow (software WebGL), drags render at DRAG_SCALE with the coarse
     // triangles, and the full picture comes back when the pointer is released
@@ -442,18 +454,58 @@ function start() {
     const h = Math.max(1, Math.round(canvas.clientHeight * dpr * s));
     if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
     gl.viewport(0, 0, w, h);
-    gl.clearColor(0, 0, 0, 1);
-    gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
     const vp = viewProj(st.cam, st.info.bounds, w, h);
     if (st.showRef && st.refTex) {
+      gl.clearColor(0, 0, 0, 1);
+      gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
       drawImage(w, h);
-      return;
+      return false;
     }
+    const lobes = !coarse && !!st.smooth && st.objects.some((o) => o.lobe && o.kSent);
+    if (lobes && st.accOk) {
+      st.acc = accumTarget(gl, st.acc, w, h);
+      st.accOk = !!st.acc;
+    }
+    const acc = lobes && st.acc ? st.acc : null;
+    const samples = Math.min(32, st.lobeSamples || Math.min(...st.objects.filter((o) => o.lobe).map((o) => o.lobe_samples)));
+    const passes = acc && st.slowFrames ? Math.ceil(samples / (st.lobeFrameSamples || LOBE_FRAME_SAMPLES)) : 1;
+    pass = Math.min(pass, passes - 1);
+    const share = { first: pass, step: passes };
+    gl.bindFramebuffer(gl.FRAMEBUFFER, acc ? acc.fb : null);
     gl.enable(gl.DEPTH_TEST);
-    gl.depthFunc(gl.LESS);
     gl.activeTexture(gl.TEXTURE0);
-    for (const o of st.objects) if (o.kSent) drawObject(o, vp, coarse);
-    if (st.background && st.envTex) drawBackground(vp, w, h);
+    if (pass === 0) {
+      gl.clearColor(0, 0, 0, 1);
+      gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
+      gl.depthFunc(gl.LESS);
+      for (const o of st.objects) if (o.kSent) drawObject(o, vp, coarse, !!acc, share);
+      if (st.background && st.envTex) drawBackground(vp, w, h, !!acc);
+    } else { // the lobe objects' next samples, averaged in: mean_p = mean_{p-1} + (x_p - mean_{p-1}) / (p + 1)
+      gl.enable(gl.BLEND);
+      gl.blendColor(0, 0, 0, 1 / (pass + 1));
+      gl.blendFunc(gl.CONSTANT_ALPHA, gl.ONE_MINUS_CONSTANT_ALPHA);
+      gl.depthFunc(gl.LEQUAL);
+      gl.depthMask(false);
+      for (const o of st.objects) if (o.kSent && o.lobe) drawObject(o, vp, coarse, true, share);
+      gl.depthMask(true);
+      gl.disable(gl.BLEND);
+    }
+    gl.bindVertexArray(null);
+    if (acc) resolve(acc);
+    return pass + 1 < passes;
+  }
+
+  function resolve(acc) {
+    const { p, u } = progs.resolve;
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    gl.disable(gl.DEPTH_TEST);
+    gl.useProgram(p);
+    gl.activeTexture(gl.TEXTURE0);
+    gl.bindTexture(gl.TEXTURE_2D, acc.tex);
+    gl.uniform1i(u.uAcc, 0);
+    gl.uniform1f(u.uExposure, st.exposure);
+    gl.bindVertexArray(progs.emptyVao);
+    gl.drawArrays(gl.TRIANGLES, 0, 3);
     gl.bindVertexArray(null);
   }
 
@@ -471,7 +523,7 @@ function start() {
     gl.drawArrays(gl.TRIANGLES, 0, 3);
   }
 
-  function drawObject(o, vp, coarse) {
+  function drawObject(o, vp, coarse, linear, share) {
     const lobe = !!o.lobe && !!st.smooth;
     // the window is per pixel, on the unindexed triangles (gl.js lobeArrays); a slow frame's drag draws the
     // coarse triangles and takes it per vertex (LOBE_DRAG_SAMPLES a vertex, its own bits), the frame after it
@@ -533,6 +585,7 @@ function start() {
       gl.activeTexture(gl.TEXTURE0);
     }
     gl.uniform1f(u.uExposure, st.exposure);
+    gl.uniform1i(u.uLinear, linear ? 1 : 0);
     gl.uniform1i(u.uG, 0);
     gl.uniform1i(u.uRes, o.resolution);
     if (lobe) {
@@ -548,6 +601,8 @@ function start() {
       gl.uniform1f(u.uAlpha, o.lobe_alpha);
       gl.uniform1f(u.uLodBias, o.lobe_lod_bias);
       gl.uniform1i(u.uLobeN, samples);
+      gl.uniform1i(u.uLobeFirst, coarse ? 0 : share.first);
+      gl.uniform1i(u.uLobeStep, coarse ? 1 : share.step);
       if (!hamCache.has(samples)) hamCache.set(samples, hammersley(samples));
       gl.uniform3fv(u["uHam[0]"], hamCache.get(samples));
     }
@@ -575,7 +630,7 @@ function start() {
     return out;
   }
 
-  function drawBackground(vp, w, h) {
+  function drawBackground(vp, w, h, linear) {
     const { p, u } = progs.background;
     gl.depthFunc(gl.LEQUAL);
     gl.depthMask(false);
@@ -591,16 +646,29 @@ function start() {
     gl.uniform2f(u.uSize, w, h);
     gl.uniform1f(u.uScale, st.envScale);
     gl.uniform1f(u.uExposure, st.exposure);
+    gl.uniform1i(u.uLinear, linear ? 1 : 0);
     gl.bindVertexArray(progs.emptyVao);
     gl.drawArrays(gl.TRIANGLES, 0, 3);
     gl.depthMask(true);
+  }
+
+  // Whether the last accumulation pass is done on the GPU (a fence, polled: it never waits). One pass at a time:
+  // passes queued on a slow GPU (SwiftShader, the same cores as the server) would hold up the next light change
+  // and view change behind them.
+  function passDone() {
+    if (!st.fence) return true;
+    if (gl.getSyncParameter(st.fence, gl.SYNC_STATUS) !== gl.SIGNALED) return false;
+    gl.deleteSync(st.fence);
+    st.fence = null;
+    return true;
   }
 
   function frame(now) {
     if (st.localStale && !st.choosing && st.gpu && !lost) { st.localStale = false; relightHere(); }
     if (st.dirty && st.info && !st.choosing && !lost) { // no frames while the light sides are timed (frames would delay them)
       st.dirty = false;
-      draw();
+      st.pass = 0;
+      st.refine = draw();
       api.stats.draws += 1;
       st.drawTimes.push(now);
       if (st.pendingReady) {
@@ -608,6 +676,12 @@ function start() {
         if (!api.ready) st.slowFrames = api.timeDraw(2) > SLOW_FRAME_MS;
         api.ready = true;
       }
+    } else if (st.refine && !lost && !st.interacting && passDone()) { // a still view's next share of the lobe
+      st.pass += 1;                                                      // samples (draw)
+      st.refine = draw(st.pass);
+      api.stats.passes = (api.stats.passes || 0) + 1;
+      st.fence = gl.fenceSync(gl.SYNC_GPU_COMMANDS_COMPLETE, 0);
+      gl.flush();
     }
     while (st.drawTimes.length && now - st.drawTimes[0] > 1000) st.drawTimes.shift();
     const n = st.drawTimes.length;
@@ -660,7 +734,11 @@ function start() {
   // ----------------------------------------------------------------------------------------- test hooks
   api.setCamera = (origin, target, fov) => setCamera(origin, target, fov);
   api.setLight = (yaw, pitch) => setLight(yaw, pitch);
-  api.snapshot = () => { draw(); return canvas.toDataURL("image/png"); };
+  // the picture after `passes` passes of draw's accumulation (every pass: the still view's settled picture)
+  api.snapshot = (passes = Infinity) => {
+    for (let p = 0; p < passes && draw(p); p++);
+    return canvas.toDataURL("image/png");
+  };
   api.state = st;
   // true when the picture shows the newest light: the light side chosen, nothing in flight, nothing stale
   api.idle = () => !st.choosing && !st.lightInFlight && !st.lightStale && !st.localStale && !lost
@@ -677,6 +755,16 @@ function start() {
     st.cam.azimuth = azimuth;
     st.dirty = true;
     return ms;
+  };
+  // a still view until it settles (every pass of draw's accumulation): { ms, passes }, the GPU's work included
+  api.timeSettle = () => {
+    api.snapshot(); sync();
+    const t0 = performance.now();
+    let passes = 1;
+    while (draw(passes - 1)) passes += 1;
+    sync();
+    st.dirty = true;
+    return { ms: performance.now() - t0, passes };
   };
 
   requestAnimationFrame(frame);
