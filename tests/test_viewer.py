@@ -1040,13 +1040,13 @@ def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factor
         _settle(page)
         assert page.evaluate("window.allfreq.state.slowFrames")  # SwiftShader: a still view accumulates
         shot = _snapshot(page).astype(np.float64)  # settled: every pass of the accumulation
+        page_passes = page.evaluate("window.allfreq.stats.snapshotPasses")
         # its first frame alone and the settled picture, FIRST_STOPS down (nothing clips: the noisy pixels' mean
         # is the estimate's)
         dim_js = ("(() => { const st = window.allfreq.state; st.exposure = -STOPS;"
                   " const url = window.allfreq.snapshot(PASSES); st.exposure = 0; return url; })()")
         first, settled = (_snapshot(page, dim_js.replace("STOPS", str(FIRST_STOPS)).replace("PASSES", n))
                           .astype(np.float64) for n in ("1", "Infinity"))
-        settle = page.evaluate("window.allfreq.timeSettle()")
         # the same 16 samples in one frame (as a fast GPU draws it)
         single = _snapshot(page, "(() => { const st = window.allfreq.state; st.slowFrames = false;"
                                  " const url = window.allfreq.snapshot(); st.slowFrames = true; return url; })()")
@@ -1091,10 +1091,10 @@ def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factor
     lin_first, lin_want = images.srgb_to_linear(first / 255.0)[blob], images.srgb_to_linear(dark / 255.0)[blob]
     assert (first[blob] >= 255).mean() < FIRST_CLIPPED  # next to nothing clipped
     b_first = abs(float(lin_first.mean() / lin_want.mean() - 1.0))
-    print(f"accumulated in {settle['passes']} frames ({settle['ms']:.0f} ms): {acc.mean():.3f} levels from the"
-          f" one-frame estimate (max {acc.max():.0f}); {FIRST_STOPS} stops down, its first frame {d_first:.2f} levels"
-          f" from render (settled {d_settled:.2f}), its mean radiance {100 * b_first:.1f}% off")
-    assert settle["passes"] == 16, settle
+    print(f"accumulated in {page_passes} frames: {acc.mean():.3f} levels from the one-frame estimate (max"
+          f" {acc.max():.0f}); {FIRST_STOPS} stops down, its first frame {d_first:.2f} levels from render (settled"
+          f" {d_settled:.2f}), its mean radiance {100 * b_first:.1f}% off")
+    assert page_passes == 16, page_passes
     assert acc.mean() < ACCUMULATED_MEAN_LEVELS, acc.mean()
     assert d_first > 2 * d_settled, (d_first, d_settled)  # the passes do add samples
     assert b_first < FIRST_FRAME_MEAN, b_first

@@ -124,8 +124,9 @@ SIDE_NAMES = {"server": "server (streams t)", "page": "page (its own lights and 
 
 
 def _light_drag(page, steps: int) -> dict:
-    """A shift-drag of the light, an event every 25 ms: every update's latency, server time and bytes."""
-    page.wait_for_function("window.allfreq.idle()", timeout=60_000)
+    """A shift-drag of the light, an event every 25 ms, from a settled view (a lobe window's accumulation done):
+    every update's latency, server time and bytes."""
+    page.wait_for_function("window.allfreq.settled()", timeout=120_000)
     page.evaluate("const s = window.allfreq.stats; s.latencies.length = 0; s.serverTimes.length = 0; "
                   "s.breakdown.length = 0; s.lightsMs.length = 0")
     seq0 = page.evaluate("window.allfreq.state.seq")

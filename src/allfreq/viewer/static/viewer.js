@@ -736,13 +736,17 @@ function start() {
   api.setLight = (yaw, pitch) => setLight(yaw, pitch);
   // the picture after `passes` passes of draw's accumulation (every pass: the still view's settled picture)
   api.snapshot = (passes = Infinity) => {
-    for (let p = 0; p < passes && draw(p); p++);
+    let p = 0;
+    while (p < passes && draw(p)) p += 1;
+    api.stats.snapshotPasses = Math.min(p + 1, passes); // the passes drawn
     return canvas.toDataURL("image/png");
   };
   api.state = st;
   // true when the picture shows the newest light: the light side chosen, nothing in flight, nothing stale
   api.idle = () => !st.choosing && !st.lightInFlight && !st.lightStale && !st.localStale && !lost
     && api.stats.lastSeq === st.lightSeq;
+  // ... and its still view settled (every pass of draw's accumulation drawn)
+  api.settled = () => api.idle() && !st.dirty && !st.refine;
   // milliseconds per frame, GPU work included (a one-pixel readPixels waits for it), over n frames: what
   // bounds the orbit frame rate
   api.gpuT = (i) => Array.from(st.gpu.readback(st.objects[i]));
@@ -758,7 +762,7 @@ function start() {
   };
   // a still view until it settles (every pass of draw's accumulation): { ms, passes }, the GPU's work included
   api.timeSettle = () => {
-    api.snapshot(); sync();
+    sync();
     const t0 = performance.now();
     let passes = 1;
     while (draw(passes - 1)) passes += 1;
