@@ -283,8 +283,9 @@ def test_the_default_is_no_worse_than_separable(spec, blob, tmp_path):
     ref = render.reference(sc, cam, light, cube=32, per_pixel=True, light_rays=0, spp=1, background=False,
                            quiet=True, bounces=0)
     errs = {}
-    for mode in ("split", "separable"):
-        prt = relight.load(precompute(sc, tmp_path / f"{mode}.prt", Settings(cube=16, glossy=mode, bounces=0),
+    for mode in ("split", "separable"):  # the mesh as it is (refinement is not what this compares: 5× the time)
+        prt = relight.load(precompute(sc, tmp_path / f"{mode}.prt", Settings(cube=16, glossy=mode, bounces=0,
+                                                                               refine="off"),
                                       quiet=True).path)
         img = render.render_prt(prt, cam, prt.relight(light), light, spp=1, background=False)
         m = _mask(prt, cam)
@@ -387,7 +388,7 @@ def test_cli_glossy_flags(tmp_path, capsys):
                             str(tmp_path / "x.prt"), "--vis-cube", "3", "--quiet"], capsys)
     assert code == 2 and "vis-cube" in err and not (tmp_path / "x.prt").exists()
     code, out, _ = run_cli(["precompute", "builtin:sphere?vertices=200", "--material", "plastic", "--cube", "16",
-                            "--out", str(tmp_path / "x.prt")], capsys)
+                            "--refine", "off", "--out", str(tmp_path / "x.prt")], capsys)
     assert code == 0 and "sharp lights" in out
     code, out, _ = run_cli(["render", str(tmp_path / "x.prt"), "--env", "builtin:studio", "--size", "32x24",
                             "--out", str(tmp_path / "x.exr")], capsys)
@@ -515,8 +516,8 @@ def test_lobe_mode_renders_a_near_mirror_close_to_the_reference(tmp_path):
     ref = render.reference(sc, CAM, light, cube=32, per_pixel=True, light_rays=0, spp=1, background=False,
                            quiet=True, bounces=0)
     errs = {}
-    for mode in ("split", "lobe"):
-        prt = relight.load(precompute(sc, tmp_path / f"{mode}.prt", Settings(glossy=mode, bounces=0),
+    for mode in ("split", "lobe"):  # the meshes as they are (refined: the same errors, twice the time)
+        prt = relight.load(precompute(sc, tmp_path / f"{mode}.prt", Settings(glossy=mode, bounces=0, refine="off"),
                                       quiet=True).path)
         m = _mask(prt, CAM)
         img = render.render_prt(prt, CAM, prt.relight(light), light, spp=1, background=False)
