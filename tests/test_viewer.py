@@ -1041,15 +1041,17 @@ def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factor
         assert page.evaluate("window.allfreq.state.slowFrames")  # SwiftShader: a still view accumulates
         shot = _snapshot(page).astype(np.float64)  # settled: every pass of the accumulation
         page_passes = page.evaluate("window.allfreq.stats.snapshotPasses")
-        # its first frame alone and the settled picture, FIRST_STOPS down (nothing clips: the noisy pixels' mean
-        # is the estimate's)
-        dim_js = ("(() => { const st = window.allfreq.state; st.exposure = -STOPS;"
-                  " const url = window.allfreq.snapshot(PASSES); st.exposure = 0; return url; })()")
-        first, settled = (_snapshot(page, dim_js.replace("STOPS", str(FIRST_STOPS)).replace("PASSES", n))
-                          .astype(np.float64) for n in ("1", "Infinity"))
-        # the same 16 samples in one frame (as a fast GPU draws it)
-        single = _snapshot(page, "(() => { const st = window.allfreq.state; st.slowFrames = false;"
-                                 " const url = window.allfreq.snapshot(); st.slowFrames = true; return url; })()")
+        accumulation = side == "server"  # the same frames on either light side: looked into once
+        if accumulation:
+            # its first frame alone and the settled picture, FIRST_STOPS down (nothing clips: the noisy pixels'
+            # mean is the estimate's)
+            dim_js = ("(() => { const st = window.allfreq.state; st.exposure = -STOPS;"
+                      " const url = window.allfreq.snapshot(PASSES); st.exposure = 0; return url; })()")
+            first, settled = (_snapshot(page, dim_js.replace("STOPS", str(FIRST_STOPS)).replace("PASSES", n))
+                              .astype(np.float64) for n in ("1", "Infinity"))
+            # the same 16 samples in one frame (as a fast GPU draws it)
+            single = _snapshot(page, "(() => { const st = window.allfreq.state; st.slowFrames = false;"
+                                     " const url = window.allfreq.snapshot(); st.slowFrames = true; return url; })()")
         # a slow frame's drag: the coarse triangles at half resolution, the window per vertex (LOBE_DRAG_SAMPLES)
         drag = _snapshot(page, "(() => { const st = window.allfreq.state; st.interacting = true;"
                                " st.slowFrames = true; const url = window.allfreq.snapshot(); st.interacting = false;"
@@ -1081,23 +1083,24 @@ def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factor
           f"{off:.1f} off; frame {ms:.0f} ms, without the window {bare:.0f} ms ({ms / bare:.1f}×)")
     assert diff.mean() < LOBE_MEAN_LEVELS, diff.mean()
     assert bias < LOBE_BIAS_LEVELS, bias
-    # the accumulation's passes take the 16 samples one by one: settled, it is the one-frame estimate (the same
-    # sum, in float16); its first frame alone is a 1-sample estimate of the same mean (in linear radiance: sRGB
-    # is concave, so a noisy image's mean level is lower), noisier
-    acc = np.abs(shot - single.astype(np.float64)).mean(axis=-1)[blob]
-    dark = tonemap(frame, exposure=-FIRST_STOPS).astype(np.float64)
-    d_first = np.abs(first - dark).mean(axis=-1)[blob].mean()
-    d_settled = np.abs(settled - dark).mean(axis=-1)[blob].mean()
-    lin_first, lin_want = images.srgb_to_linear(first / 255.0)[blob], images.srgb_to_linear(dark / 255.0)[blob]
-    assert (first[blob] >= 255).mean() < FIRST_CLIPPED  # next to nothing clipped
-    b_first = abs(float(lin_first.mean() / lin_want.mean() - 1.0))
-    print(f"accumulated in {page_passes} frames: {acc.mean():.3f} levels from the one-frame estimate (max"
-          f" {acc.max():.0f}); {FIRST_STOPS} stops down, its first frame {d_first:.2f} levels from render (settled"
-          f" {d_settled:.2f}), its mean radiance {100 * b_first:.1f}% off")
     assert page_passes == 16, page_passes
-    assert acc.mean() < ACCUMULATED_MEAN_LEVELS, acc.mean()
-    assert d_first > 2 * d_settled, (d_first, d_settled)  # the passes do add samples
-    assert b_first < FIRST_FRAME_MEAN, b_first
+    if accumulation:
+        # the accumulation's passes take the 16 samples one by one: settled, it is the one-frame estimate (the
+        # same sum, in float16); its first frame alone is a 1-sample estimate of the same mean (in linear
+        # radiance: sRGB is concave, so a noisy image's mean level is lower), noisier
+        acc = np.abs(shot - single.astype(np.float64)).mean(axis=-1)[blob]
+        dark = tonemap(frame, exposure=-FIRST_STOPS).astype(np.float64)
+        d_first = np.abs(first - dark).mean(axis=-1)[blob].mean()
+        d_settled = np.abs(settled - dark).mean(axis=-1)[blob].mean()
+        lin_first, lin_want = images.srgb_to_linear(first / 255.0)[blob], images.srgb_to_linear(dark / 255.0)[blob]
+        assert (first[blob] >= 255).mean() < FIRST_CLIPPED  # next to nothing clipped
+        b_first = abs(float(lin_first.mean() / lin_want.mean() - 1.0))
+        print(f"accumulated in {page_passes} frames: {acc.mean():.3f} levels from the one-frame estimate (max"
+              f" {acc.max():.0f}); {FIRST_STOPS} stops down, its first frame {d_first:.2f} levels from render"
+              f" (settled {d_settled:.2f}), its mean radiance {100 * b_first:.1f}% off")
+        assert acc.mean() < ACCUMULATED_MEAN_LEVELS, acc.mean()
+        assert d_first > 2 * d_settled, (d_first, d_settled)  # the passes do add samples
+        assert b_first < FIRST_FRAME_MEAN, b_first
     assert off > 3 * LOBE_MEAN_LEVELS, off  # the window is most of the picture: without it the test would fail
     # the drag's preview, against render's frame and the tail's at its half resolution (2 × 2 means)
     def half(a):

@@ -110,7 +110,7 @@ def run(quick: bool = False) -> list[dict[str, object]]:
     lobe = {} if not frame_ms["bare"] else {  # --glossy lobe: the window's cost, and a still view's accumulation
         "frame_ms_without_window": round(frame_ms["bare"], 1),
         "window_ratio": round(frame / frame_ms["bare"], 2), "window_ratio_limit": WINDOW_RATIO_LIMIT,
-        "still_view_passes": frame_ms["passes"], "settle_ms": round(frame_ms["settle"], 1)}
+        } | ({"still_view_passes": frame_ms["passes"], "settle_ms": round(frame_ms["settle"], 1)} if not quick else {})
     rows.append({"benchmark": "viewer: orbit (SwiftShader, software GL)", "vertices": nv, "K": viewer.limits.max_k,
                  "frame_ms_full_res": round(frame, 1), "limit_ms": round(1e3 / 30, 1),
                  "frame_to_limit": round(frame / (1e3 / 30), 2)} | lobe
@@ -167,9 +167,10 @@ def _frames(page, quick: bool) -> dict:
             got["bare"].append(page.evaluate(f"(() => {{ const st = window.allfreq.state, s = st.smooth;"
                                              f" st.smooth = null; const ms = window.allfreq.timeDraw({n});"
                                              f" st.smooth = s; return ms; }})()"))
-            settle = page.evaluate("window.allfreq.timeSettle()")
-            got["settle"].append(settle["ms"])
-            got["passes"] = settle["passes"]
+            if not quick:  # (a still view's 16 passes: seconds in SwiftShader)
+                settle = page.evaluate("window.allfreq.timeSettle()")
+                got["settle"].append(settle["ms"])
+                got["passes"] = settle["passes"]
     return {k: float(np.median(v)) if isinstance(v, list) and v else v for k, v in got.items()}
 
 
