@@ -23,8 +23,7 @@ const MAX_K = 8;
 const SLOW_FRAME_MS = 30; // a full frame slower than this: drags draw coarse triangles at a lower resolution
 const DRAG_SCALE = 0.5;    // ... of this scale per axis (a quarter of the pixels)
 // ... where near-mirror objects (--glossy lobe) take their window per vertex, this many samples a vertex (a
-// full frame takes lobe_samples, 16, a pixel: in SwiftShader 3.5–3.9× the frame without the window;
-// docs/viewer.md, "Near-mirror objects")
+// full frame takes lobe_samples, 16, a pixel; docs/viewer.md, "Near-mirror objects")
 const LOBE_DRAG_SAMPLES = 8;
 // ... and where the page is slow, a still view spreads a pixel's lobe_samples over frames of this many each
 // (accumulated: the running mean of the frames' estimates, exactly the lobe_samples estimate once all are in).
