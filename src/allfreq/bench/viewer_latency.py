@@ -72,7 +72,7 @@ def run(quick: bool = False) -> list[dict[str, object]]:
                     drags[side] = {"note": page.locator("#light-side").text_content()}
                     continue
                 drags[side] = _light_drag(page, steps)
-            frame_ms, orbit_fps, half = _orbit(page, steps, quick)
+            frames, orbit_fps, half = _orbit(page, steps, quick)
             chosen, sides, gpu_mib = None, {}, 0.0
             if not quick:  # (tests/test_viewer.py checks the choice itself)
                 page.goto(url)  # no ?side=: the page measures both and keeps the faster
@@ -106,11 +106,11 @@ def run(quick: bool = False) -> list[dict[str, object]]:
                      "picked": SIDE_NAMES[chosen], "page_ms_at_load": round(float(sides.get("page", 0.0)), 1),
                      "server_ms_at_load": round(float(sides.get("server", 0.0)), 1),
                      "gpu_memory_MiB": round(float(gpu_mib), 1)})
-    frame = frame_ms["frame"]
-    lobe = {} if not frame_ms["bare"] else {  # --glossy lobe: the window's cost, and a still view's accumulation
-        "frame_ms_without_window": round(frame_ms["bare"], 1),
-        "window_ratio": round(frame / frame_ms["bare"], 2), "window_ratio_limit": WINDOW_RATIO_LIMIT,
-        } | ({"still_view_passes": frame_ms["passes"], "settle_ms": round(frame_ms["settle"], 1)} if not quick else {})
+    frame = frames["frame"]
+    lobe = {} if not frames["bare"] else {  # --glossy lobe: the window's cost, and a still view's accumulation
+        "frame_ms_without_window": round(frames["bare"], 1),
+        "window_ratio": round(frame / frames["bare"], 2), "window_ratio_limit": WINDOW_RATIO_LIMIT,
+        } | ({"still_view_passes": frames["passes"], "settle_ms": round(frames["settle"], 1)} if not quick else {})
     rows.append({"benchmark": "viewer: orbit (SwiftShader, software GL)", "vertices": nv, "K": viewer.limits.max_k,
                  "frame_ms_full_res": round(frame, 1), "limit_ms": round(1e3 / 30, 1),
                  "frame_to_limit": round(frame / (1e3 / 30), 2)} | lobe
@@ -177,7 +177,7 @@ def _frames(page, quick: bool) -> dict:
 def _orbit(page, steps: int, quick: bool) -> tuple[dict, float, bool]:
     """Full-resolution frame times (:func:`_frames`), and an orbit drag (an event every 16 ms) as drawn: frames
     per second."""
-    frame_ms = _frames(page, quick)
+    frames = _frames(page, quick)
     box = page.locator("#view").bounding_box()
     x, y = box["x"] + 0.65 * box["width"], box["y"] + 0.5 * box["height"]
     draws0 = page.evaluate("window.allfreq.stats.draws")
@@ -191,4 +191,4 @@ def _orbit(page, steps: int, quick: bool) -> tuple[dict, float, bool]:
     orbit_s = time.perf_counter() - t0
     orbit_fps = (page.evaluate("window.allfreq.stats.draws") - draws0) / orbit_s
     page.mouse.up()
-    return frame_ms, orbit_fps, bool(page.evaluate("window.allfreq.state.slowFrames"))
+    return frames, orbit_fps, bool(page.evaluate("window.allfreq.state.slowFrames"))

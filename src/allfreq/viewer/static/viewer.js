@@ -466,8 +466,7 @@ function start() {
       st.accOk = !!st.acc;
     }
     const acc = lobes && st.acc ? st.acc : null;
-    const samples = Math.min(32, st.lobeSamples || Math.min(...st.objects.filter((o) => o.lobe).map((o) => o.lobe_samples)));
-    const passes = acc && st.slowFrames ? Math.ceil(samples / (st.lobeFrameSamples || LOBE_FRAME_SAMPLES)) : 1;
+    const passes = acc && st.slowFrames ? Math.ceil(lobeSamples() / LOBE_FRAME_SAMPLES) : 1;
     pass = Math.min(pass, passes - 1);
     const share = { first: pass, step: passes };
     gl.bindFramebuffer(gl.FRAMEBUFFER, acc ? acc.fb : null);
@@ -492,6 +491,11 @@ function start() {
     gl.bindVertexArray(null);
     if (acc) resolve(acc);
     return pass + 1 < passes;
+  }
+
+  // the window's samples a pixel in a full frame: the fewest of the lobe objects' (each pass takes one of each's)
+  function lobeSamples() {
+    return Math.min(32, st.lobeSamples || Math.min(...st.objects.filter((o) => o.lobe).map((o) => o.lobe_samples)));
   }
 
   function resolve(acc) {
@@ -531,8 +535,9 @@ function start() {
     const sharp = (o.sharp && st.lights > 0) || lobe;
     // coarse drags shade the sharp lights per vertex (cheap in software GL); full frames per pixel, as render
     // the unindexed draw reads t from a texture by vertex index: the page's own (gpuT) or the streamed t's
-    const tTex = lobe && !coarse && !o.gpuT && o.lobe.ttex ? o.lobe : null;
-    const tex = { base: !!o.baseTex, emit: !!o.emitTex, col: !!o.colors, gpu: !!o.gpuT || !!tTex, lobe };
+    const tk = o.gpuT ? { tex: o.gpu.out.tex, w: o.gpu.ow, k: o.gpu.K }
+      : lobe && !coarse && o.lobe.ttex ? { tex: o.lobe.ttex, w: o.lobe.tw, k: o.lobe.tk } : null;
+    const tex = { base: !!o.baseTex, emit: !!o.emitTex, col: !!o.colors, gpu: !!tk, lobe };
     const prog = progs.object(Math.min(o.kSent, st.k), sharp, sharp && coarse, tex), u = prog.u;
     gl.useProgram(prog.p);
     for (const [name, t, unit] of [["Base", o.baseTex, 3], ["Emit", o.emitTex, 4]]) {
@@ -567,20 +572,12 @@ function start() {
     gl.uniformMatrix4fv(u.uViewProj, false, vp.m);
     gl.uniform3fv(u.uEye, vp.e);
     gl.uniform1f(u.uScale, o.gpuT ? 1 : st.scale);
-    if (tTex) {
+    if (tk) {
       gl.activeTexture(gl.TEXTURE5);
-      gl.bindTexture(gl.TEXTURE_2D, tTex.ttex);
+      gl.bindTexture(gl.TEXTURE_2D, tk.tex);
       gl.uniform1i(u.uTk, 5);
-      gl.uniform1i(u.uTkW, tTex.tw);
-      gl.uniform1i(u.uK, tTex.tk);
-      gl.activeTexture(gl.TEXTURE0);
-    }
-    if (o.gpuT) {
-      gl.activeTexture(gl.TEXTURE5);
-      gl.bindTexture(gl.TEXTURE_2D, o.gpu.out.tex);
-      gl.uniform1i(u.uTk, 5);
-      gl.uniform1i(u.uTkW, o.gpu.ow);
-      gl.uniform1i(u.uK, o.gpu.K);
+      gl.uniform1i(u.uTkW, tk.w);
+      gl.uniform1i(u.uK, tk.k);
       gl.activeTexture(gl.TEXTURE0);
     }
     gl.uniform1f(u.uExposure, st.exposure);
@@ -654,6 +651,12 @@ function start() {
   // Whether the last accumulation pass is done on the GPU (a fence, polled: it never waits). One pass at a time:
   // passes queued on a slow GPU (SwiftShader, the same cores as the server) would hold up the next light change
   // and view change behind them.
+  function fence() {
+    if (st.fence) gl.deleteSync(st.fence);
+    st.fence = gl.fenceSync(gl.SYNC_GPU_COMMANDS_COMPLETE, 0);
+    gl.flush();
+  }
+
   function passDone() {
     if (!st.fence) return true;
     if (gl.getSyncParameter(st.fence, gl.SYNC_STATUS) !== gl.SIGNALED) return false;
@@ -668,6 +671,7 @@ function start() {
       st.dirty = false;
       st.pass = 0;
       st.refine = draw();
+      if (st.refine) fence();
       api.stats.draws += 1;
       st.drawTimes.push(now);
       if (st.pendingReady) {
@@ -678,9 +682,7 @@ function start() {
     } else if (st.refine && !lost && !st.interacting && passDone()) { // a still view's next share of the lobe
       st.pass += 1;                                                      // samples (draw)
       st.refine = draw(st.pass);
-      api.stats.passes = (api.stats.passes || 0) + 1;
-      st.fence = gl.fenceSync(gl.SYNC_GPU_COMMANDS_COMPLETE, 0);
-      gl.flush();
+      fence();
     }
     while (st.drawTimes.length && now - st.drawTimes[0] > 1000) st.drawTimes.shift();
     const n = st.drawTimes.length;
