@@ -371,6 +371,14 @@ def test_supersample_is_the_mean_of_its_samples():
     assert (is_base | is_full).all()
     straddle = (keys[: render.AA_BASE] != keys[0]).any(axis=0)
     assert straddle.any() and is_full[straddle].all()
+    # shade_refined shades a refined pixel's samples beyond its base ones, and only those: twice the radiance there
+    twice = render.supersample(backend, cam, spp, shade, np.array([0]),
+                               shade_refined=lambda d, hits, pixels: 2.0 * shade(d, hits, pixels))[:, 0]
+    np.testing.assert_allclose(twice[is_base & ~is_full], img[is_base & ~is_full], atol=SAMPLE_TOL)
+    refined = is_full & ~is_base
+    extra = per[render.AA_BASE:].sum(axis=0)
+    np.testing.assert_allclose(twice[refined], (per[: render.AA_BASE].sum(axis=0) + 2.0 * extra)[refined] / spp,
+                               atol=SAMPLE_TOL)
     # with spp ≤ AA_BASE every pixel takes every sample: a plain box filter
     four = render.supersample(backend, cam, 4, shade, np.array([0]))[:, 0]
     box = []

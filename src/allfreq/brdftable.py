@@ -119,6 +119,24 @@ def _lookup_one(table, ix, iy, iz, ox, oy, oz):
     dz = st * x + ct * iz
     td = _acos(dz)
     pd = _atan2_upper(abs(y), dx)  # |atan2(y, dx)|
+    return _trilinear(table, th, td, pd)
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _lookup_half(table, c, s, sh, ch, cd, ix, iy, iz):
+    """:func:`_lookup_one` where the half vector is known, as a sampler of it has it: ``h = (sh c, sh s, ch)``
+    (``sh = sin θh``, ``ch = cos θh``, ``(c, s) = (cos φh, sin φh)``), ``cd = wi·h = wo·h`` (cos θd) and ``wi``.
+    It saves the half vector's normalisation and one arc cosine's argument; the same value (tests)."""
+    th = _acos(ch)
+    x = c * ix + s * iy  # rotate wi by -φh about z, then by -θh about y: its x there
+    y = -s * ix + c * iy
+    dx = ch * x - sh * iz
+    return _trilinear(table, th, _acos(cd), _atan2_upper(abs(y), dx))
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _trilinear(table, th, td, pd):
+    """The table trilinear at Rusinkiewicz angles ``θh, θd, φd`` (``φd`` folded into [0, π]): RGB."""
     nh, nd, npp = table.shape[0], table.shape[1], table.shape[2]
     fu = min(max(math.sqrt(max(th, 0.0) * (2.0 / math.pi)) * (nh - 1), 0.0), nh - 1.0)
     fv = min(max(td * (2.0 / math.pi) * (nd - 1), 0.0), nd - 1.0)

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import sys
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -24,7 +25,7 @@ from . import cubemap
 from . import texture as texture_mod
 from .errors import SpecError
 from .relight import Lighting, PRTScene, Transfer
-from .viewside import HORIZON_Z, shade_points
+from .viewside import HORIZON_Z, LOBE_REFINED_SAMPLES, LOBE_SAMPLES, shade_points
 from .visibility import RAY_EPSILON, Hits, interpolate
 from .wavelet import LUMA
 
@@ -188,7 +189,7 @@ def _sample_keys(tri: np.ndarray, face_start: np.ndarray) -> np.ndarray:
 
 
 def supersample(backend, camera: Camera, spp: int, shade, face_start: np.ndarray, shade_base: bool = True,
-                stats: dict | None = None) -> np.ndarray:
+                stats: dict | None = None, shade_refined=None) -> np.ndarray:
     """Adaptive antialiasing: the mean of ``shade`` over up to ``spp`` sub-pixel samples per pixel, ``(H·W, 3)``.
 
     Every pixel casts the first ``min(spp, AA_BASE)`` offsets of :func:`spp_offsets` (its base samples, one per
@@ -200,7 +201,9 @@ def supersample(backend, camera: Camera, spp: int, shade, face_start: np.ndarray
     With ``spp`` at most ``AA_BASE`` and ``shade_base`` every pixel takes every sample: a plain box filter.
 
     ``shade(d, hits, pixels)`` returns the ``(P, 3)`` radiance of the rays ``d (P, 3)`` from the camera with
-    their closest hits (:class:`allfreq.visibility.Hits`) through the flat pixel indices ``pixels (P,)``.
+    their closest hits (:class:`allfreq.visibility.Hits`) through the flat pixel indices ``pixels (P,)``;
+    ``shade_refined`` (the same signature; default ``shade``) shades the refined pixels' samples beyond their base
+    ones, where a pixel's mean has more samples to average (``render``'s window takes fewer per sample there).
     ``stats`` (optional) receives ``refined_pixels``, the fraction of pixels that took all ``spp`` samples.
     """
     offs = spp_offsets(spp)
@@ -250,6 +253,7 @@ def supersample(backend, camera: Camera, spp: int, shade, face_start: np.ndarray
         acc[keep] = shade(d[keep], Hits(hits.tri[keep], hits.t[keep], hits.u[keep], hits.v[keep]), keep)
         rest = offs
     pix = np.flatnonzero(flag)
+    shade_refined = shade if shade_refined is None else shade_refined
     if pix.size:
         # the refined pixels' other samples, several offsets to a batch (fewer, larger kernel launches: a frame
         # of the textured bench scene took 16 shading passes, now 5), at most REFINE_BATCH rays at a time
@@ -258,7 +262,7 @@ def supersample(backend, camera: Camera, spp: int, shade, face_start: np.ndarray
             group = rest[a:a + per]
             d = np.concatenate([camera.pixel_rays(pix, off) for off in group])
             hits = backend.intersect(np.broadcast_to(camera.origin, d.shape), d)
-            acc[pix] += shade(d, hits, np.tile(pix, len(group))).reshape(len(group), pix.size, 3).sum(axis=0)
+            acc[pix] += shade_refined(d, hits, np.tile(pix, len(group))).reshape(len(group), pix.size, 3).sum(axis=0)
     if stats is not None:
         stats["refined_pixels"] = float(pix.size) / npx
     return acc / np.where(flag, spp, base if shade_base else 1)[:, None]
@@ -280,7 +284,8 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
     and light from the shaded point, instead of the vertices' visibility bits (tests and the glossy study).
 
     Near-mirror objects of ``--glossy lobe`` (:meth:`PRTScene.lobe_windows`) add their window about each
-    sample's mirror direction (:func:`allfreq.viewside.shade_lobe`).
+    sample's mirror direction (:func:`allfreq.viewside.shade_lobe`), :data:`allfreq.viewside.LOBE_SAMPLES` a
+    sample, :data:`allfreq.viewside.LOBE_REFINED_SAMPLES` at a refined pixel's extra samples.
     """
     prt = scene.prt
     face_start = np.array([o.meta["face_range"][0] for o in scene.objects])
@@ -290,7 +295,7 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
     coloured = [texture_mod.has_vertex_colours(colors, *o.meta["vertex_range"]) for o in scene.objects]
     windows = scene.lobe_windows()
 
-    def shade_samples(d, hits, _pixels):
+    def shade_samples(d, hits, _pixels, lobe_samples=LOBE_SAMPLES):
         hit = hits.tri >= 0
         col = np.zeros((d.shape[0], 3))
         if hit.any():
@@ -324,7 +329,7 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
                 if windows[i] > 0 and transfer.smooth is not None:
                     corners = (f, np.stack([w0, u_s, v_s], axis=1), windows[i],
                                None if transfer.occluder is None else transfer.occluder[i])
-                shade_points(o, ts, nrm, tng, -d_s, gm, out, vs, transfer, where, fac, corners)
+                shade_points(o, ts, nrm, tng, -d_s, gm, out, vs, transfer, where, fac, corners, lobe_samples)
                 col[at] = out
         if clamp:
             np.maximum(col, 0.0, out=col)
@@ -332,7 +337,8 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
             col[~hit] = light.background(d[~hit])
         return col
 
-    img = supersample(scene.backend, camera, spp, shade_samples, face_start, stats=stats)
+    img = supersample(scene.backend, camera, spp, shade_samples, face_start, stats=stats,
+                      shade_refined=partial(shade_samples, lobe_samples=LOBE_REFINED_SAMPLES))
     return img.reshape(camera.height, camera.width, 3).astype(np.float32)
 
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from . import texture as texture_mod
 from ._resample import face_st
-from .brdftable import _lookup_one
+from .brdftable import _lookup_half, _lookup_one
 from .sharp import local_view, shade_sharp
 from .sharp import orthonormal as _orthonormal
 from .transport import _concentric
@@ -101,7 +101,7 @@ def shade_from_eye(t, pos, frames, eye, gmaps, out):
 
 def shade_points(obj, t: np.ndarray, nrm: np.ndarray, tng: np.ndarray, wo: np.ndarray, gmap: np.ndarray,
                  out: np.ndarray, vis: np.ndarray | None = None, transfer=None, surface=None,
-                 factors: np.ndarray | None = None, lobe=None) -> None:
+                 factors: np.ndarray | None = None, lobe=None, lobe_samples: int | None = None) -> None:
     """The view side at ``P`` surface points of one object, into ``out (P, 3)``.
 
     Parameters
@@ -125,6 +125,9 @@ def shade_points(obj, t: np.ndarray, nrm: np.ndarray, tng: np.ndarray, wo: np.nd
         ``(corners (P, 3), bary (P, 3), window[, occluder])``: the lobe's window (:func:`shade_lobe`) with the
         points' triangle corners (object-local vertex indices) and barycentric weights, and the object's
         occluders' radiance (the window's bounce; ``Transfer.occluder``).
+    lobe_samples : int, optional
+        The window's samples per point (default :data:`LOBE_SAMPLES`; a refined pixel's extra samples take
+        :data:`LOBE_REFINED_SAMPLES`).
     """
     shade(np.ascontiguousarray(t, dtype=np.float32), nrm, tng, np.ascontiguousarray(wo), gmap, out)
     if vis is not None:
@@ -132,7 +135,7 @@ def shade_points(obj, t: np.ndarray, nrm: np.ndarray, tng: np.ndarray, wo: np.nd
     if lobe is not None:
         corners, bary, window, *occ = lobe
         shade_lobe(corners, bary, obj.visibility, nrm, tng, wo, transfer.smooth, window, obj.brdf_table, out,
-                   occluder=occ[0] if occ else None)
+                   lobe_samples or LOBE_SAMPLES, occluder=occ[0] if occ else None)
     if factors is not None:
         out *= factors
     if surface is None or not obj.textures:
@@ -338,6 +341,12 @@ def shade_lobe_texels(corners: np.ndarray, bary: np.ndarray, bits: np.ndarray, n
 #: 8 samples 2.9%, 16 2.4%, 32 3.0% (the texel sum 2.0%); α = 0.2 8 samples 4.4%, 16 3.0%, 32 2.6% (2.4%);
 #: 16 cost 1.4–1.6× the render without the window, the texel sum 7–11×.
 LOBE_SAMPLES = 16
+#: Samples of the window per shaded point at the sub-pixel samples ``render`` adds where it refines a pixel (the
+#: 12 of 16 beyond a pixel's 4 base samples, :func:`allfreq.render.supersample`): a refined pixel then averages
+#: 4 × 16 + 12 × 8 window samples instead of 16 × 16. Measured 2026-12-23, the horizon scene at 128 × 128 against
+#: Mitsuba (8192 spp), with the half-vector lookup: α = 0.1 2.40% → 3.17% (4 a refined point: 4.2%), α = 0.2
+#: 3.00% → 3.82%; the frame over the frame with the tail's terms alone 1.66–1.72× → 1.45–1.48×.
+LOBE_REFINED_SAMPLES = 8
 #: Face size of the coarse cube of the occluders' radiance the window meets where its bits say blocked (the
 #: bounce inside the window, :meth:`allfreq.relight.PRTScene.occluders`): one ray per texel and vertex.
 OCCLUDER_CUBE = 4
@@ -518,7 +527,8 @@ def _lobe_sampled(corners, bary, bits, vn, nrm, tng, wo, uv, alpha, mip, mstart,
             t2 = a2 * u1 / (1.0 - u1)  # tan²θh, from GGX's D(h) cos θh
             ch = 1.0 / math.sqrt(1.0 + t2)
             sh = math.sqrt(max(0.0, 1.0 - ch * ch))
-            hx, hy, hz = sh * (cs[s] * cr - sn[s] * sr), sh * (sn[s] * cr + cs[s] * sr), ch
+            pc, ps = cs[s] * cr - sn[s] * sr, sn[s] * cr + cs[s] * sr  # cos φh, sin φh
+            hx, hy, hz = sh * pc, sh * ps, ch
             oh = lx * hx + ly * hy + lz * hz
             if oh <= 0.0:
                 continue
@@ -565,7 +575,7 @@ def _lobe_sampled(corners, bary, bits, vn, nrm, tng, wo, uv, alpha, mip, mstart,
                 lb += (1.0 - vis) * ob
             if lr <= 0.0 and lg <= 0.0 and lb <= 0.0:
                 continue
-            fr, fg, fb = _lookup_one(table, ix, iy, iz, lx, ly, lz)
+            fr, fg, fb = _lookup_half(table, pc, ps, sh, ch, oh, ix, iy, iz)  # the table at the sampled h
             k = w * iz / (pdf * ns)
             ar += k * lr * fr
             ag += k * lg * fg

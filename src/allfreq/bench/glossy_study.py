@@ -6,7 +6,7 @@ dim sky and two small bright discs (the case of the issue: small sources, glossy
 window and a sun (:func:`horizon_environment`); and a 30,000-vertex torus knot over a floor (self-shadowing of
 the sun) under ``builtin:sky``. Materials: GGX ``roughconductor`` at α ∈ {0.1, 0.2, 0.35, 0.5} (K = 1, 4, 8, 16 at
 α = 0.35), ``plastic`` α = 0.3, an anisotropic ``ward``, a measured (MERL-format) BRDF written by this study,
-and a Lambertian knot.
+a Lambertian knot, and an anisotropic GGX (α_u = 0.1, α_v = 0.3) under the horizon map.
 
 Every row gives the relative L2 error over the object pixels (eroded by one pixel: silhouettes are partly
 covered in Mitsuba's box-filtered pixels) of ``allfreq render`` against ``allfreq reference --per-pixel
@@ -93,7 +93,7 @@ def _mitsuba_bsdf(spec: str):
     from ..brdf import parse_spec
 
     d = parse_spec(spec)
-    if d["type"] == "roughconductor":
+    if d["type"] == "roughconductor" and "alpha" in d:  # anisotropic: Mitsuba's tangents are not ours
         return {"type": "roughconductor", "distribution": "ggx", "alpha": float(d["alpha"]), "material": "none"}
     if d["type"] == "diffuse":
         r = d.get("reflectance", 0.5)
@@ -114,11 +114,14 @@ def _inner_mask(backend, cam: render.Camera, object_faces: tuple[int, int]) -> n
 #: The cases of the full study: (scene, material, maps, K values[, glossy modes]). Ward is anisotropic (no sharp
 #: lights); ``measured`` is a MERL file this study writes (GGX α = 0.2 tabulated at MERL's bins); ``horizon``
 #: (:func:`horizon_environment`) is issue 29's near-mirror case, in the split and lobe modes (the separable mode
-#: is 60–90% off at α ≤ 0.2 under the other maps); ``lobe`` where a material has a window (α ≤ 0.2).
+#: is 60–90% off at α ≤ 0.2 under the other maps); ``lobe`` where a material has a window (α ≤ 0.2). The
+#: anisotropic GGX there takes neither (no three-angle table: the separable SVD, as every mode gives it) and has
+#: no Mitsuba row (Mitsuba's tangent frames are not the scene's): it is held to the reference only.
 CASES = (
     [("blob", f"roughconductor:alpha={a}", ("discs", "builtin:sky"), (4,),
       ("split", "separable") + (("lobe",) if a <= 0.2 else ())) for a in GGX_ALPHAS]
     + [("blob", f"roughconductor:alpha={a}", ("horizon",), (4,), ("split", "lobe")) for a in (0.1, 0.2, 0.5)]
+    + [("blob", "roughconductor:alpha_u=0.1,alpha_v=0.3", ("horizon",), (4,), ("separable",))]
     + [("blob", "roughconductor:alpha=0.35", ("discs",), (1, 8, 16)),
        ("blob", "plastic:alpha=0.3", ("discs", "builtin:sky"), (4,)),
        ("blob", "ward:alpha_x=0.12,alpha_y=0.4,kd=[0.15,0.2,0.3],ks=0.6", ("discs",), (4,)),
@@ -129,6 +132,9 @@ CASES = (
 #: Mitsuba's samples on the horizon map × the study's: its own noise there is ~3% at 2048 (2048 against 8192:
 #: 3.3% apart at α = 0.1), so the reference's 3% target needs 8192.
 HORIZON_SPP_FACTOR = 4
+#: Frames a row's render time is the best of (a single frame on this shared machine: ±20%; the lobe rows' ratio to
+#: the split rows is issue 29's render-time row).
+RENDER_ROUNDS = 3
 QUICK_CASES = (("blob", "roughconductor:alpha=0.35", ("discs",), (4,)),)
 
 
@@ -219,9 +225,11 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
                     t0 = time.perf_counter()
                     t = prt.relight(light)
                     dt = time.perf_counter() - t0
-                    t0 = time.perf_counter()
-                    raw = render.render_prt(prt, cam, t, light, background=False, clamp=False)  # the default spp
-                    t_render = time.perf_counter() - t0
+                    t_render = math.inf
+                    for _ in range(RENDER_ROUNDS):
+                        t0 = time.perf_counter()
+                        raw = render.render_prt(prt, cam, t, light, background=False, clamp=False)  # default spp
+                        t_render = min(t_render, time.perf_counter() - t0)
                     img = np.maximum(raw, 0.0)
                     o = prt.objects[0]
                     nbytes = o.index.nbytes + o.value.nbytes + (o.visibility.nbytes if o.sharp else 0)
@@ -233,7 +241,7 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
                            "clamped_energy": round(float(np.maximum(-raw[mask], 0).sum()
                                                          / max(float(img[mask].sum()), 1e-30)), 5),
                            "relight_ms": round(1e3 * dt, 2), "bytes_per_vertex": round(nbytes / o.index.shape[0], 1),
-                           "render_s": round(t_render, 2), "reference_s": round(t_ref, 1)}
+                           "render_s": round(t_render, 3), "reference_s": round(t_ref, 1)}
                     if img_mi is not None:
                         row["render_vs_mitsuba"] = round(relative_l2(img, img_mi, mask), 4)
                         row["reference_vs_mitsuba"] = round(relative_l2(ref, img_mi, mask), 4)
