@@ -135,6 +135,8 @@ HORIZON_SPP_FACTOR = 4
 #: Frames a row's render time is the best of (a single frame on this shared machine: ±20%; the lobe rows' ratio to
 #: the split rows is issue 29's render-time row).
 RENDER_ROUNDS = 3
+#: Back-to-back frame pairs of a lobe row's ``render_over_split`` (the median ratio).
+RATIO_PAIRS = 7
 QUICK_CASES = (("blob", "roughconductor:alpha=0.35", ("discs",), (4,)),)
 
 
@@ -164,6 +166,21 @@ def _mitsuba_image(mi, scene, spec, exr: Path, shape: str, size, spp: int, tmp: 
         "floor": {"type": "ply", "filename": str(meshes["floor"]),
                   "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.5, 0.5, 0.5]}}}})
     return mitsuba_xml.render(xml)  # in a child process: a native abort fails this call only
+
+
+def _interleaved_ratio(lobe, split, cam, light) -> float:
+    """The lobe frame's time over the split frame's (issue 29's render-time row): the median over
+    :data:`RATIO_PAIRS` pairs, each the two frames back to back (timed apart, a row's best of 3 frames drifted
+    1.37–1.56× between two runs at α = 0.2)."""
+    tl, ts = lobe.relight(light), split.relight(light)
+    ratios = []
+    for _ in range(RATIO_PAIRS):
+        t0 = time.perf_counter()
+        render.render_prt(split, cam, ts, light, background=False, clamp=False)
+        t1 = time.perf_counter()
+        render.render_prt(lobe, cam, tl, light, background=False, clamp=False)
+        ratios.append((time.perf_counter() - t1) / (t1 - t0))
+    return round(float(np.median(ratios)), 3)
 
 
 def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_spp: int | None = None,
@@ -247,6 +264,8 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
                         row["reference_vs_mitsuba"] = round(relative_l2(ref, img_mi, mask), 4)
                         row["mitsuba_spp"] = n_mi
                         row["mitsuba_s"] = round(t_mi, 1)
+                    if m == "lobe" and ("split", k) in prts and prt.lobe_windows()[0] > 0:
+                        row["render_over_split"] = _interleaved_ratio(prt, prts[("split", k)], cam, light)
                     rows.append(row)
                     if image_dir is not None and k == 4:
                         image_dir.mkdir(parents=True, exist_ok=True)

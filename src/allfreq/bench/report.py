@@ -56,7 +56,9 @@ INTRO = {
                "there). Relative L2 over the object's interior pixels against `allfreq reference --per-pixel "
                "--light-rays 2048` (Monte Carlo over each pixel) and, where installed, Mitsuba 3 `direct`. "
                "*negative_pixels* are counted before the final clamp; *clamped_energy* is the share of the energy "
-               "the clamp removed; *render_s* is the frame's time, best of 3 (128 × 128, 16 samples at most)."),
+               "the clamp removed; *render_s* is the frame's time, best of 3 (128 × 128, 16 samples at most); "
+               "*render_over_split* (lobe rows with a window) is the lobe frame over the split frame, the median of "
+               "7 back-to-back pairs."),
     "mitsuba": ("External cross-check: Mitsuba 3", "Mitsuba 3's `direct` integrator (against allfreq "
                 "`--bounces 0`) and `path` with `max_depth` 3 (against `--bounces 1`) on the same meshes, "
                 "materials, lat-long EXR and camera; allfreq's reference is Monte Carlo over each pixel (2048 light "
