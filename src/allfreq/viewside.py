@@ -345,7 +345,8 @@ LOBE_SAMPLES = 16
 #: 12 of 16 beyond a pixel's 4 base samples, :func:`allfreq.render.supersample`): a refined pixel then averages
 #: 4 × 16 + 12 × 8 window samples instead of 16 × 16. Measured 2026-12-23, the horizon scene at 128 × 128 against
 #: Mitsuba (8192 spp), with the half-vector lookup: α = 0.1 2.40% → 3.17% (4 a refined point: 4.2%), α = 0.2
-#: 3.00% → 3.82%; the frame over the frame with the tail's terms alone 1.66–1.72× → 1.45–1.48×.
+#: 3.00% → 3.82%; the frame over the frame with the tail's terms alone 1.66–1.72× → 1.37–1.48× (best of 3–9
+#: frames; ``allfreq bench glossy``'s median of back-to-back pairs: 1.40× / 1.41×).
 LOBE_REFINED_SAMPLES = 8
 #: Face size of the coarse cube of the occluders' radiance the window meets where its bits say blocked (the
 #: bounce inside the window, :meth:`allfreq.relight.PRTScene.occluders`): one ray per texel and vertex.

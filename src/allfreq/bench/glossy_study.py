@@ -168,11 +168,11 @@ def _mitsuba_image(mi, scene, spec, exr: Path, shape: str, size, spp: int, tmp: 
     return mitsuba_xml.render(xml)  # in a child process: a native abort fails this call only
 
 
-def _interleaved_ratio(lobe, split, cam, light) -> float:
+def _interleaved_ratio(lobe, tl, split, cam, light) -> float:
     """The lobe frame's time over the split frame's (issue 29's render-time row): the median over
     :data:`RATIO_PAIRS` pairs, each the two frames back to back (timed apart, a row's best of 3 frames drifted
-    1.37–1.56× between two runs at α = 0.2)."""
-    tl, ts = lobe.relight(light), split.relight(light)
+    1.37–1.56× between two runs at α = 0.2); ``tl`` is the lobe file's transfer, the row's own."""
+    ts = split.relight(light)
     ratios = []
     for _ in range(RATIO_PAIRS):
         t0 = time.perf_counter()
@@ -265,7 +265,7 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
                         row["mitsuba_spp"] = n_mi
                         row["mitsuba_s"] = round(t_mi, 1)
                     if m == "lobe" and ("split", k) in prts and prt.lobe_windows()[0] > 0:
-                        row["render_over_split"] = _interleaved_ratio(prt, prts[("split", k)], cam, light)
+                        row["render_over_split"] = _interleaved_ratio(prt, t, prts[("split", k)], cam, light)
                     rows.append(row)
                     if image_dir is not None and k == 4:
                         image_dir.mkdir(parents=True, exist_ok=True)
