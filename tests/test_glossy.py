@@ -78,10 +78,11 @@ def test_the_half_vector_lookup_is_the_table_lookup():
     the lookup from the two directions, at GGX-sampled pairs about random views."""
     import numba as nb
 
-    table = brdftable.tabulate("roughconductor:alpha=0.2").astype(np.float32)
+    table = brdftable.as_parts(brdftable.tabulate("roughconductor:alpha=0.2"))
+    beta = np.ones((1, 3))
 
     @nb.njit
-    def both(table, wo, u, out):
+    def both(table, beta, wo, u, out):
         for p in range(wo.shape[0]):
             t2 = 0.04 * u[p, 0] / (1.0 - u[p, 0])
             ch = 1.0 / math.sqrt(1.0 + t2)
@@ -90,14 +91,14 @@ def test_the_half_vector_lookup_is_the_table_lookup():
             ox, oy, oz = wo[p, 0], wo[p, 1], wo[p, 2]
             oh = ox * sh * c + oy * sh * s + oz * ch
             ix, iy, iz = 2.0 * oh * sh * c - ox, 2.0 * oh * sh * s - oy, 2.0 * oh * ch - oz
-            out[p, 0:3] = brdftable._lookup_one(table, ix, iy, iz, ox, oy, oz)
-            out[p, 3:6] = brdftable._lookup_half(table, c, s, sh, ch, oh, ix, iy, iz)
+            out[p, 0:3] = brdftable._lookup_one(table, beta, ix, iy, iz, ox, oy, oz)
+            out[p, 3:6] = brdftable._lookup_half(table, beta, c, s, sh, ch, oh, ix, iy, iz)
             out[p, 6] = 1.0 if oh > 0.0 and iz > 0.0 else 0.0
 
     rng = np.random.default_rng(5)
     wo = factor.random_hemisphere(20_000, rng)
     out = np.zeros((wo.shape[0], 7))
-    both(table, wo, rng.random((wo.shape[0], 2)), out)
+    both(table, beta, wo, rng.random((wo.shape[0], 2)), out)
     ok = out[:, 6] > 0  # the pairs the window keeps (wi above the horizon, h facing wo)
     assert ok.sum() > 10_000
     np.testing.assert_allclose(out[ok, 3:6], out[ok, 0:3], rtol=HALF_LOOKUP_TOL,

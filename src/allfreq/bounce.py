@@ -160,7 +160,12 @@ def _bounce_weights(v, dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frame
             for k in range(kx_n):
                 for j in range(kobj[o]):
                     for ch in range(3):
-                        wts[ne, k, j, ch] = fx[k] * w * albedo[vid, ch] * _lookup_rgb(gmaps[o], j, gp, gq, ch)
+                        g = 0.0  # the corner's view maps toward x: its colour parts, each with its weight
+                        for q in range(gmaps.shape[1]):
+                            a = albedo[vid, q, ch]
+                            if a != 0.0:
+                                g += a * _lookup_rgb(gmaps[o, q], j, gp, gq, ch)
+                        wts[ne, k, j, ch] = fx[k] * w * g
                 for j in range(kobj[o], wts.shape[2]):
                     for ch in range(3):
                         wts[ne, k, j, ch] = 0.0
@@ -326,9 +331,10 @@ def scene_arrays(vertices: np.ndarray, normals: np.ndarray, tangents: np.ndarray
                  albedo: np.ndarray | None = None) -> dict:
     """Every vertex's direct transport and shading data, padded to the largest K and N, for the bounce kernel.
 
-    ``objects`` holds ``(vertex_range, factorization, index, value_f32)`` per object. ``albedo (V, 3)`` (default
-    1) scales the light each vertex reflects toward the bounce's receivers: a textured surface's base-colour
-    factor filtered over the vertex's footprint (:func:`vertex_albedo`).
+    ``objects`` holds ``(vertex_range, factorization, index, value_f32)`` per object. ``albedo (V, P, 3)``
+    (default 1) weights the view maps each vertex reflects with toward the bounce's receivers (:func:`vertex_albedo`):
+    a textured surface's base-colour factor filtered over the vertex's footprint, or, for an object with colour
+    parts, each part's weight there (its factorization's ``part_view_maps``); ``(V, 3)`` is one part.
     """
     nv = vertices.shape[0]
     kmax = max(f.terms for _, f, _, _ in objects)
@@ -337,7 +343,8 @@ def scene_arrays(vertices: np.ndarray, normals: np.ndarray, tangents: np.ndarray
     t_val = np.zeros((nv, kmax, nmax), np.float32)
     vobj = np.zeros(nv, np.int64)
     res = objects[0][1].resolution
-    gm = np.zeros((len(objects), kmax, res, res, 3), np.float64)
+    pmax = max(1 if f.part_view_maps is None else f.part_view_maps.shape[0] for _, f, _, _ in objects)
+    gm = np.zeros((len(objects), pmax, kmax, res, res, 3), np.float64)
     kobj = np.zeros(len(objects), np.int64)
     for i, ((a, b), fac, ix, val) in enumerate(objects):
         if fac.resolution != res:
@@ -346,8 +353,16 @@ def scene_arrays(vertices: np.ndarray, normals: np.ndarray, tangents: np.ndarray
         t_idx[a:b, :kk, :nk] = ix
         t_val[a:b, :kk, :nk] = val
         vobj[a:b] = i
-        gm[i, :kk] = fac.view_maps
+        if fac.part_view_maps is None:
+            gm[i, 0, :kk] = fac.view_maps
+        else:
+            gm[i, :fac.part_view_maps.shape[0], :kk] = fac.part_view_maps
         kobj[i] = kk
+    if albedo is None:
+        albedo = np.zeros((nv, pmax, 3))
+        albedo[:, 0] = 1.0
+    elif albedo.ndim == 2:
+        albedo = np.concatenate([albedo[:, None], np.zeros((nv, pmax - 1, 3))], axis=1)
     nrm = normals / np.linalg.norm(normals, axis=1, keepdims=True)
     tng = tangents - np.sum(tangents * nrm, axis=1, keepdims=True) * nrm
     tng /= np.maximum(np.linalg.norm(tng, axis=1, keepdims=True), 1e-30)
@@ -357,30 +372,39 @@ def scene_arrays(vertices: np.ndarray, normals: np.ndarray, tangents: np.ndarray
     fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-30)
     return {"index": t_idx, "value": t_val, "response": uniform_response(t_idx, t_val, n),
             "vertex_object": vobj, "view_maps": gm, "terms": kobj, "frames": frames,
-            "albedo": np.ones((nv, 3)) if albedo is None else np.ascontiguousarray(albedo, dtype=np.float64),
+            "albedo": np.ascontiguousarray(albedo, dtype=np.float64),
             "faces": np.ascontiguousarray(faces, dtype=np.int64), "face_normals": np.ascontiguousarray(fn)}
 
 
-def vertex_albedo(meshes: list, textures: list[list]) -> np.ndarray | None:
-    """``(V, 3)`` per-vertex factor of the light a textured surface reflects (None where nothing is textured):
-    each object's base-colour factor (:func:`allfreq.texture.base_factor`) filtered over the texels around each
-    vertex (:func:`allfreq.texture.vertex_footprints`), times the vertex colours' factors where present
-    (``meshes``: ``(vertices, faces, uvs, colors)`` each), 1 for plain objects. An approximation: the bounce
-    takes the colour of the surface around each of a hit triangle's corners, not of the texel hit."""
+def vertex_albedo(meshes: list, textures: list[list], parts: list | None = None) -> np.ndarray | None:
+    """``(V, P, 3)`` per-vertex weights of the view maps a surface reflects with (None where nothing is textured or
+    coloured): each object's base-colour factor (:func:`allfreq.texture.base_factor`) filtered over the texels
+    around each vertex (:func:`allfreq.texture.vertex_footprints`), times the vertex colours' factors where
+    present (``meshes``: ``(vertices, faces, uvs, colors)`` each), in part 0, 1 for plain objects. An object
+    with colour parts (``parts[i]``, :class:`allfreq.brdf.parts.ColourParts`, tail ``split``) takes each part's
+    weight at that colour instead. An approximation: the bounce takes the colour of the surface around each of a
+    hit triangle's corners, not of the texel hit."""
     from .texture import base_factor, first, vertex_footprints
 
+    parts = parts or [None] * len(meshes)
     if all(first(tx, "base_color") is None for tx in textures) and all(m[3] is None for m in meshes):
         return None
-    parts = []
-    for (vertices, faces, uvs, colors), tx in zip(meshes, textures, strict=True):
+    pmax = max([1] + [len(p) for p in parts if p is not None and p.tail == "split"])
+    out = []
+    for (vertices, faces, uvs, colors), tx, cp in zip(meshes, textures, parts, strict=True):
         col = np.ones((vertices.shape[0], 3))
         base = first(tx, "base_color")
         if base is not None and uvs is not None:
             col = base_factor(base, uvs, vertex_footprints(faces, uvs, vertices.shape[0]))
         if colors is not None:
             col = col * colors
-        parts.append(col)
-    return np.concatenate(parts)
+        w = np.zeros((vertices.shape[0], pmax, 3))
+        if cp is not None and cp.tail == "split":
+            w[:, :len(cp)] = cp.at(col)
+        else:
+            w[:, 0] = col
+        out.append(w)
+    return np.concatenate(out)
 
 
 # --------------------------------------------------------------------------------------------- reference

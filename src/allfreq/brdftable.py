@@ -27,7 +27,8 @@ import numpy as np
 from . import brdf as brdf_mod
 from .transport import _atan_unit
 
-__all__ = ["tabulate", "lookup", "N_HALF", "N_DIFF", "N_PHI", "eligible"]
+__all__ = ["tabulate", "tabulate_parts", "lookup", "as_parts", "UNIT_WEIGHTS", "N_HALF", "N_DIFF", "N_PHI",
+           "eligible"]
 
 N_HALF = 64
 N_DIFF = 64
@@ -99,8 +100,10 @@ def _atan2_upper(y, x):
 
 
 @nb.njit(inline="always", cache=True, fastmath=True)
-def _lookup_one(table, ix, iy, iz, ox, oy, oz):
-    """``f(wi, wo)`` (RGB, no cosine) of local unit directions from the table, trilinear."""
+def _lookup_one(tables, beta, ix, iy, iz, ox, oy, oz):
+    """``Σ_p β_p f_p(wi, wo)`` (RGB, no cosine) of local unit directions from the tables ``(P, N_HALF, N_DIFF,
+    N_PHI, 3)`` and one point's weights ``beta (P, 3)`` (:mod:`allfreq.brdf.parts`; one part of weight 1 for a
+    material without parts), trilinear."""
     hx, hy, hz = ix + ox, iy + oy, iz + oz
     hn = math.sqrt(hx * hx + hy * hy + hz * hz)
     if hn < 1e-12:
@@ -119,11 +122,11 @@ def _lookup_one(table, ix, iy, iz, ox, oy, oz):
     dz = st * x + ct * iz
     td = _acos(dz)
     pd = _atan2_upper(abs(y), dx)  # |atan2(y, dx)|
-    return _trilinear(table, th, td, pd)
+    return _trilinear(tables, beta, th, td, pd)
 
 
 @nb.njit(inline="always", cache=True, fastmath=True)
-def _lookup_half(table, c, s, sh, ch, cd, ix, iy, iz):
+def _lookup_half(tables, beta, c, s, sh, ch, cd, ix, iy, iz):
     """:func:`_lookup_one` where the half vector is known, as a sampler of it has it: ``h = (sh c, sh s, ch)``
     (``sh = sin θh``, ``ch = cos θh``, ``(c, s) = (cos φh, sin φh)``), ``cd = wi·h = wo·h`` (cos θd) and ``wi``.
     It saves the half vector's normalisation and one arc cosine's argument; the same value (tests)."""
@@ -131,13 +134,14 @@ def _lookup_half(table, c, s, sh, ch, cd, ix, iy, iz):
     x = c * ix + s * iy  # rotate wi by -φh about z, then by -θh about y: its x there
     y = -s * ix + c * iy
     dx = ch * x - sh * iz
-    return _trilinear(table, th, _acos(cd), _atan2_upper(abs(y), dx))
+    return _trilinear(tables, beta, th, _acos(cd), _atan2_upper(abs(y), dx))
 
 
 @nb.njit(inline="always", cache=True, fastmath=True)
-def _trilinear(table, th, td, pd):
-    """The table trilinear at Rusinkiewicz angles ``θh, θd, φd`` (``φd`` folded into [0, π]): RGB."""
-    nh, nd, npp = table.shape[0], table.shape[1], table.shape[2]
+def _trilinear(tables, beta, th, td, pd):
+    """The tables trilinear at Rusinkiewicz angles ``θh, θd, φd`` (``φd`` folded into [0, π]), summed over the
+    parts with the weights ``beta (P, 3)``: RGB."""
+    nh, nd, npp = tables.shape[1], tables.shape[2], tables.shape[3]
     fu = min(max(math.sqrt(max(th, 0.0) * (2.0 / math.pi)) * (nh - 1), 0.0), nh - 1.0)
     fv = min(max(td * (2.0 / math.pi) * (nd - 1), 0.0), nd - 1.0)
     fw = min(max(pd * (1.0 / math.pi) * (npp - 1), 0.0), npp - 1.0)
@@ -145,43 +149,69 @@ def _trilinear(table, th, td, pd):
     j0 = min(int(fv), nd - 2)
     k0 = min(int(fw), npp - 2)
     a, b, g = fu - i0, fv - j0, fw - k0
-    # the eight corners, unrolled: (1 - g, g) along φd, then θd, then θh
-    t = table[i0, j0]
-    t1 = table[i0, j0 + 1]
-    u = table[i0 + 1, j0]
-    u1 = table[i0 + 1, j0 + 1]
     g0 = 1.0 - g
     b0 = 1.0 - b
     a0 = 1.0 - a
     w000, w001, w010, w011 = a0 * b0 * g0, a0 * b0 * g, a0 * b * g0, a0 * b * g
     w100, w101, w110, w111 = a * b0 * g0, a * b0 * g, a * b * g0, a * b * g
-    r = (w000 * t[k0, 0] + w001 * t[k0 + 1, 0] + w010 * t1[k0, 0] + w011 * t1[k0 + 1, 0]
-         + w100 * u[k0, 0] + w101 * u[k0 + 1, 0] + w110 * u1[k0, 0] + w111 * u1[k0 + 1, 0])
-    gg = (w000 * t[k0, 1] + w001 * t[k0 + 1, 1] + w010 * t1[k0, 1] + w011 * t1[k0 + 1, 1]
-          + w100 * u[k0, 1] + w101 * u[k0 + 1, 1] + w110 * u1[k0, 1] + w111 * u1[k0 + 1, 1])
-    bb = (w000 * t[k0, 2] + w001 * t[k0 + 1, 2] + w010 * t1[k0, 2] + w011 * t1[k0 + 1, 2]
-          + w100 * u[k0, 2] + w101 * u[k0 + 1, 2] + w110 * u1[k0, 2] + w111 * u1[k0 + 1, 2])
+    r = 0.0
+    gg = 0.0
+    bb = 0.0
+    for p in range(tables.shape[0]):
+        # the eight corners, unrolled: (1 - g, g) along φd, then θd, then θh
+        t = tables[p, i0, j0]
+        t1 = tables[p, i0, j0 + 1]
+        u = tables[p, i0 + 1, j0]
+        u1 = tables[p, i0 + 1, j0 + 1]
+        r += beta[p, 0] * (w000 * t[k0, 0] + w001 * t[k0 + 1, 0] + w010 * t1[k0, 0] + w011 * t1[k0 + 1, 0]
+                           + w100 * u[k0, 0] + w101 * u[k0 + 1, 0] + w110 * u1[k0, 0] + w111 * u1[k0 + 1, 0])
+        gg += beta[p, 1] * (w000 * t[k0, 1] + w001 * t[k0 + 1, 1] + w010 * t1[k0, 1] + w011 * t1[k0 + 1, 1]
+                            + w100 * u[k0, 1] + w101 * u[k0 + 1, 1] + w110 * u1[k0, 1] + w111 * u1[k0 + 1, 1])
+        bb += beta[p, 2] * (w000 * t[k0, 2] + w001 * t[k0 + 1, 2] + w010 * t1[k0, 2] + w011 * t1[k0 + 1, 2]
+                            + w100 * u[k0, 2] + w101 * u[k0 + 1, 2] + w110 * u1[k0, 2] + w111 * u1[k0 + 1, 2])
     return r, gg, bb
 
 
 @nb.njit(parallel=True, cache=True, fastmath=True)
-def _lookup(table, wi, wo, out):
+def _lookup(tables, beta, wi, wo, out):
+    step = 1 if beta.shape[0] > 1 else 0  # one row of weights a point, or one for all
     for p in nb.prange(wi.shape[0]):
         if wi[p, 2] <= 0.0 or wo[p, 2] <= 0.0:
             out[p, 0] = 0.0
             out[p, 1] = 0.0
             out[p, 2] = 0.0
             continue
-        r, g, b = _lookup_one(table, wi[p, 0], wi[p, 1], wi[p, 2], wo[p, 0], wo[p, 1], wo[p, 2])
+        r, g, b = _lookup_one(tables, beta[p * step], wi[p, 0], wi[p, 1], wi[p, 2], wo[p, 0], wo[p, 1],
+                              wo[p, 2])
         out[p, 0] = r
         out[p, 1] = g
         out[p, 2] = b
 
 
-def lookup(table: np.ndarray, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-    """``f(wi, wo)`` ``(n, 3)`` from a table at local unit directions ``(n, 3)``; zero below either horizon."""
+#: The weights of a material without parts: one part of weight 1 (the kernels' ``beta (1, 1, 3)``).
+UNIT_WEIGHTS = np.ones((1, 1, 3))
+
+
+def as_parts(table: np.ndarray) -> np.ndarray:
+    """A table ``(N_HALF, N_DIFF, N_PHI, 3)`` or tables ``(P, ...)`` as the kernels' ``(P, ..., 3)`` float32."""
+    t = np.asarray(table, dtype=np.float32)
+    return np.ascontiguousarray(t[None] if t.ndim == 4 else t)
+
+
+def lookup(table: np.ndarray, wi: np.ndarray, wo: np.ndarray, beta: np.ndarray | None = None) -> np.ndarray:
+    """``f(wi, wo)`` ``(n, 3)`` from a table at local unit directions ``(n, 3)``; zero below either horizon. With
+    tables of parts ``(P, ...)``, ``beta`` holds the weights ``(P, 3)`` or one row a direction ``(n, P, 3)``."""
     wi = np.ascontiguousarray(np.atleast_2d(wi), dtype=np.float64)
     wo = np.ascontiguousarray(np.atleast_2d(wo), dtype=np.float64)
+    tables = as_parts(table)
+    b = np.ones((1, tables.shape[0], 3)) if beta is None else np.asarray(beta, dtype=np.float64)
+    b = np.ascontiguousarray(b[None] if b.ndim == 2 else b)
     out = np.empty((wi.shape[0], 3))
-    _lookup(np.ascontiguousarray(table, dtype=np.float32), wi, wo, out)
+    _lookup(tables, b, wi, wo, out)
     return out
+
+
+def tabulate_parts(parts: list) -> np.ndarray:
+    """The tables ``(P, N_HALF, N_DIFF, N_PHI, 3)`` float32 of a material's colour parts
+    (:class:`allfreq.brdf.parts.Decomposition`)."""
+    return np.ascontiguousarray(np.stack([tabulate(p) for p in parts]))

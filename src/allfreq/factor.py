@@ -38,6 +38,7 @@ from .errors import FormatError, SpecError
 __all__ = [
     "Factorization",
     "factorize",
+    "factorize_parts",
     "concentric_to_dir",
     "dir_to_concentric",
     "hemisphere_texel_dirs",
@@ -200,6 +201,9 @@ class Factorization:
     resolution: int
     total_energy: float
     meta: dict[str, Any] = field(default_factory=dict)
+    #: ``(P, K, R, R, 3)`` float32: each colour part's view maps over the shared light maps
+    #: (:func:`factorize_parts`; ``view_maps`` is then their sum at the material's own colour), or None
+    part_view_maps: np.ndarray | None = None
 
     @property
     def terms(self) -> int:
@@ -209,8 +213,9 @@ class Factorization:
         """The first ``k`` terms (the best rank-k approximation, by Eckart–Young)."""
         if not 1 <= k <= self.terms:
             raise SpecError(f"terms must be from 1 to {self.terms}, got {k}")
+        parts = None if self.part_view_maps is None else self.part_view_maps[:, :k]
         return Factorization(self.light_maps[:k], self.view_maps[:k], self.singular_values, dict(self.spec),
-                             self.resolution, self.total_energy, dict(self.meta))
+                             self.resolution, self.total_energy, dict(self.meta), parts)
 
     def light_maps_over_cos(self) -> np.ndarray:
         """``F_k / cos θ`` at the texel centres, ``(K, R, R)`` float32: the smooth part that lookups interpolate."""
@@ -253,9 +258,12 @@ class Factorization:
         """Arrays and a JSON header, as stored in ``.npz`` files and ``.prt`` files."""
         header = {"format": "allfreq.factorization", "version": FORMAT_VERSION, "spec": self.spec,
                   "resolution": self.resolution, "total_energy": self.total_energy, "meta": self.meta}
-        return {"light_maps": self.light_maps.astype(np.float32), "view_maps": self.view_maps.astype(np.float32),
-                "singular_values": self.singular_values.astype(np.float64),
-                "header": np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)}
+        out = {"light_maps": self.light_maps.astype(np.float32), "view_maps": self.view_maps.astype(np.float32),
+               "singular_values": self.singular_values.astype(np.float64),
+               "header": np.frombuffer(json.dumps(header).encode(), dtype=np.uint8)}
+        if self.part_view_maps is not None:
+            out["part_view_maps"] = self.part_view_maps.astype(np.float32)
+        return out
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray], where: str = "factorization") -> Factorization:
@@ -274,8 +282,13 @@ class Factorization:
         k = light.shape[0] if light.ndim == 3 else -1
         if light.shape != (k, r, r) or view.shape != (k, r, r, 3):
             raise FormatError(f"{where}: map shapes {light.shape} and {view.shape} do not match resolution {r}")
+        parts = arrays.get("part_view_maps")
+        if parts is not None:
+            parts = np.asarray(parts, dtype=np.float32)
+            if parts.ndim != 5 or parts.shape[1:] != view.shape:
+                raise FormatError(f"{where}: part view maps {parts.shape} do not match the view maps {view.shape}")
         return cls(light.astype(np.float32), view.astype(np.float32), sv, header["spec"], r,
-                   float(header["total_energy"]), header.get("meta", {}))
+                   float(header["total_energy"]), header.get("meta", {}), parts)
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write an ``.npz`` file (atomically)."""
@@ -408,6 +421,46 @@ def factorize(spec: str | dict[str, Any] | brdf_mod.BRDF, terms: int = 4, resolu
     Factorization
     """
     model = brdf_mod.load(spec)
+    ntex = _check_factor_args(terms, resolution, method)
+    omega = hemisphere_texel_solid_angle(resolution)
+    # Row weights sqrt(Ω_v), column weights sqrt(Ω_l): constant here (equal-area map), kept explicit.
+    a = sample_matrix(model, resolution).reshape(3 * ntex, ntex) * omega
+    light, w, s_all, total, meta = _factor_matrix(a, terms, resolution, randomized, method)
+    view = np.transpose((w / math.sqrt(omega)).reshape(3, resolution, resolution, -1), (3, 1, 2, 0))
+    meta["isotropic"] = model.isotropic
+    return Factorization(light.astype(np.float32), view.astype(np.float32), np.asarray(s_all, dtype=np.float64),
+                         dict(model.spec), resolution, total, meta)
+
+
+def factorize_parts(parts: list[brdf_mod.BRDF], scales, nominal: np.ndarray, spec: dict[str, Any], terms: int = 4,
+                    resolution: int = 32, method: str = "svd") -> Factorization:
+    """Factor the parts ``f_p`` of a material (:mod:`allfreq.brdf.parts`) over **shared** light maps:
+    ``f_p cos θi ≈ Σ_k G_pk(ωo) F_k(ωi)`` for every part ``p``, so that a transport made for the ``F_k`` serves
+    the material at any colour (``Σ_p β_p G_pk`` are its view maps there).
+
+    The matrices of the parts are stacked over the same light columns (as the colour channels are in
+    :func:`factorize`), part ``p``'s rows weighted by ``scales[p]`` (the RMS of its weight over the texture: the
+    fit then minimises the error of the textured material, not of one part); the part view maps are unweighted
+    after. ``nominal (P, 3)``: the weights at the material's own colour; the returned ``view_maps`` are
+    ``Σ_p nominal_p G_p`` and ``part_view_maps`` holds every ``G_p`` ``(P, K, R, R, 3)``.
+    """
+    ntex = _check_factor_args(terms, resolution, method)
+    omega = hemisphere_texel_solid_angle(resolution)
+    scales = np.asarray(scales, dtype=np.float64)
+    blocks = [sample_matrix(brdf_mod.load(p), resolution).reshape(3 * ntex, ntex) * (omega * max(float(k), 1e-12))
+              for p, k in zip(parts, scales, strict=True)]
+    light, w, s_all, total, meta = _factor_matrix(np.concatenate(blocks), terms, resolution, None, method)
+    kk = light.shape[0]
+    w = w.reshape(len(parts), 3 * ntex, kk) / np.maximum(scales, 1e-12)[:, None, None]
+    pv = np.transpose((w / math.sqrt(omega)).reshape(len(parts), 3, resolution, resolution, kk), (0, 4, 2, 3, 1))
+    view = np.einsum("pc,pkyxc->kyxc", np.asarray(nominal, dtype=np.float64), pv)
+    meta["isotropic"] = all(p.isotropic for p in parts)
+    meta["parts"] = len(parts)
+    return Factorization(light.astype(np.float32), view.astype(np.float32), np.asarray(s_all, dtype=np.float64),
+                         dict(spec), resolution, total, meta, pv.astype(np.float32))
+
+
+def _check_factor_args(terms: int, resolution: int, method: str) -> int:
     if method not in METHODS:
         raise SpecError(f"factorization method {method!r} is not allowed (allowed: {', '.join(METHODS)})")
     if not 4 <= resolution <= 128:
@@ -415,9 +468,14 @@ def factorize(spec: str | dict[str, Any] | brdf_mod.BRDF, terms: int = 4, resolu
     ntex = resolution * resolution
     if not 1 <= terms <= ntex:
         raise SpecError(f"terms={terms} is out of range (allowed: 1 to {ntex})")
+    return ntex
+
+
+def _factor_matrix(a: np.ndarray, terms: int, resolution: int, randomized: bool | None, method: str):
+    """The K terms of the weighted matrix ``a (rows, R²)``: light maps ``(K, R, R)``, the row factors ``(rows, K)``
+    (the view side, times ``sqrt(Ω)``), every singular value computed, ``Σ a²`` and the meta."""
+    ntex = resolution * resolution
     omega = hemisphere_texel_solid_angle(resolution)
-    # Row weights sqrt(Ω_v), column weights sqrt(Ω_l): constant here (equal-area map), kept explicit.
-    a = sample_matrix(model, resolution).reshape(3 * ntex, ntex) * omega
     total = float(np.sum(a * a))
     # the NMF needs only its start (the first K singular pairs) and the rank test: the randomised SVD always
     # (0.3 s against 2.5 s for the full SVD at R = 32)
@@ -432,10 +490,8 @@ def factorize(spec: str | dict[str, Any] | brdf_mod.BRDF, terms: int = 4, resolu
     sign = np.where(vt.sum(axis=1) < 0, -1.0, 1.0)
     u, vt = u * sign, vt * sign[:, None]
     light = (vt / math.sqrt(omega)).reshape(terms, resolution, resolution)
-    view = (u * s / math.sqrt(omega)).reshape(3, resolution, resolution, terms)
-    view = np.transpose(view, (3, 1, 2, 0))  # (3, R, R, K) -> (K, R, R, 3)
-    meta = {"svd": "randomized" if use_rand and terms < ntex // 4 else "full", "isotropic": model.isotropic,
-            "method": method}
+    w = u * s
+    meta = {"svd": "randomized" if use_rand and terms < ntex // 4 else "full", "method": method}
     if method == "nmf":
         s_top = np.asarray(s_all, dtype=np.float64)
         k = max(1, min(terms, int(np.sum(s_top[:terms] > NMF_RANK_TOL * s_top[0])) if s_top[0] > 0 else 1))
@@ -450,9 +506,7 @@ def factorize(spec: str | dict[str, Any] | brdf_mod.BRDF, terms: int = 4, resolu
         resid = a - w @ h
         meta["fit_error"] = math.sqrt(float(np.sum(resid * resid)) / total) if total > 0 else 0.0
         light = (h / math.sqrt(omega)).reshape(k, resolution, resolution)
-        view = np.transpose((w / math.sqrt(omega)).reshape(3, resolution, resolution, k), (3, 1, 2, 0))
-    return Factorization(light.astype(np.float32), view.astype(np.float32), np.asarray(s_all, dtype=np.float64),
-                         dict(model.spec), resolution, total, meta)
+    return light, w, s_all, total, meta
 
 
 def random_hemisphere(n: int, rng: np.random.Generator) -> np.ndarray:

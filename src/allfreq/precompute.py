@@ -29,8 +29,10 @@ from . import brdf as brdf_mod
 from . import brdftable
 from . import factor as factor_mod
 from . import refine as refine_mod
+from . import texture as texture_mod
 from ._fileutil import atomic_path
 from ._version import __version__
+from .brdf.parts import ColourParts
 from .envmap import check_cube_size
 from .errors import AllfreqError, SpecError
 from .formats import load_scene
@@ -51,6 +53,8 @@ MIN_KEEP_FRACTION = 0.5
 #: The glossy representations (docs/glossy.md); ``lobe`` is ``split`` with a per-pixel window for near-mirror
 #: lobes (:func:`allfreq.viewside.shade_lobe`).
 GLOSSY_MODES = ("split", "separable", "lobe")
+#: How a texture through a material's colour parts meets the transport (:attr:`Settings.textured_tail`).
+TEXTURED_TAILS = ("split", "ratio")
 
 
 class LobeTail(brdf_mod.BRDF):
@@ -131,6 +135,11 @@ class Settings:
     refine_threshold: float = refine_mod.DEFAULT_THRESHOLD
     chunk: int = 2048
     memory_mb: int = 1024
+    #: how the transport of a material textured through its colour parts (``plastic``, glTF's ``pbr``,
+    #: :mod:`allfreq.brdf.parts`) holds the texture: ``split`` (every part its own view maps over shared light
+    #: maps: exact per colour, the bytes of an untextured object) or ``ratio`` (the material at the texture's mean,
+    #: scaled per pixel by texel / mean); the per-pixel terms sum the parts either way (docs/textures.md)
+    textured_tail: str = "split"
 
     def validate(self) -> Settings:
         check_cube_size(self.cube, "--cube")
@@ -164,6 +173,9 @@ class Settings:
                             "(a stratified m × m grid)")
         if not (math.isfinite(self.bounce_weight) and 1.0 <= self.bounce_weight <= 1000.0):
             raise SpecError(f"--bounce-weight {self.bounce_weight} is out of range (allowed: 1 to 1000)")
+        if self.textured_tail not in TEXTURED_TAILS:
+            raise SpecError(f"--textured-tail {self.textured_tail!r} is not allowed (allowed: "
+                            f"{', '.join(TEXTURED_TAILS)})")
         if self.refine not in ("auto", "off"):
             raise SpecError(f"--refine {self.refine!r} is not allowed (allowed: auto, off)")
         if self.max_vertices < 0:
@@ -282,7 +294,8 @@ class _PassContext:
     idx_dtype: str
     lmaps: list | None = None
     direct: list | None = None
-    #: the bounce pass: ``(V, 3)`` per-vertex factor of the light reflected (textured surfaces), or None
+    #: the bounce pass: ``(V, P, 3)`` per-vertex weights of the view maps (textured surfaces, colour parts:
+    #: :func:`allfreq.bounce.vertex_albedo`), or None
     albedo: np.ndarray | None = None
     #: this process's ``(ray engine, scene arrays)``, when the chunks run here (never sent to a worker)
     local: Any = None
@@ -438,21 +451,33 @@ def _check_output(out) -> Path:
     return out
 
 
-def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str]]:
-    """Every object's factorization, its BRDF table (objects that take the sharp lights, else None), and the
-    method (``nmf`` or ``svd``). Terms that carry no energy are dropped (a Lambert object keeps one)."""
-    facs, tables, methods = [], [], []
+def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str], list]:
+    """Every object's factorization, its BRDF table (objects that take the sharp lights, else None), the method
+    (``nmf`` or ``svd``) and its colour parts (:func:`allfreq.texture.colour_parts`: a dict of the weights, the
+    parts' tables and the tail, or None). Terms that carry no energy are dropped (a Lambert object keeps one)."""
+    facs, tables, methods, colour = [], [], [], []
     for obj in sc.objects:
         # split: an isotropic material takes the sharp lights and non-negative terms; an anisotropic one cannot be
         # tabulated (docs/glossy.md) and keeps the separable SVD, which fits it better than the NMF (measured on
         # Ward α = 0.12 / 0.4: 62.9% against 64.5%); its few negative pixels go to the final clamp
         eligible = cfg.glossy in ("split", "lobe") and brdftable.eligible(obj.brdf)
         method = "nmf" if eligible else "svd"
-        table = brdftable.tabulate(obj.brdf) if eligible else None
+        cp = texture_mod.colour_parts(obj.brdf, obj.textures, obj.mesh.colors)
+        part_tables = None
+        if cp is not None and eligible:  # the material's own table is the sum of its parts' at its colour
+            part_tables = brdftable.tabulate_parts(cp.decomposition.parts)
+            table = np.einsum("pc,phdqc->hdqc", cp.nominal, part_tables).astype(np.float32)
+        else:
+            table = brdftable.tabulate(obj.brdf) if eligible else None
         window = lobe_window(table) if cfg.glossy == "lobe" and table is not None else 0.0
-        fac = factor_mod.factorize(obj.brdf if window == 0 else LobeTail(obj.brdf, window),
-                                   terms=min(cfg.terms, cfg.brdf_resolution ** 2),
-                                   resolution=cfg.brdf_resolution, method=method)
+        terms = min(cfg.terms, cfg.brdf_resolution ** 2)
+        if cp is not None and cfg.textured_tail == "split":
+            tails = [p if window == 0 else LobeTail(p, window) for p in cp.decomposition.parts]
+            fac = factor_mod.factorize_parts(tails, cp.scales, cp.nominal, obj.brdf.spec, terms=terms,
+                                             resolution=cfg.brdf_resolution, method=method)
+        else:
+            fac = factor_mod.factorize(obj.brdf if window == 0 else LobeTail(obj.brdf, window), terms=terms,
+                                       resolution=cfg.brdf_resolution, method=method)
         fac.meta["lobe_window"] = window
         facs.append(fac.truncated(effective_terms(fac, cfg.terms)) if method == "svd" else fac)
         methods.append(method)
@@ -460,7 +485,9 @@ def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str]]:
         lambertian = sv.size < 2 or sv[1] <= RANK_TOL * sv[0]  # rank 1: exact with one term, whatever K is
         sharp = eligible and (not lambertian or cfg.sharp_objects == "all")
         tables.append(table if sharp else None)
-    return facs, tables, methods
+        colour.append(None if cp is None else {"meta": cp.meta(cfg.textured_tail),
+                                               "tables": part_tables if sharp else None})
+    return facs, tables, methods, colour
 
 
 def _run_key(scene_hash: str, cfg: Settings, chunk: int, eps: float) -> str:
@@ -521,9 +548,9 @@ def _refinement_step(sc: Scene, cfg: Settings, coarse: list[bool], budget: int, 
 
 
 def _assemble(sc: Scene, cfg: Settings, facs: list, tables: list, methods: list[str], keep_of: list[int],
-              input_counts: list[int], parts_of) -> tuple[list[dict], int, float, float]:
-    """The per-object arrays of the file from their chunks (``parts_of(i)``), and the rays, quantisation error
-    and norm summed over the chunks."""
+              input_counts: list[int], parts_of, colour: list) -> tuple[list[dict], int, float, float]:
+    """The per-object arrays of the file from their chunks (``parts_of(i)``) and colour parts (``colour``, of
+    :func:`_factor_objects`), and the rays, quantisation error and norm summed over the chunks."""
     objects = []
     rays_all = 0
     err_sum = norm_sum = 0.0
@@ -541,7 +568,8 @@ def _assemble(sc: Scene, cfg: Settings, facs: list, tables: list, methods: list[
                      "factor_error": facs[i].matrix_error(), "factor_method": methods[i],
                      "sharp": tables[i] is not None, "keep": keep_of[i], "input_vertices": input_counts[i],
                      "lobe_window": float(facs[i].meta.get("lobe_window", 0.0)) if tables[i] is not None else 0.0,
-                     "textures": [t.meta() for t in obj.textures]},
+                     "textures": [t.meta() for t in obj.textures]}
+            | ({"parts": colour[i]["meta"]} if colour[i] is not None else {}),
             "factorization": facs[i],
             "textures": list(obj.textures),
             "index": np.concatenate([p["index"] for p in parts]),
@@ -550,6 +578,7 @@ def _assemble(sc: Scene, cfg: Settings, facs: list, tables: list, methods: list[
             "energy": np.concatenate([p["energy"] for p in parts]),
             "visibility": np.concatenate([p["vis"] for p in parts]) if tables[i] is not None else None,
             "brdf_table": tables[i],
+            "part_tables": None if colour[i] is None else colour[i]["tables"],
             "tint": None,
         })
     return objects, rays_all, err_sum, norm_sum
@@ -594,7 +623,7 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
         cfg = replace(cfg, bounces=1 if sc.bounces is None else int(sc.bounces))
     n, keep = cfg.cube, cfg.keep
     eps = RAY_EPSILON * max(sc.diagonal, 1e-12)
-    facs, tables, methods = _factor_objects(sc, cfg)
+    facs, tables, methods, colour = _factor_objects(sc, cfg)
     keep_of = [_object_keep(cfg, f.terms, t is not None) for f, t in zip(facs, tables, strict=True)]
     backend = make_backend(sc.vertices, sc.faces, cfg.backend)
     ray_geometry = (sc.vertices, sc.faces)  # the direct passes trace the input triangles (the same surface)
@@ -686,7 +715,7 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     bar.close()
     run_time = time.perf_counter() - t_run
     objects, rays_all, err_sum, norm_sum = _assemble(sc, cfg, facs, tables, methods, keep_of, input_counts,
-                                                     parts_of)
+                                                     parts_of, colour)
     if cfg.bounces and sc.n_vertices != sum(input_counts):
         backend = make_backend(sc.vertices, sc.faces, cfg.backend)  # the bounce reads the hit triangles' corners
     if cfg.bounces:
@@ -720,7 +749,8 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     return PRTFile(out, written, sc.vertices.astype(np.float32), sc.normals.astype(np.float32),
                    sc.tangents.astype(np.float32), sc.faces.astype(np.int32),
                    [ObjectData(o["meta"], o["factorization"], o["index"], o["value"], o["scale"], o["energy"],
-                               o["visibility"], o["brdf_table"], o["tint"], o["textures"]) for o in objects],
+                               o["visibility"], o["brdf_table"], o["tint"], o["textures"], o["part_tables"])
+                    for o in objects],
                    None if uvs is None else uvs.astype(np.float32),
                    None if colors is None else colors.astype(np.float32))
 
@@ -749,7 +779,9 @@ def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objec
                        lmaps=lmaps,
                        direct=[(o["index"], o["value"], o["scale"]) for o in objects],
                        albedo=bounce_mod.vertex_albedo([(o.mesh.vertices, o.mesh.faces, o.mesh.uvs, o.mesh.colors)
-                                                        for o in sc.objects], [o.textures for o in sc.objects]))
+                                                        for o in sc.objects], [o.textures for o in sc.objects],
+                                                       [ColourParts.from_meta(o["meta"]["parts"])
+                                                        if "parts" in o["meta"] else None for o in objects]))
     if runner is None and todo:  # the scene arrays are built where the chunks run, and only if some are left
         ctx.local = (backend, ctx.scene_arrays())
 

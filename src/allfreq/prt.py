@@ -32,6 +32,10 @@ Layout::
     objects/<i>/factor/brdf_table (N_HALF, N_DIFF, N_PHI, 3) float32   the same objects: the tabulated BRDF
                                   (allfreq.brdftable)
     objects/<i>/transport/bounce_tint (V_i, K_i, 3) float16   --bounces 1 only: RGB tint of the bounce part
+    objects/<i>/factor/part_view_maps (P, K_i, R, R, 3) float32   objects with colour parts (meta["parts"], tail
+                                  "split"; allfreq.brdf.parts): each part's view maps over the shared light maps
+    objects/<i>/factor/part_tables (P, N_HALF, N_DIFF, N_PHI, 3) float32   the same objects where they take the
+                                  sharp lights: each part's tabulated BRDF
 
 Unused slots of a transport row hold index 0 and value 0: they add nothing to a dot product.
 """
@@ -57,14 +61,24 @@ from .factor import Factorization
 from .scene import SceneEnvironment
 from .texture import Texture, has_vertex_colours
 
-__all__ = ["PRT_FORMAT", "PRT_VERSION", "write_prt", "read_prt", "PRTFile", "ObjectData", "sha256_array", "spec_text",
-           "dequantize"]
+__all__ = ["PRT_FORMAT", "PRT_VERSION", "legacy_spec", "write_prt", "read_prt", "PRTFile", "ObjectData", "sha256_array",
+           "spec_text", "dequantize"]
 
 PRT_FORMAT = "allfreq.prt"
-PRT_VERSION = 4
+PRT_VERSION = 5
 #: Versions this reader accepts: 1 is version 2 without bounce coefficients (no ``bounce_tint`` arrays); 2 is
-#: version 3 without textures; 3 is version 4 without vertex colours (``geometry/colors``).
-READABLE_VERSIONS = (1, 2, 3, 4)
+#: version 3 without textures; 3 is version 4 without vertex colours (``geometry/colors``); 4 is version 5 whose
+#: ``plastic`` materials had the Lambertian diffuse part (read as ``coating = "none"``, :func:`legacy_spec`) and no
+#: colour parts.
+READABLE_VERSIONS = (1, 2, 3, 4, 5)
+
+
+def legacy_spec(spec: dict[str, Any], version: int) -> dict[str, Any]:
+    """A material spec of a file of ``version`` as this allfreq reads it: before version 5, ``plastic`` was a
+    Lambertian diffuse part under the lobe (``coating = "none"``, :mod:`allfreq.brdf.plastic`)."""
+    if version < 5 and spec.get("type") == "plastic" and "coating" not in spec:
+        return dict(spec) | {"coating": "none"}
+    return spec
 
 
 def spec_text(spec: dict[str, Any]) -> str:
@@ -117,6 +131,19 @@ class ObjectData:
     tint: np.ndarray | None = None
     #: the object's textures (:class:`allfreq.texture.Texture`), from version 3
     textures: list = field(default_factory=list)
+    #: from version 5, an object with colour parts (``meta["parts"]``, :attr:`parts`) that takes the sharp lights:
+    #: each part's tabulated BRDF ``(P, N_HALF, N_DIFF, N_PHI, 3)`` float32 (``brdf_table`` is their sum at the
+    #: material's own colour)
+    part_tables: np.ndarray | None = None
+
+    @property
+    def parts(self):
+        """The object's colour parts (:class:`allfreq.brdf.parts.ColourParts`), or None."""
+        if "parts" not in self.meta:
+            return None
+        from .brdf.parts import ColourParts
+
+        return ColourParts.from_meta(self.meta["parts"])
 
     def texture(self, role: str):
         """The object's texture of ``role`` (``base_color``, ``emission``) or None."""
@@ -310,6 +337,9 @@ def write_prt(path: str | os.PathLike, attrs: dict[str, Any], geometry: dict[str
                              hashes, f"objects/{i}/transport/visibility")
                 _write_array(fg, "brdf_table", obj["brdf_table"].astype(np.float32), None, hashes,
                              f"objects/{i}/factor/brdf_table")
+            if obj.get("part_tables") is not None:
+                _write_array(fg, "part_tables", np.asarray(obj["part_tables"], dtype=np.float32), None, hashes,
+                             f"objects/{i}/factor/part_tables")
             if obj.get("tint") is not None:
                 _write_array(tg, "bounce_tint", obj["tint"].astype(np.float16), (min(chunk_vertices, index.shape[0]),)
                              + obj["tint"].shape[1:], hashes, f"objects/{i}/transport/bounce_tint")
@@ -383,10 +413,14 @@ def read_prt(path: str | os.PathLike, verify: bool = True) -> PRTFile:
         if geo["normals"].shape != (nv, 3) or geo["tangents"].shape != (nv, 3) or geo["faces"].shape[1:] != (3,):
             raise FormatError(f"{where}: geometry arrays have inconsistent shapes")
         objects = []
+        version = int(attrs["version"])
         for i, meta in enumerate(attrs["objects"]):
             arrays = {k: _read(root, f"objects/{i}/factor/{k}", hashes, verify, where)
-                      for k in ("light_maps", "view_maps", "singular_values", "header")}
+                      for k in ("light_maps", "view_maps", "singular_values", "header", "part_view_maps")
+                      if k != "part_view_maps" or f"objects/{i}/factor/{k}" in hashes}
             fac = Factorization.from_arrays(arrays, f"{where} object {i}")
+            fac.spec = legacy_spec(fac.spec, version)
+            meta["material"] = legacy_spec(meta["material"], version)
             tp = f"objects/{i}/transport"
             index = _read(root, f"{tp}/index", hashes, verify, where)
             value = _read(root, f"{tp}/value", hashes, verify, where)
@@ -416,7 +450,15 @@ def read_prt(path: str | os.PathLike, verify: bool = True) -> PRTFile:
                                   f"{b - a} vertices and {k} terms")
             textures = [Texture.from_meta(tm, _read(root, f"objects/{i}/textures/{j}", hashes, verify, where))
                         for j, tm in enumerate(meta.get("textures", []))]
-            objects.append(ObjectData(meta, fac, index, value, scale, energy, vis, table, tint, textures))
+            ptab = None
+            if f"objects/{i}/factor/part_tables" in hashes:
+                ptab = _read(root, f"objects/{i}/factor/part_tables", hashes, verify, where)
+                if table is None or ptab.shape[1:] != table.shape or "parts" not in meta \
+                        or ptab.shape[0] != len(meta["parts"]["weights"]):
+                    raise FormatError(f"{where}: object {i} part tables {ptab.shape} do not match its BRDF table")
+            if "parts" in meta and fac.part_view_maps is None and meta["parts"].get("tail") == "split":
+                raise FormatError(f"{where}: object {i} has colour parts but no part view maps (truncated?)")
+            objects.append(ObjectData(meta, fac, index, value, scale, energy, vis, table, tint, textures, ptab))
         uvs = _read(root, "geometry/uvs", hashes, verify, where) if "geometry/uvs" in hashes else None
         if uvs is not None and uvs.shape != (nv, 2):
             raise FormatError(f"{where}: texture coordinates {uvs.shape} do not match the {nv} vertices")

@@ -18,7 +18,7 @@ import numba as nb
 import numpy as np
 
 from . import cubemap
-from .brdftable import _lookup_one
+from .brdftable import _lookup_one, as_parts
 
 __all__ = ["light_visibility", "texel_major", "shade_sharp", "shade_sharp_normal", "normal_profile", "orthonormal"]
 
@@ -143,8 +143,10 @@ def light_visibility(bits: np.ndarray, vis_cube: int, normals: np.ndarray, direc
 
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def _shade_sharp(vis, nrm, tng, wo, ldirs, lpow, table, horizon_z, out):
+def _shade_sharp(vis, nrm, tng, wo, ldirs, lpow, table, beta, horizon_z, out):
+    step = 1 if beta.shape[0] > 1 else 0  # one row of weights a point, or one for all
     for i in nb.prange(out.shape[0]):
+        bi = beta[i * step]
         nx, ny, nz, tx, ty, tz, bx, by, bz = orthonormal(nrm[i, 0], nrm[i, 1], nrm[i, 2], tng[i, 0], tng[i, 1],
                                                          tng[i, 2])
         lx, ly, lz = local_view(wo[i, 0], wo[i, 1], wo[i, 2], nx, ny, nz, tx, ty, tz, bx, by, bz, horizon_z)
@@ -161,7 +163,7 @@ def _shade_sharp(vis, nrm, tng, wo, ldirs, lpow, table, horizon_z, out):
                 continue
             ix = dx * tx + dy * ty + dz * tz
             iy = dx * bx + dy * by + dz * bz
-            fr, fg, fb = _lookup_one(table, ix, iy, iz, lx, ly, lz)
+            fr, fg, fb = _lookup_one(table, bi, ix, iy, iz, lx, ly, lz)
             w = v * iz
             r += w * fr * lpow[j, 0]
             g += w * fg * lpow[j, 1]
@@ -172,15 +174,20 @@ def _shade_sharp(vis, nrm, tng, wo, ldirs, lpow, table, horizon_z, out):
 
 
 def shade_sharp(vis: np.ndarray, normals: np.ndarray, tangents: np.ndarray, wo: np.ndarray, directions: np.ndarray,
-                power: np.ndarray, table: np.ndarray, out: np.ndarray, horizon_z: float = 1e-3) -> None:
+                power: np.ndarray, table: np.ndarray, out: np.ndarray, horizon_z: float = 1e-3,
+                beta: np.ndarray | None = None) -> None:
     """Add the sharp lights' radiance to ``out (P, 3)`` float64 at points with interpolated visibility
-    ``vis (P, J)``, world normals and tangents ``(P, 3)`` and unit view directions ``wo (P, 3)`` (toward the eye)."""
+    ``vis (P, J)``, world normals and tangents ``(P, 3)`` and unit view directions ``wo (P, 3)`` (toward the eye).
+    ``table``: the tabulated BRDF, or the tables of a material's colour parts ``(Q, ...)`` summed with each
+    point's weights ``beta (P, Q, 3)`` (:mod:`allfreq.brdf.parts`)."""
     if directions.shape[0] == 0 or out.shape[0] == 0:
         return
+    tables = as_parts(table)
+    b = np.ones((1, tables.shape[0], 3)) if beta is None else beta
     _shade_sharp(np.ascontiguousarray(vis, dtype=np.float32), np.ascontiguousarray(normals, dtype=np.float64),
                  np.ascontiguousarray(tangents, dtype=np.float64), np.ascontiguousarray(wo, dtype=np.float64),
                  np.ascontiguousarray(directions, dtype=np.float64), np.ascontiguousarray(power, dtype=np.float64),
-                 np.ascontiguousarray(table, dtype=np.float32), float(horizon_z), out)
+                 tables, np.ascontiguousarray(b, dtype=np.float64), float(horizon_z), out)
 
 
 #: Samples of :func:`normal_profile`, uniform in ``√(1 − cos θi)`` from 0 to 1 (θi 0 to 90°; near the normal,
@@ -193,18 +200,18 @@ def normal_profile(table: np.ndarray, n: int = NORMAL_PROFILE) -> np.ndarray:
     float64 at ``√(1 − cos θi) = k / (n − 1)``: with ``ωo = n`` the BRDF depends on ``θi`` alone (isotropy), so
     the sharp lights' radiance along the normal (:func:`shade_sharp_normal`) needs one linear lookup of this, no
     trigonometry, instead of the table's trilinear one."""
-    tab = np.ascontiguousarray(table, dtype=np.float32)
-    return _normal_profile(tab, int(n))
+    tabs = as_parts(table)
+    return _normal_profile(tabs, np.ones((tabs.shape[0], 3)), int(n))
 
 
 @nb.njit(cache=True)
-def _normal_profile(table, n):
+def _normal_profile(tables, beta, n):
     out = np.empty((n, 3))
     for k in range(n):
         s = k / (n - 1)
         c = 1.0 - s * s
-        out[k, 0], out[k, 1], out[k, 2] = _lookup_one(table, math.sqrt(max(0.0, 1.0 - c * c)), 0.0, c, 0.0, 0.0,
-                                                      1.0)
+        out[k, 0], out[k, 1], out[k, 2] = _lookup_one(tables, beta, math.sqrt(max(0.0, 1.0 - c * c)), 0.0, c, 0.0,
+                                                      0.0, 1.0)
     return out
 
 

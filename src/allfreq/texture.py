@@ -43,9 +43,9 @@ from .errors import SpecError
 from .images import srgb_to_linear
 
 __all__ = ["Texture", "WRAP_MODES", "FILTERS", "ROLES", "MODES", "uv_footprint_per_world", "vertex_footprints",
-           "checkerboard", "MAX_TEXELS", "RATIO_FLOOR", "base_factor", "apply", "colour_variants", "combine_variants",
-           "sample_footprints", "hit_coordinates", "face_table", "COLOUR_KEYS", "VARIANT_STEP", "TexturedBRDF",
-           "base_affine", "first", "fold_colour", "fold_texture", "emission"]
+           "checkerboard", "MAX_TEXELS", "RATIO_FLOOR", "base_factor", "apply",
+           "sample_footprints", "hit_coordinates", "face_table", "COLOUR_KEYS", "TexturedBRDF",
+           "base_affine", "first", "fold_colour", "fold_texture", "emission", "colour_parts", "SCALE_TEXELS"]
 
 #: Addressing outside [0, 1): glTF's REPEAT / MIRRORED_REPEAT / CLAMP_TO_EDGE, Mitsuba's repeat / mirror / clamp.
 WRAP_MODES = ("repeat", "mirror", "clamp")
@@ -497,25 +497,38 @@ def emission(textures: list, uv: np.ndarray, footprint: np.ndarray | float | Non
 #: The material parameter a base-colour texture stands for, by model.
 COLOUR_KEYS = {"diffuse": "reflectance", "roughconductor": "specular_reflectance", "plastic": "diffuse_reflectance",
                "pbr": "base_color", "blinnphong": "kd"}
-#: The colours at which a ``ratio`` material is evaluated to be reconstructed exactly at any colour
-#: (:func:`colour_variants`): its BRDF is at most quadratic in the colour per channel (glTF's ``pbr`` at a
-#: fractional metallic; plastic and Blinn–Phong are affine), and three samples fix a quadratic. Small values keep
-#: Blinn–Phong's ``kd + ks <= 1`` true.
-VARIANT_STEP = 0.05
+#: Texels of the pyramid level the parts' row scales are measured on (:func:`colour_parts`): at most 64 × 64.
+SCALE_TEXELS = 64 * 64
 
 
-def colour_variants(spec: dict[str, Any]) -> list[dict[str, Any]]:
-    """The material at the colours 0, h and 2h (h = :data:`VARIANT_STEP`) of its textured parameter."""
-    key = COLOUR_KEYS[spec["type"]]
-    return [spec | {key: [float(c)] * 3} for c in (0.0, VARIANT_STEP, 2 * VARIANT_STEP)]
+def colour_parts(brdf, textures: list, vertex_colours: np.ndarray | None = None):
+    """The colour parts (:class:`allfreq.brdf.parts.ColourParts`) of an object whose material's colour varies over
+    its surface, or None: a ``ratio`` base-colour texture, or vertex colours, on a material that is a sum of parts
+    in its colour (:meth:`allfreq.brdf.BRDF.colour_parts`: ``plastic``, ``pbr``, ``blinnphong``). The parts' row
+    scales are the RMS of each weight over the texture's texels (a pyramid level of at most
+    :data:`SCALE_TEXELS`), times the vertex colours' factors where there are some."""
+    from .brdf.parts import ColourParts
 
-
-def combine_variants(f0: np.ndarray, f1: np.ndarray, f2: np.ndarray, colour: np.ndarray) -> np.ndarray:
-    """The quadratic through ``(0, f0), (h, f1), (2h, f2)`` at ``colour`` (per channel, broadcasting)."""
-    h = VARIANT_STEP
-    b = (-3.0 * f0 + 4.0 * f1 - f2) / (2.0 * h)
-    a = (f0 - 2.0 * f1 + f2) / (2.0 * h * h)
-    return f0 + colour * (b + colour * a)
+    base = first(textures, "base_color")
+    varies = (base is not None and base.mode == "ratio") or (vertex_colours is not None
+                                                              and not np.allclose(vertex_colours, 1.0))
+    dec = brdf.colour_parts() if varies else None
+    if dec is None or dec.key != COLOUR_KEYS.get(brdf.spec.get("type")):
+        return None
+    colour = np.broadcast_to(np.asarray(brdf.spec[dec.key], dtype=np.float64), (3,))
+    if base is not None and base.mode == "ratio":
+        level = next(lv for lv in base.levels() if lv.shape[0] * lv.shape[1] <= SCALE_TEXELS)
+        ratio = level.reshape(-1, 3).astype(np.float64) * base_affine(base)[0] + base_affine(base)[1]
+    else:
+        ratio = np.ones((1, 3))
+    if vertex_colours is not None:  # a sample of them (64 beside a texture's level, else 4096)
+        vc = np.asarray(vertex_colours, dtype=np.float64)
+        vc = vc[:: max(1, len(vc) // (64 if ratio.shape[0] > 1 else 4096))]
+        ratio = (ratio[:, None, :] * vc[None]).reshape(-1, 3)
+    parts = ColourParts(dec.weights, colour, decomposition=dec)
+    beta = parts.at(ratio)
+    parts.scales = np.sqrt(np.mean(beta * beta, axis=(0, 2)))
+    return parts
 
 
 def face_table(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray) -> np.ndarray:
@@ -580,20 +593,22 @@ class TexturedBRDF:
 
     ``eval(wi, wo, colour)`` is the material at the base colour ``colour`` (``(3,)`` or one row per direction):
     for a ``scale`` texture the white material times the colour, for a ``ratio`` one (and for vertex colours) the
-    exact material at that colour (:func:`colour_variants`), not the PRT path's texel / mean approximation.
-    Without a colour (or a texture or vertex colours) it is the material as precomputed.
+    exact material at that colour, the sum of its colour parts (:meth:`allfreq.brdf.BRDF.colour_parts`), not the
+    PRT path's approximation of its transport. Without a colour (or a texture or vertex colours) it is the
+    material as precomputed.
     """
 
     def __init__(self, brdf, texture: Texture | None = None, vertex_colours: bool = False) -> None:
-        from . import brdf as brdf_mod
-
         self.brdf, self.texture = brdf, texture
         self.spec = brdf.spec
         self.isotropic = brdf.isotropic
         self.varies = texture is not None or (vertex_colours and brdf.spec.get("type") in COLOUR_KEYS)
         self._parts = None
         if self.varies and (texture is None or texture.mode == "ratio"):
-            self._parts = [brdf_mod.load(v) for v in colour_variants(brdf.spec)]
+            self._parts = brdf.colour_parts()
+            if self._parts is None:  # a material that is linear in its colour: scaled by colour / own colour
+                own = np.broadcast_to(np.asarray(brdf.spec[COLOUR_KEYS[brdf.spec["type"]]], np.float64), 3)
+                self._own = np.where(own > RATIO_FLOOR, own, 1.0)
 
     def colour(self, uv: np.ndarray | None, footprint, factors: np.ndarray | None, count: int) -> np.ndarray | None:
         """The base colour ``(P, 3)`` of ``count`` surface points: the texel at ``uv`` (its factor included) or the
@@ -610,6 +625,9 @@ class TexturedBRDF:
     def eval(self, wi: np.ndarray, wo: np.ndarray, colour: np.ndarray | None = None) -> np.ndarray:
         if colour is None or not self.varies:
             return self.brdf.eval(wi, wo)
-        if self._parts is None:
+        colour = np.asarray(colour, dtype=np.float64)
+        if self.texture is not None and self.texture.mode == "scale":
             return self.brdf.eval(wi, wo) * colour
-        return combine_variants(*(p.eval(wi, wo) for p in self._parts), np.asarray(colour, dtype=np.float64))
+        if self._parts is None:
+            return self.brdf.eval(wi, wo) * (colour / self._own)
+        return self._parts.eval(wi, wo, colour)

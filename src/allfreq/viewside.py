@@ -26,22 +26,23 @@ import numpy as np
 
 from . import texture as texture_mod
 from ._resample import face_st
-from .brdftable import _lookup_half, _lookup_one
+from .brdftable import _lookup_half, _lookup_one, as_parts
 from .sharp import local_view, shade_sharp
 from .sharp import orthonormal as _orthonormal
 from .transport import _concentric
 
-__all__ = ["shade", "shade_from_eye", "shade_points", "shade_vertices", "shade_lobe", "shade_lobe_texels",
-           "lobe_window", "lobe_weight", "lobe_alpha", "Occluder", "HORIZON_Z"]
+__all__ = ["shade", "shade_from_eye", "shade_points", "colour_ratio", "shade_vertices", "shade_lobe",
+           "shade_lobe_texels", "lobe_window", "lobe_weight", "lobe_alpha", "Occluder", "HORIZON_Z"]
 
 #: Views below a point's horizon (silhouettes, interpolated normals) are projected to this height above it.
 HORIZON_Z = 1e-3
 
 
 @nb.njit(inline="always", cache=True, fastmath=True)
-def _shade_one(i, t, nx, ny, nz, tx, ty, tz, bx, by, bz, ox, oy, oz, gmaps, out):
-    """``out[i] = Σ_k G_k(ωo) t[i, k]`` for one point with orthonormal frame (t, b, n) and unit view o."""
-    kk, res = gmaps.shape[0], gmaps.shape[1]
+def _shade_one(i, t, nx, ny, nz, tx, ty, tz, bx, by, bz, ox, oy, oz, gmaps, beta, out):
+    """``out[i] = Σ_p β_p Σ_k G_pk(ωo) t[i, k]`` for one point with orthonormal frame (t, b, n), unit view o,
+    the view maps of the colour parts ``gmaps (P, K, R, R, 3)`` and the point's weights ``beta (P, 3)``."""
+    kk, res = t.shape[1], gmaps.shape[2]
     lz = ox * nx + oy * ny + oz * nz
     lx = ox * tx + oy * ty + oz * tz
     ly = ox * bx + oy * by + oz * bz
@@ -61,42 +62,71 @@ def _shade_one(i, t, nx, ny, nz, tx, ty, tz, bx, by, bz, ox, oy, oz, gmaps, out)
     r = 0.0
     g = 0.0
     b = 0.0
-    for k in range(kk):
-        r += (w00 * gmaps[k, y0, x0, 0] + w01 * gmaps[k, y0, x1, 0] + w10 * gmaps[k, y1, x0, 0]
-              + w11 * gmaps[k, y1, x1, 0]) * t[i, k, 0]
-        g += (w00 * gmaps[k, y0, x0, 1] + w01 * gmaps[k, y0, x1, 1] + w10 * gmaps[k, y1, x0, 1]
-              + w11 * gmaps[k, y1, x1, 1]) * t[i, k, 1]
-        b += (w00 * gmaps[k, y0, x0, 2] + w01 * gmaps[k, y0, x1, 2] + w10 * gmaps[k, y1, x0, 2]
-              + w11 * gmaps[k, y1, x1, 2]) * t[i, k, 2]
+    for pp in range(gmaps.shape[0]):
+        pr = 0.0
+        pg = 0.0
+        pb = 0.0
+        for k in range(kk):
+            gm = gmaps[pp, k]
+            pr += (w00 * gm[y0, x0, 0] + w01 * gm[y0, x1, 0] + w10 * gm[y1, x0, 0] + w11 * gm[y1, x1, 0]) * t[i, k, 0]
+            pg += (w00 * gm[y0, x0, 1] + w01 * gm[y0, x1, 1] + w10 * gm[y1, x0, 1] + w11 * gm[y1, x1, 1]) * t[i, k, 1]
+            pb += (w00 * gm[y0, x0, 2] + w01 * gm[y0, x1, 2] + w10 * gm[y1, x0, 2] + w11 * gm[y1, x1, 2]) * t[i, k, 2]
+        r += beta[pp, 0] * pr
+        g += beta[pp, 1] * pg
+        b += beta[pp, 2] * pb
     out[i, 0] = r
     out[i, 1] = g
     out[i, 2] = b
 
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def shade(t, nrm, tng, wo, gmaps, out):
-    """``out[i] = Σ_k G_k(ωo_i in the frame (tng_i, nrm_i)) t[i, k]`` for ``i`` in ``range(len(out))``.
-
-    ``t (P, K, 3)``, ``nrm, tng, wo (P, 3)`` world space (``wo`` unit, toward the viewer), ``gmaps (K, R, R, 3)``.
-    Normals and tangents are re-orthonormalised (they may come from interpolation).
-    """
+def _shade(t, nrm, tng, wo, gmaps, beta, out):
+    step = 1 if beta.shape[0] > 1 else 0  # one row of weights a point, or one for all
     for i in nb.prange(out.shape[0]):
         nx, ny, nz, tx, ty, tz, bx, by, bz = _orthonormal(nrm[i, 0], nrm[i, 1], nrm[i, 2], tng[i, 0], tng[i, 1],
                                                           tng[i, 2])
-        _shade_one(i, t, nx, ny, nz, tx, ty, tz, bx, by, bz, wo[i, 0], wo[i, 1], wo[i, 2], gmaps, out)
+        _shade_one(i, t, nx, ny, nz, tx, ty, tz, bx, by, bz, wo[i, 0], wo[i, 1], wo[i, 2], gmaps,
+                   beta[i * step], out)
+
+
+def _maps_and_weights(gmaps: np.ndarray, beta: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """View maps ``(K, R, R, 3)`` or a colour parts' ``(P, K, R, R, 3)`` as ``(P, K, R, R, 3)`` float32, and the
+    weights as ``(n, P, 3)`` float64 (``(1, 1, 3)`` ones without parts)."""
+    g = np.asarray(gmaps, dtype=np.float32)
+    g = np.ascontiguousarray(g[None] if g.ndim == 4 else g)
+    b = np.ones((1, g.shape[0], 3)) if beta is None else np.ascontiguousarray(beta, dtype=np.float64)
+    return g, b
+
+
+def shade(t, nrm, tng, wo, gmaps, out, beta=None) -> None:
+    """``out[i] = Σ_k G_k(ωo_i in the frame (tng_i, nrm_i)) t[i, k]`` for ``i`` in ``range(len(out))``.
+
+    ``t (P, K, 3)``, ``nrm, tng, wo (P, 3)`` world space (``wo`` unit, toward the viewer), ``gmaps (K', R, R, 3)``
+    (``K' >= K``). With a material's colour parts (:mod:`allfreq.brdf.parts`), ``gmaps (Q, K', R, R, 3)`` and the
+    points' weights ``beta (P, Q, 3)``: ``out[i] = Σ_q β_iq Σ_k G_qk t[i, k]``. Normals and tangents are
+    re-orthonormalised (they may come from interpolation).
+    """
+    g, b = _maps_and_weights(gmaps, beta)
+    _shade(t, nrm, tng, wo, g, b, out)
 
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def shade_from_eye(t, pos, frames, eye, gmaps, out):
-    """As :func:`shade` for vertices, each seen from the point ``eye``; ``frames (P, 9)`` holds the orthonormal
-    (n, t, b) of every vertex (precomputed once: the vertex frames of a .prt are already orthonormal)."""
+def _shade_from_eye(t, pos, frames, eye, gmaps, beta, out):
     ex, ey, ez = eye[0], eye[1], eye[2]
+    step = 1 if beta.shape[0] > 1 else 0  # one row of weights a point, or one for all
     for i in nb.prange(out.shape[0]):
         ox, oy, oz = ex - pos[i, 0], ey - pos[i, 1], ez - pos[i, 2]
         inv = 1.0 / math.sqrt(ox * ox + oy * oy + oz * oz + 1e-30)
         f = frames[i]
         _shade_one(i, t, f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7], f[8], ox * inv, oy * inv, oz * inv,
-                   gmaps, out)
+                   gmaps, beta[i * step], out)
+
+
+def shade_from_eye(t, pos, frames, eye, gmaps, out, beta=None) -> None:
+    """As :func:`shade` for vertices, each seen from the point ``eye``; ``frames (P, 9)`` holds the orthonormal
+    (n, t, b) of every vertex (precomputed once: the vertex frames of a .prt are already orthonormal)."""
+    g, b = _maps_and_weights(gmaps, beta)
+    _shade_from_eye(t, pos, frames, eye, g, b, out)
 
 
 def shade_points(obj, t: np.ndarray, nrm: np.ndarray, tng: np.ndarray, wo: np.ndarray, gmap: np.ndarray,
@@ -129,6 +159,10 @@ def shade_points(obj, t: np.ndarray, nrm: np.ndarray, tng: np.ndarray, wo: np.nd
         The window's samples per point (default :data:`LOBE_SAMPLES`; a refined pixel's extra samples take
         :data:`LOBE_REFINED_SAMPLES`).
     """
+    parts = obj.parts
+    if parts is not None:
+        _shade_parts(obj, parts, t, nrm, tng, wo, out, vis, transfer, surface, factors, lobe, lobe_samples)
+        return
     shade(np.ascontiguousarray(t, dtype=np.float32), nrm, tng, np.ascontiguousarray(wo), gmap, out)
     if vis is not None:
         shade_sharp(vis, nrm, tng, wo, transfer.light_dirs, transfer.light_power, obj.brdf_table, out, HORIZON_Z)
@@ -145,6 +179,44 @@ def shade_points(obj, t: np.ndarray, nrm: np.ndarray, tng: np.ndarray, wo: np.nd
         surface.modulate(base, out)  # texture.apply's base-colour step, fused with the coordinates
     else:
         texture_mod.apply(obj.textures, out, *surface.coordinates())
+
+
+def colour_ratio(obj, count: int, surface=None, factors: np.ndarray | None = None) -> np.ndarray:
+    """``r (P, 3)``: how a textured object's colour at ``count`` surface points differs from its material's own
+    (:class:`allfreq.brdf.parts.ColourParts`: the point's colour is ``colour ⊙ r``): the vertex colours'
+    interpolated ``factors`` times the base-colour texture's texel / mean (``ratio`` textures) at the
+    ``surface``'s points (ones where neither is)."""
+    r = np.ones((count, 3))
+    if factors is not None:
+        r *= factors
+    base = texture_mod.first(obj.textures, "base_color")
+    if surface is not None and base is not None:
+        surface.modulate(base, r)
+    return r
+
+
+def _shade_parts(obj, parts, t, nrm, tng, wo, out, vis, transfer, surface, factors, lobe, lobe_samples) -> None:
+    """:func:`shade_points` for an object with colour parts: each point's weights ``β(colour ⊙ r)``
+    (:func:`colour_ratio`) sum the parts' view maps (tail ``split``; ``ratio``: the material's own view maps times
+    ``r``) and their tabulated BRDFs in the sharp lights and the window; the emission is added after."""
+    r = colour_ratio(obj, out.shape[0], surface, factors)
+    beta = parts.at(r)
+    tt = np.ascontiguousarray(t, dtype=np.float32)
+    k = tt.shape[1]
+    if parts.tail == "split":
+        shade(tt, nrm, tng, np.ascontiguousarray(wo), obj.factorization.part_view_maps[:, :k], out, beta)
+    else:
+        shade(tt, nrm, tng, np.ascontiguousarray(wo), obj.factorization.view_maps[None, :k], out, r[:, None, :])
+    tables = obj.part_tables if obj.part_tables is not None else obj.brdf_table
+    if vis is not None:
+        shade_sharp(vis, nrm, tng, wo, transfer.light_dirs, transfer.light_power, tables, out, HORIZON_Z, beta)
+    if lobe is not None:
+        corners, bary, window, *occ = lobe
+        shade_lobe(corners, bary, obj.visibility, nrm, tng, wo, transfer.smooth, window, tables, out,
+                   lobe_samples or LOBE_SAMPLES, alpha=lobe_alpha(obj.brdf_table),
+                   occluder=occ[0] if occ else None, beta=beta)
+    if surface is not None and texture_mod.first(obj.textures, "emission") is not None:
+        out += texture_mod.emission(obj.textures, *surface.coordinates())
 
 
 def shade_vertices(obj, t: np.ndarray, pos: np.ndarray, nrm: np.ndarray, tng: np.ndarray, frames: np.ndarray,
@@ -265,13 +337,15 @@ def lobe_blocks(vn: int) -> tuple[np.ndarray, ...]:
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
 def _lobe(corners, bary, bits, nrm, tng, wo, order, start, bdirs, bcos, tdirs, tdw, radiance, window, table,
-          horizon_z, out):
+          beta, horizon_z, out):
     """``out[i] += Σ_ω w(ω) L(ω) V(ω) f(ω, ωo) cos θ dω`` over the texels ``ω`` of the window about the mirror
     direction of ``ωo``, ``V`` interpolated from the corners' visibility bits."""
     cos_w = math.cos(window)
     cos_half = math.cos(0.5 * window)
     nblk = bdirs.shape[0]
+    step = 1 if beta.shape[0] > 1 else 0  # one row of weights a point, or one for all
     for i in nb.prange(out.shape[0]):
+        bi = beta[i * step]
         nx, ny, nz, tx, ty, tz, bx, by, bz = _orthonormal(nrm[i, 0], nrm[i, 1], nrm[i, 2], tng[i, 0], tng[i, 1],
                                                           tng[i, 2])
         lx, ly, lz = local_view(wo[i, 0], wo[i, 1], wo[i, 2], nx, ny, nz, tx, ty, tz, bx, by, bz, horizon_z)
@@ -301,7 +375,7 @@ def _lobe(corners, bary, bits, nrm, tng, wo, order, start, bdirs, bcos, tdirs, t
                        + w2 * min(bits[v2, byte] & m, 1))
                 if vis <= 0.0:
                     continue
-                fr, fg, fb = _lookup_one(table, dx * tx + dy * ty + dz * tz, dx * bx + dy * by + dz * bz, iz,
+                fr, fg, fb = _lookup_one(table, bi, dx * tx + dy * ty + dz * tz, dx * bx + dy * by + dz * bz, iz,
                                          lx, ly, lz)
                 w = vis * iz * tdw[j] * _weight(c, cos_w, cos_half)
                 ar += w * radiance[j, 0] * fr
@@ -313,7 +387,8 @@ def _lobe(corners, bary, bits, nrm, tng, wo, order, start, bdirs, bcos, tdirs, t
 
 
 def shade_lobe_texels(corners: np.ndarray, bary: np.ndarray, bits: np.ndarray, nrm: np.ndarray, tng: np.ndarray,
-                      wo: np.ndarray, radiance: np.ndarray, window: float, table: np.ndarray, out: np.ndarray) -> None:
+                      wo: np.ndarray, radiance: np.ndarray, window: float, table: np.ndarray, out: np.ndarray,
+                      beta: np.ndarray | None = None) -> None:
     """The brute-force reference of :func:`shade_lobe`: the window texel by texel (``--glossy lobe`` until
     2026-12-20; 4–7× :func:`shade_lobe`'s time at GGX α 0.1–0.2, docs/glossy.md).
 
@@ -326,13 +401,14 @@ def shade_lobe_texels(corners: np.ndarray, bary: np.ndarray, bits: np.ndarray, n
     if window <= 0.0 or out.shape[0] == 0:
         return
     vn = int(round(math.sqrt(bits.shape[1] * 8 / 6)))
+    tables = as_parts(table)
+    b = np.ones((1, tables.shape[0], 3)) if beta is None else np.ascontiguousarray(beta, np.float64)
     order, start, bdirs, brad, tdirs, tdw = lobe_blocks(vn)
     bcos = np.cos(np.minimum(window + brad, math.pi))
     _lobe(np.ascontiguousarray(corners, np.int64), np.ascontiguousarray(bary, np.float64),
           np.ascontiguousarray(bits, np.uint8), np.ascontiguousarray(nrm, np.float64),
           np.ascontiguousarray(tng, np.float64), np.ascontiguousarray(wo, np.float64), order, start, bdirs, bcos,
-          tdirs, tdw, np.ascontiguousarray(radiance, np.float64), float(window),
-          np.ascontiguousarray(table, np.float32), HORIZON_Z, out)
+          tdirs, tdw, np.ascontiguousarray(radiance, np.float64), float(window), tables, b, HORIZON_Z, out)
 
 
 # ------------------------------------------------------------------------- the window, importance sampled
@@ -497,7 +573,7 @@ def _occluder(otri, ou, ov, ofaces, orad, on, v0, v1, v2, w0, w1, w2, f, s, t):
 
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def _lobe_sampled(corners, bary, bits, vn, nrm, tng, wo, uv, alpha, mip, mstart, window, lod_bias, table,
+def _lobe_sampled(corners, bary, bits, vn, nrm, tng, wo, uv, alpha, mip, mstart, window, lod_bias, table, beta,
                   horizon_z, otri, ou, ov, ofaces, orad, on, out):
     """``out[i] += (1/S) Σ_s w L V f cos θ / pdf`` over ``S`` GGX samples of the lobe about each point's view."""
     cos_w = math.cos(window)
@@ -508,7 +584,9 @@ def _lobe_sampled(corners, bary, bits, vn, nrm, tng, wo, uv, alpha, mip, mstart,
     texel0 = 4.0 * math.pi / (6.0 * vn * vn)
     cs = np.cos(2.0 * math.pi * uv[:, 1])
     sn = np.sin(2.0 * math.pi * uv[:, 1])
+    step = 1 if beta.shape[0] > 1 else 0  # one row of weights a point, or one for all
     for i in nb.prange(out.shape[0]):
+        bi = beta[i * step]
         nx, ny, nz, tx, ty, tz, bx, by, bz = _orthonormal(nrm[i, 0], nrm[i, 1], nrm[i, 2], tng[i, 0], tng[i, 1],
                                                           tng[i, 2])
         lx, ly, lz = local_view(wo[i, 0], wo[i, 1], wo[i, 2], nx, ny, nz, tx, ty, tz, bx, by, bz, horizon_z)
@@ -576,7 +654,7 @@ def _lobe_sampled(corners, bary, bits, vn, nrm, tng, wo, uv, alpha, mip, mstart,
                 lb += (1.0 - vis) * ob
             if lr <= 0.0 and lg <= 0.0 and lb <= 0.0:
                 continue
-            fr, fg, fb = _lookup_half(table, pc, ps, sh, ch, oh, ix, iy, iz)  # the table at the sampled h
+            fr, fg, fb = _lookup_half(table, bi, pc, ps, sh, ch, oh, ix, iy, iz)  # the table at the sampled h
             k = w * iz / (pdf * ns)
             ar += k * lr * fr
             ag += k * lg * fg
@@ -593,7 +671,7 @@ _MIP: tuple = (None, None, None)
 def shade_lobe(corners: np.ndarray, bary: np.ndarray, bits: np.ndarray, nrm: np.ndarray, tng: np.ndarray,
                wo: np.ndarray, radiance: np.ndarray, window: float, table: np.ndarray, out: np.ndarray,
                samples: int = LOBE_SAMPLES, alpha: float | None = None, lod_bias: float = LOBE_LOD_BIAS,
-               occluder: Occluder | None = None) -> None:
+               occluder: Occluder | None = None, beta: np.ndarray | None = None) -> None:
     """Add the lobe's window to ``out (P, 3)`` (float64) at ``P`` points of one object (``--glossy lobe``).
 
     The object's transport holds the BRDF's tail ``(1 − w) f`` (:func:`lobe_weight`); the window adds the rest,
@@ -615,7 +693,9 @@ def shade_lobe(corners: np.ndarray, bary: np.ndarray, bits: np.ndarray, nrm: np.
     if _MIP[0] is not radiance:  # a render shades a frame in chunks, every one with the transfer's own cube
         _MIP = (radiance, *mip_cube(radiance))
     _, mip, mstart = _MIP
-    a = lobe_alpha(table) if alpha is None else float(alpha)
+    tables = as_parts(table)
+    b = np.ones((1, tables.shape[0], 3)) if beta is None else np.ascontiguousarray(beta, np.float64)
+    a = lobe_alpha(tables.sum(axis=0)) if alpha is None else float(alpha)  # a sum of parts: the same lobe
     if occluder is None:
         occ = (np.full((0, 6), -1, np.int32), np.zeros((0, 6), np.float32), np.zeros((0, 6), np.float32),
                np.zeros((1, 3), np.int64), np.zeros((1, 3), np.float32))
@@ -627,5 +707,5 @@ def shade_lobe(corners: np.ndarray, bary: np.ndarray, bits: np.ndarray, nrm: np.
     _lobe_sampled(np.ascontiguousarray(corners, np.int64), np.ascontiguousarray(bary, np.float64),
                   np.ascontiguousarray(bits, np.uint8), vn, np.ascontiguousarray(nrm, np.float64),
                   np.ascontiguousarray(tng, np.float64), np.ascontiguousarray(wo, np.float64),
-                  hammersley(int(samples)), a, mip, mstart, float(window), float(lod_bias),
-                  np.ascontiguousarray(table, np.float32), HORIZON_Z, *occ, on, out)
+                  hammersley(int(samples)), a, mip, mstart, float(window), float(lod_bias), tables, b, HORIZON_Z,
+                  *occ, on, out)

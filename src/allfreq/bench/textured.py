@@ -128,10 +128,13 @@ def _write_obj(path: Path, v, f, n, uv, texture: str) -> None:
 
 
 def write_scene(folder: Path, size=(160, 120), spp: int = 256, floor: bool = True, textured: bool = True,
-                rings: int = 48, texture_size: int = 512) -> Path:
+                rings: int = 48, texture_size: int = 512, bsdf=None, name: str | None = None,
+                emitters: dict | None = None) -> Path:
     """The textured scene as files in ``folder``: ``scene.xml`` (or ``sphere.xml`` without the floor), the PLY,
     ``body.png``, ``sky.exr``, ``sphere.gltf``, ``sphere.obj`` + ``sphere.mtl``. Returns the XML's path.
-    ``textured=False``: the same scene with each texture replaced by its mean colour (the render-time baseline)."""
+    ``textured=False``: the same scene with each texture replaced by its mean colour (the render-time baseline).
+    ``bsdf``: a function of the body's colour (the bitmap, or its mean as an ``rgb``) to the sphere's BSDF dict
+    (default: ``diffuse``); ``name`` the XML's file name; ``emitters`` replaces the sky map (name → emitter)."""
     folder.mkdir(parents=True, exist_ok=True)
     v, f, n, uv = uv_sphere(rings, 2 * rings)
     _write_ply_uv(folder / "sphere.ply", v, f, n, uv)
@@ -156,13 +159,13 @@ def write_scene(folder: Path, size=(160, 120), spp: int = 256, floor: bool = Tru
                         "film": {"type": "hdrfilm", "width": size[0], "height": size[1], "pixel_format": "rgb",
                                  "rfilter": {"type": "box"}},
                         "sampler": {"type": "independent", "sample_count": spp}},
-             "env": {"type": "envmap", "filename": "sky.exr"},
+             **(emitters if emitters is not None else {"env": {"type": "envmap", "filename": "sky.exr"}}),
              "sphere": {"type": "ply", "filename": "sphere.ply",
-                        "bsdf": {"type": "diffuse", "reflectance": body}}}
+                        "bsdf": ({"type": "diffuse", "reflectance": body} if bsdf is None else bsdf(body))}}
     if floor:
         scene["floor"] = {"type": "rectangle", "to_world": {"scale": 2.5, "rotate": ("x", -90.0)},
                           "bsdf": {"type": "diffuse", "reflectance": checks}}
-    name = ("scene" if floor else "sphere") + ("" if textured else "_flat") + ".xml"
+    name = name or ("scene" if floor else "sphere") + ("" if textured else "_flat") + ".xml"
     return mitsuba_xml.write_xml(folder / name, scene)
 
 

@@ -11,15 +11,16 @@ Models: ``diffuse``, ``roughconductor``, ``plastic``, ``phong``, ``blinnphong``,
 ``ashikhmin_shirley``, ``measured``, ``pbr`` (glTF 2.0 metallic-roughness). Add your own with :func:`register`.
 """
 
-from . import analytic, measured, microfacet
+from . import analytic, measured, microfacet, plastic
 from .analytic import AshikhminShirley, BlinnPhong, Diffuse, Phong, Ward
 from .base import BRDF, REQUIRED, Param, load, load_dict, models, parse_spec, register, registry
 from .measured import Measured
-from .microfacet import MetallicRoughness, Plastic, RoughConductor
+from .microfacet import MetallicRoughness, RoughConductor
+from .plastic import Plastic
 
 __all__ = [
     "BRDF", "Param", "REQUIRED", "register", "registry", "models", "load", "load_dict", "parse_spec",
     "Diffuse", "RoughConductor", "Plastic", "MetallicRoughness", "Phong", "BlinnPhong", "Ward", "AshikhminShirley",
     "Measured",
-    "analytic", "measured", "microfacet",
+    "analytic", "measured", "microfacet", "plastic",
 ]

@@ -24,6 +24,7 @@ import numpy as np
 
 from ..errors import SpecError
 from .base import BRDF, Param, register
+from .parts import Decomposition, PartBRDF, Weight
 
 __all__ = ["Diffuse", "Phong", "BlinnPhong", "Ward", "AshikhminShirley"]
 
@@ -68,6 +69,13 @@ class _PhongFamily(BRDF):
 
     def _eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         return self.params["kd"] / np.pi + self._lobe(wi, wo)[:, None] * self.params["ks"]
+
+    def colour_parts(self) -> Decomposition:
+        """``f = ks · lobe + kd / π`` in the diffuse colour ``kd`` (:mod:`allfreq.brdf.parts`)."""
+        ks = self.params["ks"]
+        return Decomposition([PartBRDF(lambda wi, wo: self._lobe(wi, wo)[:, None] * ks, self.spec, 0),
+                              PartBRDF(lambda wi, wo: np.full(wi.shape[0], 1.0 / np.pi), self.spec, 1)],
+                             [Weight(), Weight(colour="c")], "kd")
 
 
 @register("phong")

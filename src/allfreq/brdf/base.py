@@ -176,6 +176,11 @@ class BRDF:
         """Whether the model is invariant to rotations about the normal."""
         return True
 
+    def colour_parts(self):
+        """The material as parts weighted by its colour parameter (:class:`allfreq.brdf.parts.Decomposition`),
+        or None where the model is not such a sum (then a colour texture can only scale the whole BRDF)."""
+        return None
+
     def eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         """BRDF value (no cosine factor).
 

@@ -1,4 +1,4 @@
-"""Microfacet models: ``roughconductor`` (as Mitsuba 3 defines it) and ``plastic`` (diffuse + glossy lobe).
+"""Microfacet models: ``roughconductor`` (as Mitsuba 3 defines it) and glTF's ``pbr``; the shared terms.
 
 Definitions (Walter et al. 2007; Mitsuba 3 ``microfacet.h`` / ``roughconductor.cpp``), for the half vector
 ``m = normalize(wi + wo)`` in the local frame:
@@ -24,8 +24,9 @@ import numpy as np
 
 from ..errors import SpecError
 from .base import BRDF, Param, register
+from .parts import Decomposition, PartBRDF, Weight
 
-__all__ = ["RoughConductor", "Plastic", "MetallicRoughness", "GLTF_F0", "ggx_d", "beckmann_d", "smith_g1",
+__all__ = ["RoughConductor", "MetallicRoughness", "GLTF_F0", "ggx_d", "beckmann_d", "smith_g1",
            "fresnel_conductor", "fresnel_dielectric"]
 
 _DIST = Param("choice", "ggx", choices=("ggx", "beckmann"), doc="microfacet distribution")
@@ -169,31 +170,6 @@ class RoughConductor(_Microfacet):
         return lobe[:, None] * f * p["specular_reflectance"]
 
 
-@register("plastic")
-class Plastic(_Microfacet):
-    """A diffuse base plus a glossy microfacet lobe (the common "plastic" material).
-
-    ``f = diffuse_reflectance / π + specular_reflectance · F(wi·m) D G / (4 cos θi cos θo)`` with the dielectric
-    Fresnel term of ``int_ior`` (``int_ior = 1`` disables it: F = 1). Keys: ``diffuse_reflectance``,
-    ``specular_reflectance``, ``distribution``, ``alpha`` or ``alpha_u``/``alpha_v``, ``int_ior``.
-    """
-
-    PARAMS = {
-        "diffuse_reflectance": Param("rgb", 0.5, lo=0.0, hi=1.0),
-        "specular_reflectance": Param("rgb", 1.0, lo=0.0, hi=1.0),
-        "distribution": _DIST,
-        "alpha_u": Param("float", 0.1, **_ALPHA),
-        "alpha_v": Param("float", 0.1, **_ALPHA),
-        "int_ior": Param("float", 1.49, lo=1.0, hi=4.0, doc="interior index of refraction (1 = no Fresnel)"),
-    }
-
-    def _eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-        p = self.params
-        lobe, cos_h = self._lobe(wi, wo)
-        fr = fresnel_dielectric(cos_h, p["int_ior"]) if p["int_ior"] > 1.0 else np.ones_like(cos_h)
-        return p["diffuse_reflectance"] / np.pi + (lobe * fr)[:, None] * p["specular_reflectance"]
-
-
 #: The glTF 2.0 dielectric reflectance at normal incidence (Appendix B of the specification).
 GLTF_F0 = 0.04
 #: The smallest α = roughness² the model takes: a smaller one is a mirror no cube map resolves.
@@ -227,14 +203,43 @@ class MetallicRoughness(BRDF):
     def alpha(self) -> float:
         return max(self.params["roughness"] ** 2, GLTF_MIN_ALPHA)
 
-    def _eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
-        p = self.params
+    def _terms(self, wi: np.ndarray, wo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The microfacet lobe ``D G / (4 cos θi cos θo)`` and Schlick's ``s = (1 − |wo·h|)⁵``, each ``(n,)``."""
         a = self.alpha
         h = _norm(wi + wo)
         lobe = ggx_d(h, a, a) * smith_g1(wi, h, a, a, "ggx") * smith_g1(wo, h, a, a, "ggx") \
             / (4.0 * wi[:, 2] * wo[:, 2])
+        return lobe, (1.0 - np.abs(np.sum(wo * h, axis=-1))) ** 5
+
+    def colour_parts(self) -> Decomposition:
+        """``f = A + c ⊙ B + c ⊙ (1 − c) ⊙ C`` in the base colour ``c``, every part ≥ 0 (``a = 0.04 (1 − m)``):
+        ``A = (a (1 − s) + s) lobe``, ``B = (1 − s) (m lobe + 0.96 (1 − m)² / π)``, ``C = m (1 − m) (1 − s) / π``
+        (the ``c²`` of ``(1 − F) c (1 − m) / π``); ``C`` is left out at metallic 0 and 1."""
+        m = float(self.params["metallic"])
+        a = GLTF_F0 * (1.0 - m)
+
+        def part_a(wi, wo):
+            lobe, s = self._terms(wi, wo)
+            return (a * (1.0 - s) + s) * lobe
+
+        def part_b(wi, wo):
+            lobe, s = self._terms(wi, wo)
+            return (1.0 - s) * (m * lobe + (1.0 - GLTF_F0) * (1.0 - m) ** 2 / np.pi)
+
+        def part_c(wi, wo):
+            return m * (1.0 - m) * (1.0 - self._terms(wi, wo)[1]) / np.pi
+
+        parts = [PartBRDF(part_a, self.spec, 0), PartBRDF(part_b, self.spec, 1)]
+        weights = [Weight(), Weight(colour="c")]
+        if 0.0 < m < 1.0:
+            parts.append(PartBRDF(part_c, self.spec, 2))
+            weights.append(Weight(colour="c_c"))
+        return Decomposition(parts, weights, "base_color")
+
+    def _eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        p = self.params
+        lobe, s = self._terms(wi, wo)
         c, m = p["base_color"], p["metallic"]
         f0 = GLTF_F0 * (1.0 - m) + c * m
-        s = (1.0 - np.abs(np.sum(wo * h, axis=-1))) ** 5
         fresnel = f0[None, :] + (1.0 - f0[None, :]) * s[:, None]
         return (1.0 - fresnel) * (c * (1.0 - m))[None, :] / np.pi + fresnel * lobe[:, None]

@@ -48,6 +48,8 @@ SMOOTH_ALPHA = 0.05
 SPHERE_VERTICES = 4000
 #: Rim segments of a tessellated ``disk`` (refinement splits its long radial edges).
 DISK_SEGMENTS = 64
+#: The smallest relative index a coating takes (Mitsuba refuses int_ior = ext_ior: there is no interface).
+MIN_ETA = 1.0001
 #: Mitsuba's default of ``diffuse.reflectance`` and of a shape without a BSDF.
 DEFAULT_REFLECTANCE = 0.5
 
@@ -277,13 +279,15 @@ class _Reader:
         eta = get("eta", 1.49)
         if not isinstance(eta, float):
             raise SpecError(f"{where}: int_ior/ext_ior must be numbers")
-        if eta < 1.0 or eta > 4.0:
-            warn_note(self.notes, f"{where}: relative index {eta:.4g} clamped to [1, 4]")
-            eta = min(max(eta, 1.0), 4.0)
-        if bool(props.get("nonlinear", False)):
-            warn_note(self.notes, f"{where}: nonlinear = true is not modelled (the diffuse part is Lambertian)")
+        if eta <= 1.0 or eta > 4.0:
+            warn_note(self.notes, f"{where}: relative index {eta:.4g} clamped to [{MIN_ETA}, 4]")
+            eta = min(max(eta, MIN_ETA), 4.0)
         tex = self.textured(i, "diffuse_reflectance", params, prefix, where, "ratio")
+        # Mitsuba's own diffuse part (allfreq.brdf.plastic): seen through the rough interface (roughplastic) or the
+        # smooth one (plastic, whose delta lobe is the small GGX above)
         return {"type": "plastic", "distribution": distribution, **alpha, "int_ior": eta,
+                "coating": "smooth" if plugin == "plastic" else "rough",
+                "nonlinear": "true" if bool(props.get("nonlinear", False)) else "false",
                 "diffuse_reflectance": ([float(x) for x in np.clip(tex.mean(), 0, 1)] if tex is not None
                                         else get("diffuse_reflectance", 0.5)),
                 "specular_reflectance": get("specular_reflectance", 1.0)}
