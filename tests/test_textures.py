@@ -187,8 +187,9 @@ def test_wrap_modes_and_the_transform():
 
 
 def test_the_reference_colour_split_is_exact():
-    """A ``ratio`` material (glTF pbr at a fractional metallic has a c² term) evaluated through its three colour
-    variants equals the material made at that colour, for random colours and directions."""
+    """A ``ratio`` material (glTF pbr at a fractional metallic has a c² term, a nonlinear plastic c / (1 − F̄ c))
+    evaluated through its colour parts equals the material made at that colour, for random colours and
+    directions."""
     rng = np.random.default_rng(3)
     wi = rng.normal(size=(64, 3))
     wo = rng.normal(size=(64, 3))
@@ -196,7 +197,8 @@ def test_the_reference_colour_split_is_exact():
     wi /= np.linalg.norm(wi, axis=1, keepdims=True)
     wo /= np.linalg.norm(wo, axis=1, keepdims=True)
     for spec in ("pbr:base_color=[0.5,0.5,0.5],metallic=0.4,roughness=0.5",
-                 "plastic:alpha=0.3,diffuse_reflectance=0.5", "blinnphong:exponent=20,kd=0.4,ks=0.3"):
+                 "plastic:alpha=0.3,diffuse_reflectance=0.5", "plastic:alpha=0.2,nonlinear=true",
+                 "blinnphong:exponent=20,kd=0.4,ks=0.3"):
         brdf = load_brdf(spec)
         tb = tx.TexturedBRDF(brdf, tx.Texture(np.ones((1, 1, 3), np.float32), mode="ratio"))
         for _ in range(3):

@@ -504,24 +504,42 @@ def test_page_draws_and_matches_render(browser, server, tmp_path, side):
     assert (shot[exterior] == 0).all()  # background off: black where the rays miss
 
 
-def test_the_page_draws_textures_as_render_does(browser, tmp_path_factory):
+#: The sphere's BSDF in the textured page test: Mitsuba's diffuse, and a rough plastic whose texture gives the
+#: colour of its diffuse part only (colour parts: the page sums the parts' tables and view maps per pixel).
+PAGE_TEXTURED_BSDFS = {
+    "diffuse": None,
+    "roughplastic": lambda body: {"type": "roughplastic", "distribution": "ggx", "alpha": 0.3, "nonlinear": True,
+                                  "diffuse_reflectance": body},
+    # a near-mirror: the window's samples sum the parts' tables too (its noise: the lobe test's tolerances)
+    "roughplastic-mirror": lambda body: {"type": "roughplastic", "distribution": "ggx", "alpha": 0.12,
+                                         "diffuse_reflectance": body},
+}
+
+
+@pytest.mark.parametrize("bsdf", list(PAGE_TEXTURED_BSDFS))
+@pytest.mark.parametrize("tail", ["split", "ratio"])
+def test_the_page_draws_textures_as_render_does(browser, tmp_path_factory, bsdf, tail):
     """A textured sphere on a checkerboard floor (the bench's textured scene): the page's texture lookups (the
     texture uploaded once, sRGB-decoded and filtered by the GPU) against ``render --spp 1``, to the tolerance of
     the untextured screenshot, with vertex colours on the body as well. The body's texture is magnified here
-    (64 × 64 over the sphere), so both sides read level 0 of the pyramid."""
+    (64 × 64 over the sphere), so both sides read level 0 of the pyramid. The rough plastic takes its colour parts
+    (its highlight white on the dark spots) with either tail of the transport."""
     from allfreq.bench import textured
     from allfreq.formats import load_scene
     from allfreq.images import tonemap
 
+    if bsdf == "diffuse" and tail == "ratio":
+        pytest.skip("a diffuse texture scales the whole BRDF: no tail to choose")
     tmp = tmp_path_factory.mktemp("textured_view")
-    xml = textured.write_scene(tmp, (64, 48), 4, rings=16, texture_size=64)
+    xml = textured.write_scene(tmp, (64, 48), 4, rings=16, texture_size=64, bsdf=PAGE_TEXTURED_BSDFS[bsdf])
     out = tmp / "t.prt"
     sc = load_scene(xml)
     body = sc.objects[0].mesh  # vertex colours on the body too (glTF COLOR_0): the page's per-vertex factor
     body.colors = 0.75 + 0.25 * np.stack([np.sign(body.vertices[:, 0]), np.cos(3 * body.vertices[:, 1]),
                                           -np.sign(body.vertices[:, 0])], axis=1)
-    precompute(sc, out, Settings(cube=16, terms=4, keep=64, refine="off"), quiet=True)
+    precompute(sc, out, Settings(cube=16, terms=4, keep=64, refine="off", textured_tail=tail), quiet=True)
     viewer = Viewer(out)
+    assert (viewer.scene.objects[0].parts is not None) == (bsdf != "diffuse")
     url, stop = start_background(viewer)
     try:
         page = _open(browser, url)
@@ -542,10 +560,16 @@ def test_the_page_draws_textures_as_render_does(browser, tmp_path_factory):
         for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
             sphere &= np.roll(sphere, (dy, dx), axis=(0, 1))
         assert sphere.sum() > 0.2 * sphere.size
-        diff = np.abs(shot - want).max(axis=-1)[sphere]
-        print(f"textured screenshot vs render: mean {diff.mean():.3f}, p99 {np.percentile(diff, 99):.2f} levels")
-        assert diff.mean() < SCREENSHOT_MEAN_LEVELS, diff.mean()
-        assert np.percentile(diff, 99) < SCREENSHOT_P99_LEVELS, np.percentile(diff, 99)
+        if viewer.scene.lobe_windows()[0] > 0:  # the window: two independent estimates, as the lobe test
+            diff = np.abs(shot - want).mean(axis=-1)[sphere]
+            bias = abs(float(shot[sphere].mean() - want[sphere].mean()))
+            print(f"textured near-mirror vs render: mean {diff.mean():.2f} levels, means {bias:.2f} apart")
+            assert diff.mean() < LOBE_MEAN_LEVELS and bias < LOBE_BIAS_LEVELS, (diff.mean(), bias)
+        else:
+            diff = np.abs(shot - want).max(axis=-1)[sphere]
+            print(f"textured screenshot vs render: mean {diff.mean():.3f}, p99 {np.percentile(diff, 99):.2f} levels")
+            assert diff.mean() < SCREENSHOT_MEAN_LEVELS, diff.mean()
+            assert np.percentile(diff, 99) < SCREENSHOT_P99_LEVELS, np.percentile(diff, 99)
         # the texture is there: the sphere's dark spots and orange band, not one flat colour
         assert np.percentile(shot[sphere].sum(axis=1), 5) < 0.5 * np.percentile(shot[sphere].sum(axis=1), 95)
     finally:

@@ -171,7 +171,8 @@ def _cmd_precompute(args: argparse.Namespace) -> int:
                    chunk=args.chunk, memory_mb=args.memory_mb, glossy=args.glossy, vis_cube=args.vis_cube,
                    sharp_objects=args.sharp_objects, budget=args.budget, bounces=args.bounces,
                    bounce_rays=args.bounce_rays, bounce_weight=args.bounce_weight, refine=args.refine,
-                   max_vertices=args.max_vertices, refine_threshold=args.refine_threshold)
+                   max_vertices=args.max_vertices, refine_threshold=args.refine_threshold,
+                   textured_tail=args.textured_tail)
     prt = precompute(args.scene, args.out, cfg, material=args.material, quiet=args.quiet, scheduler=args.scheduler,
                      workers=args.workers)
     if not args.quiet:
@@ -588,6 +589,12 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--budget", choices=["equal", "add"], default="equal",
                    help="equal (default): the visibility bits come out of the transport's coefficients, so a "
                         "vertex stores no more than with --glossy separable; add: on top")
+    q.add_argument("--textured-tail", choices=["split", "ratio"], default="split",
+                   help="how the transport of a textured plastic or glTF pbr holds its texture: split (default: "
+                        "each colour part its own view maps over shared light maps, the bytes of an untextured "
+                        "object) or ratio (the material at the texture's mean times texel / mean); the sharp "
+                        "lights and the near-mirror window take each pixel's own colour either way "
+                        "(docs/textures.md)")
     q.add_argument("--bounces", type=int, choices=[0, 1], default=None,
                    help="1: the transport also holds light reflected once by the scene's surfaces "
                         "(docs/interreflection.md); 0: direct light only. Default: what a Mitsuba XML's integrator "
@@ -640,6 +647,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "--spp samples, every pixel taking all of them): environment, cosine and GGX-lobe sampling "
                         "mixed, the map's own radiance; 0: the quadrature over every texel of --cube (default: "
                         "2048 with --per-pixel, else 0)")
+    q.add_argument("--textured-tail", choices=["split", "ratio"], default="split",
+                   help="how the transport of a textured plastic or glTF pbr holds its texture: split (default: "
+                        "each colour part its own view maps over shared light maps, the bytes of an untextured "
+                        "object) or ratio (the material at the texture's mean times texel / mean); the sharp "
+                        "lights and the near-mirror window take each pixel's own colour either way "
+                        "(docs/textures.md)")
     q.add_argument("--bounces", type=int, choices=[0, 1], default=None,
                    help="0: direct light; 1: plus one bounce, Monte Carlo with its standard error printed "
                         "(default: as the .prt was precomputed, else 1)")

@@ -469,7 +469,8 @@ def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str], li
             table = np.einsum("pc,phdqc->hdqc", cp.nominal, part_tables).astype(np.float32)
         else:
             table = brdftable.tabulate(obj.brdf) if eligible else None
-        window = lobe_window(table) if cfg.glossy == "lobe" and table is not None else 0.0
+        window = lobe_window(_lobe_table(obj.brdf, table, part_tables)) \
+            if cfg.glossy == "lobe" and table is not None else 0.0
         terms = min(cfg.terms, cfg.brdf_resolution ** 2)
         if cp is not None and cfg.textured_tail == "split":
             tails = [p if window == 0 else LobeTail(p, window) for p in cp.decomposition.parts]
@@ -488,6 +489,21 @@ def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str], li
         colour.append(None if cp is None else {"meta": cp.meta(cfg.textured_tail),
                                                "tables": part_tables if sharp else None})
     return facs, tables, methods, colour
+
+
+def _lobe_table(model, table: np.ndarray, part_tables: np.ndarray | None) -> np.ndarray:
+    """The table whose lobe the near-mirror window is sized by (:func:`allfreq.viewside.lobe_window`): the
+    material's colour-independent parts where it has colour parts (its specular lobe: a plastic's diffuse part,
+    seen through its coating, falls off with the angles and is no flat floor to subtract), else its own table."""
+    dec = model.colour_parts()
+    if dec is None:
+        return table
+    own = [p for p, w in enumerate(dec.weights) if w.colour == "one" and w.mix == "one"]
+    if not own:
+        return table
+    if part_tables is not None:
+        return part_tables[own].sum(axis=0)
+    return np.sum([brdftable.tabulate(dec.parts[p]) for p in own], axis=0)
 
 
 def _run_key(scene_hash: str, cfg: Settings, chunk: int, eps: float) -> str:

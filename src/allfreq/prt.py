@@ -248,7 +248,13 @@ class PRTFile:
             src = " (--material)" if m.get("material_source") == "--material" else ""
             lines.append(f"  {m['name']:<16} {spec_text(m['material'])}{src}")
             for t in o.textures:
-                lines.append(f"  {'':<16} texture: {t.describe()}")
+                lines.append(f"  {'':<16} texture: {t.describe(o.parts is not None)}")
+            if o.parts is not None:
+                cp = o.parts
+                lines.append(f"  {'':<16} colour parts: {len(cp)} ({', '.join(w.describe() for w in cp.weights)}), "
+                             f"the per-pixel terms at each pixel's colour; tail "
+                             + ("split (each part its own view maps over the shared light maps)"
+                                if cp.tail == "split" else "ratio (the material at the mean times texel / mean)"))
             if has_vertex_colours(self.colors, *m["vertex_range"]):
                 lines.append(f"  {'':<16} vertex colours (COLOR_0): multiply the base colour per pixel, as factors "
                              "of the material's colour (their mean); exact for the diffuse part, like a ratio texture")

@@ -373,11 +373,12 @@ class Texture:
         h.update(repr(sorted((k, v) for k, v in self.meta().items() if k != "mean")).encode())
         return h.hexdigest()
 
-    def describe(self) -> str:
-        """One line for ``allfreq info``."""
+    def describe(self, parts: bool = False) -> str:
+        """One line for ``allfreq info`` (``parts``: the object's material takes it through its colour parts)."""
         w, h = self.size
-        what = {"base_color": "base colour (× the radiance reflected" + (")" if self.mode == "scale" else
-                                                                           ", texel / mean: approximate)"),
+        what = {"base_color": "base colour (" + ("the colour of the material's parts)" if parts else
+                                                 "× the radiance reflected" + (")" if self.mode == "scale" else
+                                                                                 ", texel / mean: approximate)")),
                 "emission": "emission (added; lights no other surface)"}[self.role]
         return (f"{self.source or 'texture'} {w}x{h} {self.colour_space} {self.texels.dtype}, {what}, "
                 f"{self.filter}{' + mip-maps' if self.mipmap else ''}, wrap {'/'.join(self.wrap)}")

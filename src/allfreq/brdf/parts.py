@@ -57,6 +57,14 @@ class Weight:
         return cls(tuple(d.get("kappa", (1.0, 1.0, 1.0))), str(d.get("colour", "one")), float(d.get("fbar", 0.0)),
                    str(d.get("mix", "one")))
 
+    def describe(self) -> str:
+        """``1``, ``c``, ``c / (1 − 0.6 c)``, ``c (1 − c)``, with the blend weight and a constant where there are."""
+        c = {"one": "1", "c": "c", "c_over": f"c/(1-{self.fbar:.3g}c)", "c_c": "c(1-c)"}[self.colour]
+        k = "" if np.allclose(self.kappa, 1.0) else (f"{self.kappa[0]:.3g}·" if len(set(self.kappa)) == 1
+                                                     else "[" + ",".join(f"{x:.3g}" for x in self.kappa) + "]·")
+        m = {"one": "", "w": "·w", "1-w": "·(1-w)"}[self.mix]
+        return f"{k}{c}{m}"
+
     def scaled(self, k) -> Weight:
         """The same weight times the constant ``k`` (a float or RGB)."""
         return Weight(tuple(np.asarray(self.kappa) * np.broadcast_to(np.asarray(k, dtype=np.float64), 3)),

@@ -54,9 +54,10 @@ COATINGS = ("rough", "smooth", "none")
 #: Cosines of the transmittance table (Mitsuba's ``MI_ROUGH_TRANSMITTANCE_RES``).
 TRANSMITTANCE_RES = 64
 #: Gauss–Legendre nodes per axis of the quadrature over microfacet normals (the CDF of ``D cos θm`` and the
-#: azimuth): at GGX α = 0.2, η = 1.5 the transmittance at 89° moves by 1.5·10⁻⁴ from 256 to 512 nodes and by
-#: < 10⁻⁵ at normal incidence; ``F̄`` by < 10⁻⁶.
-ALBEDO_NODES = 256
+#: azimuth; 0.1 s a material). Against ``mi.BSDF.eval`` of ``roughplastic`` over α 0.05–0.5, η 1.3–1.9 (2026-12-24):
+#: GGX within 0.39% at 128 nodes (0.21% at 256); Beckmann within 0.65% at 128 and at 512 alike: that is Mitsuba's
+#: own quadrature, whose sampler of Beckmann's visible normals is approximate (tests/test_plastic.py).
+ALBEDO_NODES = 128
 
 
 def fresnel_dielectric_full(cos_i: np.ndarray, eta: float) -> tuple[np.ndarray, np.ndarray]:

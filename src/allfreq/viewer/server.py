@@ -191,6 +191,7 @@ class Viewer:
                             # --glossy lobe: the window the page shades per pixel (viewside.shade_lobe), radians
                             "lobe_window": window, "lobe_alpha": viewside.lobe_alpha(o.brdf_table) if window else 0.0,
                             "lobe_samples": viewside.LOBE_SAMPLES, "lobe_lod_bias": viewside.LOBE_LOD_BIAS,
+                            "parts": _parts_info(o),
                             "uvs": bool(o.textures) and p.uvs is not None,
                             "colors": has_vertex_colours(p.colors, a, b),
                             "textures": [_texture_info(t) for t in o.textures] if p.uvs is not None else []})
@@ -233,8 +234,12 @@ class Viewer:
         return self._geometry
 
     def brdf_tables(self) -> bytes:
-        return b"".join(np.ascontiguousarray(o.brdf_table, dtype="<f4").tobytes() for o in self.scene.objects
-                        if o.sharp)
+        """Every object with sharp lights' tabulated BRDF ``(N_HALF, N_DIFF, N_PHI, 3)``, or its colour parts'
+        tables as ``(N_HALF, P, N_DIFF, N_PHI, 3)``: one table of ``P N_DIFF`` θd rows, part after part (gl.js
+        tableTexture, shaders.js brdf)."""
+        return b"".join(np.ascontiguousarray(o.brdf_table if o.part_tables is None else
+                                             np.moveaxis(o.part_tables, 0, 1), dtype="<f4").tobytes()
+                        for o in self.scene.objects if o.sharp)
 
     def vis_bits(self) -> bytes:
         return b"".join(np.ascontiguousarray(o.visibility, dtype=np.uint8).tobytes() for o in self.scene.objects
@@ -242,8 +247,10 @@ class Viewer:
 
     def viewmaps(self) -> bytes:
         if self._viewmaps is None:
-            self._viewmaps = b"".join(np.ascontiguousarray(o.factorization.view_maps, dtype="<f4").tobytes()
-                                      for o in self.scene.objects)
+            # an object of colour parts with the split tail: every part's view maps, part after part
+            self._viewmaps = b"".join(np.ascontiguousarray(
+                o.factorization.view_maps if o.parts is None or o.parts.tail != "split"
+                else o.factorization.part_view_maps, dtype="<f4").tobytes() for o in self.scene.objects)
         return self._viewmaps
 
     def background(self, i: int) -> bytes:
@@ -477,6 +484,22 @@ class Viewer:
         self.closed = True
         self.relight_pool.shutdown(wait=False, cancel_futures=True)
         self.reference_pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _parts_info(o) -> dict | None:
+    """What the page needs of an object's colour parts (:class:`allfreq.brdf.parts.ColourParts`): the weights'
+    recipes as arrays (``code``: the colour term's and the blend term's index in
+    :data:`allfreq.brdf.parts.COLOUR_TERMS` / ``MIX_TERMS``), the material's own colour, the weights there
+    (``nominal``: a drag's per-vertex preview) and the tail; None without parts."""
+    from ..brdf.parts import COLOUR_TERMS, MIX_TERMS
+
+    cp = o.parts
+    if cp is None:
+        return None
+    return {"count": len(cp), "tail": cp.tail, "colour": cp.colour.tolist(),
+            "kappa": [list(w.kappa) for w in cp.weights], "fbar": [float(w.fbar) for w in cp.weights],
+            "code": [[COLOUR_TERMS.index(w.colour), MIX_TERMS.index(w.mix)] for w in cp.weights],
+            "nominal": cp.nominal.tolist()}
 
 
 def _texture_info(t) -> dict:

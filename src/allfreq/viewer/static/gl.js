@@ -28,8 +28,8 @@ export function programs(gl) {
   const objects = new Map();
   return {
     object(k, sharp, perVertex, tex = {}) {
-      const key = [k, sharp, perVertex, tex.base, tex.emit, tex.col, tex.gpu, tex.lobe].map((x) => Number(x || 0))
-        .join(":");
+      const key = [k, sharp, perVertex, tex.base, tex.emit, tex.col, tex.gpu, tex.lobe, tex.parts, tex.split]
+        .map((x) => Number(x || 0)).join(":");
       if (!objects.has(key)) {
         const terms = [...Array(k).keys()];
         objects.set(key, program(gl, OBJECT_VS(terms, sharp, perVertex, tex),
@@ -177,14 +177,15 @@ export function uploadObject(gl, o, { geo, vms, tabs, bits }, at) {
     const nb = (6 * o.vis_cube * o.vis_cube) / 8;
     vis = bitsTexture(gl, new Uint8Array(bits, at.bits, nv * nb), nv, o.vis_cube);
     at.bits += nv * nb;
-    const cells = o.table[0] * o.table[1] * o.table[2];
-    tab = tableTexture(gl, new Float32Array(tabs, at.tabs, cells * 3), o.table);
+    const P = o.parts ? o.parts.count : 1; // a material of colour parts: its parts' tables, stacked
+    const cells = o.table[0] * o.table[1] * o.table[2] * P;
+    tab = tableTexture(gl, new Float32Array(tabs, at.tabs, cells * 3), [o.table[0], o.table[1] * P, o.table[2]]);
     at.tabs += cells * 12;
   }
   gl.bindVertexArray(null);
   const lobe = o.lobe_window > 0 ? lobeArrays(gl, o, geo, at0) : null;
-  // view maps (K, R, R, 3) float32 -> RGBA32F texture R x KR
-  const R = o.resolution, K = o.k;
+  // view maps (K, R, R, 3) float32 -> RGBA32F texture R x KR (colour parts of tail split: (P, K, R, R, 3), P K maps)
+  const R = o.resolution, K = o.k * (o.parts && o.parts.tail === "split" ? o.parts.count : 1);
   const rgba = rgbToRgba(new Float32Array(vms, at.vms, K * R * R * 3), K * R * R);
   at.vms += K * R * R * 12;
   const tex = gl.createTexture();

@@ -18,14 +18,16 @@ const SHARP_UNIFORMS = `
 // The sharp lights (allfreq.sharp.shade_sharp): sum_j v_j f(w_j, wo) max(0, n.w_j) P_j, with f from the
 // tabulated BRDF (allfreq.brdftable._lookup_one: half/difference angles, trilinear on a vertex-centred grid).
 const SHARP_BRDF = `
-  uniform sampler2D uTab;   // BRDF table: width N_HALF, rows theta_d * N_PHI + phi_d
+  uniform sampler2D uTab;   // BRDF tables: width N_HALF, rows (part * N_DIFF + theta_d) * N_PHI + phi_d
   uniform ivec3 uTabN;      // (N_HALF, N_DIFF, N_PHI)
   uniform vec3 uLpow[16];
   // the table's texels are filtered by the GPU (gl.js tableTexture: LINEAR, clamped): one fetch is bilinear in
   // (theta_h, phi_d) within a theta_d block, so two fetches are allfreq.brdftable's trilinear lookup
   vec3 T(float fu, int j, float fw) {
-    return textureLod(uTab, vec2(fu + 0.5, float(j * uTabN.z) + fw + 0.5) / vec2(uTabN.x, uTabN.y * uTabN.z), 0.0).rgb;
+    return textureLod(uTab, vec2(fu + 0.5, float(j * uTabN.z) + fw + 0.5)
+                            / vec2(uTabN.x, PARTS * uTabN.y * uTabN.z), 0.0).rgb;
   }
+  // the sum of the colour parts' tables with this point's weights gBeta (allfreq.brdftable._trilinear)
   vec3 brdf(vec3 wi, vec3 wo) {
     vec3 h = wi + wo;
     float hn = length(h);
@@ -42,7 +44,12 @@ const SHARP_BRDF = `
     float fv = clamp(td / (0.5 * PI) * nd, 0.0, nd);
     float fw = clamp(pd / PI * np, 0.0, np);
     int j0 = min(int(fv), uTabN.y - 2);
-    return mix(T(fu, j0, fw), T(fu, j0 + 1, fw), fv - float(j0));
+    vec3 r = vec3(0.0);
+    for (int p = 0; p < PARTS; p++) {
+      int j = p * uTabN.y + j0;
+      r += gBeta[p] * mix(T(fu, j, fw), T(fu, j + 1, fw), fv - float(j0));
+    }
+    return r;
   }
   vec3 sharpSum(vec3 n, vec3 t, vec3 b, vec3 o, float v[16]) {
     vec3 wo = vec3(dot(o, t), dot(o, b), dot(o, n));
@@ -197,6 +204,20 @@ const LOBE_VERTEX = `
     ivec2 p = bitsAt(uint(gl_VertexID));
     return lobeSumAt(n, t, b, o, p, p, p, vec3(1.0, 0.0, 0.0), uint(gl_VertexID));
   }`;
+// A material of colour parts (allfreq.brdf.parts: tex.parts > 1): f = sum_p beta_p f_p, each beta_p a weight of
+// the pixel's colour uPartColour * r (r: the texture's texel / mean and the vertex colours' factors), computed as
+// allfreq.brdf.parts.evaluate does; without parts PARTS is 1 and gBeta[0] is 1. The tables and (tail split) the
+// view maps come stacked by part.
+const PARTS_GLSL = (parts) => `
+  const int PARTS = ${Math.max(parts || 0, 1)};
+  vec3 gBeta[PARTS];
+  ${parts > 1 ? `uniform vec3 uPartColour; uniform vec3 uPartKappa[PARTS]; uniform ivec2 uPartCode[PARTS];
+  uniform float uPartFbar[PARTS]; uniform vec3 uPartNominal[PARTS]; uniform int uKall;
+  vec3 partWeight(int p, vec3 c, float w) {
+    ivec2 k = uPartCode[p];
+    vec3 b = k.x == 0 ? vec3(1.0) : k.x == 1 ? c : k.x == 2 ? c / (1.0 - uPartFbar[p] * c) : c * (1.0 - c);
+    return uPartKappa[p] * b * (k.y == 0 ? 1.0 : k.y == 1 ? w : 1.0 - w);
+  }` : ""}`;
 // `tex.gpu`: t_k read from the page's own gather pass (gpulight.js: one texel per vertex and term) instead of the
 // streamed attributes. `tex`: the object's textures, { base, emit, col } (allfreq.texture.apply: the reflected radiance times the
 // interpolated vertex colours' factors and the base colour, plus the emission), read at the interpolated texture
@@ -213,6 +234,7 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   ${tex.lobe && !perVertex ? `layout(location = 13) in uvec3 aCorners; flat out uvec3 vCorners; out vec3 vBary;
   int VID() { return int(aCorners[gl_VertexID % 3]); }  // drawn unindexed: the corner's own vertex`
     : "int VID() { return gl_VertexID; }"}
+  ${PARTS_GLSL(tex.parts)}
   ${sharp ? SHARP_UNIFORMS + BITS_GLSL : ""}
   ${sharp && !perVertex ? VIS_SLOTS.map((i) => `out vec4 vV${i};`).join(" ") : ""}
   ${perVertex ? "const float PI = 3.14159265358979;\nuniform vec3 uEye;\nout vec3 vSharp;\n" + SHARP_BRDF : ""}
@@ -229,7 +251,8 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
       vT${k} = texelFetch(uTk, ivec2(r % uTkW, r / uTkW), 0).rgb; }`).join("\n")
       : tVaryings.map((k) => `vT${k} = aT${k};`).join("\n")}
     ${sharp && !perVertex ? VIS_SLOTS.map((i) => `vV${i} = vec4(lightVis(${4 * i}), lightVis(${4 * i + 1}), lightVis(${4 * i + 2}), lightVis(${4 * i + 3}));`).join("\n") : ""}
-    ${perVertex ? `float v[16];
+    ${perVertex ? `${tex.parts > 1 ? "for (int p = 0; p < PARTS; p++) gBeta[p] = uPartNominal[p];" : "gBeta[0] = vec3(1.0);"}
+    float v[16];
     for (int j = 0; j < 16; j++) v[j] = lightVis(j);
     vec3 n = normalize(aNrm), t = normalize(aTng - dot(aTng, n) * n);
     vSharp = sharpSum(n, t, cross(n, t), normalize(uEye - aPos), v);
@@ -247,6 +270,7 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   ${tex.base ? TEXTURE_GLSL("Base") : ""}
   ${tex.emit ? TEXTURE_GLSL("Emit") : ""}
   ${tVaryings.map((k) => `in vec3 vT${k};`).join("\n")}
+  ${PARTS_GLSL(tex.parts)}
   uniform sampler2D uG;     // view maps: K maps of R x R texels stacked vertically (map k at rows kR..kR+R-1)
   uniform int uRes;         // R
   uniform float uScale;     // float16 scale of the transfer frame
@@ -285,15 +309,26 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
     float wx = clamp(fx - float(x0), 0.0, 1.0), wy = clamp(fy - float(y0), 0.0, 1.0);
     float w00 = (1.0 - wx) * (1.0 - wy), w01 = wx * (1.0 - wy), w10 = (1.0 - wx) * wy, w11 = wx * wy;
     vec3 c = vec3(0.0);
-    ${tVaryings.map((k) => `c += (w00 * G(${k}, x0, y0) + w01 * G(${k}, x1, y0)
+    ${tex.parts > 1 ? `vec3 r = vec3(1.0);  // the pixel's colour over the material's own (allfreq.viewside.colour_ratio)
+    ${tex.col ? "r *= vCol;" : ""}
+    ${tex.base ? "r *= texBase();" : ""}
+    for (int p = 0; p < PARTS; p++) gBeta[p] = partWeight(p, uPartColour * r, 0.5);` : "gBeta[0] = vec3(1.0);"}
+    ${tex.parts > 1 && tex.split ? `for (int p = 0; p < PARTS; p++) {  // each part's own view maps (tail split)
+      vec3 cp = vec3(0.0);
+      ${tVaryings.map((k) => `cp += (w00 * G(p * uKall + ${k}, x0, y0) + w01 * G(p * uKall + ${k}, x1, y0)
+                                     + w10 * G(p * uKall + ${k}, x0, y1) + w11 * G(p * uKall + ${k}, x1, y1)) * vT${k};`).join("\n")}
+      c += gBeta[p] * cp;
+    }` : tVaryings.map((k) => `c += (w00 * G(${k}, x0, y0) + w01 * G(${k}, x1, y0)
                                    + w10 * G(${k}, x0, y1) + w11 * G(${k}, x1, y1)) * vT${k};`).join("\n")}
+    ${tex.parts > 1 && !tex.split ? "c *= r;  // tail ratio: the material's own view maps times r" : ""}
     c *= uScale;  // t arrives divided by the frame's scale
     ${sharp && !perVertex ? `c += sharpSum(n, t, b, o, float[16](vV0.x, vV0.y, vV0.z, vV0.w, vV1.x, vV1.y, vV1.z,
                               vV1.w, vV2.x, vV2.y, vV2.z, vV2.w, vV3.x, vV3.y, vV3.z, vV3.w));` : ""}
-    ${perVertex ? "c += vSharp;" : ""}
+    ${perVertex ? (tex.parts > 1 ? "c += vSharp * r;  // a drag's preview: at the material's own colour, times r"
+                                 : "c += vSharp;") : ""}
     ${tex.lobe && !perVertex ? "c += lobeSum(n, t, b, o);" : ""}
-    ${tex.col ? "c *= vCol;" : ""}
-    ${tex.base ? "c *= texBase();" : ""}
+    ${tex.col && !(tex.parts > 1) ? "c *= vCol;" : ""}
+    ${tex.base && !(tex.parts > 1) ? "c *= texBase();" : ""}
     ${tex.emit ? "c += texEmit();" : ""}
     // into the accumulation target: linear radiance, clamped and tone-mapped by RESOLVE_FS
     outColor = uLinear ? vec4(c, 1.0) : vec4(srgb(max(c, 0.0) * exp2(uExposure)), 1.0);

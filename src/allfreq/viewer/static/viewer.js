@@ -537,7 +537,8 @@ function start() {
     // the unindexed draw reads t from a texture by vertex index: the page's own (gpuT) or the streamed t's
     const tk = o.gpuT ? { tex: o.gpu.out.tex, w: o.gpu.ow, k: o.gpu.K }
       : lobe && !coarse && o.lobe.ttex ? { tex: o.lobe.ttex, w: o.lobe.tw, k: o.lobe.tk } : null;
-    const tex = { base: !!o.baseTex, emit: !!o.emitTex, col: !!o.colors, gpu: !!tk, lobe };
+    const tex = { base: !!o.baseTex, emit: !!o.emitTex, col: !!o.colors, gpu: !!tk, lobe,
+                  parts: o.parts ? o.parts.count : 0, split: !!o.parts && o.parts.tail === "split" };
     const prog = progs.object(Math.min(o.kSent, st.k), sharp, sharp && coarse, tex), u = prog.u;
     gl.useProgram(prog.p);
     for (const [name, t, unit] of [["Base", o.baseTex, 3], ["Emit", o.emitTex, 4]]) {
@@ -568,6 +569,15 @@ function start() {
       gl.activeTexture(gl.TEXTURE1);
       gl.bindTexture(gl.TEXTURE_2D, o.tab);
       gl.activeTexture(gl.TEXTURE0);
+    }
+    if (o.parts) { // the material's colour parts: their weights' recipes (allfreq.brdf.parts.evaluate)
+      const q = o.parts;
+      gl.uniform3fv(u.uPartColour, q.colour);
+      gl.uniform3fv(u["uPartKappa[0]"], q.kappa.flat());
+      gl.uniform2iv(u["uPartCode[0]"], q.code.flat());
+      gl.uniform1fv(u["uPartFbar[0]"], q.fbar);
+      gl.uniform3fv(u["uPartNominal[0]"], q.nominal.flat());
+      gl.uniform1i(u.uKall, o.k);
     }
     gl.uniformMatrix4fv(u.uViewProj, false, vp.m);
     gl.uniform3fv(u.uEye, vp.e);
