@@ -384,10 +384,11 @@ def vertex_albedo(meshes: list, textures: list[list], parts: list | None = None)
     with colour parts (``parts[i]``, :class:`allfreq.brdf.parts.ColourParts`, tail ``split``) takes each part's
     weight at that colour instead. An approximation: the bounce takes the colour of the surface around each of a
     hit triangle's corners, not of the texel hit."""
-    from .texture import base_factor, first, vertex_footprints
+    from .texture import base_factor, first, luminance, vertex_footprints
 
     parts = parts or [None] * len(meshes)
-    if all(first(tx, "base_color") is None for tx in textures) and all(m[3] is None for m in meshes):
+    if all(first(tx, "base_color") is None and first(tx, "weight") is None for tx in textures) \
+            and all(m[3] is None for m in meshes):
         return None
     pmax = max([1] + [len(p) for p in parts if p is not None and p.tail == "split"])
     out = []
@@ -399,8 +400,11 @@ def vertex_albedo(meshes: list, textures: list[list], parts: list | None = None)
         if colors is not None:
             col = col * colors
         w = np.zeros((vertices.shape[0], pmax, 3))
+        mix_tex = first(tx, "weight")
+        mix = None if mix_tex is None or uvs is None else \
+            np.clip(luminance(mix_tex.sample(uvs, vertex_footprints(faces, uvs, vertices.shape[0]))), 0, 1)
         if cp is not None and cp.tail == "split":
-            w[:, :len(cp)] = cp.at(col)
+            w[:, :len(cp)] = cp.at(col, mix)
         else:
             w[:, 0] = col
         out.append(w)

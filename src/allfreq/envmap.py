@@ -430,6 +430,50 @@ class ScaledEnvironment(Environment):
         return self.base.power() * self.scale
 
 
+class SunEnvironment(Environment):
+    """``base`` and distant delta lights (Mitsuba's ``directional`` emitter): each sun ``j`` lights along the
+    direction ``directions[j]`` (toward the light) with the irradiance ``irradiance[j]`` (W/m² at normal
+    incidence, RGB: ``∫ L dω`` of the sun).
+
+    A sun is invisible to a ray (:meth:`radiance` is ``base``'s, as Mitsuba's directional emitter is never seen),
+    is an exact sharp light (:func:`allfreq.lights.extract`: its own direction and irradiance, not a texel's), and
+    is splatted into the texel around it on a cube (:meth:`to_cube`: ``irradiance / Ω_texel``), so that whatever
+    meets the light as a cube (the transport of an object without sharp lights, the bounce, the cube quadrature
+    of the per-vertex reference) receives its power at that texel.
+    """
+
+    def __init__(self, base: Environment, directions: np.ndarray, irradiance: np.ndarray) -> None:
+        super().__init__()
+        d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+        e = np.broadcast_to(np.asarray(irradiance, dtype=np.float64), d.shape).copy()
+        norms = np.linalg.norm(d, axis=1)
+        if d.shape[0] == 0 or not (np.isfinite(d).all() and (norms > 0).all() and np.isfinite(e).all()
+                                   and (e >= 0).all()):
+            raise SpecError("a directional light needs a non-zero direction and a finite irradiance >= 0")
+        self.base, self.directions, self.irradiance = base, d / norms[:, None], e
+        self.name = f"{base.name} + {d.shape[0]} sun" + ("s" if d.shape[0] > 1 else "")
+        self.layout = base.layout
+        self.clamped = getattr(base, "clamped", 0)
+
+    def resolution(self) -> str:
+        return self.base.resolution()
+
+    def radiance(self, dirs: np.ndarray) -> np.ndarray:
+        return self.base.radiance(dirs)
+
+    def _make_cube(self, n: int) -> np.ndarray:
+        cube = np.array(self.base.to_cube(n), dtype=np.float32)
+        flat = cube.reshape(-1, 3)
+        sa = cubemap.texel_solid_angles(n).reshape(-1)
+        for d, e in zip(self.directions, self.irradiance, strict=True):
+            k = int(cubemap.dir_to_texel(d, n))
+            flat[k] += (e / sa[k]).astype(np.float32)
+        return cube
+
+    def power(self) -> np.ndarray:
+        return self.base.power() + self.irradiance.sum(axis=0)
+
+
 # --------------------------------------------------------------------------------------------- rotation
 @lru_cache(maxsize=8)
 def rotation_weights(n: int, s: int = ROTATION_SAMPLES) -> np.ndarray:

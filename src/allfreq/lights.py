@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import cubemap
-from .envmap import Environment, ImageEnvironment, luminance
+from .envmap import Environment, ImageEnvironment, SunEnvironment, luminance
 
 __all__ = ["SharpLights", "extract", "extract_cached", "EXTRACT_CUBE", "MAX_LIGHTS", "MAX_SOLID_ANGLE",
            "MIN_RATIO"]
@@ -99,8 +99,16 @@ def extract(env: Environment, max_lights: int = MAX_LIGHTS, max_solid_angle: flo
     """Take the compact bright part of ``env`` out as at most ``max_lights`` directional lights.
 
     The lights and the smooth rest add up to the environment's power on the ``6 × n × n`` cube exactly (up to
-    float32 rounding): ``Σ power + ∫ L_smooth = ∫ L``.
+    float32 rounding): ``Σ power + ∫ L_smooth = ∫ L``. The suns of a
+    :class:`allfreq.envmap.SunEnvironment` are lights of their own (last, and counted first against
+    ``max_lights``), its base's compact bright part the others.
     """
+    if isinstance(env, SunEnvironment):  # the suns are exact lights; the rest is found in the environment
+        suns = min(max_lights, env.directions.shape[0])
+        rest = extract(env.base, max_lights - suns, max_solid_angle, min_ratio, n)
+        return SharpLights(np.concatenate([rest.directions.reshape(-1, 3), env.directions[:suns]]),
+                           np.concatenate([rest.power.reshape(-1, 3), env.irradiance[:suns]]), rest.threshold,
+                           rest.smooth)
     cube = np.asarray(env.to_cube(n), dtype=np.float64)
     if max_lights < 1:
         return SharpLights(np.zeros((0, 3)), np.zeros((0, 3)), float("inf"), env)

@@ -42,6 +42,7 @@ from .transport import RayBuffers, bytes_per_vertex, cast_chunk, shade_chunk, vi
 from .viewside import lobe_weight, lobe_window
 from .visibility import CHOICES as BACKEND_CHOICES
 from .visibility import RAY_EPSILON, make_backend, resolve
+from .visibility.cutout import Cutouts
 
 __all__ = ["Settings", "precompute", "Interrupted", "effective_terms"]
 
@@ -297,6 +298,8 @@ class _PassContext:
     #: the bounce pass: ``(V, P, 3)`` per-vertex weights of the view maps (textured surfaces, colour parts:
     #: :func:`allfreq.bounce.vertex_albedo`), or None
     albedo: np.ndarray | None = None
+    #: the cut-outs of ``faces`` (:class:`allfreq.visibility.cutout.Cutouts`), or None
+    cutouts: Any = None
     #: this process's ``(ray engine, scene arrays)``, when the chunks run here (never sent to a worker)
     local: Any = None
 
@@ -326,7 +329,8 @@ class _PassContext:
             return self.local
         from .cluster import worker_context
 
-        return worker_context(self.token, lambda: (make_backend(self.vertices, self.faces, self.cfg.backend),
+        return worker_context(self.token, lambda: (make_backend(self.vertices, self.faces, self.cfg.backend,
+                                                                cutouts=self.cutouts),
                                                    self.scene_arrays() if self.direct is not None else None))
 
 
@@ -336,7 +340,13 @@ def _direct_context(token: str, sc: Scene, geometry, facs, tables, keep_of, cfg:
     chunks here cast with that engine directly, not through :meth:`_PassContext.resources`)."""
     return _PassContext(token, geometry[0], geometry[1],
                         [(o.mesh.vertices, o.mesh.normals, o.mesh.tangents) for o in sc.objects], facs,
-                        [t is not None for t in tables], keep_of, cfg, eps, np.dtype(idx_dtype).name)
+                        [t is not None for t in tables], keep_of, cfg, eps, np.dtype(idx_dtype).name,
+                        cutouts=geometry[2] if len(geometry) > 2 else None)
+
+
+def _cutouts(sc: Scene):
+    """The scene's cut-out triangles (objects with an ``opacity`` texture, :mod:`allfreq.visibility.cutout`)."""
+    return Cutouts.of(sc.faces, sc.uvs, [(o.face_range, o.textures) for o in sc.objects])
 
 
 def _shade_direct(ctx: _PassContext, w: tuple[int, int, int], rays) -> dict[str, np.ndarray]:
@@ -472,7 +482,9 @@ def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str], li
         window = lobe_window(_lobe_table(obj.brdf, table, part_tables)) \
             if cfg.glossy == "lobe" and table is not None else 0.0
         terms = min(cfg.terms, cfg.brdf_resolution ** 2)
-        if cp is not None and cfg.textured_tail == "split":
+        # a blend's textured weight mixes its materials per pixel: only each part's own view maps hold that
+        tail = "split" if cp is not None and cp.mixes else cfg.textured_tail
+        if cp is not None and tail == "split":
             tails = [p if window == 0 else LobeTail(p, window) for p in cp.decomposition.parts]
             fac = factor_mod.factorize_parts(tails, cp.scales, cp.nominal, obj.brdf.spec, terms=terms,
                                              resolution=cfg.brdf_resolution, method=method)
@@ -486,7 +498,7 @@ def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str], li
         lambertian = sv.size < 2 or sv[1] <= RANK_TOL * sv[0]  # rank 1: exact with one term, whatever K is
         sharp = eligible and (not lambertian or cfg.sharp_objects == "all")
         tables.append(table if sharp else None)
-        colour.append(None if cp is None else {"meta": cp.meta(cfg.textured_tail),
+        colour.append(None if cp is None else {"meta": cp.meta(tail),
                                                "tables": part_tables if sharp else None})
     return facs, tables, methods, colour
 
@@ -641,8 +653,9 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     eps = RAY_EPSILON * max(sc.diagonal, 1e-12)
     facs, tables, methods, colour = _factor_objects(sc, cfg)
     keep_of = [_object_keep(cfg, f.terms, t is not None) for f, t in zip(facs, tables, strict=True)]
-    backend = make_backend(sc.vertices, sc.faces, cfg.backend)
-    ray_geometry = (sc.vertices, sc.faces)  # the direct passes trace the input triangles (the same surface)
+    cut = _cutouts(sc)
+    backend = make_backend(sc.vertices, sc.faces, cfg.backend, cutouts=cut)
+    ray_geometry = (sc.vertices, sc.faces, cut)  # the direct passes trace the input triangles (the same surface)
     per_vertex = bytes_per_vertex(n, cfg.supersample, max(f.terms for f in facs), keep)
     chunk = max(1, min(cfg.chunk, (cfg.memory_mb * 1_000_000) // (2 * per_vertex)))  # two chunks in flight
     scene_hash = sc.content_hash()  # of the input scene, before any refinement
@@ -733,7 +746,8 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     objects, rays_all, err_sum, norm_sum = _assemble(sc, cfg, facs, tables, methods, keep_of, input_counts,
                                                      parts_of, colour)
     if cfg.bounces and sc.n_vertices != sum(input_counts):
-        backend = make_backend(sc.vertices, sc.faces, cfg.backend)  # the bounce reads the hit triangles' corners
+        # the bounce reads the hit triangles' corners
+        backend = make_backend(sc.vertices, sc.faces, cfg.backend, cutouts=_cutouts(sc))
     if cfg.bounces:
         b_time, b_rays = _bounce_pass(sc, cfg, facs, keep_of, objects, work, partial, backend, eps, idx_dtype,
                                       quiet, lambda t: save_manifest(run_time + t), runner, key)
@@ -792,7 +806,7 @@ def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objec
     ctx = _PassContext(f"{key}/bounce", sc.vertices, sc.faces,
                        [(o.mesh.vertices, o.mesh.normals, o.mesh.tangents) for o in sc.objects], facs,
                        [bool(o["meta"]["sharp"]) for o in objects], keep_of, cfg, eps, np.dtype(idx_dtype).name,
-                       lmaps=lmaps,
+                       lmaps=lmaps, cutouts=_cutouts(sc),
                        direct=[(o["index"], o["value"], o["scale"]) for o in objects],
                        albedo=bounce_mod.vertex_albedo([(o.mesh.vertices, o.mesh.faces, o.mesh.uvs, o.mesh.colors)
                                                         for o in sc.objects], [o.textures for o in sc.objects],

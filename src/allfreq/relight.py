@@ -208,9 +208,20 @@ class Lighting:
         self.prepare(n)
         return self._cubes["direct"][n]
 
-    def cube(self, n: int) -> np.ndarray:
-        """The rotated, exposed environment on a ``6 × n × n`` cube, ``(6, n, n, 3)`` (a copy of the cached one)."""
+    def cube(self, n: int, suns: bool = True) -> np.ndarray:
+        """The rotated, exposed environment on a ``6 × n × n`` cube, ``(6, n, n, 3)`` (a copy of the cached one);
+        ``suns=False``: without the splat of its directional suns (:meth:`suns`, shaded apart)."""
+        if not suns and isinstance(self.base, envmap.SunEnvironment):
+            rest = self.base.base if self.env is self.base else self.base.base.rotated(self.rotation)
+            return np.asarray(rest.to_cube(n), dtype=np.float32) * np.float32(self.scale)
         return self._full_cube(n).copy()
+
+    def suns(self) -> tuple[np.ndarray, np.ndarray]:
+        """The environment's directional suns (:class:`allfreq.envmap.SunEnvironment`), rotated and exposed:
+        directions toward them ``(J, 3)`` and irradiance ``(J, 3)`` (``(0, 3)`` each without)."""
+        if not isinstance(self.base, envmap.SunEnvironment):
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        return self.base.directions @ self.rotation.T, self.base.irradiance * self.scale
 
     def sparse(self, n: int) -> wavelet.SparseLight:
         """The M-term approximation at face resolution ``n`` (cached)."""
@@ -491,8 +502,11 @@ class PRTScene:
     def backend(self):
         if self._backend is None:
             from .visibility import make_backend
+            from .visibility.cutout import Cutouts
 
-            self._backend = make_backend(self.prt.vertices, self.prt.faces, "embree")
+            p = self.prt
+            cut = Cutouts.of(p.faces, p.uvs, [(tuple(o.meta["face_range"]), o.textures) for o in self.objects])
+            self._backend = make_backend(p.vertices, p.faces, "embree", cutouts=cut)
         return self._backend
 
     def columns(self) -> list[_Columns]:

@@ -463,6 +463,44 @@ def _shade_points_reference(backend, points, normals, tangents, eyes, materials,
     return out
 
 
+def _local_frames(normals, tangents, eyes):
+    """``(frames (P, 3, 3), wo (P, 3))``: each point's (tangent, bitangent, normal) rows and its unit view in them,
+    a view from below the horizon projected onto it (as render does)."""
+    nrm = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    tng = tangents - np.sum(tangents * nrm, axis=1, keepdims=True) * nrm
+    tng /= np.linalg.norm(tng, axis=1, keepdims=True)
+    frames = np.stack([tng, np.cross(nrm, tng), nrm], axis=1)
+    wo = np.einsum("pij,pj->pi", frames, eyes)
+    low = wo[:, 2] < HORIZON_Z
+    if low.any():
+        xy = wo[low, :2]
+        norm = np.linalg.norm(xy, axis=1, keepdims=True)
+        xy = np.where(norm > 0, xy / np.maximum(norm, 1e-300), [1.0, 0.0]) * math.sqrt(1 - HORIZON_Z**2)
+        wo[low] = np.concatenate([xy, np.full((xy.shape[0], 1), HORIZON_Z)], axis=1)
+    return frames, wo
+
+
+def _sun_light(backend, points, normals, tangents, eyes, materials, dirs, irradiance, eps, colours=None):
+    """``Σ_j f(ω_j, ωo) cos θ_j V(ω_j) E_j`` at points ``(P, 3)``: the directional suns (``dirs (J, 3)`` toward
+    them, irradiance ``(J, 3)``), one shadow ray each, with the full BRDF at each point's colour. ``(P, 3)``."""
+    mats, which = materials
+    frames, wo = _local_frames(normals, tangents, eyes)
+    nrm = frames[:, 2]
+    out = np.zeros((points.shape[0], 3))
+    for d, e in zip(dirs, irradiance, strict=True):
+        cos = nrm @ d
+        lit = np.flatnonzero(cos > 0)
+        if not lit.size:
+            continue
+        lit = lit[~backend.occluded(points[lit] + eps * nrm[lit], np.broadcast_to(d, (lit.size, 3)))]
+        wi = np.einsum("pij,j->pi", frames[lit], d)
+        for i in np.unique(which[lit]):
+            sel = lit[which[lit] == i]
+            c = None if colours is None or np.isnan(colours[sel, 0]).all() else colours[sel]
+            out[sel] += mats[i].eval(wi[which[lit] == i], wo[sel], c) * (cos[sel, None] * e)
+    return out
+
+
 def _shade_points_sampled(backend, points, normals, tangents, eyes, materials, light, sampler, rays, eps,
                           rng: np.random.Generator, progress=None, colours=None) -> np.ndarray:
     """``∫ V f cos L dω`` at points ``(P, 3)`` by Monte Carlo (:func:`allfreq.direct.direct_light`: ``rays`` rays
@@ -612,16 +650,22 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         bounce_rays = PIXEL_BOUNCE_RAYS if per_pixel and light_rays else 64
     if bounces and math.isqrt(max(bounce_rays, 0)) ** 2 != bounce_rays:  # before any work, not after the direct part
         raise SpecError(f"--bounce-rays {bounce_rays} must be a square number (a stratified m × m grid)")
-    backend = make_backend(verts, faces, "embree")
+    from .visibility.cutout import Cutouts
+
+    backend = make_backend(verts, faces, "embree",
+                           cutouts=Cutouts.of(faces, uvs, [(fr, tx) for (_, fr, _), tx in zip(objs, textures,
+                                                                                              strict=True)]))
     eps = RAY_EPSILON * diag
-    cube_l = light.cube(cube) if bounces or not light_rays else None  # the quadrature's, the bounce's hits
+    cube_l = light.cube(cube) if bounces or not light_rays else None  # the bounce's hits (a sun splatted)
+    cube_d = light.cube(cube, suns=False) if not light_rays else None  # the quadrature's (suns shaded apart)
+    sun_dirs, sun_e = light.suns()
     sampler = None
     if light_rays:
         from .direct import SAMPLER_CUBE, EnvironmentSampler
 
         if light_rays < 0:
             raise SpecError(f"--light-rays {light_rays} must be 0 (the cube quadrature) or positive")
-        sampler = EnvironmentSampler(light.cube(SAMPLER_CUBE))
+        sampler = EnvironmentSampler(light.cube(SAMPLER_CUBE, suns=False))
     mats = [texture_mod.TexturedBRDF(b, texture_mod.first(tx, "base_color") if uvs is not None else None,
                                      texture_mod.has_vertex_colours(colors, *vr))
             for (vr, _, b), tx in zip(objs, textures, strict=True)]
@@ -653,16 +697,19 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
             for i, m in enumerate(mats):
                 sel = which == i
                 if m.varies and sel.any():
-                    colours[sel] = m.colour(None if uv is None else uv[sel], None if fp is None else fp[sel],
-                                            None if fac is None else fac[sel], int(sel.sum()))
+                    c = m.colour(None if uv is None else uv[sel], None if fp is None else fp[sel],
+                                 None if fac is None else fac[sel], int(sel.sum()))
+                    colours[np.flatnonzero(sel)[:, None], np.arange(c.shape[1])[None]] = c
         share = len(offs) if light_rays and per_pixel else 1  # per pixel: its rays shared among its samples
         if light_rays:
             rays = max(1, light_rays // share)
             out = _shade_points_sampled(backend, pts, nrm, tng, eyes, (mats, which), light, sampler, rays,
                                         eps, rng, bar, colours=colours)
         else:
-            out = _shade_points_reference(backend, pts, nrm, tng, eyes, (mats, which), cube_l, cube, eps, bar,
+            out = _shade_points_reference(backend, pts, nrm, tng, eyes, (mats, which), cube_d, cube, eps, bar,
                                           colours=colours)
+        if sun_dirs.shape[0]:  # directional suns: exact, with a shadow ray each
+            out = out + _sun_light(backend, pts, nrm, tng, eyes, (mats, which), sun_dirs, sun_e, eps, colours)
         if bounces:
             add, err = _bounce_reference(backend, pts, nrm, tng, eyes, which, mats, geo, cube_l, cube, eps,
                                          max(1, math.isqrt(bounce_rays // share)) ** 2, quiet, progress,

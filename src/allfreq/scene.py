@@ -117,21 +117,31 @@ class SceneEnvironment:
     spec: str
     scale: float = 1.0
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    #: distant delta lights (Mitsuba's ``directional``): ``(direction toward the light (3,), irradiance (3,))``
+    #: each, in world space (:class:`allfreq.envmap.SunEnvironment`)
+    suns: list = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.rotation = np.asarray(self.rotation, dtype=np.float64).reshape(3, 3)
         if not (math.isfinite(self.scale) and self.scale >= 0.0):
             raise SpecError(f"environment {self.spec}: scale {self.scale} must be finite and >= 0")
+        self.suns = [(np.asarray(d, dtype=np.float64).reshape(3), np.broadcast_to(np.asarray(e, np.float64), 3).copy())
+                     for d, e in self.suns]
 
     def to_dict(self) -> dict[str, Any]:
-        return {"spec": self.spec, "scale": float(self.scale), "rotation": self.rotation.tolist()}
+        out = {"spec": self.spec, "scale": float(self.scale), "rotation": self.rotation.tolist()}
+        if self.suns:
+            out["suns"] = [{"direction": d.tolist(), "irradiance": e.tolist()} for d, e in self.suns]
+        return out
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> SceneEnvironment:
-        return cls(str(d["spec"]), float(d.get("scale", 1.0)), np.asarray(d.get("rotation", np.eye(3))))
+        return cls(str(d["spec"]), float(d.get("scale", 1.0)), np.asarray(d.get("rotation", np.eye(3))),
+                   [(s["direction"], s["irradiance"]) for s in d.get("suns", [])])
 
     def load(self, clamp: bool = False):
-        """The :class:`allfreq.envmap.Environment` (file read now; a missing file is an InputError)."""
+        """The :class:`allfreq.envmap.Environment` (file read now; a missing file is an InputError), with its suns
+        (:class:`allfreq.envmap.SunEnvironment`)."""
         from . import envmap
 
         env = envmap.load(self.spec, clamp=clamp)
@@ -139,11 +149,15 @@ class SceneEnvironment:
             env = envmap.ScaledEnvironment(env, self.scale)
         if not np.allclose(self.rotation, np.eye(3), atol=1e-12):
             env = env.rotated(self.rotation)
+        if self.suns:
+            env = envmap.SunEnvironment(env, np.array([d for d, _ in self.suns]), np.array([e for _, e in self.suns]))
         return env
 
     def describe(self) -> str:
         rot = "" if np.allclose(self.rotation, np.eye(3), atol=1e-9) else ", rotated"
-        return f"{self.spec}" + (f" × {self.scale:g}" if self.scale != 1.0 else "") + rot
+        suns = "".join(f" + a sun along {np.round(d, 3).tolist()} at {np.round(e, 4).tolist()} W/m²"
+                       for d, e in self.suns)
+        return f"{self.spec}" + (f" × {self.scale:g}" if self.scale != 1.0 else "") + rot + suns
 
 
 @dataclass

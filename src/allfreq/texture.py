@@ -45,14 +45,17 @@ from .images import srgb_to_linear
 __all__ = ["Texture", "WRAP_MODES", "FILTERS", "ROLES", "MODES", "uv_footprint_per_world", "vertex_footprints",
            "checkerboard", "MAX_TEXELS", "RATIO_FLOOR", "base_factor", "apply",
            "sample_footprints", "hit_coordinates", "face_table", "COLOUR_KEYS", "TexturedBRDF",
-           "base_affine", "first", "fold_colour", "fold_texture", "emission", "colour_parts", "SCALE_TEXELS"]
+           "base_affine", "first", "fold_colour", "fold_texture", "emission", "colour_parts", "SCALE_TEXELS",
+           "colour_key", "luminance", "LUMINANCE"]
 
 #: Addressing outside [0, 1): glTF's REPEAT / MIRRORED_REPEAT / CLAMP_TO_EDGE, Mitsuba's repeat / mirror / clamp.
 WRAP_MODES = ("repeat", "mirror", "clamp")
 #: Within-level filters: ``bilinear`` (glTF LINEAR, Mitsuba's default) or ``nearest``.
 FILTERS = ("bilinear", "nearest")
-#: What a texture does: ``base_color`` multiplies the radiance reflected by the surface; ``emission`` is added.
-ROLES = ("base_color", "emission")
+#: What a texture does: ``base_color`` multiplies the radiance reflected by the surface (or colours the material:
+#: :func:`colour_parts`); ``emission`` is added; ``weight`` is a ``blendbsdf``'s weight (the luminance of its texels);
+#: ``opacity`` cuts holes that rays pass through (Mitsuba's ``mask``, :mod:`allfreq.visibility.cutout`).
+ROLES = ("base_color", "emission", "weight", "opacity")
 #: How a base-colour texture meets the material (module docstring): ``scale`` (the BRDF is linear in it: the
 #: transport is for a white surface) or ``ratio`` (precomputed at the mean colour, scaled by texel / mean).
 MODES = ("scale", "ratio")
@@ -379,7 +382,9 @@ class Texture:
         what = {"base_color": "base colour (" + ("the colour of the material's parts)" if parts else
                                                  "× the radiance reflected" + (")" if self.mode == "scale" else
                                                                                  ", texel / mean: approximate)")),
-                "emission": "emission (added; lights no other surface)"}[self.role]
+                "emission": "emission (added; lights no other surface)",
+                "weight": "blend weight (its luminance mixes the blend's materials per pixel)",
+                "opacity": "opacity (a cut-out: rays pass where it is below 1/2)"}[self.role]
         return (f"{self.source or 'texture'} {w}x{h} {self.colour_space} {self.texels.dtype}, {what}, "
                 f"{self.filter}{' + mip-maps' if self.mipmap else ''}, wrap {'/'.join(self.wrap)}")
 
@@ -456,20 +461,55 @@ def first(textures: list, role: str) -> Texture | None:
     return next((t for t in textures if t.role == role), None)
 
 
+def colour_key(spec: dict[str, Any]) -> str | None:
+    """The parameter a base-colour texture stands for in a material spec (:data:`COLOUR_KEYS`), a dotted path into
+    a ``blendbsdf``'s coloured material (``bsdf_1.diffuse_reflectance``), or None."""
+    if spec.get("type") == "blendbsdf":
+        child = spec.get("coloured", "none")
+        sub = colour_key(spec[child]) if child != "none" else None
+        return None if sub is None else f"{child}.{sub}"
+    return COLOUR_KEYS.get(spec.get("type"))
+
+
+def _set_path(spec: dict[str, Any], key: str, value) -> dict[str, Any]:
+    head, _, rest = key.partition(".")
+    return spec | {head: _set_path(spec[head], rest, value) if rest else value}
+
+
+def _get_path(spec: dict[str, Any], key: str, default=1.0):
+    v: Any = spec
+    for k in key.split("."):
+        if not isinstance(v, dict) or k not in v:
+            return default
+        v = v[k]
+    return v
+
+
 def fold_colour(spec: dict[str, Any], colour) -> dict[str, Any]:
-    """``spec`` with its colour parameter (:data:`COLOUR_KEYS`) multiplied by ``colour`` (clipped to [0, 1]): a
+    """``spec`` with its colour parameter (:func:`colour_key`) multiplied by ``colour`` (clipped to [0, 1]): a
     texture or vertex colours that cannot be applied per pixel, kept as their mean."""
-    key = COLOUR_KEYS.get(spec["type"])
+    key = colour_key(spec)
     if key is None:
         return spec
-    old = np.broadcast_to(np.asarray(spec.get(key, 1.0), dtype=np.float64), 3)
-    return spec | {key: [float(x) for x in np.clip(old * np.asarray(colour, dtype=np.float64), 0, 1)]}
+    old = np.broadcast_to(np.asarray(_get_path(spec, key), dtype=np.float64), 3)
+    return _set_path(spec, key, [float(x) for x in np.clip(old * np.asarray(colour, dtype=np.float64), 0, 1)])
 
 
 def fold_texture(spec: dict[str, Any], tex: Texture) -> dict[str, Any]:
-    """``spec`` with a base-colour texture that cannot be applied per pixel folded in as its mean: a ``scale``
-    texture's material is white (its mean is the colour); a ``ratio`` one's already holds the mean."""
+    """``spec`` with a texture that cannot be applied per pixel folded in as its mean: a ``scale`` base-colour
+    texture's material is white (its mean is the colour); a ``ratio`` one's already holds the mean; a blend's
+    weight texture becomes its mean luminance."""
+    if tex.role == "weight":
+        return spec | {"weight": float(np.clip(luminance(tex.mean()), 0, 1))}
     return spec if tex.mode == "ratio" or tex.role != "base_color" else fold_colour(spec, tex.mean())
+
+
+#: Rec. 709 luminance of linear RGB: what Mitsuba's ``eval_1`` reads of an RGB texture (a blend's weight).
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+
+
+def luminance(rgb: np.ndarray) -> np.ndarray:
+    return np.asarray(rgb, dtype=np.float64) @ LUMINANCE
 
 
 def apply(textures: list, out: np.ndarray, uv: np.ndarray | None, footprint: np.ndarray | float | None = None,
@@ -503,33 +543,48 @@ SCALE_TEXELS = 64 * 64
 
 
 def colour_parts(brdf, textures: list, vertex_colours: np.ndarray | None = None):
-    """The colour parts (:class:`allfreq.brdf.parts.ColourParts`) of an object whose material's colour varies over
-    its surface, or None: a ``ratio`` base-colour texture, or vertex colours, on a material that is a sum of parts
-    in its colour (:meth:`allfreq.brdf.BRDF.colour_parts`: ``plastic``, ``pbr``, ``blinnphong``). The parts' row
-    scales are the RMS of each weight over the texture's texels (a pyramid level of at most
-    :data:`SCALE_TEXELS`), times the vertex colours' factors where there are some."""
+    """The colour parts (:class:`allfreq.brdf.parts.ColourParts`) of an object whose material varies over its
+    surface, or None: a ``ratio`` base-colour texture, or vertex colours, on a material that is a sum of parts in
+    its colour (:meth:`allfreq.brdf.BRDF.colour_parts`: ``plastic``, ``pbr``, ``blinnphong``, a ``blendbsdf``'s
+    coloured material), or a ``blendbsdf`` with a ``weight`` texture. The parts' row scales are the RMS of each
+    weight over the textures' texels (a pyramid level of at most :data:`SCALE_TEXELS`), times the vertex colours'
+    factors where there are some."""
     from .brdf.parts import ColourParts
 
     base = first(textures, "base_color")
-    varies = (base is not None and base.mode == "ratio") or (vertex_colours is not None
-                                                              and not np.allclose(vertex_colours, 1.0))
+    mix_tex = first(textures, "weight")
+    ratio_base = base is not None and base.mode == "ratio"
+    varies = ratio_base or mix_tex is not None or (vertex_colours is not None
+                                                   and not np.allclose(vertex_colours, 1.0))
     dec = brdf.colour_parts() if varies else None
-    if dec is None or dec.key != COLOUR_KEYS.get(brdf.spec.get("type")):
+    key = colour_key(brdf.spec)
+    if dec is None or (dec.key != key and not (dec.key == "weight" and key is None)):
         return None
-    colour = np.broadcast_to(np.asarray(brdf.spec[dec.key], dtype=np.float64), (3,))
-    if base is not None and base.mode == "ratio":
-        level = next(lv for lv in base.levels() if lv.shape[0] * lv.shape[1] <= SCALE_TEXELS)
+    colour = np.ones(3) if key is None else np.broadcast_to(np.asarray(_get_path(brdf.spec, key), np.float64), 3)
+    ratio = np.ones((1, 3))
+    if ratio_base:
+        level = _scale_level(base)
         ratio = level.reshape(-1, 3).astype(np.float64) * base_affine(base)[0] + base_affine(base)[1]
-    else:
-        ratio = np.ones((1, 3))
     if vertex_colours is not None:  # a sample of them (64 beside a texture's level, else 4096)
         vc = np.asarray(vertex_colours, dtype=np.float64)
         vc = vc[:: max(1, len(vc) // (64 if ratio.shape[0] > 1 else 4096))]
         ratio = (ratio[:, None, :] * vc[None]).reshape(-1, 3)
-    parts = ColourParts(dec.weights, colour, decomposition=dec)
-    beta = parts.at(ratio)
+    nominal_mix = float(brdf.spec.get("weight", 0.5))
+    mix = None
+    if mix_tex is not None:  # every weight texel against a sample of the colours
+        w = np.clip(luminance(_scale_level(mix_tex).reshape(-1, 3)), 0.0, 1.0)
+        ratio = ratio[:: max(1, ratio.shape[0] // 64)]
+        mix = np.tile(w, ratio.shape[0])
+        ratio = np.repeat(ratio, w.size, axis=0)
+    parts = ColourParts(dec.weights, colour, decomposition=dec, mix=nominal_mix)
+    beta = parts.at(ratio, mix)
     parts.scales = np.sqrt(np.mean(beta * beta, axis=(0, 2)))
     return parts
+
+
+def _scale_level(tex: Texture) -> np.ndarray:
+    """The texture's first pyramid level of at most :data:`SCALE_TEXELS` texels."""
+    return next(lv for lv in tex.levels() if lv.shape[0] * lv.shape[1] <= SCALE_TEXELS)
 
 
 def face_table(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray) -> np.ndarray:
@@ -599,16 +654,18 @@ class TexturedBRDF:
     material as precomputed.
     """
 
-    def __init__(self, brdf, texture: Texture | None = None, vertex_colours: bool = False) -> None:
-        self.brdf, self.texture = brdf, texture
+    def __init__(self, brdf, texture: Texture | None = None, vertex_colours: bool = False,
+                 mix_texture: Texture | None = None) -> None:
+        self.brdf, self.texture, self.mix_texture = brdf, texture, mix_texture
         self.spec = brdf.spec
         self.isotropic = brdf.isotropic
-        self.varies = texture is not None or (vertex_colours and brdf.spec.get("type") in COLOUR_KEYS)
+        self.key = colour_key(brdf.spec)
+        self.varies = texture is not None or mix_texture is not None or (vertex_colours and self.key is not None)
         self._parts = None
         if self.varies and (texture is None or texture.mode == "ratio"):
             self._parts = brdf.colour_parts()
             if self._parts is None:  # a material that is linear in its colour: scaled by colour / own colour
-                own = np.broadcast_to(np.asarray(brdf.spec[COLOUR_KEYS[brdf.spec["type"]]], np.float64), 3)
+                own = np.broadcast_to(np.asarray(_get_path(brdf.spec, self.key), np.float64), 3)
                 self._own = np.where(own > RATIO_FLOOR, own, 1.0)
 
     def colour(self, uv: np.ndarray | None, footprint, factors: np.ndarray | None, count: int) -> np.ndarray | None:
@@ -619,16 +676,26 @@ class TexturedBRDF:
         if self.texture is not None and uv is not None:
             c = self.texture.sample(uv, footprint)
         else:
-            own = self.spec.get(COLOUR_KEYS[self.spec["type"]], 1.0)
+            own = 1.0 if self.key is None else _get_path(self.spec, self.key)
             c = np.broadcast_to(np.asarray(own, dtype=np.float64), (count, 3)).copy()
-        return c if factors is None else c * factors
+        c = c if factors is None else c * factors
+        if self.mix_texture is None:
+            return c
+        w = np.clip(luminance(self.mix_texture.sample(uv, footprint)), 0, 1) if uv is not None else \
+            np.full(count, float(self.spec.get("weight", 0.5)))
+        return np.concatenate([c, w[:, None]], axis=1)  # a fourth column: the blend's weight
 
     def eval(self, wi: np.ndarray, wo: np.ndarray, colour: np.ndarray | None = None) -> np.ndarray:
+        """The material at the base colour ``colour`` (``(3,)`` or ``(n, 3)``; a fourth column: a blend's weight,
+        as :meth:`colour` gives it)."""
         if colour is None or not self.varies:
             return self.brdf.eval(wi, wo)
         colour = np.asarray(colour, dtype=np.float64)
+        mix = None
+        if colour.shape[-1] == 4:
+            colour, mix = colour[..., :3], colour[..., 3]
         if self.texture is not None and self.texture.mode == "scale":
             return self.brdf.eval(wi, wo) * colour
         if self._parts is None:
             return self.brdf.eval(wi, wo) * (colour / self._own)
-        return self._parts.eval(wi, wo, colour)
+        return self._parts.eval(wi, wo, colour, mix)

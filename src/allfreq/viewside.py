@@ -195,12 +195,21 @@ def colour_ratio(obj, count: int, surface=None, factors: np.ndarray | None = Non
     return r
 
 
+def blend_weight(obj, surface=None) -> np.ndarray | None:
+    """A ``blendbsdf``'s weight at the ``surface``'s points from its ``weight`` texture (the luminance of the texel,
+    clipped to [0, 1], as Mitsuba reads it), or None (the material's own weight)."""
+    tex = texture_mod.first(obj.textures, "weight")
+    if tex is None or surface is None:
+        return None
+    return np.clip(texture_mod.luminance(tex.sample(*surface.coordinates())), 0.0, 1.0)
+
+
 def _shade_parts(obj, parts, t, nrm, tng, wo, out, vis, transfer, surface, factors, lobe, lobe_samples) -> None:
     """:func:`shade_points` for an object with colour parts: each point's weights ``β(colour ⊙ r)``
     (:func:`colour_ratio`) sum the parts' view maps (tail ``split``; ``ratio``: the material's own view maps times
     ``r``) and their tabulated BRDFs in the sharp lights and the window; the emission is added after."""
     r = colour_ratio(obj, out.shape[0], surface, factors)
-    beta = parts.at(r)
+    beta = parts.at(r, blend_weight(obj, surface))
     tt = np.ascontiguousarray(t, dtype=np.float32)
     k = tt.shape[1]
     if parts.tail == "split":

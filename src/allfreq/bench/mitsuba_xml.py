@@ -10,7 +10,8 @@ intrinsic of Mitsuba's render kernels, ``LLVM ERROR: Cannot select ... fmaximum`
 one call with the child's stderr in its message, instead of ending the process that asked (a test run).
 
 Values in the dict: ``bool`` → ``<boolean>``, ``int`` → ``<integer>``, ``float`` → ``<float>``, ``str`` →
-``<string>``; ``{"type": "rgb", "value": [r, g, b]}`` → ``<rgb>``; a transform (``to_world``, ``to_uv``) is
+``<string>``; a list of three → ``<vector>``; ``{"type": "rgb", "value": [r, g, b]}`` → ``<rgb>``;
+a transform (``to_world``, ``to_uv``) is
 ``{"look_at": (origin, target, up)}``, ``{"matrix": 4 × 4 or 3 × 3 rows}`` or ``{"translate": …, "rotate":
 (axis, degrees), "scale": …}``; any other dict with a ``type`` is a plugin, its tag told by the type
 (:data:`TAGS`).
@@ -36,7 +37,8 @@ TAGS = {**{t: "integrator" for t in ("direct", "path", "volpath")},
         **{t: "rfilter" for t in ("box", "gaussian", "tent")},
         **{t: "emitter" for t in ("envmap", "constant", "directional")},
         **{t: "shape" for t in ("ply", "obj", "rectangle", "disk", "sphere", "cube")},
-        **{t: "bsdf" for t in ("diffuse", "roughconductor", "conductor", "roughplastic", "plastic", "twosided")},
+        **{t: "bsdf" for t in ("diffuse", "roughconductor", "conductor", "roughplastic", "plastic", "twosided",
+                               "blendbsdf", "mask", "principled")},
         **{t: "texture" for t in ("bitmap", "checkerboard")}}
 #: A child render that runs longer than this fails (a hang does not stall the caller forever).
 RENDER_TIMEOUT_S = 900
@@ -105,6 +107,9 @@ def _value(key: str, value: Any, pad: str) -> list[str]:
         return [f'{pad}<float name={quoteattr(key)} value="{_num(value)}"/>']
     if isinstance(value, (str, os.PathLike)):
         return [f"{pad}<string name={quoteattr(key)} value={quoteattr(str(value))}/>"]
+    if isinstance(value, (list, tuple)) and len(value) == 3:  # a vector (a directional emitter's direction)
+        v = np.asarray(value, dtype=np.float64)
+        return [f'{pad}<vector name={quoteattr(key)} x="{_num(v[0])}" y="{_num(v[1])}" z="{_num(v[2])}"/>']
     raise ValueError(f"{key}: cannot write a value of type {type(value).__name__} as Mitsuba XML")
 
 

@@ -50,6 +50,11 @@ class Diffuse(BRDF):
     def _eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         return np.broadcast_to(self.params["reflectance"] / np.pi, (wi.shape[0], 3)).copy()
 
+    def colour_parts(self) -> Decomposition:
+        """``f = ρ · (1 / π)``: one part, weighted by the colour."""
+        return Decomposition([PartBRDF(lambda wi, wo: np.full(wi.shape[0], 1.0 / np.pi), self.spec, 0)],
+                             [Weight(colour="c")], "reflectance")
+
 
 class _PhongFamily(BRDF):
     """Shared schema of the Phong-type lobes: ``exponent``, ``kd`` + ``ks`` at most 1."""

@@ -37,8 +37,9 @@ class Param:
 
     Attributes
     ----------
-    kind : {"float", "rgb", "choice", "path"}
-        ``rgb`` accepts a float or three floats; ``choice`` one of ``choices``.
+    kind : {"float", "rgb", "choice", "path", "bsdf"}
+        ``rgb`` accepts a float or three floats; ``choice`` one of ``choices``; ``bsdf`` a nested material (a
+        dict, a ``type:key=value`` string or a BRDF), kept as its spec.
     default : object
         Default value, or :data:`REQUIRED`.
     lo, hi : float
@@ -57,6 +58,8 @@ class Param:
     def describe(self) -> str:
         if self.kind == "choice":
             return "one of " + ", ".join(self.choices)
+        if self.kind in ("path", "bsdf"):
+            return "a file path" if self.kind == "path" else "a material"
         rng = f"{self.lo:g} to {self.hi:g}"
         return f"a number from {rng}" if self.kind == "float" else f"a number or three numbers, each from {rng}"
 
@@ -70,6 +73,13 @@ class Param:
             if not isinstance(value, str) or not value:
                 raise SpecError(f"{where} must be a file path")
             return value
+        if self.kind == "bsdf":
+            if not isinstance(value, (dict, str, BRDF)):
+                raise SpecError(f"{where} must be a material (a dict with a 'type')")
+            try:
+                return load(value)
+            except SpecError as exc:
+                raise SpecError(f"{where}: {exc}") from None
         if self.kind == "float":
             return self._number(value, where)
         # rgb
@@ -119,6 +129,8 @@ def models() -> list[str]:
 def _json_value(v: Any) -> Any:
     if isinstance(v, np.ndarray):
         return [float(x) for x in v]
+    if isinstance(v, BRDF):  # a nested material: its own spec
+        return dict(v.spec)
     return v
 
 

@@ -160,14 +160,22 @@ class RoughConductor(_Microfacet):
         if (clean["eta"] > 0).any() != (clean["eta"] > 0).all():
             raise SpecError(f"{where}.eta must be positive in every channel (or 0 for material = 'none')")
 
-    def _eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+    def _white(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         p = self.params
         lobe, cos_h = self._lobe(wi, wo)
         if (p["eta"] > 0).all():
             f = fresnel_conductor(cos_h, p["eta"], p["k"])
         else:
             f = np.ones((wi.shape[0], 3))
-        return lobe[:, None] * f * p["specular_reflectance"]
+        return lobe[:, None] * f
+
+    def _eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
+        return self._white(wi, wo) * self.params["specular_reflectance"]
+
+    def colour_parts(self) -> Decomposition:
+        """``f = s ⊙ (F D G / (4 cos θi cos θo))``: one part, weighted by ``specular_reflectance``."""
+        return Decomposition([PartBRDF(self._white, self.spec, 0, self.isotropic, True)], [Weight(colour="c")],
+                             "specular_reflectance")
 
 
 #: The glTF 2.0 dielectric reflectance at normal incidence (Appendix B of the specification).

@@ -62,8 +62,10 @@ class Weight:
         c = {"one": "1", "c": "c", "c_over": f"c/(1-{self.fbar:.3g}c)", "c_c": "c(1-c)"}[self.colour]
         k = "" if np.allclose(self.kappa, 1.0) else (f"{self.kappa[0]:.3g}·" if len(set(self.kappa)) == 1
                                                      else "[" + ",".join(f"{x:.3g}" for x in self.kappa) + "]·")
-        m = {"one": "", "w": "·w", "1-w": "·(1-w)"}[self.mix]
-        return f"{k}{c}{m}"
+        m = {"one": "", "w": "w", "1-w": "(1-w)"}[self.mix]
+        if c == "1" and m:
+            return f"{k}{m}"
+        return f"{k}{c}" + (f"·{m}" if m else "")
 
     def scaled(self, k) -> Weight:
         """The same weight times the constant ``k`` (a float or RGB)."""
@@ -170,6 +172,8 @@ class ColourParts:
     tail: str = "split"
     decomposition: Decomposition | None = None
     scales: np.ndarray | None = None
+    #: the blend weight where no texture gives it (a ``blendbsdf``'s own)
+    mix: float = 0.5
 
     def __post_init__(self) -> None:
         self.colour = np.broadcast_to(np.asarray(self.colour, dtype=np.float64), (3,)).copy()
@@ -179,18 +183,27 @@ class ColourParts:
 
     @property
     def nominal(self) -> np.ndarray:
-        """The weights at the material's own colour, ``(P, 3)``."""
-        return evaluate(self.weights, self.colour[None])[0]
+        """The weights at the material's own colour and blend weight, ``(P, 3)``."""
+        return evaluate(self.weights, self.colour[None], np.array([self.mix]))[0]
 
     def at(self, ratio: np.ndarray, mix: np.ndarray | None = None) -> np.ndarray:
-        """The weights ``(n, P, 3)`` at points whose colour is ``colour ⊙ ratio`` (``ratio (n, 3)``)."""
-        return evaluate(self.weights, self.colour[None] * np.asarray(ratio, dtype=np.float64), mix)
+        """The weights ``(n, P, 3)`` at points whose colour is ``colour ⊙ ratio`` (``ratio (n, 3)``) and blend
+        weight ``mix (n,)`` (None: the material's own, :attr:`mix`)."""
+        ratio = np.asarray(ratio, dtype=np.float64)
+        m = np.full(ratio.shape[0], self.mix) if mix is None else mix
+        return evaluate(self.weights, self.colour[None] * ratio, m)
+
+    @property
+    def mixes(self) -> bool:
+        """Whether a weight has a blend term (a ``blendbsdf``'s)."""
+        return any(w.mix != "one" for w in self.weights)
 
     def meta(self, tail: str | None = None) -> dict[str, Any]:
         """What the ``.prt`` keeps (an object's ``meta["parts"]``)."""
         return {"weights": [w.to_dict() for w in self.weights], "colour": self.colour.tolist(),
-                "tail": tail or self.tail}
+                "tail": tail or self.tail, "mix": float(self.mix)}
 
     @classmethod
     def from_meta(cls, d: dict[str, Any]) -> ColourParts:
-        return cls([Weight.from_dict(w) for w in d["weights"]], np.asarray(d["colour"]), str(d.get("tail", "split")))
+        return cls([Weight.from_dict(w) for w in d["weights"]], np.asarray(d["colour"]), str(d.get("tail", "split")),
+                   mix=float(d.get("mix", 0.5)))

@@ -8,9 +8,12 @@ own models (docs/formats.md has the table and what differs):
 - shapes ``ply``, ``obj``, ``serialized``, ``cube`` (Mitsuba's triangles), ``rectangle``, ``disk``, ``sphere``
   (tessellated here), with ``to_world``; ``face_normals`` gives each face its own vertices; ``flip_normals``
   turns the normals and the winding around;
-- BSDFs ``diffuse``, ``roughconductor``, ``conductor``, ``roughplastic``, ``plastic``, ``twosided``; a textured
-  parameter becomes its mean, with a warning;
-- emitters ``envmap`` (file, ``scale``, ``to_world``) and ``constant``: the scene's environment;
+- BSDFs ``diffuse``, ``roughconductor``, ``conductor``, ``roughplastic``, ``plastic`` (Mitsuba's own models,
+  :mod:`allfreq.brdf.plastic`), ``twosided``, ``blendbsdf`` (a number or a texture as its weight), ``mask`` (an
+  opacity texture cuts holes rays pass through, :mod:`allfreq.visibility.cutout`); a colour texture
+  is applied per pixel, another textured parameter becomes its mean, with a warning;
+- emitters ``envmap`` (file, ``scale``, ``to_world``) and ``constant``: the scene's environment; ``directional``:
+  exact distant suns beside it or alone (:class:`allfreq.envmap.SunEnvironment`);
 - the ``perspective`` sensor: the scene's view (``to_world``, ``fov``/``fov_axis``, film size).
 
 Integrators, samplers, films and filters are rendering settings and are ignored. Any other plugin is an error
@@ -35,10 +38,18 @@ __all__ = ["read", "scalar_variant", "SUPPORTED", "IGNORED", "SMOOTH_ALPHA", "SP
 #: Plugins allfreq maps, by Mitsuba object type.
 SUPPORTED = {
     "shape": ("ply", "obj", "serialized", "cube", "rectangle", "disk", "sphere"),
-    "bsdf": ("diffuse", "roughconductor", "conductor", "roughplastic", "plastic", "twosided"),
-    "emitter": ("envmap", "constant"),
+    "bsdf": ("diffuse", "roughconductor", "conductor", "roughplastic", "plastic", "twosided", "blendbsdf", "mask"),
+    "emitter": ("envmap", "constant", "directional"),
     "sensor": ("perspective",),
     "texture": ("bitmap", "checkerboard"),
+}
+#: Why a plugin real scenes use is refused: the light of precomputed transport is distant, and its materials reflect.
+WHY_NOT = {
+    **{name: "allfreq's light is distant (an environment and directional suns): a local light's falloff and "
+             "parallax cannot be precomputed against a rotating environment" for name in ("point", "spot", "area",
+                                                                                         "projector")},
+    **{name: "allfreq's materials reflect only: the light a dielectric transmits through the object is not "
+             "modelled" for name in ("dielectric", "roughdielectric", "thindielectric")},
 }
 #: Object types that only configure Mitsuba's own rendering.
 IGNORED = ("integrator", "sampler", "film", "reconstructionfilter")
@@ -79,6 +90,11 @@ def _single(x: float) -> float:
     return float(f"{float(x):.7g}")
 
 
+def _mean(tex) -> list[float]:
+    """A colour texture's mean, clipped to [0, 1], as a material's colour (its texels / mean give it per pixel)."""
+    return [float(x) for x in np.clip(tex.mean(), 0.0, 1.0)]
+
+
 def _matrix(value) -> np.ndarray:
     return np.array(value.matrix, dtype=np.float64).reshape(4, 4)
 
@@ -92,6 +108,7 @@ class _Reader:
         self.cfg.merge_equivalent = False
         self.notes: list[str] = []
         self.textures: list = []  # the textures of the shape being read (bsdf())
+        self.in_blend = 0  # inside a blendbsdf: a colour texture colours one material of the mix (mode "ratio")
         try:
             self.state = mi.parser.parse_file(self.cfg, str(path))
             mi.parser.transform_all(self.cfg, self.state)
@@ -138,17 +155,18 @@ class _Reader:
                 raise SpecError(f"{self.where_of[i]}: {kind} plugin {name!r} is not supported (allfreq reads "
                                 + "; ".join(f"{k}s: {', '.join(v)}" for k, v in SUPPORTED.items()) + ")")
             if name not in allowed:
-                raise SpecError(f"{self.where_of[i]}: {kind} plugin {name!r} is not supported (supported "
-                                f"{kind}s: {', '.join(allowed)})")
+                why = WHY_NOT.get(name)
+                raise SpecError(f"{self.where_of[i]}: {kind} plugin {name!r} is not supported"
+                                + (f": {why}" if why else "") + f" (supported {kind}s: {', '.join(allowed)})")
             if "filename" in self.props[i]:
                 f = Path(str(self.props[i]["filename"]))
                 if not (f if f.is_absolute() else self.path.parent / f).exists():
                     raise InputError(f"{self.where_of[i]}: referenced file {f} does not exist")
 
-        envs = self.kids_of(0, "emitter")
+        envs = [j for j in self.kids_of(0, "emitter") if self.plugin[j] != "directional"]
         if len(envs) > 1:
             raise SpecError(f"{self.where_of[envs[1]]}: a second environment emitter (allfreq lights a scene with "
-                            "one)")
+                            "one, and directional suns)")
 
     def instantiate(self):
         mi = self.mi
@@ -248,9 +266,17 @@ class _Reader:
                 warn_note(self.notes, f"{where}: the back side's BSDF is ignored (a vertex is shaded on its "
                                       "normal's side)")
             return self.bsdf(subs[0], params, prefix + "brdf_0.", where)
+        if plugin == "blendbsdf":
+            return self.blend(i, params, prefix, where)
+        if plugin == "mask":
+            return self.mask(i, params, prefix, where)
+        # inside a blend a colour texture colours its material's parts (the material at its mean), else it scales
+        # the whole BRDF (the material white)
+        colour_mode = "ratio" if self.in_blend else "scale"
         if plugin == "diffuse":
-            if self.textured(i, "reflectance", params, prefix, where, "scale") is not None:
-                return {"type": "diffuse", "reflectance": 1.0}
+            tex = self.textured(i, "reflectance", params, prefix, where, colour_mode)
+            if tex is not None:
+                return {"type": "diffuse", "reflectance": 1.0 if colour_mode == "scale" else _mean(tex)}
             return {"type": "diffuse", "reflectance": get("reflectance", DEFAULT_REFLECTANCE)}
         distribution = str(props.get("distribution", "beckmann")).lower()
         if distribution not in ("ggx", "beckmann"):
@@ -269,9 +295,10 @@ class _Reader:
                 raise SpecError(f"{where}: {k} must be a number (a textured roughness is not supported)")
         if plugin in ("roughconductor", "conductor"):
             eta, k = get("eta", 0.0), get("k", 1.0)
-            tex = self.textured(i, "specular_reflectance", params, prefix, where, "scale")
+            tex = self.textured(i, "specular_reflectance", params, prefix, where, colour_mode)
             spec = {"type": "roughconductor", "distribution": distribution, **alpha, "eta": eta, "k": k,
-                    "specular_reflectance": 1.0 if tex is not None else get("specular_reflectance", 1.0)}
+                    "specular_reflectance": get("specular_reflectance", 1.0) if tex is None else
+                    1.0 if colour_mode == "scale" else _mean(tex)}
             if np.all(np.asarray(eta) == 0.0):  # Mitsuba's material "none": Fresnel 1
                 spec.pop("eta")
                 spec.pop("k")
@@ -291,6 +318,60 @@ class _Reader:
                 "diffuse_reflectance": ([float(x) for x in np.clip(tex.mean(), 0, 1)] if tex is not None
                                         else get("diffuse_reflectance", 0.5)),
                 "specular_reflectance": get("specular_reflectance", 1.0)}
+
+    def mask(self, i: int, params, prefix: str, where: str) -> dict[str, Any]:
+        """``mask``: its nested BSDF, cut by its ``opacity`` texture (``opacity`` role: rays pass where it is below
+        one half, :mod:`allfreq.visibility.cutout`). A constant opacity below 1 (a see-through surface) is refused."""
+        subs = self.kids_of(i, "bsdf")
+        if len(subs) != 1:
+            raise SpecError(f"{where}: mask needs one nested BSDF (it has {len(subs)})")
+        j = self.texture_of(i, "opacity")
+        if j is None:
+            op = self.value(params, prefix + "opacity", None, where)
+            op = 0.5 if op is None else float(np.mean(op))
+            if op < 1.0 - 1e-6:
+                raise SpecError(f"{where}: a constant opacity of {op:g} (a see-through surface) is not supported: "
+                                "allfreq's surfaces are opaque or cut out by an opacity texture")
+        else:
+            tex = self.texture(j, params, prefix + "opacity", f"{where}: opacity", "scale")
+            tex.role = "opacity"
+            self.textures.append(tex)
+        return self.bsdf(subs[0], params, prefix + "nested_bsdf.", where)
+
+    def blend(self, i: int, params, prefix: str, where: str) -> dict[str, Any]:
+        """``blendbsdf``: its two materials (``bsdf_0``, ``bsdf_1`` in the file's order) and its weight, a number or
+        a texture (``weight`` role: its luminance per pixel, its mean in the material). One colour texture in
+        the mix colours its material (``coloured``); a second one is taken as its mean."""
+        subs = self.kids_of(i, "bsdf")
+        if len(subs) != 2:
+            raise SpecError(f"{where}: blendbsdf needs two nested BSDFs (it has {len(subs)})")
+        j = self.texture_of(i, "weight")
+        if j is not None:
+            from ..texture import luminance
+
+            tex = self.texture(j, params, prefix + "weight", f"{where}: weight", "scale")
+            tex.role = "weight"
+            self.textures.append(tex)
+            weight = float(np.clip(luminance(tex.mean()), 0.0, 1.0))
+        else:
+            w = self.value(params, prefix + "weight", None, where)
+            weight = 0.5 if w is None else float(np.clip(w if isinstance(w, float) else np.mean(w), 0.0, 1.0))
+        spec: dict[str, Any] = {"type": "blendbsdf", "weight": weight, "coloured": "none"}
+        self.in_blend += 1
+        try:
+            for k, sub in enumerate(subs):
+                before = [t for t in self.textures if t.role == "base_color"]
+                spec[f"bsdf_{k}"] = self.bsdf(sub, params, f"{prefix}bsdf_{k}.", where)
+                new = [t for t in self.textures if t.role == "base_color" and t not in before]
+                if new and spec["coloured"] == "none":
+                    spec["coloured"] = f"bsdf_{k}"
+                elif new:  # one colour texture per object: the second is its mean (already the material's)
+                    warn_note(self.notes, f"{where}: bsdf_{k}'s texture ({new[0].source}) is taken as its mean "
+                                          "(one colour texture per blend)")
+                    self.textures = [t for t in self.textures if t not in new]
+        finally:
+            self.in_blend -= 1
+        return spec
 
     # ---------------------------------------------------------------------------------------- geometry
     def geometry(self, i: int, shape, where: str, textured: bool = False):
@@ -350,13 +431,31 @@ class _Reader:
 
     # ---------------------------------------------------------------------------------------- lights, cameras
     def environment(self, mscene) -> SceneEnvironment | None:
-        envs = self.kids_of(0, "emitter")  # at most one (check_plugins)
+        """The scene's light: its one environment emitter (``envmap``, ``constant``; none: black) and its
+        ``directional`` suns, exact distant lights (:class:`allfreq.envmap.SunEnvironment`)."""
+        emitters = self.kids_of(0, "emitter")
+        made = list(mscene.emitters())  # instantiated in the file's order
+        suns = [self.sun(j, e) for j, e in zip(emitters, made, strict=True) if self.plugin[j] == "directional"]
+        envs = [(j, e) for j, e in zip(emitters, made, strict=True) if self.plugin[j] != "directional"]
         if not envs:
-            return None
-        i = envs[0]
+            return SceneEnvironment("builtin:uniform?value=0", suns=suns) if suns else None
+        env = self.env_emitter(*envs[0])  # at most one (check_plugins)
+        env.suns = suns
+        return env
+
+    def sun(self, i: int, emitter) -> tuple[np.ndarray, np.ndarray]:
+        """A ``directional`` emitter: the direction toward it (its ``to_world``'s −z: the light travels along +z)
+        and its irradiance (RGB)."""
+        params = self.mi.traverse(emitter)
+        m = _matrix(params["to_world"])
+        d = -m[:3, 2] / np.linalg.norm(m[:3, 2])
+        e = self.value(params, "irradiance", self.texture_of(i, "irradiance"), self.where_of[i])
+        return d, np.broadcast_to(np.asarray(1.0 if e is None else e, dtype=np.float64), 3).copy()
+
+    def env_emitter(self, i: int, emitter) -> SceneEnvironment:
         props, where = self.props[i], self.where_of[i]
         if self.plugin[i] == "constant":
-            params = self.mi.traverse(mscene.emitters()[0])
+            params = self.mi.traverse(emitter)
             v = self.value(params, "radiance", self.texture_of(i, "radiance"), where)
             rgb = np.broadcast_to(np.asarray(1.0 if v is None else v, dtype=np.float64), 3)
             return SceneEnvironment("builtin:uniform?value=" + ",".join(f"{x:.9g}" for x in rgb))

@@ -499,7 +499,7 @@ def _parts_info(o) -> dict | None:
     return {"count": len(cp), "tail": cp.tail, "colour": cp.colour.tolist(),
             "kappa": [list(w.kappa) for w in cp.weights], "fbar": [float(w.fbar) for w in cp.weights],
             "code": [[COLOUR_TERMS.index(w.colour), MIX_TERMS.index(w.mix)] for w in cp.weights],
-            "nominal": cp.nominal.tolist()}
+            "nominal": cp.nominal.tolist(), "mix": float(cp.mix)}
 
 
 def _texture_info(t) -> dict:

@@ -11,7 +11,9 @@ The family (one module each):
 - :mod:`.mitsuba` — :class:`MitsubaBackend`, Mitsuba 3's ``Scene.ray_test`` on Dr.Jit (LLVM on the CPU, CUDA on
   a GPU), optional (``pip install -e '.[fast]'`` and a shared libLLVM);
 - :mod:`.bruteforce` — :class:`BruteForceBackend`, every ray against every triangle (numba): the slow,
-  obviously-correct reference the tests hold the others to.
+  obviously-correct reference the tests hold the others to;
+- :mod:`.cutout` — :class:`~allfreq.visibility.cutout.CutoutBackend`, any of them with rays that pass through the
+  holes of cut-out textures (Mitsuba's ``mask``).
 
 :func:`make_backend` builds one by name; ``auto`` is the fastest that works here (:func:`resolve`).
 
@@ -102,6 +104,12 @@ def resolve(name: str) -> str:
 
 
 def make_backend(vertices: np.ndarray, faces: np.ndarray, name: str = "embree",
-                 threads: int | None = None) -> RayBackend:
-    """A backend by name (:data:`CHOICES`; ``auto``: :func:`resolve`)."""
-    return BACKENDS[resolve(name)](vertices, faces, threads)
+                 threads: int | None = None, cutouts=None) -> RayBackend:
+    """A backend by name (:data:`CHOICES`; ``auto``: :func:`resolve`); with ``cutouts``
+    (:class:`allfreq.visibility.cutout.Cutouts`) its rays pass through their holes."""
+    backend = BACKENDS[resolve(name)](vertices, faces, threads)
+    if cutouts is None:
+        return backend
+    from .cutout import CutoutBackend
+
+    return CutoutBackend(backend, cutouts)

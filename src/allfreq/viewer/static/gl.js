@@ -28,7 +28,8 @@ export function programs(gl) {
   const objects = new Map();
   return {
     object(k, sharp, perVertex, tex = {}) {
-      const key = [k, sharp, perVertex, tex.base, tex.emit, tex.col, tex.gpu, tex.lobe, tex.parts, tex.split]
+      const key = [k, sharp, perVertex, tex.base, tex.emit, tex.col, tex.gpu, tex.lobe, tex.parts, tex.split, tex.mix,
+                   tex.cut]
         .map((x) => Number(x || 0)).join(":");
       if (!objects.has(key)) {
         const terms = [...Array(k).keys()];

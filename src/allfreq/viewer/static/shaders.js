@@ -212,7 +212,7 @@ const PARTS_GLSL = (parts) => `
   const int PARTS = ${Math.max(parts || 0, 1)};
   vec3 gBeta[PARTS];
   ${parts > 1 ? `uniform vec3 uPartColour; uniform vec3 uPartKappa[PARTS]; uniform ivec2 uPartCode[PARTS];
-  uniform float uPartFbar[PARTS]; uniform vec3 uPartNominal[PARTS]; uniform int uKall;
+  uniform float uPartFbar[PARTS]; uniform vec3 uPartNominal[PARTS]; uniform int uKall; uniform float uPartMix;
   vec3 partWeight(int p, vec3 c, float w) {
     ivec2 k = uPartCode[p];
     vec3 b = k.x == 0 ? vec3(1.0) : k.x == 1 ? c : k.x == 2 ? c / (1.0 - uPartFbar[p] * c) : c * (1.0 - c);
@@ -227,7 +227,7 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   layout(location = 0) in vec3 aPos;
   layout(location = 1) in vec3 aNrm;
   layout(location = 2) in vec3 aTng;
-  ${tex.base || tex.emit ? "layout(location = 15) in vec2 aUV; out vec2 vUV;" : ""}
+  ${tex.base || tex.emit || tex.mix || tex.cut ? "layout(location = 15) in vec2 aUV; out vec2 vUV;" : ""}
   ${tex.col ? "layout(location = 14) in vec3 aCol; out vec3 vCol;" : ""}
   ${tex.gpu ? "uniform highp sampler2D uTk; uniform int uTkW; uniform int uK;"
     : tVaryings.map((k) => `layout(location = ${3 + k}) in vec3 aT${k};`).join("\n")}
@@ -244,7 +244,7 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   ${tVaryings.map((k) => `out vec3 vT${k};`).join("\n")}
   void main() {
     vPos = aPos; vNrm = aNrm; vTng = aTng;
-    ${tex.base || tex.emit ? "vUV = aUV;" : ""}
+    ${tex.base || tex.emit || tex.mix || tex.cut ? "vUV = aUV;" : ""}
     ${tex.col ? "vCol = aCol;" : ""}
     ${tex.lobe && !perVertex ? "vCorners = aCorners; vBary = vec3(equal(ivec3(gl_VertexID % 3), ivec3(0, 1, 2)));" : ""}
     ${tex.gpu ? tVaryings.map((k) => `{ int r = VID() * uK + ${k};
@@ -265,10 +265,12 @@ const TEXTURE_GLSL = (name) => `uniform sampler2D u${name}; uniform mat3 u${name
 export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 300 es
   precision highp float; precision highp int; precision highp sampler2D;
   in vec3 vPos; in vec3 vNrm; in vec3 vTng;
-  ${tex.base || tex.emit ? "in vec2 vUV;" : ""}
+  ${tex.base || tex.emit || tex.mix || tex.cut ? "in vec2 vUV;" : ""}
   ${tex.col ? "in vec3 vCol;" : ""}
   ${tex.base ? TEXTURE_GLSL("Base") : ""}
   ${tex.emit ? TEXTURE_GLSL("Emit") : ""}
+  ${tex.mix ? TEXTURE_GLSL("Mix") : ""}
+  ${tex.cut ? TEXTURE_GLSL("Cut") : ""}
   ${tVaryings.map((k) => `in vec3 vT${k};`).join("\n")}
   ${PARTS_GLSL(tex.parts)}
   uniform sampler2D uG;     // view maps: K maps of R x R texels stacked vertically (map k at rows kR..kR+R-1)
@@ -297,6 +299,8 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   ${perVertex ? "in vec3 vSharp;" : ""}
   vec3 G(int k, int x, int y) { return texelFetch(uG, ivec2(x, y + k * uRes), 0).rgb; }
   void main() {
+    // a cut-out's hole (allfreq.visibility.cutout): nothing here, what is behind shows
+    ${tex.cut ? "if (dot(texCut(), vec3(0.2126, 0.7152, 0.0722)) < 0.5) discard;" : ""}
     vec3 n = normalize(vNrm);
     vec3 t = normalize(vTng - dot(vTng, n) * n);
     vec3 b = cross(n, t);
@@ -312,7 +316,9 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
     ${tex.parts > 1 ? `vec3 r = vec3(1.0);  // the pixel's colour over the material's own (allfreq.viewside.colour_ratio)
     ${tex.col ? "r *= vCol;" : ""}
     ${tex.base ? "r *= texBase();" : ""}
-    for (int p = 0; p < PARTS; p++) gBeta[p] = partWeight(p, uPartColour * r, 0.5);` : "gBeta[0] = vec3(1.0);"}
+    // a blend's weight: the luminance of its texture (allfreq.viewside.blend_weight), else its own
+    float w = ${tex.mix ? "clamp(dot(texMix(), vec3(0.2126, 0.7152, 0.0722)), 0.0, 1.0)" : "uPartMix"};
+    for (int p = 0; p < PARTS; p++) gBeta[p] = partWeight(p, uPartColour * r, w);` : "gBeta[0] = vec3(1.0);"}
     ${tex.parts > 1 && tex.split ? `for (int p = 0; p < PARTS; p++) {  // each part's own view maps (tail split)
       vec3 cp = vec3(0.0);
       ${tVaryings.map((k) => `cp += (w00 * G(p * uKall + ${k}, x0, y0) + w01 * G(p * uKall + ${k}, x1, y0)

@@ -114,7 +114,7 @@ function start() {
     st.lobe = st.objects.find((o) => o.lobe) || null; // --glossy lobe: the frames carry the smooth light
     await Promise.all(st.objects.map((o, i) => Promise.all((o.textures || []).map(async (t, j) => {
       const up = objectTexture(gl, t, await fetchData(`/api/texture/${i}/${j}`));
-      o[t.role === "emission" ? "emitTex" : "baseTex"] = up;
+      o[{ emission: "emitTex", weight: "mixTex", opacity: "cutTex" }[t.role] || "baseTex"] = up;
     }))));
     await setupGpu();
   }
@@ -537,11 +537,13 @@ function start() {
     // the unindexed draw reads t from a texture by vertex index: the page's own (gpuT) or the streamed t's
     const tk = o.gpuT ? { tex: o.gpu.out.tex, w: o.gpu.ow, k: o.gpu.K }
       : lobe && !coarse && o.lobe.ttex ? { tex: o.lobe.ttex, w: o.lobe.tw, k: o.lobe.tk } : null;
-    const tex = { base: !!o.baseTex, emit: !!o.emitTex, col: !!o.colors, gpu: !!tk, lobe,
+    const tex = { base: !!o.baseTex, emit: !!o.emitTex, mix: !!o.mixTex, cut: !!o.cutTex, col: !!o.colors, gpu: !!tk,
+                  lobe,
                   parts: o.parts ? o.parts.count : 0, split: !!o.parts && o.parts.tail === "split" };
     const prog = progs.object(Math.min(o.kSent, st.k), sharp, sharp && coarse, tex), u = prog.u;
     gl.useProgram(prog.p);
-    for (const [name, t, unit] of [["Base", o.baseTex, 3], ["Emit", o.emitTex, 4]]) {
+    for (const [name, t, unit] of [["Base", o.baseTex, 3], ["Emit", o.emitTex, 4], ["Mix", o.mixTex, 7],
+                                   ["Cut", o.cutTex, 8]]) {
       if (!t) continue;
       gl.activeTexture(gl.TEXTURE0 + unit);
       gl.bindTexture(gl.TEXTURE_2D, t.tex);
@@ -577,6 +579,7 @@ function start() {
       gl.uniform2iv(u["uPartCode[0]"], q.code.flat());
       gl.uniform1fv(u["uPartFbar[0]"], q.fbar);
       gl.uniform3fv(u["uPartNominal[0]"], q.nominal.flat());
+      gl.uniform1f(u.uPartMix, q.mix);
       gl.uniform1i(u.uKall, o.k);
     }
     gl.uniformMatrix4fv(u.uViewProj, false, vp.m);
