@@ -38,6 +38,10 @@ SPECS = [
     "pbr:base_color=[0.9,0.6,0.2],metallic=0.3,roughness=0.5",
     "pbr:base_color=0.6,metallic=0,roughness=0.2",
     "pbr",
+    "plastic:alpha=0.2,nonlinear=true,diffuse_reflectance=[0.9,0.5,0.1]",
+    "plastic:alpha=0.05,coating=smooth,int_ior=1.9",
+    "principled:roughness=0.4,metallic=0.2,base_color=[0.8,0.5,0.2]",
+    {"type": "blendbsdf", "weight": 0.3, "bsdf_0": "diffuse:reflectance=0.8", "bsdf_1": "roughconductor:alpha=0.2"},
 ]
 
 

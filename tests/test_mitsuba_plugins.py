@@ -13,9 +13,9 @@ from allfreq.images import write_png_u8
 from allfreq.precompute import Settings, precompute
 from allfreq.visibility import make_backend
 from allfreq.visibility.cutout import CutoutBackend, Cutouts
+from test_plastic import MITSUBA_EVAL_RTOL, _close, _directions, _mitsuba_eval
 
 from conftest import run_cli
-from test_plastic import MITSUBA_EVAL_RTOL, _close, _directions, _mitsuba_eval
 
 #: A sphere lit by a sun alone, object pixels against Mitsuba 3 ``direct``: the tabulated BRDF's error (1–2%), the
 #: visibility bits at the terminator, Mitsuba's noise at 256 spp (under 1% for a sun: one light sample a path).

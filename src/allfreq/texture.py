@@ -537,7 +537,7 @@ def emission(textures: list, uv: np.ndarray, footprint: np.ndarray | float | Non
 
 #: The material parameter a base-colour texture stands for, by model.
 COLOUR_KEYS = {"diffuse": "reflectance", "roughconductor": "specular_reflectance", "plastic": "diffuse_reflectance",
-               "pbr": "base_color", "blinnphong": "kd"}
+               "pbr": "base_color", "blinnphong": "kd", "principled": "base_color"}
 #: Texels of the pyramid level the parts' row scales are measured on (:func:`colour_parts`): at most 64 × 64.
 SCALE_TEXELS = 64 * 64
 

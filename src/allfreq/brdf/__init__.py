@@ -9,20 +9,21 @@
 
 Models: ``diffuse``, ``roughconductor``, ``plastic``, ``phong``, ``blinnphong``, ``ward``,
 ``ashikhmin_shirley``, ``measured``, ``pbr`` (glTF 2.0 metallic-roughness), ``blendbsdf`` (Mitsuba's mix of
-two). Add your own with :func:`register`.
+two), ``principled`` (Mitsuba's, tabulated from its own evaluation). Add your own with :func:`register`.
 """
 
-from . import analytic, blend, measured, microfacet, plastic
+from . import analytic, blend, measured, microfacet, plastic, principled
 from .analytic import AshikhminShirley, BlinnPhong, Diffuse, Phong, Ward
 from .base import BRDF, REQUIRED, Param, load, load_dict, models, parse_spec, register, registry
 from .blend import Blend
 from .measured import Measured
 from .microfacet import MetallicRoughness, RoughConductor
 from .plastic import Plastic
+from .principled import Principled
 
 __all__ = [
     "BRDF", "Param", "REQUIRED", "register", "registry", "models", "load", "load_dict", "parse_spec",
     "Diffuse", "RoughConductor", "Plastic", "MetallicRoughness", "Phong", "BlinnPhong", "Ward", "AshikhminShirley",
-    "Measured", "Blend",
-    "analytic", "blend", "measured", "microfacet", "plastic",
+    "Measured", "Blend", "Principled",
+    "analytic", "blend", "measured", "microfacet", "plastic", "principled",
 ]

@@ -10,7 +10,8 @@ own models (docs/formats.md has the table and what differs):
   turns the normals and the winding around;
 - BSDFs ``diffuse``, ``roughconductor``, ``conductor``, ``roughplastic``, ``plastic`` (Mitsuba's own models,
   :mod:`allfreq.brdf.plastic`), ``twosided``, ``blendbsdf`` (a number or a texture as its weight), ``mask`` (an
-  opacity texture cuts holes rays pass through, :mod:`allfreq.visibility.cutout`); a colour texture
+  opacity texture cuts holes rays pass through, :mod:`allfreq.visibility.cutout`), ``principled`` (Mitsuba evaluates
+  it, tabulated: :mod:`allfreq.brdf.principled`); a colour texture
   is applied per pixel, another textured parameter becomes its mean, with a warning;
 - emitters ``envmap`` (file, ``scale``, ``to_world``) and ``constant``: the scene's environment; ``directional``:
   exact distant suns beside it or alone (:class:`allfreq.envmap.SunEnvironment`);
@@ -38,7 +39,8 @@ __all__ = ["read", "scalar_variant", "SUPPORTED", "IGNORED", "SMOOTH_ALPHA", "SP
 #: Plugins allfreq maps, by Mitsuba object type.
 SUPPORTED = {
     "shape": ("ply", "obj", "serialized", "cube", "rectangle", "disk", "sphere"),
-    "bsdf": ("diffuse", "roughconductor", "conductor", "roughplastic", "plastic", "twosided", "blendbsdf", "mask"),
+    "bsdf": ("diffuse", "roughconductor", "conductor", "roughplastic", "plastic", "twosided", "blendbsdf", "mask",
+             "principled"),
     "emitter": ("envmap", "constant", "directional"),
     "sensor": ("perspective",),
     "texture": ("bitmap", "checkerboard"),
@@ -270,6 +272,8 @@ class _Reader:
             return self.blend(i, params, prefix, where)
         if plugin == "mask":
             return self.mask(i, params, prefix, where)
+        if plugin == "principled":
+            return self.principled(i, params, prefix, where)
         # inside a blend a colour texture colours its material's parts (the material at its mean), else it scales
         # the whole BRDF (the material white)
         colour_mode = "ratio" if self.in_blend else "scale"
@@ -318,6 +322,34 @@ class _Reader:
                 "diffuse_reflectance": ([float(x) for x in np.clip(tex.mean(), 0, 1)] if tex is not None
                                         else get("diffuse_reflectance", 0.5)),
                 "specular_reflectance": get("specular_reflectance", 1.0)}
+
+    def principled(self, i: int, params, prefix: str, where: str) -> dict[str, Any]:
+        """``principled`` (:mod:`allfreq.brdf.principled`: Mitsuba evaluates it, allfreq tabulates it), its
+        ``base_color`` texture through its colour parts where it has no tint; reflection only."""
+        from ..brdf.principled import FLOATS
+
+        def number(key, default):
+            v = self.value(params, prefix + key, self.texture_of(i, key), where)
+            return default if v is None else float(np.mean(v))
+
+        for key in ("spec_trans", "anisotropic"):
+            if number(key, 0.0) != 0.0:
+                raise SpecError(f"{where}: {key} = {number(key, 0.0):g} is not supported (allfreq tabulates an "
+                                "isotropic, reflecting principled)")
+        defaults = {"roughness": 0.5, "specular": 0.5}
+        spec: dict[str, Any] = {"type": "principled"}
+        for key in FLOATS:
+            spec[key] = number(key, defaults.get(key, 0.0))
+        if f"{prefix}eta" in params:  # eta given instead of specular: Mitsuba's eta = 2 / (1 - sqrt(0.08 s)) - 1
+            eta = float(np.mean(params[f"{prefix}eta"]))
+            spec["specular"] = float(np.clip(((eta - 1.0) / (eta + 1.0)) ** 2 / 0.08, 0.0, 1.0))
+        spec["roughness"] = max(spec["roughness"], 0.01)
+        affine = spec["spec_tint"] == 0.0 and spec["sheen_tint"] == 0.0
+        tex = self.textured(i, "base_color", params, prefix, where, "ratio") if affine else None
+        spec["base_color"] = _mean(tex) if tex is not None else self.value(params, prefix + "base_color",
+                                                                           self.texture_of(i, "base_color"),
+                                                                           where) or 0.5
+        return spec
 
     def mask(self, i: int, params, prefix: str, where: str) -> dict[str, Any]:
         """``mask``: its nested BSDF, cut by its ``opacity`` texture (``opacity`` role: rays pass where it is below
