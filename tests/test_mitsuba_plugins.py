@@ -168,7 +168,8 @@ def test_a_cut_out_plate_casts_its_holes_shadows_as_mitsuba(tmp_path):
         "sun": sun, "plate": plate, "floor": floor})
     want = mitsuba_xml.render(xml)
     sc = load_scene(xml)
-    p = relight.load(precompute(sc, tmp_path / "c.prt", Settings(cube=32, keep=64, max_vertices=12000), quiet=True).path)
+    p = relight.load(precompute(sc, tmp_path / "c.prt", Settings(cube=32, keep=64, max_vertices=12000),
+                                quiet=True).path)
     light = relight.Lighting(sc.environment.load(), 200)
     cam = render.Camera.look_at((0.0, 2.6, 1.6), (0.0, 0.0, 0.0), (0, 1, 0), 50.0, (64, 48))
     img = render.render_prt(p, cam, p.relight(light), light, background=False)
