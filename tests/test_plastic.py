@@ -136,3 +136,25 @@ def test_transmittance_closed_forms():
     m = np.linspace(0.0, 1.0, 200001)[1:]
     fbar_int = 2 * np.trapezoid(plastic.fresnel_dielectric_full(m, 1 / eta)[0] * m, m)
     assert abs(plastic.fresnel_diffuse_reflectance(1 / eta) - fbar_int) < 0.01
+
+
+#: The materials suite's quick rows (96 × 72, Mitsuba at 256 spp: its own noise is 2–3% of these pixels) against
+#: the issue's targets with that noise as margin: object pixels 4% / 5% (textured) + 2 points, the dark features
+#: 0.10, the highlight's blue channel within 10% of Mitsuba's (the texel / mean of before gave 0.18×), the textured
+#: transport's bytes per vertex at most 1.1× the untextured file's.
+QUICK_OBJECT = {"constant": 0.06, "textured": 0.07, "glTF": 0.04, "blend": 0.07}
+
+
+def test_mitsubas_materials_render_as_mitsuba(quick_rows):
+    rows = {r["material"].split(",")[0] + (" textured" if "textured" in r["material"] else ""): r
+            for r in quick_rows("materials") if "object_rel_l2" in r}
+    flat = rows["roughplastic α 0.2"]
+    tex = rows["roughplastic α 0.2 textured"]
+    gltf = next(r for k, r in rows.items() if k.startswith("glTF"))
+    blend = next(r for k, r in rows.items() if k.startswith("blendbsdf"))
+    assert flat["object_rel_l2"] < QUICK_OBJECT["constant"], flat
+    assert tex["object_rel_l2"] < QUICK_OBJECT["textured"] and tex["dark_feature_error"] < 0.10, tex
+    assert abs(tex["highlight_over_reference"][2] - 1.0) < 0.10, tex
+    assert tex["bytes_per_vertex_over_constant"] <= 1.1, tex
+    assert gltf["object_rel_l2"] < QUICK_OBJECT["glTF"] and gltf["dark_feature_error"] < 0.10, gltf
+    assert blend["object_rel_l2"] < QUICK_OBJECT["blend"], blend

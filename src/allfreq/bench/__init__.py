@@ -7,7 +7,8 @@ scipy.sparse), ``viewer`` (light-drag latency and orbit frame time in headless C
 error against the reference over K, M, N and the cube size), ``sh`` (spherical harmonics against wavelets),
 ``mitsuba`` (an external cross-check, skipped without Mitsuba 3), ``glossy`` (the glossy representations
 against the reference and, where installed, Mitsuba 3: issue 11), ``formats`` (Mitsuba XML scenes end to end),
-``textures`` (a textured asset through the XML, glTF and OBJ readers against Mitsuba 3). ``--results
+``textures`` (a textured asset through the XML, glTF and OBJ readers against Mitsuba 3), ``materials`` (Mitsuba's
+plastic, blend, principled and suns on it, against Mitsuba 3). ``--results
 docs/results.md`` writes the page of tables and plots; ``--report docs/results.json`` makes it again from a saved run.
 """
 
@@ -39,6 +40,7 @@ def _suites():
         envmap_rotation,
         error_study,
         glossy_study,
+        materials,
         mitsuba_check,
         precompute_throughput,
         relight_speed,
@@ -51,12 +53,13 @@ def _suites():
     return {"envmap": envmap_rotation.run, "precompute": precompute_throughput.run, "relight": relight_speed.run,
             "viewer": viewer_latency.run, "errors": error_study.run, "sh": sh_baseline.run,
             "mitsuba": mitsuba_check.run, "glossy": glossy_study.run, "formats": scene_formats.run,
-            "textures": textured.run}
+            "textures": textured.run, "materials": materials.run}
 
 
-SUITES = ("envmap", "precompute", "relight", "viewer", "errors", "sh", "mitsuba", "glossy", "formats", "textures")
+SUITES = ("envmap", "precompute", "relight", "viewer", "errors", "sh", "mitsuba", "glossy", "formats", "textures",
+          "materials")
 #: Suites that write pictures (into the results' image folder) take an ``image_dir`` argument.
-_IMAGES = ("sh", "mitsuba", "glossy", "formats", "textures")
+_IMAGES = ("sh", "mitsuba", "glossy", "formats", "textures", "materials")
 
 
 def _commit() -> str | None:

@@ -76,6 +76,17 @@ INTRO = {
                  "of frames of the textured scene and the same scene with its textures' means, in alternating "
                  "order. *split*: the exact colour split of glTF's pbr (docs/textures.md) against the default "
                  "`ratio` mode."),
+    "materials": ("Mitsuba's materials as Mitsuba defines them (issue 39)",
+                  "The textured sphere of the textures suite (its floor a checkerboard, the sun-and-sky map) with "
+                  "Mitsuba's own BSDFs in the XML: `roughplastic` (a constant colour, the texture, `nonlinear`, the "
+                  "near-mirror window at α 0.1, and `--textured-tail ratio` beside the default split), `blendbsdf` "
+                  "with a striped weight texture under a `directional` sun, `principled`; and glTF's pbr against its "
+                  "own `reference --per-pixel`. Defaults everywhere (`render` at 16 adaptive samples per pixel); "
+                  "Mitsuba 3 `direct`. *highlight_over_reference*: each channel's mean over the reference's "
+                  "brightest 3% of object pixels, ours over the reference's (a white highlight tinted by the "
+                  "texture shows here). *bytes_per_vertex_over_constant* and *light_change_over_constant*: the "
+                  "textured file against the same scene with the texture's mean (the light change the median of 9 "
+                  "back-to-back pairs)."),
     "formats": ("Scene formats: a Mitsuba XML scene, rendered by allfreq and by Mitsuba (issue 14)",
                 "The command-line path: `allfreq precompute scene.xml` (read through Mitsuba's parser; the floor "
                 "is a Mitsuba `rectangle` of 2 triangles that refinement splits) and `allfreq render scene.prt` "
@@ -250,6 +261,10 @@ def headline(doc: dict) -> list[str]:
                          + (f", floor {100 * r['floor_rel_l2']:.1f}%" if "floor_rel_l2" in r else "")
                          + (f", render {r['render_time_textured_over_untextured']}× the untextured frame"
                             if "render_time_textured_over_untextured" in r else ""))
+    for r in res.get("materials", []):
+        if "object_rel_l2" in r:
+            lines.append(f"{r['material']}: {100 * r['object_rel_l2']:.1f}% from {r['against']}, dark features "
+                         f"{r['dark_feature_error']:.3f}, highlight blue {r['highlight_over_reference'][2]:.2f}×")
     for r in res.get("formats", []):
         if "render_vs_mitsuba_rel_l2" in r:
             lines.append(f"Mitsuba XML ({r['scene']}, {r['mitsuba_integrator']}): allfreq reference "
@@ -284,7 +299,7 @@ def write_report(doc: dict, out: Path, img_rel: str = "img/results") -> Path:
     md += [f"- {line}" for line in headline(doc)] + [""]
     res = doc["results"]
     for suite in ("precompute", "relight", "viewer", "envmap", "errors", "sh", "glossy", "mitsuba", "formats",
-                  "textures"):
+                  "textures", "materials"):
         rows = res.get(suite)
         if not rows:
             continue
