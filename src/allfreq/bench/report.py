@@ -74,8 +74,7 @@ INTRO = {
                  "diffuse) and OBJ + MTL (`map_Kd`) readers. *dark_feature_error*: the RMS error over the "
                  "texture's dark features over the object's RMS radiance. The time ratios are medians over pairs "
                  "of frames of the textured scene and the same scene with its textures' means, in alternating "
-                 "order. *split*: the exact colour split of glTF's pbr (docs/textures.md) against the default "
-                 "`ratio` mode."),
+                 "order. Textured dielectrics (colour parts) are the materials suite's."),
     "materials": ("Mitsuba's materials as Mitsuba defines them (issue 39)",
                   "The textured sphere of the textures suite (its floor a checkerboard, the sun-and-sky map) with "
                   "Mitsuba's own BSDFs in the XML: `roughplastic` (a constant colour, the texture, `nonlinear`, the "

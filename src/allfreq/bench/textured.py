@@ -29,7 +29,6 @@ from pathlib import Path
 import numpy as np
 
 from .. import envmap, relight, render
-from ..formats import load_scene
 from ..images import write_image, write_png_u8
 from . import mitsuba_xml
 from .mitsuba_check import _latlong, _rel, load_mitsuba
@@ -209,75 +208,6 @@ def _precompute(src, out: Path, **kw):
     return relight.load(precompute(src, out, Settings(**kw), quiet=True).path)
 
 
-#: glTF factors of the glossy case of the ratio approximation: a fractional metallic (the BRDF is quadratic in the
-#: colour there, so an exact split would take three transports) and a visible lobe.
-GLOSSY_PBR = {"metallicFactor": 0.5, "roughnessFactor": 0.4}
-
-
-def _glossy_ratio_row(src: Path, tmp: Path, cam, light, size, budget: dict) -> dict:
-    """The ``ratio`` mode where it is furthest from exact: the textured sphere with glTF's pbr at
-    :data:`GLOSSY_PBR`, ``render`` against its own per-pixel reference (the exact material at each pixel's
-    colour), beside the same at metallic 0 (the row above)."""
-    doc = json.loads(src.read_text())
-    doc["materials"][0]["pbrMetallicRoughness"].update(GLOSSY_PBR)
-    glossy = src.with_name("glossy.gltf")
-    glossy.write_text(json.dumps(doc))
-    p = _precompute(glossy, tmp / "glossy.prt", bounces=0, **budget)
-    m, _ = _masks(p, cam)
-    im = render.render_prt(p, cam, p.relight(light), light, background=False)
-    ref = render.reference(p, cam, light, cube=64, per_pixel=True, background=False, quiet=True, bounces=0)
-    return {"benchmark": "textured scenes vs Mitsuba",
-            "path": f"glTF, ratio at metallic {GLOSSY_PBR['metallicFactor']}, roughness "
-                    f"{GLOSSY_PBR['roughnessFactor']}", "size": f"{size[0]}x{size[1]}", "bounces": 0,
-            "render_vs_own_reference": round(_rel_l2(im, ref, m), 4),
-            "exact_split_transports": 3}
-
-
-def _split_row(src: Path, tmp: Path, cam, light, ref, mask, size, spp: int, budget: dict, ratio_img, ratio_prt):
-    """The exact colour split the ``ratio`` mode stands in for (docs/textures.md), measured: glTF's pbr at
-    metallic 0 is affine in the base colour, so its radiance at colour ``c`` is ``R(0) + c ⊙ (R(1) − R(0))``. Two
-    transports (the material at colour 0 and at colour 1) make it exact at twice the bytes and twice the light
-    change; the texture (as ``scale``) gives the ``c ⊙ R`` parts."""
-    from dataclasses import replace
-
-    from ..brdf import load as load_brdf
-    from ..scene import Scene
-    from ..texture import Texture
-
-    sc = load_scene(src)
-    obj = sc.objects[0]
-    base = obj.texture("base_color")
-    exact_tex = Texture(base.texels, base.srgb, base.wrap, base.filter, base.mipmap, base.transform, base.factor,
-                        mode="scale", source=base.source)
-    parts = []
-    for c in (0.0, 1.0):
-        one = replace(obj, brdf=load_brdf(obj.brdf.spec | {"base_color": [c, c, c]}), textures=[exact_tex])
-        parts.append(_precompute(Scene([one], sc.source, views=sc.views), tmp / f"split{int(c)}.prt", bounces=0,
-                                 **budget))
-    transfers = [q.relight(light) for q in parts]  # warm (the first relight lays the columns out)
-    t_split, t_ratio = [], []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        transfers = [q.relight(light) for q in parts]
-        t_split.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        ratio_prt.relight(light)
-        t_ratio.append(time.perf_counter() - t0)
-    textured_parts = [render.render_prt(q, cam, t, light, background=False)
-                      for q, t in zip(parts, transfers, strict=True)]
-    for q in parts:
-        q.objects[0].textures = []  # R(0) itself: the same file without its texture
-    plain0 = render.render_prt(parts[0], cam, transfers[0], light, background=False)
-    exact = plain0 + textured_parts[1] - textured_parts[0]
-    return {"benchmark": "textured scenes vs Mitsuba", "path": "glTF, the exact split R(0) + c (R(1) - R(0))",
-            "size": f"{size[0]}x{size[1]}", "mitsuba_spp": spp, "bounces": 0,
-            "render_vs_own_reference": round(_rel_l2(exact, ref, mask), 4),
-            "ratio_vs_own_reference": round(_rel_l2(ratio_img, ref, mask), 4),
-            "file_size_over_ratio": round(sum(q.prt.path.stat().st_size for q in parts)
-                                          / ratio_prt.prt.path.stat().st_size, 2),
-            "light_change_over_ratio": round(min(t_split) / max(min(t_ratio), 1e-9), 2)}
-
-
 def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
     mi = load_mitsuba()
     if mi is None:
@@ -344,9 +274,6 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
                 r["render_vs_own_reference"] = round(_rel_l2(im, ref, m), 4)
                 r["reference_vs_mitsuba"] = round(_rel_l2(ref, img_alone, m), 4)
                 rows.append(r)
-                if not quick:  # measurements for docs/textures.md, not smoke tests: three more precomputes
-                    rows.append(_split_row(src, tmp, cam, light, ref, m, size, spp, budget, im, p))
-                    rows.append(_glossy_ratio_row(src, tmp, cam, light, size, budget))
                 continue
             rows.append(r)
     return rows
