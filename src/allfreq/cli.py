@@ -647,12 +647,6 @@ def build_parser() -> argparse.ArgumentParser:
                         "--spp samples, every pixel taking all of them): environment, cosine and GGX-lobe sampling "
                         "mixed, the map's own radiance; 0: the quadrature over every texel of --cube (default: "
                         "2048 with --per-pixel, else 0)")
-    q.add_argument("--textured-tail", choices=["split", "ratio"], default="split",
-                   help="how the transport of a textured plastic or glTF pbr holds its texture: split (default: "
-                        "each colour part its own view maps over shared light maps, the bytes of an untextured "
-                        "object) or ratio (the material at the texture's mean times texel / mean); the sharp "
-                        "lights and the near-mirror window take each pixel's own colour either way "
-                        "(docs/textures.md)")
     q.add_argument("--bounces", type=int, choices=[0, 1], default=None,
                    help="0: direct light; 1: plus one bounce, Monte Carlo with its standard error printed "
                         "(default: as the .prt was precomputed, else 1)")

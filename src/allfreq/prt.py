@@ -85,6 +85,8 @@ def spec_text(spec: dict[str, Any]) -> str:
     """A material spec as the ``type:key=value`` text that ``--material`` takes (RGB in brackets)."""
 
     def fmt(v: Any) -> str:
+        if isinstance(v, dict):  # a nested material (a blend's)
+            return "{" + spec_text(v) + "}"
         if isinstance(v, (list, tuple)):
             return "[" + ",".join(fmt(x) for x in v) + "]"
         return f"{v:.4g}" if isinstance(v, float) else str(v)
