@@ -554,8 +554,10 @@ def _coloured_quad_gltf(path: Path, colours: np.ndarray | None, factor=(1.0, 1.0
 
 def test_gltf_vertex_colours_and_the_second_texture_coordinates_per_pixel(tmp_path):
     """COLOR_0 multiplies the base colour per pixel (barycentric between the vertices' colours, against the same
-    quad at their mean), the base colour is read through TEXCOORD_1, and the PRT render stays within the glTF
-    bound of its own brute-force reference (exact colours at every pixel); ``info`` says so."""
+    quad at their mean, both with ``--textured-tail ratio``: under a uniform light, which has no sharp lights, the
+    two share every transport value and their ratio is the colour's factor), the base colour is read through
+    TEXCOORD_1, and the PRT render at the defaults (colour parts, split tail) stays within the glTF bound of its own
+    brute-force reference (exact colours at every pixel); ``info`` says so."""
     from allfreq.images import srgb_to_linear
 
     colours = np.array([[255, 64, 64], [64, 255, 64], [64, 64, 255], [255, 255, 255]])
@@ -566,10 +568,11 @@ def test_gltf_vertex_colours_and_the_second_texture_coordinates_per_pixel(tmp_pa
     cam = render.Camera.look_at((0.0, 20.0, 0.0), (0.0, 0.0, 0.0), (0, 0, -1), 6.5, (64, 64))
     light = relight.Lighting("builtin:uniform?value=1", 200)
     imgs, prts = {}, {}
-    for name in ("c", "w"):
-        sc = load_scene(tmp_path / f"{name}.gltf")
+    for name, tail in (("c", "ratio"), ("w", "ratio"), ("cs", "split")):
+        sc = load_scene(tmp_path / f"{name[0]}.gltf")
         prts[name] = precompute(sc, tmp_path / f"{name}.prt", Settings(cube=16, keep=64, bounces=0, refine="off",
-                                                                       backend="embree"), quiet=True).path
+                                                                       backend="embree", textured_tail=tail),
+                                quiet=True).path
         scene = relight.load(prts[name])
         imgs[name] = render.render_prt(scene, cam, scene.relight(light), light, spp=1,
                                        background=False).reshape(-1, 3)
@@ -594,10 +597,10 @@ def test_gltf_vertex_colours_and_the_second_texture_coordinates_per_pixel(tmp_pa
     ratio = imgs["w"][keep2] / texel[keep2]
     assert np.ptp(ratio[:, 0]) / ratio[:, 0].mean() < 2 * NARROW_VIEW_TOL
     # against the brute-force reference (the exact material at each pixel's colour)
-    scene = relight.load(prts["c"])
+    scene = relight.load(prts["cs"])
     ref = render.reference(scene, cam, light, cube=16, per_pixel=True, light_rays=0, spp=1, background=False,
                            quiet=True).reshape(-1, 3)
-    rel = np.linalg.norm(imgs["c"][inside] - ref[inside]) / np.linalg.norm(ref[inside])
+    rel = np.linalg.norm(imgs["cs"][inside] - ref[inside]) / np.linalg.norm(ref[inside])
     assert rel <= GLTF_BOUNDS["render_vs_own_reference"], rel
     flat = np.linalg.norm(imgs["w"][inside] - ref[inside]) / np.linalg.norm(ref[inside])
     assert flat > 5 * GLTF_BOUNDS["render_vs_own_reference"], flat  # the colours are far from their mean

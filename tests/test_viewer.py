@@ -513,7 +513,19 @@ PAGE_TEXTURED_BSDFS = {
     # a near-mirror: the window's samples sum the parts' tables too (its noise: the lobe test's tolerances)
     "roughplastic-mirror": lambda body: {"type": "roughplastic", "distribution": "ggx", "alpha": 0.12,
                                          "diffuse_reflectance": body},
+    # a blend with a weight texture (the page reads its luminance) under the sky and a directional sun
+    "blend-sun": lambda body: {"type": "blendbsdf", "weight": {"type": "bitmap", "filename": "stripes.png"},
+                               "bsdf_0": {"type": "roughconductor", "distribution": "ggx", "alpha": 0.3},
+                               "bsdf_1": {"type": "roughplastic", "distribution": "ggx", "alpha": 0.3,
+                                          "diffuse_reflectance": body}},
+    # a cut-out: the page discards the holes, render's rays pass them (both show the floor behind)
+    "mask": lambda body: {"type": "mask", "opacity": {"type": "bitmap", "filename": "stripes.png"},
+                          "nested": {"type": "diffuse", "reflectance": body}},
 }
+#: The sun of the blend case (a Mitsuba ``directional`` emitter beside the sky map).
+PAGE_SUN = {"env": {"type": "envmap", "filename": "sky.exr", "scale": 0.5},
+            "sun": {"type": "directional", "direction": [-0.5, -0.8, -0.4],
+                    "irradiance": {"type": "rgb", "value": [2.0, 1.9, 1.7]}}}
 
 
 @pytest.mark.parametrize("bsdf", list(PAGE_TEXTURED_BSDFS))
@@ -526,12 +538,16 @@ def test_the_page_draws_textures_as_render_does(browser, tmp_path_factory, bsdf,
     (its highlight white on the dark spots) with either tail of the transport."""
     from allfreq.bench import textured
     from allfreq.formats import load_scene
-    from allfreq.images import tonemap
+    from allfreq.images import tonemap, write_png_u8
 
-    if bsdf == "diffuse" and tail == "ratio":
-        pytest.skip("a diffuse texture scales the whole BRDF: no tail to choose")
+    if bsdf in ("diffuse", "mask", "blend-sun") and tail == "ratio":
+        pytest.skip("no tail to choose (a diffuse texture scales the whole BRDF; a blend's weight needs the split)")
     tmp = tmp_path_factory.mktemp("textured_view")
-    xml = textured.write_scene(tmp, (64, 48), 4, rings=16, texture_size=64, bsdf=PAGE_TEXTURED_BSDFS[bsdf])
+    x = np.arange(64)
+    write_png_u8(tmp / "stripes.png", np.repeat(np.tile(np.where((x // 8) % 2 == 0, 255, 0).astype(np.uint8),
+                                                        (32, 1))[..., None], 3, axis=2))
+    xml = textured.write_scene(tmp, (64, 48), 4, rings=16, texture_size=64, bsdf=PAGE_TEXTURED_BSDFS[bsdf],
+                               emitters=PAGE_SUN if bsdf == "blend-sun" else None)
     out = tmp / "t.prt"
     sc = load_scene(xml)
     body = sc.objects[0].mesh  # vertex colours on the body too (glTF COLOR_0): the page's per-vertex factor
@@ -539,7 +555,7 @@ def test_the_page_draws_textures_as_render_does(browser, tmp_path_factory, bsdf,
                                           -np.sign(body.vertices[:, 0])], axis=1)
     precompute(sc, out, Settings(cube=16, terms=4, keep=64, refine="off", textured_tail=tail), quiet=True)
     viewer = Viewer(out)
-    assert (viewer.scene.objects[0].parts is not None) == (bsdf != "diffuse")
+    assert (viewer.scene.objects[0].parts is not None) == (bsdf not in ("diffuse", "mask"))
     url, stop = start_background(viewer)
     try:
         page = _open(browser, url)
@@ -557,6 +573,12 @@ def test_the_page_draws_textures_as_render_does(browser, tmp_path_factory, bsdf,
         hits = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)), cam.rays().reshape(-1, 3))
         tri = hits.tri.reshape(240, 320)
         sphere = (tri >= 0) & (tri < viewer.scene.objects[0].meta["face_range"][1])
+        if bsdf == "mask":  # the holes too: the floor seen through them (the page discards, render's rays pass)
+            solid = viewer.scene.backend.base.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)),
+                                                        cam.rays().reshape(-1, 3)).tri.reshape(240, 320)
+            holes = (solid >= 0) & (solid < viewer.scene.objects[0].meta["face_range"][1]) & ~sphere & (tri >= 0)
+            assert holes.sum() > 0.1 * sphere.sum()
+            sphere |= holes
         for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
             sphere &= np.roll(sphere, (dy, dx), axis=(0, 1))
         assert sphere.sum() > 0.2 * sphere.size

@@ -549,7 +549,7 @@ def colour_parts(brdf, textures: list, vertex_colours: np.ndarray | None = None)
     coloured material), or a ``blendbsdf`` with a ``weight`` texture. The parts' row scales are the RMS of each
     weight over the textures' texels (a pyramid level of at most :data:`SCALE_TEXELS`), times the vertex colours'
     factors where there are some."""
-    from .brdf.parts import ColourParts
+    from .brdf.parts import ColourParts, Weight
 
     base = first(textures, "base_color")
     mix_tex = first(textures, "weight")
@@ -560,6 +560,8 @@ def colour_parts(brdf, textures: list, vertex_colours: np.ndarray | None = None)
     key = colour_key(brdf.spec)
     if dec is None or (dec.key != key and not (dec.key == "weight" and key is None)):
         return None
+    if len(dec.weights) == 1 and dec.weights[0] == Weight(colour="c"):
+        return None  # linear in its colour (diffuse, a conductor): the colour scales the whole BRDF, exactly
     colour = np.ones(3) if key is None else np.broadcast_to(np.asarray(_get_path(brdf.spec, key), np.float64), 3)
     ratio = np.ones((1, 3))
     if ratio_base:
