@@ -605,3 +605,59 @@ def test_gltf_vertex_colours_and_the_second_texture_coordinates_per_pixel(tmp_pa
     flat = np.linalg.norm(imgs["w"][inside] - ref[inside]) / np.linalg.norm(ref[inside])
     assert flat > 5 * GLTF_BOUNDS["render_vs_own_reference"], flat  # the colours are far from their mean
     assert any("vertex colours (COLOR_0)" in line for line in scene.prt.summary())
+
+
+def _alpha_quad_gltf(path: Path, mode: str, cutoff: float | None = None) -> np.ndarray:
+    """A 2 × 2 quad (:func:`_quad`) as glTF whose base-colour PNG is RGBA with an alpha ramp along u (0 to 1 over
+    16 texels, nearest filtering); returns the alpha texels (float, 0 to 1)."""
+    import base64
+
+    import imagecodecs
+
+    q = _quad()
+    alpha = np.tile(np.linspace(0.0, 1.0, 16), (16, 1))
+    rgba = np.concatenate([np.full((16, 16, 3), 200, np.uint8), np.round(alpha * 255).astype(np.uint8)[..., None]],
+                          axis=2)
+    path.with_suffix(".png").write_bytes(imagecodecs.png_encode(rgba))
+    arrays = [(q.vertices.astype(np.float32), 5126, "VEC3"), (q.normals.astype(np.float32), 5126, "VEC3"),
+              (q.uvs.astype(np.float32), 5126, "VEC2"), (q.faces.reshape(-1).astype(np.uint16), 5123, "SCALAR")]
+    blob, views, accs = b"", [], []
+    for arr, ctype, kind in arrays:
+        blob += b"\0" * (-len(blob) % 4)
+        views.append({"buffer": 0, "byteOffset": len(blob), "byteLength": arr.nbytes})
+        blob += arr.tobytes()
+        accs.append({"bufferView": len(views) - 1, "componentType": ctype, "count": int(arr.shape[0]), "type": kind})
+    mat = {"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}, "metallicFactor": 0.0}, "alphaMode": mode}
+    if cutoff is not None:
+        mat["alphaCutoff"] = cutoff
+    doc = {"asset": {"version": "2.0"}, "scenes": [{"nodes": [0]}], "nodes": [{"name": "leaf", "mesh": 0}],
+           "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "NORMAL": 1, "TEXCOORD_0": 2}, "indices": 3,
+                                       "material": 0}]}],
+           "materials": [mat], "textures": [{"source": 0, "sampler": 0}],
+           "samplers": [{"magFilter": 9728, "minFilter": 9728}], "images": [{"uri": path.with_suffix(".png").name}],
+           "accessors": accs, "bufferViews": views,
+           "buffers": [{"byteLength": len(blob),
+                        "uri": "data:application/octet-stream;base64," + base64.b64encode(blob).decode()}]}
+    path.write_text(json.dumps(doc))
+    return (np.round(alpha * 255) / 255.0)
+
+
+@pytest.mark.parametrize("mode, cutoff", [("MASK", 0.3), ("MASK", 0.7), ("MASK", None), ("BLEND", None)])
+def test_a_gltf_alpha_mask_lets_rays_through_below_its_cutoff(tmp_path, mode, cutoff):
+    """glTF ``alphaMode`` MASK: rays pass where the base colour's alpha is below ``alphaCutoff`` (default 0.5);
+    BLEND is MASK at 0.5, with a warning. Rays straight down onto the quad pass exactly at the texels below it."""
+    from allfreq.visibility import make_backend
+    from allfreq.visibility.cutout import Cutouts
+
+    alpha = _alpha_quad_gltf(tmp_path / "leaf.gltf", mode, cutoff)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sc = load_scene(tmp_path / "leaf.gltf")
+    assert any("BLEND" in str(w.message) for w in caught) == (mode == "BLEND")
+    assert [t.role for t in sc.objects[0].textures] == ["base_color", "opacity"]
+    cut = Cutouts.of(sc.faces, sc.uvs, [(o.face_range, o.textures) for o in sc.objects])
+    be = make_backend(sc.vertices, sc.faces, "embree", cutouts=cut)
+    col = (np.arange(16) + 0.5) / 16  # texel centres along u
+    o = np.stack([col * 2 - 1, np.full(16, 1.0), np.zeros(16)], axis=1)  # the quad is y = 0, u = (x + 1) / 2
+    hits = be.intersect(o, np.tile([0.0, -1.0, 0.0], (16, 1)))
+    np.testing.assert_array_equal(hits.tri < 0, alpha[0] < (0.5 if cutoff is None else cutoff))

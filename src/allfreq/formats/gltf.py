@@ -172,6 +172,10 @@ def _gltf_texture(info: dict[str, Any], doc: dict[str, Any], images: _Images, wh
                          "JPEG)")
     data, name = images.bytes_of(int(source))
     texels, srgb = decode_texels(data, f"{where}: {name}")
+    if kw.pop("alpha", False):  # the alpha channel (linear in glTF), opaque where the image has none
+        texels = texels[..., 3:4] if texels.ndim == 3 and texels.shape[2] == 4 else np.full(
+            texels.shape[:2] + (1,), np.iinfo(texels.dtype).max if texels.dtype.kind == "u" else 1, texels.dtype)
+        srgb = False
     samplers = doc.get("samplers", [])
     smp = samplers[int(tex["sampler"])] if "sampler" in tex and 0 <= int(tex["sampler"]) < len(samplers) else {}
     mag, minf = smp.get("magFilter"), smp.get("minFilter")
@@ -373,11 +377,13 @@ def _primitives(doc: dict[str, Any], accessors: _Accessors, notes: list[str], wh
 def material_spec(js: dict[str, Any] | None, doc: dict[str, Any], notes: list[str], where: str,
                   images: _Images | None = None) -> tuple[dict[str, Any], list]:
     """The ``pbr`` spec of a glTF material (its JSON; None for the default material) and its textures (base
-    colour, emission: :mod:`allfreq.texture`).
+    colour, emission, opacity: :mod:`allfreq.texture`).
 
-    The base-colour texture is applied per pixel as ``texel / mean`` over a material precomputed at the mean
-    (``ratio``: exact for the diffuse part; docs/textures.md). Normal and occlusion maps are ignored with a
-    note; a metallic-roughness texture gives its factors the means of its blue and green channels.
+    The base-colour texture is applied per pixel through the material's colour parts (docs/textures.md). With
+    ``alphaMode`` MASK the base colour's alpha (× ``baseColorFactor``'s) cuts the surface out where it is below
+    ``alphaCutoff`` (an ``opacity`` texture scaled so that the cut-outs' threshold of ½ is the cutoff:
+    :mod:`allfreq.visibility.cutout`); BLEND is read as MASK at 0.5, with a note. Normal and occlusion maps are
+    ignored with a note; a metallic-roughness texture gives its factors the means of its blue and green channels.
     """
     from ..texture import Texture
 
@@ -402,7 +408,24 @@ def material_spec(js: dict[str, Any] | None, doc: dict[str, Any], notes: list[st
         if key in js:
             warn_note(notes, f"{where}: the {what} is ignored (the shading normals are the mesh's; the "
                              "transport's visibility is the occlusion)")
-    if str(js.get("alphaMode", "OPAQUE")).upper() != "OPAQUE":
+    alpha_mode = str(js.get("alphaMode", "OPAQUE")).upper()
+    if alpha_mode in ("MASK", "BLEND") and images is not None:
+        cutoff = float(js.get("alphaCutoff", 0.5)) if alpha_mode == "MASK" else 0.5
+        if alpha_mode == "BLEND":
+            warn_note(notes, f"{where}: alphaMode BLEND is read as MASK at alpha 0.5 (a cut-out: allfreq's surfaces "
+                             "are opaque or cut out)")
+        if not 0.0 < cutoff <= 1.0:
+            raise InputError(f"{where}: alphaCutoff {cutoff:g} is out of range (allowed: above 0, at most 1)")
+        factor = float(raw.get("baseColorFactor", [1, 1, 1, 1])[3]) * 0.5 / cutoff  # the threshold ½ at the cutoff
+        if "baseColorTexture" in raw:
+            cut = _gltf_texture(raw["baseColorTexture"], doc, images, f"{where}: alpha", alpha=True,
+                                factor=factor, role="opacity")
+        else:
+            cut = Texture(np.ones((1, 1, 3), np.float32), srgb=False, factor=factor, role="opacity",
+                          source="baseColorFactor alpha")
+        cut.source = f"{cut.source} (alpha, cutoff {cutoff:g})"
+        textures.append(cut)
+    elif alpha_mode != "OPAQUE":
         warn_note(notes, f"{where}: alphaMode {js['alphaMode']} is ignored (the surface is opaque)")
     emissive = np.array(js.get("emissiveFactor", [0, 0, 0]), dtype=np.float64)[:3]
     strength = float(js.get("extensions", {}).get("KHR_materials_emissive_strength", {})
