@@ -26,7 +26,8 @@ import numpy as np
 from ._spec import as_float, as_int, is_builtin, resolve_builtin
 from .errors import InputError
 
-__all__ = ["Mesh", "load_mesh", "from_arrays", "BUILTIN_MESHES", "vertex_normals", "vertex_tangents", "MeshWarning",
+__all__ = ["Mesh", "load_mesh", "from_arrays", "BUILTIN_MESHES", "vertex_normals", "vertex_tangents",
+           "tangent_space", "MeshWarning",
            "unweld"]
 
 
@@ -64,6 +65,9 @@ class Mesh:
     content_hash: str = ""
     notes: list[str] = field(default_factory=list)
     colors: np.ndarray | None = None
+    #: ``(V,)`` ±1: the sign of a normal map's bitangent, ``b = w · n × t`` (glTF's ``TANGENT.w``, or
+    #: :func:`tangent_space`'s); None: +1 everywhere
+    handedness: np.ndarray | None = None
 
     @property
     def n_vertices(self) -> int:
@@ -83,8 +87,10 @@ class Mesh:
         tg = self.tangents @ lin.T
         tg = tg - np.sum(tg * n, axis=1, keepdims=True) * n
         tg = _normalize_or(tg, _fallback_tangents(n))
-        faces = self.faces if np.linalg.det(lin) > 0 else self.faces[:, ::-1].copy()
-        return Mesh(v, faces, n, tg, self.uvs, self.name, self.content_hash, list(self.notes), self.colors)
+        mirror = np.linalg.det(lin) < 0
+        faces = self.faces[:, ::-1].copy() if mirror else self.faces
+        hand = None if self.handedness is None else (-self.handedness if mirror else self.handedness)
+        return Mesh(v, faces, n, tg, self.uvs, self.name, self.content_hash, list(self.notes), self.colors, hand)
 
 
 def _normalize_or(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
@@ -135,9 +141,46 @@ def vertex_tangents(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray
     return _normalize_or(acc, fallback)
 
 
+def tangent_space(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray,
+                  uvs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(tangents (V, 3), handedness (V,))``: a normal map's tangent frame per vertex made as MikkTSpace makes it
+    (what glTF asks for where a mesh has no ``TANGENT``): each face's ``∂p/∂u`` and image-up direction ``−∂p/∂v``
+    (conventions.md, "Texture coordinates") projected onto the vertex's tangent plane, normalized and weighted by
+    the face's angle at the vertex; the tangent is their mean, the handedness ``w = ±1`` the side of ``n × t`` the
+    mean image-up lies on (the bitangent is ``w · n × t``). MikkTSpace also splits a vertex whose faces disagree
+    in handedness or frame (a UV seam); a welded vertex here keeps one mean."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    n = np.asarray(normals, dtype=np.float64)
+    w = np.asarray(uvs, dtype=np.float64)
+    p = v[f]  # (F, 3, 3)
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    du1, dv1 = (w[f[:, 1]] - w[f[:, 0]]).T
+    du2, dv2 = (w[f[:, 2]] - w[f[:, 0]]).T
+    det = du1 * dv2 - du2 * dv1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(np.abs(det) > 1e-20, 1.0 / det, 0.0)[:, None]
+    dpdu = (e1 * dv2[:, None] - e2 * dv1[:, None]) * r
+    up = -(e2 * du1[:, None] - e1 * du2[:, None]) * r  # −∂p/∂v: the image's up
+    t_acc, b_acc = np.zeros_like(v), np.zeros_like(v)
+    for c in range(3):
+        a, b = p[:, (c + 1) % 3] - p[:, c], p[:, (c + 2) % 3] - p[:, c]
+        cosang = np.sum(a * b, axis=1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+        angle = np.arccos(np.clip(cosang, -1.0, 1.0))[:, None]
+        nc = n[f[:, c]]
+        for vec, acc in ((dpdu, t_acc), (up, b_acc)):
+            proj = vec - np.sum(vec * nc, axis=1, keepdims=True) * nc
+            proj = _normalize_or(proj, np.zeros_like(proj))
+            np.add.at(acc, f[:, c], angle * proj)
+    tangents = _normalize_or(t_acc - np.sum(t_acc * n, axis=1, keepdims=True) * n, _fallback_tangents(n))
+    side = np.sum(np.cross(n, tangents) * b_acc, axis=1)
+    return tangents, np.where(side < 0.0, -1.0, 1.0)
+
+
 def _finish(vertices: np.ndarray, faces: np.ndarray, name: str, content_hash: str,
             uvs: np.ndarray | None = None, normals: np.ndarray | None = None,
-            tangents: np.ndarray | None = None, colors: np.ndarray | None = None) -> Mesh:
+            tangents: np.ndarray | None = None, colors: np.ndarray | None = None,
+            handedness: np.ndarray | None = None) -> Mesh:
     """Validate, drop degenerate faces, compute normals and tangents."""
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
@@ -175,6 +218,7 @@ def _finish(vertices: np.ndarray, faces: np.ndarray, name: str, content_hash: st
         normals = None if normals is None else normals[used]
         tangents = None if tangents is None else tangents[used]
         colors = None if colors is None else colors[used]
+        handedness = None if handedness is None else handedness[used]
         faces = remap[faces]
         notes.append(f"dropped {int((~used).sum())} unreferenced vertex(es)")
     if normals is None or not np.isfinite(normals).all() or (np.linalg.norm(normals, axis=1) < 1e-8).any():
@@ -187,12 +231,13 @@ def _finish(vertices: np.ndarray, faces: np.ndarray, name: str, content_hash: st
         tangents = tangents - np.sum(tangents * normals, axis=1, keepdims=True) * normals
         tangents = _normalize_or(tangents, _fallback_tangents(normals))
     return Mesh(vertices, faces, normals, tangents, uvs, name, content_hash, notes,
-                None if colors is None else np.asarray(colors, dtype=np.float64))
+                None if colors is None else np.asarray(colors, dtype=np.float64),
+                None if handedness is None else np.where(np.asarray(handedness) < 0, -1.0, 1.0))
 
 
 def from_arrays(vertices: np.ndarray, faces: np.ndarray, name: str, normals: np.ndarray | None = None,
                 uvs: np.ndarray | None = None, tangents: np.ndarray | None = None,
-                colors: np.ndarray | None = None) -> Mesh:
+                colors: np.ndarray | None = None, handedness: np.ndarray | None = None) -> Mesh:
     """A :class:`Mesh` from arrays (a scene reader's geometry), validated like a loaded file.
 
     Parameters
@@ -205,13 +250,16 @@ def from_arrays(vertices: np.ndarray, faces: np.ndarray, name: str, normals: np.
         Computed (area-weighted normals, tangents from the UVs or the smooth field) when absent.
     colors : (V, 3), optional
         Vertex colours as factors of the material's colour (:attr:`Mesh.colors`).
+    handedness : (V,), optional
+        A normal map's bitangent sign (:attr:`Mesh.handedness`).
 
     The content hash is the sha256 of the vertex and face bytes.
     """
     v = np.ascontiguousarray(vertices, dtype=np.float64)
     f = np.ascontiguousarray(faces, dtype=np.int64)
     digest = hashlib.sha256(v.tobytes() + f.tobytes()).hexdigest()
-    return _finish(v, f, name, digest, uvs=uvs, normals=normals, tangents=tangents, colors=colors)
+    return _finish(v, f, name, digest, uvs=uvs, normals=normals, tangents=tangents, colors=colors,
+                   handedness=handedness)
 
 
 def unweld(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

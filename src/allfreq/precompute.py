@@ -773,6 +773,8 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
         geometry["uvs"] = sc.uvs
     if sc.colors is not None:  # every object's vertex-colour factors, ones for those without
         geometry["colors"] = sc.colors
+    if sc.handedness is not None:  # normal maps' bitangent signs, +1 for objects without
+        geometry["handedness"] = sc.handedness
     written = write_prt(out, attrs, geometry, objects, chunk_vertices=chunk)
     shutil.rmtree(partial, ignore_errors=True)
     uvs, colors = geometry.get("uvs"), geometry.get("colors")
@@ -782,7 +784,8 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
                                o["visibility"], o["brdf_table"], o["tint"], o["textures"], o["part_tables"])
                     for o in objects],
                    None if uvs is None else uvs.astype(np.float32),
-                   None if colors is None else colors.astype(np.float32))
+                   None if colors is None else colors.astype(np.float32),
+                   None if geometry.get("handedness") is None else geometry["handedness"].astype(np.float32))
 
 
 def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objects: list[dict], work: list,

@@ -17,6 +17,8 @@ Layout::
     geometry/uvs            (V, 2) float32     texture coordinates (conventions.md), only when an object is textured
     geometry/colors         (V, 3) float32     vertex-colour factors of the base colour (glTF COLOR_0 / its mean;
                                                1 elsewhere), only when an object has vertex colours
+    geometry/handedness     (V,) int8          a normal map's bitangent sign (glTF TANGENT.w; allfreq.normalmap),
+                                               only when an object has one
     objects/<i>/textures/<j>  (H, W, 3) uint8, uint16, float16 or float32: texture j's texels as its file held
                                   them (lossless, zstd); its addressing, filtering and role in the object's
                                   meta["textures"][j] (allfreq.texture.Texture.meta)
@@ -65,12 +67,13 @@ __all__ = ["PRT_FORMAT", "PRT_VERSION", "legacy_spec", "write_prt", "read_prt", 
            "spec_text", "dequantize"]
 
 PRT_FORMAT = "allfreq.prt"
-PRT_VERSION = 5
+PRT_VERSION = 6
 #: Versions this reader accepts: 1 is version 2 without bounce coefficients (no ``bounce_tint`` arrays); 2 is
 #: version 3 without textures; 3 is version 4 without vertex colours (``geometry/colors``); 4 is version 5 whose
 #: ``plastic`` materials had the Lambertian diffuse part (read as ``coating = "none"``, :func:`legacy_spec`) and no
-#: colour parts.
-READABLE_VERSIONS = (1, 2, 3, 4, 5)
+#: colour parts; 5 is version 6 without normal and bump maps (textures of role ``normal``, ``bump`` and
+#: ``geometry/handedness``).
+READABLE_VERSIONS = (1, 2, 3, 4, 5, 6)
 
 
 def legacy_spec(spec: dict[str, Any], version: int) -> dict[str, Any]:
@@ -139,6 +142,11 @@ class ObjectData:
     part_tables: np.ndarray | None = None
 
     @property
+    def frame_texture(self) -> Texture | None:
+        """Its normal or bump map (:mod:`allfreq.normalmap`), or None."""
+        return next((t for t in self.textures if t.role in ("normal", "bump")), None)
+
+    @property
     def parts(self):
         """The object's colour parts (:class:`allfreq.brdf.parts.ColourParts`), or None."""
         if "parts" not in self.meta:
@@ -187,6 +195,8 @@ class PRTFile:
     #: ``(V, 3)`` float32 vertex-colour factors (:attr:`allfreq.mesh.Mesh.colors`; 1 where an object has none),
     #: where an object has vertex colours (else None)
     colors: np.ndarray | None = None
+    #: ``(V,)`` float32 ±1 normal-map handedness (:attr:`allfreq.mesh.Mesh.handedness`), where an object has one
+    handedness: np.ndarray | None = None
 
     @property
     def settings(self) -> dict[str, Any]:
@@ -325,6 +335,9 @@ def write_prt(path: str | os.PathLike, attrs: dict[str, Any], geometry: dict[str
         if geometry.get("colors") is not None:
             _write_array(g, "colors", np.asarray(geometry["colors"], dtype=np.float32), None, hashes,
                          "geometry/colors")
+        if geometry.get("handedness") is not None:
+            _write_array(g, "handedness", np.where(np.asarray(geometry["handedness"]) < 0, -1, 1).astype(np.int8),
+                         None, hashes, "geometry/handedness")
         metas = []
         for i, obj in enumerate(objects):
             og = root.create_group(f"objects/{i}")
@@ -475,6 +488,10 @@ def read_prt(path: str | os.PathLike, verify: bool = True) -> PRTFile:
         colors = _read(root, "geometry/colors", hashes, verify, where) if "geometry/colors" in hashes else None
         if colors is not None and colors.shape != (nv, 3):
             raise FormatError(f"{where}: vertex colours {colors.shape} do not match the {nv} vertices")
+        hand = _read(root, "geometry/handedness", hashes, verify, where) if "geometry/handedness" in hashes else None
+        if hand is not None and hand.shape != (nv,):
+            raise FormatError(f"{where}: handedness {hand.shape} does not match the {nv} vertices")
     finally:
         store.close()
-    return PRTFile(p, attrs, geo["vertices"], geo["normals"], geo["tangents"], geo["faces"], objects, uvs, colors)
+    return PRTFile(p, attrs, geo["vertices"], geo["normals"], geo["tangents"], geo["faces"], objects, uvs, colors,
+                   None if hand is None else hand.astype(np.float32))

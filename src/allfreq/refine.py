@@ -117,7 +117,8 @@ def split_edges(mesh: Mesh, edges: np.ndarray, face_edges: np.ndarray, marked: n
     faces = np.concatenate(out)
     nrm_all = np.concatenate([mesh.normals, nrm])
     tng_all = np.concatenate([mesh.tangents, tng])
-    return Mesh(verts, faces, nrm_all, tng_all, uvs, mesh.name, mesh.content_hash, list(mesh.notes), colors)
+    hand = None if mesh.handedness is None else np.concatenate([mesh.handedness, mesh.handedness[a]])
+    return Mesh(verts, faces, nrm_all, tng_all, uvs, mesh.name, mesh.content_hash, list(mesh.notes), colors, hand)
 
 
 @nb.njit(parallel=True, cache=True, nogil=True)

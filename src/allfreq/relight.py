@@ -270,6 +270,9 @@ class Transfer:
     #: radiance under this light, per object (:class:`allfreq.viewside.Occluder`; None elsewhere): the window's
     #: bounce, where its bits say blocked (:meth:`PRTScene.occluders`)
     occluder: list[viewside.Occluder | None] | None = None
+    #: Where an object has a normal or bump map: the 9 SH coefficients ``(9, 3)`` of the light its transport met,
+    #: per object (None for the others): the tail's irradiance ratio (:func:`allfreq.normalmap.tail_scales`)
+    tail_sh: list[np.ndarray | None] | None = None
 
     @property
     def sharp_count(self) -> int:
@@ -601,9 +604,35 @@ class PRTScene:
             out = [t[:, : max(1, min(terms, t.shape[1]))] for t in out]
         tr = Transfer(out, time.perf_counter() - t0, light_terms, vis,
                       None if sharp is None else sharp.directions, None if sharp is None else sharp.power, smooth)
+        if any(o.frame_texture is not None for o in self.objects):
+            tr.tail_sh = self.tail_sh(light, sharp)
         if smooth is not None and visibility and self.has_bounce:
             tr.occluder = self.occluders(tr)
         return tr
+
+    def tail_sh(self, light, sharp) -> list[np.ndarray | None]:
+        """Per object with a normal or bump map, the 9 SH coefficients ``(9, 3)`` of the light its transport meets
+        (the environment, or its smooth rest where it takes sharp lights; a SparseLight as it is), None for the
+        others (:attr:`Transfer.tail_sh`)."""
+        from .sh import project_cube
+
+        out: list[np.ndarray | None] = []
+        memo: dict[str, np.ndarray] = {}
+        for o in self.objects:
+            if o.frame_texture is None:
+                out.append(None)
+                continue
+            if not isinstance(light, Lighting):
+                key = "sparse"
+                cube = lambda: light.dense().reshape(6, self.n, self.n, 3)  # noqa: E731
+            elif sharp is not None and o.sharp:
+                key, cube = "smooth", (lambda: light.smooth_cube(self.n))
+            else:
+                key, cube = "full", (lambda: light.cube(self.n))
+            if key not in memo:
+                memo[key] = project_cube(cube(), 3)
+            out.append(memo[key])
+        return out
 
     def occluders(self, transfer: Transfer) -> list[viewside.Occluder | None]:
         """The bounce inside a lobe window, per object with one (None elsewhere): each vertex's ray along each

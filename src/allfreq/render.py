@@ -21,7 +21,7 @@ from functools import partial
 
 import numpy as np
 
-from . import cubemap
+from . import cubemap, normalmap
 from . import texture as texture_mod
 from .errors import SpecError
 from .relight import Lighting, PRTScene, Transfer
@@ -294,6 +294,7 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
     colors = prt.colors
     coloured = [texture_mod.has_vertex_colours(colors, *o.meta["vertex_range"]) for o in scene.objects]
     windows = scene.lobe_windows()
+    frames = _Frames.of(prt, [o.textures for o in prt.objects], surf.table) if surf is not None else None
 
     def shade_samples(d, hits, _pixels, lobe_samples=LOBE_SAMPLES):
         hit = hits.tri >= 0
@@ -325,11 +326,15 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
                         vs = vis[f[:, 0]] * w0[:, None] + vis[f[:, 1]] * u_s[:, None] + vis[f[:, 2]] * v_s[:, None]
                 fac = None if colors is None or not coloured[i] else interpolate(colors, tri_s, prt.faces, u_s, v_s)
                 where = None if surf is None or not o.textures else surf.hits(tri_s, u_s, v_s, d_s, t_s)
+                tail = None
+                if frames is not None and frames.textures[i] is not None:  # a normal or bump map: per sample
+                    vs, nrm, tng, tail = frames.shade_frames(i, where.coordinates(), tri_s, u_s, v_s, nrm, tng, -d_s,
+                                                             vs, transfer)
                 corners = None
                 if windows[i] > 0 and transfer.smooth is not None:
                     corners = (f, np.stack([w0, u_s, v_s], axis=1), windows[i],
                                None if transfer.occluder is None else transfer.occluder[i])
-                shade_points(o, ts, nrm, tng, -d_s, gm, out, vs, transfer, where, fac, corners, lobe_samples)
+                shade_points(o, ts, nrm, tng, -d_s, gm, out, vs, transfer, where, fac, corners, lobe_samples, tail)
                 col[at] = out
         if clamp:
             np.maximum(col, 0.0, out=col)
@@ -377,13 +382,82 @@ class _SurfaceHits:
 
     def __init__(self, sampler: _TextureSampler, tri, u, v, d, t) -> None:
         self.sampler, self.args = sampler, (tri, u, v, d, t)
+        self._coords: tuple[np.ndarray, np.ndarray] | None = None
 
     def coordinates(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.sampler.at(*self.args)
+        if self._coords is None:  # computed once: a normal map and the colour read the same coordinates
+            self._coords = self.sampler.at(*self.args)
+        return self._coords
 
     def modulate(self, tex, out: np.ndarray) -> None:
         s = self.sampler
         texture_mod.modulate_hits(tex, out, s.table, *self.args, s.pixel_angle, s.samples)
+
+
+@dataclass
+class _Geometry:
+    """What :class:`_Frames` reads of a scene's geometry (the reference's arrays)."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    uvs: np.ndarray | None
+    handedness: np.ndarray | None
+
+
+class _Frames:
+    """The objects' normal or bump maps (:mod:`allfreq.normalmap`) and what perturbing at a hit needs: the faces'
+    ``∂p/∂u, ∂p/∂v`` and geometric normals, the vertices' handedness."""
+
+    def __init__(self, textures: list, derivatives: np.ndarray, face_normals: np.ndarray, faces: np.ndarray,
+                 handedness: np.ndarray | None) -> None:
+        self.textures, self.derivatives, self.face_normals = textures, derivatives, face_normals
+        self.faces, self.handedness = faces, handedness
+
+    @classmethod
+    def of(cls, geo, textures: list, table: np.ndarray | None = None):
+        """For ``geo`` (a ``.prt`` file or anything with its ``vertices``, ``faces``, ``uvs``, ``handedness``) and
+        each object's ``textures``; None when no object has a normal or bump map. A file's arrays are made once."""
+        maps = [normalmap.frame_texture(tx) for tx in textures]
+        if geo.uvs is None or all(m is None for m in maps):
+            return None
+        cache = geo.__dict__
+        if "_face_derivatives" not in cache:
+            cache["_face_derivatives"] = normalmap.face_derivatives(geo.vertices, geo.faces, geo.uvs)
+        if table is None:
+            fn = np.cross(geo.vertices[geo.faces[:, 1]] - geo.vertices[geo.faces[:, 0]],
+                          geo.vertices[geo.faces[:, 2]] - geo.vertices[geo.faces[:, 0]]).astype(np.float64)
+            fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
+        else:
+            fn = table[:, 6:9]
+        return cls(maps, cache["_face_derivatives"], fn, np.asarray(geo.faces, np.int64), geo.handedness)
+
+    def perturb(self, i: int, coords, tri, u, v, nrm, tng, views) -> tuple[np.ndarray, np.ndarray]:
+        """Object ``i``'s perturbed ``(normals, tangents)`` at the hits ``tri, u, v`` (their texture
+        ``coords = (uv, footprint)``; ``nrm, tng`` interpolated; ``views`` toward the viewer)."""
+        hand = None
+        if self.handedness is not None:
+            hand = interpolate(self.handedness.astype(np.float64)[:, None], tri, self.faces, u, v)[:, 0]
+        return normalmap.perturb(self.textures[i], coords[0], coords[1], nrm, tng, hand, self.derivatives[tri],
+                                 self.face_normals[tri], views)
+
+    def shade_frames(self, i: int, coords, tri, u, v, nrm, tng, views, vis, transfer: Transfer):
+        """What ``render`` shades object ``i``'s hits with: ``(sharp-light visibility, perturbed normals,
+        tangents, the tail's frame)`` (:func:`allfreq.viewside.shade_points`'s ``tail_frame``). The per-pixel
+        terms take the perturbed frame; the tail's view maps the unperturbed one at
+        :func:`allfreq.normalmap.equivalent_view`, its parts :func:`allfreq.normalmap.tail_scales`; with the
+        ``mitsuba`` convention each sharp light's visibility carries the horizon cut and
+        :func:`allfreq.normalmap.terminator`."""
+        tex = self.textures[i]
+        n0 = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+        p, t = self.perturb(i, coords, tri, u, v, nrm, tng, views)
+        sh = None if transfer.tail_sh is None else transfer.tail_sh[i]
+        dif, glo = normalmap.tail_scales(tex, sh, n0, p, views)
+        tail = (n0, tng, normalmap.equivalent_view(n0, p, views), dif, glo)
+        dirs = transfer.light_dirs
+        if tex.convention == "mitsuba" and vis is not None and dirs is not None and len(dirs):
+            c = n0 @ np.asarray(dirs, dtype=np.float64).T
+            vis = vis * (normalmap.terminator(c, np.sum(p * n0, axis=1)[:, None]) * (c > 0.0)).astype(vis.dtype)
+        return vis, p, t, tail
 
 
 def _shadow_rays(scene: PRTScene, camera: Camera, d: np.ndarray, t: np.ndarray, nrm: np.ndarray,
@@ -418,11 +492,14 @@ class _Progress:
 
 
 def _shade_points_reference(backend, points, normals, tangents, eyes, materials, cube_l, n, eps, progress=None,
-                            chunk=64, colours=None):
+                            chunk=64, colours=None, bump=None):
     """Exact ``∫ V f cos L dω`` at points ``(P, 3)`` over every upper-hemisphere texel of a ``6 × n × n`` cube.
 
     ``materials`` is ``(list of TexturedBRDF, (P,) indices into it)``; ``eyes`` ``(P, 3)`` are unit view
-    directions; ``colours`` ``(P, 3)`` (optional) the base colour of textured points (NaN elsewhere).
+    directions; ``colours`` ``(P, 3)`` (optional) the base colour of textured points (NaN elsewhere); ``bump``
+    (optional) ``(unperturbed normals (P, 3), cos θ_d (P,))`` of normal-mapped points: where ``cos θ_d`` is not NaN
+    (Mitsuba's convention) light from below the unperturbed horizon is cut and the rest takes
+    :func:`allfreq.normalmap.terminator` (:func:`_bump_weight`).
     Returns ``(P, 3)`` radiance.
     """
     from .transport import cast_chunk
@@ -442,6 +519,10 @@ def _shade_points_reference(backend, points, normals, tangents, eyes, materials,
             cos = dirs @ nrm[i]
             lo, hi = rays.offsets[i], rays.offsets[i + 1]
             sel = rays.texels[lo:hi][~rays.occluded[lo:hi]]  # the visible upper-hemisphere texels
+            weight = None
+            if bump is not None and not np.isnan(bump[1][a + i]):
+                c = dirs[sel] @ bump[0][a + i]
+                sel, weight = sel[c > 0.0], normalmap.terminator(c[c > 0.0], bump[1][a + i])
             if sel.size == 0:
                 continue
             bit = np.cross(nrm[i], tng[i])
@@ -457,9 +538,23 @@ def _shade_points_reference(backend, points, normals, tangents, eyes, materials,
             wo = np.broadcast_to(wo_l, wi.shape)
             col = None if colours is None or np.isnan(colours[a + i, 0]) else colours[a + i]
             f = mats[which[a + i]].eval(wi, wo, col)
+            if weight is not None:
+                f = f * weight[:, None]
             out[a + i] = np.einsum("nc,n,nc->c", f, cos[sel] * dw[sel], lrad[sel])
         if progress is not None:
             progress.update(b - a)
+    return out
+
+
+def _bump_weight(bump, dirs: np.ndarray) -> np.ndarray:
+    """``(P,)`` what Mitsuba's normal and bump maps do to light from the world directions ``dirs (P, 3)`` at
+    points with ``bump = (unperturbed normals (P, 3), cos θ_d (P,))``: 0 below the unperturbed horizon, else
+    :func:`allfreq.normalmap.terminator`; 1 where ``cos θ_d`` is NaN (no such map)."""
+    n0, cos_d = bump
+    c = np.sum(np.asarray(dirs) * n0, axis=1)
+    on = ~np.isnan(cos_d)
+    out = np.ones(c.shape[0])
+    out[on] = np.where(c[on] > 0.0, normalmap.terminator(c[on], cos_d[on]), 0.0)
     return out
 
 
@@ -480,16 +575,18 @@ def _local_frames(normals, tangents, eyes):
     return frames, wo
 
 
-def _sun_light(backend, points, normals, tangents, eyes, materials, dirs, irradiance, eps, colours=None):
+def _sun_light(backend, points, normals, tangents, eyes, materials, dirs, irradiance, eps, colours=None, bump=None):
     """``Σ_j f(ω_j, ωo) cos θ_j V(ω_j) E_j`` at points ``(P, 3)``: the directional suns (``dirs (J, 3)`` toward
-    them, irradiance ``(J, 3)``), one shadow ray each, with the full BRDF at each point's colour. ``(P, 3)``."""
+    them, irradiance ``(J, 3)``), one shadow ray each, with the full BRDF at each point's colour (``bump`` as
+    :func:`_shade_points_reference`'s). ``(P, 3)``."""
     mats, which = materials
     frames, wo = _local_frames(normals, tangents, eyes)
     nrm = frames[:, 2]
     out = np.zeros((points.shape[0], 3))
     for d, e in zip(dirs, irradiance, strict=True):
         cos = nrm @ d
-        lit = np.flatnonzero(cos > 0)
+        weight = np.ones(points.shape[0]) if bump is None else _bump_weight(bump, d[None, :].repeat(len(cos), 0))
+        lit = np.flatnonzero((cos > 0) & (weight > 0))
         if not lit.size:
             continue
         lit = lit[~backend.occluded(points[lit] + eps * nrm[lit], np.broadcast_to(d, (lit.size, 3)))]
@@ -497,12 +594,12 @@ def _sun_light(backend, points, normals, tangents, eyes, materials, dirs, irradi
         for i in np.unique(which[lit]):
             sel = lit[which[lit] == i]
             c = None if colours is None or np.isnan(colours[sel, 0]).all() else colours[sel]
-            out[sel] += mats[i].eval(wi[which[lit] == i], wo[sel], c) * (cos[sel, None] * e)
+            out[sel] += mats[i].eval(wi[which[lit] == i], wo[sel], c) * ((cos[sel] * weight[sel])[:, None] * e)
     return out
 
 
 def _shade_points_sampled(backend, points, normals, tangents, eyes, materials, light, sampler, rays, eps,
-                          rng: np.random.Generator, progress=None, colours=None) -> np.ndarray:
+                          rng: np.random.Generator, progress=None, colours=None, bump=None) -> np.ndarray:
     """``∫ V f cos L dω`` at points ``(P, 3)`` by Monte Carlo (:func:`allfreq.direct.direct_light`: ``rays`` rays
     each from a mix of environment, cosine and GGX-lobe sampling, the environment's exact radiance along each);
     the arguments as :func:`_shade_points_reference`'s, ``rng`` the random stream. Returns ``(P, 3)`` radiance."""
@@ -526,13 +623,17 @@ def _shade_points_sampled(backend, points, normals, tangents, eyes, materials, l
             wo[low] = np.concatenate([xy, np.full((xy.shape[0], 1), HORIZON_Z)], axis=1)
         w = which[a:b]
         col = None if colours is None else colours[a:b]
+        cut = None if bump is None else (bump[0][a:b], bump[1][a:b])
 
-        def brdf_eval(wi, wl, rows, w=w, col=col):
+        def brdf_eval(wi, wl, rows, w=w, col=col, frames=frames, cut=cut):
             val = np.zeros((rows.size, 3))
             for i in np.unique(w[rows]):
                 sel = w[rows] == i
                 c = None if col is None or np.isnan(col[rows[sel], 0]).all() else col[rows[sel]]
                 val[sel] = mats[i].eval(wi[sel], wl[sel], c)
+            if cut is not None:  # Mitsuba's normal maps: wi back to world through the frame
+                world = np.einsum("pji,pj->pi", frames[rows], wi)
+                val *= _bump_weight((cut[0][rows], cut[1][rows]), world)[:, None]
             return val
 
         out[a:b] = direct_light(backend, points[a:b], frames, wo, brdf_eval, light, sampler, rays, eps, rng)
@@ -626,6 +727,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         objs = [(o.vertex_range, o.face_range, o.brdf) for o in prt_or_scene.objects]
         textures = [list(o.textures) for o in prt_or_scene.objects]
         uvs, colors = prt_or_scene.uvs, prt_or_scene.colors
+        geom = prt_or_scene
         diag = prt_or_scene.diagonal
     else:
         p = prt_or_scene.prt if isinstance(prt_or_scene, PRTScene) else prt_or_scene
@@ -636,6 +738,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         textures = [list(o.textures) for o in p.objects]
         uvs = None if p.uvs is None else p.uvs.astype(np.float64)
         colors = None if p.colors is None else p.colors.astype(np.float64)
+        geom = p
         diag = float(p.attrs["scene"]["diagonal"])
         if bounces is None:
             bounces = int(p.settings.get("bounces", 0))
@@ -687,10 +790,11 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
     bounce_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     rng = np.random.default_rng(0)  # one stream for every shading call: the sub-pixel samples stay independent
 
-    def light_paths(pts, nrm, tng, eyes, which, bar, uv=None, fp=None, fac=None):
+    def light_paths(pts, nrm, tng, eyes, which, bar, uv=None, fp=None, fac=None, bump=None):
         """Direct (and bounce) radiance ``(P, 3)`` at the surface points (their texture coordinates ``uv`` and
         footprints ``fp`` where textured, their vertex colours' factors ``fac``), emission included; the bounce
-        parts are kept for the statistics."""
+        parts are kept for the statistics. ``bump``: normal-mapped points' unperturbed normals and tilts
+        (:func:`_shade_points_reference`)."""
         colours = None
         if uv is not None or fac is not None:
             colours = np.full((pts.shape[0], 3), np.nan)
@@ -704,12 +808,13 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         if light_rays:
             rays = max(1, light_rays // share)
             out = _shade_points_sampled(backend, pts, nrm, tng, eyes, (mats, which), light, sampler, rays,
-                                        eps, rng, bar, colours=colours)
+                                        eps, rng, bar, colours=colours, bump=bump)
         else:
             out = _shade_points_reference(backend, pts, nrm, tng, eyes, (mats, which), cube_d, cube, eps, bar,
-                                          colours=colours)
+                                          colours=colours, bump=bump)
         if sun_dirs.shape[0]:  # directional suns: exact, with a shadow ray each
-            out = out + _sun_light(backend, pts, nrm, tng, eyes, (mats, which), sun_dirs, sun_e, eps, colours)
+            out = out + _sun_light(backend, pts, nrm, tng, eyes, (mats, which), sun_dirs, sun_e, eps, colours,
+                                   bump)
         if bounces:
             add, err = _bounce_reference(backend, pts, nrm, tng, eyes, which, mats, geo, cube_l, cube, eps,
                                          max(1, math.isqrt(bounce_rays // share)) ** 2, quiet, progress,
@@ -730,6 +835,8 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         # Monte Carlo shades every pixel at all spp samples, each a 1/spp share of it
         surf = _TextureSampler(verts, np.asarray(faces, np.int64), uvs, camera,
                                spp if light_rays or not per_pixel else 1)
+    frames = _Frames.of(_Geometry(verts, faces, uvs, getattr(geom, "handedness", None)), textures) \
+        if surf is not None else None
     if per_pixel:
         bar = _Progress(tqdm(total=0, unit="px", desc="reference (per pixel)", disable=quiet, file=sys.stderr),
                         progress)
@@ -746,8 +853,19 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
                 if surf is not None:
                     uv, fp = surf.at(tri, u, v, d[hit], hits.t[hit])
                 fac = None if colors is None else interpolate(colors, tri, faces, u, v)
-                col[hit] = light_paths(pts, interpolate(nrms, tri, faces, u, v), interpolate(tngs, tri, faces, u, v),
-                                       -d[hit], np.searchsorted(face_start, tri, side="right") - 1, bar, uv, fp, fac)
+                nrm, tng = interpolate(nrms, tri, faces, u, v), interpolate(tngs, tri, faces, u, v)
+                which = np.searchsorted(face_start, tri, side="right") - 1
+                bump = None
+                if frames is not None:  # normal and bump maps: each sample's own frame
+                    bump = (nrm / np.linalg.norm(nrm, axis=1, keepdims=True), np.full(nrm.shape[0], np.nan))
+                    for i in np.unique(which):
+                        sel = which == i
+                        if frames.textures[i] is not None:
+                            nrm[sel], tng[sel] = frames.perturb(i, (uv[sel], fp[sel]), tri[sel], u[sel], v[sel],
+                                                                nrm[sel], tng[sel], -d[hit][sel])
+                            if frames.textures[i].convention == "mitsuba":  # its horizon cut and terminator
+                                bump[1][sel] = np.sum(nrm[sel] * bump[0][sel], axis=1)
+                col[hit] = light_paths(pts, nrm, tng, -d[hit], which, bar, uv, fp, fac, bump)
             if background and (~hit).any():
                 col[~hit] = light.background(d[~hit])
             return col

@@ -61,6 +61,9 @@ def load_material(spec: dict[str, Any] | None, where: str):
 def keep_texture(tex, mesh: Mesh, notes: list[str], where: str):
     """``tex`` when ``mesh`` has texture coordinates for it, else None with a note (the caller then folds the
     texture's mean into the material, as before textures were read)."""
+    if mesh.uvs is None and tex.role in ("normal", "bump"):
+        warn_note(notes, f"{where}: the {tex.role} map ({tex.source}) is ignored: the mesh has no texture coordinates")
+        return None
     if mesh.uvs is None:
         warn_note(notes, f"{where}: the {tex.role.replace('_', ' ')} texture ({tex.source}) is taken as its mean "
                          f"{np.round(tex.mean(), 4).tolist()}: the mesh has no texture coordinates")
@@ -96,7 +99,8 @@ class SceneObject:
     material_source: str = ""
     vertex_range: tuple[int, int] = (0, 0)
     face_range: tuple[int, int] = (0, 0)
-    #: the object's textures (:class:`allfreq.texture.Texture`): at most one ``base_color`` and one ``emission``
+    #: the object's textures (:class:`allfreq.texture.Texture`): at most one of each role (a ``normal`` or a
+    #: ``bump`` map, not both)
     textures: list = field(default_factory=list)
 
     def texture(self, role: str):
@@ -269,6 +273,15 @@ class Scene:
                                for o in self.objects])
 
     @property
+    def handedness(self) -> np.ndarray | None:
+        """``(V,)`` every object's normal-map handedness (:attr:`allfreq.mesh.Mesh.handedness`; +1 for those
+        without), where an object has one; else None."""
+        if all(o.mesh.handedness is None for o in self.objects):
+            return None
+        return np.concatenate([o.mesh.handedness if o.mesh.handedness is not None else np.ones(o.mesh.n_vertices)
+                               for o in self.objects])
+
+    @property
     def bbox(self) -> tuple[np.ndarray, np.ndarray]:
         return self.vertices.min(axis=0), self.vertices.max(axis=0)
 
@@ -290,6 +303,10 @@ class Scene:
                 h.update(np.ascontiguousarray(o.mesh.uvs).tobytes())
             if o.mesh.colors is not None:
                 h.update(b"colors" + np.ascontiguousarray(o.mesh.colors).tobytes())
+            if o.mesh.handedness is not None:
+                h.update(b"handedness" + np.ascontiguousarray(o.mesh.handedness).tobytes())
+            if o.textures:
+                h.update(b"tangents" + np.ascontiguousarray(o.mesh.tangents).tobytes())
         return h.hexdigest()
 
 

@@ -14,6 +14,7 @@ lighting and blurs sharp shadows.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
@@ -60,7 +61,9 @@ def basis(dirs: np.ndarray, order: int) -> np.ndarray:
     return out
 
 
+@lru_cache(maxsize=8)
 def _cube_basis(n: int, order: int) -> tuple[np.ndarray, np.ndarray]:
+    """The basis at every texel centre of a ``6 × n × n`` cube and the texels' solid angles (cached: read only)."""
     dirs = cubemap.texel_directions(n).reshape(-1, 3)
     return basis(dirs, order), cubemap.texel_solid_angles(n).reshape(-1)
 

@@ -54,8 +54,9 @@ WRAP_MODES = ("repeat", "mirror", "clamp")
 FILTERS = ("bilinear", "nearest")
 #: What a texture does: ``base_color`` multiplies the radiance reflected by the surface (or colours the material:
 #: :func:`colour_parts`); ``emission`` is added; ``weight`` is a ``blendbsdf``'s weight (the luminance of its texels);
-#: ``opacity`` cuts holes that rays pass through (Mitsuba's ``mask``, :mod:`allfreq.visibility.cutout`).
-ROLES = ("base_color", "emission", "weight", "opacity")
+#: ``opacity`` cuts holes that rays pass through (Mitsuba's ``mask``, :mod:`allfreq.visibility.cutout`); ``normal``
+#: is a tangent-space normal map and ``bump`` a height (:mod:`allfreq.normalmap`).
+ROLES = ("base_color", "emission", "weight", "opacity", "normal", "bump")
 #: How a base-colour texture meets the material (module docstring): ``scale`` (the BRDF is linear in it: the
 #: transport is for a white surface) or ``ratio`` (precomputed at the mean colour, scaled by texel / mean).
 MODES = ("scale", "ratio")
@@ -183,6 +184,16 @@ def _hit_modulate(table, tri, u, v, d, t, scale, flat, offs, hs, ws, xf, fp_scal
 
 
 _ONES, _ZEROS = np.ones(3), np.zeros(3)
+#: What ``info`` says of a normal or bump map (allfreq.normalmap): what is per pixel, what stays per vertex.
+_FRAME_NOTE = ("per pixel: the sharp lights, suns and window in the perturbed frame; the transport's light maps stay "
+               "in the vertex's frame (docs/textures.md)")
+
+
+def _convention(tex) -> str:
+    if tex.convention == "mitsuba":
+        return ("Mitsuba's: the face's dp/du, a normal facing away from the view mirrored, the bump-terminator "
+                "shadowing")
+    return "glTF's: the mesh's tangents and their handedness"
 
 
 @dataclass
@@ -214,6 +225,8 @@ class Texture:
         The texture-coordinate set it reads (0: the mesh's ``uvs``).
     source : str
         Where it came from (a file name, ``checkerboard``): shown by ``allfreq info``.
+    convention : str
+        How a normal or bump map is applied (:data:`allfreq.normalmap.CONVENTIONS`): ``gltf`` or ``mitsuba``.
     """
 
     texels: np.ndarray
@@ -227,6 +240,7 @@ class Texture:
     mode: str = "scale"
     uv_set: int = 0
     source: str = ""
+    convention: str = "gltf"
 
     def __post_init__(self) -> None:
         t = np.asarray(self.texels)
@@ -236,6 +250,7 @@ class Texture:
             raise SpecError(f"texture {self.source or ''}: texels of shape {t.shape} (expected H × W × 1 to 4)")
         if t.shape[0] * t.shape[1] > MAX_TEXELS:
             raise SpecError(f"texture {self.source}: {t.shape[1]}x{t.shape[0]} is larger than 16384x16384")
+        self.channels = int(t.shape[2])  # as stored (a normal map needs 3)
         if t.shape[2] in (1, 2):
             t = np.repeat(t[..., :1], 3, axis=2)
         t = t[..., :3]
@@ -247,6 +262,8 @@ class Texture:
             raise SpecError(f"texture {self.source}: wrap modes {self.wrap} (allowed: {', '.join(WRAP_MODES)})")
         if self.filter not in FILTERS:
             raise SpecError(f"texture {self.source}: filter {self.filter!r} (allowed: {', '.join(FILTERS)})")
+        if self.convention not in ("gltf", "mitsuba"):
+            raise SpecError(f"texture {self.source}: convention {self.convention!r} is not known (gltf, mitsuba)")
         if self.role not in ROLES or self.mode not in MODES:
             raise SpecError(f"texture {self.source}: role {self.role!r} / mode {self.mode!r} is not known")
         self.transform = np.asarray(self.transform, dtype=np.float64).reshape(3, 3)
@@ -358,10 +375,13 @@ class Texture:
     # ---------------------------------------------------------------------------------------- storage
     def meta(self) -> dict[str, Any]:
         """Everything but the texels, as JSON (kept in the ``.prt``)."""
-        return {"srgb": bool(self.srgb), "wrap": list(self.wrap), "filter": self.filter, "mipmap": bool(self.mipmap),
-                "transform": self.transform.tolist(), "factor": self.factor.tolist(), "role": self.role,
-                "mode": self.mode, "uv_set": int(self.uv_set), "source": self.source,
-                "size": list(self.size), "dtype": str(self.texels.dtype), "mean": self.mean().tolist()}
+        out = {"srgb": bool(self.srgb), "wrap": list(self.wrap), "filter": self.filter, "mipmap": bool(self.mipmap),
+               "transform": self.transform.tolist(), "factor": self.factor.tolist(), "role": self.role,
+               "mode": self.mode, "uv_set": int(self.uv_set), "source": self.source,
+               "size": list(self.size), "dtype": str(self.texels.dtype), "mean": self.mean().tolist()}
+        if self.role in ("normal", "bump"):
+            out["convention"] = self.convention
+        return out
 
     @classmethod
     def from_meta(cls, meta: dict[str, Any], texels: np.ndarray) -> Texture:
@@ -369,7 +389,7 @@ class Texture:
                    str(meta.get("filter", "bilinear")), bool(meta.get("mipmap", True)),
                    np.asarray(meta.get("transform", np.eye(3))), np.asarray(meta.get("factor", np.ones(3))),
                    str(meta.get("role", "base_color")), str(meta.get("mode", "scale")), int(meta.get("uv_set", 0)),
-                   str(meta.get("source", "")))
+                   str(meta.get("source", "")), str(meta.get("convention", "gltf")))
 
     def content_hash(self) -> str:
         h = hashlib.sha256(np.ascontiguousarray(self.texels).tobytes())
@@ -384,7 +404,10 @@ class Texture:
                                                                                  ", texel / mean: approximate)")),
                 "emission": "emission (added; lights no other surface)",
                 "weight": "blend weight (its luminance mixes the blend's materials per pixel)",
-                "opacity": "opacity (a cut-out: rays pass where it is below 1/2)"}[self.role]
+                "opacity": "opacity (a cut-out: rays pass where it is below 1/2)",
+                "normal": f"normal map (tangent space, xy × {self.factor[0]:g}, " + _convention(self) + "; "
+                          + _FRAME_NOTE + ")",
+                "bump": f"bump map (height × {self.factor[0]:g}, {_convention(self)}; {_FRAME_NOTE})"}[self.role]
         return (f"{self.source or 'texture'} {w}x{h} {self.colour_space} {self.texels.dtype}, {what}, "
                 f"{self.filter}{' + mip-maps' if self.mipmap else ''}, wrap {'/'.join(self.wrap)}")
 

@@ -32,7 +32,7 @@ from .sharp import orthonormal as _orthonormal
 from .transport import _concentric
 
 __all__ = ["shade", "shade_from_eye", "shade_points", "colour_ratio", "shade_vertices", "shade_lobe",
-           "shade_lobe_texels", "lobe_window", "lobe_weight", "lobe_alpha", "Occluder", "HORIZON_Z"]
+           "shade_lobe_texels", "lobe_window", "lobe_weight", "lobe_alpha", "Occluder", "HORIZON_Z", "diffuse_parts"]
 
 #: Views below a point's horizon (silhouettes, interpolated normals) are projected to this height above it.
 HORIZON_Z = 1e-3
@@ -131,7 +131,8 @@ def shade_from_eye(t, pos, frames, eye, gmaps, out, beta=None) -> None:
 
 def shade_points(obj, t: np.ndarray, nrm: np.ndarray, tng: np.ndarray, wo: np.ndarray, gmap: np.ndarray,
                  out: np.ndarray, vis: np.ndarray | None = None, transfer=None, surface=None,
-                 factors: np.ndarray | None = None, lobe=None, lobe_samples: int | None = None) -> None:
+                 factors: np.ndarray | None = None, lobe=None, lobe_samples: int | None = None,
+                 tail_frame: tuple | None = None) -> None:
     """The view side at ``P`` surface points of one object, into ``out (P, 3)``.
 
     Parameters
@@ -158,12 +159,23 @@ def shade_points(obj, t: np.ndarray, nrm: np.ndarray, tng: np.ndarray, wo: np.nd
     lobe_samples : int, optional
         The window's samples per point (default :data:`LOBE_SAMPLES`; a refined pixel's extra samples take
         :data:`LOBE_REFINED_SAMPLES`).
+    tail_frame : (nrm, tng, wo, diffuse (P, 3), glossy (P,)), optional
+        Where a normal map perturbs the per-pixel terms' frame: the frames and views the tail's view maps are
+        read in (:func:`allfreq.normalmap.equivalent_view`) and what its diffuse-like and glossy parts are
+        multiplied by (:func:`allfreq.normalmap.tail_scales`, :func:`diffuse_parts`).
     """
     parts = obj.parts
+    if tail_frame is None:
+        tail_frame = (nrm, tng, wo, None, None)
     if parts is not None:
-        _shade_parts(obj, parts, t, nrm, tng, wo, out, vis, transfer, surface, factors, lobe, lobe_samples)
+        _shade_parts(obj, parts, t, nrm, tng, wo, out, vis, transfer, surface, factors, lobe, lobe_samples,
+                     tail_frame)
         return
-    shade(np.ascontiguousarray(t, dtype=np.float32), nrm, tng, np.ascontiguousarray(wo), gmap, out)
+    tn, tt, tw, dif, glo = tail_frame
+    t = np.ascontiguousarray(t, dtype=np.float32)
+    if dif is not None:
+        t = t * (dif[:, None, :] if diffuse_parts(obj)[0] else glo[:, None, None]).astype(np.float32)
+    shade(t, tn, tt, np.ascontiguousarray(tw), gmap, out)
     if vis is not None:
         shade_sharp(vis, nrm, tng, wo, transfer.light_dirs, transfer.light_power, obj.brdf_table, out, HORIZON_Z)
     if lobe is not None:
@@ -204,7 +216,32 @@ def blend_weight(obj, surface=None) -> np.ndarray | None:
     return np.clip(texture_mod.luminance(tex.sample(*surface.coordinates())), 0.0, 1.0)
 
 
-def _shade_parts(obj, parts, t, nrm, tng, wo, out, vis, transfer, surface, factors, lobe, lobe_samples) -> None:
+def diffuse_parts(obj) -> np.ndarray:
+    """``(P,)`` bool: which of an object's colour parts (or, without parts, its material: ``(1,)``) are
+    diffuse-like, from their view maps: the terms past the first hold under
+    :data:`allfreq.normalmap.DIFFUSE_RANK` of their energy and the first varies over the view hemisphere by under
+    :data:`allfreq.normalmap.DIFFUSE_FLATNESS` (std / mean of its luminance). Cached on the object."""
+    from .normalmap import DIFFUSE_FLATNESS, DIFFUSE_RANK
+
+    got = obj.__dict__.get("_diffuse_parts")
+    if got is None:
+        fac = obj.factorization
+        maps = fac.part_view_maps if fac.part_view_maps is not None and obj.parts is not None \
+            and obj.parts.tail == "split" else fac.view_maps[None]
+        lum = np.asarray(maps, dtype=np.float64) @ texture_mod.LUMINANCE  # (P, K, R, R)
+        got = np.zeros(lum.shape[0], dtype=bool)
+        for p, g in enumerate(lum):
+            total = float(np.sum(g * g))
+            first = g[0]
+            mean = abs(float(first.mean()))
+            got[p] = total > 0 and float(np.sum(g[1:] ** 2)) / total < DIFFUSE_RANK and mean > 0 \
+                and float(first.std()) / mean < DIFFUSE_FLATNESS
+        obj.__dict__["_diffuse_parts"] = got
+    return got
+
+
+def _shade_parts(obj, parts, t, nrm, tng, wo, out, vis, transfer, surface, factors, lobe, lobe_samples,
+                 tail_frame) -> None:
     """:func:`shade_points` for an object with colour parts: each point's weights ``β(colour ⊙ r)``
     (:func:`colour_ratio`) sum the parts' view maps (tail ``split``; ``ratio``: the material's own view maps times
     ``r``) and their tabulated BRDFs in the sharp lights and the window; the emission is added after."""
@@ -212,10 +249,15 @@ def _shade_parts(obj, parts, t, nrm, tng, wo, out, vis, transfer, surface, facto
     beta = parts.at(r, blend_weight(obj, surface))
     tt = np.ascontiguousarray(t, dtype=np.float32)
     k = tt.shape[1]
+    fn, ft, fw, dif, glo = tail_frame
     if parts.tail == "split":
-        shade(tt, nrm, tng, np.ascontiguousarray(wo), obj.factorization.part_view_maps[:, :k], out, beta)
+        tail_beta = beta
+        if dif is not None:  # a normal map: each part's tail scaled as it is diffuse-like or glossy
+            tail_beta = beta * np.where(diffuse_parts(obj)[None, :, None], dif[:, None, :], glo[:, None, None])
+        shade(tt, fn, ft, np.ascontiguousarray(fw), obj.factorization.part_view_maps[:, :k], out, tail_beta)
     else:
-        shade(tt, nrm, tng, np.ascontiguousarray(wo), obj.factorization.view_maps[None, :k], out, r[:, None, :])
+        rr = r if dif is None else r * (dif if diffuse_parts(obj)[0] else glo[:, None])
+        shade(tt, fn, ft, np.ascontiguousarray(fw), obj.factorization.view_maps[None, :k], out, rr[:, None, :])
     tables = obj.part_tables if obj.part_tables is not None else obj.brdf_table
     if vis is not None:
         shade_sharp(vis, nrm, tng, wo, transfer.light_dirs, transfer.light_power, tables, out, HORIZON_Z, beta)

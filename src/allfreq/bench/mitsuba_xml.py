@@ -38,7 +38,7 @@ TAGS = {**{t: "integrator" for t in ("direct", "path", "volpath")},
         **{t: "emitter" for t in ("envmap", "constant", "directional")},
         **{t: "shape" for t in ("ply", "obj", "rectangle", "disk", "sphere", "cube")},
         **{t: "bsdf" for t in ("diffuse", "roughconductor", "conductor", "roughplastic", "plastic", "twosided",
-                               "blendbsdf", "mask", "principled")},
+                               "blendbsdf", "mask", "principled", "normalmap", "bumpmap")},
         **{t: "texture" for t in ("bitmap", "checkerboard")}}
 #: A child render that runs longer than this fails (a hang does not stall the caller forever).
 RENDER_TIMEOUT_S = 900

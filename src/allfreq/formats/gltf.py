@@ -7,13 +7,17 @@ strides, normalized integers and sparse parts. Its material is mapped exactly on
 ``pbrMetallicRoughness`` BRDF, :class:`allfreq.brdf.MetallicRoughness`): ``baseColorFactor`` → ``base_color``,
 ``metallicFactor`` → ``metallic``, ``roughnessFactor`` → ``roughness`` (α = roughness²). The base-colour and
 emissive textures are applied per pixel (:mod:`allfreq.texture`, docs/textures.md), and so are the vertex
-colours, which multiply the base colour; a metallic-roughness texture gives its factors the means of its blue and
-green channels, with a warning. Perspective cameras become named views (``yfov`` and ``aspectRatio`` give the
-horizontal field of view, the width is 640 pixels). Compressed meshes (Draco, meshopt) are refused.
+colours, which multiply the base colour, and the normal map (``normalTexture`` with its ``scale``; tangents from
+``TANGENT``, else generated as MikkTSpace does: :mod:`allfreq.normalmap`); a metallic-roughness texture gives its
+factors the means of its blue and green channels, with a warning. Perspective cameras become named views
+(``yfov`` and ``aspectRatio`` give the horizontal field of view, the width is 640 pixels). Compressed meshes
+(Draco, meshopt) are refused.
 
 OBJ + MTL, through trimesh: one object per material (trimesh groups the faces by ``usemtl``), named after the
 material. ``Kd`` alone is ``diffuse``; with ``Ks`` > 0 it is ``blinnphong`` (``exponent = Ns``, ``kd = Kd``,
 ``ks = Ks``, scaled down together where ``Kd + Ks`` exceeds 1); a ``map_Kd`` texture multiplies ``Kd`` per pixel.
+A ``norm`` normal map or a ``bump`` / ``map_Bump`` height (``-bm`` its scale; a ``map_Bump`` that holds normals is
+read as a normal map) perturbs the shading frame per pixel as Mitsuba's ``normalmap`` / ``bumpmap`` would.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from ..mesh import from_arrays
+from ..mesh import from_arrays, tangent_space
 from ..scene import Scene, SceneObject, View, load_material, place_textures, warn_note
 from ..texture import fold_colour
 
@@ -334,8 +338,8 @@ def _uv_sets_wanted(material: dict[str, Any]) -> int:
 
 def _primitives(doc: dict[str, Any], accessors: _Accessors, notes: list[str], where: str):
     """Each triangle primitive of the default scene's nodes: ``(name, world matrix, attributes, faces, material
-    JSON)``, the attributes ``POSITION``, ``NORMAL``, ``TEXCOORD`` (the set its textures read) and ``COLOR_0``
-    where present."""
+    JSON)``, the attributes ``POSITION``, ``NORMAL``, ``TEXCOORD`` (the set its textures read), ``COLOR_0`` and
+    ``TANGENT`` where present."""
     meshes, materials = doc.get("meshes", []), doc.get("materials", [])
     names: set[str] = set()
     for i, node, world in _scene_nodes(doc):
@@ -363,7 +367,8 @@ def _primitives(doc: dict[str, Any], accessors: _Accessors, notes: list[str], wh
             material = materials[int(prim["material"])] if 0 <= int(prim.get("material", -1)) < len(materials) \
                 else None
             uv_set = _uv_sets_wanted(material or {})
-            for key, as_key in (("NORMAL", "NORMAL"), (f"TEXCOORD_{uv_set}", "TEXCOORD"), ("COLOR_0", "COLOR_0")):
+            for key, as_key in (("NORMAL", "NORMAL"), (f"TEXCOORD_{uv_set}", "TEXCOORD"), ("COLOR_0", "COLOR_0"),
+                                ("TANGENT", "TANGENT")):
                 if key in attrs:
                     out[as_key] = accessors.read(int(attrs[key]), key).astype(np.float64)
             if uv_set and f"TEXCOORD_{uv_set}" not in attrs:
@@ -382,8 +387,10 @@ def material_spec(js: dict[str, Any] | None, doc: dict[str, Any], notes: list[st
     The base-colour texture is applied per pixel through the material's colour parts (docs/textures.md). With
     ``alphaMode`` MASK the base colour's alpha (× ``baseColorFactor``'s) cuts the surface out where it is below
     ``alphaCutoff`` (an ``opacity`` texture scaled so that the cut-outs' threshold of ½ is the cutoff:
-    :mod:`allfreq.visibility.cutout`); BLEND is read as MASK at 0.5, with a note. Normal and occlusion maps are
-    ignored with a note; a metallic-roughness texture gives its factors the means of its blue and green channels.
+    :mod:`allfreq.visibility.cutout`); BLEND is read as MASK at 0.5, with a note. A normal map (its ``scale`` in
+    the texture's factor, ``(s, s, 1)``) perturbs the shading frame per pixel (:mod:`allfreq.normalmap`). An
+    occlusion map is ignored with a note; a metallic-roughness texture gives its factors the means of its blue
+    and green channels.
     """
     from ..texture import Texture
 
@@ -404,10 +411,17 @@ def material_spec(js: dict[str, Any] | None, doc: dict[str, Any], notes: list[st
         metallic, roughness = metallic * mean[2], roughness * mean[1]
         warn_note(notes, f"{where}: the metallic-roughness texture is taken as its mean (metallic {metallic:.3g}, "
                          f"roughness {roughness:.3g})")
-    for key, what in (("normalTexture", "normal map"), ("occlusionTexture", "occlusion map")):
-        if key in js:
-            warn_note(notes, f"{where}: the {what} is ignored (the shading normals are the mesh's; the "
-                             "transport's visibility is the occlusion)")
+    if images is not None and "normalTexture" in js:
+        info = js["normalTexture"]
+        s = float(info.get("scale", 1.0))
+        nmap = _gltf_texture(info, doc, images, f"{where}: normal map", srgb=False, factor=[s, s, 1.0],
+                             role="normal", convention="gltf")
+        if nmap.channels < 3:
+            raise InputError(f"{where}: normal map {nmap.source} has {nmap.channels} channel(s) (a tangent-space "
+                             "normal map needs three: x, y, z)")
+        textures.append(nmap)
+    if "occlusionTexture" in js:
+        warn_note(notes, f"{where}: the occlusion map is ignored (the transport's visibility is the occlusion)")
     alpha_mode = str(js.get("alphaMode", "OPAQUE")).upper()
     if alpha_mode in ("MASK", "BLEND") and images is not None:
         cutoff = float(js.get("alphaCutoff", 0.5)) if alpha_mode == "MASK" else 0.5
@@ -466,11 +480,17 @@ def _gltf_objects(doc: dict[str, Any], path: Path, images: _Images, notes: list[
         colors = attrs.get("COLOR_0")
         mean, factors = (None, None) if colors is None or np.allclose(colors[:, :3], 1.0) else \
             vertex_colour_factors(colors)
+        spec, textures = material_spec(material, doc, notes, where, images)
+        tangents = hand = None
+        mapped = first(textures, "normal") is not None and attrs.get("TEXCOORD") is not None
+        if mapped and attrs.get("TANGENT") is not None and attrs["TANGENT"].shape[1] == 4:
+            tangents, hand = attrs["TANGENT"][:, :3], attrs["TANGENT"][:, 3]  # the file's own tangent frame
         mesh = from_arrays(attrs["POSITION"], faces, where, normals=attrs.get("NORMAL"), uvs=attrs.get("TEXCOORD"),
-                           colors=factors)
+                           colors=factors, tangents=tangents, handedness=hand)
+        if mapped and hand is None:  # no TANGENT: MikkTSpace's rule, as glTF asks
+            mesh.tangents, mesh.handedness = tangent_space(mesh.vertices, mesh.faces, mesh.normals, mesh.uvs)
         if not np.allclose(world, np.eye(4)):
             mesh = mesh.transformed(world)
-        spec, textures = material_spec(material, doc, notes, where, images)
         for tex in textures:
             if tex.uv_set != uv_set:
                 warn_note(notes, f"{where}: the {tex.role.replace('_', ' ')} texture ({tex.source}) reads "
@@ -601,25 +621,27 @@ def mtl_spec(entry: dict[str, Any], texture, notes: list[str], where: str) -> tu
             "ks": [float(x) for x in ks]}, textures
 
 
-_MAP_KD = re.compile(r"^\s*map_Kd\s+(.+?)\s*$", re.IGNORECASE)
+_MAP = re.compile(r"^\s*(map_Kd|map_Bump|bump|norm)\s+(.+?)\s*$", re.IGNORECASE)
 _NEWMTL = re.compile(r"^\s*newmtl\s+(.+?)\s*$")
 #: ``map_Kd`` options and how many values each takes at most (the Wavefront MTL specification).
 _MAP_OPTIONS = {"-o": 3, "-s": 3, "-t": 3, "-mm": 2, "-clamp": 1, "-blendu": 1, "-blendv": 1, "-bm": 1,
                 "-boost": 1, "-texres": 1, "-cc": 1, "-imfchan": 1}
 
 
-def _map_kd(text: str) -> dict[str, tuple[str, dict[str, list[str]]]]:
-    """Each MTL material's ``map_Kd``: (file name, options)."""
-    out: dict[str, tuple[str, dict[str, list[str]]]] = {}
+def _mtl_maps(text: str) -> dict[str, dict[str, tuple[str, dict[str, list[str]]]]]:
+    """Each MTL material's maps, ``{material: {"map_kd" | "bump" | "norm": (file name, options)}}`` (``map_Bump``
+    read as ``bump``)."""
+    out: dict[str, dict[str, tuple[str, dict[str, list[str]]]]] = {}
     current = None
     for line in text.splitlines():
         m = _NEWMTL.match(line)
         if m:
             current = m.group(1)
             continue
-        m = _MAP_KD.match(line)
+        m = _MAP.match(line)
         if m and current is not None:
-            words, opts, i = m.group(1).split(), {}, 0
+            key = {"map_kd": "map_kd", "map_bump": "bump", "bump": "bump", "norm": "norm"}[m.group(1).lower()]
+            words, opts, i = m.group(2).split(), {}, 0
             while i < len(words) and words[i] in _MAP_OPTIONS:
                 n = _MAP_OPTIONS[words[i]]
                 vals = []
@@ -629,7 +651,7 @@ def _map_kd(text: str) -> dict[str, tuple[str, dict[str, list[str]]]]:
                     j += 1
                 opts[words[i]] = vals
                 i = j
-            out[current] = (" ".join(words[i:]), opts)
+            out.setdefault(current, {})[key] = (" ".join(words[i:]), opts)
     return out
 
 
@@ -641,23 +663,68 @@ def _is_number(w: str) -> bool:
     return True
 
 
-def _obj_texture(folder: Path, name: str, opts: dict[str, list[str]], where: str):
+def _obj_texture(folder: Path, name: str, opts: dict[str, list[str]], where: str, srgb: bool = True):
     """The Texture of a ``map_Kd`` (``-o`` / ``-s`` as its transform, ``-clamp on`` as clamped wrapping), in the
-    top-left-origin coordinates of conventions.md (the OBJ's ``vt`` have their origin at the bottom left)."""
+    top-left-origin coordinates of conventions.md (the OBJ's ``vt`` have their origin at the bottom left);
+    ``srgb=False``: data (a normal or bump map), its 8- and 16-bit texels linear."""
     from ..images import read_texels
     from ..texture import Texture
 
     f = folder / name.replace("\\", "/")
     if not f.exists():
         raise InputError(f"{where}: referenced file {name} does not exist")
-    texels, srgb = read_texels(f)
+    texels, decoded_srgb = read_texels(f)
     o = [float(x) for x in opts.get("-o", [])] + [0.0, 0.0]
     sc = [float(x) for x in opts.get("-s", [])] + [1.0, 1.0]
     sc = sc[:2] if len(opts.get("-s", [])) >= 2 else [sc[0], sc[0]] if opts.get("-s") else [1.0, 1.0]
     # in the OBJ's own (s, t) = (u, 1 - v): s' = sx s + ox, t' = sy t + oy; turned to (u, v) of conventions.md
     transform = np.array([[sc[0], 0.0, o[0]], [0.0, sc[1], 1.0 - sc[1] - o[1]], [0.0, 0.0, 1.0]])
     wrap = "clamp" if opts.get("-clamp", ["off"])[0].lower() == "on" else "repeat"
-    return Texture(texels, srgb=srgb, wrap=(wrap, wrap), transform=transform, source=f.name)
+    return Texture(texels, srgb=srgb and bool(decoded_srgb), wrap=(wrap, wrap), transform=transform, source=f.name)
+
+
+def _looks_like_normals(tex) -> bool:
+    """Whether a ``bump`` map's texels are a tangent-space normal map (three channels, ``2 c − 1`` of unit
+    length within :data:`NORMAL_MAP_TOLERANCE` on average, pointing up: mean ``z`` above 0.5), as Blender and
+    others write a normal map under ``map_Bump``."""
+    if tex.channels < 3:
+        return False
+    v = 2.0 * tex.linear().reshape(-1, 3).astype(np.float64) - 1.0
+    unit = float(np.mean(np.abs(np.linalg.norm(v, axis=1) - 1.0))) < NORMAL_MAP_TOLERANCE
+    return unit and float(v[:, 2].mean()) > 0.5
+
+
+#: A ``map_Bump`` whose texels decode to unit vectors within this (mean) is read as a normal map.
+NORMAL_MAP_TOLERANCE = 0.1
+
+
+def _obj_relief(own: dict, notes: list[str], where: str):
+    """A material's normal map (``norm``) or bump map (``bump`` / ``map_Bump``, its ``-bm`` the height's scale;
+    one that holds normals is read as a normal map, with a note), in Mitsuba's convention
+    (:mod:`allfreq.normalmap`: as Mitsuba renders the OBJ wrapped in its ``normalmap`` / ``bumpmap``); None
+    without one."""
+    if "norm" not in own and "bump" not in own:
+        return None
+    key = "norm" if "norm" in own else "bump"
+    if "norm" in own and "bump" in own:
+        warn_note(notes, f"{where}: the bump map is ignored (its normal map, norm, is applied; one per object)")
+    folder, name, opts = own[key]
+    tex = _obj_texture(folder, name, opts, f"{where}: {'norm' if key == 'norm' else 'map_Bump'}", srgb=False)
+    scale = float(opts.get("-bm", ["1"])[0]) if opts.get("-bm") else 1.0
+    if key == "bump" and _looks_like_normals(tex):
+        warn_note(notes, f"{where}: map_Bump {tex.source} holds a tangent-space normal map (its texels are unit "
+                         "vectors): read as a normal map")
+        key = "norm"
+    if key == "norm":
+        if tex.channels < 3:
+            raise InputError(f"{where}: normal map {tex.source} has {tex.channels} channel(s) (a tangent-space "
+                             "normal map needs three: x, y, z)")
+        tex.role, tex.convention = "normal", "mitsuba"
+        tex.set_factor([scale, scale, 1.0])
+    else:
+        tex.role, tex.convention = "bump", "mitsuba"
+        tex.set_factor(scale)
+    return tex
 
 
 def read_obj(path: Path) -> Scene:
@@ -677,7 +744,8 @@ def read_obj(path: Path) -> Scene:
             materials.update(parse_mtl(text))
         except Exception as exc:  # noqa: BLE001
             raise InputError(f"{f}: not a valid MTL file ({exc})") from None
-        maps.update({k: (f.parent, name, opts) for k, (name, opts) in _map_kd(text).items()})
+        for k, entry in _mtl_maps(text).items():
+            maps[k] = {key: (f.parent, name, opts) for key, (name, opts) in entry.items()}
     tscene = _load_trimesh_scene(path, group_material=True)
 
     def spec_of(geom, where):
@@ -686,8 +754,11 @@ def read_obj(path: Path) -> Scene:
         if name not in materials:
             warn_note(notes, f"{where}: no MTL material (give it one with --material)")
             return None, []
-        tex = _obj_texture(*maps[name], f"{where}: map_Kd") if name in maps else None
-        return mtl_spec(materials[name], tex, notes, where)
+        own = maps.get(name, {})
+        tex = _obj_texture(*own["map_kd"], f"{where}: map_Kd") if "map_kd" in own else None
+        spec, textures = mtl_spec(materials[name], tex, notes, where)
+        relief = _obj_relief(own, notes, where)
+        return spec, textures + ([relief] if relief is not None else [])
 
     objects = _objects(tscene, spec_of, path, notes)
     return Scene(objects, source=str(path), notes=notes + [n for o in objects for n in o.mesh.notes])

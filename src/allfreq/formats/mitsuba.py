@@ -40,7 +40,7 @@ __all__ = ["read", "scalar_variant", "SUPPORTED", "IGNORED", "SMOOTH_ALPHA", "SP
 SUPPORTED = {
     "shape": ("ply", "obj", "serialized", "cube", "rectangle", "disk", "sphere"),
     "bsdf": ("diffuse", "roughconductor", "conductor", "roughplastic", "plastic", "twosided", "blendbsdf", "mask",
-             "principled"),
+             "principled", "normalmap", "bumpmap"),
     "emitter": ("envmap", "constant", "directional"),
     "sensor": ("perspective",),
     "texture": ("bitmap", "checkerboard"),
@@ -274,6 +274,8 @@ class _Reader:
             return self.mask(i, params, prefix, where)
         if plugin == "principled":
             return self.principled(i, params, prefix, where)
+        if plugin in ("normalmap", "bumpmap"):
+            return self.frame_map(i, params, prefix, where)
         # inside a blend a colour texture colours its material's parts (the material at its mean), else it scales
         # the whole BRDF (the material white)
         colour_mode = "ratio" if self.in_blend else "scale"
@@ -368,6 +370,32 @@ class _Reader:
             tex = self.texture(j, params, prefix + "opacity", f"{where}: opacity", "scale")
             tex.role = "opacity"
             self.textures.append(tex)
+        return self.bsdf(subs[0], params, prefix + "nested_bsdf.", where)
+
+    def frame_map(self, i: int, params, prefix: str, where: str) -> dict[str, Any]:
+        """``normalmap`` / ``bumpmap``: its nested BSDF, its texture a ``normal`` map or a ``bump`` height (``scale``
+        in its factor), applied as Mitsuba applies them (convention ``mitsuba``, :mod:`allfreq.normalmap`). One
+        per object; a normal map needs three channels."""
+        plugin = self.plugin[i]
+        subs = self.kids_of(i, "bsdf")
+        texs = [j for _, j in self.kids[i] if self.kind[j] == "texture"]
+        if len(subs) != 1 or len(texs) != 1:
+            raise SpecError(f"{where}: {plugin} needs one nested BSDF and one texture (it has {len(subs)} and "
+                            f"{len(texs)})")
+        if any(t.role in ("normal", "bump") for t in self.textures):
+            raise SpecError(f"{where}: a second normal or bump map on one object (allfreq applies one)")
+        key = "normalmap" if plugin == "normalmap" else "nested_texture"
+        tex = self.texture(texs[0], params, prefix + key, f"{where}: {plugin}", "scale")
+        if plugin == "normalmap":
+            if tex.channels < 3:
+                raise InputError(f"{where}: normal map {tex.source} has {tex.channels} channel(s) (a tangent-space "
+                                 "normal map needs three: x, y, z)")
+            tex.role, tex.convention = "normal", "mitsuba"
+        else:
+            scale = params[f"{prefix}scale"] if f"{prefix}scale" in params else self.props[i].get("scale", 1.0)
+            tex.role, tex.convention = "bump", "mitsuba"
+            tex.set_factor(_single(float(scale)))
+        self.textures.append(tex)
         return self.bsdf(subs[0], params, prefix + "nested_bsdf.", where)
 
     def blend(self, i: int, params, prefix: str, where: str) -> dict[str, Any]:
