@@ -40,7 +40,7 @@ from .texture import LUMINANCE, Texture, _wrap1
 
 __all__ = ["CONVENTIONS", "face_derivatives", "height_gradient", "perturb", "frame_texture", "MIN_LENGTH",
            "tilt_texel", "terminator", "tail_factor", "equivalent_view", "irradiance", "tail_scales", "DIFFUSE_RANK",
-           "DIFFUSE_FLATNESS", "COSINE_BANDS"]
+           "DIFFUSE_FLATNESS", "light_moments"]
 
 #: How a normal or bump map is applied (module docstring): as glTF viewers do, or as Mitsuba 3 does.
 CONVENTIONS = ("gltf", "mitsuba")
@@ -267,12 +267,9 @@ def equivalent_view(normals: np.ndarray, perturbed: np.ndarray, views: np.ndarra
     return 2.0 * _along(n, r) * n - r
 
 
-#: The clamped cosine's zonal coefficients of SH bands 0, 1, 2 (Ramamoorthi and Hanrahan 2001): irradiance is
-#: ``E(n) = Σ_lm Â_l L_lm Y_lm(n)`` from the light's 9 coefficients.
-COSINE_BANDS = np.array([math.pi] + [2.0 * math.pi / 3.0] * 3 + [math.pi / 4.0] * 5)
 #: The tail's irradiance ratio is clipped to [0, this] (SH irradiance of a smooth sky varies a few fold at most).
 RATIO_MAX = 4.0
-#: Where the unperturbed normal's SH irradiance is below this fraction of the sky's mean (band 0), the ratio is 1.
+#: Where the unperturbed normal's irradiance is below this fraction of the sky's mean, the ratio is 1.
 RATIO_FLOOR = 0.01
 #: A colour part (or a material) is diffuse-like when its view maps' terms past the first hold less than this
 #: fraction of their energy (Lambertian 0, plastic's and glTF's diffuse parts 0.02, GGX lobes of α 0.3 to 0.6:
@@ -282,30 +279,47 @@ DIFFUSE_RANK = 0.1
 DIFFUSE_FLATNESS = 0.25
 
 
-def irradiance(coeffs: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """``(P, 3)`` the irradiance along unit ``normals (P, 3)`` of a light with 9 SH coefficients ``(9, 3)``
-    (:func:`allfreq.sh.project_cube`, order 3), unshadowed."""
-    from .sh import basis
+def light_moments(cube: np.ndarray) -> np.ndarray:
+    """``(10, 3)`` a light's moments over the sphere, from an RGB cube ``(6, n, n, 3)`` (exact texel solid
+    angles): ``Σ L dω``, ``Σ L ω dω`` (x, y, z) and ``Σ L ω ωᵀ dω`` (xx, yy, zz, xy, xz, yz). They hold its
+    spherical-harmonic bands 0 to 2, all that irradiance keeps of it (:func:`irradiance`)."""
+    from . import cubemap
 
-    return (basis(np.asarray(normals, dtype=np.float64), 3) * COSINE_BANDS) @ np.asarray(coeffs, dtype=np.float64)
+    n = cube.shape[1]
+    d = cubemap.texel_directions(n).reshape(-1, 3)
+    w = cubemap.texel_solid_angles(n).reshape(-1)
+    basis = np.stack([np.ones(d.shape[0]), d[:, 0], d[:, 1], d[:, 2], d[:, 0] ** 2, d[:, 1] ** 2, d[:, 2] ** 2,
+                      d[:, 0] * d[:, 1], d[:, 0] * d[:, 2], d[:, 1] * d[:, 2]], axis=1) * w[:, None]
+    return basis.T @ np.asarray(cube, dtype=np.float64).reshape(-1, 3)
 
 
-def tail_scales(tex: Texture, coeffs: np.ndarray | None, normals: np.ndarray, perturbed: np.ndarray,
-                views: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def irradiance(moments: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """``(P, 3)`` the unshadowed irradiance along unit ``normals (P, 3)`` of a light's bands 0 to 2 from its
+    :func:`light_moments` ``(10, 3)``: the clamped cosine's expansion (Funk–Hecke; Ramamoorthi and Hanrahan
+    2001: ``Â_0 = π, Â_1 = 2π/3, Â_2 = π/4``) makes it ``E(n) = (3/32) m₀ + (1/2) n · m₁ + (15/32) nᵀ m₂ n``."""
+    m = np.asarray(moments, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    x, y, z = n[:, 0:1], n[:, 1:2], n[:, 2:3]
+    quad = (x * x * m[4] + y * y * m[5] + z * z * m[6] + 2.0 * (x * y * m[7] + x * z * m[8] + y * z * m[9]))
+    return (3.0 / 32.0) * m[0] + 0.5 * (x * m[1] + y * m[2] + z * m[3]) + (15.0 / 32.0) * quad
+
+
+def tail_scales(tex: Texture, moments: np.ndarray | None, normals: np.ndarray,
+                perturbed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """What the transport's tail is multiplied by at normal-mapped points, ``(diffuse (P, 3), glossy (P,))``.
 
     Its light maps are in the vertex's frame: a diffuse-like part (:data:`DIFFUSE_RANK`) takes the ratio of the
-    unshadowed irradiance along the perturbed normal to that along the unperturbed one, from the 9 SH
-    coefficients ``coeffs (9, 3)`` of the light the transport met (None: 1); a glossy part is read at
+    unshadowed irradiance along the perturbed normal to that along the unperturbed one, from the
+    :func:`light_moments` ``(10, 3)`` of the light the transport met (None: 1); a glossy part is read at
     :func:`equivalent_view` instead. With the ``mitsuba`` convention both take :func:`tail_factor` (for a GGX
     lobe of α 0.3 under a sky it measured closer to the reference than the terminator term at the mirror
     direction: 3.1% against 5.1%, 2026-12-24)."""
     n0 = np.asarray(normals, dtype=np.float64)
     p = np.asarray(perturbed, dtype=np.float64)
     diffuse = np.ones((n0.shape[0], 3))
-    if coeffs is not None:
-        e0, e1 = irradiance(coeffs, n0), irradiance(coeffs, p)
-        floor = RATIO_FLOOR * math.pi * 0.28209479177387814 * np.abs(np.asarray(coeffs)[0])
+    if moments is not None:
+        e0, e1 = irradiance(moments, n0), irradiance(moments, p)
+        floor = RATIO_FLOOR * np.abs(np.asarray(moments)[0]) / 4.0  # the mean irradiance: m₀ / 4
         ok = e0 > floor
         diffuse = np.where(ok, np.clip(e1 / np.where(ok, e0, 1.0), 0.0, RATIO_MAX), 1.0)
     glossy = np.ones(n0.shape[0])

@@ -270,9 +270,9 @@ class Transfer:
     #: radiance under this light, per object (:class:`allfreq.viewside.Occluder`; None elsewhere): the window's
     #: bounce, where its bits say blocked (:meth:`PRTScene.occluders`)
     occluder: list[viewside.Occluder | None] | None = None
-    #: Where an object has a normal or bump map: the 9 SH coefficients ``(9, 3)`` of the light its transport met,
-    #: per object (None for the others): the tail's irradiance ratio (:func:`allfreq.normalmap.tail_scales`)
-    tail_sh: list[np.ndarray | None] | None = None
+    #: Where an object has a normal or bump map: the moments ``(10, 3)`` of the light its transport met
+    #: (:func:`allfreq.normalmap.light_moments`), per object (None for the others): the tail's irradiance ratio
+    tail_moments: list[np.ndarray | None] | None = None
 
     @property
     def sharp_count(self) -> int:
@@ -605,16 +605,16 @@ class PRTScene:
         tr = Transfer(out, time.perf_counter() - t0, light_terms, vis,
                       None if sharp is None else sharp.directions, None if sharp is None else sharp.power, smooth)
         if any(o.frame_texture is not None for o in self.objects):
-            tr.tail_sh = self.tail_sh(light, sharp)
+            tr.tail_moments = self.tail_moments(light, sharp)
         if smooth is not None and visibility and self.has_bounce:
             tr.occluder = self.occluders(tr)
         return tr
 
-    def tail_sh(self, light, sharp) -> list[np.ndarray | None]:
-        """Per object with a normal or bump map, the 9 SH coefficients ``(9, 3)`` of the light its transport meets
-        (the environment, or its smooth rest where it takes sharp lights; a SparseLight as it is), None for the
-        others (:attr:`Transfer.tail_sh`)."""
-        from .sh import project_cube
+    def tail_moments(self, light, sharp) -> list[np.ndarray | None]:
+        """Per object with a normal or bump map, the moments ``(10, 3)`` of the light its transport meets (the
+        environment, or its smooth rest where it takes sharp lights; a SparseLight as it is), None for the
+        others (:attr:`Transfer.tail_moments`)."""
+        from .normalmap import light_moments
 
         out: list[np.ndarray | None] = []
         memo: dict[str, np.ndarray] = {}
@@ -630,7 +630,7 @@ class PRTScene:
             else:
                 key, cube = "full", (lambda: light.cube(self.n))
             if key not in memo:
-                memo[key] = project_cube(cube(), 3)
+                memo[key] = light_moments(cube())
             out.append(memo[key])
         return out
 

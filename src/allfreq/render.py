@@ -450,8 +450,8 @@ class _Frames:
         tex = self.textures[i]
         n0 = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
         p, t = self.perturb(i, coords, tri, u, v, nrm, tng, views)
-        sh = None if transfer.tail_sh is None else transfer.tail_sh[i]
-        dif, glo = normalmap.tail_scales(tex, sh, n0, p, views)
+        mom = None if transfer.tail_moments is None else transfer.tail_moments[i]
+        dif, glo = normalmap.tail_scales(tex, mom, n0, p)
         tail = (n0, tng, normalmap.equivalent_view(n0, p, views), dif, glo)
         dirs = transfer.light_dirs
         if tex.convention == "mitsuba" and vis is not None and dirs is not None and len(dirs):
