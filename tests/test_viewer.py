@@ -521,7 +521,23 @@ PAGE_TEXTURED_BSDFS = {
     # a cut-out: the page discards the holes, render's rays pass them (both show the floor behind)
     "mask": lambda body: {"type": "mask", "opacity": {"type": "bitmap", "filename": "stripes.png"},
                           "nested": {"type": "diffuse", "reflectance": body}},
+    # normal and bump maps (allfreq.normalmap, Mitsuba's convention): the perturbed frame from the pixel's
+    # derivatives, the tail's irradiance ratio from the light's moments; one cut out as well, under the sun
+    "normalmap-mask": lambda body: {"type": "mask", "opacity": {"type": "bitmap", "filename": "stripes.png"},
+                                    "nested": {"type": "normalmap",
+                                               "normalmap": {"type": "bitmap", "filename": "bumps.png", "raw": True},
+                                               "bsdf": {"type": "diffuse", "reflectance": body}}},
+    "normalmap-plastic": lambda body: {"type": "normalmap",
+                                       "normalmap": {"type": "bitmap", "filename": "bumps.png", "raw": True},
+                                       "bsdf": {"type": "roughplastic", "distribution": "ggx", "alpha": 0.3,
+                                                "diffuse_reflectance": body}},
+    "bumpmap": lambda body: {"type": "bumpmap", "scale": 0.15,
+                             "height": {"type": "bitmap", "filename": "height.png", "raw": True},
+                             "bsdf": {"type": "diffuse", "reflectance": body}},
 }
+#: The normal and bump maps of the textured page test change the picture by more than this (sRGB levels, mean
+#: over the sphere; measured 17 to 25): the screenshot's agreement is not the unperturbed frame's.
+RELIEF_LEVELS = 3.0
 #: The sun of the blend case (a Mitsuba ``directional`` emitter beside the sky map).
 PAGE_SUN = {"env": {"type": "envmap", "filename": "sky.exr", "scale": 0.5},
             "sun": {"type": "directional", "direction": [-0.5, -0.8, -0.4],
@@ -539,15 +555,19 @@ def test_the_page_draws_textures_as_render_does(browser, tmp_path_factory, bsdf,
     from allfreq.bench import textured
     from allfreq.formats import load_scene
     from allfreq.images import tonemap, write_png_u8
+    from allfreq.normalmap import normal_map_from_height
 
-    if bsdf in ("diffuse", "mask", "blend-sun") and tail == "ratio":
+    if bsdf in ("diffuse", "mask", "blend-sun", "normalmap-mask", "bumpmap") and tail == "ratio":
         pytest.skip("no tail to choose (a diffuse texture scales the whole BRDF; a blend's weight needs the split)")
     tmp = tmp_path_factory.mktemp("textured_view")
     x = np.arange(64)
     write_png_u8(tmp / "stripes.png", np.repeat(np.tile(np.where((x // 8) % 2 == 0, 255, 0).astype(np.uint8),
                                                         (32, 1))[..., None], 3, axis=2))
+    write_png_u8(tmp / "bumps.png", normal_map_from_height(textured.bumps_height(64, 4), 0.06))
+    write_png_u8(tmp / "height.png", np.repeat(np.round(255 * textured.bumps_height(64, 4)).astype(np.uint8)[..., None],
+                                               3, axis=2))
     xml = textured.write_scene(tmp, (64, 48), 4, rings=16, texture_size=64, bsdf=PAGE_TEXTURED_BSDFS[bsdf],
-                               emitters=PAGE_SUN if bsdf == "blend-sun" else None)
+                               emitters=PAGE_SUN if bsdf in ("blend-sun", "normalmap-mask") else None)
     out = tmp / "t.prt"
     sc = load_scene(xml)
     body = sc.objects[0].mesh  # vertex colours on the body too (glTF COLOR_0): the page's per-vertex factor
@@ -555,7 +575,8 @@ def test_the_page_draws_textures_as_render_does(browser, tmp_path_factory, bsdf,
                                           -np.sign(body.vertices[:, 0])], axis=1)
     precompute(sc, out, Settings(cube=16, terms=4, keep=64, refine="off", textured_tail=tail), quiet=True)
     viewer = Viewer(out)
-    assert (viewer.scene.objects[0].parts is not None) == (bsdf not in ("diffuse", "mask"))
+    assert (viewer.scene.objects[0].parts is not None) == (bsdf not in ("diffuse", "mask", "normalmap-mask",
+                                                                        "bumpmap"))
     url, stop = start_background(viewer)
     try:
         page = _open(browser, url)
@@ -573,7 +594,7 @@ def test_the_page_draws_textures_as_render_does(browser, tmp_path_factory, bsdf,
         hits = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)), cam.rays().reshape(-1, 3))
         tri = hits.tri.reshape(240, 320)
         sphere = (tri >= 0) & (tri < viewer.scene.objects[0].meta["face_range"][1])
-        if bsdf == "mask":  # the holes too: the floor seen through them (the page discards, render's rays pass)
+        if bsdf.endswith("mask"):  # the holes too: the floor seen through them (the page discards, render's pass)
             solid = viewer.scene.backend.base.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)),
                                                         cam.rays().reshape(-1, 3)).tri.reshape(240, 320)
             holes = (solid >= 0) & (solid < viewer.scene.objects[0].meta["face_range"][1]) & ~sphere & (tri >= 0)
@@ -594,6 +615,14 @@ def test_the_page_draws_textures_as_render_does(browser, tmp_path_factory, bsdf,
             assert np.percentile(diff, 99) < SCREENSHOT_P99_LEVELS, np.percentile(diff, 99)
         # the texture is there: the sphere's dark spots and orange band, not one flat colour
         assert np.percentile(shot[sphere].sum(axis=1), 5) < 0.5 * np.percentile(shot[sphere].sum(axis=1), 95)
+        obj = viewer.scene.objects[0]
+        if obj.frame_texture is not None:  # and so is the relief: render without it differs by levels
+            obj.textures = [t for t in obj.textures if t is not obj.frame_texture]
+            flat = tonemap(render.render_prt(viewer.scene, cam, viewer.scene.relight(light), light, spp=1,
+                                             background=False)).astype(np.float64)
+            bumps = np.abs(flat - want).max(axis=-1)[sphere]
+            print(f"the relief: {bumps.mean():.1f} levels on average")
+            assert bumps.mean() > RELIEF_LEVELS, bumps.mean()
     finally:
         stop()
         viewer.close()

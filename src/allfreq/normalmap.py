@@ -40,7 +40,7 @@ from .texture import LUMINANCE, Texture, _wrap1
 
 __all__ = ["CONVENTIONS", "face_derivatives", "height_gradient", "perturb", "frame_texture", "MIN_LENGTH",
            "tilt_texel", "terminator", "tail_factor", "equivalent_view", "irradiance", "tail_scales", "DIFFUSE_RANK",
-           "DIFFUSE_FLATNESS", "light_moments"]
+           "DIFFUSE_FLATNESS", "light_moments", "normal_map_from_height"]
 
 #: How a normal or bump map is applied (module docstring): as glTF viewers do, or as Mitsuba 3 does.
 CONVENTIONS = ("gltf", "mitsuba")
@@ -327,3 +327,17 @@ def tail_scales(tex: Texture, moments: np.ndarray | None, normals: np.ndarray,
         glossy = tail_factor(_along(p, n0)[:, 0])
         diffuse *= glossy[:, None]
     return diffuse, glossy
+
+
+def normal_map_from_height(height: np.ndarray, scale: float = 1.0) -> np.ndarray:
+    """``(H, W, 3)`` uint8: the tangent-space normal map of a height field ``height (H, W)`` over the texture
+    coordinates (``h(u, v)``, ``u, v`` in [0, 1], row 0 at ``v = 0``) times ``scale``,
+    for an unmirrored mapping (``+x`` along ``u``, ``+y`` the image's up, conventions.md): ``n ∝ (−∂h/∂u,
+    ∂h/∂v, 1)`` by central differences (wrapping), encoded ``(n + 1) / 2``. What the benchmarks and tests paint."""
+    h = np.asarray(height, dtype=np.float64) * float(scale)
+    rows, cols = h.shape
+    dhdu = (np.roll(h, -1, axis=1) - np.roll(h, 1, axis=1)) * (cols / 2.0)
+    dhdv = (np.roll(h, -1, axis=0) - np.roll(h, 1, axis=0)) * (rows / 2.0)
+    n = np.stack([-dhdu, dhdv, np.ones_like(h)], axis=-1)  # +y up the image: against increasing v
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    return np.round((n * 0.5 + 0.5) * 255.0).astype(np.uint8)

@@ -33,7 +33,7 @@ from ..images import write_image, write_png_u8
 from . import mitsuba_xml
 from .mitsuba_check import _latlong, _rel, load_mitsuba
 
-__all__ = ["run", "uv_sphere", "feature_texture", "write_scene", "RADIUS", "CAMERA"]
+__all__ = ["run", "uv_sphere", "feature_texture", "write_scene", "RADIUS", "CAMERA", "bumps_height"]
 
 #: The sphere's radius; it stands on the floor (centre at y = RADIUS).
 RADIUS = 0.8
@@ -76,6 +76,14 @@ def feature_texture(size: int = 512) -> np.ndarray:
     img[:m, -m:] = (30, 200, 40)
     img[-m:, :m] = (30, 50, 220)
     return img
+
+
+def bumps_height(size: int = 256, cells: int = 8) -> np.ndarray:
+    """``(size, size)`` float64 in [0, 1]: rounded bumps, ``cells × cells`` of them, ``(1 + sin 2π c u · sin 2π c
+    v) / 2`` at the texel centres (a height map for ``bumpmap``, or through
+    :func:`allfreq.normalmap.normal_map_from_height` a normal map)."""
+    y, x = (np.mgrid[0:size, 0:size] + 0.5) / size
+    return 0.5 * (1.0 + np.sin(2 * np.pi * cells * x) * np.sin(2 * np.pi * cells * y))
 
 
 def _write_ply_uv(path: Path, v, f, n, uv) -> None:

@@ -29,10 +29,13 @@ The payload follows as float16: kind 1, for every object in order, ``(V_i, K, 3)
 scaled): the sharp lights' world directions ``(J, 3)`` and powers ``(J, 3)`` (the page looks their visibility up
 in the vertices' bits, ``/api/visbits``), then, where an object has a lobe window (``--glossy lobe``:
 ``"lobe_window" > 0`` in the scene JSON), the smooth rest of the light on the bits' cube ``(6 c², 3)`` float32
-(not scaled; ``c`` the objects' ``"vis_cube"``); kinds 2 and 3, ``(H, W, 3)``. Kind 4 carries no float16: for each of
-the three lights in turn (the whole environment, its smooth rest beside the sharp lights, the bounce's blurred
-light; each as :class:`allfreq.wavelet.SparseLight`), its count ``m`` u32 (0: not needed), ``m`` indices u32
-and ``(m, 3)`` float32 values; then the sharp lights and the lobe's smooth light as in kind 1.
+(not scaled; ``c`` the objects' ``"vis_cube"``), then, where an object has a normal or bump map (``"relief":
+true`` in the scene JSON), the moments of the whole light and of its smooth rest ``(2, 10, 3)`` float32
+(:func:`allfreq.normalmap.light_moments`: the tail's irradiance ratio); kinds 2 and 3, ``(H, W, 3)``. Kind 4
+carries no float16: for each of the three lights in turn (the whole environment, its smooth rest beside the sharp
+lights, the bounce's blurred light; each as :class:`allfreq.wavelet.SparseLight`), its count ``m`` u32 (0: not
+needed), ``m`` indices u32 and ``(m, 3)`` float32 values; then the sharp lights, the lobe's smooth light and the
+moments as in kind 1.
 """
 
 from __future__ import annotations
@@ -217,9 +220,10 @@ def half_payload(arrays: list[np.ndarray]) -> tuple[float, list[np.ndarray]]:
 def pack_frame(kind: int, seq: int, arrays: list[np.ndarray], a: int, b: int, *, dropped: int = 0,
                started: float | None = None, kernel_ms: float = 0.0, terms: int = 0,
                rotation: np.ndarray | None = None, lights: tuple[np.ndarray, np.ndarray] | None = None,
-               smooth: np.ndarray | None = None) -> bytes:
-    """One binary frame: the header then the arrays as scaled float16, in order, then the sharp lights and the
-    smooth light on the bits' cube (``smooth``, float32, where an object has a lobe window).
+               smooth: np.ndarray | None = None, moments: np.ndarray | None = None) -> bytes:
+    """One binary frame: the header then the arrays as scaled float16, in order, then the sharp lights, the
+    smooth light on the bits' cube (``smooth``, float32, where an object has a lobe window) and the lights'
+    ``moments`` ``(2, 10, 3)`` float32 (where an object has a normal or bump map).
 
     ``started`` is the ``time.perf_counter()`` at which the request began: the header's server milliseconds
     are measured from it once the float16 payload is made (0 when not given).
@@ -235,15 +239,18 @@ def pack_frame(kind: int, seq: int, arrays: list[np.ndarray], a: int, b: int, *,
     tail = [] if not nl else [np.concatenate([lights[0], lights[1]], axis=0).astype("<f4").tobytes()]
     if smooth is not None:
         tail.append(np.ascontiguousarray(smooth, dtype="<f4").tobytes())
+    if moments is not None:
+        tail.append(np.ascontiguousarray(moments, dtype="<f4").tobytes())
     return b"".join([head] + [h.tobytes() for h in halves] + tail)
 
 
 def pack_light_frame(seq: int, n: int, lights: list, *, dropped: int = 0, started: float | None = None,
                      kernel_ms: float = 0.0, terms: int = 0, rotation: np.ndarray | None = None,
-                     sharp: tuple[np.ndarray, np.ndarray] | None = None, smooth: np.ndarray | None = None) -> bytes:
+                     sharp: tuple[np.ndarray, np.ndarray] | None = None, smooth: np.ndarray | None = None,
+                     moments: np.ndarray | None = None) -> bytes:
     """A kind-4 frame: the three :class:`allfreq.wavelet.SparseLight` (None where not needed) and the sharp
     lights ``(directions (J, 3), powers (J, 3))``, exactly as the CPU relight meets them (float32), then the
-    smooth light on the bits' cube where an object has a lobe window (as kind 1)."""
+    smooth light on the bits' cube where an object has a lobe window and the moments (as kind 1)."""
     import time
 
     parts = []
@@ -258,6 +265,8 @@ def pack_light_frame(seq: int, n: int, lights: list, *, dropped: int = 0, starte
         parts.append(np.concatenate([sharp[0], sharp[1]], axis=0).astype("<f4").tobytes())
     if smooth is not None:
         parts.append(np.ascontiguousarray(smooth, dtype="<f4").tobytes())
+    if moments is not None:
+        parts.append(np.ascontiguousarray(moments, dtype="<f4").tobytes())
     server_ms = 0.0 if started is None else 1e3 * (time.perf_counter() - started)
     rot = np.eye(3) if rotation is None else np.asarray(rotation)
     head = HEADER.pack(MAGIC, KIND_LIGHT, seq, dropped, n, len(lights), 1.0, server_ms, kernel_ms, terms,

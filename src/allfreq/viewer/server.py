@@ -19,8 +19,9 @@ HTTP routes (everything the page needs; nothing else is served, no file is serve
   colour space, wrap, filter, transform, and ``mul``, what the page multiplies a texel by): a 16-byte header
   (``b"AFT1"``, width u32, height u32, kind u32: 0 RGBA8 sRGB-encoded, 1 RGBA8 linear, 2 RGBA float16) then the
   texels, row 0 first (the image's top). Uploaded once; with ``"uvs": true`` an object's texture coordinates
-  ``(V, 2)`` float32 follow its coarse triangles in ``/api/geometry``, and with ``"colors": true`` its vertex-colour
-  factors ``(V, 3)`` float32 (``allfreq.mesh.Mesh.colors``) follow those.
+  ``(V, 2)`` float32 follow its coarse triangles in ``/api/geometry``, with ``"colors": true`` its vertex-colour
+  factors ``(V, 3)`` float32 (``allfreq.mesh.Mesh.colors``) follow those, and with a ``"relief"`` whose
+  ``"handedness"`` is true its normal map's handedness ``(V,)`` float32 follows last (:mod:`allfreq.normalmap`).
 - ``GET /api/env/{i}`` the background cube of environment ``i`` for the page: a 16-byte header
   (``b"AFC1"``, face size u32, scale f32, pad) then ``(6, S, S, 4)`` float16 in the faces' storage order.
 - ``GET /api/transport/{i}`` object ``i``'s transport for the page's own light side (its gather pass,
@@ -57,7 +58,7 @@ from urllib.parse import urlsplit
 import numpy as np
 from starlette.websockets import WebSocketDisconnect
 
-from .. import cubemap, envmap, relight, viewside
+from .. import cubemap, envmap, normalmap, relight, viewside
 from .. import lights as lights_mod
 from ..errors import AllfreqError, InputError
 from ..images import srgb_to_linear
@@ -194,6 +195,7 @@ class Viewer:
                             "parts": _parts_info(o),
                             "uvs": bool(o.textures) and p.uvs is not None,
                             "colors": has_vertex_colours(p.colors, a, b),
+                            "relief": _relief_info(o, p),
                             "textures": [_texture_info(t) for t in o.textures] if p.uvs is not None else []})
         cross = cubemap.CROSS_CELLS["hcross"]
         return {"file": self.path.name, "cube": self.n, "keep": int(self.scene.objects[0].index.shape[2]),
@@ -202,7 +204,11 @@ class Viewer:
                 "cross": {"grid": list(cross["grid"]), "faces": [[int(x) for x in cross[f]] for f in range(6)]},
                 "environments": [name for name, _ in self.environments],
                 "camera": camera,
-                "bounds": [lo.tolist(), hi.tolist()], "max_message_bytes": protocol.MAX_MESSAGE_BYTES}
+                "bounds": [lo.tolist(), hi.tolist()], "max_message_bytes": protocol.MAX_MESSAGE_BYTES,
+                # normal and bump maps: allfreq.normalmap.tail_factor's table (Mitsuba's convention), and the
+                # frames carry the lights' moments (protocol: "moments")
+                "relief": self.relief,
+                "tail_factor": normalmap._tail_table().tolist() if self.relief else []}
 
     def coarse(self) -> list[np.ndarray]:
         """Each object's coarse triangles (:func:`coarse_faces`), local vertex indices."""
@@ -230,6 +236,9 @@ class Viewer:
                     parts.append(np.ascontiguousarray(p.uvs[a:b], dtype="<f4").tobytes())
                 if has_vertex_colours(p.colors, a, b):
                     parts.append(np.ascontiguousarray(p.colors[a:b], dtype="<f4").tobytes())
+                info = _relief_info(o, p)
+                if info is not None and info["handedness"]:
+                    parts.append(np.ascontiguousarray(p.handedness[a:b], dtype="<f4").tobytes())
             self._geometry = b"".join(parts)
         return self._geometry
 
@@ -295,7 +304,8 @@ class Viewer:
         lights = (np.zeros((0, 3)), np.zeros((0, 3))) if not tr.sharp_count else (tr.light_dirs, tr.light_power)
         frames = [protocol.pack_frame(KIND_TRANSFER, msg["seq"], tr.t, len(tr.t), msg["k"], dropped=dropped,
                                       started=t0, kernel_ms=1e3 * tr.seconds, terms=tr.light_terms,
-                                      rotation=light.rotation, lights=lights, smooth=tr.smooth)]
+                                      rotation=light.rotation, lights=lights, smooth=tr.smooth,
+                                      moments=self.moments(light, tr.sharp_count > 0))]
         if msg["inset"]:
             frames.append(self.inset_frame(msg, light, sparse))
         return frames
@@ -322,10 +332,25 @@ class Viewer:
         sharp_arrays = None if sharp is None else (sharp.directions, sharp.power)
         with self._env_lock:  # --glossy lobe: the smooth light on the bits' cube, as relight makes it
             lobe = self.scene.lobe_light(light, sharp)
+            moments = self.moments(light, sharp is not None)
         return protocol.pack_light_frame(msg["seq"], self.n, [whole, smooth, blurred], dropped=dropped, started=t0,
                                          kernel_ms=1e3 * (time.perf_counter() - t0),
                                          terms=min(light.terms, 6 * self.n * self.n), rotation=light.rotation,
-                                         sharp=sharp_arrays, smooth=lobe)
+                                         sharp=sharp_arrays, smooth=lobe, moments=moments)
+
+    @property
+    def relief(self) -> bool:
+        """Whether an object has a normal or bump map the page applies (:func:`_relief_info`)."""
+        p = self.scene.prt
+        return any(_relief_info(o, p) is not None for o in self.scene.objects)
+
+    def moments(self, light, sharp: bool) -> np.ndarray | None:
+        """``(2, 10, 3)`` the moments (:func:`allfreq.normalmap.light_moments`) of the whole light and of its smooth
+        rest (the whole again without sharp lights), where an object has a normal or bump map; else None."""
+        if not self.relief:
+            return None
+        whole = normalmap.light_moments(light.cube(self.n))
+        return np.stack([whole, normalmap.light_moments(light.smooth_cube(self.n)) if sharp else whole])
 
     def light_base(self, i: int) -> bytes:
         """Environment ``i``'s base cubes for the page's own light change (``/api/lightbase/{i}``,
@@ -500,6 +525,18 @@ def _parts_info(o) -> dict | None:
             "kappa": [list(w.kappa) for w in cp.weights], "fbar": [float(w.fbar) for w in cp.weights],
             "code": [[COLOUR_TERMS.index(w.colour), MIX_TERMS.index(w.mix)] for w in cp.weights],
             "nominal": cp.nominal.tolist(), "mix": float(cp.mix)}
+
+
+def _relief_info(o, p) -> dict | None:
+    """An object's normal or bump map as the page applies it (shaders.js RELIEF_GLSL; None without): its role
+    and convention (:mod:`allfreq.normalmap`), whether its handedness follows in the geometry, and which colour
+    parts (or, without, the material) take the tail's irradiance ratio (:func:`allfreq.viewside.diffuse_parts`)."""
+    tex = o.frame_texture
+    if tex is None or p.uvs is None:
+        return None
+    return {"role": tex.role, "convention": tex.convention,
+            "handedness": bool(tex.convention == "gltf" and tex.role == "normal" and p.handedness is not None),
+            "diffuse": [bool(x) for x in viewside.diffuse_parts(o)]}
 
 
 def _texture_info(t) -> dict:

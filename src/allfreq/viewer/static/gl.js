@@ -29,7 +29,7 @@ export function programs(gl) {
   return {
     object(k, sharp, perVertex, tex = {}) {
       const key = [k, sharp, perVertex, tex.base, tex.emit, tex.col, tex.gpu, tex.lobe, tex.parts, tex.split, tex.mix,
-                   tex.cut]
+                   tex.cut, tex.nrm, tex.hand]
         .map((x) => Number(x || 0)).join(":");
       if (!objects.has(key)) {
         const terms = [...Array(k).keys()];
@@ -170,6 +170,10 @@ export function uploadObject(gl, o, { geo, vms, tabs, bits }, at) {
     attribute(gl, 14, new Float32Array(geo, at.geo, nv * 3), 3);
     at.geo += nv * 12;
   }
+  if (o.relief && o.relief.handedness) { // a glTF normal map's handedness (V,), last (allfreq.normalmap)
+    attribute(gl, 12, new Float32Array(geo, at.geo, nv), 1);
+    at.geo += nv * 4;
+  }
   const tbuf = gl.createBuffer();
   gl.bindBuffer(gl.ARRAY_BUFFER, tbuf);
   gl.bufferData(gl.ARRAY_BUFFER, nv * 6, gl.DYNAMIC_DRAW);
@@ -214,7 +218,8 @@ function lobeArrays(gl, o, geo, at0) {
   for (let a = 0; a < 3; a++) attribute(gl, a, gather(new Float32Array(geo, at0 + a * nv * 12, nv * 3), 3), 3);
   let off = at0 + nv * 36 + (nf + o.coarse_faces) * 12;
   if (o.uvs) { attribute(gl, 15, gather(new Float32Array(geo, off, nv * 2), 2), 2); off += nv * 8; }
-  if (o.colors) attribute(gl, 14, gather(new Float32Array(geo, off, nv * 3), 3), 3);
+  if (o.colors) { attribute(gl, 14, gather(new Float32Array(geo, off, nv * 3), 3), 3); off += nv * 12; }
+  if (o.relief && o.relief.handedness) attribute(gl, 12, gather(new Float32Array(geo, off, nv), 1), 1);
   const corners = new Uint32Array(nf * 9);
   for (let f = 0; f < nf; f++)
     for (let c = 0; c < 3; c++) for (let j = 0; j < 3; j++) corners[9 * f + 3 * c + j] = faces[3 * f + j];
@@ -292,7 +297,8 @@ export function objectTexture(gl, t, buf) {
   // allfreq's (u, v) have row 0 of the image at v = 0, as WebGL's texImage2D rows: no flip
   const m = t.transform; // rows -> column-major mat3
   const xf = new Float32Array([m[0][0], m[1][0], m[2][0], m[0][1], m[1][1], m[2][1], m[0][2], m[1][2], m[2][2]]);
-  return { tex, xf, mul: new Float32Array(t.mul), add: new Float32Array(t.add) };
+  return { tex, xf, mul: new Float32Array(t.mul), add: new Float32Array(t.add), wrap: t.wrap, nearest: near,
+           levels: mip ? Math.floor(Math.log2(Math.max(w, h))) + 1 : 1 };
 }
 
 // The environment's cube map (the AFC1 payload of /api/env/i: RGBA float16 faces) into `tex` (made if null).

@@ -227,8 +227,9 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   layout(location = 0) in vec3 aPos;
   layout(location = 1) in vec3 aNrm;
   layout(location = 2) in vec3 aTng;
-  ${tex.base || tex.emit || tex.mix || tex.cut ? "layout(location = 15) in vec2 aUV; out vec2 vUV;" : ""}
+  ${tex.base || tex.emit || tex.mix || tex.cut || tex.nrm ? "layout(location = 15) in vec2 aUV; out vec2 vUV;" : ""}
   ${tex.col ? "layout(location = 14) in vec3 aCol; out vec3 vCol;" : ""}
+  ${tex.hand ? "layout(location = 12) in float aHand; out float vHand;" : ""}
   ${tex.gpu ? "uniform highp sampler2D uTk; uniform int uTkW; uniform int uK;"
     : tVaryings.map((k) => `layout(location = ${3 + k}) in vec3 aT${k};`).join("\n")}
   ${tex.lobe && !perVertex ? `layout(location = 13) in uvec3 aCorners; flat out uvec3 vCorners; out vec3 vBary;
@@ -244,8 +245,9 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   ${tVaryings.map((k) => `out vec3 vT${k};`).join("\n")}
   void main() {
     vPos = aPos; vNrm = aNrm; vTng = aTng;
-    ${tex.base || tex.emit || tex.mix || tex.cut ? "vUV = aUV;" : ""}
+    ${tex.base || tex.emit || tex.mix || tex.cut || tex.nrm ? "vUV = aUV;" : ""}
     ${tex.col ? "vCol = aCol;" : ""}
+    ${tex.hand ? "vHand = aHand;" : ""}
     ${tex.lobe && !perVertex ? "vCorners = aCorners; vBary = vec3(equal(ivec3(gl_VertexID % 3), ivec3(0, 1, 2)));" : ""}
     ${tex.gpu ? tVaryings.map((k) => `{ int r = VID() * uK + ${k};
       vT${k} = texelFetch(uTk, ivec2(r % uTkW, r / uTkW), 0).rgb; }`).join("\n")
@@ -259,13 +261,95 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
     ${tex.lobe ? "vSharp += lobeSumVertex(n, t, cross(n, t), normalize(uEye - aPos));" : ""}` : ""}
     gl_Position = uViewProj * vec4(aPos, 1.0);
   }`;
+// A normal or bump map (allfreq.normalmap; mode 1 glTF's normal map, 2 Mitsuba's, 3 Mitsuba's bump map): the
+// perturbed frame of the per-pixel terms, the tail's view maps read at the equivalent view in the unperturbed
+// frame, its diffuse-like parts scaled by the irradiance ratio from the light's moments (uMom) and, in Mitsuba's
+// convention, both parts by the mean shadowing (uTailF: allfreq.normalmap.tail_factor) and each sharp light by the
+// terminator term. The faces' dp/du, dp/dv come from the pixel's derivatives (exact within a triangle); a bump
+// map's gradient is the bilinear derivative at the level of the pixel's footprint (blended between two).
+const RELIEF_GLSL = (mode, hand, parts) => `
+  uniform sampler2D uNrm; uniform mat3 uNrmXf; uniform vec3 uNrmMul; uniform vec3 uNrmAdd;
+  uniform ivec2 uNrmWrap; uniform bool uNrmNearest; uniform int uNrmLevels;
+  uniform vec3 uMom[10]; uniform bool uHasMom; uniform float uTailF[65]; uniform int uDiffuse[${Math.max(parts || 0, 1)}];
+  ${hand ? "in float vHand;" : ""}
+  const bool MITSUBA = ${mode >= 2 ? "true" : "false"};
+  vec3 irr(vec3 n) {  // allfreq.normalmap.irradiance
+    vec3 q = n.x * n.x * uMom[4] + n.y * n.y * uMom[5] + n.z * n.z * uMom[6]
+           + 2.0 * (n.x * n.y * uMom[7] + n.x * n.z * uMom[8] + n.y * n.z * uMom[9]);
+    return (3.0 / 32.0) * uMom[0] + 0.5 * (n.x * uMom[1] + n.y * uMom[2] + n.z * uMom[3]) + (15.0 / 32.0) * q;
+  }
+  float tailF(float c) {
+    float x = clamp(c, 0.0, 1.0) * 64.0;
+    int i = min(int(x), 63);
+    return mix(uTailF[i], uTailF[i + 1], x - float(i));
+  }
+  float terminatorG(float cl, float cd) {  // allfreq.normalmap.terminator
+    cd = min(abs(cd), 1.0);
+    float a2 = clamp(0.125 * (1.0 - cd * cd) / max(cd * cd, 1e-30), 0.0, 1.0), ci = max(abs(cl), 1e-6);
+    return 2.0 / (1.0 + sqrt(1.0 + a2 * (1.0 - ci * ci) / (ci * ci)));
+  }
+  int wrap1(int i, int n, int m) {  // allfreq.texture._wrap1
+    if (i >= 0 && i < n) return i;
+    if (m == 0) return ((i % n) + n) % n;
+    if (m == 1) { int p = ((i % (2 * n)) + 2 * n) % (2 * n); return p < n ? p : 2 * n - 1 - p; }
+    return clamp(i, 0, n - 1);
+  }
+  float lumAt(int lev, ivec2 size, int x, int y) {
+    vec3 c = texelFetch(uNrm, ivec2(wrap1(x, size.x, uNrmWrap.x), wrap1(y, size.y, uNrmWrap.y)), lev).rgb;
+    return dot(c * uNrmMul, vec3(0.2126, 0.7152, 0.0722));
+  }
+  vec2 gradAt(int lev, vec2 st) {  // allfreq.normalmap._level_gradient
+    ivec2 size = textureSize(uNrm, lev);
+    vec2 p = st * vec2(size) - 0.5, p0 = floor(p), f = p - p0;
+    int i0 = int(p0.x), j0 = int(p0.y);
+    float f00 = lumAt(lev, size, i0, j0), f10 = lumAt(lev, size, i0 + 1, j0);
+    float f01 = lumAt(lev, size, i0, j0 + 1), f11 = lumAt(lev, size, i0 + 1, j0 + 1);
+    return vec2(((1.0 - f.y) * (f10 - f00) + f.y * (f11 - f01)) * float(size.x),
+                ((1.0 - f.x) * (f01 - f00) + f.x * (f11 - f10)) * float(size.y));
+  }
+  // the perturbed normal (allfreq.normalmap.perturb) and its tangent tp
+  vec3 reliefNormal(vec3 n, vec3 t, vec3 o, out vec3 tp) {
+    vec3 dp1 = dFdx(vPos), dp2 = dFdy(vPos);
+    vec2 d1 = dFdx(vUV), d2 = dFdy(vUV);
+    float det = d1.x * d2.y - d1.y * d2.x;
+    bool ok = abs(det) > 1e-30;
+    vec3 dpdu = ok ? (dp1 * d2.y - dp2 * d1.y) / det : t, dpdv = ok ? (dp2 * d1.x - dp1 * d2.x) / det : cross(n, t);
+    vec3 s = ${mode === 1 ? "t" : "dpdu - dot(dpdu, n) * n"};
+    s = length(s) > 1e-9 ? normalize(s) : t;
+    vec3 p;
+    ${mode === 3 ? `vec2 st = (uNrmXf * vec3(vUV, 1.0)).xy;
+    vec2 g = vec2(0.0);
+    if (!uNrmNearest) {
+      vec2 sz = vec2(textureSize(uNrm, 0));
+      float lam = uNrmLevels > 1 ? log2(max(max(length(dFdx(st) * sz), length(dFdy(st) * sz)), 1e-30)) : 0.0;
+      float lv = clamp(lam, 0.0, float(uNrmLevels - 1));
+      int lo = int(lv);
+      g = gradAt(lo, st);
+      if (lv > float(lo) && lo + 1 < uNrmLevels) g = mix(g, gradAt(lo + 1, st), lv - float(lo));
+      g = vec2(dot(uNrmXf[0].xy, g), dot(uNrmXf[1].xy, g));  // through the transform (its transpose)
+    }
+    vec3 du = dpdu + n * (g.x - dot(n, dpdu)), dv = dpdv + n * (g.y - dot(n, dpdv));
+    p = cross(du, dv);
+    p = length(p) > 1e-30 ? normalize(p) : n;
+    vec3 geo = normalize(cross(dp1, dp2));
+    if (dot(geo, n) < 0.0) geo = -geo;
+    if (dot(p, geo) < 0.0) p = -p;`
+    : `vec3 b = ${hand ? "(vHand < 0.0 ? -1.0 : 1.0) * " : ""}cross(n, s);
+    vec3 l = (2.0 * texture(uNrm, (uNrmXf * vec3(vUV, 1.0)).xy).rgb - 1.0) * uNrmMul;
+    p = l.x * s + l.y * b + l.z * n;
+    p = length(p) > 1e-12 ? normalize(p) : n;`}
+    if (MITSUBA && dot(p, o) <= 0.0) p = 2.0 * dot(n, p) * n - p;  // facing away: mirrored about n
+    vec3 t2 = s - dot(s, p) * p;
+    tp = length(t2) > 1e-9 ? normalize(t2) : normalize(cross(p, cross(n, s)));
+    return p;
+  }`;
 const TEXTURE_GLSL = (name) => `uniform sampler2D u${name}; uniform mat3 u${name}Xf; uniform vec3 u${name}Mul;
   uniform vec3 u${name}Add;
   vec3 tex${name}() { return texture(u${name}, (u${name}Xf * vec3(vUV, 1.0)).xy).rgb * u${name}Mul + u${name}Add; }`;
 export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 300 es
   precision highp float; precision highp int; precision highp sampler2D;
   in vec3 vPos; in vec3 vNrm; in vec3 vTng;
-  ${tex.base || tex.emit || tex.mix || tex.cut ? "in vec2 vUV;" : ""}
+  ${tex.base || tex.emit || tex.mix || tex.cut || tex.nrm ? "in vec2 vUV;" : ""}
   ${tex.col ? "in vec3 vCol;" : ""}
   ${tex.base ? TEXTURE_GLSL("Base") : ""}
   ${tex.emit ? TEXTURE_GLSL("Emit") : ""}
@@ -273,6 +357,7 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   ${tex.cut ? TEXTURE_GLSL("Cut") : ""}
   ${tVaryings.map((k) => `in vec3 vT${k};`).join("\n")}
   ${PARTS_GLSL(tex.parts)}
+  ${tex.nrm ? RELIEF_GLSL(tex.nrm, tex.hand, tex.parts) : ""}
   uniform sampler2D uG;     // view maps: K maps of R x R texels stacked vertically (map k at rows kR..kR+R-1)
   uniform int uRes;         // R
   uniform float uScale;     // float16 scale of the transfer frame
@@ -305,7 +390,15 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
     vec3 t = normalize(vTng - dot(vTng, n) * n);
     vec3 b = cross(n, t);
     vec3 o = normalize(uEye - vPos);
-    vec2 pq = concentric(vec3(dot(o, t), dot(o, b), dot(o, n)));
+    ${tex.nrm ? `vec3 tq, q = reliefNormal(n, t, o, tq), bq = cross(q, tq);
+    vec3 mr = 2.0 * dot(q, o) * q - o, oe = 2.0 * dot(n, mr) * n - mr;  // the equivalent view
+    float cd = dot(q, n), glo = MITSUBA ? tailF(cd) : 1.0;
+    vec3 dif = vec3(glo);
+    if (uHasMom) {  // allfreq.normalmap.tail_scales
+      vec3 e0 = irr(n), e1 = irr(q), fl = 0.01 * abs(uMom[0]) / 4.0;
+      dif *= mix(vec3(1.0), clamp(e1 / max(e0, vec3(1e-30)), 0.0, 4.0), vec3(greaterThan(e0, fl)));
+    }` : "vec3 oe = o;"}
+    vec2 pq = concentric(vec3(dot(oe, t), dot(oe, b), dot(oe, n)));
     float fx = (pq.x + 1.0) * 0.5 * float(uRes) - 0.5;
     float fy = (pq.y + 1.0) * 0.5 * float(uRes) - 0.5;
     int x0 = clamp(int(fx), 0, uRes - 1), y0 = clamp(int(fy), 0, uRes - 1);
@@ -323,16 +416,22 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
       vec3 cp = vec3(0.0);
       ${tVaryings.map((k) => `cp += (w00 * G(p * uKall + ${k}, x0, y0) + w01 * G(p * uKall + ${k}, x1, y0)
                                      + w10 * G(p * uKall + ${k}, x0, y1) + w11 * G(p * uKall + ${k}, x1, y1)) * vT${k};`).join("\n")}
-      c += gBeta[p] * cp;
+      c += gBeta[p] * cp${tex.nrm ? " * (uDiffuse[p] != 0 ? dif : vec3(glo))" : ""};
     }` : tVaryings.map((k) => `c += (w00 * G(${k}, x0, y0) + w01 * G(${k}, x1, y0)
-                                   + w10 * G(${k}, x0, y1) + w11 * G(${k}, x1, y1)) * vT${k};`).join("\n")}
+                                   + w10 * G(${k}, x0, y1) + w11 * G(${k}, x1, y1)) * vT${k};`).join("\n")
+      + (tex.nrm ? "\n    c *= uDiffuse[0] != 0 ? dif : vec3(glo);" : "")}
     ${tex.parts > 1 && !tex.split ? "c *= r;  // tail ratio: the material's own view maps times r" : ""}
     c *= uScale;  // t arrives divided by the frame's scale
-    ${sharp && !perVertex ? `c += sharpSum(n, t, b, o, float[16](vV0.x, vV0.y, vV0.z, vV0.w, vV1.x, vV1.y, vV1.z,
-                              vV1.w, vV2.x, vV2.y, vV2.z, vV2.w, vV3.x, vV3.y, vV3.z, vV3.w));` : ""}
+    ${sharp && !perVertex ? `float vv[16] = float[16](vV0.x, vV0.y, vV0.z, vV0.w, vV1.x, vV1.y, vV1.z,
+                              vV1.w, vV2.x, vV2.y, vV2.z, vV2.w, vV3.x, vV3.y, vV3.z, vV3.w);
+    ${tex.nrm ? `if (MITSUBA) for (int j = 0; j < 16; j++) {  // the horizon cut and the terminator term
+      float cl = dot(n, uLdir[j]);
+      vv[j] *= cl > 0.0 ? terminatorG(cl, cd) : 0.0;
+    }
+    c += sharpSum(q, tq, bq, o, vv);` : "c += sharpSum(n, t, b, o, vv);"}` : ""}
     ${perVertex ? (tex.parts > 1 ? "c += vSharp * r;  // a drag's preview: at the material's own colour, times r"
                                  : "c += vSharp;") : ""}
-    ${tex.lobe && !perVertex ? "c += lobeSum(n, t, b, o);" : ""}
+    ${tex.lobe && !perVertex ? (tex.nrm ? "c += lobeSum(q, tq, bq, o);" : "c += lobeSum(n, t, b, o);") : ""}
     ${tex.col && !(tex.parts > 1) ? "c *= vCol;" : ""}
     ${tex.base && !(tex.parts > 1) ? "c *= texBase();" : ""}
     ${tex.emit ? "c += texEmit();" : ""}

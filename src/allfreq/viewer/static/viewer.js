@@ -61,6 +61,9 @@ function start() {
   const px = new Uint8Array(4);
   const sync = () => gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
 
+  // a texture's addressing as RELIEF_GLSL's manual lookups take it (allfreq.texture: repeat, mirror, clamp)
+  const WRAP_CODE = { repeat: 0, mirror: 1, clamp: 2 };
+
   // ----------------------------------------------------------------------------------------- state
   const st = {
     info: null, objects: [], ws: null, seq: 0, sentAt: new Map(),
@@ -114,7 +117,8 @@ function start() {
     st.lobe = st.objects.find((o) => o.lobe) || null; // --glossy lobe: the frames carry the smooth light
     await Promise.all(st.objects.map((o, i) => Promise.all((o.textures || []).map(async (t, j) => {
       const up = objectTexture(gl, t, await fetchData(`/api/texture/${i}/${j}`));
-      o[{ emission: "emitTex", weight: "mixTex", opacity: "cutTex" }[t.role] || "baseTex"] = up;
+      o[{ emission: "emitTex", weight: "mixTex", opacity: "cutTex", normal: "nrmTex", bump: "nrmTex" }[t.role]
+        || "baseTex"] = up;
     }))));
     await setupGpu();
   }
@@ -146,7 +150,7 @@ function start() {
   // The page's own light side: every object's transport uploaded once (gpulight.js), or the reason it cannot.
   async function setupGpu() {
     st.needs = { sharp: st.objects.some((o) => o.sharp), plain: st.objects.some((o) => !o.sharp),
-                 bounce: !!st.info.bounce, lobe: st.lobe ? st.lobe.vis_cube : 0 };
+                 bounce: !!st.info.bounce, lobe: st.lobe ? st.lobe.vis_cube : 0, relief: !!st.info.relief };
     if (st.sideAsked === "server") { st.sideNote = "server (asked)"; return; }
     const why = new URLSearchParams(location.search).has("nofloat") ? "float render targets disabled (?nofloat)"
       : gpuUnavailable(gl);
@@ -302,6 +306,7 @@ function start() {
     const t0 = performance.now();
     const L = st.lightBase.lights(st.yaw, st.pitch, st.terms, st.needs);
     if (L.lobe) st.smooth = smoothTexture(gl, st.smooth && st.smooth.tex, L.lobe, st.lobe.vis_cube);
+    if (L.moments) st.moments = L.moments;
     const made = performance.now();
     st.gpu.setLights(L.lights);
     for (const o of st.objects) {
@@ -373,11 +378,14 @@ function start() {
     const { seq, serverMs } = h, kernelMs = gpuMs ?? h.kernelMs;
     const { dirs, power } = readLights(h.dv, off, h.lights);
     setLights(h.lights, dirs, power, scale, h.rotation);
+    let at = off + 24 * h.lights;
     if (st.lobe) { // the smooth light on the bits' cube, after the sharp lights (kinds 1 and 4)
       const c = st.lobe.vis_cube, n = 6 * c * c * 3;
-      st.smooth = smoothTexture(gl, st.smooth && st.smooth.tex, new Float32Array(buf.slice(off + 24 * h.lights,
-                                off + 24 * h.lights + 4 * n)), c);
+      st.smooth = smoothTexture(gl, st.smooth && st.smooth.tex, new Float32Array(buf.slice(at, at + 4 * n)), c);
+      at += 4 * n;
     }
+    if (st.info.relief) // normal maps: the moments of the whole light and of its smooth rest, last
+      st.moments = [new Float32Array(buf.slice(at, at + 120)), new Float32Array(buf.slice(at + 120, at + 240))];
     const s = api.stats;
     s.updates += 1;
     s.lastSeq = seq;
@@ -537,13 +545,15 @@ function start() {
     // the unindexed draw reads t from a texture by vertex index: the page's own (gpuT) or the streamed t's
     const tk = o.gpuT ? { tex: o.gpu.out.tex, w: o.gpu.ow, k: o.gpu.K }
       : lobe && !coarse && o.lobe.ttex ? { tex: o.lobe.ttex, w: o.lobe.tw, k: o.lobe.tk } : null;
+    const relief = o.nrmTex && o.relief ? o.relief : null;
     const tex = { base: !!o.baseTex, emit: !!o.emitTex, mix: !!o.mixTex, cut: !!o.cutTex, col: !!o.colors, gpu: !!tk,
-                  lobe,
+                  lobe, nrm: relief ? (relief.role === "bump" ? 3 : relief.convention === "mitsuba" ? 2 : 1) : 0,
+                  hand: !!relief && relief.handedness,
                   parts: o.parts ? o.parts.count : 0, split: !!o.parts && o.parts.tail === "split" };
     const prog = progs.object(Math.min(o.kSent, st.k), sharp, sharp && coarse, tex), u = prog.u;
     gl.useProgram(prog.p);
     for (const [name, t, unit] of [["Base", o.baseTex, 3], ["Emit", o.emitTex, 4], ["Mix", o.mixTex, 7],
-                                   ["Cut", o.cutTex, 8]]) {
+                                   ["Cut", o.cutTex, 8], ["Nrm", relief && o.nrmTex, 9]]) {
       if (!t) continue;
       gl.activeTexture(gl.TEXTURE0 + unit);
       gl.bindTexture(gl.TEXTURE_2D, t.tex);
@@ -552,6 +562,17 @@ function start() {
       gl.uniform3fv(u[`u${name}Mul`], t.mul);
       gl.uniform3fv(u[`u${name}Add`], t.add);
       gl.activeTexture(gl.TEXTURE0);
+    }
+    if (relief) { // a normal or bump map (shaders.js RELIEF_GLSL): its wrap, the tail's light and factor table
+      const t = o.nrmTex;
+      gl.uniform2i(u.uNrmWrap, WRAP_CODE[t.wrap[0]] ?? 0, WRAP_CODE[t.wrap[1]] ?? 0);
+      gl.uniform1i(u.uNrmNearest, t.nearest ? 1 : 0);
+      gl.uniform1i(u.uNrmLevels, t.levels);
+      const m = st.moments ? st.moments[o.sharp && st.lights > 0 ? 1 : 0] : null;
+      gl.uniform3fv(u["uMom[0]"], m || new Float32Array(30));
+      gl.uniform1i(u.uHasMom, m ? 1 : 0);
+      gl.uniform1fv(u["uTailF[0]"], st.tailF || (st.tailF = Float32Array.from(st.info.tail_factor)));
+      gl.uniform1iv(u["uDiffuse[0]"], Int32Array.from(relief.diffuse.map(Number)));
     }
     if (sharp) {
       if (!st.taps.has(o.vis_cube)) st.taps.set(o.vis_cube, taps(o.vis_cube, st.lightDirs, st.lights));
