@@ -579,7 +579,8 @@ def test_the_page_draws_textures_as_render_does(browser, tmp_path_factory, bsdf,
                                                                         "bumpmap"))
     url, stop = start_background(viewer)
     try:
-        page = _open(browser, url)
+        # the relief's light moments from both light sides: the page's own (envlight.js) and the server's frames
+        page = _open(browser, url + {"normalmap-mask": "?side=page", "normalmap-plastic": "?side=server"}.get(bsdf, ""))
         origin, target = [0.0, 1.2, 2.4], [0.0, 0.75, 0.0]
         page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
         page.locator("#collapse").click()

@@ -27,7 +27,7 @@ from ._spec import as_float, as_int, is_builtin, resolve_builtin
 from .errors import InputError
 
 __all__ = ["Mesh", "load_mesh", "from_arrays", "BUILTIN_MESHES", "vertex_normals", "vertex_tangents",
-           "tangent_space", "MeshWarning",
+           "tangent_space", "face_derivatives", "MeshWarning",
            "unweld"]
 
 
@@ -125,20 +125,29 @@ def vertex_tangents(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray
     fallback = _fallback_tangents(normals)
     if uvs is None:
         return fallback
-    p0, p1, p2 = (vertices[faces[:, i]] for i in range(3))
-    w0, w1, w2 = (uvs[faces[:, i]] for i in range(3))
-    e1, e2 = p1 - p0, p2 - p0
-    du1, dv1 = (w1 - w0).T
-    du2, dv2 = (w2 - w0).T
-    det = du1 * dv2 - du2 * dv1
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.where(np.abs(det) > 1e-20, 1.0 / det, 0.0)
-    ft = (e1 * dv2[:, None] - e2 * dv1[:, None]) * r[:, None]
+    ft = face_derivatives(vertices, faces, uvs)[:, 0]
     acc = np.zeros_like(vertices)
     for i in range(3):
         np.add.at(acc, faces[:, i], ft)
     acc -= np.sum(acc * normals, axis=1, keepdims=True) * normals
     return _normalize_or(acc, fallback)
+
+
+def face_derivatives(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray) -> np.ndarray:
+    """``(F, 2, 3)`` each face's ``∂p/∂u`` and ``∂p/∂v`` (world length per unit of texture coordinate), zero where
+    its ``(u, v)`` triangle is degenerate (Mitsuba's rule for a mesh's ``dp_du``, ``dp_dv``)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    w = np.asarray(uvs, dtype=np.float64)
+    e1, e2 = v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]
+    du1, dv1 = (w[f[:, 1]] - w[f[:, 0]]).T
+    du2, dv2 = (w[f[:, 2]] - w[f[:, 0]]).T
+    det = du1 * dv2 - du2 * dv1
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(np.abs(det) > 1e-20, 1.0 / det, 0.0)[:, None]
+    dpdu = (e1 * dv2[:, None] - e2 * dv1[:, None]) * r
+    dpdv = (e2 * du1[:, None] - e1 * du2[:, None]) * r
+    return np.ascontiguousarray(np.stack([dpdu, dpdv], axis=1))
 
 
 def tangent_space(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray,
@@ -152,16 +161,9 @@ def tangent_space(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray,
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     n = np.asarray(normals, dtype=np.float64)
-    w = np.asarray(uvs, dtype=np.float64)
     p = v[f]  # (F, 3, 3)
-    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
-    du1, dv1 = (w[f[:, 1]] - w[f[:, 0]]).T
-    du2, dv2 = (w[f[:, 2]] - w[f[:, 0]]).T
-    det = du1 * dv2 - du2 * dv1
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.where(np.abs(det) > 1e-20, 1.0 / det, 0.0)[:, None]
-    dpdu = (e1 * dv2[:, None] - e2 * dv1[:, None]) * r
-    up = -(e2 * du1[:, None] - e1 * du2[:, None]) * r  # −∂p/∂v: the image's up
+    dp = face_derivatives(v, f, uvs)
+    dpdu, up = dp[:, 0], -dp[:, 1]  # −∂p/∂v: the image's up
     t_acc, b_acc = np.zeros_like(v), np.zeros_like(v)
     for c in range(3):
         a, b = p[:, (c + 1) % 3] - p[:, c], p[:, (c + 2) % 3] - p[:, c]

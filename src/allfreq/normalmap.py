@@ -36,11 +36,13 @@ from functools import lru_cache
 import numba as nb
 import numpy as np
 
-from .texture import LUMINANCE, Texture, _wrap1
+from .mesh import face_derivatives
+from .texture import LUMINANCE, Texture, _cell, _pyramid
 
 __all__ = ["CONVENTIONS", "face_derivatives", "height_gradient", "perturb", "frame_texture", "MIN_LENGTH",
            "tilt_texel", "terminator", "tail_factor", "equivalent_view", "irradiance", "tail_scales", "DIFFUSE_RANK",
-           "DIFFUSE_FLATNESS", "light_moments", "normal_map_from_height"]
+           "DIFFUSE_FLATNESS", "light_moments", "sparse_moments", "normal_map_from_height",
+           "frame_terms"]
 
 #: How a normal or bump map is applied (module docstring): as glTF viewers do, or as Mitsuba 3 does.
 CONVENTIONS = ("gltf", "mitsuba")
@@ -53,35 +55,11 @@ def frame_texture(textures: list) -> Texture | None:
     return next((t for t in textures if t.role in ("normal", "bump")), None)
 
 
-def face_derivatives(vertices: np.ndarray, faces: np.ndarray, uvs: np.ndarray) -> np.ndarray:
-    """``(F, 2, 3)`` each face's ``∂p/∂u`` and ``∂p/∂v`` (world length per unit of texture coordinate), zero where
-    its ``(u, v)`` triangle is degenerate (Mitsuba's rule for a mesh's ``dp_du``, ``dp_dv``)."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    w = np.asarray(uvs, dtype=np.float64)
-    e1, e2 = v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]
-    du1, dv1 = (w[f[:, 1]] - w[f[:, 0]]).T
-    du2, dv2 = (w[f[:, 2]] - w[f[:, 0]]).T
-    det = du1 * dv2 - du2 * dv1
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.where(np.abs(det) > 1e-20, 1.0 / det, 0.0)[:, None]
-    dpdu = (e1 * dv2[:, None] - e2 * dv1[:, None]) * r
-    dpdv = (e2 * du1[:, None] - e1 * du2[:, None]) * r
-    return np.ascontiguousarray(np.stack([dpdu, dpdv], axis=1))
-
-
 @nb.njit(inline="always", cache=True, fastmath=True)
 def _level_gradient(flat, off, h, w, x, y, wu, wv, lum):
     """``(∂h/∂x, ∂h/∂y)`` of the bilinear lookup of the luminance at image ``(x, y)`` (in [0, 1]) of one level,
     per unit of image coordinate."""
-    px, py = x * w - 0.5, y * h - 0.5
-    x0, y0 = np.floor(px), np.floor(py)
-    fx, fy = px - x0, py - y0
-    i0, j0 = int(x0), int(y0)
-    i1, j1 = _wrap1(i0 + 1, w, wu), _wrap1(j0 + 1, h, wv)
-    i0, j0 = _wrap1(i0, w, wu), _wrap1(j0, h, wv)
-    a, b = off + 3 * (j0 * w + i0), off + 3 * (j0 * w + i1)
-    c, d = off + 3 * (j1 * w + i0), off + 3 * (j1 * w + i1)
+    a, b, c, d, fx, fy = _cell(off, h, w, x * w - 0.5, y * h - 0.5, wu, wv)
     f00 = lum[0] * flat[a] + lum[1] * flat[a + 1] + lum[2] * flat[a + 2]
     f10 = lum[0] * flat[b] + lum[1] * flat[b + 1] + lum[2] * flat[b + 2]
     f01 = lum[0] * flat[c] + lum[1] * flat[c + 1] + lum[2] * flat[c + 2]
@@ -91,28 +69,35 @@ def _level_gradient(flat, off, h, w, x, y, wu, wv, lum):
     return gx * w, gy * h
 
 
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _gradient(flat, offs, hs, ws, x, y, lam, wu, wv, lum):
+    """:func:`_level_gradient` at the level ``lam``, blended between the two nearest (as the colour lookups)."""
+    top = len(offs) - 1
+    lv = min(max(lam, 0.0), float(top))
+    lo = int(lv)
+    f = lv - lo
+    gx = gy = 0.0
+    for k in range(2):
+        level = lo + k
+        weight = 1.0 - f if k == 0 else f
+        if level > top or weight <= 0.0:
+            continue
+        ax, ay = _level_gradient(flat, offs[level], hs[level], ws[level], x, y, wu, wv, lum)
+        gx += weight * ax
+        gy += weight * ay
+    return gx, gy
+
+
 @nb.njit(parallel=True, cache=True, fastmath=True)
 def _gradients(flat, offs, hs, ws, uv, xf, fp, fp_scale, wu, wv, lum, out):
     """:func:`height_gradient`'s kernel: the bilinear derivative at the level ``log2(fp · fp_scale)`` (blended
     between the two nearest levels, as the colour lookups are; ``fp`` empty: level 0), in the mesh's ``(u, v)``."""
     has_fp = fp.shape[0] == uv.shape[0]
-    top = len(offs) - 1
     for p in nb.prange(uv.shape[0]):
         x = xf[0, 0] * uv[p, 0] + xf[0, 1] * uv[p, 1] + xf[0, 2]
         y = xf[1, 0] * uv[p, 0] + xf[1, 1] * uv[p, 1] + xf[1, 2]
         lam = np.log2(max(fp[p] * fp_scale, 1e-30)) if has_fp else 0.0
-        lv = min(max(lam, 0.0), float(top))
-        lo = int(lv)
-        f = lv - lo
-        gx = gy = 0.0
-        for k in range(2):
-            level = lo + k
-            weight = 1.0 - f if k == 0 else f
-            if level > top or weight <= 0.0:
-                continue
-            ax, ay = _level_gradient(flat, offs[level], hs[level], ws[level], x, y, wu, wv, lum)
-            gx += weight * ax
-            gy += weight * ay
+        gx, gy = _gradient(flat, offs, hs, ws, x, y, lam, wu, wv, lum)
         out[p, 0] = xf[0, 0] * gx + xf[1, 0] * gy  # through the transform: the transpose of its linear part
         out[p, 1] = xf[0, 1] * gx + xf[1, 1] * gy
 
@@ -283,14 +268,40 @@ def light_moments(cube: np.ndarray) -> np.ndarray:
     """``(10, 3)`` a light's moments over the sphere, from an RGB cube ``(6, n, n, 3)`` (exact texel solid
     angles): ``Σ L dω``, ``Σ L ω dω`` (x, y, z) and ``Σ L ω ωᵀ dω`` (xx, yy, zz, xy, xz, yz). They hold its
     spherical-harmonic bands 0 to 2, all that irradiance keeps of it (:func:`irradiance`)."""
+    n = cube.shape[1]
+    return _moment_basis(n) @ np.asarray(cube, dtype=np.float32).reshape(-1, 3).astype(np.float64)
+
+
+def sparse_moments(light) -> np.ndarray:
+    """:func:`light_moments` ``(10, 3)`` of an M-term light (:class:`allfreq.wavelet.SparseLight`), the light the
+    transport meets: the moments are linear in the cube, so they are the Haar transform of the moments' functions
+    (orthonormal: :func:`_moment_haar`) gathered at its kept coefficients, ``10 × M`` products."""
+    return _moment_haar(light.n)[:, light.indices] @ np.asarray(light.values, dtype=np.float64)
+
+
+@lru_cache(maxsize=4)
+def _moment_haar(n: int) -> np.ndarray:
+    """``(10, 6 n²)`` the Haar coefficients (:func:`allfreq.wavelet.haar2d`, per face) of :func:`_moment_basis`'s
+    functions: the transform ``H`` being orthonormal, ``B L = (H Bᵀ)ᵀ (H L)``."""
+    from .wavelet import haar2d
+
+    out = haar2d(np.asarray(_moment_basis(n)).reshape(10, 6, n, n)).reshape(10, -1)
+    out.flags.writeable = False
+    return out
+
+
+@lru_cache(maxsize=4)
+def _moment_basis(n: int) -> np.ndarray:
+    """``(10, 6 n²)`` the moments' functions at a cube's texel centres times the texels' solid angles (made once
+    per size: read only)."""
     from . import cubemap
 
-    n = cube.shape[1]
     d = cubemap.texel_directions(n).reshape(-1, 3)
     w = cubemap.texel_solid_angles(n).reshape(-1)
     basis = np.stack([np.ones(d.shape[0]), d[:, 0], d[:, 1], d[:, 2], d[:, 0] ** 2, d[:, 1] ** 2, d[:, 2] ** 2,
-                      d[:, 0] * d[:, 1], d[:, 0] * d[:, 2], d[:, 1] * d[:, 2]], axis=1) * w[:, None]
-    return basis.T @ np.asarray(cube, dtype=np.float64).reshape(-1, 3)
+                      d[:, 0] * d[:, 1], d[:, 0] * d[:, 2], d[:, 1] * d[:, 2]], axis=0) * w[None, :]
+    basis.flags.writeable = False
+    return basis
 
 
 def irradiance(moments: np.ndarray, normals: np.ndarray) -> np.ndarray:
@@ -341,3 +352,160 @@ def normal_map_from_height(height: np.ndarray, scale: float = 1.0) -> np.ndarray
     n = np.stack([-dhdu, dhdv, np.ones_like(h)], axis=-1)  # +y up the image: against increasing v
     n /= np.linalg.norm(n, axis=-1, keepdims=True)
     return np.round((n * 0.5 + 0.5) * 255.0).astype(np.uint8)
+
+
+# ------------------------------------------------------------------------------------------ render's kernel
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _irr(m, x, y, z, ch):
+    """:func:`irradiance` of channel ``ch`` along the unit ``(x, y, z)``."""
+    q = x * x * m[4, ch] + y * y * m[5, ch] + z * z * m[6, ch] + 2.0 * (x * y * m[7, ch] + x * z * m[8, ch]
+                                                                      + y * z * m[9, ch])
+    return (3.0 / 32.0) * m[0, ch] + 0.5 * (x * m[1, ch] + y * m[2, ch] + z * m[3, ch]) + (15.0 / 32.0) * q
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _g1(cl, cd):
+    """:func:`terminator` of one light."""
+    cd = min(abs(cd), 1.0)
+    a2 = min(max(0.125 * (1.0 - cd * cd) / max(cd * cd, 1e-300), 0.0), 1.0)
+    ci = max(abs(cl), 1e-6)
+    return 2.0 / (1.0 + math.sqrt(1.0 + a2 * (1.0 - ci * ci) / (ci * ci)))
+
+
+@nb.njit(parallel=True, cache=True, fastmath=True)
+def _frames_kernel(mode, mitsuba, uv, fp, nrm, tng, views, tri, bu, bv, faces, hand, der, fnorm, flat, offs, hs, ws,
+                   xf, fp_scale, wu, wv, nearest, factor, lum, mom, table, dirs, vis, p_out, t_out, e_out, d_out,
+                   g_out):
+    """:func:`frame_terms` point by point (``mode`` 0 a normal map, 1 a bump map)."""
+    has_fp = fp.shape[0] == uv.shape[0]
+    has_hand = hand.shape[0] > 0
+    has_mom = mom.shape[0] == 10
+    nt = table.shape[0] - 1
+    for i in nb.prange(uv.shape[0]):
+        nx, ny, nz = nrm[i, 0], nrm[i, 1], nrm[i, 2]
+        ln = math.sqrt(nx * nx + ny * ny + nz * nz)
+        nx, ny, nz = nx / ln, ny / ln, nz / ln
+        tx, ty, tz = tng[i, 0], tng[i, 1], tng[i, 2]
+        d = tx * nx + ty * ny + tz * nz
+        tx, ty, tz = tx - d * nx, ty - d * ny, tz - d * nz
+        lt = math.sqrt(tx * tx + ty * ty + tz * tz)
+        if lt > 1e-12:
+            tx, ty, tz = tx / lt, ty / lt, tz / lt
+        else:  # n × x, or n × z near ±x
+            if abs(nx) < 0.99:
+                tx, ty, tz = 0.0, nz, -ny
+            else:
+                tx, ty, tz = -nz, 0.0, nx
+            lt = math.sqrt(tx * tx + ty * ty + tz * tz)
+            tx, ty, tz = tx / lt, ty / lt, tz / lt
+        f = tri[i]
+        ux, uy, uz = der[f, 0, 0], der[f, 0, 1], der[f, 0, 2]
+        sx, sy, sz = tx, ty, tz
+        if mode == 1 or mitsuba:
+            d = ux * nx + uy * ny + uz * nz
+            ax, ay, az = ux - d * nx, uy - d * ny, uz - d * nz
+            la = math.sqrt(ax * ax + ay * ay + az * az)
+            if la > MIN_LENGTH:
+                sx, sy, sz = ax / la, ay / la, az / la
+        x = xf[0, 0] * uv[i, 0] + xf[0, 1] * uv[i, 1] + xf[0, 2]
+        y = xf[1, 0] * uv[i, 0] + xf[1, 1] * uv[i, 1] + xf[1, 2]
+        lam = np.log2(max(fp[i] * fp_scale, 1e-30)) if has_fp else 0.0
+        if mode == 1:  # a bump map: Mitsuba's dp/du', dp/dv'
+            gx = gy = 0.0
+            if not nearest:
+                gx, gy = _gradient(flat, offs, hs, ws, x, y, lam, wu, wv, lum)
+            g0 = xf[0, 0] * gx + xf[1, 0] * gy
+            g1 = xf[0, 1] * gx + xf[1, 1] * gy
+            vx, vy, vz = der[f, 1, 0], der[f, 1, 1], der[f, 1, 2]
+            k0 = g0 - (nx * ux + ny * uy + nz * uz)
+            k1 = g1 - (nx * vx + ny * vy + nz * vz)
+            ax, ay, az = ux + nx * k0, uy + ny * k0, uz + nz * k0
+            bx, by, bz = vx + nx * k1, vy + ny * k1, vz + nz * k1
+            px, py, pz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+            lp = math.sqrt(px * px + py * py + pz * pz)
+            if lp > MIN_LENGTH:
+                px, py, pz = px / lp, py / lp, pz / lp
+            else:
+                px, py, pz = nx, ny, nz
+            if px * fnorm[f, 0] + py * fnorm[f, 1] + pz * fnorm[f, 2] < 0.0:
+                px, py, pz = -px, -py, -pz
+        else:  # a normal map: (2 c − 1) ⊙ factor in (s, b, n)
+            w = 1.0
+            if has_hand:
+                w0 = 1.0 - bu[i] - bv[i]
+                hv = w0 * hand[faces[f, 0]] + bu[i] * hand[faces[f, 1]] + bv[i] * hand[faces[f, 2]]
+                w = -1.0 if hv < 0.0 else 1.0
+            bx, by, bz = w * (ny * sz - nz * sy), w * (nz * sx - nx * sz), w * (nx * sy - ny * sx)
+            cr, cg, cb = _pyramid(flat, offs, hs, ws, x, y, lam, wu, wv, nearest)
+            lx, ly, lz = 2.0 * cr - factor[0], 2.0 * cg - factor[1], 2.0 * cb - factor[2]
+            px, py, pz = lx * sx + ly * bx + lz * nx, lx * sy + ly * by + lz * ny, lx * sz + ly * bz + lz * nz
+            lp = math.sqrt(px * px + py * py + pz * pz)
+            if lp > 1e-12:
+                px, py, pz = px / lp, py / lp, pz / lp
+            else:
+                px, py, pz = nx, ny, nz
+        ox, oy, oz = views[i, 0], views[i, 1], views[i, 2]
+        if mitsuba and px * ox + py * oy + pz * oz <= 0.0:  # facing away: mirrored about n
+            d = 2.0 * (nx * px + ny * py + nz * pz)
+            px, py, pz = d * nx - px, d * ny - py, d * nz - pz
+        d = sx * px + sy * py + sz * pz
+        ax, ay, az = sx - d * px, sy - d * py, sz - d * pz
+        la = math.sqrt(ax * ax + ay * ay + az * az)
+        if la <= 1e-9:  # p × (n × s)
+            cx, cy, cz = ny * sz - nz * sy, nz * sx - nx * sz, nx * sy - ny * sx
+            ax, ay, az = py * cz - pz * cy, pz * cx - px * cz, px * cy - py * cx
+            la = max(math.sqrt(ax * ax + ay * ay + az * az), 1e-300)
+        t_out[i, 0], t_out[i, 1], t_out[i, 2] = ax / la, ay / la, az / la
+        p_out[i, 0], p_out[i, 1], p_out[i, 2] = px, py, pz
+        d = 2.0 * (px * ox + py * oy + pz * oz)  # the equivalent view: M_n M_p v
+        rx, ry, rz = d * px - ox, d * py - oy, d * pz - oz
+        d = 2.0 * (nx * rx + ny * ry + nz * rz)
+        e_out[i, 0], e_out[i, 1], e_out[i, 2] = d * nx - rx, d * ny - ry, d * nz - rz
+        cos_d = nx * px + ny * py + nz * pz
+        glo = 1.0
+        if mitsuba:
+            c = min(max(cos_d, 0.0), 1.0) * nt
+            j = min(int(c), nt - 1)
+            glo = table[j] + (table[j + 1] - table[j]) * (c - j)
+            for jj in range(dirs.shape[0]):
+                cl = nx * dirs[jj, 0] + ny * dirs[jj, 1] + nz * dirs[jj, 2]
+                vis[i, jj] *= _g1(cl, cos_d) if cl > 0.0 else 0.0
+        g_out[i] = glo
+        for ch in range(3):
+            r = 1.0
+            if has_mom:
+                e0 = _irr(mom, nx, ny, nz, ch)
+                if e0 > RATIO_FLOOR * abs(mom[0, ch]) / 4.0:
+                    r = min(max(_irr(mom, px, py, pz, ch) / e0, 0.0), RATIO_MAX)
+            d_out[i, ch] = r * glo
+
+
+def frame_terms(tex: Texture, uv: np.ndarray, footprint, normals: np.ndarray, tangents: np.ndarray,
+                views: np.ndarray, tri: np.ndarray, bary_u: np.ndarray, bary_v: np.ndarray, faces: np.ndarray,
+                handedness: np.ndarray | None, derivatives: np.ndarray, face_normals: np.ndarray,
+                moments: np.ndarray | None, dirs: np.ndarray | None = None, vis: np.ndarray | None = None):
+    """Everything ``render`` needs at normal-mapped primary hits, in one compiled pass: ``(perturbed normals,
+    tangents, equivalent views, diffuse scale (P, 3), glossy scale (P,))`` and, with the ``mitsuba`` convention,
+    the sharp lights' visibility ``vis (P, J)`` (toward ``dirs (J, 3)``) multiplied in place by the horizon cut and
+    :func:`terminator`. The same as :func:`perturb`, :func:`equivalent_view` and :func:`tail_scales`
+    (tests/test_normalmap.py holds them equal); the hits are faces ``tri`` of ``faces`` at barycentrics ``bary_u,
+    bary_v``, with the per-face ``derivatives (F, 2, 3)``, ``face_normals (F, 3)`` and per-vertex
+    ``handedness (V,)``."""
+    n = uv.shape[0]
+    p, t, e, dif, glo = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty(n)
+    flat, offs, hs, ws, xf, fp_scale, wu, wv, nearest = tex.kernel_args()
+    if footprint is None or len(tex.levels()) == 1:
+        fp = np.zeros(0)
+    else:
+        fp = np.ascontiguousarray(np.broadcast_to(np.asarray(footprint, dtype=np.float64), (n,)))
+    mitsuba = tex.convention == "mitsuba"
+    dirs = np.zeros((0, 3)) if dirs is None or vis is None or not mitsuba else np.ascontiguousarray(dirs, np.float64)
+    vis_arr = vis if vis is not None and dirs.shape[0] else np.zeros((n, 0), np.float32)
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+    _frames_kernel(1 if tex.role == "bump" else 0, mitsuba, f64(uv), fp, f64(normals), f64(tangents), f64(views),
+                   np.ascontiguousarray(tri, np.int64), f64(bary_u), f64(bary_v), np.ascontiguousarray(faces, np.int64),
+                   np.zeros(0) if handedness is None or mitsuba else f64(handedness), f64(derivatives),
+                   f64(face_normals), flat, offs, hs, ws, xf, fp_scale, wu, wv, nearest, f64(tex.factor),
+                   np.asarray(LUMINANCE, np.float64), np.zeros((0, 3)) if moments is None else f64(moments),
+                   _tail_table(), dirs, vis_arr, p, t, e, dif, glo)
+    return p, t, e, dif, glo

@@ -605,33 +605,26 @@ class PRTScene:
         tr = Transfer(out, time.perf_counter() - t0, light_terms, vis,
                       None if sharp is None else sharp.directions, None if sharp is None else sharp.power, smooth)
         if any(o.frame_texture is not None for o in self.objects):
-            tr.tail_moments = self.tail_moments(light, sharp)
+            tr.tail_moments = self.tail_moments(lights)
         if smooth is not None and visibility and self.has_bounce:
             tr.occluder = self.occluders(tr)
         return tr
 
-    def tail_moments(self, light, sharp) -> list[np.ndarray | None]:
-        """Per object with a normal or bump map, the moments ``(10, 3)`` of the light its transport meets (the
-        environment, or its smooth rest where it takes sharp lights; a SparseLight as it is), None for the
-        others (:attr:`Transfer.tail_moments`)."""
-        from .normalmap import light_moments
+    def tail_moments(self, lights: list) -> list[np.ndarray | None]:
+        """Per object with a normal or bump map, the moments ``(10, 3)`` of the M-term light its transport met
+        (``lights``, one per object: :func:`allfreq.normalmap.sparse_moments`), None for the others
+        (:attr:`Transfer.tail_moments`)."""
+        from .normalmap import sparse_moments
 
+        memo: dict[int, np.ndarray] = {}
         out: list[np.ndarray | None] = []
-        memo: dict[str, np.ndarray] = {}
-        for o in self.objects:
+        for o, li in zip(self.objects, lights, strict=True):
             if o.frame_texture is None:
                 out.append(None)
                 continue
-            if not isinstance(light, Lighting):
-                key = "sparse"
-                cube = lambda: light.dense().reshape(6, self.n, self.n, 3)  # noqa: E731
-            elif sharp is not None and o.sharp:
-                key, cube = "smooth", (lambda: light.smooth_cube(self.n))
-            else:
-                key, cube = "full", (lambda: light.cube(self.n))
-            if key not in memo:
-                memo[key] = light_moments(cube())
-            out.append(memo[key])
+            if id(li) not in memo:
+                memo[id(li)] = sparse_moments(li)
+            out.append(memo[id(li)])
         return out
 
     def occluders(self, transfer: Transfer) -> list[viewside.Occluder | None]:

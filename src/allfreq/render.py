@@ -429,7 +429,9 @@ class _Frames:
             fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-300)
         else:
             fn = table[:, 6:9]
-        return cls(maps, cache["_face_derivatives"], fn, np.asarray(geo.faces, np.int64), geo.handedness)
+        hand = None if geo.handedness is None else np.asarray(geo.handedness, dtype=np.float64)
+        return cls(maps, cache["_face_derivatives"], np.ascontiguousarray(fn, dtype=np.float64),
+                   np.asarray(geo.faces, np.int64), hand)
 
     def perturb(self, i: int, coords, tri, u, v, nrm, tng, views) -> tuple[np.ndarray, np.ndarray]:
         """Object ``i``'s perturbed ``(normals, tangents)`` at the hits ``tri, u, v`` (their texture
@@ -442,22 +444,20 @@ class _Frames:
 
     def shade_frames(self, i: int, coords, tri, u, v, nrm, tng, views, vis, transfer: Transfer):
         """What ``render`` shades object ``i``'s hits with: ``(sharp-light visibility, perturbed normals,
-        tangents, the tail's frame)`` (:func:`allfreq.viewside.shade_points`'s ``tail_frame``). The per-pixel
-        terms take the perturbed frame; the tail's view maps the unperturbed one at
-        :func:`allfreq.normalmap.equivalent_view`, its parts :func:`allfreq.normalmap.tail_scales`; with the
-        ``mitsuba`` convention each sharp light's visibility carries the horizon cut and
-        :func:`allfreq.normalmap.terminator`."""
+        tangents, the tail's frame)`` (:func:`allfreq.viewside.shade_points`'s ``tail_frame``), in one compiled
+        pass (:func:`allfreq.normalmap.frame_terms`). The per-pixel terms take the perturbed frame; the tail's view
+        maps the unperturbed one at :func:`allfreq.normalmap.equivalent_view`, its parts
+        :func:`allfreq.normalmap.tail_scales`; with the ``mitsuba`` convention each sharp light's visibility
+        carries the horizon cut and :func:`allfreq.normalmap.terminator`."""
         tex = self.textures[i]
-        n0 = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
-        p, t = self.perturb(i, coords, tri, u, v, nrm, tng, views)
         mom = None if transfer.tail_moments is None else transfer.tail_moments[i]
-        dif, glo = normalmap.tail_scales(tex, mom, n0, p)
-        tail = (n0, tng, normalmap.equivalent_view(n0, p, views), dif, glo)
-        dirs = transfer.light_dirs
-        if tex.convention == "mitsuba" and vis is not None and dirs is not None and len(dirs):
-            c = n0 @ np.asarray(dirs, dtype=np.float64).T
-            vis = vis * (normalmap.terminator(c, np.sum(p * n0, axis=1)[:, None]) * (c > 0.0)).astype(vis.dtype)
-        return vis, p, t, tail
+        if vis is not None:
+            vis = np.ascontiguousarray(vis)
+        p, t, e, dif, glo = normalmap.frame_terms(tex, coords[0], coords[1], nrm, tng, views, tri, u, v, self.faces,
+                                                  self.handedness, self.derivatives, self.face_normals, mom,
+                                                  transfer.light_dirs, vis)
+        n0 = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+        return vis, p, t, (n0, tng, e, dif, glo)
 
 
 def _shadow_rays(scene: PRTScene, camera: Camera, d: np.ndarray, t: np.ndarray, nrm: np.ndarray,

@@ -96,6 +96,19 @@ def _wrap1(i, n, mode):
 
 
 @nb.njit(inline="always", cache=True, fastmath=True)
+def _cell(off, h, w, x, y, wu, wv):
+    """The bilinear cell at texel coordinates ``(x, y)`` of one level: the flat offsets of its corners ``(i0, j0),
+    (i1, j0), (i0, j1), (i1, j1)`` (wrapped) and the fractions ``fx, fy``."""
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = x - x0, y - y0
+    i0, j0 = int(x0), int(y0)
+    i1, j1 = _wrap1(i0 + 1, w, wu), _wrap1(j0 + 1, h, wv)
+    i0, j0 = _wrap1(i0, w, wu), _wrap1(j0, h, wv)
+    return (off + 3 * (j0 * w + i0), off + 3 * (j0 * w + i1), off + 3 * (j1 * w + i0), off + 3 * (j1 * w + i1),
+            fx, fy)
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
 def _texel(flat, off, h, w, x, y, wu, wv, nearest):
     """The (bilinear or nearest) lookup ``(r, g, b)`` at texel coordinates ``(x, y)`` of one level."""
     if nearest:
@@ -103,13 +116,7 @@ def _texel(flat, off, h, w, x, y, wu, wv, nearest):
         j = _wrap1(int(np.floor(y + 0.5)), h, wv)
         q = off + 3 * (j * w + i)
         return flat[q], flat[q + 1], flat[q + 2]
-    x0, y0 = np.floor(x), np.floor(y)
-    fx, fy = x - x0, y - y0
-    i0, j0 = int(x0), int(y0)
-    i1, j1 = _wrap1(i0 + 1, w, wu), _wrap1(j0 + 1, h, wv)
-    i0, j0 = _wrap1(i0, w, wu), _wrap1(j0, h, wv)
-    a, b = off + 3 * (j0 * w + i0), off + 3 * (j0 * w + i1)
-    cc, d = off + 3 * (j1 * w + i0), off + 3 * (j1 * w + i1)
+    a, b, cc, d, fx, fy = _cell(off, h, w, x, y, wu, wv)
     w00, w01, w10, w11 = (1.0 - fx) * (1.0 - fy), fx * (1.0 - fy), (1.0 - fx) * fy, fx * fy
     return (w00 * flat[a] + w01 * flat[b] + w10 * flat[cc] + w11 * flat[d],
             w00 * flat[a + 1] + w01 * flat[b + 1] + w10 * flat[cc + 1] + w11 * flat[d + 1],

@@ -8,7 +8,8 @@ error against the reference over K, M, N and the cube size), ``sh`` (spherical h
 ``mitsuba`` (an external cross-check, skipped without Mitsuba 3), ``glossy`` (the glossy representations
 against the reference and, where installed, Mitsuba 3: issue 11), ``formats`` (Mitsuba XML scenes end to end),
 ``textures`` (a textured asset through the XML, glTF and OBJ readers against Mitsuba 3), ``materials`` (Mitsuba's
-plastic, blend, principled and suns on it, against Mitsuba 3). ``--results
+plastic, blend, principled and suns on it, against Mitsuba 3), ``relief`` (normal and bump maps on it, against
+Mitsuba 3). ``--results
 docs/results.md`` writes the page of tables and plots; ``--report docs/results.json`` makes it again from a saved run.
 """
 
@@ -43,6 +44,7 @@ def _suites():
         materials,
         mitsuba_check,
         precompute_throughput,
+        relief,
         relight_speed,
         scene_formats,
         sh_baseline,
@@ -53,13 +55,13 @@ def _suites():
     return {"envmap": envmap_rotation.run, "precompute": precompute_throughput.run, "relight": relight_speed.run,
             "viewer": viewer_latency.run, "errors": error_study.run, "sh": sh_baseline.run,
             "mitsuba": mitsuba_check.run, "glossy": glossy_study.run, "formats": scene_formats.run,
-            "textures": textured.run, "materials": materials.run}
+            "textures": textured.run, "materials": materials.run, "relief": relief.run}
 
 
 SUITES = ("envmap", "precompute", "relight", "viewer", "errors", "sh", "mitsuba", "glossy", "formats", "textures",
-          "materials")
+          "materials", "relief")
 #: Suites that write pictures (into the results' image folder) take an ``image_dir`` argument.
-_IMAGES = ("sh", "mitsuba", "glossy", "formats", "textures", "materials")
+_IMAGES = ("sh", "mitsuba", "glossy", "formats", "textures", "materials", "relief")
 
 
 def _commit() -> str | None:

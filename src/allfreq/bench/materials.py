@@ -100,16 +100,12 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
     mi = load_mitsuba()
     if mi is None:
         return [{"benchmark": BENCH, "note": "skipped: mitsuba (llvm_ad_rgb) is not available"}]
-    size = (96, 72) if quick else (200, 150)
-    spp = 256 if quick else 1024
-    rings = 24 if quick else 48
-    budget = {"max_vertices": 5000} if quick else {}
+    size, spp, rings, budget = textured.suite_settings(quick)
     rows: list[dict] = []
     pictures = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        cam = render.Camera.look_at(textured.CAMERA["origin"], textured.CAMERA["target"], (0, 1, 0),
-                                    textured.CAMERA["fov"], size)
+        cam = textured.camera(size)
 
         def xml_case(name, bsdf, tex=True, emitters=None, **cfg):
             xml = textured.write_scene(tmp, size, spp, rings=rings, textured=tex, bsdf=bsdf, name=f"{name}.xml",

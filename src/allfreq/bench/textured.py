@@ -33,7 +33,8 @@ from ..images import write_image, write_png_u8
 from . import mitsuba_xml
 from .mitsuba_check import _latlong, _rel, load_mitsuba
 
-__all__ = ["run", "uv_sphere", "feature_texture", "write_scene", "RADIUS", "CAMERA", "bumps_height"]
+__all__ = ["run", "uv_sphere", "feature_texture", "write_scene", "RADIUS", "CAMERA", "bumps_height", "suite_settings",
+           "camera"]
 
 #: The sphere's radius; it stands on the floor (centre at y = RADIUS).
 RADIUS = 0.8
@@ -210,6 +211,19 @@ def _dark_error(img, ref, mask) -> float:
 PAIRS = 16
 
 
+def camera(size: tuple[int, int]) -> render.Camera:
+    """The scene's camera (:data:`CAMERA`) at ``size``."""
+    return render.Camera.look_at(CAMERA["origin"], CAMERA["target"], (0, 1, 0), CAMERA["fov"], size)
+
+
+def suite_settings(quick: bool) -> tuple[tuple[int, int], int, int, dict]:
+    """``(image size, Mitsuba's samples per pixel, the sphere's rings, precompute overrides)`` of the suites on
+    this scene (textures, materials, relief): --quick smaller everywhere, its floor refined to 5,000 vertices."""
+    if quick:
+        return (96, 72), 256, 24, {"max_vertices": 5000}
+    return (200, 150), 1024, 48, {}
+
+
 def _precompute(src, out: Path, **kw):
     from ..precompute import Settings, precompute
 
@@ -220,21 +234,18 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
     mi = load_mitsuba()
     if mi is None:
         return [{"benchmark": "textured scenes vs Mitsuba", "note": "skipped: mitsuba (llvm_ad_rgb) is not available"}]
-    size = (96, 72) if quick else (200, 150)
-    spp = 256 if quick else 1024
-    rings = 24 if quick else 48
+    size, spp, rings, budget = suite_settings(quick)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         xml = write_scene(tmp, size, spp, rings=rings)
         alone = write_scene(tmp, size, spp, floor=False, rings=rings)
         flat = write_scene(tmp, size, spp, textured=False, rings=rings)
-        cam = render.Camera.look_at(CAMERA["origin"], CAMERA["target"], (0, 1, 0), CAMERA["fov"], size)
+        cam = camera(size)
         light = relight.Lighting(tmp / "sky.exr", 200)
         img_mi = mitsuba_xml.render(xml)
         img_alone = mitsuba_xml.render(alone)
         # the defaults, but for --quick a smaller budget for the refined floor (the default adds 20,000 vertices)
-        budget = {"max_vertices": 5000} if quick else {}
         prt = _precompute(xml, tmp / "scene.prt", **budget)  # bounces from the XML's integrator: direct
         obj_mask, floor_mask = _masks(prt, cam)
         img = render.render_prt(prt, cam, prt.relight(light), light, background=False)

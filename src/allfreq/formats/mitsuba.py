@@ -179,9 +179,19 @@ class _Reader:
         try:
             return mi.parser.instantiate(self.cfg, self.state)
         except Exception as exc:  # noqa: BLE001 - a missing mesh or image file, a bad value
+            self._check_images()  # a damaged image: our decoder's one line says which and how
             raise InputError(f"{self.path}: Mitsuba could not load the scene ({_one_line(exc)})") from None
         finally:
             mi.set_file_resolver(saved)
+
+    def _check_images(self) -> None:
+        """Decode every ``bitmap``'s file (after Mitsuba failed to load the scene): an InputError for the first
+        that is truncated or not an image."""
+        from .. import images
+
+        for i, name in enumerate(self.plugin):
+            if self.kind[i] == "texture" and name == "bitmap" and "filename" in self.props[i]:
+                images.read_texels(self.resolve_file(str(self.props[i]["filename"])))
 
     def resolve_file(self, name: str) -> Path:
         p = Path(name)

@@ -332,7 +332,7 @@ class Viewer:
         sharp_arrays = None if sharp is None else (sharp.directions, sharp.power)
         with self._env_lock:  # --glossy lobe: the smooth light on the bits' cube, as relight makes it
             lobe = self.scene.lobe_light(light, sharp)
-            moments = self.moments(light, sharp is not None)
+        moments = self.moments(light, sharp is not None)
         return protocol.pack_light_frame(msg["seq"], self.n, [whole, smooth, blurred], dropped=dropped, started=t0,
                                          kernel_ms=1e3 * (time.perf_counter() - t0),
                                          terms=min(light.terms, 6 * self.n * self.n), rotation=light.rotation,
@@ -345,12 +345,15 @@ class Viewer:
         return any(_relief_info(o, p) is not None for o in self.scene.objects)
 
     def moments(self, light, sharp: bool) -> np.ndarray | None:
-        """``(2, 10, 3)`` the moments (:func:`allfreq.normalmap.light_moments`) of the whole light and of its smooth
-        rest (the whole again without sharp lights), where an object has a normal or bump map; else None."""
+        """``(2, 10, 3)`` the moments (:func:`allfreq.normalmap.sparse_moments`) of the whole M-term light and of
+        its smooth rest (the whole again without sharp lights), where an object has a normal or bump map; else
+        None."""
         if not self.relief:
             return None
-        whole = normalmap.light_moments(light.cube(self.n))
-        return np.stack([whole, normalmap.light_moments(light.smooth_cube(self.n)) if sharp else whole])
+        with self._env_lock:
+            whole = normalmap.sparse_moments(light.sparse(self.n))
+            rest = normalmap.sparse_moments(light.sparse_smooth(self.n)) if sharp else whole
+        return np.stack([whole, rest])
 
     def light_base(self, i: int) -> bytes:
         """Environment ``i``'s base cubes for the page's own light change (``/api/lightbase/{i}``,

@@ -70,28 +70,41 @@ function facePoint(f, a, b, out) {
   else { out[0] = -a; out[1] = -b; out[2] = -1; }
 }
 
-// allfreq.normalmap.light_moments of an RGB cube (6, n, n, 3): Float32Array(30), the moments 1, x, y, z, xx, yy,
-// zz, xy, xz, yz (each RGB) of the light over the sphere, exact texel solid angles, float64 sums. The basis is
-// made once per n.
-const momentBasis = new Map();
-export function lightMoments(cube, n) {
-  if (!momentBasis.has(n)) {
-    const w = texelSolidAngles(n), b = new Float64Array(6 * n * n * 10), p = [0, 0, 0];
+// allfreq.normalmap.sparse_moments: the moments 1, x, y, z, xx, yy, zz, xy, xz, yz (each RGB, Float32Array(30)) of
+// an M-term light ({ idx, val }) over the sphere, from the Haar coefficients of the moments' functions times the
+// texels' solid angles (made once per n: haarCube of them, three functions a cube), float64 sums.
+const momentHaar = new Map();
+function momentBasis(n) {
+  if (!momentHaar.has(n)) {
+    const w = texelSolidAngles(n), total = 6 * n * n, p = [0, 0, 0];
+    const cubes = [0, 1, 2, 3].map(() => new Float32Array(total * 3));
     for (let f = 0; f < 6; f++)
       for (let j = 0; j < n; j++)
         for (let i = 0; i < n; i++) {
           facePoint(f, (2 * (i + 0.5)) / n - 1, (2 * (j + 0.5)) / n - 1, p);
           const l = Math.hypot(p[0], p[1], p[2]), x = p[0] / l, y = p[1] / l, z = p[2] / l, wt = w[j * n + i];
-          b.set([1, x, y, z, x * x, y * y, z * z, x * y, x * z, y * z].map((v) => v * wt), ((f * n + j) * n + i) * 10);
+          const fn = [1, x, y, z, x * x, y * y, z * z, x * y, x * z, y * z], t = (f * n + j) * n + i;
+          for (let k = 0; k < 10; k++) cubes[Math.floor(k / 3)][3 * t + (k % 3)] = fn[k] * wt;
         }
-    momentBasis.set(n, b);
+    const b = new Float64Array(10 * total);
+    cubes.forEach((c, q) => {
+      haarCube(c, n);
+      for (let ch = 0; ch < 3 && 3 * q + ch < 10; ch++)
+        for (let t = 0; t < total; t++) b[(3 * q + ch) * total + t] = c[3 * t + ch];
+    });
+    momentHaar.set(n, b);
   }
-  const b = momentBasis.get(n), acc = new Float64Array(30);
-  for (let t = 0; t < 6 * n * n; t++)
+  return momentHaar.get(n);
+}
+export function sparseMoments(sel, n) {
+  const b = momentBasis(n), total = 6 * n * n, acc = new Float64Array(30);
+  for (let e = 0; e < sel.idx.length; e++) {
+    const j = sel.idx[e];
     for (let k = 0; k < 10; k++) {
-      const wk = b[10 * t + k];
-      acc[3 * k] += wk * cube[3 * t]; acc[3 * k + 1] += wk * cube[3 * t + 1]; acc[3 * k + 2] += wk * cube[3 * t + 2];
+      const wk = b[k * total + j];
+      for (let ch = 0; ch < 3; ch++) acc[3 * k + ch] += wk * sel.val[3 * e + ch];
     }
+  }
   return Float32Array.from(acc);
 }
 
@@ -279,9 +292,6 @@ export class LightBase {
     const cubes = wantFine || blurred ? rotateGather(wantFine ? [this.fine] : [], F, blurred, n, turn, n, s,
                                                      this.weights) : [];
     const m = Math.min(terms, 6 * n * n), bt = Math.min(this.bounceTerms, m);
-    // normal maps: the moments of the light each object's tail meets (allfreq.relight.PRTScene.tail_moments),
-    // taken before the Haar transform (in place) turns the cubes into coefficients
-    const moments = scene.relief ? [wantFine ? lightMoments(cubes[0], n) : null, null] : null;
     const haar = wantFine ? haarCube(cubes[0], n) : null;
     const lights = [wantWhole ? select(haar, n, m, this.support) : null, null, null];
     let lobe = null; // --glossy lobe: the smooth light on the bits' cube (c a side; Lighting.smooth_cube)
@@ -289,7 +299,6 @@ export class LightBase {
       const rest = rotateGather([this.smooth], F, null, n, rot, n, s, this.weights)[0], c = scene.lobe;
       if (c) lobe = c === n ? rest.slice()
         : rotateGather([this.smooth], F, null, c, rot, c, s, this.lobeWeights(c))[0];
-      if (moments) moments[1] = lightMoments(rest, n);
       lights[1] = select(haarCube(rest, n), n, m, this.support); // (the Haar transform is in place)
     } else if (scene.lobe) { // no sharp lights: the smooth rest is the whole environment
       const c = scene.lobe;
@@ -304,8 +313,13 @@ export class LightBase {
       for (let r = 0; r < 3; r++) dirs[3 * j + r] = d[0] * rot[3 * r] + d[1] * rot[3 * r + 1] + d[2] * rot[3 * r + 2];
       for (let ch = 0; ch < 3; ch++) power[3 * j + ch] = this.power[3 * j + ch];
     }
-    if (moments && !moments[0]) moments[0] = moments[1]; // every object meets the smooth rest
-    if (moments && !moments[1]) moments[1] = moments[0]; // no sharp lights: the rest is the whole light
+    // normal maps: the moments of the M-term lights the tails meet (allfreq.relight.PRTScene.tail_moments)
+    let moments = null;
+    if (scene.relief) {
+      moments = [lights[0] && sparseMoments(lights[0], n), lights[1] && sparseMoments(lights[1], n)];
+      moments[0] = moments[0] || moments[1]; // every object meets the smooth rest
+      moments[1] = moments[1] || moments[0]; // no sharp lights: the rest is the whole light
+    }
     return { lights, rotation: rot, dirs, power, J, terms: m, lobe, moments };
   }
 
