@@ -14,8 +14,8 @@ from conftest import run_cli
 
 #: The suites, slowest first (``allfreq bench --quick`` here, 2026-12-18): under pytest-xdist each is a test of its
 #: own, so the two workers run them side by side; the report test below then finds them made.
-BY_COST = ("mitsuba", "precompute", "formats", "textures", "glossy", "materials", "errors", "viewer", "relight", "sh",
-           "envmap")
+BY_COST = ("mitsuba", "precompute", "formats", "textures", "relief", "glossy", "materials", "errors", "viewer",
+           "relight", "sh", "envmap")
 
 
 @pytest.mark.parametrize("name", BY_COST)

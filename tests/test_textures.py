@@ -219,7 +219,7 @@ def _marked_quad_files(folder: Path) -> dict[str, Path]:
     n = np.tile([0.0, 0.0, 1.0], (4, 1))
     uv = (v[:, :2] + 1) / 2
     textured._write_ply_uv(folder / "quad.ply", v, f, n, uv)
-    textured._write_gltf(folder / "quad.gltf", v, f, n, uv, "mark.png")
+    textured.write_gltf(folder / "quad.gltf", v, f, n, uv, "mark.png")
     textured._write_obj(folder / "sphere.obj", v, f, n, uv, "mark.png")
     base = {"type": "scene", "integrator": {"type": "direct"},
             "sensor": {"type": "perspective", "fov": 60.0, "fov_axis": "x",

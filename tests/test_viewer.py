@@ -1187,3 +1187,62 @@ def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factor
     d_tail = np.abs(half(tail) - half(want)).mean(axis=-1)[inner].mean()
     print(f"drag preview: {d_drag:.1f} levels from render, the tail alone {d_tail:.1f}")
     assert d_drag < LOBE_DRAG_SHARE * d_tail, (d_drag, d_tail)
+
+
+def test_the_page_draws_a_gltf_asset_with_all_its_maps(browser, tmp_path):
+    """A glTF sphere with a base-colour, a normal (no ``TANGENT``: MikkTSpace's rule, its handedness an
+    attribute), a metallic-roughness (metal stripes, a roughness ramp: the colour parts' glTF weights, roughness
+    levels and the model at every pixel for the sharp lights) and an occlusion map (on the transport's light):
+    the page against ``render --spp 1``, to the untextured screenshot's tolerance, on both light sides."""
+    from allfreq.bench import textured
+    from allfreq.images import tonemap, write_png_u8
+    from allfreq.normalmap import normal_map_from_height
+
+    s = 64
+    y, x = (np.mgrid[0:s, 0:s] + 0.5) / s
+    mr = np.zeros((s, s, 3), np.uint8)
+    mr[..., 2] = np.where((x * 6).astype(int) % 2 == 0, 255, 0)
+    mr[..., 1] = np.round(255 * (0.35 + 0.55 * y)).astype(np.uint8)
+    write_png_u8(tmp_path / "body.png", textured.feature_texture(s))
+    write_png_u8(tmp_path / "nrm.png", normal_map_from_height(textured.bumps_height(s, 4), 0.03))
+    write_png_u8(tmp_path / "mr.png", mr)
+    write_png_u8(tmp_path / "occ.png", np.repeat(np.round(255 * (0.4 + 0.6 * textured.bumps_height(s, 2)))
+                                                 .astype(np.uint8)[..., None], 3, axis=2))
+    v, f, n, uv = textured.uv_sphere(16, 32)
+    textured.write_gltf(tmp_path / "a.gltf", v, f, n, uv, "body.png",
+                        {"normalTexture": ("nrm.png", {}), "metallicRoughnessTexture": ("mr.png", {}),
+                         "occlusionTexture": ("occ.png", {"strength": 0.8})})
+    out = tmp_path / "a.prt"
+    precompute(tmp_path / "a.gltf", out, Settings(cube=16, terms=4, keep=64, refine="off", bounces=0), quiet=True)
+    viewer = Viewer(out)
+    o = viewer.scene.objects[0]
+    assert o.parts is not None and o.parts.roughens and o.frame_texture is not None
+    assert viewer.scene.prt.handedness is not None
+    url, stop = start_background(viewer)
+    try:
+        for side in ("server", "page"):
+            page = _open(browser, url + f"?side={side}")
+            origin, target = [0.0, 1.2, 2.4], [0.0, 0.75, 0.0]
+            page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
+            page.locator("#collapse").click()
+            page.locator("#background").uncheck()
+            _settle(page)
+            shot = _snapshot(page).astype(np.float64)
+            page.close()
+            light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
+            cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
+            want = tonemap(render.render_prt(viewer.scene, cam, viewer.scene.relight(light), light, spp=1,
+                                             background=False)).astype(np.float64)
+            tri = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)),
+                                                 cam.rays().reshape(-1, 3)).tri.reshape(240, 320)
+            sphere = tri >= 0
+            for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+                sphere &= np.roll(sphere, (dy, dx), axis=(0, 1))
+            assert sphere.sum() > 0.2 * sphere.size
+            diff = np.abs(shot - want).max(axis=-1)[sphere]
+            print(f"glTF asset ({side}) vs render: mean {diff.mean():.3f}, p99 {np.percentile(diff, 99):.2f} levels")
+            assert diff.mean() < SCREENSHOT_MEAN_LEVELS, diff.mean()
+            assert np.percentile(diff, 99) < SCREENSHOT_P99_LEVELS, np.percentile(diff, 99)
+    finally:
+        stop()
+        viewer.close()

@@ -384,10 +384,11 @@ def vertex_albedo(meshes: list, textures: list[list], parts: list | None = None)
     with colour parts (``parts[i]``, :class:`allfreq.brdf.parts.ColourParts`, tail ``split``) takes each part's
     weight at that colour instead. An approximation: the bounce takes the colour of the surface around each of a
     hit triangle's corners, not of the texel hit."""
-    from .texture import base_factor, first, luminance, vertex_footprints
+    from .texture import base_factor, first, mix_texture, scalar, vertex_footprints
 
     parts = parts or [None] * len(meshes)
-    if all(first(tx, "base_color") is None and first(tx, "weight") is None for tx in textures) \
+    if all(first(tx, "base_color") is None and mix_texture(tx) is None and first(tx, "roughness") is None
+           for tx in textures) \
             and all(m[3] is None for m in meshes):
         return None
     pmax = max([1] + [len(p) for p in parts if p is not None and p.tail == "split"])
@@ -400,11 +401,12 @@ def vertex_albedo(meshes: list, textures: list[list], parts: list | None = None)
         if colors is not None:
             col = col * colors
         w = np.zeros((vertices.shape[0], pmax, 3))
-        mix_tex = first(tx, "weight")
-        mix = None if mix_tex is None or uvs is None else \
-            np.clip(luminance(mix_tex.sample(uvs, vertex_footprints(faces, uvs, vertices.shape[0]))), 0, 1)
+        mix_tex, rough_tex = mix_texture(tx), first(tx, "roughness")
+        fp = None if uvs is None else vertex_footprints(faces, uvs, vertices.shape[0])
+        mix = None if mix_tex is None or uvs is None else scalar(mix_tex, uvs, fp, vertices.shape[0], 0.0)
+        rough = None if rough_tex is None or uvs is None else scalar(rough_tex, uvs, fp, vertices.shape[0], 0.0)
         if cp is not None and cp.tail == "split":
-            w[:, :len(cp)] = cp.at(col, mix)
+            w[:, :len(cp)] = cp.at(col, mix, rough)
         else:
             w[:, 0] = col
         out.append(w)

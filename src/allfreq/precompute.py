@@ -474,13 +474,14 @@ def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str], li
         method = "nmf" if eligible else "svd"
         cp = texture_mod.colour_parts(obj.brdf, obj.textures, obj.mesh.colors)
         part_tables = None
-        if cp is not None and eligible:  # the material's own table is the sum of its parts' at its colour
+        if cp is not None and eligible and not cp.roughens:  # the material's table: its parts' at its colour
             part_tables = brdftable.tabulate_parts(cp.decomposition.parts)
             table = np.einsum("pc,phdqc->hdqc", cp.nominal, part_tables).astype(np.float32)
-        else:
+        else:  # (a roughness per pixel: the sharp lights evaluate glTF's model at each pixel, no part tables)
             table = brdftable.tabulate(obj.brdf) if eligible else None
-        window = lobe_window(_lobe_table(obj.brdf, table, part_tables)) \
-            if cfg.glossy == "lobe" and table is not None else 0.0
+        # the near-mirror window is sized by one lobe: none where the roughness varies per pixel (its tail holds it)
+        window = lobe_window(_lobe_table(obj.brdf, table, part_tables, None if cp is None else cp.decomposition)) \
+            if cfg.glossy == "lobe" and table is not None and not (cp is not None and cp.roughens) else 0.0
         terms = min(cfg.terms, cfg.brdf_resolution ** 2)
         # a blend's textured weight mixes its materials per pixel: only each part's own view maps hold that
         tail = "split" if cp is not None and cp.mixes else cfg.textured_tail
@@ -503,14 +504,19 @@ def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str], li
     return facs, tables, methods, colour
 
 
-def _lobe_table(model, table: np.ndarray, part_tables: np.ndarray | None) -> np.ndarray:
+def _lobe_table(model, table: np.ndarray, part_tables: np.ndarray | None, dec=None) -> np.ndarray:
     """The table whose lobe the near-mirror window is sized by (:func:`allfreq.viewside.lobe_window`): the
     material's colour-independent parts where it has colour parts (its specular lobe: a plastic's diffuse part,
-    seen through its coating, falls off with the angles and is no flat floor to subtract), else its own table."""
-    dec = model.colour_parts()
+    seen through its coating, falls off with the angles and is no flat floor to subtract), else its own table.
+    ``dec``: the decomposition the ``part_tables`` are of (default: the material's own); glTF's per-pixel
+    metallic parts (:meth:`allfreq.brdf.microfacet.MetallicRoughness.textured_parts`) make their lobe of the two
+    ``s lobe`` and ``(1 − s) lobe`` parts."""
+    dec = model.colour_parts() if dec is None else dec
     if dec is None:
         return table
-    own = [p for p, w in enumerate(dec.weights) if w.colour == "one" and w.mix == "one"]
+    own = [p for p, w in enumerate(dec.weights) if w.colour in ("one", "f0") and w.mix == "one"] \
+        if any(w.colour == "f0" for w in dec.weights) else \
+        [p for p, w in enumerate(dec.weights) if w.colour == "one" and w.mix == "one"]
     if not own:
         return table
     if part_tables is not None:

@@ -295,6 +295,7 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
     coloured = [texture_mod.has_vertex_colours(colors, *o.meta["vertex_range"]) for o in scene.objects]
     windows = scene.lobe_windows()
     frames = _Frames.of(prt, [o.textures for o in prt.objects], surf.table) if surf is not None else None
+    occluded = [texture_mod.first(o.textures, "occlusion") is not None for o in prt.objects]
 
     def shade_samples(d, hits, _pixels, lobe_samples=LOBE_SAMPLES):
         hit = hits.tri >= 0
@@ -327,6 +328,8 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
                 fac = None if colors is None or not coloured[i] else interpolate(colors, tri_s, prt.faces, u_s, v_s)
                 where = None if surf is None or not o.textures else surf.hits(tri_s, u_s, v_s, d_s, t_s)
                 tail = None
+                if where is not None and occluded[i]:  # glTF occlusion: the transport's light darkened
+                    ts = ts * texture_mod.occlusion(o.textures, *where.coordinates())[:, None, None].astype(ts.dtype)
                 if frames is not None and frames.textures[i] is not None:  # a normal or bump map: per sample
                     vs, nrm, tng, tail = frames.shade_frames(i, where.coordinates(), tri_s, u_s, v_s, nrm, tng, -d_s,
                                                              vs, transfer)
@@ -392,6 +395,17 @@ class _SurfaceHits:
     def modulate(self, tex, out: np.ndarray) -> None:
         s = self.sampler
         texture_mod.modulate_hits(tex, out, s.table, *self.args, s.pixel_angle, s.samples)
+
+
+class _SmoothLight:
+    """The smooth rest of a light (:meth:`allfreq.relight.Lighting.sharp`) as the Monte Carlo reference reads a
+    light: its exposed radiance along world directions."""
+
+    def __init__(self, env, scale: float) -> None:
+        self.env, self.scale = env, scale
+
+    def background(self, dirs: np.ndarray) -> np.ndarray:
+        return self.env.radiance(dirs) * np.float32(self.scale)
 
 
 @dataclass
@@ -728,6 +742,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         textures = [list(o.textures) for o in prt_or_scene.objects]
         uvs, colors = prt_or_scene.uvs, prt_or_scene.colors
         geom = prt_or_scene
+        objs_sharp = [True] * len(objs)  # as precompute's default (every isotropic material in split mode)
         diag = prt_or_scene.diagonal
     else:
         p = prt_or_scene.prt if isinstance(prt_or_scene, PRTScene) else prt_or_scene
@@ -739,6 +754,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         uvs = None if p.uvs is None else p.uvs.astype(np.float64)
         colors = None if p.colors is None else p.colors.astype(np.float64)
         geom = p
+        objs_sharp = [bool(o.sharp) for o in p.objects]
         diag = float(p.attrs["scene"]["diagonal"])
         if bounces is None:
             bounces = int(p.settings.get("bounces", 0))
@@ -770,7 +786,9 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
             raise SpecError(f"--light-rays {light_rays} must be 0 (the cube quadrature) or positive")
         sampler = EnvironmentSampler(light.cube(SAMPLER_CUBE, suns=False))
     mats = [texture_mod.TexturedBRDF(b, texture_mod.first(tx, "base_color") if uvs is not None else None,
-                                     texture_mod.has_vertex_colours(colors, *vr))
+                                     texture_mod.has_vertex_colours(colors, *vr),
+                                     texture_mod.mix_texture(tx) if uvs is not None else None,
+                                     texture_mod.first(tx, "roughness") if uvs is not None else None)
             for (vr, _, b), tx in zip(objs, textures, strict=True)]
     if uvs is None:
         textures = [[] for _ in objs]
@@ -797,7 +815,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         (:func:`_shade_points_reference`)."""
         colours = None
         if uv is not None or fac is not None:
-            colours = np.full((pts.shape[0], 3), np.nan)
+            colours = np.full((pts.shape[0], 5), np.nan)  # RGB, and where they vary the mix and the roughness
             for i, m in enumerate(mats):
                 sel = which == i
                 if m.varies and sel.any():
@@ -815,12 +833,16 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         if sun_dirs.shape[0]:  # directional suns: exact, with a shadow ray each
             out = out + _sun_light(backend, pts, nrm, tng, eyes, (mats, which), sun_dirs, sun_e, eps, colours,
                                    bump)
+        add = None
         if bounces:
             add, err = _bounce_reference(backend, pts, nrm, tng, eyes, which, mats, geo, cube_l, cube, eps,
                                          max(1, math.isqrt(bounce_rays // share)) ** 2, quiet, progress,
                                          colours=colours)
             bounce_parts.append((out.copy(), add, err))
             out = out + add
+        if uv is not None and any(occluded):
+            _occlude(out, add, pts, nrm, tng, eyes, which, uv, fp, colours, bump,
+                     max(1, light_rays // share) if light_rays else 0)
         if uv is not None:  # emission: added where the surface is, lighting nothing else
             for i, tx in enumerate(textures):
                 sel = which == i
@@ -828,6 +850,40 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
                 if emit is not None:
                     out[sel] += emit
         return out
+
+    occluded = [texture_mod.first(tx, "occlusion") is not None for tx in textures]
+
+    def _occlude(out, add, pts, nrm, tng, eyes, which, uv, fp, colours, bump, rays):
+        """glTF occlusion (:func:`allfreq.texture.occlusion`) at the points of occluded objects, in place: the light
+        the transport carries (the environment's smooth rest, the bounce) darkened, the sharp lights and suns
+        shaded apart and not (an object without sharp lights: all of it darkened, as its transport is all)."""
+        occ = np.full(pts.shape[0], np.nan)
+        for i, tx in enumerate(textures):
+            sel = which == i
+            if occluded[i] and sel.any():
+                occ[sel] = texture_mod.occlusion(tx, uv[sel], None if fp is None else fp[sel])
+        rows = np.flatnonzero(np.isfinite(occ))
+        sharp_rows = rows[[objs_sharp[i] for i in which[rows]]]
+        out[rows] *= occ[rows, None]  # an object without sharp lights: everything darkened
+        if not sharp_rows.size or not light.sharp().count:
+            return
+        r = sharp_rows
+        sub = (lambda a: None if a is None else a[r])  # noqa: E731
+        bsub = None if bump is None else (bump[0][r], bump[1][r])
+        sharp = light.sharp()
+        if rays:  # Monte Carlo as the rest of the reference, over the smooth rest alone
+            from .direct import SAMPLER_CUBE, EnvironmentSampler
+
+            smooth = _shade_points_sampled(backend, pts[r], nrm[r], tng[r], eyes[r], (mats, which[r]),
+                                           _SmoothLight(sharp.smooth, light.scale),
+                                           EnvironmentSampler(light.smooth_cube(SAMPLER_CUBE)), rays, eps, rng,
+                                           colours=sub(colours), bump=bsub)
+        else:
+            smooth = _shade_points_reference(backend, pts[r], nrm[r], tng[r], eyes[r], (mats, which[r]),
+                                             light.smooth_cube(cube), cube, eps, colours=sub(colours), bump=bsub)
+        lit = _sun_light(backend, pts[r], nrm[r], tng[r], eyes[r], (mats, which[r]), sharp.directions, sharp.power,
+                         eps, sub(colours), bsub)
+        out[r] = occ[r, None] * (smooth + (0.0 if add is None else add[r])) + lit
 
     surf = None
     if uvs is not None and any(textures):

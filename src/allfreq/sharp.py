@@ -20,7 +20,8 @@ import numpy as np
 from . import cubemap
 from .brdftable import _lookup_one, as_parts
 
-__all__ = ["light_visibility", "texel_major", "shade_sharp", "shade_sharp_normal", "normal_profile", "orthonormal"]
+__all__ = ["light_visibility", "texel_major", "shade_sharp", "shade_sharp_normal", "normal_profile", "orthonormal",
+           "shade_sharp_gltf"]
 
 #: Vertices per block of the texel-major lookup and transpose (a block's bytes of one texel row share cache lines).
 BLOCK = 4096
@@ -188,6 +189,74 @@ def shade_sharp(vis: np.ndarray, normals: np.ndarray, tangents: np.ndarray, wo: 
                  np.ascontiguousarray(tangents, dtype=np.float64), np.ascontiguousarray(wo, dtype=np.float64),
                  np.ascontiguousarray(directions, dtype=np.float64), np.ascontiguousarray(power, dtype=np.float64),
                  tables, np.ascontiguousarray(b, dtype=np.float64), float(horizon_z), out)
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _ggx_g1(vx, vy, vz, hx, hy, hz, a2):
+    """The separable Smith GGX masking of the direction ``v`` about the half vector ``h`` (local frame)."""
+    if (vx * hx + vy * hy + vz * hz) * vz <= 0.0:
+        return 0.0
+    xy = vx * vx + vy * vy
+    if xy == 0.0:
+        return 1.0
+    return 2.0 / (1.0 + math.sqrt(1.0 + a2 * xy / (vz * vz)))
+
+
+@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
+def _shade_sharp_gltf(vis, nrm, tng, wo, ldirs, lpow, colour, metal, rough, horizon_z, f0d, min_alpha, out):
+    for i in nb.prange(out.shape[0]):
+        nx, ny, nz, tx, ty, tz, bx, by, bz = orthonormal(nrm[i, 0], nrm[i, 1], nrm[i, 2], tng[i, 0], tng[i, 1],
+                                                         tng[i, 2])
+        lx, ly, lz = local_view(wo[i, 0], wo[i, 1], wo[i, 2], nx, ny, nz, tx, ty, tz, bx, by, bz, horizon_z)
+        m = metal[i]
+        a = max(rough[i] * rough[i], min_alpha)
+        a2 = a * a
+        acc = np.zeros(3)
+        for j in range(ldirs.shape[0]):
+            v = vis[i, j]
+            if v <= 0.0:
+                continue
+            dx, dy, dz = ldirs[j, 0], ldirs[j, 1], ldirs[j, 2]
+            iz = dx * nx + dy * ny + dz * nz
+            if iz <= 0.0:
+                continue
+            ix = dx * tx + dy * ty + dz * tz
+            iy = dx * bx + dy * by + dz * bz
+            hx, hy, hz = ix + lx, iy + ly, iz + lz
+            hn = math.sqrt(hx * hx + hy * hy + hz * hz)
+            if hn < 1e-12:
+                continue
+            hx, hy, hz = hx / hn, hy / hn, hz / hn
+            d = 0.0
+            if hz > 0.0:
+                q = (hx * hx + hy * hy) / a2 + hz * hz
+                d = 1.0 / (math.pi * a2 * q * q)
+            lobe = d * _ggx_g1(ix, iy, iz, hx, hy, hz, a2) * _ggx_g1(lx, ly, lz, hx, hy, hz, a2) / (4.0 * iz * lz)
+            sc = (1.0 - abs(lx * hx + ly * hy + lz * hz)) ** 5
+            for ch in range(3):
+                c = colour[i, ch]
+                f0 = f0d * (1.0 - m) + c * m
+                fr = f0 + (1.0 - f0) * sc
+                acc[ch] += v * iz * ((1.0 - fr) * c * (1.0 - m) / math.pi + fr * lobe) * lpow[j, ch]
+        out[i, 0] += acc[0]
+        out[i, 1] += acc[1]
+        out[i, 2] += acc[2]
+
+
+def shade_sharp_gltf(vis: np.ndarray, normals: np.ndarray, tangents: np.ndarray, wo: np.ndarray,
+                     directions: np.ndarray, power: np.ndarray, colour: np.ndarray, metallic: np.ndarray,
+                     roughness: np.ndarray, out: np.ndarray, horizon_z: float = 1e-3) -> None:
+    """:func:`shade_sharp` for glTF's pbr at each point's own base colour ``(P, 3)``, metallic ``(P,)`` and
+    roughness ``(P,)`` (its metallic-roughness texture): the model evaluated, not tabulated
+    (:meth:`allfreq.brdf.microfacet.MetallicRoughness.eval_at`, one table per roughness being none)."""
+    from .brdf.microfacet import GLTF_F0, GLTF_MIN_ALPHA
+
+    if directions.shape[0] == 0 or out.shape[0] == 0:
+        return
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+    _shade_sharp_gltf(np.ascontiguousarray(vis, dtype=np.float32), f64(normals), f64(tangents), f64(wo),
+                      f64(directions), f64(power), f64(colour), f64(metallic), f64(roughness), float(horizon_z),
+                      GLTF_F0, GLTF_MIN_ALPHA, out)
 
 
 #: Samples of :func:`normal_profile`, uniform in ``√(1 − cos θi)`` from 0 to 1 (θi 0 to 90°; near the normal,

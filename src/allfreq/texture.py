@@ -46,7 +46,8 @@ __all__ = ["Texture", "WRAP_MODES", "FILTERS", "ROLES", "MODES", "uv_footprint_p
            "checkerboard", "MAX_TEXELS", "RATIO_FLOOR", "base_factor", "apply",
            "sample_footprints", "hit_coordinates", "face_table", "COLOUR_KEYS", "TexturedBRDF",
            "base_affine", "first", "fold_colour", "fold_texture", "emission", "colour_parts", "SCALE_TEXELS",
-           "colour_key", "luminance", "LUMINANCE"]
+           "colour_key", "luminance", "LUMINANCE", "occlusion",
+           "mix_texture", "scalar", "roughness_levels", "ROUGHNESS_LEVELS"]
 
 #: Addressing outside [0, 1): glTF's REPEAT / MIRRORED_REPEAT / CLAMP_TO_EDGE, Mitsuba's repeat / mirror / clamp.
 WRAP_MODES = ("repeat", "mirror", "clamp")
@@ -55,8 +56,11 @@ FILTERS = ("bilinear", "nearest")
 #: What a texture does: ``base_color`` multiplies the radiance reflected by the surface (or colours the material:
 #: :func:`colour_parts`); ``emission`` is added; ``weight`` is a ``blendbsdf``'s weight (the luminance of its texels);
 #: ``opacity`` cuts holes that rays pass through (Mitsuba's ``mask``, :mod:`allfreq.visibility.cutout`); ``normal``
-#: is a tangent-space normal map and ``bump`` a height (:mod:`allfreq.normalmap`).
-ROLES = ("base_color", "emission", "weight", "opacity", "normal", "bump")
+#: is a tangent-space normal map and ``bump`` a height (:mod:`allfreq.normalmap`); ``occlusion`` (glTF's
+#: ``occlusionTexture``, its ``strength`` the factor) darkens the environment's light the transport carries
+#: (:func:`occlusion`); ``metallic`` and ``roughness`` are glTF's per-pixel metallic and roughness (the blue and
+#: green channels of its metallic-roughness texture, times their factors; :func:`mix_texture`).
+ROLES = ("base_color", "emission", "weight", "opacity", "normal", "bump", "occlusion", "metallic", "roughness")
 #: How a base-colour texture meets the material (module docstring): ``scale`` (the BRDF is linear in it: the
 #: transport is for a white surface) or ``ratio`` (precomputed at the mean colour, scaled by texel / mean).
 MODES = ("scale", "ratio")
@@ -414,7 +418,13 @@ class Texture:
                 "opacity": "opacity (a cut-out: rays pass where it is below 1/2)",
                 "normal": f"normal map (tangent space, xy × {self.factor[0]:g}, " + _convention(self) + "; "
                           + _FRAME_NOTE + ")",
-                "bump": f"bump map (height × {self.factor[0]:g}, {_convention(self)}; {_FRAME_NOTE})"}[self.role]
+                "bump": f"bump map (height × {self.factor[0]:g}, {_convention(self)}; {_FRAME_NOTE})",
+                "metallic": f"metallic (× {self.factor[0]:g}): per pixel, exact in the colour parts' weights",
+                "roughness": f"roughness (× {self.factor[0]:g}): per pixel, exact in the sharp lights and the "
+                             "reference; the tail blends the nearest of its roughness levels",
+                "occlusion": f"occlusion (strength {self.factor[0]:g}): multiplies the environment's light through "
+                             "the transport, not the sharp lights, suns or window (as glTF viewers apply it to "
+                             "image-based light, not to punctual lights)"}[self.role]
         return (f"{self.source or 'texture'} {w}x{h} {self.colour_space} {self.texels.dtype}, {what}, "
                 f"{self.filter}{' + mip-maps' if self.mipmap else ''}, wrap {'/'.join(self.wrap)}")
 
@@ -559,6 +569,32 @@ def apply(textures: list, out: np.ndarray, uv: np.ndarray | None, footprint: np.
         out += emit
 
 
+def mix_texture(textures: list) -> Texture | None:
+    """The texture of a material's per-pixel blend weight: a ``blendbsdf``'s ``weight``, or glTF's ``metallic``
+    (the colour parts' ``f0`` weights read it as the metallic: :mod:`allfreq.brdf.parts`); None."""
+    return first(textures, "weight") or first(textures, "metallic")
+
+
+def scalar(tex: Texture | None, uv: np.ndarray | None, footprint, count: int, default: float) -> np.ndarray:
+    """``(count,)`` a one-channel texture's value (the luminance of its texels, clipped to [0, 1]) at ``uv``, or
+    ``default`` everywhere without the texture or coordinates."""
+    if tex is None or uv is None:
+        return np.full(count, float(default))
+    return np.clip(luminance(tex.sample(uv, footprint)), 0.0, 1.0)
+
+
+def occlusion(textures: list, uv: np.ndarray, footprint: np.ndarray | float | None = None) -> np.ndarray | None:
+    """``(P,)`` what the transport's light is multiplied by at ``uv``, ``1 + s (o − 1)`` for the occlusion ``o`` (the
+    texel's first channel) and strength ``s`` (the texture's factor: ``1 − s + sample``), as glTF says; None
+    without an occlusion texture. As glTF viewers apply it to image-based light and not to punctual lights, it
+    multiplies the tail (the environment's light through the transport, its bounce included) and not the sharp
+    lights nor the near-mirror window, which are shaded per pixel."""
+    tex = first(textures, "occlusion")
+    if tex is None:
+        return None
+    return 1.0 - tex.factor[0] + tex.sample(uv, footprint)[:, 0]
+
+
 def emission(textures: list, uv: np.ndarray, footprint: np.ndarray | float | None = None) -> np.ndarray | None:
     """The emitted radiance ``(P, 3)`` at ``uv``, or None without an emission texture (it lights nothing else)."""
     emit = first(textures, "emission")
@@ -582,11 +618,15 @@ def colour_parts(brdf, textures: list, vertex_colours: np.ndarray | None = None)
     from .brdf.parts import ColourParts, Weight
 
     base = first(textures, "base_color")
-    mix_tex = first(textures, "weight")
+    mix_tex, rough_tex = mix_texture(textures), first(textures, "roughness")
     ratio_base = base is not None and base.mode == "ratio"
-    varies = ratio_base or mix_tex is not None or (vertex_colours is not None
-                                                   and not np.allclose(vertex_colours, 1.0))
-    dec = brdf.colour_parts() if varies else None
+    varies = ratio_base or mix_tex is not None or rough_tex is not None or (
+        vertex_colours is not None and not np.allclose(vertex_colours, 1.0))
+    gltf = brdf.spec.get("type") == "pbr" and (mix_tex is not None or rough_tex is not None)
+    if gltf:  # glTF's metallic and roughness per pixel: its parts in (c, m) and roughness levels
+        dec = brdf.textured_parts(roughness_levels(rough_tex))
+    else:
+        dec = brdf.colour_parts() if varies else None
     key = colour_key(brdf.spec)
     if dec is None or (dec.key != key and not (dec.key == "weight" and key is None)):
         return None
@@ -601,17 +641,43 @@ def colour_parts(brdf, textures: list, vertex_colours: np.ndarray | None = None)
         vc = np.asarray(vertex_colours, dtype=np.float64)
         vc = vc[:: max(1, len(vc) // (64 if ratio.shape[0] > 1 else 4096))]
         ratio = (ratio[:, None, :] * vc[None]).reshape(-1, 3)
-    nominal_mix = float(brdf.spec.get("weight", 0.5))
-    mix = None
-    if mix_tex is not None:  # every weight texel against a sample of the colours
-        w = np.clip(luminance(_scale_level(mix_tex).reshape(-1, 3)), 0.0, 1.0)
+    nominal_mix = float(brdf.spec.get("metallic" if gltf else "weight", 0.5))
+    nominal_rough = float(brdf.spec.get("roughness", 0.5))
+    mix = rough = None
+    if mix_tex is not None or rough_tex is not None:  # every (weight, roughness) texel against a sample of colours
+        w = None if mix_tex is None else np.clip(luminance(_scale_level(mix_tex).reshape(-1, 3)), 0.0, 1.0)
+        g = None if rough_tex is None else np.clip(luminance(_scale_level(rough_tex).reshape(-1, 3)), 0.0, 1.0)
+        if w is not None and g is not None and w.size != g.size:  # different images: every pair of a sample
+            w, g = np.repeat(w[:: max(1, w.size // 64)], min(g.size, 64)), np.tile(g[:: max(1, g.size // 64)],
+                                                                                   min(w.size, 64))
+        size = (w if w is not None else g).size
+        w = np.full(size, nominal_mix) if w is None else w
+        g = np.full(size, nominal_rough) if g is None else g
         ratio = ratio[:: max(1, ratio.shape[0] // 64)]
-        mix = np.tile(w, ratio.shape[0])
-        ratio = np.repeat(ratio, w.size, axis=0)
-    parts = ColourParts(dec.weights, colour, decomposition=dec, mix=nominal_mix)
-    beta = parts.at(ratio, mix)
+        mix, rough = np.tile(w, ratio.shape[0]), np.tile(g, ratio.shape[0])
+        ratio = np.repeat(ratio, size, axis=0)
+    parts = ColourParts(dec.weights, colour, decomposition=dec, mix=nominal_mix, rough=nominal_rough)
+    beta = parts.at(ratio, mix, rough)
     parts.scales = np.sqrt(np.mean(beta * beta, axis=(0, 2)))
     return parts
+
+
+#: Roughness levels a glTF roughness texture is held at in the tail (the measured choice: docs/textures.md).
+ROUGHNESS_LEVELS = 3
+#: A roughness texture whose texels span less than this is held at one level (its mean): exact.
+ROUGHNESS_SPAN = 0.02
+
+
+def roughness_levels(tex: Texture | None) -> list[float] | None:
+    """The roughness levels of a roughness texture's tail (:data:`ROUGHNESS_LEVELS`, evenly over its texels'
+    range; one, their mean, where they span less than :data:`ROUGHNESS_SPAN`), or None without a texture."""
+    if tex is None:
+        return None
+    r = np.clip(luminance(_scale_level(tex).reshape(-1, 3)), 0.0, 1.0)
+    lo, hi = float(r.min()), float(r.max())
+    if hi - lo < ROUGHNESS_SPAN or ROUGHNESS_LEVELS < 2:
+        return [float(r.mean())]
+    return [float(x) for x in np.linspace(lo, hi, ROUGHNESS_LEVELS)]
 
 
 def _scale_level(tex: Texture) -> np.ndarray:
@@ -687,14 +753,17 @@ class TexturedBRDF:
     """
 
     def __init__(self, brdf, texture: Texture | None = None, vertex_colours: bool = False,
-                 mix_texture: Texture | None = None) -> None:
-        self.brdf, self.texture, self.mix_texture = brdf, texture, mix_texture
+                 mix_texture: Texture | None = None, rough_texture: Texture | None = None) -> None:
+        self.brdf, self.texture, self.mix_texture, self.rough_texture = brdf, texture, mix_texture, rough_texture
         self.spec = brdf.spec
         self.isotropic = brdf.isotropic
         self.key = colour_key(brdf.spec)
-        self.varies = texture is not None or mix_texture is not None or (vertex_colours and self.key is not None)
+        self.varies = texture is not None or mix_texture is not None or rough_texture is not None or (
+            vertex_colours and self.key is not None)
+        #: glTF's pbr with a per-pixel metallic or roughness: evaluated exactly at each point's (c, m, r)
+        self.gltf = brdf.spec.get("type") == "pbr" and (mix_texture is not None or rough_texture is not None)
         self._parts = None
-        if self.varies and (texture is None or texture.mode == "ratio"):
+        if self.varies and not self.gltf and (texture is None or texture.mode == "ratio"):
             self._parts = brdf.colour_parts()
             if self._parts is None:  # a material that is linear in its colour: scaled by colour / own colour
                 own = np.broadcast_to(np.asarray(_get_path(brdf.spec, self.key), np.float64), 3)
@@ -711,21 +780,32 @@ class TexturedBRDF:
             own = 1.0 if self.key is None else _get_path(self.spec, self.key)
             c = np.broadcast_to(np.asarray(own, dtype=np.float64), (count, 3)).copy()
         c = c if factors is None else c * factors
-        if self.mix_texture is None:
+        if self.mix_texture is None and self.rough_texture is None:
             return c
-        w = np.clip(luminance(self.mix_texture.sample(uv, footprint)), 0, 1) if uv is not None else \
-            np.full(count, float(self.spec.get("weight", 0.5)))
-        return np.concatenate([c, w[:, None]], axis=1)  # a fourth column: the blend's weight
+        w = scalar(self.mix_texture, uv, footprint, count,
+                   self.spec.get("metallic" if self.gltf else "weight", 0.5))
+        g = scalar(self.rough_texture, uv, footprint, count, self.spec.get("roughness", 0.5))
+        return np.concatenate([c, w[:, None], g[:, None]], axis=1)  # the blend weight (metallic), the roughness
 
     def eval(self, wi: np.ndarray, wo: np.ndarray, colour: np.ndarray | None = None) -> np.ndarray:
-        """The material at the base colour ``colour`` (``(3,)`` or ``(n, 3)``; a fourth column: a blend's weight,
-        as :meth:`colour` gives it)."""
+        """The material at the base colour ``colour`` (``(3,)`` or ``(n, 3)``; a fourth and fifth column: the
+        blend weight or metallic and the roughness, as :meth:`colour` gives them)."""
         if colour is None or not self.varies:
             return self.brdf.eval(wi, wo)
         colour = np.asarray(colour, dtype=np.float64)
-        mix = None
-        if colour.shape[-1] == 4:
-            colour, mix = colour[..., :3], colour[..., 3]
+        mix = rough = None
+        if colour.shape[-1] > 3:
+            mix = colour[..., 3]
+            rough = colour[..., 4] if colour.shape[-1] > 4 and not np.isnan(colour[..., 4]).any() else None
+            colour = colour[..., :3]
+        if self.gltf:  # exact at each point: glTF's model at its colour, metallic and roughness
+            from .brdf.microfacet import MetallicRoughness
+
+            n = np.atleast_2d(wi).shape[0]
+            c = np.broadcast_to(colour, (n, 3))
+            m = np.broadcast_to(self.spec.get("metallic", 1.0) if mix is None else mix, (n,))
+            r = np.broadcast_to(self.spec.get("roughness", 1.0) if rough is None else rough, (n,))
+            return MetallicRoughness.eval_at(np.atleast_2d(wi), np.atleast_2d(wo), c, m, r)
         if self.texture is not None and self.texture.mode == "scale":
             return self.brdf.eval(wi, wo) * colour
         if self._parts is None:

@@ -27,7 +27,7 @@ import numpy as np
 from . import texture as texture_mod
 from ._resample import face_st
 from .brdftable import _lookup_half, _lookup_one, as_parts
-from .sharp import local_view, shade_sharp
+from .sharp import local_view, shade_sharp, shade_sharp_gltf
 from .sharp import orthonormal as _orthonormal
 from .transport import _concentric
 
@@ -208,9 +208,18 @@ def colour_ratio(obj, count: int, surface=None, factors: np.ndarray | None = Non
 
 
 def blend_weight(obj, surface=None) -> np.ndarray | None:
-    """A ``blendbsdf``'s weight at the ``surface``'s points from its ``weight`` texture (the luminance of the texel,
-    clipped to [0, 1], as Mitsuba reads it), or None (the material's own weight)."""
-    tex = texture_mod.first(obj.textures, "weight")
+    """A ``blendbsdf``'s weight (or glTF's metallic) at the ``surface``'s points from its texture (the luminance of
+    the texel, clipped to [0, 1], as Mitsuba reads it: :func:`allfreq.texture.mix_texture`), or None (the
+    material's own)."""
+    tex = texture_mod.mix_texture(obj.textures)
+    if tex is None or surface is None:
+        return None
+    return np.clip(texture_mod.luminance(tex.sample(*surface.coordinates())), 0.0, 1.0)
+
+
+def roughness_at(obj, surface=None) -> np.ndarray | None:
+    """glTF's roughness at the ``surface``'s points from its roughness texture, or None (the material's own)."""
+    tex = texture_mod.first(obj.textures, "roughness")
     if tex is None or surface is None:
         return None
     return np.clip(texture_mod.luminance(tex.sample(*surface.coordinates())), 0.0, 1.0)
@@ -246,7 +255,8 @@ def _shade_parts(obj, parts, t, nrm, tng, wo, out, vis, transfer, surface, facto
     (:func:`colour_ratio`) sum the parts' view maps (tail ``split``; ``ratio``: the material's own view maps times
     ``r``) and their tabulated BRDFs in the sharp lights and the window; the emission is added after."""
     r = colour_ratio(obj, out.shape[0], surface, factors)
-    beta = parts.at(r, blend_weight(obj, surface))
+    mix, rough = blend_weight(obj, surface), roughness_at(obj, surface)
+    beta = parts.at(r, mix, rough)
     tt = np.ascontiguousarray(t, dtype=np.float32)
     k = tt.shape[1]
     fn, ft, fw, dif, glo = tail_frame
@@ -259,7 +269,12 @@ def _shade_parts(obj, parts, t, nrm, tng, wo, out, vis, transfer, surface, facto
         rr = r if dif is None else r * (dif if diffuse_parts(obj)[0] else glo[:, None])
         shade(tt, fn, ft, np.ascontiguousarray(fw), obj.factorization.view_maps[None, :k], out, rr[:, None, :])
     tables = obj.part_tables if obj.part_tables is not None else obj.brdf_table
-    if vis is not None:
+    if vis is not None and parts.roughens:  # a roughness per pixel: glTF's model itself at every pixel
+        n = out.shape[0]
+        shade_sharp_gltf(vis, nrm, tng, wo, transfer.light_dirs, transfer.light_power, parts.colour[None] * r,
+                         np.full(n, parts.mix) if mix is None else mix, np.full(n, parts.rough) if rough is None
+                         else rough, out, HORIZON_Z)
+    elif vis is not None:
         shade_sharp(vis, nrm, tng, wo, transfer.light_dirs, transfer.light_power, tables, out, HORIZON_Z, beta)
     if lobe is not None:
         corners, bary, window, *occ = lobe

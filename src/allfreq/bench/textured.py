@@ -34,7 +34,7 @@ from . import mitsuba_xml
 from .mitsuba_check import _latlong, _rel, load_mitsuba
 
 __all__ = ["run", "uv_sphere", "feature_texture", "write_scene", "RADIUS", "CAMERA", "bumps_height", "suite_settings",
-           "camera"]
+           "camera", "write_gltf"]
 
 #: The sphere's radius; it stands on the floor (centre at y = RADIUS).
 RADIUS = 0.8
@@ -98,27 +98,42 @@ def _write_ply_uv(path: Path, v, f, n, uv) -> None:
     path.write_bytes(head.encode() + verts.tobytes() + faces.tobytes())
 
 
-def _write_gltf(path: Path, v, f, n, uv, texture: str) -> None:
-    """The sphere as glTF 2.0: one mesh, ``pbr`` metallic 0 roughness 1 with the base-colour texture."""
+def write_gltf(path: Path, v, f, n, uv, texture: str, maps: dict | None = None, tangents=None) -> None:
+    """The sphere as glTF 2.0: one mesh, ``pbr`` metallic 0 roughness 1 with the base-colour texture; ``maps``:
+    ``{"normalTexture" | "metallicRoughnessTexture" | "occlusionTexture": (image file, extra JSON)}`` beside it
+    (the factors then 1 and 1), ``tangents (V, 4)`` its ``TANGENT`` attribute."""
     pos, nrm, tex = v.astype("<f4"), n.astype("<f4"), uv.astype("<f4")
     idx = f.astype("<u4")
     blobs = [pos.tobytes(), nrm.tobytes(), tex.tobytes(), idx.tobytes()]
-    offsets = np.cumsum([0] + [len(b) for b in blobs])
-    data = b"".join(blobs)
-    views = [{"buffer": 0, "byteOffset": int(offsets[i]), "byteLength": len(blobs[i])} for i in range(4)]
+    attrs = {"POSITION": 0, "NORMAL": 1, "TEXCOORD_0": 2}
     acc = [{"bufferView": 0, "componentType": 5126, "count": len(v), "type": "VEC3",
             "min": pos.min(axis=0).tolist(), "max": pos.max(axis=0).tolist()},
            {"bufferView": 1, "componentType": 5126, "count": len(v), "type": "VEC3"},
            {"bufferView": 2, "componentType": 5126, "count": len(v), "type": "VEC2"},
            {"bufferView": 3, "componentType": 5125, "count": idx.size, "type": "SCALAR"}]
+    if tangents is not None:
+        blobs.append(np.asarray(tangents, dtype="<f4").tobytes())
+        attrs["TANGENT"] = 4
+        acc.append({"bufferView": 4, "componentType": 5126, "count": len(v), "type": "VEC4"})
+    offsets = np.cumsum([0] + [len(b) for b in blobs])
+    data = b"".join(blobs)
+    views = [{"buffer": 0, "byteOffset": int(offsets[i]), "byteLength": len(blobs[i])} for i in range(len(blobs))]
+    images, material = [texture], {"baseColorTexture": {"index": 0}, "metallicFactor": 0.0, "roughnessFactor": 1.0}
+    mat = {"name": "body", "pbrMetallicRoughness": material}
+    for key, (image, extra) in (maps or {}).items():
+        images.append(image)
+        ref = {"index": len(images) - 1, **extra}
+        if key == "metallicRoughnessTexture":
+            material.update({key: ref, "metallicFactor": 1.0, "roughnessFactor": 1.0})
+        else:
+            mat[key] = ref
     doc = {"asset": {"version": "2.0", "generator": "allfreq bench textured"}, "scene": 0,
            "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0, "name": "sphere"}],
-           "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "NORMAL": 1, "TEXCOORD_0": 2}, "indices": 3,
-                                       "material": 0}]}],
-           "materials": [{"name": "body", "pbrMetallicRoughness": {"baseColorTexture": {"index": 0},
-                                                                   "metallicFactor": 0.0, "roughnessFactor": 1.0}}],
-           "textures": [{"source": 0, "sampler": 0}], "samplers": [{"magFilter": 9729, "minFilter": 9987}],
-           "images": [{"uri": texture}], "accessors": acc, "bufferViews": views,
+           "meshes": [{"primitives": [{"attributes": attrs, "indices": 3, "material": 0}]}],
+           "materials": [mat],
+           "textures": [{"source": i, "sampler": 0} for i in range(len(images))],
+           "samplers": [{"magFilter": 9729, "minFilter": 9987}],
+           "images": [{"uri": im} for im in images], "accessors": acc, "bufferViews": views,
            "buffers": [{"byteLength": len(data),
                         "uri": "data:application/octet-stream;base64," + base64.b64encode(data).decode()}]}
     path.write_text(json.dumps(doc))
@@ -149,7 +164,7 @@ def write_scene(folder: Path, size=(160, 120), spp: int = 256, floor: bool = Tru
     write_png_u8(folder / "body.png", feature_texture(texture_size))
     if not (folder / "sky.exr").exists():
         write_image(folder / "sky.exr", _latlong(envmap.load("builtin:sky"), 512))
-    _write_gltf(folder / "sphere.gltf", v, f, n, uv, "body.png")
+    write_gltf(folder / "sphere.gltf", v, f, n, uv, "body.png")
     _write_obj(folder / "sphere.obj", v, f, n, uv, "body.png")
     if textured:
         body = {"type": "bitmap", "filename": "body.png"}

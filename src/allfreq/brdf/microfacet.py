@@ -244,6 +244,54 @@ class MetallicRoughness(BRDF):
             weights.append(Weight(colour="c_c"))
         return Decomposition(parts, weights, "base_color")
 
+    def textured_parts(self, levels: list[float] | None = None) -> Decomposition:
+        """The decomposition for a per-pixel metallic and roughness (glTF's metallic-roughness texture): ``f = A +
+        β_B B + β_D D`` with ``A = s lobe``, ``B = (1 − s) lobe``, ``D = (1 − s) / π`` and the weights of the colour
+        ``c`` and metallic ``m`` ``β_B = 0.04 (1 − m) + c m``, ``β_D = c (1 − m)(0.96 + 0.04 m − c m)``
+        (:data:`allfreq.brdf.parts.COLOUR_TERMS` ``f0``, ``f0_diffuse``; the metallic is the blend weight): exact at
+        every (c, m). With ``levels`` (roughness values, ascending) ``A`` and ``B`` come once per level, each weighted
+        by the hat of the pixel's roughness about it: the BRDF at a roughness between two levels is the two levels'
+        blend, an approximation (the per-pixel terms evaluate the exact model instead: :meth:`eval_at`)."""
+        rough = [float(self.params["roughness"])] if not levels else [float(r) for r in levels]
+        parts, weights = [], []
+        for i, r in enumerate(rough):
+            at = MetallicRoughness.from_dict({"base_color": 1.0, "metallic": 0.0, "roughness": r})
+            hat = None if len(rough) == 1 else (rough[max(i - 1, 0)], r, rough[min(i + 1, len(rough) - 1)])
+
+            def part_a(wi, wo, at=at):
+                lobe, s = at._terms(wi, wo)
+                return s * lobe
+
+            def part_b(wi, wo, at=at):
+                lobe, s = at._terms(wi, wo)
+                return (1.0 - s) * lobe
+
+            parts += [PartBRDF(part_a, self.spec, len(parts)), PartBRDF(part_b, self.spec, len(parts) + 1)]
+            weights += [Weight(rough=hat), Weight(colour="f0", fbar=GLTF_F0, rough=hat)]
+
+        def part_d(wi, wo):
+            return (1.0 - self._terms(wi, wo)[1]) / np.pi  # Schlick's s does not depend on the roughness
+
+        parts.append(PartBRDF(part_d, self.spec, len(parts)))
+        weights.append(Weight(colour="f0_diffuse", fbar=GLTF_F0))
+        return Decomposition(parts, weights, "base_color")
+
+    @staticmethod
+    def eval_at(wi: np.ndarray, wo: np.ndarray, colour: np.ndarray, metallic: np.ndarray,
+                roughness: np.ndarray) -> np.ndarray:
+        """The model ``(n, 3)`` at each direction pair's own base colour ``(n, 3)``, metallic ``(n,)`` and roughness
+        ``(n,)`` (a textured material at its pixels: the reference, the per-pixel terms)."""
+        c = np.atleast_2d(np.asarray(colour, dtype=np.float64))
+        m = np.asarray(metallic, dtype=np.float64)[:, None]
+        a = np.maximum(np.asarray(roughness, dtype=np.float64) ** 2, GLTF_MIN_ALPHA)
+        h = _norm(wi + wo)
+        lobe = ggx_d(h, a, a) * smith_g1(wi, h, a, a, "ggx") * smith_g1(wo, h, a, a, "ggx") \
+            / (4.0 * wi[:, 2] * wo[:, 2])
+        s = ((1.0 - np.abs(np.sum(wo * h, axis=-1))) ** 5)[:, None]
+        f0 = GLTF_F0 * (1.0 - m) + c * m
+        fresnel = f0 + (1.0 - f0) * s
+        return (1.0 - fresnel) * c * (1.0 - m) / np.pi + fresnel * lobe[:, None]
+
     def _eval(self, wi: np.ndarray, wo: np.ndarray) -> np.ndarray:
         p = self.params
         lobe, s = self._terms(wi, wo)

@@ -7,9 +7,9 @@ strides, normalized integers and sparse parts. Its material is mapped exactly on
 ``pbrMetallicRoughness`` BRDF, :class:`allfreq.brdf.MetallicRoughness`): ``baseColorFactor`` → ``base_color``,
 ``metallicFactor`` → ``metallic``, ``roughnessFactor`` → ``roughness`` (α = roughness²). The base-colour and
 emissive textures are applied per pixel (:mod:`allfreq.texture`, docs/textures.md), and so are the vertex
-colours, which multiply the base colour, and the normal map (``normalTexture`` with its ``scale``; tangents from
-``TANGENT``, else generated as MikkTSpace does: :mod:`allfreq.normalmap`); a metallic-roughness texture gives its
-factors the means of its blue and green channels, with a warning. Perspective cameras become named views
+colours, which multiply the base colour, the normal map (``normalTexture`` with its ``scale``; tangents from
+``TANGENT``, else generated as MikkTSpace does: :mod:`allfreq.normalmap`), the metallic-roughness texture and the
+occlusion (on the environment's light, not the sharp lights). Perspective cameras become named views
 (``yfov`` and ``aspectRatio`` give the horizontal field of view, the width is 640 pixels). Compressed meshes
 (Draco, meshopt) are refused.
 
@@ -176,6 +176,12 @@ def _gltf_texture(info: dict[str, Any], doc: dict[str, Any], images: _Images, wh
                          "JPEG)")
     data, name = images.bytes_of(int(source))
     texels, srgb = decode_texels(data, f"{where}: {name}")
+    channel = kw.pop("channel", None)
+    if kw.pop("red", False):  # one channel of data: the red one (glTF's occlusion)
+        channel = 0
+    if channel is not None:  # one channel of data (the red one where the image has fewer than asked)
+        texels = texels[..., None] if texels.ndim == 2 else texels[..., channel:channel + 1] \
+            if texels.shape[2] > channel else texels[..., :1]
     if kw.pop("alpha", False):  # the alpha channel (linear in glTF), opaque where the image has none
         texels = texels[..., 3:4] if texels.ndim == 3 and texels.shape[2] == 4 else np.full(
             texels.shape[:2] + (1,), np.iinfo(texels.dtype).max if texels.dtype.kind == "u" else 1, texels.dtype)
@@ -388,9 +394,11 @@ def material_spec(js: dict[str, Any] | None, doc: dict[str, Any], notes: list[st
     ``alphaMode`` MASK the base colour's alpha (× ``baseColorFactor``'s) cuts the surface out where it is below
     ``alphaCutoff`` (an ``opacity`` texture scaled so that the cut-outs' threshold of ½ is the cutoff:
     :mod:`allfreq.visibility.cutout`); BLEND is read as MASK at 0.5, with a note. A normal map (its ``scale`` in
-    the texture's factor, ``(s, s, 1)``) perturbs the shading frame per pixel (:mod:`allfreq.normalmap`). An
-    occlusion map is ignored with a note; a metallic-roughness texture gives its factors the means of its blue
-    and green channels.
+    the texture's factor, ``(s, s, 1)``) perturbs the shading frame per pixel (:mod:`allfreq.normalmap`); an
+    occlusion map (its red channel, ``strength`` the factor) darkens the transport's light
+    (:func:`allfreq.texture.occlusion`); a metallic-roughness texture gives the metallic (its blue channel) and
+    the roughness (green) per pixel, times their factors (:meth:`allfreq.brdf.microfacet.MetallicRoughness.
+    textured_parts`), the material holding their means.
     """
     from ..texture import Texture
 
@@ -405,12 +413,14 @@ def material_spec(js: dict[str, Any] | None, doc: dict[str, Any], notes: list[st
         tex = _gltf_texture(raw["baseColorTexture"], doc, images, where, factor=base, mode="ratio")
         textures.append(tex)
         base = tex.mean()
-    if images is not None and "metallicRoughnessTexture" in raw:
-        mean = _gltf_texture(raw["metallicRoughnessTexture"], doc, images, f"{where}: metallic-roughness",
-                             srgb=False).mean()
-        metallic, roughness = metallic * mean[2], roughness * mean[1]
-        warn_note(notes, f"{where}: the metallic-roughness texture is taken as its mean (metallic {metallic:.3g}, "
-                         f"roughness {roughness:.3g})")
+    if images is not None and "metallicRoughnessTexture" in raw:  # blue: metallic, green: roughness (linear)
+        info = raw["metallicRoughnessTexture"]
+        met = _gltf_texture(info, doc, images, f"{where}: metallic-roughness", srgb=False, channel=2,
+                            factor=metallic, role="metallic")
+        rough = _gltf_texture(info, doc, images, f"{where}: metallic-roughness", srgb=False, channel=1,
+                              factor=roughness, role="roughness")
+        textures += [met, rough]
+        metallic, roughness = float(met.mean()[0]), float(rough.mean()[0])  # the material's own: their means
     if images is not None and "normalTexture" in js:
         info = js["normalTexture"]
         s = float(info.get("scale", 1.0))
@@ -420,8 +430,13 @@ def material_spec(js: dict[str, Any] | None, doc: dict[str, Any], notes: list[st
             raise InputError(f"{where}: normal map {nmap.source} has {nmap.channels} channel(s) (a tangent-space "
                              "normal map needs three: x, y, z)")
         textures.append(nmap)
-    if "occlusionTexture" in js:
-        warn_note(notes, f"{where}: the occlusion map is ignored (the transport's visibility is the occlusion)")
+    if images is not None and "occlusionTexture" in js:  # its red channel, linear; strength in the factor
+        info = js["occlusionTexture"]
+        occ = _gltf_texture(info, doc, images, f"{where}: occlusion", srgb=False, red=True,
+                            factor=float(info.get("strength", 1.0)), role="occlusion")
+        if not 0.0 <= occ.factor[0] <= 1.0:
+            raise InputError(f"{where}: occlusionTexture strength {occ.factor[0]:g} is out of range (0 to 1)")
+        textures.append(occ)
     alpha_mode = str(js.get("alphaMode", "OPAQUE")).upper()
     if alpha_mode in ("MASK", "BLEND") and images is not None:
         cutoff = float(js.get("alphaCutoff", 0.5)) if alpha_mode == "MASK" else 0.5

@@ -527,7 +527,12 @@ def _parts_info(o) -> dict | None:
     return {"count": len(cp), "tail": cp.tail, "colour": cp.colour.tolist(),
             "kappa": [list(w.kappa) for w in cp.weights], "fbar": [float(w.fbar) for w in cp.weights],
             "code": [[COLOUR_TERMS.index(w.colour), MIX_TERMS.index(w.mix)] for w in cp.weights],
-            "nominal": cp.nominal.tolist(), "mix": float(cp.mix)}
+            "nominal": cp.nominal.tolist(), "mix": float(cp.mix),
+            # glTF's roughness per pixel: each weight's hat (lo, at, hi; at −1: none), the material's roughness,
+            # and the sharp lights then evaluated from the model, from one (the material's) table
+            "rough": [list(w.rough) if w.rough is not None else [0.0, -1.0, 0.0] for w in cp.weights],
+            "rough_nominal": float(cp.rough), "roughens": bool(cp.roughens),
+            "tables": len(cp) if o.part_tables is not None else 1}
 
 
 def _relief_info(o, p) -> dict | None:
@@ -550,6 +555,8 @@ def _texture_info(t) -> dict:
 
     scale, add = base_affine(t) if t.role == "base_color" else (np.ones(3), np.zeros(3))
     mul = np.asarray(t.factor, dtype=np.float64) * scale
+    if t.role == "occlusion":  # 1 + s (o − 1) = o s + (1 − s) (allfreq.texture.occlusion)
+        add = 1.0 - np.asarray(t.factor, dtype=np.float64)
     return {"role": t.role, "mode": t.mode, "size": list(t.size), "wrap": list(t.wrap), "filter": t.filter,
             "mipmap": bool(t.mipmap), "transform": np.asarray(t.transform).tolist(), "mul": mul.tolist(),
             "add": add.tolist(), "source": t.source}

@@ -29,7 +29,7 @@ export function programs(gl) {
   return {
     object(k, sharp, perVertex, tex = {}) {
       const key = [k, sharp, perVertex, tex.base, tex.emit, tex.col, tex.gpu, tex.lobe, tex.parts, tex.split, tex.mix,
-                   tex.cut, tex.nrm, tex.hand]
+                   tex.cut, tex.nrm, tex.hand, tex.occ, tex.rgh, tex.gltf]
         .map((x) => Number(x || 0)).join(":");
       if (!objects.has(key)) {
         const terms = [...Array(k).keys()];
@@ -182,7 +182,7 @@ export function uploadObject(gl, o, { geo, vms, tabs, bits }, at) {
     const nb = (6 * o.vis_cube * o.vis_cube) / 8;
     vis = bitsTexture(gl, new Uint8Array(bits, at.bits, nv * nb), nv, o.vis_cube);
     at.bits += nv * nb;
-    const P = o.parts ? o.parts.count : 1; // a material of colour parts: its parts' tables, stacked
+    const P = o.parts ? o.parts.tables : 1; // a material of colour parts: its parts' tables, stacked
     const cells = o.table[0] * o.table[1] * o.table[2] * P;
     tab = tableTexture(gl, new Float32Array(tabs, at.tabs, cells * 3), [o.table[0], o.table[1] * P, o.table[2]]);
     at.tabs += cells * 12;

@@ -27,8 +27,28 @@ const SHARP_BRDF = `
     return textureLod(uTab, vec2(fu + 0.5, float(j * uTabN.z) + fw + 0.5)
                             / vec2(uTabN.x, PARTS * uTabN.y * uTabN.z), 0.0).rgb;
   }
+  // glTF's pbr itself at this point's colour, metallic and roughness (gC, gM, gR): a roughness per pixel
+  // (allfreq.sharp.shade_sharp_gltf)
+  float ggxG1(vec3 v, vec3 h, float a2) {
+    if (dot(v, h) * v.z <= 0.0) return 0.0;
+    float xy = v.x * v.x + v.y * v.y;
+    return xy == 0.0 ? 1.0 : 2.0 / (1.0 + sqrt(1.0 + a2 * xy / (v.z * v.z)));
+  }
+  vec3 brdfGltf(vec3 wi, vec3 wo) {
+    vec3 h = wi + wo;
+    float hn = length(h);
+    if (hn < 1e-12) return vec3(0.0);
+    h /= hn;
+    float a = max(gR * gR, 1e-3), a2 = a * a, q = (h.x * h.x + h.y * h.y) / a2 + h.z * h.z;
+    float lobe = (h.z > 0.0 ? 1.0 / (PI * a2 * q * q) : 0.0) * ggxG1(wi, h, a2) * ggxG1(wo, h, a2)
+               / (4.0 * wi.z * wo.z);
+    float s = pow(1.0 - abs(dot(wo, h)), 5.0);
+    vec3 f0 = 0.04 * (1.0 - gM) + gC * gM, F = f0 + (1.0 - f0) * s;
+    return (1.0 - F) * gC * (1.0 - gM) / PI + F * lobe;
+  }
   // the sum of the colour parts' tables with this point's weights gBeta (allfreq.brdftable._trilinear)
   vec3 brdf(vec3 wi, vec3 wo) {
+    if (GLTF_SHARP) return brdfGltf(wi, wo);
     vec3 h = wi + wo;
     float hn = length(h);
     if (hn < 1e-12) return vec3(0.0);
@@ -208,15 +228,23 @@ const LOBE_VERTEX = `
 // the pixel's colour uPartColour * r (r: the texture's texel / mean and the vertex colours' factors), computed as
 // allfreq.brdf.parts.evaluate does; without parts PARTS is 1 and gBeta[0] is 1. The tables and (tail split) the
 // view maps come stacked by part.
-const PARTS_GLSL = (parts) => `
+const PARTS_GLSL = (parts, gltf) => `
   const int PARTS = ${Math.max(parts || 0, 1)};
+  const bool GLTF_SHARP = ${gltf ? "true" : "false"};
   vec3 gBeta[PARTS];
+  vec3 gC; float gM; float gR;  // glTF's colour, metallic and roughness at this point (GLTF_SHARP)
   ${parts > 1 ? `uniform vec3 uPartColour; uniform vec3 uPartKappa[PARTS]; uniform ivec2 uPartCode[PARTS];
   uniform float uPartFbar[PARTS]; uniform vec3 uPartNominal[PARTS]; uniform int uKall; uniform float uPartMix;
-  vec3 partWeight(int p, vec3 c, float w) {
+  uniform vec3 uPartRough[PARTS]; uniform float uPartRoughness;
+  vec3 partWeight(int p, vec3 c, float w, float r) {
     ivec2 k = uPartCode[p];
-    vec3 b = k.x == 0 ? vec3(1.0) : k.x == 1 ? c : k.x == 2 ? c / (1.0 - uPartFbar[p] * c) : c * (1.0 - c);
-    return uPartKappa[p] * b * (k.y == 0 ? 1.0 : k.y == 1 ? w : 1.0 - w);
+    float f = uPartFbar[p];
+    vec3 b = k.x == 0 ? vec3(1.0) : k.x == 1 ? c : k.x == 2 ? c / (1.0 - f * c) : k.x == 3 ? c * (1.0 - c)
+           : k.x == 4 ? f * (1.0 - w) + c * w : c * (1.0 - w) * (1.0 - f + f * w - c * w);  // glTF's f0 terms
+    vec3 h = uPartRough[p];  // a roughness level's hat (lo, at, hi); at < 0: none
+    float hat = h.y < 0.0 ? 1.0 : r <= h.y ? (h.y <= h.x ? 1.0 : clamp((r - h.x) / (h.y - h.x), 0.0, 1.0))
+                                            : (h.z <= h.y ? 1.0 : clamp((h.z - r) / (h.z - h.y), 0.0, 1.0));
+    return uPartKappa[p] * b * (k.y == 0 ? 1.0 : k.y == 1 ? w : 1.0 - w) * hat;
   }` : ""}`;
 // `tex.gpu`: t_k read from the page's own gather pass (gpulight.js: one texel per vertex and term) instead of the
 // streamed attributes. `tex`: the object's textures, { base, emit, col } (allfreq.texture.apply: the reflected radiance times the
@@ -227,7 +255,7 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   layout(location = 0) in vec3 aPos;
   layout(location = 1) in vec3 aNrm;
   layout(location = 2) in vec3 aTng;
-  ${tex.base || tex.emit || tex.mix || tex.cut || tex.nrm ? "layout(location = 15) in vec2 aUV; out vec2 vUV;" : ""}
+  ${tex.base || tex.emit || tex.mix || tex.cut || tex.nrm || tex.occ || tex.rgh ? "layout(location = 15) in vec2 aUV; out vec2 vUV;" : ""}
   ${tex.col ? "layout(location = 14) in vec3 aCol; out vec3 vCol;" : ""}
   ${tex.hand ? "layout(location = 12) in float aHand; out float vHand;" : ""}
   ${tex.gpu ? "uniform highp sampler2D uTk; uniform int uTkW; uniform int uK;"
@@ -235,7 +263,7 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   ${tex.lobe && !perVertex ? `layout(location = 13) in uvec3 aCorners; flat out uvec3 vCorners; out vec3 vBary;
   int VID() { return int(aCorners[gl_VertexID % 3]); }  // drawn unindexed: the corner's own vertex`
     : "int VID() { return gl_VertexID; }"}
-  ${PARTS_GLSL(tex.parts)}
+  ${PARTS_GLSL(tex.parts, tex.gltf)}
   ${sharp ? SHARP_UNIFORMS + BITS_GLSL : ""}
   ${sharp && !perVertex ? VIS_SLOTS.map((i) => `out vec4 vV${i};`).join(" ") : ""}
   ${perVertex ? "const float PI = 3.14159265358979;\nuniform vec3 uEye;\nout vec3 vSharp;\n" + SHARP_BRDF : ""}
@@ -245,7 +273,7 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   ${tVaryings.map((k) => `out vec3 vT${k};`).join("\n")}
   void main() {
     vPos = aPos; vNrm = aNrm; vTng = aTng;
-    ${tex.base || tex.emit || tex.mix || tex.cut || tex.nrm ? "vUV = aUV;" : ""}
+    ${tex.base || tex.emit || tex.mix || tex.cut || tex.nrm || tex.occ || tex.rgh ? "vUV = aUV;" : ""}
     ${tex.col ? "vCol = aCol;" : ""}
     ${tex.hand ? "vHand = aHand;" : ""}
     ${tex.lobe && !perVertex ? "vCorners = aCorners; vBary = vec3(equal(ivec3(gl_VertexID % 3), ivec3(0, 1, 2)));" : ""}
@@ -254,6 +282,7 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
       : tVaryings.map((k) => `vT${k} = aT${k};`).join("\n")}
     ${sharp && !perVertex ? VIS_SLOTS.map((i) => `vV${i} = vec4(lightVis(${4 * i}), lightVis(${4 * i + 1}), lightVis(${4 * i + 2}), lightVis(${4 * i + 3}));`).join("\n") : ""}
     ${perVertex ? `${tex.parts > 1 ? "for (int p = 0; p < PARTS; p++) gBeta[p] = uPartNominal[p];" : "gBeta[0] = vec3(1.0);"}
+    ${tex.gltf ? "gC = uPartColour; gM = uPartMix; gR = uPartRoughness;" : ""}
     float v[16];
     for (int j = 0; j < 16; j++) v[j] = lightVis(j);
     vec3 n = normalize(aNrm), t = normalize(aTng - dot(aTng, n) * n);
@@ -349,14 +378,16 @@ const TEXTURE_GLSL = (name) => `uniform sampler2D u${name}; uniform mat3 u${name
 export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 300 es
   precision highp float; precision highp int; precision highp sampler2D;
   in vec3 vPos; in vec3 vNrm; in vec3 vTng;
-  ${tex.base || tex.emit || tex.mix || tex.cut || tex.nrm ? "in vec2 vUV;" : ""}
+  ${tex.base || tex.emit || tex.mix || tex.cut || tex.nrm || tex.occ || tex.rgh ? "in vec2 vUV;" : ""}
   ${tex.col ? "in vec3 vCol;" : ""}
   ${tex.base ? TEXTURE_GLSL("Base") : ""}
   ${tex.emit ? TEXTURE_GLSL("Emit") : ""}
   ${tex.mix ? TEXTURE_GLSL("Mix") : ""}
   ${tex.cut ? TEXTURE_GLSL("Cut") : ""}
+  ${tex.occ ? TEXTURE_GLSL("Occ") : ""}
+  ${tex.rgh ? TEXTURE_GLSL("Rgh") : ""}
   ${tVaryings.map((k) => `in vec3 vT${k};`).join("\n")}
-  ${PARTS_GLSL(tex.parts)}
+  ${PARTS_GLSL(tex.parts, tex.gltf)}
   ${tex.nrm ? RELIEF_GLSL(tex.nrm, tex.hand, tex.parts) : ""}
   uniform sampler2D uG;     // view maps: K maps of R x R texels stacked vertically (map k at rows kR..kR+R-1)
   uniform int uRes;         // R
@@ -411,7 +442,10 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
     ${tex.base ? "r *= texBase();" : ""}
     // a blend's weight: the luminance of its texture (allfreq.viewside.blend_weight), else its own
     float w = ${tex.mix ? "clamp(dot(texMix(), vec3(0.2126, 0.7152, 0.0722)), 0.0, 1.0)" : "uPartMix"};
-    for (int p = 0; p < PARTS; p++) gBeta[p] = partWeight(p, uPartColour * r, w);` : "gBeta[0] = vec3(1.0);"}
+    // glTF's roughness per pixel (its texture), else the material's
+    float rg = ${tex.rgh ? "clamp(dot(texRgh(), vec3(0.2126, 0.7152, 0.0722)), 0.0, 1.0)" : "uPartRoughness"};
+    ${tex.gltf ? "gC = uPartColour * r; gM = w; gR = rg;" : ""}
+    for (int p = 0; p < PARTS; p++) gBeta[p] = partWeight(p, uPartColour * r, w, rg);` : "gBeta[0] = vec3(1.0);"}
     ${tex.parts > 1 && tex.split ? `for (int p = 0; p < PARTS; p++) {  // each part's own view maps (tail split)
       vec3 cp = vec3(0.0);
       ${tVaryings.map((k) => `cp += (w00 * G(p * uKall + ${k}, x0, y0) + w01 * G(p * uKall + ${k}, x1, y0)
@@ -421,6 +455,7 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
                                    + w10 * G(${k}, x0, y1) + w11 * G(${k}, x1, y1)) * vT${k};`).join("\n")
       + (tex.nrm ? "\n    c *= uDiffuse[0] != 0 ? dif : vec3(glo);" : "")}
     ${tex.parts > 1 && !tex.split ? "c *= r;  // tail ratio: the material's own view maps times r" : ""}
+    ${tex.occ ? "c *= texOcc().r;  // glTF occlusion: the transport's light, not the sharp lights (texture.occlusion)" : ""}
     c *= uScale;  // t arrives divided by the frame's scale
     ${sharp && !perVertex ? `float vv[16] = float[16](vV0.x, vV0.y, vV0.z, vV0.w, vV1.x, vV1.y, vV1.z,
                               vV1.w, vV2.x, vV2.y, vV2.z, vV2.w, vV3.x, vV3.y, vV3.z, vV3.w);

@@ -117,7 +117,8 @@ function start() {
     st.lobe = st.objects.find((o) => o.lobe) || null; // --glossy lobe: the frames carry the smooth light
     await Promise.all(st.objects.map((o, i) => Promise.all((o.textures || []).map(async (t, j) => {
       const up = objectTexture(gl, t, await fetchData(`/api/texture/${i}/${j}`));
-      o[{ emission: "emitTex", weight: "mixTex", opacity: "cutTex", normal: "nrmTex", bump: "nrmTex" }[t.role]
+      o[{ emission: "emitTex", weight: "mixTex", metallic: "mixTex", roughness: "rghTex", opacity: "cutTex",
+          normal: "nrmTex", bump: "nrmTex", occlusion: "occTex" }[t.role]
         || "baseTex"] = up;
     }))));
     await setupGpu();
@@ -548,12 +549,14 @@ function start() {
     const relief = o.nrmTex && o.relief ? o.relief : null;
     const tex = { base: !!o.baseTex, emit: !!o.emitTex, mix: !!o.mixTex, cut: !!o.cutTex, col: !!o.colors, gpu: !!tk,
                   lobe, nrm: relief ? (relief.role === "bump" ? 3 : relief.convention === "mitsuba" ? 2 : 1) : 0,
-                  hand: !!relief && relief.handedness,
+                  hand: !!relief && relief.handedness, occ: !!o.occTex, rgh: !!o.rghTex,
+                  gltf: !!o.parts && o.parts.roughens,
                   parts: o.parts ? o.parts.count : 0, split: !!o.parts && o.parts.tail === "split" };
     const prog = progs.object(Math.min(o.kSent, st.k), sharp, sharp && coarse, tex), u = prog.u;
     gl.useProgram(prog.p);
     for (const [name, t, unit] of [["Base", o.baseTex, 3], ["Emit", o.emitTex, 4], ["Mix", o.mixTex, 7],
-                                   ["Cut", o.cutTex, 8], ["Nrm", relief && o.nrmTex, 9]]) {
+                                   ["Cut", o.cutTex, 8], ["Nrm", relief && o.nrmTex, 9], ["Occ", o.occTex, 10],
+                                   ["Rgh", o.rghTex, 11]]) {
       if (!t) continue;
       gl.activeTexture(gl.TEXTURE0 + unit);
       gl.bindTexture(gl.TEXTURE_2D, t.tex);
@@ -601,6 +604,8 @@ function start() {
       gl.uniform1fv(u["uPartFbar[0]"], q.fbar);
       gl.uniform3fv(u["uPartNominal[0]"], q.nominal.flat());
       gl.uniform1f(u.uPartMix, q.mix);
+      gl.uniform3fv(u["uPartRough[0]"], q.rough.flat());
+      gl.uniform1f(u.uPartRoughness, q.rough_nominal);
       gl.uniform1i(u.uKall, o.k);
     }
     gl.uniformMatrix4fv(u.uViewProj, false, vp.m);
