@@ -428,11 +428,15 @@ def test_the_moments_of_an_m_term_light_are_its_cubes():
 
 #: The issue's bound on a normal-mapped object against Mitsuba 3 (object pixels, direct light).
 MITSUBA_RELIEF_TOL = 0.06
+#: The issue's bound on a glTF asset with base-colour, normal, metallic-roughness and occlusion maps against its
+#: own ``reference --per-pixel``.
+GLTF_ASSET_TOL = 0.05
 
 
 def test_the_relief_suites_quick_rows_meet_the_issues_targets(quick_rows):
     """``allfreq bench relief --quick``: the textured diffuse and the rough conductor wrapped in ``normalmap``
-    against Mitsuba 3 (the issue's 6%), the transport's bytes unchanged by the map."""
+    against Mitsuba 3 (the issue's 6%), the transport's bytes unchanged by the map; the glTF asset with all four
+    maps against its own exact reference (the issue's 5%)."""
     rows = {r["case"]: r for r in quick_rows("relief") if "case" in r}
     if not rows:
         pytest.skip("Mitsuba's llvm variant does not run here")
@@ -440,3 +444,5 @@ def test_the_relief_suites_quick_rows_meet_the_issues_targets(quick_rows):
         assert rows[case]["object_rel_l2"] <= MITSUBA_RELIEF_TOL, rows[case]
         assert rows[case]["mitsuba_unmapped_vs_mapped"] > 3 * rows[case]["object_rel_l2"]  # the map matters
     assert rows["normalmap around the textured diffuse"]["bytes_per_vertex_mapped_over_plain"] <= 1.0
+    asset = rows["glTF asset: base colour, normal, metallic-roughness and occlusion maps"]
+    assert asset["render_vs_own_reference"] <= GLTF_ASSET_TOL, asset

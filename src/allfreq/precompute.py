@@ -388,6 +388,18 @@ def _bounce_task(ctx: _PassContext, w: tuple[int, int, int]) -> dict[str, np.nda
             "tint": res["tint"].astype(np.float16), "rays": res["rays"]}
 
 
+_CASTER: list = []
+
+
+def _caster() -> cf.ThreadPoolExecutor:
+    """The one thread that casts the next chunk's rays while this one is shaded, made once per process: Dr.Jit (the
+    Mitsuba engine) keeps state per thread, and a new thread for each pass (each refinement pass, each file) once
+    crashed the LLVM backend in the suite (a segmentation fault in ``ray_intersect_preliminary``, 2026-12-24)."""
+    if not _CASTER:
+        _CASTER.append(cf.ThreadPoolExecutor(max_workers=1, thread_name_prefix="allfreq-cast"))
+    return _CASTER[0]
+
+
 def _engine(backend, runner) -> str:
     """What traces the rays, for the progress bar: the ray engine, and the Dask workers when there are any."""
     return backend.label if runner is None else f"{backend.label}, {runner.label()}"
@@ -717,12 +729,17 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
         if runner is not None:
             runner.map(_direct_task, ctx, items, store)
             return
-        with cf.ThreadPoolExecutor(max_workers=1) as workers:
-            future = workers.submit(cast, items[0], 0)
+        workers = _caster()
+        future = workers.submit(cast, items[0], 0)
+        try:
             for j, w in enumerate(items):
                 rays = future.result()
                 future = workers.submit(cast, items[j + 1], j + 1) if j + 1 < len(items) else None
                 store(w, _shade_direct(ctx, w, rays))
+        finally:
+            if future is not None:
+                future.cancel()
+                cf.wait([future])
 
     def parts_of(i: int) -> list[dict[str, np.ndarray]]:  # object i's chunks, of this run or saved
         return _object_parts(work, i, in_memory, chunk_file)

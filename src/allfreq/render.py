@@ -327,9 +327,9 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
                         vs = vis[f[:, 0]] * w0[:, None] + vis[f[:, 1]] * u_s[:, None] + vis[f[:, 2]] * v_s[:, None]
                 fac = None if colors is None or not coloured[i] else interpolate(colors, tri_s, prt.faces, u_s, v_s)
                 where = None if surf is None or not o.textures else surf.hits(tri_s, u_s, v_s, d_s, t_s)
-                tail = None
-                if where is not None and occluded[i]:  # glTF occlusion: the transport's light darkened
-                    ts = ts * texture_mod.occlusion(o.textures, *where.coordinates())[:, None, None].astype(ts.dtype)
+                tail = occ = None
+                if where is not None and occluded[i]:  # glTF occlusion: the environment's light darkened
+                    occ = texture_mod.occlusion(o.textures, *where.coordinates())
                 if frames is not None and frames.textures[i] is not None:  # a normal or bump map: per sample
                     vs, nrm, tng, tail = frames.shade_frames(i, where.coordinates(), tri_s, u_s, v_s, nrm, tng, -d_s,
                                                              vs, transfer)
@@ -337,7 +337,8 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
                 if windows[i] > 0 and transfer.smooth is not None:
                     corners = (f, np.stack([w0, u_s, v_s], axis=1), windows[i],
                                None if transfer.occluder is None else transfer.occluder[i])
-                shade_points(o, ts, nrm, tng, -d_s, gm, out, vs, transfer, where, fac, corners, lobe_samples, tail)
+                shade_points(o, ts, nrm, tng, -d_s, gm, out, vs, transfer, where, fac, corners, lobe_samples, tail,
+                             occ)
                 col[at] = out
         if clamp:
             np.maximum(col, 0.0, out=col)

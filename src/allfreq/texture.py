@@ -197,7 +197,7 @@ def _hit_modulate(table, tri, u, v, d, t, scale, flat, offs, hs, ws, xf, fp_scal
 _ONES, _ZEROS = np.ones(3), np.zeros(3)
 #: What ``info`` says of a normal or bump map (allfreq.normalmap): what is per pixel, what stays per vertex.
 _FRAME_NOTE = ("per pixel: the sharp lights, suns and window in the perturbed frame; the transport's light maps stay "
-               "in the vertex's frame (docs/textures.md)")
+               "in the vertex's frame: 1.6-2.7% from the exact per-pixel reference in bench relief, docs/textures.md")
 
 
 def _convention(tex) -> str:
@@ -422,9 +422,9 @@ class Texture:
                 "metallic": f"metallic (× {self.factor[0]:g}): per pixel, exact in the colour parts' weights",
                 "roughness": f"roughness (× {self.factor[0]:g}): per pixel, exact in the sharp lights and the "
                              "reference; the tail blends the nearest of its roughness levels",
-                "occlusion": f"occlusion (strength {self.factor[0]:g}): multiplies the environment's light through "
-                             "the transport, not the sharp lights, suns or window (as glTF viewers apply it to "
-                             "image-based light, not to punctual lights)"}[self.role]
+                "occlusion": f"occlusion (strength {self.factor[0]:g}): multiplies the environment's light (the "
+                             "transport's tail and the near-mirror window), not the sharp lights or suns (as glTF "
+                             "viewers apply it to image-based light, not to punctual lights)"}[self.role]
         return (f"{self.source or 'texture'} {w}x{h} {self.colour_space} {self.texels.dtype}, {what}, "
                 f"{self.filter}{' + mip-maps' if self.mipmap else ''}, wrap {'/'.join(self.wrap)}")
 

@@ -132,7 +132,7 @@ def shade_from_eye(t, pos, frames, eye, gmaps, out, beta=None) -> None:
 def shade_points(obj, t: np.ndarray, nrm: np.ndarray, tng: np.ndarray, wo: np.ndarray, gmap: np.ndarray,
                  out: np.ndarray, vis: np.ndarray | None = None, transfer=None, surface=None,
                  factors: np.ndarray | None = None, lobe=None, lobe_samples: int | None = None,
-                 tail_frame: tuple | None = None) -> None:
+                 tail_frame: tuple | None = None, occlusion: np.ndarray | None = None) -> None:
     """The view side at ``P`` surface points of one object, into ``out (P, 3)``.
 
     Parameters
@@ -163,8 +163,20 @@ def shade_points(obj, t: np.ndarray, nrm: np.ndarray, tng: np.ndarray, wo: np.nd
         Where a normal map perturbs the per-pixel terms' frame: the frames and views the tail's view maps are
         read in (:func:`allfreq.normalmap.equivalent_view`) and what its diffuse-like and glossy parts are
         multiplied by (:func:`allfreq.normalmap.tail_scales`, :func:`diffuse_parts`).
+    occlusion : (P,), optional
+        glTF's occlusion at the points (:func:`allfreq.texture.occlusion`): it multiplies the environment's light
+        (the transport's tail and the window, with the window's bounce), not the sharp lights.
     """
     parts = obj.parts
+    if occlusion is not None:
+        t = np.asarray(t) * np.asarray(occlusion, dtype=np.float32)[:, None, None]
+        if lobe is not None:  # the window's light is the environment's too: shaded apart, then occluded
+            shade_points(obj, t, nrm, tng, wo, gmap, out, vis, transfer, surface, factors, None, lobe_samples,
+                         tail_frame)
+            add = np.zeros_like(out)
+            _window_only(obj, nrm, tng, wo, add, transfer, surface, factors, lobe, lobe_samples)
+            out += occlusion[:, None] * add
+            return
     if tail_frame is None:
         tail_frame = (nrm, tng, wo, None, None)
     if parts is not None:
@@ -191,6 +203,27 @@ def shade_points(obj, t: np.ndarray, nrm: np.ndarray, tng: np.ndarray, wo: np.nd
         surface.modulate(base, out)  # texture.apply's base-colour step, fused with the coordinates
     else:
         texture_mod.apply(obj.textures, out, *surface.coordinates())
+
+
+def _window_only(obj, nrm, tng, wo, out, transfer, surface, factors, lobe, lobe_samples) -> None:
+    """The window's radiance alone (:func:`shade_lobe`) into ``out``, with the colour the points' other terms
+    take (the parts' weights, or the vertex colours and base-colour texture as a factor)."""
+    corners, bary, window, *occ = lobe
+    tables = obj.part_tables if obj.parts is not None and obj.part_tables is not None else obj.brdf_table
+    beta = None
+    if obj.parts is not None:
+        r = colour_ratio(obj, out.shape[0], surface, factors)
+        beta = obj.parts.at(r, blend_weight(obj, surface), roughness_at(obj, surface))
+    shade_lobe(corners, bary, obj.visibility, nrm, tng, wo, transfer.smooth, window, tables, out,
+               lobe_samples or LOBE_SAMPLES, alpha=lobe_alpha(obj.brdf_table) if obj.parts is not None else None,
+               occluder=occ[0] if occ else None, beta=beta)
+    if obj.parts is None:
+        if factors is not None:
+            out *= factors
+        if surface is not None and obj.textures:
+            base = texture_mod.first(obj.textures, "base_color")
+            if base is not None:
+                surface.modulate(base, out)
 
 
 def colour_ratio(obj, count: int, surface=None, factors: np.ndarray | None = None) -> np.ndarray:

@@ -10,7 +10,9 @@ Rows (object pixels: the sphere's, eroded by one pixel):
   around the textured ``diffuse``; each with Mitsuba's render of the unwrapped BSDF against the wrapped one (how
   much the map changes the picture);
 - the costs, on the same mesh and settings: the render time, the light change and the transport's bytes per
-  vertex with the normal map over without (the median of back-to-back pairs).
+  vertex with the normal map over without (the median of back-to-back pairs);
+- the sphere as a glTF asset with all four maps (base colour, normal, metallic-roughness: metal stripes and a
+  roughness ramp, occlusion) under the same sky, ``render`` against its own ``reference --per-pixel``.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from . import mitsuba_xml, textured
 from .materials import _bytes_per_vertex, _relight_ratio
 from .mitsuba_check import load_mitsuba
 
-__all__ = ["run", "NORMAL_SCALE", "BUMP_SCALE"]
+__all__ = ["run", "NORMAL_SCALE", "BUMP_SCALE", "write_asset_maps"]
 
 BENCH = "normal and bump maps vs Mitsuba"
 #: The normal map's height scale (over the texture coordinates): bumps tilted up to about 20°.
@@ -57,6 +59,29 @@ def _diffuse(body):
 
 def _conductor(_body):
     return {"type": "roughconductor", "distribution": "ggx", "alpha": 0.3}
+
+
+#: The glTF asset's roughness ramp (its metallic-roughness map's green channel, over v): glTF roughness 0.3–0.9
+#: (GGX α 0.09–0.81). Below about 0.3 the tail's roughness levels leave the near-mirror's sharp reflections out
+#: (no window with a per-pixel roughness: docs/textures.md).
+ROUGHNESS_RAMP = (0.3, 0.9)
+
+
+def write_asset_maps(folder: Path, size: int = 256) -> dict:
+    """The glTF asset's maps as PNGs in ``folder``, for :func:`allfreq.bench.textured.write_gltf`: a normal map of
+    rounded bumps, a metallic-roughness map (metal on every other of 8 vertical stripes, :data:`ROUGHNESS_RAMP`
+    down the image) and an occlusion map (0.4 in the bumps' hollows to 1 on their tops, ``strength`` 0.8)."""
+    y, x = (np.mgrid[0:size, 0:size] + 0.5) / size
+    mr = np.zeros((size, size, 3), np.uint8)
+    mr[..., 2] = np.where((x * 8).astype(int) % 2 == 0, 255, 0)
+    lo, hi = ROUGHNESS_RAMP
+    mr[..., 1] = np.round(255 * (lo + (hi - lo) * y)).astype(np.uint8)
+    write_png_u8(folder / "asset_normal.png", normal_map_from_height(textured.bumps_height(size, 8), NORMAL_SCALE))
+    write_png_u8(folder / "asset_mr.png", mr)
+    occ = np.round(255 * (0.4 + 0.6 * textured.bumps_height(size, 8))).astype(np.uint8)
+    write_png_u8(folder / "asset_occlusion.png", np.repeat(occ[..., None], 3, axis=2))
+    return {"normalTexture": ("asset_normal.png", {}), "metallicRoughnessTexture": ("asset_mr.png", {}),
+            "occlusionTexture": ("asset_occlusion.png", {"strength": 0.8})}
 
 
 def _render_ratio(a, b, cam, light) -> float:
@@ -123,11 +148,24 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
                 row["bytes_per_vertex_mapped_over_plain"] = round(_bytes_per_vertex(p) / _bytes_per_vertex(p0), 3)
             rows.append(row)
             pictures.append((name, want, img, ref))
+        # the glTF asset with all its maps against its own exact reference (no Mitsuba: glTF is not its format)
+        v, f, n, uv = textured.uv_sphere(rings, 2 * rings)
+        textured.write_gltf(tmp / "asset.gltf", v, f, n, uv, "body.png", write_asset_maps(tmp, 256 if quick else 512))
+        p = textured._precompute(tmp / "asset.gltf", tmp / "asset.prt", bounces=0, **budget)
+        m, _ = textured._masks(p, cam)
+        img = render.render_prt(p, cam, p.relight(light), light, background=False)
+        ref = render.reference(p, cam, light, cube=32 if quick else 64, per_pixel=True, background=False,
+                               quiet=True, bounces=0)
+        rows.append({"benchmark": BENCH, "case": "glTF asset: base colour, normal, metallic-roughness and occlusion "
+                     "maps", "size": f"{size[0]}x{size[1]}", "render_vs_own_reference": round(
+                         textured._rel_l2(img, ref, m), 4)})
+        pictures.append(("gltf_asset", ref, img, ref))
     if image_dir is not None and pictures:
         image_dir.mkdir(parents=True, exist_ok=True)
         write_image(image_dir / "relief.png", np.concatenate(
             [np.concatenate([w, i, r], axis=1) for _, w, i, r in pictures], axis=0), 0.0)
         rows[0]["image"] = "relief.png"
-        rows[0]["panels"] = ("Mitsuba 3 direct | allfreq render | allfreq reference --per-pixel, one row a case: "
+        rows[0]["panels"] = ("Mitsuba 3 direct | allfreq render | allfreq reference --per-pixel, one row a case "
+                             "(the glTF asset's first panel its reference): "
                              + ", ".join(n for n, _, _, _ in pictures))
     return rows

@@ -455,7 +455,7 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
                                    + w10 * G(${k}, x0, y1) + w11 * G(${k}, x1, y1)) * vT${k};`).join("\n")
       + (tex.nrm ? "\n    c *= uDiffuse[0] != 0 ? dif : vec3(glo);" : "")}
     ${tex.parts > 1 && !tex.split ? "c *= r;  // tail ratio: the material's own view maps times r" : ""}
-    ${tex.occ ? "c *= texOcc().r;  // glTF occlusion: the transport's light, not the sharp lights (texture.occlusion)" : ""}
+    ${tex.occ ? "c *= texOcc().r;  // glTF occlusion: the environment's light (the tail, the window), not the sharp lights" : ""}
     c *= uScale;  // t arrives divided by the frame's scale
     ${sharp && !perVertex ? `float vv[16] = float[16](vV0.x, vV0.y, vV0.z, vV0.w, vV1.x, vV1.y, vV1.z,
                               vV1.w, vV2.x, vV2.y, vV2.z, vV2.w, vV3.x, vV3.y, vV3.z, vV3.w);
@@ -466,7 +466,7 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
     c += sharpSum(q, tq, bq, o, vv);` : "c += sharpSum(n, t, b, o, vv);"}` : ""}
     ${perVertex ? (tex.parts > 1 ? "c += vSharp * r;  // a drag's preview: at the material's own colour, times r"
                                  : "c += vSharp;") : ""}
-    ${tex.lobe && !perVertex ? (tex.nrm ? "c += lobeSum(q, tq, bq, o);" : "c += lobeSum(n, t, b, o);") : ""}
+    ${tex.lobe && !perVertex ? `c += ${tex.occ ? "texOcc().r * " : ""}lobeSum(${tex.nrm ? "q, tq, bq" : "n, t, b"}, o);` : ""}
     ${tex.col && !(tex.parts > 1) ? "c *= vCol;" : ""}
     ${tex.base && !(tex.parts > 1) ? "c *= texBase();" : ""}
     ${tex.emit ? "c += texEmit();" : ""}
