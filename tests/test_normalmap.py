@@ -431,6 +431,11 @@ MITSUBA_RELIEF_TOL = 0.06
 #: The issue's bound on a glTF asset with base-colour, normal, metallic-roughness and occlusion maps against its
 #: own ``reference --per-pixel``.
 GLTF_ASSET_TOL = 0.05
+#: A gold roughconductor with a textured alpha against Mitsuba (the issue names no number: the normal map's 6% at
+#: full size, where it measured 4.6%; the quick run's 96 × 72 pixels at 256 samples measured 5.4%, and its
+#: reference 3.6% from Mitsuba): the per-pixel terms exact, the tail's three roughness levels, no window for the
+#: α 0.15 stripe.
+ALPHA_QUICK_TOL = 0.07
 
 
 def test_the_relief_suites_quick_rows_meet_the_issues_targets(quick_rows):
@@ -446,3 +451,5 @@ def test_the_relief_suites_quick_rows_meet_the_issues_targets(quick_rows):
     assert rows["normalmap around the textured diffuse"]["bytes_per_vertex_mapped_over_plain"] <= 1.0
     asset = rows["glTF asset: base colour, normal, metallic-roughness and occlusion maps"]
     assert asset["render_vs_own_reference"] <= GLTF_ASSET_TOL, asset
+    alpha = rows["roughconductor (gold) with a textured alpha"]
+    assert alpha["object_rel_l2"] <= ALPHA_QUICK_TOL and alpha["reference_vs_mitsuba"] <= ALPHA_QUICK_TOL, alpha

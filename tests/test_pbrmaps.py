@@ -149,3 +149,50 @@ def test_occlusion_strength_zero_is_no_occlusion(tmp_path, strength):
         assert np.abs(a - b)[m].max() <= OCCLUSION_RTOL * b[m].max()
     else:
         assert a[m].mean() < 0.9 * b[m].mean()
+
+
+#: Our rough conductor at a texel's α against Mitsuba's ``roughconductor`` with that textured ``alpha``
+#: (``mi.BSDF.eval``, RGB): the same model, float64 against float32, the texel decoded from sRGB by both
+#: (measured 1.5e-6 with GGX, 7.7e-6 with Beckmann).
+ALPHA_EVAL_RTOL = 1e-4
+
+
+@pytest.mark.parametrize("distribution", ["ggx", "beckmann"])
+def test_a_textured_alpha_evaluates_as_mitsubas(tmp_path, rng, distribution):
+    """A gold ``roughconductor`` whose ``alpha`` is an 8-bit sRGB bitmap (Mitsuba decodes it: ``raw`` false),
+    read by our XML reader: the object's roughness texture at the hit's (u, v), and the conductor evaluated at
+    that α (:meth:`allfreq.brdf.microfacet.RoughConductor.eval_alpha`), against Mitsuba's ``eval`` at 200 random
+    direction pairs."""
+    from allfreq.bench import mitsuba_xml
+    from allfreq.formats import load_scene
+    from allfreq.formats.mitsuba import scalar_variant
+    from allfreq.texture import TexturedBRDF
+
+    write_png_u8(tmp_path / "alpha.png", np.full((4, 4, 3), 160, np.uint8))
+    bsdf = {"type": "roughconductor", "distribution": distribution, "material": "Au",
+            "alpha": {"type": "bitmap", "filename": "alpha.png"}}
+    xml = mitsuba_xml.write_xml(tmp_path / "a.xml", {"type": "scene", "s": {"type": "rectangle", "bsdf": bsdf}})
+    sc = load_scene(xml)
+    obj = sc.objects[0]
+    rough = first(obj.textures, "roughness")
+    assert rough is not None
+    mat = TexturedBRDF(obj.brdf, None, False, None, rough)
+    d = rng.normal(size=(400, 3))
+    d[:, 2] = np.abs(d[:, 2])
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    views, lights = d[:200], d[200:]
+    with scalar_variant() as m:
+        scene = m.load_file(str(xml))
+        si = scene.ray_intersect(m.Ray3f(m.Point3f(0.1, 0.2, 5.0), m.Vector3f(0.0, 0.0, -1.0)))
+        b, ctx = si.bsdf(), m.BSDFContext()
+        theirs = np.zeros((200, 3))
+        for i, (v, lt) in enumerate(zip(views, lights, strict=True)):
+            si.wi = m.Vector3f(*v)
+            theirs[i] = np.array(b.eval(ctx, si, m.Vector3f(*lt)))
+        uv = np.array(si.uv, dtype=np.float64)
+    colour = mat.colour(np.tile(uv, (200, 1)), None, None, 200)
+    mine = mat.eval(lights, views, colour) * lights[:, 2:3]
+    floor = 1e-3 * np.abs(theirs).max()
+    err = np.abs(mine - theirs) / np.maximum(np.abs(theirs), floor)
+    print(f"{distribution}: α {colour[0, 4]:.4f}, max relative error {err.max():.2e}")
+    assert err.max() < ALPHA_EVAL_RTOL, err.max()

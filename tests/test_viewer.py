@@ -504,6 +504,27 @@ def test_page_draws_and_matches_render(browser, server, tmp_path, side):
     assert (shot[exterior] == 0).all()  # background off: black where the rays miss
 
 
+def _sphere_shot_and_render(browser, url, viewer):
+    """The page at ``url`` framing the bench's textured sphere (panel collapsed, no background), settled, and
+    ``render --spp 1`` of the same view and light: ``(screenshot, render, camera, light)``, both tone-mapped
+    float64 ``(240, 320, 3)``."""
+    from allfreq.images import tonemap
+
+    page = _open(browser, url)
+    origin, target = [0.0, 1.2, 2.4], [0.0, 0.75, 0.0]
+    page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
+    page.locator("#collapse").click()
+    page.locator("#background").uncheck()
+    _settle(page)
+    shot = _snapshot(page).astype(np.float64)
+    page.close()
+    light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
+    cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
+    want = tonemap(render.render_prt(viewer.scene, cam, viewer.scene.relight(light), light, spp=1,
+                                     background=False)).astype(np.float64)
+    return shot, want, cam, light
+
+
 #: The sphere's BSDF in the textured page test: Mitsuba's diffuse, and a rough plastic whose texture gives the
 #: colour of its diffuse part only (colour parts: the page sums the parts' tables and view maps per pixel).
 PAGE_TEXTURED_BSDFS = {
@@ -534,6 +555,10 @@ PAGE_TEXTURED_BSDFS = {
     "bumpmap": lambda body: {"type": "bumpmap", "scale": 0.15,
                              "height": {"type": "bitmap", "filename": "height.png", "raw": True},
                              "bsdf": {"type": "diffuse", "reflectance": body}},
+    # Mitsuba's textured alpha on a gold conductor: the page evaluates the conductor at each pixel's alpha for the
+    # sharp lights (shaders.js brdfConductor), the tail blends its roughness levels
+    "alpha-conductor": lambda body: {"type": "roughconductor", "distribution": "ggx", "material": "Au",
+                                     "alpha": {"type": "bitmap", "filename": "alpha.png", "raw": True}},
 }
 #: The normal and bump maps of the textured page test change the picture by more than this (sRGB levels, mean
 #: over the sphere; measured 17 to 25): the screenshot's agreement is not the unperturbed frame's.
@@ -557,7 +582,7 @@ def test_the_page_draws_textures_as_render_does(browser, tmp_path_factory, bsdf,
     from allfreq.images import tonemap, write_png_u8
     from allfreq.normalmap import normal_map_from_height
 
-    if bsdf in ("diffuse", "mask", "blend-sun", "normalmap-mask", "bumpmap") and tail == "ratio":
+    if bsdf in ("diffuse", "mask", "blend-sun", "normalmap-mask", "bumpmap", "alpha-conductor") and tail == "ratio":
         pytest.skip("no tail to choose (a diffuse texture scales the whole BRDF; a blend's weight needs the split)")
     tmp = tmp_path_factory.mktemp("textured_view")
     x = np.arange(64)
@@ -566,6 +591,8 @@ def test_the_page_draws_textures_as_render_does(browser, tmp_path_factory, bsdf,
     write_png_u8(tmp / "bumps.png", normal_map_from_height(textured.bumps_height(64, 4), 0.06))
     write_png_u8(tmp / "height.png", np.repeat(np.round(255 * textured.bumps_height(64, 4)).astype(np.uint8)[..., None],
                                                3, axis=2))
+    write_png_u8(tmp / "alpha.png", np.repeat(np.tile(np.round(255 * (0.2 + 0.4 * (x // 16) / 3)).astype(np.uint8),
+                                                      (32, 1))[..., None], 3, axis=2))
     xml = textured.write_scene(tmp, (64, 48), 4, rings=16, texture_size=64, bsdf=PAGE_TEXTURED_BSDFS[bsdf],
                                emitters=PAGE_SUN if bsdf in ("blend-sun", "normalmap-mask") else None)
     out = tmp / "t.prt"
@@ -580,18 +607,8 @@ def test_the_page_draws_textures_as_render_does(browser, tmp_path_factory, bsdf,
     url, stop = start_background(viewer)
     try:
         # the relief's light moments from both light sides: the page's own (envlight.js) and the server's frames
-        page = _open(browser, url + {"normalmap-mask": "?side=page", "normalmap-plastic": "?side=server"}.get(bsdf, ""))
-        origin, target = [0.0, 1.2, 2.4], [0.0, 0.75, 0.0]
-        page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
-        page.locator("#collapse").click()
-        page.locator("#background").uncheck()
-        _settle(page)
-        shot = _snapshot(page).astype(np.float64)
-        page.close()
-        light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
-        cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
-        want = tonemap(render.render_prt(viewer.scene, cam, viewer.scene.relight(light), light, spp=1,
-                                         background=False)).astype(np.float64)
+        shot, want, cam, light = _sphere_shot_and_render(
+            browser, url + {"normalmap-mask": "?side=page", "normalmap-plastic": "?side=server"}.get(bsdf, ""), viewer)
         hits = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)), cam.rays().reshape(-1, 3))
         tri = hits.tri.reshape(240, 320)
         sphere = (tri >= 0) & (tri < viewer.scene.objects[0].meta["face_range"][1])
@@ -1195,7 +1212,7 @@ def test_the_page_draws_a_gltf_asset_with_all_its_maps(browser, tmp_path):
     levels and the model at every pixel for the sharp lights) and an occlusion map (on the transport's light):
     the page against ``render --spp 1``, to the untextured screenshot's tolerance, on both light sides."""
     from allfreq.bench import textured
-    from allfreq.images import tonemap, write_png_u8
+    from allfreq.images import write_png_u8
     from allfreq.normalmap import normal_map_from_height
 
     s = 64
@@ -1221,18 +1238,7 @@ def test_the_page_draws_a_gltf_asset_with_all_its_maps(browser, tmp_path):
     url, stop = start_background(viewer)
     try:
         for side in ("server", "page"):
-            page = _open(browser, url + f"?side={side}")
-            origin, target = [0.0, 1.2, 2.4], [0.0, 0.75, 0.0]
-            page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
-            page.locator("#collapse").click()
-            page.locator("#background").uncheck()
-            _settle(page)
-            shot = _snapshot(page).astype(np.float64)
-            page.close()
-            light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
-            cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
-            want = tonemap(render.render_prt(viewer.scene, cam, viewer.scene.relight(light), light, spp=1,
-                                             background=False)).astype(np.float64)
+            shot, want, cam, light = _sphere_shot_and_render(browser, url + f"?side={side}", viewer)
             tri = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)),
                                                  cam.rays().reshape(-1, 3)).tri.reshape(240, 320)
             sphere = tri >= 0

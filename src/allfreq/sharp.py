@@ -21,7 +21,7 @@ from . import cubemap
 from .brdftable import _lookup_one, as_parts
 
 __all__ = ["light_visibility", "texel_major", "shade_sharp", "shade_sharp_normal", "normal_profile", "orthonormal",
-           "shade_sharp_gltf"]
+           "shade_sharp_gltf", "shade_sharp_conductor", "shade_sharp_rough"]
 
 #: Vertices per block of the texel-major lookup and transpose (a block's bytes of one texel row share cache lines).
 BLOCK = 4096
@@ -202,6 +202,22 @@ def _ggx_g1(vx, vy, vz, hx, hy, hz, a2):
     return 2.0 / (1.0 + math.sqrt(1.0 + a2 * xy / (vz * vz)))
 
 
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _light_half(dx, dy, dz, nx, ny, nz, tx, ty, tz, bx, by, bz, lx, ly, lz):
+    """The light direction ``d`` in the frame ``(t, b, n)`` and the unit half vector with the local view ``l``:
+    ``(ix, iy, iz, hx, hy, hz)``, ``iz`` 0 where the light is below the horizon or the two are opposite."""
+    iz = dx * nx + dy * ny + dz * nz
+    if iz <= 0.0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 1.0
+    ix = dx * tx + dy * ty + dz * tz
+    iy = dx * bx + dy * by + dz * bz
+    hx, hy, hz = ix + lx, iy + ly, iz + lz
+    hn = math.sqrt(hx * hx + hy * hy + hz * hz)
+    if hn < 1e-12:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 1.0
+    return ix, iy, iz, hx / hn, hy / hn, hz / hn
+
+
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
 def _shade_sharp_gltf(vis, nrm, tng, wo, ldirs, lpow, colour, metal, rough, horizon_z, f0d, min_alpha, out):
     for i in nb.prange(out.shape[0]):
@@ -216,17 +232,10 @@ def _shade_sharp_gltf(vis, nrm, tng, wo, ldirs, lpow, colour, metal, rough, hori
             v = vis[i, j]
             if v <= 0.0:
                 continue
-            dx, dy, dz = ldirs[j, 0], ldirs[j, 1], ldirs[j, 2]
-            iz = dx * nx + dy * ny + dz * nz
+            ix, iy, iz, hx, hy, hz = _light_half(ldirs[j, 0], ldirs[j, 1], ldirs[j, 2], nx, ny, nz, tx, ty, tz, bx,
+                                                 by, bz, lx, ly, lz)
             if iz <= 0.0:
                 continue
-            ix = dx * tx + dy * ty + dz * tz
-            iy = dx * bx + dy * by + dz * bz
-            hx, hy, hz = ix + lx, iy + ly, iz + lz
-            hn = math.sqrt(hx * hx + hy * hy + hz * hz)
-            if hn < 1e-12:
-                continue
-            hx, hy, hz = hx / hn, hy / hn, hz / hn
             d = 0.0
             if hz > 0.0:
                 q = (hx * hx + hy * hy) / a2 + hz * hz
@@ -257,6 +266,106 @@ def shade_sharp_gltf(vis: np.ndarray, normals: np.ndarray, tangents: np.ndarray,
     _shade_sharp_gltf(np.ascontiguousarray(vis, dtype=np.float32), f64(normals), f64(tangents), f64(wo),
                       f64(directions), f64(power), f64(colour), f64(metallic), f64(roughness), float(horizon_z),
                       GLTF_F0, GLTF_MIN_ALPHA, out)
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _beckmann_g1(vx, vy, vz, hx, hy, hz, a2):
+    """Smith's Beckmann masking in Mitsuba's rational form (:func:`allfreq.brdf.microfacet.smith_g1`)."""
+    if (vx * hx + vy * hy + vz * hz) * vz <= 0.0:
+        return 0.0
+    xy = vx * vx + vy * vy
+    if xy == 0.0:
+        return 1.0
+    a = 1.0 / math.sqrt(a2 * xy / (vz * vz))
+    if a >= 1.6:
+        return 1.0
+    return (3.535 * a + 2.181 * a * a) / (1.0 + 2.276 * a + 2.577 * a * a)
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _fresnel_conductor(c, eta, k):
+    """:func:`allfreq.brdf.microfacet.fresnel_conductor` of one channel."""
+    c = min(max(c, 0.0), 1.0)
+    c2 = c * c
+    s2 = 1.0 - c2
+    t = eta * eta - k * k - s2
+    a2b2 = math.sqrt(max(t * t + 4.0 * eta * eta * k * k, 0.0))
+    a = math.sqrt(max(0.5 * (a2b2 + t), 0.0))
+    t1 = a2b2 + c2
+    t2 = 2.0 * a * c
+    rs = (t1 - t2) / (t1 + t2)
+    t3 = a2b2 * c2 + s2 * s2
+    t4 = t2 * s2
+    rp = rs * (t3 - t4) / (t3 + t4)
+    return 0.5 * (rs + rp)
+
+
+@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
+def _shade_sharp_conductor(vis, nrm, tng, wo, ldirs, lpow, colour, alpha, horizon_z, eta, k, ggx, a_lo, a_hi, out):
+    for i in nb.prange(out.shape[0]):
+        nx, ny, nz, tx, ty, tz, bx, by, bz = orthonormal(nrm[i, 0], nrm[i, 1], nrm[i, 2], tng[i, 0], tng[i, 1],
+                                                         tng[i, 2])
+        lx, ly, lz = local_view(wo[i, 0], wo[i, 1], wo[i, 2], nx, ny, nz, tx, ty, tz, bx, by, bz, horizon_z)
+        a = min(max(alpha[i], a_lo), a_hi)
+        a2 = a * a
+        acc = np.zeros(3)
+        for j in range(ldirs.shape[0]):
+            v = vis[i, j]
+            if v <= 0.0:
+                continue
+            ix, iy, iz, hx, hy, hz = _light_half(ldirs[j, 0], ldirs[j, 1], ldirs[j, 2], nx, ny, nz, tx, ty, tz, bx,
+                                                 by, bz, lx, ly, lz)
+            if iz <= 0.0:
+                continue
+            d = 0.0
+            if hz > 0.0:
+                if ggx:
+                    q = (hx * hx + hy * hy) / a2 + hz * hz
+                    d = 1.0 / (math.pi * a2 * q * q)
+                    g = _ggx_g1(ix, iy, iz, hx, hy, hz, a2) * _ggx_g1(lx, ly, lz, hx, hy, hz, a2)
+                else:
+                    z2 = hz * hz
+                    d = math.exp(-(hx * hx + hy * hy) / (a2 * z2)) / (math.pi * a2 * z2 * z2)
+                    g = _beckmann_g1(ix, iy, iz, hx, hy, hz, a2) * _beckmann_g1(lx, ly, lz, hx, hy, hz, a2)
+                d *= g
+            lobe = d / (4.0 * iz * lz)
+            ch = ix * hx + iy * hy + iz * hz
+            for c in range(3):
+                f = 1.0 if eta[c] <= 0.0 else _fresnel_conductor(ch, eta[c], k[c])
+                acc[c] += v * iz * colour[i, c] * f * lobe * lpow[j, c]
+        out[i, 0] += acc[0]
+        out[i, 1] += acc[1]
+        out[i, 2] += acc[2]
+
+
+def shade_sharp_conductor(vis: np.ndarray, normals: np.ndarray, tangents: np.ndarray, wo: np.ndarray,
+                          directions: np.ndarray, power: np.ndarray, brdf, colour: np.ndarray, alpha: np.ndarray,
+                          out: np.ndarray, horizon_z: float = 1e-3) -> None:
+    """:func:`shade_sharp` for a ``roughconductor`` at each point's own ``specular_reflectance`` ``(P, 3)`` and
+    α ``(P,)`` (Mitsuba's textured alpha): the model evaluated, not tabulated
+    (:meth:`allfreq.brdf.microfacet.RoughConductor.eval_alpha`)."""
+    from .brdf.microfacet import _ALPHA
+
+    if directions.shape[0] == 0 or out.shape[0] == 0:
+        return
+    p = brdf.params
+    fresnel = (np.asarray(p["eta"]) > 0).all()
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+    _shade_sharp_conductor(np.ascontiguousarray(vis, dtype=np.float32), f64(normals), f64(tangents), f64(wo),
+                           f64(directions), f64(power), f64(colour), f64(alpha), float(horizon_z),
+                           f64(p["eta"] if fresnel else np.zeros(3)), f64(p["k"] if fresnel else np.zeros(3)),
+                           p["distribution"] == "ggx", _ALPHA["lo"], _ALPHA["hi"], out)
+
+
+def shade_sharp_rough(brdf, vis, normals, tangents, wo, directions, power, colour, mix, rough, out,
+                      horizon_z: float = 1e-3) -> None:
+    """The sharp lights of a material whose roughness varies per pixel, its model evaluated at each point: glTF's
+    pbr (:func:`shade_sharp_gltf`: colour, metallic, roughness) or a rough conductor
+    (:func:`shade_sharp_conductor`: colour, α)."""
+    if brdf.spec.get("type") == "pbr":
+        shade_sharp_gltf(vis, normals, tangents, wo, directions, power, colour, mix, rough, out, horizon_z)
+    else:
+        shade_sharp_conductor(vis, normals, tangents, wo, directions, power, brdf, colour, rough, out, horizon_z)
 
 
 #: Samples of :func:`normal_profile`, uniform in ``√(1 − cos θi)`` from 0 to 1 (θi 0 to 90°; near the normal,

@@ -420,8 +420,9 @@ class Texture:
                           + _FRAME_NOTE + ")",
                 "bump": f"bump map (height × {self.factor[0]:g}, {_convention(self)}; {_FRAME_NOTE})",
                 "metallic": f"metallic (× {self.factor[0]:g}): per pixel, exact in the colour parts' weights",
-                "roughness": f"roughness (× {self.factor[0]:g}): per pixel, exact in the sharp lights and the "
-                             "reference; the tail blends the nearest of its roughness levels",
+                "roughness": f"roughness (glTF's; Mitsuba's alpha) (× {self.factor[0]:g}): per pixel, exact in the "
+                             "sharp lights and the reference; the tail blends the nearest two of its roughness "
+                             "levels; no near-mirror window",
                 "occlusion": f"occlusion (strength {self.factor[0]:g}): multiplies the environment's light (the "
                              "transport's tail and the near-mirror window), not the sharp lights or suns (as glTF "
                              "viewers apply it to image-based light, not to punctual lights)"}[self.role]
@@ -587,8 +588,8 @@ def occlusion(textures: list, uv: np.ndarray, footprint: np.ndarray | float | No
     """``(P,)`` what the transport's light is multiplied by at ``uv``, ``1 + s (o − 1)`` for the occlusion ``o`` (the
     texel's first channel) and strength ``s`` (the texture's factor: ``1 − s + sample``), as glTF says; None
     without an occlusion texture. As glTF viewers apply it to image-based light and not to punctual lights, it
-    multiplies the tail (the environment's light through the transport, its bounce included) and not the sharp
-    lights nor the near-mirror window, which are shaded per pixel."""
+    multiplies the environment's light (the tail through the transport, its bounce included, and the near-mirror
+    window) and not the sharp lights or suns, which are shaded apart (:func:`allfreq.viewside.shade_points`)."""
     tex = first(textures, "occlusion")
     if tex is None:
         return None
@@ -623,7 +624,8 @@ def colour_parts(brdf, textures: list, vertex_colours: np.ndarray | None = None)
     varies = ratio_base or mix_tex is not None or rough_tex is not None or (
         vertex_colours is not None and not np.allclose(vertex_colours, 1.0))
     gltf = brdf.spec.get("type") == "pbr" and (mix_tex is not None or rough_tex is not None)
-    if gltf:  # glTF's metallic and roughness per pixel: its parts in (c, m) and roughness levels
+    if gltf or (rough_tex is not None and hasattr(brdf, "textured_parts")):
+        # glTF's metallic and roughness per pixel (its parts in (c, m)), or Mitsuba's textured alpha: roughness levels
         dec = brdf.textured_parts(roughness_levels(rough_tex))
     else:
         dec = brdf.colour_parts() if varies else None
@@ -642,7 +644,7 @@ def colour_parts(brdf, textures: list, vertex_colours: np.ndarray | None = None)
         vc = vc[:: max(1, len(vc) // (64 if ratio.shape[0] > 1 else 4096))]
         ratio = (ratio[:, None, :] * vc[None]).reshape(-1, 3)
     nominal_mix = float(brdf.spec.get("metallic" if gltf else "weight", 0.5))
-    nominal_rough = float(brdf.spec.get("roughness", 0.5))
+    nominal_rough = brdf.nominal_rough() if hasattr(brdf, "nominal_rough") else 0.5
     mix = rough = None
     if mix_tex is not None or rough_tex is not None:  # every (weight, roughness) texel against a sample of colours
         w = None if mix_tex is None else np.clip(luminance(_scale_level(mix_tex).reshape(-1, 3)), 0.0, 1.0)
@@ -762,8 +764,11 @@ class TexturedBRDF:
             vertex_colours and self.key is not None)
         #: glTF's pbr with a per-pixel metallic or roughness: evaluated exactly at each point's (c, m, r)
         self.gltf = brdf.spec.get("type") == "pbr" and (mix_texture is not None or rough_texture is not None)
+        #: a conductor with a per-pixel α (Mitsuba's textured alpha): evaluated exactly at each point's (c, α)
+        self.alpha = rough_texture is not None and hasattr(brdf, "eval_alpha")
+        self._nominal_rough = brdf.nominal_rough() if hasattr(brdf, "nominal_rough") else 0.5
         self._parts = None
-        if self.varies and not self.gltf and (texture is None or texture.mode == "ratio"):
+        if self.varies and not self.gltf and not self.alpha and (texture is None or texture.mode == "ratio"):
             self._parts = brdf.colour_parts()
             if self._parts is None:  # a material that is linear in its colour: scaled by colour / own colour
                 own = np.broadcast_to(np.asarray(_get_path(brdf.spec, self.key), np.float64), 3)
@@ -784,7 +789,7 @@ class TexturedBRDF:
             return c
         w = scalar(self.mix_texture, uv, footprint, count,
                    self.spec.get("metallic" if self.gltf else "weight", 0.5))
-        g = scalar(self.rough_texture, uv, footprint, count, self.spec.get("roughness", 0.5))
+        g = scalar(self.rough_texture, uv, footprint, count, self._nominal_rough)
         return np.concatenate([c, w[:, None], g[:, None]], axis=1)  # the blend weight (metallic), the roughness
 
     def eval(self, wi: np.ndarray, wo: np.ndarray, colour: np.ndarray | None = None) -> np.ndarray:
@@ -806,6 +811,10 @@ class TexturedBRDF:
             m = np.broadcast_to(self.spec.get("metallic", 1.0) if mix is None else mix, (n,))
             r = np.broadcast_to(self.spec.get("roughness", 1.0) if rough is None else rough, (n,))
             return MetallicRoughness.eval_at(np.atleast_2d(wi), np.atleast_2d(wo), c, m, r)
+        if self.alpha:  # exact at each point: the conductor at its colour and α
+            n = np.atleast_2d(wi).shape[0]
+            r = np.broadcast_to(self._nominal_rough if rough is None else rough, (n,))
+            return self.brdf.eval_alpha(np.atleast_2d(wi), np.atleast_2d(wo), np.broadcast_to(colour, (n, 3)), r)
         if self.texture is not None and self.texture.mode == "scale":
             return self.brdf.eval(wi, wo) * colour
         if self._parts is None:

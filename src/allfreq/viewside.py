@@ -27,7 +27,7 @@ import numpy as np
 from . import texture as texture_mod
 from ._resample import face_st
 from .brdftable import _lookup_half, _lookup_one, as_parts
-from .sharp import local_view, shade_sharp, shade_sharp_gltf
+from .sharp import local_view, shade_sharp, shade_sharp_rough
 from .sharp import orthonormal as _orthonormal
 from .transport import _concentric
 
@@ -258,6 +258,16 @@ def roughness_at(obj, surface=None) -> np.ndarray | None:
     return np.clip(texture_mod.luminance(tex.sample(*surface.coordinates())), 0.0, 1.0)
 
 
+def material(obj):
+    """The object's material as a BRDF (:func:`allfreq.brdf.load_dict` of its ``meta["material"]``), made once."""
+    got = obj.__dict__.get("_material")
+    if got is None:
+        from . import brdf as brdf_mod
+
+        got = obj.__dict__["_material"] = brdf_mod.load_dict(obj.meta["material"])
+    return got
+
+
 def diffuse_parts(obj) -> np.ndarray:
     """``(P,)`` bool: which of an object's colour parts (or, without parts, its material: ``(1,)``) are
     diffuse-like, from their view maps: the terms past the first hold under
@@ -302,11 +312,11 @@ def _shade_parts(obj, parts, t, nrm, tng, wo, out, vis, transfer, surface, facto
         rr = r if dif is None else r * (dif if diffuse_parts(obj)[0] else glo[:, None])
         shade(tt, fn, ft, np.ascontiguousarray(fw), obj.factorization.view_maps[None, :k], out, rr[:, None, :])
     tables = obj.part_tables if obj.part_tables is not None else obj.brdf_table
-    if vis is not None and parts.roughens:  # a roughness per pixel: glTF's model itself at every pixel
+    if vis is not None and parts.roughens:  # a roughness per pixel: the model itself at every pixel
         n = out.shape[0]
-        shade_sharp_gltf(vis, nrm, tng, wo, transfer.light_dirs, transfer.light_power, parts.colour[None] * r,
-                         np.full(n, parts.mix) if mix is None else mix, np.full(n, parts.rough) if rough is None
-                         else rough, out, HORIZON_Z)
+        shade_sharp_rough(material(obj), vis, nrm, tng, wo, transfer.light_dirs, transfer.light_power,
+                          parts.colour[None] * r, np.full(n, parts.mix) if mix is None else mix,
+                          np.full(n, parts.rough) if rough is None else rough, out, HORIZON_Z)
     elif vis is not None:
         shade_sharp(vis, nrm, tng, wo, transfer.light_dirs, transfer.light_power, tables, out, HORIZON_Z, beta)
     if lobe is not None:

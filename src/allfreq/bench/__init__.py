@@ -8,9 +8,9 @@ error against the reference over K, M, N and the cube size), ``sh`` (spherical h
 ``mitsuba`` (an external cross-check, skipped without Mitsuba 3), ``glossy`` (the glossy representations
 against the reference and, where installed, Mitsuba 3: issue 11), ``formats`` (Mitsuba XML scenes end to end),
 ``textures`` (a textured asset through the XML, glTF and OBJ readers against Mitsuba 3), ``materials`` (Mitsuba's
-plastic, blend, principled and suns on it, against Mitsuba 3), ``relief`` (normal and bump maps on it, against
-Mitsuba 3). ``--results
-docs/results.md`` writes the page of tables and plots; ``--report docs/results.json`` makes it again from a saved run.
+plastic, blend, principled and suns on it, against Mitsuba 3), ``relief`` (normal and bump maps, a textured alpha
+and a glTF asset's maps on it, against Mitsuba 3 and the exact reference). ``--results docs/results.md`` writes
+the page of tables and plots; ``--report docs/results.json`` makes it again from a saved run.
 """
 
 from __future__ import annotations

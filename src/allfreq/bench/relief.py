@@ -11,6 +11,7 @@ Rows (object pixels: the sphere's, eroded by one pixel):
   much the map changes the picture);
 - the costs, on the same mesh and settings: the render time, the light change and the transport's bytes per
   vertex with the normal map over without (the median of back-to-back pairs);
+- a gold ``roughconductor`` with a textured ``alpha`` (:data:`ALPHA_STRIPES`), against Mitsuba and the reference;
 - the sphere as a glTF asset with all four maps (base colour, normal, metallic-roughness: metal stripes and a
   roughness ramp, occlusion) under the same sky, ``render`` against its own ``reference --per-pixel``.
 """
@@ -31,7 +32,7 @@ from . import mitsuba_xml, textured
 from .materials import _bytes_per_vertex, _relight_ratio
 from .mitsuba_check import load_mitsuba
 
-__all__ = ["run", "NORMAL_SCALE", "BUMP_SCALE", "write_asset_maps"]
+__all__ = ["run", "NORMAL_SCALE", "BUMP_SCALE", "write_asset_maps", "ALPHA_STRIPES", "write_alpha_stripes"]
 
 BENCH = "normal and bump maps vs Mitsuba"
 #: The normal map's height scale (over the texture coordinates): bumps tilted up to about 20°.
@@ -65,6 +66,22 @@ def _conductor(_body):
 #: (GGX α 0.09–0.81). Below about 0.3 the tail's roughness levels leave the near-mirror's sharp reflections out
 #: (no window with a per-pixel roughness: docs/textures.md).
 ROUGHNESS_RAMP = (0.3, 0.9)
+
+
+#: The textured alpha's stripes (8 across u, these three values in turn): GGX α from a near-mirror to rough.
+ALPHA_STRIPES = (0.15, 0.375, 0.6)
+
+
+def write_alpha_stripes(path: Path, size: int = 128) -> None:
+    """A linear (``raw``) 8-bit map of :data:`ALPHA_STRIPES` in vertical stripes, for a textured ``alpha``."""
+    x = (np.arange(size) + 0.5) / size
+    a = np.asarray(ALPHA_STRIPES)[(x * 8).astype(int) % len(ALPHA_STRIPES)]
+    write_png_u8(path, np.repeat(np.tile(np.round(255 * a).astype(np.uint8), (size, 1))[..., None], 3, axis=2))
+
+
+def _alpha_conductor(_body):
+    return {"type": "roughconductor", "distribution": "ggx", "material": "Au",
+            "alpha": {"type": "bitmap", "filename": "alpha.png", "raw": True}}
 
 
 def write_asset_maps(folder: Path, size: int = 256) -> dict:
@@ -148,6 +165,17 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
                 row["bytes_per_vertex_mapped_over_plain"] = round(_bytes_per_vertex(p) / _bytes_per_vertex(p0), 3)
             rows.append(row)
             pictures.append((name, want, img, ref))
+        # Mitsuba's textured alpha (the per-pixel terms exact, the tail's roughness levels)
+        write_alpha_stripes(tmp / "alpha.png")
+        p, img, want, mask, light = case("alpha_conductor", _alpha_conductor)
+        ref = render.reference(p, cam, light, cube=32 if quick else 64, per_pixel=True, background=False,
+                               quiet=True, bounces=0)
+        rows.append({"benchmark": BENCH, "case": "roughconductor (gold) with a textured alpha",
+                     "size": f"{size[0]}x{size[1]}", "mitsuba_spp": spp,
+                     "object_rel_l2": round(textured._rel_l2(img, want, mask), 4),
+                     "reference_vs_mitsuba": round(textured._rel_l2(ref, want, mask), 4),
+                     "render_vs_own_reference": round(textured._rel_l2(img, ref, mask), 4)})
+        pictures.append(("alpha_conductor", want, img, ref))
         # the glTF asset with all its maps against its own exact reference (no Mitsuba: glTF is not its format)
         v, f, n, uv = textured.uv_sphere(rings, 2 * rings)
         textured.write_gltf(tmp / "asset.gltf", v, f, n, uv, "body.png", write_asset_maps(tmp, 256 if quick else 512))

@@ -86,14 +86,16 @@ INTRO = {
                   "texture shows here). *bytes_per_vertex_over_constant* and *light_change_over_constant*: the "
                   "textured file against the same scene with the texture's mean (the light change the median of 9 "
                   "back-to-back pairs)."),
-    "relief": ("Normal and bump maps (issue 40)",
+    "relief": ("Normal and bump maps, per-pixel roughness and occlusion (issue 40)",
                "The textured sphere of the textures suite on its floor under the sun-and-sky map, its BSDF wrapped "
-               "in Mitsuba's `normalmap` (a map of rounded bumps made in code, tilts up to about 40°) or `bumpmap` "
-               "(the same height), against Mitsuba 3 `direct` of the same XML and against allfreq's own "
+               "in Mitsuba's `normalmap` (a map of rounded bumps made in code, tilts up to about 20°) or `bumpmap` "
+               "(the same height), or a gold `roughconductor` with a textured `alpha` (stripes of α 0.15, 0.375 "
+               "and 0.6), against Mitsuba 3 `direct` of the same XML and against allfreq's own "
                "`reference --per-pixel` (the exact model at every pixel: *render_vs_own_reference* is the tail's "
                "approximation alone). *mitsuba_unmapped_vs_mapped*: Mitsuba's render without the map against "
                "with it (what ignoring the map would cost). The cost ratios are medians of back-to-back pairs "
-               "of the mapped scene and the same scene without its map, on the same mesh and settings."),
+               "of the mapped scene and the same scene without its map, on the same mesh and settings. The glTF "
+               "asset (base colour, normal, metallic-roughness and occlusion maps) is held to its own reference."),
     "formats": ("Scene formats: a Mitsuba XML scene, rendered by allfreq and by Mitsuba (issue 14)",
                 "The command-line path: `allfreq precompute scene.xml` (read through Mitsuba's parser; the floor "
                 "is a Mitsuba `rectangle` of 2 triangles that refinement splits) and `allfreq render scene.prt` "

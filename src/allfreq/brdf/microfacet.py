@@ -177,6 +177,50 @@ class RoughConductor(_Microfacet):
         return Decomposition([PartBRDF(self._white, self.spec, 0, self.isotropic, True)], [Weight(colour="c")],
                              "specular_reflectance")
 
+    #: The parameter a roughness texture stands for (Mitsuba's textured ``alpha``: the texel is α itself).
+    ROUGH_KEY = "alpha"
+
+    def nominal_rough(self) -> float:
+        """The roughness the hats read where no texture gives it: the material's own α."""
+        return float(self.params["alpha_u"])
+
+    def textured_parts(self, levels: list[float] | None = None) -> Decomposition:
+        """The decomposition for a per-pixel α (Mitsuba's textured ``alpha``): one part a level of α (ascending),
+        ``F D G / (4 cos θi cos θo)`` at that α, weighted by ``specular_reflectance`` times the hat of the pixel's
+        α about the level: between two levels the BRDF is their blend, an approximation the tail takes (the
+        per-pixel terms evaluate the exact model instead: :meth:`eval_alpha`)."""
+        if not self.isotropic:
+            raise SpecError("a textured alpha needs an isotropic roughconductor (alpha, not alpha_u / alpha_v)")
+        alphas = [self.nominal_rough()] if not levels else [float(a) for a in levels]
+        parts, weights = [], []
+        for i, a in enumerate(alphas):
+            at = self.with_alpha(a)
+            hat = None if len(alphas) == 1 else (alphas[max(i - 1, 0)], a, alphas[min(i + 1, len(alphas) - 1)])
+            parts.append(PartBRDF(at._white, at.spec, i, True, True))
+            weights.append(Weight(colour="c", rough=hat))
+        return Decomposition(parts, weights, "specular_reflectance")
+
+    def with_alpha(self, alpha: float) -> RoughConductor:
+        """The same conductor at the isotropic roughness ``alpha``."""
+        spec = {k: v for k, v in self.spec.items() if k not in ("alpha", "alpha_u", "alpha_v")}
+        spec["alpha"] = float(np.clip(alpha, _ALPHA["lo"], _ALPHA["hi"]))
+        return RoughConductor.from_dict(spec)
+
+    def eval_alpha(self, wi: np.ndarray, wo: np.ndarray, colour: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+        """The model ``(n, 3)`` at each direction pair's own ``specular_reflectance`` ``(n, 3)`` and α ``(n,)`` (a
+        textured α at its pixels: the reference, the per-pixel terms)."""
+        p = self.params
+        a = np.clip(np.asarray(alpha, dtype=np.float64), _ALPHA["lo"], _ALPHA["hi"])
+        m = _norm(wi + wo)
+        d = ggx_d(m, a, a) if p["distribution"] == "ggx" else beckmann_d(m, a, a)
+        g = smith_g1(wi, m, a, a, p["distribution"]) * smith_g1(wo, m, a, a, p["distribution"])
+        lobe = d * g / (4.0 * wi[:, 2] * wo[:, 2])
+        if (p["eta"] > 0).all():
+            f = fresnel_conductor(np.sum(wi * m, axis=-1), p["eta"], p["k"])
+        else:
+            f = np.ones((wi.shape[0], 3))
+        return lobe[:, None] * f * np.asarray(colour, dtype=np.float64)
+
 
 #: The glTF 2.0 dielectric reflectance at normal incidence (Appendix B of the specification).
 GLTF_F0 = 0.04
@@ -243,6 +287,13 @@ class MetallicRoughness(BRDF):
             parts.append(PartBRDF(part_c, self.spec, 2))
             weights.append(Weight(colour="c_c"))
         return Decomposition(parts, weights, "base_color")
+
+    #: The parameter a roughness texture stands for (glTF's green channel: α = roughness²).
+    ROUGH_KEY = "roughness"
+
+    def nominal_rough(self) -> float:
+        """The roughness the hats read where no texture gives it: the material's own."""
+        return float(self.params["roughness"])
 
     def textured_parts(self, levels: list[float] | None = None) -> Decomposition:
         """The decomposition for a per-pixel metallic and roughness (glTF's metallic-roughness texture): ``f = A +

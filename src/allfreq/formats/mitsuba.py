@@ -304,11 +304,14 @@ class _Reader:
             distribution = "ggx"
         elif f"{prefix}alpha_u.value" in params or f"{prefix}alpha_u" in params:
             alpha = {"alpha_u": get("alpha_u"), "alpha_v": get("alpha_v")}
+        elif self.texture_of(i, "alpha") is not None and plugin == "roughconductor" and not self.in_blend:
+            alpha = {"alpha": self.alpha_texture(i, params, prefix, where)}
         else:
             alpha = {"alpha": get("alpha", 0.1)}
         for k, v in alpha.items():
             if not isinstance(v, float):
-                raise SpecError(f"{where}: {k} must be a number (a textured roughness is not supported)")
+                raise SpecError(f"{where}: {k} must be a number (a textured roughness is supported on a "
+                                "roughconductor's isotropic alpha outside a blend)")
         if plugin in ("roughconductor", "conductor"):
             eta, k = get("eta", 0.0), get("k", 1.0)
             tex = self.textured(i, "specular_reflectance", params, prefix, where, colour_mode)
@@ -407,6 +410,16 @@ class _Reader:
             tex.set_factor(_single(float(scale)))
         self.textures.append(tex)
         return self.bsdf(subs[0], params, prefix + "nested_bsdf.", where)
+
+    def alpha_texture(self, i: int, params, prefix: str, where: str) -> float:
+        """A ``roughconductor``'s textured ``alpha`` (``roughness`` role: the luminance of its texels is α per
+        pixel, as Mitsuba's ``eval_1`` reads it); its mean is the material's α."""
+        from ..texture import luminance
+
+        tex = self.texture(self.texture_of(i, "alpha"), params, prefix + "alpha", f"{where}: alpha", "scale")
+        tex.role = "roughness"
+        self.textures.append(tex)
+        return float(np.clip(luminance(tex.mean()), 1e-3, 1.0))
 
     def blend(self, i: int, params, prefix: str, where: str) -> dict[str, Any]:
         """``blendbsdf``: its two materials (``bsdf_0``, ``bsdf_1`` in the file's order) and its weight, a number or

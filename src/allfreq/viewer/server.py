@@ -531,8 +531,23 @@ def _parts_info(o) -> dict | None:
             # glTF's roughness per pixel: each weight's hat (lo, at, hi; at −1: none), the material's roughness,
             # and the sharp lights then evaluated from the model, from one (the material's) table
             "rough": [list(w.rough) if w.rough is not None else [0.0, -1.0, 0.0] for w in cp.weights],
-            "rough_nominal": float(cp.rough), "roughens": bool(cp.roughens),
+            "rough_nominal": float(cp.rough), "roughens": bool(cp.roughens), **_sharp_model(o),
             "tables": len(cp) if o.part_tables is not None else 1}
+
+
+def _sharp_model(o) -> dict:
+    """Which model the page's sharp lights evaluate where the roughness varies per pixel (shaders.js
+    ``SHARP_MODEL``: 1 glTF's pbr, 2 / 3 a GGX / Beckmann rough conductor with its index; 0 the tables)."""
+    spec = o.meta["material"]
+    if spec.get("type") == "pbr":
+        return {"sharp_model": 1}
+    if spec.get("type") != "roughconductor":
+        return {"sharp_model": 0}
+    prm = viewside.material(o).params
+    fresnel = bool((np.asarray(prm["eta"]) > 0).all())
+    return {"sharp_model": 2 if prm["distribution"] == "ggx" else 3,
+            "eta": [float(x) for x in (prm["eta"] if fresnel else np.zeros(3))],
+            "k": [float(x) for x in (prm["k"] if fresnel else np.zeros(3))]}
 
 
 def _relief_info(o, p) -> dict | None:

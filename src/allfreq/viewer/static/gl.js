@@ -29,7 +29,7 @@ export function programs(gl) {
   return {
     object(k, sharp, perVertex, tex = {}) {
       const key = [k, sharp, perVertex, tex.base, tex.emit, tex.col, tex.gpu, tex.lobe, tex.parts, tex.split, tex.mix,
-                   tex.cut, tex.nrm, tex.hand, tex.occ, tex.rgh, tex.gltf]
+                   tex.cut, tex.nrm, tex.hand, tex.occ, tex.rgh, tex.model]
         .map((x) => Number(x || 0)).join(":");
       if (!objects.has(key)) {
         const terms = [...Array(k).keys()];

@@ -46,9 +46,48 @@ const SHARP_BRDF = `
     vec3 f0 = 0.04 * (1.0 - gM) + gC * gM, F = f0 + (1.0 - f0) * s;
     return (1.0 - F) * gC * (1.0 - gM) / PI + F * lobe;
   }
+  // a rough conductor itself at this point's colour and alpha (gC, gR): Mitsuba's textured alpha
+  // (allfreq.sharp.shade_sharp_conductor); uCondEta.x <= 0: Fresnel 1
+  uniform vec3 uCondEta, uCondK;
+  float beckmannG1(vec3 v, vec3 h, float a2) {
+    if (dot(v, h) * v.z <= 0.0) return 0.0;
+    float xy = v.x * v.x + v.y * v.y;
+    if (xy == 0.0) return 1.0;
+    float a = 1.0 / sqrt(a2 * xy / (v.z * v.z));
+    return a >= 1.6 ? 1.0 : (3.535 * a + 2.181 * a * a) / (1.0 + 2.276 * a + 2.577 * a * a);
+  }
+  vec3 fresnelConductor(float ci, vec3 eta, vec3 k) {
+    float c = clamp(ci, 0.0, 1.0), c2 = c * c, s2 = 1.0 - c2;
+    vec3 t = eta * eta - k * k - s2;
+    vec3 a2b2 = sqrt(max(t * t + 4.0 * eta * eta * k * k, 0.0));
+    vec3 a = sqrt(max(0.5 * (a2b2 + t), 0.0));
+    vec3 t1 = a2b2 + c2, t2 = 2.0 * a * c;
+    vec3 rs = (t1 - t2) / (t1 + t2);
+    vec3 t3 = a2b2 * c2 + s2 * s2, t4 = t2 * s2;
+    return 0.5 * (rs + rs * (t3 - t4) / (t3 + t4));
+  }
+  vec3 brdfConductor(vec3 wi, vec3 wo) {
+    vec3 h = wi + wo;
+    float hn = length(h);
+    if (hn < 1e-12 || wo.z <= 0.0 || h.z <= 0.0) return vec3(0.0);
+    h /= hn;
+    float a = clamp(gR, 1e-3, 2.0), a2 = a * a, d, g;
+    if (SHARP_MODEL == 2) {
+      float q = (h.x * h.x + h.y * h.y) / a2 + h.z * h.z;
+      d = 1.0 / (PI * a2 * q * q);
+      g = ggxG1(wi, h, a2) * ggxG1(wo, h, a2);
+    } else {
+      float z2 = h.z * h.z;
+      d = exp(-(h.x * h.x + h.y * h.y) / (a2 * z2)) / (PI * a2 * z2 * z2);
+      g = beckmannG1(wi, h, a2) * beckmannG1(wo, h, a2);
+    }
+    vec3 F = uCondEta.x > 0.0 ? fresnelConductor(dot(wi, h), uCondEta, uCondK) : vec3(1.0);
+    return gC * F * (d * g / (4.0 * wi.z * wo.z));
+  }
   // the sum of the colour parts' tables with this point's weights gBeta (allfreq.brdftable._trilinear)
   vec3 brdf(vec3 wi, vec3 wo) {
-    if (GLTF_SHARP) return brdfGltf(wi, wo);
+    if (SHARP_MODEL == 1) return brdfGltf(wi, wo);
+    if (SHARP_MODEL >= 2) return brdfConductor(wi, wo);
     vec3 h = wi + wo;
     float hn = length(h);
     if (hn < 1e-12) return vec3(0.0);
@@ -228,11 +267,13 @@ const LOBE_VERTEX = `
 // the pixel's colour uPartColour * r (r: the texture's texel / mean and the vertex colours' factors), computed as
 // allfreq.brdf.parts.evaluate does; without parts PARTS is 1 and gBeta[0] is 1. The tables and (tail split) the
 // view maps come stacked by part.
-const PARTS_GLSL = (parts, gltf) => `
+const PARTS_GLSL = (parts, model) => `
   const int PARTS = ${Math.max(parts || 0, 1)};
-  const bool GLTF_SHARP = ${gltf ? "true" : "false"};
+  // the sharp lights from the model itself (a roughness per pixel): 0 the tables, 1 glTF's pbr, 2 a GGX rough
+  // conductor, 3 a Beckmann one
+  const int SHARP_MODEL = ${model | 0};
   vec3 gBeta[PARTS];
-  vec3 gC; float gM; float gR;  // glTF's colour, metallic and roughness at this point (GLTF_SHARP)
+  vec3 gC; float gM; float gR;  // the colour, metallic and roughness (or alpha) at this point (SHARP_MODEL > 0)
   ${parts > 1 ? `uniform vec3 uPartColour; uniform vec3 uPartKappa[PARTS]; uniform ivec2 uPartCode[PARTS];
   uniform float uPartFbar[PARTS]; uniform vec3 uPartNominal[PARTS]; uniform int uKall; uniform float uPartMix;
   uniform vec3 uPartRough[PARTS]; uniform float uPartRoughness;
@@ -263,7 +304,7 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   ${tex.lobe && !perVertex ? `layout(location = 13) in uvec3 aCorners; flat out uvec3 vCorners; out vec3 vBary;
   int VID() { return int(aCorners[gl_VertexID % 3]); }  // drawn unindexed: the corner's own vertex`
     : "int VID() { return gl_VertexID; }"}
-  ${PARTS_GLSL(tex.parts, tex.gltf)}
+  ${PARTS_GLSL(tex.parts, tex.model)}
   ${sharp ? SHARP_UNIFORMS + BITS_GLSL : ""}
   ${sharp && !perVertex ? VIS_SLOTS.map((i) => `out vec4 vV${i};`).join(" ") : ""}
   ${perVertex ? "const float PI = 3.14159265358979;\nuniform vec3 uEye;\nout vec3 vSharp;\n" + SHARP_BRDF : ""}
@@ -282,7 +323,7 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
       : tVaryings.map((k) => `vT${k} = aT${k};`).join("\n")}
     ${sharp && !perVertex ? VIS_SLOTS.map((i) => `vV${i} = vec4(lightVis(${4 * i}), lightVis(${4 * i + 1}), lightVis(${4 * i + 2}), lightVis(${4 * i + 3}));`).join("\n") : ""}
     ${perVertex ? `${tex.parts > 1 ? "for (int p = 0; p < PARTS; p++) gBeta[p] = uPartNominal[p];" : "gBeta[0] = vec3(1.0);"}
-    ${tex.gltf ? "gC = uPartColour; gM = uPartMix; gR = uPartRoughness;" : ""}
+    ${tex.model ? "gC = uPartColour; gM = uPartMix; gR = uPartRoughness;" : ""}
     float v[16];
     for (int j = 0; j < 16; j++) v[j] = lightVis(j);
     vec3 n = normalize(aNrm), t = normalize(aTng - dot(aTng, n) * n);
@@ -387,7 +428,7 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   ${tex.occ ? TEXTURE_GLSL("Occ") : ""}
   ${tex.rgh ? TEXTURE_GLSL("Rgh") : ""}
   ${tVaryings.map((k) => `in vec3 vT${k};`).join("\n")}
-  ${PARTS_GLSL(tex.parts, tex.gltf)}
+  ${PARTS_GLSL(tex.parts, tex.model)}
   ${tex.nrm ? RELIEF_GLSL(tex.nrm, tex.hand, tex.parts) : ""}
   uniform sampler2D uG;     // view maps: K maps of R x R texels stacked vertically (map k at rows kR..kR+R-1)
   uniform int uRes;         // R
@@ -444,7 +485,7 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
     float w = ${tex.mix ? "clamp(dot(texMix(), vec3(0.2126, 0.7152, 0.0722)), 0.0, 1.0)" : "uPartMix"};
     // glTF's roughness per pixel (its texture), else the material's
     float rg = ${tex.rgh ? "clamp(dot(texRgh(), vec3(0.2126, 0.7152, 0.0722)), 0.0, 1.0)" : "uPartRoughness"};
-    ${tex.gltf ? "gC = uPartColour * r; gM = w; gR = rg;" : ""}
+    ${tex.model ? "gC = uPartColour * r; gM = w; gR = rg;" : ""}
     for (int p = 0; p < PARTS; p++) gBeta[p] = partWeight(p, uPartColour * r, w, rg);` : "gBeta[0] = vec3(1.0);"}
     ${tex.parts > 1 && tex.split ? `for (int p = 0; p < PARTS; p++) {  // each part's own view maps (tail split)
       vec3 cp = vec3(0.0);

@@ -550,7 +550,7 @@ function start() {
     const tex = { base: !!o.baseTex, emit: !!o.emitTex, mix: !!o.mixTex, cut: !!o.cutTex, col: !!o.colors, gpu: !!tk,
                   lobe, nrm: relief ? (relief.role === "bump" ? 3 : relief.convention === "mitsuba" ? 2 : 1) : 0,
                   hand: !!relief && relief.handedness, occ: !!o.occTex, rgh: !!o.rghTex,
-                  gltf: !!o.parts && o.parts.roughens,
+                  model: o.parts && o.parts.roughens ? o.parts.sharp_model : 0,
                   parts: o.parts ? o.parts.count : 0, split: !!o.parts && o.parts.tail === "split" };
     const prog = progs.object(Math.min(o.kSent, st.k), sharp, sharp && coarse, tex), u = prog.u;
     gl.useProgram(prog.p);
@@ -606,6 +606,10 @@ function start() {
       gl.uniform1f(u.uPartMix, q.mix);
       gl.uniform3fv(u["uPartRough[0]"], q.rough.flat());
       gl.uniform1f(u.uPartRoughness, q.rough_nominal);
+      if (q.sharp_model >= 2) {
+        gl.uniform3fv(u.uCondEta, q.eta);
+        gl.uniform3fv(u.uCondK, q.k);
+      }
       gl.uniform1i(u.uKall, o.k);
     }
     gl.uniformMatrix4fv(u.uViewProj, false, vp.m);
