@@ -182,6 +182,73 @@ def test_a_cut_out_plate_casts_its_holes_shadows_as_mitsuba(tmp_path):
     assert np.ptp(img[under].sum(axis=1)) > 0.5 * want[under].sum(axis=1).max()
 
 
+#: A checker cut-out's shadow on a diffuse floor under a sun alone, against its closed form ``ρ/π E cos θ · lit``:
+#: the reference's shadow rays are exact away from the squares' edges (float32 rays; measured 2e-8 of the peak).
+CHECKER_REFERENCE_RTOL = 1e-4
+#: ``render`` reads the sun's visibility from each vertex's bits on the ``vis_cube`` (a texel of 90° / 32): its
+#: shadow edges are soft over the texel's footprint on the floor (measured: 3% from the closed form beyond it,
+#: 17–29% within 1–2 pixels of an edge, at 20k and 80k floor vertices alike), and its energy is the closed form's
+#: (measured 1.0000×).
+CHECKER_RENDER_TOL = 0.05
+CHECKER_ENERGY_TOL = 0.02
+
+
+def test_a_checker_cut_out_casts_the_checkers_projection(tmp_path):
+    """A plate at y = 0.8 cut out by Mitsuba's ``checkerboard`` (4 × 4 squares a unit of uv, the odd ones holes)
+    above a diffuse floor, lit by a tilted sun alone; a camera between them looks down at the floor. A floor point
+    is lit where the ray toward the sun passes a hole or misses the plate: its radiance is ``ρ/π E cos θ``, else 0."""
+    sun_to = np.array([0.35, 1.0, 0.25])
+    sun_to /= np.linalg.norm(sun_to)
+    e, rho = 2.0, 0.5
+    plate = {"type": "rectangle", "to_world": {"translate": (0, 0.8, 0), "scale": 0.8, "rotate": ("x", -90.0)},
+             "bsdf": {"type": "mask", "opacity": {"type": "checkerboard", "color0": 1.0, "color1": 0.0,
+                                                  "to_uv": {"scale": 4.0}},
+                      "nested": {"type": "diffuse"}}}
+    floor = {"type": "rectangle", "to_world": {"scale": 2.0, "rotate": ("x", -90.0)},
+             "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": rho}}}
+    sun = {"type": "directional", "direction": (-sun_to).tolist(), "irradiance": {"type": "rgb", "value": e}}
+    xml = mitsuba_xml.write_xml(tmp_path / "c.xml", {"type": "scene", "integrator": {"type": "direct"},
+                                                      "sun": sun, "plate": plate, "floor": floor})
+    sc = load_scene(xml)
+    p = relight.load(precompute(sc, tmp_path / "c.prt", Settings(max_vertices=20000),
+                                quiet=True).path)
+    light = relight.Lighting(sc.environment.load(), 200)
+    cam = render.Camera.look_at((0.0, 0.5, 0.0), (0.0, 0.0, 0.0), (0, 0, -1), 60.0, (64, 64))
+    d = cam.rays().reshape(-1, 3)
+    hit = p.backend.intersect(np.broadcast_to(cam.origin, d.shape), d)
+    assert (hit.tri >= p.objects[1].meta["face_range"][0]).all()  # the floor fills the frame
+    pts = cam.origin + hit.t[:, None] * d
+    q = pts + (0.8 / sun_to[1]) * sun_to  # where the ray toward the sun meets the plate's plane
+
+    def lit_at(q):
+        u, v = 4 * (q[:, 0] / 0.8 + 1) / 2, 4 * (-q[:, 2] / 0.8 + 1) / 2  # the rectangle's uv, × to_uv's 4
+        inside = (np.abs(q[:, 0]) < 0.8) & (np.abs(q[:, 2]) < 0.8)
+        opaque = ((u % 1.0) < 0.5) == ((v % 1.0) < 0.5)
+        return ~(inside & opaque)
+
+    lit = lit_at(q).reshape(64, 64)
+    want = np.where(lit, rho / np.pi * e * sun_to[1], 0.0)
+    assert 0.3 < lit.mean() < 0.7  # the checker's shadow is in the frame
+    from scipy import ndimage
+
+    edge = ndimage.distance_transform_edt(lit) + ndimage.distance_transform_edt(~lit)  # pixels to a shadow edge
+    interior = edge > 1.5
+    ref = render.reference(p, cam, light, per_pixel=True, spp=1, background=False, quiet=True, bounces=0)
+    err = np.abs(ref[..., 0] - want)[interior].max() / want.max()
+    print(f"checker shadow: reference max error {err:.1e}; lit fraction {lit.mean():.3f}")
+    assert err < CHECKER_REFERENCE_RTOL, err
+    img = render.render_prt(p, cam, p.relight(light), light, spp=1, background=False)[..., 0]
+    texel = np.tan(np.pi / 2 / Settings().vis_cube) * 0.8 / sun_to[1]  # the bits' texel, on the floor
+    pixel = 2 * 0.5 * np.tan(np.radians(30)) / 64
+    away = edge > texel / pixel
+    rel = np.linalg.norm((img - want)[away]) / np.linalg.norm(want[away])
+    energy = img.mean() / want.mean()
+    print(f"checker shadow: render {rel:.2%} from the closed form beyond {texel / pixel:.1f} pixels of an edge, "
+          f"energy {energy:.4f}x")
+    assert away.mean() > 0.2 and rel < CHECKER_RENDER_TOL, rel
+    assert abs(energy - 1.0) < CHECKER_ENERGY_TOL, energy
+
+
 @pytest.mark.parametrize("plugin, tag, words", [("point", "emitter", "distant"), ("spot", "emitter", "distant"),
                                                 ("dielectric", "bsdf", "transmits")])
 def test_what_cannot_be_precomputed_is_one_line_and_exit_2(tmp_path, capsys, plugin, tag, words):

@@ -136,19 +136,21 @@ def test_a_half_metal_texture_renders_as_the_two_materials(tmp_path):
         assert err < HALVES_TOL, (name, err)
 
 
-@pytest.mark.parametrize("strength", [0.0, 1.0])
-def test_occlusion_strength_zero_is_no_occlusion(tmp_path, strength):
-    """glTF's ``strength``: ``1 + s (texel − 1)``; at 0 the map does nothing."""
-    occl, _ = _sphere(tmp_path, {"occlusionTexture": (_grey(0.25), {"strength": strength})}, name=f"s{strength}")
+def test_occlusion_strength_zero_is_no_occlusion(tmp_path):
+    """glTF's ``strength``: ``1 + s (texel − 1)``; at 0 the map does nothing, at 1 it darkens the picture."""
     plain, _ = _sphere(tmp_path, {}, name="p")
     cam = _camera()
     light = relight.Lighting("builtin:studio", 200)
-    a, b = _render(occl, light, cam), _render(plain, light, cam)
+    b = _render(plain, light, cam)
     m = _sphere_pixels(plain, cam)
-    if strength == 0.0:
-        assert np.abs(a - b)[m].max() <= OCCLUSION_RTOL * b[m].max()
-    else:
-        assert a[m].mean() < 0.9 * b[m].mean()
+    for strength in (0.0, 1.0):
+        occl, _ = _sphere(tmp_path, {"occlusionTexture": (_grey(0.25), {"strength": strength})},
+                          name=f"s{strength}")
+        a = _render(occl, light, cam)
+        if strength == 0.0:
+            assert np.abs(a - b)[m].max() <= OCCLUSION_RTOL * b[m].max()
+        else:
+            assert a[m].mean() < 0.9 * b[m].mean()
 
 
 #: Our rough conductor at a texel's α against Mitsuba's ``roughconductor`` with that textured ``alpha``

@@ -131,9 +131,11 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
         write_png_u8(tmp / "bumps.png", normal_map_from_height(height, NORMAL_SCALE))
         write_png_u8(tmp / "height.png", np.repeat(np.round(255 * height).astype(np.uint8)[..., None], 3, axis=2))
 
-        def case(name, bsdf):
+        def case(name, bsdf, ours=True):
             xml = textured.write_scene(tmp, size, spp, rings=rings, bsdf=bsdf, name=f"{name}.xml")
             want = mitsuba_xml.render(xml)
+            if not ours:  # Mitsuba's picture alone (the unmapped twin of a case without cost rows)
+                return None, None, want, None, None
             p = textured._precompute(xml, tmp / f"{name}.prt", **budget)
             env = SceneEnvironment.from_dict(p.prt.attrs["scene"]["environment"])
             light = relight.Lighting(env.load(), 200)
@@ -149,8 +151,8 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
         for kind, inner_name, inner, label in cases:
             name = f"{kind}_{inner_name}"
             p, img, want, mask, light = case(name, _wrap(kind, inner))
-            if inner_name not in plain:
-                plain[inner_name] = case(f"plain_{inner_name}", inner)
+            if inner_name not in plain:  # ours too where the cost rows need it
+                plain[inner_name] = case(f"plain_{inner_name}", inner, ours=inner_name == "diffuse")
             p0, img0, want0, mask0, _ = plain[inner_name]
             ref = render.reference(p, cam, light, cube=32 if quick else 64, per_pixel=True, background=False,
                                    quiet=True, bounces=0)

@@ -212,8 +212,8 @@ class _Reader:
             tex = self.texture(texture, params, key, where)
             mean = tex.mean()
             warn_note(self.notes, f"{where}: the textured {key} ({tex.source}) is taken as its mean "
-                                  f"{np.round(mean, 4).tolist()} (only a diffuse or base reflectance is "
-                                  "applied per pixel)")
+                                  f"{np.round(mean, 4).tolist()} (per pixel: a diffuse or base colour, a "
+                                  "blend's weight, a roughconductor's alpha)")
             return [float(x) for x in mean]
         return None
 
