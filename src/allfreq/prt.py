@@ -246,9 +246,10 @@ class PRTFile:
                 f"  object {m['name']:<10} {m['vertex_count']} vertices"
                 + (f" (refined from {m['input_vertices']})" if m.get("input_vertices", m["vertex_count"])
                    != m["vertex_count"] else "")
-                + f", K = {o.terms}, N = {o.index.shape[2]} "
-                f"(of {s['terms']} asked, {m.get('factor_method', 'svd')}, fit error "
-                f"{100 * float(m.get('factor_error', 0.0)):.1f}%), "
+                + f", K = {o.terms} (of {s['terms']} asked, {m.get('factor_method', 'svd')}, fit error "
+                f"{100 * float(m.get('factor_error', 0.0)):.1f}% of the sampled BRDF"
+                + ("; the sharp lights read the full BRDF" if o.sharp else "")
+                + f"), N = {o.index.shape[2]} coefficients, "
                 f"{'sharp lights' if o.sharp else 'PRT only'}"
                 + (f", lobe window {math.degrees(float(m['lobe_window'])):.1f}° (its tail in the transport)"
                    if float(m.get("lobe_window", 0.0)) > 0 else "") + ", energy kept "
