@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from allfreq import cubemap, envmap, images
+from allfreq import cubemap, envmap, images, relight
 from allfreq.errors import AllfreqError
 
 #: Acceptance bound of issue 2 on ∫ L dω after resampling (the splat conserves it to round-off).
@@ -218,3 +218,28 @@ def test_the_blur_commutes_with_rotation(spec):
         np.testing.assert_allclose(cube_energy(blurred_then_turned), env.power(), rtol=0.005)
         np.testing.assert_allclose(cube_energy(turned_then_blurred), env.power(), rtol=0.02)
     np.testing.assert_array_equal(env.blurred(32, 4.0), cubemap.blur(env.to_cube(32), 4.0))
+
+
+def test_a_name_or_an_unchanged_file_loads_once(tmp_path):
+    """``envmap.load`` keeps what it loaded (issue 41: a new ``Lighting`` of the same name reuses the cubes made
+    of it): the same built-in name, or the same unchanged file, gives the same object; a file changed on disk is
+    read again; at most ``LOAD_CACHE`` are kept."""
+    import os
+
+    from allfreq.images import write_image
+
+    a, b = envmap.load("builtin:studio"), envmap.load("builtin:studio")
+    assert a is b and envmap.load("builtin:sky") is not a
+    a.to_cube(16)
+    assert relight.Lighting("builtin:studio", 50).base.to_cube(16) is a.to_cube(16)  # the cube made once
+    f = tmp_path / "e.exr"
+    write_image(f, np.full((8, 16, 3), 0.5, np.float32))
+    e1 = envmap.load(f)
+    assert envmap.load(str(f)) is e1
+    write_image(f, np.full((8, 16, 3), 2.0, np.float32))
+    os.utime(f, ns=(os.stat(f).st_atime_ns, os.stat(f).st_mtime_ns + 1_000_000))  # a later modification time
+    e2 = envmap.load(f)
+    assert e2 is not e1 and float(e2.to_cube(8).mean()) == pytest.approx(2.0, rel=1e-2)
+    for i in range(envmap.LOAD_CACHE + 2):
+        envmap.load(f"builtin:uniform?value={i + 1}")
+    assert len(envmap._LOADED) <= envmap.LOAD_CACHE

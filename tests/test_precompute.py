@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from allfreq import factor, formats, prt, transport, wavelet
+from allfreq import factor, formats, prt, relight, transport, wavelet
 from allfreq.precompute import Interrupted, Settings, precompute
 from allfreq.visibility import BruteForceBackend, EmbreeBackend
 
@@ -306,3 +306,30 @@ def test_cli_interrupt_exits_130_and_names_the_partial_folder(tmp_path, capsys, 
                             "--out", tmp_path / "s.prt", "--quiet"], capsys)
     assert code == 130 and "s.prt.partial" in err and "run the same command again" in err
     assert not (tmp_path / "s.prt").exists()
+
+
+def test_a_material_shared_by_many_objects_is_factored_once(tmp_path, monkeypatch):
+    """Issue 41: six objects of two untextured materials make two factorizations, not six, and each object's
+    stored factorization is its material's."""
+    from allfreq import factor as factor_mod
+
+    calls = []
+    real = factor_mod.factorize
+
+    def counted(model, *a, **k):
+        calls.append(json.dumps(model.spec, sort_keys=True, default=str))
+        return real(model, *a, **k)
+
+    monkeypatch.setattr(factor_mod, "factorize", counted)
+    objs = "".join(f'[[objects]]\nmesh = "builtin:blob?vertices=60"\nname = "b{i}"\n'
+                   f'material = "{"roughconductor:alpha=0.3" if i % 2 else "diffuse:reflectance=0.5"}"\n'
+                   f'transform = {{ translate = [{1.2 * i}, 0, 0], scale = 0.4 }}\n' for i in range(6))
+    toml = tmp_path / "m.toml"
+    toml.write_text(objs)
+    out = tmp_path / "m.prt"
+    precompute(toml, out, Settings(cube=8, keep=16, refine="off", bounces=0), quiet=True)
+    assert len(calls) == 2, calls
+    scene = relight.load(out)
+    for i, o in enumerate(scene.objects):
+        same = scene.objects[i % 2]
+        np.testing.assert_array_equal(o.factorization.light_maps, same.factorization.light_maps)

@@ -422,3 +422,24 @@ def test_a_prepared_light_is_the_light_made_piece_by_piece(rotated):
     ref = relight.wavelet.select(want, relight.BOUNCE_LIGHT_TERMS)
     np.testing.assert_array_equal(got.indices, ref.indices)
     np.testing.assert_allclose(got.values, ref.values, rtol=1e-6, atol=1e-7)
+
+
+def test_the_default_camera_frames_the_whole_scene(rng):
+    """``default_camera`` (``render`` and the page without a view): every vertex of a tall and of a wide scene
+    projects inside the frame at 4:3, 3:4 and 2:1, and the farthest comes past 40% of the way to its edge (the
+    scene is not lost in the middle either). The page's camera is framed for canvases up to ``VIEW_ASPECT``."""
+    from allfreq.render import VIEW_ASPECT, default_camera
+
+    for scale in ((0.3, 2.0, 0.4), (3.0, 0.5, 0.8)):
+        v = rng.normal(size=(5000, 3)) * np.array(scale) + np.array([1.0, 2.0, -1.0])
+        for size in ((640, 480), (480, 640), (round(480 * VIEW_ASPECT), 480)):
+            cam = default_camera(v, 40.0, size)
+            f, r, u = cam.basis()
+            d = v - cam.origin
+            z = d @ f
+            assert (z > 0).all()
+            tx = math.tan(math.radians(cam.fov) / 2)
+            ty = tx * size[1] / size[0]
+            x, y = (d @ r) / z / tx, (d @ u) / z / ty  # in [-1, 1] inside the frame
+            reach = max(np.abs(x).max(), np.abs(y).max())
+            assert 0.4 < reach <= 1.0, (scale, size, reach)

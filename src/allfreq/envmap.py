@@ -667,8 +667,35 @@ def _load_faces_folder(folder: Path, clamp: bool) -> tuple[np.ndarray, int]:
     return cube, nbad
 
 
+#: Environments :func:`load` keeps, most recent last (each holds its image and the cubes made of it): a new
+#: ``Lighting`` of the same name or file reuses them instead of resampling the image again (issue 41).
+LOAD_CACHE = 8
+_LOADED: dict[tuple, Environment] = {}
+
+
+def _load_key(spec, layout: str | None, clamp: bool) -> tuple | None:
+    """What identifies a loaded environment: a built-in's name, a file's or folder's resolved path with its
+    modification time and size (a file changed on disk is read again); None where there is nothing to key."""
+    if is_builtin(spec):
+        return ("builtin", str(spec), layout, clamp)
+    try:
+        path = Path(spec).resolve()
+        st = path.stat()
+    except (OSError, TypeError, ValueError):
+        return None
+    stamp = (st.st_mtime_ns, st.st_size)
+    if path.is_dir():
+        stamp += tuple((f.name, f.stat().st_mtime_ns, f.stat().st_size) for f in sorted(path.iterdir())
+                       if f.is_file())
+    return ("file", str(path), stamp, layout, clamp)
+
+
 def load(spec: str | os.PathLike | Environment, layout: str | None = None, clamp: bool = False) -> Environment:
     """Load an environment from a path or a ``builtin:NAME?key=value`` name.
+
+    The last :data:`LOAD_CACHE` environments loaded are kept: the same name, or the same file unchanged (its
+    path, modification time and size), with the same ``layout`` and ``clamp``, gives the same object back, with
+    the cubes already made of it (environments are not modified after loading).
 
     Parameters
     ----------
@@ -688,6 +715,20 @@ def load(spec: str | os.PathLike | Environment, layout: str | None = None, clamp
         return spec
     if layout is not None and layout not in LAYOUTS:
         raise SpecError(f"unknown layout {layout!r} (allowed: {', '.join(LAYOUTS)})")
+    key = _load_key(spec, layout, clamp)
+    if key is not None and key in _LOADED:
+        env = _LOADED.pop(key)
+        _LOADED[key] = env  # the most recent last
+        return env
+    env = _load_uncached(spec, layout, clamp)
+    if key is not None:
+        _LOADED[key] = env
+        while len(_LOADED) > LOAD_CACHE:
+            _LOADED.pop(next(iter(_LOADED)))
+    return env
+
+
+def _load_uncached(spec, layout: str | None, clamp: bool) -> Environment:
     if is_builtin(spec):
         _, make, params, where = resolve_builtin(str(spec), BUILTINS, "environment")
         return make(params, where)

@@ -478,7 +478,18 @@ def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str], li
     (``nmf`` or ``svd``) and its colour parts (:func:`allfreq.texture.colour_parts`: a dict of the weights, the
     parts' tables and the tail, or None). Terms that carry no energy are dropped (a Lambert object keeps one)."""
     facs, tables, methods, colour = [], [], [], []
+    memo: dict[str, tuple] = {}  # an untextured material's results, made once however many objects share it
     for obj in sc.objects:
+        key = None
+        if not obj.textures and obj.mesh.colors is None:
+            key = json.dumps(obj.brdf.spec, sort_keys=True, default=str)
+            if key in memo:
+                fac, method, table = memo[key]
+                facs.append(fac)
+                methods.append(method)
+                tables.append(table)
+                colour.append(None)
+                continue
         # split: an isotropic material takes the sharp lights and non-negative terms; an anisotropic one cannot be
         # tabulated (docs/glossy.md) and keeps the separable SVD, which fits it better than the NMF (measured on
         # Ward α = 0.12 / 0.4: 62.9% against 64.5%); its few negative pixels go to the final clamp
@@ -513,6 +524,8 @@ def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str], li
         tables.append(table if sharp else None)
         colour.append(None if cp is None else {"meta": cp.meta(tail),
                                                "tables": part_tables if sharp else None})
+        if key is not None and cp is None:
+            memo[key] = (facs[-1], method, tables[-1])
     return facs, tables, methods, colour
 
 

@@ -116,11 +116,19 @@ class Camera:
         return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
 
+#: The widest canvas (width / height) the viewer's default view frames the whole scene in: the page keeps the
+#: horizontal field of view, so a wider window shows less height (:func:`default_camera`).
+VIEW_ASPECT = 2.0
+
+
 def default_camera(vertices: np.ndarray, fov: float = 40.0, size: tuple[int, int] = (640, 480)) -> Camera:
-    """A camera that frames the bounding box from the front-above (+Z, +Y), looking at its centre."""
-    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    """A camera from the front-above (+Z, +Y) looking at the bounding box's centre, as far as frames the whole
+    scene: the sphere about that centre through the farthest vertex fits the smaller of the horizontal field of
+    view ``fov`` and the vertical one of ``size``'s aspect, with 5% to spare."""
+    v = np.asarray(vertices, dtype=np.float64)
+    lo, hi = v.min(axis=0), v.max(axis=0)
     centre = 0.5 * (lo + hi)
-    radius = 0.5 * float(np.linalg.norm(hi - lo))
+    radius = max(float(np.sqrt(np.max(np.sum((v - centre) ** 2, axis=1)))), 1e-6)
     fov_min = min(fov, 2 * math.degrees(math.atan(math.tan(math.radians(fov) / 2) * size[1] / size[0])))
     dist = radius / math.sin(math.radians(fov_min) / 2) * 1.05
     direction = np.array([0.0, 0.45, 1.0]) / np.linalg.norm([0.0, 0.45, 1.0])

@@ -176,4 +176,31 @@ def run(quick: bool = False) -> list[dict[str, object]]:
                 "bandwidth_GB_s": round(bw / 1e9, 1)})
     big = max(QUICK_SIZES if quick else SIZES)
     rows += _layouts(_prt(big, 4, refine), sparse, bw, quick)
+    rows.append(_readme_pattern(_prt(big, 4, refine), env, 6 if quick else 15))
     return rows
+
+
+def _readme_pattern(path: Path, env, count: int) -> dict[str, object]:
+    """The README's Python pattern, a new ``Lighting("builtin:studio", rotation=…)`` for each light change,
+    against the same change through one loaded environment (issue 41: the base cubes of a name or a file are
+    reused, :data:`allfreq.envmap.LOAD_CACHE`): the median of ``count`` back-to-back pairs of whole changes
+    (the ``Lighting`` made and the scene relit)."""
+    import time
+
+    scene = relight.load(path)
+    ratios, fresh, kept = [], [], []
+    for i in range(count + 1):
+        r = relight.rotation(f"y:{7.0 * i + 3.0:.1f}")
+        times = {}
+        for tag in (("name", "env") if i % 2 else ("env", "name")):  # alternating which goes first
+            t0 = time.perf_counter()
+            scene.relight(relight.Lighting("builtin:studio" if tag == "name" else env, 200, rotation=r))
+            times[tag] = time.perf_counter() - t0
+        if i:  # the first pair warms both
+            fresh.append(times["name"])
+            kept.append(times["env"])
+            ratios.append(times["name"] / times["env"])
+    return {"benchmark": "README pattern", "vertices": int(scene.prt.vertices.shape[0]),
+            "by_name_ms": round(1e3 * float(np.median(fresh)), 2),
+            "one_environment_ms": round(1e3 * float(np.median(kept)), 2),
+            "by_name_over_one_environment": round(float(np.median(ratios)), 3)}

@@ -161,7 +161,7 @@ class Viewer:
 
     # ---------------------------------------------------------------------------------------- static data
     def scene_info(self) -> dict[str, Any]:
-        from ..render import default_camera
+        from ..render import VIEW_ASPECT, default_camera
 
         p = self.scene.prt
         if self.views:  # the scene's first view (a Mitsuba sensor, a glTF camera) is the starting one
@@ -174,7 +174,8 @@ class Viewer:
             camera = {"origin": o.tolist(), "target": (o + dist * f).tolist(), "up": [0.0, 1.0, 0.0],
                       "fov": float(v["fov"])}
         else:
-            cam = default_camera(p.vertices, 40.0, (640, 480))
+            # the page keeps the horizontal field of view: framed for canvases up to VIEW_ASPECT wide
+            cam = default_camera(p.vertices, 40.0, (round(480 * VIEW_ASPECT), 480))
             camera = {"origin": cam.origin.tolist(), "target": cam.target.tolist(), "up": [0.0, 1.0, 0.0],
                       "fov": 40.0}
         lo, hi = p.vertices.min(axis=0), p.vertices.max(axis=0)
