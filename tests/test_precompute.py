@@ -333,3 +333,33 @@ def test_a_material_shared_by_many_objects_is_factored_once(tmp_path, monkeypatc
     for i, o in enumerate(scene.objects):
         same = scene.objects[i % 2]
         np.testing.assert_array_equal(o.factorization.light_maps, same.factorization.light_maps)
+
+
+def test_objects_relit_in_groups_are_the_objects_relit_alone(tmp_path):
+    """The column layout relights the objects that meet the light alike as one group (one kernel call, the
+    window's occluders gathered per group and material): every object's ``t``, visibility and occluder
+    radiance equal the rows layout's, which relights object by object (float32 sums in another order)."""
+    objs = "".join(f'[[objects]]\nmesh = "builtin:blob?vertices=80"\nname = "b{i}"\n'
+                   f'material = "{"roughconductor:alpha=0.1" if i % 2 else "diffuse:reflectance=0.6"}"\n'
+                   f'transform = {{ translate = [{0.9 * i - 1.4}, 0.35, 0], scale = 0.35 }}\n' for i in range(4))
+    objs += '[[objects]]\nmesh = "builtin:ground?vertices=100&size=4"\nname = "floor"\nmaterial = "diffuse"\n'
+    toml = tmp_path / "g.toml"
+    toml.write_text(objs)
+    out = tmp_path / "g.prt"
+    precompute(toml, out, Settings(cube=8, keep=32, refine="off", bounce_rays=16), quiet=True)
+    light = relight.Lighting("builtin:studio", 100)
+    cols, rows = relight.load(out, layout="columns"), relight.load(out, layout="rows")
+    assert any(w > 0 for w in cols.lobe_windows()) and cols.has_bounce
+    assert len(cols.columns()) < len(cols.objects)  # grouped
+    a, b = cols.relight(light), rows.relight(light)
+    for ta, tb in zip(a.t, b.t, strict=True):
+        np.testing.assert_allclose(ta, tb, rtol=1e-5, atol=1e-6)
+    for va, vb in zip(a.vis, b.vis, strict=True):
+        assert (va is None) == (vb is None)
+        if va is not None:
+            np.testing.assert_array_equal(va, vb)
+    occ = [(x, y) for x, y in zip(a.occluder, b.occluder, strict=True) if x is not None]
+    assert occ
+    for x, y in occ:
+        assert x.radiance.max() > 0
+        np.testing.assert_allclose(x.radiance, y.radiance, rtol=1e-5, atol=1e-6)

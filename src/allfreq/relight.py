@@ -273,6 +273,11 @@ class Transfer:
     #: Where an object has a normal or bump map: the moments ``(10, 3)`` of the light its transport met
     #: (:func:`allfreq.normalmap.light_moments`), per object (None for the others): the tail's irradiance ratio
     tail_moments: list[np.ndarray | None] | None = None
+    #: The column layout's arrays that ``t`` are views of: ``(t_all (ΣV, K, 3), [(object, start, stop)])`` per
+    #: group of objects relit together (:meth:`PRTScene.columns`), and the sharp lights' visibility of every
+    #: sharp object ``(ΣV, J)`` with each object's rows; None in the rows layout
+    groups: list[tuple] | None = None
+    vis_all: tuple | None = None
 
     @property
     def sharp_count(self) -> int:
@@ -426,15 +431,16 @@ def _build_columns(index, value, size, bounds, ptr, row_out, val_out):
 
 
 class _Columns:
-    """Light-coefficient-major copy of one object's transport, cut into ``parts`` row tiles (a CSC per tile)."""
+    """Light-coefficient-major copy of the transport of one object, or of several that meet the same light
+    (their vertices one after another), cut into ``parts`` row tiles (a CSC per tile)."""
 
-    def __init__(self, obj: ObjectData, value_bits: np.ndarray, size: int, parts: int) -> None:
-        v, k, m = obj.index.shape
+    def __init__(self, index: np.ndarray, value_bits: np.ndarray, size: int, parts: int) -> None:
+        v, k, m = index.shape
         rows = v * k
         bounds = np.linspace(0, rows, parts + 1).astype(np.int64)
         if np.diff(bounds).max() > 65536:
             raise ValueError("a column tile holds more than 65536 rows")
-        index = obj.index.reshape(rows, m)
+        index = index.reshape(rows, m)
         value = value_bits.reshape(rows, m)
         nonzero = (value & 0x7FFF) != 0
         per_tile = np.add.reduceat(nonzero.sum(axis=1), bounds[:-1]) if rows else np.zeros(parts, np.int64)
@@ -469,6 +475,7 @@ class PRTScene:
         self.layout = layout
         self.n = self.prt.cube
         self._columns: list[_Columns] | None = None
+        self._groups: list[tuple] = []  # each column copy's objects and vertex spans, and its tints (columns)
         # float16 bit patterns for the kernels (q8 files are decoded to float16 once, here)
         self._frames: np.ndarray | None = None  # (V, 9) orthonormal (n, t, b) per vertex, built on first use
         self._gm: list[np.ndarray] | None = None  # view maps as contiguous float32, built on first use
@@ -478,10 +485,12 @@ class PRTScene:
         self._tints = [None if o.tint is None else np.ascontiguousarray(o.tint, dtype=np.float32)
                        for o in self.prt.objects]
         self._backend = None
-        self._bits_t: dict[int, np.ndarray] = {}  # texel-major visibility bits (B, V_i), built on first use
+        self._bits_t: dict[str, tuple] = {}  # the texel-major visibility bits of every sharp object (_texel_bits)
         self._occ_hits: dict[tuple[int, int], tuple] = {}  # the lobe windows' occluder rays (occluders)
         self._occ_need: np.ndarray | None = None  # their hit triangles' vertices, every object's
         self._profiles: dict[int, np.ndarray] = {}  # each object's BRDF seen along the normal (occluders)
+        self._g_normal: dict[tuple[int, int], np.ndarray] = {}  # each object's G_k(n) (occluders)
+        self._occ_plan: dict[int, list] = {}  # the occluders' gathers per group and material, per K
         self._occ_sel: dict[int, tuple] = {}  # each object's hit vertices: local and scene indices, normals
         self._faces64 = np.ascontiguousarray(self.prt.faces, dtype=np.int64)
 
@@ -494,12 +503,26 @@ class PRTScene:
         """Whether any object holds bounce coefficients (``--bounces 1``)."""
         return any(t is not None for t in self._tints)
 
-    def _texel_bits(self, i: int) -> np.ndarray:
-        """Object ``i``'s visibility bits, texel-major ``(B, V_i)`` (:func:`allfreq.sharp.texel_major`), cached:
-        a copy as large as the bits, made once so that every light change reads only its taps' bytes."""
-        if i not in self._bits_t:
-            self._bits_t[i] = texel_major(self.objects[i].visibility)
-        return self._bits_t[i]
+    def _texel_bits(self) -> tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]:
+        """Every sharp object's visibility bits side by side, texel-major ``(B, ΣV_i)``
+        (:func:`allfreq.sharp.texel_major`), their vertices' normals ``(ΣV_i, 3)`` and each object's columns
+        (None for objects without bits), cached: a copy as large as the bits, made once so that every light change
+        reads only its taps' bytes, in one lookup however many objects there are."""
+        if "all" not in self._bits_t:
+            cols, start, parts, nrm = [], 0, [], []
+            for o in self.objects:
+                if o.sharp:
+                    a, b = o.meta["vertex_range"]
+                    parts.append(texel_major(o.visibility))
+                    nrm.append(self.prt.normals[a:b])
+                    cols.append((start, start + (b - a)))
+                    start += b - a
+                else:
+                    cols.append(None)
+            bits = np.concatenate(parts, axis=1) if parts else np.zeros((0, 0), np.uint8)
+            normals = np.concatenate(nrm) if nrm else np.zeros((0, 3), np.float32)
+            self._bits_t["all"] = (np.ascontiguousarray(bits), np.ascontiguousarray(normals, dtype=np.float32), cols)
+        return self._bits_t["all"]
 
     @property
     def backend(self):
@@ -513,14 +536,31 @@ class PRTScene:
         return self._backend
 
     def columns(self) -> list[_Columns]:
-        """The column copies, built on first use. Rows are cut into tiles of COLUMN_TILE_ROWS so that every
-        tile's output (``rows × 3`` float32) stays in cache while the M columns sweep it."""
+        """The column copies, built on first use: one per group of objects that meet the same light the same way
+        (sharp lights or not, bounce coefficients or not, the same K and N), their vertices one after another,
+        so that a scene of many small objects costs one kernel call per group, not per object
+        (:attr:`_groups`: each group's objects and their vertex spans). Rows are cut into tiles of
+        COLUMN_TILE_ROWS so that every tile's output (``rows × 3`` float32) stays in cache while the M columns
+        sweep it."""
         if self._columns is None:
-            self._columns = []
-            for o, vals in zip(self.objects, self._values, strict=True):
-                rows = o.index.shape[0] * o.index.shape[1]
+            groups: dict[tuple, list[int]] = {}
+            for i, (o, tint) in enumerate(zip(self.objects, self._tints, strict=True)):
+                key = (bool(o.sharp), int(o.bounces), tint is None) + tuple(o.index.shape[1:])
+                groups.setdefault(key, []).append(i)
+            self._columns, self._groups = [], []
+            for members in groups.values():
+                index = np.concatenate([self._index[i] for i in members]) if len(members) > 1 \
+                    else self._index[members[0]]
+                vals = np.concatenate([self._values[i] for i in members]) if len(members) > 1 \
+                    else self._values[members[0]]
+                tints = [self._tints[i] for i in members]
+                tint = None if tints[0] is None else np.ascontiguousarray(np.concatenate(tints))
+                rows = index.shape[0] * index.shape[1]
                 parts = max(nb.config.NUMBA_NUM_THREADS, -(-rows // COLUMN_TILE_ROWS))
-                self._columns.append(_Columns(o, vals, 6 * self.n * self.n * (1 + o.bounces), parts))
+                size = 6 * self.n * self.n * (1 + self.objects[members[0]].bounces)
+                self._columns.append(_Columns(index, vals, size, parts))
+                spans = np.cumsum([0] + [self._index[i].shape[0] for i in members])
+                self._groups.append(([(i, int(spans[j]), int(spans[j + 1])) for j, i in enumerate(members)], tint))
         return self._columns
 
     def prepare(self, light: Lighting) -> lights_mod.SharpLights | None:
@@ -565,7 +605,7 @@ class PRTScene:
                 raise SpecError(f"the light is on a 6×{light.n}×{light.n} cube, the .prt on 6×{self.n}×{self.n}")
             sharp, lights, bl, light_terms = None, [light] * len(self.objects), light, light.terms
         t0 = time.perf_counter()
-        out = []
+        out, groups = [], []
         if self.layout == "rows":
             dense = {id(x): x.dense().reshape(-1, 3) for x in lights + ([] if bl is None else [bl])}
             for idx, val, li, tint in zip(self._index, self._values, lights, self._tints, strict=True):
@@ -577,7 +617,9 @@ class PRTScene:
                     _relight_rows(idx, val, HALF_TABLE, both, size, tint, t)
                 out.append(t)
         else:
-            for col, li, tint in zip(self.columns(), lights, self._tints, strict=True):
+            out = [None] * len(self.objects)
+            for col, (members, tint) in zip(self.columns(), self._groups, strict=True):
+                li = lights[members[0][0]]  # one light a group: its objects meet it alike
                 nrows = col.shape[0] * col.shape[1]
                 if tint is None:
                     flat = _relight_columns(col.ptr, col.row, col.val, HALF_TABLE, li.indices, li.values, nrows,
@@ -587,23 +629,25 @@ class PRTScene:
                     vals = np.ascontiguousarray(np.concatenate([li.values, bl.values]))
                     flat = _relight_columns(col.ptr, col.row, col.val, HALF_TABLE, idx, vals, nrows, col.parts,
                                             col.tile_start, size, tint.reshape(nrows, 3))
-                out.append(flat.reshape(col.shape[0], col.shape[1], 3))
-        vis = None
+                t_all = flat.reshape(col.shape[0], col.shape[1], 3)
+                for i, a, b in members:
+                    out[i] = t_all[a:b]
+                groups.append((t_all, members))
+        vis = vis_all = None
         if sharp is not None and visibility:
-            vc = int(self.prt.settings["vis_cube"])
-            vis = []
-            for i, o in enumerate(self.objects):
-                if o.sharp:
-                    a, b = o.meta["vertex_range"]
-                    vis.append(light_visibility(self._texel_bits(i), vc, self.prt.normals[a:b], sharp.directions,
-                                                layout="texel"))
-                else:
-                    vis.append(None)
+            bits, normals, cols = self._texel_bits()
+            every = light_visibility(bits, int(self.prt.settings["vis_cube"]), normals, sharp.directions,
+                                     layout="texel") if bits.size else None
+            vis = [None if c is None else every[c[0]:c[1]] for c in cols]
+            vis_all = (every, cols)
         smooth = self.lobe_light(light, sharp) if isinstance(light, Lighting) else None
         if terms is not None:
             out = [t[:, : max(1, min(terms, t.shape[1]))] for t in out]
+            groups = [(t[:, : max(1, min(terms, t.shape[1]))], m) for t, m in groups]
         tr = Transfer(out, time.perf_counter() - t0, light_terms, vis,
                       None if sharp is None else sharp.directions, None if sharp is None else sharp.power, smooth)
+        if self.layout != "rows":
+            tr.groups, tr.vis_all = groups, vis_all
         if any(o.frame_texture is not None for o in self.objects):
             tr.tail_moments = self.tail_moments(lights)
         if smooth is not None and visibility and self.has_bounce:
@@ -644,7 +688,12 @@ class PRTScene:
             self._occ_need = np.unique(np.concatenate([h[3] for h in hits.values()]))
         need = self._occ_need
         radiance = np.zeros((p.vertices.shape[0], 3), np.float32)
+        if transfer.groups is not None:
+            self._occluder_radiance(transfer, need, radiance)
+            return [viewside.Occluder(*hits[i][:3], self._faces64, radiance) if i in hits else None
+                    for i in range(len(self.objects))]
         up = np.array([[0.0, 0.0, 1.0]])
+        lit: dict[bytes, list] = {}  # the sharp lights' part, one call per BRDF (objects of one material together)
         for i, (o, t, gm) in enumerate(zip(self.objects, transfer.t, self.view_maps(transfer), strict=True)):
             if i not in self._occ_sel:
                 a, b = o.meta["vertex_range"]
@@ -655,19 +704,91 @@ class PRTScene:
                 continue
             # seen along the normal every vertex looks up the same view-map texel: G_k(n), one row a term
             k = t.shape[1]
+            if (i, k) not in self._g_normal:
+                g_n = np.zeros((k, 3))
+                shade(np.repeat(np.eye(k, dtype=np.float32)[:, :, None], 3, axis=2), up.repeat(k, 0),
+                      np.array([[1.0, 0.0, 0.0]]).repeat(k, 0), up.repeat(k, 0), gm, g_n)
+                self._g_normal[(i, k)] = g_n
+            rad = np.empty((sel.size, 3))
+            _terms_at(t, local, self._g_normal[(i, k)], rad)
+            radiance[sel] = rad
+            if o.sharp and transfer.vis is not None and transfer.vis[i] is not None and transfer.sharp_count:
+                if i not in self._profiles:  # the BRDF seen along the normal: one lookup a light, not the table's
+                    prof = normal_profile(o.brdf_table)
+                    self._profiles[i] = (prof.tobytes(), prof)
+                key, prof = self._profiles[i]
+                group = lit.setdefault(key, [prof, [], [], []])
+                group[1].append(transfer.vis[i][local])
+                group[2].append(nrm)
+                group[3].append(sel)
+        for prof, vis, nrm, sel in lit.values():  # the sun on a floor: most of it
+            sel = np.concatenate(sel)
+            rad = np.zeros((sel.size, 3))
+            shade_sharp_normal(np.ascontiguousarray(np.concatenate(vis)), np.concatenate(nrm), transfer.light_dirs,
+                               transfer.light_power, prof, rad)
+            radiance[sel] += rad
+        return [viewside.Occluder(*hits[i][:3], self._faces64, radiance) if i in hits else None
+                for i in range(len(self.objects))]
+
+    def _g_at_normal(self, i: int, gm: np.ndarray) -> np.ndarray:
+        """Object ``i``'s view maps ``gm (K, R, R, 3)`` seen along the normal, ``G_k(n)`` ``(K, 3)`` (cached)."""
+        k = gm.shape[0]
+        if (i, k) not in self._g_normal:
+            up = np.array([[0.0, 0.0, 1.0]])
             g_n = np.zeros((k, 3))
             shade(np.repeat(np.eye(k, dtype=np.float32)[:, :, None], 3, axis=2), up.repeat(k, 0),
                   np.array([[1.0, 0.0, 0.0]]).repeat(k, 0), up.repeat(k, 0), gm, g_n)
+            self._g_normal[(i, k)] = g_n
+        return self._g_normal[(i, k)]
+
+    def _occluder_radiance(self, transfer: Transfer, need: np.ndarray, radiance: np.ndarray) -> None:
+        """:meth:`occluders`' radiance at the hit vertices ``need`` into ``radiance (V, 3)``, in one kernel call
+        per group of objects relit together and material (``Transfer.groups``): the objects' hit vertices
+        gathered once into a plan (cached per K), so a scene of many small objects costs what its vertices do."""
+        k = transfer.groups[0][0].shape[1] if transfer.groups else 0
+        plan = self._occ_plan.get(k)
+        if plan is None:
+            p = self.prt
+            entries: dict[tuple, dict] = {}
+            gms = self.view_maps(transfer)
+            cols = self._texel_bits()[2] if any(o.sharp for o in self.objects) else None
+            for gi, (_, members) in enumerate(transfer.groups):
+                for i, a, _ in members:
+                    o = self.objects[i]
+                    v0, v1 = o.meta["vertex_range"]
+                    sel = need[(need >= v0) & (need < v1)]
+                    if sel.size == 0:
+                        continue
+                    local = sel - v0
+                    g_n = self._g_at_normal(i, gms[i])
+                    prof = None
+                    if o.sharp and cols is not None and cols[i] is not None:
+                        if i not in self._profiles:
+                            pr = normal_profile(o.brdf_table)
+                            self._profiles[i] = (pr.tobytes(), pr)
+                        prof = self._profiles[i]
+                    key = (gi, g_n.tobytes(), None if prof is None else prof[0])
+                    e = entries.setdefault(key, {"group": gi, "g": g_n, "prof": None if prof is None else prof[1],
+                                                 "rows": [], "sel": [], "vrows": []})
+                    e["rows"].append(a + local)
+                    e["sel"].append(sel)
+                    if prof is not None:
+                        e["vrows"].append(cols[i][0] + local)
+            plan = []
+            for e in entries.values():
+                sel = np.concatenate(e["sel"])
+                plan.append((e["group"], e["g"], e["prof"], np.ascontiguousarray(np.concatenate(e["rows"])), sel,
+                             np.ascontiguousarray(p.normals[sel], dtype=np.float64),
+                             np.concatenate(e["vrows"]) if e["vrows"] else None))
+            self._occ_plan[k] = plan
+        every = transfer.vis_all[0] if transfer.vis_all is not None else None
+        for gi, g_n, prof, rows, sel, nrm, vrows in plan:
             rad = np.empty((sel.size, 3))
-            _terms_at(t, local, g_n, rad)
-            if o.sharp and transfer.vis is not None and transfer.vis[i] is not None and transfer.sharp_count:
-                if i not in self._profiles:  # the BRDF seen along the normal: one lookup a light, not the table's
-                    self._profiles[i] = normal_profile(o.brdf_table)
-                shade_sharp_normal(np.ascontiguousarray(transfer.vis[i][local]), nrm, transfer.light_dirs,
-                                   transfer.light_power, self._profiles[i], rad)  # the sun on a floor: most of it
+            _terms_at(transfer.groups[gi][0], rows, g_n, rad)
+            if prof is not None and every is not None and transfer.sharp_count:
+                shade_sharp_normal(np.ascontiguousarray(every[vrows]), nrm, transfer.light_dirs,
+                                   transfer.light_power, prof, rad)  # the sun on a floor: most of it
             radiance[sel] = rad
-        return [viewside.Occluder(*hits[i][:3], self._faces64, radiance) if i in hits else None
-                for i in range(len(self.objects))]
 
     def _occluder_hits(self, i: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Object ``i``'s vertices' rays along the ``6 n²`` texel centres: hit triangles ``(V_i, 6 n²)`` (-1: none,

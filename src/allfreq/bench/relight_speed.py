@@ -177,7 +177,45 @@ def run(quick: bool = False) -> list[dict[str, object]]:
     big = max(QUICK_SIZES if quick else SIZES)
     rows += _layouts(_prt(big, 4, refine), sparse, bw, quick)
     rows.append(_readme_pattern(_prt(big, 4, refine), env, 6 if quick else 15))
+    if not quick:
+        rows.append(_many_objects(lights))
     return rows
+
+
+#: The many-objects row: small spheres of six materials on a floor (issue 41's 179 boxes, 6 materials).
+MANY_OBJECTS, MANY_MATERIALS = 179, ("diffuse:reflectance=0.5", "roughconductor:alpha=0.3", "plastic:alpha=0.2",
+                                     "roughconductor:alpha=0.5", "diffuse:reflectance=[0.7,0.3,0.2]",
+                                     "plastic:alpha=0.4,diffuse_reflectance=[0.2,0.5,0.7]")
+
+
+def _many_objects(lights) -> dict[str, object]:
+    """The light change of a scene of :data:`MANY_OBJECTS` small objects (130-vertex spheres, six materials, on a
+    floor; refined as the defaults do) against one knot of about the same vertex count, in the same run: the
+    objects are relit in groups (:meth:`allfreq.relight.PRTScene.columns`), so the ratio should stay near 1."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        objs = "".join(f'[[objects]]\nmesh = "builtin:sphere?vertices=130"\nname = "s{i}"\n'
+                       f'material = "{MANY_MATERIALS[i % len(MANY_MATERIALS)]}"\n'
+                       f'transform = {{ translate = [{(i % 15) * 0.5}, 0.2, {(i // 15) * 0.5}], scale = 0.2 }}\n'
+                       for i in range(MANY_OBJECTS))
+        objs += '[[objects]]\nmesh = "builtin:ground?vertices=400&size=10"\nname = "floor"\nmaterial = "diffuse"\n'
+        (tmp / "many.toml").write_text(objs)
+        many = relight.load(precompute(tmp / "many.toml", tmp / "many.prt", Settings(), quiet=True).path)
+        nv = int(many.prt.vertices.shape[0])
+        (tmp / "one.toml").write_text(f'[[objects]]\nmesh = "builtin:torus_knot?vertices={nv}"\nname = "knot"\n'
+                                      f'material = "{MANY_MATERIALS[1]}"\n')
+        one = relight.load(precompute(tmp / "one.toml", tmp / "one.prt", Settings(refine="off"), quiet=True).path)
+        out = {}
+        for tag, scene in (("many", many), ("one", one)):
+            scene.relight(lights[0])
+            it = iter(range(10**9))
+            out[tag] = best_time(lambda scene=scene, it=it: scene.relight(lights[next(it) % len(lights)]), repeat=15)
+        return {"benchmark": "many objects", "objects": len(many.objects), "vertices": nv,
+                "one_object_vertices": int(one.prt.vertices.shape[0]),
+                "light_ms": round(1e3 * out["many"], 2), "one_object_light_ms": round(1e3 * out["one"], 2),
+                "light_over_one_object": round(out["many"] / out["one"], 3)}
 
 
 def _readme_pattern(path: Path, env, count: int) -> dict[str, object]:
