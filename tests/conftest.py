@@ -146,7 +146,7 @@ SLOW = {
     "tests/test_viewer.py::test_the_page_shades_the_lobe_window_as_render_does": "a lobe precompute and a page",
     # 2026-12-24: issue 40
     "tests/test_mitsuba_plugins.py::test_a_checker_cut_out_casts_the_checkers_projection":
-        "a refined precompute (20k vertices) and a per-pixel reference",
+        "a refined precompute (14k vertices) and a per-pixel reference",
     "tests/test_viewer.py::test_the_page_draws_a_gltf_asset_with_all_its_maps": "a precompute and two pages",
     "tests/test_glossy.py::test_the_lobe_window_meets_the_occluders_radiance_where_its_bits_are_blocked":
         "a lobe precompute with its bounce and a per-pixel reference with the bounce",

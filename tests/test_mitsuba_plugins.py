@@ -186,9 +186,9 @@ def test_a_cut_out_plate_casts_its_holes_shadows_as_mitsuba(tmp_path):
 #: the reference's shadow rays are exact away from the squares' edges (float32 rays; measured 2e-8 of the peak).
 CHECKER_REFERENCE_RTOL = 1e-4
 #: ``render`` reads the sun's visibility from each vertex's bits on the ``vis_cube`` (a texel of 90° / 32): its
-#: shadow edges are soft over the texel's footprint on the floor (measured: 3% from the closed form beyond it,
-#: 17–29% within 1–2 pixels of an edge, at 20k and 80k floor vertices alike), and its energy is the closed form's
-#: (measured 1.0000×).
+#: shadow edges are soft over the texel's footprint on the floor (measured beyond it: 4.8%, 3.4%, 3.4%, 2.8% from
+#: the closed form at 8k, 14k (here), 20k and 80k floor vertices; 17–29% within 1–2 pixels of an edge), and its
+#: energy is the closed form's (measured 0.9998×).
 CHECKER_RENDER_TOL = 0.05
 CHECKER_ENERGY_TOL = 0.02
 
@@ -210,7 +210,7 @@ def test_a_checker_cut_out_casts_the_checkers_projection(tmp_path):
     xml = mitsuba_xml.write_xml(tmp_path / "c.xml", {"type": "scene", "integrator": {"type": "direct"},
                                                       "sun": sun, "plate": plate, "floor": floor})
     sc = load_scene(xml)
-    p = relight.load(precompute(sc, tmp_path / "c.prt", Settings(max_vertices=20000),
+    p = relight.load(precompute(sc, tmp_path / "c.prt", Settings(max_vertices=14000),
                                 quiet=True).path)
     light = relight.Lighting(sc.environment.load(), 200)
     cam = render.Camera.look_at((0.0, 0.5, 0.0), (0.0, 0.0, 0.0), (0, 0, -1), 60.0, (64, 64))

@@ -692,7 +692,6 @@ class PRTScene:
             self._occluder_radiance(transfer, need, radiance)
             return [viewside.Occluder(*hits[i][:3], self._faces64, radiance) if i in hits else None
                     for i in range(len(self.objects))]
-        up = np.array([[0.0, 0.0, 1.0]])
         lit: dict[bytes, list] = {}  # the sharp lights' part, one call per BRDF (objects of one material together)
         for i, (o, t, gm) in enumerate(zip(self.objects, transfer.t, self.view_maps(transfer), strict=True)):
             if i not in self._occ_sel:
@@ -703,14 +702,8 @@ class PRTScene:
             if sel.size == 0:
                 continue
             # seen along the normal every vertex looks up the same view-map texel: G_k(n), one row a term
-            k = t.shape[1]
-            if (i, k) not in self._g_normal:
-                g_n = np.zeros((k, 3))
-                shade(np.repeat(np.eye(k, dtype=np.float32)[:, :, None], 3, axis=2), up.repeat(k, 0),
-                      np.array([[1.0, 0.0, 0.0]]).repeat(k, 0), up.repeat(k, 0), gm, g_n)
-                self._g_normal[(i, k)] = g_n
             rad = np.empty((sel.size, 3))
-            _terms_at(t, local, self._g_normal[(i, k)], rad)
+            _terms_at(t, local, self._g_at_normal(i, gm), rad)
             radiance[sel] = rad
             if o.sharp and transfer.vis is not None and transfer.vis[i] is not None and transfer.sharp_count:
                 if i not in self._profiles:  # the BRDF seen along the normal: one lookup a light, not the table's

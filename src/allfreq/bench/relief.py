@@ -154,19 +154,21 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
             if inner_name not in plain:  # ours too where the cost rows need it
                 plain[inner_name] = case(f"plain_{inner_name}", inner, ours=inner_name == "diffuse")
             p0, img0, want0, mask0, _ = plain[inner_name]
-            ref = render.reference(p, cam, light, cube=32 if quick else 64, per_pixel=True, background=False,
-                                   quiet=True, bounces=0)
             row = {"benchmark": BENCH, "case": label, "size": f"{size[0]}x{size[1]}", "mitsuba_spp": spp,
                    "object_rel_l2": round(textured._rel_l2(img, want, mask), 4),
-                   "reference_vs_mitsuba": round(textured._rel_l2(ref, want, mask), 4),
-                   "render_vs_own_reference": round(textured._rel_l2(img, ref, mask), 4),
                    "mitsuba_unmapped_vs_mapped": round(textured._rel_l2(want0, want, mask), 4)}
+            ref = None
+            if not (quick and inner_name == "conductor"):  # --quick: the diffuse case's reference only
+                ref = render.reference(p, cam, light, cube=32 if quick else 64, per_pixel=True, background=False,
+                                       quiet=True, bounces=0)
+                row["reference_vs_mitsuba"] = round(textured._rel_l2(ref, want, mask), 4)
+                row["render_vs_own_reference"] = round(textured._rel_l2(img, ref, mask), 4)
             if kind == "normalmap" and inner_name == "diffuse":
                 row["render_time_mapped_over_plain"] = _render_ratio(p, p0, cam, light)
                 row["light_change_mapped_over_plain"] = _relight_ratio(p, p0, light)
                 row["bytes_per_vertex_mapped_over_plain"] = round(_bytes_per_vertex(p) / _bytes_per_vertex(p0), 3)
             rows.append(row)
-            pictures.append((name, want, img, ref))
+            pictures.append((name, want, img, img if ref is None else ref))
         # Mitsuba's textured alpha (the per-pixel terms exact, the tail's roughness levels)
         write_alpha_stripes(tmp / "alpha.png")
         p, img, want, mask, light = case("alpha_conductor", _alpha_conductor)
