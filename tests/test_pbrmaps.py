@@ -16,8 +16,8 @@ from allfreq.texture import first
 
 from conftest import run_cli
 
-#: The settings of these small scenes: a 16-ring sphere, a 16² cube, no refinement, no bounce.
-SETTINGS = dict(cube=16, terms=4, keep=64, refine="off", bounces=0)
+#: The settings of these small scenes: a 16-ring sphere, a 16² cube, 16² BRDF maps, no refinement, no bounce.
+SETTINGS = dict(cube=16, terms=4, keep=64, refine="off", bounces=0, brdf_resolution=16)
 SIZE = (96, 72)
 #: The occlusion identity ``img(occ; sky + sun) = occ · img(sky + sun) + (1 − occ) · img(sun)`` holds to float32
 #: arithmetic: the occlusion is one factor on the environment's light (the tail and the window), the sun's term
@@ -26,7 +26,7 @@ OCCLUSION_RTOL = 1e-4
 #: A half-metal, half-dielectric texture against the two uniform materials, each on its own half's pixels (away
 #: from the seam's bilinear band): the textured object's tail is a sum of colour parts over light maps shared by
 #: the parts, the uniform ones each their own factorization; both against their exact references are a few %,
-#: so the two differ by about as much (measured 1.4% on the metal part, 1.8% on the dielectric part).
+#: so the two differ by about as much (measured 1.3% on the metal part, 1.9% on the dielectric part).
 HALVES_TOL = 0.05
 
 

@@ -600,7 +600,8 @@ def test_the_page_draws_textures_as_render_does(browser, tmp_path_factory, bsdf,
     body = sc.objects[0].mesh  # vertex colours on the body too (glTF COLOR_0): the page's per-vertex factor
     body.colors = 0.75 + 0.25 * np.stack([np.sign(body.vertices[:, 0]), np.cos(3 * body.vertices[:, 1]),
                                           -np.sign(body.vertices[:, 0])], axis=1)
-    precompute(sc, out, Settings(cube=16, terms=4, keep=64, refine="off", textured_tail=tail), quiet=True)
+    precompute(sc, out, Settings(cube=16, terms=4, keep=64, refine="off", textured_tail=tail,
+                                 brdf_resolution=16), quiet=True)
     viewer = Viewer(out)
     assert (viewer.scene.objects[0].parts is not None) == (bsdf not in ("diffuse", "mask", "normalmap-mask",
                                                                         "bumpmap"))
@@ -1230,7 +1231,8 @@ def test_the_page_draws_a_gltf_asset_with_all_its_maps(browser, tmp_path):
                         {"normalTexture": ("nrm.png", {}), "metallicRoughnessTexture": ("mr.png", {}),
                          "occlusionTexture": ("occ.png", {"strength": 0.8})})
     out = tmp_path / "a.prt"
-    precompute(tmp_path / "a.gltf", out, Settings(cube=16, terms=4, keep=64, refine="off", bounces=0), quiet=True)
+    precompute(tmp_path / "a.gltf", out,
+               Settings(cube=16, terms=4, keep=64, refine="off", bounces=0, brdf_resolution=16), quiet=True)
     viewer = Viewer(out)
     o = viewer.scene.objects[0]
     assert o.parts is not None and o.parts.roughens and o.frame_texture is not None

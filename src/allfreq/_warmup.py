@@ -3,8 +3,9 @@ install), so that a user's first ``allfreq precompute`` or ``render`` does not s
 
 The kernels are ``cache=True``: numba writes their machine code next to the sources (``__pycache__``) and a
 later process loads it. This runs tiny jobs that reach every kernel: both precomputation passes (split glossy
-mode, a bounce), both relight layouts, the renderer with sharp lights, the reference, the lobe's window, and the
-environment resampling of every layout.
+mode, a bounce), both relight layouts, the renderer with sharp lights, the reference, the lobe's window, the
+environment resampling of every layout, and a textured glTF asset with every map (colour parts, roughness
+levels, a normal map, occlusion).
 """
 
 from __future__ import annotations
@@ -61,6 +62,18 @@ def main() -> int:
                 blob.brdf_table, np.zeros((4, 3)))
         viewside.shade_lobe(*args)
         viewside.shade_lobe_texels(*args)
+        # a textured glTF asset with every map (colour parts, roughness levels, the normal map's frames, occlusion)
+        from .bench import relief, textured
+        from .images import write_png_u8
+
+        write_png_u8(tmp / "body.png", textured.feature_texture(16))
+        v, f, n, uv = textured.uv_sphere(6, 12)
+        textured.write_gltf(tmp / "a.gltf", v, f, n, uv, "body.png", relief.write_asset_maps(tmp, 16))
+        asset = relight.load(precompute(tmp / "a.gltf", tmp / "a.prt", Settings(cube=8, keep=32, bounce_rays=16,
+                                                                                brdf_resolution=8), quiet=True).path)
+        light = relight.Lighting("builtin:sky", 50)
+        render.render_prt(asset, cam, asset.relight(light), light)
+        render.reference(asset, cam, light, cube=8, quiet=True, per_pixel=True, light_rays=0, bounce_rays=16, spp=1)
     print(f"allfreq: numba kernels compiled and cached in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     return 0
 
