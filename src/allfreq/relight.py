@@ -273,9 +273,9 @@ class Transfer:
     #: Where an object has a normal or bump map: the moments ``(10, 3)`` of the light its transport met
     #: (:func:`allfreq.normalmap.light_moments`), per object (None for the others): the tail's irradiance ratio
     tail_moments: list[np.ndarray | None] | None = None
-    #: The column layout's arrays that ``t`` are views of: ``(t_all (ΣV, K, 3), [(object, start, stop)])`` per
-    #: group of objects relit together (:meth:`PRTScene.columns`), and the sharp lights' visibility of every
-    #: sharp object ``(ΣV, J)`` with each object's rows; None in the rows layout
+    #: The arrays that ``t`` are views of: ``(t_all (ΣV, K, 3), [(object, start, stop)])`` per group of objects
+    #: relit together (:meth:`PRTScene.columns`; the rows layout: each object its own), and the sharp lights'
+    #: visibility of every sharp object ``(ΣV, J)`` with each object's rows
     groups: list[tuple] | None = None
     vis_all: tuple | None = None
 
@@ -491,7 +491,6 @@ class PRTScene:
         self._profiles: dict[int, np.ndarray] = {}  # each object's BRDF seen along the normal (occluders)
         self._g_normal: dict[tuple[int, int], np.ndarray] = {}  # each object's G_k(n) (occluders)
         self._occ_plan: dict[int, list] = {}  # the occluders' gathers per group and material, per K
-        self._occ_sel: dict[int, tuple] = {}  # each object's hit vertices: local and scene indices, normals
         self._faces64 = np.ascontiguousarray(self.prt.faces, dtype=np.int64)
 
     @property
@@ -616,6 +615,7 @@ class PRTScene:
                     both = np.ascontiguousarray(np.concatenate([dense[id(li)], dense[id(bl)]]))
                     _relight_rows(idx, val, HALF_TABLE, both, size, tint, t)
                 out.append(t)
+                groups.append((t, [(len(out) - 1, 0, t.shape[0])]))  # each object a group of its own
         else:
             out = [None] * len(self.objects)
             for col, (members, tint) in zip(self.columns(), self._groups, strict=True):
@@ -646,8 +646,7 @@ class PRTScene:
             groups = [(t[:, : max(1, min(terms, t.shape[1]))], m) for t, m in groups]
         tr = Transfer(out, time.perf_counter() - t0, light_terms, vis,
                       None if sharp is None else sharp.directions, None if sharp is None else sharp.power, smooth)
-        if self.layout != "rows":
-            tr.groups, tr.vis_all = groups, vis_all
+        tr.groups, tr.vis_all = groups, vis_all
         if any(o.frame_texture is not None for o in self.objects):
             tr.tail_moments = self.tail_moments(lights)
         if smooth is not None and visibility and self.has_bounce:
@@ -688,38 +687,7 @@ class PRTScene:
             self._occ_need = np.unique(np.concatenate([h[3] for h in hits.values()]))
         need = self._occ_need
         radiance = np.zeros((p.vertices.shape[0], 3), np.float32)
-        if transfer.groups is not None:
-            self._occluder_radiance(transfer, need, radiance)
-            return [viewside.Occluder(*hits[i][:3], self._faces64, radiance) if i in hits else None
-                    for i in range(len(self.objects))]
-        lit: dict[bytes, list] = {}  # the sharp lights' part, one call per BRDF (objects of one material together)
-        for i, (o, t, gm) in enumerate(zip(self.objects, transfer.t, self.view_maps(transfer), strict=True)):
-            if i not in self._occ_sel:
-                a, b = o.meta["vertex_range"]
-                sel = need[(need >= a) & (need < b)]
-                self._occ_sel[i] = (sel - a, np.ascontiguousarray(p.normals[sel], dtype=np.float64), sel)
-            local, nrm, sel = self._occ_sel[i]
-            if sel.size == 0:
-                continue
-            # seen along the normal every vertex looks up the same view-map texel: G_k(n), one row a term
-            rad = np.empty((sel.size, 3))
-            _terms_at(t, local, self._g_at_normal(i, gm), rad)
-            radiance[sel] = rad
-            if o.sharp and transfer.vis is not None and transfer.vis[i] is not None and transfer.sharp_count:
-                if i not in self._profiles:  # the BRDF seen along the normal: one lookup a light, not the table's
-                    prof = normal_profile(o.brdf_table)
-                    self._profiles[i] = (prof.tobytes(), prof)
-                key, prof = self._profiles[i]
-                group = lit.setdefault(key, [prof, [], [], []])
-                group[1].append(transfer.vis[i][local])
-                group[2].append(nrm)
-                group[3].append(sel)
-        for prof, vis, nrm, sel in lit.values():  # the sun on a floor: most of it
-            sel = np.concatenate(sel)
-            rad = np.zeros((sel.size, 3))
-            shade_sharp_normal(np.ascontiguousarray(np.concatenate(vis)), np.concatenate(nrm), transfer.light_dirs,
-                               transfer.light_power, prof, rad)
-            radiance[sel] += rad
+        self._occluder_radiance(transfer, need, radiance)
         return [viewside.Occluder(*hits[i][:3], self._faces64, radiance) if i in hits else None
                 for i in range(len(self.objects))]
 

@@ -170,18 +170,11 @@ def shade_points(obj, t: np.ndarray, nrm: np.ndarray, tng: np.ndarray, wo: np.nd
     parts = obj.parts
     if occlusion is not None:
         t = np.asarray(t) * np.asarray(occlusion, dtype=np.float32)[:, None, None]
-        if lobe is not None:  # the window's light is the environment's too: shaded apart, then occluded
-            shade_points(obj, t, nrm, tng, wo, gmap, out, vis, transfer, surface, factors, None, lobe_samples,
-                         tail_frame)
-            add = np.zeros_like(out)
-            _window_only(obj, nrm, tng, wo, add, transfer, surface, factors, lobe, lobe_samples)
-            out += occlusion[:, None] * add
-            return
     if tail_frame is None:
         tail_frame = (nrm, tng, wo, None, None)
     if parts is not None:
         _shade_parts(obj, parts, t, nrm, tng, wo, out, vis, transfer, surface, factors, lobe, lobe_samples,
-                     tail_frame)
+                     tail_frame, occlusion)
         return
     tn, tt, tw, dif, glo = tail_frame
     t = np.ascontiguousarray(t, dtype=np.float32)
@@ -191,9 +184,8 @@ def shade_points(obj, t: np.ndarray, nrm: np.ndarray, tng: np.ndarray, wo: np.nd
     if vis is not None:
         shade_sharp(vis, nrm, tng, wo, transfer.light_dirs, transfer.light_power, obj.brdf_table, out, HORIZON_Z)
     if lobe is not None:
-        corners, bary, window, *occ = lobe
-        shade_lobe(corners, bary, obj.visibility, nrm, tng, wo, transfer.smooth, window, obj.brdf_table, out,
-                   lobe_samples or LOBE_SAMPLES, occluder=occ[0] if occ else None)
+        _add_window(out, occlusion, lobe, obj.visibility, nrm, tng, wo, transfer.smooth, obj.brdf_table,
+                    lobe_samples)
     if factors is not None:
         out *= factors
     if surface is None or not obj.textures:
@@ -205,25 +197,15 @@ def shade_points(obj, t: np.ndarray, nrm: np.ndarray, tng: np.ndarray, wo: np.nd
         texture_mod.apply(obj.textures, out, *surface.coordinates())
 
 
-def _window_only(obj, nrm, tng, wo, out, transfer, surface, factors, lobe, lobe_samples) -> None:
-    """The window's radiance alone (:func:`shade_lobe`) into ``out``, with the colour the points' other terms
-    take (the parts' weights, or the vertex colours and base-colour texture as a factor)."""
+def _add_window(out, occlusion, lobe, bits, nrm, tng, wo, smooth, tables, lobe_samples, **kw) -> None:
+    """Add the lobe's window (:func:`shade_lobe`, ``lobe`` as :func:`shade_points` takes it) to ``out``, times
+    glTF's ``occlusion (P,)`` where there is one (the window's light is the environment's too)."""
     corners, bary, window, *occ = lobe
-    tables = obj.part_tables if obj.parts is not None and obj.part_tables is not None else obj.brdf_table
-    beta = None
-    if obj.parts is not None:
-        r = colour_ratio(obj, out.shape[0], surface, factors)
-        beta = obj.parts.at(r, blend_weight(obj, surface), roughness_at(obj, surface))
-    shade_lobe(corners, bary, obj.visibility, nrm, tng, wo, transfer.smooth, window, tables, out,
-               lobe_samples or LOBE_SAMPLES, alpha=lobe_alpha(obj.brdf_table) if obj.parts is not None else None,
-               occluder=occ[0] if occ else None, beta=beta)
-    if obj.parts is None:
-        if factors is not None:
-            out *= factors
-        if surface is not None and obj.textures:
-            base = texture_mod.first(obj.textures, "base_color")
-            if base is not None:
-                surface.modulate(base, out)
+    target = out if occlusion is None else np.zeros_like(out)
+    shade_lobe(corners, bary, bits, nrm, tng, wo, smooth, window, tables, target, lobe_samples or LOBE_SAMPLES,
+               occluder=occ[0] if occ else None, **kw)
+    if occlusion is not None:
+        out += np.asarray(occlusion)[:, None] * target
 
 
 def colour_ratio(obj, count: int, surface=None, factors: np.ndarray | None = None) -> np.ndarray:
@@ -293,7 +275,7 @@ def diffuse_parts(obj) -> np.ndarray:
 
 
 def _shade_parts(obj, parts, t, nrm, tng, wo, out, vis, transfer, surface, factors, lobe, lobe_samples,
-                 tail_frame) -> None:
+                 tail_frame, occlusion=None) -> None:
     """:func:`shade_points` for an object with colour parts: each point's weights ``β(colour ⊙ r)``
     (:func:`colour_ratio`) sum the parts' view maps (tail ``split``; ``ratio``: the material's own view maps times
     ``r``) and their tabulated BRDFs in the sharp lights and the window; the emission is added after."""
@@ -320,10 +302,8 @@ def _shade_parts(obj, parts, t, nrm, tng, wo, out, vis, transfer, surface, facto
     elif vis is not None:
         shade_sharp(vis, nrm, tng, wo, transfer.light_dirs, transfer.light_power, tables, out, HORIZON_Z, beta)
     if lobe is not None:
-        corners, bary, window, *occ = lobe
-        shade_lobe(corners, bary, obj.visibility, nrm, tng, wo, transfer.smooth, window, tables, out,
-                   lobe_samples or LOBE_SAMPLES, alpha=lobe_alpha(obj.brdf_table),
-                   occluder=occ[0] if occ else None, beta=beta)
+        _add_window(out, occlusion, lobe, obj.visibility, nrm, tng, wo, transfer.smooth, tables, lobe_samples,
+                    alpha=lobe_alpha(obj.brdf_table), beta=beta)
     if surface is not None and texture_mod.first(obj.textures, "emission") is not None:
         out += texture_mod.emission(obj.textures, *surface.coordinates())
 

@@ -24,10 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import relight, render
+from .. import render
 from ..images import write_image, write_png_u8
-from ..scene import SceneEnvironment
-from . import mitsuba_xml, textured
+from . import textured
 from .mitsuba_check import load_mitsuba
 
 __all__ = ["run", "HIGHLIGHT_SHARE"]
@@ -108,14 +107,8 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
         cam = textured.camera(size)
 
         def xml_case(name, bsdf, tex=True, emitters=None, **cfg):
-            xml = textured.write_scene(tmp, size, spp, rings=rings, textured=tex, bsdf=bsdf, name=f"{name}.xml",
-                                       emitters=emitters)
-            want = mitsuba_xml.render(xml)
-            p = textured._precompute(xml, tmp / f"{name}.prt", **budget, **cfg)
-            env = SceneEnvironment.from_dict(p.prt.attrs["scene"]["environment"])
-            light = relight.Lighting(env.load(), 200)
-            img = render.render_prt(p, cam, p.relight(light), light, background=False)
-            mask, _ = textured._masks(p, cam)
+            p, img, want, mask, light = textured.xml_case(tmp, name, bsdf, (size, spp, rings, budget),
+                                                          textured=tex, emitters=emitters, **cfg)
             pictures.append((name, want, img))
             return p, img, want, mask, light
 

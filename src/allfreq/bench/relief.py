@@ -24,11 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import relight, render
+from .. import render
 from ..images import write_image, write_png_u8
 from ..normalmap import normal_map_from_height
-from ..scene import SceneEnvironment
-from . import mitsuba_xml, textured
+from . import textured
 from .materials import _bytes_per_vertex, _relight_ratio
 from .mitsuba_check import load_mitsuba
 
@@ -131,17 +130,8 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
         write_png_u8(tmp / "bumps.png", normal_map_from_height(height, NORMAL_SCALE))
         write_png_u8(tmp / "height.png", np.repeat(np.round(255 * height).astype(np.uint8)[..., None], 3, axis=2))
 
-        def case(name, bsdf, ours=True):
-            xml = textured.write_scene(tmp, size, spp, rings=rings, bsdf=bsdf, name=f"{name}.xml")
-            want = mitsuba_xml.render(xml)
-            if not ours:  # Mitsuba's picture alone (the unmapped twin of a case without cost rows)
-                return None, None, want, None, None
-            p = textured._precompute(xml, tmp / f"{name}.prt", **budget)
-            env = SceneEnvironment.from_dict(p.prt.attrs["scene"]["environment"])
-            light = relight.Lighting(env.load(), 200)
-            img = render.render_prt(p, cam, p.relight(light), light, background=False)
-            mask, _ = textured._masks(p, cam)
-            return p, img, want, mask, light
+        def case(name, bsdf, ours=True):  # without ours: Mitsuba's picture alone (an unmapped twin)
+            return textured.xml_case(tmp, name, bsdf, (size, spp, rings, budget), ours=ours)
 
         cases = [("normalmap", "diffuse", _diffuse, "normalmap around the textured diffuse"),
                  ("normalmap", "conductor", _conductor, "normalmap around roughconductor GGX α 0.3")]

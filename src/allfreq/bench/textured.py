@@ -245,6 +245,28 @@ def _precompute(src, out: Path, **kw):
     return relight.load(precompute(src, out, Settings(**kw), quiet=True).path)
 
 
+def xml_case(folder: Path, name: str, bsdf, settings: tuple, ours: bool = True, textured: bool = True,
+             emitters: dict | None = None, **cfg):
+    """One case of the suites on this scene (materials, relief): the scene written with the sphere's ``bsdf``
+    (``name.xml`` in ``folder``), Mitsuba's render of it and, with ``ours``, allfreq's (precomputed with the
+    suite's budget and ``cfg``, relit by the scene's own light, rendered without a background).
+    ``settings``: :func:`suite_settings`. Returns ``(scene, image, Mitsuba's image, sphere mask, light)``
+    (``None`` but Mitsuba's image without ``ours``)."""
+    from ..scene import SceneEnvironment
+
+    size, spp, rings, budget = settings
+    xml = write_scene(folder, size, spp, rings=rings, textured=textured, bsdf=bsdf, name=f"{name}.xml",
+                      emitters=emitters)
+    want = mitsuba_xml.render(xml)
+    if not ours:
+        return None, None, want, None, None
+    p = _precompute(xml, folder / f"{name}.prt", **budget, **cfg)
+    light = relight.Lighting(SceneEnvironment.from_dict(p.prt.attrs["scene"]["environment"]).load(), 200)
+    cam = camera(size)
+    img = render.render_prt(p, cam, p.relight(light), light, background=False)
+    return p, img, want, _masks(p, cam)[0], light
+
+
 def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
     mi = load_mitsuba()
     if mi is None:
