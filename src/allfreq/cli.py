@@ -163,6 +163,15 @@ def _cmd_factor(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------------------------- precompute
+def _cpca_triple(text: str) -> tuple[int, int, int]:
+    """``--cpca CLUSTER,BASIS,KEEP``: three integers."""
+    try:
+        a, b, c = (int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not three integers CLUSTER,BASIS,KEEP") from None
+    return a, b, c
+
+
 def _cmd_precompute(args: argparse.Namespace) -> int:
     from .precompute import Settings, precompute
 
@@ -172,7 +181,8 @@ def _cmd_precompute(args: argparse.Namespace) -> int:
                    sharp_objects=args.sharp_objects, budget=args.budget, bounces=args.bounces,
                    bounce_rays=args.bounce_rays, bounce_weight=args.bounce_weight, refine=args.refine,
                    max_vertices=args.max_vertices, refine_threshold=args.refine_threshold,
-                   textured_tail=args.textured_tail)
+                   textured_tail=args.textured_tail, compress=args.compress, cpca_cluster=args.cpca[0],
+                   cpca_basis=args.cpca[1], cpca_keep=args.cpca[2])
     prt = precompute(args.scene, args.out, cfg, material=args.material, quiet=args.quiet, scheduler=args.scheduler,
                      workers=args.workers)
     if not args.quiet:
@@ -595,6 +605,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "object) or ratio (the material at the texture's mean times texel / mean); the sharp "
                         "lights and the near-mirror window take each pixel's own colour either way "
                         "(docs/textures.md)")
+    q.add_argument("--compress", choices=["none", "cpca"], default="none",
+                   help="the transport as stored: none (default: every vertex its N coefficients a term) or cpca "
+                        "(clustered PCA: each cluster's mean and principal vectors, each vertex its weights; "
+                        "smaller and faster to relight, with the error info reports; docs/compression.md)")
+    q.add_argument("--cpca", type=_cpca_triple, default=(128, 8, 256), metavar="CLUSTER,BASIS,KEEP",
+                   help="with --compress cpca: vertices per cluster, principal vectors per cluster and term, "
+                        "coefficients kept of each vector (default 128,8,256)")
     q.add_argument("--bounces", type=int, choices=[0, 1], default=None,
                    help="1: the transport also holds light reflected once by the scene's surfaces "
                         "(docs/interreflection.md); 0: direct light only. Default: what a Mitsuba XML's integrator "

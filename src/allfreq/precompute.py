@@ -27,6 +27,7 @@ import numpy as np
 from . import bounce as bounce_mod
 from . import brdf as brdf_mod
 from . import brdftable
+from . import compress as compress_mod
 from . import factor as factor_mod
 from . import refine as refine_mod
 from . import texture as texture_mod
@@ -54,6 +55,10 @@ MIN_KEEP_FRACTION = 0.5
 #: The glossy representations (docs/glossy.md); ``lobe`` is ``split`` with a per-pixel window for near-mirror
 #: lobes (:func:`allfreq.viewside.shade_lobe`).
 GLOSSY_MODES = ("split", "separable", "lobe")
+#: The light under which ``--compress cpca`` measures the error it adds (``meta["compress"]["error"]``) and its
+#: wavelet terms (the run time's default M)
+COMPRESS_CHECK_LIGHT = "builtin:studio"
+COMPRESS_CHECK_TERMS = 200
 #: How a texture through a material's colour parts meets the transport (:attr:`Settings.textured_tail`).
 TEXTURED_TAILS = ("split", "ratio")
 
@@ -141,6 +146,13 @@ class Settings:
     #: maps: exact per colour, the bytes of an untextured object) or ``ratio`` (the material at the texture's mean,
     #: scaled per pixel by texel / mean); the per-pixel terms sum the parts either way (docs/textures.md)
     textured_tail: str = "split"
+    #: the transport as stored (:mod:`allfreq.compress`): ``none`` (every vertex its rows) or ``cpca`` (clustered
+    #: PCA: each cluster's mean and principal vectors, each vertex its weights)
+    compress: str = "none"
+    #: ``cpca``: vertices per cluster, principal vectors per cluster and term, coefficients kept per vector
+    cpca_cluster: int = compress_mod.CLUSTER
+    cpca_basis: int = compress_mod.BASIS
+    cpca_keep: int = compress_mod.KEEP
 
     def validate(self) -> Settings:
         check_cube_size(self.cube, "--cube")
@@ -177,6 +189,12 @@ class Settings:
         if self.textured_tail not in TEXTURED_TAILS:
             raise SpecError(f"--textured-tail {self.textured_tail!r} is not allowed (allowed: "
                             f"{', '.join(TEXTURED_TAILS)})")
+        if self.compress not in compress_mod.CHOICES:
+            raise SpecError(f"--compress {self.compress!r} is not allowed (allowed: {', '.join(compress_mod.CHOICES)})")
+        if not (2 <= self.cpca_cluster <= 65536 and 1 <= self.cpca_basis <= 64
+                and 1 <= self.cpca_keep <= 12 * self.cube ** 2):
+            raise SpecError(f"--cpca {self.cpca_cluster},{self.cpca_basis},{self.cpca_keep} is out of range (allowed: "
+                            f"2 to 65536 vertices a cluster, 1 to 64 vectors, 1 to {12 * self.cube ** 2} coefficients)")
         if self.refine not in ("auto", "off"):
             raise SpecError(f"--refine {self.refine!r} is not allowed (allowed: auto, off)")
         if self.max_vertices < 0:
@@ -648,6 +666,7 @@ def _stats(objects: list[dict], facs: list, cfg: Settings, runner, backend, *, t
            quantization_error: float) -> dict[str, Any]:
     """The file's ``stats`` attribute (what ``allfreq info`` shows of the run)."""
     tbytes = sum(o["index"].nbytes + o["value"].nbytes + (0 if o["scale"] is None else o["scale"].nbytes)
+                 + (0 if o.get("cpca") is None else o["cpca"].nbytes)
                  + (0 if o["visibility"] is None else o["visibility"].nbytes) for o in objects)
     energy = np.concatenate([o["energy"].reshape(-1) for o in objects])
     stats: dict[str, Any] = {
@@ -789,6 +808,8 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
                                       quiet, lambda t: save_manifest(run_time + t), runner, key)
         run_time += b_time
         rays_all += b_rays
+    if cfg.compress == "cpca":
+        _compress(sc, cfg, objects, quiet)
     total_time = previous_time + run_time
     stats = _stats(objects, facs, cfg, runner, backend, time_s=total_time, wall_s=time.perf_counter() - t_start,
                    rays=rays_all, chunk=chunk, chunk_memory_mb=2 * chunk * per_vertex / 1e6,
@@ -817,11 +838,65 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     return PRTFile(out, written, sc.vertices.astype(np.float32), sc.normals.astype(np.float32),
                    sc.tangents.astype(np.float32), sc.faces.astype(np.int32),
                    [ObjectData(o["meta"], o["factorization"], o["index"], o["value"], o["scale"], o["energy"],
-                               o["visibility"], o["brdf_table"], o["tint"], o["textures"], o["part_tables"])
+                               o["visibility"], o["brdf_table"], o["tint"], o["textures"], o["part_tables"],
+                               o.get("cpca"))
                     for o in objects],
                    None if uvs is None else uvs.astype(np.float32),
                    None if colors is None else colors.astype(np.float32),
                    None if geometry.get("handedness") is None else geometry["handedness"].astype(np.float32))
+
+
+def _compress(sc: Scene, cfg: Settings, objects: list[dict], quiet: bool) -> None:
+    """``--compress cpca``: every object's rows become its clusters' vectors and its vertices' weights
+    (:func:`allfreq.compress.fit`), in place; ``meta["compress"]`` records the settings, the clusters and the error
+    the compression adds to ``t`` under ``builtin:studio`` (:data:`COMPRESS_CHECK_LIGHT`; for an object with
+    sharp lights, the smooth rest that its transport meets)."""
+    from .envmap import load as load_env
+    from .lights import extract_cached
+    from .wavelet import select
+
+    n = cfg.cube
+    size = 6 * n * n
+    env = load_env(COMPRESS_CHECK_LIGHT)
+    checks = {sharp: select((extract_cached(env).smooth if sharp else env).to_cube(n),
+                            COMPRESS_CHECK_TERMS).dense().reshape(size, 3).astype(np.float32) for sharp in (0, 1)}
+    bar = _progress(sc.n_vertices, quiet, 0, "compress [cpca]")
+    for obj, o in zip(sc.objects, objects, strict=True):
+        check = checks[int(o["visibility"] is not None)]  # what its transport meets: the smooth rest, or all
+        a, b = obj.vertex_range
+        vals = dequantize(o["value"], o["scale"])
+        cp = compress_mod.fit(o["index"], vals, sc.vertices[a:b], sc.normals[a:b], size, cfg.cpca_cluster,
+                              cfg.cpca_basis, cfg.cpca_keep)
+        tint = None if o["tint"] is None else o["tint"].astype(np.float32)
+        exact = _rows_product(o["index"], vals, check, tint)
+        approx = compress_mod.relight_cpca(cp, check, None, tint)
+        norm = float(np.linalg.norm(exact))
+        cp.meta["error"] = float(np.linalg.norm(approx - exact) / norm) if norm > 0 else 0.0
+        cp.meta["rows_bytes"] = int(o["index"].nbytes + o["value"].nbytes)
+        o["cpca"] = cp
+        o["meta"]["compress"] = dict(cp.meta)
+        v, k = o["index"].shape[:2]
+        o["index"] = np.zeros((v, k, 0), dtype=o["index"].dtype)
+        o["value"] = np.zeros((v, k, 0), dtype=np.float16)
+        o["scale"] = None
+        bar.update(b - a)
+    bar.close()
+
+
+def _rows_product(index: np.ndarray, values: np.ndarray, light: np.ndarray, tint: np.ndarray | None) -> np.ndarray:
+    """``(V, K, 3)``: the rows against the dense ``light (6 n², 3)`` (the bounce half against the same light,
+    tinted): the uncompressed side of :func:`_compress`'s error."""
+    size = light.shape[0]
+    both = np.concatenate([light, light]).astype(np.float64)
+    out = np.zeros(index.shape[:2] + (3,))
+    for a in range(0, index.shape[0], 4096):  # (chunk, K, N, 3) gathers at a time
+        g = both[index[a:a + 4096].astype(np.int64)]
+        w = values[a:a + 4096].astype(np.float64)[..., None]
+        direct = index[a:a + 4096, ..., None] < size
+        out[a:a + 4096] = (np.where(direct, w, 0.0) * g).sum(axis=2)
+        if tint is not None:
+            out[a:a + 4096] += tint[a:a + 4096] * (np.where(direct, 0.0, w) * g).sum(axis=2)
+    return out
 
 
 def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objects: list[dict], work: list,

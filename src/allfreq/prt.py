@@ -27,6 +27,10 @@ Layout::
                                   Haar indices, ascending; with --bounces 1, an index 6 n² + j is bounce
                                   coefficient j (applied to the full environment, blurred, times the tint)
     objects/<i>/transport/value   (V_i, K_i, N_i) float16, or int8 with storage "q8"
+    objects/<i>/cpca/labels, weights, basis_index, basis_value   --compress cpca, in place of the transport's index
+                                  and value: (V_i,) int32 clusters, (V_i, K_i, B) float16 weights, (C, K_i, B + 1,
+                                  J) uint16 / float16 each cluster's mean and B vectors (allfreq.compress;
+                                  meta["compress"] holds cluster, basis, keep, clusters and error)
     objects/<i>/transport/scale   (V_i, K_i) float32  (q8 only: value = int8 / 127 · scale)
     objects/<i>/transport/energy  (V_i, K_i) float32  fraction of each vector's energy that was kept
     objects/<i>/transport/visibility  (V_i, 6 c² / 8) uint8   split glossy mode, objects with sharp lights only:
@@ -67,13 +71,13 @@ __all__ = ["PRT_FORMAT", "PRT_VERSION", "legacy_spec", "write_prt", "read_prt", 
            "spec_text", "dequantize"]
 
 PRT_FORMAT = "allfreq.prt"
-PRT_VERSION = 6
+PRT_VERSION = 7
 #: Versions this reader accepts: 1 is version 2 without bounce coefficients (no ``bounce_tint`` arrays); 2 is
 #: version 3 without textures; 3 is version 4 without vertex colours (``geometry/colors``); 4 is version 5 whose
 #: ``plastic`` materials had the Lambertian diffuse part (read as ``coating = "none"``, :func:`legacy_spec`) and no
 #: colour parts; 5 is version 6 without normal and bump maps (textures of role ``normal``, ``bump`` and
-#: ``geometry/handedness``).
-READABLE_VERSIONS = (1, 2, 3, 4, 5, 6)
+#: ``geometry/handedness``); 6 is version 7 without compressed transports (``objects/<i>/cpca``).
+READABLE_VERSIONS = (1, 2, 3, 4, 5, 6, 7)
 
 
 def legacy_spec(spec: dict[str, Any], version: int) -> dict[str, Any]:
@@ -140,6 +144,9 @@ class ObjectData:
     #: each part's tabulated BRDF ``(P, N_HALF, N_DIFF, N_PHI, 3)`` float32 (``brdf_table`` is their sum at the
     #: material's own colour)
     part_tables: np.ndarray | None = None
+    #: from version 7, ``--compress cpca``: the clustered PCA of the transport (:class:`allfreq.compress.CPCA`);
+    #: ``index`` and ``value`` are then ``(V_i, K_i, 0)``
+    cpca: Any = None
 
     @property
     def frame_texture(self) -> Texture | None:
@@ -249,12 +256,21 @@ class PRTFile:
                 + f", K = {o.terms} (of {s['terms']} asked, {m.get('factor_method', 'svd')}, fit error "
                 f"{100 * float(m.get('factor_error', 0.0)):.1f}% of the sampled BRDF"
                 + ("; the sharp lights read the full BRDF" if o.sharp else "")
-                + f"), N = {o.index.shape[2]} coefficients, "
+                + f"), N = {m['keep'] if o.cpca is not None else o.index.shape[2]} coefficients, "
                 f"{'sharp lights' if o.sharp else 'PRT only'}"
                 + (f", lobe window {math.degrees(float(m['lobe_window'])):.1f}° (its tail in the transport)"
                    if float(m.get("lobe_window", 0.0)) > 0 else "") + ", energy kept "
                 + ("(of the joint direct + bounce vector) " if o.bounces else "") + "mean "
                 f"{100 * float(o.energy.mean()):.2f}% / min {100 * float(o.energy.min()):.2f}%")
+            if o.cpca is not None:
+                c = m["compress"]
+                lines.append(
+                    f"  {'':<17} compressed (cpca): {c['clusters']} clusters of ~{c['cluster']} vertices, "
+                    f"{c['basis']} vectors a cluster and term, {c['keep']} coefficients a vector; "
+                    f"{o.cpca.nbytes / max(1, m['vertex_count']):.0f} bytes a vertex (rows: "
+                    f"{c.get('rows_bytes', 0) / max(1, m['vertex_count']):.0f}); adds "
+                    f"{100 * float(c.get('error', 0.0)):.2f}% to t under builtin:studio"
+                    + (" (its smooth rest)" if o.sharp else ""))
         lines.append("materials")
         for o in self.objects:
             m = o.meta
@@ -348,8 +364,13 @@ def write_prt(path: str | os.PathLike, attrs: dict[str, Any], geometry: dict[str
             tg = og.create_group("transport")
             index, value = obj["index"], obj["value"]
             ch = (min(chunk_vertices, index.shape[0]),) + index.shape[1:]
-            _write_array(tg, "index", index, ch, hashes, f"objects/{i}/transport/index")
-            _write_array(tg, "value", value, ch, hashes, f"objects/{i}/transport/value")
+            if obj.get("cpca") is None:
+                _write_array(tg, "index", index, ch, hashes, f"objects/{i}/transport/index")
+                _write_array(tg, "value", value, ch, hashes, f"objects/{i}/transport/value")
+            else:  # the clusters' vectors and the vertices' weights (allfreq.compress)
+                cg = og.create_group("cpca")
+                for key, arr in obj["cpca"].to_arrays().items():
+                    _write_array(cg, key, arr, None, hashes, f"objects/{i}/cpca/{key}")
             _write_array(tg, "energy", obj["energy"].astype(np.float32), None, hashes, f"objects/{i}/transport/energy")
             if obj.get("scale") is not None:
                 _write_array(tg, "scale", obj["scale"].astype(np.float32), None, hashes, f"objects/{i}/transport/scale")
@@ -394,6 +415,25 @@ def _read(group, path: str, hashes: dict, verify: bool, where: str) -> np.ndarra
         if expect is None or sha256_array(data) != expect:
             raise FormatError(f"{where}: array {path!r} does not match its recorded hash (damaged or tampered)")
     return data
+
+
+def _read_cpca(root, i: int, meta: dict, shape: tuple, cube: int, hashes: dict, verify: bool, where: str):
+    """Object ``i``'s :class:`allfreq.compress.CPCA`, its shapes checked against its ``(V_i, K_i)``."""
+    from .compress import CPCA
+
+    arrays = {k: _read(root, f"objects/{i}/cpca/{k}", hashes, verify, where)
+              for k in ("labels", "weights", "basis_index", "basis_value")}
+    c = meta["compress"]
+    w, bi = arrays["weights"], arrays["basis_index"]
+    if (arrays["labels"].shape != shape[:1] or w.shape != tuple(shape) + (int(c["basis"]),)
+            or bi.shape[1:] != (shape[1], int(c["basis"]) + 1, int(c["keep"]))
+            or arrays["basis_value"].shape != bi.shape
+            or (bi.size and int(bi.max()) >= 12 * cube * cube)):
+        raise FormatError(f"{where}: object {i}'s compressed transport has the wrong shape or indices")
+    try:
+        return CPCA.from_arrays(arrays, 6 * cube * cube, c)
+    except ValueError as exc:
+        raise FormatError(f"{where}: object {i}'s compressed transport: {exc}") from None
 
 
 def read_prt(path: str | os.PathLike, verify: bool = True) -> PRTFile:
@@ -444,9 +484,15 @@ def read_prt(path: str | os.PathLike, verify: bool = True) -> PRTFile:
             fac.spec = legacy_spec(fac.spec, version)
             meta["material"] = legacy_spec(meta["material"], version)
             tp = f"objects/{i}/transport"
-            index = _read(root, f"{tp}/index", hashes, verify, where)
-            value = _read(root, f"{tp}/value", hashes, verify, where)
             energy = _read(root, f"{tp}/energy", hashes, verify, where)
+            cpca = None
+            if "compress" in meta:  # allfreq.compress: no rows, the clusters' vectors and the vertices' weights
+                cpca = _read_cpca(root, i, meta, energy.shape, int(attrs["settings"]["cube"]), hashes, verify, where)
+                index = np.zeros(energy.shape + (0,), dtype=np.uint16)
+                value = np.zeros(energy.shape + (0,), dtype=np.float16)
+            else:
+                index = _read(root, f"{tp}/index", hashes, verify, where)
+                value = _read(root, f"{tp}/value", hashes, verify, where)
             scale = _read(root, f"{tp}/scale", hashes, verify, where) if f"{tp}/scale" in hashes else None
             vis = table = None
             if f"{tp}/visibility" in hashes:
@@ -466,7 +512,7 @@ def read_prt(path: str | os.PathLike, verify: bool = True) -> PRTFile:
             limit = 6 * n_cube * n_cube * (2 if tint is not None else 1)
             if index.size and int(index.max()) >= limit:
                 raise FormatError(f"{where}: object {i} has transport indices beyond {limit - 1}")
-            keep = int(meta.get("keep", attrs["settings"]["keep_effective"]))
+            keep = 0 if cpca is not None else int(meta.get("keep", attrs["settings"]["keep_effective"]))
             if index.shape != (b - a, k, keep) or value.shape != index.shape:
                 raise FormatError(f"{where}: object {i} transport shape {index.shape} does not match its "
                                   f"{b - a} vertices and {k} terms")
@@ -480,7 +526,7 @@ def read_prt(path: str | os.PathLike, verify: bool = True) -> PRTFile:
                     raise FormatError(f"{where}: object {i} part tables {ptab.shape} do not match its BRDF table")
             if "parts" in meta and fac.part_view_maps is None and meta["parts"].get("tail") == "split":
                 raise FormatError(f"{where}: object {i} has colour parts but no part view maps (truncated?)")
-            objects.append(ObjectData(meta, fac, index, value, scale, energy, vis, table, tint, textures, ptab))
+            objects.append(ObjectData(meta, fac, index, value, scale, energy, vis, table, tint, textures, ptab, cpca))
         uvs = _read(root, "geometry/uvs", hashes, verify, where) if "geometry/uvs" in hashes else None
         if uvs is not None and uvs.shape != (nv, 2):
             raise FormatError(f"{where}: texture coordinates {uvs.shape} do not match the {nv} vertices")

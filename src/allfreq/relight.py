@@ -32,11 +32,13 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
+from . import compress as compress_mod
 from . import envmap, viewside, wavelet
 from . import lights as lights_mod
 from .errors import SpecError
 from .prt import ObjectData, PRTFile, read_prt
 from .sharp import light_visibility, normal_profile, shade_sharp_normal, texel_major
+from .transport import HALF_TABLE, NO_TINT
 from .viewside import shade, shade_vertices
 
 __all__ = ["Lighting", "rotation", "PRTScene", "load", "relight_dense", "Transfer", "LAYOUTS"]
@@ -44,8 +46,6 @@ __all__ = ["Lighting", "rotation", "PRTScene", "load", "relight_dense", "Transfe
 LAYOUTS = ("rows", "columns")
 #: Rows per tile of the column layout: 16k rows × 3 float32 = 192 KB of output per tile, resident in L2.
 COLUMN_TILE_ROWS = 16384
-#: float16 bit pattern -> float32 value (exact, subnormals included); numba reads float16 data as uint16 bits.
-HALF_TABLE = np.arange(65536, dtype=np.uint16).view(np.float16).astype(np.float32)
 #: Angular σ (degrees) of the spherical Gaussian that the light is blurred by before it meets the *bounce*
 #: coefficients (``Lighting(bounce_blur=...)``, ``--bounce-blur``; 0: the light as it is). The bounce transport is
 #: smooth in the light's direction, but its top-N Haar approximation is constant on blocks of several texels, and
@@ -60,8 +60,6 @@ BOUNCE_BLUR_DEGREES = 4.0
 #: coefficients are low-frequency, so nearly every one meets these columns: the 100k knot (K = 4) relights in
 #: 1.20× the time of its --bounces 0 file with 64 terms, 1.29× with 200 (docs/interreflection.md).
 BOUNCE_LIGHT_TERMS = 64
-#: The tint argument of the kernels for a transport without bounce coefficients (never read).
-NO_TINT = np.ones((0, 0, 3), dtype=np.float32)
 
 
 def rotation(*specs: str) -> np.ndarray:
@@ -372,6 +370,8 @@ def relight_dense(obj: ObjectData, light: wavelet.SparseLight,
     size = 6 * light.n * light.n
     ld = light.dense().reshape(size, 3).astype(np.float64)
     lf = (full or light).dense().reshape(size, 3).astype(np.float64)
+    if obj.cpca is not None:  # the clusters' rows rebuilt densely (allfreq.compress)
+        return compress_mod.relight_reference(obj.cpca, ld, lf, obj.tint)
     out = np.zeros(obj.index.shape[:2] + (3,))
     for a in range(0, v, 4096):  # (chunk, K, N, 3) gathers at a time
         idx = obj.index[a:a + 4096].astype(np.int64)
@@ -544,6 +544,8 @@ class PRTScene:
         if self._columns is None:
             groups: dict[tuple, list[int]] = {}
             for i, (o, tint) in enumerate(zip(self.objects, self._tints, strict=True)):
+                if o.cpca is not None:  # compressed: relit by its clusters (_relight_compressed)
+                    continue
                 key = (bool(o.sharp), int(o.bounces), tint is None) + tuple(o.index.shape[1:])
                 groups.setdefault(key, []).append(i)
             self._columns, self._groups = [], []
@@ -605,14 +607,31 @@ class PRTScene:
             sharp, lights, bl, light_terms = None, [light] * len(self.objects), light, light.terms
         t0 = time.perf_counter()
         out, groups = [], []
+        dense: dict[int, np.ndarray] = {}
+
+        def dense_of(x):  # each distinct light once, as a dense (6 n², 3) vector
+            if id(x) not in dense:
+                dense[id(x)] = np.ascontiguousarray(x.dense().reshape(-1, 3), dtype=np.float32)
+            return dense[id(x)]
+
+        compressed = [None] * len(self.objects)
+        for i, o in enumerate(self.objects):
+            if o.cpca is not None:  # allfreq.compress: the clusters' projections, then each vertex's weights
+                compressed[i] = compress_mod.relight_cpca(o.cpca, dense_of(lights[i]),
+                                                          None if bl is None else dense_of(bl), self._tints[i])
         if self.layout == "rows":
-            dense = {id(x): x.dense().reshape(-1, 3) for x in lights + ([] if bl is None else [bl])}
-            for idx, val, li, tint in zip(self._index, self._values, lights, self._tints, strict=True):
+            for i, (idx, val, li, tint) in enumerate(zip(self._index, self._values, lights, self._tints,
+                                                         strict=True)):
+                if compressed[i] is not None:
+                    out.append(compressed[i])
+                    groups.append((compressed[i], [(i, 0, compressed[i].shape[0])]))
+                    continue
+                dense_li = dense_of(li)
                 t = np.empty(idx.shape[:2] + (3,), dtype=np.float32)
                 if tint is None:
-                    _relight_rows(idx, val, HALF_TABLE, dense[id(li)], size, NO_TINT, t)
+                    _relight_rows(idx, val, HALF_TABLE, dense_li, size, NO_TINT, t)
                 else:  # bounce coefficients see the full environment, blurred (bl), the direct ones li
-                    both = np.ascontiguousarray(np.concatenate([dense[id(li)], dense[id(bl)]]))
+                    both = np.ascontiguousarray(np.concatenate([dense_li, dense_of(bl)]))
                     _relight_rows(idx, val, HALF_TABLE, both, size, tint, t)
                 out.append(t)
                 groups.append((t, [(len(out) - 1, 0, t.shape[0])]))  # each object a group of its own
@@ -633,6 +652,10 @@ class PRTScene:
                 for i, a, b in members:
                     out[i] = t_all[a:b]
                 groups.append((t_all, members))
+            for i, t in enumerate(compressed):
+                if t is not None:
+                    out[i] = t
+                    groups.append((t, [(i, 0, t.shape[0])]))
         vis = vis_all = None
         if sharp is not None and visibility:
             bits, normals, cols = self._texel_bits()

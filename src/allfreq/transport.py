@@ -31,8 +31,13 @@ from . import cubemap, wavelet
 from .factor import Factorization
 from .visibility import RayBackend
 
-__all__ = ["sub_directions", "ChunkRays", "ChunkResult", "cast_chunk", "shade_chunk", "transport_chunk",
-           "dense_transport", "compress_dense", "bytes_per_vertex"]
+__all__ = ["HALF_TABLE", "NO_TINT", "sub_directions", "ChunkRays", "ChunkResult", "cast_chunk", "shade_chunk",
+           "transport_chunk", "dense_transport", "compress_dense", "bytes_per_vertex"]
+
+#: float16 bit pattern -> float32 value (exact, subnormals included); numba reads float16 data as uint16 bits.
+HALF_TABLE = np.arange(65536, dtype=np.uint16).view(np.float16).astype(np.float32)
+#: The tint argument of the relight kernels for a transport without bounce coefficients (never read).
+NO_TINT = np.ones((0, 0, 3), dtype=np.float32)
 
 
 @lru_cache(maxsize=8)

@@ -19,6 +19,7 @@ every timed region.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numba as nb
@@ -179,7 +180,91 @@ def run(quick: bool = False) -> list[dict[str, object]]:
     rows.append(_readme_pattern(_prt(big, 4, refine), env, 6 if quick else 15))
     if not quick:
         rows.append(_many_objects(lights))
+    for vertices in QUICK_SIZES if quick else SIZES:
+        rows += _compression(_prt(vertices, 4, refine), lights, bw, sweep=not quick and vertices == SIZES[0])
     return rows
+
+
+#: The compressed transports the full run sweeps on its smaller knot, (vertices per cluster, vectors, coefficients
+#: a vector), beside the default (allfreq.compress), and the other way to fewer bytes: every row cut to its N
+#: largest coefficients.
+CPCA_SWEEP = ((64, 4, 128), (128, 4, 256), (256, 8, 256), (128, 16, 256), (64, 8, 256), (128, 16, 512))
+ROWS_SWEEP = (16, 32, 48)
+#: The frame the compression's image error is measured on (object pixels, every light of the run's first four).
+COMPRESSION_FRAME = (160, 120)
+
+
+def _cut_rows(prt, n: int):
+    """A copy of ``prt`` whose rows keep their ``n`` largest-magnitude coefficients (float16 as stored)."""
+    from dataclasses import replace
+
+    objects = []
+    for o in prt.objects:
+        order = np.argsort(-np.abs(o.values_f32()), axis=2, kind="stable")[..., :n]
+        objects.append(replace(o, index=np.ascontiguousarray(np.take_along_axis(o.index, order, 2)),
+                               value=np.ascontiguousarray(np.take_along_axis(o.value, order, 2)), scale=None))
+    return replace(prt, objects=objects)
+
+
+def _compression(path: Path, lights, bw: float, sweep: bool) -> list[dict[str, object]]:
+    """The compressed transport (``--compress cpca``, :mod:`allfreq.compress`) against the rows it came from, in
+    the same run: bytes a vertex, the error it adds to the object's pixels (relative L2 against the uncompressed
+    render, four lights) and to ``t``, and, for the default, the light change against the uncompressed one and
+    against the bandwidth bound of the bytes it reads. With ``sweep``, the error-against-bytes curve."""
+    import time
+
+    from .. import compress
+    from ..render import default_camera, render_prt
+
+    base = relight.load(path)
+    base.columns()
+    nv = int(base.prt.vertices.shape[0])
+    cam = default_camera(base.prt.vertices, size=COMPRESSION_FRAME)
+    use = lights[:4]
+    ref_t = [base.relight(li) for li in use]
+    ref_img = [render_prt(base, cam, t, li, spp=4, background=False) for t, li in zip(ref_t, use, strict=True)]
+    rows_bytes = sum(o.index.nbytes + o.value.nbytes for o in base.objects)
+
+    def measure(scene, scheme: str, nbytes: int, extra: dict) -> dict[str, object]:
+        num = den = tn = td = 0.0
+        for li, t0, img0 in zip(use, ref_t, ref_img, strict=True):
+            t = scene.relight(li)
+            img = render_prt(scene, cam, t, li, spp=4, background=False)
+            m = img0.sum(-1) > 0
+            num += float(np.sum((img - img0)[m] ** 2))
+            den += float(np.sum(img0[m] ** 2))
+            tn += sum(float(np.sum((a - b) ** 2)) for a, b in zip(t.t, t0.t, strict=True))
+            td += sum(float(np.sum(b ** 2)) for b in t0.t)
+        return {"benchmark": "compression", "vertices": nv, "scheme": scheme,
+                "bytes_per_vertex": round(nbytes / nv, 1), "rows_bytes_per_vertex": round(rows_bytes / nv, 1),
+                "image_error_pct": round(100 * math.sqrt(num / den), 3),
+                "t_error_pct": round(100 * math.sqrt(tn / td), 2)} | extra
+
+    out = []
+    configs = [(compress.CLUSTER, compress.BASIS, compress.KEEP)] + (list(CPCA_SWEEP) if sweep else [])
+    for j, (c, b, k) in enumerate(configs):
+        t0 = time.perf_counter()
+        scene = relight.PRTScene(compress.compress_prt(base.prt, c, b, k))
+        fit_s = time.perf_counter() - t0
+        nbytes = sum(o.cpca.nbytes for o in scene.objects)
+        extra: dict[str, object] = {"fit_s": round(fit_s, 2)}
+        if j == 0:  # the default: its light change against the rows' in the same run, and its bound
+            it = iter(range(10**9))
+            times = {}
+            for tag, sc in (("cpca", scene), ("rows", base), ("cpca", scene), ("rows", base)):
+                sc.relight(use[0])
+                t = best_time(lambda sc=sc, it=it: sc.relight(lights[next(it) % len(lights)]), repeat=7)
+                times[tag] = min(times.get(tag, t), t)
+            extra |= {"light_ms": round(1e3 * times["cpca"], 2),
+                      "uncompressed_light_ms": round(1e3 * times["rows"], 2),
+                      "light_over_uncompressed": round(times["cpca"] / times["rows"], 3),
+                      "bound_ms": round(1e3 * nbytes / bw, 2),
+                      "ratio_to_bound": round(times["cpca"] / (nbytes / bw), 2)}
+        out.append(measure(scene, f"cpca {c}/{b}/{k}" + (" (default)" if j == 0 else ""), nbytes, extra))
+    for n in ROWS_SWEEP if sweep else ():
+        cut = relight.PRTScene(_cut_rows(base.prt, n))
+        out.append(measure(cut, f"rows N = {n}", sum(o.index.nbytes + o.value.nbytes for o in cut.objects), {}))
+    return out
 
 
 #: The many-objects row: small spheres of six materials on a floor (issue 41's 179 boxes, 6 materials).

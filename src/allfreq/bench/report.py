@@ -32,7 +32,11 @@ INTRO = {
     "relight": ("Run time (Wang et al. 2006, Table II)",
                 "M = 200 wavelet terms of builtin:studio, column layout. Each time is set against the memory-"
                 "bandwidth bound (bytes the kernel must read / streaming-read bandwidth measured in the same run) "
-                "and, for the light, against scipy.sparse CSR products on the same data."),
+                "and, for the light, against scipy.sparse CSR products on the same data. The *compression* rows: "
+                "`--compress cpca` (allfreq.compress) against the rows it came from, in the same run: bytes a "
+                "vertex, the error it adds to the object's pixels (relative L2 against the uncompressed render, "
+                "four lights) and to t, and the default's light change against the rows' and its bound; on the "
+                "smaller knot, the sweep (docs/compression.md)."),
     "viewer": ("Interactive viewer", "`allfreq view` of the demo scene in headless Chromium (SwiftShader: software "
                "WebGL on the same 2 cores as the server). Latency: from sending a light request to its float16 t "
                "being on the GPU."),
@@ -158,6 +162,39 @@ def _plot_errors(rows: list[dict], img: Path) -> list[str]:
     plt.close(fig)
     out.append("error_vs_storage.png")
     return out
+
+
+def _plot_compression(rows: list[dict], img: Path) -> list[str]:
+    """The compressed transport's error against its bytes (``bench relight``'s compression rows, the swept knot)."""
+    sel = [r for r in rows if r.get("benchmark") == "compression"]
+    sizes = [r["vertices"] for r in sel if not r["scheme"].endswith("(default)")]
+    if not sizes:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    nv = max(set(sizes), key=sizes.count)
+    fig, ax = plt.subplots(figsize=(5.2, 3.6), dpi=110)
+    for kind, mk in (("cpca", "o"), ("rows", "s")):
+        pts = sorted((r["bytes_per_vertex"], r["image_error_pct"], r["scheme"]) for r in sel
+                     if r["vertices"] == nv and r["scheme"].startswith(kind))
+        if pts:
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], marker=mk, ls="none",
+                    label="clustered PCA" if kind == "cpca" else "rows cut to N coefficients")
+            for b, e, name in pts:
+                ax.annotate(name.replace(" (default)", "*").split(" ", 1)[1], (b, e), fontsize=6,
+                            xytext=(3, 3), textcoords="offset points")
+    ax.set_xlabel("transport bytes per vertex (in memory)")
+    ax.set_ylabel("error added to the object's pixels (%)")
+    ax.set_title(f"{nv:,}-vertex glossy knot, K = 4, one bounce", fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(img / "compression_error_vs_bytes.png")
+    plt.close(fig)
+    return ["compression_error_vs_bytes.png"]
 
 
 def _plot_sh(rows: list[dict], img: Path) -> list[str]:
@@ -327,6 +364,8 @@ def write_report(doc: dict, out: Path, img_rel: str = "img/results") -> Path:
             md += [ng, ""] + [f"- {line}" for line in headline({"results": {"sh": rows}})] + [""]
         else:
             md += [_by_benchmark(rows), ""]
+        if suite == "relight":
+            md += [f"![{n}]({img_rel}/{n})" for n in _plot_compression(rows, img)] + [""]
         for r in rows:
             if r.get("image"):
                 what = " ".join(str(r.get(k, "")) for k in ("env", "material", "scene", "mitsuba_integrator")).strip()

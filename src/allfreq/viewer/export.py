@@ -88,6 +88,9 @@ def export(prt: str | os.PathLike, out: str | os.PathLike, environments: list[st
         viewer.environments = [(name, env) for name, env in viewer.environments
                                if name in keep or name.startswith("scene:") and not environments]
         for i, o in enumerate(viewer.scene.objects):
+            if o.cpca is not None:
+                raise InputError(f"{prt}: object {i}'s transport is compressed (--compress cpca): the page cannot "
+                                 "relight it; export a .prt precomputed with --compress none")
             if int(o.index.max(initial=0)) > 0xFFFF:
                 raise InputError(f"{prt}: object {i}'s transport indices need more than 16 bits (cube "
                                  f"{viewer.n}, bounce coefficients): the page cannot relight it; export a .prt "

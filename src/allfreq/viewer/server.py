@@ -473,6 +473,9 @@ class Viewer:
             if int(self.scene.objects[i].index.max(initial=0)) > 0xFFFF:
                 return Response("transport indices past 16 bits: the page relights through the server",
                                 status_code=409)
+            if self.scene.objects[i].cpca is not None:
+                return Response("a compressed transport (--compress cpca): the page relights through the server",
+                                status_code=409)
             data = await asyncio.get_running_loop().run_in_executor(None, self.transport, i)
             return Response(data, media_type="application/octet-stream")
 

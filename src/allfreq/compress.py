@@ -1,0 +1,323 @@
+"""Compressed transport: clustered PCA of each object's transport vectors in the Haar domain.
+
+The layer between :mod:`allfreq.transport` (per-vertex rows of ``N`` Haar coefficients) and
+:mod:`allfreq.relight`. After Sloan et al. 2003 (clustered PCA) and Liu et al. 2004 (its all-frequency glossy
+form): the vertices of an object are cut into clusters of about :data:`CLUSTER` neighbours (position and normal),
+and in each cluster, for each BRDF term ``k``, the rows ``T_k(x, ·)`` are approximated by the cluster's mean and
+``B`` principal vectors:
+
+    T_k(x, ·) ≈ μ_ck + Σ_b w_k,b(x) β_ck,b
+
+Each of those ``B + 1`` vectors keeps its :data:`KEEP` largest coefficients (index and float16 value), and the
+weights are refitted to the truncated vectors (least squares). Per vertex only the ``K × B`` float16 weights
+remain. A light change projects the light once per cluster onto its ``B + 1`` vectors and then, per vertex, sums
+``B`` products:
+
+    t_k(x) = μ_ck · L + Σ_b w_k,b(x) (β_ck,b · L)
+
+Bounce coefficients (indices from ``6 n²`` on, :mod:`allfreq.bounce`) are compressed with the direct ones in one
+vector; the light is projected onto the two halves apart (the direct light and the blurred full one) and the
+bounce half is scaled by the vertex's tint, as the uncompressed kernels do. The visibility bits of the sharp
+lights and everything the view side reads stay as they are.
+
+:func:`relight_reference` (numpy, float64, every cluster's rows rebuilt densely) is the reference the kernel is
+held to; with as many vectors as a cluster has rows and every coefficient kept, the reconstruction is the
+uncompressed transport (tests). ``allfreq bench relight`` plots the error against the bytes (docs/results.md).
+
+>>> from allfreq.compress import CHOICES
+>>> CHOICES
+('none', 'cpca')
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numba as nb
+import numpy as np
+
+from .errors import SpecError
+from .transport import HALF_TABLE, NO_TINT
+
+__all__ = ["CHOICES", "CLUSTER", "BASIS", "KEEP", "CPCA", "fit", "cluster_vertices", "relight_cpca",
+           "relight_reference", "reconstruct", "compress_prt"]
+
+CHOICES = ("none", "cpca")
+#: Vertices per cluster (about: ``⌈V / CLUSTER⌉`` clusters of equal size). On the 25k-vertex glossy knot
+#: (K = 4, one bounce) under the studio: 128 vertices, 8 vectors, 256 coefficients added 0.50% to the object's
+#: pixels at 339 bytes a vertex in memory; 256 / 8 / 256: 0.76% at 206; 64 / 4 / 128: 0.80% at 192
+#: (``allfreq bench relight``'s compression rows).
+CLUSTER = 128
+#: Principal vectors per cluster and term (B).
+BASIS = 8
+#: Coefficients kept of each of a cluster's B + 1 vectors (J).
+KEEP = 256
+#: Weight of the unit normal against the position (over the object's largest extent) in the cluster features:
+#: 0.05 / 0.15 / 0.5 / 1.0 gave 0.83 / 0.76 / 0.85 / 1.16% on the knot above (256 / 8 / 256).
+NORMAL_WEIGHT = 0.15
+
+
+@dataclass
+class CPCA:
+    """One object's transport, clustered and compressed.
+
+    Attributes
+    ----------
+    order : (V,) int32
+        The object's vertices sorted by cluster; cluster ``c`` holds ``order[starts[c]:starts[c+1]]``.
+    starts : (C + 1,) int64
+    weights : (V, K, B) float16
+        Each vertex's weights on its cluster's vectors (vertex order, not cluster order).
+    basis_index : (C, K, B + 1, J) uint16 or uint32
+        Flat Haar indices of every cluster's mean (vector 0) and principal vectors; unused slots hold index 0 and
+        value 0.
+    basis_value : (C, K, B + 1, J) float16
+    size : int
+        ``6 n²``: indices at or above it are bounce coefficients.
+    meta : dict
+        ``cluster``, ``basis``, ``keep``, ``clusters`` and ``error`` (:func:`fit`).
+    """
+
+    order: np.ndarray
+    starts: np.ndarray
+    weights: np.ndarray
+    basis_index: np.ndarray
+    basis_value: np.ndarray
+    size: int
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def clusters(self) -> int:
+        return int(self.starts.size - 1)
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.order.nbytes + self.starts.nbytes + self.weights.nbytes + self.basis_index.nbytes
+                   + self.basis_value.nbytes)
+
+    def labels(self) -> np.ndarray:
+        """``(V,)`` int32: each vertex's cluster."""
+        lab = np.empty(self.order.size, dtype=np.int32)
+        lab[self.order] = np.repeat(np.arange(self.clusters, dtype=np.int32), np.diff(self.starts))
+        return lab
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        return {"labels": self.labels(), "weights": self.weights, "basis_index": self.basis_index,
+                "basis_value": self.basis_value}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray], size: int, meta: dict[str, Any]) -> CPCA:
+        lab = np.asarray(arrays["labels"], dtype=np.int32)
+        nc = int(arrays["basis_index"].shape[0])
+        if lab.size and (lab.min() < 0 or lab.max() >= nc):
+            raise ValueError(f"cluster labels beyond the {nc} clusters")
+        order = np.argsort(lab, kind="stable").astype(np.int32)
+        starts = np.concatenate([[0], np.cumsum(np.bincount(lab, minlength=nc))]).astype(np.int64)
+        return cls(order, starts, np.asarray(arrays["weights"], dtype=np.float16),
+                   np.asarray(arrays["basis_index"]), np.asarray(arrays["basis_value"], dtype=np.float16),
+                   int(size), dict(meta))
+
+
+def cluster_vertices(positions: np.ndarray, normals: np.ndarray, cluster: int = CLUSTER) -> np.ndarray:
+    """``⌈V / cluster⌉`` clusters of about ``cluster`` vertices each by recursive splits of the features
+    ``(position / largest extent, NORMAL_WEIGHT · normal)`` along their widest axis: deterministic, balanced and
+    ``O(V log V)`` (k-means over a million vertices and thousands of clusters is not).
+
+    Returns
+    -------
+    (V,) int32 cluster labels, clusters numbered in split order.
+    """
+    pos = np.asarray(positions, dtype=np.float64)
+    ext = float(np.ptp(pos, axis=0).max()) if len(pos) else 1.0
+    feat = np.hstack([pos / max(ext, 1e-30), NORMAL_WEIGHT * np.asarray(normals, dtype=np.float64)])
+    labels = np.zeros(len(pos), dtype=np.int32)
+    stack = [(np.arange(len(pos)), max(1, -(-len(pos) // cluster)))]  # (vertices, clusters they make)
+    nxt = 0
+    while stack:
+        idx, leaves = stack.pop()
+        if leaves == 1:
+            labels[idx] = nxt
+            nxt += 1
+            continue
+        f = feat[idx]
+        axis = int(np.argmax(f.max(axis=0) - f.min(axis=0)))
+        left = leaves // 2
+        cut = len(idx) * left // leaves  # the clusters keep about V / ⌈V / cluster⌉ vertices each
+        part = np.argpartition(f[:, axis], cut)
+        stack += [(idx[part[cut:]], leaves - left), (idx[part[:cut]], left)]
+    return labels
+
+
+def _top(vec: np.ndarray, keep: int) -> np.ndarray:
+    """The ``keep`` largest-magnitude entries' positions of ``vec`` (all where it has fewer), ascending."""
+    if vec.size <= keep:
+        return np.arange(vec.size)
+    return np.sort(np.argpartition(-np.abs(vec), keep - 1)[:keep])
+
+
+def fit(index: np.ndarray, values: np.ndarray, positions: np.ndarray, normals: np.ndarray, size: int,
+        cluster: int = CLUSTER, basis: int = BASIS, keep: int = KEEP) -> CPCA:
+    """Clustered PCA of one object's rows.
+
+    Parameters
+    ----------
+    index, values : (V, K, N) arrays
+        The object's transport rows (:mod:`allfreq.transport`; values as float32).
+    positions, normals : (V, 3) arrays
+    size : int
+        ``6 n²`` (bounce coefficients sit at ``size + j``).
+    cluster, basis, keep : int
+        Vertices per cluster (at most), principal vectors B, coefficients J kept per vector.
+    """
+    if cluster < 2 or basis < 1 or keep < 1:
+        raise SpecError(f"--cpca {cluster},{basis},{keep}: clusters need 2 vertices or more, and at least one "
+                        "vector and one coefficient")
+    v, kk, _ = index.shape
+    labels = cluster_vertices(positions, normals, cluster)
+    order = np.argsort(labels, kind="stable").astype(np.int32)
+    nc = int(labels.max()) + 1 if v else 0
+    starts = np.concatenate([[0], np.cumsum(np.bincount(labels, minlength=nc))]).astype(np.int64)
+    idx_dtype = np.uint16 if 2 * size <= 65536 else np.uint32
+    b_idx = np.zeros((nc, kk, basis + 1, keep), dtype=idx_dtype)
+    b_val = np.zeros((nc, kk, basis + 1, keep), dtype=np.float16)
+    weights = np.zeros((v, kk, basis), dtype=np.float16)
+    for c in range(nc):
+        rows = order[starts[c]:starts[c + 1]]
+        for k in range(kk):
+            idx = index[rows, k].astype(np.int64)
+            val = np.asarray(values[rows, k], dtype=np.float64)
+            sup, inv = np.unique(idx, return_inverse=True)
+            x = np.zeros((len(rows), sup.size))
+            np.add.at(x, (np.repeat(np.arange(len(rows)), idx.shape[1]), inv.reshape(-1)), val.reshape(-1))
+            mu = x.mean(axis=0)
+            _, _, vt = np.linalg.svd(x - mu, full_matrices=False)
+            vecs = [mu] + list(vt[:basis])
+            trunc = np.zeros((len(vecs), sup.size))
+            for b, vec in enumerate(vecs):
+                j = _top(vec, keep)
+                b_idx[c, k, b, :j.size] = sup[j]
+                b_val[c, k, b, :j.size] = vec[j]
+                trunc[b, j] = b_val[c, k, b, :j.size].astype(np.float64)  # as stored
+            if len(vecs) > 1:  # weights refitted to the vectors as stored
+                w = np.linalg.lstsq(trunc[1:].T, (x - trunc[0]).T, rcond=None)[0].T
+                weights[rows, k, :len(vecs) - 1] = w
+    return CPCA(order, starts, weights, b_idx, b_val, int(size),
+                {"scheme": "cpca", "cluster": int(cluster), "basis": int(basis), "keep": int(keep),
+                 "clusters": nc})
+
+
+def reconstruct(cp: CPCA, rows: np.ndarray, k: int, width: int) -> np.ndarray:
+    """The dense ``(len(rows), width)`` float64 reconstruction of term ``k`` of the vertices ``rows`` (brute
+    force: tests and :func:`relight_reference`)."""
+    lab = cp.labels()[rows]
+    out = np.zeros((len(rows), width))
+    for c in np.unique(lab):
+        sel = np.flatnonzero(lab == c)
+        vecs = np.zeros((cp.basis_index.shape[2], width))
+        for b in range(vecs.shape[0]):
+            np.add.at(vecs[b], cp.basis_index[c, k, b].astype(np.int64), cp.basis_value[c, k, b].astype(np.float64))
+        w = cp.weights[rows[sel], k].astype(np.float64)
+        out[sel] = vecs[0] + w @ vecs[1:]
+    return out
+
+
+def relight_reference(cp: CPCA, light: np.ndarray, bounce_light: np.ndarray | None = None,
+                      tint: np.ndarray | None = None) -> np.ndarray:
+    """``(V, K, 3)`` float64: every vertex's rebuilt rows against the dense ``light (6 n², 3)`` (and the bounce
+    half against ``bounce_light``, tinted by ``tint (V, K, 3)``), in numpy."""
+    v, kk, _ = cp.weights.shape
+    size = cp.size
+    full = np.concatenate([light, light if bounce_light is None else bounce_light]).astype(np.float64)
+    out = np.zeros((v, kk, 3))
+    rows = np.arange(v)
+    for k in range(kk):
+        x = reconstruct(cp, rows, k, 2 * size)
+        direct = x[:, :size] @ full[:size]
+        bounce = x[:, size:] @ full[size:]
+        out[:, k] = direct + (bounce if tint is None else tint[:, k].astype(np.float64) * bounce)
+    return out
+
+
+@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
+def _relight_cpca(order, starts, weights, b_idx, b_val, half, light, size, tint, out):
+    """The kernel of :func:`relight_cpca`: per cluster, the light's projections on its vectors (direct and bounce
+    halves apart), then per vertex ``B`` products. ``weights`` and ``b_val`` are float16 bit patterns (uint16)
+    read through ``half``; ``light (2 size, 3)`` is the direct light then the blurred full one."""
+    nc = starts.size - 1
+    kk, nb1, nj = b_idx.shape[1], b_idx.shape[2], b_idx.shape[3]
+    tinted = tint.shape[0] == weights.shape[0]
+    for c in nb.prange(nc):
+        proj = np.zeros((kk, nb1, 6), dtype=np.float32)
+        for k in range(kk):
+            for b in range(nb1):
+                r = np.float32(0.0)
+                g = np.float32(0.0)
+                bl = np.float32(0.0)
+                rb = np.float32(0.0)
+                gb = np.float32(0.0)
+                bb = np.float32(0.0)
+                for j in range(nj):
+                    x = half[b_val[c, k, b, j]]
+                    i = b_idx[c, k, b, j]
+                    if i < size:
+                        r += x * light[i, 0]
+                        g += x * light[i, 1]
+                        bl += x * light[i, 2]
+                    else:
+                        rb += x * light[i, 0]
+                        gb += x * light[i, 1]
+                        bb += x * light[i, 2]
+                proj[k, b, 0] = r
+                proj[k, b, 1] = g
+                proj[k, b, 2] = bl
+                proj[k, b, 3] = rb
+                proj[k, b, 4] = gb
+                proj[k, b, 5] = bb
+        for q in range(starts[c], starts[c + 1]):
+            v = order[q]
+            for k in range(kk):
+                acc = np.empty(6, dtype=np.float32)
+                for e in range(6):
+                    acc[e] = proj[k, 0, e]
+                for b in range(1, nb1):
+                    w = half[weights[v, k, b - 1]]
+                    for e in range(6):
+                        acc[e] += w * proj[k, b, e]
+                for e in range(3):
+                    out[v, k, e] = acc[e] + (tint[v, k, e] if tinted else np.float32(1.0)) * acc[3 + e]
+
+
+def relight_cpca(cp: CPCA, light: np.ndarray, bounce_light: np.ndarray | None = None,
+                 tint: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray:
+    """``t (V, K, 3)`` float32 of a compressed object under the dense ``light (6 n², 3)`` float32; the bounce
+    half meets ``bounce_light`` (default ``light``) and is scaled by ``tint (V, K, 3)`` where given."""
+    v, kk, _ = cp.weights.shape
+    both = np.ascontiguousarray(np.concatenate([light, light if bounce_light is None else bounce_light]),
+                                dtype=np.float32)
+    if out is None:
+        out = np.empty((v, kk, 3), dtype=np.float32)
+    _relight_cpca(cp.order, cp.starts, cp.weights.view(np.uint16), cp.basis_index, cp.basis_value.view(np.uint16),
+                  HALF_TABLE, both, cp.size, NO_TINT if tint is None else np.ascontiguousarray(tint, np.float32),
+                  out)
+    return out
+
+
+def compress_prt(prt, cluster: int = CLUSTER, basis: int = BASIS, keep: int = KEEP):
+    """A copy of ``prt`` (:class:`allfreq.prt.PRTFile`) whose objects hold their transport compressed, in memory
+    (the rows of the copy are ``(V_i, K_i, 0)``; the arrays they share are not copied): what ``precompute
+    --compress cpca`` writes, from a file made without it (benchmarks and the Python API)."""
+    from dataclasses import replace
+
+    size = 6 * prt.cube * prt.cube
+    objects = []
+    for o in prt.objects:
+        if o.cpca is not None:
+            objects.append(o)
+            continue
+        a, b = o.meta["vertex_range"]
+        cp = fit(o.index, o.values_f32(), prt.vertices[a:b], prt.normals[a:b], size, cluster, basis, keep)
+        v, k = o.index.shape[:2]
+        objects.append(replace(o, meta=o.meta | {"compress": dict(cp.meta)}, index=np.zeros((v, k, 0), np.uint16),
+                               value=np.zeros((v, k, 0), np.float16), scale=None, cpca=cp))
+    return replace(prt, objects=objects)

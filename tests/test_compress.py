@@ -1,0 +1,112 @@
+"""The compressed transport (allfreq.compress): the kernel against its numpy reference, the full-rank round trip,
+the file, the error it adds, and the errors on bad settings."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from allfreq import compress, relight
+from allfreq.precompute import Settings, precompute
+from allfreq.prt import read_prt
+
+from conftest import run_cli
+
+#: float32 sums of at most (B + 1) × J = 5 × 64 float16 products against the float64 reference
+KERNEL_RTOL = 1e-5
+#: every weight and vector entry is float16 (relative rounding 2⁻¹¹ each): the rebuilt rows of a full-rank fit
+ROUND_TRIP_RTOL = 2e-3
+
+
+def _rows(v=400, k=2, n=24, size=6 * 8 * 8, seed=0):
+    """Random sparse rows over a 6 × 8 × 8 cube with bounce coefficients (indices up to 2 size), ascending."""
+    rng = np.random.default_rng(seed)
+    index = np.sort(np.stack([[rng.choice(2 * size, n, replace=False) for _ in range(k)] for _ in range(v)]),
+                    axis=2).astype(np.uint16)
+    value = rng.standard_normal((v, k, n)).astype(np.float16)
+    pos = rng.uniform(-1, 1, (v, 3))
+    nrm = rng.standard_normal((v, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    return index, value, pos, nrm, size
+
+
+def test_kernel_matches_reference():
+    index, value, pos, nrm, size = _rows()
+    cp = compress.fit(index, value.astype(np.float32), pos, nrm, size, cluster=64, basis=4, keep=64)
+    assert cp.clusters == -(-400 // 64) and np.all(np.diff(cp.starts) >= 57)  # ⌈V / 64⌉ clusters of equal size
+    rng = np.random.default_rng(1)
+    light, blur = rng.uniform(0, 2, (size, 3)).astype(np.float32), rng.uniform(0, 1, (size, 3)).astype(np.float32)
+    tint = rng.uniform(0.2, 1, (400, 2, 3)).astype(np.float32)
+    got = compress.relight_cpca(cp, light, blur, tint)
+    ref = compress.relight_reference(cp, light, blur, tint)
+    np.testing.assert_allclose(got, ref, rtol=KERNEL_RTOL, atol=KERNEL_RTOL * np.abs(ref).max())
+
+
+def test_full_rank_round_trip():
+    """With as many vectors as a cluster has rows and every coefficient kept, the rows come back."""
+    index, value, pos, nrm, size = _rows(v=96, n=12)
+    cp = compress.fit(index, value.astype(np.float32), pos, nrm, size, cluster=16, basis=16, keep=2 * size)
+    dense = np.zeros((96, 2, 2 * size))
+    np.put_along_axis(dense, index.astype(np.int64), value.astype(np.float64), axis=2)
+    for k in range(2):
+        rebuilt = compress.reconstruct(cp, np.arange(96), k, 2 * size)
+        err = np.linalg.norm(rebuilt - dense[:, k]) / np.linalg.norm(dense[:, k])
+        assert err < ROUND_TRIP_RTOL, err
+
+
+@pytest.fixture(scope="module")
+def knot_files(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("cpca")
+    cfg = dict(cube=16, terms=2, keep=48, brdf_resolution=16, refine="off", vis_cube=16, bounce_rays=64)
+    scene = "builtin:torus_knot?vertices=3000"
+    material = "roughconductor:alpha=0.3"
+    plain = precompute(scene, tmp / "plain.prt", Settings(**cfg), material=material, quiet=True)
+    packed = precompute(scene, tmp / "cpca.prt", Settings(**cfg, compress="cpca", cpca_cluster=64),
+                        material=material, quiet=True)
+    return plain.path, packed.path
+
+
+def test_file_round_trip(knot_files):
+    """The file holds what compress_prt makes of the same rows, and relights as it does."""
+    plain, packed = knot_files
+    p = read_prt(packed)
+    o = p.objects[0]
+    assert o.cpca is not None and o.index.shape[2] == 0 and o.meta["compress"]["clusters"] == -(-2992 // 64)
+    mem = relight.PRTScene(compress.compress_prt(read_prt(plain), 64, compress.BASIS, compress.KEEP))
+    light = relight.Lighting("builtin:studio", terms=200)
+    a, b = relight.PRTScene(p).relight(light), mem.relight(light)
+    np.testing.assert_array_equal(a.t[0], b.t[0])
+    assert any("compressed (cpca)" in line for line in p.summary())
+    # relight_dense (the rows' reference) follows the compressed object
+    sl = light.sparse(p.cube)
+    dense = relight.relight_dense(o, sl)
+    t = relight.PRTScene(p).relight(sl).t[0]
+    np.testing.assert_allclose(t, dense, rtol=1e-4, atol=1e-4 * np.abs(dense).max())
+
+
+#: The compression's added error in t under the studio on this 3,000-vertex knot, 64 vertices a cluster: measured
+#: 8-9% (coarse clusters: each holds 2% of the surface; the 25k knot at 128 is 5%), bound with a margin
+COARSE_T_ERROR = 0.12
+
+
+def test_added_error_is_bounded(knot_files):
+    """Compressed against uncompressed t under two lights (the recorded error is the first's)."""
+    plain, packed = knot_files
+    a, b = relight.load(plain), relight.load(packed)
+    recorded = b.objects[0].meta["compress"]["error"]
+    for spec in ("builtin:studio", "builtin:sky?elevation=30"):
+        light = relight.Lighting(spec, terms=200)
+        ta, tb = a.relight(light).t[0], b.relight(light).t[0]
+        err = np.linalg.norm(ta - tb) / np.linalg.norm(ta)
+        assert err < COARSE_T_ERROR, (spec, err)
+        if spec == "builtin:studio":  # the record meets the bounce half with the unblurred light: 0.088 vs 0.095
+            assert err == pytest.approx(recorded, rel=0.2)
+
+
+@pytest.mark.parametrize("flags", [["--compress", "zip"], ["--compress", "cpca", "--cpca", "1,8,256"],
+                                   ["--compress", "cpca", "--cpca", "64,8"]])
+def test_bad_settings(capsys, tmp_path, flags):
+    out = tmp_path / "x.prt"
+    code, _, err = run_cli(["precompute", "builtin:sphere?vertices=200", "--out", str(out)] + flags, capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert not out.exists()
