@@ -186,3 +186,23 @@ def test_error_falls_monotonically_for_measured(tmp_path):
     mat = [fac.matrix_error(k) for k in range(1, 7)]
     assert all(b <= a + 1e-12 for a, b in zip(mat, mat[1:], strict=False)), mat
     assert mat[-1] < mat[0]
+
+
+def test_a_material_factored_again_is_the_same_and_its_own_copy():
+    """The process's factorization cache (:data:`allfreq.factor.FACTOR_CACHE_SIZE`): the second factorization
+    of a matrix is bit for bit the first's (the algorithm is deterministic), costs no NMF, and hands out copies
+    (a caller that edits its maps does not edit the next caller's)."""
+    from unittest import mock
+
+    factor.clear_cache()
+    first = factor.factorize("roughconductor:alpha=0.3", terms=3, resolution=12, method="nmf")
+    with mock.patch.object(factor, "_nmf", side_effect=AssertionError("factored twice")):
+        again = factor.factorize("roughconductor:alpha=0.3", terms=3, resolution=12, method="nmf")
+    assert np.array_equal(first.light_maps, again.light_maps)
+    assert np.array_equal(first.view_maps, again.view_maps) and first.meta == again.meta
+    first.light_maps[...] = 0.0
+    third = factor.factorize("roughconductor:alpha=0.3", terms=3, resolution=12, method="nmf")
+    assert np.array_equal(third.light_maps, again.light_maps)
+    factor.clear_cache()
+    fresh = factor.factorize("roughconductor:alpha=0.3", terms=3, resolution=12, method="nmf")
+    assert np.array_equal(fresh.light_maps, again.light_maps)

@@ -47,6 +47,7 @@ __all__ = [
     "relative_error_mc",
     "target",
     "FORMAT_VERSION",
+    "clear_cache",
 ]
 
 #: Version of the saved factorization layout (``.npz`` and the ``.prt`` group).
@@ -63,6 +64,12 @@ NMF_STOP = 1e-4
 #: The NMF uses at most as many terms as the matrix has singular values above this fraction of the first (a
 #: Lambertian BRDF is rank 1, and its one non-negative term is exact).
 NMF_RANK_TOL = 1e-6
+#: Factored matrices kept in this process (:func:`_factor_matrix`), keyed by the matrix's bytes and the settings:
+#: the factorization is deterministic (the randomised SVD is seeded), so a material factored again (the same
+#: spec in another precompute, a shared default across a notebook's runs) costs one hash of its matrix (25 ms
+#: at R = 32) instead of the NMF's 200 iterations (about 2 s here).
+FACTOR_CACHE_SIZE = 32
+_FACTOR_CACHE: dict[tuple, tuple] = {}
 
 
 # --------------------------------------------------------------------------------------------- maps
@@ -471,9 +478,30 @@ def _check_factor_args(terms: int, resolution: int, method: str) -> int:
     return ntex
 
 
+def clear_cache() -> None:
+    """Forget the factorizations made in this process (a benchmark timing a first precompute calls it)."""
+    _FACTOR_CACHE.clear()
+
+
 def _factor_matrix(a: np.ndarray, terms: int, resolution: int, randomized: bool | None, method: str):
     """The K terms of the weighted matrix ``a (rows, R²)``: light maps ``(K, R, R)``, the row factors ``(rows, K)``
-    (the view side, times ``sqrt(Ω)``), every singular value computed, ``Σ a²`` and the meta."""
+    (the view side, times ``sqrt(Ω)``), every singular value computed, ``Σ a²`` and the meta. A matrix factored
+    before in this process with the same settings is answered from :data:`FACTOR_CACHE_SIZE`'s cache (copies)."""
+    import hashlib
+
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    key = (hashlib.blake2b(a.data, digest_size=20).hexdigest(), a.shape, terms, resolution, randomized, method)
+    hit = _FACTOR_CACHE.get(key)
+    if hit is None:
+        hit = _factor_matrix_uncached(a, terms, resolution, randomized, method)
+        while len(_FACTOR_CACHE) >= FACTOR_CACHE_SIZE:
+            _FACTOR_CACHE.pop(next(iter(_FACTOR_CACHE)))
+        _FACTOR_CACHE[key] = hit
+    light, w, s_all, total, meta = hit
+    return light.copy(), w.copy(), np.array(s_all, copy=True), total, json.loads(json.dumps(meta))
+
+
+def _factor_matrix_uncached(a: np.ndarray, terms: int, resolution: int, randomized: bool | None, method: str):
     ntex = resolution * resolution
     omega = hemisphere_texel_solid_angle(resolution)
     total = float(np.sum(a * a))

@@ -148,7 +148,7 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
                 img = render.render_prt(p, cam, p.relight(sky), sky, background=False)
                 if ref is None:
                     ref = render.reference(p, cam, sky, cube=32 if quick else 64, per_pixel=True, background=False,
-                                           quiet=True, bounces=0)
+                                           quiet=True, bounces=0, light_rays=textured.reference_rays(quick))
                 rows.append(_row(f"glTF {label}, textured" + (", --textured-tail ratio" if tail == "ratio" else ""),
                                  img, ref, m, "its own reference --per-pixel"))
         _stripes(tmp / "stripes.png")

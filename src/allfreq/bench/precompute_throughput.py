@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import transport
+from .. import factor, transport
 from ..formats import load_scene
 from ..precompute import Settings, precompute
 from ..visibility import RAY_EPSILON, make_backend, resolve
@@ -99,6 +99,7 @@ def run(quick: bool = False) -> list[dict[str, object]]:
                 cfg = Settings(cube=32, terms=terms, keep=128, supersample=1, bounces=0, backend=b, **refine)
                 out = prt_path(vertices, terms)
                 with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
+                    factor.clear_cache()  # end to end: the material factored as a user's first run factors it
                     t0 = time.perf_counter()
                     prt = precompute(scene, Path(tmp) / out.name, cfg, quiet=True)
                     wall = time.perf_counter() - t0

@@ -150,7 +150,7 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
             ref = None
             if not (quick and inner_name == "conductor"):  # --quick: the diffuse case's reference only
                 ref = render.reference(p, cam, light, cube=32 if quick else 64, per_pixel=True, background=False,
-                                       quiet=True, bounces=0)
+                                       quiet=True, bounces=0, light_rays=textured.reference_rays(quick))
                 row["reference_vs_mitsuba"] = round(textured._rel_l2(ref, want, mask), 4)
                 row["render_vs_own_reference"] = round(textured._rel_l2(img, ref, mask), 4)
             if kind == "normalmap" and inner_name == "diffuse":
@@ -163,7 +163,7 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
         write_alpha_stripes(tmp / "alpha.png")
         p, img, want, mask, light = case("alpha_conductor", _alpha_conductor)
         ref = render.reference(p, cam, light, cube=32 if quick else 64, per_pixel=True, background=False,
-                               quiet=True, bounces=0)
+                               quiet=True, bounces=0, light_rays=textured.reference_rays(quick))
         rows.append({"benchmark": BENCH, "case": "roughconductor (gold) with a textured alpha",
                      "size": f"{size[0]}x{size[1]}", "mitsuba_spp": spp,
                      "object_rel_l2": round(textured._rel_l2(img, want, mask), 4),
@@ -177,7 +177,7 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
         m, _ = textured._masks(p, cam)
         img = render.render_prt(p, cam, p.relight(light), light, background=False)
         ref = render.reference(p, cam, light, cube=32 if quick else 64, per_pixel=True, background=False,
-                               quiet=True, bounces=0)
+                               quiet=True, bounces=0, light_rays=textured.reference_rays(quick))
         rows.append({"benchmark": BENCH, "case": "glTF asset: base colour, normal, metallic-roughness and occlusion "
                      "maps", "size": f"{size[0]}x{size[1]}", "render_vs_own_reference": round(
                          textured._rel_l2(img, ref, m), 4)})

@@ -239,6 +239,16 @@ def suite_settings(quick: bool) -> tuple[tuple[int, int], int, int, dict]:
     return (200, 150), 1024, 48, {}
 
 
+#: The per-pixel reference's light rays a pixel in --quick runs of the suites on this scene (textures, materials,
+#: relief): a quarter of :data:`allfreq.render.PIXEL_LIGHT_RAYS`, twice its noise, for a quarter of its time.
+QUICK_REFERENCE_RAYS = 512
+
+
+def reference_rays(quick: bool) -> int:
+    """The per-pixel reference's light rays a pixel in these suites (the render's default in a full run)."""
+    return QUICK_REFERENCE_RAYS if quick else render.PIXEL_LIGHT_RAYS
+
+
 def _precompute(src, out: Path, **kw):
     from ..precompute import Settings, precompute
 
@@ -326,7 +336,7 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
             if src.suffix == ".gltf":
                 # the brute force at each pixel's own colour (--quick: a 6×32×32 light cube, a quarter of the work)
                 ref = render.reference(p, cam, light, cube=32 if quick else 64, per_pixel=True, background=False,
-                                       quiet=True, bounces=0)
+                                       quiet=True, bounces=0, light_rays=reference_rays(quick))
                 r["render_vs_own_reference"] = round(_rel_l2(im, ref, m), 4)
                 r["reference_vs_mitsuba"] = round(_rel_l2(ref, img_alone, m), 4)
                 rows.append(r)
