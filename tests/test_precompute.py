@@ -363,3 +363,43 @@ def test_objects_relit_in_groups_are_the_objects_relit_alone(tmp_path):
     for x, y in occ:
         assert x.radiance.max() > 0
         np.testing.assert_allclose(x.radiance, y.radiance, rtol=1e-5, atol=1e-6)
+
+
+#: The address space granted beyond the warmed-up process (tests/memory_cap_child.py): the 10k-vertex knot at
+#: cube 16 in chunks of 256 needs about 11 MB of chunk buffers and 5 MB of rows beside it; in one chunk of the
+#: whole mesh, 446 MB of buffers (:func:`allfreq.transport.bytes_per_vertex`).
+CAP_MB = 300
+
+
+def test_a_run_under_a_memory_cap_fits_in_chunks_and_not_in_one(tmp_path):
+    """``RLIMIT_AS`` in a subprocess, set after the process is warm: the same mesh precomputes in chunks of 256
+    vertices and runs out of memory (a MemoryError, exit 3) as one chunk, so the chunks bound the memory."""
+    child = Path(__file__).with_name("memory_cap_child.py")
+    env = os.environ | {"MALLOC_ARENA_MAX": "1"}  # glibc reserves 64 MB of address space an arena, one a thread
+    runs = {c: subprocess.Popen([sys.executable, str(child), str(tmp_path / f"c{c}.prt"), str(c), str(CAP_MB)],
+                                stderr=subprocess.PIPE, text=True, env=env) for c in (256, 10_000)}
+    codes = {c: (p.wait(timeout=300), p.stderr.read()) for c, p in runs.items()}
+    assert codes[256][0] == 0 and (tmp_path / "c256.prt").exists(), codes[256][1][-2000:]
+    assert codes[10_000][0] == 3 and not (tmp_path / "c10000.prt").exists(), codes[10_000][1][-2000:]
+
+
+def test_max_memory_refuses_up_front_in_one_line(tmp_path, capsys):
+    """``--max-memory`` below :func:`allfreq.precompute.peak_memory`'s estimate: one line naming the estimate and
+    the limit, exit 2, nothing written (no file, no partial folder); the estimate is recorded in a run that fits,
+    and grows with the vertices."""
+    from allfreq.precompute import peak_memory
+
+    out = tmp_path / "m.prt"
+    code, _, err = run_cli(["precompute", "builtin:torus_knot?vertices=2000", "--material", "diffuse", "--cube", "8",
+                            "--out", out, "--quiet", "--max-memory", "200M"], capsys)
+    assert code == 2 and err.count("\n") == 1 and "would need about" in err and "--max-memory is 0.2 GB" in err, err
+    assert not out.exists() and not out.with_name("m.prt.partial").exists()
+    code, _, err = run_cli(["precompute", "builtin:torus_knot?vertices=2000", "--material", "diffuse", "--cube", "8",
+                            "--out", out, "--quiet", "--max-memory", "1.5x"], capsys)
+    assert code == 2 and "is not a size" in err
+    p = precompute("builtin:torus_knot?vertices=2000", out, Settings(cube=8, max_memory_mb=4000), material="diffuse",
+                   quiet=True)
+    assert p.stats["peak_memory_mb_estimate"] > 0
+    cfg = Settings(cube=32, bounces=1).validate()
+    small, large = (peak_memory(cfg, [(v, 4, 80, True)], 2048) for v in (10_000, 1_000_000))
+    assert large["peak"] > small["peak"] and large["bounce"] == pytest.approx(100 * small["bounce"], rel=1e-6)

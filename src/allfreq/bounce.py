@@ -89,6 +89,9 @@ def uniform_response(index: np.ndarray, value: np.ndarray, n: int) -> np.ndarray
     """``T · 1``: response of transport rows ``(..., N)`` to a uniform unit environment (only the face
     averages count: a constant face has scaling coefficient ``n`` and no detail), ``(...)`` float64."""
     nn = n * n
+    if index.ndim > 1 and index.shape[0] > 16384:  # a block of rows at a time: its temporaries are 8 bytes an entry
+        return np.concatenate([uniform_response(index[a:a + 16384], value[a:a + 16384], n)
+                               for a in range(0, index.shape[0], 16384)])
     dc = (index.astype(np.int64) % nn) == 0
     return np.sum(np.where(dc, value.astype(np.float64), 0.0), axis=-1) * n
 
@@ -326,12 +329,24 @@ def bounce_chunk(backend, positions: np.ndarray, normals: np.ndarray, tangents: 
     return out
 
 
+class DirectBlocks:
+    """An object's direct rows read a block at a time (from the precompute's chunk files): ``shape (V, K, N)``,
+    ``dtype`` of the index, and ``blocks()`` yielding ``(first vertex, index (C, K, N), values (C, K, N) float32)``
+    in order. :func:`scene_arrays` takes one in place of an index array, so the rows are never whole in memory
+    beside the kernel's own copy."""
+
+    def __init__(self, shape: tuple[int, int, int], dtype, blocks) -> None:
+        self.shape, self.dtype, self.blocks = tuple(shape), np.dtype(dtype), blocks
+
+
 def scene_arrays(vertices: np.ndarray, normals: np.ndarray, tangents: np.ndarray, faces: np.ndarray,
                  objects: list[tuple[tuple[int, int], object, np.ndarray, np.ndarray]], n: int,
                  albedo: np.ndarray | None = None) -> dict:
     """Every vertex's direct transport and shading data, padded to the largest K and N, for the bounce kernel.
 
-    ``objects`` holds ``(vertex_range, factorization, index, value_f32)`` per object. ``albedo (V, P, 3)``
+    ``objects`` holds ``(vertex_range, factorization, index, value_f32)`` per object (``value_f32`` may be a
+    callable ``(a, b) -> values of the object's vertices a:b``, read a block at a time; ``index`` a
+    :class:`DirectBlocks`, which brings its values, ``value_f32`` then unused). ``albedo (V, P, 3)``
     (default 1) weights the view maps each vertex reflects with toward the bounce's receivers (:func:`vertex_albedo`):
     a textured surface's base-colour factor filtered over the vertex's footprint, or, for an object with colour
     parts, each part's weight there (its factorization's ``part_view_maps``); ``(V, 3)`` is one part.
@@ -339,7 +354,8 @@ def scene_arrays(vertices: np.ndarray, normals: np.ndarray, tangents: np.ndarray
     nv = vertices.shape[0]
     kmax = max(f.terms for _, f, _, _ in objects)
     nmax = max(ix.shape[2] for _, _, ix, _ in objects)
-    t_idx = np.zeros((nv, kmax, nmax), np.int32)
+    # the stored index type (uint16 up to a 73² cube with the bounce): 2 bytes an entry, not int32's 4
+    t_idx = np.zeros((nv, kmax, nmax), np.result_type(*[ix.dtype for _, _, ix, _ in objects], np.uint16))
     t_val = np.zeros((nv, kmax, nmax), np.float32)
     vobj = np.zeros(nv, np.int64)
     res = objects[0][1].resolution
@@ -350,8 +366,17 @@ def scene_arrays(vertices: np.ndarray, normals: np.ndarray, tangents: np.ndarray
         if fac.resolution != res:
             raise ValueError("every object's factorization must have the same resolution")
         kk, nk = ix.shape[1], ix.shape[2]
-        t_idx[a:b, :kk, :nk] = ix
-        t_val[a:b, :kk, :nk] = val
+        if isinstance(ix, DirectBlocks):
+            for c, bi, bv in ix.blocks():
+                t_idx[a + c:a + c + bi.shape[0], :kk, :nk] = bi
+                t_val[a + c:a + c + bi.shape[0], :kk, :nk] = bv
+        elif callable(val):
+            t_idx[a:b, :kk, :nk] = ix
+            for c in range(0, b - a, 65536):
+                t_val[a + c:min(a + c + 65536, b), :kk, :nk] = val(c, min(c + 65536, b - a))
+        else:
+            t_idx[a:b, :kk, :nk] = ix
+            t_val[a:b, :kk, :nk] = val
         vobj[a:b] = i
         if fac.part_view_maps is None:
             gm[i, 0, :kk] = fac.view_maps

@@ -172,12 +172,26 @@ def _cpca_triple(text: str) -> tuple[int, int, int]:
     return a, b, c
 
 
+def _memory_size(text: str) -> int:
+    """``--max-memory``: megabytes, or a size with a unit (``4G``, ``4GB``, ``3000M``, ``2.5g``)."""
+    t = text.strip().upper().removesuffix("B")
+    scale = {"K": 1e-3, "M": 1.0, "G": 1e3, "T": 1e6}.get(t[-1:], None)
+    try:
+        mb = float(t[:-1]) * scale if scale is not None else float(t)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a size (4G, 3000M, or megabytes)") from None
+    if not mb >= 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is below 1 MB")
+    return int(mb)
+
+
 def _cmd_precompute(args: argparse.Namespace) -> int:
     from .precompute import Settings, precompute
 
     cfg = Settings(cube=args.cube, terms=args.terms, keep=args.keep, supersample=args.supersample,
                    storage=args.storage, backend=args.backend, brdf_resolution=args.brdf_resolution,
-                   chunk=args.chunk, memory_mb=args.memory_mb, glossy=args.glossy, vis_cube=args.vis_cube,
+                   chunk=args.chunk, memory_mb=args.memory_mb, max_memory_mb=args.max_memory_mb,
+                   glossy=args.glossy, vis_cube=args.vis_cube,
                    sharp_objects=args.sharp_objects, budget=args.budget, bounces=args.bounces,
                    bounce_rays=args.bounce_rays, bounce_weight=args.bounce_weight, refine=args.refine,
                    max_vertices=args.max_vertices, refine_threshold=args.refine_threshold,
@@ -636,6 +650,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--chunk", type=_positive_int, default=2048, help="vertices per chunk (default 2048)")
     q.add_argument("--memory", type=_positive_int, default=1024, dest="memory_mb",
                    help="bound on the chunks' working memory in MB (default 1024)")
+    q.add_argument("--max-memory", type=_memory_size, default=0, dest="max_memory_mb", metavar="SIZE",
+                   help="refuse up front a run whose estimated peak memory exceeds SIZE (4G, 3000M, or MB; "
+                        "default: three quarters of this machine's memory; docs/memory.md gives the formula)")
     q.add_argument("--quiet", action="store_true", help="no progress bar")
     q.set_defaults(func=_cmd_precompute)
 

@@ -59,6 +59,18 @@ GLOSSY_MODES = ("split", "separable", "lobe")
 #: wavelet terms (the run time's default M)
 COMPRESS_CHECK_LIGHT = "builtin:studio"
 COMPRESS_CHECK_TERMS = 200
+#: :func:`peak_memory`'s terms, measured 2026-12-24 on the glossy knot (30k and 240k vertices, cube 32, K = 4,
+#: one bounce, this machine's Mitsuba LLVM engine): the interpreter, its libraries and JIT caches; per vertex, the
+#: scene's meshes, their copies and the ray engine's hierarchy; per vertex in the bounce pass, the kernel's
+#: frames, responses, faces and albedo beside its transport rows; the file's write, a compressed copy of each
+#: array beside the arrays (a factor on the stored bytes).
+PROCESS_BYTES = 400_000_000
+GEOMETRY_BYTES = 450
+BOUNCE_VERTEX_BYTES = 650
+WRITE_FACTOR = 1.1
+#: ``--max-memory``'s default: this share of the machine's physical memory (the rest for the system and what
+#: else runs).
+MEMORY_SHARE = 0.75
 #: How a texture through a material's colour parts meets the transport (:attr:`Settings.textured_tail`).
 TEXTURED_TAILS = ("split", "ratio")
 
@@ -141,6 +153,9 @@ class Settings:
     refine_threshold: float = refine_mod.DEFAULT_THRESHOLD
     chunk: int = 2048
     memory_mb: int = 1024
+    #: the bound on the whole run's peak memory in MB (:func:`peak_memory`), refused up front where the estimate
+    #: exceeds it; 0: :data:`MEMORY_SHARE` of this machine
+    max_memory_mb: int = 0
     #: how the transport of a material textured through its colour parts (``plastic``, glTF's ``pbr``,
     #: :mod:`allfreq.brdf.parts`) holds the texture: ``split`` (every part its own view maps over shared light
     #: maps: exact per colour, the bytes of an untextured object) or ``ratio`` (the material at the texture's mean,
@@ -203,6 +218,8 @@ class Settings:
             raise SpecError(f"--refine-threshold {self.refine_threshold} must be a positive number")
         if self.chunk < 1 or self.memory_mb < 16:
             raise SpecError("--chunk must be at least 1 and --memory at least 16 MB")
+        if self.max_memory_mb < 0:
+            raise SpecError(f"--max-memory {self.max_memory_mb} MB must be positive (0: automatic)")
         return self
 
 
@@ -223,6 +240,61 @@ def _object_keep(cfg: Settings, terms: int, bits: bool) -> int:
     per_coef = _index_dtype(cfg.cube, cfg.bounces).itemsize + (2 if cfg.storage == "f16" else 1)
     bits_bytes = max(1, 6 * cfg.vis_cube * cfg.vis_cube // 8)
     return max(min(keep, MIN_KEEP), int(keep * MIN_KEEP_FRACTION), keep - math.ceil(bits_bytes / (terms * per_coef)))
+
+
+def physical_memory() -> int:
+    """This machine's physical memory in bytes (0 where the system does not say)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return 0
+
+
+def peak_memory(cfg: Settings, objects: list[tuple[int, int, int, bool]], chunk: int) -> dict[str, int]:
+    """The precompute's peak resident memory in bytes, by phase, from its settings and sizes alone.
+
+    ``objects``: per object ``(vertices, K, N, sharp)`` after refinement (N the coefficients kept a term,
+    ``sharp`` whether it stores visibility bits). With ``V`` the vertices, ``R = K N (i + v)`` a vertex's rows
+    (``i`` the index's bytes, 2 or 4; ``v`` the value's, 2 for f16, 1 + a float32 scale a term for q8),
+    ``B = 6 n_vis² / 8`` its visibility bits and ``E = 4 K`` its energies::
+
+        direct   2 · chunk · bytes_per_vertex(n, S, K, keep)     (two chunks in flight; the rows go to files)
+        bounce   Σ V (B + E) + V (K N (i + 4) + BOUNCE_VERTEX_BYTES)   (the kernel's copy, float32 values)
+        compress Σ V (R + B + E + 4 K N)                          (the rows and their float32 copy)
+        write    WRITE_FACTOR · Σ V (R + B + E + 6 K)            (the arrays and their compressed copies)
+        peak     PROCESS_BYTES + GEOMETRY_BYTES · V + max(phases)
+
+    The direct pass, the refinement and the assembly keep no chunk in memory (each is read back from its file),
+    so only the bounce, the compression and the write grow with the mesh.
+    """
+    idx_b = _index_dtype(cfg.cube, cfg.bounces or 0).itemsize
+    val_b = 2 if cfg.storage == "f16" else 1
+    total = sum(v for v, _, _, _ in objects)
+    kmax = max(k for _, k, _, _ in objects)
+    nmax = max(nk for _, _, nk, _ in objects)
+    bits = 6 * cfg.vis_cube * cfg.vis_cube // 8
+
+    def rows(k, nk):
+        return k * nk * (idx_b + val_b) + (4 * k if cfg.storage == "q8" else 0)
+
+    keep = sum(v * ((bits if sharp else 0) + 4 * k) for v, k, _, sharp in objects)
+    phases = {"direct": 2 * chunk * bytes_per_vertex(cfg.cube, cfg.supersample, kmax, min(cfg.keep, 6 * cfg.cube ** 2))}
+    if cfg.bounces:
+        phases["bounce"] = keep + total * (kmax * nmax * (idx_b + 4) + BOUNCE_VERTEX_BYTES)
+    stored = keep + sum(v * rows(k, nk) for v, k, nk, _ in objects)
+    if cfg.compress == "cpca":
+        phases["compress"] = stored + sum(v * 4 * k * nk for v, k, nk, _ in objects)
+    phases["write"] = int(WRITE_FACTOR * (stored + (sum(v * 6 * k for v, k, _, _ in objects) if cfg.bounces else 0)))
+    phases = {k: int(v) for k, v in phases.items()}
+    phases["peak"] = PROCESS_BYTES + GEOMETRY_BYTES * total + max(phases.values())
+    return phases
+
+
+def _memory_limit(cfg: Settings) -> int:
+    """``--max-memory`` in bytes: the setting, else :data:`MEMORY_SHARE` of the machine (0: no limit known)."""
+    if cfg.max_memory_mb:
+        return cfg.max_memory_mb * 1_000_000
+    return int(MEMORY_SHARE * physical_memory())
 
 
 def _index_dtype(cube: int, bounces: int = 0) -> np.dtype:
@@ -254,18 +326,17 @@ def _save_chunk(path: Path, data: dict[str, np.ndarray]) -> None:
 
 
 class _ChunkStore:
-    """Takes each finished chunk, from this process or a worker: saves it at once (a resume starts from it),
-    keeps it in ``in_memory``, counts its rays, records the time and moves the progress bar."""
+    """Takes each finished chunk, from this process or a worker: saves it at once (a resume starts from it; the
+    assembly reads it back, so no chunk stays in memory: :func:`peak_memory`), counts its rays, records the time
+    and moves the progress bar."""
 
-    def __init__(self, chunk_file, in_memory: dict, save_manifest, bar, rate=None) -> None:
-        self.chunk_file, self.in_memory, self.save_manifest, self.bar, self.rate = (
-            chunk_file, in_memory, save_manifest, bar, rate)
+    def __init__(self, chunk_file, save_manifest, bar, rate=None) -> None:
+        self.chunk_file, self.save_manifest, self.bar, self.rate = chunk_file, save_manifest, bar, rate
         self.rays = 0
         self.t0 = time.perf_counter()
 
     def __call__(self, w: tuple[int, int, int], data: dict[str, np.ndarray]) -> None:
         _save_chunk(self.chunk_file(w), data)
-        self.in_memory[w] = data
         self.rays += int(data["rays"])
         elapsed = time.perf_counter() - self.t0
         self.save_manifest(elapsed)
@@ -286,9 +357,46 @@ def _with_meshes(sc: Scene, meshes: list) -> Scene:
     return Scene(objs, sc.source, list(sc.notes), sc.environment, list(sc.views), sc.bounces)
 
 
-def _object_parts(work: list, i: int, in_memory: dict, chunk_file) -> list[dict[str, np.ndarray]]:
-    """Object ``i``'s chunks in order: those of this run from memory, the resumed ones from their files."""
-    return [in_memory[w] if w in in_memory else dict(np.load(chunk_file(w))) for w in work if w[0] == i]
+def _object_array(work: list, i: int, chunk_file, name: str) -> np.ndarray:
+    """Object ``i``'s array ``name``, its chunks' rows read from their files one at a time into one array (no list
+    of parts beside the whole: one copy in memory, :func:`peak_memory`)."""
+    mine = [w for w in work if w[0] == i]
+    out = None
+    row = 0
+    for w in mine:
+        with np.load(chunk_file(w)) as z:
+            part = z[name]
+        if out is None:
+            out = np.empty((sum(b - a for _, a, b in mine),) + part.shape[1:], part.dtype)
+        out[row:row + part.shape[0]] = part
+        row += part.shape[0]
+    return out
+
+
+def _object_parts(work: list, i: int, chunk_file, names: tuple[str, ...] | None = None) -> list[dict[str, np.ndarray]]:
+    """Object ``i``'s chunks in order, read from their files (only the arrays ``names``, default all)."""
+    parts = []
+    for w in work:
+        if w[0] == i:
+            with np.load(chunk_file(w)) as z:
+                parts.append({k: z[k] for k in (z.files if names is None else names) if k in z.files})
+    return parts
+
+
+def _direct_blocks(work: list, i: int, chunk_file, storage: str) -> bounce_mod.DirectBlocks:
+    """Object ``i``'s direct rows as :class:`allfreq.bounce.DirectBlocks`: its chunk files read in order, values
+    dequantized to float32."""
+    mine = [w for w in work if w[0] == i]
+    with np.load(chunk_file(mine[0])) as z:
+        first = z["index"]
+
+    def blocks():
+        for w in mine:
+            with np.load(chunk_file(w)) as z:
+                scale = z["scale"] if storage == "q8" else None
+                yield w[1], z["index"], dequantize(z["value"], scale)
+
+    return bounce_mod.DirectBlocks((sum(b - a for _, a, b in mine),) + first.shape[1:], first.dtype, blocks)
 
 
 @dataclass
@@ -320,6 +428,8 @@ class _PassContext:
     cutouts: Any = None
     #: this process's ``(ray engine, scene arrays)``, when the chunks run here (never sent to a worker)
     local: Any = None
+    #: where the scene arrays were made from the chunk files: each object's ``(first vertex, K, N)`` in them
+    shapes: list | None = None
 
     def __getstate__(self) -> dict[str, Any]:
         return {k: v for k, v in self.__dict__.items() if k != "local"} | {"local": None}
@@ -329,13 +439,30 @@ class _PassContext:
         _, value, scale = self.direct[i]
         return dequantize(value[a:b], None if scale is None else scale[a:b])
 
-    def scene_arrays(self) -> dict:
+    def direct_rows(self, i: int, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+        """Object ``i``'s direct ``(index, float32 values)`` of vertices ``a:b``: from the stored rows, or, where
+        this process's scene arrays were made from the chunk files, from those arrays (the same rows, padded)."""
+        if self.direct is not None:
+            return self.direct[i][0][a:b], self.values(i, a, b)
+        off, kk, nk = self.shapes[i]
+        arrays = self.local[1]
+        return (np.ascontiguousarray(arrays["index"][off + a:off + b, :kk, :nk]),
+                np.ascontiguousarray(arrays["value"][off + a:off + b, :kk, :nk]))
+
+    def scene_arrays(self, blocks: list | None = None) -> dict:
+        """The bounce kernel's scene arrays from the stored direct rows, or from ``blocks`` (one
+        :class:`allfreq.bounce.DirectBlocks` an object, read from the chunk files: then :meth:`direct_rows`
+        reads a chunk's rows back from the arrays)."""
         ranges, v0 = [], 0
         for vertices, _, _ in self.meshes:
             ranges.append((v0, v0 + vertices.shape[0]))
             v0 += vertices.shape[0]
-        direct = [(r, f, d[0], self.values(i, 0, r[1] - r[0]))
-                  for i, (r, f, d) in enumerate(zip(ranges, self.facs, self.direct, strict=True))]
+        if blocks is not None:
+            self.shapes = [(r[0], bl.shape[1], bl.shape[2]) for r, bl in zip(ranges, blocks, strict=True)]
+            direct = [(r, f, bl, None) for r, f, bl in zip(ranges, self.facs, blocks, strict=True)]
+        else:
+            direct = [(r, f, d[0], lambda a, b, i=i: self.values(i, a, b))  # dequantized a block at a time
+                      for i, (r, f, d) in enumerate(zip(ranges, self.facs, self.direct, strict=True))]
         return bounce_mod.scene_arrays(np.concatenate([m[0] for m in self.meshes]),
                                        np.concatenate([m[1] for m in self.meshes]),
                                        np.concatenate([m[2] for m in self.meshes]), self.faces, direct, self.cfg.cube,
@@ -396,8 +523,9 @@ def _bounce_task(ctx: _PassContext, w: tuple[int, int, int]) -> dict[str, np.nda
     vertices, normals, tangents = ctx.meshes[i]
     rng = np.random.default_rng([cfg.bounce_rays, i, a])  # per chunk: a resume draws the same rays
     backend, arrays = ctx.resources()
+    d_index, d_value = ctx.direct_rows(i, a, b)
     res = bounce_mod.bounce_chunk(backend, vertices[a:b], normals[a:b], tangents[a:b], ctx.lmaps[i],
-                                  ctx.direct[i][0][a:b], ctx.values(i, a, b), arrays, cfg.cube,
+                                  d_index, d_value, arrays, cfg.cube,
                                   ctx.keep_of[i], cfg.bounce_rays, ctx.eps, rng,
                                   cfg.bounce_weight if ctx.sharp[i] else 1.0)
     stored, scale, _, _ = _encode(res["value"], cfg.storage)
@@ -612,7 +740,7 @@ def _refinement_step(sc: Scene, cfg: Settings, coarse: list[bool], budget: int, 
         if not coarse[i] or total >= budget:
             meshes.append(obj.mesh)
             continue
-        parts = parts_of(i)
+        parts = parts_of(i, ("index", "value", "scale"))
         index = np.concatenate([p["index"] for p in parts])
         value = dequantize(np.concatenate([p["value"] for p in parts]),
                            np.concatenate([p["scale"] for p in parts]) if cfg.storage == "q8" else None)
@@ -625,14 +753,17 @@ def _refinement_step(sc: Scene, cfg: Settings, coarse: list[bool], budget: int, 
 
 
 def _assemble(sc: Scene, cfg: Settings, facs: list, tables: list, methods: list[str], keep_of: list[int],
-              input_counts: list[int], parts_of, colour: list) -> tuple[list[dict], int, float, float]:
-    """The per-object arrays of the file from their chunks (``parts_of(i)``) and colour parts (``colour``, of
+              input_counts: list[int], parts_of, array_of, colour: list,
+              rows: bool = True) -> tuple[list[dict], int, float, float]:
+    """The per-object arrays of the file from their chunks (``array_of(i, name)``; ``parts_of(i, names)`` for the
+    chunks' counts; without ``rows``, the transport rows are left in their files for the bounce pass to read)
+    and colour parts (``colour``, of
     :func:`_factor_objects`), and the rays, quantisation error and norm summed over the chunks."""
     objects = []
     rays_all = 0
     err_sum = norm_sum = 0.0
     for i, obj in enumerate(sc.objects):
-        parts = parts_of(i)
+        parts = parts_of(i, ("rays", "err", "norm"))
         rays_all += sum(int(p["rays"]) for p in parts)
         err_sum += sum(float(p["err"]) for p in parts)
         norm_sum += sum(float(p["norm"]) for p in parts)
@@ -649,11 +780,11 @@ def _assemble(sc: Scene, cfg: Settings, facs: list, tables: list, methods: list[
             | ({"parts": colour[i]["meta"]} if colour[i] is not None else {}),
             "factorization": facs[i],
             "textures": list(obj.textures),
-            "index": np.concatenate([p["index"] for p in parts]),
-            "value": np.concatenate([p["value"] for p in parts]),
-            "scale": np.concatenate([p["scale"] for p in parts]) if cfg.storage == "q8" else None,
-            "energy": np.concatenate([p["energy"] for p in parts]),
-            "visibility": np.concatenate([p["vis"] for p in parts]) if tables[i] is not None else None,
+            "index": array_of(i, "index") if rows else None,
+            "value": array_of(i, "value") if rows else None,
+            "scale": array_of(i, "scale") if cfg.storage == "q8" and rows else None,
+            "energy": array_of(i, "energy"),
+            "visibility": array_of(i, "vis") if tables[i] is not None else None,
             "brdf_table": tables[i],
             "part_tables": None if colour[i] is None else colour[i]["tables"],
             "tint": None,
@@ -663,7 +794,7 @@ def _assemble(sc: Scene, cfg: Settings, facs: list, tables: list, methods: list[
 
 def _stats(objects: list[dict], facs: list, cfg: Settings, runner, backend, *, time_s: float, wall_s: float,
            rays: int, chunk: int, chunk_memory_mb: float, resumed: bool, input_vertices: int, refine_passes: int,
-           quantization_error: float) -> dict[str, Any]:
+           quantization_error: float, peak_memory_mb: float = 0.0) -> dict[str, Any]:
     """The file's ``stats`` attribute (what ``allfreq info`` shows of the run)."""
     tbytes = sum(o["index"].nbytes + o["value"].nbytes + (0 if o["scale"] is None else o["scale"].nbytes)
                  + (0 if o.get("cpca") is None else o["cpca"].nbytes)
@@ -672,7 +803,7 @@ def _stats(objects: list[dict], facs: list, cfg: Settings, runner, backend, *, t
     stats: dict[str, Any] = {
         "time_s": time_s, "wall_s": wall_s, "rays": rays,
         "rays_per_s": rays / max(time_s, 1e-9), "transport_bytes": tbytes,
-        "chunk_vertices": chunk, "chunk_memory_mb": chunk_memory_mb,
+        "chunk_vertices": chunk, "chunk_memory_mb": chunk_memory_mb, "peak_memory_mb_estimate": peak_memory_mb,
         "energy_kept_mean": float(np.mean(energy)), "energy_kept_min": float(np.min(energy)),
         "resumed": resumed,
         "bounces": cfg.bounces,
@@ -718,6 +849,18 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     work = []  # (object index, start, stop) in object-local vertex indices
     for i, obj in enumerate(sc.objects):
         work += _ranges(i, 0, obj.mesh.n_vertices, chunk)
+    final = [o.mesh.n_vertices for o in sc.objects]  # the vertices after refinement, at most the budget:
+    if any(coarse):  # the whole extra counted on the coarse object with the most coefficients (an upper bound)
+        top = max((i for i, c in enumerate(coarse) if c), key=lambda i: facs[i].terms * keep_of[i])
+        final[top] += max(0, budget - sum(final))
+    need = peak_memory(cfg, [(v, f.terms, k, t is not None) for v, f, k, t in zip(final, facs, keep_of, tables,
+                                                                                  strict=True)], chunk)
+    limit = _memory_limit(cfg)
+    if limit and need["peak"] > limit:
+        phase = max((p for p in need if p != "peak"), key=need.get)
+        raise SpecError(f"precompute would need about {need['peak'] / 1e9:.1f} GB ({sum(final):,} vertices; its "
+                        f"{phase} phase the largest) but --max-memory is {limit / 1e9:.1f} GB: lower --chunk, "
+                        "--cube, --keep or --max-vertices, or raise --max-memory")
     runner = make_runner()  # before anything is written: an unreachable cluster leaves no partial folder
     partial, previous_time = _open_partial(out, key)
     manifest_path = partial / "manifest.json"
@@ -733,7 +876,6 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     save_manifest(0.0)
     todo = [w for w in work if not chunk_file(w).exists()]
     done_vertices = sum(b - a for _, a, b in work) - sum(b - a for _, a, b in todo)
-    in_memory: dict[tuple[int, int, int], dict[str, np.ndarray]] = {}  # chunks of this run (no re-read)
     engine = _engine(backend, runner)
     bar = _progress(sc.n_vertices, quiet, done_vertices, f"precompute [{engine}]")
     if done_vertices and not quiet:
@@ -750,7 +892,7 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     def rate(rays: int, elapsed: float) -> str:
         return f"{rays / max(elapsed, 1e-9) / 1e6:.2f} Mrays/s" + ("" if runner is None else f", {runner.label()}")
 
-    store = _ChunkStore(chunk_file, in_memory, save_manifest, bar, rate)
+    store = _ChunkStore(chunk_file, save_manifest, bar, rate)
 
     def direct(items: list) -> None:
         """Cast and shade the chunks ``items`` (the next one's rays cast while this one is shaded), saving each."""
@@ -773,8 +915,8 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
                 future.cancel()
                 cf.wait([future])
 
-    def parts_of(i: int) -> list[dict[str, np.ndarray]]:  # object i's chunks, of this run or saved
-        return _object_parts(work, i, in_memory, chunk_file)
+    def parts_of(i: int, names: tuple[str, ...] | None = None) -> list[dict[str, np.ndarray]]:  # object i's chunks
+        return _object_parts(work, i, chunk_file, names)
 
     t_run = store.t0 = time.perf_counter()
     passes = 0  # refinement passes that added vertices
@@ -797,15 +939,18 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
         raise Interrupted(f"interrupted: {saved} of {len(work)} chunks are saved in {partial}; "
                           "run the same command again to continue") from None
     bar.close()
+    pool.clear()  # the casts' ray buffers (two chunks' worth) go before the bounce pass
     run_time = time.perf_counter() - t_run
     objects, rays_all, err_sum, norm_sum = _assemble(sc, cfg, facs, tables, methods, keep_of, input_counts,
-                                                     parts_of, colour)
+                                                     parts_of, lambda i, name: _object_array(work, i, chunk_file,
+                                                                                             name), colour,
+                                                     rows=not (cfg.bounces and runner is None))
     if cfg.bounces and sc.n_vertices != sum(input_counts):
         # the bounce reads the hit triangles' corners
         backend = make_backend(sc.vertices, sc.faces, cfg.backend, cutouts=_cutouts(sc))
     if cfg.bounces:
         b_time, b_rays = _bounce_pass(sc, cfg, facs, keep_of, objects, work, partial, backend, eps, idx_dtype,
-                                      quiet, lambda t: save_manifest(run_time + t), runner, key)
+                                      quiet, lambda t: save_manifest(run_time + t), runner, key, chunk_file)
         run_time += b_time
         rays_all += b_rays
     if cfg.compress == "cpca":
@@ -813,6 +958,7 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     total_time = previous_time + run_time
     stats = _stats(objects, facs, cfg, runner, backend, time_s=total_time, wall_s=time.perf_counter() - t_start,
                    rays=rays_all, chunk=chunk, chunk_memory_mb=2 * chunk * per_vertex / 1e6,
+                   peak_memory_mb=need["peak"] / 1e6,
                    resumed=bool(done_vertices), input_vertices=sum(input_counts), refine_passes=passes,
                    quantization_error=math.sqrt(err_sum / norm_sum) if norm_sum > 0 else 0.0)
     attrs = {
@@ -901,7 +1047,7 @@ def _rows_product(index: np.ndarray, values: np.ndarray, light: np.ndarray, tint
 
 def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objects: list[dict], work: list,
                  partial: Path, backend, eps: float, idx_dtype: np.dtype, quiet: bool, save_manifest,
-                 runner=None, key: str = "") -> tuple:
+                 runner=None, key: str = "", direct_file=None) -> tuple:
     """Second pass (``--bounces 1``): every vertex's direct + one-bounce transport, jointly compressed.
 
     Needs every vertex's direct transport (the first pass, assembled in ``objects``). Chunks are saved in the
@@ -916,20 +1062,21 @@ def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objec
     todo = [w for w in work if not chunk_file(w).exists()]
     done = sum(b - a for _, a, b in work) - sum(b - a for _, a, b in todo)
     bar = _progress(sc.n_vertices, quiet, done, f"bounce [{_engine(backend, runner)}]")
-    in_memory: dict = {}
     ctx = _PassContext(f"{key}/bounce", sc.vertices, sc.faces,
                        [(o.mesh.vertices, o.mesh.normals, o.mesh.tangents) for o in sc.objects], facs,
                        [bool(o["meta"]["sharp"]) for o in objects], keep_of, cfg, eps, np.dtype(idx_dtype).name,
                        lmaps=lmaps, cutouts=_cutouts(sc),
-                       direct=[(o["index"], o["value"], o["scale"]) for o in objects],
+                       direct=None if runner is None else [(o["index"], o["value"], o["scale"]) for o in objects],
                        albedo=bounce_mod.vertex_albedo([(o.mesh.vertices, o.mesh.faces, o.mesh.uvs, o.mesh.colors)
                                                         for o in sc.objects], [o.textures for o in sc.objects],
                                                        [ColourParts.from_meta(o["meta"]["parts"])
                                                         if "parts" in o["meta"] else None for o in objects]))
-    if runner is None and todo:  # the scene arrays are built where the chunks run, and only if some are left
-        ctx.local = (backend, ctx.scene_arrays())
+    if runner is None and todo:  # the scene arrays are built where the chunks run, and only if some are left:
+        # here from the direct chunks' files, a chunk at a time (the rows are never whole beside them)
+        ctx.local = (backend, ctx.scene_arrays([_direct_blocks(work, i, direct_file, cfg.storage)
+                                                for i in range(len(sc.objects))]))
 
-    store = _ChunkStore(chunk_file, in_memory, save_manifest, bar)
+    store = _ChunkStore(chunk_file, save_manifest, bar)
     t0 = store.t0
     try:
         if runner is not None:
@@ -942,14 +1089,13 @@ def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objec
         raise Interrupted(f"interrupted in the bounce pass: the finished chunks are saved in {partial}; "
                           "run the same command again to continue") from None
     bar.close()
-    for i in range(len(sc.objects)):
-        parts = _object_parts(work, i, in_memory, chunk_file)
+    ctx.local = ctx.direct = None  # the kernel's scene arrays go before the joint rows come in
+    for i in range(len(sc.objects)):  # one object's direct rows replaced by its joint ones at a time
         o = objects[i]
-        o["index"] = np.concatenate([p["index"] for p in parts])
-        o["value"] = np.concatenate([p["value"] for p in parts])
-        o["scale"] = np.concatenate([p["scale"] for p in parts]) if cfg.storage == "q8" else None
-        o["energy"] = np.concatenate([p["energy"] for p in parts])
-        o["tint"] = np.concatenate([p["tint"] for p in parts])
+        for name in ("index", "value", "scale", "energy", "tint"):
+            o[name] = None
+            if name != "scale" or cfg.storage == "q8":
+                o[name] = _object_array(work, i, chunk_file, name)
         o["meta"]["bounces"] = 1
         o["meta"]["bounce_rays"] = cfg.bounce_rays
     return time.perf_counter() - t0, store.rays
@@ -964,11 +1110,12 @@ def _bounce_fraction(objects: list[dict], facs: list, n: int) -> float:
     for o, fac in zip(objects, facs, strict=True):
         g = np.asarray(fac.view_maps, dtype=np.float64) @ bounce_mod.LUMINANCE  # (K, R, R)
         gm = g.reshape(g.shape[0], -1).mean(axis=1)
-        idx = o["index"]
-        val = dequantize(o["value"], o["scale"])
-        bounced = idx >= size
-        resp_d = bounce_mod.uniform_response(idx, np.where(bounced, 0.0, val), n)
-        resp_b = bounce_mod.uniform_response(idx, np.where(bounced, val, 0.0), n)
-        direct += float(np.sum(resp_d * gm[None]))
-        bounce += float(np.sum(resp_b * gm[None]))
+        for a in range(0, o["index"].shape[0], 16384):  # a block of vertices at a time (:func:`peak_memory`)
+            idx = o["index"][a:a + 16384]
+            val = dequantize(o["value"][a:a + 16384], None if o["scale"] is None else o["scale"][a:a + 16384])
+            bounced = idx >= size
+            resp_d = bounce_mod.uniform_response(idx, np.where(bounced, 0.0, val), n)
+            resp_b = bounce_mod.uniform_response(idx, np.where(bounced, val, 0.0), n)
+            direct += float(np.sum(resp_d * gm[None]))
+            bounce += float(np.sum(resp_b * gm[None]))
     return bounce / direct if direct > 0 else 0.0

@@ -110,7 +110,7 @@ def sha256_array(a: np.ndarray) -> str:
     """sha256 of an array's dtype, shape and C-order bytes."""
     a = np.ascontiguousarray(a)
     h = hashlib.sha256(f"{a.dtype.str}{a.shape}".encode())
-    h.update(a.tobytes())
+    h.update(a.reshape(-1).view(np.uint8))  # the bytes in place (tobytes would copy the whole array)
     return h.hexdigest()
 
 
@@ -300,7 +300,10 @@ class PRTFile:
                          f"in {st['refine_passes']} pass(es) (--refine auto, threshold {s.get('refine_threshold')})")
         lines.append(
             f"precompute    {st['time_s']:.1f} s, {st['rays']:,} rays, {st['rays_per_s'] / 1e6:.2f} Mrays/s, "
-            f"peak chunk memory {st['chunk_memory_mb']:.0f} MB, transport {st['transport_bytes'] / 1e6:.2f} MB")
+            + (f"peak memory about {st['peak_memory_mb_estimate'] / 1e3:.2f} GB (the estimate; "
+               f"chunks {st['chunk_memory_mb']:.0f} MB), " if st.get("peak_memory_mb_estimate")
+               else f"peak chunk memory {st['chunk_memory_mb']:.0f} MB, ")
+            + f"transport {st['transport_bytes'] / 1e6:.2f} MB")
         if st.get("cluster"):
             c = st["cluster"]
             lines.append(f"cluster       Dask at {c['scheduler']}, {c['workers']} worker(s), {c['chunks']} chunks; "
