@@ -86,6 +86,16 @@ class CPCA:
     basis_value: np.ndarray
     size: int
     meta: dict[str, Any] = field(default_factory=dict)
+    _lengths: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
+
+    def lengths(self) -> np.ndarray:
+        """``(C, K, B + 1)`` int32: each vector's entries up to its last nonzero value (the slots beyond it are the
+        padding of a vector with fewer than J coefficients; 30% of them on the 100k glossy knot). Made once."""
+        if self._lengths is None:
+            nz = self.basis_value != 0
+            last = nz.shape[-1] - np.argmax(nz[..., ::-1], axis=-1) if nz.shape[-1] else np.zeros(nz.shape[:-1])
+            self._lengths = np.where(nz.any(axis=-1), last, 0).astype(np.int32)
+        return self._lengths
 
     @property
     def clusters(self) -> int:
@@ -240,12 +250,13 @@ def relight_reference(cp: CPCA, light: np.ndarray, bounce_light: np.ndarray | No
 
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def _relight_cpca(order, starts, weights, b_idx, b_val, half, light, size, tint, out):
+def _relight_cpca(order, starts, weights, b_idx, b_val, lengths, half, light, size, tint, out):
     """The kernel of :func:`relight_cpca`: per cluster, the light's projections on its vectors (direct and bounce
     halves apart), then per vertex ``B`` products. ``weights`` and ``b_val`` are float16 bit patterns (uint16)
-    read through ``half``; ``light (2 size, 3)`` is the direct light then the blurred full one."""
+    read through ``half``; ``light (2 size, 3)`` is the direct light then the blurred full one; a vector's entries
+    are read up to ``lengths`` (its last nonzero one)."""
     nc = starts.size - 1
-    kk, nb1, nj = b_idx.shape[1], b_idx.shape[2], b_idx.shape[3]
+    kk, nb1 = b_idx.shape[1], b_idx.shape[2]
     tinted = tint.shape[0] == weights.shape[0]
     for c in nb.prange(nc):
         proj = np.zeros((kk, nb1, 6), dtype=np.float32)
@@ -257,7 +268,7 @@ def _relight_cpca(order, starts, weights, b_idx, b_val, half, light, size, tint,
                 rb = np.float32(0.0)
                 gb = np.float32(0.0)
                 bb = np.float32(0.0)
-                for j in range(nj):
+                for j in range(lengths[c, k, b]):
                     x = half[b_val[c, k, b, j]]
                     i = b_idx[c, k, b, j]
                     if i < size:
@@ -276,16 +287,29 @@ def _relight_cpca(order, starts, weights, b_idx, b_val, half, light, size, tint,
                 proj[k, b, 5] = bb
         for q in range(starts[c], starts[c + 1]):
             v = order[q]
-            for k in range(kk):
-                acc = np.empty(6, dtype=np.float32)
-                for e in range(6):
-                    acc[e] = proj[k, 0, e]
+            for k in range(kk):  # scalar sums (a small array here was a heap allocation a vertex and term)
+                a0 = proj[k, 0, 0]
+                a1 = proj[k, 0, 1]
+                a2 = proj[k, 0, 2]
+                a3 = proj[k, 0, 3]
+                a4 = proj[k, 0, 4]
+                a5 = proj[k, 0, 5]
                 for b in range(1, nb1):
                     w = half[weights[v, k, b - 1]]
-                    for e in range(6):
-                        acc[e] += w * proj[k, b, e]
-                for e in range(3):
-                    out[v, k, e] = acc[e] + (tint[v, k, e] if tinted else np.float32(1.0)) * acc[3 + e]
+                    a0 += w * proj[k, b, 0]
+                    a1 += w * proj[k, b, 1]
+                    a2 += w * proj[k, b, 2]
+                    a3 += w * proj[k, b, 3]
+                    a4 += w * proj[k, b, 4]
+                    a5 += w * proj[k, b, 5]
+                if tinted:
+                    out[v, k, 0] = a0 + tint[v, k, 0] * a3
+                    out[v, k, 1] = a1 + tint[v, k, 1] * a4
+                    out[v, k, 2] = a2 + tint[v, k, 2] * a5
+                else:
+                    out[v, k, 0] = a0 + a3
+                    out[v, k, 1] = a1 + a4
+                    out[v, k, 2] = a2 + a5
 
 
 def relight_cpca(cp: CPCA, light: np.ndarray, bounce_light: np.ndarray | None = None,
@@ -298,7 +322,7 @@ def relight_cpca(cp: CPCA, light: np.ndarray, bounce_light: np.ndarray | None = 
     if out is None:
         out = np.empty((v, kk, 3), dtype=np.float32)
     _relight_cpca(cp.order, cp.starts, cp.weights.view(np.uint16), cp.basis_index, cp.basis_value.view(np.uint16),
-                  HALF_TABLE, both, cp.size, NO_TINT if tint is None else np.ascontiguousarray(tint, np.float32),
+                  cp.lengths(), HALF_TABLE, both, cp.size, NO_TINT if tint is None else np.ascontiguousarray(tint, np.float32),
                   out)
     return out
 
