@@ -203,3 +203,13 @@ def test_bad_refine_flags(tmp_path, capsys, args, match):
     code, _, err = run_cli(["precompute", "builtin:sphere?vertices=100", "--material", "diffuse", "--out",
                             tmp_path / "x.prt", *args], capsys)
     assert code == 2 and match in err and not (tmp_path / "x.prt").exists()
+
+
+def test_a_lone_coarse_object_is_not_refined(tmp_path):
+    """``--refine auto`` leaves a scene of one object as it is (:data:`allfreq.refine.LONE_OBJECTS`: measured
+    against Mitsuba, its own shadows gained nothing), even where the mesh counts as coarse (a scene of two is
+    refined as before: the plate tests above)."""
+    sc = load_scene("builtin:torus_knot?vertices=2000", "diffuse")
+    assert refine.is_coarse(sc.objects[0].mesh, sc.diagonal)
+    p = precompute(sc, tmp_path / "k.prt", Settings(cube=8, keep=16, bounces=0), quiet=True)
+    assert p.stats["refine_passes"] == 0 and p.vertices.shape[0] == sc.n_vertices

@@ -322,8 +322,8 @@ def relight_cpca(cp: CPCA, light: np.ndarray, bounce_light: np.ndarray | None = 
     if out is None:
         out = np.empty((v, kk, 3), dtype=np.float32)
     _relight_cpca(cp.order, cp.starts, cp.weights.view(np.uint16), cp.basis_index, cp.basis_value.view(np.uint16),
-                  cp.lengths(), HALF_TABLE, both, cp.size, NO_TINT if tint is None else np.ascontiguousarray(tint, np.float32),
-                  out)
+                  cp.lengths(), HALF_TABLE, both, cp.size,
+                  NO_TINT if tint is None else np.ascontiguousarray(tint, np.float32), out)
     return out
 
 

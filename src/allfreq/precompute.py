@@ -843,7 +843,9 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     key = _run_key(scene_hash, cfg, chunk, eps)
     input_counts = [o.mesh.n_vertices for o in sc.objects]
     budget = cfg.max_vertices or sc.n_vertices + max(REFINE_EXTRA, sc.n_vertices // 4)
-    coarse = [cfg.refine == "auto" and refine_mod.is_coarse(o.mesh, sc.diagonal) for o in sc.objects]
+    # a lone object is not refined (refine.LONE_OBJECTS: its own shadows gained nothing for 3.4-9x the time)
+    coarse = [cfg.refine == "auto" and (len(sc.objects) > 1 or refine_mod.LONE_OBJECTS)
+              and refine_mod.is_coarse(o.mesh, sc.diagonal) for o in sc.objects]
     if any(coarse):  # the uniform split of long edges: geometry only, before any transport
         sc = _presplit(sc, coarse, budget)
     work = []  # (object index, start, stop) in object-local vertex indices

@@ -35,6 +35,12 @@ MAX_PASSES = 8
 MAX_EDGE_FRACTION = 1.0 / 40
 #: Edges shorter than this fraction of the diagonal are never split (a discontinuity stays one edge wide).
 MIN_EDGE_FRACTION = 1.0 / 2000
+#: ``--refine auto`` refines no object of a scene of one: against Mitsuba ``path`` (max_depth 3) under the sky,
+#: ``roughconductor`` α 0.3, the defaults, 2026-12-24: a lone 7,350-vertex knot refined to 27,344 vertices was
+#: 4.87% off against 4.96% unrefined, in 3.9× the time; a 7,400-vertex bumpy sphere 3.25% either way (3.4×); a
+#: 2,000-vertex knot 4.97% against 4.96% (9×), a 2,000-vertex bumpy sphere 3.24% against 3.23% (8×). The
+#: refinement's gains are shadows cast on a coarse receiver by another object (docs/refinement.md).
+LONE_OBJECTS = False
 #: An object is refined (``--refine auto``) when its median edge is longer than this fraction of the diagonal.
 #: Dense meshes are left alone: on a curved, finely tessellated object the transport changes from vertex to
 #: vertex with the normal, and linear interpolation already follows that. Measured on a torus knot standing on
