@@ -14,7 +14,7 @@ from conftest import run_cli
 
 #: The suites, slowest first (``allfreq bench --quick`` here, 2026-12-18): under pytest-xdist each is a test of its
 #: own, so the two workers run them side by side; the report test below then finds them made.
-BY_COST = ("mitsuba", "precompute", "formats", "textures", "relief", "glossy", "materials", "errors", "viewer",
+BY_COST = ("scale", "mitsuba", "precompute", "formats", "textures", "relief", "glossy", "materials", "errors", "viewer",
            "relight", "sh", "envmap")
 
 
@@ -64,13 +64,17 @@ def test_bench_quick_and_report(tmp_path, capsys, monkeypatch, quick_rows):
         bits = 6 * min(32, r["cube"]) ** 2 // 8
         assert 0 < r["rel_l2"] < 1
         assert r["bytes_per_vertex"] in (4 * r["K"] * r["N"], 4 * r["K"] * (r["N"] // 2) + bits), r
+    for r in doc["results"]["scale"]:
+        # the estimate --max-memory refuses by is at most 10% under the measured peak (measured 1.005 and 0.98
+        # here), and not half again above it (a process without Mitsuba's libraries is smaller than ours)
+        assert 0.9 < r["peak_estimate_MB"] / r["peak_memory_MB"] < 1.5, r
     sh = {(r["method"], r["coefficients"]): r["rel_l2"] for r in doc["results"]["sh"]}
     # the wavelet error falls from 9 to 100 terms on the studio's sharp lights (a 4× margin in the measurement)
     assert sh[("wavelets (Haar)", 100)] < sh[("wavelets (Haar)", 9)]
     assert all(math.isfinite(v) for v in sh.values())
     md = page.read_text()
     for name in ("error_vs_M.png", "error_vs_N.png", "error_vs_storage.png", "sh_vs_wavelet.png",
-                 "sh_vs_wavelet_studio.png"):
+                 "sh_vs_wavelet_studio.png", "scale.png"):
         assert (page.parent / "img" / "results" / name).stat().st_size > 1000
         assert name in md
     # the page is made again from the JSON alone

@@ -59,12 +59,12 @@ GLOSSY_MODES = ("split", "separable", "lobe")
 #: wavelet terms (the run time's default M)
 COMPRESS_CHECK_LIGHT = "builtin:studio"
 COMPRESS_CHECK_TERMS = 200
-#: :func:`peak_memory`'s terms, measured 2026-12-24 on the glossy knot (30k and 240k vertices, cube 32, K = 4,
+#: :func:`peak_memory`'s terms, measured 2026-12-24 on the glossy knot (30k to 470k vertices, cube 32, K = 4,
 #: one bounce, this machine's Mitsuba LLVM engine): the interpreter, its libraries and JIT caches; per vertex, the
 #: scene's meshes, their copies and the ray engine's hierarchy; per vertex in the bounce pass, the kernel's
 #: frames, responses, faces and albedo beside its transport rows; the file's write, a compressed copy of each
 #: array beside the arrays (a factor on the stored bytes).
-PROCESS_BYTES = 400_000_000
+PROCESS_BYTES = 420_000_000
 GEOMETRY_BYTES = 450
 BOUNCE_VERTEX_BYTES = 650
 WRITE_FACTOR = 1.1

@@ -46,6 +46,7 @@ def _suites():
         precompute_throughput,
         relief,
         relight_speed,
+        scale,
         scene_formats,
         sh_baseline,
         textured,
@@ -55,11 +56,11 @@ def _suites():
     return {"envmap": envmap_rotation.run, "precompute": precompute_throughput.run, "relight": relight_speed.run,
             "viewer": viewer_latency.run, "errors": error_study.run, "sh": sh_baseline.run,
             "mitsuba": mitsuba_check.run, "glossy": glossy_study.run, "formats": scene_formats.run,
-            "textures": textured.run, "materials": materials.run, "relief": relief.run}
+            "textures": textured.run, "materials": materials.run, "relief": relief.run, "scale": scale.run}
 
 
 SUITES = ("envmap", "precompute", "relight", "viewer", "errors", "sh", "mitsuba", "glossy", "formats", "textures",
-          "materials", "relief")
+          "materials", "relief", "scale")
 #: Suites that write pictures (into the results' image folder) take an ``image_dir`` argument.
 _IMAGES = ("sh", "mitsuba", "glossy", "formats", "textures", "materials", "relief")
 

@@ -100,6 +100,15 @@ INTRO = {
                "with it (what ignoring the map would cost). The cost ratios are medians of back-to-back pairs "
                "of the mapped scene and the same scene without its map, on the same mesh and settings. The glTF "
                "asset (base colour, normal, metallic-roughness and occlusion maps) is held to its own reference."),
+    "scale": ("Scale: one mesh from 30k to 2M vertices, and a thousand objects (issue 41)",
+              "builtin:torus_knot at each size (and 1,000 spheres of 30 vertices on a grid), "
+              "`roughconductor:alpha=0.3`, precomputed by the command line with its defaults in a fresh process. "
+              "*peak_memory_MB*: that process's peak resident set (ru_maxrss); *peak_estimate_MB*: the estimate "
+              "`info` prints (docs/memory.md). *light_ms*: one Environment rotated, best of 7. *render_first_s* / "
+              "*render_next_s*: a 640 × 480 `render_prt` at the default camera. *page_upload_MB*: the transport "
+              "payloads the page downloads for its own light side; *page_own_light_side*: whether their "
+              "coefficients fit a WebGL2 texture of 8192² texels. The ratios are to the smallest mesh in the same "
+              "run."),
     "formats": ("Scene formats: a Mitsuba XML scene, rendered by allfreq and by Mitsuba (issue 14)",
                 "The command-line path: `allfreq precompute scene.xml` (read through Mitsuba's parser; the floor "
                 "is a Mitsuba `rectangle` of 2 triangles that refinement splits) and `allfreq render scene.prt` "
@@ -195,6 +204,42 @@ def _plot_compression(rows: list[dict], img: Path) -> list[str]:
     fig.savefig(img / "compression_error_vs_bytes.png")
     plt.close(fig)
     return ["compression_error_vs_bytes.png"]
+
+
+def _plot_scale(rows: list[dict], img: Path) -> list[str]:
+    """``bench scale``: each measure against the vertices, log-log (the knots; the many-objects scene marked)."""
+    sel = [r for r in rows if r.get("benchmark") == "scale" and "vertices" in r]
+    if not sel:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    measures = (("precompute_s", "precompute (s)"), ("peak_memory_MB", "peak memory (MB)"),
+                ("prt_bytes_per_vertex", ".prt bytes / vertex"), ("light_ms", "light change (ms)"),
+                ("render_next_s", "640 × 480 render_prt (s)"), ("page_upload_MB", "page upload (MB)"))
+    fig, axes = plt.subplots(2, 3, figsize=(9.6, 5.6), dpi=100)
+    for ax, (key, label) in zip(axes.flat, measures, strict=True):
+        knots = sorted((r["vertices"], r[key]) for r in sel if r["objects"] == 1)
+        ax.plot([k[0] for k in knots], [k[1] for k in knots], marker="o", label="one mesh")
+        many = [(r["vertices"], r[key]) for r in sel if r["objects"] > 1]
+        if many:
+            ax.plot([m[0] for m in many], [m[1] for m in many], marker="s", ls="none", label="many objects")
+        if key == "peak_memory_MB":
+            ax.plot([k[0] for k in knots], [r["peak_estimate_MB"] for r in sorted(
+                (r for r in sel if r["objects"] == 1), key=lambda r: r["vertices"])], ls="--", label="estimate")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("vertices", fontsize=7)
+        ax.set_title(label, fontsize=8)
+        ax.tick_params(labelsize=6)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(img / "scale.png")
+    plt.close(fig)
+    return ["scale.png"]
 
 
 def _plot_sh(rows: list[dict], img: Path) -> list[str]:
@@ -345,7 +390,7 @@ def write_report(doc: dict, out: Path, img_rel: str = "img/results") -> Path:
     md += [f"- {line}" for line in headline(doc)] + [""]
     res = doc["results"]
     for suite in ("precompute", "relight", "viewer", "envmap", "errors", "sh", "glossy", "mitsuba", "formats",
-                  "textures", "materials"):
+                  "textures", "materials", "relief", "scale"):
         rows = res.get(suite)
         if not rows:
             continue
@@ -366,6 +411,8 @@ def write_report(doc: dict, out: Path, img_rel: str = "img/results") -> Path:
             md += [_by_benchmark(rows), ""]
         if suite == "relight":
             md += [f"![{n}]({img_rel}/{n})" for n in _plot_compression(rows, img)] + [""]
+        if suite == "scale":
+            md += [f"![{n}]({img_rel}/{n})" for n in _plot_scale(rows, img)] + [""]
         for r in rows:
             if r.get("image"):
                 what = " ".join(str(r.get(k, "")) for k in ("env", "material", "scene", "mitsuba_integrator")).strip()

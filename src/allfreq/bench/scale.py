@@ -1,0 +1,127 @@
+"""``allfreq bench scale`` (issue 41): one glossy mesh from 30k to 2M vertices, and a thousand small objects.
+
+Each scene is precomputed by the command line in a fresh process, with the defaults and
+``roughconductor:alpha=0.3`` (:data:`MATERIAL`), the way a user runs it. Measured for each:
+
+- the wall time, the rays a second end to end (the file's own count), and the ratio of that to the smallest
+  mesh's;
+- the process's peak resident memory (its ``ru_maxrss``, from ``os.wait4``) and the estimate ``info`` prints
+  (:func:`allfreq.precompute.peak_memory`);
+- the ``.prt`` bytes a vertex;
+- the light change through one ``Environment``, rotated (best of 7), against the smallest mesh's;
+- a 640 × 480 ``render_prt``, its first frame and the next;
+- the page's upload for its own light side: the transport payloads ``/api/transport/{i}`` serves, and their
+  coefficients against a WebGL2 texture of 8192² texels.
+
+``--quick`` keeps the two smallest meshes. The full run adds 500k and 2M vertices and the thousand objects.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .. import envmap, relight, render
+from ._harness import best_time
+
+__all__ = ["run", "SIZES", "QUICK_SIZES", "MATERIAL", "MANY_OBJECTS"]
+
+#: The meshes' vertex counts (builtin:torus_knot at that resolution) and the quick run's.
+SIZES = (30_000, 120_000, 500_000, 2_000_000)
+QUICK_SIZES = SIZES[:2]
+MATERIAL = "roughconductor:alpha=0.3"
+#: The many-objects scene: this many 30-vertex spheres on a grid, the material above.
+MANY_OBJECTS = 1000
+#: The page's own light side needs the coefficients in one float texture of this many texels (WebGL2's common
+#: ``MAX_TEXTURE_SIZE`` of 8192, squared).
+PAGE_TEXELS = 8192 * 8192
+FRAME = (640, 480)
+
+
+def _many_objects(folder: Path) -> Path:
+    """A TOML scene of :data:`MANY_OBJECTS` small spheres on a square grid."""
+    side = math.ceil(math.sqrt(MANY_OBJECTS))
+    lines = []
+    for i in range(MANY_OBJECTS):
+        x, z = (i % side - side / 2) * 0.25, (i // side - side / 2) * 0.25
+        lines += ["[[objects]]", 'mesh = "builtin:sphere?vertices=30"', f'material = "{MATERIAL}"',
+                  f"transform = {{ translate = [{x:.3f}, 0.1, {z:.3f}], scale = 0.1 }}", ""]
+    path = folder / "many.toml"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _precompute(scene: str, out: Path) -> tuple[float, int]:
+    """``allfreq precompute`` in a fresh process: ``(wall seconds, peak resident bytes)``."""
+    cmd = [sys.executable, "-m", "allfreq", "precompute", scene, "--out", str(out), "--quiet"]
+    if not scene.endswith(".toml"):
+        cmd += ["--material", MATERIAL]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    err = proc.stderr.read()
+    proc.stderr.close()
+    if proc.returncode:
+        raise RuntimeError(f"precompute {scene} failed ({proc.returncode}): {err.strip()[-400:]}")
+    return wall, int(usage.ru_maxrss) * 1024
+
+
+def _measure(label: str, scene: str, folder: Path) -> dict[str, object]:
+    from ..viewer.server import Viewer
+
+    out = folder / "s.prt"
+    wall, peak = _precompute(scene, out)
+    sc = relight.load(out)
+    st = sc.prt.stats
+    nv = int(sc.prt.vertices.shape[0])
+    env = envmap.load("builtin:studio")
+    lights = [relight.Lighting(env, 200, relight.rotation(f"y:{a}")) for a in range(0, 360, 30)]
+    it = iter(range(10**9))
+    sc.relight(lights[0])
+    light_s = best_time(lambda: sc.relight(lights[next(it) % len(lights)]), repeat=7)
+    cam = render.default_camera(sc.prt.vertices, size=FRAME)
+    t = sc.relight(lights[1])
+    t0 = time.perf_counter()
+    render.render_prt(sc, cam, t, lights[1])
+    first = time.perf_counter() - t0
+    nxt = best_time(lambda: render.render_prt(sc, cam, t, lights[1]), repeat=2, warmup=0)
+    coefficients = sum(int(np.prod(o.index.shape)) for o in sc.objects)
+    n_objects = len(sc.objects)
+    sc = t = None  # freed before the viewer loads the file again
+    viewer = Viewer(out)
+    try:
+        upload = sum(len(viewer.transport(i)) for i in range(n_objects))
+    finally:
+        viewer.close()
+    row = {"benchmark": "scale", "scene": label, "objects": n_objects, "vertices": nv,
+           "precompute_s": round(wall, 1), "Mrays_s_end_to_end": round(float(st["rays"]) / wall / 1e6, 2),
+           "peak_memory_MB": round(peak / 1e6), "peak_estimate_MB": round(float(st["peak_memory_mb_estimate"])),
+           "prt_bytes_per_vertex": round(out.stat().st_size / nv, 1), "light_ms": round(1e3 * light_s, 2),
+           "render_first_s": round(first, 2), "render_next_s": round(nxt, 2),
+           "page_upload_MB": round(upload / 1e6, 1), "page_own_light_side": coefficients <= PAGE_TEXELS}
+    out.unlink()
+    return row
+
+
+def run(quick: bool = False) -> list[dict[str, object]]:
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for v in QUICK_SIZES if quick else SIZES:
+            rows.append(_measure(f"torus knot {v:,}", f"builtin:torus_knot?vertices={v}", tmp))
+        if not quick:
+            rows.append(_measure(f"{MANY_OBJECTS} spheres of 30 vertices", str(_many_objects(tmp)), tmp))
+    base = rows[0]
+    for r in rows:  # against the smallest mesh, in the same run
+        r["throughput_vs_smallest"] = round(r["Mrays_s_end_to_end"] / base["Mrays_s_end_to_end"], 3)
+        r["light_ms_per_Mvertex"] = round(r["light_ms"] / (r["vertices"] / 1e6), 1)
+    return rows
