@@ -102,8 +102,8 @@ INTRO = {
                "asset (base colour, normal, metallic-roughness and occlusion maps) is held to its own reference."),
     "scale": ("Scale: one mesh from 30k to 2M vertices, and a thousand objects (issue 41)",
               "builtin:torus_knot at each size (and 1,000 spheres of 30 vertices on a grid), "
-              "`roughconductor:alpha=0.3`, precomputed by the command line with its defaults in a fresh process. "
-              "*peak_memory_MB*: that process's peak resident set (ru_maxrss); *peak_estimate_MB*: the estimate "
+              "`roughconductor:alpha=0.3`, precomputed with the defaults in a fresh process. "
+              "*peak_memory_MB*: that process's peak resident set (VmHWM); *peak_estimate_MB*: the estimate "
               "`info` prints (docs/memory.md). *light_ms*: one Environment rotated, best of 7. *render_first_s* / "
               "*render_next_s*: a 640 × 480 `render_prt` at the default camera. *page_upload_MB*: the transport "
               "payloads the page downloads for its own light side; *page_own_light_side*: whether their "

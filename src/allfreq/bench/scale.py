@@ -1,11 +1,11 @@
 """``allfreq bench scale`` (issue 41): one glossy mesh from 30k to 2M vertices, and a thousand small objects.
 
-Each scene is precomputed by the command line in a fresh process, with the defaults and
+Each scene is precomputed in a fresh process, through the Python API with the command line's defaults and
 ``roughconductor:alpha=0.3`` (:data:`MATERIAL`), the way a user runs it. Measured for each:
 
 - the wall time, the rays a second end to end (the file's own count), and the ratio of that to the smallest
   mesh's;
-- the process's peak resident memory (its ``ru_maxrss``, from ``os.wait4``) and the estimate ``info`` prints
+- the process's peak resident memory (its own ``VmHWM``) and the estimate ``info`` prints
   (:func:`allfreq.precompute.peak_memory`);
 - the ``.prt`` bytes a vertex;
 - the light change through one ``Environment``, rotated (best of 7), against the smallest mesh's;
@@ -19,7 +19,6 @@ Each scene is precomputed by the command line in a fresh process, with the defau
 from __future__ import annotations
 
 import math
-import os
 import subprocess
 import sys
 import tempfile
@@ -58,21 +57,26 @@ def _many_objects(folder: Path) -> Path:
     return path
 
 
+#: The precompute's child process: the Python API with its defaults, then its own peak resident set (``VmHWM``
+#: of its address space, which starts empty at ``exec``: a forked child's ``ru_maxrss`` counts the parent's pages).
+_CHILD = ("import sys\n"
+          "from allfreq.precompute import Settings, precompute\n"
+          "scene, out, material = sys.argv[1:4]\n"
+          "precompute(scene, out, Settings(), material=material or None, quiet=True)\n"
+          "hwm = open('/proc/self/status').read().split('VmHWM:')[1].split()[0]\n"
+          "print('VmHWM', int(hwm) * 1024, file=sys.stderr)\n")
+
+
 def _precompute(scene: str, out: Path) -> tuple[float, int]:
-    """``allfreq precompute`` in a fresh process: ``(wall seconds, peak resident bytes)``."""
-    cmd = [sys.executable, "-m", "allfreq", "precompute", scene, "--out", str(out), "--quiet"]
-    if not scene.endswith(".toml"):
-        cmd += ["--material", MATERIAL]
+    """A precompute with the defaults in a fresh process: ``(wall seconds, its peak resident bytes)``."""
+    material = "" if scene.endswith(".toml") else MATERIAL
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
-    _, status, usage = os.wait4(proc.pid, 0)
+    proc = subprocess.run([sys.executable, "-c", _CHILD, scene, str(out), material], capture_output=True, text=True)
     wall = time.perf_counter() - t0
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    err = proc.stderr.read()
-    proc.stderr.close()
-    if proc.returncode:
-        raise RuntimeError(f"precompute {scene} failed ({proc.returncode}): {err.strip()[-400:]}")
-    return wall, int(usage.ru_maxrss) * 1024
+    peak = [line.split()[1] for line in proc.stderr.splitlines() if line.startswith("VmHWM ")]
+    if proc.returncode or not peak:
+        raise RuntimeError(f"precompute {scene} failed ({proc.returncode}): {proc.stderr.strip()[-400:]}")
+    return wall, int(peak[-1])
 
 
 def _measure(label: str, scene: str, folder: Path) -> dict[str, object]:
