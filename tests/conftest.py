@@ -49,6 +49,10 @@ def run_cli(args, capsys):
 _QUICK_ROWS: dict[str, list] = {}
 
 
+#: ``allfreq bench scale``'s meshes in the suite's smoke run: its ``--quick`` sizes (30k and 120k vertices with
+#: the bounce) took the suite from 5 to over 10 minutes on this 2-core machine; the code paths are the same.
+SCALE_SMOKE_SIZES = (4_000, 16_000)
+
 @pytest.fixture(scope="session")
 def quick_rows(tmp_path_factory, request):
     """``quick_rows(name)``: the rows of ``allfreq bench NAME --quick`` (run on first use in this test run; its
@@ -75,6 +79,10 @@ def quick_rows(tmp_path_factory, request):
                 kw = {"image_dir": image_dir} if name in _IMAGES else {}
                 with pytest.MonkeyPatch.context() as mp:
                     mp.setenv("ALLFREQ_CACHE", str(shared / f"cache_{name}"))
+                    if name == "scale":  # the suite's smoke test of it on smaller meshes (its --quick: 30k, 120k)
+                        from allfreq.bench import scale
+
+                        mp.setattr(scale, "QUICK_SIZES", SCALE_SMOKE_SIZES)
                     rows = table[name](quick=True, **kw)
                 tmp = done.with_suffix(".partial")
                 tmp.write_text(json.dumps(rows))
