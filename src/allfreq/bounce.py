@@ -344,12 +344,12 @@ def scene_arrays(vertices: np.ndarray, normals: np.ndarray, tangents: np.ndarray
                  albedo: np.ndarray | None = None) -> dict:
     """Every vertex's direct transport and shading data, padded to the largest K and N, for the bounce kernel.
 
-    ``objects`` holds ``(vertex_range, factorization, index, value_f32)`` per object (``value_f32`` may be a
-    callable ``(a, b) -> values of the object's vertices a:b``, read a block at a time; ``index`` a
-    :class:`DirectBlocks`, which brings its values, ``value_f32`` then unused). ``albedo (V, P, 3)``
-    (default 1) weights the view maps each vertex reflects with toward the bounce's receivers (:func:`vertex_albedo`):
-    a textured surface's base-colour factor filtered over the vertex's footprint, or, for an object with colour
-    parts, each part's weight there (its factorization's ``part_view_maps``); ``(V, 3)`` is one part.
+    ``objects`` holds ``(vertex_range, factorization, index, value_f32)`` per object (``index`` may be a
+    :class:`DirectBlocks`, read a block at a time, which brings its values: ``value_f32`` then unused).
+    ``albedo (V, P, 3)`` (default 1) weights the view maps each vertex reflects with toward the bounce's receivers
+    (:func:`vertex_albedo`): a textured surface's base-colour factor filtered over the vertex's footprint, or, for
+    an object with colour parts, each part's weight there (its factorization's ``part_view_maps``); ``(V, 3)`` is
+    one part.
     """
     nv = vertices.shape[0]
     kmax = max(f.terms for _, f, _, _ in objects)
@@ -370,10 +370,6 @@ def scene_arrays(vertices: np.ndarray, normals: np.ndarray, tangents: np.ndarray
             for c, bi, bv in ix.blocks():
                 t_idx[a + c:a + c + bi.shape[0], :kk, :nk] = bi
                 t_val[a + c:a + c + bi.shape[0], :kk, :nk] = bv
-        elif callable(val):
-            t_idx[a:b, :kk, :nk] = ix
-            for c in range(0, b - a, 65536):
-                t_val[a + c:min(a + c + 65536, b), :kk, :nk] = val(c, min(c + 65536, b - a))
         else:
             t_idx[a:b, :kk, :nk] = ix
             t_val[a:b, :kk, :nk] = val

@@ -498,7 +498,7 @@ def _factor_matrix(a: np.ndarray, terms: int, resolution: int, randomized: bool 
             _FACTOR_CACHE.pop(next(iter(_FACTOR_CACHE)))
         _FACTOR_CACHE[key] = hit
     light, w, s_all, total, meta = hit
-    return light.copy(), w.copy(), np.array(s_all, copy=True), total, json.loads(json.dumps(meta))
+    return light.copy(), w.copy(), np.array(s_all, copy=True), total, dict(meta)  # meta: scalars and strings
 
 
 def _factor_matrix_uncached(a: np.ndarray, terms: int, resolution: int, randomized: bool | None, method: str):

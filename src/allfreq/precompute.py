@@ -459,10 +459,11 @@ class _PassContext:
             v0 += vertices.shape[0]
         if blocks is not None:
             self.shapes = [(r[0], bl.shape[1], bl.shape[2]) for r, bl in zip(ranges, blocks, strict=True)]
-            direct = [(r, f, bl, None) for r, f, bl in zip(ranges, self.facs, blocks, strict=True)]
-        else:
-            direct = [(r, f, d[0], lambda a, b, i=i: self.values(i, a, b))  # dequantized a block at a time
-                      for i, (r, f, d) in enumerate(zip(ranges, self.facs, self.direct, strict=True))]
+        else:  # the stored rows, dequantized a block at a time
+            blocks = [bounce_mod.DirectBlocks(d[0].shape, d[0].dtype, lambda i=i, d=d: (
+                (c, d[0][c:c + 65536], self.values(i, c, c + 65536)) for c in range(0, d[0].shape[0], 65536)))
+                for i, d in enumerate(self.direct)]
+        direct = [(r, f, bl, None) for r, f, bl in zip(ranges, self.facs, blocks, strict=True)]
         return bounce_mod.scene_arrays(np.concatenate([m[0] for m in self.meshes]),
                                        np.concatenate([m[1] for m in self.meshes]),
                                        np.concatenate([m[2] for m in self.meshes]), self.faces, direct, self.cfg.cube,
@@ -730,20 +731,18 @@ def _open_partial(out: Path, key: str) -> tuple[Path, float]:
 
 
 def _refinement_step(sc: Scene, cfg: Settings, coarse: list[bool], budget: int, chunk: int,
-                     parts_of) -> tuple[list, list]:
-    """One refinement pass: every coarse object's mesh split where its transport (``parts_of(i)``, the chunks
-    of object ``i``) changes along an edge, within the vertex budget. Returns the meshes and the new vertices'
-    work ranges (none: the refinement has converged)."""
+                     array_of) -> tuple[list, list]:
+    """One refinement pass: every coarse object's mesh split where its transport (``array_of(i, name)``, object
+    ``i``'s array from its chunks) changes along an edge, within the vertex budget. Returns the meshes and the new
+    vertices' work ranges (none: the refinement has converged)."""
     n = cfg.cube
     meshes, added, total = [], [], sc.n_vertices
     for i, obj in enumerate(sc.objects):
         if not coarse[i] or total >= budget:
             meshes.append(obj.mesh)
             continue
-        parts = parts_of(i, ("index", "value", "scale"))
-        index = np.concatenate([p["index"] for p in parts])
-        value = dequantize(np.concatenate([p["value"] for p in parts]),
-                           np.concatenate([p["scale"] for p in parts]) if cfg.storage == "q8" else None)
+        index = array_of(i, "index")
+        value = dequantize(array_of(i, "value"), array_of(i, "scale") if cfg.storage == "q8" else None)
         m = refine_mod.refine_step(obj.mesh, index, value, 6 * n * n, sc.diagonal, cfg.refine_threshold,
                                    budget - total)
         total += m.n_vertices - obj.mesh.n_vertices
@@ -920,12 +919,15 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     def parts_of(i: int, names: tuple[str, ...] | None = None) -> list[dict[str, np.ndarray]]:  # object i's chunks
         return _object_parts(work, i, chunk_file, names)
 
+    def array_of(i: int, name: str) -> np.ndarray:  # object i's array, its chunks read into one
+        return _object_array(work, i, chunk_file, name)
+
     t_run = store.t0 = time.perf_counter()
     passes = 0  # refinement passes that added vertices
     try:
         direct(todo)
         for _ in range(refine_mod.MAX_PASSES if any(coarse) else 0):  # refinement passes
-            meshes, added = _refinement_step(sc, cfg, coarse, budget, chunk, parts_of)
+            meshes, added = _refinement_step(sc, cfg, coarse, budget, chunk, array_of)
             if not added:
                 break
             passes += 1
@@ -944,8 +946,7 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     pool.clear()  # the casts' ray buffers (two chunks' worth) go before the bounce pass
     run_time = time.perf_counter() - t_run
     objects, rays_all, err_sum, norm_sum = _assemble(sc, cfg, facs, tables, methods, keep_of, input_counts,
-                                                     parts_of, lambda i, name: _object_array(work, i, chunk_file,
-                                                                                             name), colour,
+                                                     parts_of, array_of, colour,
                                                      rows=not (cfg.bounces and runner is None))
     if cfg.bounces and sc.n_vertices != sum(input_counts):
         # the bounce reads the hit triangles' corners

@@ -220,15 +220,16 @@ def _plot_scale(rows: list[dict], img: Path) -> list[str]:
                 ("prt_bytes_per_vertex", ".prt bytes / vertex"), ("light_ms", "light change (ms)"),
                 ("render_next_s", "640 × 480 render_prt (s)"), ("page_upload_MB", "page upload (MB)"))
     fig, axes = plt.subplots(2, 3, figsize=(9.6, 5.6), dpi=100)
+    knots = sorted((r for r in sel if r["objects"] == 1), key=lambda r: r["vertices"])
+    many = [r for r in sel if r["objects"] > 1]
     for ax, (key, label) in zip(axes.flat, measures, strict=True):
-        knots = sorted((r["vertices"], r[key]) for r in sel if r["objects"] == 1)
-        ax.plot([k[0] for k in knots], [k[1] for k in knots], marker="o", label="one mesh")
-        many = [(r["vertices"], r[key]) for r in sel if r["objects"] > 1]
+        ax.plot([r["vertices"] for r in knots], [r[key] for r in knots], marker="o", label="one mesh")
         if many:
-            ax.plot([m[0] for m in many], [m[1] for m in many], marker="s", ls="none", label="many objects")
+            ax.plot([r["vertices"] for r in many], [r[key] for r in many], marker="s", ls="none",
+                    label="many objects")
         if key == "peak_memory_MB":
-            ax.plot([k[0] for k in knots], [r["peak_estimate_MB"] for r in sorted(
-                (r for r in sel if r["objects"] == 1), key=lambda r: r["vertices"])], ls="--", label="estimate")
+            ax.plot([r["vertices"] for r in knots], [r["peak_estimate_MB"] for r in knots], ls="--",
+                    label="estimate")
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("vertices", fontsize=7)
