@@ -28,8 +28,9 @@ def vm_size() -> int:
 
 def main() -> int:
     out, chunk, cap_mb = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
-    precompute("builtin:torus_knot?vertices=500", out.with_name(out.stem + "-warm.prt"), Settings(chunk=256, **SETTINGS),
-               material=MATERIAL, quiet=True)
+    warm = out.with_name(out.stem + "-warm.prt")  # its own: the test runs two children side by side
+    precompute("builtin:torus_knot?vertices=500", warm, Settings(chunk=256, **SETTINGS), material=MATERIAL,
+               quiet=True)
     cap = vm_size() + cap_mb * 1_000_000
     resource.setrlimit(resource.RLIMIT_AS, (cap, resource.getrlimit(resource.RLIMIT_AS)[1]))
     try:
