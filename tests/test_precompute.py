@@ -155,6 +155,73 @@ def test_prt_round_trip_and_info(tmp_path, capsys, knot):
     assert json.loads(text)["format"] == "allfreq.prt"
 
 
+def _spheres(folder: Path, count: int) -> Path:
+    """A TOML scene of ``count`` small spheres in a row, two glossy materials and a diffuse one in turn."""
+    mats = ['"roughconductor:alpha=0.3"', '"plastic:alpha_u=0.2,alpha_v=0.2"', '"diffuse:reflectance=0.6"']
+    lines = []
+    for i in range(count):
+        lines += ["[[objects]]", 'mesh = "builtin:sphere?vertices=30"', f"material = {mats[i % 3]}",
+                  f"transform = {{ translate = [{0.3 * i:.2f}, 0.1, 0.0], scale = 0.1 }}", ""]
+    path = folder / f"spheres{count}.toml"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _stored_arrays(path: Path) -> set[str]:
+    """The arrays a .prt's zip holds (each has a zarr.json of node type array)."""
+    with zipfile.ZipFile(path) as zf:
+        return {n[: -len("/zarr.json")] for n in zf.namelist() if n.endswith("/zarr.json")
+                and json.loads(zf.read(n)).get("node_type") == "array"}
+
+
+def test_many_objects_are_a_few_arrays_and_one_factorization_a_material(tmp_path):
+    """Issue 41, item 8: the file holds a material's factorization and table once, however many objects wear it,
+    and every object's per-vertex arrays packed into a few; the read-back objects are the written ones."""
+    cfg = Settings(cube=8, terms=2, keep=32, brdf_resolution=16, refine="off", vis_cube=8)
+    few = precompute(_spheres(tmp_path, 3), tmp_path / "few.prt", cfg, quiet=True)
+    many = precompute(_spheres(tmp_path, 12), tmp_path / "many.prt", cfg, quiet=True)
+    # the same materials, four times the objects: not one array more (each object had a dozen of its own)
+    assert len(_stored_arrays(tmp_path / "many.prt")) == len(_stored_arrays(tmp_path / "few.prt"))
+    back = prt.read_prt(tmp_path / "many.prt")
+    assert back.objects[0].factorization is back.objects[3].factorization  # one material, one factorization
+    assert back.objects[0].factorization is not back.objects[1].factorization
+    for o, w in zip(back.objects, many.objects, strict=True):
+        np.testing.assert_array_equal(o.index, w.index)
+        np.testing.assert_array_equal(o.value, w.value)
+        np.testing.assert_array_equal(o.energy, w.energy)
+        assert (o.visibility is None) == (w.visibility is None)
+        if o.visibility is not None:
+            np.testing.assert_array_equal(o.visibility, w.visibility)
+            np.testing.assert_array_equal(o.brdf_table, w.brdf_table)
+        np.testing.assert_array_equal(o.tint, w.tint)
+        np.testing.assert_array_equal(o.factorization.view_maps, w.factorization.view_maps)
+    # a packed array's bytes tampered with (a valid zip CRC): its recorded hash sees it
+    member = next(n for n in zipfile.ZipFile(tmp_path / "many.prt").namelist()
+                  if n.startswith("packed/transport/value/") and "/c/" in n)
+    bad = tmp_path / "bad.prt"
+    with zipfile.ZipFile(tmp_path / "many.prt") as zin, zipfile.ZipFile(bad, "w") as zout:
+        for info in zin.infolist():
+            data = zin.read(info)
+            zout.writestr(info, data[:-1] + bytes([data[-1] ^ 1]) if info.filename == member else data)
+    with pytest.raises(prt.FormatError):
+        prt.read_prt(bad)
+    assert few.objects[0].factorization.terms == 2
+
+
+def test_the_kept_coefficients_do_not_depend_on_how_a_chunk_is_cut(tmp_path):
+    """The selection's candidates are pre-filtered by the previous vertex of a block: on a flat floor, where many
+    coefficients tie, the kept ones are still the same as each vertex shaded alone (a total order on ties)."""
+    sc = formats.load_scene("builtin:ground?vertices=64&size=1", material="roughconductor:alpha=0.3")
+    fac = factor.factorize(sc.objects[0].brdf, terms=2, resolution=16)
+    backend = EmbreeBackend(sc.vertices, sc.faces)
+    v, nrm, tng = sc.vertices, sc.normals, sc.tangents
+    whole = transport.transport_chunk(backend, v, nrm, tng, fac, 8, 48)
+    for a in range(0, v.shape[0], 7):  # chunks of 7 vertices: blocks of one, each its own full scan
+        part = transport.transport_chunk(backend, v[a:a + 7], nrm[a:a + 7], tng[a:a + 7], fac, 8, 48)
+        np.testing.assert_array_equal(part.indices, whole.indices[a:a + 7])
+        np.testing.assert_array_equal(part.values, whole.values[a:a + 7])
+
+
 def test_q8_storage_error_is_measured(tmp_path, knot):
     sc, _ = knot
     # budget "add": both keep the same 32 coefficients (with "equal" a q8 coefficient is smaller, so q8 keeps more)

@@ -22,6 +22,7 @@ Examples
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -123,10 +124,18 @@ def dir_to_concentric(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def hemisphere_texel_dirs(res: int) -> np.ndarray:
-    """Directions of the texel centres of an ``R × R`` concentric map, ``(R, R, 3)`` (rows ``q``, columns ``p``)."""
+    """Directions of the texel centres of an ``R × R`` concentric map, ``(R, R, 3)`` (rows ``q``, columns ``p``;
+    read-only, made once per resolution: every chunk's lookups need them)."""
+    return _texel_dirs(int(res))
+
+
+@functools.lru_cache(maxsize=8)
+def _texel_dirs(res: int) -> np.ndarray:
     c = 2.0 * (np.arange(res) + 0.5) / res - 1.0
     q, p = np.meshgrid(c, c, indexing="ij")
-    return concentric_to_dir(p, q)
+    d = concentric_to_dir(p, q)
+    d.flags.writeable = False
+    return d
 
 
 def hemisphere_texel_solid_angle(res: int) -> float:

@@ -17,6 +17,7 @@ import math
 import os
 import shutil
 import sys
+import threading
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -318,6 +319,11 @@ def _encode(values: np.ndarray, storage: str) -> tuple[np.ndarray, np.ndarray | 
     return stored, scale, float(np.dot(diff, diff)), float(np.dot(flat, flat))
 
 
+#: The resume manifest's elapsed time is written at most this often (seconds): once a chunk cost 1 ms of 26 for a
+#: scene of 1,000 small objects; a resume then counts at most this much less time.
+MANIFEST_SECONDS = 2.0
+
+
 def _save_chunk(path: Path, data: dict[str, np.ndarray]) -> None:
     """One finished chunk's arrays, written atomically (a resume never sees half a file)."""
     with atomic_path(path) as tmp:
@@ -334,15 +340,47 @@ class _ChunkStore:
         self.chunk_file, self.save_manifest, self.bar, self.rate = chunk_file, save_manifest, bar, rate
         self.rays = 0
         self.t0 = time.perf_counter()
+        self._saved = -math.inf  # when the manifest's time was last written
 
     def __call__(self, w: tuple[int, int, int], data: dict[str, np.ndarray]) -> None:
         _save_chunk(self.chunk_file(w), data)
         self.rays += int(data["rays"])
         elapsed = time.perf_counter() - self.t0
-        self.save_manifest(elapsed)
+        if elapsed - self._saved >= MANIFEST_SECONDS:
+            self.save_manifest(elapsed)
+            self._saved = elapsed
         self.bar.update(w[2] - w[1])
         if self.rate is not None:
             self.bar.set_postfix_str(self.rate(self.rays, elapsed))
+
+
+class _TimedRays:
+    """A ray backend that adds up the seconds its casts take (``stats["ray_s"]``, this process's only): the
+    precompute's wall time against its ray casting says what the rest costs (issue 41: a scene of many small
+    objects took 10× its rays)."""
+
+    def __init__(self, backend, seconds: float = 0.0) -> None:
+        self._backend, self.seconds = backend, seconds
+        self._lock = threading.Lock()
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):  # (not there yet while unpickling)
+            raise AttributeError(name)
+        return getattr(self._backend, name)
+
+    def _timed(self, call, *args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return call(*args, **kwargs)
+        finally:
+            with self._lock:
+                self.seconds += time.perf_counter() - t0
+
+    def occluded(self, *args, **kwargs):
+        return self._timed(self._backend.occluded, *args, **kwargs)
+
+    def intersect(self, *args, **kwargs):
+        return self._timed(self._backend.intersect, *args, **kwargs)
 
 
 def _ranges(i: int, start: int, stop: int, chunk: int) -> list[tuple[int, int, int]]:
@@ -704,9 +742,9 @@ def _run_key(scene_hash: str, cfg: Settings, chunk: int, eps: float) -> str:
 
 def _presplit(sc: Scene, coarse: list[bool], budget: int) -> Scene:
     """The uniform split of the coarse objects' long edges (geometry only, before any transport)."""
-    meshes, total = [], sc.n_vertices
+    meshes, total, diagonal = [], sc.n_vertices, sc.diagonal
     for o, c in zip(sc.objects, coarse, strict=True):
-        m = refine_mod.presplit(o.mesh, sc.diagonal, budget - total) if c else o.mesh
+        m = refine_mod.presplit(o.mesh, diagonal, budget - total) if c else o.mesh
         total += m.n_vertices - o.mesh.n_vertices
         meshes.append(m)
     return _with_meshes(sc, meshes)
@@ -736,14 +774,14 @@ def _refinement_step(sc: Scene, cfg: Settings, coarse: list[bool], budget: int, 
     ``i``'s array from its chunks) changes along an edge, within the vertex budget. Returns the meshes and the new
     vertices' work ranges (none: the refinement has converged)."""
     n = cfg.cube
-    meshes, added, total = [], [], sc.n_vertices
+    meshes, added, total, diagonal = [], [], sc.n_vertices, sc.diagonal
     for i, obj in enumerate(sc.objects):
         if not coarse[i] or total >= budget:
             meshes.append(obj.mesh)
             continue
         index = array_of(i, "index")
         value = dequantize(array_of(i, "value"), array_of(i, "scale") if cfg.storage == "q8" else None)
-        m = refine_mod.refine_step(obj.mesh, index, value, 6 * n * n, sc.diagonal, cfg.refine_threshold,
+        m = refine_mod.refine_step(obj.mesh, index, value, 6 * n * n, diagonal, cfg.refine_threshold,
                                    budget - total)
         total += m.n_vertices - obj.mesh.n_vertices
         added += _ranges(i, obj.mesh.n_vertices, m.n_vertices, chunk)
@@ -800,7 +838,7 @@ def _stats(objects: list[dict], facs: list, cfg: Settings, runner, backend, *, t
                  + (0 if o["visibility"] is None else o["visibility"].nbytes) for o in objects)
     energy = np.concatenate([o["energy"].reshape(-1) for o in objects])
     stats: dict[str, Any] = {
-        "time_s": time_s, "wall_s": wall_s, "rays": rays,
+        "time_s": time_s, "wall_s": wall_s, "rays": rays, "ray_s": float(getattr(backend, "seconds", 0.0)),
         "rays_per_s": rays / max(time_s, 1e-9), "transport_bytes": tbytes,
         "chunk_vertices": chunk, "chunk_memory_mb": chunk_memory_mb, "peak_memory_mb_estimate": peak_memory_mb,
         "energy_kept_mean": float(np.mean(energy)), "energy_kept_min": float(np.min(energy)),
@@ -834,7 +872,7 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     facs, tables, methods, colour = _factor_objects(sc, cfg)
     keep_of = [_object_keep(cfg, f.terms, t is not None) for f, t in zip(facs, tables, strict=True)]
     cut = _cutouts(sc)
-    backend = make_backend(sc.vertices, sc.faces, cfg.backend, cutouts=cut)
+    backend = _TimedRays(make_backend(sc.vertices, sc.faces, cfg.backend, cutouts=cut))
     ray_geometry = (sc.vertices, sc.faces, cut)  # the direct passes trace the input triangles (the same surface)
     per_vertex = bytes_per_vertex(n, cfg.supersample, max(f.terms for f in facs), keep)
     chunk = max(1, min(cfg.chunk, (cfg.memory_mb * 1_000_000) // (2 * per_vertex)))  # two chunks in flight
@@ -843,8 +881,9 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     input_counts = [o.mesh.n_vertices for o in sc.objects]
     budget = cfg.max_vertices or sc.n_vertices + max(REFINE_EXTRA, sc.n_vertices // 4)
     # a lone object is not refined (refine.LONE_OBJECTS: its own shadows gained nothing for 3.4-9x the time)
+    diagonal = sc.diagonal  # (a property over every vertex: once, not once an object)
     coarse = [cfg.refine == "auto" and (len(sc.objects) > 1 or refine_mod.LONE_OBJECTS)
-              and refine_mod.is_coarse(o.mesh, sc.diagonal) for o in sc.objects]
+              and refine_mod.is_coarse(o.mesh, diagonal) for o in sc.objects]
     if any(coarse):  # the uniform split of long edges: geometry only, before any transport
         sc = _presplit(sc, coarse, budget)
     work = []  # (object index, start, stop) in object-local vertex indices
@@ -950,7 +989,7 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
                                                      rows=not (cfg.bounces and runner is None))
     if cfg.bounces and sc.n_vertices != sum(input_counts):
         # the bounce reads the hit triangles' corners
-        backend = make_backend(sc.vertices, sc.faces, cfg.backend, cutouts=_cutouts(sc))
+        backend = _TimedRays(make_backend(sc.vertices, sc.faces, cfg.backend, cutouts=_cutouts(sc)), backend.seconds)
     if cfg.bounces:
         b_time, b_rays = _bounce_pass(sc, cfg, facs, keep_of, objects, work, partial, backend, eps, idx_dtype,
                                       quiet, lambda t: save_manifest(run_time + t), runner, key, chunk_file)

@@ -6,10 +6,22 @@ geometry without reading the transport, and reads transport blocks on demand. Ev
 the root metadata, so a tampered or truncated file is detected. The zip's own CRC-32 catches damaged members.
 Readers need nothing beyond ``zarr`` (or any Zarr v3 implementation plus ``zipfile``).
 
-Layout::
+Where an object's arrays are (version 8): each object's ``meta["arrays"]`` maps every array name below
+(``factor/light_maps``, ``transport/index``, ``textures/0``, …) to where it is stored:
+
+- a path ``shared/<sha256 prefix>``: the array itself, stored once for every object that holds it alike (the
+  factorization, BRDF tables and view maps of a material; a texture);
+- ``[packed/<name>/<g>, a, b]``: rows ``a:b`` of an array that holds, one after another, the rows of every object
+  whose array ``name`` has the same dtype and trailing shape (:data:`PACKED`: the per-vertex arrays, and the
+  clusters of ``cpca/basis_*``). A scene of many objects is then a few arrays, not a few per object.
+
+The names are the layout's below with ``objects/<i>/`` dropped; version 7 and older files stored every array at
+``objects/<i>/<name>``.
+
+Layout (by name)::
 
     /                       attrs: format = "allfreq.prt", version, library, settings, stats, scene, objects,
-                                   hashes {array path: sha256}
+                                   hashes {stored array path: sha256}
     geometry/vertices       (V, 3) float32     world-space positions
     geometry/normals        (V, 3) float32     unit shading normals
     geometry/tangents       (V, 3) float32     unit tangents (conventions.md, "Local shading frame")
@@ -71,13 +83,14 @@ __all__ = ["PRT_FORMAT", "PRT_VERSION", "legacy_spec", "write_prt", "read_prt", 
            "spec_text", "dequantize"]
 
 PRT_FORMAT = "allfreq.prt"
-PRT_VERSION = 7
+PRT_VERSION = 8
 #: Versions this reader accepts: 1 is version 2 without bounce coefficients (no ``bounce_tint`` arrays); 2 is
 #: version 3 without textures; 3 is version 4 without vertex colours (``geometry/colors``); 4 is version 5 whose
 #: ``plastic`` materials had the Lambertian diffuse part (read as ``coating = "none"``, :func:`legacy_spec`) and no
 #: colour parts; 5 is version 6 without normal and bump maps (textures of role ``normal``, ``bump`` and
-#: ``geometry/handedness``); 6 is version 7 without compressed transports (``objects/<i>/cpca``).
-READABLE_VERSIONS = (1, 2, 3, 4, 5, 6, 7)
+#: ``geometry/handedness``); 6 is version 7 without compressed transports (``objects/<i>/cpca``); 7 is version 8
+#: with every array at ``objects/<i>/<name>`` (no ``shared/`` or ``packed/`` arrays, no ``meta["arrays"]``).
+READABLE_VERSIONS = (1, 2, 3, 4, 5, 6, 7, 8)
 
 
 def legacy_spec(spec: dict[str, Any], version: int) -> dict[str, Any]:
@@ -299,7 +312,9 @@ class PRTFile:
             lines.append(f"refinement    {st['input_vertices']} input vertices refined to {self.vertices.shape[0]} "
                          f"in {st['refine_passes']} pass(es) (--refine auto, threshold {s.get('refine_threshold')})")
         lines.append(
-            f"precompute    {st['time_s']:.1f} s, {st['rays']:,} rays, {st['rays_per_s'] / 1e6:.2f} Mrays/s, "
+            f"precompute    {st['time_s']:.1f} s, {st['rays']:,} rays, {st['rays_per_s'] / 1e6:.2f} Mrays/s"
+            + (f" (casting them {st['ray_s']:.1f} s of the {st['wall_s']:.1f} s wall time), " if st.get("ray_s")
+               else ", ")
             + (f"peak memory about {st['peak_memory_mb_estimate'] / 1e3:.2f} GB (the estimate; "
                f"chunks {st['chunk_memory_mb']:.0f} MB), " if st.get("peak_memory_mb_estimate")
                else f"peak chunk memory {st['chunk_memory_mb']:.0f} MB, ")
@@ -314,12 +329,79 @@ class PRTFile:
         return lines
 
 
+#: An object's arrays stored by rows (their first axis its vertices, or its clusters for ``cpca/basis_*``): every
+#: object's rows of the same name, dtype and trailing shape one after another in one array ``packed/<name>/<g>``,
+#: so a scene of many objects is a few arrays (issue 41: 1,000 objects were 10,000 arrays, 66 s of writing).
+PACKED = ("transport/index", "transport/value", "transport/energy", "transport/scale", "transport/visibility",
+          "transport/bounce_tint", "cpca/labels", "cpca/weights", "cpca/basis_index", "cpca/basis_value")
+#: Of those, the ones stored in blocks of ``chunk_vertices`` rows (a reader can take a vertex block alone).
+CHUNKED = ("transport/index", "transport/value", "transport/visibility", "transport/bounce_tint")
+
+
 def _write_array(group, name: str, data: np.ndarray, chunks: tuple[int, ...] | None, hashes: dict, path: str):
     """One array (zarr's default zstd compression) and its sha256. Blosc-LZ4 was measured too: it saves 2% of
     a precomputation's wall time for a 30% larger file, so the default stays."""
     arr = group.create_array(name, shape=data.shape, dtype=data.dtype, chunks=chunks or data.shape or (1,))
     arr[...] = data
     hashes[path] = sha256_array(data)
+
+
+def _object_arrays(obj: dict[str, Any]) -> dict[str, np.ndarray]:
+    """An object's arrays by their names in the file (``factor/…``, ``transport/…``, ``cpca/…``, ``textures/<j>``)."""
+    out = {f"factor/{k}": a for k, a in obj["factorization"].to_arrays().items()}
+    if obj.get("cpca") is None:
+        out["transport/index"], out["transport/value"] = obj["index"], obj["value"]
+    else:  # the clusters' vectors and the vertices' weights (allfreq.compress)
+        out.update({f"cpca/{k}": a for k, a in obj["cpca"].to_arrays().items()})
+    out["transport/energy"] = np.asarray(obj["energy"], dtype=np.float32)
+    if obj.get("scale") is not None:
+        out["transport/scale"] = np.asarray(obj["scale"], dtype=np.float32)
+    if obj.get("visibility") is not None:
+        out["transport/visibility"] = obj["visibility"]
+        out["factor/brdf_table"] = np.asarray(obj["brdf_table"], dtype=np.float32)
+    if obj.get("part_tables") is not None:
+        out["factor/part_tables"] = np.asarray(obj["part_tables"], dtype=np.float32)
+    if obj.get("tint") is not None:
+        out["transport/bounce_tint"] = np.asarray(obj["tint"], dtype=np.float16)
+    for j, tex in enumerate(obj.get("textures") or []):
+        out[f"textures/{j}"] = tex.texels
+    return out
+
+
+def _row_blocks(members: list[np.ndarray], rows: int):
+    """The members' rows one after another, in blocks of ``rows`` (the last one shorter): each block fills whole
+    zarr chunks, so none is read back and written again."""
+    buf: list[np.ndarray] = []
+    have = 0
+    for a in members:
+        pos = 0
+        while pos < a.shape[0]:
+            take = min(rows - have, a.shape[0] - pos)
+            buf.append(a[pos:pos + take])
+            have, pos = have + take, pos + take
+            if have == rows:
+                yield buf[0] if len(buf) == 1 else np.concatenate(buf)
+                buf, have = [], 0
+    if have:
+        yield buf[0] if len(buf) == 1 else np.concatenate(buf)
+
+
+def _write_packed(root, path: str, members: list[np.ndarray], chunk_rows: int | None, hashes: dict) -> None:
+    """Members of one dtype and trailing shape, their rows one after another, written a block at a time and
+    hashed as they go (the sha256 of :func:`sha256_array` of the whole, never built in memory)."""
+    tail, dtype = members[0].shape[1:], members[0].dtype
+    total = sum(a.shape[0] for a in members)
+    shape = (total,) + tail
+    rows = max(1, min(chunk_rows or total, total))
+    arr = root.create_array(path, shape=shape, dtype=dtype, chunks=(rows,) + tail if all(tail) else shape)
+    h = hashlib.sha256(f"{np.dtype(dtype).str}{shape}".encode())
+    start = 0
+    for block in _row_blocks(members, rows):
+        block = np.ascontiguousarray(block)
+        arr[start:start + block.shape[0]] = block
+        h.update(block.reshape(-1).view(np.uint8))
+        start += block.shape[0]
+    hashes[path] = h.hexdigest()
 
 
 def write_prt(path: str | os.PathLike, attrs: dict[str, Any], geometry: dict[str, np.ndarray],
@@ -333,10 +415,13 @@ def write_prt(path: str | os.PathLike, attrs: dict[str, Any], geometry: dict[str
     attrs : dict
         Root attributes except ``format``, ``version`` and ``hashes`` (added here).
     geometry : dict
-        ``vertices``, ``normals``, ``tangents``, ``faces``.
+        ``vertices``, ``normals``, ``tangents``, ``faces`` (and ``uvs``, ``colors``, ``handedness`` where any).
     objects : list of dict
         Each with ``meta`` (dict), ``factorization`` (Factorization), ``index``, ``value``, ``scale`` (or None),
-        ``energy`` arrays.
+        ``energy`` arrays, and the optional ones of :class:`ObjectData`. An array that several objects hold
+        alike (a material's factorization and tables, a texture) is stored once (``shared/``); the per-vertex
+        arrays of every object are packed into a few (:data:`PACKED`). Each object's ``meta["arrays"]`` says
+        where its arrays are.
     """
     import zarr
 
@@ -358,41 +443,32 @@ def write_prt(path: str | os.PathLike, attrs: dict[str, Any], geometry: dict[str
         if geometry.get("handedness") is not None:
             _write_array(g, "handedness", np.where(np.asarray(geometry["handedness"]) < 0, -1, 1).astype(np.int8),
                          None, hashes, "geometry/handedness")
-        metas = []
+        metas: list[dict[str, Any]] = []
+        shared: dict[str, str] = {}  # sha256 -> its path
+        packs: dict[tuple, list[tuple[int, np.ndarray]]] = {}  # (name, dtype, trailing shape) -> (object, rows)
+        sg = root.create_group("shared")
         for i, obj in enumerate(objects):
-            og = root.create_group(f"objects/{i}")
-            fg = og.create_group("factor")
-            for key, arr in obj["factorization"].to_arrays().items():
-                _write_array(fg, key, arr, None, hashes, f"objects/{i}/factor/{key}")
-            tg = og.create_group("transport")
-            index, value = obj["index"], obj["value"]
-            ch = (min(chunk_vertices, index.shape[0]),) + index.shape[1:]
-            if obj.get("cpca") is None:
-                _write_array(tg, "index", index, ch, hashes, f"objects/{i}/transport/index")
-                _write_array(tg, "value", value, ch, hashes, f"objects/{i}/transport/value")
-            else:  # the clusters' vectors and the vertices' weights (allfreq.compress)
-                cg = og.create_group("cpca")
-                for key, arr in obj["cpca"].to_arrays().items():
-                    _write_array(cg, key, arr, None, hashes, f"objects/{i}/cpca/{key}")
-            _write_array(tg, "energy", obj["energy"].astype(np.float32), None, hashes, f"objects/{i}/transport/energy")
-            if obj.get("scale") is not None:
-                _write_array(tg, "scale", obj["scale"].astype(np.float32), None, hashes, f"objects/{i}/transport/scale")
-            if obj.get("visibility") is not None:
-                _write_array(tg, "visibility", obj["visibility"], (min(chunk_vertices, index.shape[0]),
-                                                                   obj["visibility"].shape[1]),
-                             hashes, f"objects/{i}/transport/visibility")
-                _write_array(fg, "brdf_table", obj["brdf_table"].astype(np.float32), None, hashes,
-                             f"objects/{i}/factor/brdf_table")
-            if obj.get("part_tables") is not None:
-                _write_array(fg, "part_tables", np.asarray(obj["part_tables"], dtype=np.float32), None, hashes,
-                             f"objects/{i}/factor/part_tables")
-            if obj.get("tint") is not None:
-                _write_array(tg, "bounce_tint", obj["tint"].astype(np.float16), (min(chunk_vertices, index.shape[0]),)
-                             + obj["tint"].shape[1:], hashes, f"objects/{i}/transport/bounce_tint")
-            for j, tex in enumerate(obj.get("textures") or []):
-                _write_array(og.require_group("textures"), str(j), tex.texels, None, hashes,
-                             f"objects/{i}/textures/{j}")
-            metas.append(obj["meta"])
+            refs: dict[str, Any] = {}
+            for name, arr in _object_arrays(obj).items():
+                arr = np.asarray(arr)
+                if name in PACKED:
+                    packs.setdefault((name, arr.dtype.str, arr.shape[1:]), []).append((i, arr))
+                    continue
+                digest = sha256_array(arr)
+                if digest not in shared:
+                    shared[digest] = f"shared/{digest[:24]}"
+                    _write_array(sg, digest[:24], np.ascontiguousarray(arr), None, hashes, shared[digest])
+                refs[name] = shared[digest]
+            metas.append(dict(obj["meta"]) | {"arrays": refs})
+        count: dict[str, int] = {}
+        for (name, _, _), members in packs.items():
+            where = f"packed/{name}/{count.setdefault(name, 0)}"
+            count[name] += 1
+            _write_packed(root, where, [a for _, a in members], chunk_vertices if name in CHUNKED else None, hashes)
+            start = 0
+            for i, a in members:
+                metas[i]["arrays"][name] = [where, start, start + int(a.shape[0])]
+                start += int(a.shape[0])
         full = dict(attrs)
         full.update({"format": PRT_FORMAT, "version": PRT_VERSION, "objects": metas, "hashes": hashes})
         root.attrs.update(json.loads(json.dumps(full)))
@@ -420,21 +496,62 @@ def _read(group, path: str, hashes: dict, verify: bool, where: str) -> np.ndarra
     return data
 
 
-def _read_cpca(root, i: int, meta: dict, shape: tuple, cube: int, hashes: dict, verify: bool, where: str):
+class _Arrays:
+    """An open file's arrays by object and name: where version 8 put them (``meta["arrays"]``: a shared path or
+    ``[packed path, first row, end row]``), or at ``objects/<i>/<name>`` in older files. Each stored array is read
+    (and its hash checked) once, however many objects share or pack into it."""
+
+    def __init__(self, root, hashes: dict, verify: bool, where: str, version: int) -> None:
+        self.root, self.hashes, self.verify, self.where, self.version = root, hashes, verify, where, version
+        self._cache: dict[str, np.ndarray] = {}
+
+    def stored(self, path: str) -> np.ndarray:
+        if path not in self._cache:
+            self._cache[path] = _read(self.root, path, self.hashes, self.verify, self.where)
+        return self._cache[path]
+
+    def ref(self, i: int, meta: dict, name: str):
+        """Where object ``i``'s array ``name`` is (a path, or ``(path, a, b)``), or None if it has none."""
+        if self.version < 8:
+            path = f"objects/{i}/{name}"
+            return path if path in self.hashes else None
+        ref = meta.get("arrays", {}).get(name)
+        return ref if ref is None or isinstance(ref, str) else tuple(ref)
+
+    def has(self, i: int, meta: dict, name: str) -> bool:
+        return self.ref(i, meta, name) is not None
+
+    def get(self, i: int, meta: dict, name: str) -> np.ndarray:
+        ref = self.ref(i, meta, name)
+        if ref is None:
+            raise FormatError(f"{self.where}: object {i} has no array {name!r} (truncated or not written by allfreq)")
+        if isinstance(ref, str):
+            return self.stored(ref)
+        path, a, b = ref
+        whole = self.stored(str(path))
+        if not 0 <= int(a) <= int(b) <= whole.shape[0]:
+            raise FormatError(f"{self.where}: object {i}'s rows {a}:{b} of {path!r} are out of its range")
+        return whole[int(a):int(b)]
+
+    def get_opt(self, i: int, meta: dict, name: str) -> np.ndarray | None:
+        return self.get(i, meta, name) if self.has(i, meta, name) else None
+
+
+def _read_cpca(arrays: _Arrays, i: int, meta: dict, shape: tuple, cube: int):
     """Object ``i``'s :class:`allfreq.compress.CPCA`, its shapes checked against its ``(V_i, K_i)``."""
     from .compress import CPCA
 
-    arrays = {k: _read(root, f"objects/{i}/cpca/{k}", hashes, verify, where)
-              for k in ("labels", "weights", "basis_index", "basis_value")}
+    where = arrays.where
+    got = {k: arrays.get(i, meta, f"cpca/{k}") for k in ("labels", "weights", "basis_index", "basis_value")}
     c = meta["compress"]
-    w, bi = arrays["weights"], arrays["basis_index"]
-    if (arrays["labels"].shape != shape[:1] or w.shape != tuple(shape) + (int(c["basis"]),)
+    w, bi = got["weights"], got["basis_index"]
+    if (got["labels"].shape != shape[:1] or w.shape != tuple(shape) + (int(c["basis"]),)
             or bi.shape[1:] != (shape[1], int(c["basis"]) + 1, int(c["keep"]))
-            or arrays["basis_value"].shape != bi.shape
+            or got["basis_value"].shape != bi.shape
             or (bi.size and int(bi.max()) >= 12 * cube * cube)):
         raise FormatError(f"{where}: object {i}'s compressed transport has the wrong shape or indices")
     try:
-        return CPCA.from_arrays(arrays, 6 * cube * cube, c)
+        return CPCA.from_arrays(got, 6 * cube * cube, c)
     except ValueError as exc:
         raise FormatError(f"{where}: object {i}'s compressed transport: {exc}") from None
 
@@ -479,39 +596,43 @@ def read_prt(path: str | os.PathLike, verify: bool = True) -> PRTFile:
             raise FormatError(f"{where}: geometry arrays have inconsistent shapes")
         objects = []
         version = int(attrs["version"])
+        arrays = _Arrays(root, hashes, verify, where, version)
+        n_cube = int(attrs["settings"]["cube"])
+        facs: dict[tuple, Factorization] = {}  # objects of one material share its factorization (version 8)
         for i, meta in enumerate(attrs["objects"]):
-            arrays = {k: _read(root, f"objects/{i}/factor/{k}", hashes, verify, where)
-                      for k in ("light_maps", "view_maps", "singular_values", "header", "part_view_maps")
-                      if k != "part_view_maps" or f"objects/{i}/factor/{k}" in hashes}
-            fac = Factorization.from_arrays(arrays, f"{where} object {i}")
-            fac.spec = legacy_spec(fac.spec, version)
+            names = [k for k in ("light_maps", "view_maps", "singular_values", "header", "part_view_maps")
+                     if k != "part_view_maps" or arrays.has(i, meta, f"factor/{k}")]
+            refs = tuple(arrays.ref(i, meta, f"factor/{k}") for k in names)
+            fac = facs.get(refs) if version >= 8 else None
+            if fac is None:
+                fac = Factorization.from_arrays({k: arrays.get(i, meta, f"factor/{k}") for k in names},
+                                                f"{where} object {i}")
+                fac.spec = legacy_spec(fac.spec, version)
+                facs[refs] = fac
             meta["material"] = legacy_spec(meta["material"], version)
-            tp = f"objects/{i}/transport"
-            energy = _read(root, f"{tp}/energy", hashes, verify, where)
+            energy = arrays.get(i, meta, "transport/energy")
             cpca = None
             if "compress" in meta:  # allfreq.compress: no rows, the clusters' vectors and the vertices' weights
-                cpca = _read_cpca(root, i, meta, energy.shape, int(attrs["settings"]["cube"]), hashes, verify, where)
+                cpca = _read_cpca(arrays, i, meta, energy.shape, n_cube)
                 index = np.zeros(energy.shape + (0,), dtype=np.uint16)
                 value = np.zeros(energy.shape + (0,), dtype=np.float16)
             else:
-                index = _read(root, f"{tp}/index", hashes, verify, where)
-                value = _read(root, f"{tp}/value", hashes, verify, where)
-            scale = _read(root, f"{tp}/scale", hashes, verify, where) if f"{tp}/scale" in hashes else None
+                index = arrays.get(i, meta, "transport/index")
+                value = arrays.get(i, meta, "transport/value")
+            scale = arrays.get_opt(i, meta, "transport/scale")
             vis = table = None
-            if f"{tp}/visibility" in hashes:
-                vis = _read(root, f"{tp}/visibility", hashes, verify, where)
-                table = _read(root, f"objects/{i}/factor/brdf_table", hashes, verify, where)
+            a, b = meta["vertex_range"]
+            if arrays.has(i, meta, "transport/visibility"):
+                vis = arrays.get(i, meta, "transport/visibility")
+                table = arrays.get(i, meta, "factor/brdf_table")
                 vc = int(attrs["settings"].get("vis_cube", 0))
-                if vis.shape != (meta["vertex_range"][1] - meta["vertex_range"][0], max(1, 6 * vc * vc // 8)) \
-                        or table.ndim != 4 or table.shape[-1] != 3:
+                if vis.shape != (b - a, max(1, 6 * vc * vc // 8)) or table.ndim != 4 or table.shape[-1] != 3:
                     raise FormatError(f"{where}: object {i} visibility {vis.shape} or BRDF table {table.shape} "
                                       "has the wrong shape")
-            a, b = meta["vertex_range"]
             k = fac.terms
-            tint = _read(root, f"{tp}/bounce_tint", hashes, verify, where) if f"{tp}/bounce_tint" in hashes else None
+            tint = arrays.get_opt(i, meta, "transport/bounce_tint")
             if tint is not None and tint.shape != (b - a, k, 3):
                 raise FormatError(f"{where}: object {i} bounce tint {tint.shape} has the wrong shape")
-            n_cube = int(attrs["settings"]["cube"])
             limit = 6 * n_cube * n_cube * (2 if tint is not None else 1)
             if index.size and int(index.max()) >= limit:
                 raise FormatError(f"{where}: object {i} has transport indices beyond {limit - 1}")
@@ -519,11 +640,10 @@ def read_prt(path: str | os.PathLike, verify: bool = True) -> PRTFile:
             if index.shape != (b - a, k, keep) or value.shape != index.shape:
                 raise FormatError(f"{where}: object {i} transport shape {index.shape} does not match its "
                                   f"{b - a} vertices and {k} terms")
-            textures = [Texture.from_meta(tm, _read(root, f"objects/{i}/textures/{j}", hashes, verify, where))
+            textures = [Texture.from_meta(tm, arrays.get(i, meta, f"textures/{j}"))
                         for j, tm in enumerate(meta.get("textures", []))]
-            ptab = None
-            if f"objects/{i}/factor/part_tables" in hashes:
-                ptab = _read(root, f"objects/{i}/factor/part_tables", hashes, verify, where)
+            ptab = arrays.get_opt(i, meta, "factor/part_tables")
+            if ptab is not None:
                 if table is None or ptab.shape[1:] != table.shape or "parts" not in meta \
                         or ptab.shape[0] != len(meta["parts"]["weights"]):
                     raise FormatError(f"{where}: object {i} part tables {ptab.shape} do not match its BRDF table")

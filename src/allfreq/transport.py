@@ -160,6 +160,14 @@ def _haar_face(a, tmp, n):
         h = k
 
 
+@nb.njit(cache=True, inline="always")
+def _below(a1, j1, a2, j2):
+    """The selection's total order: smaller importance ranks below, and among equal ones the later index (so the
+    chosen set is one and the same whatever the candidates' order or pre-filter: ties are common on flat
+    receivers)."""
+    return a1 < a2 or (a1 == a2 and j1 > j2)
+
+
 @nb.njit(cache=True)
 def _sift_down(hv, hi, size, i):
     while True:
@@ -168,9 +176,9 @@ def _sift_down(hv, hi, size, i):
             return
         m = left
         right = left + 1
-        if right < size and hv[right] < hv[left]:
+        if right < size and _below(hv[right], hi[right], hv[left], hi[left]):
             m = right
-        if hv[m] < hv[i]:
+        if _below(hv[m], hi[m], hv[i], hi[i]):
             hv[m], hv[i] = hv[i], hv[m]
             hi[m], hi[i] = hi[i], hi[m]
             i = m
@@ -183,8 +191,9 @@ def _top_k(vec, keep, hv, hi, cand, ncand, nn):
     """Indices of the ``keep`` most important entries among ``cand[:ncand]`` (min-heap), into ``hi[:size]``.
 
     Importance is ``|vec[j]|``, except that the six face scaling coefficients (``j % nn == 0``) rank above
-    everything (the selection rule above). Returns ``size``. On equal magnitudes the earlier candidate
-    stays, so the result is deterministic.
+    everything (the selection rule above). Returns ``size``. Equal magnitudes rank by index, the earlier above
+    (:func:`_below`), so the result is the top ``keep`` of one total order: the same for any candidate set that
+    holds them (the pre-filter of :func:`_vertex`, however a chunk is cut into blocks).
     """
     size = 0
     for jj in range(ncand):
@@ -201,13 +210,13 @@ def _top_k(vec, keep, hv, hi, cand, ncand, nn):
             size += 1
             while i > 0:  # sift up
                 parent = (i - 1) // 2
-                if hv[i] < hv[parent]:
+                if _below(hv[i], hi[i], hv[parent], hi[parent]):
                     hv[i], hv[parent] = hv[parent], hv[i]
                     hi[i], hi[parent] = hi[parent], hi[i]
                     i = parent
                 else:
                     break
-        elif a > hv[0]:
+        elif not _below(a, j, hv[0], hi[0]):
             hv[0] = a
             hi[0] = j
             _sift_down(hv, hi, size, 0)
@@ -327,7 +336,9 @@ def _kernel(nrm, tng, sub_dirs, sub_w, occ, offsets, lmaps, n, keep, out_idx, ou
     c = nrm.shape[0]
     t = sub_dirs.shape[0]
     kk = lmaps.shape[0]
-    block = 32  # consecutive vertices share a selection threshold guess (see _vertex)
+    # consecutive vertices share a selection threshold guess (see _vertex; the result does not depend on it);
+    # a small chunk (a small object's) is cut finer, so that its vertices still spread over the threads
+    block = min(32, max(1, c // 8))
     nblocks = (c + block - 1) // block
     for b in nb.prange(nblocks):
         buf = np.empty((kk, t), dtype=np.float32)

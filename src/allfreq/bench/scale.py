@@ -4,7 +4,7 @@ Each scene is precomputed in a fresh process, through the Python API with the co
 ``roughconductor:alpha=0.3`` (:data:`MATERIAL`), the way a user runs it. Measured for each:
 
 - the wall time, the rays a second end to end (the file's own count), and the ratio of that to the smallest
-  mesh's;
+  mesh's; the precompute's own wall time against the seconds its rays took (``stats["ray_s"]``);
 - the process's peak resident memory (its own ``VmHWM``) and the estimate ``info`` prints
   (:func:`allfreq.precompute.peak_memory`);
 - the ``.prt`` bytes a vertex;
@@ -13,7 +13,8 @@ Each scene is precomputed in a fresh process, through the Python API with the co
 - the page's upload for its own light side: the transport payloads ``/api/transport/{i}`` serves, and their
   coefficients against a WebGL2 texture of 8192² texels.
 
-``--quick`` keeps the two smallest meshes. The full run adds 500k and 2M vertices and the thousand objects.
+``--quick`` keeps the two smallest meshes. The full run adds 500k and 2M vertices, the thousand objects, and
+the issue's scene of parts: :data:`BOXES` boxes on a floor in a Mitsuba XML, six materials, refined by default.
 """
 
 from __future__ import annotations
@@ -38,6 +39,17 @@ QUICK_SIZES = SIZES[:2]
 MATERIAL = "roughconductor:alpha=0.3"
 #: The many-objects scene: this many 30-vertex spheres on a grid, the material above.
 MANY_OBJECTS = 1000
+#: The issue's scene of parts: this many boxes (Mitsuba ``cube``s, refined by default) on a floor, in a Mitsuba
+#: XML, with :data:`BOX_MATERIALS` (six distinct materials, the floor wearing the first).
+BOXES = 179
+BOX_MATERIALS = (
+    {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.6, 0.6, 0.6]}},
+    {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.7, 0.25, 0.15]}},
+    {"type": "roughconductor", "alpha": 0.2},
+    {"type": "roughconductor", "alpha": 0.4, "specular_reflectance": {"type": "rgb", "value": [0.95, 0.64, 0.54]}},
+    {"type": "roughplastic", "alpha": 0.3, "diffuse_reflectance": {"type": "rgb", "value": [0.1, 0.3, 0.6]}},
+    {"type": "plastic", "diffuse_reflectance": {"type": "rgb", "value": [0.2, 0.5, 0.2]}},
+)
 #: The page's own light side needs the coefficients in one float texture of this many texels (WebGL2's common
 #: ``MAX_TEXTURE_SIZE`` of 8192, squared).
 PAGE_TEXELS = 8192 * 8192
@@ -57,6 +69,22 @@ def _many_objects(folder: Path) -> Path:
     return path
 
 
+def _boxes(folder: Path) -> Path:
+    """A Mitsuba XML of :data:`BOXES` boxes of three heights on a floor, their materials in turn."""
+    from .mitsuba_xml import write_xml
+
+    side = math.ceil(math.sqrt(BOXES))
+    scene: dict[str, object] = {"type": "scene", "floor": {
+        "type": "rectangle", "bsdf": BOX_MATERIALS[0],
+        "to_world": {"scale": 0.15 * side, "rotate": ("x", -90.0)}}}
+    for i in range(BOXES):
+        x, z = (i % side - (side - 1) / 2) * 0.25, (i // side - (side - 1) / 2) * 0.25
+        h = 0.04 * (1 + i % 3)
+        scene[f"box_{i}"] = {"type": "cube", "bsdf": BOX_MATERIALS[i % len(BOX_MATERIALS)],
+                             "to_world": {"scale": [0.08, h, 0.08], "translate": [x, h, z]}}
+    return write_xml(folder / "boxes.xml", scene)
+
+
 #: The precompute's child process: the Python API with its defaults, then its own peak resident set (``VmHWM``
 #: of its address space, which starts empty at ``exec``: a forked child's ``ru_maxrss`` counts the parent's pages).
 _CHILD = ("import sys\n"
@@ -69,7 +97,7 @@ _CHILD = ("import sys\n"
 
 def _precompute(scene: str, out: Path) -> tuple[float, int]:
     """A precompute with the defaults in a fresh process: ``(wall seconds, its peak resident bytes)``."""
-    material = "" if scene.endswith(".toml") else MATERIAL
+    material = "" if scene.endswith((".toml", ".xml")) else MATERIAL
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", _CHILD, scene, str(out), material], capture_output=True, text=True)
     wall = time.perf_counter() - t0
@@ -108,6 +136,7 @@ def _measure(label: str, scene: str, folder: Path) -> dict[str, object]:
         viewer.close()
     row = {"benchmark": "scale", "scene": label, "objects": n_objects, "vertices": nv,
            "precompute_s": round(wall, 1), "Mrays_s_end_to_end": round(float(st["rays"]) / wall / 1e6, 2),
+           "wall_vs_ray_casting": round(float(st["wall_s"]) / max(float(st.get("ray_s", 0.0)), 1e-9), 2),
            "peak_memory_MB": round(peak / 1e6), "peak_estimate_MB": round(float(st["peak_memory_mb_estimate"])),
            "prt_bytes_per_vertex": round(out.stat().st_size / nv, 1), "light_ms": round(1e3 * light_s, 2),
            "render_first_s": round(first, 2), "render_next_s": round(nxt, 2),
@@ -124,6 +153,7 @@ def run(quick: bool = False) -> list[dict[str, object]]:
             rows.append(_measure(f"torus knot {v:,}", f"builtin:torus_knot?vertices={v}", tmp))
         if not quick:
             rows.append(_measure(f"{MANY_OBJECTS} spheres of 30 vertices", str(_many_objects(tmp)), tmp))
+            rows.append(_measure(f"{BOXES} boxes on a floor, {len(BOX_MATERIALS)} materials", str(_boxes(tmp)), tmp))
     base = rows[0]
     for r in rows:  # against the smallest mesh, in the same run
         r["throughput_vs_smallest"] = round(r["Mrays_s_end_to_end"] / base["Mrays_s_end_to_end"], 3)
