@@ -158,6 +158,9 @@ SLOW = {
     "tests/test_viewer.py::test_the_page_draws_a_gltf_asset_with_all_its_maps": "a precompute and two pages",
     "tests/test_glossy.py::test_the_lobe_window_meets_the_occluders_radiance_where_its_bits_are_blocked":
         "a lobe precompute with its bounce and a per-pixel reference with the bounce",
+    # 2026-12-24 (evening): issue 43
+    "tests/test_notebook.py::test_the_readme_python_blocks_run_as_written":
+        "the README's block: a 640 x 480 render and a per-pixel reference with the bounce (32 s)",
 }
 #: Per-test timeouts past the default (pyproject.toml, 600 s): the report test may run every suite, or wait for
 #: the other worker's.

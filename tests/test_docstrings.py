@@ -8,7 +8,7 @@ import importlib
 import pytest
 
 MODULES = ["allfreq.wavelet", "allfreq.envmap", "allfreq.brdf", "allfreq.brdf.base", "allfreq.factor",
-           "allfreq.relight", "allfreq.formats", "allfreq.texture"]
+           "allfreq.relight", "allfreq.formats", "allfreq.texture", "allfreq.images"]
 
 
 @pytest.mark.parametrize("name", MODULES)

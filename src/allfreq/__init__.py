@@ -20,9 +20,10 @@ from .envmap import Environment
 from .envmap import load as load_environment
 from .errors import AllfreqError
 from .factor import Factorization, factorize
+from .images import Image
 from .relight import Lighting, PRTScene, load, rotation
 from .render import Camera, reference, render_prt
 
 __all__ = ["brdf", "cubemap", "envmap", "factor", "images", "wavelet", "Environment", "load_environment",
            "Factorization", "factorize", "AllfreqError", "__version__", "Lighting", "PRTScene", "load", "rotation",
-           "Camera", "render_prt", "reference"]
+           "Camera", "render_prt", "reference", "Image"]

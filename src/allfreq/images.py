@@ -17,6 +17,7 @@ from ._fileutil import atomic_path, require_file
 from .errors import FormatError, InputError, SpecError
 
 __all__ = [
+    "Image",
     "read_image",
     "write_image",
     "srgb_to_linear",
@@ -261,6 +262,75 @@ def write_image(path: str | os.PathLike, img: np.ndarray, exposure: float = 0.0,
         else:
             raise SpecError(f"{p}: unknown image type {p.suffix!r} (allowed: .exr, .hdr, .png, .jpg)")
     return p
+
+
+class Image(np.ndarray):
+    """A rendered frame: linear RGB ``(H, W, 3)`` float32 that a notebook shows inline and :meth:`save` writes.
+
+    It is the numpy array that :func:`allfreq.render_prt` and :func:`allfreq.reference` returned before, with
+    three additions: ``_repr_png_`` (Jupyter's inline display, tone-mapped by :func:`tonemap` with the image's
+    ``exposure`` in stops and its ``curve``), :meth:`save` (EXR, HDR, PNG or JPEG by the suffix, atomically), and
+    :attr:`array`, the plain ``ndarray`` (a view). Arithmetic and slicing keep the class and its exposure; a
+    result that is not an ``(H, W, 3)`` image displays as an array.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> img = Image(np.full((2, 3, 3), 0.18, np.float32), exposure=1.0)
+    >>> img.shape, img.exposure, type(img.array).__name__
+    ((2, 3, 3), 1.0, 'ndarray')
+    >>> img._repr_png_()[:8] == b"\\x89PNG\\r\\n\\x1a\\n"
+    True
+    """
+
+    exposure: float
+    curve: str
+
+    def __new__(cls, data, exposure: float = 0.0, curve: str = "clamp") -> Image:
+        obj = np.asarray(data).view(cls)
+        obj.exposure, obj.curve = float(exposure), str(curve)
+        return obj
+
+    def __array_finalize__(self, obj) -> None:
+        self.exposure = float(getattr(obj, "exposure", 0.0))
+        self.curve = str(getattr(obj, "curve", "clamp"))
+
+    def __array_wrap__(self, out, context=None, return_scalar=False):
+        """A ufunc's or reduction's result stays an Image only while it is an ``(H, W, 3)`` image: a mean is a
+        number, a channel a plain array."""
+        out = super().__array_wrap__(out, context, return_scalar)
+        if isinstance(out, Image) and not (out.ndim == 3 and out.shape[2] == 3):
+            out = out.view(np.ndarray)
+            return out[()] if out.ndim == 0 else out
+        return out
+
+    def __reduce__(self):  # pickles as a plain array plus the display settings
+        return (Image, (self.array.copy(), self.exposure, self.curve))
+
+    @property
+    def array(self) -> np.ndarray:
+        """The pixels as a plain ``ndarray`` (a view: no copy)."""
+        return self.view(np.ndarray)
+
+    @property
+    def is_rgb(self) -> bool:
+        return self.ndim == 3 and self.shape[2] == 3 and self.size > 0
+
+    def tonemapped(self, exposure: float | None = None, curve: str | None = None) -> np.ndarray:
+        """``(H, W, 3)`` uint8 sRGB (:func:`tonemap`) at the image's exposure and curve unless given."""
+        return tonemap(self.array, self.exposure if exposure is None else exposure, curve or self.curve)
+
+    def _repr_png_(self) -> bytes | None:
+        if not self.is_rgb:
+            return None
+        import imagecodecs
+
+        return bytes(imagecodecs.png_encode(self.tonemapped()))
+
+    def save(self, path: str | os.PathLike, exposure: float | None = None, curve: str | None = None) -> Path:
+        """Write the image (:func:`write_image`: ``.exr`` and ``.hdr`` linear, ``.png`` and ``.jpg`` tone-mapped at
+        the image's exposure and curve unless given); returns the path."""
+        return write_image(path, self.array, self.exposure if exposure is None else exposure, curve or self.curve)
 
 
 def write_png_u8(path: str | os.PathLike, rgb8: np.ndarray) -> Path:

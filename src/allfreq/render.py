@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 from dataclasses import dataclass
 from functools import partial
 
@@ -24,6 +25,7 @@ import numpy as np
 from . import cubemap, normalmap
 from . import texture as texture_mod
 from .errors import SpecError
+from .images import Image
 from .relight import Lighting, PRTScene, Transfer
 from .viewside import HORIZON_Z, LOBE_REFINED_SAMPLES, LOBE_SAMPLES, shade_points
 from .visibility import RAY_EPSILON, Hits, interpolate
@@ -278,8 +280,9 @@ def supersample(backend, camera: Camera, spp: int, shade, face_start: np.ndarray
 
 def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Lighting | None = None,
                spp: int = DEFAULT_SPP, background: bool = True, clamp: bool = True, exact_visibility: bool = False,
-               stats: dict | None = None) -> np.ndarray:
-    """Render ``transfer`` (from :meth:`PRTScene.relight`) through ``camera``; returns ``(H, W, 3)`` float32.
+               stats: dict | None = None) -> Image:
+    """Render ``transfer`` (from :meth:`PRTScene.relight`) through ``camera``; returns ``(H, W, 3)`` float32 linear
+    RGB, an :class:`allfreq.images.Image` (a numpy array that a notebook shows inline and ``.save`` writes).
 
     ``spp`` samples per pixel at most, adaptively (:func:`supersample`: 4 everywhere, all ``spp`` at edges and
     where the 4 differ); ``stats`` receives the fraction of pixels refined.
@@ -356,7 +359,7 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
 
     img = supersample(scene.backend, camera, spp, shade_samples, face_start, stats=stats,
                       shade_refined=partial(shade_samples, lobe_samples=LOBE_REFINED_SAMPLES))
-    return img.reshape(camera.height, camera.width, 3).astype(np.float32)
+    return Image(img.reshape(camera.height, camera.width, 3).astype(np.float32))
 
 
 class _TextureSampler:
@@ -498,15 +501,43 @@ def _shadow_rays(scene: PRTScene, camera: Camera, d: np.ndarray, t: np.ndarray, 
 
 
 # --------------------------------------------------------------------------------------------- reference
+#: A reference run estimates its whole time once it has run this long (seconds), from the share it has done, and
+#: says so in one line when the estimate is longer than :data:`ESTIMATE_NOTE_S` (a 640 × 480 per-pixel frame with
+#: the bounce ran for 14 minutes with nothing said but a bar).
+ESTIMATE_AFTER_S = 2.0
+ESTIMATE_NOTE_S = 30.0
+
+
+_UNITS = {"px": "pixels", "vtx": "vertices", "pt": "points"}
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 90 else f"{seconds / 60:.0f} min" if seconds < 5400 else \
+        f"{seconds / 3600:.1f} h"
+
+
 class _Progress:
-    """A tqdm bar plus an optional ``callback(done, total)``."""
+    """A tqdm bar plus an optional ``callback(done, total)``, and the run's time estimated early
+    (:data:`ESTIMATE_AFTER_S`): written above the bar when long, kept in :attr:`estimate`."""
 
     def __init__(self, bar, callback) -> None:
         self.bar, self.callback, self.done = bar, callback, 0
+        self.t0 = time.perf_counter()
+        self.estimate: float | None = None
 
     def update(self, n: int) -> None:
         self.bar.update(n)
         self.done += n
+        total = self.bar.total or 0
+        if self.estimate is None and self.done and total:
+            elapsed = time.perf_counter() - self.t0
+            if elapsed >= ESTIMATE_AFTER_S or self.done >= total:
+                self.estimate = elapsed * total / self.done
+                if self.estimate >= ESTIMATE_NOTE_S and not self.bar.disable:
+                    unit = _UNITS.get(self.bar.unit, self.bar.unit)
+                    self.bar.write(f"{self.bar.desc}: about {_duration(self.estimate)} for {total:,} {unit} (from "
+                                   f"the first {self.done:,}); a smaller frame or fewer light and bounce rays cost "
+                                   "less", file=getattr(self.bar, "fp", sys.stderr))
         if self.callback is not None:
             self.callback(self.done, self.bar.total)
 
@@ -697,8 +728,9 @@ def _bounce_stats(stats: dict | None, direct: np.ndarray, add: np.ndarray, err: 
 def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per_pixel: bool = False,
               background: bool = True, quiet: bool = False, progress=None, bounces: int | None = None,
               bounce_rays: int | None = None, stats: dict | None = None, spp: int = DEFAULT_SPP,
-              light_rays: int | None = None) -> np.ndarray:
-    """Brute-force ground truth ``(H, W, 3)`` for the scene of a ``.prt`` file (or a Scene), no PRT approximation.
+              light_rays: int | None = None) -> Image:
+    """Brute-force ground truth ``(H, W, 3)`` for the scene of a ``.prt`` file (or a Scene), no PRT approximation:
+    an :class:`allfreq.images.Image`, as :func:`render_prt` returns.
 
     Parameters
     ----------
@@ -978,7 +1010,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         col = supersample(backend, camera, spp, shade_samples, face_start, stats=stats)
     if bounces and bounce_parts:
         _bounce_stats(stats, *(np.concatenate(x) for x in zip(*bounce_parts, strict=True)), quiet)
-    return col.reshape(camera.height, camera.width, 3).astype(np.float32)
+    return Image(col.reshape(camera.height, camera.width, 3).astype(np.float32))
 
 
 def write_animation(frames, out, fps: int = 30, exposure: float = 0.0, curve: str = "clamp") -> list:
