@@ -600,6 +600,86 @@ def test_the_lobe_window_meets_the_occluders_radiance_where_its_bits_are_blocked
     assert errs["occluders"] < LOBE_BOUNCE_GAIN * errs["none"], errs
 
 
+#: window_albedo's GGX estimate (4,096 samples a bin) against a dense quadrature of its window: 1.5% (its noise at
+#: α = 0.1, measured 0.3–0.6%, and the quadrature's 0.3° cells at the window's smooth edge).
+WINDOW_ALBEDO_TOL = 0.015
+
+
+def test_the_window_albedo_is_the_windows_integral():
+    """``ρ_w(θo) = ∫ w f cos θi dωi`` by a dense quadrature over a cap about the mirror direction."""
+    table = brdftable.tabulate("roughconductor:alpha=0.1")
+    window = viewside.lobe_window(table)
+    alb = viewside.window_albedo(table, window, bins=8)
+    for k in (2, 5, 7):
+        c = (k + 0.5) / 8
+        wo = np.array([math.sqrt(1 - c * c), 0.0, c])
+        m = np.array([-wo[0], 0.0, c])  # the mirror direction
+        u = np.cross(m, [0.0, 1.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(m, u)
+        n_t, n_p = 400, 360  # the cap up to the window's edge, in rings about m: dω = sin t dt dp
+        t = (np.arange(n_t) + 0.5) / n_t * window
+        ph = (np.arange(n_p) + 0.5) / n_p * 2 * math.pi
+        tt, pp = np.meshgrid(t, ph, indexing="ij")
+        wi = (np.cos(tt)[..., None] * m + (np.sin(tt) * np.cos(pp))[..., None] * u
+              + (np.sin(tt) * np.sin(pp))[..., None] * v).reshape(-1, 3)
+        d_omega = (np.sin(tt) * (window / n_t) * (2 * math.pi / n_p)).reshape(-1)
+        above = wi[:, 2] > 0
+        f = brdftable.lookup(table, wi[above], np.repeat(wo[None], above.sum(), 0))
+        w = viewside.lobe_weight(wi[above], np.repeat(wo[None], above.sum(), 0), window)
+        exact = ((w * wi[above, 2] * d_omega[above])[:, None] * f).sum(axis=0)
+        np.testing.assert_allclose(alb[k], exact, rtol=WINDOW_ALBEDO_TOL)
+
+
+def test_a_window_blocked_by_a_near_mirror_takes_that_mirrors_own_window():
+    """Closed form under a uniform unit light: a window blocked everywhere by a near-mirror (its normal facing
+    back along the mirror direction, its own window open to the sky) reflects ``(R_n + ρ_B)`` times what the same
+    window reflects of the sky, ``R_n`` the hit's radiance along its normal and ``ρ_B`` its window's albedo;
+    with the hit's own window blocked too, ``R_n`` times it. The estimator is the same sample set both ways, so
+    the ratios hold to rounding."""
+    table = brdftable.tabulate("roughconductor:alpha=0.1")
+    window = viewside.lobe_window(table)
+    vn, on, samples = 8, viewside.OCCLUDER_CUBE, 256
+    b = 6 * vn * vn // 8
+    c = 21.5 / viewside.WINDOW_ALBEDO_BINS  # a bin centre
+    wo = np.array([[math.sqrt(1 - c * c), 0.0, c]])
+    m = np.array([-wo[0, 0], 0.0, c])
+    nrm, tng = np.array([[0.0, 0.0, 1.0]]), np.array([[1.0, 0.0, 0.0]])
+    corners, bary = np.zeros((1, 3), np.int64), np.array([[1.0, 0.0, 0.0]])
+    uniform = np.ones((6 * vn * vn, 3), np.float32)
+
+    def shade(bits, occluder=None):
+        out = np.zeros((1, 3))
+        viewside.shade_lobe(corners, bary, bits, nrm, tng, wo, uniform, window, table, out, samples=samples,
+                            occluder=occluder)
+        return out[0]
+
+    sky = shade(np.full((1, b), 0xFF, np.uint8))  # the window open: ρ_A(θo) of the sky
+    r_n, rho_b = 0.2, np.array([0.6, 0.5, 0.4], np.float32)
+    tri = np.zeros((1, 6 * on * on), np.int32)  # every occluder ray hits triangle 0 (vertices 1, 2, 3) at its centre
+    third = viewside.bary16(np.full((1, 6 * on * on), 1.0 / 3.0))
+    rad = np.zeros((4, 3), np.float32)
+    rad[1:] = r_n
+    hit_n = np.tile(-m, (4, 1)).astype(np.float32)
+    t_b = np.cross(hit_n[0], [0.0, 1.0, 0.0])
+
+    def windows(open_: bool):
+        return viewside.HitWindows(np.array([-1, 0, 1, 2], np.int32), np.zeros(3, np.int32),
+                                   np.full((3, b), 0xFF if open_ else 0, np.uint8), hit_n,
+                                   np.tile(rho_b, (1, viewside.WINDOW_ALBEDO_BINS, 1)), np.zeros(1),
+                                   np.tile(t_b / np.linalg.norm(t_b), (4, 1)).astype(np.float32),
+                                   table[None, None].astype(np.float32), np.zeros(3, np.int32))
+
+    blocked = np.zeros((1, b), np.uint8)
+    faces = np.array([[1, 2, 3]], np.int64)
+    along_n = shade(blocked, viewside.Occluder(tri, third, third, faces, rad))
+    np.testing.assert_allclose(along_n, r_n * sky, rtol=1e-5)  # the hit seen along its normal only
+    seen = shade(blocked, viewside.Occluder(tri, third, third, faces, rad, windows(True)))
+    np.testing.assert_allclose(seen, (r_n + rho_b) * sky, rtol=1e-5)
+    dark = shade(blocked, viewside.Occluder(tri, third, third, faces, rad, windows(False)))
+    np.testing.assert_allclose(dark, r_n * sky, rtol=1e-5)
+
+
 def test_the_static_export_carries_a_lobe_file(tmp_path, capsys):
     """A static export makes its lights in the page (envlight.js), the lobe's smooth light on the bits' cube
     included (tests/test_viewer.py draws it on that side): the export writes the window's angle and roughness

@@ -24,8 +24,19 @@ def small_demo(tmp_path_factory):
     return folder.parent
 
 
-def test_an_image_is_the_array_it_was_and_shows_and_saves(tmp_path, small_demo):
-    scene = allfreq.load(small_demo / "allfreq-demo" / "demo.prt")
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """A small glossy sphere, precomputed coarsely (what the images and the estimate need: a scene to draw)."""
+    from allfreq.precompute import Settings, precompute
+
+    path = tmp_path_factory.mktemp("tiny") / "s.prt"
+    precompute("builtin:sphere?vertices=400", path, Settings(cube=8, keep=32, brdf_resolution=16, bounces=0),
+               material="roughconductor:alpha=0.3", quiet=True)
+    return path
+
+
+def test_an_image_is_the_array_it_was_and_shows_and_saves(tmp_path, tiny):
+    scene = allfreq.load(tiny)
     light = allfreq.Lighting("builtin:studio", terms=64)
     cam = render.default_camera(scene.prt.vertices, size=(48, 36))
     img = allfreq.render_prt(scene, cam, scene.relight(light), light)
@@ -46,11 +57,11 @@ def test_an_image_is_the_array_it_was_and_shows_and_saves(tmp_path, small_demo):
     assert isinstance(img.mean(), np.floating) and (img[..., 0])._repr_png_() is None  # numbers stay numbers
 
 
-def test_a_long_reference_says_how_long_it_will_take(small_demo, capsys, monkeypatch):
+def test_a_long_reference_says_how_long_it_will_take(tiny, capsys, monkeypatch):
     """The estimate is the first chunks' rate times the whole: with its thresholds at 0 every run says it."""
     monkeypatch.setattr(render, "ESTIMATE_AFTER_S", 0.0)
     monkeypatch.setattr(render, "ESTIMATE_NOTE_S", 0.0)
-    scene = allfreq.load(small_demo / "allfreq-demo" / "demo.prt")
+    scene = allfreq.load(tiny)
     cam = render.default_camera(scene.prt.vertices, size=(24, 18))
     render.reference(scene, cam, allfreq.Lighting("builtin:studio"), per_pixel=True, light_rays=16, bounces=0,
                      spp=1)

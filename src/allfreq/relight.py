@@ -46,6 +46,9 @@ __all__ = ["Lighting", "rotation", "PRTScene", "load", "relight_dense", "Transfe
 LAYOUTS = ("rows", "columns")
 #: Rows per tile of the column layout: 16k rows × 3 float32 = 192 KB of output per tile, resident in L2.
 COLUMN_TILE_ROWS = 16384
+#: Whether a window sample that hits a near-mirror takes that mirror's own window toward it (issue 42,
+#: :class:`allfreq.viewside.HitWindows`); off, the hit is seen along its normal only (its tail and sharp lights).
+HIT_WINDOWS = True
 #: Angular σ (degrees) of the spherical Gaussian that the light is blurred by before it meets the *bounce*
 #: coefficients (``Lighting(bounce_blur=...)``, ``--bounce-blur``; 0: the light as it is). The bounce transport is
 #: smooth in the light's direction, but its top-N Haar approximation is constant on blocks of several texels, and
@@ -490,8 +493,9 @@ class PRTScene:
         self._occ_need: np.ndarray | None = None  # their hit triangles' vertices, every object's
         self._profiles: dict[int, np.ndarray] = {}  # each object's BRDF seen along the normal (occluders)
         self._g_normal: dict[tuple[int, int], np.ndarray] = {}  # each object's G_k(n) (occluders)
-        self._occ_plan: dict[int, list] = {}  # the occluders' gathers per group and material, per K
+        self._occ_plan: dict[tuple, list] = {}  # the occluders' gathers per group and material, per K and HIT_WINDOWS
         self._faces64 = np.ascontiguousarray(self.prt.faces, dtype=np.int64)
+        self._hw: tuple | None = None  # the near-mirrors' windows at the occluders' hits (_hit_windows)
 
     @property
     def objects(self) -> list[ObjectData]:
@@ -711,8 +715,47 @@ class PRTScene:
         need = self._occ_need
         radiance = np.zeros((p.vertices.shape[0], 3), np.float32)
         self._occluder_radiance(transfer, need, radiance)
-        return [viewside.Occluder(*hits[i][:3], self._faces64, radiance) if i in hits else None
+        hw = self._hit_windows() if HIT_WINDOWS else None
+        sharp = None
+        if hw is not None and transfer.vis_all is not None and transfer.sharp_count:
+            lit = np.flatnonzero(np.asarray(transfer.light_power).max(axis=1) > 0)  # lights with any power
+            sharp = (np.ascontiguousarray(transfer.vis_all[0][:, lit], np.float32),
+                     np.asarray(transfer.light_dirs, np.float64)[lit], np.asarray(transfer.light_power,
+                                                                                   np.float64)[lit])
+        return [viewside.Occluder(*hits[i][:3], self._faces64, radiance, hw, sharp) if i in hits else None
                 for i in range(len(self.objects))]
+
+    def _hit_windows(self) -> viewside.HitWindows | None:
+        """The near-mirrors' windows that the occluders' hits take toward the sample (:class:`allfreq.viewside.
+        HitWindows`), made once per file: every windowed object's bits in one vertex-major array, and one window
+        albedo and mip level per distinct table and window (None: no object has a window)."""
+        if self._hw is None:
+            p = self.prt
+            rows = np.full(p.vertices.shape[0], -1, np.int32)
+            parts, slots, albedo, lods, tables, vrows, memo, start = [], [], [], [], [], [], {}, 0
+            vc = int(p.settings.get("vis_cube", 0))
+            cols = self._texel_bits()[2]  # each sharp object's rows among the sharp lights' visibility
+            for i, (o, w) in enumerate(zip(self.objects, self.lobe_windows(), strict=True)):
+                if w <= 0 or o.visibility is None:
+                    continue
+                a, b = o.meta["vertex_range"]
+                key = (id(o.brdf_table), w)
+                if key not in memo:
+                    memo[key] = len(albedo)
+                    albedo.append(viewside.window_albedo(o.brdf_table, w))
+                    lods.append(viewside.hit_lod(viewside.lobe_alpha(o.brdf_table), vc))
+                    tables.append(np.asarray(o.brdf_table, np.float32)[None])
+                rows[a:b] = np.arange(start, start + b - a, dtype=np.int32)
+                start += b - a
+                parts.append(o.visibility)
+                slots.append(np.full(b - a, memo[key], np.int32))
+                vrows.append(np.arange(cols[i][0], cols[i][1], dtype=np.int32))
+            self._hw = (viewside.HitWindows(rows, np.concatenate(slots), np.ascontiguousarray(np.concatenate(parts)),
+                                            np.ascontiguousarray(p.normals, np.float32), np.stack(albedo),
+                                            np.asarray(lods, np.float64),
+                                            np.ascontiguousarray(p.tangents, np.float32), np.stack(tables),
+                                            np.concatenate(vrows)),) if parts else (None,)
+        return self._hw[0]
 
     def _g_at_normal(self, i: int, gm: np.ndarray) -> np.ndarray:
         """Object ``i``'s view maps ``gm (K, R, R, 3)`` seen along the normal, ``G_k(n)`` ``(K, 3)`` (cached)."""
@@ -730,7 +773,7 @@ class PRTScene:
         per group of objects relit together and material (``Transfer.groups``): the objects' hit vertices
         gathered once into a plan (cached per K), so a scene of many small objects costs what its vertices do."""
         k = transfer.groups[0][0].shape[1] if transfer.groups else 0
-        plan = self._occ_plan.get(k)
+        plan = self._occ_plan.get((k, HIT_WINDOWS))
         if plan is None:
             p = self.prt
             entries: dict[tuple, dict] = {}
@@ -746,7 +789,8 @@ class PRTScene:
                     local = sel - v0
                     g_n = self._g_at_normal(i, gms[i])
                     prof = None
-                    if o.sharp and cols is not None and cols[i] is not None:
+                    if o.sharp and cols is not None and cols[i] is not None \
+                            and not (HIT_WINDOWS and float(o.meta.get("lobe_window", 0.0)) > 0):
                         if i not in self._profiles:
                             pr = normal_profile(o.brdf_table)
                             self._profiles[i] = (pr.tobytes(), pr)
@@ -764,7 +808,7 @@ class PRTScene:
                 plan.append((e["group"], e["g"], e["prof"], np.ascontiguousarray(np.concatenate(e["rows"])), sel,
                              np.ascontiguousarray(p.normals[sel], dtype=np.float64),
                              np.concatenate(e["vrows"]) if e["vrows"] else None))
-            self._occ_plan[k] = plan
+            self._occ_plan[(k, HIT_WINDOWS)] = plan
         every = transfer.vis_all[0] if transfer.vis_all is not None else None
         for gi, g_n, prof, rows, sel, nrm, vrows in plan:
             rad = np.empty((sel.size, 3))
@@ -794,8 +838,8 @@ class PRTScene:
             tri = hits.tri.reshape(b - a, -1).astype(np.int32)
             tri[(nrm @ dirs.T) <= 0] = -1
             need = np.unique(p.faces[np.unique(tri[tri >= 0])].reshape(-1)).astype(np.int64)
-            self._occ_hits[key] = (tri, hits.u.reshape(b - a, -1).astype(np.float32),
-                                   hits.v.reshape(b - a, -1).astype(np.float32), need)
+            self._occ_hits[key] = (tri, viewside.bary16(hits.u.reshape(b - a, -1)),
+                                   viewside.bary16(hits.v.reshape(b - a, -1)), need)
         return self._occ_hits[key]
 
     def lobe_light(self, light: Lighting, sharp) -> np.ndarray | None:

@@ -32,7 +32,8 @@ from .sharp import orthonormal as _orthonormal
 from .transport import _concentric
 
 __all__ = ["shade", "shade_from_eye", "shade_points", "colour_ratio", "shade_vertices", "shade_lobe",
-           "shade_lobe_texels", "lobe_window", "lobe_weight", "lobe_alpha", "Occluder", "HORIZON_Z", "diffuse_parts"]
+           "shade_lobe_texels", "lobe_window", "lobe_weight", "lobe_alpha", "Occluder", "HitWindows", "window_albedo",
+           "bary16", "hit_lod", "HORIZON_Z", "diffuse_parts"]
 
 #: Views below a point's horizon (silhouettes, interpolated normals) are projected to this height above it.
 HORIZON_Z = 1e-3
@@ -514,15 +515,24 @@ LOBE_SAMPLES = 16
 #: frames; ``allfreq bench glossy``'s median of back-to-back pairs: 1.40× / 1.41×).
 LOBE_REFINED_SAMPLES = 8
 #: Face size of the coarse cube of the occluders' radiance the window meets where its bits say blocked (the
-#: bounce inside the window, :meth:`allfreq.relight.PRTScene.occluders`): one ray per texel and vertex.
-OCCLUDER_CUBE = 4
+#: bounce inside the window, :meth:`allfreq.relight.PRTScene.occluders`): one ray per texel and vertex. 8 since
+#: the hits take their own windows (issue 42, docs/glossy.md): a GGX α 0.1 torus on a floor under the horizon
+#: map, against Mitsuba ``path`` max_depth 3, was 10.9% at 4, 9.1% at 6, 8.4% at 8 (12.3% at 16 without the hits'
+#: sharp lights); a knot 6.0 / 4.8 / 4.0%. 8 bytes a texel: 3.1 KB a vertex of a near-mirror.
+OCCLUDER_CUBE = 8
+
+
+def bary16(u: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates in ``[0, 1]`` as :class:`Occluder` stores them: uint16 of ``u · 65535``."""
+    return np.round(np.clip(np.asarray(u, np.float64), 0.0, 1.0) * 65535.0).astype(np.uint16)
 
 
 class Occluder(NamedTuple):
     """What a lobe window meets where its bits say blocked (the bounce inside the window,
     :meth:`allfreq.relight.PRTScene.occluders`): each vertex's ray along each texel centre of a ``6 × o × o``
     cube (:data:`OCCLUDER_CUBE`) hit triangle ``tri (V_i, 6 o²)`` int32 (-1: none, or below the horizon) at
-    barycentrics ``u, v (V_i, 6 o²)`` float32, of ``faces (F, 3)`` (the scene's); ``radiance (V, 3)`` float32 is
+    barycentrics ``u, v (V_i, 6 o²)`` uint16 (:func:`bary16`: 8 bytes a texel with the triangle), of ``faces
+    (F, 3)`` (the scene's); ``radiance (V, 3)`` float32 is
     the light's: the outgoing radiance of the scene's vertices (those of hit triangles; 0 elsewhere). The rays
     are the file's; only ``radiance`` changes with the light, and the window interpolates it at the hits."""
 
@@ -531,6 +541,76 @@ class Occluder(NamedTuple):
     v: np.ndarray
     faces: np.ndarray
     radiance: np.ndarray
+    #: The hits' own windows (issue 42: a near-mirror that sees itself), None where no hit has one
+    #: (:class:`HitWindows`)
+    windows: HitWindows | None = None
+    #: The light's sharp lights as those hits see them: ``(vis (R, J) float32, directions (J, 3), power (J, 3))``,
+    #: ``vis`` each light's visibility at the sharp objects' vertices (``Transfer.vis_all``, rows
+    #: :attr:`HitWindows.vis_row`); None: none
+    sharp: tuple | None = None
+
+
+class HitWindows(NamedTuple):
+    """What a window sample meets where it hits a near-mirror (one with a lobe window of its own): besides the
+    hit's ``radiance`` along its normal (its tail and sharp lights), its window toward the sample, seen from
+    where the sample started. One level deep, as Mitsuba's ``path`` at ``max_depth`` 3: the hit's window is
+    ``ρ_w(cos θ) V(r) L(r)``, ``r`` the sample's reversed direction mirrored about the hit's normal, ``L`` the
+    smooth rest of the light on the bits' cube filtered to the hit's lobe (``lod``), ``V`` the hit vertex's own
+    visibility bits (blocked: black), and ``ρ_w`` the share of the BRDF its window holds (:func:`window_albedo`);
+    and its sharp lights through its full BRDF toward the sample (:attr:`Occluder.sharp`).
+
+    ``row (V,)`` int32: each scene vertex's row in ``bits (W, 6 c² / 8)`` uint8 (its vertex-major visibility
+    bits), -1 for the vertices of objects without a window; ``slot (W,)`` int32 the row's object in ``albedo
+    (S, WINDOW_ALBEDO_BINS, 3)`` float32 (by ``cos θ`` from 0 to 1) and ``lod (S,)`` float64 (the mip level of
+    the hit's lobe); ``normals (V, 3)`` float32 the scene's."""
+
+    row: np.ndarray
+    slot: np.ndarray
+    bits: np.ndarray
+    normals: np.ndarray
+    albedo: np.ndarray
+    lod: np.ndarray
+    #: ``(V, 3)`` float32 the scene's tangents, ``tables (S, 1, N_HALF, N_DIFF, N_PHI, 3)`` float32 each slot's
+    #: tabulated BRDF, and ``vis_row (W,)`` int32 each row's vertex among the sharp lights' visibility rows: a
+    #: hit's sharp lights are its full BRDF toward the sample (a near-mirror's glint of the sun), not along its
+    #: normal
+    tangents: np.ndarray | None = None
+    tables: np.ndarray | None = None
+    vis_row: np.ndarray | None = None
+
+
+#: Bins of :func:`window_albedo` over ``cos θ`` in ``[0, 1]`` (linear between their centres).
+WINDOW_ALBEDO_BINS = 32
+#: GGX samples a bin of :func:`window_albedo` averages (the estimate's noise: under 1%).
+WINDOW_ALBEDO_SAMPLES = 4096
+
+
+def window_albedo(table: np.ndarray, window: float, bins: int = WINDOW_ALBEDO_BINS,
+                  samples: int = WINDOW_ALBEDO_SAMPLES) -> np.ndarray:
+    """``ρ_w(cos θo) = ∫ w(ωi) f(ωi, ωo) cos θi dωi``, ``(bins, 3)``: what a material's lobe window (``window``
+    radians, :func:`lobe_weight` ``w``) reflects of a uniform unit light, at ``bins`` view angles (bin centres of
+    ``cos θo``), by :func:`shade_lobe` itself with every direction visible."""
+    cos = (np.arange(bins) + 0.5) / bins
+    sin = np.sqrt(1.0 - cos * cos)
+    n = 8
+    bits = np.full((1, max(1, 6 * n * n // 8)), 0xFF, np.uint8)
+    nrm = np.tile([0.0, 0.0, 1.0], (bins, 1))
+    tng = np.tile([1.0, 0.0, 0.0], (bins, 1))
+    wo = np.stack([sin, np.zeros(bins), cos], axis=1)
+    out = np.zeros((bins, 3))
+    shade_lobe(np.zeros((bins, 3), np.int64), np.tile([1.0, 0.0, 0.0], (bins, 1)), bits, nrm, tng, wo,
+               np.ones((6 * n * n, 3), np.float32), window, table, out, samples=samples, lod_bias=0.0)
+    return out.astype(np.float32)
+
+
+def hit_lod(alpha: float, vis_cube: int) -> float:
+    """The mip level (of the bits' ``6 × c × c`` cube) of a reflection off a GGX lobe of roughness ``alpha``:
+    where a texel spans the lobe's width in directions, about ``2 α`` radians."""
+    texel = 0.5 * math.pi / vis_cube
+    levels = int(round(math.log2(vis_cube))) + 1
+    return float(np.clip(math.log2(max(2.0 * alpha / texel, 1.0)), 0.0, levels - 1.0))
+
+
 #: Mip levels relative to a sample's share of the lobe (filtered importance sampling, Křivánek and Colbert 2008;
 #: they add +1): measured at 16 samples, α = 0.1: +1 12.2%, 0 5.5%, −1 3.8%, −2 2.4%: every shaded point turns
 #: the sample set by its own offset, so the render's samples per pixel average the pattern out, and blurring the
@@ -618,6 +698,21 @@ def _vertex_bilinear(bits, v, j0, j1, dx, wx, wy):
 
 
 @nb.njit(inline="always", cache=True, fastmath=True)
+def _mip_trilinear(mip, start, lod, vn, f, s, t):
+    """:func:`_mip_bilinear` at a fractional level ``lod`` (in ``[0, levels − 1]``), linear between two levels."""
+    nlev = start.shape[0] - 1
+    l0 = min(int(lod), nlev - 1)
+    fl = lod - l0
+    r, g, b = _mip_bilinear(mip, start, l0, vn, f, s, t)
+    if fl > 0.0:
+        ur, ug, ub = _mip_bilinear(mip, start, min(l0 + 1, nlev - 1), vn, f, s, t)
+        r += fl * (ur - r)
+        g += fl * (ug - g)
+        b += fl * (ub - b)
+    return r, g, b
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
 def _mip_bilinear(mip, start, lev, vn, f, s, t):
     """Level ``lev`` of :func:`mip_cube`'s pyramid, bilinear at face ``f``, ``(s, t)`` of a direction: RGB."""
     n = vn >> lev
@@ -631,39 +726,120 @@ def _mip_bilinear(mip, start, lev, vn, f, s, t):
 
 
 @nb.njit(inline="always", cache=True, fastmath=True)
-def _occluder(otri, ou, ov, ofaces, orad, on, v0, v1, v2, w0, w1, w2, f, s, t):
-    """The occluders' radiance along a direction, face ``f`` at ``(s, t)`` (:class:`Occluder`): bilinear on the
+def _occluder(otri, ou, ov, ofaces, orad, on, v0, v1, v2, w0, w1, w2, f, s, t, wrow, wnrm):
+    """The occluders' radiance along a direction (face ``f`` at ``(s, t)``, :class:`Occluder`): bilinear on the
     coarse cube over the texels whose rays hit, interpolated over the corners; each hit's radiance interpolated
-    over its triangle."""
+    over its triangle. Returns it (RGB), and of the hits on near-mirrors (:class:`HitWindows`; ``wrow`` empty:
+    none) their share of the weight, their normal (weighted, not unit) and the likeliest one's triangle and
+    barycentrics, for :func:`_hit_window`."""
     base, x0, y0, x1, y1, wx, wy = _st_bilinear(f, s, t, on)
     r = 0.0
     g = 0.0
     b = 0.0
     a = 0.0
+    aw = 0.0  # the weight of hits on a near-mirror, their normal and the likeliest one
+    mx = 0.0
+    my = 0.0
+    mz = 0.0
+    best = 0.0
+    bf = -1
+    bb0 = 0.0
+    bb1 = 0.0
+    bb2 = 0.0
+    windows = wrow.shape[0] > 0
     for c in range(4):
         j = base + (y0 if c < 2 else y1) * on + (x0 if c % 2 == 0 else x1)
         wt = (1.0 - wx if c % 2 == 0 else wx) * (1.0 - wy if c < 2 else wy)
         for v, wv in ((v0, w0), (v1, w1), (v2, w2)):
-            f = otri[v, j]
+            h = otri[v, j]
             q = wt * wv
-            if f < 0 or q <= 0.0:
+            if h < 0 or q <= 0.0:
                 continue
-            b1 = ou[v, j]
-            b2 = ov[v, j]
+            b1 = ou[v, j] * (1.0 / 65535.0)
+            b2 = ov[v, j] * (1.0 / 65535.0)
             b0 = 1.0 - b1 - b2
-            p0, p1, p2 = ofaces[f, 0], ofaces[f, 1], ofaces[f, 2]
+            p0, p1, p2 = ofaces[h, 0], ofaces[h, 1], ofaces[h, 2]
             r += q * (b0 * orad[p0, 0] + b1 * orad[p1, 0] + b2 * orad[p2, 0])
             g += q * (b0 * orad[p0, 1] + b1 * orad[p1, 1] + b2 * orad[p2, 1])
             b += q * (b0 * orad[p0, 2] + b1 * orad[p1, 2] + b2 * orad[p2, 2])
             a += q
+            if windows and wrow[p0] >= 0 and wrow[p1] >= 0 and wrow[p2] >= 0:
+                aw += q
+                mx += q * (b0 * wnrm[p0, 0] + b1 * wnrm[p1, 0] + b2 * wnrm[p2, 0])
+                my += q * (b0 * wnrm[p0, 1] + b1 * wnrm[p1, 1] + b2 * wnrm[p2, 1])
+                mz += q * (b0 * wnrm[p0, 2] + b1 * wnrm[p1, 2] + b2 * wnrm[p2, 2])
+                if q > best:
+                    best, bf, bb0, bb1, bb2 = q, h, b0, b1, b2
     if a <= 0.0:
-        return 0.0, 0.0, 0.0
-    return r / a, g / a, b / a
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1, 0.0, 0.0, 0.0
+    return r / a, g / a, b / a, aw / a, mx, my, mz, bf, bb0, bb1, bb2
+
+
+@nb.njit(cache=True, fastmath=True)
+def _hit_window(dx, dy, dz, share, mx, my, mz, bf, bb0, bb1, bb2, ofaces, wrow, wslot, wbits, walb, wlod, vn, mip,
+                mstart, wtng, wtab, wvrow, svis, sdir, spow, one):
+    """What near-mirror hits (:class:`HitWindows`; ``share`` of the occluders' weight, normal ``m``, likeliest
+    triangle ``bf`` at ``bb``) add toward a sample along ``d`` (world, unit), seen from where it started: each
+    one's window, once for the sample at the hits' normal and that triangle's bits, and its sharp lights through
+    its whole BRDF (RGB)."""
+    r = 0.0
+    g = 0.0
+    b = 0.0
+    if share > 0.0:
+        nl = math.sqrt(mx * mx + my * my + mz * mz)
+        cs = -(dx * mx + dy * my + dz * mz) / max(nl, 1e-30)  # the hit seen from the sample's start: ω = -d
+        if cs > 0.0 and nl > 0.0:
+            mx, my, mz = mx / nl, my / nl, mz / nl
+            rx, ry, rz = dx + 2.0 * cs * mx, dy + 2.0 * cs * my, dz + 2.0 * cs * mz  # ω mirrored about n
+            p0, p1, p2 = ofaces[bf, 0], ofaces[bf, 1], ofaces[bf, 2]
+            rf, rs, rt = face_st(rx, ry, rz)
+            vb, vx0, vy0, vx1, _, vwx, vwy = _st_bilinear(rf, rs, rt, vn)
+            j0 = vb + vy0 * vn + vx0
+            j1 = vb + min(vy0 + 1, vn - 1) * vn + vx0
+            vis = (bb0 * _vertex_bilinear(wbits, wrow[p0], j0, j1, vx1 - vx0, vwx, vwy)
+                   + bb1 * _vertex_bilinear(wbits, wrow[p1], j0, j1, vx1 - vx0, vwx, vwy)
+                   + bb2 * _vertex_bilinear(wbits, wrow[p2], j0, j1, vx1 - vx0, vwx, vwy))
+            if vis > 0.0:
+                sl = wslot[wrow[p0] if bb0 >= bb1 and bb0 >= bb2 else wrow[p1] if bb1 >= bb2 else wrow[p2]]
+                nb_ = walb.shape[1]
+                fx = min(max(cs * nb_ - 0.5, 0.0), nb_ - 1.0)
+                i0 = min(int(fx), nb_ - 1)
+                i1 = min(i0 + 1, nb_ - 1)
+                fr = fx - i0
+                lr, lg, lb = _mip_trilinear(mip, mstart, min(wlod[sl], mstart.shape[0] - 2.0), vn, rf, rs, rt)
+                k = vis * share
+                r += k * lr * ((1.0 - fr) * walb[sl, i0, 0] + fr * walb[sl, i1, 0])
+                g += k * lg * ((1.0 - fr) * walb[sl, i0, 1] + fr * walb[sl, i1, 1])
+                b += k * lb * ((1.0 - fr) * walb[sl, i0, 2] + fr * walb[sl, i1, 2])
+            if sdir.shape[0] > 0:  # its sharp lights through its whole BRDF toward the sample's start
+                q0, q1, q2 = wrow[p0], wrow[p1], wrow[p2]
+                sl = wslot[q0 if bb0 >= bb1 and bb0 >= bb2 else q1 if bb1 >= bb2 else q2]
+                pq = p0 if bb0 >= bb1 and bb0 >= bb2 else p1 if bb1 >= bb2 else p2
+                nx, ny, nz, tx, ty, tz, bx, by, bz = _orthonormal(mx, my, mz, wtng[pq, 0], wtng[pq, 1], wtng[pq, 2])
+                ox = -(dx * tx + dy * ty + dz * tz)
+                oy = -(dx * bx + dy * by + dz * bz)
+                oz = cs
+                k = share
+                for jl in range(sdir.shape[0]):
+                    vl = (bb0 * svis[wvrow[q0], jl] + bb1 * svis[wvrow[q1], jl] + bb2 * svis[wvrow[q2], jl])
+                    lx, ly, lz = sdir[jl, 0], sdir[jl, 1], sdir[jl, 2]
+                    iz = lx * nx + ly * ny + lz * nz
+                    if vl <= 0.0 or iz <= 0.0:
+                        continue
+                    ix = lx * tx + ly * ty + lz * tz
+                    iy = lx * bx + ly * by + lz * bz
+                    fr_, fg_, fb_ = _lookup_one(wtab[sl], one, ix, iy, iz, ox, oy, oz)
+                    e = k * vl * iz
+                    r += e * fr_ * spow[jl, 0]
+                    g += e * fg_ * spow[jl, 1]
+                    b += e * fb_ * spow[jl, 2]
+    return r, g, b
 
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
 def _lobe_sampled(corners, bary, bits, vn, nrm, tng, wo, uv, alpha, mip, mstart, window, lod_bias, table, beta,
-                  horizon_z, otri, ou, ov, ofaces, orad, on, out):
+                  horizon_z, otri, ou, ov, ofaces, orad, on, wrow, wslot, wbits, wnrm, walb, wlod, wtng, wtab, wvrow,
+                  svis, sdir, spow, out):
     """``out[i] += (1/S) Σ_s w L V f cos θ / pdf`` over ``S`` GGX samples of the lobe about each point's view."""
     cos_w = math.cos(window)
     cos_half = math.cos(0.5 * window)
@@ -674,6 +850,7 @@ def _lobe_sampled(corners, bary, bits, vn, nrm, tng, wo, uv, alpha, mip, mstart,
     cs = np.cos(2.0 * math.pi * uv[:, 1])
     sn = np.sin(2.0 * math.pi * uv[:, 1])
     step = 1 if beta.shape[0] > 1 else 0  # one row of weights a point, or one for all
+    one = np.ones((1, 3))  # a hit's table is its material's whole one (a part of weight 1)
     for i in nb.prange(out.shape[0]):
         bi = beta[i * step]
         nx, ny, nz, tx, ty, tz, bx, by, bz = _orthonormal(nrm[i, 0], nrm[i, 1], nrm[i, 2], tng[i, 0], tng[i, 1],
@@ -724,20 +901,20 @@ def _lobe_sampled(corners, bary, bits, vn, nrm, tng, wo, uv, alpha, mip, mstart,
             if vis > 0.0:
                 # the mip level of the sample's share of the lobe, 1 / (S pdf), against a level-0 texel
                 lod = max(0.0, min(0.5 * math.log2(1.0 / (ns * pdf * texel0)) + lod_bias, nlev - 1.0))
-                l0 = min(int(lod), nlev - 1)
-                fl = lod - l0
-                l1 = min(l0 + 1, nlev - 1)
-                lr, lg, lb = _mip_bilinear(mip, mstart, l0, vn, f, fs, ft)
-                if fl > 0.0:
-                    ur, ug, ub = _mip_bilinear(mip, mstart, l1, vn, f, fs, ft)
-                    lr += fl * (ur - lr)
-                    lg += fl * (ug - lg)
-                    lb += fl * (ub - lb)
+                lr, lg, lb = _mip_trilinear(mip, mstart, lod, vn, f, fs, ft)
                 lr *= vis
                 lg *= vis
                 lb *= vis
             if vis < 1.0 and otri.shape[0] > 0:  # blocked: what the vertices' rays hit there (the bounce)
-                orr, og, ob = _occluder(otri, ou, ov, ofaces, orad, on, v0, v1, v2, w0, w1, w2, f, fs, ft)
+                orr, og, ob, share, mx, my, mz, bf, bb0, bb1, bb2 = _occluder(otri, ou, ov, ofaces, orad, on, v0, v1,
+                                                                              v2, w0, w1, w2, f, fs, ft, wrow, wnrm)
+                if share > 0.0:  # near-mirrors among the hits: their own windows and sharp lights toward us
+                    hr, hg, hb = _hit_window(dx, dy, dz, share, mx, my, mz, bf, bb0, bb1, bb2, ofaces, wrow, wslot,
+                                             wbits, walb, wlod, vn, mip, mstart, wtng, wtab, wvrow, svis, sdir,
+                                             spow, one)
+                    orr += hr
+                    og += hg
+                    ob += hb
                 lr += (1.0 - vis) * orr
                 lg += (1.0 - vis) * og
                 lb += (1.0 - vis) * ob
@@ -786,15 +963,31 @@ def shade_lobe(corners: np.ndarray, bary: np.ndarray, bits: np.ndarray, nrm: np.
     b = np.ones((1, tables.shape[0], 3)) if beta is None else np.ascontiguousarray(beta, np.float64)
     a = lobe_alpha(tables.sum(axis=0)) if alpha is None else float(alpha)  # a sum of parts: the same lobe
     if occluder is None:
-        occ = (np.full((0, 6), -1, np.int32), np.zeros((0, 6), np.float32), np.zeros((0, 6), np.float32),
+        occ = (np.full((0, 6), -1, np.int32), np.zeros((0, 6), np.uint16), np.zeros((0, 6), np.uint16),
                np.zeros((1, 3), np.int64), np.zeros((1, 3), np.float32))
     else:
-        occ = (np.ascontiguousarray(occluder.tri, np.int32), np.ascontiguousarray(occluder.u, np.float32),
-               np.ascontiguousarray(occluder.v, np.float32), np.ascontiguousarray(occluder.faces, np.int64),
+        occ = (np.ascontiguousarray(occluder.tri, np.int32), np.ascontiguousarray(occluder.u, np.uint16),
+               np.ascontiguousarray(occluder.v, np.uint16), np.ascontiguousarray(occluder.faces, np.int64),
                np.ascontiguousarray(occluder.radiance, np.float32))
     on = max(1, int(round(math.sqrt(occ[0].shape[1] / 6))))
+    hw = None if occluder is None else occluder.windows
+    if hw is None:
+        wins = (np.full(0, -1, np.int32), np.zeros(1, np.int32), np.zeros((1, 1), np.uint8),
+                np.zeros((1, 3), np.float32), np.zeros((1, 1, 3), np.float32), np.zeros(1))
+    else:
+        wins = (np.ascontiguousarray(hw.row, np.int32), np.ascontiguousarray(hw.slot, np.int32),
+                np.ascontiguousarray(hw.bits, np.uint8), np.ascontiguousarray(hw.normals, np.float32),
+                np.ascontiguousarray(hw.albedo, np.float32), np.ascontiguousarray(hw.lod, np.float64))
+    sh = None if occluder is None or hw is None or hw.tables is None else occluder.sharp
+    if sh is None:
+        hits_sharp = (np.zeros((1, 3), np.float32), np.zeros((1, 1) + tables.shape[1:], np.float32),
+                      np.zeros(1, np.int32), np.zeros((1, 1), np.float32), np.zeros((0, 3)), np.zeros((0, 3)))
+    else:
+        hits_sharp = (np.ascontiguousarray(hw.tangents, np.float32), np.ascontiguousarray(hw.tables, np.float32),
+                      np.ascontiguousarray(hw.vis_row, np.int32), np.ascontiguousarray(sh[0], np.float32),
+                      np.ascontiguousarray(sh[1], np.float64), np.ascontiguousarray(sh[2], np.float64))
     _lobe_sampled(np.ascontiguousarray(corners, np.int64), np.ascontiguousarray(bary, np.float64),
                   np.ascontiguousarray(bits, np.uint8), vn, np.ascontiguousarray(nrm, np.float64),
                   np.ascontiguousarray(tng, np.float64), np.ascontiguousarray(wo, np.float64),
                   hammersley(int(samples)), a, mip, mstart, float(window), float(lod_bias), tables, b, HORIZON_Z,
-                  *occ, on, out)
+                  *occ, on, *wins, *hits_sharp, out)

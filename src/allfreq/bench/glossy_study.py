@@ -13,6 +13,10 @@ covered in Mitsuba's box-filtered pixels) of ``allfreq render`` against ``allfre
 --light-rays 2048`` (the method's own error; Monte Carlo over each pixel's area), and, where Mitsuba 3 is
 installed, of both against Mitsuba's ``direct`` integrator; the number of negative pixels before the final clamp;
 the relight time, the stored bytes per object vertex, and the seconds of the reference and of Mitsuba.
+
+The full run adds issue 42's near-mirror that sees itself (:func:`self_reflection`): a GGX torus on a floor under
+the horizon map with the bounce, against Mitsuba's ``path`` at max_depth 3, with the hits' own windows and
+without.
 """
 
 from __future__ import annotations
@@ -141,31 +145,35 @@ QUICK_CASES = (("blob", "roughconductor:alpha=0.35", ("discs",), (4,)),)
 
 
 def _mitsuba_image(mi, scene, spec, exr: Path, shape: str, size, spp: int, tmp: Path):
+    if _mitsuba_bsdf(spec) is None:
+        return None
+    return _mitsuba_render(scene, spec, exr, SCENES[shape], size, spp, tmp, {"type": "direct"})
+
+
+def _mitsuba_render(scene, spec: str, exr: Path, cam: dict, size, spp: int, tmp: Path, integrator: dict):
+    """Mitsuba's image of a study scene (objects ``object`` and ``floor``) under the map ``exr``, through the
+    camera ``cam`` (``origin``, ``target``, ``fov``), rendered in a child process (a native abort fails this call
+    only)."""
+    from . import mitsuba_xml
     from .mitsuba_check import _write_ply
 
-    mb = _mitsuba_bsdf(spec)
-    if mb is None:
-        return None
     meshes = {}
     for o in scene.objects:
         (a, b), (fa, fb) = o.vertex_range, o.face_range
         meshes[o.name] = tmp / f"{o.name}.ply"
         _write_ply(meshes[o.name], scene.vertices[a:b], scene.normals[a:b], scene.faces[fa:fb] - a)
-    from . import mitsuba_xml
-
-    sc = SCENES[shape]
     xml = mitsuba_xml.write_xml(tmp / "scene.xml", {
-        "type": "scene", "integrator": {"type": "direct"},
-        "sensor": {"type": "perspective", "fov": float(sc["fov"]), "fov_axis": "x",
-                   "to_world": {"look_at": (sc["origin"], sc["target"], (0, 1, 0))},
+        "type": "scene", "integrator": integrator,
+        "sensor": {"type": "perspective", "fov": float(cam["fov"]), "fov_axis": "x",
+                   "to_world": {"look_at": (cam["origin"], cam["target"], (0, 1, 0))},
                    "film": {"type": "hdrfilm", "width": size[0], "height": size[1], "pixel_format": "rgb",
                             "rfilter": {"type": "box"}},
                    "sampler": {"type": "independent", "sample_count": spp}},
         "env": {"type": "envmap", "filename": str(exr)},
-        "object": {"type": "ply", "filename": str(meshes["object"]), "bsdf": mb},
+        "object": {"type": "ply", "filename": str(meshes["object"]), "bsdf": _mitsuba_bsdf(spec)},
         "floor": {"type": "ply", "filename": str(meshes["floor"]),
                   "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.5, 0.5, 0.5]}}}})
-    return mitsuba_xml.render(xml)  # in a child process: a native abort fails this call only
+    return mitsuba_xml.render(xml)
 
 
 def _interleaved_ratio(lobe, tl, split, cam, light) -> float:
@@ -181,6 +189,63 @@ def _interleaved_ratio(lobe, tl, split, cam, light) -> float:
         render.render_prt(lobe, cam, tl, light, background=False, clamp=False)
         ratios.append((time.perf_counter() - t1) / (t1 - t0))
     return round(float(np.median(ratios)), 3)
+
+
+#: Issue 42's scene of a near-mirror that sees itself: a torus (major radius 0.55, tube 0.28, 14,400 vertices)
+#: tilted 25° and resting on a 5,000-vertex floor, seen from above; the horizon map; against Mitsuba ``path``
+#: max_depth 3 (direct light and one bounce, as ``--bounces 1``) at :data:`SELF_SPP` samples a pixel.
+SELF_CAMERA = dict(origin=(0.0, 1.9, 2.4), target=(0.0, 0.3, 0.0), fov=40.0)
+SELF_ALPHAS = (0.1, 0.2)
+SELF_SPP = 8192
+
+
+def _torus_scene(folder: Path, spec: str) -> Path:
+    import trimesh
+
+    m = trimesh.creation.torus(major_radius=0.55, minor_radius=0.28, major_sections=200, minor_sections=72)
+    m.apply_transform(trimesh.transformations.rotation_matrix(math.radians(-65.0), [1, 0, 0]))
+    m.apply_translation([0.0, 0.002 - float(m.vertices[:, 1].min()), 0.0])
+    m.export(folder / "torus.obj")
+    path = folder / "torus.toml"
+    path.write_text('[[objects]]\nmesh = "torus.obj"\nname = "object"\n'
+                    f'material = "{spec}"\n\n'
+                    '[[objects]]\nmesh = "builtin:ground?vertices=5000&size=5"\nname = "floor"\n'
+                    'material = "diffuse:reflectance=0.5"\n')
+    return path
+
+
+def self_reflection(tmp: Path, exr: Path, size=(128, 128), spp: int = SELF_SPP) -> list[dict]:
+    """Issue 42's rows: the torus at each of :data:`SELF_ALPHAS` with ``--bounces 1`` (the default), ``render``
+    against Mitsuba ``path`` max_depth 3, with the hits' own windows (the default, 6 × 8 × 8 occluder rays) and
+    without them (the code of before: seen along their normals, 6 × 4 × 4), and the light change and render time
+    of each against the other."""
+    from .. import viewside
+
+    cam = render.Camera.look_at(SELF_CAMERA["origin"], SELF_CAMERA["target"], (0, 1, 0), SELF_CAMERA["fov"], size)
+    rows = []
+    for a in SELF_ALPHAS:
+        spec = f"roughconductor:alpha={a}"
+        scene = load_scene(_torus_scene(tmp, spec))
+        t0 = time.perf_counter()
+        img_mi = _mitsuba_render(scene, spec, exr, SELF_CAMERA, size, spp, tmp, {"type": "path", "max_depth": 3})
+        t_mi = time.perf_counter() - t0
+        prt = relight.load(precompute(scene, tmp / "torus.prt", Settings(), quiet=True).path)
+        mask = _inner_mask(prt.backend, cam, tuple(prt.objects[0].meta["face_range"]))
+        light = relight.Lighting(exr, 200)
+        row = {"benchmark": "glossy study", "scene": "torus (sees itself)", "material": spec, "env": "horizon",
+               "glossy": "lobe", "bounces": 1, "mitsuba": f"path max_depth 3, {spp} spp", "mitsuba_s": round(t_mi, 1)}
+        keep = viewside.OCCLUDER_CUBE, relight.HIT_WINDOWS
+        try:
+            for name, cube, on in (("", keep[0], True), ("_before", 4, False)):
+                viewside.OCCLUDER_CUBE, relight.HIT_WINDOWS = cube, on
+                t = prt.relight(light)
+                img = np.maximum(render.render_prt(prt, cam, t, light, background=False, clamp=False), 0.0)
+                row["render_vs_mitsuba_path" + name] = round(relative_l2(img, img_mi, mask), 4)
+                row["bias" + name] = round(float(img[mask].sum() / max(float(img_mi[mask].sum()), 1e-30) - 1), 4)
+        finally:
+            viewside.OCCLUDER_CUBE, relight.HIT_WINDOWS = keep
+        rows.append(row)
+    return rows
 
 
 def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_spp: int | None = None,
@@ -279,5 +344,11 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
                         row["image"] = f"{tag}.png"
                         row["panels"] = ("allfreq render | allfreq reference | |render − reference| on the object"
                                          + (" | Mitsuba 3 direct" if img_mi is not None else ""))
+        if mi is not None and not quick and cases is None:  # issue 42: a near-mirror that sees itself
+            horizon = env_files.get("horizon")
+            if horizon is None:
+                horizon = tmp / "env_horizon.exr"
+                write_image(horizon, horizon_environment())
+            rows += self_reflection(tmp, horizon, size)
     return rows
 
