@@ -160,7 +160,7 @@ SLOW = {
         "a lobe precompute with its bounce and a per-pixel reference with the bounce",
     # 2026-12-24 (evening): issue 43
     "tests/test_notebook.py::test_the_readme_python_blocks_run_as_written":
-        "the README's block: a 640 x 480 render and a per-pixel reference with the bounce (32 s)",
+        "the README's block: a 640 x 480 render and a per-pixel reference (10 s)",
 }
 #: Per-test timeouts past the default (pyproject.toml, 600 s): the report test may run every suite, or wait for
 #: the other worker's.

@@ -1,27 +1,19 @@
 """What a notebook user meets (issue 43, items 2 and 4): images that display inline and save, a reference that says
-how long it will take, and the README's Python blocks, run as written on a small demo file."""
+how long it will take, and the README's Python blocks, run as written on a small scene."""
 
 from __future__ import annotations
 
 import re
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import allfreq
-from allfreq import demo, images, render
+from allfreq import images, render
 
 README = Path(__file__).resolve().parents[1] / "README.md"
-
-
-@pytest.fixture(scope="module")
-def small_demo(tmp_path_factory):
-    """The quick demo scene's .prt, precomputed as the demo does (``allfreq-demo/demo.prt`` of the README)."""
-    folder = tmp_path_factory.mktemp("demo") / "allfreq-demo"
-    folder.mkdir()
-    demo.cached_precompute(folder, quiet=True, scene=demo.QUICK["scene"])
-    return folder.parent
 
 
 @pytest.fixture(scope="module")
@@ -73,11 +65,14 @@ def _python_blocks(text: str) -> list[str]:
     return re.findall(r"```python\n(.*?)```", text, flags=re.S)
 
 
-def test_the_readme_python_blocks_run_as_written(small_demo, monkeypatch):
-    """Every ```python block of the README, in a folder where ``allfreq-demo/demo.prt`` is the quick demo's."""
+def test_the_readme_python_blocks_run_as_written(tiny, tmp_path, monkeypatch):
+    """Every ```python block of the README, in a folder where ``allfreq-demo/demo.prt`` is a small scene's (the
+    demo's own file takes the block 38 s: docs/CHANGELOG.md)."""
     blocks = _python_blocks(README.read_text())
     assert blocks
-    monkeypatch.chdir(small_demo)
+    (tmp_path / "allfreq-demo").mkdir()
+    shutil.copy(tiny, tmp_path / "allfreq-demo" / "demo.prt")
+    monkeypatch.chdir(tmp_path)
     for code in blocks:
         namespace: dict = {}
         exec(compile(code, str(README), "exec"), namespace)  # noqa: S102
