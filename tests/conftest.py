@@ -49,9 +49,10 @@ def run_cli(args, capsys):
 _QUICK_ROWS: dict[str, list] = {}
 
 
-#: ``allfreq bench scale``'s meshes in the suite's smoke run: its ``--quick`` sizes (30k and 120k vertices with
-#: the bounce) took the suite from 5 to over 10 minutes on this 2-core machine; the code paths are the same.
-SCALE_SMOKE_SIZES = (4_000, 16_000)
+#: ``allfreq bench scale``'s meshes in the suite's smoke run (8,000 was 16,000 until 2026-12-24, evening): its
+#: ``--quick`` sizes (30k and 120k vertices with the bounce) took the suite from 5 to over 10 minutes on this 2-core
+#: machine; the code paths are the same.
+SCALE_SMOKE_SIZES = (4_000, 8_000)
 
 @pytest.fixture(scope="session")
 def quick_rows(tmp_path_factory, request):
