@@ -76,4 +76,5 @@ def test_the_readme_python_blocks_run_as_written(tiny, tmp_path, monkeypatch):
     for code in blocks:
         namespace: dict = {}
         exec(compile(code, str(README), "exec"), namespace)  # noqa: S102
+        assert "img" not in namespace or isinstance(namespace["img"], allfreq.Image)
     assert isinstance(namespace.get("img"), allfreq.Image)

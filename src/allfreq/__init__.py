@@ -10,6 +10,7 @@ The public API is organised by the field's nouns:
 - :mod:`allfreq.factor` — separable BRDF approximation (light maps and view maps)
 - :mod:`allfreq.scene`, :mod:`allfreq.mesh` — scenes and meshes; :mod:`allfreq.precompute` — the .prt file
 - :mod:`allfreq.relight` — run-time relighting; :mod:`allfreq.render` — camera, images, reference
+- :mod:`allfreq.viewer` — the browser viewer, its static export and its notebook widget (``allfreq.show``)
 
 Conventions (frames, face order, mappings, units) are in ``docs/conventions.md``.
 """
@@ -24,6 +25,15 @@ from .images import Image
 from .relight import Lighting, PRTScene, load, rotation
 from .render import Camera, reference, render_prt
 
-__all__ = ["brdf", "cubemap", "envmap", "factor", "images", "wavelet", "Environment", "load_environment",
+
+def show(scene, environments=(), height: int = 480, **kw):
+    """The relightable viewer of ``scene`` (a ``.prt`` path or a :class:`PRTScene`) in a notebook: a widget whose
+    light and camera are traitlets (:mod:`allfreq.viewer.widget`; needs ``pip install 'allfreq[notebook]'``)."""
+    from .viewer import show as viewer_show
+
+    return viewer_show(scene, environments, height, **kw)
+
+
+__all__ = ["show", "brdf", "cubemap", "envmap", "factor", "images", "wavelet", "Environment", "load_environment",
            "Factorization", "factorize", "AllfreqError", "__version__", "Lighting", "PRTScene", "load", "rotation",
            "Camera", "render_prt", "reference", "Image"]

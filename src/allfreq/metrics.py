@@ -20,7 +20,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["compare", "heatmap"]
+__all__ = ["compare", "heatmap", "flip_map"]
 
 
 def compare(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None, flip: bool = True) -> dict[str, float]:
@@ -46,11 +46,13 @@ def compare(a: np.ndarray, b: np.ndarray, mask: np.ndarray | None = None, flip: 
         "pixels": int(m.sum()),
     }
     if flip:
-        out["flip"] = float(_flip_map(a, b)[m].mean())
+        out["flip"] = float(flip_map(a, b)[m].mean())
     return out
 
 
-def _flip_map(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def flip_map(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """HDR-FLIP's per-pixel error of test ``a`` against reference ``b`` (both ``(H, W, 3)`` linear RGB):
+    ``(H, W)`` float64 in [0, 1] (0: indistinguishable)."""
     import flip_evaluator
 
     err, _, _ = flip_evaluator.evaluate(np.maximum(b, 0).astype(np.float32), np.maximum(a, 0).astype(np.float32),
@@ -64,7 +66,7 @@ def heatmap(a: np.ndarray, b: np.ndarray, out: str | os.PathLike, mask: np.ndarr
 
     from .images import write_png_u8
 
-    e = np.clip(_flip_map(np.asarray(a, float), np.asarray(b, float)), 0, 1)
+    e = np.clip(flip_map(np.asarray(a, float), np.asarray(b, float)), 0, 1)
     rgb = (colormaps["magma"](e)[..., :3] * 255).astype(np.uint8)
     if mask is not None:
         rgb[~np.asarray(mask, bool)] = 0

@@ -497,6 +497,14 @@ class PRTScene:
         self._faces64 = np.ascontiguousarray(self.prt.faces, dtype=np.int64)
         self._hw: tuple | None = None  # the near-mirrors' windows at the occluders' hits (_hit_windows)
 
+    def show(self, environments=(), height: int = 480, **kw):
+        """This scene's relightable viewer in a notebook (:func:`allfreq.show`: a widget with the light and the
+        camera as traitlets; ``pip install 'allfreq[notebook]'``)."""
+        # the one call from here up into the viewer package, made only when asked (as trimesh's Scene.show)
+        from .viewer import show
+
+        return show(self, environments, height, **kw)
+
     @property
     def objects(self) -> list[ObjectData]:
         return self.prt.objects

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from ..errors import InputError
 
-__all__ = ["export", "DEFAULT_ENVIRONMENTS", "MIN_SAVING"]
+__all__ = ["export", "payloads", "page_viewer", "page_side_problem", "DEFAULT_ENVIRONMENTS", "MIN_SAVING"]
 
 #: The environments an export carries unless told (after the scene's own, when it names one).
 DEFAULT_ENVIRONMENTS = ("builtin:studio", "builtin:sky")
@@ -47,6 +47,38 @@ def _routes(viewer, info: dict) -> dict:
         routes[f"/api/env/{i}"] = lambda i=i: viewer.background(i)
         routes[f"/api/lightbase/{i}"] = lambda i=i: viewer.light_base(i)
     return routes
+
+
+def page_viewer(prt, environments=(), scene=None):
+    """A :class:`~allfreq.viewer.Viewer` of ``prt`` holding just the environments a page without a server carries:
+    ``environments``, or the scene's own and :data:`DEFAULT_ENVIRONMENTS` where none are named."""
+    from .server import Viewer
+
+    chosen = list(environments) or list(DEFAULT_ENVIRONMENTS)
+    viewer = Viewer(prt, chosen, scene=scene)
+    keep = set(chosen)
+    viewer.environments = [(name, env) for name, env in viewer.environments
+                           if name in keep or name.startswith("scene:") and not environments]
+    return viewer
+
+
+def page_side_problem(viewer) -> tuple[str, str] | None:
+    """Why the page cannot relight ``viewer``'s scene on its own light side, and the precompute setting that would
+    let it (None where it can): a compressed transport, or indices past 16 bits."""
+    for i, o in enumerate(viewer.scene.objects):
+        if o.cpca is not None:
+            return (f"object {i}'s transport is compressed (--compress cpca): the page cannot relight it",
+                    "--compress none")
+        if int(o.index.max(initial=0)) > 0xFFFF:
+            return (f"object {i}'s transport indices need more than 16 bits (cube {viewer.n}, bounce "
+                    "coefficients): the page cannot relight it", "--cube 64 or less")
+    return None
+
+
+def payloads(viewer, info: dict) -> dict[str, bytes]:
+    """Every payload the page fetches, by route (``info``: the scene JSON): what an export writes under ``data/``
+    and what the notebook widget sends once."""
+    return {route: make() for route, make in _routes(viewer, info).items()}
 
 
 def _part(route: str) -> str:
@@ -76,25 +108,16 @@ def export(prt: str | os.PathLike, out: str | os.PathLike, environments: list[st
         "gpu_bytes": bytes, "environments": [name]}``; ``gpu_bytes`` is what the page uploads (everything but the
         light bases, one background at a time), about what it holds on the GPU.
     """
-    from .server import STATIC_FILES, Viewer
+    from .server import STATIC_FILES
 
     out = Path(out)
     if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / MARK).exists())):
         raise InputError(f"--out {out}: exists and is not an earlier export (refusing to overwrite it)")
-    chosen = list(environments) or list(DEFAULT_ENVIRONMENTS)
-    viewer = Viewer(prt, chosen)
+    viewer = page_viewer(prt, environments)
     try:
-        keep = set(chosen)
-        viewer.environments = [(name, env) for name, env in viewer.environments
-                               if name in keep or name.startswith("scene:") and not environments]
-        for i, o in enumerate(viewer.scene.objects):
-            if o.cpca is not None:
-                raise InputError(f"{prt}: object {i}'s transport is compressed (--compress cpca): the page cannot "
-                                 "relight it; export a .prt precomputed with --compress none")
-            if int(o.index.max(initial=0)) > 0xFFFF:
-                raise InputError(f"{prt}: object {i}'s transport indices need more than 16 bits (cube "
-                                 f"{viewer.n}, bounce coefficients): the page cannot relight it; export a .prt "
-                                 "precomputed at --cube 64 or less")
+        problem = page_side_problem(viewer)
+        if problem:
+            raise InputError(f"{prt}: {problem[0]}; export a .prt precomputed with {problem[1]}")
         info = viewer.scene_info()
         parent = out.parent if str(out.parent) else Path(".")
         if not parent.is_dir():

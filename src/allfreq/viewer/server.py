@@ -132,11 +132,14 @@ class Viewer:
         The ``.prt`` file to view.
     environments : list of str
         Environment files (or ``builtin:`` names) offered first; the built-ins follow.
+    scene : PRTScene, optional
+        ``prt`` already opened (the notebook's ``scene.show()``); default: opened here.
     """
 
-    def __init__(self, prt: str | Path, environments: list[str] | tuple[str, ...] = ()) -> None:
+    def __init__(self, prt: str | Path, environments: list[str] | tuple[str, ...] = (),
+                 scene: relight.PRTScene | None = None) -> None:
         self.path = Path(prt)
-        self.scene = relight.load(self.path)
+        self.scene = scene if scene is not None else relight.load(self.path)
         self.n = self.scene.n
         specs = list(environments) + [b for b in BUILTIN_ENVIRONMENTS if b not in environments]
         # load every environment now: a bad file is a one-line error before the server starts

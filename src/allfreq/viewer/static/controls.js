@@ -33,6 +33,7 @@ export function buildControls(st, act) {
     st.exposure = Number($("exposure").value);
     $("exposure-out").textContent = `${st.exposure.toFixed(1)} EV`;
     st.dirty = true;
+    act.exposureChanged?.();
   };
   $("background").onchange = () => { st.background = $("background").checked; st.dirty = true; };
   $("inset").onchange = () => {
@@ -44,6 +45,12 @@ export function buildControls(st, act) {
   $("reference").onclick = act.requestReference;
   $("collapse").onclick = () => $("panel").classList.toggle("collapsed");
   if (window.innerWidth < 640) $("panel").classList.add("collapsed"); // small windows: the object first
+}
+
+// The M slider follows the state
+export function showTerms(st) {
+  $("terms").value = sliderFromTerms(st.terms, st.info.max_terms);
+  $("terms-out").textContent = String(st.terms);
 }
 
 // The light sliders follow the state

@@ -65,12 +65,17 @@ export const referenceMessage = (st, eye, width, height, cube) => ({
 // index.html names the data folder in <meta name="allfreq-static">), the files the export wrote there. The
 // export's scene.json lists them ("export": {"files": {route: file}}); gzip files are inflated here (checked by
 // their magic bytes: a host that serves them with Content-Encoding has inflated them already).
+// An embedding page (the notebook widget, allfreq.viewer.widget) names every payload by an absolute URL (blob:)
+// instead, scene.json in the meta's data-scene.
 const meta = typeof document === "undefined" ? null : document.querySelector('meta[name="allfreq-static"]');
 export const STATIC = meta ? meta.content || "data/" : null;
+const SCENE = meta?.dataset.scene || null;
+export const EMBEDDED = Boolean(SCENE);
+const resolve = (file) => (/^[a-z]+:/.test(file) ? file : STATIC + file);
 let files = null;
 
 export async function fetchData(route, kind) {
-  const url = STATIC ? STATIC + (route === "/api/scene" ? "scene.json" : files?.[route]) : route;
+  const url = STATIC ? (route === "/api/scene" ? SCENE || STATIC + "scene.json" : resolve(files?.[route])) : route;
   if (STATIC && route !== "/api/scene" && !files?.[route]) throw new Error(`${route}: not in this export`);
   const r = await fetch(url);
   if (!r.ok) throw new Error(`${url}: HTTP ${r.status}${r.status === 409 ? `: ${await r.text()}` : ""}`);

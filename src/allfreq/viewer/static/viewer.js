@@ -10,12 +10,12 @@
 // Modules: shaders.js (GLSL), gl.js (programs, textures, uploads), protocol.js (frames and messages),
 // camera.js (orbit camera, the sharp lights' taps), controls.js (panel and pointer).
 import { basis, eye, orbit, rad, taps, viewProj } from "./camera.js";
-import { $, attachPointer, buildControls, showLight } from "./controls.js";
+import { $, attachPointer, buildControls, showLight, showTerms } from "./controls.js";
 import { accumTarget, environmentTexture, imageTexture, objectTexture, programs, smoothTexture, uploadObject,
          uploadTransfer } from "./gl.js";
 import { LightBase, ihaarCube } from "./envlight.js";
 import { GpuLight, gpuUnavailable } from "./gpulight.js";
-import { HALF, HEADER_BYTES, KIND_INSET, KIND_LIGHT, KIND_REFERENCE, KIND_TRANSFER, STATIC, fetchData, header,
+import { EMBEDDED, HALF, HEADER_BYTES, KIND_INSET, KIND_LIGHT, KIND_REFERENCE, KIND_TRANSFER, STATIC, fetchData, header,
          lightMessage, readLightFrame, readLights, referenceMessage } from "./protocol.js";
 
 const canvas = $("view");
@@ -97,12 +97,14 @@ function start() {
     setCamera(c.origin, c.target, c.fov);
     st.k = st.info.max_k;
     st.terms = Math.min(200, st.info.max_terms);
-    buildControls(st, { loadEnvironment, lightChanged, requestLight, requestReference, setLight });
+    buildControls(st, { loadEnvironment, lightChanged, requestLight, requestReference, setLight,
+                        exposureChanged: () => api.onchange?.("exposure") });
     await loadEnvironment(0);
     if (STATIC) {
       if (!st.gpu) throw new Error(`this page relights on the GPU, and cannot here: ${st.sideNote}`);
-      $("light-side").textContent = `page (GPU memory ${(st.gpu.bytes / 2 ** 20).toFixed(0)} MiB; static export)`;
-      status("static export: no server", true);
+      const where = EMBEDDED ? "notebook widget" : "static export";
+      $("light-side").textContent = `page (GPU memory ${(st.gpu.bytes / 2 ** 20).toFixed(0)} MiB; ${where})`;
+      status(EMBEDDED ? "notebook widget: relit on this GPU" : "static export: no server", true);
       requestLight();
     } else connect();
   }
@@ -739,11 +741,13 @@ function start() {
     showLight(st);
     hideReference();
     requestLight();
+    api.onchange?.("light");
   }
 
   function viewChanged() {
     hideReference();
     st.dirty = true;
+    api.onchange?.("view");
   }
 
   function hideReference() {
@@ -778,6 +782,20 @@ function start() {
   // ----------------------------------------------------------------------------------------- test hooks
   api.setCamera = (origin, target, fov) => setCamera(origin, target, fov);
   api.setLight = (yaw, pitch) => setLight(yaw, pitch);
+  // an embedding page's hooks (the notebook widget): the exposure, the camera as setCamera takes it, and
+  // api.onchange(what), called with "light", "view" or "exposure" after each change
+  api.setExposure = (ev) => {
+    st.exposure = Math.max(-8, Math.min(8, ev));
+    $("exposure").value = st.exposure;
+    $("exposure-out").textContent = `${st.exposure.toFixed(1)} EV`;
+    st.dirty = true;
+  };
+  api.camera = () => ({ origin: eye(st.cam), target: [...st.cam.target], fov: st.cam.fov });
+  api.setTerms = (m) => {
+    st.terms = Math.max(1, Math.min(st.info.max_terms, Math.round(m)));
+    showTerms(st);
+    lightChanged();
+  };
   // the picture after `passes` passes of draw's accumulation (every pass: the still view's settled picture)
   api.snapshot = (passes = Infinity) => {
     let p = 0;
