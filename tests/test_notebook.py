@@ -1,5 +1,6 @@
 """What a notebook user meets (issue 43, items 2 and 4): images that display inline and save, a reference that says
-how long it will take, and the README's Python blocks, run as written on a small scene."""
+how long it will take, and the README's blocks run as written: its Python on a small scene, its commands on small
+files under the names they use."""
 
 from __future__ import annotations
 
@@ -78,3 +79,68 @@ def test_the_readme_python_blocks_run_as_written(tiny, tmp_path, monkeypatch):
         exec(compile(code, str(README), "exec"), namespace)  # noqa: S102
         assert "img" not in namespace or isinstance(namespace["img"], allfreq.Image)
     assert isinstance(namespace.get("img"), allfreq.Image)
+
+
+#: The README's shell blocks that the suite does not run, and why: they are the set-up and the suite itself
+#: (.ci/run runs `make test` on a clean clone; tests/test_demo.py runs the demo's job).
+SHELL_BLOCKS_NOT_RUN = ("make demo", "make test-fast")
+
+
+def _shell_commands(block: str) -> list[list[str]]:
+    """A ``sh`` block's commands: continuation lines joined, comments dropped, ``&&`` chains split."""
+    import shlex
+
+    text = re.sub(r"\\\n\s*", " ", block)
+    out = []
+    for line in text.splitlines():
+        line = line.split("#", 1)[0].strip()
+        out += [shlex.split(c) for c in line.split("&&") if c.strip()]
+    return out
+
+
+def _readme_inputs(folder: Path) -> None:
+    """Small files under the README's names: a Mitsuba XML scene, a glTF asset, a PLY mesh, an EXR sky."""
+    import trimesh
+
+    from allfreq.images import write_image
+
+    ball = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
+    ball.export(folder / "bunny.ply")
+    ball.apply_translation((0, 0.5, 0))
+    ball.export(folder / "asset.glb")
+    v, u = np.meshgrid((np.arange(16) + 0.5) / 16, (np.arange(32) + 0.5) / 32, indexing="ij")
+    write_image(folder / "sky.exr", np.stack([0.3 + u, 0.6 + 0.4 * np.cos(np.pi * v), 1.0 + 0 * u], -1)
+                .astype(np.float32))
+    (folder / "scene.xml").write_text("""<scene version="3.0.0">
+  <integrator type="direct"/>
+  <shape type="ply"><string name="filename" value="bunny.ply"/>
+    <bsdf type="roughplastic"><float name="alpha" value="0.2"/></bsdf></shape>
+  <shape type="rectangle"><transform name="to_world"><rotate x="1" angle="-90"/><scale value="2"/>
+    <translate y="-0.5"/></transform><bsdf type="diffuse"/></shape>
+  <emitter type="envmap"><string name="filename" value="sky.exr"/></emitter>
+  <sensor type="perspective"><float name="fov" value="40"/>
+    <transform name="to_world"><lookat origin="0, 1, 3" target="0, 0, 0" up="0, 1, 0"/></transform>
+    <film type="hdrfilm"><integer name="width" value="64"/><integer name="height" value="48"/></film></sensor>
+</scene>""")
+
+
+def test_the_readme_shell_commands_run_on_small_files(tmp_path, monkeypatch):
+    """Every command of the README's shell blocks, as written, on small files under its names (``view``, which
+    serves until stopped, is parsed only), but the set-up blocks (SHELL_BLOCKS_NOT_RUN)."""
+    from allfreq.cli import build_parser, main
+
+    blocks = re.findall(r"```sh\n(.*?)```", README.read_text(), flags=re.S)
+    run = [b for b in blocks if not any(marker in b for marker in SHELL_BLOCKS_NOT_RUN)]
+    assert len(blocks) - len(run) == 2 and run  # the quick start and the contributors' loop
+    _readme_inputs(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    commands = [c for b in run for c in _shell_commands(b)]
+    assert {c[1] for c in commands} >= {"precompute", "render", "view"}
+    for args in commands:
+        assert args[0] == "allfreq", args
+        if args[1] == "view":
+            build_parser().parse_args(args[1:])
+            continue
+        assert main(args[1:]) == 0, args
+    for made in ("scene.prt", "scene.png", "a.prt", "a.exr", "b.prt"):
+        assert (tmp_path / made).is_file(), made

@@ -96,7 +96,6 @@ def test_show_says_in_one_line_what_it_cannot_carry(prt, capsys):
         show(prt.with_name("missing.prt"))
 
 
-@pytest.mark.slow
 def test_the_tutorial_runs_with_no_error_cell(prt, tmp_path):
     """docs/tutorial.ipynb, stripped of outputs in the repo, runs in a kernel (nbclient) on a small scene."""
     import nbformat
@@ -199,7 +198,6 @@ def _kernel_messages(frames: list) -> list[tuple[str, str, int]]:
     return out
 
 
-@pytest.mark.slow
 def test_the_widget_in_jupyterlab_relights_by_its_slider_and_from_python(lab, prt, browser_page):
     """In a real JupyterLab: the widget draws the scene; its yaw slider and ``w.yaw = 60`` from a cell each
     change the picture, and reach the other side (the traitlet reads 60 in the kernel, the page's state
