@@ -576,7 +576,7 @@ LOBE_BOUNCE_TOL = 0.09
 LOBE_BOUNCE_GAIN = 0.35
 
 
-def test_the_lobe_window_meets_the_occluders_radiance_where_its_bits_are_blocked(tmp_path):
+def test_the_lobe_window_meets_the_occluders_radiance_where_its_bits_are_blocked(tmp_path, monkeypatch):
     import dataclasses
 
     sc, light = _near_mirror_on_a_floor(tmp_path)
@@ -592,6 +592,12 @@ def test_the_lobe_window_meets_the_occluders_radiance_where_its_bits_are_blocked
     hit = np.unique(prt.prt.faces[occ.tri[occ.tri >= 0]])
     assert (occ.radiance[hit] > 0).any(axis=1).mean() > 0.5  # the hit vertices are shaded ...
     assert not np.delete(occ.radiance, hit, axis=0).any()  # ... and no others: a light change costs what they do
+    # the rays go in batches (relight.OCCLUDER_CHUNK_RAYS): batches of 7 vertices and a bit make the same table
+    monkeypatch.setattr(relight, "OCCLUDER_CHUNK_RAYS", 7 * occ.tri.shape[1] + 5)
+    prt._occ_hits.clear()
+    tri, u, v, _ = prt._occluder_hits(0, viewside.OCCLUDER_CUBE)
+    for got, want in ((tri, occ.tri), (u, occ.u), (v, occ.v)):
+        np.testing.assert_array_equal(got, want)
     errs = {}
     for name, tr in (("occluders", t), ("none", dataclasses.replace(t, occluder=None))):
         img = render.render_prt(prt, CAM, tr, light, spp=4, background=False)

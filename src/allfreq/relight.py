@@ -460,6 +460,11 @@ class _Columns:
         self.nbytes = self.ptr.nbytes + self.row.nbytes + self.val.nbytes
 
 
+#: Rays a batch of the near-mirrors' occluder rays (:meth:`PRTScene._occluder_hits`): about 100 MB of
+#: temporaries a batch, whatever the object's size.
+OCCLUDER_CHUNK_RAYS = 1 << 20
+
+
 class PRTScene:
     """A precomputed scene ready to relight and render (the run-time object of the Python API).
 
@@ -840,14 +845,22 @@ class PRTScene:
             nrm = p.normals[a:b].astype(np.float64)
             nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-30)
             eps = RAY_EPSILON * float(p.attrs["scene"]["diagonal"])
-            org = np.repeat(p.vertices[a:b] + eps * nrm, dirs.shape[0], axis=0)
-            d = np.tile(dirs, (b - a, 1))
-            hits = self.backend.intersect(org, d)
-            tri = hits.tri.reshape(b - a, -1).astype(np.int32)
-            tri[(nrm @ dirs.T) <= 0] = -1
+            count = b - a
+            tri = np.empty((count, dirs.shape[0]), np.int32)
+            u = np.empty((count, dirs.shape[0]), np.uint16)
+            v = np.empty_like(u)
+            # in chunks of OCCLUDER_CHUNK_RAYS rays: the rays' origins, directions and hits are ~100 bytes a ray,
+            # so one batch of a 30k-vertex object's 11.5 M rays peaked 1.3 GB above the tables it makes
+            step = max(1, OCCLUDER_CHUNK_RAYS // dirs.shape[0])
+            for c in range(0, count, step):
+                e = min(count, c + step)
+                org = np.repeat(p.vertices[a + c:a + e] + eps * nrm[c:e], dirs.shape[0], axis=0)
+                hits = self.backend.intersect(org, np.tile(dirs, (e - c, 1)))
+                tri[c:e] = np.where(nrm[c:e] @ dirs.T > 0, hits.tri.reshape(e - c, -1), -1)
+                u[c:e] = viewside.bary16(hits.u.reshape(e - c, -1))
+                v[c:e] = viewside.bary16(hits.v.reshape(e - c, -1))
             need = np.unique(p.faces[np.unique(tri[tri >= 0])].reshape(-1)).astype(np.int64)
-            self._occ_hits[key] = (tri, viewside.bary16(hits.u.reshape(b - a, -1)),
-                                   viewside.bary16(hits.v.reshape(b - a, -1)), need)
+            self._occ_hits[key] = (tri, u, v, need)
         return self._occ_hits[key]
 
     def lobe_light(self, light: Lighting, sharp) -> np.ndarray | None:
