@@ -700,3 +700,21 @@ def test_the_static_export_carries_a_lobe_file(tmp_path, capsys):
     info = json.loads((tmp_path / "site" / "data" / "scene.json").read_text())
     blob = info["objects"][0]
     assert blob["lobe_window"] > 0 and abs(blob["lobe_alpha"] - 0.1) < 0.01 and info["objects"][1]["lobe_window"] == 0
+
+
+def test_the_window_limit_lets_wider_lobes_take_a_window():
+    """``--lobe-limit``: by default GGX α 0.3 (its lobe 80° wide by the window's rule) takes none; at 85° it takes
+    the widest window, LOBE_MAX_DEGREES; α 0.7 (88°) still none; a limit out of range is refused."""
+    import math
+
+    from allfreq import brdftable
+    from allfreq.errors import SpecError
+
+    t03, t07 = (brdftable.tabulate(f"roughconductor:alpha={a}") for a in (0.3, 0.7))
+    assert viewside.lobe_window(t03) == 0.0
+    assert viewside.lobe_window(t03, 85.0) == pytest.approx(math.radians(viewside.LOBE_MAX_DEGREES))
+    assert viewside.lobe_window(t07, 85.0) == 0.0
+    assert Settings().lobe_limit == viewside.LOBE_LIMIT_DEGREES
+    for bad in (0.0, -5.0, 181.0, float("nan")):
+        with pytest.raises(SpecError, match="--lobe-limit"):
+            Settings(lobe_limit=bad).validate()

@@ -41,7 +41,7 @@ from .formats import load_scene
 from .prt import PRT_VERSION, ObjectData, PRTFile, dequantize, write_prt
 from .scene import Scene, SceneObject
 from .transport import RayBuffers, bytes_per_vertex, cast_chunk, shade_chunk, visibility_bits
-from .viewside import lobe_weight, lobe_window
+from .viewside import LOBE_LIMIT_DEGREES, lobe_weight, lobe_window
 from .visibility import CHOICES as BACKEND_CHOICES
 from .visibility import RAY_EPSILON, make_backend, resolve
 from .visibility.cutout import Cutouts
@@ -128,6 +128,10 @@ class Settings:
     #: (non-negative factorization + sharp lights, docs/glossy.md) or ``separable`` (the K-term SVD of Wang et al.
     #: 2004 alone)
     glossy: str = "lobe"
+    #: ``lobe``: lobes wider than this (degrees, by :func:`allfreq.viewside.lobe_window`'s rule) take no window
+    #: (default :data:`allfreq.viewside.LOBE_LIMIT_DEGREES`, 60: GGX α up to about 0.22). 85 gives GGX α 0.3 a
+    #: window too: 18% -> 5% from Mitsuba under a high-contrast map, at the window's costs (docs/glossy.md)
+    lobe_limit: float = LOBE_LIMIT_DEGREES
     #: face resolution of the visibility bits stored for the sharp lights (``split`` only; at most ``cube``).
     #: 32: the sun-shadow edges of 6 × 16 × 16 bits were most of the error against Mitsuba (docs/glossy.md)
     vis_cube: int = 32
@@ -185,6 +189,8 @@ class Settings:
             raise SpecError(f"--brdf-resolution {self.brdf_resolution} is out of range (allowed: 8 to 64)")
         if self.glossy not in GLOSSY_MODES:
             raise SpecError(f"--glossy {self.glossy!r} is not allowed (allowed: {', '.join(GLOSSY_MODES)})")
+        if not (math.isfinite(self.lobe_limit) and 0.0 < self.lobe_limit <= 180.0):
+            raise SpecError(f"--lobe-limit {self.lobe_limit} is out of range (allowed: above 0, up to 180 degrees)")
         if self.budget not in ("equal", "add"):
             raise SpecError(f"--budget {self.budget!r} is not allowed (allowed: equal, add)")
         if self.sharp_objects not in ("glossy", "all"):
@@ -688,7 +694,8 @@ def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str], li
         else:  # (a roughness per pixel: the sharp lights evaluate glTF's model at each pixel, no part tables)
             table = brdftable.tabulate(obj.brdf) if eligible else None
         # the near-mirror window is sized by one lobe: none where the roughness varies per pixel (its tail holds it)
-        window = lobe_window(_lobe_table(obj.brdf, table, part_tables, None if cp is None else cp.decomposition)) \
+        window = lobe_window(_lobe_table(obj.brdf, table, part_tables, None if cp is None else cp.decomposition),
+                             cfg.lobe_limit) \
             if cfg.glossy == "lobe" and table is not None and not (cp is not None and cp.roughens) else 0.0
         terms = min(cfg.terms, cfg.brdf_resolution ** 2)
         # a blend's textured weight mixes its materials per pixel: only each part's own view maps hold that

@@ -355,11 +355,11 @@ def _lobe_profile(table: np.ndarray) -> tuple[np.ndarray, int]:
     return lum - lum[peak: max(peak + 2, 3 * nh // 4)].min(), peak
 
 
-def lobe_window(table: np.ndarray) -> float:
+def lobe_window(table: np.ndarray, limit_degrees: float = LOBE_LIMIT_DEGREES) -> float:
     """The window's half-angle (radians) about the mirror direction for a tabulated BRDF
     (:mod:`allfreq.brdftable`): twice the half-vector angle where ``f`` at ``θd = 0`` (less its floor up to 3/4
     of the θh range: a diffuse base) first falls below :data:`LOBE_FRACTION` of its peak, at most
-    :data:`LOBE_MAX_DEGREES`; 0 (no window) where that is wider than :data:`LOBE_LIMIT_DEGREES`."""
+    :data:`LOBE_MAX_DEGREES`; 0 (no window) where that is wider than ``limit_degrees`` (``--lobe-limit``)."""
     lum, peak = _lobe_profile(table)
     nh = lum.shape[0]
     if peak < 0:
@@ -368,7 +368,7 @@ def lobe_window(table: np.ndarray) -> float:
     if below.size == 0:
         return 0.0
     window = 2.0 * ((peak + int(below[0])) / (nh - 1)) ** 2 * (math.pi / 2)  # the table's √ map of θh
-    if math.degrees(window) > LOBE_LIMIT_DEGREES:
+    if math.degrees(window) > limit_degrees:
         return 0.0
     return min(window, math.radians(LOBE_MAX_DEGREES))
 

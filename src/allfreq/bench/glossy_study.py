@@ -125,6 +125,12 @@ CASES = (
     [("blob", f"roughconductor:alpha={a}", ("discs", "builtin:sky"), (4,),
       ("split", "separable") + (("lobe",) if a <= 0.2 else ())) for a in GGX_ALPHAS]
     + [("blob", f"roughconductor:alpha={a}", ("horizon",), (4,), ("split", "lobe")) for a in (0.1, 0.2, 0.5)]
+    # issue 42, item 4 (between the window and the split): the window let past 60° (--lobe-limit 85), and K = 8
+    # (α 0.5's lobe is 92° by the window's rule: 95 lets it take one)
+    + [("blob", f"roughconductor:alpha={a}", ("horizon",), (4,), ("lobe",), {"lobe_limit": lim})
+       for a, lim in ((0.3, 85.0), (0.5, 95.0))]
+    + [("blob", "roughconductor:alpha=0.3", ("horizon",), (4, 8), ("split",)),
+       ("blob", "roughconductor:alpha=0.5", ("horizon",), (8,), ("split",))]
     + [("blob", "roughconductor:alpha_u=0.1,alpha_v=0.3", ("horizon",), (4,), ("separable",))]
     + [("blob", "roughconductor:alpha=0.35", ("discs",), (1, 8, 16)),
        ("blob", "plastic:alpha=0.3", ("discs", "builtin:sky"), (4,)),
@@ -273,8 +279,9 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
             env_files[e] = tmp / f"env_{len(env_files)}.exr"
             write_image(env_files[e], img)
         seen: dict[tuple, tuple] = {}  # (scene, material, map) → the reference and Mitsuba's image (the K sweep)
-        for shape, spec, envs, ks, *modes in cases:
-            modes = modes[0] if modes else ("split", "separable")
+        for shape, spec, envs, ks, *rest in cases:
+            modes = rest[0] if rest else ("split", "separable")
+            over = rest[1] if len(rest) > 1 else {}  # Settings overrides (a row says them)
             if spec == "measured":
                 merl = tmp / "ggx02.binary"
                 if not merl.exists():
@@ -283,8 +290,8 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
             sc = SCENES[shape]
             cam = render.Camera.look_at(sc["origin"], sc["target"], (0, 1, 0), sc["fov"], size)
             scene = load_scene(scene_file(tmp, spec, shape, scale))
-            prts = {(m, k): relight.load(precompute(scene, tmp / f"{m}_{k}.prt", Settings(terms=k, glossy=m, bounces=0),
-                                                    quiet=True).path)
+            prts = {(m, k): relight.load(precompute(scene, tmp / f"{m}_{k}.prt",
+                                                    Settings(terms=k, glossy=m, bounces=0, **over), quiet=True).path)
                     for k in ks for m in modes}
             first = next(iter(prts.values()))
             mask = _inner_mask(first.backend, cam, tuple(first.objects[0].meta["face_range"]))
@@ -318,6 +325,7 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
                     label = spec.split("/")[-1] if spec.startswith("measured") else spec
                     row = {"benchmark": "glossy study", "scene": shape, "material": label, "env": e, "glossy": m,
                            "K": int(o.terms), "sharp_lights": int(t.sharp_count if o.sharp else 0),
+                           **{k: v for k, v in over.items()},
                            "render_vs_reference": round(relative_l2(img, ref, mask), 4),
                            "negative_pixels": int((raw[mask] < 0).any(axis=-1).sum()),
                            "clamped_energy": round(float(np.maximum(-raw[mask], 0).sum()

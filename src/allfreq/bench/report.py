@@ -337,12 +337,14 @@ def headline(doc: dict) -> list[str]:
                          f"{best['coefficients']} coefficients {100 * best['rel_l2']:.1f}%")
     # lobe (the default) and split: the separable rows stay in the table; where a material has no window the
     # study runs split alone, which is then the default exactly
-    windowed = {(r["scene"], r["material"], r["env"]) for r in res.get("glossy", []) if r.get("glossy") == "lobe"}
+    windowed = {(r["scene"], r["material"], r["env"]) for r in res.get("glossy", [])
+                if r.get("glossy") == "lobe" and "lobe_limit" not in r}
     for r in res.get("glossy", []):
         if r.get("glossy") in ("split", "lobe") and r.get("K") == 4 and "render_vs_mitsuba" in r:
             old_mode = r["glossy"] == "split" and (r["scene"], r["material"], r["env"]) in windowed
             lines.append(f"glossy {r['scene']} {r['material']} / {r['env'].split(':')[-1]}"
-                         + (" (`--glossy split`)" if old_mode else "") + ": "
+                         + (" (`--glossy split`)" if old_mode else "")
+                         + (f" (`--lobe-limit {r['lobe_limit']:g}`)" if "lobe_limit" in r else "") + ": "
                          f"render {100 * r['render_vs_mitsuba']:.1f}%, reference "
                          f"{100 * r['reference_vs_mitsuba']:.1f}% from Mitsuba ({r['negative_pixels']} negative "
                          "pixels)")
