@@ -907,11 +907,12 @@ def test_the_pages_lights_are_the_servers(browser, server):
     page.close()
 
 
-@pytest.mark.parametrize("case", ["K1-f16-plain", "K4-q8-bounce-sharp"])
+@pytest.mark.parametrize("case", ["K1-f16-plain", "K4-q8-bounce-sharp", "K1-f16-plain-layers"])
 def test_the_pages_gpu_relights_as_the_cpu_does(browser, tmp_path_factory, case):
     """Every vertex's t_k from the page's gather pass (read back from its float texture) against
     ``PRTScene.relight`` at the same light: K = 1 with float16 values and neither bounce nor sharp lights; K = 4
-    with q8 values, bounce coefficients and sharp lights."""
+    with q8 values, bounce coefficients and sharp lights. ``layers``: the transport's array texture cut into
+    layers of 2 rows (``?layerrows=2``), as a scene past one texture's texels is."""
     tmp = tmp_path_factory.mktemp("gpu_" + case)
     out = tmp / "s.prt"
     k4 = case.startswith("K4")
@@ -924,8 +925,10 @@ def test_the_pages_gpu_relights_as_the_cpu_does(browser, tmp_path_factory, case)
         scene = viewer.scene
         assert scene.has_bounce == k4 and any(o.sharp for o in scene.objects) == k4
         assert (scene.objects[0].value.dtype == np.int8) == k4
-        page = _open(browser, url + "?side=page")
+        page = _open(browser, url + "?side=page" + ("&layerrows=2" if case.endswith("layers") else ""))
         _settle(page)
+        layers = page.evaluate("window.allfreq.state.objects.map(o => o.gpu.layers)")
+        assert (min(layers) > 1) == case.endswith("layers"), layers
         stats = page.evaluate("window.allfreq.stats")
         assert stats["bytes"] == 0, stats["bytes"]  # the lights are made in the page (envlight.js)
         st = page.evaluate("({env: window.allfreq.state.env, yaw: window.allfreq.state.yaw, "

@@ -5,7 +5,7 @@
 // its element ids and its window.allfreq). The payloads (geometry, view maps, tables, each object's transport,
 // each environment's background and base cubes) come once, as the widget's binary state, and are handed to the
 // page as blob: URLs in its static export's scene.json (protocol.js, fetchData): the page relights on its own
-// light side, so a light change, by a slider or by Python, sends nothing from the kernel.
+// light side, so a light change, by a slider or by Python, gets no light data from the kernel.
 //
 // The widget's traitlets (yaw, pitch, terms, exposure, environment, camera) follow the page both ways.
 

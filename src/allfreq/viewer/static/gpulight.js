@@ -5,14 +5,16 @@
 // light at j - 6n², that sum times the bounce tint; q8 rows are scaled by their scale / 127.
 //
 // The transport is uploaded once, as stored (/api/transport/i: uint16 indices, float16 or int8 values), packed
-// one coefficient per R32UI texel: index << 16 | value bits. A light change uploads three dense Haar lights
+// one coefficient per R32UI texel: index << 16 | value bits, in the layers of a 2D array texture (so a scene is
+// held to the device's layers × its MAX_TEXTURE_SIZE² texels, not to one texture's). A light change uploads three dense Haar lights
 // (RGBA32F, 6n² texels each) and runs one pass per object; nothing per vertex crosses the network.
 import { program } from "./gl.js";
 import { QUAD_VS } from "./shaders.js";
 
 const GATHER_FS = `#version 300 es
-  precision highp float; precision highp int; precision highp usampler2D; precision highp sampler2D;
-  uniform usampler2D uTr; uniform int uTW;   // packed coefficients: index << 16 | float16 or int8 bits
+  precision highp float; precision highp int; precision highp usampler2DArray; precision highp sampler2D;
+  uniform usampler2DArray uTr; uniform int uTW, uTH; // packed coefficients (index << 16 | float16 or int8 bits),
+                                                     // layers of uTW × uTH
   uniform sampler2D uL; uniform int uLW;      // the three dense lights, one after another (RGBA32F)
   uniform int uDirect, uBounce, uSize;        // texel offsets of the object's direct and blurred lights; 6n²
   uniform int uN, uRows, uOW;                 // coefficients per row, rows (V × K), width of the output
@@ -25,10 +27,10 @@ const GATHER_FS = `#version 300 es
     int r = rc.y * uOW + rc.x;
     if (r >= uRows) { outT = vec4(0.0); return; }
     vec3 d = vec3(0.0), b = vec3(0.0);
-    int base = r * uN;
+    int base = r * uN, layer = uTW * uTH;
     for (int m = 0; m < uN; m++) {
-      int e = base + m;
-      uint c = texelFetch(uTr, ivec2(e % uTW, e / uTW), 0).r;
+      int e = base + m, w = e % layer;
+      uint c = texelFetch(uTr, ivec3(w % uTW, w / uTW, e / layer), 0).r;
       int j = int(c >> 16u);
       uint bits = c & 0xffffu;
       float x;
@@ -69,6 +71,11 @@ export class GpuLight {
     this.gl = gl;
     this.size = 6 * n * n;
     this.max = gl.getParameter(gl.MAX_TEXTURE_SIZE);
+    this.layers = gl.getParameter(gl.MAX_ARRAY_TEXTURE_LAYERS);
+    // the transport's rows a layer at most: the device's limit, or fewer where ?layerrows= asks (tests: several
+    // layers on a small scene)
+    const asked = Number(new URLSearchParams(typeof location === "undefined" ? "" : location.search).get("layerrows"));
+    this.layerRows = asked > 0 ? Math.min(asked, this.max) : this.max;
     this.prog = program(gl, QUAD_VS, GATHER_FS);
     this.vao = gl.createVertexArray();
     this.lw = 1024;
@@ -82,14 +89,27 @@ export class GpuLight {
     return null;
   }
 
+  // The transport's array texture for `count` coefficients: { w, h, layers } (null: past the device's layers).
+  layout(count) {
+    const w = Math.min(4096, this.max), h = Math.max(1, Math.min(this.layerRows, Math.ceil(count / w)));
+    const layers = Math.max(1, Math.ceil(count / (w * h)));
+    return layers <= this.layers ? { w, h, layers } : null;
+  }
+
+  // Why `count` coefficients and `rows` rows do not fit here (null: they do).
+  tooBig(name, count, rows) {
+    if (this.layout(count) !== null && this.width(rows) !== null) return null;
+    return `${name}: ${count.toLocaleString()} coefficients exceed this GPU's ${this.layers} layers of ${this.max}² texels`;
+  }
+
   // The GPU memory the scene's transport needs here (from the scene JSON: vertices, K, N per object), and why
   // it cannot have it (fail: a texture past the device's MAX_TEXTURE_SIZE), before anything is uploaded.
   estimate(objects, keep) {
     let bytes = 3 * this.size * 16;
     for (const o of objects) {
       const rows = o.vertices * o.k, count = rows * keep;
-      if (this.width(count) === null || this.width(rows) === null)
-        return { bytes, fail: `${o.name}: ${count.toLocaleString()} coefficients exceed this GPU's ${this.max}² textures` };
+      const fail = this.tooBig(o.name, count, rows);
+      if (fail) return { bytes, fail };
       bytes += 4 * count + 16 * rows + 4 * rows + 16 * rows; // coefficients, t, the q8 scales or the tint at most
     }
     this.estimated = bytes;
@@ -103,23 +123,31 @@ export class GpuLight {
     const V = dv.getUint32(4, true), K = dv.getUint32(8, true), N = dv.getUint32(12, true);
     const flags = dv.getUint32(16, true), q8 = (flags & 1) !== 0, tinted = (flags & 2) !== 0;
     const count = V * K * N, rows = V * K;
-    const tw = this.width(count), ow = this.width(rows);
-    if (tw === null || ow === null)
-      return `${o.name}: ${count.toLocaleString()} coefficients exceed this GPU's ${this.max}² textures`;
+    const fail = this.tooBig(o.name, count, rows);
+    if (fail) return fail;
+    const lay = this.layout(count), ow = this.width(rows);
     let off = 20;
     const idx = new Uint16Array(buf, off, count);
     off += 2 * count;
-    const packed = new Uint32Array(count);
-    if (q8) {
-      const val = new Uint8Array(buf, off, count);
-      for (let i = 0; i < count; i++) packed[i] = (idx[i] << 16) | val[i];
-      off += count + ((4 - (count % 4)) % 4);
-    } else {
-      const val = new Uint16Array(buf, off, count);
-      for (let i = 0; i < count; i++) packed[i] = ((idx[i] << 16) | val[i]) >>> 0;
-      off += 2 * count;
+    const val = q8 ? new Uint8Array(buf, off, count) : new Uint16Array(buf, off, count);
+    off += q8 ? count + ((4 - (count % 4)) % 4) : 2 * count;
+    // layer by layer: one layer's packed texels in memory at a time
+    const tr = { tex: gl.createTexture(), bytes: 4 * lay.w * lay.h * lay.layers };
+    gl.bindTexture(gl.TEXTURE_2D_ARRAY, tr.tex);
+    gl.texStorage3D(gl.TEXTURE_2D_ARRAY, 1, gl.R32UI, lay.w, lay.h, lay.layers);
+    if (gl.getError() === gl.OUT_OF_MEMORY) {
+      gl.deleteTexture(tr.tex);
+      return `out of GPU memory for the transport (${(tr.bytes / 2 ** 20).toFixed(0)} MiB)`;
     }
-    const tr = rowsTexture(gl, gl.R32UI, gl.RED_INTEGER, gl.UNSIGNED_INT, tw, count, packed, Uint32Array, 1);
+    for (const p of [gl.TEXTURE_MIN_FILTER, gl.TEXTURE_MAG_FILTER]) gl.texParameteri(gl.TEXTURE_2D_ARRAY, p, gl.NEAREST);
+    const per = lay.w * lay.h, packed = new Uint32Array(per);
+    for (let l = 0; l < lay.layers; l++) {
+      const a = l * per, b = Math.min(count, a + per);
+      packed.fill(0);
+      for (let i = a; i < b; i++) packed[i - a] = ((idx[i] << 16) | val[i]) >>> 0;
+      gl.texSubImage3D(gl.TEXTURE_2D_ARRAY, 0, 0, 0, l, lay.w, lay.h, 1, gl.RED_INTEGER, gl.UNSIGNED_INT, packed);
+    }
+    gl.bindTexture(gl.TEXTURE_2D_ARRAY, null);
     let scale = null, tint = null;
     if (q8) {
       scale = rowsTexture(gl, gl.R32F, gl.RED, gl.FLOAT, ow, rows, new Float32Array(buf, off, rows), Float32Array, 1);
@@ -137,7 +165,7 @@ export class GpuLight {
     const ok = gl.checkFramebufferStatus(gl.FRAMEBUFFER) === gl.FRAMEBUFFER_COMPLETE;
     gl.bindFramebuffer(gl.FRAMEBUFFER, null);
     if (!ok) return "the float texture of t cannot be rendered to";
-    o.gpu = { V, K, N, q8, tinted, tw, ow, tr, scale, tint, out, fbo };
+    o.gpu = { V, K, N, q8, tinted, tw: lay.w, th: lay.h, layers: lay.layers, ow, tr, scale, tint, out, fbo };
     this.bytes += tr.bytes + out.bytes + (scale ? scale.bytes : 0) + (tint ? tint.bytes : 0);
     return null;
   }
@@ -164,17 +192,18 @@ export class GpuLight {
     gl.viewport(0, 0, g.ow, g.out.rows);
     gl.disable(gl.DEPTH_TEST);
     gl.useProgram(p);
-    const bind = (unit, tex, name) => {
+    const bind = (unit, tex, name, target = gl.TEXTURE_2D) => {
       gl.activeTexture(gl.TEXTURE0 + unit);
-      gl.bindTexture(gl.TEXTURE_2D, tex);
+      gl.bindTexture(target, tex);
       gl.uniform1i(u[name], unit);
     };
-    bind(0, g.tr.tex, "uTr");
+    bind(0, g.tr.tex, "uTr", gl.TEXTURE_2D_ARRAY);
     bind(1, this.light.tex, "uL");
     bind(2, g.scale ? g.scale.tex : this.light.tex, "uScale");
     bind(3, g.tint ? g.tint.tex : this.light.tex, "uTint");
     gl.activeTexture(gl.TEXTURE0);
     gl.uniform1i(u.uTW, g.tw);
+    gl.uniform1i(u.uTH, g.th);
     gl.uniform1i(u.uLW, this.lw);
     gl.uniform1i(u.uDirect, (useSmooth ? 1 : 0) * this.size);
     gl.uniform1i(u.uBounce, 2 * this.size);
