@@ -4,7 +4,8 @@ The widget is the page of ``allfreq view`` on its own light side, as ``allfreq e
 sends the page's ES modules and every payload once (the widget's binary state), the front-end module
 (``widget.js``) runs the page in an iframe of its own, and the page relights on the notebook's GPU. A light
 change, by the page's sliders or by setting a traitlet from Python, gets no light data from the kernel: only
-Jupyter's kernel status and the widget protocol's echo of the change (about 1.6 KB, docs/viewer.md). It works where anywidget does: JupyterLab, Notebook 7, VS Code, Colab.
+Jupyter's kernel status and the widget protocol's echo of the change (about 1.6 KB, docs/viewer.md). It is
+made for every front end anywidget serves (JupyterLab, Notebook 7, VS Code, Colab); the suite runs JupyterLab.
 
 The light and the view are traitlets, kept in step with the page both ways: ``yaw`` and ``pitch`` (degrees, the
 viewer's ``R = R_x(pitch) R_y(yaw)``), ``terms`` (the light's M), ``exposure`` (EV), ``environment`` (an index
