@@ -164,7 +164,7 @@ SLOW = {
         "the README's block: a 640 x 480 render and a per-pixel reference (10 s)",
     # 2026-12-24 (night): issue 43, the widget and the tutorial
     "tests/test_notebook.py::test_the_readme_shell_commands_run_on_small_files":
-        "the README's commands: three precomputes and two renders (16 s)",
+        "the README's commands: three precomputes and two renders (6 s)",
     "tests/test_widget.py::test_the_tutorial_runs_with_no_error_cell": "a kernel running the tutorial (17 s)",
     "tests/test_widget.py::test_the_widget_in_jupyterlab_relights_by_its_slider_and_from_python":
         "a JupyterLab server, its kernel and a browser page (17 s)",

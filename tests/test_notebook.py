@@ -99,7 +99,8 @@ def _shell_commands(block: str) -> list[list[str]]:
 
 
 def _readme_inputs(folder: Path) -> None:
-    """Small files under the README's names: a Mitsuba XML scene, a glTF asset, a PLY mesh, an EXR sky."""
+    """Small files under the README's names: a Mitsuba XML scene, a glTF asset, a PLY mesh, an EXR sky (no floor
+    in the XML: a 2-triangle floor is refined to the vertex budget, 10 s of the test's 16)."""
     import trimesh
 
     from allfreq.images import write_image
@@ -115,8 +116,6 @@ def _readme_inputs(folder: Path) -> None:
   <integrator type="direct"/>
   <shape type="ply"><string name="filename" value="bunny.ply"/>
     <bsdf type="roughplastic"><float name="alpha" value="0.2"/></bsdf></shape>
-  <shape type="rectangle"><transform name="to_world"><rotate x="1" angle="-90"/><scale value="2"/>
-    <translate y="-0.5"/></transform><bsdf type="diffuse"/></shape>
   <emitter type="envmap"><string name="filename" value="sky.exr"/></emitter>
   <sensor type="perspective"><float name="fov" value="40"/>
     <transform name="to_world"><lookat origin="0, 1, 3" target="0, 0, 0" up="0, 1, 0"/></transform>
