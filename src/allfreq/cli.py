@@ -191,12 +191,14 @@ def _cmd_precompute(args: argparse.Namespace) -> int:
     cfg = Settings(cube=args.cube, terms=args.terms, keep=args.keep, supersample=args.supersample,
                    storage=args.storage, backend=args.backend, brdf_resolution=args.brdf_resolution,
                    chunk=args.chunk, memory_mb=args.memory_mb, max_memory_mb=args.max_memory_mb,
-                   glossy=args.glossy, lobe_limit=args.lobe_limit, vis_cube=args.vis_cube,
+                   glossy=args.glossy, vis_cube=args.vis_cube,
                    sharp_objects=args.sharp_objects, budget=args.budget, bounces=args.bounces,
                    bounce_rays=args.bounce_rays, bounce_weight=args.bounce_weight, refine=args.refine,
                    max_vertices=args.max_vertices, refine_threshold=args.refine_threshold,
                    textured_tail=args.textured_tail, compress=args.compress, cpca_cluster=args.cpca[0],
                    cpca_basis=args.cpca[1], cpca_keep=args.cpca[2])
+    if args.lobe_limit is not None:  # else Settings' own (viewside.LOBE_LIMIT_DEGREES): one default, not two
+        cfg.lobe_limit = args.lobe_limit
     prt = precompute(args.scene, args.out, cfg, material=args.material, quiet=args.quiet, scheduler=args.scheduler,
                      workers=args.workers)
     if not args.quiet:
@@ -607,7 +609,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--vis-cube", type=_positive_int, default=32,
                    help="face resolution of the visibility bits kept for the sharp lights (default 32, at most "
                         "--cube)")
-    q.add_argument("--lobe-limit", type=float, default=60.0, metavar="DEG",
+    q.add_argument("--lobe-limit", type=float, default=None, metavar="DEG",
                    help="--glossy lobe: lobes wider than this take no window (default 60: GGX alpha up to about "
                         "0.22; 85 takes alpha 0.3 too, at the window's costs: docs/glossy.md)")
     q.add_argument("--sharp-objects", choices=["all", "glossy"], default="all",

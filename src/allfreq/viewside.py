@@ -792,6 +792,8 @@ def _hit_window(dx, dy, dz, share, mx, my, mz, bf, bb0, bb1, bb2, ofaces, wrow, 
             mx, my, mz = mx / nl, my / nl, mz / nl
             rx, ry, rz = dx + 2.0 * cs * mx, dy + 2.0 * cs * my, dz + 2.0 * cs * mz  # ω mirrored about n
             p0, p1, p2 = ofaces[bf, 0], ofaces[bf, 1], ofaces[bf, 2]
+            pq = p0 if bb0 >= bb1 and bb0 >= bb2 else p1 if bb1 >= bb2 else p2  # the nearest corner: its material
+            sl = wslot[wrow[pq]]
             rf, rs, rt = face_st(rx, ry, rz)
             vb, vx0, vy0, vx1, _, vwx, vwy = _st_bilinear(rf, rs, rt, vn)
             j0 = vb + vy0 * vn + vx0
@@ -800,7 +802,6 @@ def _hit_window(dx, dy, dz, share, mx, my, mz, bf, bb0, bb1, bb2, ofaces, wrow, 
                    + bb1 * _vertex_bilinear(wbits, wrow[p1], j0, j1, vx1 - vx0, vwx, vwy)
                    + bb2 * _vertex_bilinear(wbits, wrow[p2], j0, j1, vx1 - vx0, vwx, vwy))
             if vis > 0.0:
-                sl = wslot[wrow[p0] if bb0 >= bb1 and bb0 >= bb2 else wrow[p1] if bb1 >= bb2 else wrow[p2]]
                 nb_ = walb.shape[1]
                 fx = min(max(cs * nb_ - 0.5, 0.0), nb_ - 1.0)
                 i0 = min(int(fx), nb_ - 1)
@@ -813,8 +814,6 @@ def _hit_window(dx, dy, dz, share, mx, my, mz, bf, bb0, bb1, bb2, ofaces, wrow, 
                 b += k * lb * ((1.0 - fr) * walb[sl, i0, 2] + fr * walb[sl, i1, 2])
             if sdir.shape[0] > 0:  # its sharp lights through its whole BRDF toward the sample's start
                 q0, q1, q2 = wrow[p0], wrow[p1], wrow[p2]
-                sl = wslot[q0 if bb0 >= bb1 and bb0 >= bb2 else q1 if bb1 >= bb2 else q2]
-                pq = p0 if bb0 >= bb1 and bb0 >= bb2 else p1 if bb1 >= bb2 else p2
                 nx, ny, nz, tx, ty, tz, bx, by, bz = _orthonormal(mx, my, mz, wtng[pq, 0], wtng[pq, 1], wtng[pq, 2])
                 ox = -(dx * tx + dy * ty + dz * tz)
                 oy = -(dx * bx + dy * by + dz * bz)

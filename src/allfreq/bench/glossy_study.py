@@ -325,7 +325,7 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
                     label = spec.split("/")[-1] if spec.startswith("measured") else spec
                     row = {"benchmark": "glossy study", "scene": shape, "material": label, "env": e, "glossy": m,
                            "K": int(o.terms), "sharp_lights": int(t.sharp_count if o.sharp else 0),
-                           **{k: v for k, v in over.items()},
+                           **over,
                            "render_vs_reference": round(relative_l2(img, ref, mask), 4),
                            "negative_pixels": int((raw[mask] < 0).any(axis=-1).sum()),
                            "clamped_energy": round(float(np.maximum(-raw[mask], 0).sum()
