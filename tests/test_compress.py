@@ -84,6 +84,20 @@ def test_file_round_trip(knot_files):
     np.testing.assert_allclose(t, dense, rtol=1e-4, atol=1e-4 * np.abs(dense).max())
 
 
+def test_the_column_layout_relights_as_the_cluster_kernel(knot_files):
+    """The default layout reads only the light's columns of the cluster vectors (PRTScene._cpca_projections, then
+    compress.combine); the rows layout every vector entry against the dense light (compress.relight_cpca). Same
+    float16 products, summed in another order: float32 round-off, with the bounce half and its tint."""
+    _, packed = knot_files
+    p = read_prt(packed)
+    assert p.objects[0].tint is not None and int(p.objects[0].cpca.basis_index.max()) >= 6 * p.cube ** 2
+    for spec in ("builtin:studio", "builtin:sky?elevation=30"):
+        light = relight.Lighting(spec, terms=200, rotation=relight.rotation("y:40"))
+        rows = relight.PRTScene(p, layout="rows").relight(light).t[0]
+        cols = relight.PRTScene(p, layout="columns").relight(light).t[0]
+        np.testing.assert_allclose(cols, rows, rtol=KERNEL_RTOL, atol=KERNEL_RTOL * np.abs(rows).max())
+
+
 #: The compression's added error in t under the studio on this 3,000-vertex knot, 64 vertices a cluster: measured
 #: 8-9% (coarse clusters: each holds 2% of the surface; the 25k knot at 128 is 5%), bound with a margin
 COARSE_T_ERROR = 0.12

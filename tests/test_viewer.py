@@ -907,24 +907,30 @@ def test_the_pages_lights_are_the_servers(browser, server):
     page.close()
 
 
-@pytest.mark.parametrize("case", ["K1-f16-plain", "K4-q8-bounce-sharp", "K1-f16-plain-layers"])
+@pytest.mark.parametrize("case", ["K1-f16-plain", "K4-q8-bounce-sharp", "K1-f16-plain-layers",
+                                  "K4-cpca-bounce-sharp"])
 def test_the_pages_gpu_relights_as_the_cpu_does(browser, tmp_path_factory, case):
     """Every vertex's t_k from the page's gather pass (read back from its float texture) against
     ``PRTScene.relight`` at the same light: K = 1 with float16 values and neither bounce nor sharp lights; K = 4
     with q8 values, bounce coefficients and sharp lights. ``layers``: the transport's array texture cut into
-    layers of 2 rows (``?layerrows=2``), as a scene past one texture's texels is."""
+    layers of 2 rows (``?layerrows=2``), as a scene past one texture's texels is. ``cpca``: the compressed
+    transport (``--compress cpca``, clusters of 64 vertices, 4 vectors of 64 coefficients), relit by the page's
+    two passes against ``allfreq.compress.relight_cpca`` (the same float16 weights and vectors, float32 sums)."""
     tmp = tmp_path_factory.mktemp("gpu_" + case)
     out = tmp / "s.prt"
-    k4 = case.startswith("K4")
+    k4, cpca = case.startswith("K4"), "cpca" in case
     precompute("builtin:demo?vertices=1500&floor=400", out,
-               Settings(cube=16, terms=4 if k4 else 1, keep=48, storage="q8" if k4 else "f16",
-                        bounces=1 if k4 else 0, glossy="split" if k4 else "separable", refine="off"), quiet=True)
+               Settings(cube=16, terms=4 if k4 else 1, keep=48, storage="q8" if k4 and not cpca else "f16",
+                        bounces=1 if k4 else 0, glossy="split" if k4 else "separable", refine="off",
+                        compress="cpca" if cpca else "none", cpca_cluster=64, cpca_basis=4, cpca_keep=64),
+               quiet=True)
     viewer = Viewer(out)
     url, stop = start_background(viewer)
     try:
         scene = viewer.scene
         assert scene.has_bounce == k4 and any(o.sharp for o in scene.objects) == k4
-        assert (scene.objects[0].value.dtype == np.int8) == k4
+        assert all((o.cpca is not None) == cpca for o in scene.objects)
+        assert (scene.objects[0].value.dtype == np.int8) == (k4 and not cpca)
         page = _open(browser, url + "?side=page" + ("&layerrows=2" if case.endswith("layers") else ""))
         _settle(page)
         layers = page.evaluate("window.allfreq.state.objects.map(o => o.gpu.layers)")
@@ -1059,6 +1065,38 @@ def test_export_refuses_bad_input_with_nothing_written(prt_path, tmp_path, capsy
     assert main(["export", str(prt_path), "--out", str(tmp_path / "y"), "--env", "builtin:nope"]) == 2
     assert not (tmp_path / "y").exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary folder left
+
+
+def test_a_compressed_scene_exports_its_clusters_for_the_page(tmp_path, capsys):
+    """``allfreq export`` of a ``--compress cpca`` file: the page relights its clusters itself (gpulight.js, held
+    to the CPU by test_the_pages_gpu_relights_as_the_cpu_does), so nothing is refused, and each object's payload is
+    the AFX2 layout of server.py's docstring, byte for byte its arrays."""
+    import gzip
+
+    from allfreq.cli import main
+
+    prt = tmp_path / "c.prt"
+    precompute("builtin:demo?vertices=600&floor=200", prt,
+               Settings(cube=8, terms=2, keep=24, bounces=1, refine="off", compress="cpca", cpca_cluster=32,
+                        cpca_basis=3, cpca_keep=32), quiet=True)
+    site = tmp_path / "site"
+    assert main(["export", str(prt), "--out", str(site)]) == 0, capsys.readouterr().err
+    scene = relight.load(prt)
+    for i, o in enumerate(scene.objects):
+        (path,) = [p for p in (site / "data").iterdir() if p.name.startswith(f"transport-{i}.")]
+        raw = path.read_bytes()
+        raw = gzip.decompress(raw) if path.name.endswith(".gz") else raw
+        cp = o.cpca
+        v, k, b = cp.weights.shape
+        c, _, b1, j = cp.basis_index.shape
+        head = np.frombuffer(raw[4:28], dtype="<u4")
+        assert raw[:4] == b"AFX2" and head.tolist() == [v, k, c, b1, j, 2], head
+        pad = lambda n: n + (-n % 4)  # noqa: E731
+        assert len(raw) == 28 + 4 * v + pad(2 * v * k * b) + 2 * c * k * b1 * j + pad(2 * c * k * b1 * j) + 12 * v * k
+        off = 28 + 4 * v + pad(2 * v * k * b)
+        np.testing.assert_array_equal(np.frombuffer(raw, "<u2", c * k * b1 * j, off).reshape(cp.basis_index.shape),
+                                      cp.basis_index)
+        np.testing.assert_array_equal(np.frombuffer(raw, "<u4", v, 28), cp.labels())
 
 
 def test_the_page_survives_a_lost_webgl_context(browser, server):

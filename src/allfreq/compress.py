@@ -40,7 +40,7 @@ import numpy as np
 from .errors import SpecError
 from .transport import HALF_TABLE, NO_TINT
 
-__all__ = ["CHOICES", "CLUSTER", "BASIS", "KEEP", "CPCA", "fit", "cluster_vertices", "relight_cpca",
+__all__ = ["CHOICES", "CLUSTER", "BASIS", "KEEP", "CPCA", "fit", "cluster_vertices", "relight_cpca", "combine",
            "relight_reference", "reconstruct", "compress_prt"]
 
 CHOICES = ("none", "cpca")
@@ -87,6 +87,7 @@ class CPCA:
     size: int
     meta: dict[str, Any] = field(default_factory=dict)
     _lengths: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
+    _wc: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def lengths(self) -> np.ndarray:
         """``(C, K, B + 1)`` int32: each vector's entries up to its last nonzero value (the slots beyond it are the
@@ -96,6 +97,21 @@ class CPCA:
             last = nz.shape[-1] - np.argmax(nz[..., ::-1], axis=-1) if nz.shape[-1] else np.zeros(nz.shape[:-1])
             self._lengths = np.where(nz.any(axis=-1), last, 0).astype(np.int32)
         return self._lengths
+
+    def cluster_weights(self) -> np.ndarray:
+        """``(V K B,)`` float32: the weights cluster by cluster, each cluster's block ``[k][b][q]`` (its ``n``
+        vertices ``order[starts[c]:]`` innermost) at ``starts[c] K B``, made once: what :func:`combine` reads,
+        front to back (``4 K B`` bytes a vertex in memory). At 1M vertices the float16 weights gathered a vertex
+        at a time took 65 ms of a 120 ms light change, and a ``(K, B, V)`` layout 37 ms (32 strided streams)."""
+        if self._wc is None:
+            v, kk, nb = self.weights.shape
+            wc = np.empty(v * kk * nb, dtype=np.float32)
+            for c in range(self.clusters):
+                a, b = int(self.starts[c]), int(self.starts[c + 1])
+                block = self.weights[self.order[a:b]].astype(np.float32)  # (n, K, B) -> [k][b][q]
+                wc[a * kk * nb:b * kk * nb] = block.transpose(1, 2, 0).ravel()
+            self._wc = wc
+        return self._wc
 
     @property
     def clusters(self) -> int:
@@ -310,6 +326,60 @@ def _relight_cpca(order, starts, weights, b_idx, b_val, lengths, half, light, si
                     out[v, k, 0] = a0 + a3
                     out[v, k, 1] = a1 + a4
                     out[v, k, 2] = a2 + a5
+
+
+@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
+def _combine_cpca(order, starts, wc, proj_d, proj_b, kk, nb1, tint, out):
+    """The second half of :func:`_relight_cpca` from projections made elsewhere: ``proj_d``, ``proj_b``
+    ``(C K (B + 1), 3)`` float32, vector ``(c K + k)(B + 1) + b``'s dot product with the direct and bounce
+    lights; ``wc`` the weights cluster by cluster (:meth:`CPCA.cluster_weights`), so that the innermost loop runs
+    over a cluster's vertices, front to back."""
+    nc = starts.size - 1
+    nbv = nb1 - 1
+    tinted = tint.shape[0] == out.shape[0]
+    for c in nb.prange(nc):
+        s0 = starts[c]
+        n = starts[c + 1] - s0
+        acc = np.empty((6, n), dtype=np.float32)
+        for k in range(kk):
+            r = (c * kk + k) * nb1
+            for ch in range(3):
+                acc[ch, :] = proj_d[r, ch]
+                acc[3 + ch, :] = proj_b[r, ch]
+            for b in range(1, nb1):
+                base = (s0 * kk + k * n) * nbv + (b - 1) * n  # block [k][b - 1][q] of cluster c
+                w = wc[base:base + n]
+                for ch in range(3):
+                    pd = proj_d[r + b, ch]
+                    pb = proj_b[r + b, ch]
+                    for q in range(n):
+                        acc[ch, q] += w[q] * pd
+                        acc[3 + ch, q] += w[q] * pb
+            for q in range(n):
+                v = order[s0 + q]
+                if tinted:
+                    for ch in range(3):
+                        out[v, k, ch] = acc[ch, q] + tint[v, k, ch] * acc[3 + ch, q]
+                else:
+                    for ch in range(3):
+                        out[v, k, ch] = acc[ch, q] + acc[3 + ch, q]
+
+
+def combine(cp: CPCA, proj_d: np.ndarray, proj_b: np.ndarray | None = None, tint: np.ndarray | None = None,
+            out: np.ndarray | None = None) -> np.ndarray:
+    """``t (V, K, 3)`` float32 from the light's projections on every cluster vector: ``proj_d`` on their direct
+    halves and ``proj_b`` on their bounce halves (zero where None), ``(C K (B + 1), 3)`` in the order of
+    :attr:`CPCA.basis_index` (the column layout of :class:`allfreq.relight.PRTScene` makes them; its result is
+    :func:`relight_cpca`'s, summed in another order)."""
+    v, kk, _ = cp.weights.shape
+    nb1 = cp.basis_index.shape[2]
+    if out is None:
+        out = np.empty((v, kk, 3), dtype=np.float32)
+    pd = np.ascontiguousarray(proj_d, dtype=np.float32)
+    pb = np.zeros_like(pd) if proj_b is None else np.ascontiguousarray(proj_b, dtype=np.float32)
+    _combine_cpca(cp.order, cp.starts, cp.cluster_weights(), pd, pb, kk, nb1,
+                  NO_TINT if tint is None else np.ascontiguousarray(tint, np.float32), out)
+    return out
 
 
 def relight_cpca(cp: CPCA, light: np.ndarray, bounce_light: np.ndarray | None = None,

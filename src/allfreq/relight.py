@@ -483,6 +483,7 @@ class PRTScene:
         self.layout = layout
         self.n = self.prt.cube
         self._columns: list[_Columns] | None = None
+        self._cpca_cols: dict[int, _Columns] = {}  # compressed objects' vectors in the column layout
         self._groups: list[tuple] = []  # each column copy's objects and vertex spans, and its tints (columns)
         # float16 bit patterns for the kernels (q8 files are decoded to float16 once, here)
         self._frames: np.ndarray | None = None  # (V, 9) orthonormal (n, t, b) per vertex, built on first use
@@ -581,6 +582,27 @@ class PRTScene:
                 self._groups.append(([(i, int(spans[j]), int(spans[j + 1])) for j, i in enumerate(members)], tint))
         return self._columns
 
+    def _cpca_projections(self, i: int, li: wavelet.SparseLight, bl: wavelet.SparseLight | None):
+        """Compressed object ``i``'s light projections on every cluster vector, ``(C K (B + 1), 3)`` float32 on
+        their direct halves (against ``li``) and on their bounce halves (against ``bl``; None without it): the
+        vectors in the column layout (built on first use), so only the light's M columns are read."""
+        cp = self.objects[i].cpca
+        if i not in self._cpca_cols:
+            nc, kk, nb1, j = cp.basis_index.shape
+            rows = nc * kk * nb1
+            parts = max(nb.config.NUMBA_NUM_THREADS, -(-rows // COLUMN_TILE_ROWS))
+            self._cpca_cols[i] = _Columns(cp.basis_index.reshape(rows, 1, j), cp.basis_value.view(np.uint16)
+                                          .reshape(rows, 1, j), 2 * cp.size, parts)
+        col = self._cpca_cols[i]
+        rows, above = col.shape[0], 2 * cp.size  # no tint here: combine applies it per vertex
+        pd = _relight_columns(col.ptr, col.row, col.val, HALF_TABLE, li.indices, li.values, rows, col.parts,
+                              col.tile_start, above, NO_TINT.reshape(0, 3))
+        pb = None
+        if bl is not None and col.ptr[:, cp.size].sum() < col.ptr[:, -1].sum():  # the vectors have a bounce half
+            pb = _relight_columns(col.ptr, col.row, col.val, HALF_TABLE, bl.indices + cp.size, bl.values, rows,
+                                  col.parts, col.tile_start, above, NO_TINT.reshape(0, 3))
+        return pd, pb
+
     def prepare(self, light: Lighting) -> lights_mod.SharpLights | None:
         """Make the cubes :meth:`relight` needs from ``light``, in one pass (:meth:`Lighting.prepare`); returns
         its sharp lights when an object has them to meet (None otherwise). The viewer's server calls it under
@@ -633,7 +655,12 @@ class PRTScene:
 
         compressed = [None] * len(self.objects)
         for i, o in enumerate(self.objects):
-            if o.cpca is not None:  # allfreq.compress: the clusters' projections, then each vertex's weights
+            if o.cpca is None:
+                continue
+            if self.layout == "columns":  # the light's columns of the clusters' vectors, then each vertex's weights
+                pd, pb = self._cpca_projections(i, lights[i], bl)
+                compressed[i] = compress_mod.combine(o.cpca, pd, pb, self._tints[i])
+            else:  # allfreq.compress: every vector's entries against the dense light, then the weights
                 compressed[i] = compress_mod.relight_cpca(o.cpca, dense_of(lights[i]),
                                                           None if bl is None else dense_of(bl), self._tints[i])
         if self.layout == "rows":

@@ -107,8 +107,8 @@ INTRO = {
               "`info` prints (docs/memory.md). *light_ms*: one Environment rotated, best of 7. *render_first_s* / "
               "*render_next_s*: a 640 × 480 `render_prt` at the default camera. *page_upload_MB*: the transport "
               "payloads the page downloads for its own light side; *page_own_light_side*: whether their "
-              "coefficients fit a WebGL2 texture of 8192² texels. The ratios are to the smallest mesh in the same "
-              "run."),
+              "coefficients fit 256 layers of 8192² texels (the page's array texture). The ratios are to the "
+              "smallest mesh in the same run."),
     "formats": ("Scene formats: a Mitsuba XML scene, rendered by allfreq and by Mitsuba (issue 14)",
                 "The command-line path: `allfreq precompute scene.xml` (read through Mitsuba's parser; the floor "
                 "is a Mitsuba `rectangle` of 2 triangles that refinement splits) and `allfreq render scene.prt` "

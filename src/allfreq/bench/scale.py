@@ -11,7 +11,7 @@ Each scene is precomputed in a fresh process, through the Python API with the co
 - the light change through one ``Environment``, rotated (best of 7), against the smallest mesh's;
 - a 640 × 480 ``render_prt``, its first frame and the next;
 - the page's upload for its own light side: the transport payloads ``/api/transport/{i}`` serves, and their
-  coefficients against a WebGL2 texture of 8192² texels.
+  coefficients against :data:`PAGE_LAYERS` layers of 8192² texels.
 
 ``--quick`` keeps the two smallest meshes. The full run adds 500k and 2M vertices, the thousand objects, and
 the issue's scene of parts: :data:`BOXES` boxes on a floor in a Mitsuba XML, six materials, refined by default.
@@ -50,9 +50,11 @@ BOX_MATERIALS = (
     {"type": "roughplastic", "alpha": 0.3, "diffuse_reflectance": {"type": "rgb", "value": [0.1, 0.3, 0.6]}},
     {"type": "plastic", "diffuse_reflectance": {"type": "rgb", "value": [0.2, 0.5, 0.2]}},
 )
-#: The page's own light side needs the coefficients in one float texture of this many texels (WebGL2's common
-#: ``MAX_TEXTURE_SIZE`` of 8192, squared).
+#: The page's own light side holds the coefficients in the layers of a 2D array texture (``gpulight.js``): at
+#: most this many texels a layer (WebGL2's common ``MAX_TEXTURE_SIZE`` of 8192, squared) and
+#: :data:`PAGE_LAYERS` layers (WebGL2's least ``MAX_ARRAY_TEXTURE_LAYERS``).
 PAGE_TEXELS = 8192 * 8192
+PAGE_LAYERS = 256
 FRAME = (640, 480)
 
 
@@ -126,7 +128,8 @@ def _measure(label: str, scene: str, folder: Path) -> dict[str, object]:
     render.render_prt(sc, cam, t, lights[1])
     first = time.perf_counter() - t0
     nxt = best_time(lambda: render.render_prt(sc, cam, t, lights[1]), repeat=2, warmup=0)
-    coefficients = sum(int(np.prod(o.index.shape)) for o in sc.objects)
+    # the coefficients the page packs: the rows, or a compressed object's vectors
+    coefficients = sum(int(np.prod((o.index if o.cpca is None else o.cpca.basis_index).shape)) for o in sc.objects)
     n_objects = len(sc.objects)
     sc = t = None  # freed before the viewer loads the file again
     viewer = Viewer(out)
@@ -140,7 +143,7 @@ def _measure(label: str, scene: str, folder: Path) -> dict[str, object]:
            "peak_memory_MB": round(peak / 1e6), "peak_estimate_MB": round(float(st["peak_memory_mb_estimate"])),
            "prt_bytes_per_vertex": round(out.stat().st_size / nv, 1), "light_ms": round(1e3 * light_s, 2),
            "render_first_s": round(first, 2), "render_next_s": round(nxt, 2),
-           "page_upload_MB": round(upload / 1e6, 1), "page_own_light_side": coefficients <= PAGE_TEXELS}
+           "page_upload_MB": round(upload / 1e6, 1), "page_own_light_side": coefficients <= PAGE_LAYERS * PAGE_TEXELS}
     out.unlink()
     return row
 

@@ -27,8 +27,12 @@ HTTP routes (everything the page needs; nothing else is served, no file is serve
 - ``GET /api/transport/{i}`` object ``i``'s transport for the page's own light side (its gather pass,
   ``static/gpulight.js``): a 20-byte header (``b"AFX1"``, V, K, N, flags u32: 1 q8 values, 2 bounce tint) then
   the indices ``(V, K, N)`` uint16, the values ``(V, K, N)`` as stored (float16 bits, or int8 padded to 4 bytes and
-  followed by the q8 scales ``(V, K)`` float32), then with flag 2 the tint ``(V, K, 3)`` float32. 409 when an index
-  needs more than 16 bits (the page then relights through the server).
+  followed by the q8 scales ``(V, K)`` float32), then with flag 2 the tint ``(V, K, 3)`` float32. A compressed
+  object (``--compress cpca``, :mod:`allfreq.compress`) has a 28-byte header (``b"AFX2"``, V, K, C clusters,
+  B + 1 vectors, J coefficients, flags u32: 2 bounce tint) then the cluster labels ``(V,)`` uint32, the weights
+  ``(V, K, B)`` float16 bits (padded to 4 bytes), the vectors' indices ``(C, K, B + 1, J)`` uint16 and values as
+  float16 bits (padded to 4 bytes), then with flag 2 the tint ``(V, K, 3)`` float32. 409 when an index needs more
+  than 16 bits (the page then relights through the server).
 - ``GET /api/lightbase/{i}`` environment ``i``'s base cubes for the page's own light change (:meth:`Viewer.light_base`,
   ``static/envlight.js``): fetched once per environment, every light change then made in the page.
 - ``WS /ws`` light and reference requests (:mod:`allfreq.viewer.protocol`); a light request with
@@ -190,6 +194,10 @@ class Viewer:
             objects.append({"name": o.meta.get("name", "object"), "vertices": int(b - a), "faces": int(fb - fa),
                             "coarse_faces": int(coarse.shape[0]),
                             "k": o.terms, "resolution": int(vm.shape[1]),
+                            # --compress cpca: what the page's two passes hold (gpulight.js), else null
+                            "cpca": None if o.cpca is None else {
+                                "clusters": o.cpca.clusters, "basis": int(o.cpca.weights.shape[2]),
+                                "keep": int(o.cpca.basis_index.shape[3])},
                             "material": o.meta.get("material", {}), "sharp": bool(o.sharp),
                             "table": list(o.brdf_table.shape[:3]) if o.sharp else None,
                             "vis_cube": int(p.settings.get("vis_cube", 0)) if o.sharp else 0,
@@ -397,6 +405,8 @@ class Viewer:
     def transport(self, i: int) -> bytes:
         """Object ``i``'s transport for the page's gather pass (``/api/transport/{i}``, the module docstring)."""
         o = self.scene.objects[i]
+        if o.cpca is not None:
+            return _cpca_payload(o)
         v, k, n = o.index.shape
         q8 = o.value.dtype == np.int8
         flags = (1 if q8 else 0) | (2 if o.tint is not None else 0)
@@ -473,11 +483,8 @@ class Viewer:
             i = request.path_params["i"]
             if not 0 <= i < len(self.scene.objects):
                 return Response("no such object", status_code=404)
-            if int(self.scene.objects[i].index.max(initial=0)) > 0xFFFF:
+            if _index_max(self.scene.objects[i]) > 0xFFFF:
                 return Response("transport indices past 16 bits: the page relights through the server",
-                                status_code=409)
-            if self.scene.objects[i].cpca is not None:
-                return Response("a compressed transport (--compress cpca): the page relights through the server",
                                 status_code=409)
             data = await asyncio.get_running_loop().run_in_executor(None, self.transport, i)
             return Response(data, media_type="application/octet-stream")
@@ -519,6 +526,29 @@ class Viewer:
         self.closed = True
         self.relight_pool.shutdown(wait=False, cancel_futures=True)
         self.reference_pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _index_max(o) -> int:
+    """The largest Haar index object ``o``'s transport stores (rows, or a compressed object's vectors)."""
+    return int((o.index if o.cpca is None else o.cpca.basis_index).max(initial=0))
+
+
+def _cpca_payload(o) -> bytes:
+    """A compressed object's ``/api/transport/{i}`` payload (``b"AFX2"``, the module docstring)."""
+    cp = o.cpca
+    v, k, b = cp.weights.shape
+    c, _, b1, j = cp.basis_index.shape
+
+    def padded(a: np.ndarray) -> bytes:
+        raw = np.ascontiguousarray(a).tobytes()
+        return raw + b"\0" * (-len(raw) % 4)
+
+    parts = [b"AFX2", struct.pack("<IIIIII", v, k, c, b1, j, 2 if o.tint is not None else 0),
+             np.ascontiguousarray(cp.labels(), dtype="<u4").tobytes(), padded(cp.weights.view("<u2")),
+             np.ascontiguousarray(cp.basis_index, dtype="<u2").tobytes(), padded(cp.basis_value.view("<u2"))]
+    if o.tint is not None:
+        parts.append(np.ascontiguousarray(o.tint, dtype="<f4").tobytes())
+    return b"".join(parts)
 
 
 def _parts_info(o) -> dict | None:
