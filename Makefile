@@ -42,13 +42,14 @@ browser:
 	  || echo "warning: chromium could not be installed: the browser tests will be skipped (they fail under CI)"; }
 
 # two pytest-xdist workers: the machine's two cores (the benchmark suites' quick rows are shared through the run's
-# temporary folder, tests/conftest.py); `pytest tests/test_x.py` alone still runs in one process
+# temporary folder, tests/conftest.py); work stealing, so that neither waits idle at the end while the other
+# holds a queue of slow tests; `pytest tests/test_x.py` alone still runs in one process
 test: $(STAMP) lint browser
-	$(PY) -m pytest -q -n 2
+	$(PY) -m pytest -q -n 2 --dist worksteal
 
 # the day-to-day loop: the suite without the tests marked slow (make test runs them all)
 test-fast: $(STAMP) lint browser
-	$(PY) -m pytest -q -n 2 -m "not slow"
+	$(PY) -m pytest -q -n 2 --dist worksteal -m "not slow"
 
 bench: $(STAMP)
 	$(VENV)/bin/allfreq bench

@@ -340,12 +340,12 @@ def _combine_cpca(order, starts, wc, proj_d, proj_b, kk, nb1, tint, out):
     for c in nb.prange(nc):
         s0 = starts[c]
         n = starts[c + 1] - s0
-        acc = np.empty((6, n), dtype=np.float32)
+        acc = np.empty((kk, 6, n), dtype=np.float32)  # every term's sums, then each vertex's row written once
         for k in range(kk):
             r = (c * kk + k) * nb1
             for ch in range(3):
-                acc[ch, :] = proj_d[r, ch]
-                acc[3 + ch, :] = proj_b[r, ch]
+                acc[k, ch, :] = proj_d[r, ch]
+                acc[k, 3 + ch, :] = proj_b[r, ch]
             for b in range(1, nb1):
                 base = (s0 * kk + k * n) * nbv + (b - 1) * n  # block [k][b - 1][q] of cluster c
                 w = wc[base:base + n]
@@ -353,16 +353,17 @@ def _combine_cpca(order, starts, wc, proj_d, proj_b, kk, nb1, tint, out):
                     pd = proj_d[r + b, ch]
                     pb = proj_b[r + b, ch]
                     for q in range(n):
-                        acc[ch, q] += w[q] * pd
-                        acc[3 + ch, q] += w[q] * pb
-            for q in range(n):
-                v = order[s0 + q]
+                        acc[k, ch, q] += w[q] * pd
+                        acc[k, 3 + ch, q] += w[q] * pb
+        for q in range(n):
+            v = order[s0 + q]
+            for k in range(kk):
                 if tinted:
                     for ch in range(3):
-                        out[v, k, ch] = acc[ch, q] + tint[v, k, ch] * acc[3 + ch, q]
+                        out[v, k, ch] = acc[k, ch, q] + tint[v, k, ch] * acc[k, 3 + ch, q]
                 else:
                     for ch in range(3):
-                        out[v, k, ch] = acc[ch, q] + acc[3 + ch, q]
+                        out[v, k, ch] = acc[k, ch, q] + acc[k, 3 + ch, q]
 
 
 def combine(cp: CPCA, proj_d: np.ndarray, proj_b: np.ndarray | None = None, tint: np.ndarray | None = None,
