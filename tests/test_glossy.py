@@ -235,6 +235,22 @@ def test_texel_major_lookup_equals_the_stored_layout():
     np.testing.assert_array_equal(sharp.light_visibility(bt, vn, nrm, dirs, layout="texel"), want)
 
 
+def test_the_light_lookup_is_the_bilinear_taps_of_the_bits():
+    """The kernel (a block's lights into padded rows, then written out) against numpy: each light's four bilinear
+    taps read from the stored bits, weighted, zero below the vertex's horizon; over three vertex blocks. float32
+    sums of four weights in [0, 1]: 1e-6."""
+    rng = np.random.default_rng(11)
+    vn, nv = 16, 2 * sharp.BLOCK + 77
+    bits = rng.integers(0, 256, size=(nv, 6 * vn * vn // 8), dtype=np.uint8)
+    nrm = rng.normal(size=(nv, 3))
+    dirs = rng.normal(size=(9, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    taps, w = sharp._taps(vn, dirs)
+    on = (bits[:, taps >> 3] >> (taps & 7).astype(np.uint8)) & 1  # (V, J, 4)
+    want = (on * w.astype(np.float64)).sum(axis=2) * (nrm @ dirs.T > 0)
+    np.testing.assert_allclose(sharp.light_visibility(bits, vn, nrm, dirs), want, rtol=0, atol=1e-6)
+
+
 @pytest.fixture(scope="module")
 def blob(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("blob")
