@@ -1092,7 +1092,7 @@ def test_a_compressed_scene_exports_its_clusters_for_the_page(tmp_path, capsys):
         head = np.frombuffer(raw[4:28], dtype="<u4")
         assert raw[:4] == b"AFX2" and head.tolist() == [v, k, c, b1, j, 2], head
         pad = lambda n: n + (-n % 4)  # noqa: E731
-        assert len(raw) == 28 + 4 * v + pad(2 * v * k * b) + 2 * c * k * b1 * j + pad(2 * c * k * b1 * j) + 12 * v * k
+        assert len(raw) == 28 + 4 * v + pad(2 * v * k * b) + 2 * c * k * b1 * j + pad(2 * c * k * b1 * j) + 6 * v * k
         off = 28 + 4 * v + pad(2 * v * k * b)
         np.testing.assert_array_equal(np.frombuffer(raw, "<u2", c * k * b1 * j, off).reshape(cp.basis_index.shape),
                                       cp.basis_index)

@@ -27,11 +27,12 @@ HTTP routes (everything the page needs; nothing else is served, no file is serve
 - ``GET /api/transport/{i}`` object ``i``'s transport for the page's own light side (its gather pass,
   ``static/gpulight.js``): a 20-byte header (``b"AFX1"``, V, K, N, flags u32: 1 q8 values, 2 bounce tint) then
   the indices ``(V, K, N)`` uint16, the values ``(V, K, N)`` as stored (float16 bits, or int8 padded to 4 bytes and
-  followed by the q8 scales ``(V, K)`` float32), then with flag 2 the tint ``(V, K, 3)`` float32. A compressed
+  followed by the q8 scales ``(V, K)`` float32), then with flag 2 the tint ``(V, K, 3)`` float16 (as the file
+  holds it). A compressed
   object (``--compress cpca``, :mod:`allfreq.compress`) has a 28-byte header (``b"AFX2"``, V, K, C clusters,
   B + 1 vectors, J coefficients, flags u32: 2 bounce tint) then the cluster labels ``(V,)`` uint32, the weights
   ``(V, K, B)`` float16 bits (padded to 4 bytes), the vectors' indices ``(C, K, B + 1, J)`` uint16 and values as
-  float16 bits (padded to 4 bytes), then with flag 2 the tint ``(V, K, 3)`` float32. 409 when an index needs more
+  float16 bits (padded to 4 bytes), then with flag 2 the tint ``(V, K, 3)`` float16. 409 when an index needs more
   than 16 bits (the page then relights through the server).
 - ``GET /api/lightbase/{i}`` environment ``i``'s base cubes for the page's own light change (:meth:`Viewer.light_base`,
   ``static/envlight.js``): fetched once per environment, every light change then made in the page.
@@ -417,7 +418,7 @@ class Viewer:
             pad = (-o.value.size) % 4  # the float32 arrays after the int8 values stay 4-byte aligned
             parts += [b"\0" * pad, np.ascontiguousarray(o.scale, dtype="<f4").tobytes()]
         if o.tint is not None:
-            parts.append(np.ascontiguousarray(o.tint, dtype="<f4").tobytes())
+            parts.append(np.ascontiguousarray(o.tint, dtype="<f2").tobytes())
         return b"".join(parts)
 
     def reference_frame(self, msg: dict[str, Any], progress) -> bytes:
@@ -547,7 +548,7 @@ def _cpca_payload(o) -> bytes:
              np.ascontiguousarray(cp.labels(), dtype="<u4").tobytes(), padded(cp.weights.view("<u2")),
              np.ascontiguousarray(cp.basis_index, dtype="<u2").tobytes(), padded(cp.basis_value.view("<u2"))]
     if o.tint is not None:
-        parts.append(np.ascontiguousarray(o.tint, dtype="<f4").tobytes())
+        parts.append(np.ascontiguousarray(o.tint, dtype="<f2").tobytes())
     return b"".join(parts)
 
 

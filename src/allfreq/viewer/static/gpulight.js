@@ -142,6 +142,14 @@ export class GpuLight {
     return `${name}: ${count.toLocaleString()} coefficients exceed this GPU's ${this.layers} layers of ${this.max}² texels`;
   }
 
+  // The same for a compressed object: its vectors' coefficients in the array texture, and its weights (rows × B
+  // texels) in one 2D texture.
+  tooBigCompressed(name, count, vecs, rows, B) {
+    const fail = this.tooBig(name, count, vecs) || this.tooBig(name, rows, rows);
+    if (fail || this.width(rows * B) !== null) return fail;
+    return `${name}: ${(rows * B).toLocaleString()} cluster weights exceed this GPU's ${this.max}² texels`;
+  }
+
   // The GPU memory the scene's transport needs here (from the scene JSON: vertices, K, N per object), and why
   // it cannot have it (fail: a texture past the device's MAX_TEXTURE_SIZE), before anything is uploaded.
   estimate(objects, keep) {
@@ -150,15 +158,15 @@ export class GpuLight {
       const rows = o.vertices * o.k;
       if (o.cpca) { // the vectors' coefficients, two projections a vector, the weights, labels, tint and t
         const vecs = o.cpca.clusters * o.k * (o.cpca.basis + 1), count = vecs * o.cpca.keep;
-        const fail = this.tooBig(o.name, count, vecs) || this.tooBig(o.name, rows * o.cpca.basis, rows);
+        const fail = this.tooBigCompressed(o.name, count, vecs, rows, o.cpca.basis);
         if (fail) return { bytes, fail };
-        bytes += 4 * count + 32 * vecs + 2 * rows * o.cpca.basis + 4 * o.vertices + 16 * rows + 16 * rows;
+        bytes += 4 * count + 32 * vecs + 2 * rows * o.cpca.basis + 4 * o.vertices + 8 * rows + 16 * rows;
         continue;
       }
       const count = rows * keep;
       const fail = this.tooBig(o.name, count, rows);
       if (fail) return { bytes, fail };
-      bytes += 4 * count + 16 * rows + 4 * rows + 16 * rows; // coefficients, t, the q8 scales or the tint at most
+      bytes += 4 * count + 16 * rows + 12 * rows; // coefficients, t, the q8 scales and the tint (RGBA16F) at most
     }
     this.estimated = bytes;
     return { bytes, fail: null };
@@ -207,11 +215,11 @@ export class GpuLight {
     return ok ? { ow, out, out2, fbo, bytes: out.bytes + (out2 ? out2.bytes : 0) } : null;
   }
 
-  // The bounce tint (V K, 3) float32 at `off` as an RGBA32F texture laid out as the output.
+  // The bounce tint (V K, 3) float16 at `off` (as the file holds it) as an RGBA16F texture laid out as the output.
   tintTexture(buf, off, rows, ow) {
-    const gl = this.gl, rgb = new Float32Array(buf, off, rows * 3), rgba = new Float32Array(rows * 4);
+    const gl = this.gl, rgb = new Uint16Array(buf, off, rows * 3), rgba = new Uint16Array(rows * 4);
     for (let r = 0; r < rows; r++) for (let c = 0; c < 3; c++) rgba[4 * r + c] = rgb[3 * r + c];
-    return rowsTexture(gl, gl.RGBA32F, gl.RGBA, gl.FLOAT, ow, rows, rgba, Float32Array, 4);
+    return rowsTexture(gl, gl.RGBA16F, gl.RGBA, gl.HALF_FLOAT, ow, rows, rgba, Uint16Array, 4);
   }
 
   upload(o, buf) {
@@ -253,7 +261,7 @@ export class GpuLight {
     const V = dv.getUint32(4, true), K = dv.getUint32(8, true), C = dv.getUint32(12, true);
     const B1 = dv.getUint32(16, true), J = dv.getUint32(20, true), tinted = (dv.getUint32(24, true) & 2) !== 0;
     const B = B1 - 1, rows = V * K, vecs = C * K * B1, count = vecs * J;
-    const fail = this.tooBig(o.name, count, vecs) || this.tooBig(o.name, rows * B, rows);
+    const fail = this.tooBigCompressed(o.name, count, vecs, rows, B);
     if (fail) return fail;
     const pad4 = (n) => n + ((4 - (n % 4)) % 4);
     let off = 28;
