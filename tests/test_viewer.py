@@ -1097,6 +1097,15 @@ def test_a_compressed_scene_exports_its_clusters_for_the_page(tmp_path, capsys):
         np.testing.assert_array_equal(np.frombuffer(raw, "<u2", c * k * b1 * j, off).reshape(cp.basis_index.shape),
                                       cp.basis_index)
         np.testing.assert_array_equal(np.frombuffer(raw, "<u4", v, 28), cp.labels())
+    # the notebook widget's size check before it makes the payloads counts the clusters too
+    from allfreq.viewer.export import page_viewer
+    from allfreq.viewer.widget import _estimate
+
+    pv = page_viewer(prt, (), None)
+    try:
+        assert _estimate(pv) >= 4 * sum(o.cpca.basis_index.size for o in scene.objects)
+    finally:
+        pv.close()
 
 
 def test_the_page_survives_a_lost_webgl_context(browser, server):

@@ -187,8 +187,11 @@ def show(scene, environments: list[str] | tuple[str, ...] = (), height: int = 48
 
 def _estimate(viewer: Viewer) -> int:
     """About the bytes of the page's payloads, before making them: the transports' (4 bytes a coefficient, as the
-    page packs them) and the environments' background and base cubes."""
-    coefficients = sum(int(np.prod(o.index.shape)) for o in viewer.scene.objects)
+    page packs them; a compressed object's vectors, and its weights and labels) and the environments' background
+    and base cubes."""
+    coefficients = sum(int(np.prod(o.index.shape)) if o.cpca is None else
+                       int(o.cpca.basis_index.size) + (o.cpca.weights.size + 2 * o.cpca.order.size) // 2
+                       for o in viewer.scene.objects)
     n = viewer.n
     per_env = 6 * 256**2 * 8 + 6 * (4 * n) ** 2 * 16 + 6 * n * n * 16
     return 4 * coefficients + len(viewer.environments) * per_env + 64 * int(viewer.scene.prt.vertices.shape[0])
