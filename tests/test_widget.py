@@ -29,7 +29,7 @@ from allfreq.precompute import Settings, precompute
 pytest.importorskip("anywidget")
 from allfreq.viewer import Viewer, light_rotation  # noqa: E402
 from allfreq.viewer.export import _routes  # noqa: E402
-from allfreq.viewer.widget import ViewerWidget, show  # noqa: E402
+from allfreq.viewer.widget import ViewerWidget, _estimate, show  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TUTORIAL = ROOT / "docs" / "tutorial.ipynb"
@@ -55,6 +55,12 @@ def prt(tmp_path_factory):
     return out
 
 
+#: The widget's size estimate against the payloads it then makes: it counts every array they carry, but not their
+#: headers, the coarse mesh's exact triangle count or a texture's float16 conversion; 107.7 against 107.0 MB on
+#: the demo (2026-12-24). A limit check needs no more.
+ESTIMATE_TOL = 0.2
+
+
 def test_the_widget_carries_the_pages_payloads_and_its_light_is_the_apis(prt):
     """One widget holds what a static export holds (every route's payload, the page's modules and body), and
     its traitlets turn into the Python API's light and camera as the page's own messages do."""
@@ -67,6 +73,8 @@ def test_the_widget_carries_the_pages_payloads_and_its_light_is_the_apis(prt):
         assert set(w._payloads) == set(_routes(viewer, info))
         assert w._payloads["/api/geometry"] == viewer.geometry()
         assert w.send_bytes == sum(len(b) for b in w._payloads.values())
+        # the size check made before the payloads (widget._estimate) is their bytes to ESTIMATE_TOL
+        assert abs(_estimate(viewer) / w.send_bytes - 1) < ESTIMATE_TOL, (_estimate(viewer), w.send_bytes)
         assert w.environments == ["builtin:studio", "builtin:sky"]
         assert w.camera == {k: info["camera"][k] for k in ("origin", "target", "fov")}
         w.yaw, w.pitch, w.terms, w.environment = 30.0, -10.0, 50, 1

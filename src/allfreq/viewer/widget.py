@@ -186,12 +186,29 @@ def show(scene, environments: list[str] | tuple[str, ...] = (), height: int = 48
 
 
 def _estimate(viewer: Viewer) -> int:
-    """About the bytes of the page's payloads, before making them: the transports' (4 bytes a coefficient, as the
-    page packs them; a compressed object's vectors, and its weights and labels) and the environments' background
-    and base cubes."""
-    coefficients = sum(int(np.prod(o.index.shape)) if o.cpca is None else
-                       int(o.cpca.basis_index.size) + (o.cpca.weights.size + 2 * o.cpca.order.size) // 2
-                       for o in viewer.scene.objects)
+    """About the bytes of the page's payloads, before making them (the transports are copies of the file's
+    largest arrays): each object's transport as the page packs it (4 bytes a coefficient, a compressed object's
+    vectors with its weights and labels; the q8 scales and float16 tint), its geometry (positions, normals,
+    tangents, texture coordinates and colours; the triangles and the coarse ones), view maps, visibility bits and
+    BRDF table, its textures (RGBA), and each environment's background and base cubes. Held to the payloads'
+    measured bytes in tests/test_widget.py."""
+    total = 0
+    for o in viewer.scene.objects:
+        a, b = o.meta["vertex_range"]
+        fa, fb = o.meta["face_range"]
+        v, f = b - a, fb - fa
+        if o.cpca is None:
+            rows = int(o.index.shape[0] * o.index.shape[1])
+            total += 4 * int(o.index.size) + (4 * rows if o.scale is not None else 0)
+        else:
+            rows = int(o.cpca.weights.shape[0] * o.cpca.weights.shape[1])
+            total += 4 * int(o.cpca.basis_index.size) + 2 * int(o.cpca.weights.size) + 4 * v
+        total += 6 * rows if o.tint is not None else 0
+        total += 60 * v + 24 * f  # float32 positions, normals, tangents, uvs, colours; triangles, coarse ones
+        total += 4 * int(o.factorization.view_maps.size)
+        if o.visibility is not None:
+            total += int(o.visibility.nbytes) + 4 * int(np.prod(o.brdf_table.shape))
+        total += sum(int(np.prod(t.texels.shape[:2])) * (4 if t.texels.dtype == np.uint8 else 8) for t in o.textures)
     n = viewer.n
     per_env = 6 * 256**2 * 8 + 6 * (4 * n) ** 2 * 16 + 6 * n * n * 16
-    return 4 * coefficients + len(viewer.environments) * per_env + 64 * int(viewer.scene.prt.vertices.shape[0])
+    return total + len(viewer.environments) * per_env
