@@ -219,15 +219,21 @@ def test_light_visibility_lookup():
     assert (sharp.light_visibility(zeros, vn, nrm, dirs) == 0).all()
 
 
+def _random_bits(seed: int, vn: int, nv: int, lights: int):
+    """Random visibility bits ``(nv, 6 vn² / 8)`` on a ``6 × vn × vn`` cube, random normals and ``lights`` unit
+    light directions."""
+    rng = np.random.default_rng(seed)
+    bits = rng.integers(0, 256, size=(nv, 6 * vn * vn // 8), dtype=np.uint8)
+    nrm = rng.normal(size=(nv, 3))
+    dirs = rng.normal(size=(lights, 3))
+    return bits, nrm, dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+
+
 def test_texel_major_lookup_equals_the_stored_layout():
     """The relight's texel-major bits (transposed once, over more than one vertex block) are the stored bits'
     transpose, and looking lights up in them gives exactly what the lookup on the bits as stored gives."""
-    rng = np.random.default_rng(7)
-    vn, nv = 32, 2 * sharp.BLOCK + 123
-    bits = rng.integers(0, 256, size=(nv, 6 * vn * vn // 8), dtype=np.uint8)
-    nrm = rng.normal(size=(nv, 3))
-    dirs = rng.normal(size=(16, 3))
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    vn = 32
+    bits, nrm, dirs = _random_bits(7, vn, 2 * sharp.BLOCK + 123, 16)
     bt = sharp.texel_major(bits)
     np.testing.assert_array_equal(bt, bits.T)
     want = sharp.light_visibility(bits, vn, nrm, dirs)
@@ -239,12 +245,8 @@ def test_the_light_lookup_is_the_bilinear_taps_of_the_bits():
     """The kernel (a block's lights into padded rows, then written out) against numpy: each light's four bilinear
     taps read from the stored bits, weighted, zero below the vertex's horizon; over three vertex blocks. float32
     sums of four weights in [0, 1]: 1e-6."""
-    rng = np.random.default_rng(11)
-    vn, nv = 16, 2 * sharp.BLOCK + 77
-    bits = rng.integers(0, 256, size=(nv, 6 * vn * vn // 8), dtype=np.uint8)
-    nrm = rng.normal(size=(nv, 3))
-    dirs = rng.normal(size=(9, 3))
-    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    vn = 16
+    bits, nrm, dirs = _random_bits(11, vn, 2 * sharp.BLOCK + 77, 9)
     taps, w = sharp._taps(vn, dirs)
     on = (bits[:, taps >> 3] >> (taps & 7).astype(np.uint8)) & 1  # (V, J, 4)
     want = (on * w.astype(np.float64)).sum(axis=2) * (nrm @ dirs.T > 0)

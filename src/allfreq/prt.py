@@ -195,6 +195,12 @@ class ObjectData:
     def terms(self) -> int:
         return int(self.index.shape[1])
 
+    @property
+    def stored_index(self) -> np.ndarray:
+        """The Haar indices the transport stores: the rows' ``(V_i, K_i, N)``, or a compressed object's cluster
+        vectors' ``(C, K_i, B + 1, J)`` (what the page packs, one coefficient a texel)."""
+        return self.index if self.cpca is None else self.cpca.basis_index
+
     def values_f32(self) -> np.ndarray:
         return dequantize(self.value, self.scale)
 

@@ -26,8 +26,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from .. import envmap, relight, render
 from ._harness import best_time
 
@@ -128,8 +126,7 @@ def _measure(label: str, scene: str, folder: Path) -> dict[str, object]:
     render.render_prt(sc, cam, t, lights[1])
     first = time.perf_counter() - t0
     nxt = best_time(lambda: render.render_prt(sc, cam, t, lights[1]), repeat=2, warmup=0)
-    # the coefficients the page packs: the rows, or a compressed object's vectors
-    coefficients = sum(int(np.prod((o.index if o.cpca is None else o.cpca.basis_index).shape)) for o in sc.objects)
+    coefficients = sum(int(o.stored_index.size) for o in sc.objects)  # what the page packs
     n_objects = len(sc.objects)
     sc = t = None  # freed before the viewer loads the file again
     viewer = Viewer(out)

@@ -65,10 +65,8 @@ def page_viewer(prt, environments=(), scene=None):
 def page_side_problem(viewer) -> tuple[str, str] | None:
     """Why the page cannot relight ``viewer``'s scene on its own light side, and the precompute setting that would
     let it (None where it can): indices past 16 bits."""
-    from .server import _index_max
-
     for i, o in enumerate(viewer.scene.objects):
-        if _index_max(o) > 0xFFFF:
+        if int(o.stored_index.max(initial=0)) > 0xFFFF:
             return (f"object {i}'s transport indices need more than 16 bits (cube {viewer.n}, bounce "
                     "coefficients): the page cannot relight it", "--cube 64 or less")
     return None

@@ -484,7 +484,7 @@ class Viewer:
             i = request.path_params["i"]
             if not 0 <= i < len(self.scene.objects):
                 return Response("no such object", status_code=404)
-            if _index_max(self.scene.objects[i]) > 0xFFFF:
+            if int(self.scene.objects[i].stored_index.max(initial=0)) > 0xFFFF:
                 return Response("transport indices past 16 bits: the page relights through the server",
                                 status_code=409)
             data = await asyncio.get_running_loop().run_in_executor(None, self.transport, i)
@@ -527,11 +527,6 @@ class Viewer:
         self.closed = True
         self.relight_pool.shutdown(wait=False, cancel_futures=True)
         self.reference_pool.shutdown(wait=False, cancel_futures=True)
-
-
-def _index_max(o) -> int:
-    """The largest Haar index object ``o``'s transport stores (rows, or a compressed object's vectors)."""
-    return int((o.index if o.cpca is None else o.cpca.basis_index).max(initial=0))
 
 
 def _cpca_payload(o) -> bytes:

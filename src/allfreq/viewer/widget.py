@@ -197,12 +197,10 @@ def _estimate(viewer: Viewer) -> int:
         a, b = o.meta["vertex_range"]
         fa, fb = o.meta["face_range"]
         v, f = b - a, fb - fa
-        if o.cpca is None:
-            rows = int(o.index.shape[0] * o.index.shape[1])
-            total += 4 * int(o.index.size) + (4 * rows if o.scale is not None else 0)
-        else:
-            rows = int(o.cpca.weights.shape[0] * o.cpca.weights.shape[1])
-            total += 4 * int(o.cpca.basis_index.size) + 2 * int(o.cpca.weights.size) + 4 * v
+        rows = v * o.terms
+        total += 4 * int(o.stored_index.size) + (4 * rows if o.scale is not None else 0)
+        if o.cpca is not None:  # its weights and labels
+            total += 2 * int(o.cpca.weights.size) + 4 * v
         total += 6 * rows if o.tint is not None else 0
         total += 60 * v + 24 * f  # float32 positions, normals, tangents, uvs, colours; triangles, coarse ones
         total += 4 * int(o.factorization.view_maps.size)

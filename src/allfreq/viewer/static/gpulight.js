@@ -308,69 +308,47 @@ export class GpuLight {
   // on), the whole environment otherwise; its bounce coefficients the blurred light. A compressed object: the
   // gather over its vectors, then the combine pass.
   relight(o, useSmooth) {
-    const gl = this.gl, g = o.gpu, cp = g.cpca;
-    if (cp) this.gather(g, cp.proj.fbo, cp.proj.ow, cp.proj.out.rows, cp.vecs, true, useSmooth);
-    else this.gather(g, g.fbo, g.ow, g.out.rows, g.V * g.K, false, useSmooth);
-    if (!cp) return;
-    const { p, u } = this.combine;
-    gl.bindFramebuffer(gl.FRAMEBUFFER, g.fbo);
-    gl.viewport(0, 0, g.ow, g.out.rows);
-    gl.useProgram(p);
-    const bind = (unit, tex, name) => {
-      gl.activeTexture(gl.TEXTURE0 + unit);
-      gl.bindTexture(gl.TEXTURE_2D, tex);
-      gl.uniform1i(u[name], unit);
-    };
-    bind(0, cp.proj.out.tex, "uPd");
-    bind(1, cp.proj.out2.tex, "uPb");
-    bind(2, cp.lab.tex, "uLab");
-    bind(3, cp.w ? cp.w.tex : cp.proj.out.tex, "uW");
-    bind(4, cp.tint ? cp.tint.tex : cp.proj.out.tex, "uTint");
-    gl.activeTexture(gl.TEXTURE0);
-    gl.uniform1i(u.uPW, cp.proj.ow);
-    gl.uniform1i(u.uLW, cp.lw);
-    gl.uniform1i(u.uWW, cp.ww);
-    gl.uniform1i(u.uK, g.K);
-    gl.uniform1i(u.uB, cp.B);
-    gl.uniform1i(u.uRows, g.V * g.K);
-    gl.uniform1i(u.uOW, g.ow);
-    gl.uniform1i(u.uTinted, cp.tint ? 1 : 0);
-    gl.bindVertexArray(this.vao);
-    gl.drawArrays(gl.TRIANGLES, 0, 3);
-    gl.bindVertexArray(null);
-    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    const g = o.gpu, cp = g.cpca;
+    if (!cp) {
+      this.gather(g, g.fbo, g.ow, g.out.rows, g.V * g.K, false, useSmooth);
+      return;
+    }
+    this.gather(g, cp.proj.fbo, cp.proj.ow, cp.proj.out.rows, cp.vecs, true, useSmooth);
+    const unused = cp.proj.out.tex; // bound where a sampler has nothing to read
+    this.pass(this.combine, g.fbo, g.ow, g.out.rows,
+              [["uPd", cp.proj.out.tex], ["uPb", cp.proj.out2.tex], ["uLab", cp.lab.tex],
+               ["uW", cp.w ? cp.w.tex : unused], ["uTint", cp.tint ? cp.tint.tex : unused]],
+              { uPW: cp.proj.ow, uLW: cp.lw, uWW: cp.ww, uK: g.K, uB: cp.B, uRows: g.V * g.K, uOW: g.ow,
+                uTinted: cp.tint ? 1 : 0 });
   }
 
   // The gather pass of `g`'s packed coefficients, `rows` rows of g.N, into framebuffer `fbo` (`ow` × `oh`);
   // `split`: the direct and bounce sums into its two attachments, untinted.
   gather(g, fbo, ow, oh, rows, split, useSmooth) {
-    const gl = this.gl, { p, u } = this.prog;
+    const gl = this.gl, unused = this.light.tex;
+    this.pass(this.prog, fbo, ow, oh,
+              [["uTr", g.tr.tex, gl.TEXTURE_2D_ARRAY], ["uL", this.light.tex],
+               ["uScale", g.scale ? g.scale.tex : unused], ["uTint", g.tint ? g.tint.tex : unused]],
+              { uTW: g.tw, uTH: g.th, uLW: this.lw, uDirect: (useSmooth ? 1 : 0) * this.size,
+                uBounce: 2 * this.size, uSize: this.size, uN: g.N, uRows: rows, uOW: ow, uQ8: g.q8 ? 1 : 0,
+                uTinted: g.tinted ? 1 : 0, uSplit: split ? 1 : 0 });
+  }
+
+  // One full-screen pass of program `prog` into framebuffer `fbo` (`ow` × `oh`): `textures` [uniform, texture,
+  // target (default TEXTURE_2D)] on units 0, 1, ...; `ints` the integer (and boolean) uniforms.
+  pass(prog, fbo, ow, oh, textures, ints) {
+    const gl = this.gl, { p, u } = prog;
     gl.bindFramebuffer(gl.FRAMEBUFFER, fbo);
     gl.viewport(0, 0, ow, oh);
     gl.disable(gl.DEPTH_TEST);
     gl.useProgram(p);
-    const bind = (unit, tex, name, target = gl.TEXTURE_2D) => {
+    textures.forEach(([name, tex, target = gl.TEXTURE_2D], unit) => {
       gl.activeTexture(gl.TEXTURE0 + unit);
       gl.bindTexture(target, tex);
       gl.uniform1i(u[name], unit);
-    };
-    bind(0, g.tr.tex, "uTr", gl.TEXTURE_2D_ARRAY);
-    bind(1, this.light.tex, "uL");
-    bind(2, g.scale ? g.scale.tex : this.light.tex, "uScale");
-    bind(3, g.tint ? g.tint.tex : this.light.tex, "uTint");
+    });
     gl.activeTexture(gl.TEXTURE0);
-    gl.uniform1i(u.uTW, g.tw);
-    gl.uniform1i(u.uTH, g.th);
-    gl.uniform1i(u.uLW, this.lw);
-    gl.uniform1i(u.uDirect, (useSmooth ? 1 : 0) * this.size);
-    gl.uniform1i(u.uBounce, 2 * this.size);
-    gl.uniform1i(u.uSize, this.size);
-    gl.uniform1i(u.uN, g.N);
-    gl.uniform1i(u.uRows, rows);
-    gl.uniform1i(u.uOW, ow);
-    gl.uniform1i(u.uQ8, g.q8 ? 1 : 0);
-    gl.uniform1i(u.uTinted, g.tinted ? 1 : 0);
-    gl.uniform1i(u.uSplit, split ? 1 : 0);
+    for (const [name, value] of Object.entries(ints)) gl.uniform1i(u[name], value);
     gl.bindVertexArray(this.vao);
     gl.drawArrays(gl.TRIANGLES, 0, 3);
     gl.bindVertexArray(null);
