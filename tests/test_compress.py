@@ -7,15 +7,19 @@ import numpy as np
 import pytest
 
 from allfreq import compress, relight
-from allfreq.precompute import Settings, precompute
+from allfreq.formats import load_scene
+from allfreq.precompute import Settings, _cluster_ordered, precompute
 from allfreq.prt import read_prt
 
 from conftest import run_cli
 
 #: float32 sums of at most (B + 1) × J = 5 × 64 float16 products against the float64 reference
 KERNEL_RTOL = 1e-5
-#: every weight and vector entry is float16 (relative rounding 2⁻¹¹ each): the rebuilt rows of a full-rank fit
-ROUND_TRIP_RTOL = 2e-3
+#: every weight and vector entry is stored in 8 bits (compress.QUANT_MAX): a weight within half a step, 1/254 of its
+#: cluster's largest weight on that vector, a value within half a step of its square root (a relative error of
+#: about 1/q, q up to 127). On these Gaussian rows a rebuilt row of 17 vectors is then off by about 1%: measured
+#: 0.9% (1.4% with linear steps for the values); bound with a 3× margin
+ROUND_TRIP_RTOL = 0.03
 
 
 def _rows(v=400, k=2, n=24, size=6 * 8 * 8, seed=0):
@@ -42,6 +46,26 @@ def test_kernel_matches_reference():
     np.testing.assert_allclose(got, ref, rtol=KERNEL_RTOL, atol=KERNEL_RTOL * np.abs(ref).max())
 
 
+def test_the_stored_arrays_are_8_bit_and_read_back_as_fitted():
+    """The file's arrays are 8-bit numbers and scales that give back the fitted float16 weights and values bit for
+    bit; a version 8 file's float16 arrays (no scales) are read as they are."""
+    index, value, pos, nrm, size = _rows()
+    cp = compress.fit(index, value.astype(np.float32), pos, nrm, size, cluster=64, basis=4, keep=64)
+    arrays = cp.to_arrays()
+    assert arrays["weights"].dtype == np.int8 and arrays["basis_value"].dtype == np.int8
+    assert np.abs(arrays["basis_value"]).max() == compress.QUANT_MAX  # each vector's largest value: a full step
+    back = compress.CPCA.from_arrays(arrays, size, cp.meta)
+    np.testing.assert_array_equal(back.weights.view(np.uint16), cp.weights.view(np.uint16))
+    np.testing.assert_array_equal(back.basis_value.view(np.uint16), cp.basis_value.view(np.uint16))
+    assert back.stored_nbytes == cp.stored_nbytes < cp.nbytes
+    v8 = {"labels": arrays["labels"], "weights": cp.weights, "basis_index": cp.basis_index,
+          "basis_value": cp.basis_value}
+    old = compress.CPCA.from_arrays(v8, size, cp.meta)
+    assert old.weight_scale is None and np.array_equal(old.weights, cp.weights)
+    with pytest.raises(ValueError, match="without their scales"):
+        compress.CPCA.from_arrays(v8 | {"weights": arrays["weights"]}, size, cp.meta)
+
+
 def test_full_rank_round_trip():
     """With as many vectors as a cluster has rows and every coefficient kept, the rows come back."""
     index, value, pos, nrm, size = _rows(v=96, n=12)
@@ -60,10 +84,30 @@ def knot_files(tmp_path_factory):
     cfg = dict(cube=16, terms=2, keep=48, brdf_resolution=16, refine="off", vis_cube=16, bounce_rays=64)
     scene = "builtin:torus_knot?vertices=3000"
     material = "roughconductor:alpha=0.3"
-    plain = precompute(scene, tmp / "plain.prt", Settings(**cfg), material=material, quiet=True)
     packed = precompute(scene, tmp / "cpca.prt", Settings(**cfg, compress="cpca", cpca_cluster=64),
                         material=material, quiet=True)
+    # the uncompressed twin of the same scene renumbered as --compress cpca renumbers it: the same chunks, so the
+    # bounce's rays (seeded by the chunk) are the same
+    renumbered, _ = _cluster_ordered(load_scene(scene, material), Settings(**cfg, cpca_cluster=64), [False])
+    plain = precompute(renumbered, tmp / "plain.prt", Settings(**cfg), quiet=True)
     return plain.path, packed.path
+
+
+def test_the_file_holds_the_input_vertices_cluster_by_cluster(knot_files):
+    """--compress cpca renumbers an object's vertices so that each cluster's are consecutive: the same vertices
+    (matched by position: the knot's are distinct) and frames, the same triangles in the same order."""
+    _, packed = knot_files
+    p = read_prt(packed)
+    mesh = load_scene("builtin:torus_knot?vertices=3000", "roughconductor:alpha=0.3").objects[0].mesh
+    a, b = mesh.vertices.astype(np.float32), p.vertices
+    ia, ib = np.lexsort(a.T[::-1]), np.lexsort(b.T[::-1])
+    np.testing.assert_array_equal(a[ia], b[ib])
+    perm = np.empty(len(b), dtype=np.int64)  # file vertex -> input vertex
+    perm[ib] = ia
+    np.testing.assert_array_equal(perm[p.faces], mesh.faces)
+    np.testing.assert_array_equal(p.normals, mesh.normals[perm].astype(np.float32))
+    np.testing.assert_array_equal(p.objects[0].cpca.order, np.arange(len(perm)))
+    assert np.all(np.diff(p.objects[0].cpca.labels()) >= 0)
 
 
 def test_file_round_trip(knot_files):
@@ -124,3 +168,27 @@ def test_bad_settings(capsys, tmp_path, flags):
     code, _, err = run_cli(["precompute", "builtin:sphere?vertices=200", "--out", str(out)] + flags, capsys)
     assert code == 2 and len(err.strip().splitlines()) == 1, err
     assert not out.exists()
+
+
+def test_a_refined_floor_keeps_its_order_and_the_rest_is_renumbered(tmp_path):
+    """A receiver the refinement splits (a 2-triangle floor) keeps its vertex order and gets its clusters from its
+    refined mesh; the sphere above it is numbered cluster by cluster. Both relight as their clusters say."""
+    toml = tmp_path / "s.toml"
+    toml.write_text('[[objects]]\nmesh = "builtin:ground?vertices=4&size=4"\nname = "floor"\n'
+                    'material = "diffuse:reflectance=0.5"\n'
+                    '[[objects]]\nmesh = "builtin:sphere?vertices=2000&radius=0.5"\nname = "ball"\n'
+                    'material = "roughconductor:alpha=0.3"\n')
+    p = precompute(toml, tmp_path / "s.prt", Settings(cube=8, terms=2, keep=32, brdf_resolution=16, bounces=0,
+                                                       vis_cube=8, max_vertices=4000, compress="cpca",
+                                                       cpca_cluster=32), quiet=True)
+    back = read_prt(p.path)
+    floor, ball = back.objects
+    assert floor.meta["vertex_count"] > 4  # refined
+    assert np.all(np.diff(ball.cpca.labels()) >= 0) and not np.all(np.diff(floor.cpca.labels()) >= 0)
+    light = relight.Lighting("builtin:sky?elevation=30", terms=200)
+    sc = relight.PRTScene(back)
+    got = sc.relight(light, visibility=False).t
+    for i, o in enumerate(back.objects):
+        sl = light.sparse_smooth(back.cube) if o.sharp else light.sparse(back.cube)
+        ref = compress.relight_reference(o.cpca, sl.dense().reshape(-1, 3))
+        np.testing.assert_allclose(got[i], ref, rtol=KERNEL_RTOL, atol=KERNEL_RTOL * np.abs(ref).max())

@@ -120,6 +120,10 @@ def test_embree_equals_bruteforce(knot):
     np.testing.assert_allclose(a.values, b.values, atol=1e-6)
 
 
+#: the reported energy is float16 as the file stores it (relative rounding up to 2⁻¹¹), on float32 sums (1e-5)
+ENERGY_RTOL = 2.0 ** -11 + 1e-5
+
+
 def test_energy_kept_is_at_least_reported(tmp_path, knot):
     sc, _ = knot
     out = precompute(sc, tmp_path / "k.prt", Settings(cube=8, terms=3, keep=48, brdf_resolution=16, bounces=0),
@@ -132,7 +136,7 @@ def test_energy_kept_is_at_least_reported(tmp_path, knot):
     coeffs = wavelet.haar2d(dense).reshape(len(sel), fac.terms, -1)
     kept = np.take_along_axis(coeffs, o.index[sel].astype(np.int64), axis=-1)
     frac = (kept**2).sum(-1) / (coeffs**2).sum(-1)
-    assert (frac >= o.energy[sel] * (1 - 1e-5)).all()
+    assert (frac >= o.energy[sel] * (1 - ENERGY_RTOL)).all()
 
 
 def test_prt_round_trip_and_info(tmp_path, capsys, knot):

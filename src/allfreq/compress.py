@@ -8,10 +8,13 @@ and in each cluster, for each BRDF term ``k``, the rows ``T_k(x, ·)`` are appro
 
     T_k(x, ·) ≈ μ_ck + Σ_b w_k,b(x) β_ck,b
 
-Each of those ``B + 1`` vectors keeps its :data:`KEEP` largest coefficients (index and float16 value), and the
-weights are refitted to the truncated vectors (least squares). Per vertex only the ``K × B`` float16 weights
-remain. A light change projects the light once per cluster onto its ``B + 1`` vectors and then, per vertex, sums
-``B`` products:
+Each of those ``B + 1`` vectors keeps its :data:`KEEP` largest coefficients, and the weights are refitted to the
+truncated vectors (least squares). Per vertex only the ``K × B`` weights remain. The file stores values and
+weights in 8 bits (:data:`QUANT_MAX` steps either side of zero), each vector's values and each cluster's weights
+on a vector with a scale of their own, the values on a square-root scale (:func:`_quantize`): half the bytes of
+float16, for 0.007 points of pixel error on the glossy knot of :data:`CLUSTER` (0.591 → 0.598% against the
+uncompressed render). In memory both are the stored numbers in float16. A light change projects the light once
+per cluster onto its ``B + 1`` vectors and then, per vertex, sums ``B`` products:
 
     t_k(x) = μ_ck · L + Σ_b w_k,b(x) (β_ck,b · L)
 
@@ -40,8 +43,8 @@ import numpy as np
 from .errors import SpecError
 from .transport import HALF_TABLE, NO_TINT
 
-__all__ = ["CHOICES", "CLUSTER", "BASIS", "KEEP", "CPCA", "fit", "cluster_vertices", "relight_cpca", "combine",
-           "relight_reference", "reconstruct", "compress_prt"]
+__all__ = ["CHOICES", "CLUSTER", "BASIS", "KEEP", "QUANT_MAX", "CPCA", "fit", "cluster_vertices", "relight_cpca",
+           "combine", "relight_reference", "reconstruct", "compress_prt"]
 
 CHOICES = ("none", "cpca")
 #: Vertices per cluster (about: ``⌈V / CLUSTER⌉`` clusters of equal size). On the 25k-vertex glossy knot
@@ -53,6 +56,9 @@ CLUSTER = 128
 BASIS = 8
 #: Coefficients kept of each of a cluster's B + 1 vectors (J).
 KEEP = 256
+#: Steps either side of zero of the stored 8-bit values and weights (int8, -127..127): a value is
+#: ``q · scale``, the scale its vector's largest magnitude over QUANT_MAX.
+QUANT_MAX = 127
 #: Weight of the unit normal against the position (over the object's largest extent) in the cluster features:
 #: 0.05 / 0.15 / 0.5 / 1.0 gave 0.83 / 0.76 / 0.85 / 1.16% on the knot above (256 / 8 / 256).
 NORMAL_WEIGHT = 0.15
@@ -68,15 +74,21 @@ class CPCA:
         The object's vertices sorted by cluster; cluster ``c`` holds ``order[starts[c]:starts[c+1]]``.
     starts : (C + 1,) int64
     weights : (V, K, B) float16
-        Each vertex's weights on its cluster's vectors (vertex order, not cluster order).
+        Each vertex's weights on its cluster's vectors (vertex order, not cluster order): ``q · weight_scale`` of
+        its cluster, ``q`` an 8-bit integer, where the scales are given.
     basis_index : (C, K, B + 1, J) uint16 or uint32
         Flat Haar indices of every cluster's mean (vector 0) and principal vectors; unused slots hold index 0 and
         value 0.
     basis_value : (C, K, B + 1, J) float16
+        ``q · value_scale`` of its vector, where the scales are given.
     size : int
         ``6 n²``: indices at or above it are bounce coefficients.
     meta : dict
         ``cluster``, ``basis``, ``keep``, ``clusters`` and ``error`` (:func:`fit`).
+    weight_scale : (C, K, B) float32 or None
+        Each cluster's scale of its weights on each vector (None: float16 weights, a version 8 file).
+    value_scale : (C, K, B + 1) float32 or None
+        Each vector's scale of its values (None: float16 values, a version 8 file).
     """
 
     order: np.ndarray
@@ -86,6 +98,8 @@ class CPCA:
     basis_value: np.ndarray
     size: int
     meta: dict[str, Any] = field(default_factory=dict)
+    weight_scale: np.ndarray | None = None
+    value_scale: np.ndarray | None = None
     _lengths: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
     _wc: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
@@ -128,9 +142,22 @@ class CPCA:
         lab[self.order] = np.repeat(np.arange(self.clusters, dtype=np.int32), np.diff(self.starts))
         return lab
 
+    @property
+    def stored_nbytes(self) -> int:
+        """The bytes of :meth:`to_arrays` (before the file's lossless compression)."""
+        return int(sum(a.nbytes for a in self.to_arrays().values()))
+
     def to_arrays(self) -> dict[str, np.ndarray]:
-        return {"labels": self.labels(), "weights": self.weights, "basis_index": self.basis_index,
-                "basis_value": self.basis_value}
+        """The arrays the file stores: labels, the 8-bit weights and values with their scales (float16 ones
+        where the scales are None)."""
+        out = {"labels": self.labels(), "basis_index": self.basis_index}
+        if self.weight_scale is None or self.value_scale is None:
+            return out | {"weights": self.weights, "basis_value": self.basis_value}
+        lab = out["labels"]
+        return out | {"weights": _requantize(self.weights, self.weight_scale[lab]),
+                      "weight_scale": self.weight_scale,
+                      "basis_value": _requantize(self.basis_value, self.value_scale[..., None], root=True),
+                      "value_scale": self.value_scale}
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray], size: int, meta: dict[str, Any]) -> CPCA:
@@ -140,9 +167,52 @@ class CPCA:
             raise ValueError(f"cluster labels beyond the {nc} clusters")
         order = np.argsort(lab, kind="stable").astype(np.int32)
         starts = np.concatenate([[0], np.cumsum(np.bincount(lab, minlength=nc))]).astype(np.int64)
-        return cls(order, starts, np.asarray(arrays["weights"], dtype=np.float16),
-                   np.asarray(arrays["basis_index"]), np.asarray(arrays["basis_value"], dtype=np.float16),
-                   int(size), dict(meta))
+        w, v = np.asarray(arrays["weights"]), np.asarray(arrays["basis_value"])
+        ws, vs = arrays.get("weight_scale"), arrays.get("value_scale")
+        if (ws is None) != (w.dtype != np.int8) or (vs is None) != (v.dtype != np.int8):
+            raise ValueError("8-bit weights or values without their scales")
+        if ws is not None:  # version 9: 8-bit numbers and their scales
+            ws, vs = np.asarray(ws, np.float32), np.asarray(vs, np.float32)
+            if ws.shape != (nc,) + w.shape[1:] or vs.shape != v.shape[:-1]:
+                raise ValueError("scales of the wrong shape")
+            w, v = _dequantize(w, ws[lab]), _dequantize(v, vs[..., None], root=True)
+        return cls(order, starts, np.asarray(w, dtype=np.float16), np.asarray(arrays["basis_index"]),
+                   np.asarray(v, dtype=np.float16), int(size), dict(meta), ws, vs)
+
+
+def _scale(x: np.ndarray, axis: int, root: bool = False) -> np.ndarray:
+    """float32 scales of ``x`` along ``axis`` (1 where all zero): its largest magnitude over :data:`QUANT_MAX`
+    (the weights' linear steps), or, with ``root``, the largest magnitude itself (the values' root steps)."""
+    s = (np.abs(x).max(axis=axis) / (1 if root else QUANT_MAX)).astype(np.float32)
+    return np.where(s > 0, s, np.float32(1.0))
+
+
+def _to_int8(x: np.ndarray, scale: np.ndarray, root: bool) -> np.ndarray:
+    u = np.asarray(x, np.float64) / scale
+    if root:  # q = ±QUANT_MAX √|u|
+        u = np.sign(u) * QUANT_MAX * np.sqrt(np.abs(u))
+    return np.clip(np.rint(u), -QUANT_MAX, QUANT_MAX).astype(np.int8)
+
+
+def _quantize(x: np.ndarray, scale: np.ndarray, root: bool = False) -> np.ndarray:
+    """``x`` as stored, in float16: 8-bit numbers ``q`` times ``scale`` (broadcast), or, with ``root``,
+    ``sign(q) (q / QUANT_MAX)² scale``. The root steps are finer near zero, where most of a vector's kept
+    coefficients lie: on the 25k glossy knot the linear ones added 0.08 points to the pixels' error against
+    float16 (0.591 → 0.672%), the root ones 0.007 (0.598%; a cube root 0.014)."""
+    return _dequantize(_to_int8(x, scale, root), scale, root)
+
+
+def _dequantize(q: np.ndarray, scale: np.ndarray, root: bool = False) -> np.ndarray:
+    f = q.astype(np.float32)
+    if root:  # sign(q) (q / QUANT_MAX)²
+        f = f * np.abs(f) / np.float32(QUANT_MAX * QUANT_MAX)
+    return (f * scale).astype(np.float16)
+
+
+def _requantize(x: np.ndarray, scale: np.ndarray, root: bool = False) -> np.ndarray:
+    """The 8-bit numbers of values :func:`_quantize` made (its float16 rounding, 2⁻¹¹, moves ``q`` by at most
+    127 · 2⁻¹¹ linearly and half that through the root: each rounds back to its ``q``)."""
+    return _to_int8(x.astype(np.float32), scale, root)
 
 
 def cluster_vertices(positions: np.ndarray, normals: np.ndarray, cluster: int = CLUSTER) -> np.ndarray:
@@ -183,7 +253,7 @@ def _top(vec: np.ndarray, keep: int) -> np.ndarray:
 
 
 def fit(index: np.ndarray, values: np.ndarray, positions: np.ndarray, normals: np.ndarray, size: int,
-        cluster: int = CLUSTER, basis: int = BASIS, keep: int = KEEP) -> CPCA:
+        cluster: int = CLUSTER, basis: int = BASIS, keep: int = KEEP, labels: np.ndarray | None = None) -> CPCA:
     """Clustered PCA of one object's rows.
 
     Parameters
@@ -195,19 +265,24 @@ def fit(index: np.ndarray, values: np.ndarray, positions: np.ndarray, normals: n
         ``6 n²`` (bounce coefficients sit at ``size + j``).
     cluster, basis, keep : int
         Vertices per cluster (at most), principal vectors B, coefficients J kept per vector.
+    labels : (V,) int array, optional
+        The clusters, where they are made already (:func:`cluster_vertices` of the same vertices); else made
+        here.
     """
     if cluster < 2 or basis < 1 or keep < 1:
         raise SpecError(f"--cpca {cluster},{basis},{keep}: clusters need 2 vertices or more, and at least one "
                         "vector and one coefficient")
     v, kk, _ = index.shape
-    labels = cluster_vertices(positions, normals, cluster)
+    labels = cluster_vertices(positions, normals, cluster) if labels is None else np.asarray(labels, np.int32)
     order = np.argsort(labels, kind="stable").astype(np.int32)
     nc = int(labels.max()) + 1 if v else 0
     starts = np.concatenate([[0], np.cumsum(np.bincount(labels, minlength=nc))]).astype(np.int64)
     idx_dtype = np.uint16 if 2 * size <= 65536 else np.uint32
     b_idx = np.zeros((nc, kk, basis + 1, keep), dtype=idx_dtype)
     b_val = np.zeros((nc, kk, basis + 1, keep), dtype=np.float16)
+    v_scale = np.ones((nc, kk, basis + 1), dtype=np.float32)
     weights = np.zeros((v, kk, basis), dtype=np.float16)
+    w_scale = np.ones((nc, kk, basis), dtype=np.float32)
     for c in range(nc):
         rows = order[starts[c]:starts[c + 1]]
         for k in range(kk):
@@ -223,14 +298,16 @@ def fit(index: np.ndarray, values: np.ndarray, positions: np.ndarray, normals: n
             for b, vec in enumerate(vecs):
                 j = _top(vec, keep)
                 b_idx[c, k, b, :j.size] = sup[j]
-                b_val[c, k, b, :j.size] = vec[j]
+                v_scale[c, k, b] = _scale(vec[j], 0, root=True) if j.size else 1.0
+                b_val[c, k, b, :j.size] = _quantize(vec[j], v_scale[c, k, b], root=True)
                 trunc[b, j] = b_val[c, k, b, :j.size].astype(np.float64)  # as stored
-            if len(vecs) > 1:  # weights refitted to the vectors as stored
+            if len(vecs) > 1:  # weights refitted to the vectors as stored, then stored in 8 bits
                 w = np.linalg.lstsq(trunc[1:].T, (x - trunc[0]).T, rcond=None)[0].T
-                weights[rows, k, :len(vecs) - 1] = w
+                w_scale[c, k, :len(vecs) - 1] = _scale(w, 0)
+                weights[rows, k, :len(vecs) - 1] = _quantize(w, w_scale[c, k, :len(vecs) - 1])
     return CPCA(order, starts, weights, b_idx, b_val, int(size),
                 {"scheme": "cpca", "cluster": int(cluster), "basis": int(basis), "keep": int(keep),
-                 "clusters": nc})
+                 "clusters": nc}, w_scale, v_scale)
 
 
 def reconstruct(cp: CPCA, rows: np.ndarray, k: int, width: int) -> np.ndarray:

@@ -77,6 +77,29 @@ class Mesh:
     def n_faces(self) -> int:
         return int(self.faces.shape[0])
 
+    def permuted(self, order: np.ndarray) -> Mesh:
+        """The same surface with its vertices renumbered: new vertex ``i`` is old vertex ``order[i]`` (every
+        per-vertex array follows, the faces are renumbered, the triangles and their order stay).
+
+        >>> import numpy as np
+        >>> m = Mesh(np.eye(3), np.array([[0, 1, 2]]), np.tile([0.0, 0, 1], (3, 1)), np.tile([1.0, 0, 0], (3, 1)))
+        >>> p = m.permuted(np.array([2, 0, 1]))
+        >>> bool(np.array_equal(p.vertices[p.faces], m.vertices[m.faces]))
+        True
+        """
+        order = np.asarray(order, dtype=np.int64)
+        if order.shape != (self.n_vertices,) or not np.array_equal(np.sort(order), np.arange(self.n_vertices)):
+            raise ValueError(f"a permutation of the {self.n_vertices} vertices is needed")
+        new_of = np.empty_like(order)
+        new_of[order] = np.arange(order.size)
+
+        def pick(a):
+            return None if a is None else a[order]
+
+        return Mesh(self.vertices[order], new_of[self.faces], self.normals[order], self.tangents[order],
+                    pick(self.uvs), self.name, self.content_hash, list(self.notes), pick(self.colors),
+                    pick(self.handedness))
+
     def transformed(self, matrix: np.ndarray) -> Mesh:
         """The mesh under the affine ``matrix`` (4×4): normals by the inverse transpose, tangents by the matrix."""
         m = np.asarray(matrix, dtype=np.float64)

@@ -876,6 +876,14 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
         cfg = replace(cfg, bounces=1 if sc.bounces is None else int(sc.bounces))
     n, keep = cfg.cube, cfg.keep
     eps = RAY_EPSILON * max(sc.diagonal, 1e-12)
+    scene_hash = sc.content_hash()  # of the input scene, before any renumbering or refinement
+    # a lone object is not refined (refine.LONE_OBJECTS: its own shadows gained nothing for 3.4-9x the time)
+    diagonal = sc.diagonal  # (a property over every vertex: once, not once an object)
+    coarse = [cfg.refine == "auto" and (len(sc.objects) > 1 or refine_mod.LONE_OBJECTS)
+              and refine_mod.is_coarse(o.mesh, diagonal) for o in sc.objects]
+    clusters: dict[int, np.ndarray] = {}
+    if cfg.compress == "cpca":  # each cluster's vertices consecutive, before anything is traced
+        sc, clusters = _cluster_ordered(sc, cfg, coarse)
     facs, tables, methods, colour = _factor_objects(sc, cfg)
     keep_of = [_object_keep(cfg, f.terms, t is not None) for f, t in zip(facs, tables, strict=True)]
     cut = _cutouts(sc)
@@ -883,14 +891,9 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     ray_geometry = (sc.vertices, sc.faces, cut)  # the direct passes trace the input triangles (the same surface)
     per_vertex = bytes_per_vertex(n, cfg.supersample, max(f.terms for f in facs), keep)
     chunk = max(1, min(cfg.chunk, (cfg.memory_mb * 1_000_000) // (2 * per_vertex)))  # two chunks in flight
-    scene_hash = sc.content_hash()  # of the input scene, before any refinement
     key = _run_key(scene_hash, cfg, chunk, eps)
     input_counts = [o.mesh.n_vertices for o in sc.objects]
     budget = cfg.max_vertices or sc.n_vertices + max(REFINE_EXTRA, sc.n_vertices // 4)
-    # a lone object is not refined (refine.LONE_OBJECTS: its own shadows gained nothing for 3.4-9x the time)
-    diagonal = sc.diagonal  # (a property over every vertex: once, not once an object)
-    coarse = [cfg.refine == "auto" and (len(sc.objects) > 1 or refine_mod.LONE_OBJECTS)
-              and refine_mod.is_coarse(o.mesh, diagonal) for o in sc.objects]
     if any(coarse):  # the uniform split of long edges: geometry only, before any transport
         sc = _presplit(sc, coarse, budget)
     work = []  # (object index, start, stop) in object-local vertex indices
@@ -1003,7 +1006,7 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
         run_time += b_time
         rays_all += b_rays
     if cfg.compress == "cpca":
-        _compress(sc, cfg, objects, quiet)
+        _compress(sc, cfg, objects, quiet, clusters)
     total_time = previous_time + run_time
     stats = _stats(objects, facs, cfg, runner, backend, time_s=total_time, wall_s=time.perf_counter() - t_start,
                    rays=rays_all, chunk=chunk, chunk_memory_mb=2 * chunk * per_vertex / 1e6,
@@ -1032,7 +1035,8 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     uvs, colors = geometry.get("uvs"), geometry.get("colors")
     return PRTFile(out, written, sc.vertices.astype(np.float32), sc.normals.astype(np.float32),
                    sc.tangents.astype(np.float32), sc.faces.astype(np.int32),
-                   [ObjectData(o["meta"], o["factorization"], o["index"], o["value"], o["scale"], o["energy"],
+                   [ObjectData(o["meta"], o["factorization"], o["index"], o["value"], o["scale"],
+                               np.asarray(o["energy"], np.float16).astype(np.float32),  # as stored
                                o["visibility"], o["brdf_table"], o["tint"], o["textures"], o["part_tables"],
                                o.get("cpca"))
                     for o in objects],
@@ -1041,9 +1045,29 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
                    None if geometry.get("handedness") is None else geometry["handedness"].astype(np.float32))
 
 
-def _compress(sc: Scene, cfg: Settings, objects: list[dict], quiet: bool) -> None:
+def _cluster_ordered(sc: Scene, cfg: Settings, coarse: list[bool]) -> tuple[Scene, dict[int, np.ndarray]]:
+    """``--compress cpca``: ``sc`` with each object's vertices renumbered cluster by cluster
+    (:func:`allfreq.compress.cluster_vertices`, :meth:`allfreq.mesh.Mesh.permuted`), and each renumbered object's
+    sorted cluster labels. A light change then writes a cluster's ``t`` rows front to back (at 1M vertices
+    ``compress.combine`` took 33 ms in the input's order and 24 ms in this one). Objects that the refinement may
+    split keep their order (their clusters are made from the refined mesh, :func:`_compress`)."""
+    meshes, labels = [], {}
+    for i, obj in enumerate(sc.objects):
+        m = obj.mesh
+        if not coarse[i] and m.n_vertices:
+            lab = compress_mod.cluster_vertices(m.vertices, m.normals, cfg.cpca_cluster)
+            order = np.argsort(lab, kind="stable")
+            m = m.permuted(order)
+            labels[i] = lab[order]
+        meshes.append(m)
+    return (_with_meshes(sc, meshes) if labels else sc), labels
+
+
+def _compress(sc: Scene, cfg: Settings, objects: list[dict], quiet: bool,
+              clusters: dict[int, np.ndarray] | None = None) -> None:
     """``--compress cpca``: every object's rows become its clusters' vectors and its vertices' weights
-    (:func:`allfreq.compress.fit`), in place; ``meta["compress"]`` records the settings, the clusters and the error
+    (:func:`allfreq.compress.fit`; ``clusters``: the labels of the objects :func:`_cluster_ordered` renumbered),
+    in place; ``meta["compress"]`` records the settings, the clusters and the error
     the compression adds to ``t`` under ``builtin:studio`` (:data:`COMPRESS_CHECK_LIGHT`; for an object with
     sharp lights, the smooth rest that its transport meets)."""
     from .envmap import load as load_env
@@ -1056,12 +1080,12 @@ def _compress(sc: Scene, cfg: Settings, objects: list[dict], quiet: bool) -> Non
     checks = {sharp: select((extract_cached(env).smooth if sharp else env).to_cube(n),
                             COMPRESS_CHECK_TERMS).dense().reshape(size, 3).astype(np.float32) for sharp in (0, 1)}
     bar = _progress(sc.n_vertices, quiet, 0, "compress [cpca]")
-    for obj, o in zip(sc.objects, objects, strict=True):
+    for i, (obj, o) in enumerate(zip(sc.objects, objects, strict=True)):
         check = checks[int(o["visibility"] is not None)]  # what its transport meets: the smooth rest, or all
         a, b = obj.vertex_range
         vals = dequantize(o["value"], o["scale"])
         cp = compress_mod.fit(o["index"], vals, sc.vertices[a:b], sc.normals[a:b], size, cfg.cpca_cluster,
-                              cfg.cpca_basis, cfg.cpca_keep)
+                              cfg.cpca_basis, cfg.cpca_keep, labels=(clusters or {}).get(i))
         tint = None if o["tint"] is None else o["tint"].astype(np.float32)
         exact = _rows_product(o["index"], vals, check, tint)
         approx = compress_mod.relight_cpca(cp, check, None, tint)

@@ -6,7 +6,7 @@ geometry without reading the transport, and reads transport blocks on demand. Ev
 the root metadata, so a tampered or truncated file is detected. The zip's own CRC-32 catches damaged members.
 Readers need nothing beyond ``zarr`` (or any Zarr v3 implementation plus ``zipfile``).
 
-Where an object's arrays are (version 8): each object's ``meta["arrays"]`` maps every array name below
+Where an object's arrays are (from version 8): each object's ``meta["arrays"]`` maps every array name below
 (``factor/light_maps``, ``transport/index``, ``textures/0``, …) to where it is stored:
 
 - a path ``shared/<sha256 prefix>``: the array itself, stored once for every object that holds it alike (the
@@ -39,12 +39,17 @@ Layout (by name)::
                                   Haar indices, ascending; with --bounces 1, an index 6 n² + j is bounce
                                   coefficient j (applied to the full environment, blurred, times the tint)
     objects/<i>/transport/value   (V_i, K_i, N_i) float16, or int8 with storage "q8"
-    objects/<i>/cpca/labels, weights, basis_index, basis_value   --compress cpca, in place of the transport's index
-                                  and value: (V_i,) int32 clusters, (V_i, K_i, B) float16 weights, (C, K_i, B + 1,
-                                  J) uint16 / float16 each cluster's mean and B vectors (allfreq.compress;
-                                  meta["compress"] holds cluster, basis, keep, clusters and error)
+    objects/<i>/cpca/labels, weights, weight_scale, basis_index, basis_value, value_scale   --compress cpca, in
+                                  place of the transport's index and value: (V_i,) int32 clusters, (V_i, K_i, B)
+                                  int8 weights (times their cluster's (C, K_i, B) float32 weight_scale), and each
+                                  cluster's mean and B vectors, (C, K_i, B + 1, J) uint16 indices and int8 values
+                                  q (sign(q) (q / 127)² times their vector's (C, K_i, B + 1) float32 value_scale,
+                                  its largest magnitude) (allfreq.compress;
+                                  meta["compress"] holds cluster, basis, keep, clusters and error); a version 8
+                                  file's weights and values are float16, with no scales
     objects/<i>/transport/scale   (V_i, K_i) float32  (q8 only: value = int8 / 127 · scale)
-    objects/<i>/transport/energy  (V_i, K_i) float32  fraction of each vector's energy that was kept
+    objects/<i>/transport/energy  (V_i, K_i) float16  fraction of each vector's energy that was kept (float32
+                                  before version 9)
     objects/<i>/transport/visibility  (V_i, 6 c² / 8) uint8   split glossy mode, objects with sharp lights only:
                                   visibility bits on a 6 × c × c cube, c = settings.vis_cube (conventions.md)
     objects/<i>/factor/brdf_table (N_HALF, N_DIFF, N_PHI, 3) float32   the same objects: the tabulated BRDF
@@ -83,14 +88,16 @@ __all__ = ["PRT_FORMAT", "PRT_VERSION", "legacy_spec", "write_prt", "read_prt", 
            "spec_text", "dequantize"]
 
 PRT_FORMAT = "allfreq.prt"
-PRT_VERSION = 8
+PRT_VERSION = 9
 #: Versions this reader accepts: 1 is version 2 without bounce coefficients (no ``bounce_tint`` arrays); 2 is
 #: version 3 without textures; 3 is version 4 without vertex colours (``geometry/colors``); 4 is version 5 whose
 #: ``plastic`` materials had the Lambertian diffuse part (read as ``coating = "none"``, :func:`legacy_spec`) and no
 #: colour parts; 5 is version 6 without normal and bump maps (textures of role ``normal``, ``bump`` and
 #: ``geometry/handedness``); 6 is version 7 without compressed transports (``objects/<i>/cpca``); 7 is version 8
-#: with every array at ``objects/<i>/<name>`` (no ``shared/`` or ``packed/`` arrays, no ``meta["arrays"]``).
-READABLE_VERSIONS = (1, 2, 3, 4, 5, 6, 7, 8)
+#: with every array at ``objects/<i>/<name>`` (no ``shared/`` or ``packed/`` arrays, no ``meta["arrays"]``); 8 is
+#: version 9 with float16 compressed weights and values (no ``cpca/weight_scale`` or ``cpca/value_scale``) and
+#: float32 energies.
+READABLE_VERSIONS = (1, 2, 3, 4, 5, 6, 7, 8, 9)
 
 
 def legacy_spec(spec: dict[str, Any], version: int) -> dict[str, Any]:
@@ -286,7 +293,7 @@ class PRTFile:
                 lines.append(
                     f"  {'':<17} compressed (cpca): {c['clusters']} clusters of ~{c['cluster']} vertices, "
                     f"{c['basis']} vectors a cluster and term, {c['keep']} coefficients a vector; "
-                    f"{o.cpca.nbytes / max(1, m['vertex_count']):.0f} bytes a vertex (rows: "
+                    f"{o.cpca.stored_nbytes / max(1, m['vertex_count']):.0f} bytes a vertex (rows: "
                     f"{c.get('rows_bytes', 0) / max(1, m['vertex_count']):.0f}); adds "
                     f"{100 * float(c.get('error', 0.0)):.2f}% to t under builtin:studio"
                     + (" (its smooth rest)" if o.sharp else ""))
@@ -339,7 +346,8 @@ class PRTFile:
 #: object's rows of the same name, dtype and trailing shape one after another in one array ``packed/<name>/<g>``,
 #: so a scene of many objects is a few arrays (issue 41: 1,000 objects were 10,000 arrays, 66 s of writing).
 PACKED = ("transport/index", "transport/value", "transport/energy", "transport/scale", "transport/visibility",
-          "transport/bounce_tint", "cpca/labels", "cpca/weights", "cpca/basis_index", "cpca/basis_value")
+          "transport/bounce_tint", "cpca/labels", "cpca/weights", "cpca/weight_scale", "cpca/basis_index",
+          "cpca/basis_value", "cpca/value_scale")
 #: Of those, the ones stored in blocks of ``chunk_vertices`` rows (a reader can take a vertex block alone).
 CHUNKED = ("transport/index", "transport/value", "transport/visibility", "transport/bounce_tint")
 
@@ -359,7 +367,7 @@ def _object_arrays(obj: dict[str, Any]) -> dict[str, np.ndarray]:
         out["transport/index"], out["transport/value"] = obj["index"], obj["value"]
     else:  # the clusters' vectors and the vertices' weights (allfreq.compress)
         out.update({f"cpca/{k}": a for k, a in obj["cpca"].to_arrays().items()})
-    out["transport/energy"] = np.asarray(obj["energy"], dtype=np.float32)
+    out["transport/energy"] = np.asarray(obj["energy"], dtype=np.float16)  # a diagnostic (info): 3 digits
     if obj.get("scale") is not None:
         out["transport/scale"] = np.asarray(obj["scale"], dtype=np.float32)
     if obj.get("visibility") is not None:
@@ -549,6 +557,7 @@ def _read_cpca(arrays: _Arrays, i: int, meta: dict, shape: tuple, cube: int):
 
     where = arrays.where
     got = {k: arrays.get(i, meta, f"cpca/{k}") for k in ("labels", "weights", "basis_index", "basis_value")}
+    got |= {k: a for k in ("weight_scale", "value_scale") if (a := arrays.get_opt(i, meta, f"cpca/{k}")) is not None}
     c = meta["compress"]
     w, bi = got["weights"], got["basis_index"]
     if (got["labels"].shape != shape[:1] or w.shape != tuple(shape) + (int(c["basis"]),)
@@ -616,7 +625,7 @@ def read_prt(path: str | os.PathLike, verify: bool = True) -> PRTFile:
                 fac.spec = legacy_spec(fac.spec, version)
                 facs[refs] = fac
             meta["material"] = legacy_spec(meta["material"], version)
-            energy = arrays.get(i, meta, "transport/energy")
+            energy = np.asarray(arrays.get(i, meta, "transport/energy"), dtype=np.float32)
             cpca = None
             if "compress" in meta:  # allfreq.compress: no rows, the clusters' vectors and the vertices' weights
                 cpca = _read_cpca(arrays, i, meta, energy.shape, n_cube)
