@@ -10,8 +10,9 @@ STAMP  := $(VENV)/.installed-$(shell cat pyproject.toml | cksum | cut -d' ' -f1)
 # empty cache (2026-12-24); pip where uv cannot
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip uv
-	$(VENV)/bin/uv pip install --quiet --python $(PY) -e '.[test]' || $(PY) -m pip install --quiet -e '.[test]'
+	$(PY) -m pip install --quiet --upgrade pip
+	{ $(PY) -m pip install --quiet uv && $(VENV)/bin/uv pip install --quiet --python $(PY) -e '.[test]'; } \
+	  || $(PY) -m pip install --quiet -e '.[test]'
 	@$(MAKE) --no-print-directory llvm
 	$(PY) -m allfreq._warmup
 	rm -f $(VENV)/.installed-*
