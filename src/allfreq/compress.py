@@ -56,8 +56,9 @@ CLUSTER = 128
 BASIS = 8
 #: Coefficients kept of each of a cluster's B + 1 vectors (J).
 KEEP = 256
-#: Steps either side of zero of the stored 8-bit values and weights (int8, -127..127): a value is
-#: ``q · scale``, the scale its vector's largest magnitude over QUANT_MAX.
+#: Steps either side of zero of the stored 8-bit values and weights (int8, -127..127): a weight is ``q · scale``
+#: (its cluster's largest weight on that vector over QUANT_MAX), a vector's value ``sign(q) (q / QUANT_MAX)² ·
+#: scale`` (the vector's largest magnitude).
 QUANT_MAX = 127
 #: Weight of the unit normal against the position (over the object's largest extent) in the cluster features:
 #: 0.05 / 0.15 / 0.5 / 1.0 gave 0.83 / 0.76 / 0.85 / 1.16% on the knot above (256 / 8 / 256).
@@ -80,7 +81,7 @@ class CPCA:
         Flat Haar indices of every cluster's mean (vector 0) and principal vectors; unused slots hold index 0 and
         value 0.
     basis_value : (C, K, B + 1, J) float16
-        ``q · value_scale`` of its vector, where the scales are given.
+        ``sign(q) (q / QUANT_MAX)² · value_scale`` of its vector, where the scales are given.
     size : int
         ``6 n²``: indices at or above it are bounce coefficients.
     meta : dict
@@ -198,7 +199,7 @@ def _quantize(x: np.ndarray, scale: np.ndarray, root: bool = False) -> np.ndarra
     """``x`` as stored, in float16: 8-bit numbers ``q`` times ``scale`` (broadcast), or, with ``root``,
     ``sign(q) (q / QUANT_MAX)² scale``. The root steps are finer near zero, where most of a vector's kept
     coefficients lie: on the 25k glossy knot the linear ones added 0.08 points to the pixels' error against
-    float16 (0.591 → 0.672%), the root ones 0.007 (0.598%; a cube root 0.014)."""
+    float16 (0.591 → 0.672%), the root ones 0.007 (0.598%; a power of 0.4 in place of the root, 0.014)."""
     return _dequantize(_to_int8(x, scale, root), scale, root)
 
 
