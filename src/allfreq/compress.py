@@ -145,8 +145,11 @@ class CPCA:
 
     @property
     def stored_nbytes(self) -> int:
-        """The bytes of :meth:`to_arrays` (before the file's lossless compression)."""
-        return int(sum(a.nbytes for a in self.to_arrays().values()))
+        """The bytes of :meth:`to_arrays` (before the file's lossless compression), from the shapes."""
+        if self.weight_scale is None or self.value_scale is None:  # float16, as held
+            return int(self.order.nbytes + self.weights.nbytes + self.basis_index.nbytes + self.basis_value.nbytes)
+        return int(self.order.nbytes + self.weights.size + self.basis_index.nbytes + self.basis_value.size
+                   + self.weight_scale.nbytes + self.value_scale.nbytes)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The arrays the file stores: labels, the 8-bit weights and values with their scales (float16 ones
@@ -155,7 +158,7 @@ class CPCA:
         if self.weight_scale is None or self.value_scale is None:
             return out | {"weights": self.weights, "basis_value": self.basis_value}
         lab = out["labels"]
-        return out | {"weights": _requantize(self.weights, self.weight_scale[lab]),
+        return out | {"weights": _per_vertex(_requantize, self.weights, self.weight_scale, lab, np.int8),
                       "weight_scale": self.weight_scale,
                       "basis_value": _requantize(self.basis_value, self.value_scale[..., None], root=True),
                       "value_scale": self.value_scale}
@@ -176,7 +179,7 @@ class CPCA:
             ws, vs = np.asarray(ws, np.float32), np.asarray(vs, np.float32)
             if ws.shape != (nc,) + w.shape[1:] or vs.shape != v.shape[:-1]:
                 raise ValueError("scales of the wrong shape")
-            w, v = _dequantize(w, ws[lab]), _dequantize(v, vs[..., None], root=True)
+            w, v = _per_vertex(_dequantize, w, ws, lab, np.float16), _dequantize(v, vs[..., None], root=True)
         return cls(order, starts, np.asarray(w, dtype=np.float16), np.asarray(arrays["basis_index"]),
                    np.asarray(v, dtype=np.float16), int(size), dict(meta), ws, vs)
 
@@ -188,8 +191,22 @@ def _scale(x: np.ndarray, axis: int, root: bool = False) -> np.ndarray:
     return np.where(s > 0, s, np.float32(1.0))
 
 
+#: Vertices a block where the weights meet their clusters' scales (:func:`_per_vertex`): a few MB of temporaries,
+#: not a float32 copy of every vertex's weights and scales (256 MB at 1M vertices, K = 4, B = 8).
+BLOCK = 1 << 16
+
+
+def _per_vertex(fn, x: np.ndarray, scale: np.ndarray, labels: np.ndarray, dtype) -> np.ndarray:
+    """``fn(x, scale[labels])`` for the ``(V, K, B)`` weights ``x`` and the ``(C, K, B)`` scales, in blocks of
+    :data:`BLOCK` vertices."""
+    out = np.empty(x.shape, dtype)
+    for a in range(0, x.shape[0], BLOCK):
+        out[a:a + BLOCK] = fn(x[a:a + BLOCK], scale[labels[a:a + BLOCK]])
+    return out
+
+
 def _to_int8(x: np.ndarray, scale: np.ndarray, root: bool) -> np.ndarray:
-    u = np.asarray(x, np.float64) / scale
+    u = np.asarray(x) / scale  # float64 from fit, float32 from _requantize
     if root:  # q = ±QUANT_MAX √|u|
         u = np.sign(u) * QUANT_MAX * np.sqrt(np.abs(u))
     return np.clip(np.rint(u), -QUANT_MAX, QUANT_MAX).astype(np.int8)

@@ -875,10 +875,10 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     if cfg.bounces is None:  # as the scene file asks (a Mitsuba integrator), one bounce where it does not say
         cfg = replace(cfg, bounces=1 if sc.bounces is None else int(sc.bounces))
     n, keep = cfg.cube, cfg.keep
-    eps = RAY_EPSILON * max(sc.diagonal, 1e-12)
+    diagonal = sc.diagonal  # (a property over every vertex: once, not once an object)
+    eps = RAY_EPSILON * max(diagonal, 1e-12)
     scene_hash = sc.content_hash()  # of the input scene, before any renumbering or refinement
     # a lone object is not refined (refine.LONE_OBJECTS: its own shadows gained nothing for 3.4-9x the time)
-    diagonal = sc.diagonal  # (a property over every vertex: once, not once an object)
     coarse = [cfg.refine == "auto" and (len(sc.objects) > 1 or refine_mod.LONE_OBJECTS)
               and refine_mod.is_coarse(o.mesh, diagonal) for o in sc.objects]
     clusters: dict[int, np.ndarray] = {}
