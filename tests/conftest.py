@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -172,6 +174,23 @@ SLOW = {
 #: Per-test timeouts past the default (pyproject.toml, 600 s): the report test may run every suite, or wait for
 #: the other worker's.
 TIMEOUTS = {"tests/test_bench.py::test_bench_quick_and_report": 1800}
+
+
+#: Under pytest-xdist (``make test``: two workers on the machine's two cores) each worker's numpy BLAS runs on one
+#: thread and the OpenMP threads of numba's kernels sleep while they wait instead of spinning: two processes that
+#: each spin on both cores slow each other down. Measured 2026-12-25, two processes side by side: an NMF of 200
+#: iterations 10.5 s each, 3.6 s with one BLAS thread (1.96 s alone); a numba kernel of 3,000 short parallel
+#: loops 41 s each, 27 s with ``OMP_WAIT_POLICY=passive`` (14 s alone, 14.9 passive). Set in the controller
+#: before the workers start, so that they (and the CLI runs they make) inherit it; a single-process run keeps the
+#: defaults.
+WORKER_ENVIRONMENT = {"OPENBLAS_NUM_THREADS": "1", "OMP_WAIT_POLICY": "passive"}
+
+
+def pytest_configure(config):
+    workers = getattr(config.option, "numprocesses", None)
+    if workers not in (None, 0, 1) and not os.environ.get("PYTEST_XDIST_WORKER"):
+        for key, value in WORKER_ENVIRONMENT.items():
+            os.environ.setdefault(key, value)
 
 
 def pytest_collection_modifyitems(config, items):

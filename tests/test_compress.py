@@ -142,6 +142,31 @@ def test_the_column_layout_relights_as_the_cluster_kernel(knot_files):
         np.testing.assert_allclose(cols, rows, rtol=KERNEL_RTOL, atol=KERNEL_RTOL * np.abs(rows).max())
 
 
+@pytest.mark.parametrize("tint", ["none", "untinted bounce", "one tint", "tint by vertex"])
+def test_the_folded_projections_sum_back_to_the_combined_t(tint):
+    """What the viewer's server side sends a page that holds the weights (compress.fold: the bounce half folded
+    into the direct one where the tint is one value for the object) and what the page sums from it
+    (compress.expand, in float64) give :func:`compress.combine`'s t: the same products in another order, float32
+    round-off. Folding halves the bytes where it can; a tint that varies by vertex keeps both halves."""
+    index, value, pos, nrm, size = _rows()
+    cp = compress.fit(index, value.astype(np.float32), pos, nrm, size, cluster=64, basis=4, keep=64)
+    nc, kk, nb1, _ = cp.basis_index.shape
+    rng = np.random.default_rng(2)
+    pd = rng.uniform(-1, 2, (nc * kk * nb1, 3)).astype(np.float32)
+    pb = None if tint == "none" else rng.uniform(-1, 1, pd.shape).astype(np.float32)
+    t = {"none": None, "untinted bounce": None,
+         "one tint": np.broadcast_to(rng.uniform(0.2, 1, (1, kk, 3)), (400, kk, 3)).astype(np.float32),
+         "tint by vertex": rng.uniform(0.2, 1, (400, kk, 3)).astype(np.float32)}[tint]
+    want = compress.combine(cp, pd, pb, t)
+    folded = compress.fold(cp, pd, pb, t)
+    assert folded.shape == (nc, kk, nb1, 2 if tint == "tint by vertex" else 1, 3)
+    assert (compress.one_tint(t) is not None) == (tint == "one tint")
+    got = compress.expand(cp.labels(), cp.weights, folded, t)
+    np.testing.assert_allclose(got, want, rtol=KERNEL_RTOL, atol=KERNEL_RTOL * np.abs(want).max())
+    got1 = compress.expand(cp.labels(), cp.weights, folded[:, :1], t)  # the first K' terms alone
+    np.testing.assert_allclose(got1, want[:, :1], rtol=KERNEL_RTOL, atol=KERNEL_RTOL * np.abs(want).max())
+
+
 #: The compression's added error in t under the studio on this 3,000-vertex knot, 64 vertices a cluster: measured
 #: 8-9% (coarse clusters: each holds 2% of the surface; the 25k knot at 128 is 5%), bound with a margin
 COARSE_T_ERROR = 0.12

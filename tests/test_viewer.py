@@ -19,7 +19,7 @@ import urllib.request
 import numpy as np
 import pytest
 
-from allfreq import relight, render
+from allfreq import compress, relight, render
 from allfreq.precompute import Settings, precompute
 from allfreq.viewer import Viewer, light_rotation, protocol, start_background
 from allfreq.viewer.protocol import Limits, ProtocolError, parse_message
@@ -36,13 +36,14 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--ena
 def test_light_message_defaults_are_filled():
     msg = parse_message('{"type": "light", "seq": 3}', LIMITS)
     assert msg == {"type": "light", "seq": 3, "env": 0, "yaw": 0.0, "pitch": 0.0, "terms": 200, "k": 4,
-                   "inset": False, "side": "server"}
+                   "inset": False, "side": "server", "clusters": False}
 
 
 @pytest.mark.parametrize("text, words", [
     ('{"type": "paint", "seq": 1}', "unknown message type"),
     ('{"type": "light", "seq": 1, "colour": 3}', "unknown field"),
     ('{"type": "light", "seq": 1, "yaw": 400}', "out of range"),
+    ('{"type": "light", "seq": 1, "clusters": 1}', "true or false"),
     ('{"type": "light", "seq": 1, "pitch": -91}', "out of range"),
     ('{"type": "light", "seq": 1, "yaw": NaN}', "out of range"),
     ('{"type": "light", "seq": 1, "terms": 0}', "out of range"),
@@ -907,6 +908,16 @@ def test_the_pages_lights_are_the_servers(browser, server):
     page.close()
 
 
+def _assert_page_t(page, getter: str, want: list[np.ndarray], tol: float, label: str) -> None:
+    """Every object's t as the page holds it (``window.allfreq[getter](i)``) against ``want``, relative to the
+    object's largest |t|."""
+    for i, w in enumerate(want):
+        got = np.array(page.evaluate(f"window.allfreq.{getter}({i})"), dtype=np.float64).reshape(w.shape)
+        dev = np.abs(got - w).max() / np.abs(w).max()
+        print(f"{label} object {i}: max |page - cpu| / max |t| = {dev:.2e}")
+        assert dev < tol, (i, dev)
+
+
 @pytest.mark.parametrize("case", ["K1-f16-plain", "K4-q8-bounce-sharp", "K1-f16-plain-layers",
                                   "K4-cpca-bounce-sharp"])
 def test_the_pages_gpu_relights_as_the_cpu_does(browser, tmp_path_factory, case):
@@ -941,11 +952,63 @@ def test_the_pages_gpu_relights_as_the_cpu_does(browser, tmp_path_factory, case)
                            "pitch: window.allfreq.state.pitch, terms: window.allfreq.state.terms})")
         msg = parse_message(json.dumps({"type": "light", "seq": 1, **st}), viewer.limits)
         cpu = scene.relight(viewer.lighting(msg), visibility=False)
-        for i in range(len(scene.objects)):
-            gpu = np.array(page.evaluate(f"window.allfreq.gpuT({i})"), dtype=np.float64).reshape(cpu.t[i].shape)
-            dev = np.abs(gpu - cpu.t[i]).max() / np.abs(cpu.t[i]).max()
-            print(f"{case} object {i}: max |gpu - cpu| / max |t| = {dev:.2e}")
-            assert dev < GPU_T_TOL, (i, dev)
+        _assert_page_t(page, "gpuT", cpu.t, GPU_T_TOL, case)
+        page.close()
+    finally:
+        stop()
+        viewer.close()
+
+
+#: The page's t summed from the server's float16 projections (protocol.js expandClusters: float32 sums, t rounded
+#: to float16 for the draw) against PRTScene.relight's float32 t, relative to the object's largest |t|: each
+#: projection is rounded to float16 once (2^-11 relative), and a vertex's t sums B + 1 of them with its weights
+#: (B = 4 here), where the weights do not cancel much: a few 2^-11. Measured below 4e-4.
+CLUSTER_T_TOL = 2e-3
+
+
+@pytest.mark.parametrize("tint", ["one tint", "tint by vertex"])
+def test_the_server_side_sends_a_compressed_objects_projections(browser, tmp_path_factory, tint):
+    """Issue 41's server side: a page that relights through the server (``?side=server``) holds the compressed
+    objects' labels and weights (``/api/weights/{i}``) and asks for ``"clusters"``. The server then sends the
+    light's projections on every cluster vector, ``(C, K, B + 1, H, 3)`` float16, where the relit t would be
+    ``(V, K, 3)``: the frame's bytes are counted exactly. H is 2 where the bounce tint varies by vertex (the
+    scene as precomputed: the knot's bounce sees the floor) and 1 where it is one value for the object (a lone
+    untextured object, set so here), folded into the direct half.
+    The page's t, summed from them, is ``PRTScene.relight``'s."""
+    tmp = tmp_path_factory.mktemp("clusters")
+    out = tmp / "s.prt"
+    precompute("builtin:demo?vertices=1500&floor=400", out,
+               Settings(cube=16, terms=4, keep=48, bounces=1, glossy="split", refine="off", compress="cpca",
+                        cpca_cluster=64, cpca_basis=4, cpca_keep=64), quiet=True)
+    viewer = Viewer(out)
+    scene = viewer.scene
+    # the knot's bounce sees the orange knot and the grey floor: its tint varies by vertex, as the floor's does
+    assert all(compress.one_tint(o.tint) is None for o in scene.objects)
+    if tint == "one tint":  # each object's first tint everywhere: a lone untextured object's bounce
+        for i, o in enumerate(scene.objects):
+            o.tint = np.ascontiguousarray(np.broadcast_to(o.tint[:1], o.tint.shape))
+            scene._tints[i] = np.ascontiguousarray(o.tint, dtype=np.float32)
+    url, stop = start_background(viewer)
+    try:
+        info = viewer.scene_info()["objects"]
+        halves = 2 if tint == "tint by vertex" else 1
+        assert all(o["cpca"]["halves"] == halves for o in info)
+        page = _open(browser, url + "?side=server")
+        _settle(page)
+        assert page.evaluate("window.allfreq.state.clusters") is True
+        st = page.evaluate("({env: window.allfreq.state.env, yaw: window.allfreq.state.yaw, "
+                           "pitch: window.allfreq.state.pitch, terms: window.allfreq.state.terms, "
+                           "k: window.allfreq.state.k})")
+        msg = parse_message(json.dumps({"type": "light", "seq": 1, **st}), viewer.limits)
+        cpu = scene.relight(viewer.lighting(msg), terms=msg["k"], visibility=False)
+        ks = [min(msg["k"], o.terms) for o in scene.objects]
+        sent = sum(o.cpca.clusters * k * o.cpca.basis_index.shape[2] * halves * 3 * 2
+                   for o, k in zip(scene.objects, ks, strict=True))
+        rows = sum(o.cpca.weights.shape[0] * k * 3 * 2 for o, k in zip(scene.objects, ks, strict=True))
+        stats = page.evaluate("window.allfreq.stats")
+        assert stats["bytes"] == protocol.HEADER.size + sent + 24 * cpu.sharp_count, (stats["bytes"], sent)
+        print(f"{tint}: {sent:,} bytes of projections against {rows:,} of t")
+        _assert_page_t(page, "clusterT", cpu.t, CLUSTER_T_TOL, tint)
         page.close()
     finally:
         stop()

@@ -44,7 +44,7 @@ from .errors import SpecError
 from .transport import HALF_TABLE, NO_TINT
 
 __all__ = ["CHOICES", "CLUSTER", "BASIS", "KEEP", "QUANT_MAX", "CPCA", "fit", "cluster_vertices", "relight_cpca",
-           "combine", "relight_reference", "reconstruct", "compress_prt"]
+           "combine", "relight_reference", "reconstruct", "compress_prt", "fold", "expand", "one_tint"]
 
 CHOICES = ("none", "cpca")
 #: Vertices per cluster (about: ``⌈V / CLUSTER⌉`` clusters of equal size). On the 25k-vertex glossy knot
@@ -476,6 +476,48 @@ def combine(cp: CPCA, proj_d: np.ndarray, proj_b: np.ndarray | None = None, tint
     _combine_cpca(cp.order, cp.starts, cp.cluster_weights(), pd, pb, kk, nb1,
                   NO_TINT if tint is None else np.ascontiguousarray(tint, np.float32), out)
     return out
+
+
+def one_tint(tint: np.ndarray | None) -> np.ndarray | None:
+    """``(K, 3)``: the bounce tint where it is one value for the whole object (an untextured material: every
+    vertex's ``tint (V, K, 3)`` row alike), else None (no tint, or one that varies by vertex)."""
+    if tint is None or not len(tint):
+        return None
+    first = tint[0]
+    return np.array(first, dtype=np.float32) if bool(np.all(tint == first)) else None
+
+
+def fold(cp: CPCA, proj_d: np.ndarray, proj_b: np.ndarray | None = None,
+         tint: np.ndarray | None = None) -> np.ndarray:
+    """The light's projections as a client that holds the weights sums them (the viewer's server side):
+    ``(C, K, B + 1, H, 3)`` float32, ``H = 1`` where the bounce half folds into the direct one (no bounce half, no
+    tint, or one tint for the whole object: ``proj_d + tint · proj_b``), ``H = 2`` (direct, bounce) where the tint
+    varies by vertex. ``proj_d``, ``proj_b`` as :func:`combine` takes them; :func:`expand` sums them back."""
+    nc, kk, nb1, _ = cp.basis_index.shape
+    pd = np.asarray(proj_d, dtype=np.float32).reshape(nc, kk, nb1, 1, 3)
+    if proj_b is None:
+        return np.ascontiguousarray(pd)
+    pb = np.asarray(proj_b, dtype=np.float32).reshape(nc, kk, nb1, 1, 3)
+    if tint is None:
+        return pd + pb
+    same = one_tint(tint)
+    if same is not None:
+        return pd + same[None, :, None, None, :] * pb
+    return np.concatenate([pd, pb], axis=3)
+
+
+def expand(labels: np.ndarray, weights: np.ndarray, folded: np.ndarray,
+           tint: np.ndarray | None = None) -> np.ndarray:
+    """``t (V, K', 3)`` float64 from :func:`fold`'s projections ``(C, K', B + 1, H, 3)`` (K' ≤ K terms), each
+    vertex's ``labels (V,)`` and ``weights (V, K, B)``, and with ``H = 2`` the ``tint (V, K, 3)``: in numpy, what
+    the page computes from the server's projections (tests)."""
+    kk = folded.shape[1]
+    p = folded[np.asarray(labels)].astype(np.float64)  # (V, K', B + 1, H, 3)
+    w = np.asarray(weights, dtype=np.float64)[:, :kk]
+    halves = p[:, :, 0] + np.einsum("vkb,vkbhc->vkhc", w, p[:, :, 1:])
+    if folded.shape[3] == 1:
+        return halves[:, :, 0]
+    return halves[:, :, 0] + np.asarray(tint, dtype=np.float64)[:, :kk] * halves[:, :, 1]
 
 
 def relight_cpca(cp: CPCA, light: np.ndarray, bounce_light: np.ndarray | None = None,

@@ -279,6 +279,9 @@ class Transfer:
     #: visibility of every sharp object ``(ΣV, J)`` with each object's rows
     groups: list[tuple] | None = None
     vis_all: tuple | None = None
+    #: With ``relight(..., clusters=True)``: each compressed object's projections ``(C, K, B + 1, H, 3)``
+    #: (:func:`allfreq.compress.fold`; None for the others)
+    projections: list[np.ndarray | None] | None = None
 
     @property
     def sharp_count(self) -> int:
@@ -615,7 +618,7 @@ class PRTScene:
         return sharp
 
     def relight(self, light: Lighting | wavelet.SparseLight, terms: int | None = None,
-                visibility: bool = True) -> Transfer:
+                visibility: bool = True, clusters: bool = False) -> Transfer:
         """``t_k = T_k · L`` for every vertex and term of every object.
 
         Parameters
@@ -628,6 +631,10 @@ class PRTScene:
         visibility : bool
             Look the sharp lights' visibility up at every vertex (``Transfer.vis``). The viewer passes False:
             its vertex shader does the same lookups in the bits itself.
+        clusters : bool
+            Leave compressed objects (``--compress cpca``) as the light's projections on their cluster vectors,
+            ``Transfer.projections[i]`` (:func:`allfreq.compress.fold`; their ``t[i]`` is then ``(0, K, 3)``): what
+            the viewer's server side sends to a page that holds the weights and sums them itself.
         """
         import time
 
@@ -654,10 +661,15 @@ class PRTScene:
             return dense[id(x)]
 
         compressed = [None] * len(self.objects)
+        projections: list[np.ndarray | None] = [None] * len(self.objects)
         for i, o in enumerate(self.objects):
             if o.cpca is None:
                 continue
-            if self.layout == "columns":  # the light's columns of the clusters' vectors, then each vertex's weights
+            if clusters:  # the projections alone: the page sums each vertex's weights (the viewer's server side)
+                pd, pb = self._cpca_projections(i, lights[i], bl)
+                projections[i] = compress_mod.fold(o.cpca, pd, pb, self._tints[i])
+                compressed[i] = np.zeros((0,) + o.cpca.weights.shape[1:2] + (3,), np.float32)
+            elif self.layout == "columns":  # the light's columns of the clusters' vectors, then each vertex's weights
                 pd, pb = self._cpca_projections(i, lights[i], bl)
                 compressed[i] = compress_mod.combine(o.cpca, pd, pb, self._tints[i])
             else:  # allfreq.compress: every vector's entries against the dense light, then the weights
@@ -711,12 +723,15 @@ class PRTScene:
         if terms is not None:
             out = [t[:, : max(1, min(terms, t.shape[1]))] for t in out]
             groups = [(t[:, : max(1, min(terms, t.shape[1]))], m) for t, m in groups]
+            projections = [None if p is None else p[:, : max(1, min(terms, p.shape[1]))] for p in projections]
         tr = Transfer(out, time.perf_counter() - t0, light_terms, vis,
                       None if sharp is None else sharp.directions, None if sharp is None else sharp.power, smooth)
         tr.groups, tr.vis_all = groups, vis_all
+        if clusters:
+            tr.projections = projections
         if any(o.frame_texture is not None for o in self.objects):
             tr.tail_moments = self.tail_moments(lights)
-        if smooth is not None and visibility and self.has_bounce:
+        if smooth is not None and visibility and self.has_bounce and not clusters:  # the occluders read t
             tr.occluder = self.occluders(tr)
         return tr
 

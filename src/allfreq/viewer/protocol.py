@@ -25,7 +25,9 @@ offset  type    field
 76      u32     kinds 1, 4: J, the number of sharp lights (split glossy mode); 0 otherwise
 ======  ======  =====================================================================================
 
-The payload follows as float16: kind 1, for every object in order, ``(V_i, K, 3)``, then ``J × 6`` float32 (not
+The payload follows as float16: kind 1, for every object in order, ``(V_i, K, 3)`` (with ``"clusters": true``
+in the request, a compressed object's light projections ``(C_i, K, B_i + 1, H_i, 3)`` in their place,
+:func:`allfreq.compress.fold`: the page sums its weights, ``/api/weights/{i}``), then ``J × 6`` float32 (not
 scaled): the sharp lights' world directions ``(J, 3)`` and powers ``(J, 3)`` (the page looks their visibility up
 in the vertices' bits, ``/api/visbits``), then, where an object has a lobe window (``--glossy lobe``:
 ``"lobe_window" > 0`` in the scene JSON), the smooth rest of the light on the bits' cube ``(6 c², 3)`` float32
@@ -156,7 +158,8 @@ def SCHEMAS(lim: Limits) -> dict[str, dict[str, tuple]]:  # noqa: N802 (a table,
     return {
         "light": {**light, "k": (lambda v: _integer("k", v, 1, lim.max_k), lim.max_k),
                   "inset": (lambda v: _boolean("inset", v), False),
-                  "side": (_side, "server")},
+                  "side": (_side, "server"),
+                  "clusters": (lambda v: _boolean("clusters", v), False)},
         "reference": {**light, "camera": (_camera, ...),
                       "width": (lambda v: _integer("width", v, 8, lim.max_width), ...),
                       "height": (lambda v: _integer("height", v, 8, lim.max_height), ...),

@@ -34,6 +34,10 @@ HTTP routes (everything the page needs; nothing else is served, no file is serve
   ``(V, K, B)`` float16 bits (padded to 4 bytes), the vectors' indices ``(C, K, B + 1, J)`` uint16 and values as
   float16 bits (padded to 4 bytes), then with flag 2 the tint ``(V, K, 3)`` float16. 409 when an index needs more
   than 16 bits (the page then relights through the server).
+- ``GET /api/weights/{i}`` compressed object ``i``'s labels and weights, for a page that relights through the
+  server and sums them itself (a light request with ``"clusters": true``): a 24-byte header (``b"AFW1"``, V, K,
+  C, B, flags u32: 2 tint) then the labels ``(V,)`` uint32, the weights ``(V, K, B)`` float16 bits (padded to 4
+  bytes), then with flag 2 the tint ``(V, K, 3)`` float16 (only where it varies by vertex: ``"halves": 2``).
 - ``GET /api/lightbase/{i}`` environment ``i``'s base cubes for the page's own light change (:meth:`Viewer.light_base`,
   ``static/envlight.js``): fetched once per environment, every light change then made in the page.
 - ``WS /ws`` light and reference requests (:mod:`allfreq.viewer.protocol`); a light request with
@@ -63,6 +67,7 @@ from urllib.parse import urlsplit
 import numpy as np
 from starlette.websockets import WebSocketDisconnect
 
+from .. import compress as compress_mod
 from .. import cubemap, envmap, normalmap, relight, viewside
 from .. import lights as lights_mod
 from ..errors import AllfreqError, InputError
@@ -198,7 +203,10 @@ class Viewer:
                             # --compress cpca: what the page's two passes hold (gpulight.js), else null
                             "cpca": None if o.cpca is None else {
                                 "clusters": o.cpca.clusters, "basis": int(o.cpca.weights.shape[2]),
-                                "keep": int(o.cpca.basis_index.shape[3])},
+                                "keep": int(o.cpca.basis_index.shape[3]),
+                                # the halves of a light change's projections (server side, "clusters"): 1 where
+                                # the bounce folds into the direct half (compress.fold), 2 where the tint varies
+                                "halves": _halves(o)},
                             "material": o.meta.get("material", {}), "sharp": bool(o.sharp),
                             "table": list(o.brdf_table.shape[:3]) if o.sharp else None,
                             "vis_cube": int(p.settings.get("vis_cube", 0)) if o.sharp else 0,
@@ -313,9 +321,13 @@ class Viewer:
         with self._env_lock:  # the environments' cube caches are shared between threads
             self.scene.prepare(light)  # every cube the relight meets, the blurred one included, in one pass
             sparse = light.sparse(self.n) if msg["inset"] else None
-        tr = self.scene.relight(light, terms=msg["k"], visibility=False)  # the page looks it up in the bits
+        # the page looks the sharp lights' visibility up in the bits; with "clusters" it holds the compressed
+        # objects' weights and sums them itself, so they are sent as their projections (compress.fold)
+        clusters = bool(msg.get("clusters")) and any(o.cpca is not None for o in self.scene.objects)
+        tr = self.scene.relight(light, terms=msg["k"], visibility=False, clusters=clusters)
+        arrays = tr.t if not clusters else [t if p is None else p for t, p in zip(tr.t, tr.projections, strict=True)]
         lights = (np.zeros((0, 3)), np.zeros((0, 3))) if not tr.sharp_count else (tr.light_dirs, tr.light_power)
-        frames = [protocol.pack_frame(KIND_TRANSFER, msg["seq"], tr.t, len(tr.t), msg["k"], dropped=dropped,
+        frames = [protocol.pack_frame(KIND_TRANSFER, msg["seq"], arrays, len(tr.t), msg["k"], dropped=dropped,
                                       started=t0, kernel_ms=1e3 * tr.seconds, terms=tr.light_terms,
                                       rotation=light.rotation, lights=lights, smooth=tr.smooth,
                                       moments=self.moments(light, tr.sharp_count > 0))]
@@ -421,6 +433,20 @@ class Viewer:
             parts.append(np.ascontiguousarray(o.tint, dtype="<f2").tobytes())
         return b"".join(parts)
 
+    def weights(self, i: int) -> bytes:
+        """Compressed object ``i``'s labels and weights for the page that sums them on the server side
+        (``/api/weights/{i}``, the module docstring)."""
+        o = self.scene.objects[i]
+        cp = o.cpca
+        v, k, b = cp.weights.shape
+        two = _halves(o) == 2
+        raw = np.ascontiguousarray(cp.weights.view("<u2")).tobytes()
+        parts = [b"AFW1", struct.pack("<IIIII", v, k, cp.clusters, b, 2 if two else 0),
+                 np.ascontiguousarray(cp.labels(), dtype="<u4").tobytes(), raw + b"\0" * (-len(raw) % 4)]
+        if two:
+            parts.append(np.ascontiguousarray(o.tint, dtype="<f2").tobytes())
+        return b"".join(parts)
+
     def reference_frame(self, msg: dict[str, Any], progress) -> bytes:
         """The brute-force frame (:func:`allfreq.render.reference`, per pixel) for a ``reference`` message."""
         from ..render import Camera, reference
@@ -490,6 +516,13 @@ class Viewer:
             data = await asyncio.get_running_loop().run_in_executor(None, self.transport, i)
             return Response(data, media_type="application/octet-stream")
 
+        async def weights(request):
+            i = request.path_params["i"]
+            if not 0 <= i < len(self.scene.objects) or self.scene.objects[i].cpca is None:
+                return Response("no such compressed object", status_code=404)
+            data = await asyncio.get_running_loop().run_in_executor(None, self.weights, i)
+            return Response(data, media_type="application/octet-stream")
+
         def per_environment(make):
             """A route over environment ``i``: ``make(i)`` in a worker thread, 404 for no such environment."""
             async def route(request):
@@ -514,7 +547,8 @@ class Viewer:
                   Route("/api/geometry", geometry), Route("/api/viewmaps", viewmaps),
                   Route("/api/brdftables", brdftables), Route("/api/visbits", visbits),
                   Route("/api/env/{i:int}", env), Route("/api/texture/{i:int}/{j:int}", texture),
-                  Route("/api/transport/{i:int}", transport), Route("/api/lightbase/{i:int}", lightbase),
+                  Route("/api/transport/{i:int}", transport), Route("/api/weights/{i:int}", weights),
+                  Route("/api/lightbase/{i:int}", lightbase),
                   WebSocketRoute("/ws", ws)]
         app = Starlette(routes=routes)
         if token is None:
@@ -527,6 +561,12 @@ class Viewer:
         self.closed = True
         self.relight_pool.shutdown(wait=False, cancel_futures=True)
         self.reference_pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _halves(o) -> int:
+    """The halves of compressed object ``o``'s projections on the server side (:func:`allfreq.compress.fold`): 2
+    where its bounce tint varies by vertex (a textured material), else 1."""
+    return 2 if o.tint is not None and compress_mod.one_tint(o.tint) is None else 1
 
 
 def _cpca_payload(o) -> bytes:

@@ -53,8 +53,76 @@ export function readLightFrame(buf, count) {
   return { lights, off };
 }
 
+// clusters: the page holds the compressed objects' weights (readWeights) and takes their light projections
 export const lightMessage = (st) => ({ type: "light", env: st.env, yaw: st.yaw, pitch: st.pitch, terms: st.terms,
-                                       k: st.k, inset: st.inset, side: st.side });
+                                       k: st.k, inset: st.inset, side: st.side,
+                                       ...(st.clusters && st.side === "server" ? { clusters: true } : {}) });
+
+// A compressed object's labels and weights (/api/weights/{i}: "AFW1", V, K, C, B, flags; allfreq.viewer.server)
+export function readWeights(buf) {
+  const dv = new DataView(buf);
+  if (dv.getUint32(0, true) !== 0x31574641) throw new Error("not a weights payload (AFW1)"); // "AFW1"
+  const [V, K, C, B, flags] = [4, 8, 12, 16, 20].map((o) => dv.getUint32(o, true));
+  const wBytes = V * K * B * 2, at = 24 + 4 * V + wBytes + ((4 - (wBytes % 4)) % 4);
+  return { V, K, C, B, lab: new Uint32Array(buf, 24, V), w: new Uint16Array(buf, 24 + 4 * V, V * K * B),
+           tint: flags & 2 ? new Uint16Array(buf, at, V * K * 3) : null, halves: flags & 2 ? 2 : 1 };
+}
+
+// float32 -> float16 bit pattern (round to nearest; subnormals kept, overflow to infinity)
+const F32 = new Float32Array(1), U32 = new Uint32Array(F32.buffer);
+export function toHalf(x) {
+  F32[0] = x;
+  const b = U32[0], s = (b >>> 16) & 0x8000, e = ((b >>> 23) & 0xff) - 112, m = b & 0x7fffff;
+  if (e >= 31) return ((b >>> 23) & 0xff) === 0xff && m ? s | 0x7e00 : s | 0x7c00;
+  if (e <= 0) {
+    if (e < -10) return s;
+    const mm = m | 0x800000, sh = 14 - e;
+    return s | ((mm >> sh) + ((mm >> (sh - 1)) & 1));
+  }
+  return (s | (e << 10) | (m >> 13)) + ((m >> 12) & 1);
+}
+
+// t (V, k, 3) of a compressed object from a transfer frame's projections (C, k, B + 1, H, 3) float16 bits and
+// its weights (readWeights), as allfreq.compress.expand: each vertex's cluster's mean projection plus its B
+// weighted ones, the bounce half (H = 2) times the vertex's tint. Returns the float16 bits of t / s and s, a
+// power of two that keeps them inside float16's range (the object's own scale, on top of the frame's).
+export function expandClusters(cw, src, k) {
+  const { V, K, B, lab, w, tint, halves } = cw, H = halves, step = 3 * H, stride = (B + 1) * step;
+  const P = new Float32Array(src.length);
+  for (let i = 0; i < src.length; i++) P[i] = HALF[src[i]];
+  const t = new Float32Array(V * k * 3);
+  for (let v = 0; v < V; v++) { // scalar sums: 3-4× faster in V8 than a small accumulator array
+    const c = lab[v];
+    for (let kk = 0; kk < k; kk++) {
+      let p = (c * k + kk) * stride;
+      const wb = (v * K + kk) * B, o = (v * k + kk) * 3;
+      let r = P[p], g = P[p + 1], bl = P[p + 2];
+      if (H === 1) {
+        for (let b = 0; b < B; b++) {
+          p += 3;
+          const wt = HALF[w[wb + b]];
+          r += wt * P[p]; g += wt * P[p + 1]; bl += wt * P[p + 2];
+        }
+      } else { // the bounce half after the direct one, tinted per vertex
+        let rb = P[p + 3], gb = P[p + 4], bb = P[p + 5];
+        for (let b = 0; b < B; b++) {
+          p += 6;
+          const wt = HALF[w[wb + b]];
+          r += wt * P[p]; g += wt * P[p + 1]; bl += wt * P[p + 2];
+          rb += wt * P[p + 3]; gb += wt * P[p + 4]; bb += wt * P[p + 5];
+        }
+        const tb = (v * K + kk) * 3;
+        r += HALF[tint[tb]] * rb; g += HALF[tint[tb + 1]] * gb; bl += HALF[tint[tb + 2]] * bb;
+      }
+      t[o] = r; t[o + 1] = g; t[o + 2] = bl;
+    }
+  }
+  let top = 0;
+  for (let i = 0; i < t.length; i++) { const a = Math.abs(t[i]); if (a > top) top = a; }
+  const s = top > 2 ** 15 ? 2 ** (Math.ceil(Math.log2(top)) - 15) : 1, inv = 1 / s, out = new Uint16Array(t.length);
+  for (let i = 0; i < t.length; i++) out[i] = toHalf(t[i] * inv);
+  return { bits: out, scale: s, t };
+}
 
 export const referenceMessage = (st, eye, width, height, cube) => ({
   type: "reference", env: st.env, yaw: st.yaw, pitch: st.pitch, terms: st.terms,

@@ -16,7 +16,7 @@ import { accumTarget, environmentTexture, imageTexture, objectTexture, programs,
 import { LightBase, ihaarCube } from "./envlight.js";
 import { GpuLight, gpuUnavailable } from "./gpulight.js";
 import { EMBEDDED, HALF, HEADER_BYTES, KIND_INSET, KIND_LIGHT, KIND_REFERENCE, KIND_TRANSFER, STATIC, fetchData, header,
-         lightMessage, readLightFrame, readLights, referenceMessage } from "./protocol.js";
+         expandClusters, lightMessage, readLightFrame, readLights, readWeights, referenceMessage } from "./protocol.js";
 
 const canvas = $("view");
 const MAX_K = 8;
@@ -78,6 +78,9 @@ function start() {
     // one, else the page measures both at load and keeps the faster. A static export has the page's side only.
     side: "server", sideAsked: STATIC ? "page" : new URLSearchParams(location.search).get("side") || "auto",
     gpu: null, lightBase: null, sideNote: "", waiter: null, choosing: !STATIC, localStale: false,
+    // the server side with compressed objects: the page holds their weights and the server sends the light's
+    // projections on their clusters (2 MB at 1M vertices against 24 MB of t), summed here (expandClusters)
+    clusters: false,
   };
 
   function setCamera(origin, target, fov) {
@@ -124,6 +127,22 @@ function start() {
         || "baseTex"] = up;
     }))));
     await setupGpu();
+    if (!st.gpu && !STATIC) await loadWeights();
+  }
+
+  // The compressed objects' labels and weights, for the server side (the page sums them: expandClusters).
+  async function loadWeights() {
+    const cpca = st.info.objects.map((o, i) => (o.cpca ? i : -1)).filter((i) => i >= 0);
+    // ?clusters=0: every vertex's t from the server, as for uncompressed objects (more bytes, no summing here:
+    // the faster choice over a loopback connection)
+    if (!cpca.length || new URLSearchParams(location.search).get("clusters") === "0") return;
+    try {
+      for (const i of cpca) st.objects[i].cw = readWeights(await fetchData(`/api/weights/${i}`));
+      st.clusters = true;
+    } catch (err) { // the server then sends t as for any object
+      api.stats.errors.push(`weights: ${err.message || err}`);
+      st.clusters = false;
+    }
   }
 
   // A lost WebGL context (a GPU reset, a driver update, too many pages on the GPU): nothing is drawn until the
@@ -295,10 +314,21 @@ function start() {
     const { b, scale } = h;
     let off = HEADER_BYTES;
     for (const o of st.objects) {
-      const k = Math.min(b, o.k), n = o.vertices * k * 3;
-      uploadTransfer(gl, o, new Uint16Array(buf, off, n), k, MAX_K);
+      const k = Math.min(b, o.k);
+      if (st.clusters && o.cw) { // its light projections (C, k, B + 1, H, 3): each vertex's weights summed here
+        const n = o.cw.C * k * (o.cw.B + 1) * o.cw.halves * 3;
+        const e = expandClusters(o.cw, new Uint16Array(buf, off, n), k);
+        uploadTransfer(gl, o, e.bits, k, MAX_K);
+        o.tScale = e.scale;
+        o.lastT = e.t;
+        off += n * 2;
+      } else {
+        const n = o.vertices * k * 3;
+        uploadTransfer(gl, o, new Uint16Array(buf, off, n), k, MAX_K);
+        o.tScale = 1;
+        off += n * 2;
+      }
       o.gpuT = false;
-      off += n * 2;
     }
     lightApplied(buf, h, arrived, off, scale);
   }
@@ -616,7 +646,7 @@ function start() {
     }
     gl.uniformMatrix4fv(u.uViewProj, false, vp.m);
     gl.uniform3fv(u.uEye, vp.e);
-    gl.uniform1f(u.uScale, o.gpuT ? 1 : st.scale);
+    gl.uniform1f(u.uScale, o.gpuT ? 1 : st.scale * (o.tScale ?? 1));
     if (tk) {
       gl.activeTexture(gl.TEXTURE5);
       gl.bindTexture(gl.TEXTURE_2D, tk.tex);
@@ -812,6 +842,8 @@ function start() {
   // milliseconds per frame, GPU work included (a one-pixel readPixels waits for it), over n frames: what
   // bounds the orbit frame rate
   api.gpuT = (i) => Array.from(st.gpu.readback(st.objects[i]));
+  // a compressed object's t as the page summed it from the server's projections (in the frame's scale)
+  api.clusterT = (i) => (st.objects[i].lastT ? Array.from(st.objects[i].lastT, (x) => x * st.scale) : null);
   api.timeDraw = (n) => {
     const azimuth = st.cam.azimuth;
     draw(); sync();
