@@ -167,6 +167,31 @@ def test_the_folded_projections_sum_back_to_the_combined_t(tint):
     np.testing.assert_allclose(got1, want[:, :1], rtol=KERNEL_RTOL, atol=KERNEL_RTOL * np.abs(want).max())
 
 
+def test_a_kept_transfer_is_not_written_over_by_the_next_light_change(knot_files):
+    """A light change writes a compressed object's t and the sharp lights' visibility into arrays kept from the
+    light change before (relight._Scratch: no fresh 48–64 MB to page in at 1M vertices), but never into one a
+    caller still holds: transfers kept side by side keep their own numbers, and an array let go is used again."""
+    _, packed = knot_files
+    sc = relight.PRTScene(packed)
+    l1, l2 = (relight.Lighting("builtin:studio", terms=200, rotation=relight.rotation(f"y:{a}")) for a in (10, 70))
+    a = sc.relight(l1)
+    assert a.vis is not None and a.vis[0].shape[1] > 0  # the sharp lights' visibility comes from the pool too
+    a_t, a_vis = a.t[0].copy(), a.vis[0].copy()
+    b = sc.relight(l2)
+    c = sc.relight(l1)
+    for x, y in ((a, b), (a, c), (b, c)):
+        assert not np.shares_memory(x.t[0], y.t[0]) and not np.shares_memory(x.vis[0], y.vis[0])
+    np.testing.assert_array_equal(a.t[0], a_t)
+    np.testing.assert_array_equal(a.vis[0], a_vis)
+    np.testing.assert_array_equal(c.t[0], a_t)  # the same light, the same numbers, in another array
+    assert not np.array_equal(b.t[0], a_t)
+    where = c.t[0].__array_interface__["data"][0]
+    del c, x, y
+    d = sc.relight(l2)
+    assert d.t[0].__array_interface__["data"][0] == where  # c's array, let go, is d's
+    np.testing.assert_array_equal(d.t[0], b.t[0])
+
+
 #: The compression's added error in t under the studio on this 3,000-vertex knot, 64 vertices a cluster: measured
 #: 8-9% (coarse clusters: each holds 2% of the surface; the 25k knot at 128 is 5%), bound with a margin
 COARSE_T_ERROR = 0.12

@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import math
 import os
+import sys
+import threading
 from dataclasses import dataclass
 
 import numba as nb
@@ -463,6 +465,37 @@ class _Columns:
         self.nbytes = self.ptr.nbytes + self.row.nbytes + self.val.nbytes
 
 
+#: ``sys.getrefcount`` of a :class:`_Scratch` array that nothing else holds: its list's entry, the loop's name, the
+#: call's argument.
+_FREE_REFS = 3
+
+
+class _Scratch:
+    """The arrays a light change writes whole (a compressed object's ``t``, the sharp lights' visibility ``(V,
+    J)``), kept for the next one: a new array of 48–64 MB is page-faulted in at each light change, 3 ms each at
+    1M vertices (measured 2026-12-25). An array is handed out again only when nothing else holds it or a view of
+    it (its reference count), so a :class:`Transfer` a caller keeps is never written over; two a use, so that
+    ``tr = scene.relight(light)`` in a loop takes them in turn."""
+
+    KEEP = 2
+
+    def __init__(self) -> None:
+        self._held: dict[object, list[np.ndarray]] = {}
+        self._lock = threading.Lock()
+
+    def get(self, key: object, shape: tuple[int, ...], dtype=np.float32) -> np.ndarray:
+        with self._lock:
+            arrays = self._held.setdefault(key, [])
+            for a in arrays:
+                if a.shape == shape and a.dtype == dtype and sys.getrefcount(a) <= _FREE_REFS:
+                    return a
+            fresh = np.empty(shape, dtype)
+            arrays.append(fresh)
+            if len(arrays) > self.KEEP:  # the oldest is let go (whoever holds it keeps it)
+                arrays.pop(0)
+            return fresh
+
+
 #: Rays a batch of the near-mirrors' occluder rays (:meth:`PRTScene._occluder_hits`): about 100 MB of
 #: temporaries a batch, whatever the object's size.
 OCCLUDER_CHUNK_RAYS = 1 << 20
@@ -505,6 +538,7 @@ class PRTScene:
         self._occ_plan: dict[tuple, list] = {}  # the occluders' gathers per group and material, per K and HIT_WINDOWS
         self._faces64 = np.ascontiguousarray(self.prt.faces, dtype=np.int64)
         self._hw: tuple | None = None  # the near-mirrors' windows at the occluders' hits (_hit_windows)
+        self._scratch = _Scratch()  # t of compressed objects and the lights' visibility, kept between light changes
 
     def show(self, environments=(), height: int = 480, **kw):
         """This scene's relightable viewer in a notebook (:func:`allfreq.show`: a widget with the light and the
@@ -671,7 +705,9 @@ class PRTScene:
                 compressed[i] = np.zeros((0,) + o.cpca.weights.shape[1:2] + (3,), np.float32)
             elif self.layout == "columns":  # the light's columns of the clusters' vectors, then each vertex's weights
                 pd, pb = self._cpca_projections(i, lights[i], bl)
-                compressed[i] = compress_mod.combine(o.cpca, pd, pb, self._tints[i])
+                v, kk = o.cpca.weights.shape[:2]
+                compressed[i] = compress_mod.combine(o.cpca, pd, pb, self._tints[i],
+                                                     out=self._scratch.get(("t", i), (v, kk, 3)))
             else:  # allfreq.compress: every vector's entries against the dense light, then the weights
                 compressed[i] = compress_mod.relight_cpca(o.cpca, dense_of(lights[i]),
                                                           None if bl is None else dense_of(bl), self._tints[i])
@@ -716,7 +752,8 @@ class PRTScene:
         if sharp is not None and visibility:
             bits, normals, cols = self._texel_bits()
             every = light_visibility(bits, int(self.prt.settings["vis_cube"]), normals, sharp.directions,
-                                     layout="texel") if bits.size else None
+                                     layout="texel", out=self._scratch.get("vis", (bits.shape[1], sharp.count))) \
+                if bits.size else None
             vis = [None if c is None else every[c[0]:c[1]] for c in cols]
             vis_all = (every, cols)
         smooth = self.lobe_light(light, sharp) if isinstance(light, Lighting) else None
