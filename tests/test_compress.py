@@ -20,6 +20,18 @@ KERNEL_RTOL = 1e-5
 #: about 1/q, q up to 127). On these Gaussian rows a rebuilt row of 17 vectors is then off by about 1%: measured
 #: 0.9% (1.4% with linear steps for the values); bound with a 3× margin
 ROUND_TRIP_RTOL = 0.03
+#: The weights pass reads the weights as the file stores them, ``q · scale`` (compress.CPCA.cluster_weights_q8);
+#: the numpy references, the rows kernel and the page read their float16 roundings, each within 2⁻¹² of it
+#: (relative), and a vertex's t sums B of them with its cluster's mean. Relative to the largest |t|: measured up
+#: to 2.8e-4 on these knots and rows (1.8e-4 on the 1M knot); bound with a 3.5× margin.
+HALF_WEIGHTS_RTOL = 1e-3
+
+
+def _close(got, want, rtol):
+    """``got`` against ``want`` within ``rtol`` of ``want``'s largest magnitude (printed: the measured share)."""
+    dev = float(np.abs(np.asarray(got, np.float64) - want).max() / np.abs(want).max())
+    print(f"max |got - want| / max |want| = {dev:.2e}")
+    assert dev <= rtol, dev
 
 
 def _rows(v=400, k=2, n=24, size=6 * 8 * 8, seed=0):
@@ -64,6 +76,16 @@ def test_the_stored_arrays_are_8_bit_and_read_back_as_fitted():
     assert old.weight_scale is None and np.array_equal(old.weights, cp.weights)
     with pytest.raises(ValueError, match="without their scales"):
         compress.CPCA.from_arrays(v8 | {"weights": arrays["weights"]}, size, cp.meta)
+    # the weights pass on either: the version 8 file's float16 weights as the numpy reference reads them, the
+    # version 9 file's 8-bit ones (q · scale) to their float16 rounding
+    light = np.random.default_rng(3).uniform(0, 1, (size, 3))
+    j = cp.basis_index.shape[-1]
+    idx, val = cp.basis_index.reshape(-1, j).astype(np.int64), cp.basis_value.reshape(-1, j).astype(np.float64)
+    pd = np.einsum("rj,rjc->rc", val * (idx < size), light[np.minimum(idx, size - 1)])  # the direct halves
+    pb = np.einsum("rj,rjc->rc", val * (idx >= size), light[np.maximum(idx - size, 0)])  # the bounce halves
+    ref = compress.relight_reference(cp, light)  # the bounce half meets the same light here
+    _close(compress.combine(old, pd, pb), ref, KERNEL_RTOL)
+    _close(compress.combine(back, pd, pb), ref, HALF_WEIGHTS_RTOL)
 
 
 def test_full_rank_round_trip():
@@ -125,13 +147,14 @@ def test_file_round_trip(knot_files):
     sl = light.sparse(p.cube)
     dense = relight.relight_dense(o, sl)
     t = relight.PRTScene(p).relight(sl).t[0]
-    np.testing.assert_allclose(t, dense, rtol=1e-4, atol=1e-4 * np.abs(dense).max())
+    _close(t, dense, HALF_WEIGHTS_RTOL)
 
 
 def test_the_column_layout_relights_as_the_cluster_kernel(knot_files):
     """The default layout reads only the light's columns of the cluster vectors (PRTScene._cpca_projections, then
-    compress.combine); the rows layout every vector entry against the dense light (compress.relight_cpca). Same
-    float16 products, summed in another order: float32 round-off, with the bounce half and its tint."""
+    compress.combine); the rows layout every vector entry against the dense light (compress.relight_cpca). The same
+    float16 vector values summed in another order, with the bounce half and its tint; the weights as stored (q ·
+    scale) against their float16 roundings (HALF_WEIGHTS_RTOL)."""
     _, packed = knot_files
     p = read_prt(packed)
     assert p.objects[0].tint is not None and int(p.objects[0].cpca.basis_index.max()) >= 6 * p.cube ** 2
@@ -139,7 +162,7 @@ def test_the_column_layout_relights_as_the_cluster_kernel(knot_files):
         light = relight.Lighting(spec, terms=200, rotation=relight.rotation("y:40"))
         rows = relight.PRTScene(p, layout="rows").relight(light).t[0]
         cols = relight.PRTScene(p, layout="columns").relight(light).t[0]
-        np.testing.assert_allclose(cols, rows, rtol=KERNEL_RTOL, atol=KERNEL_RTOL * np.abs(rows).max())
+        _close(cols, rows, HALF_WEIGHTS_RTOL)
 
 
 @pytest.mark.parametrize("tint", ["none", "untinted bounce", "one tint", "tint by vertex"])
@@ -161,10 +184,10 @@ def test_the_folded_projections_sum_back_to_the_combined_t(tint):
     folded = compress.fold(cp, pd, pb, t)
     assert folded.shape == (nc, kk, nb1, 2 if tint == "tint by vertex" else 1, 3)
     assert (compress.one_tint(t) is not None) == (tint == "one tint")
-    got = compress.expand(cp.labels(), cp.weights, folded, t)
-    np.testing.assert_allclose(got, want, rtol=KERNEL_RTOL, atol=KERNEL_RTOL * np.abs(want).max())
+    got = compress.expand(cp.labels(), cp.weights, folded, t)  # the float16 weights the page holds
+    _close(got, want, HALF_WEIGHTS_RTOL)
     got1 = compress.expand(cp.labels(), cp.weights, folded[:, :1], t)  # the first K' terms alone
-    np.testing.assert_allclose(got1, want[:, :1], rtol=KERNEL_RTOL, atol=KERNEL_RTOL * np.abs(want).max())
+    _close(got1, want[:, :1], HALF_WEIGHTS_RTOL)
 
 
 def test_a_kept_transfer_is_not_written_over_by_the_next_light_change(knot_files):
@@ -241,4 +264,4 @@ def test_a_refined_floor_keeps_its_order_and_the_rest_is_renumbered(tmp_path):
     for i, o in enumerate(back.objects):
         sl = light.sparse_smooth(back.cube) if o.sharp else light.sparse(back.cube)
         ref = compress.relight_reference(o.cpca, sl.dense().reshape(-1, 3))
-        np.testing.assert_allclose(got[i], ref, rtol=KERNEL_RTOL, atol=KERNEL_RTOL * np.abs(ref).max())
+        _close(got[i], ref, HALF_WEIGHTS_RTOL)

@@ -103,6 +103,7 @@ class CPCA:
     value_scale: np.ndarray | None = None
     _lengths: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
     _wc: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
+    _wq: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def lengths(self) -> np.ndarray:
         """``(C, K, B + 1)`` int32: each vector's entries up to its last nonzero value (the slots beyond it are the
@@ -127,6 +128,23 @@ class CPCA:
                 wc[a * kk * nb:b * kk * nb] = block.transpose(1, 2, 0).ravel()
             self._wc = wc
         return self._wc
+
+    def cluster_weights_q8(self) -> np.ndarray | None:
+        """``(V K B,)`` int8: the stored 8-bit weights ``q`` laid out as :meth:`cluster_weights` (``q ·
+        weight_scale`` of the cluster is the weight), made once; None without scales (float16 weights, a version 8
+        file). A quarter of the float32 layout's bytes, which is what the weights pass reads: at 1M vertices
+        12.5 against 17–26 ms (2026-12-25)."""
+        if self.weight_scale is None:
+            return None
+        if self._wq is None:
+            v, kk, nb = self.weights.shape
+            wq = np.empty(v * kk * nb, dtype=np.int8)
+            for c in range(self.clusters):
+                a, b = int(self.starts[c]), int(self.starts[c + 1])
+                block = _requantize(self.weights[self.order[a:b]], self.weight_scale[c])  # (n, K, B)
+                wq[a * kk * nb:b * kk * nb] = block.transpose(1, 2, 0).ravel()
+            self._wq = wq
+        return self._wq
 
     @property
     def clusters(self) -> int:
@@ -424,18 +442,20 @@ def _relight_cpca(order, starts, weights, b_idx, b_val, lengths, half, light, si
 
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def _combine_cpca(order, starts, wc, proj_d, proj_b, kk, nb1, tint, out):
+def _combine_cpca(order, starts, wq, wscale, proj_d, proj_b, kk, nb1, tint, out):
     """The second half of :func:`_relight_cpca` from projections made elsewhere: ``proj_d``, ``proj_b``
     ``(C K (B + 1), 3)`` float32, vector ``(c K + k)(B + 1) + b``'s dot product with the direct and bounce
-    lights; ``wc`` the weights cluster by cluster (:meth:`CPCA.cluster_weights`), so that the innermost loop runs
-    over a cluster's vertices, front to back."""
+    lights; ``wq`` the weights cluster by cluster (:meth:`CPCA.cluster_weights_q8`, int8, or
+    :meth:`CPCA.cluster_weights`, float32), so that the innermost loop runs over a cluster's vertices, front to
+    back; each cluster's scale on a vector ``wscale (C, K, B)`` (ones for float32 weights) is folded into that
+    vector's projection once, so that loop reads one byte a weight where the file's 8-bit weights are held."""
     nc = starts.size - 1
     nbv = nb1 - 1
     tinted = tint.shape[0] == out.shape[0]
     for c in nb.prange(nc):
         s0 = starts[c]
         n = starts[c + 1] - s0
-        acc = np.empty((kk, 6, n), dtype=np.float32)  # every term's sums, then each vertex's row written once
+        acc = np.empty((kk, 6, n), dtype=np.float32)
         for k in range(kk):
             r = (c * kk + k) * nb1
             for ch in range(3):
@@ -443,13 +463,15 @@ def _combine_cpca(order, starts, wc, proj_d, proj_b, kk, nb1, tint, out):
                 acc[k, 3 + ch, :] = proj_b[r, ch]
             for b in range(1, nb1):
                 base = (s0 * kk + k * n) * nbv + (b - 1) * n  # block [k][b - 1][q] of cluster c
-                w = wc[base:base + n]
+                w = wq[base:base + n]
+                s = wscale[c, k, b - 1]
                 for ch in range(3):
-                    pd = proj_d[r + b, ch]
-                    pb = proj_b[r + b, ch]
+                    pd = proj_d[r + b, ch] * s
+                    pb = proj_b[r + b, ch] * s
                     for q in range(n):
-                        acc[k, ch, q] += w[q] * pd
-                        acc[k, 3 + ch, q] += w[q] * pb
+                        x = np.float32(w[q])
+                        acc[k, ch, q] += x * pd
+                        acc[k, 3 + ch, q] += x * pb
         for q in range(n):
             v = order[s0 + q]
             for k in range(kk):
@@ -465,16 +487,24 @@ def combine(cp: CPCA, proj_d: np.ndarray, proj_b: np.ndarray | None = None, tint
             out: np.ndarray | None = None) -> np.ndarray:
     """``t (V, K, 3)`` float32 from the light's projections on every cluster vector: ``proj_d`` on their direct
     halves and ``proj_b`` on their bounce halves (zero where None), ``(C K (B + 1), 3)`` in the order of
-    :attr:`CPCA.basis_index` (the column layout of :class:`allfreq.relight.PRTScene` makes them; its result is
-    :func:`relight_cpca`'s, summed in another order)."""
+    :attr:`CPCA.basis_index` (the column layout of :class:`allfreq.relight.PRTScene` makes them). Its result is
+    :func:`relight_cpca`'s summed in another order, with the weights as the file stores them (``q ·
+    weight_scale``, :meth:`CPCA.cluster_weights_q8`) where :func:`relight_cpca` reads their float16 roundings
+    (2⁻¹² apart, relative)."""
     v, kk, _ = cp.weights.shape
     nb1 = cp.basis_index.shape[2]
     if out is None:
         out = np.empty((v, kk, 3), dtype=np.float32)
     pd = np.ascontiguousarray(proj_d, dtype=np.float32)
     pb = np.zeros_like(pd) if proj_b is None else np.ascontiguousarray(proj_b, dtype=np.float32)
-    _combine_cpca(cp.order, cp.starts, cp.cluster_weights(), pd, pb, kk, nb1,
-                  NO_TINT if tint is None else np.ascontiguousarray(tint, np.float32), out)
+    tn = NO_TINT if tint is None else np.ascontiguousarray(tint, np.float32)
+    wq = cp.cluster_weights_q8()
+    if wq is not None:
+        _combine_cpca(cp.order, cp.starts, wq, np.ascontiguousarray(cp.weight_scale, np.float32), pd, pb, kk, nb1,
+                      tn, out)
+    else:  # float16 weights (a version 8 file): their float32 copy, unscaled
+        _combine_cpca(cp.order, cp.starts, cp.cluster_weights(), np.ones((cp.clusters, kk, nb1 - 1), np.float32),
+                      pd, pb, kk, nb1, tn, out)
     return out
 
 
