@@ -159,6 +159,17 @@ SLOW = {
     "tests/test_mitsuba_plugins.py::test_a_checker_cut_out_casts_the_checkers_projection":
         "a refined precompute (14k vertices) and a per-pixel reference",
     "tests/test_viewer.py::test_the_page_draws_a_gltf_asset_with_all_its_maps": "a precompute and two pages",
+    # 2026-12-25: make test-fast at 2.6 min (pytest -n 2 -m "not slow" --durations: above about 4.5 s)
+    "tests/test_viewer.py::test_the_server_side_sends_a_compressed_objects_projections":
+        "a compressed precompute and a browser page each",
+    "tests/test_mitsuba_plugins.py::test_a_cut_out_plate_casts_its_holes_shadows_as_mitsuba":
+        "a cut-out precompute and Mitsuba's render",
+    "tests/test_mitsuba_plugins.py::test_a_directional_sun_alone_renders_as_mitsuba":
+        "a precompute and Mitsuba's render",
+    "tests/test_precompute.py::test_a_run_under_a_memory_cap_fits_in_chunks_and_not_in_one":
+        "two precomputes in child processes under a memory cap",
+    "tests/test_glossy.py::test_the_static_export_carries_a_lobe_file": "a lobe precompute and an export",
+    "tests/test_glossy.py::test_the_half_vector_lookup_is_the_table_lookup": "a glossy precompute's tables",
     "tests/test_glossy.py::test_the_lobe_window_meets_the_occluders_radiance_where_its_bits_are_blocked":
         "a lobe precompute with its bounce and a per-pixel reference with the bounce",
     # 2026-12-24 (evening): issue 43
