@@ -85,12 +85,15 @@ export function toHalf(x) {
 // t (V, k, 3) of a compressed object from a transfer frame's projections (C, k, B + 1, H, 3) float16 bits and
 // its weights (readWeights), as allfreq.compress.expand: each vertex's cluster's mean projection plus its B
 // weighted ones, the bounce half (H = 2) times the vertex's tint. Returns the float16 bits of t / s and s, a
-// power of two that keeps them inside float16's range (the object's own scale, on top of the frame's).
+// power of two that keeps them inside float16's range (the object's own scale, on top of the frame's), and t.
+// Its arrays are cw's own, made again only when k changes (72 MB at 1M vertices: not a new one each light change);
+// the bits are read before the next call (uploadTransfer copies them).
 export function expandClusters(cw, src, k) {
-  const { V, K, B, lab, w, tint, halves } = cw, H = halves, step = 3 * H, stride = (B + 1) * step;
+  const { V, K, B, lab, w, tint, halves } = cw, H = halves, stride = (B + 1) * 3 * H;
   const P = new Float32Array(src.length);
   for (let i = 0; i < src.length; i++) P[i] = HALF[src[i]];
-  const t = new Float32Array(V * k * 3);
+  if (!cw.t || cw.t.length !== V * k * 3) { cw.t = new Float32Array(V * k * 3); cw.bits = new Uint16Array(V * k * 3); }
+  const t = cw.t;
   for (let v = 0; v < V; v++) { // scalar sums: 3-4× faster in V8 than a small accumulator array
     const c = lab[v];
     for (let kk = 0; kk < k; kk++) {
@@ -119,7 +122,7 @@ export function expandClusters(cw, src, k) {
   }
   let top = 0;
   for (let i = 0; i < t.length; i++) { const a = Math.abs(t[i]); if (a > top) top = a; }
-  const s = top > 2 ** 15 ? 2 ** (Math.ceil(Math.log2(top)) - 15) : 1, inv = 1 / s, out = new Uint16Array(t.length);
+  const s = top > 2 ** 15 ? 2 ** (Math.ceil(Math.log2(top)) - 15) : 1, inv = 1 / s, out = cw.bits;
   for (let i = 0; i < t.length; i++) out[i] = toHalf(t[i] * inv);
   return { bits: out, scale: s, t };
 }

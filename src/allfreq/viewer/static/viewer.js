@@ -320,7 +320,6 @@ function start() {
         const e = expandClusters(o.cw, new Uint16Array(buf, off, n), k);
         uploadTransfer(gl, o, e.bits, k, MAX_K);
         o.tScale = e.scale;
-        o.lastT = e.t;
         off += n * 2;
       } else {
         const n = o.vertices * k * 3;
@@ -843,7 +842,7 @@ function start() {
   // bounds the orbit frame rate
   api.gpuT = (i) => Array.from(st.gpu.readback(st.objects[i]));
   // a compressed object's t as the page summed it from the server's projections (in the frame's scale)
-  api.clusterT = (i) => (st.objects[i].lastT ? Array.from(st.objects[i].lastT, (x) => x * st.scale) : null);
+  api.clusterT = (i) => (st.objects[i].cw?.t ? Array.from(st.objects[i].cw.t, (x) => x * st.scale) : null);
   api.timeDraw = (n) => {
     const azimuth = st.cam.azimuth;
     draw(); sync();
