@@ -465,9 +465,16 @@ class _Columns:
         self.nbytes = self.ptr.nbytes + self.row.nbytes + self.val.nbytes
 
 
-#: ``sys.getrefcount`` of a :class:`_Scratch` array that nothing else holds: its list's entry, the loop's name, the
-#: call's argument.
-_FREE_REFS = 3
+def _free_refs() -> int:
+    """``sys.getrefcount`` of an array that nothing else holds, seen as :meth:`_Scratch.get` sees one (its list's
+    entry, the loop's name, the call's argument: 3 in CPython 3.11), measured on this interpreter."""
+    held = [np.empty(1)]
+    for a in held:
+        return sys.getrefcount(a)
+    return 0
+
+
+_FREE_REFS = _free_refs()
 
 
 class _Scratch:
