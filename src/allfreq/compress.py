@@ -514,6 +514,8 @@ def one_tint(tint: np.ndarray | None) -> np.ndarray | None:
     if tint is None or not len(tint):
         return None
     first = tint[0]
+    if not np.array_equal(tint[:64], np.broadcast_to(first, tint[:64].shape)):  # most varying tints end here
+        return None
     return np.array(first, dtype=np.float32) if bool(np.all(tint == first)) else None
 
 
@@ -522,7 +524,9 @@ def fold(cp: CPCA, proj_d: np.ndarray, proj_b: np.ndarray | None = None,
     """The light's projections as a client that holds the weights sums them (the viewer's server side):
     ``(C, K, B + 1, H, 3)`` float32, ``H = 1`` where the bounce half folds into the direct one (no bounce half, no
     tint, or one tint for the whole object: ``proj_d + tint · proj_b``), ``H = 2`` (direct, bounce) where the tint
-    varies by vertex. ``proj_d``, ``proj_b`` as :func:`combine` takes them; :func:`expand` sums them back."""
+    varies by vertex. ``proj_d``, ``proj_b`` as :func:`combine` takes them; :func:`expand` sums them back.
+    ``tint`` is ``(V, K, 3)``, looked through for one value (:func:`one_tint`), or that value ``(K, 3)`` itself
+    (a caller that relights often finds it once)."""
     nc, kk, nb1, _ = cp.basis_index.shape
     pd = np.asarray(proj_d, dtype=np.float32).reshape(nc, kk, nb1, 1, 3)
     if proj_b is None:
@@ -530,7 +534,7 @@ def fold(cp: CPCA, proj_d: np.ndarray, proj_b: np.ndarray | None = None,
     pb = np.asarray(proj_b, dtype=np.float32).reshape(nc, kk, nb1, 1, 3)
     if tint is None:
         return pd + pb
-    same = one_tint(tint)
+    same = tint if tint.ndim == 2 else one_tint(tint)
     if same is not None:
         return pd + same[None, :, None, None, :] * pb
     return np.concatenate([pd, pb], axis=3)

@@ -546,6 +546,7 @@ class PRTScene:
         self._faces64 = np.ascontiguousarray(self.prt.faces, dtype=np.int64)
         self._hw: tuple | None = None  # the near-mirrors' windows at the occluders' hits (_hit_windows)
         self._scratch = _Scratch()  # t of compressed objects and the lights' visibility, kept between light changes
+        self._fold_tints: dict[int, np.ndarray | None] = {}  # what compress.fold takes, per object (cluster_halves)
 
     def show(self, environments=(), height: int = 480, **kw):
         """This scene's relightable viewer in a notebook (:func:`allfreq.show`: a widget with the light and the
@@ -647,6 +648,21 @@ class PRTScene:
                                   col.parts, col.tile_start, above, NO_TINT.reshape(0, 3))
         return pd, pb
 
+    def _fold_tint(self, i: int) -> np.ndarray | None:
+        """Object ``i``'s bounce tint as :func:`allfreq.compress.fold` takes it: its one value ``(K, 3)`` where
+        every vertex has the same (looked for once, not at each light change), else the ``(V, K, 3)`` tints."""
+        if i not in self._fold_tints:
+            tint = self._tints[i]
+            same = compress_mod.one_tint(tint)
+            self._fold_tints[i] = same if same is not None else tint
+        return self._fold_tints[i]
+
+    def cluster_halves(self, i: int) -> int:
+        """The halves ``H`` of compressed object ``i``'s projections with ``relight(..., clusters=True)``: 2 where
+        its bounce tint varies by vertex (it sees objects of other colours, or a texture), else 1."""
+        ft = self._fold_tint(i)
+        return 2 if ft is not None and ft.ndim == 3 else 1
+
     def prepare(self, light: Lighting) -> lights_mod.SharpLights | None:
         """Make the cubes :meth:`relight` needs from ``light``, in one pass (:meth:`Lighting.prepare`); returns
         its sharp lights when an object has them to meet (None otherwise). The viewer's server calls it under
@@ -708,7 +724,7 @@ class PRTScene:
                 continue
             if clusters:  # the projections alone: the page sums each vertex's weights (the viewer's server side)
                 pd, pb = self._cpca_projections(i, lights[i], bl)
-                projections[i] = compress_mod.fold(o.cpca, pd, pb, self._tints[i])
+                projections[i] = compress_mod.fold(o.cpca, pd, pb, self._fold_tint(i))
                 compressed[i] = np.zeros((0,) + o.cpca.weights.shape[1:2] + (3,), np.float32)
             elif self.layout == "columns":  # the light's columns of the clusters' vectors, then each vertex's weights
                 pd, pb = self._cpca_projections(i, lights[i], bl)

@@ -67,7 +67,6 @@ from urllib.parse import urlsplit
 import numpy as np
 from starlette.websockets import WebSocketDisconnect
 
-from .. import compress as compress_mod
 from .. import cubemap, envmap, normalmap, relight, viewside
 from .. import lights as lights_mod
 from ..errors import AllfreqError, InputError
@@ -193,7 +192,8 @@ class Viewer:
                       "fov": 40.0}
         lo, hi = p.vertices.min(axis=0), p.vertices.max(axis=0)
         objects = []
-        for o, coarse, window in zip(self.scene.objects, self.coarse(), self.scene.lobe_windows(), strict=True):
+        for i, (o, coarse, window) in enumerate(zip(self.scene.objects, self.coarse(), self.scene.lobe_windows(),
+                                                    strict=True)):
             a, b = o.meta["vertex_range"]
             fa, fb = o.meta["face_range"]
             vm = o.factorization.view_maps
@@ -206,7 +206,7 @@ class Viewer:
                                 "keep": int(o.cpca.basis_index.shape[3]),
                                 # the halves of a light change's projections (server side, "clusters"): 1 where
                                 # the bounce folds into the direct half (compress.fold), 2 where the tint varies
-                                "halves": _halves(o)},
+                                "halves": self.scene.cluster_halves(i)},
                             "material": o.meta.get("material", {}), "sharp": bool(o.sharp),
                             "table": list(o.brdf_table.shape[:3]) if o.sharp else None,
                             "vis_cube": int(p.settings.get("vis_cube", 0)) if o.sharp else 0,
@@ -439,7 +439,7 @@ class Viewer:
         o = self.scene.objects[i]
         cp = o.cpca
         v, k, b = cp.weights.shape
-        two = _halves(o) == 2
+        two = self.scene.cluster_halves(i) == 2
         raw = np.ascontiguousarray(cp.weights.view("<u2")).tobytes()
         parts = [b"AFW1", struct.pack("<IIIII", v, k, cp.clusters, b, 2 if two else 0),
                  np.ascontiguousarray(cp.labels(), dtype="<u4").tobytes(), raw + b"\0" * (-len(raw) % 4)]
@@ -561,12 +561,6 @@ class Viewer:
         self.closed = True
         self.relight_pool.shutdown(wait=False, cancel_futures=True)
         self.reference_pool.shutdown(wait=False, cancel_futures=True)
-
-
-def _halves(o) -> int:
-    """The halves of compressed object ``o``'s projections on the server side (:func:`allfreq.compress.fold`): 2
-    where its bounce tint varies by vertex (a textured material), else 1."""
-    return 2 if o.tint is not None and compress_mod.one_tint(o.tint) is None else 1
 
 
 def _cpca_payload(o) -> bytes:
