@@ -120,13 +120,7 @@ class CPCA:
         front to back (``4 K B`` bytes a vertex in memory). At 1M vertices the float16 weights gathered a vertex
         at a time took 65 ms of a 120 ms light change, and a ``(K, B, V)`` layout 37 ms (32 strided streams)."""
         if self._wc is None:
-            v, kk, nb = self.weights.shape
-            wc = np.empty(v * kk * nb, dtype=np.float32)
-            for c in range(self.clusters):
-                a, b = int(self.starts[c]), int(self.starts[c + 1])
-                block = self.weights[self.order[a:b]].astype(np.float32)  # (n, K, B) -> [k][b][q]
-                wc[a * kk * nb:b * kk * nb] = block.transpose(1, 2, 0).ravel()
-            self._wc = wc
+            self._wc = self._by_cluster(np.float32, lambda c, w: w.astype(np.float32))
         return self._wc
 
     def cluster_weights_q8(self) -> np.ndarray | None:
@@ -137,14 +131,18 @@ class CPCA:
         if self.weight_scale is None:
             return None
         if self._wq is None:
-            v, kk, nb = self.weights.shape
-            wq = np.empty(v * kk * nb, dtype=np.int8)
-            for c in range(self.clusters):
-                a, b = int(self.starts[c]), int(self.starts[c + 1])
-                block = _requantize(self.weights[self.order[a:b]], self.weight_scale[c])  # (n, K, B)
-                wq[a * kk * nb:b * kk * nb] = block.transpose(1, 2, 0).ravel()
-            self._wq = wq
+            self._wq = self._by_cluster(np.int8, lambda c, w: _requantize(w, self.weight_scale[c]))
         return self._wq
+
+    def _by_cluster(self, dtype, convert) -> np.ndarray:
+        """``(V K B,)``: ``convert(c, weights of cluster c (n, K, B))`` of every cluster, each as its block
+        ``[k][b][q]`` at ``starts[c] K B``."""
+        v, kk, nb = self.weights.shape
+        out = np.empty(v * kk * nb, dtype=dtype)
+        for c in range(self.clusters):
+            a, b = int(self.starts[c]), int(self.starts[c + 1])
+            out[a * kk * nb:b * kk * nb] = convert(c, self.weights[self.order[a:b]]).transpose(1, 2, 0).ravel()
+        return out
 
     @property
     def clusters(self) -> int:
