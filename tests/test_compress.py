@@ -110,7 +110,8 @@ def knot_files(tmp_path_factory):
                         material=material, quiet=True)
     # the uncompressed twin of the same scene renumbered as --compress cpca renumbers it: the same chunks, so the
     # bounce's rays (seeded by the chunk) are the same
-    renumbered, _ = _cluster_ordered(load_scene(scene, material), Settings(**cfg, cpca_cluster=64), [False])
+    renumbered, _ = _cluster_ordered(load_scene(scene, material), Settings(**cfg, cpca_cluster=64), [False],
+                                     [True])
     plain = precompute(renumbered, tmp / "plain.prt", Settings(**cfg), quiet=True)
     return plain.path, packed.path
 
@@ -188,6 +189,83 @@ def test_the_folded_projections_sum_back_to_the_combined_t(tint):
     _close(got, want, HALF_WEIGHTS_RTOL)
     got1 = compress.expand(cp.labels(), cp.weights, folded[:, :1], t)  # the first K' terms alone
     _close(got1, want[:, :1], HALF_WEIGHTS_RTOL)
+
+
+@pytest.mark.parametrize("tint", ["one tint", "tint by vertex"])
+def test_the_8bit_projections_stay_within_half_a_step(tint):
+    """The projections the server side sends in 8 bits (compress.quantize_projections, each cluster's weight scales
+    folded in) and the 8-bit weights the page sums them with (CPCA.weights_q8): every number is within half a
+    step of its scale's (its cluster, term and half: the mean's and the vectors'), and each vertex's t is within
+    the sum of its terms' half steps of combine's t, ``½ (step_0 + Σ_b |q_b| step_1)`` per half, the bounce
+    half's times the tint (a bound, not a tolerance: the error of rounding each number once), plus float32
+    round-off."""
+    index, value, pos, nrm, size = _rows()
+    cp = compress.fit(index, value.astype(np.float32), pos, nrm, size, cluster=64, basis=4, keep=64)
+    nc, kk, nb1, _ = cp.basis_index.shape
+    rng = np.random.default_rng(3)
+    pd = rng.uniform(-1, 2, (nc * kk * nb1, 3)).astype(np.float32)
+    pb = rng.uniform(-1, 1, pd.shape).astype(np.float32)
+    pd[: kk * nb1] *= 1e-3  # a dim cluster: its own scales keep its numbers' relative steps
+    t = rng.uniform(0.2, 1, (400, kk, 3)).astype(np.float32)
+    if tint == "one tint":
+        t[:] = t[:1]
+    folded = compress.fold(cp, pd, pb, t)
+    ws = cp.weight_scales()
+    base, scales, q = compress.quantize_projections(folded, ws)
+    assert scales.shape == (nc, kk, folded.shape[3], 2) and q.dtype == np.int8
+    got = compress.dequantize_projections(base, scales, q)
+    exact = folded.astype(np.float64)
+    exact[:, :, 1:] *= ws[:, :, :, None, None]
+    step = compress._projection_steps(scales, base, nb1).astype(np.float64)
+    assert np.all(np.abs(got - exact) <= 0.5 * step * (1 + 1e-5) + 1e-30)
+    assert np.all(compress.QUANT_MAX * step[:, :, 0, :, 0] >= np.abs(exact[:, :, 0]).max(axis=-1))  # none clipped
+    dim = np.abs(got[0] - exact[0]).max() / np.abs(exact[0]).max()
+    assert dim <= (1 + 2.0 ** -9) / (2 * compress.QUANT_MAX), dim  # the dim cluster keeps 8 bits of its own
+    wq = cp.weights_q8()
+    # the stored weights, q times their scale, as held in float16
+    np.testing.assert_allclose(wq.astype(np.float32) * ws[cp.labels()], cp.weights.astype(np.float32), rtol=2.0 ** -11)
+    page = compress.expand(cp.labels(), wq, got, t)
+    want = compress.combine(cp, pd, pb, t)
+    lab = cp.labels()
+    s = step[lab]  # (V, K, B + 1, H, 1)
+    halves = 0.5 * (s[:, :, 0, :, 0] + np.einsum("vkb,vkh->vkh", np.abs(wq).astype(np.float64), s[:, :, 1, :, 0]))
+    bound = halves[:, :, :1] if folded.shape[3] == 1 else halves[:, :, :1] + t * halves[:, :, 1:]
+    assert np.all(np.abs(page - want) <= bound * (1 + 1e-4) + 1e-6 * np.abs(want).max())
+
+
+def test_auto_compresses_the_objects_from_its_threshold_on(tmp_path, monkeypatch):
+    """``--compress auto`` (the default) stores an object of at least ``AUTO_VERTICES`` vertices as clusters and
+    keeps the rows of the others, in one file (the threshold lowered here from 150,000, so that the demo's
+    1,500-vertex knot is past it and its 400-vertex floor is not). The floor's t is the uncompressed run's (the
+    same rows: the knot's renumbering moves only its own vertices, float32 round-off), the knot's within the
+    error the compression reports (relative L2 under the studio's smooth rest: what ``info`` prints)."""
+    monkeypatch.setattr(compress, "AUTO_VERTICES", 1000)
+    cfg = dict(cube=16, terms=2, keep=48, refine="off", bounces=0, cpca_cluster=64, cpca_basis=4, cpca_keep=64)
+    scene = "builtin:demo?vertices=1500&floor=400"
+    auto = read_prt(precompute(scene, tmp_path / "auto.prt", Settings(**cfg), quiet=True).path)
+    plain = read_prt(precompute(scene, tmp_path / "none.prt", Settings(**cfg, compress="none"), quiet=True).path)
+    assert [o.cpca is not None for o in auto.objects] == [True, False]
+    assert all(o.cpca is None for o in plain.objects)
+    light = relight.Lighting("builtin:studio", terms=200, rotation=relight.rotation("y:30"))
+    ta, tp = relight.PRTScene(auto).relight(light).t, relight.PRTScene(plain).relight(light).t
+    _close(ta[1], tp[1], 1e-5)
+    knot = auto.objects[0]
+    order = np.argsort(np.argsort(auto.vertices[: ta[0].shape[0]].view("V12").ravel()))
+    back = np.argsort(plain.vertices[: tp[0].shape[0]].view("V12").ravel())[order]  # the knot's renumbering
+    err = np.linalg.norm(ta[0] - tp[0][back]) / np.linalg.norm(tp[0][back])
+    assert 0 < err < max(0.15, 3 * knot.meta["compress"]["error"]), err
+
+
+def test_the_clis_compress_choices_are_the_librarys():
+    """``precompute --compress`` offers :data:`allfreq.compress.CHOICES` with the library's default (the CLI
+    names them without importing the numba module) and its help gives the threshold of ``auto``."""
+    from allfreq.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if hasattr(a, "choices") and isinstance(a.choices, dict))
+    pre = sub.choices["precompute"]
+    opt = next(a for a in pre._actions if "--compress" in a.option_strings)
+    assert tuple(opt.choices) == compress.CHOICES and opt.default == Settings().compress == "auto"
+    assert f"{compress.AUTO_VERTICES:,}" in opt.help
 
 
 def test_a_kept_transfer_is_not_written_over_by_the_next_light_change(knot_files):

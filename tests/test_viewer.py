@@ -959,19 +959,21 @@ def test_the_pages_gpu_relights_as_the_cpu_does(browser, tmp_path_factory, case)
         viewer.close()
 
 
-#: The page's t summed from the server's float16 projections (protocol.js expandClusters: float32 sums, t rounded
-#: to float16 for the draw) against PRTScene.relight's float32 t, relative to the object's largest |t|: each
-#: projection is rounded to float16 once (2^-11 relative), and a vertex's t sums B + 1 of them with its weights
-#: (B = 4 here), where the weights do not cancel much: a few 2^-11. Measured below 4e-4.
-CLUSTER_T_TOL = 2e-3
+#: The page's t summed from the server's 8-bit projections (protocol.js expandClusters: float32 sums of the 8-bit
+#: weights, t rounded to float16 for the draw) against PRTScene.relight's float32 t, relative to the object's
+#: largest |t|. Each projection is within half a step of its cluster's largest, 1/254 of it (the bound itself is
+#: tests/test_compress.py's), and a vertex's t sums B + 1 of them (B = 4 here) whose roundings partly cancel:
+#: measured 2.7–4.7e-3 here, 6.7e-3 on the 25k knot (B = 8; its relative L2 2.3e-3, against 5.5% the compression
+#: itself adds to t).
+CLUSTER_T_TOL = 1e-2
 
 
 @pytest.mark.parametrize("tint", ["one tint", "tint by vertex"])
 def test_the_server_side_sends_a_compressed_objects_projections(browser, tmp_path_factory, tint):
     """Issue 41's server side: a page that relights through the server (``?side=server``) holds the compressed
     objects' labels and weights (``/api/weights/{i}``) and asks for ``"clusters"``. The server then sends the
-    light's projections on every cluster vector, ``(C, K, B + 1, H, 3)`` float16, where the relit t would be
-    ``(V, K, 3)``: the frame's bytes are counted exactly. H is 2 where the bounce tint varies by vertex (the
+    light's projections on every cluster vector, ``(C, K, B + 1, H, 3)`` in 8 bits, where the relit t would be
+    ``(V, K, 3)`` float16: the frame's bytes are counted exactly. H is 2 where the bounce tint varies by vertex (the
     scene as precomputed: the knot's bounce sees the floor) and 1 where it is one value for the object (a lone
     untextured object, set so here), folded into the direct half.
     The page's t, summed from them, is ``PRTScene.relight``'s."""
@@ -1002,8 +1004,8 @@ def test_the_server_side_sends_a_compressed_objects_projections(browser, tmp_pat
         msg = parse_message(json.dumps({"type": "light", "seq": 1, **st}), viewer.limits)
         cpu = scene.relight(viewer.lighting(msg), terms=msg["k"], visibility=False)
         ks = [min(msg["k"], o.terms) for o in scene.objects]
-        sent = sum(o.cpca.clusters * k * o.cpca.basis_index.shape[2] * halves * 3 * 2
-                   for o, k in zip(scene.objects, ks, strict=True))
+        sent = sum(4 * -(-(4 + o.cpca.clusters * k * halves * (2 * 2 + o.cpca.basis_index.shape[2] * 3)) // 4)
+                   for o, k in zip(scene.objects, ks, strict=True))  # protocol.pack_projections
         rows = sum(o.cpca.weights.shape[0] * k * 3 * 2 for o, k in zip(scene.objects, ks, strict=True))
         stats = page.evaluate("window.allfreq.stats")
         assert stats["bytes"] == protocol.HEADER.size + sent + 24 * cpu.sharp_count, (stats["bytes"], sent)

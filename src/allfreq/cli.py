@@ -624,10 +624,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "object) or ratio (the material at the texture's mean times texel / mean); the sharp "
                         "lights and the near-mirror window take each pixel's own colour either way "
                         "(docs/textures.md)")
-    q.add_argument("--compress", choices=["none", "cpca"], default="none",
-                   help="the transport as stored: none (default: every vertex its N coefficients a term) or cpca "
-                        "(clustered PCA: each cluster's mean and principal vectors, each vertex its weights; "
-                        "smaller and faster to relight, with the error info reports; docs/compression.md)")
+    q.add_argument("--compress", choices=["auto", "none", "cpca"], default="auto",  # allfreq.compress.CHOICES
+                   help="the transport as stored: none (every vertex its N coefficients a term), cpca (clustered "
+                        "PCA: each cluster's mean and principal vectors, each vertex its weights; smaller and faster "
+                        "to relight, with the error info reports) or auto (default: cpca for the objects of at least "
+                        "150,000 vertices, where it adds under half a point of error; "  # compress.AUTO_VERTICES
+                        "docs/compression.md)")
     q.add_argument("--cpca", type=_cpca_triple, default=(128, 8, 256), metavar="CLUSTER,BASIS,KEEP",
                    help="with --compress cpca: vertices per cluster, principal vectors per cluster and term, "
                         "coefficients kept of each vector (default 128,8,256)")

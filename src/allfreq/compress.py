@@ -27,9 +27,14 @@ lights and everything the view side reads stay as they are.
 held to; with as many vectors as a cluster has rows and every coefficient kept, the reconstruction is the
 uncompressed transport (tests). ``allfreq bench relight`` plots the error against the bytes (docs/results.md).
 
->>> from allfreq.compress import CHOICES
+``--compress auto``, the default, compresses the objects of at least :data:`AUTO_VERTICES` vertices, where the
+measured error it adds to the pixels is under half a point (:func:`compresses`).
+
+>>> from allfreq.compress import CHOICES, compresses
 >>> CHOICES
-('none', 'cpca')
+('auto', 'none', 'cpca')
+>>> compresses("auto", 470_000), compresses("auto", 30_000), compresses("cpca", 30_000)
+(True, False, True)
 """
 
 from __future__ import annotations
@@ -44,9 +49,22 @@ from .errors import SpecError
 from .transport import HALF_TABLE, NO_TINT
 
 __all__ = ["CHOICES", "CLUSTER", "BASIS", "KEEP", "QUANT_MAX", "CPCA", "fit", "cluster_vertices", "relight_cpca",
-           "combine", "relight_reference", "reconstruct", "compress_prt", "fold", "expand", "one_tint"]
+           "combine", "relight_reference", "reconstruct", "compress_prt", "fold", "expand", "one_tint",
+           "quantize_projections", "dequantize_projections", "AUTO_VERTICES", "compresses"]
 
-CHOICES = ("none", "cpca")
+CHOICES = ("auto", "none", "cpca")
+#: ``--compress auto`` compresses an object of at least this many vertices (as given, before any refinement). The
+#: error the defaults (128 / 8 / 256) add to the object's pixels against its uncompressed render, one bounce,
+#: four rotations of the studio, 160 × 120 (2026-12-25, docs/compression.md "The default"): glossy knot
+#: (``roughconductor:alpha=0.3``) 0.81 / 0.51 / 0.41% at 30k / 100k / 200k vertices, diffuse 0.60 / 0.36%
+#: at 30k / 100k. Issue 41 allows 0.5 points; below 150k the rows stay (and are fast enough: 13.6 ms at 30k).
+AUTO_VERTICES = 150_000
+
+
+def compresses(choice: str, vertices: int) -> bool:
+    """Whether ``--compress choice`` stores an object of ``vertices`` vertices as clusters: ``cpca`` always,
+    ``none`` never, ``auto`` from :data:`AUTO_VERTICES` on."""
+    return choice == "cpca" or (choice == "auto" and vertices >= AUTO_VERTICES)
 #: Vertices per cluster (about: ``⌈V / CLUSTER⌉`` clusters of equal size). On the 25k-vertex glossy knot
 #: (K = 4, one bounce) under the studio: 128 vertices, 8 vectors, 256 coefficients added 0.50% to the object's
 #: pixels at 339 bytes a vertex in memory; 256 / 8 / 256: 0.76% at 206; 64 / 4 / 128: 0.80% at 192
@@ -104,6 +122,7 @@ class CPCA:
     _lengths: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
     _wc: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
     _wq: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
+    _ws8: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def lengths(self) -> np.ndarray:
         """``(C, K, B + 1)`` int32: each vector's entries up to its last nonzero value (the slots beyond it are the
@@ -133,6 +152,23 @@ class CPCA:
         if self._wq is None:
             self._wq = self._by_cluster(np.int8, lambda c, w: _requantize(w, self.weight_scale[c]))
         return self._wq
+
+    def weight_scales(self) -> np.ndarray:
+        """``(C, K, B)`` float32: each cluster's scale of its weights on each vector, ``q · scale`` the weight: the
+        file's own (version 9), or, for float16 weights (a version 8 file), each cluster's largest over
+        :data:`QUANT_MAX`, made once. What :meth:`weights_q8` and :func:`quantize_projections` take."""
+        if self.weight_scale is not None:
+            return self.weight_scale
+        if self._ws8 is None:
+            top = np.stack([np.abs(self.weights[self.order[a:b]]).max(axis=0, initial=0).astype(np.float32)
+                            for a, b in zip(self.starts[:-1], self.starts[1:], strict=True)])
+            self._ws8 = np.where(top > 0, top / np.float32(QUANT_MAX), np.float32(1.0)).astype(np.float32)
+        return self._ws8
+
+    def weights_q8(self) -> np.ndarray:
+        """``(V, K, B)`` int8: each vertex's 8-bit weights ``q`` in vertex order, on :meth:`weight_scales` (the
+        numbers the file stores, for a version 9 file)."""
+        return _per_vertex(_requantize, self.weights, self.weight_scales(), self.labels(), np.int8)
 
     def _by_cluster(self, dtype, convert) -> np.ndarray:
         """``(V K B,)``: ``convert(c, weights of cluster c (n, K, B))`` of every cluster, each as its block
@@ -550,6 +586,62 @@ def expand(labels: np.ndarray, weights: np.ndarray, folded: np.ndarray,
     if folded.shape[3] == 1:
         return halves[:, :, 0]
     return halves[:, :, 0] + np.asarray(tint, dtype=np.float64)[:, :kk] * halves[:, :, 1]
+
+
+def quantize_projections(folded: np.ndarray, weight_scale: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """:func:`fold`'s projections in 8 bits, for a client that sums the 8-bit weights ``q`` the file stores (the
+    viewer's server side: 1 byte a number where float16 took 2, so a light change at 1M vertices sends 0.97 MB,
+    1.94 MB with ``H = 2``).
+
+    Each cluster's weight scale on a vector is folded into that vector's projection, ``P'_b = P_b · s_b``
+    (``s``: :attr:`CPCA.weight_scale`), so that ``t = P'_0 + Σ_b q_b P'_b``. Then, per cluster, term and half,
+    the mean's projection ``P'_0`` and the vectors' ``P'_1..B`` each get a scale, their largest magnitude, and
+    :data:`QUANT_MAX` linear steps either side of zero. The vectors' ``P'_b`` share one scale because each meets
+    a weight of at most :data:`QUANT_MAX` steps: ``q_b P'_b`` is a share of ``t`` like ``P'_0``.
+
+    Parameters
+    ----------
+    folded : (C, K', B + 1, H, 3) float32
+        :func:`fold`'s projections (``K' ≤ K``).
+    weight_scale : (C, K, B) float32
+        The clusters' weight scales.
+
+    Returns
+    -------
+    base : float
+        The largest of the scales (1 where all are zero).
+    scales : (C, K', H, 2) float16
+        The mean's and the vectors' scales over ``base``, rounded up, so that no number exceeds its scale.
+    q : (C, K', B + 1, H, 3) int8
+        ``P'`` in steps of ``scale · base / QUANT_MAX``: each within half a step of it.
+    """
+    p = np.array(folded, dtype=np.float32)
+    kk = p.shape[1]
+    p[:, :, 1:] *= np.asarray(weight_scale, np.float32)[:, :kk, :, None, None]
+    top = np.stack([np.abs(p[:, :, 0]).max(axis=-1, initial=0.0),
+                    np.abs(p[:, :, 1:]).max(axis=(2, 4), initial=0.0)], axis=-1)  # (C, K', H, 2)
+    base = float(top.max(initial=0.0)) or 1.0
+    scales = (top / base * np.float32(1 + 2.0 ** -10)).astype(np.float16)  # rounded up past float16's 2^-11
+    step = np.broadcast_to(_projection_steps(scales, base, p.shape[2]), p.shape)
+    # a scale below float16's smallest (2^-24 of the largest) is zero: its numbers are then zero too
+    u = np.divide(p, step, out=np.zeros_like(p), where=step > 0)
+    return base, scales, np.clip(np.rint(u), -QUANT_MAX, QUANT_MAX).astype(np.int8)
+
+
+def _projection_steps(scales: np.ndarray, base: float, nb1: int) -> np.ndarray:
+    """``(C, K', B + 1, H, 1)`` float32: the step of each number of :func:`quantize_projections`, the mean's
+    (vector 0) and the vectors' scales over :data:`QUANT_MAX`."""
+    s = scales.astype(np.float32) * np.float32(base / QUANT_MAX)  # (C, K', H, 2)
+    step = np.empty(s.shape[:2] + (nb1,) + s.shape[2:3] + (1,), dtype=np.float32)
+    step[:, :, 0, :, 0] = s[..., 0]
+    step[:, :, 1:, :, 0] = s[:, :, None, :, 1]
+    return step
+
+
+def dequantize_projections(base: float, scales: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """``P' (C, K', B + 1, H, 3)`` float32 of :func:`quantize_projections` (each cluster's weight scales folded
+    in): :func:`expand` with the 8-bit weights ``q`` gives ``t``, as the page sums it."""
+    return q.astype(np.float32) * _projection_steps(scales, base, q.shape[2])
 
 
 def relight_cpca(cp: CPCA, light: np.ndarray, bounce_light: np.ndarray | None = None,

@@ -166,9 +166,10 @@ class Settings:
     #: maps: exact per colour, the bytes of an untextured object) or ``ratio`` (the material at the texture's mean,
     #: scaled per pixel by texel / mean); the per-pixel terms sum the parts either way (docs/textures.md)
     textured_tail: str = "split"
-    #: the transport as stored (:mod:`allfreq.compress`): ``none`` (every vertex its rows) or ``cpca`` (clustered
-    #: PCA: each cluster's mean and principal vectors, each vertex its weights)
-    compress: str = "none"
+    #: the transport as stored (:mod:`allfreq.compress`): ``none`` (every vertex its rows), ``cpca`` (clustered
+    #: PCA: each cluster's mean and principal vectors, each vertex its weights) or ``auto`` (cpca for the objects
+    #: of at least :data:`allfreq.compress.AUTO_VERTICES` vertices, where it adds under half a point of error)
+    compress: str = "auto"
     #: ``cpca``: vertices per cluster, principal vectors per cluster and term, coefficients kept per vector
     cpca_cluster: int = compress_mod.CLUSTER
     cpca_basis: int = compress_mod.BASIS
@@ -267,7 +268,7 @@ def peak_memory(cfg: Settings, objects: list[tuple[int, int, int, bool]], chunk:
 
         direct   2 · chunk · bytes_per_vertex(n, S, K, keep)     (two chunks in flight; the rows go to files)
         bounce   Σ V (B + E) + V (K N (i + 4) + BOUNCE_VERTEX_BYTES)   (the kernel's copy, float32 values)
-        compress Σ V (R + B + E + 4 K N)                          (the rows and their float32 copy)
+        compress Σ V (R + B + E) + Σ_c V 4 K N                   (the rows, the compressed ones' float32 copy)
         write    WRITE_FACTOR · Σ V (R + B + E + 6 K)            (the arrays and their compressed copies)
         peak     PROCESS_BYTES + GEOMETRY_BYTES · V + max(phases)
 
@@ -289,8 +290,9 @@ def peak_memory(cfg: Settings, objects: list[tuple[int, int, int, bool]], chunk:
     if cfg.bounces:
         phases["bounce"] = keep + total * (kmax * nmax * (idx_b + 4) + BOUNCE_VERTEX_BYTES)
     stored = keep + sum(v * rows(k, nk) for v, k, nk, _ in objects)
-    if cfg.compress == "cpca":
-        phases["compress"] = stored + sum(v * 4 * k * nk for v, k, nk, _ in objects)
+    packed = [(v, k, nk) for v, k, nk, _ in objects if compress_mod.compresses(cfg.compress, v)]
+    if packed:
+        phases["compress"] = stored + sum(v * 4 * k * nk for v, k, nk in packed)
     phases["write"] = int(WRITE_FACTOR * (stored + (sum(v * 6 * k for v, k, _, _ in objects) if cfg.bounces else 0)))
     phases = {k: int(v) for k, v in phases.items()}
     phases["peak"] = PROCESS_BYTES + GEOMETRY_BYTES * total + max(phases.values())
@@ -882,8 +884,9 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     coarse = [cfg.refine == "auto" and (len(sc.objects) > 1 or refine_mod.LONE_OBJECTS)
               and refine_mod.is_coarse(o.mesh, diagonal) for o in sc.objects]
     clusters: dict[int, np.ndarray] = {}
-    if cfg.compress == "cpca":  # each cluster's vertices consecutive, before anything is traced
-        sc, clusters = _cluster_ordered(sc, cfg, coarse)
+    packed = [compress_mod.compresses(cfg.compress, o.mesh.n_vertices) for o in sc.objects]  # as given
+    if any(packed):  # each cluster's vertices consecutive, before anything is traced
+        sc, clusters = _cluster_ordered(sc, cfg, coarse, packed)
     facs, tables, methods, colour = _factor_objects(sc, cfg)
     keep_of = [_object_keep(cfg, f.terms, t is not None) for f, t in zip(facs, tables, strict=True)]
     cut = _cutouts(sc)
@@ -1005,8 +1008,8 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
                                       quiet, lambda t: save_manifest(run_time + t), runner, key, chunk_file)
         run_time += b_time
         rays_all += b_rays
-    if cfg.compress == "cpca":
-        _compress(sc, cfg, objects, quiet, clusters)
+    if any(packed):
+        _compress(sc, cfg, objects, quiet, clusters, packed)
     total_time = previous_time + run_time
     stats = _stats(objects, facs, cfg, runner, backend, time_s=total_time, wall_s=time.perf_counter() - t_start,
                    rays=rays_all, chunk=chunk, chunk_memory_mb=2 * chunk * per_vertex / 1e6,
@@ -1045,8 +1048,9 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
                    None if geometry.get("handedness") is None else geometry["handedness"].astype(np.float32))
 
 
-def _cluster_ordered(sc: Scene, cfg: Settings, coarse: list[bool]) -> tuple[Scene, dict[int, np.ndarray]]:
-    """``--compress cpca``: ``sc`` with each object's vertices renumbered cluster by cluster
+def _cluster_ordered(sc: Scene, cfg: Settings, coarse: list[bool],
+                     packed: list[bool]) -> tuple[Scene, dict[int, np.ndarray]]:
+    """``--compress``: ``sc`` with each compressed (``packed``) object's vertices renumbered cluster by cluster
     (:func:`allfreq.compress.cluster_vertices`, :meth:`allfreq.mesh.Mesh.permuted`), and each renumbered object's
     sorted cluster labels. A light change then writes a cluster's ``t`` rows front to back (at 1M vertices
     ``compress.combine`` took 33 ms in the input's order and 24 ms in this one). Objects that the refinement may
@@ -1054,7 +1058,7 @@ def _cluster_ordered(sc: Scene, cfg: Settings, coarse: list[bool]) -> tuple[Scen
     meshes, labels = [], {}
     for i, obj in enumerate(sc.objects):
         m = obj.mesh
-        if not coarse[i] and m.n_vertices:
+        if packed[i] and not coarse[i] and m.n_vertices:
             lab = compress_mod.cluster_vertices(m.vertices, m.normals, cfg.cpca_cluster)
             order = np.argsort(lab, kind="stable")
             m = m.permuted(order)
@@ -1064,8 +1068,9 @@ def _cluster_ordered(sc: Scene, cfg: Settings, coarse: list[bool]) -> tuple[Scen
 
 
 def _compress(sc: Scene, cfg: Settings, objects: list[dict], quiet: bool,
-              clusters: dict[int, np.ndarray] | None = None) -> None:
-    """``--compress cpca``: every object's rows become its clusters' vectors and its vertices' weights
+              clusters: dict[int, np.ndarray] | None = None, packed: list[bool] | None = None) -> None:
+    """``--compress``: every compressed object's (``packed``, default all) rows become its clusters' vectors and
+    its vertices' weights
     (:func:`allfreq.compress.fit`; ``clusters``: the labels of the objects :func:`_cluster_ordered` renumbered),
     in place; ``meta["compress"]`` records the settings, the clusters and the error
     the compression adds to ``t`` under ``builtin:studio`` (:data:`COMPRESS_CHECK_LIGHT`; for an object with
@@ -1079,8 +1084,12 @@ def _compress(sc: Scene, cfg: Settings, objects: list[dict], quiet: bool,
     env = load_env(COMPRESS_CHECK_LIGHT)
     checks = {sharp: select((extract_cached(env).smooth if sharp else env).to_cube(n),
                             COMPRESS_CHECK_TERMS).dense().reshape(size, 3).astype(np.float32) for sharp in (0, 1)}
-    bar = _progress(sc.n_vertices, quiet, 0, "compress [cpca]")
+    packed = packed or [True] * len(objects)
+    bar = _progress(sum(o.mesh.n_vertices for o, p in zip(sc.objects, packed, strict=True) if p), quiet, 0,
+                    "compress [cpca]")
     for i, (obj, o) in enumerate(zip(sc.objects, objects, strict=True)):
+        if not packed[i]:
+            continue
         check = checks[int(o["visibility"] is not None)]  # what its transport meets: the smooth rest, or all
         a, b = obj.vertex_range
         vals = dequantize(o["value"], o["scale"])

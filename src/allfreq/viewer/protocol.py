@@ -26,8 +26,8 @@ offset  type    field
 ======  ======  =====================================================================================
 
 The payload follows as float16: kind 1, for every object in order, ``(V_i, K, 3)`` (with ``"clusters": true``
-in the request, a compressed object's light projections ``(C_i, K, B_i + 1, H_i, 3)`` in their place,
-:func:`allfreq.compress.fold`: the page sums its weights, ``/api/weights/{i}``), then ``J × 6`` float32 (not
+in the request, a compressed object's light projections in their place, in 8 bits (:func:`pack_projections`: the
+page sums them with its 8-bit weights, ``/api/weights/{i}``), then ``J × 6`` float32 (not
 scaled): the sharp lights' world directions ``(J, 3)`` and powers ``(J, 3)`` (the page looks their visibility up
 in the vertices' bits, ``/api/visbits``), then, where an object has a lobe window (``--glossy lobe``:
 ``"lobe_window" > 0`` in the scene JSON), the smooth rest of the light on the bits' cube ``(6 c², 3)`` float32
@@ -53,7 +53,7 @@ import numpy as np
 
 __all__ = ["ProtocolError", "parse_message", "pack_frame", "unpack_header", "half_payload", "HEADER",
            "MAX_MESSAGE_BYTES", "KIND_TRANSFER", "KIND_INSET", "KIND_REFERENCE", "KIND_LIGHT", "Limits",
-           "pack_light_frame", "LIGHT_SIDES"]
+           "pack_light_frame", "LIGHT_SIDES", "pack_projections"]
 
 #: Largest text message accepted from a client (a light or reference request is about 300 bytes).
 MAX_MESSAGE_BYTES = 4096
@@ -220,11 +220,21 @@ def half_payload(arrays: list[np.ndarray]) -> tuple[float, list[np.ndarray]]:
     return scale, out
 
 
-def pack_frame(kind: int, seq: int, arrays: list[np.ndarray], a: int, b: int, *, dropped: int = 0,
+def pack_projections(base: float, scales: np.ndarray, q: np.ndarray) -> bytes:
+    """A compressed object's light projections in a kind-1 frame (:func:`allfreq.compress.quantize_projections`):
+    ``base`` f32 (not scaled by the header's scale), the ``scales (C, K, H, 2)`` float16 bits, the numbers
+    ``(C, K, B + 1, H, 3)`` int8, zeros to a multiple of 4 bytes."""
+    raw = struct.pack("<f", base) + np.ascontiguousarray(scales, dtype="<f2").tobytes() \
+        + np.ascontiguousarray(q, dtype=np.int8).tobytes()
+    return raw + b"\0" * (-len(raw) % 4)
+
+
+def pack_frame(kind: int, seq: int, arrays: list[np.ndarray | bytes], a: int, b: int, *, dropped: int = 0,
                started: float | None = None, kernel_ms: float = 0.0, terms: int = 0,
                rotation: np.ndarray | None = None, lights: tuple[np.ndarray, np.ndarray] | None = None,
                smooth: np.ndarray | None = None, moments: np.ndarray | None = None) -> bytes:
-    """One binary frame: the header then the arrays as scaled float16, in order, then the sharp lights, the
+    """One binary frame: the header then the arrays as scaled float16 (``bytes`` as they are: an object's
+    :func:`pack_projections`), in order, then the sharp lights, the
     smooth light on the bits' cube (``smooth``, float32, where an object has a lobe window) and the lights'
     ``moments`` ``(2, 10, 3)`` float32 (where an object has a normal or bump map).
 
@@ -233,7 +243,9 @@ def pack_frame(kind: int, seq: int, arrays: list[np.ndarray], a: int, b: int, *,
     """
     import time
 
-    scale, halves = half_payload(arrays)
+    scale, halves = half_payload([a for a in arrays if not isinstance(a, bytes)])
+    it = iter(halves)
+    payload = [a if isinstance(a, bytes) else next(it).tobytes() for a in arrays]
     server_ms = 0.0 if started is None else 1e3 * (time.perf_counter() - started)
     rot = np.eye(3) if rotation is None else np.asarray(rotation)
     nl = 0 if lights is None else int(lights[0].shape[0])
@@ -244,7 +256,7 @@ def pack_frame(kind: int, seq: int, arrays: list[np.ndarray], a: int, b: int, *,
         tail.append(np.ascontiguousarray(smooth, dtype="<f4").tobytes())
     if moments is not None:
         tail.append(np.ascontiguousarray(moments, dtype="<f4").tobytes())
-    return b"".join([head] + [h.tobytes() for h in halves] + tail)
+    return b"".join([head] + payload + tail)
 
 
 def pack_light_frame(seq: int, n: int, lights: list, *, dropped: int = 0, started: float | None = None,

@@ -35,9 +35,11 @@ HTTP routes (everything the page needs; nothing else is served, no file is serve
   float16 bits (padded to 4 bytes), then with flag 2 the tint ``(V, K, 3)`` float16. 409 when an index needs more
   than 16 bits (the page then relights through the server).
 - ``GET /api/weights/{i}`` compressed object ``i``'s labels and weights, for a page that relights through the
-  server and sums them itself (a light request with ``"clusters": true``): a 24-byte header (``b"AFW1"``, V, K,
-  C, B, flags u32: 2 tint) then the labels ``(V,)`` uint32, the weights ``(V, K, B)`` float16 bits (padded to 4
-  bytes), then with flag 2 the tint ``(V, K, 3)`` float16 (only where it varies by vertex: ``"halves": 2``).
+  server and sums them itself (a light request with ``"clusters": true``): a 24-byte header (``b"AFW2"``, V, K,
+  C, B, flags u32: 2 tint) then the labels ``(V,)`` uint32, the 8-bit weights ``q (V, K, B)`` int8 (padded to 4
+  bytes; :meth:`allfreq.compress.CPCA.weights_q8`: each cluster's scales are folded into the light projections the
+  frames carry, :func:`allfreq.viewer.protocol.pack_projections`), then with flag 2 the tint ``(V, K, 3)`` float16 (only
+  where it varies by vertex: ``"halves": 2``).
 - ``GET /api/lightbase/{i}`` environment ``i``'s base cubes for the page's own light change (:meth:`Viewer.light_base`,
   ``static/envlight.js``): fetched once per environment, every light change then made in the page.
 - ``WS /ws`` light and reference requests (:mod:`allfreq.viewer.protocol`); a light request with
@@ -67,7 +69,7 @@ from urllib.parse import urlsplit
 import numpy as np
 from starlette.websockets import WebSocketDisconnect
 
-from .. import cubemap, envmap, normalmap, relight, viewside
+from .. import compress, cubemap, envmap, normalmap, relight, viewside
 from .. import lights as lights_mod
 from ..errors import AllfreqError, InputError
 from ..images import srgb_to_linear
@@ -322,10 +324,13 @@ class Viewer:
             self.scene.prepare(light)  # every cube the relight meets, the blurred one included, in one pass
             sparse = light.sparse(self.n) if msg["inset"] else None
         # the page looks the sharp lights' visibility up in the bits; with "clusters" it holds the compressed
-        # objects' weights and sums them itself, so they are sent as their projections (compress.fold)
+        # objects' 8-bit weights and sums them itself, so they are sent as their projections in 8 bits (compress.fold,
+        # compress.quantize_projections: 0.97 MB at 1M vertices where t is 24 MB)
         clusters = bool(msg.get("clusters")) and any(o.cpca is not None for o in self.scene.objects)
         tr = self.scene.relight(light, terms=msg["k"], visibility=False, clusters=clusters)
-        arrays = tr.t if not clusters else [t if p is None else p for t, p in zip(tr.t, tr.projections, strict=True)]
+        arrays = tr.t if not clusters else [
+            t if p is None else protocol.pack_projections(*compress.quantize_projections(p, o.cpca.weight_scales()))
+            for t, p, o in zip(tr.t, tr.projections, self.scene.objects, strict=True)]
         lights = (np.zeros((0, 3)), np.zeros((0, 3))) if not tr.sharp_count else (tr.light_dirs, tr.light_power)
         frames = [protocol.pack_frame(KIND_TRANSFER, msg["seq"], arrays, len(tr.t), msg["k"], dropped=dropped,
                                       started=t0, kernel_ms=1e3 * tr.seconds, terms=tr.light_terms,
@@ -440,8 +445,8 @@ class Viewer:
         cp = o.cpca
         v, k, b = cp.weights.shape
         two = self.scene.cluster_halves(i) == 2
-        raw = np.ascontiguousarray(cp.weights.view("<u2")).tobytes()
-        parts = [b"AFW1", struct.pack("<IIIII", v, k, cp.clusters, b, 2 if two else 0),
+        raw = cp.weights_q8().tobytes()
+        parts = [b"AFW2", struct.pack("<IIIII", v, k, cp.clusters, b, 2 if two else 0),
                  np.ascontiguousarray(cp.labels(), dtype="<u4").tobytes(), raw + b"\0" * (-len(raw) % 4)]
         if two:
             parts.append(np.ascontiguousarray(o.tint, dtype="<f2").tobytes())

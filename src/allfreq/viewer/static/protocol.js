@@ -58,13 +58,14 @@ export const lightMessage = (st) => ({ type: "light", env: st.env, yaw: st.yaw, 
                                        k: st.k, inset: st.inset, side: st.side,
                                        ...(st.clusters && st.side === "server" ? { clusters: true } : {}) });
 
-// A compressed object's labels and weights (/api/weights/{i}: "AFW1", V, K, C, B, flags; allfreq.viewer.server)
+// A compressed object's labels and 8-bit weights (/api/weights/{i}: "AFW2", V, K, C, B, flags;
+// allfreq.viewer.server): each cluster's weight scales come folded into the frames' projections
 export function readWeights(buf) {
   const dv = new DataView(buf);
-  if (dv.getUint32(0, true) !== 0x31574641) throw new Error("not a weights payload (AFW1)"); // "AFW1"
+  if (dv.getUint32(0, true) !== 0x32574641) throw new Error("not a weights payload (AFW2)"); // "AFW2"
   const [V, K, C, B, flags] = [4, 8, 12, 16, 20].map((o) => dv.getUint32(o, true));
-  const wBytes = V * K * B * 2, at = 24 + 4 * V + wBytes + ((4 - (wBytes % 4)) % 4);
-  return { V, K, C, B, lab: new Uint32Array(buf, 24, V), w: new Uint16Array(buf, 24 + 4 * V, V * K * B),
+  const wBytes = V * K * B, at = 24 + 4 * V + wBytes + ((4 - (wBytes % 4)) % 4);
+  return { V, K, C, B, lab: new Uint32Array(buf, 24, V), w: new Int8Array(buf, 24 + 4 * V, V * K * B),
            tint: flags & 2 ? new Uint16Array(buf, at, V * K * 3) : null, halves: flags & 2 ? 2 : 1 };
 }
 
@@ -82,16 +83,29 @@ export function toHalf(x) {
   return (s | (e << 10) | (m >> 13)) + ((m >> 12) & 1);
 }
 
-// t (V, k, 3) of a compressed object from a transfer frame's projections (C, k, B + 1, H, 3) float16 bits and
-// its weights (readWeights), as allfreq.compress.expand: each vertex's cluster's mean projection plus its B
-// weighted ones, the bounce half (H = 2) times the vertex's tint. Returns the float16 bits of t / s and s, a
-// power of two that keeps them inside float16's range (the object's own scale, on top of the frame's), and t.
-// Its arrays are cw's own, made again only when k changes (72 MB at 1M vertices: not a new one each light change);
-// the bits are read before the next call (uploadTransfer copies them).
-export function expandClusters(cw, src, k) {
-  const { V, K, B, lab, w, tint, halves } = cw, H = halves, stride = (B + 1) * 3 * H;
-  const P = new Float32Array(src.length);
-  for (let i = 0; i < src.length; i++) P[i] = HALF[src[i]];
+// t (V, k, 3) of a compressed object from its light projections in a transfer frame (at byte `off`;
+// allfreq.viewer.protocol.pack_projections: a base f32, the scales (C, k, H, 2) float16, the numbers
+// (C, k, B + 1, H, 3) int8, each cluster's weight scales folded in) and its 8-bit weights (readWeights), as
+// allfreq.compress.expand: each vertex's cluster's mean projection plus its B weighted ones, the bounce half
+// (H = 2) times the vertex's tint, in units of the frame's `frameScale`. Returns the float16 bits of t / s and s,
+// a power of two that keeps them inside float16's range (the object's own scale, on top of the frame's), t and
+// the bytes read. Its arrays are cw's own, made again only when k changes (72 MB at 1M vertices: not a new one
+// each light change); the bits are read before the next call (uploadTransfer copies them).
+export function expandClusters(cw, buf, off, k, frameScale) {
+  const { V, K, B, C, lab, w, tint, halves } = cw, H = halves, stride = (B + 1) * 3 * H;
+  const ns = C * k * H * 2, n = C * k * stride, base = new DataView(buf).getFloat32(off, true);
+  const sc = new Uint16Array(buf, off + 4, ns), q = new Int8Array(buf, off + 4 + 2 * ns, n);
+  const used = 4 + 2 * ns + n, step = base / frameScale / 127;
+  if (!cw.P || cw.P.length !== n) cw.P = new Float32Array(n);
+  const P = cw.P;
+  for (let ck = 0; ck < C * k; ck++) // the mean's scale (vector 0) and the vectors' (1..B), per half
+    for (let h = 0; h < H; h++) {
+      const s0 = HALF[sc[(ck * H + h) * 2]] * step, s1 = HALF[sc[(ck * H + h) * 2 + 1]] * step;
+      for (let b = 0; b <= B; b++) {
+        const i = ((ck * (B + 1) + b) * H + h) * 3, s = b ? s1 : s0;
+        P[i] = q[i] * s; P[i + 1] = q[i + 1] * s; P[i + 2] = q[i + 2] * s;
+      }
+    }
   if (!cw.t || cw.t.length !== V * k * 3) { cw.t = new Float32Array(V * k * 3); cw.bits = new Uint16Array(V * k * 3); }
   const t = cw.t;
   for (let v = 0; v < V; v++) { // scalar sums: 3-4× faster in V8 than a small accumulator array
@@ -103,14 +117,14 @@ export function expandClusters(cw, src, k) {
       if (H === 1) {
         for (let b = 0; b < B; b++) {
           p += 3;
-          const wt = HALF[w[wb + b]];
+          const wt = w[wb + b];
           r += wt * P[p]; g += wt * P[p + 1]; bl += wt * P[p + 2];
         }
       } else { // the bounce half after the direct one, tinted per vertex
         let rb = P[p + 3], gb = P[p + 4], bb = P[p + 5];
         for (let b = 0; b < B; b++) {
           p += 6;
-          const wt = HALF[w[wb + b]];
+          const wt = w[wb + b];
           r += wt * P[p]; g += wt * P[p + 1]; bl += wt * P[p + 2];
           rb += wt * P[p + 3]; gb += wt * P[p + 4]; bb += wt * P[p + 5];
         }
@@ -124,7 +138,7 @@ export function expandClusters(cw, src, k) {
   for (let i = 0; i < t.length; i++) { const a = Math.abs(t[i]); if (a > top) top = a; }
   const s = top > 2 ** 15 ? 2 ** (Math.ceil(Math.log2(top)) - 15) : 1, inv = 1 / s, out = cw.bits;
   for (let i = 0; i < t.length; i++) out[i] = toHalf(t[i] * inv);
-  return { bits: out, scale: s, t };
+  return { bits: out, scale: s, t, bytes: used + ((4 - (used % 4)) % 4) };
 }
 
 export const referenceMessage = (st, eye, width, height, cube) => ({

@@ -79,7 +79,8 @@ function start() {
     side: "server", sideAsked: STATIC ? "page" : new URLSearchParams(location.search).get("side") || "auto",
     gpu: null, lightBase: null, sideNote: "", waiter: null, choosing: !STATIC, localStale: false,
     // the server side with compressed objects: the page holds their weights and the server sends the light's
-    // projections on their clusters (2 MB at 1M vertices against 24 MB of t), summed here (expandClusters)
+    // projections on their clusters in 8 bits (0.97 MB at 1M vertices, 1.94 MB where the bounce tint varies by
+    // vertex, against 24 MB of t), summed here (expandClusters)
     clusters: false,
   };
 
@@ -315,12 +316,11 @@ function start() {
     let off = HEADER_BYTES;
     for (const o of st.objects) {
       const k = Math.min(b, o.k);
-      if (st.clusters && o.cw) { // its light projections (C, k, B + 1, H, 3): each vertex's weights summed here
-        const n = o.cw.C * k * (o.cw.B + 1) * o.cw.halves * 3;
-        const e = expandClusters(o.cw, new Uint16Array(buf, off, n), k);
+      if (st.clusters && o.cw) { // its light projections (C, k, B + 1, H, 3) in 8 bits: its weights summed here
+        const e = expandClusters(o.cw, buf, off, k, scale);
         uploadTransfer(gl, o, e.bits, k, MAX_K);
         o.tScale = e.scale;
-        off += n * 2;
+        off += e.bytes;
       } else {
         const n = o.vertices * k * 3;
         uploadTransfer(gl, o, new Uint16Array(buf, off, n), k, MAX_K);
