@@ -144,3 +144,27 @@ def test_libllvm_older_than_the_minimum_is_never_picked(monkeypatch):
     assert vm.find_libllvm() is None and vm.MIN_LLVM > 15
     monkeypatch.setenv("DRJIT_LIBLLVM_PATH", "/opt/llvm/libLLVM.so")
     assert vm.find_libllvm() == "/opt/llvm/libLLVM.so"
+
+
+@pytest.mark.parametrize("shape, dtype", [((50, 4, 3), np.float32), ((50, 3), np.float64), ((50, 16), np.float32)])
+def test_interpolate_corners_is_the_barycentric_sum(shape, dtype):
+    """The numba kernel the renderer interpolates ``t``, the visibility and the frames with holds to the
+    barycentric sum written in numpy (its three gathered corners), in numpy's dtype for ``attr · u``: float64
+    barycentrics make float64 sums, so the two agree to float64 round-off."""
+    from allfreq.visibility import interpolate, interpolate_corners
+
+    rng = np.random.default_rng(5)
+    attr = rng.normal(size=shape).astype(dtype)
+    corners = rng.integers(0, shape[0], (200, 3))
+    u = rng.uniform(0, 0.5, 200)
+    v = rng.uniform(0, 0.5, 200)
+    w = (1 - u - v).reshape((-1,) + (1,) * (len(shape) - 1))
+    uu, vv = (x.reshape(w.shape) for x in (u, v))
+    want = attr[corners[:, 0]] * w + attr[corners[:, 1]] * uu + attr[corners[:, 2]] * vv
+    got = interpolate_corners(attr, corners, u, v)
+    assert got.dtype == want.dtype and got.shape == want.shape
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    faces = corners[::2]  # interpolate: the corners of triangles 0..99 of a face list
+    np.testing.assert_allclose(interpolate(attr, np.arange(100), faces, u[::2], v[::2]), want[::2], rtol=1e-12,
+                               atol=1e-12)
+    assert interpolate_corners(attr, corners[:0], u[:0], v[:0]).shape == (0,) + shape[1:]

@@ -329,7 +329,8 @@ def fit(index: np.ndarray, values: np.ndarray, positions: np.ndarray, normals: n
     Parameters
     ----------
     index, values : (V, K, N) arrays
-        The object's transport rows (:mod:`allfreq.transport`; values as float32).
+        The object's transport rows (:mod:`allfreq.transport`; values as float16 or float32, read a cluster at a
+        time in float64).
     positions, normals : (V, 3) arrays
     size : int
         ``6 n²`` (bounce coefficients sit at ``size + j``).
@@ -482,30 +483,39 @@ def _combine_cpca(order, starts, wq, wscale, proj_d, proj_b, kk, nb1, tint, out)
     lights; ``wq`` the weights cluster by cluster (:meth:`CPCA.cluster_weights_q8`, int8, or
     :meth:`CPCA.cluster_weights`, float32), so that the innermost loop runs over a cluster's vertices, front to
     back; each cluster's scale on a vector ``wscale (C, K, B)`` (ones for float32 weights) is folded into that
-    vector's projection once, so that loop reads one byte a weight where the file's 8-bit weights are held."""
+    vector's projection once, so that loop reads one byte a weight where the file's 8-bit weights are held.
+    With ``tint (V, K, 3)`` the bounce half is summed apart and tinted per vertex; with an empty ``tint`` the
+    caller has folded it into ``proj_d`` (:func:`combine`) and ``proj_b`` is not read: half the sums, and no
+    tint to read (48 MB at 1M vertices)."""
     nc = starts.size - 1
     nbv = nb1 - 1
     tinted = tint.shape[0] == out.shape[0]
+    nh = 6 if tinted else 3
     for c in nb.prange(nc):
         s0 = starts[c]
         n = starts[c + 1] - s0
-        acc = np.empty((kk, 6, n), dtype=np.float32)
+        acc = np.empty((kk, nh, n), dtype=np.float32)
         for k in range(kk):
             r = (c * kk + k) * nb1
             for ch in range(3):
                 acc[k, ch, :] = proj_d[r, ch]
-                acc[k, 3 + ch, :] = proj_b[r, ch]
+                if tinted:
+                    acc[k, 3 + ch, :] = proj_b[r, ch]
             for b in range(1, nb1):
                 base = (s0 * kk + k * n) * nbv + (b - 1) * n  # block [k][b - 1][q] of cluster c
                 w = wq[base:base + n]
                 s = wscale[c, k, b - 1]
                 for ch in range(3):
                     pd = proj_d[r + b, ch] * s
-                    pb = proj_b[r + b, ch] * s
-                    for q in range(n):
-                        x = np.float32(w[q])
-                        acc[k, ch, q] += x * pd
-                        acc[k, 3 + ch, q] += x * pb
+                    if tinted:
+                        pb = proj_b[r + b, ch] * s
+                        for q in range(n):
+                            x = np.float32(w[q])
+                            acc[k, ch, q] += x * pd
+                            acc[k, 3 + ch, q] += x * pb
+                    else:
+                        for q in range(n):
+                            acc[k, ch, q] += np.float32(w[q]) * pd
         for q in range(n):
             v = order[s0 + q]
             for k in range(kk):
@@ -514,7 +524,7 @@ def _combine_cpca(order, starts, wq, wscale, proj_d, proj_b, kk, nb1, tint, out)
                         out[v, k, ch] = acc[k, ch, q] + tint[v, k, ch] * acc[k, 3 + ch, q]
                 else:
                     for ch in range(3):
-                        out[v, k, ch] = acc[k, ch, q] + acc[k, 3 + ch, q]
+                        out[v, k, ch] = acc[k, ch, q]
 
 
 def combine(cp: CPCA, proj_d: np.ndarray, proj_b: np.ndarray | None = None, tint: np.ndarray | None = None,
@@ -524,14 +534,22 @@ def combine(cp: CPCA, proj_d: np.ndarray, proj_b: np.ndarray | None = None, tint
     :attr:`CPCA.basis_index` (the column layout of :class:`allfreq.relight.PRTScene` makes them). Its result is
     :func:`relight_cpca`'s summed in another order, with the weights as the file stores them (``q ·
     weight_scale``, :meth:`CPCA.cluster_weights_q8`) where :func:`relight_cpca` reads their float16 roundings
-    (2⁻¹² apart, relative)."""
+    (2⁻¹² apart, relative). ``tint`` is ``(V, K, 3)``, or its one value ``(K, 3)`` (:func:`one_tint`): one value
+    (or none) is folded into the direct projections, ``proj_d + tint · proj_b``, and the vertices sum one half."""
     v, kk, _ = cp.weights.shape
     nb1 = cp.basis_index.shape[2]
     if out is None:
         out = np.empty((v, kk, 3), dtype=np.float32)
     pd = np.ascontiguousarray(proj_d, dtype=np.float32)
     pb = np.zeros_like(pd) if proj_b is None else np.ascontiguousarray(proj_b, dtype=np.float32)
-    tn = NO_TINT if tint is None else np.ascontiguousarray(tint, np.float32)
+    same = None if tint is None or proj_b is None else (tint if tint.ndim == 2 else one_tint(tint))
+    if proj_b is not None and (tint is None or same is not None):  # one tint (or none): folded in, one half
+        f = np.float32(1.0) if same is None else np.asarray(same, np.float32)[None, :kk, None, :]
+        pd = np.ascontiguousarray((pd.reshape(-1, kk, nb1, 3) + f * pb.reshape(-1, kk, nb1, 3)).reshape(pd.shape),
+                                  dtype=np.float32)
+        tn = NO_TINT
+    else:
+        tn = NO_TINT if tint is None else np.ascontiguousarray(tint, np.float32)
     wq = cp.cluster_weights_q8()
     if wq is not None:
         _combine_cpca(cp.order, cp.starts, wq, np.ascontiguousarray(cp.weight_scale, np.float32), pd, pb, kk, nb1,
@@ -615,17 +633,46 @@ def quantize_projections(folded: np.ndarray, weight_scale: np.ndarray) -> tuple[
     q : (C, K', B + 1, H, 3) int8
         ``P'`` in steps of ``scale · base / QUANT_MAX``: each within half a step of it.
     """
-    p = np.array(folded, dtype=np.float32)
-    kk = p.shape[1]
-    p[:, :, 1:] *= np.asarray(weight_scale, np.float32)[:, :kk, :, None, None]
-    top = np.stack([np.abs(p[:, :, 0]).max(axis=-1, initial=0.0),
-                    np.abs(p[:, :, 1:]).max(axis=(2, 4), initial=0.0)], axis=-1)  # (C, K', H, 2)
+    p = np.ascontiguousarray(folded, dtype=np.float32)
+    ws = np.ascontiguousarray(np.asarray(weight_scale, np.float32)[:, : p.shape[1]])
+    top = np.zeros(p.shape[:2] + (p.shape[3], 2), dtype=np.float32)  # (C, K', H, 2)
+    _projection_tops(p, ws, top)
     base = float(top.max(initial=0.0)) or 1.0
     scales = (top / base * np.float32(1 + 2.0 ** -10)).astype(np.float16)  # rounded up past float16's 2^-11
-    step = np.broadcast_to(_projection_steps(scales, base, p.shape[2]), p.shape)
+    q = np.empty(p.shape, dtype=np.int8)
     # a scale below float16's smallest (2^-24 of the largest) is zero: its numbers are then zero too
-    u = np.divide(p, step, out=np.zeros_like(p), where=step > 0)
-    return base, scales, np.clip(np.rint(u), -QUANT_MAX, QUANT_MAX).astype(np.int8)
+    _quantize_projections(p, ws, _projection_steps(scales, base, p.shape[2])[..., 0], q)
+    return base, scales, q
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _projection_tops(p, ws, top):
+    """``top (C, K', H, 2)``: the largest ``|P'_0|`` and ``|P'_b| = |P_b| s_b`` of each cluster, term and half."""
+    for c in nb.prange(p.shape[0]):
+        for k in range(p.shape[1]):
+            for b in range(p.shape[2]):
+                s = np.float32(1.0) if b == 0 else ws[c, k, b - 1]
+                j = 0 if b == 0 else 1
+                for h in range(p.shape[3]):
+                    for ch in range(3):
+                        a = abs(p[c, k, b, h, ch] * s)
+                        if a > top[c, k, h, j]:
+                            top[c, k, h, j] = a
+
+
+@nb.njit(parallel=True, cache=True, nogil=True)
+def _quantize_projections(p, ws, step, q):
+    """``q``: ``P'`` (``P_b s_b``, the mean's unscaled) in ``step (C, K', B + 1, H)``, rounded and clipped to
+    :data:`QUANT_MAX` (0 where the step is)."""
+    for c in nb.prange(p.shape[0]):
+        for k in range(p.shape[1]):
+            for b in range(p.shape[2]):
+                s = np.float32(1.0) if b == 0 else ws[c, k, b - 1]
+                for h in range(p.shape[3]):
+                    st = step[c, k, b, h]
+                    for ch in range(3):
+                        x = 0.0 if st <= 0 else np.rint(p[c, k, b, h, ch] * s / st)
+                        q[c, k, b, h, ch] = max(-QUANT_MAX, min(QUANT_MAX, x))
 
 
 def _projection_steps(scales: np.ndarray, base: float, nb1: int) -> np.ndarray:

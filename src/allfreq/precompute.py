@@ -268,7 +268,7 @@ def peak_memory(cfg: Settings, objects: list[tuple[int, int, int, bool]], chunk:
 
         direct   2 · chunk · bytes_per_vertex(n, S, K, keep)     (two chunks in flight; the rows go to files)
         bounce   Σ V (B + E) + V (K N (i + 4) + BOUNCE_VERTEX_BYTES)   (the kernel's copy, float32 values)
-        compress Σ V (R + B + E) + Σ_c V 4 K N                   (the rows, the compressed ones' float32 copy)
+        compress Σ V (R + B + E) [+ Σ_c V 4 K N with q8]          (the rows; 8-bit ones' float32 copy)
         write    WRITE_FACTOR · Σ V (R + B + E + 6 K)            (the arrays and their compressed copies)
         peak     PROCESS_BYTES + GEOMETRY_BYTES · V + max(phases)
 
@@ -291,8 +291,8 @@ def peak_memory(cfg: Settings, objects: list[tuple[int, int, int, bool]], chunk:
         phases["bounce"] = keep + total * (kmax * nmax * (idx_b + 4) + BOUNCE_VERTEX_BYTES)
     stored = keep + sum(v * rows(k, nk) for v, k, nk, _ in objects)
     packed = [(v, k, nk) for v, k, nk, _ in objects if compress_mod.compresses(cfg.compress, v)]
-    if packed:
-        phases["compress"] = stored + sum(v * 4 * k * nk for v, k, nk in packed)
+    if packed:  # the float32 copy of 8-bit rows (float16 ones are read as they are)
+        phases["compress"] = stored + (sum(v * 4 * k * nk for v, k, nk in packed) if cfg.storage == "q8" else 0)
     phases["write"] = int(WRITE_FACTOR * (stored + (sum(v * 6 * k for v, k, _, _ in objects) if cfg.bounces else 0)))
     phases = {k: int(v) for k, v in phases.items()}
     phases["peak"] = PROCESS_BYTES + GEOMETRY_BYTES * total + max(phases.values())
@@ -1092,7 +1092,10 @@ def _compress(sc: Scene, cfg: Settings, objects: list[dict], quiet: bool,
             continue
         check = checks[int(o["visibility"] is not None)]  # what its transport meets: the smooth rest, or all
         a, b = obj.vertex_range
-        vals = dequantize(o["value"], o["scale"])
+        # float16 rows as they are (fit and the check read them a cluster or a block at a time, in float64):
+        # a float32 copy of every row was 4 K N bytes a vertex more, the run's peak with the bounce (2.49 GB
+        # against 2.13 without the compression at 470k vertices); 8-bit rows need their scales
+        vals = o["value"] if o["scale"] is None else dequantize(o["value"], o["scale"])
         cp = compress_mod.fit(o["index"], vals, sc.vertices[a:b], sc.normals[a:b], size, cfg.cpca_cluster,
                               cfg.cpca_basis, cfg.cpca_keep, labels=(clusters or {}).get(i))
         tint = None if o["tint"] is None else o["tint"].astype(np.float32)

@@ -729,7 +729,7 @@ class PRTScene:
             elif self.layout == "columns":  # the light's columns of the clusters' vectors, then each vertex's weights
                 pd, pb = self._cpca_projections(i, lights[i], bl)
                 v, kk = o.cpca.weights.shape[:2]
-                compressed[i] = compress_mod.combine(o.cpca, pd, pb, self._tints[i],
+                compressed[i] = compress_mod.combine(o.cpca, pd, pb, self._fold_tint(i),
                                                      out=self._scratch.get(("t", i), (v, kk, 3)))
             else:  # allfreq.compress: every vector's entries against the dense light, then the weights
                 compressed[i] = compress_mod.relight_cpca(o.cpca, dense_of(lights[i]),

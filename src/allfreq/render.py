@@ -28,7 +28,7 @@ from .errors import SpecError
 from .images import Image
 from .relight import Lighting, PRTScene, Transfer
 from .viewside import HORIZON_Z, LOBE_REFINED_SAMPLES, LOBE_SAMPLES, shade_points
-from .visibility import RAY_EPSILON, Hits, interpolate
+from .visibility import RAY_EPSILON, Hits, interpolate, interpolate_corners
 from .wavelet import LUMA
 
 #: Antialiasing (:func:`supersample`). ``DEFAULT_SPP``: samples per pixel of ``render`` and ``reference`` unless told.
@@ -322,12 +322,12 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
                 a = o.meta["vertex_range"][0]
                 at, tri_s, u_s, v_s = pix[sel], tri[sel], u[sel], v[sel]  # this object's hits, selected once
                 d_s, t_s = d[at], hits.t[at]
-                f = prt.faces[tri_s] - a
+                fg = prt.faces[tri_s]
+                f = fg - a
                 w0 = (1.0 - u_s - v_s)
-                ts = (t[f[:, 0]] * w0[:, None, None] + t[f[:, 1]] * u_s[:, None, None]
-                      + t[f[:, 2]] * v_s[:, None, None])
-                nrm = interpolate(prt.normals, tri_s, prt.faces, u_s, v_s)
-                tng = interpolate(prt.tangents, tri_s, prt.faces, u_s, v_s)
+                ts = interpolate_corners(t, f, u_s, v_s)
+                nrm = interpolate_corners(prt.normals, fg, u_s, v_s)
+                tng = interpolate_corners(prt.tangents, fg, u_s, v_s)
                 out = np.empty((ts.shape[0], 3))
                 vs = None
                 if transfer.vis is not None and transfer.vis[i] is not None:
@@ -335,8 +335,8 @@ def render_prt(scene: PRTScene, camera: Camera, transfer: Transfer, light: Light
                     if exact_visibility:
                         vs = _shadow_rays(scene, camera, d_s, t_s, nrm, transfer.light_dirs)
                     else:
-                        vs = vis[f[:, 0]] * w0[:, None] + vis[f[:, 1]] * u_s[:, None] + vis[f[:, 2]] * v_s[:, None]
-                fac = None if colors is None or not coloured[i] else interpolate(colors, tri_s, prt.faces, u_s, v_s)
+                        vs = interpolate_corners(vis, f, u_s, v_s)
+                fac = None if colors is None or not coloured[i] else interpolate_corners(colors, fg, u_s, v_s)
                 where = None if surf is None or not o.textures else surf.hits(tri_s, u_s, v_s, d_s, t_s)
                 tail = occ = None
                 if where is not None and occluded[i]:  # glTF occlusion: the environment's light darkened
