@@ -95,3 +95,13 @@ def test_bench_report_needs_a_benchmark_json(tmp_path, capsys):
     assert code == 2 and "not a benchmark JSON" in err
     code, _, err = run_cli(["bench", "--report", tmp_path / "missing.json"], capsys)
     assert code == 2 and "no such benchmark JSON" in err
+
+
+def test_the_clis_help_names_every_suite():
+    """``allfreq bench --help`` lists the suites it runs (its text is written out in the CLI, which does not
+    import the benchmarks)."""
+    from allfreq.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if hasattr(a, "choices") and isinstance(a.choices, dict))
+    help_text = next(a for a in sub.choices["bench"]._actions if a.dest == "suites").help
+    assert help_text.split(" (default")[0].split() == list(SUITES)

@@ -292,6 +292,44 @@ def test_reference_per_pixel_monte_carlo_against_the_quadrature():
     assert err < MC_GLOSSY_TOL, err
 
 
+def test_noisy_pixels_hold_the_share_of_the_variance():
+    """The per-pixel reference samples again the fewest pixels whose variance of the mean holds
+    ``PIXEL_REFINE_SHARE`` (0.9) of the image's (at most ``PIXEL_REFINE_PIXELS`` of them): here one pixel holds
+    80% of it, two 92%; none without spread or with one sample."""
+    mean = np.ones(100)
+    var = np.full(100, 0.08 / 98)  # 8% of the variance spread over 98 pixels
+    var[7], var[42] = 0.8, 0.12
+    n = 16
+    sq = mean * mean + var * (n - 1)
+    assert list(render._noisy_pixels(mean, sq, n)) == [7, 42]  # 0.9 of the variance: both
+    assert render._noisy_pixels(mean, mean * mean, n).size == 0
+    assert render._noisy_pixels(mean, sq, 1).size == 0
+    var[:] = 1.0  # spread evenly: the cap
+    assert render._noisy_pixels(mean, mean * mean + var * (n - 1), n).size == int(render.PIXEL_REFINE_PIXELS * 100)
+
+
+def test_the_reference_samples_its_noisiest_pixels_again():
+    """``refine_noisy`` (the default): the per-pixel Monte Carlo reference samples again the pixels whose own
+    samples disagree (a glossy sphere's glints of the sky's sun), and leaves every other pixel as it was. Against
+    the same picture at 64 times the rays and 16 times the sub-pixel samples (a glint covers part of a pixel: the
+    finer picture needs both), its squared error falls: measured 0.33× here, 0.32× against 512 times the rays
+    (the study's knot at GGX α 0.1: 3.3 → 1.7% from Mitsuba, docs/glossy.md). The bound leaves room for the finer
+    picture's own noise in the glints."""
+    sc = load_scene("builtin:sphere?vertices=2000", "roughconductor:alpha=0.1")
+    light = relight.Lighting("builtin:sky", terms=1)
+    cam = render.Camera.look_at((0, 0.5, 4), (0, 0, 0), fov=30, size=(24, 18))
+    kw = dict(cube=16, per_pixel=True, spp=4, quiet=True, background=False)
+    st = {}
+    on = render.reference(sc, cam, light, light_rays=256, stats=st, **kw)
+    off = render.reference(sc, cam, light, light_rays=256, refine_noisy=False, **kw)
+    fine = render.reference(sc, cam, light, light_rays=16384, refine_noisy=False, **(kw | {"spp": 64}))
+    moved = np.any(on != off, axis=-1)
+    assert 0 < moved.sum() == round(st["resampled_pixels"] * moved.size)
+    err_on, err_off = (float(np.sum((x - fine) ** 2)) for x in (on, off))
+    print(f"resampled {moved.sum()} pixels: squared error {err_on / err_off:.2f}x")
+    assert err_on < 0.7 * err_off
+
+
 #: Monte Carlo against quadrature on the glossy sphere above (GGX α = 0.2, 4096 rays a pixel): its noise and the
 #: quadrature's texel bias together, measured 0.8%; three times that.
 MC_GLOSSY_TOL = 0.025

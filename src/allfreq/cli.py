@@ -687,7 +687,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Monte Carlo direct light, N rays a point (with --per-pixel, a pixel's, shared by its "
                         "--spp samples, every pixel taking all of them): environment, cosine and GGX-lobe sampling "
                         "mixed, the map's own radiance; 0: the quadrature over every texel of --cube (default: "
-                        "2048 with --per-pixel, else 0)")
+                        "2048 with --per-pixel, else 0). With --per-pixel the pixels whose samples disagree most "
+                        "(the glints) take 7 times the samples again")
     q.add_argument("--bounces", type=int, choices=[0, 1], default=None,
                    help="0: direct light; 1: plus one bounce, Monte Carlo with its standard error printed "
                         "(default: as the .prt was precomputed, else 1)")
@@ -730,7 +731,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     q = sub.add_parser("bench", help="run the benchmark suite (ratios against limits and same-run baselines)")
     q.add_argument("suites", nargs="*", metavar="SUITE",
-                   help="envmap precompute relight viewer errors sh mitsuba glossy formats textures (default: all)")
+                   help="envmap precompute relight viewer errors sh mitsuba glossy formats textures materials relief "
+                        "scale (default: all; allfreq.bench.SUITES)")
     q.add_argument("--quick", action="store_true", help="small sizes: a smoke test of about a minute")
     q.add_argument("--json", dest="json_out", default=None, help="write the results as JSON")
     q.add_argument("--markdown", dest="markdown_out", default=None, help="write the tables as markdown")

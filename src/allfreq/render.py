@@ -47,6 +47,16 @@ PIXEL_LIGHT_RAYS = 2048
 #: Its bounce rays a pixel: with 2048 light rays, 2.3% from Mitsuba ``path`` at α = 0.3 in 58 s (64 of them:
 #: 3.5%; the quadrature reference 2.5% in 146 s).
 PIXEL_BOUNCE_RAYS = 256
+#: The per-pixel Monte Carlo reference refines where its own samples disagree (:func:`reference`): the pixels that
+#: hold the top ``PIXEL_REFINE_SHARE`` of the image's estimated variance (each pixel's variance of the mean from
+#: its ``spp`` samples), at most ``PIXEL_REFINE_PIXELS`` of them, take ``PIXEL_REFINE_FACTOR`` times as many
+#: samples again (the Sobol sequence continued, the same rays a sample). The sun's glints on a near-mirror hold most
+#: of the error there: 75% of the squared error in 1% of the pixels (docs/glossy.md).
+PIXEL_REFINE_SHARE = 0.9
+PIXEL_REFINE_PIXELS = 0.05
+PIXEL_REFINE_FACTOR = 7
+#: Samples a shading call of that second pass (its offsets batched).
+PIXEL_REFINE_BATCH = 1 << 15
 AA_BASE = 4
 AA_DEPTH = 0.05
 AA_CONTRAST = 0.02
@@ -728,7 +738,7 @@ def _bounce_stats(stats: dict | None, direct: np.ndarray, add: np.ndarray, err: 
 def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per_pixel: bool = False,
               background: bool = True, quiet: bool = False, progress=None, bounces: int | None = None,
               bounce_rays: int | None = None, stats: dict | None = None, spp: int = DEFAULT_SPP,
-              light_rays: int | None = None) -> Image:
+              light_rays: int | None = None, refine_noisy: bool = True) -> Image:
     """Brute-force ground truth ``(H, W, 3)`` for the scene of a ``.prt`` file (or a Scene), no PRT approximation:
     an :class:`allfreq.images.Image`, as :func:`render_prt` returns.
 
@@ -765,6 +775,10 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         and small sources, noise instead. With ``per_pixel``, that many per pixel (default
         :data:`PIXEL_LIGHT_RAYS`), shared among its ``spp`` samples at every pixel (the pixel's area averaged as
         a box filter does).
+    refine_noisy : bool
+        With ``per_pixel`` and ``light_rays``: sample again the pixels whose own samples disagree most
+        (:data:`PIXEL_REFINE_SHARE` of the image's variance, at most :data:`PIXEL_REFINE_PIXELS` of its pixels,
+        :data:`PIXEL_REFINE_FACTOR` times the samples more; ``stats["resampled_pixels"]`` says how many).
     stats : dict, optional
         Filled with ``bounce_fraction`` (bounce / total energy over the shaded points) and ``bounce_std_error``
         (the Monte Carlo standard error of the image's bounce energy, relative to the total), and
@@ -847,6 +861,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
                "uvs": uvs, "colors": colors}
     offs = spp_offsets(spp)
     bounce_parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    keep_parts = [True]
     rng = np.random.default_rng(0)  # one stream for every shading call: the sub-pixel samples stay independent
 
     def light_paths(pts, nrm, tng, eyes, which, bar, uv=None, fp=None, fac=None, bump=None):
@@ -879,7 +894,8 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
             add, err = _bounce_reference(backend, pts, nrm, tng, eyes, which, mats, geo, cube_l, cube, eps,
                                          max(1, math.isqrt(bounce_rays // share)) ** 2, quiet, progress,
                                          colours=colours)
-            bounce_parts.append((out.copy(), add, err))
+            if keep_parts[0]:
+                bounce_parts.append((out.copy(), add, err))
             out = out + add
         if uv is not None and any(occluded):
             _occlude(out, add, pts, nrm, tng, eyes, which, uv, fp, colours, bump,
@@ -970,12 +986,30 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         try:
             if light_rays:  # Monte Carlo over the pixel too: every pixel at all spp offsets, light_rays in all
                 col = np.zeros((camera.width * camera.height, 3))
+                sq = np.zeros(camera.width * camera.height)  # each pixel's samples' squared luminance
                 for off in offs:
                     d, hits = _hits(backend, camera, off)
-                    col += shade_samples(d, hits, None)
-                col /= len(offs)
+                    c = shade_samples(d, hits, None)
+                    col += c
+                    sq += (c @ texture_mod.LUMINANCE) ** 2
+                n = len(offs)
+                sel = (_noisy_pixels(col @ texture_mod.LUMINANCE / n, sq / n, n) if refine_noisy
+                       else np.zeros(0, np.int64))
+                if sel.size:  # the pixels whose samples disagree most: the Sobol sequence continued there
+                    keep_parts[0] = False  # the bounce's statistics stay those of the uniform samples
+                    more = spp_offsets((PIXEL_REFINE_FACTOR + 1) * n)[n:]
+                    extra = np.zeros((sel.size, 3))
+                    group = max(1, min(len(more), PIXEL_REFINE_BATCH // sel.size))  # offsets a shading call
+                    for a in range(0, len(more), group):
+                        d = np.concatenate([camera.pixel_rays(sel, off) for off in more[a:a + group]])
+                        c = shade_samples(d, backend.intersect(np.broadcast_to(camera.origin, d.shape), d), None)
+                        extra += c.reshape(-1, sel.size, 3).sum(axis=0)
+                    col[sel] += extra
+                    col[sel] /= (n + len(more)) / n
+                col /= n
                 if stats is not None:
                     stats["refined_pixels"] = 1.0
+                    stats["resampled_pixels"] = sel.size / col.shape[0]
             else:  # one shaded sample per pixel, all spp where the primary rays straddle an edge (geometry only)
                 col = supersample(backend, camera, spp, shade_samples, face_start, shade_base=False, stats=stats)
         finally:
@@ -1011,6 +1045,21 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
     if bounces and bounce_parts:
         _bounce_stats(stats, *(np.concatenate(x) for x in zip(*bounce_parts, strict=True)), quiet)
     return Image(col.reshape(camera.height, camera.width, 3).astype(np.float32))
+
+
+def _noisy_pixels(mean: np.ndarray, mean_sq: np.ndarray, n: int) -> np.ndarray:
+    """The flat indices of the pixels the per-pixel reference samples again: those whose variance of the mean
+    (``(E[x²] − E[x]²) / (n − 1)`` of their ``n`` samples' luminance) holds the top :data:`PIXEL_REFINE_SHARE` of
+    the image's, at most :data:`PIXEL_REFINE_PIXELS` of the pixels (none with fewer than 2 samples)."""
+    if n < 2:
+        return np.zeros(0, np.int64)
+    var = np.maximum(mean_sq - mean * mean, 0.0) / (n - 1)
+    total = float(var.sum())
+    if total <= 0.0:
+        return np.zeros(0, np.int64)
+    order = np.argsort(-var, kind="stable")
+    upto = int(np.searchsorted(np.cumsum(var[order]), PIXEL_REFINE_SHARE * total)) + 1
+    return np.sort(order[:min(upto, int(PIXEL_REFINE_PIXELS * var.size))])
 
 
 def write_animation(frames, out, fps: int = 30, exposure: float = 0.0, curve: str = "clamp") -> list:
