@@ -3,9 +3,9 @@ install), so that a user's first ``allfreq precompute`` or ``render`` does not s
 
 The kernels are ``cache=True``: numba writes their machine code next to the sources (``__pycache__``) and a
 later process loads it. This runs tiny jobs that reach every kernel: both precomputation passes (split glossy
-mode, a bounce), both relight layouts, the renderer with sharp lights, the reference, the lobe's window, the
-environment resampling of every layout, and a textured glTF asset with every map (colour parts, roughness
-levels, a normal map, occlusion).
+mode, a bounce), both relight layouts (rows and clusters, the server side's 8-bit projections), the renderer
+with sharp lights, the reference, the lobe's window, the environment resampling of every layout, and a textured
+glTF asset with every map (colour parts, roughness levels, a normal map, occlusion).
 """
 
 from __future__ import annotations
@@ -91,6 +91,17 @@ def _part(part: str) -> int:
         for storage in ("q8",):
             precompute(sc, tmp / f"w_{storage}.prt", Settings(cube=8, keep=32, bounces=0, storage=storage,
                                                                glossy="separable"), quiet=True)
+        # --compress (the default from 150k vertices): the clusters' light change in both layouts, the server side's
+        # projections and their 8-bit numbers
+        from . import compress
+
+        packed = precompute(sc, tmp / "w_cpca.prt", Settings(cube=8, keep=32, bounce_rays=16, compress="cpca",
+                                                             cpca_cluster=64, cpca_basis=4, cpca_keep=32), quiet=True)
+        for layout in ("columns", "rows"):
+            cs = relight.load(packed.path, layout=layout)
+            cs.relight(relight.Lighting("builtin:sky", 50))
+        tr = cs.relight(relight.Lighting("builtin:sky", 50), clusters=True)
+        compress.quantize_projections(tr.projections[0], cs.objects[0].cpca.weight_scales())
         rng = np.random.default_rng(0)
         write_image(tmp / "latlong.exr", rng.random((16, 32, 3)).astype(np.float32))
         write_image(tmp / "probe.exr", rng.random((16, 16, 3)).astype(np.float32))
