@@ -343,3 +343,21 @@ def test_a_refined_floor_keeps_its_order_and_the_rest_is_renumbered(tmp_path):
         sl = light.sparse_smooth(back.cube) if o.sharp else light.sparse(back.cube)
         ref = compress.relight_reference(o.cpca, sl.dense().reshape(-1, 3))
         _close(got[i], ref, HALF_WEIGHTS_RTOL)
+
+
+def test_the_principal_directions_are_the_svds():
+    """``compress._principal`` (the Gram matrix's eigenvectors, the fit's fast path) gives the right singular
+    vectors of the centred rows that ``np.linalg.svd`` gives, up to sign, to round-off for well separated
+    singular values; a rank-3 cluster gets three directions, not noise ones (PRINCIPAL_FLOOR)."""
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=(60, 5)) @ np.diag([50, 20, 8, 3, 1.0]) @ rng.normal(size=(5, 700))
+    x += 1e-3 * rng.normal(size=x.shape)
+    x -= x.mean(axis=0)
+    got = compress._principal(x, 4)
+    want = np.linalg.svd(x, full_matrices=False)[2][:4]
+    assert got.shape == want.shape
+    np.testing.assert_allclose(np.abs(np.sum(got * want, axis=1)), 1.0, atol=1e-9)
+    low = rng.normal(size=(40, 3)) @ rng.normal(size=(3, 300))
+    low -= low.mean(axis=0)
+    assert compress._principal(low, 8).shape[0] == 3
+    assert compress._principal(np.zeros((10, 30)), 8).shape == (0, 30)

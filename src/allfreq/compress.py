@@ -363,8 +363,7 @@ def fit(index: np.ndarray, values: np.ndarray, positions: np.ndarray, normals: n
             x = np.zeros((len(rows), sup.size))
             np.add.at(x, (np.repeat(np.arange(len(rows)), idx.shape[1]), inv.reshape(-1)), val.reshape(-1))
             mu = x.mean(axis=0)
-            _, _, vt = np.linalg.svd(x - mu, full_matrices=False)
-            vecs = [mu] + list(vt[:basis])
+            vecs = [mu] + list(_principal(x - mu, basis))
             trunc = np.zeros((len(vecs), sup.size))
             for b, vec in enumerate(vecs):
                 j = _top(vec, keep)
@@ -379,6 +378,28 @@ def fit(index: np.ndarray, values: np.ndarray, positions: np.ndarray, normals: n
     return CPCA(order, starts, weights, b_idx, b_val, int(size),
                 {"scheme": "cpca", "cluster": int(cluster), "basis": int(basis), "keep": int(keep),
                  "clusters": nc}, w_scale, v_scale)
+
+
+#: Principal directions whose variance is below this share of the largest are left out (:func:`_principal`): the
+#: Gram matrix's eigenvalues are exact to about 1e-16 of the largest, and a direction this weak carries 1e-12 of
+#: the cluster's variance.
+PRINCIPAL_FLOOR = 1e-12
+
+
+def _principal(x: np.ndarray, basis: int) -> np.ndarray:
+    """``(≤ basis, S)`` float64: the unit principal directions of the centred rows ``x (n, S)``, strongest first,
+    from the eigenvectors ``u`` of the ``n × n`` Gram matrix ``x xᵀ`` (``xᵀ u`` normalised): what
+    ``np.linalg.svd(x)``'s first rows of ``vt`` span (up to sign), where a cluster has far fewer rows (at most
+    :data:`CLUSTER`) than coefficients in its support (about 2,000): 1.3 against 2.7 ms a cluster and term on the
+    100k knot, a 470k knot's fit 41.9 → 30.6 s (2026-12-25). Directions under :data:`PRINCIPAL_FLOOR` of the
+    largest variance are left out."""
+    w, u = np.linalg.eigh(x @ x.T)
+    order = np.argsort(w)[::-1][:basis]
+    w, u = w[order], u[:, order]
+    if not w.size or w[0] <= 0:
+        return np.zeros((0, x.shape[1]))
+    vt = u[:, w > PRINCIPAL_FLOOR * w[0]].T @ x
+    return vt / np.linalg.norm(vt, axis=1, keepdims=True)
 
 
 def reconstruct(cp: CPCA, rows: np.ndarray, k: int, width: int) -> np.ndarray:
