@@ -38,7 +38,7 @@ import numpy as np
 
 from .factor import concentric_polar
 from .sharp import orthonormal
-from .transport import THRESHOLD_GUESS, _concentric, _emit, _top_k
+from .transport import HALF_TABLE, THRESHOLD_GUESS, _concentric, _emit, _top_k
 from .visibility import interpolate
 
 __all__ = ["gather_directions", "bounce_chunk", "scene_arrays", "vertex_albedo", "uniform_response",
@@ -178,7 +178,7 @@ def _bounce_weights(v, dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frame
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
 def _bounce_kernel(dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frames, vobj, gmaps, kobj, albedo, t_idx,
-                   t_val, t_resp, d_idx, d_val, n, keep, scale, weight, out_idx, out_val, out_energy, out_tint,
+                   t_val, half, t_resp, d_idx, d_val, n, keep, scale, weight, out_idx, out_val, out_energy, out_tint,
                    out_resp):
     c_n, s_n = tri.shape
     kx_n = lmaps.shape[0]
@@ -224,7 +224,7 @@ def _bounce_kernel(dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frames, v
                         merged[k, j, 0] = wl  # slot 0 now holds the luminance weight
                         den[k] += wl * r
                     for m in range(t_idx.shape[2]):
-                        x = t_val[vid, j, m]
+                        x = half[t_val[vid, j, m]]  # float16 bits
                         if x == 0.0:
                             continue
                         q = size + t_idx[vid, j, m]
@@ -321,7 +321,7 @@ def bounce_chunk(backend, positions: np.ndarray, normals: np.ndarray, tangents: 
     _bounce_kernel(np.ascontiguousarray(world), hits.tri.reshape(c, rays), hits.u.reshape(c, rays),
                    hits.v.reshape(c, rays), nrm, tng, np.ascontiguousarray(lmaps, dtype=np.float64), sa["faces"],
                    sa["face_normals"], sa["frames"], sa["vertex_object"], sa["view_maps"], sa["terms"],
-                   sa["albedo"], sa["index"], sa["value"], sa["response"],
+                   sa["albedo"], sa["index"], sa["value"].view(np.uint16), HALF_TABLE, sa["response"],
                    np.ascontiguousarray(direct_index, dtype=np.int64),
                    np.ascontiguousarray(direct_value, dtype=np.float32), n, keep, math.pi / rays, float(weight),
                    out["index"], out["value"], out["energy"], out["tint"], out["response"])
@@ -356,7 +356,9 @@ def scene_arrays(vertices: np.ndarray, normals: np.ndarray, tangents: np.ndarray
     nmax = max(ix.shape[2] for _, _, ix, _ in objects)
     # the stored index type (uint16 up to a 73² cube with the bounce): 2 bytes an entry, not int32's 4
     t_idx = np.zeros((nv, kmax, nmax), np.result_type(*[ix.dtype for _, _, ix, _ in objects], np.uint16))
-    t_val = np.zeros((nv, kmax, nmax), np.float32)
+    # float16 values (the stored ones are; 8-bit ones round to 2^-12): 2 bytes an entry, where float32 took 4, the
+    # bounce pass's largest array (a 470k knot's 602 → 301 MB)
+    t_val = np.zeros((nv, kmax, nmax), np.float16)
     vobj = np.zeros(nv, np.int64)
     res = objects[0][1].resolution
     pmax = max(1 if f.part_view_maps is None else f.part_view_maps.shape[0] for _, f, _, _ in objects)

@@ -68,6 +68,12 @@ COMPRESS_CHECK_TERMS = 200
 PROCESS_BYTES = 420_000_000
 GEOMETRY_BYTES = 450
 BOUNCE_VERTEX_BYTES = 650
+#: The compression's error check (``_compress``): the exact and compressed ``t`` and the tint, ``(V, K, 3)`` in
+#: float64, float32 and float32, bytes a vertex and term; and its blocks of 4,096 rows gathered against the light
+#: (four ``(4096, K, N, 3)`` float64 temporaries), bytes a coefficient of a row. Measured: a 200k knot's compression
+#: peaked at 1.06 GB, 10 MB over the estimate without them.
+COMPRESS_VERTEX_BYTES = 48
+COMPRESS_BLOCK_BYTES = 4 * 4096 * 3 * 8
 WRITE_FACTOR = 1.1
 #: ``--max-memory``'s default: this share of the machine's physical memory (the rest for the system and what
 #: else runs).
@@ -267,8 +273,9 @@ def peak_memory(cfg: Settings, objects: list[tuple[int, int, int, bool]], chunk:
     ``B = 6 n_vis² / 8`` its visibility bits and ``E = 4 K`` its energies::
 
         direct   2 · chunk · bytes_per_vertex(n, S, K, keep)     (two chunks in flight; the rows go to files)
-        bounce   Σ V (B + E) + V (K N (i + 4) + BOUNCE_VERTEX_BYTES)   (the kernel's copy, float32 values)
-        compress Σ V (R + B + E) [+ Σ_c V 4 K N with q8]          (the rows; 8-bit ones' float32 copy)
+        bounce   Σ V (B + E) + V (K N (i + 2) + BOUNCE_VERTEX_BYTES)   (the kernel's copy, float16 values)
+        compress Σ V (R + B + E) + Σ_c V 48 K [+ Σ_c V 4 K N with q8] + 393 kB · K N
+                 (the rows, the error check's t, 8-bit rows' float32 copy, the check's blocks)
         write    WRITE_FACTOR · Σ V (R + B + E + 6 K)            (the arrays and their compressed copies)
         peak     PROCESS_BYTES + GEOMETRY_BYTES · V + max(phases)
 
@@ -288,11 +295,13 @@ def peak_memory(cfg: Settings, objects: list[tuple[int, int, int, bool]], chunk:
     keep = sum(v * ((bits if sharp else 0) + 4 * k) for v, k, _, sharp in objects)
     phases = {"direct": 2 * chunk * bytes_per_vertex(cfg.cube, cfg.supersample, kmax, min(cfg.keep, 6 * cfg.cube ** 2))}
     if cfg.bounces:
-        phases["bounce"] = keep + total * (kmax * nmax * (idx_b + 4) + BOUNCE_VERTEX_BYTES)
+        phases["bounce"] = keep + total * (kmax * nmax * (idx_b + 2) + BOUNCE_VERTEX_BYTES)
     stored = keep + sum(v * rows(k, nk) for v, k, nk, _ in objects)
     packed = [(v, k, nk) for v, k, nk, _ in objects if compress_mod.compresses(cfg.compress, v)]
-    if packed:  # the float32 copy of 8-bit rows (float16 ones are read as they are)
-        phases["compress"] = stored + (sum(v * 4 * k * nk for v, k, nk in packed) if cfg.storage == "q8" else 0)
+    if packed:  # the float32 copy of 8-bit rows (float16 ones are read as they are), the error check's t, its blocks
+        phases["compress"] = (stored + (sum(v * 4 * k * nk for v, k, nk in packed) if cfg.storage == "q8" else 0)
+                              + sum(v * COMPRESS_VERTEX_BYTES * k for v, k, _ in packed)
+                              + COMPRESS_BLOCK_BYTES * kmax * nmax)
     phases["write"] = int(WRITE_FACTOR * (stored + (sum(v * 6 * k for v, k, _, _ in objects) if cfg.bounces else 0)))
     phases = {k: int(v) for k, v in phases.items()}
     phases["peak"] = PROCESS_BYTES + GEOMETRY_BYTES * total + max(phases.values())
@@ -493,7 +502,7 @@ class _PassContext:
         off, kk, nk = self.shapes[i]
         arrays = self.local[1]
         return (np.ascontiguousarray(arrays["index"][off + a:off + b, :kk, :nk]),
-                np.ascontiguousarray(arrays["value"][off + a:off + b, :kk, :nk]))
+                np.ascontiguousarray(arrays["value"][off + a:off + b, :kk, :nk], dtype=np.float32))
 
     def scene_arrays(self, blocks: list | None = None) -> dict:
         """The bounce kernel's scene arrays from the stored direct rows, or from ``blocks`` (one
