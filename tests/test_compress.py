@@ -246,6 +246,9 @@ def test_auto_compresses_the_objects_from_its_threshold_on(tmp_path, monkeypatch
     plain = read_prt(precompute(scene, tmp_path / "none.prt", Settings(**cfg, compress="none"), quiet=True).path)
     assert [o.cpca is not None for o in auto.objects] == [True, False]
     assert all(o.cpca is None for o in plain.objects)
+    said = "\n".join(auto.summary())  # info: the compressed object's clusters, the other's reason for its rows
+    assert "compressed (cpca)" in said and "rows, not compressed (--compress auto compresses objects from 1,000" in said
+    assert "not compressed" not in "\n".join(plain.summary())
     light = relight.Lighting("builtin:studio", terms=200, rotation=relight.rotation("y:30"))
     ta, tp = relight.PRTScene(auto).relight(light).t, relight.PRTScene(plain).relight(light).t
     _close(ta[1], tp[1], 1e-5)

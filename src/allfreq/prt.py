@@ -297,6 +297,11 @@ class PRTFile:
                     f"{c.get('rows_bytes', 0) / max(1, m['vertex_count']):.0f}); adds "
                     f"{100 * float(c.get('error', 0.0)):.2f}% to t under builtin:studio"
                     + (" (its smooth rest)" if o.sharp else ""))
+            elif s.get("compress") == "auto":  # the default kept its rows: say why
+                from .compress import AUTO_VERTICES
+
+                lines.append(f"  {'':<17} rows, not compressed (--compress auto compresses objects from "
+                             f"{AUTO_VERTICES:,} vertices)")
         lines.append("materials")
         for o in self.objects:
             m = o.meta
