@@ -209,8 +209,7 @@ class CPCA:
         out = {"labels": self.labels(), "basis_index": self.basis_index}
         if self.weight_scale is None or self.value_scale is None:
             return out | {"weights": self.weights, "basis_value": self.basis_value}
-        lab = out["labels"]
-        return out | {"weights": _per_vertex(_requantize, self.weights, self.weight_scale, lab, np.int8),
+        return out | {"weights": self.weights_q8(),
                       "weight_scale": self.weight_scale,
                       "basis_value": _requantize(self.basis_value, self.value_scale[..., None], root=True),
                       "value_scale": self.value_scale}
@@ -561,16 +560,13 @@ def combine(cp: CPCA, proj_d: np.ndarray, proj_b: np.ndarray | None = None, tint
     nb1 = cp.basis_index.shape[2]
     if out is None:
         out = np.empty((v, kk, 3), dtype=np.float32)
-    pd = np.ascontiguousarray(proj_d, dtype=np.float32)
-    pb = np.zeros_like(pd) if proj_b is None else np.ascontiguousarray(proj_b, dtype=np.float32)
-    same = None if tint is None or proj_b is None else (tint if tint.ndim == 2 else one_tint(tint))
-    if proj_b is not None and (tint is None or same is not None):  # one tint (or none): folded in, one half
-        f = np.float32(1.0) if same is None else np.asarray(same, np.float32)[None, :kk, None, :]
-        pd = np.ascontiguousarray((pd.reshape(-1, kk, nb1, 3) + f * pb.reshape(-1, kk, nb1, 3)).reshape(pd.shape),
-                                  dtype=np.float32)
+    folded = fold(cp, proj_d, proj_b, tint)  # one tint (or none) folded into the direct half: one half summed
+    if folded.shape[3] == 1:
+        pd = pb = np.ascontiguousarray(folded.reshape(-1, 3))
         tn = NO_TINT
-    else:
-        tn = NO_TINT if tint is None else np.ascontiguousarray(tint, np.float32)
+    else:  # a tint by vertex: both halves, tinted per vertex
+        pd, pb = (np.ascontiguousarray(x, dtype=np.float32) for x in (proj_d, proj_b))
+        tn = np.ascontiguousarray(tint, np.float32)
     wq = cp.cluster_weights_q8()
     if wq is not None:
         _combine_cpca(cp.order, cp.starts, wq, np.ascontiguousarray(cp.weight_scale, np.float32), pd, pb, kk, nb1,
