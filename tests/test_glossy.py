@@ -605,7 +605,8 @@ def test_the_lobe_window_meets_the_occluders_radiance_where_its_bits_are_blocked
     m = _mask(prt, CAM)
     t = prt.relight(light)
     occ = t.occluder[0]
-    assert occ.tri.shape == (prt.objects[0].index.shape[0], 6 * viewside.OCCLUDER_CUBE**2) and t.occluder[1] is None
+    assert occ.tri.shape == (prt.objects[0].index.shape[0], 6 * prt.occluder_cube()**2) and t.occluder[1] is None
+    assert prt.occluder_cube() == viewside.OCCLUDER_CUBE  # a small file: the full cube
     assert 0.05 < (occ.tri >= 0).mean() < 0.5  # the floor below: some of each vertex's rays hit it
     hit = np.unique(prt.prt.faces[occ.tri[occ.tri >= 0]])
     assert (occ.radiance[hit] > 0).any(axis=1).mean() > 0.5  # the hit vertices are shaded ...
@@ -613,7 +614,7 @@ def test_the_lobe_window_meets_the_occluders_radiance_where_its_bits_are_blocked
     # the rays go in batches (relight.OCCLUDER_CHUNK_RAYS): batches of 7 vertices and a bit make the same table
     monkeypatch.setattr(relight, "OCCLUDER_CHUNK_RAYS", 7 * occ.tri.shape[1] + 5)
     prt._occ_hits.clear()
-    tri, u, v, _ = prt._occluder_hits(0, viewside.OCCLUDER_CUBE)
+    tri, u, v, _ = prt._occluder_hits(0, prt.occluder_cube())
     for got, want in ((tri, occ.tri), (u, occ.u), (v, occ.v)):
         np.testing.assert_array_equal(got, want)
     errs = {}
@@ -627,6 +628,21 @@ def test_the_lobe_window_meets_the_occluders_radiance_where_its_bits_are_blocked
 #: window_albedo's GGX estimate (4,096 samples a bin) against a dense quadrature of its window: 1.5% (its noise at
 #: α = 0.1, measured 0.3–0.6%, and the quadrature's 0.3° cells at the window's smooth edge).
 WINDOW_ALBEDO_TOL = 0.015
+
+
+def test_the_occluder_cube_is_the_finest_whose_tables_fit_the_budget():
+    """The occluder tables (8 bytes a texel and near-mirror vertex) hold to OCCLUDER_TABLE_BYTES: the cube is
+    the full OCCLUDER_CUBE for a small file, and for a large one the finest even size that fits; at the floor
+    OCCLUDER_CUBE_MIN it stays there, over the budget (a table is needed to shade the bounce at all)."""
+    full, cap, low = viewside.OCCLUDER_CUBE, viewside.OCCLUDER_TABLE_BYTES, viewside.OCCLUDER_CUBE_MIN
+    assert viewside.occluder_cube(1000) == full
+    for count in (10**5, 3 * 10**5, 6 * 10**5, 2 * 10**6, 10**8):
+        n = viewside.occluder_cube(count)
+        assert low <= n <= full and (n - full) % 2 == 0
+        assert count * 6 * n * n * 8 <= cap or n == low
+        assert n == full or count * 6 * (n + 2) ** 2 * 8 > cap  # the finest that fits
+    assert viewside.occluder_cube(10**8) == low
+    assert viewside.occluder_cube(3 * 10**5) < full
 
 
 def test_the_window_albedo_is_the_windows_integral():

@@ -814,7 +814,8 @@ class PRTScene:
 
     def occluders(self, transfer: Transfer) -> list[viewside.Occluder | None]:
         """The bounce inside a lobe window, per object with one (None elsewhere): each vertex's ray along each
-        texel centre of a ``6 × o × o`` cube (:data:`allfreq.viewside.OCCLUDER_CUBE`), cast once per file
+        texel centre of a ``6 × o × o`` cube (:func:`allfreq.viewside.occluder_cube` of the file's near-mirror
+        vertices), cast once per file
         (:meth:`_occluder_hits`), and the outgoing radiance of the hit triangles' vertices under ``transfer``'s
         light (:class:`allfreq.viewside.Occluder`), which the window interpolates at the hits.
 
@@ -824,7 +825,8 @@ class PRTScene:
         vertices)."""
         p = self.prt
         windows = self.lobe_windows()
-        hits = {i: self._occluder_hits(i, viewside.OCCLUDER_CUBE) for i, w in enumerate(windows) if w > 0}
+        n = self.occluder_cube()
+        hits = {i: self._occluder_hits(i, n) for i, w in enumerate(windows) if w > 0}
         if self._occ_need is None:  # the vertices of the hit triangles, every object's
             self._occ_need = np.unique(np.concatenate([h[3] for h in hits.values()]))
         need = self._occ_need
@@ -834,11 +836,19 @@ class PRTScene:
         sharp = None
         if hw is not None and transfer.vis_all is not None and transfer.sharp_count:
             lit = np.flatnonzero(np.asarray(transfer.light_power).max(axis=1) > 0)  # lights with any power
-            sharp = (np.ascontiguousarray(transfer.vis_all[0][:, lit], np.float32),
+            vis = transfer.vis_all[0]
+            sharp = (np.ascontiguousarray(vis if lit.size == vis.shape[1] else vis[:, lit], np.float32),
                      np.asarray(transfer.light_dirs, np.float64)[lit], np.asarray(transfer.light_power,
                                                                                    np.float64)[lit])
         return [viewside.Occluder(*hits[i][:3], self._faces64, radiance, hw, sharp) if i in hits else None
                 for i in range(len(self.objects))]
+
+    def occluder_cube(self) -> int:
+        """The face size of the occluders' cube (:meth:`occluders`) for this file's near-mirrors, by their vertices
+        (:func:`allfreq.viewside.occluder_cube`)."""
+        count = sum(int(np.diff(o.meta["vertex_range"])[0]) for o, w in zip(self.objects, self.lobe_windows(),
+                                                                            strict=True) if w > 0)
+        return viewside.occluder_cube(count)
 
     def _hit_windows(self) -> viewside.HitWindows | None:
         """The near-mirrors' windows that the occluders' hits take toward the sample (:class:`allfreq.viewside.
@@ -956,11 +966,14 @@ class PRTScene:
             step = max(1, OCCLUDER_CHUNK_RAYS // dirs.shape[0])
             for c in range(0, count, step):
                 e = min(count, c + step)
-                org = np.repeat(p.vertices[a + c:a + e] + eps * nrm[c:e], dirs.shape[0], axis=0)
-                hits = self.backend.intersect(org, np.tile(dirs, (e - c, 1)))
-                tri[c:e] = np.where(nrm[c:e] @ dirs.T > 0, hits.tri.reshape(e - c, -1), -1)
-                u[c:e] = viewside.bary16(hits.u.reshape(e - c, -1))
-                v[c:e] = viewside.bary16(hits.v.reshape(e - c, -1))
+                up = nrm[c:e] @ dirs.T > 0  # only the rays above each vertex's horizon are cast: about half
+                vi, di = np.nonzero(up)
+                tri[c:e], u[c:e], v[c:e] = -1, 0, 0
+                if vi.size:
+                    hits = self.backend.intersect(p.vertices[a + c + vi] + eps * nrm[c + vi], dirs[di])
+                    tri[c + vi, di] = hits.tri
+                    u[c + vi, di] = viewside.bary16(hits.u)
+                    v[c + vi, di] = viewside.bary16(hits.v)
             need = np.unique(p.faces[np.unique(tri[tri >= 0])].reshape(-1)).astype(np.int64)
             self._occ_hits[key] = (tri, u, v, need)
         return self._occ_hits[key]

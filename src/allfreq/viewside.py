@@ -33,7 +33,7 @@ from .transport import _concentric
 
 __all__ = ["shade", "shade_from_eye", "shade_points", "colour_ratio", "shade_vertices", "shade_lobe",
            "shade_lobe_texels", "lobe_window", "lobe_weight", "lobe_alpha", "Occluder", "HitWindows", "window_albedo",
-           "bary16", "hit_lod", "HORIZON_Z", "diffuse_parts"]
+           "bary16", "hit_lod", "occluder_cube", "HORIZON_Z", "diffuse_parts"]
 
 #: Views below a point's horizon (silhouettes, interpolated normals) are projected to this height above it.
 HORIZON_Z = 1e-3
@@ -515,11 +515,30 @@ LOBE_SAMPLES = 16
 #: frames; ``allfreq bench glossy``'s median of back-to-back pairs: 1.40× / 1.41×).
 LOBE_REFINED_SAMPLES = 8
 #: Face size of the coarse cube of the occluders' radiance the window meets where its bits say blocked (the
-#: bounce inside the window, :meth:`allfreq.relight.PRTScene.occluders`): one ray per texel and vertex. 8 since
-#: the hits take their own windows (issue 42, docs/glossy.md): a GGX α 0.1 torus on a floor under the horizon
-#: map, against Mitsuba ``path`` max_depth 3, was 10.9% at 4, 9.1% at 6, 8.4% at 8 (12.3% at 16 without the hits'
-#: sharp lights); a knot 6.0 / 4.8 / 4.0%. 8 bytes a texel: 3.1 KB a vertex of a near-mirror.
-OCCLUDER_CUBE = 8
+#: bounce inside the window, :meth:`allfreq.relight.PRTScene.occluders`): one ray per texel and vertex, where a
+#: file's near-mirrors fit :data:`OCCLUDER_TABLE_BYTES` (:func:`occluder_cube`). A hit takes the normal of the
+#: triangle the nearest texels' rays met, so the finer the cube, the sharper a hit's own glint of the sun (the
+#: double reflection a mirror that sees itself shows). Issue 42's GGX torus on a floor under the horizon map,
+#: against Mitsuba ``path`` max_depth 3 at 8192 spp (2026-12-25): α 0.1 8.1% at 8, **4.7% at 12**, 4.3% at 16;
+#: α 0.2 5.4 / 4.6 / 4.5%; the study's knot at α 0.1 3.9 / 3.8 / 3.6%. 8 bytes a texel: 3.1, 6.9 and 12.3 KB a
+#: vertex of a near-mirror; the first light change of the 14,400-vertex torus 1.1, 2.4 and 4.0 s; later ones
+#: the same (3.4 ms). 12: most of 16's gain at 56% of its bytes.
+OCCLUDER_CUBE = 12
+#: The bytes of a file's occluder tables (8 a texel and near-mirror vertex) above which :func:`occluder_cube`
+#: makes the cube coarser: 12 up to 233,000 near-mirror vertices, 8 up to 524,000 (1.5 GiB).
+OCCLUDER_TABLE_BYTES = 3 << 29
+#: The coarsest occluder cube :func:`occluder_cube` falls back to.
+OCCLUDER_CUBE_MIN = 4
+
+
+def occluder_cube(vertices: int) -> int:
+    """The occluder cube's face size for a file's ``vertices`` near-mirror vertices: :data:`OCCLUDER_CUBE`, or
+    the largest even size below it whose tables (``vertices · 6 n² · 8`` bytes) fit :data:`OCCLUDER_TABLE_BYTES`,
+    not below :data:`OCCLUDER_CUBE_MIN`."""
+    n = OCCLUDER_CUBE
+    while n > OCCLUDER_CUBE_MIN and int(vertices) * 6 * n * n * 8 > OCCLUDER_TABLE_BYTES:
+        n -= 2
+    return max(n, min(OCCLUDER_CUBE, OCCLUDER_CUBE_MIN))
 
 
 def bary16(u: np.ndarray) -> np.ndarray:

@@ -222,7 +222,7 @@ def _torus_scene(folder: Path, spec: str) -> Path:
 
 def self_reflection(tmp: Path, exr: Path, size=(128, 128), spp: int = SELF_SPP) -> list[dict]:
     """Issue 42's rows: the torus at each of :data:`SELF_ALPHAS` with ``--bounces 1`` (the default), ``render``
-    against Mitsuba ``path`` max_depth 3, with the hits' own windows (the default, 6 × 8 × 8 occluder rays) and
+    against Mitsuba ``path`` max_depth 3, with the hits' own windows (the default, 6 × 12 × 12 occluder rays) and
     without them (the code of before: seen along their normals, 6 × 4 × 4), and the light change and render time
     of each against the other."""
     from .. import viewside
