@@ -106,6 +106,10 @@ def run(suites: list[str] | None = None, quick: bool = False, json_out: Path | N
     for name in names:
         t0 = time.perf_counter()
         kw = {"image_dir": image_dir} if name in _IMAGES else {}
+        if results and name == "scale" and not quick:  # make results' hour: the 2M row is bench scale's alone
+            from . import scale
+
+            kw["sizes"] = scale.RESULTS_SIZES
         rows = table[name](quick=quick, **kw)
         rows_by[name] = rows
         seconds[name] = round(time.perf_counter() - t0, 1)

@@ -102,7 +102,8 @@ INTRO = {
                "asset (base colour, normal, metallic-roughness and occlusion maps) is held to its own reference."),
     "scale": ("Scale: one mesh from 30k to 2M vertices, and a thousand objects (issue 41)",
               "builtin:torus_knot at each size (and 1,000 spheres of 30 vertices on a grid), "
-              "`roughconductor:alpha=0.3`, precomputed with the defaults in a fresh process. "
+              "`roughconductor:alpha=0.3`, precomputed with the defaults in a fresh process; `make results` "
+              "leaves the 2M mesh to `allfreq bench scale` alone (its precompute is 32 min: docs/scale.md). "
               "*peak_memory_MB*: that process's peak resident set (VmHWM); *peak_estimate_MB*: the estimate "
               "`info` prints (docs/memory.md). *light_ms*: one Environment rotated, best of 7. *render_first_s* / "
               "*render_next_s*: a 640 × 480 `render_prt` at the default camera. *page_upload_MB*: the transport "

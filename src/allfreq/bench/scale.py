@@ -29,11 +29,15 @@ from pathlib import Path
 from .. import envmap, relight, render
 from ._harness import best_time
 
-__all__ = ["run", "SIZES", "QUICK_SIZES", "MATERIAL", "MANY_OBJECTS"]
+__all__ = ["run", "SIZES", "QUICK_SIZES", "RESULTS_SIZES", "MATERIAL", "MANY_OBJECTS"]
 
 #: The meshes' vertex counts (builtin:torus_knot at that resolution) and the quick run's.
 SIZES = (30_000, 120_000, 500_000, 2_000_000)
 QUICK_SIZES = SIZES[:2]
+#: The sizes of ``allfreq bench --results`` (``make results``): all but the 2M mesh, whose precompute alone (32 min
+#: on this 2-core machine) would take ``make results`` past its hour (about 80 min with it, 2026-12-25); that row
+#: is ``allfreq bench scale``'s (docs/scale.md).
+RESULTS_SIZES = SIZES[:3]
 MATERIAL = "roughconductor:alpha=0.3"
 #: The many-objects scene: this many 30-vertex spheres on a grid, the material above.
 MANY_OBJECTS = 1000
@@ -145,11 +149,13 @@ def _measure(label: str, scene: str, folder: Path) -> dict[str, object]:
     return row
 
 
-def run(quick: bool = False) -> list[dict[str, object]]:
+def run(quick: bool = False, sizes: tuple[int, ...] | None = None) -> list[dict[str, object]]:
+    """The suite's rows: the knot at each of ``sizes`` (:data:`SIZES`; :data:`QUICK_SIZES` with ``quick``), and
+    in the full run the many objects and the boxes."""
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        for v in QUICK_SIZES if quick else SIZES:
+        for v in sizes or (QUICK_SIZES if quick else SIZES):
             rows.append(_measure(f"torus knot {v:,}", f"builtin:torus_knot?vertices={v}", tmp))
         if not quick:
             rows.append(_measure(f"{MANY_OBJECTS} spheres of 30 vertices", str(_many_objects(tmp)), tmp))
