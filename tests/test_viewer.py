@@ -1322,6 +1322,124 @@ def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factor
     assert d_drag < LOBE_DRAG_SHARE * d_tail, (d_drag, d_tail)
 
 
+def _mirror_over_floor(tmp, bounces: int):
+    """The lobe test's scene (a GGX α 0.1 blob on a floor under the horizon map), precomputed with ``bounces``."""
+    from allfreq import images
+    from allfreq.bench.glossy_study import horizon_environment
+    from allfreq.formats import load_scene
+
+    from conftest import blob_on_floor
+
+    toml, _ = blob_on_floor(tmp, "roughconductor:alpha=0.1", "diffuse:reflectance=0.5")
+    exr = tmp / "horizon.exr"
+    images.write_image(exr, horizon_environment(512))
+    out = precompute(load_scene(toml), tmp / f"lobe{bounces}.prt",
+                     Settings(glossy="lobe", bounces=bounces, cube=16, refine="off"), quiet=True).path
+    return out, exr
+
+
+def test_the_occluder_payload_holds_the_windows_rays_and_the_scenes_triangles(tmp_path, monkeypatch):
+    """``/api/occluders`` (the bounce inside the windows, for the page): the windowed objects' rays exactly as
+    ``PRTScene.occluders`` casts them for render (triangle + 1, the barycentrics in 16 bits each), the scene's
+    triangles, the size the scene JSON announces, and the view maps along each normal as the occluders read
+    them; a file without the bounce has none."""
+    out, exr = _mirror_over_floor(tmp_path, 1)
+    viewer = Viewer(out, [str(exr)])
+    info = viewer.scene_info()
+    occ = info["occluders"]
+    scene = viewer.scene
+    assert occ["objects"] == [0] and occ["cube"] == scene.occluder_cube()
+    buf = viewer.occluders()
+    assert len(buf) == occ["bytes"]
+    magic, n, count, faces = np.frombuffer(buf[:16], "<u4")
+    assert magic.tobytes() == b"AFO1" and (n, count, faces) == (occ["cube"], 1, scene.prt.faces.shape[0])
+    tri, u, v, _ = scene._occluder_hits(0, n)
+    rays = np.frombuffer(buf, "<u4", tri.size * 2, 16).reshape(tri.shape + (2,))
+    np.testing.assert_array_equal(rays[..., 0].astype(np.int64) - 1, tri)
+    np.testing.assert_array_equal(rays[..., 1] & 0xFFFF, u)
+    np.testing.assert_array_equal(rays[..., 1] >> 16, v)
+    assert (tri >= 0).any() and (tri < 0).any()  # the floor below, the sky above
+    np.testing.assert_array_equal(np.frombuffer(buf, "<u4", offset=16 + tri.size * 8).reshape(-1, 3),
+                                  scene.prt.faces)
+    for i, o in enumerate(info["objects"]):
+        assert o["vertex_start"] == scene.objects[i].meta["vertex_range"][0]
+        gm = np.ascontiguousarray(scene.objects[i].factorization.view_maps, np.float32)
+        np.testing.assert_allclose(o["g_normal"], scene._g_at_normal(i, gm), rtol=1e-6)
+    flat, _ = _mirror_over_floor(tmp_path, 0)
+    assert Viewer(flat, [str(exr)]).scene_info()["occluders"] is None
+    # past the page's budget its cube is coarser than render's: the finest that fits, never below the floor
+    from allfreq import viewside
+    from allfreq.viewer import server
+
+    count = scene.objects[0].index.shape[0]
+    table = occ["bytes"] - 16 - 12 * scene.prt.faces.shape[0]
+    for cap in (table - 1, 0):
+        monkeypatch.setattr(server, "PAGE_OCCLUDER_BYTES", cap)
+        small = viewer.occluder_info()
+        assert small["cube"] == viewside.occluder_cube(count, cap) < occ["cube"]
+        assert small["bytes"] - (occ["bytes"] - table) <= cap or small["cube"] == viewside.OCCLUDER_CUBE_MIN
+
+
+#: The page against render with the bounce inside the window (issue 42, item 2): the relative difference of the
+#: two pictures' mean linear radiance over the blob. The issue allows 3%; measured 2026-12-25 (SwiftShader): see
+#: the test's print. Without the occluders the page was 28% darker on such a scene.
+WINDOW_BOUNCE_MEAN = 0.03
+
+@pytest.mark.parametrize("side", ["page", "server"])
+def test_the_page_takes_the_bounce_inside_the_window_as_render_does(browser, tmp_path_factory, side):
+    """The near-mirror blob on its floor with the bounce (the default): where the window's bits say blocked, the
+    page meets what the rays hit (the floor, seen along its normal, its sun included), as render does, on either
+    light side; without it the blob's lower half would show black where it mirrors the floor."""
+    from allfreq import images
+    from allfreq.images import tonemap
+
+    tmp = tmp_path_factory.mktemp("lobe_bounce_" + side)
+    out, exr = _mirror_over_floor(tmp, 1)
+    viewer = Viewer(out, [str(exr)])
+    assert viewer.scene_info()["occluders"] is not None
+    url, stop = start_background(viewer)
+    try:
+        page = _open(browser, url + f"?side={side}")
+        assert page.evaluate("window.allfreq.state.side") == side
+        occ = page.evaluate("window.allfreq.stats.occluders")
+        assert occ and not occ["note"] and occ["bytes"] > 0, occ
+        origin, target = [0.0, 1.0, 2.6], [0.0, 0.6, 0.0]
+        page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
+        page.evaluate("window.allfreq.setLight(0, 0)")
+        page.locator("#collapse").click()
+        page.locator("#background").uncheck()
+        _settle(page)
+        shot = _snapshot(page).astype(np.float64)
+        dark = _snapshot(page, "(() => { const st = window.allfreq.state, o = st.occ; st.occ = null;"
+                               " const url = window.allfreq.snapshot(); st.occ = o; return url; })()")
+        ms = page.evaluate("window.allfreq.timeDraw(4)")
+        bare = page.evaluate("(() => { const st = window.allfreq.state, s = st.smooth; st.smooth = null;"
+                             " const ms = window.allfreq.timeDraw(4); st.smooth = s; return ms; })()")
+        pass_ms = page.evaluate("window.allfreq.stats.occluders.ms")
+        page.close()
+    finally:
+        stop()
+    light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
+    cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
+    t = viewer.scene.relight(light)
+    assert t.occluder is not None and t.occluder[0] is not None
+    want = tonemap(render.render_prt(viewer.scene, cam, t, light, spp=1, background=False)).astype(np.float64)
+    hits = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)), cam.rays().reshape(-1, 3))
+    tri = hits.tri.reshape(240, 320)
+    blob = (tri >= 0) & (tri < viewer.scene.objects[0].meta["face_range"][1])
+    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        blob &= np.roll(blob, (dy, dx), axis=(0, 1))
+    lin = [images.srgb_to_linear(x / 255.0)[blob].mean() for x in (shot, dark.astype(np.float64), want)]
+    rel, rel_dark = lin[0] / lin[2] - 1.0, lin[1] / lin[2] - 1.0
+    diff = np.abs(shot - want).mean(axis=-1)[blob].mean()
+    print(f"window's bounce, page vs render ({side}): mean radiance {100 * rel:+.1f}% (without the occluders "
+          f"{100 * rel_dark:+.1f}%), {diff:.2f} levels a pixel; frame {ms:.0f} ms against {bare:.0f} ms without the "
+          f"window ({ms / bare:.2f}×); the occluders' pass {pass_ms:.1f} ms")
+    assert abs(rel) < WINDOW_BOUNCE_MEAN, rel
+    assert rel_dark < -3 * WINDOW_BOUNCE_MEAN, rel_dark  # the occluders are what closes the gap
+    assert diff < LOBE_MEAN_LEVELS, diff
+
+
 def test_the_page_draws_a_gltf_asset_with_all_its_maps(browser, tmp_path):
     """A glTF sphere with a base-colour, a normal (no ``TANGENT``: MikkTSpace's rule, its handedness an
     attribute), a metallic-roughness (metal stripes, a roughness ramp: the colour parts' glTF weights, roughness

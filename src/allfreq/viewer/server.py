@@ -42,6 +42,12 @@ HTTP routes (everything the page needs; nothing else is served, no file is serve
   where it varies by vertex: ``"halves": 2``).
 - ``GET /api/lightbase/{i}`` environment ``i``'s base cubes for the page's own light change (:meth:`Viewer.light_base`,
   ``static/envlight.js``): fetched once per environment, every light change then made in the page.
+- ``GET /api/occluders`` the bounce inside the near-mirrors' windows (``"occluders"`` in the scene JSON; 404
+  where it has none): a 16-byte header (``b"AFO1"``, the cube's face size ``o``, the objects ``W``, the scene's
+  triangles ``F``, u32), then for each object of ``"occluders"["objects"]`` its vertices' rays along the ``6 o²``
+  texel centres (:meth:`allfreq.relight.PRTScene.occluders`), two u32 a ray: the hit triangle + 1 (0: none) and
+  the barycentrics ``u | v << 16`` (uint16 each, :func:`allfreq.viewside.bary16`), vertex-major, then the
+  scene's triangles ``(F, 3)`` u32 (scene-wide vertex indices: ``"vertex_start"`` of each object).
 - ``WS /ws`` light and reference requests (:mod:`allfreq.viewer.protocol`); a light request with
   ``"side": "page"`` is answered with the lights alone (kind 4), not the relit ``t``.
 
@@ -134,6 +140,14 @@ def coarse_faces(vertices: np.ndarray, faces: np.ndarray, fraction: float = COAR
     return f[np.sort(keep)]
 
 
+#: The bytes of the windows' occluder rays the page downloads and holds (``/api/occluders``): past this the page's
+#: cube is coarser than render's (:func:`allfreq.viewside.occluder_cube`). At render's 6 × 12 × 12 a near-mirror
+#: vertex is 6.9 KB (the demo's 36,000-vertex knot: 249 MB); within 32 MiB the demo's knot takes 6 × 4 × 4
+#: (27.6 MB), a 4,600-vertex object 6 × 12 × 12. Over a floor the two agree: the blob of docs/glossy.md, against
+#: Mitsuba, was 3.2% at 4 × 4 and 3.1% at 8 × 8; a mirror that sees itself needs the finer cube.
+PAGE_OCCLUDER_BYTES = 32 << 20
+
+
 class Viewer:
     """The state the server shares between connections: the scene, the environments and the worker threads.
 
@@ -171,6 +185,7 @@ class Viewer:
         self._geometry: bytes | None = None
         self._coarse: list[np.ndarray] | None = None
         self._viewmaps: bytes | None = None
+        self._occluders: bytes | None = None
         self.closed = False
 
     # ---------------------------------------------------------------------------------------- static data
@@ -193,6 +208,7 @@ class Viewer:
             camera = {"origin": cam.origin.tolist(), "target": cam.target.tolist(), "up": [0.0, 1.0, 0.0],
                       "fov": 40.0}
         lo, hi = p.vertices.min(axis=0), p.vertices.max(axis=0)
+        occluders = self.occluder_info()
         objects = []
         for i, (o, coarse, window) in enumerate(zip(self.scene.objects, self.coarse(), self.scene.lobe_windows(),
                                                     strict=True)):
@@ -200,6 +216,7 @@ class Viewer:
             fa, fb = o.meta["face_range"]
             vm = o.factorization.view_maps
             objects.append({"name": o.meta.get("name", "object"), "vertices": int(b - a), "faces": int(fb - fa),
+                            "vertex_start": int(a),
                             "coarse_faces": int(coarse.shape[0]),
                             "k": o.terms, "resolution": int(vm.shape[1]),
                             # --compress cpca: what the page's two passes hold (gpulight.js), else null
@@ -215,6 +232,9 @@ class Viewer:
                             # --glossy lobe: the window the page shades per pixel (viewside.shade_lobe), radians
                             "lobe_window": window, "lobe_alpha": viewside.lobe_alpha(o.brdf_table) if window else 0.0,
                             "lobe_samples": viewside.LOBE_SAMPLES, "lobe_lod_bias": viewside.LOBE_LOD_BIAS,
+                            # the view maps along the normal, G_k(n) (K, 3): how the windows' occluders see it
+                            "g_normal": None if occluders is None else self.scene._g_at_normal(
+                                i, np.ascontiguousarray(vm, dtype=np.float32)).tolist(),
                             "parts": _parts_info(o),
                             "uvs": bool(o.textures) and p.uvs is not None,
                             "colors": has_vertex_colours(p.colors, a, b),
@@ -231,7 +251,8 @@ class Viewer:
                 # normal and bump maps: allfreq.normalmap.tail_factor's table (Mitsuba's convention), and the
                 # frames carry the lights' moments (protocol: "moments")
                 "relief": self.relief,
-                "tail_factor": normalmap._tail_table().tolist() if self.relief else []}
+                "tail_factor": normalmap._tail_table().tolist() if self.relief else [],
+                "occluders": occluders}
 
     def coarse(self) -> list[np.ndarray]:
         """Each object's coarse triangles (:func:`coarse_faces`), local vertex indices."""
@@ -264,6 +285,39 @@ class Viewer:
                     parts.append(np.ascontiguousarray(p.handedness[a:b], dtype="<f4").tobytes())
             self._geometry = b"".join(parts)
         return self._geometry
+
+    def occluder_info(self) -> dict[str, Any] | None:
+        """What the page's windows meet where their bits say blocked (``"occluders"`` in the scene JSON): the face
+        size of the rays' cube (render's, :meth:`allfreq.relight.PRTScene.occluder_cube`, or coarser where the
+        table would pass :data:`PAGE_OCCLUDER_BYTES`), the objects with a window in ``/api/occluders``' order, and
+        the payload's bytes; None where the file has no bounce or no object a window."""
+        windows = [i for i, w in enumerate(self.scene.lobe_windows()) if w > 0]
+        if not windows or not self.scene.has_bounce:
+            return None
+        count = sum(int(np.diff(self.scene.objects[i].meta["vertex_range"])[0]) for i in windows)
+        n = min(self.scene.occluder_cube(), viewside.occluder_cube(count, PAGE_OCCLUDER_BYTES))
+        return {"cube": n, "objects": windows,
+                "bytes": 16 + 12 * int(self.scene.prt.faces.shape[0]) + 8 * 6 * n * n * count}
+
+    def occluders(self) -> bytes:
+        """``/api/occluders`` (the module docstring): the windowed objects' occluder rays, cast once (a few
+        seconds for tens of thousands of vertices), and the scene's triangles."""
+        info = self.occluder_info()
+        if info is None:
+            raise ValueError("the file has no bounce inside a window")
+        if self._occluders is None:
+            n = info["cube"]
+            faces = self.scene.prt.faces
+            parts = [struct.pack("<4sIII", b"AFO1", n, len(info["objects"]), int(faces.shape[0]))]
+            for i in info["objects"]:
+                tri, u, v, _ = self.scene._occluder_hits(i, n)
+                rays = np.empty(tri.shape + (2,), dtype="<u4")
+                rays[..., 0] = (tri.astype(np.int64) + 1).astype(np.uint32)
+                rays[..., 1] = u.astype(np.uint32) | (v.astype(np.uint32) << 16)
+                parts.append(rays.tobytes())
+            parts.append(np.ascontiguousarray(faces, dtype="<u4").tobytes())
+            self._occluders = b"".join(parts)
+        return self._occluders
 
     def brdf_tables(self) -> bytes:
         """Every object with sharp lights' tabulated BRDF ``(N_HALF, N_DIFF, N_PHI, 3)``, or its colour parts'
@@ -504,6 +558,12 @@ class Viewer:
         async def visbits(request):
             return Response(self.vis_bits(), media_type="application/octet-stream")
 
+        async def occluders(request):
+            if self.occluder_info() is None:
+                return Response("no bounce inside a window", status_code=404)
+            data = await asyncio.get_running_loop().run_in_executor(None, self.occluders)
+            return Response(data, media_type="application/octet-stream")
+
         async def texture(request):
             i, j = request.path_params["i"], request.path_params["j"]
             objs = self.scene.objects
@@ -553,7 +613,7 @@ class Viewer:
                   Route("/api/brdftables", brdftables), Route("/api/visbits", visbits),
                   Route("/api/env/{i:int}", env), Route("/api/texture/{i:int}/{j:int}", texture),
                   Route("/api/transport/{i:int}", transport), Route("/api/weights/{i:int}", weights),
-                  Route("/api/lightbase/{i:int}", lightbase),
+                  Route("/api/lightbase/{i:int}", lightbase), Route("/api/occluders", occluders),
                   WebSocketRoute("/ws", ws)]
         app = Starlette(routes=routes)
         if token is None:

@@ -1,6 +1,7 @@
 // WebGL2 plumbing of the allfreq viewer: programs (with their uniform locations), the textures it uploads,
 // and the GPU side of an object (docs/conventions.md, "The viewer").
-import { BACKGROUND_FS, IMAGE_FS, OBJECT_FS, OBJECT_VS, QUAD_VS, RESOLVE_FS } from "./shaders.js";
+import { BACKGROUND_FS, IMAGE_FS, OBJECT_FS, OBJECT_VS, OCC_CUBE_FS, OCC_RADIANCE_FS, OCC_RADIANCE_VS, QUAD_VS,
+         RESOLVE_FS } from "./shaders.js";
 
 export function program(gl, vs, fs) {
   const p = gl.createProgram();
@@ -29,7 +30,7 @@ export function programs(gl) {
   return {
     object(k, sharp, perVertex, tex = {}) {
       const key = [k, sharp, perVertex, tex.base, tex.emit, tex.col, tex.gpu, tex.lobe, tex.parts, tex.split, tex.mix,
-                   tex.cut, tex.nrm, tex.hand, tex.occ, tex.rgh, tex.model]
+                   tex.cut, tex.nrm, tex.hand, tex.occ, tex.rgh, tex.model, tex.occl]
         .map((x) => Number(x || 0)).join(":");
       if (!objects.has(key)) {
         const terms = [...Array(k).keys()];
@@ -38,6 +39,13 @@ export function programs(gl) {
       }
       return objects.get(key);
     },
+    // the occluders' radiance pass (viewer.js occluderPass), per (sharp lights, colour parts, sharp model)
+    occRadiance(sharp, tex = {}) {
+      const key = ["occ", sharp, tex.parts, tex.model].map((x) => String(Number(x || 0))).join(":");
+      if (!objects.has(key)) objects.set(key, program(gl, OCC_RADIANCE_VS(sharp, tex), OCC_RADIANCE_FS));
+      return objects.get(key);
+    },
+    occCube: program(gl, QUAD_VS, OCC_CUBE_FS),
     background: program(gl, QUAD_VS, BACKGROUND_FS),
     image: program(gl, QUAD_VS, IMAGE_FS),
     resolve: program(gl, QUAD_VS, RESOLVE_FS),
@@ -346,9 +354,12 @@ export function uploadTransfer(gl, o, src, k, maxK) {
   };
   point();
   gl.bindVertexArray(null);
-  if (o.lobe) { // the unindexed draw (lobeArrays) reads t by its corners' vertex indices from a texture: texel
-    // v K + k (RGBA16F, as the page's own light side's uTk), the same half floats, no gather per corner
-    const L = o.lobe, texels = n / 3, w = Math.min(texels, 4096), rows = Math.max(1, Math.ceil(texels / w));
+  // the unindexed draw (lobeArrays) reads t by its corners' vertex indices from a texture: texel v K + k (RGBA16F,
+  // as the page's own light side's uTk), the same half floats, no gather per corner; so does the occluders'
+  // radiance pass (o.keepT: every object, where a window meets them)
+  const L = o.lobe || (o.keepT ? (o.tHold ||= { ttex: null }) : null);
+  if (L) {
+    const texels = n / 3, w = Math.min(texels, 4096), rows = Math.max(1, Math.ceil(texels / w));
     const grow = !L.ttex || L.tw !== w || L.trows !== rows;
     if (grow) L.tpack = new Uint16Array(w * rows * 4);
     L.tpack.set(dst);
@@ -365,4 +376,78 @@ export function uploadTransfer(gl, o, src, k, maxK) {
     Object.assign(L, { tw: w, trows: rows, tk: k });
   }
   o.kSent = k;
+}
+
+// The bounce inside the near-mirrors' windows (/api/occluders, "AFO1"; allfreq.viewer.server): each windowed
+// object's rays as an RG32UI texture of (triangle + 1, u | v << 16) laid out as its cube of the hits' radiance,
+// which is made at each light change into `cube` (viewer.js occluderPass; read by shaders.js occluderAt): per
+// vertex a block of its 6 faces side by side, n rows, `vpr` blocks a row, so that one bilinear fetch stays in a
+// face; the scene's triangles as RGB32UI (`w` a row) and the vertices' radiance target (RGBA32F, one texel a
+// scene vertex, `w` a row). `{ fail }` where a texture would exceed this GPU's.
+export function occluderTextures(gl, buf, info, objects) {
+  const dv = new DataView(buf);
+  if (dv.getUint32(0, true) !== 0x314f4641) return { fail: "not an occluder payload (AFO1)" };
+  const n = dv.getUint32(4, true), count = dv.getUint32(8, true), F = dv.getUint32(12, true);
+  if (count !== info.objects.length) return { fail: "the occluder payload does not match the scene" };
+  const maxTex = gl.getParameter(gl.MAX_TEXTURE_SIZE), per = 6 * n * n;
+  const made = [], fbs = [];
+  let at = 16, bytes = 0;
+  const free = () => { for (const t of made) gl.deleteTexture(t); for (const f of fbs) gl.deleteFramebuffer(f); };
+  const texture = (internal, format, type, w, h, data, filter) => {
+    const tex = gl.createTexture();
+    gl.bindTexture(gl.TEXTURE_2D, tex);
+    gl.texImage2D(gl.TEXTURE_2D, 0, internal, w, h, 0, format, type, data);
+    if (filter) linearClamped(gl, gl.TEXTURE_2D);
+    else nearest(gl, gl.TEXTURE_2D);
+    made.push(tex);
+    return tex;
+  };
+  const target = (tex) => {
+    const fb = gl.createFramebuffer();
+    fbs.push(fb);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, fb);
+    gl.framebufferTexture2D(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0, gl.TEXTURE_2D, tex, 0);
+    const ok = gl.checkFramebufferStatus(gl.FRAMEBUFFER) === gl.FRAMEBUFFER_COMPLETE;
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    return ok ? fb : null;
+  };
+  const tables = [];
+  for (const i of info.objects) {
+    const nv = objects[i].vertices, vpr = Math.max(1, Math.floor(maxTex / (6 * n)));
+    const w = vpr * 6 * n, h = Math.ceil(nv / vpr) * n;
+    if (6 * n > maxTex || h > maxTex) {
+      free();
+      return { fail: `the window's occluder rays of ${nv} vertices exceed a ${maxTex}² texture` };
+    }
+    const src = new Uint32Array(buf, at, nv * per * 2), data = new Uint32Array(w * h * 2);
+    at += nv * per * 8;
+    for (let v = 0; v < nv; v++) { // ray j = (f n + y) n + x of vertex v -> texel (block x + f n + x, block y + y)
+      const bx = (v % vpr) * 6 * n, by = Math.floor(v / vpr) * n;
+      for (let f = 0; f < 6; f++)
+        for (let y = 0; y < n; y++)
+          for (let x = 0; x < n; x++) {
+            const s = 2 * (v * per + (f * n + y) * n + x), d = 2 * ((by + y) * w + bx + f * n + x);
+            data[d] = src[s];
+            data[d + 1] = src[s + 1];
+          }
+    }
+    const rays = texture(gl.RG32UI, gl.RG_INTEGER, gl.UNSIGNED_INT, w, h, data, false);
+    const cube = texture(gl.RGBA16F, gl.RGBA, gl.HALF_FLOAT, w, h, null, true);
+    const fb = target(cube);
+    if (!fb) { free(); return { fail: "float16 render targets are not complete here" }; }
+    bytes += w * h * 16;
+    tables.push([i, { rays, cube, fb, vpr, w, h }]);
+  }
+  const fw = Math.max(1, Math.min(F, 4096)), frows = Math.max(1, Math.ceil(F / fw));
+  if (frows > maxTex) { free(); return { fail: `${F} triangles exceed a ${maxTex}² texture` }; }
+  const fdata = new Uint32Array(fw * frows * 3);
+  fdata.set(new Uint32Array(buf, at, F * 3));
+  const faces = texture(gl.RGB32UI, gl.RGB_INTEGER, gl.UNSIGNED_INT, fw, frows, fdata, false);
+  const nv = objects.reduce((a, o) => a + o.vertices, 0);
+  const rw = Math.max(1, Math.min(nv, 4096)), rh = Math.max(1, Math.ceil(nv / rw));
+  const rad = texture(gl.RGBA32F, gl.RGBA, gl.FLOAT, rw, rh, null, false);
+  const fb = target(rad);
+  if (!fb) { free(); return { fail: "float render targets are not complete here" }; }
+  return { n, tables, faces: { tex: faces, w: fw }, rad: { tex: rad, fb, w: rw, h: rh },
+           bytes: bytes + fw * frows * 12 + rw * rh * 16 };
 }

@@ -198,9 +198,32 @@ const LOBE_GLSL = `
     vec2 p = clamp(st * float(n) - 0.5, 0.0, float(n) - 1.0);
     return textureLod(uSmooth, (p + vec2(0.5, 0.5 + float(uMipRow[lev] + f * n))) / uSmoothSize, 0.0).rgb;
   }
-  // the window at a point of the triangle whose corners' bits start at p0, p1, p2, with barycentrics bary;
-  // i picks the point's offset of the sample set
-  vec3 lobeSumAt(vec3 n, vec3 t, vec3 b, vec3 o, ivec2 p0, ivec2 p1, ivec2 p2, vec3 bary, uint i) {
+#ifdef LOBE_OCC
+  // The bounce inside the window (allfreq.viewside._occluder): where a sample's bits say blocked, what the
+  // corners' rays along the texel centres of a 6 × uOn × uOn cube hit, bilinear over the cube's texels and the
+  // corners' barycentrics. uOccC holds, made at each light change (OCC_CUBE_FS), each vertex's cube of the hits'
+  // radiance times the hit (its alpha: 1 where the ray hit, 0 where not), a block of 6 faces side by side, uOn
+  // rows, uOccVpr blocks a row: one filtered fetch a corner is the CPU's sum over its four taps, and the ratio of
+  // the corners' sums is its mean over the hits
+  uniform highp sampler2D uOccC; uniform int uOccVpr; uniform int uOn; uniform vec2 uOccSize;
+  vec4 occCorner(uint v, int f, vec2 st) {
+    int vi = int(v);
+    vec2 p = clamp(st * float(uOn), 0.5, float(uOn) - 0.5);  // within the face (allfreq.viewside._st_bilinear)
+    vec2 at = vec2(float((vi % uOccVpr) * 6 * uOn + f * uOn), float((vi / uOccVpr) * uOn)) + p;
+    return textureLod(uOccC, at / uOccSize, 0.0);
+  }
+  vec3 occluderAt(int f, vec2 st, uvec3 cv, vec3 bary) {
+#ifdef LOBE_ONE_CORNER
+    vec4 a = occCorner(cv.x, f, st);
+#else
+    vec4 a = bary.x * occCorner(cv.x, f, st) + bary.y * occCorner(cv.y, f, st) + bary.z * occCorner(cv.z, f, st);
+#endif
+    return a.a > 0.0 ? a.rgb / a.a : vec3(0.0);
+  }
+#endif
+  // the window at a point of the triangle whose corners' bits start at p0, p1, p2 (vertices cv), with
+  // barycentrics bary; i picks the point's offset of the sample set
+  vec3 lobeSumAt(vec3 n, vec3 t, vec3 b, vec3 o, ivec2 p0, ivec2 p1, ivec2 p2, uvec3 cv, vec3 bary, uint i) {
     vec3 wo = vec3(dot(o, t), dot(o, b), dot(o, n));
     const float HZ = 1e-3;
     if (wo.z < HZ) {
@@ -240,20 +263,27 @@ const LOBE_GLSL = `
       float vis = bary.x * cornerVis(p0, base, q, w) + bary.y * cornerVis(p1, base, q, w)
                 + bary.z * cornerVis(p2, base, q, w);
 #endif
-      if (vis <= 0.0) continue;
-      float lod = clamp(0.5 * log2(1.0 / (float(uLobeN) * pdf * texel0)) + uLodBias, 0.0, float(uLevels - 1));
-      int l0 = min(int(lod), uLevels - 1);
-      float fl = lod - float(l0);
-      vec3 L = smoothAt(l0, f, st);
-      if (fl > 0.0) L = mix(L, smoothAt(min(l0 + 1, uLevels - 1), f, st), fl);
-      acc += (wt * vis * wi.z / (pdf * count)) * L * brdf(wi, wo);
+      vec3 L = vec3(0.0);
+      if (vis > 0.0) {
+        float lod = clamp(0.5 * log2(1.0 / (float(uLobeN) * pdf * texel0)) + uLodBias, 0.0, float(uLevels - 1));
+        int l0 = min(int(lod), uLevels - 1);
+        float fl = lod - float(l0);
+        L = smoothAt(l0, f, st);
+        if (fl > 0.0) L = mix(L, smoothAt(min(l0 + 1, uLevels - 1), f, st), fl);
+        L *= vis;
+      }
+#ifdef LOBE_OCC
+      if (vis < 1.0) L += (1.0 - vis) * occluderAt(f, st, cv, bary);  // blocked: what the rays hit there
+#endif
+      if (L.r <= 0.0 && L.g <= 0.0 && L.b <= 0.0) continue;
+      acc += (wt * wi.z / (pdf * count)) * L * brdf(wi, wo);
     }
     return acc;
   }`;
 // per pixel (the full frames): the triangle's corners, the pixel's own offset
 const LOBE_PIXEL = `flat in uvec3 vCorners; in vec3 vBary;
   vec3 lobeSum(vec3 n, vec3 t, vec3 b, vec3 o) {
-    return lobeSumAt(n, t, b, o, bitsAt(vCorners.x), bitsAt(vCorners.y), bitsAt(vCorners.z), vBary,
+    return lobeSumAt(n, t, b, o, bitsAt(vCorners.x), bitsAt(vCorners.y), bitsAt(vCorners.z), vCorners, vBary,
                      uint(gl_FragCoord.y) * 8192u + uint(gl_FragCoord.x));
   }`;
 // per vertex (a slow frame's drag, on the coarse triangles, as allfreq.viewside.shade_vertices): the vertex's
@@ -261,7 +291,7 @@ const LOBE_PIXEL = `flat in uvec3 vCorners; in vec3 vBary;
 const LOBE_VERTEX = `
   vec3 lobeSumVertex(vec3 n, vec3 t, vec3 b, vec3 o) {
     ivec2 p = bitsAt(uint(gl_VertexID));
-    return lobeSumAt(n, t, b, o, p, p, p, vec3(1.0, 0.0, 0.0), uint(gl_VertexID));
+    return lobeSumAt(n, t, b, o, p, p, p, uvec3(uint(gl_VertexID)), vec3(1.0, 0.0, 0.0), uint(gl_VertexID));
   }`;
 // A material of colour parts (allfreq.brdf.parts: tex.parts > 1): f = sum_p beta_p f_p, each beta_p a weight of
 // the pixel's colour uPartColour * r (r: the texture's texel / mean and the vertex colours' factors), computed as
@@ -308,7 +338,8 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   ${sharp ? SHARP_UNIFORMS + BITS_GLSL : ""}
   ${sharp && !perVertex ? VIS_SLOTS.map((i) => `out vec4 vV${i};`).join(" ") : ""}
   ${perVertex ? "const float PI = 3.14159265358979;\nuniform vec3 uEye;\nout vec3 vSharp;\n" + SHARP_BRDF : ""}
-  ${perVertex && tex.lobe ? "\n#define LOBE_ONE_CORNER 1\n" + LOBE_GLSL + LOBE_VERTEX : ""}
+  ${perVertex && tex.lobe ? "\n#define LOBE_ONE_CORNER 1\n" + (tex.occl ? "#define LOBE_OCC 1\n" : "") + LOBE_GLSL
+    + LOBE_VERTEX : ""}
   uniform mat4 uViewProj;
   out vec3 vPos; out vec3 vNrm; out vec3 vTng;
   ${tVaryings.map((k) => `out vec3 vT${k};`).join("\n")}
@@ -452,7 +483,7 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
   }
   ${sharp && !perVertex ? SHARP_UNIFORMS + SHARP_BRDF + `
   in vec4 vV0; in vec4 vV1; in vec4 vV2; in vec4 vV3;  // each light's visibility, interpolated like t` : ""}
-  ${tex.lobe && !perVertex ? LOBE_BITS + LOBE_GLSL + LOBE_PIXEL : ""}
+  ${tex.lobe && !perVertex ? LOBE_BITS + (tex.occl ? "\n#define LOBE_OCC 1\n" : "") + LOBE_GLSL + LOBE_PIXEL : ""}
   ${perVertex ? "in vec3 vSharp;" : ""}
   vec3 G(int k, int x, int y) { return texelFetch(uG, ivec2(x, y + k * uRes), 0).rgb; }
   void main() {
@@ -514,6 +545,65 @@ export const OBJECT_FS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
     // into the accumulation target: linear radiance, clamped and tone-mapped by RESOLVE_FS
     outColor = uLinear ? vec4(c, 1.0) : vec4(srgb(max(c, 0.0) * exp2(uExposure)), 1.0);
   }`;
+// The bounce inside a window, its first half (allfreq.relight.PRTScene.occluders): every vertex's outgoing radiance
+// seen along its own normal, sum_k G_k(n) t_k (uGn: the view maps there, the server's "g_normal") and, for
+// objects with sharp lights and no window of their own, the sharp lights through the BRDF toward the normal (exact
+// for a Lambertian floor under a sun); one point a vertex, into texel uStart + v of the radiance texture that the
+// windows' occluderAt reads. t as the object program reads it (uTk: the page's own t or the streamed t's texture).
+export const OCC_RADIANCE_VS = (sharp, tex = {}) => `#version 300 es
+  precision highp float; precision highp int; precision highp sampler2D;
+  layout(location = 0) in vec3 aPos;
+  layout(location = 1) in vec3 aNrm;
+  layout(location = 2) in vec3 aTng;
+  uniform highp sampler2D uTk; uniform int uTkW; uniform int uK; uniform int uKn; uniform float uScale;
+  uniform vec3 uGn[8];
+  uniform int uStart; uniform int uOW; uniform vec2 uOSize;
+  int VID() { return gl_VertexID; }
+  const float PI = 3.14159265358979;
+  ${PARTS_GLSL(tex.parts, tex.model)}
+  ${sharp ? SHARP_UNIFORMS + BITS_GLSL + SHARP_BRDF : ""}
+  out vec3 vRad;
+  void main() {
+    vec3 c = vec3(0.0);
+    for (int k = 0; k < 8; k++) {
+      if (k >= uKn) break;
+      int r = gl_VertexID * uK + k;
+      c += uGn[k] * texelFetch(uTk, ivec2(r % uTkW, r / uTkW), 0).rgb;
+    }
+    c *= uScale;  // t arrives divided by the frame's scale
+    ${sharp ? `${tex.parts > 1 ? "for (int p = 0; p < PARTS; p++) gBeta[p] = uPartNominal[p];" : "gBeta[0] = vec3(1.0);"}
+    ${tex.model ? "gC = uPartColour; gM = uPartMix; gR = uPartRoughness;" : ""}
+    float v[16];
+    for (int j = 0; j < 16; j++) v[j] = lightVis(j);
+    vec3 n = normalize(aNrm), t = normalize(aTng - dot(aTng, n) * n);
+    c += sharpSum(n, t, cross(n, t), n, v);` : ""}
+    vRad = c;
+    int p = uStart + gl_VertexID;
+    gl_Position = vec4((vec2(float(p % uOW), float(p / uOW)) + 0.5) / uOSize * 2.0 - 1.0, 0.0, 1.0);
+    gl_PointSize = 1.0;
+  }`;
+// ... its second half: each windowed vertex's cube of what its rays hit, premultiplied by the hit (gl.js
+// occluderTextures: uOccT the rays, (triangle + 1, u | v << 16), in the cube's own layout), each hit's radiance
+// interpolated over its triangle (uFaces, the scene's) from the vertices' (uOrad, OCC_RADIANCE_VS)
+export const OCC_CUBE_FS = `#version 300 es
+  precision highp float; precision highp int;
+  uniform highp usampler2D uOccT; uniform highp usampler2D uFaces; uniform int uFW;
+  uniform highp sampler2D uOrad; uniform int uORW;
+  out vec4 outColor;
+  vec3 orad(uint v) { int i = int(v); return texelFetch(uOrad, ivec2(i % uORW, i / uORW), 0).rgb; }
+  void main() {
+    uvec2 e = texelFetch(uOccT, ivec2(gl_FragCoord.xy), 0).rg;
+    if (e.x == 0u) { outColor = vec4(0.0); return; }
+    int h = int(e.x) - 1;
+    float b1 = float(e.y & 0xffffu) / 65535.0, b2 = float(e.y >> 16u) / 65535.0;
+    uvec3 tv = texelFetch(uFaces, ivec2(h % uFW, h / uFW), 0).rgb;
+    outColor = vec4((1.0 - b1 - b2) * orad(tv.x) + b1 * orad(tv.y) + b2 * orad(tv.z), 1.0);
+  }`;
+export const OCC_RADIANCE_FS = `#version 300 es
+  precision highp float;
+  in vec3 vRad;
+  out vec4 outColor;
+  void main() { outColor = vec4(vRad, 1.0); }`;
 // a triangle covering the viewport, at the far plane (depth 1): drawn after the objects with LEQUAL, the
 // background shader runs only where no object is (early depth test)
 export const QUAD_VS = `#version 300 es

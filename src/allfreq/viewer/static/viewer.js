@@ -11,8 +11,8 @@
 // camera.js (orbit camera, the sharp lights' taps), controls.js (panel and pointer).
 import { basis, eye, orbit, rad, taps, viewProj } from "./camera.js";
 import { $, attachPointer, buildControls, showLight, showTerms } from "./controls.js";
-import { accumTarget, environmentTexture, imageTexture, objectTexture, programs, smoothTexture, uploadObject,
-         uploadTransfer } from "./gl.js";
+import { accumTarget, environmentTexture, imageTexture, objectTexture, occluderTextures, programs, smoothTexture,
+         uploadObject, uploadTransfer } from "./gl.js";
 import { LightBase, ihaarCube } from "./envlight.js";
 import { GpuLight, gpuUnavailable } from "./gpulight.js";
 import { EMBEDDED, HALF, HEADER_BYTES, KIND_INSET, KIND_LIGHT, KIND_REFERENCE, KIND_TRANSFER, STATIC, fetchData, header,
@@ -35,7 +35,7 @@ const api = {
   ready: false,
   stats: { updates: 0, relightMs: null, serverMs: null, latencyMs: null, bytes: null, dropped: 0,
            references: 0, errors: [], draws: 0, lastSeq: 0, latencies: [], serverTimes: [], breakdown: [],
-           lightsMs: [] },
+           lightsMs: [], occluders: null },
 };
 window.allfreq = api;
 
@@ -121,6 +121,7 @@ function start() {
     const at = { geo: 0, vms: 0, tabs: 0, bits: 0 };
     st.objects = st.info.objects.map((o) => uploadObject(gl, o, { geo, vms, tabs, bits }, at));
     st.lobe = st.objects.find((o) => o.lobe) || null; // --glossy lobe: the frames carry the smooth light
+    await loadOccluders();
     await Promise.all(st.objects.map((o, i) => Promise.all((o.textures || []).map(async (t, j) => {
       const up = objectTexture(gl, t, await fetchData(`/api/texture/${i}/${j}`));
       o[{ emission: "emitTex", weight: "mixTex", metallic: "mixTex", roughness: "rghTex", opacity: "cutTex",
@@ -129,6 +130,106 @@ function start() {
     }))));
     await setupGpu();
     if (!st.gpu && !STATIC) await loadWeights();
+  }
+
+  // The bounce inside the near-mirrors' windows (the scene's "occluders"; allfreq.relight.PRTScene.occluders, as
+  // render shades it): the windowed objects' rays, the scene's triangles and the vertices' radiance target
+  // (gl.js occluderTextures); every object keeps its t in a texture for the radiance pass (occluderPass).
+  // Without it (no float render target, a texture too large) the windows' blocked samples are black, as before.
+  async function loadOccluders() {
+    st.occ = null;
+    const info = st.info.occluders;
+    api.stats.occluders = info ? { cube: info.cube, bytes: 0, ms: null, note: "" } : null;
+    if (!info) return;
+    const why = gpuUnavailable(gl);
+    const made = why ? { fail: why } : occluderTextures(gl, await fetchData("/api/occluders"), info, st.info.objects);
+    if (made.fail) {
+      api.stats.occluders.note = made.fail;
+      console.warn(`the windows' bounce is left out: ${made.fail}`);
+      return;
+    }
+    for (const [i, t] of made.tables) st.objects[i].occ = t;
+    st.objects.forEach((o, i) => {
+      o.keepT = true;
+      o.gn = new Float32Array(24);
+      o.gn.set(st.info.objects[i].g_normal.flat().slice(0, 24));
+    });
+    st.occ = made;
+    api.stats.occluders.bytes = made.bytes;
+  }
+
+  // The windows' occluders' radiance for this light (allfreq.relight.PRTScene._occluder_radiance): every vertex
+  // seen along its normal, one point a vertex into st.occ.rad (shaders.js OCC_RADIANCE_VS), after the light
+  // change's t and sharp lights are in.
+  // A slow page (software GL: 100–170 ms for the pass) keeps the last light's occluders while the pointer is
+  // down, as it keeps the coarse triangles, and makes them when it is released (frame: st.occStale).
+  function occluderPass() {
+    if (!st.occ) return;
+    if (st.interacting && st.slowFrames) { st.occStale = true; return; }
+    st.occStale = false;
+    const t0 = performance.now(), R = st.occ.rad;
+    gl.bindFramebuffer(gl.FRAMEBUFFER, R.fb);
+    gl.viewport(0, 0, R.w, R.h);
+    gl.disable(gl.DEPTH_TEST);
+    gl.disable(gl.BLEND);
+    gl.clearColor(0, 0, 0, 0);
+    gl.clear(gl.COLOR_BUFFER_BIT);
+    for (const o of st.objects) {
+      const tk = tTexture(o);
+      if (!tk || !o.kSent) continue;
+      const sharp = o.sharp && st.lights > 0 && !o.lobe; // a window's own sharp lights: not along its normal
+      const tex = { parts: o.parts ? o.parts.count : 0, model: o.parts && o.parts.roughens ? o.parts.sharp_model : 0 };
+      const { p, u } = progs.occRadiance(sharp, tex);
+      gl.useProgram(p);
+      gl.activeTexture(gl.TEXTURE5);
+      gl.bindTexture(gl.TEXTURE_2D, tk.tex);
+      gl.uniform1i(u.uTk, 5);
+      gl.uniform1i(u.uTkW, tk.w);
+      gl.uniform1i(u.uK, tk.k);
+      gl.uniform1i(u.uKn, Math.min(o.kSent, st.k, tk.k));
+      gl.activeTexture(gl.TEXTURE0);
+      gl.uniform1f(u.uScale, o.gpuT ? 1 : st.scale * (o.tScale ?? 1));
+      gl.uniform3fv(u["uGn[0]"], o.gn);
+      gl.uniform1i(u.uStart, o.vertex_start);
+      gl.uniform1i(u.uOW, R.w);
+      gl.uniform2f(u.uOSize, R.w, R.h);
+      if (sharp) bindSharp(u, o);
+      if (o.parts) bindParts(u, o);
+      gl.bindVertexArray(o.vao);
+      gl.drawArrays(gl.POINTS, 0, o.vertices);
+    }
+    gl.bindVertexArray(null);
+    const { p, u } = progs.occCube; // each windowed vertex's cube of the hits' radiance
+    gl.useProgram(p);
+    for (const [unit, tex] of [[13, st.occ.faces.tex], [14, R.tex]]) {
+      gl.activeTexture(gl.TEXTURE0 + unit);
+      gl.bindTexture(gl.TEXTURE_2D, tex);
+    }
+    gl.uniform1i(u.uFaces, 13);
+    gl.uniform1i(u.uOrad, 14);
+    gl.uniform1i(u.uFW, st.occ.faces.w);
+    gl.uniform1i(u.uORW, R.w);
+    gl.uniform1i(u.uOccT, 12);
+    gl.bindVertexArray(progs.emptyVao);
+    for (const [, T] of st.occ.tables) {
+      gl.activeTexture(gl.TEXTURE12);
+      gl.bindTexture(gl.TEXTURE_2D, T.rays);
+      gl.bindFramebuffer(gl.FRAMEBUFFER, T.fb);
+      gl.viewport(0, 0, T.w, T.h);
+      gl.drawArrays(gl.TRIANGLES, 0, 3);
+    }
+    gl.activeTexture(gl.TEXTURE0);
+    gl.bindVertexArray(null);
+    gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+    sync(); // the GPU's work (a light change's, not the frame's), read back from the canvas
+    api.stats.occluders.ms = performance.now() - t0;
+  }
+
+  // an object's t as a texture (texel v K + k): the page's own light side's, or the streamed t's copy
+  function tTexture(o) {
+    if (o.gpuT) return { tex: o.gpu.out.tex, w: o.gpu.ow, k: o.gpu.K };
+    const L = o.lobe || o.tHold;
+    return L && L.ttex ? { tex: L.ttex, w: L.tw, k: L.tk } : null;
   }
 
   // The compressed objects' labels and weights, for the server side (the page sums them: expandClusters).
@@ -364,6 +465,7 @@ function start() {
     s.bytes = 0;
     s.lastSeq = st.lightSeq = ++st.seq;
     setLights(L.J, dirs, power, 1, L.rotation.map(Math.fround));
+    occluderPass();
     $("relight-ms").textContent = `${ms.toFixed(1)} ms in the page (lights ${(made - t0).toFixed(1)} ms, GPU `
       + `${(ms - (made - t0)).toFixed(1)} ms)`;
     $("latency-ms").textContent = `${s.latencyMs.toFixed(0)} ms (no round trip)`;
@@ -418,6 +520,7 @@ function start() {
     }
     if (st.info.relief) // normal maps: the moments of the whole light and of its smooth rest, last
       st.moments = [new Float32Array(buf.slice(at, at + 120)), new Float32Array(buf.slice(at + 120, at + 240))];
+    occluderPass();
     const s = api.stats;
     s.updates += 1;
     s.lastSeq = seq;
@@ -582,7 +685,8 @@ function start() {
                   lobe, nrm: relief ? (relief.role === "bump" ? 3 : relief.convention === "mitsuba" ? 2 : 1) : 0,
                   hand: !!relief && relief.handedness, occ: !!o.occTex, rgh: !!o.rghTex,
                   model: o.parts && o.parts.roughens ? o.parts.sharp_model : 0,
-                  parts: o.parts ? o.parts.count : 0, split: !!o.parts && o.parts.tail === "split" };
+                  parts: o.parts ? o.parts.count : 0, split: !!o.parts && o.parts.tail === "split",
+                  occl: lobe && !!st.occ && !!o.occ };
     const prog = progs.object(Math.min(o.kSent, st.k), sharp, sharp && coarse, tex), u = prog.u;
     gl.useProgram(prog.p);
     for (const [name, t, unit] of [["Base", o.baseTex, 3], ["Emit", o.emitTex, 4], ["Mix", o.mixTex, 7],
@@ -608,41 +712,8 @@ function start() {
       gl.uniform1fv(u["uTailF[0]"], st.tailF || (st.tailF = Float32Array.from(st.info.tail_factor)));
       gl.uniform1iv(u["uDiffuse[0]"], Int32Array.from(relief.diffuse.map(Number)));
     }
-    if (sharp) {
-      if (!st.taps.has(o.vis_cube)) st.taps.set(o.vis_cube, taps(o.vis_cube, st.lightDirs, st.lights));
-      const [tapI, tapW] = st.taps.get(o.vis_cube);
-      gl.uniform4iv(u["uTap[0]"], tapI);
-      gl.uniform4fv(u["uTapW[0]"], tapW);
-      gl.uniform1i(u.uBits, 2);
-      gl.uniform1i(u.uPer, o.bitsPer);
-      gl.uniform1i(u.uVpr, o.bitsVpr);
-      gl.activeTexture(gl.TEXTURE2);
-      gl.bindTexture(gl.TEXTURE_2D, o.bits);
-      gl.uniform1i(u.uJ, st.lights);
-      gl.uniform3fv(u["uLdir[0]"], st.lightDirs);
-      gl.uniform3fv(u["uLpow[0]"], st.lightPow);
-      gl.uniform3i(u.uTabN, ...o.table);
-      gl.uniform1i(u.uTab, 1);
-      gl.activeTexture(gl.TEXTURE1);
-      gl.bindTexture(gl.TEXTURE_2D, o.tab);
-      gl.activeTexture(gl.TEXTURE0);
-    }
-    if (o.parts) { // the material's colour parts: their weights' recipes (allfreq.brdf.parts.evaluate)
-      const q = o.parts;
-      gl.uniform3fv(u.uPartColour, q.colour);
-      gl.uniform3fv(u["uPartKappa[0]"], q.kappa.flat());
-      gl.uniform2iv(u["uPartCode[0]"], q.code.flat());
-      gl.uniform1fv(u["uPartFbar[0]"], q.fbar);
-      gl.uniform3fv(u["uPartNominal[0]"], q.nominal.flat());
-      gl.uniform1f(u.uPartMix, q.mix);
-      gl.uniform3fv(u["uPartRough[0]"], q.rough.flat());
-      gl.uniform1f(u.uPartRoughness, q.rough_nominal);
-      if (q.sharp_model >= 2) {
-        gl.uniform3fv(u.uCondEta, q.eta);
-        gl.uniform3fv(u.uCondK, q.k);
-      }
-      gl.uniform1i(u.uKall, o.k);
-    }
+    if (sharp) bindSharp(u, o);
+    if (o.parts) bindParts(u, o);
     gl.uniformMatrix4fv(u.uViewProj, false, vp.m);
     gl.uniform3fv(u.uEye, vp.e);
     gl.uniform1f(u.uScale, o.gpuT ? 1 : st.scale * (o.tScale ?? 1));
@@ -675,6 +746,15 @@ function start() {
       gl.uniform1i(u.uLobeStep, coarse ? 1 : share.step);
       if (!hamCache.has(samples)) hamCache.set(samples, hammersley(samples));
       gl.uniform3fv(u["uHam[0]"], hamCache.get(samples));
+      if (tex.occl) { // the bounce inside the window: its vertices' cubes of what their rays hit
+        gl.activeTexture(gl.TEXTURE12);
+        gl.bindTexture(gl.TEXTURE_2D, o.occ.cube);
+        gl.activeTexture(gl.TEXTURE0);
+        gl.uniform1i(u.uOccC, 12);
+        gl.uniform1i(u.uOccVpr, o.occ.vpr);
+        gl.uniform1i(u.uOn, st.occ.n);
+        gl.uniform2f(u.uOccSize, o.occ.w, o.occ.h);
+      }
     }
     gl.bindTexture(gl.TEXTURE_2D, o.tex);
     if (lobe && !coarse) {
@@ -685,6 +765,45 @@ function start() {
     gl.bindVertexArray(o.vao);
     gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, coarse ? o.cbuf : o.ibuf);
     gl.drawElements(gl.TRIANGLES, (coarse ? o.coarse_faces : o.faces) * 3, gl.UNSIGNED_INT, 0);
+  }
+
+  // the sharp lights' uniforms of an object's program: their taps on its bits' cube, its bits and BRDF table
+  function bindSharp(u, o) {
+    if (!st.taps.has(o.vis_cube)) st.taps.set(o.vis_cube, taps(o.vis_cube, st.lightDirs, st.lights));
+    const [tapI, tapW] = st.taps.get(o.vis_cube);
+    gl.uniform4iv(u["uTap[0]"], tapI);
+    gl.uniform4fv(u["uTapW[0]"], tapW);
+    gl.uniform1i(u.uBits, 2);
+    gl.uniform1i(u.uPer, o.bitsPer);
+    gl.uniform1i(u.uVpr, o.bitsVpr);
+    gl.activeTexture(gl.TEXTURE2);
+    gl.bindTexture(gl.TEXTURE_2D, o.bits);
+    gl.uniform1i(u.uJ, st.lights);
+    gl.uniform3fv(u["uLdir[0]"], st.lightDirs);
+    gl.uniform3fv(u["uLpow[0]"], st.lightPow);
+    gl.uniform3i(u.uTabN, ...o.table);
+    gl.uniform1i(u.uTab, 1);
+    gl.activeTexture(gl.TEXTURE1);
+    gl.bindTexture(gl.TEXTURE_2D, o.tab);
+    gl.activeTexture(gl.TEXTURE0);
+  }
+
+  // the material's colour parts: their weights' recipes (allfreq.brdf.parts.evaluate)
+  function bindParts(u, o) {
+    const q = o.parts;
+    gl.uniform3fv(u.uPartColour, q.colour);
+    gl.uniform3fv(u["uPartKappa[0]"], q.kappa.flat());
+    gl.uniform2iv(u["uPartCode[0]"], q.code.flat());
+    gl.uniform1fv(u["uPartFbar[0]"], q.fbar);
+    gl.uniform3fv(u["uPartNominal[0]"], q.nominal.flat());
+    gl.uniform1f(u.uPartMix, q.mix);
+    gl.uniform3fv(u["uPartRough[0]"], q.rough.flat());
+    gl.uniform1f(u.uPartRoughness, q.rough_nominal);
+    if (q.sharp_model >= 2) {
+      gl.uniform3fv(u.uCondEta, q.eta);
+      gl.uniform3fv(u.uCondK, q.k);
+    }
+    gl.uniform1i(u.uKall, o.k);
   }
 
   // (n, 3): ((i + ½) / n, cos 2π r, sin 2π r), r the radical inverse of i in base 2 (allfreq.viewside.hammersley),
@@ -741,6 +860,7 @@ function start() {
 
   function frame(now) {
     if (st.localStale && !st.choosing && st.gpu && !lost) { st.localStale = false; relightHere(); }
+    if (st.occStale && !st.interacting && !lost) { occluderPass(); st.dirty = true; } // a drag's last light
     if (st.dirty && st.info && !st.choosing && !lost) { // no frames while the light sides are timed (frames would delay them)
       st.dirty = false;
       st.pass = 0;
