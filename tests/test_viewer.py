@@ -480,7 +480,7 @@ def test_page_draws_and_matches_render(browser, server, tmp_path, side):
     assert shot.shape == (240, 320, 3)
 
     light = relight.Lighting(viewer.environments[0][1], terms, light_rotation(30, 10))
-    cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
+    cam = render.Camera.look_at(*LOBE_VIEW, (0, 1, 0), 40.0, (320, 240))
     t = viewer.scene.relight(light)
     # the page's side sends nothing; the server's every vertex's t (float16), the header and the sharp lights
     assert sent == (0 if side.startswith("page") else sum(x.size for x in t.t) * 2 + 80 + 24 * t.sharp_count)
@@ -520,7 +520,7 @@ def _sphere_shot_and_render(browser, url, viewer):
     shot = _snapshot(page).astype(np.float64)
     page.close()
     light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
-    cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
+    cam = render.Camera.look_at(*LOBE_VIEW, (0, 1, 0), 40.0, (320, 240))
     want = tonemap(render.render_prt(viewer.scene, cam, viewer.scene.relight(light), light, spp=1,
                                      background=False)).astype(np.float64)
     return shot, want, cam, light
@@ -1056,7 +1056,7 @@ def _render_like_page(viewer, env_index, yaw, pitch, origin, target):
     from allfreq.images import tonemap
 
     light = relight.Lighting(viewer.environments[env_index][1], 200, light_rotation(yaw, pitch))
-    cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
+    cam = render.Camera.look_at(*LOBE_VIEW, (0, 1, 0), 40.0, (320, 240))
     want = tonemap(render.render_prt(viewer.scene, cam, viewer.scene.relight(light), light, spp=1,
                                      background=False)).astype(np.float64)
     hits = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)), cam.rays().reshape(-1, 3))
@@ -1216,6 +1216,47 @@ FIRST_STOPS = 4
 FIRST_CLIPPED = 0.005  # the share of its pixels that may still clip there (the odd firefly: measured 0.14% at 3 stops)
 
 
+
+#: The lobe tests' view of the blob on its floor (origin, target; 40° at 320 × 240).
+LOBE_VIEW = ([0.0, 1.0, 2.6], [0.0, 0.6, 0.0])
+
+
+def _lobe_view(page):
+    """Set the lobe tests' view on ``page``: the camera, the light at (0, 0), the controls folded, no background;
+    settled."""
+    origin, target = LOBE_VIEW
+    page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
+    page.evaluate("window.allfreq.setLight(0, 0)")
+    page.locator("#collapse").click()
+    page.locator("#background").uncheck()
+    _settle(page)
+
+
+def _window_frame_times(page) -> tuple[float, float]:
+    """The frame's milliseconds with the window and without it (the tail alone), the GPU's work included."""
+    ms = page.evaluate("window.allfreq.timeDraw(4)")
+    bare = page.evaluate("(() => { const st = window.allfreq.state, s = st.smooth; st.smooth = null;"
+                         " const ms = window.allfreq.timeDraw(4); st.smooth = s; return ms; })()")
+    return ms, bare
+
+
+def _lobe_relit(viewer):
+    """Render's side of the lobe tests' view: the light at (0, 0), the camera, and ``t``."""
+    light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
+    cam = render.Camera.look_at(*LOBE_VIEW, (0, 1, 0), 40.0, (320, 240))
+    return light, cam, viewer.scene.relight(light)
+
+
+def _blob_interior(scene, cam) -> np.ndarray:
+    """The pixels of ``cam`` (320 × 240) on object 0 at least one pixel from its silhouette."""
+    hits = scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)), cam.rays().reshape(-1, 3))
+    tri = hits.tri.reshape(240, 320)
+    blob = (tri >= 0) & (tri < scene.objects[0].meta["face_range"][1])
+    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        blob &= np.roll(blob, (dy, dx), axis=(0, 1))
+    return blob
+
+
 @pytest.mark.parametrize("side", ["server", "page"])
 def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factory, side):
     """A near-mirror blob (GGX α = 0.1, ``--glossy lobe``) on a floor under the horizon map: the page draws the
@@ -1241,12 +1282,7 @@ def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factor
     try:
         page = _open(browser, url + f"?side={side}")
         assert page.evaluate("window.allfreq.state.side") == side
-        origin, target = [0.0, 1.0, 2.6], [0.0, 0.6, 0.0]
-        page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
-        page.evaluate("window.allfreq.setLight(0, 0)")
-        page.locator("#collapse").click()
-        page.locator("#background").uncheck()
-        _settle(page)
+        _lobe_view(page)
         assert page.evaluate("window.allfreq.state.slowFrames")  # SwiftShader: a still view accumulates
         shot = _snapshot(page).astype(np.float64)  # settled: every pass of the accumulation
         page_passes = page.evaluate("window.allfreq.stats.snapshotPasses")
@@ -1266,24 +1302,16 @@ def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factor
                                " st.slowFrames = true; const url = window.allfreq.snapshot(); st.interacting = false;"
                                " return url; })()").astype(np.float64)
         # the frame with and without the window (the tail alone, the indexed triangles), the GPU's work included
-        ms = page.evaluate("window.allfreq.timeDraw(4)")
-        bare = page.evaluate("(() => { const st = window.allfreq.state, s = st.smooth; st.smooth = null;"
-                             " const ms = window.allfreq.timeDraw(4); st.smooth = s; return ms; })()")
+        ms, bare = _window_frame_times(page)
         page.close()
     finally:
         stop()
-    light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
-    cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
-    t = viewer.scene.relight(light)
+    light, cam, t = _lobe_relit(viewer)
     frame = render.render_prt(viewer.scene, cam, t, light, spp=1, background=False)
     want = tonemap(frame).astype(np.float64)
     viewer.scene.objects[0].meta["lobe_window"] = 0.0  # render's tail alone: what the page would show without it
     tail = tonemap(render.render_prt(viewer.scene, cam, t, light, spp=1, background=False)).astype(np.float64)
-    hits = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)), cam.rays().reshape(-1, 3))
-    tri = hits.tri.reshape(240, 320)
-    blob = (tri >= 0) & (tri < viewer.scene.objects[0].meta["face_range"][1])
-    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
-        blob &= np.roll(blob, (dy, dx), axis=(0, 1))
+    blob = _blob_interior(viewer.scene, cam)
     assert blob.sum() > 0.1 * blob.size
     diff = np.abs(shot - want).mean(axis=-1)[blob]
     bias = abs(float(shot[blob].mean() - want[blob].mean()))
@@ -1403,32 +1431,19 @@ def test_the_page_takes_the_bounce_inside_the_window_as_render_does(browser, tmp
         assert page.evaluate("window.allfreq.state.side") == side
         occ = page.evaluate("window.allfreq.stats.occluders")
         assert occ and not occ["note"] and occ["bytes"] > 0, occ
-        origin, target = [0.0, 1.0, 2.6], [0.0, 0.6, 0.0]
-        page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
-        page.evaluate("window.allfreq.setLight(0, 0)")
-        page.locator("#collapse").click()
-        page.locator("#background").uncheck()
-        _settle(page)
+        _lobe_view(page)
         shot = _snapshot(page).astype(np.float64)
         dark = _snapshot(page, "(() => { const st = window.allfreq.state, o = st.occ; st.occ = null;"
                                " const url = window.allfreq.snapshot(); st.occ = o; return url; })()")
-        ms = page.evaluate("window.allfreq.timeDraw(4)")
-        bare = page.evaluate("(() => { const st = window.allfreq.state, s = st.smooth; st.smooth = null;"
-                             " const ms = window.allfreq.timeDraw(4); st.smooth = s; return ms; })()")
+        ms, bare = _window_frame_times(page)
         pass_ms = page.evaluate("window.allfreq.stats.occluders.ms")
         page.close()
     finally:
         stop()
-    light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
-    cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
-    t = viewer.scene.relight(light)
+    light, cam, t = _lobe_relit(viewer)
     assert t.occluder is not None and t.occluder[0] is not None
     want = tonemap(render.render_prt(viewer.scene, cam, t, light, spp=1, background=False)).astype(np.float64)
-    hits = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)), cam.rays().reshape(-1, 3))
-    tri = hits.tri.reshape(240, 320)
-    blob = (tri >= 0) & (tri < viewer.scene.objects[0].meta["face_range"][1])
-    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
-        blob &= np.roll(blob, (dy, dx), axis=(0, 1))
+    blob = _blob_interior(viewer.scene, cam)
     lin = [images.srgb_to_linear(x / 255.0)[blob].mean() for x in (shot, dark.astype(np.float64), want)]
     rel, rel_dark = lin[0] / lin[2] - 1.0, lin[1] / lin[2] - 1.0
     diff = np.abs(shot - want).mean(axis=-1)[blob].mean()
