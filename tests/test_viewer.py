@@ -1404,8 +1404,14 @@ def test_the_occluder_payload_holds_the_windows_rays_and_the_scenes_triangles(tm
     for cap in (table - 1, 0):
         monkeypatch.setattr(server, "PAGE_OCCLUDER_BYTES", cap)
         small = viewer.occluder_info()
-        assert small["cube"] == viewside.occluder_cube(count, cap) < occ["cube"]
-        assert small["bytes"] - (occ["bytes"] - table) <= cap or small["cube"] == viewside.OCCLUDER_CUBE_MIN
+        assert small["cube"] == viewside.occluder_cube(count, cap, server.PAGE_OCCLUDER_LEAST) < occ["cube"]
+        assert small["bytes"] - (occ["bytes"] - table) <= cap or small["cube"] == server.PAGE_OCCLUDER_LEAST
+    # past the most it takes, the page leaves the windows' bounce out and the JSON says why
+    monkeypatch.setattr(server, "PAGE_OCCLUDER_MAX_BYTES", count * 6 * 2 * 2 * 8 - 1)
+    none = viewer.occluder_info()
+    assert none["objects"] == [] and "MiB" in none["note"]
+    with pytest.raises(ValueError):
+        viewer.occluders()
 
 
 #: The page against render with the bounce inside the window (issue 42, item 2): the relative difference of the

@@ -531,16 +531,17 @@ OCCLUDER_TABLE_BYTES = 3 << 29
 OCCLUDER_CUBE_MIN = 4
 
 
-def occluder_cube(vertices: int, budget: int | None = None) -> int:
+def occluder_cube(vertices: int, budget: int | None = None, least: int | None = None) -> int:
     """The occluder cube's face size for a file's ``vertices`` near-mirror vertices: :data:`OCCLUDER_CUBE`, or
     the largest even size below it whose tables (``vertices · 6 n² · 8`` bytes) fit ``budget`` (default
     :data:`OCCLUDER_TABLE_BYTES`; the page's: :data:`allfreq.viewer.server.PAGE_OCCLUDER_BYTES`), not below
-    :data:`OCCLUDER_CUBE_MIN`."""
+    ``least`` (default :data:`OCCLUDER_CUBE_MIN`)."""
     cap = OCCLUDER_TABLE_BYTES if budget is None else int(budget)
+    low = OCCLUDER_CUBE_MIN if least is None else int(least)
     n = OCCLUDER_CUBE
-    while n > OCCLUDER_CUBE_MIN and int(vertices) * 6 * n * n * 8 > cap:
+    while n > low and int(vertices) * 6 * n * n * 8 > cap:
         n -= 2
-    return max(n, min(OCCLUDER_CUBE, OCCLUDER_CUBE_MIN))
+    return max(n, min(OCCLUDER_CUBE, low))
 
 
 def bary16(u: np.ndarray) -> np.ndarray:

@@ -46,7 +46,7 @@ def _routes(viewer, info: dict) -> dict:
     for i in range(len(viewer.environments)):
         routes[f"/api/env/{i}"] = lambda i=i: viewer.background(i)
         routes[f"/api/lightbase/{i}"] = lambda i=i: viewer.light_base(i)
-    if info.get("occluders"):  # the bounce inside the near-mirrors' windows
+    if (info.get("occluders") or {}).get("objects"):  # the bounce inside the near-mirrors' windows
         routes["/api/occluders"] = viewer.occluders
     return routes
 

@@ -146,6 +146,10 @@ def coarse_faces(vertices: np.ndarray, faces: np.ndarray, fraction: float = COAR
 #: (27.6 MB), a 4,600-vertex object 6 × 12 × 12. Over a floor the two agree: the blob of docs/glossy.md, against
 #: Mitsuba, was 3.2% at 4 × 4 and 3.1% at 8 × 8; a mirror that sees itself needs the finer cube.
 PAGE_OCCLUDER_BYTES = 32 << 20
+#: ... the coarsest cube the page takes (6 × 2 × 2: 192 bytes a vertex), and the most bytes it takes at all: past
+#: them it leaves the windows' bounce out (the scene JSON's ``"occluders"`` says why), as before 2026-12-25.
+PAGE_OCCLUDER_LEAST = 2
+PAGE_OCCLUDER_MAX_BYTES = 128 << 20
 
 
 class Viewer:
@@ -295,16 +299,21 @@ class Viewer:
         if not windows or not self.scene.has_bounce:
             return None
         count = sum(int(np.diff(self.scene.objects[i].meta["vertex_range"])[0]) for i in windows)
-        n = min(self.scene.occluder_cube(), viewside.occluder_cube(count, PAGE_OCCLUDER_BYTES))
-        return {"cube": n, "objects": windows,
-                "bytes": 16 + 12 * int(self.scene.prt.faces.shape[0]) + 8 * 6 * n * n * count}
+        n = min(self.scene.occluder_cube(), viewside.occluder_cube(count, PAGE_OCCLUDER_BYTES, PAGE_OCCLUDER_LEAST))
+        table = 8 * 6 * n * n * count
+        if table > PAGE_OCCLUDER_MAX_BYTES:
+            return {"cube": 0, "objects": [], "bytes": 0,
+                    "note": f"the windows' occluder rays of {count:,} vertices would be {table / 2**20:.0f} MiB "
+                            f"at 6 × {n} × {n} (the page takes {PAGE_OCCLUDER_MAX_BYTES >> 20} MiB at most)"}
+        return {"cube": n, "objects": windows, "bytes": 16 + 12 * int(self.scene.prt.faces.shape[0]) + table,
+                "note": ""}
 
     def occluders(self) -> bytes:
         """``/api/occluders`` (the module docstring): the windowed objects' occluder rays, cast once (a few
         seconds for tens of thousands of vertices), and the scene's triangles."""
         info = self.occluder_info()
-        if info is None:
-            raise ValueError("the file has no bounce inside a window")
+        if info is None or not info["objects"]:
+            raise ValueError("the file has no bounce inside a window the page takes")
         if self._occluders is None:
             n = info["cube"]
             faces = self.scene.prt.faces
@@ -559,7 +568,7 @@ class Viewer:
             return Response(self.vis_bits(), media_type="application/octet-stream")
 
         async def occluders(request):
-            if self.occluder_info() is None:
+            if not (self.occluder_info() or {}).get("objects"):
                 return Response("no bounce inside a window", status_code=404)
             data = await asyncio.get_running_loop().run_in_executor(None, self.occluders)
             return Response(data, media_type="application/octet-stream")

@@ -139,8 +139,9 @@ function start() {
   async function loadOccluders() {
     st.occ = null;
     const info = st.info.occluders;
-    api.stats.occluders = info ? { cube: info.cube, bytes: 0, ms: null, note: "" } : null;
+    api.stats.occluders = info ? { cube: info.cube, bytes: 0, ms: null, note: info.note } : null;
     if (!info) return;
+    if (!info.objects.length) { console.warn(`the windows' bounce is left out: ${info.note}`); return; }
     const why = gpuUnavailable(gl);
     const made = why ? { fail: why } : occluderTextures(gl, await fetchData("/api/occluders"), info, st.info.objects);
     if (made.fail) {
