@@ -1393,8 +1393,13 @@ def test_the_occluder_payload_holds_the_windows_rays_and_the_scenes_triangles(tm
         assert o["vertex_start"] == scene.objects[i].meta["vertex_range"][0]
         gm = np.ascontiguousarray(scene.objects[i].factorization.view_maps, np.float32)
         np.testing.assert_allclose(o["g_normal"], scene._g_at_normal(i, gm), rtol=1e-6)
+    from allfreq.viewer.export import payloads
+
+    assert payloads(viewer, info)["/api/occluders"] == buf  # a static export and the notebook widget carry it
     flat, _ = _mirror_over_floor(tmp_path, 0)
-    assert Viewer(flat, [str(exr)]).scene_info()["occluders"] is None
+    flat_viewer = Viewer(flat, [str(exr)])
+    flat_info = flat_viewer.scene_info()
+    assert flat_info["occluders"] is None and "/api/occluders" not in payloads(flat_viewer, flat_info)
     # past the page's budget its cube is coarser than render's: the finest that fits, never below the floor
     from allfreq import viewside
     from allfreq.viewer import server
