@@ -480,7 +480,7 @@ def test_page_draws_and_matches_render(browser, server, tmp_path, side):
     assert shot.shape == (240, 320, 3)
 
     light = relight.Lighting(viewer.environments[0][1], terms, light_rotation(30, 10))
-    cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
+    cam = render.Camera.look_at(*LOBE_VIEW, (0, 1, 0), 40.0, (320, 240))
     t = viewer.scene.relight(light)
     # the page's side sends nothing; the server's every vertex's t (float16), the header and the sharp lights
     assert sent == (0 if side.startswith("page") else sum(x.size for x in t.t) * 2 + 80 + 24 * t.sharp_count)
@@ -520,7 +520,7 @@ def _sphere_shot_and_render(browser, url, viewer):
     shot = _snapshot(page).astype(np.float64)
     page.close()
     light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
-    cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
+    cam = render.Camera.look_at(*LOBE_VIEW, (0, 1, 0), 40.0, (320, 240))
     want = tonemap(render.render_prt(viewer.scene, cam, viewer.scene.relight(light), light, spp=1,
                                      background=False)).astype(np.float64)
     return shot, want, cam, light
@@ -1056,7 +1056,7 @@ def _render_like_page(viewer, env_index, yaw, pitch, origin, target):
     from allfreq.images import tonemap
 
     light = relight.Lighting(viewer.environments[env_index][1], 200, light_rotation(yaw, pitch))
-    cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
+    cam = render.Camera.look_at(*LOBE_VIEW, (0, 1, 0), 40.0, (320, 240))
     want = tonemap(render.render_prt(viewer.scene, cam, viewer.scene.relight(light), light, spp=1,
                                      background=False)).astype(np.float64)
     hits = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)), cam.rays().reshape(-1, 3))
@@ -1216,6 +1216,47 @@ FIRST_STOPS = 4
 FIRST_CLIPPED = 0.005  # the share of its pixels that may still clip there (the odd firefly: measured 0.14% at 3 stops)
 
 
+
+#: The lobe tests' view of the blob on its floor (origin, target; 40° at 320 × 240).
+LOBE_VIEW = ([0.0, 1.0, 2.6], [0.0, 0.6, 0.0])
+
+
+def _lobe_view(page):
+    """Set the lobe tests' view on ``page``: the camera, the light at (0, 0), the controls folded, no background;
+    settled."""
+    origin, target = LOBE_VIEW
+    page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
+    page.evaluate("window.allfreq.setLight(0, 0)")
+    page.locator("#collapse").click()
+    page.locator("#background").uncheck()
+    _settle(page)
+
+
+def _window_frame_times(page) -> tuple[float, float]:
+    """The frame's milliseconds with the window and without it (the tail alone), the GPU's work included."""
+    ms = page.evaluate("window.allfreq.timeDraw(4)")
+    bare = page.evaluate("(() => { const st = window.allfreq.state, s = st.smooth; st.smooth = null;"
+                         " const ms = window.allfreq.timeDraw(4); st.smooth = s; return ms; })()")
+    return ms, bare
+
+
+def _lobe_relit(viewer):
+    """Render's side of the lobe tests' view: the light at (0, 0), the camera, and ``t``."""
+    light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
+    cam = render.Camera.look_at(*LOBE_VIEW, (0, 1, 0), 40.0, (320, 240))
+    return light, cam, viewer.scene.relight(light)
+
+
+def _blob_interior(scene, cam) -> np.ndarray:
+    """The pixels of ``cam`` (320 × 240) on object 0 at least one pixel from its silhouette."""
+    hits = scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)), cam.rays().reshape(-1, 3))
+    tri = hits.tri.reshape(240, 320)
+    blob = (tri >= 0) & (tri < scene.objects[0].meta["face_range"][1])
+    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        blob &= np.roll(blob, (dy, dx), axis=(0, 1))
+    return blob
+
+
 @pytest.mark.parametrize("side", ["server", "page"])
 def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factory, side):
     """A near-mirror blob (GGX α = 0.1, ``--glossy lobe``) on a floor under the horizon map: the page draws the
@@ -1241,12 +1282,7 @@ def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factor
     try:
         page = _open(browser, url + f"?side={side}")
         assert page.evaluate("window.allfreq.state.side") == side
-        origin, target = [0.0, 1.0, 2.6], [0.0, 0.6, 0.0]
-        page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
-        page.evaluate("window.allfreq.setLight(0, 0)")
-        page.locator("#collapse").click()
-        page.locator("#background").uncheck()
-        _settle(page)
+        _lobe_view(page)
         assert page.evaluate("window.allfreq.state.slowFrames")  # SwiftShader: a still view accumulates
         shot = _snapshot(page).astype(np.float64)  # settled: every pass of the accumulation
         page_passes = page.evaluate("window.allfreq.stats.snapshotPasses")
@@ -1266,24 +1302,16 @@ def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factor
                                " st.slowFrames = true; const url = window.allfreq.snapshot(); st.interacting = false;"
                                " return url; })()").astype(np.float64)
         # the frame with and without the window (the tail alone, the indexed triangles), the GPU's work included
-        ms = page.evaluate("window.allfreq.timeDraw(4)")
-        bare = page.evaluate("(() => { const st = window.allfreq.state, s = st.smooth; st.smooth = null;"
-                             " const ms = window.allfreq.timeDraw(4); st.smooth = s; return ms; })()")
+        ms, bare = _window_frame_times(page)
         page.close()
     finally:
         stop()
-    light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
-    cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
-    t = viewer.scene.relight(light)
+    light, cam, t = _lobe_relit(viewer)
     frame = render.render_prt(viewer.scene, cam, t, light, spp=1, background=False)
     want = tonemap(frame).astype(np.float64)
     viewer.scene.objects[0].meta["lobe_window"] = 0.0  # render's tail alone: what the page would show without it
     tail = tonemap(render.render_prt(viewer.scene, cam, t, light, spp=1, background=False)).astype(np.float64)
-    hits = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)), cam.rays().reshape(-1, 3))
-    tri = hits.tri.reshape(240, 320)
-    blob = (tri >= 0) & (tri < viewer.scene.objects[0].meta["face_range"][1])
-    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
-        blob &= np.roll(blob, (dy, dx), axis=(0, 1))
+    blob = _blob_interior(viewer.scene, cam)
     assert blob.sum() > 0.1 * blob.size
     diff = np.abs(shot - want).mean(axis=-1)[blob]
     bias = abs(float(shot[blob].mean() - want[blob].mean()))
@@ -1320,6 +1348,122 @@ def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factor
     d_tail = np.abs(half(tail) - half(want)).mean(axis=-1)[inner].mean()
     print(f"drag preview: {d_drag:.1f} levels from render, the tail alone {d_tail:.1f}")
     assert d_drag < LOBE_DRAG_SHARE * d_tail, (d_drag, d_tail)
+
+
+def _mirror_over_floor(tmp, bounces: int):
+    """The lobe test's scene (a GGX α 0.1 blob on a floor under the horizon map), precomputed with ``bounces``."""
+    from allfreq import images
+    from allfreq.bench.glossy_study import horizon_environment
+    from allfreq.formats import load_scene
+
+    from conftest import blob_on_floor
+
+    toml, _ = blob_on_floor(tmp, "roughconductor:alpha=0.1", "diffuse:reflectance=0.5")
+    exr = tmp / "horizon.exr"
+    images.write_image(exr, horizon_environment(512))
+    out = precompute(load_scene(toml), tmp / f"lobe{bounces}.prt",
+                     Settings(glossy="lobe", bounces=bounces, cube=16, refine="off"), quiet=True).path
+    return out, exr
+
+
+def test_the_occluder_payload_holds_the_windows_rays_and_the_scenes_triangles(tmp_path, monkeypatch):
+    """``/api/occluders`` (the bounce inside the windows, for the page): the windowed objects' rays exactly as
+    ``PRTScene.occluders`` casts them for render (triangle + 1, the barycentrics in 16 bits each), the scene's
+    triangles, the size the scene JSON announces, and the view maps along each normal as the occluders read
+    them; a file without the bounce has none."""
+    out, exr = _mirror_over_floor(tmp_path, 1)
+    viewer = Viewer(out, [str(exr)])
+    info = viewer.scene_info()
+    occ = info["occluders"]
+    scene = viewer.scene
+    assert occ["objects"] == [0] and occ["cube"] == scene.occluder_cube()
+    buf = viewer.occluders()
+    assert len(buf) == occ["bytes"]
+    magic, n, count, faces = np.frombuffer(buf[:16], "<u4")
+    assert magic.tobytes() == b"AFO1" and (n, count, faces) == (occ["cube"], 1, scene.prt.faces.shape[0])
+    tri, u, v, _ = scene._occluder_hits(0, n)
+    rays = np.frombuffer(buf, "<u4", tri.size * 2, 16).reshape(tri.shape + (2,))
+    np.testing.assert_array_equal(rays[..., 0].astype(np.int64) - 1, tri)
+    np.testing.assert_array_equal(rays[..., 1] & 0xFFFF, u)
+    np.testing.assert_array_equal(rays[..., 1] >> 16, v)
+    assert (tri >= 0).any() and (tri < 0).any()  # the floor below, the sky above
+    np.testing.assert_array_equal(np.frombuffer(buf, "<u4", offset=16 + tri.size * 8).reshape(-1, 3),
+                                  scene.prt.faces)
+    for i, o in enumerate(info["objects"]):
+        assert o["vertex_start"] == scene.objects[i].meta["vertex_range"][0]
+        gm = np.ascontiguousarray(scene.objects[i].factorization.view_maps, np.float32)
+        np.testing.assert_allclose(o["g_normal"], scene._g_at_normal(i, gm), rtol=1e-6)
+    from allfreq.viewer.export import payloads
+
+    assert payloads(viewer, info)["/api/occluders"] == buf  # a static export and the notebook widget carry it
+    flat, _ = _mirror_over_floor(tmp_path, 0)
+    flat_viewer = Viewer(flat, [str(exr)])
+    flat_info = flat_viewer.scene_info()
+    assert flat_info["occluders"] is None and "/api/occluders" not in payloads(flat_viewer, flat_info)
+    # past the page's budget its cube is coarser than render's: the finest that fits, never below the floor
+    from allfreq import viewside
+    from allfreq.viewer import server
+
+    count = scene.objects[0].index.shape[0]
+    table = occ["bytes"] - 16 - 12 * scene.prt.faces.shape[0]
+    for cap in (table - 1, 0):
+        monkeypatch.setattr(server, "PAGE_OCCLUDER_BYTES", cap)
+        small = viewer.occluder_info()
+        assert small["cube"] == viewside.occluder_cube(count, cap, server.PAGE_OCCLUDER_LEAST) < occ["cube"]
+        assert small["bytes"] - (occ["bytes"] - table) <= cap or small["cube"] == server.PAGE_OCCLUDER_LEAST
+    # past the most it takes, the page leaves the windows' bounce out and the JSON says why
+    monkeypatch.setattr(server, "PAGE_OCCLUDER_MAX_BYTES", count * 6 * 2 * 2 * 8 - 1)
+    none = viewer.occluder_info()
+    assert none["objects"] == [] and "MiB" in none["note"]
+    with pytest.raises(ValueError):
+        viewer.occluders()
+
+
+#: The page against render with the bounce inside the window (issue 42, item 2): the relative difference of the
+#: two pictures' mean linear radiance over the blob. The issue allows 3%; measured 2026-12-25 (SwiftShader): see
+#: the test's print. Without the occluders the page was 28% darker on such a scene.
+WINDOW_BOUNCE_MEAN = 0.03
+
+@pytest.mark.parametrize("side", ["page", "server"])
+def test_the_page_takes_the_bounce_inside_the_window_as_render_does(browser, tmp_path_factory, side):
+    """The near-mirror blob on its floor with the bounce (the default): where the window's bits say blocked, the
+    page meets what the rays hit (the floor, seen along its normal, its sun included), as render does, on either
+    light side; without it the blob's lower half would show black where it mirrors the floor."""
+    from allfreq import images
+    from allfreq.images import tonemap
+
+    tmp = tmp_path_factory.mktemp("lobe_bounce_" + side)
+    out, exr = _mirror_over_floor(tmp, 1)
+    viewer = Viewer(out, [str(exr)])
+    assert viewer.scene_info()["occluders"] is not None
+    url, stop = start_background(viewer)
+    try:
+        page = _open(browser, url + f"?side={side}")
+        assert page.evaluate("window.allfreq.state.side") == side
+        occ = page.evaluate("window.allfreq.stats.occluders")
+        assert occ and not occ["note"] and occ["bytes"] > 0, occ
+        _lobe_view(page)
+        shot = _snapshot(page).astype(np.float64)
+        dark = _snapshot(page, "(() => { const st = window.allfreq.state, o = st.occ; st.occ = null;"
+                               " const url = window.allfreq.snapshot(); st.occ = o; return url; })()")
+        ms, bare = _window_frame_times(page)
+        pass_ms = page.evaluate("window.allfreq.stats.occluders.ms")
+        page.close()
+    finally:
+        stop()
+    light, cam, t = _lobe_relit(viewer)
+    assert t.occluder is not None and t.occluder[0] is not None
+    want = tonemap(render.render_prt(viewer.scene, cam, t, light, spp=1, background=False)).astype(np.float64)
+    blob = _blob_interior(viewer.scene, cam)
+    lin = [images.srgb_to_linear(x / 255.0)[blob].mean() for x in (shot, dark.astype(np.float64), want)]
+    rel, rel_dark = lin[0] / lin[2] - 1.0, lin[1] / lin[2] - 1.0
+    diff = np.abs(shot - want).mean(axis=-1)[blob].mean()
+    print(f"window's bounce, page vs render ({side}): mean radiance {100 * rel:+.1f}% (without the occluders "
+          f"{100 * rel_dark:+.1f}%), {diff:.2f} levels a pixel; frame {ms:.0f} ms against {bare:.0f} ms without the "
+          f"window ({ms / bare:.2f}×); the occluders' pass {pass_ms:.1f} ms")
+    assert abs(rel) < WINDOW_BOUNCE_MEAN, rel
+    assert rel_dark < -3 * WINDOW_BOUNCE_MEAN, rel_dark  # the occluders are what closes the gap
+    assert diff < LOBE_MEAN_LEVELS, diff
 
 
 def test_the_page_draws_a_gltf_asset_with_all_its_maps(browser, tmp_path):
