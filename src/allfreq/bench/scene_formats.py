@@ -23,7 +23,8 @@ import numpy as np
 
 from .. import envmap, relight, render
 from ..formats import load_scene
-from ..images import read_image, write_image
+from ..images import write_image
+from ..precompute import Settings, precompute
 from . import mitsuba_xml
 from .error_study import object_mask
 from .mitsuba_check import _latlong, _rel, _write_ply, load_mitsuba
@@ -101,19 +102,15 @@ def write_primitives_xml(folder: Path, size: tuple[int, int], spp: int, bounces:
     return path
 
 
-def _cli(*args: str) -> str:
-    """``allfreq ARGS`` through the CLI's own entry point, in this process (its output returned)."""
-    import contextlib
-    import io
+def _file_light(prt: relight.PRTScene) -> relight.Lighting:
+    """The light ``allfreq render FILE.prt`` takes without ``--env``: the file's own environment (the XML's
+    ``envmap``, rotated and scaled), at the command line's defaults (:class:`allfreq.relight.Lighting`'s)."""
+    from ..scene import SceneEnvironment
 
-    from ..cli import main
-
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        code = main(list(args))
-    if code != 0:
-        raise RuntimeError(f"allfreq {' '.join(args)} failed: {err.getvalue().strip()[-400:]}")
-    return out.getvalue()
+    env = prt.prt.attrs.get("scene", {}).get("environment")
+    if env is None:
+        raise RuntimeError("the XML's .prt has no environment of its own")
+    return relight.Lighting(SceneEnvironment.from_dict(env).load())
 
 
 def xml_crosscheck(folder: Path, quick: bool = False, scene: str = "knot", bounces: int = 1,
@@ -133,16 +130,20 @@ def xml_crosscheck(folder: Path, quick: bool = False, scene: str = "knot", bounc
     else:
         xml = write_primitives_xml(folder, size, spp, bounces)
     img_mi = mitsuba_xml.render(xml)  # in a child process: a native abort fails this call only
-    prt, out = folder / f"{scene}.prt", folder / f"{scene}.exr"
-    _cli("precompute", str(xml), "--out", str(prt), "--quiet", "--bounces", str(bounces))
-    _cli("render", str(prt), "--out", str(out))
-    img = read_image(out)
-    ref_out = folder / f"{scene}_reference.exr"  # the brute force straight from the XML: the reader alone
-    _cli("reference", str(xml), "--out", str(ref_out), "--per-pixel", "--bounces", str(bounces), "--quiet")
-    ref = read_image(ref_out)
-    view = load_scene(xml).views[0]
-    cam = render.Camera.look_at(view.origin, view.target, view.up, view.fov, (view.width, view.height))
+    # what `allfreq precompute scene.xml` and `allfreq render scene.prt` (no --env, no camera flags) run, through
+    # the Python API: the XML read by Mitsuba's parser, the command line's defaults, the file's own light and view
+    src = load_scene(xml)
+    prt = folder / f"{scene}.prt"
+    precompute(src, prt, Settings(bounces=bounces), quiet=True)
     scene_prt = relight.load(prt)
+    view = src.views[0]
+    cam = render.Camera.look_at(view.origin, view.target, view.up, view.fov, (view.width, view.height))
+    light = _file_light(scene_prt)
+    t = scene_prt.relight(light)
+    img = np.maximum(render.render_prt(scene_prt, cam, t, light, spp=render.DEFAULT_SPP, clamp=False), 0.0)
+    # the brute force straight from the XML (`allfreq reference scene.xml --per-pixel`): the reader alone
+    ref = render.reference(src, cam, relight.Lighting(src.environment.load(), 1), per_pixel=True, quiet=True,
+                           bounces=bounces, spp=render.DEFAULT_SPP)
     mask = object_mask(scene_prt.backend, cam)
     inner = mask.copy()
     for sh in ((0, 1), (0, -1), (1, 0), (-1, 0)):  # silhouettes are partly covered in Mitsuba's box filter
