@@ -263,6 +263,7 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
     from .mitsuba_check import _latlong, load_mitsuba
 
     mi = load_mitsuba()
+    full = cases is None and not quick  # the full run adds issue 42's rows (self_reflection)
     cases = cases or (QUICK_CASES if quick else CASES)
     if quick:
         size = (64, 64)
@@ -352,7 +353,9 @@ def run(quick: bool = False, image_dir: Path | None = None, cases=None, mitsuba_
                         row["image"] = f"{tag}.png"
                         row["panels"] = ("allfreq render | allfreq reference | |render − reference| on the object"
                                          + (" | Mitsuba 3 direct" if img_mi is not None else ""))
-        if mi is not None and not quick and cases is None:  # issue 42: a near-mirror that sees itself
+        # issue 42: a near-mirror that sees itself (the test of `cases` came after they were filled in, so
+        # until 2026-12-25 these rows never ran in the full suite; docs/glossy.md's torus rows are probes')
+        if mi is not None and full:
             horizon = env_files.get("horizon")
             if horizon is None:
                 horizon = tmp / "env_horizon.exr"
