@@ -57,7 +57,7 @@ test-fast: $(STAMP) lint browser
 bench: $(STAMP)
 	$(VENV)/bin/allfreq bench
 
-# the full evaluation (30 min on this 2-core machine, 2026-12-24; the header of docs/results.md gives each run's minutes):
+# the full evaluation (64 min on this 2-core machine in a slow sitting, 2026-12-25; the header of docs/results.md gives each run's minutes):
 # docs/results.md, docs/results.json and the plots in docs/img/results/
 results: $(STAMP) browser
 	$(VENV)/bin/allfreq bench --results docs/results.md
