@@ -159,6 +159,8 @@ def _write(viewer, info: dict, tmp: Path, static_files: dict, echo) -> dict:
         raw = make()
         if route.startswith("/api/env/"):  # one background on the GPU at a time
             background = max(background, len(raw))
+        elif route == "/api/occluders":  # the rays, and the page's cube of their hits' radiance as large again
+            gpu += 2 * len(raw)
         elif not route.startswith("/api/lightbase/"):  # the light bases stay in JavaScript
             gpu += len(raw)
         name = route.removeprefix("/api/").replace("/", "-") + ".bin"
