@@ -480,7 +480,7 @@ def test_page_draws_and_matches_render(browser, server, tmp_path, side):
     assert shot.shape == (240, 320, 3)
 
     light = relight.Lighting(viewer.environments[0][1], terms, light_rotation(30, 10))
-    cam = render.Camera.look_at(*LOBE_VIEW, (0, 1, 0), 40.0, (320, 240))
+    cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
     t = viewer.scene.relight(light)
     # the page's side sends nothing; the server's every vertex's t (float16), the header and the sharp lights
     assert sent == (0 if side.startswith("page") else sum(x.size for x in t.t) * 2 + 80 + 24 * t.sharp_count)
@@ -520,7 +520,7 @@ def _sphere_shot_and_render(browser, url, viewer):
     shot = _snapshot(page).astype(np.float64)
     page.close()
     light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
-    cam = render.Camera.look_at(*LOBE_VIEW, (0, 1, 0), 40.0, (320, 240))
+    cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
     want = tonemap(render.render_prt(viewer.scene, cam, viewer.scene.relight(light), light, spp=1,
                                      background=False)).astype(np.float64)
     return shot, want, cam, light
@@ -1056,7 +1056,7 @@ def _render_like_page(viewer, env_index, yaw, pitch, origin, target):
     from allfreq.images import tonemap
 
     light = relight.Lighting(viewer.environments[env_index][1], 200, light_rotation(yaw, pitch))
-    cam = render.Camera.look_at(*LOBE_VIEW, (0, 1, 0), 40.0, (320, 240))
+    cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
     want = tonemap(render.render_prt(viewer.scene, cam, viewer.scene.relight(light), light, spp=1,
                                      background=False)).astype(np.float64)
     hits = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)), cam.rays().reshape(-1, 3))
