@@ -843,12 +843,15 @@ class PRTScene:
         return [viewside.Occluder(*hits[i][:3], self._faces64, radiance, hw, sharp) if i in hits else None
                 for i in range(len(self.objects))]
 
+    def near_mirror_vertices(self) -> int:
+        """The vertices of the objects with a lobe window (:meth:`lobe_windows`): what the occluder tables hold."""
+        return sum(int(np.diff(o.meta["vertex_range"])[0]) for o, w in zip(self.objects, self.lobe_windows(),
+                                                                           strict=True) if w > 0)
+
     def occluder_cube(self) -> int:
         """The face size of the occluders' cube (:meth:`occluders`) for this file's near-mirrors, by their vertices
         (:func:`allfreq.viewside.occluder_cube`)."""
-        count = sum(int(np.diff(o.meta["vertex_range"])[0]) for o, w in zip(self.objects, self.lobe_windows(),
-                                                                            strict=True) if w > 0)
-        return viewside.occluder_cube(count)
+        return viewside.occluder_cube(self.near_mirror_vertices())
 
     def _hit_windows(self) -> viewside.HitWindows | None:
         """The near-mirrors' windows that the occluders' hits take toward the sample (:class:`allfreq.viewside.

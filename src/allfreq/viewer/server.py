@@ -298,7 +298,7 @@ class Viewer:
         windows = [i for i, w in enumerate(self.scene.lobe_windows()) if w > 0]
         if not windows or not self.scene.has_bounce:
             return None
-        count = sum(int(np.diff(self.scene.objects[i].meta["vertex_range"])[0]) for i in windows)
+        count = self.scene.near_mirror_vertices()
         n = min(self.scene.occluder_cube(), viewside.occluder_cube(count, PAGE_OCCLUDER_BYTES, PAGE_OCCLUDER_LEAST))
         table = 8 * 6 * n * n * count
         if table > PAGE_OCCLUDER_MAX_BYTES:

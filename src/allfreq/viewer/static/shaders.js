@@ -317,6 +317,13 @@ const PARTS_GLSL = (parts, model) => `
                                             : (h.z <= h.y ? 1.0 : clamp((h.z - r) / (h.z - h.y), 0.0, 1.0));
     return uPartKappa[p] * b * (k.y == 0 ? 1.0 : k.y == 1 ? w : 1.0 - w) * hat;
   }` : ""}`;
+// The sharp lights at a vertex (a vertex shader's): the material's nominal colour parts (no texture per vertex),
+// each light's visibility from the vertex's bits, and its frame `n, t`, for sharpSum
+const VERTEX_SHARP = (tex) => `${tex.parts > 1 ? "for (int p = 0; p < PARTS; p++) gBeta[p] = uPartNominal[p];" : "gBeta[0] = vec3(1.0);"}
+    ${tex.model ? "gC = uPartColour; gM = uPartMix; gR = uPartRoughness;" : ""}
+    float v[16];
+    for (int j = 0; j < 16; j++) v[j] = lightVis(j);
+    vec3 n = normalize(aNrm), t = normalize(aTng - dot(aTng, n) * n);`;
 // `tex.gpu`: t_k read from the page's own gather pass (gpulight.js: one texel per vertex and term) instead of the
 // streamed attributes. `tex`: the object's textures, { base, emit, col } (allfreq.texture.apply: the reflected radiance times the
 // interpolated vertex colours' factors and the base colour, plus the emission), read at the interpolated texture
@@ -353,11 +360,7 @@ export const OBJECT_VS = (tVaryings, sharp, perVertex, tex = {}) => `#version 30
       vT${k} = texelFetch(uTk, ivec2(r % uTkW, r / uTkW), 0).rgb; }`).join("\n")
       : tVaryings.map((k) => `vT${k} = aT${k};`).join("\n")}
     ${sharp && !perVertex ? VIS_SLOTS.map((i) => `vV${i} = vec4(lightVis(${4 * i}), lightVis(${4 * i + 1}), lightVis(${4 * i + 2}), lightVis(${4 * i + 3}));`).join("\n") : ""}
-    ${perVertex ? `${tex.parts > 1 ? "for (int p = 0; p < PARTS; p++) gBeta[p] = uPartNominal[p];" : "gBeta[0] = vec3(1.0);"}
-    ${tex.model ? "gC = uPartColour; gM = uPartMix; gR = uPartRoughness;" : ""}
-    float v[16];
-    for (int j = 0; j < 16; j++) v[j] = lightVis(j);
-    vec3 n = normalize(aNrm), t = normalize(aTng - dot(aTng, n) * n);
+    ${perVertex ? `${VERTEX_SHARP(tex)}
     vSharp = sharpSum(n, t, cross(n, t), normalize(uEye - aPos), v);
     ${tex.lobe ? "vSharp += lobeSumVertex(n, t, cross(n, t), normalize(uEye - aPos));" : ""}` : ""}
     gl_Position = uViewProj * vec4(aPos, 1.0);
@@ -571,11 +574,7 @@ export const OCC_RADIANCE_VS = (sharp, tex = {}) => `#version 300 es
       c += uGn[k] * texelFetch(uTk, ivec2(r % uTkW, r / uTkW), 0).rgb;
     }
     c *= uScale;  // t arrives divided by the frame's scale
-    ${sharp ? `${tex.parts > 1 ? "for (int p = 0; p < PARTS; p++) gBeta[p] = uPartNominal[p];" : "gBeta[0] = vec3(1.0);"}
-    ${tex.model ? "gC = uPartColour; gM = uPartMix; gR = uPartRoughness;" : ""}
-    float v[16];
-    for (int j = 0; j < 16; j++) v[j] = lightVis(j);
-    vec3 n = normalize(aNrm), t = normalize(aTng - dot(aTng, n) * n);
+    ${sharp ? `${VERTEX_SHARP(tex)}
     c += sharpSum(n, t, cross(n, t), n, v);` : ""}
     vRad = c;
     int p = uStart + gl_VertexID;
