@@ -297,8 +297,11 @@ def test_a_kept_transfer_is_not_written_over_by_the_next_light_change(knot_files
 
 
 #: The compression's added error in t under the studio on this 3,000-vertex knot, 64 vertices a cluster: measured
-#: 8-9% (coarse clusters: each holds 2% of the surface; the 25k knot at 128 is 5%), bound with a margin
-COARSE_T_ERROR = 0.12
+#: 11.6% (studio) and 10.9% (sky) since the wide sharp-light rule (coarse clusters: each holds 2% of the surface;
+#: the 25k knot at 128 is 5%). The rule takes the studio's fill light out of the transport too, so ``t`` holds
+#: only the dim rest and its relative error is larger (9.5% under the narrow rule); the picture's error, which
+#: the sharp lights' exact part dilutes, is what issue 41 bounds. Bound with a margin
+COARSE_T_ERROR = 0.13
 
 
 def test_added_error_is_bounded(knot_files):

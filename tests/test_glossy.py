@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from allfreq import brdf, brdftable, cubemap, envmap, factor, lights, relight, render, sharp, transport, viewside
+from allfreq.errors import SpecError
 from allfreq.formats import load_scene
 from allfreq.precompute import Settings, precompute
 from allfreq.visibility import make_backend
@@ -161,6 +162,99 @@ def test_the_normal_profile_shades_as_the_table_does_along_the_normal(spec):
 def test_a_smooth_environment_gives_no_sharp_light():
     for name in ("builtin:uniform", "builtin:uniform?value=3"):
         assert lights.extract(envmap.load(name)).count == 0
+
+
+def _panel_env(with_sun=True):
+    """A dim sky (0.3), a 50° × 30° panel of radiance 4 and, with ``with_sun``, a 0.6° sun of 2×10⁴: the horizon
+    map's shape (issue 42, item 4), small enough to cube quickly."""
+    sun = np.array([0.56, 0.64, 0.53]) / np.linalg.norm([0.56, 0.64, 0.53])
+
+    def fn(d):
+        out = np.where(d[..., 1:2] > 0, 0.3, 0.03) * np.ones(3)
+        elev = np.degrees(np.arcsin(np.clip(d[..., 1], -1, 1)))
+        azim = np.degrees(np.arctan2(d[..., 0], d[..., 2]))
+        out[(np.abs(azim + 70.0) < 25.0) & (elev > 5.0) & (elev < 35.0)] = 4.0
+        if with_sun:
+            out[(d @ sun) > math.cos(math.radians(0.3))] = 2.0e4
+        return out
+
+    return envmap.ProceduralEnvironment(fn, "panel")
+
+
+#: The panel's power the wide rule takes into lights: all of it above τ = 2 × the mean (0.78 with the sun) is
+#: 1 − τ / 4 = 80% (measured 80.2%); the narrow rule's τ is the panel's own radiance (its brightest 0.1 sr are
+#: panel texels), so it takes none of it (0%). 0.5 splits them.
+PANEL_SHARE = 0.5
+
+
+def test_the_wide_rule_takes_an_extended_panel_and_the_narrow_one_leaves_it():
+    env = _panel_env()
+    d = cubemap.texel_directions(lights.EXTRACT_CUBE).reshape(-1, 3)
+    w = cubemap.texel_solid_angles(lights.EXTRACT_CUBE).reshape(-1)
+    y = envmap.luminance(np.asarray(env.to_cube(lights.EXTRACT_CUBE), np.float64).reshape(-1, 3))
+    panel = (y > 3.0) & (y < 5.0)
+    total = float((y * w)[panel].sum())
+    share = {}
+    for split in ("narrow", "wide"):
+        sh = lights.extract(env, lights.MAX_LIGHTS, *lights.SPLITS[split])
+        rest = envmap.luminance(np.asarray(sh.smooth.to_cube(lights.EXTRACT_CUBE), np.float64).reshape(-1, 3))
+        share[split] = 1.0 - float((rest * w)[panel].sum()) / total
+        assert sh.count <= lights.MAX_LIGHTS
+        along = d[np.argmax(y)]  # the sun stays a light of its own under either rule
+        assert float(np.max(sh.directions @ along)) > math.cos(math.radians(1.4))
+    assert share["wide"] > PANEL_SHARE > share["narrow"], share
+    # a smooth sky's gradient stays whole under the wide rule as well
+    assert lights.extract(envmap.load("builtin:uniform?value=2"), 16, *lights.SPLITS["wide"]).count == 0
+
+
+def test_a_scene_takes_the_narrow_rule_where_a_window_is_and_the_wide_one_elsewhere(blob, tmp_path):
+    sc, split, _, _, _ = blob
+    assert split.light_split == "wide" and max(split.lobe_windows()) == 0
+    toml, _ = blob_on_floor(tmp_path, "roughconductor:alpha=0.1", "diffuse:reflectance=0.5")
+    mirror = relight.load(precompute(load_scene(toml), tmp_path / "m.prt",
+                                     Settings(bounces=0, cube=16, vis_cube=16, max_vertices=4000), quiet=True).path)
+    assert max(mirror.lobe_windows()) > 0 and mirror.light_split == "narrow"
+    env = _panel_env()
+    light = relight.Lighting(env, 200)
+    a = split.relight(light)
+    assert light.split == "wide"
+    b = mirror.relight(light)  # one Lighting between scenes of both rules: each gets its own lights
+    assert light.split == "narrow"
+    wide, narrow = (lights.extract_cached(env, 16, r) for r in ("wide", "narrow"))
+    np.testing.assert_allclose(a.light_dirs, wide.directions)
+    np.testing.assert_allclose(b.light_dirs, narrow.directions)
+    split.light_split = "narrow"  # an override, for measurements
+    try:
+        np.testing.assert_allclose(split.relight(light).light_dirs, narrow.directions)
+    finally:
+        split.light_split = None
+    with pytest.raises(SpecError):
+        light.use_split("medium")
+
+
+#: The blob (GGX α 0.3) under the panel map against the per-pixel reference (48 × 48): measured 4.4% with the
+#: wide rule and 21.0% with the narrow one (the K terms blur the panel's reflection); 7% holds the first and
+#: fails the second.
+PANEL_TOL = 0.07
+
+
+def test_a_rougher_lobe_under_a_panel_takes_it_as_lights(blob):
+    sc, split, _, _, _ = blob
+    light = relight.Lighting(_panel_env(), 200)
+    ref = render.reference(sc, CAM, light, cube=64, per_pixel=True, light_rays=0, spp=1, background=False,
+                           quiet=True, bounces=0)
+    m = _mask(split, CAM)
+    errs = {}
+    for rule in ("narrow", "wide"):
+        split.light_split = rule
+        try:
+            img = np.maximum(render.render_prt(split, CAM, split.relight(light), light, spp=1, background=False,
+                                               clamp=False), 0.0)
+        finally:
+            split.light_split = None
+        errs[rule] = math.sqrt(float(((img - ref)[m] ** 2).sum() / (ref[m] ** 2).sum()))
+    print(errs)
+    assert errs["wide"] < PANEL_TOL < errs["narrow"], errs
 
 
 def test_sharp_lights_turn_with_the_environment():
@@ -455,11 +549,12 @@ def test_cli_glossy_flags(tmp_path, capsys):
 # ------------------------------------------------------------------ --glossy lobe (issue 29): the lobe's window
 #: ``lobe`` against the per-pixel quadrature reference (6×32×32, pixel centres, ``render --spp 1``) on the small
 #: blob at GGX α = 0.1 under a horizon map: measured 6.7% with the sampled window (16 samples, one shaded point a
-#: pixel: their noise is not averaged here; the texel sum 5.4%; ``split`` 47%; on the 128 × 128 bench scene
-#: against Mitsuba 2.4% and 51%). The margin covers the 48 × 48 frame; ``LOBE_OVER_SPLIT`` makes the test able to
-#: fail.
+#: pixel: their noise is not averaged here; the texel sum 5.4%; ``split`` 12.7%, with the wide sharp-light rule
+#: that a file without a window takes since 2026-12-25 (the horizon's panel as lights; 47% before); on the 128 ×
+#: 128 bench scene against Mitsuba 2.4% and 51% then). The margin covers the 48 × 48 frame; ``LOBE_OVER_SPLIT``
+#: (measured 0.52) makes the test able to fail.
 LOBE_TOL = 0.09
-LOBE_OVER_SPLIT = 0.3
+LOBE_OVER_SPLIT = 0.7
 
 
 def test_lobe_tail_and_window_add_up_to_the_brdf_and_stay_reciprocal():

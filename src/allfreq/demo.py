@@ -151,11 +151,6 @@ def run(out: Path, quiet: bool = False, quick: bool = False) -> int:
     row(f"material {MATERIAL}", "material_factors.png",
         f"{fac.terms} non-negative terms for the map's smooth part, the full BRDF for the sharp lights",
         time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    sharp = Lighting(env, LIGHT_TERMS).sharp()
-    row("sharp lights (glossy lobe and split modes)", "-",
-        f"{sharp.count} directional lights carry {100 * sharp.fraction(env.power()):.0f}% of the map's power",
-        time.perf_counter() - t0)
 
     # 2. Precompute (cached).
     t0 = time.perf_counter()
@@ -167,6 +162,13 @@ def run(out: Path, quiet: bool = False, quick: bool = False) -> int:
         time.perf_counter() - t0)
     scene = PRTScene(prt)
     base = envmap.load(ENV)
+    t0 = time.perf_counter()
+    probe = Lighting(env, LIGHT_TERMS)
+    probe.use_split(scene.light_split)  # the rule this scene's objects take the lights by
+    sharp = probe.sharp()
+    row(f"sharp lights ({scene.light_split} rule)", "-",
+        f"{sharp.count} directional lights carry {100 * sharp.fraction(env.power()):.0f}% of the map's power",
+        time.perf_counter() - t0)
 
     # 3. Turntable of the light.
     t0 = time.perf_counter()

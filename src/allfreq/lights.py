@@ -14,6 +14,16 @@ the vertex's stored directional visibility (:mod:`allfreq.transport`, ``visibili
 The threshold: ``τ`` is the luminance above which the brightest texels cover ``max_solid_angle`` steradians,
 but at least ``min_ratio`` times the mean luminance. A smooth environment (a uniform light, an overcast sky)
 has no texel that bright and gives no light at all: its shading is the PRT's alone.
+
+Two rules (:data:`SPLITS`), chosen per scene (:attr:`allfreq.relight.PRTScene.light_split`):
+
+- ``narrow`` (0.1 sr, 8 × the mean): compact sources only. A near-mirror's window (``--glossy lobe``) samples the
+  smooth rest about its mirror direction, so an extended source is better left there than made into 16 points,
+  each of which a sharp lobe would show (docs/glossy.md, "Sharp lights for the lobes between").
+- ``wide`` (0.5 sr, 2 × the mean): extended bright regions too (a window panel, a softbox). A lobe without a
+  window (GGX α above about 0.22, Lambertian) is wide against the clusters' spacing, and its K terms blur such a
+  region's reflection: under issue 42's horizon map GGX α 0.5 goes from 7.4% to 2.4% of Mitsuba, α 0.3 from
+  18.4% to 5.0%.
 """
 
 from __future__ import annotations
@@ -27,7 +37,7 @@ from . import cubemap
 from .envmap import Environment, ImageEnvironment, SunEnvironment, luminance
 
 __all__ = ["SharpLights", "extract", "extract_cached", "EXTRACT_CUBE", "MAX_LIGHTS", "MAX_SOLID_ANGLE",
-           "MIN_RATIO"]
+           "MIN_RATIO", "WIDE_SOLID_ANGLE", "WIDE_MIN_RATIO", "SPLITS"]
 
 #: Face resolution of the cube the sharp part is found on (1.4° texels).
 EXTRACT_CUBE = 64
@@ -38,6 +48,15 @@ MAX_LIGHTS = 16
 MAX_SOLID_ANGLE = 0.1
 #: The threshold is at least this many times the mean luminance.
 MIN_RATIO = 8.0
+#: The ``wide`` rule's solid angle: 0.5 sr holds a 50° × 30° window panel (0.4 sr); from 0.45 to 1.0 sr the
+#: horizon map's rows did not change (its panel is the only region that bright), 0.3 sr left the panel out.
+WIDE_SOLID_ANGLE = 0.5
+#: The ``wide`` rule's ratio to the mean: a sun raises the mean (the horizon map's is 0.4, its panel 3.3), so 8
+#: left the panel in the smooth rest. Measured on the blob (α 0.5, horizon map): 3.0 gives 3.05%, 2.0 2.41%,
+#: 1.5 2.15%; 2 keeps a smooth sky's 2–3× gradients out (builtin:sky's rows did not change).
+WIDE_MIN_RATIO = 2.0
+#: The extraction rules by name: (max_solid_angle, min_ratio).
+SPLITS = {"narrow": (MAX_SOLID_ANGLE, MIN_RATIO), "wide": (WIDE_SOLID_ANGLE, WIDE_MIN_RATIO)}
 #: k-means iterations of the clustering (it converges in a handful on compact sources).
 KMEANS_ITERATIONS = 12
 
@@ -146,10 +165,14 @@ def extract(env: Environment, max_lights: int = MAX_LIGHTS, max_solid_angle: flo
 _CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def extract_cached(env: Environment, max_lights: int = MAX_LIGHTS) -> SharpLights:
-    """:func:`extract` with the defaults, once per environment object and light count (a light rotation only
-    turns the result, so every :class:`allfreq.relight.Lighting` of one map shares it)."""
+def extract_cached(env: Environment, max_lights: int = MAX_LIGHTS, split: str = "narrow") -> SharpLights:
+    """:func:`extract` under the rule ``split`` (:data:`SPLITS`), once per environment object, light count and
+    rule (a light rotation only turns the result, so every :class:`allfreq.relight.Lighting` of one map shares
+    it)."""
+    if split not in SPLITS:
+        raise ValueError(f"unknown light split {split!r} (allowed: {', '.join(SPLITS)})")
     per_env = _CACHE.setdefault(env, {})
-    if max_lights not in per_env:
-        per_env[max_lights] = extract(env, max_lights)
-    return per_env[max_lights]
+    key = (max_lights, split)
+    if key not in per_env:
+        per_env[key] = extract(env, max_lights, *SPLITS[split])
+    return per_env[key]

@@ -1091,8 +1091,16 @@ def _compress(sc: Scene, cfg: Settings, objects: list[dict], quiet: bool,
     n = cfg.cube
     size = 6 * n * n
     env = load_env(COMPRESS_CHECK_LIGHT)
-    checks = {sharp: select((extract_cached(env).smooth if sharp else env).to_cube(n),
+    # the rule the file's scene will take its sharp lights by (PRTScene.light_split: narrow where a window is)
+    split = "narrow" if any(o["meta"].get("lobe_window", 0.0) > 0 for o in objects) else "wide"
+    checks = {sharp: select((extract_cached(env, split=split).smooth if sharp else env).to_cube(n),
                             COMPRESS_CHECK_TERMS).dense().reshape(size, 3).astype(np.float32) for sharp in (0, 1)}
+    # the bounce half meets the whole environment blurred, as a relight's does (the wide rule leaves the direct
+    # half a dim rest, so the record would otherwise weigh the bounce rows by the wrong light)
+    from .relight import BOUNCE_BLUR_DEGREES, BOUNCE_LIGHT_TERMS
+
+    bounce_check = select(env.blurred(n, BOUNCE_BLUR_DEGREES), min(COMPRESS_CHECK_TERMS, BOUNCE_LIGHT_TERMS)
+                          ).dense().reshape(size, 3).astype(np.float32)
     packed = packed or [True] * len(objects)
     bar = _progress(sum(o.mesh.n_vertices for o, p in zip(sc.objects, packed, strict=True) if p), quiet, 0,
                     "compress [cpca]")
@@ -1108,8 +1116,8 @@ def _compress(sc: Scene, cfg: Settings, objects: list[dict], quiet: bool,
         cp = compress_mod.fit(o["index"], vals, sc.vertices[a:b], sc.normals[a:b], size, cfg.cpca_cluster,
                               cfg.cpca_basis, cfg.cpca_keep, labels=(clusters or {}).get(i))
         tint = None if o["tint"] is None else o["tint"].astype(np.float32)
-        exact = _rows_product(o["index"], vals, check, tint)
-        approx = compress_mod.relight_cpca(cp, check, None, tint)
+        exact = _rows_product(o["index"], vals, check, tint, bounce_check)
+        approx = compress_mod.relight_cpca(cp, check, bounce_check, tint)
         norm = float(np.linalg.norm(exact))
         cp.meta["error"] = float(np.linalg.norm(approx - exact) / norm) if norm > 0 else 0.0
         cp.meta["rows_bytes"] = int(o["index"].nbytes + o["value"].nbytes)
@@ -1123,11 +1131,12 @@ def _compress(sc: Scene, cfg: Settings, objects: list[dict], quiet: bool,
     bar.close()
 
 
-def _rows_product(index: np.ndarray, values: np.ndarray, light: np.ndarray, tint: np.ndarray | None) -> np.ndarray:
-    """``(V, K, 3)``: the rows against the dense ``light (6 n², 3)`` (the bounce half against the same light,
-    tinted): the uncompressed side of :func:`_compress`'s error."""
+def _rows_product(index: np.ndarray, values: np.ndarray, light: np.ndarray, tint: np.ndarray | None,
+                  bounce_light: np.ndarray | None = None) -> np.ndarray:
+    """``(V, K, 3)``: the rows against the dense ``light (6 n², 3)`` (the bounce half against ``bounce_light``,
+    default the same light, tinted): the uncompressed side of :func:`_compress`'s error."""
     size = light.shape[0]
-    both = np.concatenate([light, light]).astype(np.float64)
+    both = np.concatenate([light, light if bounce_light is None else bounce_light]).astype(np.float64)
     out = np.zeros(index.shape[:2] + (3,))
     for a in range(0, index.shape[0], 4096):  # (chunk, K, N, 3) gathers at a time
         g = both[index[a:a + 4096].astype(np.int64)]

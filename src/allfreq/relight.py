@@ -126,24 +126,36 @@ class Lighting:
         if bt < 1:
             raise SpecError(f"--bounce-light-terms {bt} must be at least 1")
         self.bounce_terms = bt
-        self._cubes: dict[str, dict[int, np.ndarray]] = {"direct": {}, "smooth": {}, "bounce": {}}
+        self._cubes: dict[str, dict[int, np.ndarray]] = {"direct": {}, "smooth:narrow": {}, "smooth:wide": {},
+                                                         "bounce": {}}
         self._bounce: dict[int, wavelet.SparseLight] = {}
         self._sparse: dict[int, wavelet.SparseLight] = {}
-        self._smooth: dict[int, wavelet.SparseLight] = {}
-        self._sharp: lights_mod.SharpLights | None = None
+        self._smooth: dict[tuple[str, int], wavelet.SparseLight] = {}
+        self._sharp: dict[str, lights_mod.SharpLights] = {}
+        #: The rule the sharp lights are taken by (:data:`allfreq.lights.SPLITS`): a scene sets its own
+        #: (:attr:`PRTScene.light_split`) when it relights; both rules' results stay cached.
+        self.split = "narrow"
+
+    def use_split(self, split: str) -> None:
+        """Take the sharp lights by the rule ``split`` (``"narrow"`` or ``"wide"``, :mod:`allfreq.lights`) from now
+        on; what either rule made stays cached, so scenes of different rules can share one Lighting."""
+        if split not in lights_mod.SPLITS:
+            raise SpecError(f"unknown light split {split!r} (allowed: {', '.join(lights_mod.SPLITS)})")
+        self.split = split
 
     def sharp(self) -> lights_mod.SharpLights:
-        """The sharp lights in world space (rotated, exposed) and the smooth rest (:mod:`allfreq.lights`).
+        """The sharp lights in world space (rotated, exposed) and the smooth rest (:mod:`allfreq.lights`), by the
+        rule :attr:`split`.
 
-        The extraction runs once per environment and count (:func:`allfreq.lights.extract_cached`); the
+        The extraction runs once per environment, count and rule (:func:`allfreq.lights.extract_cached`); the
         rotation only turns it. ``smooth`` is rotated like :attr:`env` (not exposed, as :attr:`env`).
         """
-        if self._sharp is None:
-            base = lights_mod.extract_cached(self.base, self.sharp_lights)
+        if self.split not in self._sharp:
+            base = lights_mod.extract_cached(self.base, self.sharp_lights, self.split)
             smooth = base.smooth if self.env is self.base else base.smooth.rotated(self.rotation)
-            self._sharp = lights_mod.SharpLights(base.directions @ self.rotation.T, base.power * self.scale,
-                                                 base.threshold, smooth)
-        return self._sharp
+            self._sharp[self.split] = lights_mod.SharpLights(base.directions @ self.rotation.T,
+                                                             base.power * self.scale, base.threshold, smooth)
+        return self._sharp[self.split]
 
     def prepare(self, n: int, direct: bool = True, smooth: bool = False, bounce: bool = False) -> None:
         """Make the ``6 × n × n`` cubes that a relight needs, those not made yet, in one resampling pass.
@@ -160,7 +172,8 @@ class Lighting:
             smooth, direct = False, True  # the smooth rest is the environment itself
         if bounce and self.bounce_blur == 0:
             bounce, direct = False, True  # the bounce coefficients meet the environment as it is
-        want = [k for k, on in (("direct", direct), ("smooth", smooth), ("bounce", bounce))
+        sk = "smooth:" + self.split
+        want = [k for k, on in (("direct", direct), (sk, smooth), ("bounce", bounce))
                 if on and n not in self._cubes[k]]
         if not want:
             return
@@ -171,9 +184,9 @@ class Lighting:
         jobs = []
         if "direct" in want:
             jobs.append(("direct", turn, src))
-        if "smooth" in want:
-            smooth_src = lights_mod.extract_cached(self.base, self.sharp_lights).smooth
-            jobs.append(("smooth", None if self.env is self.base else self.rotation, smooth_src))
+        if sk in want:
+            smooth_src = lights_mod.extract_cached(self.base, self.sharp_lights, self.split).smooth
+            jobs.append((sk, None if self.env is self.base else self.rotation, smooth_src))
         if "bounce" in want:
             jobs.append(("bounce", turn, src.blurred(n, self.bounce_blur)))
         groups: dict[bytes | None, list] = {}
@@ -194,10 +207,11 @@ class Lighting:
         sh = self.sharp()
         if sh.count == 0:
             return self.sparse(n)
-        if n not in self._smooth:
+        key = (self.split, n)
+        if key not in self._smooth:
             self.prepare(n, direct=False, smooth=True)
-            self._smooth[n] = wavelet.select(self._cubes["smooth"][n], self.terms, self.weighting)
-        return self._smooth[n]
+            self._smooth[key] = wavelet.select(self._cubes["smooth:" + self.split][n], self.terms, self.weighting)
+        return self._smooth[key]
 
     def smooth_cube(self, n: int) -> np.ndarray:
         """The smooth rest of the light (the environment less its sharp lights, rotated and exposed) on a
@@ -205,7 +219,7 @@ class Lighting:
         if self.sharp().count == 0:
             return self._full_cube(n)
         self.prepare(n, direct=False, smooth=True)
-        return self._cubes["smooth"][n]
+        return self._cubes["smooth:" + self.split][n]
 
     def _full_cube(self, n: int) -> np.ndarray:
         self.prepare(n)
@@ -547,6 +561,7 @@ class PRTScene:
         self._hw: tuple | None = None  # the near-mirrors' windows at the occluders' hits (_hit_windows)
         self._scratch = _Scratch()  # t of compressed objects and the lights' visibility, kept between light changes
         self._fold_tints: dict[int, np.ndarray | None] = {}  # what compress.fold takes, per object (cluster_halves)
+        self._light_split: str | None = None  # light_split's override (None: by the objects' windows)
 
     def show(self, environments=(), height: int = 480, **kw):
         """This scene's relightable viewer in a notebook (:func:`allfreq.show`: a widget with the light and the
@@ -667,6 +682,7 @@ class PRTScene:
         """Make the cubes :meth:`relight` needs from ``light``, in one pass (:meth:`Lighting.prepare`); returns
         its sharp lights when an object has them to meet (None otherwise). The viewer's server calls it under
         its environment lock, :meth:`relight` itself otherwise."""
+        light.use_split(self.light_split)
         sharp = light.sharp() if any(o.sharp for o in self.objects) else None
         if sharp is not None and sharp.count == 0:
             sharp = None
@@ -988,6 +1004,22 @@ class PRTScene:
         if sharp is None or not any(w > 0 for w in self.lobe_windows()):
             return None
         return light.smooth_cube(int(self.prt.settings["vis_cube"])).reshape(-1, 3)
+
+    @property
+    def light_split(self) -> str:
+        """The rule this scene's sharp lights are taken by (:data:`allfreq.lights.SPLITS`): ``"narrow"`` where an
+        object has a lobe window (a near-mirror samples an extended source in the smooth rest, and 16 points
+        would show in it), else ``"wide"`` (extended bright regions become lights too: the K terms of a rougher
+        lobe blur their reflection). Set it to override the choice; :meth:`prepare` applies it to each light."""
+        if self._light_split is not None:
+            return self._light_split
+        return "narrow" if any(w > 0 for w in self.lobe_windows()) else "wide"
+
+    @light_split.setter
+    def light_split(self, split: str | None) -> None:
+        if split is not None and split not in lights_mod.SPLITS:
+            raise SpecError(f"unknown light split {split!r} (allowed: {', '.join(lights_mod.SPLITS)})")
+        self._light_split = split
 
     def lobe_windows(self) -> list[float]:
         """Each object's lobe window in radians (``--glossy lobe``, :func:`allfreq.viewside.shade_lobe`; 0: none):

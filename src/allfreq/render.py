@@ -810,6 +810,10 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         colors = None if p.colors is None else p.colors.astype(np.float64)
         geom = p
         objs_sharp = [bool(o.sharp) for o in p.objects]
+        # the occlusion below darkens the light the transport meets: the smooth rest by the file's own rule
+        light.use_split(prt_or_scene.light_split if isinstance(prt_or_scene, PRTScene) else
+                        "narrow" if any(o.sharp and o.meta.get("lobe_window", 0.0) > 0 for o in p.objects)
+                        else "wide")
         diag = float(p.attrs["scene"]["diagonal"])
         if bounces is None:
             bounces = int(p.settings.get("bounces", 0))

@@ -470,7 +470,7 @@ class Viewer:
                      np.ascontiguousarray(src.to_cube(big), dtype="<f4").tobytes()]
             flags, dirs, power = 0, np.zeros((0, 3)), np.zeros((0, 3))
             if any(o.sharp for o in self.scene.objects) and light.sharp_lights:
-                sharp = lights_mod.extract_cached(env, light.sharp_lights)
+                sharp = lights_mod.extract_cached(env, light.sharp_lights, self.scene.light_split)
                 if sharp.count:
                     flags |= 1
                     dirs, power = sharp.directions, sharp.power
