@@ -22,8 +22,8 @@ Two rules (:data:`SPLITS`), chosen per scene (:attr:`allfreq.relight.PRTScene.li
   each of which a sharp lobe would show (docs/glossy.md, "Sharp lights for the lobes between").
 - ``wide`` (0.5 sr, 2 × the mean): extended bright regions too (a window panel, a softbox). A lobe without a
   window (GGX α above about 0.22, Lambertian) is wide against the clusters' spacing, and its K terms blur such a
-  region's reflection: under issue 42's horizon map GGX α 0.5 goes from 7.4% to 2.4% of Mitsuba, α 0.3 from
-  18.4% to 5.0%.
+  region's reflection: under issue 42's horizon map GGX α 0.5 goes from 7.4% to 2.2% of Mitsuba, α 0.3 from
+  18.4% to 4.8% (``allfreq bench glossy``).
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from . import cubemap
 from .envmap import Environment, ImageEnvironment, SunEnvironment, luminance
 
 __all__ = ["SharpLights", "extract", "extract_cached", "EXTRACT_CUBE", "MAX_LIGHTS", "MAX_SOLID_ANGLE",
-           "MIN_RATIO", "WIDE_SOLID_ANGLE", "WIDE_MIN_RATIO", "SPLITS"]
+           "MIN_RATIO", "WIDE_SOLID_ANGLE", "WIDE_MIN_RATIO", "SPLITS", "split_for"]
 
 #: Face resolution of the cube the sharp part is found on (1.4° texels).
 EXTRACT_CUBE = 64
@@ -160,6 +160,12 @@ def extract(env: Environment, max_lights: int = MAX_LIGHTS, max_solid_angle: flo
     rest[sharp] -= excess
     smooth = ImageEnvironment(rest.reshape(6, n, n, 3), "faces", f"{env.name} (smooth part)")
     return SharpLights(np.array(out_d), np.array(out_p), tau, smooth)
+
+
+def split_for(windows) -> str:
+    """The rule (:data:`SPLITS`) of a scene whose objects have the near-mirror windows ``windows`` (radians, 0:
+    none; an object without sharp lights counts as 0): ``"narrow"`` where one has a window, else ``"wide"``."""
+    return "narrow" if any(w > 0 for w in windows) else "wide"
 
 
 _CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()

@@ -1085,14 +1085,14 @@ def _compress(sc: Scene, cfg: Settings, objects: list[dict], quiet: bool,
     the compression adds to ``t`` under ``builtin:studio`` (:data:`COMPRESS_CHECK_LIGHT`; for an object with
     sharp lights, the smooth rest that its transport meets)."""
     from .envmap import load as load_env
-    from .lights import extract_cached
+    from .lights import extract_cached, split_for
     from .wavelet import select
 
     n = cfg.cube
     size = 6 * n * n
     env = load_env(COMPRESS_CHECK_LIGHT)
     # the rule the file's scene will take its sharp lights by (PRTScene.light_split: narrow where a window is)
-    split = "narrow" if any(o["meta"].get("lobe_window", 0.0) > 0 for o in objects) else "wide"
+    split = split_for(o["meta"].get("lobe_window", 0.0) for o in objects)
     checks = {sharp: select((extract_cached(env, split=split).smooth if sharp else env).to_cube(n),
                             COMPRESS_CHECK_TERMS).dense().reshape(size, 3).astype(np.float32) for sharp in (0, 1)}
     # the bounce half meets the whole environment blurred, as a relight's does (the wide rule leaves the direct

@@ -126,8 +126,8 @@ class Lighting:
         if bt < 1:
             raise SpecError(f"--bounce-light-terms {bt} must be at least 1")
         self.bounce_terms = bt
-        self._cubes: dict[str, dict[int, np.ndarray]] = {"direct": {}, "smooth:narrow": {}, "smooth:wide": {},
-                                                         "bounce": {}}
+        self._cubes: dict[str, dict[int, np.ndarray]] = {"direct": {}, "bounce": {},
+                                                         **{"smooth:" + r: {} for r in lights_mod.SPLITS}}
         self._bounce: dict[int, wavelet.SparseLight] = {}
         self._sparse: dict[int, wavelet.SparseLight] = {}
         self._smooth: dict[tuple[str, int], wavelet.SparseLight] = {}
@@ -1013,7 +1013,7 @@ class PRTScene:
         lobe blur their reflection). Set it to override the choice; :meth:`prepare` applies it to each light."""
         if self._light_split is not None:
             return self._light_split
-        return "narrow" if any(w > 0 for w in self.lobe_windows()) else "wide"
+        return lights_mod.split_for(self.lobe_windows())
 
     @light_split.setter
     def light_split(self, split: str | None) -> None:

@@ -23,6 +23,7 @@ from functools import partial
 import numpy as np
 
 from . import cubemap, normalmap
+from . import lights as lights_mod
 from . import texture as texture_mod
 from .errors import SpecError
 from .images import Image
@@ -812,8 +813,7 @@ def reference(prt_or_scene, camera: Camera, light: Lighting, cube: int = 64, per
         objs_sharp = [bool(o.sharp) for o in p.objects]
         # the occlusion below darkens the light the transport meets: the smooth rest by the file's own rule
         light.use_split(prt_or_scene.light_split if isinstance(prt_or_scene, PRTScene) else
-                        "narrow" if any(o.sharp and o.meta.get("lobe_window", 0.0) > 0 for o in p.objects)
-                        else "wide")
+                        lights_mod.split_for(o.meta.get("lobe_window", 0.0) if o.sharp else 0.0 for o in p.objects))
         diag = float(p.attrs["scene"]["diagonal"])
         if bounces is None:
             bounces = int(p.settings.get("bounces", 0))
