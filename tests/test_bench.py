@@ -83,6 +83,20 @@ def test_bench_quick_and_report(tmp_path, capsys, monkeypatch, quick_rows):
     assert code == 0 and again.read_text().split("\n")[4:] == md.split("\n")[4:]
 
 
+def test_a_suite_run_again_is_named_in_the_report(tmp_path):
+    """A page whose JSON holds one suite's rows from a later run (``meta["reruns"]``) says so: its header does not
+    claim one run for rows of two."""
+    from allfreq.bench.report import write_report
+
+    meta = {"allfreq": "0", "quick": False, "python": "3", "machine": "x", "cores": 2, "date": "2026-12-25",
+            "seconds": {"glossy": 60.0}, "commit": "abc"}
+    plain = write_report({"meta": meta, "results": {}}, tmp_path / "a.md").read_text()
+    assert "run again" not in plain
+    meta["reruns"] = {"glossy": {"date": "2026-12-26", "commit": "def", "seconds": 900.0}}
+    again = write_report({"meta": meta, "results": {}}, tmp_path / "b.md").read_text()
+    assert "The `glossy` suite was run again on 2026-12-26 (commit def, 15 min)" in again
+
+
 def test_bench_unknown_suite(capsys):
     code, _, err = run_cli(["bench", "nope"], capsys)
     assert code == 2 and "unknown benchmark suite 'nope'" in err

@@ -388,7 +388,10 @@ def write_report(doc: dict, out: Path, img_rel: str = "img/results") -> Path:
           f"on {meta['date']} (allfreq {meta['allfreq']}{commit}, Python {meta['python']}, {meta['machine']}, "
           f"{meta.get('cores', '?')} cores{total}). Regenerate the page from the JSON alone with "
           f"`allfreq bench --report {out.with_suffix('.json')}`. Times on this shared 2-core machine drift "
-          "by 15–40% between runs: every speed is a ratio to a limit or to a baseline measured in the same run.",
+          "by 15–40% between runs: every speed is a ratio to a limit or to a baseline measured in the same run."
+          + "".join(f" The `{name}` suite was run again on {r['date']} (commit {r['commit']}, {r['seconds'] / 60:.0f} "
+                    "min) after a change to what it measures; its rows here are that run's."
+                    for name, r in sorted(meta.get("reruns", {}).items())),
           "", "Headline numbers (today's defaults, `--glossy lobe` among them; the rows marked `--glossy split` are "
           "that mode's, the default before 2026-12-20, where a material has a lobe window):", ""]
     md += [f"- {line}" for line in headline(doc)] + [""]
