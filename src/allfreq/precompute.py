@@ -31,6 +31,7 @@ from . import brdftable
 from . import compress as compress_mod
 from . import factor as factor_mod
 from . import refine as refine_mod
+from . import sharp as sharp_mod
 from . import texture as texture_mod
 from ._fileutil import atomic_path
 from ._version import __version__
@@ -695,19 +696,27 @@ def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str], li
         # split: an isotropic material takes the sharp lights and non-negative terms; an anisotropic one cannot be
         # tabulated (docs/glossy.md) and keeps the separable SVD, which fits it better than the NMF (measured on
         # Ward α = 0.12 / 0.4: 62.9% against 64.5%); its few negative pixels go to the final clamp
-        eligible = cfg.glossy in ("split", "lobe") and brdftable.eligible(obj.brdf)
-        method = "nmf" if eligible else "svd"
         cp = texture_mod.colour_parts(obj.brdf, obj.textures, obj.mesh.colors)
+        # an untextured anisotropic roughconductor takes the sharp lights too, evaluated from the model itself
+        # (sharp.shade_sharp_anisotropic); its table is the isotropic stand-in at α = √(α_u α_v), for what reads
+        # a table (the bounce's hits seen along the normal, a drag's per-vertex preview), and it takes no window
+        aniso = cfg.glossy in ("split", "lobe") and cp is None and sharp_mod.anisotropic(obj.brdf)
+        eligible = cfg.glossy in ("split", "lobe") and (brdftable.eligible(obj.brdf) or aniso)
+        method = "nmf" if eligible else "svd"
         part_tables = None
         if cp is not None and eligible and not cp.roughens:  # the material's table: its parts' at its colour
             part_tables = brdftable.tabulate_parts(cp.decomposition.parts)
             table = np.einsum("pc,phdqc->hdqc", cp.nominal, part_tables).astype(np.float32)
+        elif aniso:
+            prm = obj.brdf.params
+            table = brdftable.tabulate(obj.brdf.with_alpha(math.sqrt(prm["alpha_u"] * prm["alpha_v"])))
         else:  # (a roughness per pixel: the sharp lights evaluate glTF's model at each pixel, no part tables)
             table = brdftable.tabulate(obj.brdf) if eligible else None
         # the near-mirror window is sized by one lobe: none where the roughness varies per pixel (its tail holds it)
         window = lobe_window(_lobe_table(obj.brdf, table, part_tables, None if cp is None else cp.decomposition),
                              cfg.lobe_limit) \
-            if cfg.glossy == "lobe" and table is not None and not (cp is not None and cp.roughens) else 0.0
+            if cfg.glossy == "lobe" and table is not None and not (cp is not None and cp.roughens) and not aniso \
+            else 0.0
         terms = min(cfg.terms, cfg.brdf_resolution ** 2)
         # a blend's textured weight mixes its materials per pixel: only each part's own view maps hold that
         tail = "split" if cp is not None and cp.mixes else cfg.textured_tail

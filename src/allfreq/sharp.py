@@ -21,7 +21,7 @@ from . import cubemap
 from .brdftable import _lookup_one, as_parts
 
 __all__ = ["light_visibility", "texel_major", "shade_sharp", "shade_sharp_normal", "normal_profile", "orthonormal",
-           "shade_sharp_gltf", "shade_sharp_conductor", "shade_sharp_rough"]
+           "shade_sharp_gltf", "shade_sharp_conductor", "shade_sharp_rough", "shade_sharp_anisotropic", "anisotropic"]
 
 #: Vertices per block of the texel-major lookup and transpose (a block's bytes of one texel row share cache lines).
 BLOCK = 4096
@@ -385,6 +385,79 @@ def shade_sharp_conductor(vis: np.ndarray, normals: np.ndarray, tangents: np.nda
                            f64(directions), f64(power), f64(colour), f64(alpha), float(horizon_z),
                            f64(p["eta"] if fresnel else np.zeros(3)), f64(p["k"] if fresnel else np.zeros(3)),
                            p["distribution"] == "ggx", _ALPHA["lo"], _ALPHA["hi"], out)
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _aniso_g1(vx, vy, vz, hx, hy, hz, au, av, ggx):
+    """Smith's masking with α projected on ``v``'s azimuth (:func:`allfreq.brdf.microfacet.smith_g1`)."""
+    if (vx * hx + vy * hy + vz * hz) * vz <= 0.0:
+        return 0.0
+    xy = (au * vx) ** 2 + (av * vy) ** 2
+    if xy == 0.0:
+        return 1.0
+    tan2 = xy / (vz * vz)
+    if ggx:
+        return 2.0 / (1.0 + math.sqrt(1.0 + tan2))
+    a = 1.0 / math.sqrt(tan2)
+    if a >= 1.6:
+        return 1.0
+    return (3.535 * a + 2.181 * a * a) / (1.0 + 2.276 * a + 2.577 * a * a)
+
+
+@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
+def _shade_sharp_aniso(vis, nrm, tng, wo, ldirs, lpow, colour, au, av, horizon_z, eta, k, ggx, out):
+    for i in nb.prange(out.shape[0]):
+        nx, ny, nz, tx, ty, tz, bx, by, bz = orthonormal(nrm[i, 0], nrm[i, 1], nrm[i, 2], tng[i, 0], tng[i, 1],
+                                                         tng[i, 2])
+        lx, ly, lz = local_view(wo[i, 0], wo[i, 1], wo[i, 2], nx, ny, nz, tx, ty, tz, bx, by, bz, horizon_z)
+        acc = np.zeros(3)
+        for j in range(ldirs.shape[0]):
+            v = vis[i, j]
+            if v <= 0.0:
+                continue
+            ix, iy, iz, hx, hy, hz = _light_half(ldirs[j, 0], ldirs[j, 1], ldirs[j, 2], nx, ny, nz, tx, ty, tz, bx,
+                                                 by, bz, lx, ly, lz)
+            if iz <= 0.0 or hz <= 0.0:
+                continue
+            ex, ey = hx / au, hy / av
+            if ggx:
+                q = ex * ex + ey * ey + hz * hz
+                d = 1.0 / (math.pi * au * av * q * q)
+            else:
+                z2 = hz * hz
+                d = math.exp(-(ex * ex + ey * ey) / z2) / (math.pi * au * av * z2 * z2)
+            d *= _aniso_g1(ix, iy, iz, hx, hy, hz, au, av, ggx) * _aniso_g1(lx, ly, lz, hx, hy, hz, au, av, ggx)
+            lobe = d / (4.0 * iz * lz)
+            ch = ix * hx + iy * hy + iz * hz
+            for c in range(3):
+                f = 1.0 if eta[c] <= 0.0 else _fresnel_conductor(ch, eta[c], k[c])
+                acc[c] += v * iz * colour[c] * f * lobe * lpow[j, c]
+        out[i, 0] += acc[0]
+        out[i, 1] += acc[1]
+        out[i, 2] += acc[2]
+
+
+def anisotropic(brdf) -> bool:
+    """Whether ``brdf`` is an anisotropic ``roughconductor``: the one anisotropic model whose sharp lights are
+    evaluated from the model itself (:func:`shade_sharp_anisotropic`), the three-angle table fitting isotropic
+    models only."""
+    return brdf.spec.get("type") == "roughconductor" and not brdf.isotropic
+
+
+def shade_sharp_anisotropic(vis: np.ndarray, normals: np.ndarray, tangents: np.ndarray, wo: np.ndarray,
+                            directions: np.ndarray, power: np.ndarray, brdf, out: np.ndarray,
+                            horizon_z: float = 1e-3) -> None:
+    """:func:`shade_sharp` for an anisotropic ``roughconductor`` (α_u along the tangent, α_v along the bitangent),
+    the model evaluated at every point (:meth:`allfreq.brdf.microfacet.RoughConductor.eval`), into ``out (P, 3)``."""
+    if directions.shape[0] == 0 or out.shape[0] == 0:
+        return
+    p = brdf.params
+    fresnel = (np.asarray(p["eta"]) > 0).all()
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+    _shade_sharp_aniso(np.ascontiguousarray(vis, dtype=np.float32), f64(normals), f64(tangents), f64(wo),
+                       f64(directions), f64(power), f64(p["specular_reflectance"]), float(p["alpha_u"]),
+                       float(p["alpha_v"]), float(horizon_z), f64(p["eta"] if fresnel else np.zeros(3)),
+                       f64(p["k"] if fresnel else np.zeros(3)), p["distribution"] == "ggx", out)
 
 
 def shade_sharp_rough(brdf, vis, normals, tangents, wo, directions, power, colour, mix, rough, out,

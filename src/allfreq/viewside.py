@@ -27,7 +27,7 @@ import numpy as np
 from . import texture as texture_mod
 from ._resample import face_st
 from .brdftable import _lookup_half, _lookup_one, as_parts
-from .sharp import local_view, shade_sharp, shade_sharp_rough
+from .sharp import anisotropic, local_view, shade_sharp, shade_sharp_anisotropic, shade_sharp_rough
 from .sharp import orthonormal as _orthonormal
 from .transport import _concentric
 
@@ -183,7 +183,7 @@ def shade_points(obj, t: np.ndarray, nrm: np.ndarray, tng: np.ndarray, wo: np.nd
         t = t * (dif[:, None, :] if diffuse_parts(obj)[0] else glo[:, None, None]).astype(np.float32)
     shade(t, tn, tt, np.ascontiguousarray(tw), gmap, out)
     if vis is not None:
-        shade_sharp(vis, nrm, tng, wo, transfer.light_dirs, transfer.light_power, obj.brdf_table, out, HORIZON_Z)
+        _sharp_lights(obj, vis, nrm, tng, wo, transfer, out)
     if lobe is not None:
         _add_window(out, occlusion, lobe, obj.visibility, nrm, tng, wo, transfer.smooth, obj.brdf_table,
                     lobe_samples)
@@ -221,6 +221,16 @@ def colour_ratio(obj, count: int, surface=None, factors: np.ndarray | None = Non
     if surface is not None and base is not None:
         surface.modulate(base, r)
     return r
+
+
+def _sharp_lights(obj, vis, nrm, tng, wo, transfer, out) -> None:
+    """Step 2's sharp lights of an object without colour parts: through its tabulated BRDF, or, for an anisotropic
+    ``roughconductor`` (whose table is only its isotropic stand-in), through the model itself."""
+    mat = material(obj)
+    if anisotropic(mat):
+        shade_sharp_anisotropic(vis, nrm, tng, wo, transfer.light_dirs, transfer.light_power, mat, out, HORIZON_Z)
+    else:
+        shade_sharp(vis, nrm, tng, wo, transfer.light_dirs, transfer.light_power, obj.brdf_table, out, HORIZON_Z)
 
 
 def blend_weight(obj, surface=None) -> np.ndarray | None:
@@ -320,7 +330,7 @@ def shade_vertices(obj, t: np.ndarray, pos: np.ndarray, nrm: np.ndarray, tng: np
         wo = eye[None, :] - pos
         wo /= np.linalg.norm(wo, axis=1, keepdims=True)
         add = np.zeros((pos.shape[0], 3))
-        shade_sharp(vis, nrm, tng, wo, transfer.light_dirs, transfer.light_power, obj.brdf_table, add)
+        _sharp_lights(obj, vis, nrm, tng, wo, transfer, add)
         if window > 0 and transfer.smooth is not None:
             own = np.arange(pos.shape[0])
             shade_lobe(np.stack([own] * 3, axis=1), np.array([[1.0, 0.0, 0.0]]).repeat(own.size, 0),
