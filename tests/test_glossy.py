@@ -257,6 +257,35 @@ def test_a_rougher_lobe_under_a_panel_takes_it_as_lights(blob):
     assert errs["wide"] < PANEL_TOL < errs["narrow"], errs
 
 
+#: An anisotropic GGX near-mirror (α_u 0.1, α_v 0.3) under the panel map against the per-pixel reference (48 ×
+#: 48, the defaults: sharp lights from the model, twice the terms): measured 3.8%; issue 42's bound is 8% (the
+#: separable method of the paper, ``--glossy separable``, is 53% here).
+ANISO_TOL = 0.08
+
+
+def test_an_anisotropic_near_mirror_takes_sharp_lights_from_its_model(tmp_path):
+    from conftest import blob_on_floor
+
+    toml, _ = blob_on_floor(tmp_path, "roughconductor:alpha_u=0.1,alpha_v=0.3", "diffuse:reflectance=0.5")
+    sc = load_scene(toml)
+    light = relight.Lighting(_panel_env(), 200)
+    ref = render.reference(sc, CAM, light, cube=64, per_pixel=True, light_rays=0, spp=1, background=False,
+                           quiet=True, bounces=0)
+    errs = {}
+    for mode in ("lobe", "separable"):
+        prt = relight.load(precompute(sc, tmp_path / f"{mode}.prt", Settings(glossy=mode, bounces=0),
+                                      quiet=True).path)
+        m = _mask(prt, CAM)
+        if mode == "lobe":  # the defaults: sharp lights, no window, 2 K terms by the SVD
+            o = prt.objects[0]
+            assert o.sharp and prt.lobe_windows()[0] == 0 and o.terms == 2 * Settings().terms
+        img = np.maximum(render.render_prt(prt, CAM, prt.relight(light), light, spp=1, background=False,
+                                           clamp=False), 0.0)
+        errs[mode] = math.sqrt(float(((img - ref)[m] ** 2).sum() / (ref[m] ** 2).sum()))
+    print(errs)
+    assert errs["lobe"] < ANISO_TOL < errs["separable"], errs
+
+
 def test_sharp_lights_turn_with_the_environment():
     env, centre = _disc_env()
     r = envmap.rotation_matrix("y", 70.0)

@@ -505,25 +505,39 @@ def test_page_draws_and_matches_render(browser, server, tmp_path, side):
     assert (shot[exterior] == 0).all()  # background off: black where the rays miss
 
 
-def _sphere_shot_and_render(browser, url, viewer):
-    """The page at ``url`` framing the bench's textured sphere (panel collapsed, no background), settled, and
-    ``render --spp 1`` of the same view and light: ``(screenshot, render, camera, light)``, both tone-mapped
-    float64 ``(240, 320, 3)``."""
-    from allfreq.images import tonemap
+#: The view of the bench's textured sphere in the page tests: (origin, target), 40° across.
+SPHERE_VIEW = ([0.0, 1.2, 2.4], [0.0, 0.75, 0.0])
 
+
+def _sphere_page(browser, url):
+    """The page at ``url`` framing the bench's textured sphere (panel collapsed, no background), settled."""
     page = _open(browser, url)
-    origin, target = [0.0, 1.2, 2.4], [0.0, 0.75, 0.0]
+    origin, target = SPHERE_VIEW
     page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
     page.locator("#collapse").click()
     page.locator("#background").uncheck()
     _settle(page)
-    shot = _snapshot(page).astype(np.float64)
-    page.close()
+    return page
+
+
+def _sphere_render(viewer):
+    """``render --spp 1`` of :func:`_sphere_page`'s view and light: ``(render, camera, light)``, tone-mapped
+    float64 ``(240, 320, 3)``."""
+    from allfreq.images import tonemap
+
     light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
-    cam = render.Camera.look_at(origin, target, (0, 1, 0), 40.0, (320, 240))
+    cam = render.Camera.look_at(*SPHERE_VIEW, (0, 1, 0), 40.0, (320, 240))
     want = tonemap(render.render_prt(viewer.scene, cam, viewer.scene.relight(light), light, spp=1,
                                      background=False)).astype(np.float64)
-    return shot, want, cam, light
+    return want, cam, light
+
+
+def _sphere_shot_and_render(browser, url, viewer):
+    """:func:`_sphere_page`'s screenshot and :func:`_sphere_render`: ``(screenshot, render, camera, light)``."""
+    page = _sphere_page(browser, url)
+    shot = _snapshot(page).astype(np.float64)
+    page.close()
+    return (shot, *_sphere_render(viewer))
 
 
 #: The sphere's BSDF in the textured page test: Mitsuba's diffuse, and a rough plastic whose texture gives the
@@ -643,6 +657,58 @@ def test_the_page_draws_textures_as_render_does(browser, tmp_path_factory, bsdf,
             bumps = np.abs(flat - want).max(axis=-1)[sphere]
             print(f"the relief: {bumps.mean():.1f} levels on average")
             assert bumps.mean() > RELIEF_LEVELS, bumps.mean()
+    finally:
+        stop()
+        viewer.close()
+
+
+#: The anisotropic sphere's page with the isotropic stand-in table in place of its model differs from render by
+#: more than this (sRGB levels, mean over the sphere; measured 8.3 on either light side): the model's agreement
+#: is not the table's.
+ANISO_STAND_IN_LEVELS = 3.0
+
+
+@pytest.mark.parametrize("side", ["server", "page"])
+def test_the_page_shades_an_anisotropic_conductor_as_render_does(browser, tmp_path_factory, side):
+    """A gold sphere of anisotropic GGX (α_u 0.1 along the tangent, α_v 0.3) on the textured scene's floor under
+    the sky and its sun: the page evaluates the model per pixel for the sharp lights (shaders.js ``SHARP_MODEL``
+    4, allfreq.sharp.shade_sharp_anisotropic), to the untextured screenshot's tolerance of ``render --spp 1``,
+    on either light side; with the model taken away (the isotropic stand-in table) it is levels off."""
+    from allfreq.bench import textured
+    from allfreq.formats import load_scene
+
+    tmp = tmp_path_factory.mktemp("aniso_view_" + side)
+    xml = textured.write_scene(tmp, (64, 48), 4, rings=16, texture_size=64,
+                               bsdf=lambda body: {"type": "roughconductor", "distribution": "ggx", "material": "Au",
+                                                  "alpha_u": 0.1, "alpha_v": 0.3})
+    out = precompute(load_scene(xml), tmp / "a.prt", Settings(cube=16, terms=4, keep=64, refine="off",
+                                                             brdf_resolution=16), quiet=True).path
+    viewer = Viewer(out)
+    info = viewer.scene_info()["objects"]
+    assert info[0]["model"]["sharp_model"] == 4 and info[0]["model"]["alpha"] == [0.1, 0.3]
+    assert info[1]["model"] is None  # the floor's table is exact
+    url, stop = start_background(viewer)
+    try:
+        page = _sphere_page(browser, url + f"?side={side}")
+        shot = _snapshot(page).astype(np.float64)
+        # the same page reading the stand-in table (as it did before SHARP_MODEL 4)
+        stand_in = _snapshot(page, "(() => { const o = window.allfreq.state.objects[0], m = o.model; o.model = null;"
+                                   " const url = window.allfreq.snapshot(); o.model = m; return url; })()")
+        page.close()
+        want, cam, _ = _sphere_render(viewer)
+        tri = viewer.scene.backend.intersect(np.broadcast_to(cam.origin, (320 * 240, 3)),
+                                             cam.rays().reshape(-1, 3)).tri.reshape(240, 320)
+        sphere = (tri >= 0) & (tri < viewer.scene.objects[0].meta["face_range"][1])
+        for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+            sphere &= np.roll(sphere, (dy, dx), axis=(0, 1))
+        assert sphere.sum() > 0.1 * sphere.size
+        diff = np.abs(shot - want).max(axis=-1)[sphere]
+        off = np.abs(stand_in.astype(np.float64) - want).max(axis=-1)[sphere]
+        print(f"anisotropic conductor ({side}) vs render: mean {diff.mean():.3f}, p99 "
+              f"{np.percentile(diff, 99):.2f} levels; the stand-in table {off.mean():.2f}")
+        assert diff.mean() < SCREENSHOT_MEAN_LEVELS, diff.mean()
+        assert np.percentile(diff, 99) < SCREENSHOT_P99_LEVELS, np.percentile(diff, 99)
+        assert off.mean() > ANISO_STAND_IN_LEVELS, off.mean()
     finally:
         stop()
         viewer.close()

@@ -109,6 +109,13 @@ REFINE_EXTRA = 20_000
 #: Singular values below this fraction of the first add nothing: such terms are dropped (Lambert keeps one).
 RANK_TOL = 1e-6
 
+#: An anisotropic ``roughconductor`` with sharp lights takes this many times ``--terms``: its lobe has no window
+#: (the three-angle table, which sizes and samples one, fits isotropic models only), so the terms carry its sharp
+#: lobe under the smooth rest of the light. Issue 42's blob (α_u 0.1, α_v 0.3) under the horizon map against
+#: ``reference --per-pixel`` (2026-12-25): 8.5% at K = 4, 8.4% at 6, 5.0% at 8 (target 8%); its transport's
+#: bytes and light change double.
+ANISO_TERMS = 2
+
 
 class Interrupted(AllfreqError):
     """The run was interrupted; the finished chunks are kept for a resume (CLI exit code 130, as for Ctrl-C)."""
@@ -693,16 +700,18 @@ def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str], li
                 tables.append(table)
                 colour.append(None)
                 continue
-        # split: an isotropic material takes the sharp lights and non-negative terms; an anisotropic one cannot be
-        # tabulated (docs/glossy.md) and keeps the separable SVD, which fits it better than the NMF (measured on
-        # Ward α = 0.12 / 0.4: 62.9% against 64.5%); its few negative pixels go to the final clamp
+        # split: an isotropic material takes the sharp lights and non-negative terms; the other anisotropic models
+        # (Ward, Ashikhmin–Shirley) cannot be tabulated (docs/glossy.md) and keep the separable SVD, which fits
+        # them better than the NMF (measured on Ward α = 0.12 / 0.4: 62.9% against 64.5%); its few negative
+        # pixels go to the final clamp
         cp = texture_mod.colour_parts(obj.brdf, obj.textures, obj.mesh.colors)
         # an untextured anisotropic roughconductor takes the sharp lights too, evaluated from the model itself
-        # (sharp.shade_sharp_anisotropic); its table is the isotropic stand-in at α = √(α_u α_v), for what reads
-        # a table (the bounce's hits seen along the normal, a drag's per-vertex preview), and it takes no window
+        # (sharp.shade_sharp_anisotropic), ANISO_TERMS times the terms, by the SVD (8.5% / 5.0% at K = 4 / 8
+        # against the NMF's 9.6% / 6.5%), and no window; its table is the isotropic stand-in at α = √(α_u α_v),
+        # for what reads a table (the bounce's hits seen along the normal)
         aniso = cfg.glossy in ("split", "lobe") and cp is None and sharp_mod.anisotropic(obj.brdf)
         eligible = cfg.glossy in ("split", "lobe") and (brdftable.eligible(obj.brdf) or aniso)
-        method = "nmf" if eligible else "svd"
+        method = "nmf" if eligible and not aniso else "svd"
         part_tables = None
         if cp is not None and eligible and not cp.roughens:  # the material's table: its parts' at its colour
             part_tables = brdftable.tabulate_parts(cp.decomposition.parts)
@@ -717,7 +726,7 @@ def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str], li
                              cfg.lobe_limit) \
             if cfg.glossy == "lobe" and table is not None and not (cp is not None and cp.roughens) and not aniso \
             else 0.0
-        terms = min(cfg.terms, cfg.brdf_resolution ** 2)
+        terms = min(cfg.terms * (ANISO_TERMS if aniso else 1), cfg.brdf_resolution ** 2)
         # a blend's textured weight mixes its materials per pixel: only each part's own view maps hold that
         tail = "split" if cp is not None and cp.mixes else cfg.textured_tail
         if cp is not None and tail == "split":
@@ -728,7 +737,7 @@ def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str], li
             fac = factor_mod.factorize(obj.brdf if window == 0 else LobeTail(obj.brdf, window), terms=terms,
                                        resolution=cfg.brdf_resolution, method=method)
         fac.meta["lobe_window"] = window
-        facs.append(fac.truncated(effective_terms(fac, cfg.terms)) if method == "svd" else fac)
+        facs.append(fac.truncated(effective_terms(fac, terms)) if method == "svd" else fac)
         methods.append(method)
         sv = fac.singular_values
         lambertian = sv.size < 2 or sv[1] <= RANK_TOL * sv[0]  # rank 1: exact with one term, whatever K is

@@ -279,7 +279,9 @@ class PRTFile:
                 f"  object {m['name']:<10} {m['vertex_count']} vertices"
                 + (f" (refined from {m['input_vertices']})" if m.get("input_vertices", m["vertex_count"])
                    != m["vertex_count"] else "")
-                + f", K = {o.terms} (of {s['terms']} asked, {m.get('factor_method', 'svd')}, fit error "
+                + f", K = {o.terms} (of {s['terms']} asked"
+                + (", twice for an anisotropic lobe" if o.terms > int(s["terms"]) else "")
+                + f", {m.get('factor_method', 'svd')}, fit error "
                 f"{100 * float(m.get('factor_error', 0.0)):.1f}% of the sampled BRDF"
                 + ("; the sharp lights read the full BRDF" if o.sharp else "")
                 + f"), N = {m['keep'] if o.cpca is not None else o.index.shape[2]} coefficients, "

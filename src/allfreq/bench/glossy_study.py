@@ -119,8 +119,9 @@ def _inner_mask(backend, cam: render.Camera, object_faces: tuple[int, int]) -> n
 #: lights); ``measured`` is a MERL file this study writes (GGX α = 0.2 tabulated at MERL's bins); ``horizon``
 #: (:func:`horizon_environment`) is issue 29's near-mirror case, in the split and lobe modes (the separable mode
 #: is 60–90% off at α ≤ 0.2 under the other maps); ``lobe`` where a material has a window (α ≤ 0.2). The
-#: anisotropic GGX there takes neither (no three-angle table: the separable SVD, as every mode gives it) and has
-#: no Mitsuba row (Mitsuba's tangent frames are not the scene's): it is held to the reference only.
+#: anisotropic GGX there takes sharp lights from its model and no window (the defaults, ``lobe``: twice the terms,
+#: ``precompute.ANISO_TERMS``), against the separable method; it has no Mitsuba row here (the blob has no UVs, and
+#: Mitsuba's frame without them is not ours): ``allfreq bench materials`` holds it to Mitsuba on the UV sphere.
 CASES = (
     [("blob", f"roughconductor:alpha={a}", ("discs", "builtin:sky"), (4,),
       ("split", "separable") + (("lobe",) if a <= 0.2 else ())) for a in GGX_ALPHAS]
@@ -131,7 +132,7 @@ CASES = (
        for a, lim in ((0.3, 85.0), (0.5, 95.0))]
     + [("blob", "roughconductor:alpha=0.3", ("horizon",), (4, 8), ("split",)),
        ("blob", "roughconductor:alpha=0.5", ("horizon",), (8,), ("split",))]
-    + [("blob", "roughconductor:alpha_u=0.1,alpha_v=0.3", ("horizon",), (4,), ("separable",))]
+    + [("blob", "roughconductor:alpha_u=0.1,alpha_v=0.3", ("horizon",), (4,), ("lobe", "separable"))]
     + [("blob", "roughconductor:alpha=0.35", ("discs",), (1, 8, 16)),
        ("blob", "plastic:alpha=0.3", ("discs", "builtin:sky"), (4,)),
        ("blob", "ward:alpha_x=0.12,alpha_y=0.4,kd=[0.15,0.2,0.3],ks=0.6", ("discs",), (4,)),

@@ -12,6 +12,8 @@ channel's mean over the brightest 3% of the reference's object pixels, ours over
   part), each ``render`` against its own ``reference --per-pixel`` (the exact material at every pixel's colour);
 - ``blendbsdf`` of a rough conductor and the textured rough plastic with a striped ``weight`` texture, under the
   sky map at 0.3 and a ``directional`` sun;
+- an anisotropic gold ``roughconductor`` (GGX α_u 0.1 along the tangent, α_v 0.3): the lobe's orientation in
+  Mitsuba's frame (∂p/∂u) and ours (the UVs' u) alike;
 - ``principled`` (roughness 0.4, metallic 0.2, a clearcoat) with the texture as its ``base_color``.
 """
 
@@ -53,6 +55,10 @@ def _blend(body):
 def _principled(body):
     return {"type": "principled", "base_color": body, "roughness": 0.4, "metallic": 0.2, "clearcoat": 0.3,
             "clearcoat_gloss": 0.4}
+
+
+def _anisotropic(body):
+    return {"type": "roughconductor", "distribution": "ggx", "material": "Au", "alpha_u": 0.1, "alpha_v": 0.3}
 
 
 def _highlight(img: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> list[float]:
@@ -159,6 +165,11 @@ def run(quick: bool = False, image_dir: Path | None = None) -> list[dict]:
         rows.append(_row("blendbsdf (textured weight: rough conductor | textured roughplastic) + directional sun",
                          img, want, mask, "Mitsuba direct"))
         if not quick:
+            # an anisotropic near-mirror: Mitsuba's shading frame is dp/du's, as ours from the sphere's UVs
+            # (docs/conventions.md), so the lobe's orientation is held to Mitsuba's too (α_u, α_v swapped: 84% off)
+            _, img, want, mask, _ = xml_case("aniso", _anisotropic, tex=False)
+            rows.append(_row("roughconductor GGX α_u 0.1, α_v 0.3 (gold; sharp lights from the model)", img, want,
+                             mask, "Mitsuba direct"))
             _, img, want, mask, _ = xml_case("principled", _principled)
             rows.append(_row("principled (roughness 0.4, metallic 0.2, clearcoat 0.3), textured base colour", img,
                              want, mask, "Mitsuba direct"))

@@ -79,6 +79,7 @@ from .. import compress, cubemap, envmap, normalmap, relight, viewside
 from .. import lights as lights_mod
 from ..errors import AllfreqError, InputError
 from ..images import srgb_to_linear
+from ..sharp import anisotropic
 from ..texture import has_vertex_colours
 from . import protocol
 from .protocol import KIND_INSET, KIND_REFERENCE, KIND_TRANSFER, Limits, ProtocolError
@@ -240,6 +241,8 @@ class Viewer:
                             "g_normal": None if occluders is None else self.scene._g_at_normal(
                                 i, np.ascontiguousarray(vm, dtype=np.float32)).tolist(),
                             "parts": _parts_info(o),
+                            # an anisotropic rough conductor's sharp lights: its model per point, not its table
+                            "model": _anisotropic_model(o) if o.sharp and o.parts is None else None,
                             "uvs": bool(o.textures) and p.uvs is not None,
                             "colors": has_vertex_colours(p.colors, a, b),
                             "relief": _relief_info(o, p),
@@ -687,6 +690,22 @@ def _sharp_model(o) -> dict:
     prm = viewside.material(o).params
     fresnel = bool((np.asarray(prm["eta"]) > 0).all())
     return {"sharp_model": 2 if prm["distribution"] == "ggx" else 3,
+            "eta": [float(x) for x in (prm["eta"] if fresnel else np.zeros(3))],
+            "k": [float(x) for x in (prm["k"] if fresnel else np.zeros(3))]}
+
+
+def _anisotropic_model(o) -> dict | None:
+    """What the page's sharp lights need of an untextured anisotropic ``roughconductor``
+    (:func:`allfreq.sharp.shade_sharp_anisotropic`; shaders.js ``SHARP_MODEL`` 4 / 5, GGX / Beckmann): α_u, α_v,
+    the colour and the index; None for any other material (its table is exact)."""
+    mat = viewside.material(o)
+    if not anisotropic(mat):
+        return None
+    prm = mat.params
+    fresnel = bool((np.asarray(prm["eta"]) > 0).all())
+    return {"sharp_model": 4 if prm["distribution"] == "ggx" else 5,
+            "alpha": [float(prm["alpha_u"]), float(prm["alpha_v"])],
+            "colour": [float(x) for x in prm["specular_reflectance"]],
             "eta": [float(x) for x in (prm["eta"] if fresnel else np.zeros(3))],
             "k": [float(x) for x in (prm["k"] if fresnel else np.zeros(3))]}
 

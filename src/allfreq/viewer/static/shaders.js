@@ -47,14 +47,23 @@ const SHARP_BRDF = `
     return (1.0 - F) * gC * (1.0 - gM) / PI + F * lobe;
   }
   // a rough conductor itself at this point's colour and alpha (gC, gR): Mitsuba's textured alpha
-  // (allfreq.sharp.shade_sharp_conductor); uCondEta.x <= 0: Fresnel 1
-  uniform vec3 uCondEta, uCondK;
-  float beckmannG1(vec3 v, vec3 h, float a2) {
+  // (allfreq.sharp.shade_sharp_conductor); or (SHARP_MODEL 4 / 5, no colour parts) an anisotropic one, alpha_u
+  // along the tangent and alpha_v along the bitangent, its colour uCondColour (allfreq.sharp.shade_sharp_anisotropic);
+  // uCondEta.x <= 0: Fresnel 1
+  uniform vec3 uCondEta, uCondK, uCondColour;
+  uniform vec2 uCondAlpha;
+  // Smith's masking with alpha projected on v's azimuth (allfreq.brdf.microfacet.smith_g1)
+  float ggxG1a(vec3 v, vec3 h, vec2 a) {
     if (dot(v, h) * v.z <= 0.0) return 0.0;
-    float xy = v.x * v.x + v.y * v.y;
+    float xy = a.x * a.x * v.x * v.x + a.y * a.y * v.y * v.y;
+    return xy == 0.0 ? 1.0 : 2.0 / (1.0 + sqrt(1.0 + xy / (v.z * v.z)));
+  }
+  float beckmannG1a(vec3 v, vec3 h, vec2 a) {
+    if (dot(v, h) * v.z <= 0.0) return 0.0;
+    float xy = a.x * a.x * v.x * v.x + a.y * a.y * v.y * v.y;
     if (xy == 0.0) return 1.0;
-    float a = 1.0 / sqrt(a2 * xy / (v.z * v.z));
-    return a >= 1.6 ? 1.0 : (3.535 * a + 2.181 * a * a) / (1.0 + 2.276 * a + 2.577 * a * a);
+    float b = 1.0 / sqrt(xy / (v.z * v.z));
+    return b >= 1.6 ? 1.0 : (3.535 * b + 2.181 * b * b) / (1.0 + 2.276 * b + 2.577 * b * b);
   }
   vec3 fresnelConductor(float ci, vec3 eta, vec3 k) {
     float c = clamp(ci, 0.0, 1.0), c2 = c * c, s2 = 1.0 - c2;
@@ -71,18 +80,20 @@ const SHARP_BRDF = `
     float hn = length(h);
     if (hn < 1e-12 || wo.z <= 0.0 || h.z <= 0.0) return vec3(0.0);
     h /= hn;
-    float a = clamp(gR, 1e-3, 2.0), a2 = a * a, d, g;
-    if (SHARP_MODEL == 2) {
-      float q = (h.x * h.x + h.y * h.y) / a2 + h.z * h.z;
-      d = 1.0 / (PI * a2 * q * q);
-      g = ggxG1(wi, h, a2) * ggxG1(wo, h, a2);
+    vec2 a = SHARP_MODEL >= 4 ? uCondAlpha : vec2(clamp(gR, 1e-3, 2.0));
+    vec2 e = h.xy / a;
+    float d, g;
+    if (SHARP_MODEL == 2 || SHARP_MODEL == 4) {
+      float q = dot(e, e) + h.z * h.z;
+      d = 1.0 / (PI * a.x * a.y * q * q);
+      g = ggxG1a(wi, h, a) * ggxG1a(wo, h, a);
     } else {
       float z2 = h.z * h.z;
-      d = exp(-(h.x * h.x + h.y * h.y) / (a2 * z2)) / (PI * a2 * z2 * z2);
-      g = beckmannG1(wi, h, a2) * beckmannG1(wo, h, a2);
+      d = exp(-dot(e, e) / z2) / (PI * a.x * a.y * z2 * z2);
+      g = beckmannG1a(wi, h, a) * beckmannG1a(wo, h, a);
     }
     vec3 F = uCondEta.x > 0.0 ? fresnelConductor(dot(wi, h), uCondEta, uCondK) : vec3(1.0);
-    return gC * F * (d * g / (4.0 * wi.z * wo.z));
+    return (SHARP_MODEL >= 4 ? uCondColour : gC) * F * (d * g / (4.0 * wi.z * wo.z));
   }
   // the sum of the colour parts' tables with this point's weights gBeta (allfreq.brdftable._trilinear)
   vec3 brdf(vec3 wi, vec3 wo) {
@@ -299,8 +310,8 @@ const LOBE_VERTEX = `
 // view maps come stacked by part.
 const PARTS_GLSL = (parts, model) => `
   const int PARTS = ${Math.max(parts || 0, 1)};
-  // the sharp lights from the model itself (a roughness per pixel): 0 the tables, 1 glTF's pbr, 2 a GGX rough
-  // conductor, 3 a Beckmann one
+  // the sharp lights from the model itself: 0 the tables; a roughness per pixel: 1 glTF's pbr, 2 a GGX rough
+  // conductor, 3 a Beckmann one; 4 / 5 an anisotropic GGX / Beckmann rough conductor (no colour parts)
   const int SHARP_MODEL = ${model | 0};
   vec3 gBeta[PARTS];
   vec3 gC; float gM; float gR;  // the colour, metallic and roughness (or alpha) at this point (SHARP_MODEL > 0)
@@ -320,7 +331,7 @@ const PARTS_GLSL = (parts, model) => `
 // The sharp lights at a vertex (a vertex shader's): the material's nominal colour parts (no texture per vertex),
 // each light's visibility from the vertex's bits, and its frame `n, t`, for sharpSum
 const VERTEX_SHARP = (tex) => `${tex.parts > 1 ? "for (int p = 0; p < PARTS; p++) gBeta[p] = uPartNominal[p];" : "gBeta[0] = vec3(1.0);"}
-    ${tex.model ? "gC = uPartColour; gM = uPartMix; gR = uPartRoughness;" : ""}
+    ${tex.model && tex.model < 4 ? "gC = uPartColour; gM = uPartMix; gR = uPartRoughness;" : ""}
     float v[16];
     for (int j = 0; j < 16; j++) v[j] = lightVis(j);
     vec3 n = normalize(aNrm), t = normalize(aTng - dot(aTng, n) * n);`;

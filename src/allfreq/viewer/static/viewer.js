@@ -179,7 +179,8 @@ function start() {
       const tk = tTexture(o);
       if (!tk || !o.kSent) continue;
       const sharp = o.sharp && st.lights > 0 && !o.lobe; // a window's own sharp lights: not along its normal
-      const tex = { parts: o.parts ? o.parts.count : 0, model: o.parts && o.parts.roughens ? o.parts.sharp_model : 0 };
+      // (an anisotropic conductor seen along its normal: its isotropic stand-in table, as render's occluders)
+      const tex = { parts: o.parts ? o.parts.count : 0, model: o.model ? 0 : sharpModel(o) };
       const { p, u } = progs.occRadiance(sharp, tex);
       gl.useProgram(p);
       gl.activeTexture(gl.TEXTURE5);
@@ -685,7 +686,7 @@ function start() {
     const tex = { base: !!o.baseTex, emit: !!o.emitTex, mix: !!o.mixTex, cut: !!o.cutTex, col: !!o.colors, gpu: !!tk,
                   lobe, nrm: relief ? (relief.role === "bump" ? 3 : relief.convention === "mitsuba" ? 2 : 1) : 0,
                   hand: !!relief && relief.handedness, occ: !!o.occTex, rgh: !!o.rghTex,
-                  model: o.parts && o.parts.roughens ? o.parts.sharp_model : 0,
+                  model: sharpModel(o),
                   parts: o.parts ? o.parts.count : 0, split: !!o.parts && o.parts.tail === "split",
                   occl: lobe && !!st.occ && !!o.occ };
     const prog = progs.object(Math.min(o.kSent, st.k), sharp, sharp && coarse, tex), u = prog.u;
@@ -715,6 +716,7 @@ function start() {
     }
     if (sharp) bindSharp(u, o);
     if (o.parts) bindParts(u, o);
+    else if (o.model) bindModel(u, o);
     gl.uniformMatrix4fv(u.uViewProj, false, vp.m);
     gl.uniform3fv(u.uEye, vp.e);
     gl.uniform1f(u.uScale, o.gpuT ? 1 : st.scale * (o.tScale ?? 1));
@@ -787,6 +789,21 @@ function start() {
     gl.activeTexture(gl.TEXTURE1);
     gl.bindTexture(gl.TEXTURE_2D, o.tab);
     gl.activeTexture(gl.TEXTURE0);
+  }
+
+  // which model the sharp lights evaluate per point (shaders.js SHARP_MODEL; 0: the tables): a colour parts'
+  // roughness per pixel, or an anisotropic rough conductor's (the server's "model")
+  function sharpModel(o) {
+    return o.parts && o.parts.roughens ? o.parts.sharp_model : o.model ? o.model.sharp_model : 0;
+  }
+
+  // an anisotropic rough conductor's constants (allfreq.sharp.shade_sharp_anisotropic)
+  function bindModel(u, o) {
+    const q = o.model;
+    gl.uniform3fv(u.uCondEta, q.eta);
+    gl.uniform3fv(u.uCondK, q.k);
+    gl.uniform3fv(u.uCondColour, q.colour);
+    gl.uniform2fv(u.uCondAlpha, q.alpha);
   }
 
   // the material's colour parts: their weights' recipes (allfreq.brdf.parts.evaluate)
