@@ -115,6 +115,9 @@ RANK_TOL = 1e-6
 #: ``reference --per-pixel`` (2026-12-25): 8.5% at K = 4, 8.4% at 6, 5.0% at 8 (target 8%); its transport's
 #: bytes and light change double.
 ANISO_TERMS = 2
+#: ... but not beyond this many (the page's vertex attributes hold 8 ``t_k``, viewer.js ``MAX_K``), unless
+#: ``--terms`` asks for more itself.
+ANISO_MAX_TERMS = 8
 
 
 class Interrupted(AllfreqError):
@@ -726,7 +729,8 @@ def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str], li
                              cfg.lobe_limit) \
             if cfg.glossy == "lobe" and table is not None and not (cp is not None and cp.roughens) and not aniso \
             else 0.0
-        terms = min(cfg.terms * (ANISO_TERMS if aniso else 1), cfg.brdf_resolution ** 2)
+        terms = min(max(cfg.terms, min(cfg.terms * ANISO_TERMS, ANISO_MAX_TERMS)) if aniso else cfg.terms,
+                    cfg.brdf_resolution ** 2)
         # a blend's textured weight mixes its materials per pixel: only each part's own view maps hold that
         tail = "split" if cp is not None and cp.mixes else cfg.textured_tail
         if cp is not None and tail == "split":

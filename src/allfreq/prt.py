@@ -280,7 +280,7 @@ class PRTFile:
                 + (f" (refined from {m['input_vertices']})" if m.get("input_vertices", m["vertex_count"])
                    != m["vertex_count"] else "")
                 + f", K = {o.terms} (of {s['terms']} asked"
-                + (", twice for an anisotropic lobe" if o.terms > int(s["terms"]) else "")
+                + (", raised for an anisotropic lobe" if o.terms > int(s["terms"]) else "")
                 + f", {m.get('factor_method', 'svd')}, fit error "
                 f"{100 * float(m.get('factor_error', 0.0)):.1f}% of the sampled BRDF"
                 + ("; the sharp lights read the full BRDF" if o.sharp else "")
