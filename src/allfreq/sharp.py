@@ -101,6 +101,15 @@ def local_view(ox, oy, oz, nx, ny, nz, tx, ty, tz, bx, by, bz, horizon_z):
     return lx, ly, lz
 
 
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _point_frame(nrm, tng, wo, i, horizon_z):
+    """Point ``i``'s frame (:func:`orthonormal` of its normal and tangent) and its view in it (:func:`local_view`):
+    ``(n, t, b, ωo local)``, twelve numbers."""
+    nx, ny, nz, tx, ty, tz, bx, by, bz = orthonormal(nrm[i, 0], nrm[i, 1], nrm[i, 2], tng[i, 0], tng[i, 1], tng[i, 2])
+    lx, ly, lz = local_view(wo[i, 0], wo[i, 1], wo[i, 2], nx, ny, nz, tx, ty, tz, bx, by, bz, horizon_z)
+    return nx, ny, nz, tx, ty, tz, bx, by, bz, lx, ly, lz
+
+
 @nb.njit(parallel=True, cache=True, nogil=True)
 def _transpose(bits, out):
     nv, nb_ = bits.shape
@@ -178,9 +187,7 @@ def _shade_sharp(vis, nrm, tng, wo, ldirs, lpow, table, beta, horizon_z, out):
     step = 1 if beta.shape[0] > 1 else 0  # one row of weights a point, or one for all
     for i in nb.prange(out.shape[0]):
         bi = beta[i * step]
-        nx, ny, nz, tx, ty, tz, bx, by, bz = orthonormal(nrm[i, 0], nrm[i, 1], nrm[i, 2], tng[i, 0], tng[i, 1],
-                                                         tng[i, 2])
-        lx, ly, lz = local_view(wo[i, 0], wo[i, 1], wo[i, 2], nx, ny, nz, tx, ty, tz, bx, by, bz, horizon_z)
+        nx, ny, nz, tx, ty, tz, bx, by, bz, lx, ly, lz = _point_frame(nrm, tng, wo, i, horizon_z)
         r = 0.0
         g = 0.0
         b = 0.0
@@ -251,9 +258,7 @@ def _light_half(dx, dy, dz, nx, ny, nz, tx, ty, tz, bx, by, bz, lx, ly, lz):
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
 def _shade_sharp_gltf(vis, nrm, tng, wo, ldirs, lpow, colour, metal, rough, horizon_z, f0d, min_alpha, out):
     for i in nb.prange(out.shape[0]):
-        nx, ny, nz, tx, ty, tz, bx, by, bz = orthonormal(nrm[i, 0], nrm[i, 1], nrm[i, 2], tng[i, 0], tng[i, 1],
-                                                         tng[i, 2])
-        lx, ly, lz = local_view(wo[i, 0], wo[i, 1], wo[i, 2], nx, ny, nz, tx, ty, tz, bx, by, bz, horizon_z)
+        nx, ny, nz, tx, ty, tz, bx, by, bz, lx, ly, lz = _point_frame(nrm, tng, wo, i, horizon_z)
         m = metal[i]
         a = max(rough[i] * rough[i], min_alpha)
         a2 = a * a
@@ -333,9 +338,7 @@ def _fresnel_conductor(c, eta, k):
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
 def _shade_sharp_conductor(vis, nrm, tng, wo, ldirs, lpow, colour, alpha, horizon_z, eta, k, ggx, a_lo, a_hi, out):
     for i in nb.prange(out.shape[0]):
-        nx, ny, nz, tx, ty, tz, bx, by, bz = orthonormal(nrm[i, 0], nrm[i, 1], nrm[i, 2], tng[i, 0], tng[i, 1],
-                                                         tng[i, 2])
-        lx, ly, lz = local_view(wo[i, 0], wo[i, 1], wo[i, 2], nx, ny, nz, tx, ty, tz, bx, by, bz, horizon_z)
+        nx, ny, nz, tx, ty, tz, bx, by, bz, lx, ly, lz = _point_frame(nrm, tng, wo, i, horizon_z)
         a = min(max(alpha[i], a_lo), a_hi)
         a2 = a * a
         acc = np.zeros(3)
@@ -407,9 +410,7 @@ def _aniso_g1(vx, vy, vz, hx, hy, hz, au, av, ggx):
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
 def _shade_sharp_aniso(vis, nrm, tng, wo, ldirs, lpow, colour, au, av, horizon_z, eta, k, ggx, out):
     for i in nb.prange(out.shape[0]):
-        nx, ny, nz, tx, ty, tz, bx, by, bz = orthonormal(nrm[i, 0], nrm[i, 1], nrm[i, 2], tng[i, 0], tng[i, 1],
-                                                         tng[i, 2])
-        lx, ly, lz = local_view(wo[i, 0], wo[i, 1], wo[i, 2], nx, ny, nz, tx, ty, tz, bx, by, bz, horizon_z)
+        nx, ny, nz, tx, ty, tz, bx, by, bz, lx, ly, lz = _point_frame(nrm, tng, wo, i, horizon_z)
         acc = np.zeros(3)
         for j in range(ldirs.shape[0]):
             v = vis[i, j]
