@@ -712,8 +712,9 @@ def _factor_objects(sc: Scene, cfg: Settings) -> tuple[list, list, list[str], li
         # (sharp.shade_sharp_anisotropic), ANISO_TERMS times the terms, by the SVD (8.5% / 5.0% at K = 4 / 8
         # against the NMF's 9.6% / 6.5%), and no window; its table is the isotropic stand-in at α = √(α_u α_v),
         # for what reads a table (the bounce's hits seen along the normal)
-        aniso = cfg.glossy in ("split", "lobe") and cp is None and sharp_mod.anisotropic(obj.brdf)
-        eligible = cfg.glossy in ("split", "lobe") and (brdftable.eligible(obj.brdf) or aniso)
+        split = cfg.glossy in ("split", "lobe")
+        aniso = split and cp is None and sharp_mod.anisotropic(obj.brdf)
+        eligible = split and (brdftable.eligible(obj.brdf) or aniso)
         method = "nmf" if eligible and not aniso else "svd"
         part_tables = None
         if cp is not None and eligible and not cp.roughens:  # the material's table: its parts' at its colour

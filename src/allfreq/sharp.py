@@ -304,20 +304,6 @@ def shade_sharp_gltf(vis: np.ndarray, normals: np.ndarray, tangents: np.ndarray,
 
 
 @nb.njit(inline="always", cache=True, fastmath=True)
-def _beckmann_g1(vx, vy, vz, hx, hy, hz, a2):
-    """Smith's Beckmann masking in Mitsuba's rational form (:func:`allfreq.brdf.microfacet.smith_g1`)."""
-    if (vx * hx + vy * hy + vz * hz) * vz <= 0.0:
-        return 0.0
-    xy = vx * vx + vy * vy
-    if xy == 0.0:
-        return 1.0
-    a = 1.0 / math.sqrt(a2 * xy / (vz * vz))
-    if a >= 1.6:
-        return 1.0
-    return (3.535 * a + 2.181 * a * a) / (1.0 + 2.276 * a + 2.577 * a * a)
-
-
-@nb.njit(inline="always", cache=True, fastmath=True)
 def _fresnel_conductor(c, eta, k):
     """:func:`allfreq.brdf.microfacet.fresnel_conductor` of one channel."""
     c = min(max(c, 0.0), 1.0)
@@ -335,64 +321,10 @@ def _fresnel_conductor(c, eta, k):
     return 0.5 * (rs + rp)
 
 
-@nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def _shade_sharp_conductor(vis, nrm, tng, wo, ldirs, lpow, colour, alpha, horizon_z, eta, k, ggx, a_lo, a_hi, out):
-    for i in nb.prange(out.shape[0]):
-        nx, ny, nz, tx, ty, tz, bx, by, bz, lx, ly, lz = _point_frame(nrm, tng, wo, i, horizon_z)
-        a = min(max(alpha[i], a_lo), a_hi)
-        a2 = a * a
-        acc = np.zeros(3)
-        for j in range(ldirs.shape[0]):
-            v = vis[i, j]
-            if v <= 0.0:
-                continue
-            ix, iy, iz, hx, hy, hz = _light_half(ldirs[j, 0], ldirs[j, 1], ldirs[j, 2], nx, ny, nz, tx, ty, tz, bx,
-                                                 by, bz, lx, ly, lz)
-            if iz <= 0.0:
-                continue
-            d = 0.0
-            if hz > 0.0:
-                if ggx:
-                    q = (hx * hx + hy * hy) / a2 + hz * hz
-                    d = 1.0 / (math.pi * a2 * q * q)
-                    g = _ggx_g1(ix, iy, iz, hx, hy, hz, a2) * _ggx_g1(lx, ly, lz, hx, hy, hz, a2)
-                else:
-                    z2 = hz * hz
-                    d = math.exp(-(hx * hx + hy * hy) / (a2 * z2)) / (math.pi * a2 * z2 * z2)
-                    g = _beckmann_g1(ix, iy, iz, hx, hy, hz, a2) * _beckmann_g1(lx, ly, lz, hx, hy, hz, a2)
-                d *= g
-            lobe = d / (4.0 * iz * lz)
-            ch = ix * hx + iy * hy + iz * hz
-            for c in range(3):
-                f = 1.0 if eta[c] <= 0.0 else _fresnel_conductor(ch, eta[c], k[c])
-                acc[c] += v * iz * colour[i, c] * f * lobe * lpow[j, c]
-        out[i, 0] += acc[0]
-        out[i, 1] += acc[1]
-        out[i, 2] += acc[2]
-
-
-def shade_sharp_conductor(vis: np.ndarray, normals: np.ndarray, tangents: np.ndarray, wo: np.ndarray,
-                          directions: np.ndarray, power: np.ndarray, brdf, colour: np.ndarray, alpha: np.ndarray,
-                          out: np.ndarray, horizon_z: float = 1e-3) -> None:
-    """:func:`shade_sharp` for a ``roughconductor`` at each point's own ``specular_reflectance`` ``(P, 3)`` and
-    α ``(P,)`` (Mitsuba's textured alpha): the model evaluated, not tabulated
-    (:meth:`allfreq.brdf.microfacet.RoughConductor.eval_alpha`)."""
-    from .brdf.microfacet import _ALPHA
-
-    if directions.shape[0] == 0 or out.shape[0] == 0:
-        return
-    p = brdf.params
-    fresnel = (np.asarray(p["eta"]) > 0).all()
-    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
-    _shade_sharp_conductor(np.ascontiguousarray(vis, dtype=np.float32), f64(normals), f64(tangents), f64(wo),
-                           f64(directions), f64(power), f64(colour), f64(alpha), float(horizon_z),
-                           f64(p["eta"] if fresnel else np.zeros(3)), f64(p["k"] if fresnel else np.zeros(3)),
-                           p["distribution"] == "ggx", _ALPHA["lo"], _ALPHA["hi"], out)
-
-
 @nb.njit(inline="always", cache=True, fastmath=True)
-def _aniso_g1(vx, vy, vz, hx, hy, hz, au, av, ggx):
-    """Smith's masking with α projected on ``v``'s azimuth (:func:`allfreq.brdf.microfacet.smith_g1`)."""
+def _smith_g1(vx, vy, vz, hx, hy, hz, au, av, ggx):
+    """Smith's masking of ``v`` about ``h`` with α projected on ``v``'s azimuth (α_u along x, α_v along y), GGX or
+    Beckmann in Mitsuba's rational form (:func:`allfreq.brdf.microfacet.smith_g1`)."""
     if (vx * hx + vy * hy + vz * hz) * vz <= 0.0:
         return 0.0
     xy = (au * vx) ** 2 + (av * vy) ** 2
@@ -408,9 +340,16 @@ def _aniso_g1(vx, vy, vz, hx, hy, hz, au, av, ggx):
 
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
-def _shade_sharp_aniso(vis, nrm, tng, wo, ldirs, lpow, colour, au, av, horizon_z, eta, k, ggx, out):
+def _shade_sharp_conductor(vis, nrm, tng, wo, ldirs, lpow, colour, alpha_u, alpha_v, horizon_z, eta, k, ggx, a_lo,
+                           a_hi, out):
+    """A rough conductor's sharp lights at each point's colour and (α_u, α_v); ``colour`` and the α's hold one row
+    a point, or one for all."""
+    cs = 1 if colour.shape[0] > 1 else 0
+    as_ = 1 if alpha_u.shape[0] > 1 else 0
     for i in nb.prange(out.shape[0]):
         nx, ny, nz, tx, ty, tz, bx, by, bz, lx, ly, lz = _point_frame(nrm, tng, wo, i, horizon_z)
+        au = min(max(alpha_u[i * as_], a_lo), a_hi)
+        av = min(max(alpha_v[i * as_], a_lo), a_hi)
         acc = np.zeros(3)
         for j in range(ldirs.shape[0]):
             v = vis[i, j]
@@ -427,15 +366,39 @@ def _shade_sharp_aniso(vis, nrm, tng, wo, ldirs, lpow, colour, au, av, horizon_z
             else:
                 z2 = hz * hz
                 d = math.exp(-(ex * ex + ey * ey) / z2) / (math.pi * au * av * z2 * z2)
-            d *= _aniso_g1(ix, iy, iz, hx, hy, hz, au, av, ggx) * _aniso_g1(lx, ly, lz, hx, hy, hz, au, av, ggx)
+            d *= _smith_g1(ix, iy, iz, hx, hy, hz, au, av, ggx) * _smith_g1(lx, ly, lz, hx, hy, hz, au, av, ggx)
             lobe = d / (4.0 * iz * lz)
             ch = ix * hx + iy * hy + iz * hz
             for c in range(3):
                 f = 1.0 if eta[c] <= 0.0 else _fresnel_conductor(ch, eta[c], k[c])
-                acc[c] += v * iz * colour[c] * f * lobe * lpow[j, c]
+                acc[c] += v * iz * colour[i * cs, c] * f * lobe * lpow[j, c]
         out[i, 0] += acc[0]
         out[i, 1] += acc[1]
         out[i, 2] += acc[2]
+
+
+def _conductor(vis, normals, tangents, wo, directions, power, brdf, colour, alpha_u, alpha_v, out, horizon_z):
+    """:func:`_shade_sharp_conductor` with ``brdf``'s index and distribution."""
+    from .brdf.microfacet import _ALPHA
+
+    if directions.shape[0] == 0 or out.shape[0] == 0:
+        return
+    p = brdf.params
+    fresnel = (np.asarray(p["eta"]) > 0).all()
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+    _shade_sharp_conductor(np.ascontiguousarray(vis, dtype=np.float32), f64(normals), f64(tangents), f64(wo),
+                           f64(directions), f64(power), f64(colour), f64(alpha_u), f64(alpha_v), float(horizon_z),
+                           f64(p["eta"] if fresnel else np.zeros(3)), f64(p["k"] if fresnel else np.zeros(3)),
+                           p["distribution"] == "ggx", _ALPHA["lo"], _ALPHA["hi"], out)
+
+
+def shade_sharp_conductor(vis: np.ndarray, normals: np.ndarray, tangents: np.ndarray, wo: np.ndarray,
+                          directions: np.ndarray, power: np.ndarray, brdf, colour: np.ndarray, alpha: np.ndarray,
+                          out: np.ndarray, horizon_z: float = 1e-3) -> None:
+    """:func:`shade_sharp` for a ``roughconductor`` at each point's own ``specular_reflectance`` ``(P, 3)`` and
+    α ``(P,)`` (Mitsuba's textured alpha): the model evaluated, not tabulated
+    (:meth:`allfreq.brdf.microfacet.RoughConductor.eval_alpha`)."""
+    _conductor(vis, normals, tangents, wo, directions, power, brdf, colour, alpha, alpha, out, horizon_z)
 
 
 def anisotropic(brdf) -> bool:
@@ -450,15 +413,9 @@ def shade_sharp_anisotropic(vis: np.ndarray, normals: np.ndarray, tangents: np.n
                             horizon_z: float = 1e-3) -> None:
     """:func:`shade_sharp` for an anisotropic ``roughconductor`` (α_u along the tangent, α_v along the bitangent),
     the model evaluated at every point (:meth:`allfreq.brdf.microfacet.RoughConductor.eval`), into ``out (P, 3)``."""
-    if directions.shape[0] == 0 or out.shape[0] == 0:
-        return
     p = brdf.params
-    fresnel = (np.asarray(p["eta"]) > 0).all()
-    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
-    _shade_sharp_aniso(np.ascontiguousarray(vis, dtype=np.float32), f64(normals), f64(tangents), f64(wo),
-                       f64(directions), f64(power), f64(p["specular_reflectance"]), float(p["alpha_u"]),
-                       float(p["alpha_v"]), float(horizon_z), f64(p["eta"] if fresnel else np.zeros(3)),
-                       f64(p["k"] if fresnel else np.zeros(3)), p["distribution"] == "ggx", out)
+    _conductor(vis, normals, tangents, wo, directions, power, brdf, np.reshape(p["specular_reflectance"], (1, 3)),
+               [p["alpha_u"]], [p["alpha_v"]], out, horizon_z)
 
 
 def shade_sharp_rough(brdf, vis, normals, tangents, wo, directions, power, colour, mix, rough, out,

@@ -701,13 +701,9 @@ def _anisotropic_model(o) -> dict | None:
     mat = viewside.material(o)
     if not anisotropic(mat):
         return None
-    prm = mat.params
-    fresnel = bool((np.asarray(prm["eta"]) > 0).all())
-    return {"sharp_model": 4 if prm["distribution"] == "ggx" else 5,
-            "alpha": [float(prm["alpha_u"]), float(prm["alpha_v"])],
-            "colour": [float(x) for x in prm["specular_reflectance"]],
-            "eta": [float(x) for x in (prm["eta"] if fresnel else np.zeros(3))],
-            "k": [float(x) for x in (prm["k"] if fresnel else np.zeros(3))]}
+    prm, iso = mat.params, _sharp_model(o)  # the isotropic conductor's code (2 / 3) and index
+    return {**iso, "sharp_model": iso["sharp_model"] + 2, "alpha": [float(prm["alpha_u"]), float(prm["alpha_v"])],
+            "colour": [float(x) for x in prm["specular_reflectance"]]}
 
 
 def _relief_info(o, p) -> dict | None:
