@@ -181,6 +181,9 @@ SLOW = {
     "tests/test_widget.py::test_the_tutorial_runs_with_no_error_cell": "a kernel running the tutorial (17 s)",
     "tests/test_widget.py::test_the_widget_in_jupyterlab_relights_by_its_slider_and_from_python":
         "a JupyterLab server, its kernel and a browser page (17 s)",
+    # 2026-12-25: issue 42, the page's near-mirror that sees itself
+    "tests/test_viewer.py::test_the_page_takes_a_near_mirrors_hits_on_itself_as_render_does":
+        "a torus precompute with its bounce, a browser page and a render (17 s)",
 }
 #: Per-test timeouts past the default (pyproject.toml, 600 s): the report test may run every suite, or wait for
 #: the other worker's.

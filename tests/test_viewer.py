@@ -1459,6 +1459,16 @@ def test_the_occluder_payload_holds_the_windows_rays_and_the_scenes_triangles(tm
         assert o["vertex_start"] == scene.objects[i].meta["vertex_range"][0]
         gm = np.ascontiguousarray(scene.objects[i].factorization.view_maps, np.float32)
         np.testing.assert_allclose(o["g_normal"], scene._g_at_normal(i, gm), rtol=1e-6)
+    # its hits on itself take their own window and glint, as render's (HitWindows): the window's albedo by cos θ
+    # and the lobe's mip level, render's own numbers
+    from allfreq import viewside
+
+    (hit,) = occ["hits"]
+    o = scene.objects[0]
+    np.testing.assert_allclose(hit["albedo"], viewside.window_albedo(o.brdf_table, scene.lobe_windows()[0]),
+                               atol=1e-6)
+    assert hit["lod"] == viewside.hit_lod(viewside.lobe_alpha(o.brdf_table), int(scene.prt.settings["vis_cube"]))
+    assert 0.0 < np.mean(hit["albedo"]) < 1.0
     from allfreq.viewer.export import payloads
 
     assert payloads(viewer, info)["/api/occluders"] == buf  # a static export and the notebook widget carry it
@@ -1467,7 +1477,6 @@ def test_the_occluder_payload_holds_the_windows_rays_and_the_scenes_triangles(tm
     flat_info = flat_viewer.scene_info()
     assert flat_info["occluders"] is None and "/api/occluders" not in payloads(flat_viewer, flat_info)
     # past the page's budget its cube is coarser than render's: the finest that fits, never below the floor
-    from allfreq import viewside
     from allfreq.viewer import server
 
     count = scene.objects[0].index.shape[0]
@@ -1530,6 +1539,63 @@ def test_the_page_takes_the_bounce_inside_the_window_as_render_does(browser, tmp
     assert abs(rel) < WINDOW_BOUNCE_MEAN, rel
     assert rel_dark < -3 * WINDOW_BOUNCE_MEAN, rel_dark  # the occluders are what closes the gap
     assert diff < LOBE_MEAN_LEVELS, diff
+
+
+#: The page against render on a near-mirror that sees itself (issue 42, item 2: 3%), the relative difference of
+#: the mean linear radiance over the torus. Where its rays meet itself, the hit takes its own window and glint
+#: (OCC_CUBE_HIT_FS, render's HitWindows); without them the page was 7.4% below render on issue 42's torus.
+#: Measured 2026-12-25 (SwiftShader): see the test's print.
+SELF_HIT_MEAN = 0.03
+
+
+def test_the_page_takes_a_near_mirrors_hits_on_itself_as_render_does(browser, tmp_path):
+    """A GGX α 0.1 torus on a floor under the horizon map, with the bounce (the default): where its window's
+    rays meet the torus itself, the page adds the hit's own window toward the ray (mirrored about the hit's
+    normal, through the hit's bits, at its lobe's mip level) and its sharp lights through its BRDF, as render
+    does, and its picture's mean radiance is render's; the same page without them is darker by their share."""
+    from allfreq import images
+    from allfreq.bench.glossy_study import SELF_CAMERA, _torus_scene, horizon_environment
+    from allfreq.formats import load_scene
+    from allfreq.images import tonemap
+
+    exr = tmp_path / "horizon.exr"
+    images.write_image(exr, horizon_environment(256))
+    toml = _torus_scene(tmp_path, "roughconductor:alpha=0.1", sections=(96, 32), floor=1200)
+    out = precompute(load_scene(toml), tmp_path / "torus.prt", Settings(cube=16, refine="off"), quiet=True).path
+    viewer = Viewer(out, [str(exr)])
+    occ = viewer.scene_info()["occluders"]
+    assert occ["hits"][0] is not None and occ["cube"] == viewer.scene.occluder_cube()  # the page's cube is render's
+    origin, target = list(SELF_CAMERA["origin"]), list(SELF_CAMERA["target"])
+    url, stop = start_background(viewer)
+    try:
+        page = _open(browser, url + "?side=page")
+        page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
+        page.evaluate("window.allfreq.setLight(0, 0)")
+        page.locator("#collapse").click()
+        page.locator("#background").uncheck()
+        _settle(page)
+        shot = _snapshot(page).astype(np.float64)
+        pass_ms = page.evaluate("window.allfreq.stats.occluders.ms")
+        # the same light without the hits' windows and glints: the occluders' pass again, their tails alone
+        page.evaluate("(() => { for (const [, T] of window.allfreq.state.occ.tables) T.hit = null; })()")
+        page.evaluate("window.allfreq.setLight(0.001, 0)")
+        _settle(page)
+        bare = _snapshot(page).astype(np.float64)
+        bare_ms = page.evaluate("window.allfreq.stats.occluders.ms")
+        page.close()
+    finally:
+        stop()
+    light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
+    cam = render.Camera.look_at(SELF_CAMERA["origin"], SELF_CAMERA["target"], (0, 1, 0), 40.0, (320, 240))
+    want = tonemap(render.render_prt(viewer.scene, cam, viewer.scene.relight(light), light, spp=1,
+                                     background=False)).astype(np.float64)
+    torus = _blob_interior(viewer.scene, cam)
+    lin = [images.srgb_to_linear(x / 255.0)[torus].mean() for x in (shot, bare, want)]
+    rel, rel_bare = lin[0] / lin[2] - 1.0, lin[1] / lin[2] - 1.0
+    print(f"near-mirror's hits on itself, page vs render: mean radiance {100 * rel:+.1f}% (without the hits' windows "
+          f"and glints {100 * rel_bare:+.1f}%); the occluders' pass {pass_ms:.0f} ms ({bare_ms:.0f} ms without them)")
+    assert abs(rel) < SELF_HIT_MEAN, rel
+    assert rel_bare < rel - SELF_HIT_MEAN / 2, (rel_bare, rel)  # the hits' windows are what closes the gap
 
 
 def test_the_page_draws_a_gltf_asset_with_all_its_maps(browser, tmp_path):

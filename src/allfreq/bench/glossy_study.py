@@ -206,17 +206,20 @@ SELF_ALPHAS = (0.1, 0.2)
 SELF_SPP = 8192
 
 
-def _torus_scene(folder: Path, spec: str) -> Path:
+def _torus_scene(folder: Path, spec: str, sections: tuple[int, int] = (200, 72), floor: int = 5000) -> Path:
+    """Issue 42's torus (``sections`` around and across its tube) on a floor of ``floor`` vertices, as a scene
+    TOML in ``folder``."""
     import trimesh
 
-    m = trimesh.creation.torus(major_radius=0.55, minor_radius=0.28, major_sections=200, minor_sections=72)
+    m = trimesh.creation.torus(major_radius=0.55, minor_radius=0.28, major_sections=sections[0],
+                               minor_sections=sections[1])
     m.apply_transform(trimesh.transformations.rotation_matrix(math.radians(-65.0), [1, 0, 0]))
     m.apply_translation([0.0, 0.002 - float(m.vertices[:, 1].min()), 0.0])
     m.export(folder / "torus.obj")
     path = folder / "torus.toml"
     path.write_text('[[objects]]\nmesh = "torus.obj"\nname = "object"\n'
                     f'material = "{spec}"\n\n'
-                    '[[objects]]\nmesh = "builtin:ground?vertices=5000&size=5"\nname = "floor"\n'
+                    f'[[objects]]\nmesh = "builtin:ground?vertices={floor}&size=5"\nname = "floor"\n'
                     'material = "diffuse:reflectance=0.5"\n')
     return path
 

@@ -143,10 +143,12 @@ def coarse_faces(vertices: np.ndarray, faces: np.ndarray, fraction: float = COAR
 
 #: The bytes of the windows' occluder rays the page downloads and holds (``/api/occluders``): past this the page's
 #: cube is coarser than render's (:func:`allfreq.viewside.occluder_cube`). At render's 6 × 12 × 12 a near-mirror
-#: vertex is 6.9 KB (the demo's 36,000-vertex knot: 249 MB); within 32 MiB the demo's knot takes 6 × 4 × 4
-#: (27.6 MB), a 4,600-vertex object 6 × 12 × 12. Over a floor the two agree: the blob of docs/glossy.md, against
-#: Mitsuba, was 3.2% at 4 × 4 and 3.1% at 8 × 8; a mirror that sees itself needs the finer cube.
-PAGE_OCCLUDER_BYTES = 32 << 20
+#: vertex is 6.9 KB (the demo's 36,000-vertex knot: 249 MB); within 64 MiB the demo's knot takes 6 × 6 × 6
+#: (62 MB), a 9,700-vertex object 6 × 12 × 12. Over a floor the cube hardly matters (the blob of docs/glossy.md,
+#: against Mitsuba: 3.2% at 4 × 4, 3.1% at 8 × 8); a mirror that sees itself needs the finer one: issue 42's
+#: torus (14,400 vertices), the page against render, −3.4% at 6 × 6 (32 MiB until 2026-12-25), +0.3% at 8 × 8,
+#: −0.2% at 10 × 10, −0.0% at render's 12 × 12.
+PAGE_OCCLUDER_BYTES = 64 << 20
 #: ... the coarsest cube the page takes (6 × 2 × 2: 192 bytes a vertex), and the most bytes it takes at all: past
 #: them it leaves the windows' bounce out (the scene JSON's ``"occluders"`` says why), as before 2026-12-25.
 PAGE_OCCLUDER_LEAST = 2
@@ -309,7 +311,24 @@ class Viewer:
                     "note": f"the windows' occluder rays of {count:,} vertices would be {table / 2**20:.0f} MiB "
                             f"at 6 × {n} × {n} (the page takes {PAGE_OCCLUDER_MAX_BYTES >> 20} MiB at most)"}
         return {"cube": n, "objects": windows, "bytes": 16 + 12 * int(self.scene.prt.faces.shape[0]) + table,
-                "note": ""}
+                "hits": self._hit_windows(windows), "note": ""}
+
+    def _hit_windows(self, windows: list[int]) -> list[dict[str, Any] | None]:
+        """Per windowed object (``"hits"`` of ``"occluders"``): what its rays' hits on itself take beyond their tail,
+        as render's (:meth:`allfreq.relight.PRTScene._hit_windows`): its window's albedo by ``cos θ``
+        (``WINDOW_ALBEDO_BINS × 3``) and the mip level of its lobe (``lod``); None where render takes none."""
+        hw = self.scene._hit_windows() if relight.HIT_WINDOWS else None
+        out: list[dict[str, Any] | None] = []
+        for i in windows:
+            a = int(self.scene.objects[i].meta["vertex_range"][0])
+            row = int(hw.row[a]) if hw is not None else -1
+            if row < 0:
+                out.append(None)
+                continue
+            slot = int(hw.slot[row])
+            out.append({"albedo": np.asarray(hw.albedo[slot], np.float64).round(6).tolist(),
+                        "lod": float(hw.lod[slot])})
+        return out
 
     def occluders(self) -> bytes:
         """``/api/occluders`` (the module docstring): the windowed objects' occluder rays, cast once (a few

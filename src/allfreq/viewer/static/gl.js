@@ -1,7 +1,7 @@
 // WebGL2 plumbing of the allfreq viewer: programs (with their uniform locations), the textures it uploads,
 // and the GPU side of an object (docs/conventions.md, "The viewer").
-import { BACKGROUND_FS, IMAGE_FS, OBJECT_FS, OBJECT_VS, OCC_CUBE_FS, OCC_RADIANCE_FS, OCC_RADIANCE_VS, QUAD_VS,
-         RESOLVE_FS } from "./shaders.js";
+import { BACKGROUND_FS, IMAGE_FS, OBJECT_FS, OBJECT_VS, OCC_CUBE_FS, OCC_CUBE_HIT_FS, OCC_LIGHTS_FS, OCC_LIGHTS_VS,
+         OCC_RADIANCE_FS, OCC_RADIANCE_VS, QUAD_VS, RESOLVE_FS } from "./shaders.js";
 
 export function program(gl, vs, fs) {
   const p = gl.createProgram();
@@ -46,6 +46,14 @@ export function programs(gl) {
       return objects.get(key);
     },
     occCube: program(gl, QUAD_VS, OCC_CUBE_FS),
+    occLights: program(gl, OCC_LIGHTS_VS, OCC_LIGHTS_FS),
+    // ... and a windowed object's cube with its hits on itself (their windows and glints), per (sharp lights,
+    // colour parts)
+    occCubeHit(sharp, tex = {}) {
+      const key = ["occhit", sharp, tex.parts].map((x) => String(Number(x || 0))).join(":");
+      if (!objects.has(key)) objects.set(key, program(gl, QUAD_VS, OCC_CUBE_HIT_FS(sharp, tex)));
+      return objects.get(key);
+    },
     background: program(gl, QUAD_VS, BACKGROUND_FS),
     image: program(gl, QUAD_VS, IMAGE_FS),
     resolve: program(gl, QUAD_VS, RESOLVE_FS),
@@ -205,7 +213,8 @@ export function uploadObject(gl, o, { geo, vms, tabs, bits }, at) {
   gl.bindTexture(gl.TEXTURE_2D, tex);
   gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, R, K * R, 0, gl.RGBA, gl.FLOAT, rgba);
   nearest(gl, gl.TEXTURE_2D);
-  return { ...o, vao, tbuf, tex, ibuf, cbuf, bits: vis.tex, bitsPer: vis.per, bitsVpr: vis.vpr, tab, kSent: 0, lobe };
+  return { ...o, vao, tbuf, tex, ibuf, cbuf, bits: vis.tex, bitsPer: vis.per, bitsVpr: vis.vpr, tab, kSent: 0, lobe,
+           geoAt: at0 };
 }
 
 // An object with a lobe window (--glossy lobe) is drawn without an index buffer: every triangle's three corners
@@ -450,4 +459,39 @@ export function occluderTextures(gl, buf, info, objects) {
   if (!fb) { free(); return { fail: "float render targets are not complete here" }; }
   return { n, tables, faces: { tex: faces, w: fw }, rad: { tex: rad, fb, w: rw, h: rh },
            bytes: bytes + fw * frows * 12 + rw * rh * 16 };
+}
+
+// A windowed object's frame for its hits on itself (shaders.js OCC_CUBE_HIT_FS): its normals in rows 0 to
+// rows - 1, its tangents in rows rows to 2 rows - 1, `w` texels a row, RGBA32F; read from the geometry payload
+// at the object's first byte `at0` (positions, normals, tangents, as uploadObject reads them).
+export function frameTexture(gl, geo, at0, nv) {
+  const w = Math.max(1, Math.min(nv, 4096)), rows = Math.max(1, Math.ceil(nv / w));
+  const data = new Float32Array(w * rows * 2 * 4);
+  for (let a = 1; a < 3; a++) {
+    const src = new Float32Array(geo, at0 + a * nv * 12, nv * 3), off = (a - 1) * w * rows * 4;
+    for (let v = 0; v < nv; v++) for (let c = 0; c < 3; c++) data[off + 4 * v + c] = src[3 * v + c];
+  }
+  const tex = gl.createTexture();
+  gl.bindTexture(gl.TEXTURE_2D, tex);
+  gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA32F, w, 2 * rows, 0, gl.RGBA, gl.FLOAT, data);
+  nearest(gl, gl.TEXTURE_2D);
+  return { tex, w, rows, bytes: w * rows * 32 };
+}
+
+// A windowed object's sharp lights' visibility at its vertices (shaders.js OCC_LIGHTS_VS): texel v of four RGBA16F
+// layers, four lights a layer, each layer a colour attachment of `fb`; null where that is not renderable.
+export function lightsTarget(gl, nv) {
+  const w = Math.max(1, Math.min(nv, 4096)), h = Math.max(1, Math.ceil(nv / w));
+  const tex = gl.createTexture();
+  gl.bindTexture(gl.TEXTURE_2D_ARRAY, tex);
+  gl.texImage3D(gl.TEXTURE_2D_ARRAY, 0, gl.RGBA16F, w, h, 4, 0, gl.RGBA, gl.HALF_FLOAT, null);
+  nearest(gl, gl.TEXTURE_2D_ARRAY);
+  const fb = gl.createFramebuffer();
+  gl.bindFramebuffer(gl.FRAMEBUFFER, fb);
+  for (let l = 0; l < 4; l++) gl.framebufferTextureLayer(gl.FRAMEBUFFER, gl.COLOR_ATTACHMENT0 + l, tex, 0, l);
+  gl.drawBuffers([0, 1, 2, 3].map((l) => gl.COLOR_ATTACHMENT0 + l));
+  const ok = gl.checkFramebufferStatus(gl.FRAMEBUFFER) === gl.FRAMEBUFFER_COMPLETE;
+  gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+  if (!ok) { gl.deleteFramebuffer(fb); gl.deleteTexture(tex); return null; }
+  return { fb, tex, w, h, bytes: w * h * 32 };
 }

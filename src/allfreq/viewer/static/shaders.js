@@ -609,6 +609,113 @@ export const OCC_CUBE_FS = `#version 300 es
     uvec3 tv = texelFetch(uFaces, ivec2(h % uFW, h / uFW), 0).rgb;
     outColor = vec4((1.0 - b1 - b2) * orad(tv.x) + b1 * orad(tv.y) + b2 * orad(tv.z), 1.0);
   }`;
+// ... and, for a windowed object's hits on itself (OCC_CUBE_HIT_FS), each of its vertices' 16 sharp lights'
+// visibility (BITS_GLSL lightVis), one point a vertex into texel v of four layers (MRT), four lights a layer
+export const OCC_LIGHTS_VS = `#version 300 es
+  precision highp float; precision highp int;
+  layout(location = 1) in vec3 aNrm;
+  int VID() { return gl_VertexID; }
+  ${SHARP_UNIFORMS}
+  ${BITS_GLSL}
+  uniform int uOW; uniform vec2 uOSize;
+  out vec4 vVis[4];
+  void main() {
+    for (int l = 0; l < 4; l++)
+      vVis[l] = vec4(lightVis(4 * l), lightVis(4 * l + 1), lightVis(4 * l + 2), lightVis(4 * l + 3));
+    int p = gl_VertexID;
+    gl_Position = vec4((vec2(float(p % uOW), float(p / uOW)) + 0.5) / uOSize * 2.0 - 1.0, 0.0, 1.0);
+    gl_PointSize = 1.0;
+  }`;
+export const OCC_LIGHTS_FS = `#version 300 es
+  precision highp float;
+  in vec4 vVis[4];
+  layout(location = 0) out vec4 o0; layout(location = 1) out vec4 o1;
+  layout(location = 2) out vec4 o2; layout(location = 3) out vec4 o3;
+  void main() { o0 = vVis[0]; o1 = vVis[1]; o2 = vVis[2]; o3 = vVis[3]; }`;
+// ... and, for a windowed object whose rays meet itself (a near-mirror that sees itself), what render's
+// HitWindows add there (allfreq.viewside._hit_window): the hit's own window toward the texel's ray d, seen from
+// where it started, rho_w(cos) V(r) L(r) (r: -d mirrored about the hit's normal; V the hit corners' bits, L the
+// smooth light at the hit's lobe's mip level uHitLod, rho_w the window's albedo by cos, uAlb), and its sharp
+// lights through its BRDF toward -d (its table, as render's: an anisotropic conductor's isotropic stand-in), the
+// lights' visibility at its corners from OCC_LIGHTS_VS.
+// Per texel of the cube (its direction the texel centre's), where render takes each sample's own direction: the
+// frame's bilinear fetch of the cube then averages them as render averages its hits. uFrame: the object's
+// normals (rows from 0) and tangents (rows from uFrRows), uFrW texels a row.
+export const OCC_CUBE_HIT_FS = (sharp, tex = {}) => `#version 300 es
+  precision highp float; precision highp int;
+  uniform highp usampler2D uOccT; uniform highp usampler2D uFaces; uniform int uFW;
+  uniform highp sampler2D uOrad; uniform int uORW;
+  uniform int uOn; uniform int uStart; uniform int uCount;
+  uniform highp sampler2D uFrame; uniform int uFrW; uniform int uFrRows;
+  uniform vec3 uAlb[32]; uniform float uHitLod;
+  uniform highp sampler2DArray uLv; uniform int uLvW;  // OCC_LIGHTS_VS's layers
+  const float PI = 3.14159265358979;
+  ${PARTS_GLSL(tex.parts, 0)}
+  ${SHARP_UNIFORMS}
+  ${SHARP_BRDF}
+  ${LOBE_BITS}
+  ${LOBE_GLSL}
+  out vec4 outColor;
+  vec3 orad(uint v) { int i = int(v); return texelFetch(uOrad, ivec2(i % uORW, i / uORW), 0).rgb; }
+  vec3 frameAt(int v, int row0) { return texelFetch(uFrame, ivec2(v % uFrW, row0 + v / uFrW), 0).xyz; }
+  // the unit direction of (s, t) on face f (conventions.md; faceSt's inverse)
+  vec3 faceDir(int f, vec2 st) {
+    vec2 c = 2.0 * st - 1.0;
+    vec3 d = f == 0 ? vec3(1.0, -c.y, -c.x) : f == 1 ? vec3(-1.0, -c.y, c.x) : f == 2 ? vec3(c.x, 1.0, c.y)
+           : f == 3 ? vec3(c.x, -1.0, -c.y) : f == 4 ? vec3(c.x, -c.y, 1.0) : vec3(-c.x, -c.y, -1.0);
+    return normalize(d);
+  }
+  vec4 lightsAt(int v, int l) { return texelFetch(uLv, ivec3(v % uLvW, v / uLvW, l), 0); }
+  void main() {
+    ivec2 px = ivec2(gl_FragCoord.xy);
+    uvec2 e = texelFetch(uOccT, px, 0).rg;
+    if (e.x == 0u) { outColor = vec4(0.0); return; }
+    int h = int(e.x) - 1;
+    float b1 = float(e.y & 0xffffu) / 65535.0, b2 = float(e.y >> 16u) / 65535.0, b0 = 1.0 - b1 - b2;
+    uvec3 tv = texelFetch(uFaces, ivec2(h % uFW, h / uFW), 0).rgb;
+    vec3 c = b0 * orad(tv.x) + b1 * orad(tv.y) + b2 * orad(tv.z);
+    ivec3 lv = ivec3(tv) - uStart;  // the hit's corners in this object (a hit elsewhere: its tail alone)
+    if (all(greaterThanEqual(lv, ivec3(0))) && all(lessThan(lv, ivec3(uCount)))) {
+      vec3 d = faceDir((px.x % (6 * uOn)) / uOn, (vec2(px % uOn) + 0.5) / float(uOn));
+      vec3 n0 = frameAt(lv.x, 0), n1 = frameAt(lv.y, 0), n2 = frameAt(lv.z, 0);
+      vec3 m = b0 * n0 + b1 * n1 + b2 * n2;
+      float nl = length(m), cs = -dot(d, m) / max(nl, 1e-30);  // the hit seen from the ray's start
+      if (cs > 0.0 && nl > 0.0) {
+        m /= nl;
+        ivec2 p0 = bitsAt(uint(lv.x)), p1 = bitsAt(uint(lv.y)), p2 = bitsAt(uint(lv.z));
+        vec2 rst;
+        int rf = faceSt(d + 2.0 * cs * m, rst);
+        ivec4 q; vec2 w;
+        taps(rst, uVc, q, w);
+        int base = rf * uVc * uVc;
+        float vis = b0 * cornerVis(p0, base, q, w) + b1 * cornerVis(p1, base, q, w) + b2 * cornerVis(p2, base, q, w);
+        if (vis > 0.0) {
+          float fx = clamp(cs * 32.0 - 0.5, 0.0, 31.0);
+          int i0 = min(int(fx), 31);
+          vec3 alb = mix(uAlb[i0], uAlb[min(i0 + 1, 31)], fx - float(i0));
+          float lod = clamp(uHitLod, 0.0, float(uLevels - 1));
+          int l0 = min(int(lod), uLevels - 1);
+          vec3 L = smoothAt(l0, rf, rst);
+          if (lod > float(l0)) L = mix(L, smoothAt(min(l0 + 1, uLevels - 1), rf, rst), lod - float(l0));
+          c += vis * alb * L;
+        }${sharp ? `
+        if (uJ > 0) {  // its sharp lights, its frame's tangent the nearest corner's
+          ${tex.parts > 1 ? "for (int p = 0; p < PARTS; p++) gBeta[p] = uPartNominal[p];" : "gBeta[0] = vec3(1.0);"}
+          vec3 tq = frameAt(b0 >= b1 && b0 >= b2 ? lv.x : b1 >= b2 ? lv.y : lv.z, uFrRows);
+          tq -= dot(tq, m) * m;
+          if (dot(tq, tq) < 1e-12) tq = abs(m.x) < 0.9 ? vec3(1.0, 0.0, 0.0) - m.x * m : vec3(0.0, 1.0, 0.0) - m.y * m;
+          vec3 t = normalize(tq);
+          float v[16];
+          for (int l = 0; l < 4; l++) {
+            vec4 a = b0 * lightsAt(lv.x, l) + b1 * lightsAt(lv.y, l) + b2 * lightsAt(lv.z, l);
+            v[4 * l] = a.x; v[4 * l + 1] = a.y; v[4 * l + 2] = a.z; v[4 * l + 3] = a.w;
+          }
+          c += sharpSum(m, t, cross(m, t), -d, v);
+        }` : ""}
+      }
+    }
+    outColor = vec4(c, 1.0);
+  }`;
 export const OCC_RADIANCE_FS = `#version 300 es
   precision highp float;
   in vec3 vRad;

@@ -11,8 +11,8 @@
 // camera.js (orbit camera, the sharp lights' taps), controls.js (panel and pointer).
 import { basis, eye, orbit, rad, taps, viewProj } from "./camera.js";
 import { $, attachPointer, buildControls, showLight, showTerms } from "./controls.js";
-import { accumTarget, environmentTexture, imageTexture, objectTexture, occluderTextures, programs, smoothTexture,
-         uploadObject, uploadTransfer } from "./gl.js";
+import { accumTarget, environmentTexture, frameTexture, imageTexture, lightsTarget, objectTexture, occluderTextures,
+         programs, smoothTexture, uploadObject, uploadTransfer } from "./gl.js";
 import { LightBase, ihaarCube } from "./envlight.js";
 import { GpuLight, gpuUnavailable } from "./gpulight.js";
 import { EMBEDDED, HALF, HEADER_BYTES, KIND_INSET, KIND_LIGHT, KIND_REFERENCE, KIND_TRANSFER, STATIC, fetchData, header,
@@ -121,7 +121,7 @@ function start() {
     const at = { geo: 0, vms: 0, tabs: 0, bits: 0 };
     st.objects = st.info.objects.map((o) => uploadObject(gl, o, { geo, vms, tabs, bits }, at));
     st.lobe = st.objects.find((o) => o.lobe) || null; // --glossy lobe: the frames carry the smooth light
-    await loadOccluders();
+    await loadOccluders(geo);
     await Promise.all(st.objects.map((o, i) => Promise.all((o.textures || []).map(async (t, j) => {
       const up = objectTexture(gl, t, await fetchData(`/api/texture/${i}/${j}`));
       o[{ emission: "emitTex", weight: "mixTex", metallic: "mixTex", roughness: "rghTex", opacity: "cutTex",
@@ -136,7 +136,7 @@ function start() {
   // render shades it): the windowed objects' rays, the scene's triangles and the vertices' radiance target
   // (gl.js occluderTextures); every object keeps its t in a texture for the radiance pass (occluderPass).
   // Without it (no float render target, a texture too large) the windows' blocked samples are black, as before.
-  async function loadOccluders() {
+  async function loadOccluders(geo) {
     st.occ = null;
     const info = st.info.occluders;
     api.stats.occluders = info ? { cube: info.cube, bytes: 0, ms: null, note: info.note } : null;
@@ -149,7 +149,17 @@ function start() {
       console.warn(`the windows' bounce is left out: ${made.fail}`);
       return;
     }
-    for (const [i, t] of made.tables) st.objects[i].occ = t;
+    for (const [j, [i, t]] of made.tables.entries()) {
+      st.objects[i].occ = t;
+      // its hits on itself take their own window and glint (render's HitWindows): its normals and tangents
+      const hit = info.hits ? info.hits[j] : null, o = st.objects[i];
+      if (hit && o.bits) {
+        t.frame = frameTexture(gl, geo, o.geoAt, o.vertices);
+        t.lights = lightsTarget(gl, o.vertices); // null: its hits' glints are left out
+        t.hit = { albedo: Float32Array.from(hit.albedo.flat()), lod: hit.lod };
+        made.bytes += t.frame.bytes + (t.lights ? t.lights.bytes : 0);
+      }
+    }
     st.objects.forEach((o, i) => {
       o.keepT = true;
       o.gn = new Float32Array(24);
@@ -200,25 +210,80 @@ function start() {
       gl.bindVertexArray(o.vao);
       gl.drawArrays(gl.POINTS, 0, o.vertices);
     }
+    // a near-mirror's sharp lights' visibility at its vertices, for its hits' glints (OCC_LIGHTS_VS)
+    for (const [i, T] of st.occ.tables) {
+      const o = st.objects[i];
+      if (!T.hit || !T.lights || !o.sharp || !(st.lights > 0)) continue;
+      const { p, u } = progs.occLights;
+      gl.useProgram(p);
+      gl.bindFramebuffer(gl.FRAMEBUFFER, T.lights.fb);
+      gl.viewport(0, 0, T.lights.w, T.lights.h);
+      bindSharp(u, o);
+      gl.uniform1i(u.uOW, T.lights.w);
+      gl.uniform2f(u.uOSize, T.lights.w, T.lights.h);
+      gl.bindVertexArray(o.vao);
+      gl.drawArrays(gl.POINTS, 0, o.vertices);
+    }
     gl.bindVertexArray(null);
     const { p, u } = progs.occCube; // each windowed vertex's cube of the hits' radiance
+    const bindOccCube = (q) => {
+      for (const [unit, tex] of [[13, st.occ.faces.tex], [14, R.tex]]) {
+        gl.activeTexture(gl.TEXTURE0 + unit);
+        gl.bindTexture(gl.TEXTURE_2D, tex);
+      }
+      gl.uniform1i(q.uFaces, 13);
+      gl.uniform1i(q.uOrad, 14);
+      gl.uniform1i(q.uFW, st.occ.faces.w);
+      gl.uniform1i(q.uORW, R.w);
+      gl.uniform1i(q.uOccT, 12);
+    };
     gl.useProgram(p);
-    for (const [unit, tex] of [[13, st.occ.faces.tex], [14, R.tex]]) {
-      gl.activeTexture(gl.TEXTURE0 + unit);
-      gl.bindTexture(gl.TEXTURE_2D, tex);
-    }
-    gl.uniform1i(u.uFaces, 13);
-    gl.uniform1i(u.uOrad, 14);
-    gl.uniform1i(u.uFW, st.occ.faces.w);
-    gl.uniform1i(u.uORW, R.w);
-    gl.uniform1i(u.uOccT, 12);
+    bindOccCube(u);
     gl.bindVertexArray(progs.emptyVao);
-    for (const [, T] of st.occ.tables) {
+    for (const [i, T] of st.occ.tables) {
+      const hit = !!(T.hit && st.smooth);
+      if (hit) { // a near-mirror's hits on itself: their windows and glints (OCC_CUBE_HIT_FS)
+        const o = st.objects[i], sharp = !!(o.sharp && st.lights > 0 && T.lights);
+        const { p: hp, u: q } = progs.occCubeHit(sharp, { parts: o.parts ? o.parts.count : 0 });
+        gl.useProgram(hp);
+        bindOccCube(q);
+        gl.uniform1i(q.uOn, st.occ.n);
+        gl.uniform1i(q.uStart, o.vertex_start);
+        gl.uniform1i(q.uCount, o.vertices);
+        gl.activeTexture(gl.TEXTURE11);
+        gl.bindTexture(gl.TEXTURE_2D, T.frame.tex);
+        gl.uniform1i(q.uFrame, 11);
+        gl.uniform1i(q.uFrW, T.frame.w);
+        gl.uniform1i(q.uFrRows, T.frame.rows);
+        gl.uniform3fv(q["uAlb[0]"], T.hit.albedo);
+        gl.uniform1f(q.uHitLod, T.hit.lod);
+        bindSmooth(q, o);
+        if (sharp) {
+          bindSharp(q, o);
+          gl.activeTexture(gl.TEXTURE10);
+          gl.bindTexture(gl.TEXTURE_2D_ARRAY, T.lights.tex);
+          gl.uniform1i(q.uLv, 10);
+          gl.uniform1i(q.uLvW, T.lights.w);
+          gl.activeTexture(gl.TEXTURE0);
+        } else { // its bits alone, for its window's visibility
+          gl.uniform1i(q.uBits, 2);
+          gl.uniform1i(q.uPer, o.bitsPer);
+          gl.uniform1i(q.uVpr, o.bitsVpr);
+          gl.activeTexture(gl.TEXTURE2);
+          gl.bindTexture(gl.TEXTURE_2D, o.bits);
+          gl.uniform3i(q.uTabN, ...o.table);
+          gl.uniform1i(q.uTab, 1);
+          gl.activeTexture(gl.TEXTURE1);
+          gl.bindTexture(gl.TEXTURE_2D, o.tab);
+        }
+        if (o.parts) bindParts(q, o);
+      }
       gl.activeTexture(gl.TEXTURE12);
       gl.bindTexture(gl.TEXTURE_2D, T.rays);
       gl.bindFramebuffer(gl.FRAMEBUFFER, T.fb);
       gl.viewport(0, 0, T.w, T.h);
       gl.drawArrays(gl.TRIANGLES, 0, 3);
+      if (hit) gl.useProgram(p); // the hits' radiance alone for the next table, its textures still bound
     }
     gl.activeTexture(gl.TEXTURE0);
     gl.bindVertexArray(null);
@@ -733,14 +798,7 @@ function start() {
     gl.uniform1i(u.uG, 0);
     gl.uniform1i(u.uRes, o.resolution);
     if (lobe) {
-      gl.activeTexture(gl.TEXTURE6);
-      gl.bindTexture(gl.TEXTURE_2D, st.smooth.tex);
-      gl.uniform1i(u.uSmooth, 6);
-      gl.uniform2f(u.uSmoothSize, ...st.smooth.size);
-      gl.activeTexture(gl.TEXTURE0);
-      gl.uniform1iv(u["uMipRow[0]"], Int32Array.from({ length: 8 }, (_, l) => st.smooth.rows[l] ?? 0));
-      gl.uniform1i(u.uLevels, st.smooth.levels);
-      gl.uniform1i(u.uVc, o.vis_cube);
+      bindSmooth(u, o);
       gl.uniform1f(u.uWindow, o.lobe_window);
       gl.uniform1f(u.uAlpha, o.lobe_alpha);
       gl.uniform1f(u.uLodBias, o.lobe_lod_bias);
@@ -768,6 +826,18 @@ function start() {
     gl.bindVertexArray(o.vao);
     gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, coarse ? o.cbuf : o.ibuf);
     gl.drawElements(gl.TRIANGLES, (coarse ? o.coarse_faces : o.faces) * 3, gl.UNSIGNED_INT, 0);
+  }
+
+  // the smooth rest of the light and its mip levels (st.smooth, on object o's bits' cube) for a program's window
+  function bindSmooth(u, o) {
+    gl.activeTexture(gl.TEXTURE6);
+    gl.bindTexture(gl.TEXTURE_2D, st.smooth.tex);
+    gl.uniform1i(u.uSmooth, 6);
+    gl.uniform2f(u.uSmoothSize, ...st.smooth.size);
+    gl.activeTexture(gl.TEXTURE0);
+    gl.uniform1iv(u["uMipRow[0]"], Int32Array.from({ length: 8 }, (_, l) => st.smooth.rows[l] ?? 0));
+    gl.uniform1i(u.uLevels, st.smooth.levels);
+    gl.uniform1i(u.uVc, o.vis_cube);
   }
 
   // the sharp lights' uniforms of an object's program: their taps on its bits' cube, its bits and BRDF table
