@@ -1287,10 +1287,10 @@ FIRST_CLIPPED = 0.005  # the share of its pixels that may still clip there (the 
 LOBE_VIEW = ([0.0, 1.0, 2.6], [0.0, 0.6, 0.0])
 
 
-def _lobe_view(page):
-    """Set the lobe tests' view on ``page``: the camera, the light at (0, 0), the controls folded, no background;
-    settled."""
-    origin, target = LOBE_VIEW
+def _lobe_view(page, view=LOBE_VIEW):
+    """Set the lobe tests' view on ``page``: the camera (``view``: origin, target), the light at (0, 0), the
+    controls folded, no background; settled."""
+    origin, target = (list(x) for x in view)
     page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
     page.evaluate("window.allfreq.setLight(0, 0)")
     page.locator("#collapse").click()
@@ -1306,10 +1306,10 @@ def _window_frame_times(page) -> tuple[float, float]:
     return ms, bare
 
 
-def _lobe_relit(viewer):
-    """Render's side of the lobe tests' view: the light at (0, 0), the camera, and ``t``."""
+def _lobe_relit(viewer, view=LOBE_VIEW):
+    """Render's side of the lobe tests' view: the light at (0, 0), the camera (``view``), and ``t``."""
     light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
-    cam = render.Camera.look_at(*LOBE_VIEW, (0, 1, 0), 40.0, (320, 240))
+    cam = render.Camera.look_at(*view, (0, 1, 0), 40.0, (320, 240))
     return light, cam, viewer.scene.relight(light)
 
 
@@ -1565,15 +1565,11 @@ def test_the_page_takes_a_near_mirrors_hits_on_itself_as_render_does(browser, tm
     viewer = Viewer(out, [str(exr)])
     occ = viewer.scene_info()["occluders"]
     assert occ["hits"][0] is not None and occ["cube"] == viewer.scene.occluder_cube()  # the page's cube is render's
-    origin, target = list(SELF_CAMERA["origin"]), list(SELF_CAMERA["target"])
+    view = (SELF_CAMERA["origin"], SELF_CAMERA["target"])
     url, stop = start_background(viewer)
     try:
         page = _open(browser, url + "?side=page")
-        page.evaluate(f"window.allfreq.setCamera({origin}, {target}, 40)")
-        page.evaluate("window.allfreq.setLight(0, 0)")
-        page.locator("#collapse").click()
-        page.locator("#background").uncheck()
-        _settle(page)
+        _lobe_view(page, view)
         shot = _snapshot(page).astype(np.float64)
         pass_ms = page.evaluate("window.allfreq.stats.occluders.ms")
         # the same light without the hits' windows and glints: the occluders' pass again, their tails alone
@@ -1585,10 +1581,8 @@ def test_the_page_takes_a_near_mirrors_hits_on_itself_as_render_does(browser, tm
         page.close()
     finally:
         stop()
-    light = relight.Lighting(viewer.environments[0][1], 200, light_rotation(0, 0))
-    cam = render.Camera.look_at(SELF_CAMERA["origin"], SELF_CAMERA["target"], (0, 1, 0), 40.0, (320, 240))
-    want = tonemap(render.render_prt(viewer.scene, cam, viewer.scene.relight(light), light, spp=1,
-                                     background=False)).astype(np.float64)
+    light, cam, t = _lobe_relit(viewer, view)
+    want = tonemap(render.render_prt(viewer.scene, cam, t, light, spp=1, background=False)).astype(np.float64)
     torus = _blob_interior(viewer.scene, cam)
     lin = [images.srgb_to_linear(x / 255.0)[torus].mean() for x in (shot, bare, want)]
     rel, rel_bare = lin[0] / lin[2] - 1.0, lin[1] / lin[2] - 1.0

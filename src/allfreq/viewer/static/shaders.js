@@ -595,56 +595,12 @@ export const OCC_RADIANCE_VS = (sharp, tex = {}) => `#version 300 es
 // ... its second half: each windowed vertex's cube of what its rays hit, premultiplied by the hit (gl.js
 // occluderTextures: uOccT the rays, (triangle + 1, u | v << 16), in the cube's own layout), each hit's radiance
 // interpolated over its triangle (uFaces, the scene's) from the vertices' (uOrad, OCC_RADIANCE_VS)
-export const OCC_CUBE_FS = `#version 300 es
+// With `hit` (OCC_CUBE_HIT_FS below) it adds, where a ray meets the windowed object itself, what render's
+// HitWindows add there.
+const OCC_CUBE = (hit, sharp, tex = {}) => `#version 300 es
   precision highp float; precision highp int;
   uniform highp usampler2D uOccT; uniform highp usampler2D uFaces; uniform int uFW;
-  uniform highp sampler2D uOrad; uniform int uORW;
-  out vec4 outColor;
-  vec3 orad(uint v) { int i = int(v); return texelFetch(uOrad, ivec2(i % uORW, i / uORW), 0).rgb; }
-  void main() {
-    uvec2 e = texelFetch(uOccT, ivec2(gl_FragCoord.xy), 0).rg;
-    if (e.x == 0u) { outColor = vec4(0.0); return; }
-    int h = int(e.x) - 1;
-    float b1 = float(e.y & 0xffffu) / 65535.0, b2 = float(e.y >> 16u) / 65535.0;
-    uvec3 tv = texelFetch(uFaces, ivec2(h % uFW, h / uFW), 0).rgb;
-    outColor = vec4((1.0 - b1 - b2) * orad(tv.x) + b1 * orad(tv.y) + b2 * orad(tv.z), 1.0);
-  }`;
-// ... and, for a windowed object's hits on itself (OCC_CUBE_HIT_FS), each of its vertices' 16 sharp lights'
-// visibility (BITS_GLSL lightVis), one point a vertex into texel v of four layers (MRT), four lights a layer
-export const OCC_LIGHTS_VS = `#version 300 es
-  precision highp float; precision highp int;
-  layout(location = 1) in vec3 aNrm;
-  int VID() { return gl_VertexID; }
-  ${SHARP_UNIFORMS}
-  ${BITS_GLSL}
-  uniform int uOW; uniform vec2 uOSize;
-  out vec4 vVis[4];
-  void main() {
-    for (int l = 0; l < 4; l++)
-      vVis[l] = vec4(lightVis(4 * l), lightVis(4 * l + 1), lightVis(4 * l + 2), lightVis(4 * l + 3));
-    int p = gl_VertexID;
-    gl_Position = vec4((vec2(float(p % uOW), float(p / uOW)) + 0.5) / uOSize * 2.0 - 1.0, 0.0, 1.0);
-    gl_PointSize = 1.0;
-  }`;
-export const OCC_LIGHTS_FS = `#version 300 es
-  precision highp float;
-  in vec4 vVis[4];
-  layout(location = 0) out vec4 o0; layout(location = 1) out vec4 o1;
-  layout(location = 2) out vec4 o2; layout(location = 3) out vec4 o3;
-  void main() { o0 = vVis[0]; o1 = vVis[1]; o2 = vVis[2]; o3 = vVis[3]; }`;
-// ... and, for a windowed object whose rays meet itself (a near-mirror that sees itself), what render's
-// HitWindows add there (allfreq.viewside._hit_window): the hit's own window toward the texel's ray d, seen from
-// where it started, rho_w(cos) V(r) L(r) (r: -d mirrored about the hit's normal; V the hit corners' bits, L the
-// smooth light at the hit's lobe's mip level uHitLod, rho_w the window's albedo by cos, uAlb), and its sharp
-// lights through its BRDF toward -d (its table, as render's: an anisotropic conductor's isotropic stand-in), the
-// lights' visibility at its corners from OCC_LIGHTS_VS.
-// Per texel of the cube (its direction the texel centre's), where render takes each sample's own direction: the
-// frame's bilinear fetch of the cube then averages them as render averages its hits. uFrame: the object's
-// normals (rows from 0) and tangents (rows from uFrRows), uFrW texels a row.
-export const OCC_CUBE_HIT_FS = (sharp, tex = {}) => `#version 300 es
-  precision highp float; precision highp int;
-  uniform highp usampler2D uOccT; uniform highp usampler2D uFaces; uniform int uFW;
-  uniform highp sampler2D uOrad; uniform int uORW;
+  uniform highp sampler2D uOrad; uniform int uORW;${hit ? `
   uniform int uOn; uniform int uStart; uniform int uCount;
   uniform highp sampler2D uFrame; uniform int uFrW; uniform int uFrRows;
   uniform vec3 uAlb[32]; uniform float uHitLod;
@@ -654,10 +610,10 @@ export const OCC_CUBE_HIT_FS = (sharp, tex = {}) => `#version 300 es
   ${SHARP_UNIFORMS}
   ${SHARP_BRDF}
   ${LOBE_BITS}
-  ${LOBE_GLSL}
+  ${LOBE_GLSL}` : ""}
   out vec4 outColor;
   vec3 orad(uint v) { int i = int(v); return texelFetch(uOrad, ivec2(i % uORW, i / uORW), 0).rgb; }
-  vec3 frameAt(int v, int row0) { return texelFetch(uFrame, ivec2(v % uFrW, row0 + v / uFrW), 0).xyz; }
+  ${hit ? `vec3 frameAt(int v, int row0) { return texelFetch(uFrame, ivec2(v % uFrW, row0 + v / uFrW), 0).xyz; }
   // the unit direction of (s, t) on face f (conventions.md; faceSt's inverse)
   vec3 faceDir(int f, vec2 st) {
     vec2 c = 2.0 * st - 1.0;
@@ -665,7 +621,7 @@ export const OCC_CUBE_HIT_FS = (sharp, tex = {}) => `#version 300 es
            : f == 3 ? vec3(c.x, -1.0, -c.y) : f == 4 ? vec3(c.x, -c.y, 1.0) : vec3(-c.x, -c.y, -1.0);
     return normalize(d);
   }
-  vec4 lightsAt(int v, int l) { return texelFetch(uLv, ivec3(v % uLvW, v / uLvW, l), 0); }
+  vec4 lightsAt(int v, int l) { return texelFetch(uLv, ivec3(v % uLvW, v / uLvW, l), 0); }` : ""}
   void main() {
     ivec2 px = ivec2(gl_FragCoord.xy);
     uvec2 e = texelFetch(uOccT, px, 0).rg;
@@ -674,7 +630,7 @@ export const OCC_CUBE_HIT_FS = (sharp, tex = {}) => `#version 300 es
     float b1 = float(e.y & 0xffffu) / 65535.0, b2 = float(e.y >> 16u) / 65535.0, b0 = 1.0 - b1 - b2;
     uvec3 tv = texelFetch(uFaces, ivec2(h % uFW, h / uFW), 0).rgb;
     vec3 c = b0 * orad(tv.x) + b1 * orad(tv.y) + b2 * orad(tv.z);
-    ivec3 lv = ivec3(tv) - uStart;  // the hit's corners in this object (a hit elsewhere: its tail alone)
+${hit ? `    ivec3 lv = ivec3(tv) - uStart;  // the hit's corners in this object (a hit elsewhere: its tail alone)
     if (all(greaterThanEqual(lv, ivec3(0))) && all(lessThan(lv, ivec3(uCount)))) {
       vec3 d = faceDir((px.x % (6 * uOn)) / uOn, (vec2(px % uOn) + 0.5) / float(uOn));
       vec3 n0 = frameAt(lv.x, 0), n1 = frameAt(lv.y, 0), n2 = frameAt(lv.z, 0);
@@ -713,9 +669,43 @@ export const OCC_CUBE_HIT_FS = (sharp, tex = {}) => `#version 300 es
           c += sharpSum(m, t, cross(m, t), -d, v);
         }` : ""}
       }
-    }
+    }` : ""}
     outColor = vec4(c, 1.0);
   }`;
+export const OCC_CUBE_FS = OCC_CUBE(false);
+// ... and, for a windowed object's hits on itself (OCC_CUBE_HIT_FS), each of its vertices' 16 sharp lights'
+// visibility (BITS_GLSL lightVis), one point a vertex into texel v of four layers (MRT), four lights a layer
+export const OCC_LIGHTS_VS = `#version 300 es
+  precision highp float; precision highp int;
+  layout(location = 1) in vec3 aNrm;
+  int VID() { return gl_VertexID; }
+  ${SHARP_UNIFORMS}
+  ${BITS_GLSL}
+  uniform int uOW; uniform vec2 uOSize;
+  out vec4 vVis[4];
+  void main() {
+    for (int l = 0; l < 4; l++)
+      vVis[l] = vec4(lightVis(4 * l), lightVis(4 * l + 1), lightVis(4 * l + 2), lightVis(4 * l + 3));
+    int p = gl_VertexID;
+    gl_Position = vec4((vec2(float(p % uOW), float(p / uOW)) + 0.5) / uOSize * 2.0 - 1.0, 0.0, 1.0);
+    gl_PointSize = 1.0;
+  }`;
+export const OCC_LIGHTS_FS = `#version 300 es
+  precision highp float;
+  in vec4 vVis[4];
+  layout(location = 0) out vec4 o0; layout(location = 1) out vec4 o1;
+  layout(location = 2) out vec4 o2; layout(location = 3) out vec4 o3;
+  void main() { o0 = vVis[0]; o1 = vVis[1]; o2 = vVis[2]; o3 = vVis[3]; }`;
+// ... and, for a windowed object whose rays meet itself (a near-mirror that sees itself), what render's
+// HitWindows add there (allfreq.viewside._hit_window): the hit's own window toward the texel's ray d, seen from
+// where it started, rho_w(cos) V(r) L(r) (r: -d mirrored about the hit's normal; V the hit corners' bits, L the
+// smooth light at the hit's lobe's mip level uHitLod, rho_w the window's albedo by cos, uAlb), and its sharp
+// lights through its BRDF toward -d (its table, as render's: an anisotropic conductor's isotropic stand-in), the
+// lights' visibility at its corners from OCC_LIGHTS_VS.
+// Per texel of the cube (its direction the texel centre's), where render takes each sample's own direction: the
+// frame's bilinear fetch of the cube then averages them as render averages its hits. uFrame: the object's
+// normals (rows from 0) and tangents (rows from uFrRows), uFrW texels a row.
+export const OCC_CUBE_HIT_FS = (sharp, tex = {}) => OCC_CUBE(true, sharp, tex);
 export const OCC_RADIANCE_FS = `#version 300 es
   precision highp float;
   in vec3 vRad;

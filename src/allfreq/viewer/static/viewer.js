@@ -213,7 +213,7 @@ function start() {
     // a near-mirror's sharp lights' visibility at its vertices, for its hits' glints (OCC_LIGHTS_VS)
     for (const [i, T] of st.occ.tables) {
       const o = st.objects[i];
-      if (!T.hit || !T.lights || !o.sharp || !(st.lights > 0)) continue;
+      if (!T.hit || !T.lights || !(st.lights > 0)) continue; // (T.hit: an object with bits, so sharp lights)
       const { p, u } = progs.occLights;
       gl.useProgram(p);
       gl.bindFramebuffer(gl.FRAMEBUFFER, T.lights.fb);
@@ -243,7 +243,7 @@ function start() {
     for (const [i, T] of st.occ.tables) {
       const hit = !!(T.hit && st.smooth);
       if (hit) { // a near-mirror's hits on itself: their windows and glints (OCC_CUBE_HIT_FS)
-        const o = st.objects[i], sharp = !!(o.sharp && st.lights > 0 && T.lights);
+        const o = st.objects[i], sharp = !!(T.lights && st.lights > 0);
         const { p: hp, u: q } = progs.occCubeHit(sharp, { parts: o.parts ? o.parts.count : 0 });
         gl.useProgram(hp);
         bindOccCube(q);
@@ -265,17 +265,7 @@ function start() {
           gl.uniform1i(q.uLv, 10);
           gl.uniform1i(q.uLvW, T.lights.w);
           gl.activeTexture(gl.TEXTURE0);
-        } else { // its bits alone, for its window's visibility
-          gl.uniform1i(q.uBits, 2);
-          gl.uniform1i(q.uPer, o.bitsPer);
-          gl.uniform1i(q.uVpr, o.bitsVpr);
-          gl.activeTexture(gl.TEXTURE2);
-          gl.bindTexture(gl.TEXTURE_2D, o.bits);
-          gl.uniform3i(q.uTabN, ...o.table);
-          gl.uniform1i(q.uTab, 1);
-          gl.activeTexture(gl.TEXTURE1);
-          gl.bindTexture(gl.TEXTURE_2D, o.tab);
-        }
+        } else bindBitsTable(q, o); // its bits alone, for its window's visibility
         if (o.parts) bindParts(q, o);
       }
       gl.activeTexture(gl.TEXTURE12);
@@ -846,14 +836,19 @@ function start() {
     const [tapI, tapW] = st.taps.get(o.vis_cube);
     gl.uniform4iv(u["uTap[0]"], tapI);
     gl.uniform4fv(u["uTapW[0]"], tapW);
+    gl.uniform1i(u.uJ, st.lights);
+    gl.uniform3fv(u["uLdir[0]"], st.lightDirs);
+    gl.uniform3fv(u["uLpow[0]"], st.lightPow);
+    bindBitsTable(u, o);
+  }
+
+  // an object's visibility bits (unit 2) and BRDF table (unit 1)
+  function bindBitsTable(u, o) {
     gl.uniform1i(u.uBits, 2);
     gl.uniform1i(u.uPer, o.bitsPer);
     gl.uniform1i(u.uVpr, o.bitsVpr);
     gl.activeTexture(gl.TEXTURE2);
     gl.bindTexture(gl.TEXTURE_2D, o.bits);
-    gl.uniform1i(u.uJ, st.lights);
-    gl.uniform3fv(u["uLdir[0]"], st.lightDirs);
-    gl.uniform3fv(u["uLpow[0]"], st.lightPow);
     gl.uniform3i(u.uTabN, ...o.table);
     gl.uniform1i(u.uTab, 1);
     gl.activeTexture(gl.TEXTURE1);
