@@ -130,21 +130,42 @@ def _lookup_half(tables, beta, c, s, sh, ch, cd, ix, iy, iz):
     """:func:`_lookup_one` where the half vector is known, as a sampler of it has it: ``h = (sh c, sh s, ch)``
     (``sh = sin θh``, ``ch = cos θh``, ``(c, s) = (cos φh, sin φh)``), ``cd = wi·h = wo·h`` (cos θd) and ``wi``.
     It saves the half vector's normalisation and one arc cosine's argument; the same value (tests)."""
-    th = _acos(ch)
+    fu, fv, fw = _half_grid(tables, c, s, sh, ch, cd, ix, iy, iz)
+    return _trilinear_at(tables, beta, fu, fv, fw)
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _half_grid(tables, c, s, sh, ch, cd, ix, iy, iz):
+    """The tables' fractional grid coordinates ``(θh, θd, φd)`` of :func:`_lookup_half`'s arguments (no reads: a
+    sampler computes them for all its samples first, then reads the tables)."""
     x = c * ix + s * iy  # rotate wi by -φh about z, then by -θh about y: its x there
     y = -s * ix + c * iy
     dx = ch * x - sh * iz
-    return _trilinear(tables, beta, th, _acos(cd), _atan2_upper(abs(y), dx))
+    return _grid(tables, _acos(ch), _acos(cd), _atan2_upper(abs(y), dx))
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _grid(tables, th, td, pd):
+    """Rusinkiewicz angles ``θh, θd, φd`` (``φd`` in [0, π]) as fractional indices of the tables' grid."""
+    nh, nd, npp = tables.shape[1], tables.shape[2], tables.shape[3]
+    fu = min(max(math.sqrt(max(th, 0.0) * (2.0 / math.pi)) * (nh - 1), 0.0), nh - 1.0)
+    fv = min(max(td * (2.0 / math.pi) * (nd - 1), 0.0), nd - 1.0)
+    fw = min(max(pd * (1.0 / math.pi) * (npp - 1), 0.0), npp - 1.0)
+    return fu, fv, fw
 
 
 @nb.njit(inline="always", cache=True, fastmath=True)
 def _trilinear(tables, beta, th, td, pd):
     """The tables trilinear at Rusinkiewicz angles ``θh, θd, φd`` (``φd`` folded into [0, π]), summed over the
     parts with the weights ``beta (P, 3)``: RGB."""
+    fu, fv, fw = _grid(tables, th, td, pd)
+    return _trilinear_at(tables, beta, fu, fv, fw)
+
+
+@nb.njit(inline="always", cache=True, fastmath=True)
+def _trilinear_at(tables, beta, fu, fv, fw):
+    """:func:`_trilinear` at fractional grid indices (:func:`_grid`)."""
     nh, nd, npp = tables.shape[1], tables.shape[2], tables.shape[3]
-    fu = min(max(math.sqrt(max(th, 0.0) * (2.0 / math.pi)) * (nh - 1), 0.0), nh - 1.0)
-    fv = min(max(td * (2.0 / math.pi) * (nd - 1), 0.0), nd - 1.0)
-    fw = min(max(pd * (1.0 / math.pi) * (npp - 1), 0.0), npp - 1.0)
     i0 = min(int(fu), nh - 2)
     j0 = min(int(fv), nd - 2)
     k0 = min(int(fw), npp - 2)
