@@ -15,7 +15,8 @@ The public API is organised by the field's nouns:
 Conventions (frames, face order, mappings, units) are in ``docs/conventions.md``.
 """
 
-from . import brdf, cubemap, envmap, factor, images, wavelet
+# _kernelcache first: it removes the kernel caches another module's change made stale, before any loads
+from . import _kernelcache, brdf, cubemap, envmap, factor, images, wavelet  # noqa: F401
 from ._version import __version__
 from .envmap import Environment
 from .envmap import load as load_environment
