@@ -515,29 +515,31 @@ def compress_dense(dense: np.ndarray, keep: int) -> tuple[np.ndarray, np.ndarray
 def _visibility_bits(nrm, sub_dirs, offsets, occ, n, vn, out):
     """``out[v]``: one bit per texel of a ``6 × vn × vn`` cube, set where most of the vertex's upper-hemisphere
     rays through that coarse texel are unoccluded (bit ``i`` of the flat index at byte ``i >> 3``, bit
-    ``i & 7``)."""
+    ``i & 7``). The texels are visited face, row, column, so that no index is divided per texel."""
     c = nrm.shape[0]
-    t, ns = sub_dirs.shape[0], sub_dirs.shape[1]
+    ns = sub_dirs.shape[1]
     r = n // vn
-    nn = n * n
+    ncoarse = 6 * vn * vn
     for v in nb.prange(c):
-        vis = np.zeros(6 * vn * vn, dtype=np.int32)
-        tot = np.zeros(6 * vn * vn, dtype=np.int32)
+        vis = np.zeros(ncoarse, dtype=np.int32)
+        tot = np.zeros(ncoarse, dtype=np.int32)
+        nx, ny, nz = nrm[v, 0], nrm[v, 1], nrm[v, 2]
         k = offsets[v]
-        for j in range(t):
-            f = j // nn
-            row = (j % nn) // n
-            col = j % n
-            cj = f * vn * vn + (row // r) * vn + col // r
-            for s in range(ns):
-                if nrm[v, 0] * sub_dirs[j, s, 0] + nrm[v, 1] * sub_dirs[j, s, 1] + nrm[v, 2] * sub_dirs[j, s, 2] > 0.0:
-                    tot[cj] += 1
-                    if not occ[k]:
-                        vis[cj] += 1
-                    k += 1
+        j = 0
+        for f in range(6):
+            for row in range(n):
+                base = f * vn * vn + (row // r) * vn
+                for col in range(n):
+                    cj = base + col // r
+                    for s in range(ns):
+                        if nx * sub_dirs[j, s, 0] + ny * sub_dirs[j, s, 1] + nz * sub_dirs[j, s, 2] > 0.0:
+                            tot[cj] += 1
+                            vis[cj] += 1 - np.int32(occ[k])
+                            k += 1
+                    j += 1
         for b in range(out.shape[1]):
             out[v, b] = 0
-        for i in range(6 * vn * vn):
+        for i in range(ncoarse):
             if tot[i] > 0 and 2 * vis[i] >= tot[i]:
                 out[v, i >> 3] |= np.uint8(1 << (i & 7))
 
