@@ -97,6 +97,34 @@ def quick_rows(tmp_path_factory, request):
     return get
 
 
+@pytest.fixture(scope="session")
+def shared_made(tmp_path_factory, request):
+    """``shared_made(key, make)``: ``make(folder)``'s JSON-able result (paths as strings), made once in this test
+    run and shared by both pytest-xdist workers (the other one waits on a lock, as ``quick_rows``), for inputs
+    several tests read and none writes (a precompute's file). ``key`` names the folder."""
+    import fcntl
+    import json
+
+    base = tmp_path_factory.getbasetemp()
+    worker = getattr(request.config, "workerinput", None)
+    shared = (base.parent if worker is not None else base) / "shared_made"
+    shared.mkdir(exist_ok=True)
+
+    def get(key: str, make):
+        folder = shared / key
+        done = shared / f"{key}.json"
+        with open(shared / f"{key}.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            if not done.exists():
+                folder.mkdir(exist_ok=True)
+                tmp = done.with_suffix(".partial")
+                tmp.write_text(json.dumps(make(folder)))
+                tmp.replace(done)
+        return json.loads(done.read_text())
+
+    return get
+
+
 #: The tests that take more than about 5 s here (``pytest --durations=40``, 2026-12-17, a quiet 2-core machine),
 #: and why they need it. They are marked ``slow``: ``make test-fast`` leaves them out, ``make test`` runs them.
 #: Tests that read a benchmark suite's quick rows (``quick_rows``) are slow too: alone, they run that suite.
@@ -184,6 +212,23 @@ SLOW = {
     # 2026-12-25: issue 42, the page's near-mirror that sees itself
     "tests/test_viewer.py::test_the_page_takes_a_near_mirrors_hits_on_itself_as_render_does":
         "a torus precompute with its bounce, a browser page and a render (17 s)",
+    # 2026-12-25 (night): make test-fast at 3.1 min (pytest -n 2 -m "not slow" --durations: above about 4 s, and
+    # the three tests of test_bounce.py's blob fixture, 16 s to set up)
+    "tests/test_viewer.py::test_the_page_takes_the_bounce_inside_the_window_as_render_does":
+        "a lobe precompute with its bounce, a browser page and a render (21-29 s)",
+    "tests/test_glossy.py::test_an_anisotropic_near_mirror_takes_sharp_lights_from_its_model":
+        "anisotropic precomputes and a per-pixel reference (24 s)",
+    "tests/test_render.py::test_the_reference_samples_its_noisiest_pixels_again": "two per-pixel references (9 s)",
+    "tests/test_viewer.py::test_the_page_shades_an_anisotropic_conductor_as_render_does":
+        "an anisotropic precompute and a browser page (9 s)",
+    "tests/test_viewer.py::test_the_occluder_payload_holds_the_windows_rays_and_the_scenes_triangles":
+        "two lobe precomputes, one with its bounce (7 s)",
+    "tests/test_glossy.py::test_a_rougher_lobe_under_a_panel_takes_it_as_lights": "two glossy precomputes (5 s)",
+    "tests/test_normalmap.py::test_a_constant_tilt_and_a_linear_height_render_as_the_tilted_plane":
+        "two normal-mapped precomputes and renders a case (4 s)",
+    "tests/test_bounce.py::test_relight_layouts_and_dense_reference_agree_with_bounces":
+        "the bounce blob's precompute with its bounce pass (16 s, shared by the module's three)",
+    "tests/test_bounce.py::test_bounce_colour_follows_the_floor": "the bounce blob's precompute (as above)",
 }
 #: Per-test timeouts past the default (pyproject.toml, 600 s): the report test may run every suite, or wait for
 #: the other worker's.

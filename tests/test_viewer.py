@@ -15,6 +15,7 @@ import threading
 import time
 import urllib.error
 import urllib.request
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -1324,24 +1325,15 @@ def _blob_interior(scene, cam) -> np.ndarray:
 
 
 @pytest.mark.parametrize("side", ["server", "page"])
-def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factory, side):
+def test_the_page_shades_the_lobe_window_as_render_does(browser, shared_made, side):
     """A near-mirror blob (GGX α = 0.1, ``--glossy lobe``) on a floor under the horizon map: the page draws the
     window per pixel (its triangles unindexed, each corner's bits interpolated) from the smooth light on the bits'
     cube, sent by the server with ``t`` or made by the page's own light side (envlight.js); its picture is
     render's, and far from the tail alone."""
     from allfreq import images
-    from allfreq.bench.glossy_study import horizon_environment
-    from allfreq.formats import load_scene
     from allfreq.images import tonemap
 
-    from conftest import blob_on_floor
-
-    tmp = tmp_path_factory.mktemp("lobe_view_" + side)
-    toml, _ = blob_on_floor(tmp, "roughconductor:alpha=0.1", "diffuse:reflectance=0.5")
-    exr = tmp / "horizon.exr"
-    images.write_image(exr, horizon_environment(512))
-    out = precompute(load_scene(toml), tmp / "lobe.prt", Settings(glossy="lobe", bounces=0, cube=16, refine="off"),
-                     quiet=True).path
+    out, exr = _mirror_over_floor(shared_made, 0)  # the same file as the other lobe tests'
     viewer = Viewer(out, [str(exr)])
     assert viewer.scene_info()["objects"][0]["lobe_window"] > 0
     url, stop = start_background(viewer)
@@ -1416,28 +1408,34 @@ def test_the_page_shades_the_lobe_window_as_render_does(browser, tmp_path_factor
     assert d_drag < LOBE_DRAG_SHARE * d_tail, (d_drag, d_tail)
 
 
-def _mirror_over_floor(tmp, bounces: int):
-    """The lobe test's scene (a GGX α 0.1 blob on a floor under the horizon map), precomputed with ``bounces``."""
-    from allfreq import images
-    from allfreq.bench.glossy_study import horizon_environment
-    from allfreq.formats import load_scene
+def _mirror_over_floor(shared_made, bounces: int):
+    """The lobe tests' scene (a GGX α 0.1 blob on a floor under the horizon map), precomputed with ``bounces``:
+    ``(.prt, horizon EXR)`` paths, made once in the test run (``shared_made``; the tests only read them)."""
 
-    from conftest import blob_on_floor
+    def make(tmp):
+        from allfreq import images
+        from allfreq.bench.glossy_study import horizon_environment
+        from allfreq.formats import load_scene
 
-    toml, _ = blob_on_floor(tmp, "roughconductor:alpha=0.1", "diffuse:reflectance=0.5")
-    exr = tmp / "horizon.exr"
-    images.write_image(exr, horizon_environment(512))
-    out = precompute(load_scene(toml), tmp / f"lobe{bounces}.prt",
-                     Settings(glossy="lobe", bounces=bounces, cube=16, refine="off"), quiet=True).path
-    return out, exr
+        from conftest import blob_on_floor
+
+        toml, _ = blob_on_floor(tmp, "roughconductor:alpha=0.1", "diffuse:reflectance=0.5")
+        exr = tmp / "horizon.exr"
+        images.write_image(exr, horizon_environment(512))
+        out = precompute(load_scene(toml), tmp / f"lobe{bounces}.prt",
+                         Settings(glossy="lobe", bounces=bounces, cube=16, refine="off"), quiet=True).path
+        return [str(out), str(exr)]
+
+    out, exr = shared_made(f"mirror_over_floor_{bounces}", make)
+    return Path(out), Path(exr)
 
 
-def test_the_occluder_payload_holds_the_windows_rays_and_the_scenes_triangles(tmp_path, monkeypatch):
+def test_the_occluder_payload_holds_the_windows_rays_and_the_scenes_triangles(shared_made, monkeypatch):
     """``/api/occluders`` (the bounce inside the windows, for the page): the windowed objects' rays exactly as
     ``PRTScene.occluders`` casts them for render (triangle + 1, the barycentrics in 16 bits each), the scene's
     triangles, the size the scene JSON announces, and the view maps along each normal as the occluders read
     them; a file without the bounce has none."""
-    out, exr = _mirror_over_floor(tmp_path, 1)
+    out, exr = _mirror_over_floor(shared_made, 1)
     viewer = Viewer(out, [str(exr)])
     info = viewer.scene_info()
     occ = info["occluders"]
@@ -1472,7 +1470,7 @@ def test_the_occluder_payload_holds_the_windows_rays_and_the_scenes_triangles(tm
     from allfreq.viewer.export import payloads
 
     assert payloads(viewer, info)["/api/occluders"] == buf  # a static export and the notebook widget carry it
-    flat, _ = _mirror_over_floor(tmp_path, 0)
+    flat, _ = _mirror_over_floor(shared_made, 0)
     flat_viewer = Viewer(flat, [str(exr)])
     flat_info = flat_viewer.scene_info()
     assert flat_info["occluders"] is None and "/api/occluders" not in payloads(flat_viewer, flat_info)
@@ -1500,15 +1498,14 @@ def test_the_occluder_payload_holds_the_windows_rays_and_the_scenes_triangles(tm
 WINDOW_BOUNCE_MEAN = 0.03
 
 @pytest.mark.parametrize("side", ["page", "server"])
-def test_the_page_takes_the_bounce_inside_the_window_as_render_does(browser, tmp_path_factory, side):
+def test_the_page_takes_the_bounce_inside_the_window_as_render_does(browser, shared_made, side):
     """The near-mirror blob on its floor with the bounce (the default): where the window's bits say blocked, the
     page meets what the rays hit (the floor, seen along its normal, its sun included), as render does, on either
     light side; without it the blob's lower half would show black where it mirrors the floor."""
     from allfreq import images
     from allfreq.images import tonemap
 
-    tmp = tmp_path_factory.mktemp("lobe_bounce_" + side)
-    out, exr = _mirror_over_floor(tmp, 1)
+    out, exr = _mirror_over_floor(shared_made, 1)
     viewer = Viewer(out, [str(exr)])
     assert viewer.scene_info()["occluders"] is not None
     url, stop = start_background(viewer)
