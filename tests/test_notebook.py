@@ -66,9 +66,18 @@ def _python_blocks(text: str) -> list[str]:
     return re.findall(r"```python\n(.*?)```", text, flags=re.S)
 
 
+#: The per-pixel reference's light rays in the README block's test (the default, ``render.PIXEL_LIGHT_RAYS``, is
+#: 2,048: the test took 32 s with it here, 6 s with 256)
+README_LIGHT_RAYS = 256
+
+
 def test_the_readme_python_blocks_run_as_written(tiny, tmp_path, monkeypatch):
     """Every ```python block of the README, in a folder where ``allfreq-demo/demo.prt`` is a small scene's (the
-    demo's own file takes the block 38 s: docs/CHANGELOG.md)."""
+    demo's own file takes the block 38 s: docs/CHANGELOG.md). The per-pixel reference casts
+    :data:`README_LIGHT_RAYS` a pixel here: the block's code is what runs, its accuracy is tests/test_render.py's."""
+    from allfreq import render
+
+    monkeypatch.setattr(render, "PIXEL_LIGHT_RAYS", README_LIGHT_RAYS)
     blocks = _python_blocks(README.read_text())
     assert blocks
     (tmp_path / "allfreq-demo").mkdir()
