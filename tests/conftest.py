@@ -56,41 +56,54 @@ _QUICK_ROWS: dict[str, list] = {}
 #: machine; the code paths are the same.
 SCALE_SMOKE_SIZES = (4_000, 8_000)
 
+def _run_folder(tmp_path_factory, request, name: str):
+    """A folder of this test run that both pytest-xdist workers see (their base temporary folders' parent)."""
+    base = tmp_path_factory.getbasetemp()
+    worker = getattr(request.config, "workerinput", None)  # set on pytest-xdist's workers
+    folder = (base.parent if worker is not None else base) / name
+    folder.mkdir(exist_ok=True)
+    return folder
+
+
+def _made_once(folder, key: str, make):
+    """``make()``'s JSON-able result, made once in the test run: the first worker to take ``key``'s lock in
+    ``folder`` makes and writes it (atomically), the other waits on the lock and reads it."""
+    import fcntl
+    import json
+
+    done = folder / f"{key}.json"
+    with open(folder / f"{key}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.exists():
+            tmp = done.with_suffix(".partial")
+            tmp.write_text(json.dumps(make()))
+            tmp.replace(done)
+    return json.loads(done.read_text())
+
+
 @pytest.fixture(scope="session")
 def quick_rows(tmp_path_factory, request):
     """``quick_rows(name)``: the rows of ``allfreq bench NAME --quick`` (run on first use in this test run; its
     pictures in ``quick_rows.image_dir``)."""
-    import fcntl
-    import json
-
     from allfreq.bench import _IMAGES, _suites
 
-    base = tmp_path_factory.getbasetemp()
-    worker = getattr(request.config, "workerinput", None)  # set on pytest-xdist's workers
-    shared = (base.parent if worker is not None else base) / "bench_quick_rows"
-    shared.mkdir(exist_ok=True)
+    shared = _run_folder(tmp_path_factory, request, "bench_quick_rows")
     image_dir = shared / "images"
     table = _suites()
 
-    def get(name: str) -> list:
-        if name in _QUICK_ROWS:
-            return _QUICK_ROWS[name]
-        done = shared / f"{name}.json"
-        with open(shared / f"{name}.lock", "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)  # the other worker may be computing this suite: wait for it
-            if not done.exists():
-                kw = {"image_dir": image_dir} if name in _IMAGES else {}
-                with pytest.MonkeyPatch.context() as mp:
-                    mp.setenv("ALLFREQ_CACHE", str(shared / f"cache_{name}"))
-                    if name == "scale":  # the suite's smoke test of it on smaller meshes (its --quick: 30k, 120k)
-                        from allfreq.bench import scale
+    def run(name: str) -> list:
+        kw = {"image_dir": image_dir} if name in _IMAGES else {}
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setenv("ALLFREQ_CACHE", str(shared / f"cache_{name}"))
+            if name == "scale":  # the suite's smoke test of it on smaller meshes (its --quick: 30k, 120k)
+                from allfreq.bench import scale
 
-                        mp.setattr(scale, "QUICK_SIZES", SCALE_SMOKE_SIZES)
-                    rows = table[name](quick=True, **kw)
-                tmp = done.with_suffix(".partial")
-                tmp.write_text(json.dumps(rows))
-                tmp.replace(done)
-        _QUICK_ROWS[name] = json.loads(done.read_text())
+                mp.setattr(scale, "QUICK_SIZES", SCALE_SMOKE_SIZES)
+            return table[name](quick=True, **kw)
+
+    def get(name: str) -> list:
+        if name not in _QUICK_ROWS:
+            _QUICK_ROWS[name] = _made_once(shared, name, lambda: run(name))
         return _QUICK_ROWS[name]
 
     get.image_dir = image_dir
@@ -100,27 +113,14 @@ def quick_rows(tmp_path_factory, request):
 @pytest.fixture(scope="session")
 def shared_made(tmp_path_factory, request):
     """``shared_made(key, make)``: ``make(folder)``'s JSON-able result (paths as strings), made once in this test
-    run and shared by both pytest-xdist workers (the other one waits on a lock, as ``quick_rows``), for inputs
-    several tests read and none writes (a precompute's file). ``key`` names the folder."""
-    import fcntl
-    import json
-
-    base = tmp_path_factory.getbasetemp()
-    worker = getattr(request.config, "workerinput", None)
-    shared = (base.parent if worker is not None else base) / "shared_made"
-    shared.mkdir(exist_ok=True)
+    run and shared by both pytest-xdist workers (:func:`_made_once`, as ``quick_rows``), for inputs several tests
+    read and none writes (a precompute's file). ``key`` names the folder."""
+    shared = _run_folder(tmp_path_factory, request, "shared_made")
 
     def get(key: str, make):
         folder = shared / key
-        done = shared / f"{key}.json"
-        with open(shared / f"{key}.lock", "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
-            if not done.exists():
-                folder.mkdir(exist_ok=True)
-                tmp = done.with_suffix(".partial")
-                tmp.write_text(json.dumps(make(folder)))
-                tmp.replace(done)
-        return json.loads(done.read_text())
+        folder.mkdir(exist_ok=True)
+        return _made_once(shared, key, lambda: make(folder))
 
     return get
 
