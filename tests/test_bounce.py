@@ -407,3 +407,40 @@ def test_bad_bounce_flags(tmp_path, capsys, args, match):
     code, _, err = run_cli(["precompute", "builtin:blob?vertices=200", "--material", "diffuse", "--out",
                             str(tmp_path / "x.prt"), *args], capsys)
     assert code == 2 and match in err and not (tmp_path / "x.prt").exists()
+
+
+#: The bounce from 8-bit source rows (:func:`allfreq.bounce.quantize_rows`) against float32 ones, as a share of
+#: the bounce rows' response to a light. Each source value is off by at most half its row's step (its largest
+#: magnitude / 254), and a receiver sums many hits, so the rounding averages out; what remains is mostly the joint
+#: top-N selection keeping a slightly different set. Measured 1.0% at 128 kept (2.3% at 64, 0.7% at 256), where
+#: another seed of the same 64 rays moves it by 30%.
+QUANT_BOUNCE_TOL = 0.02
+
+
+def test_eight_bit_source_rows_keep_the_bounce(tmp_path):
+    toml, _ = blob_on_floor(tmp_path, "roughconductor:alpha=0.3", "diffuse:reflectance=0.7")
+    sc = load_scene(toml)
+    n = 16
+    f = precompute(sc, tmp_path / "d.prt", Settings(cube=n, bounces=0, refine="off", compress="none"),
+                   quiet=True)
+    objs = [(o.meta["vertex_range"], o.factorization, o.index, prt.dequantize(o.value, o.scale))
+            for o in f.objects]
+    backend = make_backend(sc.vertices, sc.faces)
+    size = 6 * n * n
+    light = np.random.default_rng(1).random(2 * size)  # any light: the rows' difference, not a picture
+    got = {}
+    for exact in (False, True):
+        arrays = bounce.scene_arrays(sc.vertices, sc.normals, sc.tangents, sc.faces, objs, n, exact=exact)
+        assert (arrays["value"].dtype == np.float32) == exact
+        a, b = f.objects[1].meta["vertex_range"]  # the floor: what the blob above it sends down
+        idx = np.arange(a, b)
+        fac = f.objects[1].factorization
+        res = bounce.bounce_chunk(backend, sc.vertices[idx], sc.normals[idx], sc.tangents[idx],
+                                  fac.light_maps_over_cos(), f.objects[1].index, prt.dequantize(
+                                      f.objects[1].value, f.objects[1].scale), arrays, n, 128, 64,
+                                  RAY_EPSILON * sc.diagonal, np.random.default_rng(0))
+        bounced = res["index"] >= size
+        got[exact] = np.sum(np.where(bounced, res["value"] * light[res["index"]], 0.0), axis=2)  # (C, K)
+    scale = np.linalg.norm(got[True])
+    assert scale > 0
+    assert np.linalg.norm(got[False] - got[True]) / scale < QUANT_BOUNCE_TOL

@@ -38,10 +38,10 @@ import numpy as np
 
 from .factor import concentric_polar
 from .sharp import orthonormal
-from .transport import HALF_TABLE, THRESHOLD_GUESS, _concentric, _emit, _top_k
+from .transport import THRESHOLD_GUESS, _concentric, _emit, _top_k
 from .visibility import interpolate
 
-__all__ = ["gather_directions", "bounce_chunk", "scene_arrays", "vertex_albedo", "uniform_response",
+__all__ = ["gather_directions", "bounce_chunk", "scene_arrays", "quantize_rows", "vertex_albedo", "uniform_response",
            "indirect_reference", "polygon_form_factor", "DEFAULT_RAYS", "DEFAULT_WEIGHT", "LUMINANCE"]
 
 #: Bounce rays per vertex (a square: a 16 × 16 stratified grid). Only the strata that a surface's outline
@@ -178,8 +178,8 @@ def _bounce_weights(v, dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frame
 
 @nb.njit(parallel=True, cache=True, nogil=True, fastmath=True)
 def _bounce_kernel(dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frames, vobj, gmaps, kobj, albedo, t_idx,
-                   t_val, half, t_resp, d_idx, d_val, n, keep, scale, weight, out_idx, out_val, out_energy, out_tint,
-                   out_resp):
+                   t_val, t_scale, t_resp, d_idx, d_val, n, keep, scale, weight, out_idx, out_val, out_energy,
+                   out_tint, out_resp):
     c_n, s_n = tri.shape
     kx_n = lmaps.shape[0]
     ky_n = t_idx.shape[1]
@@ -223,13 +223,14 @@ def _bounce_kernel(dirs, tri, bu, bv, nrm, tng, lmaps, faces, fnormal, frames, v
                         wl = lum0 * merged[k, j, 0] + lum1 * merged[k, j, 1] + lum2 * merged[k, j, 2]
                         merged[k, j, 0] = wl  # slot 0 now holds the luminance weight
                         den[k] += wl * r
+                    sj = t_scale[vid, j]  # the row's 8-bit step
                     for m in range(t_idx.shape[2]):
-                        x = half[t_val[vid, j, m]]  # float16 bits
-                        if x == 0.0:
+                        x = t_val[vid, j, m]
+                        if x == 0:
                             continue
                         q = size + t_idx[vid, j, m]
                         for k in range(kx_n):
-                            acc[q, k] += merged[k, j, 0] * x
+                            acc[q, k] += merged[k, j, 0] * (sj * x)
             for k in range(kx_n):
                 # the bounce's response to a uniform white light, and its tint (luminance 1 by construction)
                 out_resp[v, k] = den[k]
@@ -321,7 +322,7 @@ def bounce_chunk(backend, positions: np.ndarray, normals: np.ndarray, tangents: 
     _bounce_kernel(np.ascontiguousarray(world), hits.tri.reshape(c, rays), hits.u.reshape(c, rays),
                    hits.v.reshape(c, rays), nrm, tng, np.ascontiguousarray(lmaps, dtype=np.float64), sa["faces"],
                    sa["face_normals"], sa["frames"], sa["vertex_object"], sa["view_maps"], sa["terms"],
-                   sa["albedo"], sa["index"], sa["value"].view(np.uint16), HALF_TABLE, sa["response"],
+                   sa["albedo"], sa["index"], sa["value"], sa["scale"], sa["response"],
                    np.ascontiguousarray(direct_index, dtype=np.int64),
                    np.ascontiguousarray(direct_value, dtype=np.float32), n, keep, math.pi / rays, float(weight),
                    out["index"], out["value"], out["energy"], out["tint"], out["response"])
@@ -341,7 +342,7 @@ class DirectBlocks:
 
 def scene_arrays(vertices: np.ndarray, normals: np.ndarray, tangents: np.ndarray, faces: np.ndarray,
                  objects: list[tuple[tuple[int, int], object, np.ndarray, np.ndarray]], n: int,
-                 albedo: np.ndarray | None = None) -> dict:
+                 albedo: np.ndarray | None = None, exact: bool = False) -> dict:
     """Every vertex's direct transport and shading data, padded to the largest K and N, for the bounce kernel.
 
     ``objects`` holds ``(vertex_range, factorization, index, value_f32)`` per object (``index`` may be a
@@ -349,38 +350,14 @@ def scene_arrays(vertices: np.ndarray, normals: np.ndarray, tangents: np.ndarray
     ``albedo (V, P, 3)`` (default 1) weights the view maps each vertex reflects with toward the bounce's receivers
     (:func:`vertex_albedo`): a textured surface's base-colour factor filtered over the vertex's footprint, or, for
     an object with colour parts, each part's weight there (its factorization's ``part_view_maps``); ``(V, 3)`` is
-    one part.
+    one part. The values are held in 8 bits with a step a row (:func:`quantize_rows`); ``exact`` holds them in
+    float32 instead (4 bytes an entry: the tests' reference).
     """
     nv = vertices.shape[0]
     kmax = max(f.terms for _, f, _, _ in objects)
     nmax = max(ix.shape[2] for _, _, ix, _ in objects)
-    # the stored index type (uint16 up to a 73² cube with the bounce): 2 bytes an entry, not int32's 4
-    t_idx = np.zeros((nv, kmax, nmax), np.result_type(*[ix.dtype for _, _, ix, _ in objects], np.uint16))
-    # float16 values (the stored ones are; 8-bit ones round to 2^-12): 2 bytes an entry, where float32 took 4, the
-    # bounce pass's largest array (a 470k knot's 602 → 301 MB)
-    t_val = np.zeros((nv, kmax, nmax), np.float16)
-    vobj = np.zeros(nv, np.int64)
-    res = objects[0][1].resolution
+    # the geometry first, so its float64 temporaries are gone before the rows come in
     pmax = max(1 if f.part_view_maps is None else f.part_view_maps.shape[0] for _, f, _, _ in objects)
-    gm = np.zeros((len(objects), pmax, kmax, res, res, 3), np.float64)
-    kobj = np.zeros(len(objects), np.int64)
-    for i, ((a, b), fac, ix, val) in enumerate(objects):
-        if fac.resolution != res:
-            raise ValueError("every object's factorization must have the same resolution")
-        kk, nk = ix.shape[1], ix.shape[2]
-        if isinstance(ix, DirectBlocks):
-            for c, bi, bv in ix.blocks():
-                t_idx[a + c:a + c + bi.shape[0], :kk, :nk] = bi
-                t_val[a + c:a + c + bi.shape[0], :kk, :nk] = bv
-        else:
-            t_idx[a:b, :kk, :nk] = ix
-            t_val[a:b, :kk, :nk] = val
-        vobj[a:b] = i
-        if fac.part_view_maps is None:
-            gm[i, 0, :kk] = fac.view_maps
-        else:
-            gm[i, :fac.part_view_maps.shape[0], :kk] = fac.part_view_maps
-        kobj[i] = kk
     if albedo is None:
         albedo = np.zeros((nv, pmax, 3))
         albedo[:, 0] = 1.0
@@ -389,14 +366,68 @@ def scene_arrays(vertices: np.ndarray, normals: np.ndarray, tangents: np.ndarray
     nrm = normals / np.linalg.norm(normals, axis=1, keepdims=True)
     tng = tangents - np.sum(tangents * nrm, axis=1, keepdims=True) * nrm
     tng /= np.maximum(np.linalg.norm(tng, axis=1, keepdims=True), 1e-30)
-    frames = np.ascontiguousarray(np.concatenate([nrm, tng, np.cross(nrm, tng)], axis=1))
-    v0, v1, v2 = (vertices[faces[:, i]] for i in range(3))
-    fn = np.cross(v1 - v0, v2 - v0)
-    fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-30)
-    return {"index": t_idx, "value": t_val, "response": uniform_response(t_idx, t_val, n),
+    # float32 frames, albedo, faces' normals and int32 faces: 116 bytes a vertex fewer than float64 and int64
+    frames = np.ascontiguousarray(np.concatenate([nrm, tng, np.cross(nrm, tng)], axis=1), dtype=np.float32)
+    albedo = np.ascontiguousarray(albedo, dtype=np.float32)
+    del nrm, tng
+    fn = np.empty((faces.shape[0], 3), np.float32)
+    for a in range(0, faces.shape[0], 65536):  # a block of faces at a time: the corners' float64 temporaries
+        v0, v1, v2 = (vertices[faces[a:a + 65536, i]] for i in range(3))
+        c = np.cross(v1 - v0, v2 - v0)
+        fn[a:a + 65536] = c / np.maximum(np.linalg.norm(c, axis=1, keepdims=True), 1e-30)
+    faces32 = np.ascontiguousarray(faces, dtype=np.int32)
+    # the stored index type (uint16 up to a 73² cube with the bounce): 2 bytes an entry, not int32's 4
+    t_idx = np.zeros((nv, kmax, nmax), np.result_type(*[ix.dtype for _, _, ix, _ in objects], np.uint16))
+    # 8-bit values with a step a row (:func:`quantize_rows`): 1 byte an entry where float16 took 2 and float32 4,
+    # the bounce pass's largest array (a 2M mesh's 1.28 → 0.64 GB beside its index); what a hit reads is an average
+    # of many rows, so their rounding averages out (tests/test_bounce.py measures it against float32 rows)
+    t_val = np.zeros((nv, kmax, nmax), np.float32 if exact else np.int8)
+    t_scale = np.zeros((nv, kmax), np.float32)
+    t_resp = np.zeros((nv, kmax), np.float32)
+    vobj = np.zeros(nv, np.int32)
+    res = objects[0][1].resolution
+    gm = np.zeros((len(objects), pmax, kmax, res, res, 3), np.float64)
+    kobj = np.zeros(len(objects), np.int64)
+
+    def put(first: int, bi: np.ndarray, bv: np.ndarray) -> None:  # a block of rows, quantized and its responses
+        last = first + bi.shape[0]
+        kk, nk = bi.shape[1], bi.shape[2]
+        t_idx[first:last, :kk, :nk] = bi
+        if exact:
+            t_val[first:last, :kk, :nk], t_scale[first:last, :kk] = bv, 1.0
+        else:
+            t_val[first:last, :kk, :nk], t_scale[first:last, :kk] = quantize_rows(bv)
+        t_resp[first:last, :kk] = uniform_response(bi, bv, n)
+
+    for i, ((a, b), fac, ix, val) in enumerate(objects):
+        if fac.resolution != res:
+            raise ValueError("every object's factorization must have the same resolution")
+        kk = ix.shape[1]
+        if isinstance(ix, DirectBlocks):
+            for c, bi, bv in ix.blocks():
+                put(a + c, bi, bv)
+        else:
+            for c in range(0, b - a, 16384):
+                put(a + c, ix[c:c + 16384], val[c:c + 16384])
+        vobj[a:b] = i
+        if fac.part_view_maps is None:
+            gm[i, 0, :kk] = fac.view_maps
+        else:
+            gm[i, :fac.part_view_maps.shape[0], :kk] = fac.part_view_maps
+        kobj[i] = kk
+    return {"index": t_idx, "value": t_val, "scale": t_scale, "response": t_resp,
             "vertex_object": vobj, "view_maps": gm, "terms": kobj, "frames": frames,
-            "albedo": np.ascontiguousarray(albedo, dtype=np.float64),
-            "faces": np.ascontiguousarray(faces, dtype=np.int64), "face_normals": np.ascontiguousarray(fn)}
+            "albedo": albedo, "faces": faces32, "face_normals": fn}
+
+
+def quantize_rows(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``values (..., N)`` as ``int8`` with a step a row, ``(..., N)`` and ``(...)`` float32: ``values ≈ q · step``,
+    ``step = max |x| / 127`` (the ``q8`` storage's rounding, its scale divided by 127)."""
+    v = np.asarray(values, dtype=np.float32)
+    top = np.abs(v).max(axis=-1) if v.shape[-1] else np.zeros(v.shape[:-1], np.float32)
+    step = (top / 127.0).astype(np.float32)
+    safe = np.where(step > 0, step, 1.0)[..., None]
+    return np.clip(np.round(v / safe), -127, 127).astype(np.int8), step
 
 
 def vertex_albedo(meshes: list, textures: list[list], parts: list | None = None) -> np.ndarray | None:

@@ -50,7 +50,7 @@ from .transport import HALF_TABLE, NO_TINT
 
 __all__ = ["CHOICES", "CLUSTER", "BASIS", "KEEP", "QUANT_MAX", "CPCA", "fit", "cluster_vertices", "relight_cpca",
            "combine", "relight_reference", "reconstruct", "compress_prt", "fold", "expand", "one_tint",
-           "quantize_projections", "dequantize_projections", "AUTO_VERTICES", "compresses"]
+           "quantize_projections", "dequantize_projections", "AUTO_VERTICES", "compresses", "memory_bytes"]
 
 CHOICES = ("auto", "none", "cpca")
 #: ``--compress auto`` compresses an object of at least this many vertices (as given, before any refinement). The
@@ -74,6 +74,17 @@ CLUSTER = 128
 BASIS = 8
 #: Coefficients kept of each of a cluster's B + 1 vectors (J).
 KEEP = 256
+
+
+def memory_bytes(vertices: int, terms: int, cluster: int = CLUSTER, basis: int = BASIS, keep: int = KEEP) -> int:
+    """Bytes a :class:`CPCA` of ``vertices`` and K = ``terms`` holds in memory, as :func:`fit` makes it (float16
+    weights and values, uint16 indices; the clusters full): the order and weights a vertex, each cluster's
+    vectors and scales (``allfreq.precompute.peak_memory``)."""
+    clusters = -(-int(vertices) // max(1, int(cluster)))
+    return (int(vertices) * (4 + 2 * terms * basis)
+            + clusters * (4 * terms * (basis + 1) * keep + 4 * terms * (2 * basis + 1) + 8))
+
+
 #: Steps either side of zero of the stored 8-bit values and weights (int8, -127..127): a weight is ``q · scale``
 #: (its cluster's largest weight on that vector over QUANT_MAX), a vector's value ``sign(q) (q / QUANT_MAX)² ·
 #: scale`` (the vector's largest magnitude).
@@ -170,6 +181,17 @@ class CPCA:
         numbers the file stores, for a version 9 file)."""
         return _per_vertex(_requantize, self.weights, self.weight_scales(), self.labels(), np.int8)
 
+    def values_q8(self) -> np.ndarray:
+        """``(C, K, B + 1, J)`` int8: the vectors' 8-bit numbers on their :attr:`value_scale` (what the file
+        stores), :data:`CLUSTER_BLOCK` clusters at a time (whole, the float32 temporaries were 12 bytes a value: 1.7 GB
+        of a 2M mesh's write)."""
+        out = np.empty(self.basis_value.shape, np.int8)
+        step = CLUSTER_BLOCK
+        for a in range(0, out.shape[0], step):
+            out[a:a + step] = _requantize(self.basis_value[a:a + step], self.value_scale[a:a + step, ..., None],
+                                          root=True)
+        return out
+
     def _by_cluster(self, dtype, convert) -> np.ndarray:
         """``(V K B,)``: ``convert(c, weights of cluster c (n, K, B))`` of every cluster, each as its block
         ``[k][b][q]`` at ``starts[c] K B``."""
@@ -211,7 +233,7 @@ class CPCA:
             return out | {"weights": self.weights, "basis_value": self.basis_value}
         return out | {"weights": self.weights_q8(),
                       "weight_scale": self.weight_scale,
-                      "basis_value": _requantize(self.basis_value, self.value_scale[..., None], root=True),
+                      "basis_value": self.values_q8(),
                       "value_scale": self.value_scale}
 
     @classmethod
@@ -245,6 +267,9 @@ def _scale(x: np.ndarray, axis: int, root: bool = False) -> np.ndarray:
 #: Vertices a block where the weights meet their clusters' scales (:func:`_per_vertex`): a few MB of temporaries,
 #: not a float32 copy of every vertex's weights and scales (256 MB at 1M vertices, K = 4, B = 8).
 BLOCK = 1 << 16
+#: Clusters a block where their vectors are requantized for the file (:meth:`CPCA.values_q8`): 512 clusters'
+#: float32 temporaries are about 60 MB at K = 4, B = 8, J = 256.
+CLUSTER_BLOCK = 512
 
 
 def _per_vertex(fn, x: np.ndarray, scale: np.ndarray, labels: np.ndarray, dtype) -> np.ndarray:

@@ -64,11 +64,12 @@ COMPRESS_CHECK_TERMS = 200
 #: :func:`peak_memory`'s terms, measured 2026-12-24 on the glossy knot (30k to 470k vertices, cube 32, K = 4,
 #: one bounce, this machine's Mitsuba LLVM engine): the interpreter, its libraries and JIT caches; per vertex, the
 #: scene's meshes, their copies and the ray engine's hierarchy; per vertex in the bounce pass, the kernel's
-#: frames, responses, faces and albedo beside its transport rows; the file's write, a compressed copy of each
-#: array beside the arrays (a factor on the stored bytes).
+#: frames, faces, albedo and face normals beside its transport rows (float32 and int32 since 2026-12-25: 650 → 160
+#: bytes, a 470k knot's bounce phase at 1.17 GB); the file's write, a compressed copy of each array beside the
+#: arrays (a factor on the stored bytes).
 PROCESS_BYTES = 420_000_000
 GEOMETRY_BYTES = 450
-BOUNCE_VERTEX_BYTES = 650
+BOUNCE_VERTEX_BYTES = 160
 #: The compression's error check (``_compress``): the exact and compressed ``t`` and the tint, ``(V, K, 3)`` in
 #: float64, float32 and float32, bytes a vertex and term; and its blocks of 4,096 rows gathered against the light
 #: (four ``(4096, K, N, 3)`` float64 temporaries), bytes a coefficient of a row. Measured: a 200k knot's compression
@@ -281,17 +282,23 @@ def peak_memory(cfg: Settings, objects: list[tuple[int, int, int, bool]], chunk:
     ``objects``: per object ``(vertices, K, N, sharp)`` after refinement (N the coefficients kept a term,
     ``sharp`` whether it stores visibility bits). With ``V`` the vertices, ``R = K N (i + v)`` a vertex's rows
     (``i`` the index's bytes, 2 or 4; ``v`` the value's, 2 for f16, 1 + a float32 scale a term for q8),
-    ``B = 6 n_vis² / 8`` its visibility bits and ``E = 4 K`` its energies::
+    ``B = 6 n_vis² / 8`` its visibility bits, ``E = 4 K`` its energies, ``T = 12 K`` its bounce tint and ``P`` a
+    compressed object's clusters (:func:`allfreq.compress.memory_bytes`); "packed" are the objects
+    ``--compress`` stores as clusters, whose rows are read from their chunk files a cluster at a time::
 
         direct   2 · chunk · bytes_per_vertex(n, S, K, keep)     (two chunks in flight; the rows go to files)
-        bounce   Σ V (B + E) + V (K N (i + 2) + BOUNCE_VERTEX_BYTES)   (the kernel's copy, float16 values)
-        compress Σ V (R + B + E) + Σ_c V 48 K [+ Σ_c V 4 K N with q8] + 393 kB · K N
-                 (the rows, the error check's t, 8-bit rows' float32 copy, the check's blocks)
-        write    WRITE_FACTOR · Σ V (R + B + E + 6 K)            (the arrays and their compressed copies)
+        bounce   V (K N (i + 1) + 8 K + BOUNCE_VERTEX_BYTES)      (the kernel's copy: 8-bit values, a step and a
+                                                                   response a row; the bits wait in their files)
+        compress Σ_packed V (E + T + COMPRESS_VERTEX_BYTES K) + P + Σ_other V (R + B + E + T)
+                 + COMPRESS_BLOCK_BYTES · K N                       (the fit, its error check, its blocks)
+        write    WRITE_FACTOR · (Σ_packed V (E + T) + P + Σ_other V (R + B + E + T)) + Σ_packed V B
+                 (the file's arrays; a packed object's bits stream into it from their files, and are read whole
+                 for the returned file after it)
         peak     PROCESS_BYTES + GEOMETRY_BYTES · V + max(phases)
 
     The direct pass, the refinement and the assembly keep no chunk in memory (each is read back from its file),
-    so only the bounce, the compression and the write grow with the mesh.
+    so only the bounce, the compression and the write grow with the mesh. With a Dask cluster the rows are
+    gathered in memory, as ``Σ_other`` counts them.
     """
     idx_b = _index_dtype(cfg.cube, cfg.bounces or 0).itemsize
     val_b = 2 if cfg.storage == "f16" else 1
@@ -299,21 +306,29 @@ def peak_memory(cfg: Settings, objects: list[tuple[int, int, int, bool]], chunk:
     kmax = max(k for _, k, _, _ in objects)
     nmax = max(nk for _, _, nk, _ in objects)
     bits = 6 * cfg.vis_cube * cfg.vis_cube // 8
+    tint = 12 if cfg.bounces else 0
 
     def rows(k, nk):
         return k * nk * (idx_b + val_b) + (4 * k if cfg.storage == "q8" else 0)
 
-    keep = sum(v * ((bits if sharp else 0) + 4 * k) for v, k, _, sharp in objects)
+    def packs(v):
+        return compress_mod.compresses(cfg.compress, v)
+
     phases = {"direct": 2 * chunk * bytes_per_vertex(cfg.cube, cfg.supersample, kmax, min(cfg.keep, 6 * cfg.cube ** 2))}
     if cfg.bounces:
-        phases["bounce"] = keep + total * (kmax * nmax * (idx_b + 2) + BOUNCE_VERTEX_BYTES)
-    stored = keep + sum(v * rows(k, nk) for v, k, nk, _ in objects)
-    packed = [(v, k, nk) for v, k, nk, _ in objects if compress_mod.compresses(cfg.compress, v)]
-    if packed:  # the float32 copy of 8-bit rows (float16 ones are read as they are), the error check's t, its blocks
-        phases["compress"] = (stored + (sum(v * 4 * k * nk for v, k, nk in packed) if cfg.storage == "q8" else 0)
-                              + sum(v * COMPRESS_VERTEX_BYTES * k for v, k, _ in packed)
-                              + COMPRESS_BLOCK_BYTES * kmax * nmax)
-    phases["write"] = int(WRITE_FACTOR * (stored + (sum(v * 6 * k for v, k, _, _ in objects) if cfg.bounces else 0)))
+        phases["bounce"] = total * (kmax * nmax * (idx_b + 1) + 8 * kmax + BOUNCE_VERTEX_BYTES)
+    other = sum(v * (rows(k, nk) + (bits if sharp else 0) + (4 + tint) * k)
+                for v, k, nk, sharp in objects if not packs(v))
+    clusters = sum(compress_mod.memory_bytes(v, k, cfg.cpca_cluster, cfg.cpca_basis, cfg.cpca_keep)
+                   for v, k, _, _ in objects if packs(v))
+    packed = [(v, k, nk, sharp) for v, k, nk, sharp in objects if packs(v)]
+    if packed:  # the fit's clusters, its error check's t and blocks (the rows stay in their files)
+        phases["compress"] = (other + clusters + COMPRESS_BLOCK_BYTES * kmax * nmax
+                              + sum(v * (4 + tint + COMPRESS_VERTEX_BYTES) * k for v, k, _, _ in packed))
+    # a packed object's bits stream from their files into the file, then are read whole for the returned file
+    # (when the write's copies are gone)
+    phases["write"] = int(WRITE_FACTOR * (other + clusters + sum(v * (4 + tint) * k for v, k, _, _ in packed))
+                          + sum(v * bits for v, _, _, sharp in packed if sharp))
     phases = {k: int(v) for k, v in phases.items()}
     phases["peak"] = PROCESS_BYTES + GEOMETRY_BYTES * total + max(phases.values())
     return phases
@@ -465,6 +480,78 @@ def _direct_blocks(work: list, i: int, chunk_file, storage: str) -> bounce_mod.D
     return bounce_mod.DirectBlocks((sum(b - a for _, a, b in mine),) + first.shape[1:], first.dtype, blocks)
 
 
+class _ChunkRows:
+    """One object's transport rows left in its chunk files (``index`` or ``value``; 8-bit values come dequantized
+    to float32), read a block at a time: ``shape (V, K, N)``, ``dtype``, ``nbytes`` (as stored), and
+    ``rows[sel, k]`` (``sel`` a sorted index array, as :func:`allfreq.compress.fit` reads a cluster) or
+    ``rows[a:b]``. The files last read stay open in memory (:data:`ROW_FILES_HELD`), so a cluster that straddles
+    two chunks, read once a term, loads each once. :func:`_compress` reads a cluster-ordered object's rows this
+    way and so never holds them whole (:func:`peak_memory`)."""
+
+    def __init__(self, spans: list[tuple[int, int, Path]], name: str, storage: str, shape: tuple, dtype,
+                 cache: dict) -> None:
+        self.spans, self.name, self.storage, self.cache = spans, name, storage, cache
+        self.starts = np.array([a for a, _, _ in spans] + [spans[-1][1] if spans else 0], np.int64)
+        self.shape, self.dtype = tuple(shape), np.dtype(dtype)
+        stored = 1 if name == "value" and storage == "q8" else self.dtype.itemsize
+        self.nbytes = int(np.prod(self.shape)) * stored
+
+    def _chunk(self, j: int) -> np.ndarray:
+        key = (j, self.name)
+        if key not in self.cache:
+            while len(self.cache) >= 2 * ROW_FILES_HELD:
+                self.cache.pop(next(iter(self.cache)))
+            with np.load(self.spans[j][2]) as z:
+                arr = z[self.name]
+                if self.name == "value":
+                    arr = dequantize(arr, z["scale"] if self.storage == "q8" else None)
+            self.cache[key] = arr
+        return self.cache[key]
+
+    def _block(self, a: int, b: int) -> np.ndarray:
+        j0 = int(np.searchsorted(self.starts, a, side="right")) - 1
+        parts = []
+        j = j0
+        while j < len(self.spans) and self.spans[j][0] < b:
+            s0 = self.spans[j][0]
+            parts.append(self._chunk(j)[max(a, s0) - s0:min(b, self.spans[j][1]) - s0])
+            j += 1
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+    def __getitem__(self, key):
+        if isinstance(key, slice):
+            a, b, _ = key.indices(self.shape[0])
+            return self._block(a, b)
+        sel, k = key
+        sel = np.asarray(sel, np.int64)
+        if not sel.size:
+            return np.zeros((0,) + self.shape[2:], self.dtype)
+        a = int(sel.min())
+        return self._block(a, int(sel.max()) + 1)[sel - a, k]
+
+
+#: Chunk files a :class:`_ChunkRows` pair keeps in memory (their index and values).
+ROW_FILES_HELD = 2
+
+
+def _lazy_rows(work: list, i: int, chunk_file, storage: str) -> tuple[_ChunkRows, _ChunkRows]:
+    """Object ``i``'s ``index`` and ``value`` as :class:`_ChunkRows` over its chunk files."""
+    mine = [w for w in work if w[0] == i]
+    spans = [(w[1], w[2], chunk_file(w)) for w in mine]
+    with np.load(spans[0][2]) as z:
+        shape, dt = z["index"].shape[1:], z["index"].dtype
+    v = spans[-1][1] - spans[0][0]
+    cache: dict = {}
+    return (_ChunkRows(spans, "index", storage, (v,) + shape, dt, cache),
+            _ChunkRows(spans, "value", storage, (v,) + shape, np.float32 if storage == "q8" else np.float16, cache))
+
+
+def _chunk_rows(path: Path, storage: str) -> tuple[np.ndarray, np.ndarray]:
+    """A chunk file's ``(index, values as float32)``."""
+    with np.load(path) as z:
+        return z["index"], dequantize(z["value"], z["scale"] if storage == "q8" else None)
+
+
 @dataclass
 class _PassContext:
     """What a chunk of one pass needs, wherever it runs: broadcast once to every Dask worker (allfreq.cluster).
@@ -494,11 +581,13 @@ class _PassContext:
     cutouts: Any = None
     #: this process's ``(ray engine, scene arrays)``, when the chunks run here (never sent to a worker)
     local: Any = None
-    #: where the scene arrays were made from the chunk files: each object's ``(first vertex, K, N)`` in them
-    shapes: list | None = None
+    #: where the scene arrays were made from the chunk files: ``(object, start, stop)`` → that direct chunk's
+    #: ``(index, float32 values)`` as stored (the scene arrays hold them rounded to 8 bits)
+    chunk_rows: Any = None
 
     def __getstate__(self) -> dict[str, Any]:
-        return {k: v for k, v in self.__dict__.items() if k != "local"} | {"local": None}
+        return {k: v for k, v in self.__dict__.items() if k not in ("local", "chunk_rows")} | {"local": None,
+                                                                                              "chunk_rows": None}
 
     def values(self, i: int, a: int, b: int) -> np.ndarray:
         """Object ``i``'s direct transport values of vertices ``a:b``, dequantized (float32)."""
@@ -507,13 +596,10 @@ class _PassContext:
 
     def direct_rows(self, i: int, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
         """Object ``i``'s direct ``(index, float32 values)`` of vertices ``a:b``: from the stored rows, or, where
-        this process's scene arrays were made from the chunk files, from those arrays (the same rows, padded)."""
+        this process's scene arrays were made from the chunk files, from that chunk's file."""
         if self.direct is not None:
             return self.direct[i][0][a:b], self.values(i, a, b)
-        off, kk, nk = self.shapes[i]
-        arrays = self.local[1]
-        return (np.ascontiguousarray(arrays["index"][off + a:off + b, :kk, :nk]),
-                np.ascontiguousarray(arrays["value"][off + a:off + b, :kk, :nk], dtype=np.float32))
+        return self.chunk_rows((i, a, b))
 
     def scene_arrays(self, blocks: list | None = None) -> dict:
         """The bounce kernel's scene arrays from the stored direct rows, or from ``blocks`` (one
@@ -523,9 +609,7 @@ class _PassContext:
         for vertices, _, _ in self.meshes:
             ranges.append((v0, v0 + vertices.shape[0]))
             v0 += vertices.shape[0]
-        if blocks is not None:
-            self.shapes = [(r[0], bl.shape[1], bl.shape[2]) for r, bl in zip(ranges, blocks, strict=True)]
-        else:  # the stored rows, dequantized a block at a time
+        if blocks is None:  # the stored rows, dequantized a block at a time
             blocks = [bounce_mod.DirectBlocks(d[0].shape, d[0].dtype, lambda i=i, d=d: (
                 (c, d[0][c:c + 65536], self.values(i, c, c + 65536)) for c in range(0, d[0].shape[0], 65536)))
                 for i, d in enumerate(self.direct)]
@@ -832,11 +916,15 @@ def _refinement_step(sc: Scene, cfg: Settings, coarse: list[bool], budget: int, 
 
 def _assemble(sc: Scene, cfg: Settings, facs: list, tables: list, methods: list[str], keep_of: list[int],
               input_counts: list[int], parts_of, array_of, colour: list,
-              rows: bool = True) -> tuple[list[dict], int, float, float]:
+              rows: bool = True, lazy_rows=None) -> tuple[list[dict], int, float, float]:
     """The per-object arrays of the file from their chunks (``array_of(i, name)``; ``parts_of(i, names)`` for the
-    chunks' counts; without ``rows``, the transport rows are left in their files for the bounce pass to read)
-    and colour parts (``colour``, of
-    :func:`_factor_objects`), and the rays, quantisation error and norm summed over the chunks."""
+    chunks' counts) and colour parts (``colour``, of :func:`_factor_objects`), and the rays, quantisation error and
+    norm summed over the chunks.
+
+    Without ``rows`` (the bounce pass follows here and replaces them), the transport rows and energies are left in
+    their files for that pass to read. ``lazy_rows(i)`` (None: assembled) gives an object's rows read from its
+    files a block at a time (:class:`_ChunkRows`, for the compression). The visibility bits wait in the files
+    (``visibility_later``) where either holds: :func:`_load_later` reads them for the file."""
     objects = []
     rays_all = 0
     err_sum = norm_sum = 0.0
@@ -846,6 +934,8 @@ def _assemble(sc: Scene, cfg: Settings, facs: list, tables: list, methods: list[
         err_sum += sum(float(p["err"]) for p in parts)
         norm_sum += sum(float(p["norm"]) for p in parts)
         a, b = obj.vertex_range
+        lazy = lazy_rows(i) if rows and lazy_rows is not None else None
+        later = tables[i] is not None and (not rows or lazy is not None)
         objects.append({
             "meta": {"name": obj.name, "mesh": obj.mesh.name, "mesh_hash": obj.mesh.content_hash,
                      "material": obj.brdf.spec, "material_source": obj.material_source or "scene",
@@ -858,11 +948,12 @@ def _assemble(sc: Scene, cfg: Settings, facs: list, tables: list, methods: list[
             | ({"parts": colour[i]["meta"]} if colour[i] is not None else {}),
             "factorization": facs[i],
             "textures": list(obj.textures),
-            "index": array_of(i, "index") if rows else None,
-            "value": array_of(i, "value") if rows else None,
-            "scale": array_of(i, "scale") if cfg.storage == "q8" and rows else None,
-            "energy": array_of(i, "energy"),
-            "visibility": array_of(i, "vis") if tables[i] is not None else None,
+            "index": (array_of(i, "index") if lazy is None else lazy[0]) if rows else None,
+            "value": (array_of(i, "value") if lazy is None else lazy[1]) if rows else None,
+            "scale": array_of(i, "scale") if cfg.storage == "q8" and rows and lazy is None else None,
+            "energy": array_of(i, "energy") if rows else None,
+            "visibility": array_of(i, "vis") if tables[i] is not None and not later else None,
+            "visibility_later": later,
             "brdf_table": tables[i],
             "part_tables": None if colour[i] is None else colour[i]["tables"],
             "tint": None,
@@ -1029,19 +1120,23 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     bar.close()
     pool.clear()  # the casts' ray buffers (two chunks' worth) go before the bounce pass
     run_time = time.perf_counter() - t_run
-    objects, rays_all, err_sum, norm_sum = _assemble(sc, cfg, facs, tables, methods, keep_of, input_counts,
-                                                     parts_of, array_of, colour,
-                                                     rows=not (cfg.bounces and runner is None))
+    # a compressed, cluster-ordered object's rows stay in their files, read a cluster at a time (peak_memory)
+    lazy = [runner is None and packed[i] and i in clusters for i in range(len(sc.objects))]
+    objects, rays_all, err_sum, norm_sum = _assemble(
+        sc, cfg, facs, tables, methods, keep_of, input_counts, parts_of, array_of, colour,
+        rows=not (cfg.bounces and runner is None),
+        lazy_rows=lambda i: _lazy_rows(work, i, chunk_file, cfg.storage) if lazy[i] else None)
     if cfg.bounces and sc.n_vertices != sum(input_counts):
         # the bounce reads the hit triangles' corners
         backend = _TimedRays(make_backend(sc.vertices, sc.faces, cfg.backend, cutouts=_cutouts(sc)), backend.seconds)
     if cfg.bounces:
         b_time, b_rays = _bounce_pass(sc, cfg, facs, keep_of, objects, work, partial, backend, eps, idx_dtype,
-                                      quiet, lambda t: save_manifest(run_time + t), runner, key, chunk_file)
+                                      quiet, lambda t: save_manifest(run_time + t), runner, key, chunk_file, lazy)
         run_time += b_time
         rays_all += b_rays
     if any(packed):
         _compress(sc, cfg, objects, quiet, clusters, packed)
+    _load_later(objects, lambda i: _lazy_array(work, i, chunk_file, "vis"))
     total_time = previous_time + run_time
     stats = _stats(objects, facs, cfg, runner, backend, time_s=total_time, wall_s=time.perf_counter() - t_start,
                    rays=rays_all, chunk=chunk, chunk_memory_mb=2 * chunk * per_vertex / 1e6,
@@ -1066,6 +1161,9 @@ def _precompute(scene, out, settings: Settings | None, material, quiet: bool, ma
     if sc.handedness is not None:  # normal maps' bitangent signs, +1 for objects without
         geometry["handedness"] = sc.handedness
     written = write_prt(out, attrs, geometry, objects, chunk_vertices=chunk)
+    for i, o in enumerate(objects):  # the bits the write streamed, read whole for the returned file
+        if isinstance(o["visibility"], _ChunkRows):
+            o["visibility"] = array_of(i, "vis")
     shutil.rmtree(partial, ignore_errors=True)
     uvs, colors = geometry.get("uvs"), geometry.get("colors")
     return PRTFile(out, written, sc.vertices.astype(np.float32), sc.normals.astype(np.float32),
@@ -1130,7 +1228,7 @@ def _compress(sc: Scene, cfg: Settings, objects: list[dict], quiet: bool,
     for i, (obj, o) in enumerate(zip(sc.objects, objects, strict=True)):
         if not packed[i]:
             continue
-        check = checks[int(o["visibility"] is not None)]  # what its transport meets: the smooth rest, or all
+        check = checks[int(bool(o["meta"]["sharp"]))]  # what its transport meets: the smooth rest, or all
         a, b = obj.vertex_range
         # float16 rows as they are (fit and the check read them a cluster or a block at a time, in float64):
         # a float32 copy of every row was 4 K N bytes a vertex more, the run's peak with the bounce (2.49 GB
@@ -1162,9 +1260,10 @@ def _rows_product(index: np.ndarray, values: np.ndarray, light: np.ndarray, tint
     both = np.concatenate([light, light if bounce_light is None else bounce_light]).astype(np.float64)
     out = np.zeros(index.shape[:2] + (3,))
     for a in range(0, index.shape[0], 4096):  # (chunk, K, N, 3) gathers at a time
-        g = both[index[a:a + 4096].astype(np.int64)]
-        w = values[a:a + 4096].astype(np.float64)[..., None]
-        direct = index[a:a + 4096, ..., None] < size
+        ib = np.asarray(index[a:a + 4096])
+        g = both[ib.astype(np.int64)]
+        w = np.asarray(values[a:a + 4096]).astype(np.float64)[..., None]
+        direct = ib[..., None] < size
         out[a:a + 4096] = (np.where(direct, w, 0.0) * g).sum(axis=2)
         if tint is not None:
             out[a:a + 4096] += tint[a:a + 4096] * (np.where(direct, 0.0, w) * g).sum(axis=2)
@@ -1173,12 +1272,14 @@ def _rows_product(index: np.ndarray, values: np.ndarray, light: np.ndarray, tint
 
 def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objects: list[dict], work: list,
                  partial: Path, backend, eps: float, idx_dtype: np.dtype, quiet: bool, save_manifest,
-                 runner=None, key: str = "", direct_file=None) -> tuple:
+                 runner=None, key: str = "", direct_file=None, lazy: list[bool] | None = None) -> tuple:
     """Second pass (``--bounces 1``): every vertex's direct + one-bounce transport, jointly compressed.
 
-    Needs every vertex's direct transport (the first pass, assembled in ``objects``). Chunks are saved in the
-    partial folder as they finish (``bounce_*.npz``) and skipped on a resume. Replaces each object's ``index``,
-    ``value``, ``scale`` and ``energy`` in place and adds its ``tint``. Returns (seconds, rays).
+    Needs every vertex's direct transport (the first pass: its chunk files, or with a ``runner`` the rows
+    assembled in ``objects``). Chunks are saved in the partial folder as they finish (``bounce_*.npz``) and
+    skipped on a resume. Replaces each object's ``index``, ``value``, ``scale`` and ``energy`` in place and adds
+    its ``tint``; where ``lazy[i]``, its rows stay in the bounce chunks' files (:class:`_ChunkRows`). Returns
+    (seconds, rays).
     """
     lmaps = [f.light_maps_over_cos() for f in facs]
 
@@ -1201,6 +1302,7 @@ def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objec
         # here from the direct chunks' files, a chunk at a time (the rows are never whole beside them)
         ctx.local = (backend, ctx.scene_arrays([_direct_blocks(work, i, direct_file, cfg.storage)
                                                 for i in range(len(sc.objects))]))
+        ctx.chunk_rows = lambda w: _chunk_rows(direct_file(w), cfg.storage)
 
     store = _ChunkStore(chunk_file, save_manifest, bar)
     t0 = store.t0
@@ -1218,13 +1320,33 @@ def _bounce_pass(sc: Scene, cfg: Settings, facs: list, keep_of: list[int], objec
     ctx.local = ctx.direct = None  # the kernel's scene arrays go before the joint rows come in
     for i in range(len(sc.objects)):  # one object's direct rows replaced by its joint ones at a time
         o = objects[i]
+        rows = _lazy_rows(work, i, chunk_file, cfg.storage) if lazy is not None and lazy[i] else None
         for name in ("index", "value", "scale", "energy", "tint"):
             o[name] = None
-            if name != "scale" or cfg.storage == "q8":
+            if rows is not None and name in ("index", "value", "scale"):
+                o[name] = None if name == "scale" else rows[name == "value"]
+            elif name != "scale" or cfg.storage == "q8":
                 o[name] = _object_array(work, i, chunk_file, name)
         o["meta"]["bounces"] = 1
         o["meta"]["bounce_rays"] = cfg.bounce_rays
     return time.perf_counter() - t0, store.rays
+
+
+def _load_later(objects: list[dict], rows_of) -> None:
+    """The visibility bits that :func:`_assemble` left in the direct chunks' files, as rows read a block at a
+    time (``rows_of(i)``, :class:`_ChunkRows`): the file's write streams them from there (at 2M vertices they are
+    1.5 GB, held whole beside the write's own arrays before: a 3.97 GB peak)."""
+    for i, o in enumerate(objects):
+        if o.pop("visibility_later", False):
+            o["visibility"] = rows_of(i)
+
+
+def _lazy_array(work: list, i: int, chunk_file, name: str) -> _ChunkRows:
+    """Object ``i``'s per-vertex array ``name`` (as stored) over its chunk files (:class:`_ChunkRows`)."""
+    spans = [(w[1], w[2], chunk_file(w)) for w in work if w[0] == i]
+    with np.load(spans[0][2]) as z:
+        shape, dt = z[name].shape[1:], z[name].dtype
+    return _ChunkRows(spans, name, "f16", (spans[-1][1] - spans[0][0],) + shape, dt, {})
 
 
 def _bounce_fraction(objects: list[dict], facs: list, n: int) -> float:

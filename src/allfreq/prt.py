@@ -355,8 +355,10 @@ class PRTFile:
 PACKED = ("transport/index", "transport/value", "transport/energy", "transport/scale", "transport/visibility",
           "transport/bounce_tint", "cpca/labels", "cpca/weights", "cpca/weight_scale", "cpca/basis_index",
           "cpca/basis_value", "cpca/value_scale")
-#: Of those, the ones stored in blocks of ``chunk_vertices`` rows (a reader can take a vertex block alone).
-CHUNKED = ("transport/index", "transport/value", "transport/visibility", "transport/bounce_tint")
+#: Of those, the ones stored in blocks of ``chunk_vertices`` rows (a reader can take a vertex block alone; the
+#: clusters' vectors a block of clusters, so the write never encodes one whole: a 2M mesh's are 288 MB an array).
+CHUNKED = ("transport/index", "transport/value", "transport/visibility", "transport/bounce_tint", "cpca/weights",
+           "cpca/basis_index", "cpca/basis_value")
 
 
 def _write_array(group, name: str, data: np.ndarray, chunks: tuple[int, ...] | None, hashes: dict, path: str):
@@ -442,7 +444,8 @@ def write_prt(path: str | os.PathLike, attrs: dict[str, Any], geometry: dict[str
         ``energy`` arrays, and the optional ones of :class:`ObjectData`. An array that several objects hold
         alike (a material's factorization and tables, a texture) is stored once (``shared/``); the per-vertex
         arrays of every object are packed into a few (:data:`PACKED`). Each object's ``meta["arrays"]`` says
-        where its arrays are.
+        where its arrays are. A per-vertex array may be any object with ``shape``, ``dtype`` and row slices
+        ``a[i:j]``: it is read a block at a time.
     """
     import zarr
 
@@ -471,7 +474,8 @@ def write_prt(path: str | os.PathLike, attrs: dict[str, Any], geometry: dict[str
         for i, obj in enumerate(objects):
             refs: dict[str, Any] = {}
             for name, arr in _object_arrays(obj).items():
-                arr = np.asarray(arr)
+                if not (name in PACKED and hasattr(arr, "shape") and hasattr(arr, "dtype")):
+                    arr = np.asarray(arr)  # a packed array may come as any rows with a shape and slices
                 if name in PACKED:
                     packs.setdefault((name, arr.dtype.str, arr.shape[1:]), []).append((i, arr))
                     continue

@@ -245,6 +245,10 @@ class Scene:
             obj.face_range = (f0, f0 + obj.mesh.n_faces)
             v0 += obj.mesh.n_vertices
             f0 += obj.mesh.n_faces
+        if len(self.objects) == 1:  # a lone object's own arrays, shared (a 2M mesh: 240 MB not copied)
+            m = self.objects[0].mesh
+            self.vertices, self.normals, self.tangents, self.faces = m.vertices, m.normals, m.tangents, m.faces
+            return
         self.vertices = np.concatenate([o.mesh.vertices for o in self.objects])
         self.normals = np.concatenate([o.mesh.normals for o in self.objects])
         self.tangents = np.concatenate([o.mesh.tangents for o in self.objects])
