@@ -1,8 +1,9 @@
 """The ``.prt`` file: everything ``render`` and ``view`` need, in one self-describing, versioned file.
 
 Format: a Zarr v3 hierarchy stored in a zip file (``zarr.storage.ZipStore``). Why Zarr in a zip: a single
-portable file; arrays are chunked (the transport by vertex blocks), so a reader opens the metadata and
-geometry without reading the transport, and reads transport blocks on demand. Every array carries a sha256 in
+portable file; arrays are chunked (the transport by vertex blocks, a compressed transport's vectors by cluster
+blocks), so a reader opens the metadata and geometry without reading the transport, and reads transport blocks
+on demand. Every array carries a sha256 in
 the root metadata, so a tampered or truncated file is detected. The zip's own CRC-32 catches damaged members.
 Readers need nothing beyond ``zarr`` (or any Zarr v3 implementation plus ``zipfile``).
 
