@@ -142,6 +142,8 @@ SLOW = {
     "tests/test_bounce.py::test_the_suns_bounce_survives_the_joint_selection": "a bounce pass and its Monte Carlo",
     "tests/test_bounce.py::test_render_with_bounce_matches_the_reference": "a bounce pass and its Monte Carlo",
     "tests/test_bounce.py::test_resume_in_the_bounce_pass": "a bounce pass interrupted and resumed",
+    "tests/test_bounce.py::test_eight_bit_source_rows_keep_the_bounce":
+        "a precompute and two bounce passes, one compiling the float32 kernel",
     "tests/test_viewer.py::test_the_page_draws_textures_as_render_does": "a precompute and a browser page",
     "tests/test_viewer.py::test_two_pages_at_once": "two browser pages",
     "tests/test_viewer.py::test_a_light_request_streams_the_relit_transfer": "the viewer's scene precompute",
