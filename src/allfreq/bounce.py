@@ -38,7 +38,7 @@ import numpy as np
 
 from .factor import concentric_polar
 from .sharp import orthonormal
-from .transport import THRESHOLD_GUESS, _concentric, _emit, _top_k
+from .transport import THRESHOLD_GUESS, _concentric, _emit, _top_k, quantize_q8
 from .visibility import interpolate
 
 __all__ = ["gather_directions", "bounce_chunk", "scene_arrays", "quantize_rows", "vertex_albedo", "uniform_response",
@@ -422,12 +422,9 @@ def scene_arrays(vertices: np.ndarray, normals: np.ndarray, tangents: np.ndarray
 
 def quantize_rows(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``values (..., N)`` as ``int8`` with a step a row, ``(..., N)`` and ``(...)`` float32: ``values ≈ q · step``,
-    ``step = max |x| / 127`` (the ``q8`` storage's rounding, its scale divided by 127)."""
-    v = np.asarray(values, dtype=np.float32)
-    top = np.abs(v).max(axis=-1) if v.shape[-1] else np.zeros(v.shape[:-1], np.float32)
-    step = (top / 127.0).astype(np.float32)
-    safe = np.where(step > 0, step, 1.0)[..., None]
-    return np.clip(np.round(v / safe), -127, 127).astype(np.int8), step
+    the ``q8`` storage's rounding (:func:`allfreq.transport.quantize_q8`) with its scale divided by 127."""
+    q, scale = quantize_q8(values)
+    return q, scale / np.float32(127.0)
 
 
 def vertex_albedo(meshes: list, textures: list[list], parts: list | None = None) -> np.ndarray | None:

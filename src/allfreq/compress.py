@@ -183,8 +183,8 @@ class CPCA:
 
     def values_q8(self) -> np.ndarray:
         """``(C, K, B + 1, J)`` int8: the vectors' 8-bit numbers on their :attr:`value_scale` (what the file
-        stores), :data:`CLUSTER_BLOCK` clusters at a time (whole, the float32 temporaries were 12 bytes a value: 1.7 GB
-        of a 2M mesh's write)."""
+        stores), :data:`CLUSTER_BLOCK` clusters at a time (whole, its temporaries were 20 bytes a value: 2.9 GB of a 2M
+        mesh's write)."""
         out = np.empty(self.basis_value.shape, np.int8)
         step = CLUSTER_BLOCK
         for a in range(0, out.shape[0], step):

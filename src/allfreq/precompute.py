@@ -41,7 +41,7 @@ from .errors import AllfreqError, SpecError
 from .formats import load_scene
 from .prt import PRT_VERSION, ObjectData, PRTFile, dequantize, write_prt
 from .scene import Scene, SceneObject
-from .transport import RayBuffers, bytes_per_vertex, cast_chunk, shade_chunk, visibility_bits
+from .transport import RayBuffers, bytes_per_vertex, cast_chunk, quantize_q8, shade_chunk, visibility_bits
 from .viewside import LOBE_LIMIT_DEGREES, lobe_weight, lobe_window
 from .visibility import CHOICES as BACKEND_CHOICES
 from .visibility import RAY_EPSILON, make_backend, resolve
@@ -353,10 +353,8 @@ def _encode(values: np.ndarray, storage: str) -> tuple[np.ndarray, np.ndarray | 
         back = stored.astype(np.float32)
         scale = None
     else:
-        scale = np.abs(values).max(axis=-1).astype(np.float32)
-        safe = np.where(scale > 0, scale, 1.0)[..., None]
-        stored = np.clip(np.round(values / safe * 127.0), -127, 127).astype(np.int8)
-        back = stored.astype(np.float32) * (safe / 127.0)
+        stored, scale = quantize_q8(values)
+        back = dequantize(stored, scale)
     diff = (back - values).reshape(-1)
     flat = values.reshape(-1)
     return stored, scale, float(np.dot(diff, diff)), float(np.dot(flat, flat))
@@ -473,9 +471,7 @@ def _direct_blocks(work: list, i: int, chunk_file, storage: str) -> bounce_mod.D
 
     def blocks():
         for w in mine:
-            with np.load(chunk_file(w)) as z:
-                scale = z["scale"] if storage == "q8" else None
-                yield w[1], z["index"], dequantize(z["value"], scale)
+            yield (w[1], *_chunk_rows(chunk_file(w), storage))
 
     return bounce_mod.DirectBlocks((sum(b - a for _, a, b in mine),) + first.shape[1:], first.dtype, blocks)
 
@@ -535,15 +531,22 @@ ROW_FILES_HELD = 2
 
 
 def _lazy_rows(work: list, i: int, chunk_file, storage: str) -> tuple[_ChunkRows, _ChunkRows]:
-    """Object ``i``'s ``index`` and ``value`` as :class:`_ChunkRows` over its chunk files."""
-    mine = [w for w in work if w[0] == i]
-    spans = [(w[1], w[2], chunk_file(w)) for w in mine]
-    with np.load(spans[0][2]) as z:
-        shape, dt = z["index"].shape[1:], z["index"].dtype
-    v = spans[-1][1] - spans[0][0]
+    """Object ``i``'s ``index`` and ``value`` as :class:`_ChunkRows` over its chunk files (one cache for both)."""
     cache: dict = {}
-    return (_ChunkRows(spans, "index", storage, (v,) + shape, dt, cache),
-            _ChunkRows(spans, "value", storage, (v,) + shape, np.float32 if storage == "q8" else np.float16, cache))
+    return (_lazy_array(work, i, chunk_file, "index", storage, cache),
+            _lazy_array(work, i, chunk_file, "value", storage, cache))
+
+
+def _lazy_array(work: list, i: int, chunk_file, name: str, storage: str = "f16",
+                cache: dict | None = None) -> _ChunkRows:
+    """Object ``i``'s per-vertex array ``name`` over its chunk files (:class:`_ChunkRows`; 8-bit values read as
+    float32)."""
+    spans = [(w[1], w[2], chunk_file(w)) for w in work if w[0] == i]
+    with np.load(spans[0][2]) as z:
+        shape, dt = z[name].shape[1:], z[name].dtype
+    if name == "value" and storage == "q8":
+        dt = np.dtype(np.float32)
+    return _ChunkRows(spans, name, storage, (spans[-1][1] - spans[0][0],) + shape, dt, {} if cache is None else cache)
 
 
 def _chunk_rows(path: Path, storage: str) -> tuple[np.ndarray, np.ndarray]:
@@ -1339,14 +1342,6 @@ def _load_later(objects: list[dict], rows_of) -> None:
     for i, o in enumerate(objects):
         if o.pop("visibility_later", False):
             o["visibility"] = rows_of(i)
-
-
-def _lazy_array(work: list, i: int, chunk_file, name: str) -> _ChunkRows:
-    """Object ``i``'s per-vertex array ``name`` (as stored) over its chunk files (:class:`_ChunkRows`)."""
-    spans = [(w[1], w[2], chunk_file(w)) for w in work if w[0] == i]
-    with np.load(spans[0][2]) as z:
-        shape, dt = z[name].shape[1:], z[name].dtype
-    return _ChunkRows(spans, name, "f16", (spans[-1][1] - spans[0][0],) + shape, dt, {})
 
 
 def _bounce_fraction(objects: list[dict], facs: list, n: int) -> float:

@@ -31,13 +31,22 @@ from . import cubemap, wavelet
 from .factor import Factorization
 from .visibility import RayBackend
 
-__all__ = ["HALF_TABLE", "NO_TINT", "sub_directions", "ChunkRays", "ChunkResult", "cast_chunk", "shade_chunk",
-           "transport_chunk", "dense_transport", "compress_dense", "bytes_per_vertex"]
+__all__ = ["HALF_TABLE", "NO_TINT", "quantize_q8", "sub_directions", "ChunkRays", "ChunkResult", "cast_chunk",
+           "shade_chunk", "transport_chunk", "dense_transport", "compress_dense", "bytes_per_vertex"]
 
 #: float16 bit pattern -> float32 value (exact, subnormals included); numba reads float16 data as uint16 bits.
 HALF_TABLE = np.arange(65536, dtype=np.uint16).view(np.float16).astype(np.float32)
 #: The tint argument of the relight kernels for a transport without bounce coefficients (never read).
 NO_TINT = np.ones((0, 0, 3), dtype=np.float32)
+
+
+def quantize_q8(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows ``values (..., N)`` in 8 bits, as the ``q8`` storage holds them: ``q = round(127 x / s)`` (int8) with
+    each row's ``s = max |x|`` (float32, ``(...)``); :func:`allfreq.prt.dequantize` is the inverse."""
+    v = np.asarray(values, dtype=np.float32)
+    scale = (np.abs(v).max(axis=-1) if v.shape[-1] else np.zeros(v.shape[:-1])).astype(np.float32)
+    safe = np.where(scale > 0, scale, 1.0)[..., None]
+    return np.clip(np.round(v / safe * 127.0), -127, 127).astype(np.int8), scale
 
 
 @lru_cache(maxsize=8)
